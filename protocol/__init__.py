@@ -1,0 +1,1 @@
+"""Wire protocol shared by the Jetson runtime, the Mega firmware, the ESP32 and the SIL device."""

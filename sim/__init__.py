@@ -1,0 +1,1 @@
+"""Simulation: the CLMR plant, the paper's scenarios, the SIL device and a local Realtime Database."""
