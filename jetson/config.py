@@ -11,8 +11,9 @@ from __future__ import annotations
 import dataclasses
 import math
 import sys
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping, Optional, Type, TypeVar, get_type_hints
+from typing import Any, TypeVar, get_type_hints
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -26,9 +27,9 @@ class ConfigError(ValueError):
     """A configuration value is missing, of the wrong type, out of range or unknown."""
 
 
-def bounded(default: Any, lo: Optional[float] = None, hi: Optional[float] = None, *,
+def bounded(default: Any, lo: float | None = None, hi: float | None = None, *,
             lo_open: bool = False, hi_open: bool = False, unit: str = "", doc: str = "",
-            choices: Optional[tuple] = None) -> Any:
+            choices: tuple | None = None) -> Any:
     """A dataclass field with a default and an allowed range ``lo <= value <= hi`` (open ends optional)."""
     meta = {"lo": lo, "hi": hi, "lo_open": lo_open, "hi_open": hi_open, "unit": unit, "doc": doc,
             "choices": choices}
@@ -91,7 +92,7 @@ def validate(obj: T, where: str = "") -> T:
     return obj
 
 
-def from_mapping(cls: Type[T], table: Optional[Mapping[str, Any]], where: str = "") -> T:
+def from_mapping(cls: type[T], table: Mapping[str, Any] | None, where: str = "") -> T:
     """Build dataclass ``cls`` from a TOML table: unknown keys and bad values raise ConfigError.
 
     Keys absent from the table keep their defaults. A field whose type is itself a dataclass
@@ -119,7 +120,7 @@ def from_mapping(cls: Type[T], table: Optional[Mapping[str, Any]], where: str = 
     return validate(obj, where)
 
 
-def load_toml(path: "str | Path") -> dict:
+def load_toml(path: str | Path) -> dict:
     """Read a TOML file; a syntax error becomes a ConfigError that names the file."""
     path = Path(path)
     try:
