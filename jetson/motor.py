@@ -1,0 +1,259 @@
+"""Actuator and sensor models: H-bridge + DC motor per channel, quadrature encoders, steering pot.
+
+The one definition of the motor constants and of the models that use them:
+
+* forward model (the SIL plant): PWM duty x battery voltage -> armature current (resistance and
+  back-EMF, dead band, current limit) -> generalised force through the gearbox;
+* inverse model (the runtime): the paper's input ``T`` (Eq. 57) -> duty, with the measured
+  battery voltage and the measured speed for the back-EMF;
+* encoders: counts <-> wheel travel / steering angle; the steering potentiometer: ADC <-> angle.
+
+Units: the paper calls both inputs "torque"; in effect ``T[0]`` is a force along the body axis
+(N) and ``T[1]`` a torque about the steering axis (N m) (errata.md). Each channel is described by
+its *transmission ratio* ``n``: motor-shaft radians per unit of its generalised coordinate
+(``gear_ratio / wheel_radius`` rad/m for the drive, ``gear_ratio`` rad/rad for the steering).
+
+Departure from a full motor model (a discrete-time necessity): the armature inductance is
+neglected (L/R is well under 1 ms, shorter than the plant step), so the current is quasi-static,
+``i = (u V_bat - k n w) / R``; rotor inertia and gearbox friction are left to the controller's
+disturbance estimate (Eq. 18).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, TypeVar, get_type_hints
+
+from jetson.config import bounded, from_mapping
+
+T = TypeVar("T")
+
+INT32_SPAN = 1 << 32
+STEER_SENSOR_NONE = 0xFFFF  # Feedback.steer_sensor value when no potentiometer is fitted
+
+
+@dataclass(frozen=True)
+class MotorParams:
+    """One channel: H-bridge driver + brushed DC motor + gearbox (defaults: the drive motor)."""
+
+    resistance_ohm: float = bounded(2.4, 0.0, 100.0, lo_open=True, unit="ohm",
+                                    doc="armature (terminal) resistance")
+    torque_constant: float = bounded(0.0185, 0.0, 5.0, lo_open=True, unit="N m/A",
+                                     doc="torque constant = back-EMF constant in V s/rad (SI)")
+    gear_ratio: float = bounded(15.0, 0.0, 10000.0, lo_open=True,
+                                doc="motor revolutions per output revolution")
+    efficiency: float = bounded(0.85, 0.0, 1.0, lo_open=True, doc="gearbox efficiency")
+    current_limit_a: float = bounded(5.0, 0.0, 200.0, lo_open=True, unit="A",
+                                     doc="H-bridge current limit (magnitude)")
+    dead_band: float = bounded(0.04, 0.0, 0.5, hi_open=True,
+                               doc="|duty| below which the motor gets no voltage")
+    max_duty: float = bounded(1.0, 0.0, 1.0, lo_open=True, doc="largest |duty| the driver applies")
+
+
+def _with_defaults(cls: type[T], name: str, doc: str, **defaults: Any) -> type[T]:
+    """A frozen subclass of ``cls`` with other defaults and the same ranges (one field definition)."""
+    hints = get_type_hints(cls)
+    specs = [(f.name, hints[f.name], field(default=defaults.pop(f.name, f.default), metadata=f.metadata))
+             for f in dataclasses.fields(cls)]
+    if defaults:
+        raise TypeError(f"{name}: unknown fields {sorted(defaults)}")
+    new = dataclasses.make_dataclass(name, specs, bases=(cls,), frozen=True)
+    new.__module__ = __name__
+    new.__doc__ = doc
+    return new
+
+
+# A small 12 V steering servo motor with a high-ratio gearbox (same fields, other defaults).
+SteerMotorParams = _with_defaults(
+    MotorParams, "SteerMotorParams", "The steering channel's H-bridge + DC motor + gearbox.",
+    resistance_ohm=4.0, torque_constant=0.012, gear_ratio=50.0, efficiency=0.7,
+    current_limit_a=2.0, dead_band=0.05)
+
+
+@dataclass(frozen=True)
+class MotorsConfig:
+    """``[motors]``: the drive and steering actuators and the wheel they drive."""
+
+    wheel_radius_m: float = bounded(0.033, 0.0, 1.0, lo_open=True, unit="m", doc="rear wheel radius")
+    drive: MotorParams = field(default_factory=MotorParams)
+    steer: SteerMotorParams = field(default_factory=SteerMotorParams)  # type: ignore[valid-type]
+
+
+@dataclass(frozen=True)
+class EncoderParams:
+    """A quadrature encoder on a motor shaft."""
+
+    cpr: int = bounded(2048, 1, 65535, doc="quadrature counts per motor-shaft revolution (4x lines)")
+
+
+@dataclass(frozen=True)
+class SteerSensorParams:
+    """A steering potentiometer read by the MCU's ADC."""
+
+    present: bool = bounded(True, doc="false: the MCU reports 0xFFFF")
+    adc_bits: int = bounded(10, 8, 16, doc="ADC resolution")
+    center_adc: float = bounded(512.0, 0.0, 65534.0, doc="ADC reading at delta = 0")
+    counts_per_rad: float = bounded(217.3, -10000.0, 10000.0, doc="ADC counts per steering radian "
+                                    "(sign = mounting); 10 bits over a 270 deg pot by default")
+
+
+@dataclass(frozen=True)
+class EncodersConfig:
+    """``[encoders]``: drive and steering encoders and the steering potentiometer."""
+
+    drive: EncoderParams = field(default_factory=EncoderParams)
+    steer: EncoderParams = field(default_factory=EncoderParams)
+    steer_sensor: SteerSensorParams = field(default_factory=SteerSensorParams)
+
+
+def load_motors(table: Mapping[str, Any] | None) -> MotorsConfig:
+    """``[motors]`` of robot.toml -> MotorsConfig (ConfigError names the key and range)."""
+    return from_mapping(MotorsConfig, table, "motors")
+
+
+def load_encoders(table: Mapping[str, Any] | None) -> EncodersConfig:
+    """``[encoders]`` of robot.toml -> EncodersConfig."""
+    return from_mapping(EncodersConfig, table, "encoders")
+
+
+# --- H-bridge + DC motor ---------------------------------------------------------------------
+
+def effective_duty(duty: float, p: MotorParams) -> float:
+    """Fraction of V_bat across the motor for a commanded duty: saturation, then dead band."""
+    if not math.isfinite(duty):
+        return 0.0
+    d = min(max(duty, -p.max_duty), p.max_duty)
+    mag = abs(d) - p.dead_band
+    if mag <= 0.0:
+        return 0.0
+    return math.copysign(mag / (1.0 - p.dead_band), d)
+
+
+def duty_for_effective(u: float, p: MotorParams) -> float:
+    """Inverse of :func:`effective_duty` (dead-band compensation), saturated to ``max_duty``."""
+    if not math.isfinite(u) or u == 0.0:
+        return 0.0
+    d = math.copysign(p.dead_band + (1.0 - p.dead_band) * min(abs(u), 1.0), u)
+    return min(max(d, -p.max_duty), p.max_duty)
+
+
+@dataclass(frozen=True)
+class Actuator:
+    """One channel with its transmission ratio ``n`` (motor rad per m of travel or per rad of steer)."""
+
+    motor: MotorParams
+    ratio: float
+
+    @property
+    def force_per_amp(self) -> float:
+        """Generalised force (N or N m) per armature ampere: ``eta n k``."""
+        return self.motor.efficiency * self.ratio * self.motor.torque_constant
+
+    def back_emf(self, rate: float) -> float:
+        """Back-EMF in V at generalised rate ``rate`` (m/s or rad/s): ``k n w``."""
+        return self.motor.torque_constant * self.ratio * rate
+
+    def current(self, duty: float, rate: float, v_bat: float, coast: bool = False) -> float:
+        """Armature current (A) for a duty at a speed: ``(u V_bat - k n w) / R``, clamped to the limit.
+
+        ``coast`` is an open bridge (no current). Duty 0 with the bridge enabled shorts the
+        motor (dynamic braking through R).
+        """
+        if coast or not (math.isfinite(rate) and math.isfinite(v_bat)):
+            return 0.0
+        i = (effective_duty(duty, self.motor) * v_bat - self.back_emf(rate)) / self.motor.resistance_ohm
+        lim = self.motor.current_limit_a
+        return min(max(i, -lim), lim)
+
+    def force(self, duty: float, rate: float, v_bat: float, coast: bool = False) -> float:
+        """Forward model: generalised force (N drive, N m steer) delivered at the output."""
+        return self.force_per_amp * self.current(duty, rate, v_bat, coast)
+
+    def duty_for(self, force: float, rate: float, v_bat: float) -> float:
+        """Inverse model: the duty that makes ``force`` at ``rate`` with battery ``v_bat``.
+
+        The current is clamped to the limit and the duty to ``max_duty``; non-finite input or a
+        flat battery gives 0 (never a motion).
+        """
+        if not (math.isfinite(force) and math.isfinite(rate) and math.isfinite(v_bat)) or v_bat <= 0.0:
+            return 0.0
+        lim = self.motor.current_limit_a
+        i = min(max(force / self.force_per_amp, -lim), lim)
+        volts = self.motor.resistance_ohm * i + self.back_emf(rate)
+        return duty_for_effective(volts / v_bat, self.motor)
+
+    def force_range(self, rate: float, v_bat: float) -> tuple[float, float]:
+        """(min, max) force reachable at this speed and battery voltage (saturation bounds)."""
+        return (self.force(-self.motor.max_duty, rate, v_bat), self.force(self.motor.max_duty, rate, v_bat))
+
+
+def drive_actuator(motors: MotorsConfig) -> Actuator:
+    """The drive channel: ``n = gear_ratio / wheel_radius`` (rad/m), force in N along the body axis."""
+    return Actuator(motors.drive, motors.drive.gear_ratio / motors.wheel_radius_m)
+
+
+def steer_actuator(motors: MotorsConfig) -> Actuator:
+    """The steering channel: ``n = gear_ratio`` (rad/rad), torque in N m about the steering axis."""
+    return Actuator(motors.steer, motors.steer.gear_ratio)
+
+
+# --- encoders and steering sensor ---------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Encoder:
+    """Counts <-> generalised position for an encoder on a motor shaft of ratio ``ratio``."""
+
+    cpr: int
+    ratio: float
+
+    @property
+    def counts_per_unit(self) -> float:
+        """Counts per metre (drive) or per radian (steer): ``cpr n / 2 pi``."""
+        return self.cpr * self.ratio / (2.0 * math.pi)
+
+    def counts(self, position: float) -> int:
+        """Quantised count (floor, as a counter does) at a position, wrapped to int32."""
+        return wrap_int32(math.floor(position * self.counts_per_unit))
+
+    def position(self, counts: int) -> float:
+        """Position (m or rad) at a count (no unwrapping)."""
+        return counts / self.counts_per_unit
+
+
+def drive_encoder(motors: MotorsConfig, encoders: EncodersConfig) -> Encoder:
+    """Drive encoder: counts <-> wheel travel (m)."""
+    return Encoder(encoders.drive.cpr, drive_actuator(motors).ratio)
+
+
+def steer_encoder(motors: MotorsConfig, encoders: EncodersConfig) -> Encoder:
+    """Steering encoder: counts <-> steering angle (rad), zero at the centred (homed) position."""
+    return Encoder(encoders.steer.cpr, steer_actuator(motors).ratio)
+
+
+def wrap_int32(value: int) -> int:
+    """Two's-complement wrap of an integer to int32 (a 32-bit MCU counter)."""
+    return ((int(value) + (1 << 31)) % INT32_SPAN) - (1 << 31)
+
+
+def count_delta(new: int, old: int) -> int:
+    """Signed difference of two int32 counter readings across a wrap."""
+    return wrap_int32(new - old)
+
+
+def steer_sensor_adc(delta: float, p: SteerSensorParams) -> int:
+    """ADC reading of the steering pot at angle ``delta`` (rounded, clipped to the ADC range)."""
+    if not p.present:
+        return STEER_SENSOR_NONE
+    top = (1 << p.adc_bits) - 1
+    raw = p.center_adc + p.counts_per_rad * delta if math.isfinite(delta) else p.center_adc
+    return int(min(max(round(raw), 0), top))
+
+
+def steer_sensor_angle(adc: int, p: SteerSensorParams) -> float | None:
+    """Steering angle (rad) from the pot's ADC reading; None when absent or no pot fitted."""
+    if not p.present or adc == STEER_SENSOR_NONE or p.counts_per_rad == 0.0:
+        return None
+    return (adc - p.center_adc) / p.counts_per_rad
