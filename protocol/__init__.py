@@ -1,1 +1,52 @@
-"""Wire protocol shared by the Jetson runtime, the Mega firmware, the ESP32 and the SIL device."""
+"""Wire protocol shared by the Jetson runtime, the Mega firmware, the ESP32 and the SIL device.
+
+``encode(msg)`` frames a message from :mod:`protocol.messages`; ``Decoder().feed(bytes)`` returns
+the valid messages of a byte stream and counts what it rejects. See protocol/PROTOCOL.md.
+"""
+
+from .codec import (
+    Decoder,
+    DecoderStats,
+    EncodeError,
+    Encoder,
+    IncompatiblePeer,
+    check_hello,
+    decode_frame,
+    encode,
+    encode_payload,
+)
+from .flags import (
+    Capabilities,
+    CommandFlags,
+    ConfigResult,
+    FaultCode,
+    Faults,
+    LogCode,
+    LogLevel,
+    Status,
+)
+from .messages import (
+    MAX_FRAME_BYTES,
+    MESSAGES,
+    PROTOCOL_VERSION,
+    Command,
+    Config,
+    ConfigAck,
+    Fault,
+    Feedback,
+    Hello,
+    Log,
+    Ping,
+    Pong,
+    TelemetryControl,
+    TelemetryState,
+    spec_of,
+)
+
+__all__ = [
+    "Capabilities", "Command", "CommandFlags", "Config", "ConfigAck", "ConfigResult", "Decoder",
+    "DecoderStats", "EncodeError", "Encoder", "Fault", "FaultCode", "Faults", "Feedback", "Hello",
+    "IncompatiblePeer", "Log", "LogCode", "LogLevel", "MAX_FRAME_BYTES", "MESSAGES", "PROTOCOL_VERSION",
+    "Ping", "Pong", "Status", "TelemetryControl", "TelemetryState", "check_hello", "decode_frame",
+    "encode", "encode_payload", "spec_of",
+]

@@ -1,0 +1,111 @@
+"""Flag and code enumerations carried in messages (command flags, status and fault bits, codes).
+
+Bit positions are part of the wire contract: never renumber, only append. ``protocol.gen`` emits
+the same values into the C++ header and the MicroPython module.
+"""
+
+from __future__ import annotations
+
+from enum import IntEnum, IntFlag
+
+
+class CommandFlags(IntFlag):
+    """Command.flags: what the host asks of the motor stage."""
+
+    ENABLE = 1 << 0  # drive the H-bridges with the commanded duties (else coast, duty 0)
+    BRAKE = 1 << 1  # short both motor terminals (active brake); overrides the duties
+    ESTOP = 1 << 2  # emergency stop: outputs off and latched until a Command without ESTOP and a re-arm
+
+
+class Status(IntFlag):
+    """Feedback.status: the Mega's current state (not latched)."""
+
+    ARMED = 1 << 0  # outputs follow the commanded duties (ENABLE seen, no e-stop, watchdog ok)
+    ESTOP = 1 << 1  # e-stop latched (commanded or input pin)
+    WATCHDOG_TRIPPED = 1 << 2  # no valid Command within watchdog_ms: outputs are off
+    BRAKE = 1 << 3  # active brake applied
+    CONFIGURED = 1 << 4  # a Config has been applied since reset
+    HOST_SEEN = 1 << 5  # a compatible Hello has been received since reset
+    TELEMETRY_RELAY = 1 << 6  # telemetry frames are relayed to Serial1 (ESP32)
+    LOW_BATTERY = 1 << 7  # battery below the firmware's low threshold
+    STEER_SENSOR = 1 << 8  # steer_sensor carries a valid reading
+    FAULT = 1 << 9  # at least one fault bit is set
+
+
+class Faults(IntFlag):
+    """Feedback.faults: latched fault bits, cleared by a Hello or by re-arming (ENABLE rising edge)."""
+
+    WATCHDOG = 1 << 0  # the command watchdog fired
+    ESTOP_INPUT = 1 << 1  # hardware e-stop input asserted
+    RX_OVERRUN = 1 << 2  # serial receive buffer overran (bytes lost)
+    RX_FRAME = 1 << 3  # a frame was rejected (CRC, framing, length, unknown type, version)
+    BAD_COMMAND = 1 << 4  # a Command was out of range and ignored
+    UNDERVOLTAGE = 1 << 5  # battery below the cut-off
+    OVERCURRENT = 1 << 6  # H-bridge current limit or fault pin
+    DRIVE_ENCODER = 1 << 7  # drive encoder fault (impossible transition)
+    STEER_ENCODER = 1 << 8  # steering encoder fault
+    STEER_LIMIT = 1 << 9  # steering end stop reached
+    CONFIG_REJECTED = 1 << 10  # the last Config was rejected
+    LOOP_OVERRUN = 1 << 11  # the firmware missed a feedback period
+    RELAY_OVERFLOW = 1 << 12  # a telemetry frame to the ESP32 was dropped (Serial1 busy)
+    VERSION = 1 << 13  # the host's protocol version is incompatible
+
+
+class FaultCode(IntEnum):
+    """Fault.code: which fault happened; the value is the bit index in :class:`Faults`."""
+
+    WATCHDOG = 0
+    ESTOP_INPUT = 1
+    RX_OVERRUN = 2
+    RX_FRAME = 3
+    BAD_COMMAND = 4
+    UNDERVOLTAGE = 5
+    OVERCURRENT = 6
+    DRIVE_ENCODER = 7
+    STEER_ENCODER = 8
+    STEER_LIMIT = 9
+    CONFIG_REJECTED = 10
+    LOOP_OVERRUN = 11
+    RELAY_OVERFLOW = 12
+    VERSION = 13
+
+
+class Capabilities(IntFlag):
+    """Hello.capabilities: what the sender supports."""
+
+    STEER_SENSOR = 1 << 0  # a steering potentiometer is wired
+    BATTERY_SENSE = 1 << 1  # battery_mv is measured
+    TELEMETRY_RELAY = 1 << 2  # can relay telemetry to an ESP32 on Serial1
+    PING = 1 << 3  # answers Ping with Pong
+    ESTOP_INPUT = 1 << 4  # a hardware e-stop input is wired
+    BRAKE = 1 << 5  # the H-bridges support active braking
+
+
+class ConfigResult(IntEnum):
+    """ConfigAck.result."""
+
+    OK = 0  # applied as sent
+    CLAMPED = 1  # applied, some values clamped to the firmware's limits (the ack shows what applies)
+    REJECTED = 2  # invalid: nothing changed (the ack shows the config still in force)
+    BUSY = 3  # armed: config changes only while disarmed; nothing changed
+
+
+class LogLevel(IntEnum):
+    """Log.level."""
+
+    DEBUG = 0
+    INFO = 1
+    WARNING = 2
+    ERROR = 3
+
+
+class LogCode(IntEnum):
+    """Log.code: what the log line says; ``arg`` carries the number."""
+
+    BOOT = 1  # arg: reset cause (MCUSR)
+    HELLO = 2  # arg: peer protocol version
+    CONFIG_APPLIED = 3  # arg: ConfigResult
+    ARMED = 4  # arg: 0
+    DISARMED = 5  # arg: Status bits at that moment
+    RX_ERRORS = 6  # arg: frames rejected since the last such log
+    FREE_RAM = 7  # arg: bytes

@@ -1,0 +1,282 @@
+"""The message table: the one definition of every message of the wire protocol.
+
+Each message is a frozen dataclass; ``seq`` (the header's sequence number) comes first, then the
+payload fields in wire order, each declared with :func:`wire` (its wire type, unit, allowed range).
+``@message(type_id, direction)`` registers the class in :data:`MESSAGES`. The Python codec, the
+generated C++ header and the generated MicroPython module are all built from this table
+(``python -m protocol.gen``). To change the protocol, edit this file, bump
+:data:`PROTOCOL_VERSION` when a layout changes, and regenerate.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import struct
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+PROTOCOL_VERSION = 1
+MAX_FRAME_BYTES = 64  # a whole frame on the wire, delimiter included: the Mega's RX buffer
+HEADER_BYTES = 4  # version u8, type u8, seq u16
+CRC_BYTES = 2
+# COBS adds one byte per started 254 bytes (one for any frame here) and the 0x00 delimiter follows.
+MAX_RAW_BYTES = MAX_FRAME_BYTES - 2
+MAX_PAYLOAD_BYTES = MAX_RAW_BYTES - HEADER_BYTES - CRC_BYTES
+
+# wire type -> (struct code, byte size, C type, lowest, highest)
+WIRE_TYPES: dict[str, tuple[str, int, str, float, float]] = {
+    "u8": ("B", 1, "uint8_t", 0, 0xFF),
+    "i8": ("b", 1, "int8_t", -0x80, 0x7F),
+    "u16": ("H", 2, "uint16_t", 0, 0xFFFF),
+    "i16": ("h", 2, "int16_t", -0x8000, 0x7FFF),
+    "u32": ("I", 4, "uint32_t", 0, 0xFFFFFFFF),
+    "i32": ("i", 4, "int32_t", -0x80000000, 0x7FFFFFFF),
+    "f32": ("f", 4, "float", float("-inf"), float("inf")),
+}
+
+
+@dataclass(frozen=True)
+class FieldSpec:
+    """One payload field: name, wire type, allowed range (checked by encoders and decoders), unit, doc."""
+
+    name: str
+    kind: str
+    lo: float | None
+    hi: float | None
+    unit: str
+    doc: str
+
+    @property
+    def is_float(self) -> bool:
+        return self.kind == "f32"
+
+
+@dataclass(frozen=True)
+class MessageSpec:
+    """One message type: id, class, direction, payload fields, struct layout."""
+
+    type_id: int
+    name: str
+    cls: type
+    direction: str
+    doc: str
+    fields: tuple[FieldSpec, ...]
+    fmt: str  # struct format of the payload, little-endian
+    size: int  # payload bytes
+
+    @property
+    def wire_bytes(self) -> int:
+        """Bytes on the wire for one frame of this type (COBS overhead and delimiter included)."""
+        raw = HEADER_BYTES + self.size + CRC_BYTES
+        return raw + (raw // 254) + 1 + 1
+
+
+MESSAGES: dict[int, MessageSpec] = {}  # type id -> spec, in id order
+BY_CLASS: dict[type, MessageSpec] = {}
+
+
+def wire(kind: str, default: Any = None, *, lo: float | None = None, hi: float | None = None,
+         unit: str = "", doc: str = "") -> Any:
+    """A payload field of wire type ``kind`` (u8, i8, u16, i16, u32, i32, f32)."""
+    if kind not in WIRE_TYPES:
+        raise ValueError(f"unknown wire type {kind!r}")
+    if default is None:
+        default = 0.0 if kind == "f32" else 0
+    meta = {"wire": kind, "lo": lo, "hi": hi, "unit": unit, "doc": doc}
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def message(type_id: int, direction: str) -> Callable[[type], type]:
+    """Register a message dataclass under ``type_id`` (checks layout, size and uniqueness)."""
+
+    def register(cls: type) -> type:
+        if type_id in MESSAGES or not 0 < type_id < 0x100:
+            raise ValueError(f"type id 0x{type_id:02X} of {cls.__name__} is taken or out of range")
+        dc_fields = dataclasses.fields(cls)
+        if not dc_fields or dc_fields[0].name != "seq" or "wire" in dc_fields[0].metadata:
+            raise ValueError(f"{cls.__name__}: the first field must be 'seq: int = 0'")
+        specs = []
+        for f in dc_fields[1:]:
+            m = f.metadata
+            if "wire" not in m:
+                raise ValueError(f"{cls.__name__}.{f.name}: declare it with wire(...)")
+            specs.append(FieldSpec(f.name, m["wire"], m["lo"], m["hi"], m["unit"], m["doc"]))
+        fmt = "<" + "".join(WIRE_TYPES[s.kind][0] for s in specs)
+        size = struct.calcsize(fmt)
+        if size > MAX_PAYLOAD_BYTES:
+            raise ValueError(f"{cls.__name__}: payload {size} B exceeds {MAX_PAYLOAD_BYTES} B")
+        doc = " ".join((cls.__doc__ or "").split())
+        spec = MessageSpec(type_id, cls.__name__, cls, direction, doc, tuple(specs), fmt, size)
+        MESSAGES[type_id] = spec
+        BY_CLASS[cls] = spec
+        cls.TYPE_ID = type_id
+        return cls
+
+    return register
+
+
+# ---------------------------------------------------------------- the table
+
+@message(0x01, "both")
+@dataclass(frozen=True)
+class Hello:
+    """Handshake. The host sends it; the device answers with its own. Its id and layout are frozen
+    across protocol versions, so an incompatible peer can always be told apart and refused."""
+
+    seq: int = 0
+    protocol_version: int = wire("u8", PROTOCOL_VERSION, doc="the sender's PROTOCOL_VERSION")
+    fw_major: int = wire("u8", doc="firmware (or host software) version, major")
+    fw_minor: int = wire("u8", doc="version, minor")
+    fw_patch: int = wire("u8", doc="version, patch")
+    build_id: int = wire("u32", doc="build identifier (e.g. the first 8 hex digits of the git commit)")
+    capabilities: int = wire("u32", doc="Capabilities bits")
+
+
+@message(0x02, "host->mcu")
+@dataclass(frozen=True)
+class Command:
+    """Motor command; the header seq is the command sequence number (echoed in Feedback)."""
+
+    seq: int = 0
+    drive_duty: int = wire("i16", lo=-10000, hi=10000, unit="1e-4",
+                           doc="rear drive PWM duty, +-10000 = +-100 %, sign = direction")
+    steer_duty: int = wire("i16", lo=-10000, hi=10000, unit="1e-4",
+                           doc="steering PWM duty, +-10000 = +-100 %, sign = direction")
+    flags: int = wire("u8", hi=0x07, doc="CommandFlags: bit0 ENABLE, bit1 BRAKE, bit2 ESTOP")
+
+
+@message(0x03, "mcu->host")
+@dataclass(frozen=True)
+class Feedback:
+    """State of the Mega, sent every feedback period."""
+
+    seq: int = 0
+    mcu_time_us: int = wire("u32", unit="us", doc="MCU clock (micros(), wraps every 71.6 min)")
+    drive_count: int = wire("i32", unit="count", doc="drive encoder, quadrature counts since reset")
+    steer_count: int = wire("i32", unit="count", doc="steering encoder, quadrature counts since reset")
+    last_cmd_seq: int = wire("u16", doc="seq of the last Command accepted")
+    battery_mv: int = wire("u16", unit="mV", doc="battery voltage (0 = not measured)")
+    steer_sensor: int = wire("u16", 0xFFFF, doc="raw ADC of a steering potentiometer; 0xFFFF = none")
+    status: int = wire("u16", doc="Status bits")
+    faults: int = wire("u16", doc="Faults bits (latched)")
+
+
+@message(0x04, "host->mcu")
+@dataclass(frozen=True)
+class Config:
+    """Link and motor-stage configuration; answered by ConfigAck. Applied only while disarmed."""
+
+    seq: int = 0
+    watchdog_ms: int = wire("u16", 100, unit="ms", doc="command watchdog timeout")
+    feedback_period_us: int = wire("u32", 10000, unit="us", doc="Feedback period")
+    pwm_hz: int = wire("u32", 20000, unit="Hz", doc="H-bridge PWM frequency")
+    drive_cpr: int = wire("u16", 2048, unit="count/rev", doc="drive encoder counts per revolution")
+    steer_cpr: int = wire("u16", 2048, unit="count/rev", doc="steering encoder counts per revolution")
+    telemetry_relay: int = wire("u8", 1, hi=1, doc="1 = relay telemetry frames to Serial1 (ESP32)")
+
+
+@message(0x05, "mcu->host")
+@dataclass(frozen=True)
+class ConfigAck:
+    """The configuration in force after a Config, and the result."""
+
+    seq: int = 0
+    watchdog_ms: int = wire("u16", unit="ms", doc="as applied")
+    feedback_period_us: int = wire("u32", unit="us", doc="as applied")
+    pwm_hz: int = wire("u32", unit="Hz", doc="as applied")
+    drive_cpr: int = wire("u16", unit="count/rev", doc="as applied")
+    steer_cpr: int = wire("u16", unit="count/rev", doc="as applied")
+    telemetry_relay: int = wire("u8", doc="as applied")
+    result: int = wire("u8", doc="ConfigResult: 0 ok, 1 clamped, 2 rejected, 3 busy")
+
+
+@message(0x06, "host->mcu->esp32")
+@dataclass(frozen=True)
+class TelemetryState:
+    """Telemetry, first half: pose, velocities and references of one control sample."""
+
+    seq: int = 0
+    sample: int = wire("u32", doc="control sample index")
+    t_ms: int = wire("u32", unit="ms", doc="run time of the sample")
+    x: float = wire("f32", unit="m")
+    y: float = wire("f32", unit="m")
+    theta: float = wire("f32", unit="rad")
+    v: float = wire("f32", unit="m/s", doc="rear-axle speed")
+    omega: float = wire("f32", unit="rad/s", doc="steering rate")
+    delta: float = wire("f32", unit="rad", doc="steering angle")
+    x_r: float = wire("f32", unit="m", doc="reference")
+    y_r: float = wire("f32", unit="m", doc="reference")
+    v_r: float = wire("f32", unit="m/s", doc="reference")
+    omega_r: float = wire("f32", unit="rad/s", doc="reference")
+
+
+@message(0x07, "host->mcu->esp32")
+@dataclass(frozen=True)
+class TelemetryControl:
+    """Telemetry, second half: errors, torques, adaptive gains and loop statistics of one sample."""
+
+    seq: int = 0
+    sample: int = wire("u32", doc="control sample index (matches TelemetryState.sample)")
+    e_v: float = wire("f32", unit="m/s", doc="velocity error")
+    e_omega: float = wire("f32", unit="rad/s", doc="steering-rate error")
+    torque_drive: float = wire("f32", unit="N m")
+    torque_steer: float = wire("f32", unit="N m")
+    k1_v: float = wire("f32", doc="adaptive gain k1_hat, drive")
+    k1_omega: float = wire("f32", doc="adaptive gain k1_hat, steering")
+    k2_v: float = wire("f32", doc="adaptive gain k2_hat, drive")
+    k2_omega: float = wire("f32", doc="adaptive gain k2_hat, steering")
+    eps_hat: float = wire("f32", doc="adaptive estimate eps_hat")
+    period_error_us: int = wire("i16", unit="us", doc="actual minus nominal loop period (saturated)")
+    compute_us: int = wire("u16", unit="us", doc="controller compute time (saturated)")
+    deadline_misses: int = wire("u16", doc="missed deadlines since start (saturated)")
+    battery_mv: int = wire("u16", unit="mV")
+    status: int = wire("u16", doc="Status bits of the last Feedback")
+    faults: int = wire("u16", doc="Faults bits of the last Feedback")
+
+
+@message(0x08, "host->mcu")
+@dataclass(frozen=True)
+class Ping:
+    """Latency probe; answered by Pong."""
+
+    seq: int = 0
+    host_time_us: int = wire("u32", unit="us", doc="host clock, echoed")
+
+
+@message(0x09, "mcu->host")
+@dataclass(frozen=True)
+class Pong:
+    """Answer to Ping."""
+
+    seq: int = 0
+    host_time_us: int = wire("u32", unit="us", doc="echo of Ping.host_time_us")
+    mcu_time_us: int = wire("u32", unit="us", doc="MCU clock when the Ping was handled")
+
+
+@message(0x0A, "mcu->host")
+@dataclass(frozen=True)
+class Fault:
+    """A fault event (sent once when a fault bit rises)."""
+
+    seq: int = 0
+    code: int = wire("u16", doc="FaultCode")
+    detail: int = wire("u32", doc="code-specific detail")
+    mcu_time_us: int = wire("u32", unit="us")
+
+
+@message(0x0B, "both")
+@dataclass(frozen=True)
+class Log:
+    """A coded log line."""
+
+    seq: int = 0
+    level: int = wire("u8", doc="LogLevel")
+    code: int = wire("u16", doc="LogCode")
+    arg: int = wire("i32", doc="code-specific number")
+
+
+def spec_of(msg_or_cls: Any) -> MessageSpec:
+    """The MessageSpec of a message instance or class (KeyError if it is not a message)."""
+    cls = msg_or_cls if isinstance(msg_or_cls, type) else type(msg_or_cls)
+    return BY_CLASS[cls]

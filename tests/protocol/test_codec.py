@@ -1,0 +1,182 @@
+"""Python codec: framing, CRC, round trips, counters, range checks, handshake."""
+
+from __future__ import annotations
+
+import binascii
+import dataclasses
+import struct
+
+import pytest
+
+import protocol
+from protocol import cobs
+from protocol.crc import CRC_CHECK, crc16, crc16_reference
+from protocol.messages import MAX_PAYLOAD_BYTES, MESSAGES
+
+pytestmark = pytest.mark.timeout(60)
+
+
+def sample_message(spec, k: int = 1):
+    """A message of ``spec`` with distinct non-trivial field values (within each field's range)."""
+    values = {}
+    for i, f in enumerate(spec.fields):
+        if f.is_float:
+            values[f.name] = (i + 1) * 0.25 * (-1) ** (i + k)
+        else:
+            hi = 0xFF if f.hi is None else f.hi
+            values[f.name] = min(hi, 3 * i + k)
+    return spec.cls(seq=100 + k, **values)
+
+
+def test_crc_parameters_and_check_value():
+    assert crc16(b"123456789") == CRC_CHECK == 0x29B1
+    for data in (b"", b"\x00", b"\xff" * 7, bytes(range(60))):
+        assert crc16(data) == crc16_reference(data)
+
+
+@pytest.mark.parametrize("raw", [b"", b"\x00", b"\x00\x00", b"\x11\x00\x22", bytes(range(1, 255)),
+                                 bytes(range(256)), b"\x01" * 300])
+def test_cobs_round_trip_has_no_zero(raw):
+    enc = cobs.encode(raw)
+    assert 0 not in enc
+    assert cobs.decode(enc) == raw
+
+
+def test_cobs_matches_pypi_package_on_short_frames():
+    from cobs import cobs as pypi  # PyPI package, test extra
+    for raw in (b"\x00", b"\x11\x22\x00\x33", bytes(range(60)), b"\x00" * 10):
+        assert cobs.encode(raw) == pypi.encode(raw)
+
+
+@pytest.mark.parametrize("bad", [b"", b"\x05\x01", b"\x02\x00", b"\x03\x01\x00"])
+def test_cobs_decode_rejects_malformed(bad):
+    with pytest.raises(cobs.CobsError):
+        cobs.decode(bad)
+
+
+def test_every_message_fits_the_mega_buffer():
+    for spec in MESSAGES.values():
+        assert spec.size <= MAX_PAYLOAD_BYTES
+        frame = protocol.encode(sample_message(spec))
+        assert len(frame) == spec.wire_bytes <= protocol.MAX_FRAME_BYTES
+    assert max(s.wire_bytes for s in MESSAGES.values()) == 60
+
+
+@pytest.mark.parametrize("spec", list(MESSAGES.values()), ids=lambda s: s.name)
+def test_round_trip_and_layout(spec):
+    msg = sample_message(spec)
+    frame = protocol.encode(msg)
+    assert frame[-1] == 0 and 0 not in frame[:-1]
+    raw = cobs.decode(frame[:-1])
+    assert raw[:4] == struct.pack("<BBH", protocol.PROTOCOL_VERSION, spec.type_id, msg.seq)
+    assert raw[-2:] == binascii.crc_hqx(raw[:-2], 0xFFFF).to_bytes(2, "little")
+    assert len(raw) == 4 + spec.size + 2
+    back = protocol.decode_frame(frame)
+    assert back == msg and type(back) is spec.cls
+
+
+def test_agreed_type_ids_and_first_field():
+    names = {s.type_id: s.name for s in MESSAGES.values()}
+    assert names == {1: "Hello", 2: "Command", 3: "Feedback", 4: "Config", 5: "ConfigAck",
+                     6: "TelemetryState", 7: "TelemetryControl", 8: "Ping", 9: "Pong", 10: "Fault",
+                     11: "Log"}
+    for spec in MESSAGES.values():
+        first = dataclasses.fields(spec.cls)[0]
+        assert first.name == "seq" and first.default == 0
+
+
+def test_decoder_splits_stream_in_any_chunking():
+    msgs = [sample_message(s, k) for k in range(3) for s in MESSAGES.values()]
+    msgs = [dataclasses.replace(m, seq=i) for i, m in enumerate(msgs)]
+    stream = b"".join(protocol.encode(m) for m in msgs)
+    for chunk in (1, 2, 7, 64, len(stream)):
+        dec = protocol.Decoder()
+        got = []
+        for i in range(0, len(stream), chunk):
+            got += dec.feed(stream[i:i + chunk])
+        assert got == msgs
+        assert dec.stats.frames == len(msgs) and dec.stats.rejected() == 0 and dec.stats.seq_gaps == 0
+
+
+def test_counters_for_each_kind_of_rejection():
+    dec = protocol.Decoder()
+    good = protocol.encode(protocol.Ping(seq=1, host_time_us=5))
+    raw = cobs.decode(good[:-1])
+
+    def frame(body: bytes) -> bytes:
+        return cobs.encode(body + crc16(body).to_bytes(2, "little")) + b"\x00"
+
+    bad_crc = bytearray(raw)
+    bad_crc[5] ^= 0x40
+    stream = (cobs.encode(bytes(bad_crc)) + b"\x00"                  # crc
+              + b"\x09\x01\x00"                                         # framing (code past end)
+              + frame(b"\x01\x7f\x02\x00")                              # unknown type
+              + frame(b"\x01\x08\x03\x00\x01")                          # bad length
+              + frame(b"\x02\x08\x04\x00" + b"\x00" * 4)                # version mismatch
+              + frame(struct.pack("<BBHhhB", 1, 2, 6, 10001, 0, 1))     # duty out of range
+              + b"\xAA" * 200 + b"\x00"                                  # over-long garbage
+              + good)
+    got = dec.feed(stream)
+    assert got == [protocol.Ping(seq=1, host_time_us=5)]
+    s = dec.stats
+    assert (s.crc_errors, s.unknown_type, s.bad_length, s.version_mismatch, s.bad_value) == (1, 1, 1, 1, 1)
+    assert s.framing_errors == 2 and s.frames == 1
+
+
+def test_decoder_never_raises_on_non_bytes_and_keeps_state():
+    dec = protocol.Decoder()
+    frame = protocol.encode(protocol.Ping(seq=9, host_time_us=1))
+    assert dec.feed(frame[:3]) == []
+    assert dec.feed(None) == []  # type: ignore[arg-type]
+    assert dec.feed(bytearray(frame[3:])) == [protocol.Ping(seq=9, host_time_us=1)]
+
+
+def test_sequence_gaps_and_wrap():
+    dec = protocol.Decoder()
+    seqs = [65534, 65535, 0, 1, 4, 5, 3]
+    dec.feed(b"".join(protocol.encode(protocol.Ping(seq=s)) for s in seqs))
+    assert dec.stats.frames == 7
+    assert dec.stats.seq_gaps == 2  # 1 -> 4 (two lost) and 5 -> 3 (backwards)
+    assert dec.stats.seq_lost == 2
+    dec.feed(protocol.encode(protocol.Hello(seq=0)))  # a Hello restarts the count
+    dec.feed(protocol.encode(protocol.Ping(seq=1)))
+    assert dec.stats.seq_gaps == 2
+
+
+def test_encoder_stamps_wrapping_sequence():
+    enc = protocol.Encoder(first_seq=65535)
+    dec = protocol.Decoder()
+    got = dec.feed(enc.encode(protocol.Ping()) + enc.encode(protocol.Ping()))
+    assert [m.seq for m in got] == [65535, 0]
+
+
+@pytest.mark.parametrize("msg", [
+    protocol.Command(drive_duty=10001),
+    protocol.Command(steer_duty=-10001),
+    protocol.Command(flags=8),
+    protocol.Command(drive_duty=1.5),
+    protocol.Feedback(battery_mv=70000),
+    protocol.Ping(host_time_us=-1),
+    protocol.Ping(seq=70000),
+    protocol.TelemetryState(x=1e39),
+    protocol.TelemetryState(x="1"),
+])
+def test_encode_rejects_out_of_range(msg):
+    with pytest.raises(protocol.EncodeError):
+        protocol.encode(msg)
+
+
+def test_nan_telemetry_round_trips():
+    back = protocol.decode_frame(protocol.encode(protocol.TelemetryState(x=float("nan"), y=float("inf"))))
+    assert back.x != back.x and back.y == float("inf")
+
+
+def test_incompatible_hello_is_delivered_and_refused():
+    body = struct.pack("<BBH", 9, 1, 0) + struct.pack("<BBBBII", 9, 2, 0, 1, 0xDEADBEEF, 0)
+    frame = cobs.encode(body + crc16(body).to_bytes(2, "little")) + b"\x00"
+    dec = protocol.Decoder()
+    (hello,) = dec.feed(frame)
+    assert dec.stats.version_mismatch == 1
+    with pytest.raises(protocol.IncompatiblePeer, match="v9.*v1"):
+        protocol.check_hello(hello)
+    protocol.check_hello(protocol.Hello())
