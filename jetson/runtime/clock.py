@@ -1,0 +1,85 @@
+"""Fixed-rate timing with absolute deadlines on the monotonic clock.
+
+Deadline ``k`` is ``t0 + k * period`` (integer nanoseconds): a late cycle never shifts the grid,
+so the loop does not drift. Waiting sleeps until ``spin`` before the deadline and then spins on
+the clock, which is what makes 1 kHz with a p99 period error of a few tens of microseconds
+possible on a general-purpose kernel. A cycle that wakes more than one period late skips the
+deadlines it missed (counted), instead of running a burst of catch-up cycles.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass
+
+now_ns = time.monotonic_ns
+
+
+@dataclass
+class Tick:
+    """One wake-up: its index on the grid, its deadline and how late it woke (ns)."""
+
+    index: int
+    deadline_ns: int
+    wake_ns: int
+    skipped: int  # deadlines jumped over before this one (missed entirely)
+
+    @property
+    def period_error_ns(self) -> int:
+        return self.wake_ns - self.deadline_ns
+
+
+class FixedRateClock:
+    """Absolute-deadline ticker: ``wait()`` returns at (or just after) the next deadline."""
+
+    def __init__(self, period_ns: int, spin_ns: int = 200_000, start_ns: int | None = None):
+        if period_ns <= 0:
+            raise ValueError("period_ns must be positive")
+        self.period_ns = int(period_ns)
+        self.spin_ns = max(0, int(spin_ns))
+        self.t0_ns = now_ns() if start_ns is None else int(start_ns)
+        self.index = 0
+        self.missed = 0
+
+    def deadline(self, index: int) -> int:
+        return self.t0_ns + index * self.period_ns
+
+    def elapsed_s(self, t_ns: int | None = None) -> float:
+        return ((now_ns() if t_ns is None else t_ns) - self.t0_ns) * 1e-9
+
+    def wait(self) -> Tick:
+        """Sleep (then spin) until the current deadline; return the tick and advance the grid."""
+        deadline = self.deadline(self.index)
+        t = now_ns()
+        skipped = 0
+        if t - deadline >= self.period_ns:  # woke past the next deadline too: skip what was missed
+            skipped = (t - deadline) // self.period_ns
+            self.index += skipped
+            self.missed += skipped
+            deadline = self.deadline(self.index)
+        else:
+            remaining = deadline - t - self.spin_ns
+            if remaining > 0:
+                time.sleep(remaining * 1e-9)
+            while now_ns() < deadline:
+                pass
+        tick = Tick(self.index, deadline, now_ns(), skipped)
+        self.index += 1
+        return tick
+
+
+def try_realtime(priority: int = 50, cpu: int = -1) -> list[str]:
+    """Best effort: SCHED_FIFO at ``priority`` and pinning to ``cpu``; returns what could not be done."""
+    problems = []
+    if priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        except (AttributeError, OSError) as exc:
+            problems.append(f"SCHED_FIFO {priority}: {exc}")
+    if cpu >= 0:
+        try:
+            os.sched_setaffinity(0, {cpu})
+        except (AttributeError, OSError) as exc:
+            problems.append(f"CPU affinity {cpu}: {exc}")
+    return problems

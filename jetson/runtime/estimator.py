@@ -1,0 +1,145 @@
+"""State estimation from FEEDBACK, timed by the MCU's microsecond clock.
+
+* drive velocity ``v`` and steering rate ``omega`` (Eq. 4): encoder differences over a window of
+  at least ``velocity_window_ms`` (one count of quantisation over a longer time is a smaller
+  velocity error), divided by the MCU time between the two samples, not the host's arrival
+  times (pty and USB jitter do not enter the estimate);
+* steering angle ``delta`` from the steering encoder or the potentiometer;
+* odometry ``(x, y, theta)`` integrating Eq. 1 and Eq. 3 over each feedback interval with the
+  travelled counts (exact, not the filtered speed) at the interval's mid heading and mid steer;
+* a filtered ``e_dot`` for Eq. 33: a backward difference of the velocity error, low-passed.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+from jetson.motor import Encoder, SteerSensorParams, count_delta, steer_sensor_angle
+from protocol.messages import Feedback
+
+U32 = 1 << 32
+
+
+@dataclass(frozen=True)
+class State:
+    """The estimate after the latest feedback (SI units; ``t`` is MCU time since the first feedback)."""
+
+    t: float
+    x: float
+    y: float
+    theta: float
+    v: float
+    delta: float
+    omega: float
+    battery_v: float
+    status: int
+    faults: int
+    last_cmd_seq: int
+    samples: int
+
+
+def lowpass_gain(dt: float, cutoff_hz: float) -> float:
+    """Discrete first-order low-pass gain ``1 - exp(-2 pi f_c dt)`` (exact for a held input)."""
+    return 1.0 - math.exp(-2.0 * math.pi * cutoff_hz * max(dt, 0.0))
+
+
+class DerivativeFilter:
+    """Filtered backward difference ``d/dt`` of a vector signal (the e_dot of Eq. 33).
+
+    Departure from the paper (discrete-time necessity): e_dot is not measured; it is the
+    backward difference ``(e_k - e_{k-1}) / dt`` through a first-order low-pass at ``cutoff_hz``.
+    """
+
+    def __init__(self, cutoff_hz: float, size: int = 2):
+        self.cutoff_hz = cutoff_hz
+        self.size = size
+        self.reset()
+
+    def reset(self) -> None:
+        self._last: list[float] | None = None
+        self.value = [0.0] * self.size
+
+    def update(self, x: list[float] | tuple[float, ...], dt: float) -> list[float]:
+        if dt <= 0.0 or not all(math.isfinite(v) for v in x):
+            return self.value
+        if self._last is not None:
+            g = lowpass_gain(dt, self.cutoff_hz)
+            pairs = zip(self.value, x, self._last, strict=True)
+            self.value = [y + g * ((xi - li) / dt - y) for y, xi, li in pairs]
+        self._last = list(x)
+        return self.value
+
+
+class Estimator:
+    """Feedback -> State. Feed every Feedback in arrival order; :attr:`state` is the latest estimate."""
+
+    def __init__(self, drive: Encoder, steer: Encoder, wheelbase: float, *, window_s: float = 0.01,
+                 steer_sensor: SteerSensorParams | None = None, use_sensor: bool = False,
+                 x0: float = 0.0, y0: float = 0.0, theta0: float = 0.0):
+        self.drive = drive
+        self.steer = steer
+        self.L = wheelbase
+        self.window_s = window_s
+        self.sensor = steer_sensor
+        self.use_sensor = use_sensor and steer_sensor is not None
+        self._pose = [x0, y0, theta0]
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the history (after a reconnect the MCU's counters and clock may have restarted)."""
+        self.state: State | None = None
+        self._t_us = 0  # unwrapped MCU time of the last sample
+        self._last: Feedback | None = None
+        self._hist: deque[tuple[float, int, float]] = deque()  # (t, drive_count, delta)
+        self._drive_total = 0  # unwrapped drive counts since the first sample
+        self._samples = 0  # the pose is kept: odometry goes on across a reconnect
+
+    def restart_odometry(self, x: float, y: float, theta: float) -> None:
+        self._pose = [x, y, theta]
+
+    def steer_angle(self, fb: Feedback) -> float:
+        if self.use_sensor:
+            angle = steer_sensor_angle(fb.steer_sensor, self.sensor)  # type: ignore[arg-type]
+            if angle is not None:
+                return angle
+        return self.steer.position(fb.steer_count)
+
+    def update(self, fb: Feedback) -> State:
+        delta = self.steer_angle(fb)
+        last = self._last
+        if last is None:
+            v = omega = 0.0
+        else:
+            dt_us = (fb.mcu_time_us - last.mcu_time_us) % U32
+            if dt_us == 0:  # a repeated sample: nothing new to integrate
+                return self.state  # type: ignore[return-value]
+            self._t_us += dt_us
+            dn = count_delta(fb.drive_count, last.drive_count)
+            self._drive_total += dn
+            ds = dn / self.drive.counts_per_unit
+            d_old = self.steer_angle(last)
+            x, y, th = self._pose
+            # Eq. 3 over the interval at the mid steering angle, then Eq. 1 at the mid heading
+            dth = ds * math.tan(0.5 * (delta + d_old)) / self.L
+            x += ds * math.cos(th + 0.5 * dth)
+            y += ds * math.sin(th + 0.5 * dth)
+            th += dth  # continuous (unwrapped) heading
+            self._pose = [x, y, th]
+        t = self._t_us * 1e-6
+        self._hist.append((t, self._drive_total, delta))
+        # oldest sample still inside the window, but keep the newest one that is at least window old
+        while len(self._hist) > 2 and t - self._hist[1][0] >= self.window_s:
+            self._hist.popleft()
+        if len(self._hist) >= 2:
+            t0, n0, d0 = self._hist[0]
+            span = t - t0
+            v = (self._drive_total - n0) / self.drive.counts_per_unit / span
+            omega = (delta - d0) / span  # Eq. 4: omega = d(delta)/dt
+        self._last = fb
+        self._samples += 1
+        x, y, th = self._pose
+        self.state = State(t, x, y, th, v, delta, omega, fb.battery_mv * 1e-3, fb.status, fb.faults,
+                           fb.last_cmd_seq, self._samples)
+        return self.state

@@ -1,0 +1,275 @@
+"""Link manager: the serial link to the Mega (or the SIL device), never blocking the loop.
+
+:meth:`Link.poll` is called once per cycle and does a bounded, non-blocking amount of work:
+
+``CLOSED`` -(open any pyserial URL)-> ``HELLO`` -(compatible Hello back)-> ``CONFIG``
+-(ConfigAck ok or clamped)-> ``UP``.
+
+A vanished port (read/write error), a dead link (no valid frame for ``dead_after_ms``), a
+handshake timeout or an incompatible peer closes the port; it is reopened after a backoff that
+doubles from ``backoff_initial_s`` to ``backoff_max_s``. The link never arms anything: arming is
+the supervisor's, and only through the safe start sequence once the link is ``UP`` again.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Any
+
+import serial
+
+from jetson.runtime.rates import RateTable
+from jetson.runtime.settings import LinkConfig
+from protocol import (
+    Command,
+    Config,
+    ConfigAck,
+    ConfigResult,
+    Decoder,
+    Encoder,
+    Feedback,
+    Hello,
+    IncompatiblePeer,
+    check_hello,
+)
+
+HOST_VERSION = (0, 1, 0)
+READ_CHUNK = 4096
+
+
+class LinkState(Enum):
+    CLOSED = "closed"
+    HELLO = "hello"
+    CONFIG = "config"
+    UP = "up"
+
+
+@dataclass
+class LinkStats:
+    opens: int = 0
+    open_failures: int = 0
+    handshakes: int = 0  # links brought UP
+    reconnects: int = 0  # links brought UP after the first
+    disconnects: int = 0  # UP links lost
+    handshake_timeouts: int = 0
+    incompatible: int = 0
+    config_clamped: int = 0
+    config_rejected: int = 0
+    write_errors: int = 0
+    partial_writes: int = 0
+    bytes_in: int = 0
+    bytes_out: int = 0
+    last_error: str = ""
+    outages_s: list = field(default_factory=list)  # UP-lost to UP-again durations
+
+    def as_dict(self) -> dict[str, Any]:
+        d = {k: v for k, v in self.__dict__.items() if k != "outages_s"}
+        d["max_outage_s"] = max(self.outages_s, default=0.0)
+        return d
+
+
+def open_port(url: str, baud: int) -> serial.SerialBase:
+    """Open a device path or pyserial URL non-blocking (reads return what is there, writes never wait)."""
+    kwargs: dict[str, Any] = {"baudrate": baud, "timeout": 0, "write_timeout": 0}
+    if "://" not in url:
+        kwargs["exclusive"] = True
+    return serial.serial_for_url(url, **kwargs)
+
+
+class Link:
+    def __init__(self, url: str, cfg: LinkConfig, rates: RateTable, drive_cpr: int, steer_cpr: int,
+                 log: Callable[[str], None] = print, opener: Callable[[str, int], Any] = open_port):
+        self.url = url
+        self.cfg = cfg
+        self.rates = rates
+        self.drive_cpr = drive_cpr
+        self.steer_cpr = steer_cpr
+        self.log = log
+        self.opener = opener
+        self.decoder = Decoder()
+        self.encoder = Encoder()
+        self.stats = LinkStats()
+        self.state = LinkState.CLOSED
+        self.port: Any = None
+        self.peer: Hello | None = None
+        self.applied: ConfigAck | None = None
+        self.last_rx_ns = 0
+        self.last_feedback_ns = 0
+        self._retry_at_ns = 0
+        self._backoff_s = cfg.backoff_initial_s
+        self._deadline_ns = 0
+        self._attempts = 0
+        self._down_since_ns: int | None = None
+        self.fatal = ""  # set when the peer is incompatible: reconnecting will not help
+
+    @property
+    def up(self) -> bool:
+        return self.state is LinkState.UP
+
+    # -- connection ------------------------------------------------------------------------------
+
+    def _close(self, why: str, now: int) -> None:
+        if self.port is not None:
+            try:
+                self.port.close()
+            except Exception:  # noqa: BLE001 - a vanished port may fail to close; it is gone anyway
+                pass
+        if self.state is LinkState.UP:
+            self.stats.disconnects += 1
+            self._down_since_ns = now
+            self.log(f"link: lost ({why}); reconnecting")
+        self.port = None
+        self.state = LinkState.CLOSED
+        self.stats.last_error = why
+        self._retry_at_ns = now + int(self._backoff_s * 1e9)
+        self._backoff_s = min(self._backoff_s * 2, self.cfg.backoff_max_s)
+
+    def close(self) -> None:
+        self._close("closed by the host", time.monotonic_ns())
+
+    def _send_raw(self, frame: bytes, now: int) -> bool:
+        try:
+            n = self.port.write(frame)
+        except (serial.SerialException, OSError, ValueError) as exc:
+            self.stats.write_errors += 1
+            self._close(f"write failed: {exc}", now)
+            return False
+        n = len(frame) if n is None else n
+        self.stats.bytes_out += n
+        if n < len(frame):
+            self.stats.partial_writes += 1  # the peer resynchronises at the next delimiter
+            return False
+        return True
+
+    def send(self, msg: Any, now: int | None = None) -> int | None:
+        """Encode and send one message with the next seq; returns the seq, or None if not sent."""
+        if self.port is None:
+            return None
+        seq = self.encoder.next_seq
+        frame = self.encoder.encode(msg)
+        return seq if self._send_raw(frame, time.monotonic_ns() if now is None else now) else None
+
+    def _start_hello(self, now: int) -> None:
+        self.state = LinkState.HELLO
+        self._deadline_ns = now + int(self.cfg.handshake_timeout_s * 1e9)
+        self.send(Hello(fw_major=HOST_VERSION[0], fw_minor=HOST_VERSION[1], fw_patch=HOST_VERSION[2]), now)
+
+    def _start_config(self, now: int) -> None:
+        self.state = LinkState.CONFIG
+        self._deadline_ns = now + int(self.cfg.handshake_timeout_s * 1e9)
+        self.send(self.config_message(), now)
+
+    def config_message(self) -> Config:
+        return Config(watchdog_ms=self.rates.watchdog_ms, feedback_period_us=self.rates.feedback_period_us,
+                      pwm_hz=self.cfg.pwm_hz, drive_cpr=self.drive_cpr, steer_cpr=self.steer_cpr,
+                      telemetry_relay=int(self.cfg.telemetry_relay))
+
+    def _try_open(self, now: int) -> None:
+        if now < self._retry_at_ns or self.fatal:
+            return
+        try:
+            self.port = self.opener(self.url, self.cfg.baud)
+            self.port.reset_input_buffer()
+        except (serial.SerialException, OSError, ValueError) as exc:
+            self.port = None
+            self.stats.open_failures += 1
+            self._close(f"open failed: {exc}", now)
+            return
+        self.stats.opens += 1
+        self.decoder.reset()
+        self._attempts = 1
+        self._start_hello(now)
+
+    # -- the per-cycle work ----------------------------------------------------------------------
+
+    def poll(self, now: int | None = None) -> list:
+        """Advance the connection and return the messages received since the last poll."""
+        now = time.monotonic_ns() if now is None else now
+        if self.state is LinkState.CLOSED:
+            self._try_open(now)
+            if self.port is None:
+                return []
+        msgs = self._read(now)
+        if self.port is None:
+            return []
+        if self.state is LinkState.UP:
+            if now - self.last_rx_ns > self.rates.dead_us * 1000:
+                self._close(f"no valid frame for {self.cfg.dead_after_ms:g} ms", now)
+                return []
+            return msgs
+        self._handshake(msgs, now)
+        return [m for m in msgs if isinstance(m, Feedback)] if self.up else []
+
+    def _read(self, now: int) -> list:
+        try:
+            data = chunk = self.port.read(READ_CHUNK)
+            while len(chunk) == READ_CHUNK:
+                chunk = self.port.read(READ_CHUNK)
+                data += chunk
+        except (serial.SerialException, OSError, ValueError, TypeError) as exc:
+            self._close(f"read failed: {exc}", now)
+            return []
+        if not data:
+            return []
+        self.stats.bytes_in += len(data)
+        msgs = self.decoder.feed(data)
+        if msgs:
+            self.last_rx_ns = now
+            if any(isinstance(m, Feedback) for m in msgs):
+                self.last_feedback_ns = now
+        return msgs
+
+    def _handshake(self, msgs: list, now: int) -> None:
+        for m in msgs:
+            if self.state is LinkState.HELLO and isinstance(m, Hello):
+                try:
+                    check_hello(m)
+                except IncompatiblePeer as exc:
+                    self.stats.incompatible += 1
+                    self.fatal = str(exc)
+                    self.log(f"link: {exc}")
+                    self._close("incompatible peer", now)
+                    return
+                self.peer = m
+                self._attempts = 1
+                self._start_config(now)
+            elif self.state is LinkState.CONFIG and isinstance(m, ConfigAck):
+                if m.result == ConfigResult.BUSY:  # still armed from a previous host: disarm, retry
+                    self.send(Command(flags=0), now)
+                    self._start_config(now)
+                    continue
+                if m.result == ConfigResult.REJECTED:
+                    self.stats.config_rejected += 1
+                    self.fatal = f"the MCU rejected the configuration {self.config_message()}"
+                    self.log(f"link: {self.fatal}")
+                    self._close("config rejected", now)
+                    return
+                if m.result == ConfigResult.CLAMPED:
+                    self.stats.config_clamped += 1
+                    self.log(f"link: the MCU clamped the configuration: {m}")
+                self.applied = m
+                self._up(now)
+                return
+        if self.state is not LinkState.UP and now > self._deadline_ns:
+            if self._attempts < self.cfg.handshake_retries:
+                self._attempts += 1
+                (self._start_hello if self.state is LinkState.HELLO else self._start_config)(now)
+            else:
+                self.stats.handshake_timeouts += 1
+                self._close(f"no answer to {self.state.value} in {self.cfg.handshake_timeout_s:g} s", now)
+
+    def _up(self, now: int) -> None:
+        self.state = LinkState.UP
+        self.last_rx_ns = now
+        self._backoff_s = self.cfg.backoff_initial_s
+        self.stats.handshakes += 1
+        if self.stats.handshakes > 1:
+            self.stats.reconnects += 1
+        if self._down_since_ns is not None:
+            outage = (now - self._down_since_ns) * 1e-9
+            self.stats.outages_s.append(outage)
+            self.log(f"link: up again after {outage * 1000:.0f} ms")
+            self._down_since_ns = None

@@ -1,0 +1,134 @@
+"""The runtime's config sections of ``robot.toml``: link, loop, supervisor, estimator, reference.
+
+Each section is a frozen dataclass validated at load by :mod:`jetson.config` (a bad value raises
+ConfigError naming the key and its allowed range). :func:`load_robot_config` reads a whole
+robot.toml: these sections plus the robot, controller, motor and encoder sections owned by
+:mod:`jetson.dynamics`, :mod:`jetson.control` and :mod:`jetson.motor`, and keeps the device-only
+``[device]`` table for the SIL device.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from jetson.config import ConfigError, bounded, from_mapping, load_toml
+
+DEFAULT_ROBOT_TOML = Path(__file__).resolve().parent.parent / "robot.toml"
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """``[link]``: the serial link to the Mega and what the host asks of it."""
+
+    port: str = bounded("", doc="pyserial URL or device path (e.g. /dev/ttyACM0); --port overrides")
+    baud: int = bounded(1_000_000, 1200, 4_000_000, unit="baud", doc="serial baud rate (ignored by a pty)")
+    handshake_timeout_s: float = bounded(1.0, 0.01, 30.0, unit="s", doc="wait for Hello / ConfigAck")
+    handshake_retries: int = bounded(3, 1, 100, doc="Hello / Config attempts per connection")
+    dead_after_ms: float = bounded(200.0, 5.0, 10000.0, unit="ms",
+                                   doc="no valid frame for this long: the link is dead, reconnect")
+    backoff_initial_s: float = bounded(0.02, 0.001, 10.0, unit="s", doc="first reconnect delay")
+    backoff_max_s: float = bounded(0.5, 0.001, 60.0, unit="s", doc="largest reconnect delay (doubling)")
+    watchdog_ms: int = bounded(100, 5, 5000, unit="ms", doc="the MCU's command watchdog timeout")
+    pwm_hz: int = bounded(20000, 100, 100000, unit="Hz", doc="H-bridge PWM frequency")
+    telemetry_relay: bool = bounded(True, doc="ask the Mega to relay telemetry to the ESP32")
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """``[loop]``: the fixed-rate control loop."""
+
+    rate_hz: float = bounded(100.0, 1.0, 1000.0, unit="Hz", doc="control rate (also the feedback rate)")
+    duration_s: float = bounded(0.0, 0.0, 1e7, unit="s", doc="stop after this long (0 = until Ctrl-C)")
+    spin_us: float = bounded(300.0, 0.0, 5000.0, unit="us",
+                             doc="busy-wait this long before each deadline (sleep before that)")
+    realtime_priority: int = bounded(0, 0, 99, doc="SCHED_FIFO priority if > 0 (needs CAP_SYS_NICE)")
+    cpu: int = bounded(-1, -1, 1023, doc="pin the loop to this CPU (-1 = no pinning)")
+    telemetry_hz: float = bounded(25.0, 0.0, 200.0, unit="Hz", doc="telemetry frames to the Mega (0 = off)")
+
+
+@dataclass(frozen=True)
+class SupervisorConfig:
+    """``[supervisor]``: the safety limits. Any violation commands zero duty and says why."""
+
+    feedback_stale_ms: float = bounded(50.0, 1.0, 5000.0, unit="ms", doc="largest feedback age while armed")
+    max_speed: float = bounded(2.5, 0.0, 50.0, lo_open=True, unit="m/s", doc="|v| above this trips")
+    max_steer_rate: float = bounded(20.0, 0.0, 1000.0, lo_open=True, unit="rad/s",
+                                    doc="|omega| above this trips")
+    steer_trip_margin_deg: float = bounded(5.0, 0.0, 45.0, unit="deg",
+                                           doc="|delta| past robot.delta_max_deg + this trips")
+    min_battery_v: float = bounded(0.0, 0.0, 100.0, unit="V", doc="battery below this trips (0 = unchecked)")
+    arm_zero_cycles: int = bounded(5, 1, 10000, doc="zero commands with fresh feedback before arming")
+
+
+@dataclass(frozen=True)
+class ActuationConfig:
+    """``[actuation]``: torque -> PWM duty through the inverse motor model of jetson.motor."""
+
+    nominal_battery_v: float = bounded(12.0, 1.0, 60.0, unit="V",
+                                       doc="battery voltage used when the MCU reports none (battery_mv = 0)")
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """``[estimator]``: state estimation from FEEDBACK (MCU timestamps)."""
+
+    velocity_window_ms: float = bounded(10.0, 0.0, 500.0, unit="ms",
+                                        doc="encoder differences over at least this long (quantisation)")
+    edot_cutoff_hz: float = bounded(15.0, 0.0, 500.0, lo_open=True, unit="Hz",
+                                    doc="low-pass on the backward difference of e (Eq. 33)")
+    steer_source: str = bounded("encoder", choices=("encoder", "sensor"),
+                                doc="steering angle from the steering encoder or the potentiometer")
+
+
+@dataclass(frozen=True)
+class ReferenceConfig:
+    """``[reference]``: where (v_r, omega_r) come from."""
+
+    source: str = bounded("trajectory", choices=("trajectory", "udp"), doc="trajectory or external UDP input")
+    trajectory: str = bounded("circle", doc="a trajectory of jetson.reference (e.g. circle)")
+    mode: str = bounded("tracking", choices=("tracking", "velocity"),
+                        doc="tracking: correct (v_r, omega_r) from the measured pose; velocity: open loop")
+    udp_bind: str = bounded("127.0.0.1", doc="address the UDP reference input listens on")
+    udp_port: int = bounded(47800, 0, 65535, doc="UDP port of the reference input (0 = any free port)")
+    udp_timeout_s: float = bounded(0.3, 0.01, 10.0, unit="s", doc="no UDP reference for this long: stop")
+    max_speed: float = bounded(1.5, 0.0, 50.0, lo_open=True, unit="m/s",
+                               doc="|v_r| from UDP is clamped to this")
+
+
+@dataclass(frozen=True)
+class RuntimeSections:
+    """The runtime's own sections of robot.toml."""
+
+    link: LinkConfig = field(default_factory=LinkConfig)
+    loop: LoopConfig = field(default_factory=LoopConfig)
+    supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    reference: ReferenceConfig = field(default_factory=ReferenceConfig)
+    actuation: ActuationConfig = field(default_factory=ActuationConfig)
+
+
+RUNTIME_SECTIONS = ("link", "loop", "supervisor", "estimator", "reference", "actuation")
+OTHER_SECTIONS = ("robot", "controller", "motors", "encoders", "device")
+
+
+def runtime_sections(doc: Mapping[str, Any]) -> RuntimeSections:
+    """The runtime's sections of a parsed robot.toml (other sections are ignored here)."""
+    return from_mapping(RuntimeSections, {k: doc[k] for k in RUNTIME_SECTIONS if k in doc})
+
+
+def check_sections(doc: Mapping[str, Any]) -> None:
+    """Unknown top-level tables are a ConfigError naming them."""
+    unknown = sorted(set(doc) - set(RUNTIME_SECTIONS) - set(OTHER_SECTIONS))
+    if unknown:
+        raise ConfigError(f"unknown section(s) {', '.join(unknown)} "
+                          f"(known: {', '.join(RUNTIME_SECTIONS + OTHER_SECTIONS)})")
+
+
+def read_robot_toml(path: str | Path | None = None) -> dict:
+    """The parsed robot.toml (the packaged default when ``path`` is None)."""
+    doc = load_toml(DEFAULT_ROBOT_TOML if path is None else path)
+    check_sections(doc)
+    return doc
