@@ -1,0 +1,159 @@
+// Entry point: settings -> live feed + history -> charts and cards.
+import { ChartSet } from "./charts.js";
+import { listRuns, loadRun, summary } from "./history.js";
+import { dataState } from "./linkstate.js";
+import { LiveFeed } from "./live.js";
+import { forget, fromQuery, fromStorage, isRemembered, remember, resolve } from "./settings.js";
+import * as view from "./view.js";
+
+const $ = (id) => document.getElementById(id);
+
+const app = {
+  settings: null,
+  feed: null,
+  charts: null,
+  history: null, // {run, buffer} while a past run is shown
+  timer: null,
+};
+
+function buffer() {
+  return app.history ? app.history.buffer : app.feed ? app.feed.buffer : null;
+}
+
+function redraw() {
+  const b = buffer();
+  if (b) app.charts.render(b);
+}
+
+function tick() {
+  const feed = app.feed;
+  if (!feed) return;
+  const now = Date.now();
+  const state = dataState({
+    connection: feed.connection,
+    hasData: feed.hasData,
+    lastChangeMs: feed.lastChangeMs,
+    nowMs: now,
+    staleMs: app.settings.stale * 1000,
+  });
+  view.showBadges(feed.connection, feed.detail || feed.error, state);
+  view.showAge(feed.lastChangeMs, now);
+  view.showForwarder(feed.forwarder, now);
+  view.showCounts(buffer(), app.charts.points);
+}
+
+function onFeed(feed, what) {
+  if (what === "status") {
+    view.showSample(feed.sample, feed.run);
+    if (feed.run && !runListHas(feed.run)) refreshRuns();
+  }
+  if (!app.history) redraw();
+  tick();
+}
+
+function fillForm(settings) {
+  const form = $("settings");
+  for (const key of Object.keys(settings)) if (form.elements[key]) form.elements[key].value = settings[key];
+  form.elements.remember.checked = isRemembered(window.localStorage);
+  $("settings-summary").textContent = `${settings.db}${settings.ns ? ` (ns ${settings.ns})` : ""} · ${settings.robot}`;
+  $("robot-name").textContent = settings.robot;
+}
+
+function connect(settings) {
+  if (app.feed) app.feed.stop();
+  app.settings = settings;
+  app.history = null;
+  setHistoryMode(null);
+  fillForm(settings);
+  app.feed = new LiveFeed(settings, onFeed).start();
+  view.showSample(null, null);
+  refreshRuns();
+  tick();
+}
+
+// ---- history -------------------------------------------------------------------------------------
+
+function runListHas(run) {
+  return [...$("run-list").options].some((o) => o.value === run);
+}
+
+async function refreshRuns() {
+  const select = $("run-list");
+  try {
+    const runs = await listRuns(app.settings);
+    const keep = select.value;
+    select.replaceChildren(...(runs.length ? runs : [""]).map((r) => new Option(r || "(no runs)", r)));
+    if (runs.includes(keep)) select.value = keep;
+  } catch (err) {
+    $("history-info").textContent = `run list: ${err.message}`;
+  }
+}
+
+function setHistoryMode(run) {
+  $("view-title").textContent = run ? `History: run ${run}` : "Live";
+  $("history-live").disabled = !run;
+}
+
+async function showRun() {
+  const run = $("run-list").value;
+  if (!run) return;
+  const info = $("history-info");
+  info.textContent = "loading…";
+  try {
+    const { meta, buffer } = await loadRun(app.settings, run, (n) => (info.textContent = `loading… ${n} samples`));
+    app.history = { run, buffer };
+    setHistoryMode(run);
+    const started = Number.isFinite(meta.started_ms) ? ` · started ${new Date(meta.started_ms).toISOString()}` : "";
+    info.textContent = summary(buffer) + started;
+    redraw();
+    tick();
+  } catch (err) {
+    info.textContent = `could not load run ${run}: ${err.message}`;
+  }
+}
+
+function backToLive() {
+  app.history = null;
+  setHistoryMode(null);
+  $("history-info").textContent = "";
+  redraw();
+  tick();
+}
+
+// ---- start ---------------------------------------------------------------------------------------
+
+function start() {
+  app.charts = new ChartSet($("charts"));
+  const query = fromQuery(window.location.search);
+  if ("auth" in query) {
+    // keep the token out of the address bar, bookmarks and screenshots
+    const url = new URL(window.location.href);
+    url.searchParams.delete("auth");
+    window.history.replaceState(null, "", url);
+  }
+  const { settings, errors } = resolve(fromStorage(window.localStorage), query);
+  view.showBanner(errors.join("; "));
+  $("settings").addEventListener("submit", (ev) => {
+    ev.preventDefault();
+    const form = ev.target;
+    const values = Object.fromEntries(new FormData(form).entries());
+    const { settings: next, errors: errs } = resolve(values);
+    view.showBanner(errs.join("; "));
+    if (errs.length) return;
+    if (form.elements.remember.checked) remember(window.localStorage, next);
+    else forget(window.localStorage);
+    connect(next);
+  });
+  $("forget").addEventListener("click", () => {
+    forget(window.localStorage);
+    $("settings").elements.remember.checked = false;
+  });
+  $("runs-refresh").addEventListener("click", refreshRuns);
+  $("history-load").addEventListener("click", showRun);
+  $("history-live").addEventListener("click", backToLive);
+  if (errors.length) $("settings-panel").open = true;
+  connect(settings);
+  app.timer = setInterval(tick, 250);
+}
+
+start();

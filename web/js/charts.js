@@ -1,0 +1,138 @@
+// The page's charts, drawn by Chart.js (vendored in ../vendor/). One description table, one builder.
+/* global Chart */
+
+const PALETTE = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b"];
+
+/**
+ * Time charts: id -> {title, unit, series: [[sample key, label], ...]}. Quantities as the paper names
+ * them: tracking errors of w = (v, ω), torques T, adaptive gains K̂1, K̂2 (Eq. 33) and ε̂ (Eq. 34).
+ */
+export const TIME_CHARTS = Object.freeze({
+  errors: {
+    title: "Tracking errors",
+    unit: "m, m/s, rad/s",
+    series: [["e_pos", "position |p − p_r| (m)"], ["e_v", "e_v (m/s)"], ["e_omega", "e_ω (rad/s)"]],
+  },
+  velocities: {
+    title: "Velocities",
+    unit: "m/s, rad/s",
+    series: [["v", "v"], ["v_r", "v_r"], ["omega", "ω (steering rate)"], ["omega_r", "ω_r"]],
+  },
+  torques: {
+    title: "Torques",
+    unit: "N·m",
+    series: [["torque_drive", "T drive"], ["torque_steer", "T steer"]],
+  },
+  gains: {
+    title: "Adaptive gains K̂1, K̂2 (Eq. 33)",
+    unit: "",
+    series: [["k1_v", "K̂1 v"], ["k1_omega", "K̂1 ω"], ["k2_v", "K̂2 v"], ["k2_omega", "K̂2 ω"]],
+  },
+  eps: {
+    title: "Adaptive bound ε̂ (Eq. 34)",
+    unit: "",
+    series: [["eps_hat", "ε̂"]],
+  },
+  timing: {
+    title: "Loop timing",
+    unit: "µs",
+    series: [["period_error_us", "period error"], ["compute_us", "compute time"]],
+  },
+});
+
+const COMMON = {
+  animation: false,
+  parsing: false,
+  normalized: true,
+  responsive: true,
+  maintainAspectRatio: false,
+  spanGaps: false,
+  elements: { point: { radius: 0 }, line: { borderWidth: 1.5, tension: 0 } },
+  interaction: { mode: "nearest", intersect: false },
+  plugins: {
+    legend: { position: "bottom", labels: { boxWidth: 12, boxHeight: 2 } },
+    tooltip: { enabled: true },
+  },
+};
+
+function dataset(label, i, extra = {}) {
+  const color = PALETTE[i % PALETTE.length];
+  return { label, data: [], borderColor: color, backgroundColor: color, ...extra };
+}
+
+function timeChart(canvas, spec) {
+  return new Chart(canvas, {
+    type: "line",
+    data: { datasets: spec.series.map(([, label], i) => dataset(label, i)) },
+    options: {
+      ...COMMON,
+      scales: {
+        x: { type: "linear", title: { display: true, text: "t (s)" } },
+        y: { type: "linear", title: { display: Boolean(spec.unit), text: spec.unit } },
+      },
+    },
+  });
+}
+
+function xyChart(canvas) {
+  return new Chart(canvas, {
+    type: "scatter",
+    data: {
+      datasets: [
+        dataset("reference (x_r, y_r)", 1, { showLine: true, borderDash: [6, 4] }),
+        dataset("robot (x, y)", 0, { showLine: true }),
+        dataset("now", 0, { pointRadius: 5, showLine: false }),
+      ],
+    },
+    options: {
+      ...COMMON,
+      scales: {
+        x: { type: "linear", title: { display: true, text: "x (m)" } },
+        y: { type: "linear", title: { display: true, text: "y (m)" } },
+      },
+    },
+  });
+}
+
+/**
+ * All charts of one view. `render(buffer)` redraws from a SampleBuffer, at most once per animation
+ * frame however often it is called.
+ */
+export class ChartSet {
+  constructor(root) {
+    this.xy = xyChart(root.querySelector('[data-chart="xy"]'));
+    this.time = {};
+    for (const [id, spec] of Object.entries(TIME_CHARTS)) {
+      this.time[id] = { chart: timeChart(root.querySelector(`[data-chart="${id}"]`), spec), spec };
+    }
+    this.pending = null;
+    this.drawnVersion = -1;
+    this.points = 0;
+  }
+
+  render(buffer) {
+    this.pending = buffer;
+    if (this.frame) return;
+    this.frame = requestAnimationFrame(() => {
+      this.frame = null;
+      const b = this.pending;
+      if (b && b.version !== this.drawnVersion) this._draw(b);
+    });
+  }
+
+  _draw(buffer) {
+    this.drawnVersion = buffer.version;
+    const [ref, robot, now] = this.xy.data.datasets;
+    ref.data = buffer.path("x_r", "y_r");
+    robot.data = buffer.path("x", "y");
+    now.data = robot.data.length ? [robot.data[robot.data.length - 1]] : [];
+    this.xy.update("none");
+    for (const { chart, spec } of Object.values(this.time)) {
+      spec.series.forEach(([key], i) => {
+        chart.data.datasets[i].data = buffer.series(key);
+      });
+      chart.update("none");
+    }
+    this.points = robot.data.length;
+  }
+}

@@ -1,0 +1,82 @@
+// Connection settings: database URL, namespace, robot id, auth token, display options.
+// Sources, later ones winning: defaults < localStorage (only if the user ticked "remember") < URL query.
+// Nothing here is ever written into the repo: tokens live in the browser only.
+
+export const DEFAULTS = Object.freeze({
+  db: "http://127.0.0.1:9000", // `clmr rtdb` on loopback; a real project: https://<name>.firebaseio.com
+  ns: "", // namespace query parameter (`?ns=`), needed by a local server that hosts several databases
+  robot: "clmr-01",
+  auth: "", // database secret or ID token, sent as `?auth=`
+  stale: 3, // seconds without a new sample before the data is called stale
+  window: 60, // seconds of samples kept in the live charts
+});
+
+const STORAGE_KEY = "clmr-monitor-settings";
+const NUMERIC = { stale: [0.5, 600], window: [5, 3600] };
+
+/** Parses a settings object from URL query parameters (`?db=…&ns=…&robot=…&auth=…&stale=…&window=…`). */
+export function fromQuery(search) {
+  const q = new URLSearchParams(search);
+  const out = {};
+  for (const key of Object.keys(DEFAULTS)) {
+    if (q.has(key)) out[key] = q.get(key);
+  }
+  return out;
+}
+
+/** Reads remembered settings; an unreadable entry is ignored, not fatal. */
+export function fromStorage(storage) {
+  try {
+    const raw = storage && storage.getItem(STORAGE_KEY);
+    const value = raw ? JSON.parse(raw) : {};
+    return value && typeof value === "object" ? value : {};
+  } catch {
+    return {};
+  }
+}
+
+export function remember(storage, settings) {
+  storage.setItem(STORAGE_KEY, JSON.stringify(settings));
+}
+
+export function forget(storage) {
+  storage.removeItem(STORAGE_KEY);
+}
+
+export function isRemembered(storage) {
+  return Boolean(storage && storage.getItem(STORAGE_KEY));
+}
+
+/**
+ * Merges sources over the defaults and validates them.
+ * Returns {settings, errors}: settings always complete (defaults where a value was bad).
+ */
+export function resolve(...sources) {
+  const merged = { ...DEFAULTS };
+  const errors = [];
+  for (const src of sources) {
+    for (const [key, value] of Object.entries(src || {})) {
+      if (key in DEFAULTS && value !== undefined && value !== null) merged[key] = value;
+    }
+  }
+  const settings = { ...DEFAULTS };
+  const db = String(merged.db).trim().replace(/\/+$/, "");
+  try {
+    const url = new URL(db);
+    if (url.protocol !== "http:" && url.protocol !== "https:") throw new Error("scheme");
+    settings.db = db;
+  } catch {
+    errors.push(`database URL ${JSON.stringify(merged.db)} is not an http(s) URL`);
+  }
+  settings.ns = String(merged.ns).trim();
+  const robot = String(merged.robot).trim();
+  if (/^[^.#$[\]/]+$/.test(robot)) settings.robot = robot;
+  else errors.push(`robot id ${JSON.stringify(merged.robot)} is not a valid database key`);
+  settings.auth = String(merged.auth);
+  for (const [key, [lo, hi]] of Object.entries(NUMERIC)) {
+    const n = Number(merged[key]);
+    if (Number.isFinite(n) && n >= lo && n <= hi) settings[key] = n;
+    else errors.push(`${key} must be a number in [${lo}, ${hi}], got ${JSON.stringify(merged[key])}`);
+  }
+  return { settings, errors };
+}
