@@ -1,0 +1,222 @@
+"""Sampled-data velocity controllers: Adaptive-NFTSMC (the paper's), NFTSMC, ANFTSMC, SMC.
+
+Each controller tracks ``w_r = [v_r, ω_r]`` (Eq. 22: ``e = w − w_r``) and returns ``T`` (Eq. 57).
+
+Integration rule (stated once, used by all): the integrators ``∫e`` and the adapted gains
+(``ε̂`` of Eq. 34, ``k̂`` of ANFTSMC) advance by the trapezoidal rule between committed samples,
+``I(t) = I(t_c) + (t − t_c)(e(t_c) + e(t))/2``. ``ė`` (needed by Eq. 33) is the backward difference
+``(e(t) − e(t_c))/(t − t_c)``, optionally low-pass filtered (``limits.edot_filter_tau``, for
+hardware). A call with ``advance=True`` (the default: what the robot does every cycle) commits
+the sample; ``advance=False`` evaluates the law at ``t`` from the last committed sample without
+committing (the simulator's RK4 stages 2-4), so the same object runs per RK4 stage or at a fixed
+rate with zero-order hold.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from jetson.control.gains import AdaptiveNftsmcGains, AnftsmcGains, NftsmcGains, SmcGains
+from jetson.control.laws import (
+    adaptive_gain,
+    eps_rate_term,
+    model_inversion,
+    nftsm_surface,
+    soft_sign,
+    xi_inv_chi,
+)
+from jetson.control.ops import SCALAR
+from jetson.dynamics import ModelConstants, RobotParams
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    """One controller evaluation. ``torque = [T_drive (N), T_steer (N m)]``; all arrays shape (2,)."""
+
+    torque: np.ndarray
+    s: np.ndarray
+    k1_hat: np.ndarray
+    k2_hat: np.ndarray
+    eps_hat: float
+    e: np.ndarray
+    valid: bool = True
+
+
+class SampledController:
+    """Bookkeeping shared by all laws: errors, trapezoidal integrals, ė estimate, commits, clamps."""
+
+    name = ""
+    n_adapt = 0
+
+    def __init__(self, gains, robot: RobotParams | None = None, xp=SCALAR):
+        self.gains = gains
+        self.robot = robot or RobotParams()
+        self.model = ModelConstants.of(self.robot)
+        self.xp = xp
+        self._lim = gains.limits
+        self._dmax = self.robot.delta_max
+        self.reset()
+
+    def _adapt_initial(self) -> tuple:
+        return ()
+
+    def reset(self) -> None:
+        """Forget all history: ``∫e = 0``, adapted gains at their initial values."""
+        self._started = False
+        self._t = 0.0
+        self._e = (0.0, 0.0)
+        self._ie = (0.0, 0.0)
+        self._ed = (0.0, 0.0)
+        self._adapt = self._adapt_initial()
+        self._rates = tuple(0.0 for _ in self._adapt)
+        self._new = None
+        self.diag = (0.0,) * 7  # s1, s2, k1a, k1b, k2a, k2b, eps of the last evaluation
+
+    def _trapezoid(self, dt: float, rates: tuple) -> tuple:
+        hi = self._lim.adapt_max
+        return tuple(self.xp.clip(a + 0.5 * dt * (r0 + r), 0.0, hi)
+                     for a, r0, r in zip(self._adapt, self._rates, rates, strict=False))
+
+    def torque(self, t: float, v, omega, delta, v_r, omega_r, vdot_r, omegadot_r, advance: bool = True):
+        """Fast path: ``(T1, T2)`` from floats (or arrays of runs); no input validation."""
+        xp, lim = self.xp, self._lim
+        em, im, dm = lim.error_max, lim.integral_max, lim.edot_max
+        e1 = xp.clip(v - v_r, -em, em)
+        e2 = xp.clip(omega - omega_r, -em, em)
+        delta = xp.clip(delta, -self._dmax, self._dmax)
+        if not self._started:
+            self._t, self._e = t, (e1, e2)
+        dt = t - self._t
+        if dt > 0.0:
+            (c1, c2), (i1, i2), (d1, d2) = self._e, self._ie, self._ed
+            ie1 = xp.clip(i1 + 0.5 * dt * (c1 + e1), -im, im)
+            ie2 = xp.clip(i2 + 0.5 * dt * (c2 + e2), -im, im)
+            r1, r2 = (e1 - c1) / dt, (e2 - c2) / dt
+            tau = lim.edot_filter_tau
+            if tau > 0.0:
+                a = dt / (tau + dt)
+                r1, r2 = d1 + a * (r1 - d1), d2 + a * (r2 - d2)
+            ed1, ed2 = xp.clip(r1, -dm, dm), xp.clip(r2, -dm, dm)
+        else:
+            (ie1, ie2), (ed1, ed2) = self._ie, self._ed
+        T1, T2, adapt, rates = self._law(dt, ie1, ie2, e1, e2, ed1, ed2, delta, v, omega,
+                                         vdot_r, omegadot_r)
+        T1 = xp.clip(T1, -lim.torque_drive_max, lim.torque_drive_max)
+        T2 = xp.clip(T2, -lim.torque_steer_max, lim.torque_steer_max)
+        if advance or not self._started:
+            self._started = True
+            self._t, self._e, self._ie, self._ed = t, (e1, e2), (ie1, ie2), (ed1, ed2)
+            self._adapt, self._rates = adapt, rates
+        return T1, T2
+
+    def step(self, t: float, w: Sequence[float], delta: float, ref, advance: bool = True) -> ControlOutput:
+        """One sample: time (s), measured ``w = (v, ω)``, steering angle δ (rad), reference.
+
+        ``ref`` has attributes ``v, omega, v_dot, omega_dot`` (a :class:`jetson.reference.RefSample`).
+        A non-finite input yields zero torque, ``valid=False``, and leaves the state untouched.
+        """
+        vals = (t, w[0], w[1], delta, ref.v, ref.omega, ref.v_dot, ref.omega_dot)
+        if not all(math.isfinite(float(x)) for x in vals):
+            z = np.zeros(2)
+            return ControlOutput(z, z.copy(), z.copy(), z.copy(), 0.0, z.copy(), valid=False)
+        T1, T2 = self.torque(*(float(x) for x in vals), advance=advance)
+        s1, s2, ka, kb, qa, qb, eps = self.diag
+        (e1, e2) = self._e if advance else (float(w[0]) - ref.v, float(w[1]) - ref.omega)
+        return ControlOutput(np.array([T1, T2]), np.array([s1, s2]), np.array([ka, kb]),
+                             np.array([qa, qb]), float(eps), np.array([e1, e2]))
+
+    def _law(self, dt, ie1, ie2, e1, e2, ed1, ed2, delta, v, omega, vdr, odr):
+        raise NotImplementedError
+
+
+class AdaptiveNftsmc(SampledController):
+    """The paper's Adaptive-NFTSMC, Eq. 57 with Eq. 24, 33, 34 (as a rate), 47-49."""
+
+    name = "adaptive-nftsmc"
+
+    def _adapt_initial(self) -> tuple:
+        return (0.0,)  # ε̂(0) = 0 (errata: Eq. 34 is a rate)
+
+    def _law(self, dt, ie1, ie2, e1, e2, ed1, ed2, delta, v, omega, vdr, odr):
+        g, sg, xp = self.gains, self.gains.surface, self.xp
+        s1 = nftsm_surface(ie1, e1, sg, xp)  # Eq. 24
+        s2 = nftsm_surface(ie2, e2, sg, xp)
+        rate = g.eta3 * (eps_rate_term(s1, e1, sg, xp) + eps_rate_term(s2, e2, sg, xp))  # Eq. 34
+        (eps,) = self._trapezoid(dt, (rate,))
+        k1a = adaptive_gain(e1, g.k1, g.lambda1, g.eta1, xp)  # Eq. 33
+        k1b = adaptive_gain(e2, g.k1, g.lambda1, g.eta1, xp)
+        k2a = adaptive_gain(ed1, g.k2, g.lambda2, g.eta2, xp)
+        k2b = adaptive_gain(ed2, g.k2, g.lambda2, g.eta2, xp)
+        u1 = -k1a * s1 - (k2a + eps) * soft_sign(s1, g.sigma, xp) + vdr - xi_inv_chi(ie1, e1, sg, xp)
+        u2 = -k1b * s2 - (k2b + eps) * soft_sign(s2, g.sigma, xp) + odr - xi_inv_chi(ie2, e2, sg, xp)
+        T1, T2 = model_inversion(self.model, delta, v, omega, u1, u2, xp)  # Eq. 57
+        self.diag = (s1, s2, k1a, k1b, k2a, k2b, eps)
+        return T1, T2, (eps,), (rate,)
+
+
+class Nftsmc(SampledController):
+    """NFTSMC of Eq. 28: fixed ``K1, K2``; sign(s) as printed unless ``sigma > 0``."""
+
+    name = "nftsmc"
+
+    def _law(self, dt, ie1, ie2, e1, e2, ed1, ed2, delta, v, omega, vdr, odr):
+        g, sg, xp = self.gains, self.gains.surface, self.xp
+        s1 = nftsm_surface(ie1, e1, sg, xp)
+        s2 = nftsm_surface(ie2, e2, sg, xp)
+        u1 = -g.k1 * s1 - g.k2 * soft_sign(s1, g.sigma, xp) + vdr - xi_inv_chi(ie1, e1, sg, xp)
+        u2 = -g.k1 * s2 - g.k2 * soft_sign(s2, g.sigma, xp) + odr - xi_inv_chi(ie2, e2, sg, xp)
+        T1, T2 = model_inversion(self.model, delta, v, omega, u1, u2, xp)  # Eq. 28, T = B̄⁻¹τ
+        self.diag = (s1, s2, g.k1, g.k1, g.k2, g.k2, 0.0)
+        return T1, T2, (), ()
+
+
+class Anftsmc(SampledController):
+    """ANFTSMC baseline (literature form, see sim/README.md): NFTSM surface of Yang & Yang (2011),
+    identical to Eq. 24, fixed linear reaching gain, and per-channel switching gains adapted by
+    ``dk̂_i/dt = γ |s_i|`` (Huang, Kuo & Chang 2008), with the boundary layer of Eq. 47."""
+
+    name = "anftsmc"
+
+    def _adapt_initial(self) -> tuple:
+        return (self.gains.k2_initial, self.gains.k2_initial)
+
+    def _law(self, dt, ie1, ie2, e1, e2, ed1, ed2, delta, v, omega, vdr, odr):
+        g, sg, xp = self.gains, self.gains.surface, self.xp
+        s1 = nftsm_surface(ie1, e1, sg, xp)
+        s2 = nftsm_surface(ie2, e2, sg, xp)
+        rates = (g.gamma * xp.abs(s1), g.gamma * xp.abs(s2))
+        ka, kb = self._trapezoid(dt, rates)
+        u1 = -g.k1 * s1 - ka * soft_sign(s1, g.sigma, xp) + vdr - xi_inv_chi(ie1, e1, sg, xp)
+        u2 = -g.k1 * s2 - kb * soft_sign(s2, g.sigma, xp) + odr - xi_inv_chi(ie2, e2, sg, xp)
+        T1, T2 = model_inversion(self.model, delta, v, omega, u1, u2, xp)
+        self.diag = (s1, s2, g.k1, g.k1, ka, kb, 0.0)
+        return T1, T2, (ka, kb), rates
+
+
+class Smc(SampledController):
+    """Classical SMC baseline: linear surface ``s = e + c ∫e``, ``ṡ = −k1 s − k2 s/(|s|+σ)``
+    by model inversion (equivalent control ``−c e`` plus reaching law)."""
+
+    name = "smc"
+
+    def _law(self, dt, ie1, ie2, e1, e2, ed1, ed2, delta, v, omega, vdr, odr):
+        g, xp = self.gains, self.xp
+        s1 = e1 + g.c * ie1
+        s2 = e2 + g.c * ie2
+        u1 = -g.k1 * s1 - g.k2 * soft_sign(s1, g.sigma, xp) + vdr - g.c * e1
+        u2 = -g.k1 * s2 - g.k2 * soft_sign(s2, g.sigma, xp) + odr - g.c * e2
+        T1, T2 = model_inversion(self.model, delta, v, omega, u1, u2, xp)
+        self.diag = (s1, s2, g.k1, g.k1, g.k2, g.k2, 0.0)
+        return T1, T2, (), ()
+
+
+CONTROLLERS = {
+    AdaptiveNftsmc.name: (AdaptiveNftsmc, AdaptiveNftsmcGains),
+    Nftsmc.name: (Nftsmc, NftsmcGains),
+    Anftsmc.name: (Anftsmc, AnftsmcGains),
+    Smc.name: (Smc, SmcGains),
+}

@@ -1,0 +1,59 @@
+"""Pure control-law pieces, one channel at a time (floats or arrays, via an ``xp`` namespace).
+
+Every function is elementwise in the channel quantities so it serves one robot (floats) and a
+batch of runs (arrays of shape (N,)) unchanged.
+"""
+
+from __future__ import annotations
+
+from jetson.control.gains import SurfaceGains
+from jetson.control.ops import SCALAR, sig
+from jetson.dynamics import ModelConstants, reduced_matrices
+
+
+def nftsm_surface(ie, e, g: SurfaceGains, xp=SCALAR):
+    """Eq. 24 (errata reading): ``s = ∫e + α sig^φ(∫e) + β sig^{a/b}(e)``."""
+    return ie + g.alpha * sig(ie, g.phi, xp) + g.beta * sig(e, g.a_over_b, xp)
+
+
+def xi_inv_chi(ie, e, g: SurfaceGains, xp=SCALAR):
+    """``ξ⁻¹χ`` in closed form (errata: corrected χ of Eq. 25, finite at e = 0).
+
+    ``χ = e + α φ |∫e|^{φ-1} e``, ``ξ = β (a/b) |e|^{a/b-1}``, so
+    ``ξ⁻¹χ = (1 + α φ |∫e|^{φ-1}) sig^{2-a/b}(e) / (β a/b)``.
+    """
+    return ((1.0 + g.alpha * g.phi * xp.abs(ie) ** (g.phi - 1.0))
+            * sig(e, 2.0 - g.a_over_b, xp) / (g.beta * g.a_over_b))
+
+
+def xi(e, g: SurfaceGains, xp=SCALAR):
+    """Diagonal entry of ``ξ = β (a/b) |e|^{a/b-1}`` (Eq. 27)."""
+    return g.beta * g.a_over_b * xp.abs(e) ** (g.a_over_b - 1.0)
+
+
+def adaptive_gain(z, k: float, lam: float, floor: float, xp=SCALAR):
+    """Eq. 33: ``k |z̃|^{λ-1}`` with ``z̃ = z`` if ``|z| > η`` else ``η`` (so ``|z̃| = max(|z|, η)``)."""
+    return k * xp.maximum(xp.abs(z), floor) ** (lam - 1.0)
+
+
+def eps_rate_term(s, e, g: SurfaceGains, xp=SCALAR):
+    """One channel of Eq. 34 read as a rate (errata): ``|s_i| |e_i|^{a/b-1}`` (sᵀ|e|^{a/b-1}sign(s))."""
+    return xp.abs(s) * xp.abs(e) ** (g.a_over_b - 1.0)
+
+
+def soft_sign(s, sigma: float, xp=SCALAR):
+    """Eq. 47/49: ``s/(|s| + σ)``; with ``σ = 0`` the literal ``sign(s)`` of Eq. 28/32."""
+    if sigma > 0.0:
+        return s / (xp.abs(s) + sigma)
+    return xp.sign(s)
+
+
+def model_inversion(k: ModelConstants, delta, v, omega, u1, u2, xp=SCALAR):
+    """``T = B̄⁻¹ M̄ [u − D̄] = B̄⁻¹ (M̄ u + V̄ w)`` (Eq. 57; ``M̄ D̄ = −V̄ w`` by Eq. 19).
+
+    ``u`` is the bracket of Eq. 57 without ``−D̄``: ``−K̂1 s − (K̂2 + ε̂) s/(|s|+σ) + ẇ_r − ξ⁻¹χ``.
+    """
+    m11, m12, m22, b11, v11, v21 = reduced_matrices(k, delta, omega, xp)
+    tau1 = m11 * u1 + m12 * u2 + v11 * v
+    tau2 = m12 * u1 + m22 * u2 + v21 * v
+    return tau1 / b11, tau2

@@ -1,0 +1,36 @@
+"""Reference trajectories and the pose-tracking law.
+
+Usage::
+
+    from jetson.reference import make_trajectory, track, TrackingGains
+    traj = make_trajectory("circle")          # circle | lemniscate | line-turn (wheelbase L=0.2)
+    ref = traj.sample(t)                      # RefSample: t, x, y, theta, v, delta, omega (= δ̇_r),
+                                              #   theta_dot, v_dot, omega_dot (ẇ_r = (v_dot, omega_dot))
+    ref_c = track(ref, x, y, theta, delta)    # tracking mode: (v, omega) corrected from the pose
+
+A path through user waypoints: ``waypoint_path([(0, 0), (2, 0), (2, 2)], speed=0.6)``.
+"""
+
+from __future__ import annotations
+
+from jetson.reference.paths import Circle, Lemniscate, Trajectory, Waypoints, line_turn, waypoint_path
+from jetson.reference.sample import RefSample, sample_from_derivatives
+from jetson.reference.tracking import TrackingGains, pose_error, track, track_velocities, wrap_angle
+
+TRAJECTORIES = ("circle", "lemniscate", "line-turn")
+
+
+def make_trajectory(name: str, L: float = 0.2) -> Trajectory:
+    """Trajectory ``name`` (one of :data:`TRAJECTORIES`) for a robot of wheelbase ``L``."""
+    if name == "circle":
+        return Circle(L=L)
+    if name == "lemniscate":
+        return Lemniscate(L=L)
+    if name == "line-turn":
+        return line_turn(L=L)
+    raise ValueError(f"unknown trajectory {name!r} (choose from {', '.join(TRAJECTORIES)})")
+
+
+__all__ = ["Circle", "Lemniscate", "RefSample", "TRAJECTORIES", "TrackingGains", "Trajectory", "Waypoints",
+           "line_turn", "make_trajectory", "pose_error", "sample_from_derivatives", "track",
+           "track_velocities", "waypoint_path", "wrap_angle"]

@@ -1,0 +1,76 @@
+"""Pose-tracking outer loop: pose error in the robot frame -> corrected ``(v_r, ω_r)``.
+
+Kanayama-type law (Y. Kanayama, Y. Kimura, F. Miyazaki, T. Noguchi, "A stable tracking control
+method for an autonomous mobile robot", IEEE ICRA 1990), written for the car-like robot, whose
+yaw rate is set through the steering angle and whose velocity loop tracks the steering *rate*::
+
+    e_x =  cos θ (x_r − x) + sin θ (y_r − y)          (along-track, robot frame)
+    e_y = −sin θ (x_r − x) + cos θ (y_r − y)          (cross-track)
+    e_θ = wrap(θ_r − θ)
+    v_c = v_r cos e_θ + k_x e_x
+    θ̇_c = θ̇_r + v_r (k_y e_y + k_θ sin e_θ)            (Kanayama)
+    δ_c = atan(L θ̇_c / v_c)                           (bicycle model, Eq. 3)
+    ω_c = δ̇_r + k_δ (δ_c − δ)                          (steering-angle loop -> steering rate)
+
+Departure: ``ẇ_r`` handed to the velocity controller stays the nominal trajectory's (the
+correction's own derivative is left to the velocity loop's feedback).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+from jetson.config import bounded
+from jetson.reference.sample import RefSample
+
+
+@dataclass(frozen=True)
+class TrackingGains:
+    """Gains of the outer loop. Defaults: cross-track natural frequency ``v_r √k_y`` ≈ 5 rad/s
+    at 0.6 m/s, damping ``k_θ v_r / (2 v_r √k_y)`` ≈ 1, steering loop 4x faster."""
+
+    k_x: float = bounded(5.0, 0.0, 1e3, unit="1/s", doc="along-track gain")
+    k_y: float = bounded(70.0, 0.0, 1e4, unit="1/m^2", doc="cross-track gain")
+    k_theta: float = bounded(17.0, 0.0, 1e3, unit="1/m", doc="heading gain")
+    k_delta: float = bounded(20.0, 0.0, 1e4, unit="1/s", doc="steering-angle loop gain")
+    v_min: float = bounded(0.05, 0.0, 10.0, lo_open=True, unit="m/s",
+                           doc="|v_c| floor used to turn a yaw rate into a steering angle")
+    delta_max_deg: float = bounded(45.0, 0.0, 80.0, lo_open=True, unit="deg", doc="δ_c clamp")
+    L: float = bounded(0.2, 0.0, 10.0, lo_open=True, unit="m", doc="wheelbase")
+
+
+def wrap_angle(a: float) -> float:
+    """Angle in [−π, π)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def pose_error(ref: RefSample, x: float, y: float, theta: float):
+    """``(e_x, e_y, e_θ)``: reference pose minus robot pose, in the robot frame (Kanayama 1990)."""
+    dx, dy = ref.x - x, ref.y - y
+    c, s = math.cos(theta), math.sin(theta)
+    return c * dx + s * dy, -s * dx + c * dy, wrap_angle(ref.theta - theta)
+
+
+def track(ref: RefSample, x: float, y: float, theta: float, delta: float,
+          g: TrackingGains = TrackingGains()) -> RefSample:
+    """Corrected reference for the velocity controller: ``ref`` with ``v``, ``omega`` replaced.
+
+    A non-finite pose returns ``ref`` unchanged (open-loop reference) rather than propagating NaN.
+    """
+    if not all(math.isfinite(a) for a in (x, y, theta, delta)):
+        return ref
+    v_c, omega_c = track_velocities(ref, x, y, theta, delta, g)
+    return replace(ref, v=v_c, omega=omega_c)
+
+
+def track_velocities(ref: RefSample, x: float, y: float, theta: float, delta: float,
+                     g: TrackingGains = TrackingGains()):
+    """``(v_c, ω_c)`` of the law in the module docstring (floats; the simulator's fast path)."""
+    ex, ey, eth = pose_error(ref, x, y, theta)
+    v_c = ref.v * math.cos(eth) + g.k_x * ex
+    yaw_c = ref.theta_dot + ref.v * (g.k_y * ey + g.k_theta * math.sin(eth))
+    v_den = v_c if abs(v_c) >= g.v_min else math.copysign(g.v_min, v_c if v_c != 0.0 else 1.0)
+    dmax = math.radians(g.delta_max_deg)
+    delta_c = min(max(math.atan(g.L * yaw_c / v_den), -dmax), dmax)
+    return v_c, ref.omega + g.k_delta * (delta_c - delta)
