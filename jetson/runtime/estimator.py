@@ -6,8 +6,11 @@
   times (pty and USB jitter do not enter the estimate);
 * steering angle ``delta`` from the steering encoder or the potentiometer;
 * odometry ``(x, y, theta)`` integrating Eq. 1 and Eq. 3 over each feedback interval with the
-  travelled counts (exact, not the filtered speed) at the interval's mid heading and mid steer;
-* a filtered ``e_dot`` for Eq. 33: a backward difference of the velocity error, low-passed.
+  travelled counts (exact, not the filtered speed) at the interval's mid heading and mid steer.
+
+The ``e_dot`` of Eq. 33 is the controller's own backward difference of the velocity error
+(:mod:`jetson.control.controllers`), low-passed on hardware by ``controller.<name>.limits.
+edot_filter_tau`` in robot.toml: one definition, used by the simulator and the robot alike.
 """
 
 from __future__ import annotations
@@ -38,38 +41,6 @@ class State:
     faults: int
     last_cmd_seq: int
     samples: int
-
-
-def lowpass_gain(dt: float, cutoff_hz: float) -> float:
-    """Discrete first-order low-pass gain ``1 - exp(-2 pi f_c dt)`` (exact for a held input)."""
-    return 1.0 - math.exp(-2.0 * math.pi * cutoff_hz * max(dt, 0.0))
-
-
-class DerivativeFilter:
-    """Filtered backward difference ``d/dt`` of a vector signal (the e_dot of Eq. 33).
-
-    Departure from the paper (discrete-time necessity): e_dot is not measured; it is the
-    backward difference ``(e_k - e_{k-1}) / dt`` through a first-order low-pass at ``cutoff_hz``.
-    """
-
-    def __init__(self, cutoff_hz: float, size: int = 2):
-        self.cutoff_hz = cutoff_hz
-        self.size = size
-        self.reset()
-
-    def reset(self) -> None:
-        self._last: list[float] | None = None
-        self.value = [0.0] * self.size
-
-    def update(self, x: list[float] | tuple[float, ...], dt: float) -> list[float]:
-        if dt <= 0.0 or not all(math.isfinite(v) for v in x):
-            return self.value
-        if self._last is not None:
-            g = lowpass_gain(dt, self.cutoff_hz)
-            pairs = zip(self.value, x, self._last, strict=True)
-            self.value = [y + g * ((xi - li) / dt - y) for y, xi, li in pairs]
-        self._last = list(x)
-        return self.value
 
 
 class Estimator:

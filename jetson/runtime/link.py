@@ -128,6 +128,9 @@ class Link:
         self._backoff_s = min(self._backoff_s * 2, self.cfg.backoff_max_s)
 
     def close(self) -> None:
+        """Close the port on purpose (end of run): no reconnect message, no disconnect counted."""
+        if self.state is LinkState.UP:
+            self.state = LinkState.CONFIG
         self._close("closed by the host", time.monotonic_ns())
 
     def _send_raw(self, frame: bytes, now: int) -> bool:

@@ -77,8 +77,6 @@ class EstimatorConfig:
 
     velocity_window_ms: float = bounded(10.0, 0.0, 500.0, unit="ms",
                                         doc="encoder differences over at least this long (quantisation)")
-    edot_cutoff_hz: float = bounded(15.0, 0.0, 500.0, lo_open=True, unit="Hz",
-                                    doc="low-pass on the backward difference of e (Eq. 33)")
     steer_source: str = bounded("encoder", choices=("encoder", "sensor"),
                                 doc="steering angle from the steering encoder or the potentiometer")
 
@@ -111,7 +109,7 @@ class RuntimeSections:
 
 
 RUNTIME_SECTIONS = ("link", "loop", "supervisor", "estimator", "reference", "actuation")
-OTHER_SECTIONS = ("robot", "controller", "motors", "encoders", "device")
+OTHER_SECTIONS = ("robot", "controller", "tracking", "motors", "encoders", "device")
 
 
 def runtime_sections(doc: Mapping[str, Any]) -> RuntimeSections:

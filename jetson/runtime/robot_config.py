@@ -1,0 +1,85 @@
+"""The whole robot.toml as one validated object: every section through its owner's dataclass.
+
+``[robot]`` -> :class:`jetson.dynamics.RobotParams`; ``[controller]`` (``name`` plus one optional
+table of gains per controller, e.g. ``[controller.adaptive-nftsmc]``) -> :mod:`jetson.control`;
+``[tracking]`` -> :class:`jetson.reference.TrackingGains` (its wheelbase and steering limit are
+taken from ``[robot]``, never given twice); ``[motors]``/``[encoders]`` -> :mod:`jetson.motor`;
+the runtime's own sections -> :mod:`jetson.runtime.settings`. ``[device]`` is the SIL device's
+and is only checked by it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+from jetson.config import ConfigError, bounded, from_mapping
+from jetson.control import NAMES, gains_from_mapping
+from jetson.dynamics import RobotParams
+from jetson.motor import EncodersConfig, MotorsConfig, load_encoders, load_motors
+from jetson.reference import TrackingGains
+from jetson.runtime.settings import RuntimeSections, read_robot_toml, runtime_sections
+
+
+@dataclass(frozen=True)
+class ControllerChoice:
+    name: str = bounded("adaptive-nftsmc", choices=NAMES, doc="the velocity controller")
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    robot: RobotParams
+    controller: str
+    gains: Any
+    tracking: TrackingGains
+    motors: MotorsConfig
+    encoders: EncodersConfig
+    runtime: RuntimeSections
+    doc: Mapping[str, Any]  # the parsed file, for the SIL device's [device] section
+
+
+def _controller(table: Mapping[str, Any] | None, name: str | None) -> tuple[str, Any]:
+    table = dict(table or {})
+    per = {k: table.pop(k) for k in list(table) if k in NAMES}
+    choice = from_mapping(ControllerChoice, table, "controller")
+    name = name or choice.name
+    if name not in NAMES:
+        raise ConfigError(f"controller {name!r} is unknown (one of {', '.join(NAMES)})")
+    return name, gains_from_mapping(name, per.get(name), f"controller.{name}")
+
+
+def _tracking(table: Mapping[str, Any] | None, robot: RobotParams) -> TrackingGains:
+    table = dict(table or {})
+    for key in ("L", "delta_max_deg"):
+        if key in table:
+            raise ConfigError(f"tracking.{key}: set it once, in [robot] (robot.L, robot.delta_max_deg)")
+    g = from_mapping(TrackingGains, table, "tracking")
+    return replace(g, L=robot.L, delta_max_deg=robot.delta_max_deg)
+
+
+def _merge(base: dict, over: Mapping[str, Any]) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        both = isinstance(v, Mapping) and isinstance(out.get(k), Mapping)
+        out[k] = _merge(out[k], v) if both else v
+    return out
+
+
+def robot_config(doc: Mapping[str, Any], controller: str | None = None,
+                 overrides: Mapping[str, Any] | None = None) -> RobotConfig:
+    """RobotConfig from a parsed robot.toml; ``overrides`` (same shape) win over the file."""
+    doc = _merge(dict(doc), overrides or {})
+    robot = RobotParams.from_mapping(doc.get("robot"), "robot")
+    name, gains = _controller(doc.get("controller"), controller)
+    return RobotConfig(robot=robot, controller=name, gains=gains,
+                       tracking=_tracking(doc.get("tracking"), robot), motors=load_motors(doc.get("motors")),
+                       encoders=load_encoders(doc.get("encoders")),
+                       runtime=runtime_sections(doc), doc=doc)
+
+
+def load_robot_config(path: str | Path | None = None, controller: str | None = None,
+                      overrides: Mapping[str, Any] | None = None) -> RobotConfig:
+    """Read and validate robot.toml (None: the packaged ``jetson/robot.toml``)."""
+    return robot_config(read_robot_toml(path), controller, overrides)

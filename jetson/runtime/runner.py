@@ -1,0 +1,332 @@
+"""The fixed-rate closed loop: link -> estimator -> supervisor -> reference -> controller -> duty.
+
+One cycle, at absolute deadline ``k`` (:mod:`jetson.runtime.clock`):
+
+1. read every frame that arrived (:class:`~jetson.runtime.link.Link`), update the estimate;
+2. the supervisor decides whether the motors may move (else zero duty, ENABLE cleared);
+3. armed: sample the reference at the run's reference time (it advances only while armed, so a
+   stop pauses the trajectory), correct it from the measured pose in ``tracking`` mode, run the
+   controller of :mod:`jetson.control` unchanged (Eq. 57), turn its torques into duties with
+   the inverse motor model (:mod:`jetson.runtime.actuation`);
+4. send the COMMAND (and, decimated, the telemetry frames), measure, log.
+
+The controller is reset at every (re-)arm: its integrals (Eq. 24) and adapted gains restart.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from jetson.control import make_controller
+from jetson.motor import drive_encoder, steer_encoder
+from jetson.reference import RefSample, make_trajectory, track
+from jetson.runtime.actuation import Actuation
+from jetson.runtime.clock import FixedRateClock, Tick, now_ns, try_realtime
+from jetson.runtime.cyclelog import CycleLog
+from jetson.runtime.estimator import Estimator, State
+from jetson.runtime.link import Link
+from jetson.runtime.rates import RateTable, rate_table
+from jetson.runtime.robot_config import RobotConfig
+from jetson.runtime.summary import RunStats, format_summary, plot_run, summarise
+from jetson.runtime.supervisor import Mode, Supervisor
+from jetson.runtime.udp_reference import UdpReference
+from protocol import (
+    Command,
+    CommandFlags,
+    Fault,
+    FaultCode,
+    Feedback,
+    Status,
+    TelemetryControl,
+    TelemetryState,
+)
+
+MODE_CODE = {m: i for i, m in enumerate(Mode)}
+COLUMNS = (
+    "t", "t_ref", "mode", "armed", "x", "y", "theta", "v", "omega", "delta",
+    "x_r", "y_r", "theta_r", "v_r", "omega_r", "v_n", "omega_n", "e_v", "e_omega",
+    "torque_drive", "torque_steer", "duty_drive", "duty_steer", "s_v", "s_omega",
+    "k1_v", "k1_omega", "k2_v", "k2_omega", "eps_hat", "battery_v", "status", "faults",
+    "period_error_us", "compute_us", "feedback_age_us", "cmd_latency_us", "missed", "cmd_seq", "fb_seq",
+)
+STOP_FRAMES = 3  # zero commands sent when the run ends
+PROGRESS_EVERY_S = 0.5
+START_GRACE_S = 10.0  # a run with a duration gives up 1.5 x duration + this if never finished
+NO_CONTROL = (math.nan,) * 11  # e_v .. eps_hat of a cycle without control
+
+
+def _sat(x: float, lo: int, hi: int) -> int:
+    if not math.isfinite(x):
+        return hi
+    return int(max(lo, min(hi, round(x))))
+
+
+@dataclass
+class Progress:
+    t: float
+    t_ref: float
+    mode: str
+    reason: str
+    ex: float
+    ey: float
+    link_up: bool
+
+
+@dataclass
+class Runtime:
+    cfg: RobotConfig
+    port: str
+    out_dir: Path | None = None
+    log: Callable[[str], None] = print
+    rates: RateTable = field(init=False)
+
+    def __post_init__(self) -> None:
+        c, rt = self.cfg, self.cfg.runtime
+        self.rates = rate_table(rt.loop.rate_hz, telemetry_hz=rt.loop.telemetry_hz,
+                                watchdog_ms=rt.link.watchdog_ms, stale_ms=rt.supervisor.feedback_stale_ms,
+                                dead_ms=rt.link.dead_after_ms)
+        self.link = Link(self.port, rt.link, self.rates, c.encoders.drive.cpr, c.encoders.steer.cpr,
+                         log=self.log)
+        self.estimator = Estimator(drive_encoder(c.motors, c.encoders), steer_encoder(c.motors, c.encoders),
+                                   c.robot.L, window_s=rt.estimator.velocity_window_ms * 1e-3,
+                                   steer_sensor=c.encoders.steer_sensor,
+                                   use_sensor=rt.estimator.steer_source == "sensor")
+        self.supervisor = Supervisor(rt.supervisor, self.rates.stale_us,
+                                     c.robot.delta_max + math.radians(rt.supervisor.steer_trip_margin_deg))
+        self.controller = make_controller(c.controller, c.gains, robot=c.robot)
+        self.actuation = Actuation(c.motors, c.robot.delta_max, rt.actuation.nominal_battery_v)
+        ref = rt.reference
+        self.trajectory = make_trajectory(ref.trajectory, L=c.robot.L) if ref.source == "trajectory" else None
+        self.udp = (UdpReference(ref.udp_bind, ref.udp_port, ref.udp_timeout_s, ref.max_speed, c.robot.L,
+                                 c.robot.delta_max, rt.supervisor.max_steer_rate)
+                    if ref.source == "udp" else None)
+        self.stats = RunStats()
+        self.watchdog_trips = 0
+        self.fault_events: dict[str, int] = {}
+        self._sent_ns = [0] * 65536
+        self._last_echo = -1
+        self._last_watchdog = False
+        self._was_up = False
+        self._estop = False
+        self._t_ref = 0.0
+        self._sample = 0
+        self._ex = self._ey = math.nan
+        self._cyclelog: CycleLog | None = None
+        self.summary: dict[str, Any] = {}
+
+    def request_estop(self, on: bool = True) -> None:
+        """Host-side e-stop: the motors go to zero and stay there until released."""
+        self._estop = on
+
+    # -- pieces of a cycle -------------------------------------------------------------------------
+
+    def _ingest(self, msgs: list, now: int) -> None:
+        for m in msgs:
+            if isinstance(m, Feedback):
+                self.estimator.update(m)
+                if m.last_cmd_seq != self._last_echo:
+                    sent = self._sent_ns[m.last_cmd_seq]
+                    if sent:
+                        self.stats.cmd_latency_us.append((now - sent) * 1e-3)
+                    self._last_echo = m.last_cmd_seq
+                wd = bool(m.status & Status.WATCHDOG_TRIPPED)
+                if wd and not self._last_watchdog:
+                    self.watchdog_trips += 1
+                self._last_watchdog = wd
+            elif isinstance(m, Fault):
+                try:
+                    name = FaultCode(m.code).name.lower()
+                except ValueError:
+                    name = f"code_{m.code}"
+                self.fault_events[name] = self.fault_events.get(name, 0) + 1
+
+    def _reference(self, s: State, now: int) -> tuple[RefSample, RefSample]:
+        """(nominal, corrected) reference at the current reference time."""
+        if self.udp is not None:
+            v, omega, _why = self.udp.reference(now, s.delta)
+            nominal = RefSample(self._t_ref, s.x, s.y, s.theta, v, s.delta, omega, 0.0, 0.0, 0.0)
+            return nominal, nominal
+        nominal = self.trajectory.sample(self._t_ref)
+        if self.cfg.runtime.reference.mode == "tracking":
+            return nominal, track(nominal, s.x, s.y, s.theta, s.delta, self.cfg.tracking)
+        return nominal, nominal
+
+    def _send_command(self, drive: int, steer: int, flags: int, now: int) -> int | None:
+        seq = self.link.send(Command(drive_duty=drive, steer_duty=steer, flags=flags), now)
+        if seq is not None:
+            self._sent_ns[seq] = now
+        return seq
+
+    def _telemetry(self, row: dict, s: State | None) -> None:
+        st = TelemetryState(sample=self._sample & 0xFFFFFFFF, t_ms=_sat(row["t"] * 1e3, 0, 0xFFFFFFFF),
+                            x=row["x"], y=row["y"], theta=row["theta"], v=row["v"], omega=row["omega"],
+                            delta=row["delta"], x_r=row["x_r"], y_r=row["y_r"], v_r=row["v_r"],
+                            omega_r=row["omega_r"])
+        tc = TelemetryControl(sample=self._sample & 0xFFFFFFFF, e_v=row["e_v"], e_omega=row["e_omega"],
+                              torque_drive=row["torque_drive"], torque_steer=row["torque_steer"],
+                              k1_v=row["k1_v"], k1_omega=row["k1_omega"], k2_v=row["k2_v"],
+                              k2_omega=row["k2_omega"], eps_hat=row["eps_hat"],
+                              period_error_us=_sat(row["period_error_us"], -32768, 32767),
+                              compute_us=_sat(row["compute_us"], 0, 65535),
+                              deadline_misses=_sat(self.stats.missed, 0, 65535),
+                              battery_mv=_sat(row["battery_v"] * 1e3, 0, 65535),
+                              status=s.status if s else 0, faults=s.faults if s else 0)
+        self.link.send(st)
+        self.link.send(tc)
+
+    # -- the loop --------------------------------------------------------------------------------
+
+    def run(self, duration_s: float | None = None, progress: Callable[[Progress], None] | None = None,
+            should_stop: Callable[[], bool] | None = None) -> dict[str, Any]:
+        """Run until ``duration_s`` of tracked reference time (0/None: until Ctrl-C or ``should_stop``)."""
+        rt = self.cfg.runtime
+        duration = rt.loop.duration_s if duration_s is None else duration_s
+        for problem in try_realtime(rt.loop.realtime_priority, rt.loop.cpu):
+            self.log(f"runtime: realtime setup: {problem}")
+        self._cyclelog = None
+        if self.out_dir is not None:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            self._cyclelog = CycleLog(self.out_dir / "cycles.csv", COLUMNS)
+        clock = FixedRateClock(self.rates.period_us * 1000, spin_ns=int(rt.loop.spin_us * 1000))
+        wall_cap = 1.5 * duration + START_GRACE_S if duration > 0 else math.inf
+        next_progress = 0.0
+        t = 0.0
+        try:
+            while True:
+                tick = clock.wait()
+                t = (tick.deadline_ns - clock.t0_ns) * 1e-9
+                mode = self._cycle(tick, t, clock.period_ns)
+                if progress is not None and t >= next_progress:
+                    next_progress = t + PROGRESS_EVERY_S
+                    progress(Progress(t, self._t_ref, mode.value, self.supervisor.reason, self._ex, self._ey,
+                                      self.link.up))
+                if self.link.fatal:
+                    self.log(f"runtime: stopping: {self.link.fatal}")
+                    break
+                if duration > 0 and (self._t_ref >= duration - 1e-9 or t >= wall_cap):
+                    break
+                if should_stop is not None and should_stop():
+                    break
+        finally:
+            self._stop_motors()
+            if self._cyclelog is not None:
+                self._cyclelog.close()
+            if self.udp is not None:
+                self.udp.close()
+        self.summary = self._summary(t)
+        return self.summary
+
+    def _cycle(self, tick: Tick, t: float, period_ns: int) -> Mode:
+        st, now = self.stats, tick.wake_ns
+        st.missed += tick.skipped
+        msgs = self.link.poll(now)
+        if self.link.up and not self._was_up:  # a new connection: the MCU may have restarted
+            self.estimator.reset()
+            self._last_echo = -1
+            self._last_watchdog = False
+        self._was_up = self.link.up
+        self._ingest(msgs, now)
+        if self.udp is not None:
+            self.udp.poll(now)
+        s = self.estimator.state if self.link.up else None
+        age_us = (now - self.link.last_feedback_ns) * 1e-3 if self.link.last_feedback_ns else math.inf
+        was_armed = self.supervisor.armed
+        mode = self.supervisor.assess(t, self.link.up, age_us, s, self._estop, sent_enable=was_armed)
+        drive = steer = flags = 0
+        vals = NO_CONTROL
+        ref_n = ref_c = None
+        if mode is Mode.ARMED and s is not None:
+            if not was_armed:
+                self.controller.reset()
+            ref_n, ref_c = self._reference(s, now)
+            out = self.controller.step(self._t_ref, (s.v, s.omega), s.delta, ref_c)  # Eq. 57
+            d = self.actuation.duties(float(out.torque[0]), float(out.torque[1]), s.v, s.omega, s.delta,
+                                      s.battery_v)
+            if not out.valid or not (math.isfinite(d.drive) and math.isfinite(d.steer)):
+                self.supervisor.trip("nonfinite", t)
+                mode = self.supervisor.mode
+            else:
+                drive, steer = d.wire
+                flags = int(CommandFlags.ENABLE)
+                vals = (s.v - ref_c.v, s.omega - ref_c.omega, d.torque_drive, d.torque_steer,
+                        float(out.s[0]), float(out.s[1]), float(out.k1_hat[0]), float(out.k1_hat[1]),
+                        float(out.k2_hat[0]), float(out.k2_hat[1]), float(out.eps_hat))
+                self._ex, self._ey = s.x - ref_n.x, s.y - ref_n.y
+                st.ex.append(self._ex)
+                st.ey.append(self._ey)
+                st.ev.append(s.v - ref_n.v)
+                st.ew.append(s.omega - ref_n.omega)
+                st.armed_cycles += 1
+        seq = self._send_command(drive, steer, flags, now) if self.link.port is not None else None
+        end = now_ns()
+        compute_us = (end - now) * 1e-3
+        if end > tick.deadline_ns + period_ns:
+            st.missed += 1
+        st.cycles += 1
+        st.deadlines += 1 + tick.skipped
+        perr = tick.period_error_ns * 1e-3
+        st.period_error_us.append(perr)
+        st.compute_us.append(compute_us)
+        if math.isfinite(age_us):
+            st.feedback_age_us.append(age_us)
+        if flags:
+            self._t_ref += period_ns * 1e-9
+        every = self.rates.telemetry_every
+        telemetry = bool(every) and self._sample % every == 0 and self.link.up
+        if self._cyclelog is not None or telemetry:
+            row = self._row(t, mode, s, ref_n, ref_c, vals, drive, steer, perr, compute_us, age_us, seq)
+            if self._cyclelog is not None:
+                self._cyclelog.append(tuple(row.values()))
+            if telemetry:
+                self._telemetry(row, s)
+        self._sample += 1
+        return mode
+
+    def _row(self, t, mode, s, ref_n, ref_c, vals, drive, steer, perr, compute_us, age_us, seq) -> dict:
+        s_vals = (s.x, s.y, s.theta, s.v, s.omega, s.delta, s.battery_v, s.status, s.faults) if s else \
+            (math.nan,) * 6 + (math.nan, 0, 0)
+        r = ref_n
+        lat = self.stats.cmd_latency_us[-1] if len(self.stats.cmd_latency_us) else math.nan
+        return dict(zip(COLUMNS, (
+            t, self._t_ref, MODE_CODE[mode], int(mode is Mode.ARMED), *s_vals[:6],
+            r.x if r else math.nan, r.y if r else math.nan, r.theta if r else math.nan,
+            ref_c.v if ref_c else math.nan, ref_c.omega if ref_c else math.nan,
+            r.v if r else math.nan, r.omega if r else math.nan,
+            *vals[:4], drive * 1e-4, steer * 1e-4, *vals[4:],
+            s_vals[6], s_vals[7], s_vals[8], perr, compute_us, age_us if math.isfinite(age_us) else math.nan,
+            lat, self.stats.missed, -1 if seq is None else seq, self.estimator._samples,
+        ), strict=True))
+
+    def _stop_motors(self) -> None:
+        if self.link.port is None:
+            return
+        for _ in range(STOP_FRAMES):
+            self._send_command(0, 0, 0, now_ns())
+            time.sleep(0.002)
+        self.link.close()
+
+    def _summary(self, t: float) -> dict[str, Any]:
+        extra = {"controller": self.cfg.controller, "port": self.port,
+                 "reference_time_s": round(self._t_ref, 3), "mcu_fault_events": dict(self.fault_events),
+                 "events": [e.__dict__ for e in self.supervisor.events[-50:]]}
+        if self.udp is not None:
+            extra["udp"] = {"accepted": self.udp.accepted, "rejected": self.udp.rejected,
+                            "timeouts": self.udp.timeouts}
+        s = summarise(self.stats, rate_hz=self.rates.rate_hz, duration_s=t, link=self.link.stats.as_dict(),
+                      decoder=self.link.decoder.stats.as_dict(), supervisor_trips=self.supervisor.trips,
+                      watchdog_trips=self.watchdog_trips, extra=extra)
+        if self.out_dir is not None:
+            (self.out_dir / "summary.json").write_text(json.dumps(s, indent=2) + "\n")
+            (self.out_dir / "summary.txt").write_text(format_summary(s) + "\n")
+        return s
+
+    def plots(self) -> list[Path]:
+        if self.out_dir is None:
+            return []
+        return plot_run(self.out_dir / "cycles.csv", self.out_dir)

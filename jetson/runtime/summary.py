@@ -1,0 +1,182 @@
+"""The end-of-run summary: tracking RMSE (Eq. 61), timing statistics, link counters; and plots.
+
+:class:`RunStats` is filled once per cycle by the runner with plain appends (no numpy in the
+loop); :func:`summarise` turns it into one flat JSON-able dict, :func:`format_summary` into text,
+and :func:`plot_run` draws the run's figures from the cycle log (matplotlib, optional on the
+robot: without it the plots are skipped with a note).
+"""
+
+from __future__ import annotations
+
+import math
+from array import array
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+@dataclass
+class RunStats:
+    period_error_us: array = field(default_factory=lambda: array("d"))
+    compute_us: array = field(default_factory=lambda: array("d"))
+    feedback_age_us: array = field(default_factory=lambda: array("d"))
+    cmd_latency_us: array = field(default_factory=lambda: array("d"))
+    ex: array = field(default_factory=lambda: array("d"))  # x - x_r over tracking cycles
+    ey: array = field(default_factory=lambda: array("d"))
+    ev: array = field(default_factory=lambda: array("d"))
+    ew: array = field(default_factory=lambda: array("d"))
+    cycles: int = 0
+    deadlines: int = 0  # deadlines elapsed (cycles run + deadlines skipped)
+    missed: int = 0  # cycles that finished after the next deadline, plus deadlines skipped
+    armed_cycles: int = 0
+
+
+def _pct(a: array, q: float) -> float:
+    return float(np.percentile(np.frombuffer(a, dtype=float), q)) if len(a) else float("nan")
+
+
+def _rmse(a: array) -> float:
+    """Eq. 61: sqrt(mean(e^2))."""
+    return float(np.sqrt(np.mean(np.frombuffer(a, dtype=float) ** 2))) if len(a) else float("nan")
+
+
+def _max(a: array) -> float:
+    return float(np.max(np.abs(np.frombuffer(a, dtype=float)))) if len(a) else float("nan")
+
+
+def summarise(st: RunStats, *, rate_hz: float, duration_s: float, link: dict[str, Any],
+              decoder: dict[str, int], supervisor_trips: dict[str, int], watchdog_trips: int,
+              extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """One flat dict (the ``--json`` object)."""
+    total = st.deadlines
+    out: dict[str, Any] = {
+        "rate_hz": rate_hz,
+        "duration_s": round(duration_s, 3),
+        "cycles": st.cycles,
+        "armed_cycles": st.armed_cycles,
+        "rmse_x": _rmse(st.ex), "rmse_y": _rmse(st.ey),
+        "rmse_v": _rmse(st.ev), "rmse_omega": _rmse(st.ew),
+        "max_abs_ex": _max(st.ex), "max_abs_ey": _max(st.ey),
+        "period_error_p50_us": _pct(st.period_error_us, 50),
+        "period_error_p99_us": _pct(st.period_error_us, 99),
+        "period_error_max_us": _max(st.period_error_us),
+        "compute_p50_us": _pct(st.compute_us, 50),
+        "compute_p99_us": _pct(st.compute_us, 99),
+        "compute_max_us": _max(st.compute_us),
+        "feedback_age_p50_us": _pct(st.feedback_age_us, 50),
+        "feedback_age_p99_us": _pct(st.feedback_age_us, 99),
+        "cmd_to_feedback_p50_us": _pct(st.cmd_latency_us, 50),
+        "cmd_to_feedback_p99_us": _pct(st.cmd_latency_us, 99),
+        "deadline_misses": st.missed,
+        "deadline_miss_ratio": st.missed / total if total else 0.0,
+        "crc_errors": decoder.get("crc_errors", 0),
+        "frames_rejected": sum(v for k, v in decoder.items() if k not in ("frames", "seq_gaps", "seq_lost")),
+        "frames": decoder.get("frames", 0),
+        "seq_gaps": decoder.get("seq_gaps", 0),
+        "reconnects": link.get("reconnects", 0),
+        "disconnects": link.get("disconnects", 0),
+        "max_outage_s": link.get("max_outage_s", 0.0),
+        "watchdog_trips": watchdog_trips,
+        "supervisor_trips": dict(supervisor_trips),
+        "decoder": dict(decoder),
+        "link": {k: v for k, v in link.items() if k != "last_error" or v},
+    }
+    if extra:
+        out.update(extra)
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in out.items()}
+
+
+def format_summary(s: dict[str, Any]) -> str:
+    def f(key: str, unit: str = "", scale: float = 1.0, fmt: str = ".1f") -> str:
+        v = s.get(key)
+        return "n/a" if v is None else f"{v * scale:{fmt}}{unit}"
+
+    lines = [
+        f"run: {s['duration_s']:.1f} s at {s['rate_hz']:g} Hz, {s['cycles']} cycles "
+        f"({s['armed_cycles']} armed)",
+        f"tracking RMSE: x {f('rmse_x', ' mm', 1e3, '.2f')}, y {f('rmse_y', ' mm', 1e3, '.2f')}, "
+        f"v {f('rmse_v', ' m/s', 1, '.4f')}, omega {f('rmse_omega', ' rad/s', 1, '.4f')}",
+        f"period error: p50 {f('period_error_p50_us', ' us')}, p99 {f('period_error_p99_us', ' us')}, "
+        f"max {f('period_error_max_us', ' us')}; missed deadlines {s['deadline_misses']} "
+        f"({s['deadline_miss_ratio'] * 100:.3f} %)",
+        f"compute: p50 {f('compute_p50_us', ' us')}, p99 {f('compute_p99_us', ' us')}, "
+        f"max {f('compute_max_us', ' us')}",
+        f"feedback age: p50 {f('feedback_age_p50_us', ' us')}, p99 {f('feedback_age_p99_us', ' us')}; "
+        f"command->feedback: p50 {f('cmd_to_feedback_p50_us', ' us')}, "
+        f"p99 {f('cmd_to_feedback_p99_us', ' us')}",
+        f"link: {s['frames']} frames, {s['frames_rejected']} rejected ({s['crc_errors']} CRC), "
+        f"{s['seq_gaps']} seq gaps, {s['reconnects']} reconnects (longest outage "
+        f"{(s['max_outage_s'] or 0) * 1000:.0f} ms), {s['watchdog_trips']} MCU watchdog trips",
+    ]
+    if s.get("supervisor_trips"):
+        lines.append("supervisor stops: " + ", ".join(f"{k} x{v}" for k, v in s["supervisor_trips"].items()))
+    return "\n".join(lines)
+
+
+def load_log(path: str | Path) -> np.ndarray:
+    """The cycle log as a numpy structured array (column names from the header)."""
+    return np.genfromtxt(path, delimiter=",", names=True, dtype=float)
+
+
+def plot_run(log_path: str | Path, out_dir: str | Path) -> list[Path]:
+    """Figures of a run (PNG) next to its log; [] with a note when matplotlib is missing."""
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print("plots skipped: matplotlib is not installed (pip install 'clmr[sim]')")
+        return []
+    d = load_log(log_path)
+    if d.size < 2:
+        return []
+    out_dir = Path(out_dir)
+    t = d["t"]
+    files = []
+
+    fig, ax = plt.subplots(figsize=(6, 6))
+    ax.plot(d["x_r"], d["y_r"], "k--", label="reference")
+    ax.plot(d["x"], d["y"], "r-", lw=1, label="robot (odometry)")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.legend()
+    ax.set_title("trajectory")
+    files.append(out_dir / "trajectory.png")
+
+    fig2, axs = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
+    axs[0].plot(t, (d["x"] - d["x_r"]) * 1e3, label="x - x_r")
+    axs[0].plot(t, (d["y"] - d["y_r"]) * 1e3, label="y - y_r")
+    axs[0].set_ylabel("tracking error (mm)")
+    axs[1].plot(t, d["v"], label="v")
+    axs[1].plot(t, d["v_r"], "k--", label="v_r")
+    axs[1].set_ylabel("m/s")
+    axs[2].plot(t, d["omega"], label="omega (steering rate)")
+    axs[2].plot(t, d["omega_r"], "k--", label="omega_r")
+    axs[2].set_ylabel("rad/s")
+    axs[3].plot(t, d["duty_drive"], label="drive duty")
+    axs[3].plot(t, d["duty_steer"], label="steer duty")
+    axs[3].set_ylabel("duty")
+    axs[3].set_xlabel("t (s)")
+    for a in axs:
+        a.legend(loc="upper right", fontsize=8)
+        a.grid(alpha=0.3)
+    files.append(out_dir / "signals.png")
+
+    fig3, axs3 = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
+    axs3[0].plot(t, d["period_error_us"], lw=0.5)
+    axs3[0].set_ylabel("period error (us)")
+    axs3[1].plot(t, d["compute_us"], lw=0.5)
+    axs3[1].set_ylabel("compute (us)")
+    axs3[2].plot(t, d["feedback_age_us"] / 1e3, lw=0.5)
+    axs3[2].set_ylabel("feedback age (ms)")
+    axs3[2].set_xlabel("t (s)")
+    files.append(out_dir / "timing.png")
+
+    for fg, path in zip((fig, fig2, fig3), files, strict=True):
+        fg.tight_layout()
+        fg.savefig(path, dpi=110)
+        plt.close(fg)
+    return files
