@@ -1,0 +1,57 @@
+"""``clmr rtdb`` as a user runs it: a separate process, tokens handed over by file, clean stop on SIGTERM."""
+
+from __future__ import annotations
+
+import json
+import re
+import signal
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+
+import pytest
+
+pytestmark = [pytest.mark.telemetry, pytest.mark.timeout(60)]
+
+
+def _spawn(*args):
+    return subprocess.Popen([sys.executable, "-m", "jetson.cli", "rtdb", *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def test_cli_serves_persists_and_stops_on_sigterm(tmp_path):
+    data, tokens = tmp_path / "db.jsonl", tmp_path / "tokens.json"
+    proc = _spawn("--port", "0", "--data", str(data), "--tokens-out", str(tokens), "--quiet")
+    try:
+        line = proc.stdout.readline()
+        url = re.search(r"on (http://127\.0\.0\.1:\d+)", line).group(1)
+        names = json.loads(tokens.read_text())
+        assert (tokens.stat().st_mode & 0o777) == 0o600
+        req = urllib.request.Request(f"{url}/robots/clmr-01/status.json?auth={names['device:clmr-01']}",
+                                     data=b'{"x": 1}', method="PUT")
+        assert urllib.request.urlopen(req, timeout=5).status == 200
+        with pytest.raises(urllib.error.HTTPError) as err:
+            urllib.request.urlopen(urllib.request.Request(f"{url}/robots/clmr-01/status.json",
+                                                          data=b"2", method="PUT"), timeout=5)
+        assert err.value.code == 401
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        out, errs = proc.communicate(timeout=10)
+    assert proc.returncode == 0, errs
+    assert names["device:clmr-01"] not in out + errs + line      # --quiet: no token in the output
+    first = json.loads(data.read_text().splitlines()[0])
+    assert first["data"] == {"robots": {"clmr-01": {"status": {"x": 1}}}}
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--rules", "missing-rules.json"], "no such rules file"),
+    (["--port", "70000"], "rtdb.port = 70000 is out of range"),
+])
+def test_cli_bad_options_fail_with_a_clear_message(args, message):
+    t0 = time.monotonic()
+    proc = _spawn(*args)
+    out, errs = proc.communicate(timeout=20)
+    assert proc.returncode == 2 and message in errs, errs
+    assert time.monotonic() - t0 < 20

@@ -1,0 +1,198 @@
+"""The local Realtime Database over raw HTTP: auth rules, bad input, CORS, SSE for browsers, persistence."""
+
+from __future__ import annotations
+
+import http.client
+import json
+import socket
+import time
+from urllib.parse import quote, urlsplit
+
+import pytest
+
+from sim.rtdb import start
+from sim.rtdb.rules import Rules
+
+pytestmark = [pytest.mark.telemetry, pytest.mark.timeout(60)]
+
+
+def call(db, method, path, body=None, token=None, headers=None, bearer=None):
+    """One request on a fresh connection; returns (status, headers, parsed body or None)."""
+    host, port = urlsplit(db.url).hostname, urlsplit(db.url).port
+    conn = http.client.HTTPConnection(host, port, timeout=5)
+    url = path + ((("&" if "?" in path else "?") + "auth=" + quote(token)) if token else "")
+    hdrs = dict(headers or {})
+    if bearer:
+        hdrs["Authorization"] = "Bearer " + bearer
+    data = body if isinstance(body, (bytes, type(None))) else json.dumps(body).encode()
+    conn.request(method, url, body=data, headers=hdrs)
+    resp = conn.getresponse()
+    raw = resp.read()
+    conn.close()
+    return resp.status, dict(resp.getheaders()), (json.loads(raw) if raw else None)
+
+
+def admin_get(db, path):
+    return call(db, "GET", path, bearer="owner")[2]
+
+
+def test_unauthenticated_and_wrong_token_writes_are_refused(rtdb):
+    assert call(rtdb, "PUT", "/robots/clmr-01/status.json", {"x": 1})[0] == 401
+    status, _, body = call(rtdb, "PUT", "/robots/clmr-01/status.json", {"x": 1}, token="not-a-token")
+    assert status == 401 and "auth token" in body["error"]
+    assert call(rtdb, "PUT", "/robots/clmr-01/status.json", {"x": 1}, bearer="wrong")[0] == 401
+    assert call(rtdb, "PATCH", "/robots/clmr-01.json", {"status/x": 1})[0] == 401
+    assert call(rtdb, "POST", "/robots/clmr-01/log.json", {"x": 1})[0] == 401
+    assert call(rtdb, "DELETE", "/robots/clmr-01.json")[0] == 401
+    assert admin_get(rtdb, "/.json") is None                 # nothing was written
+    assert rtdb.stats["denied"] >= 4 and rtdb.stats["rejected_tokens"] == 2
+
+
+def test_device_writes_only_its_own_robot(rtdb):
+    dev = rtdb.device_token("clmr-01")
+    assert call(rtdb, "PUT", "/robots/clmr-01/status.json?print=silent", {"x": 1}, token=dev)[0] == 204
+    patch = {"status/y": 2, "forwarder/sent": 1}
+    assert call(rtdb, "PATCH", "/robots/clmr-01.json", patch, token=dev)[0] == 200
+    assert call(rtdb, "PUT", "/robots/clmr-02/status.json", {"x": 9}, token=dev)[0] == 401
+    assert call(rtdb, "PUT", "/robots.json", {"clmr-01": {"x": 9}}, token=dev)[0] == 401     # a parent
+    assert call(rtdb, "PATCH", "/robots.json", {"clmr-01/a": 1, "clmr-02/a": 1}, token=dev)[0] == 401
+    assert call(rtdb, "PUT", "/other.json", 1, token=dev)[0] == 401
+    assert admin_get(rtdb, "/.json") == {"robots": {"clmr-01": {"status": {"x": 1, "y": 2},
+                                                                "forwarder": {"sent": 1}}}}
+
+
+def test_reader_reads_robots_but_writes_nothing(rtdb):
+    call(rtdb, "PUT", "/robots/clmr-01/status.json", {"x": 1}, token=rtdb.device_token("clmr-01"))
+    reader = rtdb.reader_token
+    assert call(rtdb, "GET", "/robots/clmr-01/status.json", token=reader)[2] == {"x": 1}
+    assert call(rtdb, "GET", "/robots/clmr-01/status.json", bearer=reader)[2] == {"x": 1}
+    assert call(rtdb, "GET", "/robots.json")[0] == 401                     # reading needs a user
+    assert call(rtdb, "GET", "/.json", token=reader)[0] == 401             # only /robots is readable
+    assert call(rtdb, "PUT", "/robots/clmr-01/status.json", {"x": 2}, token=reader)[0] == 401
+    assert admin_get(rtdb, "/robots/clmr-01/status.json") == {"x": 1}
+
+
+def test_owner_is_admin_only_when_allowed(tmp_path):
+    from sim.rtdb import RtdbConfig
+
+    with start(config=RtdbConfig(allow_owner=False)) as db:
+        assert call(db, "PUT", "/a.json", 1, bearer="owner")[0] == 401
+        assert call(db, "GET", "/robots.json", bearer="owner")[0] == 401
+    with start() as db:
+        assert call(db, "PUT", "/a.json", 1, bearer="owner")[0] == 200
+        # firebase-admin's databaseAuthVariableOverride: the rules judge the overridden auth
+        over = quote(json.dumps({"uid": "device-clmr-01"}))
+        q = f"auth_variable_override={over}"
+        assert call(db, "PUT", f"/robots/clmr-01/a.json?{q}", 1, bearer="owner")[0] == 200
+        assert call(db, "PUT", f"/robots/clmr-02/a.json?{q}", 1, bearer="owner")[0] == 401
+
+
+@pytest.mark.parametrize("body", [b"{not json", b'{"x": NaN}', b'{"x": Infinity}', b"", b'{"a.b": 1}',
+                                  b'{"x": {".sv": "bogus"}}', b"\xff\xfe"])
+def test_bad_bodies_are_refused_and_change_nothing(rtdb, body):
+    dev = rtdb.device_token("clmr-01")
+    call(rtdb, "PUT", "/robots/clmr-01/status.json", {"x": 1}, token=dev)
+    status, _, reply = call(rtdb, "PUT", "/robots/clmr-01/status.json", body, token=dev)
+    assert status == 400 and "error" in reply
+    assert call(rtdb, "PATCH", "/robots/clmr-01/status.json", body, token=dev)[0] == 400
+    assert admin_get(rtdb, "/robots/clmr-01/status.json") == {"x": 1}
+
+
+def test_bad_paths_and_queries_are_400_and_the_server_keeps_serving(rtdb):
+    assert call(rtdb, "GET", "/robots/a%23b.json", bearer="owner")[0] == 400
+    assert call(rtdb, "GET", "/robots", bearer="owner")[0] == 404
+    assert call(rtdb, "GET", "/r.json?orderBy=nojson", bearer="owner")[0] == 400
+    assert call(rtdb, "GET", "/r.json?limitToLast=3", bearer="owner")[0] == 400
+    assert call(rtdb, "GET", '/r.json?orderBy="$key"&limitToLast=-1', bearer="owner")[0] == 400
+    assert call(rtdb, "PATCH", "/r.json", [1, 2], bearer="owner")[0] == 400
+    # garbage that is not HTTP at all
+    with socket.create_connection((urlsplit(rtdb.url).hostname, rtdb.port), timeout=5) as s:
+        s.sendall(b"\x00\x01garbage\r\n\r\n")
+        s.recv(1000)
+    assert call(rtdb, "PUT", "/r.json", 5, bearer="owner")[0] == 200
+
+
+def test_method_override_for_clients_without_patch(rtdb):
+    dev = rtdb.device_token("clmr-01")
+    status, _, _ = call(rtdb, "POST", "/robots/clmr-01.json", {"a": 1}, token=dev,
+                        headers={"X-HTTP-Method-Override": "PATCH"})
+    assert status == 200
+    assert admin_get(rtdb, "/robots/clmr-01.json") == {"a": 1}
+
+
+def test_cors_preflight_and_headers(rtdb):
+    status, headers, _ = call(rtdb, "OPTIONS", "/robots.json",
+                              headers={"Origin": "http://localhost:8000",
+                                       "Access-Control-Request-Method": "GET"})
+    assert status == 204
+    assert headers["Access-Control-Allow-Origin"] == "*"
+    assert "PATCH" in headers["Access-Control-Allow-Methods"]
+    status, headers, _ = call(rtdb, "GET", "/robots.json", token=rtdb.reader_token)
+    assert status == 200 and headers["Access-Control-Allow-Origin"] == "*"
+
+
+def read_events(resp, count, timeout=5.0):
+    """Parse ``count`` SSE events from an open http.client response."""
+    events, deadline, lines = [], time.monotonic() + timeout, []
+    while len(events) < count and time.monotonic() < deadline:
+        line = resp.fp.readline().decode()
+        if line in ("\n", ""):
+            if lines:
+                fields = dict(ln.split(": ", 1) for ln in lines)
+                events.append((fields["event"], json.loads(fields["data"])))
+                lines = []
+            if line == "":
+                break
+        else:
+            lines.append(line.rstrip("\n"))
+    return events
+
+
+def test_event_stream_with_auth_query_parameter_as_a_browser_uses_it(rtdb):
+    dev = rtdb.device_token("clmr-01")
+    call(rtdb, "PUT", "/robots/clmr-01/status.json", {"x": 1}, token=dev)
+    conn = http.client.HTTPConnection(urlsplit(rtdb.url).hostname, rtdb.port, timeout=5)
+    conn.request("GET", "/robots/clmr-01/status.json?auth=" + rtdb.reader_token,
+                 headers={"Accept": "text/event-stream"})
+    resp = conn.getresponse()
+    assert resp.status == 200 and resp.getheader("Content-Type") == "text/event-stream"
+    assert resp.getheader("Access-Control-Allow-Origin") == "*"
+    assert read_events(resp, 1) == [("put", {"path": "/", "data": {"x": 1}})]
+    call(rtdb, "PATCH", "/robots/clmr-01/status.json", {"x": 2}, token=dev)
+    got = read_events(resp, 2, timeout=3)                 # the patch, then a keep-alive (1 s period)
+    assert got == [("patch", {"path": "/", "data": {"x": 2}}), ("keep-alive", None)]
+    conn.close()
+    status, _, _ = call(rtdb, "GET", "/robots/clmr-01/status.json", headers={"Accept": "text/event-stream"})
+    assert status == 401                                  # no token: no stream
+
+
+def test_data_survives_a_restart_and_a_torn_last_line(tmp_path):
+    path = tmp_path / "db.jsonl"
+    with start(data=path) as db:
+        call(db, "PUT", "/robots/clmr-01/status.json", {"x": 1}, token=db.device_token("clmr-01"))
+        call(db, "PATCH", "/robots/clmr-01.json", {"runs/r/samples/0000000001": {"i": 1}}, bearer="owner")
+    with start(data=path) as db:
+        runs = {"r": {"samples": {"0000000001": {"i": 1}}}}
+        assert admin_get(db, "/robots/clmr-01.json") == {"status": {"x": 1}, "runs": runs}
+        call(db, "DELETE", "/robots/clmr-01/status.json", bearer="owner")
+        db.database._journal.write('{"op": "put", "path": "/robots/clmr-01/x", "da')   # a crash mid-line
+        db.database._journal.flush()
+        db.database._journal = None                      # as if killed: no compaction at stop
+    with start(data=path) as db:
+        assert db.database.skipped_journal_lines == 1
+        assert admin_get(db, "/robots/clmr-01.json") == {"runs": {"r": {"samples": {"0000000001": {"i": 1}}}}}
+
+
+def test_the_shipped_rules_file_loads_with_the_policy():
+    from sim.rtdb import DEFAULT_RULES
+
+    rules = Rules.load(DEFAULT_RULES)
+    dev = {"uid": "device-clmr-01"}
+    assert rules.allows(dev, ("robots", "clmr-01", "runs", "r", "samples", "0000000001"), "write")
+    assert not rules.allows(dev, ("robots", "clmr-02", "status"), "write")
+    assert not rules.allows(dev, ("robots",), "write")
+    assert not rules.allows(None, ("robots", "clmr-01"), "write")
+    assert not rules.allows(None, ("robots", "clmr-01"), "read")
+    assert rules.allows({"uid": "reader"}, ("robots", "clmr-01", "status"), "read")
+    assert not rules.allows({"uid": "reader"}, (), "read")
+    assert not rules.allows({"uid": "reader"}, ("robots", "clmr-01"), "write")
