@@ -81,7 +81,7 @@ async function refreshRuns() {
   const select = $("run-list");
   try {
     const runs = await listRuns(app.settings);
-    const keep = select.value;
+    const keep = select.dataset.chosen; // a run the user picked stays picked; else the newest
     select.replaceChildren(...(runs.length ? runs : [""]).map((r) => new Option(r || "(no runs)", r)));
     if (runs.includes(keep)) select.value = keep;
   } catch (err) {
@@ -149,6 +149,7 @@ function start() {
     $("settings").elements.remember.checked = false;
   });
   $("runs-refresh").addEventListener("click", refreshRuns);
+  $("run-list").addEventListener("change", (ev) => (ev.target.dataset.chosen = ev.target.value));
   $("history-load").addEventListener("click", showRun);
   $("history-live").addEventListener("click", backToLive);
   if (errors.length) $("settings-panel").open = true;

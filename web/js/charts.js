@@ -74,6 +74,30 @@ function timeChart(canvas, spec) {
   });
 }
 
+/**
+ * Axis ranges that show all points with the same metres per pixel on both axes (a circle stays
+ * round), centred on the data with a 5 % margin. Returns null when there is nothing to fit.
+ */
+export function equalBounds(points, width, height) {
+  if (!points.length || !(width > 0) || !(height > 0)) return null;
+  let [x0, x1, y0, y1] = [Infinity, -Infinity, Infinity, -Infinity];
+  for (const p of points) {
+    if (p.x < x0) x0 = p.x;
+    if (p.x > x1) x1 = p.x;
+    if (p.y < y0) y0 = p.y;
+    if (p.y > y1) y1 = p.y;
+  }
+  const dx = Math.max(x1 - x0, 0.2) * 1.1; // at least 0.2 m across, plus the margin
+  const dy = Math.max(y1 - y0, 0.2) * 1.1;
+  const perPixel = Math.max(dx / width, dy / height);
+  const cx = (x0 + x1) / 2;
+  const cy = (y0 + y1) / 2;
+  return {
+    x: [cx - (perPixel * width) / 2, cx + (perPixel * width) / 2],
+    y: [cy - (perPixel * height) / 2, cy + (perPixel * height) / 2],
+  };
+}
+
 function xyChart(canvas) {
   return new Chart(canvas, {
     type: "scatter",
@@ -87,8 +111,8 @@ function xyChart(canvas) {
     options: {
       ...COMMON,
       scales: {
-        x: { type: "linear", title: { display: true, text: "x (m)" } },
-        y: { type: "linear", title: { display: true, text: "y (m)" } },
+        x: { type: "linear", title: { display: true, text: "x (m)" }, ticks: { includeBounds: false } },
+        y: { type: "linear", title: { display: true, text: "y (m)" }, ticks: { includeBounds: false } },
       },
     },
   });
@@ -120,13 +144,22 @@ export class ChartSet {
     });
   }
 
+  _fitXY(points) {
+    const area = this.xy.chartArea;
+    const scales = this.xy.options.scales;
+    const b = area && equalBounds(points, area.right - area.left, area.bottom - area.top);
+    [scales.x.min, scales.x.max] = b ? b.x : [undefined, undefined];
+    [scales.y.min, scales.y.max] = b ? b.y : [undefined, undefined];
+    this.xy.update("none");
+  }
+
   _draw(buffer) {
     this.drawnVersion = buffer.version;
     const [ref, robot, now] = this.xy.data.datasets;
     ref.data = buffer.path("x_r", "y_r");
     robot.data = buffer.path("x", "y");
     now.data = robot.data.length ? [robot.data[robot.data.length - 1]] : [];
-    this.xy.update("none");
+    this._fitXY([...ref.data, ...robot.data]);
     for (const { chart, spec } of Object.values(this.time)) {
       spec.series.forEach(([key], i) => {
         chart.data.datasets[i].data = buffer.series(key);

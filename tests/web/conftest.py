@@ -1,0 +1,57 @@
+"""Fixtures of the monitoring page's tests: the local Realtime Database (``sim.rtdb.start``), a
+loopback static server for ``web/``, headless Chromium, and the screenshot folder."""
+
+from __future__ import annotations
+
+import functools
+import os
+import threading
+from collections.abc import Iterator
+from http.server import SimpleHTTPRequestHandler, ThreadingHTTPServer
+from pathlib import Path
+
+import pytest
+from web_browser import chromium
+
+from sim.rtdb import start as start_rtdb
+
+WEB = Path(__file__).resolve().parents[2] / "web"
+ARTIFACTS = Path(os.environ.get("CLMR_WEB_ARTIFACTS") or Path(__file__).with_name("artifacts"))
+
+
+class _QuietHandler(SimpleHTTPRequestHandler):
+    def log_message(self, fmt: str, *args: object) -> None:  # keep test output clean
+        pass
+
+
+@pytest.fixture(scope="session")
+def web_url() -> Iterator[str]:
+    """``web/`` served as static files on loopback, as a user would with ``python -m http.server``."""
+    handler = functools.partial(_QuietHandler, directory=str(WEB))
+    server = ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    server.daemon_threads = True
+    thread = threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.05}, daemon=True)
+    thread.start()
+    yield f"http://127.0.0.1:{server.server_address[1]}/"
+    server.shutdown()
+    server.server_close()
+
+
+@pytest.fixture
+def rtdb():
+    """A fresh, empty local database on a free port."""
+    with start_rtdb(robots=["clmr-01"], port=0) as db:
+        yield db
+
+
+@pytest.fixture(scope="module")
+def browser():
+    with chromium() as driver:
+        yield driver
+
+
+@pytest.fixture(scope="session")
+def artifacts() -> Path:
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    print(f"\nweb test artifacts (screenshots): {ARTIFACTS}")
+    return ARTIFACTS

@@ -1,0 +1,99 @@
+"""The page in headless Chromium during a short run: samples arrive (seen in the DOM), the data
+turns stale after the run stops, the history view shows the whole run, the console stays clean."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import firebase_admin
+import pytest
+from web_browser import console, errors
+from web_helpers import data_state, page_url, text, wait_for
+from web_writer import Writer, circle_sample, local_app
+
+pytestmark = [pytest.mark.browser, pytest.mark.timeout(90)]
+
+STALE_S = 1.5
+RUN_S = 4.0
+RATE_HZ = 50.0
+
+
+def _shoot(driver, artifacts, name: str) -> None:
+    path = artifacts / name
+    driver.save_screenshot(str(path))
+    assert path.stat().st_size > 10_000, "screenshot is (nearly) empty"
+    print(f"screenshot: {path}")
+
+
+def test_live_run_then_stale_then_history(rtdb, web_url, browser, artifacts):
+    driver = browser
+    console(driver)  # drop entries of earlier tests
+    driver.get(page_url(web_url, rtdb.url, rtdb.reader_token, stale=STALE_S))
+    wait_for(lambda: data_state(driver) == "no-data", 10, "the 'no data yet' state on an empty database")
+    assert text(driver, "data-state") == "no data yet"
+    assert "auth=" not in driver.current_url, "the token must not stay in the address bar"
+
+    app = local_app(rtdb.database_url())
+    try:
+        writer = Writer(app)
+        result = {}
+        thread = threading.Thread(target=lambda: result.update(n=writer.run_for(RUN_S, RATE_HZ)), daemon=True)
+        thread.start()
+
+        # samples arriving: the index shown advances while the run goes on
+        wait_for(lambda: data_state(driver) == "live", 10, "the live state")
+        seen = []
+        for _ in range(4):
+            seen.append(int(text(driver, "sample-index")))
+            time.sleep(0.4)
+        assert seen == sorted(seen) and seen[-1] > seen[0], f"sample index did not advance: {seen}"
+        assert text(driver, "run-id") == writer.run
+
+        thread.join(RUN_S + 10)
+        assert not thread.is_alive()
+        ended = time.monotonic()
+        n = result["n"]
+        assert n == int(RUN_S * RATE_HZ) + 1
+        assert data_state(driver) == "live", "stale too early"
+
+        # every sample reached the page (stream + catch-up queries), and the charts draw them
+        wait_for(lambda: text(driver, "samples-received") == str(n), 10, f"{n} samples received")
+        wait_for(lambda: text(driver, "chart-points") == str(n), 5, f"{n} points drawn")
+        last = circle_sample(n - 1, (n - 1) / RATE_HZ)
+        assert text(driver, "sample-index") == str(n - 1)
+        assert text(driver, "battery") == f"{last['battery_v']:.2f} V"
+        assert text(driver, "armed") == "ARMED"
+        assert text(driver, "estop") == "released"
+        assert text(driver, "faults") == "none"
+        assert "ARMED" in text(driver, "status-bits")
+        assert text(driver, "samples-rejected") == "0"
+        _shoot(driver, artifacts, "live.png")
+
+        wait_for(lambda: data_state(driver) == "stale", STALE_S + 3, "the stale state after the run")
+        assert time.monotonic() - ended >= STALE_S - 0.3
+        assert text(driver, "data-state") == "stale"
+        assert text(driver, "conn-state") == "database: connected"
+        _shoot(driver, artifacts, "stale.png")
+
+        # history view of the same run, read back page by page
+        driver.find_element("id", "runs-refresh").click()
+        wait_for(lambda: writer.run in [o.get_attribute("value") for o in
+                                        driver.find_elements("css selector", "#run-list option")],
+                 5, "the run in the run list")
+        driver.execute_script(
+            "const s = document.getElementById('run-list'); s.value = arguments[0];"
+            "s.dispatchEvent(new Event('change'));", writer.run)
+        driver.find_element("id", "history-load").click()
+        wait_for(lambda: text(driver, "history-info").startswith(f"{n} samples"), 10, "the run loaded")
+        assert text(driver, "view-title") == f"History: run {writer.run}"
+        wait_for(lambda: text(driver, "chart-points") == str(n), 5, "the history drawn")
+        assert "RMS position error" in text(driver, "history-info")
+        _shoot(driver, artifacts, "history.png")
+        driver.find_element("id", "history-live").click()
+        assert text(driver, "view-title") == "Live"
+    finally:
+        firebase_admin.delete_app(app)
+
+    bad = errors(console(driver))
+    assert not bad, f"browser console errors: {bad}"
