@@ -14,7 +14,10 @@ import dataclasses
 import struct
 from collections.abc import Callable
 from dataclasses import dataclass
+from enum import Enum
 from typing import Any
+
+from . import flags as F
 
 PROTOCOL_VERSION = 1
 MAX_FRAME_BYTES = 64  # a whole frame on the wire, delimiter included: the Mega's RX buffer
@@ -46,6 +49,7 @@ class FieldSpec:
     hi: float | None
     unit: str
     doc: str
+    enum: type[Enum] | None = None  # the flag/code enum whose values the field carries
 
     @property
     def is_float(self) -> bool:
@@ -77,13 +81,13 @@ BY_CLASS: dict[type, MessageSpec] = {}
 
 
 def wire(kind: str, default: Any = None, *, lo: float | None = None, hi: float | None = None,
-         unit: str = "", doc: str = "") -> Any:
+         unit: str = "", doc: str = "", enum: type[Enum] | None = None) -> Any:
     """A payload field of wire type ``kind`` (u8, i8, u16, i16, u32, i32, f32)."""
     if kind not in WIRE_TYPES:
         raise ValueError(f"unknown wire type {kind!r}")
     if default is None:
         default = 0.0 if kind == "f32" else 0
-    meta = {"wire": kind, "lo": lo, "hi": hi, "unit": unit, "doc": doc}
+    meta = {"wire": kind, "lo": lo, "hi": hi, "unit": unit, "doc": doc, "enum": enum}
     return dataclasses.field(default=default, metadata=meta)
 
 
@@ -101,7 +105,7 @@ def message(type_id: int, direction: str) -> Callable[[type], type]:
             m = f.metadata
             if "wire" not in m:
                 raise ValueError(f"{cls.__name__}.{f.name}: declare it with wire(...)")
-            specs.append(FieldSpec(f.name, m["wire"], m["lo"], m["hi"], m["unit"], m["doc"]))
+            specs.append(FieldSpec(f.name, m["wire"], m["lo"], m["hi"], m["unit"], m["doc"], m["enum"]))
         fmt = "<" + "".join(WIRE_TYPES[s.kind][0] for s in specs)
         size = struct.calcsize(fmt)
         if size > MAX_PAYLOAD_BYTES:
@@ -130,7 +134,7 @@ class Hello:
     fw_minor: int = wire("u8", doc="version, minor")
     fw_patch: int = wire("u8", doc="version, patch")
     build_id: int = wire("u32", doc="build identifier (e.g. the first 8 hex digits of the git commit)")
-    capabilities: int = wire("u32", doc="Capabilities bits")
+    capabilities: int = wire("u32", doc="Capabilities bits", enum=F.Capabilities)
 
 
 @message(0x02, "host->mcu")
@@ -143,7 +147,8 @@ class Command:
                            doc="rear drive PWM duty, +-10000 = +-100 %, sign = direction")
     steer_duty: int = wire("i16", lo=-10000, hi=10000, unit="1e-4",
                            doc="steering PWM duty, +-10000 = +-100 %, sign = direction")
-    flags: int = wire("u8", hi=0x07, doc="CommandFlags: bit0 ENABLE, bit1 BRAKE, bit2 ESTOP")
+    flags: int = wire("u8", hi=0x07, doc="CommandFlags: bit0 ENABLE, bit1 BRAKE, bit2 ESTOP",
+                      enum=F.CommandFlags)
 
 
 @message(0x03, "mcu->host")
@@ -158,8 +163,8 @@ class Feedback:
     last_cmd_seq: int = wire("u16", doc="seq of the last Command accepted")
     battery_mv: int = wire("u16", unit="mV", doc="battery voltage (0 = not measured)")
     steer_sensor: int = wire("u16", 0xFFFF, doc="raw ADC of a steering potentiometer; 0xFFFF = none")
-    status: int = wire("u16", doc="Status bits")
-    faults: int = wire("u16", doc="Faults bits (latched)")
+    status: int = wire("u16", doc="Status bits", enum=F.Status)
+    faults: int = wire("u16", doc="Faults bits (latched)", enum=F.Faults)
 
 
 @message(0x04, "host->mcu")
@@ -188,7 +193,7 @@ class ConfigAck:
     drive_cpr: int = wire("u16", unit="count/rev", doc="as applied")
     steer_cpr: int = wire("u16", unit="count/rev", doc="as applied")
     telemetry_relay: int = wire("u8", doc="as applied")
-    result: int = wire("u8", doc="ConfigResult: 0 ok, 1 clamped, 2 rejected, 3 busy")
+    result: int = wire("u8", doc="ConfigResult: 0 ok, 1 clamped, 2 rejected, 3 busy", enum=F.ConfigResult)
 
 
 @message(0x06, "host->mcu->esp32")
@@ -231,8 +236,8 @@ class TelemetryControl:
     compute_us: int = wire("u16", unit="us", doc="controller compute time (saturated)")
     deadline_misses: int = wire("u16", doc="missed deadlines since start (saturated)")
     battery_mv: int = wire("u16", unit="mV")
-    status: int = wire("u16", doc="Status bits of the last Feedback")
-    faults: int = wire("u16", doc="Faults bits of the last Feedback")
+    status: int = wire("u16", doc="Status bits of the last Feedback", enum=F.Status)
+    faults: int = wire("u16", doc="Faults bits of the last Feedback", enum=F.Faults)
 
 
 @message(0x08, "host->mcu")
@@ -260,7 +265,7 @@ class Fault:
     """A fault event (sent once when a fault bit rises)."""
 
     seq: int = 0
-    code: int = wire("u16", doc="FaultCode")
+    code: int = wire("u16", doc="FaultCode", enum=F.FaultCode)
     detail: int = wire("u32", doc="code-specific detail")
     mcu_time_us: int = wire("u32", unit="us")
 
@@ -271,8 +276,8 @@ class Log:
     """A coded log line."""
 
     seq: int = 0
-    level: int = wire("u8", doc="LogLevel")
-    code: int = wire("u16", doc="LogCode")
+    level: int = wire("u8", doc="LogLevel", enum=F.LogLevel)
+    code: int = wire("u16", doc="LogCode", enum=F.LogCode)
     arg: int = wire("i32", doc="code-specific number")
 
 
@@ -280,3 +285,14 @@ def spec_of(msg_or_cls: Any) -> MessageSpec:
     """The MessageSpec of a message instance or class (KeyError if it is not a message)."""
     cls = msg_or_cls if isinstance(msg_or_cls, type) else type(msg_or_cls)
     return BY_CLASS[cls]
+
+
+def enums() -> dict[type[Enum], str]:
+    """Every flag/code enum carried by a field -> the wire type of that field (first use)."""
+    out: dict[type[Enum], str] = {}
+    for spec in MESSAGES.values():
+        for f in spec.fields:
+            if f.enum is not None:
+                if out.setdefault(f.enum, f.kind) != f.kind:
+                    raise ValueError(f"{f.enum.__name__} is carried by fields of different wire types")
+    return out

@@ -1,0 +1,64 @@
+"""Writes the files generated from the message table; ``--check`` fails when one is stale.
+
+    python -m protocol.gen           # regenerate
+    python -m protocol.gen --check   # exit 1 (and name the file) if a generated file differs
+
+Outputs (paths relative to the repository): the C++ header of the firmware, the MicroPython
+module of the ESP32, and the generated tables of protocol/PROTOCOL.md (between its markers).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+from . import gen_cpp, gen_doc, gen_mpy
+
+REPO = Path(__file__).resolve().parent.parent
+CPP_HEADER = Path("arduino/clmr_firmware/src/protocol/clmr_protocol.h")
+MPY_MODULE = Path("esp32/clmr_protocol.py")
+DOC = Path("protocol/PROTOCOL.md")
+
+
+def targets(repo: Path = REPO) -> dict[Path, Callable[[str], str]]:
+    """Generated file -> function of its current text returning its wanted text."""
+    return {
+        CPP_HEADER: lambda _old: gen_cpp.render(),
+        MPY_MODULE: lambda _old: gen_mpy.render(),
+        DOC: gen_doc.splice,
+    }
+
+
+def run(check: bool, repo: Path = REPO) -> list[Path]:
+    """Regenerate (or with ``check`` only compare); returns the files that were (or would be) changed."""
+    changed = []
+    for rel, make in targets(repo).items():
+        path = repo / rel
+        old = path.read_text(encoding="utf-8") if path.exists() else ""
+        new = make(old)
+        if new != old:
+            changed.append(rel)
+            if not check:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                path.write_text(new, encoding="utf-8")
+    return changed
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m protocol.gen", description=__doc__.splitlines()[0])
+    parser.add_argument("--check", action="store_true", help="only check that generated files are fresh")
+    args = parser.parse_args(argv)
+    changed = run(args.check)
+    for rel in changed:
+        verb = "stale" if args.check else "wrote"
+        print(f"protocol.gen: {verb} {rel}", file=sys.stderr if args.check else sys.stdout)
+    if args.check and changed:
+        print("protocol.gen: run `python -m protocol.gen` and commit the result", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

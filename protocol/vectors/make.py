@@ -1,0 +1,142 @@
+"""Writes the golden vectors ``protocol/vectors/*.json`` (message -> exact bytes on the wire).
+
+    python -m protocol.vectors.make
+
+The vectors are committed and checked by the Python, C++ and MicroPython tests; regenerate them
+only for a deliberate protocol change (and bump PROTOCOL_VERSION when a layout changes), then
+review the diff byte by byte.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+from pathlib import Path
+
+from .. import cobs
+from ..codec import Decoder, encode
+from ..crc import crc16
+from ..flags import Capabilities, CommandFlags, ConfigResult, FaultCode, Faults, LogCode, LogLevel, Status
+from ..messages import (
+    Command,
+    Config,
+    ConfigAck,
+    Fault,
+    Feedback,
+    Hello,
+    Log,
+    Ping,
+    Pong,
+    TelemetryControl,
+    TelemetryState,
+    spec_of,
+)
+
+HERE = Path(__file__).resolve().parent
+
+
+def f32(x: float) -> float:
+    """x rounded to binary32 (what the receiver decodes)."""
+    return struct.unpack("<f", struct.pack("<f", x))[0]
+
+
+def examples() -> list:
+    """One realistic message of each type, then edge values."""
+    return [
+        Hello(seq=0, protocol_version=1, fw_major=1, fw_minor=2, fw_patch=3, build_id=0x5EED1234,
+              capabilities=int(Capabilities.BATTERY_SENSE | Capabilities.TELEMETRY_RELAY
+                               | Capabilities.PING)),
+        Command(seq=513, drive_duty=2500, steer_duty=-1200, flags=int(CommandFlags.ENABLE)),
+        Feedback(seq=1027, mcu_time_us=12_345_678, drive_count=-4096, steer_count=130, last_cmd_seq=513,
+                 battery_mv=11_870, steer_sensor=0xFFFF, status=int(Status.ARMED | Status.CONFIGURED
+                                                                     | Status.HOST_SEEN), faults=0),
+        Config(seq=2, watchdog_ms=100, feedback_period_us=10_000, pwm_hz=20_000, drive_cpr=2048,
+               steer_cpr=1024, telemetry_relay=1),
+        ConfigAck(seq=3, watchdog_ms=100, feedback_period_us=10_000, pwm_hz=20_000, drive_cpr=2048,
+                  steer_cpr=1024, telemetry_relay=1, result=int(ConfigResult.OK)),
+        TelemetryState(seq=514, sample=1500, t_ms=15_000, x=f32(1.25), y=f32(-0.5), theta=f32(0.7853982),
+                       v=f32(0.8), omega=f32(-0.05), delta=f32(0.1), x_r=f32(1.3), y_r=f32(-0.48),
+                       v_r=f32(0.8), omega_r=f32(0.0)),
+        TelemetryControl(seq=515, sample=1500, e_v=f32(0.012), e_omega=f32(-0.003), torque_drive=f32(0.42),
+                         torque_steer=f32(-0.07), k1_v=f32(2.5), k1_omega=f32(1.75), k2_v=f32(0.6),
+                         k2_omega=f32(0.4), eps_hat=f32(0.05), period_error_us=-35, compute_us=412,
+                         deadline_misses=0, battery_mv=11_870, status=int(Status.ARMED), faults=0),
+        Ping(seq=516, host_time_us=987_654_321),
+        Pong(seq=1028, host_time_us=987_654_321, mcu_time_us=12_350_000),
+        Fault(seq=1029, code=int(FaultCode.WATCHDOG), detail=100, mcu_time_us=12_400_000),
+        Log(seq=1030, level=int(LogLevel.INFO), code=int(LogCode.BOOT), arg=2),
+        # edge values: extremes of each wire type, wrapping seq, zero-heavy payloads
+        Command(seq=0xFFFF, drive_duty=-10000, steer_duty=10000,
+                flags=int(CommandFlags.ENABLE | CommandFlags.BRAKE | CommandFlags.ESTOP)),
+        Command(seq=0, drive_duty=0, steer_duty=0, flags=0),
+        Feedback(seq=0xFFFF, mcu_time_us=0xFFFFFFFF, drive_count=-0x80000000, steer_count=0x7FFFFFFF,
+                 last_cmd_seq=0xFFFF, battery_mv=0xFFFF, steer_sensor=0, status=0xFFFF,
+                 faults=int(Faults.WATCHDOG | Faults.RX_FRAME)),
+        TelemetryState(seq=1, sample=0xFFFFFFFF, t_ms=0, x=f32(3.4e38), y=f32(-1e-30),
+                       theta=float("inf"), v=float("-inf"), omega=0.0, delta=-0.0, x_r=f32(1e-45),
+                       y_r=1.0, v_r=-2.0, omega_r=0.5),
+        Log(seq=7, level=int(LogLevel.ERROR), code=0xFFFF, arg=-0x80000000),
+    ]
+
+
+def _float(v: float):
+    return {float("inf"): "inf", float("-inf"): "-inf"}.get(v, v)
+
+
+def frames() -> list[dict]:
+    out = []
+    for msg in examples():
+        spec = spec_of(msg)
+        values = {f.name: _float(getattr(msg, f.name)) for f in spec.fields}
+        out.append({"type": spec.name, "type_id": spec.type_id, "seq": msg.seq, "fields": values,
+                    "frame": encode(msg).hex()})
+    return out
+
+
+def _raw_frame(body: bytes) -> bytes:
+    return cobs.encode(body + struct.pack("<H", crc16(body))) + b"\x00"
+
+
+def rejects() -> list[dict]:
+    """Streams that must be rejected (or partly recovered), with the counters they must produce."""
+    ping = encode(Ping(seq=1, host_time_us=0x01020304))
+    raw = cobs.decode(ping[:-1])
+    flipped = bytearray(raw)
+    flipped[6] ^= 0x10
+    cases = [
+        ("crc error: one payload bit flipped", cobs.encode(bytes(flipped)) + b"\x00"),
+        ("framing: COBS code runs past the end", b"\x09\x01\x02\x00"),
+        ("framing: shorter than header + CRC", _raw_frame(b"\x01\x08\x00")),
+        ("framing: over-long run without delimiter", b"\x55" * 100 + b"\x00"),
+        ("unknown type 0x7F", _raw_frame(b"\x01\x7f\x00\x00")),
+        ("bad length: Ping with 3 payload bytes", _raw_frame(b"\x01\x08\x00\x00\x01\x02\x03")),
+        ("version mismatch: Ping of version 2", _raw_frame(b"\x02\x08\x00\x00\x01\x02\x03\x04")),
+        ("version mismatch: Hello of version 2 is still delivered",
+         _raw_frame(b"\x02\x01\x00\x00" + struct.pack("<BBBBII", 2, 9, 0, 0, 1, 0))),
+        ("bad value: Command drive_duty 10001", _raw_frame(struct.pack("<BBHhhB", 1, 2, 0, 10001, 0, 1))),
+        ("bad value: Command with undefined flag bit 3",
+         _raw_frame(struct.pack("<BBHhhB", 1, 2, 0, 0, 0, 8))),
+        ("garbage then a frame: the frame after the next delimiter is recovered",
+         b"\x13\x37\xfe\x00" + ping),
+        ("truncated frame then a whole one", ping[:5] + b"\x00" + ping),
+        ("empty frames (repeated delimiters) are ignored", b"\x00\x00" + ping + b"\x00"),
+        ("sequence gap: seq 1 then 5", ping + encode(Ping(seq=5, host_time_us=0))),
+        ("sequence backwards: seq 5 then 1", encode(Ping(seq=5, host_time_us=0)) + ping),
+    ]
+    out = []
+    for why, stream in cases:
+        dec = Decoder()
+        msgs = dec.feed(stream)
+        out.append({"why": why, "stream": stream.hex(), "messages": [spec_of(m).name for m in msgs],
+                    "stats": dec.stats.as_dict()})
+    return out
+
+
+def write() -> None:
+    for name, data in (("frames.json", frames()), ("rejects.json", rejects())):
+        (HERE / name).write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
+        print(f"wrote protocol/vectors/{name} ({len(data)} vectors)")
+
+
+if __name__ == "__main__":
+    write()
