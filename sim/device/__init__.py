@@ -1,0 +1,82 @@
+"""The SIL device: a plant that emulates the Arduino Mega over a real pseudo-terminal.
+
+Start one programmatically (the runtime, ``clmr sil``, tests and benches use exactly this)::
+
+    from sim.device import start_device, DeviceConfig, load_device_config
+
+    dev = start_device()                        # defaults; or start_device(load_device_config("robot.toml"))
+    dev.port                                    # stable path, open it with pyserial like /dev/ttyACM0
+    dev.telemetry_port                          # Serial1 side: relayed TELEMETRY frames come out here
+    ...                                         # run the runtime against dev.port
+    dev.stop()                                  # or: with start_device() as dev: ...
+
+``start_device(cfg, process=True)`` runs the device in a child process (the default: its real-time
+loop then never competes with the runtime for the GIL); ``process=False`` runs it in a daemon
+thread of this process (cheaper to start, fine for tests that do not measure timing). Both
+handles have the same methods:
+
+* ``snapshot() -> dict``: now, as plain data: ``plant`` (t, x, y, theta, delta, v, omega, travel,
+  battery_v, currents, forces, at_stop), ``outputs`` (drive_duty, steer_duty in [-1, 1], coast,
+  brake), ``armed``, ``estop``, ``watchdog_tripped``, ``status``/``faults`` bits, ``last_cmd_seq``,
+  ``config`` (the Config in force), ``firmware`` counters (commands, watchdog_trips, arms, ...),
+  ``decoder`` counters of the device's receiver (crc_errors, framing_errors, ...), ``rx``/``tx``
+  link counters (dropped, corrupted, lost_silent), ``port`` (present, vanishes, returns, path).
+* Fault injection, now: ``set_faults(drop_rate=0.01, corrupt_rate=0.01, direction="both",
+  latency_ms=2.0, jitter_ms=0.5)`` (keys of ``[device.faults]``, validated; returns the new
+  settings); ``outage(seconds)`` (every byte lost both ways, the port stays);
+  ``vanish(seconds, reboot=False)`` (the port and its path disappear, the opener's reads/writes
+  fail; it returns after ``seconds``, or on ``appear()``; ``reboot=True`` restarts the MCU as a USB
+  power cycle would: counters at zero, disarmed, boot Hello).
+* The same faults from config (``DeviceConfig.device.faults``, TOML ``[device.faults]``) apply from
+  boot; ``outage_at_s``/``vanish_at_s`` schedule them at a device time. The Section 4.2
+  disturbance is ``[device.disturbance] enabled = true, channels = "drive" | "both"``; the plant's
+  initial state is ``[device.initial]`` (:func:`paper_initial_state` gives Section 4's).
+
+Config: :func:`load_device_config` reads robot.toml's ``[robot]``, ``[motors]``, ``[encoders]`` (the
+same sections the runtime reads) and the device-only ``[device]``; :func:`parse_assignments` reads
+``--faults k=v,...`` strings. Change a sub-section with ``cfg.with_device(faults=FaultParams(...))``.
+
+Wire behaviour (as the firmware): see :mod:`sim.device.firmware`. In short: FEEDBACK streams at
+the Config's period from boot; arming needs a compatible Hello, then a Command with ENABLE after
+one without (an ENABLE rising edge; the first ENABLE after a Hello counts); the command watchdog
+disarms and latches WATCHDOG_TRIPPED until the next arming; Config only while disarmed.
+"""
+
+from __future__ import annotations
+
+from .config import (
+    DeviceConfig,
+    DisturbanceParams,
+    FaultParams,
+    InitialState,
+    WireParams,
+    device_config,
+    fault_params,
+    load_device_config,
+    paper_initial_state,
+    parse_assignments,
+)
+from .process import DeviceProcess, DeviceProcessError
+from .server import Device
+
+DeviceHandle = Device | DeviceProcess
+
+
+def start_device(cfg: DeviceConfig | None = None, *, process: bool = True,
+                 name: str = "ttyCLMR0") -> DeviceHandle:
+    """Start a SIL device and return its handle (``.port``, ``.telemetry_port``, ``.stop()``, faults).
+
+    ``process=True``: in a child process (stopped with the handle, or when this process dies);
+    ``process=False``: in a daemon thread of this process.
+    """
+    cfg = cfg or DeviceConfig()
+    if process:
+        return DeviceProcess(cfg, name=name)
+    return Device(cfg, name=name).start()
+
+
+__all__ = [
+    "Device", "DeviceConfig", "DeviceHandle", "DeviceProcess", "DeviceProcessError", "DisturbanceParams",
+    "FaultParams", "InitialState", "WireParams", "device_config", "fault_params", "load_device_config",
+    "paper_initial_state", "parse_assignments", "start_device",
+]

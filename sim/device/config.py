@@ -1,0 +1,216 @@
+"""The SIL device's configuration: robot.toml's ``[robot]``, ``[motors]``, ``[encoders]`` (shared with
+the runtime: one definition of the parameters) plus the device-only ``[device]`` table.
+
+``[device]`` has sub-tables ``battery``, ``plant``, ``initial``, ``disturbance``, ``faults``,
+``wire`` and ``firmware``; every key is validated at load (ConfigError names the key and range).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from jetson.config import ConfigError, bounded, from_mapping, load_toml
+from jetson.dynamics import RobotParams
+from jetson.motor import EncodersConfig, MotorsConfig, load_encoders, load_motors
+from sim.disturbance import CHANNELS, DisturbanceConfig
+
+
+@dataclass(frozen=True)
+class BatteryParams:
+    """``[device.battery]``: a pack with a linear open-circuit curve and an internal resistance."""
+
+    full_v: float = bounded(12.6, 1.0, 60.0, unit="V", doc="open-circuit voltage when full (3S LiPo)")
+    empty_v: float = bounded(10.5, 0.0, 60.0, unit="V", doc="open-circuit voltage when empty")
+    soc: float = bounded(0.8, 0.0, 1.0, doc="state of charge at boot")
+    capacity_ah: float = bounded(2.2, 0.0, 1000.0, lo_open=True, unit="Ah", doc="pack capacity")
+    internal_ohm: float = bounded(0.06, 0.0, 10.0, unit="ohm", doc="internal resistance (sag under load)")
+    quiescent_a: float = bounded(0.25, 0.0, 20.0, unit="A", doc="electronics' draw")
+    sense_noise_mv: float = bounded(15.0, 0.0, 1000.0, unit="mV", doc="battery-sense noise (std dev)")
+    sense_lsb_mv: float = bounded(14.7, 0.0, 1000.0, unit="mV",
+                                  doc="battery-sense resolution (10-bit ADC, 15 V full scale); 0 = exact")
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    """``[device.plant]``: how the plant is integrated and sensed."""
+
+    dt_s: float = bounded(0.0005, 1e-5, 0.01, unit="s", doc="largest RK4 step (real time is caught up in "
+                          "steps of at most this; the last step lands exactly on the event time)")
+    steer_stop: bool = bounded(True, doc="mechanical end stops at +-delta_max of [robot] (inelastic)")
+    steer_sensor_noise: float = bounded(0.5, 0.0, 100.0, unit="count", doc="pot ADC noise (std dev)")
+    seed: int = bounded(1, 0, 2**31 - 1, doc="seed of the device's random numbers (noise, faults)")
+    clock_ppm: float = bounded(0.0, -1000.0, 1000.0, unit="ppm", doc="MCU crystal error (mcu_time_us rate)")
+
+
+@dataclass(frozen=True)
+class InitialState:
+    """``[device.initial]``: the plant's state at boot (the paper's Section 4 uses v = 1, omega = 1)."""
+
+    x: float = bounded(0.0, -1e6, 1e6, unit="m")
+    y: float = bounded(0.0, -1e6, 1e6, unit="m")
+    theta: float = bounded(0.0, -100.0, 100.0, unit="rad")
+    delta: float = bounded(0.0, -1.5, 1.5, unit="rad", doc="steering angle (the encoder's zero is 0)")
+    v: float = bounded(0.0, -50.0, 50.0, unit="m/s")
+    omega: float = bounded(0.0, -100.0, 100.0, unit="rad/s", doc="steering rate")
+
+
+@dataclass(frozen=True)
+class DisturbanceParams(DisturbanceConfig):
+    """``[device.disturbance]``: the simulation core's Section 4.2 disturbance (amplitude, proportional,
+    hold), applied to the actuator output of the channels of errata.md, when enabled."""
+
+    enabled: bool = bounded(False, doc="apply the Section 4.2 disturbance")
+    channels: str = bounded("drive", choices=CHANNELS,
+                            doc="errata.md: drive only, or both (the literal reading)")
+
+
+@dataclass(frozen=True)
+class FaultParams:
+    """``[device.faults]``: link faults, applied to the bytes in each direction."""
+
+    drop_rate: float = bounded(0.0, 0.0, 1.0, doc="probability that a byte is lost")
+    corrupt_rate: float = bounded(0.0, 0.0, 1.0, doc="probability that a byte gets one bit flipped")
+    direction: str = bounded("both", choices=("both", "rx", "tx"),
+                             doc="rx: host->device only, tx: device->host only")
+    latency_ms: float = bounded(0.0, 0.0, 5000.0, unit="ms", doc="added one-way latency")
+    jitter_ms: float = bounded(0.0, 0.0, 5000.0, unit="ms",
+                               doc="uniform extra latency 0..jitter (order kept)")
+    outage_at_s: float = bounded(-1.0, -1.0, 1e7, unit="s",
+                                 doc="device time of a silent outage (bytes lost both ways); -1 = none")
+    outage_s: float = bounded(0.0, 0.0, 1e7, unit="s", doc="length of that outage")
+    vanish_at_s: float = bounded(-1.0, -1.0, 1e7, unit="s", doc="device time the port vanishes; -1 = never")
+    vanish_s: float = bounded(0.0, 0.0, 1e7, unit="s", doc="how long the port stays away")
+    vanish_reboot: bool = bounded(False, doc="the MCU reboots when the port returns (USB power cycle)")
+
+
+@dataclass(frozen=True)
+class WireParams:
+    """``[device.wire]``: optional wire-time emulation of the USB-serial and Serial1 links."""
+
+    baud: int = bounded(0, 0, 4_000_000, unit="baud", doc="host link bit rate (0 = no wire time, like a pty)")
+    bits_per_byte: int = bounded(10, 8, 12, doc="start + 8 data + stop (+ parity)")
+    relay_baud: int = bounded(115200, 0, 4_000_000, unit="baud",
+                              doc="Serial1 to the ESP32: frames beyond this rate are dropped (0 = unlimited)")
+
+
+@dataclass(frozen=True)
+class FirmwareParams:
+    """``[device.firmware]``: what the emulated firmware reports and its limits."""
+
+    fw_major: int = bounded(0, 0, 255)
+    fw_minor: int = bounded(1, 0, 255)
+    fw_patch: int = bounded(0, 0, 255)
+    build_id: int = bounded(0x51D0_0001, 0, 0xFFFFFFFF, doc="reported in Hello (SIL builds: 0x51D0....)")
+    boot_hello: bool = bounded(True, doc="send an unsolicited Hello at boot, as the firmware does")
+    low_battery_v: float = bounded(10.8, 0.0, 60.0, unit="V", doc="Status.LOW_BATTERY below this")
+    undervoltage_v: float = bounded(9.9, 0.0, 60.0, unit="V",
+                                    doc="Faults.UNDERVOLTAGE: outputs off below this")
+    loop_us: float = bounded(0.0, 0.0, 10000.0, unit="us",
+                             doc="emulated firmware processing delay per received frame (0 = none)")
+
+
+@dataclass(frozen=True)
+class DeviceSection:
+    """``[device]``: everything only the SIL device reads."""
+
+    battery: BatteryParams = field(default_factory=BatteryParams)
+    plant: PlantParams = field(default_factory=PlantParams)
+    initial: InitialState = field(default_factory=InitialState)
+    disturbance: DisturbanceParams = field(default_factory=DisturbanceParams)
+    faults: FaultParams = field(default_factory=FaultParams)
+    wire: WireParams = field(default_factory=WireParams)
+    firmware: FirmwareParams = field(default_factory=FirmwareParams)
+
+
+@dataclass(frozen=True)
+class DeviceConfig:
+    """All the SIL device needs: the shared robot sections and its own."""
+
+    robot: RobotParams = field(default_factory=RobotParams)
+    motors: MotorsConfig = field(default_factory=MotorsConfig)
+    encoders: EncodersConfig = field(default_factory=EncodersConfig)
+    device: DeviceSection = field(default_factory=DeviceSection)
+
+    def with_device(self, **sections: Any) -> DeviceConfig:
+        """A copy with some ``[device]`` sub-sections replaced, e.g. ``faults=FaultParams(...)``."""
+        return replace(self, device=replace(self.device, **sections))
+
+
+SHARED_SECTIONS = ("robot", "motors", "encoders")
+
+
+def device_config(doc: Mapping[str, Any] | None = None) -> DeviceConfig:
+    """DeviceConfig from a parsed robot.toml (or a dict of the same shape); other sections are ignored."""
+    doc = dict(doc or {})
+    robot = RobotParams.from_mapping(doc.get("robot"), "robot")
+    motors = load_motors(doc.get("motors"))
+    encoders = load_encoders(doc.get("encoders"))
+    device = from_mapping(DeviceSection, doc.get("device"), "device")
+    cfg = DeviceConfig(robot=robot, motors=motors, encoders=encoders, device=device)
+    check(cfg)
+    return cfg
+
+
+def load_device_config(path: str | Path | None = None) -> DeviceConfig:
+    """DeviceConfig from a robot.toml file (None: all defaults)."""
+    return device_config(load_toml(path) if path is not None else None)
+
+
+def check(cfg: DeviceConfig) -> None:
+    """Cross-field checks that single ranges cannot express."""
+    b = cfg.device.battery
+    if b.empty_v >= b.full_v:
+        raise ConfigError(f"device.battery.empty_v = {b.empty_v} must be below full_v = {b.full_v}")
+    if abs(cfg.device.initial.delta) > cfg.robot.delta_max + 1e-12:
+        raise ConfigError(f"device.initial.delta = {cfg.device.initial.delta} is beyond the steering limit "
+                          f"(allowed: |value| <= {cfg.robot.delta_max:.4f} rad, robot.delta_max_deg)")
+    if not math.isfinite(cfg.device.plant.dt_s):
+        raise ConfigError("device.plant.dt_s must be finite")
+
+
+def fault_params(base: FaultParams, changes: Mapping[str, Any]) -> FaultParams:
+    """``base`` with some fields changed, validated like a TOML table (ConfigError on a bad value)."""
+    merged = {**{k: getattr(base, k) for k in base.__dataclass_fields__}, **dict(changes)}
+    return from_mapping(FaultParams, merged, "device.faults")
+
+
+def parse_assignments(text: str) -> dict[str, Any]:
+    """``"drop_rate=0.01,corrupt_rate=0.001,direction=rx"`` -> a dict (numbers, true/false, strings).
+
+    The syntax of ``--faults`` (``clmr device``, ``clmr sil``); validate with :func:`fault_params`.
+    """
+    out: dict[str, Any] = {}
+    for item in filter(None, (p.strip() for p in text.split(","))):
+        key, sep, raw = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"expected key=value, got {item!r}")
+        raw = raw.strip()
+        value: Any
+        if raw.lower() in ("true", "false"):
+            value = raw.lower() == "true"
+        else:
+            try:
+                value = int(raw)
+            except ValueError:
+                try:
+                    value = float(raw)
+                except ValueError:
+                    value = raw
+        out[key.strip()] = value
+    return out
+
+
+def paper_initial_state(robot: RobotParams | None = None, trajectory: str = "circle") -> InitialState:
+    """Section 4's initial state (errata.md): x = y = theta = 0, delta(0) = delta_r(0) of the
+    trajectory, v(0) and omega(0) of the simulation core's scenario (1 m/s, 1 rad/s)."""
+    from jetson.reference import make_trajectory
+    from sim.scenario import ScenarioConfig
+
+    robot = robot or RobotParams()
+    sc = ScenarioConfig()
+    ref = make_trajectory(trajectory, L=robot.L).sample(0.0)
+    return InitialState(x=0.0, y=0.0, theta=0.0, delta=float(ref.delta), v=sc.v0, omega=sc.omega0)

@@ -1,0 +1,350 @@
+"""The Mega firmware's behaviour on the wire, emulated: handshake, arming, watchdog, config, feedback.
+
+:class:`FirmwareModel` is pure logic on a clock given by its caller (seconds since boot): it takes
+decoded messages and returns the messages to send, and exposes what the H-bridges should do
+(:attr:`outputs`). The device server feeds it bytes from the pty and sensor readings from the
+plant. The semantics (protocol/PROTOCOL.md, protocol/flags.py):
+
+* **Boot**: disarmed, outputs off (bridges open: the motors coast), an unsolicited Hello and a
+  Log(BOOT). FEEDBACK streams at the feedback period from boot on, armed or not.
+* **Hello** from the host: answered with the device's Hello. A compatible version sets
+  ``HOST_SEEN`` and clears the latched faults; an incompatible one latches ``Faults.VERSION``
+  and the device will not arm.
+* **Command** (every valid one feeds the command watchdog and is echoed in
+  ``Feedback.last_cmd_seq``): ``ESTOP`` latches the e-stop (outputs off) until a Command without
+  ESTOP *and* a re-arm; ``ENABLE`` rising edge (previous accepted Command without ENABLE, or the
+  first after boot / Hello / trip) arms when ``HOST_SEEN``, no e-stop, no undervoltage;
+  ``ENABLE`` clear disarms (coast). Armed: the duties go to the bridges, quantised to the
+  PWM resolution of ``16 MHz / pwm_hz``. ``BRAKE`` shorts both motors (duty 0, bridge on).
+* **Command watchdog**: armed and no valid Command for ``watchdog_ms``: disarm, outputs off,
+  ``Status.WATCHDOG_TRIPPED`` (until the next arming), ``Faults.WATCHDOG`` latched, one Fault
+  message. Re-arming needs a Command without ENABLE first (a genuine rising edge).
+* **Config**: applied only while disarmed (else ``BUSY``); values outside the firmware's limits
+  are clamped (``CLAMPED``), zero counts per revolution are ``REJECTED``; always a ConfigAck.
+* **Ping**: Pong with the MCU time. **Telemetry** frames: relayed unchanged to Serial1 when
+  ``telemetry_relay`` is on.
+* **Frame errors** (CRC, framing, length, type, range) latch ``Faults.RX_FRAME``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from protocol import (
+    PROTOCOL_VERSION,
+    Capabilities,
+    Command,
+    CommandFlags,
+    Config,
+    ConfigAck,
+    ConfigResult,
+    Fault,
+    FaultCode,
+    Faults,
+    Feedback,
+    Hello,
+    Log,
+    LogCode,
+    LogLevel,
+    Ping,
+    Pong,
+    Status,
+    TelemetryControl,
+    TelemetryState,
+)
+
+from .config import FirmwareParams
+
+F_CPU_HZ = 16_000_000
+DUTY_FULL = 10000  # Command duty units: +-10000 = +-100 %
+# The firmware's limits for a Config (outside: clamped).
+WATCHDOG_MS = (5, 5000)
+FEEDBACK_PERIOD_US = (500, 1_000_000)
+PWM_HZ = (1000, 40000)
+BOOT_CONFIG = Config()  # the firmware's defaults at reset: the message table's defaults
+
+
+@dataclass(frozen=True)
+class Outputs:
+    """What the H-bridges do: duty in [-1, 1] per channel; ``coast`` = bridge open (no current)."""
+
+    drive_duty: float = 0.0
+    steer_duty: float = 0.0
+    coast: bool = True
+    brake: bool = False
+
+
+@dataclass(frozen=True)
+class Sensors:
+    """One reading of the MCU's inputs (taken by the caller from the plant)."""
+
+    drive_count: int = 0
+    steer_count: int = 0
+    battery_mv: int = 0
+    steer_sensor: int = 0xFFFF
+    steer_at_stop: bool = False
+
+
+@dataclass
+class FirmwareCounters:
+    commands: int = 0
+    watchdog_trips: int = 0
+    arms: int = 0
+    configs: int = 0
+    pings: int = 0
+    hellos: int = 0
+    relayed: int = 0
+    feedbacks: int = 0
+    feedback_overruns: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return dict(self.__dict__)
+
+
+def clamp_config(cfg: Config) -> tuple[Config, ConfigResult]:
+    """The Config the firmware would apply, and the result code."""
+    if cfg.drive_cpr == 0 or cfg.steer_cpr == 0:
+        return cfg, ConfigResult.REJECTED
+
+    def clip(v: int, lims: tuple[int, int]) -> int:
+        return min(max(v, lims[0]), lims[1])
+
+    applied = Config(seq=cfg.seq, watchdog_ms=clip(cfg.watchdog_ms, WATCHDOG_MS),
+                     feedback_period_us=clip(cfg.feedback_period_us, FEEDBACK_PERIOD_US),
+                     pwm_hz=clip(cfg.pwm_hz, PWM_HZ), drive_cpr=cfg.drive_cpr, steer_cpr=cfg.steer_cpr,
+                     telemetry_relay=cfg.telemetry_relay)
+    return applied, (ConfigResult.OK if applied == cfg else ConfigResult.CLAMPED)
+
+
+def pwm_quantise(duty_units: int, pwm_hz: int) -> float:
+    """Command duty (1e-4) -> the duty the timer produces: ``round(|d| TOP) / TOP`` with TOP = F_CPU/f."""
+    top = max(1, F_CPU_HZ // pwm_hz)
+    d = max(-DUTY_FULL, min(DUTY_FULL, duty_units))
+    return math.copysign(round(abs(d) * top / DUTY_FULL) / top, d)
+
+
+@dataclass
+class FirmwareModel:
+    """The firmware's state machine. Times are seconds since boot on the device's clock."""
+
+    params: FirmwareParams
+    steer_sensor_fitted: bool = True
+    clock_scale: float = 1.0  # MCU clock rate / true rate (crystal error)
+    config: Config = BOOT_CONFIG
+    armed: bool = False
+    estop: bool = False
+    brake: bool = False
+    host_seen: bool = False
+    watchdog_tripped: bool = False
+    faults: int = 0
+    undervoltage: bool = False
+    low_battery: bool = False
+    last_cmd_seq: int = 0
+    last_cmd_t: float = 0.0
+    prev_enable: bool = False
+    drive_units: int = 0
+    steer_units: int = 0
+    next_feedback_t: float = 0.0
+    boot_t: float = 0.0  # device time of the last reset (micros() restarts there)
+    counters: FirmwareCounters = field(default_factory=FirmwareCounters)
+
+    # -- time -------------------------------------------------------------------------------------
+
+    def mcu_time_us(self, t: float) -> int:
+        """``micros()``: 32-bit microseconds since boot."""
+        return int((t - self.boot_t) * 1e6 * self.clock_scale) & 0xFFFFFFFF
+
+    @property
+    def feedback_period_s(self) -> float:
+        return self.config.feedback_period_us * 1e-6 / self.clock_scale
+
+    @property
+    def watchdog_s(self) -> float:
+        return self.config.watchdog_ms * 1e-3 / self.clock_scale
+
+    def boot(self, t: float = 0.0) -> list:
+        """Reset state; the messages sent at boot."""
+        self.boot_t = self.last_cmd_t = t
+        self.next_feedback_t = t + self.feedback_period_s
+        out: list[Any] = [Log(level=LogLevel.INFO, code=LogCode.BOOT, arg=0)]
+        if self.params.boot_hello:
+            out.insert(0, self.hello())
+        return out
+
+    def hello(self) -> Hello:
+        caps = (Capabilities.BATTERY_SENSE | Capabilities.TELEMETRY_RELAY | Capabilities.PING
+                | Capabilities.BRAKE)
+        if self.steer_sensor_fitted:
+            caps |= Capabilities.STEER_SENSOR
+        p = self.params
+        return Hello(protocol_version=PROTOCOL_VERSION, fw_major=p.fw_major, fw_minor=p.fw_minor,
+                     fw_patch=p.fw_patch, build_id=p.build_id, capabilities=int(caps))
+
+    # -- outputs and status ----------------------------------------------------------------------
+
+    @property
+    def outputs(self) -> Outputs:
+        if self.estop or self.undervoltage or not self.armed:
+            return Outputs(coast=True, brake=False)
+        if self.brake:
+            return Outputs(coast=False, brake=True)
+        hz = self.config.pwm_hz
+        return Outputs(pwm_quantise(self.drive_units, hz), pwm_quantise(self.steer_units, hz), coast=False)
+
+    @property
+    def status(self) -> int:
+        s = Status(0)
+        for on, bit in ((self.armed, Status.ARMED), (self.estop, Status.ESTOP),
+                        (self.watchdog_tripped, Status.WATCHDOG_TRIPPED),
+                        (self.brake and self.armed, Status.BRAKE),
+                        (self.config is not BOOT_CONFIG, Status.CONFIGURED),
+                        (self.host_seen, Status.HOST_SEEN),
+                        (bool(self.config.telemetry_relay), Status.TELEMETRY_RELAY),
+                        (self.low_battery, Status.LOW_BATTERY),
+                        (self.steer_sensor_fitted, Status.STEER_SENSOR),
+                        (bool(self.faults), Status.FAULT)):
+            if on:
+                s |= bit
+        return int(s)
+
+    def _fault(self, code: FaultCode, t: float, detail: int = 0) -> list:
+        bit = 1 << int(code)
+        if self.faults & bit:
+            return []
+        self.faults |= bit
+        return [Fault(code=int(code), detail=detail & 0xFFFFFFFF, mcu_time_us=self.mcu_time_us(t))]
+
+    def _disarm(self, t: float) -> list:
+        if not self.armed:
+            return []
+        self.armed = False
+        return [Log(level=LogLevel.INFO, code=LogCode.DISARMED, arg=self.status)]
+
+    # -- inputs ----------------------------------------------------------------------------------
+
+    def on_rx_errors(self, count: int, t: float) -> list:
+        """``count`` frames were rejected by the decoder since the last call."""
+        return self._fault(FaultCode.RX_FRAME, t, count) if count > 0 else []
+
+    def on_message(self, msg: Any, t: float) -> list:
+        """A valid decoded message at time ``t``; returns what to send to the host."""
+        if isinstance(msg, Command):
+            return self._command(msg, t)
+        if isinstance(msg, Hello):
+            return self._hello(msg, t)
+        if isinstance(msg, Config):
+            return self._config(msg, t)
+        if isinstance(msg, Ping):
+            self.counters.pings += 1
+            return [Pong(host_time_us=msg.host_time_us, mcu_time_us=self.mcu_time_us(t))]
+        return []  # telemetry is relayed by the caller (see relays); others are not for the MCU
+
+    def relays(self, msg: Any) -> bool:
+        """Whether this message goes out on Serial1 to the ESP32."""
+        ok = isinstance(msg, (TelemetryState, TelemetryControl)) and bool(self.config.telemetry_relay)
+        if ok:
+            self.counters.relayed += 1
+        return ok
+
+    def _hello(self, msg: Hello, t: float) -> list:
+        self.counters.hellos += 1
+        if msg.protocol_version != PROTOCOL_VERSION:
+            self.host_seen = False
+            return [*self._disarm(t), *self._fault(FaultCode.VERSION, t, msg.protocol_version), self.hello()]
+        self.host_seen = True
+        self.faults = 0
+        self.prev_enable = False  # a new session: its first ENABLE is an arming edge
+        return [self.hello(), Log(level=LogLevel.INFO, code=LogCode.HELLO, arg=msg.protocol_version)]
+
+    def _command(self, cmd: Command, t: float) -> list:
+        self.counters.commands += 1
+        self.last_cmd_seq = cmd.seq
+        self.last_cmd_t = t
+        flags = CommandFlags(cmd.flags)
+        enable = bool(flags & CommandFlags.ENABLE)
+        out: list[Any] = []
+        if flags & CommandFlags.ESTOP:
+            if not self.estop:
+                out += self._disarm(t)
+            self.estop = True
+        elif not enable:
+            self.estop = False  # cleared by a Command without ESTOP; re-arming needs ENABLE next
+            out += self._disarm(t)
+        elif not self.armed and not self.prev_enable and not self.estop:
+            if self.host_seen and not self.undervoltage and not self.faults & Faults.VERSION:
+                self.armed = True
+                self.watchdog_tripped = False
+                self.faults = 0
+                self.counters.arms += 1
+                out.append(Log(level=LogLevel.INFO, code=LogCode.ARMED, arg=0))
+        self.prev_enable = enable and not (flags & CommandFlags.ESTOP)
+        self.brake = bool(flags & CommandFlags.BRAKE)
+        self.drive_units, self.steer_units = cmd.drive_duty, cmd.steer_duty
+        return out
+
+    def _config(self, cfg: Config, t: float) -> list:
+        self.counters.configs += 1
+        if self.armed:
+            return [self._ack(self.config, ConfigResult.BUSY, cfg.seq)]
+        applied, result = clamp_config(cfg)
+        if result == ConfigResult.REJECTED:
+            return [*self._fault(FaultCode.CONFIG_REJECTED, t), self._ack(self.config, result, cfg.seq)]
+        period_changed = applied.feedback_period_us != self.config.feedback_period_us
+        self.config = applied
+        if period_changed:
+            self.next_feedback_t = t + self.feedback_period_s
+        return [self._ack(applied, result, cfg.seq),
+                Log(level=LogLevel.INFO, code=LogCode.CONFIG_APPLIED, arg=int(result))]
+
+    def _ack(self, c: Config, result: ConfigResult, seq: int) -> ConfigAck:
+        return ConfigAck(watchdog_ms=c.watchdog_ms, feedback_period_us=c.feedback_period_us, pwm_hz=c.pwm_hz,
+                         drive_cpr=c.drive_cpr, steer_cpr=c.steer_cpr, telemetry_relay=c.telemetry_relay,
+                         result=int(result))
+
+    # -- time-driven work -------------------------------------------------------------------------
+
+    def next_event(self) -> float:
+        """The next time :meth:`tick` has work (feedback due or watchdog deadline)."""
+        t = self.next_feedback_t
+        if self.armed:
+            t = min(t, self.last_cmd_t + self.watchdog_s)
+        return t
+
+    def check_watchdog(self, t: float) -> list:
+        """Trip the command watchdog if it is due at ``t``."""
+        if self.armed and t - self.last_cmd_t >= self.watchdog_s:
+            self.watchdog_tripped = True
+            self.counters.watchdog_trips += 1
+            self.prev_enable = True  # re-arming needs a Command without ENABLE first
+            elapsed_us = int((t - self.last_cmd_t) * 1e6)
+            return [*self._disarm(t), *self._fault(FaultCode.WATCHDOG, t, elapsed_us)]
+        return []
+
+    def battery(self, volts: float, t: float) -> list:
+        """Battery thresholds: LOW_BATTERY status, UNDERVOLTAGE fault (outputs off)."""
+        self.low_battery = volts < self.params.low_battery_v
+        if volts < self.params.undervoltage_v:
+            self.undervoltage = True
+            return [*self._disarm(t), *self._fault(FaultCode.UNDERVOLTAGE, t, int(volts * 1000))]
+        self.undervoltage = False
+        return []
+
+    def feedback_due(self, t: float) -> bool:
+        return t >= self.next_feedback_t
+
+    def feedback(self, t: float, s: Sensors) -> list:
+        """The Feedback sampled at ``t`` (and a STEER_LIMIT fault at the end stop); advances the schedule."""
+        period = self.feedback_period_s
+        self.next_feedback_t += period
+        if self.next_feedback_t <= t:  # fell behind by a whole period: skip, count, keep the grid
+            missed = int((t - self.next_feedback_t) // period) + 1
+            self.next_feedback_t += missed * period
+            self.counters.feedback_overruns += missed
+        out = self._fault(FaultCode.STEER_LIMIT, t) if s.steer_at_stop else []
+        self.counters.feedbacks += 1
+        fb = Feedback(mcu_time_us=self.mcu_time_us(t), drive_count=s.drive_count, steer_count=s.steer_count,
+                      last_cmd_seq=self.last_cmd_seq, battery_mv=max(0, min(0xFFFF, s.battery_mv)),
+                      steer_sensor=s.steer_sensor, status=self.status, faults=self.faults & 0xFFFF)
+        return [*out, fb]

@@ -1,0 +1,110 @@
+"""One direction of the serial link between host and device: fault injection and wire time.
+
+Bytes entering a :class:`LinkDirection` may be dropped or get a bit flipped (per-byte
+probabilities), are delayed by a fixed latency plus uniform jitter (order is kept, as on a real
+wire), and, with a baud rate, leave no faster than the wire carries them. A silent link (an
+outage) loses everything pushed into it.
+"""
+
+from __future__ import annotations
+
+import random
+from collections import deque
+from dataclasses import dataclass
+
+
+@dataclass
+class LinkCounters:
+    """What one direction did to the bytes it carried."""
+
+    bytes_in: int = 0
+    bytes_out: int = 0
+    dropped: int = 0  # lost by the drop rate
+    corrupted: int = 0  # one bit flipped
+    lost_silent: int = 0  # lost to an outage or a vanished port
+
+    def as_dict(self) -> dict[str, int]:
+        return dict(self.__dict__)
+
+
+class LinkDirection:
+    """A FIFO of byte chunks, each due at a time (seconds on the device's monotonic clock)."""
+
+    def __init__(self, seed: int, *, drop_rate: float = 0.0, corrupt_rate: float = 0.0,
+                 latency_s: float = 0.0, jitter_s: float = 0.0, baud: int = 0,
+                 bits_per_byte: int = 10) -> None:
+        self._rng = random.Random(seed)
+        self.counters = LinkCounters()
+        self._queue: deque[tuple[float, bytes]] = deque()
+        self._last_due = 0.0
+        self._wire_free = 0.0
+        self.silent = False
+        self.configure(drop_rate=drop_rate, corrupt_rate=corrupt_rate, latency_s=latency_s,
+                       jitter_s=jitter_s, baud=baud, bits_per_byte=bits_per_byte)
+
+    def configure(self, *, drop_rate: float, corrupt_rate: float, latency_s: float, jitter_s: float,
+                  baud: int, bits_per_byte: int) -> None:
+        """Change the fault rates, latency and wire rate (bytes already queued keep their times)."""
+        self.drop_rate = drop_rate
+        self.corrupt_rate = corrupt_rate
+        self.latency_s = latency_s
+        self.jitter_s = jitter_s
+        self.byte_time_s = bits_per_byte / baud if baud > 0 else 0.0
+
+    def _mangle(self, data: bytes) -> bytes:
+        if self.drop_rate <= 0.0 and self.corrupt_rate <= 0.0:
+            return data
+        rnd = self._rng.random
+        out = bytearray()
+        for b in data:
+            if rnd() < self.drop_rate:
+                self.counters.dropped += 1
+                continue
+            if rnd() < self.corrupt_rate:
+                b ^= 1 << self._rng.randrange(8)
+                self.counters.corrupted += 1
+            out.append(b)
+        return bytes(out)
+
+    def push(self, now: float, data: bytes) -> None:
+        """Bytes that entered the link at ``now``."""
+        if not data:
+            return
+        self.counters.bytes_in += len(data)
+        if self.silent:
+            self.counters.lost_silent += len(data)
+            return
+        data = self._mangle(data)
+        if not data:
+            return
+        due = now + self.latency_s
+        if self.jitter_s > 0.0:
+            due += self._rng.random() * self.jitter_s
+        if self.byte_time_s > 0.0:
+            self._wire_free = max(self._wire_free, now) + len(data) * self.byte_time_s
+            due = max(due, self._wire_free + self.latency_s)
+        due = max(due, self._last_due)  # a wire keeps the order
+        self._last_due = due
+        self._queue.append((due, data))
+
+    def pop_due(self, now: float) -> bytes:
+        """All bytes due by ``now``, joined (empty when none)."""
+        q = self._queue
+        if not q or q[0][0] > now:
+            return b""
+        parts = []
+        while q and q[0][0] <= now:
+            parts.append(q.popleft()[1])
+        data = b"".join(parts)
+        self.counters.bytes_out += len(data)
+        return data
+
+    def next_due(self) -> float | None:
+        """When the next chunk is due (None when the link is empty)."""
+        return self._queue[0][0] if self._queue else None
+
+    def clear(self, lost: bool = True) -> None:
+        """Forget what is in flight (a vanished port loses it)."""
+        if lost:
+            self.counters.lost_silent += sum(len(d) for _, d in self._queue)
+        self._queue.clear()

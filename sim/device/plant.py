@@ -1,0 +1,185 @@
+"""The SIL plant: the CLMR model of the simulation core driven by the actuator models of jetson.motor.
+
+State ``(x, y, θ, δ, v, ω)`` plus the drive wheel's travel ``s`` (what the drive encoder counts).
+Each step integrates ``state_derivative`` of :mod:`jetson.dynamics` (Eq. 5 kinematics, Eq. 19
+dynamics) with fixed-step RK4; the inputs ``T = (F_drive, τ_steer)`` come from the H-bridge + DC
+motor forward model evaluated at every RK4 stage (the back-EMF depends on the stage's speed), plus
+the Section 4.2 disturbance when enabled. The battery voltage is held over a step (its sag uses the
+previous step's current: a one-step lag, far faster than the pack's dynamics).
+
+Departures: the steering end stops at ``±delta_max`` are inelastic (δ clamped, ω zeroed when
+pushing outward), a discrete-time reading of a mechanical limit the paper does not model.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from dataclasses import dataclass
+
+from jetson.dynamics import ModelConstants, state_derivative
+from jetson.motor import (
+    drive_actuator,
+    drive_encoder,
+    effective_duty,
+    steer_actuator,
+    steer_encoder,
+    steer_sensor_adc,
+    wrap_int32,
+)
+from sim.disturbance import Disturbance
+
+from .config import DeviceConfig
+from .firmware import Outputs, Sensors
+
+
+@dataclass(frozen=True)
+class PlantState:
+    """A snapshot of the plant (SI units; ``t`` in seconds since boot)."""
+
+    t: float
+    x: float
+    y: float
+    theta: float
+    delta: float
+    v: float
+    omega: float
+    travel: float
+    battery_v: float
+    drive_current: float
+    steer_current: float
+    drive_force: float
+    steer_torque: float
+    at_stop: bool
+
+DISTURBANCE_SPAN_S = 3600.0  # the random sequence is drawn for an hour and repeats after that
+
+
+class Plant:
+    """Real-time-agnostic plant: :meth:`advance` integrates up to a given time with the given outputs."""
+
+    def __init__(self, cfg: DeviceConfig, seed: int | None = None) -> None:
+        self.cfg = cfg
+        self.k = ModelConstants.of(cfg.robot)
+        self.drive = drive_actuator(cfg.motors)
+        self.steer = steer_actuator(cfg.motors)
+        self.drive_enc = drive_encoder(cfg.motors, cfg.encoders)
+        self.steer_enc = steer_encoder(cfg.motors, cfg.encoders)
+        self.dt = cfg.device.plant.dt_s
+        self.delta_max = cfg.robot.delta_max
+        self._rng = random.Random(cfg.device.plant.seed if seed is None else seed)
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to the configured initial state (the battery keeps its charge across reboots)."""
+        i = self.cfg.device.initial
+        self.t = 0.0
+        self.x, self.y, self.theta, self.delta, self.v, self.omega = i.x, i.y, i.theta, i.delta, i.v, i.omega
+        self.travel = 0.0
+        if not hasattr(self, "soc"):
+            self.soc = self.cfg.device.battery.soc
+            self.battery_v = self.open_circuit_v()
+        self.drive_current = self.steer_current = 0.0
+        self.drive_force = self.steer_torque = 0.0
+        self.at_stop = False
+        d = self.cfg.device.disturbance
+        self._dist = (Disturbance(d, d.channels, [self.cfg.device.plant.seed], DISTURBANCE_SPAN_S)
+                      if d.enabled else None)
+        self._dist_gain = self._dist.gains() if self._dist is not None else (1.0, 1.0)
+        self.encoder_offsets = (0, 0)
+
+    def reboot(self) -> None:
+        """The MCU restarts: both counters restart at zero where the robot stands (the steering encoder
+        is incremental: after a reboot its zero is the angle at reboot, not the centre)."""
+        self.encoder_offsets = (self.drive_enc.counts(self.travel), self.steer_enc.counts(self.delta))
+
+    # -- battery ---------------------------------------------------------------------------------
+
+    def open_circuit_v(self) -> float:
+        b = self.cfg.device.battery
+        return b.empty_v + (b.full_v - b.empty_v) * self.soc
+
+    def _battery_step(self, dt: float, out: Outputs) -> None:
+        b = self.cfg.device.battery
+        current = b.quiescent_a
+        if not out.coast:
+            current += effective_duty(out.drive_duty, self.drive.motor) * self.drive_current
+            current += effective_duty(out.steer_duty, self.steer.motor) * self.steer_current
+        self.soc = min(1.0, max(0.0, self.soc - current * dt / (3600.0 * b.capacity_ah)))
+        self.battery_v = max(0.0, self.open_circuit_v() - b.internal_ohm * current)
+
+    # -- disturbance (Section 4.2) ---------------------------------------------------------------
+
+    def _disturbance(self, t: float) -> tuple[float, float]:
+        """The random part ``(m_1 r_1, m_2 r_2)`` of the simulation core's disturbance at ``t``."""
+        if self._dist is None:
+            return (0.0, 0.0)
+        return self._dist.random_part(t % DISTURBANCE_SPAN_S, scalar=True)
+
+    # -- integration -----------------------------------------------------------------------------
+
+    def _inputs(self, v: float, omega: float, out: Outputs, dist: tuple[float, float]) -> tuple[float, float]:
+        vb = self.battery_v
+        f = self.drive.force(out.drive_duty, v, vb, coast=out.coast)
+        tau = self.steer.force(out.steer_duty, omega, vb, coast=out.coast)
+        # Section 4.2 (sim.disturbance): T + m (r + p T) = (1 + m p) T + m r, per channel
+        return self._dist_gain[0] * f + dist[0], self._dist_gain[1] * tau + dist[1]
+
+    def _deriv(self, s: tuple, out: Outputs, dist: tuple[float, float]) -> tuple:
+        _, _, th, de, v, om, _ = s
+        f, tau = self._inputs(v, om, out, dist)
+        dx, dy, dth, dde, dv, dom = state_derivative(self.k, th, de, v, om, f, tau)
+        return (dx, dy, dth, dde, dv, dom, v)
+
+    def step(self, dt: float, out: Outputs) -> None:
+        """One RK4 step of length ``dt`` with the bridges held at ``out`` (Eq. 5 and 19)."""
+        dist = self._disturbance(self.t)
+        s0 = (self.x, self.y, self.theta, self.delta, self.v, self.omega, self.travel)
+        k1 = self._deriv(s0, out, dist)
+        k2 = self._deriv(tuple(a + 0.5 * dt * b for a, b in zip(s0, k1, strict=True)), out, dist)
+        k3 = self._deriv(tuple(a + 0.5 * dt * b for a, b in zip(s0, k2, strict=True)), out, dist)
+        k4 = self._deriv(tuple(a + dt * b for a, b in zip(s0, k3, strict=True)), out, dist)
+        s1 = [a + dt / 6.0 * (b + 2.0 * c + 2.0 * d + e)
+              for a, b, c, d, e in zip(s0, k1, k2, k3, k4, strict=True)]
+        self.x, self.y, self.theta, self.delta, self.v, self.omega, self.travel = s1
+        self.at_stop = False
+        if self.cfg.device.plant.steer_stop and abs(self.delta) >= self.delta_max:
+            # departure: inelastic end stop (the paper's model has no steering limit dynamics)
+            self.delta = math.copysign(self.delta_max, self.delta)
+            if self.omega * self.delta > 0.0:
+                self.omega = 0.0
+            self.at_stop = True
+        self.drive_current = self.drive.current(out.drive_duty, self.v, self.battery_v, coast=out.coast)
+        self.steer_current = self.steer.current(out.steer_duty, self.omega, self.battery_v, coast=out.coast)
+        self.drive_force, self.steer_torque = self._inputs(self.v, self.omega, out, dist)
+        self._battery_step(dt, out)
+        self.t += dt
+
+    def advance(self, t: float, out: Outputs) -> None:
+        """Integrate to time ``t`` in steps of at most ``dt`` (the last one lands exactly on ``t``)."""
+        while t - self.t > 1e-9:
+            self.step(min(self.dt, t - self.t), out)
+        if not all(math.isfinite(v) for v in (self.x, self.y, self.theta, self.delta, self.v, self.omega)):
+            raise FloatingPointError(f"the plant diverged at t = {self.t:.6f} s")
+
+    # -- sensing ---------------------------------------------------------------------------------
+
+    def sensors(self) -> Sensors:
+        """What the MCU reads now: encoder counts (quantised), battery sense, steering pot."""
+        p = self.cfg.device
+        drive = self.drive_enc.counts(self.travel) - self.encoder_offsets[0]
+        steer = self.steer_enc.counts(self.delta) - self.encoder_offsets[1]
+        mv = self.battery_v * 1000.0 + self._rng.gauss(0.0, p.battery.sense_noise_mv)
+        lsb = p.battery.sense_lsb_mv
+        if lsb > 0.0:
+            mv = round(mv / lsb) * lsb
+        pot = steer_sensor_adc(self.delta + self._rng.gauss(0.0, p.plant.steer_sensor_noise)
+                               / max(abs(self.cfg.encoders.steer_sensor.counts_per_rad), 1e-9),
+                               self.cfg.encoders.steer_sensor)
+        return Sensors(drive_count=wrap_int32(drive), steer_count=wrap_int32(steer),
+                       battery_mv=int(round(mv)), steer_sensor=pot, steer_at_stop=self.at_stop)
+
+    def snapshot(self) -> PlantState:
+        return PlantState(self.t, self.x, self.y, self.theta, self.delta, self.v, self.omega, self.travel,
+                          self.battery_v, self.drive_current, self.steer_current, self.drive_force,
+                          self.steer_torque, self.at_stop)

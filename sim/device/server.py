@@ -1,0 +1,371 @@
+"""The SIL device: a real-time loop serving the protocol on a pty, as the Mega firmware does.
+
+One thread runs :meth:`Device.serve`: on the monotonic clock it reads the host's bytes from the
+pty (through the fault/wire model of :mod:`sim.device.link`), decodes them, lets the
+:class:`~sim.device.firmware.FirmwareModel` act, integrates the :class:`~sim.device.plant.Plant`
+up to every event (a command taking effect, a feedback being sampled), and writes the answers and
+the periodic FEEDBACK back. Telemetry frames are relayed out of a second pty, as the Mega does on
+Serial1. Control calls (faults, outages, a vanishing port, snapshots) are thread-safe: they run
+inside the loop between two events.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import queue
+import select
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import Future
+from typing import Any
+
+from protocol import Decoder, Encoder, encode
+
+from .config import DeviceConfig, FaultParams, fault_params
+from .firmware import FirmwareModel
+from .link import LinkDirection
+from .plant import Plant
+from .pty_port import PtyPort
+
+IDLE_S = 0.005  # longest sleep without an event (keeps control calls and snapshots responsive)
+TX_BACKLOG_BYTES = 16384  # unsent bytes kept for a host that does not read; beyond this they drop
+
+
+@dataclasses.dataclass
+class PortCounters:
+    """The pty side: bytes written, bytes nobody took, vanish/return cycles."""
+
+    written: int = 0
+    overflow_dropped: int = 0
+    vanishes: int = 0
+    returns: int = 0
+
+
+class Device:
+    """The SIL device. ``start()`` runs it in a background thread; ``serve()`` runs it in this one."""
+
+    def __init__(self, cfg: DeviceConfig | None = None, *, name: str = "ttyCLMR0") -> None:
+        self.cfg = cfg or DeviceConfig()
+        d = self.cfg.device
+        self.plant = Plant(self.cfg)
+        self.host = PtyPort(name)
+        self.esp32 = PtyPort(f"{name}-esp32", directory=self.host.directory)
+        self.rx = LinkDirection(d.plant.seed * 2 + 1)
+        self.tx = LinkDirection(d.plant.seed * 2 + 2)
+        self.faults = d.faults
+        self._apply_faults(self.faults)
+        self.decoder = Decoder()
+        self.encoder = Encoder()
+        self.fw = self._new_firmware()
+        self.port_counters = PortCounters()
+        self._tx_pending = bytearray()
+        self._relay_free_t = 0.0
+        self.relay_dropped = 0
+        self._outage_until = -1.0
+        self._vanish_until: float | None = None
+        self._reboot_on_return = False
+        self._events: list[tuple[float, Callable[[float], None]]] = []
+        self._calls: queue.SimpleQueue = queue.SimpleQueue()
+        self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_r, False)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.error: BaseException | None = None
+        self._t0_ns = time.monotonic_ns()
+        self._rejected_seen = 0
+        self._serving = self._closed = False
+        self._schedule_config_faults(d.faults)
+        self._send(self.fw.boot(0.0), 0.0)
+
+    # -- setup -------------------------------------------------------------------------------------
+
+    def _new_firmware(self) -> FirmwareModel:
+        d = self.cfg.device
+        return FirmwareModel(d.firmware, steer_sensor_fitted=self.cfg.encoders.steer_sensor.present,
+                             clock_scale=1.0 + d.plant.clock_ppm * 1e-6)
+
+    def _apply_faults(self, f: FaultParams) -> None:
+        w = self.cfg.device.wire
+        for direction, on in ((self.rx, f.direction in ("both", "rx")),
+                              (self.tx, f.direction in ("both", "tx"))):
+            direction.configure(drop_rate=f.drop_rate if on else 0.0,
+                                corrupt_rate=f.corrupt_rate if on else 0.0,
+                                latency_s=f.latency_ms * 1e-3 if on else 0.0,
+                                jitter_s=f.jitter_ms * 1e-3 if on else 0.0,
+                                baud=w.baud, bits_per_byte=w.bits_per_byte)
+        self.faults = f
+
+    def _schedule_config_faults(self, f: FaultParams) -> None:
+        if f.outage_at_s >= 0.0 and f.outage_s > 0.0:
+            self._at(f.outage_at_s, lambda t: self._outage(t, f.outage_s))
+        if f.vanish_at_s >= 0.0:
+            self._at(f.vanish_at_s, lambda t: self._vanish(t, f.vanish_s, f.vanish_reboot))
+
+    def _at(self, t: float, fn: Callable[[float], None]) -> None:
+        self._events.append((t, fn))
+        self._events.sort(key=lambda e: e[0])
+
+    # -- clock -------------------------------------------------------------------------------------
+
+    def now(self) -> float:
+        """Seconds since the device booted, on the monotonic clock."""
+        return (time.monotonic_ns() - self._t0_ns) * 1e-9
+
+    # -- the loop ----------------------------------------------------------------------------------
+
+    def start(self) -> Device:
+        """Serve in a daemon thread; returns self."""
+        self._thread = threading.Thread(target=self._serve_guarded, name="clmr-sil-device", daemon=True)
+        self._thread.start()
+        return self
+
+    def _serve_guarded(self) -> None:
+        try:
+            self.serve()
+        except BaseException as exc:  # reported by calls and stop(); the device goes silent
+            self.error = exc
+
+    def serve(self) -> None:
+        """Run until :meth:`stop` (in this thread)."""
+        self._serving = True
+        try:
+            while not self._stop.is_set():
+                self._iterate()
+        finally:
+            self._close()
+
+    def _iterate(self) -> None:
+        now = self.now()
+        self._run_calls(now)
+        while self._events and self._events[0][0] <= now:
+            _, fn = self._events.pop(0)
+            fn(now)
+        if self._outage_until >= 0.0 and now >= self._outage_until:
+            self._outage_until = -1.0
+            self.rx.silent = self.tx.silent = False
+        if self._vanish_until is not None and now >= self._vanish_until:
+            self._return(now)
+        # host -> device
+        self.rx.push(now, self.host.read())
+        data = self.rx.pop_due(now)
+        if data:
+            self._receive(data, now)
+        self.esp32.read()  # the ESP32 sends nothing the Mega uses: discard
+        # time-driven firmware work
+        self._send(self.fw.check_watchdog(now), now)
+        if self.fw.feedback_due(now):  # sampled now (a late wake-up is visible in mcu_time_us, as on the MCU)
+            self.plant.advance(now, self.fw.outputs)
+            self._send(self.fw.battery(self.plant.battery_v, now), now)
+            self._send(self.fw.feedback(now, self.plant.sensors()), now)
+        # device -> host
+        self._flush(now)
+        self._sleep(now)
+
+    def _receive(self, data: bytes, now: float) -> None:
+        for msg in self.decoder.feed(data):
+            self.plant.advance(now, self.fw.outputs)  # the old outputs act until this message
+            self._send(self.fw.on_message(msg, now), now)
+            if self.fw.relays(msg):
+                self._relay(encode(msg), now)
+        rejected = self.decoder.stats.rejected()
+        if rejected != self._rejected_seen:
+            self._send(self.fw.on_rx_errors(rejected - self._rejected_seen, now), now)
+            self._rejected_seen = rejected
+
+    def _send(self, msgs: list, now: float) -> None:
+        for m in msgs:
+            self.tx.push(now, self.encoder.encode(m))
+
+    def _relay(self, frame: bytes, now: float) -> None:
+        baud = self.cfg.device.wire.relay_baud
+        if baud > 0:
+            start = max(now, self._relay_free_t)
+            if start - now > 0.05:  # Serial1's TX buffer would be full: the frame is dropped
+                self.relay_dropped += 1
+                return
+            self._relay_free_t = start + len(frame) * self.cfg.device.wire.bits_per_byte / baud
+        if self.esp32.write(frame) < len(frame):
+            self.relay_dropped += 1
+
+    def _flush(self, now: float) -> None:
+        data = self.tx.pop_due(now)
+        if data:
+            if not self.host.present:
+                self.tx.counters.lost_silent += len(data)
+            else:
+                self._tx_pending += data
+        if self._tx_pending:
+            n = self.host.write(bytes(self._tx_pending))
+            self.port_counters.written += n
+            del self._tx_pending[:n]
+            if len(self._tx_pending) > TX_BACKLOG_BYTES:
+                self.port_counters.overflow_dropped += len(self._tx_pending)
+                self._tx_pending.clear()
+
+    def _sleep(self, now: float) -> None:
+        wake = min(self.fw.next_event(), now + IDLE_S)
+        for t in (self.rx.next_due(), self.tx.next_due(), self._events[0][0] if self._events else None,
+                  self._vanish_until, self._outage_until if self._outage_until >= 0 else None):
+            if t is not None:
+                wake = min(wake, t)
+        if self._tx_pending:
+            wake = min(wake, now + 0.0005)
+        timeout = max(0.0, wake - self.now())
+        fds = [self._wake_r]
+        if self.host.present:
+            fds.append(self.host.fd)
+        if self.esp32.present:
+            fds.append(self.esp32.fd)
+        if timeout > 0.0:
+            ready, _, _ = select.select(fds, [], [], timeout)
+            if self._wake_r in ready:
+                try:
+                    os.read(self._wake_r, 512)
+                except BlockingIOError:
+                    pass
+
+    # -- faults --------------------------------------------------------------------------------------
+
+    def _outage(self, now: float, seconds: float) -> None:
+        self.rx.silent = self.tx.silent = True
+        self._outage_until = now + seconds
+
+    def _vanish(self, now: float, seconds: float | None, reboot: bool) -> None:
+        self.host.vanish()
+        self.rx.clear()
+        self.tx.clear()
+        self._tx_pending.clear()
+        self.decoder.reset()
+        self.port_counters.vanishes += 1
+        self._vanish_until = None if seconds is None else now + seconds
+        self._reboot_on_return = reboot
+
+    def _return(self, now: float) -> None:
+        self._vanish_until = None
+        if self.host.present:
+            return
+        self.host.appear()
+        self.port_counters.returns += 1
+        if self._reboot_on_return:
+            self.plant.advance(now, self.fw.outputs)
+            self.plant.reboot()
+            self.fw = self._new_firmware()
+            self.encoder = Encoder()
+            self._send(self.fw.boot(now), now)
+
+    # -- control calls (thread-safe) -------------------------------------------------------------------
+
+    def call(self, fn: Callable[[float], Any], timeout: float = 5.0) -> Any:
+        """Run ``fn(now)`` inside the loop and return its result (directly when not serving)."""
+        if self._thread is None or not self._thread.is_alive():
+            if self.error is not None:
+                raise RuntimeError(f"the SIL device stopped: {self.error!r}") from self.error
+            return fn(self.now())
+        fut: Future = Future()
+        self._calls.put((fn, fut))
+        os.write(self._wake_w, b"x")
+        return fut.result(timeout)
+
+    def _run_calls(self, now: float) -> None:
+        while True:
+            try:
+                fn, fut = self._calls.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                fut.set_result(fn(now))
+            except BaseException as exc:
+                fut.set_exception(exc)
+
+    def set_faults(self, **changes: Any) -> FaultParams:
+        """Change link faults now (keys of ``[device.faults]``: drop_rate, corrupt_rate, direction,
+        latency_ms, jitter_ms; the scheduled outage/vanish keys schedule a new event)."""
+        def apply(now: float) -> FaultParams:
+            f = fault_params(self.faults, changes)
+            self._apply_faults(f)
+            sched = {k for k in changes if k.startswith(("outage", "vanish"))}
+            if sched:
+                self._schedule_config_faults(f)
+            return f
+        return self.call(apply)
+
+    def outage(self, seconds: float) -> None:
+        """From now on, every byte in both directions is lost for ``seconds`` (the port stays)."""
+        self.call(lambda now: self._outage(now, seconds))
+
+    def vanish(self, seconds: float | None = None, *, reboot: bool = False) -> None:
+        """The port disappears now (its path too) and returns after ``seconds`` (None: on :meth:`appear`).
+
+        ``reboot``: the MCU restarts when it returns (counters at zero, disarmed, fresh boot Hello).
+        """
+        self.call(lambda now: self._vanish(now, seconds, reboot))
+
+    def appear(self) -> None:
+        """Bring a vanished port back now."""
+        self.call(self._return)
+
+    def snapshot(self) -> dict:
+        """Plant, firmware and link state now, as a plain dict (JSON-ready)."""
+        def snap(now: float) -> dict:
+            self.plant.advance(now, self.fw.outputs)
+            out = self.fw.outputs
+            fw = self.fw
+            return {
+                "t": now,
+                "plant": dataclasses.asdict(self.plant.snapshot()),
+                "outputs": dataclasses.asdict(out),
+                "armed": fw.armed, "estop": fw.estop, "watchdog_tripped": fw.watchdog_tripped,
+                "host_seen": fw.host_seen, "status": fw.status, "faults": fw.faults,
+                "last_cmd_seq": fw.last_cmd_seq, "config": dataclasses.asdict(fw.config),
+                "firmware": fw.counters.as_dict(),
+                "decoder": self.decoder.stats.as_dict(),
+                "rx": self.rx.counters.as_dict(), "tx": self.tx.counters.as_dict(),
+                "port": {**dataclasses.asdict(self.port_counters), "present": self.host.present,
+                         "path": self.host.path, "pty": self.host.pty_path},
+                "relay_dropped": self.relay_dropped,
+                "faults_config": dataclasses.asdict(self.faults),
+            }
+        return self.call(snap)
+
+    def stop(self, timeout: float = 5.0) -> None:
+        """Stop serving and remove the ports (idempotent; also for a device never started)."""
+        self._stop.set()
+        if self._thread is not None:
+            try:
+                os.write(self._wake_w, b"x")
+            except OSError:
+                pass
+            self._thread.join(timeout)
+        elif not self._serving:
+            self._close()
+
+    def _close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self.host.close()
+        self.esp32.close()
+        os.close(self._wake_r)
+        os.close(self._wake_w)
+
+    @property
+    def port(self) -> str:
+        """The host port's stable path: open it with pyserial like ``/dev/ttyACM0``."""
+        return self.host.path
+
+    @property
+    def telemetry_port(self) -> str:
+        """The Serial1 (ESP32) side: relayed telemetry frames come out here."""
+        return self.esp32.path
+
+    @property
+    def alive(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def __enter__(self) -> Device:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
