@@ -107,14 +107,10 @@ class Supervisor:
             if self.mode is not Mode.DISCONNECTED:
                 self._enter(Mode.DISCONNECTED, "link_down", t)
             return self.mode
-        if self.mode is Mode.DISCONNECTED:
-            self._enter(Mode.STARTING, "connected", t)
         estop = estop_request or bool(s.status & Status.ESTOP)
         if estop:
             self.trip("estop", t)
             return self.mode
-        if self.mode is Mode.ESTOP:
-            self._enter(Mode.STARTING, "estop cleared", t)
         bad = self.violation(s)
         if bad:
             self.trip(bad, t)
@@ -122,6 +118,9 @@ class Supervisor:
         fresh = feedback_age_us <= self.stale_us
         new_sample = s.samples != self._last_samples
         self._last_samples = s.samples
+        if self.mode in (Mode.DISCONNECTED, Mode.ESTOP):  # this cycle sends the first zero command
+            self._enter(Mode.STARTING, "connected" if self.mode is Mode.DISCONNECTED else "estop cleared", t)
+            return self.mode
         if self.mode is Mode.ARMED:
             if not fresh:
                 self.trip("stale_feedback", t)

@@ -1,0 +1,242 @@
+"""Unit tests of the runtime's pieces: clock, rate table, estimator, supervisor, actuation, UDP input."""
+
+from __future__ import annotations
+
+import json
+import math
+import socket
+import time
+
+import pytest
+
+from jetson.config import ConfigError
+from jetson.motor import EncodersConfig, MotorsConfig, drive_encoder, steer_encoder, wrap_int32
+from jetson.runtime.actuation import Actuation, steer_limited, to_wire
+from jetson.runtime.clock import FixedRateClock, now_ns
+from jetson.runtime.estimator import Estimator
+from jetson.runtime.rates import rate_table
+from jetson.runtime.settings import SupervisorConfig
+from jetson.runtime.supervisor import Mode, Supervisor
+from jetson.runtime.udp_reference import UdpReference, parse_command
+from protocol import Feedback, Status
+
+MOTORS, ENCODERS = MotorsConfig(), EncodersConfig()
+DRIVE, STEER = drive_encoder(MOTORS, ENCODERS), steer_encoder(MOTORS, ENCODERS)
+
+
+# -- clock ---------------------------------------------------------------------------------------
+
+@pytest.mark.timeout(10)
+def test_clock_keeps_absolute_deadlines_without_drift():
+    clock = FixedRateClock(2_000_000, spin_ns=300_000)  # 500 Hz
+    ticks = [clock.wait() for _ in range(100)]
+    # consecutive indices, except where a stall made the clock skip deadlines (counted)
+    assert all(b.index == a.index + 1 + b.skipped for a, b in zip(ticks, ticks[1:], strict=False))
+    assert sum(t.skipped for t in ticks) == clock.missed
+    assert all(t.deadline_ns == clock.t0_ns + t.index * 2_000_000 for t in ticks)
+    assert all(t.wake_ns >= t.deadline_ns for t in ticks)
+    # the last deadline is exactly on the grid: late cycles never shift it
+    assert ticks[-1].deadline_ns - ticks[0].deadline_ns == (ticks[-1].index - ticks[0].index) * 2_000_000
+
+
+@pytest.mark.timeout(10)
+def test_clock_skips_missed_deadlines_instead_of_bursting():
+    clock = FixedRateClock(1_000_000, spin_ns=0)
+    clock.wait()
+    time.sleep(0.0055)  # a 5.5 ms stall at 1 kHz
+    tick = clock.wait()
+    assert tick.skipped >= 4
+    assert 0 <= tick.period_error_ns < 1_000_000
+    nxt = clock.wait()
+    assert nxt.index == tick.index + 1 and nxt.skipped == 0
+
+
+# -- rate table ----------------------------------------------------------------------------------
+
+def test_rate_table_derives_periods_and_telemetry_decimation():
+    t = rate_table(200, telemetry_hz=25, watchdog_ms=100, stale_ms=50, dead_ms=200)
+    assert t.period_us == 5000 and t.feedback_period_us == 5000
+    assert t.telemetry_every == 8 and t.telemetry_hz == pytest.approx(25)
+
+
+@pytest.mark.parametrize("kwargs, key", [
+    ({"watchdog_ms": 2}, "link.watchdog_ms"),
+    ({"stale_ms": 1.0}, "supervisor.feedback_stale_ms"),
+    ({"dead_ms": 10.0}, "link.dead_after_ms"),
+    ({"baud": 115200}, "link.baud"),
+])
+def test_rate_table_rejects_inconsistent_settings_naming_the_key(kwargs, key):
+    base = {"telemetry_hz": 25, "watchdog_ms": 100, "stale_ms": 50, "dead_ms": 200}
+    base.update(kwargs)
+    with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+        rate_table(1000, **base)
+
+
+def test_rate_table_wire_budget_allows_slow_rates_on_a_slow_link():
+    assert rate_table(100, telemetry_hz=25, watchdog_ms=100, stale_ms=50, dead_ms=200, baud=115200)
+
+
+# -- estimator -----------------------------------------------------------------------------------
+
+def feedback(t_us: int, drive: int, steer: int, status: int = 0, battery_mv: int = 12000) -> Feedback:
+    return Feedback(mcu_time_us=t_us % (1 << 32), drive_count=wrap_int32(drive),
+                    steer_count=wrap_int32(steer), battery_mv=battery_mv, status=status)
+
+
+def test_estimator_velocity_uses_mcu_time_and_survives_wraps():
+    est = Estimator(DRIVE, STEER, 0.2, window_s=0.01)
+    v_true = 0.6
+    t0 = (1 << 32) - 35_000  # the MCU clock wraps during the run
+    n0 = (1 << 31) - 3000  # and so does the drive counter
+    for k in range(60):
+        t_us = t0 + k * 5000
+        est.update(feedback(t_us, round(n0 + v_true * k * 0.005 * DRIVE.counts_per_unit), 0))
+    s = est.state
+    assert s.v == pytest.approx(v_true, abs=2 / DRIVE.counts_per_unit / 0.01)
+    assert s.x == pytest.approx(v_true * 59 * 0.005, abs=1e-4)
+    assert abs(s.y) < 1e-9 and s.t == pytest.approx(59 * 0.005)
+
+
+def test_estimator_odometry_follows_a_circle_of_eq3():
+    L, delta = 0.2, 0.1326
+    R = L / math.tan(delta)  # Eq. 2
+    est = Estimator(DRIVE, STEER, L, window_s=0.0)
+    dt, v = 0.01, 0.6
+    steps = round(2 * math.pi * R / (v * dt))
+    for k in range(steps + 1):
+        est.update(feedback(k * 10_000, round(v * k * dt * DRIVE.counts_per_unit),
+                            math.floor(delta * STEER.counts_per_unit)))
+    s = est.state
+    assert math.hypot(s.x, s.y) < 0.02  # back at the start after one lap (within quantisation)
+    assert s.theta == pytest.approx(2 * math.pi * (steps * v * dt) / (2 * math.pi * R), rel=2e-3)
+    assert s.delta == pytest.approx(delta, abs=1 / STEER.counts_per_unit)
+
+
+def test_estimator_ignores_repeated_sample():
+    est = Estimator(DRIVE, STEER, 0.2)
+    est.update(feedback(1000, 0, 0))
+    a = est.update(feedback(11000, 100, 0))
+    b = est.update(feedback(11000, 100, 0))
+    assert a is b
+
+
+# -- supervisor ----------------------------------------------------------------------------------
+
+def state(**kw):
+    est = Estimator(DRIVE, STEER, 0.2)
+    s = est.update(feedback(0, 0, 0, status=kw.pop("status", 0)))
+    from dataclasses import replace
+    return replace(s, **kw)
+
+
+def arm(sup: Supervisor) -> None:
+    for k in range(sup.cfg.arm_zero_cycles + 1):
+        sup.assess(0.01 * k, True, 1000, state(samples=k + 1))
+
+
+def test_supervisor_arms_only_after_zero_cycles_with_fresh_feedback():
+    sup = Supervisor(SupervisorConfig(arm_zero_cycles=3), 50_000, 0.87)
+    assert sup.assess(0, False, math.inf, None) is Mode.DISCONNECTED
+    modes = [sup.assess(0.01 * k, True, 1000, state(samples=k + 1)) for k in range(4)]
+    assert modes[:3] == [Mode.STARTING] * 3 and modes[3] is Mode.ARMED
+    # a stale sample (same sample count) does not count towards arming
+    sup2 = Supervisor(SupervisorConfig(arm_zero_cycles=3), 50_000, 0.87)
+    for k in range(10):
+        assert sup2.assess(0.01 * k, True, 1000, state(samples=1)) is not Mode.ARMED or k >= 3
+    assert sup2.mode is Mode.STARTING
+
+
+@pytest.mark.parametrize("change, reason, mode", [
+    ({"v": 5.0}, "speed_limit", Mode.TRIPPED),
+    ({"delta": 1.2}, "steer_limit", Mode.TRIPPED),
+    ({"x": math.nan}, "nonfinite", Mode.TRIPPED),
+    ({"status": int(Status.ESTOP)}, "estop", Mode.ESTOP),
+    ({"status": int(Status.WATCHDOG_TRIPPED | Status.ARMED)}, "mcu_watchdog", Mode.STARTING),
+])
+def test_supervisor_trips_with_a_reason(change, reason, mode):
+    sup = Supervisor(SupervisorConfig(), 50_000, 0.87)
+    arm(sup)
+    assert sup.armed
+    assert sup.assess(1.0, True, 1000, state(samples=100, **change)) is mode
+    assert sup.reason == reason and sup.trips == {reason: 1}
+
+
+def test_supervisor_stale_feedback_disarms_and_rearms_through_starting():
+    sup = Supervisor(SupervisorConfig(arm_zero_cycles=2), 50_000, 0.87)
+    arm(sup)
+    assert sup.assess(1.0, True, 80_000, state(samples=50, status=int(Status.ARMED))) is Mode.STARTING
+    assert sup.reason == "stale_feedback"
+    assert sup.assess(1.01, True, 1000, state(samples=51)) is Mode.STARTING
+    assert sup.assess(1.02, True, 1000, state(samples=52)) is Mode.ARMED
+
+
+def test_supervisor_latched_trip_stays():
+    sup = Supervisor(SupervisorConfig(), 50_000, 0.87)
+    arm(sup)
+    sup.trip("nonfinite", 1.0)
+    for k in range(20):
+        assert sup.assess(1 + k * 0.01, True, 1000, state(samples=200 + k)) is Mode.TRIPPED
+
+
+def test_supervisor_estop_holds_until_released():
+    sup = Supervisor(SupervisorConfig(arm_zero_cycles=1), 50_000, 0.87)
+    arm(sup)
+    assert sup.assess(1.0, True, 1000, state(samples=60), estop_request=True) is Mode.ESTOP
+    assert sup.assess(1.1, True, 1000, state(samples=61), estop_request=True) is Mode.ESTOP
+    assert sup.assess(1.2, True, 1000, state(samples=62)) is Mode.STARTING
+    assert sup.assess(1.3, True, 1000, state(samples=63)) is Mode.ARMED
+
+
+# -- actuation -----------------------------------------------------------------------------------
+
+def test_inverse_model_round_trips_through_the_forward_model():
+    act = Actuation(MOTORS, math.radians(45), 12.0)
+    d = act.duties(8.0, 0.05, 0.6, 0.0, 0.1, 11.5)
+    assert not d.saturated
+    assert act.drive.force(d.drive, 0.6, 11.5) == pytest.approx(8.0, rel=1e-6)
+    assert act.steer.force(d.steer, 0.0, 11.5) == pytest.approx(0.05, rel=1e-6)
+
+
+def test_actuation_saturates_and_never_pushes_past_the_steering_limit():
+    act = Actuation(MOTORS, math.radians(45), 12.0)
+    d = act.duties(1e6, 1.0, 0.0, 0.0, math.radians(46), 12.0)
+    assert d.saturated and abs(d.drive) <= 1.0 and d.steer == 0.0 and d.torque_steer == 0.0
+    assert steer_limited(-1.0, math.radians(46), math.radians(45)) == -1.0
+    assert act.duties(math.nan, 0.0, 0.0, 0.0, 0.0, 12.0).drive == 0.0
+    assert to_wire(1.5) == 10000 and to_wire(-0.25) == -2500 and to_wire(math.inf) == 0
+    # no battery reading: the nominal voltage is used
+    assert act.duties(5.0, 0.0, 0.0, 0.0, 0.0, 0.0).drive == act.duties(5.0, 0.0, 0.0, 0.0, 0.0, 12.0).drive
+
+
+# -- UDP reference -------------------------------------------------------------------------------
+
+def test_parse_command_forms():
+    assert parse_command(b'{"v": 0.5, "delta": 0.1}', 0.2).delta == 0.1
+    assert parse_command(b'{"v": 0.5, "omega": 0.2}', 0.2).omega == 0.2
+    c = parse_command(b'{"linear": {"x": 0.6}, "angular": {"z": 0.4}}', 0.2)
+    assert c.delta == pytest.approx(math.atan(0.2 * 0.4 / 0.6))  # Eq. 3
+    assert parse_command(b'{"stop": true}', 0.2).stop
+    for bad in (b"garbage", b"[1, 2]", b'{"v": NaN, "delta": 0}', b'{"v": 0.5}', b'{"v": "fast", "delta": 0}',
+                b"\xff\xfe"):
+        with pytest.raises(ValueError):
+            parse_command(bad, 0.2)
+
+
+@pytest.mark.timeout(10)
+def test_udp_reference_counts_rejections_keeps_the_last_good_and_times_out():
+    ref = UdpReference("127.0.0.1", 0, 0.05, 1.0, 0.2, math.radians(45), 10.0)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        tx.sendto(json.dumps({"v": 3.0, "omega": 0.2}).encode(), ref.address)
+        tx.sendto(b"not json", ref.address)
+        time.sleep(0.02)
+        t = now_ns()
+        ref.poll(t)
+        assert ref.accepted == 1 and ref.rejected == 1
+        v, omega, why = ref.reference(t, 0.0)
+        assert (v, omega, why) == (1.0, 0.2, "")  # clamped to max_speed; the garbage lost nothing
+        assert ref.reference(t + 60_000_000, 0.0) == (0.0, 0.0, "udp_timeout")
+        assert ref.timeouts == 1
+    finally:
+        tx.close()
+        ref.close()
