@@ -1,0 +1,79 @@
+// The firmware's state machine: handshake, arming, command watchdog, Config, Feedback,
+// telemetry relay. Pure logic over hal.h, so the host tests run it against the shim.
+//
+// Semantics (protocol/flags.py; the SIL device's sim/device/firmware.py emulates the same):
+// - Boot: disarmed, bridges off; an unsolicited Hello and a Log(BOOT, MCUSR). Feedback streams
+//   every feedback period from boot on.
+// - Hello: answered with ours. Compatible version: HOST_SEEN, latched faults cleared, command
+//   sequence tracking restarted. Incompatible: disarm, Faults.VERSION, never arms.
+// - Command: rejected (BAD_COMMAND, the watchdog is not fed) when its seq is not newer than the
+//   last accepted one (a duplicate or a reordered old frame). Accepted: feeds the watchdog.
+//   ESTOP latches the e-stop; a Command without ESTOP and without ENABLE clears it (if the input
+//   is closed) and disarms; an ENABLE rising edge arms (HOST_SEEN, no e-stop, no undervoltage).
+// - Command watchdog: armed and no accepted Command for watchdog_ms: disarm, WATCHDOG_TRIPPED
+//   (until the next arming), Faults.WATCHDOG and one Fault message; re-arming needs a Command
+//   without ENABLE first.
+// - Config: only while disarmed (else BUSY); clamped to fw_config.h's limits; always acked.
+// - Frame errors (CRC, framing, length, type, range, version) latch Faults.RX_FRAME.
+#pragma once
+
+#include <stdint.h>
+
+#include "cmd_watchdog.h"
+#include "settings.h"
+
+class Firmware {
+ public:
+  void begin(uint32_t now_us);       // after hal::begin()
+  void on_byte(uint8_t b, uint32_t now_us);
+  void poll(uint32_t now_us);        // e-stop, battery, watchdog, feedback schedule
+
+  // Observers (tests, status)
+  uint16_t status() const;
+  uint16_t faults() const { return faults_; }
+  bool armed() const { return armed_; }
+  const proto::Config& config() const { return config_; }
+  const proto::Stats& rx_stats() const { return decoder_.stats; }
+  uint32_t tx_dropped() const { return tx_dropped_; }
+  uint32_t relay_dropped() const { return relay_dropped_; }
+  uint32_t feedback_overruns() const { return feedback_overruns_; }
+  uint16_t last_cmd_seq() const { return last_cmd_seq_; }
+
+ private:
+  void handle(const proto::Message& m, uint32_t now_us);
+  void on_hello(const proto::Hello& h, uint32_t now_us);
+  void on_command(const proto::Command& c, uint32_t now_us);
+  void on_config(const proto::Config& c, uint32_t now_us);
+  void relay();
+  void check_rx_errors(uint32_t now_us);
+  void check_inputs(uint32_t now_us);
+  void send_feedback(uint32_t now_us);
+  void arm();
+  void disarm();
+  void apply_outputs();
+  void raise_fault(uint16_t code, uint32_t detail, uint32_t now_us);
+  void log(uint8_t level, uint16_t code, int32_t arg);
+  void send_hello();
+  void send_ack(uint8_t result);
+  template <typename T>
+  bool send(T& m);
+
+  proto::Decoder decoder_;
+  proto::Config config_;
+  CommandWatchdog watchdog_;
+  uint16_t period_ticks_ = 0;
+  uint16_t tx_seq_ = 0;
+  uint16_t last_cmd_seq_ = 0;
+  bool have_cmd_seq_ = false;
+  int16_t drive_duty_ = 0, steer_duty_ = 0;
+  bool armed_ = false, brake_ = false, estop_ = false, estop_input_ = false;
+  bool host_seen_ = false, configured_ = false, watchdog_tripped_ = false, prev_enable_ = false;
+  bool undervoltage_ = false, low_battery_ = false;
+  uint16_t faults_ = 0;
+  uint16_t battery_mv_ = 0;
+  uint32_t battery_filt_ = 0;  // mV << kBatteryFilterShift
+  uint32_t rx_rejected_seen_ = 0;
+  uint16_t enc_errors_seen_[2] = {0, 0};
+  uint32_t next_feedback_us_ = 0;
+  uint32_t tx_dropped_ = 0, relay_dropped_ = 0, feedback_overruns_ = 0;
+};

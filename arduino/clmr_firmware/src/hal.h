@@ -1,0 +1,37 @@
+// Hardware abstraction: the only functions through which the firmware logic touches the
+// board. hal_avr.cpp implements them on the Mega 2560; the host unit tests link a shim
+// (tests/firmware/host/hal_shim.cpp) that records every call.
+#pragma once
+
+#include <stddef.h>
+#include <stdint.h>
+
+#include "duty.h"
+
+namespace hal {
+
+constexpr uint32_t kCpuHz = 16000000UL;
+// Host link on Serial (USB): 1 Mbaud, exact on 16 MHz (U2X, UBRR = 1).
+constexpr uint32_t kHostBaud = 1000000UL;
+// ESP32 link on Serial1: 500 kbaud, exact on 16 MHz (U2X, UBRR = 3) and on the ESP32's 80 MHz APB.
+constexpr uint32_t kRelayBaud = 500000UL;
+
+enum Channel : uint8_t { kDrive = 0, kSteer = 1 };
+
+void begin();                          // pins, timers, interrupts, serial ports, ADC
+uint32_t micros();
+void set_pwm_period(uint16_t period_ticks);   // stops, re-tops and restarts the PWM timer
+void set_bridge(Channel ch, const BridgeOutput& out);
+void read_encoders(int32_t counts[2], uint16_t errors[2]);  // atomic snapshot (invalid transitions)
+bool poll_adc();                       // advances the battery / pot conversions; true: new battery sample
+uint16_t battery_mv();
+uint16_t steer_sensor_raw();           // 0xFFFF when no potentiometer is fitted
+bool estop_input();                    // true while the e-stop loop is open
+void status_led(bool on);
+int host_read();                       // next received byte, or -1
+bool host_write(const uint8_t* data, size_t n);   // false (nothing sent) when the TX buffer lacks room
+bool relay_write(const uint8_t* data, size_t n);  // same on the ESP32 link
+void kick_hw_watchdog();
+uint8_t reset_flags();                 // MCUSR at boot (bit 3 = watchdog reset)
+
+}  // namespace hal

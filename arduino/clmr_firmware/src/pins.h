@@ -1,0 +1,48 @@
+/* Pin map of the Mega 2560 board: the one place that names a pin.
+ *
+ * Two H-bridges driven PWM + DIR + EN (BTS7960/IBT-2 with a DIR inverter, Cytron MD10C, or
+ * L298N with ENx = PWM and INx = DIR / !DIR), two quadrature encoders whose A and B channels
+ * both sit on external-interrupt pins (4x decoding), a normally-closed e-stop loop, battery
+ * sense through a divider and an optional steering potentiometer. arduino/README.md has the
+ * wiring table.
+ *
+ * Given up for this map: I2C (pins 20/21 carry the steering encoder), analogWrite() on pins
+ * 6, 7, 8 and the Servo library (Timer 4 runs the fast PWM), attachInterrupt() (the firmware
+ * owns INT0, INT1, INT4, INT5).
+ *
+ * Plain C so that the simulation harness (arduino/harness/) includes the same table.
+ */
+#ifndef CLMR_PINS_H
+#define CLMR_PINS_H
+
+enum clmr_pin {
+  /* Arduino pin numbers */
+  CLMR_PIN_DRIVE_ENC_A = 2,   /* PE4 / INT4 */
+  CLMR_PIN_DRIVE_ENC_B = 3,   /* PE5 / INT5 */
+  CLMR_PIN_STEER_ENC_A = 21,  /* PD0 / INT0 */
+  CLMR_PIN_STEER_ENC_B = 20,  /* PD1 / INT1 */
+  CLMR_PIN_DRIVE_PWM = 6,     /* PH3 / OC4A */
+  CLMR_PIN_STEER_PWM = 7,     /* PH4 / OC4B */
+  CLMR_PIN_DRIVE_DIR = 22,    /* PA0, high = forward (positive duty) */
+  CLMR_PIN_STEER_DIR = 23,    /* PA1, high = positive steering duty */
+  CLMR_PIN_DRIVE_EN = 24,     /* PA2, high = bridge enabled; low = outputs off (coast) */
+  CLMR_PIN_STEER_EN = 25,     /* PA3 */
+  CLMR_PIN_ESTOP = 26,        /* PA4, pull-up; the NC loop to GND holds it low, open = e-stop */
+  CLMR_PIN_STATUS_LED = 13,   /* PB7, on while armed */
+  CLMR_ADC_BATTERY = 0,       /* A0 (PF0), battery through the divider below */
+  CLMR_ADC_STEER_POT = 1,     /* A1 (PF1), steering potentiometer wiper */
+  /* Serial1 (18 = TX1, 19 = RX1) goes to the ESP32: divide TX1 down to 3.3 V. */
+
+  /* The same pins as port bits (interrupt handlers, simulation harness) */
+  CLMR_PORT_DRIVE_ENC = 'E', CLMR_BIT_DRIVE_ENC_A = 4, CLMR_BIT_DRIVE_ENC_B = 5,
+  CLMR_PORT_STEER_ENC = 'D', CLMR_BIT_STEER_ENC_A = 0, CLMR_BIT_STEER_ENC_B = 1,
+  CLMR_PORT_PWM = 'H', CLMR_BIT_DRIVE_PWM = 3, CLMR_BIT_STEER_PWM = 4,
+  CLMR_PORT_BRIDGE = 'A', CLMR_BIT_DRIVE_DIR = 0, CLMR_BIT_STEER_DIR = 1,
+  CLMR_BIT_DRIVE_EN = 2, CLMR_BIT_STEER_EN = 3, CLMR_BIT_ESTOP = 4,
+
+  /* Battery divider 20k over 10k: V_bat = V_adc * 30 / 10 (15 V full scale) */
+  CLMR_BATTERY_DIVIDER_X10 = 30,
+  CLMR_HAS_STEER_POT = 1      /* 0: Feedback.steer_sensor reports 0xFFFF (none) */
+};
+
+#endif
