@@ -32,14 +32,14 @@ def _isfinite(x: float) -> bool:
 SCALAR = SimpleNamespace(
     name="scalar", sin=math.sin, cos=math.cos, tan=math.tan, atan=math.atan, atan2=math.atan2,
     sqrt=math.sqrt, exp=math.exp, abs=abs, sign=_sign, copysign=math.copysign, maximum=max,
-    minimum=min, clip=_clip, where=_where, isfinite=_isfinite, zeros=lambda shape: 0.0,
+    minimum=min, clip=_clip, where=_where, isfinite=_isfinite, zeros=lambda shape: 0.0, erf=math.erf,
 )
 
 ARRAY = SimpleNamespace(
     name="array", sin=np.sin, cos=np.cos, tan=np.tan, atan=np.arctan, atan2=np.arctan2,
     sqrt=np.sqrt, exp=np.exp, abs=np.abs, sign=np.sign, copysign=np.copysign, maximum=np.maximum,
     minimum=np.minimum, clip=np.clip, where=np.where, isfinite=np.isfinite,
-    zeros=lambda shape: np.zeros(shape),
+    zeros=lambda shape: np.zeros(shape), erf=np.vectorize(math.erf, otypes=[float]),
 )
 
 

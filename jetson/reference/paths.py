@@ -10,7 +10,10 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from jetson.config import bounded
+from jetson.control.ops import ARRAY, SCALAR
 from jetson.reference.sample import RefSample, sample_from_derivatives
 
 Vec = tuple[float, float]
@@ -21,12 +24,17 @@ class Trajectory:
 
     L: float = 0.2
 
-    def derivatives(self, t: float) -> tuple[Vec, Vec, Vec, Vec, Vec]:
+    def derivatives(self, t, xp=SCALAR) -> tuple[Vec, Vec, Vec, Vec, Vec]:
         raise NotImplementedError
 
     def sample(self, t: float) -> RefSample:
         """Reference at time ``t`` (s): pose, ``w_r``, ``ẇ_r`` (see :class:`RefSample`)."""
         return sample_from_derivatives(float(t), self.derivatives(float(t)), self.L)
+
+    def sample_many(self, t) -> RefSample:
+        """References at an array of times: a RefSample whose fields are arrays."""
+        t = np.asarray(t, dtype=float)
+        return sample_from_derivatives(t, self.derivatives(t, ARRAY), self.L, ARRAY)
 
 
 @dataclass(frozen=True)
@@ -37,9 +45,9 @@ class Circle(Trajectory):
     rate: float = bounded(0.4, 0.0, 100.0, lo_open=True, unit="rad/s")
     L: float = bounded(0.2, 0.0, 10.0, lo_open=True, unit="m")
 
-    def derivatives(self, t):
+    def derivatives(self, t, xp=SCALAR):
         R, c = self.radius, self.rate
-        s, co = math.sin(c * t), math.cos(c * t)
+        s, co = xp.sin(c * t), xp.cos(c * t)
         return ((R * s, -R * co + R), (R * c * co, R * c * s), (-R * c * c * s, R * c * c * co),
                 (-R * c ** 3 * co, -R * c ** 3 * s), (R * c ** 4 * s, -R * c ** 4 * co))
 
@@ -52,21 +60,21 @@ class Lemniscate(Trajectory):
     rate: float = bounded(0.25, 0.0, 100.0, lo_open=True, unit="rad/s")
     L: float = bounded(0.2, 0.0, 10.0, lo_open=True, unit="m")
 
-    def derivatives(self, t):
+    def derivatives(self, t, xp=SCALAR):
         A, c = self.size, self.rate
-        s1, c1 = math.sin(c * t), math.cos(c * t)
-        s2, c2 = math.sin(2 * c * t), math.cos(2 * c * t)
+        s1, c1 = xp.sin(c * t), xp.cos(c * t)
+        s2, c2 = xp.sin(2 * c * t), xp.cos(2 * c * t)
         h, w = A / 2.0, 2.0 * c
         return ((A * s1, h * s2), (A * c * c1, h * w * c2), (-A * c * c * s1, -h * w * w * s2),
                 (-A * c ** 3 * c1, -h * w ** 3 * c2), (A * c ** 4 * s1, h * w ** 4 * s2))
 
 
-def _phi(z: float) -> float:
-    return math.exp(-0.5 * z * z) / math.sqrt(2.0 * math.pi)
+def _phi(z, xp=SCALAR):
+    return xp.exp(-0.5 * z * z) / math.sqrt(2.0 * math.pi)
 
 
-def _Phi(z: float) -> float:
-    return 0.5 * (1.0 + math.erf(z / math.sqrt(2.0)))
+def _Phi(z, xp=SCALAR):
+    return 0.5 * (1.0 + xp.erf(z / math.sqrt(2.0)))
 
 
 @dataclass(frozen=True)
@@ -104,14 +112,14 @@ class Waypoints(Trajectory):
                       for tk, va, vb in zip(times[1:], vels, vels[1:], strict=False))
         object.__setattr__(self, "_knots", (pts[0], vels[0], jumps))
 
-    def derivatives(self, t):
+    def derivatives(self, t, xp=SCALAR):
         (x0, y0), (vx, vy), jumps = self._knots
         sg = self.blend
         p = [x0 + vx * t, y0 + vy * t]
         d1, d2, d3, d4 = [vx, vy], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]
         for tk, dvx, dvy in jumps:
             z = (t - tk) / sg
-            P, f = _Phi(z), _phi(z)
+            P, f = _Phi(z, xp), _phi(z, xp)
             psi = sg * (z * P + f)       # ∫ Φ: the smoothed ramp (t − t_k)+
             g1, g2, g3 = f / sg, -z * f / sg ** 2, (z * z - 1.0) * f / sg ** 3
             for i, dv in ((0, dvx), (1, dvy)):

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+
+from jetson.control.ops import SCALAR
 
 
 @dataclass(frozen=True)
@@ -25,15 +26,16 @@ class RefSample:
     omega_dot: float
 
 
-def sample_from_derivatives(t: float, d, L: float) -> RefSample:
+def sample_from_derivatives(t, d, L: float, xp=SCALAR) -> RefSample:
     """Eq. 59-60 generalised: from ``d = ((x, y), (ẋ, ẏ), (ẍ, ÿ), (x⃛, y⃛), (x⁗, y⁗))`` to a RefSample.
 
     ``v = |ṗ|``, ``θ = atan2(ẏ, ẋ)``, curvature ``κ = (ẋÿ − ẏẍ)/v³``, ``θ̇ = v κ``,
     ``δ = atan(L κ)`` (= atan2(θ̇ L, v), Eq. 60), ``ω = δ̇``, ``ω̇ = δ̈`` by the chain rule.
+    Works on floats or, with ``xp=ARRAY``, on arrays of times.
     """
     (x, y), (x1, y1), (x2, y2), (x3, y3), (x4, y4) = d
     q = x1 * x1 + y1 * y1
-    v = math.sqrt(q)
+    v = xp.sqrt(q)
     c = x1 * y2 - y1 * x2
     c1 = x1 * y3 - y1 * x3
     c2 = x2 * y3 + x1 * y4 - y2 * x3 - y1 * x4
@@ -44,8 +46,8 @@ def sample_from_derivatives(t: float, d, L: float) -> RefSample:
     k2 = (c2 / (q * v) - 3.0 * c1 * q1 / (q * q * v) + 3.75 * c * q1 * q1 / (q ** 3 * v)
           - 1.5 * c * q2 / (q * q * v))
     den = 1.0 + (L * k) ** 2
-    delta = math.atan(L * k)
+    delta = xp.atan(L * k)
     ddelta = L * k1 / den
     dddelta = L * k2 / den - 2.0 * L ** 3 * k * k1 * k1 / (den * den)
-    return RefSample(t=t, x=x, y=y, theta=math.atan2(y1, x1), v=v, delta=delta, omega=ddelta,
+    return RefSample(t=t, x=x, y=y, theta=xp.atan2(y1, x1), v=v, delta=delta, omega=ddelta,
                      theta_dot=v * k, v_dot=q1 / (2.0 * v), omega_dot=dddelta)

@@ -22,6 +22,7 @@ import math
 from dataclasses import dataclass, replace
 
 from jetson.config import bounded
+from jetson.control.ops import SCALAR
 from jetson.reference.sample import RefSample
 
 
@@ -45,10 +46,10 @@ def wrap_angle(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
-def pose_error(ref: RefSample, x: float, y: float, theta: float):
+def pose_error(ref: RefSample, x, y, theta, xp=SCALAR):
     """``(e_x, e_y, e_θ)``: reference pose minus robot pose, in the robot frame (Kanayama 1990)."""
     dx, dy = ref.x - x, ref.y - y
-    c, s = math.cos(theta), math.sin(theta)
+    c, s = xp.cos(theta), xp.sin(theta)
     return c * dx + s * dy, -s * dx + c * dy, wrap_angle(ref.theta - theta)
 
 
@@ -64,13 +65,12 @@ def track(ref: RefSample, x: float, y: float, theta: float, delta: float,
     return replace(ref, v=v_c, omega=omega_c)
 
 
-def track_velocities(ref: RefSample, x: float, y: float, theta: float, delta: float,
-                     g: TrackingGains = TrackingGains()):
-    """``(v_c, ω_c)`` of the law in the module docstring (floats; the simulator's fast path)."""
-    ex, ey, eth = pose_error(ref, x, y, theta)
-    v_c = ref.v * math.cos(eth) + g.k_x * ex
-    yaw_c = ref.theta_dot + ref.v * (g.k_y * ey + g.k_theta * math.sin(eth))
-    v_den = v_c if abs(v_c) >= g.v_min else math.copysign(g.v_min, v_c if v_c != 0.0 else 1.0)
+def track_velocities(ref: RefSample, x, y, theta, delta, g: TrackingGains = TrackingGains(), xp=SCALAR):
+    """``(v_c, ω_c)`` of the law in the module docstring (floats, or arrays of runs with ``xp=ARRAY``)."""
+    ex, ey, eth = pose_error(ref, x, y, theta, xp)
+    v_c = ref.v * xp.cos(eth) + g.k_x * ex
+    yaw_c = ref.theta_dot + ref.v * (g.k_y * ey + g.k_theta * xp.sin(eth))
+    v_den = xp.where(xp.abs(v_c) >= g.v_min, v_c, xp.copysign(g.v_min, v_c))
     dmax = math.radians(g.delta_max_deg)
-    delta_c = min(max(math.atan(g.L * yaw_c / v_den), -dmax), dmax)
+    delta_c = xp.clip(xp.atan(g.L * yaw_c / v_den), -dmax, dmax)
     return v_c, ref.omega + g.k_delta * (delta_c - delta)

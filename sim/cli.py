@@ -1,0 +1,138 @@
+"""``clmr sim``: simulate one closed-loop scenario, or a batch of seeds, and print its metrics."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+from jetson.config import ConfigError, from_mapping, to_mapping
+from jetson.control import NAMES
+from jetson.reference import TRAJECTORIES
+from sim.disturbance import CHANNELS
+from sim.metrics import KEYS, median_summary
+from sim.scenario import MODES, SCENARIOS, ScenarioConfig, load_scenario
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    d = ScenarioConfig()
+    parser.add_argument("--controller", choices=NAMES, default=None, help=f"default {d.controller}")
+    parser.add_argument("--trajectory", choices=TRAJECTORIES, default=None, help=f"default {d.trajectory}")
+    parser.add_argument(
+        "--mode",
+        choices=MODES,
+        default=None,
+        help="paper: reference velocities straight to the controller; "
+        "tracking: pose-tracking outer loop corrects them (default paper)",
+    )
+    parser.add_argument("--scenario", choices=SCENARIOS, default=None, help="default ideal")
+    parser.add_argument(
+        "--disturbance-channels",
+        dest="channels",
+        choices=CHANNELS,
+        default=None,
+        help="both: literal Sec. 4.2 reading; drive: drive channel only (default)",
+    )
+    parser.add_argument(
+        "--rate",
+        default=None,
+        help="'continuous' (controller per RK4 stage, default) or a rate in Hz (zero-order hold)",
+    )
+    parser.add_argument("--dt", type=float, default=None, help="RK4 step in s (default 0.001)")
+    parser.add_argument("--duration", type=float, default=None, help="simulated time in s (default 25)")
+    parser.add_argument("--seed", type=int, default=None, help="disturbance seed (default 0)")
+    parser.add_argument(
+        "--seeds",
+        type=int,
+        default=None,
+        help="run N seeds (seed .. seed+N-1) as one vectorised batch; report medians",
+    )
+    parser.add_argument(
+        "--config", default=None, help="TOML file with [scenario] (ScenarioConfig keys) and [gains] tables"
+    )
+    parser.add_argument("--json", action="store_true", help="print one JSON object to stdout")
+    parser.add_argument("--plot", default=None, metavar="DIR", help="write PNG figures of the run to DIR")
+
+
+def _scenario_from_args(args) -> tuple:
+    over = {}
+    for name in ("controller", "trajectory", "mode", "scenario", "channels", "dt", "duration", "seed"):
+        val = getattr(args, name)
+        if val is not None:
+            over[name] = val
+    if args.rate is not None:
+        if args.rate == "continuous":
+            over["rate_hz"] = 0.0
+        else:
+            try:
+                over["rate_hz"] = float(args.rate)
+            except ValueError:
+                raise ConfigError(
+                    f"--rate must be 'continuous' or a number of Hz, got {args.rate!r}"
+                ) from None
+            if over["rate_hz"] <= 0:
+                raise ConfigError("--rate in Hz must be > 0")
+    if args.config:
+        cfg, gains = load_scenario(args.config, **over)
+    else:
+        cfg, gains = from_mapping(ScenarioConfig, over, "scenario"), None
+    cfg.hold_steps  # noqa: B018  (raises a clear error if the rate does not divide the step)
+    if args.seeds is not None and args.seeds < 1:
+        raise ConfigError("--seeds must be >= 1")
+    return cfg, gains
+
+
+def main(args) -> int:
+    from sim.engine import simulate
+
+    try:
+        cfg, gains = _scenario_from_args(args)
+    except (ConfigError, ValueError) as exc:
+        print(f"clmr sim: {exc}", file=sys.stderr)
+        return 2
+    if args.seeds:
+        seeds = list(range(cfg.seed, cfg.seed + args.seeds))
+        res = simulate(cfg, seeds=seeds, gains=gains)
+        out = median_summary(res.metrics)
+        out["per_seed"] = res.metrics
+        out["seeds"] = seeds
+    else:
+        res = simulate(cfg, gains=gains, record=bool(args.plot))
+        out = dict(res.metrics)
+    out["config"] = to_mapping(cfg)
+    out["wall_s"] = round(res.wall_s, 3)
+    if args.plot:
+        from sim.plots import plot_run
+
+        run = (
+            res
+            if not args.seeds
+            else simulate(dataclasses.replace(cfg, seed=seeds[0]), gains=gains, record=True)
+        )
+        for path in plot_run(run, Path(args.plot)):
+            print(f"wrote {path}", file=sys.stderr)
+    if args.json:
+        json.dump(out, sys.stdout, allow_nan=False)
+        sys.stdout.write("\n")
+    else:
+        _print_human(cfg, out, bool(args.seeds))
+    return 0
+
+
+def _print_human(cfg: ScenarioConfig, out: dict, batch: bool) -> None:
+    rate = "continuous" if cfg.rate_hz == 0 else f"{cfg.rate_hz:g} Hz ZOH"
+    print(
+        f"{cfg.controller} | {cfg.trajectory} | {cfg.mode} | {cfg.scenario} ({cfg.channels}) | {rate} | "
+        f"dt {cfg.dt:g} s | {cfg.duration:g} s" + (f" | median of {len(out['seeds'])} seeds" if batch else "")
+    )
+    for key in KEYS:
+        val = out[key]
+        text = (
+            "never"
+            if val is None and key == "convergence_time"
+            else ("n/a" if val is None else (str(val) if isinstance(val, bool) else f"{val:.6g}"))
+        )
+        print(f"  {key:<18} {text}")
+    print(f"  {'wall time':<18} {out['wall_s']} s")

@@ -1,0 +1,245 @@
+"""Fixed-step RK4 closed loop: plant (Eq. 5, 19), disturbance (Sec. 4.2), controller, optional
+pose-tracking loop. One code path runs a single run (floats) or a batch of seeds (arrays (N,)).
+
+Per step of length ``h``: RK4 stages at ``t, t+h/2, t+h/2, t+h``. Continuous mode evaluates the
+controller at every stage (stage 1 commits the sample, stages 2-4 do not: see
+:mod:`jetson.control.controllers`); zero-order-hold mode evaluates it every ``1/rate`` seconds and
+holds ``T`` in between. The steering hard stop ``|δ| <= δ_max`` is applied after each step (δ
+clamped, an outward steering rate set to 0: an inelastic stop).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from jetson.control import gains_from_mapping, make_controller
+from jetson.control.ops import ARRAY, SCALAR
+from jetson.dynamics import ModelConstants, state_derivative
+from jetson.reference import make_trajectory, track_velocities
+from sim.disturbance import Disturbance
+from sim.metrics import MetricAccumulator
+from sim.scenario import ScenarioConfig
+
+RECORD_FIELDS = (
+    "t",
+    "x",
+    "y",
+    "theta",
+    "delta",
+    "v",
+    "omega",
+    "x_r",
+    "y_r",
+    "theta_r",
+    "v_ref",
+    "omega_ref",
+    "torque_drive",
+    "torque_steer",
+    "dist_drive",
+    "dist_steer",
+    "s_v",
+    "s_omega",
+    "k1_v",
+    "k1_omega",
+    "k2_v",
+    "k2_omega",
+    "eps_hat",
+)
+
+
+@dataclass
+class SimResult:
+    """Metrics (floats for one run, lists for a batch), and the time series if recorded."""
+
+    config: ScenarioConfig
+    metrics: dict
+    seeds: list
+    series: dict = field(default_factory=dict)
+    wall_s: float = 0.0
+
+
+class _Ref:
+    """Reference on the half-step grid: ``ref.field[j]`` is the value at ``t = j h / 2``."""
+
+    def __init__(self, traj, h: float, n: int):
+        s = traj.sample_many(np.arange(2 * n + 3) * (0.5 * h))
+        self.fields = {
+            k: getattr(s, k).tolist()
+            for k in ("x", "y", "theta", "v", "delta", "omega", "theta_dot", "v_dot", "omega_dot")
+        }
+
+    def at(self, j: int):
+        return _Point({k: v[j] for k, v in self.fields.items()})
+
+
+class _Point:
+    __slots__ = ("x", "y", "theta", "v", "delta", "omega", "theta_dot", "v_dot", "omega_dot")
+
+    def __init__(self, d):
+        for k, v in d.items():
+            setattr(self, k, v)
+
+
+def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False) -> SimResult:
+    """Run ``cfg`` for one seed (``seeds=None``: ``cfg.seed``, float path) or a list of seeds
+    (array path, one run per seed). ``gains``: a gains dataclass or TOML table for the controller.
+    A diverging run stops (or, in a batch, is frozen) and is reported, never raised."""
+    import time
+
+    t_wall = time.perf_counter()
+    scalar = seeds is None
+    seeds = [cfg.seed] if scalar else [int(s) for s in seeds]
+    xp = SCALAR if scalar else ARRAY
+    N = len(seeds)
+    robot = cfg.robot
+    k = ModelConstants.of(robot)
+    if isinstance(gains, dict):
+        gains = gains_from_mapping(cfg.controller, gains)
+    ctrl = make_controller(cfg.controller, gains=gains, robot=robot, xp=xp)
+    traj = make_trajectory(cfg.trajectory, L=robot.L)
+    h, n = cfg.dt, cfg.steps
+    every = cfg.hold_steps
+    ref = _Ref(traj, h, n)
+    R = ref.fields
+    dist = Disturbance(
+        cfg.disturbance, cfg.channels, seeds, cfg.duration + 2 * h, enabled=cfg.scenario == "disturbed"
+    )
+    g1, g2 = dist.gains()
+    tracking = cfg.mode == "tracking"
+    tg = cfg.tracking
+    dmax = robot.delta_max
+    acc = MetricAccumulator(cfg.band_v, cfg.band_omega, xp)
+
+    def init(val):
+        return float(val) if scalar else np.full(N, float(val))
+
+    r0 = ref.at(0)
+    st = [init(r0.x), init(r0.y), init(r0.theta), init(r0.delta), init(cfg.v0), init(cfg.omega0)]
+    diverged = False if scalar else np.zeros(N, dtype=bool)
+
+    def wref(j, s):
+        """Reference velocities the controller tracks at half-step ``j`` for state ``s``."""
+        if tracking:
+            return track_velocities(ref.at(j), s[0], s[1], s[2], s[3], tg, xp)
+        return R["v"][j], R["omega"][j]
+
+    def control(j, s, advance):
+        vr, omr = wref(j, s)
+        return ctrl.torque(0.5 * h * j, s[4], s[5], s[3], vr, omr, R["v_dot"][j], R["omega_dot"][j], advance)
+
+    def deriv(s, T1, T2, rd, rs):
+        return state_derivative(k, s[2], s[3], s[4], s[5], T1 * g1 + rd, T2 * g2 + rs, xp)
+
+    rows = []
+    held = None
+    err_ctx = np.errstate(all="ignore") if not scalar else _Null()
+    with err_ctx:
+        for i in range(n + 1):
+            t = i * h
+            j = 2 * i
+            if every == 0 or i % every == 0 or held is None:
+                held = control(j, st, True)
+            T1, T2 = held
+            # record / metrics at the step boundary
+            vr, omr = wref(j, st)
+            ex, ey = st[0] - R["x"][j], st[1] - R["y"][j]
+            ev, eo = st[4] - vr, st[5] - omr
+            acc.update(t, ex, ey, ev, eo, T1, T2)
+            rd, rs = dist.random_part(t, scalar)
+            if record:
+                rows.append(
+                    (
+                        t,
+                        *st,
+                        R["x"][j],
+                        R["y"][j],
+                        R["theta"][j],
+                        vr,
+                        omr,
+                        T1,
+                        T2,
+                        (g1 - 1.0) * T1 + rd,
+                        (g2 - 1.0) * T2 + rs,
+                        *ctrl.diag,
+                    )
+                )
+            # divergence
+            bad = _bad(xp, ex, ey, st, cfg.error_bound, cfg.speed_bound)
+            if scalar:
+                if bad:
+                    diverged = True
+                    break
+            else:
+                diverged = diverged | bad
+                if diverged.all():
+                    break
+            if i == n:
+                break
+            # RK4
+            k1 = deriv(st, T1, T2, rd, rs)
+            s2 = [a + 0.5 * h * b for a, b in zip(st, k1, strict=True)]
+            if every == 0:
+                T1, T2 = control(j + 1, s2, False)
+            k2 = deriv(s2, T1, T2, rd, rs)
+            s3 = [a + 0.5 * h * b for a, b in zip(st, k2, strict=True)]
+            if every == 0:
+                T1, T2 = control(j + 1, s3, False)
+            k3 = deriv(s3, T1, T2, rd, rs)
+            s4 = [a + h * b for a, b in zip(st, k3, strict=True)]
+            if every == 0:
+                T1, T2 = control(j + 2, s4, False)
+            k4 = deriv(s4, T1, T2, rd, rs)
+            st = [
+                a + (h / 6.0) * (b + 2.0 * c + 2.0 * d + e)
+                for a, b, c, d, e in zip(st, k1, k2, k3, k4, strict=True)
+            ]
+            st[3], st[5] = _steering_stop(xp, st[3], st[5], dmax)
+    metrics = acc.result(diverged, h)
+    series = {}
+    if record:
+        arr = np.asarray(rows, dtype=float)
+        series = {name: arr[:, c] for c, name in enumerate(RECORD_FIELDS)}
+    return SimResult(cfg, metrics, seeds, series, time.perf_counter() - t_wall)
+
+
+def _steering_stop(xp, delta, omega, dmax):
+    if xp is SCALAR:
+        if delta > dmax:
+            return dmax, min(omega, 0.0)
+        if delta < -dmax:
+            return -dmax, max(omega, 0.0)
+        return delta, omega
+    over, under = delta > dmax, delta < -dmax
+    omega = np.where(over, np.minimum(omega, 0.0), np.where(under, np.maximum(omega, 0.0), omega))
+    return np.clip(delta, -dmax, dmax), omega
+
+
+def _bad(xp, ex, ey, st, ebound, sbound):
+    if xp is SCALAR:
+        return not (
+            abs(ex) < ebound
+            and abs(ey) < ebound
+            and abs(st[4]) < sbound
+            and abs(st[5]) < sbound
+            and math.isfinite(st[2])
+            and math.isfinite(st[3])
+        )
+    return ~(
+        (np.abs(ex) < ebound)
+        & (np.abs(ey) < ebound)
+        & (np.abs(st[4]) < sbound)
+        & (np.abs(st[5]) < sbound)
+        & np.isfinite(st[2])
+        & np.isfinite(st[3])
+    )
+
+
+class _Null:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
