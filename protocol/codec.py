@@ -1,7 +1,8 @@
 """Python codec: ``encode(message) -> bytes`` and the streaming :class:`Decoder`.
 
-Frame = COBS(header | payload | crc16) + 0x00, with header = version u8, type u8, seq u16 LE and
-crc16 = CRC-16/CCITT-FALSE over header and payload, little-endian (see PROTOCOL.md).
+Frame on the wire = COBS(header | payload) | trailer | 0x00, with header = version u8, type u8,
+seq u16 LE, and trailer = CRC-16/CCITT-FALSE of the COBS bytes in three zero-free bytes
+(see PROTOCOL.md).
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 from . import cobs
-from .crc import crc16
+from .crc import TRAILER_BYTES, crc16, trailer
 from .messages import (
     BY_CLASS,
     HEADER_BYTES,
@@ -25,10 +26,9 @@ from .messages import (
 )
 
 HELLO_TYPE = Hello.TYPE_ID
-_MAX_ENCODED = MAX_FRAME_BYTES - 1  # COBS bytes before the delimiter
-_MIN_RAW = HEADER_BYTES + 2
+_MAX_PART = MAX_FRAME_BYTES - 1  # COBS bytes + trailer, before the delimiter
+_MIN_PART = 1 + HEADER_BYTES + TRAILER_BYTES
 _HEADER = struct.Struct("<BBH")
-_CRC = struct.Struct("<H")
 
 
 class EncodeError(ValueError):
@@ -76,8 +76,8 @@ def encode(msg: Any, version: int = PROTOCOL_VERSION) -> bytes:
     seq = msg.seq
     if isinstance(seq, bool) or not isinstance(seq, int) or not 0 <= seq <= 0xFFFF:
         raise EncodeError(f"{type(msg).__name__}.seq = {seq!r} is not a u16")
-    body = _HEADER.pack(version, msg.TYPE_ID, seq) + payload
-    return cobs.encode(body + _CRC.pack(crc16(body))) + b"\x00"
+    enc = cobs.encode(_HEADER.pack(version, msg.TYPE_ID, seq) + payload)
+    return enc + trailer(crc16(enc)) + b"\x00"
 
 
 class Encoder:
@@ -106,8 +106,8 @@ class DecoderStats:
     """Counters of a :class:`Decoder` (the C++ decoder keeps the same ones)."""
 
     frames: int = 0  # valid messages delivered
-    crc_errors: int = 0  # CRC mismatch
-    framing_errors: int = 0  # bad COBS, frame longer than MAX_FRAME_BYTES, or shorter than header+CRC
+    crc_errors: int = 0  # CRC mismatch or malformed CRC trailer
+    framing_errors: int = 0  # bad COBS, frame longer than MAX_FRAME_BYTES, or too short for header+CRC
     unknown_type: int = 0  # type id not in the table
     bad_length: int = 0  # payload length differs from the type's layout
     version_mismatch: int = 0  # header version differs (a Hello is still delivered)
@@ -136,8 +136,8 @@ _LAYOUT = {t: (s.cls, s.size, struct.Struct(s.fmt), _range_checks(s)) for t, s i
 class Decoder:
     """Streaming decoder: ``feed(bytes)`` returns the complete valid messages, in order; never raises.
 
-    Bytes are split at 0x00; each frame is COBS-decoded, CRC-checked, and its version, type,
-    length and field ranges are checked, in that order; a failure drops that frame only and
+    Bytes are split at 0x00; each frame's CRC is checked, then it is COBS-decoded and its version,
+    type, length and field ranges are checked, in that order; a failure drops that frame only and
     counts it in :attr:`stats`. An over-long run without 0x00 is dropped as one framing error.
     """
 
@@ -165,13 +165,13 @@ class Decoder:
             if self._discarding:
                 self._discarding = False
             elif part:
-                if len(part) > _MAX_ENCODED:
+                if len(part) > _MAX_PART:
                     self.stats.framing_errors += 1
                 else:
                     msg = self._frame(part)
                     if msg is not None:
                         out.append(msg)
-        if len(tail) > _MAX_ENCODED:
+        if len(tail) > _MAX_PART:
             if not self._discarding:
                 self.stats.framing_errors += 1
                 self._discarding = True
@@ -181,16 +181,22 @@ class Decoder:
 
     def _frame(self, enc: bytes) -> Any:
         st = self.stats
+        if len(enc) < _MIN_PART:
+            st.framing_errors += 1
+            return None
+        a, b, c = enc[-3], enc[-2], enc[-1]  # the trailer (protocol.crc.trailer_crc, inlined)
+        body = enc[:-3]
+        if ((a & b & c) < 0xC0 or c & 0x03
+                or crc16(body) != ((a & 0x3F) << 10) | ((b & 0x3F) << 4) | ((c >> 2) & 0x0F)):
+            st.crc_errors += 1
+            return None
         try:
-            raw = cobs.decode(enc)
+            raw = cobs.decode(body)
         except cobs.CobsError:
             st.framing_errors += 1
             return None
-        if len(raw) < _MIN_RAW:
+        if len(raw) < HEADER_BYTES:
             st.framing_errors += 1
-            return None
-        if crc16(raw[:-2]) != raw[-2] | (raw[-1] << 8):
-            st.crc_errors += 1
             return None
         version, type_id, seq = _HEADER.unpack_from(raw)
         if version != PROTOCOL_VERSION:
@@ -203,7 +209,7 @@ class Decoder:
             st.unknown_type += 1
             return None
         cls, size, unpacker, checks = layout
-        if len(raw) - _MIN_RAW != size:
+        if len(raw) - HEADER_BYTES != size:
             st.bad_length += 1
             return None
         values = unpacker.unpack_from(raw, HEADER_BYTES)

@@ -22,10 +22,10 @@ from . import flags as F
 PROTOCOL_VERSION = 1
 MAX_FRAME_BYTES = 64  # a whole frame on the wire, delimiter included: the Mega's RX buffer
 HEADER_BYTES = 4  # version u8, type u8, seq u16
-CRC_BYTES = 2
-# COBS adds one byte per started 254 bytes (one for any frame here) and the 0x00 delimiter follows.
-MAX_RAW_BYTES = MAX_FRAME_BYTES - 2
-MAX_PAYLOAD_BYTES = MAX_RAW_BYTES - HEADER_BYTES - CRC_BYTES
+TRAILER_BYTES = 3  # the CRC-16 in three zero-free bytes (protocol.crc.trailer)
+# wire = COBS(header | payload) | trailer | 0x00; COBS adds one byte per started 254 (one here).
+MAX_RAW_BYTES = MAX_FRAME_BYTES - 1 - TRAILER_BYTES - 1  # header + payload
+MAX_PAYLOAD_BYTES = MAX_RAW_BYTES - HEADER_BYTES
 
 # wire type -> (struct code, byte size, C type, lowest, highest)
 WIRE_TYPES: dict[str, tuple[str, int, str, float, float]] = {
@@ -72,8 +72,8 @@ class MessageSpec:
     @property
     def wire_bytes(self) -> int:
         """Bytes on the wire for one frame of this type (COBS overhead and delimiter included)."""
-        raw = HEADER_BYTES + self.size + CRC_BYTES
-        return raw + (raw // 254) + 1 + 1
+        raw = HEADER_BYTES + self.size
+        return raw + (raw // 254) + 1 + TRAILER_BYTES + 1
 
 
 MESSAGES: dict[int, MessageSpec] = {}  # type id -> spec, in id order

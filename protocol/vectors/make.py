@@ -15,7 +15,7 @@ from pathlib import Path
 
 from .. import cobs
 from ..codec import Decoder, encode
-from ..crc import crc16
+from ..crc import crc16, trailer
 from ..flags import Capabilities, CommandFlags, ConfigResult, FaultCode, Faults, LogCode, LogLevel, Status
 from ..messages import (
     Command,
@@ -94,19 +94,26 @@ def frames() -> list[dict]:
 
 
 def _raw_frame(body: bytes) -> bytes:
-    return cobs.encode(body + struct.pack("<H", crc16(body))) + b"\x00"
+    """A frame around any header | payload bytes (valid COBS and CRC)."""
+    enc = cobs.encode(body)
+    return enc + trailer(crc16(enc)) + b"\x00"
 
 
 def rejects() -> list[dict]:
     """Streams that must be rejected (or partly recovered), with the counters they must produce."""
     ping = encode(Ping(seq=1, host_time_us=0x01020304))
-    raw = cobs.decode(ping[:-1])
-    flipped = bytearray(raw)
+    flipped = bytearray(ping)
     flipped[6] ^= 0x10
+    bad_trailer = bytearray(ping)
+    bad_trailer[-2] &= 0x7F
+    bad_cobs = b"\x09\x01\x02\x03\x04\x05"
     cases = [
-        ("crc error: one payload bit flipped", cobs.encode(bytes(flipped)) + b"\x00"),
-        ("framing: COBS code runs past the end", b"\x09\x01\x02\x00"),
-        ("framing: shorter than header + CRC", _raw_frame(b"\x01\x08\x00")),
+        ("crc error: one payload bit flipped", bytes(flipped)),
+        ("crc error: malformed trailer (a top bit cleared)", bytes(bad_trailer)),
+        ("framing: valid CRC over malformed COBS (code 0x09 runs past the end)",
+         bad_cobs + trailer(crc16(bad_cobs)) + b"\x00"),
+        ("framing: too short for a frame", b"\x09\x01\x02\x00"),
+        ("framing: shorter than header + trailer", _raw_frame(b"\x01\x08\x00")),
         ("framing: over-long run without delimiter", b"\x55" * 100 + b"\x00"),
         ("unknown type 0x7F", _raw_frame(b"\x01\x7f\x00\x00")),
         ("bad length: Ping with 3 payload bytes", _raw_frame(b"\x01\x08\x00\x00\x01\x02\x03")),

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import binascii
 import dataclasses
 import struct
 
@@ -10,7 +9,7 @@ import pytest
 
 import protocol
 from protocol import cobs
-from protocol.crc import CRC_CHECK, crc16, crc16_reference
+from protocol.crc import CRC_CHECK, crc16, crc16_reference, trailer, trailer_crc
 from protocol.messages import MAX_PAYLOAD_BYTES, MESSAGES
 
 pytestmark = pytest.mark.timeout(60)
@@ -32,6 +31,16 @@ def test_crc_parameters_and_check_value():
     assert crc16(b"123456789") == CRC_CHECK == 0x29B1
     for data in (b"", b"\x00", b"\xff" * 7, bytes(range(60))):
         assert crc16(data) == crc16_reference(data)
+
+
+def test_trailer_is_zero_free_and_bijective():
+    seen = set()
+    for crc in range(0x10000):
+        t = trailer(crc)
+        assert min(t) >= 0xC0 and trailer_crc(t) == crc
+        seen.add(t)
+    assert len(seen) == 0x10000
+    assert trailer_crc(b"\xc0\x7f\xc0") == -1 and trailer_crc(b"\xc0\xc0\xc1") == -1
 
 
 @pytest.mark.parametrize("raw", [b"", b"\x00", b"\x00\x00", b"\x11\x00\x22", bytes(range(1, 255)),
@@ -59,7 +68,7 @@ def test_every_message_fits_the_mega_buffer():
         assert spec.size <= MAX_PAYLOAD_BYTES
         frame = protocol.encode(sample_message(spec))
         assert len(frame) == spec.wire_bytes <= protocol.MAX_FRAME_BYTES
-    assert max(s.wire_bytes for s in MESSAGES.values()) == 60
+    assert max(s.wire_bytes for s in MESSAGES.values()) == 61  # TelemetryControl
 
 
 @pytest.mark.parametrize("spec", list(MESSAGES.values()), ids=lambda s: s.name)
@@ -67,10 +76,11 @@ def test_round_trip_and_layout(spec):
     msg = sample_message(spec)
     frame = protocol.encode(msg)
     assert frame[-1] == 0 and 0 not in frame[:-1]
-    raw = cobs.decode(frame[:-1])
+    enc, tail = frame[:-4], frame[-4:-1]
+    assert trailer_crc(tail) == crc16_reference(enc)
+    raw = cobs.decode(enc)
     assert raw[:4] == struct.pack("<BBH", protocol.PROTOCOL_VERSION, spec.type_id, msg.seq)
-    assert raw[-2:] == binascii.crc_hqx(raw[:-2], 0xFFFF).to_bytes(2, "little")
-    assert len(raw) == 4 + spec.size + 2
+    assert len(raw) == 4 + spec.size
     back = protocol.decode_frame(frame)
     assert back == msg and type(back) is spec.cls
 
@@ -101,14 +111,14 @@ def test_decoder_splits_stream_in_any_chunking():
 def test_counters_for_each_kind_of_rejection():
     dec = protocol.Decoder()
     good = protocol.encode(protocol.Ping(seq=1, host_time_us=5))
-    raw = cobs.decode(good[:-1])
 
     def frame(body: bytes) -> bytes:
-        return cobs.encode(body + crc16(body).to_bytes(2, "little")) + b"\x00"
+        enc = cobs.encode(body)
+        return enc + trailer(crc16(enc)) + b"\x00"
 
-    bad_crc = bytearray(raw)
+    bad_crc = bytearray(good)
     bad_crc[5] ^= 0x40
-    stream = (cobs.encode(bytes(bad_crc)) + b"\x00"                  # crc
+    stream = (bytes(bad_crc)                                            # crc
               + b"\x09\x01\x00"                                         # framing (code past end)
               + frame(b"\x01\x7f\x02\x00")                              # unknown type
               + frame(b"\x01\x08\x03\x00\x01")                          # bad length
@@ -172,8 +182,8 @@ def test_nan_telemetry_round_trips():
 
 
 def test_incompatible_hello_is_delivered_and_refused():
-    body = struct.pack("<BBH", 9, 1, 0) + struct.pack("<BBBBII", 9, 2, 0, 1, 0xDEADBEEF, 0)
-    frame = cobs.encode(body + crc16(body).to_bytes(2, "little")) + b"\x00"
+    enc = cobs.encode(struct.pack("<BBH", 9, 1, 0) + struct.pack("<BBBBII", 9, 2, 0, 1, 0xDEADBEEF, 0))
+    frame = enc + trailer(crc16(enc)) + b"\x00"
     dec = protocol.Decoder()
     (hello,) = dec.feed(frame)
     assert dec.stats.version_mismatch == 1

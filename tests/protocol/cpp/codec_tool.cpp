@@ -4,6 +4,9 @@
 //                              Decoder; prints "msg <type> <seq> <payload hex>" per message, then
 //                              "stats <counters...>" and "end"
 //   codec_tool encode          stdin lines "<type> <seq> <payload hex>": unpack, encode, print frame hex
+//   codec_tool flips K         stdin lines "<frame hex>": feeds every corruption of exactly K bits (K <= 3)
+//                              of each frame, followed by a 0x00, to a fresh Decoder; prints
+//                              "flips <frames> <corruptions> <accepted>"
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -142,17 +145,30 @@ static int run_selftest() {
   // COBS: zero-only, zero-free and mixed blocks
   const uint8_t z[3] = {0, 0, 0};
   uint8_t enc[300], dec[300];
-  size_t n = cobs_frame(z, 3, enc, sizeof enc);
-  CHECK(n == 5 && enc[0] == 1 && enc[1] == 1 && enc[2] == 1 && enc[3] == 1 && enc[4] == 0);
-  CHECK(cobs_decode(enc, n - 1, dec, sizeof dec) == 3 && memcmp(dec, z, 3) == 0);
+  size_t n = cobs_encode(z, 3, enc, sizeof enc);
+  CHECK(n == 4 && enc[0] == 1 && enc[1] == 1 && enc[2] == 1 && enc[3] == 1);
+  CHECK(cobs_decode(enc, n, dec, sizeof dec) == 3 && memcmp(dec, z, 3) == 0);
+  CHECK(cobs_encode(z, 3, enc, 3) == 0);
   uint8_t ones[254];
   memset(ones, 0x11, sizeof ones);
-  n = cobs_frame(ones, sizeof ones, enc, sizeof enc);
-  CHECK(n == 257 && enc[0] == 0xFF && enc[255] == 1);
-  CHECK(cobs_decode(enc, n - 1, dec, sizeof dec) == 254 && memcmp(dec, ones, 254) == 0);
+  n = cobs_encode(ones, sizeof ones, enc, sizeof enc);
+  CHECK(n == 256 && enc[0] == 0xFF && enc[255] == 1);
+  CHECK(cobs_decode(enc, n, dec, sizeof dec) == 254 && memcmp(dec, ones, 254) == 0);
   const uint8_t past_end[2] = {5, 1};
   CHECK(cobs_decode(past_end, 2, dec, sizeof dec) == -1);
-  CHECK(cobs_decode(enc, n - 1, dec, 10) == -1);  // output capacity is respected
+  CHECK(cobs_decode(enc, n, dec, 10) == -1);  // output capacity is respected
+
+  // trailer: every CRC value round-trips through 3 bytes of the form 0b11xxxxxx, never 0x00
+  bool trailer_ok = true;
+  for (uint32_t v = 0; v <= 0xFFFF; ++v) {
+    uint8_t t[3];
+    put_trailer(t, (uint16_t)v);
+    trailer_ok = trailer_ok && t[0] >= 0xC0 && t[1] >= 0xC0 && t[2] >= 0xC0 && get_trailer(t) == (int32_t)v;
+  }
+  CHECK(trailer_ok);
+  const uint8_t bad_trailer[3] = {0xC0, 0x7F, 0xC0};
+  const uint8_t low_bits[3] = {0xC0, 0xC0, 0xC1};
+  CHECK(get_trailer(bad_trailer) == -1 && get_trailer(low_bits) == -1);
 
   // every message type round-trips, the relay copy equals the wire bytes
   Hello h; memset(&h, 0, sizeof h); h.protocol_version = PROTOCOL_VERSION; h.build_id = 0xDEADBEEF; round_trip(h);
@@ -206,10 +222,50 @@ static int run_selftest() {
   return failures == 0 ? 0 : 1;
 }
 
+static bool accepts(const uint8_t* f, size_t n) {
+  Decoder d;
+  bool got = false;
+  for (size_t i = 0; i < n; ++i) got |= d.feed(f[i]);
+  got |= d.feed(0);
+  return got;
+}
+
+static int run_flips(int k) {
+  char line[512];
+  unsigned long frames = 0, tried = 0, accepted = 0;
+  while (fgets(line, sizeof line, stdin)) {
+    uint8_t f[MAX_FRAME_BYTES];
+    const size_t n = strlen(line) / 2;
+    if (n == 0 || n > sizeof f) return 2;
+    for (size_t i = 0; i < n; ++i) f[i] = (uint8_t)(hex_value(line[2 * i]) << 4 | hex_value(line[2 * i + 1]));
+    const size_t bits = n * 8;
+    ++frames;
+    for (size_t a = 0; a < bits; ++a) {
+      f[a >> 3] ^= (uint8_t)(1u << (a & 7));
+      if (k == 1) { ++tried; accepted += accepts(f, n); }
+      for (size_t b = a + 1; k >= 2 && b < bits; ++b) {
+        f[b >> 3] ^= (uint8_t)(1u << (b & 7));
+        if (k == 2) { ++tried; accepted += accepts(f, n); }
+        for (size_t c = b + 1; k == 3 && c < bits; ++c) {
+          f[c >> 3] ^= (uint8_t)(1u << (c & 7));
+          ++tried;
+          accepted += accepts(f, n);
+          f[c >> 3] ^= (uint8_t)(1u << (c & 7));
+        }
+        f[b >> 3] ^= (uint8_t)(1u << (b & 7));
+      }
+      f[a >> 3] ^= (uint8_t)(1u << (a & 7));
+    }
+  }
+  printf("flips %lu %lu %lu\n", frames, tried, accepted);
+  return 0;
+}
+
 int main(int argc, char** argv) {
   if (argc < 2) return 2;
   if (strcmp(argv[1], "selftest") == 0) return run_selftest();
   if (strcmp(argv[1], "decode") == 0) return run_decode();
   if (strcmp(argv[1], "encode") == 0) return run_encode();
+  if (strcmp(argv[1], "flips") == 0 && argc > 2) return run_flips(atoi(argv[2]));
   return 2;
 }
