@@ -78,9 +78,8 @@ def test_live_run_then_stale_then_history(rtdb, web_url, browser, artifacts):
 
         # history view of the same run, read back page by page
         driver.find_element("id", "runs-refresh").click()
-        wait_for(lambda: writer.run in [o.get_attribute("value") for o in
-                                        driver.find_elements("css selector", "#run-list option")],
-                 5, "the run in the run list")
+        runs = "return [...document.querySelectorAll('#run-list option')].map((o) => o.value)"
+        wait_for(lambda: writer.run in driver.execute_script(runs), 5, "the run in the run list")
         driver.execute_script(
             "const s = document.getElementById('run-list'); s.value = arguments[0];"
             "s.dispatchEvent(new Event('change'));", writer.run)

@@ -84,6 +84,7 @@ async function refreshRuns() {
     const keep = select.dataset.chosen; // a run the user picked stays picked; else the newest
     select.replaceChildren(...(runs.length ? runs : [""]).map((r) => new Option(r || "(no runs)", r)));
     if (runs.includes(keep)) select.value = keep;
+    if (!app.history) $("history-info").textContent = "";
   } catch (err) {
     $("history-info").textContent = `run list: ${err.message}`;
   }

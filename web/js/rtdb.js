@@ -108,7 +108,11 @@ export class Subscription {
     this.onState("connecting", "");
     const source = new EventSource(restUrl(this.settings, this.path));
     this.source = source;
-    source.onopen = () => this.onState("open", "");
+    let opened = false;
+    source.onopen = () => {
+      opened = true;
+      this.onState("open", "");
+    };
     const handle = (kind) => (ev) => {
       let msg;
       try {
@@ -129,7 +133,7 @@ export class Subscription {
     source.addEventListener("auth_revoked", () => this._fail("the auth token was revoked or expired"));
     source.onerror = () => {
       if (source.readyState === EventSource.CLOSED) this._fail("");
-      else this.onState("error", "connection lost, reconnecting");
+      else this.onState("error", opened ? "connection lost, reconnecting" : "database unreachable, retrying");
     };
   }
 

@@ -1,0 +1,134 @@
+// Unit tests of the page's pure modules (node --test). Run through tests/web/test_units.py.
+import assert from "node:assert/strict";
+import { test } from "node:test";
+
+import { equalBounds } from "../../../web/js/charts.js";
+import { bitNames, faultNames, hex, statusNames } from "../../../web/js/flags.js";
+import { changeTime, dataState } from "../../../web/js/linkstate.js";
+import { applyEvent, restUrl, splitPath } from "../../../web/js/rtdb.js";
+import { cleanSample, rms, SampleBuffer, sampleKey } from "../../../web/js/samples.js";
+import { DEFAULTS, fromQuery, fromStorage, resolve } from "../../../web/js/settings.js";
+
+const good = (i, t = i * 0.02) => ({ i, t, x: 1, y: 2, x_r: 1, y_r: 1.5, battery_v: 12.1, armed: true });
+
+test("settings: query over storage over defaults, validated", () => {
+  const { settings, errors } = resolve({ robot: "r2", stale: 9 }, fromQuery("?db=https://x.firebaseio.com/&stale=2"));
+  assert.deepEqual(errors, []);
+  assert.equal(settings.db, "https://x.firebaseio.com"); // trailing slash dropped
+  assert.equal(settings.robot, "r2");
+  assert.equal(settings.stale, 2);
+  assert.equal(settings.window, DEFAULTS.window);
+});
+
+test("settings: bad values are named and replaced by defaults", () => {
+  const { settings, errors } = resolve({ db: "ftp://x", robot: "a/b", stale: "NaN", window: 1 });
+  assert.equal(errors.length, 4, errors.join("; "));
+  assert.equal(settings.db, DEFAULTS.db);
+  assert.equal(settings.robot, DEFAULTS.robot);
+  assert.equal(settings.stale, DEFAULTS.stale);
+  assert.equal(settings.window, DEFAULTS.window);
+});
+
+test("settings: unreadable storage is ignored", () => {
+  assert.deepEqual(fromStorage({ getItem: () => "{not json" }), {});
+  assert.deepEqual(fromStorage({ getItem: () => "3" }), {});
+  assert.deepEqual(fromStorage(null), {});
+});
+
+test("restUrl: .json path, ns and auth only when set, encoded query", () => {
+  const base = { db: "http://127.0.0.1:9000", ns: "", auth: "" };
+  assert.equal(restUrl(base, "/robots/clmr-01/status/"), "http://127.0.0.1:9000/robots/clmr-01/status.json");
+  const url = new URL(restUrl({ ...base, ns: "clmr", auth: "t&k" }, "robots", { orderBy: '"$key"', limitToLast: 5 }));
+  assert.equal(url.pathname, "/robots.json");
+  assert.equal(url.searchParams.get("ns"), "clmr");
+  assert.equal(url.searchParams.get("auth"), "t&k");
+  assert.equal(url.searchParams.get("orderBy"), '"$key"');
+  assert.equal(url.searchParams.get("limitToLast"), "5");
+});
+
+test("applyEvent: put replaces, patch merges, null deletes, input untouched", () => {
+  assert.deepEqual(splitPath("/a//b/"), ["a", "b"]);
+  const t0 = applyEvent(null, "put", "/", { a: 1, b: { c: 2 } });
+  const t1 = applyEvent(t0, "patch", "/b", { d: 3 });
+  assert.deepEqual(t1, { a: 1, b: { c: 2, d: 3 } });
+  assert.deepEqual(t0, { a: 1, b: { c: 2 } });
+  const t2 = applyEvent(t1, "put", "/b/c", null);
+  assert.deepEqual(t2, { a: 1, b: { d: 3 } });
+  assert.equal(applyEvent(t2, "put", "/", null), null);
+  assert.deepEqual(applyEvent({ a: 1 }, "put", "/a", null), null); // no empty containers
+  assert.deepEqual(applyEvent({ a: 1 }, "keep-alive", "/", {}), { a: 1 });
+});
+
+test("cleanSample: keeps finite numbers and booleans, names the rest", () => {
+  const { sample, bad } = cleanSample({ ...good(3), v: "fast", omega: null, estop: "no", extra: 1 });
+  assert.equal(sample.i, 3);
+  assert.equal(sample.v, undefined);
+  assert.deepEqual(bad.sort(), ["estop", "omega", "v"]);
+  assert.equal(sample.e_pos, 0.5);
+  for (const raw of [null, [], "x", { t: 1 }, { i: -1, t: 0 }, { i: 1.5, t: 0 }, { i: 2 }, { i: 2, t: Infinity }]) {
+    assert.equal(cleanSample(raw).sample, null, JSON.stringify(raw));
+  }
+});
+
+test("SampleBuffer: ordered by index, no duplicates, window and count bounds", () => {
+  const b = new SampleBuffer({ windowS: 1.0, maxCount: 40 });
+  assert.equal(b.addRaw([good(5), good(3), good(4), good(4), { bad: 1 }]), 3);
+  assert.deepEqual(b.items.map((s) => s.i), [3, 4, 5]);
+  assert.equal(b.rejected, 1);
+  b.addRaw(Array.from({ length: 100 }, (_, k) => good(k + 10)));
+  assert.ok(b.length <= 40);
+  assert.ok(b.last.t - b.items[0].t <= 1.0);
+  assert.equal(b.last.i, 109);
+  const unbounded = new SampleBuffer();
+  unbounded.addRaw(Array.from({ length: 5000 }, (_, k) => good(k)));
+  assert.equal(unbounded.length, 5000);
+  assert.deepEqual(unbounded.series("battery_v")[0], { x: 0, y: 12.1 });
+  assert.deepEqual(unbounded.series("v")[0], { x: 0, y: null }); // missing value: a gap
+  assert.equal(rms(unbounded.items, "e_pos"), 0.5);
+  assert.ok(Number.isNaN(rms([], "e_pos")));
+});
+
+test("sampleKey pads to 10 digits so that $key order is index order", () => {
+  assert.equal(sampleKey(42), "0000000042");
+  const keys = [9, 10, 100, 2].map(sampleKey).sort();
+  assert.deepEqual(keys.map(Number), [2, 9, 10, 100]);
+});
+
+test("dataState: disconnected, connecting, no data, stale, live", () => {
+  const base = { connection: "open", hasData: true, lastChangeMs: 1000, nowMs: 2000, staleMs: 3000 };
+  assert.equal(dataState(base), "live");
+  assert.equal(dataState({ ...base, nowMs: 4001 }), "stale");
+  assert.equal(dataState({ ...base, lastChangeMs: null }), "stale");
+  assert.equal(dataState({ ...base, hasData: false }), "no-data");
+  assert.equal(dataState({ ...base, connection: "connecting" }), "connecting");
+  assert.equal(dataState({ ...base, connection: "error" }), "disconnected");
+  assert.equal(dataState({ ...base, connection: "closed" }), "disconnected");
+});
+
+test("changeTime: the first snapshot counts from updated_ms, later changes from arrival", () => {
+  assert.equal(changeTime({ initial: false, updatedMs: 5, nowMs: 100 }), 100);
+  assert.equal(changeTime({ initial: true, updatedMs: 5, nowMs: 100 }), 5);
+  assert.equal(changeTime({ initial: true, updatedMs: 500, nowMs: 100 }), 100); // robot clock ahead
+  assert.equal(changeTime({ initial: true, updatedMs: undefined, nowMs: 100 }), null);
+});
+
+test("flags: names from the protocol table, unknown bits by number", () => {
+  assert.deepEqual(statusNames(0b11), ["ARMED", "ESTOP"]);
+  assert.deepEqual(faultNames(1), ["WATCHDOG"]);
+  assert.deepEqual(bitNames(2 ** 31, {}), ["bit 31"]);
+  assert.deepEqual(bitNames(-1, {}), []);
+  assert.deepEqual(bitNames(1.5, {}), []);
+  assert.equal(hex(0x171), "0x0171");
+  assert.equal(hex(undefined), "–");
+});
+
+test("equalBounds: same metres per pixel on both axes, all points inside", () => {
+  const pts = [{ x: 0, y: 0 }, { x: 4, y: 1 }];
+  const b = equalBounds(pts, 400, 200);
+  const perX = (b.x[1] - b.x[0]) / 400;
+  const perY = (b.y[1] - b.y[0]) / 200;
+  assert.ok(Math.abs(perX - perY) < 1e-12);
+  for (const p of pts) assert.ok(p.x > b.x[0] && p.x < b.x[1] && p.y > b.y[0] && p.y < b.y[1]);
+  assert.equal(equalBounds([], 400, 200), null);
+  assert.equal(equalBounds(pts, 0, 200), null);
+});

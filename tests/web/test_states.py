@@ -1,0 +1,124 @@
+"""The page's visible states when things go wrong: no database, a refused token, the database
+vanishing and coming back, malformed samples; and the connection form with its opt-in memory."""
+
+from __future__ import annotations
+
+import socket
+
+import firebase_admin
+import pytest
+from firebase_admin import db as fdb
+from web_browser import console, errors
+from web_helpers import data_state, page_url, text, wait_for
+from web_writer import Writer, circle_sample, local_app
+
+from sim.rtdb import start as start_rtdb
+
+pytestmark = [pytest.mark.browser, pytest.mark.timeout(90)]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _only_network_errors(entries: list[dict], url: str) -> None:
+    """Failed requests to the database are expected here; anything else (a script error) is not."""
+    for e in errors(entries):
+        assert e.get("source") == "network" and url in e["message"], f"unexpected console error: {e}"
+
+
+def test_no_database_shows_disconnected(web_url, browser):
+    console(browser)
+    dead = f"http://127.0.0.1:{_free_port()}"
+    browser.get(page_url(web_url, dead, "x"))
+    wait_for(lambda: data_state(browser) == "disconnected", 15, "the disconnected state")
+    assert text(browser, "data-state") == "disconnected"
+    assert "database unreachable" in text(browser, "link-data")
+    _only_network_errors(console(browser), dead)
+
+
+def test_refused_token_is_reported(rtdb, web_url, browser):
+    console(browser)
+    browser.get(page_url(web_url, rtdb.url, "not-a-token"))
+    wait_for(lambda: "401" in text(browser, "link-data"), 15, "the HTTP 401 reason")
+    assert data_state(browser) == "disconnected"
+    assert rtdb.stats["rejected_tokens"] >= 1
+    _only_network_errors(console(browser), rtdb.url)
+
+
+def test_database_restart_reconnects(web_url, browser):
+    console(browser)
+    port = _free_port()
+    with start_rtdb(port=port) as first:
+        url, token = first.url, first.reader_token
+        app = local_app(first.database_url())
+        try:
+            Writer(app).write([circle_sample(0, 0.0)])
+        finally:
+            firebase_admin.delete_app(app)
+        browser.get(page_url(web_url, url, token, stale=30))
+        wait_for(lambda: data_state(browser) == "live", 10, "live data")
+    wait_for(lambda: data_state(browser) == "disconnected", 15, "disconnected after the database stopped")
+    # the same address again (a restarted `clmr rtdb`): tokens are fresh, so the page is told
+    with start_rtdb(port=port, token_file=None) as second:
+        assert second.url == url
+        wait_for(lambda: "401" in text(browser, "link-data"), 20, "the stale token refused after a restart")
+    _only_network_errors(console(browser), url)
+
+
+def test_malformed_samples_are_counted_not_fatal(rtdb, web_url, browser):
+    console(browser)
+    browser.get(page_url(web_url, rtdb.url, rtdb.reader_token, stale=30))
+    wait_for(lambda: data_state(browser) == "no-data", 10, "no data yet")
+    app = local_app(rtdb.database_url())
+    try:
+        w = Writer(app)
+        w.start()
+        w.write([circle_sample(0, 0.0)])
+        wait_for(lambda: text(browser, "sample-index") == "0", 10, "the first good sample")
+        status = fdb.reference("robots/clmr-01/status", app=app)
+        before = int(text(browser, "samples-rejected"))
+        status.set({"i": "seven", "t": 0.1, "run": w.run})  # no usable index
+        wait_for(lambda: int(text(browser, "samples-rejected")) > before, 10, "the rejection counted")
+        status.update({"i": 1, "t": 0.02, "battery_v": "low", "armed": "yes", "faults": 1})
+        wait_for(lambda: text(browser, "sample-index") == "1", 10, "a partial sample placed")
+        assert text(browser, "battery") == "–"  # a bad field is shown as missing, never as garbage
+        assert text(browser, "armed") == "–"
+        assert text(browser, "faults") == "0x0001 WATCHDOG"
+        w.write([circle_sample(2, 0.04)])
+        wait_for(lambda: text(browser, "sample-index") == "2", 10, "good samples after bad ones")
+        assert text(browser, "battery").endswith(" V")
+    finally:
+        firebase_admin.delete_app(app)
+    assert not errors(console(browser))
+
+
+def test_connection_form_and_opt_in_memory(rtdb, web_url, browser):
+    console(browser)
+    dead = f"http://127.0.0.1:{_free_port()}"
+    browser.get(web_url + f"index.html?db={dead}")
+    wait_for(lambda: data_state(browser) == "disconnected", 15, "disconnected from a dead address")
+    browser.execute_script("localStorage.clear()")
+    browser.find_element("css selector", "#settings-panel summary").click()
+    form = browser.find_element("id", "settings")
+    for name, value in (("db", rtdb.url), ("auth", rtdb.reader_token)):
+        field = form.find_element("name", name)
+        field.clear()
+        field.send_keys(value)
+    browser.find_element("id", "connect").click()
+    wait_for(lambda: data_state(browser) == "no-data", 10, "connected through the form")
+    assert browser.execute_script("return localStorage.length") == 0, "stored without being asked"
+
+    form.find_element("name", "remember").click()
+    browser.find_element("id", "connect").click()
+    stored = browser.execute_script("return localStorage.getItem('clmr-monitor-settings')")
+    assert rtdb.reader_token in stored
+    browser.get(web_url + "index.html")  # no query: the remembered settings apply
+    wait_for(lambda: data_state(browser) == "no-data", 10, "connected from remembered settings")
+    browser.find_element("css selector", "#settings-panel summary").click()
+    assert browser.find_element("name", "remember").is_selected()
+    browser.find_element("id", "forget").click()
+    assert browser.execute_script("return localStorage.length") == 0
+    _only_network_errors(console(browser), dead)
