@@ -15,10 +15,12 @@ plant. The semantics (protocol/PROTOCOL.md, protocol/flags.py):
   ESTOP *and* a re-arm; ``ENABLE`` rising edge (previous accepted Command without ENABLE, or the
   first after boot / Hello / trip) arms when ``HOST_SEEN``, no e-stop, no undervoltage;
   ``ENABLE`` clear disarms (coast). Armed: the duties go to the bridges, quantised to the
-  PWM resolution of ``16 MHz / pwm_hz``. ``BRAKE`` shorts both motors (duty 0, bridge on).
-* **Command watchdog**: armed and no valid Command for ``watchdog_ms``: disarm, outputs off,
-  ``Status.WATCHDOG_TRIPPED`` (until the next arming), ``Faults.WATCHDOG`` latched, one Fault
-  message. Re-arming needs a Command without ENABLE first (a genuine rising edge).
+  PWM resolution of ``16 MHz / pwm_hz``. ``BRAKE`` shorts both motors while set (duties
+  ignored). After an incompatible Hello, Commands are ignored.
+* **Command watchdog**: armed and no valid Command for ``watchdog_ms``: disarm, outputs off
+  (coast; brake if the Command in force asked BRAKE), ``Status.WATCHDOG_TRIPPED`` (until the next
+  arming), ``Faults.WATCHDOG`` latched, one ``Fault(WATCHDOG, detail=watchdog_ms)``. Re-arming
+  needs a Command without ENABLE first (a genuine rising edge).
 * **Config**: applied only while disarmed (else ``BUSY``); values outside the firmware's limits
   are clamped (``CLAMPED``), zero counts per revolution are ``REJECTED``; always a ConfigAck.
 * **Ping**: Pong with the MCU time. **Telemetry** frames: relayed unchanged to Serial1 when
@@ -90,6 +92,7 @@ class Sensors:
 @dataclass
 class FirmwareCounters:
     commands: int = 0
+    ignored_commands: int = 0
     watchdog_trips: int = 0
     arms: int = 0
     configs: int = 0
@@ -148,6 +151,7 @@ class FirmwareModel:
     steer_units: int = 0
     next_feedback_t: float = 0.0
     boot_t: float = 0.0  # device time of the last reset (micros() restarts there)
+    tripped_t: float = -1.0  # device time of the last watchdog trip
     counters: FirmwareCounters = field(default_factory=FirmwareCounters)
 
     # -- time -------------------------------------------------------------------------------------
@@ -186,10 +190,12 @@ class FirmwareModel:
 
     @property
     def outputs(self) -> Outputs:
-        if self.estop or self.undervoltage or not self.armed:
+        if self.estop or self.undervoltage:
             return Outputs(coast=True, brake=False)
-        if self.brake:
+        if self.brake:  # BRAKE shorts the motors while set, armed or not (duties ignored)
             return Outputs(coast=False, brake=True)
+        if not self.armed:
+            return Outputs(coast=True, brake=False)
         hz = self.config.pwm_hz
         return Outputs(pwm_quantise(self.drive_units, hz), pwm_quantise(self.steer_units, hz), coast=False)
 
@@ -198,7 +204,7 @@ class FirmwareModel:
         s = Status(0)
         for on, bit in ((self.armed, Status.ARMED), (self.estop, Status.ESTOP),
                         (self.watchdog_tripped, Status.WATCHDOG_TRIPPED),
-                        (self.brake and self.armed, Status.BRAKE),
+                        (self.brake and not self.estop, Status.BRAKE),
                         (self.config is not BOOT_CONFIG, Status.CONFIGURED),
                         (self.host_seen, Status.HOST_SEEN),
                         (bool(self.config.telemetry_relay), Status.TELEMETRY_RELAY),
@@ -259,6 +265,9 @@ class FirmwareModel:
         return [self.hello(), Log(level=LogLevel.INFO, code=LogCode.HELLO, arg=msg.protocol_version)]
 
     def _command(self, cmd: Command, t: float) -> list:
+        if self.faults & Faults.VERSION:  # PROTOCOL.md 5: after an incompatible Hello, Commands are ignored
+            self.counters.ignored_commands += 1
+            return []
         self.counters.commands += 1
         self.last_cmd_seq = cmd.seq
         self.last_cmd_t = t
@@ -316,10 +325,10 @@ class FirmwareModel:
         """Trip the command watchdog if it is due at ``t``."""
         if self.armed and t - self.last_cmd_t >= self.watchdog_s:
             self.watchdog_tripped = True
+            self.tripped_t = t
             self.counters.watchdog_trips += 1
             self.prev_enable = True  # re-arming needs a Command without ENABLE first
-            elapsed_us = int((t - self.last_cmd_t) * 1e6)
-            return [*self._disarm(t), *self._fault(FaultCode.WATCHDOG, t, elapsed_us)]
+            return [*self._disarm(t), *self._fault(FaultCode.WATCHDOG, t, self.config.watchdog_ms)]
         return []
 
     def battery(self, volts: float, t: float) -> list:

@@ -3,7 +3,8 @@
 State ``(x, y, θ, δ, v, ω)`` plus the drive wheel's travel ``s`` (what the drive encoder counts).
 Each step integrates ``state_derivative`` of :mod:`jetson.dynamics` (Eq. 5 kinematics, Eq. 19
 dynamics) with fixed-step RK4; the inputs ``T = (F_drive, τ_steer)`` come from the H-bridge + DC
-motor forward model evaluated at every RK4 stage (the back-EMF depends on the stage's speed), plus
+motor forward model evaluated at every RK4 stage (the back-EMF depends on the stage's speed), minus
+friction (the ``f(t)`` of Eq. 18: Coulomb smoothed by tanh, plus viscous; ``[device.plant]``), plus
 the Section 4.2 disturbance when enabled. The battery voltage is held over a step (its sag uses the
 previous step's current: a one-step lag, far faster than the pack's dynamics).
 
@@ -122,8 +123,13 @@ class Plant:
         vb = self.battery_v
         f = self.drive.force(out.drive_duty, v, vb, coast=out.coast)
         tau = self.steer.force(out.steer_duty, omega, vb, coast=out.coast)
-        # Section 4.2 (sim.disturbance): T + m (r + p T) = (1 + m p) T + m r, per channel
-        return self._dist_gain[0] * f + dist[0], self._dist_gain[1] * tau + dist[1]
+        # Section 4.2 (sim.disturbance): T + m (r + p T) = (1 + m p) T + m r, per channel;
+        # friction is the f(t) of Eq. 18 (unknown to the controller), smoothed Coulomb + viscous
+        p = self.cfg.device.plant
+        eps = p.friction_eps
+        f_fric = p.drive_coulomb_n * math.tanh(v / eps) + p.drive_viscous * v
+        t_fric = p.steer_coulomb_nm * math.tanh(omega / eps) + p.steer_viscous * omega
+        return (self._dist_gain[0] * f + dist[0] - f_fric, self._dist_gain[1] * tau + dist[1] - t_fric)
 
     def _deriv(self, s: tuple, out: Outputs, dist: tuple[float, float]) -> tuple:
         _, _, th, de, v, om, _ = s
@@ -151,7 +157,8 @@ class Plant:
             self.at_stop = True
         self.drive_current = self.drive.current(out.drive_duty, self.v, self.battery_v, coast=out.coast)
         self.steer_current = self.steer.current(out.steer_duty, self.omega, self.battery_v, coast=out.coast)
-        self.drive_force, self.steer_torque = self._inputs(self.v, self.omega, out, dist)
+        self.drive_force = self.drive.force_per_amp * self.drive_current  # the actuators' T (no friction)
+        self.steer_torque = self.steer.force_per_amp * self.steer_current
         self._battery_step(dt, out)
         self.t += dt
 

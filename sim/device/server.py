@@ -148,7 +148,9 @@ class Device:
         if self._vanish_until is not None and now >= self._vanish_until:
             self._return(now)
         # host -> device
-        self.rx.push(now, self.host.read())
+        data = self.host.read()
+        if data:
+            self.rx.push(self.now(), data)  # stamped after the read: added latency is never short
         data = self.rx.pop_due(now)
         if data:
             self._receive(data, now)
@@ -175,8 +177,10 @@ class Device:
             self._rejected_seen = rejected
 
     def _send(self, msgs: list, now: float) -> None:
-        for m in msgs:
-            self.tx.push(now, self.encoder.encode(m))
+        if msgs:
+            t = self.now()  # when the bytes leave (>= now): added latency is never short
+            for m in msgs:
+                self.tx.push(t, self.encoder.encode(m))
 
     def _relay(self, frame: bytes, now: float) -> None:
         baud = self.cfg.device.wire.relay_baud
@@ -318,7 +322,8 @@ class Device:
                 "outputs": dataclasses.asdict(out),
                 "armed": fw.armed, "estop": fw.estop, "watchdog_tripped": fw.watchdog_tripped,
                 "host_seen": fw.host_seen, "status": fw.status, "faults": fw.faults,
-                "last_cmd_seq": fw.last_cmd_seq, "config": dataclasses.asdict(fw.config),
+                "last_cmd_seq": fw.last_cmd_seq, "last_cmd_t": fw.last_cmd_t, "tripped_t": fw.tripped_t,
+                "config": dataclasses.asdict(fw.config),
                 "firmware": fw.counters.as_dict(),
                 "decoder": self.decoder.stats.as_dict(),
                 "rx": self.rx.counters.as_dict(), "tx": self.tx.counters.as_dict(),

@@ -1,0 +1,22 @@
+"""Fixtures of the device tests: a SIL device in a thread and a host on its pty."""
+
+from __future__ import annotations
+
+import pytest
+from device_host import Host
+
+from sim.device import DeviceConfig, start_device
+
+
+@pytest.fixture
+def device():
+    dev = start_device(DeviceConfig(), process=False)
+    yield dev
+    dev.stop()
+
+
+@pytest.fixture
+def host(device):
+    h = Host(device.port)
+    yield h
+    h.close()

@@ -1,0 +1,65 @@
+"""A minimal host for the device tests: pyserial on the device's pty, the protocol codec."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import pytest
+import serial
+
+from protocol import Command, CommandFlags, Config, ConfigAck, Decoder, Encoder, Feedback, Hello
+
+
+class Host:
+    """Talks to a device port like the runtime does (no runtime logic: the tests drive it)."""
+
+    def __init__(self, path: str) -> None:
+        self.ser = serial.Serial(path, 1_000_000, timeout=0)
+        self.dec = Decoder()
+        self.enc = Encoder()
+        self.received: list = []
+
+    def send(self, msg) -> int:
+        seq = self.enc.next_seq
+        self.ser.write(self.enc.encode(msg))
+        return seq
+
+    def pump(self, seconds: float = 0.0) -> list:
+        """Read for ``seconds`` (at least once); returns and records what arrived."""
+        end = time.monotonic() + seconds
+        got: list = []
+        while True:
+            got += self.dec.feed(self.ser.read(65536))
+            if time.monotonic() >= end:
+                break
+            time.sleep(0.0005)
+        self.received += got
+        return got
+
+    def until(self, pred: Callable[[object], bool], timeout: float = 2.0,
+              every: Callable[[], None] | None = None):
+        """The first message satisfying ``pred`` within ``timeout`` (fails the test otherwise)."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if every is not None:
+                every()
+            for m in self.pump(0.002):
+                if pred(m):
+                    return m
+        pytest.fail(f"no matching message within {timeout} s")
+
+    def handshake(self, **config) -> ConfigAck:
+        self.ser.write(b"\x00")  # PROTOCOL.md 5: a delimiter first ends whatever garbage came before
+        self.send(Hello())
+        self.until(lambda m: isinstance(m, Hello))
+        self.send(Config(**config))
+        return self.until(lambda m: isinstance(m, ConfigAck))
+
+    def arm(self) -> Feedback:
+        self.send(Command(flags=0))
+        self.send(Command(flags=int(CommandFlags.ENABLE)))
+        return self.until(lambda m: isinstance(m, Feedback) and m.status & 1)
+
+    def close(self) -> None:
+        self.ser.close()

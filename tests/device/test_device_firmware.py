@@ -1,0 +1,199 @@
+"""The emulated firmware's state machine (PROTOCOL.md section 5-6 semantics), without a pty."""
+
+from __future__ import annotations
+
+import pytest
+
+from protocol import (
+    PROTOCOL_VERSION,
+    Command,
+    CommandFlags,
+    Config,
+    ConfigAck,
+    ConfigResult,
+    Fault,
+    FaultCode,
+    Faults,
+    Feedback,
+    Hello,
+    Ping,
+    Pong,
+    Status,
+    TelemetryState,
+)
+from sim.device.config import FirmwareParams
+from sim.device.firmware import FirmwareModel, Sensors, clamp_config, pwm_quantise
+
+EN = int(CommandFlags.ENABLE)
+
+
+def fresh(t: float = 0.0) -> FirmwareModel:
+    fw = FirmwareModel(FirmwareParams())
+    fw.boot(t)
+    return fw
+
+
+def of(msgs: list, cls: type) -> list:
+    return [m for m in msgs if isinstance(m, cls)]
+
+
+def armed_fw() -> FirmwareModel:
+    fw = fresh()
+    fw.on_message(Hello(), 0.0)
+    fw.on_message(Command(seq=1, flags=0), 0.01)
+    fw.on_message(Command(seq=2, flags=EN), 0.02)
+    assert fw.armed
+    return fw
+
+
+def test_boot_sends_hello_and_streams_feedback_disarmed():
+    fw = FirmwareModel(FirmwareParams())
+    out = fw.boot(0.0)
+    assert of(out, Hello) and of(out, Hello)[0].protocol_version == PROTOCOL_VERSION
+    assert not fw.armed and fw.outputs.coast
+    assert fw.next_event() == pytest.approx(0.01)  # the default 10 ms period
+    fb = of(fw.feedback(0.01, Sensors()), Feedback)[0]
+    assert not fb.status & Status.ARMED and not fb.status & Status.HOST_SEEN
+
+
+def test_no_arming_before_a_compatible_hello():
+    fw = fresh()
+    fw.on_message(Command(seq=1, flags=EN, drive_duty=5000), 0.01)
+    assert not fw.armed and fw.outputs.coast
+    out = fw.on_message(Hello(), 0.02)
+    assert of(out, Hello) and fw.host_seen
+    fw.on_message(Command(seq=2, flags=EN, drive_duty=5000), 0.03)  # first ENABLE after a Hello arms
+    assert fw.armed and fw.outputs.drive_duty == pytest.approx(0.5)
+
+
+def test_incompatible_hello_latches_version_and_ignores_commands():
+    fw = fresh()
+    out = fw.on_message(Hello(protocol_version=PROTOCOL_VERSION + 1), 0.01)
+    assert of(out, Hello), "the device still answers"
+    assert fw.faults & Faults.VERSION and of(out, Fault)[0].code == FaultCode.VERSION
+    fw.on_message(Command(seq=7, flags=EN), 0.02)
+    assert not fw.armed and fw.last_cmd_seq == 0 and fw.counters.ignored_commands == 1
+
+
+def test_command_sequence_is_echoed_and_duties_quantised_to_pwm():
+    fw = armed_fw()
+    fw.on_message(Command(seq=321, flags=EN, drive_duty=1234, steer_duty=-10000), 0.03)
+    fb = of(fw.feedback(0.04, Sensors()), Feedback)[0]
+    assert fb.last_cmd_seq == 321 and fb.status & Status.ARMED
+    top = 16_000_000 // fw.config.pwm_hz
+    assert fw.outputs.drive_duty == pytest.approx(round(0.1234 * top) / top)
+    assert fw.outputs.steer_duty == -1.0
+
+
+def test_watchdog_trips_at_timeout_and_rearming_needs_a_rising_edge():
+    fw = armed_fw()
+    t_last = 0.02
+    assert fw.check_watchdog(t_last + 0.099) == []
+    assert fw.next_event() == pytest.approx(min(fw.next_feedback_t, t_last + 0.1))
+    out = fw.check_watchdog(t_last + 0.1)
+    assert not fw.armed and fw.outputs.coast and fw.watchdog_tripped
+    fault = of(out, Fault)[0]
+    assert fault.code == FaultCode.WATCHDOG and fault.detail == 100
+    assert fw.check_watchdog(t_last + 0.2) == [], "one Fault per trip"
+    fw.on_message(Command(seq=3, flags=EN, drive_duty=3000), 0.3)  # link back: must not restart by itself
+    assert not fw.armed
+    fw.on_message(Command(seq=4, flags=0), 0.31)
+    fw.on_message(Command(seq=5, flags=EN, drive_duty=3000), 0.32)
+    assert fw.armed and not fw.watchdog_tripped and fw.faults == 0
+
+
+def test_watchdog_keeps_brake_when_the_command_in_force_asked_it():
+    fw = armed_fw()
+    fw.on_message(Command(seq=3, flags=EN | int(CommandFlags.BRAKE)), 0.03)
+    fw.check_watchdog(0.2)
+    assert not fw.armed and fw.outputs.brake and not fw.outputs.coast
+
+
+def test_estop_latches_until_a_clear_command_and_a_rearm():
+    fw = armed_fw()
+    fw.on_message(Command(seq=3, flags=EN | int(CommandFlags.ESTOP), drive_duty=9000), 0.03)
+    assert fw.estop and not fw.armed and fw.outputs.coast
+    fw.on_message(Command(seq=4, flags=EN, drive_duty=9000), 0.04)
+    assert fw.estop and not fw.armed, "ENABLE alone does not clear an e-stop"
+    fw.on_message(Command(seq=5, flags=0), 0.05)
+    assert not fw.estop and not fw.armed
+    fw.on_message(Command(seq=6, flags=EN), 0.06)
+    assert fw.armed
+
+
+def test_enable_clear_disarms_and_coasts():
+    fw = armed_fw()
+    fw.on_message(Command(seq=3, flags=0, drive_duty=8000), 0.03)
+    assert not fw.armed and fw.outputs.coast
+
+
+def test_config_busy_while_armed_clamped_and_rejected():
+    fw = armed_fw()
+    ack = of(fw.on_message(Config(seq=9, feedback_period_us=1000), 0.03), ConfigAck)[0]
+    assert ack.result == ConfigResult.BUSY and ack.feedback_period_us == 10000
+    fw.on_message(Command(seq=3, flags=0), 0.04)
+    ack = of(fw.on_message(Config(watchdog_ms=1, feedback_period_us=1000), 0.05), ConfigAck)[0]
+    assert ack.result == ConfigResult.CLAMPED and ack.watchdog_ms == 5 and ack.feedback_period_us == 1000
+    assert fw.feedback_period_s == pytest.approx(1e-3)
+    ack = of(fw.on_message(Config(drive_cpr=0), 0.06), ConfigAck)[0]
+    assert ack.result == ConfigResult.REJECTED and ack.feedback_period_us == 1000
+    assert fw.faults & Faults.CONFIG_REJECTED
+
+
+def test_clamp_config_ok_when_inside_limits():
+    applied, result = clamp_config(Config(watchdog_ms=50, feedback_period_us=2000, pwm_hz=20000))
+    assert result == ConfigResult.OK and applied.watchdog_ms == 50
+
+
+def test_feedback_schedule_is_absolute_no_drift():
+    fw = fresh()
+    period = fw.feedback_period_s
+    t = 0.0
+    for _ in range(1000):
+        t = fw.next_feedback_t + 0.0004  # every wake-up 0.4 ms late
+        fw.feedback(t, Sensors())
+    assert fw.next_feedback_t == pytest.approx(1001 * period, abs=1e-9)
+    assert fw.counters.feedback_overruns == 0
+    fw.feedback(fw.next_feedback_t + 3.5 * period, Sensors())  # a long stall: skipped periods counted
+    assert fw.counters.feedback_overruns == 3
+
+
+def test_ping_pong_and_mcu_clock():
+    fw = fresh()
+    pong = of(fw.on_message(Ping(host_time_us=0xDEADBEEF), 1.5), Pong)[0]
+    assert pong.host_time_us == 0xDEADBEEF and pong.mcu_time_us == 1_500_000
+    assert fw.mcu_time_us(4295.0) == int(4295.0e6) & 0xFFFFFFFF  # wraps like micros()
+
+
+def test_telemetry_relay_follows_config():
+    fw = fresh()
+    assert fw.relays(TelemetryState(sample=1))
+    fw.on_message(Config(telemetry_relay=0), 0.01)
+    assert not fw.relays(TelemetryState(sample=2))
+    assert not fw.relays(Command())
+
+
+def test_rx_errors_latch_rx_frame_and_hello_clears():
+    fw = fresh()
+    out = fw.on_rx_errors(3, 0.1)
+    assert of(out, Fault)[0].code == FaultCode.RX_FRAME and fw.faults & Faults.RX_FRAME
+    assert fw.on_rx_errors(1, 0.2) == []
+    fw.on_message(Hello(), 0.3)
+    assert fw.faults == 0
+
+
+def test_undervoltage_turns_outputs_off():
+    fw = armed_fw()
+    fw.on_message(Command(seq=3, flags=EN, drive_duty=5000), 0.03)
+    fw.battery(9.0, 0.04)
+    assert fw.outputs.coast and fw.faults & Faults.UNDERVOLTAGE
+    fw.battery(11.5, 0.05)
+    fw.on_message(Command(seq=4, flags=0), 0.06)
+    fw.on_message(Command(seq=5, flags=EN), 0.07)
+    assert fw.armed
+
+
+@pytest.mark.parametrize("units, hz", [(0, 20000), (1, 20000), (9999, 1000), (-5000, 40000), (10000, 16000)])
+def test_pwm_quantise_is_within_one_timer_step(units, hz):
+    top = 16_000_000 // hz
+    assert abs(pwm_quantise(units, hz) - units / 10000) <= 0.5 / top + 1e-12

@@ -1,0 +1,58 @@
+"""Link fault model: drop and corruption rates, latency order, wire time, outages."""
+
+from __future__ import annotations
+
+import pytest
+
+from sim.device.config import parse_assignments
+from sim.device.link import LinkDirection
+
+
+def test_drop_and_corrupt_rates_are_as_configured():
+    link = LinkDirection(7, drop_rate=0.05, corrupt_rate=0.02)
+    data = bytes(range(256)) * 400
+    link.push(0.0, data)
+    out = link.pop_due(0.0)
+    n = len(data)
+    c = link.counters
+    assert c.dropped / n == pytest.approx(0.05, rel=0.08)
+    assert c.corrupted / (n - c.dropped) == pytest.approx(0.02, rel=0.15)
+    assert len(out) == n - c.dropped
+
+
+def test_a_corrupted_byte_has_exactly_one_bit_flipped():
+    link = LinkDirection(3, corrupt_rate=1.0)
+    data = bytes(range(256))
+    link.push(0.0, data)
+    out = link.pop_due(0.0)
+    assert all(bin(a ^ b).count("1") == 1 for a, b in zip(data, out, strict=True))
+
+
+def test_latency_and_jitter_keep_order():
+    link = LinkDirection(1, latency_s=0.002, jitter_s=0.003)
+    for i in range(100):
+        link.push(i * 1e-4, bytes([i]))
+    assert link.pop_due(0.0019) == b""
+    out = link.pop_due(1.0)
+    assert out == bytes(range(100))
+
+
+def test_wire_time_limits_throughput():
+    link = LinkDirection(1, baud=100_000, bits_per_byte=10)  # 10 kB/s
+    link.push(0.0, b"x" * 30)
+    link.push(0.0, b"y" * 30)
+    assert link.next_due() == pytest.approx(30 * 1e-4)
+    assert link.pop_due(0.0059) == b"x" * 30
+    assert link.pop_due(0.0061) == b"y" * 30
+
+
+def test_silent_link_loses_everything():
+    link = LinkDirection(1)
+    link.silent = True
+    link.push(0.0, b"abc")
+    assert link.pop_due(1.0) == b"" and link.counters.lost_silent == 3
+
+
+def test_parse_assignments():
+    assert parse_assignments("drop_rate=0.01, direction=rx,vanish_reboot=true,latency_ms=2") == {
+        "drop_rate": 0.01, "direction": "rx", "vanish_reboot": True, "latency_ms": 2}

@@ -1,0 +1,298 @@
+"""The SIL device over a real pty with pyserial: the behaviour a runtime sees (real time, short)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import statistics
+import subprocess
+import sys
+import time
+
+import pytest
+import serial
+from device_host import Host
+
+from protocol import (
+    Command,
+    CommandFlags,
+    Feedback,
+    Ping,
+    Pong,
+    Status,
+    TelemetryControl,
+    TelemetryState,
+    encode,
+)
+from sim.device import DeviceConfig, FaultParams, start_device
+
+pytestmark = [pytest.mark.sil, pytest.mark.timeout(60)]
+EN = int(CommandFlags.ENABLE)
+
+
+def test_handshake_config_and_feedback_at_the_configured_period(device, host):
+    ack = host.handshake(feedback_period_us=1000)
+    assert ack.result == 0 and ack.feedback_period_us == 1000
+    host.pump(0.05)
+    fw0 = device.snapshot()["firmware"]
+    t0 = time.monotonic()
+    fbs = [m for m in host.pump(0.5) if isinstance(m, Feedback)]
+    wall = time.monotonic() - t0
+    fw1 = device.snapshot()["firmware"]
+    # a loaded 2-core machine may stall the device: most periods must still be served ...
+    assert len(fbs) >= 0.7 * wall / 1e-3
+    deltas = [(b.mcu_time_us - a.mcu_time_us) & 0xFFFFFFFF for a, b in zip(fbs, fbs[1:], strict=False)]
+    assert statistics.median(deltas) == pytest.approx(1000, abs=100)
+    # ... and the schedule is absolute: served + skipped periods = elapsed time / period (no drift)
+    periods = (fw1["feedbacks"] - fw0["feedbacks"]) + (fw1["feedback_overruns"] - fw0["feedback_overruns"])
+    assert periods == pytest.approx(wall / 1e-3, rel=0.03)
+    assert all(f.status & Status.HOST_SEEN and f.status & Status.CONFIGURED for f in fbs)
+
+
+def test_commands_move_the_plant_and_their_seq_is_echoed(device, host):
+    host.handshake(feedback_period_us=2000)
+    host.arm()
+    seq = 0
+    for _ in range(100):
+        seq = host.send(Command(drive_duty=4000, steer_duty=0, flags=EN))
+        host.pump(0.005)
+    fb = host.until(lambda m: isinstance(m, Feedback) and m.last_cmd_seq == seq)
+    assert fb.status & Status.ARMED and fb.drive_count > 0
+    snap = device.snapshot()
+    assert snap["plant"]["v"] > 0.2 and snap["armed"] and snap["outputs"]["drive_duty"] == pytest.approx(0.4)
+    travel = fb.drive_count / (device.plant.drive_enc.counts_per_unit)
+    assert travel == pytest.approx(snap["plant"]["travel"], abs=0.02)
+
+
+def test_watchdog_stops_the_motors_within_the_timeout(device, host):
+    host.handshake(watchdog_ms=50, feedback_period_us=2000)
+    host.arm()
+    for _ in range(40):
+        host.send(Command(drive_duty=5000, flags=EN))
+        host.pump(0.005)
+    t_last = time.monotonic()
+    host.send(Command(drive_duty=5000, flags=EN))
+    while not device.snapshot()["outputs"]["coast"]:
+        assert time.monotonic() - t_last < 0.5
+        time.sleep(0.001)
+    assert time.monotonic() - t_last >= 0.045  # never early (wall clock) ...
+    snap = device.snapshot()
+    # ... and on the device's clock it trips 50 ms after the last command it received (the loop's
+    # wake-up lateness on a loaded machine is the only slack)
+    assert 0.050 <= snap["tripped_t"] - snap["last_cmd_t"] <= 0.050 + 0.010
+    fb = host.until(lambda m: isinstance(m, Feedback) and m.status & Status.WATCHDOG_TRIPPED)
+    assert not fb.status & Status.ARMED and snap["firmware"]["watchdog_trips"] == 1
+
+
+def test_killed_host_process_leaves_the_port_up_and_the_watchdog_stops_the_motors(device):
+    script = (
+        "import sys, time, serial\n"
+        "from protocol import Command, Config, Encoder, Hello\n"
+        "s = serial.Serial(sys.argv[1], 1000000, timeout=0); e = Encoder()\n"
+        "s.write(e.encode(Hello())); s.write(e.encode(Config(watchdog_ms=100))); time.sleep(0.05)\n"
+        "s.write(e.encode(Command(flags=0))); print('ready', flush=True)\n"
+        "while True:\n"
+        "    s.write(e.encode(Command(drive_duty=6000, flags=1))); time.sleep(0.005)\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", script, device.port], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+        deadline = time.monotonic() + 3.0
+        while not device.snapshot()["armed"]:
+            assert time.monotonic() < deadline, "the host never armed the device"
+            time.sleep(0.01)
+        time.sleep(0.2)
+        assert device.snapshot()["plant"]["v"] > 0.1
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+    t_kill = time.monotonic()
+    while not device.snapshot()["outputs"]["coast"]:
+        assert time.monotonic() - t_kill < 0.5
+        time.sleep(0.002)
+    snap = device.snapshot()
+    assert snap["watchdog_tripped"] and snap["port"]["present"]
+    assert 0.100 <= snap["tripped_t"] - snap["last_cmd_t"] <= 0.100 + 0.010
+    h = Host(device.port)  # the port is still there for the next host
+    try:
+        assert h.handshake().result == 0
+    finally:
+        h.close()
+
+
+def test_vanish_and_return_fails_the_opener_then_serves_a_new_one(device, host):
+    host.handshake()
+    host.arm()
+    device.vanish(0.3)
+    with pytest.raises(serial.SerialException):
+        for _ in range(50):
+            host.ser.read(100)
+            host.ser.write(b"\x00")
+            time.sleep(0.005)
+    assert not os.path.exists(device.port)
+    host.close()
+    time.sleep(0.35)
+    assert os.path.exists(device.port)
+    h = Host(device.port)
+    try:
+        assert h.handshake().result == 0
+        h.arm()
+        snap = device.snapshot()
+        assert snap["port"]["vanishes"] == 1 and snap["port"]["returns"] == 1 and snap["armed"]
+    finally:
+        h.close()
+
+
+def test_vanish_with_reboot_restarts_the_mcu(device, host):
+    host.handshake()
+    host.arm()
+    for _ in range(30):
+        host.send(Command(drive_duty=5000, flags=EN))
+        host.pump(0.005)
+    before = host.until(lambda m: isinstance(m, Feedback))
+    assert before.drive_count > 100
+    device.vanish(0.1, reboot=True)
+    host.close()
+    time.sleep(0.15)
+    h = Host(device.port)
+    try:
+        h.handshake()
+        fb = h.until(lambda m: isinstance(m, Feedback))
+        assert fb.mcu_time_us < before.mcu_time_us and not fb.status & Status.ARMED
+        assert abs(fb.drive_count) < before.drive_count
+    finally:
+        h.close()
+
+
+def test_byte_corruption_is_rejected_and_counted_never_crashes(device, host):
+    host.handshake(feedback_period_us=1000)
+    host.arm()
+    device.set_faults(corrupt_rate=0.01, drop_rate=0.002)
+    for _ in range(300):
+        host.send(Command(drive_duty=3000, flags=EN))
+        host.pump(0.002)
+    snap = device.snapshot()
+    assert snap["rx"]["corrupted"] > 0 and snap["tx"]["corrupted"] > 0
+    assert snap["decoder"]["crc_errors"] + snap["decoder"]["framing_errors"] > 0
+    assert host.dec.stats.crc_errors + host.dec.stats.framing_errors > 0
+    assert snap["firmware"]["commands"] > 200  # most commands still got through
+    assert snap["faults"] & (1 << 3) or snap["armed"] is False or snap["faults"] == 0
+    device.set_faults(corrupt_rate=0.0, drop_rate=0.0)
+    assert host.until(lambda m: isinstance(m, Feedback))
+
+
+def test_garbage_never_moves_a_motor(device, host):
+    host.handshake()
+    rnd = bytes((i * 73 + 11) % 256 for i in range(20000))
+    host.ser.write(rnd)
+    host.pump(0.1)
+    snap = device.snapshot()
+    assert snap["outputs"]["coast"] and not snap["armed"] and snap["plant"]["v"] == 0.0
+    dec = snap["decoder"]
+    assert dec["frames"] >= 2 and dec["framing_errors"] + dec["crc_errors"] > 0
+    assert host.handshake().result == 0  # still serving
+
+
+def test_added_latency_shows_in_the_ping_round_trip(device, host):
+    host.handshake()
+
+    def rtt() -> float:
+        t0 = time.monotonic()
+        host.send(Ping(host_time_us=12345))
+        host.until(lambda m: isinstance(m, Pong) and m.host_time_us == 12345)
+        return time.monotonic() - t0
+
+    base = min(rtt() for _ in range(5))
+    device.set_faults(latency_ms=10.0)
+    slow = min(rtt() for _ in range(3))
+    assert 0.020 <= slow < base + 0.030  # 10 ms each way on top of the link as it was
+
+
+def test_telemetry_frames_are_relayed_verbatim_to_the_esp32_port(device, host):
+    esp = serial.Serial(device.telemetry_port, 115200, timeout=0)
+    try:
+        host.handshake()
+        frames = [encode(TelemetryState(seq=40, sample=7, x=1.5, v=0.6)),
+                  encode(TelemetryControl(seq=41, sample=7, eps_hat=0.25))]
+        for f in frames:
+            host.ser.write(f)
+        host.send(Command(flags=0))  # not relayed
+        deadline, got = time.monotonic() + 1.0, b""
+        while len(got) < sum(map(len, frames)) and time.monotonic() < deadline:
+            got += esp.read(4096)
+            time.sleep(0.002)
+        assert got == b"".join(frames)
+    finally:
+        esp.close()
+
+
+def test_wire_time_emulation_delays_bytes_at_the_baud_rate():
+    cfg = DeviceConfig()
+    cfg = cfg.with_device(wire=type(cfg.device.wire)(baud=19200))
+    dev = start_device(cfg, process=False)
+    h = Host(dev.port)
+    try:
+        h.handshake()
+        t0 = time.monotonic()
+        h.send(Ping(host_time_us=1))
+        h.until(lambda m: isinstance(m, Pong))
+        # Ping 12 B in, Pong 16 B out (plus Feedbacks queued ahead of it): >= 28 bytes x 10 bits / 19200 baud
+        assert time.monotonic() - t0 >= 28 * 10 / 19200
+    finally:
+        h.close()
+        dev.stop()
+
+
+def test_configured_faults_schedule_an_outage():
+    cfg = DeviceConfig().with_device(faults=FaultParams(outage_at_s=0.2, outage_s=0.3))
+    dev = start_device(cfg, process=False)
+    h = Host(dev.port)
+    try:
+        h.pump(0.25)
+        h.received.clear()
+        quiet = [m for m in h.pump(0.2) if isinstance(m, Feedback)]
+        assert quiet == []
+        h.pump(0.15)
+        assert [m for m in h.pump(0.1) if isinstance(m, Feedback)]
+    finally:
+        h.close()
+        dev.stop()
+
+
+def test_process_device_handle_and_cleanup():
+    dev = start_device(DeviceConfig(), process=True)
+    h = None
+    try:
+        assert dev.alive and dev.pid != os.getpid()
+        h = Host(dev.port)
+        assert h.handshake().result == 0
+        changed = dev.set_faults(latency_ms=1.5)
+        assert changed["latency_ms"] == 1.5
+        snap = dev.snapshot()
+        assert snap["host_seen"] and snap["firmware"]["hellos"] == 1
+        with pytest.raises(Exception, match="drop_rate"):
+            dev.set_faults(drop_rate=2.0)
+        assert dev.alive  # a bad request is answered, not fatal
+    finally:
+        if h is not None:
+            h.close()
+        dev.stop()
+    assert not dev.alive and not os.path.exists(dev.port)
+
+
+def test_clmr_device_command_prints_a_port_that_serves():
+    proc = subprocess.Popen([sys.executable, "-m", "jetson.cli", "device", "--json", "--duration", "5"],
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        info = json.loads(proc.stdout.readline())
+        h = Host(info["port"])
+        try:
+            assert h.handshake().result == 0
+            assert isinstance(h.until(lambda m: isinstance(m, Feedback)), Feedback)
+        finally:
+            h.close()
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(5) == 0
+    assert not os.path.exists(info["port"])
