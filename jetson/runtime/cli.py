@@ -13,6 +13,7 @@ import argparse
 import json
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -96,7 +97,7 @@ def _progress_printer(total: float, stream) -> Any:
 
 
 def execute(cfg: RobotConfig, port: str, args: argparse.Namespace, command: str,
-            extra: dict[str, Any] | None = None) -> int:
+            extra_from: Callable[[dict[str, Any]], dict[str, Any]] | None = None) -> int:
     """Run the loop, print the summary (text or JSON), write the run folder. Returns the exit code."""
     out_dir = run_folder(args.out, command)
     info = sys.stderr if args.json else sys.stdout
@@ -125,8 +126,8 @@ def execute(cfg: RobotConfig, port: str, args: argparse.Namespace, command: str,
     finally:
         if show is not None:
             show.close()
-    if extra:
-        summary.update(extra)
+    if extra_from is not None:
+        summary.update(extra_from(summary))
     summary["run_folder"] = str(out_dir)
     plots = [] if args.no_plots else rt.plots()
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")

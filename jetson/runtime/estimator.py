@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from jetson.motor import Encoder, SteerSensorParams, count_delta, steer_sensor_angle
 from protocol.messages import Feedback
@@ -41,6 +41,46 @@ class State:
     faults: int
     last_cmd_seq: int
     samples: int
+
+
+class McuClock:
+    """MCU time -> host monotonic time, from the arrival times of the FEEDBACK frames.
+
+    The offset ``host - mcu`` of the least-delayed frame is the best estimate of the clocks'
+    offset (every other frame arrived later than it was sampled); it may rise by at most
+    ``drift_ppm`` of the elapsed time, so a crystal slower than the host clock is followed.
+    """
+
+    def __init__(self, drift_ppm: float = 200.0):
+        self.drift = drift_ppm * 1e-6
+        self.reset()
+
+    def reset(self) -> None:
+        self.offset_ns: float | None = None
+        self._last_host_ns = 0
+
+    def update(self, mcu_t: float, host_ns: int) -> None:
+        candidate = host_ns - mcu_t * 1e9
+        if self.offset_ns is None:
+            self.offset_ns = candidate
+        else:
+            self.offset_ns = min(self.offset_ns + self.drift * (host_ns - self._last_host_ns), candidate)
+        self._last_host_ns = host_ns
+
+    def host_ns(self, mcu_t: float) -> float:
+        """Host time at which the MCU clock read ``mcu_t`` (s since the connection's first sample)."""
+        return (self.offset_ns or 0.0) + mcu_t * 1e9
+
+
+def predict(s: State, dt: float, L: float) -> State:
+    """The state ``dt`` seconds later at constant ``v`` and ``omega`` (Eq. 1, 3, 4; latency compensation)."""
+    if dt <= 0.0:
+        return s
+    delta = s.delta + s.omega * dt  # Eq. 4
+    dth = s.v * math.tan(0.5 * (s.delta + delta)) / L * dt  # Eq. 3
+    th = s.theta + 0.5 * dth
+    return replace(s, t=s.t + dt, x=s.x + s.v * math.cos(th) * dt, y=s.y + s.v * math.sin(th) * dt,
+                   theta=s.theta + dth, delta=delta)
 
 
 class Estimator:

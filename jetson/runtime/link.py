@@ -98,6 +98,7 @@ class Link:
         self.applied: ConfigAck | None = None
         self.last_rx_ns = 0
         self.last_feedback_ns = 0
+        self.read_ns = 0
         self._retry_at_ns = 0
         self._backoff_s = cfg.backoff_initial_s
         self._deadline_ns = 0
@@ -215,6 +216,7 @@ class Link:
         except (serial.SerialException, OSError, ValueError, TypeError) as exc:
             self._close(f"read failed: {exc}", now)
             return []
+        self.read_ns = time.monotonic_ns()  # after the read: no byte of ``data`` arrived later
         if not data:
             return []
         self.stats.bytes_in += len(data)

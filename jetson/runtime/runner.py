@@ -19,7 +19,7 @@ import json
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -29,9 +29,10 @@ from jetson.reference import RefSample, make_trajectory, track
 from jetson.runtime.actuation import Actuation
 from jetson.runtime.clock import FixedRateClock, Tick, now_ns, try_realtime
 from jetson.runtime.cyclelog import CycleLog
-from jetson.runtime.estimator import Estimator, State
+from jetson.runtime.estimator import Estimator, McuClock, State, predict
 from jetson.runtime.link import Link
 from jetson.runtime.rates import RateTable, rate_table
+from jetson.runtime.reference_clock import ReferenceClock, nearest_time
 from jetson.runtime.robot_config import RobotConfig
 from jetson.runtime.summary import RunStats, format_summary, plot_run, summarise
 from jetson.runtime.supervisor import Mode, Supervisor
@@ -106,6 +107,8 @@ class Runtime:
         self.udp = (UdpReference(ref.udp_bind, ref.udp_port, ref.udp_timeout_s, ref.max_speed, c.robot.L,
                                  c.robot.delta_max, rt.supervisor.max_steer_rate)
                     if ref.source == "udp" else None)
+        self.mcu_clock = McuClock(rt.estimator.clock_drift_ppm)
+        self._stop_flags = int(CommandFlags.BRAKE) if rt.supervisor.stop_mode == "brake" else 0
         self.stats = RunStats()
         self.watchdog_trips = 0
         self.fault_events: dict[str, int] = {}
@@ -114,9 +117,11 @@ class Runtime:
         self._last_watchdog = False
         self._was_up = False
         self._estop = False
-        self._t_ref = 0.0
+        self.ref_clock = ReferenceClock(ref.pause_after_s)
         self._sample = 0
         self._ex = self._ey = math.nan
+        self._armed_prev = False
+        self._prev_deadline: int | None = None
         self._cyclelog: CycleLog | None = None
         self.summary: dict[str, Any] = {}
 
@@ -129,11 +134,13 @@ class Runtime:
     def _ingest(self, msgs: list, now: int) -> None:
         for m in msgs:
             if isinstance(m, Feedback):
-                self.estimator.update(m)
+                s = self.estimator.update(m)
+                self.mcu_clock.update(s.t, self.link.read_ns)
                 if m.last_cmd_seq != self._last_echo:
+                    # command sent -> first feedback sampled after the MCU accepted it (host clock)
                     sent = self._sent_ns[m.last_cmd_seq]
                     if sent:
-                        self.stats.cmd_latency_us.append((now - sent) * 1e-3)
+                        self.stats.cmd_latency_us.append((self.mcu_clock.host_ns(s.t) - sent) * 1e-3)
                     self._last_echo = m.last_cmd_seq
                 wd = bool(m.status & Status.WATCHDOG_TRIPPED)
                 if wd and not self._last_watchdog:
@@ -146,16 +153,29 @@ class Runtime:
                     name = f"code_{m.code}"
                 self.fault_events[name] = self.fault_events.get(name, 0) + 1
 
-    def _reference(self, s: State, now: int) -> tuple[RefSample, RefSample]:
-        """(nominal, corrected) reference at the current reference time."""
+    def _reference(self, s: State, now: int, age_s: float) -> tuple[RefSample | None, RefSample]:
+        """(reference at the measurement's time, reference for the controller now).
+
+        The pose is extrapolated by the feedback's age (``estimator.predict``) before the
+        tracking law compares it with the reference now; the logged tracking error compares the
+        measured pose with the reference at the time it was measured.
+        """
         if self.udp is not None:
             v, omega, _why = self.udp.reference(now, s.delta)
-            nominal = RefSample(self._t_ref, s.x, s.y, s.theta, v, s.delta, omega, 0.0, 0.0, 0.0)
-            return nominal, nominal
-        nominal = self.trajectory.sample(self._t_ref)
-        if self.cfg.runtime.reference.mode == "tracking":
-            return nominal, track(nominal, s.x, s.y, s.theta, s.delta, self.cfg.tracking)
-        return nominal, nominal
+            return None, RefSample(self.ref_clock.t, s.x, s.y, s.theta, v, s.delta, omega, 0.0, 0.0, 0.0)
+        nominal = self.trajectory.sample(self.ref_clock.t)
+        measured_at = self.trajectory.sample(max(0.0, self.ref_clock.t - age_s)) if age_s > 0 else nominal
+        if self.cfg.runtime.reference.mode != "tracking":
+            return measured_at, nominal
+        p = predict(s, age_s, self.cfg.robot.L) if self.cfg.runtime.estimator.predict else s
+        return measured_at, self._clamped(track(nominal, p.x, p.y, p.theta, p.delta, self.cfg.tracking))
+
+    def _clamped(self, r: RefSample) -> RefSample:
+        """The corrected reference within reference.max_speed and reference.max_steer_rate."""
+        c = self.cfg.runtime.reference
+        v = min(max(r.v, -c.max_speed), c.max_speed)
+        omega = min(max(r.omega, -c.max_steer_rate), c.max_steer_rate)
+        return r if (v, omega) == (r.v, r.omega) else replace(r, v=v, omega=omega)
 
     def _send_command(self, drive: int, steer: int, flags: int, now: int) -> int | None:
         seq = self.link.send(Command(drive_duty=drive, steer_duty=steer, flags=flags), now)
@@ -204,12 +224,12 @@ class Runtime:
                 mode = self._cycle(tick, t, clock.period_ns)
                 if progress is not None and t >= next_progress:
                     next_progress = t + PROGRESS_EVERY_S
-                    progress(Progress(t, self._t_ref, mode.value, self.supervisor.reason, self._ex, self._ey,
-                                      self.link.up))
+                    progress(Progress(t, self.ref_clock.t, mode.value, self.supervisor.reason, self._ex,
+                                      self._ey, self.link.up))
                 if self.link.fatal:
                     self.log(f"runtime: stopping: {self.link.fatal}")
                     break
-                if duration > 0 and (self._t_ref >= duration - 1e-9 or t >= wall_cap):
+                if duration > 0 and (self.ref_clock.t >= duration - 1e-9 or t >= wall_cap):
                     break
                 if should_stop is not None and should_stop():
                     break
@@ -225,9 +245,13 @@ class Runtime:
     def _cycle(self, tick: Tick, t: float, period_ns: int) -> Mode:
         st, now = self.stats, tick.wake_ns
         st.missed += tick.skipped
+        if self._prev_deadline is not None:  # time since the last cycle, skipped deadlines included
+            self.ref_clock.advance((tick.deadline_ns - self._prev_deadline) * 1e-9, self._armed_prev)
+        self._prev_deadline = tick.deadline_ns
         msgs = self.link.poll(now)
         if self.link.up and not self._was_up:  # a new connection: the MCU may have restarted
             self.estimator.reset()
+            self.mcu_clock.reset()
             self._last_echo = -1
             self._last_watchdog = False
         self._was_up = self.link.up
@@ -235,17 +259,20 @@ class Runtime:
         if self.udp is not None:
             self.udp.poll(now)
         s = self.estimator.state if self.link.up else None
-        age_us = (now - self.link.last_feedback_ns) * 1e-3 if self.link.last_feedback_ns else math.inf
+        age_us = (now - self.mcu_clock.host_ns(s.t)) * 1e-3 if s is not None else math.inf
         was_armed = self.supervisor.armed
         mode = self.supervisor.assess(t, self.link.up, age_us, s, self._estop, sent_enable=was_armed)
-        drive = steer = flags = 0
+        drive = steer = 0
+        flags = self._stop_flags
         vals = NO_CONTROL
         ref_n = ref_c = None
         if mode is Mode.ARMED and s is not None:
-            if not was_armed:
+            if not was_armed and self.ref_clock.arm():  # first arm, or after a pause: start afresh
                 self.controller.reset()
-            ref_n, ref_c = self._reference(s, now)
-            out = self.controller.step(self._t_ref, (s.v, s.omega), s.delta, ref_c)  # Eq. 57
+                if self.trajectory is not None and self.ref_clock.resyncs:
+                    self.ref_clock.t = nearest_time(self.trajectory, s.x, s.y, self.ref_clock.t)
+            ref_n, ref_c = self._reference(s, now, max(age_us, 0.0) * 1e-6)
+            out = self.controller.step(self.ref_clock.t, (s.v, s.omega), s.delta, ref_c)  # Eq. 57
             d = self.actuation.duties(float(out.torque[0]), float(out.torque[1]), s.v, s.omega, s.delta,
                                       s.battery_v)
             if not out.valid or not (math.isfinite(d.drive) and math.isfinite(d.steer)):
@@ -257,11 +284,12 @@ class Runtime:
                 vals = (s.v - ref_c.v, s.omega - ref_c.omega, d.torque_drive, d.torque_steer,
                         float(out.s[0]), float(out.s[1]), float(out.k1_hat[0]), float(out.k1_hat[1]),
                         float(out.k2_hat[0]), float(out.k2_hat[1]), float(out.eps_hat))
-                self._ex, self._ey = s.x - ref_n.x, s.y - ref_n.y
-                st.ex.append(self._ex)
-                st.ey.append(self._ey)
-                st.ev.append(s.v - ref_n.v)
-                st.ew.append(s.omega - ref_n.omega)
+                if ref_n is not None:
+                    self._ex, self._ey = s.x - ref_n.x, s.y - ref_n.y
+                    st.ex.append(self._ex)
+                    st.ey.append(self._ey)
+                    st.ev.append(s.v - ref_n.v)
+                    st.ew.append(s.omega - ref_n.omega)
                 st.armed_cycles += 1
         seq = self._send_command(drive, steer, flags, now) if self.link.port is not None else None
         end = now_ns()
@@ -275,8 +303,7 @@ class Runtime:
         st.compute_us.append(compute_us)
         if math.isfinite(age_us):
             st.feedback_age_us.append(age_us)
-        if flags:
-            self._t_ref += period_ns * 1e-9
+        self._armed_prev = bool(flags & CommandFlags.ENABLE)
         every = self.rates.telemetry_every
         telemetry = bool(every) and self._sample % every == 0 and self.link.up
         if self._cyclelog is not None or telemetry:
@@ -294,7 +321,7 @@ class Runtime:
         r = ref_n
         lat = self.stats.cmd_latency_us[-1] if len(self.stats.cmd_latency_us) else math.nan
         return dict(zip(COLUMNS, (
-            t, self._t_ref, MODE_CODE[mode], int(mode is Mode.ARMED), *s_vals[:6],
+            t, self.ref_clock.t, MODE_CODE[mode], int(mode is Mode.ARMED), *s_vals[:6],
             r.x if r else math.nan, r.y if r else math.nan, r.theta if r else math.nan,
             ref_c.v if ref_c else math.nan, ref_c.omega if ref_c else math.nan,
             r.v if r else math.nan, r.omega if r else math.nan,
@@ -307,13 +334,13 @@ class Runtime:
         if self.link.port is None:
             return
         for _ in range(STOP_FRAMES):
-            self._send_command(0, 0, 0, now_ns())
+            self._send_command(0, 0, self._stop_flags, now_ns())
             time.sleep(0.002)
         self.link.close()
 
     def _summary(self, t: float) -> dict[str, Any]:
         extra = {"controller": self.cfg.controller, "port": self.port,
-                 "reference_time_s": round(self._t_ref, 3), "mcu_fault_events": dict(self.fault_events),
+                 "reference_time_s": round(self.ref_clock.t, 3), "mcu_fault_events": dict(self.fault_events),
                  "events": [e.__dict__ for e in self.supervisor.events[-50:]]}
         if self.udp is not None:
             extra["udp"] = {"accepted": self.udp.accepted, "rejected": self.udp.rejected,

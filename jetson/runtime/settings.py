@@ -61,6 +61,8 @@ class SupervisorConfig:
                                            doc="|delta| past robot.delta_max_deg + this trips")
     min_battery_v: float = bounded(0.0, 0.0, 100.0, unit="V", doc="battery below this trips (0 = unchecked)")
     arm_zero_cycles: int = bounded(5, 1, 10000, doc="zero commands with fresh feedback before arming")
+    stop_mode: str = bounded("brake", choices=("brake", "coast"),
+                             doc="how a stop holds the motors: brake (terminals shorted) or coast (open)")
 
 
 @dataclass(frozen=True)
@@ -79,6 +81,9 @@ class EstimatorConfig:
                                         doc="encoder differences over at least this long (quantisation)")
     steer_source: str = bounded("encoder", choices=("encoder", "sensor"),
                                 doc="steering angle from the steering encoder or the potentiometer")
+    predict: bool = bounded(True, doc="extrapolate the pose by the feedback's age before control")
+    clock_drift_ppm: float = bounded(200.0, 0.0, 10000.0, unit="ppm",
+                                     doc="largest MCU-vs-host clock drift followed by the time sync")
 
 
 @dataclass(frozen=True)
@@ -93,7 +98,12 @@ class ReferenceConfig:
     udp_port: int = bounded(47800, 0, 65535, doc="UDP port of the reference input (0 = any free port)")
     udp_timeout_s: float = bounded(0.3, 0.01, 10.0, unit="s", doc="no UDP reference for this long: stop")
     max_speed: float = bounded(1.5, 0.0, 50.0, lo_open=True, unit="m/s",
-                               doc="|v_r| from UDP is clamped to this")
+                               doc="|v_r| handed to the controller is clamped to this")
+    max_steer_rate: float = bounded(5.0, 0.0, 1000.0, lo_open=True, unit="rad/s",
+                                    doc="|omega_r| handed to the controller is clamped to this")
+    pause_after_s: float = bounded(0.3, 0.0, 60.0, unit="s",
+                                   doc="motors stopped longer than this: the reference pauses, then "
+                                       "resumes from the path's point nearest the robot")
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,64 @@
+"""The reference's time: when the trajectory advances, pauses and resumes.
+
+The reference is a function of time from the first arm. A short interruption (the supervisor
+stopping the motors for up to ``pause_after_s``: a stall, a reconnect) does not stop it: the robot
+coasts on and the tracking law takes up the small lag. A longer one pauses it; at the next arm
+it resumes from the point of the path nearest the robot (:func:`nearest_time`), so the robot never
+reverses to a point it passed while stopped.
+"""
+
+from __future__ import annotations
+
+import math
+
+from jetson.reference import Trajectory
+
+COARSE_STEP_S = 0.05
+FINE_STEP_S = 0.002
+
+
+class ReferenceClock:
+    def __init__(self, pause_after_s: float):
+        self.pause_after_s = pause_after_s
+        self.t = 0.0
+        self.started = False
+        self.paused = False
+        self.resyncs = 0
+        self._disarmed_s = 0.0
+
+    def advance(self, dt: float, armed: bool) -> None:
+        """Account ``dt`` seconds that passed with the motors ``armed`` (or not)."""
+        if not self.started:
+            return
+        if armed:
+            self._disarmed_s = 0.0
+        else:
+            self._disarmed_s += dt
+            if self._disarmed_s > self.pause_after_s:
+                self.paused = True
+        if not self.paused:
+            self.t += dt
+
+    def arm(self) -> bool:
+        """The motors are armed again; True when the controller should start afresh (first arm or a pause)."""
+        fresh = not self.started or self.paused
+        if self.started and self.paused:
+            self.resyncs += 1
+        self.started = True
+        self.paused = False
+        self._disarmed_s = 0.0
+        return fresh
+
+
+def nearest_time(traj: Trajectory, x: float, y: float, t0: float, back_s: float = 2.0,
+                 ahead_s: float = 20.0) -> float:
+    """The time in ``[t0 - back_s, t0 + ahead_s]`` (never below 0) at which ``traj`` is nearest (x, y)."""
+    def dist2(t: float) -> float:
+        r = traj.sample(t)
+        return (r.x - x) ** 2 + (r.y - y) ** 2
+
+    lo = max(0.0, t0 - back_s)
+    n = max(1, math.ceil((t0 + ahead_s - lo) / COARSE_STEP_S))
+    best = min((lo + k * COARSE_STEP_S for k in range(n + 1)), key=dist2)
+    m = math.ceil(COARSE_STEP_S / FINE_STEP_S)
+    return min((max(0.0, best + k * FINE_STEP_S) for k in range(-m, m + 1)), key=dist2)

@@ -1,0 +1,92 @@
+"""``clmr sil``: the software-in-the-loop demo, no arguments needed.
+
+Starts the SIL device (:func:`sim.device.start_device`, in its own process) and runs the Jetson
+runtime (:class:`jetson.runtime.runner.Runtime`) against the device's pty exactly as ``clmr run``
+runs against ``/dev/ttyACM0``: by default the paper's circle, 25 s, Adaptive-NFTSMC in tracking
+mode at 100 Hz. Shows progress, prints the summary, writes the run folder (``runs/<UTC>-sil``).
+
+The runtime only ever sees a port path: :func:`start_plant` is the seam where another plant
+(e.g. the real firmware on a simulated AVR) can stand in for the SIL device.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+from jetson.config import ConfigError
+from jetson.runtime.cli import add_run_arguments, execute, overrides_from_args
+from jetson.runtime.robot_config import RobotConfig, load_robot_config
+
+SIL_DURATION_S = 25.0  # Section 4
+
+
+def configure(p: argparse.ArgumentParser) -> None:
+    add_run_arguments(p, default_duration=SIL_DURATION_S)
+    p.add_argument("--faults", default="", metavar="K=V,...",
+                   help="device link faults ([device.faults] keys), e.g. corrupt_rate=0.01,latency_ms=2")
+    p.add_argument("--initial", choices=("rest", "paper"), default="rest",
+                   help="plant's initial state: at rest on the reference's start, or Section 4's "
+                        "(v = 1 m/s, omega = 1 rad/s, delta = delta_r)")
+    p.add_argument("--disturbance", choices=("none", "drive", "both"), default="none",
+                   help="Section 4.2 disturbance in the plant: none, drive channel, or both (literal)")
+
+
+def device_config_for(cfg: RobotConfig, args: argparse.Namespace) -> Any:
+    """The device's config: the same robot.toml (one definition of the robot), plus --faults etc."""
+    from dataclasses import replace
+
+    from sim.device import device_config, fault_params, paper_initial_state, parse_assignments
+
+    dcfg = device_config(dict(cfg.doc))
+    if args.faults:
+        dcfg = dcfg.with_device(faults=fault_params(dcfg.device.faults, parse_assignments(args.faults)))
+    if args.initial == "paper":
+        dcfg = dcfg.with_device(initial=paper_initial_state(dcfg.robot, cfg.runtime.reference.trajectory))
+    if args.disturbance != "none":
+        dist = replace(dcfg.device.disturbance, enabled=True, channels=args.disturbance)
+        dcfg = dcfg.with_device(disturbance=dist)
+    return dcfg
+
+
+def start_plant(cfg: RobotConfig, args: argparse.Namespace) -> Any:
+    """Start what the runtime talks to; returns a handle with ``.port``, ``.snapshot()``, ``.stop()``."""
+    from sim.device import start_device
+
+    return start_device(device_config_for(cfg, args), process=True)
+
+
+def device_report(dev: Any, runtime_summary: dict[str, Any]) -> dict[str, Any]:
+    """Device-side facts for the summary: its watchdog trips, decoder counters and true pose."""
+    try:
+        snap = dev.snapshot()
+    except Exception as exc:  # noqa: BLE001 - the demo still reports the runtime's side
+        return {"device_error": str(exc)}
+    fw = snap.get("firmware", {})
+    plant = snap.get("plant", {})
+    return {
+        "device_watchdog_trips": fw.get("watchdog_trips", 0),
+        "device_crc_errors": snap.get("decoder", {}).get("crc_errors", 0),
+        "device_frames_rejected": sum(v for k, v in snap.get("decoder", {}).items()
+                                      if k not in ("frames", "seq_gaps", "seq_lost")),
+        "device_link": {"rx": snap.get("rx", {}), "tx": snap.get("tx", {})},
+        "plant_final": {k: plant.get(k) for k in ("t", "x", "y", "theta", "v", "delta")},
+    }
+
+
+def main(args: argparse.Namespace) -> int:
+    try:
+        cfg = load_robot_config(args.config, args.controller, overrides_from_args(args))
+        dev = start_plant(cfg, args)
+    except ConfigError as exc:
+        print(f"clmr sil: config error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        if not args.json:
+            print(f"SIL device on {dev.port} (telemetry relay: {dev.telemetry_port})")
+        code = execute(cfg, dev.port, args, "sil", extra_from=lambda s: device_report(dev, s))
+        # the watchdog trip count the demo reports is the device's (the MCU's own count)
+    finally:
+        dev.stop()
+    return code
