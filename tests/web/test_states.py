@@ -29,13 +29,14 @@ def _only_network_errors(entries: list[dict], url: str) -> None:
         assert e.get("source") == "network" and url in e["message"], f"unexpected console error: {e}"
 
 
-def test_no_database_shows_disconnected(web_url, browser):
+def test_no_database_shows_disconnected(web_url, browser, artifacts):
     console(browser)
     dead = f"http://127.0.0.1:{_free_port()}"
     browser.get(page_url(web_url, dead, "x"))
     wait_for(lambda: data_state(browser) == "disconnected", 15, "the disconnected state")
     assert text(browser, "data-state") == "disconnected"
     assert "database unreachable" in text(browser, "link-data")
+    browser.save_screenshot(str(artifacts / "disconnected.png"))
     _only_network_errors(console(browser), dead)
 
 

@@ -86,7 +86,7 @@ async function refreshRuns() {
     if (runs.includes(keep)) select.value = keep;
     if (!app.history) $("history-info").textContent = "";
   } catch (err) {
-    $("history-info").textContent = `run list: ${err.message}`;
+    $("history-info").textContent = `run list unavailable (${err.message})`;
   }
 }
 

@@ -45,14 +45,20 @@ function setAt(tree, keys, value) {
 /** An HTTP error with the server's message (Firebase replies `{"error": "..."}`). */
 export class RestError extends Error {
   constructor(status, message) {
-    super(`HTTP ${status}: ${message}`);
+    super(status ? `HTTP ${status}: ${message}` : message);
     this.status = status;
   }
 }
 
 /** GET a path; resolves to the parsed JSON value (null for an empty location). */
 export async function getJson(settings, path, params = {}, { signal } = {}) {
-  const resp = await fetch(restUrl(settings, path, params), { signal, cache: "no-store" });
+  let resp;
+  try {
+    resp = await fetch(restUrl(settings, path, params), { signal, cache: "no-store" });
+  } catch (err) {
+    if (err && err.name === "AbortError") throw err;
+    throw new RestError(0, "database unreachable");
+  }
   const text = await resp.text();
   if (!resp.ok) {
     let message = text.slice(0, 200);
@@ -147,7 +153,7 @@ export class Subscription {
         await getJson(this.settings, this.path, { shallow: "true" });
         detail = "stream refused";
       } catch (err) {
-        detail = err instanceof RestError ? err.message : "database unreachable";
+        detail = err instanceof RestError ? err.message : String(err);
       }
     }
     if (this.stopped) return;

@@ -28,7 +28,8 @@ export function ageText(ms) {
 export function showBadges(connection, detail, state) {
   const conn = $("conn-state");
   conn.dataset.state = connection;
-  text("conn-state", `database: ${connection === "open" ? "connected" : connection}`);
+  const words = { open: "connected", connecting: "connecting…", error: "not connected", closed: "closed" };
+  text("conn-state", `database: ${words[connection] || connection}`);
   conn.title = detail || "stream to the database";
   const data = $("data-state");
   data.dataset.state = state;
