@@ -76,7 +76,8 @@ class Capabilities(IntFlag):
     STEER_SENSOR = 1 << 0  # a steering potentiometer is wired
     BATTERY_SENSE = 1 << 1  # battery_mv is measured
     TELEMETRY_RELAY = 1 << 2  # can relay telemetry to an ESP32 on Serial1
-    PING = 1 << 3  # answers Ping with Pong
+    PING_PONG = 1 << 3  # answers Ping with Pong (not "PING": avr/io.h defines PING as a port register)
+    PING = PING_PONG  # alias kept for Python callers; not emitted to C++
     ESTOP_INPUT = 1 << 4  # a hardware e-stop input is wired
     BRAKE = 1 << 5  # the H-bridges support active braking
 

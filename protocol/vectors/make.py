@@ -45,7 +45,7 @@ def examples() -> list:
     return [
         Hello(seq=0, protocol_version=1, fw_major=1, fw_minor=2, fw_patch=3, build_id=0x5EED1234,
               capabilities=int(Capabilities.BATTERY_SENSE | Capabilities.TELEMETRY_RELAY
-                               | Capabilities.PING)),
+                               | Capabilities.PING_PONG)),
         Command(seq=513, drive_duty=2500, steer_duty=-1200, flags=int(CommandFlags.ENABLE)),
         Feedback(seq=1027, mcu_time_us=12_345_678, drive_count=-4096, steer_count=130, last_cmd_seq=513,
                  battery_mv=11_870, steer_sensor=0xFFFF, status=int(Status.ARMED | Status.CONFIGURED

@@ -154,7 +154,7 @@ namespace Capabilities {
 static const uint32_t STEER_SENSOR = 0x1;
 static const uint32_t BATTERY_SENSE = 0x2;
 static const uint32_t TELEMETRY_RELAY = 0x4;
-static const uint32_t PING = 0x8;
+static const uint32_t PING_PONG = 0x8;
 static const uint32_t ESTOP_INPUT = 0x10;
 static const uint32_t BRAKE = 0x20;
 }  // namespace Capabilities

@@ -1,0 +1,196 @@
+"""The generated C++ codec: host unit tests, golden vectors, bit-flip enumeration, AVR build,
+and a differential test against the Python decoder on the same random streams."""
+
+from __future__ import annotations
+
+import random
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+from protocol_testlib import (
+    CPP_INCLUDE,
+    cpp_decode,
+    load_vectors,
+    payload_of,
+    py_decode,
+    vector_message,
+)
+
+import protocol
+from protocol.messages import MESSAGES
+
+pytestmark = pytest.mark.timeout(120)
+FRAMES = load_vectors("frames.json")
+REJECTS = load_vectors("rejects.json")
+
+
+def test_host_selftest(codec_tool):
+    proc = subprocess.run([str(codec_tool), "selftest"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "0 failures" in proc.stdout
+
+
+def test_cpp_encodes_the_golden_bytes(codec_tool):
+    lines = "".join(f"{v['type_id']} {v['seq']} {payload_of(vector_message(v)).hex()}\n" for v in FRAMES)
+    proc = subprocess.run([str(codec_tool), "encode"], input=lines, capture_output=True, text=True,
+                          check=True, timeout=60)
+    assert proc.stdout.split() == [v["frame"] for v in FRAMES]
+
+
+def test_cpp_refuses_out_of_range_commands(codec_tool):
+    lines = "2 0 1127000000\n2 0 00001127" "00\n2 0 0000000008\n"  # duty 10001, steer 10001, flag bit 3
+    proc = subprocess.run([str(codec_tool), "encode"], input=lines, capture_output=True, text=True,
+                          check=True, timeout=60)
+    assert proc.stdout.split() == ["ERR", "ERR", "ERR"]
+
+
+def test_cpp_decodes_the_golden_vectors(codec_tool):
+    results = cpp_decode(codec_tool, [bytes.fromhex(v["frame"]) for v in FRAMES])
+    for v, (msgs, stats) in zip(FRAMES, results, strict=True):
+        assert msgs == [(v["type_id"], v["seq"], payload_of(vector_message(v)))]
+        assert stats["frames"] == 1 and sum(stats.values()) == 1
+
+
+def test_cpp_reject_vectors(codec_tool):
+    results = cpp_decode(codec_tool, [bytes.fromhex(r["stream"]) for r in REJECTS])
+    names = {s.type_id: s.name for s in MESSAGES.values()}
+    for r, (msgs, stats) in zip(REJECTS, results, strict=True):
+        assert [names[t] for t, _, _ in msgs] == r["messages"], r["why"]
+        assert stats == r["stats"], r["why"]
+
+
+@pytest.mark.parametrize("k", [1, 2])
+def test_every_1_and_2_bit_corruption_of_every_golden_frame_is_rejected(codec_tool, k):
+    frames = "".join(v["frame"] + "\n" for v in FRAMES)
+    proc = subprocess.run([str(codec_tool), "flips", str(k)], input=frames, capture_output=True, text=True,
+                          check=True, timeout=60)
+    _, n_frames, tried, accepted = proc.stdout.split()
+    assert int(n_frames) == len(FRAMES) and int(tried) > 3000
+    assert int(accepted) == 0
+
+
+def test_every_3_bit_corruption_of_the_short_frames_is_rejected(codec_tool):
+    """Exhaustive over the frames up to 31 bytes (about 9 million corruptions); the long ones are
+    sampled by the Hypothesis tests, and enumerated in full by `python bench/protocol.py --flips`."""
+    short = [v["frame"] for v in FRAMES if len(v["frame"]) // 2 <= 31]
+    proc = subprocess.run([str(codec_tool), "flips", "3"], input="\n".join(short) + "\n",
+                          capture_output=True, text=True, check=True, timeout=100)
+    _, n_frames, tried, accepted = proc.stdout.split()
+    assert int(n_frames) == len(short) >= 10 and int(tried) > 1_000_000
+    assert int(accepted) == 0
+
+
+def random_stream(rng: random.Random) -> bytes:
+    """Valid frames of random types and values, mixed with garbage, bit flips, truncations, zeros."""
+    out = bytearray()
+    seq = rng.randrange(0x10000)
+    for _ in range(rng.randrange(1, 12)):
+        spec = rng.choice(list(MESSAGES.values()))
+        values = {}
+        for f in spec.fields:
+            if f.is_float:
+                values[f.name] = rng.choice([0.0, -1.5, 1e30, float("nan"), float("inf"), rng.uniform(-9, 9)])
+            else:
+                _, _, _, lo, hi = protocol.messages.WIRE_TYPES[f.kind]
+                lo = lo if f.lo is None else f.lo
+                hi = hi if f.hi is None else f.hi
+                values[f.name] = rng.choice([int(lo), int(hi), rng.randint(int(lo), int(hi))])
+        seq = (seq + rng.choice([1, 1, 1, 2, 0, 40000])) & 0xFFFF
+        frame = bytearray(protocol.encode(spec.cls(seq=seq, **values)))
+        action = rng.random()
+        if action < 0.15:
+            for _ in range(rng.randint(1, 3)):
+                i = rng.randrange(len(frame) * 8)
+                frame[i >> 3] ^= 1 << (i & 7)
+        elif action < 0.25:
+            frame = frame[:rng.randrange(len(frame))]
+        elif action < 0.35:
+            out += bytes(rng.randrange(256) for _ in range(rng.randrange(1, 80)))
+        elif action < 0.4:
+            out += b"\x00" * rng.randint(1, 3)
+        out += frame
+    if rng.random() < 0.3:
+        out += bytes(rng.randrange(256) for _ in range(rng.randrange(1, 150)))
+    return bytes(out)
+
+
+def test_differential_python_and_cpp_decoders_agree(codec_tool):
+    rng = random.Random(20261213)
+    streams = [random_stream(rng) for _ in range(3000)]
+    streams += [bytes(rng.randrange(256) for _ in range(rng.randrange(300))) for _ in range(300)]
+    results = cpp_decode(codec_tool, streams)
+    accepted = rejected = 0
+    for i, (stream, (cpp_msgs, cpp_stats)) in enumerate(zip(streams, results, strict=True)):
+        py_msgs, py_stats = py_decode(stream, chunk=1 + i % 7)
+        assert py_msgs == cpp_msgs, f"stream {i}: {stream.hex()}"
+        assert py_stats == cpp_stats, f"stream {i}: {stream.hex()}"
+        accepted += py_stats["frames"]
+        rejected += py_stats["crc_errors"] + py_stats["framing_errors"] + py_stats["bad_length"]
+    assert accepted > 10_000 and rejected > 1_000  # the streams exercise both paths
+
+
+AVR_FLAGS = ["-mmcu=atmega2560", "-DF_CPU=16000000L", "-std=gnu++11", "-Os", "-fno-exceptions",
+             "-fno-threadsafe-statics", "-ffunction-sections", "-fdata-sections", "-Wall", "-Wextra",
+             "-Werror"]
+AVR_PROGRAM = r"""
+#include <avr/io.h>
+#include "protocol/clmr_protocol.h"
+using namespace clmr::proto;
+static uint8_t out[MAX_FRAME_BYTES];
+static Decoder dec;
+int main() {
+  uint16_t seq = 0;
+  for (;;) {
+    while (!(UCSR0A & (1 << RXC0))) {}
+    if (dec.feed(UDR0) && dec.message().type == Command::TYPE) {
+      Feedback fb;
+      memset(&fb, 0, sizeof fb);
+      fb.seq = seq++;
+      fb.last_cmd_seq = dec.message().seq;
+      fb.faults = (uint16_t)dec.stats.crc_errors;
+      size_t n = encode(fb, out, sizeof out);
+#define ENCODE_ONE(T, m) { T x; memset(&x, 0, sizeof x); n += encode(x, out, sizeof out); }
+      CLMR_PROTOCOL_MESSAGES(ENCODE_ONE)
+      for (size_t i = 0; i < n && i < sizeof out; ++i) { while (!(UCSR0A & (1 << UDRE0))) {} UDR0 = out[i]; }
+    }
+  }
+}
+"""
+
+
+def test_header_builds_for_the_mega_with_avr_gcc(tmp_path):
+    gxx = shutil.which("avr-g++")
+    assert gxx, "avr-g++ is required: apt-get install gcc-avr avr-libc binutils-avr (see .ci/setup)"
+    src = tmp_path / "main.cpp"
+    src.write_text(AVR_PROGRAM)
+    elf = tmp_path / "main.elf"
+    subprocess.run([gxx, *AVR_FLAGS, f"-I{CPP_INCLUDE}", str(src), "-Wl,--gc-sections", "-o", str(elf)],
+                   check=True, capture_output=True, text=True, timeout=120)
+    symbols = subprocess.run(["avr-nm", str(elf)], capture_output=True, text=True, check=True).stdout
+    for forbidden in ("malloc", "free", "__cxa", "_Unwind", "operator new"):
+        assert forbidden not in symbols, f"{forbidden} linked into the AVR build"
+    size = subprocess.run(["avr-size", "-A", str(elf)], capture_output=True, text=True, check=True).stdout
+    text = next(int(line.split()[1]) for line in size.splitlines() if line.startswith(".text"))
+    assert text < 8192, f"codec flash use {text} B"
+
+
+ARDUINO_CORE = Path("/usr/share/arduino/hardware/arduino/avr")  # Debian package arduino-core-avr
+
+
+def test_header_compiles_after_arduino_h(tmp_path):
+    """In a sketch Arduino.h and avr/io.h come first: no name of the header may be one of their macros."""
+    assert (ARDUINO_CORE / "cores" / "arduino" / "Arduino.h").is_file(), \
+        "the Arduino AVR core is required: apt-get install arduino-core-avr (see .ci/setup)"
+    src = tmp_path / "sketch.cpp"
+    src.write_text('#include <Arduino.h>\n#include "protocol/clmr_protocol.h"\n'
+                   "using namespace clmr::proto;\n"
+                   "size_t f(uint8_t* o) { Ping p; memset(&p, 0, sizeof p); return encode(p, o, 64) +\n"
+                   "  Capabilities::PING_PONG + Status::ARMED + Faults::WATCHDOG + LogLevel::ERROR; }\n")
+    cmd = [shutil.which("avr-g++") or "avr-g++", *AVR_FLAGS, "-DARDUINO=10819", "-DARDUINO_AVR_MEGA2560",
+           "-DARDUINO_ARCH_AVR", f"-I{ARDUINO_CORE / 'cores' / 'arduino'}",
+           f"-I{ARDUINO_CORE / 'variants' / 'mega'}", f"-I{CPP_INCLUDE}", "-c", str(src),
+           "-o", str(tmp_path / "sketch.o")]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
