@@ -15,30 +15,112 @@ HELLO = 0x01
 
 # type id -> (name, payload struct format, payload bytes, field names, ((field index, lo, hi), ...))
 MESSAGES = {
-    0x01: ('Hello', '<BBBBII', 12, ('protocol_version', 'fw_major', 'fw_minor', 'fw_patch', 'build_id', 'capabilities'), ()),
-    0x02: ('Command', '<hhB', 5, ('drive_duty', 'steer_duty', 'flags'), ((0, -10000, 10000), (1, -10000, 10000), (2, 0, 7))),
-    0x03: ('Feedback', '<IiiHHHHH', 22, ('mcu_time_us', 'drive_count', 'steer_count', 'last_cmd_seq', 'battery_mv', 'steer_sensor', 'status', 'faults'), ()),
-    0x04: ('Config', '<HIIHHB', 15, ('watchdog_ms', 'feedback_period_us', 'pwm_hz', 'drive_cpr', 'steer_cpr', 'telemetry_relay'), ((5, 0, 1),)),
-    0x05: ('ConfigAck', '<HIIHHBB', 16, ('watchdog_ms', 'feedback_period_us', 'pwm_hz', 'drive_cpr', 'steer_cpr', 'telemetry_relay', 'result'), ()),
-    0x06: ('TelemetryState', '<IIffffffffff', 48, ('sample', 't_ms', 'x', 'y', 'theta', 'v', 'omega', 'delta', 'x_r', 'y_r', 'v_r', 'omega_r'), ()),
-    0x07: ('TelemetryControl', '<IfffffffffhHHHHH', 52, ('sample', 'e_v', 'e_omega', 'torque_drive', 'torque_steer', 'k1_v', 'k1_omega', 'k2_v', 'k2_omega', 'eps_hat', 'period_error_us', 'compute_us', 'deadline_misses', 'battery_mv', 'status', 'faults'), ()),
-    0x08: ('Ping', '<I', 4, ('host_time_us',), ()),
-    0x09: ('Pong', '<II', 8, ('host_time_us', 'mcu_time_us'), ()),
-    0x0A: ('Fault', '<HII', 10, ('code', 'detail', 'mcu_time_us'), ()),
-    0x0B: ('Log', '<BHi', 7, ('level', 'code', 'arg'), ()),
+    0x01: ('Hello', '<BBBBII', 12,
+           ('protocol_version', 'fw_major', 'fw_minor', 'fw_patch', 'build_id', 'capabilities'),
+           ()),
+    0x02: ('Command', '<hhB', 5,
+           ('drive_duty', 'steer_duty', 'flags'),
+           ((0, -10000, 10000), (1, -10000, 10000), (2, 0, 7))),
+    0x03: ('Feedback', '<IiiHHHHH', 22,
+           ('mcu_time_us', 'drive_count', 'steer_count', 'last_cmd_seq', 'battery_mv',
+             'steer_sensor', 'status', 'faults'),
+           ()),
+    0x04: ('Config', '<HIIHHB', 15,
+           ('watchdog_ms', 'feedback_period_us', 'pwm_hz', 'drive_cpr', 'steer_cpr',
+             'telemetry_relay'),
+           ((5, 0, 1),)),
+    0x05: ('ConfigAck', '<HIIHHBB', 16,
+           ('watchdog_ms', 'feedback_period_us', 'pwm_hz', 'drive_cpr', 'steer_cpr',
+             'telemetry_relay', 'result'),
+           ()),
+    0x06: ('TelemetryState', '<IIffffffffff', 48,
+           ('sample', 't_ms', 'x', 'y', 'theta', 'v', 'omega', 'delta', 'x_r', 'y_r', 'v_r',
+             'omega_r'),
+           ()),
+    0x07: ('TelemetryControl', '<IfffffffffhHHHHH', 52,
+           ('sample', 'e_v', 'e_omega', 'torque_drive', 'torque_steer', 'k1_v', 'k1_omega', 'k2_v',
+             'k2_omega', 'eps_hat', 'period_error_us', 'compute_us', 'deadline_misses',
+             'battery_mv', 'status', 'faults'),
+           ()),
+    0x08: ('Ping', '<I', 4,
+           ('host_time_us',),
+           ()),
+    0x09: ('Pong', '<II', 8,
+           ('host_time_us', 'mcu_time_us'),
+           ()),
+    0x0A: ('Fault', '<HII', 10,
+           ('code', 'detail', 'mcu_time_us'),
+           ()),
+    0x0B: ('Log', '<BHi', 7,
+           ('level', 'code', 'arg'),
+           ()),
 }
 TYPE_IDS = dict((row[0], t) for t, row in MESSAGES.items())
 
-CAPABILITIES = {'STEER_SENSOR': 1, 'BATTERY_SENSE': 2, 'TELEMETRY_RELAY': 4, 'PING_PONG': 8, 'ESTOP_INPUT': 16, 'BRAKE': 32}
+CAPABILITIES = {'STEER_SENSOR': 1,
+ 'BATTERY_SENSE': 2,
+ 'TELEMETRY_RELAY': 4,
+ 'PING_PONG': 8,
+ 'ESTOP_INPUT': 16,
+ 'BRAKE': 32}
 COMMANDFLAGS = {'ENABLE': 1, 'BRAKE': 2, 'ESTOP': 4}
-STATUS = {'ARMED': 1, 'ESTOP': 2, 'WATCHDOG_TRIPPED': 4, 'BRAKE': 8, 'CONFIGURED': 16, 'HOST_SEEN': 32, 'TELEMETRY_RELAY': 64, 'LOW_BATTERY': 128, 'STEER_SENSOR': 256, 'FAULT': 512}
-FAULTS = {'WATCHDOG': 1, 'ESTOP_INPUT': 2, 'RX_OVERRUN': 4, 'RX_FRAME': 8, 'BAD_COMMAND': 16, 'UNDERVOLTAGE': 32, 'OVERCURRENT': 64, 'DRIVE_ENCODER': 128, 'STEER_ENCODER': 256, 'STEER_LIMIT': 512, 'CONFIG_REJECTED': 1024, 'LOOP_OVERRUN': 2048, 'RELAY_OVERFLOW': 4096, 'VERSION': 8192}
+STATUS = {'ARMED': 1,
+ 'ESTOP': 2,
+ 'WATCHDOG_TRIPPED': 4,
+ 'BRAKE': 8,
+ 'CONFIGURED': 16,
+ 'HOST_SEEN': 32,
+ 'TELEMETRY_RELAY': 64,
+ 'LOW_BATTERY': 128,
+ 'STEER_SENSOR': 256,
+ 'FAULT': 512}
+FAULTS = {'WATCHDOG': 1,
+ 'ESTOP_INPUT': 2,
+ 'RX_OVERRUN': 4,
+ 'RX_FRAME': 8,
+ 'BAD_COMMAND': 16,
+ 'UNDERVOLTAGE': 32,
+ 'OVERCURRENT': 64,
+ 'DRIVE_ENCODER': 128,
+ 'STEER_ENCODER': 256,
+ 'STEER_LIMIT': 512,
+ 'CONFIG_REJECTED': 1024,
+ 'LOOP_OVERRUN': 2048,
+ 'RELAY_OVERFLOW': 4096,
+ 'VERSION': 8192}
 CONFIGRESULT = {'OK': 0, 'CLAMPED': 1, 'REJECTED': 2, 'BUSY': 3}
-FAULTCODE = {'WATCHDOG': 0, 'ESTOP_INPUT': 1, 'RX_OVERRUN': 2, 'RX_FRAME': 3, 'BAD_COMMAND': 4, 'UNDERVOLTAGE': 5, 'OVERCURRENT': 6, 'DRIVE_ENCODER': 7, 'STEER_ENCODER': 8, 'STEER_LIMIT': 9, 'CONFIG_REJECTED': 10, 'LOOP_OVERRUN': 11, 'RELAY_OVERFLOW': 12, 'VERSION': 13}
+FAULTCODE = {'WATCHDOG': 0,
+ 'ESTOP_INPUT': 1,
+ 'RX_OVERRUN': 2,
+ 'RX_FRAME': 3,
+ 'BAD_COMMAND': 4,
+ 'UNDERVOLTAGE': 5,
+ 'OVERCURRENT': 6,
+ 'DRIVE_ENCODER': 7,
+ 'STEER_ENCODER': 8,
+ 'STEER_LIMIT': 9,
+ 'CONFIG_REJECTED': 10,
+ 'LOOP_OVERRUN': 11,
+ 'RELAY_OVERFLOW': 12,
+ 'VERSION': 13}
 LOGLEVEL = {'DEBUG': 0, 'INFO': 1, 'WARNING': 2, 'ERROR': 3}
-LOGCODE = {'BOOT': 1, 'HELLO': 2, 'CONFIG_APPLIED': 3, 'ARMED': 4, 'DISARMED': 5, 'RX_ERRORS': 6, 'FREE_RAM': 7}
+LOGCODE = {'BOOT': 1,
+ 'HELLO': 2,
+ 'CONFIG_APPLIED': 3,
+ 'ARMED': 4,
+ 'DISARMED': 5,
+ 'RX_ERRORS': 6,
+ 'FREE_RAM': 7}
 
-STATS = ('frames', 'crc_errors', 'framing_errors', 'unknown_type', 'bad_length', 'version_mismatch', 'bad_value', 'seq_gaps', 'seq_lost')
+STATS = ('frames',
+ 'crc_errors',
+ 'framing_errors',
+ 'unknown_type',
+ 'bad_length',
+ 'version_mismatch',
+ 'bad_value',
+ 'seq_gaps',
+ 'seq_lost')
 
 
 def _crc_table():
@@ -120,7 +202,7 @@ def encode(name, seq, values):
     _, fmt, _, _, checks = MESSAGES[type_id]
     for i, lo, hi in checks:
         if not lo <= values[i] <= hi:
-            raise ValueError("field %d out of range" % i)
+            raise ValueError(f"field {i} out of range")
     header = struct.pack("<BBH", PROTOCOL_VERSION, type_id, seq & 0xFFFF)
     enc = cobs_encode(header + struct.pack(fmt, *values))
     return enc + trailer(crc16(enc)) + b"\x00"
@@ -202,6 +284,6 @@ class Decoder:
         self._last_seq = seq
         st["frames"] += 1
         msg = {"type": name, "seq": seq}
-        for k, v in zip(names, values):
-            msg[k] = v
+        for i in range(len(names)):
+            msg[names[i]] = values[i]
         return msg

@@ -7,6 +7,8 @@ and keeps the same counters as the Python :class:`protocol.Decoder`.
 
 from __future__ import annotations
 
+import pprint
+
 from .crc import CRC_INIT, CRC_POLY
 from .gen_cpp import STATS
 from .messages import HEADER_BYTES, MAX_FRAME_BYTES, MESSAGES, PROTOCOL_VERSION, WIRE_TYPES, Hello, enums
@@ -23,18 +25,33 @@ def _checks(spec) -> tuple:
     return tuple(out)
 
 
+def _wrapped(items: tuple, indent: int, width: int = 100) -> str:
+    """repr of a tuple of strings, wrapped to ``width`` with continuation lines at ``indent``."""
+    lines, cur = [], "("
+    for i, item in enumerate(items):
+        piece = repr(item) + ("," if i < len(items) - 1 or len(items) == 1 else "")
+        if len(cur) + len(piece) + indent > width:
+            lines.append(cur.rstrip())
+            cur = " "
+        cur += piece + " "
+    return ("\n" + " " * indent).join(lines + [cur.rstrip() + ")"])
+
+
 def render() -> str:
     rows = []
     for s in MESSAGES.values():
         names = tuple(f.name for f in s.fields)
         if {"type", "seq"} & set(names):
             raise ValueError(f"{s.name}: a field may not be called 'type' or 'seq'")
-        rows.append(f"    0x{s.type_id:02X}: ({s.name!r}, {s.fmt!r}, {s.size}, {names!r}, {_checks(s)!r}),")
-    enum_text = "\n".join(f"{cls.__name__.upper()} = {dict((m.name, int(m.value)) for m in cls)!r}"
-                      for cls in enums())
+        rows.append(f"    0x{s.type_id:02X}: ({s.name!r}, {s.fmt!r}, {s.size},\n"
+                    f"           {_wrapped(names, 12)},\n           {_checks(s)!r}),")
+    enum_text = "\n".join(
+        f"{cls.__name__.upper()} = "
+        + pprint.pformat({m.name: int(m.value) for m in cls}, width=100, sort_dicts=False)
+        for cls in enums())
     return TEMPLATE.format(version=PROTOCOL_VERSION, max_frame=MAX_FRAME_BYTES, header=HEADER_BYTES,
                            crc_init=CRC_INIT, crc_poly=CRC_POLY, table="\n".join(rows), enums=enum_text,
-                           stats=repr(STATS), hello=Hello.TYPE_ID)
+                           stats=pprint.pformat(STATS, width=100), hello=Hello.TYPE_ID)
 
 
 TEMPLATE = '''\
@@ -143,7 +160,7 @@ def encode(name, seq, values):
     _, fmt, _, _, checks = MESSAGES[type_id]
     for i, lo, hi in checks:
         if not lo <= values[i] <= hi:
-            raise ValueError("field %d out of range" % i)
+            raise ValueError(f"field {{i}} out of range")
     header = struct.pack("<BBH", PROTOCOL_VERSION, type_id, seq & 0xFFFF)
     enc = cobs_encode(header + struct.pack(fmt, *values))
     return enc + trailer(crc16(enc)) + b"\\x00"
@@ -225,7 +242,7 @@ class Decoder:
         self._last_seq = seq
         st["frames"] += 1
         msg = {{"type": name, "seq": seq}}
-        for k, v in zip(names, values):
-            msg[k] = v
+        for i in range(len(names)):
+            msg[names[i]] = values[i]
         return msg
 '''
