@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 from jetson.config import ConfigError, from_mapping, to_mapping
-from jetson.control import NAMES
+from jetson.control import NAMES, gains_from_mapping
 from jetson.reference import TRAJECTORIES
 from sim.disturbance import CHANNELS
 from sim.metrics import KEYS, median_summary
@@ -79,6 +79,8 @@ def _scenario_from_args(args) -> tuple:
     else:
         cfg, gains = from_mapping(ScenarioConfig, over, "scenario"), None
     cfg.hold_steps  # noqa: B018  (raises a clear error if the rate does not divide the step)
+    if gains is not None:
+        gains = gains_from_mapping(cfg.controller, gains, "gains")
     if args.seeds is not None and args.seeds < 1:
         raise ConfigError("--seeds must be >= 1")
     return cfg, gains

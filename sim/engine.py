@@ -17,10 +17,11 @@ import numpy as np
 
 from jetson.control import gains_from_mapping, make_controller
 from jetson.control.ops import ARRAY, SCALAR
-from jetson.dynamics import ModelConstants, state_derivative
+from jetson.dynamics import ModelConstants
 from jetson.reference import make_trajectory, track_velocities
 from sim.disturbance import Disturbance
 from sim.metrics import MetricAccumulator
+from sim.plant import rk4_step, steering_stop
 from sim.scenario import ScenarioConfig
 
 RECORD_FIELDS = (
@@ -130,9 +131,6 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False) 
         vr, omr = wref(j, s)
         return ctrl.torque(0.5 * h * j, s[4], s[5], s[3], vr, omr, R["v_dot"][j], R["omega_dot"][j], advance)
 
-    def deriv(s, T1, T2, rd, rs):
-        return state_derivative(k, s[2], s[3], s[4], s[5], T1 * g1 + rd, T2 * g2 + rs, xp)
-
     rows = []
     held = None
     err_ctx = np.errstate(all="ignore") if not scalar else _Null()
@@ -178,43 +176,21 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False) 
                     break
             if i == n:
                 break
-            # RK4
-            k1 = deriv(st, T1, T2, rd, rs)
-            s2 = [a + 0.5 * h * b for a, b in zip(st, k1, strict=True)]
-            if every == 0:
-                T1, T2 = control(j + 1, s2, False)
-            k2 = deriv(s2, T1, T2, rd, rs)
-            s3 = [a + 0.5 * h * b for a, b in zip(st, k2, strict=True)]
-            if every == 0:
-                T1, T2 = control(j + 1, s3, False)
-            k3 = deriv(s3, T1, T2, rd, rs)
-            s4 = [a + h * b for a, b in zip(st, k3, strict=True)]
-            if every == 0:
-                T1, T2 = control(j + 2, s4, False)
-            k4 = deriv(s4, T1, T2, rd, rs)
-            st = [
-                a + (h / 6.0) * (b + 2.0 * c + 2.0 * d + e)
-                for a, b, c, d, e in zip(st, k1, k2, k3, k4, strict=True)
-            ]
-            st[3], st[5] = _steering_stop(xp, st[3], st[5], dmax)
+            # RK4: stage 0 uses the committed sample's torque, stages 1-3 re-evaluate (continuous)
+            first = (T1, T2)
+
+            def inputs(stage, s, j=j, first=first, rd=rd, rs=rs):
+                T = first if (stage == 0 or every) else control(j + (1 if stage < 3 else 2), s, False)
+                return T[0] * g1 + rd, T[1] * g2 + rs
+
+            st = rk4_step(k, st, h, inputs, xp)
+            st[3], st[5] = steering_stop(st[3], st[5], dmax, xp)
     metrics = acc.result(diverged, h)
     series = {}
     if record:
         arr = np.asarray(rows, dtype=float)
         series = {name: arr[:, c] for c, name in enumerate(RECORD_FIELDS)}
     return SimResult(cfg, metrics, seeds, series, time.perf_counter() - t_wall)
-
-
-def _steering_stop(xp, delta, omega, dmax):
-    if xp is SCALAR:
-        if delta > dmax:
-            return dmax, min(omega, 0.0)
-        if delta < -dmax:
-            return -dmax, max(omega, 0.0)
-        return delta, omega
-    over, under = delta > dmax, delta < -dmax
-    omega = np.where(over, np.minimum(omega, 0.0), np.where(under, np.maximum(omega, 0.0), omega))
-    return np.clip(delta, -dmax, dmax), omega
 
 
 def _bad(xp, ex, ey, st, ebound, sbound):

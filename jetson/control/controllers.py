@@ -88,6 +88,10 @@ class SampledController:
         e1 = xp.clip(v - v_r, -em, em)
         e2 = xp.clip(omega - omega_r, -em, em)
         delta = xp.clip(delta, -self._dmax, self._dmax)
+        v = xp.clip(v, -lim.speed_max, lim.speed_max)
+        omega = xp.clip(omega, -lim.speed_max, lim.speed_max)
+        vdot_r = xp.clip(vdot_r, -lim.accel_max, lim.accel_max)
+        omegadot_r = xp.clip(omegadot_r, -lim.accel_max, lim.accel_max)
         if not self._started:
             self._t, self._e = t, (e1, e2)
         dt = t - self._t
@@ -124,6 +128,9 @@ class SampledController:
             z = np.zeros(2)
             return ControlOutput(z, z.copy(), z.copy(), z.copy(), 0.0, z.copy(), valid=False)
         T1, T2 = self.torque(*(float(x) for x in vals), advance=advance)
+        if not (math.isfinite(T1) and math.isfinite(T2)):  # cannot happen with the clamps; never move on it
+            z = np.zeros(2)
+            return ControlOutput(z, z.copy(), z.copy(), z.copy(), 0.0, z.copy(), valid=False)
         s1, s2, ka, kb, qa, qb, eps = self.diag
         (e1, e2) = self._e if advance else (float(w[0]) - ref.v, float(w[1]) - ref.omega)
         return ControlOutput(np.array([T1, T2]), np.array([s1, s2]), np.array([ka, kb]),

@@ -31,6 +31,8 @@ class Limits:
     torque_drive_max: float = bounded(500.0, 0.0, 1e6, lo_open=True, unit="N", doc="|T1| clamp")
     torque_steer_max: float = bounded(5.0, 0.0, 1e6, lo_open=True, unit="N m", doc="|T2| clamp")
     error_max: float = bounded(100.0, 0.0, 1e6, lo_open=True, doc="clamp on |e_i| (m/s, rad/s)")
+    accel_max: float = bounded(1e4, 0.0, 1e9, lo_open=True, doc="clamp on the reference |ẇ_r|")
+    speed_max: float = bounded(100.0, 0.0, 1e6, lo_open=True, doc="clamp on measured |v|, |ω| in model terms")
     integral_max: float = bounded(100.0, 0.0, 1e6, lo_open=True, doc="clamp on |∫e_i| (anti-windup)")
     edot_max: float = bounded(1e4, 0.0, 1e9, lo_open=True, doc="clamp on the |ė_i| estimate")
     adapt_max: float = bounded(1e4, 0.0, 1e9, lo_open=True, doc="clamp on adapted gains (ε̂, k̂)")

@@ -82,8 +82,9 @@ class Waypoints(Trajectory):
     """A smooth path through user waypoints: the constant-speed polyline through them,
     smoothed in time by a Gaussian of width ``blend`` (closed form with erf, C∞).
 
-    Straight stretches are followed exactly; a corner is rounded (the path passes within about
-    ``0.4 · speed · blend`` of an interior waypoint, at a speed dip of cos(turn/2)). Before the
+    Straight stretches are followed exactly; a corner of turn angle ψ is rounded: the path passes
+    at ``2 sin(ψ/2) · speed · blend / √(2π)`` from the waypoint (0.56 · speed · blend for 90°), with
+    a speed dip to ``speed · cos(ψ/2)``. Keep ``blend`` large enough for the steering limit. Before the
     first waypoint and after the last, the path continues straight.
     """
 

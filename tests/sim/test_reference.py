@@ -1,0 +1,101 @@
+"""References: analytic derivatives consistent (finite differences), Eq. 58-60 values, waypoints,
+and the pose-tracking law."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from jetson.reference import (
+    TRAJECTORIES,
+    TrackingGains,
+    make_trajectory,
+    pose_error,
+    track,
+    track_velocities,
+    waypoint_path,
+)
+
+
+@pytest.mark.parametrize("name", TRAJECTORIES)
+@settings(max_examples=40, deadline=None)
+@given(t=st.floats(0.01, 60.0))
+def test_derivatives_are_consistent(name, t):
+    tr = make_trajectory(name)
+    h = 1e-5
+    a, m, b = tr.sample(t - h), tr.sample(t), tr.sample(t + h)
+
+    def d(f):
+        return (getattr(b, f) - getattr(a, f)) / (2 * h)
+
+    assert d("x") == pytest.approx(m.v * math.cos(m.theta), abs=1e-6)
+    assert d("y") == pytest.approx(m.v * math.sin(m.theta), abs=1e-6)
+    assert d("theta") == pytest.approx(m.theta_dot, abs=1e-6)
+    assert m.theta_dot == pytest.approx(m.v * math.tan(m.delta) / tr.L, abs=1e-9)  # Eq. 3 / Eq. 60
+    assert d("v") == pytest.approx(m.v_dot, abs=1e-6)
+    assert d("delta") == pytest.approx(m.omega, abs=1e-6)  # Eq. 59: ω_r = δ̇_r
+    assert d("omega") == pytest.approx(m.omega_dot, abs=1e-5)
+
+
+@pytest.mark.parametrize("name", TRAJECTORIES)
+def test_sample_many_equals_sample(name):
+    tr = make_trajectory(name)
+    ts = np.linspace(0.0, 30.0, 17)
+    many = tr.sample_many(ts)
+    for i, t in enumerate(ts):
+        one = tr.sample(t)
+        for f in ("x", "y", "theta", "v", "delta", "omega", "theta_dot", "v_dot", "omega_dot"):
+            assert getattr(many, f)[i] == pytest.approx(getattr(one, f), abs=1e-12)
+
+
+def test_circle_matches_eq58_60():
+    tr = make_trajectory("circle")
+    for t in (0.0, 3.0, 11.0):
+        r = tr.sample(t)
+        assert r.x == pytest.approx(1.5 * math.sin(0.4 * t))
+        assert r.y == pytest.approx(-1.5 * math.cos(0.4 * t) + 1.5)
+        assert r.v == pytest.approx(0.6)
+        assert r.theta_dot == pytest.approx(0.4)
+        assert r.delta == pytest.approx(math.atan(0.2 * 0.4 / 0.6))  # ≈ 0.1326 rad (errata)
+        assert r.omega == pytest.approx(0.0, abs=1e-12)
+
+
+def test_waypoint_path_follows_straight_stretches():
+    p = waypoint_path([(0, 0), (6, 0), (6, 6)], speed=0.5, blend=0.5)
+    r = p.sample(2.0)  # far from the corner at t = 12 s
+    assert (r.x, r.y, r.theta, r.v) == pytest.approx((1.0, 0.0, 0.0, 0.5), abs=1e-9)
+    r = p.sample(22.0)
+    assert (r.x, r.y) == pytest.approx((6.0, 5.0), abs=1e-9)
+    assert r.theta == pytest.approx(math.pi / 2)
+    corner = p.sample(12.0)
+    dist = 2 * math.sin(math.pi / 4) * 0.5 * 0.5 / math.sqrt(2 * math.pi)
+    assert math.hypot(corner.x - 6.0, corner.y) == pytest.approx(dist)
+    assert corner.v == pytest.approx(0.5 * math.cos(math.pi / 4))
+    assert abs(corner.delta) < math.radians(45)
+    with pytest.raises(ValueError):
+        waypoint_path([(0, 0), (1, 0), (0, 0)])
+    with pytest.raises(ValueError):
+        waypoint_path([(0, 0)])
+
+
+def test_pose_error_in_robot_frame():
+    r = make_trajectory("circle").sample(0.0)  # at the origin, heading 0
+    ex, ey, eth = pose_error(r, -0.1, 0.05, math.pi / 2)
+    # robot heading +y: reference 0.1 m along +x is to its right (e_y < 0), 0.05 behind (e_x < 0)
+    assert (ex, ey, eth) == pytest.approx((-0.05, -0.1, -math.pi / 2))
+
+
+def test_tracking_law_is_identity_on_the_reference_and_corrects_errors():
+    tr = make_trajectory("circle")
+    r = tr.sample(2.0)
+    assert track_velocities(r, r.x, r.y, r.theta, r.delta) == pytest.approx((r.v, r.omega), abs=1e-12)
+    behind = track(r, r.x - 0.1 * math.cos(r.theta), r.y - 0.1 * math.sin(r.theta), r.theta, r.delta)
+    assert behind.v > r.v  # speeds up to catch up
+    left = track(r, r.x - 0.05 * math.sin(r.theta), r.y + 0.05 * math.cos(r.theta), r.theta, r.delta)
+    assert left.omega < r.omega  # steers right (towards the path)
+    assert track(r, float("nan"), 0.0, 0.0, 0.0) is r
+    g = TrackingGains(delta_max_deg=10.0)
+    far = track_velocities(r, r.x - 5.0 * math.sin(r.theta), r.y + 5.0 * math.cos(r.theta), r.theta, 0.0, g)
+    assert far[1] == pytest.approx(r.omega + g.k_delta * math.radians(-10.0))
