@@ -12,14 +12,18 @@ The runtime only ever sees a port path: :func:`start_plant` is the seam where an
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from typing import Any
 
 from jetson.config import ConfigError
 from jetson.runtime.cli import add_run_arguments, execute, overrides_from_args
+from jetson.runtime.clock import try_realtime
 from jetson.runtime.robot_config import RobotConfig, load_robot_config
 
 SIL_DURATION_S = 25.0  # Section 4
+SIL_RT_PRIORITY = 20  # the robot's loop and the MCU run before best-effort work, as on the robot
+DEVICE_CPU, RUNTIME_CPU = 0, 1  # with two or more CPUs, each on its own (like two processors)
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -31,6 +35,9 @@ def configure(p: argparse.ArgumentParser) -> None:
                         "(v = 1 m/s, omega = 1 rad/s, delta = delta_r)")
     p.add_argument("--disturbance", choices=("none", "drive", "both"), default="none",
                    help="Section 4.2 disturbance in the plant: none, drive channel, or both (literal)")
+    p.add_argument("--realtime", type=int, default=SIL_RT_PRIORITY, metavar="PRIO",
+                   help="SCHED_FIFO priority for the runtime loop and the device process, when permitted "
+                        f"(default {SIL_RT_PRIORITY}; 0 = normal scheduling)")
 
 
 def device_config_for(cfg: RobotConfig, args: argparse.Namespace) -> Any:
@@ -54,7 +61,12 @@ def start_plant(cfg: RobotConfig, args: argparse.Namespace) -> Any:
     """Start what the runtime talks to; returns a handle with ``.port``, ``.snapshot()``, ``.stop()``."""
     from sim.device import start_device
 
-    return start_device(device_config_for(cfg, args), process=True)
+    dev = start_device(device_config_for(cfg, args), process=True)
+    if args.realtime > 0:
+        cpu = DEVICE_CPU if (os.cpu_count() or 1) > 1 else -1
+        for problem in try_realtime(args.realtime, cpu=cpu, pid=dev.pid):
+            print(f"clmr sil: device runs with normal scheduling ({problem})", file=sys.stderr)
+    return dev
 
 
 def device_report(dev: Any, runtime_summary: dict[str, Any]) -> dict[str, Any]:
@@ -77,7 +89,13 @@ def device_report(dev: Any, runtime_summary: dict[str, Any]) -> dict[str, Any]:
 
 def main(args: argparse.Namespace) -> int:
     try:
-        cfg = load_robot_config(args.config, args.controller, overrides_from_args(args))
+        overrides = overrides_from_args(args)
+        if args.realtime > 0:  # the loop one step above the device, on the other CPU
+            loop = overrides.setdefault("loop", {})
+            loop.setdefault("realtime_priority", args.realtime + 1)
+            if (os.cpu_count() or 1) > 1:
+                loop.setdefault("cpu", RUNTIME_CPU)
+        cfg = load_robot_config(args.config, args.controller, overrides)
         dev = start_plant(cfg, args)
     except ConfigError as exc:
         print(f"clmr sil: config error: {exc}", file=sys.stderr)

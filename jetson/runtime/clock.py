@@ -69,17 +69,31 @@ class FixedRateClock:
         return tick
 
 
-def try_realtime(priority: int = 50, cpu: int = -1) -> list[str]:
-    """Best effort: SCHED_FIFO at ``priority`` and pinning to ``cpu``; returns what could not be done."""
+def try_realtime(priority: int = 50, cpu: int = -1, pid: int = 0) -> list[str]:
+    """Best effort: SCHED_FIFO at ``priority`` and pinning to ``cpu`` for process ``pid`` (0: this one).
+
+    Returns what could not be done (no CAP_SYS_NICE, no such CPU) instead of raising.
+    """
     problems = []
-    if priority > 0:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        except (AttributeError, OSError) as exc:
-            problems.append(f"SCHED_FIFO {priority}: {exc}")
-    if cpu >= 0:
-        try:
-            os.sched_setaffinity(0, {cpu})
-        except (AttributeError, OSError) as exc:
-            problems.append(f"CPU affinity {cpu}: {exc}")
-    return problems
+    for tid in _threads(pid):
+        if priority > 0:
+            try:
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+            except (AttributeError, OSError) as exc:
+                problems.append(f"SCHED_FIFO {priority}: {exc}")
+        if cpu >= 0:
+            try:
+                os.sched_setaffinity(tid, {cpu})
+            except (AttributeError, OSError) as exc:
+                problems.append(f"CPU affinity {cpu}: {exc}")
+    return sorted(set(problems))
+
+
+def _threads(pid: int) -> list[int]:
+    """Thread ids of process ``pid`` (all of them: a device serves from a thread), or [0] for this thread."""
+    if pid == 0:
+        return [0]
+    try:
+        return [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    except OSError:
+        return [pid]

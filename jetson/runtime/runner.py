@@ -222,6 +222,8 @@ class Runtime:
                 tick = clock.wait()
                 t = (tick.deadline_ns - clock.t0_ns) * 1e-9
                 mode = self._cycle(tick, t, clock.period_ns)
+                if self._cyclelog is not None:  # in the idle time, leaving the spin margin free
+                    self._cyclelog.drain(tick.deadline_ns + clock.period_ns - clock.spin_ns)
                 if progress is not None and t >= next_progress:
                     next_progress = t + PROGRESS_EVERY_S
                     progress(Progress(t, self.ref_clock.t, mode.value, self.supervisor.reason, self._ex,
