@@ -172,6 +172,16 @@ class Actuator:
         """Forward model: generalised force (N drive, N m steer) delivered at the output."""
         return self.force_per_amp * self.current(duty, rate, v_bat, coast)
 
+    def linear(self, duty: float, v_bat: float, coast: bool = False) -> tuple[float, float, float]:
+        """The forward model at a held duty and battery as ``(a, b, lim)``:
+        ``force(rate) = clamp(a - b rate, -lim, lim)`` (the same model as :meth:`force`, for a
+        plant that evaluates it at every integration stage)."""
+        if coast or not (math.isfinite(duty) and math.isfinite(v_bat)):
+            return 0.0, 0.0, 0.0
+        g = self.force_per_amp / self.motor.resistance_ohm
+        return (g * effective_duty(duty, self.motor) * v_bat, g * self.motor.torque_constant * self.ratio,
+                self.force_per_amp * self.motor.current_limit_a)
+
     def duty_for(self, force: float, rate: float, v_bat: float) -> float:
         """Inverse model: the duty that makes ``force`` at ``rate`` with battery ``v_bat``.
 

@@ -38,7 +38,7 @@ class BatteryParams:
 class PlantParams:
     """``[device.plant]``: how the plant is integrated and sensed."""
 
-    dt_s: float = bounded(0.0005, 1e-5, 0.01, unit="s", doc="largest RK4 step (real time is caught up in "
+    dt_s: float = bounded(0.001, 1e-5, 0.01, unit="s", doc="largest RK4 step (real time is caught up in "
                           "steps of at most this; the last step lands exactly on the event time)")
     steer_stop: bool = bounded(True, doc="mechanical end stops at +-delta_max of [robot] (inelastic)")
     steer_sensor_noise: float = bounded(0.5, 0.0, 100.0, unit="count", doc="pot ADC noise (std dev)")
@@ -119,6 +119,15 @@ class FirmwareParams:
 
 
 @dataclass(frozen=True)
+class SchedulingParams:
+    """``[device.scheduling]``: how the device's loop thread is scheduled (Linux)."""
+
+    realtime_priority: int = bounded(0, 0, 99, doc="SCHED_FIFO priority if > 0 (needs CAP_SYS_NICE; "
+                                     "falls back to normal scheduling with a warning)")
+    cpu: int = bounded(-1, -1, 1023, doc="pin the device's loop to this CPU (-1 = no pinning)")
+
+
+@dataclass(frozen=True)
 class DeviceSection:
     """``[device]``: everything only the SIL device reads."""
 
@@ -129,6 +138,7 @@ class DeviceSection:
     faults: FaultParams = field(default_factory=FaultParams)
     wire: WireParams = field(default_factory=WireParams)
     firmware: FirmwareParams = field(default_factory=FirmwareParams)
+    scheduling: SchedulingParams = field(default_factory=SchedulingParams)
 
 
 @dataclass(frozen=True)

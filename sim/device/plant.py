@@ -1,15 +1,15 @@
 """The SIL plant: the CLMR model of the simulation core driven by the actuator models of jetson.motor.
 
 State ``(x, y, θ, δ, v, ω)`` plus the drive wheel's travel ``s`` (what the drive encoder counts).
-Each step integrates ``state_derivative`` of :mod:`jetson.dynamics` (Eq. 5 kinematics, Eq. 19
-dynamics) with fixed-step RK4; the inputs ``T = (F_drive, τ_steer)`` come from the H-bridge + DC
+Each step is the simulation core's RK4 step (:func:`sim.plant.rk4_step` of Eq. 5 kinematics and
+Eq. 19 dynamics); the inputs ``T = (F_drive, τ_steer)`` come from the H-bridge + DC
 motor forward model evaluated at every RK4 stage (the back-EMF depends on the stage's speed), minus
 friction (the ``f(t)`` of Eq. 18: Coulomb smoothed by tanh, plus viscous; ``[device.plant]``), plus
 the Section 4.2 disturbance when enabled. The battery voltage is held over a step (its sag uses the
 previous step's current: a one-step lag, far faster than the pack's dynamics).
 
-Departures: the steering end stops at ``±delta_max`` are inelastic (δ clamped, ω zeroed when
-pushing outward), a discrete-time reading of a mechanical limit the paper does not model.
+Departures: the steering end stops at ``±delta_max`` are inelastic (:func:`sim.plant.steering_stop`:
+δ clamped, ω zeroed when pushing outward), a mechanical limit the paper does not model.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import math
 import random
 from dataclasses import dataclass
 
-from jetson.dynamics import ModelConstants, state_derivative
+from jetson.dynamics import ModelConstants
 from jetson.motor import (
     drive_actuator,
     drive_encoder,
@@ -29,6 +29,7 @@ from jetson.motor import (
     wrap_int32,
 )
 from sim.disturbance import Disturbance
+from sim.plant import rk4_step, steering_stop
 
 from .config import DeviceConfig
 from .firmware import Outputs, Sensors
@@ -53,6 +54,7 @@ class PlantState:
     steer_torque: float
     at_stop: bool
 
+
 DISTURBANCE_SPAN_S = 3600.0  # the random sequence is drawn for an hour and repeats after that
 
 
@@ -69,24 +71,19 @@ class Plant:
         self.dt = cfg.device.plant.dt_s
         self.delta_max = cfg.robot.delta_max
         self._rng = random.Random(cfg.device.plant.seed if seed is None else seed)
-        self.reset()
-
-    def reset(self) -> None:
-        """Back to the configured initial state (the battery keeps its charge across reboots)."""
-        i = self.cfg.device.initial
+        self.soc = cfg.device.battery.soc
+        self.battery_v = self.open_circuit_v()
+        d = cfg.device.disturbance
+        self._dist = (Disturbance(d, d.channels, [cfg.device.plant.seed], DISTURBANCE_SPAN_S)
+                      if d.enabled else None)
+        self._dist_gain = self._dist.gains() if self._dist is not None else (1.0, 1.0)
+        i = cfg.device.initial
         self.t = 0.0
         self.x, self.y, self.theta, self.delta, self.v, self.omega = i.x, i.y, i.theta, i.delta, i.v, i.omega
         self.travel = 0.0
-        if not hasattr(self, "soc"):
-            self.soc = self.cfg.device.battery.soc
-            self.battery_v = self.open_circuit_v()
         self.drive_current = self.steer_current = 0.0
         self.drive_force = self.steer_torque = 0.0
         self.at_stop = False
-        d = self.cfg.device.disturbance
-        self._dist = (Disturbance(d, d.channels, [self.cfg.device.plant.seed], DISTURBANCE_SPAN_S)
-                      if d.enabled else None)
-        self._dist_gain = self._dist.gains() if self._dist is not None else (1.0, 1.0)
         self.encoder_offsets = (0, 0)
 
     def reboot(self) -> None:
@@ -109,7 +106,7 @@ class Plant:
         self.soc = min(1.0, max(0.0, self.soc - current * dt / (3600.0 * b.capacity_ah)))
         self.battery_v = max(0.0, self.open_circuit_v() - b.internal_ohm * current)
 
-    # -- disturbance (Section 4.2) ---------------------------------------------------------------
+    # -- integration -----------------------------------------------------------------------------
 
     def _disturbance(self, t: float) -> tuple[float, float]:
         """The random part ``(m_1 r_1, m_2 r_2)`` of the simulation core's disturbance at ``t``."""
@@ -117,43 +114,40 @@ class Plant:
             return (0.0, 0.0)
         return self._dist.random_part(t % DISTURBANCE_SPAN_S, scalar=True)
 
-    # -- integration -----------------------------------------------------------------------------
-
-    def _inputs(self, v: float, omega: float, out: Outputs, dist: tuple[float, float]) -> tuple[float, float]:
-        vb = self.battery_v
-        f = self.drive.force(out.drive_duty, v, vb, coast=out.coast)
-        tau = self.steer.force(out.steer_duty, omega, vb, coast=out.coast)
-        # Section 4.2 (sim.disturbance): T + m (r + p T) = (1 + m p) T + m r, per channel;
-        # friction is the f(t) of Eq. 18 (unknown to the controller), smoothed Coulomb + viscous
+    def _inputs(self, v: float, omega: float, lin: tuple, dist: tuple[float, float]) -> tuple[float, float]:
+        """``(T1, T2)`` at a stage: motor forces (``Actuator.linear``, held duty and battery), the
+        Section 4.2 disturbance ``T + m (r + p T) = (1 + m p) T + m r`` (sim.disturbance), minus
+        friction, the ``f(t)`` of Eq. 18 unknown to the controller (smoothed Coulomb + viscous)."""
+        ad, bd, ld, as_, bs, ls = lin
+        f = ad - bd * v
+        f = ld if f > ld else (-ld if f < -ld else f)
+        tau = as_ - bs * omega
+        tau = ls if tau > ls else (-ls if tau < -ls else tau)
         p = self.cfg.device.plant
         eps = p.friction_eps
         f_fric = p.drive_coulomb_n * math.tanh(v / eps) + p.drive_viscous * v
         t_fric = p.steer_coulomb_nm * math.tanh(omega / eps) + p.steer_viscous * omega
         return (self._dist_gain[0] * f + dist[0] - f_fric, self._dist_gain[1] * tau + dist[1] - t_fric)
 
-    def _deriv(self, s: tuple, out: Outputs, dist: tuple[float, float]) -> tuple:
-        _, _, th, de, v, om, _ = s
-        f, tau = self._inputs(v, om, out, dist)
-        dx, dy, dth, dde, dv, dom = state_derivative(self.k, th, de, v, om, f, tau)
-        return (dx, dy, dth, dde, dv, dom, v)
-
     def step(self, dt: float, out: Outputs) -> None:
-        """One RK4 step of length ``dt`` with the bridges held at ``out`` (Eq. 5 and 19)."""
+        """One RK4 step (sim.plant.rk4_step: Eq. 5 and 19) of length ``dt``, the bridges held at ``out``."""
         dist = self._disturbance(self.t)
-        s0 = (self.x, self.y, self.theta, self.delta, self.v, self.omega, self.travel)
-        k1 = self._deriv(s0, out, dist)
-        k2 = self._deriv(tuple(a + 0.5 * dt * b for a, b in zip(s0, k1, strict=True)), out, dist)
-        k3 = self._deriv(tuple(a + 0.5 * dt * b for a, b in zip(s0, k2, strict=True)), out, dist)
-        k4 = self._deriv(tuple(a + dt * b for a, b in zip(s0, k3, strict=True)), out, dist)
-        s1 = [a + dt / 6.0 * (b + 2.0 * c + 2.0 * d + e)
-              for a, b, c, d, e in zip(s0, k1, k2, k3, k4, strict=True)]
-        self.x, self.y, self.theta, self.delta, self.v, self.omega, self.travel = s1
+        lin = (*self.drive.linear(out.drive_duty, self.battery_v, out.coast),
+               *self.steer.linear(out.steer_duty, self.battery_v, out.coast))
+        stage_v = [0.0, 0.0, 0.0, 0.0]
+
+        def inputs(stage: int, s: list) -> tuple[float, float]:
+            stage_v[stage] = s[4]
+            return self._inputs(s[4], s[5], lin, dist)
+
+        st = rk4_step(self.k, [self.x, self.y, self.theta, self.delta, self.v, self.omega], dt, inputs)
+        self.x, self.y, self.theta, self.delta, self.v, self.omega = st
+        # the encoder's travel: the same RK4 weights on s' = v
+        self.travel += dt / 6.0 * (stage_v[0] + 2.0 * stage_v[1] + 2.0 * stage_v[2] + stage_v[3])
         self.at_stop = False
         if self.cfg.device.plant.steer_stop and abs(self.delta) >= self.delta_max:
-            # departure: inelastic end stop (the paper's model has no steering limit dynamics)
-            self.delta = math.copysign(self.delta_max, self.delta)
-            if self.omega * self.delta > 0.0:
-                self.omega = 0.0
+            # the simulation core's inelastic end stop (a departure: the paper models no limit dynamics)
+            self.delta, self.omega = steering_stop(self.delta, self.omega, self.delta_max)
             self.at_stop = True
         self.drive_current = self.drive.current(out.drive_duty, self.v, self.battery_v, coast=out.coast)
         self.steer_current = self.steer.current(out.steer_duty, self.omega, self.battery_v, coast=out.coast)

@@ -15,6 +15,7 @@ import dataclasses
 import os
 import queue
 import select
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -23,7 +24,7 @@ from typing import Any
 
 from protocol import Decoder, Encoder, encode
 
-from .config import DeviceConfig, FaultParams, fault_params
+from .config import DeviceConfig, FaultParams, SchedulingParams, fault_params
 from .firmware import FirmwareModel
 from .link import LinkDirection
 from .plant import Plant
@@ -41,6 +42,26 @@ class PortCounters:
     overflow_dropped: int = 0
     vanishes: int = 0
     returns: int = 0
+
+
+def apply_scheduling(p: SchedulingParams) -> str:
+    """Pin and prioritise the calling thread as configured; returns what was done (or why not)."""
+    notes = []
+    if p.cpu >= 0:
+        try:
+            os.sched_setaffinity(0, {p.cpu})
+            notes.append(f"pinned to CPU {p.cpu}")
+        except (OSError, ValueError) as exc:
+            notes.append(f"CPU pinning refused: {exc}")
+    if p.realtime_priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(p.realtime_priority))
+            notes.append(f"SCHED_FIFO {p.realtime_priority}")
+        except (OSError, AttributeError) as exc:
+            notes.append(f"SCHED_FIFO refused ({exc}): normal scheduling")
+    if notes and any("refused" in n for n in notes):
+        print("SIL device: " + "; ".join(notes), file=sys.stderr)
+    return "; ".join(notes)
 
 
 class Device:
@@ -76,6 +97,7 @@ class Device:
         self._t0_ns = time.monotonic_ns()
         self._rejected_seen = 0
         self._serving = self._closed = False
+        self.scheduling_note = ""
         self._schedule_config_faults(d.faults)
         self._send(self.fw.boot(0.0), 0.0)
 
@@ -130,6 +152,7 @@ class Device:
     def serve(self) -> None:
         """Run until :meth:`stop` (in this thread)."""
         self._serving = True
+        self.scheduling_note = apply_scheduling(self.cfg.device.scheduling)
         try:
             while not self._stop.is_set():
                 self._iterate()

@@ -146,3 +146,11 @@ def test_config_partial_override_keeps_channel_defaults():
 def test_config_errors_name_the_key(table, key):
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
         load_motors(table)
+
+
+@given(duty=st.floats(-1.2, 1.2), rate=st.floats(-3.0, 3.0), v_bat=st.floats(0.0, 14.0), coast=st.booleans(),
+       channel=st.sampled_from(["drive", "steer"]))
+def test_linear_form_is_the_same_forward_model(duty, rate, v_bat, coast, channel):
+    act = DRIVE if channel == "drive" else STEER
+    a, b, lim = act.linear(duty, v_bat, coast)
+    assert min(max(a - b * rate, -lim), lim) == pytest.approx(act.force(duty, rate, v_bat, coast), abs=1e-9)
