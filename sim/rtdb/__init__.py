@@ -79,6 +79,7 @@ class RunningDatabase:
         self._server.stopping.set()
         self._server.shutdown()
         self._server.server_close()
+        self._server.close_connections()
         self._server.db.close()
         self._thread.join(timeout=5)
 

@@ -28,7 +28,7 @@ from jetson.config import bounded
 
 from . import tree
 from .rules import Rules
-from .store import Database, Listener
+from .store import Database, DatabaseClosed, Listener
 
 log = logging.getLogger("clmr.rtdb")
 
@@ -115,12 +115,18 @@ class _Handler(BaseHTTPRequestHandler):
         if payload:
             self.wfile.write(payload)
 
-    def _body(self) -> Any:
+    def _read_body(self) -> bytes:
+        """The raw request body, read whole before anything else so that a refused request
+        leaves the kept-alive connection at the next request."""
         limit = self.server.config.max_body_bytes
         if "chunked" in self.headers.get("Transfer-Encoding", "").lower():
             chunks, total = [], 0
             while True:
-                size = int(self.rfile.readline().split(b";")[0].strip() or b"0", 16)
+                try:
+                    size = int(self.rfile.readline().split(b";")[0].strip() or b"0", 16)
+                except ValueError as exc:
+                    self.close_connection = True
+                    raise RequestError(400, "bad chunked encoding") from exc
                 if size == 0:
                     self.rfile.readline()
                     break
@@ -135,11 +141,16 @@ class _Handler(BaseHTTPRequestHandler):
             try:
                 length = int(self.headers.get("Content-Length", "0"))
             except ValueError as exc:
+                self.close_connection = True
                 raise RequestError(400, "bad Content-Length") from exc
             if length > limit:
                 self.close_connection = True
                 raise RequestError(413, "request body too large")
             raw = self.rfile.read(length) if length > 0 else b""
+        return raw
+
+    def _body(self) -> Any:
+        raw = self._raw_body
         if not raw:
             raise RequestError(400, "Invalid data; couldn't parse JSON object. Empty body.")
         try:
@@ -196,7 +207,13 @@ class _Handler(BaseHTTPRequestHandler):
     # ---- dispatch -------------------------------------------------------------------------
     def _dispatch(self, method: str) -> None:
         self.server.count("requests")
+        self._raw_body = b""
         try:
+            if method in ("PUT", "PATCH", "POST"):
+                self._raw_body = self._read_body()
+            if self.server.stopping.is_set():
+                self.close_connection = True
+                raise RequestError(503, "the database is shutting down")
             if method == "POST":
                 override = self.headers.get("X-HTTP-Method-Override", "").upper()
                 if override in ("PATCH", "DELETE", "PUT"):
@@ -213,8 +230,19 @@ class _Handler(BaseHTTPRequestHandler):
         except tree.TreeError as exc:
             self.server.count("errors")
             self._send(400, {"error": str(exc)})
+        except DatabaseClosed:
+            self.close_connection = True
+            self._send(503, {"error": "the database is shutting down"})
         except (BrokenPipeError, ConnectionResetError):
             self.close_connection = True
+        except Exception:  # noqa: BLE001 (a bug must cost one request, never the server)
+            log.exception("internal error on %s", _redact(self.requestline))
+            self.server.count("errors")
+            self.close_connection = True
+            try:
+                self._send(500, {"error": "internal error"})
+            except OSError:
+                pass
 
     def do_GET(self) -> None:  # noqa: N802 (http.server naming)
         self._dispatch("GET")
@@ -345,12 +373,33 @@ class RtdbHttpServer(ThreadingHTTPServer):
         self.rules = rules
         self.tokens = dict(tokens)
         self.stopping = threading.Event()
+        self._connections: set = set()
         self.stats = {"requests": 0, "errors": 0, "denied": 0, "rejected_tokens": 0, "streams": 0}
         self._stats_lock = threading.Lock()
         host = config.host
         if ":" in host:
             self.address_family = socket.AF_INET6
         super().__init__((host, config.port), _Handler)
+
+    def process_request(self, request, client_address):  # noqa: ANN001 (socketserver API)
+        with self._stats_lock:
+            self._connections.add(request)
+        super().process_request(request, client_address)
+
+    def shutdown_request(self, request):  # noqa: ANN001
+        with self._stats_lock:
+            self._connections.discard(request)
+        super().shutdown_request(request)
+
+    def close_connections(self) -> None:
+        """Cut every open connection (kept-alive ones included): a stopped server serves no one."""
+        with self._stats_lock:
+            conns, self._connections = list(self._connections), set()
+        for conn in conns:
+            try:
+                conn.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
 
     def count(self, name: str) -> None:
         with self._stats_lock:

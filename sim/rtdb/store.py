@@ -24,6 +24,10 @@ log = logging.getLogger("clmr.rtdb")
 _CLOSED = object()
 
 
+class DatabaseClosed(RuntimeError):
+    """A write after :meth:`Database.close` (the server is stopping)."""
+
+
 class Listener:
     """A change stream at ``path``: a queue of ``(event, relative_path, data)`` tuples.
 
@@ -67,6 +71,7 @@ class Database:
         self._journal_bytes = 0
         self._snapshot_bytes = 0
         self.skipped_journal_lines = 0
+        self.closed = False
         self.data_file = FsPath(data_file) if data_file is not None else None
         if self.data_file is not None:
             self._open_journal()
@@ -90,6 +95,7 @@ class Database:
         """
         value = tree.normalize(value)
         with self._lock:
+            self._check_open()
             if if_match is not None and tree.etag(tree.get(self._root, path)) != if_match:
                 return False, tree.get(self._root, path)
             self._root = tree.set_at(self._root, path, value)
@@ -106,6 +112,7 @@ class Database:
             tree.parse_path(rel)
             normalized["/".join(tree.parse_path(rel))] = tree.normalize(value)
         with self._lock:
+            self._check_open()
             self._root = tree.update_at(self._root, path, normalized)
             self._log_write("patch", path, normalized)
             self._notify_patch(path, normalized)
@@ -195,9 +202,14 @@ class Database:
         if self._journal_bytes > 4 * self._snapshot_bytes + (16 << 20):
             self._compact()
 
+    def _check_open(self) -> None:
+        if self.closed:
+            raise DatabaseClosed("the database is closed")
+
     def close(self) -> None:
-        """End every listener stream, compact and close the data file."""
+        """End every listener stream, compact and close the data file; later writes raise."""
         with self._lock:
+            self.closed = True
             for ln in self._listeners:
                 ln.offer(_CLOSED)
             self._listeners.clear()

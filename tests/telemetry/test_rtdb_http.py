@@ -196,3 +196,27 @@ def test_the_shipped_rules_file_loads_with_the_policy():
     assert rules.allows({"uid": "reader"}, ("robots", "clmr-01", "status"), "read")
     assert not rules.allows({"uid": "reader"}, (), "read")
     assert not rules.allows({"uid": "reader"}, ("robots", "clmr-01"), "write")
+
+
+def test_a_refused_write_leaves_a_kept_alive_connection_usable(rtdb):
+    conn = http.client.HTTPConnection(urlsplit(rtdb.url).hostname, rtdb.port, timeout=5)
+    conn.request("PATCH", "/robots/clmr-01.json?auth=forged", body=b'{"a": 1}')
+    resp = conn.getresponse()
+    assert resp.status == 401
+    resp.read()
+    conn.request("PATCH", "/robots/clmr-01.json?auth=" + rtdb.device_token("clmr-01"), body=b'{"a": 2}')
+    resp = conn.getresponse()
+    assert resp.status == 200 and json.loads(resp.read()) == {"a": 2}
+    conn.close()
+
+
+def test_stop_cuts_kept_alive_connections():
+    db = start()
+    conn = http.client.HTTPConnection(urlsplit(db.url).hostname, db.port, timeout=5)
+    conn.request("PUT", "/a.json", body=b"1", headers={"Authorization": "Bearer owner"})
+    assert conn.getresponse().read() == b"1"
+    db.stop()
+    with pytest.raises((OSError, http.client.HTTPException)):
+        conn.request("PUT", "/a.json", body=b"2", headers={"Authorization": "Bearer owner"})
+        conn.getresponse().read()
+    conn.close()

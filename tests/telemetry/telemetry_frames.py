@@ -1,0 +1,120 @@
+"""Test helpers: real telemetry frames (``protocol.encode``) on a real pty, and what must arrive.
+
+The pty plays the Mega's Serial1 (or the SIL device's relay port): the test writes frames on the
+master side, the forwarder opens the slave path with pyserial.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import struct
+import sys
+import time
+import tty
+from pathlib import Path
+
+from protocol import Status, TelemetryControl, TelemetryState, encode
+
+FORWARDER_DIR = Path(__file__).resolve().parents[2] / "esp32"
+if str(FORWARDER_DIR) not in sys.path:
+    sys.path.insert(0, str(FORWARDER_DIR))
+
+
+def f32(x: float) -> float:
+    return struct.unpack("<f", struct.pack("<f", x))[0]
+
+
+def messages(i: int) -> tuple[TelemetryState, TelemetryControl]:
+    """Both halves of sample i (deterministic values that differ per sample and per field)."""
+    t = i * 0.02
+    state = TelemetryState(seq=(2 * i) & 0xFFFF, sample=i, t_ms=20 * i, x=math.cos(t), y=math.sin(t),
+                           theta=t + 0.5, v=0.5 + 0.001 * i, omega=-0.01 * i, delta=0.1 * math.sin(3 * t),
+                           x_r=2 * math.cos(t), y_r=2 * math.sin(t), v_r=0.5, omega_r=0.25)
+    status = int(Status.ARMED) if i % 7 else int(Status.ARMED | Status.ESTOP)
+    control = TelemetryControl(seq=(2 * i + 1) & 0xFFFF, sample=i, e_v=0.01 * i, e_omega=-0.002 * i,
+                               torque_drive=1.5 + 0.01 * i, torque_steer=-0.3, k1_v=50 + i, k1_omega=40.0,
+                               k2_v=10.0 + 0.5 * i, k2_omega=9.0, eps_hat=0.001 * i,
+                               period_error_us=(i % 50) - 25, compute_us=300 + i % 100,
+                               deadline_misses=i // 100, battery_mv=12400 - i % 1000, status=status,
+                               faults=i % 3)
+    return state, control
+
+
+def frames(i: int) -> bytes:
+    state, control = messages(i)
+    return encode(state) + encode(control)
+
+
+def expected(i: int) -> dict:
+    """The database record of sample i (floats as f32, so compare with :func:`close`)."""
+    state, control = messages(i)
+    rec = {"i": i, "t": state.t_ms / 1000.0}
+    for name in ("x", "y", "theta", "v", "omega", "delta", "x_r", "y_r", "v_r", "omega_r"):
+        rec[name] = f32(getattr(state, name))
+    for name in ("e_v", "e_omega", "torque_drive", "torque_steer", "k1_v", "k1_omega", "k2_v", "k2_omega",
+                 "eps_hat"):
+        rec[name] = f32(getattr(control, name))
+    for name in ("period_error_us", "compute_us", "deadline_misses", "status", "faults"):
+        rec[name] = getattr(control, name)
+    rec["battery_v"] = control.battery_mv / 1000.0
+    rec["armed"] = bool(control.status & Status.ARMED)
+    rec["estop"] = bool(control.status & Status.ESTOP)
+    return rec
+
+
+def close(got: dict, want: dict) -> bool:
+    """Same keys; numbers equal within f32 precision (the forwarder sends 8 significant digits)."""
+    if set(got) != set(want):
+        return False
+    for k, w in want.items():
+        g = got[k]
+        if isinstance(w, bool) or isinstance(w, int) and not isinstance(g, float):
+            if g != w:
+                return False
+        elif not math.isclose(g, w, rel_tol=1e-7, abs_tol=1e-12):
+            return False
+    return True
+
+
+class Pty:
+    """A raw pseudo-terminal pair; ``path`` is the side a serial client opens."""
+
+    def __init__(self) -> None:
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.master)
+        tty.setraw(self.slave)
+        self.path = os.ttyname(self.slave)
+
+    def write(self, data: bytes) -> None:
+        view = memoryview(data)
+        while view:
+            n = os.write(self.master, view)
+            view = view[n:]
+
+    def play(self, first: int, count: int, rate_hz: float) -> None:
+        """Write samples first..first+count-1 in real time at ``rate_hz``."""
+        t0 = time.monotonic()
+        for k in range(count):
+            delay = t0 + k / rate_hz - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            self.write(frames(first + k))
+
+    def close(self) -> None:
+        for fd in (self.master, self.slave):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+
+def wait_for(predicate, timeout_s: float, period_s: float = 0.05):
+    """Poll ``predicate`` until it returns a truthy value (returned) or the timeout passes (None)."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(period_s)
+    return None
