@@ -296,3 +296,25 @@ def test_clmr_device_command_prints_a_port_that_serves():
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(5) == 0
     assert not os.path.exists(info["port"])
+
+
+def test_vanish_until_appear_and_relay_overflow_counted():
+    cfg = DeviceConfig()
+    cfg = cfg.with_device(wire=type(cfg.device.wire)(relay_baud=9600))
+    dev = start_device(cfg, process=False)
+    h = Host(dev.port)
+    try:
+        h.handshake()
+        for i in range(40):  # 40 x 62 B at 9600 baud is 2.6 s of Serial1: most cannot be buffered
+            h.ser.write(encode(TelemetryState(seq=i, sample=i)))
+        h.pump(0.1)
+        snap = dev.snapshot()
+        assert snap["firmware"]["relayed"] == 40 and 30 <= snap["relay_dropped"] < 40
+        dev.vanish()  # until appear()
+        time.sleep(0.2)
+        assert not os.path.exists(dev.port) and not dev.snapshot()["port"]["present"]
+        dev.appear()
+        assert os.path.exists(dev.port)
+    finally:
+        h.close()
+        dev.stop()
