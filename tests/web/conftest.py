@@ -19,9 +19,21 @@ WEB = Path(__file__).resolve().parents[2] / "web"
 ARTIFACTS = Path(os.environ.get("CLMR_WEB_ARTIFACTS") or Path(__file__).with_name("artifacts"))
 
 
+REQUESTS: list[str] = []  # every path the static server was asked for
+
+
 class _QuietHandler(SimpleHTTPRequestHandler):
     def log_message(self, fmt: str, *args: object) -> None:  # keep test output clean
         pass
+
+    def log_request(self, code: object = "-", size: object = "-") -> None:
+        REQUESTS.append(self.path)
+
+
+@pytest.fixture
+def static_requests() -> list[str]:
+    """Paths requested from the static server (to check that no token ever reaches it)."""
+    return REQUESTS
 
 
 @pytest.fixture(scope="session")

@@ -9,7 +9,7 @@ import time
 import firebase_admin
 import pytest
 from web_browser import console, errors
-from web_helpers import data_state, page_url, text, wait_for
+from web_helpers import data_state, open_page, page_url, text, wait_for
 from web_writer import Writer, circle_sample, local_app
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(90)]
@@ -26,13 +26,14 @@ def _shoot(driver, artifacts, name: str) -> None:
     print(f"screenshot: {path}")
 
 
-def test_live_run_then_stale_then_history(rtdb, web_url, browser, artifacts):
+def test_live_run_then_stale_then_history(rtdb, web_url, browser, artifacts, static_requests):
     driver = browser
     console(driver)  # drop entries of earlier tests
-    driver.get(page_url(web_url, rtdb.url, rtdb.reader_token, stale=STALE_S))
+    open_page(driver, page_url(web_url, rtdb.url, rtdb.reader_token, stale=STALE_S))
     wait_for(lambda: data_state(driver) == "no-data", 10, "the 'no data yet' state on an empty database")
     assert text(driver, "data-state") == "no data yet"
     assert "auth=" not in driver.current_url, "the token must not stay in the address bar"
+    assert static_requests and not [p for p in static_requests if "auth" in p], "token sent to the web server"
 
     app = local_app(rtdb.database_url())
     try:

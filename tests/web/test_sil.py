@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 from web_browser import console, errors
-from web_helpers import data_state, page_url, text, wait_for
+from web_helpers import data_state, open_page, page_url, text, wait_for
 
 from sim.rtdb.forwarder import start_forwarder
 
@@ -61,7 +61,7 @@ def _count_samples(db_url: str, token: str, run: str) -> int:
 def test_page_during_a_short_sil_run(rtdb, web_url, browser, artifacts, tmp_path):
     driver = browser
     console(driver)
-    driver.get(page_url(web_url, rtdb.url, rtdb.reader_token, stale=STALE_S))
+    open_page(driver, page_url(web_url, rtdb.url, rtdb.reader_token, stale=STALE_S))
     wait_for(lambda: data_state(driver) == "no-data", 10, "the 'no data yet' state")
 
     sil, relay = _start_sil(tmp_path / "run")

@@ -9,7 +9,7 @@ import firebase_admin
 import pytest
 from firebase_admin import db as fdb
 from web_browser import console, errors
-from web_helpers import data_state, page_url, text, wait_for
+from web_helpers import data_state, open_page, page_url, text, wait_for
 from web_writer import Writer, circle_sample, local_app
 
 from sim.rtdb import start as start_rtdb
@@ -32,7 +32,7 @@ def _only_network_errors(entries: list[dict], url: str) -> None:
 def test_no_database_shows_disconnected(web_url, browser, artifacts):
     console(browser)
     dead = f"http://127.0.0.1:{_free_port()}"
-    browser.get(page_url(web_url, dead, "x"))
+    open_page(browser, page_url(web_url, dead, "x"))
     wait_for(lambda: data_state(browser) == "disconnected", 15, "the disconnected state")
     assert text(browser, "data-state") == "disconnected"
     assert "database unreachable" in text(browser, "link-data")
@@ -42,10 +42,15 @@ def test_no_database_shows_disconnected(web_url, browser, artifacts):
 
 def test_refused_token_is_reported(rtdb, web_url, browser):
     console(browser)
-    browser.get(page_url(web_url, rtdb.url, "not-a-token"))
+    open_page(browser, page_url(web_url, rtdb.url, "not-a-token"))
     wait_for(lambda: "401" in text(browser, "link-data"), 15, "the HTTP 401 reason")
     assert data_state(browser) == "disconnected"
     assert rtdb.stats["rejected_tokens"] >= 1
+    # a corrected link (new fragment) reconnects without a reload, and the token leaves the address
+    fragment = page_url("", rtdb.url, rtdb.reader_token).split("#", 1)[1]
+    browser.execute_script("window.location.hash = arguments[0]", fragment)
+    wait_for(lambda: data_state(browser) == "no-data", 10, "connected with the corrected token")
+    assert "auth=" not in browser.current_url
     _only_network_errors(console(browser), rtdb.url)
 
 
@@ -59,7 +64,7 @@ def test_database_restart_reconnects(web_url, browser):
             Writer(app).write([circle_sample(0, 0.0)])
         finally:
             firebase_admin.delete_app(app)
-        browser.get(page_url(web_url, url, token, stale=30))
+        open_page(browser, page_url(web_url, url, token, stale=30))
         wait_for(lambda: data_state(browser) == "live", 10, "live data")
     wait_for(lambda: data_state(browser) == "disconnected", 15, "disconnected after the database stopped")
     # the same address again (a restarted `clmr rtdb`): tokens are fresh, so the page is told
@@ -71,7 +76,7 @@ def test_database_restart_reconnects(web_url, browser):
 
 def test_malformed_samples_are_counted_not_fatal(rtdb, web_url, browser):
     console(browser)
-    browser.get(page_url(web_url, rtdb.url, rtdb.reader_token, stale=30))
+    open_page(browser, page_url(web_url, rtdb.url, rtdb.reader_token, stale=30))
     wait_for(lambda: data_state(browser) == "no-data", 10, "no data yet")
     app = local_app(rtdb.database_url())
     try:

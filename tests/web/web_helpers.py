@@ -10,8 +10,8 @@ import pytest
 
 
 def page_url(web: str, db_url: str, token: str, **params: object) -> str:
-    """The page's address for a local database (the same form `clmr sil` prints)."""
-    return web + "index.html?" + urlencode({"db": db_url, "auth": token, **params})
+    """The page's address for a local database, settings in the fragment (never sent to a server)."""
+    return web + "index.html#" + urlencode({"db": db_url, "auth": token, **params})
 
 
 def wait_for(predicate: Callable[[], object], timeout: float, what: str, poll: float = 0.05) -> object:
@@ -24,6 +24,12 @@ def wait_for(predicate: Callable[[], object], timeout: float, what: str, poll: f
         if time.monotonic() > deadline:
             pytest.fail(f"timed out after {timeout} s waiting for {what}")
         time.sleep(poll)
+
+
+def open_page(driver, url: str) -> None:
+    """Loads url as a new document (a URL differing only in its fragment would not reload)."""
+    driver.get("about:blank")
+    driver.get(url)
 
 
 def text(driver, element_id: str) -> str:

@@ -3,7 +3,7 @@ import { ChartSet } from "./charts.js";
 import { listRuns, loadRun, summary } from "./history.js";
 import { dataState } from "./linkstate.js";
 import { LiveFeed } from "./live.js";
-import { forget, fromQuery, fromStorage, isRemembered, remember, resolve } from "./settings.js";
+import { forget, fromAddress, fromStorage, isRemembered, remember, resolve, withoutToken } from "./settings.js";
 import * as view from "./view.js";
 
 const $ = (id) => document.getElementById(id);
@@ -123,17 +123,21 @@ function backToLive() {
 
 // ---- start ---------------------------------------------------------------------------------------
 
+/** Settings from storage and the page address; the token is then removed from the address. */
+function addressSettings() {
+  const address = fromAddress(window.location.search, window.location.hash);
+  if ("auth" in address) {
+    // keep the token out of the address bar, bookmarks and screenshots
+    window.history.replaceState(null, "", withoutToken(window.location.href));
+  }
+  const resolved = resolve(fromStorage(window.localStorage), address);
+  view.showBanner(resolved.errors.join("; "));
+  return resolved;
+}
+
 function start() {
   app.charts = new ChartSet($("charts"));
-  const query = fromQuery(window.location.search);
-  if ("auth" in query) {
-    // keep the token out of the address bar, bookmarks and screenshots
-    const url = new URL(window.location.href);
-    url.searchParams.delete("auth");
-    window.history.replaceState(null, "", url);
-  }
-  const { settings, errors } = resolve(fromStorage(window.localStorage), query);
-  view.showBanner(errors.join("; "));
+  const { settings, errors } = addressSettings();
   $("settings").addEventListener("submit", (ev) => {
     ev.preventDefault();
     const form = ev.target;
@@ -154,6 +158,10 @@ function start() {
   $("history-load").addEventListener("click", showRun);
   $("history-live").addEventListener("click", backToLive);
   if (errors.length) $("settings-panel").open = true;
+  // a new fragment (a link to another database or robot) reconnects without a reload
+  window.addEventListener("hashchange", () => {
+    if (window.location.hash.length > 1) connect(addressSettings().settings);
+  });
   connect(settings);
   app.timer = setInterval(tick, 250);
 }

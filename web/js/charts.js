@@ -66,6 +66,8 @@ function timeChart(canvas, spec) {
     data: { datasets: spec.series.map(([, label], i) => dataset(label, i)) },
     options: {
       ...COMMON,
+      // long runs: draw min/max per pixel column instead of every sample (peaks are kept)
+      plugins: { ...COMMON.plugins, decimation: { enabled: true, algorithm: "min-max" } },
       scales: {
         x: { type: "linear", title: { display: true, text: "t (s)" } },
         y: { type: "linear", title: { display: Boolean(spec.unit), text: spec.unit } },

@@ -88,6 +88,7 @@ export class LiveFeed {
       this.synced = -1;
     }
     this.buffer.addRaw([tree]);
+    if (this.synced >= 0 && sample.i === this.synced + 1 && !this.busy) this.synced = sample.i; // nothing skipped
     this.onChange(this, "status");
     if (this.run && sample.i > this.synced) {
       this.retries = 0;

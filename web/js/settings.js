@@ -1,5 +1,5 @@
 // Connection settings: database URL, namespace, robot id, auth token, display options.
-// Sources, later ones winning: defaults < localStorage (only if the user ticked "remember") < URL query.
+// Sources, later ones winning: defaults < localStorage (only if the user ticked "remember") < address.
 // Nothing here is ever written into the repo: tokens live in the browser only.
 
 export const DEFAULTS = Object.freeze({
@@ -14,14 +14,30 @@ export const DEFAULTS = Object.freeze({
 const STORAGE_KEY = "clmr-monitor-settings";
 const NUMERIC = { stale: [0.5, 600], window: [5, 3600] };
 
-/** Parses a settings object from URL query parameters (`?db=…&ns=…&robot=…&auth=…&stale=…&window=…`). */
-export function fromQuery(search) {
-  const q = new URLSearchParams(search);
+/**
+ * Parses settings from the page address: the fragment (`#db=…&auth=…`, never sent to any server, so
+ * the token stays out of web-server logs) and the query (`?db=…`), the fragment winning.
+ * Keys: db, ns, robot, auth, stale, window.
+ */
+export function fromAddress(search, hash = "") {
   const out = {};
-  for (const key of Object.keys(DEFAULTS)) {
-    if (q.has(key)) out[key] = q.get(key);
+  for (const part of [search, String(hash).replace(/^#/, "")]) {
+    const q = new URLSearchParams(part);
+    for (const key of Object.keys(DEFAULTS)) {
+      if (q.has(key)) out[key] = q.get(key);
+    }
   }
   return out;
+}
+
+/** The page address without its auth token (query and fragment). */
+export function withoutToken(href) {
+  const url = new URL(href);
+  url.searchParams.delete("auth");
+  const frag = new URLSearchParams(url.hash.replace(/^#/, ""));
+  frag.delete("auth");
+  url.hash = frag.toString();
+  return url.toString();
 }
 
 /** Reads remembered settings; an unreadable entry is ignored, not fatal. */

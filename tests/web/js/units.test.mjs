@@ -7,17 +7,24 @@ import { bitNames, faultNames, hex, statusNames } from "../../../web/js/flags.js
 import { changeTime, dataState } from "../../../web/js/linkstate.js";
 import { applyEvent, restUrl, splitPath } from "../../../web/js/rtdb.js";
 import { cleanSample, rms, SampleBuffer, sampleKey } from "../../../web/js/samples.js";
-import { DEFAULTS, fromQuery, fromStorage, resolve } from "../../../web/js/settings.js";
+import { DEFAULTS, fromAddress, fromStorage, resolve, withoutToken } from "../../../web/js/settings.js";
 
 const good = (i, t = i * 0.02) => ({ i, t, x: 1, y: 2, x_r: 1, y_r: 1.5, battery_v: 12.1, armed: true });
 
 test("settings: query over storage over defaults, validated", () => {
-  const { settings, errors } = resolve({ robot: "r2", stale: 9 }, fromQuery("?db=https://x.firebaseio.com/&stale=2"));
+  const address = fromAddress("?db=https://x.firebaseio.com/&stale=2&robot=r1", "#robot=r3&stale=4");
+  const { settings, errors } = resolve({ robot: "r2", stale: 9 }, address);
   assert.deepEqual(errors, []);
   assert.equal(settings.db, "https://x.firebaseio.com"); // trailing slash dropped
-  assert.equal(settings.robot, "r2");
-  assert.equal(settings.stale, 2);
+  assert.equal(settings.robot, "r3"); // fragment over query over storage
+  assert.equal(settings.stale, 4);
   assert.equal(settings.window, DEFAULTS.window);
+});
+
+test("settings: the token is removed from query and fragment, the rest kept", () => {
+  const href = withoutToken("http://h:8000/index.html?auth=a&db=x#robot=r&auth=b");
+  assert.ok(!href.includes("auth"), href);
+  assert.ok(href.includes("db=x") && href.includes("#robot=r"), href);
 });
 
 test("settings: bad values are named and replaced by defaults", () => {
