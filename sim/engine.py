@@ -72,8 +72,15 @@ class _Ref:
             for k in ("x", "y", "theta", "v", "delta", "omega", "theta_dot", "v_dot", "omega_dot")
         }
 
+        self._points = None
+
     def at(self, j: int):
-        return _Point({k: v[j] for k, v in self.fields.items()})
+        if self._points is None:  # built once, on first use (tracking mode)
+            cols = list(self.fields.values())
+            self._points = [
+                _Point(dict(zip(self.fields, row, strict=True))) for row in zip(*cols, strict=True)
+            ]
+        return self._points[j]
 
 
 class _Point:

@@ -73,49 +73,52 @@ class SampledController:
         self._ed = (0.0, 0.0)
         self._adapt = self._adapt_initial()
         self._rates = tuple(0.0 for _ in self._adapt)
-        self._new = None
         self.diag = (0.0,) * 7  # s1, s2, k1a, k1b, k2a, k2b, eps of the last evaluation
 
     def _trapezoid(self, dt: float, rates: tuple) -> tuple:
-        hi = self._lim.adapt_max
-        return tuple(self.xp.clip(a + 0.5 * dt * (r0 + r), 0.0, hi)
-                     for a, r0, r in zip(self._adapt, self._rates, rates, strict=False))
+        hi, clip = self._lim.adapt_max, self.xp.clip
+        return tuple(clip(a + 0.5 * dt * (r0 + r), 0.0, hi)
+                     for a, r0, r in zip(self._adapt, self._rates, rates, strict=True))
 
     def torque(self, t: float, v, omega, delta, v_r, omega_r, vdot_r, omegadot_r, advance: bool = True):
-        """Fast path: ``(T1, T2)`` from floats (or arrays of runs); no input validation."""
-        xp, lim = self.xp, self._lim
+        """Fast path: ``(T1, T2)`` from floats (or arrays of runs). Inputs are trusted to be finite
+        and physical (the simulator's); :meth:`step` sanitises them first."""
+        clip, lim = self.xp.clip, self._lim
         em, im, dm = lim.error_max, lim.integral_max, lim.edot_max
-        e1 = xp.clip(v - v_r, -em, em)
-        e2 = xp.clip(omega - omega_r, -em, em)
-        delta = xp.clip(delta, -self._dmax, self._dmax)
-        v = xp.clip(v, -lim.speed_max, lim.speed_max)
-        omega = xp.clip(omega, -lim.speed_max, lim.speed_max)
-        vdot_r = xp.clip(vdot_r, -lim.accel_max, lim.accel_max)
-        omegadot_r = xp.clip(omegadot_r, -lim.accel_max, lim.accel_max)
+        e1 = clip(v - v_r, -em, em)
+        e2 = clip(omega - omega_r, -em, em)
         if not self._started:
             self._t, self._e = t, (e1, e2)
         dt = t - self._t
         if dt > 0.0:
-            (c1, c2), (i1, i2), (d1, d2) = self._e, self._ie, self._ed
-            ie1 = xp.clip(i1 + 0.5 * dt * (c1 + e1), -im, im)
-            ie2 = xp.clip(i2 + 0.5 * dt * (c2 + e2), -im, im)
+            (c1, c2), (i1, i2) = self._e, self._ie
+            ie1 = clip(i1 + 0.5 * dt * (c1 + e1), -im, im)
+            ie2 = clip(i2 + 0.5 * dt * (c2 + e2), -im, im)
             r1, r2 = (e1 - c1) / dt, (e2 - c2) / dt
             tau = lim.edot_filter_tau
             if tau > 0.0:
+                d1, d2 = self._ed
                 a = dt / (tau + dt)
                 r1, r2 = d1 + a * (r1 - d1), d2 + a * (r2 - d2)
-            ed1, ed2 = xp.clip(r1, -dm, dm), xp.clip(r2, -dm, dm)
+            ed1, ed2 = clip(r1, -dm, dm), clip(r2, -dm, dm)
         else:
             (ie1, ie2), (ed1, ed2) = self._ie, self._ed
         T1, T2, adapt, rates = self._law(dt, ie1, ie2, e1, e2, ed1, ed2, delta, v, omega,
                                          vdot_r, omegadot_r)
-        T1 = xp.clip(T1, -lim.torque_drive_max, lim.torque_drive_max)
-        T2 = xp.clip(T2, -lim.torque_steer_max, lim.torque_steer_max)
+        T1 = clip(T1, -lim.torque_drive_max, lim.torque_drive_max)
+        T2 = clip(T2, -lim.torque_steer_max, lim.torque_steer_max)
         if advance or not self._started:
             self._started = True
             self._t, self._e, self._ie, self._ed = t, (e1, e2), (ie1, ie2), (ed1, ed2)
             self._adapt, self._rates = adapt, rates
         return T1, T2
+
+    def _sanitise(self, v, omega, delta, vdot_r, omegadot_r) -> tuple:
+        """Clamp measured speeds, δ and ``ẇ_r`` to physical bounds (finite torque for any finite input)."""
+        clip, lim = self.xp.clip, self._lim
+        sm, am = lim.speed_max, lim.accel_max
+        return (clip(v, -sm, sm), clip(omega, -sm, sm), clip(delta, -self._dmax, self._dmax),
+                clip(vdot_r, -am, am), clip(omegadot_r, -am, am))
 
     def step(self, t: float, w: Sequence[float], delta: float, ref, advance: bool = True) -> ControlOutput:
         """One sample: time (s), measured ``w = (v, ω)``, steering angle δ (rad), reference.
@@ -127,7 +130,9 @@ class SampledController:
         if not all(math.isfinite(float(x)) for x in vals):
             z = np.zeros(2)
             return ControlOutput(z, z.copy(), z.copy(), z.copy(), 0.0, z.copy(), valid=False)
-        T1, T2 = self.torque(*(float(x) for x in vals), advance=advance)
+        t, v, om, de, vr, wr, vd, wd = (float(x) for x in vals)
+        v, om, de, vd, wd = self._sanitise(v, om, de, vd, wd)
+        T1, T2 = self.torque(t, v, om, de, vr, wr, vd, wd, advance=advance)
         if not (math.isfinite(T1) and math.isfinite(T2)):  # cannot happen with the clamps; never move on it
             z = np.zeros(2)
             return ControlOutput(z, z.copy(), z.copy(), z.copy(), 0.0, z.copy(), valid=False)

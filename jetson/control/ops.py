@@ -35,10 +35,14 @@ SCALAR = SimpleNamespace(
     minimum=min, clip=_clip, where=_where, isfinite=_isfinite, zeros=lambda shape: 0.0, erf=math.erf,
 )
 
+def _aclip(x, lo, hi):
+    return np.minimum(np.maximum(x, lo), hi)  # 2x faster than np.clip on small arrays
+
+
 ARRAY = SimpleNamespace(
     name="array", sin=np.sin, cos=np.cos, tan=np.tan, atan=np.arctan, atan2=np.arctan2,
     sqrt=np.sqrt, exp=np.exp, abs=np.abs, sign=np.sign, copysign=np.copysign, maximum=np.maximum,
-    minimum=np.minimum, clip=np.clip, where=np.where, isfinite=np.isfinite,
+    minimum=np.minimum, clip=_aclip, where=np.where, isfinite=np.isfinite,
     zeros=lambda shape: np.zeros(shape), erf=np.vectorize(math.erf, otypes=[float]),
 )
 
