@@ -19,7 +19,7 @@ from typing import Any
 from jetson.config import ConfigError
 from jetson.runtime.cli import add_run_arguments, execute, overrides_from_args
 from jetson.runtime.clock import try_realtime
-from jetson.runtime.robot_config import RobotConfig, load_robot_config
+from jetson.runtime.robot_config import RobotConfig, load_robot_config, merge_tables
 
 SIL_DURATION_S = 25.0  # Section 4
 SIL_RT_PRIORITY = 20  # the robot's loop and the MCU run before best-effort work, as on the robot
@@ -40,33 +40,55 @@ def configure(p: argparse.ArgumentParser) -> None:
                         f"(default {SIL_RT_PRIORITY}; 0 = normal scheduling)")
 
 
-def device_config_for(cfg: RobotConfig, args: argparse.Namespace) -> Any:
-    """The device's config: the same robot.toml (one definition of the robot), plus --faults etc."""
+def device_config_for(cfg: RobotConfig, *, faults: str = "", initial: str = "rest",
+                      disturbance: str = "none") -> Any:
+    """The device's config: the same robot.toml (one definition of the robot), plus faults etc."""
     from dataclasses import replace
 
     from sim.device import device_config, fault_params, paper_initial_state, parse_assignments
 
     dcfg = device_config(dict(cfg.doc))
-    if args.faults:
-        dcfg = dcfg.with_device(faults=fault_params(dcfg.device.faults, parse_assignments(args.faults)))
-    if args.initial == "paper":
+    if faults:
+        dcfg = dcfg.with_device(faults=fault_params(dcfg.device.faults, parse_assignments(faults)))
+    if initial == "paper":
         dcfg = dcfg.with_device(initial=paper_initial_state(dcfg.robot, cfg.runtime.reference.trajectory))
-    if args.disturbance != "none":
-        dist = replace(dcfg.device.disturbance, enabled=True, channels=args.disturbance)
+    if disturbance != "none":
+        dist = replace(dcfg.device.disturbance, enabled=True, channels=disturbance)
         dcfg = dcfg.with_device(disturbance=dist)
     return dcfg
 
 
-def start_plant(cfg: RobotConfig, args: argparse.Namespace) -> Any:
-    """Start what the runtime talks to; returns a handle with ``.port``, ``.snapshot()``, ``.stop()``."""
+def sil_overrides(realtime_priority: int) -> dict[str, Any]:
+    """Loop settings of a SIL run: one priority step above the device, on the other CPU."""
+    if realtime_priority <= 0:
+        return {}
+    loop: dict[str, Any] = {"realtime_priority": realtime_priority + 1}
+    if (os.cpu_count() or 1) > 1:
+        loop["cpu"] = RUNTIME_CPU
+    return {"loop": loop}
+
+
+def launch(cfg: RobotConfig, *, faults: str = "", initial: str = "rest", disturbance: str = "none",
+           realtime_priority: int = SIL_RT_PRIORITY, log=None) -> Any:
+    """Start the SIL device for ``cfg`` in its own process; returns its handle (``.port``, ``.stop()``)."""
     from sim.device import start_device
 
-    dev = start_device(device_config_for(cfg, args), process=True)
-    if args.realtime > 0:
+    dev = start_device(device_config_for(cfg, faults=faults, initial=initial, disturbance=disturbance),
+                       process=True)
+    if realtime_priority > 0:
         cpu = DEVICE_CPU if (os.cpu_count() or 1) > 1 else -1
-        for problem in try_realtime(args.realtime, cpu=cpu, pid=dev.pid):
-            print(f"clmr sil: device runs with normal scheduling ({problem})", file=sys.stderr)
+        for problem in try_realtime(realtime_priority, cpu=cpu, pid=dev.pid):
+            (log or (lambda m: print(m, file=sys.stderr)))(f"clmr sil: device scheduling: {problem}")
     return dev
+
+
+def start_plant(cfg: RobotConfig, args: argparse.Namespace) -> Any:
+    """What the runtime talks to; returns a handle with ``.port``, ``.snapshot()``, ``.stop()``.
+
+    The seam for another plant behind a port path (e.g. the firmware on a simulated AVR).
+    """
+    return launch(cfg, faults=args.faults, initial=args.initial, disturbance=args.disturbance,
+                  realtime_priority=args.realtime)
 
 
 def device_report(dev: Any, runtime_summary: dict[str, Any]) -> dict[str, Any]:
@@ -89,12 +111,7 @@ def device_report(dev: Any, runtime_summary: dict[str, Any]) -> dict[str, Any]:
 
 def main(args: argparse.Namespace) -> int:
     try:
-        overrides = overrides_from_args(args)
-        if args.realtime > 0:  # the loop one step above the device, on the other CPU
-            loop = overrides.setdefault("loop", {})
-            loop.setdefault("realtime_priority", args.realtime + 1)
-            if (os.cpu_count() or 1) > 1:
-                loop.setdefault("cpu", RUNTIME_CPU)
+        overrides = merge_tables(sil_overrides(args.realtime), overrides_from_args(args))
         cfg = load_robot_config(args.config, args.controller, overrides)
         dev = start_plant(cfg, args)
     except ConfigError as exc:

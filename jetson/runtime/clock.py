@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 now_ns = time.monotonic_ns
@@ -87,6 +89,25 @@ def try_realtime(priority: int = 50, cpu: int = -1, pid: int = 0) -> list[str]:
             except (AttributeError, OSError) as exc:
                 problems.append(f"CPU affinity {cpu}: {exc}")
     return sorted(set(problems))
+
+
+@contextmanager
+def realtime(priority: int, cpu: int = -1) -> Iterator[list[str]]:
+    """:func:`try_realtime` for this thread for the duration of a ``with`` block, then restore."""
+    try:
+        policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+        affinity = os.sched_getaffinity(0)
+    except (AttributeError, OSError):
+        yield ["scheduling is not available on this system"] if priority > 0 or cpu >= 0 else []
+        return
+    try:
+        yield try_realtime(priority, cpu)
+    finally:
+        try:
+            os.sched_setscheduler(0, policy, param)
+            os.sched_setaffinity(0, affinity)
+        except OSError:
+            pass
 
 
 def _threads(pid: int) -> list[int]:

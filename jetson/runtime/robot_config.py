@@ -59,18 +59,19 @@ def _tracking(table: Mapping[str, Any] | None, robot: RobotParams) -> TrackingGa
     return replace(g, L=robot.L, delta_max_deg=robot.delta_max_deg)
 
 
-def _merge(base: dict, over: Mapping[str, Any]) -> dict:
+def merge_tables(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict:
+    """``base`` with ``over`` laid on top, sub-tables merged key by key."""
     out = dict(base)
     for k, v in over.items():
         both = isinstance(v, Mapping) and isinstance(out.get(k), Mapping)
-        out[k] = _merge(out[k], v) if both else v
+        out[k] = merge_tables(out[k], v) if both else v
     return out
 
 
 def robot_config(doc: Mapping[str, Any], controller: str | None = None,
                  overrides: Mapping[str, Any] | None = None) -> RobotConfig:
     """RobotConfig from a parsed robot.toml; ``overrides`` (same shape) win over the file."""
-    doc = _merge(dict(doc), overrides or {})
+    doc = merge_tables(doc, overrides or {})
     robot = RobotParams.from_mapping(doc.get("robot"), "robot")
     name, gains = _controller(doc.get("controller"), controller)
     return RobotConfig(robot=robot, controller=name, gains=gains,

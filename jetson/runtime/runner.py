@@ -15,10 +15,12 @@ The controller is reset at every (re-)arm: its integrals (Eq. 24) and adapted ga
 
 from __future__ import annotations
 
+import gc
 import json
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -27,7 +29,7 @@ from jetson.control import make_controller
 from jetson.motor import drive_encoder, steer_encoder
 from jetson.reference import RefSample, make_trajectory, track
 from jetson.runtime.actuation import Actuation
-from jetson.runtime.clock import FixedRateClock, Tick, now_ns, try_realtime
+from jetson.runtime.clock import FixedRateClock, Tick, now_ns, realtime
 from jetson.runtime.cyclelog import CycleLog
 from jetson.runtime.estimator import Estimator, McuClock, State, predict
 from jetson.runtime.link import Link
@@ -60,6 +62,23 @@ STOP_FRAMES = 3  # zero commands sent when the run ends
 PROGRESS_EVERY_S = 0.5
 START_GRACE_S = 10.0  # a run with a duration gives up 1.5 x duration + this if never finished
 NO_CONTROL = (math.nan,) * 11  # e_v .. eps_hat of a cycle without control
+
+
+@contextmanager
+def no_gc_pauses() -> Iterator[None]:
+    """No cyclic-GC pass inside the loop (one can take 100 ms in a big process): the objects that
+    exist are frozen out of collection, automatic collection is off; both restored afterwards.
+    The loop's own objects are freed by reference counting."""
+    gc.collect()
+    gc.freeze()
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+        if enabled:
+            gc.enable()
 
 
 def _sat(x: float, lo: int, hi: int) -> int:
@@ -121,6 +140,7 @@ class Runtime:
         self._sample = 0
         self._ex = self._ey = math.nan
         self._armed_prev = False
+        self._arm_seq: int | None = None
         self._prev_deadline: int | None = None
         self._cyclelog: CycleLog | None = None
         self.summary: dict[str, Any] = {}
@@ -177,6 +197,13 @@ class Runtime:
         omega = min(max(r.omega, -c.max_steer_rate), c.max_steer_rate)
         return r if (v, omega) == (r.v, r.omega) else replace(r, v=v, omega=omega)
 
+    def _acked_since_arm(self, echo: int) -> bool:
+        """The MCU's echoed seq is one of the ENABLE commands sent since arming (mod 2^16)."""
+        if self._arm_seq is None:
+            return False
+        sent = (self.link.encoder.next_seq - 1 - self._arm_seq) & 0xFFFF
+        return (echo - self._arm_seq) & 0xFFFF <= sent
+
     def _send_command(self, drive: int, steer: int, flags: int, now: int) -> int | None:
         seq = self.link.send(Command(drive_duty=drive, steer_duty=steer, flags=flags), now)
         if seq is not None:
@@ -207,8 +234,14 @@ class Runtime:
         """Run until ``duration_s`` of tracked reference time (0/None: until Ctrl-C or ``should_stop``)."""
         rt = self.cfg.runtime
         duration = rt.loop.duration_s if duration_s is None else duration_s
-        for problem in try_realtime(rt.loop.realtime_priority, rt.loop.cpu):
-            self.log(f"runtime: realtime setup: {problem}")
+        with realtime(rt.loop.realtime_priority, rt.loop.cpu) as problems, no_gc_pauses():
+            for problem in problems:
+                self.log(f"runtime: realtime setup: {problem}")
+            return self._run(duration, progress, should_stop)
+
+    def _run(self, duration: float, progress: Callable[[Progress], None] | None,
+             should_stop: Callable[[], bool] | None) -> dict[str, Any]:
+        rt = self.cfg.runtime
         self._cyclelog = None
         if self.out_dir is not None:
             self.out_dir.mkdir(parents=True, exist_ok=True)
@@ -263,7 +296,8 @@ class Runtime:
         s = self.estimator.state if self.link.up else None
         age_us = (now - self.mcu_clock.host_ns(s.t)) * 1e-3 if s is not None else math.inf
         was_armed = self.supervisor.armed
-        mode = self.supervisor.assess(t, self.link.up, age_us, s, self._estop, sent_enable=was_armed)
+        acked = s is not None and self._acked_since_arm(s.last_cmd_seq)
+        mode = self.supervisor.assess(t, self.link.up, age_us, s, self._estop, mcu_acked=acked)
         drive = steer = 0
         flags = self._stop_flags
         vals = NO_CONTROL
@@ -294,6 +328,10 @@ class Runtime:
                     st.ew.append(s.omega - ref_n.omega)
                 st.armed_cycles += 1
         seq = self._send_command(drive, steer, flags, now) if self.link.port is not None else None
+        if not flags & CommandFlags.ENABLE:
+            self._arm_seq = None
+        elif self._arm_seq is None:
+            self._arm_seq = seq  # the first ENABLE command of this armed period
         end = now_ns()
         compute_us = (end - now) * 1e-3
         if end > tick.deadline_ns + period_ns:

@@ -25,8 +25,9 @@ class LinkConfig:
 
     port: str = bounded("", doc="pyserial URL or device path (e.g. /dev/ttyACM0); --port overrides")
     baud: int = bounded(1_000_000, 1200, 4_000_000, unit="baud", doc="serial baud rate (ignored by a pty)")
-    handshake_timeout_s: float = bounded(1.0, 0.01, 30.0, unit="s", doc="wait for Hello / ConfigAck")
-    handshake_retries: int = bounded(3, 1, 100, doc="Hello / Config attempts per connection")
+    handshake_timeout_s: float = bounded(0.2, 0.01, 30.0, unit="s",
+                                         doc="wait this long for each Hello / ConfigAck")
+    handshake_retries: int = bounded(5, 1, 100, doc="Hello / Config attempts per connection")
     dead_after_ms: float = bounded(200.0, 5.0, 10000.0, unit="ms",
                                    doc="no valid frame for this long: the link is dead, reconnect")
     backoff_initial_s: float = bounded(0.02, 0.001, 10.0, unit="s", doc="first reconnect delay")

@@ -24,7 +24,7 @@ from protocol.flags import Faults, Status
 
 RECOVERABLE = {"link_down", "stale_feedback", "mcu_watchdog", "mcu_not_armed"}
 LATCHED_FAULTS = Faults.OVERCURRENT | Faults.UNDERVOLTAGE | Faults.DRIVE_ENCODER | Faults.STEER_ENCODER
-ARM_CONFIRM_CYCLES = 20  # ENABLE sent this many cycles without Status.ARMED in feedback: re-arm
+ARM_CONFIRM_CYCLES = 20  # armed this many cycles without the MCU acknowledging an ENABLE command: re-arm
 
 
 class Mode(Enum):
@@ -99,8 +99,12 @@ class Supervisor:
         return ""
 
     def assess(self, t: float, link_up: bool, feedback_age_us: float, s: State | None,
-               estop_request: bool = False, sent_enable: bool = False) -> Mode:
-        """Update the mode from this cycle's facts; returns it (ARMED: the controller may drive)."""
+               estop_request: bool = False, mcu_acked: bool = False) -> Mode:
+        """Update the mode from this cycle's facts; returns it (ARMED: the controller may drive).
+
+        ``mcu_acked``: the state's feedback echoes a Command sent with ENABLE since arming, so its
+        status bits say what the MCU made of our arming (earlier feedback cannot).
+        """
         if self.mode is Mode.TRIPPED:
             return self.mode
         if not link_up or s is None:
@@ -124,9 +128,11 @@ class Supervisor:
         if self.mode is Mode.ARMED:
             if not fresh:
                 self.trip("stale_feedback", t)
-            elif s.status & Status.WATCHDOG_TRIPPED:
+            elif mcu_acked and s.status & Status.WATCHDOG_TRIPPED:
                 self.trip("mcu_watchdog", t)
-            elif sent_enable and not s.status & Status.ARMED:
+            elif mcu_acked and not s.status & Status.ARMED:
+                self.trip("mcu_not_armed", t)
+            elif not mcu_acked:
                 self._unconfirmed += 1
                 if self._unconfirmed > ARM_CONFIRM_CYCLES:
                     self.trip("mcu_not_armed", t)

@@ -157,8 +157,22 @@ def test_supervisor_trips_with_a_reason(change, reason, mode):
     sup = Supervisor(SupervisorConfig(), 50_000, 0.87)
     arm(sup)
     assert sup.armed
-    assert sup.assess(1.0, True, 1000, state(samples=100, **change)) is mode
+    assert sup.assess(1.0, True, 1000, state(samples=100, **change), mcu_acked=True) is mode
     assert sup.reason == reason and sup.trips == {reason: 1}
+
+
+def test_supervisor_reads_mcu_status_only_once_it_acknowledged_the_arming():
+    sup = Supervisor(SupervisorConfig(), 50_000, 0.87)
+    arm(sup)
+    stale_status = int(Status.WATCHDOG_TRIPPED)  # the feedback still predates our ENABLE command
+    for k in range(5):
+        assert sup.assess(1 + k * 0.01, True, 1000, state(samples=100 + k, status=stale_status)) is Mode.ARMED
+    armed_status = int(Status.ARMED)
+    assert sup.assess(1.1, True, 1000, state(samples=110, status=armed_status), mcu_acked=True) is Mode.ARMED
+    # never acknowledged: the commands are not getting through
+    modes = [sup.assess(2 + k * 0.01, True, 1000, state(samples=200 + k)) for k in range(22)]
+    assert modes[:21] == [Mode.ARMED] * 21  # ARM_CONFIRM_CYCLES of patience
+    assert modes[21] is Mode.STARTING and sup.reason == "mcu_not_armed"
 
 
 def test_supervisor_stale_feedback_disarms_and_rearms_through_starting():

@@ -1,0 +1,176 @@
+"""End-to-end over a real pty: the runtime against the SIL device (marker ``sil``)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from jetson.runtime.runner import Runtime
+
+pytestmark = pytest.mark.sil
+REPO = Path(__file__).resolve().parents[2]
+
+
+def position_rmse(summary: dict) -> float:
+    return math.hypot(summary["rmse_x"], summary["rmse_y"])
+
+
+@pytest.mark.timeout(90)
+def test_circle_tracked_within_20_mm_at_100_hz(device_for, sil_config, tmp_path):
+    """Done-when: the paper's circle, 25 s, Adaptive-NFTSMC in tracking mode at 100 Hz."""
+    cfg = sil_config(loop={"rate_hz": 100.0})
+    dev = device_for(cfg)
+    s = Runtime(cfg, dev.port, tmp_path).run(25.0)
+    print(f"\ncircle 25 s @100 Hz: rmse_x {s['rmse_x'] * 1e3:.2f} mm, rmse_y {s['rmse_y'] * 1e3:.2f} mm, "
+          f"period p99 {s['period_error_p99_us']:.0f} us, misses {s['deadline_miss_ratio']:.4f}")
+    assert s["rmse_x"] <= 0.020 and s["rmse_y"] <= 0.020
+    assert s["reference_time_s"] >= 25.0 - 1e-6
+    assert s["armed_cycles"] >= 0.95 * 2500
+    assert s["frames_rejected"] == 0 and s["reconnects"] == 0
+    # the robot really drove the circle: the plant's own pose is on the circle of Eq. 58
+    plant = dev.snapshot()["plant"]
+    assert math.hypot(plant["x"], plant["y"] - 1.5) == pytest.approx(1.5, abs=0.05)
+    assert (tmp_path / "cycles.csv").stat().st_size > 0 and (tmp_path / "summary.json").exists()
+
+
+def _wait(pred, timeout, step=0.005):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        value = pred()
+        if value:
+            return value
+        time.sleep(step)
+    return None
+
+
+def _driving(snap) -> bool:
+    out = snap["outputs"]
+    return snap["armed"] and not out["coast"] and not out["brake"] and abs(out["drive_duty"]) > 0.05
+
+
+def _stopped(snap) -> bool:
+    out = snap["outputs"]
+    return out["coast"] or out["brake"] or (out["drive_duty"] == 0 and out["steer_duty"] == 0)
+
+
+@pytest.mark.timeout(60)
+def test_sigkill_of_the_runtime_stops_the_motors_within_the_watchdog(device_for, sil_config, tmp_path):
+    cfg = sil_config()
+    dev = device_for(cfg)
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    proc = subprocess.Popen([sys.executable, "-m", "jetson.cli", "run", "--port", dev.port, "--duration", "0",
+                             "--quiet", "--no-plots", "--out", str(tmp_path / "run")], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        assert _wait(lambda: _driving(dev.snapshot()) and dev.snapshot()["plant"]["v"] > 0.3, 15), \
+            "the runtime never drove the robot"
+        proc.send_signal(signal.SIGKILL)
+        killed = time.monotonic()
+        proc.wait(5)
+        snap = _wait(lambda: (lambda s: s if _stopped(s) else None)(dev.snapshot()), 2.0, step=0.002)
+        elapsed = time.monotonic() - killed
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    watchdog_s = cfg.runtime.link.watchdog_ms / 1000
+    print(f"\nmotors stopped {elapsed * 1000:.0f} ms after SIGKILL (watchdog {watchdog_s * 1000:.0f} ms)")
+    assert snap is not None and elapsed <= watchdog_s + 0.03  # + snapshot polling and IPC
+    assert snap["watchdog_tripped"] and not snap["armed"]
+    # and the motors stay off: the robot rolls to a halt
+    assert _wait(lambda: abs(dev.snapshot()["plant"]["v"]) < 0.05, 5.0)
+    assert _stopped(dev.snapshot())
+
+
+@pytest.mark.timeout(60)
+def test_device_vanishing_and_returning_reconnects_within_1_s(device_for, sil_config, tmp_path):
+    cfg = sil_config()
+    dev = device_for(cfg)
+    rt = Runtime(cfg, dev.port, tmp_path, log=lambda m: None)
+    away_s, samples = 0.6, []
+    state = {"vanished_at": None}
+
+    def fault():
+        time.sleep(1.5)
+        state["vanished_at"] = time.monotonic()
+        dev.vanish(away_s, reboot=True)  # a USB power cycle: counters restart, the MCU disarms
+
+    def watch():
+        end = time.monotonic() + 4.0
+        while time.monotonic() < end:
+            snap = dev.snapshot()
+            samples.append((time.monotonic(), snap["port"]["present"], _stopped(snap), snap["armed"]))
+            time.sleep(0.01)
+
+    threads = [threading.Thread(target=fault), threading.Thread(target=watch)]
+    for th in threads:
+        th.start()
+    s = rt.run(5.0)
+    for th in threads:
+        th.join()
+    t0 = state["vanished_at"]
+    assert t0 is not None
+    # while the port was away (after the MCU's watchdog could act), nothing drove the motors
+    grace = cfg.runtime.link.watchdog_ms / 1000
+    away = [smp for smp in samples if not smp[1]]
+    assert away, "the port never vanished"
+    assert all(stopped and not armed for t, _, stopped, armed in away if t > t0 + grace)
+    # one reconnect, within 1 s of the port's return
+    assert s["reconnects"] == 1 and s["disconnects"] == 1
+    reconnect_s = s["max_outage_s"] - away_s
+    print(f"\nreconnected {reconnect_s * 1000:.0f} ms after the port returned")
+    assert reconnect_s <= 1.0
+    # re-armed only through the safe start: link_down -> connected (zero commands) -> armed
+    reasons = [e["reason"] for e in s["events"]]
+    i = reasons.index("link_down")
+    assert reasons[i + 1:i + 3] == ["connected", "armed"]
+    # and the run finished its reference
+    assert s["reference_time_s"] >= 5.0 - 1e-6
+
+
+@pytest.mark.timeout(90)
+def test_one_percent_corruption_counted_and_tracking_within_2x(device_for, sil_config, tmp_path):
+    results = {}
+    for name, faults in (("clean", ""), ("corrupt", "corrupt_rate=0.01")):
+        cfg = sil_config()
+        dev = device_for(cfg, faults=faults)
+        results[name] = (Runtime(cfg, dev.port, tmp_path / name, log=lambda m: None).run(8.0), dev.snapshot())
+        dev.stop()
+    clean, corrupt = results["clean"][0], results["corrupt"][0]
+    dev_side = results["corrupt"][1]["decoder"]
+    print(f"\nclean {position_rmse(clean) * 1e3:.2f} mm, "
+          f"1 % corruption {position_rmse(corrupt) * 1e3:.2f} mm; "
+          f"rejected: runtime {corrupt['frames_rejected']} (CRC {corrupt['crc_errors']}), "
+          f"device CRC {dev_side['crc_errors']}")
+    assert clean["frames_rejected"] == 0
+    assert corrupt["crc_errors"] > 0 and corrupt["frames_rejected"] >= corrupt["crc_errors"]
+    assert dev_side["crc_errors"] > 0  # the device's side counts its rejections too
+    assert corrupt["reference_time_s"] >= 8.0 - 1e-6  # the run completed
+    assert position_rmse(corrupt) <= 2.0 * position_rmse(clean)
+
+
+@pytest.mark.timeout(60)
+def test_clmr_sil_json_and_run_folder(tmp_path):
+    out = tmp_path / "run"
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    proc = subprocess.run([sys.executable, "-m", "jetson.cli", "sil", "--duration", "3", "--json", "--out",
+                           str(out)], env=env, capture_output=True, text=True, timeout=50)
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)
+    for key in ("rmse_x", "rmse_y", "period_error_p99_us", "deadline_miss_ratio", "crc_errors", "reconnects",
+                "watchdog_trips"):
+        assert key in summary
+    assert summary["rmse_x"] < 0.05 and summary["reconnects"] == 0
+    for name in ("cycles.csv", "summary.json", "summary.txt", "config.json", "trajectory.png", "signals.png",
+                 "timing.png"):
+        assert (out / name).stat().st_size > 0, name
+    header = (out / "cycles.csv").read_text().splitlines()[0].split(",")
+    assert header[:4] == ["t", "t_ref", "mode", "armed"]
