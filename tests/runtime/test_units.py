@@ -170,9 +170,9 @@ def test_supervisor_reads_mcu_status_only_once_it_acknowledged_the_arming():
     armed_status = int(Status.ARMED)
     assert sup.assess(1.1, True, 1000, state(samples=110, status=armed_status), mcu_acked=True) is Mode.ARMED
     # never acknowledged: the commands are not getting through
-    modes = [sup.assess(2 + k * 0.01, True, 1000, state(samples=200 + k)) for k in range(22)]
-    assert modes[:21] == [Mode.ARMED] * 21  # ARM_CONFIRM_CYCLES of patience
-    assert modes[21] is Mode.STARTING and sup.reason == "mcu_not_armed"
+    modes = [sup.assess(2 + k * 0.01, True, 1000, state(samples=200 + k)) for k in range(21)]
+    assert modes[:20] == [Mode.ARMED] * 20  # ARM_CONFIRM_CYCLES of patience
+    assert modes[20] is Mode.STARTING and sup.reason == "mcu_not_armed"
 
 
 def test_supervisor_stale_feedback_disarms_and_rearms_through_starting():
