@@ -1,0 +1,134 @@
+"""``clmr telemetry tail|export|runs``: read telemetry back from a Realtime Database.
+
+    clmr telemetry tail --database-url http://127.0.0.1:9000              # the local database
+    clmr telemetry export --out run.csv --database-url https://PROJECT.firebaseio.com \\
+        --credentials service-account.json                                # a real project
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+import time
+from pathlib import Path
+
+from jetson.config import ConfigError, from_mapping, load_toml
+
+from .records import csv_cell, header_for, json_line, status_line
+from .source import SourceError, TelemetrySource, close, connect
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--database-url", help="https://... (Firebase) or http://127.0.0.1:PORT (clmr rtdb); "
+                                               "default http://127.0.0.1:9000")
+    common.add_argument("--robot", help="robot id (default clmr-01)")
+    common.add_argument("--credentials",
+                        help="service-account JSON (default: $GOOGLE_APPLICATION_CREDENTIALS)")
+    common.add_argument("--config", type=Path, help="TOML file with a [telemetry] table (same keys)")
+    sub = parser.add_subparsers(dest="action", required=True)
+    tail = sub.add_parser("tail", parents=[common], help="print the live status as it changes")
+    tail.add_argument("--json", action="store_true", help="one JSON object per line")
+    tail.add_argument("--count", type=int, default=0, help="stop after N updates (0: until Ctrl-C)")
+    tail.add_argument("--timeout", type=float, default=0.0, help="stop after S seconds without an update")
+    export = sub.add_parser("export", parents=[common], help="write one run's samples to a file")
+    export.add_argument("--out", type=Path, required=True,
+                        help="output file: .csv, or .jsonl (one JSON object per line)")
+    export.add_argument("--run", help="run id (default: the latest)")
+    export.add_argument("--page", type=int, default=1000, help="samples per request (default 1000)")
+    sub.add_parser("runs", parents=[common], help="list the runs with their sample counts")
+
+
+def _source(args: argparse.Namespace) -> TelemetrySource:
+    table = dict(load_toml(args.config).get("telemetry", {})) if args.config else {}
+    for key in ("database_url", "robot", "credentials"):
+        value = getattr(args, key)
+        if value is not None:
+            table[key] = value
+    return from_mapping(TelemetrySource, table, "telemetry")
+
+
+def main(args: argparse.Namespace) -> int:
+    try:
+        source = _source(args)
+        app = connect(source)
+    except (ConfigError, SourceError) as exc:
+        print(f"clmr telemetry: {exc}", file=sys.stderr)
+        return 2
+    try:
+        return {"tail": _tail, "export": _export, "runs": _runs}[args.action](app, source, args)
+    except Exception as exc:  # firebase_admin.exceptions.FirebaseError and transport errors
+        if type(exc).__module__.startswith(("firebase_admin", "requests", "google")):
+            print(f"clmr telemetry: the database refused or could not be reached: {exc}", file=sys.stderr)
+            return 1
+        raise
+    finally:
+        close(app)
+
+
+def _tail(app, source: TelemetrySource, args: argparse.Namespace) -> int:
+    from .reader import StatusStream
+
+    stream = StatusStream(app, source.robot)
+    print(f"listening to /robots/{source.robot}/status on {source.database_url}", file=sys.stderr, flush=True)
+    shown = 0
+    try:
+        while not args.count or shown < args.count:
+            record = stream.next(timeout=args.timeout or None)
+            if record is None:
+                print("clmr telemetry: no update", file=sys.stderr)
+                break
+            print(json_line(record) if args.json else status_line(record), flush=True)
+            shown += 1
+    except KeyboardInterrupt:
+        pass
+    finally:
+        stream.close()
+    return 0
+
+
+def _export(app, source: TelemetrySource, args: argparse.Namespace) -> int:
+    from . import reader
+
+    if args.page < 1:
+        print("clmr telemetry: --page must be at least 1", file=sys.stderr)
+        return 2
+    run = args.run
+    if run is None:
+        all_runs = reader.runs(app, source.robot)
+        if not all_runs:
+            print(f"clmr telemetry: robot {source.robot} has no runs", file=sys.stderr)
+            return 2
+        run = all_runs[-1]
+    t0 = time.monotonic()
+    rows = list(reader.samples(app, source.robot, run, page=args.page))
+    if not rows:
+        print(f"clmr telemetry: run {run} of {source.robot} has no samples", file=sys.stderr)
+        return 2
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    if args.out.suffix == ".jsonl":
+        with args.out.open("w", encoding="utf-8") as fh:
+            for row in rows:
+                fh.write(json_line(row) + "\n")
+    else:
+        header = header_for(rows)
+        with args.out.open("w", newline="", encoding="utf-8") as fh:
+            writer = csv.writer(fh)
+            writer.writerow(header)
+            for row in rows:
+                writer.writerow([csv_cell(row.get(k)) for k in header])
+    gaps = rows[-1]["i"] - rows[0]["i"] + 1 - len(rows)
+    print(f"run {run}: {len(rows)} samples (i = {rows[0]['i']}..{rows[-1]['i']}, {gaps} missing) "
+          f"-> {args.out} in {time.monotonic() - t0:.2f} s", file=sys.stderr)
+    return 0
+
+
+def _runs(app, source: TelemetrySource, args: argparse.Namespace) -> int:
+    from . import reader
+
+    for run in reader.runs(app, source.robot):
+        meta = reader.run_meta(app, source.robot, run)
+        count = reader.sample_count(app, source.robot, run)
+        print(f"{run}  started_ms={meta.get('started_ms', '-')}  samples={count}")
+    return 0

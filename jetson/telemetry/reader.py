@@ -1,0 +1,92 @@
+"""Read the agreed layout (``/robots/{robot}/...``) through firebase-admin: runs, pages of samples, status."""
+
+from __future__ import annotations
+
+import queue
+import threading
+from collections.abc import Iterator
+from typing import Any
+
+from firebase_admin import db
+
+from .records import ordered_samples, sample_key
+
+
+def _ref(app, robot: str, path: str = ""):
+    return db.reference(f"/robots/{robot}/{path}".rstrip("/"), app=app)
+
+
+def runs(app, robot: str) -> list[str]:
+    """Run ids of a robot, oldest first (they are UTC start times)."""
+    return sorted((_ref(app, robot, "runs").get(shallow=True) or {}).keys())
+
+
+def run_meta(app, robot: str, run: str) -> dict:
+    return _ref(app, robot, f"runs/{run}/meta").get() or {}
+
+
+def samples(app, robot: str, run: str, page: int = 1000) -> Iterator[dict]:
+    """Every sample of a run in index order, ``page`` at a time (``orderBy="$key"`` + ``startAt``)."""
+    ref = _ref(app, robot, f"runs/{run}/samples")
+    start = None
+    while True:
+        query = ref.order_by_key()
+        if start is not None:
+            query = query.start_at(start)
+        batch = ordered_samples(query.limit_to_first(page + (start is not None)).get())
+        if start is not None and batch and sample_key(batch[0].get("i", -1)) == start:
+            batch = batch[1:]
+        if not batch:
+            return
+        yield from batch
+        start = sample_key(batch[-1]["i"])
+
+
+def sample_count(app, robot: str, run: str) -> int:
+    return len(_ref(app, robot, f"runs/{run}/samples").get(shallow=True) or {})
+
+
+def status(app, robot: str) -> dict:
+    return _ref(app, robot, "status").get() or {}
+
+
+def forwarder(app, robot: str) -> dict:
+    return _ref(app, robot, "forwarder").get() or {}
+
+
+class StatusStream:
+    """Live status records (``/robots/{robot}/status``) from the SDK's streaming listener.
+
+    Puts and patches are merged into the current record; :meth:`next` returns the next changed
+    record (or None after ``timeout``). :meth:`close` stops the listener.
+    """
+
+    def __init__(self, app, robot: str):
+        self._queue: queue.Queue = queue.Queue()
+        self._current: dict[str, Any] = {}
+        self._lock = threading.Lock()
+        self._reg = _ref(app, robot, "status").listen(self._on_event)
+
+    def _on_event(self, event) -> None:
+        with self._lock:
+            path = event.path.strip("/")
+            if event.event_type == "put" and not path:
+                self._current = dict(event.data or {})
+            elif event.event_type == "put":
+                if event.data is None:
+                    self._current.pop(path.split("/")[0], None)
+                else:
+                    self._current[path.split("/")[0]] = event.data
+            elif event.event_type == "patch" and isinstance(event.data, dict):
+                self._current.update(event.data)
+            if self._current:
+                self._queue.put(dict(self._current))
+
+    def next(self, timeout: float | None = None) -> dict | None:
+        try:
+            return self._queue.get(timeout=timeout)
+        except queue.Empty:
+            return None
+
+    def close(self) -> None:
+        self._reg.close()
