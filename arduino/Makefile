@@ -70,10 +70,10 @@ $(HEX): $(ELF)
 size: $(ELF)
 	$(SIZE) -C --mcu=atmega2560 $(ELF)
 
-# ---- host unit tests: the firmware's logic units (no hal_avr.cpp) + the shim ----
+# ---- host unit tests: the logic units (not the *_avr.cpp drivers, not the loop) + the shim ----
 HOST_CXX ?= g++
 HOST_TESTS := ../tests/firmware/host
-HOST_SRCS := $(filter-out $(SRC)/hal_avr.cpp $(SRC)/firmware.cpp,$(wildcard $(SRC)/*.cpp)) $(wildcard $(HOST_TESTS)/*.cpp)
+HOST_SRCS := $(filter-out $(SRC)/%_avr.cpp $(SRC)/firmware.cpp,$(wildcard $(SRC)/*.cpp)) $(wildcard $(HOST_TESTS)/*.cpp)
 HOST_BIN := $(BUILD)/host/firmware_tests
 $(HOST_BIN): $(HOST_SRCS) $(FW_HDRS) $(wildcard $(HOST_TESTS)/*.h)
 	@mkdir -p $(@D)

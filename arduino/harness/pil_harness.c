@@ -17,7 +17,8 @@
  *                           ok <cycle> <duty0> <duty1> <dir0> <dir1> <en0> <en1> <fall0> <fall1>
  *                              <level0> <level1> <hz0> <hz1>
  *   measure US              open a window now, reply like pwm after US microseconds
- *   rx                      ok <cycle of the last 0x00 byte into UART0> <bytes into UART0>
+ *   rx                      ok <cycle the firmware took the last 0x00 byte from UART0> <bytes into
+ *                           UART0> <bytes the firmware took>
  *   out                     ok <cycle of the last write to OCR4A (the drive duty)>
  *   uart1                   ok <hex of the bytes UART1 sent since the last uart1>
  *   peek ADDR               ok <data-space byte at ADDR>
@@ -181,14 +182,31 @@ static avr_cycle_count_t enc_tick(struct avr_t *a, avr_cycle_count_t when, void 
   return when + enc_next_delay(e);
 }
 
-/* ---------- UART watches ---------- */
+/* ---------- UART watches ----------
+ * A byte enters the UART's receive FIFO (uart0_in) possibly long before the firmware takes it:
+ * simavr hands it over one byte time per byte. The firmware takes byte k at the k-th entry of
+ * the USART0 RX interrupt vector; the cycle at which it takes a frame delimiter is the time a
+ * frame is received. */
+#define USART0_RX_VECTOR_ADDR (25 * 4) /* byte address of vector 25 on the ATmega2560 */
+#define DELIM_RING 256
 static avr_cycle_count_t rx_delim_cycle;
-static unsigned long long rx_bytes;
+static unsigned long long rx_bytes, rx_taken;
+static unsigned long long delim_at[DELIM_RING];
+static unsigned delim_head, delim_tail;
 static void uart0_in(struct avr_irq_t *irq, uint32_t value, void *param) {
   (void)irq;
   (void)param;
+  if ((value & 0xFF) == 0 && delim_head - delim_tail < DELIM_RING) delim_at[delim_head++ % DELIM_RING] = rx_bytes;
   rx_bytes++;
-  if ((value & 0xFF) == 0) rx_delim_cycle = avr->cycle;
+}
+static void rx_vector_check(void) {
+  if (avr->pc != USART0_RX_VECTOR_ADDR) return;
+  while (delim_tail != delim_head && delim_at[delim_tail % DELIM_RING] < rx_taken) delim_tail++;
+  if (delim_tail != delim_head && delim_at[delim_tail % DELIM_RING] == rx_taken) {
+    rx_delim_cycle = avr->cycle;
+    delim_tail++;
+  }
+  rx_taken++;
 }
 
 #define U1_CAP 65536
@@ -318,7 +336,7 @@ static void handle(char *line) {
   } else if (!strcmp(cmd, "pwm")) {
     pwm_report();
   } else if (!strcmp(cmd, "rx")) {
-    fprintf(ctl, "ok %llu %llu\n", (unsigned long long)rx_delim_cycle, rx_bytes);
+    fprintf(ctl, "ok %llu %llu %llu\n", (unsigned long long)rx_delim_cycle, rx_bytes, rx_taken);
   } else if (!strcmp(cmd, "out")) {
     fprintf(ctl, "ok %llu\n", (unsigned long long)out_cycle);
   } else if (!strcmp(cmd, "uart1")) {
@@ -477,6 +495,7 @@ int main(int argc, char **argv) {
     }
     avr_cycle_count_t pc0 = avr->pc;
     int state = avr_run(avr);
+    rx_vector_check();
     if (prof_on) prof_step();
     if (avr->pc == 0 && pc0 != 0 && avr->cycle > 1) {
       /* reset vector reached again: a watchdog (or jump-to-0) reset */

@@ -146,6 +146,7 @@ void Firmware::relay() {
 // ------------------------------------------------------------------ time-driven
 
 void Firmware::poll(uint32_t now_us) {
+  if (hal::take_rx_overrun()) raise_fault(proto::FaultCode::RX_OVERRUN, 0, now_us);
   check_inputs(now_us);
   if (watchdog_.poll_trip(now_us) && armed_) {
     watchdog_tripped_ = true;
@@ -288,7 +289,7 @@ void Firmware::send_hello() {
   h.fw_patch = fw::kVersionPatch;
   h.build_id = fw::kBuildId;
   h.capabilities = proto::Capabilities::BATTERY_SENSE | proto::Capabilities::TELEMETRY_RELAY |
-                   proto::Capabilities::PING | proto::Capabilities::ESTOP_INPUT | proto::Capabilities::BRAKE |
+                   proto::Capabilities::PING_PONG | proto::Capabilities::ESTOP_INPUT | proto::Capabilities::BRAKE |
                    (hal::steer_sensor_raw() != 0xFFFF ? proto::Capabilities::STEER_SENSOR : 0);
   send(h);
 }

@@ -22,11 +22,14 @@
 #include "cmd_watchdog.h"
 #include "settings.h"
 
+// Kept out of line so that the PIL bench (bench/firmware.py) can time them by symbol.
+#define CLMR_TIMED __attribute__((noinline))
+
 class Firmware {
  public:
   void begin(uint32_t now_us);       // after hal::begin()
-  void on_byte(uint8_t b, uint32_t now_us);
-  void poll(uint32_t now_us);        // e-stop, battery, watchdog, feedback schedule
+  CLMR_TIMED void on_byte(uint8_t b, uint32_t now_us);
+  CLMR_TIMED void poll(uint32_t now_us);  // e-stop, battery, watchdog, feedback schedule
 
   // Observers (tests, status)
   uint16_t status() const;
@@ -40,14 +43,14 @@ class Firmware {
   uint16_t last_cmd_seq() const { return last_cmd_seq_; }
 
  private:
-  void handle(const proto::Message& m, uint32_t now_us);
+  CLMR_TIMED void handle(const proto::Message& m, uint32_t now_us);
   void on_hello(const proto::Hello& h, uint32_t now_us);
   void on_command(const proto::Command& c, uint32_t now_us);
   void on_config(const proto::Config& c, uint32_t now_us);
   void relay();
   void check_rx_errors(uint32_t now_us);
   void check_inputs(uint32_t now_us);
-  void send_feedback(uint32_t now_us);
+  CLMR_TIMED void send_feedback(uint32_t now_us);
   void arm();
   void disarm();
   void apply_outputs();

@@ -14,6 +14,7 @@ void firmware_setup() {
 
 void firmware_loop() {
   hal::kick_hw_watchdog();
+  hal::fold_encoders();
   // Drain the receive buffer (64 bytes: one whole frame at most), then the timed work.
   for (uint8_t budget = 64; budget; --budget) {
     const int c = hal::host_read();

@@ -1,6 +1,6 @@
-// The sketch's two entry points. The .ino includes only this header: the Arduino core's
-// <avr/io.h> defines register names as macros (PING is port G's input register), which must
-// not meet the protocol header's enumerators in one translation unit.
+// The sketch's two entry points. The .ino includes only this header, so that the Arduino
+// core's <avr/io.h> (register names as macros: PINA, PING, ...) never meets the protocol
+// header's names in one translation unit.
 #pragma once
 
 void firmware_setup();

@@ -11,9 +11,9 @@
 namespace hal {
 
 constexpr uint32_t kCpuHz = 16000000UL;
-// Host link on Serial (USB): 1 Mbaud, exact on 16 MHz (U2X, UBRR = 1).
+// Host link on USART0 (the USB serial port): 1 Mbaud, exact on 16 MHz (U2X, UBRR = 1).
 constexpr uint32_t kHostBaud = 1000000UL;
-// ESP32 link on Serial1: 500 kbaud, exact on 16 MHz (U2X, UBRR = 3) and on the ESP32's 80 MHz APB.
+// ESP32 link on USART1 (Serial1's pins 18/19): 500 kbaud, exact on 16 MHz (U2X, UBRR = 3) and on the ESP32's 80 MHz APB.
 constexpr uint32_t kRelayBaud = 500000UL;
 
 enum Channel : uint8_t { kDrive = 0, kSteer = 1 };
@@ -22,7 +22,8 @@ void begin();                          // pins, timers, interrupts, serial ports
 uint32_t micros();
 void set_pwm_period(uint16_t period_ticks);   // stops, re-tops and restarts the PWM timer
 void set_bridge(Channel ch, const BridgeOutput& out);
-void read_encoders(int32_t counts[2], uint16_t errors[2]);  // atomic snapshot (invalid transitions)
+void fold_encoders();                  // call every loop: moves the interrupts' 16-bit deltas into the counts
+void read_encoders(int32_t counts[2], uint16_t errors[2]);  // counts and invalid transitions since reset
 bool poll_adc();                       // advances the battery / pot conversions; true: new battery sample
 uint16_t battery_mv();
 uint16_t steer_sensor_raw();           // 0xFFFF when no potentiometer is fitted
@@ -31,6 +32,7 @@ void status_led(bool on);
 int host_read();                       // next received byte, or -1
 bool host_write(const uint8_t* data, size_t n);   // false (nothing sent) when the TX buffer lacks room
 bool relay_write(const uint8_t* data, size_t n);  // same on the ESP32 link
+bool take_rx_overrun();                // host bytes were lost since the last call
 void kick_hw_watchdog();
 uint8_t reset_flags();                 // MCUSR at boot (bit 3 = watchdog reset)
 

@@ -1,6 +1,7 @@
 // The Mega 2560 implementation of hal.h: Timer 4 fast PWM, INT0/1/4/5 quadrature, ADC,
-// Serial (host) and Serial1 (ESP32), the AVR hardware watchdog.
+// USART0 (host) and USART1 (ESP32) through uart.h, the AVR hardware watchdog.
 #include <Arduino.h>
+#include <stddef.h>
 #include <avr/interrupt.h>
 #include <avr/wdt.h>
 #include <util/atomic.h>
@@ -8,10 +9,13 @@
 #include "hal.h"
 #include "pins.h"
 #include "quadrature.h"
+#include "uart.h"
 
 namespace {
 
 volatile QuadDecoder g_enc[2];
+QuadCount g_count[2];
+uint16_t period_ticks_;  // Timer 4 period (TOP + 1)
 uint16_t g_adc[2];
 uint8_t g_adc_ch;
 
@@ -27,16 +31,65 @@ extern "C" void clmr_read_mcusr() {
   wdt_disable();
 }
 
-// B sits one bit above A on its port, so (PINx >> bit_A) & 3 is the decoder's state (B << 1) | A.
-static_assert(CLMR_BIT_DRIVE_ENC_B == CLMR_BIT_DRIVE_ENC_A + 1, "drive encoder B must follow A");
-static_assert(CLMR_BIT_STEER_ENC_B == CLMR_BIT_STEER_ENC_A + 1, "steering encoder B must follow A");
+// B sits one bit above A on its port, so two bits of PINx are the decoder's state (B << 1) | A.
+static_assert(CLMR_BIT_DRIVE_ENC_A == 4 && CLMR_BIT_DRIVE_ENC_B == 5, "the drive handler swaps PINE's nibbles");
+static_assert(CLMR_BIT_STEER_ENC_A == 0 && CLMR_BIT_STEER_ENC_B == 1, "the steering handler masks PIND bits 0-1");
+static_assert(sizeof(QuadDecoder) == 4 && offsetof(QuadDecoder, delta) == 1 && offsetof(QuadDecoder, errors) == 3,
+              "the handlers' assembly addresses QuadDecoder's fields");
 
-// Drive encoder: A = INT4 (PE4), B = INT5 (PE5), any edge
-ISR(INT4_vect) { quad_update(g_enc[hal::kDrive], (uint8_t)((PINE >> CLMR_BIT_DRIVE_ENC_A) & 3)); }
+// quad_update() (quadrature.h) in assembly: 5 registers saved instead of 14, about 45 cycles
+// from the vector to reti instead of ~140, for twice the edge rate. r1 is not assumed zero.
+#define CLMR_QUAD_ISR(vector, pin_reg, to_state, decoder)                                      \
+  ISR(vector, ISR_NAKED) {                                                                      \
+    asm volatile(                                                                               \
+        "push r24\n\t"                                                                         \
+        "in   r24, __SREG__\n\t"                                                               \
+        "push r24\n\t"                                                                         \
+        "push r25\n\t"                                                                         \
+        "push r30\n\t"                                                                         \
+        "push r31\n\t"                                                                         \
+        "in   r25, %[pin]\n\t" to_state                                                         \
+        "lds  r30, %[index]\n\t"                                                               \
+        "or   r30, r25\n\t"          /* table index (prev << 2) | next */                       \
+        "lsl  r25\n\t"                                                                         \
+        "lsl  r25\n\t"                                                                         \
+        "sts  %[index], r25\n\t"     /* index = next << 2 */                                    \
+        "ldi  r31, 0\n\t"                                                                      \
+        "subi r30, lo8(-(kQuadStep))\n\t"                                                      \
+        "sbci r31, hi8(-(kQuadStep))\n\t"                                                      \
+        "ld   r24, Z\n\t"            /* step: -1, 0, +1, or 2 = invalid */                      \
+        "cpi  r24, 2\n\t"                                                                      \
+        "breq 1f\n\t"                                                                          \
+        "lds  r30, %[delta]\n\t"                                                               \
+        "lds  r31, %[delta]+1\n\t"                                                             \
+        "clr  r25\n\t"                                                                         \
+        "sbrc r24, 7\n\t"                                                                      \
+        "com  r25\n\t"               /* sign extension of the step */                           \
+        "add  r30, r24\n\t"                                                                    \
+        "adc  r31, r25\n\t"                                                                    \
+        "sts  %[delta]+1, r31\n\t"                                                             \
+        "sts  %[delta], r30\n\t"                                                               \
+        "rjmp 2f\n\t"                                                                          \
+        "1: lds r24, %[errors]\n\t"                                                            \
+        "inc  r24\n\t"                                                                         \
+        "sts  %[errors], r24\n\t"                                                              \
+        "2: pop r31\n\t"                                                                       \
+        "pop  r30\n\t"                                                                         \
+        "pop  r25\n\t"                                                                         \
+        "pop  r24\n\t"                                                                         \
+        "out  __SREG__, r24\n\t"                                                               \
+        "pop  r24\n\t"                                                                         \
+        "reti\n\t" ::[pin] "I"(_SFR_IO_ADDR(pin_reg)),                                          \
+        [index] "i"(&decoder.index), [delta] "i"(&decoder.delta), [errors] "i"(&decoder.errors),  \
+        [tab] "i"(kQuadStep));                                                                  \
+  }
+
+// Drive encoder: A = INT4 (PE4), B = INT5 (PE5), any edge; swap moves bits 4-5 to 0-1
+CLMR_QUAD_ISR(INT4_vect, PINE, "swap r25\n\tandi r25, 3\n\t", g_enc[hal::kDrive])
 ISR(INT5_vect, ISR_ALIASOF(INT4_vect));
 
 // Steering encoder: A = INT0 (PD0), B = INT1 (PD1), any edge
-ISR(INT0_vect) { quad_update(g_enc[hal::kSteer], (uint8_t)((PIND >> CLMR_BIT_STEER_ENC_A) & 3)); }
+CLMR_QUAD_ISR(INT0_vect, PIND, "andi r25, 3\n\t", g_enc[hal::kSteer])
 ISR(INT1_vect, ISR_ALIASOF(INT0_vect));
 
 namespace hal {
@@ -61,6 +114,8 @@ void begin() {
 
   set_pwm_period(pwm_period_ticks(kCpuHz, 20000));
 
+  g_count[kDrive] = QuadCount{0, 0};
+  g_count[kSteer] = QuadCount{0, 0};
   quad_reset(g_enc[kDrive], (uint8_t)((PINE >> CLMR_BIT_DRIVE_ENC_A) & 3));
   quad_reset(g_enc[kSteer], (uint8_t)((PIND >> CLMR_BIT_STEER_ENC_A) & 3));
   EICRA = _BV(ISC00) | _BV(ISC10);  // INT0, INT1: any logical change
@@ -74,8 +129,8 @@ void begin() {
   ADCSRB = 0;
   ADCSRA = _BV(ADEN) | _BV(ADSC) | _BV(ADPS2) | _BV(ADPS1) | _BV(ADPS0);
 
-  Serial.begin(kHostBaud);
-  Serial1.begin(kRelayBaud);
+  uart::begin_host(kHostBaud);
+  uart::begin_relay(kRelayBaud);
   wdt_enable(WDTO_250MS);
 }
 
@@ -84,6 +139,7 @@ uint32_t micros() { return ::micros(); }
 void set_pwm_period(uint16_t period_ticks) {
   // Timer 4, mode 14 (fast PWM, TOP = ICR4), prescaler 1. ICR4 is not double-buffered:
   // stop the timer and restart from 0 so the counter never runs past a lowered TOP.
+  period_ticks_ = period_ticks;
   TCCR4B = 0;
   TCCR4A = _BV(WGM41);  // outputs disconnected until set_bridge() gives a non-zero duty
   PORTH &= (uint8_t)~(_BV(CLMR_BIT_DRIVE_PWM) | _BV(CLMR_BIT_STEER_PWM));
@@ -100,11 +156,14 @@ void set_bridge(Channel ch, const BridgeOutput& out) {
   const uint8_t dir_bit = ch == kDrive ? _BV(CLMR_BIT_DRIVE_DIR) : _BV(CLMR_BIT_STEER_DIR);
   const uint8_t en_bit = ch == kDrive ? _BV(CLMR_BIT_DRIVE_EN) : _BV(CLMR_BIT_STEER_EN);
   ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
-    if (out.high_ticks == 0) {
-      TCCR4A &= (uint8_t)~com;  // disconnect: a zero compare would still leave a 1-tick spike
-      PORTH &= (uint8_t)~pwm_bit;
+    if (out.high_ticks == 0 || out.high_ticks >= period_ticks_) {
+      // 0 % and 100 %: the pin held by PORTH, the timer disconnected (a zero compare would
+      // still leave a 1-tick spike; a compare at TOP is constant high on silicon, not in simavr)
+      TCCR4A &= (uint8_t)~com;
+      if (out.high_ticks) PORTH |= pwm_bit;
+      else PORTH &= (uint8_t)~pwm_bit;
     } else {
-      uint16_t ocr = out.high_ticks - 1;  // non-inverting fast PWM: high for OCR + 1 ticks
+      const uint16_t ocr = out.high_ticks - 1;  // non-inverting fast PWM: high for OCR + 1 ticks
       if (ch == kDrive) OCR4A = ocr;
       else OCR4B = ocr;
       TCCR4A |= com;
@@ -116,12 +175,17 @@ void set_bridge(Channel ch, const BridgeOutput& out) {
   }
 }
 
+void fold_encoders() {
+  for (uint8_t i = 0; i < 2; ++i) {
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { quad_fold(g_enc[i], g_count[i]); }
+  }
+}
+
 void read_encoders(int32_t counts[2], uint16_t errors[2]) {
-  ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
-    for (uint8_t i = 0; i < 2; ++i) {
-      counts[i] = g_enc[i].count;
-      errors[i] = g_enc[i].errors;
-    }
+  fold_encoders();
+  for (uint8_t i = 0; i < 2; ++i) {
+    counts[i] = g_count[i].count;
+    errors[i] = g_count[i].errors;
   }
 }
 
@@ -146,20 +210,10 @@ bool estop_input() { return (PINA & _BV(CLMR_BIT_ESTOP)) != 0; }
 
 void status_led(bool on) { digitalWrite(CLMR_PIN_STATUS_LED, on ? HIGH : LOW); }
 
-int host_read() { return Serial.read(); }
-
-namespace {
-// HardwareSerial::write() blocks when its 64-byte ring is full; check the room first. An idle
-// port takes one byte straight into UDR, so a 64-byte frame fits a 63-byte free ring.
-bool write_if_room(HardwareSerial& port, const uint8_t* data, size_t n) {
-  if ((size_t)port.availableForWrite() + 1 < n) return false;
-  port.write(data, n);
-  return true;
-}
-}  // namespace
-
-bool host_write(const uint8_t* data, size_t n) { return write_if_room(Serial, data, n); }
-bool relay_write(const uint8_t* data, size_t n) { return write_if_room(Serial1, data, n); }
+int host_read() { return uart::host_read(); }
+bool host_write(const uint8_t* data, size_t n) { return uart::host_write(data, n); }
+bool relay_write(const uint8_t* data, size_t n) { return uart::relay_write(data, n); }
+bool take_rx_overrun() { return uart::take_host_overrun(); }
 
 void kick_hw_watchdog() { wdt_reset(); }
 

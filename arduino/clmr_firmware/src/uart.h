@@ -1,0 +1,21 @@
+// Interrupt-driven USART0 (host) and USART1 (ESP32) with 128-byte rings, in place of the core's
+// HardwareSerial: a frame is queued with one copy and all-or-nothing (HardwareSerial's write()
+// costs ~200 cycles a byte and blocks on a full ring), and a receive overrun is reported.
+// The firmware never references Serial/Serial1, so the core's USART handlers are not linked.
+#pragma once
+
+#include <stddef.h>
+#include <stdint.h>
+
+namespace uart {
+
+constexpr uint8_t kRingBytes = 128;  // power of two; one slot stays free
+
+void begin_host(uint32_t baud);      // USART0: RX + TX, 8N1, double speed
+void begin_relay(uint32_t baud);     // USART1: TX only, 8N1, double speed
+int host_read();                     // next received byte, or -1
+bool host_write(const uint8_t* data, size_t n);   // queued whole, or nothing (false)
+bool relay_write(const uint8_t* data, size_t n);
+bool take_host_overrun();            // a byte was lost since the last call (ring full or DOR0)
+
+}  // namespace uart

@@ -1,0 +1,38 @@
+// Host shim of hal.h: the board's state as plain variables that a test sets and inspects.
+#pragma once
+
+#include <stddef.h>
+#include <stdint.h>
+
+#include <vector>
+
+#include "duty.h"
+
+namespace shim {
+
+struct Board {
+  uint32_t now_us = 0;
+  BridgeOutput bridge[2] = {{0, false, false}, {0, false, false}};
+  uint16_t period_ticks = 0;
+  unsigned bridge_writes = 0;
+  int32_t counts[2] = {0, 0};
+  uint16_t enc_errors[2] = {0, 0};
+  uint16_t battery_mv = 12000;
+  uint16_t steer_raw = 512;
+  bool estop_open = false;
+  bool led = false;
+  std::vector<uint8_t> rx;        // bytes the host sent, not yet read
+  size_t rx_pos = 0;
+  bool rx_overrun = false;        // bytes lost before the firmware saw them
+  std::vector<uint8_t> tx;        // bytes the firmware sent to the host
+  size_t tx_room = 1u << 20;      // bytes host_write() may still take
+  std::vector<uint8_t> relay;     // bytes sent to the ESP32
+  size_t relay_room = 1u << 20;
+  unsigned wdt_kicks = 0;
+  uint8_t mcusr = 1;
+};
+
+extern Board board;
+void reset();  // a fresh board
+
+}  // namespace shim

@@ -1,0 +1,481 @@
+// The firmware's protocol handling, arming, watchdog and relay, through the HAL shim.
+#include <stdlib.h>
+#include <string.h>
+
+#include <vector>
+
+#include "app.h"
+#include "check.h"
+#include "fw_config.h"
+#include "hal_shim.h"
+
+namespace {
+
+using shim::board;
+
+// A frame with any header version and unchecked fields (proto::encode refuses both)
+template <typename T>
+std::vector<uint8_t> raw_frame(uint8_t version, const T& m) {
+  uint8_t raw[proto::HEADER_BYTES + T::PAYLOAD_BYTES];
+  raw[0] = version;
+  raw[1] = T::TYPE;
+  raw[2] = (uint8_t)m.seq;
+  raw[3] = (uint8_t)(m.seq >> 8);
+  proto::pack(m, raw + proto::HEADER_BYTES);
+  uint8_t wire[proto::MAX_FRAME_BYTES];
+  const size_t n = proto::frame_raw(raw, sizeof raw, wire, sizeof wire);
+  CHECK(n > 0);
+  return std::vector<uint8_t>(wire, wire + n);
+}
+
+struct Session {
+  Firmware fw;
+  uint16_t seq = 0;
+  size_t tx_seen = 0;
+
+  Session() {
+    shim::reset();
+    fw.begin(board.now_us);
+  }
+
+  template <typename T>
+  std::vector<uint8_t> frame(T m) {
+    uint8_t buf[proto::MAX_FRAME_BYTES];
+    const size_t n = proto::encode(m, buf, sizeof buf);
+    CHECK(n > 0);
+    return std::vector<uint8_t>(buf, buf + n);
+  }
+  void bytes(const std::vector<uint8_t>& b) {
+    for (uint8_t x : b) fw.on_byte(x, board.now_us);
+  }
+  template <typename T>
+  void send(T m) {
+    m.seq = seq++;
+    bytes(frame(m));
+  }
+  void command(int16_t drive, int16_t steer, uint8_t flags) {
+    proto::Command c;
+    c.drive_duty = drive;
+    c.steer_duty = steer;
+    c.flags = flags;
+    send(c);
+  }
+  void hello() {
+    proto::Hello h;
+    memset(&h, 0, sizeof h);
+    h.protocol_version = proto::PROTOCOL_VERSION;
+    send(h);
+  }
+  // Hello, a disabled command, then ENABLE: armed
+  void arm() {
+    hello();
+    command(0, 0, 0);
+    command(0, 0, proto::CommandFlags::ENABLE);
+  }
+  // A disabled command then ENABLE (a rising edge): whether that armed
+  bool rearm(int16_t drive) {
+    command(0, 0, 0);
+    command(drive, 0, proto::CommandFlags::ENABLE);
+    return fw.armed();
+  }
+  void advance(uint32_t us, uint32_t step = 100) {
+    for (uint32_t t = 0; t < us; t += step) {
+      board.now_us += (us - t < step) ? us - t : step;
+      fw.poll(board.now_us);
+    }
+  }
+  // Messages the firmware sent since the last call
+  std::vector<proto::Message> replies() {
+    proto::Decoder d;
+    std::vector<proto::Message> out;
+    for (size_t i = tx_seen; i < board.tx.size(); ++i)
+      if (d.feed(board.tx[i])) out.push_back(d.message());
+    tx_seen = board.tx.size();
+    CHECK_EQ(d.stats.crc_errors + d.stats.framing_errors, 0);
+    return out;
+  }
+  static int count(const std::vector<proto::Message>& ms, uint8_t type) {
+    int n = 0;
+    for (const proto::Message& m : ms) n += m.type == type;
+    return n;
+  }
+  static const proto::Message* find(const std::vector<proto::Message>& ms, uint8_t type) {
+    for (const proto::Message& m : ms)
+      if (m.type == type) return &m;
+    return nullptr;
+  }
+  bool outputs_off() const {
+    return !board.bridge[0].enable && !board.bridge[1].enable && board.bridge[0].high_ticks == 0 &&
+           board.bridge[1].high_ticks == 0;
+  }
+};
+
+}  // namespace
+
+TEST(boot_hello_log_and_outputs_off) {
+  Session s;
+  std::vector<proto::Message> r = s.replies();
+  CHECK(r.size() >= 2);
+  CHECK_EQ(r[0].type, proto::MSG_HELLO);
+  CHECK_EQ(r[0].hello.protocol_version, proto::PROTOCOL_VERSION);
+  CHECK_EQ(r[0].hello.fw_minor, fw::kVersionMinor);
+  CHECK_EQ(r[1].type, proto::MSG_LOG);
+  CHECK_EQ(r[1].log.code, proto::LogCode::BOOT);
+  CHECK_EQ(r[1].log.arg, 1);  // MCUSR: power-on
+  CHECK(s.outputs_off());
+  CHECK_EQ(board.period_ticks, 800);  // 20 kHz
+}
+
+TEST(hello_answered_and_enable_edge_arms) {
+  Session s;
+  s.replies();
+  s.hello();
+  std::vector<proto::Message> r = s.replies();
+  CHECK_EQ(Session::count(r, proto::MSG_HELLO), 1);
+  CHECK(s.fw.status() & proto::Status::HOST_SEEN);
+  s.command(2500, -5000, proto::CommandFlags::ENABLE);
+  CHECK(s.fw.armed());
+  CHECK(board.bridge[0].enable);
+  CHECK_EQ(board.bridge[0].high_ticks, 200);
+  CHECK(!board.bridge[0].reverse);
+  CHECK_EQ(board.bridge[1].high_ticks, 400);
+  CHECK(board.bridge[1].reverse);
+  CHECK(board.led);
+}
+
+TEST(no_arming_without_hello) {
+  Session s;
+  CHECK(!s.rearm(3000));
+  CHECK(s.outputs_off());
+}
+
+TEST(feedback_every_period_with_counts_and_seq) {
+  Session s;
+  s.arm();
+  board.counts[0] = 123456;
+  board.counts[1] = -42;
+  s.replies();
+  s.advance(1000000);
+  std::vector<proto::Message> r = s.replies();
+  CHECK_EQ(Session::count(r, proto::MSG_FEEDBACK), 100);  // 10 ms default period
+  const proto::Message* f = Session::find(r, proto::MSG_FEEDBACK);
+  CHECK(f != nullptr);
+  if (!f) return;
+  CHECK_EQ(f->feedback.drive_count, 123456);
+  CHECK_EQ(f->feedback.steer_count, -42);
+  CHECK_EQ(f->feedback.last_cmd_seq, s.seq - 1);
+  CHECK_EQ(f->feedback.battery_mv, 12000);
+  CHECK_EQ(f->feedback.steer_sensor, 512);
+}
+
+TEST(stale_and_duplicate_commands_rejected) {
+  Session s;
+  s.arm();
+  s.command(1000, 0, proto::CommandFlags::ENABLE);
+  const uint16_t last = (uint16_t)(s.seq - 1);
+  s.replies();
+  s.seq = last;  // a duplicate of the last one, with another duty
+  s.command(9000, 0, proto::CommandFlags::ENABLE);
+  s.seq = (uint16_t)(last - 10);  // an old one
+  s.command(9000, 0, proto::CommandFlags::ENABLE);
+  CHECK_EQ(board.bridge[0].high_ticks, 80);
+  CHECK_EQ(s.fw.last_cmd_seq(), last);
+  CHECK(s.fw.faults() & proto::Faults::BAD_COMMAND);
+  CHECK_EQ(Session::count(s.replies(), proto::MSG_FAULT), 1);
+  // a rejected command does not feed the watchdog
+  s.advance(s.fw.config().watchdog_ms * 1000UL);
+  CHECK(!s.fw.armed());
+}
+
+TEST(command_seq_wraps) {
+  Session s;
+  s.hello();
+  s.seq = 65534;
+  s.command(0, 0, 0);
+  s.command(0, 0, proto::CommandFlags::ENABLE);  // 65535
+  s.command(5000, 0, proto::CommandFlags::ENABLE);  // 0
+  CHECK(s.fw.armed());
+  CHECK_EQ(s.fw.last_cmd_seq(), 0);
+  CHECK_EQ(board.bridge[0].high_ticks, 400);
+}
+
+TEST(watchdog_trips_at_the_timeout_and_rearm_needs_a_disable) {
+  Session s;
+  s.arm();
+  s.command(4000, 4000, proto::CommandFlags::ENABLE);
+  s.replies();
+  const uint32_t timeout_us = s.fw.config().watchdog_ms * 1000UL;
+  s.advance(timeout_us - 1, 1);
+  CHECK(s.fw.armed());
+  CHECK_EQ(board.bridge[0].high_ticks, 320);
+  s.advance(1, 1);
+  CHECK(!s.fw.armed());
+  CHECK(s.outputs_off());
+  CHECK(s.fw.status() & proto::Status::WATCHDOG_TRIPPED);
+  CHECK(s.fw.faults() & proto::Faults::WATCHDOG);
+  std::vector<proto::Message> r = s.replies();
+  const proto::Message* f = Session::find(r, proto::MSG_FAULT);
+  CHECK(f && f->fault.code == proto::FaultCode::WATCHDOG && f->fault.detail == timeout_us);
+  s.command(4000, 4000, proto::CommandFlags::ENABLE);  // still ENABLE: no rising edge
+  CHECK(!s.fw.armed());
+  CHECK(s.outputs_off());
+  s.command(0, 0, 0);
+  s.command(4000, 4000, proto::CommandFlags::ENABLE);
+  CHECK(s.fw.armed());
+  CHECK(!(s.fw.status() & proto::Status::WATCHDOG_TRIPPED));
+  CHECK_EQ(s.fw.faults(), 0);  // re-arming clears the latched faults
+}
+
+TEST(estop_command_latches_until_disable_and_rearm) {
+  Session s;
+  s.arm();
+  s.command(6000, 0, proto::CommandFlags::ENABLE | proto::CommandFlags::ESTOP);
+  CHECK(!s.fw.armed());
+  CHECK(s.outputs_off());
+  CHECK(s.fw.status() & proto::Status::ESTOP);
+  s.command(6000, 0, proto::CommandFlags::ENABLE);
+  CHECK(!s.fw.armed());
+  s.command(0, 0, 0);
+  CHECK(!(s.fw.status() & proto::Status::ESTOP));
+  s.command(6000, 0, proto::CommandFlags::ENABLE);
+  CHECK(s.fw.armed());
+}
+
+TEST(estop_input_stops_and_holds_while_open) {
+  Session s;
+  s.arm();
+  s.command(6000, 0, proto::CommandFlags::ENABLE);
+  board.estop_open = true;
+  s.advance(100);
+  CHECK(!s.fw.armed());
+  CHECK(s.outputs_off());
+  CHECK(s.fw.faults() & proto::Faults::ESTOP_INPUT);
+  CHECK(!s.rearm(6000));  // the loop is still open
+  board.estop_open = false;
+  s.advance(100);
+  CHECK(s.rearm(6000));
+}
+
+TEST(brake_enables_the_bridge_at_zero_duty) {
+  Session s;
+  s.arm();
+  s.command(6000, 6000, proto::CommandFlags::ENABLE | proto::CommandFlags::BRAKE);
+  CHECK(board.bridge[0].enable);
+  CHECK_EQ(board.bridge[0].high_ticks, 0);
+  CHECK(s.fw.status() & proto::Status::BRAKE);
+}
+
+TEST(config_applies_when_disarmed_busy_when_armed) {
+  Session s;
+  s.hello();
+  proto::Config c = boot_config();
+  c.watchdog_ms = 300;
+  c.pwm_hz = 16000;
+  c.feedback_period_us = 5000;
+  s.replies();
+  s.send(c);
+  std::vector<proto::Message> r = s.replies();
+  const proto::Message* a = Session::find(r, proto::MSG_CONFIG_ACK);
+  CHECK(a && a->config_ack.result == proto::ConfigResult::OK && a->config_ack.watchdog_ms == 300);
+  CHECK_EQ(board.period_ticks, 1000);
+  CHECK(s.fw.status() & proto::Status::CONFIGURED);
+  s.advance(100000);
+  CHECK_EQ(Session::count(s.replies(), proto::MSG_FEEDBACK), 20);
+  s.command(0, 0, 0);
+  s.command(0, 0, proto::CommandFlags::ENABLE);
+  c.watchdog_ms = 50;
+  s.send(c);
+  r = s.replies();
+  a = Session::find(r, proto::MSG_CONFIG_ACK);
+  CHECK(a && a->config_ack.result == proto::ConfigResult::BUSY && a->config_ack.watchdog_ms == 300);
+  CHECK_EQ(s.fw.config().watchdog_ms, 300);
+}
+
+TEST(config_clamped_and_rejected_acks) {
+  Session s;
+  proto::Config c = boot_config();
+  c.pwm_hz = 8000;
+  s.replies();
+  s.send(c);
+  std::vector<proto::Message> r = s.replies();
+  const proto::Message* a = Session::find(r, proto::MSG_CONFIG_ACK);
+  CHECK(a && a->config_ack.result == proto::ConfigResult::CLAMPED && a->config_ack.pwm_hz == fw::kPwmHzMin);
+  c = boot_config();
+  c.drive_cpr = 0;
+  s.send(c);
+  r = s.replies();
+  a = Session::find(r, proto::MSG_CONFIG_ACK);
+  CHECK(a && a->config_ack.result == proto::ConfigResult::REJECTED && a->config_ack.drive_cpr == 2048);
+  CHECK(s.fw.faults() & proto::Faults::CONFIG_REJECTED);
+}
+
+TEST(garbage_never_changes_an_output_and_loses_nothing) {
+  Session s;
+  s.arm();
+  s.command(3000, -2000, proto::CommandFlags::ENABLE);
+  const BridgeOutput before0 = board.bridge[0], before1 = board.bridge[1];
+  srand(11);
+  std::vector<uint8_t> junk;
+  for (int i = 0; i < 20000; ++i) junk.push_back((uint8_t)rand());
+  s.bytes(junk);
+  CHECK_EQ(board.bridge[0].high_ticks, before0.high_ticks);
+  CHECK_EQ(board.bridge[1].high_ticks, before1.high_ticks);
+  CHECK_EQ(board.bridge[1].reverse, before1.reverse);
+  CHECK(s.fw.armed());
+  CHECK(s.fw.faults() & proto::Faults::RX_FRAME);
+  CHECK(s.fw.rx_stats().framing_errors + s.fw.rx_stats().crc_errors > 50);  // ~78 delimiters in the junk
+  s.bytes(std::vector<uint8_t>(1, 0));  // end whatever partial frame the junk left
+  s.command(1000, 1000, proto::CommandFlags::ENABLE);  // the next valid command still lands
+  CHECK_EQ(board.bridge[0].high_ticks, 80);
+}
+
+TEST(every_corrupted_or_truncated_command_is_rejected) {
+  Session s;
+  s.arm();
+  s.command(3000, 3000, proto::CommandFlags::ENABLE);
+  const unsigned writes = board.bridge_writes;
+  proto::Command c;
+  c.seq = s.seq++;
+  c.drive_duty = -9000;
+  c.steer_duty = 9000;
+  c.flags = proto::CommandFlags::ENABLE;
+  const std::vector<uint8_t> good = s.frame(c);
+  for (size_t i = 0; i + 1 < good.size(); ++i) {      // not the delimiter
+    for (int bit = 0; bit < 8; ++bit) {
+      std::vector<uint8_t> bad = good;
+      bad[i] ^= (uint8_t)(1u << bit);
+      s.bytes(std::vector<uint8_t>(1, 0));
+      s.bytes(bad);
+      s.bytes(std::vector<uint8_t>(1, 0));
+    }
+  }
+  for (size_t n = 1; n + 1 < good.size(); ++n) {        // truncated: a prefix, then a delimiter
+    std::vector<uint8_t> cut(good.begin(), good.begin() + n);
+    cut.push_back(0);
+    s.bytes(cut);
+  }
+  CHECK_EQ(board.bridge_writes, writes);
+  CHECK_EQ(board.bridge[0].high_ticks, 240);
+  CHECK(!board.bridge[0].reverse);
+  s.bytes(good);  // the intact frame is accepted
+  CHECK_EQ(board.bridge[0].high_ticks, 720);
+  CHECK(board.bridge[0].reverse);
+}
+
+TEST(out_of_range_duty_rejected) {
+  Session s;
+  s.arm();
+  s.command(3000, 0, proto::CommandFlags::ENABLE);
+  // proto::encode refuses an out-of-range field: frame the raw bytes directly
+  proto::Command c;
+  c.seq = s.seq++;
+  c.drive_duty = 10001;
+  c.steer_duty = 0;
+  c.flags = proto::CommandFlags::ENABLE;
+  s.bytes(raw_frame(proto::PROTOCOL_VERSION, c));
+  CHECK_EQ(s.fw.rx_stats().bad_value, 1);
+  CHECK_EQ(board.bridge[0].high_ticks, 240);
+}
+
+TEST(telemetry_relayed_verbatim_or_dropped_without_blocking) {
+  Session s;
+  proto::TelemetryState t;
+  memset(&t, 0, sizeof t);
+  t.seq = 77;
+  t.sample = 5;
+  t.x = 1.5f;
+  const std::vector<uint8_t> wire = s.frame(t);
+  s.bytes(wire);
+  CHECK(board.relay == wire);
+  proto::Config c = boot_config();
+  c.telemetry_relay = 0;
+  s.send(c);
+  s.bytes(wire);
+  CHECK_EQ(board.relay.size(), wire.size());  // relay off
+  c.telemetry_relay = 1;
+  s.send(c);
+  board.relay_room = 10;  // Serial1 busy
+  s.bytes(wire);
+  CHECK_EQ(s.fw.relay_dropped(), 1);
+  CHECK(s.fw.faults() & proto::Faults::RELAY_OVERFLOW);
+}
+
+TEST(full_tx_buffer_drops_frames_and_carries_on) {
+  Session s;
+  s.arm();
+  board.tx_room = 0;
+  s.advance(100000);
+  CHECK(s.fw.tx_dropped() >= 10);
+  CHECK(s.fw.armed() == false);  // the watchdog still runs: no command for 100 ms
+  board.tx_room = 1u << 20;
+  s.replies();
+  s.advance(20000);
+  CHECK(Session::count(s.replies(), proto::MSG_FEEDBACK) >= 1);
+}
+
+TEST(undervoltage_disarms_and_blocks_arming_absent_sense_does_not) {
+  Session s;
+  s.arm();
+  board.battery_mv = 9000;
+  s.advance(5000);  // the filter follows within a few samples
+  CHECK(!s.fw.armed());
+  CHECK(s.fw.faults() & proto::Faults::UNDERVOLTAGE);
+  CHECK(!s.rearm(1000));
+  board.battery_mv = 0;  // not wired
+  s.advance(1000);
+  CHECK(s.rearm(1000));
+}
+
+TEST(low_battery_status) {
+  Session s;
+  board.battery_mv = 10500;
+  s.advance(20000);
+  CHECK(s.fw.status() & proto::Status::LOW_BATTERY);
+  CHECK(!(s.fw.faults() & proto::Faults::UNDERVOLTAGE));
+}
+
+TEST(encoder_errors_latch_their_fault) {
+  Session s;
+  s.arm();
+  board.enc_errors[1] = 3;
+  s.advance(20000);
+  CHECK(s.fw.faults() & proto::Faults::STEER_ENCODER);
+  CHECK(!(s.fw.faults() & proto::Faults::DRIVE_ENCODER));
+}
+
+TEST(incompatible_hello_refused) {
+  Session s;
+  proto::Hello h;
+  memset(&h, 0, sizeof h);
+  h.protocol_version = (uint8_t)(proto::PROTOCOL_VERSION + 1);
+  h.seq = s.seq++;
+  s.bytes(raw_frame(h.protocol_version, h));  // a Hello of another version still decodes (frozen layout)
+  CHECK(s.fw.faults() & proto::Faults::VERSION);
+  CHECK(!(s.fw.status() & proto::Status::HOST_SEEN));
+  CHECK(!s.rearm(1000));
+}
+
+TEST(ping_answered_with_pong) {
+  Session s;
+  board.now_us = 4242;
+  proto::Ping p;
+  p.host_time_us = 0xDEADBEEF;
+  s.replies();
+  s.send(p);
+  std::vector<proto::Message> r = s.replies();
+  const proto::Message* m = Session::find(r, proto::MSG_PONG);
+  CHECK(m && m->pong.host_time_us == 0xDEADBEEF && m->pong.mcu_time_us == 4242);
+}
+
+TEST(rx_overrun_latches_its_fault_once) {
+  Session s;
+  s.arm();
+  s.replies();
+  board.rx_overrun = true;
+  s.advance(1000);
+  board.rx_overrun = true;
+  s.advance(1000);
+  CHECK(s.fw.faults() & proto::Faults::RX_OVERRUN);
+  CHECK_EQ(Session::count(s.replies(), proto::MSG_FAULT), 1);
+  CHECK(s.fw.armed());  // lost bytes alone do not stop the motors; the watchdog does
+}

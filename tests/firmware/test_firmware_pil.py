@@ -1,0 +1,204 @@
+"""Processor in the loop: the real firmware ELF on a simulated ATmega2560 (simavr) at 16 MHz.
+
+The host side is pyserial on the pty of the firmware's UART0, speaking the protocol with the
+Python codec; the harness's control channel injects encoder edges and measures the PWM pins.
+"""
+
+from __future__ import annotations
+
+import random
+import time
+
+import pytest
+
+import protocol as P
+from sim.firmware_plant import F_CPU_HZ
+
+pytestmark = [pytest.mark.pil, pytest.mark.timeout(60)]
+
+ENABLE = P.CommandFlags.ENABLE
+WDTCSR = 0x60  # data-space address on the ATmega2560
+
+
+def slow_watchdog(ms: int = 2000) -> P.Config:
+    return P.Config(watchdog_ms=ms)
+
+
+def test_handshake_boot_hello_and_answer(mcu):
+    h, link = mcu
+    boot = link.wait_for(lambda m: isinstance(m, P.Hello))
+    assert boot.protocol_version == P.PROTOCOL_VERSION
+    log = link.wait_for(lambda m: isinstance(m, P.Log))
+    assert log.code == P.LogCode.BOOT and log.arg & 0x01  # MCUSR: power-on reset
+    hello = link.handshake()
+    assert hello.protocol_version == P.PROTOCOL_VERSION
+    assert (hello.fw_major, hello.fw_minor) == (0, 1)
+    assert hello.capabilities & P.Capabilities.PING
+    fb = link.feedback()
+    assert fb.status & P.Status.HOST_SEEN
+    assert 11500 <= fb.battery_mv <= 12100  # the harness's 12 V through the divider and the 10-bit ADC
+    link.send(P.Ping(host_time_us=123456))
+    pong = link.wait_for(lambda m: isinstance(m, P.Pong))
+    assert pong.host_time_us == 123456
+    assert abs(pong.mcu_time_us - h.time_us()) < 200_000
+
+
+def test_feedback_period_and_timestamps(mcu):
+    _, link = mcu
+    link.handshake(P.Config(feedback_period_us=5000))
+    first = link.feedback()
+
+    def is_feedback(m) -> bool:
+        return isinstance(m, P.Feedback)
+
+    fbs = [link.wait_for(is_feedback) for _ in range(40)]  # consecutive ones
+    periods = [(b.mcu_time_us - a.mcu_time_us) for a, b in zip([first, *fbs], fbs, strict=False)]
+    assert all(abs(p - 5000) <= 100 for p in periods), periods  # jitter: the loop's latency
+    assert abs((fbs[-1].mcu_time_us - first.mcu_time_us) / 40 - 5000) <= 5  # on the period's grid
+    assert all(((b.seq - a.seq) & 0xFFFF) >= 1 for a, b in zip(fbs, fbs[1:], strict=False))
+    assert link.decoder.stats.crc_errors == link.decoder.stats.framing_errors == 0
+
+
+@pytest.mark.parametrize("pwm_hz", [20000, 16000])
+def test_command_duty_becomes_pwm_duty_within_1_percent(mcu, pwm_hz):
+    h, link = mcu
+    link.handshake(P.Config(watchdog_ms=2000, pwm_hz=pwm_hz))
+    link.arm()
+    for drive, steer in [(2500, -2500), (5000, 7500), (-9000, 1000), (10000, -10000), (300, 0), (0, 6000)]:
+        seq = link.command(drive, steer, ENABLE)
+        link.acked(seq)
+        r = h.measure(2000)
+        for ch, duty in ((0, drive), (1, steer)):
+            assert abs(r.signed_duty(ch) - duty / 10000) <= 0.01, (ch, duty, r)
+            if duty:
+                assert r.dir_high[ch] == (duty > 0)
+            if 0 < abs(duty) < 10000:
+                assert abs(r.hz[ch] - pwm_hz) < 0.01 * pwm_hz
+            elif abs(duty) == 10000:
+                assert r.duty[ch] == 1.0 and r.hz[ch] == 0.0  # held high, no edges
+            else:
+                assert r.duty[ch] == 0.0 and not r.level[ch]  # truly off, no 1-tick spikes
+    link.command(0, 0, 0)  # disable: both bridges off
+    link.feedback()
+    link.feedback()
+    r = h.measure(1000)
+    assert r.duty == (0.0, 0.0) and r.enable == (False, False)
+
+
+@pytest.mark.parametrize("period_us", [50.0, 20.0])
+def test_injected_quadrature_edges_counted_exactly_both_directions(mcu, period_us):
+    h, link = mcu
+    link.handshake()
+    start = link.feedback()
+    assert (start.drive_count, start.steer_count) == (0, 0)
+    total = [0, 0]
+    for n_drive, n_steer in [(1000, -777), (-2500, 1234), (1, -1)]:
+        h.edges(0, n_drive, period_us)
+        h.edges(1, n_steer, period_us * 1.37)
+        h.wait_edges()
+        total[0] += n_drive
+        total[1] += n_steer
+        link.feedback()
+        fb = link.feedback()
+        assert (fb.drive_count, fb.steer_count) == tuple(total)
+        assert not fb.faults & (P.Faults.DRIVE_ENCODER | P.Faults.STEER_ENCODER)
+
+
+def test_command_watchdog_zeroes_both_outputs_at_the_timeout(mcu):
+    h, link = mcu
+    watchdog_ms = 50
+    link.handshake(P.Config(watchdog_ms=watchdog_ms))
+    link.arm(4000, -6000)
+    for _ in range(15):  # a live command stream, then silence
+        link.command(4000, -6000, ENABLE)
+        time.sleep(0.01)
+    r = h.measure(1000)
+    assert r.duty[0] > 0.39 and r.duty[1] > 0.59
+    fault = link.wait_for(lambda m: isinstance(m, P.Fault), timeout_s=1.0)
+    assert fault.code == P.FaultCode.WATCHDOG
+    last_rx = h.last_rx_delimiter_cycle()  # end of the last Command into UART0
+    r = h.measure(2000)
+    assert r.duty == (0.0, 0.0) and r.level == (False, False) and r.enable == (False, False)
+    for ch in (0, 1):
+        off_ms = (r.last_fall[ch] - last_rx) * 1000 / F_CPU_HZ
+        assert abs(off_ms - watchdog_ms) <= 1.0, (ch, off_ms)
+    fb = link.feedback()
+    assert fb.status & P.Status.WATCHDOG_TRIPPED and not fb.status & P.Status.ARMED
+    assert fb.faults & P.Faults.WATCHDOG
+
+
+def _corrupted(frame: bytes, rng: random.Random) -> bytes:
+    b = bytearray(frame[:-1])
+    i = rng.randrange(len(b))
+    b[i] ^= 1 << rng.randrange(8)
+    return bytes(b).replace(b"\x00", b"\x01") + b"\x00"
+
+
+def test_garbage_truncated_and_corrupted_bytes_never_change_an_output(mcu):
+    h, link = mcu
+    link.handshake(slow_watchdog(3000))
+    link.arm(3000, -4000)
+    before = h.measure(2000)
+    rng = random.Random(5)
+    other = P.encode(P.Command(seq=60000, drive_duty=-9000, steer_duty=9000, flags=ENABLE))
+    for i in range(60):
+        kind = i % 3
+        if kind == 0:
+            junk = bytes(rng.randrange(256) for _ in range(rng.randrange(1, 48)))
+        elif kind == 1:
+            junk = other[: rng.randrange(1, len(other) - 1)] + b"\x00"  # truncated
+        else:
+            junk = _corrupted(other, rng)
+        link.write(junk)
+        time.sleep(0.002)
+    link.write(b"\x00")
+    after = h.measure(2000)
+    for ch in (0, 1):
+        assert abs(after.signed_duty(ch) - before.signed_duty(ch)) < 0.002, (before, after)
+    fb = link.feedback()
+    assert fb.status & P.Status.ARMED
+    assert fb.faults & P.Faults.RX_FRAME
+    seq = link.command(1000, 1000, ENABLE)  # a valid frame after all that still lands
+    link.acked(seq)
+    r = h.measure(2000)
+    assert abs(r.signed_duty(0) - 0.1) <= 0.01 and abs(r.signed_duty(1) - 0.1) <= 0.01
+
+
+def test_estop_input_stops_the_bridges(mcu):
+    h, link = mcu
+    link.handshake(slow_watchdog())
+    link.arm(5000, 5000)
+    assert h.measure(1000).duty[0] > 0.49
+    h.pin("A", 4, 1)  # the NC e-stop loop opens
+    fault = link.wait_for(lambda m: isinstance(m, P.Fault))
+    assert fault.code == P.FaultCode.ESTOP_INPUT
+    link.command(5000, 5000, ENABLE)
+    link.feedback()
+    r = h.measure(1000)
+    assert r.duty == (0.0, 0.0) and r.enable == (False, False)
+    assert link.feedback().status & P.Status.ESTOP
+
+
+def test_telemetry_relayed_verbatim_to_serial1(mcu):
+    h, link = mcu
+    link.handshake()
+    h.uart1()
+    # values exact in binary32, so that the decoded floats compare equal
+    state = P.TelemetryState(seq=41, sample=7, t_ms=70, x=1.25, y=-0.5, theta=0.125, v=0.625, v_r=0.625)
+    control = P.TelemetryControl(seq=42, sample=7, e_v=0.015625, k1_v=2.5, compute_us=300, battery_mv=12000)
+    frames = P.encode(state) + P.encode(control)
+    link.write(frames)
+    link.feedback()
+    link.feedback()
+    out = h.uart1()
+    assert out == frames
+    assert P.Decoder().feed(out) == [state, control]
+
+
+def test_hardware_watchdog_runs_at_250_ms(mcu):
+    h, link = mcu
+    link.feedback()
+    wdtcsr = h.peek(WDTCSR)
+    assert wdtcsr & 0x08, f"WDE clear: {wdtcsr:#04x}"
+    assert wdtcsr & 0x27 == 0x04  # WDP = 0100: 250 ms
+    assert h.resets() == 0
