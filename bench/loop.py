@@ -1,0 +1,107 @@
+"""Benchmark of the runtime's fixed-rate loop against the SIL device over a real pty.
+
+    python bench/loop.py                       # 100, 200, 500, 1000 Hz, 5 s each
+    python bench/loop.py --rates 1000 --duration 10 --json
+
+For each rate it runs the whole runtime (link, estimator, supervisor, controller, actuation,
+telemetry, CSV log) against a SIL device in its own process, and first a baseline in the same
+process: the bare absolute-deadline clock with no work, at the same rate and priority. It prints
+p50/p99/max period error (and the p99 ratio to the baseline), compute time per cycle, the
+missed-deadline ratio and the command->feedback latency (command sent -> first feedback sampled
+after the MCU took it, on the host clock via the MCU time sync). Aim: 1 kHz with p99 <= 200 us
+and <= 0.1 % misses.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from jetson.runtime.clock import FixedRateClock, realtime  # noqa: E402
+from jetson.runtime.robot_config import load_robot_config, merge_tables  # noqa: E402
+from jetson.runtime.runner import Runtime  # noqa: E402
+from sim.sil import SIL_RT_PRIORITY, launch, sil_overrides  # noqa: E402
+
+BASELINE_S = 2.0
+
+
+def percentile(xs: list[float], q: float) -> float:
+    xs = sorted(xs)
+    return xs[min(len(xs) - 1, int(q / 100 * len(xs)))] if xs else float("nan")
+
+
+def baseline(rate_hz: float, seconds: float, priority: int, cpu: int, spin_us: float) -> dict:
+    """The bare clock: what the kernel and the interpreter give before any work is done."""
+    period = round(1e9 / rate_hz)
+    errors, skipped = [], 0
+    with realtime(priority, cpu):
+        clock = FixedRateClock(period, spin_ns=int(spin_us * 1000))
+        for _ in range(int(seconds * rate_hz)):
+            tick = clock.wait()
+            errors.append(tick.period_error_ns * 1e-3)
+            skipped += tick.skipped
+    return {"p50_us": statistics.median(errors), "p99_us": percentile(errors, 99), "max_us": max(errors),
+            "skipped": skipped, "cycles": len(errors)}
+
+
+def run_rate(rate_hz: float, seconds: float, priority: int) -> dict:
+    cfg = load_robot_config(overrides=merge_tables(sil_overrides(priority), {"loop": {"rate_hz": rate_hz}}))
+    loop = cfg.runtime.loop
+    base = baseline(rate_hz, min(seconds, BASELINE_S), loop.realtime_priority, loop.cpu, loop.spin_us)
+    dev = launch(cfg, realtime_priority=priority, log=lambda m: print(m, file=sys.stderr))
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            s = Runtime(cfg, dev.port, Path(tmp), log=lambda m: print(m, file=sys.stderr)).run(seconds)
+    finally:
+        dev.stop()
+    return {
+        "rate_hz": rate_hz,
+        "period_error_p50_us": s["period_error_p50_us"], "period_error_p99_us": s["period_error_p99_us"],
+        "period_error_max_us": s["period_error_max_us"],
+        "baseline_p99_us": base["p99_us"],
+        "p99_ratio_to_baseline": s["period_error_p99_us"] / base["p99_us"] if base["p99_us"] > 0 else None,
+        "compute_p50_us": s["compute_p50_us"], "compute_p99_us": s["compute_p99_us"],
+        "deadline_miss_ratio": s["deadline_miss_ratio"], "deadline_misses": s["deadline_misses"],
+        "cmd_to_feedback_p50_us": s["cmd_to_feedback_p50_us"],
+        "cmd_to_feedback_p99_us": s["cmd_to_feedback_p99_us"],
+        "feedback_age_p50_us": s["feedback_age_p50_us"], "rmse_x_mm": s["rmse_x"] * 1e3,
+        "rmse_y_mm": s["rmse_y"] * 1e3, "supervisor_trips": s["supervisor_trips"], "cycles": s["cycles"],
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--rates", default="100,200,500,1000", help="comma-separated loop rates in Hz")
+    p.add_argument("--duration", type=float, default=5.0, help="seconds per rate")
+    p.add_argument("--realtime", type=int, default=SIL_RT_PRIORITY, help="SCHED_FIFO priority (0 = none)")
+    p.add_argument("--json", action="store_true", help="one JSON object per rate instead of the table")
+    args = p.parse_args(argv)
+    rows = [run_rate(float(r), args.duration, args.realtime) for r in args.rates.split(",")]
+    if args.json:
+        for r in rows:
+            print(json.dumps(r))
+        return 0
+    head = (f"{'rate':>6} | {'period error us p50/p99/max':>28} | {'base p99':>8} {'ratio':>6} | "
+            f"{'compute us p50/p99':>18} | {'missed':>8} | {'cmd->fb us p50/p99':>18} | {'RMSE x/y mm':>12}")
+    print(head)
+    print("-" * len(head))
+    for r in rows:
+        ratio = r["p99_ratio_to_baseline"]
+        print(f"{r['rate_hz']:>6.0f} | {r['period_error_p50_us']:>8.1f} {r['period_error_p99_us']:>9.1f} "
+              f"{r['period_error_max_us']:>9.0f} | {r['baseline_p99_us']:>8.1f} "
+              f"{ratio if ratio is not None else float('nan'):>6.2f} | "
+              f"{r['compute_p50_us']:>8.0f} {r['compute_p99_us']:>9.0f} | "
+              f"{r['deadline_miss_ratio'] * 100:>7.3f}% | "
+              f"{r['cmd_to_feedback_p50_us']:>8.0f} {r['cmd_to_feedback_p99_us']:>9.0f} | "
+              f"{r['rmse_x_mm']:>5.2f} {r['rmse_y_mm']:>6.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
