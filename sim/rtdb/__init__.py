@@ -12,7 +12,8 @@ Start it from Python::
         db.reader_token             # may read /robots (the web page, the tools)
     # leaving the block (or db.stop()) ends the streams, saves the data file and frees the port
 
-``start()`` returns once the port is listening (a few ms). The rules default to the project's
+``start()`` returns once the port is listening (a few ms). The ESP32 forwarder in host mode, as
+its own process next to it: ``sim.rtdb.forwarder.start_forwarder(port, db.url, token)``. The rules default to the project's
 ``esp32/database.rules.json`` (the file deployed to the real Firebase project), so the local
 policy and the cloud policy are one definition. From the shell: ``clmr rtdb --help``.
 """
