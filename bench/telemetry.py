@@ -30,8 +30,7 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "tests" / "telemetry"))
 sys.path.insert(0, str(REPO / "esp32"))
 
-import host  # noqa: E402
-from telemetry_frames import Pty, frames, wait_for  # noqa: E402
+from telemetry_frames import Pty, frames, in_process, wait_for  # noqa: E402
 
 from sim.rtdb import start  # noqa: E402
 
@@ -43,11 +42,9 @@ def throughput(n: int, batch_max: int, data_file: Path | None) -> float:
     blob = b"".join(frames(i) for i in range(n))
     with start(data=data_file) as db:
         pty = Pty()
-        fwd = host.start({"database_url": db.url, "robot": ROBOT, "auth": {"token": db.device_token(ROBOT)},
-                          "serial": {"port": pty.path}, "capacity": n + 10, "batch_max": batch_max,
-                          "batch_period_ms": 10})
+        fwd = in_process(pty, db.url, db.device_token(ROBOT), capacity=n + 10, batch_max=batch_max,
+                         batch_period_ms=10)
         try:
-            fwd.wait_open()
             t0 = time.perf_counter()
             writer = threading.Thread(target=pty.write, args=(blob,))
             writer.start()
@@ -104,12 +101,9 @@ def latency(rate_hz: float, seconds: float, batch_period_ms: int) -> list[float]
     with start() as db:
         watcher = SampleWatcher(db)
         pty = Pty()
-        fwd = host.start({"database_url": db.url, "robot": ROBOT, "auth": {"token": db.device_token(ROBOT)},
-                          "serial": {"port": pty.path}, "batch_period_ms": batch_period_ms,
-                          "capacity": 10000})
+        fwd = in_process(pty, db.url, db.device_token(ROBOT), batch_period_ms=batch_period_ms, capacity=10000)
         written: dict[int, float] = {}
         try:
-            fwd.wait_open()
             t0 = time.perf_counter()
             for i in range(n):
                 delay = t0 + i / rate_hz - time.perf_counter()

@@ -1,4 +1,4 @@
-"""The forwarder's main loop, shared by the device (``main.py``) and host mode (``host.py``).
+"""The forwarder's main loop, shared by the device (``main.py``) and host mode (``fwd_host.py``).
 
 ``build(cfg, hw, uart)`` wires a :class:`forwarder.Forwarder` from a checked configuration and a
 hardware module (``hw_host`` or ``hw_device``). ``Loop`` runs it: a UART reader (its own thread

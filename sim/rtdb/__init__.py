@@ -13,9 +13,10 @@ Start it from Python::
     # leaving the block (or db.stop()) ends the streams, saves the data file and frees the port
 
 ``start()`` returns once the port is listening (a few ms). The ESP32 forwarder in host mode, as
-its own process next to it: ``sim.rtdb.forwarder.start_forwarder(port, db.url, token)``. The rules default to the project's
-``esp32/database.rules.json`` (the file deployed to the real Firebase project), so the local
-policy and the cloud policy are one definition. From the shell: ``clmr rtdb --help``.
+its own process next to it: ``sim.rtdb.forwarder.start_forwarder(port, db.url, token)``.
+The rules default to the project's ``esp32/database.rules.json`` (the file deployed to the real
+Firebase project), so the local policy and the cloud policy are one definition. From the shell:
+``clmr rtdb --help``.
 """
 
 from __future__ import annotations

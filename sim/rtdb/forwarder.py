@@ -1,4 +1,4 @@
-"""Start the ESP32 telemetry forwarder in host mode (``esp32/host.py``) as its own process.
+"""Start the ESP32 telemetry forwarder in host mode (``esp32/fwd_host.py``) as its own process.
 
 This is how the SIL stack runs the forwarder "for real": the same MicroPython-compatible code
 as on the ESP32, on CPython with pyserial on the SIL device's telemetry pty and HTTP to the
@@ -30,13 +30,13 @@ from pathlib import Path
 from typing import Any
 
 FORWARDER_DIR = Path(__file__).resolve().parents[2] / "esp32"
-HOST_SCRIPT = FORWARDER_DIR / "host.py"
+HOST_SCRIPT = FORWARDER_DIR / "fwd_host.py"
 TOKEN_ENV = "CLMR_FORWARDER_TOKEN"
 HOST_CAPACITY = 30000   # samples (10 min at 50 Hz); a host has the RAM that the ESP32 lacks
 
 
 class ForwarderProcess:
-    """A running ``esp32/host.py``; :meth:`stop` returns its final counters."""
+    """A running ``esp32/fwd_host.py``; :meth:`stop` returns its final counters."""
 
     def __init__(self, proc: subprocess.Popen):
         self.proc = proc

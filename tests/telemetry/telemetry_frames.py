@@ -109,6 +109,18 @@ class Pty:
                 pass
 
 
+def in_process(pty: Pty, url: str, token: str, robot: str = "clmr-01", **settings):
+    """The forwarder in host mode in this process (so its counters can be read), on ``pty``."""
+    import fwd_host
+
+    fwd = fwd_host.start(dict({"database_url": url, "robot": robot, "auth": {"token": token},
+                               "serial": {"port": pty.path}}, **settings))
+    if not fwd.wait_open():
+        fwd.stop(drain_ms=0)
+        raise RuntimeError(f"the forwarder did not open {pty.path}")
+    return fwd
+
+
 def wait_for(predicate, timeout_s: float, period_s: float = 0.05):
     """Poll ``predicate`` until it returns a truthy value (returned) or the timeout passes (None)."""
     end = time.monotonic() + timeout_s

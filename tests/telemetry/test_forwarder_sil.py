@@ -13,7 +13,7 @@ import time
 import firebase_admin
 import pytest
 from firebase_admin import db as fdb
-from telemetry_frames import Pty, close, expected, frames, wait_for
+from telemetry_frames import Pty, close, expected, frames, in_process, wait_for
 
 from sim.rtdb import start
 from sim.rtdb.forwarder import start_forwarder
@@ -39,16 +39,6 @@ def samples_of(app, run) -> dict:
 
 def sent_count(app):
     return (robot_ref(app, "forwarder").get() or {}).get("sent", 0)
-
-
-def in_process(pty, url, token, **settings):
-    """The forwarder in host mode, in this process (to read its counters), on the pty."""
-    import host
-
-    fwd = host.start(dict({"database_url": url, "robot": ROBOT, "auth": {"token": token},
-                           "serial": {"port": pty.path}}, **settings))
-    assert fwd.wait_open()
-    return fwd
 
 
 def fixed_token(tmp_path):

@@ -9,7 +9,7 @@ import sys
 
 import pytest
 from firebase_admin import db as fdb
-from telemetry_frames import Pty, close, expected, frames, wait_for
+from telemetry_frames import Pty, close, expected, frames, in_process, wait_for
 
 from jetson.cli import main as clmr
 from jetson.telemetry.records import columns
@@ -22,13 +22,9 @@ ROBOT = "clmr-01"
 @pytest.fixture
 def filled(rtdb, admin_app):
     """1234 samples of one run, sent by the forwarder (host mode, in process) over a pty."""
-    import host
-
     pty = Pty()
-    fwd = host.start({"database_url": rtdb.url, "robot": ROBOT, "auth": {"token": rtdb.device_token(ROBOT)},
-                      "serial": {"port": pty.path}, "capacity": 5000, "batch_max": 200})
+    fwd = in_process(pty, rtdb.url, rtdb.device_token(ROBOT), capacity=5000, batch_max=200)
     try:
-        assert fwd.wait_open()
         pty.write(b"".join(frames(i) for i in range(1234)))
         assert wait_for(lambda: fwd.stats()["sent"] == 1234, 20), fwd.stats()
     finally:

@@ -2,7 +2,7 @@
 
 Command line (from the repository root)::
 
-    python esp32/host.py --config my-forwarder.json --serial /dev/pts/7 \\
+    python esp32/fwd_host.py --config my-forwarder.json --serial /dev/pts/7 \\
         --database-url http://127.0.0.1:9000 --robot clmr-01
 
 The token may also come from the environment variable ``CLMR_FORWARDER_TOKEN`` (so it never
@@ -11,8 +11,8 @@ the last line on stdout is then the final counters as JSON.
 
 From Python::
 
-    import host                               # with esp32/ on sys.path (see FORWARDER_DIR)
-    fwd = host.start({"database_url": url, "robot": "clmr-01", "auth": {"token": tok},
+    import fwd_host                           # with esp32/ on sys.path (see FORWARDER_DIR)
+    fwd = fwd_host.start({"database_url": url, "robot": "clmr-01", "auth": {"token": tok},
                       "serial": {"port": "/dev/pts/7"}})
     fwd.stats()                               # accepted, sent, dropped, backlog, failures, ...
     fwd.stop()                                # drains up to 2 s, then stops the threads
@@ -77,7 +77,8 @@ def start(cfg):
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(prog="esp32/host.py", description="the ESP32 telemetry forwarder on a host")
+    p = argparse.ArgumentParser(prog="esp32/fwd_host.py",
+                                description="the ESP32 telemetry forwarder on a host")
     p.add_argument("--config", help="JSON file with the device's config keys (config.example.json)")
     p.add_argument("--serial", help="serial port (the SIL device's telemetry pty, or the Mega's Serial1)")
     p.add_argument("--baud", type=int, help="baud rate (default 500000)")
@@ -103,7 +104,7 @@ def main(argv=None):
             raw["auth"]["token"] = os.environ[TOKEN_ENV]
         running = start(raw)
     except (OSError, ValueError) as exc:
-        print("esp32/host.py: %s" % exc, file=sys.stderr)
+        print("esp32/fwd_host.py: %s" % exc, file=sys.stderr)
         return 2
     hw_host.log("info", "forwarding %s -> %s as %s" % (running.cfg["serial"]["port"],
                                                       running.cfg["database_url"], running.cfg["robot"]))
