@@ -14,6 +14,8 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import threading
+from pathlib import Path
 from typing import Any
 
 from jetson.config import ConfigError
@@ -35,6 +37,11 @@ def configure(p: argparse.ArgumentParser) -> None:
                         "(v = 1 m/s, omega = 1 rad/s, delta = delta_r)")
     p.add_argument("--disturbance", choices=("none", "drive", "both"), default="none",
                    help="Section 4.2 disturbance in the plant: none, drive channel, or both (literal)")
+    p.add_argument("--firmware", action="store_true",
+                   help="the real Mega firmware on a simulated ATmega2560 (simavr, sim/firmware_plant.py) "
+                        "in place of the SIL device")
+    p.add_argument("--no-telemetry", action="store_true",
+                   help="skip the telemetry path (local Realtime Database, ESP32 forwarder, web page)")
     p.add_argument("--realtime", type=int, default=SIL_RT_PRIORITY, metavar="PRIO",
                    help="SCHED_FIFO priority for the runtime loop and the device process, when permitted "
                         f"(default {SIL_RT_PRIORITY}; 0 = normal scheduling)")
@@ -87,8 +94,103 @@ def start_plant(cfg: RobotConfig, args: argparse.Namespace) -> Any:
 
     The seam for another plant behind a port path (e.g. the firmware on a simulated AVR).
     """
+    if getattr(args, "firmware", False):
+        if args.faults:
+            raise ConfigError("--faults needs the SIL device's pty server (not available with --firmware)")
+        from sim.firmware_plant import start_firmware_plant
+
+        dcfg = device_config_for(cfg, initial=args.initial, disturbance=args.disturbance)
+        return start_firmware_plant(dcfg)
     return launch(cfg, faults=args.faults, initial=args.initial, disturbance=args.disturbance,
                   realtime_priority=args.realtime)
+
+
+WEB_DIR = Path(__file__).resolve().parents[1] / "web"
+ROBOT_ID = "clmr-01"
+TELEMETRY_START_TIMEOUT_S = 15.0
+
+
+def _serve_db_and_web(conn: Any, robot: str, web_dir: str | None) -> None:
+    """Child process: the local Realtime Database and (if web/ exists) a static server for the page."""
+    from functools import partial
+    from http.server import SimpleHTTPRequestHandler, ThreadingHTTPServer
+
+    from sim.rtdb import start
+
+    class QuietHandler(SimpleHTTPRequestHandler):
+        def log_message(self, *args: Any) -> None:  # the page's requests are not the demo's output
+            pass
+
+    db = start(robots=[robot], port=0)
+    web = None
+    if web_dir:
+        web = ThreadingHTTPServer(("127.0.0.1", 0), partial(QuietHandler, directory=web_dir))
+        threading.Thread(target=web.serve_forever, daemon=True).start()
+    conn.send({"db_url": db.url, "device_token": db.device_token(robot), "reader_token": db.reader_token,
+               "web_url": f"http://127.0.0.1:{web.server_address[1]}" if web else ""})
+    try:
+        conn.recv()  # until the parent says stop (or dies: EOFError)
+    except (EOFError, OSError):
+        pass
+    if web is not None:
+        web.shutdown()
+    db.stop()
+
+
+class TelemetryStack:
+    """The telemetry path of the robot, on this machine: the ESP32 forwarder (host mode, its own
+    process) reading the device's Serial1 pty and writing the local Realtime Database (a child
+    process, with a static server for the monitoring page when ``web/`` exists)."""
+
+    def __init__(self, telemetry_port: str, robot: str = ROBOT_ID):
+        import multiprocessing
+
+        from sim.rtdb.forwarder import start_forwarder
+
+        ctx = multiprocessing.get_context("spawn")
+        self._conn, child = ctx.Pipe()
+        web_dir = str(WEB_DIR) if (WEB_DIR / "index.html").exists() else None
+        self._proc = ctx.Process(target=_serve_db_and_web, args=(child, robot, web_dir), daemon=True)
+        self._proc.start()
+        if not self._conn.poll(TELEMETRY_START_TIMEOUT_S):
+            self._proc.kill()
+            raise RuntimeError("the local Realtime Database did not start")
+        info = self._conn.recv()
+        self.db_url, self.web_url = info["db_url"], info["web_url"]
+        self._reader_token = info["reader_token"]
+        try:
+            self.forwarder = start_forwarder(telemetry_port, self.db_url, info["device_token"], robot)
+        except RuntimeError:
+            self._stop_db()
+            raise
+        self.counters: dict[str, Any] = {}
+
+    @property
+    def page_url(self) -> str:
+        """The monitoring page for this run (the reader token is fresh at every start, never stored)."""
+        return f"{self.web_url}/#db={self.db_url}&auth={self._reader_token}" if self.web_url else ""
+
+    def read(self, path: str) -> Any:
+        """GET a database path with the reader token (for reports and tests)."""
+        import json as _json
+        import urllib.request
+
+        with urllib.request.urlopen(f"{self.db_url}/{path}.json?auth={self._reader_token}", timeout=5) as r:
+            return _json.loads(r.read())
+
+    def _stop_db(self) -> None:
+        try:
+            self._conn.send("stop")
+        except (OSError, EOFError):
+            pass
+        self._proc.join(5)
+        if self._proc.is_alive():
+            self._proc.kill()
+
+    def stop(self) -> dict[str, Any]:
+        self.counters = self.forwarder.stop()
+        self._stop_db()
+        return self.counters
 
 
 def device_report(dev: Any, runtime_summary: dict[str, Any]) -> dict[str, Any]:
@@ -117,11 +219,30 @@ def main(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(f"clmr sil: config error: {exc}", file=sys.stderr)
         return 2
+    info = sys.stderr if args.json else sys.stdout
+    tel = None
     try:
-        if not args.json:
-            print(f"SIL device on {dev.port} (telemetry relay: {dev.telemetry_port})")
-        code = execute(cfg, dev.port, args, "sil", extra_from=lambda s: device_report(dev, s))
-        # the watchdog trip count the demo reports is the device's (the MCU's own count)
+        print(f"SIL device on {dev.port} (Serial1 relay: {dev.telemetry_port})", file=info)
+        if not args.no_telemetry:
+            try:
+                tel = TelemetryStack(dev.telemetry_port)
+            except (RuntimeError, OSError, ImportError) as exc:  # the demo's main job goes on without it
+                print(f"clmr sil: telemetry path not started ({exc}); running without it", file=sys.stderr)
+        if tel is not None:
+            print(f"Realtime Database on {tel.db_url} (robot {ROBOT_ID}); ESP32 forwarder on the relay",
+                  file=info)
+            if tel.page_url:
+                print(f"monitoring page: {tel.page_url}", file=info)
+
+        def extra(summary: dict[str, Any]) -> dict[str, Any]:
+            out = device_report(dev, summary)
+            if tel is not None:
+                out["telemetry"] = {"database": tel.db_url, "forwarder": tel.stop()}
+            return out
+
+        code = execute(cfg, dev.port, args, "sil", extra_from=extra)
     finally:
+        if tel is not None and not tel.counters:
+            tel.stop()
         dev.stop()
     return code

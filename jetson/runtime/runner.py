@@ -143,6 +143,7 @@ class Runtime:
         self._arm_seq: int | None = None
         self._prev_deadline: int | None = None
         self._cyclelog: CycleLog | None = None
+        self._telemetry_last: dict[str, float] = {}
         self.summary: dict[str, Any] = {}
 
     def request_estop(self, on: bool = True) -> None:
@@ -211,6 +212,21 @@ class Runtime:
         return seq
 
     def _telemetry(self, row: dict, s: State | None) -> None:
+        """TelemetryState + TelemetryControl of this cycle, relayed by the Mega to the ESP32.
+
+        A value this cycle does not have (no reference while disarmed) is sent as its last value
+        (0 before any): the telemetry path carries finite numbers only; ``status`` says whether
+        the robot is armed.
+        """
+        if s is None:
+            return
+        last = self._telemetry_last
+        for k, v in row.items():
+            if isinstance(v, float):
+                if math.isfinite(v):
+                    last[k] = v
+                else:
+                    row[k] = last.get(k, 0.0)
         st = TelemetryState(sample=self._sample & 0xFFFFFFFF, t_ms=_sat(row["t"] * 1e3, 0, 0xFFFFFFFF),
                             x=row["x"], y=row["y"], theta=row["theta"], v=row["v"], omega=row["omega"],
                             delta=row["delta"], x_r=row["x_r"], y_r=row["y_r"], v_r=row["v_r"],

@@ -161,8 +161,9 @@ def test_one_percent_corruption_counted_and_tracking_within_2x(device_for, sil_c
 def test_clmr_sil_json_and_run_folder(tmp_path):
     out = tmp_path / "run"
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    proc = subprocess.run([sys.executable, "-m", "jetson.cli", "sil", "--duration", "3", "--json", "--out",
-                           str(out)], env=env, capture_output=True, text=True, timeout=50)
+    cmd = [sys.executable, "-m", "jetson.cli", "sil", "--duration", "3", "--json", "--no-telemetry",
+           "--out", str(out)]
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=50)
     assert proc.returncode == 0, proc.stderr
     summary = json.loads(proc.stdout)
     for key in ("rmse_x", "rmse_y", "period_error_p99_us", "deadline_miss_ratio", "crc_errors", "reconnects",
@@ -174,3 +175,33 @@ def test_clmr_sil_json_and_run_folder(tmp_path):
         assert (out / name).stat().st_size > 0, name
     header = (out / "cycles.csv").read_text().splitlines()[0].split(",")
     assert header[:4] == ["t", "t_ref", "mode", "armed"]
+
+
+@pytest.mark.telemetry
+@pytest.mark.timeout(60)
+def test_telemetry_reaches_the_realtime_database_through_the_forwarder(device_for, sil_config, tmp_path):
+    """Runtime -> Mega (SIL device) -> Serial1 pty -> ESP32 forwarder (host mode) -> local database."""
+    from sim.sil import ROBOT_ID, TelemetryStack
+
+    cfg = sil_config()
+    dev = device_for(cfg)
+    tel = TelemetryStack(dev.telemetry_port)
+    try:
+        s = Runtime(cfg, dev.port, tmp_path, log=lambda m: None).run(3.0)
+        deadline = time.monotonic() + 5
+        status = {}
+        while time.monotonic() < deadline:  # the forwarder batches: wait for the last sample
+            status = tel.read(f"robots/{ROBOT_ID}/status") or {}
+            if status.get("t", 0) >= 2.5:
+                break
+            time.sleep(0.1)
+        run = status["run"]
+        samples = tel.read(f"robots/{ROBOT_ID}/runs/{run}/samples") or {}
+    finally:
+        counters = tel.stop()
+    assert s["armed_cycles"] > 250
+    assert status["armed"] is True and status["t"] >= 2.5
+    assert math.hypot(status["x"], status["y"] - 1.5) == pytest.approx(1.5, abs=0.05)  # on the circle
+    # about 25 Hz for 3 s, none lost on the way
+    assert len(samples) >= 60 and counters["dropped"] == 0 and counters["sent"] >= len(samples)
+    assert all(math.isfinite(v) for smp in samples.values() for v in smp.values() if isinstance(v, float))
