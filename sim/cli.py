@@ -5,12 +5,13 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import sys
 from pathlib import Path
 
 from jetson.config import ConfigError, from_mapping, to_mapping
 from jetson.control import NAMES, gains_from_mapping
-from jetson.reference import TRAJECTORIES
+from jetson.reference import TRAJECTORIES, make_trajectory
 from sim.disturbance import CHANNELS
 from sim.metrics import KEYS, median_summary
 from sim.scenario import MODES, SCENARIOS, ScenarioConfig, load_scenario
@@ -19,7 +20,15 @@ from sim.scenario import MODES, SCENARIOS, ScenarioConfig, load_scenario
 def configure(parser: argparse.ArgumentParser) -> None:
     d = ScenarioConfig()
     parser.add_argument("--controller", choices=NAMES, default=None, help=f"default {d.controller}")
-    parser.add_argument("--trajectory", choices=TRAJECTORIES, default=None, help=f"default {d.trajectory}")
+    parser.add_argument(
+        "--trajectory", choices=TRAJECTORIES + ("waypoints",), default=None, help=f"default {d.trajectory}"
+    )
+    parser.add_argument(
+        "--waypoints",
+        default=None,
+        metavar="X,Y;X,Y;...",
+        help="waypoints of --trajectory waypoints, e.g. '0,0;3,0;3,3;0,3'",
+    )
     parser.add_argument(
         "--mode",
         choices=MODES,
@@ -62,6 +71,8 @@ def _scenario_from_args(args) -> tuple:
         val = getattr(args, name)
         if val is not None:
             over[name] = val
+    if args.waypoints is not None:
+        over["waypoints"] = _parse_waypoints(args.waypoints)
     if args.rate is not None:
         if args.rate == "continuous":
             over["rate_hz"] = 0.0
@@ -79,11 +90,27 @@ def _scenario_from_args(args) -> tuple:
     else:
         cfg, gains = from_mapping(ScenarioConfig, over, "scenario"), None
     cfg.hold_steps  # noqa: B018  (raises a clear error if the rate does not divide the step)
+    try:  # a bad waypoint list fails here, with its reason, not inside the run
+        make_trajectory(
+            cfg.trajectory, L=cfg.robot.L, waypoints=cfg.waypoints, speed=cfg.path_speed, blend=cfg.path_blend
+        )
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"trajectory {cfg.trajectory!r}: {exc}") from None
     if gains is not None:
         gains = gains_from_mapping(cfg.controller, gains, "gains")
     if args.seeds is not None and args.seeds < 1:
         raise ConfigError("--seeds must be >= 1")
     return cfg, gains
+
+
+def _parse_waypoints(text: str) -> tuple:
+    try:
+        pts = tuple(tuple(float(c) for c in p.split(",")) for p in text.split(";") if p.strip())
+    except ValueError:
+        raise ConfigError(f"--waypoints: expected 'x,y;x,y;...', got {text!r}") from None
+    if len(pts) < 2 or any(len(p) != 2 or not all(map(math.isfinite, p)) for p in pts):
+        raise ConfigError(f"--waypoints: need at least 2 finite 'x,y' pairs, got {text!r}")
+    return pts
 
 
 def main(args) -> int:

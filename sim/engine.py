@@ -107,7 +107,9 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False) 
     if isinstance(gains, dict):
         gains = gains_from_mapping(cfg.controller, gains)
     ctrl = make_controller(cfg.controller, gains=gains, robot=robot, xp=xp)
-    traj = make_trajectory(cfg.trajectory, L=robot.L)
+    traj = make_trajectory(
+        cfg.trajectory, L=robot.L, waypoints=cfg.waypoints, speed=cfg.path_speed, blend=cfg.path_blend
+    )
     h, n = cfg.dt, cfg.steps
     every = cfg.hold_steps
     ref = _Ref(traj, h, n)

@@ -24,7 +24,7 @@ class ScenarioConfig:
     (continuous, like Simulink); ``rate_hz > 0`` samples it at that rate with zero-order hold."""
 
     controller: str = bounded("adaptive-nftsmc", choices=NAMES)
-    trajectory: str = bounded("circle", choices=TRAJECTORIES)
+    trajectory: str = bounded("circle", choices=TRAJECTORIES + ("waypoints",))
     mode: str = bounded("paper", choices=MODES)
     scenario: str = bounded("ideal", choices=SCENARIOS)
     channels: str = bounded("drive", choices=CHANNELS)
@@ -40,6 +40,9 @@ class ScenarioConfig:
     speed_bound: float = bounded(100.0, 0.0, 1e6, lo_open=True, doc="|v|, |ω| beyond this: diverged")
     band_v: float = bounded(0.02, 0.0, 10.0, lo_open=True, unit="m/s", doc="convergence band of e_v")
     band_omega: float = bounded(0.02, 0.0, 10.0, lo_open=True, unit="rad/s", doc="convergence band of e_ω")
+    waypoints: tuple = ()  # ((x, y), ...) for trajectory = "waypoints"
+    path_speed: float = bounded(0.6, 0.0, 10.0, lo_open=True, unit="m/s", doc="waypoint path speed")
+    path_blend: float = bounded(1.0, 0.0, 100.0, lo_open=True, unit="s", doc="waypoint corner blend time")
     robot: RobotParams = RobotParams()
     tracking: TrackingGains = TrackingGains()
     disturbance: DisturbanceConfig = DisturbanceConfig()

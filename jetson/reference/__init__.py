@@ -17,11 +17,19 @@ from jetson.reference.paths import Circle, Lemniscate, Trajectory, Waypoints, li
 from jetson.reference.sample import RefSample, sample_from_derivatives
 from jetson.reference.tracking import TrackingGains, pose_error, track, track_velocities, wrap_angle
 
-TRAJECTORIES = ("circle", "lemniscate", "line-turn")
+TRAJECTORIES = ("circle", "lemniscate", "line-turn")  # named paths; "waypoints" also needs a point list
 
 
-def make_trajectory(name: str, L: float = 0.2) -> Trajectory:
-    """Trajectory ``name`` (one of :data:`TRAJECTORIES`) for a robot of wheelbase ``L``."""
+def make_trajectory(name: str, L: float = 0.2, waypoints=None, speed: float = 0.6,
+                    blend: float = 1.0) -> Trajectory:
+    """Trajectory ``name`` (one of :data:`TRAJECTORIES`, or ``"waypoints"``) for wheelbase ``L``.
+
+    ``waypoints`` (a sequence of ``(x, y)``), ``speed`` and ``blend`` apply to ``"waypoints"``.
+    """
+    if name == "waypoints":
+        if not waypoints:
+            raise ValueError("trajectory 'waypoints' needs at least 2 waypoints")
+        return waypoint_path(waypoints, speed=speed, blend=blend, L=L)
     if name == "circle":
         return Circle(L=L)
     if name == "lemniscate":

@@ -129,3 +129,34 @@ def test_paper_report_tables_figures(tmp_path):
     assert len(list((out / "csv").glob("*.csv"))) == 9
     header = (out / "csv" / "ideal_smc.csv").read_text().splitlines()[0]
     assert header.startswith("t,x,y,theta")
+
+
+@pytest.mark.timeout(60)
+def test_sim_waypoint_path(capsys):
+    out = run_json(
+        capsys,
+        "--trajectory",
+        "waypoints",
+        "--waypoints",
+        "0,0;3,0;3,3;0,3",
+        "--mode",
+        "tracking",
+        "--duration",
+        "12",
+    )
+    assert out["config"]["waypoints"] == [[0.0, 0.0], [3.0, 0.0], [3.0, 3.0], [0.0, 3.0]]
+    assert out["rmse_x"] < 0.005 and out["rmse_y"] < 0.005
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["--trajectory", "waypoints"],
+        ["--waypoints", "0,0;1,0;0,0", "--trajectory", "waypoints"],
+        ["--waypoints", "0,0;a"],
+        ["--config", "missing.toml"],
+    ],
+)
+def test_sim_bad_path_or_config_exit_2(capsys, argv):
+    assert clmr(["sim", *argv]) == 2
+    assert capsys.readouterr().err.startswith("clmr sim:")
