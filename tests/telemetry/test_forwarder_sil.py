@@ -210,3 +210,31 @@ def test_a_wrong_token_is_refused_and_nothing_is_written(rtdb, admin_app):
         pty.close()
     assert robot_ref(admin_app).get() is None
     assert rtdb.stats["rejected_tokens"] >= 2
+
+
+def test_the_sil_device_relays_telemetry_to_the_forwarder_as_the_mega_does(rtdb, admin_app):
+    """Frames written to the SIL device's USB pty come out of its Serial1 pty; the forwarder (its own
+    process) reads that pty: every sample arrives, in order, with its values."""
+    import serial
+
+    from sim.device import start_device
+
+    dev = start_device(process=False, name="ttyCLMRtel")
+    fwd = start_forwarder(dev.telemetry_port, rtdb.url, rtdb.device_token(ROBOT), robot=ROBOT)
+    n = 100
+    try:
+        with serial.Serial(dev.port, 1_000_000, timeout=0.1) as port:
+            t0 = time.monotonic()
+            for i in range(n):                      # 50 Hz: within the relay's Serial1 bandwidth
+                delay = t0 + i / 50.0 - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                port.write(frames(i))
+        assert wait_for(lambda: sent_count(admin_app) == n, 10), robot_ref(admin_app, "forwarder").get()
+    finally:
+        counters = fwd.stop()
+        dev.stop()
+    got = samples_of(admin_app, only_run(admin_app))
+    assert list(got) == [f"{i:010d}" for i in range(n)]
+    assert all(close(got[f"{i:010d}"], expected(i)) for i in range(n))
+    assert counters["dropped"] == 0 and counters["decoder"]["crc_errors"] == 0
