@@ -7,6 +7,7 @@ seq u16 LE, and trailer = CRC-16/CCITT-FALSE of the COBS bytes in three zero-fre
 
 from __future__ import annotations
 
+import binascii
 import math
 import struct
 from dataclasses import dataclass, fields
@@ -15,7 +16,6 @@ from typing import Any
 from . import cobs
 from .crc import TRAILER_BYTES, crc16, trailer
 from .messages import (
-    BY_CLASS,
     HEADER_BYTES,
     MAX_FRAME_BYTES,
     MESSAGES,
@@ -40,41 +40,63 @@ class IncompatiblePeer(RuntimeError):
 
 
 def _check_field(spec: MessageSpec, f: Any, value: Any) -> None:
+    """Raise EncodeError naming the field if ``value`` does not fit its wire type and range."""
     _, _, _, tlo, thi = WIRE_TYPES[f.kind]
     lo = tlo if f.lo is None else f.lo
     hi = thi if f.hi is None else f.hi
     where = f"{spec.name}.{f.name}"
     if f.is_float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
+        if not isinstance(value, (int, float)):
             raise EncodeError(f"{where}: expected a number, got {value!r}")
         if math.isfinite(value) and abs(value) > 3.4028234663852886e38:
             raise EncodeError(f"{where} = {value!r} does not fit a 32-bit float")
-        if f.lo is not None or f.hi is not None:
-            if not lo <= value <= hi:
-                raise EncodeError(f"{where} = {value!r} is out of range [{lo}, {hi}]")
+        if (f.lo is not None or f.hi is not None) and not lo <= value <= hi:
+            raise EncodeError(f"{where} = {value!r} is out of range [{lo}, {hi}]")
         return
-    if isinstance(value, bool) or not isinstance(value, int):
+    if not isinstance(value, int):
         raise EncodeError(f"{where}: expected an integer, got {value!r}")
     if not lo <= value <= hi:
         raise EncodeError(f"{where} = {value!r} is out of range [{lo}, {hi}] ({f.kind})")
 
 
+def _range_checks(spec: MessageSpec) -> tuple[tuple[int, float, float], ...]:
+    """(field index, lo, hi) of the fields with a declared range; a missing end is the type's limit."""
+    out = []
+    for i, f in enumerate(spec.fields):
+        if f.lo is not None or f.hi is not None:
+            _, _, _, tlo, thi = WIRE_TYPES[f.kind]
+            out.append((i, tlo if f.lo is None else f.lo, thi if f.hi is None else f.hi))
+    return tuple(out)
+
+
+# class -> (spec, struct, field names, range checks): the encoder's hot path
+_PACK = {s.cls: (s, struct.Struct(s.fmt), tuple(f.name for f in s.fields), _range_checks(s))
+         for s in MESSAGES.values()}
+
+
 def encode_payload(msg: Any) -> bytes:
     """The payload bytes of ``msg`` (fields checked against their wire type and range)."""
-    spec = BY_CLASS.get(type(msg))
-    if spec is None:
+    entry = _PACK.get(type(msg))
+    if entry is None:
         raise EncodeError(f"not a protocol message: {type(msg).__name__}")
-    values = [getattr(msg, f.name) for f in spec.fields]
-    for f, v in zip(spec.fields, values, strict=True):
-        _check_field(spec, f, v)
-    return struct.pack(spec.fmt, *values)
+    spec, packer, names, checks = entry
+    values = [getattr(msg, n) for n in names]
+    try:
+        for i, lo, hi in checks:
+            if not lo <= values[i] <= hi:
+                raise ValueError
+        return packer.pack(*values)  # struct checks the integer widths and the float range itself
+    except (ValueError, TypeError, OverflowError, struct.error):
+        for f, v in zip(spec.fields, values, strict=True):
+            _check_field(spec, f, v)
+        raise EncodeError(f"{spec.name}: cannot encode {values!r}") from None
 
 
 def encode(msg: Any, version: int = PROTOCOL_VERSION) -> bytes:
     """The whole frame of ``msg`` on the wire, 0x00 delimiter included (raises EncodeError)."""
     payload = encode_payload(msg)
     seq = msg.seq
-    if isinstance(seq, bool) or not isinstance(seq, int) or not 0 <= seq <= 0xFFFF:
+    if not isinstance(seq, int) or not 0 <= seq <= 0xFFFF:
         raise EncodeError(f"{type(msg).__name__}.seq = {seq!r} is not a u16")
     enc = cobs.encode(_HEADER.pack(version, msg.TYPE_ID, seq) + payload)
     return enc + trailer(crc16(enc)) + b"\x00"
@@ -124,13 +146,11 @@ class DecoderStats:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
-def _range_checks(spec: MessageSpec) -> tuple[tuple[int, float, float], ...]:
-    return tuple((i, f.lo if f.lo is not None else -math.inf, f.hi if f.hi is not None else math.inf)
-                 for i, f in enumerate(spec.fields) if f.lo is not None or f.hi is not None)
-
-
-# type id -> (class, payload size, struct, range checks): the hot path reads this only
-_LAYOUT = {t: (s.cls, s.size, struct.Struct(s.fmt), _range_checks(s)) for t, s in MESSAGES.items()}
+# type id -> (class, payload size, struct, range checks, field names): the hot path reads this only
+_LAYOUT = {t: (s.cls, s.size, struct.Struct(s.fmt), _range_checks(s), tuple(f.name for f in s.fields))
+           for t, s in MESSAGES.items()}
+_new = object.__new__
+_crc_hqx = binascii.crc_hqx  # = protocol.crc.crc16 with init 0xFFFF, bound for the hot path
 
 
 class Decoder:
@@ -187,12 +207,12 @@ class Decoder:
         a, b, c = enc[-3], enc[-2], enc[-1]  # the trailer (protocol.crc.trailer_crc, inlined)
         body = enc[:-3]
         if ((a & b & c) < 0xC0 or c & 0x03
-                or crc16(body) != ((a & 0x3F) << 10) | ((b & 0x3F) << 4) | ((c >> 2) & 0x0F)):
+                or _crc_hqx(body, 0xFFFF) != ((a & 0x3F) << 10) | ((b & 0x3F) << 4) | ((c >> 2) & 0x0F)):
             st.crc_errors += 1
             return None
         try:
-            raw = cobs.decode(body)
-        except cobs.CobsError:
+            raw = cobs.decode_raw(body)
+        except cobs.DECODE_ERRORS:
             st.framing_errors += 1
             return None
         if len(raw) < HEADER_BYTES:
@@ -208,7 +228,7 @@ class Decoder:
         if layout is None:
             st.unknown_type += 1
             return None
-        cls, size, unpacker, checks = layout
+        cls, size, unpacker, checks, names = layout
         if len(raw) - HEADER_BYTES != size:
             st.bad_length += 1
             return None
@@ -226,7 +246,11 @@ class Decoder:
                     st.seq_lost += gap
         self._last_seq = seq
         st.frames += 1
-        return cls(seq, *values)
+        msg = _new(cls)  # the fields were checked above: skip the dataclass __init__ (2x faster)
+        d = msg.__dict__
+        d["seq"] = seq
+        d.update(zip(names, values, strict=False))
+        return msg
 
 
 def decode_frame(frame: bytes) -> Any:

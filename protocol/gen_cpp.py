@@ -174,14 +174,17 @@ inline size_t cobs_encode(const uint8_t* raw, size_t n, uint8_t* out, size_t cap
   if (cap < n + n / 254 + 1) return 0;
   size_t code_at = 0, o = 1;
   uint8_t code = 1;
+  bool full = false;  // the last byte closed a full 254-byte block
   for (size_t i = 0; i < n; ++i) {{
+    full = false;
     if (raw[i] == 0) {{
       out[code_at] = code; code_at = o++; code = 1;
     }} else {{
       out[o++] = raw[i];
-      if (++code == 0xFF) {{ out[code_at] = code; code_at = o++; code = 1; }}
+      if (++code == 0xFF) {{ out[code_at] = code; code_at = o++; code = 1; full = true; }}
     }}
   }}
+  if (full) return code_at;  // data ends with a full block: no final code byte
   out[code_at] = code;
   return o;
 }}

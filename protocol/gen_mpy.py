@@ -118,11 +118,16 @@ def trailer_crc(t):
 
 def cobs_encode(raw):
     out = bytearray()
-    for chunk in bytes(raw).split(b"\\x00"):
+    chunks = bytes(raw).split(b"\\x00")
+    last = len(chunks) - 1
+    for k in range(len(chunks)):
+        chunk = chunks[k]
         while len(chunk) >= 254:
             out.append(0xFF)
             out.extend(chunk[:254])
             chunk = chunk[254:]
+            if k == last and not chunk:
+                return bytes(out)
         out.append(len(chunk) + 1)
         out.extend(chunk)
     return bytes(out)

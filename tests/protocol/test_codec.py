@@ -6,6 +6,8 @@ import dataclasses
 import struct
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import protocol
 from protocol import cobs
@@ -43,24 +45,58 @@ def test_trailer_is_zero_free_and_bijective():
     assert trailer_crc(b"\xc0\x7f\xc0") == -1 and trailer_crc(b"\xc0\xc0\xc1") == -1
 
 
+COBS_IMPLS = [(cobs.encode_py, cobs.decode_py), (cobs.encode, cobs.decode)]
+
+
+@pytest.mark.parametrize("impl", COBS_IMPLS, ids=["pure-python", "active"])
 @pytest.mark.parametrize("raw", [b"", b"\x00", b"\x00\x00", b"\x11\x00\x22", bytes(range(1, 255)),
-                                 bytes(range(256)), b"\x01" * 300])
-def test_cobs_round_trip_has_no_zero(raw):
-    enc = cobs.encode(raw)
+                                 bytes(range(256)), b"\x01" * 300, b"\x01" * 508, b"\x01" * 254 + b"\x00"])
+def test_cobs_round_trip_has_no_zero(impl, raw):
+    enc_fn, dec_fn = impl
+    enc = enc_fn(raw)
     assert 0 not in enc
-    assert cobs.decode(enc) == raw
+    assert dec_fn(enc) == raw
 
 
-def test_cobs_matches_pypi_package_on_short_frames():
+def test_the_c_extension_is_used_when_installed():
     from cobs import cobs as pypi  # PyPI package, test extra
-    for raw in (b"\x00", b"\x11\x22\x00\x33", bytes(range(60)), b"\x00" * 10):
-        assert cobs.encode(raw) == pypi.encode(raw)
+
+    assert cobs.ACCELERATED == pypi.encode.__module__.endswith("_cobs_ext")
 
 
+@given(st.binary(max_size=600))
+@settings(max_examples=400, deadline=None)
+def test_pure_python_cobs_matches_the_pypi_package(data):
+    from cobs import cobs as pypi
+
+    assert cobs.encode_py(data) == pypi.encode(data)
+    try:
+        want = pypi.decode(data) if data else None
+    except pypi.DecodeError:
+        want = None
+    try:
+        got = cobs.decode_py(data)
+    except cobs.CobsError:
+        got = None
+    assert got == want
+
+
+@pytest.mark.parametrize("impl", COBS_IMPLS, ids=["pure-python", "active"])
 @pytest.mark.parametrize("bad", [b"", b"\x05\x01", b"\x02\x00", b"\x03\x01\x00"])
-def test_cobs_decode_rejects_malformed(bad):
+def test_cobs_decode_rejects_malformed(impl, bad):
     with pytest.raises(cobs.CobsError):
-        cobs.decode(bad)
+        impl[1](bad)
+
+
+def test_decoder_with_pure_python_cobs(monkeypatch):
+    monkeypatch.setattr(cobs, "encode", cobs.encode_py)
+    monkeypatch.setattr(cobs, "decode", cobs.decode_py)
+    monkeypatch.setattr(cobs, "decode_raw", cobs.decode_py)
+    monkeypatch.setattr(cobs, "DECODE_ERRORS", (cobs.CobsError,))
+    msgs = [sample_message(s, k) for k in range(2) for s in MESSAGES.values()]
+    dec = protocol.Decoder()
+    assert dec.feed(b"\x13\x00" + b"".join(protocol.encode(m) for m in msgs)) == msgs
+    assert dec.stats.framing_errors == 1
 
 
 def test_every_message_fits_the_mega_buffer():

@@ -152,7 +152,7 @@ static int run_selftest() {
   uint8_t ones[254];
   memset(ones, 0x11, sizeof ones);
   n = cobs_encode(ones, sizeof ones, enc, sizeof enc);
-  CHECK(n == 256 && enc[0] == 0xFF && enc[255] == 1);
+  CHECK(n == 255 && enc[0] == 0xFF);  // a final full block takes no trailing code byte
   CHECK(cobs_decode(enc, n, dec, sizeof dec) == 254 && memcmp(dec, ones, 254) == 0);
   const uint8_t past_end[2] = {5, 1};
   CHECK(cobs_decode(past_end, 2, dec, sizeof dec) == -1);
