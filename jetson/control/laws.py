@@ -7,13 +7,14 @@ batch of runs (arrays of shape (N,)) unchanged.
 from __future__ import annotations
 
 from jetson.control.gains import SurfaceGains
-from jetson.control.ops import SCALAR, sig
+from jetson.control.ops import SCALAR
 from jetson.dynamics import ModelConstants, reduced_matrices
 
 
 def nftsm_surface(ie, e, g: SurfaceGains, xp=SCALAR):
     """Eq. 24 (errata reading): ``s = ∫e + α sig^φ(∫e) + β sig^{a/b}(e)``."""
-    return ie + g.alpha * sig(ie, g.phi, xp) + g.beta * sig(e, g.a_over_b, xp)
+    cs, ab = xp.copysign, xp.abs  # sig^γ(x) = copysign(|x|^γ, x), inlined: this runs 4x per RK4 step
+    return ie + g.alpha * cs(ab(ie) ** g.phi, ie) + g.beta * cs(ab(e) ** g.a_over_b, e)
 
 
 def xi_inv_chi(ie, e, g: SurfaceGains, xp=SCALAR):
@@ -23,7 +24,7 @@ def xi_inv_chi(ie, e, g: SurfaceGains, xp=SCALAR):
     ``ξ⁻¹χ = (1 + α φ |∫e|^{φ-1}) sig^{2-a/b}(e) / (β a/b)``.
     """
     return ((1.0 + g.alpha * g.phi * xp.abs(ie) ** (g.phi - 1.0))
-            * sig(e, 2.0 - g.a_over_b, xp) / (g.beta * g.a_over_b))
+            * xp.copysign(xp.abs(e) ** (2.0 - g.a_over_b), e) / (g.beta * g.a_over_b))
 
 
 def xi(e, g: SurfaceGains, xp=SCALAR):
