@@ -90,6 +90,7 @@ def _redact(text: str) -> str:
 class _Handler(BaseHTTPRequestHandler):
     protocol_version = "HTTP/1.1"
     server_version = "clmr-rtdb/1"
+    timeout = 300  # s: an idle or stalled connection is closed (SSE streams write every keepalive_s)
     server: RtdbHttpServer
 
     # ---- plumbing -------------------------------------------------------------------------
@@ -237,7 +238,7 @@ class _Handler(BaseHTTPRequestHandler):
             self.close_connection = True
         except Exception:  # noqa: BLE001 (a bug must cost one request, never the server)
             log.exception("internal error on %s", _redact(self.requestline))
-            self.server.count("errors")
+            self.server.count("internal_errors")
             self.close_connection = True
             try:
                 self._send(500, {"error": "internal error"})
@@ -374,7 +375,8 @@ class RtdbHttpServer(ThreadingHTTPServer):
         self.tokens = dict(tokens)
         self.stopping = threading.Event()
         self._connections: set = set()
-        self.stats = {"requests": 0, "errors": 0, "denied": 0, "rejected_tokens": 0, "streams": 0}
+        self.stats = {"requests": 0, "errors": 0, "internal_errors": 0, "denied": 0, "rejected_tokens": 0,
+                      "streams": 0}
         self._stats_lock = threading.Lock()
         host = config.host
         if ":" in host:

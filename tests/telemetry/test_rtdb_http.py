@@ -9,6 +9,8 @@ import time
 from urllib.parse import quote, urlsplit
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from sim.rtdb import start
 from sim.rtdb.rules import Rules
@@ -220,3 +222,40 @@ def test_stop_cuts_kept_alive_connections():
         conn.request("PUT", "/a.json", body=b"2", headers={"Authorization": "Bearer owner"})
         conn.getresponse().read()
     conn.close()
+
+
+QUERIES = ["", "print=silent", "shallow=true", 'orderBy="$key"&limitToLast=2', 'orderBy="x"&startAt=1',
+           "orderBy=1", "limitToFirst=x", 'orderBy="$value"&equalTo=true']
+KEYS = st.text(alphabet="ab.$/#0", max_size=3)
+JSON = st.recursive(st.one_of(st.none(), st.booleans(), st.integers(), st.floats(), st.text(max_size=4)),
+                    lambda c: st.one_of(st.lists(c, max_size=3), st.dictionaries(KEYS, c, max_size=3)),
+                    max_leaves=8)
+
+
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(method=st.sampled_from(["GET", "PUT", "PATCH", "POST", "DELETE", "OPTIONS"]),
+       path=st.one_of(st.text(alphabet="/abc.$#[]%?&=-_0123456789 jsonJ\"", max_size=30),
+                      st.builds("robots/clmr-01/{}.json?{}".format,
+                                st.text(alphabet="/ab.$#[]-_09", max_size=12),
+                                st.sampled_from(QUERIES))),
+       body=st.one_of(st.binary(max_size=200), st.builds(lambda v: json.dumps(v).encode(), JSON)),
+       token=st.sampled_from([None, "owner", "forged", "device", "reader"]),
+       accept=st.sampled_from(["", "text/event-stream"]))
+def test_random_requests_never_break_the_server(rtdb, method, path, body, token, accept):
+    real = {"device": rtdb.device_token("clmr-01"), "reader": rtdb.reader_token}.get(token, token)
+    host, port = urlsplit(rtdb.url).hostname, rtdb.port
+    conn = http.client.HTTPConnection(host, port, timeout=5)
+    headers = {"Accept": accept} if accept else {}
+    if real:
+        headers["Authorization"] = "Bearer " + real
+    try:
+        conn.request(method, "/" + quote(path, safe="/.?&=%\"$") if path else "/", body=body or None,
+                     headers=headers)
+        resp = conn.getresponse()
+        assert resp.status < 500
+        if resp.getheader("Content-Type") != "text/event-stream":
+            resp.read()
+    finally:
+        conn.close()
+    assert rtdb.stats["internal_errors"] == 0
+    assert call(rtdb, "GET", "/.json", bearer="owner")[0] == 200          # still serving

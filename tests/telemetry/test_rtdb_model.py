@@ -99,3 +99,21 @@ def test_rule_expressions(expr, auth, expected):
 def test_unsupported_or_broken_rules_fail_at_load(doc):
     with pytest.raises(RulesError):
         Rules(doc)
+
+
+def test_a_listener_that_falls_behind_is_cut_and_others_keep_their_events():
+    from sim.rtdb.store import Database
+
+    db = Database(max_listener_events=10)
+    slow, initial = db.subscribe(("robots",))
+    other, _ = db.subscribe(("elsewhere",))
+    assert initial is None
+    for i in range(20):
+        db.put(("robots", "r", "x"), i)
+    assert slow.overflowed and slow.events.qsize() == 10
+    assert not other.overflowed and other.events.empty()          # not its path: nothing queued
+    db.put(("elsewhere",), 1)
+    assert other.next(0.1) == ("put", (), 1)
+    db.close()
+    with pytest.raises(Exception, match="closed"):
+        db.put(("a",), 1)
