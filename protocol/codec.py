@@ -147,8 +147,9 @@ class DecoderStats:
 
 
 # type id -> (class, payload size, struct, range checks, field names): the hot path reads this only
-_LAYOUT = {t: (s.cls, s.size, struct.Struct(s.fmt), _range_checks(s), tuple(f.name for f in s.fields))
-           for t, s in MESSAGES.items()}
+_LAYOUT = {t: (s.cls, s.size, struct.Struct(s.fmt).unpack_from, _range_checks(s),
+               tuple(f.name for f in s.fields)) for t, s in MESSAGES.items()}
+_unpack_header = _HEADER.unpack_from
 _new = object.__new__
 _crc_hqx = binascii.crc_hqx  # = protocol.crc.crc16 with init 0xFFFF, bound for the hot path
 
@@ -181,30 +182,30 @@ class Decoder:
         except TypeError:
             return out  # not bytes-like: nothing to decode
         tail = parts.pop()
+        st = self.stats
+        append = out.append
         for part in parts:
             if self._discarding:
                 self._discarding = False
             elif part:
-                if len(part) > _MAX_PART:
-                    self.stats.framing_errors += 1
-                else:
-                    msg = self._frame(part)
-                    if msg is not None:
-                        out.append(msg)
+                msg = self._frame(part, st)
+                if msg is not None:
+                    append(msg)
         if len(tail) > _MAX_PART:
             if not self._discarding:
-                self.stats.framing_errors += 1
+                st.framing_errors += 1
                 self._discarding = True
             tail = b""
         self._buf = tail
         return out
 
-    def _frame(self, enc: bytes) -> Any:
-        st = self.stats
-        if len(enc) < _MIN_PART:
+    def _frame(self, enc: bytes, st: DecoderStats) -> Any:
+        """One frame (the bytes between two delimiters) -> its message, or None (counted)."""
+        n = len(enc)
+        if n < _MIN_PART or n > _MAX_PART:
             st.framing_errors += 1
             return None
-        a, b, c = enc[-3], enc[-2], enc[-1]  # the trailer (protocol.crc.trailer_crc, inlined)
+        a, b, c = enc[-3:]  # the trailer (protocol.crc.trailer_crc, inlined)
         body = enc[:-3]
         if ((a & b & c) < 0xC0 or c & 0x03
                 or _crc_hqx(body, 0xFFFF) != ((a & 0x3F) << 10) | ((b & 0x3F) << 4) | ((c >> 2) & 0x0F)):
@@ -218,7 +219,7 @@ class Decoder:
         if len(raw) < HEADER_BYTES:
             st.framing_errors += 1
             return None
-        version, type_id, seq = _HEADER.unpack_from(raw)
+        version, type_id, seq = _unpack_header(raw)
         if version != PROTOCOL_VERSION:
             st.version_mismatch += 1
             self.peer_version = version
@@ -228,11 +229,11 @@ class Decoder:
         if layout is None:
             st.unknown_type += 1
             return None
-        cls, size, unpacker, checks, names = layout
+        cls, size, unpack, checks, names = layout
         if len(raw) - HEADER_BYTES != size:
             st.bad_length += 1
             return None
-        values = unpacker.unpack_from(raw, HEADER_BYTES)
+        values = unpack(raw, HEADER_BYTES)
         for i, lo, hi in checks:
             if not lo <= values[i] <= hi:
                 st.bad_value += 1
