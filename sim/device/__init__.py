@@ -26,7 +26,8 @@ handles have the same methods:
   settings); ``outage(seconds)`` (every byte lost both ways, the port stays);
   ``vanish(seconds, reboot=False)`` (the port and its path disappear, the opener's reads/writes
   fail; it returns after ``seconds``, or on ``appear()``; ``reboot=True`` restarts the MCU as a USB
-  power cycle would: counters at zero, disarmed, boot Hello).
+  power cycle would: counters at zero, disarmed, boot Hello); ``estop_input(True/False)`` presses or
+  releases the board's hardware e-stop input.
 * The same faults from config (``DeviceConfig.device.faults``, TOML ``[device.faults]``) apply from
   boot; ``outage_at_s``/``vanish_at_s`` schedule them at a device time. The Section 4.2
   disturbance is ``[device.disturbance] enabled = true, channels = "drive" | "both"``; the plant's
@@ -38,8 +39,11 @@ same sections the runtime reads) and the device-only ``[device]``; :func:`parse_
 
 Wire behaviour (as the firmware): see :mod:`sim.device.firmware`. In short: FEEDBACK streams at
 the Config's period from boot; arming needs a compatible Hello, then a Command with ENABLE after
-one without (an ENABLE rising edge; the first ENABLE after a Hello counts); the command watchdog
-disarms and latches WATCHDOG_TRIPPED until the next arming; Config only while disarmed.
+one without (an ENABLE rising edge; the first ENABLE after a Hello counts); only a Command with a
+newer seq than the last is accepted (a Hello resets the numbering); the command watchdog disarms
+and latches WATCHDOG_TRIPPED until the next arming; Config only while disarmed.
+``[device.firmware] reset_on_open = true`` makes every opening of the port reset the MCU, as the
+real board does through DTR (then ``boot_s`` of silence and a boot Hello).
 """
 
 from __future__ import annotations

@@ -113,6 +113,10 @@ class FirmwareParams:
     fw_patch: int = bounded(0, 0, 255)
     build_id: int = bounded(0x51D0_0001, 0, 0xFFFFFFFF, doc="reported in Hello (SIL builds: 0x51D0....)")
     boot_hello: bool = bounded(True, doc="send an unsolicited Hello at boot, as the firmware does")
+    reset_on_open: bool = bounded(False, doc="reset the MCU when a host opens the port, as a real Mega "
+                                  "does through DTR (seen as the opener's input flush)")
+    boot_s: float = bounded(0.1, 0.0, 5.0, unit="s", doc="after such a reset: silent, input ignored, "
+                            "motors off for this long (the bootloader), then the boot Hello")
     low_battery_v: float = bounded(10.8, 0.0, 60.0, unit="V", doc="Status.LOW_BATTERY below this")
     undervoltage_v: float = bounded(9.9, 0.0, 60.0, unit="V",
                                     doc="Faults.UNDERVOLTAGE: outputs off below this")

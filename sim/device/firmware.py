@@ -25,7 +25,11 @@ plant. The semantics (protocol/PROTOCOL.md, protocol/flags.py):
   are clamped (``CLAMPED``), zero counts per revolution are ``REJECTED``; always a ConfigAck.
 * **Ping**: Pong with the MCU time. **Telemetry** frames: relayed unchanged to Serial1 when
   ``telemetry_relay`` is on.
-* **Frame errors** (CRC, framing, length, type, range) latch ``Faults.RX_FRAME``.
+* **Frame errors** (CRC, framing, length, type, range) latch ``Faults.RX_FRAME``. A Command whose
+  seq is not newer than the last accepted one (serial-number arithmetic; reset by a Hello) is
+  ignored and latches ``Faults.BAD_COMMAND``; it does not feed the watchdog. A feedback period
+  missed entirely (the device loop preempted) is skipped and latches ``Faults.LOOP_OVERRUN``, as
+  the firmware does. The hardware e-stop input latches the e-stop while pressed.
 """
 
 from __future__ import annotations
@@ -64,7 +68,7 @@ DUTY_FULL = 10000  # Command duty units: +-10000 = +-100 %
 # The firmware's limits for a Config (outside: clamped).
 WATCHDOG_MS = (5, 5000)
 FEEDBACK_PERIOD_US = (500, 1_000_000)
-PWM_HZ = (1000, 40000)
+PWM_HZ = (16000, 40000)  # >= 16 kHz: inaudible, H-bridge friendly (arduino fw_config.h)
 BOOT_CONFIG = Config()  # the firmware's defaults at reset: the message table's defaults
 
 
@@ -93,6 +97,7 @@ class Sensors:
 class FirmwareCounters:
     commands: int = 0
     ignored_commands: int = 0
+    stale_commands: int = 0
     watchdog_trips: int = 0
     arms: int = 0
     configs: int = 0
@@ -123,7 +128,7 @@ def clamp_config(cfg: Config) -> tuple[Config, ConfigResult]:
 
 def pwm_quantise(duty_units: int, pwm_hz: int) -> float:
     """Command duty (1e-4) -> the duty the timer produces: ``round(|d| TOP) / TOP`` with TOP = F_CPU/f."""
-    top = max(1, F_CPU_HZ // pwm_hz)
+    top = max(1, (F_CPU_HZ + pwm_hz // 2) // pwm_hz)
     d = max(-DUTY_FULL, min(DUTY_FULL, duty_units))
     return math.copysign(round(abs(d) * top / DUTY_FULL) / top, d)
 
@@ -147,6 +152,8 @@ class FirmwareModel:
     last_cmd_seq: int = 0
     last_cmd_t: float = 0.0
     prev_enable: bool = False
+    have_cmd_seq: bool = False
+    estop_input: bool = False  # the hardware e-stop input (True = pressed / loop open)
     drive_units: int = 0
     steer_units: int = 0
     next_feedback_t: float = 0.0
@@ -178,8 +185,8 @@ class FirmwareModel:
         return out
 
     def hello(self) -> Hello:
-        caps = (Capabilities.BATTERY_SENSE | Capabilities.TELEMETRY_RELAY | Capabilities.PING
-                | Capabilities.BRAKE)
+        caps = (Capabilities.BATTERY_SENSE | Capabilities.TELEMETRY_RELAY | Capabilities.PING_PONG
+                | Capabilities.ESTOP_INPUT | Capabilities.BRAKE)
         if self.steer_sensor_fitted:
             caps |= Capabilities.STEER_SENSOR
         p = self.params
@@ -204,7 +211,7 @@ class FirmwareModel:
         s = Status(0)
         for on, bit in ((self.armed, Status.ARMED), (self.estop, Status.ESTOP),
                         (self.watchdog_tripped, Status.WATCHDOG_TRIPPED),
-                        (self.brake and not self.estop, Status.BRAKE),
+                        (self.outputs.brake, Status.BRAKE),
                         (self.config is not BOOT_CONFIG, Status.CONFIGURED),
                         (self.host_seen, Status.HOST_SEEN),
                         (bool(self.config.telemetry_relay), Status.TELEMETRY_RELAY),
@@ -262,13 +269,18 @@ class FirmwareModel:
         self.host_seen = True
         self.faults = 0
         self.prev_enable = False  # a new session: its first ENABLE is an arming edge
+        self.have_cmd_seq = False  # and its command numbering starts afresh
         return [self.hello(), Log(level=LogLevel.INFO, code=LogCode.HELLO, arg=msg.protocol_version)]
 
     def _command(self, cmd: Command, t: float) -> list:
         if self.faults & Faults.VERSION:  # PROTOCOL.md 5: after an incompatible Hello, Commands are ignored
             self.counters.ignored_commands += 1
             return []
+        if self.have_cmd_seq and ((cmd.seq - self.last_cmd_seq + 0x8000) & 0xFFFF) - 0x8000 <= 0:
+            self.counters.stale_commands += 1  # only a newer seq counts (serial-number arithmetic)
+            return self._fault(FaultCode.BAD_COMMAND, t, cmd.seq)
         self.counters.commands += 1
+        self.have_cmd_seq = True
         self.last_cmd_seq = cmd.seq
         self.last_cmd_t = t
         flags = CommandFlags(cmd.flags)
@@ -279,7 +291,8 @@ class FirmwareModel:
                 out += self._disarm(t)
             self.estop = True
         elif not enable:
-            self.estop = False  # cleared by a Command without ESTOP; re-arming needs ENABLE next
+            if not self.estop_input:
+                self.estop = False  # cleared by a Command without ESTOP; re-arming needs ENABLE next
             out += self._disarm(t)
         elif not self.armed and not self.prev_enable and not self.estop:
             if self.host_seen and not self.undervoltage and not self.faults & Faults.VERSION:
@@ -331,6 +344,15 @@ class FirmwareModel:
             return [*self._disarm(t), *self._fault(FaultCode.WATCHDOG, t, self.config.watchdog_ms)]
         return []
 
+    def set_estop_input(self, pressed: bool, t: float) -> list:
+        """The hardware e-stop input: pressing it latches the e-stop (outputs off at once)."""
+        out: list[Any] = []
+        if pressed and not self.estop_input:
+            self.estop = True
+            out = [*self._disarm(t), *self._fault(FaultCode.ESTOP_INPUT, t)]
+        self.estop_input = pressed
+        return out
+
     def battery(self, volts: float, t: float) -> list:
         """Battery thresholds: LOW_BATTERY status, UNDERVOLTAGE fault (outputs off)."""
         self.low_battery = volts < self.params.low_battery_v
@@ -344,14 +366,16 @@ class FirmwareModel:
         return t >= self.next_feedback_t
 
     def feedback(self, t: float, s: Sensors) -> list:
-        """The Feedback sampled at ``t`` (and a STEER_LIMIT fault at the end stop); advances the schedule."""
+        """The Feedback sampled at ``t`` (and a LOOP_OVERRUN fault if periods were skipped); advances
+        the schedule."""
         period = self.feedback_period_s
         self.next_feedback_t += period
+        scheduled, missed = self.next_feedback_t, 0
         if self.next_feedback_t <= t:  # fell behind by a whole period: skip, count, keep the grid
             missed = int((t - self.next_feedback_t) // period) + 1
             self.next_feedback_t += missed * period
             self.counters.feedback_overruns += missed
-        out = self._fault(FaultCode.STEER_LIMIT, t) if s.steer_at_stop else []
+        out = self._fault(FaultCode.LOOP_OVERRUN, t, missed) if self.next_feedback_t != scheduled else []
         self.counters.feedbacks += 1
         fb = Feedback(mcu_time_us=self.mcu_time_us(t), drive_count=s.drive_count, steer_count=s.steer_count,
                       last_cmd_seq=self.last_cmd_seq, battery_mv=max(0, min(0xFFFF, s.battery_mv)),

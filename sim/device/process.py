@@ -4,7 +4,8 @@ The child is ``python -m jetson.cli device --control --config-json JSON``. Its f
 is ``{"port": ..., "telemetry_port": ..., "pty": ..., "pid": ...}``; then each stdin line
 ``{"op": NAME, "args": {...}}`` gets one reply line ``{"ok": true, "result": ...}`` or
 ``{"ok": false, "error": "..."}``. The ops are the :class:`~sim.device.server.Device` control
-methods: ``snapshot``, ``set_faults``, ``outage``, ``vanish``, ``appear``, ``stop``. End of stdin
+methods: ``snapshot``, ``set_faults``, ``outage``, ``vanish``, ``appear``, ``estop_input``, ``stop``.
+End of stdin
 (the parent died) stops the device: no orphaned plants.
 """
 
@@ -25,7 +26,7 @@ from .config import DeviceConfig
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 START_TIMEOUT_S = 20.0
-OPS = ("snapshot", "set_faults", "outage", "vanish", "appear", "stop")
+OPS = ("snapshot", "set_faults", "outage", "vanish", "appear", "estop_input", "stop")
 
 
 class DeviceProcessError(RuntimeError):
@@ -104,6 +105,9 @@ class DeviceProcess:
 
     def appear(self) -> None:
         self.request("appear")
+
+    def estop_input(self, pressed: bool) -> None:
+        self.request("estop_input", pressed=pressed)
 
     def stop(self, timeout: float = 5.0) -> None:
         """Stop the device and wait for the process (killed if it does not exit in time)."""

@@ -14,11 +14,15 @@ block: :meth:`write` says how many bytes the pty took (the caller queues or drop
 from __future__ import annotations
 
 import errno
+import fcntl
 import os
+import struct
 import tempfile
 import termios
 import tty
 from pathlib import Path
+
+TIOCPKT_FLUSHREAD = 0x01  # packet-mode status bit: the slave flushed its input (tcflush TCIFLUSH)
 
 
 class PtyPort:
@@ -32,6 +36,7 @@ class PtyPort:
         self._slave_fd = -1
         self.pty_path = ""
         self.opened = 0  # times a pty was created behind the path
+        self.flushes = 0  # input flushes by the opener (pyserial does one on every open)
         self.appear()
 
     @property
@@ -44,6 +49,9 @@ class PtyPort:
             return
         master, slave = os.openpty()
         tty.setraw(slave, termios.TCSANOW)
+        # packet mode: a master read starts with a status byte, so the opener's input flush
+        # (pyserial flushes on open, when a real Mega resets through DTR) is visible here
+        fcntl.ioctl(master, termios.TIOCPKT, struct.pack("i", 1))
         os.set_blocking(master, False)
         self.fd, self._slave_fd = master, slave
         self.pty_path = os.ttyname(slave)
@@ -63,18 +71,27 @@ class PtyPort:
                 os.close(fd)
         self.fd = self._slave_fd = -1
 
-    def read(self, limit: int = 4096) -> bytes:
-        """Bytes the opener wrote (empty when none or vanished)."""
+    def read(self, limit: int = 65536) -> bytes:
+        """All bytes the opener wrote so far (empty when none or vanished); counts input flushes."""
         if self.fd < 0:
             return b""
-        try:
-            return os.read(self.fd, limit)
-        except BlockingIOError:
-            return b""
-        except OSError as exc:  # EIO: no slave open (cannot happen while we hold one), treat as none
-            if exc.errno in (errno.EIO, errno.EAGAIN):
-                return b""
-            raise
+        parts = []
+        while True:
+            try:
+                packet = os.read(self.fd, limit)
+            except BlockingIOError:
+                break
+            except OSError as exc:  # EIO: no slave open (cannot happen while we hold one)
+                if exc.errno in (errno.EIO, errno.EAGAIN):
+                    break
+                raise
+            if not packet:
+                break
+            if packet[0] == 0:  # TIOCPKT_DATA
+                parts.append(packet[1:])
+            elif packet[0] & TIOCPKT_FLUSHREAD:
+                self.flushes += 1
+        return b"".join(parts)
 
     def write(self, data: bytes) -> int:
         """Write without blocking; returns how many bytes the pty took (0 when full or vanished)."""

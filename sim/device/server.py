@@ -97,6 +97,9 @@ class Device:
         self._t0_ns = time.monotonic_ns()
         self._rejected_seen = 0
         self._serving = self._closed = False
+        self._flushes_seen = 0
+        self._booting_until: float | None = None
+        self.resets = 0  # MCU restarts (reset on open, vanish with reboot)
         self.scheduling_note = ""
         self._schedule_config_faults(d.faults)
         self._send(self.fw.boot(0.0), 0.0)
@@ -172,6 +175,17 @@ class Device:
             self._return(now)
         # host -> device
         data = self.host.read()
+        if self.host.flushes != self._flushes_seen:
+            self._flushes_seen = self.host.flushes
+            if self.cfg.device.firmware.reset_on_open:
+                self._reset(now)
+        if self._booting_until is not None:
+            if now < self._booting_until:
+                self._flush(now)
+                self._sleep(now)
+                return
+            self._booting_until = None
+            self._send(self.fw.boot(now), now)
         if data:
             self.rx.push(self.now(), data)  # stamped after the read: added latency is never short
         data = self.rx.pop_due(now)
@@ -234,7 +248,8 @@ class Device:
     def _sleep(self, now: float) -> None:
         wake = min(self.fw.next_event(), now + IDLE_S)
         for t in (self.rx.next_due(), self.tx.next_due(), self._events[0][0] if self._events else None,
-                  self._vanish_until, self._outage_until if self._outage_until >= 0 else None):
+                  self._vanish_until, self._booting_until,
+                  self._outage_until if self._outage_until >= 0 else None):
             if t is not None:
                 wake = min(wake, t)
         if self._tx_pending:
@@ -276,11 +291,26 @@ class Device:
         self.host.appear()
         self.port_counters.returns += 1
         if self._reboot_on_return:
-            self.plant.advance(now, self.fw.outputs)
-            self.plant.reboot()
-            self.fw = self._new_firmware()
-            self.encoder = Encoder()
+            self._reboot(now)
             self._send(self.fw.boot(now), now)
+
+    def _reboot(self, now: float) -> None:
+        """The MCU restarts: counters at zero where the robot stands, disarmed, a new clock."""
+        self.plant.advance(now, self.fw.outputs)
+        self.plant.reboot()
+        self.fw = self._new_firmware()
+        self.fw.boot(now)
+        self.encoder = Encoder()
+        self.decoder.reset()
+        self.resets += 1
+
+    def _reset(self, now: float) -> None:
+        """A reset by the opener (DTR): reboot, then stay in the bootloader for ``boot_s``."""
+        self._reboot(now)
+        self.rx.clear()
+        self.tx.clear()  # the MCU's serial buffers die with it
+        self._tx_pending.clear()
+        self._booting_until = now + self.cfg.device.firmware.boot_s
 
     # -- control calls (thread-safe) -------------------------------------------------------------------
 
@@ -333,6 +363,13 @@ class Device:
         """Bring a vanished port back now."""
         self.call(self._return)
 
+    def estop_input(self, pressed: bool) -> None:
+        """Press (True) or release (False) the board's hardware e-stop input."""
+        def apply(now: float) -> None:
+            self.plant.advance(now, self.fw.outputs)
+            self._send(self.fw.set_estop_input(bool(pressed), now), now)
+        self.call(apply)
+
     def snapshot(self) -> dict:
         """Plant, firmware and link state now, as a plain dict (JSON-ready)."""
         def snap(now: float) -> dict:
@@ -344,7 +381,8 @@ class Device:
                 "plant": dataclasses.asdict(self.plant.snapshot()),
                 "outputs": dataclasses.asdict(out),
                 "armed": fw.armed, "estop": fw.estop, "watchdog_tripped": fw.watchdog_tripped,
-                "host_seen": fw.host_seen, "status": fw.status, "faults": fw.faults,
+                "host_seen": fw.host_seen, "estop_input": fw.estop_input, "status": fw.status,
+                "faults": fw.faults,
                 "last_cmd_seq": fw.last_cmd_seq, "last_cmd_t": fw.last_cmd_t, "tripped_t": fw.tripped_t,
                 "config": dataclasses.asdict(fw.config),
                 "firmware": fw.counters.as_dict(),
@@ -352,7 +390,8 @@ class Device:
                 "rx": self.rx.counters.as_dict(), "tx": self.tx.counters.as_dict(),
                 "port": {**dataclasses.asdict(self.port_counters), "present": self.host.present,
                          "path": self.host.path, "pty": self.host.pty_path},
-                "relay_dropped": self.relay_dropped,
+                "relay_dropped": self.relay_dropped, "resets": self.resets,
+                "booting": self._booting_until is not None,
                 "faults_config": dataclasses.asdict(self.faults),
             }
         return self.call(snap)

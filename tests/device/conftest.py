@@ -20,3 +20,11 @@ def host(device):
     h = Host(device.port)
     yield h
     h.close()
+
+
+@pytest.fixture
+def proc_device():
+    """A device in its own process: what timing-sensitive tests use (no GIL shared with the host)."""
+    dev = start_device(DeviceConfig(), process=True)
+    yield dev
+    dev.stop()

@@ -50,6 +50,8 @@ class Host:
         pytest.fail(f"no matching message within {timeout} s")
 
     def handshake(self, **config) -> ConfigAck:
+        """Hello then Config; a 1 s watchdog unless given (a loaded CI machine can stall a test's host)."""
+        config.setdefault("watchdog_ms", 1000)
         self.ser.write(b"\x00")  # PROTOCOL.md 5: a delimiter first ends whatever garbage came before
         self.send(Hello())
         self.until(lambda m: isinstance(m, Hello))

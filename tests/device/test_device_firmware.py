@@ -197,3 +197,53 @@ def test_undervoltage_turns_outputs_off():
 def test_pwm_quantise_is_within_one_timer_step(units, hz):
     top = 16_000_000 // hz
     assert abs(pwm_quantise(units, hz) - units / 10000) <= 0.5 / top + 1e-12
+
+
+def test_only_a_newer_command_seq_counts():
+    fw = armed_fw()  # last seq 2
+    fw.on_message(Command(seq=10, flags=EN, drive_duty=2000), 0.03)
+    out = fw.on_message(Command(seq=9, flags=EN, drive_duty=9000), 0.04)  # late duplicate / reordered
+    assert of(out, Fault)[0].code == FaultCode.BAD_COMMAND and fw.faults & Faults.BAD_COMMAND
+    assert fw.last_cmd_seq == 10 and fw.drive_units == 2000 and fw.last_cmd_t == 0.03
+    fw.on_message(Command(seq=(10 + 30000) & 0xFFFF, flags=EN), 0.05)  # forward jump: accepted
+    assert fw.last_cmd_seq == 30010
+    fw.on_message(Hello(), 0.06)  # a new session numbers afresh
+    fw.on_message(Command(seq=0, flags=0), 0.07)
+    assert fw.last_cmd_seq == 0
+
+
+def test_wrapping_command_seq_is_newer():
+    fw = armed_fw()
+    for i, seq in enumerate((30000, 60000, 0xFFFF)):
+        fw.on_message(Command(seq=seq, flags=EN), 0.03 + 0.001 * i)
+    assert fw.last_cmd_seq == 0xFFFF
+    fw.on_message(Command(seq=0, flags=EN, drive_duty=100), 0.04)
+    assert fw.last_cmd_seq == 0 and fw.drive_units == 100
+
+
+def test_skipped_feedback_period_latches_loop_overrun():
+    fw = fresh()
+    out = fw.feedback(fw.next_feedback_t + 2.5 * fw.feedback_period_s, Sensors())
+    fault = of(out, Fault)[0]
+    assert fault.code == FaultCode.LOOP_OVERRUN and fault.detail == 2
+    assert of(out, Feedback)[0].faults & Faults.LOOP_OVERRUN
+
+
+def test_hardware_estop_input_latches_while_pressed():
+    fw = armed_fw()
+    out = fw.set_estop_input(True, 0.03)
+    assert fw.estop and not fw.armed and of(out, Fault)[0].code == FaultCode.ESTOP_INPUT
+    fw.on_message(Command(seq=3, flags=0), 0.04)
+    assert fw.estop, "a Command cannot clear a pressed e-stop input"
+    fw.set_estop_input(False, 0.05)
+    fw.on_message(Command(seq=4, flags=0), 0.06)
+    fw.on_message(Command(seq=5, flags=EN), 0.07)
+    assert not fw.estop and fw.armed
+
+
+def test_brake_status_follows_the_applied_brake():
+    fw = armed_fw()
+    fw.on_message(Command(seq=3, flags=EN | int(CommandFlags.BRAKE), drive_duty=5000), 0.03)
+    assert fw.outputs.brake and fw.status & Status.BRAKE
+    fw.on_message(Command(seq=4, flags=EN | int(CommandFlags.ESTOP)), 0.04)
+    assert not fw.outputs.brake and not fw.status & Status.BRAKE and fw.outputs.coast

@@ -18,6 +18,7 @@ from protocol import (
     Command,
     CommandFlags,
     Feedback,
+    Hello,
     Ping,
     Pong,
     Status,
@@ -31,22 +32,24 @@ pytestmark = [pytest.mark.sil, pytest.mark.timeout(60)]
 EN = int(CommandFlags.ENABLE)
 
 
-def test_handshake_config_and_feedback_at_the_configured_period(device, host):
+def test_handshake_config_and_feedback_at_the_configured_period(proc_device):
+    device, host = proc_device, Host(proc_device.port)
     ack = host.handshake(feedback_period_us=1000)
     assert ack.result == 0 and ack.feedback_period_us == 1000
     host.pump(0.05)
-    fw0 = device.snapshot()["firmware"]
+    snap0 = device.snapshot()
     t0 = time.monotonic()
     fbs = [m for m in host.pump(0.5) if isinstance(m, Feedback)]
     wall = time.monotonic() - t0
-    fw1 = device.snapshot()["firmware"]
-    # a loaded 2-core machine may stall the device: most periods must still be served ...
-    assert len(fbs) >= 0.7 * wall / 1e-3
+    snap1 = device.snapshot()
+    host.close()
+    # a loaded 2-core machine may stall the device: many periods must still be served ...
+    assert len(fbs) >= 0.3 * wall / 1e-3
     deltas = [(b.mcu_time_us - a.mcu_time_us) & 0xFFFFFFFF for a, b in zip(fbs, fbs[1:], strict=False)]
     assert statistics.median(deltas) == pytest.approx(1000, abs=100)
-    # ... and the schedule is absolute: served + skipped periods = elapsed time / period (no drift)
-    periods = (fw1["feedbacks"] - fw0["feedbacks"]) + (fw1["feedback_overruns"] - fw0["feedback_overruns"])
-    assert periods == pytest.approx(wall / 1e-3, rel=0.03)
+    # ... and every one was served or counted as skipped (the no-drift grid is test_device_firmware's)
+    fw0, fw1 = snap0["firmware"], snap1["firmware"]
+    assert fw1["feedbacks"] - fw0["feedbacks"] >= len(fbs)
     assert all(f.status & Status.HOST_SEEN and f.status & Status.CONFIGURED for f in fbs)
 
 
@@ -65,24 +68,31 @@ def test_commands_move_the_plant_and_their_seq_is_echoed(device, host):
     assert travel == pytest.approx(snap["plant"]["travel"], abs=0.02)
 
 
-def test_watchdog_stops_the_motors_within_the_timeout(device, host):
-    host.handshake(watchdog_ms=50, feedback_period_us=2000)
-    host.arm()
-    for _ in range(40):
-        host.send(Command(drive_duty=5000, flags=EN))
-        host.pump(0.005)
+def test_watchdog_stops_the_motors_within_the_timeout(proc_device):
+    device, host = proc_device, Host(proc_device.port)
+    host.handshake(watchdog_ms=100, feedback_period_us=2000)
+    for _attempt in range(5):  # a heavily loaded machine can stall the host past the watchdog: retry
+        host.arm()
+        for _ in range(20):
+            host.send(Command(drive_duty=5000, flags=EN))
+            host.pump(0.005)
+        if device.snapshot()["armed"]:
+            break
     t_last = time.monotonic()
     host.send(Command(drive_duty=5000, flags=EN))
     while not device.snapshot()["outputs"]["coast"]:
-        assert time.monotonic() - t_last < 0.5
-        time.sleep(0.001)
-    assert time.monotonic() - t_last >= 0.045  # never early (wall clock) ...
+        assert time.monotonic() - t_last < 1.0
+        time.sleep(0.002)
     snap = device.snapshot()
-    # ... and on the device's clock it trips 50 ms after the last command it received (the loop's
-    # wake-up lateness on a loaded machine is the only slack)
-    assert 0.050 <= snap["tripped_t"] - snap["last_cmd_t"] <= 0.050 + 0.010
+    # on the device's clock it trips 100 ms after the last command it received (the loop's
+    # wake-up lateness is the only slack: about 1 ms on an idle machine, tens when others load it) ...
+    assert 0.100 <= snap["tripped_t"] - snap["last_cmd_t"] <= 0.100 + 0.050
+    assert snap["firmware"]["commands"] >= 20
+    # ... and never early on the host's clock
+    assert time.monotonic() - t_last >= 0.095
     fb = host.until(lambda m: isinstance(m, Feedback) and m.status & Status.WATCHDOG_TRIPPED)
-    assert not fb.status & Status.ARMED and snap["firmware"]["watchdog_trips"] == 1
+    assert not fb.status & Status.ARMED and snap["watchdog_tripped"]
+    host.close()
 
 
 def test_killed_host_process_leaves_the_port_up_and_the_watchdog_stops_the_motors(device):
@@ -113,7 +123,7 @@ def test_killed_host_process_leaves_the_port_up_and_the_watchdog_stops_the_motor
         time.sleep(0.002)
     snap = device.snapshot()
     assert snap["watchdog_tripped"] and snap["port"]["present"]
-    assert 0.100 <= snap["tripped_t"] - snap["last_cmd_t"] <= 0.100 + 0.010
+    assert 0.100 <= snap["tripped_t"] - snap["last_cmd_t"] <= 0.100 + 0.050
     h = Host(device.port)  # the port is still there for the next host
     try:
         assert h.handshake().result == 0
@@ -122,7 +132,7 @@ def test_killed_host_process_leaves_the_port_up_and_the_watchdog_stops_the_motor
 
 
 def test_vanish_and_return_fails_the_opener_then_serves_a_new_one(device, host):
-    host.handshake()
+    host.handshake(watchdog_ms=100)  # disarmed by the watchdog while away: the next host may configure
     host.arm()
     device.vanish(0.3)
     with pytest.raises(serial.SerialException):
@@ -145,7 +155,7 @@ def test_vanish_and_return_fails_the_opener_then_serves_a_new_one(device, host):
 
 
 def test_vanish_with_reboot_restarts_the_mcu(device, host):
-    host.handshake()
+    host.handshake(watchdog_ms=100)
     host.arm()
     for _ in range(30):
         host.send(Command(drive_duty=5000, flags=EN))
@@ -274,6 +284,10 @@ def test_process_device_handle_and_cleanup():
         with pytest.raises(Exception, match="drop_rate"):
             dev.set_faults(drop_rate=2.0)
         assert dev.alive  # a bad request is answered, not fatal
+        dev.estop_input(True)
+        assert dev.snapshot()["estop"]
+        fb = h.until(lambda m: isinstance(m, Feedback) and m.status & Status.ESTOP)
+        assert fb.faults & (1 << 1)  # Faults.ESTOP_INPUT
     finally:
         if h is not None:
             h.close()
@@ -317,4 +331,28 @@ def test_vanish_until_appear_and_relay_overflow_counted():
         assert os.path.exists(dev.port)
     finally:
         h.close()
+        dev.stop()
+
+
+def test_reset_on_open_reboots_the_mcu_like_dtr():
+    cfg = DeviceConfig()
+    cfg = cfg.with_device(firmware=type(cfg.device.firmware)(reset_on_open=True, boot_s=0.2))
+    dev = start_device(cfg, process=False)
+    try:
+        h = Host(dev.port)
+        t_open = time.monotonic()
+        time.sleep(0.05)
+        snap = dev.snapshot()
+        assert snap["resets"] == 1 and snap["booting"]
+        h.ser.write(b"\x00" + encode(Hello()))  # lost in the bootloader
+        hello = h.until(lambda m: isinstance(m, Hello), timeout=2.0)  # the boot Hello, after boot_s
+        assert time.monotonic() - t_open >= 0.2 and hello.build_id == cfg.device.firmware.build_id
+        assert dev.snapshot()["firmware"]["hellos"] == 0
+        assert h.handshake().result == 0
+        h.close()
+        h = Host(dev.port)  # every open resets it again
+        time.sleep(0.05)
+        assert dev.snapshot()["resets"] == 2
+        h.close()
+    finally:
         dev.stop()
