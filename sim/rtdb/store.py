@@ -109,8 +109,12 @@ class Database:
             raise tree.TreeError("invalid data; a PATCH body must be an object")
         normalized = {}
         for rel, value in children.items():
-            tree.parse_path(rel)
             normalized["/".join(tree.parse_path(rel))] = tree.normalize(value)
+        paths = sorted(tree.parse_path(k) for k in normalized)
+        for a, b in zip(paths, paths[1:], strict=False):   # as Firebase: no path may contain another
+            if b[:len(a)] == a:
+                raise tree.TreeError(f"invalid data; path {tree.path_text(a)} is an ancestor of "
+                                     f"{tree.path_text(b)} in the same update")
         with self._lock:
             self._check_open()
             self._root = tree.update_at(self._root, path, normalized)

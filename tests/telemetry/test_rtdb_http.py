@@ -259,3 +259,10 @@ def test_random_requests_never_break_the_server(rtdb, method, path, body, token,
         conn.close()
     assert rtdb.stats["internal_errors"] == 0
     assert call(rtdb, "GET", "/.json", bearer="owner")[0] == 200          # still serving
+
+
+def test_a_multi_path_update_with_overlapping_paths_is_refused(rtdb):
+    status, _, body = call(rtdb, "PATCH", "/robots/clmr-01.json", {"status": {"x": 1}, "status/y": 2},
+                           bearer="owner")
+    assert status == 400 and "ancestor" in body["error"]
+    assert admin_get(rtdb, "/robots.json") is None
