@@ -356,3 +356,27 @@ def test_reset_on_open_reboots_the_mcu_like_dtr():
         h.close()
     finally:
         dev.stop()
+
+
+def test_device_process_exits_when_its_parent_dies():
+    script = ("import json, time\nfrom sim.device import start_device\n"
+              "dev = start_device()\nprint(json.dumps({'pid': dev.pid, 'port': dev.port}), flush=True)\n"
+              "time.sleep(60)\n")
+    parent = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    info = json.loads(parent.stdout.readline())
+    assert os.path.exists(info["port"])
+    os.kill(parent.pid, signal.SIGKILL)
+    parent.wait()
+    deadline = time.monotonic() + 5.0
+    while os.path.exists(info["port"]) or _alive(info["pid"]):
+        assert time.monotonic() < deadline, "the orphaned device kept running"
+        time.sleep(0.05)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    with open(f"/proc/{pid}/stat") as f:  # a zombie waiting for its reaper is not running
+        return f.read().split(")")[1].split()[0] != "Z"
