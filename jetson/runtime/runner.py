@@ -60,7 +60,6 @@ COLUMNS = (
 )
 STOP_FRAMES = 3  # zero commands sent when the run ends
 PROGRESS_EVERY_S = 0.5
-START_GRACE_S = 10.0  # a run with a duration gives up 1.5 x duration + this if never finished
 NO_CONTROL = (math.nan,) * 11  # e_v .. eps_hat of a cycle without control
 
 
@@ -263,7 +262,7 @@ class Runtime:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             self._cyclelog = CycleLog(self.out_dir / "cycles.csv", COLUMNS)
         clock = FixedRateClock(self.rates.period_us * 1000, spin_ns=int(rt.loop.spin_us * 1000))
-        wall_cap = 1.5 * duration + START_GRACE_S if duration > 0 else math.inf
+        wall_cap = 1.5 * duration + rt.loop.give_up_s if duration > 0 else math.inf
         next_progress = 0.0
         t = 0.0
         try:

@@ -205,3 +205,33 @@ def test_telemetry_reaches_the_realtime_database_through_the_forwarder(device_fo
     # about 25 Hz for 3 s, none lost on the way
     assert len(samples) >= 60 and counters["dropped"] == 0 and counters["sent"] >= len(samples)
     assert all(math.isfinite(v) for smp in samples.values() for v in smp.values() if isinstance(v, float))
+
+
+@pytest.mark.timeout(60)
+def test_udp_velocity_reference_drives_and_its_timeout_stops_the_robot(device_for, sil_config, tmp_path):
+    import socket
+
+    cfg = sil_config(reference={"source": "udp", "udp_port": 0, "udp_timeout_s": 0.3})
+    dev = device_for(cfg)
+    rt = Runtime(cfg, dev.port, tmp_path, log=lambda m: None)
+    seen = {}
+
+    def navigation_stack():
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        start = time.monotonic()
+        while time.monotonic() - start < 2.0:
+            tx.sendto(json.dumps({"v": 0.4, "delta": 0.15}).encode(), rt.udp.address)
+            tx.sendto(b"{broken", rt.udp.address)
+            time.sleep(0.05)
+        seen["driving"] = dev.snapshot()["plant"]
+        tx.close()
+
+    th = threading.Thread(target=navigation_stack)
+    th.start()
+    s = rt.run(3.5)
+    th.join()
+    final = dev.snapshot()["plant"]
+    assert seen["driving"]["v"] == pytest.approx(0.4, abs=0.05)
+    assert seen["driving"]["delta"] == pytest.approx(0.15, abs=0.03)
+    assert abs(final["v"]) < 0.05  # stopped by the timeout
+    assert s["udp"]["accepted"] >= 20 and s["udp"]["rejected"] >= 20 and s["udp"]["timeouts"] >= 1
