@@ -22,6 +22,7 @@ from collections.abc import Callable
 from concurrent.futures import Future
 from typing import Any
 
+from jetson.runtime.clock import try_realtime
 from protocol import Decoder, Encoder, encode
 
 from .config import DeviceConfig, FaultParams, SchedulingParams, fault_params
@@ -44,24 +45,13 @@ class PortCounters:
     returns: int = 0
 
 
-def apply_scheduling(p: SchedulingParams) -> str:
-    """Pin and prioritise the calling thread as configured; returns what was done (or why not)."""
-    notes = []
-    if p.cpu >= 0:
-        try:
-            os.sched_setaffinity(0, {p.cpu})
-            notes.append(f"pinned to CPU {p.cpu}")
-        except (OSError, ValueError) as exc:
-            notes.append(f"CPU pinning refused: {exc}")
-    if p.realtime_priority > 0:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(p.realtime_priority))
-            notes.append(f"SCHED_FIFO {p.realtime_priority}")
-        except (OSError, AttributeError) as exc:
-            notes.append(f"SCHED_FIFO refused ({exc}): normal scheduling")
-    if notes and any("refused" in n for n in notes):
-        print("SIL device: " + "; ".join(notes), file=sys.stderr)
-    return "; ".join(notes)
+def apply_scheduling(p: SchedulingParams) -> list[str]:
+    """Prioritise and pin the calling thread as configured (the runtime's ``try_realtime``); returns
+    what could not be done, also printed as a warning."""
+    problems = try_realtime(p.realtime_priority, p.cpu) if p.realtime_priority > 0 or p.cpu >= 0 else []
+    if problems:
+        print("SIL device: " + "; ".join(problems) + " (normal scheduling)", file=sys.stderr)
+    return problems
 
 
 class Device:
@@ -100,7 +90,7 @@ class Device:
         self._flushes_seen = 0
         self._booting_until: float | None = None
         self.resets = 0  # MCU restarts (reset on open, vanish with reboot)
-        self.scheduling_note = ""
+        self.scheduling_problems: list[str] = []
         self._schedule_config_faults(d.faults)
         self._send(self.fw.boot(0.0), 0.0)
 
@@ -155,7 +145,7 @@ class Device:
     def serve(self) -> None:
         """Run until :meth:`stop` (in this thread)."""
         self._serving = True
-        self.scheduling_note = apply_scheduling(self.cfg.device.scheduling)
+        self.scheduling_problems = apply_scheduling(self.cfg.device.scheduling)
         try:
             while not self._stop.is_set():
                 self._iterate()

@@ -380,3 +380,19 @@ def _alive(pid: int) -> bool:
         return False
     with open(f"/proc/{pid}/stat") as f:  # a zombie waiting for its reaper is not running
         return f.read().split(")")[1].split()[0] != "Z"
+
+
+def test_scheduling_is_applied_to_the_device_loop_or_reported():
+    from sim.device.config import SchedulingParams
+
+    cfg = DeviceConfig().with_device(scheduling=SchedulingParams(realtime_priority=10, cpu=0))
+    dev = start_device(cfg, process=False)
+    try:
+        dev.snapshot()  # the loop has started
+        tid = dev._thread.native_id
+        if dev.scheduling_problems:  # no CAP_SYS_NICE here: said, not silently ignored
+            assert any("SCHED_FIFO" in p for p in dev.scheduling_problems)
+        else:
+            assert os.sched_getscheduler(tid) == os.SCHED_FIFO and os.sched_getaffinity(tid) == {0}
+    finally:
+        dev.stop()
