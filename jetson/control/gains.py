@@ -83,8 +83,8 @@ class AnftsmcGains:
 class SmcGains:
     """Classical SMC baseline: ``s = e + c ∫e``, reaching law ``-k1 s - k2 s/(|s|+σ)``."""
 
-    c: float = bounded(1.0, 0.0, 1e4, doc="integral weight of the linear surface")
-    k1: float = bounded(5.0, 0.0, 1e6, lo_open=True, doc="linear reaching gain")
+    c: float = bounded(3.0, 0.0, 1e4, doc="integral weight of the linear surface")
+    k1: float = bounded(12.0, 0.0, 1e6, lo_open=True, doc="linear reaching gain")
     k2: float = bounded(1.0, 0.0, 1e6, doc="switching gain")
     sigma: float = bounded(0.8, 0.0, 100.0, lo_open=True, doc="σ of s/(|s|+σ)")
     limits: Limits = Limits()
