@@ -1,0 +1,62 @@
+"""A real SIL run (runtime -> SIL device -> Serial1 pty -> forwarder -> local database), checked
+through firebase-admin against the runtime's own cycle log: every telemetry sample the runtime
+sent is in the database, in order, with the values the runtime logged."""
+
+from __future__ import annotations
+
+import csv
+import math
+import struct
+
+import firebase_admin
+import pytest
+from firebase_admin import db as fdb
+from telemetry_frames import wait_for
+
+pytestmark = [pytest.mark.telemetry, pytest.mark.timeout(90)]
+
+
+def f32(x: float) -> float:
+    return struct.unpack("<f", struct.pack("<f", x))[0]
+
+
+def test_a_sil_run_arrives_complete_in_order_and_as_logged(tmp_path):
+    from jetson.runtime.robot_config import load_robot_config, merge_tables
+    from jetson.runtime.runner import Runtime
+    from sim.sil import ROBOT_ID, TelemetryStack, launch, sil_overrides
+
+    cfg = load_robot_config(overrides=merge_tables(sil_overrides(20), {}))
+    dev = launch(cfg, log=lambda m: None)
+    tel = TelemetryStack(dev.telemetry_port)
+    app = firebase_admin.initialize_app(options={"databaseURL": tel.db_url + "/?ns=clmr"}, name="sil-run")
+    try:
+        runtime = Runtime(cfg, dev.port, tmp_path, log=lambda m: None)
+        every = runtime.rates.telemetry_every
+        summary = runtime.run(3.0)
+        robot = fdb.reference(f"/robots/{ROBOT_ID}", app=app)
+        with (tmp_path / "cycles.csv").open() as fh:
+            cycles = list(csv.DictReader(fh))
+        # the cycles whose telemetry the runtime sent: every `every`-th, once the MCU state is known
+        sent = [k for k, row in enumerate(cycles) if k % every == 0 and row["x"] not in ("", "nan")]
+        assert wait_for(lambda: (robot.child("forwarder").get() or {}).get("sent", 0) >= len(sent), 10)
+        runs = robot.child("runs").get(shallow=True)
+        assert len(runs) == 1
+        samples = robot.child(f"runs/{next(iter(runs))}/samples").order_by_key().get()
+        forwarder = robot.child("forwarder").get()
+    finally:
+        firebase_admin.delete_app(app)
+        counters = tel.stop()
+        dev.stop()
+    assert summary["armed_cycles"] > 100 and len(sent) > 50, (summary["armed_cycles"], len(sent), every)
+    indices = [v["i"] for v in samples.values()]
+    assert indices == sent, (len(indices), len(sent))            # complete and in order
+    assert list(samples) == [f"{i:010d}" for i in indices]
+    for rec in samples.values():                                  # as the runtime logged them
+        row = cycles[rec["i"]]
+        for key in ("x", "y", "theta", "v", "delta", "e_v", "torque_drive", "k1_v", "eps_hat"):
+            logged = float(row[key])
+            if math.isfinite(logged):
+                assert rec[key] == pytest.approx(f32(logged), rel=1e-6, abs=1e-9), (rec["i"], key)
+        assert rec["t"] == pytest.approx(float(row["t"]), abs=1e-3)
+        assert rec["armed"] == bool(int(float(row["status"])) & 1)
+    assert forwarder["dropped"] == 0 and counters["dropped"] == 0 and counters["decoder"]["crc_errors"] == 0
