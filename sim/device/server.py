@@ -112,10 +112,10 @@ class Device:
                                 baud=w.baud, bits_per_byte=w.bits_per_byte)
         self.faults = f
 
-    def _schedule_config_faults(self, f: FaultParams) -> None:
-        if f.outage_at_s >= 0.0 and f.outage_s > 0.0:
+    def _schedule_config_faults(self, f: FaultParams, which: tuple[str, ...] = ("outage", "vanish")) -> None:
+        if "outage" in which and f.outage_at_s >= 0.0 and f.outage_s > 0.0:
             self._at(f.outage_at_s, lambda t: self._outage(t, f.outage_s))
-        if f.vanish_at_s >= 0.0:
+        if "vanish" in which and f.vanish_at_s >= 0.0:
             self._at(f.vanish_at_s, lambda t: self._vanish(t, f.vanish_s, f.vanish_reboot))
 
     def _at(self, t: float, fn: Callable[[float], None]) -> None:
@@ -332,9 +332,9 @@ class Device:
         def apply(now: float) -> FaultParams:
             f = fault_params(self.faults, changes)
             self._apply_faults(f)
-            sched = {k for k in changes if k.startswith(("outage", "vanish"))}
-            if sched:
-                self._schedule_config_faults(f)
+            which = tuple(w for w in ("outage", "vanish") if any(k.startswith(w) for k in changes))
+            if which:  # a new scheduled outage / vanish (device time; in the past: at once)
+                self._schedule_config_faults(f, which)
             return f
         return self.call(apply)
 
