@@ -10,11 +10,12 @@ robot.toml: these sections plus the robot, controller, motor and encoder section
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 from jetson.config import ConfigError, bounded, from_mapping, load_toml
+from jetson.reference import TRAJECTORIES
 
 DEFAULT_ROBOT_TOML = Path(__file__).resolve().parent.parent / "robot.toml"
 
@@ -94,7 +95,7 @@ class ReferenceConfig:
     """``[reference]``: where (v_r, omega_r) come from."""
 
     source: str = bounded("trajectory", choices=("trajectory", "udp"), doc="trajectory or external UDP input")
-    trajectory: str = bounded("circle", doc="a trajectory of jetson.reference (e.g. circle)")
+    trajectory: str = bounded("circle", choices=TRAJECTORIES, doc="a trajectory of jetson.reference")
     mode: str = bounded("tracking", choices=("tracking", "velocity"),
                         doc="tracking: correct (v_r, omega_r) from the measured pose; velocity: open loop")
     udp_bind: str = bounded("127.0.0.1", doc="address the UDP reference input listens on")
@@ -121,7 +122,7 @@ class RuntimeSections:
     actuation: ActuationConfig = field(default_factory=ActuationConfig)
 
 
-RUNTIME_SECTIONS = ("link", "loop", "supervisor", "estimator", "reference", "actuation")
+RUNTIME_SECTIONS = tuple(f.name for f in fields(RuntimeSections))
 OTHER_SECTIONS = ("robot", "controller", "tracking", "motors", "encoders", "device")
 
 
