@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import logging
 import signal
 import sys
@@ -34,6 +35,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-v", "--verbose", action="store_true", help="log every request (tokens redacted)")
 
 
+def _loopback(host: str) -> bool:
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return host == "localhost"
+
+
 def main(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
@@ -51,6 +59,9 @@ def main(args: argparse.Namespace) -> int:
     except (ConfigError, RulesError, ValueError, OSError) as exc:
         print(f"clmr rtdb: {exc}", file=sys.stderr)
         return 2
+    if not _loopback(db.host):
+        print(f"clmr rtdb: WARNING: listening on {db.host}, not loopback: plain HTTP, tokens travel in clear "
+              "and 'Bearer owner' is refused from other hosts", file=sys.stderr, flush=True)
     if args.tokens_out:
         write_names(args.tokens_out, db.tokens)
     print(f"Realtime Database on {db.url}  (firebase-admin: databaseURL={db.database_url()}"
