@@ -178,7 +178,7 @@ class Decoder:
     def feed(self, data: bytes) -> list:
         out: list = []
         try:
-            parts = (self._buf + bytes(data)).split(b"\x00")
+            parts = (self._buf + data).split(b"\x00")  # bytes + any bytes-like object -> bytes
         except TypeError:
             return out  # not bytes-like: nothing to decode
         tail = parts.pop()
