@@ -158,8 +158,17 @@ def codec_rows() -> list[tuple]:
             lambda s=pst_stream, f=spec.fmt: pst_decode_all(s, f), N_FRAMES)
         dec_frame, _, dec_frame_x = paired_rates(
             dec_own_frame, lambda s=pst_stream, f=spec.fmt: pst_decode_all(s, f), N_FRAMES)
+        saved = own_cobs.decode_raw, own_cobs.DECODE_ERRORS
+        own_cobs.decode_raw, own_cobs.DECODE_ERRORS = own_cobs.decode_py, (own_cobs.CobsError,)
+        try:  # the same without the cobs C extension (a Jetson without the package)
+            dec_pure, _, dec_pure_x = paired_rates(
+                lambda s=stream: protocol.Decoder().feed(s),
+                lambda s=pst_stream, f=spec.fmt: pst_decode_all(s, f), N_FRAMES)
+        finally:
+            own_cobs.decode_raw, own_cobs.DECODE_ERRORS = saved
         rows.append((name, len(payload), len(frame), len(pst_stream) // N_FRAMES,
-                     enc_own, enc_base, enc_x, dec_own, dec_frame, dec_base, dec_x, dec_frame_x))
+                     enc_own, enc_base, enc_x, dec_own, dec_frame, dec_base, dec_x, dec_frame_x,
+                     dec_pure, dec_pure_x))
     return rows
 
 
@@ -229,12 +238,16 @@ def main() -> int:
     print("Codec speed, frames/s (clmr = protocol.encode / Decoder.feed; baseline = pySerialTransfer "
           "tx_struct_obj+send / available+unpack on the same payload, in-memory port)")
     hdr = (f"{'message':<9} {'payload':>7} {'wire clmr':>9} {'wire PST':>8} {'enc clmr':>10} {'enc PST':>9} "
-           f"{'enc x':>6} {'dec clmr':>10} {'dec/frame':>10} {'dec PST':>9} {'dec x':>6} {'dec/frame x':>11}")
+           f"{'enc x':>6} {'dec clmr':>10} {'dec/frame':>10} {'dec PST':>9} {'dec x':>6} {'dec/frame x':>11} "
+           f"{'dec pure':>9} {'pure x':>6}")
     print(hdr)
-    for name, pay, wire_own, wire_pst, e_own, e_pst, e_x, d_own, d_frame, d_pst, d_x, df_x in codec_rows():
+    for (name, pay, wire_own, wire_pst, e_own, e_pst, e_x, d_own, d_frame, d_pst, d_x, df_x,
+         d_pure, dp_x) in codec_rows():
         print(f"{name:<9} {pay:>6}B {wire_own:>8}B {wire_pst:>7}B {e_own:>10,.0f} {e_pst:>9,.0f} "
-              f"{e_x:>5.1f}x {d_own:>10,.0f} {d_frame:>10,.0f} {d_pst:>9,.0f} {d_x:>5.1f}x {df_x:>10.1f}x")
-    print("  dec clmr: whole buffer per feed(); dec/frame: one feed() per frame;")
+              f"{e_x:>5.1f}x {d_own:>10,.0f} {d_frame:>10,.0f} {d_pst:>9,.0f} {d_x:>5.1f}x {df_x:>10.1f}x "
+              f"{d_pure:>9,.0f} {dp_x:>5.1f}x")
+    print("  dec clmr: whole buffer per feed(); dec/frame: one feed() per frame; dec pure: whole buffer,")
+    print("  pure-Python COBS (no cobs package);")
     print("  x = median over alternating runs of (clmr rate / pySerialTransfer rate)")
     print("  wire: clmr = payload + 4 header (version, type, seq) + 1 COBS + 3 CRC-16 trailer + 1 delimiter;")
     print("        pySerialTransfer = payload + start, id, overhead, length, CRC-8, stop (no version or seq)")
