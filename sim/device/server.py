@@ -23,7 +23,7 @@ from concurrent.futures import Future
 from typing import Any
 
 from jetson.runtime.clock import try_realtime
-from protocol import Decoder, Encoder, encode
+from protocol import Decoder, Encoder
 
 from .config import DeviceConfig, FaultParams, SchedulingParams, fault_params
 from .firmware import FirmwareModel
@@ -33,6 +33,7 @@ from .pty_port import PtyPort
 
 IDLE_S = 0.005  # longest sleep without an event (keeps control calls and snapshots responsive)
 TX_BACKLOG_BYTES = 16384  # unsent bytes kept for a host that does not read; beyond this they drop
+RX_TAIL_BYTES = 4096  # received bytes without a delimiter kept before they go to the decoder as garbage
 
 
 @dataclasses.dataclass
@@ -86,6 +87,7 @@ class Device:
         self.error: BaseException | None = None
         self._t0_ns = time.monotonic_ns()
         self._rejected_seen = 0
+        self._rx_tail = b""
         self._serving = self._closed = False
         self._flushes_seen = 0
         self._booting_until: float | None = None
@@ -193,11 +195,18 @@ class Device:
         self._sleep(now)
 
     def _receive(self, data: bytes, now: float) -> None:
-        for msg in self.decoder.feed(data):
-            self.plant.advance(now, self.fw.outputs)  # the old outputs act until this message
-            self._send(self.fw.on_message(msg, now), now)
-            if self.fw.relays(msg):
-                self._relay(encode(msg), now)
+        """Decode frame by frame, so that a relayed frame goes out verbatim (the host's bytes)."""
+        *frames, self._rx_tail = (self._rx_tail + data).split(b"\x00")
+        if len(self._rx_tail) > RX_TAIL_BYTES:  # no delimiter for long: the decoder counts and discards
+            frames.append(self._rx_tail)
+            self._rx_tail = b""
+        for raw in frames:
+            frame = raw + b"\x00"
+            for msg in self.decoder.feed(frame):
+                self.plant.advance(now, self.fw.outputs)  # the old outputs act until this message
+                self._send(self.fw.on_message(msg, now), now)
+                if self.fw.relays(msg):
+                    self._relay(frame, now)
         rejected = self.decoder.stats.rejected()
         if rejected != self._rejected_seen:
             self._send(self.fw.on_rx_errors(rejected - self._rejected_seen, now), now)
@@ -270,6 +279,7 @@ class Device:
         self.tx.clear()
         self._tx_pending.clear()
         self.decoder.reset()
+        self._rx_tail = b""
         self.port_counters.vanishes += 1
         self._vanish_until = None if seconds is None else now + seconds
         self._reboot_on_return = reboot
@@ -292,6 +302,7 @@ class Device:
         self.fw.boot(now)
         self.encoder = Encoder()
         self.decoder.reset()
+        self._rx_tail = b""
         self.resets += 1
 
     def _reset(self, now: float) -> None:

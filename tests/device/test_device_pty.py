@@ -224,7 +224,7 @@ def test_telemetry_frames_are_relayed_verbatim_to_the_esp32_port(device, host):
     try:
         host.handshake()
         frames = [encode(TelemetryState(seq=40, sample=7, x=1.5, v=0.6)),
-                  encode(TelemetryControl(seq=41, sample=7, eps_hat=0.25))]
+                  encode(TelemetryControl(seq=41, sample=7, eps_hat=float("nan")))]
         for f in frames:
             host.ser.write(f)
         host.send(Command(flags=0))  # not relayed
