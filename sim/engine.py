@@ -129,6 +129,7 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False) 
     r0 = ref.at(0)
     st = [init(r0.x), init(r0.y), init(r0.theta), init(r0.delta), init(cfg.v0), init(cfg.omega0)]
     diverged = False if scalar else np.zeros(N, dtype=bool)
+    diverged_at = math.nan if scalar else np.full(N, math.nan)
 
     def wref(j, s):
         """Reference velocities the controller tracks at half-step ``j`` for state ``s``."""
@@ -177,9 +178,10 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False) 
             bad = _bad(xp, ex, ey, st, cfg.error_bound, cfg.speed_bound)
             if scalar:
                 if bad:
-                    diverged = True
+                    diverged, diverged_at = True, t
                     break
             else:
+                diverged_at = np.where(bad & ~diverged, t, diverged_at)
                 diverged = diverged | bad
                 if diverged.all():
                     break
@@ -194,7 +196,7 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False) 
 
             st = rk4_step(k, st, h, inputs, xp)
             st[3], st[5] = steering_stop(st[3], st[5], dmax, xp)
-    metrics = acc.result(diverged, h)
+    metrics = acc.result(diverged, h, diverged_at)
     series = {}
     if record:
         arr = np.asarray(rows, dtype=float)

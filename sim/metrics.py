@@ -7,7 +7,8 @@
   velocity errors stay inside their bands to the end of the run, ``|e_v| <= band_v`` and
   ``|e_ω| <= band_ω`` (defaults 0.02 m/s and 0.02 rad/s). ``None`` if the errors are outside at the
   end; 0 if they never leave.
-- max |e_x|, max |e_y|; ``diverged`` when a state is non-finite or an error exceeds the bound.
+- max |e_x|, max |e_y|; ``diverged`` when a state is non-finite or an error exceeds the bound,
+  with ``diverged_at`` the time it happened.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ KEYS = (
     "max_abs_x",
     "max_abs_y",
     "diverged",
+    "diverged_at",
 )
 
 
@@ -61,8 +63,9 @@ class MetricAccumulator:
         self.last_out = xp.where(inside, self.last_out, t)
         self.t_last = t
 
-    def result(self, diverged, dt: float) -> dict:
-        """Metrics as plain floats (one run) or lists (batch); diverged runs get None."""
+    def result(self, diverged, dt: float, diverged_at=math.nan) -> dict:
+        """Metrics as plain floats (one run) or lists (batch); diverged runs get None, and
+        ``diverged_at`` the time the run was stopped (None if it did not diverge)."""
         n = max(self.n, 1)
         vals = {
             "rmse_x": np.sqrt(self.sx / n),
@@ -82,6 +85,8 @@ class MetricAccumulator:
         for key in KEYS:
             if key == "diverged":
                 arr = div
+            elif key == "diverged_at":
+                arr = np.asarray(diverged_at, dtype=float)
             elif key == "convergence_time":
                 arr = np.where(never | div, np.nan, conv)
             else:

@@ -108,6 +108,8 @@ def test_divergence_is_a_result_not_a_traceback():
     m = simulate(cfg).metrics
     assert m["diverged"] is True
     assert m["rmse_x"] is None and m["convergence_time"] is None
+    assert 0.0 < m["diverged_at"] < 5.0
+    assert run(controller="adaptive-nftsmc")["diverged_at"] is None
     batch = simulate(cfg, seeds=[0, 1]).metrics
     assert batch["diverged"] == [True, True]
 
