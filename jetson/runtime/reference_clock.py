@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 
-from jetson.reference import Trajectory
+from jetson.reference import RefSample, Trajectory
 
 COARSE_STEP_S = 0.05
 FINE_STEP_S = 0.002
@@ -62,3 +62,20 @@ def nearest_time(traj: Trajectory, x: float, y: float, t0: float, back_s: float 
     best = min((lo + k * COARSE_STEP_S for k in range(n + 1)), key=dist2)
     m = math.ceil(COARSE_STEP_S / FINE_STEP_S)
     return min((max(0.0, best + k * FINE_STEP_S) for k in range(-m, m + 1)), key=dist2)
+
+
+def rewind(ref: RefSample, a: float) -> RefSample:
+    """The reference ``a`` seconds earlier, by Taylor expansion (second order in position, first in
+    the rest): ``p(t - a) = p - a p' + a^2/2 p''`` with ``p' = v (cos, sin) theta`` (Eq. 1). Cheaper
+    than sampling the trajectory again; for a feedback age of 10 ms on the paper's circle the
+    error is below a micrometre."""
+    if a <= 0.0:
+        return ref
+    c, s = math.cos(ref.theta), math.sin(ref.theta)
+    ax = ref.v_dot * c - ref.v * ref.theta_dot * s  # d2x/dt2
+    ay = ref.v_dot * s + ref.v * ref.theta_dot * c
+    x = ref.x - a * ref.v * c + 0.5 * a * a * ax
+    y = ref.y - a * ref.v * s + 0.5 * a * a * ay
+    return RefSample(ref.t - a, x, y, ref.theta - a * ref.theta_dot, ref.v - a * ref.v_dot,
+                     ref.delta - a * ref.omega, ref.omega - a * ref.omega_dot, ref.theta_dot, ref.v_dot,
+                     ref.omega_dot)

@@ -34,7 +34,7 @@ from jetson.runtime.cyclelog import CycleLog
 from jetson.runtime.estimator import Estimator, McuClock, State, predict
 from jetson.runtime.link import Link
 from jetson.runtime.rates import RateTable, rate_table
-from jetson.runtime.reference_clock import ReferenceClock, nearest_time
+from jetson.runtime.reference_clock import ReferenceClock, nearest_time, rewind
 from jetson.runtime.robot_config import RobotConfig
 from jetson.runtime.summary import RunStats, format_summary, plot_run, summarise
 from jetson.runtime.supervisor import Mode, Supervisor
@@ -184,7 +184,7 @@ class Runtime:
             v, omega, _why = self.udp.reference(now, s.delta)
             return None, RefSample(self.ref_clock.t, s.x, s.y, s.theta, v, s.delta, omega, 0.0, 0.0, 0.0)
         nominal = self.trajectory.sample(self.ref_clock.t)
-        measured_at = self.trajectory.sample(max(0.0, self.ref_clock.t - age_s)) if age_s > 0 else nominal
+        measured_at = rewind(nominal, min(age_s, self.ref_clock.t))
         if self.cfg.runtime.reference.mode != "tracking":
             return measured_at, nominal
         p = predict(s, age_s, self.cfg.robot.L) if self.cfg.runtime.estimator.predict else s
@@ -205,7 +205,7 @@ class Runtime:
         return (echo - self._arm_seq) & 0xFFFF <= sent
 
     def _send_command(self, drive: int, steer: int, flags: int, now: int) -> int | None:
-        seq = self.link.send(Command(drive_duty=drive, steer_duty=steer, flags=flags), now)
+        seq = self.link.send(Command(self.link.encoder.next_seq, drive, steer, flags), now)  # seq preset
         if seq is not None:
             self._sent_ns[seq] = now
         return seq
@@ -226,11 +226,12 @@ class Runtime:
                     last[k] = v
                 else:
                     row[k] = last.get(k, 0.0)
-        st = TelemetryState(sample=self._sample & 0xFFFFFFFF, t_ms=_sat(row["t"] * 1e3, 0, 0xFFFFFFFF),
+        seq, sample = self.link.encoder.next_seq, self._sample & 0xFFFFFFFF
+        st = TelemetryState(seq=seq, sample=sample, t_ms=_sat(row["t"] * 1e3, 0, 0xFFFFFFFF),
                             x=row["x"], y=row["y"], theta=row["theta"], v=row["v"], omega=row["omega"],
                             delta=row["delta"], x_r=row["x_r"], y_r=row["y_r"], v_r=row["v_r"],
                             omega_r=row["omega_r"])
-        tc = TelemetryControl(sample=self._sample & 0xFFFFFFFF, e_v=row["e_v"], e_omega=row["e_omega"],
+        tc = TelemetryControl(seq=(seq + 1) & 0xFFFF, sample=sample, e_v=row["e_v"], e_omega=row["e_omega"],
                               torque_drive=row["torque_drive"], torque_steer=row["torque_steer"],
                               k1_v=row["k1_v"], k1_omega=row["k1_omega"], k2_v=row["k2_v"],
                               k2_omega=row["k2_omega"], eps_hat=row["eps_hat"],
@@ -238,7 +239,7 @@ class Runtime:
                               compute_us=_sat(row["compute_us"], 0, 65535),
                               deadline_misses=_sat(self.stats.missed, 0, 65535),
                               battery_mv=_sat(row["battery_v"] * 1e3, 0, 65535),
-                              status=s.status if s else 0, faults=s.faults if s else 0)
+                              status=s.status, faults=s.faults)
         self.link.send(st)
         self.link.send(tc)
 
@@ -323,18 +324,21 @@ class Runtime:
                 if self.trajectory is not None and self.ref_clock.resyncs:
                     self.ref_clock.t = nearest_time(self.trajectory, s.x, s.y, self.ref_clock.t)
             ref_n, ref_c = self._reference(s, now, max(age_us, 0.0) * 1e-6)
-            out = self.controller.step(self.ref_clock.t, (s.v, s.omega), s.delta, ref_c)  # Eq. 57
-            d = self.actuation.duties(float(out.torque[0]), float(out.torque[1]), s.v, s.omega, s.delta,
-                                      s.battery_v)
-            if not out.valid or not (math.isfinite(d.drive) and math.isfinite(d.steer)):
+            t1 = t2 = math.nan
+            inputs = (self.ref_clock.t, ref_c.v, ref_c.omega, ref_c.v_dot, ref_c.omega_dot)
+            if all(map(math.isfinite, inputs)):  # the state was checked by the supervisor
+                # Eq. 57 through the controller's float fast path (``step`` without the arrays)
+                t1, t2 = self.controller.torque(self.ref_clock.t, s.v, s.omega, s.delta, ref_c.v, ref_c.omega,
+                                                ref_c.v_dot, ref_c.omega_dot)
+            if not (math.isfinite(t1) and math.isfinite(t2)):
                 self.supervisor.trip("nonfinite", t)
                 mode = self.supervisor.mode
             else:
+                d = self.actuation.duties(t1, t2, s.v, s.omega, s.delta, s.battery_v)
                 drive, steer = d.wire
                 flags = int(CommandFlags.ENABLE)
                 vals = (s.v - ref_c.v, s.omega - ref_c.omega, d.torque_drive, d.torque_steer,
-                        float(out.s[0]), float(out.s[1]), float(out.k1_hat[0]), float(out.k1_hat[1]),
-                        float(out.k2_hat[0]), float(out.k2_hat[1]), float(out.eps_hat))
+                        *map(float, self.controller.diag))  # s1, s2, k1 x2, k2 x2, eps_hat
                 if ref_n is not None:
                     self._ex, self._ey = s.x - ref_n.x, s.y - ref_n.y
                     st.ex.append(self._ex)

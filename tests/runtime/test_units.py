@@ -254,3 +254,39 @@ def test_udp_reference_counts_rejections_keeps_the_last_good_and_times_out():
     finally:
         tx.close()
         ref.close()
+
+
+# -- reference clock -----------------------------------------------------------------------------
+
+def test_rewind_matches_the_trajectory_sampled_earlier():
+    from jetson.reference import make_trajectory
+    from jetson.runtime.reference_clock import rewind
+
+    for name in ("circle", "lemniscate"):
+        traj = make_trajectory(name)
+        for t, a in ((3.0, 0.01), (7.2, 0.05)):
+            approx, exact = rewind(traj.sample(t), a), traj.sample(t - a)
+            assert math.hypot(approx.x - exact.x, approx.y - exact.y) < 2e-4 * (a / 0.05) ** 2 + 1e-7
+            assert approx.v == pytest.approx(exact.v, abs=1e-3)
+
+
+def test_reference_clock_runs_through_short_stops_and_pauses_long_ones():
+    from jetson.reference import make_trajectory
+    from jetson.runtime.reference_clock import ReferenceClock, nearest_time
+
+    rc = ReferenceClock(pause_after_s=0.3)
+    rc.advance(1.0, armed=False)
+    assert rc.t == 0.0  # not started before the first arm
+    assert rc.arm() is True
+    for _ in range(100):
+        rc.advance(0.01, armed=True)
+    for _ in range(20):  # a 0.2 s stop: the reference runs on
+        rc.advance(0.01, armed=False)
+    assert rc.t == pytest.approx(1.2) and rc.arm() is False
+    for _ in range(100):  # a 1 s stop: paused after 0.3 s
+        rc.advance(0.01, armed=False)
+    assert rc.paused and rc.t == pytest.approx(1.5, abs=0.011)
+    assert rc.arm() is True and rc.resyncs == 1
+    circle = make_trajectory("circle")
+    p = circle.sample(4.0)
+    assert nearest_time(circle, p.x, p.y, 1.5) == pytest.approx(4.0, abs=0.003)
