@@ -126,8 +126,8 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False) 
     def init(val):
         return float(val) if scalar else np.full(N, float(val))
 
-    r0 = ref.at(0)
-    st = [init(r0.x), init(r0.y), init(r0.theta), init(r0.delta), init(cfg.v0), init(cfg.omega0)]
+    st = [init(R["x"][0]), init(R["y"][0]), init(R["theta"][0]), init(R["delta"][0]), init(cfg.v0),
+          init(cfg.omega0)]
     diverged = False if scalar else np.zeros(N, dtype=bool)
     diverged_at = math.nan if scalar else np.full(N, math.nan)
 

@@ -24,7 +24,8 @@ ROWS = (
     ("rms_torque_steer", "Steering torque RMS (N m)"),
 )
 
-# Tables 4 and 5 of the paper, per controller, in ROWS order.
+# Tables 4 and 5 of the paper, per controller, in ROWS order. Erratum: Table 5 prints 0.09 m/s for the
+# Adaptive-NFTSMC linear-velocity RMSE; the text's 0.009 is used (errata.md).
 PAPER = {
     "ideal": {
         "adaptive-nftsmc": (0.75, 0.0005, 0.0009, 0.01, 0.015, 1.48, 0.0096),
