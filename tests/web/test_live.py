@@ -8,7 +8,7 @@ import time
 
 import firebase_admin
 import pytest
-from web_browser import console, errors
+from web_browser import assert_no_errors, console
 from web_helpers import data_state, open_page, page_url, text, wait_for
 from web_writer import Writer, circle_sample, local_app
 
@@ -95,5 +95,4 @@ def test_live_run_then_stale_then_history(rtdb, web_url, browser, artifacts, sta
     finally:
         firebase_admin.delete_app(app)
 
-    bad = errors(console(driver))
-    assert not bad, f"browser console errors: {bad}"
+    assert_no_errors(console(driver))

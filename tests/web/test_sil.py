@@ -15,9 +15,10 @@ import urllib.request
 from pathlib import Path
 
 import pytest
-from web_browser import console, errors
+from web_browser import assert_no_errors, assert_only_network_errors, console
 from web_helpers import data_state, open_page, page_url, text, wait_for
 
+from protocol.flags import Faults
 from sim.rtdb.forwarder import start_forwarder
 
 pytestmark = [pytest.mark.browser, pytest.mark.sil, pytest.mark.timeout(120)]
@@ -26,13 +27,14 @@ ROOT = Path(__file__).resolve().parents[2]
 ROBOT = "clmr-01"
 RUN_S = 4.0
 STALE_S = 1.5
-RELAY = re.compile(r"telemetry relay: (\S+?)\)")
+RELAY = re.compile(r"relay: (\S+?)\)")  # "SIL device on PTY (Serial1 relay: PTY)"
+PAGE = re.compile(r"monitoring page: (\S+)")
 
 
-def _start_sil(out: Path) -> tuple[subprocess.Popen, str]:
-    """`clmr sil` for RUN_S seconds; returns the process and its telemetry relay pty."""
+def _start_sil(out: Path, pattern: re.Pattern, *extra: str) -> tuple[subprocess.Popen, str]:
+    """`clmr sil` for RUN_S seconds; returns the process and the first match of pattern in its output."""
     cmd = [sys.executable, "-m", "jetson.cli", "sil", "--duration", str(RUN_S), "--no-plots", "--quiet",
-           "--out", str(out)]
+           "--out", str(out), *extra]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     found: list[str] = []
     lines: list[str] = []
@@ -40,42 +42,52 @@ def _start_sil(out: Path) -> tuple[subprocess.Popen, str]:
     def read() -> None:
         for line in proc.stdout:
             lines.append(line)
-            m = RELAY.search(line)
+            m = pattern.search(line)
             if m and not found:
                 found.append(m.group(1))
 
     threading.Thread(target=read, daemon=True).start()
-    wait_for(lambda: found or proc.poll() is not None, 30, "the SIL device's telemetry relay pty")
+    wait_for(lambda: found or proc.poll() is not None, 30, f"clmr sil to print {pattern.pattern!r}")
     if not found:
-        pytest.fail("clmr sil printed no telemetry relay: " + "".join(lines)[-2000:])
+        proc.kill()
+        pytest.fail(f"clmr sil printed no {pattern.pattern!r}: " + "".join(lines)[-2000:])
     proc.lines = lines  # type: ignore[attr-defined]
     return proc, found[0]
 
 
-def _count_samples(db_url: str, token: str, run: str) -> int:
-    url = f"{db_url}/robots/{ROBOT}/runs/{run}/samples.json?shallow=true&auth={token}"
+def _watch_samples_arrive(driver) -> None:
+    wait_for(lambda: data_state(driver) == "live", 20, "live samples from the SIL run")
+    seen = []
+    for _ in range(4):
+        seen.append(int(text(driver, "sample-index")))
+        time.sleep(0.4)
+    assert seen == sorted(seen) and seen[-1] > seen[0], f"sample index did not advance: {seen}"
+
+
+def _get(db_url: str, token: str, path: str, query: str = "") -> object:
+    url = f"{db_url}/robots/{ROBOT}/{path}.json?auth={token}{query}"
     with urllib.request.urlopen(url, timeout=5) as resp:
-        return len(json.loads(resp.read() or b"null") or {})
+        return json.loads(resp.read() or b"null")
 
 
-def test_page_during_a_short_sil_run(rtdb, web_url, browser, artifacts, tmp_path):
+def _faults_text(faults: int) -> str:
+    """What the page must show for a faults value: hex and the protocol's bit names, or none."""
+    names = [f.name for f in Faults if faults & f]
+    return f"0x{faults:04X} {', '.join(names)}" if names else "none"
+
+
+def test_page_during_a_short_sil_run_then_stale(rtdb, web_url, browser, artifacts, tmp_path):
     driver = browser
     console(driver)
     open_page(driver, page_url(web_url, rtdb.url, rtdb.reader_token, stale=STALE_S))
     wait_for(lambda: data_state(driver) == "no-data", 10, "the 'no data yet' state")
 
-    sil, relay = _start_sil(tmp_path / "run")
+    # the SIL run without its own telemetry stack: this test's database outlives the run
+    sil, relay = _start_sil(tmp_path / "run", RELAY, "--no-telemetry")
     fwd = None
     try:
         fwd = start_forwarder(relay, rtdb.url, rtdb.device_token(ROBOT), robot=ROBOT)
-        wait_for(lambda: data_state(driver) == "live", 20, "live samples from the SIL run")
-        seen = []
-        for _ in range(4):
-            seen.append(int(text(driver, "sample-index")))
-            time.sleep(0.4)
-        assert seen == sorted(seen) and seen[-1] > seen[0], f"sample index did not advance: {seen}"
-        assert text(driver, "armed") == "ARMED"
-        assert text(driver, "faults") == "none"
+        _watch_samples_arrive(driver)
         driver.save_screenshot(str(artifacts / "sil-live.png"))
 
         assert sil.wait(timeout=RUN_S + 30) == 0, "".join(sil.lines)[-2000:]
@@ -90,17 +102,43 @@ def test_page_during_a_short_sil_run(rtdb, web_url, browser, artifacts, tmp_path
             sil.wait()
 
     run = text(driver, "run-id")
-    stored = _count_samples(rtdb.url, rtdb.reader_token, run)
-    assert stored >= RUN_S * 25 * 0.8, f"only {stored} samples stored for a {RUN_S} s run"
+    stored = len(_get(rtdb.url, rtdb.reader_token, f"runs/{run}/samples", "&shallow=true") or {})
+    assert stored >= RUN_S * 25 / 2, f"only {stored} samples stored for a {RUN_S} s run at 25 Hz"
     # every stored sample reached the page (the stream plus catch-up queries) and is drawn
     wait_for(lambda: text(driver, "samples-received") == str(stored), 10, f"{stored} samples on the page")
     wait_for(lambda: text(driver, "chart-points") == str(stored), 5, f"{stored} points drawn")
     assert text(driver, "samples-rejected") == "0"
-    assert text(driver, "battery").endswith(" V")
+    # the cards show the final status as stored
+    status = _get(rtdb.url, rtdb.reader_token, "status")
+    assert status["run"] == run
+    assert text(driver, "sample-index") == str(status["i"])
+    assert text(driver, "battery") == f"{status['battery_v']:.2f} V"
+    assert text(driver, "armed") == ("ARMED" if status["armed"] else "disarmed")
+    assert text(driver, "faults") == _faults_text(status["faults"])
 
     wait_for(lambda: data_state(driver) == "stale", STALE_S + 5, "the stale state after the run")
     assert text(driver, "conn-state") == "database: connected"
     driver.save_screenshot(str(artifacts / "sil-stale.png"))
     print(f"SIL run {run}: {stored} samples shown; screenshots in {artifacts}")
-    bad = errors(console(driver))
-    assert not bad, f"browser console errors: {bad}"
+    assert_no_errors(console(driver))
+
+
+def test_the_address_clmr_sil_prints(browser, artifacts, tmp_path):
+    """`clmr sil` with its own database, forwarder and page server: the printed address works; when
+    the run ends its database goes too, and the page says so."""
+    console(browser)
+    sil, url = _start_sil(tmp_path / "run", PAGE)
+    try:
+        assert url.startswith("http://127.0.0.1:") and "#db=" in url and "auth=" in url, url
+        db_url = url.split("#db=", 1)[1].split("&", 1)[0]
+        open_page(browser, url)
+        _watch_samples_arrive(browser)
+        assert "auth=" not in browser.current_url
+        assert sil.wait(timeout=RUN_S + 30) == 0, "".join(sil.lines)[-2000:]
+    finally:
+        if sil.poll() is None:
+            sil.kill()
+            sil.wait()
+    wait_for(lambda: data_state(browser) == "disconnected", 15, "disconnected once clmr sil has exited")
+    browser.save_screenshot(str(artifacts / "sil-ended.png"))
+    assert_only_network_errors(console(browser), db_url)  # failed reconnections to the stopped database

@@ -8,7 +8,7 @@ import socket
 import firebase_admin
 import pytest
 from firebase_admin import db as fdb
-from web_browser import console, errors
+from web_browser import assert_no_errors, assert_only_network_errors, console
 from web_helpers import data_state, open_page, page_url, text, wait_for
 from web_writer import Writer, circle_sample, local_app
 
@@ -23,12 +23,6 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _only_network_errors(entries: list[dict], url: str) -> None:
-    """Failed requests to the database are expected here; anything else (a script error) is not."""
-    for e in errors(entries):
-        assert e.get("source") == "network" and url in e["message"], f"unexpected console error: {e}"
-
-
 def test_no_database_shows_disconnected(web_url, browser, artifacts):
     console(browser)
     dead = f"http://127.0.0.1:{_free_port()}"
@@ -37,7 +31,7 @@ def test_no_database_shows_disconnected(web_url, browser, artifacts):
     assert text(browser, "data-state") == "disconnected"
     assert "database unreachable" in text(browser, "link-data")
     browser.save_screenshot(str(artifacts / "disconnected.png"))
-    _only_network_errors(console(browser), dead)
+    assert_only_network_errors(console(browser), dead)
 
 
 def test_refused_token_is_reported(rtdb, web_url, browser):
@@ -51,7 +45,7 @@ def test_refused_token_is_reported(rtdb, web_url, browser):
     browser.execute_script("window.location.hash = arguments[0]", fragment)
     wait_for(lambda: data_state(browser) == "no-data", 10, "connected with the corrected token")
     assert "auth=" not in browser.current_url
-    _only_network_errors(console(browser), rtdb.url)
+    assert_only_network_errors(console(browser), rtdb.url)
 
 
 def test_database_restart_reconnects(web_url, browser):
@@ -71,7 +65,7 @@ def test_database_restart_reconnects(web_url, browser):
     with start_rtdb(port=port, token_file=None) as second:
         assert second.url == url
         wait_for(lambda: "401" in text(browser, "link-data"), 20, "the stale token refused after a restart")
-    _only_network_errors(console(browser), url)
+    assert_only_network_errors(console(browser), url)
 
 
 def test_malformed_samples_are_counted_not_fatal(rtdb, web_url, browser):
@@ -98,7 +92,7 @@ def test_malformed_samples_are_counted_not_fatal(rtdb, web_url, browser):
         assert text(browser, "battery").endswith(" V")
     finally:
         firebase_admin.delete_app(app)
-    assert not errors(console(browser))
+    assert_no_errors(console(browser))
 
 
 def test_connection_form_and_opt_in_memory(rtdb, web_url, browser):
@@ -127,4 +121,4 @@ def test_connection_form_and_opt_in_memory(rtdb, web_url, browser):
     assert browser.find_element("name", "remember").is_selected()
     browser.find_element("id", "forget").click()
     assert browser.execute_script("return localStorage.length") == 0
-    _only_network_errors(console(browser), dead)
+    assert_only_network_errors(console(browser), dead)

@@ -4,6 +4,7 @@ browser console collected so that tests can assert it stayed clean."""
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import tempfile
 from collections.abc import Iterator
@@ -14,6 +15,7 @@ from selenium.webdriver.chrome.service import Service
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 CHROMEDRIVER = shutil.which("chromedriver") or "/usr/bin/chromedriver"
+_TOKEN = re.compile(r"((?:auth|access_token)=)[^&\s#]+")
 FLAGS = (
     "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
     "--disable-background-networking", "--disable-component-update", "--disable-sync",
@@ -47,3 +49,19 @@ def console(driver: webdriver.Chrome) -> list[dict]:
 
 def errors(entries: list[dict]) -> list[dict]:
     return [e for e in entries if e.get("level") == "SEVERE"]
+
+
+def redacted(entries: list[dict]) -> list[dict]:
+    """Entries with auth tokens masked, for assertion messages (tokens never go into a log)."""
+    return [dict(e, message=_TOKEN.sub(r"\1***", str(e.get("message", "")))) for e in entries]
+
+
+def assert_no_errors(entries: list[dict]) -> None:
+    bad = errors(entries)
+    assert not bad, f"browser console errors: {redacted(bad)}"
+
+
+def assert_only_network_errors(entries: list[dict], url: str) -> None:
+    """Failed requests to url may be expected (a database that is down); any other error is not."""
+    for e in redacted(errors(entries)):
+        assert e.get("source") == "network" and url in e["message"], f"unexpected console error: {e}"

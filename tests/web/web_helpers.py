@@ -27,8 +27,10 @@ def wait_for(predicate: Callable[[], object], timeout: float, what: str, poll: f
 
 
 def open_page(driver, url: str) -> None:
-    """Loads url as a new document (a URL differing only in its fragment would not reload)."""
+    """Loads url as a new document (a URL differing only in its fragment would not reload), after
+    dropping the console entries of the page before (e.g. its reconnections to a stopped database)."""
     driver.get("about:blank")
+    driver.get_log("browser")
     driver.get(url)
 
 

@@ -39,7 +39,7 @@ function tick() {
   view.showBadges(feed.connection, feed.detail || feed.error, state);
   view.showAge(feed.lastChangeMs, now);
   view.showForwarder(feed.forwarder, now);
-  view.showCounts(buffer(), app.charts.points);
+  view.showCounts(feed.buffer, buffer(), app.charts.points);
 }
 
 function onFeed(feed, what) {

@@ -132,6 +132,7 @@ export class ChartSet {
       this.time[id] = { chart: timeChart(root.querySelector(`[data-chart="${id}"]`), spec), spec };
     }
     this.pending = null;
+    this.drawnBuffer = null;
     this.drawnVersion = -1;
     this.points = 0;
   }
@@ -142,7 +143,7 @@ export class ChartSet {
     this.frame = requestAnimationFrame(() => {
       this.frame = null;
       const b = this.pending;
-      if (b && b.version !== this.drawnVersion) this._draw(b);
+      if (b && (b !== this.drawnBuffer || b.version !== this.drawnVersion)) this._draw(b);
     });
   }
 
@@ -156,6 +157,7 @@ export class ChartSet {
   }
 
   _draw(buffer) {
+    this.drawnBuffer = buffer;
     this.drawnVersion = buffer.version;
     const [ref, robot, now] = this.xy.data.datasets;
     ref.data = buffer.path("x_r", "y_r");

@@ -81,9 +81,10 @@ export function showSample(s, run) {
   text("pose-vel", `${num(s.v, 3)} m/s, ${num(s.omega, 3)} rad/s`);
 }
 
-export function showCounts(buffer, points) {
-  text("samples-received", String(buffer.received));
-  text("samples-rejected", String(buffer.rejected));
+/** live: the live feed's buffer (the Sample card); shown: the buffer the charts draw. */
+export function showCounts(live, shown, points) {
+  text("samples-received", String(live.received));
+  text("samples-rejected", String(shown.rejected));
   text("chart-points", String(points));
 }
 
