@@ -57,7 +57,7 @@ class LoopConfig:
 class SupervisorConfig:
     """``[supervisor]``: the safety limits. Any violation commands zero duty and says why."""
 
-    feedback_stale_ms: float = bounded(50.0, 1.0, 5000.0, unit="ms", doc="largest feedback age while armed")
+    feedback_stale_ms: float = bounded(100.0, 1.0, 5000.0, unit="ms", doc="largest feedback age while armed")
     max_speed: float = bounded(2.5, 0.0, 50.0, lo_open=True, unit="m/s", doc="|v| above this trips")
     max_steer_rate: float = bounded(20.0, 0.0, 1000.0, lo_open=True, unit="rad/s",
                                     doc="|omega| above this trips")
