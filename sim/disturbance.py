@@ -48,7 +48,7 @@ class Disturbance:
 
     def random_part(self, t: float, scalar: bool):
         """``(m_1 r_1, m_2 r_2)`` at time ``t`` (floats if ``scalar`` else arrays of runs)."""
-        i = int(t / self.hold)
+        i = int(t / self.hold + 1e-9)  # guard against t = k*hold landing a hair below
         if scalar:
             return float(self._r_drive[i, 0]), float(self._r_steer[i, 0])
         return self._r_drive[i], self._r_steer[i]

@@ -99,3 +99,17 @@ def test_tracking_law_is_identity_on_the_reference_and_corrects_errors():
     g = TrackingGains(delta_max_deg=10.0)
     far = track_velocities(r, r.x - 5.0 * math.sin(r.theta), r.y + 5.0 * math.cos(r.theta), r.theta, 0.0, g)
     assert far[1] == pytest.approx(r.omega + g.k_delta * math.radians(-10.0))
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    x=st.floats(-1e6, 1e6),
+    y=st.floats(-1e6, 1e6),
+    th=st.floats(-1e3, 1e3),
+    de=st.floats(-1.0, 1.0),
+    t=st.floats(0.0, 100.0),
+)
+def test_tracking_law_finite_for_any_finite_pose(x, y, th, de, t):
+    r = make_trajectory("lemniscate").sample(t)
+    v, w = track_velocities(r, x, y, th, de)
+    assert math.isfinite(v) and math.isfinite(w)

@@ -117,3 +117,28 @@ def test_divergence_is_a_result_not_a_traceback():
 def test_rate_must_divide_step():
     with pytest.raises(ValueError, match="whole number"):
         simulate(dataclasses.replace(BASE, rate_hz=300.0, duration=0.1))
+
+
+@pytest.mark.timeout(60)
+def test_zero_order_hold_holds_the_torque_between_samples():
+    s = simulate(dataclasses.replace(BASE, rate_hz=100.0, duration=0.5), record=True).series
+    T = s["torque_drive"]
+    blocks = T[:500].reshape(50, 10)  # 10 RK4 steps of 1 ms per 10 ms control period
+    assert np.all(blocks == blocks[:, :1])
+    assert len(np.unique(blocks[:, 0])) > 40
+    c = simulate(dataclasses.replace(BASE, duration=0.5), record=True).series["torque_drive"]
+    assert len(np.unique(c[:500])) > 400  # continuous: a new value every step
+
+
+@pytest.mark.timeout(60)
+def test_disturbance_model_of_section_4_2():
+    s = simulate(
+        dataclasses.replace(BASE, scenario="disturbed", channels="both", duration=3.0), record=True
+    ).series
+    r_drive = s["dist_drive"] - 0.4 * s["torque_drive"]
+    r_steer = s["dist_steer"] - 0.4 * s["torque_steer"]
+    for r in (r_drive, r_steer):
+        assert np.all(np.abs(r) <= 0.4 + 1e-12)
+        blocks = r[:3000].reshape(30, 100)  # held for 0.1 s
+        assert np.allclose(blocks, blocks[:, :1], atol=1e-12)
+        assert np.std(blocks[:, 0]) > 0.1  # uniform on [-0.4, 0.4]: std 0.23
