@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import pytest
-from protocol_testlib import build_codec_tool
+from protocol_testlib import REPO, build_codec_tool
+
+if str(REPO) not in sys.path:  # `tests.mpy_runner` importable under a bare `pytest` too
+    sys.path.insert(0, str(REPO))
 
 
 @pytest.fixture(scope="session")
