@@ -80,7 +80,7 @@ def main() -> int:
     print(f"  RK4, controller at 100 Hz (ZOH):        median wall {w_zoh:.3f} s (cpu {c_zoh:.3f} s)")
     print(f"  solve_ivp RK45 (max step dt):           median wall {w_ivp:.3f} s (cpu {c_ivp:.3f} s), "
           f"{sol.nfev} rhs calls")
-    print(f"  ratio solve_ivp / ours (continuous):    {w_ivp / w_one:.2f}x")
+    print(f"  ratio solve_ivp / ours (continuous):    {w_ivp / w_one:.2f}x wall, {c_ivp / c_one:.2f}x cpu")
     print(f"  check: rmse_v ours {res.metrics['rmse_v']:.5f}")
     print(f"batch: {args.seeds} seeds, disturbed, vectorised over runs")
     print(f"  wall {w_batch:.2f} s (cpu {c_batch:.2f} s) = {w_batch / args.seeds * 1e3:.1f} ms per run   "
