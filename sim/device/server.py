@@ -88,6 +88,7 @@ class Device:
         self._t0_ns = time.monotonic_ns()
         self._rejected_seen = 0
         self._rx_tail = b""
+        self._ready: set[int] = {self.host.fd, self.esp32.fd}  # the first iteration reads both
         self._serving = self._closed = False
         self._flushes_seen = 0
         self._booting_until: float | None = None
@@ -165,8 +166,9 @@ class Device:
             self.rx.silent = self.tx.silent = False
         if self._vanish_until is not None and now >= self._vanish_until:
             self._return(now)
-        # host -> device
-        data = self.host.read()
+        # host -> device (read only what select reported readable: no failing reads when idle)
+        ready, self._ready = self._ready, set()
+        data = self.host.read() if self.host.fd in ready else b""
         if self.host.flushes != self._flushes_seen:
             self._flushes_seen = self.host.flushes
             if self.cfg.device.firmware.reset_on_open:
@@ -183,7 +185,8 @@ class Device:
         data = self.rx.pop_due(now)
         if data:
             self._receive(data, now)
-        self.esp32.read()  # the ESP32 sends nothing the Mega uses: discard
+        if self.esp32.fd in ready:
+            self.esp32.read()  # the ESP32 sends nothing the Mega uses: discard
         # time-driven firmware work
         self._send(self.fw.check_watchdog(now), now)
         if self.fw.feedback_due(now):  # sampled now (a late wake-up is visible in mcu_time_us, as on the MCU)
@@ -259,13 +262,13 @@ class Device:
             fds.append(self.host.fd)
         if self.esp32.present:
             fds.append(self.esp32.fd)
-        if timeout > 0.0:
-            ready, _, _ = select.select(fds, [], [], timeout)
-            if self._wake_r in ready:
-                try:
-                    os.read(self._wake_r, 512)
-                except BlockingIOError:
-                    pass
+        ready, _, _ = select.select(fds, [], [], timeout)
+        self._ready = set(ready)
+        if self._wake_r in self._ready:
+            try:
+                os.read(self._wake_r, 512)
+            except BlockingIOError:
+                pass
 
     # -- faults --------------------------------------------------------------------------------------
 

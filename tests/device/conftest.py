@@ -6,6 +6,7 @@ import pytest
 from device_host import Host
 
 from sim.device import DeviceConfig, start_device
+from sim.device.config import SchedulingParams
 
 
 @pytest.fixture
@@ -24,7 +25,9 @@ def host(device):
 
 @pytest.fixture
 def proc_device():
-    """A device in its own process: what timing-sensitive tests use (no GIL shared with the host)."""
-    dev = start_device(DeviceConfig(), process=True)
+    """A device in its own process, at real-time priority where permitted: what timing-sensitive
+    tests use (no GIL shared with the host, not preempted by other jobs on a shared machine)."""
+    cfg = DeviceConfig().with_device(scheduling=SchedulingParams(realtime_priority=20))
+    dev = start_device(cfg, process=True)
     yield dev
     dev.stop()

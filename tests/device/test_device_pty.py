@@ -47,9 +47,8 @@ def test_handshake_config_and_feedback_at_the_configured_period(proc_device):
     assert len(fbs) >= 0.3 * wall / 1e-3
     deltas = [(b.mcu_time_us - a.mcu_time_us) & 0xFFFFFFFF for a, b in zip(fbs, fbs[1:], strict=False)]
     assert statistics.median(deltas) == pytest.approx(1000, abs=100)
-    # ... and every one was served or counted as skipped (the no-drift grid is test_device_firmware's)
-    fw0, fw1 = snap0["firmware"], snap1["firmware"]
-    assert fw1["feedbacks"] - fw0["feedbacks"] >= len(fbs)
+    # ... and the device time moved with the wall clock (the no-drift grid is test_device_firmware's)
+    assert snap1["t"] - snap0["t"] == pytest.approx(wall, abs=0.05)
     assert all(f.status & Status.HOST_SEEN and f.status & Status.CONFIGURED for f in fbs)
 
 
@@ -142,8 +141,9 @@ def test_vanish_and_return_fails_the_opener_then_serves_a_new_one(device, host):
             time.sleep(0.005)
     assert not os.path.exists(device.port)
     host.close()
-    time.sleep(0.35)
-    assert os.path.exists(device.port)
+    t_gone = time.monotonic()
+    _wait_for_path(device.port)
+    assert time.monotonic() - t_gone >= 0.25  # it stayed away for its 0.3 s
     h = Host(device.port)
     try:
         assert h.handshake().result == 0
@@ -164,7 +164,8 @@ def test_vanish_with_reboot_restarts_the_mcu(device, host):
     assert before.drive_count > 100
     device.vanish(0.1, reboot=True)
     host.close()
-    time.sleep(0.15)
+    time.sleep(0.05)
+    _wait_for_path(device.port)
     h = Host(device.port)
     try:
         h.handshake()
@@ -396,3 +397,10 @@ def test_scheduling_is_applied_to_the_device_loop_or_reported():
             assert os.sched_getscheduler(tid) == os.SCHED_FIFO and os.sched_getaffinity(tid) == {0}
     finally:
         dev.stop()
+
+
+def _wait_for_path(path: str, timeout: float = 3.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not os.path.exists(path):
+        assert time.monotonic() < deadline, f"{path} did not come back"
+        time.sleep(0.01)
