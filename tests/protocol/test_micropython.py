@@ -19,8 +19,9 @@ MODULE = REPO / "esp32" / "clmr_protocol.py"
 CHECK = Path(__file__).resolve().parent / "mpy_check.py"
 
 
-def load_cpython_module():
-    spec = importlib.util.spec_from_file_location("clmr_protocol_esp32", MODULE)
+def load_file(name: str, path: Path):
+    """Import a file under ``name`` on CPython (the ESP32 module and the check script)."""
+    spec = importlib.util.spec_from_file_location(name, path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
@@ -44,19 +45,12 @@ def expected(stream_list):
 
 
 def test_on_cpython_matches_vectors_and_python_codec():
-    check = load_check()
-    cp = load_cpython_module()
+    check = load_file("mpy_check", CHECK)
+    cp = load_file("clmr_protocol_esp32", MODULE)
     batch = streams(400, 7)
     summary, out = check.check(cp, *vectors_text(), batch)
     assert summary == "ok frames=16 rejects=17"
     assert [([list(r) for r in rows], st) for rows, st in out] == expected(batch)
-
-
-def load_check():
-    spec = importlib.util.spec_from_file_location("mpy_check", CHECK)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def test_on_micropython_matches_vectors_and_python_codec():
