@@ -52,6 +52,8 @@ def _show(value, f) -> str:
             return str(value)
     if f.kind == "f32":
         return f"{value:.7g}"
+    if f.name.endswith("_id"):
+        return f"0x{value:08X}"
     return str(value)
 
 
