@@ -15,7 +15,7 @@ import time
 from dataclasses import replace
 from typing import Any
 
-from jetson.config import ConfigError
+from jetson.config import ConfigError, validate
 
 from .config import (
     DeviceConfig,
@@ -39,6 +39,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
                              "delta = delta_r of the circle)")
     parser.add_argument("--disturbance", choices=("none", "drive", "both"), default=None,
                         help="Section 4.2 disturbance on the drive channel or both (default: from config)")
+    parser.add_argument("--realtime", type=int, default=None, metavar="PRIO",
+                        help="SCHED_FIFO priority of the device loop (default: [device.scheduling])")
     parser.add_argument("--name", default="ttyCLMR0", help="file name of the port's stable symlink")
     parser.add_argument("--duration", type=float, default=0.0,
                         help="stop after this many seconds (0 = until Ctrl-C)")
@@ -59,6 +61,9 @@ def build_config(args: argparse.Namespace) -> DeviceConfig:
         cfg = cfg.with_device(disturbance=replace(d, enabled=on, channels=channels))
     if args.paper_initial:
         cfg = cfg.with_device(initial=paper_initial_state(cfg.robot))
+    if args.realtime is not None:
+        sched = replace(cfg.device.scheduling, realtime_priority=args.realtime)
+        cfg = cfg.with_device(scheduling=validate(sched, "device.scheduling"))
     return cfg
 
 

@@ -64,3 +64,15 @@ def test_paper_initial_state_is_section_4():
     s = paper_initial_state(RobotParams())
     assert (s.x, s.y, s.theta, s.v, s.omega) == (0.0, 0.0, 0.0, 1.0, 1.0)
     assert s.delta == pytest.approx(0.1326, abs=1e-4)  # atan(L * 0.4 / 0.6), errata.md
+
+
+@pytest.mark.parametrize("argv, key", [
+    (["--faults", "drop_rate=5"], "device.faults.drop_rate"),
+    (["--realtime", "500"], "device.scheduling.realtime_priority"),
+    (["--faults", "nonsense"], "key=value"),
+])
+def test_clmr_device_rejects_bad_options_naming_the_key(argv, key, capsys):
+    from jetson.cli import main
+
+    assert main(["device", *argv]) == 2
+    assert key in capsys.readouterr().err
