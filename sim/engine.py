@@ -10,6 +10,7 @@ clamped, an outward steering rate set to 0: an inelastic stop).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -119,7 +120,8 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False) 
     )
     g1, g2 = dist.gains()
     tracking = cfg.mode == "tracking"
-    tg = cfg.tracking
+    # one wheelbase and steering limit: the tracking law's are the robot's
+    tg = dataclasses.replace(cfg.tracking, L=robot.L, delta_max_deg=robot.delta_max_deg)
     dmax = robot.delta_max
     acc = MetricAccumulator(cfg.band_v, cfg.band_omega, xp)
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from jetson.config import bounded, from_mapping, load_toml
+from jetson.config import ConfigError, bounded, from_mapping, load_toml
 from jetson.control import NAMES
 from jetson.dynamics import RobotParams
 from jetson.reference import TRAJECTORIES, TrackingGains
@@ -68,5 +68,8 @@ def load_scenario(path: str, **overrides) -> tuple:
     """``(ScenarioConfig, gains table or None)`` from a TOML file with ``[scenario]`` and ``[gains]``."""
     data = load_toml(path)
     table = dict(data.get("scenario", {}))
+    for key in ("L", "delta_max_deg"):
+        if key in dict(table.get("tracking", {})):
+            raise ConfigError(f"scenario.tracking.{key}: set it once, in [scenario.robot]")
     table.update(overrides)
     return from_mapping(ScenarioConfig, table, "scenario"), data.get("gains")

@@ -160,3 +160,10 @@ def test_sim_waypoint_path(capsys):
 def test_sim_bad_path_or_config_exit_2(capsys, argv):
     assert clmr(["sim", *argv]) == 2
     assert capsys.readouterr().err.startswith("clmr sim:")
+
+
+def test_tracking_wheelbase_is_the_robots(tmp_path, capsys):
+    bad = tmp_path / "t.toml"
+    bad.write_text('[scenario]\nmode = "tracking"\n[scenario.tracking]\nL = 0.3\n')
+    assert clmr(["sim", "--config", str(bad)]) == 2
+    assert "set it once" in capsys.readouterr().err
