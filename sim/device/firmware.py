@@ -261,6 +261,10 @@ class FirmwareModel:
             self.counters.relayed += 1
         return ok
 
+    def relay_overflow(self, dropped: int, t: float) -> list:
+        """A telemetry frame could not go out on Serial1 (``dropped`` so far): RELAY_OVERFLOW."""
+        return self._fault(FaultCode.RELAY_OVERFLOW, t, dropped)
+
     def _hello(self, msg: Hello, t: float) -> list:
         self.counters.hellos += 1
         if msg.protocol_version != PROTOCOL_VERSION:

@@ -33,6 +33,7 @@ from .pty_port import PtyPort
 
 IDLE_S = 0.005  # longest sleep without an event (keeps control calls and snapshots responsive)
 TX_BACKLOG_BYTES = 16384  # unsent bytes kept for a host that does not read; beyond this they drop
+RELAY_BUFFER_S = 0.05  # Serial1 transmit backlog the firmware tolerates before dropping a frame
 RX_TAIL_BYTES = 4096  # received bytes without a delimiter kept before they go to the decoder as garbage
 
 
@@ -225,12 +226,16 @@ class Device:
         baud = self.cfg.device.wire.relay_baud
         if baud > 0:
             start = max(now, self._relay_free_t)
-            if start - now > 0.05:  # Serial1's TX buffer would be full: the frame is dropped
-                self.relay_dropped += 1
+            if start - now > RELAY_BUFFER_S:  # Serial1's TX buffer would be full: the frame is dropped
+                self._relay_drop(now)
                 return
             self._relay_free_t = start + len(frame) * self.cfg.device.wire.bits_per_byte / baud
         if self.esp32.write(frame) < len(frame):
-            self.relay_dropped += 1
+            self._relay_drop(now)
+
+    def _relay_drop(self, now: float) -> None:
+        self.relay_dropped += 1
+        self._send(self.fw.relay_overflow(self.relay_dropped, now), now)
 
     def _flush(self, now: float) -> None:
         data = self.tx.pop_due(now)

@@ -325,6 +325,7 @@ def test_vanish_until_appear_and_relay_overflow_counted():
         h.pump(0.1)
         snap = dev.snapshot()
         assert snap["firmware"]["relayed"] == 40 and 30 <= snap["relay_dropped"] < 40
+        assert snap["faults"] & (1 << 12)  # Faults.RELAY_OVERFLOW
         dev.vanish()  # until appear()
         time.sleep(0.2)
         assert not os.path.exists(dev.port) and not dev.snapshot()["port"]["present"]
