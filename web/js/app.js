@@ -13,6 +13,7 @@ const app = {
   feed: null,
   charts: null,
   history: null, // {run, buffer} while a past run is shown
+  listing: false, // a run-list query is in flight
   timer: null,
 };
 
@@ -43,6 +44,7 @@ function tick() {
 }
 
 function onFeed(feed, what) {
+  if (feed !== app.feed) return; // a late answer to a feed replaced by a new connection
   if (what === "status") {
     view.showSample(feed.sample, feed.run);
     if (feed.run && !runListHas(feed.run)) refreshRuns();
@@ -78,6 +80,8 @@ function runListHas(run) {
 }
 
 async function refreshRuns() {
+  if (app.listing) return; // one run-list query at a time
+  app.listing = true;
   const select = $("run-list");
   try {
     const runs = await listRuns(app.settings);
@@ -87,6 +91,8 @@ async function refreshRuns() {
     if (!app.history) $("history-info").textContent = "";
   } catch (err) {
     $("history-info").textContent = `run list unavailable (${err.message})`;
+  } finally {
+    app.listing = false;
   }
 }
 
@@ -145,8 +151,8 @@ function start() {
     const { settings: next, errors: errs } = resolve(values);
     view.showBanner(errs.join("; "));
     if (errs.length) return;
-    if (form.elements.remember.checked) remember(window.localStorage, next);
-    else forget(window.localStorage);
+    if (!form.elements.remember.checked) forget(window.localStorage);
+    else if (!remember(window.localStorage, next)) view.showBanner("this browser refused to store the settings");
     connect(next);
   });
   $("forget").addEventListener("click", () => {

@@ -51,16 +51,30 @@ export function fromStorage(storage) {
   }
 }
 
+/** Stores settings; false when the browser refuses (storage disabled or full). */
 export function remember(storage, settings) {
-  storage.setItem(STORAGE_KEY, JSON.stringify(settings));
+  try {
+    storage.setItem(STORAGE_KEY, JSON.stringify(settings));
+    return true;
+  } catch {
+    return false;
+  }
 }
 
 export function forget(storage) {
-  storage.removeItem(STORAGE_KEY);
+  try {
+    storage.removeItem(STORAGE_KEY);
+  } catch {
+    /* storage disabled: nothing was stored */
+  }
 }
 
 export function isRemembered(storage) {
-  return Boolean(storage && storage.getItem(STORAGE_KEY));
+  try {
+    return Boolean(storage && storage.getItem(STORAGE_KEY));
+  } catch {
+    return false;
+  }
 }
 
 /**

@@ -1,4 +1,4 @@
-// Unit tests of the page's pure modules (node --test). Run through tests/web/test_units.py.
+// Unit tests of the page's pure modules (node --test). Run through tests/web/test_page_units.py.
 import assert from "node:assert/strict";
 import { test } from "node:test";
 
@@ -7,7 +7,9 @@ import { bitNames, faultNames, hex, statusNames } from "../../../web/js/flags.js
 import { changeTime, dataState } from "../../../web/js/linkstate.js";
 import { applyEvent, restUrl, splitPath } from "../../../web/js/rtdb.js";
 import { cleanSample, rms, SampleBuffer, sampleKey } from "../../../web/js/samples.js";
-import { DEFAULTS, fromAddress, fromStorage, resolve, withoutToken } from "../../../web/js/settings.js";
+import {
+  DEFAULTS, forget, fromAddress, fromStorage, isRemembered, remember, resolve, withoutToken,
+} from "../../../web/js/settings.js";
 
 const good = (i, t = i * 0.02) => ({ i, t, x: 1, y: 2, x_r: 1, y_r: 1.5, battery_v: 12.1, armed: true });
 
@@ -138,4 +140,19 @@ test("equalBounds: same metres per pixel on both axes, all points inside", () =>
   for (const p of pts) assert.ok(p.x > b.x[0] && p.x < b.x[1] && p.y > b.y[0] && p.y < b.y[1]);
   assert.equal(equalBounds([], 400, 200), null);
   assert.equal(equalBounds(pts, 0, 200), null);
+});
+
+test("settings storage: a refusing browser is not fatal", () => {
+  const refusing = { getItem() { throw new Error("denied"); }, setItem() { throw new Error("full"); },
+    removeItem() { throw new Error("denied"); } };
+  assert.equal(remember(refusing, DEFAULTS), false);
+  assert.equal(isRemembered(refusing), false);
+  forget(refusing);
+  const store = new Map();
+  const ok = { getItem: (k) => store.get(k) ?? null, setItem: (k, v) => store.set(k, v), removeItem: (k) => store.delete(k) };
+  assert.equal(remember(ok, { ...DEFAULTS, robot: "r9" }), true);
+  assert.equal(isRemembered(ok), true);
+  assert.equal(fromStorage(ok).robot, "r9");
+  forget(ok);
+  assert.equal(isRemembered(ok), false);
 });
