@@ -13,14 +13,22 @@ A path through user waypoints: ``waypoint_path([(0, 0), (2, 0), (2, 2)], speed=0
 
 from __future__ import annotations
 
-from jetson.reference.paths import Circle, Lemniscate, Trajectory, Waypoints, line_turn, waypoint_path
+from jetson.reference.paths import (
+    WHEELBASE,
+    Circle,
+    Lemniscate,
+    Trajectory,
+    Waypoints,
+    line_turn,
+    waypoint_path,
+)
 from jetson.reference.sample import RefSample, sample_from_derivatives
 from jetson.reference.tracking import TrackingGains, pose_error, track, track_velocities, wrap_angle
 
 TRAJECTORIES = ("circle", "lemniscate", "line-turn")  # named paths; "waypoints" also needs a point list
 
 
-def make_trajectory(name: str, L: float = 0.2, waypoints=None, speed: float = 0.6,
+def make_trajectory(name: str, L: float = WHEELBASE, waypoints=None, speed: float = 0.6,
                     blend: float = 1.0) -> Trajectory:
     """Trajectory ``name`` (one of :data:`TRAJECTORIES`, or ``"waypoints"``) for wheelbase ``L``.
 

@@ -14,15 +14,17 @@ import numpy as np
 
 from jetson.config import bounded
 from jetson.control.ops import ARRAY, SCALAR
+from jetson.dynamics import RobotParams
 from jetson.reference.sample import RefSample, sample_from_derivatives
 
 Vec = tuple[float, float]
+WHEELBASE = RobotParams().L  # Table 2 default; pass the robot's L
 
 
 class Trajectory:
     """Base: ``sample(t)`` from ``derivatives(t)``; ``L`` is the wheelbase used for ``δ_r``."""
 
-    L: float = 0.2
+    L: float = WHEELBASE
 
     def derivatives(self, t, xp=SCALAR) -> tuple[Vec, Vec, Vec, Vec, Vec]:
         raise NotImplementedError
@@ -43,7 +45,7 @@ class Circle(Trajectory):
 
     radius: float = bounded(1.5, 0.0, 1e4, lo_open=True, unit="m")
     rate: float = bounded(0.4, 0.0, 100.0, lo_open=True, unit="rad/s")
-    L: float = bounded(0.2, 0.0, 10.0, lo_open=True, unit="m")
+    L: float = bounded(WHEELBASE, 0.0, 10.0, lo_open=True, unit="m")
 
     def derivatives(self, t, xp=SCALAR):
         R, c = self.radius, self.rate
@@ -58,7 +60,7 @@ class Lemniscate(Trajectory):
 
     size: float = bounded(1.5, 0.0, 1e4, lo_open=True, unit="m", doc="half width A")
     rate: float = bounded(0.25, 0.0, 100.0, lo_open=True, unit="rad/s")
-    L: float = bounded(0.2, 0.0, 10.0, lo_open=True, unit="m")
+    L: float = bounded(WHEELBASE, 0.0, 10.0, lo_open=True, unit="m")
 
     def derivatives(self, t, xp=SCALAR):
         A, c = self.size, self.rate
@@ -91,7 +93,7 @@ class Waypoints(Trajectory):
     points: tuple[Vec, ...] = ((0.0, 0.0), (4.0, 0.0), (4.0, 12.0))
     speed: float = bounded(0.6, 0.0, 100.0, lo_open=True, unit="m/s")
     blend: float = bounded(1.0, 0.0, 100.0, lo_open=True, unit="s")
-    L: float = bounded(0.2, 0.0, 10.0, lo_open=True, unit="m")
+    L: float = bounded(WHEELBASE, 0.0, 10.0, lo_open=True, unit="m")
     _knots: tuple = field(default=(), init=False, repr=False, compare=False)
 
     def __post_init__(self):
@@ -132,11 +134,12 @@ class Waypoints(Trajectory):
         return tuple(p), tuple(d1), tuple(d2), tuple(d3), tuple(d4)
 
 
-def line_turn(L: float = 0.2, speed: float = 0.6) -> Waypoints:
+def line_turn(L: float = WHEELBASE, speed: float = 0.6) -> Waypoints:
     """A straight line, a smooth 90° left turn, and a straight line again."""
     return Waypoints(points=((0.0, 0.0), (4.0, 0.0), (4.0, 12.0)), speed=speed, blend=1.0, L=L)
 
 
-def waypoint_path(points: Sequence[Vec], speed: float = 0.6, blend: float = 1.0, L: float = 0.2) -> Waypoints:
+def waypoint_path(points: Sequence[Vec], speed: float = 0.6, blend: float = 1.0,
+                  L: float = WHEELBASE) -> Waypoints:
     """Smooth path through ``points`` at ``speed`` (see :class:`Waypoints`)."""
     return Waypoints(points=tuple((float(x), float(y)) for x, y in points), speed=speed, blend=blend, L=L)

@@ -23,7 +23,10 @@ from dataclasses import dataclass, replace
 
 from jetson.config import bounded
 from jetson.control.ops import SCALAR
+from jetson.dynamics import RobotParams
 from jetson.reference.sample import RefSample
+
+_ROBOT = RobotParams()  # defaults only: callers replace L and delta_max_deg with their robot's
 
 
 @dataclass(frozen=True)
@@ -37,8 +40,9 @@ class TrackingGains:
     k_delta: float = bounded(20.0, 0.0, 1e4, unit="1/s", doc="steering-angle loop gain")
     v_min: float = bounded(0.05, 0.0, 10.0, lo_open=True, unit="m/s",
                            doc="|v_c| floor used to turn a yaw rate into a steering angle")
-    delta_max_deg: float = bounded(45.0, 0.0, 80.0, lo_open=True, unit="deg", doc="δ_c clamp")
-    L: float = bounded(0.2, 0.0, 10.0, lo_open=True, unit="m", doc="wheelbase")
+    delta_max_deg: float = bounded(_ROBOT.delta_max_deg, 0.0, 80.0, lo_open=True, unit="deg",
+                                   doc="δ_c clamp: set it to the robot's")
+    L: float = bounded(_ROBOT.L, 0.0, 10.0, lo_open=True, unit="m", doc="wheelbase: set it to the robot's")
 
 
 def wrap_angle(a: float) -> float:
