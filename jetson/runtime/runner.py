@@ -140,6 +140,8 @@ class Runtime:
         self._ex = self._ey = math.nan
         self._armed_prev = False
         self._arm_seq: int | None = None
+        self._held: tuple | None = None  # the last command, held while no new feedback arrives
+        self._controlled_sample = -1
         self._prev_deadline: int | None = None
         self._cyclelog: CycleLog | None = None
         self._telemetry_last: dict[str, float] = {}
@@ -196,6 +198,30 @@ class Runtime:
         v = min(max(r.v, -c.max_speed), c.max_speed)
         omega = min(max(r.omega, -c.max_steer_rate), c.max_steer_rate)
         return r if (v, omega) == (r.v, r.omega) else replace(r, v=v, omega=omega)
+
+    def _control(self, s: State, now: int, age_us: float) -> tuple | None:
+        """Reference, controller (Eq. 57) and duties for a new measurement; None if non-finite."""
+        ref_n, ref_c = self._reference(s, now, max(age_us, 0.0) * 1e-6)
+        inputs = (self.ref_clock.t, ref_c.v, ref_c.omega, ref_c.v_dot, ref_c.omega_dot)
+        if not all(map(math.isfinite, inputs)):  # the state was checked by the supervisor
+            return None
+        # through the controller's float fast path (``step`` without building arrays)
+        t1, t2 = self.controller.torque(self.ref_clock.t, s.v, s.omega, s.delta, ref_c.v, ref_c.omega,
+                                        ref_c.v_dot, ref_c.omega_dot)
+        if not (math.isfinite(t1) and math.isfinite(t2)):
+            return None
+        d = self.actuation.duties(t1, t2, s.v, s.omega, s.delta, s.battery_v)
+        vals = (s.v - ref_c.v, s.omega - ref_c.omega, d.torque_drive, d.torque_steer,
+                *map(float, self.controller.diag))  # s1, s2, k1 x2, k2 x2, eps_hat
+        if ref_n is not None:  # tracking error of this measurement (Eq. 61 over measurements)
+            st = self.stats
+            self._ex, self._ey = s.x - ref_n.x, s.y - ref_n.y
+            st.ex.append(self._ex)
+            st.ey.append(self._ey)
+            st.ev.append(s.v - ref_n.v)
+            st.ew.append(s.omega - ref_n.omega)
+        drive, steer = d.wire
+        return drive, steer, vals, ref_n, ref_c
 
     def _acked_since_arm(self, echo: int) -> bool:
         """The MCU's echoed seq is one of the ENABLE commands sent since arming (mod 2^16)."""
@@ -323,29 +349,24 @@ class Runtime:
                 self.controller.reset()
                 if self.trajectory is not None and self.ref_clock.resyncs:
                     self.ref_clock.t = nearest_time(self.trajectory, s.x, s.y, self.ref_clock.t)
-            ref_n, ref_c = self._reference(s, now, max(age_us, 0.0) * 1e-6)
-            t1 = t2 = math.nan
-            inputs = (self.ref_clock.t, ref_c.v, ref_c.omega, ref_c.v_dot, ref_c.omega_dot)
-            if all(map(math.isfinite, inputs)):  # the state was checked by the supervisor
-                # Eq. 57 through the controller's float fast path (``step`` without the arrays)
-                t1, t2 = self.controller.torque(self.ref_clock.t, s.v, s.omega, s.delta, ref_c.v, ref_c.omega,
-                                                ref_c.v_dot, ref_c.omega_dot)
-            if not (math.isfinite(t1) and math.isfinite(t2)):
-                self.supervisor.trip("nonfinite", t)
-                mode = self.supervisor.mode
-            else:
-                d = self.actuation.duties(t1, t2, s.v, s.omega, s.delta, s.battery_v)
-                drive, steer = d.wire
+            if s.samples == self._controlled_sample and self._held is not None:
+                # no new feedback this cycle: hold the last command (zero-order hold); the next
+                # measurement gets the controller, with the longer interval as its time step
+                drive, steer, vals, ref_n, ref_c = self._held
                 flags = int(CommandFlags.ENABLE)
-                vals = (s.v - ref_c.v, s.omega - ref_c.omega, d.torque_drive, d.torque_steer,
-                        *map(float, self.controller.diag))  # s1, s2, k1 x2, k2 x2, eps_hat
-                if ref_n is not None:
-                    self._ex, self._ey = s.x - ref_n.x, s.y - ref_n.y
-                    st.ex.append(self._ex)
-                    st.ey.append(self._ey)
-                    st.ev.append(s.v - ref_n.v)
-                    st.ew.append(s.omega - ref_n.omega)
                 st.armed_cycles += 1
+            else:
+                control = self._control(s, now, age_us)
+                if control is None:
+                    self.supervisor.trip("nonfinite", t)
+                    mode = self.supervisor.mode
+                else:
+                    drive, steer, vals, ref_n, ref_c = self._held = control
+                    self._controlled_sample = s.samples
+                    flags = int(CommandFlags.ENABLE)
+                    st.armed_cycles += 1
+        if not flags & CommandFlags.ENABLE:
+            self._held = None
         seq = self._send_command(drive, steer, flags, now) if self.link.port is not None else None
         if not flags & CommandFlags.ENABLE:
             self._arm_seq = None

@@ -119,10 +119,12 @@ def test_device_vanishing_and_returning_reconnects_within_1_s(device_for, sil_co
     t0 = state["vanished_at"]
     assert t0 is not None
     # while the port was away (after the MCU's watchdog could act), nothing drove the motors
-    grace = cfg.runtime.link.watchdog_ms / 1000
+    grace = cfg.runtime.link.watchdog_ms / 1000 + 0.05  # + the snapshot's round trip and scheduling
     away = [smp for smp in samples if not smp[1]]
     assert away, "the port never vanished"
-    assert all(stopped and not armed for t, _, stopped, armed in away if t > t0 + grace)
+    moving = [(round(t - t0, 3), stopped, armed) for t, _, stopped, armed in away
+              if t > t0 + grace and not (stopped and not armed)]
+    assert not moving, f"motors driven while the port was away: {moving}"
     # one reconnect, within 1 s of the port's return
     assert s["reconnects"] == 1 and s["disconnects"] == 1
     reconnect_s = s["max_outage_s"] - away_s
