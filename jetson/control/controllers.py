@@ -50,7 +50,6 @@ class SampledController:
     """Bookkeeping shared by all laws: errors, trapezoidal integrals, ė estimate, commits, clamps."""
 
     name = ""
-    n_adapt = 0
 
     def __init__(self, gains, robot: RobotParams | None = None, xp=SCALAR):
         self.gains = gains
@@ -128,21 +127,26 @@ class SampledController:
         """
         vals = (t, w[0], w[1], delta, ref.v, ref.omega, ref.v_dot, ref.omega_dot)
         if not all(math.isfinite(float(x)) for x in vals):
-            z = np.zeros(2)
-            return ControlOutput(z, z.copy(), z.copy(), z.copy(), 0.0, z.copy(), valid=False)
+            return _rejected()
         t, v, om, de, vr, wr, vd, wd = (float(x) for x in vals)
         v, om, de, vd, wd = self._sanitise(v, om, de, vd, wd)
         T1, T2 = self.torque(t, v, om, de, vr, wr, vd, wd, advance=advance)
         if not (math.isfinite(T1) and math.isfinite(T2)):  # cannot happen with the clamps; never move on it
-            z = np.zeros(2)
-            return ControlOutput(z, z.copy(), z.copy(), z.copy(), 0.0, z.copy(), valid=False)
+            return _rejected()
         s1, s2, ka, kb, qa, qb, eps = self.diag
         (e1, e2) = self._e if advance else (float(w[0]) - ref.v, float(w[1]) - ref.omega)
         return ControlOutput(np.array([T1, T2]), np.array([s1, s2]), np.array([ka, kb]),
                              np.array([qa, qb]), float(eps), np.array([e1, e2]))
 
     def _law(self, dt, ie1, ie2, e1, e2, ed1, ed2, delta, v, omega, vdr, odr):
+        """``(T1, T2, adapted states, their rates)`` from integrals, errors, ė, δ, w and ẇ_r."""
         raise NotImplementedError
+
+
+def _rejected() -> ControlOutput:
+    """Zero torque, flagged invalid: what a rejected sample returns."""
+    z = np.zeros(2)
+    return ControlOutput(z, z.copy(), z.copy(), z.copy(), 0.0, z.copy(), valid=False)
 
 
 class AdaptiveNftsmc(SampledController):
