@@ -26,6 +26,7 @@ TABLES = {
     "wifi": {"ssid": "", "password": ""},
     "uart": {"id": 2, "baud": 500000, "rx": 16, "tx": 17, "rxbuf": 8192},
     "serial": {"port": "", "baud": 500000},
+    "tls": {"ca_file": ""},
 }
 _BAD_ROBOT = ".$#[]/"
 

@@ -20,7 +20,7 @@ def make_auth(cfg, hw, http, clock, log):
 
 def build(cfg, hw, clock=None, http=None):
     clock = clock if clock is not None else hw.Clock()
-    http = http if http is not None else hw.Http()
+    http = http if http is not None else hw.Http(cfg["tls"]["ca_file"])
     auth = make_auth(cfg, hw, http, clock, hw.log)
     uplink = Uplink(http, cfg["database_url"], cfg["robot"], auth, cfg["http_timeout_ms"] / 1000.0)
     return Forwarder(cfg, uplink, clock, hw.lock(), hw.log)

@@ -23,8 +23,32 @@ def split_url(url):
     return scheme, host, int(port) if port else default, slash + path if slash else "/"
 
 
+def tls_context(cadata):
+    """A client TLS context that verifies the server against ``cadata`` (CA certificate, DER), or
+    None when this ``ssl`` has no contexts (old MicroPython) or no CA is given on MicroPython."""
+    if ssl is None or not hasattr(ssl, "SSLContext"):
+        return None
+    if cadata is None:
+        return ssl.create_default_context() if hasattr(ssl, "create_default_context") else None
+    ctx = ssl.SSLContext(ssl.PROTOCOL_TLS_CLIENT)
+    ctx.verify_mode = ssl.CERT_REQUIRED
+    ctx.load_verify_locations(cadata=cadata)
+    return ctx
+
+
 class Http:
-    def __init__(self):
+    """``Http(ca_file)``: with a CA certificate file (DER), the server's certificate is verified;
+    without one, CPython uses the system's CAs and MicroPython encrypts without verifying."""
+
+    def __init__(self, ca_file=""):
+        self._context = None
+        if ca_file:
+            with open(ca_file, "rb") as fh:
+                self._context = tls_context(fh.read())
+            if self._context is None:
+                raise OSError("this firmware's ssl module cannot verify certificates")
+        elif ssl is not None:
+            self._context = tls_context(None)
         self._sock = None
         self._file = None
         self._where = None
@@ -47,9 +71,9 @@ class Http:
             if scheme == "https":
                 if ssl is None:
                     raise OSError("this firmware has no ssl module")
-                if hasattr(ssl, "create_default_context"):          # CPython
-                    sock = ssl.create_default_context().wrap_socket(sock, server_hostname=host)
-                else:                                               # MicroPython
+                if self._context is not None:
+                    sock = self._context.wrap_socket(sock, server_hostname=host)
+                else:                                               # MicroPython, no CA given
                     sock = ssl.wrap_socket(sock, server_hostname=host)
         except Exception:
             sock.close()

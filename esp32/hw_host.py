@@ -5,6 +5,7 @@ a keep-alive HTTP(S) connection for the ESP32's TLS socket.
 """
 
 import http.client
+import ssl
 import sys
 import threading
 import time
@@ -81,11 +82,17 @@ class Uart:
 
 
 class Http:
-    """One keep-alive connection per host; any transport failure becomes OSError."""
+    """One keep-alive connection per host; any transport failure becomes OSError. With a CA file
+    (DER) the server is verified against it, else against the system's CAs."""
 
-    def __init__(self):
+    def __init__(self, ca_file=""):
         self._conn = None
         self._where = None
+        self._context = ssl.create_default_context()
+        if ca_file:
+            with open(ca_file, "rb") as fh:
+                self._context = ssl.SSLContext(ssl.PROTOCOL_TLS_CLIENT)
+                self._context.load_verify_locations(cadata=fh.read())
 
     def request(self, method, url, body, timeout_s, content_type="application/json"):
         """``(status, body bytes)``; raises OSError when the server cannot be reached."""
@@ -95,8 +102,11 @@ class Http:
         for attempt in (0, 1):                 # a kept-alive connection may have been closed
             if self._conn is None or self._where != where:
                 self.close()
-                cls = http.client.HTTPSConnection if parts.scheme == "https" else http.client.HTTPConnection
-                self._conn, self._where = cls(parts.netloc, timeout=timeout_s), where
+                if parts.scheme == "https":
+                    conn = http.client.HTTPSConnection(parts.netloc, timeout=timeout_s, context=self._context)
+                else:
+                    conn = http.client.HTTPConnection(parts.netloc, timeout=timeout_s)
+                self._conn, self._where = conn, where
             try:
                 self._conn.request(method, path, body=body,
                                    headers={"Content-Type": content_type, "Connection": "keep-alive"})

@@ -138,3 +138,77 @@ def test_password_sign_in_reuses_then_refreshes_the_id_token():
     finally:
         server.shutdown()
         server.server_close()
+
+
+def _tls_server(tmp_path):
+    """A loopback HTTPS server (certificate for 127.0.0.1 signed by a CA made here) answering 204."""
+    import datetime
+    import ipaddress
+    import ssl
+
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import NameOID
+
+    def name(text):
+        return x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, text)])
+
+    now = datetime.datetime.now(datetime.timezone.utc)
+    ca_key, key = ec.generate_private_key(ec.SECP256R1()), ec.generate_private_key(ec.SECP256R1())
+    ca = (x509.CertificateBuilder().subject_name(name("test CA")).issuer_name(name("test CA"))
+          .public_key(ca_key.public_key()).serial_number(1).not_valid_before(now)
+          .not_valid_after(now + datetime.timedelta(days=1))
+          .add_extension(x509.BasicConstraints(ca=True, path_length=None), critical=True)
+          .sign(ca_key, hashes.SHA256()))
+    cert = (x509.CertificateBuilder().subject_name(name("127.0.0.1")).issuer_name(ca.subject)
+            .public_key(key.public_key()).serial_number(2).not_valid_before(now)
+            .not_valid_after(now + datetime.timedelta(days=1))
+            .add_extension(x509.SubjectAlternativeName([x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]),
+                           critical=False)
+            .sign(ca_key, hashes.SHA256()))
+    (tmp_path / "ca.der").write_bytes(ca.public_bytes(serialization.Encoding.DER))
+    (tmp_path / "server.pem").write_bytes(cert.public_bytes(serialization.Encoding.PEM) + key.private_bytes(
+        serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()))
+
+    class Handler(BaseHTTPRequestHandler):
+        protocol_version = "HTTP/1.1"
+
+        def log_message(self, *args):
+            pass
+
+        def do_PATCH(self):  # noqa: N802
+            self.rfile.read(int(self.headers["Content-Length"]))
+            self.send_response(204)
+            self.end_headers()
+
+    server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+    ctx = ssl.SSLContext(ssl.PROTOCOL_TLS_SERVER)
+    ctx.load_cert_chain(tmp_path / "server.pem")
+    server.socket = ctx.wrap_socket(server.socket, server_side=True)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    return server, f"https://127.0.0.1:{server.server_address[1]}/robots/clmr-01.json"
+
+
+def test_tls_with_a_configured_ca_verifies_the_server(tmp_path):
+    import http11
+    import hw_host
+
+    server, url = _tls_server(tmp_path)
+    other = tmp_path / "other"
+    other.mkdir()
+    _tls_server(other)[0].shutdown()                                   # a second, unrelated CA
+    try:
+        for client_class in (http11.Http, hw_host.Http):
+            client = client_class(str(tmp_path / "ca.der"))
+            assert client.request("PATCH", url, b"{}", 5)[0] == 204        # verified against our CA
+            client.close()
+            wrong = client_class(str(other / "ca.der"))
+            with pytest.raises(OSError):
+                wrong.request("PATCH", url, b"{}", 5)                       # not our CA: refused
+            default = client_class()
+            with pytest.raises(OSError):
+                default.request("PATCH", url, b"{}", 5)                     # system CAs do not know it
+    finally:
+        server.shutdown()
+        server.server_close()
