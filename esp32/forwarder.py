@@ -108,7 +108,12 @@ class Forwarder:
             if wall is None:               # no wall clock yet (NTP): run ids cannot be named
                 return False
             batch = self.backlog.take()
-            body, new_runs, latest = self._body(batch, now, wall)
+            try:
+                body, new_runs, latest = self._body(batch, now, wall)
+            except Exception as exc:  # noqa: BLE001 (a sample that cannot be encoded: drop, count)
+                self.rejected += self.backlog.done()
+                self.log("error", "could not encode a batch: %r" % (exc,))
+                return False
         ok = self._send(body)
         with self.lock:
             self._last_send = clock.ticks_ms()
@@ -136,6 +141,9 @@ class Forwarder:
             status = self.uplink.patch(body)
         except OSError as exc:
             self.log("warning", "database unreachable: %r" % (exc,))
+            return False
+        except Exception as exc:  # noqa: BLE001 (an adapter's surprise: retried like an outage)
+            self.log("error", "sending failed: %r" % (exc,))
             return False
         if status == 200 or status == 204:
             return True

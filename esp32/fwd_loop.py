@@ -32,12 +32,24 @@ class Loop:
         self.link = link if link is not None else hw.Link()
         self.running = True
         self.reader = None
+        self.errors = 0
+
+    def _trouble(self, where, exc):
+        """An unexpected exception costs one pass, never the loop: logged and counted."""
+        self.errors += 1
+        if self.errors <= 10 or self.errors % 100 == 0:
+            self.hw.log("error", "%s: %r (%d so far)" % (where, exc, self.errors))
+        self.fwd.clock.sleep_ms(50)
 
     def read_once(self):
-        data = self.uart.read()
-        if data:
-            self.fwd.ingest(data)
-        return data
+        try:
+            data = self.uart.read()
+            if data:
+                self.fwd.ingest(data)
+            return data
+        except Exception as exc:  # noqa: BLE001 (the UART reader must survive anything)
+            self._trouble("reading the UART", exc)
+            return b""
 
     def _read_forever(self):
         while self.running:
@@ -55,9 +67,13 @@ class Loop:
         """One pass of the sender; returns True if it sent a batch (call again at once then)."""
         if self.reader is None:
             self.read_once()
-        if not self.link.up():
+        try:
+            if not self.link.up():
+                return False
+            return self.fwd.pump()
+        except Exception as exc:  # noqa: BLE001 (the sender must survive anything)
+            self._trouble("sending", exc)
             return False
-        return self.fwd.pump()
 
     def run(self, sleep_ms=5):
         threaded = self.start_reader()

@@ -4,10 +4,9 @@ same requests, and the properties that matter (nothing lost but what is counted,
 from __future__ import annotations
 
 import json
-import sys
 
 import pytest
-from telemetry_frames import FORWARDER_DIR, frames
+from telemetry_frames import FORWARDER_DIR, expected, frames
 
 from tests.mpy_runner import run_micropython
 
@@ -22,8 +21,7 @@ def stream() -> bytes:
 
 
 def cpython_result() -> dict:
-    sys.path.insert(0, str(FORWARDER_DIR.parent / "tests" / "telemetry"))
-    import forwarder_scenario
+    import forwarder_scenario  # beside this file (pytest puts this folder on sys.path)
 
     return json.loads(json.dumps(forwarder_scenario.run(stream(), len(frames(0)))))
 
@@ -82,3 +80,46 @@ def test_backoff_doubles_up_to_its_cap_and_resets(results):
     assert gaps[:4] == [100, 200, 400, 800] and all(g == 800 for g in gaps[4:])
     after = [t for t, ok in attempts if ok and t > fails[-1]]
     assert after and after[1] - after[0] <= 100                  # backlog drained at once, no wait
+
+
+def test_surprises_in_the_adapters_cost_a_pass_never_the_loop_or_a_sample():
+    import fwd_config
+    import hw_host
+    from forwarder import Forwarder, StaticToken, Uplink
+    from fwd_loop import Loop
+    class FlakyUart:
+        def __init__(self):
+            self.calls = 0
+
+        def read(self):
+            self.calls += 1
+            if self.calls == 1:
+                raise TypeError("driver bug")           # not an OSError: must not kill the reader
+            return frames(self.calls - 2) if self.calls <= 11 else b""
+
+    class FlakyHttp:
+        def __init__(self):
+            self.calls, self.bodies = 0, []
+
+        def request(self, method, url, body, timeout_s):
+            self.calls += 1
+            if self.calls <= 2:
+                raise KeyError("surprise")              # neither OSError nor a status
+            self.bodies.append(json.loads(body))
+            return 204, b""
+
+    cfg = fwd_config.check({"database_url": "http://127.0.0.1:1", "auth": {"token": "t"},
+                            "batch_period_ms": 10, "backoff_min_ms": 10, "backoff_max_ms": 20})
+    http = FlakyHttp()
+    clock = hw_host.Clock()
+    fwd = Forwarder(cfg, Uplink(http, cfg["database_url"], cfg["robot"], StaticToken("t"), 1.0), clock)
+    loop = Loop(fwd, FlakyUart(), hw_host)
+    for _ in range(400):                                 # inline reading (no thread): step() reads too
+        loop.step()
+        if fwd.stats()["sent"] == 10:
+            break
+        clock.sleep_ms(2)
+    assert fwd.stats()["sent"] == 10 and fwd.stats()["failures"] == 2 and loop.errors == 1
+    got = sorted(k for b in http.bodies for k in b if "/samples/" in k)
+    assert [int(k.rsplit("/", 1)[1]) for k in got] == list(range(10))
+    assert http.bodies[-1]["status"]["x"] == pytest.approx(expected(9)["x"], rel=1e-7)
