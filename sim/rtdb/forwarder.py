@@ -19,6 +19,7 @@ the other settings through a temporary JSON file, removed once the child has rea
 
 from __future__ import annotations
 
+import collections
 import json
 import os
 import signal
@@ -40,7 +41,7 @@ class ForwarderProcess:
 
     def __init__(self, proc: subprocess.Popen):
         self.proc = proc
-        self.stderr_lines: list[str] = []
+        self.stderr_lines: collections.deque[str] = collections.deque(maxlen=200)   # its log, newest
         self._stderr = threading.Thread(target=self._collect, daemon=True)
         self._stderr.start()
 
@@ -93,7 +94,7 @@ def start_forwarder(serial_port: str, database_url: str, token: str, robot: str 
         os.unlink(path)
     if not ready:
         handle.stop(timeout_s=2)
-        raise RuntimeError("the forwarder did not start: " + " | ".join(handle.stderr_lines[-5:]))
+        raise RuntimeError("the forwarder did not start: " + " | ".join(list(handle.stderr_lines)[-5:]))
     return handle
 
 
