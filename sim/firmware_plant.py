@@ -10,13 +10,22 @@ on them and injects the resulting encoder edges.
 
 from __future__ import annotations
 
+import dataclasses
+import multiprocessing
+import os
 import queue
+import re
 import subprocess
+import sys
 import tempfile
 import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+
+from sim.device.config import DeviceConfig
+from sim.device.firmware import Outputs
+from sim.device.plant import Plant
 
 ARDUINO_DIR = Path(__file__).resolve().parent.parent / "arduino"
 BUILD_DIR = ARDUINO_DIR / "build"
@@ -24,6 +33,16 @@ ELF = BUILD_DIR / "clmr_firmware.elf"
 HARNESS = BUILD_DIR / "pil_harness"
 F_CPU_HZ = 16_000_000
 HOST_BAUD = 1_000_000  # the firmware's Serial rate (hal.h kHostBaud); a pty ignores it
+PINS_H = ARDUINO_DIR / "clmr_firmware" / "src" / "pins.h"
+
+
+def pin_map(path: Path = PINS_H) -> dict[str, int]:
+    """The firmware's pin map (its one definition, pins.h): ``CLMR_X = value`` -> ``{"X": value}``."""
+    text = path.read_text(encoding="utf-8")
+    out = {}
+    for name, value in re.findall(r"CLMR_(\w+)\s*=\s*('.'|\d+)", text):
+        out[name] = ord(value[1]) if value.startswith("'") else int(value)
+    return out
 
 
 class HarnessError(RuntimeError):
@@ -64,7 +83,8 @@ class FirmwareHarness:
     """A running ``pil_harness`` process (context manager). The CPU is held until :meth:`go`."""
 
     def __init__(self, elf: Path = ELF, *, speed: float = 1.0, battery_mv: int = 12000,
-                 steer_mv: int = 2500, build_first: bool = True, timeout_s: float = 10.0):
+                 steer_mv: int = 2500, uart1_pty: bool = False, build_first: bool = True,
+                 timeout_s: float = 10.0):
         if build_first:
             build()
         if not Path(elf).exists() or not HARNESS.exists():
@@ -75,7 +95,7 @@ class FirmwareHarness:
         self._stderr = tempfile.TemporaryFile()  # a pipe nobody drains would stall the harness
         self.proc = subprocess.Popen(
             [str(HARNESS), str(elf), "--speed", str(speed), "--battery-mv", str(battery_mv),
-             "--steer-mv", str(steer_mv)],
+             "--steer-mv", str(steer_mv), *(["--uart1-pty"] if uart1_pty else [])],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._stderr, text=True, bufsize=1)
         threading.Thread(target=self._read_lines, daemon=True).start()
         first = self._readline()
@@ -83,6 +103,13 @@ class FirmwareHarness:
             self.close()
             raise HarnessError(f"harness did not start: {first!r}")
         self.port_path = first.split(maxsplit=1)[1]
+        self.uart1_path: str | None = None  # Serial1 (to the ESP32) as a pty of its own, if asked
+        if uart1_pty:
+            second = self._readline()
+            if not second.startswith("uart1 "):
+                self.close()
+                raise HarnessError(f"harness did not open the UART1 pty: {second!r}")
+            self.uart1_path = second.split(maxsplit=1)[1]
 
     # -- control channel -------------------------------------------------------------------------
 
@@ -138,6 +165,10 @@ class FirmwareHarness:
     def edges(self, ch: int, n: int, period_us: float) -> None:
         """Queue ``n`` quadrature edges (signed) on encoder ``ch`` (0 drive, 1 steer)."""
         self.ctl(f"enc {ch} {int(n)} {period_us}")
+
+    def edges_over(self, ch: int, n: int, span_us: float, min_period_us: float) -> None:
+        """Queue ``n`` more edges on ``ch`` and spread all pending ones over ``span_us`` (>= min apart)."""
+        self.ctl(f"encspan {ch} {int(n)} {span_us} {min_period_us}")
 
     def edges_state(self) -> tuple[tuple[int, int], tuple[int, int]]:
         """(pending per channel, emitted per channel)."""
@@ -234,3 +265,180 @@ def symbol_address(name_part: str, elf: Path = ELF) -> int:
             return int(parts[0], 16)
     raise HarnessError(f"no symbol matching {name_part!r} in {elf}")
 
+
+
+# ---------------------------------------------------------------------------------------------------
+# The closed loop: measured PWM -> the SIL device's actuator and robot model -> encoder edges
+
+
+def outputs_from(r: PwmReading) -> Outputs:
+    """What the H-bridges do, from the pins: EN low = coast; EN high with no PWM = brake (the
+    PWM + DIR + EN bridge shorts the motor); else the window's average duty signed by DIR."""
+    if not (r.enable[0] or r.enable[1]):
+        return Outputs(coast=True)
+    drive, steer = r.signed_duty(0), r.signed_duty(1)
+    if drive == 0.0 and steer == 0.0:
+        return Outputs(coast=False, brake=True)
+    return Outputs(drive_duty=drive, steer_duty=steer, coast=False)
+
+
+# Edges per second the bridge never exceeds (drive, steer), together below the firmware's lossless
+# rate (bench/firmware.py: ~133 k/s on one idle encoder; ~85 k/s with the link and the PWM busy).
+# A faster plant builds a backlog that the next steps drain (e.g. the steering encoder's initial
+# offset when the plant starts off-centre), seen by the runtime as a lag.
+MAX_EDGE_RATE = (60_000.0, 20_000.0)
+
+
+class FirmwarePlant:
+    """The real firmware on simavr plus the SIL device's plant, behind the firmware's pty.
+
+    A thread steps the loop every ``step_s`` of simulated time: measure both PWM pins over the step,
+    integrate the plant (:class:`sim.device.plant.Plant`: jetson.motor's H-bridge + DC motor models
+    and the RK4 robot of the simulation core) up to the end of the window with those outputs, and
+    queue the encoder edges that bring the firmware's counts to the plant's, spaced as the plant
+    made them (over the time since the previous injection: a lag of one step, at the true rate).
+    The battery sense and the steering potentiometer follow the plant every 20 ms.
+    Same handle as the SIL device's: ``.port``, ``.telemetry_port`` (Serial1, the ESP32 link, as
+    a pty of its own), ``.snapshot()``, ``.stop()``.
+    """
+
+    def __init__(self, dcfg: DeviceConfig, *, step_s: float = 0.002, speed: float = 1.0,
+                 build_first: bool = True, max_edge_rate: tuple[float, float] = MAX_EDGE_RATE):
+        self.plant = Plant(dcfg)
+        self.step_us = step_s * 1e6
+        self.min_edge_period_us = tuple(1e6 / r for r in max_edge_rate)
+        s = self.plant.sensors()
+        self.harness = FirmwareHarness(speed=speed, battery_mv=s.battery_mv, steer_mv=_adc_mv(s.steer_sensor),
+                                       uart1_pty=True, build_first=build_first)
+        self.port = self.harness.port_path
+        self.telemetry_port = self.harness.uart1_path
+        self._emitted = [0, 0]
+        self._outputs = Outputs(coast=True)
+        self._error: BaseException | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="firmware-plant", daemon=True)
+        self.harness.go()
+        self._thread.start()
+
+    def _run(self) -> None:
+        next_sense = 0.0
+        last_t = 0.0
+        pins = pin_map()
+        try:
+            while not self._stop.is_set():
+                r = self.harness.measure(self.step_us)
+                t = r.cycle / F_CPU_HZ
+                self._outputs = outputs_from(r)
+                self.plant.advance(t, self._outputs)
+                s = self.plant.sensors()
+                span_us = max((t - last_t) * 1e6, self.step_us)
+                last_t = t
+                for ch, target in enumerate((s.drive_count, s.steer_count)):
+                    n = target - self._emitted[ch]
+                    if n:  # at the plant's rate, never faster than the firmware counts without loss
+                        self.harness.edges_over(ch, n, span_us, self.min_edge_period_us[ch])
+                        self._emitted[ch] = target
+                if t >= next_sense:
+                    next_sense = t + 0.02
+                    self.harness.adc(pins["ADC_BATTERY"], s.battery_mv * 10 // pins["BATTERY_DIVIDER_X10"])
+                    self.harness.adc(pins["ADC_STEER_POT"], _adc_mv(s.steer_sensor))
+        except (HarnessError, FloatingPointError, OSError) as exc:
+            if not self._stop.is_set():
+                self._error = exc
+
+    def snapshot(self) -> dict:
+        """The plant's true state and the bridge outputs (keys as the SIL device's snapshot)."""
+        snap = {"plant": dataclasses.asdict(self.plant.snapshot()),
+                "outputs": dataclasses.asdict(self._outputs), "firmware": {"resets": self.harness.resets()}}
+        if self._error is not None:
+            snap["error"] = str(self._error)
+        return snap
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self.harness.close()
+
+
+def _adc_mv(raw: int) -> int:
+    """Millivolts at a 10-bit ADC input (5 V reference) that read ``raw``; 0xFFFF (none) -> 0."""
+    return 0 if raw == 0xFFFF else int(raw * 5000 / 1024)
+
+
+def _serve(dcfg: DeviceConfig, conn, kwargs: dict) -> None:
+    """Child process: a FirmwarePlant answering ``snapshot`` / ``stop`` on ``conn``."""
+    try:
+        fp = FirmwarePlant(dcfg, **kwargs)
+    except Exception as exc:  # noqa: BLE001 - reported to the parent, which raises it
+        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+        return
+    conn.send(("port", fp.port, fp.telemetry_port, fp.harness.proc.pid))
+    try:
+        while True:
+            request = conn.recv()
+            if request == "snapshot":
+                conn.send(fp.snapshot())
+            elif request == "stop":
+                break
+    except (EOFError, OSError):
+        pass
+    finally:
+        fp.stop()
+        conn.close()
+
+
+class FirmwarePlantProcess:
+    """A FirmwarePlant in its own process (the bridge's Python work never shares the runtime's GIL)."""
+
+    def __init__(self, dcfg: DeviceConfig, timeout_s: float = 60.0, **kwargs):
+        ctx = multiprocessing.get_context("spawn")
+        self._conn, child = ctx.Pipe()
+        self._lock = threading.Lock()
+        self.proc = ctx.Process(target=_serve, args=(dcfg, child, kwargs), name="firmware-plant", daemon=True)
+        self.proc.start()
+        child.close()
+        if not self._conn.poll(timeout_s):
+            self.stop()
+            raise HarnessError("the firmware plant did not start in time")
+        try:
+            reply = self._conn.recv()
+        except EOFError:
+            reply = ("error", f"the firmware plant process exited (code {self.proc.exitcode})")
+        if reply[0] != "port":
+            self.stop()
+            raise HarnessError(reply[1])
+        self.port, self.telemetry_port = reply[1], reply[2]
+        self.pids = (self.proc.pid, reply[3])  # the bridge, the simulated MCU
+
+    def snapshot(self) -> dict:
+        with self._lock:
+            self._conn.send("snapshot")
+            return self._conn.recv()
+
+    def stop(self) -> None:
+        try:
+            with self._lock:
+                self._conn.send("stop")
+        except (OSError, ValueError):
+            pass
+        self.proc.join(timeout=5.0)
+        if self.proc.is_alive():
+            self.proc.kill()
+            self.proc.join()
+        self._conn.close()
+
+
+def start_firmware_plant(dcfg: DeviceConfig, *, realtime_priority: int = 0, log=None, **kwargs):
+    """``clmr sil --firmware``: the firmware on a simulated ATmega2560 in place of the SIL device, in
+    its own processes, scheduled as the SIL device is (SCHED_FIFO on the device's CPU, if permitted)."""
+    from jetson.runtime.clock import try_realtime
+    from sim.sil import DEVICE_CPU
+
+    plant = FirmwarePlantProcess(dcfg, **kwargs)
+    if realtime_priority > 0:
+        # the simulated MCU only, on the device's CPU: the bridge (Python, mostly blocked on the
+        # harness's answers) stays under normal scheduling, free to run on any CPU
+        cpu = DEVICE_CPU if (os.cpu_count() or 1) > 1 else -1
+        for problem in try_realtime(realtime_priority, cpu=cpu, pid=plant.pids[1]):
+            (log or (lambda m: print(m, file=sys.stderr)))(f"clmr sil: firmware plant: {problem}")
+    return plant

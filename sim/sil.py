@@ -100,7 +100,7 @@ def start_plant(cfg: RobotConfig, args: argparse.Namespace) -> Any:
         from sim.firmware_plant import start_firmware_plant
 
         dcfg = device_config_for(cfg, initial=args.initial, disturbance=args.disturbance)
-        return start_firmware_plant(dcfg)
+        return start_firmware_plant(dcfg, realtime_priority=args.realtime)
     return launch(cfg, faults=args.faults, initial=args.initial, disturbance=args.disturbance,
                   realtime_priority=args.realtime)
 

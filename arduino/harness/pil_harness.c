@@ -1,17 +1,21 @@
 /* Processor-in-the-loop harness: the real firmware ELF on a simulated ATmega2560 (libsimavr).
  *
- *   pil_harness FIRMWARE.elf [--speed X] [--battery-mv MV] [--steer-mv MV]
+ *   pil_harness FIRMWARE.elf [--speed X] [--battery-mv MV] [--steer-mv MV] [--uart1-pty]
  *
  * UART0 is a pseudo-terminal (the host link, as the Mega's USB serial port). UART1 (the ESP32
- * link) is captured. The control channel is stdin/stdout, one command a line, one reply line
- * each ("ok ..." or "err ..."); the first line printed is "uart <pty path>". The CPU is held
- * until "go" so that the host can open the pty first. Commands (times in simulated time):
+ * link) is captured, and with --uart1-pty also a pseudo-terminal of its own. The control
+ * channel is stdin/stdout, one command a line, one reply line each ("ok ..." or "err ...");
+ * the first line printed is "uart <pty path>", then with --uart1-pty "uart1 <pty path>". The
+ * CPU is held until "go" so that the host can open the ptys first. --speed 1 (the default)
+ * paces simulated time to the wall clock, 0 runs free. Commands (times in simulated time):
  *
  *   go                      start the CPU
  *   time                    ok <cycle> <us>
  *   run US                  run US microseconds, then: ok <cycle>
  *   enc CH N PERIOD_US      queue N quadrature edges (signed: + = A leads B) on encoder CH
  *                           (0 drive, 1 steer), one every PERIOD_US; ok
+ *   encspan CH N SPAN_US MIN_US  queue N more edges and spread all pending ones over SPAN_US,
+ *                           never closer than MIN_US (the closed loop's plant); ok
  *   encq                    ok <pending0> <pending1> <emitted0> <emitted1>
  *   pwm                     duty since the last pwm/measure:
  *                           ok <cycle> <duty0> <duty1> <dir0> <dir1> <en0> <en1> <fall0> <fall1>
@@ -34,6 +38,7 @@
 #define _GNU_SOURCE
 #include <errno.h>
 #include <poll.h>
+#include <sched.h>
 #include <signal.h>
 #include <stdarg.h>
 #include <stdint.h>
@@ -59,7 +64,7 @@
 #define REG_OCR4AL 0xA8 /* drive PWM compare: the command-to-output latency */
 
 static avr_t *avr;
-static uart_pty_t pty;
+static uart_pty_t pty, pty1;
 static FILE *ctl; /* control replies (the real stdout; fd 1 is pointed at stderr) */
 
 /* ---------- PWM measurement on the two OC pins ---------- */
@@ -281,8 +286,9 @@ static void pace(void) {
   if (ahead > 0.0005) {
     struct timespec d = {0, (long)(ahead * 1e9)};
     nanosleep(&d, NULL);
-  } else if (ahead < -0.2) {
-    pace_reset(); /* fell behind (slow host): do not try to catch up in a burst */
+  } else {
+    sched_yield(); /* behind: under SCHED_FIFO, let the other work of this CPU run */
+    if (ahead < -0.2) pace_reset(); /* fell behind (slow host): no catch-up burst */
   }
 }
 
@@ -314,17 +320,25 @@ static void handle(char *line) {
     wait_kind = WAIT_MEASURE;
     wait_until = now + (avr_cycle_count_t)(us * F_CPU_HZ / 1e6);
     return;
-  } else if (!strcmp(cmd, "enc")) {
+  } else if (!strcmp(cmd, "enc") || !strcmp(cmd, "encspan")) {
     int ch;
     long long n;
-    double period_us;
-    if (sscanf(line, "%*s %d %lld %lf", &ch, &n, &period_us) != 3 || ch < 0 || ch > 1 || period_us <= 0) {
-      fprintf(ctl, "err usage: enc CH N PERIOD_US\n");
+    double us, min_us = 0;
+    int span = !strcmp(cmd, "encspan");
+    int got = sscanf(line, "%*s %d %lld %lf %lf", &ch, &n, &us, &min_us);
+    if (got < (span ? 4 : 3) || ch < 0 || ch > 1 || us <= 0) {
+      fprintf(ctl, "err usage: enc CH N PERIOD_US | encspan CH N SPAN_US MIN_US\n");
       return;
     }
     enc_t *e = &enc[ch];
     e->pending += n;
-    e->period = period_us * F_CPU_HZ / 1e6;
+    if (span) {
+      long long left = e->pending < 0 ? -e->pending : e->pending;
+      double period = left ? us / (double)left : us;
+      e->period = (period < min_us ? min_us : period) * F_CPU_HZ / 1e6;
+    } else {
+      e->period = us * F_CPU_HZ / 1e6;
+    }
     if (!e->active && e->pending != 0) {
       e->active = 1;
       e->carry = 0;
@@ -413,6 +427,11 @@ static int poll_control(int timeout_ms) {
   return 1;
 }
 
+static void skip_sleep(struct avr_t *a, avr_cycle_count_t how_long) {
+  (void)a;
+  (void)how_long;
+}
+
 static void no_poll_sleep(char uart, int keep_stdio) {
   uint32_t f = 0;
   avr_ioctl(avr, AVR_IOCTL_UART_GET_FLAGS(uart), &f);
@@ -423,19 +442,21 @@ static void no_poll_sleep(char uart, int keep_stdio) {
 
 int main(int argc, char **argv) {
   const char *elf = NULL;
-  int battery_mv = 12000, steer_mv = 2500;
+  int battery_mv = 12000, steer_mv = 2500, uart1_pty = 0;
   for (int i = 1; i < argc; i++) {
     if (!strcmp(argv[i], "--speed") && i + 1 < argc) speed = atof(argv[++i]);
     else if (!strcmp(argv[i], "--battery-mv") && i + 1 < argc) battery_mv = atoi(argv[++i]);
     else if (!strcmp(argv[i], "--steer-mv") && i + 1 < argc) steer_mv = atoi(argv[++i]);
+    else if (!strcmp(argv[i], "--uart1-pty")) uart1_pty = 1;
     else if (argv[i][0] != '-' && !elf) elf = argv[i];
     else {
-      fprintf(stderr, "usage: %s FIRMWARE.elf [--speed X] [--battery-mv MV] [--steer-mv MV]\n", argv[0]);
+      fprintf(stderr, "usage: %s FIRMWARE.elf [--speed X] [--battery-mv MV] [--steer-mv MV] [--uart1-pty]\n",
+              argv[0]);
       return 2;
     }
   }
   if (!elf) {
-    fprintf(stderr, "usage: %s FIRMWARE.elf [--speed X] [--battery-mv MV] [--steer-mv MV]\n", argv[0]);
+    fprintf(stderr, "usage: %s FIRMWARE.elf [--speed X] [--battery-mv MV] [--steer-mv MV] [--uart1-pty]\n", argv[0]);
     return 2;
   }
   /* replies go to the real stdout; anything the libraries print goes to stderr */
@@ -459,8 +480,16 @@ int main(int argc, char **argv) {
   avr->avcc = avr->vcc = avr->aref = 5000;
   avr->log = LOG_WARNING;
 
+  /* Idle sleep: simavr's default sleep callback usleep()s the slept time; the harness paces
+   * itself (pace()), so a sleeping MCU just skips ahead to its next event. */
+  avr->sleep = skip_sleep;
+
   uart_pty_init(avr, &pty);
   uart_pty_connect(&pty, '0');
+  if (uart1_pty) {
+    uart_pty_init(avr, &pty1);
+    uart_pty_connect(&pty1, '1');
+  }
   no_poll_sleep('0', 0);
   no_poll_sleep('1', 0);
 
@@ -482,6 +511,7 @@ int main(int argc, char **argv) {
   avr_register_io_write(avr, REG_PORTA, port_write, (void *)(intptr_t)'A');
 
   fprintf(ctl, "uart %s\n", pty.pty.slavename);
+  if (uart1_pty) fprintf(ctl, "uart1 %s\n", pty1.pty.slavename);
   fflush(ctl);
 
   pace_reset();

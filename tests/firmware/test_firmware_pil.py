@@ -12,12 +12,13 @@ import time
 import pytest
 
 import protocol as P
-from sim.firmware_plant import F_CPU_HZ
+from sim.firmware_plant import F_CPU_HZ, pin_map
 
 pytestmark = [pytest.mark.pil, pytest.mark.timeout(60)]
 
 ENABLE = P.CommandFlags.ENABLE
 WDTCSR = 0x60  # data-space address on the ATmega2560
+PINS = pin_map()
 
 
 def slow_watchdog(ms: int = 2000) -> P.Config:
@@ -169,7 +170,7 @@ def test_estop_input_stops_the_bridges(mcu):
     link.handshake(slow_watchdog())
     link.arm(5000, 5000)
     assert h.measure(1000).duty[0] > 0.49
-    h.pin("A", 4, 1)  # the NC e-stop loop opens
+    h.pin(chr(PINS["PORT_BRIDGE"]), PINS["BIT_ESTOP"], 1)  # the NC e-stop loop opens
     fault = link.wait_for(lambda m: isinstance(m, P.Fault))
     assert fault.code == P.FaultCode.ESTOP_INPUT
     link.command(5000, 5000, ENABLE)

@@ -15,11 +15,14 @@ void firmware_setup() {
 void firmware_loop() {
   hal::kick_hw_watchdog();
   hal::fold_encoders();
-  // Drain the receive buffer (64 bytes: one whole frame at most), then the timed work.
-  for (uint8_t budget = 64; budget; --budget) {
+  // Take what was received (64 bytes at most: one whole frame), then the timed work; sleep
+  // until the next interrupt when there was nothing to read.
+  uint8_t budget = 64;
+  for (; budget; --budget) {
     const int c = hal::host_read();
     if (c < 0) break;
     g_firmware.on_byte((uint8_t)c, hal::micros());
   }
   g_firmware.poll(hal::micros());
+  if (budget == 64) hal::idle();
 }

@@ -16,6 +16,8 @@ constexpr uint32_t kHostBaud = 1000000UL;
 // ESP32 link on USART1 (Serial1's pins 18/19): 500 kbaud, exact on 16 MHz (U2X, UBRR = 3) and on the ESP32's 80 MHz APB.
 constexpr uint32_t kRelayBaud = 500000UL;
 
+constexpr uint32_t kIdleTickHz = 10000;  // idle() returns at least this often (Timer 5)
+
 enum Channel : uint8_t { kDrive = 0, kSteer = 1 };
 
 void begin();                          // pins, timers, interrupts, serial ports, ADC
@@ -34,6 +36,7 @@ bool host_write(const uint8_t* data, size_t n);   // false (nothing sent) when t
 bool relay_write(const uint8_t* data, size_t n);  // same on the ESP32 link
 bool take_rx_overrun();                // host bytes were lost since the last call
 void kick_hw_watchdog();
+void idle();                           // sleep (idle mode) until the next interrupt
 uint8_t reset_flags();                 // MCUSR at boot (bit 3 = watchdog reset)
 
 }  // namespace hal

@@ -3,6 +3,7 @@
 #include <Arduino.h>
 #include <stddef.h>
 #include <avr/interrupt.h>
+#include <avr/sleep.h>
 #include <avr/wdt.h>
 #include <util/atomic.h>
 
@@ -92,6 +93,10 @@ ISR(INT5_vect, ISR_ALIASOF(INT4_vect));
 CLMR_QUAD_ISR(INT0_vect, PIND, "andi r25, 3\n\t", g_enc[hal::kSteer])
 ISR(INT1_vect, ISR_ALIASOF(INT0_vect));
 
+// The idle tick: Timer 5 in CTC mode wakes the CPU from idle sleep every 100 us, so that the
+// watchdog and the feedback schedule are checked at least that often while nothing else happens.
+EMPTY_INTERRUPT(TIMER5_COMPA_vect);
+
 namespace hal {
 
 void begin() {
@@ -128,6 +133,12 @@ void begin() {
   ADMUX = _BV(REFS0) | CLMR_ADC_BATTERY;
   ADCSRB = 0;
   ADCSRA = _BV(ADEN) | _BV(ADSC) | _BV(ADPS2) | _BV(ADPS1) | _BV(ADPS0);
+
+  TCCR5A = 0;
+  TCCR5B = _BV(WGM52) | _BV(CS51);  // CTC, prescaler 8: 2 MHz
+  OCR5A = (uint16_t)(kCpuHz / 8 / kIdleTickHz - 1);
+  TIMSK5 = _BV(OCIE5A);
+  set_sleep_mode(SLEEP_MODE_IDLE);
 
   uart::begin_host(kHostBaud);
   uart::begin_relay(kRelayBaud);
@@ -216,6 +227,15 @@ bool relay_write(const uint8_t* data, size_t n) { return uart::relay_write(data,
 bool take_rx_overrun() { return uart::take_host_overrun(); }
 
 void kick_hw_watchdog() { wdt_reset(); }
+
+void idle() {
+  // Any interrupt wakes the CPU: a received byte, an encoder edge, the tick, Timer 0 (millis).
+  // One that fires between the caller's last check and the sleep is served before it; its work
+  // then waits for the next wake (at most one tick).
+  sleep_enable();
+  sleep_cpu();
+  sleep_disable();
+}
 
 uint8_t reset_flags() { return g_mcusr; }
 

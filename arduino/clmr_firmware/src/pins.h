@@ -7,8 +7,9 @@
  * wiring table.
  *
  * Given up for this map: I2C (pins 20/21 carry the steering encoder), analogWrite() on pins
- * 6, 7, 8 and the Servo library (Timer 4 runs the fast PWM), attachInterrupt() (the firmware
- * owns INT0, INT1, INT4, INT5).
+ * 6, 7, 8 (Timer 4 runs the fast PWM) and 44, 45, 46 (Timer 5 is the idle tick), the Servo
+ * library (it wants Timers 1, 3, 4, 5), attachInterrupt() (the firmware owns INT0, INT1, INT4,
+ * INT5), Serial/Serial1 (the firmware drives USART0/1 itself: uart.h).
  *
  * Plain C so that the simulation harness (arduino/harness/) includes the same table.
  */

@@ -49,6 +49,7 @@ bool take_rx_overrun() {
   return was;
 }
 void kick_hw_watchdog() { ++board.wdt_kicks; }
+void idle() {}
 uint8_t reset_flags() { return board.mcusr; }
 
 }  // namespace hal
