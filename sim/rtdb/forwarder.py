@@ -58,10 +58,13 @@ class ForwarderProcess:
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGTERM)
         try:
-            out, _ = self.proc.communicate(timeout=timeout_s)
+            self.proc.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:
             self.proc.kill()
-            out, _ = self.proc.communicate()
+            self.proc.wait()
+        out = self.proc.stdout.read()           # a line or two: the child has exited
+        self.proc.stdout.close()
+        self._stderr.join(timeout=2)            # the stderr reader ends at the child's EOF
         for line in reversed((out or "").splitlines()):
             try:
                 return json.loads(line)

@@ -238,3 +238,12 @@ def test_the_sil_device_relays_telemetry_to_the_forwarder_as_the_mega_does(rtdb,
     assert list(got) == [f"{i:010d}" for i in range(n)]
     assert all(close(got[f"{i:010d}"], expected(i)) for i in range(n))
     assert counters["dropped"] == 0 and counters["decoder"]["crc_errors"] == 0
+
+
+def test_a_bad_forwarder_setting_fails_at_start_with_the_reason(rtdb):
+    pty = Pty()
+    try:
+        with pytest.raises(RuntimeError, match="capacity must be larger than batch_max"):
+            start_forwarder(pty.path, rtdb.url, rtdb.device_token(ROBOT), capacity=5, batch_max=10)
+    finally:
+        pty.close()
