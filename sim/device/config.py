@@ -30,8 +30,8 @@ class BatteryParams:
     internal_ohm: float = bounded(0.06, 0.0, 10.0, unit="ohm", doc="internal resistance (sag under load)")
     quiescent_a: float = bounded(0.25, 0.0, 20.0, unit="A", doc="electronics' draw")
     sense_noise_mv: float = bounded(15.0, 0.0, 1000.0, unit="mV", doc="battery-sense noise (std dev)")
-    sense_lsb_mv: float = bounded(14.7, 0.0, 1000.0, unit="mV",
-                                  doc="battery-sense resolution (10-bit ADC, 15 V full scale); 0 = exact")
+    sense_lsb_mv: float = bounded(5000.0 * 3.0 / 1024.0, 0.0, 1000.0, unit="mV",
+                                  doc="battery-sense ADC step (10 bits of 5 V, 1:3 divider); 0 = exact")
 
 
 @dataclass(frozen=True)

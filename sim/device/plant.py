@@ -55,6 +55,7 @@ class PlantState:
     at_stop: bool
 
 
+BATTERY_FILTER_SAMPLES = 8  # arduino fw_config.h: kBatteryFilterShift = 3 (weight 1/8)
 DISTURBANCE_SPAN_S = 3600.0  # the random sequence is drawn for an hour and repeats after that
 
 
@@ -170,15 +171,23 @@ class Plant:
         p = self.cfg.device
         drive = self.drive_enc.counts(self.travel) - self.encoder_offsets[0]
         steer = self.steer_enc.counts(self.delta) - self.encoder_offsets[1]
-        mv = self.battery_v * 1000.0 + self._rng.gauss(0.0, p.battery.sense_noise_mv)
-        lsb = p.battery.sense_lsb_mv
-        if lsb > 0.0:
-            mv = round(mv / lsb) * lsb
+        mv = self._battery_sense_mv(self.battery_v * 1000.0)
         pot = steer_sensor_adc(self.delta + self._rng.gauss(0.0, p.plant.steer_sensor_noise)
                                / max(abs(self.cfg.encoders.steer_sensor.counts_per_rad), 1e-9),
                                self.cfg.encoders.steer_sensor)
         return Sensors(drive_count=wrap_int32(drive), steer_count=wrap_int32(steer),
                        battery_mv=int(round(mv)), steer_sensor=pot, steer_at_stop=self.at_stop)
+
+    def _battery_sense_mv(self, true_mv: float) -> float:
+        """The firmware's reading: ADC samples (noise, LSB steps) through its first-order filter of
+        weight 1/8, sampled every ~0.2 ms and settled by the time of a feedback: the mean of the
+        last BATTERY_FILTER_SAMPLES samples stands for it."""
+        b = self.cfg.device.battery
+        total = 0.0
+        for _ in range(BATTERY_FILTER_SAMPLES):
+            mv = true_mv + self._rng.gauss(0.0, b.sense_noise_mv)
+            total += round(mv / b.sense_lsb_mv) * b.sense_lsb_mv if b.sense_lsb_mv > 0.0 else mv
+        return total / BATTERY_FILTER_SAMPLES
 
     def snapshot(self) -> PlantState:
         return PlantState(self.t, self.x, self.y, self.theta, self.delta, self.v, self.omega, self.travel,
