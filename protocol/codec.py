@@ -146,11 +146,22 @@ class DecoderStats:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
-# type id -> (class, payload size, struct, range checks, field names): the hot path reads this only
-_LAYOUT = {t: (s.cls, s.size, struct.Struct(s.fmt).unpack_from, _range_checks(s),
-               tuple(f.name for f in s.fields)) for t, s in MESSAGES.items()}
+def _maker(spec: MessageSpec) -> Any:
+    """``make(seq, values) -> message`` for decoded, already checked values: fills the instance dict
+    directly, skipping the frozen dataclass __init__ (3x faster); generated like dataclasses' own."""
+    targets = "".join(f"d[{f.name!r}], " for f in spec.fields)
+    src = (f"def make(seq, values, _new=object.__new__, _cls=_cls):\n"
+           f"    m = _new(_cls)\n    d = m.__dict__\n    d['seq'] = seq\n"
+           f"    ({targets}) = values\n    return m\n")
+    namespace: dict[str, Any] = {"_cls": spec.cls}
+    exec(src, namespace)  # source built from the message table only
+    return namespace["make"]
+
+
+# type id -> (message maker, payload size, unpacker, range checks): the hot path reads this only
+_LAYOUT = {t: (_maker(s), s.size, struct.Struct(s.fmt).unpack_from, _range_checks(s))
+           for t, s in MESSAGES.items()}
 _unpack_header = _HEADER.unpack_from
-_new = object.__new__
 _crc_hqx = binascii.crc_hqx  # = protocol.crc.crc16 with init 0xFFFF, bound for the hot path
 
 
@@ -229,7 +240,7 @@ class Decoder:
         if layout is None:
             st.unknown_type += 1
             return None
-        cls, size, unpack, checks, names = layout
+        make, size, unpack, checks = layout
         if len(raw) - HEADER_BYTES != size:
             st.bad_length += 1
             return None
@@ -247,11 +258,7 @@ class Decoder:
                     st.seq_lost += gap
         self._last_seq = seq
         st.frames += 1
-        msg = _new(cls)  # the fields were checked above: skip the dataclass __init__ (2x faster)
-        d = msg.__dict__
-        d["seq"] = seq
-        d.update(zip(names, values, strict=False))
-        return msg
+        return make(seq, values)
 
 
 def decode_frame(frame: bytes) -> Any:

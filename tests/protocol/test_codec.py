@@ -119,6 +119,7 @@ def test_round_trip_and_layout(spec):
     assert len(raw) == 4 + spec.size
     back = protocol.decode_frame(frame)
     assert back == msg and type(back) is spec.cls
+    assert vars(back) == vars(msg) and hash(back) == hash(msg)  # built without __init__: same state
 
 
 def test_agreed_type_ids_and_first_field():
