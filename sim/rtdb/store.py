@@ -62,11 +62,16 @@ class Listener:
 class Database:
     """Thread-safe JSON tree with Firebase write semantics (see :mod:`sim.rtdb.tree`)."""
 
-    def __init__(self, data_file: str | os.PathLike | None = None, max_listener_events: int = 10000):
+    def __init__(self, data_file: str | os.PathLike | None = None, max_listener_events: int = 10000,
+                 compact_slack_bytes: int = 16 << 20):
+        """``compact_slack_bytes``: the journal is compacted when it outgrows 4x the last snapshot
+        plus this much."""
         self._lock = threading.RLock()
         self._root: Any = None
         self._listeners: set[Listener] = set()
         self._max_events = max_listener_events
+        self._compact_slack = compact_slack_bytes
+        self.compactions = 0
         self._journal = None
         self._journal_bytes = 0
         self._snapshot_bytes = 0
@@ -192,6 +197,7 @@ class Database:
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
+        self.compactions += 1
         self._snapshot_bytes = self._journal_bytes = len(line)
         self._journal = path.open("a", encoding="utf-8")
 
@@ -203,7 +209,7 @@ class Database:
         self._journal.write(line)
         self._journal.flush()
         self._journal_bytes += len(line)
-        if self._journal_bytes > 4 * self._snapshot_bytes + (16 << 20):
+        if self._journal_bytes > 4 * self._snapshot_bytes + self._compact_slack:
             self._compact()
 
     def _check_open(self) -> None:

@@ -266,3 +266,45 @@ def test_a_multi_path_update_with_overlapping_paths_is_refused(rtdb):
                            bearer="owner")
     assert status == 400 and "ancestor" in body["error"]
     assert admin_get(rtdb, "/robots.json") is None
+
+
+OWNER = {"Authorization": "Bearer owner"}
+
+
+def test_concurrent_writers_and_a_stream_agree_on_the_final_state(rtdb):
+    """Four writers PATCH at once; replaying the stream's events gives exactly the stored tree."""
+    import threading
+
+    host, port = urlsplit(rtdb.url).hostname, rtdb.port
+    conn = http.client.HTTPConnection(host, port, timeout=10)
+    conn.request("GET", "/robots.json?auth=" + rtdb.reader_token, headers={"Accept": "text/event-stream"})
+    resp = conn.getresponse()
+    assert read_events(resp, 1) == [("put", {"path": "/", "data": None})]
+
+    def writer(w):
+        c = http.client.HTTPConnection(host, port, timeout=10)
+        for k in range(40):
+            body = json.dumps({f"status/w{w}": k, f"runs/r/samples/{w:02d}{k:03d}": {"k": k}}).encode()
+            c.request("PATCH", f"/robots/clmr-0{1 + w % 2}.json", body=body, headers=OWNER)
+            c.getresponse().read()
+        c.close()
+
+    threads = [threading.Thread(target=writer, args=(w,)) for w in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    events = read_events(resp, 160, timeout=10)
+    conn.close()
+    assert len(events) == 160
+    state: dict = {}
+    for name, msg in events:
+        assert name == "patch"
+        robot = msg["path"].strip("/")
+        for rel, value in msg["data"].items():
+            node = state.setdefault(robot, {})
+            *parents, last = rel.split("/")
+            for p in parents:
+                node = node.setdefault(p, {})
+            node[last] = value
+    assert state == admin_get(rtdb, "/robots.json")

@@ -117,3 +117,22 @@ def test_a_listener_that_falls_behind_is_cut_and_others_keep_their_events():
     db.close()
     with pytest.raises(Exception, match="closed"):
         db.put(("a",), 1)
+
+
+def test_the_journal_compacts_while_running_and_replays_to_the_same_tree(tmp_path):
+    from sim.rtdb.store import Database
+
+    path = tmp_path / "db.jsonl"
+    db = Database(path, compact_slack_bytes=2000)
+    for i in range(300):
+        db.patch(("robots", "r"), {f"runs/a/samples/{i:010d}": {"i": i, "x": i * 0.5}, "status": {"i": i}})
+        if i % 50 == 0:
+            db.put(("robots", "r", "runs", "a", "samples", f"{i:010d}"), None)     # deletes too
+    live = tree.render(db.get(()))
+    assert db.compactions > 2                 # compacted while running (and once at open)
+    db._journal.close()                       # as if killed: no compaction at close
+    db._journal = None
+    again = Database(path)
+    assert tree.render(again.get(())) == live
+    assert again.skipped_journal_lines == 0
+    again.close()
