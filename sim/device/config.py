@@ -98,10 +98,12 @@ class FaultParams:
 class WireParams:
     """``[device.wire]``: optional wire-time emulation of the USB-serial and Serial1 links."""
 
-    baud: int = bounded(0, 0, 4_000_000, unit="baud", doc="host link bit rate (0 = no wire time, like a pty)")
+    baud: int = bounded(0, 0, 4_000_000, unit="baud", doc="host link bit rate (0 = no wire time, like a pty; "
+                        "the board runs 1 000 000): with it, the MCU's 127-byte transmit ring can overflow")
     bits_per_byte: int = bounded(10, 8, 12, doc="start + 8 data + stop (+ parity)")
-    relay_baud: int = bounded(115200, 0, 4_000_000, unit="baud",
-                              doc="Serial1 to the ESP32: frames beyond this rate are dropped (0 = unlimited)")
+    relay_baud: int = bounded(500_000, 0, 4_000_000, unit="baud",
+                              doc="Serial1 to the ESP32 (the firmware's 500 kbaud): a frame that does not "
+                                  "fit the 127-byte transmit ring is dropped (0 = unlimited)")
 
 
 @dataclass(frozen=True)

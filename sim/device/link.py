@@ -2,8 +2,10 @@
 
 Bytes entering a :class:`LinkDirection` may be dropped or get a bit flipped (per-byte
 probabilities), are delayed by a fixed latency plus uniform jitter (order is kept, as on a real
-wire), and, with a baud rate, leave no faster than the wire carries them. A silent link (an
-outage) loses everything pushed into it.
+wire), and, with a baud rate, leave no faster than the wire carries them; with a sender buffer
+(the MCU's transmit ring), a chunk that does not fit behind the bytes still waiting is refused
+whole, as the firmware's ``host_write`` / ``relay_write`` do. A silent link (an outage) loses
+everything pushed into it.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ class LinkCounters:
     dropped: int = 0  # lost by the drop rate
     corrupted: int = 0  # one bit flipped
     lost_silent: int = 0  # lost to an outage or a vanished port
+    overflow: int = 0  # whole chunks refused because the sender's buffer was full (wire time only)
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -32,13 +35,14 @@ class LinkDirection:
 
     def __init__(self, seed: int, *, drop_rate: float = 0.0, corrupt_rate: float = 0.0,
                  latency_s: float = 0.0, jitter_s: float = 0.0, baud: int = 0,
-                 bits_per_byte: int = 10) -> None:
+                 bits_per_byte: int = 10, buffer_bytes: int = 0) -> None:
         self._rng = random.Random(seed)
         self.counters = LinkCounters()
         self._queue: deque[tuple[float, bytes]] = deque()
         self._last_due = 0.0
         self._wire_free = 0.0
         self.silent = False
+        self.buffer_bytes = buffer_bytes
         self.configure(drop_rate=drop_rate, corrupt_rate=corrupt_rate, latency_s=latency_s,
                        jitter_s=jitter_s, baud=baud, bits_per_byte=bits_per_byte)
 
@@ -71,6 +75,11 @@ class LinkDirection:
         if not data:
             return
         self.counters.bytes_in += len(data)
+        if self.byte_time_s > 0.0 and self.buffer_bytes > 0:
+            backlog = max(0.0, self._wire_free - now) / self.byte_time_s
+            if backlog + len(data) > self.buffer_bytes + 1e-9:  # the sender's ring is full: refused whole
+                self.counters.overflow += 1
+                return
         if self.silent:
             self.counters.lost_silent += len(data)
             return

@@ -33,7 +33,7 @@ from .pty_port import PtyPort
 
 IDLE_S = 0.005  # longest sleep without an event (keeps control calls and snapshots responsive)
 TX_BACKLOG_BYTES = 16384  # unsent bytes kept for a host that does not read; beyond this they drop
-RELAY_BUFFER_S = 0.05  # Serial1 transmit backlog the firmware tolerates before dropping a frame
+MCU_TX_RING_BYTES = 127  # the firmware's USART transmit rings (uart.h kRingBytes = 128, one slot free)
 RX_TAIL_BYTES = 4096  # received bytes without a delimiter kept before they go to the decoder as garbage
 
 
@@ -66,7 +66,9 @@ class Device:
         self.host = PtyPort(name)
         self.esp32 = PtyPort(f"{name}-esp32", directory=self.host.directory)
         self.rx = LinkDirection(d.plant.seed * 2 + 1)
-        self.tx = LinkDirection(d.plant.seed * 2 + 2)
+        self.tx = LinkDirection(d.plant.seed * 2 + 2, buffer_bytes=MCU_TX_RING_BYTES)
+        self.relay = LinkDirection(d.plant.seed * 2 + 3, baud=d.wire.relay_baud,
+                                   bits_per_byte=d.wire.bits_per_byte, buffer_bytes=MCU_TX_RING_BYTES)
         self.faults = d.faults
         self._apply_faults(self.faults)
         self.decoder = Decoder()
@@ -74,7 +76,6 @@ class Device:
         self.fw = self._new_firmware()
         self.port_counters = PortCounters()
         self._tx_pending = bytearray()
-        self._relay_free_t = 0.0
         self.relay_dropped = 0
         self._outage_until = -1.0
         self._vanish_until: float | None = None
@@ -223,14 +224,9 @@ class Device:
                 self.tx.push(t, self.encoder.encode(m))
 
     def _relay(self, frame: bytes, now: float) -> None:
-        baud = self.cfg.device.wire.relay_baud
-        if baud > 0:
-            start = max(now, self._relay_free_t)
-            if start - now > RELAY_BUFFER_S:  # Serial1's TX buffer would be full: the frame is dropped
-                self._relay_drop(now)
-                return
-            self._relay_free_t = start + len(frame) * self.cfg.device.wire.bits_per_byte / baud
-        if self.esp32.write(frame) < len(frame):
+        refused = self.relay.counters.overflow
+        self.relay.push(now, frame)  # Serial1 at relay_baud behind the firmware's 127-byte ring
+        if self.relay.counters.overflow != refused:
             self._relay_drop(now)
 
     def _relay_drop(self, now: float) -> None:
@@ -238,6 +234,9 @@ class Device:
         self._send(self.fw.relay_overflow(self.relay_dropped, now), now)
 
     def _flush(self, now: float) -> None:
+        relayed = self.relay.pop_due(now)
+        if relayed and self.esp32.write(relayed) < len(relayed):  # nobody reading the ESP32 side
+            self._relay_drop(now)
         data = self.tx.pop_due(now)
         if data:
             if not self.host.present:
@@ -254,7 +253,8 @@ class Device:
 
     def _sleep(self, now: float) -> None:
         wake = min(self.fw.next_event(), now + IDLE_S)
-        for t in (self.rx.next_due(), self.tx.next_due(), self._events[0][0] if self._events else None,
+        for t in (self.rx.next_due(), self.tx.next_due(), self.relay.next_due(),
+                  self._events[0][0] if self._events else None,
                   self._vanish_until, self._booting_until,
                   self._outage_until if self._outage_until >= 0 else None):
             if t is not None:

@@ -56,3 +56,14 @@ def test_silent_link_loses_everything():
 def test_parse_assignments():
     assert parse_assignments("drop_rate=0.01, direction=rx,vanish_reboot=true,latency_ms=2") == {
         "drop_rate": 0.01, "direction": "rx", "vanish_reboot": True, "latency_ms": 2}
+
+
+def test_a_chunk_that_does_not_fit_the_sender_ring_is_refused_whole():
+    link = LinkDirection(1, baud=100_000, bits_per_byte=10, buffer_bytes=127)  # 0.1 ms a byte
+    link.push(0.0, b"a" * 60)
+    link.push(0.0, b"b" * 60)
+    link.push(0.0, b"c" * 60)  # 180 > 127 waiting: refused
+    assert link.counters.overflow == 1
+    link.push(0.007, b"d" * 60)  # 7 ms later 70 bytes have left: 50 + 60 fit
+    assert link.counters.overflow == 1
+    assert link.pop_due(1.0) == b"a" * 60 + b"b" * 60 + b"d" * 60

@@ -17,6 +17,7 @@ from device_host import Host
 from protocol import (
     Command,
     CommandFlags,
+    Config,
     Feedback,
     Hello,
     Ping,
@@ -250,6 +251,9 @@ def test_wire_time_emulation_delays_bytes_at_the_baud_rate():
         h.until(lambda m: isinstance(m, Pong))
         # Ping 12 B in, Pong 16 B out (plus Feedbacks queued ahead of it): >= 28 bytes x 10 bits / 19200 baud
         assert time.monotonic() - t0 >= 28 * 10 / 19200
+        h.send(Config(feedback_period_us=1000))  # 30 B a millisecond cannot fit 19200 baud: frames drop
+        h.pump(0.3)
+        assert dev.snapshot()["tx"]["overflow"] > 50
     finally:
         h.close()
         dev.stop()
