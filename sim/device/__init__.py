@@ -17,10 +17,13 @@ handles have the same methods:
 
 * ``snapshot() -> dict``: now, as plain data: ``plant`` (t, x, y, theta, delta, v, omega, travel,
   battery_v, currents, forces, at_stop), ``outputs`` (drive_duty, steer_duty in [-1, 1], coast,
-  brake), ``armed``, ``estop``, ``watchdog_tripped``, ``status``/``faults`` bits, ``last_cmd_seq``,
-  ``config`` (the Config in force), ``firmware`` counters (commands, watchdog_trips, arms, ...),
-  ``decoder`` counters of the device's receiver (crc_errors, framing_errors, ...), ``rx``/``tx``
-  link counters (dropped, corrupted, lost_silent), ``port`` (present, vanishes, returns, path).
+  brake), ``armed``, ``estop``, ``estop_input``, ``watchdog_tripped``, ``status``/``faults`` bits,
+  ``last_cmd_seq``, ``last_cmd_t``/``tripped_t`` (device times of the last accepted Command and of
+  the last watchdog trip), ``config`` (the Config in force), ``firmware`` counters (commands,
+  stale_commands, watchdog_trips, arms, feedbacks, feedback_overruns, ...), ``decoder`` counters
+  of the device's receiver (crc_errors, framing_errors, ...), ``rx``/``tx`` link counters (dropped,
+  corrupted, lost_silent, overflow), ``port`` (present, vanishes, returns, path), ``resets``,
+  ``booting``, ``relay_dropped``. ``t`` and all times are seconds on the device's clock.
 * Fault injection, now: ``set_faults(drop_rate=0.01, corrupt_rate=0.01, direction="both",
   latency_ms=2.0, jitter_ms=0.5)`` (keys of ``[device.faults]``, validated; returns the new
   settings); ``outage(seconds)`` (every byte lost both ways, the port stays);
@@ -52,7 +55,9 @@ from .config import (
     DeviceConfig,
     DisturbanceParams,
     FaultParams,
+    FirmwareParams,
     InitialState,
+    SchedulingParams,
     WireParams,
     device_config,
     fault_params,
@@ -81,6 +86,6 @@ def start_device(cfg: DeviceConfig | None = None, *, process: bool = True,
 
 __all__ = [
     "Device", "DeviceConfig", "DeviceHandle", "DeviceProcess", "DeviceProcessError", "DisturbanceParams",
-    "FaultParams", "InitialState", "WireParams", "device_config", "fault_params", "load_device_config",
-    "paper_initial_state", "parse_assignments", "start_device",
+    "FaultParams", "FirmwareParams", "InitialState", "SchedulingParams", "WireParams", "device_config",
+    "fault_params", "load_device_config", "paper_initial_state", "parse_assignments", "start_device",
 ]
