@@ -54,6 +54,7 @@ class Running:
     def stats(self):
         out = self.forwarder.stats()
         out["serial_errors"] = self.uart.errors
+        out["serial_opens"] = self.uart.opens
         return out
 
     def stop(self, drain_ms=2000):

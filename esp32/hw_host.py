@@ -42,6 +42,7 @@ class Uart:
         self._serial = None
         self._retry_at = 0.0
         self.errors = 0
+        self.opens = 0
         self.opened = threading.Event()
 
     def read(self):
@@ -52,6 +53,7 @@ class Uart:
                 return b""
             try:
                 self._serial = serial.Serial(self.port, self.baud, timeout=0.05)
+                self.opens += 1
                 self.opened.set()
             except (serial.SerialException, OSError) as exc:
                 self._gone(exc)

@@ -109,15 +109,17 @@ class Pty:
                 pass
 
 
-def in_process(pty: Pty, url: str, token: str, robot: str = "clmr-01", **settings):
-    """The forwarder in host mode in this process (so its counters can be read), on ``pty``."""
+def in_process(pty: Pty, url: str, token: str, robot: str = "clmr-01", port: str = "", **settings):
+    """The forwarder in host mode in this process (so its counters can be read), on ``pty``
+    (or on ``port``, a path that leads to it)."""
     import fwd_host
 
+    port = port or pty.path
     fwd = fwd_host.start(dict({"database_url": url, "robot": robot, "auth": {"token": token},
-                               "serial": {"port": pty.path}}, **settings))
+                               "serial": {"port": port}}, **settings))
     if not fwd.wait_open():
         fwd.stop(drain_ms=0)
-        raise RuntimeError(f"the forwarder did not open {pty.path}")
+        raise RuntimeError(f"the forwarder did not open {port}")
     return fwd
 
 

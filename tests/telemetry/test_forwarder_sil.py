@@ -155,9 +155,11 @@ def test_a_backlog_overflow_is_counted_exactly(tmp_path):
         pty.close()
 
 
-def test_garbage_on_the_line_and_a_vanished_port_do_no_harm(rtdb, admin_app):
+def test_garbage_on_the_line_and_a_vanished_port_do_no_harm(rtdb, admin_app, tmp_path):
     pty = Pty()
-    fwd = in_process(pty, rtdb.url, rtdb.device_token(ROBOT))
+    link = tmp_path / "ttyESP32"                       # a stable path, as udev or the SIL device give
+    link.symlink_to(pty.path)
+    fwd = in_process(pty, rtdb.url, rtdb.device_token(ROBOT), port=str(link))
     try:
         corrupted = bytearray(frames(3))
         corrupted[10] ^= 0x55                                                # a CRC error in sample 3
@@ -176,6 +178,13 @@ def test_garbage_on_the_line_and_a_vanished_port_do_no_harm(rtdb, admin_app):
         gone_ms = time.time() * 1000
         beat = wait_for(lambda: robot_ref(admin_app, "forwarder/updated_ms").get() > gone_ms, 5)
         assert beat and fwd.loop.running                                      # still alive, still reporting
+        pty = Pty()                                                           # the port comes back
+        link.unlink()
+        link.symlink_to(pty.path)
+        assert wait_for(lambda: fwd.stats()["serial_opens"] == 2, 5)          # the forwarder reopens it
+        pty.write(frames(5) + frames(6))
+        assert wait_for(lambda: sent_count(admin_app) == 7, 5), fwd.stats()
+        assert [v["i"] for v in samples_of(admin_app, only_run(admin_app)).values()] == list(range(7))
     finally:
         fwd.stop()
         pty.close()
