@@ -90,19 +90,25 @@ def encoder_isr_cycles(n: int) -> tuple[int, int, int, int]:
         return h.profile_result()
 
 
-def frame_cycles(n: int) -> dict[str, tuple[int, int, int, int]]:
-    """Cycles of Firmware::on_byte for the byte that completes a frame (decode + handling)."""
+def frame_cycles(n: int) -> dict[str, tuple[int, int, int, int, int]]:
+    """Cycles of the frame handling (Firmware::handle), of all Firmware::on_byte calls per frame
+    (decode + handling), of the RX interrupt per byte, of a Feedback and of the loop's poll()."""
     out = {}
     with FirmwareHarness(speed=1.0, build_first=False) as h:
         host = Host(h)
         h.go()
         host.start()
         host.arm()
-        handle = symbol_address("Firmware::handle(")
-        for name, send in (("ping", lambda i: host.send(P.Ping, host_time_us=i)),
-                           ("command", lambda i: host.send(P.Command, drive_duty=(i * 37) % 10000,
-                                                           steer_duty=-((i * 53) % 10000), flags=ENABLE))):
-            h.profile(handle)
+        def ping(i: int) -> None:
+            host.send(P.Ping, host_time_us=i)
+
+        def command(i: int) -> None:
+            host.send(P.Command, drive_duty=(i * 37) % 10000, steer_duty=-((i * 53) % 10000), flags=ENABLE)
+
+        handle, on_byte = "Firmware::handle(", "Firmware::on_byte("
+        for name, symbol, send in (("ping", handle, ping), ("command", handle, command),
+                                   ("command_bytes", on_byte, command)):
+            h.profile(symbol_address(symbol))
             for i in range(n):
                 send(i)
                 time.sleep(0.003)
@@ -174,8 +180,8 @@ def command_latency(n: int) -> list[float]:
     return lat
 
 
-def fmt(stats: tuple[int, int, int, int]) -> str:
-    n, lo, med, hi = stats
+def fmt(stats: tuple[int, int, int, int, int]) -> str:
+    n, lo, med, hi, _ = stats
     return f"median {med} (min {lo}, max {hi}, n = {n})"
 
 
@@ -195,14 +201,18 @@ def main(argv: list[str] | None = None) -> int:
     print(f"encoder interrupt (INT4 handler, entry to reti): {fmt(isr)} cycles "
           f"(+ ~8 for vectoring: {(isr[2] + 8) / 16:.1f} us)")
     fr = frame_cycles(50 * k)
-    print(f"Command frame handling (decode + state machine + outputs): {fmt(fr['command'])} cycles")
+    print(f"Command handling (state machine + outputs, after decoding): {fmt(fr['command'])} cycles")
     ratio = fr["command"][2] / fr["ping"][2]
     print(f"  baseline Ping frame: {fmt(fr['ping'])} cycles; Command / Ping = {ratio:.2f}")
     wire = len(P.encode(P.Command(drive_duty=1, flags=1)))
+    n_bytes = fr["command_bytes"]
+    decode = n_bytes[4] / max(1, n_bytes[0] // wire)
+    print(f"  all Firmware::on_byte calls of one Command ({wire} bytes: framing, CRC, decode, handling, "
+          f"interrupts meanwhile): {decode:.0f} cycles")
     print(f"  UART0 RX interrupt: {fmt(fr['rx_byte'])} cycles per byte, x {wire} bytes per Command = "
           f"{fr['rx_byte'][2] * wire} cycles")
-    total = fr["command"][2] + fr["rx_byte"][2] * wire
-    print(f"  per received Command in all: {total} cycles = {total / 16:.1f} us")
+    total = decode + fr["rx_byte"][2] * wire
+    print(f"  per received Command in all: {total:.0f} cycles = {total / 16:.1f} us")
     print(f"Feedback (sample + encode + queue): {fmt(fr['feedback'])} cycles")
     print(f"main-loop poll(): {fmt(fr['poll'])} cycles")
 

@@ -224,10 +224,10 @@ class FirmwareHarness:
     def profile(self, addr: int) -> None:
         self.ctl(f"prof {addr:#x}")
 
-    def profile_result(self) -> tuple[int, int, int, int]:
-        """(calls, min, median, max) cycles per call of the profiled address."""
-        n, lo, med, hi = (int(x) for x in self.ctl("profq"))
-        return n, lo, med, hi
+    def profile_result(self) -> tuple[int, int, int, int, int]:
+        """(calls, min, median, max, total) cycles per call of the profiled address."""
+        n, lo, med, hi, total = (int(x) for x in self.ctl("profq"))
+        return n, lo, med, hi, total
 
     def resets(self) -> int:
         return int(self.ctl("resets")[0])

@@ -29,7 +29,7 @@
  *   pin PORT BIT LEVEL      drive an input pin (e.g. pin A 4 1 opens the e-stop loop)
  *   adc CH MV               set an ADC input voltage
  *   prof ADDR               profile calls to the code at byte address ADDR (a symbol)
- *   profq                   ok <calls> <min> <median> <max> (cycles from entry to return)
+ *   profq                   ok <calls> <min> <median> <max> <sum> (cycles from entry to return)
  *   resets                  ok <number of MCU resets seen>
  *   quit                    exit
  *
@@ -385,11 +385,13 @@ static void handle(char *line) {
     prof_n = 0;
     fprintf(ctl, "ok\n");
   } else if (!strcmp(cmd, "profq")) {
-    if (!prof_n) { fprintf(ctl, "ok 0 0 0 0\n"); return; }
+    if (!prof_n) { fprintf(ctl, "ok 0 0 0 0 0\n"); return; }
     uint32_t *s = malloc(prof_n * sizeof *s);
+    unsigned long long sum = 0;
     memcpy(s, prof_samples, prof_n * sizeof *s);
     qsort(s, prof_n, sizeof *s, cmp_u32);
-    fprintf(ctl, "ok %zu %u %u %u\n", prof_n, s[0], s[prof_n / 2], s[prof_n - 1]);
+    for (size_t i = 0; i < prof_n; i++) sum += s[i];
+    fprintf(ctl, "ok %zu %u %u %u %llu\n", prof_n, s[0], s[prof_n / 2], s[prof_n - 1], sum);
     free(s);
   } else if (!strcmp(cmd, "resets")) {
     fprintf(ctl, "ok %u\n", resets);

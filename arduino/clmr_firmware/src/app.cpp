@@ -18,8 +18,8 @@ bool reached(uint32_t t, uint32_t deadline) { return (int32_t)(t - deadline) >= 
 void Firmware::begin(uint32_t now_us) {
   config_ = boot_config();
   watchdog_.set_timeout_ms(config_.watchdog_ms);
-  period_ticks_ = pwm_period_ticks(hal::kCpuHz, config_.pwm_hz);
-  hal::set_pwm_period(period_ticks_);
+  pwm_ = pwm_timing(hal::kCpuHz, config_.pwm_hz);
+  hal::set_pwm_period(pwm_.period_ticks);
   apply_outputs();
   next_feedback_us_ = now_us + config_.feedback_period_us;
   send_hello();
@@ -122,8 +122,8 @@ void Firmware::on_config(const proto::Config& c, uint32_t now_us) {
   configured_ = true;
   watchdog_.set_timeout_ms(config_.watchdog_ms);
   if (pwm_changed) {
-    period_ticks_ = pwm_period_ticks(hal::kCpuHz, config_.pwm_hz);
-    hal::set_pwm_period(period_ticks_);
+    pwm_ = pwm_timing(hal::kCpuHz, config_.pwm_hz);
+    hal::set_pwm_period(pwm_.period_ticks);
     apply_outputs();
   }
   if (period_changed) next_feedback_us_ = now_us + config_.feedback_period_us;
@@ -243,8 +243,8 @@ void Firmware::disarm() {
 
 void Firmware::apply_outputs() {
   const bool on = armed_ && !estop_ && !undervoltage_;
-  hal::set_bridge(hal::kDrive, bridge_output(drive_duty_, period_ticks_, on, brake_));
-  hal::set_bridge(hal::kSteer, bridge_output(steer_duty_, period_ticks_, on, brake_));
+  hal::set_bridge(hal::kDrive, bridge_output(drive_duty_, pwm_, on, brake_));
+  hal::set_bridge(hal::kSteer, bridge_output(steer_duty_, pwm_, on, brake_));
 }
 
 uint16_t Firmware::status() const {

@@ -20,6 +20,7 @@
 #include <stdint.h>
 
 #include "cmd_watchdog.h"
+#include "duty.h"
 #include "settings.h"
 
 // Kept out of line so that the PIL bench (bench/firmware.py) can time them by symbol.
@@ -64,7 +65,7 @@ class Firmware {
   proto::Decoder decoder_;
   proto::Config config_;
   CommandWatchdog watchdog_;
-  uint16_t period_ticks_ = 0;
+  PwmTiming pwm_ = {0, 0};
   uint16_t tx_seq_ = 0;
   uint16_t last_cmd_seq_ = 0;
   bool have_cmd_seq_ = false;

@@ -14,11 +14,17 @@ struct BridgeOutput {
 
 inline bool duty_valid(int16_t duty) { return duty >= -kDutyFull && duty <= kDutyFull; }
 
-// |duty| of the period in ticks, rounded to nearest; duty must be valid.
-uint16_t duty_to_ticks(int16_t duty, uint16_t period_ticks);
+// Fast PWM with TOP in ICR, prescaler 1: f = f_cpu / (TOP + 1), and the duty scale of that period.
+struct PwmTiming {
+  uint16_t period_ticks;  // TOP + 1
+  uint32_t scale;         // period_ticks * 2^20 / 10000, rounded: no division per command
+};
 
-// Fast PWM with TOP in ICR, prescaler 1: f = f_cpu / (TOP + 1). Returns the period TOP + 1.
-uint16_t pwm_period_ticks(uint32_t f_cpu, uint32_t pwm_hz);
+PwmTiming pwm_timing(uint32_t f_cpu, uint32_t pwm_hz);
+
+// |duty| of the period in ticks: (|duty| scale + 2^19) >> 20, within 0.505 tick of the exact
+// |duty| period / 10000 (the scale's rounding adds at most 10000 / 2^21 tick), clamped to the period.
+uint16_t duty_to_ticks(int16_t duty, const PwmTiming& t);
 
 // What one bridge's pins do for a duty, given whether the MCU is armed and whether to brake.
-BridgeOutput bridge_output(int16_t duty, uint16_t period_ticks, bool armed, bool brake);
+BridgeOutput bridge_output(int16_t duty, const PwmTiming& t, bool armed, bool brake);

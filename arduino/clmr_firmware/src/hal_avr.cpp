@@ -117,7 +117,7 @@ void begin() {
   pinMode(CLMR_PIN_STEER_ENC_A, INPUT_PULLUP);
   pinMode(CLMR_PIN_STEER_ENC_B, INPUT_PULLUP);
 
-  set_pwm_period(pwm_period_ticks(kCpuHz, 20000));
+  set_pwm_period(pwm_timing(kCpuHz, 20000).period_ticks);
 
   g_count[kDrive] = QuadCount{0, 0};
   g_count[kSteer] = QuadCount{0, 0};

@@ -83,8 +83,8 @@ TEST(quadrature_random_walk_matches_the_model_across_folds) {
 }
 
 TEST(duty_ticks_round_to_nearest) {
-  const uint16_t period = pwm_period_ticks(16000000UL, 20000);
-  CHECK_EQ(period, 800);  // TOP = 799
+  const PwmTiming period = pwm_timing(16000000UL, 20000);
+  CHECK_EQ(period.period_ticks, 800);  // TOP = 799
   CHECK_EQ(duty_to_ticks(0, period), 0);
   CHECK_EQ(duty_to_ticks(10000, period), 800);
   CHECK_EQ(duty_to_ticks(-10000, period), 800);
@@ -97,35 +97,37 @@ TEST(duty_ticks_round_to_nearest) {
 }
 
 TEST(duty_every_value_is_within_half_a_tick) {
-  const uint16_t periods[3] = {pwm_period_ticks(16000000UL, 16000), pwm_period_ticks(16000000UL, 20000),
-                               pwm_period_ticks(16000000UL, 40000)};
-  for (uint16_t period : periods) {
+  const uint32_t hz[4] = {16000, 20000, 30000, 40000};
+  for (uint32_t f : hz) {
+    const PwmTiming t = pwm_timing(16000000UL, f);
     for (int d = -10000; d <= 10000; ++d) {
-      const double exact = (d < 0 ? -d : d) * (double)period / 10000.0;
-      const double err = duty_to_ticks((int16_t)d, period) - exact;
-      CHECK(err <= 0.5 && err >= -0.5);
+      const double exact = (d < 0 ? -d : d) * (double)t.period_ticks / 10000.0;
+      const double err = duty_to_ticks((int16_t)d, t) - exact;
+      CHECK(err <= 0.505 && err >= -0.505);
     }
+    CHECK_EQ(duty_to_ticks(10000, t), t.period_ticks);
   }
 }
 
 TEST(pwm_period_of_the_frequency_limits) {
-  CHECK_EQ(pwm_period_ticks(16000000UL, fw::kPwmHzMin), 1000);
-  CHECK_EQ(pwm_period_ticks(16000000UL, fw::kPwmHzMax), 400);
-  CHECK_EQ(pwm_period_ticks(16000000UL, 30000), 533);  // 30.02 kHz
+  CHECK_EQ(pwm_timing(16000000UL, fw::kPwmHzMin).period_ticks, 1000);
+  CHECK_EQ(pwm_timing(16000000UL, fw::kPwmHzMax).period_ticks, 400);
+  CHECK_EQ(pwm_timing(16000000UL, 30000).period_ticks, 533);  // 30.02 kHz
 }
 
 TEST(bridge_output_coast_brake_and_direction) {
-  BridgeOutput o = bridge_output(5000, 800, false, false);
+  const PwmTiming t800 = pwm_timing(16000000UL, 20000);
+  BridgeOutput o = bridge_output(5000, t800, false, false);
   CHECK(!o.enable);
   CHECK_EQ(o.high_ticks, 0);
-  o = bridge_output(5000, 800, true, true);
+  o = bridge_output(5000, t800, true, true);
   CHECK(o.enable);
   CHECK_EQ(o.high_ticks, 0);
-  o = bridge_output(-2500, 800, true, false);
+  o = bridge_output(-2500, t800, true, false);
   CHECK(o.enable);
   CHECK(o.reverse);
   CHECK_EQ(o.high_ticks, 200);
-  o = bridge_output(2500, 800, true, false);
+  o = bridge_output(2500, t800, true, false);
   CHECK(!o.reverse);
 }
 
