@@ -101,6 +101,9 @@ class WireParams:
     baud: int = bounded(0, 0, 4_000_000, unit="baud", doc="host link bit rate (0 = no wire time, like a pty; "
                         "the board runs 1 000 000): with it, the MCU's 127-byte transmit ring can overflow")
     bits_per_byte: int = bounded(10, 8, 12, doc="start + 8 data + stop (+ parity)")
+    usb_frame_us: float = bounded(0.0, 0.0, 100_000.0, unit="us",
+                                  doc="USB-serial bridge: bytes move only at these frame boundaries, both "
+                                      "ways (full speed: 1000; 0 = off)")
     relay_baud: int = bounded(500_000, 0, 4_000_000, unit="baud",
                               doc="Serial1 to the ESP32 (the firmware's 500 kbaud): a frame that does not "
                                   "fit the 127-byte transmit ring is dropped (0 = unlimited)")

@@ -4,12 +4,14 @@ Bytes entering a :class:`LinkDirection` may be dropped or get a bit flipped (per
 probabilities), are delayed by a fixed latency plus uniform jitter (order is kept, as on a real
 wire), and, with a baud rate, leave no faster than the wire carries them; with a sender buffer
 (the MCU's transmit ring), a chunk that does not fit behind the bytes still waiting is refused
-whole, as the firmware's ``host_write`` / ``relay_write`` do. A silent link (an outage) loses
-everything pushed into it.
+whole, as the firmware's ``host_write`` / ``relay_write`` do; with a frame time, bytes are handed
+over only at frame boundaries (USB full-speed frames of the Mega's USB-serial bridge). A silent
+link (an outage) loses everything pushed into it.
 """
 
 from __future__ import annotations
 
+import math
 import random
 from collections import deque
 from dataclasses import dataclass
@@ -35,7 +37,7 @@ class LinkDirection:
 
     def __init__(self, seed: int, *, drop_rate: float = 0.0, corrupt_rate: float = 0.0,
                  latency_s: float = 0.0, jitter_s: float = 0.0, baud: int = 0,
-                 bits_per_byte: int = 10, buffer_bytes: int = 0) -> None:
+                 bits_per_byte: int = 10, buffer_bytes: int = 0, frame_s: float = 0.0) -> None:
         self._rng = random.Random(seed)
         self.counters = LinkCounters()
         self._queue: deque[tuple[float, bytes]] = deque()
@@ -44,16 +46,17 @@ class LinkDirection:
         self.silent = False
         self.buffer_bytes = buffer_bytes
         self.configure(drop_rate=drop_rate, corrupt_rate=corrupt_rate, latency_s=latency_s,
-                       jitter_s=jitter_s, baud=baud, bits_per_byte=bits_per_byte)
+                       jitter_s=jitter_s, baud=baud, bits_per_byte=bits_per_byte, frame_s=frame_s)
 
     def configure(self, *, drop_rate: float, corrupt_rate: float, latency_s: float, jitter_s: float,
-                  baud: int, bits_per_byte: int) -> None:
+                  baud: int, bits_per_byte: int, frame_s: float = 0.0) -> None:
         """Change the fault rates, latency and wire rate (bytes already queued keep their times)."""
         self.drop_rate = drop_rate
         self.corrupt_rate = corrupt_rate
         self.latency_s = latency_s
         self.jitter_s = jitter_s
         self.byte_time_s = bits_per_byte / baud if baud > 0 else 0.0
+        self.frame_s = frame_s  # > 0: bytes are handed over only at these boundaries (USB frames)
 
     def _mangle(self, data: bytes) -> bytes:
         if self.drop_rate <= 0.0 and self.corrupt_rate <= 0.0:
@@ -92,6 +95,8 @@ class LinkDirection:
         if self.byte_time_s > 0.0:
             self._wire_free = max(self._wire_free, now) + len(data) * self.byte_time_s
             due = max(due, self._wire_free + self.latency_s)
+        if self.frame_s > 0.0:
+            due = math.ceil(due / self.frame_s) * self.frame_s
         due = max(due, self._last_due)  # a wire keeps the order
         self._last_due = due
         self._queue.append((due, data))

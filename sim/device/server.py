@@ -114,7 +114,7 @@ class Device:
                                 corrupt_rate=f.corrupt_rate if on else 0.0,
                                 latency_s=f.latency_ms * 1e-3 if on else 0.0,
                                 jitter_s=f.jitter_ms * 1e-3 if on else 0.0,
-                                baud=w.baud, bits_per_byte=w.bits_per_byte)
+                                baud=w.baud, bits_per_byte=w.bits_per_byte, frame_s=w.usb_frame_us * 1e-6)
         self.faults = f
 
     def _schedule_config_faults(self, f: FaultParams, which: tuple[str, ...] = ("outage", "vanish")) -> None:

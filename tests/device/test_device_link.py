@@ -67,3 +67,12 @@ def test_a_chunk_that_does_not_fit_the_sender_ring_is_refused_whole():
     link.push(0.007, b"d" * 60)  # 7 ms later 70 bytes have left: 50 + 60 fit
     assert link.counters.overflow == 1
     assert link.pop_due(1.0) == b"a" * 60 + b"b" * 60 + b"d" * 60
+
+
+def test_usb_frames_hand_bytes_over_at_frame_boundaries():
+    link = LinkDirection(1, frame_s=0.001)
+    link.push(0.0103, b"a")
+    link.push(0.0107, b"b")
+    assert link.next_due() == pytest.approx(0.011)
+    assert link.pop_due(0.0109) == b""
+    assert link.pop_due(0.011) == b"ab"
