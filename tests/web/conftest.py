@@ -56,8 +56,9 @@ def rtdb():
         yield db
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def browser():
+    """One headless Chromium for all the page's tests (each test opens the page anew)."""
     with chromium() as driver:
         yield driver
 
