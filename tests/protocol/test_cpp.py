@@ -5,12 +5,14 @@ from __future__ import annotations
 
 import random
 import shutil
+import struct
 import subprocess
 from pathlib import Path
 
 import pytest
 from protocol_testlib import (
     CPP_INCLUDE,
+    CPP_TOOL,
     cpp_decode,
     load_vectors,
     payload_of,
@@ -129,6 +131,24 @@ def test_differential_python_and_cpp_decoders_agree(codec_tool):
         accepted += py_stats["frames"]
         rejected += py_stats["crc_errors"] + py_stats["framing_errors"] + py_stats["bad_length"]
     assert accepted > 10_000 and rejected > 1_000  # the streams exercise both paths
+
+
+def test_cpp_codec_is_clean_under_address_and_undefined_sanitizers(tmp_path):
+    """The header under ASan + UBSan: self-test, random streams, long garbage, 1-bit flips."""
+    tool = tmp_path / "codec_asan"
+    subprocess.run([shutil.which("g++") or "g++", "-std=c++11", "-O1", "-g", "-fsanitize=address,undefined",
+                    "-fno-sanitize-recover=all", f"-I{CPP_INCLUDE}", str(CPP_TOOL), "-o", str(tool)],
+                   check=True, capture_output=True, text=True, timeout=120)
+    rng = random.Random(99)
+    streams = [random_stream(rng) for _ in range(500)]
+    streams += [bytes(rng.randrange(256) for _ in range(rng.randrange(3000))) for _ in range(50)]
+    streams += [b"\x01" * 5000, b"\xff" * 300 + b"\x00" + b"\x02\x01" * 40 + b"\x00"]
+    records = b"".join(struct.pack("<I", len(x)) + x for x in streams)
+    frames = "".join(v["frame"] + "\n" for v in FRAMES).encode()
+    for args, data in ((["selftest"], b""), (["decode"], records), (["flips", "1"], frames)):
+        proc = subprocess.run([str(tool), *args], input=data, capture_output=True, timeout=120)
+        assert proc.returncode == 0, proc.stderr.decode()[-3000:]
+        assert b"ERROR" not in proc.stderr and b"runtime error" not in proc.stderr
 
 
 AVR_FLAGS = ["-mmcu=atmega2560", "-DF_CPU=16000000L", "-std=gnu++11", "-Os", "-fno-exceptions",
