@@ -3,7 +3,10 @@ vanishing and coming back, malformed samples; and the connection form with its o
 
 from __future__ import annotations
 
+import json
+import secrets
 import socket
+import time
 
 import firebase_admin
 import pytest
@@ -48,23 +51,35 @@ def test_refused_token_is_reported(rtdb, web_url, browser):
     assert_only_network_errors(console(browser), rtdb.url)
 
 
-def test_database_restart_reconnects(web_url, browser):
+def test_database_restart_reconnects_and_stays_honest(web_url, browser, tmp_path):
+    """The database stops (disconnected), comes back on the same address with its data and the same
+    reader token: the page reconnects by itself, and since nothing new was written meanwhile it says
+    stale, not live."""
     console(browser)
     port = _free_port()
-    with start_rtdb(port=port) as first:
-        url, token = first.url, first.reader_token
+    token = secrets.token_urlsafe(24)
+    token_file = tmp_path / "tokens.json"  # a private fixed token, as a user would keep outside the repo
+    token_file.write_text(json.dumps({token: {"uid": "reader"}}))
+    data = tmp_path / "rtdb.jsonl"
+    stale_s = 1.5
+    with start_rtdb(port=port, data=data, token_file=token_file) as first:
+        url = first.url
+        open_page(browser, page_url(web_url, url, token, stale=stale_s))
+        wait_for(lambda: data_state(browser) == "no-data", 10, "connected, no data yet")
         app = local_app(first.database_url())
         try:
             Writer(app).write([circle_sample(0, 0.0)])
         finally:
             firebase_admin.delete_app(app)
-        open_page(browser, page_url(web_url, url, token, stale=30))
         wait_for(lambda: data_state(browser) == "live", 10, "live data")
     wait_for(lambda: data_state(browser) == "disconnected", 15, "disconnected after the database stopped")
-    # the same address again (a restarted `clmr rtdb`): tokens are fresh, so the page is told
-    with start_rtdb(port=port, token_file=None) as second:
+    time.sleep(stale_s + 0.5)  # the last sample is now older than the stale threshold
+    with start_rtdb(port=port, data=data, token_file=token_file) as second:
         assert second.url == url
-        wait_for(lambda: "401" in text(browser, "link-data"), 20, "the stale token refused after a restart")
+        wait_for(lambda: text(browser, "conn-state") == "database: connected", 20, "reconnected by itself")
+        time.sleep(0.5)
+        assert data_state(browser) == "stale", "an old status after a reconnection is not live data"
+        assert text(browser, "sample-index") == "0"
     assert_only_network_errors(console(browser), url)
 
 

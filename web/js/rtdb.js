@@ -117,6 +117,7 @@ export class Subscription {
     let opened = false;
     source.onopen = () => {
       opened = true;
+      this.gotInitial = false; // after a reconnection the server sends the whole value again
       this.onState("open", "");
     };
     const handle = (kind) => (ev) => {

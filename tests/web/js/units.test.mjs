@@ -5,7 +5,7 @@ import { test } from "node:test";
 import { equalBounds } from "../../../web/js/charts.js";
 import { bitNames, faultNames, hex, statusNames } from "../../../web/js/flags.js";
 import { changeTime, dataState } from "../../../web/js/linkstate.js";
-import { applyEvent, restUrl, splitPath } from "../../../web/js/rtdb.js";
+import { applyEvent, restUrl, splitPath, Subscription } from "../../../web/js/rtdb.js";
 import { cleanSample, rms, SampleBuffer, sampleKey } from "../../../web/js/samples.js";
 import {
   DEFAULTS, forget, fromAddress, fromStorage, isRemembered, remember, resolve, withoutToken,
@@ -155,4 +155,62 @@ test("settings storage: a refusing browser is not fatal", () => {
   assert.equal(fromStorage(ok).robot, "r9");
   forget(ok);
   assert.equal(isRemembered(ok), false);
+});
+
+/** A stand-in for the browser's EventSource: the test plays the server's side. */
+class FakeEventSource {
+  static CONNECTING = 0;
+  static OPEN = 1;
+  static CLOSED = 2;
+  static last = null;
+  constructor(url) {
+    this.url = url;
+    this.readyState = FakeEventSource.CONNECTING;
+    this.listeners = {};
+    FakeEventSource.last = this;
+  }
+  addEventListener(name, fn) {
+    this.listeners[name] = fn;
+  }
+  close() {
+    this.readyState = FakeEventSource.CLOSED;
+  }
+  open() {
+    this.readyState = FakeEventSource.OPEN;
+    this.onopen();
+  }
+  send(name, path, data) {
+    if (this.listeners[name]) this.listeners[name]({ data: JSON.stringify({ path, data }) }); // else dropped, as by a browser
+  }
+  drop() {
+    this.readyState = FakeEventSource.CONNECTING; // the browser will reconnect by itself
+    this.onerror();
+  }
+}
+
+test("Subscription: events build the tree; the first value after any (re)connection is initial", () => {
+  globalThis.EventSource = FakeEventSource;
+  const values = [];
+  const states = [];
+  const sub = new Subscription({ db: "http://h:1", ns: "", auth: "t" }, "robots/r/status", {
+    onValue: (tree, { initial }) => values.push([tree, initial]),
+    onState: (s) => states.push(s),
+  }).start();
+  const es = FakeEventSource.last;
+  assert.equal(es.url, "http://h:1/robots/r/status.json?auth=t");
+  es.open();
+  es.send("put", "/", { i: 1, t: 0 });
+  es.send("patch", "/", { i: 2 });
+  es.send("keep-alive", "/", null);
+  es.drop();
+  es.open(); // the same EventSource, reconnected: the server sends the whole value again
+  es.send("put", "/", { i: 5, t: 1 });
+  assert.deepEqual(values, [[{ i: 1, t: 0 }, true], [{ i: 2, t: 0 }, false], [{ i: 5, t: 1 }, true]]);
+  assert.deepEqual(states, ["connecting", "open", "error", "open"]);
+  es.listeners.put({ data: "{not json" }); // an unreadable event is reported, not thrown
+  assert.equal(states.at(-1), "error");
+  sub.stop();
+  assert.equal(es.readyState, FakeEventSource.CLOSED);
+  assert.equal(states.at(-1), "closed");
+  delete globalThis.EventSource;
 });
