@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 import time
 from collections.abc import Callable
@@ -96,6 +97,10 @@ def _progress_printer(total: float, stream) -> Any:
     return line
 
 
+def _terminate(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
 def execute(cfg: RobotConfig, port: str, args: argparse.Namespace, command: str,
             extra_from: Callable[[dict[str, Any]], dict[str, Any]] | None = None) -> int:
     """Run the loop, print the summary (text or JSON), write the run folder. Returns the exit code."""
@@ -119,11 +124,11 @@ def execute(cfg: RobotConfig, port: str, args: argparse.Namespace, command: str,
         if rt.udp is not None:
             print(f"  UDP reference on {rt.udp.address[0]}:{rt.udp.address[1]}", file=info)
     show = None if args.quiet else _progress_printer(duration, sys.stderr)
+    previous = signal.signal(signal.SIGTERM, _terminate)  # a service stop ends the run like Ctrl-C
     try:
-        summary = rt.run(duration, progress=show)
-    except KeyboardInterrupt:
-        summary = rt.summary or rt._summary(0.0)
+        summary = rt.run(duration, progress=show)  # Ctrl-C ends the run with its summary
     finally:
+        signal.signal(signal.SIGTERM, previous)
         if show is not None:
             show.close()
     if extra_from is not None:

@@ -140,6 +140,7 @@ class Runtime:
         self._ex = self._ey = math.nan
         self._armed_prev = False
         self._arm_seq: int | None = None
+        self.interrupted = False
         self._held: tuple | None = None  # the last command, held while no new feedback arrives
         self._controlled_sample = -1
         self._prev_deadline: int | None = None
@@ -310,6 +311,9 @@ class Runtime:
                     break
                 if should_stop is not None and should_stop():
                     break
+        except KeyboardInterrupt:  # Ctrl-C ends the run like its duration: motors stopped, summary
+            self.log("runtime: interrupted")
+            self.interrupted = True
         finally:
             self._stop_motors()
             if self._cyclelog is not None:

@@ -91,6 +91,28 @@ def test_sigkill_of_the_runtime_stops_the_motors_within_the_watchdog(device_for,
 
 
 @pytest.mark.timeout(60)
+def test_sigterm_ends_clmr_run_gracefully_with_motors_stopped_and_a_summary(device_for, sil_config, tmp_path):
+    cfg = sil_config()
+    dev = device_for(cfg)
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "jetson.cli", "run", "--port", dev.port, "--duration", "0",
+                             "--quiet", "--no-plots", "--out", str(out)], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        assert _wait(lambda: _driving(dev.snapshot()), 15), "the runtime never drove the robot"
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(10) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    snap = dev.snapshot()
+    assert _stopped(snap) and not snap["watchdog_tripped"]  # stopped by the runtime, not the watchdog
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["armed_cycles"] > 0 and (out / "cycles.csv").stat().st_size > 0
+
+
+@pytest.mark.timeout(60)
 def test_device_vanishing_and_returning_reconnects_within_1_s(device_for, sil_config, tmp_path):
     cfg = sil_config()
     dev = device_for(cfg)
