@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import sys
 import tempfile
@@ -75,6 +76,24 @@ def run_rate(rate_hz: float, seconds: float, priority: int) -> dict:
     }
 
 
+def machine_conditions() -> str:
+    """Load and competing real-time tasks: figures from a busy machine are not a quiet machine's."""
+    try:
+        load = os.getloadavg()[0]
+    except OSError:
+        load = float("nan")
+    others = 0
+    for pid in os.listdir("/proc") if os.path.isdir("/proc") else []:
+        if pid.isdigit() and int(pid) != os.getpid():
+            try:
+                if os.sched_getscheduler(int(pid)) in (os.SCHED_FIFO, os.SCHED_RR) and \
+                        not open(f"/proc/{pid}/comm").read().startswith(("migration", "irq/", "watchdog")):
+                    others += 1
+            except OSError:
+                pass
+    return f"{os.cpu_count()} CPUs, load average {load:.2f}, {others} other real-time processes"
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--rates", default="100,200,500,1000", help="comma-separated loop rates in Hz")
@@ -82,11 +101,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--realtime", type=int, default=SIL_RT_PRIORITY, help="SCHED_FIFO priority (0 = none)")
     p.add_argument("--json", action="store_true", help="one JSON object per rate instead of the table")
     args = p.parse_args(argv)
+    before = machine_conditions()
     rows = [run_rate(float(r), args.duration, args.realtime) for r in args.rates.split(",")]
+    machine = f"before {before}; after {machine_conditions()}"
     if args.json:
         for r in rows:
-            print(json.dumps(r))
+            print(json.dumps(dict(r, machine=machine)))
         return 0
+    print(f"machine: {machine}")
     head = (f"{'rate':>6} | {'period error us p50/p99/max':>28} | {'base p99':>8} {'ratio':>6} | "
             f"{'compute us p50/p99':>18} | {'missed':>8} | {'cmd->fb us p50/p99':>18} | {'RMSE x/y mm':>12}")
     print(head)
