@@ -1,10 +1,11 @@
 // Unit tests of the page's pure modules (node --test). Run through tests/web/test_page_units.py.
 import assert from "node:assert/strict";
-import { test } from "node:test";
+import { mock, test } from "node:test";
 
 import { equalBounds } from "../../../web/js/charts.js";
 import { bitNames, faultNames, hex, statusNames } from "../../../web/js/flags.js";
 import { changeTime, dataState } from "../../../web/js/linkstate.js";
+import { LiveFeed } from "../../../web/js/live.js";
 import { applyEvent, restUrl, splitPath, Subscription } from "../../../web/js/rtdb.js";
 import { cleanSample, rms, SampleBuffer, sampleKey } from "../../../web/js/samples.js";
 import {
@@ -163,11 +164,13 @@ class FakeEventSource {
   static OPEN = 1;
   static CLOSED = 2;
   static last = null;
+  static all = [];
   constructor(url) {
     this.url = url;
     this.readyState = FakeEventSource.CONNECTING;
     this.listeners = {};
     FakeEventSource.last = this;
+    FakeEventSource.all.push(this);
   }
   addEventListener(name, fn) {
     this.listeners[name] = fn;
@@ -213,4 +216,73 @@ test("Subscription: events build the tree; the first value after any (re)connect
   assert.equal(es.readyState, FakeEventSource.CLOSED);
   assert.equal(states.at(-1), "closed");
   delete globalThis.EventSource;
+});
+
+/** Runs of samples ({run: {key: sample}}) answering the page's `orderBy="$key"` queries, as a fake fetch. */
+function fakeSamplesDb(runs, requests) {
+  return async (href) => {
+    const url = new URL(href);
+    requests.push(url);
+    const q = (k) => url.searchParams.get(k);
+    assert.equal(q("orderBy"), '"$key"');
+    const samples = runs[url.pathname.match(/\/runs\/([^/]+)\/samples\.json$/)[1]] || {};
+    let keys = Object.keys(samples).sort();
+    if (q("startAt")) keys = keys.filter((k) => k >= JSON.parse(q("startAt")));
+    if (q("limitToFirst")) keys = keys.slice(0, Number(q("limitToFirst")));
+    if (q("limitToLast")) keys = keys.slice(-Number(q("limitToLast")));
+    const body = keys.length ? Object.fromEntries(keys.map((k) => [k, samples[k]])) : null;
+    return { ok: true, status: 200, text: async () => JSON.stringify(body) };
+  };
+}
+
+const flush = async () => {
+  for (let k = 0; k < 20; k++) await new Promise((r) => setImmediate(r));
+};
+
+test("LiveFeed: backfill, catch-up of skipped samples, retry when they land late, new run", async () => {
+  mock.timers.enable({ apis: ["setTimeout"] });
+  FakeEventSource.all = [];
+  globalThis.EventSource = FakeEventSource;
+  const runs = { R: {}, S: {} };
+  const requests = [];
+  globalThis.fetch = fakeSamplesDb(runs, requests);
+  const put = (i, run = "R") => (runs[run][sampleKey(i)] = good(i));
+  try {
+    for (let i = 0; i <= 4; i++) put(i);
+    const feed = new LiveFeed({ db: "http://h:1", ns: "", auth: "", robot: "r", window: 60 }, () => {}).start();
+    const [status] = FakeEventSource.all;
+    assert.ok(status.url.includes("/robots/r/status.json"));
+    status.open();
+    status.send("put", "/", { ...good(4), run: "R", updated_ms: Date.now() });
+    await flush();
+    assert.equal(requests.at(-1).searchParams.get("limitToLast"), "3000"); // backfill on a new run
+    assert.deepEqual(feed.buffer.items.map((x) => x.i), [0, 1, 2, 3, 4]);
+
+    const before = requests.length;
+    status.send("patch", "/", { ...good(5), updated_ms: Date.now() }); // the next sample: no query needed
+    await flush();
+    assert.equal(requests.length, before);
+
+    status.send("patch", "/", { ...good(9), updated_ms: Date.now() }); // 6..8 skipped, not stored yet
+    await flush();
+    assert.equal(requests.at(-1).searchParams.get("startAt"), `"${sampleKey(6)}"`);
+    assert.deepEqual(feed.buffer.items.map((x) => x.i), [0, 1, 2, 3, 4, 5, 9]);
+    for (let i = 5; i <= 9; i++) put(i); // the writer stores them after the status
+    mock.timers.tick(600);
+    await flush();
+    assert.deepEqual(feed.buffer.items.map((x) => x.i), [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]);
+    assert.equal(feed.synced, 9);
+
+    put(0, "S");
+    status.send("put", "/", { ...good(0), run: "S", updated_ms: Date.now() });
+    await flush();
+    assert.equal(feed.run, "S");
+    assert.ok(requests.at(-1).pathname.endsWith("/runs/S/samples.json"));
+    assert.deepEqual(feed.buffer.items.map((x) => x.i), [0]);
+    feed.stop();
+  } finally {
+    mock.timers.reset();
+    delete globalThis.EventSource;
+    delete globalThis.fetch;
+  }
 });
