@@ -50,9 +50,13 @@ class ReferenceClock:
         return fresh
 
 
-def nearest_time(traj: Trajectory, x: float, y: float, t0: float, back_s: float = 2.0,
-                 ahead_s: float = 20.0) -> float:
-    """The time in ``[t0 - back_s, t0 + ahead_s]`` (never below 0) at which ``traj`` is nearest (x, y)."""
+def nearest_time(traj: Trajectory, x: float, y: float, t0: float, back_s: float = 1.0,
+                 ahead_s: float = 3.0) -> float:
+    """The time in ``[t0 - back_s, t0 + ahead_s]`` (never below 0) at which ``traj`` is nearest (x, y).
+
+    The window is short on purpose: a closed path (the circle) passes every point once per lap,
+    and the robot, stopped, cannot have gone far past the point where the reference paused.
+    """
     def dist2(t: float) -> float:
         r = traj.sample(t)
         return (r.x - x) ** 2 + (r.y - y) ** 2

@@ -290,3 +290,6 @@ def test_reference_clock_runs_through_short_stops_and_pauses_long_ones():
     circle = make_trajectory("circle")
     p = circle.sample(4.0)
     assert nearest_time(circle, p.x, p.y, 1.5) == pytest.approx(4.0, abs=0.003)
+    lap = 2 * math.pi / 0.4  # the circle passes the start again every lap: never skip a lap
+    assert nearest_time(circle, 0.0, 0.0, 0.2) == pytest.approx(0.0, abs=0.003)
+    assert nearest_time(circle, 0.0, 0.0, lap - 0.3) == pytest.approx(lap, abs=0.003)
