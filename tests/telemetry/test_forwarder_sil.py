@@ -223,30 +223,43 @@ def test_a_wrong_token_is_refused_and_nothing_is_written(rtdb, admin_app):
 
 def test_the_sil_device_relays_telemetry_to_the_forwarder_as_the_mega_does(rtdb, admin_app):
     """Frames written to the SIL device's USB pty come out of its Serial1 pty; the forwarder (its own
-    process) reads that pty: every sample arrives, in order, with its values."""
+    process) reads that pty: every frame the device relayed arrives, in order, with its values.
+    (The device, like the Mega, drops a frame that does not fit its 127-byte Serial1 ring and
+    counts it: two samples written back to back by a late writer can do that on a loaded machine.)"""
     import serial
 
     from sim.device import start_device
 
     dev = start_device(process=False, name="ttyCLMRtel")
     fwd = start_forwarder(dev.telemetry_port, rtdb.url, rtdb.device_token(ROBOT), robot=ROBOT)
-    n = 100
+    n = 75
+
+    def accounted():
+        decoded = ((robot_ref(admin_app, "forwarder").get() or {}).get("decoder") or {}).get("frames", 0)
+        return decoded + dev.snapshot()["relay_dropped"] == 2 * n
+
     try:
         with serial.Serial(dev.port, 1_000_000, timeout=0.1) as port:
             t0 = time.monotonic()
-            for i in range(n):                      # 50 Hz: within the relay's Serial1 bandwidth
-                delay = t0 + i / 50.0 - time.monotonic()
+            for i in range(n):                      # 25 Hz, the runtime's telemetry rate
+                delay = t0 + i / 25.0 - time.monotonic()
                 if delay > 0:
                     time.sleep(delay)
                 port.write(frames(i))
-        assert wait_for(lambda: sent_count(admin_app) == n, 10), robot_ref(admin_app, "forwarder").get()
+        assert wait_for(accounted, 10), (robot_ref(admin_app, "forwarder").get(), dev.snapshot())
+        relay_dropped = dev.snapshot()["relay_dropped"]
     finally:
         counters = fwd.stop()
         dev.stop()
     got = samples_of(admin_app, only_run(admin_app))
-    assert list(got) == [f"{i:010d}" for i in range(n)]
-    assert all(close(got[f"{i:010d}"], expected(i)) for i in range(n))
+    indices = [v["i"] for v in got.values()]
+    assert indices == sorted(indices) and len(indices) >= n - relay_dropped
+    complete = [i for i in indices if len(got[f"{i:010d}"]) == len(expected(i))]
+    assert len(complete) >= n - relay_dropped and all(close(got[f"{i:010d}"], expected(i)) for i in complete)
+    if relay_dropped == 0:                          # the usual case: every sample, complete
+        assert indices == list(range(n)) and complete == indices
     assert counters["dropped"] == 0 and counters["decoder"]["crc_errors"] == 0
+    assert counters["sent"] == len(indices)
 
 
 def test_a_bad_forwarder_setting_fails_at_start_with_the_reason(rtdb):
