@@ -53,10 +53,12 @@ def test_live_run_then_stale_then_history(rtdb, web_url, browser, artifacts, sta
 
         thread.join(RUN_S + 10)
         assert not thread.is_alive()
-        ended = time.monotonic()
+        ended = writer.status_written
         n = result["n"]
         assert n == int(RUN_S * RATE_HZ) + 1
-        assert data_state(driver) == "live", "stale too early"
+        state = data_state(driver)
+        if time.monotonic() - ended < STALE_S - 0.3:  # (a slow machine may already be past it)
+            assert state == "live", "stale too early"
 
         # every sample reached the page (stream + catch-up queries), and the charts draw them
         wait_for(lambda: text(driver, "samples-received") == str(n), 10, f"{n} samples received")

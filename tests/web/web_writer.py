@@ -56,6 +56,7 @@ class Writer:
             self.run = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
         self.base = f"robots/{self.robot}"
         self.sent = 0
+        self.status_written = 0.0
 
     def ref(self, path: str) -> db.Reference:
         return db.reference(f"{self.base}/{path}", app=self.app)
@@ -68,6 +69,7 @@ class Writer:
         self.ref(f"runs/{self.run}/samples").update({sample_key(s["i"]): s for s in samples})
         now = int(time.time() * 1000)
         self.ref("status").set(dict(samples[-1], updated_ms=now, run=self.run))
+        self.status_written = time.monotonic()  # when the database had the latest status
         self.sent += len(samples)
         self.ref("forwarder").set({"sent": self.sent, "dropped": 0, "backlog": 0, "updated_ms": now})
 
