@@ -436,8 +436,9 @@ def start_firmware_plant(dcfg: DeviceConfig, *, realtime_priority: int = 0, log=
 
     plant = FirmwarePlantProcess(dcfg, **kwargs)
     if realtime_priority > 0:
-        # the simulated MCU only, on the device's CPU: the bridge (Python, mostly blocked on the
-        # harness's answers) stays under normal scheduling, free to run on any CPU
+        # the simulated MCU only, on the device's CPU. The bridge (Python, mostly blocked on the
+        # harness's answers) stays under normal scheduling on any CPU: Python threads under
+        # SCHED_FIFO starve one another on a shared CPU.
         cpu = DEVICE_CPU if (os.cpu_count() or 1) > 1 else -1
         for problem in try_realtime(realtime_priority, cpu=cpu, pid=plant.pids[1]):
             (log or (lambda m: print(m, file=sys.stderr)))(f"clmr sil: firmware plant: {problem}")

@@ -45,6 +45,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/prctl.h>
 #include <time.h>
 #include <unistd.h>
 
@@ -466,6 +467,7 @@ int main(int argc, char **argv) {
   dup2(2, 1);
   ctl = fdopen(ctl_fd, "w");
   signal(SIGPIPE, SIG_IGN);
+  prctl(PR_SET_PDEATHSIG, SIGKILL); /* never outlive the client (a SCHED_FIFO orphan would spin) */
 
   elf_firmware_t fw;
   memset(&fw, 0, sizeof fw);

@@ -6,8 +6,8 @@
 
 namespace {
 
-constexpr uint8_t kMask = uart::kRingBytes - 1;
-static_assert((uart::kRingBytes & kMask) == 0, "ring size must be a power of two");
+constexpr uint8_t kMask = (uint8_t)(uart::kRingBytes - 1);
+static_assert(uart::kRingBytes == 256, "the uint8_t ring indices wrap at 256");
 
 struct Ring {
   uint8_t buf[uart::kRingBytes];
