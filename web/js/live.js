@@ -1,7 +1,7 @@
 // The live feed: streams /robots/{robot}/status and /robots/{robot}/forwarder, and fills a sample
 // buffer with every sample of the current run (the status carries the latest one; samples the
 // stream skipped are fetched from runs/{run}/samples with `orderBy="$key"` queries).
-import { getJson, Subscription } from "./rtdb.js";
+import { getJson, isKey, Subscription } from "./rtdb.js";
 import { changeTime } from "./linkstate.js";
 import { cleanSample, SampleBuffer, sampleKey } from "./samples.js";
 
@@ -81,7 +81,7 @@ export class LiveFeed {
       const t = changeTime({ initial, updatedMs: tree.updated_ms, nowMs: now });
       if (t !== null || initial) this.lastChangeMs = t;
     }
-    const run = typeof tree.run === "string" && tree.run ? tree.run : null;
+    const run = typeof tree.run === "string" && isKey(tree.run) ? tree.run : null; // used in query paths
     if (run !== this.run) {
       this.run = run;
       this.buffer.clear();

@@ -12,6 +12,11 @@ export function restUrl(settings, path, params = {}) {
   return url.toString();
 }
 
+/** A valid database key: non-empty, none of . # $ [ ] / (Firebase's rule). */
+export function isKey(text) {
+  return typeof text === "string" && /^[^.#$[\]/\x00-\x1f\x7f]+$/.test(text);
+}
+
 /** Splits an event path ("/", "/a/b") into keys. */
 export function splitPath(path) {
   return String(path || "/").split("/").filter(Boolean);

@@ -1,6 +1,7 @@
 // Connection settings: database URL, namespace, robot id, auth token, display options.
 // Sources, later ones winning: defaults < localStorage (only if the user ticked "remember") < address.
 // Nothing here is ever written into the repo: tokens live in the browser only.
+import { isKey } from "./rtdb.js";
 
 export const DEFAULTS = Object.freeze({
   db: "http://127.0.0.1:9000", // `clmr rtdb` on loopback; a real project: https://<name>.firebaseio.com
@@ -100,7 +101,7 @@ export function resolve(...sources) {
   }
   settings.ns = String(merged.ns).trim();
   const robot = String(merged.robot).trim();
-  if (/^[^.#$[\]/]+$/.test(robot)) settings.robot = robot;
+  if (isKey(robot)) settings.robot = robot;
   else errors.push(`robot id ${JSON.stringify(merged.robot)} is not a valid database key`);
   settings.auth = String(merged.auth);
   for (const [key, [lo, hi]] of Object.entries(NUMERIC)) {

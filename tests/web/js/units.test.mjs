@@ -6,7 +6,7 @@ import { equalBounds } from "../../../web/js/charts.js";
 import { bitNames, faultNames, hex, statusNames } from "../../../web/js/flags.js";
 import { changeTime, dataState } from "../../../web/js/linkstate.js";
 import { LiveFeed } from "../../../web/js/live.js";
-import { applyEvent, restUrl, splitPath, Subscription } from "../../../web/js/rtdb.js";
+import { applyEvent, isKey, restUrl, splitPath, Subscription } from "../../../web/js/rtdb.js";
 import { cleanSample, rms, SampleBuffer, sampleKey } from "../../../web/js/samples.js";
 import {
   DEFAULTS, forget, fromAddress, fromStorage, isRemembered, remember, resolve, withoutToken,
@@ -54,6 +54,11 @@ test("restUrl: .json path, ns and auth only when set, encoded query", () => {
   assert.equal(url.searchParams.get("auth"), "t&k");
   assert.equal(url.searchParams.get("orderBy"), '"$key"');
   assert.equal(url.searchParams.get("limitToLast"), "5");
+});
+
+test("isKey: Firebase's key rule", () => {
+  for (const good of ["clmr-01", "20261213T061500Z", "0000000042", "é"]) assert.ok(isKey(good), good);
+  for (const bad of ["", "a/b", "a.b", "a#", "$x", "[0]", "a\u0001", 5, null]) assert.ok(!isKey(bad), String(bad));
 });
 
 test("applyEvent: put replaces, patch merges, null deletes, input untouched", () => {
