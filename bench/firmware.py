@@ -212,7 +212,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  UART0 RX interrupt: {fmt(fr['rx_byte'])} cycles per byte, x {wire} bytes per Command = "
           f"{fr['rx_byte'][2] * wire} cycles")
     total = decode + fr["rx_byte"][2] * wire
-    print(f"  per received Command in all: {total:.0f} cycles = {total / 16:.1f} us")
+    print(f"  per received Command in all: {decode:.0f} to {total:.0f} cycles = {decode / 16:.0f} to "
+          f"{total / 16:.0f} us (on_byte's total already holds the RX interrupts that ran inside it)")
     print(f"Feedback (sample + encode + queue): {fmt(fr['feedback'])} cycles")
     print(f"main-loop poll(): {fmt(fr['poll'])} cycles")
 

@@ -107,7 +107,7 @@ def test_injected_quadrature_edges_counted_exactly_both_directions(mcu, period_u
 
 def test_command_watchdog_zeroes_both_outputs_at_the_timeout(mcu):
     h, link = mcu
-    watchdog_ms = 50
+    watchdog_ms = 200  # far above the host's scheduling hiccups: the stream stays fresh until it stops
     link.handshake(P.Config(watchdog_ms=watchdog_ms))
     link.arm(4000, -6000)
     for _ in range(15):  # a live command stream, then silence
@@ -115,7 +115,7 @@ def test_command_watchdog_zeroes_both_outputs_at_the_timeout(mcu):
         time.sleep(0.01)
     r = h.measure(1000)
     assert r.duty[0] > 0.39 and r.duty[1] > 0.59
-    fault = link.wait_for(lambda m: isinstance(m, P.Fault), timeout_s=1.0)
+    fault = link.wait_for(lambda m: isinstance(m, P.Fault), timeout_s=2.0)
     assert fault.code == P.FaultCode.WATCHDOG
     last_rx = h.last_rx_delimiter_cycle()  # end of the last Command into UART0
     r = h.measure(2000)
