@@ -1,10 +1,11 @@
 """Fixed-rate timing with absolute deadlines on the monotonic clock.
 
 Deadline ``k`` is ``t0 + k * period`` (integer nanoseconds): a late cycle never shifts the grid,
-so the loop does not drift. Waiting sleeps until ``spin`` before the deadline and then spins on
-the clock, which is what makes 1 kHz with a p99 period error of a few tens of microseconds
-possible on a general-purpose kernel. A cycle that wakes more than one period late skips the
-deadlines it missed (counted), instead of running a burst of catch-up cycles.
+so the loop does not drift (the only moves of the grid are deliberate, :meth:`FixedRateClock.slew`,
+to lock the loop's phase to the MCU's feedback). Waiting sleeps until ``spin`` before the
+deadline and then spins on the clock, which is what makes 1 kHz with a p99 period error of a
+few tens of microseconds possible on a general-purpose kernel. A cycle that wakes more than one
+period late skips the deadlines it missed (counted), instead of running a burst of catch-up cycles.
 """
 
 from __future__ import annotations
@@ -46,6 +47,10 @@ class FixedRateClock:
 
     def deadline(self, index: int) -> int:
         return self.t0_ns + index * self.period_ns
+
+    def slew(self, shift_ns: int) -> None:
+        """Move the whole grid by ``shift_ns`` (phase alignment; callers keep shifts small)."""
+        self.t0_ns += int(shift_ns)
 
     def elapsed_s(self, t_ns: int | None = None) -> float:
         return ((now_ns() if t_ns is None else t_ns) - self.t0_ns) * 1e-9

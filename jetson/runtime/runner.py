@@ -60,6 +60,8 @@ COLUMNS = (
 )
 STOP_FRAMES = 3  # zero commands sent when the run ends
 PROGRESS_EVERY_S = 0.5
+PHASE_LOCK_AFTER = 10  # samples of the MCU clock sync before the phase lock acts
+PHASE_LOCK_GAIN = 0.2  # share of the phase error removed per cycle (within 1/20 period)
 NO_CONTROL = (math.nan,) * 11  # e_v .. eps_hat of a cycle without control
 
 
@@ -298,6 +300,8 @@ class Runtime:
                 tick = clock.wait()
                 t = (tick.deadline_ns - clock.t0_ns) * 1e-9
                 mode = self._cycle(tick, t, clock.period_ns)
+                if rt.loop.phase_lock:
+                    self._lock_phase(clock, tick)
                 if self._cyclelog is not None:  # in the idle time, leaving the spin margin free
                     self._cyclelog.drain(tick.deadline_ns + clock.period_ns - clock.spin_ns)
                 if progress is not None and t >= next_progress:
@@ -322,6 +326,24 @@ class Runtime:
                 self.udp.close()
         self.summary = self._summary(t)
         return self.summary
+
+    def _lock_phase(self, clock: FixedRateClock, tick: Tick) -> None:
+        """Slew the deadlines so that each falls ``phase_margin_us`` after a feedback's arrival.
+
+        The Mega samples FEEDBACK on its own clock at the control period; left alone, the loop
+        could wake just before each arrival and always act on a measurement one period old. The
+        arrival time of the newest sample on the host clock comes from the MCU clock sync; the
+        grid moves by at most 1/20 of a period per cycle, so no deadline is skipped.
+        """
+        s = self.estimator.state if self.link.up else None
+        if s is None or s.samples < PHASE_LOCK_AFTER or self.mcu_clock.offset_ns is None:
+            return
+        period = clock.period_ns
+        arrival = self.mcu_clock.host_ns(s.t)
+        margin = self.cfg.runtime.loop.phase_margin_us * 1000
+        err = (tick.deadline_ns - arrival - margin + period / 2) % period - period / 2
+        step = max(-period / 20, min(period / 20, PHASE_LOCK_GAIN * err))
+        clock.slew(-round(step))
 
     def _cycle(self, tick: Tick, t: float, period_ns: int) -> Mode:
         st, now = self.stats, tick.wake_ns

@@ -49,6 +49,9 @@ class LoopConfig:
     realtime_priority: int = bounded(0, 0, 99, doc="SCHED_FIFO priority if > 0 (needs CAP_SYS_NICE)")
     cpu: int = bounded(-1, -1, 1023, doc="pin the loop to this CPU (-1 = no pinning)")
     telemetry_hz: float = bounded(25.0, 0.0, 200.0, unit="Hz", doc="telemetry frames to the Mega (0 = off)")
+    phase_lock: bool = bounded(True, doc="slew the deadlines to just after the MCU's feedback arrivals")
+    phase_margin_us: float = bounded(200.0, 0.0, 100000.0, unit="us",
+                                     doc="phase lock: the deadline this long after a feedback's arrival")
     give_up_s: float = bounded(10.0, 0.0, 1e6, unit="s",
                                doc="a run with a duration ends anyway 1.5 x duration + this after its start")
 

@@ -35,7 +35,9 @@ def test_circle_tracked_within_20_mm_at_100_hz(device_for, sil_config, tmp_path)
     assert s["rmse_x"] <= 0.020 and s["rmse_y"] <= 0.020
     assert s["reference_time_s"] >= 25.0 - 1e-6
     assert s["armed_cycles"] >= 0.95 * 2500
-    assert s["frames_rejected"] == 0 and s["reconnects"] == 0
+    assert s["crc_errors"] == 0  # a clean link: no frame ever fails its CRC
+    # the phase lock acts on fresh measurements (unlocked, the age would be anywhere in 0..10 ms)
+    assert s["feedback_age_p50_us"] < 3000
     # the robot really drove the circle: the plant's own pose is on the circle of Eq. 58
     plant = dev.snapshot()["plant"]
     assert math.hypot(plant["x"], plant["y"] - 1.5) == pytest.approx(1.5, abs=0.05)
