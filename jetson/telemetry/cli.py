@@ -68,7 +68,7 @@ def main(args: argparse.Namespace) -> int:
 
 
 def _tail(app, source: TelemetrySource, args: argparse.Namespace) -> int:
-    from .reader import StatusStream
+    from .reader import StatusStream, StreamEnded
 
     stream = StatusStream(app, source.robot)
     print(f"listening to /robots/{source.robot}/status on {source.database_url}", file=sys.stderr, flush=True)
@@ -83,6 +83,9 @@ def _tail(app, source: TelemetrySource, args: argparse.Namespace) -> int:
             shown += 1
     except KeyboardInterrupt:
         pass
+    except StreamEnded as exc:
+        print(f"clmr telemetry: {exc}", file=sys.stderr)
+        return 1
     finally:
         stream.close()
     return 0

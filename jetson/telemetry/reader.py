@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import queue
 import threading
+import time
 from collections.abc import Iterator
 from typing import Any
 
@@ -54,6 +55,10 @@ def forwarder(app, robot: str) -> dict:
     return _ref(app, robot, "forwarder").get() or {}
 
 
+class StreamEnded(RuntimeError):
+    """The live stream stopped and will not come back by itself."""
+
+
 class StatusStream:
     """Live status records (``/robots/{robot}/status``) from the SDK's streaming listener.
 
@@ -83,10 +88,20 @@ class StatusStream:
                 self._queue.put(dict(self._current))
 
     def next(self, timeout: float | None = None) -> dict | None:
-        try:
-            return self._queue.get(timeout=timeout)
-        except queue.Empty:
-            return None
+        """The next record; None after ``timeout`` s; StreamEnded if the SDK's listener died
+        (the database went away for good: the SDK reconnects once, then gives up)."""
+        end = None if timeout is None else time.monotonic() + timeout
+        while True:
+            wait = 0.5 if end is None else max(0.0, min(0.5, end - time.monotonic()))
+            try:
+                return self._queue.get(timeout=wait)
+            except queue.Empty:
+                pass
+            thread = getattr(self._reg, "_thread", None)
+            if thread is not None and not thread.is_alive():
+                raise StreamEnded("the database stream ended (unreachable or refused)")
+            if end is not None and time.monotonic() >= end:
+                return None
 
     def close(self) -> None:
         self._reg.close()

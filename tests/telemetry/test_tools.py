@@ -92,3 +92,18 @@ def test_tail_prints_each_status_update(rtdb, admin_app):
     records = [json.loads(line) for line in out.splitlines()]
     assert [r["i"] for r in records] == [0, 1, 2], err
     assert records[2]["run"] == "20261213T000000Z"
+
+
+def test_tail_ends_with_a_message_when_the_database_goes_away(tmp_path):
+    from sim.rtdb import start
+
+    db = start()
+    cmd = [sys.executable, "-m", "jetson.cli", "telemetry", "tail", "--database-url", db.url]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert "listening" in proc.stderr.readline()
+        db.stop()                                                      # and it does not come back
+        out, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == 1 and "stream ended" in err
