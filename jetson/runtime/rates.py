@@ -59,7 +59,8 @@ def rate_table(rate_hz: float, *, telemetry_hz: float, watchdog_ms: int, stale_m
                dead_ms: float, baud: int | None = None) -> RateTable:
     """Derive and check the run's periods; ConfigError says which limit is broken and by how much.
 
-    ``baud`` None skips the wire check (a pty or USB CDC link, where the baud rate is nominal).
+    ``baud`` None skips the wire check. The Mega's USB port is a real UART at ``link.baud``
+    behind its USB bridge, so the runtime always checks it.
     """
     if not 1.0 <= rate_hz <= 1000.0:
         raise ConfigError(f"loop.rate_hz = {rate_hz!r} is out of range (allowed: 1 <= value <= 1000 Hz)")

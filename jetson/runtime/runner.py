@@ -111,7 +111,7 @@ class Runtime:
         c, rt = self.cfg, self.cfg.runtime
         self.rates = rate_table(rt.loop.rate_hz, telemetry_hz=rt.loop.telemetry_hz,
                                 watchdog_ms=rt.link.watchdog_ms, stale_ms=rt.supervisor.feedback_stale_ms,
-                                dead_ms=rt.link.dead_after_ms)
+                                dead_ms=rt.link.dead_after_ms, baud=rt.link.baud)
         self.link = Link(self.port, rt.link, self.rates, c.encoders.drive.cpr, c.encoders.steer.cpr,
                          log=self.log)
         self.estimator = Estimator(drive_encoder(c.motors, c.encoders), steer_encoder(c.motors, c.encoders),

@@ -44,6 +44,19 @@ def test_circle_tracked_within_20_mm_at_100_hz(device_for, sil_config, tmp_path)
     assert (tmp_path / "cycles.csv").stat().st_size > 0 and (tmp_path / "summary.json").exists()
 
 
+@pytest.mark.timeout(60)
+def test_circle_at_1_khz(device_for, sil_config, tmp_path):
+    """The same loop at the top rate: the device streams FEEDBACK every 1 ms, the loop keeps up."""
+    cfg = sil_config(loop={"rate_hz": 1000.0})
+    dev = device_for(cfg)
+    s = Runtime(cfg, dev.port, tmp_path).run(4.0)
+    print(f"\ncircle 4 s @1 kHz: rmse_x {s['rmse_x'] * 1e3:.2f} mm, rmse_y {s['rmse_y'] * 1e3:.2f} mm, "
+          f"period p99 {s['period_error_p99_us']:.0f} us, misses {s['deadline_miss_ratio']:.4f}")
+    assert s["rmse_x"] <= 0.020 and s["rmse_y"] <= 0.020
+    assert s["armed_cycles"] >= 0.9 * 4000 and s["crc_errors"] == 0
+    assert s["frames"] >= 0.9 * 4000  # about one FEEDBACK per millisecond
+
+
 def _wait(pred, timeout, step=0.005):
     end = time.monotonic() + timeout
     while time.monotonic() < end:
