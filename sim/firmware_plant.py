@@ -97,7 +97,8 @@ class FirmwareHarness:
             [str(HARNESS), str(elf), "--speed", str(speed), "--battery-mv", str(battery_mv),
              "--steer-mv", str(steer_mv), *(["--uart1-pty"] if uart1_pty else [])],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._stderr, text=True, bufsize=1)
-        threading.Thread(target=self._read_lines, daemon=True).start()
+        self._reader = threading.Thread(target=self._read_lines, name="harness-reader", daemon=True)
+        self._reader.start()
         first = self._readline()
         if not first.startswith("uart "):
             self.close()
@@ -115,8 +116,11 @@ class FirmwareHarness:
 
     def _read_lines(self) -> None:
         assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            self._lines.put(line.strip())
+        try:
+            for line in self.proc.stdout:
+                self._lines.put(line.strip())
+        except (ValueError, OSError):  # closed by close() while reading
+            pass
         self._lines.put(None)  # EOF: the harness exited
 
     def _readline(self, timeout_s: float | None = None) -> str:
@@ -242,6 +246,7 @@ class FirmwareHarness:
             except (OSError, subprocess.TimeoutExpired, ValueError):
                 self.proc.kill()
                 self.proc.wait()
+        self._reader.join(timeout=1.0)  # it ends at the pipe's EOF
         for f in (self.proc.stdin, self.proc.stdout, self._stderr):
             if f is not None:
                 try:

@@ -10,9 +10,11 @@ import random
 import time
 
 import pytest
+import serial
+from conftest import Link
 
 import protocol as P
-from sim.firmware_plant import F_CPU_HZ, pin_map
+from sim.firmware_plant import F_CPU_HZ, HOST_BAUD, pin_map
 
 pytestmark = [pytest.mark.pil, pytest.mark.timeout(60)]
 
@@ -203,3 +205,37 @@ def test_hardware_watchdog_runs_at_250_ms(mcu):
     assert wdtcsr & 0x08, f"WDE clear: {wdtcsr:#04x}"
     assert wdtcsr & 0x27 == 0x04  # WDP = 0100: 250 ms
     assert h.resets() == 0
+
+
+def test_brake_holds_the_bridges_enabled_at_zero_duty(mcu):
+    h, link = mcu
+    link.handshake(slow_watchdog())
+    link.arm(5000, -5000)
+    seq = link.command(5000, -5000, ENABLE | P.CommandFlags.BRAKE)
+    fb = link.acked(seq)
+    r = h.measure(1000)
+    assert r.duty == (0.0, 0.0) and r.enable == (True, True)  # low-side brake, not coast
+    assert link.feedback().status & P.Status.BRAKE or fb.status & P.Status.BRAKE
+
+
+def test_host_gone_and_back_motors_off_then_rearm(mcu):
+    """The host's port vanishes mid-run (process killed, cable out): the MCU stops the motors by its
+    watchdog and takes a new session on the same pty."""
+    h, link = mcu
+    link.handshake(P.Config(watchdog_ms=100))
+    link.arm(6000, 0)
+    assert h.measure(1000).duty[0] > 0.59
+    link.port.close()
+    time.sleep(0.3)
+    r = h.measure(1000)
+    assert r.duty == (0.0, 0.0) and r.enable == (False, False)
+    port = serial.Serial(h.port_path, HOST_BAUD, timeout=0)
+    try:
+        again = Link(port)
+        again.seq = 40000  # a new host numbers its frames afresh
+        hello = again.handshake(P.Config(watchdog_ms=2000))
+        assert hello.protocol_version == P.PROTOCOL_VERSION
+        again.arm(2500, 0)
+        assert abs(h.measure(2000).signed_duty(0) - 0.25) <= 0.01
+    finally:
+        port.close()
