@@ -77,6 +77,14 @@ def start(cfg):
     return Running(cfg)
 
 
+def _watch_parent(pid, done):
+    """Set ``done`` once ``pid`` is no longer this process's parent (it died: we were reparented)."""
+    while not done.wait(0.5):
+        if os.getppid() != pid:
+            done.set()
+            hw_host.log("warning", "parent process %d is gone: stopping" % pid)
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(prog="esp32/fwd_host.py",
                                 description="the ESP32 telemetry forwarder on a host")
@@ -85,6 +93,8 @@ def main(argv=None):
     p.add_argument("--baud", type=int, help="baud rate (default 500000)")
     p.add_argument("--database-url", help="database base URL (https://... or http://127.0.0.1:PORT)")
     p.add_argument("--robot", help="robot id (default clmr-01)")
+    p.add_argument("--parent", type=int, default=0,
+                   help="stop (after the drain) when the process with this pid is no longer our parent")
     args = p.parse_args(argv)
     try:
         raw = {}
@@ -112,10 +122,16 @@ def main(argv=None):
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())
     signal.signal(signal.SIGINT, lambda *_: done.set())
+    if args.parent:
+        threading.Thread(target=_watch_parent, args=(args.parent, done), daemon=True).start()
     running.wait_open()
     print("ready", flush=True)
     done.wait()
-    print(json.dumps(running.stop()), flush=True)
+    counters = running.stop()
+    try:
+        print(json.dumps(counters), flush=True)
+    except (OSError, ValueError):            # nobody reads our stdout any more
+        pass
     return 0
 
 

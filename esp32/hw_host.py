@@ -138,8 +138,12 @@ class Link:
 
 
 def log(level, text):
-    sys.stderr.write("forwarder %s: %s\n" % (level, text))
-    sys.stderr.flush()
+    """A log line on stderr; never raises (a reader that went away must not stop the forwarder)."""
+    try:
+        sys.stderr.write("forwarder %s: %s\n" % (level, text))
+        sys.stderr.flush()
+    except (OSError, ValueError):
+        pass
 
 
 def lock():

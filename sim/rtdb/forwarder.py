@@ -89,8 +89,9 @@ def start_forwarder(serial_port: str, database_url: str, token: str, robot: str 
         with os.fdopen(fd, "w") as fh:
             json.dump(cfg, fh)
         env = dict(os.environ, **{TOKEN_ENV: token})
-        proc = subprocess.Popen([sys.executable, str(HOST_SCRIPT), "--config", path], env=env,
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        proc = subprocess.Popen([sys.executable, str(HOST_SCRIPT), "--config", path,
+                                 "--parent", str(os.getpid())],       # it stops if this process dies
+                                env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         handle = ForwarderProcess(proc)
         ready = _wait_line(proc, "ready", ready_timeout_s)
     finally:

@@ -269,3 +269,37 @@ def test_a_bad_forwarder_setting_fails_at_start_with_the_reason(rtdb):
             start_forwarder(pty.path, rtdb.url, rtdb.device_token(ROBOT), capacity=5, batch_max=10)
     finally:
         pty.close()
+
+
+def test_the_forwarder_process_stops_when_its_parent_dies(rtdb):
+    """A parent killed hard (SIGKILL, a CI timeout) leaves no forwarder behind."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    pty = Pty()
+    script = ("import sys, time\n"
+              "from sim.rtdb.forwarder import start_forwarder\n"
+              "fwd = start_forwarder(sys.argv[1], sys.argv[2], sys.argv[3])\n"
+              "print(fwd.proc.pid, flush=True)\n"
+              "time.sleep(60)\n")
+    parent = subprocess.Popen([sys.executable, "-c", script, pty.path, rtdb.url, rtdb.device_token(ROBOT)],
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        child = int(parent.stdout.readline())
+        parent.send_signal(signal.SIGKILL)
+        parent.wait()
+
+        def gone():
+            try:
+                os.kill(child, 0)
+            except ProcessLookupError:
+                return True
+            with open(f"/proc/{child}/stat") as fh:       # a zombie waiting for init counts as gone
+                return fh.read().split(")")[-1].split()[0] == "Z"
+
+        assert wait_for(gone, 10), f"forwarder {child} outlived its parent"
+    finally:
+        parent.kill()
+        pty.close()
