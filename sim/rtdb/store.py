@@ -12,7 +12,9 @@ import json
 import logging
 import os
 import queue
+import shutil
 import threading
+import time
 from pathlib import Path as FsPath
 from typing import Any
 
@@ -76,6 +78,7 @@ class Database:
         self._journal_bytes = 0
         self._snapshot_bytes = 0
         self.skipped_journal_lines = 0
+        self.backup_file: FsPath | None = None
         self.closed = False
         self.data_file = FsPath(data_file) if data_file is not None else None
         if self.data_file is not None:
@@ -182,6 +185,12 @@ class Database:
                     except (ValueError, KeyError, TypeError) as exc:
                         self.skipped_journal_lines += 1
                         log.warning("%s:%d: skipped an unreadable journal line (%s)", path, number, exc)
+            if self.skipped_journal_lines:     # keep the file as it was before compaction rewrites it
+                stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+                self.backup_file = path.with_name(f"{path.name}.{stamp}.bad")
+                shutil.copyfile(path, self.backup_file)
+                log.warning("%s: %d unreadable line(s); the original is kept as %s",
+                            path, self.skipped_journal_lines, self.backup_file)
         self._compact()
 
     def _compact(self) -> None:

@@ -182,6 +182,7 @@ def test_data_survives_a_restart_and_a_torn_last_line(tmp_path):
         db.database._journal = None                      # as if killed: no compaction at stop
     with start(data=path) as db:
         assert db.database.skipped_journal_lines == 1
+        assert db.database.backup_file.read_text().endswith('"da')            # the original is kept
         assert admin_get(db, "/robots/clmr-01.json") == {"runs": {"r": {"samples": {"0000000001": {"i": 1}}}}}
 
 
