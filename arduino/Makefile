@@ -20,6 +20,9 @@ OBJCOPY := avr-objcopy
 SIZE := avr-size
 
 BUILD_ID := $(shell git rev-parse --short=8 HEAD 2>/dev/null || echo 0)
+# rewritten only when the commit changes, so that the objects that embed it are rebuilt then
+BUILD_ID_FILE := $(BUILD)/build_id
+$(shell mkdir -p $(BUILD) && (echo $(BUILD_ID) | cmp -s - $(BUILD_ID_FILE) || echo $(BUILD_ID) > $(BUILD_ID_FILE)))
 MCU_FLAGS := -mmcu=atmega2560 -DF_CPU=16000000L -DARDUINO=10819 -DARDUINO_AVR_MEGA2560 -DARDUINO_ARCH_AVR
 OPT := -Os -flto -ffunction-sections -fdata-sections
 INCLUDES := -I$(CORE)/cores/arduino -I$(CORE)/variants/mega
@@ -55,10 +58,10 @@ $(BUILD)/core.a: $(CORE_OBJS)
 	@rm -f $@
 	$(AR) rcs $@ $^
 
-$(BUILD)/fw/%.cpp.o: %.cpp $(FW_HDRS)
+$(BUILD)/fw/%.cpp.o: %.cpp $(FW_HDRS) $(BUILD_ID_FILE)
 	@mkdir -p $(@D)
 	$(CXX) $(CXXFLAGS) $(WARN) -c $< -o $@
-$(BUILD)/fw/$(SKETCH).ino.o: $(SKETCH)/$(SKETCH).ino $(FW_HDRS)
+$(BUILD)/fw/$(SKETCH).ino.o: $(SKETCH)/$(SKETCH).ino $(FW_HDRS) $(BUILD_ID_FILE)
 	@mkdir -p $(@D)
 	$(CXX) $(CXXFLAGS) $(WARN) -x c++ -c $< -o $@
 
