@@ -257,12 +257,14 @@ def test_udp_velocity_reference_drives_and_its_timeout_stops_the_robot(device_fo
 
     def navigation_stack():
         tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        start = time.monotonic()
+        start, plants = time.monotonic(), []
         while time.monotonic() - start < 2.0:
             tx.sendto(json.dumps({"v": 0.4, "delta": 0.15}).encode(), rt.udp.address)
             tx.sendto(b"{broken", rt.udp.address)
             time.sleep(0.05)
-        seen["driving"] = dev.snapshot()["plant"]
+            if time.monotonic() - start > 1.5:  # settled: average over the last half second
+                plants.append(dev.snapshot()["plant"])
+        seen["driving"] = {k: sum(p[k] for p in plants) / len(plants) for k in ("v", "delta")}
         tx.close()
 
     th = threading.Thread(target=navigation_stack)
