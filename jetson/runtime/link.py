@@ -156,10 +156,14 @@ class Link:
         frame = self.encoder.encode(msg)
         return seq if self._send_raw(frame, time.monotonic_ns() if now is None else now) else None
 
+    @staticmethod
+    def _hello() -> Hello:
+        return Hello(fw_major=HOST_VERSION[0], fw_minor=HOST_VERSION[1], fw_patch=HOST_VERSION[2])
+
     def _start_hello(self, now: int) -> None:
         self.state = LinkState.HELLO
         self._deadline_ns = now + int(self.cfg.handshake_timeout_s * 1e9)
-        self.send(Hello(fw_major=HOST_VERSION[0], fw_minor=HOST_VERSION[1], fw_patch=HOST_VERSION[2]), now)
+        self.send(self._hello(), now)
 
     def _start_config(self, now: int) -> None:
         self.state = LinkState.CONFIG
@@ -240,6 +244,10 @@ class Link:
                     return
                 self.peer = m
                 self._attempts = 1
+                # The peer's Hello may be its boot Hello (a Mega resets when its port opens and
+                # ignores input while booting), not an answer to ours: say Hello once more, so
+                # the MCU has surely seen the host before it is asked to arm.
+                self.send(self._hello(), now)
                 self._start_config(now)
             elif self.state is LinkState.CONFIG and isinstance(m, ConfigAck):
                 if m.result == ConfigResult.BUSY:  # still armed from a previous host: disarm, retry

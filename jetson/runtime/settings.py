@@ -28,7 +28,8 @@ class LinkConfig:
     baud: int = bounded(1_000_000, 1200, 4_000_000, unit="baud", doc="serial baud rate (ignored by a pty)")
     handshake_timeout_s: float = bounded(0.2, 0.01, 30.0, unit="s",
                                          doc="wait this long for each Hello / ConfigAck")
-    handshake_retries: int = bounded(5, 1, 100, doc="Hello / Config attempts per connection")
+    handshake_retries: int = bounded(15, 1, 1000, doc="Hello / Config attempts per opening of the port (the "
+                                     "attempts span a Mega's boot after the reset that opening it causes)")
     dead_after_ms: float = bounded(200.0, 5.0, 10000.0, unit="ms",
                                    doc="no valid frame for this long: the link is dead, reconnect")
     backoff_initial_s: float = bounded(0.02, 0.001, 10.0, unit="s", doc="first reconnect delay")

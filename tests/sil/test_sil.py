@@ -57,6 +57,16 @@ def test_circle_at_1_khz(device_for, sil_config, tmp_path):
     assert s["frames"] >= 0.9 * 4000  # about one FEEDBACK per millisecond
 
 
+@pytest.mark.timeout(60)
+def test_a_mega_that_resets_when_its_port_opens_is_still_brought_up(device_for, sil_config, tmp_path):
+    """Opening a real Mega's port resets it: it ignores the host while it boots, then says Hello."""
+    cfg = sil_config(device={"firmware": {"reset_on_open": True, "boot_s": 1.0}})
+    dev = device_for(cfg)
+    s = Runtime(cfg, dev.port, tmp_path, log=lambda m: None).run(2.0)
+    assert s["reference_time_s"] >= 2.0 - 1e-6 and s["reconnects"] == 0 and s["link"]["opens"] == 1
+    assert s["rmse_x"] <= 0.020 and not s["supervisor_trips"]
+
+
 def _wait(pred, timeout, step=0.005):
     end = time.monotonic() + timeout
     while time.monotonic() < end:
