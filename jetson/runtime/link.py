@@ -33,6 +33,7 @@ from protocol import (
     Feedback,
     Hello,
     IncompatiblePeer,
+    Status,
     check_hello,
 )
 
@@ -58,6 +59,7 @@ class LinkStats:
     incompatible: int = 0
     config_clamped: int = 0
     config_rejected: int = 0
+    mcu_restarts: int = 0  # the MCU forgot the host behind an open port (handshaken again)
     write_errors: int = 0
     partial_writes: int = 0
     bytes_in: int = 0
@@ -104,6 +106,7 @@ class Link:
         self._deadline_ns = 0
         self._attempts = 0
         self._down_since_ns: int | None = None
+        self._up_ns = 0
         self.fatal = ""  # set when the peer is incompatible: reconnecting will not help
 
     @property
@@ -207,9 +210,22 @@ class Link:
             if now - self.last_rx_ns > self.rates.dead_us * 1000:
                 self._close(f"no valid frame for {self.cfg.dead_after_ms:g} ms", now)
                 return []
+            if self._forgot_host(msgs, now):  # the MCU restarted behind an open port: handshake again
+                self.stats.mcu_restarts += 1
+                self.stats.disconnects += 1
+                self._down_since_ns = now
+                self.log("link: the MCU no longer knows the host (restarted?); handshaking again")
+                self._attempts = 1
+                self._start_hello(now)
+                return []
             return msgs
         self._handshake(msgs, now)
         return [m for m in msgs if isinstance(m, Feedback)] if self.up else []
+
+    def _forgot_host(self, msgs: list, now: int) -> bool:
+        """A FEEDBACK without Status.HOST_SEEN, well after the handshake: the MCU lost our Hello."""
+        grace = now - self._up_ns > self.cfg.handshake_timeout_s * 1e9
+        return grace and any(isinstance(m, Feedback) and not m.status & Status.HOST_SEEN for m in msgs)
 
     def _read(self, now: int) -> list:
         try:
@@ -276,6 +292,7 @@ class Link:
 
     def _up(self, now: int) -> None:
         self.state = LinkState.UP
+        self._up_ns = now
         self.last_rx_ns = now
         self._backoff_s = self.cfg.backoff_initial_s
         self.stats.handshakes += 1

@@ -19,6 +19,7 @@ from protocol import (
     Decoder,
     Feedback,
     Hello,
+    Status,
     encode,
 )
 
@@ -163,3 +164,23 @@ def test_dead_link_and_vanished_port_close_and_retry_without_raising(peer):
         time.sleep(0.005)
     assert not link.up and link.stats.disconnects == 2
     assert link.stats.open_failures >= 1 and link.state is LinkState.CLOSED
+
+
+def test_an_mcu_that_restarts_behind_the_open_port_is_handshaken_again(peer):
+    link = make_link(peer)
+    pump(link, peer, good_mcu, until=lambda: link.up)
+    seen = int(Status.HOST_SEEN)
+    peer.send(encode(Feedback(seq=1, mcu_time_us=100, status=seen)))
+    time.sleep(0.06)  # past the grace after the handshake
+    assert [m.status for m in pump(link, peer, good_mcu, seconds=0.05)] == [seen] and link.up
+    hellos = []
+
+    def restarted(m):
+        if isinstance(m, Hello):
+            hellos.append(m)
+        return good_mcu(m)
+
+    peer.send(encode(Feedback(seq=0, mcu_time_us=5, status=0)))  # rebooted: no HOST_SEEN
+    pump(link, peer, restarted, seconds=0.5, until=lambda: link.up and hellos)
+    assert hellos and link.up and link.stats.mcu_restarts == 1 and link.stats.reconnects == 1
+    assert link.stats.opens == 1  # without closing the port
