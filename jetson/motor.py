@@ -82,11 +82,20 @@ class MotorsConfig:
     steer: SteerMotorParams = field(default_factory=SteerMotorParams)  # type: ignore[valid-type]
 
 
+# Default encoders: 48 lines (e.g. a CUI AMT102 set to 48 PPR, or a 48-line optical disc), 4x
+# decoding = 192 counts per motor revolution, on both channels. At the robot's top speed (no load
+# on a full 12.6 V pack, see top_rate: drive 1.50 m/s, steering 21 rad/s) that is 20.8 k edges/s
+# on the drive (13.9 k counts/m) and 32 k edges/s on the steering (1528 counts/rad). The Mega's
+# one interrupt per edge counts ~67 k edges/s on each of both encoders at once, ~85 k/s on one with
+# the link and PWM busy (bench/firmware.py): margin 3.2x on the drive, 2.1x on the steering.
+DEFAULT_CPR = 192
+
+
 @dataclass(frozen=True)
 class EncoderParams:
     """A quadrature encoder on a motor shaft."""
 
-    cpr: int = bounded(2048, 1, 65535, doc="quadrature counts per motor-shaft revolution (4x lines)")
+    cpr: int = bounded(DEFAULT_CPR, 1, 65535, doc="quadrature counts per motor-shaft revolution (4x lines)")
 
 
 @dataclass(frozen=True)
@@ -194,6 +203,10 @@ class Actuator:
         i = min(max(force / self.force_per_amp, -lim), lim)
         volts = self.motor.resistance_ohm * i + self.back_emf(rate)
         return duty_for_effective(volts / v_bat, self.motor)
+
+    def top_rate(self, v_bat: float) -> float:
+        """No-load speed (m/s or rad/s) at full duty: back-EMF = the effective voltage."""
+        return effective_duty(self.motor.max_duty, self.motor) * v_bat / self.back_emf(1.0)
 
     def force_range(self, rate: float, v_bat: float) -> tuple[float, float]:
         """(min, max) force reachable at this speed and battery voltage (saturation bounds)."""

@@ -10,7 +10,9 @@ from hypothesis import strategies as st
 
 from jetson.config import ConfigError
 from jetson.motor import (
+    DEFAULT_CPR,
     STEER_SENSOR_NONE,
+    EncodersConfig,
     MotorsConfig,
     SteerSensorParams,
     count_delta,
@@ -25,6 +27,7 @@ from jetson.motor import (
     steer_sensor_angle,
     wrap_int32,
 )
+from sim.device.config import BatteryParams
 
 MOTORS = MotorsConfig()
 DRIVE = drive_actuator(MOTORS)
@@ -110,6 +113,23 @@ def test_encoder_resolution_matches_cpr_and_gearing():
     s = steer_encoder(MOTORS, enc)
     assert s.counts(math.pi / 2) == pytest.approx(enc.steer.cpr * MOTORS.steer.gear_ratio / 4, abs=1)
     assert s.counts(-1e-9) == -1  # floor, like a counter that just stepped back
+
+
+# The Mega's one interrupt per edge counts ~67 k edges/s on each of both encoders at once
+# (arduino/README.md, bench/firmware.py); the defaults keep at least 2x below that at top speed.
+MEGA_EDGES_PER_S_BOTH = 67_000
+FULL_PACK_V = BatteryParams().full_v
+
+
+@pytest.mark.parametrize("channel", ["drive", "steer"])
+def test_default_encoders_are_counted_by_the_mega_with_margin_at_top_speed(channel):
+    enc = EncodersConfig()
+    act, counter = ((DRIVE, drive_encoder(MOTORS, enc)) if channel == "drive"
+                    else (STEER, steer_encoder(MOTORS, enc)))
+    assert counter.cpr == DEFAULT_CPR
+    top = act.top_rate(FULL_PACK_V)
+    assert act.force(act.motor.max_duty, top, FULL_PACK_V) == pytest.approx(0.0, abs=1e-9)  # no-load speed
+    assert top * counter.counts_per_unit * 2.0 <= MEGA_EDGES_PER_S_BOTH
 
 
 def test_int32_wrap_and_delta():

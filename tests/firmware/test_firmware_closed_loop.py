@@ -1,12 +1,12 @@
 """Closed loop: ``clmr sil --firmware``, the runtime against the real firmware on simavr, the SIL
-device's plant turning the measured PWM into encoder edges; the paper's circle end to end."""
+device's plant turning the measured PWM into encoder edges; the paper's circle end to end, on the
+default robot.toml (its encoders are ones the Mega counts without loss: jetson/motor.py DEFAULT_CPR)."""
 
 from __future__ import annotations
 
 import json
 import math
 import os
-import re
 import subprocess
 import sys
 from pathlib import Path
@@ -18,24 +18,11 @@ REPO = Path(__file__).resolve().parents[2]
 DURATION_S = 8.0
 
 
-def coarse_encoder_config(tmp_path: Path) -> Path:
-    """The packaged robot.toml with 512-count encoders: the default 2048 counts behind the 15:1 gear
-    make 89 k edges/s at the circle's 0.6 m/s, beyond what the Mega counts without loss while its
-    link and PWM are busy (about 85 k/s, bench/firmware.py)."""
-    text = (REPO / "jetson" / "robot.toml").read_text(encoding="utf-8")
-    text, n = re.subn(r"(?m)^cpr = 2048\b", "cpr = 512", text)
-    assert n == 2, "robot.toml's [encoders] layout changed"
-    path = tmp_path / "robot.toml"
-    path.write_text(text, encoding="utf-8")
-    return path
-
-
 def test_clmr_sil_firmware_tracks_the_circle(firmware_build, tmp_path):
     out = tmp_path / "run"
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    config = coarse_encoder_config(tmp_path)
     proc = subprocess.run(
-        [sys.executable, "-m", "jetson.cli", "sil", "--firmware", "--config", str(config), "--duration",
+        [sys.executable, "-m", "jetson.cli", "sil", "--firmware", "--duration",
          str(DURATION_S), "--json", "--quiet", "--no-plots", "--out", str(out)],
         env=env, capture_output=True, text=True, timeout=100)
     assert proc.returncode == 0, proc.stderr[-3000:]

@@ -6,6 +6,7 @@ import pytest
 
 from jetson.cli import main
 from jetson.config import ConfigError
+from jetson.motor import EncodersConfig, MotorsConfig
 from jetson.runtime.robot_config import load_robot_config
 from jetson.runtime.settings import DEFAULT_ROBOT_TOML, read_robot_toml
 
@@ -19,6 +20,9 @@ def test_packaged_robot_toml_covers_every_section_and_loads():
     assert cfg.controller == "adaptive-nftsmc" and cfg.gains.k1 == 50.0  # Table 3
     assert cfg.tracking.L == cfg.robot.L  # one definition of the wheelbase
     assert cfg.runtime.loop.rate_hz == 100.0
+    # jetson/motor.py is the one definition of the motor and encoder defaults: the file restates none
+    assert doc["motors"] == {} and doc["encoders"] == {}
+    assert cfg.motors == MotorsConfig() and cfg.encoders == EncodersConfig()
 
 
 @pytest.mark.parametrize("text, needle", [
