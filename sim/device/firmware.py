@@ -15,12 +15,15 @@ plant. The semantics (protocol/PROTOCOL.md, protocol/flags.py):
   ESTOP *and* a re-arm; ``ENABLE`` rising edge (previous accepted Command without ENABLE, or the
   first after boot / Hello / trip) arms when ``HOST_SEEN``, no e-stop, no undervoltage;
   ``ENABLE`` clear disarms (coast). Armed: the duties go to the bridges, quantised to the
-  PWM resolution of ``16 MHz / pwm_hz``. ``BRAKE`` shorts both motors while set (duties
-  ignored). After an incompatible Hello, Commands are ignored.
+  PWM resolution of ``16 MHz / pwm_hz`` with the firmware's integer rounding (``pwm_ticks``).
+  ``BRAKE`` shorts both motors while the Command in force asks it, armed or not (duties
+  ignored); ESTOP and undervoltage coast whatever BRAKE says. After an incompatible Hello,
+  Commands are ignored.
 * **Command watchdog**: armed and no valid Command for ``watchdog_ms``: disarm, outputs off
   (coast; brake if the Command in force asked BRAKE), ``Status.WATCHDOG_TRIPPED`` (until the next
-  arming), ``Faults.WATCHDOG`` latched, one ``Fault(WATCHDOG, detail=watchdog_ms)``. Re-arming
-  needs a Command without ENABLE first (a genuine rising edge).
+  arming), ``Faults.WATCHDOG`` latched, one ``Fault(WATCHDOG, detail)`` with detail = the
+  microseconds since the last accepted Command on the MCU clock. Re-arming needs a Command
+  without ENABLE first (a genuine rising edge).
 * **Config**: applied only while disarmed (else ``BUSY``); values outside the firmware's limits
   are clamped (``CLAMPED``), zero counts per revolution are ``REJECTED``; always a ConfigAck.
 * **Ping**: Pong with the MCU time. **Telemetry** frames: relayed unchanged to Serial1 when
@@ -35,7 +38,9 @@ plant. The semantics (protocol/PROTOCOL.md, protocol/flags.py):
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from protocol import (
@@ -63,12 +68,27 @@ from protocol import (
 
 from .config import FirmwareParams
 
-F_CPU_HZ = 16_000_000
-DUTY_FULL = 10000  # Command duty units: +-10000 = +-100 %
-# The firmware's limits for a Config (outside: clamped).
-WATCHDOG_MS = (5, 5000)
-FEEDBACK_PERIOD_US = (500, 1_000_000)
-PWM_HZ = (16000, 40000)  # >= 16 kHz: inaudible, H-bridge friendly (arduino fw_config.h)
+FIRMWARE_SRC = Path(__file__).resolve().parents[2] / "arduino" / "clmr_firmware" / "src"
+
+
+def firmware_constants(*headers: str) -> dict[str, int]:
+    """The firmware's integer constants, their one definition: ``constexpr T kName = N`` -> ``{kName: N}``."""
+    out: dict[str, int] = {}
+    for h in headers:
+        text = (FIRMWARE_SRC / h).read_text(encoding="utf-8")
+        for decl in re.findall(r"constexpr\s+\w+\s+(k\w+\s*=\s*\w+(?:\s*,\s*k\w+\s*=\s*\w+)*)\s*;", text):
+            for name, value in re.findall(r"(k\w+)\s*=\s*(\d+)", decl):
+                out[name] = int(value)
+    return out
+
+
+_FW = firmware_constants("fw_config.h", "hal.h", "duty.h")
+F_CPU_HZ = _FW["kCpuHz"]
+DUTY_FULL = _FW["kDutyFull"]  # Command duty units: +-10000 = +-100 %
+# The firmware's limits for a Config (outside: clamped), from fw_config.h.
+WATCHDOG_MS = (_FW["kWatchdogMsMin"], _FW["kWatchdogMsMax"])
+FEEDBACK_PERIOD_US = (_FW["kFeedbackUsMin"], _FW["kFeedbackUsMax"])
+PWM_HZ = (_FW["kPwmHzMin"], _FW["kPwmHzMax"])
 BOOT_CONFIG = Config()  # the firmware's defaults at reset: the message table's defaults
 
 
@@ -126,11 +146,22 @@ def clamp_config(cfg: Config) -> tuple[Config, ConfigResult]:
     return applied, (ConfigResult.OK if applied == cfg else ConfigResult.CLAMPED)
 
 
+def pwm_ticks(duty_units: int, pwm_hz: int) -> tuple[int, int]:
+    """The firmware's integer duty mapping (duty.cpp, bit for bit): ``(high ticks, period ticks)``.
+
+    period = round(F_CPU / f) (= TOP + 1), scale = round(period 2^20 / 10000),
+    ticks = min(period, (|d| scale + 2^19) >> 20).
+    """
+    period = (F_CPU_HZ + pwm_hz // 2) // pwm_hz
+    scale = ((period << 20) + DUTY_FULL // 2) // DUTY_FULL
+    mag = min(abs(duty_units), DUTY_FULL)
+    return min(period, (mag * scale + (1 << 19)) >> 20), period
+
+
 def pwm_quantise(duty_units: int, pwm_hz: int) -> float:
-    """Command duty (1e-4) -> the duty the timer produces: ``round(|d| TOP) / TOP`` with TOP = F_CPU/f."""
-    top = max(1, (F_CPU_HZ + pwm_hz // 2) // pwm_hz)
-    d = max(-DUTY_FULL, min(DUTY_FULL, duty_units))
-    return math.copysign(round(abs(d) * top / DUTY_FULL) / top, d)
+    """Command duty (1e-4) -> the duty the timer produces (``pwm_ticks``: high ticks / period)."""
+    ticks, period = pwm_ticks(duty_units, pwm_hz)
+    return math.copysign(ticks / period, duty_units)
 
 
 @dataclass
@@ -345,7 +376,9 @@ class FirmwareModel:
             self.tripped_t = t
             self.counters.watchdog_trips += 1
             self.prev_enable = True  # re-arming needs a Command without ENABLE first
-            return [*self._disarm(t), *self._fault(FaultCode.WATCHDOG, t, self.config.watchdog_ms)]
+            # detail: us on the MCU clock since the last accepted Command, as the firmware sends
+            elapsed = (self.mcu_time_us(t) - self.mcu_time_us(self.last_cmd_t)) & 0xFFFFFFFF
+            return [*self._disarm(t), *self._fault(FaultCode.WATCHDOG, t, elapsed)]
         return []
 
     def set_estop_input(self, pressed: bool, t: float) -> list:

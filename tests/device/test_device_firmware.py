@@ -93,7 +93,7 @@ def test_watchdog_trips_at_timeout_and_rearming_needs_a_rising_edge():
     out = fw.check_watchdog(t_last + 0.1)
     assert not fw.armed and fw.outputs.coast and fw.watchdog_tripped
     fault = of(out, Fault)[0]
-    assert fault.code == FaultCode.WATCHDOG and fault.detail == 100
+    assert fault.code == FaultCode.WATCHDOG and abs(fault.detail - 100_000) <= 1  # us since the last Command
     assert fw.check_watchdog(t_last + 0.2) == [], "one Fault per trip"
     fw.on_message(Command(seq=3, flags=EN, drive_duty=3000), 0.3)  # link back: must not restart by itself
     assert not fw.armed
@@ -107,6 +107,26 @@ def test_watchdog_keeps_brake_when_the_command_in_force_asked_it():
     fw.on_message(Command(seq=3, flags=EN | int(CommandFlags.BRAKE)), 0.03)
     fw.check_watchdog(0.2)
     assert not fw.armed and fw.outputs.brake and not fw.outputs.coast
+    assert fw.status & Status.BRAKE and fw.status & Status.WATCHDOG_TRIPPED
+    fw.on_message(Command(seq=4, flags=0), 0.21)  # a Command without BRAKE releases it
+    assert fw.outputs.coast and not fw.outputs.brake
+
+
+def test_watchdog_fault_detail_is_the_mcu_time_since_the_last_command():
+    fw = armed_fw()
+    fw.on_message(Command(seq=3, flags=EN, drive_duty=2000), 0.5)
+    fault = of(fw.check_watchdog(0.6037), Fault)[0]  # checked 3.7 ms late (a preempted loop)
+    assert fault.code == FaultCode.WATCHDOG and abs(fault.detail - 103_700) <= 1
+    assert fw.outputs.coast  # no BRAKE in force: coast
+
+
+def test_brake_works_disarmed_and_estop_overrides_it():
+    fw = fresh()
+    fw.on_message(Hello(protocol_version=PROTOCOL_VERSION), 0.01)
+    fw.on_message(Command(seq=1, flags=int(CommandFlags.BRAKE), drive_duty=3000), 0.02)  # the host's stop
+    assert not fw.armed and fw.outputs.brake and not fw.outputs.coast and fw.status & Status.BRAKE
+    fw.on_message(Command(seq=2, flags=int(CommandFlags.BRAKE | CommandFlags.ESTOP)), 0.03)
+    assert fw.outputs.coast and not fw.outputs.brake and not fw.status & Status.BRAKE
 
 
 def test_estop_latches_until_a_clear_command_and_a_rearm():

@@ -8,6 +8,7 @@ import subprocess
 import pytest
 
 import protocol as P
+from sim.device.firmware import DUTY_FULL, PWM_HZ, pwm_quantise, pwm_ticks
 from sim.firmware_plant import ARDUINO_DIR, BUILD_DIR, ELF
 
 pytestmark = pytest.mark.timeout(240)
@@ -33,6 +34,24 @@ def test_boot_config_is_the_message_tables_default():
     table = P.Config()
     assert firmware == {k: getattr(table, k) for k in firmware}
     assert set(firmware) == {f for f in table.__dataclass_fields__ if f != "seq"}
+
+
+def test_sil_device_duty_mapping_is_the_firmwares_bit_for_bit():
+    """The SIL device quantises a duty exactly as duty.cpp does, over every wire duty and the
+    Config's PWM range (its ends, the boot value, odd frequencies with rounding ties)."""
+    assert make("host-test").returncode == 0
+    freqs = sorted({*PWM_HZ, 20000, 16001, 17777, 21333, 24999, 30000, 33333, 39999})
+    out = subprocess.run([str(BUILD_DIR / "host" / "firmware_tests"), "--duty", *map(str, freqs)],
+                         capture_output=True, text=True, check=True).stdout
+    rows = [list(map(int, line.split())) for line in out.splitlines()]
+    assert [r[0] for r in rows] == freqs
+    for hz, period, *ticks in rows:
+        assert len(ticks) == DUTY_FULL + 1
+        model = [pwm_ticks(d, hz) for d in range(DUTY_FULL + 1)]
+        assert {p for _, p in model} == {period}, hz
+        bad = [(d, t, m) for d, (t, (m, _)) in enumerate(zip(ticks, model, strict=True)) if t != m]
+        assert not bad, (hz, bad[:5])
+        assert pwm_quantise(-2500, hz) == -ticks[2500] / period
 
 
 def test_firmware_builds_fits_and_uses_no_heap(firmware_build):

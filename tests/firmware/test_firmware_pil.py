@@ -11,7 +11,7 @@ import time
 
 import pytest
 import serial
-from conftest import Link
+from firmware_link import Link
 
 import protocol as P
 from sim.firmware_plant import F_CPU_HZ, HOST_BAUD, pin_map
@@ -216,6 +216,20 @@ def test_brake_holds_the_bridges_enabled_at_zero_duty(mcu):
     r = h.measure(1000)
     assert r.duty == (0.0, 0.0) and r.enable == (True, True)  # low-side brake, not coast
     assert link.feedback().status & P.Status.BRAKE or fb.status & P.Status.BRAKE
+
+
+def test_watchdog_trip_keeps_the_brake_in_force(mcu):
+    """PROTOCOL.md 6: a trip while the Command in force asks BRAKE leaves the bridges braking."""
+    h, link = mcu
+    link.handshake(P.Config(watchdog_ms=100))
+    link.arm(5000, -5000)
+    link.command(0, 0, ENABLE | P.CommandFlags.BRAKE)  # then silence
+    fault = link.wait_for(lambda m: isinstance(m, P.Fault) and m.code == P.FaultCode.WATCHDOG, timeout_s=2.0)
+    assert fault.detail >= 100_000
+    r = h.measure(1000)
+    assert r.duty == (0.0, 0.0) and r.enable == (True, True)  # low-side brake, not coast
+    fb = link.feedback()
+    assert fb.status & P.Status.BRAKE and fb.status & P.Status.WATCHDOG_TRIPPED and not fb.status & P.Status.ARMED
 
 
 def test_host_gone_and_back_motors_off_then_rearm(mcu):

@@ -77,6 +77,7 @@ void Firmware::on_hello(const proto::Hello& h, uint32_t now_us) {
 }
 
 void Firmware::on_command(const proto::Command& c, uint32_t now_us) {
+  if (faults_ & proto::Faults::VERSION) return;  // PROTOCOL.md 5: after an incompatible Hello, ignored
   // Sequence check: only a newer command counts (serial-number arithmetic on the u16 seq).
   if (have_cmd_seq_ && (int16_t)(c.seq - last_cmd_seq_) <= 0) {
     raise_fault(proto::FaultCode::BAD_COMMAND, c.seq, now_us);
@@ -152,6 +153,7 @@ void Firmware::poll(uint32_t now_us) {
     watchdog_tripped_ = true;
     prev_enable_ = true;  // re-arming needs a Command without ENABLE first
     disarm();
+    // detail: us since the last accepted Command (>= watchdog_ms * 1000; more = a late check)
     raise_fault(proto::FaultCode::WATCHDOG, now_us - watchdog_.last_feed_us(), now_us);
   }
   if (reached(now_us, next_feedback_us_)) {
@@ -241,10 +243,15 @@ void Firmware::disarm() {
   log(proto::LogLevel::INFO, proto::LogCode::DISARMED, status());
 }
 
+bool Firmware::braking() const { return brake_ && !estop_ && !undervoltage_; }
+
+// PROTOCOL.md 6: ESTOP and undervoltage coast (bridges off); BRAKE shorts the motors while the
+// Command in force asks it, armed or not (so a watchdog trip keeps it); otherwise duty when armed.
 void Firmware::apply_outputs() {
-  const bool on = armed_ && !estop_ && !undervoltage_;
-  hal::set_bridge(hal::kDrive, bridge_output(drive_duty_, pwm_, on, brake_));
-  hal::set_bridge(hal::kSteer, bridge_output(steer_duty_, pwm_, on, brake_));
+  const bool drive = armed_ && !estop_ && !undervoltage_;
+  const bool brake = braking();
+  hal::set_bridge(hal::kDrive, bridge_output(drive_duty_, pwm_, drive, brake));
+  hal::set_bridge(hal::kSteer, bridge_output(steer_duty_, pwm_, drive, brake));
 }
 
 uint16_t Firmware::status() const {
@@ -252,7 +259,7 @@ uint16_t Firmware::status() const {
   if (armed_) s |= proto::Status::ARMED;
   if (estop_) s |= proto::Status::ESTOP;
   if (watchdog_tripped_) s |= proto::Status::WATCHDOG_TRIPPED;
-  if (brake_ && armed_) s |= proto::Status::BRAKE;
+  if (braking()) s |= proto::Status::BRAKE;
   if (configured_) s |= proto::Status::CONFIGURED;
   if (host_seen_) s |= proto::Status::HOST_SEEN;
   if (config_.telemetry_relay) s |= proto::Status::TELEMETRY_RELAY;

@@ -10,9 +10,13 @@
 //   last accepted one (a duplicate or a reordered old frame). Accepted: feeds the watchdog.
 //   ESTOP latches the e-stop; a Command without ESTOP and without ENABLE clears it (if the input
 //   is closed) and disarms; an ENABLE rising edge arms (HOST_SEEN, no e-stop, no undervoltage).
-// - Command watchdog: armed and no accepted Command for watchdog_ms: disarm, WATCHDOG_TRIPPED
-//   (until the next arming), Faults.WATCHDOG and one Fault message; re-arming needs a Command
-//   without ENABLE first.
+//   BRAKE shorts both motors while the Command in force asks it, armed or not (passive: it
+//   cannot drive a motor); ESTOP and undervoltage open the bridges (coast) whatever BRAKE says.
+//   After an incompatible Hello, Commands are ignored.
+// - Command watchdog: armed and no accepted Command for watchdog_ms: disarm (coast, or brake if
+//   the Command in force asked BRAKE), WATCHDOG_TRIPPED (until the next arming), Faults.WATCHDOG
+//   and one Fault(WATCHDOG, detail = us since the last accepted Command); re-arming needs a
+//   Command without ENABLE first.
 // - Config: only while disarmed (else BUSY); clamped to fw_config.h's limits; always acked.
 // - Frame errors (CRC, framing, length, type, range, version) latch Faults.RX_FRAME.
 #pragma once
@@ -54,6 +58,7 @@ class Firmware {
   CLMR_TIMED void send_feedback(uint32_t now_us);
   void arm();
   void disarm();
+  bool braking() const;  // the bridges' low-side brake is on
   void apply_outputs();
   void raise_fault(uint16_t code, uint32_t detail, uint32_t now_us);
   void log(uint8_t level, uint16_t code, int32_t arg);

@@ -14,11 +14,14 @@ uint16_t duty_to_ticks(int16_t duty, const PwmTiming& t) {
   return ticks > t.period_ticks ? t.period_ticks : ticks;
 }
 
-BridgeOutput bridge_output(int16_t duty, const PwmTiming& t, bool armed, bool brake) {
+BridgeOutput bridge_output(int16_t duty, const PwmTiming& t, bool drive, bool brake) {
   BridgeOutput out = {0, false, false};
-  if (!armed) return out;  // coast: EN low, PWM low
-  out.enable = true;       // brake: EN high, PWM low (low-side short on PWM+DIR+EN drivers)
-  if (brake) return out;
+  if (brake) {             // brake: EN high, PWM low (low-side short on PWM+DIR+EN drivers)
+    out.enable = true;
+    return out;
+  }
+  if (!drive) return out;  // coast: EN low, PWM low
+  out.enable = true;
   out.high_ticks = duty_to_ticks(duty, t);
   out.reverse = duty < 0;
   return out;

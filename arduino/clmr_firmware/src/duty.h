@@ -26,5 +26,6 @@ PwmTiming pwm_timing(uint32_t f_cpu, uint32_t pwm_hz);
 // |duty| period / 10000 (the scale's rounding adds at most 10000 / 2^21 tick), clamped to the period.
 uint16_t duty_to_ticks(int16_t duty, const PwmTiming& t);
 
-// What one bridge's pins do for a duty, given whether the MCU is armed and whether to brake.
-BridgeOutput bridge_output(int16_t duty, const PwmTiming& t, bool armed, bool brake);
+// What one bridge's pins do: brake (EN high, PWM low; duty ignored) when brake is set, else the
+// duty when drive is set (armed), else coast (EN low). Braking is passive: it needs no arming.
+BridgeOutput bridge_output(int16_t duty, const PwmTiming& t, bool drive, bool brake);

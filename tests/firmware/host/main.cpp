@@ -1,8 +1,13 @@
 // Host test runner. `firmware_tests` runs every TEST; `firmware_tests --boot-config` prints the
-// firmware's boot Config (tests/firmware/test_host.py compares it with the message table).
+// firmware's boot Config (tests/firmware/test_firmware_host.py compares it with the message table);
+// `firmware_tests --duty HZ...` prints, per PWM frequency, the period and the high ticks of every
+// wire duty 0..10000 (the SIL device's sim/device/firmware.py must give the same).
+#include <stdlib.h>
 #include <string.h>
 
 #include "check.h"
+#include "duty.h"
+#include "hal.h"
 #include "settings.h"
 
 namespace check {
@@ -22,6 +27,15 @@ int main(int argc, char** argv) {
     printf("watchdog_ms=%u\nfeedback_period_us=%lu\npwm_hz=%lu\ndrive_cpr=%u\nsteer_cpr=%u\ntelemetry_relay=%u\n",
            c.watchdog_ms, (unsigned long)c.feedback_period_us, (unsigned long)c.pwm_hz, c.drive_cpr, c.steer_cpr,
            c.telemetry_relay);
+    return 0;
+  }
+  if (argc > 1 && !strcmp(argv[1], "--duty")) {
+    for (int i = 2; i < argc; ++i) {
+      const PwmTiming t = pwm_timing(hal::kCpuHz, strtoul(argv[i], nullptr, 10));
+      printf("%s %u", argv[i], t.period_ticks);
+      for (int16_t d = 0; d <= kDutyFull; ++d) printf(" %u", duty_to_ticks(d, t));
+      printf("\n");
+    }
     return 0;
   }
   int n = 0;

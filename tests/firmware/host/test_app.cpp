@@ -226,6 +226,57 @@ TEST(watchdog_trips_at_the_timeout_and_rearm_needs_a_disable) {
   CHECK_EQ(s.fw.faults(), 0);  // re-arming clears the latched faults
 }
 
+TEST(watchdog_trip_keeps_the_brake_the_command_in_force_asked) {
+  Session s;
+  s.arm();
+  s.command(4000, 4000, proto::CommandFlags::ENABLE | proto::CommandFlags::BRAKE);
+  CHECK(board.bridge[0].enable && board.bridge[1].enable);
+  s.replies();
+  const uint32_t timeout_us = s.fw.config().watchdog_ms * 1000UL;
+  s.advance(timeout_us + 250, 250);  // polled every 250 us: the trip is seen up to 250 us late
+  CHECK(!s.fw.armed());
+  CHECK(s.fw.status() & proto::Status::WATCHDOG_TRIPPED);
+  CHECK(s.fw.status() & proto::Status::BRAKE);
+  CHECK(board.bridge[0].enable && board.bridge[1].enable);  // low-side brake, not coast
+  CHECK_EQ(board.bridge[0].high_ticks + board.bridge[1].high_ticks, 0);
+  std::vector<proto::Message> r = s.replies();
+  const proto::Message* f = Session::find(r, proto::MSG_FAULT);
+  // detail: the us since the last accepted Command, as seen by the check
+  CHECK(f && f->fault.code == proto::FaultCode::WATCHDOG && f->fault.detail == timeout_us);
+  s.command(0, 0, 0);  // a Command without BRAKE releases it: coast
+  CHECK(s.outputs_off());
+  CHECK(!(s.fw.status() & proto::Status::BRAKE));
+}
+
+TEST(watchdog_fault_detail_is_the_time_since_the_last_command) {
+  Session s;
+  s.arm();
+  s.command(4000, 4000, proto::CommandFlags::ENABLE);
+  s.replies();
+  const uint32_t timeout_us = s.fw.config().watchdog_ms * 1000UL;
+  s.advance(timeout_us - 100, 100);
+  board.now_us += 3000;  // the loop was held 3 ms past the deadline
+  s.fw.poll(board.now_us);
+  std::vector<proto::Message> r = s.replies();
+  const proto::Message* f = Session::find(r, proto::MSG_FAULT);
+  CHECK(f && f->fault.code == proto::FaultCode::WATCHDOG);
+  CHECK_EQ(f->fault.detail, timeout_us + 2900);
+  CHECK(s.outputs_off());  // no BRAKE in force: coast
+}
+
+TEST(brake_works_disarmed_estop_overrides_it) {
+  Session s;
+  s.hello();
+  s.command(3000, 3000, proto::CommandFlags::BRAKE);  // the host's stop: ENABLE clear, BRAKE
+  CHECK(!s.fw.armed());
+  CHECK(board.bridge[0].enable && board.bridge[1].enable);
+  CHECK_EQ(board.bridge[0].high_ticks + board.bridge[1].high_ticks, 0);
+  CHECK(s.fw.status() & proto::Status::BRAKE);
+  s.command(3000, 3000, proto::CommandFlags::BRAKE | proto::CommandFlags::ESTOP);
+  CHECK(s.outputs_off());  // e-stop: bridges off whatever BRAKE says
+  CHECK(!(s.fw.status() & proto::Status::BRAKE));
+}
+
 TEST(estop_command_latches_until_disable_and_rearm) {
   Session s;
   s.arm();
@@ -453,6 +504,11 @@ TEST(incompatible_hello_refused) {
   CHECK(s.fw.faults() & proto::Faults::VERSION);
   CHECK(!(s.fw.status() & proto::Status::HOST_SEEN));
   CHECK(!s.rearm(1000));
+  // PROTOCOL.md 5: Commands are ignored: not echoed, no brake, the watchdog not fed
+  const uint16_t echoed = s.fw.last_cmd_seq();
+  s.command(0, 0, proto::CommandFlags::BRAKE);
+  CHECK_EQ(s.fw.last_cmd_seq(), echoed);
+  CHECK(s.outputs_off());
 }
 
 TEST(ping_answered_with_pong) {

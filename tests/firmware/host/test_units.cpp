@@ -123,6 +123,9 @@ TEST(bridge_output_coast_brake_and_direction) {
   o = bridge_output(5000, t800, true, true);
   CHECK(o.enable);
   CHECK_EQ(o.high_ticks, 0);
+  o = bridge_output(5000, t800, false, true);  // braking needs no arming
+  CHECK(o.enable);
+  CHECK_EQ(o.high_ticks, 0);
   o = bridge_output(-2500, t800, true, false);
   CHECK(o.enable);
   CHECK(o.reverse);
