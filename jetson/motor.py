@@ -50,6 +50,9 @@ class MotorParams:
                                      doc="H-bridge current limit (magnitude)")
     dead_band: float = bounded(0.04, 0.0, 0.5, hi_open=True,
                                doc="|duty| below which the motor gets no voltage")
+    dead_band_ramp: float = bounded(0.02, 0.0, 0.5, doc="inverse model only: below this fraction of the "
+                                    "battery voltage the dead-band compensation ramps linearly to zero duty "
+                                    "(no +-dead_band flips for tiny torques); 0 = a plain step")
     max_duty: float = bounded(1.0, 0.0, 1.0, lo_open=True, doc="largest |duty| the driver applies")
 
 
@@ -142,11 +145,22 @@ def effective_duty(duty: float, p: MotorParams) -> float:
 
 
 def duty_for_effective(u: float, p: MotorParams) -> float:
-    """Inverse of :func:`effective_duty` (dead-band compensation), saturated to ``max_duty``."""
+    """Inverse of :func:`effective_duty` (dead-band compensation), saturated to ``max_duty``.
+
+    Departure from an exact inverse (a discrete-time necessity): for ``|u| < dead_band_ramp`` the
+    duty ramps linearly from 0 to the compensated duty at the ramp's end, so that tiny torques of
+    alternating sign (a controller holding still) give tiny duties instead of +-dead_band flips.
+    Inside the ramp the motor delivers less than asked (nothing below ~the dead band's share of it).
+    """
     if not math.isfinite(u) or u == 0.0:
         return 0.0
-    d = math.copysign(p.dead_band + (1.0 - p.dead_band) * min(abs(u), 1.0), u)
-    return min(max(d, -p.max_duty), p.max_duty)
+    mag = min(abs(u), 1.0)
+    ramp = p.dead_band_ramp
+    if mag < ramp:
+        mag_duty = mag / ramp * (p.dead_band + (1.0 - p.dead_band) * ramp)
+    else:
+        mag_duty = p.dead_band + (1.0 - p.dead_band) * mag
+    return math.copysign(min(mag_duty, p.max_duty), u)
 
 
 @dataclass(frozen=True)

@@ -18,6 +18,7 @@ from jetson.motor import (
     count_delta,
     drive_actuator,
     drive_encoder,
+    duty_for_effective,
     effective_duty,
     load_encoders,
     load_motors,
@@ -45,7 +46,12 @@ def test_inverse_then_forward_gives_the_force_inside_the_reachable_range(frac, r
     target = (lo + hi) / 2 + frac * (hi - lo) / 2
     duty = act.duty_for(target, rate, v_bat)
     assert abs(duty) <= act.motor.max_duty
-    assert act.force(duty, rate, v_bat) == pytest.approx(target, abs=1e-9, rel=1e-9)
+    volts = act.motor.resistance_ohm * target / act.force_per_amp + act.back_emf(rate)
+    if abs(volts / v_bat) >= act.motor.dead_band_ramp:  # exact outside the ramp through the dead band
+        assert act.force(duty, rate, v_bat) == pytest.approx(target, abs=1e-9, rel=1e-9)
+    else:  # inside it: the same sign, never more voltage than asked
+        applied = effective_duty(duty, act.motor)
+        assert applied * volts >= 0.0 and abs(applied) <= abs(volts / v_bat) + 1e-12
 
 
 @given(force=st.floats(-1e4, 1e4), rate=st.floats(-2.0, 2.0))
@@ -60,9 +66,34 @@ def test_dead_band_gives_no_voltage_and_is_compensated_by_the_inverse():
     assert effective_duty(0.99 * db, DRIVE.motor) == 0.0
     assert effective_duty(-0.99 * db, DRIVE.motor) == 0.0
     assert DRIVE.force(0.99 * db, 0.0, 12.0) == 0.0
-    small = DRIVE.duty_for(0.05, 0.0, 12.0)
+    force = 2.0 * DRIVE.motor.dead_band_ramp * 12.0 / DRIVE.motor.resistance_ohm * DRIVE.force_per_amp
+    small = DRIVE.duty_for(force, 0.0, 12.0)  # twice the compensation ramp: exact
     assert small > db  # the inverse jumps the dead band
-    assert DRIVE.force(small, 0.0, 12.0) == pytest.approx(0.05)
+    assert DRIVE.force(small, 0.0, 12.0) == pytest.approx(force)
+
+
+@pytest.mark.parametrize("channel", ["drive", "steer"])
+def test_tiny_alternating_torques_do_not_flip_the_duty_across_the_dead_band(channel):
+    act = DRIVE if channel == "drive" else STEER
+    db = act.motor.dead_band
+    tiny = 1e-4 * act.force_per_amp * act.motor.current_limit_a  # 1e-4 of the channel's largest force
+    duties = [act.duty_for(tiny * (-1) ** k, 0.0, 12.0) for k in range(10)]
+    assert all(d * (-1) ** k > 0.0 for k, d in enumerate(duties))  # the sign still follows the torque
+    assert max(abs(d) for d in duties) < 0.1 * db  # not +-dead_band
+    # continuous and monotonic through zero and at the ramp's end (no step anywhere)
+    us = [k * 1e-4 for k in range(-500, 501)]
+    ds = [duty_for_effective(u, act.motor) for u in us]
+    steps = [b - a for a, b in zip(ds[:-1], ds[1:], strict=True)]
+    assert min(steps) >= 0.0
+    assert max(steps) < 1e-4 * (db + 1.0) / act.motor.dead_band_ramp + 1e-12
+
+
+def test_a_zero_ramp_is_the_plain_dead_band_step():
+    from dataclasses import replace
+
+    step = replace(STEER.motor, dead_band_ramp=0.0)
+    assert duty_for_effective(1e-6, step) == pytest.approx(step.dead_band, abs=1e-5)
+    assert duty_for_effective(-1e-6, step) == pytest.approx(-step.dead_band, abs=1e-5)
 
 
 def test_back_emf_brakes_a_moving_motor_at_zero_duty_but_not_when_coasting():
