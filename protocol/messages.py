@@ -225,8 +225,9 @@ class TelemetryControl:
     sample: int = wire("u32", doc="control sample index (matches TelemetryState.sample)")
     e_v: float = wire("f32", unit="m/s", doc="velocity error")
     e_omega: float = wire("f32", unit="rad/s", doc="steering-rate error")
-    torque_drive: float = wire("f32", unit="N m")
-    torque_steer: float = wire("f32", unit="N m")
+    torque_drive: float = wire("f32", unit="N",
+                               doc="drive input T1, the paper's 'torque': a force (errata.md)")
+    torque_steer: float = wire("f32", unit="N m", doc="steering input T2")
     k1_v: float = wire("f32", doc="adaptive gain k1_hat, drive")
     k1_omega: float = wire("f32", doc="adaptive gain k1_hat, steering")
     k2_v: float = wire("f32", doc="adaptive gain k2_hat, drive")

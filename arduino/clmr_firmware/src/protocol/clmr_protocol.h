@@ -478,8 +478,8 @@ struct TelemetryControl {
   uint32_t sample;  // control sample index (matches TelemetryState.sample)
   float e_v;  // velocity error; [m/s]
   float e_omega;  // steering-rate error; [rad/s]
-  float torque_drive;  // [N m]
-  float torque_steer;  // [N m]
+  float torque_drive;  // drive input T1, the paper's 'torque': a force (errata.md); [N]
+  float torque_steer;  // steering input T2; [N m]
   float k1_v;  // adaptive gain k1_hat, drive
   float k1_omega;  // adaptive gain k1_hat, steering
   float k2_v;  // adaptive gain k2_hat, drive
