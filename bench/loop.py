@@ -55,7 +55,7 @@ def run_rate(rate_hz: float, seconds: float, priority: int) -> dict:
     cfg = load_robot_config(overrides=merge_tables(sil_overrides(priority), {"loop": {"rate_hz": rate_hz}}))
     loop = cfg.runtime.loop
     base = baseline(rate_hz, min(seconds, BASELINE_S), loop.realtime_priority, loop.cpu, loop.spin_us)
-    dev = launch(cfg, realtime_priority=priority, log=lambda m: print(m, file=sys.stderr))
+    dev = launch(cfg, realtime_priority=priority)
     try:
         with tempfile.TemporaryDirectory() as tmp:
             s = Runtime(cfg, dev.port, Path(tmp), log=lambda m: print(m, file=sys.stderr)).run(seconds)

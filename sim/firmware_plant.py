@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import dataclasses
 import multiprocessing
-import os
 import queue
 import re
 import subprocess
@@ -433,18 +432,18 @@ class FirmwarePlantProcess:
         self._conn.close()
 
 
-def start_firmware_plant(dcfg: DeviceConfig, *, realtime_priority: int = 0, log=None, **kwargs):
+def start_firmware_plant(dcfg: DeviceConfig, *, log=None, **kwargs):
     """``clmr sil --firmware``: the firmware on a simulated ATmega2560 in place of the SIL device, in
-    its own processes, scheduled as the SIL device is (SCHED_FIFO on the device's CPU, if permitted)."""
+    its own processes, scheduled as the SIL device would be (its ``[device.scheduling]``: SCHED_FIFO
+    on its CPU, if permitted)."""
     from jetson.runtime.clock import try_realtime
-    from sim.sil import DEVICE_CPU
 
     plant = FirmwarePlantProcess(dcfg, **kwargs)
-    if realtime_priority > 0:
-        # the simulated MCU only, on the device's CPU. The bridge (Python, mostly blocked on the
-        # harness's answers) stays under normal scheduling on any CPU: Python threads under
-        # SCHED_FIFO starve one another on a shared CPU.
-        cpu = DEVICE_CPU if (os.cpu_count() or 1) > 1 else -1
-        for problem in try_realtime(realtime_priority, cpu=cpu, pid=plant.pids[1]):
+    sched = dcfg.device.scheduling
+    if sched.realtime_priority > 0 or sched.cpu >= 0:
+        # the simulated MCU only. The bridge (Python, mostly blocked on the harness's answers)
+        # stays under normal scheduling on any CPU: Python threads under SCHED_FIFO starve one
+        # another on a shared CPU.
+        for problem in try_realtime(sched.realtime_priority, cpu=sched.cpu, pid=plant.pids[1]):
             (log or (lambda m: print(m, file=sys.stderr)))(f"clmr sil: firmware plant: {problem}")
     return plant

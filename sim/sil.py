@@ -18,13 +18,15 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from jetson.config import ConfigError
+from jetson.config import ConfigError, validate
 from jetson.runtime.cli import add_run_arguments, execute, overrides_from_args
-from jetson.runtime.clock import try_realtime
-from jetson.runtime.robot_config import RobotConfig, load_robot_config, merge_tables
+from jetson.runtime.robot_config import RobotConfig, load_robot_config, robot_config
 
 SIL_DURATION_S = 25.0  # Section 4
-SIL_RT_PRIORITY = 20  # the robot's loop and the MCU run before best-effort work, as on the robot
+# The one definition of a SIL run's priorities: the device (its [device.scheduling], applied by
+# the device itself) at this, the runtime's loop one above; both before best-effort work, as on
+# the robot. `--realtime` or robot.toml's [device.scheduling] realtime_priority replace it.
+SIL_RT_PRIORITY = 20
 DEVICE_CPU, RUNTIME_CPU = 0, 1  # with two or more CPUs, each on its own (like two processors)
 
 
@@ -42,19 +44,37 @@ def configure(p: argparse.ArgumentParser) -> None:
                         "in place of the SIL device")
     p.add_argument("--no-telemetry", action="store_true",
                    help="skip the telemetry path (local Realtime Database, ESP32 forwarder, web page)")
-    p.add_argument("--realtime", type=int, default=SIL_RT_PRIORITY, metavar="PRIO",
-                   help="SCHED_FIFO priority for the runtime loop and the device process, when permitted "
-                        f"(default {SIL_RT_PRIORITY}; 0 = normal scheduling)")
+    p.add_argument("--realtime", type=int, default=None, metavar="PRIO",
+                   help="SCHED_FIFO priority of the device loop (the runtime loop: one above), if permitted "
+                        "(default: [device.scheduling] realtime_priority if the config sets it, else "
+                        f"{SIL_RT_PRIORITY}; 0 = normal scheduling)")
+
+
+def sil_priority(cfg: RobotConfig, requested: int | None = None) -> int:
+    """The device's SCHED_FIFO priority in a SIL run: ``--realtime``, else the config file's
+    ``[device.scheduling] realtime_priority`` when it sets one, else :data:`SIL_RT_PRIORITY`."""
+    if requested is not None:
+        return requested
+    device = cfg.doc.get("device") or {}
+    return int((device.get("scheduling") or {}).get("realtime_priority", SIL_RT_PRIORITY))
 
 
 def device_config_for(cfg: RobotConfig, *, faults: str = "", initial: str = "rest",
-                      disturbance: str = "none") -> Any:
-    """The device's config: the same robot.toml (one definition of the robot), plus faults etc."""
+                      disturbance: str = "none", realtime_priority: int = 0) -> Any:
+    """The device's config: the same robot.toml (one definition of the robot), plus faults etc.;
+    ``realtime_priority`` > 0 becomes its ``[device.scheduling]`` (on :data:`DEVICE_CPU` unless the
+    file pins it elsewhere), which the device applies to its own loop."""
     from dataclasses import replace
 
     from sim.device import device_config, fault_params, paper_initial_state, parse_assignments
 
     dcfg = device_config(dict(cfg.doc))
+    sched = dcfg.device.scheduling
+    if realtime_priority != sched.realtime_priority:
+        sched = validate(replace(sched, realtime_priority=realtime_priority), "device.scheduling")
+    if realtime_priority > 0 and sched.cpu < 0 and (os.cpu_count() or 1) > 1:
+        sched = replace(sched, cpu=DEVICE_CPU)
+    dcfg = dcfg.with_device(scheduling=sched)
     if faults:
         dcfg = dcfg.with_device(faults=fault_params(dcfg.device.faults, parse_assignments(faults)))
     if initial == "paper":
@@ -77,15 +97,16 @@ def sil_overrides(realtime_priority: int) -> dict[str, Any]:
 
 def launch(cfg: RobotConfig, *, faults: str = "", initial: str = "rest", disturbance: str = "none",
            realtime_priority: int = SIL_RT_PRIORITY, log=None) -> Any:
-    """Start the SIL device for ``cfg`` in its own process; returns its handle (``.port``, ``.stop()``)."""
+    """Start the SIL device for ``cfg`` in its own process; returns its handle (``.port``, ``.stop()``).
+
+    The device schedules its own loop (``[device.scheduling]``); what it could not do (no
+    CAP_SYS_NICE) goes to ``log`` (default: stderr)."""
     from sim.device import start_device
 
-    dev = start_device(device_config_for(cfg, faults=faults, initial=initial, disturbance=disturbance),
-                       process=True)
-    if realtime_priority > 0:
-        cpu = DEVICE_CPU if (os.cpu_count() or 1) > 1 else -1
-        for problem in try_realtime(realtime_priority, cpu=cpu, pid=dev.pid):
-            (log or (lambda m: print(m, file=sys.stderr)))(f"clmr sil: device scheduling: {problem}")
+    dev = start_device(device_config_for(cfg, faults=faults, initial=initial, disturbance=disturbance,
+                                         realtime_priority=realtime_priority), process=True)
+    for problem in dev.snapshot().get("scheduling_problems", []) if realtime_priority > 0 else []:
+        (log or (lambda m: print(m, file=sys.stderr)))(f"clmr sil: device scheduling: {problem}")
     return dev
 
 
@@ -99,10 +120,11 @@ def start_plant(cfg: RobotConfig, args: argparse.Namespace) -> Any:
             raise ConfigError("--faults needs the SIL device's pty server (not available with --firmware)")
         from sim.firmware_plant import start_firmware_plant
 
-        dcfg = device_config_for(cfg, initial=args.initial, disturbance=args.disturbance)
-        return start_firmware_plant(dcfg, realtime_priority=args.realtime)
+        dcfg = device_config_for(cfg, initial=args.initial, disturbance=args.disturbance,
+                                 realtime_priority=sil_priority(cfg, args.realtime))
+        return start_firmware_plant(dcfg)
     return launch(cfg, faults=args.faults, initial=args.initial, disturbance=args.disturbance,
-                  realtime_priority=args.realtime)
+                  realtime_priority=sil_priority(cfg, args.realtime))
 
 
 WEB_DIR = Path(__file__).resolve().parents[1] / "web"
@@ -213,8 +235,8 @@ def device_report(dev: Any, runtime_summary: dict[str, Any]) -> dict[str, Any]:
 
 def main(args: argparse.Namespace) -> int:
     try:
-        overrides = merge_tables(sil_overrides(args.realtime), overrides_from_args(args))
-        cfg = load_robot_config(args.config, args.controller, overrides)
+        cfg = load_robot_config(args.config, args.controller, overrides_from_args(args))
+        cfg = robot_config(cfg.doc, args.controller, sil_overrides(sil_priority(cfg, args.realtime)))
         dev = start_plant(cfg, args)
     except ConfigError as exc:
         print(f"clmr sil: config error: {exc}", file=sys.stderr)

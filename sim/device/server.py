@@ -400,6 +400,7 @@ class Device:
                 "port": {**dataclasses.asdict(self.port_counters), "present": self.host.present,
                          "path": self.host.path, "pty": self.host.pty_path},
                 "relay_dropped": self.relay_dropped, "resets": self.resets,
+                "scheduling_problems": list(self.scheduling_problems),
                 "booting": self._booting_until is not None,
                 "faults_config": dataclasses.asdict(self.faults),
             }

@@ -7,6 +7,7 @@ from device_host import Host
 
 from sim.device import DeviceConfig, start_device
 from sim.device.config import SchedulingParams
+from sim.sil import SIL_RT_PRIORITY
 
 
 @pytest.fixture
@@ -27,7 +28,7 @@ def host(device):
 def proc_device():
     """A device in its own process, at real-time priority where permitted: what timing-sensitive
     tests use (no GIL shared with the host, not preempted by other jobs on a shared machine)."""
-    cfg = DeviceConfig().with_device(scheduling=SchedulingParams(realtime_priority=20))
+    cfg = DeviceConfig().with_device(scheduling=SchedulingParams(realtime_priority=SIL_RT_PRIORITY))
     dev = start_device(cfg, process=True)
     yield dev
     dev.stop()

@@ -5,14 +5,14 @@ from __future__ import annotations
 import pytest
 
 from jetson.runtime.robot_config import load_robot_config, merge_tables
-from sim.sil import launch, sil_overrides
+from sim.sil import SIL_RT_PRIORITY, launch, sil_overrides
 
 
 @pytest.fixture
 def sil_config():
     """``sil_config(**overrides)``: the packaged robot.toml with the SIL loop settings and overrides."""
     def make(**overrides):
-        return load_robot_config(overrides=merge_tables(sil_overrides(20), overrides))
+        return load_robot_config(overrides=merge_tables(sil_overrides(SIL_RT_PRIORITY), overrides))
     return make
 
 
