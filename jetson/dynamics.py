@@ -84,6 +84,12 @@ class ModelConstants:
     I_w: float
     L: float
 
+    def __post_init__(self) -> None:
+        # derived once (hot path): I_b / L², I_w / L, 1 / L
+        object.__setattr__(self, "I_b_L2", self.I_b / (self.L * self.L))
+        object.__setattr__(self, "I_w_L", self.I_w / self.L)
+        object.__setattr__(self, "inv_L", 1.0 / self.L)
+
     @classmethod
     def of(cls, p: RobotParams) -> ModelConstants:
         return cls(p.mass, p.inertia_b, p.inertia_w, p.L)
@@ -94,20 +100,29 @@ def reduced_matrices(k: ModelConstants, delta, omega, xp=SCALAR):
 
     Returns ``(M11, M12, M22, B11, V11, V21)``; ``M21 = M12``, ``B̄ = diag(B11, 1)``, ``V̄[:, 1] = 0``.
     """
-    t = xp.tan(delta)
-    sec2 = 1.0 + t * t
-    sd = xp.sin(delta)
-    m11 = k.m + k.I_b * t * t / (k.L * k.L)
-    m12 = k.I_w * t / k.L
-    b11 = 1.0 + sd * sd
-    v11 = k.I_b * t * sec2 * omega / (k.L * k.L)
-    v21 = k.I_w * sec2 * omega / k.L
-    return m11, m12, k.I_w, b11, v11, v21
+    return reduced_matrices_tan(k, xp.tan(delta), omega)
+
+
+def reduced_matrices_tan(k: ModelConstants, t, omega):
+    """:func:`reduced_matrices` from ``t = tan δ`` (callers that need ``tan δ`` themselves pass it).
+
+    ``sin²δ = t² / (1 + t²) = t² / sec²δ`` (no second trigonometric call).
+    """
+    t2 = t * t
+    sec2 = 1.0 + t2
+    m12 = k.I_w_L * t
+    return (k.m + k.I_b_L2 * t2, m12, k.I_w, 1.0 + t2 / sec2, k.I_b_L2 * t * sec2 * omega,
+            k.I_w_L * sec2 * omega)
 
 
 def accelerations(k: ModelConstants, delta, v, omega, T1, T2, xp=SCALAR):
     """``ẇ = M̄⁻¹ (B̄ T − V̄ w)`` (Eq. 19 with ΔF̄ = 0; a disturbance enters through ``T``)."""
-    m11, m12, m22, b11, v11, v21 = reduced_matrices(k, delta, omega, xp)
+    return accelerations_tan(k, xp.tan(delta), v, omega, T1, T2)
+
+
+def accelerations_tan(k: ModelConstants, t, v, omega, T1, T2):
+    """:func:`accelerations` from ``t = tan δ``."""
+    m11, m12, m22, b11, v11, v21 = reduced_matrices_tan(k, t, omega)
     r1 = b11 * T1 - v11 * v
     r2 = T2 - v21 * v
     det = m11 * m22 - m12 * m12
@@ -122,8 +137,9 @@ def kinetic_energy(k: ModelConstants, delta, v, omega, xp=SCALAR):
 
 def state_derivative(k: ModelConstants, theta, delta, v, omega, T1, T2, xp=SCALAR):
     """Full CLMR ODE: kinematics (Eq. 5) and dynamics (Eq. 19). Returns ``(ẋ, ẏ, θ̇, δ̇, v̇, ω̇)``."""
-    vdot, wdot = accelerations(k, delta, v, omega, T1, T2, xp)
-    return (v * xp.cos(theta), v * xp.sin(theta), v * xp.tan(delta) / k.L, omega, vdot, wdot)
+    t = xp.tan(delta)
+    vdot, wdot = accelerations_tan(k, t, v, omega, T1, T2)
+    return (v * xp.cos(theta), v * xp.sin(theta), v * t * k.inv_L, omega, vdot, wdot)
 
 
 # --- Full 4-DOF matrices (Eq. 12, 14): used to check the closed forms, not in the loop. -------------

@@ -133,15 +133,21 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False) 
     diverged = False if scalar else np.zeros(N, dtype=bool)
     diverged_at = math.nan if scalar else np.full(N, math.nan)
 
+    Rx, Ry, Rv, Rom, Rvd, Rod = R["x"], R["y"], R["v"], R["omega"], R["v_dot"], R["omega_dot"]
+    torque, h2 = ctrl.torque, 0.5 * h
+
     def wref(j, s):
         """Reference velocities the controller tracks at half-step ``j`` for state ``s``."""
         if tracking:
             return track_velocities(ref.at(j), s[0], s[1], s[2], s[3], tg, xp)
-        return R["v"][j], R["omega"][j]
+        return Rv[j], Rom[j]
 
     def control(j, s, advance):
-        vr, omr = wref(j, s)
-        return ctrl.torque(0.5 * h * j, s[4], s[5], s[3], vr, omr, R["v_dot"][j], R["omega_dot"][j], advance)
+        if tracking:
+            vr, omr = track_velocities(ref.at(j), s[0], s[1], s[2], s[3], tg, xp)
+        else:
+            vr, omr = Rv[j], Rom[j]
+        return torque(h2 * j, s[4], s[5], s[3], vr, omr, Rvd[j], Rod[j], advance)
 
     rows = []
     held = None
@@ -155,7 +161,7 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False) 
             T1, T2 = held
             # record / metrics at the step boundary
             vr, omr = wref(j, st)
-            ex, ey = st[0] - R["x"][j], st[1] - R["y"][j]
+            ex, ey = st[0] - Rx[j], st[1] - Ry[j]
             ev, eo = st[4] - vr, st[5] - omr
             acc.update(t, ex, ey, ev, eo, T1, T2)
             rd, rs = dist.random_part(t, scalar)
@@ -192,9 +198,13 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False) 
             # RK4: stage 0 uses the committed sample's torque, stages 1-3 re-evaluate (continuous)
             first = (T1, T2)
 
-            def inputs(stage, s, j=j, first=first, rd=rd, rs=rs):
-                T = first if (stage == 0 or every) else control(j + (1 if stage < 3 else 2), s, False)
-                return T[0] * g1 + rd, T[1] * g2 + rs
+            if every:
+                def inputs(stage, s, first=first, rd=rd, rs=rs):
+                    return first[0] * g1 + rd, first[1] * g2 + rs
+            else:
+                def inputs(stage, s, j=j, first=first, rd=rd, rs=rs):
+                    T = first if stage == 0 else control(j + (1 if stage < 3 else 2), s, False)
+                    return T[0] * g1 + rd, T[1] * g2 + rs
 
             st = rk4_step(k, st, h, inputs, xp)
             st[3], st[5] = steering_stop(st[3], st[5], dmax, xp)

@@ -25,9 +25,8 @@ from jetson.control.laws import (
     adaptive_gain,
     eps_rate_term,
     model_inversion,
-    nftsm_surface,
     soft_sign,
-    xi_inv_chi,
+    surface_terms,
 )
 from jetson.control.ops import SCALAR
 from jetson.dynamics import ModelConstants, RobotParams
@@ -56,8 +55,12 @@ class SampledController:
         self.robot = robot or RobotParams()
         self.model = ModelConstants.of(self.robot)
         self.xp = xp
-        self._lim = gains.limits
+        self._lim = lim = gains.limits
         self._dmax = self.robot.delta_max
+        # the clamp bounds as one tuple: read once per evaluation (hot path)
+        self._bounds = (lim.error_max, -lim.error_max, lim.integral_max, -lim.integral_max, lim.edot_max,
+                        -lim.edot_max, lim.edot_filter_tau, lim.torque_drive_max, -lim.torque_drive_max,
+                        lim.torque_steer_max, -lim.torque_steer_max)
         self.reset()
 
     def _adapt_initial(self) -> tuple:
@@ -75,37 +78,37 @@ class SampledController:
         self.diag = (0.0,) * 7  # s1, s2, k1a, k1b, k2a, k2b, eps of the last evaluation
 
     def _trapezoid(self, dt: float, rates: tuple) -> tuple:
-        hi, clip = self._lim.adapt_max, self.xp.clip
-        return tuple(clip(a + 0.5 * dt * (r0 + r), 0.0, hi)
-                     for a, r0, r in zip(self._adapt, self._rates, rates, strict=True))
+        hi, clip, hdt = self._lim.adapt_max, self.xp.clip, 0.5 * dt
+        return tuple([clip(a + hdt * (r0 + r), 0.0, hi)
+                      for a, r0, r in zip(self._adapt, self._rates, rates, strict=True)])
 
     def torque(self, t: float, v, omega, delta, v_r, omega_r, vdot_r, omegadot_r, advance: bool = True):
         """Fast path: ``(T1, T2)`` from floats (or arrays of runs). Inputs are trusted to be finite
         and physical (the simulator's); :meth:`step` sanitises them first."""
-        clip, lim = self.xp.clip, self._lim
-        em, im, dm = lim.error_max, lim.integral_max, lim.edot_max
-        e1 = clip(v - v_r, -em, em)
-        e2 = clip(omega - omega_r, -em, em)
+        clip = self.xp.clip
+        em, nem, im, nim, dm, ndm, tau, tdm, ntdm, tsm, ntsm = self._bounds
+        e1 = clip(v - v_r, nem, em)
+        e2 = clip(omega - omega_r, nem, em)
         if not self._started:
             self._t, self._e = t, (e1, e2)
         dt = t - self._t
         if dt > 0.0:
             (c1, c2), (i1, i2) = self._e, self._ie
-            ie1 = clip(i1 + 0.5 * dt * (c1 + e1), -im, im)
-            ie2 = clip(i2 + 0.5 * dt * (c2 + e2), -im, im)
+            hdt = 0.5 * dt
+            ie1 = clip(i1 + hdt * (c1 + e1), nim, im)
+            ie2 = clip(i2 + hdt * (c2 + e2), nim, im)
             r1, r2 = (e1 - c1) / dt, (e2 - c2) / dt
-            tau = lim.edot_filter_tau
             if tau > 0.0:
                 d1, d2 = self._ed
                 a = dt / (tau + dt)
                 r1, r2 = d1 + a * (r1 - d1), d2 + a * (r2 - d2)
-            ed1, ed2 = clip(r1, -dm, dm), clip(r2, -dm, dm)
+            ed1, ed2 = clip(r1, ndm, dm), clip(r2, ndm, dm)
         else:
             (ie1, ie2), (ed1, ed2) = self._ie, self._ed
         T1, T2, adapt, rates = self._law(dt, ie1, ie2, e1, e2, ed1, ed2, delta, v, omega,
                                          vdot_r, omegadot_r)
-        T1 = clip(T1, -lim.torque_drive_max, lim.torque_drive_max)
-        T2 = clip(T2, -lim.torque_steer_max, lim.torque_steer_max)
+        T1 = clip(T1, ntdm, tdm)
+        T2 = clip(T2, ntsm, tsm)
         if advance or not self._started:
             self._started = True
             self._t, self._e, self._ie, self._ed = t, (e1, e2), (ie1, ie2), (ed1, ed2)
@@ -159,16 +162,17 @@ class AdaptiveNftsmc(SampledController):
 
     def _law(self, dt, ie1, ie2, e1, e2, ed1, ed2, delta, v, omega, vdr, odr):
         g, sg, xp = self.gains, self.gains.surface, self.xp
-        s1 = nftsm_surface(ie1, e1, sg, xp)  # Eq. 24
-        s2 = nftsm_surface(ie2, e2, sg, xp)
-        rate = g.eta3 * (eps_rate_term(s1, e1, sg, xp) + eps_rate_term(s2, e2, sg, xp))  # Eq. 34
+        s1, x1, p1 = surface_terms(ie1, e1, sg, xp)  # Eq. 24, ξ⁻¹χ of Eq. 25
+        s2, x2, p2 = surface_terms(ie2, e2, sg, xp)
+        rate = g.eta3 * (eps_rate_term(s1, p1, xp) + eps_rate_term(s2, p2, xp))  # Eq. 34
         (eps,) = self._trapezoid(dt, (rate,))
-        k1a = adaptive_gain(e1, g.k1, g.lambda1, g.eta1, xp)  # Eq. 33
-        k1b = adaptive_gain(e2, g.k1, g.lambda1, g.eta1, xp)
-        k2a = adaptive_gain(ed1, g.k2, g.lambda2, g.eta2, xp)
-        k2b = adaptive_gain(ed2, g.k2, g.lambda2, g.eta2, xp)
-        u1 = -k1a * s1 - (k2a + eps) * soft_sign(s1, g.sigma, xp) + vdr - xi_inv_chi(ie1, e1, sg, xp)
-        u2 = -k1b * s2 - (k2b + eps) * soft_sign(s2, g.sigma, xp) + odr - xi_inv_chi(ie2, e2, sg, xp)
+        k1, l1, n1, k2, l2, n2 = g.k1, g.lambda1, g.eta1, g.k2, g.lambda2, g.eta2
+        k1a = adaptive_gain(e1, k1, l1, n1, xp)  # Eq. 33
+        k1b = adaptive_gain(e2, k1, l1, n1, xp)
+        k2a = adaptive_gain(ed1, k2, l2, n2, xp)
+        k2b = adaptive_gain(ed2, k2, l2, n2, xp)
+        u1 = -k1a * s1 - (k2a + eps) * soft_sign(s1, g.sigma, xp) + vdr - x1
+        u2 = -k1b * s2 - (k2b + eps) * soft_sign(s2, g.sigma, xp) + odr - x2
         T1, T2 = model_inversion(self.model, delta, v, omega, u1, u2, xp)  # Eq. 57
         self.diag = (s1, s2, k1a, k1b, k2a, k2b, eps)
         return T1, T2, (eps,), (rate,)
@@ -181,10 +185,10 @@ class Nftsmc(SampledController):
 
     def _law(self, dt, ie1, ie2, e1, e2, ed1, ed2, delta, v, omega, vdr, odr):
         g, sg, xp = self.gains, self.gains.surface, self.xp
-        s1 = nftsm_surface(ie1, e1, sg, xp)
-        s2 = nftsm_surface(ie2, e2, sg, xp)
-        u1 = -g.k1 * s1 - g.k2 * soft_sign(s1, g.sigma, xp) + vdr - xi_inv_chi(ie1, e1, sg, xp)
-        u2 = -g.k1 * s2 - g.k2 * soft_sign(s2, g.sigma, xp) + odr - xi_inv_chi(ie2, e2, sg, xp)
+        s1, x1, _ = surface_terms(ie1, e1, sg, xp)  # Eq. 24, ξ⁻¹χ of Eq. 25
+        s2, x2, _ = surface_terms(ie2, e2, sg, xp)
+        u1 = -g.k1 * s1 - g.k2 * soft_sign(s1, g.sigma, xp) + vdr - x1
+        u2 = -g.k1 * s2 - g.k2 * soft_sign(s2, g.sigma, xp) + odr - x2
         T1, T2 = model_inversion(self.model, delta, v, omega, u1, u2, xp)  # Eq. 28, T = B̄⁻¹τ
         self.diag = (s1, s2, g.k1, g.k1, g.k2, g.k2, 0.0)
         return T1, T2, (), ()
@@ -202,12 +206,12 @@ class Anftsmc(SampledController):
 
     def _law(self, dt, ie1, ie2, e1, e2, ed1, ed2, delta, v, omega, vdr, odr):
         g, sg, xp = self.gains, self.gains.surface, self.xp
-        s1 = nftsm_surface(ie1, e1, sg, xp)
-        s2 = nftsm_surface(ie2, e2, sg, xp)
+        s1, x1, _ = surface_terms(ie1, e1, sg, xp)
+        s2, x2, _ = surface_terms(ie2, e2, sg, xp)
         rates = (g.gamma * xp.abs(s1), g.gamma * xp.abs(s2))
         ka, kb = self._trapezoid(dt, rates)
-        u1 = -g.k1 * s1 - ka * soft_sign(s1, g.sigma, xp) + vdr - xi_inv_chi(ie1, e1, sg, xp)
-        u2 = -g.k1 * s2 - kb * soft_sign(s2, g.sigma, xp) + odr - xi_inv_chi(ie2, e2, sg, xp)
+        u1 = -g.k1 * s1 - ka * soft_sign(s1, g.sigma, xp) + vdr - x1
+        u2 = -g.k1 * s2 - kb * soft_sign(s2, g.sigma, xp) + odr - x2
         T1, T2 = model_inversion(self.model, delta, v, omega, u1, u2, xp)
         self.diag = (s1, s2, g.k1, g.k1, ka, kb, 0.0)
         return T1, T2, (ka, kb), rates

@@ -11,20 +11,34 @@ from jetson.control.ops import SCALAR
 from jetson.dynamics import ModelConstants, reduced_matrices
 
 
+def surface_terms(ie, e, g: SurfaceGains, xp=SCALAR):
+    """One channel's ``(s, ξ⁻¹χ, |e|^{a/b-1})``: Eq. 24, the closed form of Eq. 25, and Eq. 34's factor.
+
+    - Eq. 24 (errata reading): ``s = ∫e + α sig^φ(∫e) + β sig^{a/b}(e)``.
+    - ``ξ⁻¹χ`` in closed form (errata: corrected χ of Eq. 25, finite at e = 0):
+      ``χ = e + α φ |∫e|^{φ-1} e``, ``ξ = β (a/b) |e|^{a/b-1}``, so
+      ``ξ⁻¹χ = (1 + α φ |∫e|^{φ-1}) sig^{2-a/b}(e) / (β a/b)``.
+
+    The powers are shared (``|x|^γ = |x| |x|^{γ-1}``): three powers per channel instead of five;
+    this runs 4x per RK4 step and per run of a batch.
+    """
+    cs, ab = xp.copysign, xp.abs
+    aie, ae = ab(ie), ab(e)
+    pie = aie ** (g.phi - 1.0)  # |∫e|^{φ-1}
+    pe = ae ** (g.a_over_b - 1.0)  # |e|^{a/b-1}
+    s = ie + g.alpha * cs(aie * pie, ie) + g.beta * cs(ae * pe, e)
+    xic = (1.0 + g.alpha * g.phi * pie) * cs(ae ** (2.0 - g.a_over_b), e) / (g.beta * g.a_over_b)
+    return s, xic, pe
+
+
 def nftsm_surface(ie, e, g: SurfaceGains, xp=SCALAR):
-    """Eq. 24 (errata reading): ``s = ∫e + α sig^φ(∫e) + β sig^{a/b}(e)``."""
-    cs, ab = xp.copysign, xp.abs  # sig^γ(x) = copysign(|x|^γ, x), inlined: this runs 4x per RK4 step
-    return ie + g.alpha * cs(ab(ie) ** g.phi, ie) + g.beta * cs(ab(e) ** g.a_over_b, e)
+    """Eq. 24 (errata reading): ``s = ∫e + α sig^φ(∫e) + β sig^{a/b}(e)`` (see :func:`surface_terms`)."""
+    return surface_terms(ie, e, g, xp)[0]
 
 
 def xi_inv_chi(ie, e, g: SurfaceGains, xp=SCALAR):
-    """``ξ⁻¹χ`` in closed form (errata: corrected χ of Eq. 25, finite at e = 0).
-
-    ``χ = e + α φ |∫e|^{φ-1} e``, ``ξ = β (a/b) |e|^{a/b-1}``, so
-    ``ξ⁻¹χ = (1 + α φ |∫e|^{φ-1}) sig^{2-a/b}(e) / (β a/b)``.
-    """
-    return ((1.0 + g.alpha * g.phi * xp.abs(ie) ** (g.phi - 1.0))
-            * xp.copysign(xp.abs(e) ** (2.0 - g.a_over_b), e) / (g.beta * g.a_over_b))
+    """``ξ⁻¹χ`` in closed form (errata: corrected χ of Eq. 25; see :func:`surface_terms`)."""
+    return surface_terms(ie, e, g, xp)[1]
 
 
 def xi(e, g: SurfaceGains, xp=SCALAR):
@@ -37,9 +51,10 @@ def adaptive_gain(z, k: float, lam: float, floor: float, xp=SCALAR):
     return k * xp.maximum(xp.abs(z), floor) ** (lam - 1.0)
 
 
-def eps_rate_term(s, e, g: SurfaceGains, xp=SCALAR):
-    """One channel of Eq. 34 read as a rate (errata): ``|s_i| |e_i|^{a/b-1}`` (sᵀ|e|^{a/b-1}sign(s))."""
-    return xp.abs(s) * xp.abs(e) ** (g.a_over_b - 1.0)
+def eps_rate_term(s, pe, xp=SCALAR):
+    """One channel of Eq. 34 read as a rate (errata): ``|s_i| |e_i|^{a/b-1}`` (sᵀ|e|^{a/b-1}sign(s)),
+    with ``pe = |e_i|^{a/b-1}`` from :func:`surface_terms`."""
+    return xp.abs(s) * pe
 
 
 def soft_sign(s, sigma: float, xp=SCALAR):
