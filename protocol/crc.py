@@ -36,6 +36,18 @@ def crc16_reference(data: bytes) -> int:
     return crc ^ CRC_XOROUT
 
 
+def crc16_table() -> list[int]:
+    """The byte-wise lookup table of this CRC (MSB first): entry i = the register after shifting the
+    byte i through the polynomial, so that ``crc' = (crc << 8) ^ table[(crc >> 8) ^ byte]``."""
+    out = []
+    for i in range(256):
+        crc = i << 8
+        for _ in range(8):
+            crc = ((crc << 1) ^ CRC_POLY) & 0xFFFF if crc & 0x8000 else (crc << 1) & 0xFFFF
+        out.append(crc)
+    return out
+
+
 def trailer(crc: int) -> bytes:
     """The 3 trailer bytes of a 16-bit CRC: 0b11xxxxxx with bits 15..10, 9..4, then 3..0 and 00."""
     return bytes((0xC0 | (crc >> 10), 0xC0 | ((crc >> 4) & 0x3F), 0xC0 | ((crc & 0x0F) << 2)))

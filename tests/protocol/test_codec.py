@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import binascii
 import dataclasses
 import struct
 
@@ -11,7 +12,7 @@ from hypothesis import strategies as st
 
 import protocol
 from protocol import cobs
-from protocol.crc import CRC_CHECK, crc16, crc16_reference, trailer, trailer_crc
+from protocol.crc import CRC_CHECK, CRC_POLY, crc16, crc16_reference, crc16_table, trailer, trailer_crc
 from protocol.messages import MAX_PAYLOAD_BYTES, MESSAGES
 
 pytestmark = pytest.mark.timeout(60)
@@ -33,6 +34,14 @@ def test_crc_parameters_and_check_value():
     assert crc16(b"123456789") == CRC_CHECK == 0x29B1
     for data in (b"", b"\x00", b"\xff" * 7, bytes(range(60))):
         assert crc16(data) == crc16_reference(data)
+
+
+def test_crc_table_of_the_generated_codecs_is_the_crc():
+    table = crc16_table()
+    assert len(table) == 256 and table[1] == CRC_POLY
+    for reg in (0x0000, 0xFFFF, 0x1234, 0x8001):
+        for byte in range(256):
+            assert ((reg << 8) & 0xFFFF) ^ table[(reg >> 8) ^ byte] == binascii.crc_hqx(bytes([byte]), reg)
 
 
 def test_trailer_is_zero_free_and_bijective():

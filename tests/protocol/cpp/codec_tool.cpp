@@ -141,6 +141,16 @@ static int run_selftest() {
   const uint8_t check[] = {'1', '2', '3', '4', '5', '6', '7', '8', '9'};
   CHECK(crc16(check, 9) == CRC_CHECK);
   CHECK(CRC_CHECK == 0x29B1);
+  // the table-driven update equals the bitwise definition for every register value and byte
+  bool crc_ok = true;
+  for (uint32_t reg = 0; reg <= 0xFFFF; ++reg) {
+    for (uint32_t byte = 0; byte <= 0xFF; ++byte) {
+      uint16_t bitwise = (uint16_t)(reg ^ (byte << 8));
+      for (int k = 0; k < 8; ++k) bitwise = (uint16_t)((bitwise & 0x8000) ? (bitwise << 1) ^ CRC_POLY : bitwise << 1);
+      if (crc16_update((uint16_t)reg, (uint8_t)byte) != bitwise) crc_ok = false;
+    }
+  }
+  CHECK(crc_ok);
 
   // COBS: zero-only, zero-free and mixed blocks
   const uint8_t z[3] = {0, 0, 0};
