@@ -29,6 +29,7 @@ from protocol import (
     ConfigAck,
     ConfigResult,
     Decoder,
+    EncodeError,
     Encoder,
     Feedback,
     Hello,
@@ -61,6 +62,7 @@ class LinkStats:
     config_rejected: int = 0
     mcu_restarts: int = 0  # the MCU forgot the host behind an open port (handshaken again)
     write_errors: int = 0
+    encode_errors: int = 0  # messages refused by the encoder (a value outside its wire range)
     partial_writes: int = 0
     bytes_in: int = 0
     bytes_out: int = 0
@@ -156,7 +158,12 @@ class Link:
         if self.port is None:
             return None
         seq = self.encoder.next_seq
-        frame = self.encoder.encode(msg)
+        try:
+            frame = self.encoder.encode(msg)
+        except EncodeError as exc:  # counted and dropped: a bad value never stops the loop
+            self.stats.encode_errors += 1
+            self.stats.last_error = f"not sent: {exc}"
+            return None
         return seq if self._send_raw(frame, time.monotonic_ns() if now is None else now) else None
 
     @staticmethod

@@ -82,6 +82,9 @@ def no_gc_pauses() -> Iterator[None]:
             gc.enable()
 
 
+F32_MAX = 3.4028234663852886e38  # the largest float32: telemetry floats are f32 on the wire
+
+
 def _sat(x: float, lo: int, hi: int) -> int:
     if not math.isfinite(x):
         return hi
@@ -252,6 +255,7 @@ class Runtime:
         for k, v in row.items():
             if isinstance(v, float):
                 if math.isfinite(v):
+                    v = row[k] = min(max(v, -F32_MAX), F32_MAX)
                     last[k] = v
                 else:
                     row[k] = last.get(k, 0.0)

@@ -39,7 +39,16 @@ class VelocityCommand:
 
 
 def _finite(*xs: object) -> bool:
-    return all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in xs)
+    """True if every x is a JSON number that is a finite float (a huge integer is not)."""
+    for x in xs:
+        if isinstance(x, bool) or not isinstance(x, (int, float)):
+            return False
+        try:
+            if not math.isfinite(x):
+                return False
+        except OverflowError:  # an integer beyond the float range
+            return False
+    return True
 
 
 def parse_command(data: bytes, wheelbase: float) -> VelocityCommand:
@@ -48,6 +57,8 @@ def parse_command(data: bytes, wheelbase: float) -> VelocityCommand:
         obj = json.loads(data.decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ValueError(f"not JSON: {exc}") from exc
+    except RecursionError as exc:  # nesting deeper than the parser's stack
+        raise ValueError("JSON nested too deeply") from exc
     if not isinstance(obj, dict):
         raise ValueError("not a JSON object")
     if obj.get("stop") is True:

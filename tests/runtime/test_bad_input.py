@@ -1,0 +1,44 @@
+"""Bad input to the runtime's edges is a counted rejection, never an exception in the loop."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from test_link import Peer, good_mcu, make_link, pump
+
+from jetson.runtime.link import LinkState
+from jetson.runtime.runner import F32_MAX
+from jetson.runtime.udp_reference import parse_command
+from protocol import TelemetryControl, encode
+
+pytestmark = pytest.mark.timeout(20)
+
+
+@pytest.mark.parametrize("datagram", [
+    b'{"v": 1' + b"0" * 400 + b', "delta": 0.1}',       # an integer beyond the float range
+    b'{"v": 0.5, "yaw_rate": 9' + b"9" * 400 + b"}",
+    b'{"linear": {"x": 1' + b"0" * 400 + b'}, "angular": {"z": 0}}',
+    b"[" * 1500,                                         # nesting deeper than the parser's stack
+    b'{"v": 0.5, "delta": ' + b"[" * 1500 + b"}",
+])
+def test_udp_datagrams_that_break_the_json_layer_are_rejected(datagram):
+    with pytest.raises(ValueError):
+        parse_command(datagram, 0.2)
+
+
+def test_a_message_the_encoder_refuses_is_counted_and_the_link_stays_up(tmp_path):
+    peer = Peer(tmp_path)
+    link = make_link(peer)
+    pump(link, peer, good_mcu, seconds=2.0, until=lambda: link.state is LinkState.UP)
+    assert link.state is LinkState.UP
+    huge = TelemetryControl(k1_v=1e300)  # does not fit a float32
+    with pytest.raises(ValueError):
+        encode(huge)  # the codec refuses it ...
+    assert link.send(huge) is None  # ... and the link counts it instead of raising
+    assert link.stats.encode_errors == 1
+    assert "not sent" in link.stats.last_error
+    assert link.send(TelemetryControl(k1_v=F32_MAX)) is not None  # the saturated value goes out
+    assert link.state is LinkState.UP and link.stats.encode_errors == 1
+    assert math.isfinite(F32_MAX)
+    peer.close()
