@@ -13,24 +13,10 @@ import json
 import struct
 from pathlib import Path
 
+import protocol as P
+
 from .. import cobs
-from ..codec import Decoder, encode
 from ..crc import crc16, trailer
-from ..flags import Capabilities, CommandFlags, ConfigResult, FaultCode, Faults, LogCode, LogLevel, Status
-from ..messages import (
-    Command,
-    Config,
-    ConfigAck,
-    Fault,
-    Feedback,
-    Hello,
-    Log,
-    Ping,
-    Pong,
-    TelemetryControl,
-    TelemetryState,
-    spec_of,
-)
 
 HERE = Path(__file__).resolve().parent
 
@@ -43,39 +29,39 @@ def f32(x: float) -> float:
 def examples() -> list:
     """One realistic message of each type, then edge values."""
     return [
-        Hello(seq=0, protocol_version=1, fw_major=1, fw_minor=2, fw_patch=3, build_id=0x5EED1234,
-              capabilities=int(Capabilities.BATTERY_SENSE | Capabilities.TELEMETRY_RELAY
-                               | Capabilities.PING_PONG)),
-        Command(seq=513, drive_duty=2500, steer_duty=-1200, flags=int(CommandFlags.ENABLE)),
-        Feedback(seq=1027, mcu_time_us=12_345_678, drive_count=-4096, steer_count=130, last_cmd_seq=513,
-                 battery_mv=11_870, steer_sensor=0xFFFF, status=int(Status.ARMED | Status.CONFIGURED
-                                                                     | Status.HOST_SEEN), faults=0),
-        Config(seq=2, watchdog_ms=100, feedback_period_us=10_000, pwm_hz=20_000, drive_cpr=2048,
-               steer_cpr=1024, telemetry_relay=1),
-        ConfigAck(seq=3, watchdog_ms=100, feedback_period_us=10_000, pwm_hz=20_000, drive_cpr=2048,
-                  steer_cpr=1024, telemetry_relay=1, result=int(ConfigResult.OK)),
-        TelemetryState(seq=514, sample=1500, t_ms=15_000, x=f32(1.25), y=f32(-0.5), theta=f32(0.7853982),
-                       v=f32(0.8), omega=f32(-0.05), delta=f32(0.1), x_r=f32(1.3), y_r=f32(-0.48),
-                       v_r=f32(0.8), omega_r=f32(0.0)),
-        TelemetryControl(seq=515, sample=1500, e_v=f32(0.012), e_omega=f32(-0.003), torque_drive=f32(0.42),
-                         torque_steer=f32(-0.07), k1_v=f32(2.5), k1_omega=f32(1.75), k2_v=f32(0.6),
-                         k2_omega=f32(0.4), eps_hat=f32(0.05), period_error_us=-35, compute_us=412,
-                         deadline_misses=0, battery_mv=11_870, status=int(Status.ARMED), faults=0),
-        Ping(seq=516, host_time_us=987_654_321),
-        Pong(seq=1028, host_time_us=987_654_321, mcu_time_us=12_350_000),
-        Fault(seq=1029, code=int(FaultCode.WATCHDOG), detail=100, mcu_time_us=12_400_000),
-        Log(seq=1030, level=int(LogLevel.INFO), code=int(LogCode.BOOT), arg=2),
+        P.Hello(seq=0, protocol_version=1, fw_major=1, fw_minor=2, fw_patch=3, build_id=0x5EED1234,
+                capabilities=int(P.Capabilities.BATTERY_SENSE | P.Capabilities.TELEMETRY_RELAY
+                                 | P.Capabilities.PING_PONG)),
+        P.Command(seq=513, drive_duty=2500, steer_duty=-1200, flags=int(P.CommandFlags.ENABLE)),
+        P.Feedback(seq=1027, mcu_time_us=12_345_678, drive_count=-4096, steer_count=130, last_cmd_seq=513,
+                   battery_mv=11_870, steer_sensor=0xFFFF, status=int(P.Status.ARMED | P.Status.CONFIGURED
+                                                                       | P.Status.HOST_SEEN), faults=0),
+        P.Config(seq=2, watchdog_ms=100, feedback_period_us=10_000, pwm_hz=20_000, drive_cpr=2048,
+                 steer_cpr=1024, telemetry_relay=1),
+        P.ConfigAck(seq=3, watchdog_ms=100, feedback_period_us=10_000, pwm_hz=20_000, drive_cpr=2048,
+                    steer_cpr=1024, telemetry_relay=1, result=int(P.ConfigResult.OK)),
+        P.TelemetryState(seq=514, sample=1500, t_ms=15_000, x=f32(1.25), y=f32(-0.5), theta=f32(0.7853982),
+                         v=f32(0.8), omega=f32(-0.05), delta=f32(0.1), x_r=f32(1.3), y_r=f32(-0.48),
+                         v_r=f32(0.8), omega_r=f32(0.0)),
+        P.TelemetryControl(seq=515, sample=1500, e_v=f32(0.012), e_omega=f32(-0.003), torque_drive=f32(0.42),
+                           torque_steer=f32(-0.07), k1_v=f32(2.5), k1_omega=f32(1.75), k2_v=f32(0.6),
+                           k2_omega=f32(0.4), eps_hat=f32(0.05), period_error_us=-35, compute_us=412,
+                           deadline_misses=0, battery_mv=11_870, status=int(P.Status.ARMED), faults=0),
+        P.Ping(seq=516, host_time_us=987_654_321),
+        P.Pong(seq=1028, host_time_us=987_654_321, mcu_time_us=12_350_000),
+        P.Fault(seq=1029, code=int(P.FaultCode.WATCHDOG), detail=100_250, mcu_time_us=12_400_000),
+        P.Log(seq=1030, level=int(P.LogLevel.INFO), code=int(P.LogCode.BOOT), arg=2),
         # edge values: extremes of each wire type, wrapping seq, zero-heavy payloads
-        Command(seq=0xFFFF, drive_duty=-10000, steer_duty=10000,
-                flags=int(CommandFlags.ENABLE | CommandFlags.BRAKE | CommandFlags.ESTOP)),
-        Command(seq=0, drive_duty=0, steer_duty=0, flags=0),
-        Feedback(seq=0xFFFF, mcu_time_us=0xFFFFFFFF, drive_count=-0x80000000, steer_count=0x7FFFFFFF,
-                 last_cmd_seq=0xFFFF, battery_mv=0xFFFF, steer_sensor=0, status=0xFFFF,
-                 faults=int(Faults.WATCHDOG | Faults.RX_FRAME)),
-        TelemetryState(seq=1, sample=0xFFFFFFFF, t_ms=0, x=f32(3.4e38), y=f32(-1e-30),
-                       theta=float("inf"), v=float("-inf"), omega=0.0, delta=-0.0, x_r=f32(1e-45),
-                       y_r=1.0, v_r=-2.0, omega_r=0.5),
-        Log(seq=7, level=int(LogLevel.ERROR), code=0xFFFF, arg=-0x80000000),
+        P.Command(seq=0xFFFF, drive_duty=-10000, steer_duty=10000,
+                  flags=int(P.CommandFlags.ENABLE | P.CommandFlags.BRAKE | P.CommandFlags.ESTOP)),
+        P.Command(seq=0, drive_duty=0, steer_duty=0, flags=0),
+        P.Feedback(seq=0xFFFF, mcu_time_us=0xFFFFFFFF, drive_count=-0x80000000, steer_count=0x7FFFFFFF,
+                   last_cmd_seq=0xFFFF, battery_mv=0xFFFF, steer_sensor=0, status=0xFFFF,
+                   faults=int(P.Faults.WATCHDOG | P.Faults.RX_FRAME)),
+        P.TelemetryState(seq=1, sample=0xFFFFFFFF, t_ms=0, x=f32(3.4e38), y=f32(-1e-30),
+                         theta=float("inf"), v=float("-inf"), omega=0.0, delta=-0.0, x_r=f32(1e-45),
+                         y_r=1.0, v_r=-2.0, omega_r=0.5),
+        P.Log(seq=7, level=int(P.LogLevel.ERROR), code=0xFFFF, arg=-0x80000000),
     ]
 
 
@@ -86,10 +72,10 @@ def _float(v: float):
 def frames() -> list[dict]:
     out = []
     for msg in examples():
-        spec = spec_of(msg)
+        spec = P.spec_of(msg)
         values = {f.name: _float(getattr(msg, f.name)) for f in spec.fields}
         out.append({"type": spec.name, "type_id": spec.type_id, "seq": msg.seq, "fields": values,
-                    "frame": encode(msg).hex()})
+                    "frame": P.encode(msg).hex()})
     return out
 
 
@@ -101,7 +87,7 @@ def _raw_frame(body: bytes) -> bytes:
 
 def rejects() -> list[dict]:
     """Streams that must be rejected (or partly recovered), with the counters they must produce."""
-    ping = encode(Ping(seq=1, host_time_us=0x01020304))
+    ping = P.encode(P.Ping(seq=1, host_time_us=0x01020304))
     flipped = bytearray(ping)
     flipped[6] ^= 0x10
     bad_trailer = bytearray(ping)
@@ -127,14 +113,14 @@ def rejects() -> list[dict]:
          b"\x13\x37\xfe\x00" + ping),
         ("truncated frame then a whole one", ping[:5] + b"\x00" + ping),
         ("empty frames (repeated delimiters) are ignored", b"\x00\x00" + ping + b"\x00"),
-        ("sequence gap: seq 1 then 5", ping + encode(Ping(seq=5, host_time_us=0))),
-        ("sequence backwards: seq 5 then 1", encode(Ping(seq=5, host_time_us=0)) + ping),
+        ("sequence gap: seq 1 then 5", ping + P.encode(P.Ping(seq=5, host_time_us=0))),
+        ("sequence backwards: seq 5 then 1", P.encode(P.Ping(seq=5, host_time_us=0)) + ping),
     ]
     out = []
     for why, stream in cases:
-        dec = Decoder()
+        dec = P.Decoder()
         msgs = dec.feed(stream)
-        out.append({"why": why, "stream": stream.hex(), "messages": [spec_of(m).name for m in msgs],
+        out.append({"why": why, "stream": stream.hex(), "messages": [P.spec_of(m).name for m in msgs],
                     "stats": dec.stats.as_dict()})
     return out
 

@@ -72,6 +72,13 @@ struct Session {
     command(0, 0, 0);
     command(0, 0, proto::CommandFlags::ENABLE);
   }
+  // Armed, then one Command of 40 % duty with these flags, replies taken: the watchdog timeout (us)
+  uint32_t driving(uint8_t flags) {
+    arm();
+    command(4000, 4000, flags);
+    replies();
+    return fw.config().watchdog_ms * 1000UL;
+  }
   // A disabled command then ENABLE (a rising edge): whether that armed
   bool rearm(int16_t drive) {
     command(0, 0, 0);
@@ -201,10 +208,7 @@ TEST(command_seq_wraps) {
 
 TEST(watchdog_trips_at_the_timeout_and_rearm_needs_a_disable) {
   Session s;
-  s.arm();
-  s.command(4000, 4000, proto::CommandFlags::ENABLE);
-  s.replies();
-  const uint32_t timeout_us = s.fw.config().watchdog_ms * 1000UL;
+  const uint32_t timeout_us = s.driving(proto::CommandFlags::ENABLE);
   s.advance(timeout_us - 1, 1);
   CHECK(s.fw.armed());
   CHECK_EQ(board.bridge[0].high_ticks, 320);
@@ -228,11 +232,8 @@ TEST(watchdog_trips_at_the_timeout_and_rearm_needs_a_disable) {
 
 TEST(watchdog_trip_keeps_the_brake_the_command_in_force_asked) {
   Session s;
-  s.arm();
-  s.command(4000, 4000, proto::CommandFlags::ENABLE | proto::CommandFlags::BRAKE);
+  const uint32_t timeout_us = s.driving(proto::CommandFlags::ENABLE | proto::CommandFlags::BRAKE);
   CHECK(board.bridge[0].enable && board.bridge[1].enable);
-  s.replies();
-  const uint32_t timeout_us = s.fw.config().watchdog_ms * 1000UL;
   s.advance(timeout_us + 250, 250);  // polled every 250 us: the trip is seen up to 250 us late
   CHECK(!s.fw.armed());
   CHECK(s.fw.status() & proto::Status::WATCHDOG_TRIPPED);
@@ -250,10 +251,7 @@ TEST(watchdog_trip_keeps_the_brake_the_command_in_force_asked) {
 
 TEST(watchdog_fault_detail_is_the_time_since_the_last_command) {
   Session s;
-  s.arm();
-  s.command(4000, 4000, proto::CommandFlags::ENABLE);
-  s.replies();
-  const uint32_t timeout_us = s.fw.config().watchdog_ms * 1000UL;
+  const uint32_t timeout_us = s.driving(proto::CommandFlags::ENABLE);
   s.advance(timeout_us - 100, 100);
   board.now_us += 3000;  // the loop was held 3 ms past the deadline
   s.fw.poll(board.now_us);
