@@ -5,7 +5,8 @@
 #   make harness         the simavr processor-in-the-loop harness (build/pil_harness)
 #   make flash PORT=/dev/ttyACM0   write the HEX with avrdude (Mega's stk500v2 bootloader)
 #
-# Variables: CORE (Arduino AVR core), BUILD (output folder), PORT, BAUD (upload speed).
+# Variables: CORE (Arduino AVR core), BUILD (output folder), PORT, BAUD (upload speed),
+# EXTRA_DEFS (test-only builds, e.g. BUILD=build/hang EXTRA_DEFS=-DCLMR_TEST_HANG: see app.cpp).
 
 CORE ?= /usr/share/arduino/hardware/arduino/avr
 BUILD ?= build
@@ -27,7 +28,8 @@ MCU_FLAGS := -mmcu=atmega2560 -DF_CPU=16000000L -DARDUINO=10819 -DARDUINO_AVR_ME
 OPT := -Os -flto -ffunction-sections -fdata-sections
 INCLUDES := -I$(CORE)/cores/arduino -I$(CORE)/variants/mega
 # DECIMAL_DIG: core 1.8.7's WString.cpp with gcc-avr 5.4
-COMMON := $(MCU_FLAGS) $(OPT) $(INCLUDES) -DDECIMAL_DIG=__DECIMAL_DIG__ -DCLMR_BUILD_ID=0x$(BUILD_ID)UL
+EXTRA_DEFS ?=
+COMMON := $(MCU_FLAGS) $(OPT) $(INCLUDES) -DDECIMAL_DIG=__DECIMAL_DIG__ -DCLMR_BUILD_ID=0x$(BUILD_ID)UL $(EXTRA_DEFS)
 CFLAGS := $(COMMON) -std=gnu11
 CXXFLAGS := $(COMMON) -std=gnu++11 -fno-exceptions -fno-threadsafe-statics -fno-rtti
 WARN := -Wall -Wextra -Werror

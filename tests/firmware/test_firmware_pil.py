@@ -7,14 +7,16 @@ Python codec; the harness's control channel injects encoder edges and measures t
 from __future__ import annotations
 
 import random
+import subprocess
 import time
+from pathlib import Path
 
 import pytest
 import serial
 from firmware_link import Link
 
 import protocol as P
-from sim.firmware_plant import F_CPU_HZ, HOST_BAUD, pin_map
+from sim.firmware_plant import ARDUINO_DIR, BUILD_DIR, F_CPU_HZ, HOST_BAUD, FirmwareHarness, pin_map
 
 pytestmark = [pytest.mark.pil, pytest.mark.timeout(60)]
 
@@ -229,7 +231,8 @@ def test_watchdog_trip_keeps_the_brake_in_force(mcu):
     r = h.measure(1000)
     assert r.duty == (0.0, 0.0) and r.enable == (True, True)  # low-side brake, not coast
     fb = link.feedback()
-    assert fb.status & P.Status.BRAKE and fb.status & P.Status.WATCHDOG_TRIPPED and not fb.status & P.Status.ARMED
+    assert fb.status & P.Status.BRAKE and fb.status & P.Status.WATCHDOG_TRIPPED
+    assert not fb.status & P.Status.ARMED
 
 
 def test_host_gone_and_back_motors_off_then_rearm(mcu):
@@ -253,3 +256,47 @@ def test_host_gone_and_back_motors_off_then_rearm(mcu):
         assert abs(h.measure(2000).signed_duty(0) - 0.25) <= 0.01
     finally:
         port.close()
+
+
+HANG_BUILD = BUILD_DIR / "hang"
+
+
+@pytest.fixture(scope="module")
+def hang_elf(firmware_build) -> Path:
+    """The firmware built with CLMR_TEST_HANG (a host Log with code 0xFFFF hangs its loop)."""
+    r = subprocess.run(["make", "-C", str(ARDUINO_DIR), "BUILD=build/hang", "EXTRA_DEFS=-DCLMR_TEST_HANG",
+                        "build/hang/clmr_firmware.elf"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    return HANG_BUILD / "clmr_firmware.elf"
+
+
+def test_hardware_watchdog_resets_a_hung_loop(hang_elf):
+    """A loop that stops kicking the AVR watchdog is reset within its 250 ms: the MCU boots again
+    (Hello, Log(BOOT) with MCUSR's WDRF), disarmed with both bridges off, and takes a new session."""
+    with FirmwareHarness(hang_elf, speed=1.0, build_first=False) as h:
+        port = serial.Serial(h.port_path, HOST_BAUD, timeout=0)
+        try:
+            h.go()
+            link = Link(port)
+            link.handshake(slow_watchdog())
+            link.arm(5000, 0)
+            assert h.measure(1000).duty[0] > 0.49
+            link.received.clear()
+            t0 = h.time_us()
+            link.send(P.Log(level=int(P.LogLevel.INFO), code=0xFFFF, arg=0))  # the loop hangs here
+            boot = link.wait_for(lambda m: isinstance(m, P.Log) and m.code == P.LogCode.BOOT, timeout_s=3.0)
+            assert boot.arg & 0x08, f"MCUSR {boot.arg:#04x}: not a watchdog reset"  # WDRF
+            assert any(isinstance(m, P.Hello) for m in link.received)
+            assert h.resets() == 1
+            elapsed_us = h.time_us() - t0
+            print(f"hang -> boot Log seen after {elapsed_us / 1000:.1f} ms, MCUSR {boot.arg:#04x}")
+            assert 200_000 <= elapsed_us <= 1_000_000
+            r = h.measure(1000)
+            assert r.duty == (0.0, 0.0) and r.enable == (False, False)
+            fb = link.feedback()
+            assert not fb.status & (P.Status.ARMED | P.Status.HOST_SEEN)
+            link.handshake(slow_watchdog())  # a new session on the same port
+            link.arm(2500, 0)
+            assert abs(h.measure(2000).signed_duty(0) - 0.25) <= 0.01
+        finally:
+            port.close()

@@ -47,6 +47,11 @@ void Firmware::handle(const proto::Message& m, uint32_t now_us) {
     }
     case proto::MSG_TELEMETRY_STATE:
     case proto::MSG_TELEMETRY_CONTROL: relay(); break;
+#ifdef CLMR_TEST_HANG
+    case proto::MSG_LOG:  // test-only build: a host Log with code 0xFFFF hangs the loop (no WDT kick)
+      if (m.log.code == 0xFFFF) for (;;) {}
+      break;
+#endif
     default: break;  // valid but not for the MCU (our own message types echoed back): ignored
   }
 }
