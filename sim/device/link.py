@@ -40,7 +40,7 @@ class LinkDirection:
                  bits_per_byte: int = 10, buffer_bytes: int = 0, frame_s: float = 0.0) -> None:
         self._rng = random.Random(seed)
         self.counters = LinkCounters()
-        self._queue: deque[tuple[float, bytes]] = deque()
+        self._queue: deque[tuple[float, bytes, float]] = deque()  # (due, bytes, due of the first byte)
         self._last_due = 0.0
         self._wire_free = 0.0
         self.silent = False
@@ -73,8 +73,8 @@ class LinkDirection:
             out.append(b)
         return bytes(out)
 
-    def push(self, now: float, data: bytes) -> None:
-        """Bytes that entered the link at ``now``."""
+    def push(self, now: float, data: bytes, since: float | None = None) -> None:
+        """Bytes that entered the link at ``now`` (or evenly over ``since .. now``, see :meth:`pop_spans`)."""
         if not data:
             return
         self.counters.bytes_in += len(data)
@@ -98,20 +98,24 @@ class LinkDirection:
         if self.frame_s > 0.0:
             due = math.ceil(due / self.frame_s) * self.frame_s
         due = max(due, self._last_due)  # a wire keeps the order
+        early = max(self._last_due, due - (now - since)) if since is not None and since < now else due
         self._last_due = due
-        self._queue.append((due, data))
+        self._queue.append((due, data, early))
+
+    def pop_spans(self, now: float) -> list[tuple[float, float, bytes]]:
+        """The chunks due by ``now`` as ``(first, last, bytes)``: the chunk's bytes arrive evenly
+        from ``first`` to ``last`` (equal unless pushed with ``since``)."""
+        q = self._queue
+        spans = []
+        while q and q[0][0] <= now:
+            due, data, early = q.popleft()
+            spans.append((early, due, data))
+            self.counters.bytes_out += len(data)
+        return spans
 
     def pop_due(self, now: float) -> bytes:
         """All bytes due by ``now``, joined (empty when none)."""
-        q = self._queue
-        if not q or q[0][0] > now:
-            return b""
-        parts = []
-        while q and q[0][0] <= now:
-            parts.append(q.popleft()[1])
-        data = b"".join(parts)
-        self.counters.bytes_out += len(data)
-        return data
+        return b"".join(data for _, _, data in self.pop_spans(now))
 
     def next_due(self) -> float | None:
         """When the next chunk is due (None when the link is empty)."""
@@ -120,5 +124,5 @@ class LinkDirection:
     def clear(self, lost: bool = True) -> None:
         """Forget what is in flight (a vanished port loses it)."""
         if lost:
-            self.counters.lost_silent += sum(len(d) for _, d in self._queue)
+            self.counters.lost_silent += sum(len(d) for _, d, _ in self._queue)
         self._queue.clear()

@@ -56,6 +56,17 @@ def apply_scheduling(p: SchedulingParams) -> list[str]:
     return problems
 
 
+def arrival_time(spans: list[tuple[float, float, bytes]], end: int) -> float:
+    """When the byte just before offset ``end`` of the spans' joined bytes arrived (each span's
+    bytes evenly from its first to its last time)."""
+    start = 0
+    for first, last, data in spans:
+        if end <= start + len(data):
+            return first + (last - first) * max(0, end - start) / max(1, len(data))
+        start += len(data)
+    return spans[-1][1]
+
+
 class Device:
     """The SIL device. ``start()`` runs it in a background thread; ``serve()`` runs it in this one."""
 
@@ -90,6 +101,7 @@ class Device:
         self._t0_ns = time.monotonic_ns()
         self._rejected_seen = 0
         self._rx_tail = b""
+        self._rx_looked = 0.0  # when the loop last took the host's bytes
         self._ready: set[int] = {self.host.fd, self.esp32.fd}  # the first iteration reads both
         self._serving = self._closed = False
         self._flushes_seen = 0
@@ -182,11 +194,12 @@ class Device:
                 return
             self._booting_until = None
             self._send(self.fw.boot(now), now)
-        if data:
-            self.rx.push(self.now(), data)  # stamped after the read: added latency is never short
-        data = self.rx.pop_due(now)
-        if data:
-            self._receive(data, now)
+        if data:  # stamped after the read (added latency is never short); arrived since the last look
+            self.rx.push(self.now(), data, since=self._rx_looked)
+        self._rx_looked = now
+        spans = self.rx.pop_spans(now)
+        if spans:
+            self._receive(spans, now)
         if self.esp32.fd in ready:
             self.esp32.read()  # the ESP32 sends nothing the Mega uses: discard
         # time-driven firmware work
@@ -199,19 +212,27 @@ class Device:
         self._flush(now)
         self._sleep(now)
 
-    def _receive(self, data: bytes, now: float) -> None:
-        """Decode frame by frame, so that a relayed frame goes out verbatim (the host's bytes)."""
+    def _receive(self, spans: list[tuple[float, float, bytes]], now: float) -> None:
+        """Decode frame by frame, so that a relayed frame goes out verbatim (the host's bytes).
+
+        Each span's bytes came in since the loop last looked; the loop cannot see when each did, so
+        they are taken as arrived evenly over that window (a stalled loop's catch-up spans the
+        stall): a relayed frame enters the Serial1 ring when its last byte arrived, as on the Mega.
+        """
+        data = b"".join(d for _, _, d in spans)
+        offset = -len(self._rx_tail)  # the kept tail came before these spans
         *frames, self._rx_tail = (self._rx_tail + data).split(b"\x00")
         if len(self._rx_tail) > RX_TAIL_BYTES:  # no delimiter for long: the decoder counts and discards
             frames.append(self._rx_tail)
             self._rx_tail = b""
         for raw in frames:
             frame = raw + b"\x00"
+            offset += len(frame)
             for msg in self.decoder.feed(frame):
                 self.plant.advance(now, self.fw.outputs)  # the old outputs act until this message
                 self._send(self.fw.on_message(msg, now), now)
                 if self.fw.relays(msg):
-                    self._relay(frame, now)
+                    self._relay(frame, arrival_time(spans, offset))
         rejected = self.decoder.stats.rejected()
         if rejected != self._rejected_seen:
             self._send(self.fw.on_rx_errors(rejected - self._rejected_seen, now), now)
@@ -223,11 +244,13 @@ class Device:
             for m in msgs:
                 self.tx.push(t, self.encoder.encode(m))
 
-    def _relay(self, frame: bytes, now: float) -> None:
+    def _relay(self, frame: bytes, arrived: float) -> None:
+        """Queue a frame on Serial1 (relay_baud, the firmware's 127-byte ring) at its arrival time:
+        the ring drains in device time, so only a host outrunning Serial1 overflows it."""
         refused = self.relay.counters.overflow
-        self.relay.push(now, frame)  # Serial1 at relay_baud behind the firmware's 127-byte ring
+        self.relay.push(arrived, frame)
         if self.relay.counters.overflow != refused:
-            self._relay_drop(now)
+            self._relay_drop(self.now())
 
     def _relay_drop(self, now: float) -> None:
         self.relay_dropped += 1

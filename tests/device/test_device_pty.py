@@ -8,6 +8,7 @@ import signal
 import statistics
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
@@ -18,6 +19,7 @@ from protocol import (
     Command,
     CommandFlags,
     Config,
+    Faults,
     Feedback,
     Hello,
     Ping,
@@ -235,6 +237,56 @@ def test_telemetry_frames_are_relayed_verbatim_to_the_esp32_port(device, host):
             got += esp.read(4096)
             time.sleep(0.002)
         assert got == b"".join(frames)
+    finally:
+        esp.close()
+
+
+def _read_esp32(esp, want: int, seconds: float = 2.0) -> bytes:
+    deadline, got = time.monotonic() + seconds, b""
+    while len(got) < want and time.monotonic() < deadline:
+        got += esp.read(4096)
+        time.sleep(0.002)
+    return got + esp.read(4096)
+
+
+@pytest.mark.timeout(20)
+def test_a_stalled_loop_relays_its_caught_up_telemetry_without_drops(device, host):
+    """The host keeps sending telemetry at 25 Hz while the device's loop is stalled; on catching up
+    the Mega would have relayed each pair as it came, so none is lost (the ring drains in device time)."""
+    esp = serial.Serial(device.telemetry_port, 115200, timeout=0)
+    try:
+        host.handshake()
+        stall = threading.Thread(target=device.call, args=(lambda now: time.sleep(0.4),))
+        stall.start()
+        time.sleep(0.02)
+        frames = []
+        for i in range(8):  # 8 pairs (~930 B) reach the pty during the stall
+            pair = [encode(TelemetryState(seq=2 * i, sample=i, x=0.1 * i)),
+                    encode(TelemetryControl(seq=2 * i + 1, sample=i, eps_hat=0.5))]
+            host.ser.write(b"".join(pair))
+            frames += pair
+            time.sleep(0.04)
+        stall.join()
+        got = _read_esp32(esp, sum(map(len, frames)))
+        snap = device.snapshot()
+        assert snap["relay_dropped"] == 0 and not snap["faults"] & Faults.RELAY_OVERFLOW
+        assert got == b"".join(frames)  # all of them, verbatim and in order
+    finally:
+        esp.close()
+
+
+@pytest.mark.timeout(20)
+def test_a_host_outrunning_serial1_overflows_the_relay_ring(device, host):
+    """60 frames (3.4 kB, 67 ms of Serial1 at 500 kbaud) written at once: a real overrun."""
+    esp = serial.Serial(device.telemetry_port, 115200, timeout=0)
+    try:
+        host.handshake()
+        host.ser.write(b"".join(encode(TelemetryState(seq=i, sample=i)) for i in range(60)))
+        host.pump(0.2)
+        _read_esp32(esp, 1 << 20, 0.2)
+        snap = device.snapshot()
+        assert snap["firmware"]["relayed"] == 60 and snap["relay_dropped"] >= 20
+        assert snap["faults"] & Faults.RELAY_OVERFLOW
     finally:
         esp.close()
 
