@@ -45,12 +45,14 @@ class Disturbance:
         self.r = np.stack(cols, axis=1)  # (intervals, runs, 2)
         self._r_drive = self.r[:, :, 0] * self.mask[0]
         self._r_steer = self.r[:, :, 1] * self.mask[1]
+        # one run: the same values as Python floats (no numpy indexing per step)
+        self._r_one = list(zip(self._r_drive[:, 0].tolist(), self._r_steer[:, 0].tolist(), strict=True))
 
     def random_part(self, t: float, scalar: bool):
         """``(m_1 r_1, m_2 r_2)`` at time ``t`` (floats if ``scalar`` else arrays of runs)."""
         i = int(t / self.hold + 1e-9)  # guard against t = k*hold landing a hair below
         if scalar:
-            return float(self._r_drive[i, 0]), float(self._r_steer[i, 0])
+            return self._r_one[i]
         return self._r_drive[i], self._r_steer[i]
 
     def gains(self):

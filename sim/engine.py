@@ -160,7 +160,7 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False) 
                 held = control(j, st, True)
             T1, T2 = held
             # record / metrics at the step boundary
-            vr, omr = wref(j, st)
+            vr, omr = wref(j, st) if tracking else (Rv[j], Rom[j])
             ex, ey = st[0] - Rx[j], st[1] - Ry[j]
             ev, eo = st[4] - vr, st[5] - omr
             acc.update(t, ex, ey, ev, eo, T1, T2)

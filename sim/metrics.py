@@ -37,6 +37,7 @@ class MetricAccumulator:
 
     def __init__(self, band_v: float, band_omega: float, xp):
         self.xp = xp
+        self._array = xp.name == "array"
         self.band_v, self.band_omega = band_v, band_omega
         self.n = 0
         self.sx = self.sy = self.sv = self.so = self.st1 = self.st2 = 0.0
@@ -53,14 +54,14 @@ class MetricAccumulator:
         self.so = self.so + eo * eo
         self.st1 = self.st1 + T1 * T1
         self.st2 = self.st2 + T2 * T2
-        self.mx = xp.maximum(self.mx, xp.abs(ex))
-        self.my = xp.maximum(self.my, xp.abs(ey))
-        inside = (
-            (xp.abs(ev) <= self.band_v) & (xp.abs(eo) <= self.band_omega)
-            if xp.name == "array"
-            else (abs(ev) <= self.band_v and abs(eo) <= self.band_omega)
-        )
-        self.last_out = xp.where(inside, self.last_out, t)
+        ab = xp.abs
+        self.mx = xp.maximum(self.mx, ab(ex))
+        self.my = xp.maximum(self.my, ab(ey))
+        if self._array:
+            inside = (ab(ev) <= self.band_v) & (ab(eo) <= self.band_omega)
+            self.last_out = xp.where(inside, self.last_out, t)
+        elif not (abs(ev) <= self.band_v and abs(eo) <= self.band_omega):
+            self.last_out = t
         self.t_last = t
 
     def result(self, diverged, dt: float, diverged_at=math.nan) -> dict:

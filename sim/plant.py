@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from jetson.control.ops import SCALAR
+from jetson.control.ops import ARRAY, SCALAR
 from jetson.dynamics import ModelConstants, state_derivative
 
 
@@ -45,4 +45,4 @@ def steering_stop(delta, omega, dmax: float, xp=SCALAR):
         return delta, omega
     over, under = delta > dmax, delta < -dmax
     omega = np.where(over, np.minimum(omega, 0.0), np.where(under, np.maximum(omega, 0.0), omega))
-    return np.clip(delta, -dmax, dmax), omega
+    return ARRAY.clip(delta, -dmax, dmax), omega

@@ -79,6 +79,8 @@ class SampledController:
 
     def _trapezoid(self, dt: float, rates: tuple) -> tuple:
         hi, clip, hdt = self._lim.adapt_max, self.xp.clip, 0.5 * dt
+        if len(rates) == 1:  # Adaptive-NFTSMC's ε̂ alone: no loop (hot path)
+            return (clip(self._adapt[0] + hdt * (self._rates[0] + rates[0]), 0.0, hi),)
         return tuple([clip(a + hdt * (r0 + r), 0.0, hi)
                       for a, r0, r in zip(self._adapt, self._rates, rates, strict=True)])
 

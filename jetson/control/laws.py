@@ -19,14 +19,14 @@ def surface_terms(ie, e, g: SurfaceGains, xp=SCALAR):
       ``χ = e + α φ |∫e|^{φ-1} e``, ``ξ = β (a/b) |e|^{a/b-1}``, so
       ``ξ⁻¹χ = (1 + α φ |∫e|^{φ-1}) sig^{2-a/b}(e) / (β a/b)``.
 
-    The powers are shared (``|x|^γ = |x| |x|^{γ-1}``): three powers per channel instead of five;
+    The powers are shared (``sig^γ(x) = x |x|^{γ-1}``): three powers per channel instead of five;
     this runs 4x per RK4 step and per run of a batch.
     """
     cs, ab = xp.copysign, xp.abs
     aie, ae = ab(ie), ab(e)
     pie = aie ** (g.phi - 1.0)  # |∫e|^{φ-1}
     pe = ae ** (g.a_over_b - 1.0)  # |e|^{a/b-1}
-    s = ie + g.alpha * cs(aie * pie, ie) + g.beta * cs(ae * pe, e)
+    s = ie + g.alpha * (ie * pie) + g.beta * (e * pe)  # sig^γ(x) = x |x|^{γ-1}: the same bits as copysign
     xic = (1.0 + g.alpha * g.phi * pie) * cs(ae ** (2.0 - g.a_over_b), e) / (g.beta * g.a_over_b)
     return s, xic, pe
 

@@ -21,6 +21,14 @@ def _clip(x: float, lo: float, hi: float) -> float:
     return lo if x < lo else (hi if x > hi else x)
 
 
+def _maximum(a: float, b: float) -> float:
+    return b if b > a else a  # the builtin max(a, b) exactly (NaN included), 3x faster for two floats
+
+
+def _minimum(a: float, b: float) -> float:
+    return b if b < a else a  # the builtin min(a, b) exactly
+
+
 def _where(cond, a, b):
     return a if cond else b
 
@@ -31,12 +39,23 @@ def _isfinite(x: float) -> bool:
 
 SCALAR = SimpleNamespace(
     name="scalar", sin=math.sin, cos=math.cos, tan=math.tan, atan=math.atan, atan2=math.atan2,
-    sqrt=math.sqrt, exp=math.exp, abs=abs, sign=_sign, copysign=math.copysign, maximum=max,
-    minimum=min, clip=_clip, where=_where, isfinite=_isfinite, zeros=lambda shape: 0.0, erf=math.erf,
+    sqrt=math.sqrt, exp=math.exp, abs=abs, sign=_sign, copysign=math.copysign, maximum=_maximum,
+    minimum=_minimum, clip=_clip, where=_where, isfinite=_isfinite, zeros=lambda shape: 0.0, erf=math.erf,
 )
 
+try:  # the clip ufunc itself: one ufunc call (np.clip adds a Python wrapper; min(max()) is two calls)
+    from numpy._core.umath import clip as _uclip  # numpy >= 2
+except ImportError:  # pragma: no cover - numpy 1.x
+    try:
+        from numpy.core.umath import clip as _uclip
+    except ImportError:
+        _uclip = None
+
+
 def _aclip(x, lo, hi):
-    return np.minimum(np.maximum(x, lo), hi)  # 2x faster than np.clip on small arrays
+    if _uclip is not None:
+        return _uclip(x, lo, hi)  # NaN propagates, as with min(max())
+    return np.minimum(np.maximum(x, lo), hi)  # pragma: no cover
 
 
 ARRAY = SimpleNamespace(
