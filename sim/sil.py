@@ -15,6 +15,7 @@ import argparse
 import os
 import sys
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +45,9 @@ def configure(p: argparse.ArgumentParser) -> None:
                         "in place of the SIL device")
     p.add_argument("--no-telemetry", action="store_true",
                    help="skip the telemetry path (local Realtime Database, ESP32 forwarder, web page)")
+    p.add_argument("--linger", type=float, default=0.0, metavar="S",
+                   help="keep the local database and the page server up S seconds after the run "
+                        "(the page then shows the robot stale); Ctrl-C ends it early")
     p.add_argument("--realtime", type=int, default=None, metavar="PRIO",
                    help="SCHED_FIFO priority of the device loop (the runtime loop: one above), if permitted "
                         "(default: [device.scheduling] realtime_priority if the config sets it, else "
@@ -209,10 +213,30 @@ class TelemetryStack:
         if self._proc.is_alive():
             self._proc.kill()
 
+    def stop_forwarder(self) -> dict[str, Any]:
+        """Stop the forwarder (the run's telemetry is all in); the database and page stay up."""
+        if not self.counters:
+            self.counters = self.forwarder.stop()
+        return self.counters
+
     def stop(self) -> dict[str, Any]:
-        self.counters = self.forwarder.stop()
+        self.stop_forwarder()
         self._stop_db()
         return self.counters
+
+
+def linger(seconds: float, tel: TelemetryStack | None, stream: Any) -> None:
+    """``--linger``: the database and the page server stay up ``seconds`` after the run (Ctrl-C
+    ends it early), so that the page shows the robot going stale."""
+    if seconds <= 0 or tel is None:
+        return
+    where = tel.page_url or tel.db_url
+    print(f"clmr sil: lingering {seconds:g} s: the database and the monitoring page stay up "
+          f"({where}); Ctrl-C ends it", file=stream, flush=True)
+    try:
+        time.sleep(seconds)
+    except KeyboardInterrupt:
+        pass
 
 
 def device_report(dev: Any, runtime_summary: dict[str, Any]) -> dict[str, Any]:
@@ -235,6 +259,8 @@ def device_report(dev: Any, runtime_summary: dict[str, Any]) -> dict[str, Any]:
 
 def main(args: argparse.Namespace) -> int:
     try:
+        if not 0.0 <= args.linger <= 86400.0:
+            raise ConfigError(f"--linger {args.linger:g}: allowed 0 .. 86400 s")
         cfg = load_robot_config(args.config, args.controller, overrides_from_args(args))
         cfg = robot_config(cfg.doc, args.controller, sil_overrides(sil_priority(cfg, args.realtime)))
         dev = start_plant(cfg, args)
@@ -259,12 +285,14 @@ def main(args: argparse.Namespace) -> int:
         def extra(summary: dict[str, Any]) -> dict[str, Any]:
             out = device_report(dev, summary)
             if tel is not None:
-                out["telemetry"] = {"database": tel.db_url, "forwarder": tel.stop()}
+                out["telemetry"] = {"database": tel.db_url, "forwarder": tel.stop_forwarder()}
             return out
 
         code = execute(cfg, dev.port, args, "sil", extra_from=extra)
+        dev.stop()
+        linger(args.linger, tel, info)
     finally:
-        if tel is not None and not tel.counters:
+        if tel is not None:
             tel.stop()
         dev.stop()
     return code
