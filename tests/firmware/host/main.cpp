@@ -1,13 +1,18 @@
 // Host test runner. `firmware_tests` runs every TEST; `firmware_tests --boot-config` prints the
 // firmware's boot Config (tests/firmware/test_firmware_host.py compares it with the message table);
 // `firmware_tests --duty HZ...` prints, per PWM frequency, the period and the high ticks of every
-// wire duty 0..10000 (the SIL device's sim/device/firmware.py must give the same).
+// wire duty 0..10000 (the SIL device's sim/device/firmware.py must give the same);
+// `firmware_tests --script` runs the state machine on the shim from stdin lines
+// `b T_US HEX` (bytes received at T), `p T_US` (a loop poll at T), `s` (print the state:
+// armed status faults last_cmd_seq, then enable high_ticks reverse of both bridges).
 #include <stdlib.h>
 #include <string.h>
 
+#include "app.h"
 #include "check.h"
 #include "duty.h"
 #include "hal.h"
+#include "hal_shim.h"
 #include "settings.h"
 
 namespace check {
@@ -20,6 +25,39 @@ void fail(const char* file, int line, const char* expr, long long a, long long b
   else printf("FAIL %s (%s:%d): %s\n", current, file, line, expr);
 }
 }  // namespace check
+
+static int run_script() {
+  shim::reset();
+  Firmware fw;
+  fw.begin(shim::board.now_us);
+  char line[512];
+  while (fgets(line, sizeof line, stdin)) {
+    shim::board.tx.clear();
+    shim::board.tx_room = 1u << 20;
+    unsigned long t = 0;
+    if (line[0] == 'b') {
+      char hex[400];
+      if (sscanf(line + 1, "%lu %399s", &t, hex) != 2) return 3;
+      shim::board.now_us = (uint32_t)t;
+      for (const char* h = hex; h[0] && h[1]; h += 2) {
+        unsigned v = 0;
+        if (sscanf(h, "%2x", &v) != 1) return 3;
+        fw.on_byte((uint8_t)v, shim::board.now_us);
+      }
+    } else if (line[0] == 'p') {
+      if (sscanf(line + 1, "%lu", &t) != 1) return 3;
+      shim::board.now_us = (uint32_t)t;
+      fw.poll(shim::board.now_us);
+    } else if (line[0] == 's') {
+      const BridgeOutput* b = shim::board.bridge;
+      printf("%d %u %u %u %d %u %d %d %u %d\n", fw.armed(), fw.status(), fw.faults(), fw.last_cmd_seq(),
+             b[0].enable, b[0].high_ticks, b[0].reverse, b[1].enable, b[1].high_ticks, b[1].reverse);
+    } else {
+      return 3;
+    }
+  }
+  return 0;
+}
 
 int main(int argc, char** argv) {
   if (argc > 1 && !strcmp(argv[1], "--boot-config")) {
@@ -38,6 +76,7 @@ int main(int argc, char** argv) {
     }
     return 0;
   }
+  if (argc > 1 && !strcmp(argv[1], "--script")) return run_script();
   int n = 0;
   for (check::Test* t = check::registry; t; t = t->next) {
     if (argc > 1 && !strstr(t->name, argv[1])) continue;
