@@ -377,7 +377,7 @@ class FirmwareModel:
             self.counters.watchdog_trips += 1
             self.prev_enable = True  # re-arming needs a Command without ENABLE first
             # detail: us on the MCU clock since the last accepted Command, as the firmware sends
-            elapsed = (self.mcu_time_us(t) - self.mcu_time_us(self.last_cmd_t)) & 0xFFFFFFFF
+            elapsed = round((t - self.last_cmd_t) * 1e6 * self.clock_scale) & 0xFFFFFFFF
             return [*self._disarm(t), *self._fault(FaultCode.WATCHDOG, t, elapsed)]
         return []
 

@@ -1,7 +1,7 @@
 """The SIL device's firmware model against the firmware itself: the same random sessions through
 both (`sim.device.firmware.FirmwareModel` and the C++ state machine on the host shim, run by
-`firmware_tests --script`) give the same arming, status, latched faults, echoed command seq and
-bridge outputs (enable, PWM ticks, direction) after every event."""
+`firmware_tests --script`) give the same arming, status, latched faults, echoed command seq,
+bridge outputs (enable, PWM ticks, direction) and Fault messages (code, detail) after every event."""
 
 from __future__ import annotations
 
@@ -97,25 +97,32 @@ def test_sil_firmware_model_matches_the_firmware(firmware_tests, seed):
     r = subprocess.run([firmware_tests, "--script"], input=firmware_script(events), capture_output=True,
                        text=True, timeout=60)
     assert r.returncode == 0, r.stderr[-2000:]
-    printed = iter([tuple(int(w) for w in line.split()) for line in r.stdout.splitlines()])
+    printed = iter([line.split() for line in r.stdout.splitlines()])
 
     fw = FirmwareModel(FirmwareParams())
     fw.boot(0.0)
-    t_poll, armed, brake_disarmed = 0, 0, 0
+    t_poll, armed, brake_disarmed, faults = 0, 0, 0, 0
+    sent: list = []
     for t, msg in events:
         while t_poll + POLL_US < t:
             t_poll += POLL_US
-            fw.check_watchdog(t_poll * 1e-6)
+            sent += fw.check_watchdog(t_poll * 1e-6)
         for when in ("before", "after"):
             if when == "after":
-                fw.on_message(msg, t * 1e-6)
-            got, want = next(printed), model_state(fw)
+                sent += fw.on_message(msg, t * 1e-6)
+            words, want = next(printed), model_state(fw)
+            got, got_faults = tuple(int(w) for w in words[:10]), words[10:]
+            want_faults = [f"{m.code}:{m.detail}" for m in sent if isinstance(m, P.Fault)]
             same = all(w is None or g == w for g, w in zip(got, want, strict=True))
-            assert same, (f"seed {seed}, {when} {type(msg).__name__} at {t} us: firmware {got}, "
-                          f"model {want} (armed status faults last_cmd_seq, en ticks rev x2)")
+            assert same and got_faults == want_faults, (
+                f"seed {seed}, {when} {type(msg).__name__} at {t} us: firmware {got} {got_faults}, model "
+                f"{want} {want_faults} (armed status faults seq, en ticks rev x2, Fault code:detail)")
+            faults += len(want_faults)
+            sent = []
         armed += fw.armed
         brake_disarmed += fw.outputs.brake and not fw.armed
     assert next(printed, None) is None
     # the sessions reach the interesting states, so the comparison covers them
     c = fw.counters
-    assert armed and brake_disarmed and c.watchdog_trips and c.stale_commands and c.configs, (armed, c)
+    assert armed and brake_disarmed and faults, (armed, brake_disarmed, faults)
+    assert c.watchdog_trips and c.stale_commands and c.configs, c

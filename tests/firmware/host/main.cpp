@@ -4,7 +4,8 @@
 // wire duty 0..10000 (the SIL device's sim/device/firmware.py must give the same);
 // `firmware_tests --script` runs the state machine on the shim from stdin lines
 // `b T_US HEX` (bytes received at T), `p T_US` (a loop poll at T), `s` (print the state:
-// armed status faults last_cmd_seq, then enable high_ticks reverse of both bridges).
+// armed status faults last_cmd_seq, then enable high_ticks reverse of both bridges, then the
+// Fault messages sent since the last state line as code:detail).
 #include <stdlib.h>
 #include <string.h>
 
@@ -32,7 +33,6 @@ static int run_script() {
   fw.begin(shim::board.now_us);
   char line[512];
   while (fgets(line, sizeof line, stdin)) {
-    shim::board.tx.clear();
     shim::board.tx_room = 1u << 20;
     unsigned long t = 0;
     if (line[0] == 'b') {
@@ -50,8 +50,14 @@ static int run_script() {
       fw.poll(shim::board.now_us);
     } else if (line[0] == 's') {
       const BridgeOutput* b = shim::board.bridge;
-      printf("%d %u %u %u %d %u %d %d %u %d\n", fw.armed(), fw.status(), fw.faults(), fw.last_cmd_seq(),
+      printf("%d %u %u %u %d %u %d %d %u %d", fw.armed(), fw.status(), fw.faults(), fw.last_cmd_seq(),
              b[0].enable, b[0].high_ticks, b[0].reverse, b[1].enable, b[1].high_ticks, b[1].reverse);
+      proto::Decoder sent;  // then the Fault messages sent since the last state line, as code:detail
+      for (uint8_t x : shim::board.tx)
+        if (sent.feed(x) && sent.message().type == proto::MSG_FAULT)
+          printf(" %u:%lu", sent.message().fault.code, (unsigned long)sent.message().fault.detail);
+      printf("\n");
+      shim::board.tx.clear();
     } else {
       return 3;
     }
