@@ -25,6 +25,7 @@ from pathlib import Path
 from sim.device.config import DeviceConfig
 from sim.device.firmware import Outputs
 from sim.device.plant import Plant
+from sim.device.process import close_quietly, wait_or_kill
 
 ARDUINO_DIR = Path(__file__).resolve().parent.parent / "arduino"
 BUILD_DIR = ARDUINO_DIR / "build"
@@ -241,17 +242,11 @@ class FirmwareHarness:
                 assert self.proc.stdin is not None
                 self.proc.stdin.write("quit\n")
                 self.proc.stdin.flush()
-                self.proc.wait(timeout=2)
-            except (OSError, subprocess.TimeoutExpired, ValueError):
-                self.proc.kill()
-                self.proc.wait()
+            except (OSError, ValueError):
+                pass
+            wait_or_kill(self.proc, 2.0)
         self._reader.join(timeout=1.0)  # it ends at the pipe's EOF
-        for f in (self.proc.stdin, self.proc.stdout, self._stderr):
-            if f is not None:
-                try:
-                    f.close()
-                except OSError:
-                    pass
+        close_quietly(self.proc.stdin, self.proc.stdout, self._stderr)
 
     def __enter__(self) -> FirmwareHarness:
         return self

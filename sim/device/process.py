@@ -116,23 +116,33 @@ class DeviceProcess:
                 self.request("stop", timeout=timeout)
             except DeviceProcessError:
                 pass
-            try:
-                self._proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self._proc.kill()
-                self._proc.wait(timeout)
-        for f in (self._proc.stdin, self._proc.stdout):
-            if f is not None:
-                try:
-                    f.close()
-                except OSError:
-                    pass
+            wait_or_kill(self._proc, timeout)
+        close_quietly(self._proc.stdin, self._proc.stdout)
 
     def __enter__(self) -> DeviceProcess:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+
+def wait_or_kill(proc: subprocess.Popen, timeout: float) -> None:
+    """Wait for a child that was asked to exit; kill it if it has not within ``timeout``."""
+    try:
+        proc.wait(timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(timeout)
+
+
+def close_quietly(*files: Any) -> None:
+    """Close a child's pipes (None and already-broken ones are fine)."""
+    for f in files:
+        if f is not None:
+            try:
+                f.close()
+            except OSError:
+                pass
 
 
 def serve_control(device: Any, stdin: Any = None, stdout: Any = None) -> int:

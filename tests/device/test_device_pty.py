@@ -10,6 +10,7 @@ import subprocess
 import sys
 import threading
 import time
+from dataclasses import replace
 
 import pytest
 import serial
@@ -291,11 +292,15 @@ def test_a_host_outrunning_serial1_overflows_the_relay_ring(device, host):
         esp.close()
 
 
-def test_wire_time_emulation_delays_bytes_at_the_baud_rate():
+def wired_device(**wire):
+    """An in-process device with ``[device.wire]`` keys set, and a host on its port."""
     cfg = DeviceConfig()
-    cfg = cfg.with_device(wire=type(cfg.device.wire)(baud=19200))
-    dev = start_device(cfg, process=False)
-    h = Host(dev.port)
+    dev = start_device(cfg.with_device(wire=replace(cfg.device.wire, **wire)), process=False)
+    return dev, Host(dev.port)
+
+
+def test_wire_time_emulation_delays_bytes_at_the_baud_rate():
+    dev, h = wired_device(baud=19200)
     try:
         h.handshake()
         t0 = time.monotonic()
@@ -370,10 +375,7 @@ def test_clmr_device_command_prints_a_port_that_serves():
 
 
 def test_vanish_until_appear_and_relay_overflow_counted():
-    cfg = DeviceConfig()
-    cfg = cfg.with_device(wire=type(cfg.device.wire)(relay_baud=9600))
-    dev = start_device(cfg, process=False)
-    h = Host(dev.port)
+    dev, h = wired_device(relay_baud=9600)
     try:
         h.handshake()
         for i in range(40):  # 40 x 62 B at 9600 baud is 2.6 s of Serial1: most cannot be buffered

@@ -24,14 +24,21 @@ def position_rmse(summary: dict) -> float:
     return math.hypot(summary["rmse_x"], summary["rmse_y"])
 
 
+def run_circle(device_for, sil_config, tmp_path, rate_hz: float, seconds: float):
+    """The default circle at ``rate_hz`` for ``seconds`` against a fresh device: (summary, device)."""
+    cfg = sil_config(loop={"rate_hz": rate_hz})
+    dev = device_for(cfg)
+    s = Runtime(cfg, dev.port, tmp_path).run(seconds)
+    print(f"\ncircle {seconds:g} s @{rate_hz:g} Hz: rmse_x {s['rmse_x'] * 1e3:.2f} mm, "
+          f"rmse_y {s['rmse_y'] * 1e3:.2f} mm, period p99 {s['period_error_p99_us']:.0f} us, "
+          f"misses {s['deadline_miss_ratio']:.4f}")
+    return s, dev
+
+
 @pytest.mark.timeout(90)
 def test_circle_tracked_within_20_mm_at_100_hz(device_for, sil_config, tmp_path):
     """Done-when: the paper's circle, 25 s, Adaptive-NFTSMC in tracking mode at 100 Hz."""
-    cfg = sil_config(loop={"rate_hz": 100.0})
-    dev = device_for(cfg)
-    s = Runtime(cfg, dev.port, tmp_path).run(25.0)
-    print(f"\ncircle 25 s @100 Hz: rmse_x {s['rmse_x'] * 1e3:.2f} mm, rmse_y {s['rmse_y'] * 1e3:.2f} mm, "
-          f"period p99 {s['period_error_p99_us']:.0f} us, misses {s['deadline_miss_ratio']:.4f}")
+    s, dev = run_circle(device_for, sil_config, tmp_path, 100.0, 25.0)
     assert s["rmse_x"] <= 0.020 and s["rmse_y"] <= 0.020
     assert s["reference_time_s"] >= 25.0 - 1e-6
     assert s["armed_cycles"] >= 0.95 * 2500
@@ -47,11 +54,7 @@ def test_circle_tracked_within_20_mm_at_100_hz(device_for, sil_config, tmp_path)
 @pytest.mark.timeout(60)
 def test_circle_at_1_khz(device_for, sil_config, tmp_path):
     """The same loop at the top rate: the device streams FEEDBACK every 1 ms, the loop keeps up."""
-    cfg = sil_config(loop={"rate_hz": 1000.0})
-    dev = device_for(cfg)
-    s = Runtime(cfg, dev.port, tmp_path).run(4.0)
-    print(f"\ncircle 4 s @1 kHz: rmse_x {s['rmse_x'] * 1e3:.2f} mm, rmse_y {s['rmse_y'] * 1e3:.2f} mm, "
-          f"period p99 {s['period_error_p99_us']:.0f} us, misses {s['deadline_miss_ratio']:.4f}")
+    s, _ = run_circle(device_for, sil_config, tmp_path, 1000.0, 4.0)
     assert s["rmse_x"] <= 0.020 and s["rmse_y"] <= 0.020
     assert s["armed_cycles"] >= 0.9 * 4000 and s["crc_errors"] == 0
     assert s["frames"] >= 0.9 * 4000  # about one FEEDBACK per millisecond
