@@ -95,6 +95,7 @@ class _Point:
 def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False) -> SimResult:
     """Run ``cfg`` for one seed (``seeds=None``: ``cfg.seed``, float path) or a list of seeds
     (array path, one run per seed). ``gains``: a gains dataclass or TOML table for the controller.
+    ``record``: time series in ``series`` (shape (samples,), or (samples, runs) for a batch).
     A diverging run stops (or, in a batch, is frozen) and is reported, never raised."""
     import time
 
@@ -203,15 +204,24 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False) 
                     return first[0] * g1 + rd, first[1] * g2 + rs
             else:
                 def inputs(stage, s, j=j, first=first, rd=rd, rs=rs):
-                    T = first if stage == 0 else control(j + (1 if stage < 3 else 2), s, False)
-                    return T[0] * g1 + rd, T[1] * g2 + rs
+                    if stage == 0:
+                        T1, T2 = first
+                    elif tracking:
+                        T1, T2 = control(j + (1 if stage < 3 else 2), s, False)
+                    else:  # paper mode: control() without its call layer (hot path)
+                        jj = j + (1 if stage < 3 else 2)
+                        T1, T2 = torque(h2 * jj, s[4], s[5], s[3], Rv[jj], Rom[jj], Rvd[jj], Rod[jj], False)
+                    return T1 * g1 + rd, T2 * g2 + rs
 
             st = rk4_step(k, st, h, inputs, xp)
             st[3], st[5] = steering_stop(st[3], st[5], dmax, xp)
     metrics = acc.result(diverged, h, diverged_at)
     series = {}
     if record:
-        arr = np.asarray(rows, dtype=float)
+        if scalar:
+            arr = np.asarray(rows, dtype=float)  # (samples, fields)
+        else:  # (samples, fields, runs): scalars (t, the reference) broadcast over the runs
+            arr = np.asarray([[np.broadcast_to(x, (N,)) for x in row] for row in rows], dtype=float)
         series = {name: arr[:, c] for c, name in enumerate(RECORD_FIELDS)}
     return SimResult(cfg, metrics, seeds, series, time.perf_counter() - t_wall)
 

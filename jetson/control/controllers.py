@@ -61,7 +61,12 @@ class SampledController:
         self._bounds = (lim.error_max, -lim.error_max, lim.integral_max, -lim.integral_max, lim.edot_max,
                         -lim.edot_max, lim.edot_filter_tau, lim.torque_drive_max, -lim.torque_drive_max,
                         lim.torque_steer_max, -lim.torque_steer_max)
+        self._consts = self._law_constants()
         self.reset()
+
+    def _law_constants(self) -> tuple:
+        """Gains a law reads at every evaluation, as one tuple (read once per call: hot path)."""
+        return ()
 
     def _adapt_initial(self) -> tuple:
         return ()
@@ -159,22 +164,26 @@ class AdaptiveNftsmc(SampledController):
 
     name = "adaptive-nftsmc"
 
+    def _law_constants(self) -> tuple:
+        g = self.gains
+        return (g.k1, g.lambda1, g.eta1, g.k2, g.lambda2, g.eta2, g.eta3, g.sigma)
+
     def _adapt_initial(self) -> tuple:
         return (0.0,)  # ε̂(0) = 0 (errata: Eq. 34 is a rate)
 
     def _law(self, dt, ie1, ie2, e1, e2, ed1, ed2, delta, v, omega, vdr, odr):
-        g, sg, xp = self.gains, self.gains.surface, self.xp
+        sg, xp = self.gains.surface, self.xp
+        k1, l1, n1, k2, l2, n2, eta3, sigma = self._consts
         s1, x1, p1 = surface_terms(ie1, e1, sg, xp)  # Eq. 24, ξ⁻¹χ of Eq. 25
         s2, x2, p2 = surface_terms(ie2, e2, sg, xp)
-        rate = g.eta3 * (eps_rate_term(s1, p1, xp) + eps_rate_term(s2, p2, xp))  # Eq. 34
+        rate = eta3 * (eps_rate_term(s1, p1, xp) + eps_rate_term(s2, p2, xp))  # Eq. 34
         (eps,) = self._trapezoid(dt, (rate,))
-        k1, l1, n1, k2, l2, n2 = g.k1, g.lambda1, g.eta1, g.k2, g.lambda2, g.eta2
         k1a = adaptive_gain(e1, k1, l1, n1, xp)  # Eq. 33
         k1b = adaptive_gain(e2, k1, l1, n1, xp)
         k2a = adaptive_gain(ed1, k2, l2, n2, xp)
         k2b = adaptive_gain(ed2, k2, l2, n2, xp)
-        u1 = -k1a * s1 - (k2a + eps) * soft_sign(s1, g.sigma, xp) + vdr - x1
-        u2 = -k1b * s2 - (k2b + eps) * soft_sign(s2, g.sigma, xp) + odr - x2
+        u1 = -k1a * s1 - (k2a + eps) * soft_sign(s1, sigma, xp) + vdr - x1
+        u2 = -k1b * s2 - (k2b + eps) * soft_sign(s2, sigma, xp) + odr - x2
         T1, T2 = model_inversion(self.model, delta, v, omega, u1, u2, xp)  # Eq. 57
         self.diag = (s1, s2, k1a, k1b, k2a, k2b, eps)
         return T1, T2, (eps,), (rate,)

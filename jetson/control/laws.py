@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from jetson.control.gains import SurfaceGains
 from jetson.control.ops import SCALAR
-from jetson.dynamics import ModelConstants, reduced_matrices
+from jetson.dynamics import ModelConstants, reduced_matrices_tan
 
 
 def surface_terms(ie, e, g: SurfaceGains, xp=SCALAR):
@@ -69,7 +69,7 @@ def model_inversion(k: ModelConstants, delta, v, omega, u1, u2, xp=SCALAR):
 
     ``u`` is the bracket of Eq. 57 without ``−D̄``: ``−K̂1 s − (K̂2 + ε̂) s/(|s|+σ) + ẇ_r − ξ⁻¹χ``.
     """
-    m11, m12, m22, b11, v11, v21 = reduced_matrices(k, delta, omega, xp)
+    m11, m12, m22, b11, v11, v21 = reduced_matrices_tan(k, xp.tan(delta), omega)
     tau1 = m11 * u1 + m12 * u2 + v11 * v
     tau2 = m12 * u1 + m22 * u2 + v21 * v
     return tau1 / b11, tau2
