@@ -107,9 +107,14 @@ def test_estimator_odometry_follows_a_circle_of_eq3():
         est.update(feedback(k * 10_000, round(v * k * dt * DRIVE.counts_per_unit),
                             math.floor(delta * STEER.counts_per_unit)))
     s = est.state
-    assert math.hypot(s.x, s.y) < 0.02  # back at the start after one lap (within quantisation)
-    assert s.theta == pytest.approx(2 * math.pi * (steps * v * dt) / (2 * math.pi * R), rel=2e-3)
+    assert math.hypot(s.x, s.y) < 0.05  # about back at the start after one lap
     assert s.delta == pytest.approx(delta, abs=1 / STEER.counts_per_unit)
+    # exactly the arc of Eq. 2-3 that the quantised counts describe: radius from the counted
+    # steering angle, length from the counted travel
+    r_q = L / math.tan(s.delta)
+    theta = DRIVE.position(round(v * steps * dt * DRIVE.counts_per_unit)) / r_q
+    assert s.theta == pytest.approx(theta, rel=1e-9)
+    assert math.hypot(s.x - r_q * math.sin(theta), s.y - r_q * (1 - math.cos(theta))) < 1e-4
 
 
 def test_estimator_ignores_repeated_sample():
