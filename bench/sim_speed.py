@@ -3,8 +3,9 @@ the same closed loop integrated by ``scipy.integrate.solve_ivp`` in the same pro
 
     python bench/sim_speed.py [--repeats 3] [--seeds 256] [--duration 25]
 
-Prints medians of wall time (and CPU time) and the ratios. Aims: <= 0.5 s per scenario,
-<= 10 s for 256 seeds.
+Prints the machine's load, medians of wall time (and CPU time) and the ratios. Aims: <= 0.5 s
+per scenario, <= 10 s for 256 seeds. The solve_ivp baseline calls the same controller and model
+functions, so it gets faster with them: compare our figures across versions on the same machine.
 """
 
 from __future__ import annotations
@@ -74,6 +75,9 @@ def main() -> int:
     w_seq, c_seq, _ = timed(lambda: [simulate(dataclasses.replace(dcfg, seed=s)) for s in range(4)], 1)
     per_seq = w_seq / 4
 
+    from bench.loop import machine_conditions  # one definition of the load report
+
+    print(f"machine: {machine_conditions()}")
     print(f"scenario: {cfg.controller}, {cfg.trajectory}, paper mode, {args.duration:g} s, dt {cfg.dt:g} s")
     print(f"  RK4, controller per stage (continuous): median wall {w_one:.3f} s (cpu {c_one:.3f} s)"
           f" over {args.repeats}   [aim <= 0.5 s]")
