@@ -228,7 +228,10 @@ class TelemetryStack:
 def linger(seconds: float, tel: TelemetryStack | None, stream: Any) -> None:
     """``--linger``: the database and the page server stay up ``seconds`` after the run (Ctrl-C
     ends it early), so that the page shows the robot going stale."""
-    if seconds <= 0 or tel is None:
+    if seconds <= 0:
+        return
+    if tel is None:
+        print("clmr sil: --linger: no telemetry path was started, nothing to keep up", file=stream)
         return
     where = tel.page_url or tel.db_url
     print(f"clmr sil: lingering {seconds:g} s: the database and the monitoring page stay up "
