@@ -23,7 +23,6 @@ import numpy as np
 from jetson.control.gains import AdaptiveNftsmcGains, AnftsmcGains, NftsmcGains, SmcGains
 from jetson.control.laws import (
     adaptive_gain,
-    eps_rate_term,
     model_inversion,
     soft_sign,
     surface_terms,
@@ -174,9 +173,9 @@ class AdaptiveNftsmc(SampledController):
     def _law(self, dt, ie1, ie2, e1, e2, ed1, ed2, delta, v, omega, vdr, odr):
         sg, xp = self.gains.surface, self.xp
         k1, l1, n1, k2, l2, n2, eta3, sigma = self._consts
-        s1, x1, p1 = surface_terms(ie1, e1, sg, xp)  # Eq. 24, ξ⁻¹χ of Eq. 25
-        s2, x2, p2 = surface_terms(ie2, e2, sg, xp)
-        rate = eta3 * (eps_rate_term(s1, p1, xp) + eps_rate_term(s2, p2, xp))  # Eq. 34
+        s1, x1, q1 = surface_terms(ie1, e1, sg, xp)  # Eq. 24, ξ⁻¹χ of Eq. 25, Eq. 34's terms
+        s2, x2, q2 = surface_terms(ie2, e2, sg, xp)
+        rate = eta3 * (q1 + q2)  # Eq. 34
         (eps,) = self._trapezoid(dt, (rate,))
         k1a = adaptive_gain(e1, k1, l1, n1, xp)  # Eq. 33
         k1b = adaptive_gain(e2, k1, l1, n1, xp)

@@ -12,12 +12,13 @@ from jetson.dynamics import ModelConstants, reduced_matrices_tan
 
 
 def surface_terms(ie, e, g: SurfaceGains, xp=SCALAR):
-    """One channel's ``(s, ξ⁻¹χ, |e|^{a/b-1})``: Eq. 24, the closed form of Eq. 25, and Eq. 34's factor.
+    """One channel's ``(s, ξ⁻¹χ, |s| |e|^{a/b-1})``: Eq. 24, the closed form of Eq. 25, Eq. 34's term.
 
     - Eq. 24 (errata reading): ``s = ∫e + α sig^φ(∫e) + β sig^{a/b}(e)``.
     - ``ξ⁻¹χ`` in closed form (errata: corrected χ of Eq. 25, finite at e = 0):
       ``χ = e + α φ |∫e|^{φ-1} e``, ``ξ = β (a/b) |e|^{a/b-1}``, so
       ``ξ⁻¹χ = (1 + α φ |∫e|^{φ-1}) sig^{2-a/b}(e) / (β a/b)``.
+    - one channel of Eq. 34 read as a rate (errata): ``|s_i| |e_i|^{a/b-1}`` (sᵀ|e|^{a/b-1}sign(s)).
 
     The powers are shared (``sig^γ(x) = x |x|^{γ-1}``): three powers per channel instead of five;
     this runs 4x per RK4 step and per run of a batch.
@@ -28,7 +29,7 @@ def surface_terms(ie, e, g: SurfaceGains, xp=SCALAR):
     pe = ae ** (g.a_over_b - 1.0)  # |e|^{a/b-1}
     s = ie + g.alpha * (ie * pie) + g.beta * (e * pe)  # sig^γ(x) = x |x|^{γ-1}: the same bits as copysign
     xic = (1.0 + g.alpha * g.phi * pie) * cs(ae ** (2.0 - g.a_over_b), e) / (g.beta * g.a_over_b)
-    return s, xic, pe
+    return s, xic, ab(s) * pe
 
 
 def nftsm_surface(ie, e, g: SurfaceGains, xp=SCALAR):
@@ -49,12 +50,6 @@ def xi(e, g: SurfaceGains, xp=SCALAR):
 def adaptive_gain(z, k: float, lam: float, floor: float, xp=SCALAR):
     """Eq. 33: ``k |z̃|^{λ-1}`` with ``z̃ = z`` if ``|z| > η`` else ``η`` (so ``|z̃| = max(|z|, η)``)."""
     return k * xp.maximum(xp.abs(z), floor) ** (lam - 1.0)
-
-
-def eps_rate_term(s, pe, xp=SCALAR):
-    """One channel of Eq. 34 read as a rate (errata): ``|s_i| |e_i|^{a/b-1}`` (sᵀ|e|^{a/b-1}sign(s)),
-    with ``pe = |e_i|^{a/b-1}`` from :func:`surface_terms`."""
-    return xp.abs(s) * pe
 
 
 def soft_sign(s, sigma: float, xp=SCALAR):

@@ -43,12 +43,12 @@ def test_batch_path_equals_single_runs_in_paper_mode(controller, rate_hz):
 
 
 def _surface_plain(ie, e, g):
-    """Eq. 24 and the closed-form ξ⁻¹χ written with separate powers and copysign."""
+    """Eq. 24, the closed-form ξ⁻¹χ and Eq. 34's term written with separate powers and copysign."""
     sig = lambda x, p: math.copysign(abs(x) ** p, x)  # noqa: E731
     s = ie + g.alpha * sig(ie, g.phi) + g.beta * sig(e, g.a_over_b)
     gain = 1.0 + g.alpha * g.phi * abs(ie) ** (g.phi - 1.0)
     xic = gain * sig(e, 2.0 - g.a_over_b) / (g.beta * g.a_over_b)
-    return s, xic, abs(e) ** (g.a_over_b - 1.0)
+    return s, xic, abs(s) * abs(e) ** (g.a_over_b - 1.0)  # Eq. 34's term
 
 
 small = st.one_of(st.floats(-100, 100), st.sampled_from([0.0, -0.0, 5e-324, -5e-324, 1e-310, 100.0]))
