@@ -57,10 +57,13 @@ def configure(p: argparse.ArgumentParser) -> None:
 def sil_priority(cfg: RobotConfig, requested: int | None = None) -> int:
     """The device's SCHED_FIFO priority in a SIL run: ``--realtime``, else the config file's
     ``[device.scheduling] realtime_priority`` when it sets one, else :data:`SIL_RT_PRIORITY`."""
+    from sim.device import device_config
+
+    sched = device_config(dict(cfg.doc)).device.scheduling  # validated: ConfigError names the key
     if requested is not None:
         return requested
-    device = cfg.doc.get("device") or {}
-    return int((device.get("scheduling") or {}).get("realtime_priority", SIL_RT_PRIORITY))
+    in_file = "realtime_priority" in ((cfg.doc.get("device") or {}).get("scheduling") or {})
+    return sched.realtime_priority if in_file else SIL_RT_PRIORITY
 
 
 def device_config_for(cfg: RobotConfig, *, faults: str = "", initial: str = "rest",

@@ -7,6 +7,7 @@ import os
 
 import pytest
 
+from jetson.config import ConfigError
 from jetson.runtime.robot_config import load_robot_config, robot_config
 from sim.sil import DEVICE_CPU, SIL_RT_PRIORITY, device_config_for, sil_overrides, sil_priority
 
@@ -19,6 +20,12 @@ def test_priority_comes_from_the_flag_else_the_file_else_the_sil_default(tmp_pat
     path.write_text("[device.scheduling]\nrealtime_priority = 33\n")
     assert sil_priority(load_robot_config(path)) == 33
     assert sil_priority(load_robot_config(path), 5) == 5
+    path.write_text("[device]\nscheduling = 3\n")  # bad input: an error naming the key, not a crash
+    with pytest.raises(ConfigError, match="device.scheduling"):
+        sil_priority(load_robot_config(path))
+    path.write_text("[device.scheduling]\nrealtime_priority = 100\n")
+    with pytest.raises(ConfigError, match="device.scheduling.realtime_priority"):
+        sil_priority(load_robot_config(path))
 
 
 def test_the_device_gets_the_priority_and_the_loop_runs_one_above():
