@@ -300,15 +300,18 @@ def wired_device(**wire):
 
 
 def test_wire_time_emulation_delays_bytes_at_the_baud_rate():
-    dev, h = wired_device(baud=19200)
+    # 115 200 baud carries the 100 Hz Feedback (3 kB/s) with room, so the handshake never loses a
+    # reply to the transmit ring, and still takes ~2.4 ms for the 28 bytes below (a pty: ~0.1 ms)
+    baud = 115_200
+    dev, h = wired_device(baud=baud)
     try:
         h.handshake()
         t0 = time.monotonic()
         h.send(Ping(host_time_us=1))
         h.until(lambda m: isinstance(m, Pong))
-        # Ping 12 B in, Pong 16 B out (plus Feedbacks queued ahead of it): >= 28 bytes x 10 bits / 19200 baud
-        assert time.monotonic() - t0 >= 28 * 10 / 19200
-        h.send(Config(feedback_period_us=1000))  # 30 B a millisecond cannot fit 19200 baud: frames drop
+        # Ping 12 B in, Pong 16 B out (plus Feedbacks queued ahead of it): >= 28 bytes x 10 bits / baud
+        assert time.monotonic() - t0 >= 28 * 10 / baud
+        h.send(Config(feedback_period_us=1000))  # 30 B a millisecond (30 kB/s) cannot fit: frames drop
         h.pump(0.3)
         assert dev.snapshot()["tx"]["overflow"] > 50
     finally:
