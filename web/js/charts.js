@@ -20,8 +20,8 @@ export const TIME_CHARTS = Object.freeze({
   },
   torques: {
     title: "Torques",
-    unit: "N·m",
-    series: [["torque_drive", "T drive"], ["torque_steer", "T steer"]],
+    unit: "N, N·m",  // the drive input is a force (errata.md), the steering one a torque
+    series: [["torque_drive", "T drive (N)"], ["torque_steer", "T steer (N·m)"]],
   },
   gains: {
     title: "Adaptive gains K̂1, K̂2 (Eq. 33)",
