@@ -13,6 +13,7 @@ the supervisor's, and only through the safe start sequence once the link is ``UP
 
 from __future__ import annotations
 
+import select
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -103,6 +104,8 @@ class Link:
         self.last_rx_ns = 0
         self.last_feedback_ns = 0
         self.read_ns = 0
+        self._early: list = []  # messages read while the loop idled (await_bytes), for the next poll
+        self._arrival: dict[int, int] = {}  # id(message) -> host ns of the read that brought it
         self._retry_at_ns = 0
         self._backoff_s = cfg.backoff_initial_s
         self._deadline_ns = 0
@@ -203,14 +206,47 @@ class Link:
 
     # -- the per-cycle work ----------------------------------------------------------------------
 
+    def await_bytes(self, until_ns: int) -> None:
+        """Idle until ``until_ns``, reading bytes as soon as they arrive.
+
+        The clock sync (``McuClock``) needs each FEEDBACK's arrival time; a loop that read the port
+        only at its deadlines would stamp every frame with the deadline and never see the true
+        phase of the MCU's sampling. Messages read here are returned by the next :meth:`poll`.
+        A port without a file descriptor (some pyserial URLs) just sleeps.
+        """
+        while self.port is not None:
+            timeout = (until_ns - time.monotonic_ns()) * 1e-9
+            if timeout <= 0:
+                return
+            try:
+                ready, _, _ = select.select([self.port.fileno()], [], [], timeout)
+            except (OSError, ValueError, TypeError, AttributeError, serial.SerialException):
+                break
+            if not ready:
+                return
+            before = self.stats.bytes_in
+            self._early += self._read(time.monotonic_ns())
+            if self.stats.bytes_in == before:  # readable but nothing came: don't spin on it
+                break
+        rest = (until_ns - time.monotonic_ns()) * 1e-9
+        if rest > 0:
+            time.sleep(rest)
+
+    def arrival_ns(self, msg: Any) -> int:
+        """Host time of the read that brought ``msg`` (a message of the last :meth:`poll`)."""
+        return self._arrival.get(id(msg), self.read_ns)
+
     def poll(self, now: int | None = None) -> list:
         """Advance the connection and return the messages received since the last poll."""
         now = time.monotonic_ns() if now is None else now
         if self.state is LinkState.CLOSED:
+            self._early = []
             self._try_open(now)
             if self.port is None:
                 return []
-        msgs = self._read(now)
+        early, self._early = self._early, []
+        self._arrival = {k: v for k, v in self._arrival.items() if k in {id(m) for m in early}}
+        msgs = early + self._read(now)
         if self.port is None:
             return []
         if self.state is LinkState.UP:
@@ -248,6 +284,8 @@ class Link:
             return []
         self.stats.bytes_in += len(data)
         msgs = self.decoder.feed(data)
+        for m in msgs:
+            self._arrival[id(m)] = self.read_ns
         if msgs:
             self.last_rx_ns = now
             if any(isinstance(m, Feedback) for m in msgs):

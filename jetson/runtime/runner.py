@@ -163,7 +163,7 @@ class Runtime:
         for m in msgs:
             if isinstance(m, Feedback):
                 s = self.estimator.update(m)
-                self.mcu_clock.update(s.t, self.link.read_ns)
+                self.mcu_clock.update(s.t, self.link.arrival_ns(m))
                 if m.last_cmd_seq != self._last_echo:
                     # command sent -> first feedback sampled after the MCU accepted it (host clock)
                     sent = self._sent_ns[m.last_cmd_seq]
@@ -296,11 +296,16 @@ class Runtime:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             self._cyclelog = CycleLog(self.out_dir / "cycles.csv", COLUMNS)
         clock = FixedRateClock(self.rates.period_us * 1000, spin_ns=int(rt.loop.spin_us * 1000))
+        await_guard_ns = clock.spin_ns + int(rt.loop.phase_margin_us * 1000)
         wall_cap = 1.5 * duration + rt.loop.give_up_s if duration > 0 else math.inf
         next_progress = 0.0
         t = 0.0
         try:
             while True:
+                # idle reading the port, so that feedback arrival times are known (clock sync);
+                # stop a guard before the spin, where the phase lock puts the arrivals, so that no
+                # read runs into the deadline (the min filter only needs some frames stamped early)
+                self.link.await_bytes(clock.deadline(clock.index) - clock.spin_ns - await_guard_ns)
                 tick = clock.wait()
                 t = (tick.deadline_ns - clock.t0_ns) * 1e-9
                 mode = self._cycle(tick, t, clock.period_ns)

@@ -42,3 +42,36 @@ def test_a_message_the_encoder_refuses_is_counted_and_the_link_stays_up(tmp_path
     assert link.state is LinkState.UP and link.stats.encode_errors == 1
     assert math.isfinite(F32_MAX)
     peer.close()
+
+
+def test_await_bytes_stamps_a_feedback_when_it_arrives_not_at_the_next_poll(tmp_path):
+    """The clock sync needs arrival times: a frame written while the loop idles is stamped then."""
+    import threading
+    import time
+
+    from protocol import Feedback, Status
+
+    peer = Peer(tmp_path)
+    link = make_link(peer)
+    pump(link, peer, good_mcu, seconds=2.0, until=lambda: link.state is LinkState.UP)
+    assert link.up
+    sent = {}
+
+    def mcu():
+        time.sleep(0.02)
+        sent["ns"] = time.monotonic_ns()
+        peer.send(encode(Feedback(seq=5, mcu_time_us=1000, status=int(Status.HOST_SEEN))))
+
+    writer = threading.Thread(target=mcu)
+    writer.start()
+    t0 = time.monotonic_ns()
+    link.await_bytes(t0 + 120_000_000)  # idles 120 ms; the frame comes after 20 ms
+    writer.join()
+    assert time.monotonic_ns() - t0 >= 115_000_000  # it idled to the end, reading on the way
+    msgs = link.poll()
+    fb = [m for m in msgs if isinstance(m, Feedback)]
+    assert len(fb) == 1 and fb[0].mcu_time_us == 1000
+    stamp = link.arrival_ns(fb[0])
+    assert 0 <= stamp - sent["ns"] < 15_000_000  # stamped at arrival, not ~100 ms later at the poll
+    assert link.read_ns - stamp > 50_000_000
+    peer.close()
