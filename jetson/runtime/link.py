@@ -245,7 +245,7 @@ class Link:
             if self.port is None:
                 return []
         early, self._early = self._early, []
-        self._arrival = {k: v for k, v in self._arrival.items() if k in {id(m) for m in early}}
+        self._arrival = {id(m): self._arrival[id(m)] for m in early if id(m) in self._arrival}
         msgs = early + self._read(now)
         if self.port is None:
             return []
