@@ -7,7 +7,7 @@ trailer = CRC-16/CCITT-FALSE of the COBS bytes in 3 zero-free bytes. See protoco
 
 import struct
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
 MAX_FRAME_BYTES = 64
 HEADER_BYTES = 4
 TRAILER_BYTES = 3
@@ -20,7 +20,7 @@ MESSAGES = {
            ()),
     0x02: ('Command', '<hhB', 5,
            ('drive_duty', 'steer_duty', 'flags'),
-           ((0, -10000, 10000), (1, -10000, 10000), (2, 0, 7))),
+           ((0, -10000, 10000), (1, -10000, 10000), (2, 0, 15))),
     0x03: ('Feedback', '<IiiHHHHH', 22,
            ('mcu_time_us', 'drive_count', 'steer_count', 'last_cmd_seq', 'battery_mv',
              'steer_sensor', 'status', 'faults'),
@@ -37,11 +37,11 @@ MESSAGES = {
            ('sample', 't_ms', 'x', 'y', 'theta', 'v', 'omega', 'delta', 'x_r', 'y_r', 'v_r',
              'omega_r'),
            ()),
-    0x07: ('TelemetryControl', '<IfffffffffhHHHHH', 52,
+    0x07: ('TelemetryControl', '<IfffffffffhHHHHHBB', 54,
            ('sample', 'e_v', 'e_omega', 'torque_drive', 'torque_steer', 'k1_v', 'k1_omega', 'k2_v',
              'k2_omega', 'eps_hat', 'period_error_us', 'compute_us', 'deadline_misses',
-             'battery_mv', 'status', 'faults'),
-           ()),
+             'battery_mv', 'status', 'faults', 'mode', 'reason'),
+           ((16, 0, 5), (17, 0, 16))),
     0x08: ('Ping', '<I', 4,
            ('host_time_us',),
            ()),
@@ -63,7 +63,7 @@ CAPABILITIES = {'STEER_SENSOR': 1,
  'PING_PONG': 8,
  'ESTOP_INPUT': 16,
  'BRAKE': 32}
-COMMANDFLAGS = {'ENABLE': 1, 'BRAKE': 2, 'ESTOP': 4}
+COMMANDFLAGS = {'ENABLE': 1, 'BRAKE': 2, 'ESTOP': 4, 'RESET': 8}
 STATUS = {'ARMED': 1,
  'ESTOP': 2,
  'WATCHDOG_TRIPPED': 4,
@@ -89,6 +89,24 @@ FAULTS = {'WATCHDOG': 1,
  'RELAY_OVERFLOW': 4096,
  'VERSION': 8192}
 CONFIGRESULT = {'OK': 0, 'CLAMPED': 1, 'REJECTED': 2, 'BUSY': 3}
+RUNMODE = {'DISCONNECTED': 0, 'STARTING': 1, 'ARMED': 2, 'ESTOP': 3, 'TRIPPED': 4, 'IDLE': 5}
+STOPREASON = {'NONE': 0,
+ 'NOT_CONNECTED': 1,
+ 'LINK_DOWN': 2,
+ 'STALE_FEEDBACK': 3,
+ 'MCU_WATCHDOG': 4,
+ 'MCU_NOT_ARMED': 5,
+ 'ESTOP': 6,
+ 'NONFINITE': 7,
+ 'SPEED_LIMIT': 8,
+ 'STEER_LIMIT': 9,
+ 'STEER_RATE_LIMIT': 10,
+ 'LOW_BATTERY': 11,
+ 'MCU_FAULT': 12,
+ 'BATTERY_SENSE': 13,
+ 'AWAITING_ARM': 14,
+ 'NO_REFERENCE': 15,
+ 'OPERATOR': 16}
 FAULTCODE = {'WATCHDOG': 0,
  'ESTOP_INPUT': 1,
  'RX_OVERRUN': 2,

@@ -14,7 +14,8 @@ class CommandFlags(IntFlag):
 
     ENABLE = 1 << 0  # drive the H-bridges with the commanded duties (else coast, duty 0)
     BRAKE = 1 << 1  # short both motor terminals (active brake); overrides the duties
-    ESTOP = 1 << 2  # emergency stop: outputs off and latched until a Command without ESTOP and a re-arm
+    ESTOP = 1 << 2  # emergency stop: outputs off, Status.ESTOP latched until a RESET (PROTOCOL.md 6)
+    RESET = 1 << 3  # clear a latched e-stop; honoured only with ESTOP clear and the e-stop input closed; never arms
 
 
 class Status(IntFlag):
@@ -68,6 +69,39 @@ class FaultCode(IntEnum):
     LOOP_OVERRUN = 11
     RELAY_OVERFLOW = 12
     VERSION = 13
+
+
+class RunMode(IntEnum):
+    """TelemetryControl.mode: the host runtime's supervisor mode."""
+
+    DISCONNECTED = 0  # no link to the MCU
+    STARTING = 1  # handshake done, zero commands until enough fresh feedback, then ARMED
+    ARMED = 2  # the controller drives the motors
+    ESTOP = 3  # e-stop latched (MCU or host); needs a reset and an operator's arm request
+    TRIPPED = 4  # a latched supervisor trip; needs an operator's arm request
+    IDLE = 5  # connected and disarmed: waiting for an operator's arm request
+
+
+class StopReason(IntEnum):
+    """TelemetryControl.reason: why the runtime is not driving (NONE while armed)."""
+
+    NONE = 0
+    NOT_CONNECTED = 1
+    LINK_DOWN = 2
+    STALE_FEEDBACK = 3
+    MCU_WATCHDOG = 4
+    MCU_NOT_ARMED = 5
+    ESTOP = 6
+    NONFINITE = 7
+    SPEED_LIMIT = 8
+    STEER_LIMIT = 9
+    STEER_RATE_LIMIT = 10
+    LOW_BATTERY = 11
+    MCU_FAULT = 12
+    BATTERY_SENSE = 13  # the config says the battery sense is wired, the MCU reads none
+    AWAITING_ARM = 14  # no operator's arm request yet
+    NO_REFERENCE = 15  # nothing to follow (no trajectory, no navigation input)
+    OPERATOR = 16  # the operator disarmed
 
 
 class Capabilities(IntFlag):

@@ -19,7 +19,7 @@ from typing import Any
 
 from . import flags as F
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2  # 2: latched e-stop cleared by CommandFlags.RESET; TelemetryControl mode, reason
 MAX_FRAME_BYTES = 64  # a whole frame on the wire, delimiter included: the Mega's RX buffer
 HEADER_BYTES = 4  # version u8, type u8, seq u16
 TRAILER_BYTES = 3  # the CRC-16 in three zero-free bytes (protocol.crc.trailer)
@@ -147,7 +147,7 @@ class Command:
                            doc="rear drive PWM duty, +-10000 = +-100 %, sign = direction")
     steer_duty: int = wire("i16", lo=-10000, hi=10000, unit="1e-4",
                            doc="steering PWM duty, +-10000 = +-100 %, sign = direction")
-    flags: int = wire("u8", hi=0x07, doc="CommandFlags: bit0 ENABLE, bit1 BRAKE, bit2 ESTOP",
+    flags: int = wire("u8", hi=0x0F, doc="CommandFlags: bit0 ENABLE, bit1 BRAKE, bit2 ESTOP, bit3 RESET",
                       enum=F.CommandFlags)
 
 
@@ -239,6 +239,9 @@ class TelemetryControl:
     battery_mv: int = wire("u16", unit="mV")
     status: int = wire("u16", doc="Status bits of the last Feedback", enum=F.Status)
     faults: int = wire("u16", doc="Faults bits of the last Feedback", enum=F.Faults)
+    mode: int = wire("u8", hi=max(F.RunMode), doc="RunMode: the runtime's supervisor mode", enum=F.RunMode)
+    reason: int = wire("u8", hi=max(F.StopReason), doc="StopReason: why it is not driving (0 while armed)",
+                       enum=F.StopReason)
 
 
 @message(0x08, "host->mcu")

@@ -29,7 +29,7 @@ def f32(x: float) -> float:
 def examples() -> list:
     """One realistic message of each type, then edge values."""
     return [
-        P.Hello(seq=0, protocol_version=1, fw_major=1, fw_minor=2, fw_patch=3, build_id=0x5EED1234,
+        P.Hello(seq=0, protocol_version=P.PROTOCOL_VERSION, fw_major=1, fw_minor=2, fw_patch=3, build_id=0x5EED1234,
                 capabilities=int(P.Capabilities.BATTERY_SENSE | P.Capabilities.TELEMETRY_RELAY
                                  | P.Capabilities.PING_PONG)),
         P.Command(seq=513, drive_duty=2500, steer_duty=-1200, flags=int(P.CommandFlags.ENABLE)),
@@ -46,7 +46,8 @@ def examples() -> list:
         P.TelemetryControl(seq=515, sample=1500, e_v=f32(0.012), e_omega=f32(-0.003), torque_drive=f32(0.42),
                            torque_steer=f32(-0.07), k1_v=f32(2.5), k1_omega=f32(1.75), k2_v=f32(0.6),
                            k2_omega=f32(0.4), eps_hat=f32(0.05), period_error_us=-35, compute_us=412,
-                           deadline_misses=0, battery_mv=11_870, status=int(P.Status.ARMED), faults=0),
+                           deadline_misses=0, battery_mv=11_870, status=int(P.Status.ARMED), faults=0,
+                           mode=int(P.RunMode.ARMED), reason=int(P.StopReason.NONE)),
         P.Ping(seq=516, host_time_us=987_654_321),
         P.Pong(seq=1028, host_time_us=987_654_321, mcu_time_us=12_350_000),
         P.Fault(seq=1029, code=int(P.FaultCode.WATCHDOG), detail=100_250, mcu_time_us=12_400_000),
@@ -55,6 +56,7 @@ def examples() -> list:
         P.Command(seq=0xFFFF, drive_duty=-10000, steer_duty=10000,
                   flags=int(P.CommandFlags.ENABLE | P.CommandFlags.BRAKE | P.CommandFlags.ESTOP)),
         P.Command(seq=0, drive_duty=0, steer_duty=0, flags=0),
+        P.Command(seq=7, drive_duty=0, steer_duty=0, flags=int(P.CommandFlags.RESET)),
         P.Feedback(seq=0xFFFF, mcu_time_us=0xFFFFFFFF, drive_count=-0x80000000, steer_count=0x7FFFFFFF,
                    last_cmd_seq=0xFFFF, battery_mv=0xFFFF, steer_sensor=0, status=0xFFFF,
                    faults=int(P.Faults.WATCHDOG | P.Faults.RX_FRAME)),

@@ -113,7 +113,7 @@ def test_every_message_fits_the_mega_buffer():
         assert spec.size <= MAX_PAYLOAD_BYTES
         frame = protocol.encode(sample_message(spec))
         assert len(frame) == spec.wire_bytes <= protocol.MAX_FRAME_BYTES
-    assert max(s.wire_bytes for s in MESSAGES.values()) == 61  # TelemetryControl
+    assert max(s.wire_bytes for s in MESSAGES.values()) == 63  # TelemetryControl
 
 
 @pytest.mark.parametrize("spec", list(MESSAGES.values()), ids=lambda s: s.name)
@@ -155,6 +155,7 @@ def test_decoder_splits_stream_in_any_chunking():
 
 
 def test_counters_for_each_kind_of_rejection():
+    V = protocol.PROTOCOL_VERSION
     dec = protocol.Decoder()
     good = protocol.encode(protocol.Ping(seq=1, host_time_us=5))
 
@@ -166,10 +167,10 @@ def test_counters_for_each_kind_of_rejection():
     bad_crc[5] ^= 0x40
     stream = (bytes(bad_crc)                                            # crc
               + b"\x09\x01\x00"                                         # framing (code past end)
-              + frame(b"\x01\x7f\x02\x00")                              # unknown type
-              + frame(b"\x01\x08\x03\x00\x01")                          # bad length
-              + frame(b"\x02\x08\x04\x00" + b"\x00" * 4)                # version mismatch
-              + frame(struct.pack("<BBHhhB", 1, 2, 6, 10001, 0, 1))     # duty out of range
+              + frame(bytes([V]) + b"\x7f\x02\x00")                      # unknown type
+              + frame(bytes([V]) + b"\x08\x03\x00\x01")                  # bad length
+              + frame(bytes([V + 1]) + b"\x08\x04\x00" + b"\x00" * 4)    # version mismatch
+              + frame(struct.pack("<BBHhhB", V, 2, 6, 10001, 0, 1))     # duty out of range
               + b"\xAA" * 200 + b"\x00"                                  # over-long garbage
               + good)
     got = dec.feed(stream)
@@ -209,7 +210,7 @@ def test_encoder_stamps_wrapping_sequence():
 @pytest.mark.parametrize("msg", [
     protocol.Command(drive_duty=10001),
     protocol.Command(steer_duty=-10001),
-    protocol.Command(flags=8),
+    protocol.Command(flags=0x10),
     protocol.Command(drive_duty=1.5),
     protocol.Feedback(battery_mv=70000),
     protocol.Ping(host_time_us=-1),
@@ -233,6 +234,6 @@ def test_incompatible_hello_is_delivered_and_refused():
     dec = protocol.Decoder()
     (hello,) = dec.feed(frame)
     assert dec.stats.version_mismatch == 1
-    with pytest.raises(protocol.IncompatiblePeer, match="v9.*v1"):
+    with pytest.raises(protocol.IncompatiblePeer, match=f"v9.*v{protocol.PROTOCOL_VERSION}"):
         protocol.check_hello(hello)
     protocol.check_hello(protocol.Hello())

@@ -42,7 +42,7 @@ def test_cpp_encodes_the_golden_bytes(codec_tool):
 
 
 def test_cpp_refuses_out_of_range_commands(codec_tool):
-    lines = "2 0 1127000000\n2 0 00001127" "00\n2 0 0000000008\n"  # duty 10001, steer 10001, flag bit 3
+    lines = "2 0 1127000000\n2 0 00001127" "00\n2 0 0000000010\n"  # duty 10001, steer 10001, flag bit 4
     proc = subprocess.run([str(codec_tool), "encode"], input=lines, capture_output=True, text=True,
                           check=True, timeout=60)
     assert proc.stdout.split() == ["ERR", "ERR", "ERR"]

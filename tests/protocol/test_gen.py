@@ -9,6 +9,7 @@ import sys
 import pytest
 from protocol_testlib import REPO
 
+import protocol
 from protocol import gen
 
 pytestmark = pytest.mark.timeout(60)
@@ -26,7 +27,8 @@ def test_check_names_each_stale_file(tmp_path):
         shutil.copy(REPO / rel, tmp_path / rel)
     assert gen.run(check=True, repo=tmp_path) == []
     header = tmp_path / gen.CPP_HEADER
-    header.write_text(header.read_text().replace("PROTOCOL_VERSION = 1", "PROTOCOL_VERSION = 2"))
+    v = protocol.PROTOCOL_VERSION
+    header.write_text(header.read_text().replace(f"PROTOCOL_VERSION = {v}", f"PROTOCOL_VERSION = {v + 1}"))
     (tmp_path / gen.MPY_MODULE).unlink()
     assert sorted(gen.run(check=True, repo=tmp_path)) == sorted([gen.CPP_HEADER, gen.MPY_MODULE])
     assert sorted(gen.run(check=False, repo=tmp_path)) == sorted([gen.CPP_HEADER, gen.MPY_MODULE])

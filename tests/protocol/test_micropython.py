@@ -31,6 +31,12 @@ def vectors_text():
     return (VECTORS / "frames.json").read_text(), (VECTORS / "rejects.json").read_text()
 
 
+def vector_summary() -> str:
+    """What mpy_check prints when every golden vector passes."""
+    frames, rejects = (json.loads(t) for t in vectors_text())
+    return f"ok frames={len(frames)} rejects={len(rejects)}"
+
+
 def streams(n: int, seed: int) -> list[bytes]:
     rng = random.Random(seed)
     return [random_stream(rng) for _ in range(n)]
@@ -49,7 +55,7 @@ def test_on_cpython_matches_vectors_and_python_codec():
     cp = load_file("clmr_protocol_esp32", MODULE)
     batch = streams(400, 7)
     summary, out = check.check(cp, *vectors_text(), batch)
-    assert summary == "ok frames=16 rejects=17"
+    assert summary == vector_summary()
     assert [([list(r) for r in rows], st) for rows, st in out] == expected(batch)
 
 
@@ -75,7 +81,7 @@ print(json.dumps([[[list(r) for r in rows], st] for rows, st in out]))
     stdout = run_micropython(script, modules={"clmr_protocol": MODULE, "mpy_check": CHECK}, files=files)
     impl, summary, payload = stdout.strip().splitlines()
     assert impl == "micropython"
-    assert summary == "ok frames=16 rejects=17"
+    assert summary == vector_summary()
     got = json.loads(payload)
     want = [[rows, st] for rows, st in expected(batch)]
     assert got == want

@@ -200,7 +200,7 @@ static int run_selftest() {
   bad.drive_duty = 10001;
   CHECK(encode(bad, out, sizeof out) == 0);
   bad = c;
-  bad.flags = 8;
+  bad.flags = 0x10;  // first undefined CommandFlags bit
   CHECK(encode(bad, out, sizeof out) == 0);
 
   // an over-long run is one framing error; the next frame after a delimiter is recovered

@@ -19,13 +19,13 @@
 namespace clmr {
 namespace proto {
 
-static const uint8_t PROTOCOL_VERSION = 1;
+static const uint8_t PROTOCOL_VERSION = 2;
 static const uint8_t MAX_FRAME_BYTES = 64;    // whole frame on the wire, delimiter included
 static const uint8_t MAX_PART_BYTES = 64 - 1;  // COBS bytes + trailer, before the delimiter
 static const uint8_t MAX_RAW_BYTES = 59;      // header + payload
 static const uint8_t HEADER_BYTES = 4;
 static const uint8_t TRAILER_BYTES = 3;
-static const uint8_t MAX_PAYLOAD_BYTES = 52;  // largest payload in the table
+static const uint8_t MAX_PAYLOAD_BYTES = 54;  // largest payload in the table
 static const uint16_t CRC_INIT = 0xFFFF;
 static const uint16_t CRC_POLY = 0x1021;
 static const uint16_t CRC_CHECK = 0x29B1;  // crc16("123456789")
@@ -218,6 +218,7 @@ namespace CommandFlags {
 static const uint8_t ENABLE = 0x1;
 static const uint8_t BRAKE = 0x2;
 static const uint8_t ESTOP = 0x4;
+static const uint8_t RESET = 0x8;
 }  // namespace CommandFlags
 
 /** Feedback.status: the Mega's current state (not latched). */
@@ -259,6 +260,37 @@ static const uint8_t CLAMPED = 0x1;
 static const uint8_t REJECTED = 0x2;
 static const uint8_t BUSY = 0x3;
 }  // namespace ConfigResult
+
+/** TelemetryControl.mode: the host runtime's supervisor mode. */
+namespace RunMode {
+static const uint8_t DISCONNECTED = 0x0;
+static const uint8_t STARTING = 0x1;
+static const uint8_t ARMED = 0x2;
+static const uint8_t ESTOP = 0x3;
+static const uint8_t TRIPPED = 0x4;
+static const uint8_t IDLE = 0x5;
+}  // namespace RunMode
+
+/** TelemetryControl.reason: why the runtime is not driving (NONE while armed). */
+namespace StopReason {
+static const uint8_t NONE = 0x0;
+static const uint8_t NOT_CONNECTED = 0x1;
+static const uint8_t LINK_DOWN = 0x2;
+static const uint8_t STALE_FEEDBACK = 0x3;
+static const uint8_t MCU_WATCHDOG = 0x4;
+static const uint8_t MCU_NOT_ARMED = 0x5;
+static const uint8_t ESTOP = 0x6;
+static const uint8_t NONFINITE = 0x7;
+static const uint8_t SPEED_LIMIT = 0x8;
+static const uint8_t STEER_LIMIT = 0x9;
+static const uint8_t STEER_RATE_LIMIT = 0xA;
+static const uint8_t LOW_BATTERY = 0xB;
+static const uint8_t MCU_FAULT = 0xC;
+static const uint8_t BATTERY_SENSE = 0xD;
+static const uint8_t AWAITING_ARM = 0xE;
+static const uint8_t NO_REFERENCE = 0xF;
+static const uint8_t OPERATOR = 0x10;
+}  // namespace StopReason
 
 /** Fault.code: which fault happened; the value is the bit index in :class:`Faults`. */
 namespace FaultCode {
@@ -338,7 +370,7 @@ struct Command {
   uint16_t seq;  // header sequence number
   int16_t drive_duty;  // rear drive PWM duty, +-10000 = +-100 %, sign = direction; [1e-4]
   int16_t steer_duty;  // steering PWM duty, +-10000 = +-100 %, sign = direction; [1e-4]
-  uint8_t flags;  // CommandFlags: bit0 ENABLE, bit1 BRAKE, bit2 ESTOP
+  uint8_t flags;  // CommandFlags: bit0 ENABLE, bit1 BRAKE, bit2 ESTOP, bit3 RESET
 };
 inline void pack(const Command& m, uint8_t* p) {
   detail::put_i16(p + 0, m.drive_duty);
@@ -356,7 +388,7 @@ inline bool valid(const Command& m) {
          m.drive_duty <= 10000 &&
          m.steer_duty >= -10000 &&
          m.steer_duty <= 10000 &&
-         m.flags <= 7;
+         m.flags <= 15;
 }
 
 /** 0x03 Feedback (mcu->host): State of the Mega, sent every feedback period. */
@@ -524,7 +556,7 @@ inline bool valid(const TelemetryState& m) {
 /** 0x07 TelemetryControl (host->mcu->esp32): Telemetry, second half: errors, torques, adaptive gains and loop statistics of one sample. */
 struct TelemetryControl {
   static const uint8_t TYPE = 0x07;
-  static const uint8_t PAYLOAD_BYTES = 52;
+  static const uint8_t PAYLOAD_BYTES = 54;
   uint16_t seq;  // header sequence number
   uint32_t sample;  // control sample index (matches TelemetryState.sample)
   float e_v;  // velocity error; [m/s]
@@ -542,6 +574,8 @@ struct TelemetryControl {
   uint16_t battery_mv;  // [mV]
   uint16_t status;  // Status bits of the last Feedback
   uint16_t faults;  // Faults bits of the last Feedback
+  uint8_t mode;  // RunMode: the runtime's supervisor mode
+  uint8_t reason;  // StopReason: why it is not driving (0 while armed)
 };
 inline void pack(const TelemetryControl& m, uint8_t* p) {
   detail::put_u32(p + 0, m.sample);
@@ -560,6 +594,8 @@ inline void pack(const TelemetryControl& m, uint8_t* p) {
   detail::put_u16(p + 46, m.battery_mv);
   detail::put_u16(p + 48, m.status);
   detail::put_u16(p + 50, m.faults);
+  detail::put_u8(p + 52, m.mode);
+  detail::put_u8(p + 53, m.reason);
 }
 inline void unpack(const uint8_t* p, TelemetryControl& m) {
   m.sample = detail::get_u32(p + 0);
@@ -578,11 +614,13 @@ inline void unpack(const uint8_t* p, TelemetryControl& m) {
   m.battery_mv = detail::get_u16(p + 46);
   m.status = detail::get_u16(p + 48);
   m.faults = detail::get_u16(p + 50);
+  m.mode = detail::get_u8(p + 52);
+  m.reason = detail::get_u8(p + 53);
 }
 /** Field ranges of the table (false: the decoder counts bad_value, encode() refuses). */
 inline bool valid(const TelemetryControl& m) {
-  (void)m;
-  return true;
+  return m.mode <= 5 &&
+         m.reason <= 16;
 }
 
 /** 0x08 Ping (host->mcu): Latency probe; answered by Pong. */
