@@ -15,7 +15,7 @@ class CommandFlags(IntFlag):
     ENABLE = 1 << 0  # drive the H-bridges with the commanded duties (else coast, duty 0)
     BRAKE = 1 << 1  # short both motor terminals (active brake); overrides the duties
     ESTOP = 1 << 2  # emergency stop: outputs off, Status.ESTOP latched until a RESET (PROTOCOL.md 6)
-    RESET = 1 << 3  # clear a latched e-stop; honoured only with ESTOP clear and the e-stop input closed; never arms
+    RESET = 1 << 3  # clear a latched e-stop (ESTOP clear, e-stop input closed); never arms by itself
 
 
 class Status(IntFlag):

@@ -29,7 +29,8 @@ def f32(x: float) -> float:
 def examples() -> list:
     """One realistic message of each type, then edge values."""
     return [
-        P.Hello(seq=0, protocol_version=P.PROTOCOL_VERSION, fw_major=1, fw_minor=2, fw_patch=3, build_id=0x5EED1234,
+        P.Hello(seq=0, protocol_version=P.PROTOCOL_VERSION,
+                fw_major=1, fw_minor=2, fw_patch=3, build_id=0x5EED1234,
                 capabilities=int(P.Capabilities.BATTERY_SENSE | P.Capabilities.TELEMETRY_RELAY
                                  | P.Capabilities.PING_PONG)),
         P.Command(seq=513, drive_duty=2500, steer_duty=-1200, flags=int(P.CommandFlags.ENABLE)),
