@@ -49,6 +49,7 @@ __all__ = [
     "Capabilities", "Command", "CommandFlags", "Config", "ConfigAck", "ConfigResult", "Decoder",
     "DecoderStats", "EncodeError", "Encoder", "Fault", "FaultCode", "Faults", "Feedback", "Hello",
     "IncompatiblePeer", "Log", "LogCode", "LogLevel", "MAX_FRAME_BYTES", "MESSAGES", "PROTOCOL_VERSION",
-    "Ping", "Pong", "RunMode", "Status", "StopReason", "TelemetryControl", "TelemetryState", "check_hello", "decode_frame",
+    "Ping", "Pong", "RunMode", "Status", "StopReason", "TelemetryControl", "TelemetryState", "check_hello",
+    "decode_frame",
     "encode", "encode_payload", "spec_of",
 ]
