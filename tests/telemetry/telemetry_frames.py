@@ -15,6 +15,8 @@ import tty
 from pathlib import Path
 
 from protocol import Status, TelemetryControl, TelemetryState, encode
+from protocol.flags import RunMode, StopReason
+from protocol.messages import spec_of
 
 FORWARDER_DIR = Path(__file__).resolve().parents[2] / "esp32"
 if str(FORWARDER_DIR) not in sys.path:
@@ -37,7 +39,8 @@ def messages(i: int) -> tuple[TelemetryState, TelemetryControl]:
                                k2_v=10.0 + 0.5 * i, k2_omega=9.0, eps_hat=0.001 * i,
                                period_error_us=(i % 50) - 25, compute_us=300 + i % 100,
                                deadline_misses=i // 100, battery_mv=12400 - i % 1000, status=status,
-                               faults=i % 3)
+                               faults=i % 3, mode=list(RunMode)[i % len(RunMode)],
+                               reason=list(StopReason)[i % len(StopReason)])
     return state, control
 
 
@@ -47,17 +50,19 @@ def frames(i: int) -> bytes:
 
 
 def expected(i: int) -> dict:
-    """The database record of sample i (floats as f32, so compare with :func:`close`)."""
+    """The database record of sample i (floats as f32, so compare with :func:`close`): every field
+    of the protocol's two telemetry messages, battery in V, armed and estop from the status bits."""
     state, control = messages(i)
     rec = {"i": i, "t": state.t_ms / 1000.0}
-    for name in ("x", "y", "theta", "v", "omega", "delta", "x_r", "y_r", "v_r", "omega_r"):
-        rec[name] = f32(getattr(state, name))
-    for name in ("e_v", "e_omega", "torque_drive", "torque_steer", "k1_v", "k1_omega", "k2_v", "k2_omega",
-                 "eps_hat"):
-        rec[name] = f32(getattr(control, name))
-    for name in ("period_error_us", "compute_us", "deadline_misses", "status", "faults"):
-        rec[name] = getattr(control, name)
-    rec["battery_v"] = control.battery_mv / 1000.0
+    for msg, skip in ((state, ("sample", "t_ms")), (control, ("sample",))):
+        for field in spec_of(msg).fields:
+            value = getattr(msg, field.name)
+            if field.name in skip:
+                continue
+            if field.name == "battery_mv":
+                rec["battery_v"] = value / 1000.0
+            else:
+                rec[field.name] = f32(value) if field.kind == "f32" else int(value)
     rec["armed"] = bool(control.status & Status.ARMED)
     rec["estop"] = bool(control.status & Status.ESTOP)
     return rec
