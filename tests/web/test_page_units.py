@@ -14,6 +14,7 @@ pytestmark = [pytest.mark.browser, pytest.mark.timeout(60)]
 
 ROOT = Path(__file__).resolve().parents[2]
 WEB = ROOT / "web"
+ESP32 = ROOT / "esp32"
 NODE = shutil.which("node")
 
 
@@ -41,8 +42,46 @@ def test_vendored_chart_library_matches_the_lock_file():
 def test_flag_names_are_generated_from_the_protocol_table():
     proc = _run(sys.executable, str(WEB / "tools" / "export_flags.py"), "--check")
     assert proc.returncode == 0, proc.stderr
-    from protocol.flags import Faults, Status
+    from protocol.flags import Faults, RunMode, Status, StopReason
 
     text = (WEB / "js" / "protocol_flags.js").read_text()
-    for flag in (*Status, *Faults):
+    for flag in (*Status, *Faults, *RunMode, *StopReason):
         assert f'"{int(flag)}": "{flag.name}"' in text
+
+
+def _page_sample_keys() -> tuple[list[str], list[str]]:
+    """NUMBER_KEYS and BOOL_KEYS as the page's own module exports them (run under node)."""
+    assert NODE, "node is needed to read the page's modules"
+    script = ('import { NUMBER_KEYS, BOOL_KEYS } from "./web/js/samples.js";'
+              "console.log(JSON.stringify([NUMBER_KEYS, BOOL_KEYS]));")
+    proc = _run(NODE, "--input-type=module", "-e", script)
+    assert proc.returncode == 0, proc.stderr
+    numbers, bools = json.loads(proc.stdout)
+    return numbers, bools
+
+
+def _forwarder_record() -> dict:
+    """The record the ESP32 forwarder (esp32/telemetry_sample.py) makes of a complete sample."""
+    if str(ESP32) not in sys.path:
+        sys.path.insert(0, str(ESP32))
+    import telemetry_sample as ts
+
+    state = dict({name: 1 for name in ts.STATE_FIELDS}, type="TelemetryState", sample=7, t_ms=140)
+    control = dict({name: 1 for name in ts.CONTROL_FIELDS}, type="TelemetryControl", sample=7)
+    record, dropped = ts.record(ts.pack(state, control))
+    assert dropped == 0
+    return record
+
+
+def test_the_page_reads_every_key_the_forwarder_writes_and_no_other():
+    """samples.js NUMBER_KEYS / BOOL_KEYS against the forwarder's record of a complete sample, and
+    the page tests' writer against both, so that the three layouts cannot drift apart."""
+    from web_writer import circle_sample
+
+    numbers, bools = _page_sample_keys()
+    record = _forwarder_record()
+    assert len(set(numbers)) == len(numbers) and not set(numbers) & set(bools)
+    assert set(numbers) == {k for k, v in record.items() if not isinstance(v, bool)}
+    assert set(bools) == {k for k, v in record.items() if isinstance(v, bool)}
+    assert {"mode", "reason"} <= set(numbers)
+    assert set(circle_sample(0, 0.0)) == set(record)

@@ -15,6 +15,8 @@ from dataclasses import dataclass
 import firebase_admin
 from firebase_admin import db
 
+from protocol.flags import RunMode, StopReason
+
 
 def sample_key(i: int) -> str:
     """Database key of sample i (zero-padded to 10 digits, the layout's ordering rule)."""
@@ -39,7 +41,7 @@ def circle_sample(i: int, t: float) -> dict:
         "k2_omega": 10 * (1 + 0.5 * err), "eps_hat": 0.5 * (1 - math.exp(-t)),
         "period_error_us": 40 * math.sin(7 * t), "compute_us": 300 + 50 * math.sin(5 * t),
         "deadline_misses": 0, "battery_v": 12.4 - 0.01 * t, "status": 0b1_0111_0001, "faults": 0,
-        "armed": True, "estop": False,
+        "armed": True, "estop": False, "mode": int(RunMode.ARMED), "reason": int(StopReason.NONE),
     }
 
 

@@ -37,7 +37,7 @@ function tick() {
     nowMs: now,
     staleMs: app.settings.stale * 1000,
   });
-  view.showBadges(feed.connection, feed.detail || feed.error, state);
+  view.showBadges(feed.connection, feed.detail || feed.error, state, feed.sample);
   view.showAge(feed.lastChangeMs, now);
   view.showForwarder(feed.forwarder, now);
   view.showCounts(feed.buffer, buffer(), app.charts.points);

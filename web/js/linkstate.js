@@ -1,3 +1,5 @@
+import { reasonName, RUN_MODE } from "./flags.js";
+
 // What the page says about its data: one of
 //   "disconnected"  no working stream to the database
 //   "connecting"    a stream is being opened
@@ -36,3 +38,29 @@ export const STATE_TEXT = Object.freeze({
   stale: "stale",
   live: "live",
 });
+
+const ALARM_TEXT = Object.freeze({ estop: "e-stop", tripped: "tripped" });
+
+/**
+ * Whether the robot's latest sample says it is stopped by an e-stop ("estop": the runtime's mode
+ * or the MCU's latched ESTOP bit) or by a latched supervisor trip ("tripped"); "" otherwise.
+ */
+export function robotAlarm(sample) {
+  if (!sample) return "";
+  if (sample.mode === RUN_MODE.ESTOP || sample.estop === true) return "estop";
+  if (sample.mode === RUN_MODE.TRIPPED) return "tripped";
+  return "";
+}
+
+/**
+ * What the header's data badge says: the data state's text, except that live data from a robot
+ * that is e-stopped or tripped says so, with the stop reason ("tripped: speed_limit").
+ * Returns {alarm, text}; alarm is "estop" | "tripped" | "".
+ */
+export function headline(state, sample) {
+  const alarm = state === "live" ? robotAlarm(sample) : "";
+  if (!alarm) return { alarm, text: STATE_TEXT[state] };
+  const why = reasonName(sample.reason);
+  const said = why === null || why === "none" || why === alarm; // "e-stop: estop" says nothing more
+  return { alarm, text: said ? ALARM_TEXT[alarm] : `${ALARM_TEXT[alarm]}: ${why}` };
+}

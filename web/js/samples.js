@@ -1,11 +1,15 @@
 // Telemetry samples as the forwarder stores them (`/robots/{robot}/runs/{run}/samples/{key}`):
 // validation, sample keys, and an ordered buffer feeding the charts.
 
-/** Numeric sample fields (SI units) in the agreed database layout. */
+/**
+ * Numeric sample fields (SI units) in the agreed database layout (the ESP32's record,
+ * esp32/telemetry_sample.py; tests/web/test_page_units.py checks they match). `mode` and `reason`
+ * are RunMode and StopReason codes, named by flags.js.
+ */
 export const NUMBER_KEYS = Object.freeze([
   "i", "t", "x", "y", "theta", "v", "omega", "delta", "x_r", "y_r", "v_r", "omega_r",
   "e_v", "e_omega", "torque_drive", "torque_steer", "k1_v", "k1_omega", "k2_v", "k2_omega", "eps_hat",
-  "period_error_us", "compute_us", "deadline_misses", "battery_v", "status", "faults",
+  "period_error_us", "compute_us", "deadline_misses", "battery_v", "status", "faults", "mode", "reason",
 ]);
 export const BOOL_KEYS = Object.freeze(["armed", "estop"]);
 

@@ -1,6 +1,6 @@
 // Writes the status cards and badges. DOM only: every value arrives already validated.
-import { faultNames, hex, statusNames } from "./flags.js";
-import { STATE_TEXT } from "./linkstate.js";
+import { faultNames, hex, modeName, reasonName, statusNames } from "./flags.js";
+import { headline, robotAlarm, STATE_TEXT } from "./linkstate.js";
 
 const $ = (id) => document.getElementById(id);
 
@@ -16,6 +16,16 @@ function flag(id, value, label, state) {
   el.title = value === undefined ? "not reported" : String(value);
 }
 
+const MODE_FLAG = Object.freeze({ armed: "on", estop: "alarm", tripped: "alarm" });
+
+function showMode(s) {
+  const mode = modeName(s.mode);
+  const state = mode === null ? "unknown" : robotAlarm(s) ? "alarm" : MODE_FLAG[mode] || "off";
+  flag("run-mode", s.mode, mode ?? "–", state);
+  const reason = reasonName(s.reason);
+  flag("stop-reason", s.reason, reason ?? "–", reason === null ? "unknown" : reason === "none" ? "off" : state);
+}
+
 const num = (v, digits, unit = "") => (typeof v === "number" ? `${v.toFixed(digits)}${unit}` : "–");
 
 export function ageText(ms) {
@@ -25,16 +35,20 @@ export function ageText(ms) {
   return `${Math.round(ms / 60000)} min ago`;
 }
 
-export function showBadges(connection, detail, state) {
+/** The two header badges; sample (the latest, or null) turns a live "live" into "tripped"/"e-stop". */
+export function showBadges(connection, detail, state, sample) {
   const conn = $("conn-state");
   conn.dataset.state = connection;
   const words = { open: "connected", connecting: "connecting…", error: "not connected", closed: "closed" };
   text("conn-state", `database: ${words[connection] || connection}`);
   conn.title = detail || "stream to the database";
   const data = $("data-state");
+  const head = headline(state, sample);
   data.dataset.state = state;
-  text("data-state", STATE_TEXT[state]);
+  data.dataset.alarm = head.alarm;
+  text("data-state", head.text);
   document.body.dataset.dataState = state;
+  document.body.dataset.alarm = head.alarm;
   text("link-data", detail ? `${STATE_TEXT[state]} (${detail})` : STATE_TEXT[state]);
 }
 
@@ -57,9 +71,11 @@ export function showSample(s, run) {
     flag("armed", undefined, "–", "unknown");
     flag("estop", undefined, "–", "unknown");
     flag("faults", undefined, "–", "unknown");
+    showMode({});
     text("run-id", run || "–");
     return;
   }
+  showMode(s);
   flag("armed", s.armed, s.armed === undefined ? "–" : s.armed ? "ARMED" : "disarmed", s.armed ? "on" : "off");
   flag("estop", s.estop, s.estop === undefined ? "–" : s.estop ? "E-STOP" : "released", s.estop ? "alarm" : "off");
   text("battery", num(s.battery_v, 2, " V"));

@@ -3,8 +3,11 @@ import assert from "node:assert/strict";
 import { mock, test } from "node:test";
 
 import { equalBounds } from "../../../web/js/charts.js";
-import { bitNames, faultNames, hex, statusNames } from "../../../web/js/flags.js";
-import { changeTime, dataState } from "../../../web/js/linkstate.js";
+import {
+  bitNames, faultNames, hex, modeName, reasonName, RUN_MODE, statusNames,
+} from "../../../web/js/flags.js";
+import { changeTime, dataState, headline, robotAlarm, STATE_TEXT } from "../../../web/js/linkstate.js";
+import { RUN_MODES, STOP_REASONS } from "../../../web/js/protocol_flags.js";
 import { LiveFeed } from "../../../web/js/live.js";
 import { applyEvent, isKey, restUrl, splitPath, Subscription } from "../../../web/js/rtdb.js";
 import { cleanSample, rms, SampleBuffer, sampleKey } from "../../../web/js/samples.js";
@@ -74,6 +77,14 @@ test("applyEvent: put replaces, patch merges, null deletes, input untouched", ()
   assert.deepEqual(applyEvent({ a: 1 }, "keep-alive", "/", {}), { a: 1 });
 });
 
+test("cleanSample: mode and reason are numeric fields", () => {
+  const { sample, bad } = cleanSample({ ...good(1), mode: RUN_MODE.TRIPPED, reason: reason("SPEED_LIMIT") });
+  assert.deepEqual(bad, []);
+  assert.equal(sample.mode, RUN_MODE.TRIPPED);
+  assert.equal(sample.reason, reason("SPEED_LIMIT"));
+  assert.deepEqual(cleanSample({ ...good(1), mode: "tripped" }).bad, ["mode"]);
+});
+
 test("cleanSample: keeps finite numbers and booleans, names the rest", () => {
   const { sample, bad } = cleanSample({ ...good(3), v: "fast", omega: null, estop: "no", extra: 1 });
   assert.equal(sample.i, 3);
@@ -125,6 +136,36 @@ test("changeTime: the first snapshot counts from updated_ms, later changes from 
   assert.equal(changeTime({ initial: true, updatedMs: 5, nowMs: 100 }), 5);
   assert.equal(changeTime({ initial: true, updatedMs: 500, nowMs: 100 }), 100); // robot clock ahead
   assert.equal(changeTime({ initial: true, updatedMs: undefined, nowMs: 100 }), null);
+});
+
+const reason = (name) => Number(Object.keys(STOP_REASONS).find((v) => STOP_REASONS[v] === name));
+
+test("mode and reason: lower-case names from the protocol table, unknown codes by number", () => {
+  assert.equal(modeName(RUN_MODE.TRIPPED), "tripped");
+  assert.equal(modeName(RUN_MODE.ESTOP), "estop");
+  assert.equal(reasonName(reason("SPEED_LIMIT")), "speed_limit");
+  for (const [v, name] of Object.entries(RUN_MODES)) assert.equal(modeName(Number(v)), name.toLowerCase());
+  const unknown = Math.max(...Object.keys(STOP_REASONS).map(Number)) + 1;
+  assert.equal(reasonName(unknown), `reason ${unknown}`);
+  assert.equal(modeName(undefined), null);
+  assert.equal(modeName(2.5), null);
+});
+
+test("headline: live data from a tripped or e-stopped robot says so, with the reason", () => {
+  const tripped = { i: 1, t: 0, mode: RUN_MODE.TRIPPED, reason: reason("SPEED_LIMIT"), estop: false };
+  assert.deepEqual(headline("live", tripped), { alarm: "tripped", text: "tripped: speed_limit" });
+  assert.deepEqual(headline("live", { ...tripped, reason: reason("NONE") }), { alarm: "tripped", text: "tripped" });
+  const estop = { i: 1, t: 0, mode: RUN_MODE.ESTOP, reason: reason("ESTOP"), estop: true };
+  assert.deepEqual(headline("live", estop), { alarm: "estop", text: "e-stop" });
+  // the MCU's latched e-stop bit alone (a runtime that does not report its mode yet)
+  assert.equal(robotAlarm({ i: 1, t: 0, estop: true }), "estop");
+  assert.equal(robotAlarm({ ...estop, mode: RUN_MODE.TRIPPED }), "estop"); // the e-stop outranks a trip
+  const armed = { i: 1, t: 0, mode: RUN_MODE.ARMED, reason: reason("NONE"), estop: false };
+  assert.deepEqual(headline("live", armed), { alarm: "", text: STATE_TEXT.live });
+  assert.deepEqual(headline("live", null), { alarm: "", text: STATE_TEXT.live });
+  // old data is called stale whatever it said (the Drive card keeps the last mode)
+  assert.deepEqual(headline("stale", tripped), { alarm: "", text: STATE_TEXT.stale });
+  assert.deepEqual(headline("disconnected", estop), { alarm: "", text: STATE_TEXT.disconnected });
 });
 
 test("flags: names from the protocol table, unknown bits by number", () => {
