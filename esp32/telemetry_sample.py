@@ -57,8 +57,8 @@ def record(packed):
     """The database record of a packed sample and the number of fields left out as non-finite.
 
     Keys (agreed layout): i, t (s), the state fields, the control fields with battery_v (V)
-    instead of battery_mv, armed and estop from the status bits. A half that never arrived is
-    left out (its keys are absent).
+    instead of battery_mv (mode and reason stay RunMode and StopReason codes), armed and estop
+    from the status bits. A half that never arrived is left out (its keys are absent).
     """
     values = struct.unpack(_FORMAT, packed)
     flags, index, t_ms = values[0], values[1], values[2]
