@@ -11,14 +11,13 @@ plant. The semantics (protocol/PROTOCOL.md, protocol/flags.py):
   ``HOST_SEEN`` and clears the latched faults; an incompatible one latches ``Faults.VERSION``
   and the device will not arm.
 * **Command** (every valid one feeds the command watchdog and is echoed in
-  ``Feedback.last_cmd_seq``): ``ESTOP`` latches the e-stop (outputs off) until a Command without
-  ESTOP *and* a re-arm; ``ENABLE`` rising edge (previous accepted Command without ENABLE, or the
-  first after boot / Hello / trip) arms when ``HOST_SEEN``, no e-stop, no undervoltage;
-  ``ENABLE`` clear disarms (coast). Armed: the duties go to the bridges, quantised to the
-  PWM resolution of ``16 MHz / pwm_hz`` with the firmware's integer rounding (``pwm_ticks``).
-  ``BRAKE`` shorts both motors while the Command in force asks it, armed or not (duties
-  ignored); ESTOP and undervoltage coast whatever BRAKE says. After an incompatible Hello,
-  Commands are ignored.
+  ``Feedback.last_cmd_seq``): ``ESTOP`` disarms and latches the e-stop (outputs off);
+  ``ENABLE`` rising edge (previous accepted Command without ENABLE, or the first after boot /
+  Hello) arms when ``HOST_SEEN``, no e-stop, no undervoltage; ``ENABLE`` clear disarms (coast).
+  Armed: the duties go to the bridges, quantised to the PWM resolution of ``16 MHz / pwm_hz``
+  with the firmware's integer rounding (``pwm_ticks``). ``BRAKE`` shorts both motors while the
+  Command in force asks it, armed or not (duties ignored); ESTOP and undervoltage coast whatever
+  BRAKE says. After an incompatible Hello, Commands are ignored.
 * **Command watchdog**: armed and no valid Command for ``watchdog_ms``: disarm, outputs off
   (coast; brake if the Command in force asked BRAKE), ``Status.WATCHDOG_TRIPPED`` (until the next
   arming), ``Faults.WATCHDOG`` latched, one ``Fault(WATCHDOG, detail)`` with detail = the
@@ -32,7 +31,16 @@ plant. The semantics (protocol/PROTOCOL.md, protocol/flags.py):
   seq is not newer than the last accepted one (serial-number arithmetic; reset by a Hello) is
   ignored and latches ``Faults.BAD_COMMAND``; it does not feed the watchdog. A feedback period
   missed entirely (the device loop preempted) is skipped and latches ``Faults.LOOP_OVERRUN``, as
-  the firmware does. The hardware e-stop input latches the e-stop while pressed.
+  the firmware does.
+* **E-stop latch** (PROTOCOL.md 6): set by ESTOP or by the hardware input opening (also when it
+  is open at boot), with ``Faults.ESTOP_INPUT`` for the input. Releasing the input, Commands
+  without ESTOP and a Hello never clear it. Only a Command with ``RESET`` and without ESTOP,
+  while the input is released, clears it; a RESET with the input pressed is ignored. RESET never
+  arms: a Command with RESET is not an arming edge and RESET | ENABLE counts as ENABLE held, so
+  the motors move again only after a Command without ENABLE, then ENABLE.
+* **Battery**: ``Status.LOW_BATTERY`` and ``Faults.UNDERVOLTAGE`` below the thresholds (the
+  firmware's by default); undervoltage disarms and coasts even under BRAKE and blocks arming.
+  Below 1 V the sense is taken as not wired (never an undervoltage), as on the firmware.
 """
 
 from __future__ import annotations
@@ -90,6 +98,7 @@ WATCHDOG_MS = (_FW["kWatchdogMsMin"], _FW["kWatchdogMsMax"])
 FEEDBACK_PERIOD_US = (_FW["kFeedbackUsMin"], _FW["kFeedbackUsMax"])
 PWM_HZ = (_FW["kPwmHzMin"], _FW["kPwmHzMax"])
 BOOT_CONFIG = Config()  # the firmware's defaults at reset: the message table's defaults
+BATTERY_ABSENT_V = _FW["kBatteryAbsentMv"] * 1e-3  # below: the sense is not wired (fw_config.h)
 
 
 @dataclass(frozen=True)
@@ -206,13 +215,19 @@ class FirmwareModel:
     def watchdog_s(self) -> float:
         return self.config.watchdog_ms * 1e-3 / self.clock_scale
 
-    def boot(self, t: float = 0.0) -> list:
-        """Reset state; the messages sent at boot."""
+    def boot(self, t: float = 0.0, estop_input: bool | None = None) -> list:
+        """Reset state; the messages sent at boot. ``estop_input`` sets the hardware input (None:
+        as it is); pressed at boot, the e-stop starts latched."""
         self.boot_t = self.last_cmd_t = t
         self.next_feedback_t = t + self.feedback_period_s
         out: list[Any] = [Log(level=LogLevel.INFO, code=LogCode.BOOT, arg=0)]
         if self.params.boot_hello:
             out.insert(0, self.hello())
+        if estop_input is not None:
+            self.estop_input = estop_input
+        if self.estop_input:  # the loop is open at boot: latched from the start
+            self.estop = True
+            out += self._fault(FaultCode.ESTOP_INPUT, t)
         return out
 
     def hello(self) -> Hello:
@@ -320,26 +335,32 @@ class FirmwareModel:
         self.last_cmd_t = t
         flags = CommandFlags(cmd.flags)
         enable = bool(flags & CommandFlags.ENABLE)
+        reset = bool(flags & CommandFlags.RESET)
         out: list[Any] = []
         if flags & CommandFlags.ESTOP:
-            if not self.estop:
-                out += self._disarm(t)
-            self.estop = True
-        elif not enable:
-            if not self.estop_input:
-                self.estop = False  # cleared by a Command without ESTOP; re-arming needs ENABLE next
             out += self._disarm(t)
-        elif not self.armed and not self.prev_enable and not self.estop:
-            if self.host_seen and not self.undervoltage and not self.faults & Faults.VERSION:
-                self.armed = True
-                self.watchdog_tripped = False
-                self.faults = 0
-                self.counters.arms += 1
-                out.append(Log(level=LogLevel.INFO, code=LogCode.ARMED, arg=0))
+            self.estop = True
+        else:
+            if reset and not self.estop_input:
+                self.estop = False  # only RESET clears the latch, with the input released
+            if not enable:
+                out += self._disarm(t)
+            elif not reset and not self.armed and not self.prev_enable:  # RESET is never an arming edge
+                out += self._arm(t)
         self.prev_enable = enable and not (flags & CommandFlags.ESTOP)
         self.brake = bool(flags & CommandFlags.BRAKE)
         self.drive_units, self.steer_units = cmd.drive_duty, cmd.steer_duty
         return out
+
+    def _arm(self, t: float) -> list:
+        """An ENABLE rising edge: arm if nothing forbids it."""
+        if self.estop or not self.host_seen or self.undervoltage or self.faults & Faults.VERSION:
+            return []
+        self.armed = True
+        self.watchdog_tripped = False
+        self.faults = 0
+        self.counters.arms += 1
+        return [Log(level=LogLevel.INFO, code=LogCode.ARMED, arg=0)]
 
     def _config(self, cfg: Config, t: float) -> list:
         self.counters.configs += 1
@@ -382,7 +403,8 @@ class FirmwareModel:
         return []
 
     def set_estop_input(self, pressed: bool, t: float) -> list:
-        """The hardware e-stop input: pressing it latches the e-stop (outputs off at once)."""
+        """The hardware e-stop input: pressing it latches the e-stop (outputs off at once); releasing
+        it does not clear the latch (a Command with RESET does)."""
         out: list[Any] = []
         if pressed and not self.estop_input:
             self.estop = True
@@ -391,12 +413,14 @@ class FirmwareModel:
         return out
 
     def battery(self, volts: float, t: float) -> list:
-        """Battery thresholds: LOW_BATTERY status, UNDERVOLTAGE fault (outputs off)."""
-        self.low_battery = volts < self.params.low_battery_v
-        if volts < self.params.undervoltage_v:
-            self.undervoltage = True
+        """Battery thresholds: LOW_BATTERY status, UNDERVOLTAGE fault (disarmed, coasting even under
+        BRAKE, no arming). Below ``BATTERY_ABSENT_V`` the sense is not wired: neither."""
+        wired = volts >= BATTERY_ABSENT_V
+        self.low_battery = wired and volts < self.params.low_battery_v
+        under, was = wired and volts < self.params.undervoltage_v, self.undervoltage
+        self.undervoltage = under
+        if under and not was:  # the fault on the crossing, as the firmware
             return [*self._disarm(t), *self._fault(FaultCode.UNDERVOLTAGE, t, int(volts * 1000))]
-        self.undervoltage = False
         return []
 
     def feedback_due(self, t: float) -> bool:

@@ -326,11 +326,14 @@ class Device:
             self._send(self.fw.boot(now), now)
 
     def _reboot(self, now: float) -> None:
-        """The MCU restarts: counters at zero where the robot stands, disarmed, a new clock."""
+        """The MCU restarts: counters at zero where the robot stands, disarmed, a new clock (the
+        caller sends ``fw.boot``'s messages when the firmware starts). A pressed e-stop stays pressed."""
         self.plant.advance(now, self.fw.outputs)
         self.plant.reboot()
+        pressed = self.fw.estop_input
         self.fw = self._new_firmware()
-        self.fw.boot(now)
+        self.fw.estop_input = pressed
+        self.fw.boot_t = self.fw.last_cmd_t = now  # micros() restarts here (boot() again at start-up)
         self.encoder = Encoder()
         self.decoder.reset()
         self._rx_tail = b""

@@ -129,16 +129,53 @@ def test_brake_works_disarmed_and_estop_overrides_it():
     assert fw.outputs.coast and not fw.outputs.brake and not fw.status & Status.BRAKE
 
 
-def test_estop_latches_until_a_clear_command_and_a_rearm():
+RESET = int(CommandFlags.RESET)
+
+
+def test_estop_latches_until_a_reset_then_an_enable_edge():
     fw = armed_fw()
     fw.on_message(Command(seq=3, flags=EN | int(CommandFlags.ESTOP), drive_duty=9000), 0.03)
     assert fw.estop and not fw.armed and fw.outputs.coast
     fw.on_message(Command(seq=4, flags=EN, drive_duty=9000), 0.04)
     assert fw.estop and not fw.armed, "ENABLE alone does not clear an e-stop"
     fw.on_message(Command(seq=5, flags=0), 0.05)
-    assert not fw.estop and not fw.armed
     fw.on_message(Command(seq=6, flags=EN), 0.06)
+    assert fw.estop and not fw.armed, "PROTOCOL.md 6: a Command without ESTOP does not clear it"
+    fw.on_message(Command(seq=7, flags=RESET | int(CommandFlags.ESTOP)), 0.07)
+    assert fw.estop, "RESET with ESTOP set is ignored"
+    fw.on_message(Command(seq=8, flags=RESET), 0.08)
+    assert not fw.estop and not fw.armed and fw.outputs.coast, "RESET clears, never arms"
+    fw.on_message(Command(seq=9, flags=EN, drive_duty=4000), 0.09)
+    assert fw.armed and fw.outputs.drive_duty == pytest.approx(0.4)
+
+
+def test_reset_is_never_an_arming_edge():
+    fw = armed_fw()
+    fw.on_message(Command(seq=3, flags=int(CommandFlags.ESTOP)), 0.03)
+    fw.on_message(Command(seq=4, flags=RESET | EN, drive_duty=4000), 0.04)
+    assert not fw.estop and not fw.armed and fw.outputs.coast
+    fw.on_message(Command(seq=5, flags=EN, drive_duty=4000), 0.05)
+    assert not fw.armed, "RESET | ENABLE counts as ENABLE held: no edge"
+    fw.on_message(Command(seq=6, flags=0), 0.06)
+    fw.on_message(Command(seq=7, flags=EN, drive_duty=4000), 0.07)
     assert fw.armed
+
+
+def test_hello_does_not_clear_the_estop():
+    fw = armed_fw()
+    fw.on_message(Command(seq=3, flags=int(CommandFlags.ESTOP)), 0.03)
+    fw.on_message(Hello(), 0.04)
+    fw.on_message(Command(seq=0, flags=0), 0.05)
+    fw.on_message(Command(seq=1, flags=EN), 0.06)
+    assert fw.estop and not fw.armed and fw.faults == 0
+
+
+def test_estop_input_pressed_at_boot_is_latched():
+    fw = FirmwareModel(FirmwareParams())
+    out = fw.boot(0.0, estop_input=True)
+    assert fw.estop and of(out, Fault)[0].code == FaultCode.ESTOP_INPUT
+    fw.set_estop_input(False, 0.01)
+    assert fw.estop, "releasing it is not a reset"
 
 
 def test_enable_clear_disarms_and_coasts():
@@ -213,6 +250,24 @@ def test_undervoltage_turns_outputs_off():
     assert fw.armed
 
 
+def test_undervoltage_coasts_even_under_brake_and_the_brake_returns_after():
+    fw = armed_fw()
+    fw.on_message(Command(seq=3, flags=EN | int(CommandFlags.BRAKE)), 0.03)
+    assert fw.outputs.brake
+    out = fw.battery(9.0, 0.04)
+    assert fw.outputs.coast and not fw.outputs.brake and not fw.armed and not fw.status & Status.BRAKE
+    assert of(out, Fault)[0].code == FaultCode.UNDERVOLTAGE
+    assert fw.battery(8.5, 0.05) == [], "one Fault on the crossing"
+    fw.battery(12.0, 0.06)
+    assert fw.outputs.brake and not fw.armed
+
+
+def test_battery_sense_not_wired_is_never_an_undervoltage():
+    fw = armed_fw()
+    fw.battery(0.0, 0.03)
+    assert fw.armed and not fw.undervoltage and not fw.low_battery
+
+
 @pytest.mark.parametrize("units, hz", [(0, 20000), (1, 20000), (9999, 1000), (-5000, 40000), (10000, 16000)])
 def test_pwm_quantise_is_within_one_timer_step(units, hz):
     top = 16_000_000 // hz
@@ -249,16 +304,41 @@ def test_skipped_feedback_period_latches_loop_overrun():
     assert of(out, Feedback)[0].faults & Faults.LOOP_OVERRUN
 
 
-def test_hardware_estop_input_latches_while_pressed():
+def test_hardware_estop_input_latches_until_a_reset_with_the_input_released():
     fw = armed_fw()
     out = fw.set_estop_input(True, 0.03)
     assert fw.estop and not fw.armed and of(out, Fault)[0].code == FaultCode.ESTOP_INPUT
-    fw.on_message(Command(seq=3, flags=0), 0.04)
-    assert fw.estop, "a Command cannot clear a pressed e-stop input"
+    fw.on_message(Command(seq=3, flags=RESET), 0.04)
+    assert fw.estop, "a RESET cannot clear a pressed e-stop input"
     fw.set_estop_input(False, 0.05)
     fw.on_message(Command(seq=4, flags=0), 0.06)
     fw.on_message(Command(seq=5, flags=EN), 0.07)
+    assert fw.estop and not fw.armed, "releasing the input is not a reset"
+    fw.on_message(Command(seq=6, flags=RESET), 0.08)
+    fw.on_message(Command(seq=7, flags=EN), 0.09)
     assert not fw.estop and fw.armed
+
+
+def test_released_estop_never_drives_for_5_s_of_arming_attempts_without_a_reset():
+    """On a simulated clock: 5 s of a host trying to arm at 100 Hz (ENABLE edges, the watchdog fed,
+    feedback streaming) after the loop was opened and closed again: never armed, never driving."""
+    fw = armed_fw()
+    fw.on_message(Command(seq=3, flags=EN, drive_duty=6000), 0.03)
+    fw.set_estop_input(True, 0.035)
+    fw.set_estop_input(False, 0.04)
+    seq, t = 4, 0.04
+    while t < 5.04:
+        t += 0.005
+        fw.on_message(Command(seq=seq, flags=EN if seq % 2 else 0, drive_duty=6000), t)
+        seq += 1
+        fw.check_watchdog(t)
+        if fw.feedback_due(t):
+            assert fw.feedback(t, Sensors())[-1].status & Status.ESTOP
+        assert not fw.armed and fw.outputs.coast and fw.outputs.drive_duty == 0.0, t
+    assert fw.counters.arms == 1 and fw.counters.commands > 900
+    fw.on_message(Command(seq=seq, flags=RESET), t + 0.01)
+    fw.on_message(Command(seq=seq + 1, flags=EN, drive_duty=6000), t + 0.02)
+    assert fw.armed and fw.outputs.drive_duty == pytest.approx(0.6)
 
 
 def test_brake_status_follows_the_applied_brake():

@@ -24,6 +24,7 @@ void Firmware::begin(uint32_t now_us) {
   next_feedback_us_ = now_us + config_.feedback_period_us;
   send_hello();
   log(proto::LogLevel::INFO, proto::LogCode::BOOT, hal::reset_flags());
+  check_estop(now_us);  // a loop open at boot: the e-stop is latched from the start
 }
 
 // ------------------------------------------------------------------ receive
@@ -93,15 +94,20 @@ void Firmware::on_command(const proto::Command& c, uint32_t now_us) {
   watchdog_.feed(now_us);
   const bool estop_cmd = c.flags & proto::CommandFlags::ESTOP;
   const bool enable = c.flags & proto::CommandFlags::ENABLE;
+  const bool reset = c.flags & proto::CommandFlags::RESET;
   if (estop_cmd) {
     estop_ = true;
     disarm();
-  } else if (!enable) {
-    if (!estop_input_) estop_ = false;  // cleared by a Command without ESTOP; re-arming needs ENABLE next
-    disarm();
-  } else if (!armed_ && !prev_enable_ && !estop_ && host_seen_ && !undervoltage_ &&
-             !(faults_ & proto::Faults::VERSION)) {
-    arm();
+  } else {
+    // PROTOCOL.md 6: only RESET clears the latch, and only with the loop closed (as last polled
+    // and as read now: a loop that has just opened is never reset before the poll latches it)
+    if (reset && !estop_input_ && !hal::estop_input()) estop_ = false;
+    if (!enable) {
+      disarm();
+    } else if (!reset && !armed_ && !prev_enable_ && !estop_ && host_seen_ && !undervoltage_ &&
+               !(faults_ & proto::Faults::VERSION)) {
+      arm();  // a Command with RESET is never an arming edge (RESET | ENABLE counts as ENABLE held)
+    }
   }
   prev_enable_ = enable && !estop_cmd;
   brake_ = c.flags & proto::CommandFlags::BRAKE;
@@ -174,33 +180,42 @@ void Firmware::poll(uint32_t now_us) {
   }
 }
 
-void Firmware::check_inputs(uint32_t now_us) {
+void Firmware::check_estop(uint32_t now_us) {
   const bool open = hal::estop_input();
-  if (open && !estop_input_) {
+  if (open && !estop_input_) {  // latched: closing the loop again never clears it (only RESET)
     estop_ = true;
     disarm();
     raise_fault(proto::FaultCode::ESTOP_INPUT, 0, now_us);
   }
   estop_input_ = open;
+}
+
+void Firmware::check_inputs(uint32_t now_us) {
+  check_estop(now_us);
 
   if (!hal::poll_adc()) return;  // no new battery sample
   const uint16_t mv = hal::battery_mv();
   if (mv < fw::kBatteryAbsentMv) {  // not wired: not measured, never an undervoltage
     battery_mv_ = 0;
     battery_filt_ = 0;
-    undervoltage_ = low_battery_ = false;
-    return;
+  } else {
+    if (battery_filt_ == 0) battery_filt_ = (uint32_t)mv << fw::kBatteryFilterShift;
+    battery_filt_ += mv - (battery_filt_ >> fw::kBatteryFilterShift);  // first order: y += (x - y) / 8
+    battery_mv_ = (uint16_t)(battery_filt_ >> fw::kBatteryFilterShift);
   }
-  if (battery_filt_ == 0) battery_filt_ = (uint32_t)mv << fw::kBatteryFilterShift;
-  battery_filt_ += mv - (battery_filt_ >> fw::kBatteryFilterShift);  // first order: y += (x - y) / 8
-  battery_mv_ = (uint16_t)(battery_filt_ >> fw::kBatteryFilterShift);
-  low_battery_ = battery_mv_ < fw::kLowBatteryMv;
-  const bool under = battery_mv_ < fw::kUndervoltageMv;
-  if (under && !undervoltage_) {
+  low_battery_ = battery_mv_ != 0 && battery_mv_ < fw::kLowBatteryMv;
+  set_undervoltage(battery_mv_ != 0 && battery_mv_ < fw::kUndervoltageMv, now_us);
+}
+
+void Firmware::set_undervoltage(bool under, uint32_t now_us) {
+  if (under == undervoltage_) return;
+  undervoltage_ = under;  // before the outputs are applied: undervoltage coasts whatever BRAKE says
+  if (under) {
     disarm();
     raise_fault(proto::FaultCode::UNDERVOLTAGE, battery_mv_, now_us);
+  } else {
+    apply_outputs();  // recovered: the BRAKE of the Command in force holds again (never drive: disarmed)
   }
-  undervoltage_ = under;
 }
 
 void Firmware::send_feedback(uint32_t now_us) {

@@ -8,11 +8,17 @@
 //   sequence tracking restarted. Incompatible: disarm, Faults.VERSION, never arms.
 // - Command: rejected (BAD_COMMAND, the watchdog is not fed) when its seq is not newer than the
 //   last accepted one (a duplicate or a reordered old frame). Accepted: feeds the watchdog.
-//   ESTOP latches the e-stop; a Command without ESTOP and without ENABLE clears it (if the input
-//   is closed) and disarms; an ENABLE rising edge arms (HOST_SEEN, no e-stop, no undervoltage).
-//   BRAKE shorts both motors while the Command in force asks it, armed or not (passive: it
-//   cannot drive a motor); ESTOP and undervoltage open the bridges (coast) whatever BRAKE says.
-//   After an incompatible Hello, Commands are ignored.
+//   ESTOP disarms and latches the e-stop; a Command without ENABLE disarms; an ENABLE rising
+//   edge arms (HOST_SEEN, no e-stop, no undervoltage). BRAKE shorts both motors while the Command
+//   in force asks it, armed or not (passive: it cannot drive a motor); ESTOP and undervoltage
+//   open the bridges (coast) whatever BRAKE says. After an incompatible Hello, Commands are ignored.
+// - E-stop latch (PROTOCOL.md 6): set by ESTOP or by the input loop opening (also open at boot);
+//   closing the loop, Commands without ESTOP and a Hello never clear it. Only a Command with
+//   RESET and without ESTOP, while the loop is closed, clears it; a RESET with the loop open is
+//   ignored. RESET never arms: a Command with RESET is not an arming edge, and RESET | ENABLE
+//   counts as ENABLE held, so arming needs a Command without ENABLE, then ENABLE.
+// - Undervoltage: disarms and coasts (even under BRAKE), blocks arming; when it clears, the
+//   BRAKE of the Command in force holds again.
 // - Command watchdog: armed and no accepted Command for watchdog_ms: disarm (coast, or brake if
 //   the Command in force asked BRAKE), WATCHDOG_TRIPPED (until the next arming), Faults.WATCHDOG
 //   and one Fault(WATCHDOG, detail = us since the last accepted Command); re-arming needs a
@@ -55,6 +61,8 @@ class Firmware {
   void relay();
   void check_rx_errors(uint32_t now_us);
   void check_inputs(uint32_t now_us);
+  void check_estop(uint32_t now_us);
+  void set_undervoltage(bool under, uint32_t now_us);
   CLMR_TIMED void send_feedback(uint32_t now_us);
   void arm();
   void disarm();

@@ -2,10 +2,11 @@
 // firmware's boot Config (tests/firmware/test_firmware_host.py compares it with the message table);
 // `firmware_tests --duty HZ...` prints, per PWM frequency, the period and the high ticks of every
 // wire duty 0..10000 (the SIL device's sim/device/firmware.py must give the same);
-// `firmware_tests --script` runs the state machine on the shim from stdin lines
-// `b T_US HEX` (bytes received at T), `p T_US` (a loop poll at T), `s` (print the state:
-// armed status faults last_cmd_seq, then enable high_ticks reverse of both bridges, then the
-// Fault messages sent since the last state line as code:detail).
+// `firmware_tests --script [estop-open]` runs the state machine on the shim (booted with the
+// e-stop loop open if asked) from stdin lines `b T_US HEX` (bytes received at T), `p T_US` (a
+// loop poll at T), `e 0|1` (the e-stop loop closed/open), `v MV` (the battery sense reads MV),
+// `s` (print the state: armed status faults last_cmd_seq, then enable high_ticks reverse of both
+// bridges, then the Fault messages sent since the last state line as code:detail).
 #include <stdlib.h>
 #include <string.h>
 
@@ -27,8 +28,9 @@ void fail(const char* file, int line, const char* expr, long long a, long long b
 }
 }  // namespace check
 
-static int run_script() {
+static int run_script(bool estop_open) {
   shim::reset();
+  shim::board.estop_open = estop_open;
   Firmware fw;
   fw.begin(shim::board.now_us);
   char line[512];
@@ -48,6 +50,10 @@ static int run_script() {
       if (sscanf(line + 1, "%lu", &t) != 1) return 3;
       shim::board.now_us = (uint32_t)t;
       fw.poll(shim::board.now_us);
+    } else if (line[0] == 'e' || line[0] == 'v') {
+      if (sscanf(line + 1, "%lu", &t) != 1) return 3;
+      if (line[0] == 'e') shim::board.estop_open = t != 0;
+      else shim::board.battery_mv = (uint16_t)t;
     } else if (line[0] == 's') {
       const BridgeOutput* b = shim::board.bridge;
       printf("%d %u %u %u %d %u %d %d %u %d", fw.armed(), fw.status(), fw.faults(), fw.last_cmd_seq(),
@@ -82,7 +88,7 @@ int main(int argc, char** argv) {
     }
     return 0;
   }
-  if (argc > 1 && !strcmp(argv[1], "--script")) return run_script();
+  if (argc > 1 && !strcmp(argv[1], "--script")) return run_script(argc > 2 && !strcmp(argv[2], "estop-open"));
   int n = 0;
   for (check::Test* t = check::registry; t; t = t->next) {
     if (argc > 1 && !strstr(t->name, argv[1])) continue;

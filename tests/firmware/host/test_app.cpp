@@ -275,34 +275,111 @@ TEST(brake_works_disarmed_estop_overrides_it) {
   CHECK(!(s.fw.status() & proto::Status::BRAKE));
 }
 
-TEST(estop_command_latches_until_disable_and_rearm) {
+TEST(estop_command_latches_until_reset_then_an_enable_edge) {
   Session s;
   s.arm();
   s.command(6000, 0, proto::CommandFlags::ENABLE | proto::CommandFlags::ESTOP);
   CHECK(!s.fw.armed());
   CHECK(s.outputs_off());
   CHECK(s.fw.status() & proto::Status::ESTOP);
-  s.command(6000, 0, proto::CommandFlags::ENABLE);
-  CHECK(!s.fw.armed());
-  s.command(0, 0, 0);
+  CHECK(!s.rearm(6000));  // PROTOCOL.md 6: Commands without ESTOP never clear the latch
+  CHECK(!s.rearm(6000));
+  CHECK(s.fw.status() & proto::Status::ESTOP);
+  CHECK(s.outputs_off());
+  s.command(0, 0, proto::CommandFlags::RESET);
   CHECK(!(s.fw.status() & proto::Status::ESTOP));
-  s.command(6000, 0, proto::CommandFlags::ENABLE);
+  CHECK(!s.fw.armed());  // RESET never arms
+  CHECK(s.outputs_off());
+  s.command(6000, 0, proto::CommandFlags::ENABLE);  // the ENABLE edge after the RESET
   CHECK(s.fw.armed());
+  CHECK_EQ(board.bridge[0].high_ticks, 480);
 }
 
-TEST(estop_input_stops_and_holds_while_open) {
+TEST(reset_with_estop_set_is_ignored) {
+  Session s;
+  s.arm();
+  s.command(0, 0, proto::CommandFlags::ESTOP);
+  s.command(0, 0, proto::CommandFlags::ESTOP | proto::CommandFlags::RESET);
+  CHECK(s.fw.status() & proto::Status::ESTOP);
+  CHECK(!s.rearm(6000));
+}
+
+TEST(reset_is_never_an_arming_edge) {
+  Session s;
+  s.arm();
+  s.command(0, 0, proto::CommandFlags::ESTOP);
+  s.command(0, 0, 0);
+  s.command(6000, 0, proto::CommandFlags::RESET | proto::CommandFlags::ENABLE);  // cleared, not armed
+  CHECK(!(s.fw.status() & proto::Status::ESTOP));
+  CHECK(!s.fw.armed());
+  CHECK(s.outputs_off());
+  s.command(6000, 0, proto::CommandFlags::ENABLE);  // RESET | ENABLE counted as ENABLE held: no edge
+  CHECK(!s.fw.armed());
+  CHECK(s.rearm(6000));  // a Command without ENABLE, then ENABLE
+  // RESET while armed and not latched changes nothing
+  s.command(6000, 0, proto::CommandFlags::RESET | proto::CommandFlags::ENABLE);
+  CHECK(s.fw.armed());
+  CHECK_EQ(board.bridge[0].high_ticks, 480);
+}
+
+TEST(hello_does_not_clear_the_estop) {
+  Session s;
+  s.arm();
+  s.command(0, 0, proto::CommandFlags::ESTOP);
+  s.hello();  // a new session: faults cleared, the latch kept
+  CHECK(s.fw.status() & proto::Status::ESTOP);
+  CHECK(!s.rearm(6000));
+  s.command(0, 0, proto::CommandFlags::RESET);
+  CHECK(s.rearm(6000));
+}
+
+TEST(estop_input_latches_until_reset_with_the_loop_closed) {
   Session s;
   s.arm();
   s.command(6000, 0, proto::CommandFlags::ENABLE);
   board.estop_open = true;
-  s.advance(100);
+  s.fw.poll(board.now_us);
   CHECK(!s.fw.armed());
-  CHECK(s.outputs_off());
+  CHECK(s.outputs_off());  // at the first poll that sees the loop open
   CHECK(s.fw.faults() & proto::Faults::ESTOP_INPUT);
   CHECK(!s.rearm(6000));  // the loop is still open
+  s.command(0, 0, proto::CommandFlags::RESET);  // ignored while the loop is open
+  CHECK(s.fw.status() & proto::Status::ESTOP);
+  CHECK(!s.rearm(6000));
   board.estop_open = false;
-  s.advance(100);
+  // closed again: 5 s of arming attempts (ENABLE edges, watchdog fed) never drive without a RESET
+  for (int i = 0; i < 500; ++i) {
+    s.advance(10000, 500);
+    CHECK(!s.rearm(6000));
+    CHECK(s.outputs_off());
+    if (s.fw.armed() || !s.outputs_off()) break;
+  }
+  CHECK(s.fw.status() & proto::Status::ESTOP);
+  s.command(0, 0, proto::CommandFlags::RESET);
+  CHECK(!(s.fw.status() & proto::Status::ESTOP));
   CHECK(s.rearm(6000));
+  CHECK_EQ(board.bridge[0].high_ticks, 480);
+}
+
+TEST(reset_before_the_poll_sees_the_loop_open_is_ignored) {
+  Session s;
+  s.arm();
+  s.command(0, 0, proto::CommandFlags::ESTOP);
+  board.estop_open = true;  // opened, not yet polled
+  s.command(0, 0, proto::CommandFlags::RESET);
+  CHECK(s.fw.status() & proto::Status::ESTOP);
+}
+
+TEST(loop_open_at_boot_latches_the_estop) {
+  shim::reset();
+  board.estop_open = true;
+  Firmware fw;
+  fw.begin(board.now_us);
+  CHECK(fw.status() & proto::Status::ESTOP);
+  CHECK(fw.faults() & proto::Faults::ESTOP_INPUT);
+  board.estop_open = false;
+  fw.poll(board.now_us + 100);
+  CHECK(fw.status() & proto::Status::ESTOP);  // closing it is not a reset
 }
 
 TEST(brake_enables_the_bridge_at_zero_duty) {
@@ -473,6 +550,24 @@ TEST(undervoltage_disarms_and_blocks_arming_absent_sense_does_not) {
   board.battery_mv = 0;  // not wired
   s.advance(1000);
   CHECK(s.rearm(1000));
+}
+
+TEST(undervoltage_coasts_even_under_brake) {
+  Session s;
+  s.arm();
+  s.command(0, 0, proto::CommandFlags::ENABLE | proto::CommandFlags::BRAKE);
+  CHECK(board.bridge[0].enable && board.bridge[1].enable);  // braking
+  board.battery_mv = 9000;
+  for (int i = 0; i < 200 && !(s.fw.faults() & proto::Faults::UNDERVOLTAGE); ++i) s.advance(100, 100);
+  CHECK(s.fw.faults() & proto::Faults::UNDERVOLTAGE);
+  CHECK(s.outputs_off());  // at the poll that saw it, not at the next Command
+  CHECK(!(s.fw.status() & proto::Status::BRAKE));
+  CHECK(!s.fw.armed());
+  board.battery_mv = 12000;
+  s.advance(5000);
+  CHECK(board.bridge[0].enable && board.bridge[1].enable);  // recovered: the BRAKE in force holds again
+  CHECK_EQ(board.bridge[0].high_ticks + board.bridge[1].high_ticks, 0);
+  CHECK(s.fw.status() & proto::Status::BRAKE);
 }
 
 TEST(low_battery_status) {

@@ -1,0 +1,99 @@
+"""The latched e-stop over the SIL device's pty (PROTOCOL.md 6): the input cuts the outputs at once,
+releasing it never restarts the motors, only RESET (with the input released) then an ENABLE edge
+does. The full 5 s "no drive without a reset" runs on a simulated clock in test_device_firmware.py;
+here a short real-time stretch checks the same over the wire."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+from device_host import Host
+
+from protocol import Command, CommandFlags, Fault, FaultCode, Feedback, Status
+from sim.device import DeviceConfig, start_device
+
+pytestmark = [pytest.mark.sil, pytest.mark.timeout(60)]
+
+EN, RESET = int(CommandFlags.ENABLE), int(CommandFlags.RESET)
+
+
+def drive(host: Host, seconds: float, duty: int = 5000, flags: int = EN) -> None:
+    """Commands at about 200 Hz for ``seconds``."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        host.send(Command(drive_duty=duty, flags=flags))
+        host.pump(0.005)
+
+
+def arming_attempts(host: Host, device, seconds: float) -> list[Feedback]:
+    """A host trying to arm for ``seconds`` (a Command without ENABLE, then ENABLE, over and over):
+    the Feedback it got; the outputs are checked never to drive meanwhile."""
+    end, fbs = time.monotonic() + seconds, []
+    while time.monotonic() < end:
+        for flags in (0, EN):
+            host.send(Command(drive_duty=5000, flags=flags))
+            fbs += [m for m in host.pump(0.005) if isinstance(m, Feedback)]
+        out = device.snapshot()["outputs"]
+        assert out["coast"] and out["drive_duty"] == 0.0, out
+    return fbs
+
+
+def test_estop_input_cuts_the_outputs_and_latches_until_reset_then_enable(proc_device):
+    device, host = proc_device, Host(proc_device.port)
+    try:
+        host.handshake(watchdog_ms=1000, feedback_period_us=2000)
+        host.arm()
+        drive(host, 0.2)
+        snap = device.snapshot()
+        assert snap["armed"] and snap["outputs"]["drive_duty"] == pytest.approx(0.5)
+
+        t_call = time.monotonic()
+        device.estop_input(True)
+        call_ms = (time.monotonic() - t_call) * 1e3
+        snap = device.snapshot()
+        assert snap["estop"] and not snap["armed"] and snap["outputs"]["coast"]
+        fault = host.until(lambda m: isinstance(m, Fault) and m.code == FaultCode.ESTOP_INPUT)
+        fb = host.until(lambda m: isinstance(m, Feedback) and m.mcu_time_us >= fault.mcu_time_us)
+        assert fb.status & Status.ESTOP and not fb.status & Status.ARMED
+        print(f"SIL e-stop: outputs off in the loop iteration that saw the input (0 us device time); "
+              f"estop_input() call {call_ms:.2f} ms wall")
+
+        host.send(Command(flags=RESET))  # ignored while the input is pressed
+        drive(host, 0.05, flags=0)
+        assert device.snapshot()["estop"]
+
+        device.estop_input(False)
+        v_released = device.snapshot()["plant"]["v"]
+        fbs = arming_attempts(host, device, 1.0)  # released: still latched, never drives
+        assert fbs and all(f.status & Status.ESTOP and not f.status & Status.ARMED for f in fbs)
+        snap = device.snapshot()
+        assert snap["estop"] and snap["plant"]["v"] < v_released  # coasting down, never pushed
+
+        host.send(Command(flags=RESET))  # RESET: cleared, not armed
+        fb = host.until(lambda m: isinstance(m, Feedback) and not m.status & Status.ESTOP)
+        assert not fb.status & Status.ARMED and device.snapshot()["outputs"]["coast"]
+        host.arm()  # zero-duty Command, then the ENABLE edge
+        drive(host, 0.3)
+        snap = device.snapshot()
+        assert snap["armed"] and snap["outputs"]["drive_duty"] == pytest.approx(0.5)
+        assert snap["plant"]["v"] > 0.1
+    finally:
+        host.close()
+
+
+def test_estop_pressed_through_a_reboot_stays_latched():
+    """An MCU that restarts (a USB power cycle) with the e-stop loop open boots latched."""
+    dev = start_device(DeviceConfig(), process=False)
+    try:
+        dev.estop_input(True)
+        dev.vanish(0.05, reboot=True)
+        deadline = time.monotonic() + 5.0
+        while dev.snapshot()["resets"] == 0 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        snap = dev.snapshot()
+        assert snap["resets"] == 1 and snap["estop"] and snap["estop_input"] and snap["outputs"]["coast"]
+        dev.estop_input(False)
+        assert dev.snapshot()["estop"], "released is not reset"
+    finally:
+        dev.stop()
