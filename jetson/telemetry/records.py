@@ -5,9 +5,11 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Iterable, Mapping
+from enum import IntEnum
 from typing import Any
 
 from protocol import TelemetryControl, TelemetryState
+from protocol.flags import RunMode, StopReason
 from protocol.messages import spec_of
 
 _RENAMED = {"battery_mv": "battery_v"}   # the forwarder publishes SI units
@@ -53,6 +55,17 @@ def csv_cell(value: Any) -> str:
     return repr(value) if isinstance(value, float) else str(value)
 
 
+def code_name(codes: type[IntEnum], value: Any) -> str:
+    """Lower-case name of a code field (``mode``: RunMode, ``reason``: StopReason), e.g. ``tripped``;
+    an unknown code as its number (a newer runtime), a missing or non-integer value as ``-``."""
+    if not isinstance(value, int) or isinstance(value, bool):
+        return "-"
+    try:
+        return codes(value).name.lower()
+    except ValueError:
+        return str(value)
+
+
 def status_line(status: Mapping[str, Any]) -> str:
     """One human line of a status record (the latest sample)."""
     def num(key: str, fmt: str) -> str:
@@ -63,7 +76,8 @@ def status_line(status: Mapping[str, Any]) -> str:
             f"x={num('x', '.3f')} y={num('y', '.3f')} theta={num('theta', '.3f')} v={num('v', '.3f')} "
             f"e_v={num('e_v', '.4f')} e_omega={num('e_omega', '.4f')} "
             f"T=({num('torque_drive', '.3f')},{num('torque_steer', '.3f')}) "
-            f"battery={num('battery_v', '.2f')}V {' '.join(flags) or 'disarmed'}")
+            f"battery={num('battery_v', '.2f')}V mode={code_name(RunMode, status.get('mode'))} "
+            f"reason={code_name(StopReason, status.get('reason'))} {' '.join(flags) or 'disarmed'}")
 
 
 def json_line(record: Mapping[str, Any]) -> str:

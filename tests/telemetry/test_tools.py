@@ -12,7 +12,8 @@ from firebase_admin import db as fdb
 from telemetry_frames import Pty, close, expected, frames, in_process, wait_for
 
 from jetson.cli import main as clmr
-from jetson.telemetry.records import columns
+from jetson.telemetry.records import columns, status_line
+from protocol.flags import RunMode, StopReason
 
 pytestmark = [pytest.mark.telemetry, pytest.mark.timeout(60)]
 
@@ -92,6 +93,18 @@ def test_tail_prints_each_status_update(rtdb, admin_app):
     records = [json.loads(line) for line in out.splitlines()]
     assert [r["i"] for r in records] == [0, 1, 2], err
     assert records[2]["run"] == "20261213T000000Z"
+
+
+def test_a_status_line_names_the_mode_and_the_stop_reason():
+    tripped = dict(expected(3), mode=int(RunMode.TRIPPED), reason=int(StopReason.SPEED_LIMIT), armed=False)
+    line = status_line(tripped)
+    assert "mode=tripped reason=speed_limit" in line and line.endswith("disarmed")
+    assert "mode=armed reason=none" in status_line(dict(expected(1), mode=int(RunMode.ARMED), reason=0))
+    unknown = max(StopReason) + 1
+    assert f"reason={unknown}" in status_line(dict(expected(1), reason=unknown))    # a newer runtime
+    old = {k: v for k, v in expected(1).items() if k not in ("mode", "reason")}     # a v1 record
+    assert "mode=- reason=-" in status_line(old)
+    assert "mode=- " in status_line(dict(expected(1), mode="tripped"))               # not a code
 
 
 def test_tail_ends_with_a_message_when_the_database_goes_away(tmp_path):
