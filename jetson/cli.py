@@ -3,11 +3,14 @@
 One table names every subcommand and the module that owns it. A command module exposes
 ``configure(parser)`` (adds its arguments) and ``main(args) -> int``; it is imported only when
 its command runs, so ``clmr run`` on the robot never imports the simulator or the cloud tools.
+An OSError that reaches the dispatcher (an unwritable ``--out``, an address in use) is one line
+on stderr and exit status 1, never a traceback.
 """
 
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
 import sys
 from collections.abc import Sequence
@@ -53,6 +56,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"clmr {name}: interrupted", file=sys.stderr)
         return 130
+    except OSError as exc:
+        print(f"clmr {name}: {os_error_line(exc)}", file=sys.stderr)
+        return 1
+
+
+def os_error_line(exc: OSError) -> str:
+    """One line for an OSError: the file it concerns, the OS's reason, and a hint where there is one."""
+    why = exc.strerror or str(exc)
+    where = f"{exc.filename}: " if exc.filename else ""
+    hint = {errno.EADDRINUSE: " (another process uses that port: pick another, or 0 for any free one)",
+            errno.EACCES: " (no permission: choose a folder you can write)",
+            errno.EROFS: " (read-only file system: choose another folder)"}.get(exc.errno or 0, "")
+    return f"{where}{why}{hint}"
 
 
 if __name__ == "__main__":

@@ -1,6 +1,12 @@
 """``clmr run``: the controller against a serial port (the robot's Mega, or a bench).
 
-    clmr run --port /dev/ttyACM0 --config robot.toml --duration 25
+    clmr run --port /dev/ttyACM0 --trajectory circle --duration 25          # arm with the [a] key
+    clmr run --port /dev/ttyACM0 --trajectory circle --arm --duration 25    # scripted: armed at start
+
+It moves the robot only when told what to follow (``--trajectory``, ``--udp``, or ``[reference]
+source`` in the ``--config`` file) and only after an operator's arm request (a key on the
+terminal, ``--arm``, or ``{"arm": true}`` on the UDP input). Without a reference it connects,
+reports the link and stays disarmed.
 
 The run folder (``--out``, default ``runs/<UTC time>-run``) gets ``cycles.csv`` (one row per
 cycle), ``summary.json``/``summary.txt`` and the plots. ``--json`` prints the summary as one JSON
@@ -10,6 +16,7 @@ object on stdout (progress goes to stderr). ``clmr sil`` uses the same options.
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import signal
 import sys
@@ -18,12 +25,18 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from jetson.config import ConfigError, to_mapping
+from jetson.config import ConfigError, load_toml, to_mapping
 from jetson.control import NAMES
-from jetson.reference import TRAJECTORIES
+from jetson.reference import TRAJECTORIES, make_trajectory
+from jetson.runtime.console import HELP, Console
 from jetson.runtime.robot_config import RobotConfig, load_robot_config
 from jetson.runtime.runner import Progress, Runtime
+from jetson.runtime.settings import risky_settings
 from jetson.runtime.summary import format_summary
+
+# exit codes of clmr run / clmr sil
+EXIT_OK, EXIT_ERROR, EXIT_CONFIG, EXIT_FATAL_LINK, EXIT_NEVER_ARMED, EXIT_TRIPPED, EXIT_SHORT = range(7)
+MIN_TRACKED_SHARE = 0.9  # a run with a duration that tracked less of it fails
 
 
 def add_run_arguments(p: argparse.ArgumentParser, *, default_duration: float | None) -> None:
@@ -50,6 +63,9 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--port", default=None,
                    help="serial device or pyserial URL (e.g. /dev/ttyACM0, socket://host:port); "
                         "default: link.port of the config")
+    p.add_argument("--arm", action="store_true",
+                   help="arm at start, without a key press (scripted runs); otherwise press [a] on the "
+                        "terminal or send {\"arm\": true} to the --udp input")
     add_run_arguments(p, default_duration=None)
 
 
@@ -58,12 +74,42 @@ def overrides_from_args(args: argparse.Namespace) -> dict[str, Any]:
     if args.rate is not None:
         o.setdefault("loop", {})["rate_hz"] = args.rate
     if args.trajectory is not None:
-        o.setdefault("reference", {})["trajectory"] = args.trajectory
+        o.setdefault("reference", {}).update({"source": "trajectory", "trajectory": args.trajectory})
     if args.mode is not None:
         o.setdefault("reference", {})["mode"] = args.mode
     if args.udp is not None:
         o.setdefault("reference", {}).update({"source": "udp", "udp_port": args.udp})
     return o
+
+
+def reference_chosen(args: argparse.Namespace) -> bool:
+    """clmr run follows something only when told: --trajectory, --udp, or the --config file's
+    ``[reference] source`` (the packaged template leaves it unset)."""
+    if args.trajectory is not None or args.udp is not None:
+        return True
+    if args.config is None:
+        return False
+    return "source" in (load_toml(args.config).get("reference") or {})
+
+
+def plan(cfg: RobotConfig, rt: Runtime, duration: float) -> list[str]:
+    """What the robot will do once armed, said before it first moves."""
+    ref = cfg.runtime.reference
+    span = f"for {duration:g} s of reference" if duration > 0 else "until Ctrl-C"
+    if ref.source == "none":
+        return ["reference: none (give --trajectory NAME or --udp PORT to drive): the robot stays disarmed"]
+    if ref.source == "udp":
+        host, port = rt.udp.address[:2]
+        return [f"reference: UDP input on {host}:{port} ({ref.mode}), speed clamped to {ref.max_speed:g} "
+                f"m/s, steering rate to {ref.max_steer_rate:g} rad/s; a stop after {ref.udp_timeout_s:g} s "
+                f"without a datagram; {span}"]
+    traj = make_trajectory(ref.trajectory, L=cfg.robot.L)
+    horizon = duration if duration > 0 else 25.0
+    samples = [traj.sample(0.1 * k) for k in range(int(horizon / 0.1) + 1)]
+    top = min(max(abs(r.v) for r in samples), ref.max_speed)
+    start = samples[0]
+    return [f"reference: {ref.trajectory} ({ref.mode} mode) from x = {start.x:.2f} m, y = {start.y:.2f} m, "
+            f"heading {start.theta:.2f} rad; speed up to {top:.2f} m/s (clamp {ref.max_speed:g} m/s); {span}"]
 
 
 def run_folder(out: Path | None, command: str) -> Path:
@@ -101,32 +147,114 @@ def _terminate(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt
 
 
+def build_runtime(cfg: RobotConfig, port: str, out_dir: Path, arm: bool) -> Runtime:
+    """The Runtime, or a StartError with one line (two keys at odds, a UDP port in use, ...)."""
+    try:
+        rt = Runtime(cfg, port, out_dir, log=lambda m: print(m, file=sys.stderr, flush=True), arm=arm)
+    except ConfigError as exc:
+        raise StartError(f"config error: {exc}", EXIT_CONFIG) from None
+    except OSError as exc:  # the UDP input could not bind
+        ref = cfg.runtime.reference
+        raise StartError(f"UDP reference input {ref.udp_bind}:{ref.udp_port}: {exc.strerror or exc}"
+                         + (" (another process uses it: pick another --udp port, or 0 for any free one)"
+                            if exc.errno == errno.EADDRINUSE else ""), EXIT_ERROR) from None
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        (out_dir / "config.json").write_text(json.dumps({
+        "controller": cfg.controller, "gains": to_mapping(cfg.gains), "robot": to_mapping(cfg.robot),
+        "tracking": to_mapping(cfg.tracking), "motors": to_mapping(cfg.motors),
+            "encoders": to_mapping(cfg.encoders), "runtime": to_mapping(cfg.runtime), "port": port,
+        }, indent=2) + "\n")
+    except OSError as exc:
+        if rt.udp is not None:
+            rt.udp.close()
+        why = exc.strerror or exc
+        raise StartError(f"cannot write the run folder {out_dir}: {why}", EXIT_ERROR) from None
+    return rt
+
+
+class StartError(Exception):
+    """A run that cannot start: one line for the user and the exit code."""
+
+    def __init__(self, message: str, code: int):
+        super().__init__(message)
+        self.code = code
+
+
+def _announce(cfg: RobotConfig, rt: Runtime, port: str, command: str, duration: float, console: Console,
+              info) -> None:
+    """The run's settings, its risky ones, what it will follow and how it is armed."""
+    for warning in risky_settings(cfg.runtime):
+        print(f"{command}: WARNING: {warning}", file=sys.stderr)
+    print(f"{command}: {cfg.controller} on {port} at {rt.rates.rate_hz:g} Hz", file=info)
+    for name, value in rt.rates.rows():
+        print(f"  {name:<16} {value}", file=info)
+    for line in plan(cfg, rt, duration):
+        print(f"  {line}", file=info)
+    if not rt.has_reference:
+        return
+    if rt.arm:
+        print("  armed at start (--arm): the robot moves as soon as the link is up", file=info)
+    elif console.active:
+        print(f"  disarmed until you press [a]. {HELP}", file=info)
+    else:
+        print("  disarmed until an arm request: {\"arm\": true} on the UDP input", file=info)
+
+
+def _arm_source_check(rt: Runtime, console: Console) -> None:
+    if rt.has_reference and not rt.arm and not console.active and rt.udp is None:
+        raise StartError("nothing can arm the robot: stdin is not a terminal (no [a] key) and there is no "
+                         "--udp input; give --arm for a scripted run", EXIT_CONFIG)
+
+
+def outcome(summary: dict[str, Any], rt: Runtime, duration: float) -> tuple[int, str]:
+    """The exit code of a finished run and, when it failed, why (one line)."""
+    if rt.link.fatal:
+        return EXIT_FATAL_LINK, rt.link.fatal
+    if rt.ended_by:
+        return EXIT_TRIPPED, f"stopped by a supervisor trip: {rt.ended_by} (latched)"
+    if not rt.has_reference:
+        ok = rt.link.stats.handshakes > 0
+        return (EXIT_OK, "") if ok else (EXIT_ERROR, f"the link never came up: {rt.link.stats.last_error}")
+    if rt.interrupted and summary.get("armed_cycles"):
+        return EXIT_OK, ""
+    if not summary.get("armed_cycles"):
+        why = rt.link.stats.last_error if not rt.link.stats.handshakes else \
+            f"{rt.supervisor.mode.value}: {rt.supervisor.reason}"
+        return EXIT_NEVER_ARMED, f"the robot was never armed ({why})"
+    tracked = summary.get("reference_time_s", 0.0)
+    if duration > 0 and tracked < MIN_TRACKED_SHARE * duration:
+        trips = ", ".join(f"{k} x{v}" for k, v in summary.get("supervisor_trips", {}).items()) or "none"
+        return EXIT_SHORT, (f"tracked {tracked:.1f} s of {duration:g} s ({100 * tracked / duration:.0f} %, "
+                            f"under {MIN_TRACKED_SHARE:.0%}): stops {trips}; now {rt.supervisor.mode.value} "
+                            f"({rt.supervisor.reason})")
+    return EXIT_OK, ""
+
+
 def execute(cfg: RobotConfig, port: str, args: argparse.Namespace, command: str,
-            extra_from: Callable[[dict[str, Any]], dict[str, Any]] | None = None) -> int:
+            extra_from: Callable[[dict[str, Any]], dict[str, Any]] | None = None, arm: bool = True) -> int:
     """Run the loop, print the summary (text or JSON), write the run folder. Returns the exit code."""
     out_dir = run_folder(args.out, command)
     info = sys.stderr if args.json else sys.stdout
-    rt = Runtime(cfg, port, out_dir, log=lambda m: print(m, file=sys.stderr, flush=True))
-    out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "config.json").write_text(json.dumps({
-        "controller": cfg.controller, "gains": to_mapping(cfg.gains), "robot": to_mapping(cfg.robot),
-        "tracking": to_mapping(cfg.tracking), "motors": to_mapping(cfg.motors),
-        "encoders": to_mapping(cfg.encoders), "runtime": to_mapping(cfg.runtime), "port": port,
-    }, indent=2) + "\n")
     duration = cfg.runtime.loop.duration_s if args.duration is None else args.duration
-    if not args.json:
-        ref = cfg.runtime.reference
-        source = ref.trajectory if rt.udp is None else "UDP"
-        print(f"{command}: {cfg.controller} on {port}, {source} reference ({ref.mode}), "
-              f"{duration:g} s at {rt.rates.rate_hz:g} Hz", file=info)
-        for name, value in rt.rates.rows():
-            print(f"  {name:<16} {value}", file=info)
-        if rt.udp is not None:
-            print(f"  UDP reference on {rt.udp.address[0]}:{rt.udp.address[1]}", file=info)
+    console = Console()
+    try:
+        rt = build_runtime(cfg, port, out_dir, arm)
+        try:
+            _arm_source_check(rt, console)
+        except StartError:
+            if rt.udp is not None:
+                rt.udp.close()
+            raise
+    except StartError as exc:
+        print(f"{command}: {exc}", file=sys.stderr)
+        return exc.code
+    _announce(cfg, rt, port, command, duration, console, info)
     show = None if args.quiet else _progress_printer(duration, sys.stderr)
     previous = signal.signal(signal.SIGTERM, _terminate)  # a service stop ends the run like Ctrl-C
     try:
-        summary = rt.run(duration, progress=show)  # Ctrl-C ends the run with its summary
+        with console:  # Ctrl-C ends the run with its summary
+            summary = rt.run(duration, progress=show, operator=console.poll if console.active else None)
     finally:
         signal.signal(signal.SIGTERM, previous)
         if show is not None:
@@ -141,20 +269,23 @@ def execute(cfg: RobotConfig, port: str, args: argparse.Namespace, command: str,
     else:
         print(format_summary(summary), file=info)
         print(f"run folder: {out_dir} (cycles.csv, summary.json{', plots' if plots else ''})", file=info)
-    if rt.link.fatal:
-        print(f"{command}: {rt.link.fatal}", file=sys.stderr)
-        return 3
-    return 0 if rt.stats.armed_cycles else 4
+    code, why = outcome(summary, rt, duration)
+    if why:
+        print(f"{command}: {why}", file=sys.stderr)
+    return code
 
 
 def main(args: argparse.Namespace) -> int:
     try:
-        cfg = load_robot_config(args.config, args.controller, overrides_from_args(args))
+        overrides = overrides_from_args(args)
+        if not reference_chosen(args):
+            overrides.setdefault("reference", {})["source"] = "none"
+        cfg = load_robot_config(args.config, args.controller, overrides)
     except ConfigError as exc:
         print(f"clmr run: config error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_CONFIG
     port = args.port or cfg.runtime.link.port
     if not port:
         print("clmr run: no port: give --port /dev/ttyACM0 (or link.port in the config)", file=sys.stderr)
-        return 2
-    return execute(cfg, port, args, "run")
+        return EXIT_CONFIG
+    return execute(cfg, port, args, "run", arm=args.arm)

@@ -9,10 +9,17 @@ A vanished port (read/write error), a dead link (no valid frame for ``dead_after
 handshake timeout or an incompatible peer closes the port; it is reopened after a backoff that
 doubles from ``backoff_initial_s`` to ``backoff_max_s``. The link never arms anything: arming is
 the supervisor's, and only through the safe start sequence once the link is ``UP`` again.
+
+A port that cannot be opened is logged at once with the OS's reason, then again at most every
+``OPEN_REPORT_EVERY_S`` while retrying. A device path is opened with an exclusive lock (pyserial's
+``exclusive``: ``flock``); a port another process holds is named as such, with that process.
 """
 
 from __future__ import annotations
 
+import errno
+import fcntl
+import os
 import select
 import time
 from collections.abc import Callable
@@ -41,6 +48,11 @@ from protocol import (
 
 HOST_VERSION = (0, 1, 0)
 READ_CHUNK = 4096
+OPEN_REPORT_EVERY_S = 5.0  # a port that stays unopenable is reported again this often
+
+
+class PortBusy(serial.SerialException):
+    """The port is held (locked) by another process."""
 
 
 class LinkState(Enum):
@@ -76,12 +88,64 @@ class LinkStats:
         return d
 
 
+def port_holders(path: str) -> list[str]:
+    """'pid N (command)' of the processes holding an flock on the device ``path`` (Linux /proc/locks)."""
+    try:
+        st = os.stat(path)
+        with open("/proc/locks") as fh:
+            lines = fh.read().splitlines()
+    except OSError:
+        return []
+    node = f"{os.major(st.st_dev):02x}:{os.minor(st.st_dev):02x}:{st.st_ino}"
+    pids = sorted({f[4] for f in map(str.split, lines) if len(f) > 5 and f[1] == "FLOCK" and f[5] == node})
+    return [f"pid {pid} ({_command(pid)})" for pid in pids]
+
+
+def _command(pid: str) -> str:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as fh:
+            return fh.read().replace(b"\0", b" ").decode(errors="replace").strip()[:80] or "?"
+    except OSError:
+        return "?"
+
+
+def _lock(port: serial.SerialBase, url: str) -> None:
+    """flock the port's descriptor exclusively, where pyserial did not (PortBusy if it is held)."""
+    try:
+        fcntl.flock(port.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except (AttributeError, ValueError, TypeError, serial.SerialException):
+        return  # no descriptor (a URL handler): nothing to lock
+    except OSError as exc:
+        port.close()
+        raise PortBusy(exc.errno, busy_message(url)) from exc
+
+
+def busy_message(url: str) -> str:
+    holders = port_holders(url)
+    return f"{url} is in use by another process" + (f": {', '.join(holders)}" if holders else
+                                                    " (it holds the port's exclusive lock)")
+
+
 def open_port(url: str, baud: int) -> serial.SerialBase:
-    """Open a device path or pyserial URL non-blocking (reads return what is there, writes never wait)."""
+    """Open a device path or pyserial URL non-blocking (reads return what is there, writes never wait).
+
+    A device path is locked exclusively (``flock``, as pyserial's ``exclusive=True``): a second
+    runtime, or any tool that takes the lock, cannot write to the same Mega. PortBusy names the
+    process holding it.
+    """
     kwargs: dict[str, Any] = {"baudrate": baud, "timeout": 0, "write_timeout": 0}
-    if "://" not in url:
-        kwargs["exclusive"] = True
-    return serial.serial_for_url(url, **kwargs)
+    if "://" in url:
+        return serial.serial_for_url(url, **kwargs)
+    try:
+        port = serial.serial_for_url(url, exclusive=True, **kwargs)
+    except ValueError:  # this platform's pyserial has no exclusive access: lock it ourselves
+        port = serial.serial_for_url(url, **kwargs)
+        _lock(port, url)
+    except serial.SerialException as exc:
+        if exc.errno in (errno.EAGAIN, errno.EWOULDBLOCK, errno.EACCES) and "lock" in str(exc):
+            raise PortBusy(exc.errno, busy_message(url)) from exc
+        raise
+    return port
 
 
 class Link:
@@ -112,6 +176,8 @@ class Link:
         self._attempts = 0
         self._down_since_ns: int | None = None
         self._up_ns = 0
+        self._open_reported_ns: int | None = None  # when an open failure was last logged
+        self._open_error = ""
         self.fatal = ""  # set when the peer is incompatible: reconnecting will not help
 
     @property
@@ -197,12 +263,25 @@ class Link:
         except (serial.SerialException, OSError, ValueError) as exc:
             self.port = None
             self.stats.open_failures += 1
+            self._report_open_failure(str(exc), now)
             self._close(f"open failed: {exc}", now)
             return
+        if self._open_reported_ns is not None:
+            self.log(f"link: {self.url} opened after {self.stats.open_failures} failed attempts")
+            self._open_reported_ns = None
         self.stats.opens += 1
         self.decoder.reset()
         self._attempts = 1
         self._start_hello(now)
+
+    def _report_open_failure(self, why: str, now: int) -> None:
+        """Log at once, then again at most every OPEN_REPORT_EVERY_S (or when the reason changes)."""
+        last = self._open_reported_ns
+        if last is None or why != self._open_error or now - last >= OPEN_REPORT_EVERY_S * 1e9:
+            again = "" if last is None else f" (still, after {self.stats.open_failures} attempts)"
+            self.log(f"link: cannot open {self.url}: {why}{again}; retrying")
+            self._open_reported_ns, self._open_error = now, why
+        self.stats.last_error = why
 
     # -- the per-cycle work ----------------------------------------------------------------------
 

@@ -5,16 +5,28 @@ stopping the motors for up to ``pause_after_s``: a stall, a reconnect) does not 
 coasts on and the tracking law takes up the small lag. A longer one pauses it; at the next arm
 it resumes from the point of the path nearest the robot (:func:`nearest_time`), so the robot never
 reverses to a point it passed while stopped.
+
+:func:`clamped` is the one place where a reference (trajectory, tracking law or UDP input)
+is held within ``[reference] max_speed`` and ``max_steer_rate`` before the controller sees it.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 from jetson.reference import RefSample, Trajectory
+from jetson.runtime.settings import ReferenceConfig
 
 COARSE_STEP_S = 0.05
 FINE_STEP_S = 0.002
+
+
+def clamped(r: RefSample, cfg: ReferenceConfig) -> RefSample:
+    """``r`` with ``|v_r| <= cfg.max_speed`` and ``|omega_r| <= cfg.max_steer_rate`` (every source)."""
+    v = min(max(r.v, -cfg.max_speed), cfg.max_speed)
+    omega = min(max(r.omega, -cfg.max_steer_rate), cfg.max_steer_rate)
+    return r if (v, omega) == (r.v, r.omega) else replace(r, v=v, omega=omega)
 
 
 class ReferenceClock:

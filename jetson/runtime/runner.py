@@ -11,6 +11,12 @@ One cycle, at absolute deadline ``k`` (:mod:`jetson.runtime.clock`):
 4. send the COMMAND (and, decimated, the telemetry frames), measure, log.
 
 The controller is reset at every (re-)arm: its integrals (Eq. 24) and adapted gains restart.
+
+Arming is the operator's (:class:`~jetson.runtime.supervisor.Supervisor`): ``Runtime(arm=True)``
+is an arm request at start (``clmr run --arm``); :meth:`Runtime.request_arm`, ``request_disarm``
+and ``request_estop`` are the operator's keys, also reachable as ``{"arm": true}`` etc. on the UDP
+input. After an e-stop, arming sends RESET (no ENABLE) until the MCU's feedback shows its latch
+cleared, then zero commands, then ENABLE.
 """
 
 from __future__ import annotations
@@ -21,7 +27,7 @@ import math
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -34,10 +40,10 @@ from jetson.runtime.cyclelog import CycleLog
 from jetson.runtime.estimator import Estimator, McuClock, State, predict
 from jetson.runtime.link import Link
 from jetson.runtime.rates import RateTable, rate_table
-from jetson.runtime.reference_clock import ReferenceClock, nearest_time, rewind
+from jetson.runtime.reference_clock import ReferenceClock, clamped, nearest_time, rewind
 from jetson.runtime.robot_config import RobotConfig
 from jetson.runtime.summary import RunStats, format_summary, plot_run, summarise
-from jetson.runtime.supervisor import Mode, Supervisor
+from jetson.runtime.supervisor import Mode, Supervisor, stop_reason
 from jetson.runtime.udp_reference import UdpReference
 from protocol import (
     Command,
@@ -50,7 +56,7 @@ from protocol import (
     TelemetryState,
 )
 
-MODE_CODE = {m: i for i, m in enumerate(Mode)}
+MODE_CODE = {m: int(m.run_mode) for m in Mode}  # the cycle log's ``mode``: protocol.RunMode
 COLUMNS = (
     "t", "t_ref", "mode", "armed", "x", "y", "theta", "v", "omega", "delta",
     "x_r", "y_r", "theta_r", "v_r", "omega_r", "v_n", "omega_n", "e_v", "e_omega",
@@ -108,6 +114,7 @@ class Runtime:
     port: str
     out_dir: Path | None = None
     log: Callable[[str], None] = print
+    arm: bool = True  # an operator's arm request at start (clmr run --arm); False: wait for one
     rates: RateTable = field(init=False)
 
     def __post_init__(self) -> None:
@@ -121,15 +128,16 @@ class Runtime:
                                    c.robot.L, window_s=rt.estimator.velocity_window_ms * 1e-3,
                                    steer_sensor=c.encoders.steer_sensor,
                                    use_sensor=rt.estimator.steer_source == "sensor")
+        ref = rt.reference
         self.supervisor = Supervisor(rt.supervisor, self.rates.stale_us,
-                                     c.robot.delta_max + math.radians(rt.supervisor.steer_trip_margin_deg))
+                                     c.robot.delta_max + math.radians(rt.supervisor.steer_trip_margin_deg),
+                                     has_reference=ref.source != "none", log=self.log)
+        if self.arm:
+            self.supervisor.request_arm()
         self.controller = make_controller(c.controller, c.gains, robot=c.robot)
         self.actuation = Actuation(c.motors, c.robot.delta_max, rt.actuation.nominal_battery_v)
-        ref = rt.reference
         self.trajectory = make_trajectory(ref.trajectory, L=c.robot.L) if ref.source == "trajectory" else None
-        self.udp = (UdpReference(ref.udp_bind, ref.udp_port, ref.udp_timeout_s, ref.max_speed, c.robot.L,
-                                 c.robot.delta_max, rt.supervisor.max_steer_rate)
-                    if ref.source == "udp" else None)
+        self.udp = UdpReference(ref, c.robot.L, c.robot.delta_max) if ref.source == "udp" else None
         self.mcu_clock = McuClock(rt.estimator.clock_drift_ppm)
         self._stop_flags = int(CommandFlags.BRAKE) if rt.supervisor.stop_mode == "brake" else 0
         self.stats = RunStats()
@@ -145,6 +153,10 @@ class Runtime:
         self._ex = self._ey = math.nan
         self._armed_prev = False
         self._arm_seq: int | None = None
+        self._reset_seq: int | None = None  # the first RESET command of this reset
+        self._reported_mcu = False
+        self.first_grant_t: float | None = None  # run time of the first granted arm request
+        self.ended_by = ""  # a latched trip that ended a run with a duration
         self.interrupted = False
         self._held: tuple | None = None  # the last command, held while no new feedback arrives
         self._controlled_sample = -1
@@ -153,9 +165,31 @@ class Runtime:
         self._telemetry_last: dict[str, float] = {}
         self.summary: dict[str, Any] = {}
 
+    @property
+    def has_reference(self) -> bool:
+        return self.supervisor.has_reference
+
     def request_estop(self, on: bool = True) -> None:
-        """Host-side e-stop: the motors go to zero and stay there until released."""
+        """Host-side e-stop: Commands carry ESTOP (the MCU latches it) until ``on=False`` or an arm
+        request; either way the motors move again only after an arm request resets the latch."""
         self._estop = on
+
+    def request_arm(self) -> None:
+        """The operator's arm request (after an e-stop: RESET first, then the safe start)."""
+        self._estop = False
+        self.supervisor.request_arm()
+
+    def request_disarm(self) -> None:
+        """The operator's disarm: zero commands (stop mode) until the next arm request."""
+        self.supervisor.request_disarm()
+
+    def operator(self, request: str) -> None:
+        """One operator request by name: ``arm``, ``disarm`` or ``estop`` (anything else is ignored)."""
+        actions = {"arm": self.request_arm, "disarm": self.request_disarm, "estop": self.request_estop}
+        action = actions.get(request)
+        if action is not None:
+            self.log(f"runtime: operator: {request}")
+            action()
 
     # -- pieces of a cycle -------------------------------------------------------------------------
 
@@ -188,6 +222,11 @@ class Runtime:
         tracking law compares it with the reference now; the logged tracking error compares the
         measured pose with the reference at the time it was measured.
         """
+        measured_at, ref = self._source_reference(s, now, age_s)
+        return measured_at, clamped(ref, self.cfg.runtime.reference)  # one clamp for every source
+
+    def _source_reference(self, s: State, now: int, age_s: float) -> tuple[RefSample | None, RefSample]:
+        """The reference of the configured source, before the clamps of ``[reference]``."""
         if self.udp is not None:
             v, omega, _why = self.udp.reference(now, s.delta)
             return None, RefSample(self.ref_clock.t, s.x, s.y, s.theta, v, s.delta, omega, 0.0, 0.0, 0.0)
@@ -196,14 +235,7 @@ class Runtime:
         if self.cfg.runtime.reference.mode != "tracking":
             return measured_at, nominal
         p = predict(s, age_s, self.cfg.robot.L) if self.cfg.runtime.estimator.predict else s
-        return measured_at, self._clamped(track(nominal, p.x, p.y, p.theta, p.delta, self.cfg.tracking))
-
-    def _clamped(self, r: RefSample) -> RefSample:
-        """The corrected reference within reference.max_speed and reference.max_steer_rate."""
-        c = self.cfg.runtime.reference
-        v = min(max(r.v, -c.max_speed), c.max_speed)
-        omega = min(max(r.omega, -c.max_steer_rate), c.max_steer_rate)
-        return r if (v, omega) == (r.v, r.omega) else replace(r, v=v, omega=omega)
+        return measured_at, track(nominal, p.x, p.y, p.theta, p.delta, self.cfg.tracking)
 
     def _control(self, s: State, now: int, age_us: float) -> tuple | None:
         """Reference, controller (Eq. 57) and duties for a new measurement; None if non-finite."""
@@ -229,12 +261,30 @@ class Runtime:
         drive, steer = d.wire
         return drive, steer, vals, ref_n, ref_c
 
-    def _acked_since_arm(self, echo: int) -> bool:
-        """The MCU's echoed seq is one of the ENABLE commands sent since arming (mod 2^16)."""
-        if self._arm_seq is None:
+    def _echoes_since(self, first: int | None, echo: int) -> bool:
+        """The MCU's echoed seq is one of the commands sent since seq ``first`` (mod 2^16)."""
+        if first is None:
             return False
-        sent = (self.link.encoder.next_seq - 1 - self._arm_seq) & 0xFFFF
-        return (echo - self._arm_seq) & 0xFFFF <= sent
+        sent = (self.link.encoder.next_seq - 1 - first) & 0xFFFF
+        return (echo - first) & 0xFFFF <= sent
+
+    def _flags(self, enable: bool) -> int:
+        """This cycle's Command flags: ESTOP while the host's e-stop stands, RESET while resetting."""
+        if self._estop:
+            return int(CommandFlags.ESTOP)
+        if self.supervisor.resetting:
+            return int(CommandFlags.RESET) | self._stop_flags
+        return int(CommandFlags.ENABLE) if enable else self._stop_flags
+
+    def _report_mcu(self, s: State) -> None:
+        """Once per connection: what the MCU says before anything moves."""
+        battery = f"{s.battery_v:.2f} V" if s.battery_v > 0 else "not measured (battery_mv = 0)"
+        estop = "LATCHED (an arm request resets it)" if s.status & Status.ESTOP else "clear"
+        peer = self.link.peer
+        fw = f"firmware {peer.fw_major}.{peer.fw_minor}.{peer.fw_patch}, " if peer is not None else ""
+        self.log(f"runtime: link up on {self.port}: {fw}e-stop {estop}, battery {battery}, "
+                 f"status 0x{s.status:04x}, faults 0x{s.faults:04x}")
+        self._reported_mcu = True
 
     def _send_command(self, drive: int, steer: int, flags: int, now: int) -> int | None:
         seq = self.link.send(Command(self.link.encoder.next_seq, drive, steer, flags), now)  # seq preset
@@ -271,25 +321,46 @@ class Runtime:
                               period_error_us=_sat(row["period_error_us"], -32768, 32767),
                               compute_us=_sat(row["compute_us"], 0, 65535),
                               deadline_misses=_sat(self.stats.missed, 0, 65535),
-                              battery_mv=_sat(row["battery_v"] * 1e3, 0, 65535),
-                              status=s.status, faults=s.faults)
+                                battery_mv=_sat(row["battery_v"] * 1e3, 0, 65535),
+                              status=s.status, faults=s.faults, mode=int(self.supervisor.mode.run_mode),
+                              reason=int(stop_reason(self.supervisor.reason)))
         self.link.send(st)
         self.link.send(tc)
 
     # -- the loop --------------------------------------------------------------------------------
 
     def run(self, duration_s: float | None = None, progress: Callable[[Progress], None] | None = None,
-            should_stop: Callable[[], bool] | None = None) -> dict[str, Any]:
-        """Run until ``duration_s`` of tracked reference time (0/None: until Ctrl-C or ``should_stop``)."""
+            should_stop: Callable[[], bool] | None = None,
+            operator: Callable[[], str] | None = None) -> dict[str, Any]:
+        """Run until ``duration_s`` of tracked reference time (0/None: until Ctrl-C or ``should_stop``).
+
+        A run with a duration also ends at a latched supervisor trip (``ended_by``), and at the
+        latest ``1.5 x duration + loop.give_up_s`` after the first arm request (or after the start
+        if none came); without a reference it reports the link for ``duration_s`` and ends.
+        ``operator`` is polled every cycle for a request (``arm``, ``disarm``, ``estop`` or '').
+        """
         rt = self.cfg.runtime
         duration = rt.loop.duration_s if duration_s is None else duration_s
         with realtime(rt.loop.realtime_priority, rt.loop.cpu) as problems, no_gc_pauses():
             for problem in problems:
                 self.log(f"runtime: realtime setup: {problem}")
-            return self._run(duration, progress, should_stop)
+            return self._run(duration, progress, should_stop, operator)
+
+    def _ends(self, duration: float, t: float, wall_cap: float) -> bool:
+        """A run with a duration is over: tracked it, tripped, gave up, or had nothing to follow."""
+        if duration <= 0:
+            return False
+        if self.supervisor.latched:
+            self.ended_by = self.supervisor.reason
+            self.log(f"runtime: stopping: supervisor trip {self.ended_by} at t = {t:.2f} s")
+            return True
+        if not self.has_reference:
+            return t >= duration
+        since = self.first_grant_t if self.first_grant_t is not None else 0.0
+        return self.ref_clock.t >= duration - 1e-9 or t - since >= wall_cap
 
     def _run(self, duration: float, progress: Callable[[Progress], None] | None,
-             should_stop: Callable[[], bool] | None) -> dict[str, Any]:
+             should_stop: Callable[[], bool] | None, operator: Callable[[], str] | None) -> dict[str, Any]:
         rt = self.cfg.runtime
         self._cyclelog = None
         if self.out_dir is not None:
@@ -308,6 +379,8 @@ class Runtime:
                 self.link.await_bytes(clock.deadline(clock.index) - clock.spin_ns - await_guard_ns)
                 tick = clock.wait()
                 t = (tick.deadline_ns - clock.t0_ns) * 1e-9
+                if operator is not None:
+                    self.operator(operator())
                 mode = self._cycle(tick, t, clock.period_ns)
                 if rt.loop.phase_lock:
                     self._lock_phase(clock, tick)
@@ -320,7 +393,7 @@ class Runtime:
                 if self.link.fatal:
                     self.log(f"runtime: stopping: {self.link.fatal}")
                     break
-                if duration > 0 and (self.ref_clock.t >= duration - 1e-9 or t >= wall_cap):
+                if self._ends(duration, t, wall_cap):
                     break
                 if should_stop is not None and should_stop():
                     break
@@ -366,17 +439,26 @@ class Runtime:
             self.mcu_clock.reset()
             self._last_echo = -1
             self._last_watchdog = False
+            self._reported_mcu = False
         self._was_up = self.link.up
         self._ingest(msgs, now)
         if self.udp is not None:
             self.udp.poll(now)
+            for request in self.udp.take_requests():
+                self.operator(request)
         s = self.estimator.state if self.link.up else None
+        if s is not None and not self._reported_mcu:
+            self._report_mcu(s)
         age_us = (now - self.mcu_clock.host_ns(s.t)) * 1e-3 if s is not None else math.inf
         was_armed = self.supervisor.armed
-        acked = s is not None and self._acked_since_arm(s.last_cmd_seq)
-        mode = self.supervisor.assess(t, self.link.up, age_us, s, self._estop, mcu_acked=acked)
+        acked = s is not None and self._echoes_since(self._arm_seq, s.last_cmd_seq)
+        reset_acked = s is not None and self._echoes_since(self._reset_seq, s.last_cmd_seq)
+        mode = self.supervisor.assess(t, self.link.up, age_us, s, self._estop, mcu_acked=acked,
+                                      reset_acked=reset_acked)
+        if self.supervisor.granted and self.first_grant_t is None:
+            self.first_grant_t = t
         drive = steer = 0
-        flags = self._stop_flags
+        enable = False
         vals = NO_CONTROL
         ref_n = ref_c = None
         if mode is Mode.ARMED and s is not None:
@@ -388,7 +470,7 @@ class Runtime:
                 # no new feedback this cycle: hold the last command (zero-order hold); the next
                 # measurement gets the controller, with the longer interval as its time step
                 drive, steer, vals, ref_n, ref_c = self._held
-                flags = int(CommandFlags.ENABLE)
+                enable = True
                 st.armed_cycles += 1
             else:
                 control = self._control(s, now, age_us)
@@ -398,15 +480,17 @@ class Runtime:
                 else:
                     drive, steer, vals, ref_n, ref_c = self._held = control
                     self._controlled_sample = s.samples
-                    flags = int(CommandFlags.ENABLE)
+                    enable = True
                     st.armed_cycles += 1
-        if not flags & CommandFlags.ENABLE:
+        flags = self._flags(enable)
+        enable = bool(flags & CommandFlags.ENABLE)
+        if not enable:
             self._held = None
+            drive = steer = 0
         seq = self._send_command(drive, steer, flags, now) if self.link.port is not None else None
-        if not flags & CommandFlags.ENABLE:
-            self._arm_seq = None
-        elif self._arm_seq is None:
-            self._arm_seq = seq  # the first ENABLE command of this armed period
+        self._arm_seq = (self._arm_seq if self._arm_seq is not None else seq) if enable else None
+        resetting = bool(flags & CommandFlags.RESET)  # the first RESET command of this reset:
+        self._reset_seq = (self._reset_seq if self._reset_seq is not None else seq) if resetting else None
         end = now_ns()
         compute_us = (end - now) * 1e-3
         if end > tick.deadline_ns + period_ns:
@@ -454,8 +538,12 @@ class Runtime:
         self.link.close()
 
     def _summary(self, t: float) -> dict[str, Any]:
+        sup = self.supervisor
         extra = {"controller": self.cfg.controller, "port": self.port,
+                 "reference": self.cfg.runtime.reference.source,
                  "reference_time_s": round(self.ref_clock.t, 3), "mcu_fault_events": dict(self.fault_events),
+                 "ended_by": self.ended_by, "final_mode": sup.mode.value, "final_reason": sup.reason,
+                 "armed_by_operator": self.first_grant_t is not None,
                  "events": [e.__dict__ for e in self.supervisor.events[-50:]]}
         if self.udp is not None:
             extra["udp"] = {"accepted": self.udp.accepted, "rejected": self.udp.rejected,

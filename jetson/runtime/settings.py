@@ -9,6 +9,7 @@ robot.toml: these sections plus the robot, controller, motor and encoder section
 
 from __future__ import annotations
 
+import ipaddress
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -18,6 +19,9 @@ from jetson.config import ConfigError, bounded, from_mapping, load_toml
 from jetson.reference import TRAJECTORIES
 
 DEFAULT_ROBOT_TOML = Path(__file__).resolve().parent.parent / "robot.toml"
+SOURCES = ("trajectory", "udp", "none")
+RISKY_WATCHDOG_MS = 250  # the motors run on this long after the host dies
+RISKY_DEAD_AFTER_MS = 1000  # a dead link is noticed only after this long
 
 
 @dataclass(frozen=True)
@@ -67,7 +71,10 @@ class SupervisorConfig:
                                     doc="|omega| above this trips")
     steer_trip_margin_deg: float = bounded(5.0, 0.0, 45.0, unit="deg",
                                            doc="|delta| past robot.delta_max_deg + this trips")
-    min_battery_v: float = bounded(0.0, 0.0, 100.0, unit="V", doc="battery below this trips (0 = unchecked)")
+    min_battery_v: float = bounded(0.0, 0.0, 100.0, unit="V",
+                                   doc="battery below this trips and refuses arming (0 = unchecked)")
+    battery_sense_wired: bool = bounded(False, doc="the Mega's battery divider is wired: a reading of 0 "
+                                        "(no sense) is an error (battery_sense) instead of 'not measured'")
     arm_zero_cycles: int = bounded(5, 1, 10000, doc="zero commands with fresh feedback before arming")
     stop_mode: str = bounded("brake", choices=("brake", "coast"),
                              doc="how a stop holds the motors: brake (terminals shorted) or coast (open)")
@@ -98,7 +105,10 @@ class EstimatorConfig:
 class ReferenceConfig:
     """``[reference]``: where (v_r, omega_r) come from."""
 
-    source: str = bounded("trajectory", choices=("trajectory", "udp"), doc="trajectory or external UDP input")
+    source: str = bounded("trajectory", choices=SOURCES,
+                          doc="what to follow: a trajectory, the external UDP input, or none (stay "
+                              "disarmed); clmr run follows nothing unless --trajectory, --udp or the "
+                              "file sets it")
     trajectory: str = bounded("circle", choices=TRAJECTORIES, doc="a trajectory of jetson.reference")
     mode: str = bounded("tracking", choices=("tracking", "velocity"),
                         doc="tracking: correct (v_r, omega_r) from the measured pose; velocity: open loop")
@@ -148,3 +158,28 @@ def read_robot_toml(path: str | Path | None = None) -> dict:
     doc = load_toml(DEFAULT_ROBOT_TOML if path is None else path)
     check_sections(doc)
     return doc
+
+
+def _loopback(host: str) -> bool:
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return host == "localhost"
+
+
+def risky_settings(rt: RuntimeSections) -> list[str]:
+    """Valid settings that weaken a safety margin: one warning line each (printed at start)."""
+    out = []
+    if rt.link.watchdog_ms > RISKY_WATCHDOG_MS:
+        out.append(f"link.watchdog_ms = {rt.link.watchdog_ms}: if the host dies the motors run on that long "
+                   f"(above {RISKY_WATCHDOG_MS} ms)")
+    if rt.link.dead_after_ms > RISKY_DEAD_AFTER_MS:
+        out.append(f"link.dead_after_ms = {rt.link.dead_after_ms:g}: a dead link is noticed only that late "
+                   f"(above {RISKY_DEAD_AFTER_MS} ms)")
+    if rt.reference.source == "udp" and not _loopback(rt.reference.udp_bind):
+        out.append(f"reference.udp_bind = {rt.reference.udp_bind!r} is not loopback: any host that reaches "
+                   "it can steer, arm and disarm the robot (plain, unauthenticated UDP)")
+    if rt.supervisor.min_battery_v > 0 and not rt.supervisor.battery_sense_wired:
+        out.append(f"supervisor.min_battery_v = {rt.supervisor.min_battery_v:g} V while battery_sense_wired "
+                   "is false: a missing reading (0 V) is not checked")
+    return out

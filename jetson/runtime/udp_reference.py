@@ -7,13 +7,20 @@ Any one of these forms (SI units)::
     {"v": 0.5, "omega": 0.2}                          speed and steering rate (the paper's w_r)
     {"v": 0.5, "yaw_rate": 0.3}                       speed and yaw rate: delta = atan(L r / v) (Eq. 3)
     {"linear": {"x": 0.5}, "angular": {"z": 0.3}}     ROS Twist as JSON (angular.z is the yaw rate)
-    {"stop": true}                                    stop now
+    {"stop": true}                                    stop now (v = 0, steering held)
+
+and the operator's requests (acted on by the supervisor, never a motion by themselves)::
+
+    {"arm": true}                                     arm (after an e-stop: reset it first)
+    {"disarm": true}                                  disarm: zero commands until the next arm
+    {"estop": true}                                   e-stop: the MCU latches it; only an arm resets it
 
 The newest valid datagram wins. A datagram that is not such an object, or carries a non-finite
 number, is rejected and counted (nothing already accepted is lost). With no valid datagram for
-``udp_timeout_s`` the reference becomes a stop (v = 0, steering held). Speeds are clamped to
-``reference.max_speed`` and steering angles to the robot's limit. A steering-angle target is
-tracked by a steering-rate reference ``omega_r = (delta_target - delta) / tau`` (clamped).
+``udp_timeout_s`` the reference becomes a stop (v = 0, steering held). Steering-angle targets
+are clamped to the robot's limit; a target is tracked by a steering-rate reference
+``omega_r = (delta_target - delta) / tau``. The speed and steering-rate clamps of ``[reference]``
+are applied by the runtime to every reference source alike (:func:`reference_clock.clamped`).
 """
 
 from __future__ import annotations
@@ -24,8 +31,11 @@ import socket
 import time
 from dataclasses import dataclass
 
+from jetson.runtime.settings import ReferenceConfig
+
 STEER_TAU_S = 0.1  # steering-angle target -> steering-rate reference time constant
 MAX_DATAGRAMS_PER_POLL = 64
+OPERATOR_KEYS = ("arm", "disarm", "estop")  # {"arm": true} etc.: the operator's requests
 
 
 @dataclass(frozen=True)
@@ -36,6 +46,7 @@ class VelocityCommand:
     delta: float | None
     omega: float | None
     stop: bool = False
+    request: str = ""  # an operator's request (one of OPERATOR_KEYS) instead of a motion
 
 
 def _finite(*xs: object) -> bool:
@@ -61,6 +72,9 @@ def parse_command(data: bytes, wheelbase: float) -> VelocityCommand:
         raise ValueError("JSON nested too deeply") from exc
     if not isinstance(obj, dict):
         raise ValueError("not a JSON object")
+    for key in OPERATOR_KEYS:
+        if obj.get(key) is True:
+            return VelocityCommand(0.0, None, None, stop=True, request=key)
     if obj.get("stop") is True:
         return VelocityCommand(0.0, None, None, stop=True)
     if isinstance(obj.get("linear"), dict) and isinstance(obj.get("angular"), dict):
@@ -86,17 +100,19 @@ def parse_command(data: bytes, wheelbase: float) -> VelocityCommand:
 class UdpReference:
     """Non-blocking UDP listener: :meth:`poll` once per cycle, then :meth:`reference`."""
 
-    def __init__(self, bind: str, port: int, timeout_s: float, max_speed: float, wheelbase: float,
-                 steer_limit: float, max_steer_rate: float):
+    def __init__(self, cfg: ReferenceConfig, wheelbase: float, steer_limit: float):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setblocking(False)
-        self.sock.bind((bind, port))
+        try:
+            self.sock.bind((cfg.udp_bind, cfg.udp_port))
+        except OSError:
+            self.sock.close()
+            raise
         self.address = self.sock.getsockname()
-        self.timeout_ns = int(timeout_s * 1e9)
-        self.max_speed = max_speed
+        self.timeout_ns = int(cfg.udp_timeout_s * 1e9)
         self.L = wheelbase
         self.limit = steer_limit
-        self.max_rate = max_steer_rate
+        self.requests: list[str] = []  # operator's requests received, for the runtime to take
         self.latest: VelocityCommand | None = None
         self.latest_ns = 0
         self.accepted = 0
@@ -119,14 +135,24 @@ class UdpReference:
                 self.last_error = str(exc)
                 break
             try:
-                self.latest = parse_command(data, self.L)
+                cmd = parse_command(data, self.L)
             except ValueError as exc:
                 self.rejected += 1
                 self.last_error = str(exc)
                 continue
             self.accepted += 1
+            if cmd.request:
+                self.requests.append(cmd.request)
+                if cmd.request == "arm":
+                    continue  # an arm request is not a motion: the last motion command stands
+            self.latest = cmd
             self.latest_ns = now_ns
             self._timed_out = False
+
+    def take_requests(self) -> list[str]:
+        """The operator's requests received since the last call, oldest first."""
+        out, self.requests = self.requests, []
+        return out
 
     def stale(self, now_ns: int) -> bool:
         fresh = self.latest is not None and now_ns - self.latest_ns <= self.timeout_ns
@@ -136,17 +162,15 @@ class UdpReference:
         return not fresh
 
     def reference(self, now_ns: int, delta: float) -> tuple[float, float, str]:
-        """(v_r, omega_r, why-stopped) for the measured steering angle ``delta``; why is '' when live."""
+        """(v_r, omega_r, why-stopped) for the measured steering angle ``delta``; why is '' when live.
+
+        Not clamped here: the runtime clamps every reference source in one place."""
         cmd = self.latest
         if self.stale(now_ns) or cmd is None:
             return 0.0, 0.0, "udp_timeout"
         if cmd.stop:
             return 0.0, 0.0, "udp_stop"
-        v = max(-self.max_speed, min(self.max_speed, cmd.v))
         if cmd.delta is not None:
             target = max(-self.limit, min(self.limit, cmd.delta))
-            omega = (target - delta) / STEER_TAU_S
-        else:
-            omega = cmd.omega or 0.0
-        omega = max(-self.max_rate, min(self.max_rate, omega))
-        return v, omega, ""
+            return cmd.v, (target - delta) / STEER_TAU_S, ""
+        return cmd.v, cmd.omega or 0.0, ""

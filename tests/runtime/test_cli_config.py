@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import json
+import socket
+
 import pytest
 
 from jetson.cli import main
 from jetson.config import ConfigError
 from jetson.motor import EncodersConfig, MotorsConfig
 from jetson.runtime.robot_config import load_robot_config
-from jetson.runtime.settings import DEFAULT_ROBOT_TOML, read_robot_toml
+from jetson.runtime.settings import DEFAULT_ROBOT_TOML, read_robot_toml, risky_settings
 
 
 def test_packaged_robot_toml_covers_every_section_and_loads():
@@ -54,14 +57,109 @@ def test_clmr_run_reports_config_errors_and_a_missing_port(tmp_path, capsys):
 
 
 @pytest.mark.timeout(30)
-def test_clmr_run_on_a_port_that_does_not_exist_stops_without_motion(tmp_path, capsys):
-    """No device: the link retries with backoff, nothing is ever armed, the run gives up cleanly."""
+def test_clmr_run_on_a_port_that_does_not_exist_says_why_at_once_and_never_arms(tmp_path, capsys):
+    """No device: the OS's reason is printed at once (and not again every retry); nothing is armed."""
     cfg = tmp_path / "robot.toml"
     cfg.write_text("[loop]\ngive_up_s = 1.0\n")
     code = main(["run", "--port", str(tmp_path / "ttyNONE"), "--config", str(cfg), "--duration", "0.5",
-                 "--quiet", "--no-plots", "--out", str(tmp_path / "run"), "--json"])
-    out = capsys.readouterr().out
+                 "--trajectory", "circle", "--arm", "--quiet", "--no-plots", "--out", str(tmp_path / "run"),
+                 "--json"])
+    captured = capsys.readouterr()
     assert code == 4  # nothing was armed
-    import json
-    s = json.loads(out)
+    s = json.loads(captured.out)
     assert s["armed_cycles"] == 0 and s["link"]["open_failures"] >= 3 and s["link"]["opens"] == 0
+    reports = [line for line in captured.err.splitlines() if "cannot open" in line]
+    assert reports and "No such file or directory" in reports[0]
+    assert len(reports) <= 1 + 1.75 / 5.0  # a bounded rate while retrying
+    assert "never armed" in captured.err and "Traceback" not in captured.err
+
+
+@pytest.mark.timeout(30)
+def test_clmr_run_without_a_reference_only_reports_the_link(tmp_path, capsys):
+    code = main(["run", "--port", str(tmp_path / "ttyNONE"), "--duration", "0.3", "--quiet", "--no-plots",
+                 "--out", str(tmp_path / "run")])
+    captured = capsys.readouterr()
+    assert code == 1 and "the link never came up" in captured.err  # the link is what it reports
+    assert "reference: none" in captured.out
+
+
+def _err_of(capsys, argv: list[str]) -> tuple[int, str]:
+    code = main(argv)
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    return code, err
+
+
+def test_two_config_keys_at_odds_are_one_line(tmp_path, capsys):
+    bad = tmp_path / "robot.toml"
+    bad.write_text("[supervisor]\nfeedback_stale_ms = 5000\n")
+    code, err = _err_of(capsys, ["run", "--port", str(tmp_path / "tty"), "--config", str(bad), "--trajectory",
+                                 "circle", "--arm", "--out", str(tmp_path / "run")])
+    assert code == 2 and "link.dead_after_ms" in err and "supervisor.feedback_stale_ms" in err
+    assert len(err.strip().splitlines()) == 1
+
+
+def test_a_udp_port_in_use_is_one_line(tmp_path, capsys):
+    taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    taken.bind(("127.0.0.1", 0))
+    try:
+        port = taken.getsockname()[1]
+        code, err = _err_of(capsys, ["run", "--port", str(tmp_path / "tty"), "--udp", str(port), "--quiet",
+                                     "--out", str(tmp_path / "run")])
+    finally:
+        taken.close()
+    assert code == 1 and f"127.0.0.1:{port}" in err and "in use" in err
+
+
+def test_an_unwritable_run_folder_is_one_line(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    code, err = _err_of(capsys, ["run", "--port", str(tmp_path / "tty"), "--trajectory", "circle", "--arm",
+                                 "--out", str(blocker / "run")])
+    assert code == 1 and "cannot write the run folder" in err
+
+
+def test_clmr_paper_out_unwritable_is_one_line(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    code, err = _err_of(capsys, ["paper", "--out", str(blocker / "out"), "--no-progress"])
+    assert code == 1 and str(blocker / "out") in err and len(err.strip().splitlines()) == 1
+
+
+def test_nothing_that_could_arm_is_an_error_before_anything_moves(tmp_path, capsys):
+    code, err = _err_of(capsys, ["run", "--port", str(tmp_path / "tty"), "--trajectory", "circle",
+                                 "--out", str(tmp_path / "run")])
+    assert code == 2 and "--arm" in err
+
+
+@pytest.mark.parametrize("text, needle", [
+    ("[link]\nwatchdog_ms = 300\n", "link.watchdog_ms = 300"),
+    ("[link]\ndead_after_ms = 1500\n", "link.dead_after_ms = 1500"),
+    ("[reference]\nsource = 'udp'\nudp_bind = '0.0.0.0'\nudp_port = 0\n", "not loopback"),
+])
+def test_risky_settings_warn_at_start(tmp_path, capsys, text, needle):
+    cfg = tmp_path / "robot.toml"
+    cfg.write_text(text + "[loop]\ngive_up_s = 0.0\n")
+    main(["run", "--port", str(tmp_path / "tty"), "--config", str(cfg), "--duration", "0.2", "--quiet",
+          "--no-plots", "--out", str(tmp_path / "run")])
+    warnings = [line for line in capsys.readouterr().err.splitlines() if "WARNING" in line]
+    assert any(needle in line for line in warnings), warnings
+    assert not risky_settings(load_robot_config().runtime)  # the defaults warn of nothing
+
+
+def test_the_reference_is_followed_only_when_chosen(tmp_path):
+    import argparse
+
+    from jetson.runtime.cli import configure, reference_chosen
+
+    p = argparse.ArgumentParser()
+    configure(p)
+    chosen = tmp_path / "chosen.toml"
+    chosen.write_text("[reference]\nsource = 'trajectory'\n")
+    copied = tmp_path / "copied.toml"
+    copied.write_text(DEFAULT_ROBOT_TOML.read_text())  # the template, copied as the README says
+    assert not reference_chosen(p.parse_args([]))
+    assert not reference_chosen(p.parse_args(["--config", str(copied)]))
+    assert reference_chosen(p.parse_args(["--config", str(chosen)]))
+    assert reference_chosen(p.parse_args(["--trajectory", "circle"]))
+    assert reference_chosen(p.parse_args(["--udp", "0"]))

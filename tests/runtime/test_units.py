@@ -15,10 +15,10 @@ from jetson.runtime.actuation import Actuation, steer_limited, to_wire
 from jetson.runtime.clock import FixedRateClock, now_ns
 from jetson.runtime.estimator import Estimator
 from jetson.runtime.rates import rate_table
-from jetson.runtime.settings import SupervisorConfig
-from jetson.runtime.supervisor import Mode, Supervisor
+from jetson.runtime.settings import ReferenceConfig, SupervisorConfig
+from jetson.runtime.supervisor import LATCHED, RECOVERABLE, Mode, Supervisor, stop_reason
 from jetson.runtime.udp_reference import UdpReference, parse_command
-from protocol import Feedback, Status
+from protocol import Feedback, RunMode, Status, StopReason
 
 MOTORS, ENCODERS = MotorsConfig(), EncodersConfig()
 DRIVE, STEER = drive_encoder(MOTORS, ENCODERS), steer_encoder(MOTORS, ENCODERS)
@@ -135,17 +135,23 @@ def state(**kw):
 
 
 def arm(sup: Supervisor) -> None:
-    for k in range(sup.cfg.arm_zero_cycles + 1):
+    sup.request_arm()
+    for k in range(sup.cfg.arm_zero_cycles + 2):
         sup.assess(0.01 * k, True, 1000, state(samples=k + 1))
 
 
 def test_supervisor_arms_only_after_zero_cycles_with_fresh_feedback():
     sup = Supervisor(SupervisorConfig(arm_zero_cycles=3), 50_000, 0.87)
     assert sup.assess(0, False, math.inf, None) is Mode.DISCONNECTED
-    modes = [sup.assess(0.01 * k, True, 1000, state(samples=k + 1)) for k in range(4)]
+    # connected, no arm request: IDLE, however long
+    assert all(sup.assess(0.01 * k, True, 1000, state(samples=k + 1)) is Mode.IDLE for k in range(500))
+    assert sup.reason == "awaiting_arm"
+    sup.request_arm()
+    modes = [sup.assess(5 + 0.01 * k, True, 1000, state(samples=600 + k)) for k in range(4)]
     assert modes[:3] == [Mode.STARTING] * 3 and modes[3] is Mode.ARMED
     # a stale sample (same sample count) does not count towards arming
     sup2 = Supervisor(SupervisorConfig(arm_zero_cycles=3), 50_000, 0.87)
+    sup2.request_arm()
     for k in range(10):
         assert sup2.assess(0.01 * k, True, 1000, state(samples=1)) is not Mode.ARMED or k >= 3
     assert sup2.mode is Mode.STARTING
@@ -189,21 +195,81 @@ def test_supervisor_stale_feedback_disarms_and_rearms_through_starting():
     assert sup.assess(1.02, True, 1000, state(samples=52)) is Mode.ARMED
 
 
-def test_supervisor_latched_trip_stays():
-    sup = Supervisor(SupervisorConfig(), 50_000, 0.87)
+def test_supervisor_latched_trip_stays_until_an_arm_request_finds_the_limit_clear():
+    sup = Supervisor(SupervisorConfig(arm_zero_cycles=1), 50_000, 0.87)
     arm(sup)
     sup.trip("nonfinite", 1.0)
     for k in range(20):
         assert sup.assess(1 + k * 0.01, True, 1000, state(samples=200 + k)) is Mode.TRIPPED
+    sup.request_arm()  # still over the limit: refused, the reason says why
+    assert sup.assess(1.3, True, 1000, state(samples=230, v=5.0)) is Mode.TRIPPED
+    assert sup.reason == "speed_limit" and not sup.granted
+    sup.request_arm()
+    assert sup.assess(1.4, True, 1000, state(samples=231)) is Mode.STARTING
+    assert sup.assess(1.5, True, 1000, state(samples=232)) is Mode.ARMED
 
 
-def test_supervisor_estop_holds_until_released():
+def test_supervisor_estop_holds_until_an_arm_request_and_the_mcu_answers_the_reset():
     sup = Supervisor(SupervisorConfig(arm_zero_cycles=1), 50_000, 0.87)
     arm(sup)
     assert sup.assess(1.0, True, 1000, state(samples=60), estop_request=True) is Mode.ESTOP
-    assert sup.assess(1.1, True, 1000, state(samples=61), estop_request=True) is Mode.ESTOP
-    assert sup.assess(1.2, True, 1000, state(samples=62)) is Mode.STARTING
-    assert sup.assess(1.3, True, 1000, state(samples=63)) is Mode.ARMED
+    assert not sup.granted
+    # released: still ESTOP, with or without the MCU's latch, however long
+    for k in range(500):
+        assert sup.assess(1.1 + k * 0.01, True, 1000, state(samples=61 + k)) is Mode.ESTOP
+    assert not sup.resetting
+    sup.request_arm()
+    latched = int(Status.ESTOP)
+    assert sup.assess(7.0, True, 1000, state(samples=600, status=latched)) is Mode.ESTOP and sup.resetting
+    # feedback that predates the RESET says nothing; the answer to it (ESTOP clear) starts the safe start
+    assert sup.assess(7.01, True, 1000, state(samples=601, status=latched)) is Mode.ESTOP
+    assert sup.assess(7.02, True, 1000, state(samples=602), reset_acked=True) is Mode.STARTING
+    assert sup.assess(7.03, True, 1000, state(samples=603)) is Mode.ARMED
+
+
+def test_supervisor_reset_refused_while_the_mcu_keeps_its_estop():
+    sup = Supervisor(SupervisorConfig(arm_zero_cycles=1), 50_000, 0.87)
+    latched = int(Status.ESTOP)
+    assert sup.assess(0.0, True, 1000, state(samples=1, status=latched)) is Mode.ESTOP
+    sup.request_arm()
+    for k in range(10):
+        assert sup.assess(0.01 * k, True, 1000, state(samples=2 + k, status=latched), reset_acked=True) \
+            is Mode.ESTOP
+    assert not sup.resetting and not sup.granted
+
+
+def test_supervisor_recoverable_stops_keep_the_grant_estops_and_disarm_withdraw_it():
+    sup = Supervisor(SupervisorConfig(arm_zero_cycles=1), 50_000, 0.87)
+    arm(sup)
+    assert sup.assess(1.0, False, math.inf, None) is Mode.DISCONNECTED and sup.granted
+    assert sup.assess(1.1, True, 1000, state(samples=70)) is Mode.STARTING  # re-arms through STARTING
+    assert sup.assess(1.2, True, 1000, state(samples=71)) is Mode.ARMED
+    sup.request_disarm()
+    assert sup.assess(1.3, True, 1000, state(samples=72)) is Mode.IDLE and sup.reason == "operator"
+    assert sup.assess(1.4, False, math.inf, None) is Mode.DISCONNECTED
+    assert sup.assess(1.5, True, 1000, state(samples=73)) is Mode.IDLE  # no grant: no re-arm
+
+
+@pytest.mark.parametrize("cfg, battery_mv, reason", [
+    (SupervisorConfig(battery_sense_wired=True), 0, "battery_sense"),
+    (SupervisorConfig(min_battery_v=10.5), 9800, "low_battery"),
+])
+def test_supervisor_refuses_to_arm_on_a_battery_it_cannot_trust(cfg, battery_mv, reason):
+    sup = Supervisor(cfg, 50_000, 0.87)
+    sup.request_arm()
+    s = state(samples=1, battery_v=battery_mv * 1e-3)
+    assert sup.assess(0.0, True, 1000, s) is Mode.IDLE and sup.reason == reason and not sup.granted
+    assert stop_reason(reason) is StopReason[reason.upper()]
+    sup.request_arm()  # a good reading: armed
+    assert sup.assess(0.1, True, 1000, state(samples=2, battery_v=12.0)) is Mode.STARTING
+
+
+def test_every_supervisor_mode_and_stop_reason_has_its_wire_code():
+    assert {m.run_mode.name for m in Mode} == set(RunMode.__members__)
+    stops = RECOVERABLE | LATCHED | {"estop", "awaiting_arm", "no_reference", "operator", "not_connected"}
+    for reason in stops:
+        assert stop_reason(reason) is not StopReason.NONE, reason
+    assert stop_reason("armed") is StopReason.NONE
 
 
 # -- actuation -----------------------------------------------------------------------------------
@@ -235,6 +301,9 @@ def test_parse_command_forms():
     c = parse_command(b'{"linear": {"x": 0.6}, "angular": {"z": 0.4}}', 0.2)
     assert c.delta == pytest.approx(math.atan(0.2 * 0.4 / 0.6))  # Eq. 3
     assert parse_command(b'{"stop": true}', 0.2).stop
+    for key in ("arm", "disarm", "estop"):  # the operator's requests: never a motion
+        c = parse_command(json.dumps({key: True, "v": 1.0, "delta": 0.1}).encode(), 0.2)
+        assert c.request == key and c.stop and c.v == 0.0
     for bad in (b"garbage", b"[1, 2]", b'{"v": NaN, "delta": 0}', b'{"v": 0.5}', b'{"v": "fast", "delta": 0}',
                 b"\xff\xfe"):
         with pytest.raises(ValueError):
@@ -243,7 +312,7 @@ def test_parse_command_forms():
 
 @pytest.mark.timeout(10)
 def test_udp_reference_counts_rejections_keeps_the_last_good_and_times_out():
-    ref = UdpReference("127.0.0.1", 0, 0.05, 1.0, 0.2, math.radians(45), 10.0)
+    ref = UdpReference(ReferenceConfig(udp_port=0, udp_timeout_s=0.05), 0.2, math.radians(45))
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         tx.sendto(json.dumps({"v": 3.0, "omega": 0.2}).encode(), ref.address)
@@ -253,7 +322,7 @@ def test_udp_reference_counts_rejections_keeps_the_last_good_and_times_out():
         ref.poll(t)
         assert ref.accepted == 1 and ref.rejected == 1
         v, omega, why = ref.reference(t, 0.0)
-        assert (v, omega, why) == (1.0, 0.2, "")  # clamped to max_speed; the garbage lost nothing
+        assert (v, omega, why) == (3.0, 0.2, "")  # the runtime clamps it; the garbage lost nothing
         assert ref.reference(t + 60_000_000, 0.0) == (0.0, 0.0, "udp_timeout")
         assert ref.timeouts == 1
     finally:

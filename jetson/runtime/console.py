@@ -1,0 +1,64 @@
+"""The operator's keys on the terminal that runs ``clmr run`` (when stdin is a tty).
+
+The terminal is put in cbreak mode (one key at a time, no echo; Ctrl-C still interrupts) for the
+run and restored after it. :meth:`Console.poll` never blocks: the loop calls it once per cycle.
+"""
+
+from __future__ import annotations
+
+import os
+import select
+import sys
+import termios
+import tty
+from typing import IO
+
+KEYS = {"a": "arm", "d": "disarm", " ": "estop", "e": "estop"}
+HELP = ("keys: [a] arm (after an e-stop: reset it first)  [d] disarm  [space] or [e] e-stop  "
+        "[Ctrl-C] stop and exit")
+
+
+class Console:
+    """Non-blocking key reader; a no-op when the stream is not a terminal."""
+
+    def __init__(self, stream: IO | None = None):
+        self.stream = sys.stdin if stream is None else stream
+        self._fd = -1
+        self._saved: list | None = None
+        try:
+            if self.stream.isatty():
+                self._fd = self.stream.fileno()
+        except (AttributeError, ValueError, OSError):
+            self._fd = -1
+
+    @property
+    def active(self) -> bool:
+        return self._fd >= 0
+
+    def __enter__(self) -> Console:
+        if self.active:
+            try:
+                self._saved = termios.tcgetattr(self._fd)
+                tty.setcbreak(self._fd)
+            except termios.error:
+                self._fd = -1
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._saved is not None:
+            termios.tcsetattr(self._fd, termios.TCSADRAIN, self._saved)
+            self._saved = None
+
+    def poll(self) -> str:
+        """The request of the last key pressed since the previous poll ('' if none)."""
+        if not self.active:
+            return ""
+        try:
+            ready, _, _ = select.select([self._fd], [], [], 0)
+            data = os.read(self._fd, 64).decode(errors="ignore").lower() if ready else ""
+        except OSError:
+            return ""
+        requests = [KEYS[c] for c in data if c in KEYS]
+        if "estop" in requests:  # an e-stop among several keys wins
+            return "estop"
+        return requests[-1] if requests else ""

@@ -1,0 +1,235 @@
+"""Arming, e-stop reset and stops of the whole runtime cycle, on a simulated clock against a fake MCU
+that follows PROTOCOL.md section 6 (latched e-stop, RESET, ENABLE rising edge)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from jetson.runtime.clock import Tick
+from jetson.runtime.link import LinkStats
+from jetson.runtime.robot_config import load_robot_config
+from jetson.runtime.runner import Runtime
+from jetson.runtime.supervisor import Mode
+from protocol import (
+    Command,
+    CommandFlags,
+    Decoder,
+    Encoder,
+    Feedback,
+    RunMode,
+    Status,
+    StopReason,
+    TelemetryControl,
+)
+
+PERIOD_NS = 10_000_000  # 100 Hz
+pytestmark = pytest.mark.timeout(60)
+
+
+class FakeMcu:
+    """The runtime's link, with the MCU behind it: one Feedback per cycle, Commands acted on at once."""
+
+    def __init__(self) -> None:
+        self.encoder, self.decoder, self.stats = Encoder(), Decoder(), LinkStats()
+        self.up, self.port, self.fatal, self.peer = True, object(), "", None
+        self.t_us = 0
+        self.input_open = False
+        self.estop = self.armed = self._enable = False
+        self.last_seq = 0
+        self.commands: list[Command] = []
+        self.telemetry: list[TelemetryControl] = []
+
+    def estop_input(self, is_open: bool) -> None:
+        self.input_open = is_open
+        if is_open:
+            self.estop, self.armed = True, False
+
+    def poll(self, now: int) -> list:
+        self.t_us += PERIOD_NS // 1000
+        status = Status.HOST_SEEN | Status.CONFIGURED | (Status.ARMED if self.armed else 0) | \
+            (Status.ESTOP if self.estop else 0)
+        return [Feedback(mcu_time_us=self.t_us, last_cmd_seq=self.last_seq, battery_mv=12000,
+                         status=int(status))]
+
+    def arrival_ns(self, msg) -> int:
+        return self.t_us * 1000
+
+    def send(self, msg, now: int | None = None) -> int:
+        seq = self.encoder.next_seq
+        self.encoder.encode(msg)
+        if isinstance(msg, TelemetryControl):
+            self.telemetry.append(msg)
+        if isinstance(msg, Command):
+            self._command(seq, msg)
+        return seq
+
+    def _command(self, seq: int, cmd: Command) -> None:
+        """PROTOCOL.md 6: ESTOP latches; RESET with ESTOP clear, input closed, clears it; never arms."""
+        self.commands.append(cmd)
+        self.last_seq = seq
+        if self.input_open or cmd.flags & CommandFlags.ESTOP:
+            self.estop = True
+        elif cmd.flags & CommandFlags.RESET:
+            self.estop = False
+        enable = bool(cmd.flags & CommandFlags.ENABLE)
+        self.armed = enable and not self.estop and (self.armed or not self._enable)
+        self._enable = enable
+
+    def await_bytes(self, until_ns: int) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def make_runtime(arm: bool = False, **overrides) -> tuple[Runtime, FakeMcu]:
+    cfg = load_robot_config(overrides={"loop": {"telemetry_hz": 25.0}, **overrides})
+    rt = Runtime(cfg, "fake", None, log=lambda m: None, arm=arm)
+    rt.link = FakeMcu()
+    rt.k = 0
+    return rt, rt.link
+
+
+def cycles(rt: Runtime, n: int) -> list[Mode]:
+    """``n`` cycles on the simulated clock; the modes."""
+    modes = []
+    for _ in range(n):
+        k = rt.k = rt.k + 1
+        tick = Tick(k, k * PERIOD_NS, k * PERIOD_NS, 0)
+        modes.append(rt._cycle(tick, k * PERIOD_NS * 1e-9, PERIOD_NS))
+    return modes
+
+
+def enabled(cmds: list[Command]) -> list[bool]:
+    return [bool(c.flags & CommandFlags.ENABLE) for c in cmds]
+
+
+def test_without_an_arm_request_nothing_is_ever_enabled():
+    rt, mcu = make_runtime(arm=False)
+    modes = cycles(rt, 300)
+    assert not any(enabled(mcu.commands)) and not mcu.armed
+    assert modes[-1] is Mode.IDLE and rt.supervisor.reason == "awaiting_arm"
+    rt.request_arm()
+    cycles(rt, rt.cfg.runtime.supervisor.arm_zero_cycles + 3)
+    assert mcu.armed and enabled(mcu.commands)[-1]
+
+
+def test_no_reference_refuses_an_arm_request():
+    rt, mcu = make_runtime(arm=True, reference={"source": "none"})
+    cycles(rt, 200)
+    rt.request_arm()
+    cycles(rt, 50)
+    assert not any(enabled(mcu.commands)) and rt.supervisor.mode is Mode.IDLE
+    assert rt.supervisor.reason == "no_reference"
+    assert mcu.telemetry[-1].reason == StopReason.NO_REFERENCE and mcu.telemetry[-1].mode == RunMode.IDLE
+
+
+def test_estop_opened_and_closed_never_drives_again_until_an_arm_request_resets_it_first():
+    rt, mcu = make_runtime(arm=True)
+    cycles(rt, 50)
+    assert mcu.armed and rt.supervisor.armed
+    mcu.estop_input(True)
+    cycles(rt, 20)
+    assert rt.supervisor.mode is Mode.ESTOP and not mcu.armed
+    mcu.estop_input(False)
+    n = len(mcu.commands)
+    cycles(rt, 500)  # 5 s of the simulated clock with the loop closed again
+    assert not any(enabled(mcu.commands[n:])) and not mcu.armed and mcu.estop
+    assert rt.supervisor.mode is Mode.ESTOP
+    assert (mcu.telemetry[-1].mode, mcu.telemetry[-1].reason) == (RunMode.ESTOP, StopReason.ESTOP)
+    n = len(mcu.commands)
+    rt.request_arm()
+    cycles(rt, rt.cfg.runtime.supervisor.arm_zero_cycles + 5)
+    flags = [c.flags for c in mcu.commands[n:]]
+    first_enable = enabled(mcu.commands[n:]).index(True)
+    resets = [i for i, f in enumerate(flags) if f & CommandFlags.RESET]
+    assert resets and resets[0] == 0 and not any(f & CommandFlags.ENABLE for f in flags[:resets[-1] + 1])
+    between = flags[resets[-1] + 1:first_enable]
+    zeros = [f for f in between if not f & (CommandFlags.RESET | CommandFlags.ENABLE)]
+    assert len(zeros) >= rt.cfg.runtime.supervisor.arm_zero_cycles  # RESET, then zero commands, then ENABLE
+    assert mcu.armed and rt.supervisor.armed
+    assert mcu.telemetry[-1].mode == RunMode.ARMED and mcu.telemetry[-1].reason == StopReason.NONE
+
+
+def test_an_arm_request_while_the_estop_input_is_open_is_refused():
+    logs = []
+    rt, mcu = make_runtime(arm=True)
+    rt.log = rt.supervisor.log = logs.append
+    cycles(rt, 30)
+    mcu.estop_input(True)
+    cycles(rt, 5)
+    rt.request_arm()
+    cycles(rt, 100)
+    assert not mcu.armed and rt.supervisor.mode is Mode.ESTOP and not rt.supervisor.resetting
+    assert not any(enabled(mcu.commands[-100:]))
+    assert any("refused" in m for m in logs)
+    assert not mcu.commands[-1].flags & CommandFlags.RESET  # the reset stopped after the refusal
+
+
+def test_host_estop_latches_the_mcu_and_an_arm_request_resets_it():
+    rt, mcu = make_runtime(arm=True)
+    cycles(rt, 30)
+    rt.operator("estop")
+    cycles(rt, 3)
+    assert mcu.estop and not mcu.armed and mcu.commands[-1].flags & CommandFlags.ESTOP
+    cycles(rt, 100)
+    assert not mcu.armed
+    rt.operator("arm")
+    cycles(rt, 15)
+    assert mcu.armed and not mcu.estop
+
+
+def test_operator_disarm_holds_until_the_next_arm():
+    rt, mcu = make_runtime(arm=True)
+    cycles(rt, 30)
+    rt.operator("disarm")
+    cycles(rt, 200)
+    assert not mcu.armed and rt.supervisor.mode is Mode.IDLE and rt.supervisor.reason == "operator"
+    assert mcu.telemetry[-1].reason == StopReason.OPERATOR
+    rt.operator("arm")
+    cycles(rt, 15)
+    assert mcu.armed
+
+
+def test_a_latched_trip_ends_a_run_with_a_duration_and_waits_for_a_rearm_otherwise():
+    rt, mcu = make_runtime(arm=True)
+    cycles(rt, 30)
+    rt.supervisor.trip("speed_limit", 0.3)
+    cycles(rt, 100)
+    assert not mcu.armed and rt.supervisor.latched
+    assert mcu.telemetry[-1].mode == RunMode.TRIPPED and mcu.telemetry[-1].reason == StopReason.SPEED_LIMIT
+    assert not rt._ends(0.0, 1.3, math.inf)  # until Ctrl-C: waits for the operator
+    assert rt._ends(5.0, 1.3, math.inf) and rt.ended_by == "speed_limit"
+    rt.request_arm()  # the operator re-arms: the limit is clear now
+    cycles(rt, 15)
+    assert mcu.armed
+
+
+def test_telemetry_carries_the_supervisor_mode_and_reason_every_sample():
+    rt, mcu = make_runtime(arm=False)
+    cycles(rt, 40)
+    rt.request_arm()
+    cycles(rt, 40)
+    modes = {(t.mode, t.reason) for t in mcu.telemetry}
+    assert (RunMode.IDLE, StopReason.AWAITING_ARM) in modes and (RunMode.ARMED, StopReason.NONE) in modes
+
+
+def test_udp_reference_is_clamped_by_the_reference_section_not_the_supervisor():
+    """Issue 11: reference.max_steer_rate (not supervisor.max_steer_rate) bounds a UDP steering rate."""
+    from jetson.runtime.udp_reference import VelocityCommand
+
+    ref = {"source": "udp", "udp_port": 0, "max_speed": 0.8, "max_steer_rate": 2.0}
+    rt, _ = make_runtime(arm=False, reference=ref, supervisor={"max_steer_rate": 20.0})
+    try:
+        cycles(rt, 3)
+        s = rt.estimator.state
+        for cmd, want in ((VelocityCommand(3.0, None, 9.0), (0.8, 2.0)),
+                          (VelocityCommand(-3.0, None, -9.0), (-0.8, -2.0)),
+                          (VelocityCommand(0.5, None, 1.0), (0.5, 1.0))):
+            rt.udp.latest, rt.udp.latest_ns = cmd, 10**18
+            _, r = rt._reference(s, 10**18, 0.0)
+            assert (r.v, r.omega) == pytest.approx(want)
+    finally:
+        rt.udp.close()
