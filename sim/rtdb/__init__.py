@@ -32,9 +32,23 @@ from .rules import Rules, RulesError
 from .server import OWNER_TOKEN, RtdbConfig, RtdbHttpServer
 from .store import Database
 
-__all__ = ["start", "RunningDatabase", "RtdbConfig", "Rules", "RulesError", "DEFAULT_RULES", "OWNER_TOKEN"]
+__all__ = ["start", "RunningDatabase", "RtdbConfig", "Rules", "RulesError", "DEFAULT_RULES", "OWNER_TOKEN",
+           "PortUnavailable"]
 
 DEFAULT_RULES = Path(__file__).resolve().parents[2] / "esp32" / "database.rules.json"
+
+
+class PortUnavailable(OSError):
+    """The server cannot listen on ``host:port`` (taken by another process, not permitted, not a
+    local address); ``errno`` and ``strerror`` are the operating system's."""
+
+    def __init__(self, host: str, port: int, cause: OSError) -> None:
+        super().__init__(cause.errno, cause.strerror or str(cause))
+        self.host = host
+        self.port = port
+
+    def __str__(self) -> str:
+        return f"cannot listen on {self.host}:{self.port}: {self.strerror}"
 
 
 class RunningDatabase:
@@ -113,9 +127,9 @@ def start(data: str | os.PathLike | None = None, rules: str | os.PathLike | Rule
     db = Database(data, max_listener_events=config.max_listener_events)
     try:
         server = RtdbHttpServer(config, db, rules, table)
-    except OSError:
+    except OSError as exc:
         db.close()
-        raise
+        raise PortUnavailable(config.host, config.port, exc) from exc
     thread = threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.05},
                               name="clmr-rtdb", daemon=True)
     thread.start()

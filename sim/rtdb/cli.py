@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import ipaddress
 import logging
 import signal
@@ -11,7 +12,7 @@ import threading
 
 from jetson.config import ConfigError, from_mapping, load_toml
 
-from . import DEFAULT_RULES, start
+from . import DEFAULT_RULES, PortUnavailable, start
 from .rules import RulesError
 from .server import RtdbConfig
 from .tokens import write_names
@@ -42,6 +43,13 @@ def _loopback(host: str) -> bool:
         return host == "localhost"
 
 
+def _port_message(exc: PortUnavailable) -> str:
+    """One line: which port, why, and what to do instead."""
+    held = " (another clmr rtdb or another program holds it)" if exc.errno == errno.EADDRINUSE else ""
+    return (f"clmr rtdb: port {exc.port} on {exc.host} is not available: {exc.strerror}{held}; "
+            f"choose another with --port N, or --port 0 for any free port")
+
+
 def main(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
@@ -56,6 +64,9 @@ def main(args: argparse.Namespace) -> int:
         config = from_mapping(RtdbConfig, table, "rtdb")
         db = start(data=args.data, rules=args.rules, robots=args.robots or ["clmr-01"],
                    token_file=args.tokens, config=config)
+    except PortUnavailable as exc:
+        print(_port_message(exc), file=sys.stderr)
+        return 2
     except (ConfigError, RulesError, ValueError, OSError) as exc:
         print(f"clmr rtdb: {exc}", file=sys.stderr)
         return 2

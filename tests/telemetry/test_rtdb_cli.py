@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import re
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -55,3 +56,16 @@ def test_cli_bad_options_fail_with_a_clear_message(args, message):
     out, errs = proc.communicate(timeout=20)
     assert proc.returncode == 2 and message in errs, errs
     assert time.monotonic() - t0 < 20
+
+
+def test_cli_on_a_taken_port_names_it_and_suggests_a_free_one():
+    with socket.socket() as holder:
+        holder.bind(("127.0.0.1", 0))
+        holder.listen()
+        port = holder.getsockname()[1]
+        proc = _spawn("--port", str(port))
+        out, errs = proc.communicate(timeout=20)
+    assert proc.returncode == 2, errs
+    assert errs.count("\n") == 1 and "Traceback" not in errs, errs            # one line
+    assert f"port {port} on 127.0.0.1" in errs and "in use" in errs and "--port 0" in errs, errs
+    assert "token" not in out, out                                            # nothing started
