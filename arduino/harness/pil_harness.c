@@ -20,13 +20,16 @@
  *   pwm                     duty since the last pwm/measure:
  *                           ok <cycle> <duty0> <duty1> <dir0> <dir1> <en0> <en1> <fall0> <fall1>
  *                              <level0> <level1> <hz0> <hz1>
+ *                           (hz: whole periods between the window's first and last rising edge)
  *   measure US              open a window now, reply like pwm after US microseconds
+ *   en                      ok <fall0> <rise0> <fall1> <rise1>: cycles of the last falling and
+ *                           rising edge of each bridge's EN pin (0: none yet)
  *   rx                      ok <cycle the firmware took the last 0x00 byte from UART0> <bytes into
  *                           UART0> <bytes the firmware took>
  *   out                     ok <cycle of the last write to OCR4A (the drive duty)>
  *   uart1                   ok <hex of the bytes UART1 sent since the last uart1>
  *   peek ADDR               ok <data-space byte at ADDR>
- *   pin PORT BIT LEVEL      drive an input pin (e.g. pin A 4 1 opens the e-stop loop)
+ *   pin PORT BIT LEVEL      drive an input pin (e.g. pin A 4 1 opens the e-stop loop): ok <cycle>
  *   adc CH MV               set an ADC input voltage
  *   prof ADDR               profile calls to the code at byte address ADDR (a symbol)
  *   profq                   ok <calls> <min> <median> <max> <sum> (cycles from entry to return)
@@ -71,7 +74,7 @@ static FILE *ctl; /* control replies (the real stdout; fd 1 is pointed at stderr
 /* ---------- PWM measurement on the two OC pins ---------- */
 typedef struct {
   int level;
-  avr_cycle_count_t last_change, last_fall, high, rises;
+  avr_cycle_count_t last_change, last_fall, high, rises, first_rise, last_rise;
 } pwm_ch_t;
 static pwm_ch_t pwm[2];
 static avr_cycle_count_t win_start;
@@ -82,8 +85,13 @@ static void pwm_edge(struct avr_irq_t *irq, uint32_t value, void *param) {
   int lvl = value ? 1 : 0;
   if (lvl == c->level) return;
   if (c->level) c->high += avr->cycle - c->last_change;
-  if (!lvl) c->last_fall = avr->cycle;
-  else c->rises++;
+  if (!lvl) {
+    c->last_fall = avr->cycle;
+  } else {
+    if (!c->rises) c->first_rise = avr->cycle;
+    c->last_rise = avr->cycle;
+    c->rises++;
+  }
   c->level = lvl;
   c->last_change = avr->cycle;
 }
@@ -95,7 +103,9 @@ static void pwm_report(void) {
     avr_cycle_count_t high = pwm[i].high;
     if (pwm[i].level) high += now - pwm[i].last_change;
     duty[i] = span ? (double)high / (double)span : 0.0;
-    hz[i] = span ? (double)pwm[i].rises * F_CPU_HZ / (double)span : 0.0;
+    /* whole periods between the first and the last rising edge: no +-1 edge count over the window */
+    avr_cycle_count_t periods = pwm[i].rises > 1 ? pwm[i].rises - 1 : 0;
+    hz[i] = periods ? (double)periods * F_CPU_HZ / (double)(pwm[i].last_rise - pwm[i].first_rise) : 0.0;
     pwm[i].high = 0;
     pwm[i].rises = 0;
     pwm[i].last_change = now;
@@ -141,11 +151,25 @@ static void set_pin(char port, int bit, int level) {
   avr_raise_irq(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ(port), bit), level ? 1 : 0);
 }
 
+/* The bridges' EN pins (on PORTA): the cycle of the last falling and rising edge of each */
+static avr_cycle_count_t en_fall[2], en_rise[2];
+static uint8_t porta_written;
+
+static void en_edges(uint8_t v) {
+  static const int bits[2] = {CLMR_BIT_DRIVE_EN, CLMR_BIT_STEER_EN};
+  for (int i = 0; i < 2; i++) {
+    int was = (porta_written >> bits[i]) & 1, now = (v >> bits[i]) & 1;
+    if (was && !now) en_fall[i] = avr->cycle;
+    if (!was && now) en_rise[i] = avr->cycle;
+  }
+  porta_written = v;
+}
+
 static void port_write(struct avr_t *a, avr_io_addr_t addr, uint8_t v, void *param) {
   (void)a;
   (void)addr;
-  (void)v;
   char port = (char)(intptr_t)param;
+  if (port == CLMR_PORT_BRIDGE) en_edges(v);
   int i = port - 'A';
   for (int bit = 0; bit < 8; bit++)
     if (driven_mask[i] & (1u << bit))
@@ -352,6 +376,9 @@ static void handle(char *line) {
     pwm_report();
   } else if (!strcmp(cmd, "rx")) {
     fprintf(ctl, "ok %llu %llu %llu\n", (unsigned long long)rx_delim_cycle, rx_bytes, rx_taken);
+  } else if (!strcmp(cmd, "en")) {
+    fprintf(ctl, "ok %llu %llu %llu %llu\n", (unsigned long long)en_fall[0], (unsigned long long)en_rise[0],
+            (unsigned long long)en_fall[1], (unsigned long long)en_rise[1]);
   } else if (!strcmp(cmd, "out")) {
     fprintf(ctl, "ok %llu\n", (unsigned long long)out_cycle);
   } else if (!strcmp(cmd, "uart1")) {
@@ -371,7 +398,7 @@ static void handle(char *line) {
       return;
     }
     set_pin(port, bit, level);
-    fprintf(ctl, "ok\n");
+    fprintf(ctl, "ok %llu\n", (unsigned long long)avr->cycle);
   } else if (!strcmp(cmd, "adc")) {
     int ch, mv;
     if (sscanf(line, "%*s %d %d", &ch, &mv) != 2 || ch < 0 || ch > 15) { fprintf(ctl, "err usage: adc CH MV\n"); return; }

@@ -6,9 +6,11 @@ Python codec; the harness's control channel injects encoder edges and measures t
 
 from __future__ import annotations
 
+import concurrent.futures
 import random
 import subprocess
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -21,6 +23,7 @@ from sim.firmware_plant import ARDUINO_DIR, BUILD_DIR, F_CPU_HZ, HOST_BAUD, Firm
 pytestmark = [pytest.mark.pil, pytest.mark.timeout(60)]
 
 ENABLE = P.CommandFlags.ENABLE
+RESET = P.CommandFlags.RESET
 WDTCSR = 0x60  # data-space address on the ATmega2560
 PINS = pin_map()
 
@@ -169,19 +172,116 @@ def test_garbage_truncated_and_corrupted_bytes_never_change_an_output(mcu):
     assert abs(r.signed_duty(0) - 0.1) <= 0.01 and abs(r.signed_duty(1) - 0.1) <= 0.01
 
 
-def test_estop_input_stops_the_bridges(mcu):
+ESTOP_PIN = (chr(PINS["PORT_BRIDGE"]), PINS["BIT_ESTOP"])
+
+
+def estop_loop(h: FirmwareHarness, open_: bool) -> int:
+    """Open (True) or close the NC e-stop loop; returns the cycle it happened at."""
+    port, bit = ESTOP_PIN
+    return int(h.ctl(f"pin {port} {bit} {int(open_)}")[0])
+
+
+def en_edges(h: FirmwareHarness) -> tuple[tuple[int, int], tuple[int, int]]:
+    """((last fall, last rise) of the drive EN pin, same of the steering EN pin), in cycles."""
+    f0, r0, f1, r1 = (int(w) for w in h.ctl("en"))
+    return (f0, r0), (f1, r1)
+
+
+def off_latency_us(h: FirmwareHarness, since_cycle: int) -> list[float]:
+    """Per bridge: us from ``since_cycle`` to its EN pin's last fall."""
+    return [(fall - since_cycle) * 1e6 / F_CPU_HZ for fall, _ in en_edges(h)]
+
+
+def reset_and_arm(link: Link, drive: int, steer: int) -> None:
+    """PROTOCOL.md 6: RESET (ESTOP clear, not armed), then a zero-duty Command and the ENABLE edge."""
+    fb = link.acked(link.command(0, 0, RESET))
+    assert not fb.status & (P.Status.ESTOP | P.Status.ARMED), P.Status(fb.status)
+    link.arm(drive, steer)
+
+
+def test_estop_input_cuts_both_bridges_within_2_ms_and_latches_until_reset(mcu):
     h, link = mcu
     link.handshake(slow_watchdog())
     link.arm(5000, 5000)
     assert h.measure(1000).duty[0] > 0.49
-    h.pin(chr(PINS["PORT_BRIDGE"]), PINS["BIT_ESTOP"], 1)  # the NC e-stop loop opens
+    opened = estop_loop(h, True)
     fault = link.wait_for(lambda m: isinstance(m, P.Fault))
     assert fault.code == P.FaultCode.ESTOP_INPUT
-    link.command(5000, 5000, ENABLE)
-    link.feedback()
     r = h.measure(1000)
-    assert r.duty == (0.0, 0.0) and r.enable == (False, False)
-    assert link.feedback().status & P.Status.ESTOP
+    assert r.duty == (0.0, 0.0) and r.enable == (False, False) and r.level == (False, False)
+    latency = off_latency_us(h, opened)
+    print(f"PIL e-stop input -> both EN pins low: {latency[0]:.1f} / {latency[1]:.1f} us (MCU time)")
+    assert all(0 < us <= 2000 for us in latency), latency
+    fb = link.acked(link.command(5000, 5000, RESET))  # RESET with the loop open: ignored
+    assert fb.status & P.Status.ESTOP
+    estop_loop(h, False)
+    for _ in range(10):  # closed again: arming attempts do nothing without a RESET
+        link.command(0, 0, 0)
+        fb = link.acked(link.command(5000, 5000, ENABLE))
+        assert fb.status & P.Status.ESTOP and not fb.status & P.Status.ARMED
+    assert h.measure(1000).duty == (0.0, 0.0)
+    reset_and_arm(link, 5000, -2500)
+    r = h.measure(2000)
+    assert abs(r.signed_duty(0) - 0.5) <= 0.01 and abs(r.signed_duty(1) + 0.25) <= 0.01
+
+
+@pytest.fixture
+def fast_mcu(firmware_build) -> Iterator[tuple[FirmwareHarness, Link]]:
+    """A simulated Mega running free (as fast as the host allows, not paced to the wall clock)."""
+    with FirmwareHarness(speed=0.0, build_first=False) as h:
+        port = serial.Serial(h.port_path, HOST_BAUD, timeout=0)
+        try:
+            h.go()
+            yield h, Link(port)
+        finally:
+            port.close()
+
+
+def test_estop_loop_closed_again_never_drives_for_5_s_without_a_reset(fast_mcu):
+    """5 s of simulated time (free-running simavr) of a host trying to arm after the loop was opened
+    and closed again: no PWM, no EN edge, every Feedback ESTOP and not ARMED; then RESET + arm drives."""
+    h, link = fast_mcu
+    link.handshake(slow_watchdog())
+    link.arm(6000, 0)
+    estop_loop(h, True)
+    link.wait_for(lambda m: isinstance(m, P.Fault) and m.code == P.FaultCode.ESTOP_INPUT)
+    closed = estop_loop(h, False)
+    t0 = time.monotonic()
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        window = pool.submit(h.measure, 5_000_000)
+        fbs: list[P.Feedback] = []
+        while not window.done():
+            for flags in (0, ENABLE):
+                link.command(6000, 6000, flags)
+                time.sleep(0.002)
+            fbs += [m for m in link.pump() if isinstance(m, P.Feedback)]
+        r = window.result()
+    wall = time.monotonic() - t0
+    print(f"5 s of simulated time in {wall:.2f} s wall ({5 / wall:.2f}x real time), {len(fbs)} Feedback")
+    assert r.duty == (0.0, 0.0) and r.hz == (0.0, 0.0) and r.enable == (False, False)
+    assert all(rise < closed for _, rise in en_edges(h)), "an EN pin rose after the loop closed"
+    assert len(fbs) >= 100 and all(f.status & P.Status.ESTOP and not f.status & P.Status.ARMED for f in fbs)
+    reset_and_arm(link, 6000, 0)
+    assert abs(h.measure(2000).signed_duty(0) - 0.6) <= 0.01
+
+
+def test_undervoltage_coasts_even_under_brake(mcu):
+    h, link = mcu
+    link.handshake(slow_watchdog())
+    link.arm(0, 0)
+    link.acked(link.command(0, 0, ENABLE | P.CommandFlags.BRAKE))
+    assert h.measure(1000).enable == (True, True)  # braking: low-side short
+    sagged = h.cycle()
+    h.adc(PINS["ADC_BATTERY"], 9000 * 10 // PINS["BATTERY_DIVIDER_X10"])  # the battery falls to 9 V
+    fault = link.wait_for(lambda m: isinstance(m, P.Fault) and m.code == P.FaultCode.UNDERVOLTAGE)
+    assert fault.detail < 9900
+    r = h.measure(1000)
+    assert r.enable == (False, False) and r.duty == (0.0, 0.0)  # coasting, without another Command
+    latency = off_latency_us(h, sagged)
+    print(f"PIL undervoltage (12 V -> 9 V step) -> both EN pins low: {max(latency):.0f} us (the 1/8 filter)")
+    assert all(0 < us <= 5000 for us in latency), latency
+    fb = link.feedback()
+    assert not fb.status & (P.Status.BRAKE | P.Status.ARMED) and fb.faults & P.Faults.UNDERVOLTAGE
 
 
 def test_telemetry_relayed_verbatim_to_serial1(mcu):
