@@ -18,7 +18,7 @@ import pytest
 from web_browser import assert_no_errors, assert_only_network_errors, console
 from web_helpers import data_state, open_page, page_url, text, wait_for
 
-from protocol.flags import Faults
+from protocol.flags import Faults, RunMode, StopReason
 from sim.rtdb.forwarder import start_forwarder
 
 pytestmark = [pytest.mark.browser, pytest.mark.sil, pytest.mark.timeout(120)]
@@ -115,6 +115,8 @@ def test_page_during_a_short_sil_run_then_stale(rtdb, web_url, browser, artifact
     assert text(driver, "battery") == f"{status['battery_v']:.2f} V"
     assert text(driver, "armed") == ("ARMED" if status["armed"] else "disarmed")
     assert text(driver, "faults") == _faults_text(status["faults"])
+    assert text(driver, "run-mode") == RunMode(status["mode"]).name.lower()      # the runtime's own mode
+    assert text(driver, "stop-reason") == StopReason(status["reason"]).name.lower()
 
     wait_for(lambda: data_state(driver) == "stale", STALE_S + 5, "the stale state after the run")
     assert text(driver, "conn-state") == "database: connected"
