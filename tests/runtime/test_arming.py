@@ -233,3 +233,14 @@ def test_udp_reference_is_clamped_by_the_reference_section_not_the_supervisor():
             assert (r.v, r.omega) == pytest.approx(want)
     finally:
         rt.udp.close()
+
+
+def test_a_run_that_tracked_under_90_percent_of_its_duration_fails_and_says_why():
+    from jetson.runtime.cli import EXIT_OK, EXIT_SHORT, outcome
+
+    rt, _ = make_runtime(arm=True)
+    cycles(rt, 30)
+    short = {"armed_cycles": 170, "reference_time_s": 1.7, "supervisor_trips": {"stale_feedback": 12}}
+    code, why = outcome(short, rt, 10.0)
+    assert code == EXIT_SHORT and "tracked 1.7 s of 10 s" in why and "stale_feedback x12" in why
+    assert outcome(dict(short, reference_time_s=9.2), rt, 10.0) == (EXIT_OK, "")

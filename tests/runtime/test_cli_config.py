@@ -163,3 +163,27 @@ def test_the_reference_is_followed_only_when_chosen(tmp_path):
     assert reference_chosen(p.parse_args(["--config", str(chosen)]))
     assert reference_chosen(p.parse_args(["--trajectory", "circle"]))
     assert reference_chosen(p.parse_args(["--udp", "0"]))
+
+
+@pytest.mark.timeout(30)
+def test_a_port_held_by_another_process_is_named_as_such(tmp_path, capsys):
+    import os
+    import tty
+
+    from jetson.runtime.link import open_port
+
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    path = os.ttyname(slave)
+    held = open_port(path, 115200)  # the other holder (its lock is what counts, not its process)
+    cfg = tmp_path / "robot.toml"
+    cfg.write_text("[loop]\ngive_up_s = 0.5\n")
+    try:
+        code, err = _err_of(capsys, ["run", "--port", path, "--config", str(cfg), "--trajectory", "circle",
+                                     "--arm", "--duration", "0.2", "--quiet", "--no-plots",
+                                     "--out", str(tmp_path / "run")])
+    finally:
+        held.close()
+        os.close(master)
+        os.close(slave)
+    assert code == 4 and f"{path} is in use by another process" in err

@@ -95,7 +95,8 @@ def test_sigkill_of_the_runtime_stops_the_motors_within_the_watchdog(device_for,
     cfg = sil_config()
     dev = device_for(cfg)
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    proc = subprocess.Popen([sys.executable, "-m", "jetson.cli", "run", "--port", dev.port, "--duration", "0",
+    proc = subprocess.Popen([sys.executable, "-m", "jetson.cli", "run", "--port", dev.port,
+                             "--trajectory", "circle", "--arm", "--duration", "0",
                              "--quiet", "--no-plots", "--out", str(tmp_path / "run")], env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
@@ -124,7 +125,8 @@ def test_sigterm_ends_clmr_run_gracefully_with_motors_stopped_and_a_summary(devi
     dev = device_for(cfg)
     env = dict(os.environ, PYTHONPATH=str(REPO))
     out = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "jetson.cli", "run", "--port", dev.port, "--duration", "0",
+    proc = subprocess.Popen([sys.executable, "-m", "jetson.cli", "run", "--port", dev.port,
+                             "--trajectory", "circle", "--arm", "--duration", "0",
                              "--quiet", "--no-plots", "--out", str(out)], env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
@@ -222,6 +224,7 @@ def test_clmr_sil_json_and_run_folder(tmp_path):
                 "watchdog_trips"):
         assert key in summary
     assert summary["rmse_x"] < 0.05 and summary["reconnects"] == 0
+    assert summary["armed_cycles"] > 0 and summary["armed_by_operator"]  # clmr sil arms by itself at start
     for name in ("cycles.csv", "summary.json", "summary.txt", "config.json", "trajectory.png", "signals.png",
                  "timing.png"):
         assert (out / name).stat().st_size > 0, name

@@ -1,0 +1,111 @@
+"""Arming and stops end to end over the pty, against the SIL device (marker ``sil``): the e-stop
+input opened and closed again, a scripted run that trips, a run with nothing to follow."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from jetson.runtime.runner import Runtime
+
+pytestmark = pytest.mark.sil
+REPO = Path(__file__).resolve().parents[2]
+QUIET_S = 5.0  # the e-stop loop closed again, no arm request: nothing drives for this long
+
+
+def _wait(pred, timeout: float, step: float = 0.01):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(step)
+    return False
+
+
+def _driving(snap) -> bool:
+    out = snap["outputs"]
+    return snap["armed"] and not out["coast"] and not out["brake"] and abs(out["drive_duty"]) > 0.05
+
+
+def _clmr_run(port: str, tmp_path: Path, *args: str, config: str = "") -> subprocess.CompletedProcess:
+    cmd = [sys.executable, "-m", "jetson.cli", "run", "--port", port, "--quiet", "--no-plots",
+           "--out", str(tmp_path / "run"), *args]
+    if config:
+        (tmp_path / "robot.toml").write_text(config)
+        cmd += ["--config", str(tmp_path / "robot.toml")]
+    return subprocess.run(cmd, env=dict(os.environ, PYTHONPATH=str(REPO)), capture_output=True, text=True,
+                          timeout=60, stdin=subprocess.DEVNULL)
+
+
+@pytest.mark.timeout(60)
+def test_estop_closed_again_never_drives_without_an_arm_request_then_arming_drives(device_for, sil_config,
+                                                                                 tmp_path):
+    cfg = sil_config()
+    dev = device_for(cfg)
+    rt = Runtime(cfg, dev.port, tmp_path, log=lambda m: None, arm=True)
+    done = threading.Event()
+    runner = threading.Thread(target=lambda: rt.run(0, should_stop=done.is_set))
+    runner.start()
+    try:
+        assert _wait(lambda: _driving(dev.snapshot()), 15), "the runtime never drove the robot"
+        dev.estop_input(True)
+        assert _wait(lambda: not dev.snapshot()["armed"], 0.5)
+        time.sleep(0.2)
+        dev.estop_input(False)  # the loop closed again: the robot must stay stopped
+        end, driven = time.monotonic() + QUIET_S, []
+        while time.monotonic() < end:
+            snap = dev.snapshot()
+            if snap["armed"] or _driving(snap):
+                driven.append(round(QUIET_S - (end - time.monotonic()), 3))
+            time.sleep(0.02)
+        assert not driven, f"driven again without an arm request at {driven[:5]} s"
+        assert rt.supervisor.mode.value == "estop"
+        rt.request_arm()  # the operator: RESET, zero commands, ENABLE
+        assert _wait(lambda: _driving(dev.snapshot()), 5), rt.supervisor.events[-5:]
+    finally:
+        done.set()
+        runner.join(10)
+    reasons = [e.reason for e in rt.supervisor.events]
+    assert reasons[reasons.index("estop") + 1:][:2] == ["arm_request", "armed"]
+
+
+@pytest.mark.timeout(60)
+def test_a_latched_trip_ends_a_scripted_run_with_its_reason_and_a_failing_status(device_for, sil_config,
+                                                                                tmp_path):
+    dev = device_for(sil_config())
+    proc = _clmr_run(dev.port, tmp_path, "--trajectory", "circle", "--arm", "--duration", "6",
+                     config="[supervisor]\nmax_speed = 0.3\n")  # the circle runs at 0.6 m/s
+    assert proc.returncode == 5, proc.stderr
+    assert "speed_limit" in proc.stderr and "Traceback" not in proc.stderr
+    assert not dev.snapshot()["armed"]
+
+
+@pytest.mark.timeout(60)
+def test_clmr_run_with_nothing_to_follow_connects_and_never_moves(device_for, sil_config, tmp_path):
+    dev = device_for(sil_config())
+    moved = []
+    stop = threading.Event()
+
+    def watch():
+        while not stop.is_set():
+            snap = dev.snapshot()
+            if snap["armed"] or abs(snap["plant"]["v"]) > 1e-3:
+                moved.append(snap["plant"]["v"])
+            time.sleep(0.02)
+
+    watcher = threading.Thread(target=watch)
+    watcher.start()
+    try:
+        proc = _clmr_run(dev.port, tmp_path, "--arm", "--duration", "2")  # --arm, but no reference
+    finally:
+        stop.set()
+        watcher.join()
+    assert proc.returncode == 0, proc.stderr
+    assert "reference: none" in proc.stdout and "link up" in proc.stderr
+    assert not moved
