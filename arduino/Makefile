@@ -4,13 +4,18 @@
 #   make host-test       g++ unit tests of the firmware logic against the host shim, and runs them
 #   make harness         the simavr processor-in-the-loop harness (build/pil_harness)
 #   make flash PORT=/dev/ttyACM0   write the HEX with avrdude (Mega's stk500v2 bootloader)
+#   make fuse-bod ISP=usbasp [ISP_PORT=usb]   brown-out detector at 4.3 V (extended fuse 0xFC);
+#                        needs an ISP programmer on the ICSP header (the bootloader cannot write fuses)
 #
-# Variables: CORE (Arduino AVR core), BUILD (output folder), PORT, BAUD (upload speed),
+# Variables: CORE (Arduino AVR core), BUILD (output folder), PORT, BAUD (upload speed), ISP, ISP_PORT,
 # EXTRA_DEFS (test-only builds, e.g. BUILD=build/hang EXTRA_DEFS=-DCLMR_TEST_HANG: see app.cpp).
 
 CORE ?= /usr/share/arduino/hardware/arduino/avr
 BUILD ?= build
 PORT ?= /dev/ttyACM0
+ISP ?= usbasp
+ISP_PORT ?= usb
+EFUSE_BOD_4V3 := 0xFC
 SKETCH := clmr_firmware
 SRC := $(SKETCH)/src
 
@@ -43,7 +48,7 @@ FW_HDRS := $(wildcard $(SRC)/*.h $(SRC)/protocol/*.h)
 ELF := $(BUILD)/$(SKETCH).elf
 HEX := $(BUILD)/$(SKETCH).hex
 
-.PHONY: all size host-test harness flash clean
+.PHONY: all size host-test harness flash fuse-bod clean
 all: $(HEX) size
 
 $(BUILD)/core/%.c.o: $(CORE)/cores/arduino/%.c
@@ -97,6 +102,12 @@ harness: $(HARNESS)
 
 flash: $(HEX)
 	avrdude -p atmega2560 -c wiring -P $(PORT) -b 115200 -D -U flash:w:$(HEX):i
+
+# BODLEVEL = 100: reset below 4.3 V (the Mega ships with 0xFD, 2.7 V: out of spec at 16 MHz);
+# prints the fuses before and after
+fuse-bod:
+	avrdude -p atmega2560 -c $(ISP) -P $(ISP_PORT) -U efuse:r:-:h
+	avrdude -p atmega2560 -c $(ISP) -P $(ISP_PORT) -U efuse:w:$(EFUSE_BOD_4V3):m -U efuse:r:-:h
 
 clean:
 	rm -rf $(BUILD)
