@@ -129,15 +129,16 @@ def _progress_printer(total: float, stream) -> Any:
 
         def show(p: Progress) -> None:
             bar.n = round(min(p.t_ref, total), 1)
-            bar.set_postfix_str(f"{p.mode} ex={p.ex * 1e3:+.1f} mm ey={p.ey * 1e3:+.1f} mm", refresh=True)
+            state = p.mode if p.mode == "armed" else f"{p.mode} ({p.reason})"
+            bar.set_postfix_str(f"{state} ex={p.ex * 1e3:+.1f} mm ey={p.ey * 1e3:+.1f} mm", refresh=True)
 
         show.close = bar.close  # type: ignore[attr-defined]
         return show
 
     def line(p: Progress) -> None:
+        why = "" if p.mode == "armed" else f"({p.reason})" if p.link_up else f"(link down: {p.reason})"
         print(f"t={p.t:6.1f} s ref={p.t_ref:6.1f} s {p.mode:<12} ex={p.ex * 1e3:+7.2f} mm "
-              f"ey={p.ey * 1e3:+7.2f} mm {'' if p.link_up else '(link down: ' + p.reason + ')'}",
-              file=stream, flush=True)
+              f"ey={p.ey * 1e3:+7.2f} mm {why}", file=stream, flush=True)
 
     line.close = lambda: None  # type: ignore[attr-defined]
     return line

@@ -1,4 +1,4 @@
-"""The operator's keys on the terminal that runs ``clmr run`` (when stdin is a tty).
+"""The operator's keys on the terminal that runs ``clmr run`` (when stdin is a tty in the foreground).
 
 The terminal is put in cbreak mode (one key at a time, no echo; Ctrl-C still interrupts) for the
 run and restored after it. :meth:`Console.poll` never blocks: the loop calls it once per cycle.
@@ -18,6 +18,15 @@ HELP = ("keys: [a] arm (after an e-stop: reset it first)  [d] disarm  [space] or
         "[Ctrl-C] stop and exit")
 
 
+def _foreground(fd: int) -> bool:
+    """A background job must not read its terminal (SIGTTIN would stop it); a tty that is not the
+    controlling terminal has no job control and may be read."""
+    try:
+        return os.tcgetpgrp(fd) == os.getpgrp()
+    except OSError:
+        return True
+
+
 class Console:
     """Non-blocking key reader; a no-op when the stream is not a terminal."""
 
@@ -26,8 +35,9 @@ class Console:
         self._fd = -1
         self._saved: list | None = None
         try:
-            if self.stream.isatty():
-                self._fd = self.stream.fileno()
+            fd = self.stream.fileno()
+            if self.stream.isatty() and _foreground(fd):
+                self._fd = fd
         except (AttributeError, ValueError, OSError):
             self._fd = -1
 

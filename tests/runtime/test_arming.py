@@ -244,3 +244,28 @@ def test_a_run_that_tracked_under_90_percent_of_its_duration_fails_and_says_why(
     code, why = outcome(short, rt, 10.0)
     assert code == EXIT_SHORT and "tracked 1.7 s of 10 s" in why and "stale_feedback x12" in why
     assert outcome(dict(short, reference_time_s=9.2), rt, 10.0) == (EXIT_OK, "")
+
+
+def test_the_terminal_keys_become_operator_requests():
+    import os
+    import termios
+
+    from jetson.runtime.console import Console
+
+    master, slave = os.openpty()
+    stream = os.fdopen(slave, "rb", buffering=0)
+    try:
+        before = termios.tcgetattr(slave)
+        with Console(stream) as console:
+            assert console.active and termios.tcgetattr(slave)[3] != before[3]  # cbreak: no echo, no lines
+            assert console.poll() == ""
+            for keys, request in ((b"a", "arm"), (b"d", "disarm"), (b" ", "estop"), (b"E", "estop"),
+                                  (b"x", ""), (b"ad", "disarm"), (b"a e", "estop")):
+                os.write(master, keys)
+                assert console.poll() == request, keys
+        assert termios.tcgetattr(slave) == before  # restored
+        with open(os.devnull) as null:
+            assert not Console(null).active  # not a terminal: no keys, nothing read
+    finally:
+        stream.close()
+        os.close(master)

@@ -109,3 +109,26 @@ def test_clmr_run_with_nothing_to_follow_connects_and_never_moves(device_for, si
     assert proc.returncode == 0, proc.stderr
     assert "reference: none" in proc.stdout and "link up" in proc.stderr
     assert not moved
+
+
+@pytest.mark.timeout(60)
+def test_clmr_sil_start_failures_are_one_line(tmp_path):
+    """A UDP port in use, an unwritable run folder: one line and a failing status, no traceback."""
+    import socket
+
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    taken.bind(("127.0.0.1", 0))
+    port = taken.getsockname()[1]
+    base = [sys.executable, "-m", "jetson.cli", "sil", "--duration", "1", "--no-telemetry", "--quiet",
+            "--no-plots"]
+    try:
+        for args, needle in ((["--udp", str(port), "--out", str(tmp_path / "run")], f"127.0.0.1:{port}"),
+                             (["--out", str(blocker / "run")], "cannot write the run folder")):
+            proc = subprocess.run(base + args, env=env, capture_output=True, text=True, timeout=50)
+            assert proc.returncode == 1, proc.stderr
+            assert needle in proc.stderr and "Traceback" not in proc.stderr
+    finally:
+        taken.close()
