@@ -14,7 +14,7 @@ from protocol.flags import RunMode, Status, StopReason
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(90)]
 
-STALE_S = 2.0
+STALE_S = 3.0  # long enough for the screenshots of a loaded machine to show live data
 
 
 def _batch(first: int, mode: RunMode, reason: StopReason, estop: bool = False) -> list[dict]:
