@@ -1,7 +1,8 @@
 """The latched e-stop over the SIL device's pty (PROTOCOL.md 6): the input cuts the outputs at once,
 releasing it never restarts the motors, only RESET (with the input released) then an ENABLE edge
 does. The full 5 s "no drive without a reset" runs on a simulated clock in test_device_firmware.py;
-here a short real-time stretch checks the same over the wire."""
+here a short real-time stretch checks the same over the wire. And an undervoltage coasts the
+bridges even while BRAKE is in force."""
 
 from __future__ import annotations
 
@@ -10,8 +11,8 @@ import time
 import pytest
 from device_host import Host
 
-from protocol import Command, CommandFlags, Fault, FaultCode, Feedback, Status
-from sim.device import DeviceConfig, start_device
+from protocol import Command, CommandFlags, Fault, FaultCode, Faults, Feedback, Status
+from sim.device import DeviceConfig, FirmwareParams, start_device
 
 pytestmark = [pytest.mark.sil, pytest.mark.timeout(60)]
 
@@ -96,4 +97,32 @@ def test_estop_pressed_through_a_reboot_stays_latched():
         dev.estop_input(False)
         assert dev.snapshot()["estop"], "released is not reset"
     finally:
+        dev.stop()
+
+
+def test_undervoltage_coasts_even_under_brake():
+    """A pack that sags below the cut-off while the host holds the robot braked: the bridges open
+    (coast) at the next battery sample, without another Command; the brake holds again after."""
+    cfg = DeviceConfig().with_device(firmware=FirmwareParams(undervoltage_v=11.0))  # the pack: ~12.2 V
+    dev = start_device(cfg, process=False)
+    host = Host(dev.port)
+    try:
+        host.handshake(watchdog_ms=1000, feedback_period_us=2000)
+        host.send(Command(flags=int(CommandFlags.BRAKE)))  # the host's stop: ENABLE clear, BRAKE
+        host.until(lambda m: isinstance(m, Feedback) and m.status & Status.BRAKE)
+        assert dev.snapshot()["outputs"]["brake"]
+
+        def charge(soc: float) -> None:
+            dev.call(lambda now: setattr(dev.plant, "soc", soc))
+
+        charge(0.0)  # open-circuit 10.5 V: under the cut-off
+        fb = host.until(lambda m: isinstance(m, Feedback) and m.faults & Faults.UNDERVOLTAGE)
+        assert not fb.status & (Status.BRAKE | Status.ARMED)
+        out = dev.snapshot()["outputs"]
+        assert out["coast"] and not out["brake"]
+        charge(0.8)
+        host.until(lambda m: isinstance(m, Feedback) and m.status & Status.BRAKE)
+        assert dev.snapshot()["outputs"]["brake"]
+    finally:
+        host.close()
         dev.stop()
