@@ -81,7 +81,7 @@ def test_command_duty_becomes_pwm_duty_within_1_percent(mcu, pwm_hz):
             if duty:
                 assert r.dir_high[ch] == (duty > 0)
             if 0 < abs(duty) < 10000:
-                assert abs(r.hz[ch] - pwm_hz) < 0.01 * pwm_hz
+                assert abs(r.hz[ch] - pwm_hz) < 0.001 * pwm_hz  # whole periods: no +-1 edge error
             elif abs(duty) == 10000:
                 assert r.duty[ch] == 1.0 and r.hz[ch] == 0.0  # held high, no edges
             else:
