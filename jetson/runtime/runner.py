@@ -286,6 +286,21 @@ class Runtime:
                  f"status 0x{s.status:04x}, faults 0x{s.faults:04x}")
         self._reported_mcu = True
 
+    def _poll_udp(self, now: int) -> None:
+        """The navigation input: its newest reference, and the operator's requests on it."""
+        if self.udp is None:
+            return
+        self.udp.poll(now)
+        for request in self.udp.take_requests():
+            self.operator(request)
+
+    def _track_seqs(self, flags: int, seq: int | None) -> None:
+        """Remember the first ENABLE command of an armed period and the first RESET of a reset, so
+        that feedback echoing a later seq is known to answer them."""
+        enable, reset = bool(flags & CommandFlags.ENABLE), bool(flags & CommandFlags.RESET)
+        self._arm_seq = (seq if self._arm_seq is None else self._arm_seq) if enable else None
+        self._reset_seq = (seq if self._reset_seq is None else self._reset_seq) if reset else None
+
     def _send_command(self, drive: int, steer: int, flags: int, now: int) -> int | None:
         seq = self.link.send(Command(self.link.encoder.next_seq, drive, steer, flags), now)  # seq preset
         if seq is not None:
@@ -321,7 +336,7 @@ class Runtime:
                               period_error_us=_sat(row["period_error_us"], -32768, 32767),
                               compute_us=_sat(row["compute_us"], 0, 65535),
                               deadline_misses=_sat(self.stats.missed, 0, 65535),
-                                battery_mv=_sat(row["battery_v"] * 1e3, 0, 65535),
+                              battery_mv=_sat(row["battery_v"] * 1e3, 0, 65535),
                               status=s.status, faults=s.faults, mode=int(self.supervisor.mode.run_mode),
                               reason=int(stop_reason(self.supervisor.reason)))
         self.link.send(st)
@@ -442,10 +457,7 @@ class Runtime:
             self._reported_mcu = False
         self._was_up = self.link.up
         self._ingest(msgs, now)
-        if self.udp is not None:
-            self.udp.poll(now)
-            for request in self.udp.take_requests():
-                self.operator(request)
+        self._poll_udp(now)
         s = self.estimator.state if self.link.up else None
         if s is not None and not self._reported_mcu:
             self._report_mcu(s)
@@ -488,9 +500,7 @@ class Runtime:
             self._held = None
             drive = steer = 0
         seq = self._send_command(drive, steer, flags, now) if self.link.port is not None else None
-        self._arm_seq = (self._arm_seq if self._arm_seq is not None else seq) if enable else None
-        resetting = bool(flags & CommandFlags.RESET)  # the first RESET command of this reset:
-        self._reset_seq = (self._reset_seq if self._reset_seq is not None else seq) if resetting else None
+        self._track_seqs(flags, seq)
         end = now_ns()
         compute_us = (end - now) * 1e-3
         if end > tick.deadline_ns + period_ns:
