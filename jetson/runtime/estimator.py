@@ -3,8 +3,12 @@
 * drive velocity ``v`` and steering rate ``omega`` (Eq. 4): encoder differences over a window of
   at least ``velocity_window_ms`` (one count of quantisation over a longer time is a smaller
   velocity error), divided by the MCU time between the two samples, not the host's arrival
-  times (pty and USB jitter do not enter the estimate);
-* steering angle ``delta`` from the steering encoder or the potentiometer;
+  times (pty and USB jitter do not enter the estimate). A late, lost or skipped frame changes
+  the span, never the ratio: the estimate is the counted travel over the MCU time it took. A
+  repeated or older sample (not after the last one on the wrapping u32 clock) is ignored;
+* steering angle ``delta`` from the steering encoder or the potentiometer; a sample without a
+  pot reading moves the last angle by the steering encoder's increment (the encoder counts from
+  where it powered up, so its absolute angle is no stand-in for the pot's);
 * odometry ``(x, y, theta)`` integrating Eq. 1 and Eq. 3 over each feedback interval with the
   travelled counts (exact, not the filtered speed) at the interval's mid heading and mid steer.
 
@@ -23,6 +27,7 @@ from jetson.motor import Encoder, SteerSensorParams, count_delta, steer_sensor_a
 from protocol.messages import Feedback
 
 U32 = 1 << 32
+U32_HALF = 1 << 31  # MCU time steps of this or more are backwards (serial-number arithmetic)
 
 
 @dataclass(frozen=True)
@@ -93,6 +98,7 @@ class Estimator:
         self.steer = steer
         self.L = wheelbase
         self.window_s = window_s
+        self._window_us = round(window_s * 1e6)
         self.sensor = steer_sensor
         self.use_sensor = use_sensor and steer_sensor is not None
         self._pose = [x0, y0, theta0]
@@ -103,7 +109,8 @@ class Estimator:
         self.state: State | None = None
         self._t_us = 0  # unwrapped MCU time of the last sample
         self._last: Feedback | None = None
-        self._hist: deque[tuple[float, int, float]] = deque()  # (t, drive_count, delta)
+        self._delta = 0.0  # steering angle of the last sample
+        self._hist: deque[tuple[int, int, float]] = deque()  # (t_us, drive_count, delta)
         self._drive_total = 0  # unwrapped drive counts since the first sample
         self._samples = 0  # the pose is kept: odometry goes on across a reconnect
 
@@ -111,26 +118,34 @@ class Estimator:
         self._pose = [x, y, theta]
 
     def steer_angle(self, fb: Feedback) -> float:
+        """The steering angle of one sample on its own (pot if used and read, else the encoder)."""
         if self.use_sensor:
             angle = steer_sensor_angle(fb.steer_sensor, self.sensor)  # type: ignore[arg-type]
             if angle is not None:
                 return angle
         return self.steer.position(fb.steer_count)
 
+    def _steer_after(self, fb: Feedback, last: Feedback) -> float:
+        """The steering angle of ``fb`` following ``last``, without a jump between two sources."""
+        if self.use_sensor and steer_sensor_angle(fb.steer_sensor, self.sensor) is None:  # type: ignore[arg-type]
+            return self._delta + count_delta(fb.steer_count, last.steer_count) / self.steer.counts_per_unit
+        return self.steer_angle(fb)
+
     def update(self, fb: Feedback) -> State:
-        delta = self.steer_angle(fb)
         last = self._last
         if last is None:
+            delta = self.steer_angle(fb)
             v = omega = 0.0
         else:
             dt_us = (fb.mcu_time_us - last.mcu_time_us) % U32
-            if dt_us == 0:  # a repeated sample: nothing new to integrate
+            if dt_us == 0 or dt_us >= U32_HALF:  # repeated, or older than the last: nothing new
                 return self.state  # type: ignore[return-value]
+            delta = self._steer_after(fb, last)
             self._t_us += dt_us
             dn = count_delta(fb.drive_count, last.drive_count)
             self._drive_total += dn
             ds = dn / self.drive.counts_per_unit
-            d_old = self.steer_angle(last)
+            d_old = self._delta
             x, y, th = self._pose
             # Eq. 3 over the interval at the mid steering angle, then Eq. 1 at the mid heading
             dth = ds * math.tan(0.5 * (delta + d_old)) / self.L
@@ -138,17 +153,20 @@ class Estimator:
             y += ds * math.sin(th + 0.5 * dth)
             th += dth  # continuous (unwrapped) heading
             self._pose = [x, y, th]
-        t = self._t_us * 1e-6
-        self._hist.append((t, self._drive_total, delta))
-        # oldest sample still inside the window, but keep the newest one that is at least window old
-        while len(self._hist) > 2 and t - self._hist[1][0] >= self.window_s:
+        t_us = self._t_us
+        self._hist.append((t_us, self._drive_total, delta))
+        # keep the newest sample at least a window old (whole microseconds: a span of exactly one
+        # window is one, never two, periods)
+        while len(self._hist) > 2 and t_us - self._hist[1][0] >= self._window_us:
             self._hist.popleft()
         if len(self._hist) >= 2:
             t0, n0, d0 = self._hist[0]
-            span = t - t0
+            span = (t_us - t0) * 1e-6
             v = (self._drive_total - n0) / self.drive.counts_per_unit / span
             omega = (delta - d0) / span  # Eq. 4: omega = d(delta)/dt
+        t = t_us * 1e-6
         self._last = fb
+        self._delta = delta
         self._samples += 1
         x, y, th = self._pose
         self.state = State(t, x, y, th, v, delta, omega, fb.battery_mv * 1e-3, fb.status, fb.faults,
