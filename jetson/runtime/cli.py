@@ -195,11 +195,14 @@ def _announce(cfg: RobotConfig, rt: Runtime, port: str, command: str, duration: 
     if not rt.has_reference:
         return
     if rt.arm:
-        print("  armed at start (--arm): the robot moves as soon as the link is up", file=info)
+        print(f"  armed at start{' (--arm)' if command == 'run' else ''}: the robot moves as soon as the "
+              "link is up", file=info)
     elif console.active:
-        print(f"  disarmed until you press [a]. {HELP}", file=info)
+        print("  disarmed until you press [a]", file=info)
     else:
         print("  disarmed until an arm request: {\"arm\": true} on the UDP input", file=info)
+    if console.active:
+        print(f"  {HELP}", file=info)
 
 
 def _arm_source_check(rt: Runtime, console: Console) -> None:

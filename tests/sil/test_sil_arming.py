@@ -132,3 +132,35 @@ def test_clmr_sil_start_failures_are_one_line(tmp_path):
             assert needle in proc.stderr and "Traceback" not in proc.stderr
     finally:
         taken.close()
+
+
+@pytest.mark.timeout(60)
+def test_keys_on_the_terminal_arm_and_estop(device_for, sil_config, tmp_path):
+    """stdin a terminal: the run says which keys do what, waits for [a], and [space] is an e-stop."""
+    import signal
+
+    dev = device_for(sil_config())
+    master, slave = os.openpty()
+    proc = subprocess.Popen([sys.executable, "-m", "jetson.cli", "run", "--port", dev.port, "--trajectory",
+                             "circle", "--duration", "0", "--quiet", "--no-plots",
+                             "--out", str(tmp_path / "run")],
+                            stdin=slave, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ, PYTHONPATH=str(REPO)))
+    try:
+        assert _wait(lambda: dev.snapshot()["host_seen"], 15), "the runtime never connected"
+        time.sleep(1.0)
+        assert not dev.snapshot()["armed"]  # connected, waiting for the key
+        os.write(master, b"a")
+        assert _wait(lambda: _driving(dev.snapshot()), 5), "[a] did not arm"
+        os.write(master, b" ")
+        stopped = _wait(lambda: dev.snapshot()["estop"] and not dev.snapshot()["armed"], 1.0)
+        assert stopped, "[space] was no e-stop"
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=15)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        os.close(master)
+        os.close(slave)
+    assert proc.returncode == 0, err
+    assert "[a] arm" in out and "[space]" in out and "circle" in out
