@@ -44,7 +44,9 @@ Wire behaviour (as the firmware): see :mod:`sim.device.firmware`. In short: FEED
 the Config's period from boot; arming needs a compatible Hello, then a Command with ENABLE after
 one without (an ENABLE rising edge; the first ENABLE after a Hello counts); only a Command with a
 newer seq than the last is accepted (a Hello resets the numbering); the command watchdog disarms
-and latches WATCHDOG_TRIPPED until the next arming; Config only while disarmed.
+and latches WATCHDOG_TRIPPED until the next arming; Config only while disarmed. The e-stop (a
+Command with ESTOP, or ``estop_input(True)``) latches: only a Command with RESET, sent while the
+input is released, clears it, and RESET never arms (the next ENABLE rising edge does).
 ``[device.firmware] reset_on_open = true`` makes every opening of the port reset the MCU, as the
 real board does through DTR (then ``boot_s`` of silence and a boot Hello).
 """
