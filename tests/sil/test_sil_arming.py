@@ -55,7 +55,10 @@ def test_estop_closed_again_never_drives_without_an_arm_request_then_arming_driv
     try:
         assert _wait(lambda: _driving(dev.snapshot()), 15), "the runtime never drove the robot"
         dev.estop_input(True)
+        pressed = time.monotonic()
         assert _wait(lambda: not dev.snapshot()["armed"], 0.5)
+        assert _wait(lambda: rt.supervisor.mode.value == "estop", 0.5)
+        print(f"\ne-stop input -> runtime in ESTOP: {(time.monotonic() - pressed) * 1e3:.0f} ms")
         time.sleep(0.2)
         dev.estop_input(False)  # the loop closed again: the robot must stay stopped
         end, driven = time.monotonic() + QUIET_S, []
@@ -66,8 +69,10 @@ def test_estop_closed_again_never_drives_without_an_arm_request_then_arming_driv
             time.sleep(0.02)
         assert not driven, f"driven again without an arm request at {driven[:5]} s"
         assert rt.supervisor.mode.value == "estop"
+        asked = time.monotonic()
         rt.request_arm()  # the operator: RESET, zero commands, ENABLE
         assert _wait(lambda: _driving(dev.snapshot()), 5), rt.supervisor.events[-5:]
+        print(f"\narm request after the e-stop -> driving: {(time.monotonic() - asked) * 1e3:.0f} ms")
     finally:
         done.set()
         runner.join(10)
