@@ -4,6 +4,8 @@ Starts the SIL device (:func:`sim.device.start_device`, in its own process) and 
 runtime (:class:`jetson.runtime.runner.Runtime`) against the device's pty exactly as ``clmr run``
 runs against ``/dev/ttyACM0``: by default the paper's circle, 25 s, Adaptive-NFTSMC in tracking
 mode at 100 Hz. Shows progress, prints the summary, writes the run folder (``runs/<UTC>-sil``).
+Being a demo on a simulated plant, it arms by itself at start (as ``clmr run --arm``); on a
+terminal the operator's keys still disarm, e-stop and re-arm.
 
 The runtime only ever sees a port path: :func:`start_plant` is the seam where another plant
 (e.g. the real firmware on a simulated AVR) can stand in for the SIL device.

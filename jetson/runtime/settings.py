@@ -58,7 +58,8 @@ class LoopConfig:
     phase_margin_us: float = bounded(200.0, 0.0, 100000.0, unit="us",
                                      doc="phase lock: the deadline this long after a feedback's arrival")
     give_up_s: float = bounded(10.0, 0.0, 1e6, unit="s",
-                               doc="a run with a duration ends anyway 1.5 x duration + this after its start")
+                               doc="a run with a duration ends anyway 1.5 x duration + this after the "
+                                   "first arm request (or after its start, if none came)")
 
 
 @dataclass(frozen=True)
