@@ -56,6 +56,11 @@ MESSAGES = {
            ()),
 }
 TYPE_IDS = dict((row[0], t) for t, row in MESSAGES.items())
+# (bytes before the 0x00, type id) of every message, shortest first: the frames that may end at a
+# delimiter after a rejected frame (see protocol.codec.guard_length for the guard)
+CANDIDATES = ((12, 8), (13, 2), (15, 11), (16, 9), (18, 10), (20, 1), (23, 4), (24, 5), (30, 3), (56, 6), (62, 7))
+GUARD_FLIPS = 3
+HISTORY_BYTES = 63
 
 CAPABILITIES = {'STEER_SENSOR': 1,
  'BATTERY_SENSE': 2,
@@ -231,71 +236,199 @@ def encode(name, seq, values):
     return enc + trailer(crc16(enc)) + b"\x00"
 
 
+def _popcount_table():
+    return bytes(bin(i).count("1") for i in range(256))
+
+
+_POPCOUNT = _popcount_table()
+
+
+def _one_flip_syndrome(syn, body_bytes):
+    if syn & (syn - 1) == 0:
+        return True
+    table = _CRC_TABLE
+    for bit in range(8):
+        v = table[1 << bit]
+        for _ in range(body_bytes):
+            if v == syn:
+                return True
+            v = ((v << 8) & 0xFFFF) ^ table[v >> 8]
+    return False
+
+
+def _crc_within(q, spare):
+    tc = trailer_crc(q[-3:])
+    if tc < 0:
+        return spare > 0
+    syn = crc16(q[:-3]) ^ tc
+    if syn == 0 or spare == 0:
+        return syn == 0
+    if (_POPCOUNT[syn >> 8] ^ _POPCOUNT[syn & 0xFF]) & 1:
+        return _one_flip_syndrome(syn, len(q) - 3)
+    return spare > 1
+
+
+def _could_be_corrupted(region, type_id, spare):
+    q = bytearray(region)
+    q[1] = PROTOCOL_VERSION
+    q[2] = type_id
+    for z in range(len(q)):
+        if q[z] == 0:
+            for bit in range(8):
+                q[z] = 1 << bit
+                if _crc_within(q, 0):
+                    return True
+            return False
+    return _crc_within(q, spare)
+
+
+def _zeros(b, s, e):
+    n = 0
+    for i in range(s, e):
+        if b[i] == 0:
+            n += 1
+    return n
+
+
+def guard_length(ctx):
+    """Candidates shorter than this are not recovered at the delimiter after ctx (the stream bytes
+    before it, at most HISTORY_BYTES): protocol.codec.guard_length, the same rule."""
+    m = len(ctx)
+    last = _POPCOUNT[ctx[-1]] if m else 0
+    g = 0
+    for n_t, t in CANDIDATES:
+        for end, cost0, blocks in ((m, 0, n_t), (m - 1, last, n_t + 1)):
+            s = end - n_t
+            if s < 0 or blocks <= g:
+                continue
+            a = ctx[s + 1]
+            b = ctx[s + 2]
+            cost = cost0 + _POPCOUNT[a ^ PROTOCOL_VERSION] + _POPCOUNT[b ^ t]
+            if cost > GUARD_FLIPS:
+                continue
+            zeros = _zeros(ctx, s, end) - (a == 0) - (b == 0)
+            spare = GUARD_FLIPS - cost - zeros
+            if spare < 0:
+                continue
+            if zeros > 1 or spare > 2 or (zeros and spare) or _could_be_corrupted(ctx[s:end], t, spare):
+                g = blocks
+    return g
+
+
 class Decoder:
-    """Streaming decoder: feed(bytes) returns the valid messages as dicts, in order; never raises."""
+    """Streaming decoder: feed(bytes) returns the valid messages as dicts, in order; never raises.
+    A rejected frame may end with an intact one whose delimiter was lost: recovered as in Python."""
 
     def __init__(self):
         self.stats = dict((k, 0) for k in STATS)
+        self.reset()
+
+    def reset(self):
         self._buf = b""
-        self._discarding = False
+        self._hist = b""
+        self._long = False
         self._last_seq = None
+        self._why = ""
 
     def feed(self, data):
         out = []
         try:
-            parts = (self._buf + bytes(data)).split(b"\x00")
+            joined = self._buf + bytes(data)
         except Exception:
             return out
+        parts = joined.split(b"\x00")
         tail = parts.pop()
-        for part in parts:
-            if self._discarding:
-                self._discarding = False
-            elif part:
-                if len(part) > MAX_FRAME_BYTES - 1:
-                    self.stats["framing_errors"] += 1
-                else:
-                    msg = self._frame(part)
+        if parts:
+            pos = 0
+            for part in parts:
+                pos += len(part) + 1
+                if part:
+                    msg = None if self._long else self._frame(part)
+                    if msg is None:
+                        msg = self._rejected(part, joined, pos - 1)
                     if msg is not None:
                         out.append(msg)
+            if pos >= HISTORY_BYTES:
+                self._hist = joined[pos - HISTORY_BYTES:pos]
+            else:
+                h = self._hist + joined[:pos]
+                self._hist = h[len(h) - HISTORY_BYTES:] if len(h) > HISTORY_BYTES else h
         if len(tail) > MAX_FRAME_BYTES - 1:
-            if not self._discarding:
+            if not self._long:
                 self.stats["framing_errors"] += 1
-                self._discarding = True
-            tail = b""
+                self._long = True
+            tail = tail[len(tail) - (MAX_FRAME_BYTES - 1):]
         self._buf = tail
         return out
 
+    def _rejected(self, part, joined, end):
+        st = self.stats
+        n = len(part)
+        why = None
+        if self._long:
+            self._long = False
+        elif n > MAX_FRAME_BYTES - 1:
+            st["framing_errors"] += 1
+        else:
+            why = self._why
+        guard = -1
+        for length, t in CANDIDATES:
+            if length >= n:
+                break
+            k = n - length
+            if part[k + 1] != PROTOCOL_VERSION or part[k + 2] != t:
+                continue
+            if guard < 0:
+                if end >= HISTORY_BYTES:
+                    ctx = joined[end - HISTORY_BYTES:end]
+                else:
+                    ctx = self._hist + joined[:end]
+                    if len(ctx) > HISTORY_BYTES:
+                        ctx = ctx[len(ctx) - HISTORY_BYTES:]
+                guard = guard_length(ctx)
+            if length < guard:
+                continue
+            msg = self._frame(part[k:])
+            if msg is not None:
+                if why is not None:
+                    st["framing_errors"] += 1
+                return msg
+        if why is not None:
+            st[why] += 1
+        return None
+
     def _frame(self, enc):
         st = self.stats
-        if len(enc) < 1 + HEADER_BYTES + TRAILER_BYTES:
-            st["framing_errors"] += 1
+        if len(enc) < 1 + HEADER_BYTES + TRAILER_BYTES or len(enc) > MAX_FRAME_BYTES - 1:
+            self._why = "framing_errors"
             return None
         body = enc[:-TRAILER_BYTES]
         crc = trailer_crc(enc[-TRAILER_BYTES:])
         if crc < 0 or crc16(body) != crc:
-            st["crc_errors"] += 1
+            self._why = "crc_errors"
             return None
         raw = cobs_decode(body)
         if raw is None or len(raw) < HEADER_BYTES:
-            st["framing_errors"] += 1
+            self._why = "framing_errors"
             return None
         version, type_id, seq = raw[0], raw[1], raw[2] | (raw[3] << 8)
         if version != PROTOCOL_VERSION:
-            st["version_mismatch"] += 1
             if type_id != HELLO:
+                self._why = "version_mismatch"
                 return None
+            st["version_mismatch"] += 1
         row = MESSAGES.get(type_id)
         if row is None:
-            st["unknown_type"] += 1
+            self._why = "unknown_type"
             return None
         name, fmt, size, names, checks = row
         if len(raw) - HEADER_BYTES != size:
-            st["bad_length"] += 1
+            self._why = "bad_length"
             return None
         values = struct.unpack_from(fmt, raw, HEADER_BYTES)
         for i, lo, hi in checks:
             if not lo <= values[i] <= hi:
-                st["bad_value"] += 1
+                self._why = "bad_value"
                 return None
         last = self._last_seq
         if last is not None and type_id != HELLO:

@@ -14,7 +14,7 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 from . import cobs
-from .crc import TRAILER_BYTES, crc16, trailer
+from .crc import TRAILER_BYTES, crc16, crc16_table, trailer, trailer_crc
 from .messages import (
     HEADER_BYTES,
     MAX_FRAME_BYTES,
@@ -129,7 +129,7 @@ class DecoderStats:
 
     frames: int = 0  # valid messages delivered
     crc_errors: int = 0  # CRC mismatch or malformed CRC trailer
-    framing_errors: int = 0  # bad COBS, frame longer than MAX_FRAME_BYTES, or too short for header+CRC
+    framing_errors: int = 0  # bad COBS, over-long run, too short, or bytes rejected before a recovered frame
     unknown_type: int = 0  # type id not in the table
     bad_length: int = 0  # payload length differs from the type's layout
     version_mismatch: int = 0  # header version differs (a Hello is still delivered)
@@ -164,91 +164,228 @@ _LAYOUT = {t: (_maker(s), s.size, struct.Struct(s.fmt).unpack_from, _range_check
 _unpack_header = _HEADER.unpack_from
 _crc_hqx = binascii.crc_hqx  # = protocol.crc.crc16 with init 0xFFFF, bound for the hot path
 
+# Recovery after a rejected frame (PROTOCOL.md section 2): every type has one length on the wire, so
+# the frame that may end at a delimiter is one of these suffixes, shortest first.
+CANDIDATES = tuple(sorted((s.wire_bytes - 1, t) for t, s in MESSAGES.items()))  # (bytes before 0x00, type)
+HISTORY_BYTES = _MAX_PART  # stream bytes before a delimiter the guard looks at (earlier 0x00 included)
+GUARD_FLIPS = 3  # corruptions of up to this many bits never make the suffix search accept a frame
+_POPCOUNT = bytes(bin(i).count("1") for i in range(256))
+_CRC_TABLE = tuple(crc16_table())
+
+
+def _one_flip_syndrome(syn: int, body_bytes: int) -> bool:
+    """Whether a CRC mismatch ``syn`` is that of at most one flipped bit in a frame whose COBS part
+    has ``body_bytes`` bytes (a trailer bit flips one CRC bit; a body bit a table entry shifted on)."""
+    if syn & (syn - 1) == 0:
+        return True
+    table = _CRC_TABLE
+    for bit in range(8):
+        v = table[1 << bit]
+        for _ in range(body_bytes):
+            if v == syn:
+                return True
+            v = ((v << 8) & 0xFFFF) ^ table[v >> 8]
+    return False
+
+
+def _crc_within(q: bytearray, spare: int) -> bool:
+    """Whether frame bytes ``q`` may have a valid CRC once at most ``spare`` (0 to 2) bits are flipped.
+    The CRC polynomial has the factor x + 1, so the CRC mismatch has the parity of the number of
+    flipped bits: an odd one needs one flip (checked), an even one none or two (assumed possible)."""
+    tc = trailer_crc(bytes(q[-3:]))
+    if tc < 0:
+        return spare > 0  # one more flip might mend the trailer: assume it does
+    syn = _crc_hqx(q[:-3], 0xFFFF) ^ tc
+    if syn == 0 or spare == 0:
+        return syn == 0
+    if (_POPCOUNT[syn >> 8] ^ _POPCOUNT[syn & 0xFF]) & 1:
+        return _one_flip_syndrome(syn, len(q) - 3)
+    return spare > 1
+
+
+def _could_be_corrupted(region: bytes, type_id: int, spare: int) -> bool:
+    """Whether ``region`` may become a frame with a valid CRC once its version and type bytes are those
+    of ``type_id``, its one 0x00 (if any, then ``spare`` is 0) one flipped bit, and at most ``spare``
+    (0 to 2) more bits are flipped."""
+    q = bytearray(region)
+    q[1], q[2] = PROTOCOL_VERSION, type_id
+    z = q.find(0)
+    if z < 0:
+        return _crc_within(q, spare)
+    for bit in range(8):
+        q[z] = 1 << bit
+        if _crc_within(q, 0):
+            return True
+    return False
+
+
+def guard_length(ctx: bytes) -> int:
+    """Candidates shorter than this must not be recovered at the delimiter after ``ctx``.
+
+    ``ctx`` holds the stream bytes before the delimiter (up to HISTORY_BYTES, delimiters included).
+    For every type T it asks whether a frame of T ending here (or one byte earlier, its own 0x00
+    flipped into the last byte) could have been corrupted into these bytes by GUARD_FLIPS bit flips
+    or fewer; a shorter suffix shares that frame's trailer and must not be trusted then. The flips
+    needed are those from its version and type bytes to PROTOCOL_VERSION and T, one per 0x00 inside
+    it (a frame has none), one byte earlier the bits of the last byte, and whatever its CRC still
+    needs: with up to two flips left (none if a 0x00 is inside) the CRC decides, exactly but for an
+    even mismatch with two left; otherwise the guard assumes the worst.
+    """
+    m = len(ctx)
+    last = _POPCOUNT[ctx[-1]] if m else 0
+    g = 0
+    for n_t, t in CANDIDATES:
+        for end, cost0, blocks in ((m, 0, n_t), (m - 1, last, n_t + 1)):
+            s = end - n_t
+            if s < 0 or blocks <= g:
+                continue
+            a, b = ctx[s + 1], ctx[s + 2]
+            cost = cost0 + _POPCOUNT[a ^ PROTOCOL_VERSION] + _POPCOUNT[b ^ t]
+            if cost > GUARD_FLIPS:
+                continue
+            zeros = ctx.count(0, s, end) - (a == 0) - (b == 0)
+            spare = GUARD_FLIPS - cost - zeros
+            if spare < 0:
+                continue
+            if zeros > 1 or spare > 2 or (zeros and spare) or _could_be_corrupted(ctx[s:end], t, spare):
+                g = blocks
+    return g
+
 
 class Decoder:
     """Streaming decoder: ``feed(bytes)`` returns the complete valid messages, in order; never raises.
 
     Bytes are split at 0x00; each frame's CRC is checked, then it is COBS-decoded and its version,
-    type, length and field ranges are checked, in that order; a failure drops that frame only and
-    counts it in :attr:`stats`. An over-long run without 0x00 is dropped as one framing error.
+    type, length and field ranges are checked, in that order; a failure drops that frame and counts
+    it in :attr:`stats`. A rejected frame may end with an intact one whose delimiter was lost (garbage
+    or a truncated frame before it): the shortest valid suffix of a type's length that
+    :func:`guard_length` allows is recovered, and the rejected bytes before it count as one
+    framing error. An over-long run without 0x00 is one framing error; its last bytes are kept so
+    that a frame at its end is recovered too.
     """
 
     def __init__(self) -> None:
         self.stats = DecoderStats()
-        self._buf = b""
-        self._discarding = False
-        self._last_seq: int | None = None
         self.peer_version: int | None = None  # header version of the last frame with a bad version
+        self.reset()
 
     def reset(self) -> None:
         """Forget buffered bytes and sequence state (keeps the counters)."""
-        self._buf = b""
-        self._discarding = False
-        self._last_seq = None
+        self._buf = b""  # the unfinished frame (of an over-long one, its last _MAX_PART bytes)
+        self._hist = b""  # up to HISTORY_BYTES stream bytes before _buf
+        self._long = False  # _buf is the end of an over-long run, already counted
+        self._last_seq: int | None = None
+        self._why = ""  # counter of the last rejection by _frame
+        self._peer = 0  # its header version when that counter is version_mismatch
 
     def feed(self, data: bytes) -> list:
         out: list = []
         try:
-            parts = (self._buf + data).split(b"\x00")  # bytes + any bytes-like object -> bytes
+            joined = self._buf + data  # bytes + any bytes-like object -> bytes
         except TypeError:
             return out  # not bytes-like: nothing to decode
+        parts = joined.split(b"\x00")
         tail = parts.pop()
-        st = self.stats
-        append = out.append
-        for part in parts:
-            if self._discarding:
-                self._discarding = False
-            elif part:
-                msg = self._frame(part, st)
-                if msg is not None:
-                    append(msg)
+        if parts:
+            frame = self._frame
+            append = out.append
+            pos = 0
+            for part in parts:
+                pos += len(part) + 1
+                if part:
+                    msg = frame(part) if not self._long else None
+                    if msg is None:
+                        msg = self._rejected(part, joined, pos - 1)
+                    if msg is not None:
+                        append(msg)
+            start = pos  # where the tail starts
+            self._hist = joined[start - HISTORY_BYTES:start] if start >= HISTORY_BYTES else \
+                (self._hist + joined[:start])[-HISTORY_BYTES:]
         if len(tail) > _MAX_PART:
-            if not self._discarding:
-                st.framing_errors += 1
-                self._discarding = True
-            tail = b""
+            if not self._long:
+                self.stats.framing_errors += 1
+                self._long = True
+            tail = tail[-_MAX_PART:]
         self._buf = tail
         return out
 
-    def _frame(self, enc: bytes, st: DecoderStats) -> Any:
-        """One frame (the bytes between two delimiters) -> its message, or None (counted)."""
+    def _rejected(self, part: bytes, joined: bytes, end: int) -> Any:
+        """Count a rejected frame ``part`` (ending at ``joined[end]``) or recover the frame at its end."""
+        st = self.stats
+        n = len(part)
+        why = None
+        if self._long:
+            self._long = False  # the over-long run was counted when it became one
+        elif n > _MAX_PART:
+            st.framing_errors += 1
+        else:
+            why, peer = self._why, self._peer
+        guard = -1
+        for length, t in CANDIDATES:
+            if length >= n:
+                break
+            k = n - length
+            if part[k + 1] != PROTOCOL_VERSION or part[k + 2] != t:
+                continue
+            if guard < 0:
+                ctx = joined[end - HISTORY_BYTES:end] if end >= HISTORY_BYTES else \
+                    (self._hist + joined[:end])[-HISTORY_BYTES:]
+                guard = guard_length(ctx)
+            if length < guard:
+                continue
+            msg = self._frame(part[k:])
+            if msg is not None:
+                if why is not None:
+                    st.framing_errors += 1  # the rejected bytes before the recovered frame
+                return msg
+        if why is not None:
+            setattr(st, why, getattr(st, why) + 1)
+            if why == "version_mismatch":
+                self.peer_version = peer
+        return None
+
+    def _frame(self, enc: bytes) -> Any:
+        """One frame (the bytes between two delimiters) -> its message, or None with the counter to
+        increment in ``_why`` (the caller counts it, unless a frame at its end is recovered)."""
         n = len(enc)
         if n < _MIN_PART or n > _MAX_PART:
-            st.framing_errors += 1
+            self._why = "framing_errors"
             return None
         a, b, c = enc[-3:]  # the trailer (protocol.crc.trailer_crc, inlined)
         body = enc[:-3]
         if ((a & b & c) < 0xC0 or c & 0x03
                 or _crc_hqx(body, 0xFFFF) != ((a & 0x3F) << 10) | ((b & 0x3F) << 4) | ((c >> 2) & 0x0F)):
-            st.crc_errors += 1
+            self._why = "crc_errors"
             return None
         try:
             raw = cobs.decode_raw(body)
         except cobs.DECODE_ERRORS:
-            st.framing_errors += 1
+            self._why = "framing_errors"
             return None
         if len(raw) < HEADER_BYTES:
-            st.framing_errors += 1
+            self._why = "framing_errors"
             return None
         version, type_id, seq = _unpack_header(raw)
         if version != PROTOCOL_VERSION:
-            st.version_mismatch += 1
-            self.peer_version = version
             if type_id != HELLO_TYPE:
+                self._why, self._peer = "version_mismatch", version
                 return None
+            self.stats.version_mismatch += 1  # a Hello of another version is still delivered
+            self.peer_version = version
         layout = _LAYOUT.get(type_id)
         if layout is None:
-            st.unknown_type += 1
+            self._why = "unknown_type"
             return None
         make, size, unpack, checks = layout
         if len(raw) - HEADER_BYTES != size:
-            st.bad_length += 1
+            self._why = "bad_length"
             return None
         values = unpack(raw, HEADER_BYTES)
         for i, lo, hi in checks:
             if not lo <= values[i] <= hi:
-                st.bad_value += 1
+                self._why = "bad_value"
                 return None
+        st = self.stats
         last = self._last_seq
         if last is not None and type_id != HELLO_TYPE:
             gap = (seq - last - 1) & 0xFFFF

@@ -10,6 +10,7 @@ from __future__ import annotations
 import re
 from enum import Enum
 
+from .codec import CANDIDATES, GUARD_FLIPS, HISTORY_BYTES
 from .crc import CRC_CHECK, CRC_INIT, CRC_POLY, TRAILER_BYTES, crc16_table
 from .messages import (
     HEADER_BYTES,
@@ -83,10 +84,10 @@ def _enum(cls: type[Enum], ctype: str) -> str:
 def _decode_case(spec: MessageSpec) -> str:
     m = member_name(spec)
     return (f"      case {spec.name}::TYPE:\n"
-            f"        if (plen != {spec.name}::PAYLOAD_BYTES) {{ ++stats.bad_length; return false; }}\n"
+            f"        if (plen != {spec.name}::PAYLOAD_BYTES) return R_BAD_LENGTH;\n"
             f"        unpack(p, msg_.{m});\n"
             f"        msg_.{m}.seq = seq;\n"
-            f"        if (!valid(msg_.{m})) {{ ++stats.bad_value; return false; }}\n"
+            f"        if (!valid(msg_.{m})) return R_BAD_VALUE;\n"
             f"        break;")
 
 
@@ -110,7 +111,9 @@ def render() -> str:
         MESSAGE.format(union=union),
         ENCODE,
         DECODER.format(stats=stats, cases="\n".join(_decode_case(s) for s in specs),
-                       hello_type=f"{specs[0].name}::TYPE"),
+                       hello_type=f"{specs[0].name}::TYPE", n_types=len(specs),
+                       candidates=", ".join(f"{{{n}, {t}}}" for n, t in CANDIDATES),
+                       guard_flips=GUARD_FLIPS, history=HISTORY_BYTES),
         TAIL,
     ]
     return "\n\n".join(parts) + "\n"
@@ -299,62 +302,222 @@ struct Stats {{
 {stats}
 }};
 
+namespace detail {{
+/** (bytes before the 0x00, type id) of every message, shortest first: the frames that may end at a
+ *  delimiter after a rejected frame (in flash on the AVR). */
+inline const uint8_t* frame_kinds() {{
+  static const uint8_t kinds[{n_types}][2] CLMR_PROTO_PROGMEM = {{{candidates}}};
+  return &kinds[0][0];
+}}
+inline uint8_t rom_u8(const uint8_t* p) {{
+#if defined(__AVR__)
+  return pgm_read_byte(p);
+#else
+  return *p;
+#endif
+}}
+inline uint8_t popcount8(uint8_t x) {{
+  uint8_t c = 0;
+  for (; x; x = (uint8_t)(x & (x - 1))) ++c;
+  return c;
+}}
+/** Whether CRC mismatch syn is that of at most one flipped bit in a frame of body_bytes COBS bytes. */
+inline bool one_flip_syndrome(uint16_t syn, uint8_t body_bytes) {{
+  if ((syn & (syn - 1)) == 0) return true;  // none, or one trailer bit
+  for (uint8_t bit = 0; bit < 8; ++bit) {{
+    uint16_t v = crc16_update(0, (uint8_t)(1u << bit));
+    for (uint8_t k = 0; k < body_bytes; ++k) {{
+      if (v == syn) return true;
+      v = crc16_update(v, 0);
+    }}
+  }}
+  return false;
+}}
+}}  // namespace detail
+
 /** Streaming decoder: feed() one byte at a time; true when that byte completed a valid message,
- *  which message() then holds (and frame() its encoded bytes, e.g. to relay it verbatim). */
+ *  which message() then holds (and frame() its encoded bytes, e.g. to relay it verbatim).
+ *  A rejected frame may end with an intact one whose delimiter was lost: the shortest valid suffix
+ *  of a type's length that the guard allows is recovered (PROTOCOL.md section 2), as in Python. */
 class Decoder {{
  public:
   Decoder() {{ memset(&stats, 0, sizeof stats); memset(&msg_, 0, sizeof msg_); reset(); }}
 
   /** Forget buffered bytes and sequence state (keeps the counters). */
-  void reset() {{ len_ = 0; frame_len_ = 0; discarding_ = false; have_seq_ = false; last_seq_ = 0; }}
+  void reset() {{
+    len_ = 0; start_ = 0; frame_at_ = 0; frame_len_ = 0; long_ = false; have_seq_ = false; last_seq_ = 0;
+  }}
 
   bool feed(uint8_t b) {{
+    if (len_ == BUFFER_BYTES) shift();
+    buf_[len_++] = b;
     if (b != 0) {{
-      if (discarding_) return false;
-      if (len_ >= MAX_PART_BYTES) {{ ++stats.framing_errors; discarding_ = true; len_ = 0; return false; }}
-      buf_[len_++] = b;
+      if (!long_ && (uint8_t)(len_ - start_) > MAX_PART_BYTES) {{ ++stats.framing_errors; long_ = true; }}
       return false;
     }}
-    const uint8_t n = len_;
-    len_ = 0;
-    if (discarding_) {{ discarding_ = false; return false; }}
-    if (n == 0) return false;
-    if (!process(n)) return false;
-    frame_len_ = n;
-    return true;
+    const uint8_t end = (uint8_t)(len_ - 1), start = start_;
+    const bool was_long = long_;
+    start_ = len_;
+    long_ = false;
+    if (end == start) return false;  // empty frame
+    return part(start, end, was_long);
   }}
 
   const Message& message() const {{ return msg_; }}
-  const uint8_t* frame() const {{ return buf_; }}  // valid until the next feed()
+  const uint8_t* frame() const {{ return buf_ + frame_at_; }}  // valid until the next feed()
   uint8_t frameLength() const {{ return frame_len_; }}
   uint8_t peerVersion() const {{ return peer_version_; }}  // header version of the last mismatching frame
 
   Stats stats;
 
  private:
-  bool process(uint8_t n) {{
-    if (n < 1 + HEADER_BYTES + TRAILER_BYTES) {{ ++stats.framing_errors; return false; }}
+  enum Reason {{ R_OK, R_CRC, R_FRAMING, R_VERSION, R_UNKNOWN_TYPE, R_BAD_LENGTH, R_BAD_VALUE, R_NONE }};
+  static const uint8_t BUFFER_BYTES = 2 * MAX_FRAME_BYTES;  // stream bytes, delimiters included
+  static const uint8_t HISTORY_BYTES = {history};  // kept on a shift: what the guard and a frame need
+  static const uint8_t GUARD_FLIPS = {guard_flips};
+
+  /** Keep the last HISTORY_BYTES bytes (one move per BUFFER_BYTES - HISTORY_BYTES bytes received). */
+  void shift() {{
+    const uint8_t drop = (uint8_t)(BUFFER_BYTES - HISTORY_BYTES);
+    memmove(buf_, buf_ + drop, HISTORY_BYTES);
+    len_ = HISTORY_BYTES;
+    start_ = start_ > drop ? (uint8_t)(start_ - drop) : 0;  // an over-long frame keeps its last bytes
+  }}
+
+  /** The frame buf_[start, end) ended by the 0x00 at end: accept it, or recover the one at its end. */
+  bool part(uint8_t start, uint8_t end, bool was_long) {{
+    const uint8_t n = (uint8_t)(end - start);
+    Reason why = R_NONE;  // the over-long run was counted when it became one
+    if (!was_long) {{
+      why = process(start, n);
+      if (why == R_OK) {{ frame_at_ = start; frame_len_ = n; return true; }}
+    }}
+    int16_t guard = -1;
+    const uint8_t* kinds = detail::frame_kinds();
+    for (uint8_t i = 0; i < {n_types}; ++i) {{
+      const uint8_t len = detail::rom_u8(kinds + 2 * i), type = detail::rom_u8(kinds + 2 * i + 1);
+      if (len >= n) break;
+      const uint8_t k = (uint8_t)(end - len);
+      if (buf_[k + 1] != PROTOCOL_VERSION || buf_[k + 2] != type) continue;
+      if (guard < 0) guard = guard_length(end);
+      if (len < guard) continue;
+      if (process(k, len) == R_OK) {{
+        if (why != R_NONE) ++stats.framing_errors;  // the rejected bytes before the recovered frame
+        frame_at_ = k;
+        frame_len_ = len;
+        return true;
+      }}
+    }}
+    count(why);
+    return false;
+  }}
+
+  void count(Reason why) {{
+    switch (why) {{
+      case R_CRC: ++stats.crc_errors; break;
+      case R_FRAMING: ++stats.framing_errors; break;
+      case R_VERSION: ++stats.version_mismatch; peer_version_ = pending_peer_; break;
+      case R_UNKNOWN_TYPE: ++stats.unknown_type; break;
+      case R_BAD_LENGTH: ++stats.bad_length; break;
+      case R_BAD_VALUE: ++stats.bad_value; break;
+      default: break;
+    }}
+  }}
+
+  /** Candidates shorter than this are not recovered at the delimiter at end: for each type T, could a
+   *  T frame ending there (or one byte earlier, its 0x00 flipped into the last byte) have become
+   *  these bytes by GUARD_FLIPS flips or fewer? (protocol.codec.guard_length, the same rule.) */
+  uint8_t guard_length(uint8_t end) const {{
+    const uint8_t avail = end < HISTORY_BYTES ? end : HISTORY_BYTES;  // bytes before end (since reset)
+    const uint8_t last = detail::popcount8(buf_[end - 1]);
+    const uint8_t* kinds = detail::frame_kinds();
+    uint8_t g = 0;
+    for (uint8_t i = 0; i < {n_types}; ++i) {{
+      const uint8_t nt = detail::rom_u8(kinds + 2 * i), type = detail::rom_u8(kinds + 2 * i + 1);
+      for (uint8_t h = 0; h < 2; ++h) {{  // h = 1: the frame's own 0x00 became the last byte
+        const uint8_t blocks = (uint8_t)(nt + h);
+        if (blocks <= g || nt + h > avail) continue;
+        const uint8_t e = (uint8_t)(end - h), s = (uint8_t)(e - nt);
+        const uint8_t a = buf_[s + 1], b = buf_[s + 2];
+        const uint8_t cost = (uint8_t)((h ? last : 0) + detail::popcount8((uint8_t)(a ^ PROTOCOL_VERSION)) +
+                                       detail::popcount8((uint8_t)(b ^ type)));
+        if (cost > GUARD_FLIPS) continue;
+        uint8_t zeros = 0;
+        for (uint8_t j = s; j < e; ++j) zeros = (uint8_t)(zeros + (buf_[j] == 0));
+        zeros = (uint8_t)(zeros - (a == 0) - (b == 0));
+        if (cost + zeros > GUARD_FLIPS) continue;
+        const uint8_t spare = (uint8_t)(GUARD_FLIPS - cost - zeros);
+        if (zeros > 1 || spare > 2 || (zeros && spare) || could_be_corrupted(s, e, type, spare)) g = blocks;
+      }}
+    }}
+    return g;
+  }}
+
+  /** Whether buf_[s, e) may have a valid CRC once its version and type bytes are those of type, its
+   *  one 0x00 (if any; then spare is 0) one flipped bit, and at most spare (0 to 2) more bits flipped. */
+  bool could_be_corrupted(uint8_t s, uint8_t e, uint8_t type, uint8_t spare) const {{
+    int16_t zero_at = -1;
+    for (uint8_t j = s; j < e; ++j) {{
+      if (buf_[j] == 0 && j != s + 1 && j != s + 2) zero_at = j;
+    }}
+    if (zero_at < 0) return crc_within(s, e, type, 0, 0, spare);
+    for (uint8_t bit = 0; bit < 8; ++bit) {{
+      if (crc_within(s, e, type, (uint8_t)zero_at, (uint8_t)(1u << bit), 0)) return true;
+    }}
+    return false;
+  }}
+
+  /** crc_within for buf_[s, e) with bytes s+1, s+2 replaced by the header of type and, if fill is
+   *  non-zero, the byte at fill_at by fill. */
+  bool crc_within(uint8_t s, uint8_t e, uint8_t type, uint8_t fill_at, uint8_t fill, uint8_t spare) const {{
+    const uint8_t t = (uint8_t)(e - TRAILER_BYTES);
+    uint8_t tr[TRAILER_BYTES];
+    for (uint8_t j = 0; j < TRAILER_BYTES; ++j) {{
+      tr[j] = (fill && (uint8_t)(t + j) == fill_at) ? fill : buf_[t + j];
+    }}
+    const int32_t want = get_trailer(tr);
+    if (want < 0) return spare > 0;  // one more flip might mend the trailer: assume it does
+    uint16_t crc = CRC_INIT;
+    for (uint8_t j = s; j < t; ++j) {{
+      uint8_t v = buf_[j];
+      if (j == s + 1) v = PROTOCOL_VERSION;
+      else if (j == s + 2) v = type;
+      else if (fill && j == fill_at) v = fill;
+      crc = crc16_update(crc, v);
+    }}
+    const uint16_t syn = (uint16_t)(crc ^ (uint16_t)want);
+    if (syn == 0 || spare == 0) return syn == 0;
+    // the polynomial has the factor x + 1: the mismatch has the parity of the number of flips
+    if ((detail::popcount8((uint8_t)(syn >> 8)) ^ detail::popcount8((uint8_t)syn)) & 1)
+      return detail::one_flip_syndrome(syn, (uint8_t)(t - s));
+    return spare > 1;  // even: none or two flips; two might do, assume they do
+  }}
+
+  /** Checks of one frame buf_[at, at + n): R_OK (accepted: message, sequence counters, frames) or the
+   *  reason it is rejected (counted by the caller, unless a frame at its end is recovered). */
+  Reason process(uint8_t at, uint8_t n) {{
+    if (n < 1 + HEADER_BYTES + TRAILER_BYTES || n > MAX_PART_BYTES) return R_FRAMING;
+    const uint8_t* f = buf_ + at;
     const uint8_t e = (uint8_t)(n - TRAILER_BYTES);
-    const int32_t crc = get_trailer(buf_ + e);
-    if (crc < 0 || (uint16_t)crc != crc16(buf_, e)) {{ ++stats.crc_errors; return false; }}
+    const int32_t crc = get_trailer(f + e);
+    if (crc < 0 || (uint16_t)crc != crc16(f, e)) return R_CRC;
     uint8_t raw[MAX_RAW_BYTES];
-    const int r = cobs_decode(buf_, e, raw, sizeof raw);
-    if (r < (int)HEADER_BYTES) {{ ++stats.framing_errors; return false; }}
+    const int r = cobs_decode(f, e, raw, sizeof raw);
+    if (r < (int)HEADER_BYTES) return R_FRAMING;
     const uint8_t body = (uint8_t)r;
     const uint8_t type = raw[1];
     const uint16_t seq = detail::get_u16(raw + 2);
     if (raw[0] != PROTOCOL_VERSION) {{
-      ++stats.version_mismatch;
+      if (type != {hello_type}) {{ pending_peer_ = raw[0]; return R_VERSION; }}
+      ++stats.version_mismatch;  // a Hello of another version is still delivered
       peer_version_ = raw[0];
-      if (type != {hello_type}) return false;
     }}
     const uint8_t plen = (uint8_t)(body - HEADER_BYTES);
     const uint8_t* p = raw + HEADER_BYTES;
     switch (type) {{
 {cases}
       default:
-        ++stats.unknown_type;
-        return false;
+        return R_UNKNOWN_TYPE;
     }}
     msg_.type = type;
     msg_.seq = seq;
@@ -368,14 +531,17 @@ class Decoder {{
     have_seq_ = true;
     last_seq_ = seq;
     ++stats.frames;
-    return true;
+    return R_OK;
   }}
 
-  uint8_t buf_[MAX_PART_BYTES];
+  uint8_t buf_[BUFFER_BYTES];
   uint8_t len_;
+  uint8_t start_;  // where the frame being received starts in buf_
+  uint8_t frame_at_;
   uint8_t frame_len_;
   uint8_t peer_version_ = 0;
-  bool discarding_;
+  uint8_t pending_peer_ = 0;
+  bool long_;  // the frame being received is over-long (counted)
   bool have_seq_;
   uint16_t last_seq_;
   Message msg_;

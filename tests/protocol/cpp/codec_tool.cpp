@@ -214,6 +214,29 @@ static int run_selftest() {
   CHECK(got && d.message().type == Ping::TYPE && d.message().ping.host_time_us == 123);
   CHECK(d.stats.frames == 1);
 
+  // a frame after garbage or a truncated frame without a delimiter is recovered, frame() is its bytes;
+  // the rejected bytes before it are one framing error; after over-long garbage too
+  {
+    const uint8_t garbage[] = {0x13, 0x37, 0xFE, 0x55, 0x01};
+    uint8_t cmd[MAX_FRAME_BYTES];
+    const size_t cn = encode(c, cmd, sizeof cmd);
+    for (int variant = 0; variant < 3; ++variant) {
+      Decoder r;
+      if (variant == 0) for (size_t i = 0; i < sizeof garbage; ++i) r.feed(garbage[i]);
+      if (variant == 1) for (size_t i = 0; i < cn / 2; ++i) r.feed(cmd[i]);
+      if (variant == 2) for (int i = 0; i < 300; ++i) r.feed((uint8_t)(0x41 + i % 7));
+      Ping q;
+      q.seq = 0x1234;
+      q.host_time_us = 0x89ABCDEFu;  // zero-free: a zero-heavy short frame may alias a longer type
+      n = encode(q, out, sizeof out);
+      bool ok = false;
+      for (size_t i = 0; i < n; ++i) ok = r.feed(out[i]);
+      CHECK(ok && r.message().type == Ping::TYPE && r.message().ping.host_time_us == 0x89ABCDEFu);
+      CHECK(r.frameLength() == n - 1 && memcmp(r.frame(), out, n - 1) == 0);
+      CHECK(r.stats.frames == 1 && r.stats.framing_errors == 1 && r.stats.crc_errors == 0);
+    }
+  }
+
   // sequence gaps: 65535 -> 0 is no gap, 0 -> 3 loses two, a Hello restarts tracking
   Decoder g;
   const uint16_t seqs[] = {65534, 65535, 0, 3};
