@@ -269,3 +269,35 @@ def test_the_terminal_keys_become_operator_requests():
     finally:
         stream.close()
         os.close(master)
+
+
+def test_the_navigation_input_arms_disarms_and_estops():
+    import json
+    import socket
+    import time
+
+    rt, mcu = make_runtime(arm=False, reference={"source": "udp", "udp_port": 0})
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+
+    def send(obj) -> None:
+        tx.sendto(json.dumps(obj).encode(), rt.udp.address)
+        time.sleep(0.01)  # delivered before the next cycle reads it
+
+    try:
+        cycles(rt, 30)
+        assert rt.supervisor.mode is Mode.IDLE and not any(enabled(mcu.commands))
+        send({"arm": True})
+        cycles(rt, 15)
+        assert mcu.armed
+        send({"estop": True})
+        cycles(rt, 3)
+        assert mcu.estop and not mcu.armed and mcu.commands[-1].flags & CommandFlags.ESTOP
+        send({"arm": True})
+        cycles(rt, 15)
+        assert mcu.armed and not mcu.estop
+        send({"disarm": True})
+        cycles(rt, 3)
+        assert not mcu.armed and rt.supervisor.reason == "operator"
+    finally:
+        tx.close()
+        rt.udp.close()
