@@ -31,7 +31,8 @@ pytestmark = pytest.mark.timeout(60)
 class FakeMcu:
     """The runtime's link, with the MCU behind it: one Feedback per cycle, Commands acted on at once."""
 
-    def __init__(self) -> None:
+    def __init__(self, latching: bool = True) -> None:
+        self.latching = latching  # False: an MCU that forgets its e-stop once the loop closes (v1)
         self.encoder, self.decoder, self.stats = Encoder(), Decoder(), LinkStats()
         self.up, self.port, self.fatal, self.peer = True, object(), "", None
         self.t_us = 0
@@ -45,6 +46,8 @@ class FakeMcu:
         self.input_open = is_open
         if is_open:
             self.estop, self.armed = True, False
+        elif not self.latching:
+            self.estop = False
 
     def poll(self, now: int) -> list:
         self.t_us += PERIOD_NS // 1000
@@ -84,10 +87,10 @@ class FakeMcu:
         pass
 
 
-def make_runtime(arm: bool = False, **overrides) -> tuple[Runtime, FakeMcu]:
+def make_runtime(arm: bool = False, latching: bool = True, **overrides) -> tuple[Runtime, FakeMcu]:
     cfg = load_robot_config(overrides={"loop": {"telemetry_hz": 25.0}, **overrides})
     rt = Runtime(cfg, "fake", None, log=lambda m: None, arm=arm)
-    rt.link = FakeMcu()
+    rt.link = FakeMcu(latching)
     rt.k = 0
     return rt, rt.link
 
@@ -126,8 +129,10 @@ def test_no_reference_refuses_an_arm_request():
     assert mcu.telemetry[-1].reason == StopReason.NO_REFERENCE and mcu.telemetry[-1].mode == RunMode.IDLE
 
 
-def test_estop_opened_and_closed_never_drives_again_until_an_arm_request_resets_it_first():
-    rt, mcu = make_runtime(arm=True)
+@pytest.mark.parametrize("latching", [True, False], ids=["latching-mcu", "forgetful-mcu"])
+def test_estop_opened_and_closed_never_drives_again_until_an_arm_request_resets_it_first(latching):
+    """Whether or not the MCU keeps its latch, the runtime does not drive again on its own."""
+    rt, mcu = make_runtime(arm=True, latching=latching)
     cycles(rt, 50)
     assert mcu.armed and rt.supervisor.armed
     mcu.estop_input(True)
@@ -136,7 +141,7 @@ def test_estop_opened_and_closed_never_drives_again_until_an_arm_request_resets_
     mcu.estop_input(False)
     n = len(mcu.commands)
     cycles(rt, 500)  # 5 s of the simulated clock with the loop closed again
-    assert not any(enabled(mcu.commands[n:])) and not mcu.armed and mcu.estop
+    assert not any(enabled(mcu.commands[n:])) and not mcu.armed and mcu.estop is latching
     assert rt.supervisor.mode is Mode.ESTOP
     assert (mcu.telemetry[-1].mode, mcu.telemetry[-1].reason) == (RunMode.ESTOP, StopReason.ESTOP)
     n = len(mcu.commands)
