@@ -112,6 +112,10 @@ def format_summary(s: dict[str, Any]) -> str:
     ]
     if s.get("supervisor_trips"):
         lines.append("supervisor stops: " + ", ".join(f"{k} x{v}" for k, v in s["supervisor_trips"].items()))
+    if s.get("final_mode"):
+        ended = f"; ended by {s['ended_by']}" if s.get("ended_by") else ""
+        lines.append(f"reference tracked {s.get('reference_time_s', 0.0):.1f} s; at the end: "
+                     f"{s['final_mode']} ({s.get('final_reason', '')}){ended}")
     return "\n".join(lines)
 
 
