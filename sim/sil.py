@@ -23,6 +23,7 @@ from typing import Any
 
 from jetson.config import ConfigError, validate
 from jetson.runtime.cli import add_run_arguments, execute, overrides_from_args
+from jetson.runtime.rates import runtime_rates
 from jetson.runtime.robot_config import RobotConfig, load_robot_config, robot_config
 
 SIL_DURATION_S = 25.0  # Section 4
@@ -271,6 +272,7 @@ def main(args: argparse.Namespace) -> int:
             raise ConfigError(f"--linger {args.linger:g}: allowed 0 .. 86400 s")
         cfg = load_robot_config(args.config, args.controller, overrides_from_args(args))
         cfg = robot_config(cfg.doc, args.controller, sil_overrides(sil_priority(cfg, args.realtime)))
+        runtime_rates(cfg.runtime)  # keys at odds are an error before the device starts
         dev = start_plant(cfg, args)
     except ConfigError as exc:
         print(f"clmr sil: config error: {exc}", file=sys.stderr)

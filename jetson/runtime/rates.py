@@ -10,6 +10,7 @@ as a growing latency on the robot.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 from jetson.config import ConfigError
 from protocol.messages import BY_CLASS, Command, Feedback, TelemetryControl, TelemetryState
@@ -89,3 +90,11 @@ def rate_table(rate_hz: float, *, telemetry_hz: float, watchdog_ms: int, stale_m
             raise ConfigError(f"link.baud = {baud} cannot carry {worst:.0f} B per period at {rate_hz:g} Hz "
                               f"(budget {budget:.0f} B): use loop.rate_hz <= {max_rate:.0f} or a faster link")
     return table
+
+
+def runtime_rates(rt: Any) -> RateTable:
+    """The rate table of a run's ``[link]``, ``[loop]`` and ``[supervisor]`` sections (ConfigError
+    names the keys at odds): checked before anything starts."""
+    return rate_table(rt.loop.rate_hz, telemetry_hz=rt.loop.telemetry_hz, watchdog_ms=rt.link.watchdog_ms,
+                      stale_ms=rt.supervisor.feedback_stale_ms, dead_ms=rt.link.dead_after_ms,
+                      baud=rt.link.baud)

@@ -39,7 +39,7 @@ from jetson.runtime.clock import FixedRateClock, Tick, now_ns, realtime
 from jetson.runtime.cyclelog import CycleLog
 from jetson.runtime.estimator import Estimator, McuClock, State, predict
 from jetson.runtime.link import Link
-from jetson.runtime.rates import RateTable, rate_table
+from jetson.runtime.rates import RateTable, runtime_rates
 from jetson.runtime.reference_clock import ReferenceClock, clamped, nearest_time, rewind
 from jetson.runtime.robot_config import RobotConfig
 from jetson.runtime.summary import RunStats, format_summary, plot_run, summarise
@@ -119,9 +119,7 @@ class Runtime:
 
     def __post_init__(self) -> None:
         c, rt = self.cfg, self.cfg.runtime
-        self.rates = rate_table(rt.loop.rate_hz, telemetry_hz=rt.loop.telemetry_hz,
-                                watchdog_ms=rt.link.watchdog_ms, stale_ms=rt.supervisor.feedback_stale_ms,
-                                dead_ms=rt.link.dead_after_ms, baud=rt.link.baud)
+        self.rates = runtime_rates(rt)
         self.link = Link(self.port, rt.link, self.rates, c.encoders.drive.cpr, c.encoders.steer.cpr,
                          log=self.log)
         self.estimator = Estimator(drive_encoder(c.motors, c.encoders), steer_encoder(c.motors, c.encoders),

@@ -118,7 +118,7 @@ def test_clmr_run_with_nothing_to_follow_connects_and_never_moves(device_for, si
 
 @pytest.mark.timeout(60)
 def test_clmr_sil_start_failures_are_one_line(tmp_path):
-    """A UDP port in use, an unwritable run folder: one line and a failing status, no traceback."""
+    """A UDP port in use, an unwritable run folder, two keys at odds: one line, a failing status."""
     import socket
 
     env = dict(os.environ, PYTHONPATH=str(REPO))
@@ -129,12 +129,17 @@ def test_clmr_sil_start_failures_are_one_line(tmp_path):
     port = taken.getsockname()[1]
     base = [sys.executable, "-m", "jetson.cli", "sil", "--duration", "1", "--no-telemetry", "--quiet",
             "--no-plots"]
+    at_odds = tmp_path / "robot.toml"
+    at_odds.write_text("[supervisor]\nfeedback_stale_ms = 5000\n")
     try:
-        for args, needle in ((["--udp", str(port), "--out", str(tmp_path / "run")], f"127.0.0.1:{port}"),
-                             (["--out", str(blocker / "run")], "cannot write the run folder")):
+        for args, code, needle in (
+                (["--udp", str(port), "--out", str(tmp_path / "run")], 1, f"127.0.0.1:{port}"),
+                (["--out", str(blocker / "run")], 1, "cannot write the run folder"),
+                (["--config", str(at_odds)], 2, "supervisor.feedback_stale_ms = 5000")):
             proc = subprocess.run(base + args, env=env, capture_output=True, text=True, timeout=50)
-            assert proc.returncode == 1, proc.stderr
+            assert proc.returncode == code, proc.stderr
             assert needle in proc.stderr and "Traceback" not in proc.stderr
+        assert "SIL device on" not in proc.stdout  # keys at odds: refused before the device starts
     finally:
         taken.close()
 
