@@ -16,7 +16,7 @@ from pathlib import Path
 import protocol as P
 
 from .. import cobs
-from ..crc import crc16, trailer
+from ..crc import CRC_INIT, crc16, trailer
 
 HERE = Path(__file__).resolve().parent
 
@@ -88,6 +88,27 @@ def _raw_frame(body: bytes) -> bytes:
     return enc + trailer(crc16(enc)) + b"\x00"
 
 
+def embedded_frame() -> tuple[bytes, bytes]:
+    """(outer, inner): a TelemetryState frame whose last bytes are a whole Ping frame (its COBS bytes
+    and trailer), built so that both CRCs agree: any corruption of the outer frame's first bytes
+    leaves a valid Ping at its end, which only the recovery guard keeps from being accepted."""
+    inner = P.encode(P.Ping(seq=0x3456, host_time_us=0x89ABCDEF))[:-1]
+    spec = P.spec_of(P.TelemetryState())
+    tail = inner[:-3]  # the Ping's COBS bytes end the outer payload (zero-free: copied verbatim)
+    filler = bytes(range(0x11, 0x11 + spec.size - 8 - len(tail)))
+    header = struct.pack("<BBH", P.PROTOCOL_VERSION, spec.type_id, 7)
+    names = [f.name for f in spec.fields]
+    for sample in range(1, 1 << 22):
+        payload = struct.pack("<II", sample, 15000) + filler + tail
+        body = cobs.encode(header + payload)
+        if crc16(body[:-len(tail)]) == CRC_INIT:  # then the outer CRC is the Ping's
+            values = dict(zip(names, struct.unpack(spec.fmt, payload), strict=True))
+            outer = P.encode(spec.cls(seq=7, **values))
+            assert outer[:-1].endswith(inner), "the outer frame must end with the inner one"
+            return outer, inner + b"\x00"
+    raise AssertionError("no sample value found")
+
+
 def rejects() -> list[dict]:
     """Streams that must be rejected (or partly recovered), with the counters they must produce."""
     ping = P.encode(P.Ping(seq=1, host_time_us=0x01020304))
@@ -96,6 +117,10 @@ def rejects() -> list[dict]:
     bad_trailer = bytearray(ping)
     bad_trailer[-2] &= 0x7F
     bad_cobs = b"\x09\x01\x02\x03\x04\x05"
+    cmd = P.encode(P.Command(seq=2, drive_duty=-1234, steer_duty=4321, flags=int(P.CommandFlags.ENABLE)))
+    hidden, _ = embedded_frame()
+    hidden_flipped = bytearray(hidden)
+    hidden_flipped[9] ^= 0x04
     cases = [
         ("crc error: one payload bit flipped", bytes(flipped)),
         ("crc error: malformed trailer (a top bit cleared)", bytes(bad_trailer)),
@@ -115,6 +140,13 @@ def rejects() -> list[dict]:
         ("garbage then a frame: the frame after the next delimiter is recovered",
          b"\x13\x37\xfe\x00" + ping),
         ("truncated frame then a whole one", ping[:5] + b"\x00" + ping),
+        ("recovery: garbage without a delimiter, then a frame: one framing error, the frame",
+         b"\x13\x37\xfe\x55" + cmd),
+        ("recovery: a truncated frame without its delimiter, then a whole one", ping[:7] + cmd),
+        ("recovery: a frame whose delimiter is lost, then a whole one", cmd[:-1] + ping),
+        ("recovery: over-long garbage, then a frame without a delimiter", b"\x55" * 100 + cmd),
+        ("recovery guard: a frame hiding a valid Ping at its end, one bit flipped: rejected",
+         bytes(hidden_flipped)),
         ("empty frames (repeated delimiters) are ignored", b"\x00\x00" + ping + b"\x00"),
         ("sequence gap: seq 1 then 5", ping + P.encode(P.Ping(seq=5, host_time_us=0))),
         ("sequence backwards: seq 5 then 1", P.encode(P.Ping(seq=5, host_time_us=0)) + ping),

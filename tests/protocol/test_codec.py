@@ -67,10 +67,14 @@ def test_cobs_round_trip_has_no_zero(impl, raw):
     assert dec_fn(enc) == raw
 
 
-def test_the_c_extension_is_used_when_installed():
-    from cobs import cobs as pypi  # PyPI package, test extra
+def test_the_c_extension_is_installed_and_used():
+    """The `fast` extra (CI installs it) brings the cobs package with its C extension: a pure-Python
+    fallback there would halve decode speed unnoticed, so its absence fails here."""
+    from cobs import cobs as pypi  # PyPI package, test and fast extras
 
-    assert cobs.ACCELERATED == pypi.encode.__module__.endswith("_cobs_ext")
+    assert pypi.encode.__module__.endswith("_cobs_ext"), \
+        "the cobs package runs without its C extension: reinstall it (pip install --force-reinstall cobs)"
+    assert cobs.ACCELERATED and cobs.decode_raw is pypi.decode
 
 
 @given(st.binary(max_size=600))

@@ -3,6 +3,7 @@ and a differential test against the Python decoder on the same random streams.""
 
 from __future__ import annotations
 
+import math
 import random
 import shutil
 import struct
@@ -14,13 +15,16 @@ from protocol_testlib import (
     CPP_INCLUDE,
     CPP_TOOL,
     cpp_decode,
+    embedded_frame,
     load_vectors,
+    message_key,
+    noisy_stream,
     payload_of,
     py_decode,
+    random_stream,
     vector_message,
 )
 
-import protocol
 from protocol.messages import MESSAGES
 
 pytestmark = pytest.mark.timeout(120)
@@ -84,44 +88,27 @@ def test_every_3_bit_corruption_of_the_short_frames_is_rejected(codec_tool):
     assert int(accepted) == 0
 
 
-def random_stream(rng: random.Random) -> bytes:
-    """Valid frames of random types and values, mixed with garbage, bit flips, truncations, zeros."""
-    out = bytearray()
-    seq = rng.randrange(0x10000)
-    for _ in range(rng.randrange(1, 12)):
-        spec = rng.choice(list(MESSAGES.values()))
-        values = {}
-        for f in spec.fields:
-            if f.is_float:
-                values[f.name] = rng.choice([0.0, -1.5, 1e30, float("nan"), float("inf"), rng.uniform(-9, 9)])
-            else:
-                _, _, _, lo, hi = protocol.messages.WIRE_TYPES[f.kind]
-                lo = lo if f.lo is None else f.lo
-                hi = hi if f.hi is None else f.hi
-                values[f.name] = rng.choice([int(lo), int(hi), rng.randint(int(lo), int(hi))])
-        seq = (seq + rng.choice([1, 1, 1, 2, 0, 40000])) & 0xFFFF
-        frame = bytearray(protocol.encode(spec.cls(seq=seq, **values)))
-        action = rng.random()
-        if action < 0.15:
-            for _ in range(rng.randint(1, 3)):
-                i = rng.randrange(len(frame) * 8)
-                frame[i >> 3] ^= 1 << (i & 7)
-        elif action < 0.25:
-            frame = frame[:rng.randrange(len(frame))]
-        elif action < 0.35:
-            out += bytes(rng.randrange(256) for _ in range(rng.randrange(1, 80)))
-        elif action < 0.4:
-            out += b"\x00" * rng.randint(1, 3)
-        out += frame
-    if rng.random() < 0.3:
-        out += bytes(rng.randrange(256) for _ in range(rng.randrange(1, 150)))
-    return bytes(out)
+def test_no_corruption_of_a_frame_hiding_a_valid_one_is_accepted(codec_tool):
+    """Every 1-, 2- and 3-bit corruption (about 16 million) of a TelemetryState frame whose last bytes
+    are a whole valid Ping with the same trailer: the recovery guard refuses the Ping each time."""
+    outer, _ = embedded_frame()
+    for k in (1, 2, 3):
+        proc = subprocess.run([str(codec_tool), "flips", str(k)], input=outer.hex() + "\n",
+                              capture_output=True, text=True, check=True, timeout=100)
+        _, n_frames, tried, accepted = proc.stdout.split()
+        assert int(n_frames) == 1 and int(tried) == math.comb(len(outer) * 8, k)
+        assert int(accepted) == 0
 
 
 def test_differential_python_and_cpp_decoders_agree(codec_tool):
+    """Random streams (garbage, flips, truncations, zeros), random bytes, and noisy streams where 40 %
+    of the frames follow garbage or a truncated frame without a delimiter: the same messages and
+    counters in Python (fed in chunks of 1-7 bytes) and C++ (byte by byte)."""
     rng = random.Random(20261213)
     streams = [random_stream(rng) for _ in range(3000)]
     streams += [bytes(rng.randrange(256) for _ in range(rng.randrange(300))) for _ in range(300)]
+    noisy = [noisy_stream(rng, 20) for _ in range(300)]
+    streams += [s for s, _, _ in noisy]
     results = cpp_decode(codec_tool, streams)
     accepted = rejected = 0
     for i, (stream, (cpp_msgs, cpp_stats)) in enumerate(zip(streams, results, strict=True)):
@@ -131,8 +118,13 @@ def test_differential_python_and_cpp_decoders_agree(codec_tool):
         accepted += py_stats["frames"]
         rejected += py_stats["crc_errors"] + py_stats["framing_errors"] + py_stats["bad_length"]
     assert accepted > 10_000 and rejected > 1_000  # the streams exercise both paths
-
-
+    recovered = prefixed = 0
+    for (_, sent, before), (msgs, _) in zip(noisy, results[-len(noisy):], strict=True):
+        got = set(msgs)
+        hit = [message_key(m) in got for m, k in zip(sent, before, strict=True) if "g" in k or "t" in k]
+        prefixed += len(hit)
+        recovered += sum(hit)
+    assert recovered >= 0.95 * prefixed > 1000  # and the recovery path is exercised in both
 def test_cpp_codec_is_clean_under_address_and_undefined_sanitizers(tmp_path):
     """The header under ASan + UBSan: self-test, random streams, long garbage, 1-bit flips."""
     tool = tmp_path / "codec_asan"

@@ -9,8 +9,7 @@ import random
 from pathlib import Path
 
 import pytest
-from protocol_testlib import REPO, VECTORS, py_decode
-from test_cpp import random_stream
+from protocol_testlib import REPO, VECTORS, noisy_stream, py_decode, random_stream
 
 from tests.mpy_runner import run_micropython
 
@@ -38,8 +37,9 @@ def vector_summary() -> str:
 
 
 def streams(n: int, seed: int) -> list[bytes]:
+    """Random streams, and as many noisy ones (frames after garbage or truncated frames)."""
     rng = random.Random(seed)
-    return [random_stream(rng) for _ in range(n)]
+    return [random_stream(rng) for _ in range(n)] + [noisy_stream(rng, 15)[0] for _ in range(n)]
 
 
 def expected(stream_list):

@@ -1,14 +1,24 @@
 """Hypothesis properties of the Python codec: round trips, any byte stream is safe, 1-3 bit
-corruptions are rejected, recovery after garbage, truncated and concatenated frames."""
+corruptions are rejected (alone, between frames, and where a valid frame hides at their end),
+recovery after garbage and truncated frames, concatenated frames."""
 
 from __future__ import annotations
+
+import random
 
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from protocol_testlib import same_message
+from protocol_testlib import (
+    delivered_in_order,
+    embedded_frame,
+    noisy_stream,
+    recovered_share,
+    same_message,
+)
 
 import protocol
+from protocol.codec import CANDIDATES, GUARD_FLIPS, guard_length
 from protocol.messages import MESSAGES, WIRE_TYPES
 
 pytestmark = pytest.mark.timeout(120)
@@ -49,13 +59,21 @@ def test_every_type_round_trips(spec):
 @given(st.lists(st.binary(max_size=200), max_size=8))
 def test_any_byte_stream_is_safe(chunks):
     dec = protocol.Decoder()
+    got = []
     for chunk in chunks:
         out = dec.feed(chunk)
         assert isinstance(out, list)
-        for m in out:  # whatever is accepted is a well-formed message within its ranges
-            protocol.encode(m)
+        got += out
+    stream = b"".join(chunks)
+    for m in got:  # whatever is accepted is a well-formed message within its ranges, sent as such
+        assert protocol.encode(m)[:-1] in stream
     s = dec.stats
-    assert s.frames >= 0 and s.rejected() >= 0
+    assert s.frames == len(got)
+    # every complete non-empty frame is counted once (an over-long one, or one that was partly
+    # recovered, may count twice: the framing error and the recovered frame)
+    complete = [p for p in stream.split(b"\x00")[:-1] if p]
+    assert s.frames + s.rejected() >= len(complete)
+    assert s.rejected() <= 2 * len(complete) + 1
 
 
 @SETTINGS
@@ -84,6 +102,71 @@ def test_after_garbage_without_delimiter_at_most_one_frame_is_lost(garbage, firs
     dec = protocol.Decoder()
     got = dec.feed(garbage + protocol.encode(first) + protocol.encode(second))
     assert len(got) >= 1 and same_message(got[-1], second)
+
+
+@SETTINGS
+@given(MESSAGE, MESSAGE, MESSAGE, st.sets(st.integers(0, 10_000), min_size=1, max_size=3))
+def test_a_corrupted_frame_between_two_frames_is_never_accepted(before, msg, after, positions):
+    """1-3 flipped bits (the delimiter included): nothing but the intact neighbours comes out, whatever
+    the suffix search finds at the end of the corrupted frame or of the one it merged with."""
+    frame = bytearray(protocol.encode(msg))
+    for b in {p % (len(frame) * 8) for p in positions}:
+        frame[b >> 3] ^= 1 << (b & 7)
+    got = protocol.Decoder().feed(protocol.encode(before) + bytes(frame) + protocol.encode(after))
+    assert delivered_in_order(got, [before, after])
+    assert same_message(got[0], before)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.integers(0, 2**32 - 1), st.integers(1, 4))
+def test_noisy_stream_gives_only_intact_frames_in_order(seed, chunk):
+    """Garbage, truncated and corrupted frames before 40 % of the intact ones: every message that
+    comes out was sent intact, in order; every intact frame with nothing before it comes out."""
+    stream, sent, before = noisy_stream(random.Random(seed), 40)
+    dec = protocol.Decoder()
+    got = []
+    for i in range(0, len(stream), chunk * 17):
+        got += dec.feed(stream[i:i + chunk * 17])
+    assert delivered_in_order(got, sent)
+    keys = {(m.TYPE_ID, m.seq) for m in got}
+    assert all((m.TYPE_ID, m.seq) in keys for m, k in zip(sent, before, strict=True) if not k)
+
+
+def test_at_least_98_percent_of_frames_after_garbage_or_truncation_are_recovered():
+    """The figure of PROTOCOL.md section 2 (bench/protocol.py prints it too): 40 % of 12000 intact
+    frames follow garbage or a truncated frame, 10 % a corrupted one; none of those is accepted."""
+    stream, sent, before = noisy_stream(random.Random(2026), 12_000)
+    got = protocol.Decoder().feed(stream)
+    assert delivered_in_order(got, sent)
+    hit, total = recovered_share(sent, before, got)
+    assert total > 4000
+    assert len(got) >= 0.98 * len(sent)
+    assert hit >= 0.95 * total
+
+
+def test_the_guard_keeps_a_valid_frame_hidden_in_a_corrupted_one_from_being_accepted():
+    """A TelemetryState frame that ends with a whole valid Ping (same trailer): every 1-bit and a
+    sample of the 2- and 3-bit corruptions of its first bytes leave the Ping valid on its own, so the
+    suffix search finds it; the guard refuses it, and nothing is accepted."""
+    outer, inner = embedded_frame()
+    (whole,) = protocol.Decoder().feed(outer)
+    assert isinstance(whole, protocol.TelemetryState)
+    ping_len = len(inner) - 1
+    assert ping_len in {n for n, _ in CANDIDATES}
+    rng = random.Random(5)
+    prefix_bits = (len(outer) - 1 - ping_len) * 8
+    cases = [[b] for b in range(prefix_bits)]
+    cases += [rng.sample(range(prefix_bits), k) for k in (2, 3) for _ in range(400)]
+    for bits in cases:
+        bad = bytearray(outer)
+        for b in bits:
+            bad[b >> 3] ^= 1 << (b & 7)
+        if 0 in bad[:-1]:
+            continue  # a flip made a delimiter: covered by the exhaustive tests
+        assert protocol.Decoder().feed(bytes(bad)) == [], bits
+        (alone,) = protocol.Decoder().feed(bytes(bad[-len(inner):]))  # the Ping is valid on its own
+        assert isinstance(alone, protocol.Ping)
+        assert guard_length(bytes(bad[:-1])) > ping_len >= 0 and len(bits) <= GUARD_FLIPS
 
 
 @SETTINGS
