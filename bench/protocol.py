@@ -1,7 +1,9 @@
 """Benchmark of the wire protocol codec; prints its figures (medians of repeated runs).
 
-    python bench/protocol.py          # speed vs pySerialTransfer, bytes on the wire, CRC/COBS libraries
-    python bench/protocol.py --flips  # also: every 1-, 2- and 3-bit corruption of every golden frame (C++)
+    python bench/protocol.py          # speed vs pySerialTransfer, bytes on the wire, CRC/COBS libraries,
+                                      # frames recovered after garbage and truncated frames
+    python bench/protocol.py --flips  # also: every 1-, 2- and 3-bit corruption of every golden frame and
+                                      # of a frame hiding a valid one at its end (C++)
 
 Every ratio is against a baseline measured in the same process, on the same payloads.
 """
@@ -25,6 +27,8 @@ import protocol  # noqa: E402
 from protocol import cobs as own_cobs  # noqa: E402
 from protocol.crc import CRC_INIT, CRC_POLY, crc16  # noqa: E402
 from protocol.messages import spec_of  # noqa: E402
+from protocol.vectors.make import embedded_frame  # noqa: E402
+from tests.protocol.protocol_testlib import delivered_in_order, noisy_stream, recovered_share  # noqa: E402
 
 N_FRAMES = 2000
 REPEATS = 15
@@ -209,6 +213,25 @@ def library_rows() -> list[tuple]:
             for what, impl, fn, arg in cases]
 
 
+def recovery_report(n: int = 20_000) -> None:
+    """The share of intact frames that come out of a noisy stream, and its decode speed."""
+    import random
+
+    stream, sent, before = noisy_stream(random.Random(10), n)
+    clean = b"".join(protocol.encode(m) for m in sent)
+    got = protocol.Decoder().feed(stream)
+    hit, total = recovered_share(sent, before, got)
+    ok = delivered_in_order(got, sent)
+    noisy_rate, clean_rate, _ = paired_rates(lambda: protocol.Decoder().feed(stream),
+                                                 lambda: protocol.Decoder().feed(clean), n, repeats=7)
+    print(f"\nRecovery: {n} intact frames of random types and values, {total / n:.0%} of them after garbage "
+          f"(1-40 B) or a truncated frame without a delimiter, a 1-3 bit corrupted frame before 10 %")
+    print(f"  intact frames out: {len(got) / n:.2%} of all, {hit / total:.2%} of those after garbage or "
+          f"truncation; accepted but not sent intact: {'none' if ok else 'SOME'}")
+    print(f"  decode: {noisy_rate:,.0f} intact frames/s through the noisy stream, {clean_rate:,.0f} frames/s "
+          f"clean (the same frames alone); noisy / clean = {noisy_rate / clean_rate:.2f}")
+
+
 def flips_report() -> None:
     gxx = shutil.which("g++")
     if gxx is None:
@@ -216,6 +239,7 @@ def flips_report() -> None:
     import json
 
     frames = [v["frame"] for v in json.loads((REPO / "protocol/vectors/frames.json").read_text())]
+    hidden = embedded_frame()[0].hex()
     with tempfile.TemporaryDirectory() as tmp:
         tool = Path(tmp) / "codec_tool"
         subprocess.run([gxx, "-std=c++11", "-O2", f"-I{REPO / 'arduino/clmr_firmware/src'}",
@@ -227,6 +251,11 @@ def flips_report() -> None:
                                  capture_output=True, text=True, check=True).stdout.split()
             print(f"  k={k}: {int(out[2]):>11,} corruptions of {out[1]} frames, accepted {out[3]}"
                   f"  ({time.perf_counter() - t0:.1f} s)")
+        print("Every k-bit corruption of a TelemetryState frame hiding a valid Ping at its end:")
+        for k in (1, 2, 3):
+            out = subprocess.run([str(tool), "flips", str(k)], input=hidden + "\n",
+                                 capture_output=True, text=True, check=True).stdout.split()
+            print(f"  k={k}: {int(out[2]):>11,} corruptions, accepted {out[3]}")
 
 
 def main() -> int:
@@ -258,6 +287,7 @@ def main() -> int:
         base.setdefault(key, rate)
         base["last"] = key
         print(f"  {what:<18} {impl:<36} {rate:>12,.0f}  {rate / base[key]:>5.2f}x")
+    recovery_report()
     if args.flips:
         flips_report()
     return 0

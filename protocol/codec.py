@@ -272,7 +272,7 @@ class Decoder:
     def reset(self) -> None:
         """Forget buffered bytes and sequence state (keeps the counters)."""
         self._buf = b""  # the unfinished frame (of an over-long one, its last _MAX_PART bytes)
-        self._hist = b""  # up to HISTORY_BYTES stream bytes before _buf
+        self._hist = b""  # stream bytes before _buf (their last HISTORY_BYTES are what counts)
         self._long = False  # _buf is the end of an over-long run, already counted
         self._last_seq: int | None = None
         self._why = ""  # counter of the last rejection by _frame
@@ -289,18 +289,25 @@ class Decoder:
         if parts:
             frame = self._frame
             append = out.append
-            pos = 0
-            for part in parts:
-                pos += len(part) + 1
+            first = 0
+            if self._long:  # the end of an over-long run (already counted): only its last frame
+                msg = self._rejected(parts, 0, joined)
+                if msg is not None:
+                    append(msg)
+                first = 1
+            for i, part in enumerate(parts[1:] if first else parts, first):
                 if part:
-                    msg = frame(part) if not self._long else None
+                    msg = frame(part)
                     if msg is None:
-                        msg = self._rejected(part, joined, pos - 1)
+                        msg = self._rejected(parts, i, joined)
                     if msg is not None:
                         append(msg)
-            start = pos  # where the tail starts
-            self._hist = joined[start - HISTORY_BYTES:start] if start >= HISTORY_BYTES else \
-                (self._hist + joined[:start])[-HISTORY_BYTES:]
+            head = joined[:len(joined) - len(tail)] if tail else joined
+            if len(head) >= HISTORY_BYTES:
+                self._hist = head
+            else:  # keeps at least HISTORY_BYTES, trimmed now and then (cheaper than each time)
+                hist = self._hist + head
+                self._hist = hist if len(hist) < 4 * HISTORY_BYTES else hist[-HISTORY_BYTES:]
         if len(tail) > _MAX_PART:
             if not self._long:
                 self.stats.framing_errors += 1
@@ -309,9 +316,11 @@ class Decoder:
         self._buf = tail
         return out
 
-    def _rejected(self, part: bytes, joined: bytes, end: int) -> Any:
-        """Count a rejected frame ``part`` (ending at ``joined[end]``) or recover the frame at its end."""
+    def _rejected(self, parts: list, i: int, joined: bytes) -> Any:
+        """Count the rejected frame ``parts[i]`` of ``joined`` split at 0x00, or recover the frame at
+        its end."""
         st = self.stats
+        part = parts[i]
         n = len(part)
         why = None
         if self._long:
@@ -328,8 +337,9 @@ class Decoder:
             if part[k + 1] != PROTOCOL_VERSION or part[k + 2] != t:
                 continue
             if guard < 0:
+                end = sum(len(p) for p in parts[:i + 1]) + i  # where its delimiter is in joined
                 ctx = joined[end - HISTORY_BYTES:end] if end >= HISTORY_BYTES else \
-                    (self._hist + joined[:end])[-HISTORY_BYTES:]
+                    (self._hist[-HISTORY_BYTES:] + joined[:end])[-HISTORY_BYTES:]
                 guard = guard_length(ctx)
             if length < guard:
                 continue
