@@ -286,6 +286,31 @@ def outputs_from(r: PwmReading) -> Outputs:
 # A faster plant builds a backlog that the next steps drain (e.g. the steering encoder's initial
 # offset when the plant starts off-centre), seen by the runtime as a lag.
 MAX_EDGE_RATE = (60_000.0, 20_000.0)
+# A backlog of edges (the bridge was preempted and the firmware saw none for a while) drains at
+# most this much faster than the plant made it: all at once, it read as an overspeed the plant
+# never had (counted 2.7-4.2 m/s of a plant at 1-1.4 m/s: a spurious speed_limit trip).
+CATCH_UP = 1.25
+
+
+@dataclass
+class EdgeQueue:
+    """How much of the plant's motion one channel's queued edges still hold, to pace new ones.
+
+    ``backlog_us``: plant time queued at ``since_s`` (simulated), emitted at ``pace`` plant
+    microseconds per simulated microsecond.
+    """
+
+    backlog_us: float = 0.0
+    pace: float = 1.0
+    since_s: float = 0.0
+
+    def span_us(self, t_s: float, new_us: float) -> float:
+        """Time to spread the queue plus ``new_us`` of fresh motion over: the fresh part at the
+        plant's own rate, what is left of the backlog ``CATCH_UP`` times faster."""
+        left = max(0.0, self.backlog_us - (t_s - self.since_s) * 1e6 * self.pace)
+        span = new_us + left / CATCH_UP
+        self.backlog_us, self.pace, self.since_s = left + new_us, (left + new_us) / span, t_s
+        return span
 
 
 class FirmwarePlant:
@@ -322,6 +347,7 @@ class FirmwarePlant:
     def _run(self) -> None:
         next_sense = 0.0
         last_t = 0.0
+        queues = (EdgeQueue(), EdgeQueue())
         pins = pin_map()
         try:
             while not self._stop.is_set():
@@ -335,7 +361,8 @@ class FirmwarePlant:
                 for ch, target in enumerate((s.drive_count, s.steer_count)):
                     n = target - self._emitted[ch]
                     if n:  # at the plant's rate, never faster than the firmware counts without loss
-                        self.harness.edges_over(ch, n, span_us, self.min_edge_period_us[ch])
+                        span = queues[ch].span_us(t, span_us)
+                        self.harness.edges_over(ch, n, span, self.min_edge_period_us[ch])
                         self._emitted[ch] = target
                 if t >= next_sense:
                     next_sense = t + 0.02
