@@ -73,8 +73,9 @@ inline const uint16_t* crc16_table() {
   return table;
 }
 
-/** CRC-16/CCITT-FALSE, one byte: crc' = (crc << 8) ^ table[(crc >> 8) ^ data]. */
-inline uint16_t crc16_update(uint16_t crc, uint8_t data) {
+/** CRC-16/CCITT-FALSE, one byte: crc' = (crc << 8) ^ table[(crc >> 8) ^ data]. Always inlined: it is
+ *  the inner loop of every frame (a call would cost about a third more cycles per byte on the AVR). */
+inline __attribute__((always_inline)) uint16_t crc16_update(uint16_t crc, uint8_t data) {
   const uint16_t* entry = crc16_table() + (uint8_t)((crc >> 8) ^ data);
 #if defined(__AVR__)
   return (uint16_t)((crc << 8) ^ pgm_read_word(entry));
