@@ -58,7 +58,17 @@ MESSAGES = {
 TYPE_IDS = dict((row[0], t) for t, row in MESSAGES.items())
 # (bytes before the 0x00, type id) of every message, shortest first: the frames that may end at a
 # delimiter after a rejected frame (see protocol.codec.guard_length for the guard)
-CANDIDATES = ((12, 8), (13, 2), (15, 11), (16, 9), (18, 10), (20, 1), (23, 4), (24, 5), (30, 3), (56, 6), (62, 7))
+CANDIDATES = ((12, 8),
+ (13, 2),
+ (15, 11),
+ (16, 9),
+ (18, 10),
+ (20, 1),
+ (23, 4),
+ (24, 5),
+ (30, 3),
+ (56, 6),
+ (62, 7))
 GUARD_FLIPS = 3
 HISTORY_BYTES = 63
 

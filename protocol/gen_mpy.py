@@ -53,7 +53,8 @@ def render() -> str:
     return TEMPLATE.format(version=PROTOCOL_VERSION, max_frame=MAX_FRAME_BYTES, header=HEADER_BYTES,
                            crc_init=CRC_INIT, crc_poly=CRC_POLY, table="\n".join(rows), enums=enum_text,
                            stats=pprint.pformat(STATS, width=100), hello=Hello.TYPE_ID,
-                           candidates=repr(CANDIDATES), guard_flips=GUARD_FLIPS, history=HISTORY_BYTES)
+                           candidates=pprint.pformat(CANDIDATES, width=90), guard_flips=GUARD_FLIPS,
+                           history=HISTORY_BYTES)
 
 
 TEMPLATE = '''\
