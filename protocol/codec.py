@@ -276,6 +276,7 @@ class Decoder:
         self._long = False  # _buf is the end of an over-long run, already counted
         self._last_seq: int | None = None
         self._why = ""  # counter of the last rejection by _frame
+        self._scan = (0, 0)
         self._peer = 0  # its header version when that counter is version_mismatch
 
     def feed(self, data: bytes) -> list:
@@ -289,6 +290,7 @@ class Decoder:
         if parts:
             frame = self._frame
             append = out.append
+            self._scan = (0, 0)  # (index, offset in joined) of a part, for _rejected
             first = 0
             if self._long:  # the end of an over-long run (already counted): only its last frame
                 msg = self._rejected(parts, 0, joined)
@@ -337,7 +339,7 @@ class Decoder:
             if part[k + 1] != PROTOCOL_VERSION or part[k + 2] != t:
                 continue
             if guard < 0:
-                end = sum(len(p) for p in parts[:i + 1]) + i  # where its delimiter is in joined
+                end = self._offset(parts, i) + n  # where its delimiter is in joined
                 ctx = joined[end - HISTORY_BYTES:end] if end >= HISTORY_BYTES else \
                     (self._hist[-HISTORY_BYTES:] + joined[:end])[-HISTORY_BYTES:]
                 guard = guard_length(ctx)
@@ -353,6 +355,17 @@ class Decoder:
             if why == "version_mismatch":
                 self.peer_version = peer
         return None
+
+    def _offset(self, parts: list, i: int) -> int:
+        """Where ``parts[i]`` starts in the joined bytes (continues the last scan: linear per feed)."""
+        j, pos = self._scan
+        if j > i:
+            j, pos = 0, 0
+        while j < i:
+            pos += len(parts[j]) + 1
+            j += 1
+        self._scan = (j, pos)
+        return pos
 
     def _frame(self, enc: bytes) -> Any:
         """One frame (the bytes between two delimiters) -> its message, or None with the counter to
