@@ -293,15 +293,15 @@ class Decoder:
             self._scan = (0, 0)  # (index, offset in joined) of a part, for _rejected
             first = 0
             if self._long:  # the end of an over-long run (already counted): only its last frame
-                msg = self._rejected(parts, 0, joined)
+                msg = self._rejected(parts, parts[0], joined)
                 if msg is not None:
                     append(msg)
                 first = 1
-            for i, part in enumerate(parts[1:] if first else parts, first):
+            for part in parts[1:] if first else parts:
                 if part:
                     msg = frame(part)
                     if msg is None:
-                        msg = self._rejected(parts, i, joined)
+                        msg = self._rejected(parts, part, joined)
                     if msg is not None:
                         append(msg)
             head = joined[:len(joined) - len(tail)] if tail else joined
@@ -318,11 +318,10 @@ class Decoder:
         self._buf = tail
         return out
 
-    def _rejected(self, parts: list, i: int, joined: bytes) -> Any:
-        """Count the rejected frame ``parts[i]`` of ``joined`` split at 0x00, or recover the frame at
-        its end."""
+    def _rejected(self, parts: list, part: bytes, joined: bytes) -> Any:
+        """Count the rejected frame ``part`` (one of ``parts``, ``joined`` split at 0x00), or recover
+        the frame at its end."""
         st = self.stats
-        part = parts[i]
         n = len(part)
         why = None
         if self._long:
@@ -339,7 +338,7 @@ class Decoder:
             if part[k + 1] != PROTOCOL_VERSION or part[k + 2] != t:
                 continue
             if guard < 0:
-                end = self._offset(parts, i) + n  # where its delimiter is in joined
+                end = self._offset(parts, part) + n  # where its delimiter is in joined
                 ctx = joined[end - HISTORY_BYTES:end] if end >= HISTORY_BYTES else \
                     (self._hist[-HISTORY_BYTES:] + joined[:end])[-HISTORY_BYTES:]
                 guard = guard_length(ctx)
@@ -356,12 +355,11 @@ class Decoder:
                 self.peer_version = peer
         return None
 
-    def _offset(self, parts: list, i: int) -> int:
-        """Where ``parts[i]`` starts in the joined bytes (continues the last scan: linear per feed)."""
-        j, pos = self._scan
-        if j > i:
-            j, pos = 0, 0
-        while j < i:
+    def _offset(self, parts: list, part: bytes) -> int:
+        """Where ``part`` (found by identity: at least 13 bytes, so no cached object) starts in the
+        joined bytes; continues the last scan, so the scans of one feed are linear in all."""
+        j, pos = self._scan  # feed() starts each scan at (0, 0); the parts come in order
+        while parts[j] is not part:
             pos += len(parts[j]) + 1
             j += 1
         self._scan = (j, pos)
