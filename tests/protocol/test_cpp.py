@@ -103,7 +103,7 @@ def test_no_corruption_of_a_frame_hiding_a_valid_one_is_accepted(codec_tool):
 def test_differential_python_and_cpp_decoders_agree(codec_tool):
     """Random streams (garbage, flips, truncations, zeros), random bytes, and noisy streams where 40 %
     of the frames follow garbage or a truncated frame without a delimiter: the same messages and
-    counters in Python (fed in chunks of 1-7 bytes) and C++ (byte by byte)."""
+    counters in Python (fed in chunks of 1-7 bytes, and whole) and C++ (byte by byte)."""
     rng = random.Random(20261213)
     streams = [random_stream(rng) for _ in range(3000)]
     streams += [bytes(rng.randrange(256) for _ in range(rng.randrange(300))) for _ in range(300)]
@@ -112,9 +112,10 @@ def test_differential_python_and_cpp_decoders_agree(codec_tool):
     results = cpp_decode(codec_tool, streams)
     accepted = rejected = 0
     for i, (stream, (cpp_msgs, cpp_stats)) in enumerate(zip(streams, results, strict=True)):
-        py_msgs, py_stats = py_decode(stream, chunk=1 + i % 7)
-        assert py_msgs == cpp_msgs, f"stream {i}: {stream.hex()}"
-        assert py_stats == cpp_stats, f"stream {i}: {stream.hex()}"
+        for chunk in (1 + i % 7, 0):  # small chunks, and the whole stream in one feed()
+            py_msgs, py_stats = py_decode(stream, chunk=chunk)
+            assert py_msgs == cpp_msgs, f"stream {i}, chunk {chunk}: {stream.hex()}"
+            assert py_stats == cpp_stats, f"stream {i}, chunk {chunk}: {stream.hex()}"
         accepted += py_stats["frames"]
         rejected += py_stats["crc_errors"] + py_stats["framing_errors"] + py_stats["bad_length"]
     assert accepted > 10_000 and rejected > 1_000  # the streams exercise both paths
