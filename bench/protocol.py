@@ -251,6 +251,11 @@ def flips_report() -> None:
                                  capture_output=True, text=True, check=True).stdout.split()
             print(f"  k={k}: {int(out[2]):>11,} corruptions of {out[1]} frames, accepted {out[3]}"
                   f"  ({time.perf_counter() - t0:.1f} s)")
+        print("The same between an intact Ping and an intact Command (no extra 0x00):")
+        for k in (1, 2, 3):
+            out = subprocess.run([str(tool), "flips", str(k), "ctx"], input="\n".join(frames) + "\n",
+                                 capture_output=True, text=True, check=True).stdout.split()
+            print(f"  k={k}: {int(out[2]):>11,} corruptions of {out[1]} frames, accepted {out[3]}")
         print("Every k-bit corruption of a TelemetryState frame hiding a valid Ping at its end:")
         for k in (1, 2, 3):
             out = subprocess.run([str(tool), "flips", str(k)], input=hidden + "\n",

@@ -88,6 +88,20 @@ def test_every_3_bit_corruption_of_the_short_frames_is_rejected(codec_tool):
     assert int(accepted) == 0
 
 
+@pytest.mark.parametrize("k", [1, 2, 3])
+def test_no_corruption_between_two_intact_frames_is_accepted(codec_tool, k):
+    """Each golden frame with k flipped bits (its delimiter included) between an intact Ping and an
+    intact Command, no other 0x00: where the suffix search runs at the end of the corrupted frame or
+    of the frame it merged with, nothing but the two neighbours comes out (k = 3: the frames up to
+    31 bytes, about 11 million corruptions)."""
+    frames = [v["frame"] for v in FRAMES if k < 3 or len(v["frame"]) // 2 <= 31]
+    proc = subprocess.run([str(codec_tool), "flips", str(k), "ctx"], input="\n".join(frames) + "\n",
+                          capture_output=True, text=True, check=True, timeout=100)
+    _, n_frames, tried, accepted = proc.stdout.split()
+    assert int(n_frames) == len(frames) and int(tried) > 3000
+    assert int(accepted) == 0
+
+
 def test_no_corruption_of_a_frame_hiding_a_valid_one_is_accepted(codec_tool):
     """Every 1-, 2- and 3-bit corruption (about 16 million) of a TelemetryState frame whose last bytes
     are a whole valid Ping with the same trailer: the recovery guard refuses the Ping each time."""

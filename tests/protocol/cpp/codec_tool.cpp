@@ -7,6 +7,8 @@
 //   codec_tool flips K         stdin lines "<frame hex>": feeds every corruption of exactly K bits (K <= 3)
 //                              of each frame, followed by a 0x00, to a fresh Decoder; prints
 //                              "flips <frames> <corruptions> <accepted>"
+//   codec_tool flips K ctx     the same between two intact frames (a Ping before, a Command after, no
+//                              extra 0x00); accepted counts the messages other than those two
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -263,7 +265,36 @@ static bool accepts(const uint8_t* f, size_t n) {
   return got;
 }
 
-static int run_flips(int k) {
+static uint8_t ctx_before[MAX_FRAME_BYTES], ctx_after[MAX_FRAME_BYTES];
+static size_t ctx_before_n = 0, ctx_after_n = 0;
+
+static bool is_frame(const Decoder& d, const uint8_t* f, size_t n) {
+  return d.frameLength() == n - 1 && memcmp(d.frame(), f, n - 1) == 0;
+}
+
+/** Messages other than the two intact neighbours, for corruption f[0..n) between them. */
+static unsigned long accepts_in_context(const uint8_t* f, size_t n) {
+  Decoder d;
+  unsigned long other = 0;
+  for (size_t i = 0; i < ctx_before_n; ++i) d.feed(ctx_before[i]);
+  for (size_t i = 0; i < n; ++i) other += d.feed(f[i]) && !is_frame(d, ctx_before, ctx_before_n);
+  for (size_t i = 0; i < ctx_after_n; ++i) other += d.feed(ctx_after[i]) && !is_frame(d, ctx_after, ctx_after_n);
+  return other;
+}
+
+static int run_flips(int k, bool context) {
+  if (context) {
+    Ping before;
+    before.seq = 0x2222;
+    before.host_time_us = 0x13579BDFu;
+    ctx_before_n = encode(before, ctx_before, sizeof ctx_before);
+    Command after;
+    after.seq = 0x2224;
+    after.drive_duty = 1234;
+    after.steer_duty = -4321;
+    after.flags = CommandFlags::ENABLE;
+    ctx_after_n = encode(after, ctx_after, sizeof ctx_after);
+  }
   char line[512];
   unsigned long frames = 0, tried = 0, accepted = 0;
   while (fgets(line, sizeof line, stdin)) {
@@ -275,14 +306,14 @@ static int run_flips(int k) {
     ++frames;
     for (size_t a = 0; a < bits; ++a) {
       f[a >> 3] ^= (uint8_t)(1u << (a & 7));
-      if (k == 1) { ++tried; accepted += accepts(f, n); }
+      if (k == 1) { ++tried; accepted += context ? accepts_in_context(f, n) : accepts(f, n); }
       for (size_t b = a + 1; k >= 2 && b < bits; ++b) {
         f[b >> 3] ^= (uint8_t)(1u << (b & 7));
-        if (k == 2) { ++tried; accepted += accepts(f, n); }
+        if (k == 2) { ++tried; accepted += context ? accepts_in_context(f, n) : accepts(f, n); }
         for (size_t c = b + 1; k == 3 && c < bits; ++c) {
           f[c >> 3] ^= (uint8_t)(1u << (c & 7));
           ++tried;
-          accepted += accepts(f, n);
+          accepted += context ? accepts_in_context(f, n) : accepts(f, n);
           f[c >> 3] ^= (uint8_t)(1u << (c & 7));
         }
         f[b >> 3] ^= (uint8_t)(1u << (b & 7));
@@ -299,6 +330,6 @@ int main(int argc, char** argv) {
   if (strcmp(argv[1], "selftest") == 0) return run_selftest();
   if (strcmp(argv[1], "decode") == 0) return run_decode();
   if (strcmp(argv[1], "encode") == 0) return run_encode();
-  if (strcmp(argv[1], "flips") == 0 && argc > 2) return run_flips(atoi(argv[2]));
+  if (strcmp(argv[1], "flips") == 0 && argc > 2) return run_flips(atoi(argv[2]), argc > 3 && strcmp(argv[3], "ctx") == 0);
   return 2;
 }
