@@ -41,7 +41,7 @@ MESSAGES = {
            ('sample', 'e_v', 'e_omega', 'torque_drive', 'torque_steer', 'k1_v', 'k1_omega', 'k2_v',
              'k2_omega', 'eps_hat', 'period_error_us', 'compute_us', 'deadline_misses',
              'battery_mv', 'status', 'faults', 'mode', 'reason'),
-           ((16, 0, 5), (17, 0, 16))),
+           ()),
     0x08: ('Ping', '<I', 4,
            ('host_time_us',),
            ()),

@@ -13,6 +13,7 @@ from enum import Enum
 from .codec import CANDIDATES, GUARD_FLIPS, HISTORY_BYTES
 from .crc import CRC_CHECK, CRC_INIT, CRC_POLY, TRAILER_BYTES, crc16_table
 from .messages import (
+    DUTY_FULL_SCALE,
     HEADER_BYTES,
     MAX_FRAME_BYTES,
     MAX_RAW_BYTES,
@@ -98,7 +99,8 @@ def render() -> str:
     stats = "\n".join(f"  uint32_t {name};" for name in STATS)
     max_payload = max(s.size for s in specs)
     parts = [
-        HEAD.format(version=PROTOCOL_VERSION, max_frame=MAX_FRAME_BYTES, max_raw=MAX_RAW_BYTES,
+        HEAD.format(version=PROTOCOL_VERSION, duty_full=DUTY_FULL_SCALE, max_frame=MAX_FRAME_BYTES,
+                    max_raw=MAX_RAW_BYTES,
                     header=HEADER_BYTES, trailer=TRAILER_BYTES, crc_init=CRC_INIT, crc_poly=CRC_POLY,
                     crc_check=CRC_CHECK, max_payload=max_payload, hello=specs[0].name,
                     crc_table=_crc_table()),
@@ -148,6 +150,7 @@ namespace clmr {{
 namespace proto {{
 
 static const uint8_t PROTOCOL_VERSION = {version};
+static const int16_t DUTY_FULL_SCALE = {duty_full};  // Command duties: +-DUTY_FULL_SCALE = +-100 % PWM
 static const uint8_t MAX_FRAME_BYTES = {max_frame};    // whole frame on the wire, delimiter included
 static const uint8_t MAX_PART_BYTES = {max_frame} - 1;  // COBS bytes + trailer, before the delimiter
 static const uint8_t MAX_RAW_BYTES = {max_raw};      // header + payload

@@ -26,6 +26,7 @@ TRAILER_BYTES = 3  # the CRC-16 in three zero-free bytes (protocol.crc.trailer)
 # wire = COBS(header | payload) | trailer | 0x00; COBS adds one byte per started 254 (one here).
 MAX_RAW_BYTES = MAX_FRAME_BYTES - 1 - TRAILER_BYTES - 1  # header + payload
 MAX_PAYLOAD_BYTES = MAX_RAW_BYTES - HEADER_BYTES
+DUTY_FULL_SCALE = 10000  # Command duties: +-DUTY_FULL_SCALE = +-100 % PWM (units of 1e-4)
 
 # wire type -> (struct code, byte size, C type, lowest, highest)
 WIRE_TYPES: dict[str, tuple[str, int, str, float, float]] = {
@@ -143,9 +144,9 @@ class Command:
     """Motor command; the header seq is the command sequence number (echoed in Feedback)."""
 
     seq: int = 0
-    drive_duty: int = wire("i16", lo=-10000, hi=10000, unit="1e-4",
+    drive_duty: int = wire("i16", lo=-DUTY_FULL_SCALE, hi=DUTY_FULL_SCALE, unit="1e-4",
                            doc="rear drive PWM duty, +-10000 = +-100 %, sign = direction")
-    steer_duty: int = wire("i16", lo=-10000, hi=10000, unit="1e-4",
+    steer_duty: int = wire("i16", lo=-DUTY_FULL_SCALE, hi=DUTY_FULL_SCALE, unit="1e-4",
                            doc="steering PWM duty, +-10000 = +-100 %, sign = direction")
     flags: int = wire("u8", hi=0x0F, doc="CommandFlags: bit0 ENABLE, bit1 BRAKE, bit2 ESTOP, bit3 RESET",
                       enum=F.CommandFlags)
@@ -239,9 +240,10 @@ class TelemetryControl:
     battery_mv: int = wire("u16", unit="mV")
     status: int = wire("u16", doc="Status bits of the last Feedback", enum=F.Status)
     faults: int = wire("u16", doc="Faults bits of the last Feedback", enum=F.Faults)
-    mode: int = wire("u8", hi=max(F.RunMode), doc="RunMode: the runtime's supervisor mode", enum=F.RunMode)
-    reason: int = wire("u8", hi=max(F.StopReason), doc="StopReason: why it is not driving (0 while armed)",
-                       enum=F.StopReason)
+    # mode and reason are not range-checked: a host with a newer code must not make the Mega and
+    # the ESP32 drop the whole sample (readers show an unknown code by its number)
+    mode: int = wire("u8", doc="RunMode: the runtime's supervisor mode", enum=F.RunMode)
+    reason: int = wire("u8", doc="StopReason: why it is not driving (0 while armed)", enum=F.StopReason)
 
 
 @message(0x08, "host->mcu")

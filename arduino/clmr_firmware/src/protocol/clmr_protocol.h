@@ -20,6 +20,7 @@ namespace clmr {
 namespace proto {
 
 static const uint8_t PROTOCOL_VERSION = 2;
+static const int16_t DUTY_FULL_SCALE = 10000;  // Command duties: +-DUTY_FULL_SCALE = +-100 % PWM
 static const uint8_t MAX_FRAME_BYTES = 64;    // whole frame on the wire, delimiter included
 static const uint8_t MAX_PART_BYTES = 64 - 1;  // COBS bytes + trailer, before the delimiter
 static const uint8_t MAX_RAW_BYTES = 59;      // header + payload
@@ -620,8 +621,8 @@ inline void unpack(const uint8_t* p, TelemetryControl& m) {
 }
 /** Field ranges of the table (false: the decoder counts bad_value, encode() refuses). */
 inline bool valid(const TelemetryControl& m) {
-  return m.mode <= 5 &&
-         m.reason <= 16;
+  (void)m;
+  return true;
 }
 
 /** 0x08 Ping (host->mcu): Latency probe; answered by Pong. */
