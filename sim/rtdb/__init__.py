@@ -30,10 +30,11 @@ from pathlib import Path
 from . import tokens as _tokens
 from .rules import Rules, RulesError
 from .server import OWNER_TOKEN, RtdbConfig, RtdbHttpServer
+from .signin import Account, SignIn
 from .store import Database
 
 __all__ = ["start", "RunningDatabase", "RtdbConfig", "Rules", "RulesError", "DEFAULT_RULES", "OWNER_TOKEN",
-           "PortUnavailable"]
+           "PortUnavailable", "Account"]
 
 DEFAULT_RULES = Path(__file__).resolve().parents[2] / "esp32" / "database.rules.json"
 
@@ -85,6 +86,10 @@ class RunningDatabase:
         return dict(self._server.stats)
 
     @property
+    def signin(self) -> SignIn:
+        return self._server.signin
+
+    @property
     def database(self) -> Database:
         return self._server.db
 
@@ -108,15 +113,23 @@ class RunningDatabase:
 
 def start(data: str | os.PathLike | None = None, rules: str | os.PathLike | Rules | None = None,
           host: str | None = None, port: int | None = None, robots: Iterable[str] = ("clmr-01",),
-          token_file: str | os.PathLike | None = None, config: RtdbConfig | None = None) -> RunningDatabase:
+          token_file: str | os.PathLike | None = None, config: RtdbConfig | None = None,
+          allow_owner: bool | None = None, cors_origins: Iterable[str] | None = None,
+          accounts: Iterable[Account] = ()) -> RunningDatabase:
     """Start the server in a background thread and return once it listens.
 
     ``data``: the persistence file (None = memory only). ``rules``: a rules file or
     :class:`Rules` (default :data:`DEFAULT_RULES`). ``robots``: robots that get a fresh device
     token. ``token_file``: extra fixed tokens ``{"<token>": {"uid": ...}}`` from a private file.
+    ``allow_owner``: accept firebase-admin's emulator credential from loopback (off by default;
+    tests and tools that drive the SDK turn it on). ``cors_origins``: the page origins answered
+    with CORS headers. ``accounts``: :class:`Account` s that may sign in (email and password).
     """
     config = config or RtdbConfig()
-    changes = {k: v for k, v in (("host", host), ("port", port)) if v is not None}
+    changes = {k: v for k, v in (("host", host), ("port", port), ("allow_owner", allow_owner))
+               if v is not None}
+    if cors_origins is not None:
+        changes["cors_origins"] = tuple(cors_origins)
     if changes:
         config = dataclasses.replace(config, **changes)
     if not isinstance(rules, Rules):
@@ -124,9 +137,12 @@ def start(data: str | os.PathLike | None = None, rules: str | os.PathLike | Rule
     names, table = _tokens.generate(robots)
     if token_file is not None:
         table.update(_tokens.load(token_file))
-    db = Database(data, max_listener_events=config.max_listener_events)
+    db = Database(data, max_listener_events=config.max_listener_events,
+                  max_listener_bytes=config.max_listener_bytes, fsync=config.fsync,
+                  fsync_period_s=config.fsync_period_s)
+    signin = SignIn(accounts, token_ttl_s=config.token_ttl_s, api_key=config.api_key or None)
     try:
-        server = RtdbHttpServer(config, db, rules, table)
+        server = RtdbHttpServer(config, db, rules, table, signin)
     except OSError as exc:
         db.close()
         raise PortUnavailable(config.host, config.port, exc) from exc

@@ -6,6 +6,8 @@ import argparse
 import errno
 import ipaddress
 import logging
+import os
+import secrets
 import signal
 import sys
 import threading
@@ -15,7 +17,11 @@ from jetson.config import ConfigError, from_mapping, load_toml
 from . import DEFAULT_RULES, PortUnavailable, start
 from .rules import RulesError
 from .server import RtdbConfig
+from .signin import Account, load_accounts
+from .store import FSYNC_MODES
 from .tokens import write_names
+
+PASSWORD_ENV = "CLMR_RTDB_PASSWORD"
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -31,9 +37,52 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="write the generated tokens here (mode 0600) for other processes")
     parser.add_argument("--config", help="TOML file with an [rtdb] table (keys of RtdbConfig)")
     parser.add_argument("--no-owner", action="store_true",
-                        help="refuse firebase-admin's local admin credential ('Bearer owner')")
+                        help="refuse firebase-admin's local admin credential ('Bearer owner'; the default)")
+    parser.add_argument("--allow-owner", action="store_true",
+                        help="accept 'Bearer owner' from loopback as admin (firebase-admin's emulator mode; "
+                             "the telemetry tools and tests need it)")
+    parser.add_argument("--cors-origin", action="append", dest="cors_origins",
+                        help="page origin answered with CORS headers, e.g. http://127.0.0.1:8080 "
+                             "(repeatable)")
+    parser.add_argument("--fsync", choices=FSYNC_MODES, help="journal durability (default batch: within 1 s)")
+    parser.add_argument("--accounts", help="private JSON file of sign-in accounts "
+                                           "[{\"email\", \"uid\", \"password_hash\"}]")
+    parser.add_argument("--user", action="append", dest="users", metavar="EMAIL:UID",
+                        help="a sign-in account; its password is read from $CLMR_RTDB_PASSWORD or "
+                             "generated and printed once (repeatable)")
+    parser.add_argument("--token-ttl", type=float, help="sign-in ID token lifetime in s (default 3600)")
+    parser.add_argument("--api-key",
+                        help="API key the sign-in endpoints require (default: any non-empty key)")
     parser.add_argument("--quiet", action="store_true", help="do not print the tokens")
     parser.add_argument("-v", "--verbose", action="store_true", help="log every request (tokens redacted)")
+
+
+def _flag_settings(args: argparse.Namespace) -> dict:
+    """``[rtdb]`` keys given as flags (flags win over the TOML file)."""
+    out: dict = {}
+    if args.allow_owner:
+        out["allow_owner"] = True
+    if args.cors_origins:
+        out["cors_origins"] = tuple(args.cors_origins)
+    for key, value in (("fsync", args.fsync), ("token_ttl_s", args.token_ttl), ("api_key", args.api_key)):
+        if value is not None:
+            out[key] = value
+    return out
+
+
+def _accounts(args: argparse.Namespace) -> list[Account]:
+    """Accounts from ``--accounts`` and ``--user``; a generated password is printed once, here only."""
+    accounts = load_accounts(args.accounts) if args.accounts else []
+    for spec in args.users or []:
+        email, sep, uid = spec.rpartition(":")
+        if not sep or not email or not uid:
+            raise ValueError(f"--user {spec!r}: expected EMAIL:UID")
+        password = os.environ.get(PASSWORD_ENV)
+        if not password:
+            password = secrets.token_urlsafe(12)
+            print(f"password of {email}: {password}  (generated; not stored anywhere)", flush=True)
+        accounts.append(Account.with_password(email, uid, password))
+    return accounts
 
 
 def _loopback(host: str) -> bool:
@@ -61,9 +110,11 @@ def main(args: argparse.Namespace) -> int:
         table["port"] = args.port if args.port is not None else table.get("port", 9000)
         if args.no_owner:
             table["allow_owner"] = False
+        table.update(_flag_settings(args))
+        accounts = _accounts(args)
         config = from_mapping(RtdbConfig, table, "rtdb")
         db = start(data=args.data, rules=args.rules, robots=args.robots or ["clmr-01"],
-                   token_file=args.tokens, config=config)
+                   token_file=args.tokens, config=config, accounts=accounts)
     except PortUnavailable as exc:
         print(_port_message(exc), file=sys.stderr)
         return 2

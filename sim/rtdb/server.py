@@ -3,23 +3,33 @@
 Serves ``/<path>.json`` with GET/PUT/PATCH/POST/DELETE (and ``X-HTTP-Method-Override``),
 ``print=silent``, ``shallow``, ``X-Firebase-ETag`` / ``if-match`` / ``if-none-match``,
 ``orderBy``/``startAt``/``endAt``/``equalTo``/``limitToFirst``/``limitToLast``, Server-Sent Events
-(``Accept: text/event-stream``: ``put``, ``patch``, ``keep-alive``), and CORS for browsers.
+(``Accept: text/event-stream``: ``put``, ``patch``, ``keep-alive``), CORS for the configured
+origins only, and Firebase Authentication's password sign-in (:mod:`sim.rtdb.signin`).
 
-Auth: a token from ``?auth=``, ``?access_token=`` or ``Authorization: Bearer``. Known local tokens
-become the rules' ``auth``; no token means ``auth == null``; an unknown token is refused (401)
-whatever the rules say. ``Bearer owner`` — the fixed credential firebase-admin sends to a local
-database — is the administrator (bypasses the rules, or takes ``auth_variable_override``), and
-only from a loopback peer; ``allow_owner = false`` turns it off.
+Auth: a token from ``?auth=``, ``?access_token=`` or ``Authorization: Bearer``: a local token or
+an ID token from the sign-in endpoints becomes the rules' ``auth``; no token means
+``auth == null``; an unknown or expired token is refused (401) whatever the rules say.
+``Bearer owner`` — the fixed credential firebase-admin sends to a local database — is the
+administrator (bypasses the rules, or takes ``auth_variable_override``) only when
+``allow_owner`` is on (off by default) and only from a loopback peer.
+
+Resources: at most ``max_connections`` open connections (more are answered 503 and closed,
+counted); a request's headers and body must arrive within ``request_timeout_s`` of its first byte
+and an idle kept-alive connection closes after ``idle_timeout_s``; a stream whose client stops
+reading is dropped (counted) once ``max_listener_bytes`` are queued for it or a write blocks
+``stream_send_timeout_s``. Each response is sent in one write on a ``TCP_NODELAY`` socket.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import io
 import ipaddress
 import json
 import logging
 import socket
 import threading
+import time
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
 from urllib.parse import parse_qs, unquote, urlsplit
@@ -28,20 +38,22 @@ from jetson.config import bounded
 
 from . import tree
 from .rules import Rules
-from .store import Database, DatabaseClosed, Listener
+from .signin import AuthError, SignIn
+from .store import FSYNC_MODES, Database, DatabaseClosed, Listener
 
 log = logging.getLogger("clmr.rtdb")
 
 OWNER_TOKEN = "owner"
 _ADMIN = object()
 _CORS_HEADERS = {
-    "Access-Control-Allow-Origin": "*",
     "Access-Control-Allow-Methods": "GET, PUT, POST, PATCH, DELETE, OPTIONS",
     "Access-Control-Allow-Headers": "Authorization, Content-Type, X-Firebase-ETag, If-Match, "
                                     "If-None-Match, X-HTTP-Method-Override, Cache-Control, Last-Event-ID",
     "Access-Control-Expose-Headers": "ETag",
     "Access-Control-Max-Age": "3600",
 }
+_BUSY = (b"HTTP/1.1 503 Service Unavailable\r\nContent-Type: application/json\r\nContent-Length: 36\r\n"
+         b"Connection: close\r\n\r\n{\"error\":\"too many open connections\"}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,7 +65,20 @@ class RtdbConfig:
     keepalive_s: float = bounded(1.0, 0.05, 60.0, unit="s", doc="SSE keep-alive period")
     max_body_bytes: int = bounded(16 << 20, 1024, 256 << 20, unit="B", doc="largest request body")
     max_listener_events: int = bounded(10000, 10, 10_000_000, doc="SSE backlog before a slow stream is cut")
-    allow_owner: bool = bounded(True, doc="accept firebase-admin's 'Bearer owner' from loopback peers")
+    max_listener_bytes: int = bounded(8 << 20, 1024, 1 << 30, unit="B",
+                                      doc="SSE bytes queued for one stream before it is cut")
+    allow_owner: bool = bounded(False, doc="accept firebase-admin's 'Bearer owner' from loopback peers")
+    cors_origins: tuple = bounded((), doc="origins answered with CORS headers (exact, e.g. http://127.0.0.1:8080)")
+    max_connections: int = bounded(128, 1, 100_000, doc="open connections; more are answered 503")
+    request_timeout_s: float = bounded(10.0, 0.1, 3600.0, unit="s",
+                                       doc="time to receive a request's headers and body")
+    idle_timeout_s: float = bounded(60.0, 0.1, 3600.0, unit="s", doc="idle kept-alive connection lifetime")
+    stream_send_timeout_s: float = bounded(10.0, 0.1, 3600.0, unit="s",
+                                           doc="a stream write blocked this long drops the stream")
+    fsync: str = bounded("batch", choices=FSYNC_MODES, doc="journal durability: always, batch or never")
+    fsync_period_s: float = bounded(1.0, 0.01, 60.0, unit="s", doc="fsync=batch: longest delay to disk")
+    token_ttl_s: float = bounded(3600.0, 1.0, 86400.0, unit="s", doc="lifetime of a sign-in ID token")
+    api_key: str = bounded("", doc="the API key the sign-in endpoints require; empty = any non-empty key")
 
 
 class RequestError(Exception):
@@ -87,24 +112,77 @@ def _redact(text: str) -> str:
     return text
 
 
+class _DeadlineReader(io.RawIOBase):
+    """A socket reader with a deadline per request, not per byte (a dripping client cannot hold a
+    connection): idle until a request's first byte, then ``request_s`` for the whole request."""
+
+    def __init__(self, sock: socket.socket, idle_s: float, request_s: float):
+        self._sock, self._idle, self._request = sock, idle_s, request_s
+        self.deadline: float | None = None
+
+    def readable(self) -> bool:
+        return True
+
+    def arm(self) -> None:
+        """A new request may start: the next byte starts its clock."""
+        self.deadline = None
+
+    def readinto(self, buf: Any) -> int:
+        if self.deadline is None:
+            self._sock.settimeout(self._idle)
+        else:
+            left = self.deadline - time.monotonic()
+            if left <= 0:
+                raise TimeoutError("request not received in time")
+            self._sock.settimeout(left)
+        n = self._sock.recv_into(buf)
+        if n and self.deadline is None:
+            self.deadline = time.monotonic() + self._request
+        return n
+
+
 class _Handler(BaseHTTPRequestHandler):
     protocol_version = "HTTP/1.1"
     server_version = "clmr-rtdb/1"
-    timeout = 300  # s: an idle or stalled connection is closed (SSE streams write every keepalive_s)
+    disable_nagle_algorithm = True   # TCP_NODELAY: no delayed-ACK stall between responses
+    timeout = None                   # deadlines are kept by _DeadlineReader
     server: RtdbHttpServer
 
     # ---- plumbing -------------------------------------------------------------------------
+    def setup(self) -> None:
+        super().setup()
+        cfg = self.server.config
+        self._reader = _DeadlineReader(self.connection, cfg.idle_timeout_s, cfg.request_timeout_s)
+        self.rfile = io.BufferedReader(self._reader, 65536)
+
+    def handle_one_request(self) -> None:
+        self._reader.arm()
+        try:
+            super().handle_one_request()
+        except TimeoutError:
+            self.server.count("timeouts")
+            self.close_connection = True
+
     def log_message(self, fmt: str, *args: Any) -> None:
         log.debug("%s %s", self.address_string(), _redact(fmt % args))
 
     def log_request(self, code: Any = "-", size: Any = "-") -> None:
         log.debug("%s \"%s\" %s", self.address_string(), _redact(self.requestline), code)
 
+    def _cors(self) -> dict:
+        """CORS headers for an allowed ``Origin`` (none for others: the browser then refuses)."""
+        origin = self.headers.get("Origin") if hasattr(self, "headers") else None
+        allowed = self.server.config.cors_origins
+        if not origin or not (origin in allowed or "*" in allowed):
+            return {}
+        return dict(_CORS_HEADERS, **{"Access-Control-Allow-Origin": origin, "Vary": "Origin"})
+
     def _send(self, status: int, body: Any = None, headers: dict | None = None, raw: bool = False) -> None:
+        """The whole response (status line, headers, body) in one write."""
         payload = b"" if status in (204, 304) else (
             body if raw else json.dumps(body, separators=(",", ":")).encode("utf-8"))
         self.send_response(status)
-        for k, v in _CORS_HEADERS.items():
+        for k, v in self._cors().items():
             self.send_header(k, v)
         if status not in (204, 304):
             self.send_header("Content-Type", "application/json; charset=utf-8")
@@ -112,43 +190,56 @@ class _Handler(BaseHTTPRequestHandler):
         self.send_header("Cache-Control", "no-cache")
         for k, v in (headers or {}).items():
             self.send_header(k, v)
-        self.end_headers()
-        if payload:
-            self.wfile.write(payload)
+        self._headers_buffer.append(b"\r\n" + payload)
+        self.connection.settimeout(self.server.config.stream_send_timeout_s)
+        self.flush_headers()
 
     def _read_body(self) -> bytes:
         """The raw request body, read whole before anything else so that a refused request
-        leaves the kept-alive connection at the next request."""
+        leaves the kept-alive connection at the next request; a short body is refused."""
         limit = self.server.config.max_body_bytes
         if "chunked" in self.headers.get("Transfer-Encoding", "").lower():
-            chunks, total = [], 0
-            while True:
-                try:
-                    size = int(self.rfile.readline().split(b";")[0].strip() or b"0", 16)
-                except ValueError as exc:
-                    self.close_connection = True
-                    raise RequestError(400, "bad chunked encoding") from exc
-                if size == 0:
-                    self.rfile.readline()
-                    break
-                total += size
-                if total > limit:
-                    self.close_connection = True
-                    raise RequestError(413, "request body too large")
-                chunks.append(self.rfile.read(size))
-                self.rfile.readline()
-            raw = b"".join(chunks)
-        else:
+            return self._read_chunked(limit)
+        try:
+            length = int(self.headers.get("Content-Length", "0"))
+        except ValueError as exc:
+            self.close_connection = True
+            raise RequestError(400, "bad Content-Length") from exc
+        if length < 0:
+            self.close_connection = True
+            raise RequestError(400, "bad Content-Length")
+        if length > limit:
+            self.close_connection = True
+            raise RequestError(413, "request body too large")
+        raw = self.rfile.read(length) if length > 0 else b""
+        if len(raw) != length:
+            self.close_connection = True
+            raise RequestError(400, "request body shorter than its Content-Length")
+        return raw
+
+    def _read_chunked(self, limit: int) -> bytes:
+        chunks, total = [], 0
+        while True:
+            line = self.rfile.readline(1024)
             try:
-                length = int(self.headers.get("Content-Length", "0"))
+                if not line.endswith(b"\n"):
+                    raise ValueError("truncated chunk size")
+                size = int(line.split(b";")[0].strip(), 16)
             except ValueError as exc:
                 self.close_connection = True
-                raise RequestError(400, "bad Content-Length") from exc
-            if length > limit:
+                raise RequestError(400, "bad chunked encoding") from exc
+            if size == 0:
+                self.rfile.readline(1024)
+                return b"".join(chunks)
+            total += size
+            if total > limit:
                 self.close_connection = True
                 raise RequestError(413, "request body too large")
-            raw = self.rfile.read(length) if length > 0 else b""
-        return raw
+            chunk = self.rfile.read(size)
+            if len(chunk) != size or not self.rfile.readline(1024).endswith(b"\n"):
+                self.close_connection = True
+                raise RequestError(400, "request body shorter than announced")
+            chunks.append(chunk)
 
     def _body(self) -> Any:
         raw = self._raw_body
@@ -160,18 +251,19 @@ class _Handler(BaseHTTPRequestHandler):
             raise RequestError(400, "Invalid data; couldn't parse JSON object, array, or value.") from exc
 
     # ---- request parsing ------------------------------------------------------------------
-    def _parse(self) -> tuple[tree.Path, dict]:
+    def _url(self) -> tuple[str, dict]:
         parts = urlsplit(self.path)
-        url_path = unquote(parts.path)
+        params = {k: v[-1] for k, v in parse_qs(parts.query, keep_blank_values=True).items()}
+        return unquote(parts.path), params
+
+    @staticmethod
+    def _parse(url_path: str) -> tree.Path:
         if not url_path.endswith(".json"):
             raise RequestError(404, "paths must end in .json (Realtime Database REST API)")
-        url_path = url_path[: -len(".json")]
         try:
-            path = tree.parse_path(url_path)
+            return tree.parse_path(url_path[: -len(".json")])
         except tree.TreeError as exc:
             raise RequestError(400, str(exc)) from exc
-        params = {k: v[-1] for k, v in parse_qs(parts.query, keep_blank_values=True).items()}
-        return path, params
 
     def _auth(self, params: dict) -> Any:
         """The rules' ``auth`` for this request: ``None``, a dict, or ``_ADMIN``."""
@@ -185,19 +277,26 @@ class _Handler(BaseHTTPRequestHandler):
         if not token:
             return None
         if token == OWNER_TOKEN and self.server.config.allow_owner and _is_loopback(self.client_address[0]):
-            override = params.get("auth_variable_override")
-            if override is None:
-                return _ADMIN
-            try:
-                value = json.loads(override)
-            except ValueError as exc:
-                raise RequestError(400, "auth_variable_override must be JSON") from exc
-            return value if isinstance(value, dict) else None
-        auth = self.server.tokens.get(token)
+            return self._owner(params)
+        auth = self.server.tokens.get(token) or self.server.signin.verify(token)
+        if auth == "expired":
+            self.server.count("rejected_tokens")
+            raise RequestError(401, "Auth token is expired")
         if auth is None:
             self.server.count("rejected_tokens")
             raise RequestError(401, "Could not parse auth token.")
         return auth
+
+    @staticmethod
+    def _owner(params: dict) -> Any:
+        override = params.get("auth_variable_override")
+        if override is None:
+            return _ADMIN
+        try:
+            value = json.loads(override)
+        except ValueError as exc:
+            raise RequestError(400, "auth_variable_override must be JSON") from exc
+        return value if isinstance(value, dict) else None
 
     def _allow(self, auth: Any, path: tree.Path, op: str) -> None:
         if auth is _ADMIN or self.server.rules.allows(auth, path, op):
@@ -215,11 +314,17 @@ class _Handler(BaseHTTPRequestHandler):
             if self.server.stopping.is_set():
                 self.close_connection = True
                 raise RequestError(503, "the database is shutting down")
+            self._check_origin()
+            url_path, params = self._url()
+            kind = SignIn.route(url_path)
+            if kind is not None:
+                self._sign_in(method, kind, params)
+                return
             if method == "POST":
                 override = self.headers.get("X-HTTP-Method-Override", "").upper()
                 if override in ("PATCH", "DELETE", "PUT"):
                     method = override
-            path, params = self._parse()
+            path = self._parse(url_path)
             auth = self._auth(params)
             if method == "GET" and "text/event-stream" in self.headers.get("Accept", ""):
                 self._stream(path, auth)
@@ -234,6 +339,9 @@ class _Handler(BaseHTTPRequestHandler):
         except DatabaseClosed:
             self.close_connection = True
             self._send(503, {"error": "the database is shutting down"})
+        except TimeoutError:
+            self.server.count("timeouts")
+            self.close_connection = True
         except (BrokenPipeError, ConnectionResetError):
             self.close_connection = True
         except Exception:  # noqa: BLE001 (a bug must cost one request, never the server)
@@ -244,6 +352,24 @@ class _Handler(BaseHTTPRequestHandler):
                 self._send(500, {"error": "internal error"})
             except OSError:
                 pass
+
+    def _check_origin(self) -> None:
+        """A browser request from a page whose origin is not allowed is refused before anything."""
+        if self.headers.get("Origin") and not self._cors():
+            self.server.count("refused_origins")
+            raise RequestError(403, "origin not allowed")
+
+    def _sign_in(self, method: str, kind: str, params: dict) -> None:
+        if method != "POST":
+            raise RequestError(405, "use POST", {"Allow": "POST"})
+        try:
+            ctype = self.headers.get("Content-Type", "")
+            body = self.server.signin.handle(kind, params, ctype, self._raw_body)
+        except AuthError as exc:
+            self.server.count("errors")
+            self._send(exc.status, exc.body())
+            return
+        self._send(200, body)
 
     def do_GET(self) -> None:  # noqa: N802 (http.server naming)
         self._dispatch("GET")
@@ -261,6 +387,10 @@ class _Handler(BaseHTTPRequestHandler):
         self._dispatch("DELETE")
 
     def do_OPTIONS(self) -> None:  # noqa: N802
+        if self.headers.get("Origin") and not self._cors():
+            self.server.count("refused_origins")
+            self._send(403, {"error": "origin not allowed"})
+            return
         self._send(204)
 
     # ---- methods --------------------------------------------------------------------------
@@ -290,93 +420,107 @@ class _Handler(BaseHTTPRequestHandler):
         else:
             self._send(200, body, headers)
 
-    def _do_put(self, path: tree.Path, params: dict, auth: Any) -> None:
-        self._allow(auth, path, "write")
-        value = self._body()
+    def _conditional_write(self, path: tree.Path, value: Any, params: dict) -> None:
+        """PUT or DELETE (``value`` None), answered with what was stored, rendered under the lock."""
         if_match = self.headers.get("If-Match")
-        done, stored = self.server.db.put(path, value, if_match=if_match)
-        tag = tree.etag(stored) if (if_match is not None or self._wants_etag()) else None
+        tagged = if_match is not None or self._wants_etag()
+
+        def view(stored: Any) -> tuple[Any, str | None]:
+            return tree.render(stored), (tree.etag(stored) if tagged or if_match is not None else None)
+
+        done, (rendered, tag) = self.server.db.put(path, value, if_match=if_match, view=view)
         headers = {"ETag": tag} if tag else {}
         if not done:
-            raise RequestError(412, "ETag mismatch", headers, body=tree.render(stored))
-        self._reply_written(params, tree.render(stored), headers)
+            raise RequestError(412, "ETag mismatch", headers, body=rendered)
+        self._reply_written(params, rendered, headers if tagged else None)
+
+    def _do_put(self, path: tree.Path, params: dict, auth: Any) -> None:
+        self._allow(auth, path, "write")
+        self._conditional_write(path, self._body(), params)
+
+    def _do_delete(self, path: tree.Path, params: dict, auth: Any) -> None:
+        self._allow(auth, path, "write")
+        self._conditional_write(path, None, params)
 
     def _do_patch(self, path: tree.Path, params: dict, auth: Any) -> None:
         value = self._body()
         if not isinstance(value, dict):
             raise RequestError(400, "Invalid data; couldn't parse JSON object.")
-        for rel in value:
+        for rel in value or {"": None}:        # an empty update is judged at the path itself
             self._allow(auth, path + tree.parse_path(rel), "write")
         self.server.db.patch(path, value)
         self._reply_written(params, value)
 
     def _do_post(self, path: tree.Path, params: dict, auth: Any) -> None:
-        value = self._body()
         key = tree.push_id()
         self._allow(auth, path + (key,), "write")
-        self.server.db.put(path + (key,), value)
+        self.server.db.put(path + (key,), self._body())
         self._reply_written(params, {"name": key})
-
-    def _do_delete(self, path: tree.Path, params: dict, auth: Any) -> None:
-        self._allow(auth, path, "write")
-        if_match = self.headers.get("If-Match")
-        done, stored = self.server.db.put(path, None, if_match=if_match)
-        if not done:
-            raise RequestError(412, "ETag mismatch", {"ETag": tree.etag(stored)}, body=tree.render(stored))
-        self._reply_written(params, None)
 
     # ---- streaming ------------------------------------------------------------------------
     def _stream(self, path: tree.Path, auth: Any) -> None:
         self._allow(auth, path, "read")
-        db, keepalive = self.server.db, self.server.config.keepalive_s
+        db, cfg = self.server.db, self.server.config
         listener, initial = db.subscribe(path)
         self.close_connection = True
         try:
             self.send_response(200)
-            for k, v in _CORS_HEADERS.items():
+            for k, v in self._cors().items():
                 self.send_header(k, v)
             self.send_header("Content-Type", "text/event-stream")
             self.send_header("Cache-Control", "no-cache")
             self.send_header("Connection", "close")
-            self.end_headers()
-            self._event("put", (), initial)
+            self._headers_buffer.append(b"\r\n" + _event("put", (), initial))
+            self.connection.settimeout(cfg.stream_send_timeout_s)
+            self.flush_headers()
             self.server.count("streams")
-            while not self.server.stopping.is_set():
-                item = listener.next(keepalive)
-                if Listener.is_closed(item) or listener.overflowed:
-                    break
-                if item is None:
-                    self.wfile.write(b"event: keep-alive\ndata: null\n\n")
-                    self.wfile.flush()
-                else:
-                    self._event(*item)
+            self._pump(listener)
+        except TimeoutError:
+            self.server.count("dropped_streams")
         except (BrokenPipeError, ConnectionResetError, OSError):
             pass
         finally:
             db.unsubscribe(listener)
 
-    def _event(self, name: str, rel: tree.Path, data: Any) -> None:
-        payload = json.dumps({"path": tree.path_text(rel), "data": data}, separators=(",", ":"))
-        self.wfile.write(f"event: {name}\ndata: {payload}\n\n".encode())
-        self.wfile.flush()
+    def _pump(self, listener: Listener) -> None:
+        """Write events until the database closes; a stream its client does not read is dropped."""
+        while not self.server.stopping.is_set():
+            item = listener.next(self.server.config.keepalive_s)
+            if Listener.is_closed(item):
+                return
+            if listener.overflowed:
+                self.server.count("dropped_streams")
+                return
+            self.wfile.write(b"event: keep-alive\ndata: null\n\n" if item is None else _event(*item))
+
+
+def _event(name: str, rel: tree.Path, data: str) -> bytes:
+    """One SSE event; ``data`` is the value already serialised as JSON."""
+    path = json.dumps(tree.path_text(rel))
+    return f'event: {name}\ndata: {{"path":{path},"data":{data}}}\n\n'.encode()
 
 
 class RtdbHttpServer(ThreadingHTTPServer):
-    """The HTTP server: one thread per connection, daemon threads, fast restart on the same port."""
+    """The HTTP server: one thread per connection up to ``max_connections``, daemon threads, fast
+    restart on the same port."""
 
     daemon_threads = True
     allow_reuse_address = True
     block_on_close = False
+    request_queue_size = 128
 
-    def __init__(self, config: RtdbConfig, db: Database, rules: Rules, tokens: dict):
+    def __init__(self, config: RtdbConfig, db: Database, rules: Rules, tokens: dict,
+                 signin: SignIn | None = None):
         self.config = config
         self.db = db
         self.rules = rules
         self.tokens = dict(tokens)
+        self.signin = signin or SignIn(token_ttl_s=config.token_ttl_s, api_key=config.api_key or None)
         self.stopping = threading.Event()
         self._connections: set = set()
         self.stats = {"requests": 0, "errors": 0, "internal_errors": 0, "denied": 0, "rejected_tokens": 0,
-                      "streams": 0}
+                      "streams": 0, "dropped_streams": 0, "refused_connections": 0, "timeouts": 0,
+                      "refused_origins": 0}
         self._stats_lock = threading.Lock()
         host = config.host
         if ":" in host:
@@ -385,13 +529,30 @@ class RtdbHttpServer(ThreadingHTTPServer):
 
     def process_request(self, request, client_address):  # noqa: ANN001 (socketserver API)
         with self._stats_lock:
-            self._connections.add(request)
+            busy = len(self._connections) >= self.config.max_connections
+            if busy:
+                self.stats["refused_connections"] += 1
+            else:
+                self._connections.add(request)
+        if busy:
+            try:
+                request.settimeout(0.5)
+                request.sendall(_BUSY)
+            except OSError:
+                pass
+            super().shutdown_request(request)
+            return
         super().process_request(request, client_address)
 
     def shutdown_request(self, request):  # noqa: ANN001
         with self._stats_lock:
             self._connections.discard(request)
         super().shutdown_request(request)
+
+    @property
+    def open_connections(self) -> int:
+        with self._stats_lock:
+            return len(self._connections)
 
     def close_connections(self) -> None:
         """Cut every open connection (kept-alive ones included): a stopped server serves no one."""

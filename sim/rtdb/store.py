@@ -3,7 +3,14 @@
 Every write is applied under one lock, appended to the journal (a JSON-lines file: the first
 line is a snapshot of the tree, each further line one write) and fanned out to the listeners
 whose path it touches, in the order the writes happened. On open the journal is replayed and
-compacted to a single snapshot line; a torn last line (a crash mid-write) is skipped and counted.
+compacted to a single snapshot line; a torn last line (a crash mid-write) is skipped and counted,
+and a value nested deeper than :data:`tree.MAX_DEPTH` (stored by an older server) is cut, counted
+and logged.
+
+Durability (``fsync``): every write is flushed to the operating system before it is answered, so
+a killed server loses nothing it acknowledged. A power loss keeps what reached the disk:
+``"always"`` fsyncs each write before answering; ``"batch"`` (default) fsyncs at most
+``fsync_period_s`` after a write, from a background thread; ``"never"`` leaves it to the OS.
 """
 
 from __future__ import annotations
@@ -24,6 +31,7 @@ from .tree import Path
 log = logging.getLogger("clmr.rtdb")
 
 _CLOSED = object()
+FSYNC_MODES = ("always", "batch", "never")
 
 
 class DatabaseClosed(RuntimeError):
@@ -33,17 +41,29 @@ class DatabaseClosed(RuntimeError):
 class Listener:
     """A change stream at ``path``: a queue of ``(event, relative_path, data)`` tuples.
 
-    ``event`` is ``"put"`` or ``"patch"``; the queue is bounded, and a listener that falls
-    ``max_events`` behind is marked ``overflowed`` (the stream then ends and the client
-    reconnects, receiving the whole value again).
+    ``event`` is ``"put"`` or ``"patch"`` and ``data`` the rendered value serialised as JSON
+    text. The queue is bounded in events and in bytes: a listener that falls ``max_events`` or
+    ``max_bytes`` behind is marked ``overflowed`` and gets nothing more (its stream then ends and
+    the client reconnects, receiving the whole value again).
     """
 
-    def __init__(self, path: Path, max_events: int):
+    def __init__(self, path: Path, max_events: int, max_bytes: int = 8 << 20):
         self.path = path
         self.events: queue.Queue = queue.Queue(max_events)
+        self.max_bytes = max_bytes
+        self.queued_bytes = 0
         self.overflowed = False
+        self._bytes_lock = threading.Lock()
 
     def offer(self, item: Any) -> None:
+        if self.overflowed:
+            return
+        size = len(item[2]) if isinstance(item, tuple) else 0
+        with self._bytes_lock:
+            if self.queued_bytes + size > self.max_bytes:
+                self.overflowed = True
+                return
+            self.queued_bytes += size
         try:
             self.events.put_nowait(item)
         except queue.Full:
@@ -52,9 +72,13 @@ class Listener:
     def next(self, timeout: float) -> Any:
         """The next event, ``None`` after ``timeout`` s, or ``_CLOSED`` when the database closed."""
         try:
-            return self.events.get(timeout=timeout)
+            item = self.events.get(timeout=timeout)
         except queue.Empty:
             return None
+        if isinstance(item, tuple):
+            with self._bytes_lock:
+                self.queued_bytes -= len(item[2])
+        return item
 
     @staticmethod
     def is_closed(item: Any) -> bool:
@@ -65,10 +89,19 @@ class Database:
     """Thread-safe JSON tree with Firebase write semantics (see :mod:`sim.rtdb.tree`)."""
 
     def __init__(self, data_file: str | os.PathLike | None = None, max_listener_events: int = 10000,
-                 compact_slack_bytes: int = 16 << 20):
+                 compact_slack_bytes: int = 16 << 20, max_listener_bytes: int = 8 << 20,
+                 fsync: str = "batch", fsync_period_s: float = 1.0):
         """``compact_slack_bytes``: the journal is compacted when it outgrows 4x the last snapshot
-        plus this much."""
+        plus this much. ``fsync``: one of :data:`FSYNC_MODES` (see the module's docstring)."""
+        if fsync not in FSYNC_MODES:
+            raise ValueError(f"fsync must be one of {FSYNC_MODES}, not {fsync!r}")
         self._lock = threading.RLock()
+        self._max_bytes = max_listener_bytes
+        self._fsync = fsync
+        self._fsync_period = fsync_period_s
+        self._dirty = threading.Event()
+        self.fsyncs = 0
+        self.truncated_values = 0
         self._root: Any = None
         self._listeners: set[Listener] = set()
         self._max_events = max_listener_events
@@ -83,6 +116,8 @@ class Database:
         self.data_file = FsPath(data_file) if data_file is not None else None
         if self.data_file is not None:
             self._open_journal()
+            if fsync == "batch":
+                threading.Thread(target=self._sync_loop, name="clmr-rtdb-fsync", daemon=True).start()
 
     # ---- reads ----------------------------------------------------------------------------
     def get(self, path: Path) -> Any:
@@ -96,20 +131,26 @@ class Database:
             return fn(tree.get(self._root, path))
 
     # ---- writes ---------------------------------------------------------------------------
-    def put(self, path: Path, value: Any, if_match: str | None = None) -> tuple[bool, Any]:
+    def put(self, path: Path, value: Any, if_match: str | None = None, view: Any = None) -> tuple[bool, Any]:
         """Set ``value`` (raw JSON) at ``path``. With ``if_match``, only when the ETag matches.
 
-        Returns ``(done, stored_value)``; when not done, the value is the current one.
+        Returns ``(done, view(value))`` with ``view`` evaluated under the lock (default: the
+        stored value itself, which later writes may mutate); when not done, the value is the
+        current one. Deleting what is not there changes nothing and writes no journal line.
         """
-        value = tree.normalize(value)
+        value = tree.normalize(value, levels=tree.MAX_DEPTH - len(path))
+        view = view or (lambda v: v)
         with self._lock:
             self._check_open()
-            if if_match is not None and tree.etag(tree.get(self._root, path)) != if_match:
-                return False, tree.get(self._root, path)
+            current = tree.get(self._root, path)
+            if if_match is not None and tree.etag(current) != if_match:
+                return False, view(current)
+            if value is None and current is None:
+                return True, view(None)
             self._root = tree.set_at(self._root, path, value)
             self._log_write("put", path, value)
             self._notify_put(path, value)
-            return True, value
+            return True, view(value)
 
     def patch(self, path: Path, children: dict) -> dict:
         """Multi-location update: each ``relative/path: value`` of ``children`` under ``path``."""
@@ -117,12 +158,16 @@ class Database:
             raise tree.TreeError("invalid data; a PATCH body must be an object")
         normalized = {}
         for rel, value in children.items():
-            normalized["/".join(tree.parse_path(rel))] = tree.normalize(value)
+            where = tree.parse_path(rel)
+            levels = tree.MAX_DEPTH - len(path) - len(where)
+            normalized["/".join(where)] = tree.normalize(value, levels=levels)
         paths = sorted(tree.parse_path(k) for k in normalized)
         for a, b in zip(paths, paths[1:], strict=False):   # as Firebase: no path may contain another
             if b[:len(a)] == a:
                 raise tree.TreeError(f"invalid data; path {tree.path_text(a)} is an ancestor of "
                                      f"{tree.path_text(b)} in the same update")
+        if not normalized:
+            return normalized         # an empty update changes nothing: no journal line, no event
         with self._lock:
             self._check_open()
             self._root = tree.update_at(self._root, path, normalized)
@@ -139,10 +184,10 @@ class Database:
     # ---- listeners ------------------------------------------------------------------------
     def subscribe(self, path: Path) -> tuple[Listener, Any]:
         """A listener at ``path`` and the rendered value there, taken atomically."""
-        listener = Listener(path, self._max_events)
+        listener = Listener(path, self._max_events, self._max_bytes)
         with self._lock:
             self._listeners.add(listener)
-            return listener, tree.render(tree.get(self._root, path))
+            return listener, _json(tree.render(tree.get(self._root, path)))
 
     def unsubscribe(self, listener: Listener) -> None:
         with self._lock:
@@ -151,19 +196,20 @@ class Database:
     def _notify_put(self, path: Path, value: Any) -> None:
         for ln in self._listeners:
             if ln.path == path[:len(ln.path)]:
-                ln.offer(("put", path[len(ln.path):], tree.render(value)))
+                ln.offer(("put", path[len(ln.path):], _json(tree.render(value))))
             elif path == ln.path[:len(path)]:
-                ln.offer(("put", (), tree.render(tree.get(self._root, ln.path))))
+                ln.offer(("put", (), _json(tree.render(tree.get(self._root, ln.path)))))
 
     def _notify_patch(self, path: Path, children: dict) -> None:
         for ln in self._listeners:
             if ln.path == path[:len(ln.path)]:
-                ln.offer(("patch", path[len(ln.path):], {k: tree.render(v) for k, v in children.items()}))
+                rendered = _json({k: tree.render(v) for k, v in children.items()})
+                ln.offer(("patch", path[len(ln.path):], rendered))
             elif path == ln.path[:len(path)]:
                 below = ln.path[len(path):]
                 touched = any(_overlaps(tree.parse_path(k), below) for k in children)
                 if touched:
-                    ln.offer(("put", (), tree.render(tree.get(self._root, ln.path))))
+                    ln.offer(("put", (), _json(tree.render(tree.get(self._root, ln.path)))))
 
     # ---- persistence ----------------------------------------------------------------------
     def _open_journal(self) -> None:
@@ -177,12 +223,13 @@ class Database:
                         entry = json.loads(line)
                         op, where, data = entry["op"], tree.parse_path(entry["path"]), entry["data"]
                         if op == "put":
-                            self._root = tree.set_at(self._root, where, tree.normalize(data))
+                            data = tree.normalize(data, levels=1 << 30)   # cut below, after replay
+                            self._root = tree.set_at(self._root, where, data)
                         elif op == "patch":
                             self._root = tree.update_at(self._root, where, data)
                         else:
                             raise ValueError(f"unknown op {op!r}")
-                    except (ValueError, KeyError, TypeError) as exc:
+                    except (ValueError, KeyError, TypeError, RecursionError) as exc:
                         self.skipped_journal_lines += 1
                         log.warning("%s:%d: skipped an unreadable journal line (%s)", path, number, exc)
             if self.skipped_journal_lines:     # keep the file as it was before compaction rewrites it
@@ -191,7 +238,16 @@ class Database:
                 shutil.copyfile(path, self.backup_file)
                 log.warning("%s: %d unreadable line(s); the original is kept as %s",
                             path, self.skipped_journal_lines, self.backup_file)
+            self._cut_too_deep()
         self._compact()
+
+    def _cut_too_deep(self) -> None:
+        """Truncate values nested deeper than the limit (written before it existed): counted, logged."""
+        self._root, self.truncated_values = tree.prune_deep(self._root)
+        if self.truncated_values:
+            self._root = tree.normalize(self._root)       # drop objects the cut left empty
+            log.warning("%s: cut %d value(s) nested deeper than %d levels", self.data_file,
+                        self.truncated_values, tree.MAX_DEPTH)
 
     def _compact(self) -> None:
         """Rewrite the data file as one snapshot line (atomically) and reopen it for appending."""
@@ -217,9 +273,29 @@ class Database:
                           separators=(",", ":")) + "\n"
         self._journal.write(line)
         self._journal.flush()
+        if self._fsync == "always":
+            os.fsync(self._journal.fileno())
+            self.fsyncs += 1
+        else:
+            self._dirty.set()
         self._journal_bytes += len(line)
         if self._journal_bytes > 4 * self._snapshot_bytes + self._compact_slack:
             self._compact()
+
+    def _sync_loop(self) -> None:
+        """``fsync="batch"``: make the journal durable at most ``fsync_period_s`` after a write."""
+        while not self.closed:
+            self._dirty.wait()
+            time.sleep(self._fsync_period)
+            self._dirty.clear()
+            with self._lock:            # a duplicate descriptor: writers are not held during the sync
+                fd = os.dup(self._journal.fileno()) if self._journal is not None else None
+            if fd is not None:
+                try:
+                    os.fsync(fd)
+                    self.fsyncs += 1
+                finally:
+                    os.close(fd)
 
     def _check_open(self) -> None:
         if self.closed:
@@ -229,6 +305,7 @@ class Database:
         """End every listener stream, compact and close the data file; later writes raise."""
         with self._lock:
             self.closed = True
+            self._dirty.set()
             for ln in self._listeners:
                 ln.offer(_CLOSED)
             self._listeners.clear()
@@ -236,6 +313,10 @@ class Database:
                 self._compact()
                 self._journal.close()
                 self._journal = None
+
+
+def _json(value: Any) -> str:
+    return json.dumps(value, separators=(",", ":"))
 
 
 def _overlaps(a: Path, b: Path) -> bool:

@@ -2,7 +2,7 @@
 
 Pure functions, no I/O. Firebase semantics kept here:
 - a path is a list of keys; a key is UTF-8, at most 768 bytes, without ``. $ # [ ] /`` or
-  ASCII control characters;
+  ASCII control characters; no key lies deeper than 32 levels below the root (:data:`MAX_DEPTH`);
 - ``null`` deletes, and an object left with no children disappears (no empty containers);
 - JSON arrays are stored as objects keyed ``"0"``, ``"1"``, ... and rendered back as arrays when
   every key is a canonical integer and the largest is below twice the count (Firebase's rule);
@@ -24,6 +24,7 @@ from typing import Any
 Path = tuple[str, ...]
 
 MAX_KEY_BYTES = 768
+MAX_DEPTH = 32                                          # Firebase: "maximum depth of child nodes: 32"
 _BAD_KEY = re.compile(r"[.$#\[\]/\x00-\x1f\x7f]")
 _CANONICAL_INT = re.compile(r"^(0|[1-9]\d*)$")        # array detection (Firebase ChildrenNode)
 _SORT_INT = re.compile(r"^-?(0*)\d{1,10}$")           # integer keys for ordering (Firebase tryParseInt)
@@ -37,6 +38,8 @@ class TreeError(ValueError):
 def parse_path(text: str) -> Path:
     """``"/robots/clmr-01/"`` -> ``("robots", "clmr-01")``; empty segments are ignored."""
     keys = tuple(k for k in text.split("/") if k)
+    if len(keys) > MAX_DEPTH:
+        raise TreeError(f"path deeper than {MAX_DEPTH} levels")
     for key in keys:
         check_key(key)
     return keys
@@ -55,11 +58,13 @@ def check_key(key: str) -> None:
         raise TreeError(f"key longer than {MAX_KEY_BYTES} bytes")
 
 
-def normalize(value: Any, now_ms: int | None = None) -> Any:
+def normalize(value: Any, now_ms: int | None = None, levels: int = MAX_DEPTH) -> Any:
     """A written JSON value as stored: arrays become objects, nulls and empty objects vanish.
 
     ``{".sv": "timestamp"}`` (a server value) becomes the server's wall-clock time in ms.
-    Raises :class:`TreeError` for a non-finite number, a bad key or an unsupported type.
+    ``levels``: how many levels of keys the value may still nest (``MAX_DEPTH - len(path)``).
+    Raises :class:`TreeError` for a non-finite number, a bad key, an unsupported type or a value
+    nested deeper than ``levels``.
     """
     if value is None or isinstance(value, (bool, str)):
         return value
@@ -76,14 +81,38 @@ def normalize(value: Any, now_ms: int | None = None) -> Any:
             if value == {".sv": "timestamp"}:
                 return int(time.time() * 1000) if now_ms is None else now_ms
             raise TreeError(f"unsupported server value {value!r}")
+        if value and levels <= 0:
+            raise TreeError(f"data nested deeper than {MAX_DEPTH} levels")
         out = {}
         for key, child in value.items():
             check_key(key)
-            child = normalize(child, now_ms)
+            child = normalize(child, now_ms, levels - 1)
             if child is not None:
                 out[key] = child
         return out or None
     raise TreeError(f"unsupported value type {type(value).__name__}")
+
+
+def prune_deep(node: Any, levels: int = MAX_DEPTH) -> tuple[Any, int]:
+    """``node`` without the subtrees nested deeper than ``levels``, and how many were cut.
+
+    For a tree stored before the depth limit (a journal of an older server): it is truncated
+    at load rather than answered 500 later. Iterative, so any depth is safe.
+    """
+    if not isinstance(node, dict):
+        return node, 0
+    cut, stack = 0, [(node, levels)]
+    while stack:
+        parent, left = stack.pop()
+        for key, child in list(parent.items()):
+            if not isinstance(child, dict):
+                continue
+            if left <= 1:
+                del parent[key]
+                cut += 1
+            else:
+                stack.append((child, left - 1))
+    return (node or None), cut
 
 
 def get(root: Any, path: Path) -> Any:
@@ -250,6 +279,8 @@ def loads(text: str | bytes) -> Any:
     """Strict JSON (no NaN/Infinity), raising :class:`TreeError`."""
     try:
         return json.loads(text, parse_constant=_no_constant)
+    except RecursionError as exc:
+        raise TreeError(f"invalid data; nested deeper than {MAX_DEPTH} levels") from exc
     except (ValueError, UnicodeDecodeError) as exc:
         raise TreeError(f"invalid data; couldn't parse JSON object: {exc}") from exc
 

@@ -16,6 +16,15 @@ from sim.rtdb import start
 from sim.rtdb.rules import Rules
 
 pytestmark = [pytest.mark.telemetry, pytest.mark.timeout(60)]
+PAGE = "http://127.0.0.1:8123"     # the page origin these tests configure for CORS
+
+
+@pytest.fixture
+def rtdb(tmp_path):
+    """A fresh database with the admin path on (opt-in) and one allowed page origin."""
+    with start(data=tmp_path / "rtdb.jsonl", robots=["clmr-01", "clmr-02"], allow_owner=True,
+               cors_origins=[PAGE]) as db:
+        yield db
 
 
 def call(db, method, path, body=None, token=None, headers=None, bearer=None):
@@ -77,10 +86,12 @@ def test_reader_reads_robots_but_writes_nothing(rtdb):
 def test_owner_is_admin_only_when_allowed(tmp_path):
     from sim.rtdb import RtdbConfig
 
-    with start(config=RtdbConfig(allow_owner=False)) as db:
-        assert call(db, "PUT", "/a.json", 1, bearer="owner")[0] == 401
-        assert call(db, "GET", "/robots.json", bearer="owner")[0] == 401
-    with start() as db:
+    for db in (start(config=RtdbConfig(allow_owner=False)), start()):     # off unless opted in
+        with db:
+            assert call(db, "PUT", "/a.json", 1, bearer="owner")[0] == 401
+            assert call(db, "GET", "/robots.json", bearer="owner")[0] == 401
+            assert call(db, "GET", "/robots.json?auth=owner")[0] == 401
+    with start(allow_owner=True) as db:
         assert call(db, "PUT", "/a.json", 1, bearer="owner")[0] == 200
         # firebase-admin's databaseAuthVariableOverride: the rules judge the overridden auth
         over = quote(json.dumps({"uid": "device-clmr-01"}))
@@ -122,15 +133,30 @@ def test_method_override_for_clients_without_patch(rtdb):
     assert admin_get(rtdb, "/robots/clmr-01.json") == {"a": 1}
 
 
-def test_cors_preflight_and_headers(rtdb):
+def test_cors_preflight_and_headers_only_for_the_configured_origin(rtdb):
     status, headers, _ = call(rtdb, "OPTIONS", "/robots.json",
-                              headers={"Origin": "http://localhost:8000",
-                                       "Access-Control-Request-Method": "GET"})
+                              headers={"Origin": PAGE, "Access-Control-Request-Method": "GET"})
     assert status == 204
-    assert headers["Access-Control-Allow-Origin"] == "*"
+    assert headers["Access-Control-Allow-Origin"] == PAGE
     assert "PATCH" in headers["Access-Control-Allow-Methods"]
-    status, headers, _ = call(rtdb, "GET", "/robots.json", token=rtdb.reader_token)
-    assert status == 200 and headers["Access-Control-Allow-Origin"] == "*"
+    status, headers, _ = call(rtdb, "GET", "/robots.json", token=rtdb.reader_token, headers={"Origin": PAGE})
+    assert status == 200 and headers["Access-Control-Allow-Origin"] == PAGE
+    status, headers, _ = call(rtdb, "GET", "/robots.json", token=rtdb.reader_token)   # not a browser
+    assert status == 200 and "Access-Control-Allow-Origin" not in headers
+
+
+def test_a_page_of_another_origin_gets_no_cors_and_writes_nothing(rtdb):
+    evil = {"Origin": "http://localhost:9999"}
+    status, headers, _ = call(rtdb, "OPTIONS", "/a.json", headers=dict(evil, **{
+        "Access-Control-Request-Method": "PUT", "Access-Control-Request-Headers": "authorization"}))
+    assert status == 403 and "Access-Control-Allow-Origin" not in headers
+    # a "simple" request (no preflight) with the admin credential in the URL: refused before anything
+    status, headers, _ = call(rtdb, "POST", "/a.json?auth=owner", b"1", headers=dict(evil, **{
+        "Content-Type": "text/plain"}))
+    assert status == 403 and "Access-Control-Allow-Origin" not in headers
+    assert admin_get(rtdb, "/a.json") is None and rtdb.stats["refused_origins"] == 2
+    with start() as db:                                   # no origin configured: no page is answered
+        assert call(db, "OPTIONS", "/robots.json", headers={"Origin": PAGE})[0] == 403
 
 
 def read_events(resp, count, timeout=5.0):
@@ -155,10 +181,10 @@ def test_event_stream_with_auth_query_parameter_as_a_browser_uses_it(rtdb):
     call(rtdb, "PUT", "/robots/clmr-01/status.json", {"x": 1}, token=dev)
     conn = http.client.HTTPConnection(urlsplit(rtdb.url).hostname, rtdb.port, timeout=5)
     conn.request("GET", "/robots/clmr-01/status.json?auth=" + rtdb.reader_token,
-                 headers={"Accept": "text/event-stream"})
+                 headers={"Accept": "text/event-stream", "Origin": PAGE})
     resp = conn.getresponse()
     assert resp.status == 200 and resp.getheader("Content-Type") == "text/event-stream"
-    assert resp.getheader("Access-Control-Allow-Origin") == "*"
+    assert resp.getheader("Access-Control-Allow-Origin") == PAGE
     assert read_events(resp, 1) == [("put", {"path": "/", "data": {"x": 1}})]
     call(rtdb, "PATCH", "/robots/clmr-01/status.json", {"x": 2}, token=dev)
     got = read_events(resp, 2, timeout=3)                 # the patch, then a keep-alive (1 s period)
@@ -170,17 +196,17 @@ def test_event_stream_with_auth_query_parameter_as_a_browser_uses_it(rtdb):
 
 def test_data_survives_a_restart_and_a_torn_last_line(tmp_path):
     path = tmp_path / "db.jsonl"
-    with start(data=path) as db:
+    with start(data=path, allow_owner=True) as db:
         call(db, "PUT", "/robots/clmr-01/status.json", {"x": 1}, token=db.device_token("clmr-01"))
         call(db, "PATCH", "/robots/clmr-01.json", {"runs/r/samples/0000000001": {"i": 1}}, bearer="owner")
-    with start(data=path) as db:
+    with start(data=path, allow_owner=True) as db:
         runs = {"r": {"samples": {"0000000001": {"i": 1}}}}
         assert admin_get(db, "/robots/clmr-01.json") == {"status": {"x": 1}, "runs": runs}
         call(db, "DELETE", "/robots/clmr-01/status.json", bearer="owner")
         db.database._journal.write('{"op": "put", "path": "/robots/clmr-01/x", "da')   # a crash mid-line
         db.database._journal.flush()
         db.database._journal = None                      # as if killed: no compaction at stop
-    with start(data=path) as db:
+    with start(data=path, allow_owner=True) as db:
         assert db.database.skipped_journal_lines == 1
         assert db.database.backup_file.read_text().endswith('"da')            # the original is kept
         assert admin_get(db, "/robots/clmr-01.json") == {"runs": {"r": {"samples": {"0000000001": {"i": 1}}}}}
@@ -214,7 +240,7 @@ def test_a_refused_write_leaves_a_kept_alive_connection_usable(rtdb):
 
 
 def test_stop_cuts_kept_alive_connections():
-    db = start()
+    db = start(allow_owner=True)
     conn = http.client.HTTPConnection(urlsplit(db.url).hostname, db.port, timeout=5)
     conn.request("PUT", "/a.json", body=b"1", headers={"Authorization": "Bearer owner"})
     assert conn.getresponse().read() == b"1"

@@ -107,13 +107,13 @@ def test_a_listener_that_falls_behind_is_cut_and_others_keep_their_events():
     db = Database(max_listener_events=10)
     slow, initial = db.subscribe(("robots",))
     other, _ = db.subscribe(("elsewhere",))
-    assert initial is None
+    assert initial == "null"                                      # serialised JSON
     for i in range(20):
         db.put(("robots", "r", "x"), i)
     assert slow.overflowed and slow.events.qsize() == 10
     assert not other.overflowed and other.events.empty()          # not its path: nothing queued
     db.put(("elsewhere",), 1)
-    assert other.next(0.1) == ("put", (), 1)
+    assert other.next(0.1) == ("put", (), "1")
     db.close()
     with pytest.raises(Exception, match="closed"):
         db.put(("a",), 1)

@@ -11,7 +11,16 @@ import pytest
 from firebase_admin import db as fdb
 from firebase_admin import exceptions
 
+from sim.rtdb import start
+
 pytestmark = [pytest.mark.telemetry, pytest.mark.timeout(60)]
+
+
+@pytest.fixture
+def rtdb(tmp_path):
+    """The SDK's emulator mode sends 'Bearer owner': the database must be started with it allowed."""
+    with start(data=tmp_path / "rtdb.jsonl", robots=["clmr-01", "clmr-02"], allow_owner=True) as db:
+        yield db
 
 
 def ref(app, path):
