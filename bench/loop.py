@@ -58,7 +58,8 @@ def run_rate(rate_hz: float, seconds: float, priority: int) -> dict:
     dev = launch(cfg, realtime_priority=priority)
     try:
         with tempfile.TemporaryDirectory() as tmp:
-            s = Runtime(cfg, dev.port, Path(tmp), log=lambda m: print(m, file=sys.stderr)).run(seconds)
+            rt = Runtime(cfg, dev.port, Path(tmp), log=lambda m: print(m, file=sys.stderr), arm=True)
+            s = rt.run(seconds)
     finally:
         dev.stop()
     return {

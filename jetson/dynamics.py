@@ -7,7 +7,7 @@ The reduced model ``M̄ ẇ + V̄ w = B̄ T`` (Eq. 15) is evaluated in the close
     M̄ = [[m + I_b t²/L², I_w t/L], [I_w t/L, I_w]]      B̄ = diag(1 + sin²δ, 1)
     V̄ = [[I_b t sec²δ ω / L², 0], [I_w sec²δ ω / L, 0]]  (I_c cancels)
 
-The functions take an ``xp`` namespace (:mod:`jetson.control.ops`) so the same code serves one
+The functions take an ``xp`` namespace (:mod:`jetson.ops`) so the same code serves one
 robot (floats) and a batch of runs (numpy arrays). The first input ``T[0]`` is a force along the
 body axis (N; the paper calls it a torque), ``T[1]`` a steering torque (N m).
 """
@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from jetson.config import bounded, from_mapping
-from jetson.control.ops import SCALAR
+from jetson.ops import SCALAR
 
 
 @dataclass(frozen=True)

@@ -10,6 +10,7 @@ clamped, an outward steering rate set to 0: an inelastic stop).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 from dataclasses import dataclass, field
@@ -17,8 +18,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from jetson.control import gains_from_mapping, make_controller
-from jetson.control.ops import ARRAY, SCALAR
 from jetson.dynamics import ModelConstants
+from jetson.ops import ARRAY, SCALAR
 from jetson.reference import make_trajectory, track_velocities
 from sim.disturbance import Disturbance
 from sim.metrics import MetricAccumulator
@@ -135,7 +136,7 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False) 
     diverged_at = math.nan if scalar else np.full(N, math.nan)
 
     Rx, Ry, Rv, Rom, Rvd, Rod = R["x"], R["y"], R["v"], R["omega"], R["v_dot"], R["omega_dot"]
-    torque, h2 = ctrl.torque, 0.5 * h
+    update, h2 = ctrl.update, 0.5 * h
 
     def wref(j, s):
         """Reference velocities the controller tracks at half-step ``j`` for state ``s``."""
@@ -148,18 +149,17 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False) 
             vr, omr = track_velocities(ref.at(j), s[0], s[1], s[2], s[3], tg, xp)
         else:
             vr, omr = Rv[j], Rom[j]
-        return torque(h2 * j, s[4], s[5], s[3], vr, omr, Rvd[j], Rod[j], advance)
+        return update(h2 * j, s[4], s[5], s[3], vr, omr, Rvd[j], Rod[j], advance)
 
     rows = []
     held = None
-    err_ctx = np.errstate(all="ignore") if not scalar else _Null()
-    with err_ctx:
+    with np.errstate(all="ignore") if not scalar else contextlib.nullcontext():
         for i in range(n + 1):
             t = i * h
             j = 2 * i
             if every == 0 or i % every == 0 or held is None:
                 held = control(j, st, True)
-            T1, T2 = held
+            T1, T2 = held.torque_drive, held.torque_steer
             # record / metrics at the step boundary
             vr, omr = wref(j, st) if tracking else (Rv[j], Rom[j])
             ex, ey = st[0] - Rx[j], st[1] - Ry[j]
@@ -180,7 +180,13 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False) 
                         T2,
                         (g1 - 1.0) * T1 + rd,
                         (g2 - 1.0) * T2 + rs,
-                        *ctrl.diag,
+                        held.s_v,
+                        held.s_omega,
+                        held.k1_v,
+                        held.k1_omega,
+                        held.k2_v,
+                        held.k2_omega,
+                        held.eps_hat,
                     )
                 )
             # divergence
@@ -207,10 +213,12 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False) 
                     if stage == 0:
                         T1, T2 = first
                     elif tracking:
-                        T1, T2 = control(j + (1 if stage < 3 else 2), s, False)
+                        r = control(j + (1 if stage < 3 else 2), s, False)
+                        T1, T2 = r.torque_drive, r.torque_steer
                     else:  # paper mode: control() without its call layer (hot path)
                         jj = j + (1 if stage < 3 else 2)
-                        T1, T2 = torque(h2 * jj, s[4], s[5], s[3], Rv[jj], Rom[jj], Rvd[jj], Rod[jj], False)
+                        r = update(h2 * jj, s[4], s[5], s[3], Rv[jj], Rom[jj], Rvd[jj], Rod[jj], False)
+                        T1, T2 = r.torque_drive, r.torque_steer
                     return T1 * g1 + rd, T2 * g2 + rs
 
             st = rk4_step(k, st, h, inputs, xp)
@@ -245,10 +253,3 @@ def _bad(xp, ex, ey, st, ebound, sbound):
         & np.isfinite(st[3])
     )
 
-
-class _Null:
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False

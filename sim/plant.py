@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from jetson.control.ops import ARRAY, SCALAR
 from jetson.dynamics import ModelConstants, state_derivative
+from jetson.ops import ARRAY, SCALAR
 
 
 def rk4_step(k: ModelConstants, st: list, h: float, inputs, xp=SCALAR) -> list:

@@ -4,14 +4,15 @@ Usage (robot runtime, simulator, tests alike)::
 
     from jetson.control import make_controller
     ctrl = make_controller("adaptive-nftsmc")          # Table 3 gains, Table 2 robot
-    ctrl.reset()
-    out = ctrl.step(t, (v, omega), delta, ref)         # ref: jetson.reference.RefSample
-    out.torque   # np.ndarray (2,): [T_drive (N), T_steer (N m)], Eq. 57
-    out.s, out.k1_hat, out.k2_hat, out.eps_hat, out.e, out.valid
+    ctrl.reset()                                        # at every (re-)arm
+    r = ctrl.update(t, v, omega, delta, v_r, omega_r, vdot_r, omegadot_r)  # the one entry point
+    r.torque_drive, r.torque_steer   # Eq. 57 (N, N m); floats, or arrays of runs (xp=ARRAY)
+    r.s_v, r.s_omega, r.k1_v, ..., r.eps_hat, r.rejected   # a ControlResult (NamedTuple)
 
-``step`` is a sampled-data step: call it once per control cycle (it commits the sample), or with
-``advance=False`` to evaluate without committing (RK4 stages). Integrators use the trapezoidal
-rule; ``ė`` is a backward difference (see :mod:`jetson.control.controllers`).
+``update`` sanitises (non-finite input: ``rejected``, zero torque, state untouched) and is a
+sampled-data step: once per control cycle (it commits the sample), or with ``advance=False`` to
+evaluate without committing (RK4 stages). Integrators use the trapezoidal rule; ``ė`` is a
+backward difference (see :mod:`jetson.control.controllers`).
 
 Names: ``adaptive-nftsmc``, ``nftsmc``, ``anftsmc``, ``smc``. Gains: :mod:`jetson.control.gains`
 (frozen dataclasses; ``gains_from_mapping(name, toml_table)`` validates a TOML table).
@@ -48,10 +49,10 @@ def _gains_class(name: str):
 def make_controller(name: str, gains=None, robot=None, xp=None):
     """Build controller ``name`` with ``gains`` (default: its dataclass defaults) for ``robot``.
 
-    ``xp`` is the math namespace (:data:`jetson.control.ops.SCALAR` by default; ``ARRAY`` to run a
+    ``xp`` is the math namespace (:data:`jetson.ops.SCALAR` by default; ``ARRAY`` to run a
     batch of runs with array inputs of shape (N,)).
     """
-    from jetson.control.ops import SCALAR
+    from jetson.ops import SCALAR
     cls = _table()[name][0] if name in NAMES else None
     if cls is None:
         raise ValueError(f"unknown controller {name!r} (choose from {', '.join(NAMES)})")
@@ -63,7 +64,7 @@ def make_controller(name: str, gains=None, robot=None, xp=None):
 
 
 def __getattr__(attr: str):
-    if attr in ("ControlOutput", "SampledController", "AdaptiveNftsmc", "Nftsmc", "Anftsmc", "Smc"):
+    if attr in ("ControlResult", "SampledController", "AdaptiveNftsmc", "Nftsmc", "Anftsmc", "Smc"):
         from jetson.control import controllers
         return getattr(controllers, attr)
     raise AttributeError(attr)

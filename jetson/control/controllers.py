@@ -6,7 +6,8 @@ Integration rule (stated once, used by all): the integrators ``∫e`` and the ad
 (``ε̂`` of Eq. 34, ``k̂`` of ANFTSMC) advance by the trapezoidal rule between committed samples,
 ``I(t) = I(t_c) + (t − t_c)(e(t_c) + e(t))/2``. ``ė`` (needed by Eq. 33) is the backward difference
 ``(e(t) − e(t_c))/(t − t_c)``, optionally low-pass filtered (``limits.edot_filter_tau``, for
-hardware). A call with ``advance=True`` (the default: what the robot does every cycle) commits
+hardware). :meth:`SampledController.update` is the one entry point (robot, SIL runtime, simulator,
+batch of runs): a call with ``advance=True`` (the default: what the robot does every cycle) commits
 the sample; ``advance=False`` evaluates the law at ``t`` from the last committed sample without
 committing (the simulator's RK4 stages 2-4), so the same object runs per RK4 stage or at a fixed
 rate with zero-order hold.
@@ -15,8 +16,7 @@ rate with zero-order hold.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -27,25 +27,76 @@ from jetson.control.laws import (
     soft_sign,
     surface_terms,
 )
-from jetson.control.ops import SCALAR
 from jetson.dynamics import ModelConstants, RobotParams
+from jetson.ops import SCALAR
 
 
-@dataclass(frozen=True)
-class ControlOutput:
-    """One controller evaluation. ``torque = [T_drive (N), T_steer (N m)]``; all arrays shape (2,)."""
+class LawInputs(NamedTuple):
+    """What a control law reads at one evaluation (after the clamps of ``limits``)."""
 
-    torque: np.ndarray
-    s: np.ndarray
-    k1_hat: np.ndarray
-    k2_hat: np.ndarray
-    eps_hat: float
-    e: np.ndarray
-    valid: bool = True
+    dt: Any  # time since the last committed sample (s)
+    ie_v: Any  # ∫e of each channel (trapezoidal)
+    ie_omega: Any
+    e_v: Any  # e = w − w_r (Eq. 22)
+    e_omega: Any
+    edot_v: Any  # ė estimate (backward difference)
+    edot_omega: Any
+    delta: Any  # steering angle δ (rad)
+    v: Any  # measured w = (v, ω)
+    omega: Any
+    vdot_r: Any  # reference ẇ_r
+    omegadot_r: Any
+
+
+class LawOutput(NamedTuple):
+    """A law's torques (Eq. 57, before the torque clamps), surfaces, gains and adapted states."""
+
+    torque_drive: Any
+    torque_steer: Any
+    s_v: Any
+    s_omega: Any
+    k1_v: Any
+    k1_omega: Any
+    k2_v: Any
+    k2_omega: Any
+    eps_hat: Any
+    adapt: tuple  # adapted states (ε̂, or k̂ per channel) after this evaluation
+    rates: tuple  # their rates
+
+
+class ControlResult(NamedTuple):
+    """One :meth:`SampledController.update`: torques (Eq. 57, clamped), the surfaces ``s`` (Eq. 24),
+    the gains in use (Eq. 33), ``ε̂`` (Eq. 34) and the clamped errors. Floats, or arrays of runs.
+
+    ``rejected``: the input (or, which the clamps prevent, the output) was not finite; the torques
+    are zero and the controller's state was left untouched (batch path: per run, torques only).
+    """
+
+    torque_drive: Any
+    torque_steer: Any
+    s_v: Any = 0.0
+    s_omega: Any = 0.0
+    k1_v: Any = 0.0
+    k1_omega: Any = 0.0
+    k2_v: Any = 0.0
+    k2_omega: Any = 0.0
+    eps_hat: Any = 0.0
+    e_v: Any = 0.0
+    e_omega: Any = 0.0
+    rejected: Any = False
+
+
+REJECTED = ControlResult(0.0, 0.0, rejected=True)  # zero torque: what a rejected sample returns
+_isfinite = math.isfinite
+_new = tuple.__new__  # a NamedTuple without its Python-level __new__ (hot path: 4x per RK4 step)
 
 
 class SampledController:
-    """Bookkeeping shared by all laws: errors, trapezoidal integrals, ė estimate, commits, clamps."""
+    """Bookkeeping shared by all laws: errors, trapezoidal integrals, ė estimate, commits, clamps.
+
+    Lifecycle: built configured (gains, robot), :meth:`reset` at every (re-)arm, then one
+    :meth:`update` per sample (the only entry point: robot, SIL runtime and simulator alike).
+    """
 
     name = ""
 
@@ -55,11 +106,12 @@ class SampledController:
         self.model = ModelConstants.of(self.robot)
         self.xp = xp
         self._lim = lim = gains.limits
-        self._dmax = self.robot.delta_max
+        dm = self.robot.delta_max
         # the clamp bounds as one tuple: read once per evaluation (hot path)
         self._bounds = (lim.error_max, -lim.error_max, lim.integral_max, -lim.integral_max, lim.edot_max,
                         -lim.edot_max, lim.edot_filter_tau, lim.torque_drive_max, -lim.torque_drive_max,
                         lim.torque_steer_max, -lim.torque_steer_max)
+        self._input_bounds = (lim.speed_max, -lim.speed_max, dm, -dm, lim.accel_max, -lim.accel_max)
         self._consts = self._law_constants()
         self.reset()
 
@@ -79,7 +131,6 @@ class SampledController:
         self._ed = (0.0, 0.0)
         self._adapt = self._adapt_initial()
         self._rates = tuple(0.0 for _ in self._adapt)
-        self.diag = (0.0,) * 7  # s1, s2, k1a, k1b, k2a, k2b, eps of the last evaluation
 
     def _trapezoid(self, dt: float, rates: tuple) -> tuple:
         hi, clip, hdt = self._lim.adapt_max, self.xp.clip, 0.5 * dt
@@ -88,12 +139,50 @@ class SampledController:
         return tuple([clip(a + hdt * (r0 + r), 0.0, hi)
                       for a, r0, r in zip(self._adapt, self._rates, rates, strict=True)])
 
-    def torque(self, t: float, v, omega, delta, v_r, omega_r, vdot_r, omegadot_r, advance: bool = True):
-        """Fast path: ``(T1, T2)`` from floats (or arrays of runs). Inputs are trusted to be finite
-        and physical (the simulator's); :meth:`step` sanitises them first."""
+    def update(self, t, v, omega, delta, v_r, omega_r, vdot_r, omegadot_r, advance: bool = True
+               ) -> ControlResult:
+        """One sample: time (s), measured ``w = (v, ω)``, steering angle δ (rad), reference ``w_r``
+        and ``ẇ_r``. Floats (one robot) or arrays of shape (N,) (a batch of runs, ``xp=ARRAY``).
+
+        ``advance=True`` commits the sample (once per control cycle); ``advance=False`` evaluates at
+        ``t`` from the last committed sample (RK4 stages 2-4). Inputs are sanitised here: a
+        non-finite one gives :data:`REJECTED`; measured speeds, δ and ``ẇ_r`` are clamped to
+        ``limits`` (finite torque for any finite input).
+        """
+        if self.xp is SCALAR:
+            if not (_isfinite(t) and _isfinite(v) and _isfinite(omega) and _isfinite(delta)
+                    and _isfinite(v_r) and _isfinite(omega_r) and _isfinite(vdot_r)
+                    and _isfinite(omegadot_r)):
+                return REJECTED
+            sm, nsm, dm, ndm, am, nam = self._input_bounds
+            v = nsm if v < nsm else (sm if v > sm else v)
+            omega = nsm if omega < nsm else (sm if omega > sm else omega)
+            delta = ndm if delta < ndm else (dm if delta > dm else delta)
+            vdot_r = nam if vdot_r < nam else (am if vdot_r > am else vdot_r)
+            omegadot_r = nam if omegadot_r < nam else (am if omegadot_r > am else omegadot_r)
+            r = self._evaluate(t, v, omega, delta, v_r, omega_r, vdot_r, omegadot_r, advance)
+            if not (_isfinite(r.torque_drive) and _isfinite(r.torque_steer)):  # the clamps prevent it
+                return REJECTED
+            return r
+        return self._update_batch(t, v, omega, delta, v_r, omega_r, vdot_r, omegadot_r, advance)
+
+    def _update_batch(self, t, v, omega, delta, v_r, omega_r, vdot_r, omegadot_r, advance) -> ControlResult:
+        """:meth:`update` on arrays of runs: a run with a non-finite input gets zero torque and
+        ``rejected`` set (the simulator freezes such a run); the others are computed unchanged."""
+        clip, sm, nsm, dm, ndm, am, nam = self.xp.clip, *self._input_bounds
+        bad = ~np.isfinite(v + omega + delta + v_r + omega_r + vdot_r + omegadot_r + t)
+        r = self._evaluate(t, clip(v, nsm, sm), clip(omega, nsm, sm), clip(delta, ndm, dm), v_r, omega_r,
+                           clip(vdot_r, nam, am), clip(omegadot_r, nam, am), advance)
+        if not bad.any():
+            return r._replace(rejected=bad)
+        return r._replace(torque_drive=np.where(bad, 0.0, r.torque_drive),
+                          torque_steer=np.where(bad, 0.0, r.torque_steer), rejected=bad)
+
+    def _evaluate(self, t, v, omega, delta, v_r, omega_r, vdot_r, omegadot_r, advance) -> ControlResult:
+        """Errors (Eq. 22), trapezoidal ∫e, ė, the law, the torque clamps; commits if ``advance``."""
         clip = self.xp.clip
         em, nem, im, nim, dm, ndm, tau, tdm, ntdm, tsm, ntsm = self._bounds
-        e1 = clip(v - v_r, nem, em)
+        e1 = clip(v - v_r, nem, em)  # Eq. 22
         e2 = clip(omega - omega_r, nem, em)
         if not self._started:
             self._t, self._e = t, (e1, e2)
@@ -111,51 +200,16 @@ class SampledController:
             ed1, ed2 = clip(r1, ndm, dm), clip(r2, ndm, dm)
         else:
             (ie1, ie2), (ed1, ed2) = self._ie, self._ed
-        T1, T2, adapt, rates = self._law(dt, ie1, ie2, e1, e2, ed1, ed2, delta, v, omega,
-                                         vdot_r, omegadot_r)
-        T1 = clip(T1, ntdm, tdm)
-        T2 = clip(T2, ntsm, tsm)
+        o = self._law(_new(LawInputs, (dt, ie1, ie2, e1, e2, ed1, ed2, delta, v, omega, vdot_r, omegadot_r)))
         if advance or not self._started:
             self._started = True
             self._t, self._e, self._ie, self._ed = t, (e1, e2), (ie1, ie2), (ed1, ed2)
-            self._adapt, self._rates = adapt, rates
-        return T1, T2
+            self._adapt, self._rates = o.adapt, o.rates
+        return _new(ControlResult, (clip(o[0], ntdm, tdm), clip(o[1], ntsm, tsm), *o[2:9], e1, e2, False))
 
-    def _sanitise(self, v, omega, delta, vdot_r, omegadot_r) -> tuple:
-        """Clamp measured speeds, δ and ``ẇ_r`` to physical bounds (finite torque for any finite input)."""
-        clip, lim = self.xp.clip, self._lim
-        sm, am = lim.speed_max, lim.accel_max
-        return (clip(v, -sm, sm), clip(omega, -sm, sm), clip(delta, -self._dmax, self._dmax),
-                clip(vdot_r, -am, am), clip(omegadot_r, -am, am))
-
-    def step(self, t: float, w: Sequence[float], delta: float, ref, advance: bool = True) -> ControlOutput:
-        """One sample: time (s), measured ``w = (v, ω)``, steering angle δ (rad), reference.
-
-        ``ref`` has attributes ``v, omega, v_dot, omega_dot`` (a :class:`jetson.reference.RefSample`).
-        A non-finite input yields zero torque, ``valid=False``, and leaves the state untouched.
-        """
-        vals = (t, w[0], w[1], delta, ref.v, ref.omega, ref.v_dot, ref.omega_dot)
-        if not all(math.isfinite(float(x)) for x in vals):
-            return _rejected()
-        t, v, om, de, vr, wr, vd, wd = (float(x) for x in vals)
-        v, om, de, vd, wd = self._sanitise(v, om, de, vd, wd)
-        T1, T2 = self.torque(t, v, om, de, vr, wr, vd, wd, advance=advance)
-        if not (math.isfinite(T1) and math.isfinite(T2)):  # cannot happen with the clamps; never move on it
-            return _rejected()
-        s1, s2, ka, kb, qa, qb, eps = self.diag
-        (e1, e2) = self._e if advance else (float(w[0]) - ref.v, float(w[1]) - ref.omega)
-        return ControlOutput(np.array([T1, T2]), np.array([s1, s2]), np.array([ka, kb]),
-                             np.array([qa, qb]), float(eps), np.array([e1, e2]))
-
-    def _law(self, dt, ie1, ie2, e1, e2, ed1, ed2, delta, v, omega, vdr, odr):
-        """``(T1, T2, adapted states, their rates)`` from integrals, errors, ė, δ, w and ẇ_r."""
+    def _law(self, x: LawInputs) -> LawOutput:
+        """Torques, surfaces, gains and adapted states from one evaluation's inputs."""
         raise NotImplementedError
-
-
-def _rejected() -> ControlOutput:
-    """Zero torque, flagged invalid: what a rejected sample returns."""
-    z = np.zeros(2)
-    return ControlOutput(z, z.copy(), z.copy(), z.copy(), 0.0, z.copy(), valid=False)
 
 
 class AdaptiveNftsmc(SampledController):
@@ -170,41 +224,59 @@ class AdaptiveNftsmc(SampledController):
     def _adapt_initial(self) -> tuple:
         return (0.0,)  # ε̂(0) = 0 (errata: Eq. 34 is a rate)
 
-    def _law(self, dt, ie1, ie2, e1, e2, ed1, ed2, delta, v, omega, vdr, odr):
+    def _law(self, x: LawInputs) -> LawOutput:
         sg, xp = self.gains.surface, self.xp
         k1, l1, n1, k2, l2, n2, eta3, sigma = self._consts
-        s1, x1, q1 = surface_terms(ie1, e1, sg, xp)  # Eq. 24, ξ⁻¹χ of Eq. 25, Eq. 34's terms
-        s2, x2, q2 = surface_terms(ie2, e2, sg, xp)
+        e1, e2 = x.e_v, x.e_omega
+        s1, x1, q1 = surface_terms(x.ie_v, e1, sg, xp)  # Eq. 24, ξ⁻¹χ of Eq. 25, Eq. 34's terms
+        s2, x2, q2 = surface_terms(x.ie_omega, e2, sg, xp)
         rate = eta3 * (q1 + q2)  # Eq. 34
-        (eps,) = self._trapezoid(dt, (rate,))
+        (eps,) = self._trapezoid(x.dt, (rate,))
         k1a = adaptive_gain(e1, k1, l1, n1, xp)  # Eq. 33
         k1b = adaptive_gain(e2, k1, l1, n1, xp)
-        k2a = adaptive_gain(ed1, k2, l2, n2, xp)
-        k2b = adaptive_gain(ed2, k2, l2, n2, xp)
-        u1 = -k1a * s1 - (k2a + eps) * soft_sign(s1, sigma, xp) + vdr - x1
-        u2 = -k1b * s2 - (k2b + eps) * soft_sign(s2, sigma, xp) + odr - x2
-        T1, T2 = model_inversion(self.model, delta, v, omega, u1, u2, xp)  # Eq. 57
-        self.diag = (s1, s2, k1a, k1b, k2a, k2b, eps)
-        return T1, T2, (eps,), (rate,)
+        k2a = adaptive_gain(x.edot_v, k2, l2, n2, xp)
+        k2b = adaptive_gain(x.edot_omega, k2, l2, n2, xp)
+        u1 = -k1a * s1 - (k2a + eps) * soft_sign(s1, sigma, xp) + x.vdot_r - x1
+        u2 = -k1b * s2 - (k2b + eps) * soft_sign(s2, sigma, xp) + x.omegadot_r - x2
+        T1, T2 = model_inversion(self.model, x.delta, x.v, x.omega, u1, u2, xp)  # Eq. 57
+        return _new(LawOutput, (T1, T2, s1, s2, k1a, k1b, k2a, k2b, eps, (eps,), (rate,)))
 
 
-class Nftsmc(SampledController):
+class _FixedGainSmc(SampledController):
+    """A law ``u = −k1 s − k̂ sat(s) + ẇ_r − (equivalent term)`` (the baselines), by Eq. 57's inversion."""
+
+    def _surfaces(self, x: LawInputs) -> tuple:
+        """``(s1, s2, equivalent term 1, 2)``."""
+        raise NotImplementedError
+
+    def _switching(self, x: LawInputs, s1, s2) -> tuple:
+        """``(k̂ of each channel, adapted states, their rates)``; fixed ``k2`` by default."""
+        k2 = self.gains.k2
+        return k2, k2, (), ()
+
+    def _law(self, x: LawInputs) -> LawOutput:
+        g, xp = self.gains, self.xp
+        s1, s2, x1, x2 = self._surfaces(x)
+        ka, kb, adapt, rates = self._switching(x, s1, s2)
+        u1 = -g.k1 * s1 - ka * soft_sign(s1, g.sigma, xp) + x.vdot_r - x1
+        u2 = -g.k1 * s2 - kb * soft_sign(s2, g.sigma, xp) + x.omegadot_r - x2
+        T1, T2 = model_inversion(self.model, x.delta, x.v, x.omega, u1, u2, xp)  # T = B̄⁻¹τ (Eq. 57)
+        return _new(LawOutput, (T1, T2, s1, s2, g.k1, g.k1, ka, kb, 0.0, adapt, rates))
+
+
+class Nftsmc(_FixedGainSmc):
     """NFTSMC of Eq. 28: fixed ``K1, K2``; sign(s) as printed unless ``sigma > 0``."""
 
     name = "nftsmc"
 
-    def _law(self, dt, ie1, ie2, e1, e2, ed1, ed2, delta, v, omega, vdr, odr):
-        g, sg, xp = self.gains, self.gains.surface, self.xp
-        s1, x1, _ = surface_terms(ie1, e1, sg, xp)  # Eq. 24, ξ⁻¹χ of Eq. 25
-        s2, x2, _ = surface_terms(ie2, e2, sg, xp)
-        u1 = -g.k1 * s1 - g.k2 * soft_sign(s1, g.sigma, xp) + vdr - x1
-        u2 = -g.k1 * s2 - g.k2 * soft_sign(s2, g.sigma, xp) + odr - x2
-        T1, T2 = model_inversion(self.model, delta, v, omega, u1, u2, xp)  # Eq. 28, T = B̄⁻¹τ
-        self.diag = (s1, s2, g.k1, g.k1, g.k2, g.k2, 0.0)
-        return T1, T2, (), ()
+    def _surfaces(self, x: LawInputs) -> tuple:
+        sg, xp = self.gains.surface, self.xp
+        s1, x1, _ = surface_terms(x.ie_v, x.e_v, sg, xp)  # Eq. 24, ξ⁻¹χ of Eq. 25
+        s2, x2, _ = surface_terms(x.ie_omega, x.e_omega, sg, xp)
+        return s1, s2, x1, x2  # Eq. 28
 
 
-class Anftsmc(SampledController):
+class Anftsmc(Nftsmc):
     """ANFTSMC baseline (literature form, see sim/README.md): NFTSM surface of Yang & Yang (2011),
     identical to Eq. 24, fixed linear reaching gain, and per-channel switching gains adapted by
     ``dk̂_i/dt = γ |s_i|`` (Huang, Kuo & Chang 2008), with the boundary layer of Eq. 47."""
@@ -214,34 +286,22 @@ class Anftsmc(SampledController):
     def _adapt_initial(self) -> tuple:
         return (self.gains.k2_initial, self.gains.k2_initial)
 
-    def _law(self, dt, ie1, ie2, e1, e2, ed1, ed2, delta, v, omega, vdr, odr):
-        g, sg, xp = self.gains, self.gains.surface, self.xp
-        s1, x1, _ = surface_terms(ie1, e1, sg, xp)
-        s2, x2, _ = surface_terms(ie2, e2, sg, xp)
+    def _switching(self, x: LawInputs, s1, s2) -> tuple:
+        g, xp = self.gains, self.xp
         rates = (g.gamma * xp.abs(s1), g.gamma * xp.abs(s2))
-        ka, kb = self._trapezoid(dt, rates)
-        u1 = -g.k1 * s1 - ka * soft_sign(s1, g.sigma, xp) + vdr - x1
-        u2 = -g.k1 * s2 - kb * soft_sign(s2, g.sigma, xp) + odr - x2
-        T1, T2 = model_inversion(self.model, delta, v, omega, u1, u2, xp)
-        self.diag = (s1, s2, g.k1, g.k1, ka, kb, 0.0)
-        return T1, T2, (ka, kb), rates
+        ka, kb = self._trapezoid(x.dt, rates)
+        return ka, kb, (ka, kb), rates
 
 
-class Smc(SampledController):
+class Smc(_FixedGainSmc):
     """Classical SMC baseline: linear surface ``s = e + c ∫e``, ``ṡ = −k1 s − k2 s/(|s|+σ)``
     by model inversion (equivalent control ``−c e`` plus reaching law)."""
 
     name = "smc"
 
-    def _law(self, dt, ie1, ie2, e1, e2, ed1, ed2, delta, v, omega, vdr, odr):
-        g, xp = self.gains, self.xp
-        s1 = e1 + g.c * ie1
-        s2 = e2 + g.c * ie2
-        u1 = -g.k1 * s1 - g.k2 * soft_sign(s1, g.sigma, xp) + vdr - g.c * e1
-        u2 = -g.k1 * s2 - g.k2 * soft_sign(s2, g.sigma, xp) + odr - g.c * e2
-        T1, T2 = model_inversion(self.model, delta, v, omega, u1, u2, xp)
-        self.diag = (s1, s2, g.k1, g.k1, g.k2, g.k2, 0.0)
-        return T1, T2, (), ()
+    def _surfaces(self, x: LawInputs) -> tuple:
+        c = self.gains.c
+        return x.e_v + c * x.ie_v, x.e_omega + c * x.ie_omega, c * x.e_v, c * x.e_omega
 
 
 CONTROLLERS = {

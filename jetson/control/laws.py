@@ -7,8 +7,8 @@ batch of runs (arrays of shape (N,)) unchanged.
 from __future__ import annotations
 
 from jetson.control.gains import SurfaceGains
-from jetson.control.ops import SCALAR
 from jetson.dynamics import ModelConstants, reduced_matrices_tan
+from jetson.ops import SCALAR
 
 
 def surface_terms(ie, e, g: SurfaceGains, xp=SCALAR):

@@ -13,8 +13,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from jetson.config import bounded
-from jetson.control.ops import ARRAY, SCALAR
 from jetson.dynamics import RobotParams
+from jetson.ops import ARRAY, SCALAR
 from jetson.reference.sample import RefSample, sample_from_derivatives
 
 Vec = tuple[float, float]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from jetson.control.ops import SCALAR
+from jetson.ops import SCALAR
 
 
 @dataclass(frozen=True)

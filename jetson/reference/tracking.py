@@ -22,8 +22,8 @@ import math
 from dataclasses import dataclass, replace
 
 from jetson.config import bounded
-from jetson.control.ops import SCALAR
 from jetson.dynamics import RobotParams
+from jetson.ops import SCALAR
 from jetson.reference.sample import RefSample
 
 _ROBOT = RobotParams()  # defaults only: callers replace L and delta_max_deg with their robot's

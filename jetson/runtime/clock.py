@@ -52,9 +52,6 @@ class FixedRateClock:
         """Move the whole grid by ``shift_ns`` (phase alignment; callers keep shifts small)."""
         self.t0_ns += int(shift_ns)
 
-    def elapsed_s(self, t_ns: int | None = None) -> float:
-        return ((now_ns() if t_ns is None else t_ns) - self.t0_ns) * 1e-9
-
     def wait(self) -> Tick:
         """Sleep (then spin) until the current deadline; return the tick and advance the grid."""
         deadline = self.deadline(self.index)

@@ -114,9 +114,6 @@ class Estimator:
         self._drive_total = 0  # unwrapped drive counts since the first sample
         self._samples = 0  # the pose is kept: odometry goes on across a reconnect
 
-    def restart_odometry(self, x: float, y: float, theta: float) -> None:
-        self._pose = [x, y, theta]
-
     def steer_angle(self, fb: Feedback) -> float:
         """The steering angle of one sample on its own (pot if used and read, else the encoder)."""
         if self.use_sensor:

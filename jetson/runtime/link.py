@@ -166,7 +166,6 @@ class Link:
         self.peer: Hello | None = None
         self.applied: ConfigAck | None = None
         self.last_rx_ns = 0
-        self.last_feedback_ns = 0
         self.read_ns = 0
         self._early: list = []  # messages read while the loop idled (await_bytes), for the next poll
         self._arrival: dict[int, int] = {}  # id(message) -> host ns of the read that brought it
@@ -367,8 +366,6 @@ class Link:
             self._arrival[id(m)] = self.read_ns
         if msgs:
             self.last_rx_ns = now
-            if any(isinstance(m, Feedback) for m in msgs):
-                self.last_feedback_ns = now
         return msgs
 
     def _handshake(self, msgs: list, now: int) -> None:

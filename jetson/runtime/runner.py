@@ -69,6 +69,10 @@ PROGRESS_EVERY_S = 0.5
 PHASE_LOCK_AFTER = 10  # samples of the MCU clock sync before the phase lock acts
 PHASE_LOCK_GAIN = 0.2  # share of the phase error removed per cycle (within 1/20 period)
 NO_CONTROL = (math.nan,) * 11  # e_v .. eps_hat of a cycle without control
+# flag bits as plain ints: an IntFlag & costs microseconds, run several times per cycle (hot path)
+ENABLE, RESET, ESTOP, BRAKE = (int(f) for f in (CommandFlags.ENABLE, CommandFlags.RESET, CommandFlags.ESTOP,
+                                                 CommandFlags.BRAKE))
+WATCHDOG_TRIPPED = int(Status.WATCHDOG_TRIPPED)
 
 
 @contextmanager
@@ -114,7 +118,7 @@ class Runtime:
     port: str
     out_dir: Path | None = None
     log: Callable[[str], None] = print
-    arm: bool = True  # an operator's arm request at start (clmr run --arm); False: wait for one
+    arm: bool = False  # an operator's arm request at start (clmr run --arm); False: wait for one
     rates: RateTable = field(init=False)
 
     def __post_init__(self) -> None:
@@ -137,7 +141,7 @@ class Runtime:
         self.trajectory = make_trajectory(ref.trajectory, L=c.robot.L) if ref.source == "trajectory" else None
         self.udp = UdpReference(ref, c.robot.L, c.robot.delta_max) if ref.source == "udp" else None
         self.mcu_clock = McuClock(rt.estimator.clock_drift_ppm)
-        self._stop_flags = int(CommandFlags.BRAKE) if rt.supervisor.stop_mode == "brake" else 0
+        self._stop_flags = BRAKE if rt.supervisor.stop_mode == "brake" else 0
         self.stats = RunStats()
         self.watchdog_trips = 0
         self.fault_events: dict[str, int] = {}
@@ -202,7 +206,7 @@ class Runtime:
                     if sent:
                         self.stats.cmd_latency_us.append((self.mcu_clock.host_ns(s.t) - sent) * 1e-3)
                     self._last_echo = m.last_cmd_seq
-                wd = bool(m.status & Status.WATCHDOG_TRIPPED)
+                wd = bool(m.status & WATCHDOG_TRIPPED)
                 if wd and not self._last_watchdog:
                     self.watchdog_trips += 1
                 self._last_watchdog = wd
@@ -238,17 +242,13 @@ class Runtime:
     def _control(self, s: State, now: int, age_us: float) -> tuple | None:
         """Reference, controller (Eq. 57) and duties for a new measurement; None if non-finite."""
         ref_n, ref_c = self._reference(s, now, max(age_us, 0.0) * 1e-6)
-        inputs = (self.ref_clock.t, ref_c.v, ref_c.omega, ref_c.v_dot, ref_c.omega_dot)
-        if not all(map(math.isfinite, inputs)):  # the state was checked by the supervisor
+        r = self.controller.update(self.ref_clock.t, s.v, s.omega, s.delta, ref_c.v, ref_c.omega,
+                                   ref_c.v_dot, ref_c.omega_dot)  # sanitised: non-finite -> rejected
+        if r.rejected:
             return None
-        # through the controller's float fast path (``step`` without building arrays)
-        t1, t2 = self.controller.torque(self.ref_clock.t, s.v, s.omega, s.delta, ref_c.v, ref_c.omega,
-                                        ref_c.v_dot, ref_c.omega_dot)
-        if not (math.isfinite(t1) and math.isfinite(t2)):
-            return None
-        d = self.actuation.duties(t1, t2, s.v, s.omega, s.delta, s.battery_v)
-        vals = (s.v - ref_c.v, s.omega - ref_c.omega, d.torque_drive, d.torque_steer,
-                *map(float, self.controller.diag))  # s1, s2, k1 x2, k2 x2, eps_hat
+        d = self.actuation.duties(r.torque_drive, r.torque_steer, s.v, s.omega, s.delta, s.battery_v)
+        vals = (s.v - ref_c.v, s.omega - ref_c.omega, d.torque_drive, d.torque_steer, r.s_v, r.s_omega,
+                r.k1_v, r.k1_omega, r.k2_v, r.k2_omega, r.eps_hat)
         if ref_n is not None:  # tracking error of this measurement (Eq. 61 over measurements)
             st = self.stats
             self._ex, self._ey = s.x - ref_n.x, s.y - ref_n.y
@@ -269,10 +269,10 @@ class Runtime:
     def _flags(self, enable: bool) -> int:
         """This cycle's Command flags: ESTOP while the host's e-stop stands, RESET while resetting."""
         if self._estop:
-            return int(CommandFlags.ESTOP)
+            return ESTOP
         if self.supervisor.resetting:
-            return int(CommandFlags.RESET) | self._stop_flags
-        return int(CommandFlags.ENABLE) if enable else self._stop_flags
+            return RESET | self._stop_flags
+        return ENABLE if enable else self._stop_flags
 
     def _report_mcu(self, s: State) -> None:
         """Once per connection: what the MCU says before anything moves."""
@@ -295,7 +295,7 @@ class Runtime:
     def _track_seqs(self, flags: int, seq: int | None) -> None:
         """Remember the first ENABLE command of an armed period and the first RESET of a reset, so
         that feedback echoing a later seq is known to answer them."""
-        enable, reset = bool(flags & CommandFlags.ENABLE), bool(flags & CommandFlags.RESET)
+        enable, reset = bool(flags & ENABLE), bool(flags & RESET)
         self._arm_seq = (seq if self._arm_seq is None else self._arm_seq) if enable else None
         self._reset_seq = (seq if self._reset_seq is None else self._reset_seq) if reset else None
 
@@ -493,7 +493,7 @@ class Runtime:
                     enable = True
                     st.armed_cycles += 1
         flags = self._flags(enable)
-        enable = bool(flags & CommandFlags.ENABLE)
+        enable = bool(flags & ENABLE)
         if not enable:
             self._held = None
             drive = steer = 0
@@ -510,7 +510,7 @@ class Runtime:
         st.compute_us.append(compute_us)
         if math.isfinite(age_us):
             st.feedback_age_us.append(age_us)
-        self._armed_prev = bool(flags & CommandFlags.ENABLE)
+        self._armed_prev = bool(flags & ENABLE)
         every = self.rates.telemetry_every
         telemetry = bool(every) and self._sample % every == 0 and self.link.up
         if self._cyclelog is not None or telemetry:

@@ -3,7 +3,9 @@ that follows PROTOCOL.md section 6 (latched e-stop, RESET, ENABLE rising edge)."
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from types import SimpleNamespace
 
 import pytest
 
@@ -306,3 +308,27 @@ def test_the_navigation_input_arms_disarms_and_estops():
     finally:
         tx.close()
         rt.udp.close()
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf])
+def test_non_finite_reference_is_rejected_by_the_controller_and_nothing_moves(bad):
+    """The runtime's one controller call (``update``) sanitises: a non-finite ẇ_r reaching it
+    gives a rejected result, the supervisor trips, the command carries zero duty and no ENABLE."""
+    rt, mcu = make_runtime(arm=True)
+    cycles(rt, rt.cfg.runtime.supervisor.arm_zero_cycles + 20)
+    assert mcu.armed and rt.supervisor.mode is Mode.ARMED
+    sample = rt.trajectory.sample
+    seen = []
+    real_update = rt.controller.update
+
+    def update(*args, **kw):
+        seen.append(r := real_update(*args, **kw))
+        return r
+
+    rt.controller.update = update
+    rt.trajectory = SimpleNamespace(sample=lambda t: dataclasses.replace(sample(t), v_dot=bad))
+    cycles(rt, 5)
+    assert seen and seen[0].rejected and seen[0].torque_drive == 0.0 and seen[0].torque_steer == 0.0
+    assert rt.supervisor.mode is not Mode.ARMED and rt.supervisor.reason == "nonfinite"
+    last = mcu.commands[-1]
+    assert not last.flags & CommandFlags.ENABLE and last.drive_duty == 0 and last.steer_duty == 0

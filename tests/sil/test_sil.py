@@ -28,7 +28,7 @@ def run_circle(device_for, sil_config, tmp_path, rate_hz: float, seconds: float)
     """The default circle at ``rate_hz`` for ``seconds`` against a fresh device: (summary, device)."""
     cfg = sil_config(loop={"rate_hz": rate_hz})
     dev = device_for(cfg)
-    s = Runtime(cfg, dev.port, tmp_path).run(seconds)
+    s = Runtime(cfg, dev.port, tmp_path, arm=True).run(seconds)
     print(f"\ncircle {seconds:g} s @{rate_hz:g} Hz: rmse_x {s['rmse_x'] * 1e3:.2f} mm, "
           f"rmse_y {s['rmse_y'] * 1e3:.2f} mm, period p99 {s['period_error_p99_us']:.0f} us, "
           f"misses {s['deadline_miss_ratio']:.4f}")
@@ -65,7 +65,7 @@ def test_a_mega_that_resets_when_its_port_opens_is_still_brought_up(device_for, 
     """Opening a real Mega's port resets it: it ignores the host while it boots, then says Hello."""
     cfg = sil_config(device={"firmware": {"reset_on_open": True, "boot_s": 1.0}})
     dev = device_for(cfg)
-    s = Runtime(cfg, dev.port, tmp_path, log=lambda m: None).run(2.0)
+    s = Runtime(cfg, dev.port, tmp_path, log=lambda m: None, arm=True).run(2.0)
     assert s["reference_time_s"] >= 2.0 - 1e-6 and s["reconnects"] == 0 and s["link"]["opens"] == 1
     assert s["rmse_x"] <= 0.020 and not s["supervisor_trips"]
 
@@ -146,7 +146,7 @@ def test_sigterm_ends_clmr_run_gracefully_with_motors_stopped_and_a_summary(devi
 def test_device_vanishing_and_returning_reconnects_within_1_s(device_for, sil_config, tmp_path):
     cfg = sil_config()
     dev = device_for(cfg)
-    rt = Runtime(cfg, dev.port, tmp_path, log=lambda m: None)
+    rt = Runtime(cfg, dev.port, tmp_path, log=lambda m: None, arm=True)
     away_s, samples = 0.6, []
     state = {"vanished_at": None}
 
@@ -196,7 +196,7 @@ def test_one_percent_corruption_counted_and_tracking_within_2x(device_for, sil_c
     for name, faults in (("clean", ""), ("corrupt", "corrupt_rate=0.01")):
         cfg = sil_config()
         dev = device_for(cfg, faults=faults)
-        results[name] = (Runtime(cfg, dev.port, tmp_path / name, log=lambda m: None).run(8.0), dev.snapshot())
+        results[name] = (Runtime(cfg, dev.port, tmp_path / name, log=lambda m: None, arm=True).run(8.0), dev.snapshot())
         dev.stop()
     clean, corrupt = results["clean"][0], results["corrupt"][0]
     dev_side = results["corrupt"][1]["decoder"]
@@ -242,7 +242,7 @@ def test_telemetry_reaches_the_realtime_database_through_the_forwarder(device_fo
     dev = device_for(cfg)
     tel = TelemetryStack(dev.telemetry_port)
     try:
-        s = Runtime(cfg, dev.port, tmp_path, log=lambda m: None).run(3.0)
+        s = Runtime(cfg, dev.port, tmp_path, log=lambda m: None, arm=True).run(3.0)
         deadline = time.monotonic() + 5
         status = {}
         while time.monotonic() < deadline:  # the forwarder batches: wait for the last sample
@@ -268,7 +268,7 @@ def test_udp_velocity_reference_drives_and_its_timeout_stops_the_robot(device_fo
 
     cfg = sil_config(reference={"source": "udp", "udp_port": 0, "udp_timeout_s": 0.3})
     dev = device_for(cfg)
-    rt = Runtime(cfg, dev.port, tmp_path, log=lambda m: None)
+    rt = Runtime(cfg, dev.port, tmp_path, log=lambda m: None, arm=True)
     seen = {}
 
     def navigation_stack():

@@ -13,7 +13,7 @@ from jetson.config import ConfigError
 from jetson.control import NAMES, gains_from_mapping, make_controller
 from jetson.control.gains import SurfaceGains
 from jetson.control.laws import nftsm_surface, xi, xi_inv_chi
-from jetson.control.ops import ARRAY
+from jetson.ops import ARRAY
 from jetson.reference import RefSample, make_trajectory
 from sim.engine import simulate
 from sim.scenario import ScenarioConfig
@@ -23,6 +23,15 @@ finite = st.one_of(
     st.floats(allow_nan=False, allow_infinity=False),
     st.sampled_from([0.0, -0.0, 5e-324, -5e-324, 1e-310, 1e300, -1e300, 1.7e308, -1.7e308]),
 )
+
+
+def upd(c, t, w, delta, r, advance=True):
+    """One ``update`` from a measured ``w = (v, ω)`` and a reference sample."""
+    return c.update(t, w[0], w[1], delta, r.v, r.omega, r.v_dot, r.omega_dot, advance)
+
+
+def tq(out):
+    return np.array([out.torque_drive, out.torque_steer])
 
 
 def ref(v=0.6, omega=0.0, v_dot=0.0, omega_dot=0.0):
@@ -45,10 +54,10 @@ def ref(v=0.6, omega=0.0, v_dot=0.0, omega_dot=0.0):
 def test_finite_torque_for_finite_input(name, t1, dt, v, om, de, vr, wr, vd, wd):
     c = make_controller(name)
     for t in (t1, t1 + dt, t1 + 2 * dt):
-        out = c.step(t, (v, om), de, ref(vr, wr, vd, wd))
-        assert out.valid
-        assert np.all(np.isfinite(out.torque)), out
-        assert np.all(np.isfinite(out.s)) and math.isfinite(out.eps_hat)
+        out = upd(c, t, (v, om), de, ref(vr, wr, vd, wd))
+        assert not out.rejected
+        assert np.all(np.isfinite(tq(out))), out
+        assert np.all(np.isfinite((out.s_v, out.s_omega))) and math.isfinite(out.eps_hat)
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -56,29 +65,29 @@ def test_zero_error_gives_finite_feedforward(name):
     c = make_controller(name)
     r = ref(0.6, 0.0)
     for t in (0.0, 0.001, 0.002):
-        out = c.step(t, (0.6, 0.0), 0.13, r)
-        assert np.all(np.isfinite(out.torque))
-    np.testing.assert_allclose(out.s, 0.0, atol=0.0)
+        out = upd(c, t, (0.6, 0.0), 0.13, r)
+        assert np.all(np.isfinite(tq(out)))
+    np.testing.assert_allclose((out.s_v, out.s_omega), 0.0, atol=0.0)
     # e = 0, steady circle: the torque is the model term only (M̄ẇ_r + V̄w = 0 for ω = 0)
-    np.testing.assert_allclose(out.torque, 0.0, atol=1e-12)
+    np.testing.assert_allclose(tq(out), 0.0, atol=1e-12)
 
 
 @pytest.mark.parametrize("name", NAMES)
 @pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
 def test_non_finite_input_is_rejected_without_moving(name, bad):
     c = make_controller(name)
-    good = c.step(0.0, (1.0, 1.0), 0.13, ref())
-    out = c.step(0.001, (bad, 1.0), 0.13, ref())
-    assert not out.valid and np.all(out.torque == 0.0)
-    out2 = c.step(0.001, (1.0, 1.0), 0.13, ref(omega_dot=bad))
-    assert not out2.valid and np.all(out2.torque == 0.0)
+    good = upd(c, 0.0, (1.0, 1.0), 0.13, ref())
+    out = upd(c, 0.001, (bad, 1.0), 0.13, ref())
+    assert out.rejected and np.all(tq(out) == 0.0)
+    out2 = upd(c, 0.001, (1.0, 1.0), 0.13, ref(omega_dot=bad))
+    assert out2.rejected and np.all(tq(out2) == 0.0)
     # the state was left untouched: the next good sample equals a fresh controller's second sample
     fresh = make_controller(name)
-    fresh.step(0.0, (1.0, 1.0), 0.13, ref())
+    upd(fresh, 0.0, (1.0, 1.0), 0.13, ref())
     np.testing.assert_array_equal(
-        c.step(0.001, (0.9, 0.8), 0.13, ref()).torque, fresh.step(0.001, (0.9, 0.8), 0.13, ref()).torque
+        tq(upd(c, 0.001, (0.9, 0.8), 0.13, ref())), tq(upd(fresh, 0.001, (0.9, 0.8), 0.13, ref()))
     )
-    assert good.valid
+    assert not good.rejected
 
 
 @settings(max_examples=300, deadline=None)
@@ -104,29 +113,29 @@ def test_trapezoidal_integral_is_exact_for_linear_error():
     r = ref(0.0, 0.0)
     for i in range(11):
         t = 0.1 * i
-        out = c.step(t, (t, 0.0), 0.0, r)  # e_v = t
+        out = upd(c, t, (t, 0.0), 0.0, r)  # e_v = t
     # s = e + c ∫e = 1 + 0.5 exactly (trapezoid integrates a line exactly)
-    assert out.s[0] == pytest.approx(1.5, abs=1e-12)
+    assert out.s_v == pytest.approx(1.5, abs=1e-12)
 
 
 def test_uncommitted_evaluation_does_not_change_state():
     a, b = make_controller("adaptive-nftsmc"), make_controller("adaptive-nftsmc")
     for c in (a, b):
-        c.step(0.0, (1.0, 1.0), 0.13, ref())
-    a.step(0.0005, (0.5, 0.3), 0.13, ref(), advance=False)  # an RK4 stage
+        upd(c, 0.0, (1.0, 1.0), 0.13, ref())
+    upd(a, 0.0005, (0.5, 0.3), 0.13, ref(), advance=False)  # an RK4 stage
     np.testing.assert_array_equal(
-        a.step(0.001, (0.9, 0.8), 0.13, ref()).torque, b.step(0.001, (0.9, 0.8), 0.13, ref()).torque
+        tq(upd(a, 0.001, (0.9, 0.8), 0.13, ref())), tq(upd(b, 0.001, (0.9, 0.8), 0.13, ref()))
     )
 
 
 def test_reset_forgets_history():
     c = make_controller("adaptive-nftsmc")
-    first = c.step(0.0, (1.0, 1.0), 0.13, ref())
+    first = upd(c, 0.0, (1.0, 1.0), 0.13, ref())
     for i in range(1, 50):
-        c.step(0.001 * i, (0.9, 0.5), 0.13, ref())
+        upd(c, 0.001 * i, (0.9, 0.5), 0.13, ref())
     c.reset()
-    again = c.step(0.0, (1.0, 1.0), 0.13, ref())
-    np.testing.assert_array_equal(first.torque, again.torque)
+    again = upd(c, 0.0, (1.0, 1.0), 0.13, ref())
+    np.testing.assert_array_equal(tq(first), tq(again))
     assert again.eps_hat == 0.0
 
 
@@ -140,9 +149,9 @@ def test_array_path_equals_scalar_path(name):
     for i in range(20):
         t = 0.01 * i
         r = traj.sample(t)
-        Tb = batch.torque(t, V * 0.9**i, W * 0.8**i, 0.13, r.v, r.omega, r.v_dot, r.omega_dot)
+        Tb = tq(batch.update(t, V * 0.9**i, W * 0.8**i, 0.13, r.v, r.omega, r.v_dot, r.omega_dot))
         for n, c in enumerate(singles):
-            Ts = c.torque(t, V[n] * 0.9**i, W[n] * 0.8**i, 0.13, r.v, r.omega, r.v_dot, r.omega_dot)
+            Ts = tq(c.update(t, V[n] * 0.9**i, W[n] * 0.8**i, 0.13, r.v, r.omega, r.v_dot, r.omega_dot))
             assert Ts[0] == pytest.approx(Tb[0][n], rel=1e-12, abs=1e-12)
             assert Ts[1] == pytest.approx(Tb[1][n], rel=1e-12, abs=1e-12)
 
@@ -175,5 +184,5 @@ def test_eps_hat_grows_only_while_sliding_variable_nonzero():
     c = make_controller(
         "adaptive-nftsmc", gains=dataclasses.replace(gains_from_mapping("adaptive-nftsmc", {}), eta3=1.0)
     )
-    eps = [c.step(0.001 * i, (1.0, 1.0), 0.13, ref()).eps_hat for i in range(10)]
+    eps = [upd(c, 0.001 * i, (1.0, 1.0), 0.13, ref()).eps_hat for i in range(10)]
     assert eps[0] == 0.0 and all(b > a for a, b in zip(eps, eps[1:], strict=False))

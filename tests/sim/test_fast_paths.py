@@ -12,8 +12,8 @@ from hypothesis import strategies as st
 
 from jetson.control.gains import SurfaceGains
 from jetson.control.laws import surface_terms
-from jetson.control.ops import ARRAY, SCALAR
 from jetson.dynamics import ModelConstants, RobotParams, reduced_matrices
+from jetson.ops import ARRAY, SCALAR
 from sim.engine import RECORD_FIELDS, simulate
 from sim.metrics import KEYS
 from sim.scenario import ScenarioConfig

@@ -30,7 +30,7 @@ def test_a_sil_run_arrives_complete_in_order_and_as_logged(tmp_path):
     tel = TelemetryStack(dev.telemetry_port)
     app = firebase_admin.initialize_app(options={"databaseURL": tel.db_url + "/?ns=clmr"}, name="sil-run")
     try:
-        runtime = Runtime(cfg, dev.port, tmp_path, log=lambda m: None)
+        runtime = Runtime(cfg, dev.port, tmp_path, log=lambda m: None, arm=True)
         every = runtime.rates.telemetry_every
         summary = runtime.run(3.0)
         robot = fdb.reference(f"/robots/{ROBOT_ID}", app=app)
