@@ -116,8 +116,8 @@ class _DeadlineReader(io.RawIOBase):
     """A socket reader with a deadline per request, not per byte (a dripping client cannot hold a
     connection): idle until a request's first byte, then ``request_s`` for the whole request."""
 
-    def __init__(self, sock: socket.socket, idle_s: float, request_s: float):
-        self._sock, self._idle, self._request = sock, idle_s, request_s
+    def __init__(self, sock: socket.socket, idle_s: float, request_s: float, count: Any):
+        self._sock, self._idle, self._request, self._count = sock, idle_s, request_s, count
         self.deadline: float | None = None
 
     def readable(self) -> bool:
@@ -128,14 +128,16 @@ class _DeadlineReader(io.RawIOBase):
         self.deadline = None
 
     def readinto(self, buf: Any) -> int:
-        if self.deadline is None:
-            self._sock.settimeout(self._idle)
-        else:
-            left = self.deadline - time.monotonic()
+        idle = self.deadline is None
+        left = self._idle if idle else self.deadline - time.monotonic()
+        try:
             if left <= 0:
                 raise TimeoutError("request not received in time")
             self._sock.settimeout(left)
-        n = self._sock.recv_into(buf)
+            n = self._sock.recv_into(buf)
+        except TimeoutError:
+            self._count("idle_closed" if idle else "timeouts")
+            raise
         if n and self.deadline is None:
             self.deadline = time.monotonic() + self._request
         return n
@@ -152,7 +154,8 @@ class _Handler(BaseHTTPRequestHandler):
     def setup(self) -> None:
         super().setup()
         cfg = self.server.config
-        self._reader = _DeadlineReader(self.connection, cfg.idle_timeout_s, cfg.request_timeout_s)
+        self._reader = _DeadlineReader(self.connection, cfg.idle_timeout_s, cfg.request_timeout_s,
+                                       self.server.count)
         self.rfile = io.BufferedReader(self._reader, 65536)
 
     def handle_one_request(self) -> None:
@@ -160,7 +163,6 @@ class _Handler(BaseHTTPRequestHandler):
         try:
             super().handle_one_request()
         except TimeoutError:
-            self.server.count("timeouts")
             self.close_connection = True
 
     def log_message(self, fmt: str, *args: Any) -> None:
@@ -340,7 +342,6 @@ class _Handler(BaseHTTPRequestHandler):
             self.close_connection = True
             self._send(503, {"error": "the database is shutting down"})
         except TimeoutError:
-            self.server.count("timeouts")
             self.close_connection = True
         except (BrokenPipeError, ConnectionResetError):
             self.close_connection = True
@@ -520,7 +521,7 @@ class RtdbHttpServer(ThreadingHTTPServer):
         self._connections: set = set()
         self.stats = {"requests": 0, "errors": 0, "internal_errors": 0, "denied": 0, "rejected_tokens": 0,
                       "streams": 0, "dropped_streams": 0, "refused_connections": 0, "timeouts": 0,
-                      "refused_origins": 0}
+                      "idle_closed": 0, "refused_origins": 0}
         self._stats_lock = threading.Lock()
         host = config.host
         if ":" in host:

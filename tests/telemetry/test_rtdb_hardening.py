@@ -1,0 +1,288 @@
+"""The local Realtime Database under load and abuse: concurrent methods, depth, short bodies,
+empty writes, slow and stuck clients, the connection cap, latency, durability modes."""
+
+from __future__ import annotations
+
+import http.client
+import json
+import logging
+import random
+import socket
+import statistics
+import threading
+import time
+
+import firebase_admin
+import pytest
+from firebase_admin import db as fdb
+from firebase_admin import exceptions
+
+from sim.rtdb import RtdbConfig, start
+from sim.rtdb.tree import MAX_DEPTH
+
+pytestmark = [pytest.mark.telemetry, pytest.mark.timeout(90)]
+OWNER = {"Authorization": "Bearer owner"}
+
+
+@pytest.fixture
+def rtdb(tmp_path):
+    with start(data=tmp_path / "rtdb.jsonl", robots=["clmr-01", "clmr-02"], allow_owner=True) as db:
+        yield db
+
+
+def request(db, method, path, body=None, headers=None, conn=None):
+    """(status, parsed body) on ``conn`` (kept alive) or a fresh connection."""
+    own = conn is None
+    conn = conn or http.client.HTTPConnection("127.0.0.1", db.port, timeout=10)
+    data = body if isinstance(body, (bytes, type(None))) else json.dumps(body).encode()
+    conn.request(method, path, body=data, headers=dict(headers or {}))
+    resp = conn.getresponse()
+    raw = resp.read()
+    if own:
+        conn.close()
+    return resp.status, (json.loads(raw) if raw else None)
+
+
+def nested(depth, leaf=1):
+    value = leaf
+    for i in range(depth):
+        value = {f"k{i}": value}
+    return value
+
+
+# ---- 1. no 5xx under any mix of concurrent methods ------------------------------------------------
+
+def _mixed_worker(db, seed, statuses, answers):
+    rnd, conn = random.Random(seed), http.client.HTTPConnection("127.0.0.1", db.port, timeout=20)
+    big = {f"k{i}": {"v": i, "w": [i, i + 1]} for i in range(150)}
+    for n in range(60):
+        method = rnd.choice(["GET", "PUT", "PATCH", "POST", "DELETE", "PATCH"])
+        if method == "PUT":
+            status, body = request(db, "PUT", "/robots/clmr-01/o.json", big, OWNER, conn)
+            answers.append(body == json.loads(json.dumps(big)))
+        elif method == "PATCH":
+            change = {f"k{rnd.randrange(300)}": n}
+            status, _ = request(db, "PATCH", "/robots/clmr-01/o.json", change, OWNER, conn)
+        elif method == "POST":
+            status, _ = request(db, "POST", "/robots/clmr-01/log.json", {"n": n}, OWNER, conn)
+        elif method == "DELETE":
+            where = f"/robots/clmr-01/o/k{rnd.randrange(300)}.json"
+            status, _ = request(db, "DELETE", where, None, OWNER, conn)
+        else:
+            status, _ = request(db, "GET", "/robots/clmr-01.json", None,
+                                dict(OWNER, **{"X-Firebase-ETag": "true"}), conn)
+        statuses.append(status)
+    conn.close()
+
+
+def test_concurrent_methods_on_one_object_never_answer_5xx(rtdb):
+    streams = []
+    for _ in range(2):                                        # streaming readers of the same object
+        conn = http.client.HTTPConnection("127.0.0.1", rtdb.port, timeout=20)
+        conn.request("GET", "/robots/clmr-01.json", headers=dict(OWNER, Accept="text/event-stream"))
+        streams.append(conn.getresponse())
+    statuses, answers = [], []
+    threads = [threading.Thread(target=_mixed_worker, args=(rtdb, s, statuses, answers)) for s in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(80)
+    assert len(statuses) == 8 * 60
+    assert set(statuses) <= {200, 204}, sorted(set(statuses))
+    assert answers and all(answers)                           # each PUT answered with what it wrote
+    assert rtdb.stats["internal_errors"] == 0
+    for resp in streams:
+        assert resp.fp.readline().startswith(b"event: put")
+        resp.close()
+
+
+# ---- 2. depth -------------------------------------------------------------------------------------
+
+def test_writes_deeper_than_32_levels_are_refused_and_reads_keep_working(rtdb):
+    base = "/robots/clmr-01"                                  # 2 levels
+    assert request(rtdb, "PUT", base + "/d.json", nested(MAX_DEPTH - 3), OWNER)[0] == 200
+    assert request(rtdb, "PUT", base + "/e.json", nested(MAX_DEPTH - 2), OWNER)[0] == 400
+    assert request(rtdb, "PATCH", base + ".json", {"f/g": nested(MAX_DEPTH - 3)}, OWNER)[0] == 400
+    deep_path = "/" + "/".join(f"p{i}" for i in range(MAX_DEPTH + 1)) + ".json"
+    assert request(rtdb, "PUT", deep_path, 1, OWNER)[0] == 400
+    for depth in (500, 900, 100_000):                         # the issue's depths, and past the parser's
+        status, body = request(rtdb, "PUT", base + "/x.json", b"[" * depth + b"]" * depth, OWNER)
+        assert status == 400 and "error" in body
+    status, body = request(rtdb, "GET", "/robots.json", None, OWNER)
+    assert status == 200 and set(body["clmr-01"]) == {"d"}
+    assert rtdb.stats["internal_errors"] == 0
+
+
+def test_the_sdk_sees_a_too_deep_write_as_a_firebase_error(rtdb):
+    app = firebase_admin.initialize_app(options={"databaseURL": rtdb.database_url()}, name="deep")
+    try:
+        with pytest.raises(exceptions.InvalidArgumentError):
+            fdb.reference("/robots/clmr-01/x", app=app).set(nested(40))
+        assert fdb.reference("/robots", app=app).get() is None
+    finally:
+        firebase_admin.delete_app(app)
+
+
+def test_a_journal_with_a_too_deep_value_is_cut_at_load_counted_and_logged(tmp_path, caplog):
+    path = tmp_path / "old.jsonl"
+    snapshot = {"robots": {"clmr-01": {"status": {"x": 1}, "deep": nested(900)}}}
+    lines = [{"op": "put", "path": "/", "data": snapshot},
+             {"op": "put", "path": "/robots/clmr-02/deep", "data": nested(40)}]
+    path.write_text("".join(json.dumps(line) + "\n" for line in lines))
+    with caplog.at_level(logging.WARNING, logger="clmr.rtdb"), start(data=path, allow_owner=True) as db:
+        status, body = request(db, "GET", "/robots.json", None, OWNER)
+        assert status == 200 and body["clmr-01"]["status"] == {"x": 1}
+        assert db.database.truncated_values == 2 and db.database.skipped_journal_lines == 0
+        assert "deeper than 32 levels" in caplog.text
+        depth, node = 0, body
+        while isinstance(node, dict):                         # what is left is within the limit
+            node, depth = next(iter(node.values())), depth + 1
+        assert depth <= MAX_DEPTH
+
+
+# ---- 3. short bodies ------------------------------------------------------------------------------
+
+def _raw(db, data, half_close=True):
+    with socket.create_connection(("127.0.0.1", db.port), timeout=5) as s:
+        s.sendall(data)
+        if half_close:
+            s.shutdown(socket.SHUT_WR)
+        out = b""
+        while chunk := s.recv(65536):
+            out += chunk
+        return out
+
+
+@pytest.mark.parametrize("body", [
+    b"Content-Length: 6\r\n\r\n123",
+    b"Transfer-Encoding: chunked\r\n\r\n6\r\n123",
+    b"Transfer-Encoding: chunked\r\n\r\n3\r\n123\r\n",
+])
+def test_a_body_shorter_than_announced_is_refused_and_stores_nothing(rtdb, body):
+    token = rtdb.device_token("clmr-01")
+    reply = _raw(rtdb, f"PUT /robots/clmr-01/a.json?auth={token} HTTP/1.1\r\nHost: x\r\n".encode() + body)
+    assert reply == b"" or reply.startswith(b"HTTP/1.1 400"), reply[:80]
+    assert request(rtdb, "GET", "/robots.json", None, OWNER) == (200, None)
+
+
+# ---- 4. empty writes are authorised and change nothing ------------------------------------------
+
+def test_empty_and_refused_writes_leave_data_and_journal_unchanged(rtdb, tmp_path):
+    journal = tmp_path / "rtdb.jsonl"
+    dev, reader = rtdb.device_token("clmr-01"), rtdb.reader_token
+    assert request(rtdb, "PUT", f"/robots/clmr-01/s.json?auth={dev}", {"x": 1})[0] == 200
+    size = journal.stat().st_size
+    for _ in range(50):
+        assert request(rtdb, "PATCH", "/robots/clmr-01.json", {})[0] == 401
+        assert request(rtdb, "PATCH", f"/robots/clmr-01.json?auth={reader}", {})[0] == 401
+        assert request(rtdb, "PATCH", f"/robots/clmr-02.json?auth={dev}", {})[0] == 401
+        assert request(rtdb, "DELETE", "/robots/clmr-01/none.json")[0] == 401
+    assert request(rtdb, "PATCH", f"/robots/clmr-01.json?auth={dev}", {})[0] == 200     # allowed no-op
+    assert request(rtdb, "DELETE", f"/robots/clmr-01/none.json?auth={dev}")[0] == 200  # nothing there
+    assert journal.stat().st_size == size
+    assert request(rtdb, "GET", "/robots.json", None, OWNER) == (200, {"clmr-01": {"s": {"x": 1}}})
+
+
+# ---- 6. resources ---------------------------------------------------------------------------------
+
+def _wait(predicate, timeout=5.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.02)
+    return predicate()
+
+
+def test_connections_beyond_the_cap_are_refused_counted_and_the_server_recovers():
+    with start(config=RtdbConfig(max_connections=4)) as db:
+        idle = [socket.create_connection(("127.0.0.1", db.port), timeout=5) for _ in range(4)]
+        assert _wait(lambda: db._server.open_connections == 4)
+        with socket.create_connection(("127.0.0.1", db.port), timeout=5) as extra:
+            assert extra.recv(100).startswith(b"HTTP/1.1 503")
+        assert db.stats["refused_connections"] == 1
+        for s in idle:
+            s.close()
+        assert _wait(lambda: db._server.open_connections == 0)
+        assert request(db, "GET", f"/robots.json?auth={db.reader_token}") == (200, None)
+
+
+@pytest.mark.parametrize("part", ["headers", "body"])
+def test_a_dripping_client_is_cut_after_the_request_timeout(part):
+    with start(config=RtdbConfig(request_timeout_s=0.5)) as db:
+        head = f"PUT /robots/clmr-01/a.json?auth={db.device_token('clmr-01')} HTTP/1.1\r\n"
+        data = (head + "Host: x\r\nX-Pad: " + "a" * 100).encode() if part == "headers" else \
+            (head + "Host: x\r\nContent-Length: 1000\r\n\r\n").encode() + b"1" * 100
+        with socket.create_connection(("127.0.0.1", db.port), timeout=5) as s:
+            t0, closed = time.monotonic(), False
+            for byte in data:                                 # one byte every 20 ms: 2 s in all
+                try:
+                    s.sendall(bytes([byte]))
+                except OSError:
+                    closed = True
+                    break
+                time.sleep(0.02)
+            s.settimeout(3)
+            try:
+                closed = closed or s.recv(100) == b""
+            except OSError:
+                closed = True
+            assert closed and time.monotonic() - t0 < 4
+        assert db.stats["timeouts"] >= 1
+
+
+def test_an_idle_kept_alive_connection_is_closed():
+    with start(config=RtdbConfig(idle_timeout_s=0.3)) as db:
+        conn = http.client.HTTPConnection("127.0.0.1", db.port, timeout=5)
+        assert request(db, "GET", f"/robots.json?auth={db.reader_token}", conn=conn)[0] == 200
+        assert _wait(lambda: db._server.open_connections == 0, 3)
+        assert db.stats["idle_closed"] == 1 and db.stats["timeouts"] == 0
+
+
+def test_a_stream_that_is_never_read_is_dropped_not_buffered():
+    cfg = RtdbConfig(max_listener_bytes=256 << 10, stream_send_timeout_s=1.0)
+    with start(config=cfg, allow_owner=True) as db:
+        s = socket.socket()
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        s.connect(("127.0.0.1", db.port))
+        s.sendall(f"GET /robots.json?auth={db.reader_token} HTTP/1.1\r\nHost: x\r\n"
+                  "Accept: text/event-stream\r\n\r\n".encode())     # and never reads
+        assert _wait(lambda: db.stats["streams"] == 1)
+        blob = "x" * 20_000
+        for i in range(200):                                  # 4 MB of events for it
+            assert request(db, "PUT", f"/robots/clmr-01/v{i % 5}.json", blob, OWNER)[0] == 200
+        assert _wait(lambda: db.stats["dropped_streams"] == 1, 10)
+        assert _wait(lambda: not db.database._listeners)
+        s.close()
+
+
+# ---- 7. latency -----------------------------------------------------------------------------------
+
+def test_a_kept_alive_small_get_has_no_delayed_ack_stall(rtdb):
+    conn = http.client.HTTPConnection("127.0.0.1", rtdb.port, timeout=5)
+    request(rtdb, "PUT", "/robots/clmr-01/status.json", {"x": 1}, OWNER, conn)
+    times = []
+    for _ in range(100):
+        t0 = time.perf_counter()
+        assert request(rtdb, "GET", "/robots/clmr-01/status.json", None, OWNER, conn)[0] == 200
+        times.append(time.perf_counter() - t0)
+    conn.close()
+    assert statistics.median(times) < 0.02                   # the two-packet reply stalled 44 ms
+
+
+# ---- 8. durability modes --------------------------------------------------------------------------
+
+def test_fsync_modes(tmp_path):
+    with start(data=tmp_path / "a.jsonl", config=RtdbConfig(fsync="always"), allow_owner=True) as db:
+        for i in range(5):
+            request(db, "PUT", f"/a/{i}.json", i, OWNER)
+        assert db.database.fsyncs == 5
+    with start(data=tmp_path / "b.jsonl", config=RtdbConfig(fsync="batch", fsync_period_s=0.05),
+               allow_owner=True) as db:
+        for i in range(5):
+            request(db, "PUT", f"/a/{i}.json", i, OWNER)
+        assert _wait(lambda: 1 <= db.database.fsyncs < 5)
+    with start(data=tmp_path / "c.jsonl", config=RtdbConfig(fsync="never"), allow_owner=True) as db:
+        request(db, "PUT", "/a.json", 1, OWNER)
+        time.sleep(0.1)
+        assert db.database.fsyncs == 0
