@@ -90,9 +90,9 @@ def main(argv=None):
                                 description="the ESP32 telemetry forwarder on a host")
     p.add_argument("--config", help="JSON file with the device's config keys (config.example.json)")
     p.add_argument("--serial", help="serial port (the SIL device's telemetry pty, or the Mega's Serial1)")
-    p.add_argument("--baud", type=int, help="baud rate (default 500000)")
+    p.add_argument("--baud", type=int, help="baud rate (default %d)" % fwd_config.TABLES["serial"]["baud"])
     p.add_argument("--database-url", help="database base URL (https://... or http://127.0.0.1:PORT)")
-    p.add_argument("--robot", help="robot id (default clmr-01)")
+    p.add_argument("--robot", help="robot id (default %s)" % fwd_config.DEFAULT_ROBOT_ID)
     p.add_argument("--parent", type=int, default=0,
                    help="stop (after the drain) when the process with this pid is no longer our parent")
     args = p.parse_args(argv)

@@ -34,24 +34,26 @@ def configure(parser: argparse.ArgumentParser) -> None:
         choices=MODES,
         default=None,
         help="paper: reference velocities straight to the controller; "
-        "tracking: pose-tracking outer loop corrects them (default paper)",
+        f"tracking: pose-tracking outer loop corrects them (default {d.mode})",
     )
-    parser.add_argument("--scenario", choices=SCENARIOS, default=None, help="default ideal")
+    parser.add_argument("--scenario", choices=SCENARIOS, default=None, help=f"default {d.scenario}")
     parser.add_argument(
         "--disturbance-channels",
         dest="channels",
         choices=CHANNELS,
         default=None,
-        help="both: literal Sec. 4.2 reading; drive: drive channel only (default)",
+        help=f"both: literal Sec. 4.2 reading; drive: drive channel only (default {d.channels})",
     )
     parser.add_argument(
         "--rate",
         default=None,
-        help="'continuous' (controller per RK4 stage, default) or a rate in Hz (zero-order hold)",
+        help="'continuous' (controller per RK4 stage) or a rate in Hz (zero-order hold); default "
+        + ("continuous" if d.rate_hz == 0 else f"{d.rate_hz:g}"),
     )
-    parser.add_argument("--dt", type=float, default=None, help="RK4 step in s (default 0.001)")
-    parser.add_argument("--duration", type=float, default=None, help="simulated time in s (default 25)")
-    parser.add_argument("--seed", type=int, default=None, help="disturbance seed (default 0)")
+    parser.add_argument("--dt", type=float, default=None, help=f"RK4 step in s (default {d.dt:g})")
+    parser.add_argument("--duration", type=float, default=None,
+                        help=f"simulated time in s (default {d.duration:g})")
+    parser.add_argument("--seed", type=int, default=None, help=f"disturbance seed (default {d.seed})")
     parser.add_argument(
         "--seeds",
         type=int,

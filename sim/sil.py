@@ -25,6 +25,7 @@ from jetson.config import ConfigError, validate
 from jetson.runtime.cli import add_run_arguments, execute, overrides_from_args
 from jetson.runtime.rates import runtime_rates
 from jetson.runtime.robot_config import RobotConfig, load_robot_config, robot_config
+from protocol.database import DEFAULT_ROBOT_ID
 
 SIL_DURATION_S = 25.0  # Section 4
 # The one definition of a SIL run's priorities: the device (its [device.scheduling], applied by
@@ -138,7 +139,7 @@ def start_plant(cfg: RobotConfig, args: argparse.Namespace) -> Any:
 
 
 WEB_DIR = Path(__file__).resolve().parents[1] / "web"
-ROBOT_ID = "clmr-01"
+ROBOT_ID = DEFAULT_ROBOT_ID  # the database layout's (protocol/database.py)
 TELEMETRY_START_TIMEOUT_S = 15.0
 
 

@@ -1,10 +1,13 @@
-"""The tree passes `ruff check` (rules in pyproject.toml) and the generated codecs are current."""
+"""The tree passes `ruff check` (rules in pyproject.toml) and every generated file is current: the
+protocol's (`python -m protocol.gen`) and the configuration documents (`python -m sim.gen_config`)."""
 
 from __future__ import annotations
 
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -15,7 +18,8 @@ def test_ruff_check_passes():
     assert run.returncode == 0, run.stdout + run.stderr
 
 
-def test_generated_protocol_files_are_current():
-    run = subprocess.run([sys.executable, "-m", "protocol.gen", "--check"], cwd=ROOT,
+@pytest.mark.parametrize("generator", ["protocol.gen", "sim.gen_config"])
+def test_generated_files_are_current(generator):
+    run = subprocess.run([sys.executable, "-m", generator, "--check"], cwd=ROOT,
                          capture_output=True, text=True, timeout=120)
     assert run.returncode == 0, run.stdout + run.stderr

@@ -26,12 +26,13 @@ from pathlib import Path
 from typing import Any
 
 from jetson.config import ConfigError, load_toml, to_mapping
+from jetson.config_doc import field_range
 from jetson.control import NAMES
 from jetson.reference import TRAJECTORIES, make_trajectory
 from jetson.runtime.console import HELP, Console
 from jetson.runtime.robot_config import RobotConfig, load_robot_config
 from jetson.runtime.runner import Progress, Runtime
-from jetson.runtime.settings import risky_settings
+from jetson.runtime.settings import LoopConfig, risky_settings
 from jetson.runtime.summary import format_summary
 
 # exit codes of clmr run / clmr sil
@@ -46,7 +47,8 @@ def add_run_arguments(p: argparse.ArgumentParser, *, default_duration: float | N
     p.add_argument("--duration", type=float, default=default_duration,
                    help="seconds of tracked reference (0: until Ctrl-C; default: loop.duration_s"
                         + (f", {default_duration:g} here" if default_duration else "") + ")")
-    p.add_argument("--rate", type=float, default=None, help="control rate in Hz (loop.rate_hz, 1..1000)")
+    p.add_argument("--rate", type=float, default=None,
+                   help=f"control rate (loop.rate_hz, {field_range(LoopConfig, 'rate_hz')})")
     p.add_argument("--controller", choices=NAMES, default=None, help="controller (controller.name)")
     p.add_argument("--trajectory", choices=TRAJECTORIES, default=None, help="reference.trajectory")
     p.add_argument("--mode", choices=("tracking", "velocity"), default=None,

@@ -5,7 +5,8 @@ table of gains per controller, e.g. ``[controller.adaptive-nftsmc]``) -> :mod:`j
 ``[tracking]`` -> :class:`jetson.reference.TrackingGains` (its wheelbase and steering limit are
 taken from ``[robot]``, never given twice); ``[motors]``/``[encoders]`` -> :mod:`jetson.motor`;
 the runtime's own sections -> :mod:`jetson.runtime.settings`. ``[device]`` is the SIL device's
-and is only checked by it.
+and is only checked by it. The defaults are the code's (``robot_config({})``); the packaged
+robot.toml is a template generated from them (:mod:`jetson.runtime.robot_template`).
 """
 
 from __future__ import annotations
@@ -21,6 +22,11 @@ from jetson.dynamics import RobotParams
 from jetson.motor import EncodersConfig, MotorsConfig, load_encoders, load_motors
 from jetson.reference import TrackingGains
 from jetson.runtime.settings import RuntimeSections, read_robot_toml, runtime_sections
+
+# The robot's one departure from the controllers' defaults (jetson.control.gains, the paper's, which
+# the simulator uses): Eq. 33's e_dot, a backward difference of velocities from quantised encoder
+# counts, is low-passed on hardware. A [controller.<name>.limits] table of the file wins.
+HARDWARE_GAINS = {"limits": {"edot_filter_tau": 0.005}}  # s
 
 
 @dataclass(frozen=True)
@@ -47,7 +53,10 @@ def _controller(table: Mapping[str, Any] | None, name: str | None) -> tuple[str,
     name = name or choice.name
     if name not in NAMES:
         raise ConfigError(f"controller {name!r} is unknown (one of {', '.join(NAMES)})")
-    return name, gains_from_mapping(name, per.get(name), f"controller.{name}")
+    table = per.get(name) or {}
+    if not isinstance(table, Mapping):
+        raise ConfigError(f"controller.{name}: expected a table")
+    return name, gains_from_mapping(name, merge_tables(HARDWARE_GAINS, table), f"controller.{name}")
 
 
 def _tracking(table: Mapping[str, Any] | None, robot: RobotParams) -> TrackingGains:

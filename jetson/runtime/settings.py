@@ -16,12 +16,19 @@ from pathlib import Path
 from typing import Any
 
 from jetson.config import ConfigError, bounded, from_mapping, load_toml
+from jetson.motor import MotorsConfig, steer_actuator
 from jetson.reference import TRAJECTORIES
 
 DEFAULT_ROBOT_TOML = Path(__file__).resolve().parent.parent / "robot.toml"
 SOURCES = ("trajectory", "udp", "none")
 RISKY_WATCHDOG_MS = 250  # the motors run on this long after the host dies
 RISKY_DEAD_AFTER_MS = 1000  # a dead link is noticed only after this long
+# The steering-rate trip sits this far above the fastest slew the steering can make: its no-load
+# speed at full duty on a full pack (21 rad/s for the default motors on 12.6 V, a charged 3S LiPo).
+# A saturated slew must never trip; a rate well beyond it is a sensor, wiring or model fault.
+TRIP_MARGIN = 1.5
+FULL_PACK_V = 12.6
+STEER_TOP_RATE = steer_actuator(MotorsConfig()).top_rate(FULL_PACK_V)  # rad/s
 
 
 @dataclass(frozen=True)
@@ -68,8 +75,10 @@ class SupervisorConfig:
 
     feedback_stale_ms: float = bounded(100.0, 1.0, 5000.0, unit="ms", doc="largest feedback age while armed")
     max_speed: float = bounded(2.5, 0.0, 50.0, lo_open=True, unit="m/s", doc="|v| above this trips")
-    max_steer_rate: float = bounded(20.0, 0.0, 1000.0, lo_open=True, unit="rad/s",
-                                    doc="|omega| above this trips")
+    max_steer_rate: float = bounded(round(TRIP_MARGIN * STEER_TOP_RATE, 1), 0.0, 1000.0, lo_open=True,
+                                    unit="rad/s", doc=f"|omega| above this trips ({TRIP_MARGIN:g} x the "
+                                    f"steering's no-load slew, {STEER_TOP_RATE:.3g} rad/s on a full "
+                                    f"{FULL_PACK_V:g} V pack: a saturated slew never trips)")
     steer_trip_margin_deg: float = bounded(5.0, 0.0, 45.0, unit="deg",
                                            doc="|delta| past robot.delta_max_deg + this trips")
     min_battery_v: float = bounded(0.0, 0.0, 100.0, unit="V",

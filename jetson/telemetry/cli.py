@@ -23,7 +23,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--database-url", help="https://... (Firebase) or http://127.0.0.1:PORT (clmr rtdb); "
                                                "default http://127.0.0.1:9000")
-    common.add_argument("--robot", help="robot id (default clmr-01)")
+    common.add_argument("--robot", help=f"robot id (default {TelemetrySource().robot})")
     common.add_argument("--credentials",
                         help="service-account JSON (default: $GOOGLE_APPLICATION_CREDENTIALS)")
     common.add_argument("--config", type=Path, help="TOML file with a [telemetry] table (same keys)")

@@ -16,6 +16,7 @@ from pathlib import Path
 from urllib.parse import parse_qs, urlsplit
 
 from jetson.config import bounded
+from protocol.database import DEFAULT_ROBOT_ID
 
 CREDENTIALS_ENV = "GOOGLE_APPLICATION_CREDENTIALS"
 EMULATOR_ENV = "FIREBASE_DATABASE_EMULATOR_HOST"
@@ -31,7 +32,7 @@ class TelemetrySource:
 
     database_url: str = bounded("http://127.0.0.1:9000",
                                 doc="https://... (Firebase) or http://host:port (local)")
-    robot: str = bounded("clmr-01", doc="robot id: /robots/{robot}")
+    robot: str = bounded(DEFAULT_ROBOT_ID, doc="robot id: /robots/{robot}")
     credentials: str = bounded("", doc="service-account JSON (default: $GOOGLE_APPLICATION_CREDENTIALS)")
     timeout_s: float = bounded(10.0, 0.1, 600.0, unit="s", doc="HTTP timeout of one request")
 

@@ -27,6 +27,8 @@ import threading
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 
+from protocol.database import DEFAULT_ROBOT_ID
+
 from . import tokens as _tokens
 from .rules import Rules, RulesError
 from .server import OWNER_TOKEN, RtdbConfig, RtdbHttpServer
@@ -112,7 +114,7 @@ class RunningDatabase:
 
 
 def start(data: str | os.PathLike | None = None, rules: str | os.PathLike | Rules | None = None,
-          host: str | None = None, port: int | None = None, robots: Iterable[str] = ("clmr-01",),
+          host: str | None = None, port: int | None = None, robots: Iterable[str] = (DEFAULT_ROBOT_ID,),
           token_file: str | os.PathLike | None = None, config: RtdbConfig | None = None,
           allow_owner: bool | None = None, cors_origins: Iterable[str] | None = None,
           accounts: Iterable[Account] = ()) -> RunningDatabase:

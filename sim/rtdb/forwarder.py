@@ -30,6 +30,8 @@ import threading
 from pathlib import Path
 from typing import Any
 
+from protocol.database import DEFAULT_ROBOT_ID
+
 FORWARDER_DIR = Path(__file__).resolve().parents[2] / "esp32"
 HOST_SCRIPT = FORWARDER_DIR / "fwd_host.py"
 TOKEN_ENV = "CLMR_FORWARDER_TOKEN"
@@ -73,7 +75,7 @@ class ForwarderProcess:
         return {}
 
 
-def start_forwarder(serial_port: str, database_url: str, token: str, robot: str = "clmr-01",
+def start_forwarder(serial_port: str, database_url: str, token: str, robot: str = DEFAULT_ROBOT_ID,
                     ready_timeout_s: float = 10.0, **settings: Any) -> ForwarderProcess:
     """Start the forwarder on ``serial_port`` and return once it has opened the port.
 

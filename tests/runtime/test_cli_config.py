@@ -23,8 +23,10 @@ def test_packaged_robot_toml_covers_every_section_and_loads():
     assert cfg.controller == "adaptive-nftsmc" and cfg.gains.k1 == 50.0  # Table 3
     assert cfg.tracking.L == cfg.robot.L  # one definition of the wheelbase
     assert cfg.runtime.loop.rate_hz == 100.0
-    # jetson/motor.py is the one definition of the motor and encoder defaults: the file restates none
-    assert doc["motors"] == {} and doc["encoders"] == {}
+    # jetson/motor.py is the one definition of the motor and encoder defaults: the template shows
+    # its keys (generated from it, tests/runtime/test_config_doc.py) and loads to exactly them
+    assert set(doc["motors"]) == {"wheel_radius_m", "drive", "steer"}
+    assert set(doc["encoders"]) == {"drive", "steer", "steer_sensor"}
     assert cfg.motors == MotorsConfig() and cfg.encoders == EncodersConfig()
 
 

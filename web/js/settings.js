@@ -1,12 +1,13 @@
 // Connection settings: database URL, namespace, robot id, auth token, display options.
 // Sources, later ones winning: defaults < localStorage (only if the user ticked "remember") < address.
 // Nothing here is ever written into the repo: tokens live in the browser only.
+import { DEFAULT_ROBOT_ID } from "./protocol_flags.js";
 import { isKey } from "./rtdb.js";
 
 export const DEFAULTS = Object.freeze({
   db: "http://127.0.0.1:9000", // `clmr rtdb` on loopback; a real project: https://<name>.firebaseio.com
   ns: "", // namespace query parameter (`?ns=`), needed by a local server that hosts several databases
-  robot: "clmr-01",
+  robot: DEFAULT_ROBOT_ID, // the database layout's default (protocol/database.py)
   auth: "", // database secret or ID token, sent as `?auth=`
   stale: 3, // seconds without a new sample before the data is called stale
   window: 60, // seconds of samples kept in the live charts
