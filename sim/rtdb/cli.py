@@ -13,7 +13,6 @@ import sys
 import threading
 
 from jetson.config import ConfigError, from_mapping, load_toml
-from protocol.database import DEFAULT_ROBOT_ID
 
 from . import DEFAULT_RULES, PortUnavailable, start
 from .rules import RulesError
@@ -32,7 +31,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rules", default=str(DEFAULT_RULES),
                         help="security rules JSON (default: the project's esp32/database.rules.json)")
     parser.add_argument("--robot", action="append", dest="robots",
-                        help=f"robot id that gets a device token (repeatable; default {DEFAULT_ROBOT_ID})")
+                        help="robot id that gets a device token (repeatable; default clmr-01)")
     parser.add_argument("--tokens", help="private JSON file of fixed tokens {\"<token>\": {\"uid\": ...}}")
     parser.add_argument("--tokens-out",
                         help="write the generated tokens here (mode 0600) for other processes")
@@ -103,6 +102,8 @@ def _port_message(exc: PortUnavailable) -> str:
 def main(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    done = threading.Event()          # before the address is printed: a SIGTERM right after it still saves
+    signal.signal(signal.SIGTERM, lambda *_: done.set())
     try:
         table = load_toml(args.config).get("rtdb", {}) if args.config else {}
         table = dict(table)
@@ -114,7 +115,7 @@ def main(args: argparse.Namespace) -> int:
         table.update(_flag_settings(args))
         accounts = _accounts(args)
         config = from_mapping(RtdbConfig, table, "rtdb")
-        db = start(data=args.data, rules=args.rules, robots=args.robots or [DEFAULT_ROBOT_ID],
+        db = start(data=args.data, rules=args.rules, robots=args.robots or ["clmr-01"],
                    token_file=args.tokens, config=config, accounts=accounts)
     except PortUnavailable as exc:
         print(_port_message(exc), file=sys.stderr)
@@ -133,8 +134,6 @@ def main(args: argparse.Namespace) -> int:
     if not args.quiet:
         for name, token in db.tokens.items():
             print(f"token {name}: {token}", flush=True)
-    done = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: done.set())
     try:
         done.wait()
     except KeyboardInterrupt:
