@@ -13,7 +13,6 @@ from __future__ import annotations
 import dataclasses
 import multiprocessing
 import queue
-import re
 import subprocess
 import sys
 import tempfile
@@ -24,6 +23,7 @@ from pathlib import Path
 
 from sim.device.config import DeviceConfig
 from sim.device.firmware import Outputs
+from sim.device.fw_headers import ADC_COUNTS, ADC_REF_MV, F_CPU_HZ, HOST_BAUD, pin_map  # noqa: F401  (re-exported)
 from sim.device.plant import Plant
 from sim.device.process import close_quietly, wait_or_kill
 
@@ -31,18 +31,6 @@ ARDUINO_DIR = Path(__file__).resolve().parent.parent / "arduino"
 BUILD_DIR = ARDUINO_DIR / "build"
 ELF = BUILD_DIR / "clmr_firmware.elf"
 HARNESS = BUILD_DIR / "pil_harness"
-F_CPU_HZ = 16_000_000
-HOST_BAUD = 1_000_000  # the firmware's Serial rate (hal.h kHostBaud); a pty ignores it
-PINS_H = ARDUINO_DIR / "clmr_firmware" / "src" / "pins.h"
-
-
-def pin_map(path: Path = PINS_H) -> dict[str, int]:
-    """The firmware's pin map (its one definition, pins.h): ``CLMR_X = value`` -> ``{"X": value}``."""
-    text = path.read_text(encoding="utf-8")
-    out = {}
-    for name, value in re.findall(r"CLMR_(\w+)\s*=\s*('.'|\d+)", text):
-        out[name] = ord(value[1]) if value.startswith("'") else int(value)
-    return out
 
 
 class HarnessError(RuntimeError):
@@ -387,8 +375,8 @@ class FirmwarePlant:
 
 
 def _adc_mv(raw: int) -> int:
-    """Millivolts at a 10-bit ADC input (5 V reference) that read ``raw``; 0xFFFF (none) -> 0."""
-    return 0 if raw == 0xFFFF else int(raw * 5000 / 1024)
+    """Millivolts at an ADC input (pins.h: 10 bits of 5 V) that read ``raw``; 0xFFFF (none) -> 0."""
+    return 0 if raw == 0xFFFF else int(raw * ADC_REF_MV / ADC_COUNTS)
 
 
 def _serve(dcfg: DeviceConfig, conn, kwargs: dict) -> None:

@@ -508,7 +508,7 @@ int main(int argc, char **argv) {
   if (!avr) return 1;
   avr_init(avr);
   avr_load_firmware(avr, &fw);
-  avr->avcc = avr->vcc = avr->aref = 5000;
+  avr->avcc = avr->vcc = avr->aref = CLMR_ADC_REF_MV;
   avr->log = LOG_WARNING;
 
   /* Idle sleep: simavr's default sleep callback usleep()s the slept time; the harness paces

@@ -18,6 +18,15 @@ from jetson.dynamics import RobotParams
 from jetson.motor import EncodersConfig, MotorsConfig, load_encoders, load_motors
 from sim.disturbance import CHANNELS, DisturbanceConfig
 
+from .fw_headers import (
+    BATTERY_ADC_STEP_MV,
+    FW_VERSION,
+    LOW_BATTERY_MV,
+    MCU_TX_RING_BYTES,
+    RELAY_BAUD,
+    UNDERVOLTAGE_MV,
+)
+
 
 @dataclass(frozen=True)
 class BatteryParams:
@@ -30,8 +39,9 @@ class BatteryParams:
     internal_ohm: float = bounded(0.06, 0.0, 10.0, unit="ohm", doc="internal resistance (sag under load)")
     quiescent_a: float = bounded(0.25, 0.0, 20.0, unit="A", doc="electronics' draw")
     sense_noise_mv: float = bounded(15.0, 0.0, 1000.0, unit="mV", doc="battery-sense noise (std dev)")
-    sense_lsb_mv: float = bounded(5000.0 * 3.0 / 1024.0, 0.0, 1000.0, unit="mV",
-                                  doc="battery-sense ADC step (10 bits of 5 V, 1:3 divider); 0 = exact")
+    sense_lsb_mv: float = bounded(BATTERY_ADC_STEP_MV, 0.0, 1000.0, unit="mV",
+                                  doc="battery-sense ADC step (pins.h: 10 bits of 5 V, 1:3 divider); "
+                                      "0 = exact")
 
 
 @dataclass(frozen=True)
@@ -99,32 +109,35 @@ class WireParams:
     """``[device.wire]``: optional wire-time emulation of the USB-serial and Serial1 links."""
 
     baud: int = bounded(0, 0, 4_000_000, unit="baud", doc="host link bit rate (0 = no wire time, like a pty; "
-                        "the board runs 1 000 000): with it, the MCU's 127-byte transmit ring can overflow")
+                        "the board runs 1 000 000): with it, the MCU's "
+                        f"{MCU_TX_RING_BYTES}-byte transmit ring can overflow")
     bits_per_byte: int = bounded(10, 8, 12, doc="start + 8 data + stop (+ parity)")
     usb_frame_us: float = bounded(0.0, 0.0, 100_000.0, unit="us",
                                   doc="USB-serial bridge: bytes move only at these frame boundaries, both "
                                       "ways (full speed: 1000; 0 = off)")
-    relay_baud: int = bounded(500_000, 0, 4_000_000, unit="baud",
-                              doc="Serial1 to the ESP32 (the firmware's 500 kbaud): a frame that does not "
-                                  "fit the 127-byte transmit ring is dropped (0 = unlimited)")
+    relay_baud: int = bounded(RELAY_BAUD, 0, 4_000_000, unit="baud",
+                              doc="Serial1 to the ESP32 (the firmware's rate, hal.h): a frame that does not "
+                                  f"fit the {MCU_TX_RING_BYTES}-byte transmit ring is dropped "
+                                  "(0 = unlimited)")
 
 
 @dataclass(frozen=True)
 class FirmwareParams:
     """``[device.firmware]``: what the emulated firmware reports and its limits."""
 
-    fw_major: int = bounded(0, 0, 255)
-    fw_minor: int = bounded(1, 0, 255)
-    fw_patch: int = bounded(0, 0, 255)
+    fw_major: int = bounded(FW_VERSION[0], 0, 255, doc="the firmware's version (fw_config.h)")
+    fw_minor: int = bounded(FW_VERSION[1], 0, 255)
+    fw_patch: int = bounded(FW_VERSION[2], 0, 255)
     build_id: int = bounded(0x51D0_0001, 0, 0xFFFFFFFF, doc="reported in Hello (SIL builds: 0x51D0....)")
     boot_hello: bool = bounded(True, doc="send an unsolicited Hello at boot, as the firmware does")
     reset_on_open: bool = bounded(False, doc="reset the MCU when a host opens the port, as a real Mega "
                                   "does through DTR (seen as the opener's input flush)")
     boot_s: float = bounded(0.1, 0.0, 5.0, unit="s", doc="after such a reset: silent, input ignored, "
                             "motors off for this long (the bootloader), then the boot Hello")
-    low_battery_v: float = bounded(10.8, 0.0, 60.0, unit="V", doc="Status.LOW_BATTERY below this")
-    undervoltage_v: float = bounded(9.9, 0.0, 60.0, unit="V",
-                                    doc="Faults.UNDERVOLTAGE: outputs off below this")
+    low_battery_v: float = bounded(LOW_BATTERY_MV / 1000, 0.0, 60.0, unit="V",
+                                   doc="Status.LOW_BATTERY below this (the firmware's: fw_config.h)")
+    undervoltage_v: float = bounded(UNDERVOLTAGE_MV / 1000, 0.0, 60.0, unit="V",
+                                    doc="Faults.UNDERVOLTAGE: outputs off below this (fw_config.h)")
 
 
 @dataclass(frozen=True)

@@ -38,6 +38,10 @@ plant. The semantics (protocol/PROTOCOL.md, protocol/flags.py):
   while the input is released, clears it; a RESET with the input pressed is ignored. RESET never
   arms: a Command with RESET is not an arming edge and RESET | ENABLE counts as ENABLE held, so
   the motors move again only after a Command without ENABLE, then ENABLE.
+* **Encoders**: invalid quadrature transitions (both channels changing at once) counted since the
+  last Feedback latch ``Faults.DRIVE_ENCODER`` / ``STEER_ENCODER``, detail = how many, at the
+  Feedback. **Relay**: a telemetry frame that does not fit Serial1's ring is dropped and latches
+  ``Faults.RELAY_OVERFLOW``, detail = frames dropped since boot (the caller keeps the ring).
 * **Battery**: ``Status.LOW_BATTERY`` and ``Faults.UNDERVOLTAGE`` below the thresholds (the
   firmware's by default); undervoltage disarms and coasts even under BRAKE and blocks arming.
   Below 1 V the sense is taken as not wired (never an undervoltage), as on the firmware.
@@ -46,9 +50,7 @@ plant. The semantics (protocol/PROTOCOL.md, protocol/flags.py):
 from __future__ import annotations
 
 import math
-import re
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 from protocol import (
@@ -73,32 +75,14 @@ from protocol import (
     TelemetryControl,
     TelemetryState,
 )
+from protocol.messages import DUTY_FULL_SCALE
 
 from .config import FirmwareParams
+from .fw_headers import BATTERY_ABSENT_MV, F_CPU_HZ, FEEDBACK_PERIOD_US, PWM_HZ, WATCHDOG_MS
 
-FIRMWARE_SRC = Path(__file__).resolve().parents[2] / "arduino" / "clmr_firmware" / "src"
-
-
-def firmware_constants(*headers: str) -> dict[str, int]:
-    """The firmware's integer constants, their one definition: ``constexpr T kName = N`` -> ``{kName: N}``."""
-    out: dict[str, int] = {}
-    for h in headers:
-        text = (FIRMWARE_SRC / h).read_text(encoding="utf-8")
-        for decl in re.findall(r"constexpr\s+\w+\s+(k\w+\s*=\s*\w+(?:\s*,\s*k\w+\s*=\s*\w+)*)\s*;", text):
-            for name, value in re.findall(r"(k\w+)\s*=\s*(\d+)", decl):
-                out[name] = int(value)
-    return out
-
-
-_FW = firmware_constants("fw_config.h", "hal.h", "duty.h")
-F_CPU_HZ = _FW["kCpuHz"]
-DUTY_FULL = _FW["kDutyFull"]  # Command duty units: +-10000 = +-100 %
-# The firmware's limits for a Config (outside: clamped), from fw_config.h.
-WATCHDOG_MS = (_FW["kWatchdogMsMin"], _FW["kWatchdogMsMax"])
-FEEDBACK_PERIOD_US = (_FW["kFeedbackUsMin"], _FW["kFeedbackUsMax"])
-PWM_HZ = (_FW["kPwmHzMin"], _FW["kPwmHzMax"])
+DUTY_FULL = DUTY_FULL_SCALE  # Command duty units: +-DUTY_FULL = +-100 % (duty.h's kDutyFull is the same)
 BOOT_CONFIG = Config()  # the firmware's defaults at reset: the message table's defaults
-BATTERY_ABSENT_V = _FW["kBatteryAbsentMv"] * 1e-3  # below: the sense is not wired (fw_config.h)
+BATTERY_ABSENT_V = BATTERY_ABSENT_MV * 1e-3  # below: the sense is not wired (fw_config.h)
 
 
 @dataclass(frozen=True)
@@ -120,6 +104,8 @@ class Sensors:
     battery_mv: int = 0
     steer_sensor: int = 0xFFFF
     steer_at_stop: bool = False
+    drive_errors: int = 0  # invalid quadrature transitions counted since reset (u16, wraps)
+    steer_errors: int = 0
 
 
 @dataclass
@@ -197,6 +183,7 @@ class FirmwareModel:
     drive_units: int = 0
     steer_units: int = 0
     next_feedback_t: float = 0.0
+    enc_errors_seen: tuple[int, int] = (0, 0)  # the encoders' error counts at the last feedback
     boot_t: float = 0.0  # device time of the last reset (micros() restarts there)
     tripped_t: float = -1.0  # device time of the last watchdog trip
     counters: FirmwareCounters = field(default_factory=FirmwareCounters)
@@ -219,6 +206,7 @@ class FirmwareModel:
         """Reset state; the messages sent at boot. ``estop_input`` sets the hardware input (None:
         as it is); pressed at boot, the e-stop starts latched."""
         self.boot_t = self.last_cmd_t = t
+        self.enc_errors_seen = (0, 0)
         self.next_feedback_t = t + self.feedback_period_s
         out: list[Any] = [Log(level=LogLevel.INFO, code=LogCode.BOOT, arg=0)]
         if self.params.boot_hello:
@@ -423,6 +411,18 @@ class FirmwareModel:
             return [*self._disarm(t), *self._fault(FaultCode.UNDERVOLTAGE, t, int(volts * 1000))]
         return []
 
+    def _encoder_faults(self, s: Sensors, t: float) -> list:
+        """DRIVE_ENCODER / STEER_ENCODER when an encoder counted invalid transitions since the last
+        feedback; detail = how many (u16)."""
+        out: list[Any] = []
+        counts = (s.drive_errors & 0xFFFF, s.steer_errors & 0xFFFF)
+        for code, count, seen in zip((FaultCode.DRIVE_ENCODER, FaultCode.STEER_ENCODER), counts,
+                                     self.enc_errors_seen, strict=True):
+            if count != seen:
+                out += self._fault(code, t, (count - seen) & 0xFFFF)
+        self.enc_errors_seen = counts
+        return out
+
     def feedback_due(self, t: float) -> bool:
         return t >= self.next_feedback_t
 
@@ -437,6 +437,7 @@ class FirmwareModel:
             self.next_feedback_t += missed * period
             self.counters.feedback_overruns += missed
         out = self._fault(FaultCode.LOOP_OVERRUN, t, missed) if self.next_feedback_t != scheduled else []
+        out += self._encoder_faults(s, t)
         self.counters.feedbacks += 1
         fb = Feedback(mcu_time_us=self.mcu_time_us(t), drive_count=s.drive_count, steer_count=s.steer_count,
                       last_cmd_seq=self.last_cmd_seq, battery_mv=max(0, min(0xFFFF, s.battery_mv)),

@@ -33,6 +33,7 @@ from sim.plant import rk4_step, steering_stop
 
 from .config import DeviceConfig
 from .firmware import Outputs, Sensors
+from .fw_headers import BATTERY_FILTER_SAMPLES
 
 
 @dataclass(frozen=True)
@@ -55,7 +56,6 @@ class PlantState:
     at_stop: bool
 
 
-BATTERY_FILTER_SAMPLES = 8  # arduino fw_config.h: kBatteryFilterShift = 3 (weight 1/8)
 DISTURBANCE_SPAN_S = 3600.0  # the random sequence is drawn for an hour and repeats after that
 
 
@@ -180,8 +180,8 @@ class Plant:
 
     def _battery_sense_mv(self, true_mv: float) -> float:
         """The firmware's reading: ADC samples (noise, LSB steps) through its first-order filter of
-        weight 1/8, sampled every ~0.2 ms and settled by the time of a feedback: the mean of the
-        last BATTERY_FILTER_SAMPLES samples stands for it."""
+        weight 1/BATTERY_FILTER_SAMPLES (fw_config.h), sampled every ~0.2 ms and settled by the time
+        of a feedback: the mean of the last BATTERY_FILTER_SAMPLES samples stands for it."""
         b = self.cfg.device.battery
         total = 0.0
         for _ in range(BATTERY_FILTER_SAMPLES):

@@ -27,13 +27,13 @@ from protocol import Decoder, Encoder
 
 from .config import DeviceConfig, FaultParams, SchedulingParams, fault_params
 from .firmware import FirmwareModel
+from .fw_headers import MCU_TX_RING_BYTES
 from .link import LinkDirection
 from .plant import Plant
 from .pty_port import PtyPort
 
 IDLE_S = 0.005  # longest sleep without an event (keeps control calls and snapshots responsive)
 TX_BACKLOG_BYTES = 16384  # unsent bytes kept for a host that does not read; beyond this they drop
-MCU_TX_RING_BYTES = 127  # the firmware's USART transmit rings (uart.h kRingBytes = 128, one slot free)
 RX_TAIL_BYTES = 4096  # received bytes without a delimiter kept before they go to the decoder as garbage
 
 
@@ -245,8 +245,8 @@ class Device:
                 self.tx.push(t, self.encoder.encode(m))
 
     def _relay(self, frame: bytes, arrived: float) -> None:
-        """Queue a frame on Serial1 (relay_baud, the firmware's 127-byte ring) at its arrival time:
-        the ring drains in device time, so only a host outrunning Serial1 overflows it."""
+        """Queue a frame on Serial1 (relay_baud, the firmware's ring of MCU_TX_RING_BYTES) at its
+        arrival time: the ring drains in device time, so only a host outrunning Serial1 overflows it."""
         refused = self.relay.counters.overflow
         self.relay.push(arrived, frame)
         if self.relay.counters.overflow != refused:

@@ -2,11 +2,13 @@
 both (`sim.device.firmware.FirmwareModel` and the C++ state machine on the host shim, run by
 `firmware_tests --script`) give the same arming, status, latched faults, echoed command seq,
 bridge outputs (enable, PWM ticks, direction) and Fault messages (code, detail) after every event:
-host frames, e-stop input changes and battery steps (the latched e-stop and RESET, undervoltage
-under BRAKE)."""
+host frames (telemetry to relay too), e-stop input changes, battery steps (the latched e-stop and
+RESET, undervoltage under BRAKE), Serial1's ring filling up (RELAY_OVERFLOW) and encoders counting
+impossible transitions (DRIVE_ENCODER / STEER_ENCODER at the next Feedback)."""
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import random
 import subprocess
@@ -15,7 +17,7 @@ import pytest
 
 import protocol as P
 from sim.device.config import FirmwareParams
-from sim.device.firmware import FirmwareModel, pwm_ticks
+from sim.device.firmware import FirmwareModel, Sensors, pwm_ticks
 from sim.firmware_plant import ARDUINO_DIR, BUILD_DIR
 
 pytestmark = pytest.mark.timeout(240)
@@ -28,6 +30,7 @@ FLAG_CHOICES = [F.ENABLE] * 12 + [
     F.RESET, F.RESET, F.RESET | F.BRAKE, F.RESET | F.ENABLE, F.RESET | F.ESTOP]
 BATTERY_MV = [12000, 12000, 12000, 10500, 9000, 0]  # fine, low, under the cut-off, sense not wired
 SETTLE_POLLS = 80  # polls at one instant after a battery step: the firmware's 1/8 filter settles
+FEEDBACK_EPS_S = 1e-9  # the model's float feedback schedule against the firmware's integer one
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,6 +45,25 @@ class Battery:
     """The battery sense steps to ``mv``, held until the firmware's filter has settled."""
 
     mv: int
+
+
+@dataclasses.dataclass(frozen=True)
+class BoardChange:
+    """Serial1's transmit ring gets room for ``relay_room`` more bytes (until relayed frames take
+    some), or the encoders' counts of invalid transitions since reset become ``enc_errors``
+    (cumulative, u16: drive, steer)."""
+
+    relay_room: int | None = None
+    enc_errors: tuple[int, int] | None = None
+
+
+@dataclasses.dataclass
+class Board:
+    """The test's side of the board for the model: what the firmware's HAL shim holds."""
+
+    relay_room: int = 1 << 20
+    relay_dropped: int = 0
+    enc_errors: tuple[int, int] = (0, 0)
 
 
 def _command(rng: random.Random, flags: F | None = None) -> P.Command:
@@ -64,24 +86,45 @@ def _host_message(rng: random.Random, t: int) -> P.Hello | P.Config | P.Ping | P
     return _command(rng)
 
 
+def _board_event(rng: random.Random, before: list[tuple[int, object]]) -> BoardChange:
+    """Serial1's ring: room for none, exactly one frame, one byte short of it, or plenty; or the
+    encoders counting more invalid transitions (one of them, or both; the u16 counts wrap)."""
+    if rng.random() < 0.5:
+        frame = len(P.encode(rng.choice([P.TelemetryState(), P.TelemetryControl()])))
+        return BoardChange(relay_room=rng.choice([0, frame, frame - 1, 1 << 20]))
+    last = next((e.enc_errors for _, e in reversed(before) if isinstance(e, BoardChange) and e.enc_errors),
+                (0, 0))
+    step = rng.choice([(1, 0), (0, 1), (3, 2), (0xFFFF, 0)])
+    return BoardChange(enc_errors=((last[0] + step[0]) & 0xFFFF, (last[1] + step[1]) & 0xFFFF))
+
+
 def session(seed: int, events: int = 500) -> list[tuple[int, object]]:
     """(time us, event) of a random host and board: handshakes (some of another protocol version),
     Commands with every flag mix (RESET too), stale and duplicate seqs, Configs in and out of the
     limits, Pings, pauses long enough to trip the watchdog, the e-stop loop opening and closing, and
-    battery steps (some right after a Command with BRAKE: a sag while braking). Board events fall on
-    the poll grid, frames off it."""
-    rng = random.Random(seed)
+    battery steps (some right after a Command with BRAKE: a sag while braking); and, drawn from a
+    second stream so that the first one's session stays as it was, telemetry frames to relay,
+    Serial1's ring filling up and encoder errors. Board events fall on the poll grid, frames off it."""
+    rng, extra = random.Random(seed), random.Random(seed + 0x5EED)
     seq, last_cmd, t, out, estop_open = 0, 0, 0, [], False  # t: on the poll grid, in polls
+    prev: object = None  # the first stream's last event
     for _ in range(events):
-        after_enable = bool(out) and isinstance(out[-1][1], P.Command) and out[-1][1].flags & F.ENABLE
+        if extra.random() < 0.2:
+            t += 1 + extra.randrange(1, 40)
+            if extra.random() < 0.6:  # relayed to Serial1 when telemetry_relay is on
+                frame = P.TelemetryState(t_ms=t // 2) if extra.random() < 0.5 else P.TelemetryControl()
+                out.append((t * POLL_US + EVENT_OFFSET_US, dataclasses.replace(frame, seq=seq)))
+                seq = (seq + 1) & 0xFFFF
+            else:
+                out.append((t * POLL_US, _board_event(extra, out)))
+        after_enable = isinstance(prev, P.Command) and prev.flags & F.ENABLE
         long_pause = rng.random() < (0.3 if after_enable else 0.15)  # a silent host: the watchdog trips
         t += 1 + (rng.randrange(100, 700) if long_pause else rng.randrange(1, 40))
         r = rng.random()
         if (r < 0.03) if not estop_open else (r < 0.15):  # pressed now and then, for a few events
             estop_open = not estop_open
             out.append((t * POLL_US, EstopInput(estop_open)))
-            continue
-        if r < 0.06:
+        elif r < 0.06:
             if rng.random() < 0.4:  # a good battery, brake in force (e-stop reset), then the battery sags
                 out.append((t * POLL_US, Battery(12000)))
                 out.append(((t + 1) * POLL_US + EVENT_OFFSET_US, dataclasses.replace(
@@ -90,16 +133,17 @@ def session(seed: int, events: int = 500) -> list[tuple[int, object]]:
                 out.append((t * POLL_US, Battery(9000)))
             else:
                 out.append((t * POLL_US, Battery(rng.choice(BATTERY_MV))))
-            continue
-        t_us = t * POLL_US + EVENT_OFFSET_US
-        msg = _host_message(rng, t_us)
-        if isinstance(msg, P.Command):
-            if rng.random() < 0.07:  # a duplicate or an old frame arriving late
+        else:
+            t_us = t * POLL_US + EVENT_OFFSET_US
+            msg = _host_message(rng, t_us)
+            if isinstance(msg, P.Command) and rng.random() < 0.07:  # a duplicate or an old frame, late
                 out.append((t_us, dataclasses.replace(msg, seq=(last_cmd - rng.randrange(0, 3)) & 0xFFFF)))
-                continue
-            last_cmd = seq
-        out.append((t_us, dataclasses.replace(msg, seq=seq)))
-        seq = (seq + 1) & 0xFFFF
+            else:
+                if isinstance(msg, P.Command):
+                    last_cmd = seq
+                out.append((t_us, dataclasses.replace(msg, seq=seq)))
+                seq = (seq + 1) & 0xFFFF
+        prev = out[-1][1]
     return out
 
 
@@ -123,6 +167,8 @@ def event_lines(t: int, event: object) -> list[str]:
         return [f"e {int(event.open)}", f"p {t}"]
     if isinstance(event, Battery):
         return [f"v {event.mv}", *[f"p {t}"] * SETTLE_POLLS]
+    if isinstance(event, BoardChange):
+        return [f"r {event.relay_room}" if event.enc_errors is None else "q {} {}".format(*event.enc_errors)]
     return [f"b {t} {P.encode(event).hex()}"]
 
 
@@ -138,14 +184,37 @@ def firmware_script(events: list[tuple[int, object]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def apply_event(fw: FirmwareModel, t_us: int, event: object) -> list:
-    """The event through the model; returns what it sends."""
+def apply_event(fw: FirmwareModel, board: Board, t_us: int, event: object) -> list:
+    """The event through the model (Serial1's ring and the encoders kept in ``board``, as the
+    SIL device's server and plant do); returns what it sends."""
     t = t_us * 1e-6
     if isinstance(event, EstopInput):
         return fw.set_estop_input(event.open, t)
     if isinstance(event, Battery):
         return fw.battery(event.mv * 1e-3, t)
-    return fw.on_message(event, t)
+    if isinstance(event, BoardChange):
+        board.relay_room = board.relay_room if event.relay_room is None else event.relay_room
+        board.enc_errors = event.enc_errors or board.enc_errors
+        return []
+    out = fw.on_message(event, t)
+    if fw.relays(event):
+        frame = len(P.encode(event))
+        if frame > board.relay_room:
+            board.relay_dropped += 1
+            out += fw.relay_overflow(board.relay_dropped, t)
+        else:
+            board.relay_room -= frame
+    return out
+
+
+def poll(fw: FirmwareModel, board: Board, t_us: int) -> list:
+    """One loop poll of the model at ``t_us``: the watchdog, then a Feedback if due."""
+    t = t_us * 1e-6
+    out = fw.check_watchdog(t)
+    if fw.feedback_due(t + FEEDBACK_EPS_S):
+        errors = Sensors(drive_errors=board.enc_errors[0], steer_errors=board.enc_errors[1])
+        out += fw.feedback(t + FEEDBACK_EPS_S, errors)
+    return out
 
 
 def fault_words(msgs: list) -> list[str]:
@@ -165,6 +234,7 @@ class Coverage:
     reset_cleared: int = 0  # a RESET cleared a latched e-stop
     reset_refused: int = 0  # a RESET while the loop was open left it latched
     sag_under_brake: int = 0  # an undervoltage while BRAKE was in force
+    codes: collections.Counter = dataclasses.field(default_factory=collections.Counter)  # Fault codes sent
 
     def note(self, fw: FirmwareModel, before: tuple[bool, bool], event: object) -> None:
         estop_before, brake_before = before
@@ -193,17 +263,17 @@ def test_sil_firmware_model_matches_the_firmware(firmware_tests, seed):
     assert r.returncode == 0, r.stderr[-2000:]
     printed = iter([line.split() for line in r.stdout.splitlines()])
 
-    fw = FirmwareModel(FirmwareParams())
+    fw, board = FirmwareModel(FirmwareParams()), Board()
     sent: list = fw.boot(0.0, estop_input=boot_open)
     t_poll, seen = 0, Coverage()
     for t, event in events:
         while t_poll + POLL_US <= t:
             t_poll += POLL_US
-            sent += fw.check_watchdog(t_poll * 1e-6)
+            sent += poll(fw, board, t_poll)
         before = (fw.estop, fw.outputs.brake)
         for when in ("before", "after"):
             if when == "after":
-                sent += apply_event(fw, t, event)
+                sent += apply_event(fw, board, t, event)
             words, want = next(printed), model_state(fw)
             got, got_faults = tuple(int(w) for w in words[:10]), [
                 w if not w.startswith(f"{int(P.FaultCode.UNDERVOLTAGE)}:") else w.split(":")[0] + ":*"
@@ -214,6 +284,7 @@ def test_sil_firmware_model_matches_the_firmware(firmware_tests, seed):
                 f"seed {seed}, {when} {event} at {t} us: firmware {got} {got_faults}, model "
                 f"{want} {want_faults} (armed status faults seq, en ticks rev x2, Fault code:detail)")
             seen.faults += len(want_faults)
+            seen.codes.update(int(m.code) for m in sent if isinstance(m, P.Fault))
             sent = []
         seen.note(fw, before, event)
     assert next(printed, None) is None
@@ -221,4 +292,6 @@ def test_sil_firmware_model_matches_the_firmware(firmware_tests, seed):
     c = fw.counters
     assert seen.armed and seen.brake_disarmed and seen.faults, seen
     assert seen.reset_cleared and seen.reset_refused and seen.sag_under_brake, seen
-    assert c.watchdog_trips and c.stale_commands and c.configs, c
+    assert c.watchdog_trips and c.stale_commands and c.configs and c.relayed, c
+    K = P.FaultCode
+    assert all(seen.codes[k] for k in (K.RELAY_OVERFLOW, K.DRIVE_ENCODER, K.STEER_ENCODER)), seen.codes

@@ -4,7 +4,9 @@
 
 #include <stdint.h>
 
-constexpr int16_t kDutyFull = 10000;  // 100 %
+#include "protocol/clmr_protocol.h"
+
+constexpr int16_t kDutyFull = clmr::proto::DUTY_FULL_SCALE;  // 100 % (protocol.messages)
 
 struct BridgeOutput {
   uint16_t high_ticks;  // timer ticks high per period, 0 .. period (period = TOP + 1)

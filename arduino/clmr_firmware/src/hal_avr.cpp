@@ -211,8 +211,9 @@ bool poll_adc() {
 }
 
 uint16_t battery_mv() {
-  // V_adc = ADC * 5000 / 1024 mV; V_bat = V_adc * divider
-  return (uint16_t)(((uint32_t)g_adc[0] * 5000UL * CLMR_BATTERY_DIVIDER_X10) / (1024UL * 10UL));
+  // V_adc = ADC * ref / counts mV; V_bat = V_adc * divider
+  return (uint16_t)(((uint32_t)g_adc[0] * (uint32_t)CLMR_ADC_REF_MV * CLMR_BATTERY_DIVIDER_X10) /
+                    ((uint32_t)CLMR_ADC_COUNTS * 10UL));
 }
 
 uint16_t steer_sensor_raw() { return CLMR_HAS_STEER_POT ? g_adc[1] : 0xFFFF; }

@@ -41,6 +41,9 @@ enum clmr_pin {
   CLMR_PORT_BRIDGE = 'A', CLMR_BIT_DRIVE_DIR = 0, CLMR_BIT_STEER_DIR = 1,
   CLMR_BIT_DRIVE_EN = 2, CLMR_BIT_STEER_EN = 3, CLMR_BIT_ESTOP = 4,
 
+  /* ADC: 10 bits of the AVcc reference, V_adc = ADC * CLMR_ADC_REF_MV / CLMR_ADC_COUNTS */
+  CLMR_ADC_REF_MV = 5000,
+  CLMR_ADC_COUNTS = 1024,
   /* Battery divider 20k over 10k: V_bat = V_adc * 30 / 10 (15 V full scale) */
   CLMR_BATTERY_DIVIDER_X10 = 30,
   CLMR_HAS_STEER_POT = 1      /* 0: Feedback.steer_sensor reports 0xFFFF (none) */

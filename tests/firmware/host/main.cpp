@@ -5,7 +5,8 @@
 // `firmware_tests --script [estop-open]` runs the state machine on the shim (booted with the
 // e-stop loop open if asked) from stdin lines `b T_US HEX` (bytes received at T), `p T_US` (a
 // loop poll at T), `e 0|1` (the e-stop loop closed/open), `v MV` (the battery sense reads MV),
-// `s` (print the state: armed status faults last_cmd_seq, then enable high_ticks reverse of both
+// `r N` (Serial1's ring has room for N more bytes), `q D S` (the encoders have counted D and S
+// invalid transitions since reset), `s` (print the state: armed status faults last_cmd_seq, then enable high_ticks reverse of both
 // bridges, then the Fault messages sent since the last state line as code:detail).
 #include <stdlib.h>
 #include <string.h>
@@ -54,6 +55,14 @@ static int run_script(bool estop_open) {
       if (sscanf(line + 1, "%lu", &t) != 1) return 3;
       if (line[0] == 'e') shim::board.estop_open = t != 0;
       else shim::board.battery_mv = (uint16_t)t;
+    } else if (line[0] == 'r') {
+      if (sscanf(line + 1, "%lu", &t) != 1) return 3;
+      shim::board.relay_room = t;
+    } else if (line[0] == 'q') {
+      unsigned d = 0, st = 0;
+      if (sscanf(line + 1, "%u %u", &d, &st) != 2) return 3;
+      shim::board.enc_errors[0] = (uint16_t)d;
+      shim::board.enc_errors[1] = (uint16_t)st;
     } else if (line[0] == 's') {
       const BridgeOutput* b = shim::board.bridge;
       printf("%d %u %u %u %d %u %d %d %u %d", fw.armed(), fw.status(), fw.faults(), fw.last_cmd_seq(),
