@@ -7,7 +7,6 @@ import re
 
 import pytest
 
-import protocol
 from protocol.messages import DUTY_FULL_SCALE
 from sim.device import fw_headers as H
 from sim.device.config import BatteryParams, FirmwareParams, WireParams
@@ -71,7 +70,6 @@ def test_the_twins_constants_are_the_headers():
 def test_one_duty_full_scale_from_the_protocol_to_the_firmware():
     assert "kDutyFull = clmr::proto::DUTY_FULL_SCALE" in _text("duty.h")  # no second literal
     assert H.FIRMWARE_DUTY_FULL == DUTY_FULL == DUTY_FULL_SCALE
-    assert getattr(protocol, "DUTY_FULL_SCALE", DUTY_FULL_SCALE) == DUTY_FULL_SCALE
 
 
 def test_the_help_texts_name_the_ring_the_firmware_has():
