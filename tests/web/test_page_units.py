@@ -40,7 +40,7 @@ def test_vendored_chart_library_matches_the_lock_file():
 
 
 def test_flag_names_are_generated_from_the_protocol_table():
-    proc = _run(sys.executable, str(WEB / "tools" / "export_flags.py"), "--check")
+    proc = _run(sys.executable, "-m", "protocol.gen", "--check")
     assert proc.returncode == 0, proc.stderr
     from protocol.flags import Faults, RunMode, Status, StopReason
 

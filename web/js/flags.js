@@ -1,5 +1,5 @@
 // Decoding of the status and fault bit fields and of the run mode and stop reason codes. The names
-// come from the protocol's one table, exported to protocol_flags.js by tools/export_flags.py (never
+// come from the protocol's one table, exported to protocol_flags.js by `python -m protocol.gen` (never
 // edited by hand).
 import { FAULT_BITS, RUN_MODES, STATUS_BITS, STOP_REASONS } from "./protocol_flags.js";
 
