@@ -10,9 +10,10 @@ import time
 
 import firebase_admin
 import pytest
+from conftest import API_KEY, VIEWER, page_origin
 from firebase_admin import db as fdb
 from web_browser import assert_no_errors, assert_only_network_errors, console
-from web_helpers import data_state, open_page, page_url, text, wait_for
+from web_helpers import data_state, open_page, page_url, sign_in, text, wait_for
 from web_writer import Writer, circle_sample, local_app
 
 from sim.rtdb import start as start_rtdb
@@ -62,7 +63,8 @@ def test_database_restart_reconnects_and_stays_honest(web_url, browser, tmp_path
     token_file.write_text(json.dumps({token: {"uid": "reader"}}))
     data = tmp_path / "rtdb.jsonl"
     stale_s = 1.5
-    with start_rtdb(port=port, data=data, token_file=token_file) as first:
+    open_to_page = {"cors_origins": [page_origin(web_url)], "allow_owner": True}
+    with start_rtdb(port=port, data=data, token_file=token_file, **open_to_page) as first:
         url = first.url
         open_page(browser, page_url(web_url, url, token, stale=stale_s))
         wait_for(lambda: data_state(browser) == "no-data", 10, "connected, no data yet")
@@ -74,7 +76,7 @@ def test_database_restart_reconnects_and_stays_honest(web_url, browser, tmp_path
         wait_for(lambda: data_state(browser) == "live", 10, "live data")
     wait_for(lambda: data_state(browser) == "disconnected", 15, "disconnected after the database stopped")
     time.sleep(stale_s + 0.5)  # the last sample is now older than the stale threshold
-    with start_rtdb(port=port, data=data, token_file=token_file) as second:
+    with start_rtdb(port=port, data=data, token_file=token_file, **open_to_page) as second:
         assert second.url == url
         wait_for(lambda: text(browser, "conn-state") == "database: connected", 20, "reconnected by itself")
         time.sleep(0.5)
@@ -110,30 +112,40 @@ def test_malformed_samples_are_counted_not_fatal(rtdb, web_url, browser):
     assert_no_errors(console(browser))
 
 
-def test_connection_form_and_opt_in_memory(rtdb, web_url, browser):
+def test_connection_form_sign_in_and_opt_in_memory(viewer_db, web_url, browser):
+    """Settings through the form, sign-in with email and password; *remember* stores the settings
+    but never a token or the password; a reload resumes the tab's session; *Forget* removes them."""
+    db, password = viewer_db
     console(browser)
     dead = f"http://127.0.0.1:{_free_port()}"
     browser.get(web_url + f"index.html?db={dead}")
     wait_for(lambda: data_state(browser) == "disconnected", 15, "disconnected from a dead address")
-    browser.execute_script("localStorage.clear()")
-    browser.find_element("css selector", "#settings-panel summary").click()
+    browser.execute_script("localStorage.clear(); sessionStorage.clear()")
     form = browser.find_element("id", "settings")
-    for name, value in (("db", rtdb.url), ("auth", rtdb.reader_token)):
+    assert not form.find_elements("name", "auth"), "the page must not ask for a token or a secret"
+    for name, value in (("db", db.url), ("apiKey", API_KEY)):
         field = form.find_element("name", name)
         field.clear()
         field.send_keys(value)
     browser.find_element("id", "connect").click()
-    wait_for(lambda: data_state(browser) == "no-data", 10, "connected through the form")
+    wait_for(lambda: "401" in text(browser, "link-data"), 10, "refused before signing in")
+    sign_in(browser, VIEWER, password)
+    wait_for(lambda: data_state(browser) == "no-data", 10, "connected once signed in")
     assert browser.execute_script("return localStorage.length") == 0, "stored without being asked"
 
     form.find_element("name", "remember").click()
     browser.find_element("id", "connect").click()
-    stored = browser.execute_script("return localStorage.getItem('clmr-monitor-settings')")
-    assert rtdb.reader_token in stored
-    browser.get(web_url + "index.html")  # no query: the remembered settings apply
+    stored = json.loads(browser.execute_script("return localStorage.getItem('clmr-monitor-settings')"))
+    assert stored["db"] == db.url and stored["apiKey"] == API_KEY and "auth" not in stored
+    assert password not in json.dumps(stored)
+    browser.get(web_url + "index.html")  # no query: the remembered settings and the tab's session apply
     wait_for(lambda: data_state(browser) == "no-data", 10, "connected from remembered settings")
-    browser.find_element("css selector", "#settings-panel summary").click()
+    assert text(browser, "account") == f"signed in as {VIEWER}"
+    assert db.signin.stats["refreshes"] >= 1                      # resumed by a refresh, no password
     assert browser.find_element("name", "remember").is_selected()
     browser.find_element("id", "forget").click()
     assert browser.execute_script("return localStorage.length") == 0
-    assert_only_network_errors(console(browser), dead)
+    browser.find_element("id", "signout").click()
+    wait_for(lambda: "401" in text(browser, "link-data"), 10, "refused after signing out")
+    assert browser.execute_script("return sessionStorage.length") == 0
+    assert_only_network_errors(console(browser), "127.0.0.1")  # the dead address, the refusals

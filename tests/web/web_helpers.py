@@ -40,3 +40,13 @@ def text(driver, element_id: str) -> str:
 
 def data_state(driver) -> str:
     return driver.find_element("id", "data-state").get_attribute("data-state")
+
+
+def sign_in(driver, email: str, password: str) -> None:
+    """Fills the page's sign-in form and submits it."""
+    form = driver.find_element("id", "signin")
+    for name, value in (("email", email), ("password", password)):
+        field = form.find_element("name", name)
+        field.clear()
+        field.send_keys(value)
+    driver.find_element("id", "signin-button").click()

@@ -1,4 +1,5 @@
 // Entry point: settings -> live feed + history -> charts and cards.
+import { Session } from "./session.js";
 import { ChartSet } from "./charts.js";
 import { listRuns, loadRun, summary } from "./history.js";
 import { dataState } from "./linkstate.js";
@@ -15,6 +16,8 @@ const app = {
   history: null, // {run, buffer} while a past run is shown
   listing: false, // a run-list query is in flight
   timer: null,
+  session: null, // the signed-in user (session.js), or null
+  givenToken: "", // a token handed over in the address (the local database's reader token)
 };
 
 function buffer() {
@@ -63,6 +66,9 @@ function fillForm(settings) {
 
 function connect(settings) {
   if (app.feed) app.feed.stop();
+  if (app.session && app.session.settings.db !== settings.db) signOut(); // another project's token
+  if (app.session) app.session.settings = settings;
+  settings.auth = app.session && app.session.signedIn ? app.session.idToken : app.givenToken;
   app.settings = settings;
   app.history = null;
   setHistoryMode(null);
@@ -127,11 +133,78 @@ function backToLive() {
   tick();
 }
 
+// ---- sign-in -------------------------------------------------------------------------------------
+
+function showAccount(message = "", error = false) {
+  const session = app.session;
+  const signedIn = Boolean(session && session.signedIn);
+  const account = $("account");
+  account.dataset.signedIn = signedIn ? "1" : "";
+  account.textContent = signedIn ? `signed in as ${session.email}` : app.givenToken ? "token from the address" : "not signed in";
+  const state = $("signin-state");
+  const renews = signedIn
+    ? `signed in as ${session.email}; the token renews at ${new Date(session.refreshAt).toLocaleTimeString()}`
+    : app.givenToken ? "" : "sign in with your account to read the robot's data";
+  state.textContent = message || renews;
+  state.dataset.error = error ? "1" : "";
+  state.dataset.refreshes = String(session ? session.refreshes : 0);
+  $("signout").disabled = !signedIn;
+}
+
+function newSession(settings) {
+  app.session = new Session(settings, {
+    storage: window.sessionStorage,
+    onToken: (token) => {
+      app.settings.auth = token;
+      if (app.feed) app.feed.renew(); // the streams carry the new token before the old one expires
+      showAccount();
+    },
+    onState: (message) => showAccount(message, Boolean(message)),
+  });
+  return app.session;
+}
+
+async function signIn(ev) {
+  ev.preventDefault();
+  const form = ev.target;
+  const email = form.elements.email.value.trim();
+  const password = form.elements.password.value;
+  form.elements.password.value = ""; // the password lives no longer than this request
+  if (!app.settings.apiKey) {
+    showAccount("enter the project's Web API key under the connection settings first", true);
+    return;
+  }
+  const session = app.session && app.session.settings.db === app.settings.db ? app.session : newSession(app.settings);
+  showAccount("signing in…");
+  try {
+    await session.signIn(email, password);
+    app.givenToken = "";
+    connect(app.settings);
+    showAccount();
+  } catch (err) {
+    showAccount(`sign-in failed: ${err.message}`, true);
+  }
+}
+
+function signOut() {
+  if (app.session) app.session.signOut();
+  app.session = null;
+}
+
+/** A session this tab kept across a reload (the refresh token in sessionStorage). */
+async function resumeSession(settings) {
+  if (app.givenToken || !settings.apiKey) return;
+  if (await newSession(settings).restore()) connect(app.settings);
+  else app.session = null;
+  showAccount();
+}
+
 // ---- start ---------------------------------------------------------------------------------------
 
 /** Settings from storage and the page address; the token is then removed from the address. */
 function addressSettings() {
   const address = fromAddress(window.location.search, window.location.hash);
+  if ("auth" in address) app.givenToken = address.auth;
   if ("auth" in address) {
     // keep the token out of the address bar, bookmarks and screenshots
     window.history.replaceState(null, "", withoutToken(window.location.href));
@@ -148,12 +221,19 @@ function start() {
     ev.preventDefault();
     const form = ev.target;
     const values = Object.fromEntries(new FormData(form).entries());
-    const { settings: next, errors: errs } = resolve(values);
+    const { settings: next, errors: errs } = resolve(values, { auth: app.givenToken });
     view.showBanner(errs.join("; "));
     if (errs.length) return;
     if (!form.elements.remember.checked) forget(window.localStorage);
     else if (!remember(window.localStorage, next)) view.showBanner("this browser refused to store the settings");
     connect(next);
+  });
+  $("signin").addEventListener("submit", signIn);
+  $("signout").addEventListener("click", () => {
+    signOut();
+    app.givenToken = "";
+    connect(app.settings);
+    showAccount("signed out");
   });
   $("forget").addEventListener("click", () => {
     forget(window.localStorage);
@@ -169,6 +249,9 @@ function start() {
     if (window.location.hash.length > 1) connect(addressSettings().settings);
   });
   connect(settings);
+  showAccount();
+  if (!app.givenToken) $("settings-panel").open = true; // nothing to read with until signed in
+  resumeSession(settings);
   app.timer = setInterval(tick, 250);
 }
 

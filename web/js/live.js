@@ -54,6 +54,11 @@ export class LiveFeed {
     this.subs.forEach((s) => s.stop());
   }
 
+  /** The token changed (sign-in, refresh): the streams reopen with it before the old one expires. */
+  renew() {
+    this.subs.forEach((s) => s.reopen());
+  }
+
   get hasData() {
     return this.sample !== null;
   }

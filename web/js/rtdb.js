@@ -113,6 +113,15 @@ export class Subscription {
     this.onState("closed", "");
   }
 
+  /** Reopens the stream (with the settings' current token: after a sign-in or a token refresh). */
+  reopen() {
+    if (this.stopped) return;
+    clearTimeout(this.timer);
+    if (this.source) this.source.close();
+    this.source = null;
+    this._open();
+  }
+
   _open() {
     if (this.stopped) return;
     this.gotInitial = false;

@@ -1,6 +1,7 @@
-// Connection settings: database URL, namespace, robot id, auth token, display options.
+// Connection settings: database URL, namespace, robot id, sign-in API key, display options.
 // Sources, later ones winning: defaults < localStorage (only if the user ticked "remember") < address.
-// Nothing here is ever written into the repo: tokens live in the browser only.
+// Nothing here is ever written into the repo. A token is never stored: the page signs in (session.js),
+// and `auth` is only a token handed over in the address (the local database's reader token).
 import { DEFAULT_ROBOT_ID } from "./protocol_flags.js";
 import { isKey } from "./rtdb.js";
 
@@ -8,7 +9,9 @@ export const DEFAULTS = Object.freeze({
   db: "http://127.0.0.1:9000", // `clmr rtdb` on loopback; a real project: https://<name>.firebaseio.com
   ns: "", // namespace query parameter (`?ns=`), needed by a local server that hosts several databases
   robot: DEFAULT_ROBOT_ID, // the database layout's default (protocol/database.py)
-  auth: "", // database secret or ID token, sent as `?auth=`
+  auth: "", // an ID token given in the address (tools, tests), sent as `?auth=`; never asked for, never stored
+  apiKey: "", // the Firebase project's Web API key (public; any non-empty key for `clmr rtdb`)
+  authUrl: "", // sign-in endpoints' origin; empty: Google's for a Firebase database, else the database's
   stale: 3, // seconds without a new sample before the data is called stale
   window: 60, // seconds of samples kept in the live charts
 });
@@ -19,7 +22,7 @@ const NUMERIC = { stale: [0.5, 600], window: [5, 3600] };
 /**
  * Parses settings from the page address: the fragment (`#db=…&auth=…`, never sent to any server, so
  * the token stays out of web-server logs) and the query (`?db=…`), the fragment winning.
- * Keys: db, ns, robot, auth, stale, window.
+ * Keys: db, ns, robot, auth, apiKey, authUrl, stale, window.
  */
 export function fromAddress(search, hash = "") {
   const out = {};
@@ -47,16 +50,20 @@ export function fromStorage(storage) {
   try {
     const raw = storage && storage.getItem(STORAGE_KEY);
     const value = raw ? JSON.parse(raw) : {};
-    return value && typeof value === "object" ? value : {};
+    if (!value || typeof value !== "object") return {};
+    delete value.auth; // an older page stored it: never used again
+    return value;
   } catch {
     return {};
   }
 }
 
-/** Stores settings; false when the browser refuses (storage disabled or full). */
+/** Stores settings, never a token; false when the browser refuses (storage disabled or full). */
 export function remember(storage, settings) {
   try {
-    storage.setItem(STORAGE_KEY, JSON.stringify(settings));
+    const kept = { ...settings };
+    delete kept.auth;
+    storage.setItem(STORAGE_KEY, JSON.stringify(kept));
     return true;
   } catch {
     return false;
@@ -105,6 +112,10 @@ export function resolve(...sources) {
   if (isKey(robot)) settings.robot = robot;
   else errors.push(`robot id ${JSON.stringify(merged.robot)} is not a valid database key`);
   settings.auth = String(merged.auth);
+  settings.apiKey = String(merged.apiKey).trim();
+  const authUrl = String(merged.authUrl).trim().replace(/\/+$/, "");
+  if (!authUrl || /^https?:\/\/[^/]+$/.test(authUrl)) settings.authUrl = authUrl;
+  else errors.push(`sign-in URL ${JSON.stringify(merged.authUrl)} is not an http(s) origin`);
   for (const [key, [lo, hi]] of Object.entries(NUMERIC)) {
     const n = Number(merged[key]);
     if (Number.isFinite(n) && n >= lo && n <= hi) settings[key] = n;

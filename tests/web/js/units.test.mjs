@@ -3,6 +3,7 @@ import assert from "node:assert/strict";
 import { mock, test } from "node:test";
 
 import { equalBounds } from "../../../web/js/charts.js";
+import { endpoints, explain, refreshMargin, Session } from "../../../web/js/session.js";
 import {
   bitNames, faultNames, hex, modeName, reasonName, RUN_MODE, statusNames,
 } from "../../../web/js/flags.js";
@@ -330,5 +331,71 @@ test("LiveFeed: backfill, catch-up of skipped samples, retry when they land late
     mock.timers.reset();
     delete globalThis.EventSource;
     delete globalThis.fetch;
+  }
+});
+
+test("settings: remember never stores a token, and a stored one is ignored", () => {
+  const box = new Map();
+  const storage = { setItem: (k, v) => box.set(k, v), getItem: (k) => box.get(k) ?? null };
+  assert.equal(remember(storage, { ...DEFAULTS, auth: "secret-token", apiKey: "k" }), true);
+  const kept = fromStorage(storage);
+  assert.equal(kept.apiKey, "k");
+  assert.ok(!("auth" in kept) && ![...box.values()].join("").includes("secret-token"));
+  box.set("clmr-monitor-settings", JSON.stringify({ auth: "old", robot: "r7" }));
+  assert.deepEqual(fromStorage(storage), { robot: "r7" });
+  assert.ok(resolve({ authUrl: "ftp://x" }).errors.some((e) => e.includes("sign-in URL")));
+});
+
+test("session: endpoints are Google's for Firebase, the database's own origin otherwise", () => {
+  const google = endpoints({ db: "https://p-default-rtdb.europe-west1.firebasedatabase.app", authUrl: "" });
+  assert.equal(google.signIn, "https://identitytoolkit.googleapis.com/v1/accounts:signInWithPassword");
+  assert.equal(google.refresh, "https://securetoken.googleapis.com/v1/token");
+  assert.equal(endpoints({ db: "http://127.0.0.1:9000", authUrl: "" }).refresh, "http://127.0.0.1:9000/v1/token");
+  assert.equal(endpoints({ db: "https://x.firebaseio.com", authUrl: "http://127.0.0.1:9099/" }).signIn,
+    "http://127.0.0.1:9099/v1/accounts:signInWithPassword");
+  assert.equal(refreshMargin(3600), 300);
+  assert.equal(refreshMargin(6), 3);
+  assert.equal(explain("INVALID_LOGIN_CREDENTIALS"), "wrong email or password");
+});
+
+test("session: signs in, refreshes before expiry by form post, keeps no password", async () => {
+  let now = 1_000_000;
+  const timers = { pending: null, setTimeout: (fn, ms) => ((timers.pending = { fn, at: now + ms }), 1), clearTimeout: () => {} };
+  const box = new Map();
+  const storage = { setItem: (k, v) => box.set(k, v), getItem: (k) => box.get(k) ?? null, removeItem: (k) => box.delete(k) };
+  const calls = [];
+  const realFetch = globalThis.fetch;
+  globalThis.fetch = async (url, init) => {
+    calls.push({ url, init });
+    const refresh = url.includes("/v1/token");
+    const body = refresh
+      ? { id_token: `id-${calls.length}`, refresh_token: "r-2", expires_in: "3600", user_id: "u" }
+      : init.body.includes('"pw"')
+        ? { localId: "u", idToken: "id-1", refreshToken: "r-1", expiresIn: "3600" }
+        : null;
+    return { ok: Boolean(body), status: body ? 200 : 400, json: async () => body || { error: { message: "INVALID_LOGIN_CREDENTIALS" } } };
+  };
+  try {
+    const tokens = [];
+    const s = new Session({ db: "http://127.0.0.1:9000", authUrl: "", apiKey: "K" },
+      { storage, timers, now: () => now, onToken: (t) => tokens.push(t) });
+    await assert.rejects(s.signIn("a@b", "wrong"), /wrong email or password/);
+    await s.signIn("a@b", "pw");
+    assert.equal(calls[1].url, "http://127.0.0.1:9000/v1/accounts:signInWithPassword?key=K");
+    assert.deepEqual(tokens, ["id-1"]);
+    assert.equal(timers.pending.at, now + 3300 * 1000); // five minutes before the hour is up
+    assert.ok(![...box.values()].join("").includes("pw") && ![...box.values()].join("").includes("id-1"));
+    now = timers.pending.at;
+    await timers.pending.fn();
+    const refresh = calls[2];
+    assert.equal(refresh.init.headers["Content-Type"], "application/x-www-form-urlencoded");
+    assert.equal(refresh.init.body, "grant_type=refresh_token&refresh_token=r-1");
+    assert.deepEqual(tokens, ["id-1", "id-3"]);
+    assert.ok(s.signedIn && s.refreshes === 1);
+    assert.ok([...box.values()].join("").includes("r-2")); // the new refresh token, for this tab
+    s.signOut();
+    assert.equal(box.size, 0);
+  } finally {
+    globalThis.fetch = realFetch;
   }
 });
