@@ -224,7 +224,7 @@ def test_a_wrong_token_is_refused_and_nothing_is_written(rtdb, admin_app):
 def test_the_sil_device_relays_telemetry_to_the_forwarder_as_the_mega_does(rtdb, admin_app):
     """Frames written to the SIL device's USB pty come out of its Serial1 pty; the forwarder (its own
     process) reads that pty: every frame the device relayed arrives, in order, with its values.
-    (The device, like the Mega, drops a frame that does not fit its 127-byte Serial1 ring and
+    (The device, like the Mega, drops a frame that does not fit its 255-byte Serial1 ring (uart.h) and
     counts it: two samples written back to back by a late writer can do that on a loaded machine.)"""
     import serial
 
