@@ -48,7 +48,8 @@ from .messages import (
 
 __all__ = [
     "Capabilities", "Command", "CommandFlags", "Config", "ConfigAck", "ConfigResult", "Decoder",
-    "DecoderStats", "DUTY_FULL_SCALE", "EncodeError", "Encoder", "Fault", "FaultCode", "Faults", "Feedback", "Hello",
+    "DecoderStats", "DUTY_FULL_SCALE", "EncodeError", "Encoder", "Fault", "FaultCode", "Faults", "Feedback",
+    "Hello",
     "IncompatiblePeer", "Log", "LogCode", "LogLevel", "MAX_FRAME_BYTES", "MESSAGES", "PROTOCOL_VERSION",
     "Ping", "Pong", "RunMode", "Status", "StopReason", "TelemetryControl", "TelemetryState", "check_hello",
     "decode_frame",
