@@ -119,6 +119,7 @@ class _DeadlineReader(io.RawIOBase):
     def __init__(self, sock: socket.socket, idle_s: float, request_s: float, count: Any):
         self._sock, self._idle, self._request, self._count = sock, idle_s, request_s, count
         self.deadline: float | None = None
+        self._timeout: float | None = None        # what the socket has (a system call to change)
 
     def readable(self) -> bool:
         return True
@@ -133,7 +134,9 @@ class _DeadlineReader(io.RawIOBase):
         try:
             if left <= 0:
                 raise TimeoutError("request not received in time")
-            self._sock.settimeout(left)
+            if left != self._timeout:
+                self._sock.settimeout(left)
+                self._timeout = left
             n = self._sock.recv_into(buf)
         except TimeoutError:
             self._count("idle_closed" if idle else "timeouts")
@@ -166,10 +169,12 @@ class _Handler(BaseHTTPRequestHandler):
             self.close_connection = True
 
     def log_message(self, fmt: str, *args: Any) -> None:
-        log.debug("%s %s", self.address_string(), _redact(fmt % args))
+        if log.isEnabledFor(logging.DEBUG):
+            log.debug("%s %s", self.address_string(), _redact(fmt % args))
 
     def log_request(self, code: Any = "-", size: Any = "-") -> None:
-        log.debug("%s \"%s\" %s", self.address_string(), _redact(self.requestline), code)
+        if log.isEnabledFor(logging.DEBUG):
+            log.debug("%s \"%s\" %s", self.address_string(), _redact(self.requestline), code)
 
     def _cors(self) -> dict:
         """CORS headers for an allowed ``Origin`` (none for others: the browser then refuses)."""
@@ -193,8 +198,7 @@ class _Handler(BaseHTTPRequestHandler):
         for k, v in (headers or {}).items():
             self.send_header(k, v)
         self._headers_buffer.append(b"\r\n" + payload)
-        self.connection.settimeout(self.server.config.stream_send_timeout_s)
-        self.flush_headers()
+        self.flush_headers()     # the socket's timeout is the reader's: at most idle_timeout_s
 
     def _read_body(self) -> bytes:
         """The raw request body, read whole before anything else so that a refused request
