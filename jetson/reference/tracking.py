@@ -19,7 +19,7 @@ correction's own derivative is left to the velocity loop's feedback).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 from jetson.config import bounded
 from jetson.dynamics import RobotParams
@@ -66,7 +66,9 @@ def track(ref: RefSample, x: float, y: float, theta: float, delta: float,
     if not all(math.isfinite(a) for a in (x, y, theta, delta)):
         return ref
     v_c, omega_c = track_velocities(ref, x, y, theta, delta, g)
-    return replace(ref, v=v_c, omega=omega_c)
+    # the constructor, not dataclasses.replace (several times cheaper: once per control cycle)
+    return RefSample(ref.t, ref.x, ref.y, ref.theta, v_c, ref.delta, omega_c, ref.theta_dot, ref.v_dot,
+                     ref.omega_dot)
 
 
 def track_velocities(ref: RefSample, x, y, theta, delta, g: TrackingGains = TrackingGains(), xp=SCALAR):

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 
@@ -52,8 +52,13 @@ class FixedRateClock:
         """Move the whole grid by ``shift_ns`` (phase alignment; callers keep shifts small)."""
         self.t0_ns += int(shift_ns)
 
-    def wait(self) -> Tick:
-        """Sleep (then spin) until the current deadline; return the tick and advance the grid."""
+    def wait(self, warm: Callable[[], None] | None = None) -> Tick:
+        """Sleep (then spin) until the current deadline; return the tick and advance the grid.
+
+        ``warm`` (optional) runs once between the sleep and the spin: a dry run of the cycle's code,
+        so that the cycle after the deadline does not start with cold caches (after a 10 ms sleep
+        the same Python code runs several times slower; see jetson/runtime/README.md).
+        """
         deadline = self.deadline(self.index)
         t = now_ns()
         skipped = 0
@@ -66,6 +71,8 @@ class FixedRateClock:
             remaining = deadline - t - self.spin_ns
             if remaining > 0:
                 time.sleep(remaining * 1e-9)
+            if warm is not None:
+                warm()
             while now_ns() < deadline:
                 pass
         tick = Tick(self.index, deadline, now_ns(), skipped)

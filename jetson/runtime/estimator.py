@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 from jetson.motor import Encoder, SteerSensorParams, count_delta, steer_sensor_angle
 from protocol.messages import Feedback
@@ -84,8 +84,9 @@ def predict(s: State, dt: float, L: float) -> State:
     delta = s.delta + s.omega * dt  # Eq. 4
     dth = s.v * math.tan(0.5 * (s.delta + delta)) / L * dt  # Eq. 3
     th = s.theta + 0.5 * dth
-    return replace(s, t=s.t + dt, x=s.x + s.v * math.cos(th) * dt, y=s.y + s.v * math.sin(th) * dt,
-                   theta=s.theta + dth, delta=delta)
+    # the constructor, not dataclasses.replace (several times cheaper: once per cycle)
+    return State(s.t + dt, s.x + s.v * math.cos(th) * dt, s.y + s.v * math.sin(th) * dt, s.theta + dth, s.v,
+                 delta, s.omega, s.battery_v, s.status, s.faults, s.last_cmd_seq, s.samples)
 
 
 class Estimator:

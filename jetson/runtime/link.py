@@ -46,6 +46,8 @@ from protocol import (
     check_hello,
 )
 
+HOST_SEEN = int(Status.HOST_SEEN)  # a plain int: an IntFlag & costs microseconds (once per frame)
+
 HOST_VERSION = (0, 1, 0)
 READ_CHUNK = 4096
 OPEN_REPORT_EVERY_S = 5.0  # a port that stays unopenable is reported again this often
@@ -346,7 +348,7 @@ class Link:
     def _forgot_host(self, msgs: list, now: int) -> bool:
         """A FEEDBACK without Status.HOST_SEEN, well after the handshake: the MCU lost our Hello."""
         grace = now - self._up_ns > self.cfg.handshake_timeout_s * 1e9
-        return grace and any(isinstance(m, Feedback) and not m.status & Status.HOST_SEEN for m in msgs)
+        return grace and any(isinstance(m, Feedback) and not m.status & HOST_SEEN for m in msgs)
 
     def _read(self, now: int) -> list:
         try:

@@ -29,22 +29,20 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
-from jetson.control import make_controller
-from jetson.motor import drive_encoder, steer_encoder
-from jetson.reference import RefSample, make_trajectory, track
-from jetson.runtime.actuation import Actuation
+from jetson.control.controllers import ControlResult
+from jetson.reference import RefSample, track
+from jetson.runtime.assembly import assemble
 from jetson.runtime.clock import FixedRateClock, Tick, now_ns, realtime
+from jetson.runtime.cycle import COLUMNS, CycleRecord, telemetry_frames, wire_safe
 from jetson.runtime.cyclelog import CycleLog
-from jetson.runtime.estimator import Estimator, McuClock, State, predict
-from jetson.runtime.link import Link
-from jetson.runtime.rates import RateTable, runtime_rates
-from jetson.runtime.reference_clock import ReferenceClock, clamped, nearest_time, rewind
+from jetson.runtime.estimator import State, predict
+from jetson.runtime.rates import RateTable
+from jetson.runtime.reference_clock import clamped, nearest_time, rewind
 from jetson.runtime.robot_config import RobotConfig
 from jetson.runtime.summary import RunStats, format_summary, plot_run, summarise
-from jetson.runtime.supervisor import Mode, Supervisor, stop_reason
-from jetson.runtime.udp_reference import UdpReference
+from jetson.runtime.supervisor import Mode, stop_reason
 from protocol import (
     Command,
     CommandFlags,
@@ -52,23 +50,13 @@ from protocol import (
     FaultCode,
     Feedback,
     Status,
-    TelemetryControl,
-    TelemetryState,
 )
 
 MODE_CODE = {m: int(m.run_mode) for m in Mode}  # the cycle log's ``mode``: protocol.RunMode
-COLUMNS = (
-    "t", "t_ref", "mode", "armed", "x", "y", "theta", "v", "omega", "delta",
-    "x_r", "y_r", "theta_r", "v_r", "omega_r", "v_n", "omega_n", "e_v", "e_omega",
-    "torque_drive", "torque_steer", "duty_drive", "duty_steer", "s_v", "s_omega",
-    "k1_v", "k1_omega", "k2_v", "k2_omega", "eps_hat", "battery_v", "status", "faults",
-    "period_error_us", "compute_us", "feedback_age_us", "cmd_latency_us", "missed", "cmd_seq", "fb_seq",
-)
 STOP_FRAMES = 3  # zero commands sent when the run ends
 PROGRESS_EVERY_S = 0.5
 PHASE_LOCK_AFTER = 10  # samples of the MCU clock sync before the phase lock acts
 PHASE_LOCK_GAIN = 0.2  # share of the phase error removed per cycle (within 1/20 period)
-NO_CONTROL = (math.nan,) * 11  # e_v .. eps_hat of a cycle without control
 # flag bits as plain ints: an IntFlag & costs microseconds, run several times per cycle (hot path)
 ENABLE, RESET, ESTOP, BRAKE = (int(f) for f in (CommandFlags.ENABLE, CommandFlags.RESET, CommandFlags.ESTOP,
                                                  CommandFlags.BRAKE))
@@ -92,13 +80,22 @@ def no_gc_pauses() -> Iterator[None]:
             gc.enable()
 
 
-F32_MAX = 3.4028234663852886e38  # the largest float32: telemetry floats are f32 on the wire
+class Control(NamedTuple):
+    """One cycle's control: the duties sent, the errors, the torques after the actuator limits,
+    the controller's result, and the references (at the measurement's time, and tracked now)."""
+
+    drive: int
+    steer: int
+    e_v: float
+    e_omega: float
+    torque_drive: float
+    torque_steer: float
+    law: ControlResult
+    ref_n: RefSample | None
+    ref_c: RefSample
 
 
-def _sat(x: float, lo: int, hi: int) -> int:
-    if not math.isfinite(x):
-        return hi
-    return int(max(lo, min(hi, round(x))))
+_new = tuple.__new__  # a NamedTuple without its Python-level __new__ (once per cycle)
 
 
 @dataclass
@@ -122,26 +119,13 @@ class Runtime:
     rates: RateTable = field(init=False)
 
     def __post_init__(self) -> None:
-        c, rt = self.cfg, self.cfg.runtime
-        self.rates = runtime_rates(rt)
-        self.link = Link(self.port, rt.link, self.rates, c.encoders.drive.cpr, c.encoders.steer.cpr,
-                         log=self.log)
-        self.estimator = Estimator(drive_encoder(c.motors, c.encoders), steer_encoder(c.motors, c.encoders),
-                                   c.robot.L, window_s=rt.estimator.velocity_window_ms * 1e-3,
-                                   steer_sensor=c.encoders.steer_sensor,
-                                   use_sensor=rt.estimator.steer_source == "sensor")
-        ref = rt.reference
-        self.supervisor = Supervisor(rt.supervisor, self.rates.stale_us,
-                                     c.robot.delta_max + math.radians(rt.supervisor.steer_trip_margin_deg),
-                                     has_reference=ref.source != "none", log=self.log)
+        p = assemble(self.cfg, self.port, self.log)
+        self.rates, self.link, self.estimator, self.mcu_clock = p.rates, p.link, p.estimator, p.mcu_clock
+        self.supervisor, self.controller, self.actuation = p.supervisor, p.controller, p.actuation
+        self.trajectory, self.udp, self.ref_clock = p.trajectory, p.udp, p.ref_clock
+        self._stop_flags = p.stop_flags
         if self.arm:
             self.supervisor.request_arm()
-        self.controller = make_controller(c.controller, c.gains, robot=c.robot)
-        self.actuation = Actuation(c.motors, c.robot.delta_max, rt.actuation.nominal_battery_v)
-        self.trajectory = make_trajectory(ref.trajectory, L=c.robot.L) if ref.source == "trajectory" else None
-        self.udp = UdpReference(ref, c.robot.L, c.robot.delta_max) if ref.source == "udp" else None
-        self.mcu_clock = McuClock(rt.estimator.clock_drift_ppm)
-        self._stop_flags = BRAKE if rt.supervisor.stop_mode == "brake" else 0
         self.stats = RunStats()
         self.watchdog_trips = 0
         self.fault_events: dict[str, int] = {}
@@ -150,7 +134,6 @@ class Runtime:
         self._last_watchdog = False
         self._was_up = False
         self._estop = False
-        self.ref_clock = ReferenceClock(ref.pause_after_s)
         self._sample = 0
         self._ex = self._ey = math.nan
         self._armed_prev = False
@@ -160,11 +143,12 @@ class Runtime:
         self.first_grant_t: float | None = None  # run time of the first granted arm request
         self.ended_by = ""  # a latched trip that ended a run with a duration
         self.interrupted = False
-        self._held: tuple | None = None  # the last command, held while no new feedback arrives
+        self._held: Control | None = None  # the last command, held while no new feedback arrives
         self._controlled_sample = -1
+        self._last_input: tuple[State, int, float] | None = None  # of the last control, for _warm
         self._prev_deadline: int | None = None
         self._cyclelog: CycleLog | None = None
-        self._telemetry_last: dict[str, float] = {}
+        self._telemetry_last = [0.0] * len(COLUMNS)
         self.summary: dict[str, Any] = {}
 
     @property
@@ -239,25 +223,25 @@ class Runtime:
         p = predict(s, age_s, self.cfg.robot.L) if self.cfg.runtime.estimator.predict else s
         return measured_at, track(nominal, p.x, p.y, p.theta, p.delta, self.cfg.tracking)
 
-    def _control(self, s: State, now: int, age_us: float) -> tuple | None:
-        """Reference, controller (Eq. 57) and duties for a new measurement; None if non-finite."""
+    def _control(self, s: State, now: int, age_us: float, advance: bool = True) -> Control | None:
+        """Reference, controller (Eq. 57) and duties for a new measurement; None if rejected.
+        ``advance=False``: the same computation without committing the controller's sample."""
         ref_n, ref_c = self._reference(s, now, max(age_us, 0.0) * 1e-6)
         r = self.controller.update(self.ref_clock.t, s.v, s.omega, s.delta, ref_c.v, ref_c.omega,
-                                   ref_c.v_dot, ref_c.omega_dot)  # sanitised: non-finite -> rejected
+                                   ref_c.v_dot, ref_c.omega_dot, advance)  # sanitised: non-finite -> rejected
         if r.rejected:
             return None
         d = self.actuation.duties(r.torque_drive, r.torque_steer, s.v, s.omega, s.delta, s.battery_v)
-        vals = (s.v - ref_c.v, s.omega - ref_c.omega, d.torque_drive, d.torque_steer, r.s_v, r.s_omega,
-                r.k1_v, r.k1_omega, r.k2_v, r.k2_omega, r.eps_hat)
-        if ref_n is not None:  # tracking error of this measurement (Eq. 61 over measurements)
-            st = self.stats
-            self._ex, self._ey = s.x - ref_n.x, s.y - ref_n.y
-            st.ex.append(self._ex)
-            st.ey.append(self._ey)
-            st.ev.append(s.v - ref_n.v)
-            st.ew.append(s.omega - ref_n.omega)
         drive, steer = d.wire
-        return drive, steer, vals, ref_n, ref_c
+        return Control(drive, steer, s.v - ref_c.v, s.omega - ref_c.omega, d.torque_drive, d.torque_steer, r,
+                       ref_n, ref_c)
+
+    def _warm(self) -> None:
+        """A dry run of the last control (nothing committed, nothing sent) before the deadline, so
+        that the cycle's code is in the caches when the cycle starts (see FixedRateClock.wait)."""
+        if self._held is None or self._last_input is None or self.udp is not None:
+            return  # the UDP reference has state of its own: not rehearsed
+        self._control(*self._last_input, advance=False)
 
     def _echoes_since(self, first: int | None, echo: int) -> bool:
         """The MCU's echoed seq is one of the commands sent since seq ``first`` (mod 2^16)."""
@@ -305,40 +289,17 @@ class Runtime:
             self._sent_ns[seq] = now
         return seq
 
-    def _telemetry(self, row: dict, s: State | None) -> None:
+    def _telemetry(self, rec: CycleRecord) -> None:
         """TelemetryState + TelemetryControl of this cycle, relayed by the Mega to the ESP32.
 
         A value this cycle does not have (no reference while disarmed) is sent as its last value
         (0 before any): the telemetry path carries finite numbers only; ``status`` says whether
         the robot is armed.
         """
-        if s is None:
-            return
-        last = self._telemetry_last
-        for k, v in row.items():
-            if isinstance(v, float):
-                if math.isfinite(v):
-                    v = row[k] = min(max(v, -F32_MAX), F32_MAX)
-                    last[k] = v
-                else:
-                    row[k] = last.get(k, 0.0)
-        seq, sample = self.link.encoder.next_seq, self._sample & 0xFFFFFFFF
-        st = TelemetryState(seq=seq, sample=sample, t_ms=_sat(row["t"] * 1e3, 0, 0xFFFFFFFF),
-                            x=row["x"], y=row["y"], theta=row["theta"], v=row["v"], omega=row["omega"],
-                            delta=row["delta"], x_r=row["x_r"], y_r=row["y_r"], v_r=row["v_r"],
-                            omega_r=row["omega_r"])
-        tc = TelemetryControl(seq=(seq + 1) & 0xFFFF, sample=sample, e_v=row["e_v"], e_omega=row["e_omega"],
-                              torque_drive=row["torque_drive"], torque_steer=row["torque_steer"],
-                              k1_v=row["k1_v"], k1_omega=row["k1_omega"], k2_v=row["k2_v"],
-                              k2_omega=row["k2_omega"], eps_hat=row["eps_hat"],
-                              period_error_us=_sat(row["period_error_us"], -32768, 32767),
-                              compute_us=_sat(row["compute_us"], 0, 65535),
-                              deadline_misses=_sat(self.stats.missed, 0, 65535),
-                              battery_mv=_sat(row["battery_v"] * 1e3, 0, 65535),
-                              status=s.status, faults=s.faults, mode=int(self.supervisor.mode.run_mode),
-                              reason=int(stop_reason(self.supervisor.reason)))
-        self.link.send(st)
-        self.link.send(tc)
+        reason = int(stop_reason(self.supervisor.reason))
+        for frame in telemetry_frames(wire_safe(rec, self._telemetry_last), self.link.encoder.next_seq,
+                                      self._sample, reason):
+            self.link.send(frame)
 
     # -- the loop --------------------------------------------------------------------------------
 
@@ -390,7 +351,7 @@ class Runtime:
                 # stop a guard before the spin, where the phase lock puts the arrivals, so that no
                 # read runs into the deadline (the min filter only needs some frames stamped early)
                 self.link.await_bytes(clock.deadline(clock.index) - clock.spin_ns - await_guard_ns)
-                tick = clock.wait()
+                tick = clock.wait(self._warm)
                 t = (tick.deadline_ns - clock.t0_ns) * 1e-9
                 if operator is not None:
                     self.operator(operator())
@@ -441,11 +402,40 @@ class Runtime:
         clock.slew(-round(step))
 
     def _cycle(self, tick: Tick, t: float, period_ns: int) -> Mode:
+        """One cycle: read and assess, control if armed, send the command, record."""
         st, now = self.stats, tick.wake_ns
         st.missed += tick.skipped
         if self._prev_deadline is not None:  # time since the last cycle, skipped deadlines included
             self.ref_clock.advance((tick.deadline_ns - self._prev_deadline) * 1e-9, self._armed_prev)
         self._prev_deadline = tick.deadline_ns
+        s = self._read(now)
+        age_us = (now - self.mcu_clock.host_ns(s.t)) * 1e-3 if s is not None else math.inf
+        was_armed = self.supervisor.armed
+        mode = self._assess(t, s, age_us)
+        control, fresh = None, False
+        if mode is Mode.ARMED and s is not None:
+            control, fresh = self._armed(t, s, now, age_us, was_armed)
+            mode = self.supervisor.mode
+        flags = self._flags(control is not None)
+        enable = bool(flags & ENABLE)
+        drive, steer = (control.drive, control.steer) if enable and control is not None else (0, 0)
+        if not enable:
+            self._held = None
+        seq = self._send_command(drive, steer, flags, now) if self.link.port is not None else None
+        self._track_seqs(flags, seq)
+        end = now_ns()
+        if end > tick.deadline_ns + period_ns:
+            st.missed += 1
+        st.cycles += 1
+        st.deadlines += 1 + tick.skipped
+        self._armed_prev = enable
+        rec = self._record(t, mode, s, control, (drive, steer), tick.period_error_ns * 1e-3,
+                           (end - now) * 1e-3, age_us, seq)
+        self._consume(rec, fresh and control is not None and control.ref_n is not None, s is not None)
+        return mode
+
+    def _read(self, now: int) -> State | None:
+        """This cycle's frames and navigation input; the estimate (None while the link is down)."""
         msgs = self.link.poll(now)
         if self.link.up and not self._was_up:  # a new connection: the MCU may have restarted
             self.estimator.reset()
@@ -459,83 +449,72 @@ class Runtime:
         s = self.estimator.state if self.link.up else None
         if s is not None and not self._reported_mcu:
             self._report_mcu(s)
-        age_us = (now - self.mcu_clock.host_ns(s.t)) * 1e-3 if s is not None else math.inf
-        was_armed = self.supervisor.armed
+        return s
+
+    def _assess(self, t: float, s: State | None, age_us: float) -> Mode:
+        """The supervisor's mode for this cycle (with what the MCU's echoes acknowledge)."""
         acked = s is not None and self._echoes_since(self._arm_seq, s.last_cmd_seq)
         reset_acked = s is not None and self._echoes_since(self._reset_seq, s.last_cmd_seq)
         mode = self.supervisor.assess(t, self.link.up, age_us, s, self._estop, mcu_acked=acked,
                                       reset_acked=reset_acked)
         if self.supervisor.granted and self.first_grant_t is None:
             self.first_grant_t = t
-        drive = steer = 0
-        enable = False
-        vals = NO_CONTROL
-        ref_n = ref_c = None
-        if mode is Mode.ARMED and s is not None:
-            if not was_armed and self.ref_clock.arm():  # first arm, or after a pause: start afresh
-                self.controller.reset()
-                if self.trajectory is not None and self.ref_clock.resyncs:
-                    self.ref_clock.t = nearest_time(self.trajectory, s.x, s.y, self.ref_clock.t)
-            if s.samples == self._controlled_sample and self._held is not None:
-                # no new feedback this cycle: hold the last command (zero-order hold); the next
-                # measurement gets the controller, with the longer interval as its time step
-                drive, steer, vals, ref_n, ref_c = self._held
-                enable = True
-                st.armed_cycles += 1
-            else:
-                control = self._control(s, now, age_us)
-                if control is None:
-                    self.supervisor.trip("nonfinite", t)
-                    mode = self.supervisor.mode
-                else:
-                    drive, steer, vals, ref_n, ref_c = self._held = control
-                    self._controlled_sample = s.samples
-                    enable = True
-                    st.armed_cycles += 1
-        flags = self._flags(enable)
-        enable = bool(flags & ENABLE)
-        if not enable:
-            self._held = None
-            drive = steer = 0
-        seq = self._send_command(drive, steer, flags, now) if self.link.port is not None else None
-        self._track_seqs(flags, seq)
-        end = now_ns()
-        compute_us = (end - now) * 1e-3
-        if end > tick.deadline_ns + period_ns:
-            st.missed += 1
-        st.cycles += 1
-        st.deadlines += 1 + tick.skipped
-        perr = tick.period_error_ns * 1e-3
-        st.period_error_us.append(perr)
-        st.compute_us.append(compute_us)
-        if math.isfinite(age_us):
-            st.feedback_age_us.append(age_us)
-        self._armed_prev = bool(flags & ENABLE)
-        every = self.rates.telemetry_every
-        telemetry = bool(every) and self._sample % every == 0 and self.link.up
-        if self._cyclelog is not None or telemetry:
-            row = self._row(t, mode, s, ref_n, ref_c, vals, drive, steer, perr, compute_us, age_us, seq)
-            if self._cyclelog is not None:
-                self._cyclelog.append(tuple(row.values()))
-            if telemetry:
-                self._telemetry(row, s)
-        self._sample += 1
         return mode
 
-    def _row(self, t, mode, s, ref_n, ref_c, vals, drive, steer, perr, compute_us, age_us, seq) -> dict:
-        s_vals = (s.x, s.y, s.theta, s.v, s.omega, s.delta, s.battery_v, s.status, s.faults) if s else \
-            (math.nan,) * 6 + (math.nan, 0, 0)
-        r = ref_n
-        lat = self.stats.cmd_latency_us[-1] if len(self.stats.cmd_latency_us) else math.nan
-        return dict(zip(COLUMNS, (
-            t, self.ref_clock.t, MODE_CODE[mode], int(mode is Mode.ARMED), *s_vals[:6],
-            r.x if r else math.nan, r.y if r else math.nan, r.theta if r else math.nan,
-            ref_c.v if ref_c else math.nan, ref_c.omega if ref_c else math.nan,
-            r.v if r else math.nan, r.omega if r else math.nan,
-            *vals[:4], drive * 1e-4, steer * 1e-4, *vals[4:],
-            s_vals[6], s_vals[7], s_vals[8], perr, compute_us, age_us if math.isfinite(age_us) else math.nan,
-            lat, self.stats.missed, -1 if seq is None else seq, self.estimator._samples,
-        ), strict=True))
+    def _armed(self, t: float, s: State, now: int, age_us: float, was_armed: bool
+               ) -> tuple[Control | None, bool]:
+        """(this cycle's control, whether it is new): the controller on a new measurement, else
+        the last command held (zero-order hold; the next measurement gets the controller with the
+        longer interval as its time step). A rejected sample trips the supervisor: (None, False)."""
+        if not was_armed and self.ref_clock.arm():  # first arm, or after a pause: start afresh
+            self.controller.reset()
+            if self.trajectory is not None and self.ref_clock.resyncs:
+                self.ref_clock.t = nearest_time(self.trajectory, s.x, s.y, self.ref_clock.t)
+        if s.samples == self._controlled_sample and self._held is not None:
+            self.stats.armed_cycles += 1
+            return self._held, False
+        control = self._control(s, now, age_us)
+        if control is None:
+            self.supervisor.trip("nonfinite", t)
+            return None, False
+        self._held, self._controlled_sample = control, s.samples
+        self._last_input = (s, now, age_us)
+        self.stats.armed_cycles += 1
+        return control, True
+
+    def _consume(self, rec: CycleRecord, tracked: bool, link_up: bool) -> None:
+        """The record to the summary's statistics, the cycle log and (decimated) the telemetry."""
+        self.stats.add(rec, tracked)
+        if tracked:
+            self._ex, self._ey = rec.x - rec.x_r, rec.y - rec.y_r
+        if self._cyclelog is not None:
+            self._cyclelog.append(rec)
+        every = self.rates.telemetry_every
+        if every and self._sample % every == 0 and link_up:
+            self._telemetry(rec)
+        self._sample += 1
+
+    def _record(self, t: float, mode: Mode, s: State | None, c: Control | None, duties: tuple[int, int],
+                perr: float, compute_us: float, age_us: float, seq: int | None) -> CycleRecord:
+        """This cycle's :class:`CycleRecord` (NaN where the cycle has no value)."""
+        nan = math.nan
+        lat = self.stats.cmd_latency_us[-1] if len(self.stats.cmd_latency_us) else nan
+        sv = (s.x, s.y, s.theta, s.v, s.omega, s.delta) if s is not None else (nan,) * 6
+        r, rc = (c.ref_n, c.ref_c) if c is not None else (None, None)
+        meas = (r.x, r.y, r.theta) if r is not None else (nan,) * 3
+        tracked = (rc.v, rc.omega) if rc is not None else (nan, nan)
+        nominal = (r.v, r.omega) if r is not None else (nan, nan)
+        if c is not None:
+            law = c.law
+            ctl = (c.e_v, c.e_omega, c.torque_drive, c.torque_steer, duties[0] * 1e-4, duties[1] * 1e-4,
+                   law.s_v, law.s_omega, law.k1_v, law.k1_omega, law.k2_v, law.k2_omega, law.eps_hat)
+        else:
+            ctl = (nan, nan, nan, nan, 0.0, 0.0) + (nan,) * 7
+        mcu = (s.battery_v, s.status, s.faults) if s is not None else (nan, 0, 0)
+        return _new(CycleRecord, (
+            t, self.ref_clock.t, MODE_CODE[mode], int(mode is Mode.ARMED), *sv, *meas, *tracked, *nominal,
+            *ctl, *mcu, perr, compute_us, age_us if math.isfinite(age_us) else nan, lat, self.stats.missed,
+            -1 if seq is None else seq, self.estimator._samples))
 
     def _stop_motors(self) -> None:
         if self.link.port is None:

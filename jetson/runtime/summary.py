@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from jetson.runtime.cycle import CycleRecord
+
 
 @dataclass
 class RunStats:
@@ -31,6 +33,19 @@ class RunStats:
     deadlines: int = 0  # deadlines elapsed (cycles run + deadlines skipped)
     missed: int = 0  # cycles that finished after the next deadline, plus deadlines skipped
     armed_cycles: int = 0
+
+    def add(self, rec: CycleRecord, tracked: bool) -> None:
+        """One cycle's record; ``tracked``: a new measurement compared with the reference at its time
+        (the tracking errors of Eq. 61)."""
+        self.period_error_us.append(rec.period_error_us)
+        self.compute_us.append(rec.compute_us)
+        if math.isfinite(rec.feedback_age_us):
+            self.feedback_age_us.append(rec.feedback_age_us)
+        if tracked:
+            self.ex.append(rec.x - rec.x_r)
+            self.ey.append(rec.y - rec.y_r)
+            self.ev.append(rec.v - rec.v_n)
+            self.ew.append(rec.omega - rec.omega_n)
 
 
 def _pct(a: array, q: float) -> float:

@@ -37,7 +37,9 @@ from protocol.flags import Faults, RunMode, Status, StopReason
 RECOVERABLE = {"link_down", "stale_feedback", "mcu_watchdog", "mcu_not_armed"}
 LATCHED = {"nonfinite", "speed_limit", "steer_limit", "steer_rate_limit", "low_battery", "battery_sense",
            "mcu_fault"}
-LATCHED_FAULTS = Faults.OVERCURRENT | Faults.UNDERVOLTAGE | Faults.DRIVE_ENCODER | Faults.STEER_ENCODER
+# status bits as plain ints: an IntFlag & costs microseconds, several per cycle (hot path)
+ESTOP, WATCHDOG_TRIPPED, MCU_ARMED = int(Status.ESTOP), int(Status.WATCHDOG_TRIPPED), int(Status.ARMED)
+LATCHED_FAULTS = int(Faults.OVERCURRENT | Faults.UNDERVOLTAGE | Faults.DRIVE_ENCODER | Faults.STEER_ENCODER)
 ARM_CONFIRM_CYCLES = 20  # armed this many cycles without the MCU acknowledging an ENABLE command: re-arm
 RESET_CONFIRM_FEEDBACKS = 3  # feedbacks answering a RESET that still show ESTOP: the reset is refused
 
@@ -166,7 +168,7 @@ class Supervisor:
             self.granted = False
             if self.mode in (Mode.STARTING, Mode.ARMED, Mode.IDLE):
                 self._enter(Mode.IDLE, "operator", t)
-        mcu_estop = connected and bool(s.status & Status.ESTOP)
+        mcu_estop = connected and bool(s.status & ESTOP)
         if estop_request or (mcu_estop and not self.resetting):
             self.trip("estop", t)
         if self.mode is Mode.ESTOP:
@@ -249,7 +251,7 @@ class Supervisor:
             return self.mode
         if not reset_acked:
             return self.mode
-        if not s.status & Status.ESTOP:
+        if not s.status & ESTOP:
             self._resetting = False
             return self._grant(t, s)
         self._reset_answers += 1
@@ -262,9 +264,9 @@ class Supervisor:
     def _armed_cycle(self, t: float, s: State, fresh: bool, mcu_acked: bool) -> Mode:
         if not fresh:
             self.trip("stale_feedback", t)
-        elif mcu_acked and s.status & Status.WATCHDOG_TRIPPED:
+        elif mcu_acked and s.status & WATCHDOG_TRIPPED:
             self.trip("mcu_watchdog", t)
-        elif mcu_acked and not s.status & Status.ARMED:
+        elif mcu_acked and not s.status & MCU_ARMED:
             self.trip("mcu_not_armed", t)
         elif not mcu_acked:
             self._unconfirmed += 1

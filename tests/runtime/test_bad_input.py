@@ -7,8 +7,8 @@ import math
 import pytest
 from test_link import Peer, good_mcu, make_link, pump
 
+from jetson.runtime.cycle import F32_MAX
 from jetson.runtime.link import LinkState
-from jetson.runtime.runner import F32_MAX
 from jetson.runtime.udp_reference import parse_command
 from protocol import TelemetryControl, encode
 

@@ -1,0 +1,67 @@
+"""Building the runtime's parts from a :class:`~jetson.runtime.robot_config.RobotConfig`.
+
+The loop (:mod:`jetson.runtime.runner`) runs the parts; this module alone knows which config
+section feeds which part, so a part's construction is read (and changed) in one place.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from jetson.control import make_controller
+from jetson.motor import drive_encoder, steer_encoder
+from jetson.reference import make_trajectory
+from jetson.runtime.actuation import Actuation
+from jetson.runtime.estimator import Estimator, McuClock
+from jetson.runtime.link import Link
+from jetson.runtime.rates import RateTable, runtime_rates
+from jetson.runtime.reference_clock import ReferenceClock
+from jetson.runtime.robot_config import RobotConfig
+from jetson.runtime.supervisor import Supervisor
+from jetson.runtime.udp_reference import UdpReference
+from protocol import CommandFlags
+
+
+@dataclass
+class Parts:
+    """The runtime's parts, configured and not yet running."""
+
+    rates: RateTable
+    link: Link
+    estimator: Estimator
+    mcu_clock: McuClock
+    supervisor: Supervisor
+    controller: Any  # a jetson.control.controllers.SampledController
+    actuation: Actuation
+    trajectory: Any  # a jetson.reference path, or None (no trajectory source)
+    udp: UdpReference | None
+    ref_clock: ReferenceClock
+    stop_flags: int  # Command flags of a stop: BRAKE or coast (0)
+
+
+def assemble(cfg: RobotConfig, port: str, log: Callable[[str], None] = print) -> Parts:
+    """Every part of the runtime for ``cfg``, the link on ``port`` (opened on first use)."""
+    rt, robot = cfg.runtime, cfg.robot
+    rates = runtime_rates(rt)
+    ref = rt.reference
+    steer_trip = robot.delta_max + math.radians(rt.supervisor.steer_trip_margin_deg)
+    return Parts(
+        rates=rates,
+        link=Link(port, rt.link, rates, cfg.encoders.drive.cpr, cfg.encoders.steer.cpr, log=log),
+        estimator=Estimator(drive_encoder(cfg.motors, cfg.encoders), steer_encoder(cfg.motors, cfg.encoders),
+                            robot.L, window_s=rt.estimator.velocity_window_ms * 1e-3,
+                            steer_sensor=cfg.encoders.steer_sensor,
+                            use_sensor=rt.estimator.steer_source == "sensor"),
+        mcu_clock=McuClock(rt.estimator.clock_drift_ppm),
+        supervisor=Supervisor(rt.supervisor, rates.stale_us, steer_trip, has_reference=ref.source != "none",
+                              log=log),
+        controller=make_controller(cfg.controller, cfg.gains, robot=robot),
+        actuation=Actuation(cfg.motors, robot.delta_max, rt.actuation.nominal_battery_v),
+        trajectory=make_trajectory(ref.trajectory, L=robot.L) if ref.source == "trajectory" else None,
+        udp=UdpReference(ref, robot.L, robot.delta_max) if ref.source == "udp" else None,
+        ref_clock=ReferenceClock(ref.pause_after_s),
+        stop_flags=int(CommandFlags.BRAKE) if rt.supervisor.stop_mode == "brake" else 0,
+    )
