@@ -9,9 +9,27 @@ README), which is what ``database.rules.json`` lets write ``/robots/<robot>``.
 
 import json
 
-SIGN_IN = "https://identitytoolkit.googleapis.com/v1/accounts:signInWithPassword?key="
-REFRESH = "https://securetoken.googleapis.com/v1/token?key="
+AUTH_BASE = "https://identitytoolkit.googleapis.com"
+TOKEN_BASE = "https://securetoken.googleapis.com"
+SIGN_IN = AUTH_BASE + "/v1/accounts:signInWithPassword?key="
+REFRESH = TOKEN_BASE + "/v1/token?key="
 _MARGIN_MS = 300000
+
+
+def endpoints(auth_base="", token_base=""):
+    """``(sign_in_url, refresh_url)`` for the two bases (empty: Firebase's; a local database
+    serves both at its own origin)."""
+    return ((auth_base or AUTH_BASE).rstrip("/") + "/v1/accounts:signInWithPassword?key=",
+            (token_base or TOKEN_BASE).rstrip("/") + "/v1/token?key=")
+
+
+def _form(fields):
+    """``application/x-www-form-urlencoded`` of a few ASCII-safe values (tokens are URL-safe)."""
+    out = []
+    for k, v in fields:
+        out.append(k + "=" + "".join(c if c.isalpha() or c.isdigit() or c in "-_.~" else
+                                     "%%%02X" % ord(c) for c in v))
+    return "&".join(out).encode()
 
 
 class PasswordAuth:
@@ -43,21 +61,21 @@ class PasswordAuth:
     def invalidate(self):
         self._id = None
 
-    def _post(self, url, payload):
-        status, body = self.http.request("POST", url + self._key, json.dumps(payload).encode(), self._timeout)
+    def _post(self, url, body, content_type="application/json"):
+        status, reply = self.http.request("POST", url + self._key, body, self._timeout, content_type)
         if status != 200:
-            raise ValueError("authentication answered HTTP %d" % status)
-        return json.loads(body)
+            raise ValueError("authentication answered HTTP %d %s" % (status, _reason(reply)))
+        return json.loads(reply)
 
     def _sign_in(self, now):
-        reply = self._post(self._sign_in_url, {"email": self._email, "password": self._password,
-                                               "returnSecureToken": True})
+        reply = self._post(self._sign_in_url, json.dumps({"email": self._email, "password": self._password,
+                                                          "returnSecureToken": True}).encode())
         self._store(now, reply["idToken"], reply["refreshToken"], reply["expiresIn"])
 
     def _renew(self, now):
         try:
-            reply = self._post(self._refresh_url, {"grant_type": "refresh_token",
-                                                   "refresh_token": self._refresh})
+            body = _form((("grant_type", "refresh_token"), ("refresh_token", self._refresh)))
+            reply = self._post(self._refresh_url, body, "application/x-www-form-urlencoded")
         except ValueError:
             self._refresh = None
             return False
@@ -67,3 +85,11 @@ class PasswordAuth:
     def _store(self, now, id_token, refresh_token, expires_in):
         self._id, self._refresh = id_token, refresh_token
         self._expires = self.clock.ticks_add(now, int(expires_in) * 1000)
+
+
+def _reason(reply):
+    """Firebase's error message (``INVALID_LOGIN_CREDENTIALS``), never the request's secrets."""
+    try:
+        return str(json.loads(reply)["error"]["message"])[:80]
+    except (ValueError, KeyError, TypeError):
+        return ""

@@ -47,6 +47,9 @@ class Forwarder:
         self.decoder = P.Decoder()
         self.merger = Merger()
         self.backlog = Backlog(cfg["capacity"], cfg["batch_max"])
+        self.keep_every = cfg.get("keep_every", 1)
+        self._nth = 0              # samples seen in this run (thinning: keep every keep_every-th)
+        self.thinned = 0
         self._runs = {}            # run number -> [start ticks, run id or None, meta sent?]
         self._run = None
         self._last_index = None
@@ -82,9 +85,15 @@ class Forwarder:
         if self._run is None or (self._last_index is not None and index < self._last_index):
             self._run = 0 if self._run is None else self._run + 1
             self._runs[self._run] = [now, None, False]
+            self._nth = 0
         self._last_index = index
+        self._latest = (self._run, packed, now)      # the status shows every sample, thinned or not
+        keep = self._nth % self.keep_every == 0
+        self._nth += 1
+        if not keep:
+            self.thinned += 1
+            return
         self.backlog.push(self._run, packed)
-        self._latest = (self._run, packed, now)
 
     # ---- network side ---------------------------------------------------------------------
     def pump(self):
@@ -173,7 +182,8 @@ class Forwarder:
             body["runs/%s/samples/%s" % (rid, key(rec["i"]))] = rec
             if not self._runs[number][2] and number not in new_runs:
                 new_runs.append(number)
-                body["runs/%s/meta" % rid] = {"started_ms": self._runs[number][3], "robot": self.robot}
+                body["runs/%s/meta" % rid] = {"started_ms": self._runs[number][3], "robot": self.robot,
+                                              "keep_every": self.keep_every}
         latest = self._latest
         if latest is not None and latest is not self._latest_sent:
             rid = self._run_id(latest[0], now, wall)
@@ -190,6 +200,7 @@ class Forwarder:
             "rejected": self.rejected,
             "partial": self.merger.partial,
             "nonfinite": self.nonfinite,
+            "thinned": self.thinned,
             "decoder": dict(self.decoder.stats),
         }
         return body, new_runs, latest
@@ -200,6 +211,7 @@ class Forwarder:
                 "accepted": self.backlog.accepted, "sent": self.sent, "dropped": self.backlog.dropped,
                 "backlog": len(self.backlog), "failures": self.failures, "rejected": self.rejected,
                 "partial": self.merger.partial, "nonfinite": self.nonfinite, "requests": self.requests,
+                "thinned": self.thinned,
             }
             out["decoder"] = dict(self.decoder.stats)
         return out

@@ -13,14 +13,15 @@ def make_auth(cfg, hw, http, clock, log):
     auth = cfg["auth"]
     if auth["token"]:
         return StaticToken(auth["token"])
-    from auth_password import PasswordAuth
+    from auth_password import PasswordAuth, endpoints
+    sign_in, refresh = endpoints(auth["auth_url"], auth["token_url"])
     return PasswordAuth(http, clock, auth["api_key"], auth["email"], auth["password"],
-                        cfg["http_timeout_ms"] / 1000.0, log)
+                        cfg["http_timeout_ms"] / 1000.0, log, sign_in_url=sign_in, refresh_url=refresh)
 
 
 def build(cfg, hw, clock=None, http=None):
     clock = clock if clock is not None else hw.Clock()
-    http = http if http is not None else hw.Http(cfg["tls"]["ca_file"])
+    http = http if http is not None else hw.Http(cfg["tls"]["ca_file"], cfg["tls"]["insecure"])
     auth = make_auth(cfg, hw, http, clock, hw.log)
     uplink = Uplink(http, cfg["database_url"], cfg["robot"], auth, cfg["http_timeout_ms"] / 1000.0)
     return Forwarder(cfg, uplink, clock, hw.lock(), hw.log)

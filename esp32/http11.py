@@ -23,32 +23,51 @@ def split_url(url):
     return scheme, host, int(port) if port else default, slash + path if slash else "/"
 
 
-def tls_context(cadata):
-    """A client TLS context that verifies the server against ``cadata`` (CA certificate, DER), or
-    None when this ``ssl`` has no contexts (old MicroPython) or no CA is given on MicroPython."""
+UNVERIFIED = ("refusing to send credentials over an unverified TLS connection: set tls.ca_file "
+              "(the shipped firebase_roots.pem) or, knowingly, \"insecure\": true in tls")
+
+
+def read_cadata(path):
+    """A CA file's contents for ``load_verify_locations(cadata=)``: text for PEM (one or more
+    certificates), bytes for a single DER certificate."""
+    with open(path, "rb") as fh:
+        data = fh.read()
+    return data.decode() if data.lstrip().startswith(b"-----BEGIN") else data
+
+
+def tls_context(cadata, insecure=False):
+    """A client TLS context: verifying against ``cadata`` (PEM text or DER bytes); with no CA,
+    CPython's default (system CAs) or, only when ``insecure``, one that verifies nothing. None
+    when this ``ssl`` cannot make one (old MicroPython) or MicroPython has no CA and no consent."""
     if ssl is None or not hasattr(ssl, "SSLContext"):
         return None
-    if cadata is None:
+    if cadata is None and not insecure:
         return ssl.create_default_context() if hasattr(ssl, "create_default_context") else None
     ctx = ssl.SSLContext(ssl.PROTOCOL_TLS_CLIENT)
+    if cadata is None:
+        if hasattr(ctx, "check_hostname"):
+            ctx.check_hostname = False
+        ctx.verify_mode = ssl.CERT_NONE
+        return ctx
     ctx.verify_mode = ssl.CERT_REQUIRED
     ctx.load_verify_locations(cadata=cadata)
     return ctx
 
 
 class Http:
-    """``Http(ca_file)``: with a CA certificate file (DER), the server's certificate is verified;
-    without one, CPython uses the system's CAs and MicroPython encrypts without verifying."""
+    """``Http(ca_file, insecure)``: with a CA file (PEM bundle or DER), the server's certificate is
+    verified against it; without one CPython uses the system's CAs, and MicroPython (which knows no
+    CAs) refuses https unless ``insecure`` says so in so many words."""
 
-    def __init__(self, ca_file=""):
+    def __init__(self, ca_file="", insecure=False):
         self._context = None
+        self._insecure = bool(insecure) and not ca_file
         if ca_file:
-            with open(ca_file, "rb") as fh:
-                self._context = tls_context(fh.read())
+            self._context = tls_context(read_cadata(ca_file))
             if self._context is None:
                 raise OSError("this firmware's ssl module cannot verify certificates")
         elif ssl is not None:
-            self._context = tls_context(None)
+            self._context = tls_context(None, self._insecure)
         self._sock = None
         self._file = None
         self._where = None
@@ -73,8 +92,10 @@ class Http:
                     raise OSError("this firmware has no ssl module")
                 if self._context is not None:
                     sock = self._context.wrap_socket(sock, server_hostname=host)
-                else:                                               # MicroPython, no CA given
+                elif self._insecure:                   # an old MicroPython, no CA, insecure: true
                     sock = ssl.wrap_socket(sock, server_hostname=host)
+                else:
+                    raise OSError(UNVERIFIED)
         except Exception:
             sock.close()
             raise

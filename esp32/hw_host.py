@@ -5,13 +5,15 @@ a keep-alive HTTP(S) connection for the ESP32's TLS socket.
 """
 
 import http.client
-import ssl
+import os
 import sys
 import threading
 import time
 from urllib.parse import urlsplit
 
 import serial
+
+import http11
 
 
 class Clock:
@@ -85,16 +87,17 @@ class Uart:
 
 class Http:
     """One keep-alive connection per host; any transport failure becomes OSError. With a CA file
-    (DER) the server is verified against it, else against the system's CAs."""
+    (PEM bundle or DER; a relative path is looked up next to this file, as on the device's flash)
+    the server is verified against it, else against the system's CAs; ``insecure`` (and no CA
+    file) verifies nothing."""
 
-    def __init__(self, ca_file=""):
+    def __init__(self, ca_file="", insecure=False):
         self._conn = None
         self._where = None
-        self._context = ssl.create_default_context()
-        if ca_file:
-            with open(ca_file, "rb") as fh:
-                self._context = ssl.SSLContext(ssl.PROTOCOL_TLS_CLIENT)
-                self._context.load_verify_locations(cadata=fh.read())
+        if ca_file and not os.path.isabs(ca_file) and not os.path.exists(ca_file):
+            ca_file = os.path.join(os.path.dirname(os.path.abspath(__file__)), ca_file)
+        self._context = http11.tls_context(http11.read_cadata(ca_file) if ca_file else None,
+                                           bool(insecure) and not ca_file)
 
     def request(self, method, url, body, timeout_s, content_type="application/json"):
         """``(status, body bytes)``; raises OSError when the server cannot be reached."""

@@ -14,8 +14,9 @@ _apps = itertools.count()
 
 @pytest.fixture
 def rtdb(tmp_path):
-    """A fresh local database on a free loopback port, persisted under tmp_path, with fresh tokens."""
-    db = start(data=tmp_path / "rtdb.jsonl", robots=["clmr-01", "clmr-02"])
+    """A fresh local database on a free loopback port, persisted under tmp_path, with fresh tokens;
+    firebase-admin's emulator credential is accepted (the tools and the checks read with it)."""
+    db = start(data=tmp_path / "rtdb.jsonl", robots=["clmr-01", "clmr-02"], allow_owner=True)
     yield db
     db.stop()
 
