@@ -1,8 +1,9 @@
-"""``clmr telemetry tail|export|runs``: read telemetry back from a Realtime Database.
+"""``clmr telemetry tail|export|runs|prune``: read telemetry back from a Realtime Database.
 
     clmr telemetry tail --database-url http://127.0.0.1:9000              # the local database
     clmr telemetry export --out run.csv --database-url https://PROJECT.firebaseio.com \\
         --credentials service-account.json                                # a real project
+    clmr telemetry prune --robot clmr-01 --older-than 7d                  # what would go; --yes deletes
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from pathlib import Path
 
 from jetson.config import ConfigError, from_mapping, load_toml
 
-from .records import csv_cell, header_for, json_line, status_line
+from .records import csv_cell, header_for, json_line, missing_samples, parse_duration, status_line, utc_text
 from .source import SourceError, TelemetrySource, close, connect
 
 
@@ -38,6 +39,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     export.add_argument("--run", help="run id (default: the latest)")
     export.add_argument("--page", type=int, default=1000, help="samples per request (default 1000)")
     sub.add_parser("runs", parents=[common], help="list the runs with their sample counts")
+    prune = sub.add_parser("prune", parents=[common],
+                           help="delete the runs that started longer ago than --older-than (dry run "
+                                "unless confirmed or --yes)")
+    prune.add_argument("--older-than", required=True, metavar="DURATION",
+                       help="age of the runs to delete: 90m, 12h, 7d, 2w (combinations: 1d12h)")
+    prune.add_argument("--yes", action="store_true", help="delete without asking")
 
 
 def _source(args: argparse.Namespace) -> TelemetrySource:
@@ -57,7 +64,8 @@ def main(args: argparse.Namespace) -> int:
         print(f"clmr telemetry: {exc}", file=sys.stderr)
         return 2
     try:
-        return {"tail": _tail, "export": _export, "runs": _runs}[args.action](app, source, args)
+        action = {"tail": _tail, "export": _export, "runs": _runs, "prune": _prune}[args.action]
+        return action(app, source, args)
     except Exception as exc:  # firebase_admin.exceptions.FirebaseError and transport errors
         if type(exc).__module__.startswith(("firebase_admin", "requests", "google")):
             print(f"clmr telemetry: the database refused or could not be reached: {exc}", file=sys.stderr)
@@ -121,8 +129,9 @@ def _export(app, source: TelemetrySource, args: argparse.Namespace) -> int:
             writer.writerow(header)
             for row in rows:
                 writer.writerow([csv_cell(row.get(k)) for k in header])
-    gaps = rows[-1]["i"] - rows[0]["i"] + 1 - len(rows)
-    print(f"run {run}: {len(rows)} samples (i = {rows[0]['i']}..{rows[-1]['i']}, {gaps} missing) "
+    gaps, step = missing_samples([row["i"] for row in rows])
+    print(f"run {run}: {len(rows)} samples (i = {rows[0]['i']}..{rows[-1]['i']} every {step}, "
+          f"{gaps} missing) "
           f"-> {args.out} in {time.monotonic() - t0:.2f} s", file=sys.stderr)
     return 0
 
@@ -133,5 +142,41 @@ def _runs(app, source: TelemetrySource, args: argparse.Namespace) -> int:
     for run in reader.runs(app, source.robot):
         meta = reader.run_meta(app, source.robot, run)
         count = reader.sample_count(app, source.robot, run)
-        print(f"{run}  started_ms={meta.get('started_ms', '-')}  samples={count}")
+        print(f"{run}  started {utc_text(meta.get('started_ms'))}  samples={count}")
     return 0
+
+
+def _prune(app, source: TelemetrySource, args: argparse.Namespace) -> int:
+    from . import reader
+
+    try:
+        age_s = parse_duration(args.older_than)
+    except ValueError as exc:
+        print(f"clmr telemetry: {exc}", file=sys.stderr)
+        return 2
+    cutoff = int(time.time() * 1000 - age_s * 1000)
+    old = reader.old_runs(app, source.robot, cutoff)
+    total = sum(n for _, _, n in old)
+    for run, started, count in old:
+        print(f"{run}  started {utc_text(started)}  samples={count}")
+    print(f"{len(old)} runs of {source.robot} ({total} samples) started before {utc_text(cutoff)}",
+          file=sys.stderr)
+    if not old:
+        return 0
+    if not args.yes and not _confirmed(f"delete these {len(old)} runs ({total} samples)? [y/N] "):
+        print("dry run: nothing deleted (confirm, or pass --yes)", file=sys.stderr)
+        return 0
+    for run, _, _ in old:
+        reader.delete_run(app, source.robot, run)
+    print(f"deleted {len(old)} runs ({total} samples) of {source.robot}", file=sys.stderr)
+    return 0
+
+
+def _confirmed(question: str) -> bool:
+    """Ask on the terminal; no terminal (a script, CI) is a no."""
+    if not sys.stdin.isatty():
+        return False
+    try:
+        return input(question).strip().lower() in ("y", "yes")
+    except EOFError:
+        return False

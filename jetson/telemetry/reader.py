@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import datetime
 import queue
 import threading
 import time
@@ -45,6 +46,36 @@ def samples(app, robot: str, run: str, page: int = 1000) -> Iterator[dict]:
 
 def sample_count(app, robot: str, run: str) -> int:
     return len(_ref(app, robot, f"runs/{run}/samples").get(shallow=True) or {})
+
+
+def run_started_ms(app, robot: str, run: str) -> int | None:
+    """A run's start (wall-clock ms): its ``meta.started_ms``, else the UTC time its id names."""
+    started = run_meta(app, robot, run).get("started_ms")
+    if isinstance(started, (int, float)) and not isinstance(started, bool):
+        return int(started)
+    try:
+        when = datetime.datetime.strptime(run, "%Y%m%dT%H%M%SZ").replace(tzinfo=datetime.timezone.utc)
+    except ValueError:
+        return None
+    return int(when.timestamp() * 1000)
+
+
+def old_runs(app, robot: str, cutoff_ms: int) -> list[tuple[str, int, int]]:
+    """``(run, started_ms, samples)`` of the runs that started before ``cutoff_ms``, oldest first.
+    A run of unknown start is never listed, nor the run the status names while its status is
+    newer than the cutoff (it is still being written)."""
+    live = status(app, robot)
+    current = live.get("run") if (live.get("updated_ms") or 0) >= cutoff_ms else None
+    out = []
+    for run in runs(app, robot):
+        started = run_started_ms(app, robot, run)
+        if started is not None and started < cutoff_ms and run != current:
+            out.append((run, started, sample_count(app, robot, run)))
+    return out
+
+
+def delete_run(app, robot: str, run: str) -> None:
+    _ref(app, robot, f"runs/{run}").delete()
 
 
 def status(app, robot: str) -> dict:

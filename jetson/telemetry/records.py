@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import datetime
 import json
 import math
-from collections.abc import Iterable, Mapping
+import re
+from collections.abc import Iterable, Mapping, Sequence
 from enum import IntEnum
 from typing import Any
 
@@ -82,3 +84,44 @@ def status_line(status: Mapping[str, Any]) -> str:
 
 def json_line(record: Mapping[str, Any]) -> str:
     return json.dumps(record, separators=(",", ":"), sort_keys=False)
+
+
+def index_step(indices: Sequence[int]) -> int:
+    """The spacing of a run's sample indices: the greatest common divisor of the gaps between
+    consecutive ones (the runtime sends every ``telemetry_every``-th cycle, the forwarder may keep
+    every ``keep_every``-th sample; a lost sample only makes one gap a multiple of it). 1 when
+    there are fewer than two distinct indices."""
+    step = 0
+    for a, b in zip(indices, indices[1:], strict=False):
+        if b > a:
+            step = math.gcd(step, b - a)
+    return step or 1
+
+
+def missing_samples(indices: Sequence[int]) -> tuple[int, int]:
+    """``(missing, step)``: samples absent between the first and the last index at the run's step."""
+    if not indices:
+        return 0, 1
+    step = index_step(indices)
+    return (indices[-1] - indices[0]) // step + 1 - len(set(indices)), step
+
+
+def utc_text(ms: Any) -> str:
+    """A wall-clock time in ms as ``2026-12-17 10:30:00 UTC``; ``-`` when not a number."""
+    if not isinstance(ms, (int, float)) or isinstance(ms, bool) or not math.isfinite(ms):
+        return "-"
+    return datetime.datetime.fromtimestamp(ms / 1000, datetime.timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC")
+
+
+_UNITS = {"s": 1, "m": 60, "h": 3600, "d": 86400, "w": 7 * 86400}
+
+
+def parse_duration(text: str) -> float:
+    """``90s``, ``30m``, ``12h``, ``7d``, ``2w`` (or combinations: ``1d12h``) -> seconds (> 0)."""
+    parts = re.fullmatch(r"(?:\d+(?:\.\d+)?[smhdw])+", text.strip().lower())
+    if not parts:
+        raise ValueError(f"duration {text!r}: expected a number with a unit s, m, h, d or w (e.g. 7d, 12h)")
+    total = sum(float(n) * _UNITS[u] for n, u in re.findall(r"(\d+(?:\.\d+)?)([smhdw])", text.lower()))
+    if total <= 0:
+        raise ValueError(f"duration {text!r} must be longer than zero")
+    return total

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 import subprocess
 import sys
 
 import pytest
 from firebase_admin import db as fdb
-from telemetry_frames import Pty, close, expected, frames, in_process, wait_for
+from telemetry_frames import FORWARDER_DIR, Pty, close, expected, frames, in_process, wait_for
 
 from jetson.cli import main as clmr
 from jetson.telemetry.records import columns, status_line
@@ -110,7 +111,7 @@ def test_a_status_line_names_the_mode_and_the_stop_reason():
 def test_tail_ends_with_a_message_when_the_database_goes_away(tmp_path):
     from sim.rtdb import start
 
-    db = start()
+    db = start(allow_owner=True)
     cmd = [sys.executable, "-m", "jetson.cli", "telemetry", "tail", "--database-url", db.url]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -120,3 +121,142 @@ def test_tail_ends_with_a_message_when_the_database_goes_away(tmp_path):
     finally:
         proc.kill()
     assert proc.returncode == 1 and "stream ended" in err
+
+
+EVERY = 4            # the runtime sends telemetry every 4th cycle: sample indices 0, 4, 8, ...
+
+
+def _fill(rtdb, indices, **settings) -> None:
+    """The forwarder (host mode, in process) sends the samples with these indices over a pty."""
+    pty = Pty()
+    fwd = in_process(pty, rtdb.url, rtdb.device_token(ROBOT), capacity=5000, batch_max=200, **settings)
+    try:
+        pty.write(b"".join(frames(i) for i in indices))
+        keep = settings.get("keep_every", 1)
+        want = -(-len(indices) // keep)                      # the first of every `keep` samples
+        assert wait_for(lambda: fwd.stats()["sent"] == want, 20), fwd.stats()
+    finally:
+        fwd.stop()
+        pty.close()
+
+
+def test_export_counts_missing_samples_against_the_telemetry_period(rtdb, admin_app, tmp_path, capsys):
+    indices = [i for i in range(0, 4000, EVERY) if i not in (400, 404, 2000)]       # three lost
+    _fill(rtdb, indices)
+    out = tmp_path / "run.csv"
+    assert clmr(["telemetry", "export", "--database-url", rtdb.url, "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert f"{len(indices)} samples" in err and f"every {EVERY}, 3 missing" in err, err
+
+
+def test_export_of_a_complete_downsampled_run_reports_nothing_missing(rtdb, admin_app, tmp_path, capsys):
+    _fill(rtdb, list(range(0, 2000, EVERY)), keep_every=5)                          # every 5th stored
+    run = next(iter(fdb.reference(f"/robots/{ROBOT}/runs", app=admin_app).get(shallow=True)))
+    assert fdb.reference(f"/robots/{ROBOT}/runs/{run}/meta/keep_every", app=admin_app).get() == 5
+    assert fdb.reference(f"/robots/{ROBOT}/forwarder/thinned", app=admin_app).get() == 400
+    assert clmr(["telemetry", "export", "--database-url", rtdb.url, "--out", str(tmp_path / "r.jsonl")]) == 0
+    err = capsys.readouterr().err
+    assert "100 samples" in err and f"every {EVERY * 5}, 0 missing" in err, err
+    assert fdb.reference(f"/robots/{ROBOT}/status/i", app=admin_app).get() == 1996  # the live view: all
+
+
+def test_missing_samples_and_index_step():
+    from jetson.telemetry.records import index_step, missing_samples
+
+    assert missing_samples([]) == (0, 1) and missing_samples([7]) == (0, 1)
+    assert missing_samples([0, 4, 8, 16]) == (1, 4)
+    assert missing_samples(list(range(10))) == (0, 1)
+    assert index_step([0, 8, 12, 24]) == 4
+
+
+def test_runs_lists_start_times_as_dates(filled, admin_app, capsys):
+    import datetime
+
+    run = next(iter(fdb.reference(f"/robots/{ROBOT}/runs", app=admin_app).get(shallow=True)))
+    started = fdb.reference(f"/robots/{ROBOT}/runs/{run}/meta/started_ms", app=admin_app).get()
+    assert clmr(["telemetry", "runs", "--database-url", filled.url]) == 0
+    line = capsys.readouterr().out.strip()
+    when = datetime.datetime.fromtimestamp(started / 1000, datetime.timezone.utc)
+    when = when.strftime("%Y-%m-%d %H:%M:%S")
+    assert line == f"{run}  started {when} UTC  samples=1234"
+    assert str(started) not in line
+
+
+def _old_run(app, run: str, started_ms: int, n: int) -> None:
+    ref = fdb.reference(f"/robots/{ROBOT}/runs/{run}", app=app)
+    ref.set({"meta": {"started_ms": started_ms, "robot": ROBOT},
+             "samples": {f"{i:010d}": expected(i) for i in range(n)}})
+
+
+def test_prune_is_a_counted_dry_run_unless_confirmed(rtdb, admin_app, capsys, monkeypatch):
+    import time as _time
+
+    now = int(_time.time() * 1000)
+    day = 86_400_000
+    _old_run(admin_app, "20261101T080000Z", now - 30 * day, 7)
+    _old_run(admin_app, "20261110T080000Z", now - 20 * day, 5)
+    _old_run(admin_app, "20261215T080000Z", now - 2 * day, 3)
+    runs = fdb.reference(f"/robots/{ROBOT}/runs", app=admin_app)
+    args = ["telemetry", "prune", "--database-url", rtdb.url, "--robot", ROBOT, "--older-than", "7d"]
+    monkeypatch.setattr("sys.stdin.isatty", lambda: False)            # a script: never deletes by itself
+    assert clmr(args) == 0
+    out, err = capsys.readouterr()
+    assert out.count("samples=") == 2 and "20261101T080000Z" in out and "20261215T080000Z" not in out
+    assert "2 runs of clmr-01 (12 samples)" in err and "dry run: nothing deleted" in err
+    assert len(runs.get(shallow=True)) == 3
+    monkeypatch.setattr("sys.stdin.isatty", lambda: True)             # at a terminal: asks
+    monkeypatch.setattr("builtins.input", lambda question: "n")
+    assert clmr(args) == 0 and len(runs.get(shallow=True)) == 3
+    monkeypatch.setattr("builtins.input", lambda question: "y")
+    assert clmr(args) == 0 and set(runs.get(shallow=True)) == {"20261215T080000Z"}
+    assert "deleted 2 runs (12 samples)" in capsys.readouterr().err
+    _old_run(admin_app, "20261101T080000Z", now - 30 * day, 2)
+    monkeypatch.setattr("builtins.input", lambda question: pytest.fail("--yes must not ask"))
+    assert clmr([*args, "--yes"]) == 0 and set(runs.get(shallow=True)) == {"20261215T080000Z"}
+    assert clmr([*args[:-1], "seven days"]) == 2 and "duration" in capsys.readouterr().err
+
+
+def test_prune_keeps_the_run_being_written(rtdb, admin_app, capsys):
+    import time as _time
+
+    now = int(_time.time() * 1000)
+    _old_run(admin_app, "20261101T080000Z", now - 30 * 86_400_000, 4)          # a long run, still going
+    fdb.reference(f"/robots/{ROBOT}/status", app=admin_app).set({"i": 3, "run": "20261101T080000Z",
+                                                                  "updated_ms": now})
+    assert clmr(["telemetry", "prune", "--database-url", rtdb.url, "--older-than", "1d", "--yes"]) == 0
+    assert "0 runs" in capsys.readouterr().err
+    left = fdb.reference(f"/robots/{ROBOT}/runs", app=admin_app).get(shallow=True)
+    assert left == {"20261101T080000Z": True}
+
+
+def _readme_table() -> tuple[int, list[list[float]]]:
+    text = (FORWARDER_DIR / "README.md").read_text(encoding="utf-8")
+    section = text.split("## Retention and size", 1)[1].split("\n## ", 1)[0]
+    cells = r" \| ([\d.]+)" * 4
+    rows = re.findall(r"^\| (\d+)(?: \(all\))?" + cells + r" \|$", section, re.M)
+    assert len(rows) >= 3, "esp32/README.md: the retention table is missing"
+    per_sample = re.search(r"about (\d+) bytes\s+per sample as the database holds it", section)
+    assert per_sample, "esp32/README.md: the stored bytes per sample are missing"
+    return int(per_sample.group(1)), [[float(x) for x in row] for row in rows]
+
+
+def test_the_retention_figures_are_the_stored_ones(filled, capsys):
+    """esp32/README.md's table: bytes per sample as the database stores a run, and for each
+    keep_every the rates at the runtime's default telemetry rate."""
+    import json as _json
+    import urllib.request
+
+    from jetson.runtime.settings import LoopConfig
+
+    rate = LoopConfig().telemetry_hz
+    url = f"{filled.url}/robots/{ROBOT}/runs.json?auth={filled.reader_token}"
+    runs = _json.loads(urllib.request.urlopen(url, timeout=10).read())
+    samples = next(iter(runs.values()))["samples"]
+    stored = len(_json.dumps(samples, separators=(",", ":"))) / len(samples)
+    per_sample, rows = _readme_table()
+    assert per_sample == pytest.approx(stored, rel=0.05)
+    for keep, hz, bps, hours, days in rows:
+        assert hz == pytest.approx(rate / keep, rel=0.01)
+        assert bps == pytest.approx(hz * per_sample, rel=0.01)
+        assert hours == pytest.approx(1e9 / bps / 3600, rel=0.02)
+        assert days == pytest.approx(hours / 24, rel=0.03)
