@@ -52,21 +52,24 @@ def nested(depth, leaf=1):
 
 # ---- 1. no 5xx under any mix of concurrent methods ------------------------------------------------
 
+ROUNDS = 40
+
+
 def _mixed_worker(db, seed, statuses, answers):
     rnd, conn = random.Random(seed), http.client.HTTPConnection("127.0.0.1", db.port, timeout=20)
-    big = {f"k{i}": {"v": i, "w": [i, i + 1]} for i in range(150)}
-    for n in range(60):
+    big = {f"k{i}": {"v": i, "w": [i, i + 1]} for i in range(3000)}   # wide: rendering takes a while
+    for n in range(ROUNDS):
         method = rnd.choice(["GET", "PUT", "PATCH", "POST", "DELETE", "PATCH"])
         if method == "PUT":
             status, body = request(db, "PUT", "/robots/clmr-01/o.json", big, OWNER, conn)
             answers.append(body == json.loads(json.dumps(big)))
         elif method == "PATCH":
-            change = {f"k{rnd.randrange(300)}": n}
+            change = {f"k{rnd.randrange(6000)}": n}
             status, _ = request(db, "PATCH", "/robots/clmr-01/o.json", change, OWNER, conn)
         elif method == "POST":
             status, _ = request(db, "POST", "/robots/clmr-01/log.json", {"n": n}, OWNER, conn)
         elif method == "DELETE":
-            where = f"/robots/clmr-01/o/k{rnd.randrange(300)}.json"
+            where = f"/robots/clmr-01/o/k{rnd.randrange(6000)}.json"
             status, _ = request(db, "DELETE", where, None, OWNER, conn)
         else:
             status, _ = request(db, "GET", "/robots/clmr-01.json", None,
@@ -75,7 +78,12 @@ def _mixed_worker(db, seed, statuses, answers):
     conn.close()
 
 
-def test_concurrent_methods_on_one_object_never_answer_5xx(rtdb):
+def test_concurrent_methods_on_one_object_never_answer_5xx():
+    with start(allow_owner=True) as db:                     # memory only: the answers are the subject
+        _concurrent_methods(db)
+
+
+def _concurrent_methods(rtdb):
     streams = []
     for _ in range(2):                                        # streaming readers of the same object
         conn = http.client.HTTPConnection("127.0.0.1", rtdb.port, timeout=20)
@@ -87,7 +95,7 @@ def test_concurrent_methods_on_one_object_never_answer_5xx(rtdb):
         t.start()
     for t in threads:
         t.join(80)
-    assert len(statuses) == 8 * 60
+    assert len(statuses) == 8 * ROUNDS
     assert set(statuses) <= {200, 204}, sorted(set(statuses))
     assert answers and all(answers)                           # each PUT answered with what it wrote
     assert rtdb.stats["internal_errors"] == 0
