@@ -44,6 +44,7 @@ class FixedRateClock:
         self.t0_ns = now_ns() if start_ns is None else int(start_ns)
         self.index = 0
         self.missed = 0
+        self.warm_ns = 0  # how long the last ``warm`` took: it starts that long (x2) before the spin
 
     def deadline(self, index: int) -> int:
         return self.t0_ns + index * self.period_ns
@@ -57,7 +58,9 @@ class FixedRateClock:
 
         ``warm`` (optional) runs once between the sleep and the spin: a dry run of the cycle's code,
         so that the cycle after the deadline does not start with cold caches (after a 10 ms sleep
-        the same Python code runs several times slower; see jetson/runtime/README.md).
+        the same Python code runs several times slower; see jetson/runtime/README.md). It starts
+        twice its last duration before the spin (at most a tenth of a period), so that it does not
+        delay the wake.
         """
         deadline = self.deadline(self.index)
         t = now_ns()
@@ -68,11 +71,14 @@ class FixedRateClock:
             self.missed += skipped
             deadline = self.deadline(self.index)
         else:
-            remaining = deadline - t - self.spin_ns
+            lead = min(2 * self.warm_ns, self.period_ns // 10) if warm is not None else 0
+            remaining = deadline - t - self.spin_ns - lead
             if remaining > 0:
                 time.sleep(remaining * 1e-9)
             if warm is not None:
+                w0 = now_ns()
                 warm()
+                self.warm_ns = now_ns() - w0
             while now_ns() < deadline:
                 pass
         tick = Tick(self.index, deadline, now_ns(), skipped)

@@ -53,6 +53,15 @@ READ_CHUNK = 4096
 OPEN_REPORT_EVERY_S = 5.0  # a port that stays unopenable is reported again this often
 
 
+def _nonblocking_fd(port: Any) -> int | None:
+    """The descriptor of a port opened non-blocking (pyserial's posix ports are), else None."""
+    try:
+        fd = port.fileno()
+        return fd if isinstance(fd, int) and fcntl.fcntl(fd, fcntl.F_GETFL) & os.O_NONBLOCK else None
+    except (AttributeError, OSError, ValueError, TypeError, serial.SerialException):
+        return None
+
+
 class PortBusy(serial.SerialException):
     """The port is held (locked) by another process."""
 
@@ -168,6 +177,7 @@ class Link:
         self.peer: Hello | None = None
         self.applied: ConfigAck | None = None
         self.last_rx_ns = 0
+        self._fd: int | None = None  # the port's descriptor, if non-blocking (read directly)
         self.read_ns = 0
         self._early: list = []  # messages read while the loop idled (await_bytes), for the next poll
         self._arrival: dict[int, int] = {}  # id(message) -> host ns of the read that brought it
@@ -198,6 +208,7 @@ class Link:
             self._down_since_ns = now
             self.log(f"link: lost ({why}); reconnecting")
         self.port = None
+        self._fd = None
         self.state = LinkState.CLOSED
         self.stats.last_error = why
         self._retry_at_ns = now + int(self._backoff_s * 1e9)
@@ -261,6 +272,7 @@ class Link:
         try:
             self.port = self.opener(self.url, self.cfg.baud)
             self.port.reset_input_buffer()
+            self._fd = _nonblocking_fd(self.port)
         except (serial.SerialException, OSError, ValueError) as exc:
             self.port = None
             self.stats.open_failures += 1
@@ -350,11 +362,21 @@ class Link:
         grace = now - self._up_ns > self.cfg.handshake_timeout_s * 1e9
         return grace and any(isinstance(m, Feedback) and not m.status & HOST_SEEN for m in msgs)
 
+    def _read_chunk(self) -> bytes:
+        """Up to READ_CHUNK bytes that have arrived: one ``read`` system call on a non-blocking
+        descriptor (pyserial's read adds a select and a Python loop: once per cycle), else pyserial."""
+        if self._fd is None:
+            return self.port.read(READ_CHUNK)
+        try:
+            return os.read(self._fd, READ_CHUNK)
+        except BlockingIOError:
+            return b""
+
     def _read(self, now: int) -> list:
         try:
-            data = chunk = self.port.read(READ_CHUNK)
+            data = chunk = self._read_chunk()
             while len(chunk) == READ_CHUNK:
-                chunk = self.port.read(READ_CHUNK)
+                chunk = self._read_chunk()
                 data += chunk
         except (serial.SerialException, OSError, ValueError, TypeError) as exc:
             self._close(f"read failed: {exc}", now)

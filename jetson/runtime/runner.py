@@ -50,6 +50,7 @@ from protocol import (
     FaultCode,
     Feedback,
     Status,
+    encode,
 )
 
 MODE_CODE = {m: int(m.run_mode) for m in Mode}  # the cycle log's ``mode``: protocol.RunMode
@@ -241,7 +242,12 @@ class Runtime:
         that the cycle's code is in the caches when the cycle starts (see FixedRateClock.wait)."""
         if self._held is None or self._last_input is None or self.udp is not None:
             return  # the UDP reference has state of its own: not rehearsed
-        self._control(*self._last_input, advance=False)
+        s, now, age_us = self._last_input
+        c = self._control(s, now, age_us, advance=False)
+        self.supervisor.violation(s)
+        encode(Command(self.link.encoder.next_seq, self._held.drive, self._held.steer, ENABLE))
+        rec = self._record(0.0, Mode.ARMED, s, c, (0, 0), 0.0, 0.0, age_us, None)
+        telemetry_frames(wire_safe(rec, list(self._telemetry_last)), 0, 0, 0)
 
     def _echoes_since(self, first: int | None, echo: int) -> bool:
         """The MCU's echoed seq is one of the commands sent since seq ``first`` (mod 2^16)."""
