@@ -51,8 +51,8 @@ def solve_ivp_run(cfg: ScenarioConfig):
         r = traj.sample(t)
         adv = t > last[0]
         last[0] = max(last[0], t)
-        T1, T2 = ctrl.torque(t, q[4], q[5], q[3], r.v, r.omega, r.v_dot, r.omega_dot, adv)
-        return state_derivative(k, q[2], q[3], q[4], q[5], T1, T2)
+        u = ctrl.update(t, q[4], q[5], q[3], r.v, r.omega, r.v_dot, r.omega_dot, adv)
+        return state_derivative(k, q[2], q[3], q[4], q[5], u.torque_drive, u.torque_steer)
 
     y0 = [r0.x, r0.y, r0.theta, r0.delta, cfg.v0, cfg.omega0]
     sol = solve_ivp(rhs, (0.0, cfg.duration), y0, method="RK45", max_step=cfg.dt, rtol=1e-6, atol=1e-9)
