@@ -168,6 +168,17 @@ class _Handler(BaseHTTPRequestHandler):
         except TimeoutError:
             self.close_connection = True
 
+    _date = (0, "")
+
+    def date_time_string(self, timestamp: float | None = None) -> str:
+        """The ``Date`` header, formatted once a second rather than per response."""
+        if timestamp is not None:
+            return super().date_time_string(timestamp)
+        now = int(time.time())
+        if _Handler._date[0] != now:
+            _Handler._date = (now, super().date_time_string(now))
+        return _Handler._date[1]
+
     def log_message(self, fmt: str, *args: Any) -> None:
         if log.isEnabledFor(logging.DEBUG):
             log.debug("%s %s", self.address_string(), _redact(fmt % args))
