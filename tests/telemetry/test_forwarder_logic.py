@@ -122,4 +122,5 @@ def test_surprises_in_the_adapters_cost_a_pass_never_the_loop_or_a_sample():
     assert fwd.stats()["sent"] == 10 and fwd.stats()["failures"] == 2 and loop.errors == 1
     got = sorted(k for b in http.bodies for k in b if "/samples/" in k)
     assert [int(k.rsplit("/", 1)[1]) for k in got] == list(range(10))
-    assert http.bodies[-1]["status"]["x"] == pytest.approx(expected(9)["x"], rel=1e-7)
+    statuses = [b["status"] for b in http.bodies if "status" in b]       # sent when the latest changed
+    assert statuses[-1]["i"] == 9 and statuses[-1]["x"] == pytest.approx(expected(9)["x"], rel=1e-7)

@@ -86,7 +86,7 @@ def test_a_run_arrives_complete_and_in_order(rtdb, admin_app):
 def test_a_five_second_outage_loses_nothing(tmp_path):
     token, token_file = fixed_token(tmp_path)
     data = tmp_path / "db.jsonl"
-    db = start(data=data, token_file=token_file)
+    db = start(data=data, token_file=token_file, allow_owner=True)
     port = db.port
     pty = Pty()
     fwd = start_forwarder(pty.path, db.url, token, robot=ROBOT, backoff_max_ms=500)
@@ -97,7 +97,7 @@ def test_a_five_second_outage_loses_nothing(tmp_path):
         time.sleep(1.0)
         db.stop()                                     # the database goes away for 5 s ...
         time.sleep(5.0)
-        db = start(data=data, token_file=token_file, port=port)       # ... and comes back
+        db = start(data=data, token_file=token_file, port=port, allow_owner=True)       # ... and comes back
         writer.join()
         app = firebase_admin.initialize_app(options={"databaseURL": db.database_url()}, name="outage")
         try:
@@ -118,7 +118,7 @@ def test_a_five_second_outage_loses_nothing(tmp_path):
 def test_a_backlog_overflow_is_counted_exactly(tmp_path):
     token, token_file = fixed_token(tmp_path)
     data = tmp_path / "db.jsonl"
-    db = start(data=data, token_file=token_file)
+    db = start(data=data, token_file=token_file, allow_owner=True)
     port = db.port
     pty = Pty()
     capacity = 60
@@ -135,7 +135,7 @@ def test_a_backlog_overflow_is_counted_exactly(tmp_path):
         assert wait_for(lambda: fwd.stats()["accepted"] == 20 + outage, 10), fwd.stats()
         during = fwd.stats()
         assert during["dropped"] == outage - capacity and during["backlog"] == capacity
-        db = start(data=data, token_file=token_file, port=port)
+        db = start(data=data, token_file=token_file, port=port, allow_owner=True)
         assert wait_for(lambda: fwd.stats()["backlog"] == 0, 10), fwd.stats()
         app = firebase_admin.initialize_app(options={"databaseURL": db.database_url()}, name="overflow")
         try:
