@@ -37,6 +37,7 @@ from jetson.runtime.assembly import assemble
 from jetson.runtime.clock import FixedRateClock, Tick, now_ns, realtime
 from jetson.runtime.cycle import COLUMNS, CycleRecord, telemetry_frames, wire_safe
 from jetson.runtime.cyclelog import CycleLog
+from jetson.runtime.echoes import CommandEchoes
 from jetson.runtime.estimator import State, predict
 from jetson.runtime.rates import RateTable
 from jetson.runtime.reference_clock import clamped, nearest_time, rewind
@@ -130,16 +131,13 @@ class Runtime:
         self.stats = RunStats()
         self.watchdog_trips = 0
         self.fault_events: dict[str, int] = {}
-        self._sent_ns = [0] * 65536
-        self._last_echo = -1
+        self.echoes = CommandEchoes()
         self._last_watchdog = False
         self._was_up = False
         self._estop = False
         self._sample = 0
         self._ex = self._ey = math.nan
         self._armed_prev = False
-        self._arm_seq: int | None = None
-        self._reset_seq: int | None = None  # the first RESET command of this reset
         self._reported_mcu = False
         self.first_grant_t: float | None = None  # run time of the first granted arm request
         self.ended_by = ""  # a latched trip that ended a run with a duration
@@ -185,12 +183,9 @@ class Runtime:
             if isinstance(m, Feedback):
                 s = self.estimator.update(m)
                 self.mcu_clock.update(s.t, self.link.arrival_ns(m))
-                if m.last_cmd_seq != self._last_echo:
-                    # command sent -> first feedback sampled after the MCU accepted it (host clock)
-                    sent = self._sent_ns[m.last_cmd_seq]
-                    if sent:
-                        self.stats.cmd_latency_us.append((self.mcu_clock.host_ns(s.t) - sent) * 1e-3)
-                    self._last_echo = m.last_cmd_seq
+                sent = self.echoes.new_echo(m.last_cmd_seq)
+                if sent is not None:  # command sent -> first feedback sampled after the MCU took it
+                    self.stats.cmd_latency_us.append((self.mcu_clock.host_ns(s.t) - sent) * 1e-3)
                 wd = bool(m.status & WATCHDOG_TRIPPED)
                 if wd and not self._last_watchdog:
                     self.watchdog_trips += 1
@@ -249,13 +244,6 @@ class Runtime:
         rec = self._record(0.0, Mode.ARMED, s, c, (0, 0), 0.0, 0.0, age_us, None)
         telemetry_frames(wire_safe(rec, list(self._telemetry_last)), 0, 0, 0)
 
-    def _echoes_since(self, first: int | None, echo: int) -> bool:
-        """The MCU's echoed seq is one of the commands sent since seq ``first`` (mod 2^16)."""
-        if first is None:
-            return False
-        sent = (self.link.encoder.next_seq - 1 - first) & 0xFFFF
-        return (echo - first) & 0xFFFF <= sent
-
     def _flags(self, enable: bool) -> int:
         """This cycle's Command flags: ESTOP while the host's e-stop stands, RESET while resetting."""
         if self._estop:
@@ -282,17 +270,9 @@ class Runtime:
         for request in self.udp.take_requests():
             self.operator(request)
 
-    def _track_seqs(self, flags: int, seq: int | None) -> None:
-        """Remember the first ENABLE command of an armed period and the first RESET of a reset, so
-        that feedback echoing a later seq is known to answer them."""
-        enable, reset = bool(flags & ENABLE), bool(flags & RESET)
-        self._arm_seq = (seq if self._arm_seq is None else self._arm_seq) if enable else None
-        self._reset_seq = (seq if self._reset_seq is None else self._reset_seq) if reset else None
-
     def _send_command(self, drive: int, steer: int, flags: int, now: int) -> int | None:
         seq = self.link.send(Command(self.link.encoder.next_seq, drive, steer, flags), now)  # seq preset
-        if seq is not None:
-            self._sent_ns[seq] = now
+        self.echoes.sent(seq, flags, now)
         return seq
 
     def _telemetry(self, rec: CycleRecord) -> None:
@@ -428,7 +408,6 @@ class Runtime:
         if not enable:
             self._held = None
         seq = self._send_command(drive, steer, flags, now) if self.link.port is not None else None
-        self._track_seqs(flags, seq)
         end = now_ns()
         if end > tick.deadline_ns + period_ns:
             st.missed += 1
@@ -446,7 +425,7 @@ class Runtime:
         if self.link.up and not self._was_up:  # a new connection: the MCU may have restarted
             self.estimator.reset()
             self.mcu_clock.reset()
-            self._last_echo = -1
+            self.echoes.reconnect()
             self._last_watchdog = False
             self._reported_mcu = False
         self._was_up = self.link.up
@@ -459,8 +438,8 @@ class Runtime:
 
     def _assess(self, t: float, s: State | None, age_us: float) -> Mode:
         """The supervisor's mode for this cycle (with what the MCU's echoes acknowledge)."""
-        acked = s is not None and self._echoes_since(self._arm_seq, s.last_cmd_seq)
-        reset_acked = s is not None and self._echoes_since(self._reset_seq, s.last_cmd_seq)
+        acked, reset_acked = self.echoes.acked(s.last_cmd_seq, self.link.encoder.next_seq) if s is not None \
+            else (False, False)
         mode = self.supervisor.assess(t, self.link.up, age_us, s, self._estop, mcu_acked=acked,
                                       reset_acked=reset_acked)
         if self.supervisor.granted and self.first_grant_t is None:
