@@ -196,7 +196,8 @@ def test_one_percent_corruption_counted_and_tracking_within_2x(device_for, sil_c
     for name, faults in (("clean", ""), ("corrupt", "corrupt_rate=0.01")):
         cfg = sil_config()
         dev = device_for(cfg, faults=faults)
-        results[name] = (Runtime(cfg, dev.port, tmp_path / name, log=lambda m: None, arm=True).run(8.0), dev.snapshot())
+        rt = Runtime(cfg, dev.port, tmp_path / name, log=lambda m: None, arm=True)
+        results[name] = (rt.run(8.0), dev.snapshot())
         dev.stop()
     clean, corrupt = results["clean"][0], results["corrupt"][0]
     dev_side = results["corrupt"][1]["decoder"]
