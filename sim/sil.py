@@ -154,11 +154,16 @@ def _serve_db_and_web(conn: Any, robot: str, web_dir: str | None) -> None:
         def log_message(self, *args: Any) -> None:  # the page's requests are not the demo's output
             pass
 
-    db = start(robots=[robot], port=0)
     web = None
+    origins: list[str] = []
     if web_dir:
         web = ThreadingHTTPServer(("127.0.0.1", 0), partial(QuietHandler, directory=web_dir))
         threading.Thread(target=web.serve_forever, daemon=True).start()
+        p = web.server_address[1]
+        origins = [f"http://127.0.0.1:{p}", f"http://localhost:{p}"]
+    # the page's own origin only (CORS); the loopback admin credential for the read-back tools
+    # (firebase-admin's emulator mode), which no other web page can use: other origins get 403
+    db = start(robots=[robot], port=0, allow_owner=True, cors_origins=origins)
     conn.send({"db_url": db.url, "device_token": db.device_token(robot), "reader_token": db.reader_token,
                "web_url": f"http://127.0.0.1:{web.server_address[1]}" if web else ""})
     try:
