@@ -177,7 +177,6 @@ class DeviceConfig:
         return replace(self, device=replace(self.device, **sections))
 
 
-
 def device_config(doc: Mapping[str, Any] | None = None) -> DeviceConfig:
     """DeviceConfig from a parsed robot.toml (or a dict of the same shape); other sections are ignored."""
     doc = dict(doc or {})
