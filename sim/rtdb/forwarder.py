@@ -36,6 +36,7 @@ FORWARDER_DIR = Path(__file__).resolve().parents[2] / "esp32"
 HOST_SCRIPT = FORWARDER_DIR / "fwd_host.py"
 TOKEN_ENV = "CLMR_FORWARDER_TOKEN"
 HOST_CAPACITY = 30000   # samples (10 min at 50 Hz); a host has the RAM that the ESP32 lacks
+HOST_BATCH_MAX = 25  # samples per PATCH: RAM sizes the ESP32's default (5), not a host's
 
 
 class ForwarderProcess:
@@ -83,7 +84,7 @@ def start_forwarder(serial_port: str, database_url: str, token: str, robot: str 
     :data:`HOST_CAPACITY` here —, ``backoff_max_ms``, ...; see ``esp32/README.md``).
     Raises RuntimeError if it does not start.
     """
-    cfg = dict({"capacity": HOST_CAPACITY}, **settings)
+    cfg = dict({"capacity": HOST_CAPACITY, "batch_max": HOST_BATCH_MAX}, **settings)
     cfg.update(database_url=database_url, robot=robot)
     cfg["serial"] = dict(cfg.get("serial", {}), port=serial_port)
     fd, path = tempfile.mkstemp(prefix="clmr-forwarder-", suffix=".json")
