@@ -68,11 +68,21 @@ def main(args: argparse.Namespace) -> int:
         return action(app, source, args)
     except Exception as exc:  # firebase_admin.exceptions.FirebaseError and transport errors
         if type(exc).__module__.startswith(("firebase_admin", "requests", "google")):
-            print(f"clmr telemetry: the database refused or could not be reached: {exc}", file=sys.stderr)
+            print(f"clmr telemetry: the database refused or could not be reached: {exc}{_hint(source, exc)}",
+                  file=sys.stderr)
             return 1
         raise
     finally:
         close(app)
+
+
+def _hint(source: TelemetrySource, exc: Exception) -> str:
+    """What to do when a local database refuses the tools (firebase-admin's emulator credential)."""
+    text = str(exc).lower()
+    refused = "401" in text or "unauthorized" in text or "permission denied" in text or "auth token" in text
+    if source.database_url.startswith("http://") and refused:
+        return " (a local `clmr rtdb` lets the read-back tools in only when started with --allow-owner)"
+    return ""
 
 
 def _tail(app, source: TelemetrySource, args: argparse.Namespace) -> int:

@@ -260,3 +260,12 @@ def test_the_retention_figures_are_the_stored_ones(filled, capsys):
         assert bps == pytest.approx(hz * per_sample, rel=0.01)
         assert hours == pytest.approx(1e9 / bps / 3600, rel=0.02)
         assert days == pytest.approx(hours / 24, rel=0.03)
+
+
+def test_a_local_database_without_the_admin_path_says_how_to_let_the_tools_in(tmp_path, capsys):
+    from sim.rtdb import start
+
+    with start(data=tmp_path / "rtdb.jsonl", robots=[ROBOT], port=0) as db:   # allow_owner off: the default
+        assert clmr(["telemetry", "runs", "--database-url", db.url]) == 1
+    err = capsys.readouterr().err
+    assert "refused" in err and "--allow-owner" in err and "Traceback" not in err
