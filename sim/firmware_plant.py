@@ -446,7 +446,7 @@ def start_firmware_plant(dcfg: DeviceConfig, *, log=None, **kwargs):
     """``clmr sil --firmware``: the firmware on a simulated ATmega2560 in place of the SIL device, in
     its own processes, scheduled as the SIL device would be (its ``[device.scheduling]``: SCHED_FIFO
     on its CPU, if permitted)."""
-    from jetson.runtime.clock import try_realtime
+    from jetson.realtime import try_realtime
 
     plant = FirmwarePlantProcess(dcfg, **kwargs)
     sched = dcfg.device.scheduling

@@ -10,10 +10,8 @@ period late skips the deadlines it missed (counted), instead of running a burst 
 
 from __future__ import annotations
 
-import os
 import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from dataclasses import dataclass
 
 now_ns = time.monotonic_ns
@@ -84,52 +82,3 @@ class FixedRateClock:
         tick = Tick(self.index, deadline, now_ns(), skipped)
         self.index += 1
         return tick
-
-
-def try_realtime(priority: int = 50, cpu: int = -1, pid: int = 0) -> list[str]:
-    """Best effort: SCHED_FIFO at ``priority`` and pinning to ``cpu`` for process ``pid`` (0: this one).
-
-    Returns what could not be done (no CAP_SYS_NICE, no such CPU) instead of raising.
-    """
-    problems = []
-    for tid in _threads(pid):
-        if priority > 0:
-            try:
-                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
-            except (AttributeError, OSError) as exc:
-                problems.append(f"SCHED_FIFO {priority}: {exc}")
-        if cpu >= 0:
-            try:
-                os.sched_setaffinity(tid, {cpu})
-            except (AttributeError, OSError) as exc:
-                problems.append(f"CPU affinity {cpu}: {exc}")
-    return sorted(set(problems))
-
-
-@contextmanager
-def realtime(priority: int, cpu: int = -1) -> Iterator[list[str]]:
-    """:func:`try_realtime` for this thread for the duration of a ``with`` block, then restore."""
-    try:
-        policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
-        affinity = os.sched_getaffinity(0)
-    except (AttributeError, OSError):
-        yield ["scheduling is not available on this system"] if priority > 0 or cpu >= 0 else []
-        return
-    try:
-        yield try_realtime(priority, cpu)
-    finally:
-        try:
-            os.sched_setscheduler(0, policy, param)
-            os.sched_setaffinity(0, affinity)
-        except OSError:
-            pass
-
-
-def _threads(pid: int) -> list[int]:
-    """Thread ids of process ``pid`` (all of them: a device serves from a thread), or [0] for this thread."""
-    if pid == 0:
-        return [0]
-    try:
-        return [int(t) for t in os.listdir(f"/proc/{pid}/task")]
-    except OSError:
-        return [pid]

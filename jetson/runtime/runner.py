@@ -32,9 +32,10 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 from jetson.control.controllers import ControlResult
+from jetson.realtime import realtime
 from jetson.reference import RefSample, track
 from jetson.runtime.assembly import assemble
-from jetson.runtime.clock import FixedRateClock, Tick, now_ns, realtime
+from jetson.runtime.clock import FixedRateClock, Tick, now_ns
 from jetson.runtime.cycle import COLUMNS, CycleRecord, telemetry_frames, wire_safe
 from jetson.runtime.cyclelog import CycleLog
 from jetson.runtime.echoes import CommandEchoes

@@ -22,7 +22,7 @@ from collections.abc import Callable
 from concurrent.futures import Future
 from typing import Any
 
-from jetson.runtime.clock import try_realtime
+from jetson.realtime import try_realtime
 from protocol import Decoder, Encoder
 
 from .config import DeviceConfig, FaultParams, SchedulingParams, fault_params
@@ -48,7 +48,7 @@ class PortCounters:
 
 
 def apply_scheduling(p: SchedulingParams) -> list[str]:
-    """Prioritise and pin the calling thread as configured (the runtime's ``try_realtime``); returns
+    """Prioritise and pin the calling thread as configured (:func:`jetson.realtime.try_realtime`); returns
     what could not be done, also printed as a warning."""
     problems = try_realtime(p.realtime_priority, p.cpu) if p.realtime_priority > 0 or p.cpu >= 0 else []
     if problems:
