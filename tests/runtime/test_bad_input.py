@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
-import math
+import struct
 
 import pytest
-from test_link import Peer, good_mcu, make_link, pump
+from mcu_peer import good_mcu, make_link, pump
 
 from jetson.runtime.cycle import F32_MAX
 from jetson.runtime.link import LinkState
 from jetson.runtime.udp_reference import parse_command
 from protocol import TelemetryControl, encode
+from tests.support.waiting import wait_for
 
 pytestmark = pytest.mark.timeout(20)
 
@@ -27,8 +28,7 @@ def test_udp_datagrams_that_break_the_json_layer_are_rejected(datagram):
         parse_command(datagram, 0.2)
 
 
-def test_a_message_the_encoder_refuses_is_counted_and_the_link_stays_up(tmp_path):
-    peer = Peer(tmp_path)
+def test_a_message_the_encoder_refuses_is_counted_and_the_link_stays_up(peer):
     link = make_link(peer)
     pump(link, peer, good_mcu, seconds=2.0, until=lambda: link.state is LinkState.UP)
     assert link.state is LinkState.UP
@@ -38,20 +38,21 @@ def test_a_message_the_encoder_refuses_is_counted_and_the_link_stays_up(tmp_path
     assert link.send(huge) is None  # ... and the link counts it instead of raising
     assert link.stats.encode_errors == 1
     assert "not sent" in link.stats.last_error
-    assert link.send(TelemetryControl(k1_v=F32_MAX)) is not None  # the saturated value goes out
+    peer.messages()  # what the handshake left
+    assert link.send(TelemetryControl(k1_v=F32_MAX)) is not None  # the saturated value goes out ...
     assert link.state is LinkState.UP and link.stats.encode_errors == 1
-    assert math.isfinite(F32_MAX)
-    peer.close()
+    got = wait_for(peer.messages, 1.0, "the saturated TelemetryControl at the peer")
+    assert [m.k1_v for m in got if isinstance(m, TelemetryControl)] == [F32_MAX]  # ... and arrives intact
+    assert F32_MAX == struct.unpack("<f", b"\xff\xff\x7f\x7f")[0]  # the largest finite float32
 
 
-def test_await_bytes_stamps_a_feedback_when_it_arrives_not_at_the_next_poll(tmp_path):
+def test_await_bytes_stamps_a_feedback_when_it_arrives_not_at_the_next_poll(peer):
     """The clock sync needs arrival times: a frame written while the loop idles is stamped then."""
     import threading
     import time
 
     from protocol import Feedback, Status
 
-    peer = Peer(tmp_path)
     link = make_link(peer)
     pump(link, peer, good_mcu, seconds=2.0, until=lambda: link.state is LinkState.UP)
     assert link.up
@@ -60,7 +61,7 @@ def test_await_bytes_stamps_a_feedback_when_it_arrives_not_at_the_next_poll(tmp_
     def mcu():
         time.sleep(0.02)
         sent["ns"] = time.monotonic_ns()
-        peer.send(encode(Feedback(seq=5, mcu_time_us=1000, status=int(Status.HOST_SEEN))))
+        peer.send(Feedback(mcu_time_us=1000, status=int(Status.HOST_SEEN)))
 
     writer = threading.Thread(target=mcu)
     writer.start()
@@ -74,4 +75,3 @@ def test_await_bytes_stamps_a_feedback_when_it_arrives_not_at_the_next_poll(tmp_
     stamp = link.arrival_ns(fb[0])
     assert 0 <= stamp - sent["ns"] < 15_000_000  # stamped at arrival, not ~100 ms later at the poll
     assert link.read_ns - stamp > 50_000_000
-    peer.close()

@@ -2,98 +2,16 @@
 
 from __future__ import annotations
 
-import os
 import time
-import tty
 
 import pytest
+from mcu_peer import good_mcu, make_link, pump
 
-from jetson.runtime.link import Link, LinkState
+from jetson.runtime.link import LinkState
 from jetson.runtime.rates import rate_table
-from jetson.runtime.settings import LinkConfig
-from protocol import (
-    Command,
-    Config,
-    ConfigAck,
-    ConfigResult,
-    Decoder,
-    Feedback,
-    Hello,
-    Status,
-    encode,
-)
+from protocol import Command, Config, ConfigAck, ConfigResult, Feedback, Hello, Status, encode
 
 pytestmark = pytest.mark.timeout(20)
-RATES = rate_table(100, telemetry_hz=0, watchdog_ms=100, stale_ms=50, dead_ms=200)
-
-
-class Peer:
-    """The MCU side of a pty: reads the host's frames, answers as told."""
-
-    def __init__(self, directory):
-        self.master, slave = os.openpty()
-        tty.setraw(slave)
-        self.path = str(directory / "ttyPEER")  # a stable name that vanishes with the port (like udev's)
-        os.symlink(os.ttyname(slave), self.path)
-        self._slave = slave  # kept open so the slave path stays valid
-        os.set_blocking(self.master, False)
-        self.decoder = Decoder()
-
-    def read(self) -> list:
-        try:
-            return self.decoder.feed(os.read(self.master, 4096))
-        except BlockingIOError:
-            return []
-
-    def send(self, *frames: bytes) -> None:
-        os.write(self.master, b"".join(frames))
-
-    def close(self) -> None:
-        if os.path.lexists(self.path):
-            os.unlink(self.path)
-        for fd in (self.master, self._slave):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
-
-
-@pytest.fixture
-def peer(tmp_path):
-    p = Peer(tmp_path)
-    yield p
-    p.close()
-
-
-def make_link(peer, rates=RATES, **cfg) -> Link:
-    settings = {"handshake_timeout_s": 0.05, "backoff_initial_s": 0.01, "backoff_max_s": 0.05, **cfg}
-    return Link(peer.path, LinkConfig(**settings), rates, 2048, 2048, log=lambda m: None)
-
-
-def pump(link, peer, answer, seconds=1.0, until=None):
-    """Poll the link and let ``answer(msg)`` reply to each host frame, until ``until()`` or timeout."""
-    got = []
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        got += link.poll()
-        for m in peer.read():
-            out = answer(m)
-            if out:
-                peer.send(*out)
-        if until is not None and until():
-            break
-        time.sleep(0.002)
-    return got
-
-
-def good_mcu(m):
-    if isinstance(m, Hello):
-        return [encode(Hello(fw_minor=1))]
-    if isinstance(m, Config):
-        return [encode(ConfigAck(watchdog_ms=m.watchdog_ms, feedback_period_us=m.feedback_period_us,
-                                 pwm_hz=m.pwm_hz, drive_cpr=m.drive_cpr, steer_cpr=m.steer_cpr,
-                                 telemetry_relay=m.telemetry_relay, result=0))]
-    return []
 
 
 def test_handshake_then_feedback_through_garbage(peer):
@@ -101,16 +19,17 @@ def test_handshake_then_feedback_through_garbage(peer):
     pump(link, peer, good_mcu, until=lambda: link.up)
     assert link.up and link.peer.fw_minor == 1 and link.applied.watchdog_ms == 100
     assert link.config_message().feedback_period_us == 10000
-    truncated = encode(Feedback(seq=2, mcu_time_us=20, drive_count=6))[:-3] + b"\x00"
-    peer.send(b"\x13\x37garbage\x00", encode(Feedback(seq=1, mcu_time_us=10, drive_count=5)),
-              bytes([0x55] * 80), b"\x00", truncated, encode(Feedback(seq=3, mcu_time_us=30, drive_count=7)))
+    first = peer.frame(Feedback(mcu_time_us=10, drive_count=5))
+    truncated = peer.frame(Feedback(mcu_time_us=20, drive_count=6))[:-3] + b"\x00"
+    last = peer.frame(Feedback(mcu_time_us=30, drive_count=7))
+    peer.write(b"\x13\x37garbage\x00" + first + bytes([0x55] * 80) + b"\x00" + truncated + last)
     got = pump(link, peer, good_mcu, seconds=0.2)
     assert [m.drive_count for m in got if isinstance(m, Feedback)] == [5, 7]
     st = link.decoder.stats
     assert st.framing_errors + st.crc_errors >= 2 and link.up  # counted, not fatal
     seq = link.send(Command(drive_duty=100, flags=1))
     time.sleep(0.01)
-    assert [(m.seq, m.drive_duty) for m in peer.read() if isinstance(m, Command)] == [(seq, 100)]
+    assert [(m.seq, m.drive_duty) for m in peer.messages() if isinstance(m, Command)] == [(seq, 100)]
 
 
 def test_incompatible_peer_is_refused_and_not_retried(peer):
@@ -137,7 +56,7 @@ def test_busy_mcu_is_disarmed_before_the_config_is_retried(peer):
     def busy_once(m):
         seen.append(m)
         if isinstance(m, Config) and sum(isinstance(x, Config) for x in seen) == 1:
-            return [encode(ConfigAck(result=int(ConfigResult.BUSY)))]
+            return [ConfigAck(result=int(ConfigResult.BUSY))]
         return good_mcu(m)
 
     pump(link, peer, busy_once, until=lambda: link.up)
@@ -170,7 +89,7 @@ def test_an_mcu_that_restarts_behind_the_open_port_is_handshaken_again(peer):
     link = make_link(peer)
     pump(link, peer, good_mcu, until=lambda: link.up)
     seen = int(Status.HOST_SEEN)
-    peer.send(encode(Feedback(seq=1, mcu_time_us=100, status=seen)))
+    peer.send(Feedback(mcu_time_us=100, status=seen))
     time.sleep(0.06)  # past the grace after the handshake
     assert [m.status for m in pump(link, peer, good_mcu, seconds=0.05)] == [seen] and link.up
     hellos = []
@@ -180,7 +99,7 @@ def test_an_mcu_that_restarts_behind_the_open_port_is_handshaken_again(peer):
             hellos.append(m)
         return good_mcu(m)
 
-    peer.send(encode(Feedback(seq=0, mcu_time_us=5, status=0)))  # rebooted: no HOST_SEEN
+    peer.send(Feedback(mcu_time_us=5, status=0))  # rebooted: no HOST_SEEN
     pump(link, peer, restarted, seconds=0.5, until=lambda: link.up and hellos)
     assert hellos and link.up and link.stats.mcu_restarts == 1 and link.stats.reconnects == 1
     assert link.stats.opens == 1  # without closing the port

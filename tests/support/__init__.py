@@ -1,0 +1,8 @@
+"""Helpers shared by the test folders (not collected as tests: no ``test_*`` module lives here).
+
+- :mod:`tests.support.waiting`: ``wait_for``, the one poll-until-true with one failure behaviour;
+- :mod:`tests.support.pty`: a raw pseudo-terminal pair a test writes into as the far end of a port,
+  and :class:`~tests.support.pty.ProtocolPeer`, the same pair speaking the protocol (stamped by
+  ``protocol.Encoder``);
+- :mod:`tests.support.mpy_clock`: a MicroPython ``time`` (``ticks_ms`` and friends) the test moves.
+"""

@@ -1,0 +1,23 @@
+"""Poll a condition until it holds; one failure behaviour for every test that waits."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import TypeVar
+
+T = TypeVar("T")
+
+
+def wait_for(predicate: Callable[[], T], timeout_s: float, what: str, period_s: float = 0.01) -> T:
+    """The first truthy value of ``predicate()``, polled every ``period_s`` for ``timeout_s`` seconds
+    (checked once more at the deadline); raises AssertionError naming ``what`` and the timeout."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        late = time.monotonic() >= deadline
+        value = predicate()
+        if value:
+            return value
+        if late:
+            raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
+        time.sleep(period_s)
