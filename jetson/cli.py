@@ -1,10 +1,15 @@
 """The ``clmr`` command line.
 
-One table names every subcommand and the module that owns it. A command module exposes
-``configure(parser)`` (adds its arguments) and ``main(args) -> int``; it is imported only when
-its command runs, so ``clmr run`` on the robot never imports the simulator or the cloud tools.
-An OSError that reaches the dispatcher (an unwritable ``--out``, an address in use) is one line
-on stderr and exit status 1, never a traceback.
+The robot's own command, ``run``, is registered here; every other command (the simulator's, the
+local database's, the telemetry tools') is found through the ``clmr.commands`` entry points of the
+installed distributions (pyproject.toml), so this dispatcher names no module outside ``jetson``
+and a robot install without ``sim/`` still gives ``clmr run``. An entry point loads a
+:class:`Command` (its module and one-line help) from a small registry module, e.g.
+``sim.commands``; the command module itself exposes ``configure(parser)`` (adds its arguments)
+and ``main(args) -> int`` and is imported only when its command runs, so ``clmr run`` on the
+robot never imports the simulator or the cloud tools. A command whose package is not installed
+is refused in one line (exit status 1). An OSError that reaches the dispatcher (an unwritable
+``--out``, an address in use) is one line on stderr and exit status 1, never a traceback.
 """
 
 from __future__ import annotations
@@ -14,21 +19,52 @@ import errno
 import importlib
 import sys
 from collections.abc import Sequence
+from importlib.metadata import entry_points
+from typing import NamedTuple
 
-# name -> (module, one-line help)
-COMMANDS: dict[str, tuple[str, str]] = {
-    "sim": ("sim.cli", "simulate one closed-loop scenario (or a batch of seeds)"),
-    "paper": ("sim.paper", "reproduce Section 4 of the paper: Tables 4-5 and Figs. 6-18"),
-    "sil": ("sim.sil", "software-in-the-loop demo: SIL device and runtime over a real pty"),
-    "device": ("sim.device.cli", "start the SIL device alone and print its serial port path"),
-    "run": ("jetson.runtime.cli", "run the controller against a serial port (robot or bench)"),
-    "rtdb": ("sim.rtdb.cli", "local Firebase Realtime Database (REST protocol) on loopback"),
-    "telemetry": ("jetson.telemetry.cli", "tail or export telemetry from a Realtime Database"),
+ENTRY_POINT_GROUP = "clmr.commands"
+# The order of the top-level help (commands not named here follow in the order found).
+ORDER = ("sim", "paper", "sil", "device", "run", "rtdb", "telemetry")
+
+
+class Command(NamedTuple):
+    """One subcommand: the module that owns it and its one-line help."""
+
+    module: str
+    help: str
+
+
+class Missing(NamedTuple):
+    """A registered command whose registry or module cannot be imported here (its package is absent)."""
+
+    module: str
+    help: str
+    reason: str
+
+
+# The robot's commands: always there, whatever else is installed.
+ROBOT_COMMANDS: dict[str, Command] = {
+    "run": Command("jetson.runtime.run_command", "run the controller against a serial port (robot or bench)"),
 }
 
 
-def _top_parser() -> argparse.ArgumentParser:
-    lines = "\n".join(f"  {name:<10} {text}" for name, (_, text) in COMMANDS.items())
+def commands() -> dict[str, Command | Missing]:
+    """Every subcommand: the robot's own, then those registered under :data:`ENTRY_POINT_GROUP`."""
+    found: dict[str, Command | Missing] = dict(ROBOT_COMMANDS)
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        if ep.name in found:
+            continue
+        try:
+            found[ep.name] = Command(*ep.load())
+        except ImportError as exc:
+            package = exc.name or ep.value.split(":")[0]
+            found[ep.name] = Missing(ep.value, "(not installed here)", f"needs the package {package!r}")
+    rank = {name: i for i, name in enumerate(ORDER)}
+    return dict(sorted(found.items(), key=lambda item: rank.get(item[0], len(ORDER))))
+
+
+def _top_parser(table: dict[str, Command | Missing]) -> argparse.ArgumentParser:
+    lines = "\n".join(f"  {name:<10} {cmd.help}" for name, cmd in table.items())
     return argparse.ArgumentParser(
         prog="clmr",
         description="Car-like mobile robot stack (Adaptive-NFTSMC).",
@@ -39,16 +75,19 @@ def _top_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    top = _top_parser()
+    table = commands()
+    top = _top_parser(table)
     if not argv or argv[0] in ("-h", "--help"):
         top.print_help()
         return 0 if argv else 2
     name, rest = argv[0], argv[1:]
-    if name not in COMMANDS:
-        top.error(f"unknown command {name!r} (choose from {', '.join(COMMANDS)})")
-    module_name, text = COMMANDS[name]
-    module = importlib.import_module(module_name)
-    parser = argparse.ArgumentParser(prog=f"clmr {name}", description=text)
+    if name not in table:
+        top.error(f"unknown command {name!r} (choose from {', '.join(table)})")
+    command = table[name]
+    module = _load(name, command)
+    if module is None:
+        return 1
+    parser = argparse.ArgumentParser(prog=f"clmr {name}", description=command.help)
     module.configure(parser)
     args = parser.parse_args(rest)
     try:
@@ -59,6 +98,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OSError as exc:
         print(f"clmr {name}: {os_error_line(exc)}", file=sys.stderr)
         return 1
+
+
+def _load(name: str, command: Command | Missing):
+    """The command's module, or None after one line on stderr when its package is not installed."""
+    reason = command.reason if isinstance(command, Missing) else ""
+    if not reason:
+        try:
+            return importlib.import_module(command.module)
+        except ImportError as exc:
+            if exc.name is None or not command.module.startswith(exc.name):
+                raise  # a broken install of a present package: its traceback is the diagnosis
+            reason = f"needs the package {exc.name!r}"
+    print(f"clmr {name}: not available in this install ({reason}; "
+          f"a full install: pip install -e '.[all]')", file=sys.stderr)
+    return None
 
 
 def os_error_line(exc: OSError) -> str:

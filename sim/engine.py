@@ -23,7 +23,7 @@ from jetson.ops import ARRAY, SCALAR
 from jetson.reference import make_trajectory, track_velocities
 from sim.disturbance import Disturbance
 from sim.metrics import MetricAccumulator
-from sim.plant import rk4_step, steering_stop
+from sim.rigid_body import rk4_step, steering_stop
 from sim.scenario import ScenarioConfig
 
 RECORD_FIELDS = (

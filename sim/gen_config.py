@@ -9,7 +9,7 @@ Outputs: the robot.toml template (``jetson/robot.toml``), the key tables of
 markers). Every default, range, unit and meaning comes from the dataclass fields
 (``jetson.config.bounded``). The sibling of
 ``python -m protocol.gen``; it lives in ``sim`` because only ``sim`` may import all three of
-``protocol``, ``jetson`` and ``sim`` (the device's keys are ``sim.device.config``'s), and the robot,
+``protocol``, ``jetson`` and ``sim`` (the device's keys are ``sim.device.device_config``'s), and the robot,
 which ships ``jetson`` and ``protocol`` only, never regenerates anything.
 """
 
@@ -24,7 +24,7 @@ from jetson.motor import EncodersConfig, MotorsConfig
 from jetson.runtime import robot_template
 from protocol.gen import Targets
 from protocol.gen import main as generate
-from sim.device.config import DeviceSection
+from sim.device.device_config import DeviceSection
 from sim.scenario import ScenarioConfig
 
 DEVICE_README = Path("sim/device/README.md")

@@ -22,9 +22,9 @@ from pathlib import Path
 from typing import Any
 
 from jetson.config import ConfigError, validate
-from jetson.runtime.cli import add_run_arguments, execute, overrides_from_args
 from jetson.runtime.rates import runtime_rates
 from jetson.runtime.robot_config import RobotConfig, load_robot_config, robot_config
+from jetson.runtime.run_command import add_run_arguments, execute, overrides_from_args
 from protocol.database import DEFAULT_ROBOT_ID
 
 SIL_DURATION_S = 25.0  # Section 4
@@ -45,7 +45,7 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--disturbance", choices=("none", "drive", "both"), default="none",
                    help="Section 4.2 disturbance in the plant: none, drive channel, or both (literal)")
     p.add_argument("--firmware", action="store_true",
-                   help="the real Mega firmware on a simulated ATmega2560 (simavr, sim/firmware_plant.py) "
+                   help="the real Mega firmware on a simulated ATmega2560 (simavr, sim/pil_board.py) "
                         "in place of the SIL device")
     p.add_argument("--no-telemetry", action="store_true",
                    help="skip the telemetry path (local Realtime Database, ESP32 forwarder, web page)")
@@ -129,7 +129,7 @@ def start_plant(cfg: RobotConfig, args: argparse.Namespace) -> Any:
     if getattr(args, "firmware", False):
         if args.faults:
             raise ConfigError("--faults needs the SIL device's pty server (not available with --firmware)")
-        from sim.firmware_plant import start_firmware_plant
+        from sim.pil_board import start_firmware_plant
 
         dcfg = device_config_for(cfg, initial=args.initial, disturbance=args.disturbance,
                                  realtime_priority=sil_priority(cfg, args.realtime))

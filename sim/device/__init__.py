@@ -40,7 +40,7 @@ Config: :func:`load_device_config` reads robot.toml's ``[robot]``, ``[motors]``,
 same sections the runtime reads) and the device-only ``[device]``; :func:`parse_assignments` reads
 ``--faults k=v,...`` strings. Change a sub-section with ``cfg.with_device(faults=FaultParams(...))``.
 
-Wire behaviour (as the firmware): see :mod:`sim.device.firmware`. In short: FEEDBACK streams at
+Wire behaviour (as the firmware): see :mod:`sim.device.firmware_model`. In short: FEEDBACK streams at
 the Config's period from boot; arming needs a compatible Hello, then a Command with ENABLE after
 one without (an ENABLE rising edge; the first ENABLE after a Hello counts); only a Command with a
 newer seq than the last is accepted (a Hello resets the numbering); the command watchdog disarms
@@ -53,7 +53,7 @@ real board does through DTR (then ``boot_s`` of silence and a boot Hello).
 
 from __future__ import annotations
 
-from .config import (
+from .device_config import (
     DeviceConfig,
     DisturbanceParams,
     FaultParams,

@@ -22,7 +22,7 @@ from typing import Any
 
 from jetson.config import to_mapping
 
-from .config import DeviceConfig
+from .device_config import DeviceConfig
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 START_TIMEOUT_S = 20.0

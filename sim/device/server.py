@@ -1,12 +1,12 @@
 """The SIL device: a real-time loop serving the protocol on a pty, as the Mega firmware does.
 
 One thread runs :meth:`Device.serve`: on the monotonic clock it reads the host's bytes from the
-pty (through the fault/wire model of :mod:`sim.device.link`), decodes them, lets the
-:class:`~sim.device.firmware.FirmwareModel` act, integrates the :class:`~sim.device.plant.Plant`
-up to every event (a command taking effect, a feedback being sampled), and writes the answers and
-the periodic FEEDBACK back. Telemetry frames are relayed out of a second pty, as the Mega does on
-Serial1. Control calls (faults, outages, a vanishing port, snapshots) are thread-safe: they run
-inside the loop between two events.
+pty (through the fault/wire model of :mod:`sim.device.serial_line`), decodes them, lets the
+:class:`~sim.device.firmware_model.FirmwareModel` act, integrates the
+:class:`~sim.device.actuated_robot.Plant` up to every event (a command taking effect, a feedback
+being sampled), and writes the answers and the periodic FEEDBACK back. Telemetry frames are
+relayed out of a second pty, as the Mega does on Serial1. Control calls (faults, outages, a
+vanishing port, snapshots) are thread-safe: they run inside the loop between two events.
 """
 
 from __future__ import annotations
@@ -25,12 +25,12 @@ from typing import Any
 from jetson.realtime import try_realtime
 from protocol import Decoder, Encoder
 
-from .config import DeviceConfig, FaultParams, SchedulingParams, fault_params
-from .firmware import FirmwareModel
+from .actuated_robot import Plant
+from .device_config import DeviceConfig, FaultParams, SchedulingParams, fault_params
+from .firmware_model import FirmwareModel
 from .fw_headers import MCU_TX_RING_BYTES
-from .link import LinkDirection
-from .plant import Plant
 from .pty_port import PtyPort
+from .serial_line import LinkDirection
 
 IDLE_S = 0.005  # longest sleep without an event (keeps control calls and snapshots responsive)
 TX_BACKLOG_BYTES = 16384  # unsent bytes kept for a host that does not read; beyond this they drop

@@ -6,7 +6,7 @@ import pytest
 from device_host import Host
 
 from sim.device import DeviceConfig, start_device
-from sim.device.config import SchedulingParams
+from sim.device.device_config import SchedulingParams
 from sim.sil import SIL_RT_PRIORITY
 
 

@@ -8,7 +8,7 @@ from jetson.config import ConfigError
 from jetson.dynamics import RobotParams
 from jetson.motor import MotorsConfig
 from sim.device import DeviceConfig, device_config, fault_params, load_device_config, paper_initial_state
-from sim.device.config import FaultParams, parse_assignments
+from sim.device.device_config import FaultParams, parse_assignments
 
 
 def test_defaults_and_shared_sections():

@@ -21,8 +21,8 @@ from protocol import (
     Status,
     TelemetryState,
 )
-from sim.device.config import FirmwareParams
-from sim.device.firmware import FirmwareModel, Sensors, clamp_config, pwm_quantise
+from sim.device.device_config import FirmwareParams
+from sim.device.firmware_model import FirmwareModel, Sensors, clamp_config, pwm_quantise
 
 EN = int(CommandFlags.ENABLE)
 

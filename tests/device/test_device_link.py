@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from sim.device.config import parse_assignments
-from sim.device.link import LinkDirection
+from sim.device.device_config import parse_assignments
+from sim.device.serial_line import LinkDirection
 
 
 def test_drop_and_corrupt_rates_are_as_configured():

@@ -28,7 +28,7 @@ from jetson.motor import (
     steer_sensor_angle,
     wrap_int32,
 )
-from sim.device.config import BatteryParams
+from sim.device.device_config import BatteryParams
 
 MOTORS = MotorsConfig()
 DRIVE = drive_actuator(MOTORS)

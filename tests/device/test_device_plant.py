@@ -9,9 +9,9 @@ import pytest
 
 from jetson.dynamics import ModelConstants, kinetic_energy
 from jetson.motor import drive_actuator, effective_duty
-from sim.device.config import DeviceConfig, DisturbanceParams, InitialState, PlantParams
-from sim.device.firmware import Outputs
-from sim.device.plant import Plant
+from sim.device.actuated_robot import Plant
+from sim.device.device_config import DeviceConfig, DisturbanceParams, InitialState, PlantParams
+from sim.device.firmware_model import Outputs
 
 IDEAL = PlantParams(drive_coulomb_n=0.0, drive_viscous=0.0, steer_coulomb_nm=0.0, steer_viscous=0.0,
                     steer_sensor_noise=0.0)

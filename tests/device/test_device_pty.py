@@ -446,7 +446,7 @@ def _alive(pid: int) -> bool:
 
 
 def test_scheduling_is_applied_to_the_device_loop_or_reported():
-    from sim.device.config import SchedulingParams
+    from sim.device.device_config import SchedulingParams
 
     cfg = DeviceConfig().with_device(scheduling=SchedulingParams(realtime_priority=10, cpu=0))
     dev = start_device(cfg, process=False)

@@ -8,7 +8,7 @@ import pytest
 import serial
 from firmware_link import Link
 
-from sim.firmware_plant import HOST_BAUD, FirmwareHarness, build
+from sim.pil_board import HOST_BAUD, FirmwareHarness, build
 
 
 @pytest.fixture(scope="session")

@@ -61,7 +61,7 @@ def clmr_sil_firmware(out: Path, duration_s: float,
 
 def assert_no_latched_trip(rc: int, s: dict, stderr: str) -> None:
     # a speed_limit here with a max |v| far above the plant's: the bridge's encoder backlog reached
-    # the MCU in a burst (sim/firmware_plant.py drains it at a bounded rate)
+    # the MCU in a burst (sim/pil_board.py drains it at a bounded rate)
     assert not LATCHED & set(s["supervisor_trips"]), (s["supervisor_trips"], s["events"][-4:])
     assert rc == 0, stderr
 

@@ -18,7 +18,7 @@ import serial
 from firmware_link import Link
 
 import protocol as P
-from sim.firmware_plant import ARDUINO_DIR, BUILD_DIR, F_CPU_HZ, HOST_BAUD, FirmwareHarness, pin_map
+from sim.pil_board import ARDUINO_DIR, BUILD_DIR, F_CPU_HZ, HOST_BAUD, FirmwareHarness, pin_map
 
 pytestmark = [pytest.mark.pil, pytest.mark.timeout(60)]
 

@@ -1,5 +1,5 @@
 """The SIL device's firmware model against the firmware itself: the same random sessions through
-both (`sim.device.firmware.FirmwareModel` and the C++ state machine on the host shim, run by
+both (`sim.device.firmware_model.FirmwareModel` and the C++ state machine on the host shim, run by
 `firmware_tests --script`) give the same arming, status, latched faults, echoed command seq,
 bridge outputs (enable, PWM ticks, direction) and Fault messages (code, detail) after every event:
 host frames (telemetry to relay too), e-stop input changes, battery steps (the latched e-stop and
@@ -16,9 +16,9 @@ import subprocess
 import pytest
 
 import protocol as P
-from sim.device.config import FirmwareParams
-from sim.device.firmware import FirmwareModel, Sensors, pwm_ticks
-from sim.firmware_plant import ARDUINO_DIR, BUILD_DIR
+from sim.device.device_config import FirmwareParams
+from sim.device.firmware_model import FirmwareModel, Sensors, pwm_ticks
+from sim.pil_board import ARDUINO_DIR, BUILD_DIR
 
 pytestmark = pytest.mark.timeout(240)
 

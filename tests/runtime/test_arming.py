@@ -243,7 +243,7 @@ def test_udp_reference_is_clamped_by_the_reference_section_not_the_supervisor():
 
 
 def test_a_run_that_tracked_under_90_percent_of_its_duration_fails_and_says_why():
-    from jetson.runtime.cli import EXIT_OK, EXIT_SHORT, outcome
+    from jetson.runtime.run_command import EXIT_OK, EXIT_SHORT, outcome
 
     rt, _ = make_runtime(arm=True)
     cycles(rt, 30)

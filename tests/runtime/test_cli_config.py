@@ -152,7 +152,7 @@ def test_risky_settings_warn_at_start(tmp_path, capsys, text, needle):
 def test_the_reference_is_followed_only_when_chosen(tmp_path):
     import argparse
 
-    from jetson.runtime.cli import configure, reference_chosen
+    from jetson.runtime.run_command import configure, reference_chosen
 
     p = argparse.ArgumentParser()
     configure(p)

@@ -16,7 +16,7 @@ from jetson.dynamics import (
     kinetic_energy,
     reduced_matrices,
 )
-from sim.plant import rk4_step
+from sim.rigid_body import rk4_step
 
 P = RobotParams()
 K = ModelConstants.of(P)

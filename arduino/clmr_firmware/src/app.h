@@ -1,7 +1,7 @@
 // The firmware's state machine: handshake, arming, command watchdog, Config, Feedback,
 // telemetry relay. Pure logic over hal.h, so the host tests run it against the shim.
 //
-// Semantics (protocol/flags.py; the SIL device's sim/device/firmware.py emulates the same):
+// Semantics (protocol/flags.py; the SIL device's sim/device/firmware_model.py emulates the same):
 // - Boot: disarmed, bridges off; an unsolicited Hello and a Log(BOOT, MCUSR). Feedback streams
 //   every feedback period from boot on.
 // - Hello: answered with ours. Compatible version: HOST_SEEN, latched faults cleared, command

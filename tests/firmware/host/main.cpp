@@ -1,7 +1,7 @@
 // Host test runner. `firmware_tests` runs every TEST; `firmware_tests --boot-config` prints the
 // firmware's boot Config (tests/firmware/test_firmware_host.py compares it with the message table);
 // `firmware_tests --duty HZ...` prints, per PWM frequency, the period and the high ticks of every
-// wire duty 0..10000 (the SIL device's sim/device/firmware.py must give the same);
+// wire duty 0..10000 (the SIL device's sim/device/firmware_model.py must give the same);
 // `firmware_tests --script [estop-open]` runs the state machine on the shim (booted with the
 // e-stop loop open if asked) from stdin lines `b T_US HEX` (bytes received at T), `p T_US` (a
 // loop poll at T), `e 0|1` (the e-stop loop closed/open), `v MV` (the battery sense reads MV),

@@ -1,14 +1,14 @@
 """The SIL plant: the CLMR model of the simulation core driven by the actuator models of jetson.motor.
 
 State ``(x, y, θ, δ, v, ω)`` plus the drive wheel's travel ``s`` (what the drive encoder counts).
-Each step is the simulation core's RK4 step (:func:`sim.plant.rk4_step` of Eq. 5 kinematics and
+Each step is the simulation core's RK4 step (:func:`sim.rigid_body.rk4_step` of Eq. 5 kinematics and
 Eq. 19 dynamics); the inputs ``T = (F_drive, τ_steer)`` come from the H-bridge + DC
 motor forward model evaluated at every RK4 stage (the back-EMF depends on the stage's speed), minus
 friction (the ``f(t)`` of Eq. 18: Coulomb smoothed by tanh, plus viscous; ``[device.plant]``), plus
 the Section 4.2 disturbance when enabled. The battery voltage is held over a step (its sag uses the
 previous step's current: a one-step lag, far faster than the pack's dynamics).
 
-Departures: the steering end stops at ``±delta_max`` are inelastic (:func:`sim.plant.steering_stop`:
+Departures: the steering end stops at ``±delta_max`` are inelastic (:func:`sim.rigid_body.steering_stop`:
 δ clamped, ω zeroed when pushing outward), a mechanical limit the paper does not model.
 """
 
@@ -29,10 +29,10 @@ from jetson.motor import (
     wrap_int32,
 )
 from sim.disturbance import Disturbance
-from sim.plant import rk4_step, steering_stop
+from sim.rigid_body import rk4_step, steering_stop
 
-from .config import DeviceConfig
-from .firmware import Outputs, Sensors
+from .device_config import DeviceConfig
+from .firmware_model import Outputs, Sensors
 from .fw_headers import BATTERY_FILTER_SAMPLES
 
 
@@ -131,7 +131,7 @@ class Plant:
         return (self._dist_gain[0] * f + dist[0] - f_fric, self._dist_gain[1] * tau + dist[1] - t_fric)
 
     def step(self, dt: float, out: Outputs) -> None:
-        """One RK4 step (sim.plant.rk4_step: Eq. 5 and 19) of length ``dt``, the bridges held at ``out``."""
+        """One RK4 step (``sim.rigid_body.rk4_step``, Eq. 5 and 19) of ``dt``, the bridges held at ``out``."""
         dist = self._disturbance(self.t)
         lin = (*self.drive.linear(out.drive_duty, self.battery_v, out.coast),
                *self.steer.linear(out.steer_duty, self.battery_v, out.coast))

@@ -77,7 +77,7 @@ from protocol import (
 )
 from protocol.messages import DUTY_FULL_SCALE
 
-from .config import FirmwareParams
+from .device_config import FirmwareParams
 from .fw_headers import BATTERY_ABSENT_MV, F_CPU_HZ, FEEDBACK_PERIOD_US, PWM_HZ, WATCHDOG_MS
 
 DUTY_FULL = DUTY_FULL_SCALE  # Command duty units: +-DUTY_FULL = +-100 % (duty.h's kDutyFull is the same)

@@ -17,7 +17,7 @@ from typing import Any
 
 from jetson.config import ConfigError, validate
 
-from .config import (
+from .device_config import (
     DeviceConfig,
     device_config,
     fault_params,

@@ -21,10 +21,10 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from sim.device.config import DeviceConfig
-from sim.device.firmware import Outputs
+from sim.device.actuated_robot import Plant
+from sim.device.device_config import DeviceConfig
+from sim.device.firmware_model import Outputs
 from sim.device.fw_headers import ADC_COUNTS, ADC_REF_MV, F_CPU_HZ, HOST_BAUD, pin_map  # noqa: F401  (re-exported)
-from sim.device.plant import Plant
 from sim.device.process import close_quietly, wait_or_kill
 
 ARDUINO_DIR = Path(__file__).resolve().parent.parent / "arduino"
@@ -305,7 +305,7 @@ class FirmwarePlant:
     """The real firmware on simavr plus the SIL device's plant, behind the firmware's pty.
 
     A thread steps the loop every ``step_s`` of simulated time: measure both PWM pins over the step,
-    integrate the plant (:class:`sim.device.plant.Plant`: jetson.motor's H-bridge + DC motor models
+    integrate the plant (:class:`sim.device.actuated_robot.Plant`: jetson.motor's H-bridge + DC motor models
     and the RK4 robot of the simulation core) up to the end of the window with those outputs, and
     queue the encoder edges that bring the firmware's counts to the plant's, spaced as the plant
     made them (over the time since the previous injection: a lag of one step, at the true rate).
