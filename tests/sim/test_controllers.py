@@ -181,8 +181,16 @@ def test_gains_from_toml_table_validated():
 
 
 def test_eps_hat_grows_only_while_sliding_variable_nonzero():
+    """Eq. 34: ε̂ stays constant while s = 0 (measured speeds equal to the reference's), then grows
+    at every step once s ≠ 0."""
     c = make_controller(
         "adaptive-nftsmc", gains=dataclasses.replace(gains_from_mapping("adaptive-nftsmc", {}), eta3=1.0)
     )
-    eps = [upd(c, 0.001 * i, (1.0, 1.0), 0.13, ref()).eps_hat for i in range(10)]
-    assert eps[0] == 0.0 and all(b > a for a, b in zip(eps, eps[1:], strict=False))
+    r = ref()
+    on_surface = [upd(c, 0.001 * i, (r.v, r.omega), 0.13, r) for i in range(10)]
+    assert all(out.s_v == 0.0 and out.s_omega == 0.0 for out in on_surface)
+    assert {out.eps_hat for out in on_surface} == {0.0}  # constant while s = 0
+    off = [upd(c, 0.001 * i, (1.0, 1.0), 0.13, r) for i in range(10, 20)]
+    assert all(out.s_v != 0.0 and out.s_omega != 0.0 for out in off)
+    eps = [0.0] + [out.eps_hat for out in off]
+    assert all(b > a for a, b in zip(eps, eps[1:], strict=False))  # grows at every step while s ≠ 0
