@@ -8,7 +8,9 @@ Being a demo on a simulated plant, it arms by itself at start (as ``clmr run --a
 terminal the operator's keys still disarm, e-stop and re-arm.
 
 The runtime only ever sees a port path: :func:`start_plant` is the seam where another plant
-(e.g. the real firmware on a simulated AVR) can stand in for the SIL device.
+(e.g. the real firmware on a simulated AVR) can stand in for the SIL device. Of the runtime it
+uses only its public API: :mod:`jetson.runtime.run_command` (``clmr run``'s options and
+``execute``), :mod:`jetson.runtime.robot_config` and :mod:`jetson.runtime.rates`.
 """
 
 from __future__ import annotations

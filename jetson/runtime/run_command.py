@@ -11,6 +11,9 @@ reports the link and stays disarmed.
 The run folder (``--out``, default ``runs/<UTC time>-run``) gets ``cycles.csv`` (one row per
 cycle), ``summary.json``/``summary.txt`` and the plots. ``--json`` prints the summary as one JSON
 object on stdout (progress goes to stderr). ``clmr sil`` uses the same options.
+
+Public API (``clmr sil`` runs this same command against the SIL device through it; keep it
+stable): :func:`add_run_arguments`, :func:`overrides_from_args`, :func:`execute`.
 """
 
 from __future__ import annotations
