@@ -5,10 +5,10 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
-import pytest
 import serial
 
 from protocol import Command, CommandFlags, Config, ConfigAck, Decoder, Encoder, Feedback, Hello
+from tests.support.waiting import wait_for
 
 
 class Host:
@@ -38,30 +38,26 @@ class Host:
         return got
 
     def until(self, pred: Callable[[object], bool], timeout: float = 2.0,
-              every: Callable[[], None] | None = None):
-        """The first message satisfying ``pred`` within ``timeout`` (fails the test otherwise)."""
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            if every is not None:
-                every()
-            for m in self.pump(0.002):
-                if pred(m):
-                    return m
-        pytest.fail(f"no matching message within {timeout} s")
+              what: str = "a message that satisfies the test's predicate"):
+        """The first message satisfying ``pred`` that arrives within ``timeout`` (AssertionError if none)."""
+        def arrived():
+            return next(filter(pred, self.pump(0.002)), None)
+
+        return wait_for(arrived, timeout, f"{what} from the device", period_s=0)
 
     def handshake(self, **config) -> ConfigAck:
         """Hello then Config; a 1 s watchdog unless given (a loaded CI machine can stall a test's host)."""
         config.setdefault("watchdog_ms", 1000)
         self.ser.write(b"\x00")  # PROTOCOL.md 5: a delimiter first ends whatever garbage came before
         self.send(Hello())
-        self.until(lambda m: isinstance(m, Hello))
+        self.until(lambda m: isinstance(m, Hello), what="the Hello reply")
         self.send(Config(**config))
-        return self.until(lambda m: isinstance(m, ConfigAck))
+        return self.until(lambda m: isinstance(m, ConfigAck), what="the ConfigAck")
 
     def arm(self) -> Feedback:
         self.send(Command(flags=0))
         self.send(Command(flags=int(CommandFlags.ENABLE)))
-        return self.until(lambda m: isinstance(m, Feedback) and m.status & 1)
+        return self.until(lambda m: isinstance(m, Feedback) and m.status & 1, what="a Feedback with ARMED")
 
     def close(self) -> None:
         self.ser.close()

@@ -13,15 +13,28 @@ import time
 from pathlib import Path
 
 import pytest
+from sil_snapshots import driving, stopped
 
 from jetson.runtime.runner import Runtime
+from tests.support.waiting import wait_for
 
 pytestmark = pytest.mark.sil
 REPO = Path(__file__).resolve().parents[2]
+# Position RMSE allowed on the circle, about twice what a loaded 2-core machine measured: 1.5-1.8 mm
+# over 25 s at 100 Hz, 2.7-3.7 mm over the 4-8 s runs, 4.6-5.6 mm over 2-3 s (the start transient
+# weighs more in a short run).
+RMSE_BOUND_M = 0.008
+SHORT_RUN_RMSE_BOUND_M = 0.012
 
 
 def position_rmse(summary: dict) -> float:
     return math.hypot(summary["rmse_x"], summary["rmse_y"])
+
+
+def report(label: str, s: dict) -> None:
+    """Print a run's figures (pytest -s shows them)."""
+    print(f"\n{label}: rmse_x {s['rmse_x'] * 1e3:.2f} mm, rmse_y {s['rmse_y'] * 1e3:.2f} mm, "
+          f"period p99 {s['period_error_p99_us']:.0f} us, misses {s['deadline_miss_ratio']:.4f}")
 
 
 def run_circle(device_for, sil_config, tmp_path, rate_hz: float, seconds: float):
@@ -29,17 +42,15 @@ def run_circle(device_for, sil_config, tmp_path, rate_hz: float, seconds: float)
     cfg = sil_config(loop={"rate_hz": rate_hz})
     dev = device_for(cfg)
     s = Runtime(cfg, dev.port, tmp_path, arm=True).run(seconds)
-    print(f"\ncircle {seconds:g} s @{rate_hz:g} Hz: rmse_x {s['rmse_x'] * 1e3:.2f} mm, "
-          f"rmse_y {s['rmse_y'] * 1e3:.2f} mm, period p99 {s['period_error_p99_us']:.0f} us, "
-          f"misses {s['deadline_miss_ratio']:.4f}")
+    report(f"circle {seconds:g} s @{rate_hz:g} Hz", s)
     return s, dev
 
 
 @pytest.mark.timeout(90)
-def test_circle_tracked_within_20_mm_at_100_hz(device_for, sil_config, tmp_path):
+def test_circle_tracked_within_8_mm_at_100_hz(device_for, sil_config, tmp_path):
     """Done-when: the paper's circle, 25 s, Adaptive-NFTSMC in tracking mode at 100 Hz."""
     s, dev = run_circle(device_for, sil_config, tmp_path, 100.0, 25.0)
-    assert s["rmse_x"] <= 0.020 and s["rmse_y"] <= 0.020
+    assert position_rmse(s) <= RMSE_BOUND_M
     assert s["reference_time_s"] >= 25.0 - 1e-6
     assert s["armed_cycles"] >= 0.95 * 2500
     assert s["crc_errors"] == 0  # a clean link: no frame ever fails its CRC
@@ -55,7 +66,7 @@ def test_circle_tracked_within_20_mm_at_100_hz(device_for, sil_config, tmp_path)
 def test_circle_at_1_khz(device_for, sil_config, tmp_path):
     """The same loop at the top rate: the device streams FEEDBACK every 1 ms, the loop keeps up."""
     s, _ = run_circle(device_for, sil_config, tmp_path, 1000.0, 4.0)
-    assert s["rmse_x"] <= 0.020 and s["rmse_y"] <= 0.020
+    assert position_rmse(s) <= RMSE_BOUND_M
     assert s["armed_cycles"] >= 0.9 * 4000 and s["crc_errors"] == 0
     assert s["frames"] >= 0.9 * 4000  # about one FEEDBACK per millisecond
 
@@ -66,28 +77,9 @@ def test_a_mega_that_resets_when_its_port_opens_is_still_brought_up(device_for, 
     cfg = sil_config(device={"firmware": {"reset_on_open": True, "boot_s": 1.0}})
     dev = device_for(cfg)
     s = Runtime(cfg, dev.port, tmp_path, log=lambda m: None, arm=True).run(2.0)
+    report("circle 2 s after a 1 s boot", s)
     assert s["reference_time_s"] >= 2.0 - 1e-6 and s["reconnects"] == 0 and s["link"]["opens"] == 1
-    assert s["rmse_x"] <= 0.020 and not s["supervisor_trips"]
-
-
-def _wait(pred, timeout, step=0.005):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        value = pred()
-        if value:
-            return value
-        time.sleep(step)
-    return None
-
-
-def _driving(snap) -> bool:
-    out = snap["outputs"]
-    return snap["armed"] and not out["coast"] and not out["brake"] and abs(out["drive_duty"]) > 0.05
-
-
-def _stopped(snap) -> bool:
-    out = snap["outputs"]
-    return out["coast"] or out["brake"] or (out["drive_duty"] == 0 and out["steer_duty"] == 0)
+    assert position_rmse(s) <= SHORT_RUN_RMSE_BOUND_M and not s["supervisor_trips"]
 
 
 @pytest.mark.timeout(60)
@@ -100,23 +92,24 @@ def test_sigkill_of_the_runtime_stops_the_motors_within_the_watchdog(device_for,
                              "--quiet", "--no-plots", "--out", str(tmp_path / "run")], env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
-        assert _wait(lambda: _driving(dev.snapshot()) and dev.snapshot()["plant"]["v"] > 0.3, 15), \
-            "the runtime never drove the robot"
+        wait_for(lambda: driving(dev.snapshot()) and dev.snapshot()["plant"]["v"] > 0.3, 15,
+                 "the runtime to drive the robot above 0.3 m/s")
         proc.send_signal(signal.SIGKILL)
         killed = time.monotonic()
         proc.wait(5)
-        snap = _wait(lambda: (lambda s: s if _stopped(s) else None)(dev.snapshot()), 2.0, step=0.002)
+        snap = wait_for(lambda: (lambda s: s if stopped(s) else None)(dev.snapshot()), 2.0,
+                        "the motors to stop after SIGKILL", period_s=0.002)
         elapsed = time.monotonic() - killed
     finally:
         if proc.poll() is None:
             proc.kill()
     watchdog_s = cfg.runtime.link.watchdog_ms / 1000
     print(f"\nmotors stopped {elapsed * 1000:.0f} ms after SIGKILL (watchdog {watchdog_s * 1000:.0f} ms)")
-    assert snap is not None and elapsed <= watchdog_s + 0.03  # + snapshot polling and IPC
+    assert elapsed <= watchdog_s + 0.03  # + snapshot polling and IPC
     assert snap["watchdog_tripped"] and not snap["armed"]
     # and the motors stay off: the robot rolls to a halt
-    assert _wait(lambda: abs(dev.snapshot()["plant"]["v"]) < 0.05, 5.0)
-    assert _stopped(dev.snapshot())
+    wait_for(lambda: abs(dev.snapshot()["plant"]["v"]) < 0.05, 5.0, "the robot to roll to a halt")
+    assert stopped(dev.snapshot())
 
 
 @pytest.mark.timeout(60)
@@ -130,14 +123,14 @@ def test_sigterm_ends_clmr_run_gracefully_with_motors_stopped_and_a_summary(devi
                              "--quiet", "--no-plots", "--out", str(out)], env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
-        assert _wait(lambda: _driving(dev.snapshot()), 15), "the runtime never drove the robot"
+        wait_for(lambda: driving(dev.snapshot()), 15, "the runtime to drive the robot")
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(10) == 0
     finally:
         if proc.poll() is None:
             proc.kill()
     snap = dev.snapshot()
-    assert _stopped(snap) and not snap["watchdog_tripped"]  # stopped by the runtime, not the watchdog
+    assert stopped(snap) and not snap["watchdog_tripped"]  # stopped by the runtime, not the watchdog
     summary = json.loads((out / "summary.json").read_text())
     assert summary["armed_cycles"] > 0 and (out / "cycles.csv").stat().st_size > 0
 
@@ -159,7 +152,7 @@ def test_device_vanishing_and_returning_reconnects_within_1_s(device_for, sil_co
         end = time.monotonic() + 4.0
         while time.monotonic() < end:
             snap = dev.snapshot()
-            samples.append((time.monotonic(), snap["port"]["present"], _stopped(snap), snap["armed"]))
+            samples.append((time.monotonic(), snap["port"]["present"], stopped(snap), snap["armed"]))
             time.sleep(0.01)
 
     threads = [threading.Thread(target=fault), threading.Thread(target=watch)]
@@ -205,7 +198,7 @@ def test_one_percent_corruption_counted_and_tracking_within_2x(device_for, sil_c
           f"1 % corruption {position_rmse(corrupt) * 1e3:.2f} mm; "
           f"rejected: runtime {corrupt['frames_rejected']} (CRC {corrupt['crc_errors']}), "
           f"device CRC {dev_side['crc_errors']}")
-    assert clean["frames_rejected"] == 0
+    assert clean["frames_rejected"] == 0 and position_rmse(clean) <= RMSE_BOUND_M
     assert corrupt["crc_errors"] > 0 and corrupt["frames_rejected"] >= corrupt["crc_errors"]
     assert dev_side["crc_errors"] > 0  # the device's side counts its rejections too
     assert corrupt["reference_time_s"] >= 8.0 - 1e-6  # the run completed
@@ -224,7 +217,8 @@ def test_clmr_sil_json_and_run_folder(tmp_path):
     for key in ("rmse_x", "rmse_y", "period_error_p99_us", "deadline_miss_ratio", "crc_errors", "reconnects",
                 "watchdog_trips"):
         assert key in summary
-    assert summary["rmse_x"] < 0.05 and summary["reconnects"] == 0
+    report("clmr sil, 3 s", summary)
+    assert position_rmse(summary) <= SHORT_RUN_RMSE_BOUND_M and summary["reconnects"] == 0
     assert summary["armed_cycles"] > 0 and summary["armed_by_operator"]  # clmr sil arms by itself at start
     for name in ("cycles.csv", "summary.json", "summary.txt", "config.json", "trajectory.png", "signals.png",
                  "timing.png"):

@@ -11,26 +11,14 @@ import time
 from pathlib import Path
 
 import pytest
+from sil_snapshots import driving
 
 from jetson.runtime.runner import Runtime
+from tests.support.waiting import wait_for
 
 pytestmark = pytest.mark.sil
 REPO = Path(__file__).resolve().parents[2]
 QUIET_S = 5.0  # the e-stop loop closed again, no arm request: nothing drives for this long
-
-
-def _wait(pred, timeout: float, step: float = 0.01):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(step)
-    return False
-
-
-def _driving(snap) -> bool:
-    out = snap["outputs"]
-    return snap["armed"] and not out["coast"] and not out["brake"] and abs(out["drive_duty"]) > 0.05
 
 
 def _clmr_run(port: str, tmp_path: Path, *args: str, config: str = "") -> subprocess.CompletedProcess:
@@ -53,25 +41,26 @@ def test_estop_closed_again_never_drives_without_an_arm_request_then_arming_driv
     runner = threading.Thread(target=lambda: rt.run(0, should_stop=done.is_set))
     runner.start()
     try:
-        assert _wait(lambda: _driving(dev.snapshot()), 15), "the runtime never drove the robot"
+        wait_for(lambda: driving(dev.snapshot()), 15, "the runtime to drive the robot")
         dev.estop_input(True)
         pressed = time.monotonic()
-        assert _wait(lambda: not dev.snapshot()["armed"], 0.5)
-        assert _wait(lambda: rt.supervisor.mode.value == "estop", 0.5)
+        wait_for(lambda: not dev.snapshot()["armed"], 0.5, "the device to disarm on its e-stop input")
+        wait_for(lambda: rt.supervisor.mode.value == "estop", 0.5, "the runtime's supervisor to enter ESTOP")
         print(f"\ne-stop input -> runtime in ESTOP: {(time.monotonic() - pressed) * 1e3:.0f} ms")
         time.sleep(0.2)
         dev.estop_input(False)  # the loop closed again: the robot must stay stopped
         end, driven = time.monotonic() + QUIET_S, []
         while time.monotonic() < end:
             snap = dev.snapshot()
-            if snap["armed"] or _driving(snap):
+            if snap["armed"] or driving(snap):
                 driven.append(round(QUIET_S - (end - time.monotonic()), 3))
             time.sleep(0.02)
         assert not driven, f"driven again without an arm request at {driven[:5]} s"
         assert rt.supervisor.mode.value == "estop"
         asked = time.monotonic()
         rt.request_arm()  # the operator: RESET, zero commands, ENABLE
-        assert _wait(lambda: _driving(dev.snapshot()), 5), rt.supervisor.events[-5:]
+        wait_for(lambda: driving(dev.snapshot()), 5,
+                 lambda: f"the arm request to drive the robot (last events {rt.supervisor.events[-5:]})")
         print(f"\narm request after the e-stop -> driving: {(time.monotonic() - asked) * 1e3:.0f} ms")
     finally:
         done.set()
@@ -157,14 +146,13 @@ def test_keys_on_the_terminal_arm_and_estop(device_for, sil_config, tmp_path):
                             stdin=slave, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=dict(os.environ, PYTHONPATH=str(REPO)))
     try:
-        assert _wait(lambda: dev.snapshot()["host_seen"], 15), "the runtime never connected"
+        wait_for(lambda: dev.snapshot()["host_seen"], 15, "the runtime to connect")
         time.sleep(1.0)
         assert not dev.snapshot()["armed"]  # connected, waiting for the key
         os.write(master, b"a")
-        assert _wait(lambda: _driving(dev.snapshot()), 5), "[a] did not arm"
+        wait_for(lambda: driving(dev.snapshot()), 5, "[a] to arm")
         os.write(master, b" ")
-        stopped = _wait(lambda: dev.snapshot()["estop"] and not dev.snapshot()["armed"], 1.0)
-        assert stopped, "[space] was no e-stop"
+        wait_for(lambda: dev.snapshot()["estop"] and not dev.snapshot()["armed"], 1.0, "[space] to e-stop")
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=15)
     finally:

@@ -9,9 +9,11 @@ from typing import TypeVar
 T = TypeVar("T")
 
 
-def wait_for(predicate: Callable[[], T], timeout_s: float, what: str, period_s: float = 0.01) -> T:
+def wait_for(predicate: Callable[[], T], timeout_s: float, what: str | Callable[[], str],
+             period_s: float = 0.01) -> T:
     """The first truthy value of ``predicate()``, polled every ``period_s`` for ``timeout_s`` seconds
-    (checked once more at the deadline); raises AssertionError naming ``what`` and the timeout."""
+    (checked once more at the deadline); raises AssertionError naming ``what`` (a text, or a function
+    that says it at the time of the failure) and the timeout."""
     deadline = time.monotonic() + timeout_s
     while True:
         late = time.monotonic() >= deadline
@@ -19,5 +21,6 @@ def wait_for(predicate: Callable[[], T], timeout_s: float, what: str, period_s: 
         if value:
             return value
         if late:
-            raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
+            said = what if isinstance(what, str) else what()
+            raise AssertionError(f"timed out after {timeout_s:g} s waiting for {said}")
         time.sleep(period_s)
