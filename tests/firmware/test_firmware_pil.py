@@ -348,8 +348,7 @@ def test_host_gone_and_back_motors_off_then_rearm(mcu):
     assert r.duty == (0.0, 0.0) and r.enable == (False, False)
     port = serial.Serial(h.port_path, HOST_BAUD, timeout=0)
     try:
-        again = Link(port)
-        again.seq = 40000  # a new host numbers its frames afresh
+        again = Link(port, first_seq=40000)  # a new host numbers its frames afresh
         hello = again.handshake(P.Config(watchdog_ms=2000))
         assert hello.protocol_version == P.PROTOCOL_VERSION
         again.arm(2500, 0)
