@@ -31,6 +31,7 @@ from protocol import (
     encode,
 )
 from sim.device import DeviceConfig, FaultParams, start_device
+from tests.support.waiting import wait_for
 
 pytestmark = [pytest.mark.sil, pytest.mark.timeout(60)]
 EN = int(CommandFlags.ENABLE)
@@ -146,7 +147,7 @@ def test_vanish_and_return_fails_the_opener_then_serves_a_new_one(device, host):
     assert not os.path.exists(device.port)
     host.close()
     t_gone = time.monotonic()
-    _wait_for_path(device.port)
+    wait_for(lambda: os.path.exists(device.port), 3.0, "the port to come back")
     assert time.monotonic() - t_gone >= 0.25  # it stayed away for its 0.3 s
     h = Host(device.port)
     try:
@@ -169,7 +170,7 @@ def test_vanish_with_reboot_restarts_the_mcu(device, host):
     device.vanish(0.1, reboot=True)
     host.close()
     time.sleep(0.05)
-    _wait_for_path(device.port)
+    wait_for(lambda: os.path.exists(device.port), 3.0, "the port to come back")
     h = Host(device.port)
     try:
         h.handshake()
@@ -368,7 +369,8 @@ def test_clmr_device_command_prints_a_port_that_serves():
         h = Host(info["port"])
         try:
             assert h.handshake().result == 0
-            assert isinstance(h.until(lambda m: isinstance(m, Feedback)), Feedback)
+            fb = h.until(lambda m: isinstance(m, Feedback), what="a Feedback")
+            assert fb.status & Status.HOST_SEEN and not fb.status & Status.ARMED  # serves this host, disarmed
         finally:
             h.close()
     finally:
@@ -459,10 +461,3 @@ def test_scheduling_is_applied_to_the_device_loop_or_reported():
             assert os.sched_getscheduler(tid) == os.SCHED_FIFO and os.sched_getaffinity(tid) == {0}
     finally:
         dev.stop()
-
-
-def _wait_for_path(path: str, timeout: float = 3.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not os.path.exists(path):
-        assert time.monotonic() < deadline, f"{path} did not come back"
-        time.sleep(0.01)

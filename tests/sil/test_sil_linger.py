@@ -34,7 +34,6 @@ def test_linger_keeps_the_database_and_page_up_then_ends(tmp_path):
          "--quiet", "--no-plots", "--out", str(tmp_path / "run")],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        assert proc.stderr is not None
         lines = []
         for line in proc.stderr:
             lines.append(line)
