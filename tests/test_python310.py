@@ -12,11 +12,11 @@ import os
 import shutil
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from tests.support.paths import REPO, repo_env
+
 OPTIONAL = {"firebase_admin", "matplotlib", "scipy", "tqdm", "numba", "google"}
 
 SCRIPT = r"""
@@ -62,8 +62,8 @@ def test_robot_packages_import_on_python310():
     if exe is None:
         pytest.fail("no Python 3.10 interpreter found: .ci/setup installs one's base dependencies; "
                     "set CLMR_PYTHON310 to its path")
-    env = dict(os.environ, PYTHONPATH=str(ROOT), PYTHONDONTWRITEBYTECODE="1")
-    run = subprocess.run([exe, "-c", SCRIPT, ",".join(sorted(OPTIONAL)), str(ROOT)],
-                         capture_output=True, text=True, env=env, cwd=ROOT, timeout=240)
+    env = repo_env(PYTHONDONTWRITEBYTECODE="1")
+    run = subprocess.run([exe, "-c", SCRIPT, ",".join(sorted(OPTIONAL)), str(REPO)],
+                         capture_output=True, text=True, env=env, cwd=REPO, timeout=240)
     assert run.returncode == 0, run.stdout + run.stderr
     assert sys.version_info >= (3, 10)

@@ -26,9 +26,9 @@ import pytest
 
 from jetson.runtime.settings import SupervisorConfig
 from jetson.runtime.supervisor import LATCHED
+from tests.support.paths import repo_env
 
 pytestmark = [pytest.mark.pil, pytest.mark.timeout(150)]
-REPO = Path(__file__).resolve().parents[2]
 DURATION_S = 8.0
 REPEATS = 3  # preempted runs: each one has STALLS chances to trip
 STALLS = 6
@@ -41,7 +41,7 @@ def clmr_sil_firmware(out: Path, duration_s: float,
                       during: Callable[[subprocess.Popen], None] | None = None) -> tuple[int, dict, str]:
     """Run ``clmr sil --firmware``; ``during(proc)`` runs while it does. Returns the exit status,
     the run's summary and the end of its stderr."""
-    env = dict(os.environ, PYTHONPATH=str(REPO))
+    env = repo_env()
     proc = subprocess.Popen(
         [sys.executable, "-m", "jetson.cli", "sil", "--firmware", "--duration", str(duration_s), "--json",
          "--quiet", "--no-plots", "--out", str(out)],

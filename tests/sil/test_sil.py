@@ -4,22 +4,20 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import signal
 import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 
 import pytest
 from sil_snapshots import driving, stopped
 
 from jetson.runtime.runner import Runtime
+from tests.support.paths import repo_env
 from tests.support.waiting import wait_for
 
 pytestmark = pytest.mark.sil
-REPO = Path(__file__).resolve().parents[2]
 # Position RMSE allowed on the circle, about twice what a loaded 2-core machine measured: 1.5-1.8 mm
 # over 25 s at 100 Hz, 2.7-3.7 mm over the 4-8 s runs, 4.6-5.6 mm over 2-3 s (the start transient
 # weighs more in a short run).
@@ -86,7 +84,7 @@ def test_a_mega_that_resets_when_its_port_opens_is_still_brought_up(device_for, 
 def test_sigkill_of_the_runtime_stops_the_motors_within_the_watchdog(device_for, sil_config, tmp_path):
     cfg = sil_config()
     dev = device_for(cfg)
-    env = dict(os.environ, PYTHONPATH=str(REPO))
+    env = repo_env()
     proc = subprocess.Popen([sys.executable, "-m", "jetson.cli", "run", "--port", dev.port,
                              "--trajectory", "circle", "--arm", "--duration", "0",
                              "--quiet", "--no-plots", "--out", str(tmp_path / "run")], env=env,
@@ -116,7 +114,7 @@ def test_sigkill_of_the_runtime_stops_the_motors_within_the_watchdog(device_for,
 def test_sigterm_ends_clmr_run_gracefully_with_motors_stopped_and_a_summary(device_for, sil_config, tmp_path):
     cfg = sil_config()
     dev = device_for(cfg)
-    env = dict(os.environ, PYTHONPATH=str(REPO))
+    env = repo_env()
     out = tmp_path / "run"
     proc = subprocess.Popen([sys.executable, "-m", "jetson.cli", "run", "--port", dev.port,
                              "--trajectory", "circle", "--arm", "--duration", "0",
@@ -208,7 +206,7 @@ def test_one_percent_corruption_counted_and_tracking_within_2x(device_for, sil_c
 @pytest.mark.timeout(60)
 def test_clmr_sil_json_and_run_folder(tmp_path):
     out = tmp_path / "run"
-    env = dict(os.environ, PYTHONPATH=str(REPO))
+    env = repo_env()
     cmd = [sys.executable, "-m", "jetson.cli", "sil", "--duration", "3", "--json", "--no-telemetry",
            "--out", str(out)]
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=50)

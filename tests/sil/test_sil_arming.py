@@ -14,10 +14,10 @@ import pytest
 from sil_snapshots import driving
 
 from jetson.runtime.runner import Runtime
+from tests.support.paths import repo_env
 from tests.support.waiting import wait_for
 
 pytestmark = pytest.mark.sil
-REPO = Path(__file__).resolve().parents[2]
 QUIET_S = 5.0  # the e-stop loop closed again, no arm request: nothing drives for this long
 
 
@@ -27,7 +27,7 @@ def _clmr_run(port: str, tmp_path: Path, *args: str, config: str = "") -> subpro
     if config:
         (tmp_path / "robot.toml").write_text(config)
         cmd += ["--config", str(tmp_path / "robot.toml")]
-    return subprocess.run(cmd, env=dict(os.environ, PYTHONPATH=str(REPO)), capture_output=True, text=True,
+    return subprocess.run(cmd, env=repo_env(), capture_output=True, text=True,
                           timeout=60, stdin=subprocess.DEVNULL)
 
 
@@ -110,7 +110,7 @@ def test_clmr_sil_start_failures_are_one_line(tmp_path):
     """A UDP port in use, an unwritable run folder, two keys at odds: one line, a failing status."""
     import socket
 
-    env = dict(os.environ, PYTHONPATH=str(REPO))
+    env = repo_env()
     blocker = tmp_path / "file"
     blocker.write_text("")
     taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -144,7 +144,7 @@ def test_keys_on_the_terminal_arm_and_estop(device_for, sil_config, tmp_path):
                              "circle", "--duration", "0", "--quiet", "--no-plots",
                              "--out", str(tmp_path / "run")],
                             stdin=slave, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=dict(os.environ, PYTHONPATH=str(REPO)))
+                            env=repo_env())
     try:
         wait_for(lambda: dev.snapshot()["host_seen"], 15, "the runtime to connect")
         time.sleep(1.0)

@@ -3,20 +3,18 @@
 from __future__ import annotations
 
 import json
-import os
 import re
 import subprocess
 import sys
 import time
 import urllib.error
 import urllib.request
-from pathlib import Path
 
 import pytest
 
 from jetson.cli import main
+from tests.support.paths import repo_env
 
-REPO = Path(__file__).resolve().parents[2]
 LINGER_S = 2.0
 
 
@@ -28,7 +26,7 @@ def _get(url: str) -> tuple[int, bytes]:
 @pytest.mark.sil
 @pytest.mark.timeout(90)
 def test_linger_keeps_the_database_and_page_up_then_ends(tmp_path):
-    env = dict(os.environ, PYTHONPATH=str(REPO))
+    env = repo_env()
     proc = subprocess.Popen(
         [sys.executable, "-m", "jetson.cli", "sil", "--duration", "0.5", "--linger", str(LINGER_S), "--json",
          "--quiet", "--no-plots", "--out", str(tmp_path / "run")],
