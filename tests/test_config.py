@@ -64,7 +64,7 @@ def test_any_float_is_accepted_only_inside_its_range(x):
     except ConfigError:
         assert not (1.0 <= x <= 1000.0)
     else:
-        assert 1.0 <= cfg.rate_hz <= 1000.0
+        assert 1.0 <= x <= 1000.0 and cfg.rate_hz == x  # accepted as given, never clamped
 
 
 def test_load_toml_errors_name_the_file(tmp_path):
