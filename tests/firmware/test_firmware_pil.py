@@ -63,7 +63,8 @@ def test_feedback_period_and_timestamps(mcu):
     periods = [(b.mcu_time_us - a.mcu_time_us) for a, b in zip([first, *fbs], fbs, strict=False)]
     assert all(abs(p - 5000) <= 100 for p in periods), periods  # jitter: the loop's latency
     assert abs((fbs[-1].mcu_time_us - first.mcu_time_us) / 40 - 5000) <= 5  # on the period's grid
-    assert all(((b.seq - a.seq) & 0xFFFF) >= 1 for a, b in zip(fbs, fbs[1:], strict=False))
+    seqs = [m.seq for m in link.received[link.received.index(first):]]  # every frame since, in order
+    assert all(((b - a) & 0xFFFF) == 1 for a, b in zip(seqs, seqs[1:], strict=False)), seqs  # none lost
     assert link.decoder.stats.crc_errors == link.decoder.stats.framing_errors == 0
 
 
