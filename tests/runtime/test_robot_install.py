@@ -7,6 +7,7 @@ one line instead of a traceback; no module of ``jetson``/``protocol`` may import
 from __future__ import annotations
 
 import ast
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -93,3 +94,20 @@ def test_robot_packages_never_import_the_simulator(package):
     offenders = sorted(str(p.relative_to(ROOT)) for p in (ROOT / package).rglob("*.py")
                        if _imported_packages(p) & {"sim", "bench", "tests"})
     assert offenders == []
+
+
+SIM_MODULE = re.compile(r"(sim|bench|tests)(\.\w+)+")  # a dotted module name, not the command "sim"
+
+
+def _module_names_in_strings(path: Path) -> list[str]:
+    """String constants that are exactly a simulator module's dotted name (what importlib would load)."""
+    tree = ast.parse(path.read_text(), str(path))
+    strings = (node.value for node in ast.walk(tree)
+               if isinstance(node, ast.Constant) and isinstance(node.value, str))
+    return [text for text in strings if SIM_MODULE.fullmatch(text)]
+
+
+def test_the_dispatcher_names_no_simulator_module():
+    found = {str(p.relative_to(ROOT)): names for p in (ROOT / "jetson").rglob("*.py")
+             if (names := _module_names_in_strings(p))}
+    assert found == {}
