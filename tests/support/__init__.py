@@ -4,5 +4,7 @@
 - :mod:`tests.support.pty`: a raw pseudo-terminal pair a test writes into as the far end of a port,
   and :class:`~tests.support.pty.ProtocolPeer`, the same pair speaking the protocol (stamped by
   ``protocol.Encoder``);
-- :mod:`tests.support.mpy_clock`: a MicroPython ``time`` (``ticks_ms`` and friends) the test moves.
+- :mod:`tests.support.paths`: the checkout, and the environment a subprocess runs its code with.
+
+The forwarder's scripted clock lives in tests/telemetry/forwarder_scenario.py: it runs on MicroPython too.
 """
