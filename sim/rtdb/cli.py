@@ -13,6 +13,7 @@ import sys
 import threading
 
 from jetson.config import ConfigError, from_mapping, load_toml
+from protocol.database import DEFAULT_ROBOT_ID
 
 from . import DEFAULT_RULES, PortUnavailable, start
 from .rules import RulesError
@@ -31,7 +32,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rules", default=str(DEFAULT_RULES),
                         help="security rules JSON (default: the project's esp32/database.rules.json)")
     parser.add_argument("--robot", action="append", dest="robots",
-                        help="robot id that gets a device token (repeatable; default clmr-01)")
+                        help=f"robot id that gets a device token (repeatable; default {DEFAULT_ROBOT_ID})")
     parser.add_argument("--tokens", help="private JSON file of fixed tokens {\"<token>\": {\"uid\": ...}}")
     parser.add_argument("--tokens-out",
                         help="write the generated tokens here (mode 0600) for other processes")
@@ -115,7 +116,7 @@ def main(args: argparse.Namespace) -> int:
         table.update(_flag_settings(args))
         accounts = _accounts(args)
         config = from_mapping(RtdbConfig, table, "rtdb")
-        db = start(data=args.data, rules=args.rules, robots=args.robots or ["clmr-01"],
+        db = start(data=args.data, rules=args.rules, robots=args.robots or [DEFAULT_ROBOT_ID],
                    token_file=args.tokens, config=config, accounts=accounts)
     except PortUnavailable as exc:
         print(_port_message(exc), file=sys.stderr)
