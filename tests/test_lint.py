@@ -5,21 +5,20 @@ from __future__ import annotations
 
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from tests.support.paths import REPO
 
 
 def test_ruff_check_passes():
-    run = subprocess.run([sys.executable, "-m", "ruff", "check", "."], cwd=ROOT,
+    run = subprocess.run([sys.executable, "-m", "ruff", "check", "."], cwd=REPO,
                          capture_output=True, text=True, timeout=120)
     assert run.returncode == 0, run.stdout + run.stderr
 
 
 @pytest.mark.parametrize("generator", ["protocol.gen", "sim.gen_config"])
 def test_generated_files_are_current(generator):
-    run = subprocess.run([sys.executable, "-m", generator, "--check"], cwd=ROOT,
+    run = subprocess.run([sys.executable, "-m", generator, "--check"], cwd=REPO,
                          capture_output=True, text=True, timeout=120)
     assert run.returncode == 0, run.stdout + run.stderr

@@ -13,8 +13,8 @@ from pathlib import Path
 import protocol
 from protocol.messages import MESSAGES, WIRE_TYPES, spec_of
 from protocol.vectors.make import embedded_frame  # noqa: F401 (re-exported for the tests)
+from tests.support.paths import REPO
 
-REPO = Path(__file__).resolve().parents[2]
 VECTORS = REPO / "protocol" / "vectors"
 CPP_INCLUDE = REPO / "arduino" / "clmr_firmware" / "src"
 CPP_TOOL = Path(__file__).resolve().parent / "cpp" / "codec_tool.cpp"

@@ -20,8 +20,7 @@ from jetson.runtime.settings import DEFAULT_ROBOT_TOML, FULL_PACK_V, SupervisorC
 from protocol import gen, gen_web
 from protocol.database import DEFAULT_ROBOT_ID
 from sim import gen_config
-
-ROOT = Path(__file__).resolve().parents[2]
+from tests.support.paths import REPO
 
 
 def _leaf_keys(obj, prefix: str = "", skip=()) -> set[str]:
@@ -68,24 +67,24 @@ def test_the_robots_edot_filter_is_one_definition_and_a_file_still_wins(tmp_path
 
 
 def test_a_default_changed_in_the_code_makes_the_check_fail(monkeypatch):
-    assert gen.run(True, ROOT, gen_config.targets()) == []
+    assert gen.run(True, REPO, gen_config.targets()) == []
     cfg = robot_config({})
     faster = dataclasses.replace(cfg, runtime=dataclasses.replace(
         cfg.runtime, supervisor=dataclasses.replace(cfg.runtime.supervisor, max_speed=2.4)))
     monkeypatch.setattr(robot_template, "defaults", lambda: faster)
-    stale = gen.run(True, ROOT, gen_config.targets())
+    stale = gen.run(True, REPO, gen_config.targets())
     assert set(stale) == {Path(robot_template.TEMPLATE), Path(robot_template.README)}
     assert gen_config.main(["--check"]) == 1
 
 
 def test_a_changed_robot_id_makes_the_protocol_check_fail(monkeypatch):
-    assert gen.run(True, ROOT) == []
+    assert gen.run(True, REPO) == []
     monkeypatch.setattr(gen_web, "DEFAULT_ROBOT_ID", "clmr-02")
-    assert set(gen.run(True, ROOT)) == {gen.WEB_NAMES, gen.ESP32_CONFIG}
+    assert set(gen.run(True, REPO)) == {gen.WEB_NAMES, gen.ESP32_CONFIG}
 
 
 def _esp32_config():
-    spec = importlib.util.spec_from_file_location("fwd_config_under_test", ROOT / "esp32" / "fwd_config.py")
+    spec = importlib.util.spec_from_file_location("fwd_config_under_test", REPO / "esp32" / "fwd_config.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
@@ -97,7 +96,7 @@ def test_the_robot_id_is_the_same_everywhere():
     from sim.rtdb.forwarder import start_forwarder
 
     page = re.search(r'export const DEFAULT_ROBOT_ID = "([^"]+)";',
-                     (ROOT / "web" / "js" / "protocol_flags.js").read_text()).group(1)
+                     (REPO / "web" / "js" / "protocol_flags.js").read_text()).group(1)
     esp32 = _esp32_config()
     found = {
         "page": page,
@@ -110,7 +109,7 @@ def test_the_robot_id_is_the_same_everywhere():
     }
     assert set(found.values()) == {DEFAULT_ROBOT_ID}, found
     assert DEFAULT_ROBOT_ID == "clmr-01"  # the agreed layout: /robots/clmr-01 (ESP32 credentials, rules)
-    assert 'from "./protocol_flags.js"' in (ROOT / "web" / "js" / "settings.js").read_text()
+    assert 'from "./protocol_flags.js"' in (REPO / "web" / "js" / "settings.js").read_text()
 
 
 def test_the_steering_rate_trip_is_above_the_steerings_fastest_slew():
@@ -120,10 +119,10 @@ def test_the_steering_rate_trip_is_above_the_steerings_fastest_slew():
 
 
 def test_readme_tables_show_the_code_defaults():
-    text = (ROOT / robot_template.README).read_text()
+    text = (REPO / robot_template.README).read_text()
     assert f"| `max_steer_rate` | {SupervisorConfig().max_steer_rate!r} |" in text
     assert "| `edot_filter_tau`" not in text  # the runtime's own sections only
-    device = (ROOT / gen_config.DEVICE_README).read_text()
+    device = (REPO / gen_config.DEVICE_README).read_text()
     assert "| **`[device.faults]`** |" in device and "\\|duty\\|" in device
 
 

@@ -14,7 +14,8 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
+from tests.support.paths import REPO
+
 # Packages a robot install does not have: this checkout's simulator and the sim/cloud extras.
 ABSENT = ("sim", "bench", "matplotlib", "scipy", "tqdm", "firebase_admin")
 
@@ -35,7 +36,7 @@ sys.exit(main(sys.argv[1:]))
 
 
 def clmr_robot_only(*argv: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-c", ROBOT_ONLY, *argv], cwd=ROOT, capture_output=True,
+    return subprocess.run([sys.executable, "-c", ROBOT_ONLY, *argv], cwd=REPO, capture_output=True,
                           text=True, timeout=60)
 
 
@@ -71,7 +72,7 @@ def test_simulator_commands_are_refused_in_one_line(command):
 
 
 def test_full_install_gives_every_command():
-    res = subprocess.run([sys.executable, "-m", "jetson.cli", "--help"], cwd=ROOT, capture_output=True,
+    res = subprocess.run([sys.executable, "-m", "jetson.cli", "--help"], cwd=REPO, capture_output=True,
                          text=True, timeout=60)
     assert res.returncode == 0, res.stderr
     assert list(listed(res.stdout))[:7] == ["sim", "paper", "sil", "device", "run", "rtdb", "telemetry"]
@@ -91,7 +92,7 @@ def _imported_packages(path: Path) -> set[str]:
 
 @pytest.mark.parametrize("package", ["jetson", "protocol"])
 def test_robot_packages_never_import_the_simulator(package):
-    offenders = sorted(str(p.relative_to(ROOT)) for p in (ROOT / package).rglob("*.py")
+    offenders = sorted(str(p.relative_to(REPO)) for p in (REPO / package).rglob("*.py")
                        if _imported_packages(p) & {"sim", "bench", "tests"})
     assert offenders == []
 
@@ -108,6 +109,6 @@ def _module_names_in_strings(path: Path) -> list[str]:
 
 
 def test_the_dispatcher_names_no_simulator_module():
-    found = {str(p.relative_to(ROOT)): names for p in (ROOT / "jetson").rglob("*.py")
+    found = {str(p.relative_to(REPO)): names for p in (REPO / "jetson").rglob("*.py")
              if (names := _module_names_in_strings(p))}
     assert found == {}
