@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Iterator
 
 import pytest
@@ -17,13 +18,28 @@ def firmware_build() -> None:
     build()
 
 
-@pytest.fixture
-def mcu(firmware_build) -> Iterator[tuple[FirmwareHarness, Link]]:
-    """A freshly booted simulated Mega (real-time paced) and the host link to it."""
-    with FirmwareHarness(speed=1.0, build_first=False) as h:
+@contextlib.contextmanager
+def _booted(speed: float) -> Iterator[tuple[FirmwareHarness, Link]]:
+    """A freshly booted simulated Mega at ``speed`` (1.0: paced to the wall clock; 0.0: free) and the
+    host link to it."""
+    with FirmwareHarness(speed=speed, build_first=False) as h:
         port = serial.Serial(h.port_path, HOST_BAUD, timeout=0)
         try:
             h.go()
             yield h, Link(port)
         finally:
             port.close()
+
+
+@pytest.fixture
+def mcu(firmware_build) -> Iterator[tuple[FirmwareHarness, Link]]:
+    """A freshly booted simulated Mega (real-time paced) and the host link to it."""
+    with _booted(1.0) as pair:
+        yield pair
+
+
+@pytest.fixture
+def fast_mcu(firmware_build) -> Iterator[tuple[FirmwareHarness, Link]]:
+    """A simulated Mega running free (as fast as the host allows, not paced to the wall clock)."""
+    with _booted(0.0) as pair:
+        yield pair

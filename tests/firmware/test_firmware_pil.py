@@ -10,7 +10,6 @@ import concurrent.futures
 import random
 import subprocess
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -224,18 +223,6 @@ def test_estop_input_cuts_both_bridges_within_2_ms_and_latches_until_reset(mcu):
     reset_and_arm(link, 5000, -2500)
     r = h.measure(2000)
     assert abs(r.signed_duty(0) - 0.5) <= 0.01 and abs(r.signed_duty(1) + 0.25) <= 0.01
-
-
-@pytest.fixture
-def fast_mcu(firmware_build) -> Iterator[tuple[FirmwareHarness, Link]]:
-    """A simulated Mega running free (as fast as the host allows, not paced to the wall clock)."""
-    with FirmwareHarness(speed=0.0, build_first=False) as h:
-        port = serial.Serial(h.port_path, HOST_BAUD, timeout=0)
-        try:
-            h.go()
-            yield h, Link(port)
-        finally:
-            port.close()
 
 
 def test_estop_loop_closed_again_never_drives_for_5_s_without_a_reset(fast_mcu):
