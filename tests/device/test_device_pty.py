@@ -31,6 +31,7 @@ from protocol import (
     encode,
 )
 from sim.device import DeviceConfig, FaultParams, start_device
+from tests.support.scheduling import sched_fifo_allowed
 from tests.support.waiting import wait_for
 
 pytestmark = [pytest.mark.sil, pytest.mark.timeout(60)]
@@ -455,9 +456,10 @@ def test_scheduling_is_applied_to_the_device_loop_or_reported():
     try:
         dev.snapshot()  # the loop has started
         tid = dev._thread.native_id
-        if dev.scheduling_problems:  # no CAP_SYS_NICE here: said, not silently ignored
+        if not sched_fifo_allowed():  # no CAP_SYS_NICE here: said, not silently ignored
             assert any("SCHED_FIFO" in p for p in dev.scheduling_problems)
-        else:
+        else:  # allowed: it must have been applied
+            assert dev.scheduling_problems == []
             assert os.sched_getscheduler(tid) == os.SCHED_FIFO and os.sched_getaffinity(tid) == {0}
     finally:
         dev.stop()

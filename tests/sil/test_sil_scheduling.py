@@ -10,6 +10,7 @@ import pytest
 from jetson.config import ConfigError
 from jetson.runtime.robot_config import load_robot_config, robot_config
 from sim.sil import DEVICE_CPU, SIL_RT_PRIORITY, device_config_for, sil_overrides, sil_priority
+from tests.support.scheduling import sched_fifo_allowed
 
 
 def test_priority_comes_from_the_flag_else_the_file_else_the_sil_default(tmp_path):
@@ -45,9 +46,10 @@ def test_the_device_gets_the_priority_and_the_loop_runs_one_above():
 def test_a_launched_device_runs_its_loop_thread_alone_at_the_sil_priority(device_for, sil_config):
     dev = device_for(sil_config())
     problems = dev.snapshot()["scheduling_problems"]  # the loop is serving
-    if problems:  # no CAP_SYS_NICE: said, not silently ignored
+    if not sched_fifo_allowed():  # no CAP_SYS_NICE: said, not silently ignored
         assert any("SCHED_FIFO" in p for p in problems)
         return
+    assert problems == []  # allowed: it must have been applied
     tids = os.listdir(f"/proc/{dev.pid}/task")
     fifo = [t for t in tids if os.sched_getscheduler(int(t)) == os.SCHED_FIFO]
     assert len(fifo) == 1 < len(tids)  # the loop thread only, not the control thread
