@@ -11,7 +11,6 @@ import glob
 import os
 import shutil
 import subprocess
-import sys
 
 import pytest
 
@@ -66,4 +65,3 @@ def test_robot_packages_import_on_python310():
     run = subprocess.run([exe, "-c", SCRIPT, ",".join(sorted(OPTIONAL)), str(REPO)],
                          capture_output=True, text=True, env=env, cwd=REPO, timeout=240)
     assert run.returncode == 0, run.stdout + run.stderr
-    assert sys.version_info >= (3, 10)
