@@ -169,14 +169,11 @@ def test_the_reference_is_followed_only_when_chosen(tmp_path):
 
 @pytest.mark.timeout(30)
 def test_a_port_held_by_another_process_is_named_as_such(tmp_path, capsys):
-    import os
-    import tty
-
     from jetson.runtime.link import open_port
+    from tests.support.pty import Pty
 
-    master, slave = os.openpty()
-    tty.setraw(slave)
-    path = os.ttyname(slave)
+    pty = Pty()
+    path = pty.path
     held = open_port(path, 115200)  # the other holder (its lock is what counts, not its process)
     cfg = tmp_path / "robot.toml"
     cfg.write_text("[loop]\ngive_up_s = 0.5\n")
@@ -186,6 +183,5 @@ def test_a_port_held_by_another_process_is_named_as_such(tmp_path, capsys):
                                      "--out", str(tmp_path / "run")])
     finally:
         held.close()
-        os.close(master)
-        os.close(slave)
+        pty.close()
     assert code == 4 and f"{path} is in use by another process" in err
