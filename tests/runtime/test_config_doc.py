@@ -91,9 +91,9 @@ def _esp32_config():
 
 
 def test_the_robot_id_is_the_same_everywhere():
-    from jetson.telemetry.source import TelemetrySource
     from sim import rtdb, sil
     from sim.rtdb.forwarder import start_forwarder
+    from sim.telemetry.source import TelemetrySource
 
     page = re.search(r'export const DEFAULT_ROBOT_ID = "([^"]+)";',
                      (REPO / "web" / "js" / "protocol_flags.js").read_text()).group(1)

@@ -10,8 +10,8 @@ import re
 import pytest
 from telemetry_frames import FORWARDER_DIR, close, expected, frames
 
-from jetson.telemetry.records import columns
 from protocol.flags import RunMode, StopReason
+from sim.telemetry.records import columns
 from tests.mpy_runner import run_micropython
 
 pytestmark = [pytest.mark.telemetry, pytest.mark.timeout(120)]

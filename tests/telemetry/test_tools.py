@@ -13,8 +13,8 @@ from firebase_admin import db as fdb
 from telemetry_frames import FORWARDER_DIR, Pty, close, expected, frames, in_process, wait_for
 
 from jetson.cli import main as clmr
-from jetson.telemetry.records import columns, status_line
 from protocol.flags import RunMode, StopReason
+from sim.telemetry.records import columns, status_line
 
 pytestmark = [pytest.mark.telemetry, pytest.mark.timeout(60)]
 
@@ -161,7 +161,7 @@ def test_export_of_a_complete_downsampled_run_reports_nothing_missing(rtdb, admi
 
 
 def test_missing_samples_and_index_step():
-    from jetson.telemetry.records import index_step, missing_samples
+    from sim.telemetry.records import index_step, missing_samples
 
     assert missing_samples([]) == (0, 1) and missing_samples([7]) == (0, 1)
     assert missing_samples([0, 4, 8, 16]) == (1, 4)
