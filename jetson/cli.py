@@ -17,9 +17,9 @@ from __future__ import annotations
 import argparse
 import errno
 import importlib
+import importlib.metadata
 import sys
 from collections.abc import Sequence
-from importlib.metadata import entry_points
 from typing import NamedTuple
 
 ENTRY_POINT_GROUP = "clmr.commands"
@@ -51,7 +51,7 @@ ROBOT_COMMANDS: dict[str, Command] = {
 def commands() -> dict[str, Command | Missing]:
     """Every subcommand: the robot's own, then those registered under :data:`ENTRY_POINT_GROUP`."""
     found: dict[str, Command | Missing] = dict(ROBOT_COMMANDS)
-    for ep in entry_points(group=ENTRY_POINT_GROUP):
+    for ep in _entry_points(ENTRY_POINT_GROUP):
         if ep.name in found:
             continue
         try:
@@ -61,6 +61,13 @@ def commands() -> dict[str, Command | Missing]:
             found[ep.name] = Missing(ep.value, "(not installed here)", f"needs the package {package!r}")
     rank = {name: i for i, name in enumerate(ORDER)}
     return dict(sorted(found.items(), key=lambda item: rank.get(item[0], len(ORDER))))
+
+
+def _entry_points(group: str) -> list:
+    """The entry points of ``group``; Python 3.8/3.9 (JetPack 5) lack ``entry_points(group=)``."""
+    if sys.version_info >= (3, 10):
+        return list(importlib.metadata.entry_points(group=group))
+    return list(importlib.metadata.entry_points().get(group, ()))
 
 
 def _top_parser(table: dict[str, Command | Missing]) -> argparse.ArgumentParser:

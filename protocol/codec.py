@@ -87,7 +87,7 @@ def encode_payload(msg: Any) -> bytes:
                 raise ValueError
         return packer.pack(*values)  # struct checks the integer widths and the float range itself
     except (ValueError, TypeError, OverflowError, struct.error):
-        for f, v in zip(spec.fields, values, strict=True):
+        for f, v in zip(spec.fields, values):
             _check_field(spec, f, v)
         raise EncodeError(f"{spec.name}: cannot encode {values!r}") from None
 

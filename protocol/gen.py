@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Callable
 from pathlib import Path
+from typing import Callable, Dict
 
 from . import gen_cpp, gen_doc, gen_mpy, gen_web
 
@@ -38,7 +38,7 @@ def targets(repo: Path = REPO) -> dict[Path, Callable[[str], str]]:
     }
 
 
-Targets = dict[Path, Callable[[str], str]]
+Targets = Dict[Path, Callable[[str], str]]  # typing's: run-time subscripts of dict need 3.9
 
 
 def run(check: bool, repo: Path = REPO, made: Targets | None = None) -> list[Path]:

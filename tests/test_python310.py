@@ -1,14 +1,17 @@
-"""The robot's code (jetson/, protocol/) runs on the Jetson's Python 3.10.
+"""The robot's code (jetson/, protocol/) runs on the Jetson's Python: 3.8 (JetPack 5) and 3.10 (JetPack 6).
 
-Every module under those packages is compiled and imported by a real 3.10 interpreter with only
-the robot's base dependencies (numpy, pyserial, tomli). A module may fail to import only for want
-of an optional extra (plots, cloud tools); any other failure fails the test.
+For each of those versions a real interpreter, with only the robot's base dependencies (numpy,
+pyserial, tomli; pytest for the unit tests), compiles and imports every module under those
+packages and runs the runtime's unit tests. A module may fail to import only for want of an
+optional extra (plots, cloud tools); any other failure fails the test. A machine without the
+interpreter or its dependencies fails (``.ci/setup`` installs them), never skips.
 """
 
 from __future__ import annotations
 
 import glob
 import os
+import re
 import shutil
 import subprocess
 
@@ -17,6 +20,12 @@ import pytest
 from tests.support.paths import REPO, repo_env
 
 OPTIONAL = {"firebase_admin", "matplotlib", "scipy", "tqdm", "numba", "google"}
+VERSIONS = [(3, 8), (3, 10)]
+BASE = ("numpy", "serial", "tomli", "pytest", "pytest_timeout")
+UNIT_TESTS = "tests/runtime/test_units.py"
+# Tests of UNIT_TESTS that need 3.10 themselves (not the code under test): the test's own
+# zip(strict=) (change requested: drop strict=False there, then empty this).
+NEEDS_310 = {(3, 8): ["tests/runtime/test_units.py::test_clock_keeps_absolute_deadlines_without_drift"]}
 
 SCRIPT = r"""
 import importlib, pkgutil, sys, pathlib
@@ -42,26 +51,51 @@ sys.exit(1 if bad else 0)
 """
 
 
-def python310() -> str | None:
-    """The 3.10 interpreter: $CLMR_PYTHON310, python3.10 on PATH, or a pyenv 3.10 install."""
-    candidates = [os.environ.get("CLMR_PYTHON310")]
-    candidates += sorted(glob.glob(os.path.expanduser("~/.pyenv/versions/3.10*/bin/python")))
-    candidates.append(shutil.which("python3.10"))
+def interpreter(version: tuple[int, int]) -> str | None:
+    """A ``version`` interpreter: $CLMR_PYTHON38 / $CLMR_PYTHON310, a pyenv install, or python3.X on PATH."""
+    tag = f"{version[0]}.{version[1]}"
+    candidates = [os.environ.get(f"CLMR_PYTHON{version[0]}{version[1]}")]
+    candidates += sorted(glob.glob(os.path.expanduser(f"~/.pyenv/versions/{tag}.*/bin/python")))
+    candidates.append(shutil.which(f"python{tag}"))
     for c in candidates:
         if c and os.access(c, os.X_OK):
-            probe = subprocess.run([c, "-c", "import sys; print(sys.version_info[:2])"],
+            probe = subprocess.run([c, "-c", "import sys; print(tuple(sys.version_info[:2]))"],
                                    capture_output=True, text=True)
-            if probe.returncode == 0 and "(3, 10)" in probe.stdout:
+            if probe.returncode == 0 and probe.stdout.strip() == str(version):
                 return c
     return None
 
 
-def test_robot_packages_import_on_python310():
-    exe = python310()
+@pytest.fixture(params=VERSIONS, ids=lambda v: f"py{v[0]}{v[1]}")
+def robot_python(request) -> tuple[tuple[int, int], str]:
+    """(version, path) of an interpreter that has the robot's base dependencies; fails otherwise."""
+    version = request.param
+    exe = interpreter(version)
+    tag = f"{version[0]}{version[1]}"
     if exe is None:
-        pytest.fail("no Python 3.10 interpreter found: .ci/setup installs one's base dependencies; "
-                    "set CLMR_PYTHON310 to its path")
+        pytest.fail(f"no Python {version[0]}.{version[1]} interpreter found: .ci/setup installs one's "
+                    f"base dependencies; set CLMR_PYTHON{tag} to its path")
+    probe = subprocess.run([exe, "-c", f"import {', '.join(BASE)}"], capture_output=True, text=True)
+    assert probe.returncode == 0, f"{exe} lacks the robot's base dependencies (run .ci/setup): {probe.stderr}"
+    return version, exe
+
+
+def test_robot_packages_import(robot_python):
+    _, exe = robot_python
     env = repo_env(PYTHONDONTWRITEBYTECODE="1")
     run = subprocess.run([exe, "-c", SCRIPT, ",".join(sorted(OPTIONAL)), str(REPO)],
                          capture_output=True, text=True, env=env, cwd=REPO, timeout=240)
     assert run.returncode == 0, run.stdout + run.stderr
+
+
+def test_runtime_unit_tests_pass(robot_python):
+    version, exe = robot_python
+    deselect = [arg for node in NEEDS_310.get(version, []) for arg in ("--deselect", node)]
+    env = repo_env(PYTHONDONTWRITEBYTECODE="1")
+    run = subprocess.run([exe, "-m", "pytest", "-q", "-p", "no:cacheprovider", UNIT_TESTS, *deselect],
+                         capture_output=True, text=True, env=env, cwd=REPO, timeout=240)
+    tail = run.stdout[-3000:] + run.stderr[-2000:]
+    assert run.returncode == 0, tail
+    passed = re.search(r"(\d+) passed", run.stdout)
+    assert passed and int(passed.group(1)) >= 20, f"too few unit tests ran:\n{tail}"
+    assert not re.search(r"\d+ (failed|error)", run.stdout), tail

@@ -137,7 +137,7 @@ class SampledController:
         if len(rates) == 1:  # Adaptive-NFTSMC's ε̂ alone: no loop (hot path)
             return (clip(self._adapt[0] + hdt * (self._rates[0] + rates[0]), 0.0, hi),)
         return tuple([clip(a + hdt * (r0 + r), 0.0, hi)
-                      for a, r0, r in zip(self._adapt, self._rates, rates, strict=True)])
+                      for a, r0, r in zip(self._adapt, self._rates, rates)])
 
     def update(self, t, v, omega, delta, v_r, omega_r, vdot_r, omegadot_r, advance: bool = True
                ) -> ControlResult:

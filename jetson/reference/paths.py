@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Tuple
 
 import numpy as np
 
@@ -17,7 +18,7 @@ from jetson.dynamics import RobotParams
 from jetson.ops import ARRAY, SCALAR
 from jetson.reference.sample import RefSample, sample_from_derivatives
 
-Vec = tuple[float, float]
+Vec = Tuple[float, float]  # typing's alias: a run-time subscript of tuple needs Python 3.9
 WHEELBASE = RobotParams().L  # Table 2 default; pass the robot's L
 
 
@@ -101,18 +102,18 @@ class Waypoints(Trajectory):
         if len(pts) < 2:
             raise ValueError("a waypoint path needs at least 2 points")
         vels, times, t = [], [], 0.0
-        for (x0, y0), (x1, y1) in zip(pts, pts[1:], strict=False):
+        for (x0, y0), (x1, y1) in zip(pts, pts[1:]):
             d = math.hypot(x1 - x0, y1 - y0)
             if d <= 0.0:
                 raise ValueError("consecutive waypoints must differ")
             vels.append(((x1 - x0) / d * self.speed, (y1 - y0) / d * self.speed))
             times.append(t)
             t += d / self.speed
-        for a, b in zip(vels, vels[1:], strict=False):
+        for a, b in zip(vels, vels[1:]):
             if a[0] * b[0] + a[1] * b[1] <= -0.999 * self.speed ** 2:
                 raise ValueError("a waypoint path cannot reverse (turn of 180 degrees)")
         jumps = tuple((tk, vb[0] - va[0], vb[1] - va[1])
-                      for tk, va, vb in zip(times[1:], vels, vels[1:], strict=False))
+                      for tk, va, vb in zip(times[1:], vels, vels[1:]))
         object.__setattr__(self, "_knots", (pts[0], vels[0], jumps))
 
     def derivatives(self, t, xp=SCALAR):

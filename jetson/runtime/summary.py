@@ -194,7 +194,7 @@ def plot_run(log_path: str | Path, out_dir: str | Path) -> list[Path]:
     axs3[2].set_xlabel("t (s)")
     files.append(out_dir / "timing.png")
 
-    for fg, path in zip((fig, fig2, fig3), files, strict=True):
+    for fg, path in zip((fig, fig2, fig3), files):
         fg.tight_layout()
         fg.savefig(path, dpi=110)
         plt.close(fg)

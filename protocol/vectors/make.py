@@ -102,7 +102,7 @@ def embedded_frame() -> tuple[bytes, bytes]:
         payload = struct.pack("<II", sample, 15000) + filler + tail
         body = cobs.encode(header + payload)
         if crc16(body[:-len(tail)]) == CRC_INIT:  # then the outer CRC is the Ping's
-            values = dict(zip(names, struct.unpack(spec.fmt, payload), strict=True))
+            values = dict(zip(names, struct.unpack(spec.fmt, payload)))
             outer = P.encode(spec.cls(seq=7, **values))
             assert outer[:-1].endswith(inner), "the outer frame must end with the inner one"
             return outer, inner + b"\x00"
