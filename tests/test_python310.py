@@ -99,3 +99,20 @@ def test_runtime_unit_tests_pass(robot_python):
     passed = re.search(r"(\d+) passed", run.stdout)
     assert passed and int(passed.group(1)) >= 20, f"too few unit tests ran:\n{tail}"
     assert not re.search(r"\d+ (failed|error)", run.stdout), tail
+
+
+def test_dispatcher_finds_registered_commands(robot_python, tmp_path):
+    """``clmr`` finds commands through entry points (3.8/3.9 have no ``entry_points(group=)``)."""
+    _, exe = robot_python
+    dist = tmp_path / "clmr_probe-0.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: clmr-probe\nVersion: 0\n")
+    (dist / "entry_points.txt").write_text("[clmr.commands]\nprobe = clmr_probe_registry:probe\n")
+    (tmp_path / "clmr_probe_registry.py").write_text(
+        "from jetson.cli import Command\nprobe = Command('clmr_probe_registry', 'a registered probe')\n")
+    env = repo_env(PYTHONDONTWRITEBYTECODE="1")
+    env["PYTHONPATH"] = os.pathsep.join([str(tmp_path), env["PYTHONPATH"]])
+    run = subprocess.run([exe, "-c", "from jetson.cli import commands; print(sorted(commands()))"],
+                         capture_output=True, text=True, env=env, cwd=tmp_path, timeout=60)
+    assert run.returncode == 0, run.stderr
+    assert "'probe'" in run.stdout and "'run'" in run.stdout, run.stdout
