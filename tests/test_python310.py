@@ -2,9 +2,10 @@
 
 For each of those versions a real interpreter, with only the robot's base dependencies (numpy,
 pyserial, tomli; pytest for the unit tests), compiles and imports every module under those
-packages and runs the runtime's unit tests. A module may fail to import only for want of an
-optional extra (plots, cloud tools); any other failure fails the test. A machine without the
-interpreter or its dependencies fails (``.ci/setup`` installs them), never skips.
+packages, runs the runtime's tests that need no sim/ and finds a ``clmr`` command registered as
+an entry point. A module may fail to import only for want of an optional extra (plots, cloud
+tools); any other failure fails the test. A machine without the interpreter or its dependencies
+fails (``.ci/setup`` installs them), never skips.
 """
 
 from __future__ import annotations
@@ -22,7 +23,9 @@ from tests.support.paths import REPO, repo_env
 OPTIONAL = {"firebase_admin", "matplotlib", "scipy", "tqdm", "numba", "google"}
 VERSIONS = [(3, 8), (3, 10)]
 BASE = ("numpy", "serial", "tomli", "pytest", "pytest_timeout")
-UNIT_TESTS = "tests/runtime/test_units.py"
+# The runtime's tests that need nothing of sim/: its units, arming, the link, bad input, the estimator.
+UNIT_TESTS = tuple(f"tests/runtime/test_{name}.py" for name in ("units", "arming", "link", "bad_input",
+                                                                "estimator_spikes"))
 # Tests of UNIT_TESTS that need 3.10 themselves (not the code under test): the test's own
 # zip(strict=) (change requested: drop strict=False there, then empty this).
 NEEDS_310 = {(3, 8): ["tests/runtime/test_units.py::test_clock_keeps_absolute_deadlines_without_drift"]}
@@ -92,12 +95,12 @@ def test_runtime_unit_tests_pass(robot_python):
     version, exe = robot_python
     deselect = [arg for node in NEEDS_310.get(version, []) for arg in ("--deselect", node)]
     env = repo_env(PYTHONDONTWRITEBYTECODE="1")
-    run = subprocess.run([exe, "-m", "pytest", "-q", "-p", "no:cacheprovider", UNIT_TESTS, *deselect],
+    run = subprocess.run([exe, "-m", "pytest", "-q", "-p", "no:cacheprovider", *UNIT_TESTS, *deselect],
                          capture_output=True, text=True, env=env, cwd=REPO, timeout=240)
     tail = run.stdout[-3000:] + run.stderr[-2000:]
     assert run.returncode == 0, tail
     passed = re.search(r"(\d+) passed", run.stdout)
-    assert passed and int(passed.group(1)) >= 20, f"too few unit tests ran:\n{tail}"
+    assert passed and int(passed.group(1)) >= 60, f"too few unit tests ran:\n{tail}"
     assert not re.search(r"\d+ (failed|error)", run.stdout), tail
 
 
