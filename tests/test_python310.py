@@ -26,9 +26,6 @@ BASE = ("numpy", "serial", "tomli", "pytest", "pytest_timeout")
 # The runtime's tests that need nothing of sim/: its units, arming, the link, bad input, the estimator.
 UNIT_TESTS = tuple(f"tests/runtime/test_{name}.py" for name in ("units", "arming", "link", "bad_input",
                                                                 "estimator_spikes"))
-# Tests of UNIT_TESTS that need 3.10 themselves (not the code under test): the test's own
-# zip(strict=) (change requested: drop strict=False there, then empty this).
-NEEDS_310 = {(3, 8): ["tests/runtime/test_units.py::test_clock_keeps_absolute_deadlines_without_drift"]}
 
 SCRIPT = r"""
 import importlib, pkgutil, sys, pathlib
@@ -93,9 +90,8 @@ def test_robot_packages_import(robot_python):
 
 def test_runtime_unit_tests_pass(robot_python):
     version, exe = robot_python
-    deselect = [arg for node in NEEDS_310.get(version, []) for arg in ("--deselect", node)]
     env = repo_env(PYTHONDONTWRITEBYTECODE="1")
-    run = subprocess.run([exe, "-m", "pytest", "-q", "-p", "no:cacheprovider", *UNIT_TESTS, *deselect],
+    run = subprocess.run([exe, "-m", "pytest", "-q", "-p", "no:cacheprovider", *UNIT_TESTS],
                          capture_output=True, text=True, env=env, cwd=REPO, timeout=240)
     tail = run.stdout[-3000:] + run.stderr[-2000:]
     assert run.returncode == 0, tail

@@ -16,7 +16,10 @@ import operator
 import re
 from pathlib import Path
 
-FIRMWARE_SRC = Path(__file__).resolve().parents[2] / "arduino" / "clmr_firmware" / "src"
+# The checkout's headers; an installed wheel carries a verbatim copy beside this module (setup.py).
+_PACKAGED_SRC = Path(__file__).resolve().parent / "firmware_src"
+FIRMWARE_SRC = (_PACKAGED_SRC if _PACKAGED_SRC.is_dir()
+                else Path(__file__).resolve().parents[2] / "arduino" / "clmr_firmware" / "src")
 
 _COMMENT = re.compile(r"//[^\n]*|/\*.*?\*/", re.S)
 _CONSTEXPR = re.compile(r"\bconstexpr\s+[\w:]+\s+(\w+\s*=[^;]+);")
@@ -50,7 +53,7 @@ class FirmwareConstants(dict[str, int]):
         self.headers, self.ambiguous = headers, ambiguous
 
     def __missing__(self, name: str) -> int:
-        where = f"{', '.join(self.headers)} (arduino/clmr_firmware/src)"
+        where = f"{', '.join(self.headers)} ({FIRMWARE_SRC})"
         if name in self.ambiguous:
             raise FirmwareHeaderError(f"{name} has different values in different scopes of {where}")
         raise FirmwareHeaderError(f"{name} is not defined in {where}: renamed in the firmware? "

@@ -38,7 +38,10 @@ from .store import Database
 __all__ = ["start", "RunningDatabase", "RtdbConfig", "Rules", "RulesError", "DEFAULT_RULES", "OWNER_TOKEN",
            "PortUnavailable", "Account"]
 
-DEFAULT_RULES = Path(__file__).resolve().parents[2] / "esp32" / "database.rules.json"
+# The checkout's rules; an installed wheel carries a verbatim copy beside this module (setup.py).
+_PACKAGED_RULES = Path(__file__).resolve().parent / "database.rules.json"
+DEFAULT_RULES = (_PACKAGED_RULES if _PACKAGED_RULES.is_file()
+                 else Path(__file__).resolve().parents[2] / "esp32" / "database.rules.json")
 
 
 class PortUnavailable(OSError):

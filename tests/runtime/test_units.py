@@ -31,7 +31,7 @@ def test_clock_keeps_absolute_deadlines_without_drift():
     clock = FixedRateClock(2_000_000, spin_ns=300_000)  # 500 Hz
     ticks = [clock.wait() for _ in range(100)]
     # consecutive indices, except where a stall made the clock skip deadlines (counted)
-    assert all(b.index == a.index + 1 + b.skipped for a, b in zip(ticks, ticks[1:], strict=False))
+    assert all(ticks[i].index == ticks[i - 1].index + 1 + ticks[i].skipped for i in range(1, len(ticks)))
     assert sum(t.skipped for t in ticks) == clock.missed
     assert all(t.deadline_ns == clock.t0_ns + t.index * 2_000_000 for t in ticks)
     assert all(t.wake_ns >= t.deadline_ns for t in ticks)
