@@ -32,6 +32,9 @@ def utc(ms):
 
 
 class Clock:
+    """The forwarder's clock adapter, scripted: ``now`` (ms) moves only when the test or ``sleep_ms``
+    moves it (also used by the memory and sign-in tests)."""
+
     def __init__(self):
         self.now = 1000
 

@@ -1,4 +1,4 @@
-"""Test helpers: real telemetry frames (``protocol.encode``) on a real pty, and what must arrive.
+"""Test helpers: real telemetry frames (``protocol.Encoder``) on a real pty, and what must arrive.
 
 The pty plays the Mega's Serial1 (or the SIL device's relay port): the test writes frames on the
 master side, the forwarder opens the slave path with pyserial.
@@ -7,16 +7,15 @@ master side, the forwarder opens the slave path with pyserial.
 from __future__ import annotations
 
 import math
-import os
 import struct
 import sys
 import time
-import tty
 from pathlib import Path
 
-from protocol import Status, TelemetryControl, TelemetryState, encode
+from protocol import Encoder, Status, TelemetryControl, TelemetryState
 from protocol.flags import RunMode, StopReason
 from protocol.messages import spec_of
+from tests.support import pty
 
 FORWARDER_DIR = Path(__file__).resolve().parents[2] / "esp32"
 if str(FORWARDER_DIR) not in sys.path:
@@ -30,11 +29,11 @@ def f32(x: float) -> float:
 def messages(i: int) -> tuple[TelemetryState, TelemetryControl]:
     """Both halves of sample i (deterministic values that differ per sample and per field)."""
     t = i * 0.02
-    state = TelemetryState(seq=(2 * i) & 0xFFFF, sample=i, t_ms=20 * i, x=math.cos(t), y=math.sin(t),
+    state = TelemetryState(sample=i, t_ms=20 * i, x=math.cos(t), y=math.sin(t),
                            theta=t + 0.5, v=0.5 + 0.001 * i, omega=-0.01 * i, delta=0.1 * math.sin(3 * t),
                            x_r=2 * math.cos(t), y_r=2 * math.sin(t), v_r=0.5, omega_r=0.25)
     status = int(Status.ARMED) if i % 7 else int(Status.ARMED | Status.ESTOP)
-    control = TelemetryControl(seq=(2 * i + 1) & 0xFFFF, sample=i, e_v=0.01 * i, e_omega=-0.002 * i,
+    control = TelemetryControl(sample=i, e_v=0.01 * i, e_omega=-0.002 * i,
                                torque_drive=1.5 + 0.01 * i, torque_steer=-0.3, k1_v=50 + i, k1_omega=40.0,
                                k2_v=10.0 + 0.5 * i, k2_omega=9.0, eps_hat=0.001 * i,
                                period_error_us=(i % 50) - 25, compute_us=300 + i % 100,
@@ -45,8 +44,9 @@ def messages(i: int) -> tuple[TelemetryState, TelemetryControl]:
 
 
 def frames(i: int) -> bytes:
-    state, control = messages(i)
-    return encode(state) + encode(control)
+    """Both frames of sample i, stamped by one sender's encoder with seq 2i and 2i + 1."""
+    encoder = Encoder(first_seq=2 * i)
+    return b"".join(encoder.encode(m) for m in messages(i))
 
 
 def expected(i: int) -> dict:
@@ -82,20 +82,8 @@ def close(got: dict, want: dict) -> bool:
     return True
 
 
-class Pty:
-    """A raw pseudo-terminal pair; ``path`` is the side a serial client opens."""
-
-    def __init__(self) -> None:
-        self.master, self.slave = os.openpty()
-        tty.setraw(self.master)
-        tty.setraw(self.slave)
-        self.path = os.ttyname(self.slave)
-
-    def write(self, data: bytes) -> None:
-        view = memoryview(data)
-        while view:
-            n = os.write(self.master, view)
-            view = view[n:]
+class Pty(pty.Pty):
+    """The shared raw pty (``path`` is the side the forwarder opens) that also plays samples."""
 
     def play(self, first: int, count: int, rate_hz: float) -> None:
         """Write samples first..first+count-1 in real time at ``rate_hz``."""
@@ -105,13 +93,6 @@ class Pty:
             if delay > 0:
                 time.sleep(delay)
             self.write(frames(first + k))
-
-    def close(self) -> None:
-        for fd in (self.master, self.slave):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
 
 
 def in_process(pty: Pty, url: str, token: str, robot: str = "clmr-01", port: str = "", **settings):
@@ -127,13 +108,3 @@ def in_process(pty: Pty, url: str, token: str, robot: str = "clmr-01", port: str
         raise RuntimeError(f"the forwarder did not open {port}")
     return fwd
 
-
-def wait_for(predicate, timeout_s: float, period_s: float = 0.05):
-    """Poll ``predicate`` until it returns a truthy value (returned) or the timeout passes (None)."""
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(period_s)
-    return None

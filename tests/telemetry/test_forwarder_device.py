@@ -90,21 +90,6 @@ def test_the_device_http_client_keeps_the_connection_and_survives_a_restart(tmp_
         db.stop()
 
 
-class _Clock:
-    """A clock the test moves (the ID token's age)."""
-
-    now = 0
-
-    def ticks_ms(self):
-        return self.now
-
-    def ticks_diff(self, a, b):
-        return a - b
-
-    def ticks_add(self, a, d):
-        return a + d
-
-
 @pytest.fixture
 def accounts_db():
     """The local database with the device accounts of two robots (passwords made here, at run time)."""
@@ -121,9 +106,10 @@ def accounts_db():
 def test_password_sign_in_reuses_then_refreshes_the_id_token(accounts_db):
     import http11
     from auth_password import PasswordAuth, endpoints
+    from forwarder_scenario import Clock  # the scripted clock: the test moves the ID token's age
 
     db, passwords = accounts_db
-    clock = _Clock()
+    clock = Clock()
     sign_in, refresh = endpoints(db.url, db.url)                # the local database serves both
     auth = PasswordAuth(http11.Http(), clock, "KEY", "clmr-01@devices.example.org", passwords["clmr-01"], 5,
                         sign_in_url=sign_in, refresh_url=refresh)

@@ -13,10 +13,11 @@ import time
 import firebase_admin
 import pytest
 from firebase_admin import db as fdb
-from telemetry_frames import Pty, close, expected, frames, in_process, wait_for
+from telemetry_frames import Pty, close, expected, frames, in_process
 
 from sim.rtdb import start
 from sim.rtdb.forwarder import start_forwarder
+from tests.support.waiting import wait_for
 
 pytestmark = [pytest.mark.telemetry, pytest.mark.timeout(90)]
 
@@ -57,7 +58,9 @@ def test_a_run_arrives_complete_and_in_order(rtdb, admin_app):
     try:
         n = 250
         pty.play(0, n, rate_hz=100.0)
-        assert wait_for(lambda: sent_count(admin_app) == n, 10), robot_ref(admin_app, "forwarder").get()
+        wait_for(lambda: sent_count(admin_app) == n, 10,
+                 lambda: f"{n} samples in the database "
+                         f"(forwarder: {robot_ref(admin_app, 'forwarder').get()})")
     finally:
         counters = fwd.stop()
         reg.close()
@@ -101,7 +104,8 @@ def test_a_five_second_outage_loses_nothing(tmp_path):
         writer.join()
         app = firebase_admin.initialize_app(options={"databaseURL": db.database_url()}, name="outage")
         try:
-            assert wait_for(lambda: sent_count(app) == n, 15), robot_ref(app, "forwarder").get()
+            wait_for(lambda: sent_count(app) == n, 15,
+                     lambda: f"{n} samples in the database (forwarder: {robot_ref(app, 'forwarder').get()})")
             got = samples_of(app, only_run(app))
             assert list(got) == [f"{i:010d}" for i in range(n)]
             assert all(close(got[f"{i:010d}"], expected(i)) for i in range(n))
@@ -126,20 +130,22 @@ def test_a_backlog_overflow_is_counted_exactly(tmp_path):
                      backoff_max_ms=200)
     try:
         pty.play(0, 20, rate_hz=200.0)
-        assert wait_for(lambda: fwd.stats()["sent"] == 20, 10)
+        wait_for(lambda: fwd.stats()["sent"] == 20, 10, "the forwarder to send 20 samples")
         db.stop()
         outage = 200
         for i in range(20, 20 + outage):
             pty.write(frames(i))
             time.sleep(0.001)
-        assert wait_for(lambda: fwd.stats()["accepted"] == 20 + outage, 10), fwd.stats()
+        wait_for(lambda: fwd.stats()["accepted"] == 20 + outage, 10,
+                 lambda: f"{20 + outage} samples accepted (forwarder: {fwd.stats()})")
         during = fwd.stats()
         assert during["dropped"] == outage - capacity and during["backlog"] == capacity
         db = start(data=data, token_file=token_file, port=port, allow_owner=True)
-        assert wait_for(lambda: fwd.stats()["backlog"] == 0, 10), fwd.stats()
+        wait_for(lambda: fwd.stats()["backlog"] == 0, 10,
+                 lambda: f"an empty backlog (forwarder: {fwd.stats()})")
         app = firebase_admin.initialize_app(options={"databaseURL": db.database_url()}, name="overflow")
         try:
-            assert wait_for(lambda: sent_count(app) == 20 + capacity, 5)
+            wait_for(lambda: sent_count(app) == 20 + capacity, 5, f"{20 + capacity} samples in the database")
             forwarder = robot_ref(app, "forwarder").get()
             got = samples_of(app, only_run(app))
         finally:
@@ -165,7 +171,8 @@ def test_garbage_on_the_line_and_a_vanished_port_do_no_harm(rtdb, admin_app, tmp
         corrupted[10] ^= 0x55                                                # a CRC error in sample 3
         pty.write(frames(0) + b"\x00\xff\xfe garbage \x00" + frames(1) + frames(2) + bytes(corrupted)
                   + b"\x01" * 200 + b"\x00" + frames(4))
-        assert wait_for(lambda: sent_count(admin_app) == 5, 5), fwd.stats()
+        wait_for(lambda: sent_count(admin_app) == 5, 5,
+                 lambda: f"5 samples in the database (forwarder: {fwd.stats()})")
         stats = fwd.stats()
         assert stats["decoder"]["crc_errors"] >= 1                            # the flipped bit
         assert stats["decoder"]["crc_errors"] + stats["decoder"]["framing_errors"] >= 3   # and the junk
@@ -174,16 +181,18 @@ def test_garbage_on_the_line_and_a_vanished_port_do_no_harm(rtdb, admin_app, tmp
         assert [v["i"] for v in got.values()] == [0, 1, 2, 3, 4]
         assert "x" not in got["0000000003"] and close(got["0000000004"], expected(4))
         pty.close()                                                           # the port vanishes
-        assert wait_for(lambda: fwd.stats()["serial_errors"] > 0, 5)
+        wait_for(lambda: fwd.stats()["serial_errors"] > 0, 5, "a serial error counted")
         gone_ms = time.time() * 1000
-        beat = wait_for(lambda: robot_ref(admin_app, "forwarder/updated_ms").get() > gone_ms, 5)
-        assert beat and fwd.loop.running                                      # still alive, still reporting
+        wait_for(lambda: robot_ref(admin_app, "forwarder/updated_ms").get() > gone_ms, 5,
+                 "a forwarder heartbeat after the port vanished")
+        assert fwd.loop.running                                               # still alive, still reporting
         pty = Pty()                                                           # the port comes back
         link.unlink()
         link.symlink_to(pty.path)
-        assert wait_for(lambda: fwd.stats()["serial_opens"] == 2, 5)          # the forwarder reopens it
+        wait_for(lambda: fwd.stats()["serial_opens"] == 2, 5, "the forwarder to reopen the port")
         pty.write(frames(5) + frames(6))
-        assert wait_for(lambda: sent_count(admin_app) == 7, 5), fwd.stats()
+        wait_for(lambda: sent_count(admin_app) == 7, 5,
+                 lambda: f"7 samples in the database (forwarder: {fwd.stats()})")
         assert [v["i"] for v in samples_of(admin_app, only_run(admin_app)).values()] == list(range(7))
     finally:
         fwd.stop()
@@ -196,7 +205,7 @@ def test_a_new_run_starts_when_the_sample_index_goes_back(rtdb, admin_app):
     try:
         pty.play(0, 30, rate_hz=500.0)
         pty.play(0, 10, rate_hz=500.0)                                        # the runtime restarted
-        assert wait_for(lambda: sent_count(admin_app) == 40, 5)
+        wait_for(lambda: sent_count(admin_app) == 40, 5, "40 samples in the database")
     finally:
         fwd.stop()
         pty.close()
@@ -211,7 +220,7 @@ def test_a_wrong_token_is_refused_and_nothing_is_written(rtdb, admin_app):
     fwd = in_process(pty, rtdb.url, "forged", backoff_min_ms=50, backoff_max_ms=100)
     try:
         pty.play(0, 20, rate_hz=500.0)
-        assert wait_for(lambda: fwd.stats()["failures"] >= 2, 5)
+        wait_for(lambda: fwd.stats()["failures"] >= 2, 5, "two failed uploads counted")
         stats = fwd.stats()
         assert stats["sent"] == 0 and stats["backlog"] == 20                  # kept, not lost
     finally:
@@ -246,7 +255,8 @@ def test_the_sil_device_relays_telemetry_to_the_forwarder_as_the_mega_does(rtdb,
                 if delay > 0:
                     time.sleep(delay)
                 port.write(frames(i))
-        assert wait_for(accounted, 10), (robot_ref(admin_app, "forwarder").get(), dev.snapshot())
+        wait_for(accounted, 10, lambda: "every frame decoded or dropped "
+                 f"(forwarder: {robot_ref(admin_app, 'forwarder').get()}, device: {dev.snapshot()})")
         relay_dropped = dev.snapshot()["relay_dropped"]
     finally:
         counters = fwd.stop()
@@ -299,7 +309,7 @@ def test_the_forwarder_process_stops_when_its_parent_dies(rtdb):
             with open(f"/proc/{child}/stat") as fh:       # a zombie waiting for init counts as gone
                 return fh.read().split(")")[-1].split()[0] == "Z"
 
-        assert wait_for(gone, 10), f"forwarder {child} outlived its parent"
+        wait_for(gone, 10, f"forwarder {child} to end with its parent")
     finally:
         parent.kill()
         pty.close()

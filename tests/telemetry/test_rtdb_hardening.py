@@ -19,6 +19,7 @@ from firebase_admin import exceptions
 
 from sim.rtdb import RtdbConfig, start
 from sim.rtdb.tree import MAX_DEPTH
+from tests.support.waiting import wait_for
 
 pytestmark = [pytest.mark.telemetry, pytest.mark.timeout(90)]
 OWNER = {"Authorization": "Bearer owner"}
@@ -193,25 +194,16 @@ def test_empty_and_refused_writes_leave_data_and_journal_unchanged(rtdb, tmp_pat
 
 # ---- 6. resources ---------------------------------------------------------------------------------
 
-def _wait(predicate, timeout=5.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.02)
-    return predicate()
-
-
 def test_connections_beyond_the_cap_are_refused_counted_and_the_server_recovers():
     with start(config=RtdbConfig(max_connections=4)) as db:
         idle = [socket.create_connection(("127.0.0.1", db.port), timeout=5) for _ in range(4)]
-        assert _wait(lambda: db._server.open_connections == 4)
+        wait_for(lambda: db._server.open_connections == 4, 5.0, "4 open connections")
         with socket.create_connection(("127.0.0.1", db.port), timeout=5) as extra:
             assert extra.recv(100).startswith(b"HTTP/1.1 503")
         assert db.stats["refused_connections"] == 1
         for s in idle:
             s.close()
-        assert _wait(lambda: db._server.open_connections == 0)
+        wait_for(lambda: db._server.open_connections == 0, 5.0, "every connection closed")
         assert request(db, "GET", f"/robots.json?auth={db.reader_token}") == (200, None)
 
 
@@ -243,7 +235,7 @@ def test_an_idle_kept_alive_connection_is_closed():
     with start(config=RtdbConfig(idle_timeout_s=0.3)) as db:
         conn = http.client.HTTPConnection("127.0.0.1", db.port, timeout=5)
         assert request(db, "GET", f"/robots.json?auth={db.reader_token}", conn=conn)[0] == 200
-        assert _wait(lambda: db._server.open_connections == 0, 3)
+        wait_for(lambda: db._server.open_connections == 0, 3, "the idle connection closed")
         assert db.stats["idle_closed"] == 1 and db.stats["timeouts"] == 0
 
 
@@ -255,12 +247,12 @@ def test_a_stream_that_is_never_read_is_dropped_not_buffered():
         s.connect(("127.0.0.1", db.port))
         s.sendall(f"GET /robots.json?auth={db.reader_token} HTTP/1.1\r\nHost: x\r\n"
                   "Accept: text/event-stream\r\n\r\n".encode())     # and never reads
-        assert _wait(lambda: db.stats["streams"] == 1)
+        wait_for(lambda: db.stats["streams"] == 1, 5.0, "one open stream")
         blob = "x" * 20_000
         for i in range(200):                                  # 4 MB of events for it
             assert request(db, "PUT", f"/robots/clmr-01/v{i % 5}.json", blob, OWNER)[0] == 200
-        assert _wait(lambda: db.stats["dropped_streams"] == 1, 10)
-        assert _wait(lambda: not db.database._listeners)
+        wait_for(lambda: db.stats["dropped_streams"] == 1, 10, "the unread stream dropped")
+        wait_for(lambda: not db.database._listeners, 5.0, "no listener left")
         s.close()
 
 
@@ -289,7 +281,7 @@ def test_fsync_modes(tmp_path):
                allow_owner=True) as db:
         for i in range(5):
             request(db, "PUT", f"/a/{i}.json", i, OWNER)
-        assert _wait(lambda: 1 <= db.database.fsyncs < 5)
+        wait_for(lambda: 1 <= db.database.fsyncs < 5, 5.0, "1 to 4 fsyncs")
     with start(data=tmp_path / "c.jsonl", config=RtdbConfig(fsync="never"), allow_owner=True) as db:
         request(db, "PUT", "/a.json", 1, OWNER)
         time.sleep(0.1)

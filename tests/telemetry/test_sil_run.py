@@ -6,18 +6,15 @@ from __future__ import annotations
 
 import csv
 import math
-import struct
 
 import firebase_admin
 import pytest
 from firebase_admin import db as fdb
-from telemetry_frames import wait_for
+from telemetry_frames import f32
+
+from tests.support.waiting import wait_for
 
 pytestmark = [pytest.mark.telemetry, pytest.mark.timeout(90)]
-
-
-def f32(x: float) -> float:
-    return struct.unpack("<f", struct.pack("<f", x))[0]
 
 
 def test_a_sil_run_arrives_complete_in_order_and_as_logged(tmp_path):
@@ -43,7 +40,8 @@ def test_a_sil_run_arrives_complete_in_order_and_as_logged(tmp_path):
             decoded = ((robot.child("forwarder").get() or {}).get("decoder") or {}).get("frames", 0)
             return decoded + dev.snapshot()["relay_dropped"] >= 2 * len(sent)
 
-        assert wait_for(accounted, 10), (robot.child("forwarder").get(), dev.snapshot())
+        wait_for(accounted, 10, lambda: "every frame decoded or dropped "
+                 f"(forwarder: {robot.child('forwarder').get()}, device: {dev.snapshot()})")
         runs = robot.child("runs").get(shallow=True)
         assert len(runs) == 1
         samples = robot.child(f"runs/{next(iter(runs))}/samples").order_by_key().get()

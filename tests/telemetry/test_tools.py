@@ -7,14 +7,16 @@ import json
 import re
 import subprocess
 import sys
+import time
 
 import pytest
 from firebase_admin import db as fdb
-from telemetry_frames import FORWARDER_DIR, Pty, close, expected, frames, in_process, wait_for
+from telemetry_frames import FORWARDER_DIR, Pty, close, expected, frames, in_process
 
 from jetson.cli import main as clmr
 from protocol.flags import RunMode, StopReason
 from sim.telemetry.records import columns, status_line
+from tests.support.waiting import wait_for
 
 pytestmark = [pytest.mark.telemetry, pytest.mark.timeout(60)]
 
@@ -28,7 +30,8 @@ def filled(rtdb, admin_app):
     fwd = in_process(pty, rtdb.url, rtdb.device_token(ROBOT), capacity=5000, batch_max=200)
     try:
         pty.write(b"".join(frames(i) for i in range(1234)))
-        assert wait_for(lambda: fwd.stats()["sent"] == 1234, 20), fwd.stats()
+        wait_for(lambda: fwd.stats()["sent"] == 1234, 20,
+                 lambda: f"1234 samples sent (forwarder: {fwd.stats()})")
     finally:
         fwd.stop()
         pty.close()
@@ -87,7 +90,7 @@ def test_tail_prints_each_status_update(rtdb, admin_app):
         status = fdb.reference(f"/robots/{ROBOT}/status", app=admin_app)
         for i in range(3):
             status.set(dict(expected(i), run="20261213T000000Z", updated_ms=1))
-            wait_for(lambda: False, 0.2)
+            time.sleep(0.2)
         out, err = proc.communicate(timeout=20)
     finally:
         proc.kill()
@@ -134,7 +137,8 @@ def _fill(rtdb, indices, **settings) -> None:
         pty.write(b"".join(frames(i) for i in indices))
         keep = settings.get("keep_every", 1)
         want = -(-len(indices) // keep)                      # the first of every `keep` samples
-        assert wait_for(lambda: fwd.stats()["sent"] == want, 20), fwd.stats()
+        wait_for(lambda: fwd.stats()["sent"] == want, 20,
+                 lambda: f"{want} samples sent (forwarder: {fwd.stats()})")
     finally:
         fwd.stop()
         pty.close()

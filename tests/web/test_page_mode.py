@@ -7,10 +7,11 @@ from __future__ import annotations
 import firebase_admin
 import pytest
 from web_browser import assert_no_errors, console
-from web_helpers import data_state, open_page, page_url, text, wait_for
+from web_helpers import data_state, open_page, page_url, text
 from web_writer import Writer, circle_sample, local_app
 
 from protocol.flags import RunMode, Status, StopReason
+from tests.support.waiting import wait_for
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(90)]
 

@@ -13,8 +13,10 @@ from urllib.parse import urlencode
 import pytest
 from conftest import API_KEY, VIEWER, database_with_viewer
 from web_browser import assert_only_network_errors, console
-from web_helpers import data_state, open_page, sign_in, text, wait_for
+from web_helpers import data_state, open_page, sign_in, text
 from web_writer import Writer, local_app
+
+from tests.support.waiting import wait_for
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(120)]
 

@@ -16,10 +16,11 @@ from pathlib import Path
 
 import pytest
 from web_browser import assert_no_errors, assert_only_network_errors, console
-from web_helpers import data_state, open_page, page_url, text, wait_for
+from web_helpers import data_state, open_page, page_url, text
 
 from protocol.flags import Faults, RunMode, StopReason
 from sim.rtdb.forwarder import start_forwarder
+from tests.support.waiting import wait_for
 
 pytestmark = [pytest.mark.browser, pytest.mark.sil, pytest.mark.timeout(120)]
 

@@ -13,10 +13,11 @@ import pytest
 from conftest import API_KEY, VIEWER, page_origin
 from firebase_admin import db as fdb
 from web_browser import assert_no_errors, assert_only_network_errors, console
-from web_helpers import data_state, open_page, page_url, sign_in, text, wait_for
+from web_helpers import data_state, open_page, page_url, sign_in, text
 from web_writer import Writer, circle_sample, local_app
 
 from sim.rtdb import start as start_rtdb
+from tests.support.waiting import wait_for
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(90)]
 

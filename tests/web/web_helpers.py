@@ -1,29 +1,13 @@
-"""Small helpers of the page's tests: the page address, polling, DOM reads."""
+"""Small helpers of the page's tests: the page address, DOM reads (polling: tests.support.waiting)."""
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable
 from urllib.parse import urlencode
-
-import pytest
 
 
 def page_url(web: str, db_url: str, token: str, **params: object) -> str:
     """The page's address for a local database, settings in the fragment (never sent to a server)."""
     return web + "index.html#" + urlencode({"db": db_url, "auth": token, **params})
-
-
-def wait_for(predicate: Callable[[], object], timeout: float, what: str, poll: float = 0.05) -> object:
-    """Polls predicate until it returns a truthy value; fails the test after timeout seconds."""
-    deadline = time.monotonic() + timeout
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out after {timeout} s waiting for {what}")
-        time.sleep(poll)
 
 
 def open_page(driver, url: str) -> None:
