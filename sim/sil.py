@@ -145,21 +145,36 @@ ROBOT_ID = DEFAULT_ROBOT_ID  # the database layout's (protocol/database.py)
 TELEMETRY_START_TIMEOUT_S = 15.0
 
 
-def _serve_db_and_web(conn: Any, robot: str, web_dir: str | None) -> None:
-    """Child process: the local Realtime Database and (if web/ exists) a static server for the page."""
+def page_server(web_dir: str, port: int = 0) -> Any:
+    """The monitoring page's static server on loopback. Quiet: the page's requests are not the
+    demo's output, and a browser that drops a connection (a reload, a closed tab) is no error."""
     from functools import partial
     from http.server import SimpleHTTPRequestHandler, ThreadingHTTPServer
 
-    from sim.rtdb import start
-
     class QuietHandler(SimpleHTTPRequestHandler):
-        def log_message(self, *args: Any) -> None:  # the page's requests are not the demo's output
+        def log_message(self, *args: Any) -> None:
             pass
+
+    class PageServer(ThreadingHTTPServer):
+        daemon_threads = True
+
+        def handle_error(self, request: Any, client_address: Any) -> None:
+            exc = sys.exc_info()[1]
+            if isinstance(exc, (ConnectionResetError, BrokenPipeError, TimeoutError)):
+                return
+            print(f"sil: page server: {type(exc).__name__}: {exc} ({client_address[0]})", file=sys.stderr)
+
+    return PageServer(("127.0.0.1", port), partial(QuietHandler, directory=web_dir))
+
+
+def _serve_db_and_web(conn: Any, robot: str, web_dir: str | None) -> None:
+    """Child process: the local Realtime Database and (if web/ exists) a static server for the page."""
+    from sim.rtdb import start
 
     web = None
     origins: list[str] = []
     if web_dir:
-        web = ThreadingHTTPServer(("127.0.0.1", 0), partial(QuietHandler, directory=web_dir))
+        web = page_server(web_dir)
         threading.Thread(target=web.serve_forever, daemon=True).start()
         p = web.server_address[1]
         origins = [f"http://127.0.0.1:{p}", f"http://localhost:{p}"]

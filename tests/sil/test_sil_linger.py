@@ -65,3 +65,27 @@ def test_linger_keeps_the_database_and_page_up_then_ends(tmp_path):
 def test_linger_out_of_range_is_a_config_error(capsys):
     assert main(["sil", "--linger", "-1", "--no-telemetry"]) == 2
     assert "--linger" in capsys.readouterr().err
+
+
+def test_the_page_server_takes_a_dropped_connection_quietly(capfd):
+    import socket
+    import struct
+    import threading
+
+    from sim.sil import WEB_DIR, page_server
+
+    server = page_server(str(WEB_DIR))
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        s = socket.create_connection(server.server_address, timeout=5)
+        s.sendall(b"GET /index.html HTTP/1.1\r\nHost: x")          # headers cut off, then a reset
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+        s.close()
+        with socket.create_connection(server.server_address, timeout=5) as ok:   # and it still serves
+            ok.sendall(b"GET /index.html HTTP/1.0\r\n\r\n")
+            assert ok.recv(64).startswith(b"HTTP/1.0 200")
+    finally:
+        server.shutdown()
+        server.server_close()
+    err = capfd.readouterr().err
+    assert "Traceback" not in err and "ConnectionResetError" not in err, err
