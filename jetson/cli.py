@@ -24,7 +24,8 @@ from typing import NamedTuple
 
 ENTRY_POINT_GROUP = "clmr.commands"
 # The order of the top-level help (commands not named here follow in the order found).
-ORDER = ("sim", "paper", "sil", "device", "run", "rtdb", "telemetry")
+ORDER = ("sim", "paper", "robustness", "sil", "device", "run", "calibrate", "bench", "jog", "ros", "rtdb",
+         "telemetry")
 
 
 class Command(NamedTuple):
@@ -45,6 +46,12 @@ class Missing(NamedTuple):
 # The robot's commands: always there, whatever else is installed.
 ROBOT_COMMANDS: dict[str, Command] = {
     "run": Command("jetson.runtime.run_command", "run the controller against a serial port (robot or bench)"),
+    "calibrate": Command("jetson.bringup.calibrate_command",
+                         "on blocks: measure encoders, steering and motors; print a robot.toml overlay"),
+    "bench": Command("jetson.bringup.bench_command",
+                     "on blocks: the bring-up checklist against a Mega (or a stand-in)"),
+    "jog": Command("jetson.bringup.jog_command", "on blocks: keyboard teleop at bounded speed"),
+    "ros": Command("jetson.ros.ros_command", "the ROS node: /cmd_vel in; /odom, tf, /diagnostics out"),
 }
 
 

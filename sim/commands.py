@@ -10,6 +10,8 @@ from __future__ import annotations
 from jetson.cli import Command
 
 sim = Command("sim.sim_command", "simulate one closed-loop scenario (or a batch of seeds)")
+robustness = Command("sim.robustness.robustness_command",
+                     "Monte Carlo robustness study over plant, sensor, delay and rate (Dask)")
 paper = Command("sim.paper", "reproduce Section 4 of the paper: Tables 4-5 and Figs. 6-18")
 sil = Command("sim.sil", "software-in-the-loop demo: SIL device and runtime over a real pty")
 device = Command("sim.device.device_command", "start the SIL device alone and print its serial port path")
