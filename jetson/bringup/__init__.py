@@ -1,0 +1,1 @@
+"""On-blocks bring-up tools: calibration, the bench checklist, jog."""

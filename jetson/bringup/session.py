@@ -1,0 +1,350 @@
+"""An on-blocks session with the Mega (or a stand-in): bounded duty, the watchdog armed, always stopped.
+
+The bring-up tools (``clmr calibrate``, ``clmr bench``, ``clmr jog``) drive the robot with its
+wheels lifted through this one class, built on the runtime's own parts
+(:func:`jetson.runtime.assembly.assemble`): the :class:`~jetson.runtime.link.Link` (any pyserial
+URL, Hello/Config handshake with the config's ``link.watchdog_ms``, reconnects), the
+:class:`~jetson.runtime.estimator.Estimator` (counts -> state), the MCU clock sync, the command
+echoes and the :class:`~jetson.runtime.supervisor.Supervisor` for arming: an :meth:`Session.arm`
+is an operator's arm request, so Commands carry ENABLE only after the safe start, and after a
+latched e-stop only once the MCU's answer to a RESET shows ESTOP clear. The supervisor's limits
+(``[supervisor]``: speed, steering angle and rate, battery, MCU faults) stop the motors as in a run.
+
+A background thread sends one Command per control period (``loop.rate_hz``) and reads every
+Feedback as it arrives (:class:`Sample`: host arrival time, the frame, the estimate). Duties are
+fractions of full scale; any above the cap given at creation is refused (:class:`DutyRefused`),
+never clipped. Any stop (e-stop, watchdog, trip, disarm) forgets the duty set point: motion
+resumes only on a new :meth:`Session.set_duty`. Leaving the ``with`` block (normally, by an
+exception or Ctrl-C) sends zero commands and closes the port; a dead host process leaves the
+Mega's watchdog to stop the motors.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Any
+
+from jetson.runtime.actuation import to_wire
+from jetson.runtime.assembly import assemble
+from jetson.runtime.clock import FixedRateClock, now_ns
+from jetson.runtime.echoes import CommandEchoes
+from jetson.runtime.estimator import State
+from jetson.runtime.robot_config import RobotConfig, load_robot_config
+from jetson.runtime.runner import STOP_FRAMES
+from jetson.runtime.supervisor import Mode
+from protocol import Command, CommandFlags, ConfigAck, Fault, Feedback, Hello, Status
+
+ENABLE, RESET, ESTOP = int(CommandFlags.ENABLE), int(CommandFlags.RESET), int(CommandFlags.ESTOP)
+MCU_ARMED, MCU_ESTOP = int(Status.ARMED), int(Status.ESTOP)
+START_TIMEOUT_S = 10.0  # open, handshake, first Feedback (a Mega boots ~1.5 s after its port opens)
+ARM_TIMEOUT_S = 3.0
+SPIN_NS = 200_000
+
+
+class SessionError(RuntimeError):
+    """The session cannot do what was asked (no link, arming refused, a timeout); says why."""
+
+
+class DutyRefused(ValueError):
+    """A duty above the session's cap, or not finite: refused, nothing sent."""
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One Feedback: host arrival time (monotonic ns), the frame, the estimate after it, and the
+    host time its MCU timestamp maps to (the clock sync's estimate of when it was sampled)."""
+
+    host_ns: int
+    sampled_ns: int
+    feedback: Feedback
+    state: State
+
+    @property
+    def status(self) -> int:
+        return self.feedback.status
+
+
+@dataclass(frozen=True)
+class Sent:
+    """One Command sent: host time (ns), seq, duties (wire units, 1e-4) and flags."""
+
+    host_ns: int
+    seq: int
+    drive: int
+    steer: int
+    flags: int
+
+
+class Session:
+    """The on-blocks session; use it as a context manager (``with Session(...) as s:``)."""
+
+    def __init__(self, port: str, cfg: RobotConfig | None = None, *, max_duty: float,
+                 log: Callable[[str], None] = print) -> None:
+        if not (math.isfinite(max_duty) and 0.0 < max_duty <= 1.0):
+            raise ValueError(f"max_duty = {max_duty!r}: a fraction of full scale, 0 < max_duty <= 1")
+        self.cfg = cfg if cfg is not None else load_robot_config()
+        self.port = port
+        self.max_duty = max_duty
+        self.log = log
+        parts = assemble(self.cfg, port, log)
+        self.rates = parts.rates
+        self.link = parts.link
+        self.estimator = parts.estimator
+        self.mcu_clock = parts.mcu_clock
+        self.supervisor = parts.supervisor
+        self.supervisor.has_reference = True  # the tool's set point is the reference
+        self.stop_flags = parts.stop_flags
+        self.echoes = CommandEchoes()
+        self.samples: list[Sample] = []
+        self.sent: list[Sent] = []
+        self.faults: list[tuple] = []  # (host ns, Fault)
+        self.latency_us: list[float] = []  # Command sent -> first Feedback sampled after the MCU took it
+        self.error: BaseException | None = None
+        self._cond = threading.Condition()
+        self._duty = (0, 0)
+        self._estop = False
+        self._silent = False
+        self._manual: int | None = None
+        self._acked = False
+        self._was_up = False
+        self._was_armed = False
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._t0_ns = 0
+
+    # -- life cycle ----------------------------------------------------------------------------------
+
+    def __enter__(self) -> Session:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def start(self, timeout_s: float = START_TIMEOUT_S) -> Session:
+        """Open the port, start the loop, wait for the handshake and a first Feedback."""
+        self._t0_ns = now_ns()
+        self._thread = threading.Thread(target=self._serve, name="bringup-session", daemon=True)
+        self._thread.start()
+        try:
+            self.wait(lambda s: True, timeout_s, f"a Feedback from {self.port} after the handshake")
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def close(self) -> None:
+        """Zero commands (the stop mode), then the port closed; safe to call twice."""
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=2.0)
+        self._thread = None
+        if self.link.port is not None:
+            for _ in range(STOP_FRAMES):
+                self._send(0, 0, self.stop_flags, now_ns())
+                time.sleep(0.002)
+            self.link.close()
+
+    @property
+    def peer(self) -> Hello | None:
+        """The MCU's Hello (firmware version, capabilities)."""
+        return self.link.peer
+
+    @property
+    def applied(self) -> ConfigAck | None:
+        """The configuration the MCU applied (its ConfigAck)."""
+        return self.link.applied
+
+    @property
+    def latest(self) -> Sample | None:
+        return self.samples[-1] if self.samples else None
+
+    @property
+    def armed(self) -> bool:
+        """The supervisor is armed and the MCU's feedback to our ENABLE says ARMED."""
+        s = self.latest
+        return self.supervisor.armed and self._acked and s is not None and bool(s.status & MCU_ARMED)
+
+    # -- what the tools ask --------------------------------------------------------------------------
+
+    def set_duty(self, drive: float, steer: float) -> None:
+        """The duties (fractions of full scale, sign = direction) while armed; DutyRefused above the cap."""
+        for name, d in (("drive", drive), ("steer", steer)):
+            if not (isinstance(d, (int, float)) and math.isfinite(d)) or abs(d) > self.max_duty + 1e-12:
+                raise DutyRefused(f"{name} duty {d!r} refused: this session's cap is +-{self.max_duty:g}")
+        with self._cond:
+            self._duty = (to_wire(drive), to_wire(steer))
+
+    def stop(self) -> None:
+        """Zero duty (still armed)."""
+        self.set_duty(0.0, 0.0)
+
+    def arm(self, timeout_s: float = ARM_TIMEOUT_S) -> None:
+        """An operator's arm request (after an e-stop: RESET first); returns once the MCU is armed."""
+        with self._cond:
+            self._estop = False
+            self._duty = (0, 0)
+            self.supervisor.request_arm()
+        try:
+            self.wait(lambda s: self.armed, timeout_s, "arming")
+        except SessionError as exc:
+            sup = self.supervisor
+            raise SessionError(f"{exc} (supervisor: {sup.mode.value}, {sup.reason})") from None
+
+    def disarm(self) -> None:
+        """Zero commands (the stop mode), ENABLE cleared, until the next :meth:`arm`."""
+        with self._cond:
+            self._duty = (0, 0)
+            self.supervisor.request_disarm()
+
+    def estop(self) -> None:
+        """Host e-stop: Commands carry ESTOP (the MCU latches it) until the next :meth:`arm`."""
+        with self._cond:
+            self._estop = True
+            self._duty = (0, 0)
+
+    @contextmanager
+    def silent(self) -> Iterator[None]:
+        """No Command at all while inside (the host goes silent: the MCU's watchdog must act);
+        feedback is still read. The duty set point is zero afterwards."""
+        with self._cond:
+            self._silent = True
+        try:
+            yield
+        finally:
+            with self._cond:
+                self._silent = False
+                self._duty = (0, 0)
+
+    @contextmanager
+    def manual(self, flags: int) -> Iterator[None]:
+        """Commands with exactly ``flags`` and zero duty while inside (e.g. ENABLE or no flags during
+        a latched e-stop, to see that they do not clear it; RESET to see that it does)."""
+        with self._cond:
+            self._manual = int(flags)
+            self._duty = (0, 0)
+        try:
+            yield
+        finally:
+            with self._cond:
+                self._manual = None
+
+    @property
+    def last_command_ns(self) -> int:
+        """Host time of the last Command sent (0 before any)."""
+        return self.sent[-1].host_ns if self.sent else 0
+
+    def mark(self) -> int:
+        """The number of samples so far: ``samples[mark:]`` are those that come after."""
+        return len(self.samples)
+
+    def wait(self, predicate: Callable[[Sample], Any], timeout_s: float, what: str,
+             since: int | None = None) -> Sample:
+        """The first sample (from ``since``, default: the next one) for which ``predicate`` holds;
+        SessionError naming ``what`` after ``timeout_s``, or if the session's loop has failed."""
+        deadline = time.monotonic() + timeout_s
+        i = self.mark() if since is None else since
+        with self._cond:
+            while True:
+                while i < len(self.samples):
+                    if predicate(self.samples[i]):
+                        return self.samples[i]
+                    i += 1
+                self._check()
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise SessionError(f"timed out after {timeout_s:g} s waiting for {what}"
+                                       + (f" ({self.link.stats.last_error})" if not self.link.up else ""))
+                self._cond.wait(min(left, 0.05))
+
+    def collect(self, seconds: float) -> list[Sample]:
+        """The samples that arrive in the next ``seconds``."""
+        start = self.mark()
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self._check()
+            time.sleep(min(0.01, max(0.0, end - time.monotonic())))
+        return self.samples[start:]
+
+    def _check(self) -> None:
+        if self.error is not None:
+            raise SessionError(f"the session's loop failed: {self.error!r}") from self.error
+        if self.link.fatal:
+            raise SessionError(f"link: {self.link.fatal}")
+        if self._stop.is_set():
+            raise SessionError("the session is closed")
+
+    # -- the loop ------------------------------------------------------------------------------------
+
+    def _serve(self) -> None:
+        clock = FixedRateClock(self.rates.period_us * 1000, spin_ns=SPIN_NS)
+        try:
+            while not self._stop.is_set():
+                self.link.await_bytes(clock.deadline(clock.index) - clock.spin_ns)
+                tick = clock.wait()
+                self._cycle(tick.wake_ns)
+        except BaseException as exc:  # noqa: BLE001 - reported to the caller's next call
+            self.error = exc
+        finally:
+            with self._cond:
+                self._cond.notify_all()
+
+    def _cycle(self, now: int) -> None:
+        msgs = self.link.poll(now)
+        if self.link.up and not self._was_up:  # a new connection: the MCU may have restarted
+            self.estimator.reset()
+            self.mcu_clock.reset()
+            self.echoes.reconnect()
+        self._was_up = self.link.up
+        with self._cond:
+            self._ingest(msgs)
+            s = self.estimator.state if self.link.up else None
+            age_us = (now - self.mcu_clock.host_ns(s.t)) * 1e-3 if s is not None else math.inf
+            acked, reset_acked = (self.echoes.acked(s.last_cmd_seq, self.link.encoder.next_seq)
+                                  if s is not None else (False, False))
+            self._acked = acked
+            t = (now - self._t0_ns) * 1e-9
+            mode = self.supervisor.assess(t, self.link.up, age_us, s, self._estop, mcu_acked=acked,
+                                          reset_acked=reset_acked)
+            if self._was_armed and mode is not Mode.ARMED:
+                self._duty = (0, 0)  # a stop forgets the set point
+            self._was_armed = mode is Mode.ARMED
+            flags = self._flags(mode)
+            drive, steer = self._duty if flags & ENABLE and self._manual is None else (0, 0)
+            silent = self._silent
+            self._cond.notify_all()
+        if not silent and self.link.port is not None:
+            self._send(drive, steer, flags, now)
+
+    def _flags(self, mode: Mode) -> int:
+        if self._manual is not None:
+            return self._manual
+        if self._estop:
+            return ESTOP
+        if self.supervisor.resetting:
+            return RESET | self.stop_flags
+        return ENABLE if mode is Mode.ARMED else self.stop_flags
+
+    def _ingest(self, msgs: list) -> None:
+        for m in msgs:
+            if isinstance(m, Feedback):
+                s = self.estimator.update(m)
+                arrived = self.link.arrival_ns(m)
+                self.mcu_clock.update(s.t, arrived)
+                sampled = int(self.mcu_clock.host_ns(s.t))
+                sent = self.echoes.new_echo(m.last_cmd_seq)
+                if sent is not None:
+                    self.latency_us.append((sampled - sent) * 1e-3)
+                self.samples.append(Sample(arrived, sampled, m, s))
+            elif isinstance(m, Fault):
+                self.faults.append((self.link.arrival_ns(m), m))
+
+    def _send(self, drive: int, steer: int, flags: int, now: int) -> None:
+        seq = self.link.send(Command(self.link.encoder.next_seq, drive, steer, flags), now)
+        self.echoes.sent(seq, flags, now)
+        if seq is not None:
+            self.sent.append(Sent(now, seq, drive, steer, flags))
