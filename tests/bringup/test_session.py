@@ -1,0 +1,81 @@
+"""The on-blocks session against the SIL device over its pty (marker ``sil``): the duty cap, arming
+through the supervisor (RESET after a latched e-stop, never ENABLE while latched), a stop that
+forgets the set point, and zero commands on the way out of an exception."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from jetson.bringup.session import DutyRefused, Session, SessionError
+from protocol import CommandFlags, Status
+from sim.device import DeviceConfig, start_device
+from tests.support.waiting import wait_for
+
+pytestmark = [pytest.mark.sil, pytest.mark.timeout(60)]
+ENABLE, RESET = int(CommandFlags.ENABLE), int(CommandFlags.RESET)
+
+
+@pytest.fixture(scope="module")
+def device():
+    dev = start_device(DeviceConfig(), process=True)
+    yield dev
+    dev.stop()
+
+
+def test_duties_above_the_cap_are_refused_never_sent(device):
+    with pytest.raises(ValueError):
+        Session(device.port, max_duty=1.5)
+    with Session(device.port, max_duty=0.2, log=lambda m: None) as s:
+        s.arm()
+        for bad in (0.21, -0.3, math.nan, math.inf):
+            with pytest.raises(DutyRefused):
+                s.set_duty(bad, 0.0)
+        s.set_duty(0.2, -0.2)
+        moving = s.wait(lambda x: x.state.v > 0.05, 2.0, "the drive to turn")
+        assert moving.state.v > 0.05
+        assert max(abs(c.drive) for c in s.sent) == 2000 and max(abs(c.steer) for c in s.sent) == 2000
+
+
+def test_an_exception_inside_the_session_stops_the_motors_at_once(device):
+    with pytest.raises(RuntimeError, match="operator's bug"), \
+            Session(device.port, max_duty=0.3, log=lambda m: None) as s:
+        s.arm()
+        s.set_duty(0.3, 0.0)
+        wait_for(lambda: device.snapshot()["outputs"]["drive_duty"] > 0.25, 2.0, "the device to drive")
+        raise RuntimeError("operator's bug")
+    snap = device.snapshot()  # well inside the 100 ms watchdog: the session's own zero commands did it
+    assert not snap["armed"] and snap["outputs"]["drive_duty"] == 0.0 and not snap["watchdog_tripped"]
+
+
+def test_a_latched_estop_is_reset_before_arming_and_enable_never_goes_out_while_latched(device):
+    with Session(device.port, max_duty=0.3, log=lambda m: None) as s:
+        s.arm()
+        s.estop()
+        latched = s.wait(lambda x: x.status & Status.ESTOP, 1.0, "the latched e-stop")
+        first = len(s.sent)
+        s.arm()
+        cleared = s.wait(lambda x: not x.status & Status.ESTOP, 0.0, "ESTOP clear",
+                         since=s.samples.index(latched))
+        during = [c for c in s.sent[first:] if c.host_ns < cleared.host_ns]
+        assert any(c.flags & RESET for c in during), "the e-stop was not reset with RESET"
+        assert not any(c.flags & ENABLE for c in during), "ENABLE was sent while the e-stop was latched"
+        assert s.armed
+
+
+def test_a_watchdog_stop_forgets_the_duty_and_arming_fails_with_a_reason(device):
+    with Session(device.port, max_duty=0.3, log=lambda m: None) as s:
+        s.arm()
+        s.set_duty(0.25, 0.0)
+        with s.silent():
+            s.wait(lambda x: x.status & Status.WATCHDOG_TRIPPED, 1.0, "the MCU's watchdog")
+        s.arm()
+        s.collect(0.2)
+        assert s.sent[-1].flags & ENABLE and s.sent[-1].drive == 0, "motion resumed without a new set point"
+        device.estop_input(True)
+        try:
+            with pytest.raises(SessionError, match="estop"):
+                s.arm(timeout_s=0.5)  # RESET is refused while the input is open
+        finally:
+            device.estop_input(False)
