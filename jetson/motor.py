@@ -54,6 +54,8 @@ class MotorParams:
                                     "battery voltage the dead-band compensation ramps linearly to zero duty "
                                     "(no +-dead_band flips for tiny torques); 0 = a plain step")
     max_duty: float = bounded(1.0, 0.0, 1.0, lo_open=True, doc="largest |duty| the driver applies")
+    invert: bool = bounded(False, doc="the motor is wired reversed: the duty's sign is flipped at the wire "
+                           "(clmr calibrate encoders finds it)")
 
 
 def _with_defaults(cls: type[T], name: str, doc: str, **defaults: Any) -> type[T]:
@@ -99,6 +101,8 @@ class EncoderParams:
     """A quadrature encoder on a motor shaft."""
 
     cpr: int = bounded(DEFAULT_CPR, 1, 65535, doc="quadrature counts per motor-shaft revolution (4x lines)")
+    invert: bool = bounded(False, doc="the encoder counts the wrong way (reversed, or A/B swapped): its "
+                           "counts' sign is flipped as they are read (clmr calibrate encoders finds it)")
 
 
 @dataclass(frozen=True)
@@ -245,6 +249,7 @@ class Encoder:
 
     cpr: int
     ratio: float
+    invert: bool = False  # the runtime flips the sign of the raw counts (the estimator); the plant ignores it
 
     @property
     def counts_per_unit(self) -> float:
@@ -262,12 +267,12 @@ class Encoder:
 
 def drive_encoder(motors: MotorsConfig, encoders: EncodersConfig) -> Encoder:
     """Drive encoder: counts <-> wheel travel (m)."""
-    return Encoder(encoders.drive.cpr, drive_actuator(motors).ratio)
+    return Encoder(encoders.drive.cpr, drive_actuator(motors).ratio, encoders.drive.invert)
 
 
 def steer_encoder(motors: MotorsConfig, encoders: EncodersConfig) -> Encoder:
     """Steering encoder: counts <-> steering angle (rad), zero at the centred (homed) position."""
-    return Encoder(encoders.steer.cpr, steer_actuator(motors).ratio)
+    return Encoder(encoders.steer.cpr, steer_actuator(motors).ratio, encoders.steer.invert)
 
 
 def wrap_int32(value: int) -> int:

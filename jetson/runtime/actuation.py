@@ -3,7 +3,8 @@
 The controller's ``T = [T_drive (N), T_steer (N m)]`` (Eq. 57) becomes the duty that makes that
 force at the measured speed (back-EMF) and battery voltage, saturated by the motor model
 (current limit, ``max_duty``). The steering limit ``|delta| <= delta_max`` (Section 4) is kept by
-never commanding a torque that pushes further out once the limit is reached.
+never commanding a torque that pushes further out once the limit is reached. A motor wired reversed
+(``[motors.<channel>] invert``) has its duty's sign flipped here, at the wire, and nowhere else.
 """
 
 from __future__ import annotations
@@ -23,17 +24,24 @@ class Duties:
     torque_drive: float  # torque actually requested after the steering-limit rule (N, N m)
     torque_steer: float
     saturated: bool
+    signs: tuple[int, int] = (1, 1)  # -1 for a motor wired reversed ([motors.<channel>] invert)
 
     @property
     def wire(self) -> tuple[int, int]:
-        """The duties in Command units (1e-4), clamped to +-10000."""
-        return to_wire(self.drive), to_wire(self.steer)
+        """The duties in Command units (1e-4), clamped to +-10000, signed for the wiring."""
+        return to_wire(self.signs[0] * self.drive), to_wire(self.signs[1] * self.steer)
 
 
 def to_wire(duty: float) -> int:
     if not math.isfinite(duty):
         return 0
     return int(max(-DUTY_SCALE, min(DUTY_SCALE, round(duty * DUTY_SCALE))))
+
+
+def wire_duties(drive: float, steer: float, motors: MotorsConfig) -> tuple[int, int]:
+    """Duties (fractions, positive = forward / left) -> Command units with each motor's ``invert``."""
+    return (to_wire(-drive if motors.drive.invert else drive),
+            to_wire(-steer if motors.steer.invert else steer))
 
 
 def steer_limited(torque: float, delta: float, limit: float) -> float:
@@ -51,6 +59,7 @@ class Actuation:
         self.steer = steer_actuator(motors)
         self.limit = steer_limit_rad
         self.nominal_v = nominal_battery_v
+        self.signs = (-1 if motors.drive.invert else 1, -1 if motors.steer.invert else 1)
 
     def battery(self, measured_v: float) -> float:
         return measured_v if measured_v > 0.0 and math.isfinite(measured_v) else self.nominal_v
@@ -65,4 +74,4 @@ class Actuation:
         lo_d, hi_d = self.drive.force_range(v, vb)
         lo_s, hi_s = self.steer.force_range(omega, vb)
         saturated = not (lo_d <= t_drive <= hi_d and lo_s <= t_steer <= hi_s)
-        return Duties(d, s, t_drive, t_steer, saturated)
+        return Duties(d, s, t_drive, t_steer, saturated, self.signs)

@@ -9,6 +9,13 @@
 * steering angle ``delta`` from the steering encoder or the potentiometer; a sample without a
   pot reading moves the last angle by the steering encoder's increment (the encoder counts from
   where it powered up, so its absolute angle is no stand-in for the pot's);
+* homing: every port open resets the Mega and its steering count restarts at 0 wherever the
+  wheels point. After each :meth:`Estimator.reset` (a connection) the encoder's zero is taken
+  from the potentiometer (the mean over the first ``HOME_SAMPLES`` samples that read it), so the
+  steering zero survives a reset; without a pot the count's zero (the angle at the reset) is the
+  centre: the operator's promise that the wheels were centred (:attr:`Estimator.homed_by`);
+* wiring: an encoder with ``invert`` (``[encoders.<channel>]``) has its raw counts' sign flipped
+  here, where the counts are read, and nowhere else;
 * odometry ``(x, y, theta)`` integrating Eq. 1 and Eq. 3 over each feedback interval with the
   travelled counts (exact, not the filtered speed) at the interval's mid heading and mid steer.
 
@@ -28,6 +35,7 @@ from protocol.messages import Feedback
 
 U32 = 1 << 32
 U32_HALF = 1 << 31  # MCU time steps of this or more are backwards (serial-number arithmetic)
+HOME_SAMPLES = 8  # pot readings averaged for the steering encoder's zero after a (re)connection
 
 
 @dataclass(frozen=True)
@@ -102,6 +110,8 @@ class Estimator:
         self._window_us = round(window_s * 1e6)
         self.sensor = steer_sensor
         self.use_sensor = use_sensor and steer_sensor is not None
+        self._drive_sign = -1 if drive.invert else 1
+        self._steer_sign = -1 if steer.invert else 1
         self._pose = [x0, y0, theta0]
         self.reset()
 
@@ -114,6 +124,37 @@ class Estimator:
         self._hist: deque[tuple[int, int, float]] = deque()  # (t_us, drive_count, delta)
         self._drive_total = 0  # unwrapped drive counts since the first sample
         self._samples = 0  # the pose is kept: odometry goes on across a reconnect
+        self._zero = 0.0  # steering counts (signed) at delta = 0 since the MCU's last reset
+        self._home: list[float] = []  # the pot's zero estimates so far (up to HOME_SAMPLES)
+        self.homed_by = "power_up"  # "sensor" once the pot gave the zero
+
+    def _homing(self, fb: Feedback) -> None:
+        """The steering encoder's zero from the pot (mean of the first HOME_SAMPLES readings)."""
+        if len(self._home) >= HOME_SAMPLES or self.sensor is None:
+            return
+        angle = steer_sensor_angle(fb.steer_sensor, self.sensor)
+        if angle is None:
+            return
+        self._home.append(self._steer_sign * fb.steer_count - angle * self.steer.counts_per_unit)
+        zero = sum(self._home) / len(self._home)
+        if not self.use_sensor:  # a new zero is no motion: the angles kept for the rate move with it
+            shift = (zero - self._zero) / self.steer.counts_per_unit
+            self._delta -= shift
+            self._hist = deque((t, n, d - shift) for t, n, d in self._hist)
+        self._zero = zero
+        self.homed_by = "sensor"
+
+    def homing_note(self) -> str:
+        """What the steering zero of a new connection comes from (logged at every connection)."""
+        if self.sensor is not None and self.sensor.present:
+            return ("steering zero from the potentiometer (homed at every connection; without a reading "
+                    "the angle at the Mega's reset is taken as the centre)")
+        return ("no steering potentiometer: the steering zero is the angle at the Mega's reset (every port "
+                "open): the wheels must be centred then")
+
+    def encoder_angle(self, steer_count: int) -> float:
+        """The steering angle of a raw steering count: sign for the wiring, zero from the homing."""
+        return (self._steer_sign * steer_count - self._zero) / self.steer.counts_per_unit
 
     def steer_angle(self, fb: Feedback) -> float:
         """The steering angle of one sample on its own (pot if used and read, else the encoder)."""
@@ -121,16 +162,18 @@ class Estimator:
             angle = steer_sensor_angle(fb.steer_sensor, self.sensor)  # type: ignore[arg-type]
             if angle is not None:
                 return angle
-        return self.steer.position(fb.steer_count)
+        return self.encoder_angle(fb.steer_count)
 
     def _steer_after(self, fb: Feedback, last: Feedback) -> float:
         """The steering angle of ``fb`` following ``last``, without a jump between two sources."""
         if self.use_sensor and steer_sensor_angle(fb.steer_sensor, self.sensor) is None:  # type: ignore[arg-type]
-            return self._delta + count_delta(fb.steer_count, last.steer_count) / self.steer.counts_per_unit
+            step = self._steer_sign * count_delta(fb.steer_count, last.steer_count)
+            return self._delta + step / self.steer.counts_per_unit
         return self.steer_angle(fb)
 
     def update(self, fb: Feedback) -> State:
         last = self._last
+        self._homing(fb)
         if last is None:
             delta = self.steer_angle(fb)
             v = omega = 0.0
@@ -140,7 +183,7 @@ class Estimator:
                 return self.state  # type: ignore[return-value]
             delta = self._steer_after(fb, last)
             self._t_us += dt_us
-            dn = count_delta(fb.drive_count, last.drive_count)
+            dn = self._drive_sign * count_delta(fb.drive_count, last.drive_count)
             self._drive_total += dn
             ds = dn / self.drive.counts_per_unit
             d_old = self._delta

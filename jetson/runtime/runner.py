@@ -424,7 +424,8 @@ class Runtime:
         """This cycle's frames and navigation input; the estimate (None while the link is down)."""
         msgs = self.link.poll(now)
         if self.link.up and not self._was_up:  # a new connection: the MCU may have restarted
-            self.estimator.reset()
+            self.estimator.reset()  # and homes the steering again (estimator.py)
+            self.log(f"runtime: {self.estimator.homing_note()}")
             self.mcu_clock.reset()
             self.echoes.reconnect()
             self._last_watchdog = False
