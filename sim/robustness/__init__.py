@@ -1,0 +1,1 @@
+"""Monte Carlo robustness study (``clmr robustness``): spec, draws, serial/Dask execution, report."""

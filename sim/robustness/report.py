@@ -1,0 +1,164 @@
+"""The study's report in a folder: ``report.md``, ``summary.json``, ``draws.csv`` and PNG figures."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+
+from sim.plots import _save, plt
+from sim.robustness.sampling import Draws
+from sim.robustness.summary import DELAY_KEY, RATE_KEY, position_rmse
+
+
+def fig_rmse(metrics: dict, stable_rmse: float, path: Path) -> Path:
+    """Histogram of the position RMSE (log bins), the stability threshold marked."""
+    rm = position_rmse(metrics)
+    finite = rm[np.isfinite(rm) & (rm > 0)]
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    if finite.size:
+        lo, hi = np.log10(finite.min()), np.log10(max(finite.max(), finite.min() * 1.01))
+        ax.hist(finite * 1e3, bins=np.logspace(lo + 3, hi + 3, 40), color="tab:blue", alpha=0.8)
+        ax.set_xscale("log")
+    ax.axvline(stable_rmse * 1e3, color="tab:red", ls="--", lw=1, label=f"stable ≤ {stable_rmse * 1e3:g} mm")
+    n_div = int(np.sum(metrics["diverged"]))
+    ax.set_xlabel("position RMSE hypot(rmse_x, rmse_y) (mm)")
+    ax.set_ylabel("draws")
+    ax.set_title(f"RMSE over {len(rm)} draws ({n_div} diverged, not shown)")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def fig_stability(smap: dict, path: Path) -> Path:
+    """Share of stable draws per cell of delay x control rate (number of draws in each cell)."""
+    share = np.array([[np.nan if v is None else v for v in row] for row in smap["stable_fraction"]])
+    rows, cols = share.shape
+    fig, ax = plt.subplots(figsize=(max(4.5, 1.6 + 0.9 * cols), max(3.0, 1.4 + 0.55 * rows)))
+    im = ax.imshow(share, origin="lower", cmap="RdYlGn", vmin=0.0, vmax=1.0, aspect="auto")
+    for r, row in enumerate(smap["draws"]):
+        for c, count in enumerate(row):
+            if count:
+                ax.text(c, r, f"{share[r, c]:.0%}\n({count})", ha="center", va="center", fontsize=7)
+    ax.set_xticks(range(len(smap["delay_ms"])), smap["delay_ms"], rotation=30, fontsize=8)
+    ax.set_yticks(range(len(smap["rate_hz"])), smap["rate_hz"], fontsize=8)
+    ax.set_xlabel("delay (ms)")
+    ax.set_ylabel("control rate (Hz)")
+    ax.set_title("stable draws (count)")
+    fig.colorbar(im, ax=ax, label="stable fraction")
+    return _save(fig, path)
+
+
+def fig_sensitivity(draws: Draws, metrics: dict, path: Path) -> Path:
+    """Position RMSE against each varied key; diverged draws as crosses at the top."""
+    keys = list(draws.values)
+    rm = position_rmse(metrics)
+    div = np.asarray(metrics["diverged"], dtype=bool)
+    cols = min(3, len(keys))
+    rows = -(-len(keys) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 3 * rows), squeeze=False)
+    top = np.nanmax(rm) * 2 if np.isfinite(rm).any() else 1.0
+    for ax, key in zip(axes.flat, keys, strict=False):
+        x = np.asarray(draws.values[key], dtype=float)
+        ax.scatter(x[~div], rm[~div] * 1e3, s=6, alpha=0.5)
+        if div.any():
+            ax.scatter(x[div], np.full(div.sum(), top * 1e3), marker="x", color="tab:red", s=14,
+                       label="diverged")
+            ax.legend(fontsize=7)
+        ax.set_yscale("log")
+        ax.set_xlabel(key)
+        ax.set_ylabel("RMSE (mm)")
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[len(keys):]:
+        ax.axis("off")
+    return _save(fig, path)
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "—"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def _mm(v) -> str:
+    return "—" if v is None else f"{v * 1e3:.3g}"
+
+
+def markdown(summary: dict, spec_path: str, varied: list, figures: dict) -> str:
+    """``report.md``: the aggregate, the RMSE quantiles, the worst draws and the figures."""
+    lines = [
+        "# Robustness study",
+        "",
+        f"Spec `{spec_path}`, {summary['draws']} draws from seed {summary['seed']} "
+        f"(chunks of {summary['chunk']}), {summary['engine']}: {summary['wall_s']} s, "
+        f"{summary['draws_per_s']} draws/s.",
+        "",
+        "| | |",
+        "| --- | --- |",
+        f"| stable (no divergence, no limit cycle, RMSE within bound) | {summary['stable_fraction']:.1%} |",
+        f"| diverged | {summary['diverged_fraction']:.1%} |",
+    ]
+    if "limit_cycle_fraction" in summary:
+        lines.append(f"| limit cycle | {summary['limit_cycle_fraction']:.1%} |")
+    lines += ["", "## RMSE (mm, draws that did not diverge)", "",
+              "| | median | p90 | p99 | max |", "| --- | --- | --- | --- | --- |"]
+    for key in ("rmse_xy", "rmse_x", "rmse_y"):
+        q = summary[key]
+        lines.append(f"| `{key}` | " + " | ".join(_mm(q[k]) for k in ("median", "p90", "p99", "max")) + " |")
+    lines += ["", f"![RMSE distribution]({figures['rmse']})", ""]
+    lines += ["## Stability over delay x control rate", ""]
+    if "stability" in figures:
+        lines += [f"![stability map]({figures['stability']})", ""]
+    else:
+        lines += [f"(the spec varies neither `{DELAY_KEY}` nor `{RATE_KEY}`)", ""]
+    lines += [f"## Worst {len(summary['worst'])} draws", ""]
+    head = ["draw", "seed", *varied, "RMSE x (mm)", "RMSE y (mm)", "diverged"]
+    if "limit_cycle_fraction" in summary:
+        head.append("limit cycle")
+    lines += ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+    for rec in summary["worst"]:
+        row = [str(rec["draw"]), str(rec["seed"]), *(_fmt(rec["params"][k]) for k in varied),
+               _mm(rec["rmse_x"]), _mm(rec["rmse_y"]), _fmt(rec["diverged"])]
+        if "limit_cycle_fraction" in summary:
+            row.append(_fmt(rec.get("limit_cycle")))
+        lines.append("| " + " | ".join(row) + " |")
+    lines += ["", "## Sensitivity", "", f"![RMSE against each varied key]({figures['sensitivity']})", "",
+              "Every draw: `draws.csv`; the aggregate: `summary.json`. A draw is rerun alone from its "
+              "seed and parameters (`clmr sim` with the same options)."]
+    return "\n".join(lines) + "\n"
+
+
+def write_csv(draws: Draws, metrics: dict, path: Path) -> Path:
+    keys = list(metrics)
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["draw", "seed", *draws.values, *keys])
+        for i in range(draws.n):
+            w.writerow([i, draws.seeds[i], *(v[i] for v in draws.values.values()),
+                        *("" if metrics[k][i] is None else metrics[k][i] for k in keys)])
+    return path
+
+
+def write_report(out: Path, spec_path: str, draws: Draws, metrics: dict, summary: dict,
+                 stable_rmse: float) -> list:
+    """Every file of the report; returns their paths."""
+    out.mkdir(parents=True, exist_ok=True)
+    fig_dir = out / "figures"
+    figures = {"rmse": "figures/rmse.png", "sensitivity": "figures/sensitivity.png"}
+    written = [fig_rmse(metrics, stable_rmse, fig_dir / "rmse.png"),
+               fig_sensitivity(draws, metrics, fig_dir / "sensitivity.png")]
+    if summary["stability_map"] is not None:
+        figures["stability"] = "figures/stability_map.png"
+        written.append(fig_stability(summary["stability_map"], fig_dir / "stability_map.png"))
+    md = out / "report.md"
+    md.write_text(markdown(summary, spec_path, list(draws.values), figures))
+    js = out / "summary.json"
+    js.write_text(json.dumps(summary, indent=1, allow_nan=False) + "\n")
+    written += [md, js, write_csv(draws, metrics, out / "draws.csv")]
+    return written
