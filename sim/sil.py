@@ -16,6 +16,7 @@ uses only its public API: :mod:`jetson.runtime.run_command` (``clmr run``'s opti
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 import threading
@@ -24,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from jetson.config import ConfigError, validate
+from jetson.ros.ros_command import add_ros_arguments, check_ros_args
 from jetson.runtime.rates import runtime_rates
 from jetson.runtime.robot_config import RobotConfig, load_robot_config, robot_config
 from jetson.runtime.run_command import add_run_arguments, execute, overrides_from_args
@@ -35,6 +37,8 @@ SIL_DURATION_S = 25.0  # Section 4
 # the robot. `--realtime` or robot.toml's [device.scheduling] realtime_priority replace it.
 SIL_RT_PRIORITY = 20
 DEVICE_CPU, RUNTIME_CPU = 0, 1  # with two or more CPUs, each on its own (like two processors)
+TRUE_POSE_TOPIC = "/sil/true_pose"  # --ros: the plant's pose (geometry_msgs/PoseStamped in odom)
+TRUE_POSE_HZ = 20.0
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -54,6 +58,10 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--linger", type=float, default=0.0, metavar="S",
                    help="keep the local database and the page server up S seconds after the run "
                         "(the page then shows the robot stale); Ctrl-C ends it early")
+    p.add_argument("--ros", action="store_true",
+                   help="the reference from ROS /cmd_vel through the ROS node (clmr ros's: /odom, tf, "
+                        "/joint_states, /diagnostics out); the plant's true pose on " + TRUE_POSE_TOPIC)
+    add_ros_arguments(p)
     p.add_argument("--realtime", type=int, default=None, metavar="PRIO",
                    help="SCHED_FIFO priority of the device loop (the runtime loop: one above), if permitted "
                         "(default: [device.scheduling] realtime_priority if the config sets it, else "
@@ -271,6 +279,68 @@ def linger(seconds: float, tel: TelemetryStack | None, stream: Any) -> None:
         pass
 
 
+class DeviceClock:
+    """The device's clock on this host's monotonic clock, from snapshot round trips.
+
+    A snapshot taken between host times ``before`` and ``after`` that reads device time ``t`` bounds
+    the offset ``host - device`` to ``[before - t, after - t]``; the intersection over all round
+    trips tightens as the quickest ones come in (the device's clock is the host's monotonic clock
+    from the device's own start, so the offset is constant)."""
+
+    def __init__(self) -> None:
+        self.lo, self.hi = -math.inf, math.inf
+
+    def update(self, before_ns: int, after_ns: int, device_t: float) -> None:
+        t_ns = device_t * 1e9
+        self.lo, self.hi = max(self.lo, before_ns - t_ns), min(self.hi, after_ns - t_ns)
+
+    def host_ns(self, device_t: float) -> int:
+        return int(0.5 * (self.lo + self.hi) + device_t * 1e9)
+
+
+def publish_true_pose(dev: Any, rospy: Any, frame: str, stop: threading.Event) -> None:
+    """``--ros``: the plant's true pose on :data:`TRUE_POSE_TOPIC` at :data:`TRUE_POSE_HZ` until ``stop``,
+    stamped with the plant's time on the ROS clock (for the ground truth of a test or a plot)."""
+    from geometry_msgs.msg import PoseStamped
+
+    from jetson.ros.ros_node import wall_ns
+
+    pub = rospy.Publisher(TRUE_POSE_TOPIC, PoseStamped, queue_size=10)
+    clock = DeviceClock()
+    while not stop.wait(1.0 / TRUE_POSE_HZ):
+        before = time.monotonic_ns()
+        try:
+            snap = dev.snapshot()
+        except Exception:  # noqa: BLE001 - the device stopped: the run is ending
+            return
+        clock.update(before, time.monotonic_ns(), snap["t"])
+        plant = snap["plant"]
+        m = PoseStamped()
+        ns = wall_ns(clock.host_ns(plant["t"]))
+        m.header.stamp, m.header.frame_id = rospy.Time(ns // 1_000_000_000, ns % 1_000_000_000), frame
+        m.pose.position.x, m.pose.position.y = plant["x"], plant["y"]
+        half = 0.5 * plant["theta"]
+        m.pose.orientation.z, m.pose.orientation.w = math.sin(half), math.cos(half)
+        pub.publish(m)
+
+
+def start_ros(args: argparse.Namespace) -> Any:
+    """``--ros``: the ROS node initialised and registered as the runtime's input: (rospy, its
+    parameters); None without --ros."""
+    if not args.ros:
+        if args.ros_args:
+            raise ConfigError(f"ROS arguments without --ros: {' '.join(args.ros_args)}")
+        return None
+    why = check_ros_args(args.ros_args)
+    if why:
+        raise ConfigError(why)
+    from jetson.ros.ros_node import register_input, start_node
+
+    rospy, params = start_node(args.ros_args)
+    register_input(rospy, params)
+    return rospy, params
+
+
 def device_report(dev: Any, runtime_summary: dict[str, Any]) -> dict[str, Any]:
     """Device-side facts for the summary: its watchdog trips, decoder counters and true pose."""
     try:
@@ -293,13 +363,25 @@ def main(args: argparse.Namespace) -> int:
     try:
         if not 0.0 <= args.linger <= 86400.0:
             raise ConfigError(f"--linger {args.linger:g}: allowed 0 .. 86400 s")
-        cfg = load_robot_config(args.config, args.controller, overrides_from_args(args))
+        overrides = overrides_from_args(args)
+        if args.ros:
+            overrides.setdefault("reference", {})["source"] = "ros"
+        cfg = load_robot_config(args.config, args.controller, overrides)
         cfg = robot_config(cfg.doc, args.controller, sil_overrides(sil_priority(cfg, args.realtime)))
         runtime_rates(cfg.runtime)  # keys at odds are an error before the device starts
+        ros = start_ros(args)
         dev = start_plant(cfg, args)
     except ConfigError as exc:
         print(f"clmr sil: config error: {exc}", file=sys.stderr)
         return 2
+    except RuntimeError as exc:  # no rospy, no ROS master (jetson.ros.ros_node.RosUnavailable)
+        print(f"clmr sil: {exc}", file=sys.stderr)
+        return 1
+    truth_stop = threading.Event()
+    if ros is not None:
+        rospy, params = ros
+        threading.Thread(target=publish_true_pose, args=(dev, rospy, params.odom_frame, truth_stop),
+                         name="sil-true-pose", daemon=True).start()
     info = sys.stderr if args.json else sys.stdout
     tel = None
     try:
@@ -325,7 +407,10 @@ def main(args: argparse.Namespace) -> int:
         dev.stop()
         linger(args.linger, tel, info)
     finally:
+        truth_stop.set()
         if tel is not None:
             tel.stop()
         dev.stop()
+        if ros is not None:
+            ros[0].signal_shutdown("clmr sil: the run ended")
     return code

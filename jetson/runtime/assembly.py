@@ -17,6 +17,7 @@ from jetson.reference import make_trajectory
 from jetson.runtime.actuation import Actuation
 from jetson.runtime.estimator import Estimator, McuClock
 from jetson.runtime.link import Link
+from jetson.runtime.nav_input import NavInput, make_input
 from jetson.runtime.rates import RateTable, runtime_rates
 from jetson.runtime.reference_clock import ReferenceClock
 from jetson.runtime.robot_config import RobotConfig
@@ -38,6 +39,7 @@ class Parts:
     actuation: Actuation
     trajectory: Any  # a jetson.reference path, or None (no trajectory source)
     udp: UdpReference | None
+    nav: NavInput | None  # the navigation input the loop polls: the UDP input, the ROS node's, or None
     ref_clock: ReferenceClock
     stop_flags: int  # Command flags of a stop: BRAKE or coast (0)
 
@@ -48,6 +50,8 @@ def assemble(cfg: RobotConfig, port: str, log: Callable[[str], None] = print) ->
     rates = runtime_rates(rt)
     ref = rt.reference
     steer_trip = robot.delta_max + math.radians(rt.supervisor.steer_trip_margin_deg)
+    udp = UdpReference(ref, robot.L, robot.delta_max, log) if ref.source == "udp" else None
+    nav = udp if ref.source in ("udp", "trajectory", "none") else make_input(ref.source, cfg, log)
     return Parts(
         rates=rates,
         link=Link(port, rt.link, rates, cfg.encoders.drive.cpr, cfg.encoders.steer.cpr, log=log),
@@ -61,7 +65,8 @@ def assemble(cfg: RobotConfig, port: str, log: Callable[[str], None] = print) ->
         controller=make_controller(cfg.controller, cfg.gains, robot=robot),
         actuation=Actuation(cfg.motors, robot.delta_max, rt.actuation.nominal_battery_v),
         trajectory=make_trajectory(ref.trajectory, L=robot.L) if ref.source == "trajectory" else None,
-        udp=UdpReference(ref, robot.L, robot.delta_max) if ref.source == "udp" else None,
+        udp=udp,
+        nav=nav,
         ref_clock=ReferenceClock(ref.pause_after_s),
         stop_flags=int(CommandFlags.BRAKE) if rt.supervisor.stop_mode == "brake" else 0,
     )

@@ -40,6 +40,7 @@ from jetson.runtime.cycle import COLUMNS, CycleRecord, telemetry_frames, wire_sa
 from jetson.runtime.cyclelog import CycleLog
 from jetson.runtime.echoes import CommandEchoes
 from jetson.runtime.estimator import State, predict
+from jetson.runtime.nav_status import NavStatus
 from jetson.runtime.rates import RateTable
 from jetson.runtime.reference_clock import clamped, nearest_time, rewind
 from jetson.runtime.robot_config import RobotConfig
@@ -126,6 +127,8 @@ class Runtime:
         self.rates, self.link, self.estimator, self.mcu_clock = p.rates, p.link, p.estimator, p.mcu_clock
         self.supervisor, self.controller, self.actuation = p.supervisor, p.controller, p.actuation
         self.trajectory, self.udp, self.ref_clock = p.trajectory, p.udp, p.ref_clock
+        self.nav = p.nav  # the navigation input (UDP or the ROS node's), polled every cycle
+        self._nav_why = ""  # why the navigation reference is a stop ('' when live)
         self._stop_flags = p.stop_flags
         if self.arm:
             self.supervisor.request_arm()
@@ -210,8 +213,8 @@ class Runtime:
 
     def _source_reference(self, s: State, now: int, age_s: float) -> tuple[RefSample | None, RefSample]:
         """The reference of the configured source, before the clamps of ``[reference]``."""
-        if self.udp is not None:
-            v, omega, _why = self.udp.reference(now, s.delta)
+        if self.nav is not None:
+            v, omega, self._nav_why = self.nav.reference(now, s.delta)
             return None, RefSample(self.ref_clock.t, s.x, s.y, s.theta, v, s.delta, omega, 0.0, 0.0, 0.0)
         nominal = self.trajectory.sample(self.ref_clock.t)
         measured_at = rewind(nominal, min(age_s, self.ref_clock.t))
@@ -236,8 +239,8 @@ class Runtime:
     def _warm(self) -> None:
         """A dry run of the last control (nothing committed, nothing sent) before the deadline, so
         that the cycle's code is in the caches when the cycle starts (see FixedRateClock.wait)."""
-        if self._held is None or self._last_input is None or self.udp is not None:
-            return  # the UDP reference has state of its own: not rehearsed
+        if self._held is None or self._last_input is None or self.nav is not None:
+            return  # the navigation input has state of its own: not rehearsed
         s, now, age_us = self._last_input
         c = self._control(s, now, age_us, advance=False)
         self.supervisor.violation(s)
@@ -265,10 +268,10 @@ class Runtime:
 
     def _poll_udp(self, now: int) -> None:
         """The navigation input: its newest reference, and the operator's requests on it."""
-        if self.udp is None:
+        if self.nav is None:
             return
-        self.udp.poll(now)
-        for request in self.udp.take_requests():
+        self.nav.poll(now)
+        for request in self.nav.take_requests():
             self.operator(request)
 
     def _send_command(self, drive: int, steer: int, flags: int, now: int) -> int | None:
@@ -365,8 +368,8 @@ class Runtime:
             self._stop_motors()
             if self._cyclelog is not None:
                 self._cyclelog.close()
-            if self.udp is not None:
-                self.udp.close()
+            if self.nav is not None:
+                self.nav.close()
         self.summary = self._summary(t)
         return self.summary
 
@@ -479,7 +482,21 @@ class Runtime:
         every = self.rates.telemetry_every
         if every and self._sample % every == 0 and link_up:
             self._telemetry(rec)
+        if self.nav is not None:  # odometry and status out (the input's own rate, never blocking)
+            self.nav.offer(rec, self._nav_status)
         self._sample += 1
+
+    def _nav_status(self) -> NavStatus:
+        """What the navigation stack is told besides odometry (built only when an input sends)."""
+        st, sup, s = self.stats, self.supervisor, self.estimator.state
+        stamp = int(self.mcu_clock.host_ns(s.t)) if s is not None and self.link.up else 0
+        pe = st.period_error_us[-1] if len(st.period_error_us) else math.nan
+        cu = st.compute_us[-1] if len(st.compute_us) else math.nan
+        age = st.feedback_age_us[-1] if len(st.feedback_age_us) else math.nan
+        nav = self.nav
+        return NavStatus(stamp, sup.mode.value, sup.reason, sup.latched, self.link.up,
+                         self._nav_why if sup.armed else "", pe, cu, age, st.missed, st.cycles,
+                         nav.accepted if nav else 0, nav.rejected if nav else 0)
 
     def _record(self, t: float, mode: Mode, s: State | None, c: Control | None, duties: tuple[int, int],
                 perr: float, compute_us: float, age_us: float, seq: int | None) -> CycleRecord:
@@ -519,9 +536,8 @@ class Runtime:
                  "ended_by": self.ended_by, "final_mode": sup.mode.value, "final_reason": sup.reason,
                  "armed_by_operator": self.first_grant_t is not None,
                  "events": [e.__dict__ for e in self.supervisor.events[-50:]]}
-        if self.udp is not None:
-            extra["udp"] = {"accepted": self.udp.accepted, "rejected": self.udp.rejected,
-                            "timeouts": self.udp.timeouts}
+        if self.nav is not None:
+            extra[self.nav.name] = self.nav.counters()  # accepted, rejected per reason, timeouts
         s = summarise(self.stats, rate_hz=self.rates.rate_hz, duration_s=t, link=self.link.stats.as_dict(),
                       decoder=self.link.decoder.stats.as_dict(), supervisor_trips=self.supervisor.trips,
                       watchdog_trips=self.watchdog_trips, extra=extra)

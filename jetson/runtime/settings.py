@@ -20,7 +20,7 @@ from jetson.motor import MotorsConfig, steer_actuator
 from jetson.reference import TRAJECTORIES
 
 DEFAULT_ROBOT_TOML = Path(__file__).resolve().parent.parent / "robot.toml"
-SOURCES = ("trajectory", "udp", "none")
+SOURCES = ("trajectory", "udp", "ros", "none")
 RISKY_WATCHDOG_MS = 250  # the motors run on this long after the host dies
 RISKY_DEAD_AFTER_MS = 1000  # a dead link is noticed only after this long
 # The steering-rate trip sits this far above the fastest slew the steering can make: its no-load
@@ -116,15 +116,19 @@ class ReferenceConfig:
     """``[reference]``: where (v_r, omega_r) come from."""
 
     source: str = bounded("trajectory", choices=SOURCES,
-                          doc="what to follow: a trajectory, the external UDP input, or none (stay "
-                              "disarmed); clmr run follows nothing unless --trajectory, --udp or the "
-                              "file sets it")
+                          doc="what to follow: a trajectory, the external UDP input, the ROS node's "
+                              "/cmd_vel (clmr ros), or none (stay disarmed); clmr run follows nothing "
+                              "unless --trajectory, --udp or the file sets it")
     trajectory: str = bounded("circle", choices=TRAJECTORIES, doc="a trajectory of jetson.reference")
     mode: str = bounded("tracking", choices=("tracking", "velocity"),
                         doc="tracking: correct (v_r, omega_r) from the measured pose; velocity: open loop")
     udp_bind: str = bounded("127.0.0.1", doc="address the UDP reference input listens on")
     udp_port: int = bounded(47800, 0, 65535, doc="UDP port of the reference input (0 = any free port)")
     udp_timeout_s: float = bounded(0.3, 0.01, 10.0, unit="s", doc="no UDP reference for this long: stop")
+    udp_reply_hz: float = bounded(10.0, 0.0, 200.0, unit="Hz",
+                                  doc="the UDP input answers with odometry and status this often (0 = never)")
+    udp_reply_to: str = bounded("", doc="host:port the UDP replies go to (empty: the sender of the latest "
+                                        "valid datagram)")
     max_speed: float = bounded(1.5, 0.0, 50.0, lo_open=True, unit="m/s",
                                doc="|v_r| handed to the controller is clamped to this")
     max_steer_rate: float = bounded(5.0, 0.0, 1000.0, lo_open=True, unit="rad/s",

@@ -18,6 +18,8 @@ import numpy as np
 
 from jetson.runtime.cycle import CycleRecord
 
+NAV_INPUTS = ("udp", "ros")  # summary keys of the navigation inputs' counters
+
 
 @dataclass
 class RunStats:
@@ -127,6 +129,12 @@ def format_summary(s: dict[str, Any]) -> str:
     ]
     if s.get("supervisor_trips"):
         lines.append("supervisor stops: " + ", ".join(f"{k} x{v}" for k, v in s["supervisor_trips"].items()))
+    for name in NAV_INPUTS:  # the navigation input's counters (jetson.runtime.nav_input)
+        nav = s.get(name)
+        if isinstance(nav, dict) and "accepted" in nav:
+            why = ", ".join(f"{k} x{v}" for k, v in sorted(nav.get("rejections", {}).items()))
+            lines.append(f"{name} input: {nav['accepted']} accepted, {nav['rejected']} rejected"
+                         f"{f' ({why})' if why else ''}, {nav['timeouts']} timeouts")
     if s.get("final_mode"):
         ended = f"; ended by {s['ended_by']}" if s.get("ended_by") else ""
         lines.append(f"reference tracked {s.get('reference_time_s', 0.0):.1f} s; at the end: "

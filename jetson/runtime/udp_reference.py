@@ -1,12 +1,15 @@
-"""External velocity reference over UDP/JSON, for a navigation stack (TEB, Nav2, a joystick...).
+"""External velocity reference over UDP/JSON, both ways, for a navigation stack (TEB, Nav2, a joystick...).
 
-One JSON object per datagram, UTF-8, to ``reference.udp_bind:udp_port`` (default 127.0.0.1:47800).
-Any one of these forms (SI units)::
+In: one JSON object per datagram, UTF-8, to ``reference.udp_bind:udp_port`` (default
+127.0.0.1:47800). Any one of these forms (SI units)::
 
     {"v": 0.5, "delta": 0.1}                          speed and steering angle (the TEB output)
     {"v": 0.5, "omega": 0.2}                          speed and steering rate (the paper's w_r)
     {"v": 0.5, "yaw_rate": 0.3}                       speed and yaw rate: delta = atan(L r / v) (Eq. 3)
     {"linear": {"x": 0.5}, "angular": {"z": 0.3}}     ROS Twist as JSON (angular.z is the yaw rate)
+    {"speed": 0.5, "steering_angle": 0.1}             AckermannDrive field names; with
+        "steering_angle_velocity": 0.5                  the slew limit of the angle (0: none), or
+    {"speed": 0.5, "steering_angle_velocity": 0.2}    alone: a steering rate
     {"stop": true}                                    stop now (v = 0, steering held)
 
 and the operator's requests (acted on by the supervisor, never a motion by themselves)::
@@ -16,91 +19,89 @@ and the operator's requests (acted on by the supervisor, never a motion by thems
     {"estop": true}                                   e-stop: the MCU latches it; only an arm resets it
 
 The newest valid datagram wins. A datagram that is not such an object, or carries a non-finite
-number, is rejected and counted (nothing already accepted is lost). With no valid datagram for
-``udp_timeout_s`` the reference becomes a stop (v = 0, steering held). Steering-angle targets
-are clamped to the robot's limit; a target is tracked by a steering-rate reference
-``omega_r = (delta_target - delta) / tau``. The speed and steering-rate clamps of ``[reference]``
-are applied by the runtime to every reference source alike (:func:`reference_clock.clamped`).
+number, is rejected, counted per reason (the summary's ``udp.rejections``) and logged with its
+reason at a bounded rate (nothing already accepted is lost). With no valid datagram for
+``udp_timeout_s`` the reference becomes a stop (v = 0, steering held). The mapping to
+``(v_r, omega_r)`` is :mod:`jetson.runtime.nav_mapping`'s, shared with the ROS node.
+
+Out: every ``1 / udp_reply_hz`` the input answers the sender of the latest valid datagram (or
+``udp_reply_to``) with one datagram::
+
+    {"odom": {"t": 12.34, "x": .., "y": .., "theta": .., "v": .., "yaw_rate": .., "delta": .., "omega": ..,
+              "travel": ..},
+     "status": {"mode": "armed", "reason": "none", "latched": false, "link_up": true, "reference": "",
+                "period_error_us": .., "compute_us": .., "feedback_age_us": .., "missed": 0, "cycles": ..,
+                "accepted": .., "rejected": ..}}
+
+(``odom`` is null while the link is down.) Sending never blocks the loop: a full socket buffer
+drops the reply (counted as ``replies_dropped``).
 """
 
 from __future__ import annotations
 
 import json
-import math
 import socket
 import time
-from dataclasses import dataclass
+from collections.abc import Callable
+from typing import Any
 
+from jetson.config import ConfigError
+from jetson.runtime.cycle import CycleRecord
+from jetson.runtime.nav_input import NavInput
+from jetson.runtime.nav_mapping import (
+    OPERATOR_KEYS,
+    STEER_TAU_S,
+    Rejected,
+    VelocityCommand,
+    command_from_fields,
+)
+from jetson.runtime.nav_odometry import OdometryTrack
+from jetson.runtime.nav_status import NavStatus, status_fields
 from jetson.runtime.settings import ReferenceConfig
 
-STEER_TAU_S = 0.1  # steering-angle target -> steering-rate reference time constant
+__all__ = ["OPERATOR_KEYS", "STEER_TAU_S", "UdpReference", "VelocityCommand", "parse_command",
+           "reply_address"]
 MAX_DATAGRAMS_PER_POLL = 64
-OPERATOR_KEYS = ("arm", "disarm", "estop")  # {"arm": true} etc.: the operator's requests
-
-
-@dataclass(frozen=True)
-class VelocityCommand:
-    """An accepted command: speed and either a steering angle or a steering rate."""
-
-    v: float
-    delta: float | None
-    omega: float | None
-    stop: bool = False
-    request: str = ""  # an operator's request (one of OPERATOR_KEYS) instead of a motion
-
-
-def _finite(*xs: object) -> bool:
-    """True if every x is a JSON number that is a finite float (a huge integer is not)."""
-    for x in xs:
-        if isinstance(x, bool) or not isinstance(x, (int, float)):
-            return False
-        try:
-            if not math.isfinite(x):
-                return False
-        except OverflowError:  # an integer beyond the float range
-            return False
-    return True
 
 
 def parse_command(data: bytes, wheelbase: float) -> VelocityCommand:
-    """One datagram -> VelocityCommand; ValueError says what is wrong."""
+    """One datagram -> VelocityCommand; :class:`Rejected` (a ValueError) says what is wrong."""
     try:
         obj = json.loads(data.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"not JSON: {exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise Rejected("not_json", f"not UTF-8: {exc}") from exc
+    except json.JSONDecodeError as exc:
+        raise Rejected("not_json", f"not JSON: {exc}") from exc
     except RecursionError as exc:  # nesting deeper than the parser's stack
-        raise ValueError("JSON nested too deeply") from exc
-    if not isinstance(obj, dict):
-        raise ValueError("not a JSON object")
-    for key in OPERATOR_KEYS:
-        if obj.get(key) is True:
-            return VelocityCommand(0.0, None, None, stop=True, request=key)
-    if obj.get("stop") is True:
-        return VelocityCommand(0.0, None, None, stop=True)
-    if isinstance(obj.get("linear"), dict) and isinstance(obj.get("angular"), dict):
-        obj = {"v": obj["linear"].get("x"), "yaw_rate": obj["angular"].get("z")}
-    v = obj.get("v")
-    if not _finite(v):
-        raise ValueError("'v' missing or not a finite number")
-    for key in ("delta", "omega", "yaw_rate"):
-        if key in obj:
-            x = obj[key]
-            if not _finite(x):
-                raise ValueError(f"{key!r} is not a finite number")
-            if key == "delta":
-                return VelocityCommand(float(v), float(x), None)
-            if key == "omega":
-                return VelocityCommand(float(v), None, float(x))
-            # Eq. 3: yaw rate = v tan(delta) / L
-            delta = math.atan(wheelbase * x / v) if abs(v) > 1e-3 else 0.0
-            return VelocityCommand(float(v), delta, None)
-    raise ValueError("needs one of 'delta', 'omega', 'yaw_rate' (or a Twist)")
+        raise Rejected("not_json", "JSON nested too deeply") from exc
+    except ValueError as exc:  # an integer literal beyond the interpreter's digit limit
+        raise Rejected("not_json", f"not JSON: {exc}") from exc
+    return command_from_fields(obj, wheelbase)
 
 
-class UdpReference:
-    """Non-blocking UDP listener: :meth:`poll` once per cycle, then :meth:`reference`."""
+def reply_address(text: str) -> tuple[str, int] | None:
+    """``reference.udp_reply_to`` ("host:port") -> address; None when empty; ConfigError if malformed."""
+    if not text:
+        return None
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ConfigError(f"reference.udp_reply_to = {text!r}: expected host:port (e.g. 127.0.0.1:47801)")
+    return host, int(port)
 
-    def __init__(self, cfg: ReferenceConfig, wheelbase: float, steer_limit: float):
+
+def _round(x: float, digits: int = 5) -> float | None:
+    return round(x, digits) if x == x else None  # NaN -> null
+
+
+class UdpReference(NavInput):
+    """Non-blocking UDP listener and replier: :meth:`poll` once per cycle, then :meth:`reference`."""
+
+    name = "udp"
+
+    def __init__(self, cfg: ReferenceConfig, wheelbase: float, steer_limit: float,
+                 log: Callable[[str], None] = print):
+        super().__init__(cfg.udp_timeout_s, steer_limit, log)
+        self.reply_to = reply_address(cfg.udp_reply_to)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setblocking(False)
         try:
@@ -109,17 +110,13 @@ class UdpReference:
             self.sock.close()
             raise
         self.address = self.sock.getsockname()
-        self.timeout_ns = int(cfg.udp_timeout_s * 1e9)
         self.L = wheelbase
-        self.limit = steer_limit
-        self.requests: list[str] = []  # operator's requests received, for the runtime to take
-        self.latest: VelocityCommand | None = None
-        self.latest_ns = 0
-        self.accepted = 0
-        self.rejected = 0
-        self.timeouts = 0
-        self.last_error = ""
-        self._timed_out = True
+        self.sender: tuple[str, int] | None = None  # of the latest valid datagram
+        self.reply_every_s = 1.0 / cfg.udp_reply_hz if cfg.udp_reply_hz > 0 else 0.0
+        self._next_reply_t = 0.0
+        self._odometry = OdometryTrack(wheelbase)
+        self.replies = 0
+        self.replies_dropped = 0
 
     def close(self) -> None:
         self.sock.close()
@@ -128,49 +125,54 @@ class UdpReference:
         now_ns = time.monotonic_ns() if now_ns is None else now_ns
         for _ in range(MAX_DATAGRAMS_PER_POLL):
             try:
-                data = self.sock.recv(2048)
+                data, sender = self.sock.recvfrom(2048)
             except (BlockingIOError, InterruptedError):
                 break
             except OSError as exc:
-                self.last_error = str(exc)
+                self.reject(Rejected("socket", str(exc)), now_ns)
                 break
             try:
                 cmd = parse_command(data, self.L)
-            except ValueError as exc:
-                self.rejected += 1
-                self.last_error = str(exc)
+            except Rejected as exc:
+                self.reject(exc, now_ns)
                 continue
-            self.accepted += 1
-            if cmd.request:
-                self.requests.append(cmd.request)
-                if cmd.request == "arm":
-                    continue  # an arm request is not a motion: the last motion command stands
-            self.latest = cmd
-            self.latest_ns = now_ns
-            self._timed_out = False
+            self.sender = sender
+            self.submit(cmd, now_ns)
 
-    def take_requests(self) -> list[str]:
-        """The operator's requests received since the last call, oldest first."""
-        out, self.requests = self.requests, []
+    def offer(self, rec: CycleRecord, status: Callable[[], NavStatus]) -> None:
+        """Every ``1 / udp_reply_hz`` of run time: one reply to ``udp_reply_to`` or the last sender."""
+        if not self.reply_every_s or rec.t < self._next_reply_t:
+            return
+        to = self.reply_to or self.sender
+        if to is None:
+            return
+        self._next_reply_t = rec.t + self.reply_every_s
+        st = status()
+        try:
+            self.sock.sendto(json.dumps(self.reply(rec, st), separators=(",", ":")).encode(), to)
+            self.replies += 1
+        except (BlockingIOError, InterruptedError):
+            self.replies_dropped += 1
+        except OSError as exc:  # no route, a bad reply_to host: counted, logged at a bounded rate
+            self.replies_dropped += 1
+            self.reject(Rejected("reply", f"reply to {to[0]}:{to[1]} not sent: {exc}"))
+
+    def reply(self, rec: CycleRecord, st: NavStatus) -> dict[str, Any]:
+        """The reply datagram's object (see the module doc)."""
+        odo = self._odometry.sample(st.stamp_ns, rec.x, rec.y, rec.theta, rec.v, rec.delta, rec.omega)
+        odom = None if odo is None else {
+            "t": _round(rec.t, 4), "x": _round(odo.x), "y": _round(odo.y), "theta": _round(odo.yaw),
+            "v": _round(odo.v), "yaw_rate": _round(odo.yaw_rate), "delta": _round(odo.delta),
+            "omega": _round(odo.omega), "travel": _round(odo.travel, 4)}
+        return {"odom": odom, "status": status_fields(st)}
+
+    def describe(self) -> str:
+        host, port = self.address[:2]
+        to = f"{self.reply_to[0]}:{self.reply_to[1]}" if self.reply_to else "the sender"
+        back = f"; odometry and status to {to} at {1 / self.reply_every_s:g} Hz" if self.reply_every_s else ""
+        return f"UDP input on {host}:{port}{back}"
+
+    def counters(self) -> dict[str, Any]:
+        out = super().counters()
+        out.update(replies=self.replies, replies_dropped=self.replies_dropped)
         return out
-
-    def stale(self, now_ns: int) -> bool:
-        fresh = self.latest is not None and now_ns - self.latest_ns <= self.timeout_ns
-        if not fresh and not self._timed_out:
-            self._timed_out = True
-            self.timeouts += 1
-        return not fresh
-
-    def reference(self, now_ns: int, delta: float) -> tuple[float, float, str]:
-        """(v_r, omega_r, why-stopped) for the measured steering angle ``delta``; why is '' when live.
-
-        Not clamped here: the runtime clamps every reference source in one place."""
-        cmd = self.latest
-        if self.stale(now_ns) or cmd is None:
-            return 0.0, 0.0, "udp_timeout"
-        if cmd.stop:
-            return 0.0, 0.0, "udp_stop"
-        if cmd.delta is not None:
-            target = max(-self.limit, min(self.limit, cmd.delta))
-            return cmd.v, (target - delta) / STEER_TAU_S, ""
-        return cmd.v, cmd.omega or 0.0, ""

@@ -1,0 +1,71 @@
+"""``clmr ros``: the runtime on the robot, its reference from a ROS navigation stack's ``/cmd_vel``.
+
+    clmr ros --port /dev/clmr-mega --config robot.toml      # arm: rostopic pub -1 /clmr/arm std_msgs/Empty
+    clmr ros --port /dev/clmr-mega --arm _cmd_angle_instead_rotvel:=true    # TEB, steering-angle convention
+
+Exactly ``clmr run`` (same options, run folder, summary, exit codes) with ``[reference] source =
+"ros"``: the node (:mod:`jetson.ros.ros_node`) subscribes ``/cmd_vel`` and the operator's topics
+and publishes ``/odom``, tf, ``/joint_states`` and ``/diagnostics``. Trailing ``name:=value``
+arguments are ROS remappings and private parameters (:mod:`jetson.ros.ros_settings`). Without rospy,
+or without a ROS master, it refuses in one line (exit status 1).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from jetson.config import ConfigError
+from jetson.runtime import run_command
+from jetson.runtime.robot_config import load_robot_config
+
+
+def add_ros_arguments(p: argparse.ArgumentParser) -> None:
+    """The trailing ROS arguments (shared with ``clmr sil --ros``)."""
+    p.add_argument("ros_args", nargs="*", metavar="NAME:=VALUE",
+                   help="ROS remappings and the node's private parameters, e.g. "
+                        "_cmd_angle_instead_rotvel:=true cmd_vel:=/move_base/cmd_vel")
+
+
+def configure(p: argparse.ArgumentParser) -> None:
+    run_command.configure(p)
+    add_ros_arguments(p)
+
+
+def check_ros_args(ros_args: list) -> str:
+    """'' if every trailing argument is a ROS ``name:=value``, else what is wrong."""
+    bad = [a for a in ros_args if ":=" not in a]
+    return f"not a ROS argument (name:=value): {' '.join(bad)}" if bad else ""
+
+
+def main(args: argparse.Namespace) -> int:
+    if args.trajectory is not None or args.udp is not None:
+        print("clmr ros: the reference comes from /cmd_vel: --trajectory and --udp are clmr run's",
+              file=sys.stderr)
+        return run_command.EXIT_CONFIG
+    why = check_ros_args(args.ros_args)
+    if why:
+        print(f"clmr ros: {why}", file=sys.stderr)
+        return run_command.EXIT_CONFIG
+    from jetson.ros.ros_node import RosUnavailable, register_input, start_node
+
+    try:
+        overrides = run_command.overrides_from_args(args)
+        overrides.setdefault("reference", {})["source"] = "ros"
+        cfg = load_robot_config(args.config, args.controller, overrides)
+        port = args.port or cfg.runtime.link.port
+        if not port:
+            print("clmr ros: no port: give --port /dev/ttyACM0 (or link.port in the config)", file=sys.stderr)
+            return run_command.EXIT_CONFIG
+        rospy, params = start_node(args.ros_args)
+    except RosUnavailable as exc:
+        print(f"clmr ros: {exc}", file=sys.stderr)
+        return run_command.EXIT_ERROR
+    except ConfigError as exc:
+        print(f"clmr ros: config error: {exc}", file=sys.stderr)
+        return run_command.EXIT_CONFIG
+    register_input(rospy, params)
+    try:
+        return run_command.execute(cfg, port, args, "ros", arm=args.arm)
+    finally:
+        rospy.signal_shutdown("clmr ros: the run ended")

@@ -1,0 +1,238 @@
+"""The ROS 1 node's two halves: ``/cmd_vel`` and the operator's topics in, odometry and status out.
+
+In (rospy's callback threads -> :class:`~jetson.runtime.nav_input.NavInput`, thread-safe):
+
+* ``/cmd_vel`` (geometry_msgs/Twist): ``linear.x`` the speed, ``angular.z`` the yaw rate, or the
+  steering angle with ``~cmd_angle_instead_rotvel`` (TEB's convention of that name); mapped by
+  :func:`jetson.runtime.nav_mapping.twist_command`; none for ``~cmd_timeout_s``: a stop;
+* ``~arm``, ``~disarm``, ``~estop`` (std_msgs/Empty, i.e. ``/clmr/arm``...): the operator's requests
+  (topics: this ROS install has no std_srvs).
+
+Out (a publisher thread, fed through a bounded queue: the loop never waits for ROS; when the queue
+is full the oldest record is dropped and counted):
+
+* ``/odom`` (nav_msgs/Odometry, ``~odom_frame`` -> ``~base_frame``; covariances of
+  :mod:`jetson.runtime.nav_odometry`), stamped with the measurement's time; the same transform on
+  tf (tf2_ros.TransformBroadcaster) unless ``~publish_tf`` is false;
+* ``/joint_states`` (sensor_msgs/JointState): the steering joint ``~steering_joint``, position
+  = steering angle, velocity = steering rate (stamped; robot_state_publisher turns it into tf);
+* ``/diagnostics`` (diagnostic_msgs/DiagnosticArray) at ``~diagnostics_hz``: one status "clmr:
+  runtime" (:func:`jetson.runtime.nav_status.diagnostic`: link, supervisor mode and trip reason,
+  loop timing, the input's and the publisher's counters).
+
+Times: the runtime's are host monotonic; a stamp is that time on the wall clock (ROS time).
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from types import ModuleType
+from typing import Any
+
+from jetson.ros.ros_settings import RosConfig, ros_config
+from jetson.ros.rospy_import import INSTALL_HINT, import_rospy
+from jetson.runtime.cycle import CycleRecord
+from jetson.runtime.nav_input import NavInput, register
+from jetson.runtime.nav_mapping import Rejected, twist_command
+from jetson.runtime.nav_odometry import Odometry, OdometryTrack
+from jetson.runtime.nav_status import NavStatus, diagnostic
+
+NODE_NAME = "clmr"
+GIL_SWITCH_S = 0.001  # the loop waits at most this long for the GIL held by a ROS thread (default 5 ms)
+
+
+class RosUnavailable(RuntimeError):
+    """rospy is not installed, or no ROS master answers: one line for the user."""
+
+
+def wall_ns(mono_ns: int) -> int:
+    """A host monotonic time on the wall clock (ROS time without /use_sim_time)."""
+    return mono_ns + time.time_ns() - time.monotonic_ns()
+
+
+def start_node(ros_args: list[str], name: str = NODE_NAME) -> tuple[ModuleType, RosConfig]:
+    """rospy initialised as node ``name`` with ``ros_args`` (``name:=value`` remappings and
+    ``_param:=value`` private parameters); its validated parameters. RosUnavailable, ConfigError."""
+    rospy = import_rospy()
+    if rospy is None:
+        raise RosUnavailable(INSTALL_HINT)
+    import rosgraph
+
+    if not rosgraph.is_master_online():
+        raise RosUnavailable(f"no ROS master answers at {rosgraph.get_master_uri()} (start roscore, or set "
+                             "ROS_MASTER_URI)")
+    rospy.init_node(name, argv=[name, *ros_args], disable_signals=True)  # Ctrl-C and SIGTERM: the runtime's
+    sys.setswitchinterval(GIL_SWITCH_S)
+    return rospy, ros_config(rospy.get_param)
+
+
+def register_input(rospy: ModuleType, params: RosConfig) -> None:
+    """``[reference] source = "ros"`` builds a :class:`RosNavInput` for the runtime."""
+    register("ros", lambda cfg, log: RosNavInput(rospy, params, cfg.robot.L, cfg.robot.delta_max, log))
+
+
+class RosNavInput(NavInput):
+    """The runtime's navigation input on ROS topics (see the module doc)."""
+
+    name = "ros"
+
+    def __init__(self, rospy: ModuleType, params: RosConfig, wheelbase: float, steer_limit: float,
+                 log: Callable[[str], None] = print):
+        super().__init__(params.cmd_timeout_s, steer_limit, log)
+        import tf2_ros
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import Twist
+        from nav_msgs.msg import Odometry as OdometryMsg
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Empty
+
+        self.rospy, self.params, self.L = rospy, params, wheelbase
+        self._odometry = OdometryTrack(wheelbase)
+        self._every_s = 1.0 / params.publish_hz
+        self._diag_every_ns = int(1e9 / params.diagnostics_hz)
+        self._next_t = 0.0
+        self._next_diag_ns = 0
+        self._queue: deque[tuple[CycleRecord, NavStatus]] = deque(maxlen=params.queue)
+        self.dropped = 0
+        self.published = 0
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self.pub_odom = rospy.Publisher("odom", OdometryMsg, queue_size=10)
+        self.pub_joint = rospy.Publisher("joint_states", JointState, queue_size=10)
+        self.pub_diag = rospy.Publisher("diagnostics", DiagnosticArray, queue_size=10)
+        self.tf = tf2_ros.TransformBroadcaster() if params.publish_tf else None
+        self._subs = [rospy.Subscriber("cmd_vel", Twist, self._on_cmd_vel, queue_size=1)]
+        for request in ("arm", "disarm", "estop"):
+            self._subs.append(rospy.Subscriber(f"~{request}", Empty, self._on_request, callback_args=request,
+                                               queue_size=5))
+        self._thread = threading.Thread(target=self._publish_loop, name="ros-publisher", daemon=True)
+        self._thread.start()
+
+    # -- in: rospy's threads ------------------------------------------------------------------------
+
+    def _on_cmd_vel(self, msg: Any) -> None:
+        try:
+            cmd = twist_command(msg.linear.x, msg.angular.z, self.L, self.params.cmd_angle_instead_rotvel)
+        except Rejected as exc:
+            self.reject(exc)
+            return
+        self.submit(cmd)
+
+    def _on_request(self, msg: Any, request: str) -> None:
+        self.request(request)
+
+    # -- out: the loop hands records over, the publisher thread publishes ---------------------------
+
+    def offer(self, rec: CycleRecord, status: Callable[[], NavStatus]) -> None:
+        if rec.t < self._next_t:
+            return
+        self._next_t = rec.t + self._every_s
+        if len(self._queue) == self._queue.maxlen:
+            self.dropped += 1  # the deque drops the oldest
+        self._queue.append((rec, status()))
+        self._wake.set()
+
+    def _publish_loop(self) -> None:
+        while not self._stop.is_set():
+            self._wake.wait(0.2)
+            self._wake.clear()
+            while True:
+                try:
+                    rec, st = self._queue.popleft()
+                except IndexError:
+                    break
+                try:
+                    self._publish(rec, st)
+                except Exception as exc:  # noqa: BLE001 - a publishing failure must not end the node's output
+                    self.reject(Rejected("publish", f"not published: {type(exc).__name__}: {exc}"))
+
+    def _publish(self, rec: CycleRecord, st: NavStatus) -> None:
+        odo = self._odometry.sample(st.stamp_ns, rec.x, rec.y, rec.theta, rec.v, rec.delta, rec.omega)
+        if odo is not None and st.stamp_ns:
+            stamp = self._stamp(wall_ns(st.stamp_ns))
+            self.pub_odom.publish(self.odometry_msg(odo, stamp))
+            if self.tf is not None:
+                self.tf.sendTransform(self.transform_msg(odo, stamp))
+            self.pub_joint.publish(self.joint_msg(odo, stamp))
+            self.published += 1
+        now = time.monotonic_ns()
+        if now >= self._next_diag_ns:
+            self._next_diag_ns = now + self._diag_every_ns
+            self.pub_diag.publish(self.diagnostics_msg(st, self._stamp(wall_ns(now))))
+
+    def _stamp(self, ns: int) -> Any:
+        return self.rospy.Time(ns // 1_000_000_000, ns % 1_000_000_000)
+
+    # -- messages -----------------------------------------------------------------------------------
+
+    def odometry_msg(self, odo: Odometry, stamp: Any) -> Any:
+        from nav_msgs.msg import Odometry as OdometryMsg
+
+        m = OdometryMsg()
+        m.header.stamp, m.header.frame_id = stamp, self.params.odom_frame
+        m.child_frame_id = self.params.base_frame
+        p = m.pose.pose
+        p.position.x, p.position.y = odo.x, odo.y
+        p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = odo.quaternion
+        m.pose.covariance = list(odo.pose_covariance)
+        m.twist.twist.linear.x, m.twist.twist.angular.z = odo.v, odo.yaw_rate
+        m.twist.covariance = list(odo.twist_covariance)
+        return m
+
+    def transform_msg(self, odo: Odometry, stamp: Any) -> Any:
+        from geometry_msgs.msg import TransformStamped
+
+        t = TransformStamped()
+        t.header.stamp, t.header.frame_id = stamp, self.params.odom_frame
+        t.child_frame_id = self.params.base_frame
+        t.transform.translation.x, t.transform.translation.y = odo.x, odo.y
+        r = t.transform.rotation
+        r.x, r.y, r.z, r.w = odo.quaternion
+        return t
+
+    def joint_msg(self, odo: Odometry, stamp: Any) -> Any:
+        from sensor_msgs.msg import JointState
+
+        j = JointState()
+        j.header.stamp = stamp
+        j.name, j.position, j.velocity = [self.params.steering_joint], [odo.delta], [odo.omega]
+        return j
+
+    def diagnostics_msg(self, st: NavStatus, stamp: Any) -> Any:
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+        level, message, values = diagnostic(st)
+        c = self.counters()
+        values = values + [("timeouts", str(c["timeouts"])), ("publish_dropped", str(c["publish_dropped"])),
+                           ("published", str(c["published"]))]
+        status = DiagnosticStatus(level=level, name=f"{NODE_NAME}: runtime", message=message,
+                                  hardware_id=NODE_NAME, values=[KeyValue(k, v) for k, v in values])
+        a = DiagnosticArray()
+        a.header.stamp = stamp
+        a.status = [status]
+        return a
+
+    def describe(self) -> str:
+        conv = "steering angle" if self.params.cmd_angle_instead_rotvel else "yaw rate"
+        return (f"ROS /cmd_vel (angular.z = {conv}); /odom, tf {self.params.odom_frame} -> "
+                f"{self.params.base_frame}, /joint_states, /diagnostics")
+
+    def counters(self) -> dict[str, Any]:
+        out = super().counters()
+        out.update(published=self.published, publish_dropped=self.dropped)
+        return out
+
+    def close(self) -> None:
+        """Publish what is queued (the last status included), then stop the thread and unsubscribe."""
+        self._stop.set()
+        self._wake.set()
+        self._thread.join(2.0)
+        for rec, st in list(self._queue):
+            self._publish(rec, st)
+        for sub in self._subs:
+            sub.unregister()
+

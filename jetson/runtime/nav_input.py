@@ -1,0 +1,166 @@
+"""The navigation input the runtime polls: the newest command, its timeout, the operator's requests.
+
+:class:`NavInput` is what the loop sees of a navigation stack, whatever carries it (the UDP/JSON
+input of :mod:`jetson.runtime.udp_reference`, the ROS node's ``/cmd_vel`` subscriber of
+:mod:`jetson.ros`). Once per cycle the runtime calls :meth:`~NavInput.poll`, takes the operator's
+requests (:meth:`~NavInput.take_requests`: ``arm``, ``disarm``, ``estop``), asks for the reference
+(:meth:`~NavInput.reference`) and hands the cycle's record out (:meth:`~NavInput.offer`, which must
+never block: an input that sends does so at its own rate or through its own thread).
+
+:meth:`~NavInput.submit` and :meth:`~NavInput.reject` may be called from any thread (rospy runs its
+callbacks on threads of its own): the shared state is guarded by one lock, held for a few
+assignments. With no command for ``timeout_s`` the reference is a stop (v = 0, steering held): the
+robot brakes to rest and stays armed. A rejected command is counted per reason (the run's summary)
+and logged with its reason at most once per :data:`LOG_EVERY_S` per reason.
+
+A source other than ``udp`` (the ROS node's ``ros``) registers a factory with :func:`register`
+before the runtime is built; :func:`make_input` then builds it from the config.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+from jetson.config import ConfigError
+from jetson.runtime.cycle import CycleRecord
+from jetson.runtime.nav_mapping import Rejected, VelocityCommand, steer_reference
+from jetson.runtime.nav_status import NavStatus
+
+LOG_EVERY_S = 5.0  # at most one log line per rejection reason per this long
+_FACTORIES: dict[str, Callable[..., NavInput]] = {}
+
+
+class RejectionLog:
+    """Rejections counted per reason; each reason logged at once, then at most every ``every_s``."""
+
+    def __init__(self, log: Callable[[str], None], name: str, every_s: float = LOG_EVERY_S):
+        self.log, self.name, self.every_ns = log, name, int(every_s * 1e9)
+        self.counts: dict[str, int] = {}
+        self._next_ns: dict[str, int] = {}
+        self._unlogged: dict[str, int] = {}
+        self.last_error = ""
+
+    def add(self, reason: str, detail: str, now_ns: int) -> None:
+        self.counts[reason] = self.counts.get(reason, 0) + 1
+        self.last_error = detail
+        if now_ns < self._next_ns.get(reason, 0):
+            self._unlogged[reason] = self._unlogged.get(reason, 0) + 1
+            return
+        more = self._unlogged.pop(reason, 0)
+        since = f" (+{more} more since the last line)" if more else ""
+        self.log(f"runtime: {self.name} input: rejected ({reason}): {detail}{since}")
+        self._next_ns[reason] = now_ns + self.every_ns
+
+    @property
+    def total(self) -> int:
+        return sum(self.counts.values())
+
+
+class NavInput:
+    """Thread-safe holder of the newest navigation command (subclasses feed it; see module doc)."""
+
+    name = "nav"
+
+    def __init__(self, timeout_s: float, steer_limit: float, log: Callable[[str], None] = print):
+        self.timeout_ns = int(timeout_s * 1e9)
+        self.limit = steer_limit
+        self._lock = threading.Lock()
+        self.requests: list[str] = []  # operator's requests received, for the runtime to take
+        self.latest: VelocityCommand | None = None
+        self.latest_ns = 0
+        self.accepted = 0
+        self.timeouts = 0
+        self.rejections = RejectionLog(log, self.name)
+        self._timed_out = True
+
+    # -- fed by the transport (any thread) ---------------------------------------------------------
+
+    def submit(self, cmd: VelocityCommand, now_ns: int | None = None) -> None:
+        """An accepted command (a motion, or an operator's request)."""
+        now_ns = time.monotonic_ns() if now_ns is None else now_ns
+        with self._lock:
+            self.accepted += 1
+            if cmd.request:
+                self.requests.append(cmd.request)
+                if cmd.request == "arm":
+                    return  # an arm request is not a motion: the last motion command stands
+            self.latest, self.latest_ns = cmd, now_ns
+            self._timed_out = False
+
+    def request(self, name: str) -> None:
+        """An operator's request by name (``arm``, ``disarm``, ``estop``)."""
+        self.submit(VelocityCommand(0.0, None, None, stop=True, request=name))
+
+    def reject(self, exc: Rejected, now_ns: int | None = None) -> None:
+        with self._lock:
+            self.rejections.add(exc.reason, str(exc), time.monotonic_ns() if now_ns is None else now_ns)
+
+    # -- polled by the runtime's loop -------------------------------------------------------------
+
+    def poll(self, now_ns: int) -> None:
+        """Read what arrived (a transport that receives on its own threads has nothing to do)."""
+
+    def take_requests(self) -> list[str]:
+        """The operator's requests received since the last call, oldest first."""
+        with self._lock:
+            out, self.requests = self.requests, []
+        return out
+
+    def stale(self, now_ns: int) -> bool:
+        with self._lock:
+            fresh = self.latest is not None and now_ns - self.latest_ns <= self.timeout_ns
+            if not fresh and not self._timed_out:
+                self._timed_out = True
+                self.timeouts += 1
+        return not fresh
+
+    def reference(self, now_ns: int, delta: float) -> tuple[float, float, str]:
+        """(v_r, omega_r, why-stopped) for the measured steering angle ``delta``; why is '' when live."""
+        if self.stale(now_ns):
+            return 0.0, 0.0, f"{self.name}_timeout"
+        cmd = self.latest
+        if cmd is None:
+            return 0.0, 0.0, f"{self.name}_timeout"
+        v, omega = steer_reference(cmd, delta, self.limit)
+        return v, omega, f"{self.name}_stop" if cmd.stop else ""
+
+    def offer(self, rec: CycleRecord, status: Callable[[], NavStatus]) -> None:
+        """This cycle's record (``status()`` builds the rest on demand); must not block."""
+
+    def describe(self) -> str:
+        """One line for the run's plan: where the commands come from."""
+        return f"{self.name} input"
+
+    def counters(self) -> dict[str, Any]:
+        """For the run's summary: accepted, rejected (and per reason), timeouts."""
+        with self._lock:
+            return {"accepted": self.accepted, "rejected": self.rejections.total, "timeouts": self.timeouts,
+                    "rejections": dict(self.rejections.counts)}
+
+    @property
+    def rejected(self) -> int:
+        return self.rejections.total
+
+    @property
+    def last_error(self) -> str:
+        return self.rejections.last_error
+
+    def close(self) -> None:
+        """Release the transport."""
+
+
+def register(source: str, factory: Callable[..., NavInput]) -> None:
+    """``factory(cfg, log) -> NavInput`` for ``[reference] source = <source>`` (e.g. the ROS node)."""
+    _FACTORIES[source] = factory
+
+
+def make_input(source: str, cfg: Any, log: Callable[[str], None]) -> NavInput | None:
+    """The registered input of ``source``; ConfigError when the source needs one nobody registered."""
+    factory = _FACTORIES.get(source)
+    if factory is None:
+        raise ConfigError(f"reference.source = {source!r} needs its navigation node: run 'clmr {source}' "
+                          f"(or 'clmr sil --{source}')")
+    return factory(cfg, log)

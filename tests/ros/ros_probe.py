@@ -1,0 +1,81 @@
+"""A stand-in for TEB, run as its own rospy process: a cmd_vel stream, and what the node answers.
+
+    python3 ros_probe.py --speed 0.5 --steer 0.197 --drive 8 --after 2 --out probe.json
+
+Waits for the node's /odom, publishes a TEB-like cmd_vel stream at 10 Hz in the steering-angle
+convention (``angular.z`` = steering angle; the speed ramps up over 1 s, as TEB's acceleration
+limit does), stops it, keeps listening ``--after`` seconds, and writes every /odom, /sil/true_pose
+and /diagnostics message it received (stamps in seconds) with the time it stopped the stream.
+Runs on the system's Python with Debian's rospy (it imports nothing of the checkout).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import threading
+import time
+
+import rospy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped, Twist
+from nav_msgs.msg import Odometry
+
+RATE_HZ = 10.0
+RAMP_S = 1.0
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("--speed", type=float, required=True)
+    p.add_argument("--steer", type=float, required=True)
+    p.add_argument("--drive", type=float, required=True)
+    p.add_argument("--after", type=float, required=True)
+    p.add_argument("--out", required=True)
+    p.add_argument("--wait", type=float, default=30.0, help="longest wait for the node's /odom")
+    a = p.parse_args()
+    rospy.init_node("teb_probe", disable_signals=True)
+    lock = threading.Lock()
+    got = {"odom": [], "truth": [], "diagnostics": []}
+
+    def on_odom(m: Odometry) -> None:
+        with lock:
+            got["odom"].append([m.header.stamp.to_sec(), m.pose.pose.position.x, m.pose.pose.position.y,
+                                m.twist.twist.linear.x, m.header.frame_id, m.child_frame_id,
+                                m.pose.covariance[0]])
+
+    def on_truth(m: PoseStamped) -> None:
+        with lock:
+            got["truth"].append([m.header.stamp.to_sec(), m.pose.position.x, m.pose.position.y])
+
+    def on_diag(m: DiagnosticArray) -> None:
+        with lock:
+            for s in m.status:
+                got["diagnostics"].append({"t": time.time(), "level": int(s.level), "name": s.name,
+                                           "message": s.message, "values": {kv.key: kv.value for kv in s.values}})
+
+    rospy.Subscriber("/odom", Odometry, on_odom, queue_size=100)
+    rospy.Subscriber("/sil/true_pose", PoseStamped, on_truth, queue_size=100)
+    rospy.Subscriber("/diagnostics", DiagnosticArray, on_diag, queue_size=100)
+    pub = rospy.Publisher("/cmd_vel", Twist, queue_size=10)
+    deadline = time.time() + a.wait
+    while time.time() < deadline and not (got["odom"] and pub.get_num_connections()):
+        time.sleep(0.05)
+    start = time.time()
+    while (now := time.time()) < start + a.drive:
+        m = Twist()
+        m.linear.x = a.speed * min(1.0, (now - start) / RAMP_S)
+        m.angular.z = a.steer
+        pub.publish(m)
+        time.sleep(1.0 / RATE_HZ)
+    stopped = time.time()
+    time.sleep(a.after)
+    with lock:
+        out = dict(got, started=start, stopped=stopped)
+    with open(a.out, "w") as fh:
+        json.dump(out, fh)
+    rospy.signal_shutdown("probe done")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,100 @@
+"""Done-when of the ROS node: ``clmr sil --ros`` driven by a TEB-like cmd_vel stream from another
+rospy process (a roscore of the test's own; marker ``sil``).
+
+The stream is a circle of radius 1 m in TEB's steering-angle convention
+(``_cmd_angle_instead_rotvel:=true``). The node's /odom must follow the plant's true pose
+(/sil/true_pose, stamped on the same clock) within 10 mm RMSE, /diagnostics must report the
+supervisor's mode, and when the stream stops the robot must stop once ``~cmd_timeout_s`` has
+passed. The drive is short (about 1.6 m): dead reckoning drifts with the distance travelled (the
+steering zero homed from the potentiometer is good to about its ADC step, 1/217 rad, and a
+steering bias turns into a heading error growing with the travel), ~20 mm over 3.7 m on this
+SIL plant.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from conftest import SYSTEM_PYTHON
+
+from jetson.ros.ros_settings import RosConfig
+from jetson.runtime.robot_config import load_robot_config
+from tests.support.paths import REPO, repo_env
+
+pytestmark = pytest.mark.sil
+SPEED, RADIUS = 0.4, 1.0  # m/s, m
+DRIVE_S, AFTER_S = 4.5, 2.0
+RMSE_BOUND_M = 0.010
+BRAKE_S = 0.5  # after the reference stops: the robot at rest within this (measured ~0.1 s)
+STILL = 0.05  # m/s
+
+
+def rmse_against_truth(odom: np.ndarray, truth: np.ndarray, t0: float, t1: float) -> float:
+    """Position RMSE of /odom, interpolated at the true pose's stamps in [t0, t1]."""
+    t = truth[(truth[:, 0] >= max(t0, odom[0, 0])) & (truth[:, 0] <= min(t1, odom[-1, 0]))]
+    assert len(t) >= 20, f"only {len(t)} true poses overlap the odometry"
+    ex = np.interp(t[:, 0], odom[:, 0], odom[:, 1]) - t[:, 1]
+    ey = np.interp(t[:, 0], odom[:, 0], odom[:, 2]) - t[:, 2]
+    return float(np.sqrt(np.mean(ex ** 2 + ey ** 2)))
+
+
+@pytest.mark.timeout(120)
+def test_sil_ros_follows_a_teb_circle_reports_its_mode_and_stops_on_a_cmd_vel_timeout(roscore, tmp_path):
+    L = load_robot_config().robot.L
+    timeout_s = RosConfig().cmd_timeout_s
+    env = roscore.env(repo_env())
+    sil = subprocess.Popen([sys.executable, "-m", "jetson.cli", "sil", "--ros", "--no-telemetry", "--quiet",
+                            "--no-plots", "--duration", "0", "--json", "--out", str(tmp_path / "run"),
+                            "_cmd_angle_instead_rotvel:=true"], env=env, stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True)
+    probe_out = tmp_path / "probe.json"
+    try:
+        probe = subprocess.run([SYSTEM_PYTHON, str(REPO / "tests" / "ros" / "ros_probe.py"), "--speed", str(SPEED),
+                                "--steer", str(math.atan(L / RADIUS)), "--drive", str(DRIVE_S), "--after",
+                                str(AFTER_S), "--out", str(probe_out)], env=roscore.env(), capture_output=True,
+                               text=True, timeout=60)
+        assert probe.returncode == 0, probe.stderr
+    finally:
+        if sil.poll() is None:
+            sil.send_signal(signal.SIGTERM)  # ends the run like Ctrl-C: motors stopped, summary
+        out, err = sil.communicate(timeout=30)
+    assert sil.returncode == 0, err
+    summary = json.loads(out)
+    got = json.loads(probe_out.read_text())
+    start, stopped = got["started"], got["stopped"]
+    odom = np.array([r[:4] for r in got["odom"]])
+    truth = np.array(got["truth"])
+    assert {tuple(r[4:6]) for r in got["odom"]} == {("odom", "base_link")}  # REP-105 frames
+
+    # /odom follows the plant's true pose, while driving and after
+    rmse = rmse_against_truth(odom, truth, start, stopped + AFTER_S)
+    travel = float(np.sum(np.hypot(np.diff(truth[:, 1]), np.diff(truth[:, 2]))))
+    print(f"\n/odom vs true pose: RMSE {rmse * 1e3:.2f} mm over {travel:.2f} m travelled")
+    assert travel > 0.8 * SPEED * (DRIVE_S - 0.5)  # it drove the circle
+    assert rmse <= RMSE_BOUND_M
+    # on the circle of the stream: centre (0, R), radius R (steering-angle convention honoured)
+    driving = truth[(truth[:, 0] > start + 2.0) & (truth[:, 0] < stopped)]
+    assert np.hypot(driving[:, 1], driving[:, 2] - RADIUS) == pytest.approx(RADIUS, abs=0.05)
+
+    # stopping cmd_vel stops the robot within the timeout (plus the braking)
+    v_after = odom[odom[:, 0] > stopped + timeout_s + BRAKE_S, 3]
+    assert len(v_after) > 10 and np.all(np.abs(v_after) < STILL), v_after
+    still_moving = odom[(odom[:, 0] > stopped) & (odom[:, 0] < stopped + 0.2), 3]
+    assert len(still_moving) and np.all(still_moving > 0.5 * SPEED)  # the timeout stopped it, nothing earlier
+
+    # /diagnostics reports the mode: armed and following while driving, a timed-out reference after
+    diags = [d for d in got["diagnostics"] if d["name"] == "clmr: runtime"]
+    during = [d for d in diags if start + 1.0 < d["t"] < stopped]
+    late = [d for d in diags if d["t"] > stopped + timeout_s + 0.5]
+    assert during and all(d["level"] == 0 and d["values"]["mode"] == "armed" for d in during)
+    assert late and all(d["level"] == 1 and d["values"]["reference"] == "ros_timeout" for d in late)
+    assert {"link_up", "reason", "period_error_us", "missed"} <= set(during[0]["values"])
+
+    assert summary["ros"]["accepted"] >= 0.8 * 10 * DRIVE_S and summary["ros"]["rejected"] == 0
+    assert summary["ros"]["timeouts"] >= 1 and summary["ros"]["publish_dropped"] == 0
