@@ -10,13 +10,15 @@ is an operator's arm request, so Commands carry ENABLE only after the safe start
 latched e-stop only once the MCU's answer to a RESET shows ESTOP clear. The supervisor's limits
 (``[supervisor]``: speed, steering angle and rate, battery, MCU faults) stop the motors as in a run.
 
-A background thread sends one Command per control period (``loop.rate_hz``) and reads every
-Feedback as it arrives (:class:`Sample`: host arrival time, the frame, the estimate). Duties are
-fractions of full scale; any above the cap given at creation is refused (:class:`DutyRefused`),
-never clipped. Any stop (e-stop, watchdog, trip, disarm) forgets the duty set point: motion
-resumes only on a new :meth:`Session.set_duty`. Leaving the ``with`` block (normally, by an
-exception or Ctrl-C) sends zero commands and closes the port; a dead host process leaves the
-Mega's watchdog to stop the motors.
+A background thread (scheduled as ``[loop]`` says: ``realtime_priority``, ``cpu``) sends one
+Command per control period (``loop.rate_hz``) and reads every Feedback as it arrives
+(:class:`Sample`: host arrival time, the frame, the estimate). Duties are fractions of full scale,
+positive forward and left per robot.toml's ``invert`` keys (the estimate reads the encoders the
+same way; :attr:`Sample.feedback` stays raw); any above the cap given at creation is refused
+(:class:`DutyRefused`), never clipped. Any stop (e-stop, watchdog, trip, disarm) forgets the duty
+set point: motion resumes only on a new :meth:`Session.set_duty`. Leaving the ``with`` block
+(normally, by an exception or Ctrl-C) sends zero commands and closes the port; a dead host
+process leaves the Mega's watchdog to stop the motors.
 """
 
 from __future__ import annotations
@@ -29,7 +31,8 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
-from jetson.runtime.actuation import to_wire
+from jetson.realtime import realtime
+from jetson.runtime.actuation import wire_duties
 from jetson.runtime.assembly import assemble
 from jetson.runtime.clock import FixedRateClock, now_ns
 from jetson.runtime.echoes import CommandEchoes
@@ -172,12 +175,13 @@ class Session:
     # -- what the tools ask --------------------------------------------------------------------------
 
     def set_duty(self, drive: float, steer: float) -> None:
-        """The duties (fractions of full scale, sign = direction) while armed; DutyRefused above the cap."""
+        """The duties while armed: fractions of full scale, positive = forward / left (a motor with
+        ``[motors.<channel>] invert`` gets the other sign on the wire); DutyRefused above the cap."""
         for name, d in (("drive", drive), ("steer", steer)):
             if not (isinstance(d, (int, float)) and math.isfinite(d)) or abs(d) > self.max_duty + 1e-12:
                 raise DutyRefused(f"{name} duty {d!r} refused: this session's cap is +-{self.max_duty:g}")
         with self._cond:
-            self._duty = (to_wire(drive), to_wire(steer))
+            self._duty = wire_duties(drive, steer, self.cfg.motors)
 
     def stop(self) -> None:
         """Zero duty (still armed)."""
@@ -281,12 +285,16 @@ class Session:
     # -- the loop ------------------------------------------------------------------------------------
 
     def _serve(self) -> None:
+        loop = self.cfg.runtime.loop
         clock = FixedRateClock(self.rates.period_us * 1000, spin_ns=SPIN_NS)
         try:
-            while not self._stop.is_set():
-                self.link.await_bytes(clock.deadline(clock.index) - clock.spin_ns)
-                tick = clock.wait()
-                self._cycle(tick.wake_ns)
+            with realtime(loop.realtime_priority, loop.cpu) as problems:  # as clmr run: [loop] says
+                for problem in problems:
+                    self.log(f"session: realtime setup: {problem}")
+                while not self._stop.is_set():
+                    self.link.await_bytes(clock.deadline(clock.index) - clock.spin_ns)
+                    tick = clock.wait()
+                    self._cycle(tick.wake_ns)
         except BaseException as exc:  # noqa: BLE001 - reported to the caller's next call
             self.error = exc
         finally:

@@ -1,0 +1,327 @@
+"""The bench checks: each drives the robot on blocks through a :class:`~jetson.bringup.session.Session`
+and judges what it measured against a stated criterion (jetson/runtime/README.md, *Bench checklist
+and jog*, says what each does and how to read a failure).
+
+Order and purpose: ``link`` (handshake, configuration applied, feedback period), ``watchdog`` (the
+host goes silent: the MCU stops the motors within :data:`WATCHDOG_LIMIT_MS`), ``estop`` (the latch:
+plain Commands do not clear it, RESET does), ``signs`` (positive duty counts up, both channels),
+``speed`` (drive counts against the motor model of :mod:`jetson.motor` at the reported battery
+voltage), ``steering`` (the angle stops within ``robot.delta_max``), ``latency`` (Command ->
+Feedback over the whole bench run).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from jetson.bringup.bench_report import UNAVAILABLE, CheckResult, judged
+from jetson.bringup.session import Sample, Session, SessionError
+from jetson.motor import count_delta, drive_actuator, effective_duty
+from protocol import Capabilities, CommandFlags, FaultCode, Status
+from protocol.messages import DUTY_FULL_SCALE
+
+WATCHDOG_LIMIT_MS = 100.0  # issue 13: the motors stop at most this long after the host goes silent
+ESTOP_LIMIT_MS = 50.0  # an ESTOP Command is latched (seen in Feedback) within this
+LATENCY_P95_PERIODS = 1.5  # Command -> Feedback p95 within this many control periods
+LATENCY_WARMUP = 20  # echoes before the MCU clock sync has settled (not counted)
+FEEDBACK_PERIOD_TOL = 0.05  # the measured feedback period within 5 % of the configured one
+ENABLE, RESET = int(CommandFlags.ENABLE), int(CommandFlags.RESET)
+WATCHDOG_TRIPPED, ESTOP, ARMED = int(Status.WATCHDOG_TRIPPED), int(Status.ESTOP), int(Status.ARMED)
+HOST_SEEN_CONFIGURED = int(Status.HOST_SEEN | Status.CONFIGURED)
+
+
+@dataclass(frozen=True)
+class BenchSettings:
+    """The duties and tolerances of one bench run (the criteria are stated in each result)."""
+
+    duty: float = 0.3  # drive duty of the sign and speed checks
+    steer_duty: float = 0.15  # steering duty of the sign and sweep checks
+    pulse_s: float = 0.3  # one sign pulse
+    settle_s: float = 0.8  # the speed check's run-up (several mechanical time constants)
+    measure_s: float = 0.5  # the speed check's averaging window
+    speed_tol: float = 0.2  # measured speed within 20 % of the model's
+    steer_tol_deg: float = 1.0  # each end stop within this of robot.delta_max
+    sweep_timeout_s: float = 3.0
+    still_deg: float = 0.1  # the angle moved less than this over ``still_s``: it stopped
+    still_s: float = 0.15
+
+
+Check = Callable[[Session, BenchSettings], CheckResult]
+
+
+def failed(name: str, criterion: str, exc: SessionError) -> CheckResult:
+    """A check the session could not carry out (arming refused, a timeout): FAIL with the reason."""
+    return judged(name, False, "not completed", criterion, str(exc))
+
+
+def mcu_seconds(a: Sample, b: Sample) -> float:
+    """MCU time from sample ``a`` to ``b`` (s, across a wrap of the u32 clock)."""
+    return ((b.feedback.mcu_time_us - a.feedback.mcu_time_us) % (1 << 32)) * 1e-6
+
+
+def pulse(s: Session, drive: float, steer: float, seconds: float) -> list[Sample]:
+    """The samples of ``seconds`` at these duties, then zero duty; SessionError if disarmed meanwhile."""
+    s.set_duty(drive, steer)
+    got = s.collect(seconds)
+    s.stop()
+    if not s.armed:
+        sup = s.supervisor
+        raise SessionError(f"disarmed during the move (supervisor: {sup.mode.value}, {sup.reason})")
+    return got
+
+
+# -- link -------------------------------------------------------------------------------------------
+
+def check_link(s: Session, b: BenchSettings, up_s: float = math.nan) -> CheckResult:
+    crit = f"ConfigAck ok, HOST_SEEN and CONFIGURED, feedback period within {FEEDBACK_PERIOD_TOL:.0%}"
+    got = s.collect(0.3)
+    ack, peer = s.applied, s.peer
+    if len(got) < 2 or ack is None or peer is None:
+        return judged("link", False, f"{len(got)} feedbacks in 0.3 s", crit,
+                      "no steady feedback after the handshake")
+    period_us = mcu_seconds(got[0], got[-1]) / (len(got) - 1) * 1e6
+    want_us = s.rates.feedback_period_us
+    status = got[-1].status
+    problems = []
+    if ack.result != 0:
+        problems.append(f"ConfigAck result {ack.result} (1 clamped, 2 rejected, 3 busy): applied {ack}")
+    if status & HOST_SEEN_CONFIGURED != HOST_SEEN_CONFIGURED:
+        problems.append(f"status 0x{status:04x} lacks HOST_SEEN/CONFIGURED")
+    if abs(period_us - want_us) > FEEDBACK_PERIOD_TOL * want_us:
+        problems.append(f"feedback every {period_us:.0f} us, configured {want_us} us")
+    if status & ESTOP:
+        problems.append("the e-stop is latched at start (is the e-stop loop open?)")
+    fw = f"{peer.fw_major}.{peer.fw_minor}.{peer.fw_patch}"
+    figure = (f"up in {up_s * 1e3:.0f} ms, firmware {fw}, watchdog {ack.watchdog_ms} ms, "
+              f"feedback every {period_us / 1e3:.2f} ms")
+    return judged("link", not problems, figure, crit, "; ".join(problems), up_ms=up_s * 1e3, firmware=fw,
+                  watchdog_ms=ack.watchdog_ms, feedback_period_us=period_us, status=status)
+
+
+# -- watchdog ---------------------------------------------------------------------------------------
+
+def check_watchdog(s: Session, b: BenchSettings) -> CheckResult:
+    crit = f"WATCHDOG_TRIPPED, disarmed, <= {WATCHDOG_LIMIT_MS:g} ms after the last Command"
+    try:
+        s.arm()
+        s.set_duty(b.duty / 2, 0.0)  # something to stop
+        s.collect(0.2)
+        with s.silent():
+            s.collect(1.5 * s.rates.period_us * 1e-6)  # a Command already on its way goes out first
+            last = s.last_command_ns
+            tripped = s.wait(lambda x: x.status & WATCHDOG_TRIPPED, 1.0, "WATCHDOG_TRIPPED in a Feedback",
+                             since=0)
+        if tripped.host_ns < last:
+            raise SessionError("WATCHDOG_TRIPPED before the host went silent")
+    except SessionError as exc:
+        return failed("watchdog", crit, exc)
+    ms = (tripped.host_ns - last) * 1e-6
+    mcu_ms = [f.detail * 1e-3 for t, f in s.faults if f.code == FaultCode.WATCHDOG and t >= last]
+    disarmed = not tripped.status & ARMED
+    mcu = f" (MCU: {mcu_ms[0]:.1f} ms since the last Command it took)" if mcu_ms else ""
+    applied = s.applied.watchdog_ms if s.applied is not None else None
+    return judged("watchdog", disarmed and ms <= WATCHDOG_LIMIT_MS, f"stop seen {ms:.1f} ms after the last "
+                  f"Command{mcu}, watchdog {applied} ms", crit,
+                  "" if disarmed else "ARMED with WATCHDOG_TRIPPED", stop_ms=ms,
+                  mcu_ms=mcu_ms[0] if mcu_ms else None, watchdog_ms=applied)
+
+
+# -- e-stop -----------------------------------------------------------------------------------------
+
+def check_estop(s: Session, b: BenchSettings) -> CheckResult:
+    crit = (f"ESTOP latched <= {ESTOP_LIMIT_MS:g} ms, stays latched under Commands without RESET (ENABLE "
+            "too), cleared by RESET")
+    try:
+        s.arm()
+        n = len(s.sent)
+        s.estop()
+        latched = s.wait(lambda x: x.status & ESTOP, 1.0, "ESTOP in a Feedback")
+        first = next(c for c in s.sent[n:] if c.flags & int(CommandFlags.ESTOP))
+        held = []
+        for flags in (0, ENABLE, 0):  # plain Commands, ENABLE among them: none may clear it or arm
+            with s.manual(flags):
+                held += s.collect(0.1)
+        cleared_at = s.mark()
+        s.arm()  # RESET, then the safe start
+        cleared = s.wait(lambda x: not x.status & ESTOP, 0.0, "ESTOP clear after RESET", since=cleared_at)
+    except SessionError as exc:
+        return failed("estop", crit, exc)
+    ms = (latched.host_ns - first.host_ns) * 1e-6
+    kept = bool(held) and all(x.status & ESTOP and not x.status & ARMED for x in held)
+    reset_first = any(c.flags & RESET for c in s.sent if first.host_ns <= c.host_ns <= cleared.host_ns)
+    problems = ([f"latched after {ms:.1f} ms"] if ms > ESTOP_LIMIT_MS else []) + \
+        ([] if kept else ["a Command without RESET cleared the latch or armed the MCU"]) + \
+        ([] if reset_first else ["cleared without a RESET"])
+    wired = bool(s.peer and s.peer.capabilities & Capabilities.ESTOP_INPUT)
+    note = "hardware input " + ("reported (open the loop by hand to see it latch)" if wired
+                                else "not reported")
+    return judged("estop", not problems, f"latched {ms:.1f} ms after ESTOP; held under {len(held)} "
+                  f"feedbacks of plain Commands; RESET cleared it; {note}", crit, "; ".join(problems),
+                  latch_ms=ms, held_feedbacks=len(held), input_wired=wired)
+
+
+# -- signs ------------------------------------------------------------------------------------------
+
+def _travel(s: Session, samples: list[Sample], channel: str) -> int:
+    """Counts travelled from the first sample to the last, signed as robot.toml's ``[encoders.<channel>]
+    invert`` reads them (the estimator's sign)."""
+    if len(samples) < 2:
+        return 0
+    a, z = samples[0].feedback, samples[-1].feedback
+    encoder = s.estimator.drive if channel == "drive" else s.estimator.steer
+    raw = count_delta(getattr(z, f"{channel}_count"), getattr(a, f"{channel}_count"))
+    return -raw if encoder.invert else raw
+
+
+def sign_verdict(moves: list[tuple[float, int]]) -> str:
+    """'' if every move that counted went the duty's way and both directions counted; else what is wrong
+    (``moves``: (duty, counts travelled) pairs)."""
+    counted = [(d, n) for d, n in moves if n != 0]
+    if not counted:
+        return "not counting (encoder unplugged, or the motor does not turn)"
+    if all((d > 0) != (n > 0) for d, n in counted):
+        return "counts the wrong way (motor or encoder reversed, or A/B swapped)"
+    if any((d > 0) != (n > 0) for d, n in counted):
+        return "counts both ways under one duty sign (a noisy or slipping encoder)"
+    if len({d > 0 for d, _ in counted}) < 2:
+        return "counted in one direction only (at an end stop?)"
+    return ""
+
+
+def check_signs(s: Session, b: BenchSettings) -> CheckResult:
+    crit = "positive duty counts up, negative down, on the drive and the steering (with the invert keys)"
+    try:
+        s.arm()
+        drive = [(d, _travel(s, pulse(s, d, 0.0, b.pulse_s), "drive")) for d in (b.duty, -b.duty)]
+        s.collect(0.3)  # let the wheel run down
+        steer = [(d, _travel(s, pulse(s, 0.0, d, b.pulse_s / 2), "steer"))
+                 for d in (b.steer_duty, -b.steer_duty, -b.steer_duty, b.steer_duty)]
+    except SessionError as exc:
+        return failed("signs", crit, exc)
+    verdicts = (("drive", sign_verdict(drive)), ("steer", sign_verdict(steer)))
+    why = [f"{name}: {v}" for name, v in verdicts if v]
+    figure = (f"drive {' / '.join(f'{d:+.2f} -> {n:+d}' for d, n in drive)} counts; "
+              f"steer {' / '.join(f'{d:+.2f} -> {n:+d}' for d, n in steer)} counts")
+    return judged("signs", not why, figure, crit, "; ".join(why), drive=drive, steer=steer)
+
+
+# -- encoder counts vs commanded speed --------------------------------------------------------------
+
+def model_speed(s: Session, duty: float, battery_v: float) -> float:
+    """The motor model's steady no-load drive speed (m/s) at ``duty`` (as the wire carries it) on
+    ``battery_v``: back-EMF equals the effective voltage (jetson.motor; friction left out)."""
+    act = drive_actuator(s.cfg.motors)
+    wire = round(duty * DUTY_FULL_SCALE) / DUTY_FULL_SCALE
+    return effective_duty(wire, act.motor) * battery_v / act.back_emf(1.0)
+
+
+def check_speed(s: Session, b: BenchSettings) -> CheckResult:
+    crit = f"within {b.speed_tol:.0%} of the motor model's no-load speed at the reported battery voltage"
+    try:
+        s.arm()
+        s.set_duty(b.duty, 0.0)
+        s.collect(b.settle_s)
+        window = pulse(s, b.duty, 0.0, b.measure_s)
+    except SessionError as exc:
+        return failed("speed", crit, exc)
+    volts = [x.state.battery_v for x in window if x.state.battery_v > 0]
+    if len(window) < 2:
+        return judged("speed", False, f"{len(window)} feedbacks", crit, "no feedback while driving")
+    v = _travel(s, window, "drive") / s.estimator.drive.counts_per_unit / mcu_seconds(window[0], window[-1])
+    if not volts:
+        return CheckResult("speed", UNAVAILABLE, f"measured {v:.3f} m/s at duty {b.duty:g}", crit,
+                           "the MCU reports no battery voltage (battery_mv = 0): the model needs it; "
+                           "wire the battery sense")
+    vb = float(np.mean(volts))
+    want = model_speed(s, b.duty, vb)
+    err = (v - want) / want
+    return judged("speed", abs(err) <= b.speed_tol, f"{v:.3f} m/s vs model {want:.3f} m/s ({err:+.1%}) at "
+                  f"duty {b.duty:g}, {vb:.2f} V", crit, "" if abs(err) <= b.speed_tol else
+                  "check [motors] (gear_ratio, wheel_radius_m, torque_constant) and [encoders] cpr: "
+                  "clmr calibrate motors / encoders", speed=v, model=want, battery_v=vb, error=err)
+
+
+# -- steering limits --------------------------------------------------------------------------------
+
+def sweep(s: Session, duty: float, b: BenchSettings) -> float:
+    """Steer at ``duty`` until the angle stops; the angle there (rad). SessionError after the timeout."""
+    s.set_duty(0.0, duty)
+    window = max(2, round(b.still_s * 1e6 / s.rates.period_us))
+    start = s.mark()
+    try:
+        while True:
+            got = s.samples[start:]
+            if len(got) > 2 * window:
+                recent = [x.state.delta for x in got[-window:]]
+                if max(recent) - min(recent) < math.radians(b.still_deg):
+                    return got[-1].state.delta
+            if mcu_seconds(got[0], got[-1]) > b.sweep_timeout_s if len(got) > 1 else False:
+                raise SessionError(f"the steering did not stop within {b.sweep_timeout_s:g} s")
+            s.collect(0.02)
+            if not s.armed:
+                sup = s.supervisor
+                raise SessionError(f"disarmed while steering (supervisor: {sup.mode.value}, {sup.reason})")
+    finally:
+        s.stop()
+
+
+def steer_to(s: Session, target: float, b: BenchSettings, timeout_s: float = 2.0) -> float:
+    """Proportional steering to ``target`` (rad) at most at the sweep's duty; the angle reached."""
+    dead = s.cfg.motors.steer.dead_band
+    end = s.mark() + round(timeout_s * 1e6 / s.rates.period_us)
+    while s.mark() < end:
+        err = target - s.latest.state.delta
+        if abs(err) < math.radians(0.5):
+            break
+        s.set_duty(0.0, math.copysign(min(b.steer_duty, dead + 0.5 * abs(err)), err))
+        s.collect(s.rates.period_us * 1e-6)
+    s.stop()
+    return s.latest.state.delta
+
+
+def check_steering(s: Session, b: BenchSettings) -> CheckResult:
+    limit = s.cfg.robot.delta_max
+    tol = math.radians(b.steer_tol_deg)
+    crit = f"each end stop within {b.steer_tol_deg:g} deg of robot.delta_max = {math.degrees(limit):g} deg"
+    try:
+        s.arm()
+        left = sweep(s, b.steer_duty, b)
+        right = sweep(s, -b.steer_duty, b)
+        centre = steer_to(s, 0.0, b)
+    except SessionError as exc:
+        return failed("steering", crit, exc)
+    off = [name for name, a in (("left", left), ("right", -right)) if abs(a - limit) > tol]
+    deg = math.degrees
+    figure = (f"stops at {deg(left):+.2f} / {deg(right):+.2f} deg (limit +-{deg(limit):g}), "
+              f"centred at {deg(centre):+.2f} deg")
+    why = "" if not off else (f"the {' and '.join(off)} stop is off the configured limit: check "
+                              "robot.delta_max_deg, the steering encoder's cpr and its zero "
+                              "(clmr calibrate steering)")
+    return judged("steering", not off, figure, crit, why, left_deg=deg(left), right_deg=deg(right),
+                  centre_deg=deg(centre))
+
+
+# -- latency ----------------------------------------------------------------------------------------
+
+def check_latency(s: Session, b: BenchSettings) -> CheckResult:
+    period_ms = s.rates.period_us * 1e-3
+    limit = LATENCY_P95_PERIODS * period_ms
+    crit = f"p95 <= {LATENCY_P95_PERIODS:g} control periods ({limit:g} ms)"
+    lat = np.asarray(s.latency_us[LATENCY_WARMUP:]) * 1e-3
+    if len(lat) < 10:
+        return judged("latency", False, f"{len(lat)} echoes", crit, "too few Commands echoed in Feedback")
+    med, p95 = float(np.median(lat)), float(np.percentile(lat, 95))
+    return judged("latency", p95 <= limit, f"median {med:.2f} ms, p95 {p95:.2f} ms over {len(lat)} Commands",
+                  crit, "" if p95 <= limit else "the link or the MCU's loop is slow: a USB hub, another "
+                  "process on the port, a busy host", median_ms=med, p95_ms=p95, n=len(lat))
+
+
+CHECKS: dict[str, Check] = {
+    "watchdog": check_watchdog, "estop": check_estop, "signs": check_signs, "speed": check_speed,
+    "steering": check_steering, "latency": check_latency,
+}  # after "link", in this order
+NAMES = ("link", *CHECKS)

@@ -1,0 +1,129 @@
+"""``clmr bench``: the bring-up checklist, on blocks, against a Mega (or a stand-in behind a port).
+
+    clmr bench --port /dev/ttyACM0 --config robot.toml         # wheels lifted, e-stop loop closed
+
+Runs the checks of :mod:`jetson.bringup.bench_checks` in order through one
+:class:`~jetson.bringup.session.Session` (duties capped by ``--max-duty``, the Mega's watchdog at
+``--watchdog-ms``), prints one line per check (PASS / FAIL / UNAVAILABLE, the figure, the
+criterion) and writes ``bench.md`` and ``bench.json`` to the run folder (``--out``, default
+``runs/<UTC time>-bench``). ``--json`` prints the report as one JSON object on stdout. Exit status
+0 only when every check passed; 1 otherwise; 2 for a bad configuration or option.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from jetson.bringup.bench_checks import CHECKS, NAMES, BenchSettings, check_link
+from jetson.bringup.bench_report import UNAVAILABLE, CheckResult, Report, judged
+from jetson.bringup.session import START_TIMEOUT_S, Session, SessionError
+from jetson.config import ConfigError
+from jetson.runtime.robot_config import RobotConfig, load_robot_config
+from jetson.runtime.run_command import run_folder
+
+BENCH_WATCHDOG_MS = 50  # leaves one feedback period and the link's delay inside the 100 ms criterion
+DEFAULT_MAX_DUTY = 0.4
+EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
+
+
+def _terminate(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt  # a SIGTERM ends the bench like Ctrl-C: the session stops the motors
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--port", required=True, metavar="URL",
+                        help="the Mega's port or any pyserial URL (e.g. /dev/ttyACM0, a SIL device's pty)")
+    parser.add_argument("--config", type=Path, default=None,
+                        help="robot.toml (default: the packaged jetson/robot.toml)")
+    parser.add_argument("--out", type=Path, default=None, help="run folder (default: runs/<UTC time>-bench)")
+    parser.add_argument("--json", action="store_true", help="print the report as one JSON object on stdout")
+    parser.add_argument("--max-duty", type=float, default=DEFAULT_MAX_DUTY,
+                        help=f"hard cap on any duty sent (fraction, default {DEFAULT_MAX_DUTY:g})")
+    parser.add_argument("--duty", type=float, default=BenchSettings.duty,
+                        help=f"drive duty of the sign and speed checks (default {BenchSettings.duty:g})")
+    parser.add_argument("--steer-duty", type=float, default=BenchSettings.steer_duty,
+                        help="steering duty of the sign and sweep checks "
+                             f"(default {BenchSettings.steer_duty:g})")
+    parser.add_argument("--watchdog-ms", type=int, default=BENCH_WATCHDOG_MS,
+                        help=f"the Mega's command watchdog during the bench (default {BENCH_WATCHDOG_MS} ms)")
+    parser.add_argument("--connect-timeout", type=float, default=START_TIMEOUT_S, metavar="S",
+                        help=f"give up on the link after this long (default {START_TIMEOUT_S:g} s: a Mega "
+                             "boots about 1.5 s after its port opens)")
+    parser.add_argument("--checks", default=",".join(NAMES),
+                        help=f"comma-separated subset, in the fixed order (default: all: {','.join(NAMES)})")
+
+
+def selected(text: str) -> list[str]:
+    """The checks named in ``text`` (ValueError naming an unknown one)."""
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    unknown = sorted(set(names) - set(NAMES))
+    if unknown:
+        raise ValueError(f"unknown check(s) {', '.join(unknown)} (known: {', '.join(NAMES)})")
+    return [n for n in NAMES if n in names]
+
+
+def run_checks(port: str, cfg: RobotConfig, settings: BenchSettings, max_duty: float, names: list[str],
+               config_name: str, log: Callable[[str], None] = print,
+               connect_timeout_s: float = START_TIMEOUT_S) -> Report:
+    """The checklist against ``port``: a Report with one result per selected check."""
+    report = Report(port, config_name)
+    t0 = time.monotonic()
+    try:
+        session = Session(port, cfg, max_duty=max_duty, log=log).start(connect_timeout_s)
+    except SessionError as exc:
+        report.checks.append(judged("link", False, "no link", "handshake and a first Feedback", str(exc)))
+        report.checks += [CheckResult(n, UNAVAILABLE, "not run", "", "no link") for n in names if n != "link"]
+        return report
+    with session:
+        up_s = time.monotonic() - t0
+        peer, ack = session.peer, session.applied
+        if peer is not None:
+            report.mcu = {"firmware": f"{peer.fw_major}.{peer.fw_minor}.{peer.fw_patch}",
+                          "build_id": f"0x{peer.build_id:08x}", "capabilities": f"0x{peer.capabilities:02x}",
+                          "watchdog_ms": ack.watchdog_ms if ack else None}
+        if "link" in names:
+            report.checks.append(check_link(session, settings, up_s))
+        for name in names:
+            if name in CHECKS:
+                log(f"bench: {name} ...")
+                session.disarm()
+                report.checks.append(CHECKS[name](session, settings))
+    return report
+
+
+def main(args: argparse.Namespace) -> int:
+    try:
+        names = selected(args.checks)
+        cfg = load_robot_config(args.config, overrides={"link": {"watchdog_ms": args.watchdog_ms}})
+        settings = BenchSettings(duty=args.duty, steer_duty=args.steer_duty)
+        for what, d in (("--duty", args.duty), ("--steer-duty", args.steer_duty)):
+            if not 0 < d <= args.max_duty <= 1:
+                raise ValueError(f"{what} {d:g} must be in (0, --max-duty = {args.max_duty:g}], "
+                                 "--max-duty <= 1")
+    except (ConfigError, ValueError) as exc:
+        print(f"clmr bench: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    info = sys.stderr if args.json else sys.stdout
+    print(f"clmr bench: {args.port}: on blocks (wheels lifted), duties capped at {args.max_duty:g}; "
+          f"checks: {', '.join(names)}", file=info, flush=True)
+    previous = signal.signal(signal.SIGTERM, _terminate)  # stopped like Ctrl-C: zero commands first
+    try:
+        report = run_checks(args.port, cfg, settings, args.max_duty, names, str(args.config or "packaged"),
+                            log=lambda m: print(m, file=sys.stderr, flush=True),
+                            connect_timeout_s=args.connect_timeout)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    folder = run_folder(args.out, "bench")
+    md, js = report.write(folder)
+    if args.json:
+        print(json.dumps({**report.as_dict(), "run_folder": str(folder)}))
+    else:
+        print(report.text(), file=info)
+        print(f"report: {md} and {js.name}", file=info)
+    return EXIT_OK if report.passed else EXIT_FAILED

@@ -1,0 +1,110 @@
+"""``clmr bench`` end to end over a real pty (marker ``sil``): the whole checklist passes against the
+SIL device; a stand-in whose motor, steering range or link differ from what robot.toml says fails
+exactly the checks that should see it; no link is one FAIL and the rest reported as not possible."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from jetson.bringup.bench_checks import NAMES, WATCHDOG_LIMIT_MS
+from jetson.config_doc import toml_value
+from sim.device import device_config, start_device
+from sim.sil import SIL_RT_PRIORITY, sil_overrides
+from tests.support.paths import repo_env
+
+pytestmark = [pytest.mark.sil, pytest.mark.timeout(90)]
+
+
+def stand_in(doc: dict | None = None):
+    """A SIL device in its own process for robot.toml-shaped ``doc``, scheduled as ``clmr sil`` does."""
+    sched = {"scheduling": {"realtime_priority": SIL_RT_PRIORITY}}
+    doc = dict(doc or {})
+    doc["device"] = {**doc.get("device", {}), **sched}
+    return start_device(device_config(doc), process=True)
+
+
+def robot_toml(path: Path, tables: dict[str, dict]) -> Path:
+    """A robot.toml with the SIL loop scheduling (one step above the device) and ``tables``."""
+    tables = {**sil_overrides(SIL_RT_PRIORITY), **tables}
+    path.write_text("".join(f"[{name}]\n" + "".join(f"{k} = {toml_value(v)}\n" for k, v in keys.items())
+                            for name, keys in tables.items()))
+    return path
+
+
+def clmr_bench(port: str, out: Path, *args: str,
+               tables: dict[str, dict] | None = None) -> tuple[int, dict, str]:
+    """Run ``clmr bench --json`` with a robot.toml of ``tables``; (exit status, its report, its stderr)."""
+    config = robot_toml(out.parent / "robot.toml", tables or {})
+    cmd = [sys.executable, "-m", "jetson.cli", "bench", "--port", port, "--out", str(out), "--json",
+           "--config", str(config), *args]
+    r = subprocess.run(cmd, env=repo_env(), capture_output=True, text=True, timeout=80,
+                       stdin=subprocess.DEVNULL)
+    assert r.stdout.strip(), r.stderr[-3000:]
+    return r.returncode, json.loads(r.stdout), r.stderr
+
+
+def statuses(report: dict) -> dict[str, str]:
+    return {c["name"]: c["status"] for c in report["checks"]}
+
+
+def lines(report: dict) -> str:
+    """The report's lines (an assertion's message)."""
+    return "\n".join(f"{c['status']} {c['name']}: {c['figure']} ({c['detail']})" for c in report["checks"])
+
+
+def test_the_whole_checklist_passes_against_the_sil_device(tmp_path):
+    dev = stand_in()
+    try:
+        code, report, err = clmr_bench(dev.port, tmp_path / "run")
+    finally:
+        dev.stop()
+    assert statuses(report) == dict.fromkeys(NAMES, "PASS"), lines(report) + err[-2000:]
+    assert code == 0 and report["passed"]
+    by = {c["name"]: c["values"] for c in report["checks"]}
+    assert 50 <= by["watchdog"]["stop_ms"] <= WATCHDOG_LIMIT_MS  # the 50 ms watchdog, then the next feedback
+    assert by["steering"]["left_deg"] == pytest.approx(45, abs=1) and by["steering"]["right_deg"] < -44
+    md = (tmp_path / "run" / "bench.md").read_text()
+    assert all(f"| {name} | **PASS** |" in md for name in NAMES)
+    assert json.loads((tmp_path / "run" / "bench.json").read_text())["checks"] == report["checks"]
+
+
+def test_a_robot_unlike_its_config_fails_exactly_the_checks_that_see_it(tmp_path):
+    # the stand-in's drive motor is slower per volt (a stronger magnet: 0.03 N m/A against the
+    # config's 0.0185) and its steering stops at 35 deg (the config says 45); the config calls the
+    # steering motor reversed, and it is not
+    dev = stand_in({"robot": {"delta_max_deg": 35.0}, "motors": {"drive": {"torque_constant": 0.03}}})
+    try:
+        code, report, err = clmr_bench(dev.port, tmp_path / "run", tables={"motors.steer": {"invert": True}})
+    finally:
+        dev.stop()
+    want = dict.fromkeys(NAMES, "PASS") | {"signs": "FAIL", "speed": "FAIL", "steering": "FAIL"}
+    assert statuses(report) == want, lines(report) + err[-2000:]
+    assert code == 1 and not report["passed"]
+    by = {c["name"]: c for c in report["checks"]}
+    assert "steer: counts the wrong way" in by["signs"]["detail"] and "drive" not in by["signs"]["detail"]
+    assert by["speed"]["values"]["error"] < -0.3  # 0.0185 / 0.03: 38 % slower than the model
+    assert by["steering"]["values"]["right_deg"] == pytest.approx(35, abs=1)  # negative duty: to the left
+
+
+def test_a_slow_link_fails_the_watchdog_and_latency_checks(tmp_path):
+    dev = stand_in({"device": {"faults": {"latency_ms": 30.0}}})
+    try:
+        code, report, err = clmr_bench(dev.port, tmp_path / "run", "--checks", "link,watchdog,latency")
+    finally:
+        dev.stop()
+    assert statuses(report) == {"link": "PASS", "watchdog": "FAIL", "latency": "FAIL"}, lines(report)
+    assert code == 1
+    by = {c["name"]: c["values"] for c in report["checks"]}
+    assert by["watchdog"]["stop_ms"] > WATCHDOG_LIMIT_MS and by["latency"]["p95_ms"] > 30
+
+
+def test_no_link_is_one_failure_and_the_rest_reported_as_not_possible(tmp_path):
+    code, report, _ = clmr_bench(str(tmp_path / "no-such-port"), tmp_path / "run", "--connect-timeout", "0.5")
+    assert code == 1
+    assert statuses(report) == {"link": "FAIL", **dict.fromkeys(NAMES[1:], "UNAVAILABLE")}
+    assert "no-such-port" in report["checks"][0]["detail"]
