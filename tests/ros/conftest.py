@@ -26,7 +26,8 @@ class Roscore:
 
     def env(self, base: dict[str, str] | None = None) -> dict[str, str]:
         """``base`` (default: this process's environment) pointing at this master."""
-        return dict(base if base is not None else os.environ, ROS_MASTER_URI=self.uri, ROS_HOME=str(self.home))
+        env = dict(base if base is not None else os.environ)
+        return dict(env, ROS_MASTER_URI=self.uri, ROS_HOME=str(self.home))
 
     def online(self) -> bool:
         try:

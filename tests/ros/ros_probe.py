@@ -51,8 +51,9 @@ def main() -> None:
     def on_diag(m: DiagnosticArray) -> None:
         with lock:
             for s in m.status:
+                values = {kv.key: kv.value for kv in s.values}
                 got["diagnostics"].append({"t": time.time(), "level": int(s.level), "name": s.name,
-                                           "message": s.message, "values": {kv.key: kv.value for kv in s.values}})
+                                           "message": s.message, "values": values})
 
     rospy.Subscriber("/odom", Odometry, on_odom, queue_size=100)
     rospy.Subscriber("/sil/true_pose", PoseStamped, on_truth, queue_size=100)

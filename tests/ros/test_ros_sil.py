@@ -33,6 +33,7 @@ DRIVE_S, AFTER_S = 4.5, 2.0
 RMSE_BOUND_M = 0.010
 BRAKE_S = 0.5  # after the reference stops: the robot at rest within this (measured ~0.1 s)
 STILL = 0.05  # m/s
+PROBE = REPO / "tests" / "ros" / "ros_probe.py"
 
 
 def rmse_against_truth(odom: np.ndarray, truth: np.ndarray, t0: float, t1: float) -> float:
@@ -55,10 +56,9 @@ def test_sil_ros_follows_a_teb_circle_reports_its_mode_and_stops_on_a_cmd_vel_ti
                            stderr=subprocess.PIPE, text=True)
     probe_out = tmp_path / "probe.json"
     try:
-        probe = subprocess.run([SYSTEM_PYTHON, str(REPO / "tests" / "ros" / "ros_probe.py"), "--speed", str(SPEED),
-                                "--steer", str(math.atan(L / RADIUS)), "--drive", str(DRIVE_S), "--after",
-                                str(AFTER_S), "--out", str(probe_out)], env=roscore.env(), capture_output=True,
-                               text=True, timeout=60)
+        stream = ["--speed", SPEED, "--steer", math.atan(L / RADIUS), "--drive", DRIVE_S, "--after", AFTER_S]
+        probe = subprocess.run([SYSTEM_PYTHON, str(PROBE), *map(str, stream), "--out", str(probe_out)],
+                               env=roscore.env(), capture_output=True, text=True, timeout=60)
         assert probe.returncode == 0, probe.stderr
     finally:
         if sil.poll() is None:

@@ -1,0 +1,113 @@
+"""The UDP input both ways: odometry and status back to the sender (or a configured address) at the
+configured rate, AckermannDrive field names, rejections counted per reason in the summary."""
+
+from __future__ import annotations
+
+import json
+import socket
+import time
+
+import pytest
+from test_arming import PERIOD_NS, cycles, make_runtime
+
+from jetson.config import ConfigError
+from jetson.runtime.summary import format_summary
+from jetson.runtime.udp_reference import reply_address
+
+pytestmark = pytest.mark.timeout(30)
+
+
+@pytest.fixture
+def client():
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    s.settimeout(0.0)
+    yield s
+    s.close()
+
+
+def send(sock, rt, obj) -> None:
+    sock.sendto(obj if isinstance(obj, bytes) else json.dumps(obj).encode(), rt.udp.address)
+    time.sleep(0.01)  # delivered before the next cycle reads it
+
+
+def replies(sock) -> list[dict]:
+    out = []
+    while True:
+        try:
+            out.append(json.loads(sock.recv(4096)))
+        except BlockingIOError:
+            return out
+
+
+def test_the_sender_gets_odometry_and_status_at_the_reply_rate(client):
+    rt, mcu = make_runtime(arm=False, reference={"source": "udp", "udp_port": 0, "udp_reply_hz": 20.0})
+    try:
+        cycles(rt, 20)
+        assert replies(client) == []  # nobody to answer yet
+        send(client, rt, {"arm": True})
+        cycles(rt, 100)  # 1 s of cycles at 100 Hz
+        got = replies(client)
+        assert 18 <= len(got) <= 21  # 20 Hz of run time
+        last = got[-1]
+        assert last["status"]["mode"] == "armed" and last["status"]["link_up"] is True
+        assert last["status"]["accepted"] == 1 and last["status"]["rejected"] == 0
+        assert {"x", "y", "theta", "v", "yaw_rate", "delta", "omega", "t", "travel"} <= set(last["odom"])
+        assert {"period_error_us", "compute_us", "missed", "reason", "reference"} <= set(last["status"])
+        assert got[0]["status"]["mode"] in ("idle", "starting")
+        assert last["status"]["reference"] == "udp_timeout"  # armed, no motion command: a stop
+    finally:
+        rt.udp.close()
+
+
+def test_replies_go_to_the_configured_address_without_a_datagram_first(client):
+    to = f"127.0.0.1:{client.getsockname()[1]}"
+    rt, _ = make_runtime(reference={"source": "udp", "udp_port": 0, "udp_reply_hz": 50.0, "udp_reply_to": to})
+    try:
+        cycles(rt, 50)
+        got = replies(client)
+        assert len(got) >= 20 and got[-1]["status"]["mode"] == "idle"
+        assert "odometry and status to 127.0.0.1" in rt.udp.describe()
+    finally:
+        rt.udp.close()
+
+
+def test_no_replies_at_rate_zero(client):
+    rt, _ = make_runtime(reference={"source": "udp", "udp_port": 0, "udp_reply_hz": 0.0})
+    try:
+        send(client, rt, {"v": 0.0, "delta": 0.0})
+        cycles(rt, 50)
+        assert replies(client) == [] and rt.udp.counters()["replies"] == 0
+    finally:
+        rt.udp.close()
+
+
+@pytest.mark.parametrize("text", ["127.0.0.1", ":80", "host:0", "host:port", "h:70000"])
+def test_a_malformed_reply_address_is_a_config_error(text):
+    with pytest.raises(ConfigError, match="udp_reply_to"):
+        reply_address(text)
+    assert reply_address("") is None and reply_address("::1:47801") == ("::1", 47801)
+
+
+def test_ackermann_names_drive_and_rejections_are_counted_per_reason_in_the_summary(client):
+    rt, mcu = make_runtime(arm=False, reference={"source": "udp", "udp_port": 0})
+    try:
+        send(client, rt, {"arm": True})
+        cycles(rt, 20)
+        send(client, rt, {"speed": 0.5, "steering_angle": 0.2})
+        cycles(rt, 2)
+        s = rt.estimator.state
+        _, r = rt._reference(s, 0 + rt.k * PERIOD_NS, 0.0)
+        assert r.v == pytest.approx(0.5) and r.omega > 0  # steering towards +0.2 rad
+        for bad in (b"\xff", b"{", b"[1]", b'{"speed": 0.5}', b'{"v": NaN, "delta": 0}', b'{"v": 1}'):
+            send(client, rt, bad)
+        cycles(rt, 2)
+        c = rt.udp.counters()
+        assert c["rejections"] == {"not_json": 2, "not_object": 1, "incomplete": 2, "nonfinite": 1}
+        assert c["accepted"] == 2 and c["rejected"] == 6
+        summary = rt._summary(0.5)
+        assert summary["udp"]["rejections"]["not_json"] == 2
+        assert "udp input: 2 accepted, 6 rejected (incomplete x2, nonfinite x1, not_json x2, not_object x1)" \
+            in format_summary(summary)
+    finally:
+        rt.udp.close()
