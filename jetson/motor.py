@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 from typing import Any, TypeVar, get_type_hints
 
 from jetson.config import bounded, from_mapping
+from jetson.ops import SCALAR
 
 T = TypeVar("T")
 
@@ -137,18 +138,23 @@ def load_encoders(table: Mapping[str, Any] | None) -> EncodersConfig:
 
 # --- H-bridge + DC motor ---------------------------------------------------------------------
 
-def effective_duty(duty: float, p: MotorParams) -> float:
-    """Fraction of V_bat across the motor for a commanded duty: saturation, then dead band."""
-    if not math.isfinite(duty):
-        return 0.0
-    d = min(max(duty, -p.max_duty), p.max_duty)
-    mag = abs(d) - p.dead_band
-    if mag <= 0.0:
-        return 0.0
-    return math.copysign(mag / (1.0 - p.dead_band), d)
+def effective_duty(duty: float, p: MotorParams, xp=SCALAR) -> float:
+    """Fraction of V_bat across the motor for a commanded duty: saturation, then dead band.
+    Floats, or arrays of runs with ``xp=ARRAY`` (:mod:`jetson.ops`); non-finite duty gives 0."""
+    if xp is SCALAR:
+        if not math.isfinite(duty):
+            return 0.0
+        d = min(max(duty, -p.max_duty), p.max_duty)
+        mag = abs(d) - p.dead_band
+        if mag <= 0.0:
+            return 0.0
+        return math.copysign(mag / (1.0 - p.dead_band), d)
+    d = xp.clip(xp.where(xp.isfinite(duty), duty, 0.0), -p.max_duty, p.max_duty)
+    mag = xp.abs(d) - p.dead_band
+    return xp.where(mag > 0.0, xp.copysign(mag / (1.0 - p.dead_band), d), 0.0)
 
 
-def duty_for_effective(u: float, p: MotorParams) -> float:
+def duty_for_effective(u: float, p: MotorParams, xp=SCALAR) -> float:
     """Inverse of :func:`effective_duty` (dead-band compensation), saturated to ``max_duty``.
 
     Departure from an exact inverse (a discrete-time necessity): for ``|u| < dead_band_ramp`` the
@@ -156,6 +162,14 @@ def duty_for_effective(u: float, p: MotorParams) -> float:
     alternating sign (a controller holding still) give tiny duties instead of +-dead_band flips.
     Inside the ramp the motor delivers less than asked (nothing below ~the dead band's share of it).
     """
+    if xp is not SCALAR:  # arrays of runs: the same formula elementwise
+        u = xp.where(xp.isfinite(u), u, 0.0)
+        mag = xp.minimum(xp.abs(u), 1.0)
+        full = p.dead_band + (1.0 - p.dead_band) * mag
+        if p.dead_band_ramp > 0.0:
+            ramp = p.dead_band_ramp
+            full = xp.where(mag < ramp, mag / ramp * (p.dead_band + (1.0 - p.dead_band) * ramp), full)
+        return xp.where(u == 0.0, 0.0, xp.copysign(xp.minimum(full, p.max_duty), u))
     if not math.isfinite(u) or u == 0.0:
         return 0.0
     mag = min(abs(u), 1.0)
@@ -199,25 +213,34 @@ class Actuator:
         """Forward model: generalised force (N drive, N m steer) delivered at the output."""
         return self.force_per_amp * self.current(duty, rate, v_bat, coast)
 
-    def linear(self, duty: float, v_bat: float, coast: bool = False) -> tuple[float, float, float]:
+    def linear(self, duty: float, v_bat: float, coast: bool = False, xp=SCALAR) -> tuple[float, float, float]:
         """The forward model at a held duty and battery as ``(a, b, lim)``:
         ``force(rate) = clamp(a - b rate, -lim, lim)`` (the same model as :meth:`force`, for a
-        plant that evaluates it at every integration stage)."""
-        if coast or not (math.isfinite(duty) and math.isfinite(v_bat)):
+        plant that evaluates it at every integration stage). ``xp=ARRAY``: arrays of runs (the
+        motor's constants may be arrays too); a non-finite duty or battery gives ``a = 0``."""
+        if xp is SCALAR and (coast or not (math.isfinite(duty) and math.isfinite(v_bat))):
             return 0.0, 0.0, 0.0
         g = self.force_per_amp / self.motor.resistance_ohm
-        return (g * effective_duty(duty, self.motor) * v_bat, g * self.motor.torque_constant * self.ratio,
+        a = g * effective_duty(duty, self.motor, xp) * v_bat
+        if xp is not SCALAR:
+            a = xp.where(xp.isfinite(a), a, 0.0)
+        return (a, g * self.motor.torque_constant * self.ratio,
                 self.force_per_amp * self.motor.current_limit_a)
 
-    def duty_for(self, force: float, rate: float, v_bat: float) -> float:
+    def duty_for(self, force: float, rate: float, v_bat: float, xp=SCALAR) -> float:
         """Inverse model: the duty that makes ``force`` at ``rate`` with battery ``v_bat``.
 
         The current is clamped to the limit and the duty to ``max_duty``; non-finite input or a
-        flat battery gives 0 (never a motion).
+        flat battery gives 0 (never a motion). ``xp=ARRAY``: arrays of runs, elementwise.
         """
+        lim = self.motor.current_limit_a
+        if xp is not SCALAR:
+            i = xp.clip(force / self.force_per_amp, -lim, lim)
+            ok = xp.isfinite(force + rate + v_bat) & (v_bat > 0.0)
+            u = (self.motor.resistance_ohm * i + self.back_emf(rate)) / xp.where(ok, v_bat, math.nan)
+            return duty_for_effective(u, self.motor, xp)  # NaN (bad input, flat battery) -> 0
         if not (math.isfinite(force) and math.isfinite(rate) and math.isfinite(v_bat)) or v_bat <= 0.0:
             return 0.0
-        lim = self.motor.current_limit_a
         i = min(max(force / self.force_per_amp, -lim), lim)
         volts = self.motor.resistance_ohm * i + self.back_emf(rate)
         return duty_for_effective(volts / v_bat, self.motor)

@@ -18,13 +18,20 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from jetson.control import gains_from_mapping, make_controller
+from jetson.control.laws import terminal_gain_bound
 from jetson.dynamics import ModelConstants
 from jetson.ops import ARRAY, SCALAR
-from jetson.reference import make_trajectory, track_velocities
+from jetson.reference import track_velocities
+from sim.actuator import PLANT_KEYS, MotorLoop, is_nominal, plant_robot, scales_of, stall_limits
 from sim.disturbance import Disturbance
-from sim.metrics import MetricAccumulator
+from sim.metrics import ControlMonitor, MetricAccumulator
 from sim.rigid_body import rk4_step, steering_stop
-from sim.scenario import ScenarioConfig
+from sim.scenario import ScenarioConfig, scenario_trajectory
+from sim.sensors import Sensors, velocity_window
+
+# per-run values a batch accepts (``per_run``): plant scales, and the realism options
+REALISM_KEYS = ("battery_v", "delay_ms", "noise", "encoder_cpr")
+PER_RUN_KEYS = PLANT_KEYS + REALISM_KEYS
 
 RECORD_FIELDS = (
     "t",
@@ -93,10 +100,12 @@ class _Point:
             setattr(self, k, v)
 
 
-def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False) -> SimResult:
+def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False, per_run=None) -> SimResult:
     """Run ``cfg`` for one seed (``seeds=None``: ``cfg.seed``, float path) or a list of seeds
     (array path, one run per seed). ``gains``: a gains dataclass or TOML table for the controller.
     ``record``: time series in ``series`` (shape (samples,), or (samples, runs) for a batch).
+    ``per_run``: values that differ per run, ``{name: float or array (N,)}`` with names in
+    :data:`PER_RUN_KEYS` (plant scales, battery, delay, noise scale, encoder CPR); missing: ``cfg``'s.
     A diverging run stops (or, in a batch, is frozen) and is reported, never raised."""
     import time
 
@@ -105,16 +114,31 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False) 
     seeds = [cfg.seed] if scalar else [int(s) for s in seeds]
     xp = SCALAR if scalar else ARRAY
     N = len(seeds)
+    per_run = _per_run(per_run, scalar, N)
     robot = cfg.robot
     k = ModelConstants.of(robot)
+    scales = scales_of(cfg.plant, per_run)
+    plant_k = k if is_nominal(scales) else ModelConstants.of(plant_robot(robot, scales))
     if isinstance(gains, dict):
         gains = gains_from_mapping(cfg.controller, gains)
-    ctrl = make_controller(cfg.controller, gains=gains, robot=robot, xp=xp)
-    traj = make_trajectory(
-        cfg.trajectory, L=robot.L, waypoints=cfg.waypoints, speed=cfg.path_speed, blend=cfg.path_blend
-    )
+    motor = cfg.actuator == "motor"
+    if motor:  # the controller's torque clamps follow from the motor models
+        gains = gains if gains is not None else gains_from_mapping(cfg.controller, {})
+        fd, fs = stall_limits(cfg.motors)
+        lim = gains.limits
+        gains = dataclasses.replace(gains, limits=dataclasses.replace(
+            lim, torque_drive_max=min(lim.torque_drive_max, fd),
+            torque_steer_max=min(lim.torque_steer_max, fs)))
     h, n = cfg.dt, cfg.steps
     every = cfg.hold_steps
+    if every and cfg.gain_bound == "auto":
+        gains = _bounded_gains(cfg, gains, every * h)
+    ctrl = make_controller(cfg.controller, gains=gains, robot=robot, xp=xp)
+    traj = scenario_trajectory(cfg)
+    real = cfg.realistic or any(key in per_run for key in REALISM_KEYS)
+    if real and every == 0:
+        raise ValueError("the actuator, encoder, noise and delay options need a sampled controller "
+                         "(rate_hz > 0)")
     ref = _Ref(traj, h, n)
     R = ref.fields
     dist = Disturbance(
@@ -134,6 +158,21 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False) 
           init(cfg.omega0)]
     diverged = False if scalar else np.zeros(N, dtype=bool)
     diverged_at = math.nan if scalar else np.full(N, math.nan)
+    lim = ctrl.gains.limits
+    mon = ControlMonitor(every * h if every else h, (lim.torque_drive_max, lim.torque_steer_max), N,
+                         scalar)
+    sample_mon = mon.sample
+    ebound, sbound, vbound, obound = cfg.error_bound, cfg.speed_bound, cfg.v_error_bound, cfg.omega_error_bound
+    # the actuator, sensors and delay between controller and plant (sampled controller only)
+    loop = MotorLoop(cfg.motors, scales, per_run.get("battery_v", cfg.battery_v), dmax, xp) if motor else None
+    cpr, noise = per_run.get("encoder_cpr", cfg.encoder_cpr), per_run.get("noise", cfg.noise)
+    sensors = None
+    if real and (np.any(np.asarray(cpr) > 0) or np.any(np.asarray(noise) > 0)):
+        sensors = Sensors(cfg.motors, cpr, noise, cfg.noise_std, seeds, n // every + 2, every * h, xp)
+    delay = _Delay(per_run.get("delay_ms", cfg.delay_ms), h, N, scalar) if real else None
+    travel = init(0.0)
+    sample_k = 0
+    lin = None
 
     Rx, Ry, Rv, Rom, Rvd, Rod = R["x"], R["y"], R["v"], R["omega"], R["v_dot"], R["omega_dot"]
     update, h2 = ctrl.update, 0.5 * h
@@ -157,8 +196,25 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False) 
         for i in range(n + 1):
             t = i * h
             j = 2 * i
-            if every == 0 or i % every == 0 or held is None:
+            if real:
+                if i % every == 0:
+                    meas = sensors.measure(sample_k, st, travel) if sensors is not None else st
+                    sample_k += 1
+                    held = control(j, meas, True)
+                    if motor:
+                        dd, ds, sd, ss = loop.command(held.torque_drive, held.torque_steer, meas[4], meas[5],
+                                                      meas[3])
+                        ctrl.saturation(sd, ss)
+                        cmd, sat = (dd, ds), sd | ss
+                    else:
+                        cmd, sat = (held.torque_drive, held.torque_steer), False
+                    sample_mon(held.torque_drive, held.torque_steer, sat, held.eps_hat)
+                applied = delay.push(i, cmd)
+                if motor:
+                    lin = loop.plant_linear(*applied)
+            elif every == 0 or i % every == 0 or held is None:
                 held = control(j, st, True)
+                sample_mon(held.torque_drive, held.torque_steer, False, held.eps_hat)
             T1, T2 = held.torque_drive, held.torque_steer
             # record / metrics at the step boundary
             vr, omr = wref(j, st) if tracking else (Rv[j], Rom[j])
@@ -190,7 +246,7 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False) 
                     )
                 )
             # divergence
-            bad = _bad(xp, ex, ey, st, cfg.error_bound, cfg.speed_bound)
+            bad = _bad(xp, ex, ey, ev, eo, st, ebound, sbound, vbound, obound)
             if scalar:
                 if bad:
                     diverged, diverged_at = True, t
@@ -205,7 +261,15 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False) 
             # RK4: stage 0 uses the committed sample's torque, stages 1-3 re-evaluate (continuous)
             first = (T1, T2)
 
-            if every:
+            if real:
+                if motor:
+                    def inputs(stage, s, lin=lin, rd=rd, rs=rs):
+                        F, tau = loop.forces(lin, s[4], s[5])
+                        return F * g1 + rd, tau * g2 + rs
+                else:
+                    def inputs(stage, s, a=applied, rd=rd, rs=rs):
+                        return a[0] * g1 + rd, a[1] * g2 + rs
+            elif every:
                 def inputs(stage, s, first=first, rd=rd, rs=rs):
                     return first[0] * g1 + rd, first[1] * g2 + rs
             else:
@@ -221,9 +285,13 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False) 
                         T1, T2 = r.torque_drive, r.torque_steer
                     return T1 * g1 + rd, T2 * g2 + rs
 
-            st = rk4_step(k, st, h, inputs, xp)
+            v_before = st[4]
+            st = rk4_step(plant_k, st, h, inputs, xp)
             st[3], st[5] = steering_stop(st[3], st[5], dmax, xp)
+            if sensors is not None:  # the drive wheel's travel, counted by the drive encoder
+                travel = travel + 0.5 * h * (v_before + st[4])
     metrics = acc.result(diverged, h, diverged_at)
+    metrics.update(mon.result(diverged))
     series = {}
     if record:
         if scalar:
@@ -234,13 +302,16 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False) 
     return SimResult(cfg, metrics, seeds, series, time.perf_counter() - t_wall)
 
 
-def _bad(xp, ex, ey, st, ebound, sbound):
+def _bad(xp, ex, ey, ev, eo, st, ebound, sbound, vbound, obound):
+    """Diverged: a non-finite state, a position error, a speed or a velocity error beyond its bound."""
     if xp is SCALAR:
         return not (
             abs(ex) < ebound
             and abs(ey) < ebound
             and abs(st[4]) < sbound
             and abs(st[5]) < sbound
+            and abs(ev) < vbound
+            and abs(eo) < obound
             and math.isfinite(st[2])
             and math.isfinite(st[3])
         )
@@ -249,7 +320,73 @@ def _bad(xp, ex, ey, st, ebound, sbound):
         & (np.abs(ey) < ebound)
         & (np.abs(st[4]) < sbound)
         & (np.abs(st[5]) < sbound)
+        & (np.abs(ev) < vbound)
+        & (np.abs(eo) < obound)
         & np.isfinite(st[2])
         & np.isfinite(st[3])
     )
+
+
+def _bounded_gains(cfg: ScenarioConfig, gains, period: float):
+    """Adaptive-NFTSMC's gains with ``k1_max`` from :func:`terminal_gain_bound` for the scenario's
+    sample period, its ``delay_ms`` and, with encoders, half the velocity window (a smaller
+    ``k1_max`` of the gains is kept). The batch's values: a run's own delay does not change it."""
+    gains = gains if gains is not None else gains_from_mapping(cfg.controller, {})
+    if not hasattr(gains, "k1_max"):
+        return gains
+    delay = cfg.delay_ms * 1e-3 + (0.5 * velocity_window(period) if cfg.encoder_cpr > 0 else 0.0)
+    bound = terminal_gain_bound(gains.surface, period, delay)
+    if gains.k1_max > 0.0:
+        bound = min(bound, gains.k1_max)
+    return dataclasses.replace(gains, k1_max=bound)
+
+
+def _per_run(per_run, scalar: bool, N: int) -> dict:
+    """Check the per-run values: known names, floats for one run, arrays (N,) for a batch."""
+    out = {}
+    for key, val in (per_run or {}).items():
+        if key not in PER_RUN_KEYS:
+            raise ValueError(f"per_run: unknown {key!r} (known: {', '.join(PER_RUN_KEYS)})")
+        arr = np.asarray(val, dtype=float)
+        if arr.ndim == 0:
+            out[key] = float(arr)
+        elif scalar or arr.shape != (N,):
+            raise ValueError(f"per_run[{key!r}]: expected a float or an array of shape ({N},), "
+                             f"got {arr.shape}")
+        else:
+            out[key] = arr
+        if not np.all(np.isfinite(arr)) or np.any(arr < 0) or (key in PLANT_KEYS and np.any(arr <= 0)):
+            raise ValueError(f"per_run[{key!r}]: values must be finite and positive")
+    return out
+
+
+class _Delay:
+    """Transport delay of the commanded input (torques or duties), in whole RK4 steps: the command
+    of step ``i`` is applied from step ``i + d``; before the first command arrives, zero."""
+
+    def __init__(self, delay_ms, h: float, N: int, scalar: bool):
+        d = np.rint(np.asarray(delay_ms, dtype=float) * 1e-3 / h).astype(int)
+        self.per_run = d.ndim == 1 and not scalar
+        self.zero = (0.0, 0.0) if scalar else (np.zeros(N), np.zeros(N))
+        if self.per_run:
+            self.size = int(d.max()) + 1
+            self.ring = np.zeros((self.size, 2, N))
+            self.d, self.cols = d, np.arange(N)
+        else:
+            self.d = int(d)
+            self.hist: list = []
+
+    def push(self, i: int, cmd: tuple) -> tuple:
+        """Record step ``i``'s command; return the one applied at step ``i``."""
+        if self.per_run:
+            self.ring[i % self.size, 0], self.ring[i % self.size, 1] = cmd
+            row = (i - self.d) % self.size
+            out = self.ring[row, :, self.cols]  # (N, 2); a slot not written yet holds zeros
+            return out[:, 0], out[:, 1]
+        if self.d == 0:
+            return cmd
+        self.hist.append(cmd)
+        if len(self.hist) > self.d:
+            return self.hist.pop(0)
+        return self.zero
 

@@ -7,8 +7,14 @@
   velocity errors stay inside their bands to the end of the run, ``|e_v| <= band_v`` and
   ``|e_ω| <= band_ω`` (defaults 0.02 m/s and 0.02 rad/s). ``None`` if the errors are outside at the
   end; 0 if they never leave.
-- max |e_x|, max |e_y|; ``diverged`` when a state is non-finite or an error exceeds the bound,
-  with ``diverged_at`` the time it happened.
+- max |e_x|, max |e_y|; ``diverged`` when a state is non-finite, a position error exceeds its
+  bound or a velocity error its bound (unbounded in practice), with ``diverged_at`` the time.
+- Over the control samples (:class:`ControlMonitor`): ``saturated_fraction``, the share of samples
+  with an actuator channel at its limit; ``limit_cycle`` (our definition): two consecutive 0.5 s
+  windows in each of which one torque channel either reverses at least twice between its half limits
+  (from ``T >= +lim/2`` to ``T <= -lim/2`` or back: bang-bang) or has its increment ``ΔT`` change sign
+  at 80 % or more of the samples with ``|ΔT| >= 2 %`` of its limit (sign oscillation at the sample
+  rate); ``eps_hat_max``, the largest ``ε̂`` (Eq. 34) of the run (a windup indicator).
 """
 
 from __future__ import annotations
@@ -30,6 +36,11 @@ KEYS = (
     "diverged",
     "diverged_at",
 )
+CONTROL_KEYS = ("saturated_fraction", "limit_cycle", "eps_hat_max")
+WINDOW_S = 0.5  # limit-cycle window
+REVERSALS = 2  # bang-bang reversals per window
+FLIP_SHARE = 0.8  # share of samples whose increment flips sign
+FLIP_MIN = 0.02  # |ΔT| of a flip, as a fraction of the limit
 
 
 class MetricAccumulator:
@@ -111,9 +122,9 @@ def _plain(arr: np.ndarray, is_bool: bool):
 def median_summary(per_seed: dict) -> dict:
     """Medians over seeds (None entries, i.e. diverged or never converged, are skipped)."""
     out = {}
-    for key in KEYS:
+    for key in KEYS + tuple(k for k in CONTROL_KEYS if k in per_seed):
         vals = per_seed[key]
-        if key == "diverged":
+        if key in ("diverged", "limit_cycle"):
             out[key] = any(vals)
             continue
         good = [v for v in vals if v is not None]
@@ -125,3 +136,76 @@ def rms(x) -> float:
     """Eq. 61/62 over a recorded series."""
     x = np.asarray(x, dtype=float)
     return float(np.sqrt(np.mean(x * x)))
+
+
+class ControlMonitor:
+    """Saturation and limit cycles over the control samples (one run: floats; a batch: arrays).
+
+    :meth:`sample` appends a sample (cheap: the hot path); every :data:`WINDOW_S` of samples the
+    window is evaluated at once with numpy, carrying the last sample and the last half-limit sign
+    from window to window.
+    """
+
+    def __init__(self, period: float, limits: tuple, runs: int, scalar: bool = False):
+        self.scalar = scalar
+        self.per = max(2, int(round(WINDOW_S / period)))  # samples per window
+        self.lim = np.asarray(limits, dtype=float).reshape(2, -1) * np.ones((1, runs))  # (2, runs)
+        self.runs = runs
+        self.buf: list = []
+        self.n = 0
+        self.n_sat = np.zeros(runs)
+        self.last = None  # (2, runs): last T of the previous window
+        self.last_dt = np.zeros((2, runs))  # its increment
+        self.side = np.zeros((2, runs))  # last half-limit side (+1, -1; 0: none yet)
+        self.prev_cycling = np.zeros(runs, dtype=bool)
+        self.cycle = np.zeros(runs, dtype=bool)
+        self.eps_max = np.zeros(runs)
+
+    def sample(self, T1, T2, sat, eps) -> None:
+        """One control sample: the commanded torques, the actuator's saturation flag (either channel;
+        the controller's own clamp counts too) and ``ε̂``."""
+        self.buf.append((T1, T2, sat, eps))
+        if len(self.buf) >= self.per:
+            self._window()
+
+    def _window(self) -> None:
+        if not self.buf:
+            return
+        if self.scalar:
+            a = np.array(self.buf, dtype=float)[:, :, None]  # (samples, 4, 1)
+        else:
+            a = np.array([np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in b)) for b in self.buf])
+        shape = (a.shape[0], self.runs)
+        T, lim = a[:, :2], self.lim[None]
+        sat = (a[:, 2] != 0.0) | (np.abs(T) >= lim * (1.0 - 1e-9)).any(axis=1)
+        eps = a[:, 3]
+        self.eps_max = np.fmax(self.eps_max, np.fmax.reduce(eps, axis=0))
+        self.n += shape[0]
+        self.n_sat += sat.sum(axis=0)
+        # bang-bang: reversals between the half limits (forward-filled side)
+        side = np.where(T >= 0.5 * lim, 1.0, np.where(T <= -0.5 * lim, -1.0, 0.0))
+        side = np.concatenate([self.side[None], side])
+        idx = np.where(side != 0.0, np.arange(side.shape[0])[:, None, None], 0)
+        filled = np.take_along_axis(side, np.maximum.accumulate(idx, axis=0), axis=0)
+        rev = ((filled[1:] != filled[:-1]) & (filled[:-1] != 0.0)).sum(axis=0)  # (2, runs)
+        self.side = filled[-1]
+        # sample-rate sign oscillation of the increments
+        prev = T[:1] if self.last is None else self.last[None]
+        d = np.diff(np.concatenate([prev, T]), axis=0)
+        dprev = np.concatenate([self.last_dt[None], d[:-1]])
+        big = np.minimum(np.abs(d), np.abs(dprev)) >= FLIP_MIN * lim
+        flips = ((d * dprev < 0.0) & big).sum(axis=0)
+        self.last, self.last_dt = T[-1], d[-1]
+        cycling = ((rev >= REVERSALS) | (flips >= FLIP_SHARE * shape[0])).any(axis=0)
+        self.cycle |= cycling & self.prev_cycling
+        self.prev_cycling = cycling
+        self.buf = []
+
+    def result(self, diverged) -> dict:
+        """``saturated_fraction``, ``limit_cycle``, ``eps_hat_max`` as floats/bools or lists."""
+        self._window()
+        div = np.asarray(diverged, dtype=bool).reshape(-1)
+        frac = np.where(div, np.nan, self.n_sat / max(self.n, 1))
+        eps = np.where(div, np.nan, self.eps_max)
+        out = {"saturated_fraction": frac, "limit_cycle": self.cycle, "eps_hat_max": eps}
+        return {k: _plain(v[0] if self.scalar else v, k == "limit_cycle") for k, v in out.items()}

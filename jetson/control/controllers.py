@@ -131,13 +131,30 @@ class SampledController:
         self._ed = (0.0, 0.0)
         self._adapt = self._adapt_initial()
         self._rates = tuple(0.0 for _ in self._adapt)
+        self._sat = (False, False)  # channels saturated since the last committed sample (anti-windup)
+        self._t_last = (0.0, 0.0)  # the torques (before the clamps) of the last committed sample
+        self._sat_any = False
+
+    def saturation(self, drive, steer) -> None:
+        """The actuator could not deliver the last committed sample's torque (per channel: bools, or
+        arrays of runs): the runtime's ``Duties.saturated``, the simulator's motor model. Until the
+        next committed sample, ∫e of a saturated channel stops winding further and ε̂ is frozen
+        (``limits.anti_windup``; the controller's own torque clamps count as saturation too)."""
+        s1, s2 = self._sat[0] | drive, self._sat[1] | steer
+        self._sat = (s1, s2)
+        self._sat_any = bool(s1 or s2) if self.xp is SCALAR else bool(np.any(s1 | s2))
 
     def _trapezoid(self, dt: float, rates: tuple) -> tuple:
         hi, clip, hdt = self._lim.adapt_max, self.xp.clip, 0.5 * dt
         if len(rates) == 1:  # Adaptive-NFTSMC's ε̂ alone: no loop (hot path)
-            return (clip(self._adapt[0] + hdt * (self._rates[0] + rates[0]), 0.0, hi),)
-        return tuple([clip(a + hdt * (r0 + r), 0.0, hi)
-                      for a, r0, r in zip(self._adapt, self._rates, rates)])
+            out = (clip(self._adapt[0] + hdt * (self._rates[0] + rates[0]), 0.0, hi),)
+        else:
+            out = tuple([clip(a + hdt * (r0 + r), 0.0, hi)
+                         for a, r0, r in zip(self._adapt, self._rates, rates)])
+        if self._sat_any and self._lim.anti_windup:  # departure: adapted gains frozen while saturated
+            hold, where = self._sat[0] | self._sat[1], self.xp.where
+            out = tuple([where(hold, a, n) for a, n in zip(self._adapt, out)])
+        return out
 
     def update(self, t, v, omega, delta, v_r, omega_r, vdot_r, omegadot_r, advance: bool = True
                ) -> ControlResult:
@@ -192,6 +209,13 @@ class SampledController:
             hdt = 0.5 * dt
             ie1 = clip(i1 + hdt * (c1 + e1), nim, im)
             ie2 = clip(i2 + hdt * (c2 + e2), nim, im)
+            if self._sat_any and self._lim.anti_windup:
+                # departure (anti-windup, conditional integration): a saturated channel's ∫e does
+                # not wind further (∂T_i/∂∫e_i < 0: integrating an e_i of the torque's opposite
+                # sign would push the torque further beyond the limit)
+                (s1, s2), (t1, t2), where = self._sat, self._t_last, self.xp.where
+                ie1 = where(s1 & ((c1 + e1) * t1 < 0.0), i1, ie1)
+                ie2 = where(s2 & ((c2 + e2) * t2 < 0.0), i2, ie2)
             r1, r2 = (e1 - c1) / dt, (e2 - c2) / dt
             if tau > 0.0:
                 d1, d2 = self._ed
@@ -201,11 +225,15 @@ class SampledController:
         else:
             (ie1, ie2), (ed1, ed2) = self._ie, self._ed
         o = self._law(_new(LawInputs, (dt, ie1, ie2, e1, e2, ed1, ed2, delta, v, omega, vdot_r, omegadot_r)))
+        T1, T2 = o[0], o[1]
         if advance or not self._started:
             self._started = True
             self._t, self._e, self._ie, self._ed = t, (e1, e2), (ie1, ie2), (ed1, ed2)
             self._adapt, self._rates = o.adapt, o.rates
-        return _new(ControlResult, (clip(o[0], ntdm, tdm), clip(o[1], ntsm, tsm), *o[2:9], e1, e2, False))
+            s1, s2 = (T1 > tdm) | (T1 < ntdm), (T2 > tsm) | (T2 < ntsm)  # the torque clamps bind
+            self._sat, self._t_last = (s1, s2), (T1, T2)
+            self._sat_any = (s1 or s2) if self.xp is SCALAR else bool(np.any(s1 | s2))
+        return _new(ControlResult, (clip(T1, ntdm, tdm), clip(T2, ntsm, tsm), *o[2:9], e1, e2, False))
 
     def _law(self, x: LawInputs) -> LawOutput:
         """Torques, surfaces, gains and adapted states from one evaluation's inputs."""
@@ -219,21 +247,25 @@ class AdaptiveNftsmc(SampledController):
 
     def _law_constants(self) -> tuple:
         g = self.gains
-        return (g.k1, g.lambda1, g.eta1, g.k2, g.lambda2, g.eta2, g.eta3, g.sigma)
+        return (g.k1, g.lambda1, g.eta1, g.k2, g.lambda2, g.eta2, g.eta3, g.sigma, g.k1_max, g.leakage)
 
     def _adapt_initial(self) -> tuple:
         return (0.0,)  # ε̂(0) = 0 (errata: Eq. 34 is a rate)
 
     def _law(self, x: LawInputs) -> LawOutput:
         sg, xp = self.gains.surface, self.xp
-        k1, l1, n1, k2, l2, n2, eta3, sigma = self._consts
+        k1, l1, n1, k2, l2, n2, eta3, sigma, k1_max, leak = self._consts
         e1, e2 = x.e_v, x.e_omega
         s1, x1, q1 = surface_terms(x.ie_v, e1, sg, xp)  # Eq. 24, ξ⁻¹χ of Eq. 25, Eq. 34's terms
         s2, x2, q2 = surface_terms(x.ie_omega, e2, sg, xp)
         rate = eta3 * (q1 + q2)  # Eq. 34
+        if leak > 0.0:  # departure: σ-modification, dε̂/dt = η3 Σ|s_i||e_i|^{a/b-1} − leakage ε̂
+            rate = rate - leak * self._adapt[0]
         (eps,) = self._trapezoid(x.dt, (rate,))
         k1a = adaptive_gain(e1, k1, l1, n1, xp)  # Eq. 33
         k1b = adaptive_gain(e2, k1, l1, n1, xp)
+        if k1_max > 0.0:  # departure: K̂1 bounded for the sample rate and delay (jetson/control/README.md)
+            k1a, k1b = xp.minimum(k1a, k1_max), xp.minimum(k1b, k1_max)
         k2a = adaptive_gain(x.edot_v, k2, l2, n2, xp)
         k2b = adaptive_gain(x.edot_omega, k2, l2, n2, xp)
         u1 = -k1a * s1 - (k2a + eps) * soft_sign(s1, sigma, xp) + x.vdot_r - x1

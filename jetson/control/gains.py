@@ -38,6 +38,8 @@ class Limits:
     adapt_max: float = bounded(1e4, 0.0, 1e9, lo_open=True, doc="clamp on adapted gains (ε̂, k̂)")
     edot_filter_tau: float = bounded(0.0, 0.0, 1.0, unit="s",
                                      doc="first-order filter on the ė backward difference (0: none)")
+    anti_windup: bool = bounded(True, doc="while an actuator saturates: ∫e of that channel stops winding "
+                                "further (conditional integration), adapted gains frozen")
 
 
 @dataclass(frozen=True)
@@ -53,6 +55,9 @@ class AdaptiveNftsmcGains:
     eta2: float = bounded(3e-5, 0.0, 10.0, lo_open=True, doc="η2 floor of |ė| (Eq. 33)")
     eta3: float = bounded(0.001, 0.0, 1e3, doc="η3 rate of ε̂ (Eq. 34)")
     sigma: float = bounded(0.8, 0.0, 100.0, lo_open=True, doc="σ of s/(|s|+σ) (Eq. 47)")
+    k1_max: float = bounded(0.0, 0.0, 1e6, doc="bound on K̂1 of Eq. 33 (0: none, the paper's; "
+                            "jetson/control/README.md derives it from the rate and delay)")
+    leakage: float = bounded(0.0, 0.0, 1e3, unit="1/s", doc="σ-modification of Eq. 34: − leakage ε̂ (0: none)")
     limits: Limits = Limits()
 
 

@@ -6,6 +6,8 @@ batch of runs (arrays of shape (N,)) unchanged.
 
 from __future__ import annotations
 
+import math
+
 from jetson.control.gains import SurfaceGains
 from jetson.dynamics import ModelConstants, reduced_matrices_tan
 from jetson.ops import SCALAR
@@ -68,3 +70,17 @@ def model_inversion(k: ModelConstants, delta, v, omega, u1, u2, xp=SCALAR):
     tau1 = m11 * u1 + m12 * u2 + v11 * v
     tau2 = m12 * u1 + m22 * u2 + v21 * v
     return tau1 / b11, tau2
+
+
+def terminal_gain_bound(g: SurfaceGains, period: float, delay: float = 0.0) -> float:
+    """A bound on Eq. 33's ``K̂1`` for a loop sampled every ``period`` seconds whose input reaches
+    the plant ``delay`` seconds after its measurement (transport delay plus half the velocity
+    estimate's window): ``K̄1 = sin(π / (2 (2d + 1))) / (β (a/b) T)`` with ``d = delay / T``.
+
+    Departure from the paper (derivation in jetson/control/README.md): near the surface the error
+    obeys ``ė ≈ −G e`` with ``G ≈ K̂1 β (a/b)`` (``∂s/∂e`` at |e| ~ 1); sampled with zero-order hold and
+    ``d`` samples of delay, ``e_{k+1} = e_k − G T e_{k−d}`` is stable for
+    ``G T < 2 sin(π / (2 (2d + 1)))``; the bound keeps half of that (gain margin 2).
+    """
+    d = max(delay, 0.0) / period
+    return math.sin(math.pi / (2.0 * (2.0 * d + 1.0))) / (g.beta * g.a_over_b * period)
