@@ -5,6 +5,10 @@ CSV with a header row: ``pandas.read_csv(path)`` loads it, and PlotJuggler opens
 rows are formatted and written by :meth:`CycleLog.drain`, which the loop calls after a cycle's
 work with the time left before the next deadline: no logging thread competes with the loop for
 the interpreter, and a slow disk shows up as a growing backlog, never as a late cycle.
+
+:class:`BufferedSink` is that pattern for any run log (the CSV here, the MCAP log of
+:mod:`jetson.runtime.mcap_log`): queue in the loop, format in :meth:`~BufferedSink.drain`, finish
+in :meth:`~BufferedSink.close`.
 """
 
 from __future__ import annotations
@@ -13,6 +17,7 @@ import time
 from collections import deque
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 ROW_COST_NS = 20_000  # a generous estimate of formatting one row (about 40 numbers)
 
@@ -25,42 +30,76 @@ def _fmt(x: object) -> str:
     return str(x)
 
 
-class CycleLog:
-    def __init__(self, path: str | Path, columns: Sequence[str]):
-        self.path = Path(path)
-        self.columns = tuple(columns)
+class BufferedSink:
+    """A run log fed by the loop: :meth:`_queue` is cheap, the work happens in :meth:`drain`.
+
+    Subclasses give ``item_cost_ns`` (a generous estimate of one item's formatting), ``_format``
+    (one queued item -> what ``_write`` takes; runs inside the time check) and ``_write`` (a batch
+    of formatted items), and ``_finish`` (end of the log). A write error (a full disk) is kept in
+    ``error`` and never raised into the loop.
+    """
+
+    item_cost_ns = ROW_COST_NS
+
+    def __init__(self) -> None:
         self.rows = 0
         self.error = ""
-        self._pending: deque[tuple] = deque()
-        self._fh = self.path.open("w", encoding="utf-8", newline="\n")
-        self._fh.write(",".join(self.columns) + "\n")
+        self._pending: deque[Any] = deque()
 
     @property
     def backlog(self) -> int:
         return len(self._pending)
 
-    def append(self, row: tuple) -> None:
-        """Queue one row (same order as ``columns``)."""
-        self._pending.append(row)
+    def _queue(self, item: Any) -> None:
+        self._pending.append(item)
         self.rows += 1
 
     def drain(self, until_ns: int, now=time.monotonic_ns) -> int:
-        """Format and write queued rows while there is time before ``until_ns``; returns rows written."""
-        lines = []
-        pending = self._pending
-        while pending and now() + ROW_COST_NS < until_ns:
-            lines.append(",".join(map(_fmt, pending.popleft())))
-        if lines:
-            self._write("\n".join(lines) + "\n")
-        return len(lines)
-
-    def _write(self, text: str) -> None:
-        try:
-            self._fh.write(text)
-        except (OSError, ValueError) as exc:  # a full disk must not stop the robot's loop
-            self.error = str(exc)
+        """Format and write queued items while there is time before ``until_ns``; returns items written."""
+        done: list[Any] = []
+        pending, cost = self._pending, self.item_cost_ns
+        while pending and now() + cost < until_ns:
+            done.append(self._format(pending.popleft()))
+        if done:
+            try:
+                self._write(done)
+            except (OSError, ValueError) as exc:  # a full disk must not stop the robot's loop
+                self.error = str(exc)
+        return len(done)
 
     def close(self) -> None:
+        """Write what is queued, then end the log."""
         while self._pending:
             self.drain(time.monotonic_ns() + 10**12)
+        self._finish()
+
+    def _format(self, item: Any) -> Any:
+        raise NotImplementedError
+
+    def _write(self, batch: list[Any]) -> None:
+        raise NotImplementedError
+
+    def _finish(self) -> None:
+        raise NotImplementedError
+
+
+class CycleLog(BufferedSink):
+    def __init__(self, path: str | Path, columns: Sequence[str]):
+        super().__init__()
+        self.path = Path(path)
+        self.columns = tuple(columns)
+        self._fh = self.path.open("w", encoding="utf-8", newline="\n")
+        self._fh.write(",".join(self.columns) + "\n")
+
+    def append(self, row: tuple) -> None:
+        """Queue one row (same order as ``columns``)."""
+        self._queue(row)
+
+    def _format(self, row: tuple) -> str:
+        return ",".join(map(_fmt, row))
+
+    def _write(self, lines: list[str]) -> None:
+        self._fh.write("\n".join(lines) + "\n")
+
+    def _finish(self) -> None:
         self._fh.close()

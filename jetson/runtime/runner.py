@@ -40,6 +40,7 @@ from jetson.runtime.cycle import COLUMNS, CycleRecord, telemetry_frames, wire_sa
 from jetson.runtime.cyclelog import CycleLog
 from jetson.runtime.echoes import CommandEchoes
 from jetson.runtime.estimator import State, predict
+from jetson.runtime.mcap_log import McapLog, run_log
 from jetson.runtime.nav_status import NavStatus
 from jetson.runtime.rates import RateTable
 from jetson.runtime.reference_clock import clamped, nearest_time, rewind
@@ -151,6 +152,7 @@ class Runtime:
         self._last_input: tuple[State, int, float] | None = None  # of the last control, for _warm
         self._prev_deadline: int | None = None
         self._cyclelog: CycleLog | None = None
+        self._mcaplog: McapLog | None = None  # run.mcap beside cycles.csv
         self._telemetry_last = [0.0] * len(COLUMNS)
         self.summary: dict[str, Any] = {}
 
@@ -326,10 +328,11 @@ class Runtime:
     def _run(self, duration: float, progress: Callable[[Progress], None] | None,
              should_stop: Callable[[], bool] | None, operator: Callable[[], str] | None) -> dict[str, Any]:
         rt = self.cfg.runtime
-        self._cyclelog = None
+        self._cyclelog = self._mcaplog = None
         if self.out_dir is not None:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             self._cyclelog = CycleLog(self.out_dir / "cycles.csv", COLUMNS)
+            self._mcaplog = run_log(self.out_dir / "run.mcap", self, duration)
         clock = FixedRateClock(self.rates.period_us * 1000, spin_ns=int(rt.loop.spin_us * 1000))
         await_guard_ns = clock.spin_ns + int(rt.loop.phase_margin_us * 1000)
         wall_cap = 1.5 * duration + rt.loop.give_up_s if duration > 0 else math.inf
@@ -350,6 +353,8 @@ class Runtime:
                     self._lock_phase(clock, tick)
                 if self._cyclelog is not None:  # in the idle time, leaving the spin margin free
                     self._cyclelog.drain(tick.deadline_ns + clock.period_ns - clock.spin_ns)
+                if self._mcaplog is not None:  # then the MCAP log, in what idle time is left
+                    self._mcaplog.drain(tick.deadline_ns + clock.period_ns - clock.spin_ns)
                 if progress is not None and t >= next_progress:
                     next_progress = t + PROGRESS_EVERY_S
                     progress(Progress(t, self.ref_clock.t, mode.value, self.supervisor.reason, self._ex,
@@ -368,6 +373,10 @@ class Runtime:
             self._stop_motors()
             if self._cyclelog is not None:
                 self._cyclelog.close()
+            if self._mcaplog is not None:
+                problem = self._mcaplog.close()
+                if problem:
+                    self.log(f"runtime: {problem}")
             if self.nav is not None:
                 self.nav.close()
         self.summary = self._summary(t)
@@ -479,6 +488,8 @@ class Runtime:
             self._ex, self._ey = rec.x - rec.x_r, rec.y - rec.y_r
         if self._cyclelog is not None:
             self._cyclelog.append(rec)
+        if self._mcaplog is not None:  # stamped with this cycle's deadline (_cycle has just set it)
+            self._mcaplog.append(rec, self._prev_deadline)
         every = self.rates.telemetry_every
         if every and self._sample % every == 0 and link_up:
             self._telemetry(rec)

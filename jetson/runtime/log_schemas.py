@@ -1,0 +1,287 @@
+"""The channels of a run's MCAP log: topics, schemas and JSON encodings, one definition.
+
+Every channel is JSON-encoded (``message_encoding = "json"``) with a JSON Schema (``jsonschema``).
+Poses, the transform, the reference path and the supervisor's events use Foxglove's well-known
+schemas (``foxglove.PoseInFrame``, ``foxglove.FrameTransform``, ``foxglove.SceneUpdate`` with a
+``foxglove.LinePrimitive``, ``foxglove.Log``), which Foxglove recognises by schema name: the 3D,
+Log and Plot panels show them without set-up. Their field names and the ``{sec, nsec}`` time
+type are Foxglove's (github.com/foxglove/schemas, ``schemas/jsonschema``); the schemas written
+here are the subset of those definitions the log fills. The numeric series are flat ``clmr.*``
+records whose field names are the ``cycles.csv`` columns (:mod:`jetson.runtime.cycle`).
+
+A value that is not a finite number (NaN while the link is down or disarmed, an infinity) is
+written as JSON ``null``: a message is always valid JSON, and its schema allows ``null``.
+
+Used by the runtime's run log (:mod:`jetson.runtime.mcap_log`) and by ``clmr telemetry export
+--format mcap``, which fill the same channels from different sources.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import numbers
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import fields
+from typing import Any, NamedTuple, get_type_hints
+
+from jetson.reference import wrap_angle
+from jetson.runtime.cycle import CycleRecord
+from jetson.runtime.link import LinkStats
+from jetson.runtime.supervisor import LATCHED, RECOVERABLE
+from protocol.codec import DecoderStats
+
+MESSAGE_ENCODING = "json"
+SCHEMA_ENCODING = "jsonschema"
+WORLD_FRAME = "odom"  # REP-103: the fixed frame the trajectory and the estimated pose are in
+ROBOT_FRAME = "base_link"
+NULL = "null"
+
+# -- Foxglove's types (schemas/jsonschema of github.com/foxglove/schemas) ----------------------------
+
+TIME = {"type": "object", "title": "time",
+        "properties": {"sec": {"type": "integer", "minimum": 0},
+                       "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}}
+DURATION = {"type": "object", "title": "duration",
+            "properties": {"sec": {"type": "integer"},
+                           "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}}
+_NUMBER = {"type": ["number", "null"]}
+
+
+def _xyz(title: str, keys: str) -> dict:
+    return {"title": title, "type": "object", "properties": {k: dict(_NUMBER) for k in keys}}
+
+
+VECTOR3 = _xyz("foxglove.Vector3", "xyz")
+POINT3 = _xyz("foxglove.Point3", "xyz")
+QUATERNION = _xyz("foxglove.Quaternion", "xyzw")
+COLOR = _xyz("foxglove.Color", "rgba")
+POSE = {"title": "foxglove.Pose", "type": "object",
+        "properties": {"position": VECTOR3, "orientation": QUATERNION}}
+LINE_TYPE = {"title": "foxglove.LineType",
+             "oneOf": [{"title": "LINE_STRIP", "const": 0}, {"title": "LINE_LOOP", "const": 1},
+                       {"title": "LINE_LIST", "const": 2}]}
+LINE_PRIMITIVE = {
+    "title": "foxglove.LinePrimitive", "type": "object",
+    "properties": {"type": LINE_TYPE, "pose": POSE, "thickness": {"type": "number"},
+                   "scale_invariant": {"type": "boolean"}, "points": {"type": "array", "items": POINT3},
+                   "color": COLOR, "colors": {"type": "array", "items": COLOR},
+                   "indices": {"type": "array", "items": {"type": "integer", "minimum": 0}}}}
+_PRIMITIVES = ("arrows", "cubes", "spheres", "cylinders", "triangles", "texts", "models")  # always empty here
+SCENE_ENTITY = {
+    "title": "foxglove.SceneEntity", "type": "object",
+    "properties": {"timestamp": TIME, "frame_id": {"type": "string"}, "id": {"type": "string"},
+                   "lifetime": DURATION, "frame_locked": {"type": "boolean"},
+                   "metadata": {"type": "array", "items": {
+                       "title": "foxglove.KeyValuePair", "type": "object",
+                       "properties": {"key": {"type": "string"}, "value": {"type": "string"}}}},
+                   "lines": {"type": "array", "items": LINE_PRIMITIVE},
+                   **{name: {"type": "array", "items": {"type": "object"}} for name in _PRIMITIVES}}}
+LOG_LEVEL = {"title": "foxglove.LogLevel",
+             "oneOf": [{"title": name, "const": i} for i, name in
+                       enumerate(("UNKNOWN", "DEBUG", "INFO", "WARNING", "ERROR", "FATAL"))]}
+INFO, WARNING, ERROR = 2, 3, 4
+
+
+def _schema(title: str, description: str, properties: dict) -> dict:
+    return {"title": title, "description": description, "type": "object", "properties": properties}
+
+
+POSE_IN_FRAME = _schema("foxglove.PoseInFrame", "A timestamped pose in a reference frame",
+                        {"timestamp": TIME, "frame_id": {"type": "string"}, "pose": POSE})
+FRAME_TRANSFORM = _schema("foxglove.FrameTransform", "A transform between two reference frames",
+                          {"timestamp": TIME, "parent_frame_id": {"type": "string"},
+                           "child_frame_id": {"type": "string"}, "translation": VECTOR3,
+                           "rotation": QUATERNION})
+SCENE_UPDATE = _schema("foxglove.SceneUpdate", "An update to the entities of a scene",
+                       {"deletions": {"type": "array", "items": {"type": "object"}},
+                        "entities": {"type": "array", "items": SCENE_ENTITY}})
+LOG = _schema("foxglove.Log", "A log message",
+              {"timestamp": TIME, "level": LOG_LEVEL, "message": {"type": "string"},
+               "name": {"type": "string"}, "file": {"type": "string"},
+               "line": {"type": "integer", "minimum": 0}})
+
+# -- encoding --------------------------------------------------------------------------------------
+
+
+def number_text(v: Any) -> str:
+    """A JSON number for ``v``; ``null`` for NaN, an infinity, None or anything not a real number."""
+    kind = v.__class__
+    if kind is float:  # the common case first (a hot path: about 40 values per cycle)
+        return float.__repr__(v) if v - v == 0.0 else NULL
+    if kind is int:
+        return int.__repr__(v)
+    if isinstance(v, numbers.Integral):
+        return int.__repr__(int(v))  # bool -> 1/0; numpy's integers
+    if not isinstance(v, numbers.Real):  # None, a string (even "1.5"), a container
+        return NULL
+    f = float(v)  # a float subclass, numpy's floats
+    return float.__repr__(f) if f - f == 0.0 else NULL
+
+
+def stamp(ns: int) -> tuple[int, int]:
+    """``(sec, nsec)`` of a time in ns since the Unix epoch (Foxglove's ``time``)."""
+    return divmod(int(ns), 1_000_000_000)
+
+
+def _quat_z_w(theta: float) -> tuple[float, float]:
+    """The z and w of the quaternion of a rotation by ``theta`` about z (NaN if ``theta`` is not finite)."""
+    if not math.isfinite(theta):
+        return math.nan, math.nan
+    return math.sin(0.5 * theta), math.cos(0.5 * theta)
+
+
+class Channel(NamedTuple):
+    """One per-cycle channel: what it reads (``columns``, by name), how it renders them."""
+
+    topic: str
+    schema: dict  # its "title" is the schema name
+    columns: tuple[str, ...]  # the values it reads, cycles.csv column names
+    template: str  # %-template: sec, nsec (if ``stamped``), then the values ``derive`` returns
+    stamped: bool = False
+    derive: Callable[..., Sequence[float]] | None = None  # column values -> template values
+
+    @property
+    def schema_name(self) -> str:
+        return self.schema["title"]
+
+    def encode(self, values: Sequence[Any], sec: int = 0, nsec: int = 0) -> bytes:
+        """The JSON message of one cycle from its ``columns`` values (non-finite: ``null``)."""
+        if self.derive is not None:
+            try:
+                values = self.derive(*values)
+            except (TypeError, ValueError):  # a value that is not a number: every derived one is null
+                values = (None,) * self.template.count("%s")
+        return self.render(tuple(map(number_text, values)), sec, nsec)
+
+    def render(self, texts: tuple[str, ...], sec: int = 0, nsec: int = 0) -> bytes:
+        """The JSON message from the template values already as JSON text (:func:`number_text`)."""
+        return (self.template % ((sec, nsec) + texts if self.stamped else texts)).encode()
+
+
+_TYPES = {float: ["number", "null"], int: ["integer", "null"]}
+
+
+def record_channel(topic: str, title: str, description: str, columns: Sequence[str]) -> Channel:
+    """A flat record of cycles.csv columns (field names = column names; types from CycleRecord)."""
+    kinds = get_type_hints(CycleRecord)
+    props = {c: {"type": _TYPES[kinds[c]]} for c in columns}
+    template = "{" + ",".join(f'"{c}":%s' for c in columns) + "}"
+    return Channel(topic, _schema(title, description, props), tuple(columns), template)
+
+
+def _pose_values(x: float, y: float, theta: float) -> tuple[float, float, float, float]:
+    return (x, y) + _quat_z_w(theta)
+
+
+def pose_channel(topic: str, columns: tuple[str, str, str]) -> Channel:
+    template = ('{"timestamp":{"sec":%d,"nsec":%d},"frame_id":"' + WORLD_FRAME + '","pose":{"position":'
+                '{"x":%s,"y":%s,"z":0.0},"orientation":{"x":0.0,"y":0.0,"z":%s,"w":%s}}}')
+    return Channel(topic, POSE_IN_FRAME, columns, template, True, _pose_values)
+
+
+def _tracking_errors(x, y, theta, x_r, y_r, theta_r, e_v, e_omega, s_v, s_omega) -> tuple:
+    """Pose error robot minus reference in the world frame (the summary's RMSE axes), e_θ wrapped."""
+    return x - x_r, y - y_r, wrap_angle(theta - theta_r), e_v, e_omega, s_v, s_omega
+
+
+TRACKING_FIELDS = ("e_x", "e_y", "e_theta", "e_v", "e_omega", "s_v", "s_omega")
+TRACKING = Channel(
+    "/tracking",
+    _schema("clmr.TrackingError", "Pose error x - x_r, y - y_r (world frame, m), theta - theta_r wrapped "
+            "(rad); e = w - w_r (Eq. 22); sliding variables s (Eq. 24)",
+            {k: dict(_NUMBER) for k in TRACKING_FIELDS}),
+    ("x", "y", "theta", "x_r", "y_r", "theta_r", "e_v", "e_omega", "s_v", "s_omega"),
+    "{" + ",".join(f'"{k}":%s' for k in TRACKING_FIELDS) + "}", False, _tracking_errors)
+
+TRANSFORM = Channel(
+    "/tf", FRAME_TRANSFORM, ("x", "y", "theta"),
+    '{"timestamp":{"sec":%d,"nsec":%d},"parent_frame_id":"' + WORLD_FRAME + '","child_frame_id":"'
+    + ROBOT_FRAME + '","translation":{"x":%s,"y":%s,"z":0.0},"rotation":{"x":0.0,"y":0.0,"z":%s,"w":%s}}',
+    True, _pose_values)
+
+CYCLE_CHANNELS: tuple[Channel, ...] = (
+    pose_channel("/pose", ("x", "y", "theta")),
+    pose_channel("/pose/reference", ("x_r", "y_r", "theta_r")),
+    TRANSFORM,
+    record_channel("/state", "clmr.State", "Run and reference time (s), mode (protocol.RunMode), armed, "
+                   "the estimated state", ("t", "t_ref", "mode", "armed", "x", "y", "theta", "v", "omega",
+                                           "delta")),
+    record_channel("/reference", "clmr.Reference", "Reference pose at the measurement's time, the "
+                   "velocities tracked (tracking law included) and the nominal ones",
+                   ("x_r", "y_r", "theta_r", "v_r", "omega_r", "v_n", "omega_n")),
+    TRACKING,
+    record_channel("/control", "clmr.Control", "Eq. 57 torques after the actuator limits (N m), PWM duties "
+                   "sent (fraction of full scale), adaptive gains k1, k2 (Eq. 33) and the bound estimate "
+                   "eps_hat (Eq. 34)", ("torque_drive", "torque_steer", "duty_drive", "duty_steer", "k1_v",
+                                        "k1_omega", "k2_v", "k2_omega", "eps_hat")),
+    record_channel("/loop", "clmr.LoopTiming", "Wake error, compute time, feedback age, command->feedback "
+                   "latency (us); missed deadlines so far",
+                   ("period_error_us", "compute_us", "feedback_age_us", "cmd_latency_us", "missed")),
+    record_channel("/link", "clmr.Link", "Sequence numbers of the command sent and of the feedback "
+                   "samples; the MCU's battery (V), status and fault bits",
+                   ("cmd_seq", "fb_seq", "battery_v", "status", "faults")),
+)
+
+# -- the channels that are not one message per cycle -------------------------------------------------
+
+LINK_COUNTERS_TOPIC = "/link/counters"
+LINK_COUNTERS_HZ = 10.0  # the link manager's and the decoder's counters, sampled this often
+LINK_STATS_COUNTERS = tuple(f.name for f in fields(LinkStats) if str(f.type) == "int")
+DECODER_COUNTERS = tuple(f.name for f in fields(DecoderStats))
+LINK_COUNTERS = LINK_STATS_COUNTERS + DECODER_COUNTERS
+LINK_COUNTERS_SCHEMA = _schema("clmr.LinkCounters", "The link manager's and the frame decoder's counters "
+                               "(jetson.runtime.link.LinkStats, protocol.codec.DecoderStats)",
+                               {k: {"type": "integer"} for k in LINK_COUNTERS})
+_COUNTERS_TEMPLATE = "{" + ",".join(f'"{k}":%s' for k in LINK_COUNTERS) + "}"
+
+
+def counters_message(values: Sequence[int]) -> bytes:
+    """One ``/link/counters`` message (values in :data:`LINK_COUNTERS` order)."""
+    return (_COUNTERS_TEMPLATE % tuple(map(number_text, values))).encode()
+
+
+EVENTS_TOPIC = "/events"
+EVENT_SOURCE = "supervisor"
+
+
+def event_level(mode: str, reason: str) -> int:
+    """foxglove.LogLevel of a supervisor event: ERROR for a trip or an e-stop, WARNING for a
+    recoverable stop, INFO otherwise (arming, idle)."""
+    if mode in ("tripped", "estop") or reason in LATCHED:
+        return ERROR
+    return WARNING if reason in RECOVERABLE else INFO
+
+
+def event_message(ns: int, mode: str, reason: str) -> bytes:
+    """One ``/events`` message (foxglove.Log): ``mode=tripped reason=speed_limit``."""
+    sec, nsec = stamp(ns)
+    return json.dumps({"timestamp": {"sec": sec, "nsec": nsec}, "level": event_level(mode, reason),
+                       "message": f"mode={mode} reason={reason}", "name": EVENT_SOURCE, "file": "",
+                       "line": 0}, separators=(",", ":")).encode()
+
+
+PATH_TOPIC = "/path/reference"
+PATH_ENTITY = "reference_path"
+PATH_COLOR = {"r": 0.2, "g": 0.6, "b": 1.0, "a": 1.0}
+PATH_THICKNESS_M = 0.02
+
+
+def path_message(ns: int, points: Sequence[tuple[float, float]]) -> bytes:
+    """One ``/path/reference`` message: a foxglove.SceneUpdate with the path as a LINE_STRIP in the
+    world frame (points with a non-finite coordinate left out)."""
+    sec, nsec = stamp(ns)
+    pts = [{"x": float(x), "y": float(y), "z": 0.0} for x, y in points
+           if math.isfinite(x) and math.isfinite(y)]
+    identity = {"position": {"x": 0.0, "y": 0.0, "z": 0.0},
+                "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
+    line = {"type": 0, "pose": identity, "thickness": PATH_THICKNESS_M, "scale_invariant": False,
+            "points": pts, "color": PATH_COLOR, "colors": [], "indices": []}
+    entity = {"timestamp": {"sec": sec, "nsec": nsec}, "frame_id": WORLD_FRAME, "id": PATH_ENTITY,
+              "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False, "metadata": [], "lines": [line],
+              **{name: [] for name in _PRIMITIVES}}
+    return json.dumps({"deletions": [], "entities": [entity]}, separators=(",", ":")).encode()
+
+
+def schema_bytes(schema: Mapping[str, Any]) -> bytes:
+    return json.dumps(schema, separators=(",", ":")).encode()

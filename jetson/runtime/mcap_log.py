@@ -1,0 +1,299 @@
+"""``run.mcap``: the run log Foxglove opens, written with the ``mcap`` package's Writer.
+
+Beside ``cycles.csv`` in every run folder. The channels and their schemas are those of
+:mod:`jetson.runtime.log_schemas`: one message per cycle on each per-cycle channel, the link
+counters at :data:`~jetson.runtime.log_schemas.LINK_COUNTERS_HZ`, one ``foxglove.Log`` per
+supervisor event, and the reference path once at the start (a run that follows a trajectory).
+
+Timestamps: a message's log time and publish time are the cycle's deadline on the host's
+monotonic clock, moved to the Unix epoch by the offset between the two clocks taken once when
+the log opens (so they are monotonic, and Foxglove shows wall-clock dates).
+
+Like the CSV log (:class:`~jetson.runtime.cyclelog.BufferedSink`), :meth:`McapLog.append` only
+queues the record; the JSON encoding and the Writer's work happen in :meth:`McapLog.drain`, in
+the loop's idle time. Chunks are small (:data:`CHUNK_BYTES`, LZ4) so that closing one is short;
+SIGINT and SIGTERM are held off during a drain, so that Ctrl-C never leaves a half-written
+record; :meth:`McapLog.close` writes the rest, the index and the summary. Should the idle time
+not keep up, at most :data:`MAX_BACKLOG_S` of cycles wait; later ones are dropped and counted.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import threading
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from operator import attrgetter, itemgetter
+from pathlib import Path
+from typing import Any, List, Tuple
+
+from mcap.writer import CompressionType, Writer
+
+from jetson.runtime.cycle import COLUMNS, CycleRecord
+from jetson.runtime.cyclelog import BufferedSink
+from jetson.runtime.log_schemas import (
+    CYCLE_CHANNELS,
+    DECODER_COUNTERS,
+    EVENTS_TOPIC,
+    LINK_COUNTERS_HZ,
+    LINK_COUNTERS_SCHEMA,
+    LINK_COUNTERS_TOPIC,
+    LINK_STATS_COUNTERS,
+    LOG,
+    MESSAGE_ENCODING,
+    PATH_TOPIC,
+    SCENE_UPDATE,
+    SCHEMA_ENCODING,
+    Channel,
+    counters_message,
+    event_message,
+    number_text,
+    path_message,
+    schema_bytes,
+    stamp,
+)
+
+CHUNK_BYTES = 16 * 1024  # closing a chunk (LZ4, its message index) costs about one record's time more
+RECORD_COST_NS = 250_000  # a generous estimate of one cycle's messages (measured: bench/mcap_log.py)
+MAX_BACKLOG_S = 30.0  # records waiting beyond this many seconds of cycles are dropped (counted)
+PATH_STEP_S = 0.05  # the reference path sampled this often
+PATH_MAX_POINTS = 4000
+PATH_SPAN_S = 60.0  # the span drawn for a run without a duration
+LIBRARY = "clmr"
+_HELD_SIGNALS = {signal.SIGINT, signal.SIGTERM}
+_Encoded = List[Tuple[int, int, bytes]]  # (channel id, time ns, data)
+
+
+def unix_offset_ns() -> int:
+    """Unix time minus monotonic time, now (ns)."""
+    return time.time_ns() - time.monotonic_ns()
+
+
+class McapWriter:
+    """The ``mcap`` Writer with the run log's schemas and channels registered (a channel on first use)."""
+
+    def __init__(self, path: str | Path, metadata: Mapping[str, str] | None = None):
+        self.path = Path(path)
+        self._fh = self.path.open("wb")
+        self._writer = Writer(self._fh, chunk_size=CHUNK_BYTES, compression=CompressionType.LZ4)
+        self._writer.start(profile="", library=LIBRARY)
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self.messages = 0
+        if metadata:
+            self._writer.add_metadata("clmr.run", {str(k): str(v) for k, v in metadata.items()})
+
+    def channel(self, topic: str, schema: Mapping[str, Any]) -> int:
+        """The id of ``topic`` (registered with ``schema``, a JSON Schema titled by its name, if new)."""
+        cid = self._channels.get(topic)
+        if cid is None:
+            name = schema["title"]
+            sid = self._schemas.get(name)
+            if sid is None:
+                sid = self._schemas[name] = self._writer.register_schema(name, SCHEMA_ENCODING,
+                                                                         schema_bytes(schema))
+            cid = self._channels[topic] = self._writer.register_channel(topic, MESSAGE_ENCODING, sid)
+        return cid
+
+    def add(self, messages: Iterable[tuple[int, int, bytes]]) -> None:
+        """Add ``(channel id, time ns, data)`` messages (log time = publish time)."""
+        add = self._writer.add_message
+        n = 0
+        for cid, ns, data in messages:
+            add(cid, ns, data, ns)
+            n += 1
+        self.messages += n
+
+    def close(self) -> None:
+        """The index and summary, then the file."""
+        try:
+            self._writer.finish()
+        finally:
+            self._fh.close()
+
+
+class _CycleEncoder:
+    """The per-cycle channels' messages of one record (a CycleRecord, or a mapping by column name)."""
+
+    def __init__(self, writer: McapWriter, channels: Sequence[Channel] = CYCLE_CHANNELS):
+        index = {c: i for i, c in enumerate(COLUMNS)}
+        self._plan = [(writer.channel(ch.topic, ch.schema), itemgetter(*(index[c] for c in ch.columns)), ch)
+                      for ch in channels]
+
+    def record(self, rec: Sequence[Any], ns: int, out: _Encoded) -> None:
+        sec, nsec = stamp(ns)
+        texts = tuple(map(number_text, rec))  # each value once, though several channels show it
+        for cid, get, ch in self._plan:
+            data = ch.render(get(texts), sec, nsec) if ch.derive is None else ch.encode(get(rec), sec, nsec)
+            out.append((cid, ns, data))
+
+
+def path_points(trajectory: Any, duration_s: float) -> list[tuple[float, float]]:
+    """The trajectory's (x, y) from 0 to ``duration_s`` (``PATH_SPAN_S`` if 0), at most
+    ``PATH_MAX_POINTS`` points."""
+    span = duration_s if duration_s > 0 else PATH_SPAN_S
+    n = min(PATH_MAX_POINTS, max(2, int(math.ceil(span / PATH_STEP_S)) + 1))
+    times = [span * i / (n - 1) for i in range(n)]
+    ref = trajectory.sample_many(times)
+    return list(zip((float(x) for x in ref.x), (float(y) for y in ref.y)))
+
+
+class McapLog(BufferedSink):
+    """The runtime's ``run.mcap`` sink: :meth:`append` per cycle in the loop, :meth:`drain` in its idle time.
+
+    ``events``: the supervisor's event list (read, never changed: new entries are logged with the
+    cycle that added them); ``counters``: a function returning the link counters in
+    ``LINK_COUNTERS`` order, called every ``counters_every`` cycles in the loop.
+    """
+
+    item_cost_ns = RECORD_COST_NS
+
+    def __init__(self, path: str | Path, *, metadata: Mapping[str, str] | None = None,
+                 path_xy: Sequence[tuple[float, float]] | None = None, events: list | None = None,
+                 counters: Callable[[], Sequence[int]] | None = None, counters_every: int = 10,
+                 max_backlog: int = 30_000):
+        super().__init__()
+        self.path = Path(path)
+        self._out = McapWriter(path, metadata)
+        self._cycles = _CycleEncoder(self._out)
+        self._events = events
+        self._events_seen = len(events) if events is not None else 0
+        self._counters = counters
+        self._counters_every = max(1, int(counters_every))
+        self._counters_id = self._out.channel(LINK_COUNTERS_TOPIC, LINK_COUNTERS_SCHEMA) if counters else -1
+        self._events_id = self._out.channel(EVENTS_TOPIC, LOG) if events is not None else -1
+        self._path_xy = list(path_xy) if path_xy else None
+        self._offset = unix_offset_ns()
+        self._n = 0
+        self._max_backlog = max(1, int(max_backlog))
+        self.dropped = 0  # records not written: the backlog was full, or after a write error
+
+    @property
+    def messages(self) -> int:
+        return self._out.messages
+
+    def append(self, rec: CycleRecord, monotonic_ns: int) -> None:
+        """Queue one cycle's record, stamped with the cycle's deadline (host monotonic ns)."""
+        if len(self._pending) >= self._max_backlog:  # the idle time does not keep up: bounded memory
+            self.dropped += 1
+            return
+        new_events = None
+        if self._events is not None and len(self._events) != self._events_seen:
+            new_events = self._events[self._events_seen:]
+            self._events_seen = len(self._events)
+        counters = None
+        if self._counters is not None and self._n % self._counters_every == 0:
+            counters = self._counters()
+        self._n += 1
+        self._queue((monotonic_ns + self._offset, rec, new_events, counters))
+
+    def _format(self, item: tuple[int, CycleRecord, Any, Any]) -> _Encoded:
+        ns, rec, new_events, counters = item
+        out: _Encoded = []
+        if self._path_xy is not None:  # once, with the first cycle's time
+            out.append((self._out.channel(PATH_TOPIC, SCENE_UPDATE), ns, path_message(ns, self._path_xy)))
+            self._path_xy = None
+        self._cycles.record(rec, ns, out)
+        if new_events:
+            out.extend((self._events_id, ns, event_message(ns, e.mode, e.reason)) for e in new_events)
+        if counters is not None:
+            out.append((self._counters_id, ns, counters_message(counters)))
+        return out
+
+    def drain(self, until_ns: int, now=time.monotonic_ns) -> int:
+        """As the CSV log's, with Ctrl-C and SIGTERM held off until the batch is in the Writer."""
+        with _signals_held():
+            return super().drain(until_ns, now)
+
+    def _write(self, batch: list[_Encoded]) -> None:
+        if self.error:
+            self.dropped += len(batch)
+            return
+        for messages in batch:
+            self._out.add(messages)
+
+    def close(self) -> str:
+        """Write the rest, the index and the summary; returns a problem to report ('' if none)."""
+        super().close()
+        problems = [f"{self.dropped} records dropped"] if self.dropped else []
+        if self.error:
+            problems.append(self.error)
+        return f"{self.path.name}: {'; '.join(problems)}" if problems else ""
+
+    def _finish(self) -> None:
+        try:
+            self._out.close()
+        except (OSError, ValueError) as exc:
+            self.error = self.error or str(exc)
+
+
+class _signals_held:
+    """SIGINT/SIGTERM delivered only after the block (main thread, where Python runs handlers)."""
+
+    def __enter__(self) -> None:
+        self._held = threading.current_thread() is threading.main_thread()
+        if self._held:
+            self._old = signal.pthread_sigmask(signal.SIG_BLOCK, _HELD_SIGNALS)
+
+    def __exit__(self, *exc: object) -> None:
+        if self._held:
+            signal.pthread_sigmask(signal.SIG_SETMASK, self._old)
+
+
+def link_counters(link: Any) -> Callable[[], tuple[int, ...]]:
+    """A function returning the link's counters in ``LINK_COUNTERS`` order (LinkStats, DecoderStats)."""
+    get_link, get_decoder = attrgetter(*LINK_STATS_COUNTERS), attrgetter(*DECODER_COUNTERS)
+    return lambda: get_link(link.stats) + get_decoder(link.decoder.stats)
+
+
+def run_log(path: str | Path, runtime: Any, duration_s: float) -> McapLog:
+    """The ``run.mcap`` of a :class:`~jetson.runtime.runner.Runtime`'s run: its metadata, its
+    trajectory's path (if it follows one), its supervisor's events, its link's counters."""
+    cfg = runtime.cfg
+    rate = cfg.runtime.loop.rate_hz
+    ref = cfg.runtime.reference
+    traj = runtime.trajectory
+    meta = {"controller": cfg.controller, "port": runtime.port, "rate_hz": f"{rate:g}",
+            "reference": ref.source, "trajectory": ref.trajectory if traj is not None else "",
+            "mode": ref.mode, "duration_s": f"{duration_s:g}", "columns": ",".join(COLUMNS)}
+    return McapLog(path, metadata=meta, path_xy=path_points(traj, duration_s) if traj is not None else None,
+                   events=runtime.supervisor.events, counters=link_counters(runtime.link),
+                   counters_every=max(1, round(rate / LINK_COUNTERS_HZ)),
+                   max_backlog=int(rate * MAX_BACKLOG_S))
+
+
+def write_records(path: str | Path, rows: Iterable[Mapping[str, Any]], start_ns: int,
+                  events: Iterable[tuple[float, str, str]] = (),
+                  metadata: Mapping[str, str] | None = None) -> dict[str, int]:
+    """An MCAP file of records given as mappings by cycles.csv column name, ``t`` in s after
+    ``start_ns`` (Unix ns), on the run log's channels: each channel of which a row has at least
+    one column (a missing column is ``null``); ``events`` (``(t, mode, reason)``, in time order)
+    on ``/events``. Returns the message count per topic."""
+    out = McapWriter(path, metadata)
+    counts: dict[str, int] = {}
+    pending = iter(events)
+    event = next(pending, None)
+    nan = math.nan
+
+    def add(topic: str, schema: Mapping[str, Any], ns: int, data: bytes) -> None:
+        out.add(((out.channel(topic, schema), ns, data),))
+        counts[topic] = counts.get(topic, 0) + 1
+
+    try:
+        for row in rows:
+            ns = start_ns + int(round(float(row.get("t", 0.0)) * 1e9))
+            while event is not None and start_ns + int(round(event[0] * 1e9)) <= ns:
+                ens = start_ns + int(round(event[0] * 1e9))
+                add(EVENTS_TOPIC, LOG, ens, event_message(ens, event[1], event[2]))
+                event = next(pending, None)
+            sec, nsec = stamp(ns)
+            for ch in CYCLE_CHANNELS:
+                if any(c in row for c in ch.columns):
+                    add(ch.topic, ch.schema, ns, ch.encode([row.get(c, nan) for c in ch.columns], sec, nsec))
+        for t, mode, reason in ([event] if event is not None else []) + list(pending):
+            ens = start_ns + int(round(t * 1e9))
+            add(EVENTS_TOPIC, LOG, ens, event_message(ens, mode, reason))
+    finally:
+        out.close()
+    return counts

@@ -1,0 +1,183 @@
+"""The MCAP run log without a run: encodings, bad values, the sink's budget and bounds (no sim/)."""
+
+from __future__ import annotations
+
+import math
+import typing
+
+import pytest
+from mcap_reading import conforms, read_mcap, strict_json
+
+from jetson.reference import make_trajectory
+from jetson.runtime.cycle import COLUMNS, CycleRecord
+from jetson.runtime.cyclelog import CycleLog
+from jetson.runtime.log_schemas import (
+    CYCLE_CHANNELS,
+    EVENTS_TOPIC,
+    LINK_COUNTERS,
+    LINK_COUNTERS_TOPIC,
+    PATH_TOPIC,
+    event_level,
+    number_text,
+)
+from jetson.runtime.mcap_log import McapLog, path_points, write_records
+from jetson.runtime.supervisor import Event
+
+KINDS = typing.get_type_hints(CycleRecord)
+PER_CYCLE = {ch.topic for ch in CYCLE_CHANNELS}
+
+
+def record(i: int, **changes: float) -> CycleRecord:
+    """A record whose every column differs per cycle and per column."""
+    values = [(i * 0.01 + j * 1.25 + 1e-7 * i * j) if KINDS[c] is float else i + j
+              for j, c in enumerate(COLUMNS)]
+    return CycleRecord._make(values)._replace(**changes)
+
+
+def write_log(path, records, **kwargs) -> McapLog:
+    log = McapLog(path, **kwargs)
+    for i, rec in enumerate(records):
+        log.append(rec, 1_000_000_000 + i * 10_000_000)
+        log.drain(2**62)
+    assert log.close() == ""
+    return log
+
+
+@pytest.mark.parametrize("value, text", [
+    (1.5, "1.5"), (-0.0, "-0.0"), (1e300, "1e+300"), (5e-324, "5e-324"), (3, "3"), (True, "1"),
+    (math.nan, "null"), (math.inf, "null"), (-math.inf, "null"), (None, "null"), ("1.5", "null"),
+    ([1.0], "null"), (float("nan"), "null")])
+def test_number_text_is_json_and_non_finite_is_null(value, text):
+    assert number_text(value) == text
+
+
+def test_non_finite_values_never_break_a_message(tmp_path):
+    """NaN (no link, disarmed) and infinities become null in every channel, valid JSON each time."""
+    bad = record(3, x=math.nan, theta=math.inf, x_r=-math.inf, e_v=math.nan, torque_drive=math.inf,
+                 feedback_age_us=math.nan, battery_v=math.nan)
+    write_log(tmp_path / "run.mcap", [record(0), bad, record(2)])
+    log = read_mcap(tmp_path / "run.mcap")
+    pose = log.values("/pose")[1]["pose"]
+    assert pose["position"]["x"] is None and pose["position"]["y"] == bad.y
+    assert pose["orientation"]["z"] is None and pose["orientation"]["w"] is None
+    assert log.values("/tracking")[1]["e_x"] is None and log.values("/tracking")[1]["e_v"] is None
+    assert log.values("/control")[1]["torque_drive"] is None
+    assert log.values("/loop")[1]["feedback_age_us"] is None and log.values("/link")[1]["battery_v"] is None
+    for topic in PER_CYCLE:
+        for value in log.values(topic):
+            assert conforms(value, log.schemas[topic][2]) == [], topic
+
+
+def test_every_channel_reads_back_with_its_schema_and_the_record_values(tmp_path):
+    records = [record(i) for i in range(25)]
+    events = [Event(0.0, "starting", "arm_request")]
+    log_obj = McapLog(tmp_path / "run.mcap", metadata={"controller": "adaptive-nftsmc"},
+                      path_xy=path_points(make_trajectory("circle"), 10.0), events=events,
+                      counters=lambda: tuple(range(len(LINK_COUNTERS))), counters_every=10)
+    for i, rec in enumerate(records):
+        if i == 7:
+            events.append(Event(0.07, "armed", "armed"))
+        log_obj.append(rec, 1_000_000_000 + i * 10_000_000)
+    assert log_obj.backlog == 25
+    assert log_obj.close() == ""
+    log = read_mcap(tmp_path / "run.mcap")
+    assert set(log.counts) == PER_CYCLE | {LINK_COUNTERS_TOPIC, EVENTS_TOPIC, PATH_TOPIC}
+    assert {t: log.counts[t] for t in PER_CYCLE} == {t: 25 for t in PER_CYCLE}
+    assert log.counts[LINK_COUNTERS_TOPIC] == 3 and log.counts[PATH_TOPIC] == 1
+    assert [e["message"] for e in log.values(EVENTS_TOPIC)] == ["mode=armed reason=armed"]  # new ones only
+    assert log.metadata["clmr.run"] == {"controller": "adaptive-nftsmc"}
+    for topic, (name, encoding, schema) in log.schemas.items():
+        assert encoding == "jsonschema" and log.encodings[topic] == "json" and schema["title"] == name
+        for value in log.values(topic):
+            assert conforms(value, schema) == [], topic
+    for ch in CYCLE_CHANNELS:
+        if ch.derive is None:  # a flat record: field names and values are the columns'
+            assert [list(v.values()) for v in log.values(ch.topic)] == [[getattr(r, c) for c in ch.columns]
+                                                                      for r in records]
+    poses, transforms, errors = log.values("/pose"), log.values("/tf"), log.values("/tracking")
+    assert len(poses) == len(transforms) == len(errors) == len(records)
+    for k, rec in enumerate(records):  # (no zip(strict=): these tests run on Python 3.8 too)
+        q, tf, err = poses[k]["pose"]["orientation"], transforms[k], errors[k]
+        assert math.isclose(math.atan2(2 * q["z"] * q["w"], 1 - 2 * q["z"] ** 2),
+                            math.atan2(math.sin(rec.theta), math.cos(rec.theta)), abs_tol=1e-12)
+        assert tf["translation"] == {"x": rec.x, "y": rec.y, "z": 0.0} and tf["rotation"] == q
+        assert err["e_x"] == rec.x - rec.x_r and -math.pi <= err["e_theta"] < math.pi
+    times = [m.log_time for m in log.messages["/pose"]]
+    assert times == sorted(times) and times[1] - times[0] == 10_000_000
+    sec = log.values("/pose")[0]["timestamp"]
+    assert sec["sec"] * 10**9 + sec["nsec"] == times[0] == log.messages["/pose"][0].publish_time
+    line = log.values(PATH_TOPIC)[0]["entities"][0]["lines"][0]
+    start = make_trajectory("circle").sample(0.0)
+    assert line["points"][0] == {"x": start.x, "y": start.y, "z": 0.0} and len(line["points"]) == 201
+
+
+def test_the_drain_keeps_to_its_budget_and_close_writes_the_rest(tmp_path):
+    log = McapLog(tmp_path / "run.mcap")
+    for i in range(5):
+        log.append(record(i), 10**9 + i)
+    clock = iter(range(0, 10**12, 10**5))  # each look at the clock advances 100 us
+    assert log.drain(log.item_cost_ns - 1, now=lambda: 0) == 0  # not even one record fits
+    assert log.drain(10**9, now=lambda: next(clock)) == 5 and log.backlog == 0
+    log.append(record(5), 10**9 + 5)
+    log.close()
+    assert read_mcap(tmp_path / "run.mcap").counts["/pose"] == 6
+
+
+def test_a_backlog_past_its_bound_drops_records_and_says_so(tmp_path):
+    log = McapLog(tmp_path / "run.mcap", max_backlog=4)
+    for i in range(10):
+        log.append(record(i), 10**9 + i)
+    assert log.backlog == 4 and log.dropped == 6
+    assert log.close() == "run.mcap: 6 records dropped"
+    assert read_mcap(tmp_path / "run.mcap").counts["/pose"] == 4
+
+
+def test_a_write_error_is_kept_not_raised(tmp_path):
+    log = McapLog(tmp_path / "run.mcap")
+    log.append(record(0), 10**9)
+    log._out._fh.close()  # the disk goes away under the writer
+    for i in range(1, 400):  # enough for a chunk to be written
+        log.append(record(i), 10**9 + i)
+        log.drain(2**62)
+    assert log.error and log.dropped > 0
+    assert log.close().startswith("run.mcap: ")
+
+
+def test_the_csv_log_is_the_same_sink(tmp_path):
+    csv = CycleLog(tmp_path / "cycles.csv", COLUMNS)
+    csv.append(record(0))
+    csv.append(record(1, x=math.nan))
+    assert csv.drain(0, now=lambda: 0) == 0 and csv.backlog == 2
+    csv.close()
+    lines = (tmp_path / "cycles.csv").read_text().splitlines()
+    assert lines[0] == ",".join(COLUMNS) and len(lines) == 3 and lines[2].split(",")[4] == "nan"
+
+
+def test_records_by_name_fill_the_channels_they_have_columns_for(tmp_path):
+    """The export's path: mappings, some columns absent (null), events in time order."""
+    rows = [{"t": 0.1 * i, "x": 1.0 * i, "y": 2.0, "theta": 0.5, "e_v": 0.01 * i, "mode": 3}
+            for i in range(4)] + [{"t": 0.5, "x": "bad", "theta": None}]
+    counts = write_records(tmp_path / "x.mcap", rows, 10**18, [(0.0, "idle", "awaiting_arm"),
+                                                                (0.25, "tripped", "speed_limit")])
+    log = read_mcap(tmp_path / "x.mcap")
+    assert counts == log.counts
+    assert set(log.counts) == {"/pose", "/tf", "/state", "/tracking", EVENTS_TOPIC}
+    assert log.counts["/pose"] == 5 and log.counts[EVENTS_TOPIC] == 2
+    assert log.values("/state")[1] == {"t": 0.1, "t_ref": None, "mode": 3, "armed": None, "x": 1.0, "y": 2.0,
+                                       "theta": 0.5, "v": None, "omega": None, "delta": None}
+    assert log.values("/pose")[4]["pose"]["position"] == {"x": None, "y": None, "z": 0.0}
+    assert [m.value["level"] for m in log.messages[EVENTS_TOPIC]] == [2, 4]
+    times = sorted((m.log_time, t) for t, ms in log.messages.items() for m in ms)
+    assert [t for _, t in times if t == EVENTS_TOPIC] and times[0][0] == 10**18
+    event_times = [m.log_time for m in log.messages[EVENTS_TOPIC]]
+    assert event_times == [10**18, 10**18 + 250_000_000]
+
+
+def test_event_levels():
+    assert event_level("tripped", "speed_limit") == event_level("estop", "estop") == 4
+    assert event_level("starting", "stale_feedback") == 3 and event_level("armed", "armed") == 2
+
+
+def test_strict_json_refuses_nan():
+    with pytest.raises(ValueError):
+        strict_json(b'{"x": NaN}')

@@ -1,0 +1,139 @@
+"""Done-when: a real run's ``run.mcap`` (the runtime against the SIL device) read back with the
+``mcap`` reader: channel set, message counts = cycles logged, monotonic times, values = the CSV.
+
+The run ends with Ctrl-C (KeyboardInterrupt) after about 2.5 s: the log is closed (index,
+summary) all the same.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import time
+
+import pytest
+from mcap_reading import conforms, read_mcap
+
+from jetson.reference import make_trajectory
+from jetson.runtime.cycle import COLUMNS
+from jetson.runtime.log_schemas import (
+    CYCLE_CHANNELS,
+    EVENTS_TOPIC,
+    LINK_COUNTERS,
+    LINK_COUNTERS_TOPIC,
+    PATH_TOPIC,
+)
+from jetson.runtime.robot_config import load_robot_config, merge_tables
+from jetson.runtime.runner import Runtime
+from sim.sil import SIL_RT_PRIORITY, launch, sil_overrides
+
+pytestmark = [pytest.mark.sil, pytest.mark.timeout(90)]
+RUN_S = 2.5
+RATE_HZ = 100.0
+FOXGLOVE = {"/pose": "foxglove.PoseInFrame", "/pose/reference": "foxglove.PoseInFrame",
+            "/tf": "foxglove.FrameTransform", PATH_TOPIC: "foxglove.SceneUpdate",
+            EVENTS_TOPIC: "foxglove.Log"}
+
+
+def _number(text: str) -> float | None:
+    x = float(text)
+    return x if math.isfinite(x) else None
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    """(run folder, summary, runtime) of a short circle ended by Ctrl-C."""
+    overrides = merge_tables(sil_overrides(SIL_RT_PRIORITY), {"loop": {"rate_hz": RATE_HZ}})
+    cfg = load_robot_config(overrides=overrides)
+    out = tmp_path_factory.mktemp("run")
+    dev = launch(cfg)
+    try:
+        rt = Runtime(cfg, dev.port, out, log=lambda m: None, arm=True)
+        wall0 = time.time_ns()
+        t0 = time.monotonic()
+
+        def ctrl_c() -> bool:
+            if time.monotonic() - t0 > RUN_S:
+                raise KeyboardInterrupt
+            return False
+
+        summary = rt.run(0.0, should_stop=ctrl_c)
+        wall1 = time.time_ns()
+    finally:
+        dev.stop()
+    assert rt.interrupted
+    with (out / "cycles.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    return out, summary, rt, rows, (wall0, wall1)
+
+
+def test_channels_and_counts_match_the_cycles_logged(run):
+    out, summary, rt, rows, _ = run
+    log = read_mcap(out / "run.mcap")
+    per_cycle = {ch.topic for ch in CYCLE_CHANNELS}
+    assert set(log.counts) == per_cycle | {LINK_COUNTERS_TOPIC, EVENTS_TOPIC, PATH_TOPIC}
+    assert len(rows) == summary["cycles"] > 0.8 * RUN_S * RATE_HZ
+    for topic in per_cycle:
+        assert log.counts[topic] == len(log.messages[topic]) == len(rows), topic
+    every = round(RATE_HZ / 10)
+    assert log.counts[LINK_COUNTERS_TOPIC] == math.ceil(len(rows) / every)
+    assert log.counts[PATH_TOPIC] == 1
+    assert [(e["message"]) for e in log.values(EVENTS_TOPIC)] == [
+        f"mode={e.mode} reason={e.reason}" for e in rt.supervisor.events]
+    assert "mode=armed reason=armed" in [e["message"] for e in log.values(EVENTS_TOPIC)]
+    for topic, name in FOXGLOVE.items():
+        assert log.schemas[topic][0] == name
+    assert log.metadata["clmr.run"]["columns"] == ",".join(COLUMNS)
+    assert log.metadata["clmr.run"]["trajectory"] == "circle"
+
+
+def test_timestamps_are_the_cycles_host_times_and_monotonic(run):
+    out, _, _, rows, (wall0, wall1) = run
+    log = read_mcap(out / "run.mcap")
+    for topic, messages in log.messages.items():
+        times = [m.log_time for m in messages]
+        assert all(b > a for a, b in zip(times, times[1:], strict=False)) or topic == PATH_TOPIC, topic
+        assert all(m.publish_time == m.log_time for m in messages)
+        assert wall0 <= times[0] and times[-1] <= wall1, topic  # the host's clock, during the run
+    times = [m.log_time for m in log.messages["/pose"]]
+    period = 1e9 / RATE_HZ
+    for row, ns in zip(rows, times, strict=True):  # deadlines: the grid time plus the phase lock slews
+        assert abs((ns - times[0]) - float(row["t"]) * 1e9) < 3 * period
+    stamp = log.values("/pose")[-1]["timestamp"]
+    assert stamp["sec"] * 10**9 + stamp["nsec"] == times[-1]
+
+
+def test_decoded_values_equal_the_csv(run):
+    out, _, _, rows, _ = run
+    log = read_mcap(out / "run.mcap")
+    for ch in CYCLE_CHANNELS:
+        for value in log.values(ch.topic):
+            assert conforms(value, log.schemas[ch.topic][2]) == [], ch.topic
+        if ch.derive is not None:
+            continue
+        for row, value in zip(rows, log.values(ch.topic), strict=True):
+            assert list(value) == list(ch.columns)
+            for c in ch.columns:
+                want = _number(row[c])
+                assert value[c] == pytest.approx(want, rel=1e-8, abs=1e-12) if want is not None \
+                    else value[c] is None, (ch.topic, c)
+    armed = 0
+    for row, pose, ref, err in zip(rows, log.values("/pose"), log.values("/pose/reference"),
+                                   log.values("/tracking"), strict=True):
+        x, x_r = _number(row["x"]), _number(row["x_r"])
+        assert pose["pose"]["position"]["x"] == pytest.approx(x, rel=1e-8) if x is not None \
+            else pose["pose"]["position"]["x"] is None
+        if x is not None and x_r is not None:
+            armed += 1
+            assert ref["pose"]["position"]["x"] == pytest.approx(x_r, rel=1e-8)
+            assert err["e_x"] == pytest.approx(x - x_r, abs=2e-8)  # the CSV's 9 digits of x and x_r
+            q = pose["pose"]["orientation"]
+            theta = math.atan2(2 * q["z"] * q["w"], 1 - 2 * q["z"] ** 2)
+            assert math.cos(theta - float(row["theta"])) == pytest.approx(1.0, abs=1e-12)
+    assert armed > 0.5 * len(rows)  # the robot tracked most of the run
+    line = log.values(PATH_TOPIC)[0]["entities"][0]["lines"][0]
+    start = make_trajectory("circle").sample(0.0)
+    assert (line["points"][0]["x"], line["points"][0]["y"]) == pytest.approx((start.x, start.y))
+    counters = log.values(LINK_COUNTERS_TOPIC)
+    assert list(counters[-1]) == list(LINK_COUNTERS) and counters[-1]["frames"] > 0
+    assert all(b["frames"] >= a["frames"] for a, b in zip(counters, counters[1:], strict=False))
