@@ -20,7 +20,7 @@ import numpy as np
 
 from jetson.bringup.bench_report import UNAVAILABLE, CheckResult, judged
 from jetson.bringup.session import Sample, Session, SessionError
-from jetson.motor import count_delta, drive_actuator, effective_duty
+from jetson.motor import MotorsConfig, count_delta, drive_actuator, effective_duty
 from protocol import Capabilities, CommandFlags, FaultCode, Status
 from protocol.messages import DUTY_FULL_SCALE
 
@@ -64,14 +64,20 @@ def mcu_seconds(a: Sample, b: Sample) -> float:
 
 
 def pulse(s: Session, drive: float, steer: float, seconds: float) -> list[Sample]:
-    """The samples of ``seconds`` at these duties, then zero duty; SessionError if disarmed meanwhile."""
+    """The samples of ``seconds`` at these duties, then zero duty; SessionError if stopped meanwhile."""
+    stops = len(s.stops)
     s.set_duty(drive, steer)
     got = s.collect(seconds)
     s.stop()
-    if not s.armed:
-        sup = s.supervisor
-        raise SessionError(f"disarmed during the move (supervisor: {sup.mode.value}, {sup.reason})")
+    stopped_during(s, stops)
     return got
+
+
+def stopped_during(s: Session, since: int) -> None:
+    """SessionError if the session left ARMED since its ``since``-th stop (link loss, trip, watchdog)."""
+    if len(s.stops) > since or not s.armed:
+        why = s.stops[since][1] if len(s.stops) > since else s.supervisor.reason
+        raise SessionError(f"stopped during the move ({why}): {s.link.stats.last_error or 'see the log'}")
 
 
 # -- link -------------------------------------------------------------------------------------------
@@ -211,10 +217,10 @@ def check_signs(s: Session, b: BenchSettings) -> CheckResult:
 
 # -- encoder counts vs commanded speed --------------------------------------------------------------
 
-def model_speed(s: Session, duty: float, battery_v: float) -> float:
+def model_speed(motors: MotorsConfig, duty: float, battery_v: float) -> float:
     """The motor model's steady no-load drive speed (m/s) at ``duty`` (as the wire carries it) on
     ``battery_v``: back-EMF equals the effective voltage (jetson.motor; friction left out)."""
-    act = drive_actuator(s.cfg.motors)
+    act = drive_actuator(motors)
     wire = round(duty * DUTY_FULL_SCALE) / DUTY_FULL_SCALE
     return effective_duty(wire, act.motor) * battery_v / act.back_emf(1.0)
 
@@ -223,8 +229,10 @@ def check_speed(s: Session, b: BenchSettings) -> CheckResult:
     crit = f"within {b.speed_tol:.0%} of the motor model's no-load speed at the reported battery voltage"
     try:
         s.arm()
+        stops = len(s.stops)
         s.set_duty(b.duty, 0.0)
         s.collect(b.settle_s)
+        stopped_during(s, stops)
         window = pulse(s, b.duty, 0.0, b.measure_s)
     except SessionError as exc:
         return failed("speed", crit, exc)
@@ -237,7 +245,7 @@ def check_speed(s: Session, b: BenchSettings) -> CheckResult:
                            "the MCU reports no battery voltage (battery_mv = 0): the model needs it; "
                            "wire the battery sense")
     vb = float(np.mean(volts))
-    want = model_speed(s, b.duty, vb)
+    want = model_speed(s.cfg.motors, b.duty, vb)
     err = (v - want) / want
     return judged("speed", abs(err) <= b.speed_tol, f"{v:.3f} m/s vs model {want:.3f} m/s ({err:+.1%}) at "
                   f"duty {b.duty:g}, {vb:.2f} V", crit, "" if abs(err) <= b.speed_tol else
@@ -249,6 +257,7 @@ def check_speed(s: Session, b: BenchSettings) -> CheckResult:
 
 def sweep(s: Session, duty: float, b: BenchSettings) -> float:
     """Steer at ``duty`` until the angle stops; the angle there (rad). SessionError after the timeout."""
+    stops = len(s.stops)
     s.set_duty(0.0, duty)
     window = max(2, round(b.still_s * 1e6 / s.rates.period_us))
     start = s.mark()
@@ -262,9 +271,7 @@ def sweep(s: Session, duty: float, b: BenchSettings) -> float:
             if mcu_seconds(got[0], got[-1]) > b.sweep_timeout_s if len(got) > 1 else False:
                 raise SessionError(f"the steering did not stop within {b.sweep_timeout_s:g} s")
             s.collect(0.02)
-            if not s.armed:
-                sup = s.supervisor
-                raise SessionError(f"disarmed while steering (supervisor: {sup.mode.value}, {sup.reason})")
+            stopped_during(s, stops)
     finally:
         s.stop()
 

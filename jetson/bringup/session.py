@@ -108,6 +108,7 @@ class Session:
         self.faults: list[tuple] = []  # (host ns, Fault)
         self.latency_us: list[float] = []  # Command sent -> first Feedback sampled after the MCU took it
         self.error: BaseException | None = None
+        self.stops: list[tuple[int, str]] = []  # (host ns, supervisor reason) each time ARMED was left
         self._cond = threading.Condition()
         self._duty = (0, 0)
         self._estop = False
@@ -320,6 +321,7 @@ class Session:
                                           reset_acked=reset_acked)
             if self._was_armed and mode is not Mode.ARMED:
                 self._duty = (0, 0)  # a stop forgets the set point
+                self.stops.append((now, self.supervisor.reason))
             self._was_armed = mode is Mode.ARMED
             flags = self._flags(mode)
             drive, steer = self._duty if flags & ENABLE and self._manual is None else (0, 0)

@@ -13,19 +13,17 @@ import pytest
 
 from jetson.bringup.bench_checks import NAMES, WATCHDOG_LIMIT_MS
 from jetson.config_doc import toml_value
-from sim.device import device_config, start_device
-from sim.sil import SIL_RT_PRIORITY, sil_overrides
+from jetson.runtime.robot_config import robot_config
+from sim.sil import SIL_RT_PRIORITY, launch, sil_overrides
 from tests.support.paths import repo_env
 
 pytestmark = [pytest.mark.sil, pytest.mark.timeout(90)]
 
 
 def stand_in(doc: dict | None = None):
-    """A SIL device in its own process for robot.toml-shaped ``doc``, scheduled as ``clmr sil`` does."""
-    sched = {"scheduling": {"realtime_priority": SIL_RT_PRIORITY}}
-    doc = dict(doc or {})
-    doc["device"] = {**doc.get("device", {}), **sched}
-    return start_device(device_config(doc), process=True)
+    """The SIL device for the robot.toml-shaped ``doc`` in its own process, scheduled as ``clmr sil``
+    schedules it."""
+    return launch(robot_config(doc or {}))
 
 
 def robot_toml(path: Path, tables: dict[str, dict]) -> Path:

@@ -75,6 +75,7 @@ def test_a_watchdog_stop_forgets_the_duty_and_arming_fails_with_a_reason(device)
         assert s.sent[-1].flags & ENABLE and s.sent[-1].drive == 0, "motion resumed without a new set point"
         device.estop_input(True)
         try:
+            s.wait(lambda x: x.status & Status.ESTOP, 1.0, "the e-stop input's latch")
             with pytest.raises(SessionError, match="estop"):
                 s.arm(timeout_s=0.5)  # RESET is refused while the input is open
         finally:
