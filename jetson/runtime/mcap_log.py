@@ -20,6 +20,7 @@ not keep up, at most :data:`MAX_BACKLOG_S` of cycles wait; later ones are droppe
 from __future__ import annotations
 
 import math
+import numbers
 import signal
 import threading
 import time
@@ -263,13 +264,18 @@ def run_log(path: str | Path, runtime: Any, duration_s: float) -> McapLog:
                    max_backlog=int(rate * MAX_BACKLOG_S))
 
 
+def _real(v: Any) -> Any:
+    """``v`` if it is a real number (bool included), else NaN (null in the message)."""
+    return v if isinstance(v, numbers.Real) else math.nan
+
+
 def write_records(path: str | Path, rows: Iterable[Mapping[str, Any]], start_ns: int,
                   events: Iterable[tuple[float, str, str]] = (),
                   metadata: Mapping[str, str] | None = None) -> dict[str, int]:
     """An MCAP file of records given as mappings by cycles.csv column name, ``t`` in s after
     ``start_ns`` (Unix ns), on the run log's channels: each channel of which a row has at least
-    one column (a missing column is ``null``); ``events`` (``(t, mode, reason)``, in time order)
-    on ``/events``. Returns the message count per topic."""
+    one column (a missing column, or a value that is not a number, is ``null``); ``events``
+    (``(t, mode, reason)``, in time order) on ``/events``. Returns the message count per topic."""
     out = McapWriter(path, metadata)
     counts: dict[str, int] = {}
     pending = iter(events)
@@ -290,7 +296,8 @@ def write_records(path: str | Path, rows: Iterable[Mapping[str, Any]], start_ns:
             sec, nsec = stamp(ns)
             for ch in CYCLE_CHANNELS:
                 if any(c in row for c in ch.columns):
-                    add(ch.topic, ch.schema, ns, ch.encode([row.get(c, nan) for c in ch.columns], sec, nsec))
+                    values = [_real(row.get(c, nan)) for c in ch.columns]
+                    add(ch.topic, ch.schema, ns, ch.encode(values, sec, nsec))
         for t, mode, reason in ([event] if event is not None else []) + list(pending):
             ens = start_ns + int(round(t * 1e9))
             add(EVENTS_TOPIC, LOG, ens, event_message(ens, mode, reason))

@@ -3,20 +3,21 @@
     clmr telemetry tail --database-url http://127.0.0.1:9000              # the local database
     clmr telemetry export --out run.csv --database-url https://PROJECT.firebaseio.com \\
         --credentials service-account.json                                # a real project
+    clmr telemetry export --out run.mcap                                  # for Foxglove (--format mcap)
     clmr telemetry prune --robot clmr-01 --older-than 7d                  # what would go; --yes deletes
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
 import sys
 import time
 from pathlib import Path
 
 from jetson.config import ConfigError, from_mapping, load_toml
 
-from .records import csv_cell, header_for, json_line, missing_samples, parse_duration, status_line, utc_text
+from .formats import FORMATS, FormatError, output_format, write_csv, write_jsonl, write_mcap
+from .records import json_line, missing_samples, parse_duration, status_line, utc_text
 from .source import SourceError, TelemetrySource, close, connect
 
 
@@ -35,7 +36,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     tail.add_argument("--timeout", type=float, default=0.0, help="stop after S seconds without an update")
     export = sub.add_parser("export", parents=[common], help="write one run's samples to a file")
     export.add_argument("--out", type=Path, required=True,
-                        help="output file: .csv, or .jsonl (one JSON object per line)")
+                        help="output file: .csv, .jsonl (one JSON object per line) or .mcap (Foxglove)")
+    export.add_argument("--format", choices=FORMATS, default=None,
+                        help="csv, jsonl or mcap (default: from the --out extension, which must match)")
     export.add_argument("--run", help="run id (default: the latest)")
     export.add_argument("--page", type=int, default=1000, help="samples per request (default 1000)")
     sub.add_parser("runs", parents=[common], help="list the runs with their sample counts")
@@ -58,9 +61,11 @@ def _source(args: argparse.Namespace) -> TelemetrySource:
 
 def main(args: argparse.Namespace) -> int:
     try:
+        if args.action == "export":
+            args.format = output_format(args.format, args.out)
         source = _source(args)
         app = connect(source)
-    except (ConfigError, SourceError) as exc:
+    except (ConfigError, SourceError, FormatError) as exc:
         print(f"clmr telemetry: {exc}", file=sys.stderr)
         return 2
     try:
@@ -128,20 +133,18 @@ def _export(app, source: TelemetrySource, args: argparse.Namespace) -> int:
         print(f"clmr telemetry: run {run} of {source.robot} has no samples", file=sys.stderr)
         return 2
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    if args.out.suffix == ".jsonl":
-        with args.out.open("w", encoding="utf-8") as fh:
-            for row in rows:
-                fh.write(json_line(row) + "\n")
+    left_out = ""
+    if args.format == "mcap":
+        meta = {"robot": source.robot, "run": run, "source": "telemetry"}
+        _, skipped = write_mcap(args.out, rows, reader.run_started_ms(app, source.robot, run), meta)
+        left_out = f", {skipped} without a usable time left out" if skipped else ""
+    elif args.format == "jsonl":
+        write_jsonl(args.out, rows)
     else:
-        header = header_for(rows)
-        with args.out.open("w", newline="", encoding="utf-8") as fh:
-            writer = csv.writer(fh)
-            writer.writerow(header)
-            for row in rows:
-                writer.writerow([csv_cell(row.get(k)) for k in header])
+        write_csv(args.out, rows)
     gaps, step = missing_samples([row["i"] for row in rows])
     print(f"run {run}: {len(rows)} samples (i = {rows[0]['i']}..{rows[-1]['i']} every {step}, "
-          f"{gaps} missing) "
+          f"{gaps} missing{left_out}) "
           f"-> {args.out} in {time.monotonic() - t0:.2f} s", file=sys.stderr)
     return 0
 

@@ -1,0 +1,100 @@
+"""The files ``clmr telemetry export`` writes: CSV, JSON lines, MCAP. The format and the file's
+extension must agree; the MCAP file uses the run log's channels (:mod:`jetson.runtime.log_schemas`)."""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from jetson.runtime.mcap_log import write_records
+from protocol.flags import RunMode, StopReason
+
+from .records import code_name, csv_cell, header_for, json_line
+
+EXTENSIONS = {"csv": ".csv", "jsonl": ".jsonl", "mcap": ".mcap"}
+FORMATS = tuple(EXTENSIONS)
+# telemetry sample keys that name a cycles.csv column differently
+TO_COLUMN = {"deadline_misses": "missed"}
+
+
+class FormatError(ValueError):
+    """The output file and the format do not agree."""
+
+
+def output_format(fmt: str | None, out: Path) -> str:
+    """The format to write ``out`` in: ``fmt``, or the one its extension names; FormatError when
+    they disagree or the extension names none."""
+    ext = out.suffix.lower()
+    if fmt is None:
+        for name, e in EXTENSIONS.items():
+            if ext == e:
+                return name
+        choices = ", ".join(EXTENSIONS.values())
+        raise FormatError(f"--out {out.name}: the extension names no format ({choices}); give --format")
+    if fmt not in EXTENSIONS:
+        raise FormatError(f"--format {fmt}: choose from {', '.join(FORMATS)}")
+    if ext != EXTENSIONS[fmt]:
+        raise FormatError(f"--out {out.name} does not match --format {fmt} (a {fmt} file ends in "
+                          f"{EXTENSIONS[fmt]})")
+    return fmt
+
+
+def write_csv(out: Path, rows: Sequence[Mapping[str, Any]]) -> None:
+    header = header_for(rows)
+    with out.open("w", newline="", encoding="utf-8") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(header)
+        for row in rows:
+            writer.writerow([csv_cell(row.get(k)) for k in header])
+
+
+def write_jsonl(out: Path, rows: Iterable[Mapping[str, Any]]) -> None:
+    with out.open("w", encoding="utf-8") as fh:
+        for row in rows:
+            fh.write(json_line(row) + "\n")
+
+
+def _time(row: Mapping[str, Any]) -> float:
+    t = row.get("t")
+    return float(t) if isinstance(t, (int, float)) and not isinstance(t, bool) else math.nan
+
+
+def cycle_rows(samples: Iterable[Mapping[str, Any]]) -> tuple[list[dict], int]:
+    """Samples as records by cycles.csv column name, and how many were left out: a sample without a
+    finite time ``t``, or earlier than the one before (the log's times only go forward)."""
+    rows, skipped, last = [], 0, -math.inf
+    for s in samples:
+        t = _time(s)
+        if not math.isfinite(t) or t < last:
+            skipped += 1
+            continue
+        last = t
+        rows.append({TO_COLUMN.get(k, k): v for k, v in s.items()})
+    return rows, skipped
+
+
+def mode_events(rows: Iterable[Mapping[str, Any]]) -> list[tuple[float, str, str]]:
+    """``(t, mode, reason)`` at each change of the samples' mode or stop reason (protocol codes, named)."""
+    out, last = [], None
+    for row in rows:
+        if "mode" not in row and "reason" not in row:
+            continue
+        event = (code_name(RunMode, row.get("mode")), code_name(StopReason, row.get("reason")))
+        if event != last:
+            out.append((_time(row), *event))
+            last = event
+    return out
+
+
+def write_mcap(out: Path, samples: Sequence[Mapping[str, Any]], started_ms: int | None,
+               metadata: Mapping[str, str]) -> tuple[dict[str, int], int]:
+    """The run's samples as MCAP on the run log's channels (a value telemetry does not carry is
+    ``null``), the mode changes on ``/events``; times are ``started_ms`` + ``t``. Returns the
+    message count per topic and the samples left out (:func:`cycle_rows`)."""
+    rows, skipped = cycle_rows(samples)
+    start_ns = int(started_ms) * 1_000_000 if started_ms is not None else 0
+    counts = write_records(out, rows, start_ns, mode_events(rows), metadata)
+    return counts, skipped
