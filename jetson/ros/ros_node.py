@@ -25,6 +25,7 @@ Times: the runtime's are host monotonic; a stamp is that time on the wall clock 
 
 from __future__ import annotations
 
+import os
 import sys
 import threading
 import time
@@ -43,6 +44,7 @@ from jetson.runtime.nav_status import NavStatus, diagnostic
 
 NODE_NAME = "clmr"
 GIL_SWITCH_S = 0.001  # the loop waits at most this long for the GIL held by a ROS thread (default 5 ms)
+THREADS_BELOW_LOOP = 2  # the ROS threads' SCHED_FIFO priority under the loop's (the SIL device sits at -1)
 
 
 class RosUnavailable(RuntimeError):
@@ -71,8 +73,35 @@ def start_node(ros_args: list[str], name: str = NODE_NAME) -> tuple[ModuleType, 
 
 
 def register_input(rospy: ModuleType, params: RosConfig) -> None:
-    """``[reference] source = "ros"`` builds a :class:`RosNavInput` for the runtime."""
-    register("ros", lambda cfg, log: RosNavInput(rospy, params, cfg.robot.L, cfg.robot.delta_max, log))
+    """``[reference] source = "ros"`` builds a :class:`RosNavInput` for the runtime (and puts the
+    process's other threads just below the loop's priority: :func:`below_the_loop`)."""
+    def build(cfg: Any, log: Callable[[str], None]) -> RosNavInput:
+        nav = RosNavInput(rospy, params, cfg.robot.L, cfg.robot.delta_max, log)
+        for problem in below_the_loop(cfg.runtime.loop.realtime_priority):
+            log(f"runtime: ros threads: {problem}")
+        return nav
+
+    register("ros", build)
+
+
+def below_the_loop(loop_priority: int) -> list[str]:
+    """SCHED_FIFO at ``loop_priority - THREADS_BELOW_LOOP`` for every thread of this process but the
+    main one (the loop's): rospy's, the publisher thread. They share the GIL with the loop; at normal
+    priority a busy CPU can preempt one while it holds the GIL, and the loop would wait that long
+    (a priority inversion). Threads rospy starts later inherit the priority. Nothing when the loop
+    itself runs without SCHED_FIFO; what is not permitted is returned, never raised."""
+    if loop_priority <= 0:
+        return []
+    prio = max(1, loop_priority - THREADS_BELOW_LOOP)
+    problems = set()
+    for t in threading.enumerate():
+        if t is threading.main_thread() or t.native_id is None:
+            continue
+        try:
+            os.sched_setscheduler(t.native_id, os.SCHED_FIFO, os.sched_param(prio))
+        except (AttributeError, OSError) as exc:
+            problems.add(f"SCHED_FIFO {prio}: {exc}")
+    return sorted(problems)
 
 
 class RosNavInput(NavInput):

@@ -4,8 +4,10 @@
 
 Waits for the node's /odom, publishes a TEB-like cmd_vel stream at 10 Hz in the steering-angle
 convention (``angular.z`` = steering angle; the speed ramps up over 1 s, as TEB's acceleration
-limit does), stops it, keeps listening ``--after`` seconds, and writes every /odom, /sil/true_pose
-and /diagnostics message it received (stamps in seconds) with the time it stopped the stream.
+limit does), stops it, keeps listening ``--after`` seconds, then (``--request``) sends an operator's
+request on the node's topic and listens 1.5 s more, and writes every /odom, /sil/true_pose and
+/diagnostics message it received (stamps in seconds) with the times it stopped the stream and
+sent the request.
 Runs on the system's Python with Debian's rospy (it imports nothing of the checkout).
 """
 
@@ -20,9 +22,11 @@ import rospy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, Twist
 from nav_msgs.msg import Odometry
+from std_msgs.msg import Empty
 
 RATE_HZ = 10.0
 RAMP_S = 1.0
+REQUEST_WAIT_S = 1.5
 
 
 def main() -> None:
@@ -32,6 +36,7 @@ def main() -> None:
     p.add_argument("--drive", type=float, required=True)
     p.add_argument("--after", type=float, required=True)
     p.add_argument("--out", required=True)
+    p.add_argument("--request", default="", help="then this operator's request (/clmr/arm, disarm, estop)")
     p.add_argument("--wait", type=float, default=30.0, help="longest wait for the node's /odom")
     a = p.parse_args()
     rospy.init_node("teb_probe", disable_signals=True)
@@ -59,6 +64,7 @@ def main() -> None:
     rospy.Subscriber("/sil/true_pose", PoseStamped, on_truth, queue_size=100)
     rospy.Subscriber("/diagnostics", DiagnosticArray, on_diag, queue_size=100)
     pub = rospy.Publisher("/cmd_vel", Twist, queue_size=10)
+    req = rospy.Publisher(f"/clmr/{a.request}", Empty, queue_size=1) if a.request else None
     deadline = time.time() + a.wait
     while time.time() < deadline and not (got["odom"] and pub.get_num_connections()):
         time.sleep(0.05)
@@ -71,8 +77,12 @@ def main() -> None:
         time.sleep(1.0 / RATE_HZ)
     stopped = time.time()
     time.sleep(a.after)
+    requested = time.time()
+    if req is not None:
+        req.publish(Empty())
+        time.sleep(REQUEST_WAIT_S)
     with lock:
-        out = dict(got, started=start, stopped=stopped)
+        out = dict(got, started=start, stopped=stopped, requested=requested)
     with open(a.out, "w") as fh:
         json.dump(out, fh)
     rospy.signal_shutdown("probe done")

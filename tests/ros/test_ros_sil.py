@@ -36,17 +36,17 @@ STILL = 0.05  # m/s
 PROBE = REPO / "tests" / "ros" / "ros_probe.py"
 
 
-def rmse_against_truth(odom: np.ndarray, truth: np.ndarray, t0: float, t1: float) -> float:
-    """Position RMSE of /odom, interpolated at the true pose's stamps in [t0, t1]."""
+def errors_against_truth(odom: np.ndarray, truth: np.ndarray, t0: float, t1: float) -> np.ndarray:
+    """(stamp, position error) of /odom, interpolated at the true pose's stamps in [t0, t1]."""
     t = truth[(truth[:, 0] >= max(t0, odom[0, 0])) & (truth[:, 0] <= min(t1, odom[-1, 0]))]
     assert len(t) >= 20, f"only {len(t)} true poses overlap the odometry"
     ex = np.interp(t[:, 0], odom[:, 0], odom[:, 1]) - t[:, 1]
     ey = np.interp(t[:, 0], odom[:, 0], odom[:, 2]) - t[:, 2]
-    return float(np.sqrt(np.mean(ex ** 2 + ey ** 2)))
+    return np.column_stack((t[:, 0], np.hypot(ex, ey)))
 
 
 @pytest.mark.timeout(120)
-def test_sil_ros_follows_a_teb_circle_reports_its_mode_and_stops_on_a_cmd_vel_timeout(roscore, tmp_path):
+def test_sil_ros_follows_a_teb_circle_reports_its_mode_stops_on_a_timeout_and_estops(roscore, tmp_path):
     L = load_robot_config().robot.L
     timeout_s = RosConfig().cmd_timeout_s
     env = roscore.env(repo_env())
@@ -56,7 +56,8 @@ def test_sil_ros_follows_a_teb_circle_reports_its_mode_and_stops_on_a_cmd_vel_ti
                            stderr=subprocess.PIPE, text=True)
     probe_out = tmp_path / "probe.json"
     try:
-        stream = ["--speed", SPEED, "--steer", math.atan(L / RADIUS), "--drive", DRIVE_S, "--after", AFTER_S]
+        stream = ["--speed", SPEED, "--steer", math.atan(L / RADIUS), "--drive", DRIVE_S, "--after", AFTER_S,
+                  "--request", "estop"]
         probe = subprocess.run([SYSTEM_PYTHON, str(PROBE), *map(str, stream), "--out", str(probe_out)],
                                env=roscore.env(), capture_output=True, text=True, timeout=60)
         assert probe.returncode == 0, probe.stderr
@@ -73,11 +74,16 @@ def test_sil_ros_follows_a_teb_circle_reports_its_mode_and_stops_on_a_cmd_vel_ti
     assert {tuple(r[4:6]) for r in got["odom"]} == {("odom", "base_link")}  # REP-105 frames
 
     # /odom follows the plant's true pose, while driving and after
-    rmse = rmse_against_truth(odom, truth, start, stopped + AFTER_S)
+    err = errors_against_truth(odom, truth, start, stopped + AFTER_S)
+    rmse = float(np.sqrt(np.mean(err[:, 1] ** 2)))
     travel = float(np.sum(np.hypot(np.diff(truth[:, 1]), np.diff(truth[:, 2]))))
-    print(f"\n/odom vs true pose: RMSE {rmse * 1e3:.2f} mm over {travel:.2f} m travelled")
+    worst = err[np.argmax(err[:, 1])]
+    said = (f"/odom vs true pose: RMSE {rmse * 1e3:.2f} mm over {travel:.2f} m travelled, worst "
+            f"{worst[1] * 1e3:.1f} mm at {worst[0] - start:.2f} s; link: {summary['reconnects']} reconnects, "
+            f"trips {summary['supervisor_trips']}")
+    print("\n" + said)
     assert travel > 0.8 * SPEED * (DRIVE_S - 0.5)  # it drove the circle
-    assert rmse <= RMSE_BOUND_M
+    assert rmse <= RMSE_BOUND_M, said
     # on the circle of the stream: centre (0, R), radius R (steering-angle convention honoured)
     driving = truth[(truth[:, 0] > start + 2.0) & (truth[:, 0] < stopped)]
     assert np.hypot(driving[:, 1], driving[:, 2] - RADIUS) == pytest.approx(RADIUS, abs=0.05)
@@ -91,10 +97,13 @@ def test_sil_ros_follows_a_teb_circle_reports_its_mode_and_stops_on_a_cmd_vel_ti
     # /diagnostics reports the mode: armed and following while driving, a timed-out reference after
     diags = [d for d in got["diagnostics"] if d["name"] == "clmr: runtime"]
     during = [d for d in diags if start + 1.0 < d["t"] < stopped]
-    late = [d for d in diags if d["t"] > stopped + timeout_s + 0.5]
+    late = [d for d in diags if stopped + timeout_s + 0.5 < d["t"] < got["requested"]]
     assert during and all(d["level"] == 0 and d["values"]["mode"] == "armed" for d in during)
     assert late and all(d["level"] == 1 and d["values"]["reference"] == "ros_timeout" for d in late)
     assert {"link_up", "reason", "period_error_us", "missed"} <= set(during[0]["values"])
+    # the operator's e-stop on /clmr/estop
+    estopped = [d for d in diags if d["t"] > got["requested"] + 0.3]
+    assert estopped and all(d["values"]["mode"] == "estop" and d["level"] >= 1 for d in estopped)
 
     assert summary["ros"]["accepted"] >= 0.8 * 10 * DRIVE_S and summary["ros"]["rejected"] == 0
     assert summary["ros"]["timeouts"] >= 1 and summary["ros"]["publish_dropped"] == 0

@@ -44,8 +44,7 @@ def test_the_example_client_drives_a_circle_and_prints_the_odometry(tmp_path):
     dev = launch(cfg)
     port = free_udp_port()
     cmd = ["run", "--port", dev.port, "--udp", str(port), "--duration", "0", "--quiet", "--no-plots",
-           "--json",
-           "--out", str(tmp_path / "run")]
+           "--json", "--out", str(tmp_path / "run")]
     run = subprocess.Popen([sys.executable, "-m", "jetson.cli", *cmd], env=repo_env(), stdout=subprocess.PIPE,
                            stderr=subprocess.PIPE, text=True)
     try:
