@@ -8,6 +8,12 @@ friction (the ``f(t)`` of Eq. 18: Coulomb smoothed by tanh, plus viscous; ``[dev
 the Section 4.2 disturbance when enabled. The battery voltage is held over a step (its sag uses the
 previous step's current: a one-step lag, far faster than the pack's dynamics).
 
+Wiring (``[device.hardware]``, the robot as built): a reversed motor turns the other way for the
+same duty; an encoder reversed or with A/B swapped counts against the motion, a dead one never
+counts, one with a single channel toggles between two neighbouring counts (4x decoding of A alone);
+the end stops may sit elsewhere than ``[robot]``'s limit, and the steering count may be zero at the
+angle of the first boot instead of the centre.
+
 Departures: the steering end stops at ``±delta_max`` are inelastic (:func:`sim.rigid_body.steering_stop`:
 δ clamped, ω zeroed when pushing outward), a mechanical limit the paper does not model.
 """
@@ -31,7 +37,7 @@ from jetson.motor import (
 from sim.disturbance import Disturbance
 from sim.rigid_body import rk4_step, steering_stop
 
-from .device_config import DeviceConfig
+from .device_config import DeviceConfig, steer_stop_rad
 from .firmware_model import Outputs, Sensors
 from .fw_headers import BATTERY_FILTER_SAMPLES
 
@@ -57,6 +63,18 @@ class PlantState:
 
 
 DISTURBANCE_SPAN_S = 3600.0  # the random sequence is drawn for an hour and repeats after that
+ONE_CHANNEL = (0, 1, 1, 0)  # channel A over the Gray cycle (A, B) = 00, 10, 11, 01: what A alone counts
+
+
+def wired_count(count: int, wiring: str) -> int:
+    """What the MCU counts from an encoder at true ``count`` wired as ``wiring`` ([device.hardware])."""
+    if wiring in ("reversed", "ab_swapped"):  # the same in 4x decoding: every step the other way
+        return -count
+    if wiring == "dead":
+        return 0
+    if wiring == "one_channel":  # B stuck: A's edges count +1 then -1
+        return ONE_CHANNEL[count % 4]
+    return count
 
 
 class Plant:
@@ -70,7 +88,10 @@ class Plant:
         self.drive_enc = drive_encoder(cfg.motors, cfg.encoders)
         self.steer_enc = steer_encoder(cfg.motors, cfg.encoders)
         self.dt = cfg.device.plant.dt_s
-        self.delta_max = cfg.robot.delta_max
+        self.delta_max = steer_stop_rad(cfg)
+        hw = cfg.device.hardware
+        self._motor_signs = (-1.0 if hw.drive_motor == "reversed" else 1.0,
+                             -1.0 if hw.steer_motor == "reversed" else 1.0)
         self._rng = random.Random(cfg.device.plant.seed if seed is None else seed)
         self.soc = cfg.device.battery.soc
         self.battery_v = self.open_circuit_v()
@@ -85,7 +106,7 @@ class Plant:
         self.drive_current = self.steer_current = 0.0
         self.drive_force = self.steer_torque = 0.0
         self.at_stop = False
-        self.encoder_offsets = (0, 0)
+        self.encoder_offsets = (0, self.steer_enc.counts(self.delta) if hw.steer_zero == "boot" else 0)
 
     def reboot(self) -> None:
         """The MCU restarts: both counters restart at zero where the robot stands (the steering encoder
@@ -132,6 +153,9 @@ class Plant:
 
     def step(self, dt: float, out: Outputs) -> None:
         """One RK4 step (``sim.rigid_body.rk4_step``, Eq. 5 and 19) of ``dt``, the bridges held at ``out``."""
+        sd, ss = self._motor_signs
+        if sd < 0.0 or ss < 0.0:  # a motor wired reversed: the bridge's duty turns it the other way
+            out = Outputs(sd * out.drive_duty, ss * out.steer_duty, out.coast, out.brake)
         dist = self._disturbance(self.t)
         lin = (*self.drive.linear(out.drive_duty, self.battery_v, out.coast),
                *self.steer.linear(out.steer_duty, self.battery_v, out.coast))
@@ -175,6 +199,8 @@ class Plant:
         pot = steer_sensor_adc(self.delta + self._rng.gauss(0.0, p.plant.steer_sensor_noise)
                                / max(abs(self.cfg.encoders.steer_sensor.counts_per_rad), 1e-9),
                                self.cfg.encoders.steer_sensor)
+        hw = p.hardware
+        drive, steer = wired_count(drive, hw.drive_encoder), wired_count(steer, hw.steer_encoder)
         return Sensors(drive_count=wrap_int32(drive), steer_count=wrap_int32(steer),
                        battery_mv=int(round(mv)), steer_sensor=pot, steer_at_stop=self.at_stop)
 

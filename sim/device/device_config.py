@@ -2,7 +2,9 @@
 the runtime: one definition of the parameters) plus the device-only ``[device]`` table.
 
 ``[device]`` has sub-tables ``battery``, ``plant``, ``initial``, ``disturbance``, ``faults``,
-``wire`` and ``firmware``; every key is validated at load (ConfigError names the key and range).
+``wire``, ``firmware``, ``scheduling`` and ``hardware`` (the robot as built: wiring faults, end stops;
+what ``clmr calibrate`` must find without reading it); every key is validated at load (ConfigError
+names the key and range).
 """
 
 from __future__ import annotations
@@ -149,6 +151,30 @@ class SchedulingParams:
     cpu: int = bounded(-1, -1, 1023, doc="pin the device's loop to this CPU (-1 = no pinning)")
 
 
+ENCODER_WIRING = ("ok", "reversed", "ab_swapped", "dead", "one_channel")
+
+
+@dataclass(frozen=True)
+class HardwareParams:
+    """``[device.hardware]``: the robot as built, hidden from the tools that calibrate it (the true motor
+    constants and CPRs are the device's own ``[motors]``/``[encoders]``; their ``invert`` keys are the
+    runtime's and the device ignores them)."""
+
+    drive_motor: str = bounded("ok", choices=("ok", "reversed"),
+                               doc="reversed: positive duty drives backward")
+    steer_motor: str = bounded("ok", choices=("ok", "reversed"), doc="reversed: positive duty steers right")
+    drive_encoder: str = bounded("ok", choices=ENCODER_WIRING,
+                                 doc="reversed / ab_swapped: counts run against the motion (the same in 4x "
+                                     "decoding); dead: never counts; one_channel: A only, the count toggles "
+                                     "between two neighbouring values")
+    steer_encoder: str = bounded("ok", choices=ENCODER_WIRING, doc="as drive_encoder")
+    steer_stop_deg: float = bounded(0.0, 0.0, 80.0, unit="deg",
+                                    doc="the steering end stops at +-this (0: [robot] delta_max_deg)")
+    steer_zero: str = bounded("centre", choices=("centre", "boot"),
+                              doc="where the steering count is 0 at first boot: at delta = 0 (as if "
+                                  "homed) or at the angle the wheels have at boot (an incremental encoder)")
+
+
 @dataclass(frozen=True)
 class DeviceSection:
     """``[device]``: everything only the SIL device reads."""
@@ -161,6 +187,7 @@ class DeviceSection:
     wire: WireParams = field(default_factory=WireParams)
     firmware: FirmwareParams = field(default_factory=FirmwareParams)
     scheduling: SchedulingParams = field(default_factory=SchedulingParams)
+    hardware: HardwareParams = field(default_factory=HardwareParams)
 
 
 @dataclass(frozen=True)
@@ -199,11 +226,19 @@ def check(cfg: DeviceConfig) -> None:
     b = cfg.device.battery
     if b.empty_v >= b.full_v:
         raise ConfigError(f"device.battery.empty_v = {b.empty_v} must be below full_v = {b.full_v}")
-    if abs(cfg.device.initial.delta) > cfg.robot.delta_max + 1e-12:
+    stop = steer_stop_rad(cfg)
+    if abs(cfg.device.initial.delta) > stop + 1e-12:
         raise ConfigError(f"device.initial.delta = {cfg.device.initial.delta} is beyond the steering limit "
-                          f"(allowed: |value| <= {cfg.robot.delta_max:.4f} rad, robot.delta_max_deg)")
+                          f"(allowed: |value| <= {stop:.4f} rad, robot.delta_max_deg or "
+                          "device.hardware.steer_stop_deg)")
     if not math.isfinite(cfg.device.plant.dt_s):
         raise ConfigError("device.plant.dt_s must be finite")
+
+
+def steer_stop_rad(cfg: DeviceConfig) -> float:
+    """The plant's steering end stops (rad): ``[device.hardware] steer_stop_deg``, else ``[robot]``'s."""
+    deg = cfg.device.hardware.steer_stop_deg
+    return math.radians(deg) if deg > 0.0 else cfg.robot.delta_max
 
 
 def fault_params(base: FaultParams, changes: Mapping[str, Any]) -> FaultParams:

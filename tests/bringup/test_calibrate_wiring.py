@@ -18,13 +18,15 @@ ENCODERS = EncodersConfig()
 
 
 def inverted_motors(drive: bool, steer: bool) -> MotorsConfig:
-    return replace(MOTORS, drive=replace(MOTORS.drive, invert=drive),
-                   steer=replace(MOTORS.steer, invert=steer))
+    return replace(
+        MOTORS, drive=replace(MOTORS.drive, invert=drive), steer=replace(MOTORS.steer, invert=steer)
+    )
 
 
 def inverted_encoders(drive: bool, steer: bool) -> EncodersConfig:
-    return replace(ENCODERS, drive=replace(ENCODERS.drive, invert=drive),
-                   steer=replace(ENCODERS.steer, invert=steer))
+    return replace(
+        ENCODERS, drive=replace(ENCODERS.drive, invert=drive), steer=replace(ENCODERS.steer, invert=steer)
+    )
 
 
 @pytest.mark.parametrize("drive,steer", [(False, False), (True, False), (False, True), (True, True)])
@@ -41,8 +43,15 @@ def test_a_reversed_motor_gets_the_opposite_duty_on_the_wire_only(drive, steer):
 
 def feed(est: Estimator, n: int, drive_step: int, steer0: int, steer_step: int, adc: int = 0xFFFF) -> None:
     for i in range(n):
-        est.update(Feedback(mcu_time_us=10_000 * (i + 1), drive_count=drive_step * i,
-                            steer_count=steer0 + steer_step * i, battery_mv=12000, steer_sensor=adc))
+        est.update(
+            Feedback(
+                mcu_time_us=10_000 * (i + 1),
+                drive_count=drive_step * i,
+                steer_count=steer0 + steer_step * i,
+                battery_mv=12000,
+                steer_sensor=adc,
+            )
+        )
 
 
 def test_an_inverted_encoder_counts_forward_when_its_raw_counts_run_backward():
@@ -73,8 +82,9 @@ def test_the_steering_zero_comes_from_the_pot_after_every_reset(invert):
 
 def test_without_a_pot_the_zero_is_the_angle_at_the_reset_and_the_note_says_so():
     enc = replace(ENCODERS, steer_sensor=replace(ENCODERS.steer_sensor, present=False))
-    est = Estimator(drive_encoder(MOTORS, enc), steer_encoder(MOTORS, enc), 0.2,
-                    steer_sensor=enc.steer_sensor)
+    est = Estimator(
+        drive_encoder(MOTORS, enc), steer_encoder(MOTORS, enc), 0.2, steer_sensor=enc.steer_sensor
+    )
     feed(est, 5, 0, 0, 0)
     assert est.homed_by == "power_up" and est.state.delta == 0.0
     assert "centred" in est.homing_note()

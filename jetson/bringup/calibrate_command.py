@@ -1,0 +1,150 @@
+"""``clmr calibrate encoders|steering|motors``: on blocks, measure the robot and print a robot.toml overlay.
+
+Each subcommand drives the robot with its wheels lifted through the bring-up session (the watchdog
+armed, ``--duty`` the largest duty it may send), prints what it found and a TOML overlay of the keys
+to keep, also written to ``--out DIR`` as ``calibrate-<procedure>.toml``. Run them in this order,
+merging each overlay into robot.toml before the next: encoders (directions, CPR), steering (stops,
+centre, pot), motors (the motor model). Questions to the operator (which way the wheels went, how
+many turns, the steering's lock-to-lock angle) are asked on the terminal, or answered beforehand
+with ``--answer KEY=VALUE`` (keys: drive_motion, steer_motion, drive_turns, steer_span_deg).
+Exit status: 0 done, 1 could not run (link, arming, an answer missing), 3 a wiring fault found.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from jetson.bringup.calibrate_common import CalibrationError, Operator, Report
+from jetson.bringup.session import SessionError
+from jetson.config import ConfigError
+from jetson.runtime.robot_config import load_robot_config
+
+EXIT_FAULT = 3
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("procedure", choices=("encoders", "steering", "motors"))
+    parser.add_argument("--port", required=True, help="pyserial URL or device path of the Mega")
+    parser.add_argument("--config", help="robot.toml (default: the packaged template)")
+    parser.add_argument("--out", help="folder to write calibrate-<procedure>.toml into")
+    parser.add_argument("--duty", type=float, help="largest duty sent (default: 0.2, motors 0.3)")
+    parser.add_argument("--turns", type=float, default=4.0, help="encoders: wheel turns to count (default 4)")
+    parser.add_argument("--rate", type=float, default=500.0, help="motors: feedback rate, Hz (default 500)")
+    parser.add_argument("--channel", choices=("drive", "steer", "both"), default="both", help="motors: which")
+    parser.add_argument(
+        "--drive-inertia",
+        type=float,
+        help="motors: the mass-equivalent (kg) the drive moves (default: [robot] mass; on "
+        "blocks the drivetrain's)",
+    )
+    parser.add_argument("--quick", action="store_true", help="motors: shorter programmes")
+    parser.add_argument(
+        "--answer",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="the operator's answer to a question, given beforehand (repeatable)",
+    )
+
+
+def render_overlay(overlay: Mapping[str, Any], comments: list[str] | None = None, title: str = "") -> str:
+    """A TOML overlay: one table per nested mapping of scalars (robot.toml's shape)."""
+    lines = [f"# {title}"] if title else []
+    lines += [f"# {c}" for c in comments or []]
+
+    def value(v: Any) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        return repr(v)
+
+    def table(path: str, node: Mapping[str, Any]) -> None:
+        scalars = {k: v for k, v in node.items() if not isinstance(v, Mapping)}
+        if scalars:
+            lines.append(f"\n[{path}]")
+            lines.extend(f"{k} = {value(v)}" for k, v in scalars.items())
+        for k, v in node.items():
+            if isinstance(v, Mapping):
+                table(f"{path}.{k}" if path else k, v)
+
+    table("", overlay)
+    return "\n".join(lines).strip() + "\n"
+
+
+def terminal_operator(answers: Mapping[str, str]) -> Operator:
+    """Answers from ``--answer`` first, then from the terminal (CalibrationError without one)."""
+
+    def respond(key: str, question: str) -> str:
+        if key in answers:
+            print(f"{question} {answers[key]}  (--answer {key})")
+            return answers[key]
+        if not sys.stdin.isatty():
+            raise CalibrationError(f"the operator must answer: {question} (give --answer {key}=...)")
+        return input(f"{question} ")
+
+    return Operator(respond)
+
+
+def parse_answers(items: list[str]) -> dict[str, str]:
+    out = {}
+    for item in items:
+        key, sep, val = item.partition("=")
+        if not sep or not key.strip():
+            raise CalibrationError(f"--answer {item!r}: expected KEY=VALUE")
+        out[key.strip()] = val.strip()
+    return out
+
+
+def run(args: argparse.Namespace, op: Operator | None = None, log=print) -> Report:
+    """The chosen procedure; the operator is the terminal's unless given (tests give one)."""
+    cfg = load_robot_config(args.config)
+    op = op or terminal_operator(parse_answers(args.answer))
+    if args.procedure == "encoders":
+        from jetson.bringup.calibrate_encoders import calibrate_encoders
+
+        return calibrate_encoders(args.port, cfg, op, duty=args.duty or 0.2, turns=args.turns, log=log)
+    if args.procedure == "steering":
+        from jetson.bringup.calibrate_steering import calibrate_steering
+
+        return calibrate_steering(args.port, cfg, op, duty=args.duty or 0.2, log=log)
+    from jetson.bringup.calibrate_motors import calibrate_motors
+
+    channels = ("drive", "steer") if args.channel == "both" else (args.channel,)
+    return calibrate_motors(
+        args.port,
+        cfg,
+        duty=args.duty or 0.3,
+        rate_hz=args.rate,
+        quick=args.quick,
+        channels=channels,
+        drive_inertia=args.drive_inertia,
+        log=log,
+    )
+
+
+def main(args: argparse.Namespace, op: Operator | None = None) -> int:
+    if args.duty is not None and not 0.0 < args.duty <= 0.5:
+        print("clmr calibrate: --duty must be in (0, 0.5]: calibration runs at low duty", file=sys.stderr)
+        return 1
+    try:
+        report = run(args, op)
+    except (CalibrationError, SessionError, ConfigError) as exc:
+        print(f"clmr calibrate {args.procedure}: {exc}", file=sys.stderr)
+        return 1
+    for line in report.lines:
+        print(line)
+    text = render_overlay(
+        report.overlay, report.comments, f"clmr calibrate {report.name}: merge into robot.toml"
+    )
+    print("\n" + text, end="")
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / f"calibrate-{report.name}.toml").write_text(text)
+        print(f"written: {out / f'calibrate-{report.name}.toml'}")
+    return EXIT_FAULT if report.faults else 0

@@ -1,0 +1,154 @@
+"""``clmr calibrate`` against the SIL device whose true motors, encoders, pot, stops and wiring are
+hidden from the tool (tests/bringup/conftest.py holds the truth). Targets: CPR and signs exact,
+steering limits within 0.5 deg, centre within 0.2 deg, motor resistance and torque constant within
+5 %, and the steering zero found again after a Mega reset (homing from the pot)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+import pytest
+
+from jetson.bringup.calibrate_command import main
+from jetson.bringup.calibrate_motors import calibrate_motors
+from jetson.bringup.calibrate_steering import calibrate_steering
+from jetson.bringup.session import Session
+from jetson.motor import drive_actuator, steer_actuator
+from sim.device import start_device
+from tests.bringup.conftest import (
+    BOOT_DELTA_DEG,
+    ENCODERS_OVERLAY,
+    STEERING_OVERLAY,
+    TRUE_ENCODERS,
+    TRUE_STOP_DEG,
+    TruthOperator,
+    hidden_robot,
+    tool_config,
+)
+
+pytestmark = [pytest.mark.sil, pytest.mark.timeout(150)]
+
+
+def args(procedure: str, port: str, config, out, **kw) -> argparse.Namespace:
+    base = dict(
+        procedure=procedure,
+        port=port,
+        config=str(config),
+        out=str(out),
+        duty=None,
+        turns=4.0,
+        rate=500.0,
+        channel="both",
+        drive_inertia=None,
+        quick=False,
+        answer=[],
+    )
+    return argparse.Namespace(**{**base, **kw})
+
+
+def test_encoders_find_the_wiring_the_signs_and_the_counts_per_revolution(tmp_path, capsys):
+    truth = hidden_robot()
+    dev = start_device(truth)
+    try:
+        path, _ = tool_config(tmp_path)
+        op = TruthOperator(dev, truth)
+        assert main(args("encoders", dev.port, path, tmp_path), op.operator()) == 0
+    finally:
+        dev.stop()
+    printed = capsys.readouterr().out
+    overlay = (tmp_path / "calibrate-encoders.toml").read_text()
+    assert op.asked == ["drive_motion", "drive_turns", "steer_motion", "steer_span_deg"]
+    assert "motor is wired reversed" in printed and "counts the wrong way" in printed
+    for line in (
+        "[motors.drive]\ninvert = true",
+        "[motors.steer]\ninvert = false",
+        "[encoders.drive]\ninvert = false\ncpr = 256",
+        "[encoders.steer]\ninvert = true\ncpr = 160",
+    ):
+        assert line in overlay, (line, overlay)
+
+
+@pytest.mark.parametrize(
+    "wiring,fault,shows",
+    [("dead", "not_counting", "count stayed"), ("one_channel", "one_channel", "toggled")],
+)
+def test_a_broken_encoder_is_named_and_fails_the_procedure(tmp_path, capsys, wiring, fault, shows):
+    truth = hidden_robot(drive_encoder=wiring, drive_motor="ok")
+    dev = start_device(truth)
+    try:
+        path, _ = tool_config(tmp_path)
+        op = TruthOperator(dev, truth)
+        assert main(args("encoders", dev.port, path, tmp_path), op.operator()) == 3
+    finally:
+        dev.stop()
+    printed = capsys.readouterr().out
+    assert "drive: positive duty turned the wheels forward; " in printed and shows in printed
+    assert "drive_turns" not in op.asked  # nothing to count turns with
+
+
+def test_steering_finds_the_stops_the_centre_and_the_pot_and_the_zero_survives_a_reset(tmp_path, quiet):
+    truth = hidden_robot()
+    dev = start_device(truth)
+    try:
+        _, cfg = tool_config(tmp_path, ENCODERS_OVERLAY)
+        report = calibrate_steering(dev.port, cfg, TruthOperator(dev, truth).operator(), log=quiet)
+        g = report.findings
+        assert g["left_deg"] == pytest.approx(TRUE_STOP_DEG, abs=0.5)
+        assert g["right_deg"] == pytest.approx(-TRUE_STOP_DEG, abs=0.5)
+        assert g["centre_offset_deg"] == pytest.approx(
+            -BOOT_DELTA_DEG, abs=0.2
+        )  # the count's zero was at 7 deg
+        pot = TRUE_ENCODERS.steer_sensor
+        assert (g["pot_center_adc"] - pot.center_adc) / abs(pot.counts_per_rad) == pytest.approx(
+            0.0, abs=math.radians(0.2)
+        )
+        assert g["pot_counts_per_rad"] == pytest.approx(pot.counts_per_rad, rel=0.01)
+        assert abs(dev.snapshot()["plant"]["delta"]) < math.radians(3.0)  # left near the centre
+        assert report.overlay["robot"]["delta_max_deg"] == pytest.approx(TRUE_STOP_DEG - 1.0, abs=0.5)
+        # the Mega resets (a power cycle: its count restarts at 0 where the wheels are, off-centre):
+        # the runtime's estimator, with the overlay, homes from the pot at the new connection
+        _, calibrated = tool_config(tmp_path, ENCODERS_OVERLAY, report.overlay)
+        with Session(dev.port, calibrated, max_duty=0.2, log=quiet) as s:
+            s.arm()
+            s.set_duty(0.0, 0.2)
+            s.collect(0.15)
+            s.stop()
+        dev.vanish(0.2, reboot=True)
+        with Session(dev.port, calibrated, max_duty=0.2, log=quiet) as s:
+            s.collect(0.3)
+            true_delta = dev.snapshot()["plant"]["delta"]
+            assert s.estimator.homed_by == "sensor"
+            assert s.latest.state.delta == pytest.approx(true_delta, abs=math.radians(0.5))
+            assert abs(true_delta) > math.radians(3.0)  # off-centre: a count's zero would be wrong
+    finally:
+        dev.stop()
+
+
+def true_tau(truth, channel: str) -> float:
+    act = drive_actuator(truth.motors) if channel == "drive" else steer_actuator(truth.motors)
+    j = truth.robot.mass if channel == "drive" else truth.robot.inertia_w
+    b = truth.device.plant.drive_viscous if channel == "drive" else truth.device.plant.steer_viscous
+    return j / (
+        act.motor.efficiency * act.ratio**2 * act.motor.torque_constant**2 / act.motor.resistance_ohm + b
+    )
+
+
+def test_motors_identify_the_model_the_controller_inverts(tmp_path, quiet):
+    truth = hidden_robot()
+    dev = start_device(truth.with_device(initial=type(truth.device.initial)()))
+    try:
+        _, cfg = tool_config(tmp_path, ENCODERS_OVERLAY, STEERING_OVERLAY)
+        report = calibrate_motors(dev.port, cfg, log=quiet)
+    finally:
+        dev.stop()
+    for channel in ("drive", "steer"):
+        fit, true = report.findings[channel], getattr(truth.motors, channel)
+        assert fit["resistance_ohm"] == pytest.approx(true.resistance_ohm, rel=0.05), (channel, fit)
+        assert fit["torque_constant"] == pytest.approx(true.torque_constant, rel=0.05), (channel, fit)
+        assert fit["dead_band"] == pytest.approx(true.dead_band, abs=0.01), (channel, fit)
+        assert fit["tau_s"] == pytest.approx(true_tau(truth, channel), rel=0.1), (channel, fit)
+        assert fit["residual_rms"] < 0.2 * fit["signal_rms"], (channel, fit)
+        assert report.overlay["motors"][channel]["torque_constant"] == pytest.approx(
+            fit["torque_constant"], rel=1e-3
+        )
