@@ -24,13 +24,12 @@ from sim.scenario import ScenarioConfig
 
 def _per_run_names() -> dict:
     """Varied key path -> the engine's ``per_run`` name, for the keys it takes as (N,) arrays in one
-    batch (``plant.m_c`` -> ``m_c``, ``delay_ms`` -> ``delay_ms``). Every other varied key is per
-    batch: its draws are grouped by value."""
-    from sim import engine
+    batch: the plant's scales (``plant.m_c`` -> ``m_c``) and the realism options (``delay_ms``).
+    Every other varied key is per batch: its draws are grouped by value."""
+    from sim.actuator import PLANT_KEYS
+    from sim.engine import REALISM_KEYS
 
-    names = getattr(engine, "PER_RUN_KEYS", ())
-    fields = {f.name for f in dataclasses.fields(ScenarioConfig)}
-    return {(name if name in fields else f"plant.{name}"): name for name in names}
+    return {**{f"plant.{k}": k for k in PLANT_KEYS}, **{k: k for k in REALISM_KEYS}}
 
 
 PER_RUN = _per_run_names()
@@ -106,6 +105,19 @@ def run_chunk(base: ScenarioConfig, gains, chunk: Chunk) -> ChunkResult:
             for i, v in zip(idx, vals, strict=True):
                 col[i] = v
     return ChunkResult(chunk.start, merged, time.perf_counter() - t0)
+
+
+def run_one(base: ScenarioConfig, gains, draws: Draws, i: int) -> dict:
+    """Draw ``i`` alone through the engine's float path (one run, no batch): its metrics."""
+    from sim.engine import simulate
+
+    cfg, per_run = dataclasses.replace(base, seed=draws.seeds[i]), {}
+    for path, value in draws.row(i).items():
+        if path in PER_RUN:
+            per_run[PER_RUN[path]] = value
+        else:
+            cfg = replaced(cfg, path, value)
+    return simulate(cfg, gains=gains, **({"per_run": per_run} if per_run else {})).metrics
 
 
 def merge(results: list, n: int) -> dict:

@@ -3,6 +3,7 @@ against a real two-process Dask LocalCluster."""
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 
@@ -15,25 +16,37 @@ from sim.robustness import execution
 from sim.robustness.sampling import draw
 from sim.robustness.spec import load_spec
 
-# Small on purpose: 8 draws of 3 s in chunks of 3 (two per-batch groups: two control rates).
+# Small on purpose: 8 draws of 1.5 s in chunks of 4: two per-batch groups (the control rates), and
+# per-run arrays (delay, a plant scale, the battery of the motor models) inside each batch.
 SMALL = """
 [study]
 seed = 11
-chunk = 3
+chunk = 4
 worst = 4
 [scenario]
 mode = "tracking"
 scenario = "disturbed"
 trajectory = "lemniscate"
 rate_hz = 100
-duration = 3
+duration = 1.5
+actuator = "motor"
 [vary.rate_hz]
 dist = "choice"
 values = [50, 100]
-weights = [1, 3]
-[vary."disturbance.proportional"]
-dist = "choice"
-values = [0.2, 0.4]
+[vary.delay_ms]
+dist = "uniform"
+low = 0.0
+high = 15.0
+[vary."plant.m_c"]
+dist = "log-uniform"
+low = 0.8
+high = 1.5
+[vary.battery_v]
+dist = "normal"
+mean = 12.0
+std = 0.5
+low = 11.0
+high = 12.6
 """
 
 
@@ -140,18 +153,31 @@ high = 2.0
     assert all(abs(np.mean(rates == r) - 1 / 3) < 0.04 for r in (25, 50))
 
 
+def test_per_run_keys_are_the_engines():
+    from sim.engine import PER_RUN_KEYS
+    from sim.robustness.spec import field_at
+
+    assert sorted(execution.PER_RUN.values()) == sorted(PER_RUN_KEYS)
+    for path in execution.PER_RUN:  # each a numeric [scenario] key with a range
+        hint, meta = field_at(path)
+        assert hint in (float, int) and meta.get("lo") is not None
+
+
 def test_chunks_and_batches_depend_on_the_spec_only(tmp_path):
     spec = load_spec(write(tmp_path, SMALL))
     d = draw(spec, 8)
     plan = execution.chunks(d, spec.study.chunk)
-    assert [c.start for c in plan] == [0, 3, 6] and [len(c.seeds) for c in plan] == [3, 3, 2]
+    assert [c.start for c in plan] == [0, 4] and [len(c.seeds) for c in plan] == [4, 4]
+    assert execution.chunks(draw(spec, 10), 4)[2].seeds == draw(spec, 10).seeds[8:]  # the last one shorter
     for chunk in plan:
         seen = []
-        for cfg, seeds, _, idx in execution.batches(spec.scenario, chunk):
+        for cfg, seeds, per_run, idx in execution.batches(spec.scenario, chunk):
             seen += idx
+            assert sorted(per_run) == ["battery_v", "delay_ms", "m_c"]  # the engine's per-run names
+            for path, name in (("delay_ms", "delay_ms"), ("plant.m_c", "m_c"), ("battery_v", "battery_v")):
+                assert per_run[name].tolist() == [chunk.values[path][i] for i in idx]
             assert {chunk.values["rate_hz"][i] for i in idx} == {cfg.rate_hz}
-            prop = {chunk.values["disturbance.proportional"][i] for i in idx}
-            assert prop == {cfg.disturbance.proportional}
+            assert cfg.delay_ms == spec.scenario.delay_ms  # per-run keys stay the batch's design value
             assert seeds == [chunk.seeds[i] for i in idx]
         assert sorted(seen) == list(range(len(chunk.seeds)))
 
@@ -166,27 +192,49 @@ def test_serial_equals_distributed_bit_for_bit(tmp_path, cluster, capsys):
     assert serial == dist  # exact float equality, draw by draw, metric by metric
     assert not any(serial["diverged"]) and len(set(serial["rmse_x"])) == d.n  # 8 distinct runs
     assert set(d.values["rate_hz"]) == {50.0, 100.0}  # both per-batch groups are in the study
+    for i in (0, 5):  # a draw rerun alone through the float path: the same run, to rounding
+        alone = execution.run_one(spec.scenario, spec.gains, d, i)
+        assert alone["rmse_x"] == pytest.approx(serial["rmse_x"][i], rel=1e-6)
+        assert alone["rms_torque_drive"] == pytest.approx(serial["rms_torque_drive"][i], rel=1e-6)
 
-    # the command through the same running scheduler, and serially: the same draws and numbers
-    outs = {}
-    for name, where in (("dist", ["--scheduler", cluster.scheduler.address]), ("serial", ["--serial"])):
-        rc = clmr(["robustness", "--spec", write(tmp_path, SMALL), "--draws", "8", "--out",
-                   str(tmp_path / name), "--json", "--no-progress", *where])
-        assert rc == 0
-        outs[name] = json.loads(capsys.readouterr().out)
-        assert (tmp_path / name / "draws.csv").read_text().count("\n") == 9
-    assert outs["dist"]["engine"].startswith("Dask scheduler tcp://") and outs["serial"]["engine"] == "serial"
-    for key in ("rmse_xy", "rmse_x", "rmse_y", "worst", "stability_map", "stable_fraction"):
-        assert outs["dist"][key] == outs["serial"][key]
-    assert outs["serial"]["rmse_x"]["max"] == max(serial["rmse_x"])
-    assert (tmp_path / "dist" / "draws.csv").read_text() == (tmp_path / "serial" / "draws.csv").read_text()
+    # the command through the same running scheduler: the same draws and the same numbers
+    rc = clmr(["robustness", "--spec", write(tmp_path, SMALL), "--draws", "8", "--out", str(tmp_path / "o"),
+               "--json", "--no-progress", "--scheduler", cluster.scheduler.address])
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["engine"] == f"Dask scheduler {cluster.scheduler.address}"
+    assert out["rmse_x"]["max"] == max(serial["rmse_x"])
+    assert out["rmse_x"]["median"] == np.median(serial["rmse_x"])
+    with (tmp_path / "o" / "draws.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert [int(r["seed"]) for r in rows] == list(d.seeds)
+    assert [float(r["rmse_x"]) for r in rows] == serial["rmse_x"]  # repr round-trips: the same bits
+    assert [float(r["delay_ms"]) for r in rows] == list(d.values["delay_ms"])
+
+
+REPORT = """
+[study]
+seed = 3
+chunk = 3
+worst = 4
+[scenario]
+mode = "tracking"
+trajectory = "lemniscate"
+rate_hz = 100
+duration = 1
+dt = 0.002
+[vary.rate_hz]
+dist = "choice"
+values = [20, 100]
+[vary."disturbance.proportional"]
+dist = "choice"
+values = [0.2, 0.4]
+"""
 
 
 @pytest.mark.timeout(120)
 def test_report_folder(tmp_path, capsys):
-    text = SMALL.replace("duration = 3", "duration = 1").replace("values = [50, 100]", "values = [20, 100]")
-    text = text.replace("scenario = \"disturbed\"", "scenario = \"ideal\"\ndt = 0.002")
-    rc = clmr(["robustness", "--spec", write(tmp_path, text), "--draws", "6", "--out", str(tmp_path / "r"),
+    rc = clmr(["robustness", "--spec", write(tmp_path, REPORT), "--draws", "6", "--out", str(tmp_path / "r"),
                "--serial", "--json", "--no-progress"])
     assert rc == 0
     out = json.loads(capsys.readouterr().out)

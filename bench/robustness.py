@@ -1,0 +1,101 @@
+"""Robustness-study speed: draws/s of the serial batches and of Dask distributed, against one draw at a
+time through the engine's float path, in the same process.
+
+    python bench/robustness.py [--spec FILE] [--draws 1000] [--duration 25] [--rate 100] [--repeats 3]
+                               [--workers 2] [--chunk N] [--baseline-draws 3]
+
+The spec's draws (default: the shipped realistic spec) at a fixed control rate (``--rate``: the
+spec's own rate variation is dropped, the aim is stated at 100 Hz). Prints the machine's load, the
+median wall time of ``--repeats`` runs, draws/s, the ratios to the baseline, and whether the serial
+and the distributed results are identical. Aim: 1,000 draws of 25 s at 100 Hz in <= 60 s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.loop import machine_conditions  # noqa: E402  (one definition of the load report)
+from sim.robustness import execution  # noqa: E402
+from sim.robustness.sampling import draw  # noqa: E402
+from sim.robustness.spec import load_spec  # noqa: E402
+
+SPEC = Path(__file__).resolve().parents[1] / "sim" / "robustness" / "specs" / "realistic.toml"
+
+
+def timed(fn, repeats: int):
+    walls, out = [], None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        walls.append(time.perf_counter() - t0)
+    return statistics.median(walls), walls, out
+
+
+def listed(walls) -> str:
+    return ", ".join(f"{w:.1f}" for w in walls)
+
+
+def bench_spec(path: str, duration: float, rate: float, chunk: int | None):
+    spec = load_spec(path)
+    scenario = dataclasses.replace(spec.scenario, duration=duration, rate_hz=rate)
+    study = spec.study if chunk is None else dataclasses.replace(spec.study, chunk=chunk)
+    vary = tuple(v for v in spec.vary if v.path != "rate_hz")
+    return dataclasses.replace(spec, scenario=scenario, study=study, vary=vary)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--spec", default=str(SPEC))
+    ap.add_argument("--draws", type=int, default=1000)
+    ap.add_argument("--duration", type=float, default=25.0)
+    ap.add_argument("--rate", type=float, default=100.0)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--chunk", type=int, default=None, help="draws per batch (default: the spec's)")
+    ap.add_argument("--baseline-draws", type=int, default=3, help="draws run one at a time (float path)")
+    args = ap.parse_args()
+
+    spec = bench_spec(args.spec, args.duration, args.rate, args.chunk)
+    draws = draw(spec, args.draws)
+    plan = execution.chunks(draws, spec.study.chunk)
+    base, gains = spec.scenario, spec.gains
+    print(f"machine: {machine_conditions()}")
+    print(f"spec {args.spec}: {args.draws} draws of {args.duration:g} s at {args.rate:g} Hz, "
+          f"chunks of {spec.study.chunk}, varied: {', '.join(v.path for v in spec.vary)}")
+
+    k = min(args.baseline_draws, draws.n)
+    w_one, _, _ = timed(lambda: [execution.run_one(base, gains, draws, i) for i in range(k)], 1)
+    one_rate = k / w_one
+    print(f"  baseline, one draw at a time (float path, {k} draws): {w_one / k:.3f} s per draw = "
+          f"{one_rate:.2f} draws/s")
+
+    w_ser, walls, ser = timed(lambda: execution.run_serial(base, gains, plan), args.repeats)
+    ser_rate = draws.n / w_ser
+    print(f"  serial batches: median wall {w_ser:.2f} s over {args.repeats} ({listed(walls)}) = "
+          f"{ser_rate:.1f} draws/s, {ser_rate / one_rate:.1f}x the baseline")
+
+    t0 = time.perf_counter()
+    with execution.client(None, args.workers) as client:
+        up = time.perf_counter() - t0
+        w_dis, walls, dis = timed(lambda: execution.run_distributed(client, base, gains, plan), args.repeats)
+    dis_rate = draws.n / w_dis
+    print(f"  Dask LocalCluster ({args.workers} worker processes, started in {up:.1f} s): median wall "
+          f"{w_dis:.2f} s ({listed(walls)}) = {dis_rate:.1f} draws/s, {dis_rate / one_rate:.1f}x the "
+          f"baseline, {dis_rate / ser_rate:.2f}x serial")
+    same = execution.merge(ser, draws.n) == execution.merge(dis, draws.n)
+    print(f"  serial and distributed results identical: {'yes' if same else 'NO'}")
+    per_1000 = 1000 / dis_rate + up
+    print(f"  1,000 draws distributed, the cluster's start included: {per_1000:.1f} s   "
+          "[aim <= 60 s at 25 s, 100 Hz]")
+    return 0 if same else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
