@@ -40,7 +40,8 @@ class BenchSettings:
 
     duty: float = 0.3  # drive duty of the sign and speed checks
     steer_duty: float = 0.15  # steering duty of the sign and sweep checks
-    pulse_s: float = 0.3  # one sign pulse
+    pulse_s: float = 0.3  # one sign pulse (half of it on the steering)
+    settle_pulse_s: float = 0.3  # zero duty after it, counted with it (half of it on the steering)
     settle_s: float = 0.8  # the speed check's run-up (several mechanical time constants)
     measure_s: float = 0.5  # the speed check's averaging window
     speed_tol: float = 0.2  # measured speed within 20 % of the model's
@@ -63,12 +64,14 @@ def mcu_seconds(a: Sample, b: Sample) -> float:
     return ((b.feedback.mcu_time_us - a.feedback.mcu_time_us) % (1 << 32)) * 1e-6
 
 
-def pulse(s: Session, drive: float, steer: float, seconds: float) -> list[Sample]:
-    """The samples of ``seconds`` at these duties, then zero duty; SessionError if stopped meanwhile."""
+def pulse(s: Session, drive: float, steer: float, seconds: float, settle_s: float = 0.0) -> list[Sample]:
+    """The samples of ``seconds`` at these duties, then of ``settle_s`` at zero duty (the run-down
+    the move caused); SessionError if the session stopped meanwhile."""
     stops = len(s.stops)
     s.set_duty(drive, steer)
     got = s.collect(seconds)
     s.stop()
+    got += s.collect(settle_s)
     stopped_during(s, stops)
     return got
 
@@ -202,9 +205,11 @@ def check_signs(s: Session, b: BenchSettings) -> CheckResult:
     crit = "positive duty counts up, negative down, on the drive and the steering (with the invert keys)"
     try:
         s.arm()
-        drive = [(d, _travel(s, pulse(s, d, 0.0, b.pulse_s), "drive")) for d in (b.duty, -b.duty)]
-        s.collect(0.3)  # let the wheel run down
-        steer = [(d, _travel(s, pulse(s, 0.0, d, b.pulse_s / 2), "steer"))
+        # each pulse's travel includes its run-down: a channel that still coasts from the previous
+        # pulse (inertia, a lagging encoder) must not count against the next one
+        drive = [(d, _travel(s, pulse(s, d, 0.0, b.pulse_s, b.settle_pulse_s), "drive"))
+                 for d in (b.duty, -b.duty)]
+        steer = [(d, _travel(s, pulse(s, 0.0, d, b.pulse_s / 2, b.settle_pulse_s / 2), "steer"))
                  for d in (b.steer_duty, -b.steer_duty, -b.steer_duty, b.steer_duty)]
     except SessionError as exc:
         return failed("signs", crit, exc)

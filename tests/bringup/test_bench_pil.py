@@ -4,6 +4,9 @@ turning its measured PWM into encoder edges; the whole checklist passes."""
 
 from __future__ import annotations
 
+import contextlib
+import os
+
 import pytest
 from test_bench import clmr_bench, lines, statuses
 
@@ -18,6 +21,10 @@ pytestmark = [pytest.mark.pil, pytest.mark.timeout(180)]
 def test_the_whole_checklist_passes_against_the_firmware_on_simavr(tmp_path):
     build()
     plant = start_firmware_plant(device_config_for(robot_config({}), realtime_priority=SIL_RT_PRIORITY))
+    # the simulated MCU runs only while its bridge asks it to: a bridge preempted by other work on a
+    # shared machine stalls it, and its catch-up crowds the host's Commands (a spurious watchdog trip)
+    with contextlib.suppress(OSError):
+        os.setpriority(os.PRIO_PROCESS, plant.pids[0], -10)
     try:
         code, report, err = clmr_bench(plant.port, tmp_path / "run")
     finally:
