@@ -115,13 +115,15 @@ class MotorLoop:
     def command(self, t_drive, t_steer, v, omega, delta) -> tuple:
         """``(duty_drive, duty_steer, saturated_drive, saturated_steer)`` for the controller's torques at
         the measured state: the runtime's :class:`~jetson.runtime.actuation.Actuation` (steering-limit
-        rule, inverse model, saturation against the force range at this speed)."""
+        rule, inverse model, ``Duties.saturated_channels``: beyond the force range at this speed, or
+        the steering torque withheld at the limit)."""
         xp, vb = self.xp, self.battery_v
         push_out = ((delta >= self.limit) & (t_steer > 0.0)) | ((delta <= -self.limit) & (t_steer < 0.0))
         t_steer = xp.where(push_out, 0.0, t_steer)
         dd = self.drive.duty_for(t_drive, v, vb, xp)
         ds = self.steer.duty_for(t_steer, omega, vb, xp)
-        return dd, ds, self._outside(self.drive, t_drive, v), self._outside(self.steer, t_steer, omega)
+        sat_s = self._outside(self.steer, t_steer, omega) | push_out
+        return dd, ds, self._outside(self.drive, t_drive, v), sat_s
 
     def _outside(self, act: Actuator, force, rate):
         """``force`` beyond :meth:`Actuator.force_range` at ``rate`` (the runtime's saturation test)."""

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from jetson.control import gains_from_mapping, make_controller
-from jetson.control.laws import terminal_gain_bound
+from jetson.control.laws import with_terminal_gain_bound
 from jetson.dynamics import ModelConstants
 from jetson.ops import ARRAY, SCALAR
 from jetson.reference import track_velocities
@@ -162,7 +162,8 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False, 
     mon = ControlMonitor(every * h if every else h, (lim.torque_drive_max, lim.torque_steer_max), N,
                          scalar)
     sample_mon = mon.sample
-    ebound, sbound, vbound, obound = cfg.error_bound, cfg.speed_bound, cfg.v_error_bound, cfg.omega_error_bound
+    ebound, sbound = cfg.error_bound, cfg.speed_bound
+    vbound, obound = cfg.v_error_bound, cfg.omega_error_bound
     # the actuator, sensors and delay between controller and plant (sampled controller only)
     loop = MotorLoop(cfg.motors, scales, per_run.get("battery_v", cfg.battery_v), dmax, xp) if motor else None
     cpr, noise = per_run.get("encoder_cpr", cfg.encoder_cpr), per_run.get("noise", cfg.noise)
@@ -208,13 +209,13 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False, 
                         cmd, sat = (dd, ds), sd | ss
                     else:
                         cmd, sat = (held.torque_drive, held.torque_steer), False
-                    sample_mon(held.torque_drive, held.torque_steer, sat, held.eps_hat)
+                    sample_mon(held.torque_drive, held.torque_steer, sat, held.eps_hat, ctrl.integrals)
                 applied = delay.push(i, cmd)
                 if motor:
                     lin = loop.plant_linear(*applied)
             elif every == 0 or i % every == 0 or held is None:
                 held = control(j, st, True)
-                sample_mon(held.torque_drive, held.torque_steer, False, held.eps_hat)
+                sample_mon(held.torque_drive, held.torque_steer, False, held.eps_hat, ctrl.integrals)
             T1, T2 = held.torque_drive, held.torque_steer
             # record / metrics at the step boundary
             vr, omr = wref(j, st) if tracking else (Rv[j], Rom[j])
@@ -328,17 +329,11 @@ def _bad(xp, ex, ey, ev, eo, st, ebound, sbound, vbound, obound):
 
 
 def _bounded_gains(cfg: ScenarioConfig, gains, period: float):
-    """Adaptive-NFTSMC's gains with ``k1_max`` from :func:`terminal_gain_bound` for the scenario's
-    sample period, its ``delay_ms`` and, with encoders, half the velocity window (a smaller
-    ``k1_max`` of the gains is kept). The batch's values: a run's own delay does not change it."""
+    """The controller's gains with the K̂1 bound for the scenario's sample period, its ``delay_ms`` and,
+    with encoders, half the velocity window. The batch's values: a run's own delay does not change it."""
     gains = gains if gains is not None else gains_from_mapping(cfg.controller, {})
-    if not hasattr(gains, "k1_max"):
-        return gains
     delay = cfg.delay_ms * 1e-3 + (0.5 * velocity_window(period) if cfg.encoder_cpr > 0 else 0.0)
-    bound = terminal_gain_bound(gains.surface, period, delay)
-    if gains.k1_max > 0.0:
-        bound = min(bound, gains.k1_max)
-    return dataclasses.replace(gains, k1_max=bound)
+    return with_terminal_gain_bound(gains, period, delay)
 
 
 def _per_run(per_run, scalar: bool, N: int) -> dict:

@@ -14,7 +14,8 @@
   windows in each of which one torque channel either reverses at least twice between its half limits
   (from ``T >= +lim/2`` to ``T <= -lim/2`` or back: bang-bang) or has its increment ``ΔT`` change sign
   at 80 % or more of the samples with ``|ΔT| >= 2 %`` of its limit (sign oscillation at the sample
-  rate); ``eps_hat_max``, the largest ``ε̂`` (Eq. 34) of the run (a windup indicator).
+  rate); ``eps_hat_max`` and ``integral_max``, the largest ``ε̂`` (Eq. 34) and ``|∫e_i|`` of the run
+  (windup indicators).
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ KEYS = (
     "diverged",
     "diverged_at",
 )
-CONTROL_KEYS = ("saturated_fraction", "limit_cycle", "eps_hat_max")
+CONTROL_KEYS = ("saturated_fraction", "limit_cycle", "eps_hat_max", "integral_max")
 WINDOW_S = 0.5  # limit-cycle window
 REVERSALS = 2  # bang-bang reversals per window
 FLIP_SHARE = 0.8  # share of samples whose increment flips sign
@@ -160,11 +161,12 @@ class ControlMonitor:
         self.prev_cycling = np.zeros(runs, dtype=bool)
         self.cycle = np.zeros(runs, dtype=bool)
         self.eps_max = np.zeros(runs)
+        self.ie_max = np.zeros(runs)
 
-    def sample(self, T1, T2, sat, eps) -> None:
+    def sample(self, T1, T2, sat, eps, ie) -> None:
         """One control sample: the commanded torques, the actuator's saturation flag (either channel;
-        the controller's own clamp counts too) and ``ε̂``."""
-        self.buf.append((T1, T2, sat, eps))
+        the controller's own clamp counts too), ``ε̂`` and ``(∫e_v, ∫e_ω)``."""
+        self.buf.append((T1, T2, sat, eps, *ie))
         if len(self.buf) >= self.per:
             self._window()
 
@@ -180,6 +182,7 @@ class ControlMonitor:
         sat = (a[:, 2] != 0.0) | (np.abs(T) >= lim * (1.0 - 1e-9)).any(axis=1)
         eps = a[:, 3]
         self.eps_max = np.fmax(self.eps_max, np.fmax.reduce(eps, axis=0))
+        self.ie_max = np.fmax(self.ie_max, np.fmax.reduce(np.abs(a[:, 4:6]), axis=(0, 1)))
         self.n += shape[0]
         self.n_sat += sat.sum(axis=0)
         # bang-bang: reversals between the half limits (forward-filled side)
@@ -202,10 +205,11 @@ class ControlMonitor:
         self.buf = []
 
     def result(self, diverged) -> dict:
-        """``saturated_fraction``, ``limit_cycle``, ``eps_hat_max`` as floats/bools or lists."""
+        """:data:`CONTROL_KEYS` as floats/bools (one run) or lists."""
         self._window()
         div = np.asarray(diverged, dtype=bool).reshape(-1)
         frac = np.where(div, np.nan, self.n_sat / max(self.n, 1))
         eps = np.where(div, np.nan, self.eps_max)
-        out = {"saturated_fraction": frac, "limit_cycle": self.cycle, "eps_hat_max": eps}
+        ie = np.where(div, np.nan, self.ie_max)
+        out = {"saturated_fraction": frac, "limit_cycle": self.cycle, "eps_hat_max": eps, "integral_max": ie}
         return {k: _plain(v[0] if self.scalar else v, k == "limit_cycle") for k, v in out.items()}

@@ -106,7 +106,10 @@ def load_scenario(path: str, **overrides) -> tuple:
     for key in ("L", "delta_max_deg"):
         if key in dict(table.get("tracking", {})):
             raise ConfigError(f"scenario.tracking.{key}: set it once, in [scenario.robot]")
-    table.update(overrides)
+    for key, val in overrides.items():  # a sub-table (plant) from the command line: key by key
+        if isinstance(val, dict) and isinstance(table.get(key), dict):
+            val = {**table[key], **val}
+        table[key] = val
     return from_mapping(ScenarioConfig, table, "scenario"), data.get("gains")
 
 

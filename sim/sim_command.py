@@ -12,9 +12,10 @@ from pathlib import Path
 from jetson.config import ConfigError, from_mapping, to_mapping
 from jetson.control import NAMES, gains_from_mapping
 from jetson.reference import TRAJECTORIES, make_trajectory
+from sim.actuator import PLANT_KEYS, parse_plant
 from sim.disturbance import CHANNELS
-from sim.metrics import KEYS, median_summary
-from sim.scenario import MODES, SCENARIOS, ScenarioConfig, load_scenario
+from sim.metrics import CONTROL_KEYS, KEYS, median_summary
+from sim.scenario import ACTUATORS, MODES, SCENARIOS, ScenarioConfig, load_scenario
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -60,6 +61,26 @@ def configure(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="run N seeds (seed .. seed+N-1) as one vectorised batch; report medians",
     )
+    parser.add_argument("--speed", type=float, default=None, metavar="V",
+                        help="reference speed in m/s (circle v = R c, lemniscate peak, waypoint path speed)")
+    parser.add_argument("--radius", type=float, default=None, metavar="R",
+                        help="circle radius (lemniscate half width) in m")
+    parser.add_argument("--actuator", choices=ACTUATORS, default=None,
+                        help="motor: the H-bridge + DC motor models between controller and plant, torque "
+                        f"clamps from them, reference capped to the motors' speed (default {d.actuator})")
+    parser.add_argument("--battery-v", dest="battery_v", type=float, default=None, metavar="V",
+                        help=f"battery voltage of the motor models (default {d.battery_v:g})")
+    parser.add_argument("--encoder-cpr", dest="encoder_cpr", type=int, default=None, metavar="N",
+                        help="quantised encoders (counts per motor revolution) feeding the controller")
+    parser.add_argument("--noise", type=float, default=None, metavar="SCALE",
+                        help="measurement noise at SCALE x the default std ([scenario.noise])")
+    parser.add_argument("--delay-ms", dest="delay_ms", type=float, default=None, metavar="D",
+                        help="transport delay from measurement to applied input, ms")
+    parser.add_argument("--plant", default=None, metavar="KEY=SCALE,...",
+                        help=f"plant parameters x SCALE, keys {', '.join(PLANT_KEYS)}")
+    parser.add_argument("--gain-bound", dest="gain_bound", choices=("auto", "off"), default=None,
+                        help="K̂1 bound for the sample rate and delay with --rate HZ "
+                        f"(default {d.gain_bound}; off: the paper's law)")
     parser.add_argument(
         "--config", default=None, help="TOML file with [scenario] (ScenarioConfig keys) and [gains] tables"
     )
@@ -69,10 +90,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def _scenario_from_args(args) -> tuple:
     over = {}
-    for name in ("controller", "trajectory", "mode", "scenario", "channels", "dt", "duration", "seed"):
+    for name in ("controller", "trajectory", "mode", "scenario", "channels", "dt", "duration", "seed",
+                 "speed", "radius", "actuator", "battery_v", "encoder_cpr", "noise", "delay_ms",
+                 "gain_bound"):
         val = getattr(args, name)
         if val is not None:
             over[name] = val
+    if args.plant is not None:
+        over["plant"] = parse_plant(args.plant)
     if args.waypoints is not None:
         over["waypoints"] = _parse_waypoints(args.waypoints)
     if args.rate is not None:
@@ -92,6 +117,12 @@ def _scenario_from_args(args) -> tuple:
     else:
         cfg, gains = from_mapping(ScenarioConfig, over, "scenario"), None
     cfg.hold_steps  # noqa: B018  (raises a clear error if the rate does not divide the step)
+    if cfg.realistic and cfg.rate_hz <= 0:
+        raise ConfigError("--actuator motor, --encoder-cpr, --noise and --delay-ms need --rate HZ "
+                          "(a sampled controller)")
+    steps = cfg.delay_ms * 1e-3 / cfg.dt
+    if abs(steps - round(steps)) > 1e-6:
+        raise ConfigError(f"--delay-ms {cfg.delay_ms:g} is not a whole number of steps dt={cfg.dt:g}")
     try:  # a bad waypoint list fails here, with its reason, not inside the run
         make_trajectory(
             cfg.trajectory, L=cfg.robot.L, waypoints=cfg.waypoints, speed=cfg.path_speed, blend=cfg.path_blend
@@ -158,7 +189,10 @@ def _print_human(cfg: ScenarioConfig, out: dict, batch: bool) -> None:
         f"{cfg.controller} | {cfg.trajectory} | {cfg.mode} | {cfg.scenario} ({cfg.channels}) | {rate} | "
         f"dt {cfg.dt:g} s | {cfg.duration:g} s" + (f" | median of {len(out['seeds'])} seeds" if batch else "")
     )
-    for key in KEYS:
+    if cfg.realistic:
+        print(f"  actuator {cfg.actuator} ({cfg.battery_v:g} V) | encoders {cfg.encoder_cpr or 'exact'} | "
+              f"noise x{cfg.noise:g} | delay {cfg.delay_ms:g} ms")
+    for key in KEYS + CONTROL_KEYS:
         val = out[key]
         text = (
             "never"

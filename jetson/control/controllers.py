@@ -135,6 +135,11 @@ class SampledController:
         self._t_last = (0.0, 0.0)  # the torques (before the clamps) of the last committed sample
         self._sat_any = False
 
+    @property
+    def integrals(self) -> tuple:
+        """``(∫e_v, ∫e_ω)`` of the last committed sample (floats, or arrays of runs)."""
+        return self._ie
+
     def saturation(self, drive, steer) -> None:
         """The actuator could not deliver the last committed sample's torque (per channel: bools, or
         arrays of runs): the runtime's ``Duties.saturated``, the simulator's motor model. Until the

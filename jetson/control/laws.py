@@ -6,6 +6,7 @@ batch of runs (arrays of shape (N,)) unchanged.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 from jetson.control.gains import SurfaceGains
@@ -84,3 +85,14 @@ def terminal_gain_bound(g: SurfaceGains, period: float, delay: float = 0.0) -> f
     """
     d = max(delay, 0.0) / period
     return math.sin(math.pi / (2.0 * (2.0 * d + 1.0))) / (g.beta * g.a_over_b * period)
+
+
+def with_terminal_gain_bound(gains, period: float, delay: float = 0.0):
+    """``gains`` with ``k1_max`` = :func:`terminal_gain_bound` for this loop (a smaller ``k1_max``
+    already set is kept); gains without a ``k1_max`` (the baselines) are returned unchanged."""
+    if not hasattr(gains, "k1_max"):
+        return gains
+    bound = terminal_gain_bound(gains.surface, period, delay)
+    if gains.k1_max > 0.0:
+        bound = min(bound, gains.k1_max)
+    return dataclasses.replace(gains, k1_max=bound)

@@ -25,6 +25,7 @@ class Duties:
     torque_steer: float
     saturated: bool
     signs: tuple[int, int] = (1, 1)  # -1 for a motor wired reversed ([motors.<channel>] invert)
+    saturated_channels: tuple[bool, bool] = (False, False)  # (drive, steer); fed back to the controller
 
     @property
     def wire(self) -> tuple[int, int]:
@@ -68,10 +69,15 @@ class Actuation:
                battery_v: float) -> Duties:
         """Duties for the torques at the measured state (non-finite input gives zero duty)."""
         vb = self.battery(battery_v)
+        asked = t_steer
         t_steer = steer_limited(t_steer, delta, self.limit)
         d = self.drive.duty_for(t_drive, v, vb)
         s = self.steer.duty_for(t_steer, omega, vb)
         lo_d, hi_d = self.drive.force_range(v, vb)
         lo_s, hi_s = self.steer.force_range(omega, vb)
-        saturated = not (lo_d <= t_drive <= hi_d and lo_s <= t_steer <= hi_s)
-        return Duties(d, s, t_drive, t_steer, saturated, self.signs)
+        sat_d = not lo_d <= t_drive <= hi_d
+        sat_s = not lo_s <= t_steer <= hi_s
+        saturated = sat_d or sat_s
+        # the controller's anti-windup: a channel is saturated beyond its force range, and the steering
+        # also while the limit rule withholds its torque (the stop delivers nothing of it)
+        return Duties(d, s, t_drive, t_steer, saturated, self.signs, (sat_d, sat_s or t_steer != asked))

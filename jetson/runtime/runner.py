@@ -234,6 +234,8 @@ class Runtime:
         if r.rejected:
             return None
         d = self.actuation.duties(r.torque_drive, r.torque_steer, s.v, s.omega, s.delta, s.battery_v)
+        if advance:  # anti-windup: what the motors could not deliver of this committed sample
+            self.controller.saturation(*d.saturated_channels)
         drive, steer = d.wire
         return Control(drive, steer, s.v - ref_c.v, s.omega - ref_c.omega, d.torque_drive, d.torque_steer, r,
                        ref_n, ref_c)
