@@ -37,18 +37,30 @@ class BufferedSink:
     (one queued item -> what ``_write`` takes; runs inside the time check) and ``_write`` (a batch
     of formatted items), and ``_finish`` (end of the log). A write error (a full disk) is kept in
     ``error`` and never raised into the loop.
+
+    The time check uses the larger of ``item_cost_ns`` and twice the measured cost per item (a
+    moving average over the drains): on a loaded or slower machine the estimate follows, so that
+    a drain does not run into the next deadline.
     """
 
     item_cost_ns = ROW_COST_NS
+    COST_SMOOTHING = 0.2  # weight of the latest drain in the moving average of the cost per item
+    COST_MARGIN = 2.0
 
     def __init__(self) -> None:
         self.rows = 0
         self.error = ""
         self._pending: deque[Any] = deque()
+        self._mean_cost_ns = self.item_cost_ns / self.COST_MARGIN
 
     @property
     def backlog(self) -> int:
         return len(self._pending)
+
+    @property
+    def cost_estimate_ns(self) -> float:
+        """What the time check expects one item to take."""
+        return max(self.item_cost_ns, self.COST_MARGIN * self._mean_cost_ns)
 
     def _queue(self, item: Any) -> None:
         self._pending.append(item)
@@ -57,14 +69,18 @@ class BufferedSink:
     def drain(self, until_ns: int, now=time.monotonic_ns) -> int:
         """Format and write queued items while there is time before ``until_ns``; returns items written."""
         done: list[Any] = []
-        pending, cost = self._pending, self.item_cost_ns
-        while pending and now() + cost < until_ns:
+        pending, cost = self._pending, self.cost_estimate_ns
+        start = t = now()
+        while pending and t + cost < until_ns:
             done.append(self._format(pending.popleft()))
+            t = now()
         if done:
             try:
                 self._write(done)
             except (OSError, ValueError) as exc:  # a full disk must not stop the robot's loop
                 self.error = str(exc)
+            a = self.COST_SMOOTHING
+            self._mean_cost_ns += a * ((now() - start) / len(done) - self._mean_cost_ns)
         return len(done)
 
     def close(self) -> None:

@@ -211,10 +211,11 @@ CYCLE_CHANNELS: tuple[Channel, ...] = (
                    "velocities tracked (tracking law included) and the nominal ones",
                    ("x_r", "y_r", "theta_r", "v_r", "omega_r", "v_n", "omega_n")),
     TRACKING,
-    record_channel("/control", "clmr.Control", "Eq. 57 torques after the actuator limits (N m), PWM duties "
-                   "sent (fraction of full scale), adaptive gains k1, k2 (Eq. 33) and the bound estimate "
-                   "eps_hat (Eq. 34)", ("torque_drive", "torque_steer", "duty_drive", "duty_steer", "k1_v",
-                                        "k1_omega", "k2_v", "k2_omega", "eps_hat")),
+    record_channel("/control", "clmr.Control", "Eq. 57 efforts after the actuator limits (drive N, "
+                   "steering N m), PWM duties sent (fraction of full scale, -1..1), adaptive gains k1, k2 "
+                   "(Eq. 33) and the bound estimate eps_hat (Eq. 34)",
+                   ("torque_drive", "torque_steer", "duty_drive", "duty_steer", "k1_v", "k1_omega", "k2_v",
+                    "k2_omega", "eps_hat")),
     record_channel("/loop", "clmr.LoopTiming", "Wake error, compute time, feedback age, command->feedback "
                    "latency (us); missed deadlines so far",
                    ("period_error_us", "compute_us", "feedback_age_us", "cmd_latency_us", "missed")),

@@ -55,7 +55,7 @@ from jetson.runtime.log_schemas import (
     stamp,
 )
 
-CHUNK_BYTES = 16 * 1024  # closing a chunk (LZ4, its message index) costs about one record's time more
+CHUNK_BYTES = 8 * 1024  # closing a chunk (LZ4, its message index) costs about one record more
 RECORD_COST_NS = 250_000  # a generous estimate of one cycle's messages (measured: bench/mcap_log.py)
 MAX_BACKLOG_S = 30.0  # records waiting beyond this many seconds of cycles are dropped (counted)
 PATH_STEP_S = 0.05  # the reference path sampled this often

@@ -181,3 +181,24 @@ def test_event_levels():
 def test_strict_json_refuses_nan():
     with pytest.raises(ValueError):
         strict_json(b'{"x": NaN}')
+
+
+def test_the_time_check_follows_the_measured_cost(tmp_path):
+    """Items that take 1 ms each (a loaded machine) raise the estimate: a drain with 1.5 ms left
+    then writes none, instead of running into the deadline."""
+    csv = CycleLog(tmp_path / "cycles.csv", COLUMNS)
+    for i in range(40):
+        csv.append(record(i))
+    ticks = [0]
+
+    def clock() -> int:  # each look at the clock: 1 ms later
+        ticks[0] += 1_000_000
+        return ticks[0]
+    assert csv.drain(ticks[0] + 1_500_000, now=clock) == 1  # the first estimate (20 us) lets one in
+    for _ in range(5):
+        csv.drain(ticks[0] + 3_000_000, now=clock)
+    assert csv.cost_estimate_ns > 1.5e6
+    left = csv.backlog
+    assert csv.drain(ticks[0] + 1_500_000, now=lambda: ticks[0]) == 0 and csv.backlog == left
+    assert csv.drain(10**12, now=clock) == left  # time enough: all of it
+    csv.close()
