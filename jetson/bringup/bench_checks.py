@@ -51,9 +51,6 @@ class BenchSettings:
     still_s: float = 0.15
 
 
-Check = Callable[[Session, BenchSettings], CheckResult]
-
-
 def failed(name: str, criterion: str, exc: SessionError) -> CheckResult:
     """A check the session could not carry out (arming refused, a timeout): FAIL with the reason."""
     return judged(name, False, "not completed", criterion, str(exc))
@@ -332,7 +329,7 @@ def check_latency(s: Session, b: BenchSettings) -> CheckResult:
                   "process on the port, a busy host", median_ms=med, p95_ms=p95, n=len(lat))
 
 
-CHECKS: dict[str, Check] = {
+CHECKS: dict[str, Callable[[Session, BenchSettings], CheckResult]] = {
     "watchdog": check_watchdog, "estop": check_estop, "signs": check_signs, "speed": check_speed,
     "steering": check_steering, "latency": check_latency,
 }  # after "link", in this order
