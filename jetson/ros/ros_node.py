@@ -250,6 +250,9 @@ class RosNavInput(NavInput):
         return (f"ROS /cmd_vel (angular.z = {conv}); /odom, tf {self.params.odom_frame} -> "
                 f"{self.params.base_frame}, /joint_states, /diagnostics")
 
+    def arm_hint(self) -> str:
+        return f"an std_msgs/Empty on {self.rospy.resolve_name('~arm')}"
+
     def counters(self) -> dict[str, Any]:
         out = super().counters()
         out.update(published=self.published, publish_dropped=self.dropped)

@@ -134,6 +134,10 @@ class NavInput:
         """One line for the run's plan: where the commands come from."""
         return f"{self.name} input"
 
+    def arm_hint(self) -> str:
+        """How an operator arms the robot through this input (for the run's announcement)."""
+        return f"an arm request on the {self.name} input"
+
     def counters(self) -> dict[str, Any]:
         """For the run's summary: accepted, rejected (and per reason), timeouts."""
         with self._lock:

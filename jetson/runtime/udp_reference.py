@@ -172,6 +172,9 @@ class UdpReference(NavInput):
         back = f"; odometry and status to {to} at {1 / self.reply_every_s:g} Hz" if self.reply_every_s else ""
         return f"UDP input on {host}:{port}{back}"
 
+    def arm_hint(self) -> str:
+        return '{"arm": true} on the UDP input'
+
     def counters(self) -> dict[str, Any]:
         out = super().counters()
         out.update(replies=self.replies, replies_dropped=self.replies_dropped)

@@ -68,6 +68,7 @@ def test_replies_go_to_the_configured_address_without_a_datagram_first(client):
         got = replies(client)
         assert len(got) >= 20 and got[-1]["status"]["mode"] == "idle"
         assert "odometry and status to 127.0.0.1" in rt.udp.describe()
+        assert rt.nav is rt.udp and rt.nav.arm_hint() == '{"arm": true} on the UDP input'
     finally:
         rt.udp.close()
 
