@@ -375,8 +375,10 @@ class FirmwarePlant:
 
 
 def _adc_mv(raw: int) -> int:
-    """Millivolts at an ADC input (pins.h: 10 bits of 5 V) that read ``raw``; 0xFFFF (none) -> 0."""
-    return 0 if raw == 0xFFFF else int(raw * ADC_REF_MV / ADC_COUNTS)
+    """Millivolts at an ADC input (pins.h: 10 bits of 5 V) that read ``raw``: the middle of its step as
+    simavr converts (``mv * 0x3FF / ref``, floored; ``raw * ref / 1024`` read back one count low, a
+    third of a degree of steering); 0xFFFF (none) -> 0."""
+    return 0 if raw == 0xFFFF else int((raw + 0.5) * ADC_REF_MV / (ADC_COUNTS - 1))
 
 
 def _serve(dcfg: DeviceConfig, conn, kwargs: dict) -> None:

@@ -155,6 +155,30 @@ def run_until_stall(s: Session, channel: str, duty: float, timeout_s: float) -> 
     )
 
 
+def drive_until(
+    s: Session, channel: str, duty: float, done: Callable[[Sample], bool], timeout_s: float, what: str
+) -> None:
+    """Drive one channel at ``duty`` until a sample satisfies ``done`` (re-arming after a recoverable
+    stop, which forgets the duty), then stop; SessionError naming ``what`` after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    since = s.mark()
+    try:
+        while True:
+            if not s.armed:
+                rearm(s, what)
+            s.set_duty(*duties(channel, duty))
+            chunk = min(deadline - time.monotonic(), 0.25)
+            if chunk <= 0:
+                raise SessionError(f"timed out after {timeout_s:g} s: {what}")
+            try:
+                s.wait(done, chunk, what, since=since)
+                return
+            except SessionError:
+                since = s.mark()  # those did not satisfy it
+    finally:
+        s.stop()
+
+
 RECOVERABLE = ("stale_feedback", "mcu_watchdog", "link_down", "mcu_not_armed")
 
 
@@ -193,19 +217,19 @@ def move_to(
         err = target - now
         if abs(err) <= tolerance:
             break
-        direction = 1 if err > 0 else -1
-        s.set_duty(*duties(channel, direction * sign * (duty if i == 0 else 0.5 * duty)))
+        d = 1 if err > 0 else -1
         try:
-            s.wait(
-                lambda x, d=direction: (raw_count(x, channel) - target) * d >= 0,
+            drive_until(
+                s,
+                channel,
+                d * sign * (duty if i == 0 else 0.5 * duty),
+                lambda x, d=d: (raw_count(x, channel) - target) * d >= 0,
                 3.0 if i == 0 else 0.3,
                 f"the {channel} to reach count {target}",
             )
         except SessionError:
             if i == 0:
                 raise
-        finally:
-            s.stop()
         s.collect(0.15)
         now = raw_count(s.samples[-1], channel)
     return now

@@ -31,6 +31,7 @@ from jetson.bringup.calibrate_common import (
     CalibrationError,
     Operator,
     Report,
+    drive_until,
     procedure_config,
     raw_count,
     run_for,
@@ -172,10 +173,15 @@ def _drive_cpr(
     sign = -1 if v.motor_invert else 1
     op.watch(f"mark the tyre: the drive turns the wheel forward about {turns:g} turns")
     start = s.mark()
-    s.set_duty(sign * duty, 0.0)
-    first = raw_count(s.wait(lambda x: True, 1.0, "a feedback", since=start), "drive")
-    s.wait(lambda x: abs(raw_count(x, "drive") - first) >= target, 30.0, f"{target} drive counts")
-    s.stop()
+    first = raw_count(s.wait(lambda x: True, 1.0, "a feedback"), "drive")
+    drive_until(
+        s,
+        "drive",
+        sign * duty,
+        lambda x: abs(raw_count(x, "drive") - first) >= target,
+        60.0,
+        f"{target} drive counts",
+    )
     s.collect(0.4)
     counted = abs(unwrapped(s.samples[start:], "drive")[-1])
     seen = op.number("drive_turns", "How many turns did the wheel make (e.g. 4 or 3.75)?", 0.05, 1000.0)
