@@ -44,15 +44,21 @@ class RejectionLog:
         self.last_error = ""
 
     def add(self, reason: str, detail: str, now_ns: int) -> None:
+        line = self.count(reason, detail, now_ns)
+        if line:
+            self.log(line)
+
+    def count(self, reason: str, detail: str, now_ns: int) -> str:
+        """Count one rejection; the line to log now ('' while its reason's interval runs)."""
         self.counts[reason] = self.counts.get(reason, 0) + 1
         self.last_error = detail
         if now_ns < self._next_ns.get(reason, 0):
             self._unlogged[reason] = self._unlogged.get(reason, 0) + 1
-            return
+            return ""
         more = self._unlogged.pop(reason, 0)
         since = f" (+{more} more since the last line)" if more else ""
-        self.log(f"runtime: {self.name} input: rejected ({reason}): {detail}{since}")
         self._next_ns[reason] = now_ns + self.every_ns
+        return f"runtime: {self.name} input: rejected ({reason}): {detail}{since}"
 
     @property
     def total(self) -> int:
@@ -95,8 +101,11 @@ class NavInput:
         self.submit(VelocityCommand(0.0, None, None, stop=True, request=name))
 
     def reject(self, exc: Rejected, now_ns: int | None = None) -> None:
-        with self._lock:
-            self.rejections.add(exc.reason, str(exc), time.monotonic_ns() if now_ns is None else now_ns)
+        now_ns = time.monotonic_ns() if now_ns is None else now_ns
+        with self._lock:  # counted under the lock, logged after it (a slow log never holds the loop)
+            line = self.rejections.count(exc.reason, str(exc), now_ns)
+        if line:
+            self.rejections.log(line)
 
     # -- polled by the runtime's loop -------------------------------------------------------------
 
