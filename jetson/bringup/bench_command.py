@@ -7,7 +7,8 @@ Runs the checks of :mod:`jetson.bringup.bench_checks` in order through one
 ``--watchdog-ms``), prints one line per check (PASS / FAIL / UNAVAILABLE, the figure, the
 criterion) and writes ``bench.md`` and ``bench.json`` to the run folder (``--out``, default
 ``runs/<UTC time>-bench``). ``--json`` prints the report as one JSON object on stdout. Exit status
-0 only when every check passed; 1 otherwise; 2 for a bad configuration or option.
+0 only when every check passed; 1 otherwise; 2 for a bad configuration or option; 130 when
+interrupted (Ctrl-C, SIGTERM: the motors stopped first, the results so far written).
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from jetson.runtime.run_command import run_folder
 
 BENCH_WATCHDOG_MS = 50  # leaves one feedback period and the link's delay inside the 100 ms criterion
 DEFAULT_MAX_DUTY = 0.4
-EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
+EXIT_OK, EXIT_FAILED, EXIT_CONFIG, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 
 def _terminate(signum: int, frame: object) -> None:
@@ -68,14 +69,13 @@ def selected(text: str) -> list[str]:
     return [n for n in NAMES if n in names]
 
 
-def run_checks(port: str, cfg: RobotConfig, settings: BenchSettings, max_duty: float, names: list[str],
-               config_name: str, log: Callable[[str], None] = print,
-               connect_timeout_s: float = START_TIMEOUT_S) -> Report:
-    """The checklist against ``port``: a Report with one result per selected check."""
-    report = Report(port, config_name)
+def run_checks(report: Report, cfg: RobotConfig, settings: BenchSettings, max_duty: float, names: list[str],
+               log: Callable[[str], None] = print, connect_timeout_s: float = START_TIMEOUT_S) -> Report:
+    """The checklist against ``report.port``: one result per selected check, added to ``report`` as
+    each ends (an interrupted run keeps the results so far)."""
     t0 = time.monotonic()
     try:
-        session = Session(port, cfg, max_duty=max_duty, log=log).start(connect_timeout_s)
+        session = Session(report.port, cfg, max_duty=max_duty, log=log).start(connect_timeout_s)
     except SessionError as exc:
         report.checks.append(judged("link", False, "no link", "handshake and a first Feedback", str(exc)))
         report.checks += [CheckResult(n, UNAVAILABLE, "not run", "", "no link") for n in names if n != "link"]
@@ -112,11 +112,14 @@ def main(args: argparse.Namespace) -> int:
     info = sys.stderr if args.json else sys.stdout
     print(f"clmr bench: {args.port}: on blocks (wheels lifted), duties capped at {args.max_duty:g}; "
           f"checks: {', '.join(names)}", file=info, flush=True)
+    report = Report(args.port, str(args.config or "packaged"))
     previous = signal.signal(signal.SIGTERM, _terminate)  # stopped like Ctrl-C: zero commands first
     try:
-        report = run_checks(args.port, cfg, settings, args.max_duty, names, str(args.config or "packaged"),
-                            log=lambda m: print(m, file=sys.stderr, flush=True),
-                            connect_timeout_s=args.connect_timeout)
+        run_checks(report, cfg, settings, args.max_duty, names,
+                   log=lambda m: print(m, file=sys.stderr, flush=True),
+                   connect_timeout_s=args.connect_timeout)
+    except KeyboardInterrupt:  # the session has stopped the motors; the results so far are kept
+        report.interrupted = True
     finally:
         signal.signal(signal.SIGTERM, previous)
     folder = run_folder(args.out, "bench")
@@ -126,4 +129,6 @@ def main(args: argparse.Namespace) -> int:
     else:
         print(report.text(), file=info)
         print(f"report: {md} and {js.name}", file=info)
+    if report.interrupted:
+        return EXIT_INTERRUPTED
     return EXIT_OK if report.passed else EXIT_FAILED

@@ -50,10 +50,11 @@ class Report:
     checks: list[CheckResult] = field(default_factory=list)
     started_utc: str = field(default_factory=lambda: time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
     mcu: dict[str, Any] = field(default_factory=dict)  # firmware, capabilities, config applied
+    interrupted: bool = False  # Ctrl-C or SIGTERM before the last check
 
     @property
     def passed(self) -> bool:
-        return bool(self.checks) and all(c.passed for c in self.checks)
+        return bool(self.checks) and not self.interrupted and all(c.passed for c in self.checks)
 
     def verdict(self) -> str:
         failed = [c.name for c in self.checks if c.status == FAIL]
@@ -61,7 +62,8 @@ class Report:
         if self.passed:
             return f"bench: all {len(self.checks)} checks passed"
         parts = ([f"failed: {', '.join(failed)}"] if failed else []) + \
-            ([f"not possible here: {', '.join(missing)}"] if missing else [])
+            ([f"not possible here: {', '.join(missing)}"] if missing else []) + \
+            (["interrupted"] if self.interrupted else [])
         return "bench: NOT passed (" + "; ".join(parts) + ")"
 
     def text(self) -> str:
@@ -69,7 +71,8 @@ class Report:
 
     def as_dict(self) -> dict[str, Any]:
         return {"port": self.port, "config": self.config, "started_utc": self.started_utc, "mcu": self.mcu,
-                "passed": self.passed, "checks": [asdict(c) for c in self.checks]}
+                "passed": self.passed, "interrupted": self.interrupted,
+                "checks": [asdict(c) for c in self.checks]}
 
     def markdown(self) -> str:
         rows = [f"| {c.name} | **{c.status}** | {c.figure} | {c.criterion} | {c.detail} |"

@@ -16,6 +16,7 @@ from jetson.config_doc import toml_value
 from jetson.runtime.robot_config import robot_config
 from sim.sil import SIL_RT_PRIORITY, launch, sil_overrides
 from tests.support.paths import repo_env
+from tests.support.waiting import wait_for
 
 pytestmark = [pytest.mark.sil, pytest.mark.timeout(90)]
 
@@ -106,3 +107,29 @@ def test_no_link_is_one_failure_and_the_rest_reported_as_not_possible(tmp_path):
     assert code == 1
     assert statuses(report) == {"link": "FAIL", **dict.fromkeys(NAMES[1:], "UNAVAILABLE")}
     assert "no-such-port" in report["checks"][0]["detail"]
+
+
+def test_sigterm_mid_check_stops_the_motors_at_once_and_keeps_the_results_so_far(tmp_path):
+    dev = stand_in()
+    try:
+        config = robot_toml(tmp_path / "robot.toml", {})
+        proc = subprocess.Popen([sys.executable, "-m", "jetson.cli", "bench", "--port", dev.port, "--json",
+                                 "--out", str(tmp_path / "run"), "--config", str(config), "--checks",
+                                 "link,signs,speed"],
+                                env=repo_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            wait_for(lambda: dev.snapshot()["outputs"]["drive_duty"] > 0.25, 20, "the bench to drive at 0.3")
+            proc.terminate()
+            wait_for(lambda: dev.snapshot()["outputs"]["drive_duty"] == 0.0, 0.2, "the motors to stop")
+            snap = dev.snapshot()
+            out, err = proc.communicate(timeout=10)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+    finally:
+        dev.stop()
+    assert not snap["armed"] and not snap["watchdog_tripped"]  # the bench's zero commands, not the watchdog
+    assert proc.returncode == 130, err[-2000:]
+    report = json.loads(out)
+    assert report["interrupted"] and not report["passed"]
+    assert [c["name"] for c in report["checks"]] == ["link"]  # the signs check was cut short: no result
