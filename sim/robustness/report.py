@@ -51,28 +51,17 @@ def fig_stability(smap: dict, path: Path) -> Path:
     return _save(fig, path)
 
 
-def fig_sensitivity(draws: Draws, metrics: dict, path: Path) -> Path:
-    """Position RMSE against each varied key; diverged draws as crosses at the top."""
-    keys = list(draws.values)
-    rm = position_rmse(metrics)
-    div = np.asarray(metrics["diverged"], dtype=bool)
-    cols = min(3, len(keys))
-    rows = -(-len(keys) // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 3 * rows), squeeze=False)
-    top = np.nanmax(rm) * 2 if np.isfinite(rm).any() else 1.0
-    for ax, key in zip(axes.flat, keys, strict=False):
-        x = np.asarray(draws.values[key], dtype=float)
-        ax.scatter(x[~div], rm[~div] * 1e3, s=6, alpha=0.5)
-        if div.any():
-            ax.scatter(x[div], np.full(div.sum(), top * 1e3), marker="x", color="tab:red", s=14,
-                       label="diverged")
-            ax.legend(fontsize=7)
-        ax.set_yscale("log")
-        ax.set_xlabel(key)
-        ax.set_ylabel("RMSE (mm)")
-        ax.grid(alpha=0.3)
-    for ax in list(axes.flat)[len(keys):]:
-        ax.axis("off")
+def fig_sensitivity(sens: dict, path: Path) -> Path:
+    """Spearman rank correlation of each varied key with the position RMSE, strongest first."""
+    keys = sorted(sens, key=lambda k: abs(sens[k] or 0.0))
+    vals = [sens[k] or 0.0 for k in keys]
+    fig, ax = plt.subplots(figsize=(6.5, 1.2 + 0.32 * len(keys)))
+    ax.barh(range(len(keys)), vals, color=["tab:red" if v > 0 else "tab:blue" for v in vals])
+    ax.set_yticks(range(len(keys)), keys, fontsize=8)
+    ax.axvline(0.0, color="k", lw=0.8)
+    ax.set_xlim(-1.0, 1.0)
+    ax.set_xlabel("Spearman rank correlation with position RMSE (diverged = worst)")
+    ax.grid(alpha=0.3, axis="x")
     return _save(fig, path)
 
 
@@ -128,7 +117,13 @@ def markdown(summary: dict, spec_path: str, varied: list, figures: dict) -> str:
         if "limit_cycle_fraction" in summary:
             row.append(_fmt(rec.get("limit_cycle")))
         lines.append("| " + " | ".join(row) + " |")
-    lines += ["", "## Sensitivity", "", f"![RMSE against each varied key]({figures['sensitivity']})", "",
+    lines += ["", "## Sensitivity", "", "Spearman rank correlation of each varied key with the position RMSE "
+              "(a diverged draw ranks worst): which parameter the tracking error follows.", "",
+              "| key | rank correlation |", "| --- | --- |"]
+    sens = summary["sensitivity"]
+    for key in sorted(sens, key=lambda k: -abs(sens[k] or 0.0)):
+        lines.append(f"| `{key}` | {_fmt(sens[key])} |")
+    lines += ["", f"![rank correlation of each varied key]({figures['sensitivity']})", "",
               "Every draw: `draws.csv`; the aggregate: `summary.json`. A draw is rerun alone from its "
               "seed and parameters (`clmr sim` with the same options)."]
     return "\n".join(lines) + "\n"
@@ -152,7 +147,7 @@ def write_report(out: Path, spec_path: str, draws: Draws, metrics: dict, summary
     fig_dir = out / "figures"
     figures = {"rmse": "figures/rmse.png", "sensitivity": "figures/sensitivity.png"}
     written = [fig_rmse(metrics, stable_rmse, fig_dir / "rmse.png"),
-               fig_sensitivity(draws, metrics, fig_dir / "sensitivity.png")]
+               fig_sensitivity(summary["sensitivity"], fig_dir / "sensitivity.png")]
     if summary["stability_map"] is not None:
         figures["stability"] = "figures/stability_map.png"
         written.append(fig_stability(summary["stability_map"], fig_dir / "stability_map.png"))

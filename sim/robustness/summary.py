@@ -101,6 +101,29 @@ def stability_map(draws: Draws, ok: np.ndarray, bins: int = 8) -> dict | None:
     return {"delay_ms": dl, "rate_hz": rl, "stable_fraction": share, "draws": count.tolist()}
 
 
+def ranks(a: np.ndarray) -> np.ndarray:
+    """Ranks 0..n-1 of ``a``, ties sharing their mean rank (``inf`` ranks last)."""
+    order = np.argsort(a, kind="stable")
+    r = np.empty(a.size)
+    r[order] = np.arange(a.size)
+    _, inv, counts = np.unique(a, return_inverse=True, return_counts=True)
+    return (np.bincount(inv, weights=r) / counts)[inv]
+
+
+def spearman(x, y) -> float | None:
+    """Spearman's rank correlation (None when either side is constant)."""
+    rx, ry = ranks(np.asarray(x, dtype=float)), ranks(np.asarray(y, dtype=float))
+    rx, ry = rx - rx.mean(), ry - ry.mean()
+    den = math.sqrt(float(rx @ rx) * float(ry @ ry))
+    return float(rx @ ry / den) if den > 0 else None
+
+
+def sensitivity(draws: Draws, metrics: dict) -> dict:
+    """Each varied key's rank correlation with the position RMSE (a diverged draw: the worst)."""
+    rm = np.nan_to_num(position_rmse(metrics), nan=math.inf)
+    return {key: spearman(vals, rm) for key, vals in draws.values.items()}
+
+
 def aggregate(draws: Draws, metrics: dict, study, wall_s: float, where: str) -> dict:
     """The study's summary object (what ``--json`` prints)."""
     ok = stable(metrics, study.stable_rmse)
@@ -123,5 +146,6 @@ def aggregate(draws: Draws, metrics: dict, study, wall_s: float, where: str) -> 
     for key in ("rmse_x", "rmse_y", "rmse_v", "rmse_omega", "rms_torque_drive", "rms_torque_steer"):
         out[key] = quantiles(metrics[key])
     out["stability_map"] = stability_map(draws, ok)
+    out["sensitivity"] = sensitivity(draws, metrics)
     out["worst"] = worst(draws, metrics, study.worst)
     return out

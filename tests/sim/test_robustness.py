@@ -251,3 +251,20 @@ def test_report_folder(tmp_path, capsys):
         png = tmp_path / "r" / "figures" / f"{fig}.png"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f"figures/{fig}.png" in report
     assert json.loads((tmp_path / "r" / "summary.json").read_text())["worst"] == worst
+    sens = out["sensitivity"]
+    assert set(sens) == {"rate_hz", "disturbance.proportional"} and sens["rate_hz"] < -0.5  # faster: better
+    assert "| `rate_hz` |" in report
+
+
+def test_rank_correlation_is_spearmans():
+    from scipy.stats import spearmanr
+
+    from sim.robustness.summary import spearman
+
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        x = rng.choice([1.0, 2.0, 3.0], 40)  # ties, as a choice key has
+        y = rng.normal(size=40) + x
+        y[3] = math.inf  # a diverged draw ranks worst
+        assert spearman(x, y) == pytest.approx(spearmanr(x, y).statistic, abs=1e-12)
+    assert spearman([1.0, 1.0], [1.0, 2.0]) is None
