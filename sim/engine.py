@@ -173,7 +173,7 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False, 
     delay = _Delay(per_run.get("delay_ms", cfg.delay_ms), h, N, scalar) if real else None
     travel = init(0.0)
     sample_k = 0
-    lin = None
+    lin = lin_of = None
 
     Rx, Ry, Rv, Rom, Rvd, Rod = R["x"], R["y"], R["v"], R["omega"], R["v_dot"], R["omega_dot"]
     update, h2 = ctrl.update, 0.5 * h
@@ -211,8 +211,8 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False, 
                         cmd, sat = (held.torque_drive, held.torque_steer), False
                     sample_mon(held.torque_drive, held.torque_steer, sat, held.eps_hat, ctrl.integrals)
                 applied = delay.push(i, cmd)
-                if motor:
-                    lin = loop.plant_linear(*applied)
+                if motor and applied is not lin_of:  # the forward model at the held duties
+                    lin, lin_of = loop.plant_linear(*applied), applied
             elif every == 0 or i % every == 0 or held is None:
                 held = control(j, st, True)
                 sample_mon(held.torque_drive, held.torque_steer, False, held.eps_hat, ctrl.integrals)

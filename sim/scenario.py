@@ -123,7 +123,7 @@ def scenario_trajectory(cfg: ScenarioConfig):
     want = cfg.speed or peak
     if cfg.actuator == "motor" and cfg.top_speed_fraction > 0.0:
         want = min(want, cfg.top_speed_fraction * top_speed(cfg.motors, cfg.battery_v))
-    if want == peak and not cfg.radius:
+    if abs(want - peak) <= 1e-12 * peak and not cfg.radius:
         return traj  # unchanged (bit for bit)
     if isinstance(traj, Circle):
         r = cfg.radius or traj.radius
