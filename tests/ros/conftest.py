@@ -3,44 +3,12 @@ every process they start), stopped after the test."""
 
 from __future__ import annotations
 
-import os
-import signal
-import socket
 import subprocess
-import xmlrpc.client
-from dataclasses import dataclass
-from pathlib import Path
 
 import pytest
+from ros_master import ROSCORE_START_S, Roscore, free_port, stop_group
 
 from tests.support.waiting import wait_for
-
-SYSTEM_PYTHON = "/usr/bin/python3"  # Debian's rospy is installed for it
-ROSCORE_START_S = 30.0
-
-
-@dataclass
-class Roscore:
-    uri: str
-    home: Path
-
-    def env(self, base: dict[str, str] | None = None) -> dict[str, str]:
-        """``base`` (default: this process's environment) pointing at this master."""
-        env = dict(base if base is not None else os.environ)
-        return dict(env, ROS_MASTER_URI=self.uri, ROS_HOME=str(self.home))
-
-    def online(self) -> bool:
-        try:
-            code, _, _ = xmlrpc.client.ServerProxy(self.uri).getSystemState("/test")
-            return code == 1
-        except OSError:
-            return False
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture
@@ -58,18 +26,3 @@ def roscore(tmp_path):
         yield core
     finally:
         stop_group(proc)
-
-
-def stop_group(proc: subprocess.Popen, timeout: float = 10.0) -> None:
-    """SIGINT to a process started in its own session (and its children), then SIGKILL if it lingers."""
-    if proc.poll() is None:
-        os.killpg(proc.pid, signal.SIGINT)
-        try:
-            proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
-    try:
-        os.killpg(proc.pid, signal.SIGKILL)  # a child left behind (rosmaster, rosout)
-    except ProcessLookupError:
-        pass

@@ -8,12 +8,12 @@ import subprocess
 import sys
 
 import pytest
+from ros_master import free_port
 
 from jetson.config_doc import HEADER, key_table
 from jetson.ros import ros_command, ros_node
 from jetson.ros.ros_settings import RosConfig
 from jetson.ros.rospy_import import INSTALL_HINT
-from tests.ros.conftest import free_port
 from tests.support.paths import REPO, repo_env
 
 pytestmark = pytest.mark.timeout(60)

@@ -21,7 +21,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import SYSTEM_PYTHON
+from ros_master import SYSTEM_PYTHON
 
 from jetson.ros.ros_settings import RosConfig
 from jetson.runtime.robot_config import load_robot_config
