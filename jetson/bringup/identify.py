@@ -110,7 +110,10 @@ def _design(s: Series, v: np.ndarray, dead_band: float, win: tuple[np.ndarray, n
     dt = np.diff(s.t)
     vm = np.diff(s.p) / dt  # each interval's mean speed, exactly what the counts say
     p = MotorParams(dead_band=dead_band, max_duty=1.0)
-    ueff = np.asarray(effective_duty(s.u[1:], p, xp=ARRAY), float)
+    # a Command takes effect when the MCU reads it, at no known point of the interval: half of it
+    # under the duty echoed at its start, half under the one echoed at its end (the expected value)
+    ueff_all = np.asarray(effective_duty(s.u, p, xp=ARRAY), float)
+    ueff = 0.5 * (ueff_all[1:] + ueff_all[:-1])
     e = s.driven[1:].astype(float)
     feats = np.stack([e * ueff * s.v_bat[1:], -e * vm, -vm, -np.sign(vm)], axis=1) * dt[:, None]
     box = np.ones(2 * half) / (2 * half)
