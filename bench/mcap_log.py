@@ -5,10 +5,11 @@
 
 For each rate it runs the whole runtime against a SIL device (as bench/loop.py does) with both
 run logs, and times every drain of each sink inside the loop: median and p99 microseconds per
-record, the largest backlog, and the file bytes per cycle. Then, in the same process, the same
-rate with the MCAP sink left out (the CSV alone: the baseline): the loop's period error p99 and
-missed deadlines with and without it. Last, the run's records replayed through fresh sinks
-outside the loop (no interleaving with the cycle's own work): median microseconds per record.
+record, the largest backlog, and the file bytes per cycle. Each such run is followed, in the same
+process, by one at the same rate with the MCAP sink left out (the CSV alone: the baseline), the
+pairs repeated (``--repeats``): the loop's period error p99 and missed deadlines with and without
+it, medians over the runs and each run's p99. Last, the run's records replayed through fresh
+sinks outside the loop (no sleeps between them, warm caches): median microseconds per record.
 """
 
 from __future__ import annotations
@@ -110,39 +111,56 @@ def replay(records: list) -> dict[str, float]:
     return out
 
 
-def bench_rate(rate_hz: float, seconds: float, priority: int) -> dict:
-    s, timed, sizes = run_once(rate_hz, seconds, priority, with_mcap=True)
-    base, _, _ = run_once(rate_hz, seconds, priority, with_mcap=False)
-    off = replay(timed.records)
-    cycles = max(1, s["cycles"])
-    us = {k: [c * 1e-3 for c in v] for k, v in timed.costs.items()}
+def bench_rate(rate_hz: float, seconds: float, priority: int, repeats: int) -> dict:
+    """``repeats`` pairs of runs, with the MCAP log and with the CSV alone, interleaved (the load of
+    a shared machine drifts): the sinks' costs pooled, the loop's figures as medians of the runs."""
+    costs: dict[str, list[float]] = {"csv": [], "mcap": []}
+    backlog = {"csv": 0, "mcap": 0}
+    with_p99, base_p99, with_miss, base_miss, sizes, cycles, records = [], [], [], [], {}, 0, []
+    for _ in range(repeats):
+        s, timed, sizes = run_once(rate_hz, seconds, priority, with_mcap=True)
+        base, _, _ = run_once(rate_hz, seconds, priority, with_mcap=False)
+        for k in costs:
+            costs[k] += timed.costs[k]
+            backlog[k] = max(backlog[k], timed.backlog[k])
+        with_p99.append(s["period_error_p99_us"])
+        base_p99.append(base["period_error_p99_us"])
+        with_miss.append(s["deadline_miss_ratio"])
+        base_miss.append(base["deadline_miss_ratio"])
+        cycles, records = max(1, s["cycles"]), timed.records
+    off = replay(records)
+    us = {k: [c * 1e-3 for c in v] for k, v in costs.items()}
     return {
-        "rate_hz": rate_hz, "cycles": s["cycles"],
+        "rate_hz": rate_hz, "runs": repeats, "cycles": cycles,
         "csv_us_per_record_p50": statistics.median(us["csv"]),
         "csv_us_per_record_p99": percentile(us["csv"], 99),
         "mcap_us_per_record_p50": statistics.median(us["mcap"]),
         "mcap_us_per_record_p99": percentile(us["mcap"], 99),
         "mcap_to_csv_ratio": statistics.median(us["mcap"]) / statistics.median(us["csv"]),
-        "csv_backlog_max": timed.backlog["csv"], "mcap_backlog_max": timed.backlog["mcap"],
+        "csv_backlog_max": backlog["csv"], "mcap_backlog_max": backlog["mcap"],
         "csv_bytes_per_cycle": sizes.get("cycles.csv", 0) / cycles,
         "mcap_bytes_per_cycle": sizes.get("run.mcap", 0) / cycles,
         "replay_csv_us_p50": off["csv"], "replay_mcap_us_p50": off["mcap"],
-        "period_error_p99_us": s["period_error_p99_us"],
-        "baseline_period_error_p99_us": base["period_error_p99_us"],
-        "deadline_miss_ratio": s["deadline_miss_ratio"],
-        "baseline_deadline_miss_ratio": base["deadline_miss_ratio"],
+        "period_error_p99_us": statistics.median(with_p99),
+        "baseline_period_error_p99_us": statistics.median(base_p99),
+        "period_error_p99_us_runs": [round(x, 1) for x in with_p99],
+        "baseline_period_error_p99_us_runs": [round(x, 1) for x in base_p99],
+        "deadline_miss_ratio": statistics.median(with_miss),
+        "baseline_deadline_miss_ratio": statistics.median(base_miss),
     }
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--rates", default="100,1000", help="comma-separated loop rates in Hz")
-    p.add_argument("--duration", type=float, default=5.0, help="seconds per run (two runs per rate)")
+    p.add_argument("--duration", type=float, default=4.0, help="seconds per run")
+    p.add_argument("--repeats", type=int, default=3, help="pairs of runs per rate (with MCAP, CSV alone)")
     p.add_argument("--realtime", type=int, default=SIL_RT_PRIORITY, help="SCHED_FIFO priority (0 = none)")
     p.add_argument("--json", action="store_true", help="one JSON object per rate instead of the table")
     args = p.parse_args(argv)
     before = machine_conditions()
-    rows = [bench_rate(float(r), args.duration, args.realtime) for r in args.rates.split(",")]
+    repeats = max(1, args.repeats)
+    rows = [bench_rate(float(r), args.duration, args.realtime, repeats) for r in args.rates.split(",")]
     machine = f"before {before}; after {machine_conditions()}"
     if args.json:
         for r in rows:
@@ -152,6 +170,7 @@ def main(argv: list[str] | None = None) -> int:
     head = (f"{'rate':>5} | {'CSV us/rec p50/p99':>18} | {'MCAP us/rec p50/p99':>19} | {'ratio':>5} | "
             f"{'replay CSV/MCAP':>15} | {'backlog CSV/MCAP':>16} | {'B/cycle CSV/MCAP':>16} | "
             f"{'period p99 us (CSV only)':>24} | {'missed % (CSV only)':>19}")
+    notes = []
     print(head)
     print("-" * len(head))
     for r in rows:
@@ -164,6 +183,9 @@ def main(argv: list[str] | None = None) -> int:
               f"{r['csv_bytes_per_cycle']:>7.0f} {r['mcap_bytes_per_cycle']:>8.0f} | "
               f"{r['period_error_p99_us']:>9.1f} ({r['baseline_period_error_p99_us']:>9.1f}) | "
               f"{r['deadline_miss_ratio'] * 100:>6.3f} ({r['baseline_deadline_miss_ratio'] * 100:>6.3f})")
+        notes.append(f"{r['rate_hz']:.0f} Hz period p99 per run, with MCAP {r['period_error_p99_us_runs']}, "
+                     f"CSV alone {r['baseline_period_error_p99_us_runs']}")
+    print("\n".join(notes))
     return 0
 
 

@@ -56,7 +56,7 @@ from jetson.runtime.log_schemas import (
 )
 
 CHUNK_BYTES = 8 * 1024  # closing a chunk (LZ4, its message index) costs about one record more
-RECORD_COST_NS = 250_000  # a generous estimate of one cycle's messages (measured: bench/mcap_log.py)
+RECORD_COST_NS = 400_000  # a generous estimate of one cycle's messages (measured: bench/mcap_log.py)
 MAX_BACKLOG_S = 30.0  # records waiting beyond this many seconds of cycles are dropped (counted)
 PATH_STEP_S = 0.05  # the reference path sampled this often
 PATH_MAX_POINTS = 4000

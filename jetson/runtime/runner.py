@@ -353,10 +353,13 @@ class Runtime:
                 mode = self._cycle(tick, t, clock.period_ns)
                 if rt.loop.phase_lock:
                     self._lock_phase(clock, tick)
-                if self._cyclelog is not None:  # in the idle time, leaving the spin margin free
-                    self._cyclelog.drain(tick.deadline_ns + clock.period_ns - clock.spin_ns)
+                # the logs in the idle time, leaving the spin margin and the warm-up before it free
+                until = tick.deadline_ns + clock.period_ns - clock.spin_ns - min(2 * clock.warm_ns,
+                                                                                 clock.period_ns // 10)
+                if self._cyclelog is not None:
+                    self._cyclelog.drain(until)
                 if self._mcaplog is not None:  # then the MCAP log, in what idle time is left
-                    self._mcaplog.drain(tick.deadline_ns + clock.period_ns - clock.spin_ns)
+                    self._mcaplog.drain(until)
                 if progress is not None and t >= next_progress:
                     next_progress = t + PROGRESS_EVERY_S
                     progress(Progress(t, self.ref_clock.t, mode.value, self.supervisor.reason, self._ex,
