@@ -5,9 +5,9 @@
 Waits for the node's /odom, publishes a TEB-like cmd_vel stream at 10 Hz in the steering-angle
 convention (``angular.z`` = steering angle; the speed ramps up over 1 s, as TEB's acceleration
 limit does), stops it, keeps listening ``--after`` seconds, then (``--request``) sends an operator's
-request on the node's topic and listens 1.5 s more, and writes every /odom, /sil/true_pose and
-/diagnostics message it received (stamps in seconds) with the times it stopped the stream and
-sent the request.
+request on the node's topic and listens 1.5 s more, and writes every /odom, /sil/true_pose,
+/diagnostics, /joint_states and /tf message it received (stamps in seconds) with the times it
+stopped the stream and sent the request.
 Runs on the system's Python with Debian's rospy (it imports nothing of the checkout).
 """
 
@@ -22,7 +22,9 @@ import rospy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, Twist
 from nav_msgs.msg import Odometry
+from sensor_msgs.msg import JointState
 from std_msgs.msg import Empty
+from tf2_msgs.msg import TFMessage
 
 RATE_HZ = 10.0
 RAMP_S = 1.0
@@ -41,7 +43,7 @@ def main() -> None:
     a = p.parse_args()
     rospy.init_node("teb_probe", disable_signals=True)
     lock = threading.Lock()
-    got = {"odom": [], "truth": [], "diagnostics": []}
+    got = {"odom": [], "truth": [], "diagnostics": [], "joints": [], "tf": []}
 
     def on_odom(m: Odometry) -> None:
         with lock:
@@ -60,6 +62,18 @@ def main() -> None:
                 got["diagnostics"].append({"t": time.time(), "level": int(s.level), "name": s.name,
                                            "message": s.message, "values": values})
 
+    def on_joints(m: JointState) -> None:
+        with lock:
+            got["joints"].append([m.header.stamp.to_sec(), list(m.name), list(m.position), list(m.velocity)])
+
+    def on_tf(m: TFMessage) -> None:
+        with lock:
+            for t in m.transforms:
+                got["tf"].append([t.header.stamp.to_sec(), t.header.frame_id, t.child_frame_id,
+                                  t.transform.translation.x, t.transform.translation.y])
+
+    rospy.Subscriber("/joint_states", JointState, on_joints, queue_size=100)
+    rospy.Subscriber("/tf", TFMessage, on_tf, queue_size=100)
     rospy.Subscriber("/odom", Odometry, on_odom, queue_size=100)
     rospy.Subscriber("/sil/true_pose", PoseStamped, on_truth, queue_size=100)
     rospy.Subscriber("/diagnostics", DiagnosticArray, on_diag, queue_size=100)

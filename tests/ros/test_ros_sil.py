@@ -88,6 +88,15 @@ def test_sil_ros_follows_a_teb_circle_reports_its_mode_stops_on_a_timeout_and_es
     driving = truth[(truth[:, 0] > start + 2.0) & (truth[:, 0] < stopped)]
     assert np.hypot(driving[:, 1], driving[:, 2] - RADIUS) == pytest.approx(RADIUS, abs=0.05)
 
+    # the same pose on tf; the steering angle of the stream on /joint_states
+    tf = {r[0]: r[3:] for r in got["tf"]}
+    assert {(r[1], r[2]) for r in got["tf"]} == {("odom", "base_link")}
+    same = [(tf[r[0]], r[1:3]) for r in got["odom"] if r[0] in tf]
+    assert len(same) > 0.9 * len(got["odom"]) and all(a == pytest.approx(b) for a, b in same)
+    steer = [j[2][0] for j in got["joints"] if start + 2.0 < j[0] < stopped]
+    assert {tuple(j[1]) for j in got["joints"]} == {("steering",)}
+    assert np.median(steer) == pytest.approx(math.atan(L / RADIUS), abs=0.01)
+
     # stopping cmd_vel stops the robot within the timeout (plus the braking)
     v_after = odom[odom[:, 0] > stopped + timeout_s + BRAKE_S, 3]
     assert len(v_after) > 10 and np.all(np.abs(v_after) < STILL), v_after
