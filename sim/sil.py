@@ -7,6 +7,11 @@ mode at 100 Hz. Shows progress, prints the summary, writes the run folder (``run
 Being a demo on a simulated plant, it arms by itself at start (as ``clmr run --arm``); on a
 terminal the operator's keys still disarm, e-stop and re-arm.
 
+With ``--ros`` the runtime's reference comes from ROS ``/cmd_vel`` through the ROS node of
+:mod:`jetson.ros` (``clmr ros``'s; trailing ``name:=value`` arguments are its remappings and
+parameters), and the plant's true pose is published on ``/sil/true_pose`` (stamped on the ROS
+clock through :class:`DeviceClock`) as the ground truth of the node's ``/odom``.
+
 The runtime only ever sees a port path: :func:`start_plant` is the seam where another plant
 (e.g. the real firmware on a simulated AVR) can stand in for the SIL device. Of the runtime it
 uses only its public API: :mod:`jetson.runtime.run_command` (``clmr run``'s options and
@@ -378,7 +383,10 @@ def main(args: argparse.Namespace) -> int:
         print(f"clmr sil: {exc}", file=sys.stderr)
         return 1
     truth_stop = threading.Event()
-    if ros is not None:
+    if ros is not None and getattr(args, "firmware", False):
+        print(f"clmr sil: --firmware: no {TRUE_POSE_TOPIC} (the simulated board keeps no host-time clock)",
+              file=sys.stderr)
+    elif ros is not None:
         rospy, params = ros
         threading.Thread(target=publish_true_pose, args=(dev, rospy, params.odom_frame, truth_stop),
                          name="sil-true-pose", daemon=True).start()
