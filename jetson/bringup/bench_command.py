@@ -23,7 +23,7 @@ from pathlib import Path
 
 from jetson.bringup.bench_checks import CHECKS, NAMES, BenchSettings, check_link
 from jetson.bringup.bench_report import UNAVAILABLE, CheckResult, Report, judged
-from jetson.bringup.session import START_TIMEOUT_S, Session, SessionError
+from jetson.bringup.session import START_TIMEOUT_S, Session, SessionError, beside_the_loop
 from jetson.config import ConfigError
 from jetson.runtime.robot_config import RobotConfig, load_robot_config
 from jetson.runtime.run_command import run_folder
@@ -114,10 +114,13 @@ def main(args: argparse.Namespace) -> int:
           f"checks: {', '.join(names)}", file=info, flush=True)
     report = Report(args.port, str(args.config or "packaged"))
     previous = signal.signal(signal.SIGTERM, _terminate)  # stopped like Ctrl-C: zero commands first
+    log = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
     try:
-        run_checks(report, cfg, settings, args.max_duty, names,
-                   log=lambda m: print(m, file=sys.stderr, flush=True),
-                   connect_timeout_s=args.connect_timeout)
+        with beside_the_loop(cfg) as problems:
+            for problem in problems:
+                log(f"bench: realtime setup: {problem}")
+            run_checks(report, cfg, settings, args.max_duty, names, log=log,
+                       connect_timeout_s=args.connect_timeout)
     except KeyboardInterrupt:  # the session has stopped the motors; the results so far are kept
         report.interrupted = True
     finally:

@@ -29,7 +29,7 @@ from typing import TextIO
 
 from jetson.bringup.bench_checks import model_speed
 from jetson.bringup.jog_keys import HELP, Jog, KeyReader
-from jetson.bringup.session import Session, SessionError
+from jetson.bringup.session import Session, SessionError, beside_the_loop
 from jetson.config import ConfigError
 from jetson.runtime.robot_config import load_robot_config
 
@@ -130,10 +130,10 @@ def main(args: argparse.Namespace) -> int:
         print("clmr jog: needs a terminal on its input (keys are read one by one)", file=sys.stderr)
         return 2
     out = sys.stdout
+    log = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
     previous = signal.signal(signal.SIGTERM, _terminate)
     try:
-        with Session(args.port, cfg, max_duty=args.max_duty,
-                     log=lambda m: print(m, file=sys.stderr, flush=True)) as s, cbreak(fd):
+        with beside_the_loop(cfg), Session(args.port, cfg, max_duty=args.max_duty, log=log) as s, cbreak(fd):
             volts = s.latest.state.battery_v or cfg.runtime.actuation.nominal_battery_v
             top = model_speed(cfg.motors, args.drive_duty, volts)
             print(f"jog: {args.port}: on blocks! drive {args.drive_duty:g} (about {top:.2f} m/s at "

@@ -49,6 +49,20 @@ ARM_TIMEOUT_S = 3.0
 SPIN_NS = 200_000
 
 
+@contextmanager
+def beside_the_loop(cfg: RobotConfig) -> Iterator[list[str]]:
+    """The calling thread (a tool's: its checks, its keys) at SCHED_FIFO one step below the session's
+    loop, on its CPU, for the block; nothing when ``[loop] realtime_priority`` is 0. At normal
+    priority a busy machine can preempt the tool's thread while it holds the GIL, and the loop,
+    waiting for it, misses the Mega's watchdog (a priority inversion). Yields what was not permitted."""
+    loop = cfg.runtime.loop
+    if loop.realtime_priority <= 0:
+        yield []
+        return
+    with realtime(max(1, loop.realtime_priority - 1), loop.cpu) as problems:
+        yield problems
+
+
 class SessionError(RuntimeError):
     """The session cannot do what was asked (no link, arming refused, a timeout); says why."""
 

@@ -74,11 +74,12 @@ def test_the_whole_checklist_passes_against_the_sil_device(tmp_path):
 
 def test_a_robot_unlike_its_config_fails_exactly_the_checks_that_see_it(tmp_path):
     # the stand-in's drive motor is slower per volt (a stronger magnet: 0.03 N m/A against the
-    # config's 0.0185) and its steering stops at 35 deg (the config says 45); the config calls the
-    # steering motor reversed, and it is not
-    dev = stand_in({"robot": {"delta_max_deg": 35.0}, "motors": {"drive": {"torque_constant": 0.03}}})
+    # config's 0.0185), its steering motor is wired reversed and its end stops are at +-35 deg (the
+    # config says 45): the bench runs with the packaged robot.toml
+    dev = stand_in({"motors": {"drive": {"torque_constant": 0.03}},
+                    "device": {"hardware": {"steer_motor": "reversed", "steer_stop_deg": 35.0}}})
     try:
-        code, report, err = clmr_bench(dev.port, tmp_path / "run", tables={"motors.steer": {"invert": True}})
+        code, report, err = clmr_bench(dev.port, tmp_path / "run")
     finally:
         dev.stop()
     want = dict.fromkeys(NAMES, "PASS") | {"signs": "FAIL", "speed": "FAIL", "steering": "FAIL"}
