@@ -202,3 +202,28 @@ def test_the_time_check_follows_the_measured_cost(tmp_path):
     assert csv.drain(ticks[0] + 1_500_000, now=lambda: ticks[0]) == 0 and csv.backlog == left
     assert csv.drain(10**12, now=clock) == left  # time enough: all of it
     csv.close()
+
+
+def test_a_run_without_a_trajectory_has_no_path_and_says_so_in_its_metadata(tmp_path):
+    from types import SimpleNamespace
+
+    from jetson.runtime.link import LinkStats
+    from jetson.runtime.mcap_log import run_log
+    from jetson.runtime.robot_config import load_robot_config
+    from protocol.codec import DecoderStats
+
+    cfg = load_robot_config(overrides={"reference": {"source": "udp"}, "loop": {"rate_hz": 200.0}})
+    link = SimpleNamespace(stats=LinkStats(bytes_in=7), decoder=SimpleNamespace(stats=DecoderStats(frames=3)))
+    runtime = SimpleNamespace(cfg=cfg, port="/dev/null", trajectory=None, link=link,
+                              supervisor=SimpleNamespace(events=[]))
+    log_obj = run_log(tmp_path / "run.mcap", runtime, 0.0)
+    for i in range(45):
+        log_obj.append(record(i), 10**9 + i * 5_000_000)
+    assert log_obj.close() == ""
+    log = read_mcap(tmp_path / "run.mcap")
+    assert PATH_TOPIC not in log.counts and log.counts[EVENTS_TOPIC] == 0
+    assert log.counts[LINK_COUNTERS_TOPIC] == 3  # 200 Hz: every 20th cycle
+    first = log.values(LINK_COUNTERS_TOPIC)[0]
+    assert first["bytes_in"] == 7 and first["frames"] == 3
+    meta = log.metadata["clmr.run"]
+    assert meta["reference"] == "udp" and meta["trajectory"] == "" and meta["rate_hz"] == "200"

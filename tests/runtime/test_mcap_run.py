@@ -9,6 +9,9 @@ from __future__ import annotations
 
 import csv
 import math
+import signal
+import subprocess
+import sys
 import time
 
 import pytest
@@ -26,6 +29,8 @@ from jetson.runtime.log_schemas import (
 from jetson.runtime.robot_config import load_robot_config, merge_tables
 from jetson.runtime.runner import Runtime
 from sim.sil import SIL_RT_PRIORITY, launch, sil_overrides
+from tests.support.paths import repo_env
+from tests.support.waiting import wait_for
 
 pytestmark = [pytest.mark.sil, pytest.mark.timeout(90)]
 RUN_S = 2.5
@@ -137,3 +142,28 @@ def test_decoded_values_equal_the_csv(run):
     counters = log.values(LINK_COUNTERS_TOPIC)
     assert list(counters[-1]) == list(LINK_COUNTERS) and counters[-1]["frames"] > 0
     assert all(b["frames"] >= a["frames"] for a, b in zip(counters, counters[1:], strict=False))
+
+
+def test_ctrl_c_of_clmr_run_leaves_a_closed_run_mcap(tmp_path):
+    """The real signal path: SIGINT to ``clmr run`` while it drives; the file has its summary
+    and as many messages per channel as the CSV has rows."""
+    cfg = load_robot_config(overrides=sil_overrides(SIL_RT_PRIORITY))
+    dev = launch(cfg)
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "jetson.cli", "run", "--port", dev.port, "--trajectory", "circle", "--arm",
+           "--duration", "0", "--quiet", "--no-plots", "--out", str(out)]
+    proc = subprocess.Popen(cmd, env=repo_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        csv_path = out / "cycles.csv"
+        wait_for(lambda: csv_path.exists() and csv_path.stat().st_size > 60_000, 20,
+                 "clmr run to log about 150 cycles")
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(20) == 0, proc.stderr.read().decode()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        dev.stop()
+    with csv_path.open() as fh:
+        rows = sum(1 for _ in fh) - 1
+    log = read_mcap(out / "run.mcap")
+    assert rows > 100 and all(log.counts[ch.topic] == rows for ch in CYCLE_CHANNELS)
