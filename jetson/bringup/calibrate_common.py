@@ -184,12 +184,22 @@ RECOVERABLE = ("stale_feedback", "mcu_watchdog", "link_down", "mcu_not_armed")
 
 def rearm(s: Session, doing: str) -> None:
     """After a recoverable stop (a late feedback or command on a loaded host: the watchdog did its job),
-    arm again; any other stop ends the procedure."""
-    reason = s.supervisor.reason
-    if reason not in RECOVERABLE:
-        raise CalibrationError(f"the session stopped while {doing} ({reason})")
-    s.log(f"calibrate: re-arming after {reason} while {doing}")
-    s.arm()
+    arm again; any other stop ends the procedure. A supervisor that is armed while the MCU's feedback
+    does not say so yet is given a moment to agree."""
+    for _ in range(2):
+        if s.supervisor.armed:
+            try:
+                s.wait(lambda x: s.armed, 0.5, "the MCU's feedback to say ARMED")
+                return
+            except SessionError:
+                continue
+        reason = s.supervisor.reason
+        if reason not in RECOVERABLE:
+            raise CalibrationError(f"the session stopped while {doing} ({reason})")
+        s.log(f"calibrate: re-arming after {reason} while {doing}")
+        s.arm()
+        return
+    raise CalibrationError(f"the MCU did not arm while {doing} ({s.supervisor.reason})")
 
 
 def stalled(samples: Sequence[Sample], channel: str) -> bool:

@@ -1,0 +1,157 @@
+"""The calibration's pure parts: wiring verdicts from counts, CPR snapping, the steering geometry, the
+overlay's TOML, the operator's answers, and the identification against the SIL plant stepped
+offline (no real time: its true constants differ from the defaults the fit starts from)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import tomllib
+
+from jetson.bringup.calibrate_command import main, render_overlay
+from jetson.bringup.calibrate_common import CalibrationError, Operator
+from jetson.bringup.calibrate_encoders import encoder_verdict, snap_cpr
+from jetson.bringup.calibrate_motors import chirp, programme
+from jetson.bringup.calibrate_steering import steering_geometry
+from jetson.bringup.identify import Series, identify
+from jetson.motor import drive_actuator, drive_encoder
+from sim.device.actuated_robot import Plant
+from sim.device.firmware_model import Outputs
+from tests.bringup.conftest import TRUE_MOTORS, hidden_robot
+
+FORWARD = list(range(0, 400, 4))
+
+
+@pytest.mark.parametrize(
+    "counts,motion,fault,motor_invert,encoder_invert",
+    [
+        (FORWARD, 1, "", False, False),
+        (FORWARD, -1, "wrong_way", True, True),  # backward motion, counts rising: both reversed
+        ([-c for c in FORWARD], 1, "wrong_way", False, True),
+        ([-c for c in FORWARD], -1, "", True, False),
+        ([5] * 50, 1, "not_counting", False, None),
+        ([0, 1, 1, 0, 0, 1, 1, 0] * 10, 1, "one_channel", False, None),
+        ([3] * 50, 0, "motor_not_turning", None, None),
+    ],
+)
+def test_the_counts_of_a_run_name_the_wiring(counts, motion, fault, motor_invert, encoder_invert):
+    v = encoder_verdict("drive", counts, motion)
+    assert (v.fault, v.motor_invert, v.encoder_invert) == (fault, motor_invert, encoder_invert), v.text
+
+
+def test_counts_without_motion_are_not_guessed_at():
+    with pytest.raises(CalibrationError, match="no motion was seen"):
+        encoder_verdict("steer", FORWARD, 0)
+
+
+@pytest.mark.parametrize(
+    "measured,expected",
+    [
+        (256.0, (256, True)),
+        (257.3, (256, True)),
+        (190.6, (192, True)),
+        (258.0, (258, False)),
+        (3.0, (4, True)),
+    ],
+)
+def test_a_measured_cpr_snaps_to_whole_lines(measured, expected):
+    assert snap_cpr(measured) == expected
+
+
+def test_the_steering_geometry_from_its_stops_and_the_pot():
+    per_rad = 1200.0
+    left, right = (0.66 - 0.12) * per_rad, (-0.66 - 0.12) * per_rad  # stops at +-0.66 rad, zero 0.12 off
+    g = steering_geometry(left, right, per_rad, 531 + 0.66 * -190, 531 - 0.66 * -190)
+    assert g.left_deg == pytest.approx(math.degrees(0.66)) and g.right_deg == pytest.approx(
+        -math.degrees(0.66)
+    )
+    assert g.centre_offset_deg == pytest.approx(-math.degrees(0.12))
+    assert (g.pot_counts_per_rad, g.pot_center_adc) == (pytest.approx(-190.0), pytest.approx(531.0))
+    assert steering_geometry(left, right, per_rad, None, None).pot_counts_per_rad is None
+
+
+def test_the_overlay_is_toml_that_reads_back():
+    overlay = {
+        "motors": {"drive": {"invert": True, "resistance_ohm": 2.9}},
+        "encoders": {"steer": {"cpr": 160}, "steer_sensor": {"present": False}},
+        "robot": {"delta_max_deg": 37.0},
+    }
+    text = render_overlay(overlay, ["a comment"], "title")
+    assert text.startswith("# title\n# a comment\n")
+    assert tomllib.loads(text) == overlay
+
+
+def test_the_operators_answers_are_checked():
+    op = Operator(lambda key, q: {"m": "f", "bad": "sideways", "n": "2.5", "far": "1e9"}[key])
+    assert op.choice("m", "?", {"forward": "1", "backward": "-1"}) == "1"
+    with pytest.raises(CalibrationError, match="none of"):
+        op.choice("bad", "?", {"forward": "1", "backward": "-1"})
+    assert op.number("n", "?", 0.0, 10.0) == 2.5
+    with pytest.raises(CalibrationError, match="outside"):
+        op.number("far", "?", 0.0, 10.0)
+
+
+def test_a_missing_answer_or_a_high_duty_ends_the_command_before_anything_moves(capsys, tmp_path):
+    args = argparse.Namespace(
+        procedure="encoders",
+        port="/nonexistent/tty",
+        config=None,
+        out=None,
+        duty=0.9,
+        turns=4.0,
+        rate=500.0,
+        channel="both",
+        drive_inertia=None,
+        quick=False,
+        answer=[],
+    )
+    assert main(args) == 1
+    assert "--duty must be in (0, 0.5]" in capsys.readouterr().err
+    args.duty, args.answer = None, ["nokey"]
+    assert main(args) == 1
+    assert "expected KEY=VALUE" in capsys.readouterr().err
+
+
+def plant_run(truth, steps, dt=0.002):
+    """The drive of the hidden plant stepped offline through a programme of (seconds, duty | None)."""
+    plant = Plant(truth)
+    enc = drive_encoder(truth.motors, truth.encoders)
+    t, rows = 0.0, []
+    for seconds, duty in steps:
+        for _ in range(round(seconds / dt)):
+            u = duty(t) if callable(duty) else duty
+            out = Outputs(coast=True) if u is None else Outputs(u, 0.0, coast=False)
+            plant.advance(t + dt, out)
+            t += dt
+            s = plant.sensors()
+            rows.append(
+                (t, s.drive_count / enc.counts_per_unit, u or 0.0, u is not None, s.battery_mv * 1e-3)
+            )
+    t, p, u, driven, vb = (np.array(c) for c in zip(*rows, strict=True))
+    return Series(t, p, u, driven.astype(bool), vb, np.ones(len(t), bool))
+
+
+def test_identification_recovers_the_hidden_drive_motor_within_5_percent():
+    truth = hidden_robot(drive_motor="ok")  # the plant's truth; the fit knows only n, J, eta and the limit
+    cap = 0.3
+    steps = [(sec, None if lvl is None else lvl * cap) for sec, lvl in programme(quick=False)]
+    steps.append((2.0, lambda t: cap * (0.55 + 0.4 * chirp(t % 2.0, 2.0, 0.5, 4.0))))
+    act = drive_actuator(replace(truth.motors, drive=replace(TRUE_MOTORS.drive, resistance_ohm=1.0)))
+    fit = identify(
+        plant_run(truth, steps),
+        ratio=act.ratio,
+        inertia=truth.robot.mass,
+        efficiency=act.motor.efficiency,
+        current_limit_a=act.motor.current_limit_a,
+        v_min=0.03,
+    )
+    true = TRUE_MOTORS.drive
+    assert fit.resistance_ohm == pytest.approx(true.resistance_ohm, rel=0.05)
+    assert fit.torque_constant == pytest.approx(true.torque_constant, rel=0.05)
+    assert fit.dead_band == pytest.approx(true.dead_band, abs=0.01)
+    assert fit.coulomb == pytest.approx(truth.device.plant.drive_coulomb_n, rel=0.5)
+    assert fit.residual_ratio < 0.2
