@@ -45,7 +45,8 @@ class BenchSettings:
     settle_s: float = 0.8  # the speed check's run-up (several mechanical time constants)
     measure_s: float = 0.5  # the speed check's averaging window
     speed_tol: float = 0.2  # measured speed within 20 % of the model's
-    steer_tol_deg: float = 1.0  # each end stop within this of robot.delta_max
+    steer_short_deg: float = 1.0  # an end stop may lie this far inside robot.delta_max (quantisation, homing)
+    steer_beyond_deg: float = 2.0  # and this far beyond it (calibrate sets delta_max 1 deg inside the stops)
     sweep_timeout_s: float = 3.0
     still_deg: float = 0.1  # the angle moved less than this over ``still_s``: it stopped
     still_s: float = 0.15
@@ -294,8 +295,9 @@ def steer_to(s: Session, target: float, b: BenchSettings, timeout_s: float = 2.0
 
 def check_steering(s: Session, b: BenchSettings) -> CheckResult:
     limit = s.cfg.robot.delta_max
-    tol = math.radians(b.steer_tol_deg)
-    crit = f"each end stop within {b.steer_tol_deg:g} deg of robot.delta_max = {math.degrees(limit):g} deg"
+    lo, hi = limit - math.radians(b.steer_short_deg), limit + math.radians(b.steer_beyond_deg)
+    crit = (f"each end stop from {b.steer_short_deg:g} deg inside to {b.steer_beyond_deg:g} deg beyond "
+            f"robot.delta_max = {math.degrees(limit):g} deg")
     try:
         s.arm()
         left = sweep(s, b.steer_duty, b)
@@ -303,7 +305,7 @@ def check_steering(s: Session, b: BenchSettings) -> CheckResult:
         centre = steer_to(s, 0.0, b)
     except SessionError as exc:
         return failed("steering", crit, exc)
-    off = [name for name, a in (("left", left), ("right", -right)) if abs(a - limit) > tol]
+    off = [name for name, a in (("left", left), ("right", -right)) if not lo <= a <= hi]
     deg = math.degrees
     figure = (f"stops at {deg(left):+.2f} / {deg(right):+.2f} deg (limit +-{deg(limit):g}), "
               f"centred at {deg(centre):+.2f} deg")
