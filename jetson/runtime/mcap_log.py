@@ -114,12 +114,18 @@ class McapWriter:
             self._fh.close()
 
 
+def _columns_getter(columns: Sequence[str]) -> Callable[[Sequence[Any]], tuple]:
+    """A record's values of ``columns``, as a tuple (itemgetter: C speed)."""
+    index = [COLUMNS.index(c) for c in columns]
+    get = itemgetter(*index)
+    return (lambda rec: (get(rec),)) if len(index) == 1 else get
+
+
 class _CycleEncoder:
-    """The per-cycle channels' messages of one record (a CycleRecord, or a mapping by column name)."""
+    """The per-cycle channels' messages of one CycleRecord."""
 
     def __init__(self, writer: McapWriter, channels: Sequence[Channel] = CYCLE_CHANNELS):
-        index = {c: i for i, c in enumerate(COLUMNS)}
-        self._plan = [(writer.channel(ch.topic, ch.schema), itemgetter(*(index[c] for c in ch.columns)), ch)
+        self._plan = [(writer.channel(ch.topic, ch.schema), _columns_getter(ch.columns), ch)
                       for ch in channels]
 
     def record(self, rec: Sequence[Any], ns: int, out: _Encoded) -> None:
@@ -169,6 +175,7 @@ class McapLog(BufferedSink):
         self._n = 0
         self._max_backlog = max(1, int(max_backlog))
         self.dropped = 0  # records not written: the backlog was full, or after a write error
+        self._broken = False  # the Writer failed: nothing more is added
 
     @property
     def messages(self) -> int:
@@ -190,7 +197,14 @@ class McapLog(BufferedSink):
         self._queue((monotonic_ns + self._offset, rec, new_events, counters))
 
     def _format(self, item: tuple[int, CycleRecord, Any, Any]) -> _Encoded:
-        ns, rec, new_events, counters = item
+        try:
+            return self._messages(*item)
+        except Exception as exc:  # noqa: BLE001  the log never stops the robot's loop: the record is lost
+            self.dropped += 1
+            self.error = self.error or f"a record could not be encoded: {exc!r}"
+            return []
+
+    def _messages(self, ns: int, rec: CycleRecord, new_events: Any, counters: Any) -> _Encoded:
         out: _Encoded = []
         if self._path_xy is not None:  # once, with the first cycle's time
             out.append((self._out.channel(PATH_TOPIC, SCENE_UPDATE), ns, path_message(ns, self._path_xy)))
@@ -208,11 +222,15 @@ class McapLog(BufferedSink):
             return super().drain(until_ns, now)
 
     def _write(self, batch: list[_Encoded]) -> None:
-        if self.error:
+        if self._broken:
             self.dropped += len(batch)
             return
-        for messages in batch:
-            self._out.add(messages)
+        try:
+            for messages in batch:
+                self._out.add(messages)
+        except Exception as exc:  # noqa: BLE001  a full disk or a Writer fault: keep the loop, drop the rest
+            self._broken = True
+            self.error = self.error or str(exc)
 
     def close(self) -> str:
         """Write the rest, the index and the summary; returns a problem to report ('' if none)."""
@@ -225,7 +243,7 @@ class McapLog(BufferedSink):
     def _finish(self) -> None:
         try:
             self._out.close()
-        except (OSError, ValueError) as exc:
+        except Exception as exc:  # noqa: BLE001  reported by close(), never raised at the run's end
             self.error = self.error or str(exc)
 
 

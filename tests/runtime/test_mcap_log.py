@@ -227,3 +227,20 @@ def test_a_run_without_a_trajectory_has_no_path_and_says_so_in_its_metadata(tmp_
     assert first["bytes_in"] == 7 and first["frames"] == 3
     meta = log.metadata["clmr.run"]
     assert meta["reference"] == "udp" and meta["trajectory"] == "" and meta["rate_hz"] == "200"
+
+
+def test_a_record_that_cannot_be_encoded_is_dropped_and_reported_never_raised(tmp_path):
+    class Weird(float):
+        def __float__(self):
+            raise RuntimeError("no value")
+
+        def __sub__(self, other):
+            raise RuntimeError("no value")
+
+    log_obj = McapLog(tmp_path / "run.mcap")
+    for i in range(3):
+        log_obj.append(record(i, theta=Weird(1.0)) if i == 1 else record(i), 10**9 + i)
+        log_obj.drain(2**62)
+    problem = log_obj.close()
+    assert problem.startswith("run.mcap: 1 records dropped; a record could not be encoded")
+    assert read_mcap(tmp_path / "run.mcap").counts["/pose"] == 2
