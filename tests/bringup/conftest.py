@@ -10,6 +10,8 @@ the device's table. :class:`TruthOperator` plays the person at the robot: it loo
 
 from __future__ import annotations
 
+import argparse
+import contextlib
 import math
 from dataclasses import replace
 from pathlib import Path
@@ -17,11 +19,11 @@ from typing import Any
 
 import pytest
 
-from jetson.bringup.calibrate_command import render_overlay
+from jetson.bringup.calibrate_command import configure, render_overlay
 from jetson.bringup.calibrate_common import Operator
 from jetson.motor import EncodersConfig, MotorsConfig
 from jetson.runtime.robot_config import RobotConfig, load_robot_config, merge_tables
-from sim.device import DeviceConfig, InitialState
+from sim.device import DeviceConfig, InitialState, start_device
 from sim.device.device_config import HardwareParams
 
 MOTORS, ENCODERS = MotorsConfig(), EncodersConfig()
@@ -102,6 +104,23 @@ class TruthOperator:
         op = Operator(self.respond, say=lambda m: None)
         op.watch = self.watch  # type: ignore[method-assign]
         return op
+
+
+def calibrate_args(*argv: str) -> argparse.Namespace:
+    """``clmr calibrate`` arguments as its own parser reads them."""
+    parser = argparse.ArgumentParser()
+    configure(parser)
+    return parser.parse_args(list(argv))
+
+
+@contextlib.contextmanager
+def stand_in(truth: DeviceConfig):
+    """A SIL device with that truth, and its operator: ``with stand_in(cfg) as (dev, op): ...``."""
+    dev = start_device(truth)
+    try:
+        yield dev, TruthOperator(dev, truth)
+    finally:
+        dev.stop()
 
 
 @pytest.fixture

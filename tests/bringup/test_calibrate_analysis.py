@@ -4,7 +4,6 @@ offline (no real time: its true constants differ from the defaults the fit start
 
 from __future__ import annotations
 
-import argparse
 import math
 from dataclasses import replace
 
@@ -21,7 +20,7 @@ from jetson.bringup.identify import Series, identify
 from jetson.motor import drive_actuator, drive_encoder
 from sim.device.actuated_robot import Plant
 from sim.device.firmware_model import Outputs
-from tests.bringup.conftest import TRUE_MOTORS, hidden_robot
+from tests.bringup.conftest import TRUE_MOTORS, calibrate_args, hidden_robot
 
 FORWARD = list(range(0, 400, 4))
 
@@ -96,19 +95,7 @@ def test_the_operators_answers_are_checked():
 
 
 def test_a_missing_answer_or_a_high_duty_ends_the_command_before_anything_moves(capsys, tmp_path):
-    args = argparse.Namespace(
-        procedure="encoders",
-        port="/nonexistent/tty",
-        config=None,
-        out=None,
-        duty=0.9,
-        turns=4.0,
-        rate=500.0,
-        channel="both",
-        drive_inertia=None,
-        quick=False,
-        answer=[],
-    )
+    args = calibrate_args("encoders", "--port", "/nonexistent/tty", "--duty", "0.9")
     assert main(args) == 1
     assert "--duty must be in (0, 0.5]" in capsys.readouterr().err
     args.duty, args.answer = None, ["nokey"]

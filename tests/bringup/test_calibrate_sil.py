@@ -15,47 +15,29 @@ from jetson.bringup.calibrate_motors import calibrate_motors
 from jetson.bringup.calibrate_steering import calibrate_steering
 from jetson.bringup.session import Session
 from jetson.motor import drive_actuator, steer_actuator
-from sim.device import start_device
 from tests.bringup.conftest import (
     BOOT_DELTA_DEG,
     ENCODERS_OVERLAY,
     STEERING_OVERLAY,
     TRUE_ENCODERS,
     TRUE_STOP_DEG,
-    TruthOperator,
+    calibrate_args,
     hidden_robot,
+    stand_in,
     tool_config,
 )
 
 pytestmark = [pytest.mark.sil, pytest.mark.timeout(150)]
 
 
-def args(procedure: str, port: str, config, out, **kw) -> argparse.Namespace:
-    base = dict(
-        procedure=procedure,
-        port=port,
-        config=str(config),
-        out=str(out),
-        duty=None,
-        turns=4.0,
-        rate=500.0,
-        channel="both",
-        drive_inertia=None,
-        quick=False,
-        answer=[],
-    )
-    return argparse.Namespace(**{**base, **kw})
+def args(procedure: str, port: str, config, out) -> argparse.Namespace:
+    return calibrate_args(procedure, "--port", port, "--config", str(config), "--out", str(out))
 
 
 def test_encoders_find_the_wiring_the_signs_and_the_counts_per_revolution(tmp_path, capsys):
-    truth = hidden_robot()
-    dev = start_device(truth)
-    try:
+    with stand_in(hidden_robot()) as (dev, op):
         path, _ = tool_config(tmp_path)
-        op = TruthOperator(dev, truth)
         assert main(args("encoders", dev.port, path, tmp_path), op.operator()) == 0
-    finally:
-        dev.stop()
     printed = capsys.readouterr().out
     overlay = (tmp_path / "calibrate-encoders.toml").read_text()
     assert op.asked == ["drive_motion", "drive_turns", "steer_motion", "steer_span_deg"]
@@ -74,25 +56,18 @@ def test_encoders_find_the_wiring_the_signs_and_the_counts_per_revolution(tmp_pa
     [("dead", "not_counting", "count stayed"), ("one_channel", "one_channel", "toggled")],
 )
 def test_a_broken_encoder_is_named_and_fails_the_procedure(tmp_path, capsys, wiring, fault, shows):
-    truth = hidden_robot(drive_encoder=wiring, drive_motor="ok")
-    dev = start_device(truth)
-    try:
+    with stand_in(hidden_robot(drive_encoder=wiring, drive_motor="ok")) as (dev, op):
         path, _ = tool_config(tmp_path)
-        op = TruthOperator(dev, truth)
         assert main(args("encoders", dev.port, path, tmp_path), op.operator()) == 3
-    finally:
-        dev.stop()
     printed = capsys.readouterr().out
     assert "drive: positive duty turned the wheels forward; " in printed and shows in printed
     assert "drive_turns" not in op.asked  # nothing to count turns with
 
 
 def test_steering_finds_the_stops_the_centre_and_the_pot_and_the_zero_survives_a_reset(tmp_path, quiet):
-    truth = hidden_robot()
-    dev = start_device(truth)
-    try:
+    with stand_in(hidden_robot()) as (dev, op):
         _, cfg = tool_config(tmp_path, ENCODERS_OVERLAY)
-        report = calibrate_steering(dev.port, cfg, TruthOperator(dev, truth).operator(), log=quiet)
+        report = calibrate_steering(dev.port, cfg, op.operator(), log=quiet)
         g = report.findings
         assert g["left_deg"] == pytest.approx(TRUE_STOP_DEG, abs=0.5)
         assert g["right_deg"] == pytest.approx(-TRUE_STOP_DEG, abs=0.5)
@@ -121,8 +96,6 @@ def test_steering_finds_the_stops_the_centre_and_the_pot_and_the_zero_survives_a
             assert s.estimator.homed_by == "sensor"
             assert s.latest.state.delta == pytest.approx(true_delta, abs=math.radians(0.5))
             assert abs(true_delta) > math.radians(3.0)  # off-centre: a count's zero would be wrong
-    finally:
-        dev.stop()
 
 
 def true_tau(truth, channel: str) -> float:
@@ -136,12 +109,9 @@ def true_tau(truth, channel: str) -> float:
 
 def test_motors_identify_the_model_the_controller_inverts(tmp_path, quiet):
     truth = hidden_robot()
-    dev = start_device(truth.with_device(initial=type(truth.device.initial)()))
-    try:
+    with stand_in(truth.with_device(initial=type(truth.device.initial)())) as (dev, _):
         _, cfg = tool_config(tmp_path, ENCODERS_OVERLAY, STEERING_OVERLAY)
         report = calibrate_motors(dev.port, cfg, log=quiet)
-    finally:
-        dev.stop()
     for channel in ("drive", "steer"):
         fit, true = report.findings[channel], getattr(truth.motors, channel)
         assert fit["resistance_ohm"] == pytest.approx(true.resistance_ohm, rel=0.05), (channel, fit)
