@@ -135,7 +135,7 @@ def test_decoded_values_equal_the_csv(run):
             q = pose["pose"]["orientation"]
             theta = math.atan2(2 * q["z"] * q["w"], 1 - 2 * q["z"] ** 2)
             assert math.cos(theta - float(row["theta"])) == pytest.approx(1.0, abs=1e-12)
-    assert armed > 0.5 * len(rows)  # the robot tracked most of the run
+    assert armed > 0.4 * len(rows)  # the robot tracked much of the run (link-up and arming come first)
     line = log.values(PATH_TOPIC)[0]["entities"][0]["lines"][0]
     start = make_trajectory("circle").sample(0.0)
     assert (line["points"][0]["x"], line["points"][0]["y"]) == pytest.approx((start.x, start.y))
