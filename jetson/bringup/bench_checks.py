@@ -13,6 +13,7 @@ Feedback over the whole bench run).
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -21,7 +22,7 @@ import numpy as np
 from jetson.bringup.bench_report import UNAVAILABLE, CheckResult, judged
 from jetson.bringup.session import Sample, Session, SessionError
 from jetson.motor import MotorsConfig, count_delta, drive_actuator, effective_duty
-from protocol import Capabilities, CommandFlags, FaultCode, Status
+from protocol import Capabilities, CommandFlags, FaultCode, Faults, Status
 from protocol.messages import DUTY_FULL_SCALE
 
 WATCHDOG_LIMIT_MS = 100.0  # issue 13: the motors stop at most this long after the host goes silent
@@ -32,6 +33,7 @@ FEEDBACK_PERIOD_TOL = 0.05  # the measured feedback period within 5 % of the con
 ENABLE, RESET = int(CommandFlags.ENABLE), int(CommandFlags.RESET)
 WATCHDOG_TRIPPED, ESTOP, ARMED = int(Status.WATCHDOG_TRIPPED), int(Status.ESTOP), int(Status.ARMED)
 HOST_SEEN_CONFIGURED = int(Status.HOST_SEEN | Status.CONFIGURED)
+ESTOP_INPUT_FAULT = int(Faults.ESTOP_INPUT)
 
 
 @dataclass(frozen=True)
@@ -50,6 +52,7 @@ class BenchSettings:
     sweep_timeout_s: float = 3.0
     still_deg: float = 0.1  # the angle moved less than this over ``still_s``: it stopped
     still_s: float = 0.15
+    operator_timeout_s: float = 20.0  # each step an operator is asked for (estop_input)
 
 
 def failed(name: str, criterion: str, exc: SessionError) -> CheckResult:
@@ -169,6 +172,48 @@ def check_estop(s: Session, b: BenchSettings) -> CheckResult:
     return judged("estop", not problems, f"latched {ms:.1f} ms after ESTOP; held under {len(held)} "
                   f"feedbacks of plain Commands; RESET cleared it; {note}", crit, "; ".join(problems),
                   latch_ms=ms, held_feedbacks=len(held), input_wired=wired)
+
+
+def check_estop_input(s: Session, b: BenchSettings) -> CheckResult:
+    """The hardware e-stop loop, with an operator at the button (asked on the log, within
+    ``operator_timeout_s`` each): opening it latches; closing it again does not clear the latch;
+    a RESET then does. UNAVAILABLE when the MCU reports no e-stop input."""
+    crit = ("opening the loop latches ESTOP (ESTOP_INPUT) and disarms; closed again it stays latched "
+            "until a RESET, which clears it")
+    if not (s.peer and s.peer.capabilities & Capabilities.ESTOP_INPUT):
+        return CheckResult("estop_input", UNAVAILABLE, "no e-stop input", crit,
+                           "the MCU reports no hardware e-stop input (Hello capabilities): none is wired")
+    t = b.operator_timeout_s
+    try:
+        s.arm()
+        start = s.mark()
+        s.log(f"bench: estop_input: OPEN the e-stop loop now (press the button); waiting {t:g} s")
+        latched = s.wait(lambda x: x.status & ESTOP and x.feedback.faults & ESTOP_INPUT_FAULT, t,
+                         "the e-stop input to latch (the loop opened)", since=start)
+        s.log("bench: estop_input: CLOSE the e-stop loop again (release the button)")
+        deadline = time.monotonic() + t
+        while True:  # a RESET is refused while the loop is open: try again until it is closed
+            s.collect(0.5)
+            try:
+                s.arm(timeout_s=1.0)
+                break
+            except SessionError:
+                if time.monotonic() > deadline:
+                    raise
+        i = s.samples.index(latched)
+        cleared = s.wait(lambda x: not x.status & ESTOP, 0.0, "ESTOP clear after the RESET", since=i)
+    except SessionError as exc:
+        return failed("estop_input", crit, exc)
+    between = s.samples[s.samples.index(latched):s.samples.index(cleared)]
+    held = all(x.status & ESTOP for x in between)
+    answered = next((c for c in reversed(s.sent) if c.seq == cleared.feedback.last_cmd_seq), None)
+    by_reset = answered is not None and bool(answered.flags & RESET)
+    problems = ([] if not latched.status & ARMED else ["still ARMED with the loop open"]) + \
+        ([] if held else ["the latch cleared without a RESET"]) + \
+        ([] if by_reset else ["cleared by a Command without RESET"])
+    return judged("estop_input", not problems, f"latched with the loop open; held {len(between)} feedbacks "
+                  "until a RESET with the loop closed cleared it", crit, "; ".join(problems),
+                  held_feedbacks=len(between))
 
 
 # -- signs ------------------------------------------------------------------------------------------
@@ -332,7 +377,9 @@ def check_latency(s: Session, b: BenchSettings) -> CheckResult:
 
 
 CHECKS: dict[str, Callable[[Session, BenchSettings], CheckResult]] = {
-    "watchdog": check_watchdog, "estop": check_estop, "signs": check_signs, "speed": check_speed,
-    "steering": check_steering, "latency": check_latency,
+    "watchdog": check_watchdog, "estop": check_estop, "estop_input": check_estop_input, "signs": check_signs,
+    "speed": check_speed, "steering": check_steering, "latency": check_latency,
 }  # after "link", in this order
-NAMES = ("link", *CHECKS)
+ALL_NAMES = ("link", *CHECKS)
+OPERATOR_CHECKS = ("estop_input",)  # need a person at the robot: run only when asked for (--checks)
+NAMES = tuple(n for n in ALL_NAMES if n not in OPERATOR_CHECKS)  # the default checklist

@@ -21,7 +21,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from jetson.bringup.bench_checks import CHECKS, NAMES, BenchSettings, check_link
+from jetson.bringup.bench_checks import ALL_NAMES, CHECKS, NAMES, OPERATOR_CHECKS, BenchSettings, check_link
 from jetson.bringup.bench_report import UNAVAILABLE, CheckResult, Report, judged
 from jetson.bringup.session import START_TIMEOUT_S, Session, SessionError, beside_the_loop
 from jetson.config import ConfigError
@@ -57,16 +57,23 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help=f"give up on the link after this long (default {START_TIMEOUT_S:g} s: a Mega "
                              "boots about 1.5 s after its port opens)")
     parser.add_argument("--checks", default=",".join(NAMES),
-                        help=f"comma-separated subset, in the fixed order (default: all: {','.join(NAMES)})")
+                        help=f"comma-separated, run in the fixed order (default: {','.join(NAMES)}; with an "
+                             f"operator at the robot also {','.join(OPERATOR_CHECKS)}; 'all': every one)")
+    parser.add_argument("--operator-timeout", type=float, default=BenchSettings.operator_timeout_s,
+                        metavar="S",
+                        help="how long an operator check waits for each step asked for (default "
+                             f"{BenchSettings.operator_timeout_s:g} s)")
 
 
 def selected(text: str) -> list[str]:
     """The checks named in ``text`` (ValueError naming an unknown one)."""
     names = [n.strip() for n in text.split(",") if n.strip()]
-    unknown = sorted(set(names) - set(NAMES))
+    if names == ["all"]:
+        return list(ALL_NAMES)
+    unknown = sorted(set(names) - set(ALL_NAMES))
     if unknown:
-        raise ValueError(f"unknown check(s) {', '.join(unknown)} (known: {', '.join(NAMES)})")
-    return [n for n in NAMES if n in names]
+        raise ValueError(f"unknown check(s) {', '.join(unknown)} (known: {', '.join(ALL_NAMES)}, all)")
+    return [n for n in ALL_NAMES if n in names]
 
 
 def run_checks(report: Report, cfg: RobotConfig, settings: BenchSettings, max_duty: float, names: list[str],
@@ -101,7 +108,8 @@ def main(args: argparse.Namespace) -> int:
     try:
         names = selected(args.checks)
         cfg = load_robot_config(args.config, overrides={"link": {"watchdog_ms": args.watchdog_ms}})
-        settings = BenchSettings(duty=args.duty, steer_duty=args.steer_duty)
+        settings = BenchSettings(duty=args.duty, steer_duty=args.steer_duty,
+                                 operator_timeout_s=args.operator_timeout)
         for what, d in (("--duty", args.duty), ("--steer-duty", args.steer_duty)):
             if not 0 < d <= args.max_duty <= 1:
                 raise ValueError(f"{what} {d:g} must be in (0, --max-duty = {args.max_duty:g}], "

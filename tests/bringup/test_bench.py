@@ -7,13 +7,17 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
-from jetson.bringup.bench_checks import NAMES, WATCHDOG_LIMIT_MS
+from jetson.bringup.bench_checks import NAMES, WATCHDOG_LIMIT_MS, BenchSettings, check_estop_input
+from jetson.bringup.bench_command import selected
 from jetson.config_doc import toml_value
 from jetson.runtime.robot_config import robot_config
+from protocol import Capabilities, Hello
 from sim.sil import SIL_RT_PRIORITY, launch, sil_overrides
 from tests.support.paths import repo_env
 from tests.support.waiting import wait_for
@@ -134,3 +138,40 @@ def test_sigterm_mid_check_stops_the_motors_at_once_and_keeps_the_results_so_far
     report = json.loads(out)
     assert report["interrupted"] and not report["passed"]
     assert [c["name"] for c in report["checks"]] == ["link"]  # the signs check was cut short: no result
+
+
+def test_the_estop_loop_check_with_an_operator_at_the_button(tmp_path):
+    dev = stand_in()
+    try:
+        config = robot_toml(tmp_path / "robot.toml", {})
+        proc = subprocess.Popen([sys.executable, "-m", "jetson.cli", "bench", "--port", dev.port, "--json",
+                                 "--out", str(tmp_path / "run"), "--config", str(config), "--checks",
+                                 "link,estop_input", "--operator-timeout", "10"],
+                                env=repo_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            seen = []
+            for line in proc.stderr:  # the person at the robot follows the prompts
+                seen.append(line)
+                if "OPEN the e-stop loop" in line:
+                    dev.estop_input(True)
+                elif "CLOSE the e-stop loop" in line:
+                    time.sleep(0.5)  # a RESET meanwhile is refused: the loop is still open
+                    dev.estop_input(False)
+            out = proc.stdout.read()
+            proc.wait(10)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+    finally:
+        dev.stop()
+    report = json.loads(out)
+    assert statuses(report) == {"link": "PASS", "estop_input": "PASS"}, lines(report) + "".join(seen)[-2000:]
+    assert report["checks"][1]["values"]["held_feedbacks"] >= 40  # latched through the half second closed
+
+
+def test_the_default_checklist_needs_no_operator_and_a_robot_without_the_input_cannot_do_its_check():
+    assert "estop_input" not in NAMES and "estop_input" in selected("all")
+    no_input = SimpleNamespace(peer=Hello(capabilities=int(Capabilities.BATTERY_SENSE)))
+    result = check_estop_input(no_input, BenchSettings())
+    assert result.status == "UNAVAILABLE" and not result.passed
+    assert "no hardware e-stop input" in result.detail
