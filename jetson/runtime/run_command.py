@@ -108,6 +108,10 @@ def plan(cfg: RobotConfig, rt: Runtime, duration: float) -> list[str]:
         return [f"reference: UDP input on {host}:{port} ({ref.mode}), speed clamped to {ref.max_speed:g} "
                 f"m/s, steering rate to {ref.max_steer_rate:g} rad/s; a stop after {ref.udp_timeout_s:g} s "
                 f"without a datagram; {span}"]
+    if ref.source == "ros":
+        return [f"reference: {rt.nav.describe()}; a stop after {rt.nav.timeout_ns / 1e9:g} s without a "
+                f"command; speed clamped to {ref.max_speed:g} m/s, steering rate to {ref.max_steer_rate:g} "
+                f"rad/s; {span}"]
     traj = make_trajectory(ref.trajectory, L=cfg.robot.L)
     horizon = duration if duration > 0 else 25.0
     samples = [traj.sample(0.1 * k) for k in range(int(horizon / 0.1) + 1)]
@@ -172,8 +176,8 @@ def build_runtime(cfg: RobotConfig, port: str, out_dir: Path, arm: bool) -> Runt
             "encoders": to_mapping(cfg.encoders), "runtime": to_mapping(cfg.runtime), "port": port,
         }, indent=2) + "\n")
     except OSError as exc:
-        if rt.udp is not None:
-            rt.udp.close()
+        if rt.nav is not None:
+            rt.nav.close()
         why = exc.strerror or exc
         raise StartError(f"cannot write the run folder {out_dir}: {why}", EXIT_ERROR) from None
     return rt
@@ -205,15 +209,16 @@ def _announce(cfg: RobotConfig, rt: Runtime, port: str, command: str, duration: 
     elif console.active:
         print("  disarmed until you press [a]", file=info)
     else:
-        print("  disarmed until an arm request: {\"arm\": true} on the UDP input", file=info)
+        hint = rt.nav.arm_hint() if rt.nav is not None else "none can come"
+        print(f"  disarmed until an arm request: {hint}", file=info)
     if console.active:
         print(f"  {HELP}", file=info)
 
 
 def _arm_source_check(rt: Runtime, console: Console) -> None:
-    if rt.has_reference and not rt.arm and not console.active and rt.udp is None:
+    if rt.has_reference and not rt.arm and not console.active and rt.nav is None:
         raise StartError("nothing can arm the robot: stdin is not a terminal (no [a] key) and there is no "
-                         "--udp input; give --arm for a scripted run", EXIT_CONFIG)
+                         "navigation input (--udp, clmr ros); give --arm for a scripted run", EXIT_CONFIG)
 
 
 def outcome(summary: dict[str, Any], rt: Runtime, duration: float) -> tuple[int, str]:
@@ -252,8 +257,8 @@ def execute(cfg: RobotConfig, port: str, args: argparse.Namespace, command: str,
         try:
             _arm_source_check(rt, console)
         except StartError:
-            if rt.udp is not None:
-                rt.udp.close()
+            if rt.nav is not None:
+                rt.nav.close()
             raise
     except StartError as exc:
         print(f"{command}: {exc}", file=sys.stderr)

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+from jetson.cli import ORDER
 from tests.support.paths import REPO
 
 # Packages a robot install does not have: this checkout's simulator and the sim/cloud extras.
@@ -75,7 +76,7 @@ def test_full_install_gives_every_command():
     res = subprocess.run([sys.executable, "-m", "jetson.cli", "--help"], cwd=REPO, capture_output=True,
                          text=True, timeout=60)
     assert res.returncode == 0, res.stderr
-    assert list(listed(res.stdout))[:7] == ["sim", "paper", "sil", "device", "run", "rtdb", "telemetry"]
+    assert list(listed(res.stdout))[:len(ORDER)] == list(ORDER)  # every command found, in the help's order
     assert "not installed" not in res.stdout
 
 
@@ -105,7 +106,13 @@ def _module_names_in_strings(path: Path) -> list[str]:
     tree = ast.parse(path.read_text(), str(path))
     strings = (node.value for node in ast.walk(tree)
                if isinstance(node, ast.Constant) and isinstance(node.value, str))
-    return [text for text in strings if SIM_MODULE.fullmatch(text)]
+    return [text for text in strings if SIM_MODULE.fullmatch(text) and _is_module(text)]
+
+
+def _is_module(dotted: str) -> bool:
+    """A dotted name of this checkout's module or package (not a file name such as ``bench.md``)."""
+    path = REPO.joinpath(*dotted.split("."))
+    return path.with_suffix(".py").is_file() or (path / "__init__.py").is_file()
 
 
 def test_the_dispatcher_names_no_simulator_module():
