@@ -141,10 +141,6 @@ class Channel(NamedTuple):
     stamped: bool = False
     derive: Callable[..., Sequence[float]] | None = None  # column values -> template values
 
-    @property
-    def schema_name(self) -> str:
-        return self.schema["title"]
-
     def encode(self, values: Sequence[Any], sec: int = 0, nsec: int = 0) -> bytes:
         """The JSON message of one cycle from its ``columns`` values (non-finite: ``null``)."""
         if self.derive is not None:

@@ -18,6 +18,7 @@ EXTENSIONS = {"csv": ".csv", "jsonl": ".jsonl", "mcap": ".mcap"}
 FORMATS = tuple(EXTENSIONS)
 # telemetry sample keys that name a cycles.csv column differently
 TO_COLUMN = {"deadline_misses": "missed"}
+MAX_T_S = 0xFFFFFFFF / 1000.0  # a sample's time is a u32 of ms on the wire
 
 
 class FormatError(ValueError):
@@ -64,11 +65,12 @@ def _time(row: Mapping[str, Any]) -> float:
 
 def cycle_rows(samples: Iterable[Mapping[str, Any]]) -> tuple[list[dict], int]:
     """Samples as records by cycles.csv column name, and how many were left out: a sample without a
-    finite time ``t``, or earlier than the one before (the log's times only go forward)."""
-    rows, skipped, last = [], 0, -math.inf
+    time ``t`` the telemetry can carry (0 to 2^32 ms), or earlier than the one before (the log's
+    times only go forward)."""
+    rows, skipped, last = [], 0, 0.0
     for s in samples:
         t = _time(s)
-        if not math.isfinite(t) or t < last:
+        if not last <= t <= MAX_T_S:  # NaN fails too
             skipped += 1
             continue
         last = t

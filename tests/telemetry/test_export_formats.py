@@ -105,3 +105,12 @@ def test_bad_samples_never_break_the_mcap_file(rtdb, admin_app, tmp_path, capsys
     assert pose["position"]["x"] is None and pose["orientation"]["z"] is None
     assert log.values("/pose")[1]["pose"]["position"]["y"] == pytest.approx(good["y"])
     assert log.values(EVENTS_TOPIC)[-1]["message"].startswith("mode=99 ")  # an unknown code, as its number
+
+
+def test_samples_out_of_the_wires_time_range_are_left_out():
+    from sim.telemetry.formats import cycle_rows
+
+    samples = [{"t": 0.0}, {"t": -1.0}, {"t": 1e300}, {"t": float("nan")}, {"t": True}, {"t": 0.02},
+               {"t": 0.01}, {"t": 4294967.295}]
+    rows, skipped = cycle_rows(samples)
+    assert [r["t"] for r in rows] == [0.0, 0.02, 4294967.295] and skipped == 5
