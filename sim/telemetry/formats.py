@@ -19,6 +19,7 @@ FORMATS = tuple(EXTENSIONS)
 # telemetry sample keys that name a cycles.csv column differently
 TO_COLUMN = {"deadline_misses": "missed"}
 MAX_T_S = 0xFFFFFFFF / 1000.0  # a sample's time is a u32 of ms on the wire
+LATEST_START_MS = 4_102_444_800_000  # 2100-01-01: a run's start beyond it is not believed
 
 
 class FormatError(ValueError):
@@ -94,9 +95,10 @@ def mode_events(rows: Iterable[Mapping[str, Any]]) -> list[tuple[float, str, str
 def write_mcap(out: Path, samples: Sequence[Mapping[str, Any]], started_ms: int | None,
                metadata: Mapping[str, str]) -> tuple[dict[str, int], int]:
     """The run's samples as MCAP on the run log's channels (a value telemetry does not carry is
-    ``null``), the mode changes on ``/events``; times are ``started_ms`` + ``t``. Returns the
-    message count per topic and the samples left out (:func:`cycle_rows`)."""
+    ``null``), the mode changes on ``/events``; times are ``started_ms`` (0 if unknown or past
+    2100) + ``t``. Returns the message count per topic and the samples left out (:func:`cycle_rows`)."""
     rows, skipped = cycle_rows(samples)
-    start_ns = int(started_ms) * 1_000_000 if started_ms is not None else 0
+    known = started_ms is not None and 0 <= started_ms <= LATEST_START_MS
+    start_ns = int(started_ms) * 1_000_000 if known else 0  # else the times count from 0
     counts = write_records(out, rows, start_ns, mode_events(rows), metadata)
     return counts, skipped

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import datetime
+import math
 import queue
 import threading
 import time
@@ -51,7 +52,7 @@ def sample_count(app, robot: str, run: str) -> int:
 def run_started_ms(app, robot: str, run: str) -> int | None:
     """A run's start (wall-clock ms): its ``meta.started_ms``, else the UTC time its id names."""
     started = run_meta(app, robot, run).get("started_ms")
-    if isinstance(started, (int, float)) and not isinstance(started, bool):
+    if isinstance(started, (int, float)) and not isinstance(started, bool) and math.isfinite(started):
         return int(started)
     try:
         when = datetime.datetime.strptime(run, "%Y%m%dT%H%M%SZ").replace(tzinfo=datetime.timezone.utc)

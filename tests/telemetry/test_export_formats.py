@@ -114,3 +114,13 @@ def test_samples_out_of_the_wires_time_range_are_left_out():
                {"t": 0.01}, {"t": 4294967.295}]
     rows, skipped = cycle_rows(samples)
     assert [r["t"] for r in rows] == [0.0, 0.02, 4294967.295] and skipped == 5
+
+
+def test_a_run_start_that_cannot_be_believed_counts_the_times_from_zero(tmp_path):
+    from sim.telemetry.formats import write_mcap
+
+    for started in (None, -5, 10**20):
+        out = tmp_path / "x.mcap"
+        counts, skipped = write_mcap(out, [{"t": 0.5, "x": 1.0}], started, {})
+        assert counts["/pose"] == 1 and skipped == 0
+        assert read_mcap(out).messages["/pose"][0].log_time == 500_000_000
