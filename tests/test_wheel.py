@@ -86,7 +86,8 @@ def test_wheel_runs_sil(installed, tmp_path):
     assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
     folder = re.search(r"run folder: (\S+)", run.stdout)
     assert folder, run.stdout[-2000:]
-    assert (tmp_path / folder.group(1) / "summary.json").is_file(), run.stdout[-2000:]
+    for name in ("summary.json", "cycles.csv", "run.mcap"):  # the robot's run folder, mcap a base dependency
+        assert (tmp_path / folder.group(1) / name).is_file(), (name, run.stdout[-2000:])
 
 
 def test_wheel_runs_rtdb(installed, tmp_path):

@@ -9,8 +9,9 @@ terminal, ``--arm``, or ``{"arm": true}`` on the UDP input). Without a reference
 reports the link and stays disarmed.
 
 The run folder (``--out``, default ``runs/<UTC time>-run``) gets ``cycles.csv`` (one row per
-cycle), ``summary.json``/``summary.txt`` and the plots. ``--json`` prints the summary as one JSON
-object on stdout (progress goes to stderr). ``clmr sil`` uses the same options.
+cycle), ``run.mcap`` (the same cycles for Foxglove, unless ``[loop] mcap_log = false``),
+``summary.json``/``summary.txt`` and the plots. ``--json`` prints the summary as one JSON object on
+stdout (progress goes to stderr). ``clmr sil`` uses the same options.
 
 Public API (``clmr sil`` runs this same command against the SIL device through it; keep it
 stable): :func:`add_run_arguments`, :func:`overrides_from_args`, :func:`execute`.
@@ -282,7 +283,8 @@ def execute(cfg: RobotConfig, port: str, args: argparse.Namespace, command: str,
         print(json.dumps(summary))
     else:
         print(format_summary(summary), file=info)
-        print(f"run folder: {out_dir} (cycles.csv, summary.json{', plots' if plots else ''})", file=info)
+        logs = "cycles.csv, run.mcap" if cfg.runtime.loop.mcap_log else "cycles.csv"
+        print(f"run folder: {out_dir} ({logs}, summary.json{', plots' if plots else ''})", file=info)
     code, why = outcome(summary, rt, duration)
     if why:
         print(f"{command}: {why}", file=sys.stderr)

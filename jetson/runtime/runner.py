@@ -334,7 +334,8 @@ class Runtime:
         if self.out_dir is not None:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             self._cyclelog = CycleLog(self.out_dir / "cycles.csv", COLUMNS)
-            self._mcaplog = run_log(self.out_dir / "run.mcap", self, duration)
+            if rt.loop.mcap_log:
+                self._mcaplog = run_log(self.out_dir / "run.mcap", self, duration)
         clock = FixedRateClock(self.rates.period_us * 1000, spin_ns=int(rt.loop.spin_us * 1000))
         await_guard_ns = clock.spin_ns + int(rt.loop.phase_margin_us * 1000)
         wall_cap = 1.5 * duration + rt.loop.give_up_s if duration > 0 else math.inf

@@ -64,6 +64,8 @@ class LoopConfig:
     phase_lock: bool = bounded(True, doc="slew the deadlines to just after the MCU's feedback arrivals")
     phase_margin_us: float = bounded(200.0, 0.0, 100000.0, unit="us",
                                      doc="phase lock: the deadline this long after a feedback's arrival")
+    mcap_log: bool = bounded(True, doc="write run.mcap beside cycles.csv (a record costs ~5x a CSV row: at "
+                             "1 kHz on a slow host the MCAP log falls behind; its backlog is capped)")
     give_up_s: float = bounded(10.0, 0.0, 1e6, unit="s",
                                doc="a run with a duration ends anyway 1.5 x duration + this after the "
                                    "first arm request (or after its start, if none came)")

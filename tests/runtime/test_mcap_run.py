@@ -167,3 +167,20 @@ def test_ctrl_c_of_clmr_run_leaves_a_closed_run_mcap(tmp_path):
         rows = sum(1 for _ in fh) - 1
     log = read_mcap(out / "run.mcap")
     assert rows > 100 and all(log.counts[ch.topic] == rows for ch in CYCLE_CHANNELS)
+
+
+def test_mcap_log_false_writes_the_csv_alone(tmp_path):
+    """``[loop] mcap_log = false`` (for long 1 kHz runs on a slow host): no run.mcap, the CSV as ever."""
+    cfg = load_robot_config(overrides=sil_overrides(SIL_RT_PRIORITY))
+    dev = launch(cfg)
+    out, config = tmp_path / "run", tmp_path / "robot.toml"
+    config.write_text("[loop]\nmcap_log = false\n")
+    cmd = [sys.executable, "-m", "jetson.cli", "run", "--port", dev.port, "--trajectory", "circle", "--arm",
+           "--duration", "1", "--no-plots", "--out", str(out), "--config", str(config)]
+    try:
+        run = subprocess.run(cmd, env=repo_env(), capture_output=True, text=True, timeout=60)
+    finally:
+        dev.stop()
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert "(cycles.csv, summary.json" in run.stdout, run.stdout[-1000:]
+    assert (out / "cycles.csv").stat().st_size > 0 and not (out / "run.mcap").exists()
