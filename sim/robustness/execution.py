@@ -146,8 +146,9 @@ def run_distributed(client, base: ScenarioConfig, gains, plan: list,
     """Every chunk as one task on a Dask ``client``; results as they complete."""
     from distributed import as_completed
 
-    base_f, gains_f = client.scatter([base, gains], broadcast=True)
-    futures = [client.submit(run_chunk, base_f, gains_f, chunk, pure=False) for chunk in plan]
+    # the scenario travels with each task (a few kB): no scattered data whose hash-named key a
+    # previous study's release could drop under this one
+    futures = [client.submit(run_chunk, base, gains, chunk, pure=False) for chunk in plan]
     out = []
     for fut in as_completed(futures):
         res = fut.result()

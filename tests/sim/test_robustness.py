@@ -190,6 +190,9 @@ def test_serial_equals_distributed_bit_for_bit(tmp_path, cluster, capsys):
     serial = execution.merge(execution.run_serial(spec.scenario, spec.gains, plan), d.n)
     dist = execution.merge(execution.run_distributed(cluster, spec.scenario, spec.gains, plan), d.n)
     assert serial == dist  # exact float equality, draw by draw, metric by metric
+    # a second study on the same client (a first version lost data the first one released)
+    again = execution.run_distributed(cluster, spec.scenario, spec.gains, plan[:1])
+    assert again[0].metrics == {k: v[:4] for k, v in serial.items()}
     assert not any(serial["diverged"]) and len(set(serial["rmse_x"])) == d.n  # 8 distinct runs
     assert set(d.values["rate_hz"]) == {50.0, 100.0}  # both per-batch groups are in the study
     for i in (0, 5):  # a draw rerun alone through the float path: the same run, to rounding
