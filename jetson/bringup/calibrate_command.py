@@ -6,7 +6,8 @@ to keep, also written to ``--out DIR`` as ``calibrate-<procedure>.toml``. Run th
 merging each overlay into robot.toml before the next: encoders (directions, CPR), steering (stops,
 centre, pot), motors (the motor model). Questions to the operator (which way the wheels went, how
 many turns, the steering's lock-to-lock angle) are asked on the terminal, or answered beforehand
-with ``--answer KEY=VALUE`` (keys: drive_motion, steer_motion, drive_turns, steer_span_deg).
+with ``--answer KEY=VALUE`` (keys: drive_motion, steer_motion, drive_turns, steer_span_deg); without
+a terminal every question must be answered so, which is checked before anything moves.
 Exit status: 0 done, 1 could not run (link, arming, an answer missing), 3 a wiring fault found.
 """
 
@@ -24,6 +25,7 @@ from jetson.config import ConfigError
 from jetson.runtime.robot_config import load_robot_config
 
 EXIT_FAULT = 3
+QUESTIONS = {"encoders": ("drive_motion", "drive_turns", "steer_motion", "steer_span_deg")}
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -103,7 +105,12 @@ def parse_answers(items: list[str]) -> dict[str, str]:
 def run(args: argparse.Namespace, op: Operator | None = None, log=print) -> Report:
     """The chosen procedure; the operator is the terminal's unless given (tests give one)."""
     cfg = load_robot_config(args.config)
-    op = op or terminal_operator(parse_answers(args.answer))
+    if op is None:
+        answers = parse_answers(args.answer)
+        missing = [k for k in QUESTIONS.get(args.procedure, ()) if k not in answers]
+        if missing and not sys.stdin.isatty():  # refused before anything moves
+            raise CalibrationError(f"no terminal to ask on: give --answer for {', '.join(missing)}")
+        op = terminal_operator(answers)
     if args.procedure == "encoders":
         from jetson.bringup.calibrate_encoders import calibrate_encoders
 

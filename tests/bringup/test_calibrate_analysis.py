@@ -101,6 +101,9 @@ def test_a_missing_answer_or_a_high_duty_ends_the_command_before_anything_moves(
     args.duty, args.answer = None, ["nokey"]
     assert main(args) == 1
     assert "expected KEY=VALUE" in capsys.readouterr().err
+    args.answer = ["drive_motion=forward"]  # pytest's stdin is no terminal: the rest cannot be asked
+    assert main(args) == 1
+    assert "give --answer for drive_turns, steer_motion, steer_span_deg" in capsys.readouterr().err
 
 
 def plant_run(truth, steps, dt=0.002):
