@@ -53,6 +53,7 @@ class BenchSettings:
     still_deg: float = 0.1  # the angle moved less than this over ``still_s``: it stopped
     still_s: float = 0.15
     operator_timeout_s: float = 20.0  # each step an operator is asked for (estop_input)
+    watchdog_ms: int = 50  # the Mega's watchdog during the watchdog check (robot.toml's in the others)
 
 
 def failed(name: str, criterion: str, exc: SessionError) -> CheckResult:
@@ -115,16 +116,23 @@ def check_link(s: Session, b: BenchSettings, up_s: float = math.nan) -> CheckRes
 # -- watchdog ---------------------------------------------------------------------------------------
 
 def check_watchdog(s: Session, b: BenchSettings) -> CheckResult:
+    """With the Mega's watchdog set to ``b.watchdog_ms`` for the check (robot.toml's afterwards): the
+    motors driving, the host goes silent; the stop must show within WATCHDOG_LIMIT_MS."""
     crit = f"WATCHDOG_TRIPPED, disarmed, <= {WATCHDOG_LIMIT_MS:g} ms after the last Command"
+    configured = s.cfg.runtime.link.watchdog_ms
     try:
-        s.arm()
-        s.set_duty(b.duty / 2, 0.0)  # something to stop
-        s.collect(0.2)
-        with s.silent():
-            s.collect(1.5 * s.rates.period_us * 1e-6)  # a Command already on its way goes out first
-            last = s.last_command_ns
-            tripped = s.wait(lambda x: x.status & WATCHDOG_TRIPPED, 1.0, "WATCHDOG_TRIPPED in a Feedback",
-                             since=0)
+        ack = s.configure(watchdog_ms=b.watchdog_ms)
+        try:
+            s.arm()
+            s.set_duty(b.duty / 2, 0.0)  # something to stop
+            s.collect(0.2)
+            with s.silent():
+                s.collect(1.5 * s.rates.period_us * 1e-6)  # a Command already on its way goes out first
+                last = s.last_command_ns
+                tripped = s.wait(lambda x: x.status & WATCHDOG_TRIPPED, 1.0, "WATCHDOG_TRIPPED in a Feedback",
+                                 since=0)
+        finally:
+            s.configure(watchdog_ms=configured)
         if tripped.host_ns < last:
             raise SessionError("WATCHDOG_TRIPPED before the host went silent")
     except SessionError as exc:
@@ -133,11 +141,12 @@ def check_watchdog(s: Session, b: BenchSettings) -> CheckResult:
     mcu_ms = [f.detail * 1e-3 for t, f in s.faults if f.code == FaultCode.WATCHDOG and t >= last]
     disarmed = not tripped.status & ARMED
     mcu = f" (MCU: {mcu_ms[0]:.1f} ms since the last Command it took)" if mcu_ms else ""
-    applied = s.applied.watchdog_ms if s.applied is not None else None
-    return judged("watchdog", disarmed and ms <= WATCHDOG_LIMIT_MS, f"stop seen {ms:.1f} ms after the last "
-                  f"Command{mcu}, watchdog {applied} ms", crit,
-                  "" if disarmed else "ARMED with WATCHDOG_TRIPPED", stop_ms=ms,
-                  mcu_ms=mcu_ms[0] if mcu_ms else None, watchdog_ms=applied)
+    problems = ([] if disarmed else ["ARMED with WATCHDOG_TRIPPED"]) + \
+        ([] if ack.watchdog_ms == b.watchdog_ms else [f"the MCU applied {ack.watchdog_ms} ms"])
+    return judged("watchdog", not problems and ms <= WATCHDOG_LIMIT_MS,
+                  f"stop seen {ms:.1f} ms after the last Command{mcu}, watchdog {ack.watchdog_ms} ms "
+                  f"(clmr run: link.watchdog_ms = {configured})", crit, "; ".join(problems), stop_ms=ms,
+                  mcu_ms=mcu_ms[0] if mcu_ms else None, watchdog_ms=ack.watchdog_ms, configured_ms=configured)
 
 
 # -- e-stop -----------------------------------------------------------------------------------------

@@ -4,11 +4,12 @@
 
 Runs the checks of :mod:`jetson.bringup.bench_checks` in order through one
 :class:`~jetson.bringup.session.Session` (duties capped by ``--max-duty``, the Mega's watchdog at
-``--watchdog-ms``), prints one line per check (PASS / FAIL / UNAVAILABLE, the figure, the
-criterion) and writes ``bench.md`` and ``bench.json`` to the run folder (``--out``, default
-``runs/<UTC time>-bench``). ``--json`` prints the report as one JSON object on stdout. Exit status
-0 only when every check passed; 1 otherwise; 2 for a bad configuration or option; 130 when
-interrupted (Ctrl-C, SIGTERM: the motors stopped first, the results so far written).
+``--watchdog-ms`` during the watchdog check, robot.toml's ``link.watchdog_ms`` in the others),
+prints one line per check (PASS / FAIL / UNAVAILABLE, the figure, the criterion) and writes
+``bench.md`` and ``bench.json`` to the run folder (``--out``, default ``runs/<UTC time>-bench``).
+``--json`` prints the report as one JSON object on stdout. Exit status 0 only when every check
+passed; 1 otherwise; 2 for a bad configuration or option; 130 when interrupted (Ctrl-C, SIGTERM:
+the motors stopped first, the results so far written).
 """
 
 from __future__ import annotations
@@ -28,7 +29,6 @@ from jetson.config import ConfigError
 from jetson.runtime.robot_config import RobotConfig, load_robot_config
 from jetson.runtime.run_command import run_folder
 
-BENCH_WATCHDOG_MS = 50  # leaves one feedback period and the link's delay inside the 100 ms criterion
 DEFAULT_MAX_DUTY = 0.4
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG, EXIT_INTERRUPTED = 0, 1, 2, 130
 
@@ -51,8 +51,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--steer-duty", type=float, default=BenchSettings.steer_duty,
                         help="steering duty of the sign and sweep checks "
                              f"(default {BenchSettings.steer_duty:g})")
-    parser.add_argument("--watchdog-ms", type=int, default=BENCH_WATCHDOG_MS,
-                        help=f"the Mega's command watchdog during the bench (default {BENCH_WATCHDOG_MS} ms)")
+    parser.add_argument("--watchdog-ms", type=int, default=BenchSettings.watchdog_ms,
+                        help="the Mega's command watchdog during the watchdog check (default "
+                             f"{BenchSettings.watchdog_ms} ms; the other checks run with link.watchdog_ms)")
     parser.add_argument("--connect-timeout", type=float, default=START_TIMEOUT_S, metavar="S",
                         help=f"give up on the link after this long (default {START_TIMEOUT_S:g} s: a Mega "
                              "boots about 1.5 s after its port opens)")
@@ -107,9 +108,9 @@ def run_checks(report: Report, cfg: RobotConfig, settings: BenchSettings, max_du
 def main(args: argparse.Namespace) -> int:
     try:
         names = selected(args.checks)
-        cfg = load_robot_config(args.config, overrides={"link": {"watchdog_ms": args.watchdog_ms}})
+        cfg = load_robot_config(args.config)
         settings = BenchSettings(duty=args.duty, steer_duty=args.steer_duty,
-                                 operator_timeout_s=args.operator_timeout)
+                                 operator_timeout_s=args.operator_timeout, watchdog_ms=args.watchdog_ms)
         for what, d in (("--duty", args.duty), ("--steer-duty", args.steer_duty)):
             if not 0 < d <= args.max_duty <= 1:
                 raise ValueError(f"{what} {d:g} must be in (0, --max-duty = {args.max_duty:g}], "

@@ -23,6 +23,7 @@ process leaves the Mega's watchdog to stop the motors.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 import time
@@ -121,6 +122,8 @@ class Session:
         self.sent: list[Sent] = []
         self.faults: list[tuple] = []  # (host ns, Fault)
         self.latency_us: list[float] = []  # Command sent -> first Feedback sampled after the MCU took it
+        self.acks: list[ConfigAck] = []  # the ConfigAcks of :meth:`configure`
+        self._outbox: list[Any] = []  # messages for the loop thread to send (the port's one writer)
         self.error: BaseException | None = None
         self.stops: list[tuple[int, str]] = []  # (host ns, supervisor reason) each time ARMED was left
         self._cond = threading.Condition()
@@ -225,6 +228,18 @@ class Session:
         with self._cond:
             self._estop = True
             self._duty = (0, 0)
+
+    def configure(self, timeout_s: float = 1.0, **changes: int) -> ConfigAck:
+        """Disarm, then a Config of the handshake's values with ``changes`` (e.g. ``watchdog_ms=50``):
+        the MCU's ConfigAck (applied, clamped or rejected). The Mega takes a Config only while
+        disarmed; a reconnect handshakes with robot.toml's values again."""
+        self.disarm()
+        self.wait(lambda x: not x.status & MCU_ARMED, timeout_s, "the MCU to disarm")
+        start = len(self.acks)
+        with self._cond:
+            self._outbox.append(dataclasses.replace(self.link.config_message(), **changes))
+        self.wait(lambda x: len(self.acks) > start, timeout_s, f"the ConfigAck of {changes}")
+        return self.acks[-1]
 
     @contextmanager
     def silent(self) -> Iterator[None]:
@@ -340,7 +355,10 @@ class Session:
             flags = self._flags(mode)
             drive, steer = self._duty if flags & ENABLE and self._manual is None else (0, 0)
             silent = self._silent
+            outbox, self._outbox = self._outbox, []
             self._cond.notify_all()
+        for msg in outbox if self.link.up else ():
+            self.link.send(msg, now)
         if not silent and self.link.port is not None:
             self._send(drive, steer, flags, now)
 
@@ -366,6 +384,9 @@ class Session:
                 self.samples.append(Sample(arrived, sampled, m, s))
             elif isinstance(m, Fault):
                 self.faults.append((self.link.arrival_ns(m), m))
+            elif isinstance(m, ConfigAck):  # the answer to configure(): now the config in force
+                self.acks.append(m)
+                self.link.applied = m
 
     def _send(self, drive: int, steer: int, flags: int, now: int) -> None:
         seq = self.link.send(Command(self.link.encoder.next_seq, drive, steer, flags), now)
