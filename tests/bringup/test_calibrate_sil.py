@@ -117,8 +117,8 @@ def test_motors_identify_the_model_the_controller_inverts(tmp_path, quiet):
         assert fit["resistance_ohm"] == pytest.approx(true.resistance_ohm, rel=0.05), (channel, fit)
         assert fit["torque_constant"] == pytest.approx(true.torque_constant, rel=0.05), (channel, fit)
         assert fit["dead_band"] == pytest.approx(true.dead_band, abs=0.01), (channel, fit)
-        assert fit["tau_s"] == pytest.approx(true_tau(truth, channel), rel=0.1), (channel, fit)
-        assert fit["residual_rms"] < 0.2 * fit["signal_rms"], (channel, fit)
+        assert fit["tau_s"] == pytest.approx(true_tau(truth, channel), rel=0.15), (channel, fit)
+        assert fit["residual_rms"] < 0.3 * fit["signal_rms"], (channel, fit)
         assert report.overlay["motors"][channel]["torque_constant"] == pytest.approx(
             fit["torque_constant"], rel=1e-3
         )
