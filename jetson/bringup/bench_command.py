@@ -16,25 +16,36 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
 
-from jetson.bringup.bench_checks import ALL_NAMES, CHECKS, NAMES, OPERATOR_CHECKS, BenchSettings, check_link
+from jetson.bringup.bench_checks import (
+    ALL_NAMES,
+    CHECKS,
+    NAMES,
+    OPERATOR_CHECKS,
+    WATCHDOG_LIMIT_MS,
+    BenchSettings,
+    check_link,
+)
 from jetson.bringup.bench_report import UNAVAILABLE, CheckResult, Report, judged
-from jetson.bringup.session import START_TIMEOUT_S, Session, SessionError, beside_the_loop
+from jetson.bringup.session import (
+    START_TIMEOUT_S,
+    Session,
+    SessionError,
+    beside_the_loop,
+    check_duties,
+    sigterm_as_interrupt,
+)
 from jetson.config import ConfigError
+from jetson.runtime.rates import runtime_rates
 from jetson.runtime.robot_config import RobotConfig, load_robot_config
 from jetson.runtime.run_command import run_folder
 
 DEFAULT_MAX_DUTY = 0.4
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG, EXIT_INTERRUPTED = 0, 1, 2, 130
-
-
-def _terminate(signum: int, frame: object) -> None:
-    raise KeyboardInterrupt  # a SIGTERM ends the bench like Ctrl-C: the session stops the motors
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -109,12 +120,13 @@ def main(args: argparse.Namespace) -> int:
     try:
         names = selected(args.checks)
         cfg = load_robot_config(args.config)
+        shortest = 3 * runtime_rates(cfg.runtime).period_us / 1000  # (ConfigError: the keys at odds)
         settings = BenchSettings(duty=args.duty, steer_duty=args.steer_duty,
                                  operator_timeout_s=args.operator_timeout, watchdog_ms=args.watchdog_ms)
-        for what, d in (("--duty", args.duty), ("--steer-duty", args.steer_duty)):
-            if not 0 < d <= args.max_duty <= 1:
-                raise ValueError(f"{what} {d:g} must be in (0, --max-duty = {args.max_duty:g}], "
-                                 "--max-duty <= 1")
+        check_duties(args.max_duty, duty=args.duty, steer_duty=args.steer_duty)
+        if not shortest <= args.watchdog_ms <= WATCHDOG_LIMIT_MS:
+            raise ValueError(f"--watchdog-ms {args.watchdog_ms} must be from 3 control periods "
+                             f"({shortest:g} ms) to the check's criterion ({WATCHDOG_LIMIT_MS:g} ms)")
     except (ConfigError, ValueError) as exc:
         print(f"clmr bench: {exc}", file=sys.stderr)
         return EXIT_CONFIG
@@ -122,18 +134,15 @@ def main(args: argparse.Namespace) -> int:
     print(f"clmr bench: {args.port}: on blocks (wheels lifted), duties capped at {args.max_duty:g}; "
           f"checks: {', '.join(names)}", file=info, flush=True)
     report = Report(args.port, str(args.config or "packaged"))
-    previous = signal.signal(signal.SIGTERM, _terminate)  # stopped like Ctrl-C: zero commands first
     log = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
     try:
-        with beside_the_loop(cfg) as problems:
+        with sigterm_as_interrupt(), beside_the_loop(cfg) as problems:
             for problem in problems:
                 log(f"bench: realtime setup: {problem}")
             run_checks(report, cfg, settings, args.max_duty, names, log=log,
                        connect_timeout_s=args.connect_timeout)
     except KeyboardInterrupt:  # the session has stopped the motors; the results so far are kept
         report.interrupted = True
-    finally:
-        signal.signal(signal.SIGTERM, previous)
     folder = run_folder(args.out, "bench")
     md, js = report.write(folder)
     if args.json:

@@ -17,7 +17,6 @@ import argparse
 import math
 import os
 import select
-import signal
 import sys
 import termios
 import time
@@ -29,8 +28,9 @@ from typing import TextIO
 
 from jetson.bringup.bench_checks import model_speed
 from jetson.bringup.jog_keys import HELP, Jog, KeyReader
-from jetson.bringup.session import Session, SessionError, beside_the_loop
+from jetson.bringup.session import Session, SessionError, beside_the_loop, check_duties, sigterm_as_interrupt
 from jetson.config import ConfigError
+from jetson.runtime.rates import runtime_rates
 from jetson.runtime.robot_config import load_robot_config
 
 DEFAULT_MAX_DUTY = 0.3
@@ -60,10 +60,6 @@ def cbreak(fd: int) -> Iterator[None]:
         yield
     finally:
         termios.tcsetattr(fd, termios.TCSADRAIN, saved)
-
-
-def _terminate(signum: int, frame: object) -> None:
-    raise KeyboardInterrupt  # SIGTERM ends the jog like Ctrl-C: the session stops the motors
 
 
 def status_line(s: Session, jog: Jog) -> str:
@@ -116,10 +112,8 @@ def teleop(s: Session, jog: Jog, fd: int, out: TextIO) -> None:
 def main(args: argparse.Namespace) -> int:
     try:
         cfg = load_robot_config(args.config)
-        for what, d in (("--drive-duty", args.drive_duty), ("--steer-duty", args.steer_duty)):
-            if not 0 < d <= args.max_duty <= 1:
-                raise ValueError(f"{what} {d:g} must be in (0, --max-duty = {args.max_duty:g}], "
-                                 "--max-duty <= 1")
+        runtime_rates(cfg.runtime)  # the keys at odds named before anything starts
+        check_duties(args.max_duty, drive_duty=args.drive_duty, steer_duty=args.steer_duty)
         if args.key_timeout <= 0:
             raise ValueError("--key-timeout must be positive")
     except (ConfigError, ValueError) as exc:
@@ -131,9 +125,9 @@ def main(args: argparse.Namespace) -> int:
         return 2
     out = sys.stdout
     log = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
-    previous = signal.signal(signal.SIGTERM, _terminate)
     try:
-        with beside_the_loop(cfg), Session(args.port, cfg, max_duty=args.max_duty, log=log) as s, cbreak(fd):
+        session = Session(args.port, cfg, max_duty=args.max_duty, log=log)
+        with sigterm_as_interrupt(), beside_the_loop(cfg), session as s, cbreak(fd):
             volts = s.latest.state.battery_v or cfg.runtime.actuation.nominal_battery_v
             top = model_speed(cfg.motors, args.drive_duty, volts)
             print(f"jog: {args.port}: on blocks! drive {args.drive_duty:g} (about {top:.2f} m/s at "
@@ -149,7 +143,5 @@ def main(args: argparse.Namespace) -> int:
     except SessionError as exc:
         print(f"clmr jog: {exc}", file=sys.stderr)
         return 1
-    finally:
-        signal.signal(signal.SIGTERM, previous)
     print("jog: stopped", file=out, flush=True)
     return 0

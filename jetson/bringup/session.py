@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import signal
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -48,6 +49,29 @@ MCU_ARMED, MCU_ESTOP = int(Status.ARMED), int(Status.ESTOP)
 START_TIMEOUT_S = 10.0  # open, handshake, first Feedback (a Mega boots ~1.5 s after its port opens)
 ARM_TIMEOUT_S = 3.0
 SPIN_NS = 200_000
+
+
+def check_duties(max_duty: float, **duties: float) -> None:
+    """ValueError unless each duty option (``--drive-duty`` given as ``drive_duty``) is in (0, cap]
+    and the cap in (0, 1]: a tool's options, checked before anything starts."""
+    for name, d in duties.items():
+        if not 0 < d <= max_duty <= 1:
+            raise ValueError(f"--{name.replace('_', '-')} {d:g} must be in (0, --max-duty = {max_duty:g}], "
+                             "--max-duty <= 1")
+
+
+@contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """SIGTERM raises KeyboardInterrupt in the main thread for the block, as Ctrl-C does: a service
+    stop or a ``kill`` ends a tool through the session's way out (zero commands first)."""
+    def interrupt(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 @contextmanager
