@@ -1,5 +1,6 @@
-"""``clmr bench`` end to end over a real pty (marker ``sil``): the whole checklist passes against the
-SIL device; a stand-in whose motor, steering range or link differ from what robot.toml says fails
+"""``clmr bench`` end to end over a real pty (marker ``sil``): the whole checklist passes against a
+SIL device whose truth differs from robot.toml's defaults once robot.toml holds what calibration
+finds; a stand-in whose motor, steering range or link differ from what robot.toml says fails
 exactly the checks that should see it; no link is one FAIL and the rest reported as not possible."""
 
 from __future__ import annotations
@@ -8,6 +9,7 @@ import json
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -18,7 +20,16 @@ from jetson.bringup.bench_command import selected
 from jetson.config_doc import toml_value
 from jetson.runtime.robot_config import robot_config
 from protocol import Capabilities, Hello
-from sim.sil import SIL_RT_PRIORITY, launch, sil_overrides
+from sim.device import start_device
+from sim.sil import DEVICE_CPU, SIL_RT_PRIORITY, launch, sil_overrides
+from tests.bringup.conftest import (
+    ENCODERS_OVERLAY,
+    TRUE_ENCODERS,
+    TRUE_MOTORS,
+    TRUE_STOP_DEG,
+    hidden_robot,
+    tool_config,
+)
 from tests.support.paths import repo_env
 from tests.support.waiting import wait_for
 
@@ -39,10 +50,11 @@ def robot_toml(path: Path, tables: dict[str, dict]) -> Path:
     return path
 
 
-def clmr_bench(port: str, out: Path, *args: str,
-               tables: dict[str, dict] | None = None) -> tuple[int, dict, str]:
-    """Run ``clmr bench --json`` with a robot.toml of ``tables``; (exit status, its report, its stderr)."""
-    config = robot_toml(out.parent / "robot.toml", tables or {})
+def clmr_bench(port: str, out: Path, *args: str, tables: dict[str, dict] | None = None,
+               config: Path | None = None) -> tuple[int, dict, str]:
+    """Run ``clmr bench --json`` with ``config`` or a robot.toml of ``tables``; (exit status, its report,
+    its stderr)."""
+    config = config or robot_toml(out.parent / "robot.toml", tables or {})
     cmd = [sys.executable, "-m", "jetson.cli", "bench", "--port", port, "--out", str(out), "--json",
            "--config", str(config), *args]
     r = subprocess.run(cmd, env=repo_env(), capture_output=True, text=True, timeout=80,
@@ -60,17 +72,37 @@ def lines(report: dict) -> str:
     return "\n".join(f"{c['status']} {c['name']}: {c['figure']} ({c['detail']})" for c in report["checks"])
 
 
-def test_the_whole_checklist_passes_against_the_sil_device(tmp_path):
-    dev = stand_in()
+def calibrated(tmp_path: Path) -> Path:
+    """robot.toml for :func:`hidden_robot` as ``clmr calibrate`` leaves it: the wiring and CPRs
+    (encoders), delta_max 1 deg inside the stops and the pot's scale (steering), the motor constants
+    (motors), with the SIL loop scheduling."""
+    pot = TRUE_ENCODERS.steer_sensor
+    pot_scale = {"center_adc": pot.center_adc, "counts_per_rad": pot.counts_per_rad}
+    steering = {"robot": {"delta_max_deg": TRUE_STOP_DEG - 1.0}, "encoders": {"steer_sensor": pot_scale}}
+    keys = ("resistance_ohm", "torque_constant", "dead_band")
+    motors = {"motors": {ch: {k: getattr(getattr(TRUE_MOTORS, ch), k) for k in keys}
+                         for ch in ("drive", "steer")}}
+    path, _ = tool_config(tmp_path, ENCODERS_OVERLAY, steering, motors, sil_overrides(SIL_RT_PRIORITY))
+    return path
+
+
+def test_the_whole_checklist_passes_on_a_hidden_robot_once_calibrated(tmp_path):
+    # the stand-in's drive motor is wired reversed, its steering encoder has A/B swapped, its
+    # constants, CPRs, pot and end stops (+-38 deg) are not robot.toml's defaults, its wheels were at
+    # +7 deg when it booted; robot.toml holds what clmr calibrate found
+    dcfg = hidden_robot()
+    sched = replace(dcfg.device.scheduling, realtime_priority=SIL_RT_PRIORITY, cpu=DEVICE_CPU)
+    dev = start_device(dcfg.with_device(scheduling=sched))
     try:
-        code, report, err = clmr_bench(dev.port, tmp_path / "run")
+        code, report, err = clmr_bench(dev.port, tmp_path / "run", config=calibrated(tmp_path))
     finally:
         dev.stop()
     assert statuses(report) == dict.fromkeys(NAMES, "PASS"), lines(report) + err[-2000:]
     assert code == 0 and report["passed"]
     by = {c["name"]: c["values"] for c in report["checks"]}
     assert 50 <= by["watchdog"]["stop_ms"] <= WATCHDOG_LIMIT_MS  # the 50 ms watchdog, then the next feedback
-    assert by["steering"]["left_deg"] == pytest.approx(45, abs=1) and by["steering"]["right_deg"] < -44
+    assert by["steering"]["left_deg"] == pytest.approx(TRUE_STOP_DEG, abs=0.5)
+    assert by["steering"]["right_deg"] == pytest.approx(-TRUE_STOP_DEG, abs=0.5)
     md = (tmp_path / "run" / "bench.md").read_text()
     assert all(f"| {name} | **PASS** |" in md for name in NAMES)
     assert json.loads((tmp_path / "run" / "bench.json").read_text())["checks"] == report["checks"]
