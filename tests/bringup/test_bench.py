@@ -50,15 +50,26 @@ def robot_toml(path: Path, tables: dict[str, dict]) -> Path:
     return path
 
 
+def bench_argv(port: str, out: Path, config: Path, *args: str) -> list[str]:
+    """``clmr bench --json`` against ``port`` with ``config``, its run folder ``out``."""
+    return [sys.executable, "-m", "jetson.cli", "bench", "--port", port, "--out", str(out), "--json",
+            "--config", str(config), *args]
+
+
+def spawn_bench(port: str, tmp_path: Path, *args: str) -> subprocess.Popen:
+    """``clmr bench`` running in the background (the SIL loop scheduling), its pipes open."""
+    config = robot_toml(tmp_path / "robot.toml", {})
+    return subprocess.Popen(bench_argv(port, tmp_path / "run", config, *args), env=repo_env(),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
 def clmr_bench(port: str, out: Path, *args: str, tables: dict[str, dict] | None = None,
                config: Path | None = None) -> tuple[int, dict, str]:
     """Run ``clmr bench --json`` with ``config`` or a robot.toml of ``tables``; (exit status, its report,
     its stderr)."""
     config = config or robot_toml(out.parent / "robot.toml", tables or {})
-    cmd = [sys.executable, "-m", "jetson.cli", "bench", "--port", port, "--out", str(out), "--json",
-           "--config", str(config), *args]
-    r = subprocess.run(cmd, env=repo_env(), capture_output=True, text=True, timeout=80,
-                       stdin=subprocess.DEVNULL)
+    r = subprocess.run(bench_argv(port, out, config, *args), env=repo_env(), capture_output=True, text=True,
+                       timeout=80, stdin=subprocess.DEVNULL)
     assert r.stdout.strip(), r.stderr[-3000:]
     return r.returncode, json.loads(r.stdout), r.stderr
 
@@ -149,11 +160,7 @@ def test_no_link_is_one_failure_and_the_rest_reported_as_not_possible(tmp_path):
 def test_sigterm_mid_check_stops_the_motors_at_once_and_keeps_the_results_so_far(tmp_path):
     dev = stand_in()
     try:
-        config = robot_toml(tmp_path / "robot.toml", {})
-        proc = subprocess.Popen([sys.executable, "-m", "jetson.cli", "bench", "--port", dev.port, "--json",
-                                 "--out", str(tmp_path / "run"), "--config", str(config), "--checks",
-                                 "link,signs,speed"],
-                                env=repo_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        proc = spawn_bench(dev.port, tmp_path, "--checks", "link,signs,speed")
         try:
             wait_for(lambda: dev.snapshot()["outputs"]["drive_duty"] > 0.25, 20, "the bench to drive at 0.3")
             proc.terminate()
@@ -175,11 +182,7 @@ def test_sigterm_mid_check_stops_the_motors_at_once_and_keeps_the_results_so_far
 def test_the_estop_loop_check_with_an_operator_at_the_button(tmp_path):
     dev = stand_in()
     try:
-        config = robot_toml(tmp_path / "robot.toml", {})
-        proc = subprocess.Popen([sys.executable, "-m", "jetson.cli", "bench", "--port", dev.port, "--json",
-                                 "--out", str(tmp_path / "run"), "--config", str(config), "--checks",
-                                 "link,estop_input", "--operator-timeout", "10"],
-                                env=repo_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        proc = spawn_bench(dev.port, tmp_path, "--checks", "link,estop_input", "--operator-timeout", "10")
         try:
             seen = []
             for line in proc.stderr:  # the person at the robot follows the prompts
