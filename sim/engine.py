@@ -161,7 +161,8 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False, 
     lim = ctrl.gains.limits
     mon = ControlMonitor(every * h if every else h, (lim.torque_drive_max, lim.torque_steer_max), N,
                          scalar)
-    sample_mon = mon.sample
+    mon_buf, mon_cap = mon.buf, mon.cap  # appended to directly (hot path), flushed every mon_cap
+    mon_add = mon_buf.append
     ebound, sbound = cfg.error_bound, cfg.speed_bound
     vbound, obound = cfg.v_error_bound, cfg.omega_error_bound
     # the actuator, sensors and delay between controller and plant (sampled controller only)
@@ -172,6 +173,7 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False, 
         sensors = Sensors(cfg.motors, cpr, noise, cfg.noise_std, seeds, n // every + 2, every * h, xp)
     delay = _Delay(per_run.get("delay_ms", cfg.delay_ms), h, N, scalar) if real else None
     travel = init(0.0)
+    counting = sensors is not None and sensors.quantised
     sample_k = 0
     lin = lin_of = None
 
@@ -209,13 +211,15 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False, 
                         cmd, sat = (dd, ds), sd | ss
                     else:
                         cmd, sat = (held.torque_drive, held.torque_steer), False
-                    sample_mon(held.torque_drive, held.torque_steer, sat, held.eps_hat, ctrl.integrals)
+                    mon.sample(held.torque_drive, held.torque_steer, sat, held.eps_hat, ctrl.integrals)
                 applied = delay.push(i, cmd)
                 if motor and applied is not lin_of:  # the forward model at the held duties
                     lin, lin_of = loop.plant_linear(*applied), applied
             elif every == 0 or i % every == 0 or held is None:
                 held = control(j, st, True)
-                sample_mon(held.torque_drive, held.torque_steer, False, held.eps_hat, ctrl.integrals)
+                mon_add((held.torque_drive, held.torque_steer, False, held.eps_hat, *ctrl.integrals))
+                if len(mon_buf) >= mon_cap:
+                    mon.flush()
             T1, T2 = held.torque_drive, held.torque_steer
             # record / metrics at the step boundary
             vr, omr = wref(j, st) if tracking else (Rv[j], Rom[j])
@@ -286,11 +290,13 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False, 
                         T1, T2 = r.torque_drive, r.torque_steer
                     return T1 * g1 + rd, T2 * g2 + rs
 
-            v_before = st[4]
-            st = rk4_step(plant_k, st, h, inputs, xp)
-            st[3], st[5] = steering_stop(st[3], st[5], dmax, xp)
-            if sensors is not None:  # the drive wheel's travel, counted by the drive encoder
+            if counting:  # the drive wheel's travel, counted by the drive encoder (trapezoidal)
+                v_before = st[4]
+                st = rk4_step(plant_k, st, h, inputs, xp)
                 travel = travel + 0.5 * h * (v_before + st[4])
+            else:
+                st = rk4_step(plant_k, st, h, inputs, xp)
+            st[3], st[5] = steering_stop(st[3], st[5], dmax, xp)
     metrics = acc.result(diverged, h, diverged_at)
     metrics.update(mon.result(diverged))
     series = {}

@@ -142,20 +142,22 @@ def rms(x) -> float:
 class ControlMonitor:
     """Saturation and limit cycles over the control samples (one run: floats; a batch: arrays).
 
-    :meth:`sample` appends a sample (cheap: the hot path); every :data:`WINDOW_S` of samples the
-    window is evaluated at once with numpy, carrying the last sample and the last half-limit sign
-    from window to window.
+    :meth:`sample` appends a sample to :attr:`buf` (the hot path: the engine appends to it
+    directly); once :attr:`cap` samples are in, :meth:`flush` evaluates them with numpy in windows
+    of :data:`WINDOW_S`, carrying the last sample, the last half-limit sign and the last window's
+    verdict to the next flush.
     """
 
     def __init__(self, period: float, limits: tuple, runs: int, scalar: bool = False):
         self.scalar = scalar
         self.per = max(2, int(round(WINDOW_S / period)))  # samples per window
+        self.cap = self.per * (10 if scalar else 1)  # samples per flush: whole windows
         self.lim = np.asarray(limits, dtype=float).reshape(2, -1) * np.ones((1, runs))  # (2, runs)
         self.runs = runs
         self.buf: list = []
         self.n = 0
         self.n_sat = np.zeros(runs)
-        self.last = None  # (2, runs): last T of the previous window
+        self.last = None  # (2, runs): last T of the previous flush
         self.last_dt = np.zeros((2, runs))  # its increment
         self.side = np.zeros((2, runs))  # last half-limit side (+1, -1; 0: none yet)
         self.prev_cycling = np.zeros(runs, dtype=bool)
@@ -167,46 +169,51 @@ class ControlMonitor:
         """One control sample: the commanded torques, the actuator's saturation flag (either channel;
         the controller's own clamp counts too), ``ε̂`` and ``(∫e_v, ∫e_ω)``."""
         self.buf.append((T1, T2, sat, eps, *ie))
-        if len(self.buf) >= self.per:
-            self._window()
+        if len(self.buf) >= self.cap:
+            self.flush()
 
-    def _window(self) -> None:
+    def flush(self) -> None:
+        """Evaluate the buffered samples (whole windows, and a last partial one at the end)."""
         if not self.buf:
             return
         if self.scalar:
-            a = np.array(self.buf, dtype=float)[:, :, None]  # (samples, 4, 1)
+            a = np.array(self.buf, dtype=float)[:, :, None]  # (samples, 6, 1)
         else:
             a = np.array([np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in b)) for b in self.buf])
-        shape = (a.shape[0], self.runs)
+        self.buf.clear()
+        m = a.shape[0]
         T, lim = a[:, :2], self.lim[None]
         sat = (a[:, 2] != 0.0) | (np.abs(T) >= lim * (1.0 - 1e-9)).any(axis=1)
-        eps = a[:, 3]
-        self.eps_max = np.fmax(self.eps_max, np.fmax.reduce(eps, axis=0))
+        self.eps_max = np.fmax(self.eps_max, np.fmax.reduce(a[:, 3], axis=0))
         self.ie_max = np.fmax(self.ie_max, np.fmax.reduce(np.abs(a[:, 4:6]), axis=(0, 1)))
-        self.n += shape[0]
+        self.n += m
         self.n_sat += sat.sum(axis=0)
         # bang-bang: reversals between the half limits (forward-filled side)
         side = np.where(T >= 0.5 * lim, 1.0, np.where(T <= -0.5 * lim, -1.0, 0.0))
         side = np.concatenate([self.side[None], side])
         idx = np.where(side != 0.0, np.arange(side.shape[0])[:, None, None], 0)
         filled = np.take_along_axis(side, np.maximum.accumulate(idx, axis=0), axis=0)
-        rev = ((filled[1:] != filled[:-1]) & (filled[:-1] != 0.0)).sum(axis=0)  # (2, runs)
+        rev = (filled[1:] != filled[:-1]) & (filled[:-1] != 0.0)  # (samples, 2, runs)
         self.side = filled[-1]
         # sample-rate sign oscillation of the increments
         prev = T[:1] if self.last is None else self.last[None]
         d = np.diff(np.concatenate([prev, T]), axis=0)
         dprev = np.concatenate([self.last_dt[None], d[:-1]])
-        big = np.minimum(np.abs(d), np.abs(dprev)) >= FLIP_MIN * lim
-        flips = ((d * dprev < 0.0) & big).sum(axis=0)
+        flip = (d * dprev < 0.0) & (np.minimum(np.abs(d), np.abs(dprev)) >= FLIP_MIN * lim)
         self.last, self.last_dt = T[-1], d[-1]
-        cycling = ((rev >= REVERSALS) | (flips >= FLIP_SHARE * shape[0])).any(axis=0)
-        self.cycle |= cycling & self.prev_cycling
-        self.prev_cycling = cycling
-        self.buf = []
+        # per window (reduceat: sums over [start_k, start_k+1)); sustained = two windows in a row
+        starts = np.arange(0, m, self.per)
+        size = np.diff(np.append(starts, m))[:, None, None]
+        revs = np.add.reduceat(rev.astype(int), starts, axis=0)
+        flips = np.add.reduceat(flip.astype(int), starts, axis=0)
+        cycling = ((revs >= REVERSALS) | (flips >= FLIP_SHARE * size)).any(axis=1)  # (windows, runs)
+        before = np.concatenate([self.prev_cycling[None], cycling[:-1]])
+        self.cycle |= (cycling & before).any(axis=0)
+        self.prev_cycling = cycling[-1]
 
     def result(self, diverged) -> dict:
         """:data:`CONTROL_KEYS` as floats/bools (one run) or lists."""
-        self._window()
+        self.flush()
         div = np.asarray(diverged, dtype=bool).reshape(-1)
         frac = np.where(div, np.nan, self.n_sat / max(self.n, 1))
         eps = np.where(div, np.nan, self.eps_max)

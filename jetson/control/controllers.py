@@ -106,6 +106,7 @@ class SampledController:
         self.model = ModelConstants.of(self.robot)
         self.xp = xp
         self._lim = lim = gains.limits
+        self._anti_windup = lim.anti_windup
         dm = self.robot.delta_max
         # the clamp bounds as one tuple: read once per evaluation (hot path)
         self._bounds = (lim.error_max, -lim.error_max, lim.integral_max, -lim.integral_max, lim.edot_max,
@@ -133,7 +134,7 @@ class SampledController:
         self._rates = tuple(0.0 for _ in self._adapt)
         self._sat = (False, False)  # channels saturated since the last committed sample (anti-windup)
         self._t_last = (0.0, 0.0)  # the torques (before the clamps) of the last committed sample
-        self._sat_any = False
+        self._aw = False  # anti-windup acts until the next committed sample
 
     @property
     def integrals(self) -> tuple:
@@ -147,16 +148,18 @@ class SampledController:
         (``limits.anti_windup``; the controller's own torque clamps count as saturation too)."""
         s1, s2 = self._sat[0] | drive, self._sat[1] | steer
         self._sat = (s1, s2)
-        self._sat_any = bool(s1 or s2) if self.xp is SCALAR else bool(np.any(s1 | s2))
+        self._aw = self._anti_windup and (bool(s1 or s2) if self.xp is SCALAR else bool(np.any(s1 | s2)))
 
     def _trapezoid(self, dt: float, rates: tuple) -> tuple:
         hi, clip, hdt = self._lim.adapt_max, self.xp.clip, 0.5 * dt
         if len(rates) == 1:  # Adaptive-NFTSMC's ε̂ alone: no loop (hot path)
             out = (clip(self._adapt[0] + hdt * (self._rates[0] + rates[0]), 0.0, hi),)
+            if not self._aw:
+                return out
         else:
             out = tuple([clip(a + hdt * (r0 + r), 0.0, hi)
                          for a, r0, r in zip(self._adapt, self._rates, rates)])
-        if self._sat_any and self._lim.anti_windup:  # departure: adapted gains frozen while saturated
+        if self._aw:  # departure: adapted gains frozen while saturated (anti-windup)
             hold, where = self._sat[0] | self._sat[1], self.xp.where
             out = tuple([where(hold, a, n) for a, n in zip(self._adapt, out)])
         return out
@@ -214,7 +217,7 @@ class SampledController:
             hdt = 0.5 * dt
             ie1 = clip(i1 + hdt * (c1 + e1), nim, im)
             ie2 = clip(i2 + hdt * (c2 + e2), nim, im)
-            if self._sat_any and self._lim.anti_windup:
+            if self._aw:
                 # departure (anti-windup, conditional integration): a saturated channel's ∫e does
                 # not wind further (∂T_i/∂∫e_i < 0: integrating an e_i of the torque's opposite
                 # sign would push the torque further beyond the limit)
@@ -235,9 +238,14 @@ class SampledController:
             self._started = True
             self._t, self._e, self._ie, self._ed = t, (e1, e2), (ie1, ie2), (ed1, ed2)
             self._adapt, self._rates = o.adapt, o.rates
-            s1, s2 = (T1 > tdm) | (T1 < ntdm), (T2 > tsm) | (T2 < ntsm)  # the torque clamps bind
-            self._sat, self._t_last = (s1, s2), (T1, T2)
-            self._sat_any = (s1 or s2) if self.xp is SCALAR else bool(np.any(s1 | s2))
+            if self._anti_windup:  # the torque clamps bind: saturated (anti-windup)
+                if self.xp is SCALAR:
+                    s1, s2 = T1 > tdm or T1 < ntdm, T2 > tsm or T2 < ntsm
+                    self._aw = s1 or s2
+                else:
+                    s1, s2 = (T1 > tdm) | (T1 < ntdm), (T2 > tsm) | (T2 < ntsm)
+                    self._aw = bool(np.any(s1 | s2))
+                self._sat, self._t_last = (s1, s2), (T1, T2)
         return _new(ControlResult, (clip(T1, ntdm, tdm), clip(T2, ntsm, tsm), *o[2:9], e1, e2, False))
 
     def _law(self, x: LawInputs) -> LawOutput:
