@@ -1,6 +1,6 @@
-"""``clmr jog`` driven through a pty that is its terminal (marker ``sil``): keys move the SIL device's
-motors at the jog's duty, no key stops them after the timeout, space latches the e-stop and ``r``
-resets it, ``q`` quits with the motors stopped and the terminal as it was."""
+"""``clmr jog`` driven through a pty that is its terminal (that test: marker ``sil``): keys move the
+SIL device's motors at the jog's duty, no key stops them after the timeout, space latches the
+e-stop and ``r`` resets it, ``q`` quits with the motors stopped and the terminal as it was."""
 
 from __future__ import annotations
 
@@ -63,6 +63,7 @@ def outputs(dev) -> dict:
     return {**snap["outputs"], "armed": snap["armed"], "estop": snap["estop"]}
 
 
+@pytest.mark.sil
 def test_keys_move_the_motors_and_no_key_stops_them(device):
     jog = JogProcess(device.port, "--key-timeout", str(KEY_TIMEOUT_S), "--drive-duty", "0.2")
     try:
