@@ -124,13 +124,16 @@ def check_watchdog(s: Session, b: BenchSettings) -> CheckResult:
         ack = s.configure(watchdog_ms=b.watchdog_ms)
         try:
             s.arm()
+            stops = len(s.stops)
             s.set_duty(b.duty / 2, 0.0)  # something to stop
             s.collect(0.2)
+            stopped_during(s, stops)  # a trip while the host still commands is not this check's stop
             with s.silent():
+                start = s.mark()
                 s.collect(1.5 * s.rates.period_us * 1e-6)  # a Command already on its way goes out first
                 last = s.last_command_ns
                 tripped = s.wait(lambda x: x.status & WATCHDOG_TRIPPED, 1.0, "WATCHDOG_TRIPPED in a Feedback",
-                                 since=0)
+                                 since=start)
         finally:
             s.configure(watchdog_ms=configured)
         if tripped.host_ns < last:
