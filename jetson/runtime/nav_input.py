@@ -33,14 +33,36 @@ LOG_EVERY_S = 5.0  # at most one log line per rejection reason per this long
 _FACTORIES: dict[str, Callable[..., NavInput]] = {}
 
 
-class RejectionLog:
-    """Rejections counted per reason; each reason logged at once, then at most every ``every_s``."""
+class BoundedLog:
+    """Lines by key: each key's first line at once, then at most one every ``every_s`` (with the
+    count of those left out since)."""
 
-    def __init__(self, log: Callable[[str], None], name: str, every_s: float = LOG_EVERY_S):
-        self.log, self.name, self.every_ns = log, name, int(every_s * 1e9)
-        self.counts: dict[str, int] = {}
+    def __init__(self, every_s: float = LOG_EVERY_S):
+        self.every_ns = int(every_s * 1e9)
         self._next_ns: dict[str, int] = {}
         self._unlogged: dict[str, int] = {}
+
+    def line(self, key: str, text: str, now_ns: int) -> str:
+        """The line to log now for ``key`` ('' while its interval runs)."""
+        if now_ns < self._next_ns.get(key, -(1 << 62)):
+            self._unlogged[key] = self._unlogged.get(key, 0) + 1
+            return ""
+        more = self._unlogged.pop(key, 0)
+        self._next_ns[key] = now_ns + self.every_ns
+        return f"{text} (+{more} more since the last line)" if more else text
+
+
+class RejectionLog:
+    """Rejections counted per reason; each reason logged at once, then at most every ``every_s``.
+
+    ``what`` names the kind of event in the line: ``rejected`` for commands, ``output failed``
+    for what an input could not send out (its own counters, never counted as rejections)."""
+
+    def __init__(self, log: Callable[[str], None], name: str, every_s: float = LOG_EVERY_S,
+                 what: str = "rejected"):
+        self.log, self.name, self.what = log, name, what
+        self._lines = BoundedLog(every_s)
+        self.counts: dict[str, int] = {}
         self.last_error = ""
 
     def add(self, reason: str, detail: str, now_ns: int) -> None:
@@ -52,17 +74,26 @@ class RejectionLog:
         """Count one rejection; the line to log now ('' while its reason's interval runs)."""
         self.counts[reason] = self.counts.get(reason, 0) + 1
         self.last_error = detail
-        if now_ns < self._next_ns.get(reason, 0):
-            self._unlogged[reason] = self._unlogged.get(reason, 0) + 1
-            return ""
-        more = self._unlogged.pop(reason, 0)
-        since = f" (+{more} more since the last line)" if more else ""
-        self._next_ns[reason] = now_ns + self.every_ns
-        return f"runtime: {self.name} input: rejected ({reason}): {detail}{since}"
+        text = f"runtime: {self.name} input: {self.what} ({reason}): {detail}"
+        return self._lines.line(reason, text, now_ns)
 
     @property
     def total(self) -> int:
         return sum(self.counts.values())
+
+
+def batch_requests(requests: list[str]) -> list[str]:
+    """The operator's requests of one batch as acted on: consecutive duplicates dropped (a flood of
+    ``{"arm": true}`` is one request), and every arm after an e-stop dropped (the e-stop must reach
+    the MCU before an arm can clear it)."""
+    out: list[str] = []
+    estop = False
+    for r in requests:
+        if (estop and r == "arm") or (out and out[-1] == r):
+            continue
+        estop = estop or r == "estop"
+        out.append(r)
+    return out
 
 
 class NavInput:
@@ -80,6 +111,7 @@ class NavInput:
         self.accepted = 0
         self.timeouts = 0
         self.rejections = RejectionLog(log, self.name)
+        self.output_failures = RejectionLog(log, self.name, what="output failed")  # sends, publishes
         self._timed_out = True
 
     # -- fed by the transport (any thread) ---------------------------------------------------------
@@ -107,16 +139,25 @@ class NavInput:
         if line:
             self.rejections.log(line)
 
+    def output_failed(self, reason: str, detail: str, now_ns: int | None = None) -> None:
+        """Something this input could not send out (a reply, a publication): counted per reason
+        (``output_failures`` in the summary), logged at a bounded rate; never a rejection."""
+        now_ns = time.monotonic_ns() if now_ns is None else now_ns
+        with self._lock:
+            line = self.output_failures.count(reason, detail, now_ns)
+        if line:
+            self.output_failures.log(line)
+
     # -- polled by the runtime's loop -------------------------------------------------------------
 
     def poll(self, now_ns: int) -> None:
         """Read what arrived (a transport that receives on its own threads has nothing to do)."""
 
     def take_requests(self) -> list[str]:
-        """The operator's requests received since the last call, oldest first."""
+        """The operator's requests received since the last call, oldest first (:func:`batch_requests`)."""
         with self._lock:
             out, self.requests = self.requests, []
-        return out
+        return batch_requests(out)
 
     def stale(self, now_ns: int) -> bool:
         with self._lock:
@@ -150,8 +191,11 @@ class NavInput:
     def counters(self) -> dict[str, Any]:
         """For the run's summary: accepted, rejected (and per reason), timeouts."""
         with self._lock:
-            return {"accepted": self.accepted, "rejected": self.rejections.total, "timeouts": self.timeouts,
-                    "rejections": dict(self.rejections.counts)}
+            out = {"accepted": self.accepted, "rejected": self.rejections.total, "timeouts": self.timeouts,
+                   "rejections": dict(self.rejections.counts)}
+            if self.output_failures.counts:
+                out["output_failures"] = dict(self.output_failures.counts)
+            return out
 
     @property
     def rejected(self) -> int:

@@ -41,6 +41,7 @@ from jetson.runtime.cyclelog import CycleLog
 from jetson.runtime.echoes import CommandEchoes
 from jetson.runtime.estimator import State, predict
 from jetson.runtime.mcap_log import McapLog, run_log
+from jetson.runtime.nav_input import BoundedLog
 from jetson.runtime.nav_status import NavStatus
 from jetson.runtime.rates import RateTable
 from jetson.runtime.reference_clock import clamped, nearest_time, rewind
@@ -60,6 +61,7 @@ from protocol import (
 MODE_CODE = {m: int(m.run_mode) for m in Mode}  # the cycle log's ``mode``: protocol.RunMode
 STOP_FRAMES = 3  # zero commands sent when the run ends
 PROGRESS_EVERY_S = 0.5
+OPERATOR_LOG_EVERY_S = 1.0  # at most one "operator: <request>" line per request per this long
 PHASE_LOCK_AFTER = 10  # samples of the MCU clock sync before the phase lock acts
 PHASE_LOCK_GAIN = 0.2  # share of the phase error removed per cycle (within 1/20 period)
 # flag bits as plain ints: an IntFlag & costs microseconds, run several times per cycle (hot path)
@@ -140,6 +142,8 @@ class Runtime:
         self._last_watchdog = False
         self._was_up = False
         self._estop = False
+        self._estop_unsent = False  # an e-stop requested that no Command has carried yet
+        self._operator_lines = BoundedLog(OPERATOR_LOG_EVERY_S)
         self._sample = 0
         self._ex = self._ey = math.nan
         self._armed_prev = False
@@ -164,9 +168,17 @@ class Runtime:
         """Host-side e-stop: Commands carry ESTOP (the MCU latches it) until ``on=False`` or an arm
         request; either way the motors move again only after an arm request resets the latch."""
         self._estop = on
+        self._estop_unsent = on  # until a Command with ESTOP is sent (_send_command)
 
     def request_arm(self) -> None:
-        """The operator's arm request (after an e-stop: RESET first, then the safe start)."""
+        """The operator's arm request (after an e-stop: RESET first, then the safe start).
+
+        Ignored while an e-stop has not reached the MCU yet (no Command carried ESTOP since it was
+        requested): an arm right after an e-stop never cancels it unsent."""
+        if self._estop_unsent:
+            self._operator_line("arm_ignored", "runtime: operator: arm ignored: the e-stop has not been sent "
+                                "to the MCU yet (arm again)")
+            return
         self._estop = False
         self.supervisor.request_arm()
 
@@ -179,8 +191,14 @@ class Runtime:
         actions = {"arm": self.request_arm, "disarm": self.request_disarm, "estop": self.request_estop}
         action = actions.get(request)
         if action is not None:
-            self.log(f"runtime: operator: {request}")
+            self._operator_line(request, f"runtime: operator: {request}")
             action()
+
+    def _operator_line(self, key: str, text: str) -> None:
+        """An operator's line, at most one per ``key`` per OPERATOR_LOG_EVERY_S (a flood of requests)."""
+        line = self._operator_lines.line(key, text, now_ns())
+        if line:
+            self.log(line)
 
     # -- pieces of a cycle -------------------------------------------------------------------------
 
@@ -281,6 +299,8 @@ class Runtime:
     def _send_command(self, drive: int, steer: int, flags: int, now: int) -> int | None:
         seq = self.link.send(Command(self.link.encoder.next_seq, drive, steer, flags), now)  # seq preset
         self.echoes.sent(seq, flags, now)
+        if seq is not None and flags & ESTOP:
+            self._estop_unsent = False  # the e-stop has reached the link: a later arm may reset it
         return seq
 
     def _telemetry(self, rec: CycleRecord) -> None:
@@ -442,8 +462,9 @@ class Runtime:
         """This cycle's frames and navigation input; the estimate (None while the link is down)."""
         msgs = self.link.poll(now)
         if self.link.up and not self._was_up:  # a new connection: the MCU may have restarted
-            self.estimator.reset()  # and homes the steering again (estimator.py)
-            self.log(f"runtime: {self.estimator.homing_note()}")
+            rt = self.cfg.runtime  # the first feedback tells: odometry bridged, or reset and re-homed
+            self.estimator.reconnect(self.mcu_clock, self.link.arrival_ns, log=self.log,
+                                     max_gap_s=rt.estimator.bridge_gap_s, max_speed=rt.supervisor.max_speed)
             self.mcu_clock.reset()
             self.echoes.reconnect()
             self._last_watchdog = False

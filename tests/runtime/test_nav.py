@@ -4,10 +4,13 @@ with its timeout and requests, the rejection log, odometry (frames, covariances)
 from __future__ import annotations
 
 import math
+import sys
 import threading
+import time
 
 import pytest
 
+from jetson.runtime import nav_input
 from jetson.runtime.nav_input import NavInput, RejectionLog
 from jetson.runtime.nav_mapping import (
     STEER_TAU_S,
@@ -103,31 +106,49 @@ def test_requests_are_taken_once_in_order_and_an_arm_keeps_the_motion():
     assert nav.latest == VelocityCommand(0.4, 0.1, None)
 
 
-def test_the_input_is_safe_from_several_threads():
-    """rospy calls back on threads of its own while the loop polls: no count or request is lost."""
+class SwitchingDict(dict):
+    """A dict whose ``get`` lets another thread run between a count's read and its write (with plain
+    dict methods CPython never switches there, and a missing lock would go unseen)."""
+
+    def get(self, key, default=None):
+        value = dict.get(self, key, default)
+        time.sleep(0)  # releases the GIL
+        return value
+
+
+def test_the_input_is_safe_from_several_threads(monkeypatch):
+    """rospy calls back on threads of its own while the loop polls: no count or request is lost (the
+    threads switch inside the counting and every 10 us, so that an unguarded update would lose some)."""
+    monkeypatch.setattr(nav_input, "batch_requests", list)  # every request taken, duplicates too
     nav = NavInput(timeout_s=0.5, steer_limit=LIMIT, log=lambda m: None)
-    n, writers = 3000, 4
+    nav.rejections.counts = SwitchingDict()
+    n, writers = 1000, 4
 
     def feed(i: int) -> None:
         for k in range(n):
             nav.submit(VelocityCommand(float(i), None, float(k)))
-            nav.reject(Rejected(f"r{i}", "bad"))
+            nav.reject(Rejected("bad", "bad"))
             if k % 100 == 0:
                 nav.request("disarm")
 
     threads = [threading.Thread(target=feed, args=(i,)) for i in range(writers)]
-    for t in threads:
-        t.start()
-    taken = []
-    while any(t.is_alive() for t in threads):
-        taken += nav.take_requests()
-        nav.reference(0, 0.0)
-    for t in threads:
-        t.join()
+    before = sys.getswitchinterval()
+    sys.setswitchinterval(1e-5)
+    try:
+        for t in threads:
+            t.start()
+        taken = []
+        while any(t.is_alive() for t in threads):
+            taken += nav.take_requests()
+            nav.reference(0, 0.0)
+        for t in threads:
+            t.join()
+    finally:
+        sys.setswitchinterval(before)
     taken += nav.take_requests()
     c = nav.counters()
     assert c["accepted"] == writers * (n + n // 100) and len(taken) == writers * n // 100
-    assert c["rejected"] == writers * n and c["rejections"] == {f"r{i}": n for i in range(writers)}
+    assert c["rejected"] == writers * n and c["rejections"] == {"bad": writers * n}
 
 
 def test_each_rejection_reason_is_logged_at_a_bounded_rate_and_counted():

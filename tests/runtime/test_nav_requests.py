@@ -1,0 +1,79 @@
+"""The operator's requests on their way to the MCU: an e-stop is always sent before a later arm can
+clear it, a batch of requests is de-duplicated, and a flood of requests is logged at a bounded rate
+(against the runtime's fake MCU of test_arming)."""
+
+from __future__ import annotations
+
+import json
+import socket
+import time
+
+import pytest
+from test_arming import cycles, make_runtime
+
+from jetson.runtime.nav_input import NavInput, batch_requests
+from jetson.runtime.supervisor import Mode
+from protocol import CommandFlags
+
+pytestmark = pytest.mark.timeout(30)
+
+
+def test_an_estop_followed_by_an_arm_before_the_next_cycle_reaches_the_mcu_and_holds():
+    rt, mcu = make_runtime(arm=True)
+    cycles(rt, 30)
+    assert mcu.armed
+    n = len(mcu.commands)
+    rt.operator("estop")
+    rt.operator("arm")  # before any Command carried the e-stop: ignored
+    cycles(rt, 100)
+    assert any(c.flags & CommandFlags.ESTOP for c in mcu.commands[n:n + 1])  # the very next Command
+    assert mcu.estop and not mcu.armed and rt.supervisor.mode is Mode.ESTOP
+    rt.operator("arm")  # now it was sent: this arm resets the latch
+    cycles(rt, rt.cfg.runtime.supervisor.arm_zero_cycles + 10)
+    assert mcu.armed and not mcu.estop
+
+
+def test_within_one_batch_an_estop_drops_every_later_arm_and_duplicates_are_one_request():
+    assert batch_requests(["arm", "arm", "arm"]) == ["arm"]
+    assert batch_requests(["estop", "arm", "disarm", "arm", "estop"]) == ["estop", "disarm", "estop"]
+    assert batch_requests(["arm", "disarm", "arm"]) == ["arm", "disarm", "arm"]
+    nav = NavInput(timeout_s=0.5, steer_limit=0.7)
+    for name in ("disarm", "disarm", "estop", "arm", "arm"):
+        nav.request(name)
+    assert nav.take_requests() == ["disarm", "estop"]
+
+
+def test_an_estop_and_an_arm_in_one_datagram_burst_never_leave_the_robot_armed():
+    rt, mcu = make_runtime(arm=False, reference={"source": "udp", "udp_port": 0})
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        tx.sendto(b'{"arm": true}', rt.udp.address)
+        time.sleep(0.01)
+        cycles(rt, 20)
+        assert mcu.armed
+        for obj in ({"estop": True}, {"arm": True}):
+            tx.sendto(json.dumps(obj).encode(), rt.udp.address)
+        time.sleep(0.01)
+        cycles(rt, 50)
+        assert mcu.estop and not mcu.armed
+    finally:
+        tx.close()
+        rt.udp.close()
+
+
+def test_a_flood_of_arm_requests_is_logged_at_a_bounded_rate():
+    lines: list[str] = []
+    rt, mcu = make_runtime(arm=False, reference={"source": "udp", "udp_port": 0})
+    rt.log = lines.append
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        for _ in range(10):
+            for _ in range(20):
+                tx.sendto(b'{"arm": true}', rt.udp.address)
+            time.sleep(0.005)
+            cycles(rt, 1)
+        assert mcu.commands and rt.supervisor.granted
+        assert sum("operator: arm" in m for m in lines) == 1, lines
+    finally:
+        tx.close()
+        rt.udp.close()
