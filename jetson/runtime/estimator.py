@@ -10,10 +10,16 @@
   pot reading moves the last angle by the steering encoder's increment (the encoder counts from
   where it powered up, so its absolute angle is no stand-in for the pot's);
 * homing: every port open resets the Mega and its steering count restarts at 0 wherever the
-  wheels point. After each :meth:`Estimator.reset` (a connection) the encoder's zero is taken
+  wheels point. After each :meth:`Estimator.reset` (a restarted MCU) the encoder's zero is taken
   from the potentiometer (the mean over the first ``HOME_SAMPLES`` samples that read it), so the
   steering zero survives a reset; without a pot the count's zero (the angle at the reset) is the
   centre: the operator's promise that the wheels were centred (:attr:`Estimator.homed_by`);
+* reconnects (:meth:`Estimator.reconnect`): a link can drop and return without the MCU
+  restarting. The first feedback of the new connection tells (:func:`bridge_verdict`): its MCU
+  clock ran on by the host time elapsed and its counts follow the last ones at a plausible speed
+  -> the same boot: the gap is one more feedback interval (the counted travel along the arc at
+  the mid steering angle, as below), the homing kept; anything else, or a gap longer than
+  ``bridge_gap_s``, -> a reset (the travel during the outage is lost, the steering homed again);
 * wiring: an encoder with ``invert`` (``[encoders.<channel>]``) has its raw counts' sign flipped
   here, where the counts are read, and nowhere else;
 * odometry ``(x, y, theta)`` integrating Eq. 1 and Eq. 3 over each feedback interval with the
@@ -28,6 +34,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from jetson.motor import Encoder, SteerSensorParams, count_delta, steer_sensor_angle
@@ -36,6 +43,8 @@ from protocol.messages import Feedback
 U32 = 1 << 32
 U32_HALF = 1 << 31  # MCU time steps of this or more are backwards (serial-number arithmetic)
 HOME_SAMPLES = 8  # pot readings averaged for the steering encoder's zero after a (re)connection
+CLOCK_EPS_S = 0.02  # how far the host may misplace the last sample before a gap (its latency, drift)
+COUNT_SLACK = 2  # drive counts of quantisation allowed on top of a plausible travel
 
 
 @dataclass(frozen=True)
@@ -97,6 +106,50 @@ def predict(s: State, dt: float, L: float) -> State:
                  delta, s.omega, s.battery_v, s.status, s.faults, s.last_cmd_seq, s.samples)
 
 
+@dataclass(frozen=True)
+class Outage:
+    """A connection lost: its last sample, when the host clock says it was taken, and the bounds."""
+
+    last: Feedback
+    last_host_ns: float
+    arrival_ns: Callable[[Feedback], float]  # host time a feedback of the new connection arrived
+    max_gap_s: float  # [estimator] bridge_gap_s
+    max_speed: float  # m/s no robot's travel exceeds ([supervisor] max_speed: |v| above it trips)
+    log: Callable[[str], None]
+
+
+def bridge_verdict(last: Feedback, last_host_ns: float, fb: Feedback, fb_host_ns: float,
+                   counts_per_m: float, max_gap_s: float, max_speed: float) -> str:
+    """Why ``fb`` (the first feedback after a reconnect) may not continue ``last``'s boot ('' if it may).
+
+    The host elapsed time ``A`` (``fb``'s arrival minus ``last``'s sampling, from the clock sync) is
+    at least the true gap ``E`` less ``CLOCK_EPS_S`` and at most ``E`` plus ``fb``'s latency. On the
+    same boot the MCU clock advanced by ``E``: ``A - slack <= dt <= A + eps`` with ``slack =
+    max_gap_s / 2`` (the first frame's latency allowed). A restart during the outage has its clock
+    at ``new <= E`` since boot, so ``dt = new - old`` fails that test unless ``old <= slack + eps``
+    (the last sample came right after its boot) or ``old >= 2**32 - max_gap_s - eps`` (right
+    before its wrap): there the counts decide, a restart's being near zero (``max_speed`` times the
+    outage at most)."""
+    host_s = (fb_host_ns - last_host_ns) * 1e-9
+    if host_s > max_gap_s:
+        return f"outage of {host_s * 1e3:.0f} ms longer than bridge_gap_s {max_gap_s * 1e3:.0f} ms"
+    dt_us = (fb.mcu_time_us - last.mcu_time_us) % U32
+    if dt_us == 0 or dt_us >= U32_HALF:
+        return "the MCU clock went back (restarted)"
+    dt_s, slack_s = dt_us * 1e-6, 0.5 * max_gap_s
+    if not host_s - slack_s <= dt_s <= host_s + CLOCK_EPS_S:
+        return f"the MCU clock advanced {dt_s * 1e3:.0f} ms in {host_s * 1e3:.0f} ms of host time (restarted)"
+    travel = abs(count_delta(fb.drive_count, last.drive_count))
+    if travel > max_speed * dt_s * counts_per_m + COUNT_SLACK:
+        return (f"the drive counts jumped {travel / counts_per_m * 1e3:.0f} mm in {dt_s * 1e3:.0f} ms "
+                f"(restarted)")
+    old_s = last.mcu_time_us * 1e-6
+    near_boot_or_wrap = old_s <= slack_s + CLOCK_EPS_S or old_s >= U32 * 1e-6 - max_gap_s - CLOCK_EPS_S
+    if near_boot_or_wrap and abs(fb.drive_count) <= max_speed * host_s * counts_per_m + COUNT_SLACK:
+        return "the MCU clock is near its boot or its wrap and the counts near zero: a restart is possible"
+    return ""
+
+
 class Estimator:
     """Feedback -> State. Feed every Feedback in arrival order; :attr:`state` is the latest estimate."""
 
@@ -116,7 +169,7 @@ class Estimator:
         self.reset()
 
     def reset(self) -> None:
-        """Forget the history (after a reconnect the MCU's counters and clock may have restarted)."""
+        """Forget the history: the MCU restarted (its counters and clock start again; the pose is kept)."""
         self.state: State | None = None
         self._t_us = 0  # unwrapped MCU time of the last sample
         self._last: Feedback | None = None
@@ -127,6 +180,39 @@ class Estimator:
         self._zero = 0.0  # steering counts (signed) at delta = 0 since the MCU's last reset
         self._home: list[float] = []  # the pot's zero estimates so far (up to HOME_SAMPLES)
         self.homed_by = "power_up"  # "sensor" once the pot gave the zero
+        self._outage: Outage | None = None  # a reconnect whose first feedback is still to come
+
+    def reconnect(self, clock: McuClock, arrival_ns: Callable[[Feedback], float], *, max_gap_s: float,
+                  max_speed: float, log: Callable[[str], None]) -> None:
+        """A new connection: no estimate until its first feedback, which tells whether the MCU
+        restarted (:meth:`reset`, re-homing) or not (odometry bridged over the gap; see
+        :func:`bridge_verdict`). ``clock`` is the sync of the connection lost (before its reset),
+        ``arrival_ns`` the host arrival time of a feedback of the new one; the verdict is logged."""
+        if self._outage is not None and self.state is None:  # no feedback since the last reconnect
+            self._outage = Outage(self._outage.last, self._outage.last_host_ns, arrival_ns, max_gap_s,
+                                  max_speed, log)
+            return
+        if self._last is None or self.state is None or clock.offset_ns is None:
+            self.reset()  # nothing to continue (the first connection)
+            log(f"runtime: {self.homing_note()}")
+            return
+        self._outage = Outage(self._last, clock.host_ns(self.state.t), arrival_ns, max_gap_s, max_speed, log)
+        self.state = None  # nothing is fresh until the new connection's first feedback
+
+    def _after_outage(self, fb: Feedback, o: Outage) -> None:
+        """The first feedback after a reconnect: bridge the gap (same boot) or reset."""
+        self._outage = None
+        why = bridge_verdict(o.last, o.last_host_ns, fb, o.arrival_ns(fb), self.drive.counts_per_unit,
+                             o.max_gap_s, o.max_speed)
+        if why:
+            self.reset()
+            o.log(f"runtime: odometry not bridged: {why}; the travel during the outage is lost; "
+                  f"{self.homing_note()}")
+            return
+        dt_ms = (fb.mcu_time_us - o.last.mcu_time_us) % U32 * 1e-3
+        travel_mm = abs(count_delta(fb.drive_count, o.last.drive_count)) / self.drive.counts_per_unit * 1e3
+        o.log(f"runtime: the same MCU boot across a {dt_ms:.0f} ms outage: odometry bridged over "
+              f"{travel_mm:.0f} mm travelled meanwhile; steering homing kept")
 
     def _homing(self, fb: Feedback) -> None:
         """The steering encoder's zero from the pot (mean of the first HOME_SAMPLES readings)."""
@@ -172,6 +258,8 @@ class Estimator:
         return self.steer_angle(fb)
 
     def update(self, fb: Feedback) -> State:
+        if self._outage is not None:
+            self._after_outage(fb, self._outage)
         last = self._last
         self._homing(fb)
         if last is None:

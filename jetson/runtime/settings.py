@@ -111,6 +111,10 @@ class EstimatorConfig:
     predict: bool = bounded(True, doc="extrapolate the pose by the feedback's age before control")
     clock_drift_ppm: float = bounded(200.0, 0.0, 10000.0, unit="ppm",
                                      doc="largest MCU-vs-host clock drift followed by the time sync")
+    bridge_gap_s: float = bounded(0.5, 0.0, 2.0, unit="s",
+                                  doc="a reconnect within this of the last feedback, the MCU not restarted "
+                                      "(its clock and counts ran on), keeps the odometry across the gap; "
+                                      "longer, or a restart, resets it (0 = always reset)")
 
 
 @dataclass(frozen=True)
