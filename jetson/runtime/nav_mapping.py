@@ -70,7 +70,7 @@ def steer_from_yaw_rate(v: float, yaw_rate: float, wheelbase: float) -> float:
     """Eq. 3 solved for the steering angle: ``delta = atan(L r / v)`` (0 while |v| is about 0)."""
     if abs(v) <= MIN_SPEED_FOR_YAW_RATE:
         return 0.0
-    return math.atan(wheelbase * yaw_rate / v)
+    return math.atan(wheelbase * yaw_rate / v)  # Eq. 3
 
 
 def twist_command(linear_x: float, angular_z: float, wheelbase: float, angle_mode: bool) -> VelocityCommand:
@@ -105,8 +105,11 @@ def ackermann_command(obj: Mapping[str, Any]) -> VelocityCommand:
     return VelocityCommand(v, None, rate)
 
 
-def command_from_fields(obj: Any, wheelbase: float, angle_mode: bool = False) -> VelocityCommand:
-    """One JSON-like object -> VelocityCommand (forms: see :mod:`jetson.runtime.udp_reference`)."""
+def command_from_fields(obj: Any, wheelbase: float) -> VelocityCommand:
+    """One JSON-like object -> VelocityCommand (forms: see :mod:`jetson.runtime.udp_reference`).
+
+    A Twist's ``angular.z`` here is always the yaw rate (a sender in the steering-angle convention
+    sends ``delta`` or ``steering_angle``)."""
     if not isinstance(obj, dict):
         raise Rejected("not_object", "not a JSON object")
     for key in OPERATOR_KEYS:
@@ -115,7 +118,7 @@ def command_from_fields(obj: Any, wheelbase: float, angle_mode: bool = False) ->
     if obj.get("stop") is True:
         return STOP
     if isinstance(obj.get("linear"), dict) and isinstance(obj.get("angular"), dict):
-        return twist_command(obj["linear"].get("x"), obj["angular"].get("z"), wheelbase, angle_mode)
+        return twist_command(obj["linear"].get("x"), obj["angular"].get("z"), wheelbase, angle_mode=False)
     if "speed" in obj:
         return ackermann_command(obj)
     if "v" not in obj:
@@ -141,6 +144,7 @@ def steer_reference(cmd: VelocityCommand, delta: float, steer_limit: float) -> t
     if cmd.delta is None:
         return cmd.v, cmd.omega or 0.0
     target = max(-steer_limit, min(steer_limit, cmd.delta))
+    # departure: the paper's reference is the steering rate w_r; an angle target is tracked at tau
     omega = (target - delta) / STEER_TAU_S
     if cmd.slew:
         omega = max(-cmd.slew, min(cmd.slew, omega))

@@ -11,6 +11,8 @@ from __future__ import annotations
 import math
 from typing import Any, NamedTuple
 
+from jetson.runtime.nav_stamps import rounded
+
 # diagnostic_msgs/DiagnosticStatus levels
 OK, WARN, ERROR, STALE = 0, 1, 2, 3
 
@@ -31,17 +33,47 @@ class NavStatus(NamedTuple):
     cycles: int
     accepted: int  # navigation commands accepted
     rejected: int
+    period_error_max_us: float = math.nan  # the largest |period error| since the previous report
+    compute_max_us: float = math.nan  # the longest compute time since the previous report
 
 
-def _num(x: float, digits: int = 1) -> Any:
-    return round(x, digits) if math.isfinite(x) else None
+class LoopWindow:
+    """The largest |period error| and compute time of the cycles since the last :meth:`into`
+    (a report at its own rate says the worst cycle in between, not one cycle's snapshot)."""
+
+    def __init__(self) -> None:
+        self.period_error_us = self.compute_us = math.nan
+
+    def add(self, period_error_us: float, compute_us: float) -> None:
+        """One cycle's timing (NaN is ignored)."""
+        self.period_error_us = _nanmax(self.period_error_us, abs(period_error_us))
+        self.compute_us = _nanmax(self.compute_us, compute_us)
+
+    def into(self, s: NavStatus) -> NavStatus:
+        """``s`` with the window's maxima (merged with any ``s`` has), and the window restarted."""
+        pe = _nanmax(self.period_error_us, s.period_error_max_us)
+        cu = _nanmax(self.compute_us, s.compute_max_us)
+        self.period_error_us = self.compute_us = math.nan
+        return s._replace(period_error_max_us=pe, compute_max_us=cu)
+
+
+def _nanmax(a: float, b: float) -> float:
+    """The larger of ``a`` and ``b``, NaN ignored (NaN if both are)."""
+    if a != a:
+        return b
+    return a if b != b or a >= b else b
+
+
+def _num(x: float) -> Any:
+    return rounded(x, 1)
 
 
 def status_fields(s: NavStatus) -> dict[str, Any]:
     """The UDP reply's ``status`` object (JSON-ready: a value the cycle lacks is null)."""
     return {"mode": s.mode, "reason": s.reason, "latched": s.latched, "link_up": s.link_up,
             "reference": s.reference, "period_error_us": _num(s.period_error_us),
-            "compute_us": _num(s.compute_us), "feedback_age_us": _num(s.feedback_age_us),
+            "compute_us": _num(s.compute_us), "period_error_max_us": _num(s.period_error_max_us),
+            "compute_max_us": _num(s.compute_max_us), "feedback_age_us": _num(s.feedback_age_us),
             "missed": s.missed, "cycles": s.cycles, "accepted": s.accepted, "rejected": s.rejected}
 
 

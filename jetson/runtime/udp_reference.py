@@ -18,23 +18,29 @@ and the operator's requests (acted on by the supervisor, never a motion by thems
     {"disarm": true}                                  disarm: zero commands until the next arm
     {"estop": true}                                   e-stop: the MCU latches it; only an arm resets it
 
-The newest valid datagram wins. A datagram that is not such an object, or carries a non-finite
-number, is rejected, counted per reason (the summary's ``udp.rejections``) and logged with its
-reason at a bounded rate (nothing already accepted is lost). With no valid datagram for
-``udp_timeout_s`` the reference becomes a stop (v = 0, steering held). The mapping to
+The newest valid datagram wins. A datagram longer than :data:`MAX_DATAGRAM_BYTES` is rejected
+unread (``too_long``); one that is not such an object, or carries a non-finite number, is
+rejected; each rejection is counted per reason (the summary's ``udp.rejections``) and logged with
+its reason at a bounded rate (nothing already accepted is lost). With no valid datagram for
+``udp_timeout_s`` the reference becomes a stop (v = 0, steering held). One poll reads for at most
+:data:`POLL_BUDGET_NS` (and :data:`MAX_DATAGRAMS_PER_POLL` datagrams): under a flood the rest waits
+for the next cycle, and the fixed-rate loop keeps its deadlines. A JSON Twist's ``angular.z`` is
+always a yaw rate (TEB's steering-angle convention is the ROS node's parameter). The mapping to
 ``(v_r, omega_r)`` is :mod:`jetson.runtime.nav_mapping`'s, shared with the ROS node.
 
 Out: every ``1 / udp_reply_hz`` the input answers the sender of the latest valid datagram (or
-``udp_reply_to``) with one datagram::
+``udp_reply_to``, resolved once at start to an IPv4 address) with one datagram::
 
-    {"odom": {"t": 12.34, "x": .., "y": .., "theta": .., "v": .., "yaw_rate": .., "delta": .., "omega": ..,
-              "travel": ..},
+    {"odom": {"t": 12.34, "stamp": 1765900000.123456, "x": .., "y": .., "theta": .., "v": .., "yaw_rate": ..,
+              "delta": .., "omega": .., "travel": ..},
      "status": {"mode": "armed", "reason": "none", "latched": false, "link_up": true, "reference": "",
-                "period_error_us": .., "compute_us": .., "feedback_age_us": .., "missed": 0, "cycles": ..,
-                "accepted": .., "rejected": ..}}
+                "period_error_us": .., "compute_us": .., "period_error_max_us": .., "compute_max_us": ..,
+                "feedback_age_us": .., "missed": 0, "cycles": .., "accepted": .., "rejected": ..}}
 
-(``odom`` is null while the link is down.) Sending never blocks the loop: a full socket buffer
-drops the reply (counted as ``replies_dropped``).
+(``odom`` is null while the link is down; ``t`` is the run time of the cycle, ``stamp`` the
+measurement's time on the Unix clock in s, as /odom's header; the ``*_max_us`` are the largest
+since the previous reply.) Sending never blocks the loop: a full socket buffer drops the reply
+(``replies_dropped``); a send error is counted as ``replies_failed`` (logged at a bounded rate).
 """
 
 from __future__ import annotations
@@ -56,12 +62,15 @@ from jetson.runtime.nav_mapping import (
     command_from_fields,
 )
 from jetson.runtime.nav_odometry import OdometryTrack
-from jetson.runtime.nav_status import NavStatus, status_fields
+from jetson.runtime.nav_stamps import rounded, wall_ns
+from jetson.runtime.nav_status import LoopWindow, NavStatus, status_fields
 from jetson.runtime.settings import ReferenceConfig
 
 __all__ = ["OPERATOR_KEYS", "STEER_TAU_S", "UdpReference", "VelocityCommand", "parse_command",
            "reply_address"]
 MAX_DATAGRAMS_PER_POLL = 64
+MAX_DATAGRAM_BYTES = 512  # a longer datagram is rejected before decoding (the largest command is ~120 B)
+POLL_BUDGET_NS = 200_000  # one poll reads for at most this long; the rest waits for the next cycle
 
 
 def parse_command(data: bytes, wheelbase: float) -> VelocityCommand:
@@ -80,17 +89,24 @@ def parse_command(data: bytes, wheelbase: float) -> VelocityCommand:
 
 
 def reply_address(text: str) -> tuple[str, int] | None:
-    """``reference.udp_reply_to`` ("host:port") -> address; None when empty; ConfigError if malformed."""
+    """``reference.udp_reply_to`` ("host:port") -> an IPv4 socket address, resolved once (never in
+    the loop); None when empty; ConfigError naming the key if malformed or not resolvable to IPv4."""
     if not text:
         return None
     host, sep, port = text.rpartition(":")
     if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
         raise ConfigError(f"reference.udp_reply_to = {text!r}: expected host:port (e.g. 127.0.0.1:47801)")
-    return host, int(port)
+    try:
+        info = socket.getaddrinfo(host, int(port), socket.AF_INET, socket.SOCK_DGRAM)
+    except (socket.gaierror, UnicodeError) as exc:
+        raise ConfigError(f"reference.udp_reply_to = {text!r}: no IPv4 address for {host!r} ({exc})"
+                          ) from None
+    addr = info[0][4]
+    return addr[0], addr[1]
 
 
 def _round(x: float, digits: int = 5) -> float | None:
-    return round(x, digits) if x == x else None  # NaN -> null
+    return rounded(x, digits)
 
 
 class UdpReference(NavInput):
@@ -117,51 +133,66 @@ class UdpReference(NavInput):
         self._odometry = OdometryTrack(wheelbase)
         self.replies = 0
         self.replies_dropped = 0
+        self.replies_failed = 0
+        self.clock = time.monotonic_ns  # the poll's time budget is measured on it
+        self._window = LoopWindow()  # the worst cycle between two replies
 
     def close(self) -> None:
         self.sock.close()
 
     def poll(self, now_ns: int | None = None) -> None:
         now_ns = time.monotonic_ns() if now_ns is None else now_ns
+        end = self.clock() + POLL_BUDGET_NS
         for _ in range(MAX_DATAGRAMS_PER_POLL):
             try:
-                data, sender = self.sock.recvfrom(2048)
+                data, sender = self.sock.recvfrom(MAX_DATAGRAM_BYTES + 1)  # a longer one arrives cut
             except (BlockingIOError, InterruptedError):
                 break
             except OSError as exc:
                 self.reject(Rejected("socket", str(exc)), now_ns)
                 break
-            try:
-                cmd = parse_command(data, self.L)
-            except Rejected as exc:
-                self.reject(exc, now_ns)
-                continue
-            self.sender = sender
-            self.submit(cmd, now_ns)
+            self._take(data, sender, now_ns)
+            if self.clock() >= end:
+                break  # the budget is spent: what waits is read in the next cycle
+
+    def _take(self, data: bytes, sender: tuple[str, int], now_ns: int) -> None:
+        """One datagram: accepted, or rejected (one too long is never decoded)."""
+        if len(data) > MAX_DATAGRAM_BYTES:
+            self.reject(Rejected("too_long", f"datagram longer than {MAX_DATAGRAM_BYTES} bytes"), now_ns)
+            return
+        try:
+            cmd = parse_command(data, self.L)
+        except Rejected as exc:
+            self.reject(exc, now_ns)
+            return
+        self.sender = sender
+        self.submit(cmd, now_ns)
 
     def offer(self, rec: CycleRecord, status: Callable[[], NavStatus]) -> None:
         """Every ``1 / udp_reply_hz`` of run time: one reply to ``udp_reply_to`` or the last sender."""
+        self._window.add(rec.period_error_us, rec.compute_us)
         if not self.reply_every_s or rec.t < self._next_reply_t:
             return
         to = self.reply_to or self.sender
         if to is None:
             return
         self._next_reply_t = rec.t + self.reply_every_s
-        st = status()
+        st = self._window.into(status())
         try:
             self.sock.sendto(json.dumps(self.reply(rec, st), separators=(",", ":")).encode(), to)
             self.replies += 1
         except (BlockingIOError, InterruptedError):
             self.replies_dropped += 1
-        except OSError as exc:  # no route, a bad reply_to host: counted, logged at a bounded rate
-            self.replies_dropped += 1
-            self.reject(Rejected("reply", f"reply to {to[0]}:{to[1]} not sent: {exc}"))
+        except OSError as exc:  # no route, unreachable: counted, logged at a bounded rate (not a rejection)
+            self.replies_failed += 1
+            self.output_failed("reply", f"reply to {to[0]}:{to[1]} not sent: {exc}")
 
     def reply(self, rec: CycleRecord, st: NavStatus) -> dict[str, Any]:
         """The reply datagram's object (see the module doc)."""
         odo = self._odometry.sample(st.stamp_ns, rec.x, rec.y, rec.theta, rec.v, rec.delta, rec.omega)
         odom = None if odo is None else {
-            "t": _round(rec.t, 4), "x": _round(odo.x), "y": _round(odo.y), "theta": _round(odo.yaw),
+            "t": _round(rec.t, 4), "stamp": _round(wall_ns(odo.stamp_ns) * 1e-9, 6) if odo.stamp_ns else None,
+            "x": _round(odo.x), "y": _round(odo.y), "theta": _round(odo.yaw),
             "v": _round(odo.v), "yaw_rate": _round(odo.yaw_rate), "delta": _round(odo.delta),
             "omega": _round(odo.omega), "travel": _round(odo.travel, 4)}
         return {"odom": odom, "status": status_fields(st)}
@@ -177,5 +208,6 @@ class UdpReference(NavInput):
 
     def counters(self) -> dict[str, Any]:
         out = super().counters()
-        out.update(replies=self.replies, replies_dropped=self.replies_dropped)
+        out.update(replies=self.replies, replies_dropped=self.replies_dropped,
+                   replies_failed=self.replies_failed)
         return out

@@ -4,6 +4,7 @@ configured rate, AckermannDrive field names, rejections counted per reason in th
 from __future__ import annotations
 
 import json
+import math
 import socket
 import time
 
@@ -11,6 +12,7 @@ import pytest
 from test_arming import PERIOD_NS, cycles, make_runtime
 
 from jetson.config import ConfigError
+from jetson.runtime.nav_stamps import wall_ns
 from jetson.runtime.summary import format_summary
 from jetson.runtime.udp_reference import reply_address
 
@@ -83,11 +85,48 @@ def test_no_replies_at_rate_zero(client):
         rt.udp.close()
 
 
-@pytest.mark.parametrize("text", ["127.0.0.1", ":80", "host:0", "host:port", "h:70000"])
-def test_a_malformed_reply_address_is_a_config_error(text):
+@pytest.mark.parametrize("text", ["127.0.0.1", ":80", "host:0", "host:port", "h:70000", "::1:47801"])
+def test_a_malformed_or_not_ipv4_reply_address_is_a_config_error(text):
+    """The socket is IPv4: an IPv6 address could never be sent to."""
     with pytest.raises(ConfigError, match="udp_reply_to"):
         reply_address(text)
-    assert reply_address("") is None and reply_address("::1:47801") == ("::1", 47801)
+    assert reply_address("") is None and reply_address("localhost:47801") == ("127.0.0.1", 47801)
+
+
+def test_the_reply_address_is_resolved_once_never_in_the_loop(client, monkeypatch):
+    to = f"localhost:{client.getsockname()[1]}"
+    rt, _ = make_runtime(reference={"source": "udp", "udp_port": 0, "udp_reply_hz": 50.0, "udp_reply_to": to})
+    try:
+        def no_lookups(*args, **kw):
+            raise AssertionError(f"a name lookup in the loop: {args}")
+
+        monkeypatch.setattr(socket, "getaddrinfo", no_lookups)
+        cycles(rt, 20)
+        assert rt.udp.reply_to == ("127.0.0.1", client.getsockname()[1]) and len(replies(client)) >= 8
+    finally:
+        rt.udp.close()
+
+
+def test_the_reply_carries_the_estimators_state_and_the_runtimes_status(client):
+    rt, _ = make_runtime(arm=False, reference={"source": "udp", "udp_port": 0, "udp_reply_hz": 100.0})
+    try:
+        send(client, rt, {"arm": True})
+        cycles(rt, 70)
+        send(client, rt, {"v": 0.3, "delta": 0.2})
+        cycles(rt, 30)  # one reply per cycle: the last one is the last cycle's (within udp_timeout_s)
+        last = replies(client)[-1]
+        s, o, st = rt.estimator.state, last["odom"], last["status"]
+        for key, value in (("x", s.x), ("y", s.y), ("theta", s.theta), ("v", s.v), ("delta", s.delta),
+                           ("omega", s.omega)):
+            assert o[key] == pytest.approx(value, abs=1e-5), key
+        assert o["yaw_rate"] == pytest.approx(s.v * math.tan(s.delta) / rt.cfg.robot.L, abs=1e-4)
+        stamp = wall_ns(int(rt.mcu_clock.host_ns(s.t))) * 1e-9  # the measurement's Unix time, as /odom's
+        assert o["stamp"] == pytest.approx(stamp, abs=2e-3) and o["t"] == pytest.approx(1.0)  # 100 cycles
+        assert (st["mode"], st["cycles"], st["missed"]) == ("armed", rt.stats.cycles, rt.stats.missed)
+        assert (st["accepted"], st["rejected"], st["reference"]) == (2, 0, "")
+        assert st["compute_max_us"] >= st["compute_us"] and st["period_error_max_us"] >= 0
+    finally:
+        rt.udp.close()
 
 
 def test_ackermann_names_drive_and_rejections_are_counted_per_reason_in_the_summary(client):
@@ -102,7 +141,7 @@ def test_ackermann_names_drive_and_rejections_are_counted_per_reason_in_the_summ
         assert r.v == pytest.approx(0.5) and r.omega > 0  # steering towards +0.2 rad
         for bad in (b"\xff", b"{", b"[1]", b'{"speed": 0.5}', b'{"v": NaN, "delta": 0}', b'{"v": 1}'):
             send(client, rt, bad)
-        cycles(rt, 2)
+        cycles(rt, 10)  # a poll's time budget may leave some for the next cycles
         c = rt.udp.counters()
         assert c["rejections"] == {"not_json": 2, "not_object": 1, "incomplete": 2, "nonfinite": 1}
         assert c["accepted"] == 2 and c["rejected"] == 6
