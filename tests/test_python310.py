@@ -26,7 +26,7 @@ BASE = ("numpy", "serial", "tomli", "pytest", "pytest_timeout")
 # The runtime's tests that need nothing of sim/: its units, arming, the link, bad input, the estimator.
 UNIT_TESTS = tuple(f"tests/runtime/test_{name}.py" for name in ("units", "arming", "link", "bad_input",
                                                                 "estimator_spikes", "nav", "udp_replies",
-                                                                "mcap_log"))
+                                                                "mcap_log", "estimator_reconnect"))
 
 SCRIPT = r"""
 import importlib, pkgutil, sys, pathlib
@@ -92,7 +92,8 @@ def test_robot_packages_import(robot_python):
 def test_runtime_unit_tests_pass(robot_python):
     version, exe = robot_python
     env = repo_env(PYTHONDONTWRITEBYTECODE="1")
-    run = subprocess.run([exe, "-m", "pytest", "-q", "-p", "no:cacheprovider", *UNIT_TESTS],
+    # the runtime's unit tests; a file's `sil` test needs sim/ (Python 3.10+ and the workstation's extras)
+    run = subprocess.run([exe, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-m", "not sil", *UNIT_TESTS],
                          capture_output=True, text=True, env=env, cwd=REPO, timeout=240)
     tail = run.stdout[-3000:] + run.stderr[-2000:]
     assert run.returncode == 0, tail
