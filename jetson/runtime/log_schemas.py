@@ -28,6 +28,8 @@ from typing import Any, NamedTuple, get_type_hints
 from jetson.reference import wrap_angle
 from jetson.runtime.cycle import CycleRecord
 from jetson.runtime.link import LinkStats
+from jetson.runtime.nav_odometry import yaw_quaternion
+from jetson.runtime.nav_stamps import split_ns
 from jetson.runtime.supervisor import LATCHED, RECOVERABLE
 from protocol.codec import DecoderStats
 
@@ -119,16 +121,12 @@ def number_text(v: Any) -> str:
     return float.__repr__(f) if f - f == 0.0 else NULL
 
 
-def stamp(ns: int) -> tuple[int, int]:
-    """``(sec, nsec)`` of a time in ns since the Unix epoch (Foxglove's ``time``)."""
-    return divmod(int(ns), 1_000_000_000)
+stamp = split_ns  # ``(sec, nsec)`` of a time in ns since the Unix epoch (Foxglove's ``time``)
 
 
 def _quat_z_w(theta: float) -> tuple[float, float]:
-    """The z and w of the quaternion of a rotation by ``theta`` about z (NaN if ``theta`` is not finite)."""
-    if not math.isfinite(theta):
-        return math.nan, math.nan
-    return math.sin(0.5 * theta), math.cos(0.5 * theta)
+    """The z and w of the yaw quaternion (NaN if ``theta`` is not finite)."""
+    return yaw_quaternion(theta)[2:] if math.isfinite(theta) else (math.nan, math.nan)
 
 
 class Channel(NamedTuple):
@@ -224,7 +222,15 @@ CYCLE_CHANNELS: tuple[Channel, ...] = (
 
 LINK_COUNTERS_TOPIC = "/link/counters"
 LINK_COUNTERS_HZ = 10.0  # the link manager's and the decoder's counters, sampled this often
-LINK_STATS_COUNTERS = tuple(f.name for f in fields(LinkStats) if str(f.type) == "int")
+
+
+def int_fields(cls: type) -> tuple[str, ...]:
+    """The names of a dataclass's ``int`` fields (annotations as strings or as types alike)."""
+    hints = get_type_hints(cls)
+    return tuple(f.name for f in fields(cls) if hints[f.name] is int)
+
+
+LINK_STATS_COUNTERS = int_fields(LinkStats)
 DECODER_COUNTERS = tuple(f.name for f in fields(DecoderStats))
 LINK_COUNTERS = LINK_STATS_COUNTERS + DECODER_COUNTERS
 LINK_COUNTERS_SCHEMA = _schema("clmr.LinkCounters", "The link manager's and the frame decoder's counters "

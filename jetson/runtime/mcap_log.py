@@ -54,6 +54,7 @@ from jetson.runtime.log_schemas import (
     schema_bytes,
     stamp,
 )
+from jetson.runtime.nav_stamps import unix_offset_ns
 
 CHUNK_BYTES = 8 * 1024  # closing a chunk (LZ4, its message index) costs about one record more
 RECORD_COST_NS = 400_000  # a generous estimate of one cycle's messages (measured: bench/mcap_log.py)
@@ -62,13 +63,8 @@ PATH_STEP_S = 0.05  # the reference path sampled this often
 PATH_MAX_POINTS = 4000
 PATH_SPAN_S = 60.0  # the span drawn for a run without a duration
 LIBRARY = "clmr"
-_HELD_SIGNALS = {signal.SIGINT, signal.SIGTERM}
+_HELD_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 _Encoded = List[Tuple[int, int, bytes]]  # (channel id, time ns, data)
-
-
-def unix_offset_ns() -> int:
-    """Unix time minus monotonic time, now (ns)."""
-    return time.time_ns() - time.monotonic_ns()
 
 
 class McapWriter:
@@ -248,16 +244,32 @@ class McapLog(BufferedSink):
 
 
 class _signals_held:
-    """SIGINT/SIGTERM delivered only after the block (main thread, where Python runs handlers)."""
+    """SIGINT/SIGTERM held off until the block ends, then delivered to the handlers they had.
+
+    In the main thread (where Python runs signal handlers) a handler of its own records what
+    arrives during the block; afterwards the old handlers are restored and each signal recorded is
+    raised again. (A signal mask would not do: in a process with other threads, rospy's or the
+    publisher's, the kernel delivers the signal to one of them and Python still runs the handler
+    in the main thread, inside the block.) Elsewhere, or for a handler not set from Python: no-op."""
 
     def __enter__(self) -> None:
-        self._held = threading.current_thread() is threading.main_thread()
-        if self._held:
-            self._old = signal.pthread_sigmask(signal.SIG_BLOCK, _HELD_SIGNALS)
+        self._old: dict[int, Any] = {}
+        self._caught: list[int] = []
+        if threading.current_thread() is not threading.main_thread():
+            return
+        for sig in _HELD_SIGNALS:
+            old = signal.getsignal(sig)
+            if old is not None:  # None: set outside Python, could not be restored
+                self._old[sig] = signal.signal(sig, self._record)
+
+    def _record(self, signum: int, frame: object) -> None:
+        self._caught.append(signum)
 
     def __exit__(self, *exc: object) -> None:
-        if self._held:
-            signal.pthread_sigmask(signal.SIG_SETMASK, self._old)
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        for sig in dict.fromkeys(self._caught):  # each once, in the order they came
+            signal.raise_signal(sig)
 
 
 def link_counters(link: Any) -> Callable[[], tuple[int, ...]]:

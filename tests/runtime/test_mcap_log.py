@@ -18,6 +18,7 @@ from jetson.runtime.log_schemas import (
     LINK_COUNTERS_TOPIC,
     PATH_TOPIC,
     event_level,
+    int_fields,
     number_text,
 )
 from jetson.runtime.mcap_log import McapLog, path_points, write_records
@@ -244,3 +245,53 @@ def test_a_record_that_cannot_be_encoded_is_dropped_and_reported_never_raised(tm
     problem = log_obj.close()
     assert problem.startswith("run.mcap: 1 records dropped; a record could not be encoded")
     assert read_mcap(tmp_path / "run.mcap").counts["/pose"] == 2
+
+
+HELD_SCRIPT = """
+import os, signal, sys, threading, time
+from jetson.runtime.mcap_log import _signals_held
+
+stop = threading.Event()
+threading.Thread(target=stop.wait, daemon=True).start()  # another thread (rospy's, the publisher's)
+try:
+    with _signals_held():
+        threading.Timer(0.01, os.kill, (os.getpid(), signal.SIG{name})).start()
+        for _ in range(40):
+            time.sleep(0.005)  # the block's work; the signal arrives meanwhile
+        print("block done", flush=True)
+    print("after")  # not reached: the signal is delivered as the block ends
+except KeyboardInterrupt:
+    print("interrupted")
+    sys.exit(0)
+time.sleep(1)
+print("not delivered")
+"""
+
+
+@pytest.mark.parametrize("name, code, out", [("INT", 0, "block done\ninterrupted"),
+                                             ("TERM", -15, "block done")])
+def test_a_signal_during_a_drain_is_held_to_its_end_then_delivered_with_others_threads(name, code, out):
+    """Ctrl-C (SIGINT: KeyboardInterrupt) and SIGTERM (default: the process ends) both wait for the
+    block, in a process with other threads (where a signal mask does not hold them)."""
+    import subprocess
+    import sys
+
+    from tests.support.paths import repo_env
+
+    r = subprocess.run([sys.executable, "-c", HELD_SCRIPT.replace("{name}", name)], env=repo_env(),
+                       capture_output=True, text=True, timeout=20)
+    assert (r.returncode, r.stdout.strip()) == (code, out), r.stderr
+
+
+def test_the_counters_are_the_int_fields_whether_annotations_are_strings_or_types():
+    import dataclasses
+
+    typed = dataclasses.make_dataclass("Typed", [("a", int), ("b", float), ("c", str), ("d", int)])
+    assert int_fields(typed) == ("a", "d")
+
+    @dataclasses.dataclass
+    class Postponed:  # this module's annotations are strings (from __future__ import annotations)
+        a: int = 0
+        b: str = ""
+
+    assert int_fields(Postponed) == ("a",)
