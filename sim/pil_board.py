@@ -21,7 +21,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from sim.device.actuated_robot import Plant
+from jetson.motor import wrap_int32
+from sim.device.actuated_robot import Plant, wired_count
 from sim.device.device_config import DeviceConfig
 from sim.device.firmware_model import Outputs
 from sim.device.fw_headers import ADC_COUNTS, ADC_REF_MV, F_CPU_HZ, HOST_BAUD, pin_map  # noqa: F401  (re-exported)
@@ -304,11 +305,12 @@ class EdgeQueue:
 class FirmwarePlant:
     """The real firmware on simavr plus the SIL device's plant, behind the firmware's pty.
 
-    A thread steps the loop every ``step_s`` of simulated time: measure both PWM pins over the step,
-    integrate the plant (:class:`sim.device.actuated_robot.Plant`: jetson.motor's H-bridge + DC motor models
-    and the RK4 robot of the simulation core) up to the end of the window with those outputs, and
-    queue the encoder edges that bring the firmware's counts to the plant's, spaced as the plant
-    made them (over the time since the previous injection: a lag of one step, at the true rate).
+    A thread steps the loop every ``step_s`` of simulated time: read both PWM pins' duty since the
+    previous reading (windows end to end: every cycle the firmware drove counts), integrate the plant
+    (:class:`sim.device.actuated_robot.Plant`: jetson.motor's H-bridge + DC motor models and the RK4
+    robot of the simulation core) up to the end of the window with those outputs, and queue the
+    encoder edges that bring the firmware's counts to where the plant will be at the next step
+    (:func:`counts_ahead`), spaced over that step at the true rate.
     The battery sense and the steering potentiometer follow the plant every 20 ms.
     Same handle as the SIL device's: ``.port``, ``.telemetry_port`` (Serial1, the ESP32 link, as
     a pty of its own), ``.snapshot()``, ``.stop()``.
@@ -318,6 +320,7 @@ class FirmwarePlant:
                  build_first: bool = True, max_edge_rate: tuple[float, float] = MAX_EDGE_RATE):
         self.plant = Plant(dcfg)
         self.step_us = step_s * 1e6
+        self.speed = speed
         self.min_edge_period_us = tuple(1e6 / r for r in max_edge_rate)
         s = self.plant.sensors()
         self.harness = FirmwareHarness(speed=speed, battery_mv=s.battery_mv, steer_mv=_adc_mv(s.steer_sensor),
@@ -332,21 +335,40 @@ class FirmwarePlant:
         self.harness.go()
         self._thread.start()
 
+    def _readings(self):
+        """The PWM pins over consecutive windows of about ``step_us``, every cycle in one of them: the
+        bridge's own work between two readings falls inside the next window, so the plant gets the
+        duty the firmware applied all along (a ``measure`` per step would leave that work's
+        milliseconds unmeasured and drive them with the last window's duty)."""
+        yield self.harness.measure(self.step_us)
+        step_s = self.step_us * 1e-6 / self.speed if self.speed > 0 else 0.0
+        reply = time.monotonic()
+        while True:
+            if step_s > 0.0:  # paced to the wall clock: sleep out what is left of the window
+                time.sleep(max(0.0, step_s - (time.monotonic() - reply)))
+            else:  # free-running: advance the window in simulated time
+                self.harness.run_us(self.step_us)
+            r = self.harness.pwm()
+            reply = time.monotonic()
+            yield r
+
     def _run(self) -> None:
         next_sense = 0.0
         last_t = 0.0
         queues = (EdgeQueue(), EdgeQueue())
         pins = pin_map()
+        readings = self._readings()
         try:
             while not self._stop.is_set():
-                r = self.harness.measure(self.step_us)
+                r = next(readings)
                 t = r.cycle / F_CPU_HZ
                 self._outputs = outputs_from(r)
                 self.plant.advance(t, self._outputs)
                 s = self.plant.sensors()
                 span_us = max((t - last_t) * 1e6, self.step_us)
                 last_t = t
-                for ch, target in enumerate((s.drive_count, s.steer_count)):
+                ahead_s = min(span_us, 2.0 * self.step_us) * 1e-6  # the next step comes as late as this one
+                for ch, target in enumerate(counts_ahead(self.plant, ahead_s)):
                     n = target - self._emitted[ch]
                     if n:  # at the plant's rate, never faster than the firmware counts without loss
                         span = queues[ch].span_us(t, span_us)
@@ -372,6 +394,20 @@ class FirmwarePlant:
         self._stop.set()
         self._thread.join(timeout=2.0)
         self.harness.close()
+
+
+def counts_ahead(plant: Plant, ahead_s: float) -> tuple[int, int]:
+    """The encoders' counts (as wired) ``ahead_s`` from the plant's time at its present speeds: the
+    edges queued now run until the next step, so they aim at where the plant will be then, not where
+    it was (a real encoder has no lag; aiming at the present read as a lag of one step, 2-3 ms)."""
+    travel = plant.travel + plant.v * ahead_s
+    delta = plant.delta + plant.omega * ahead_s
+    if plant.cfg.device.plant.steer_stop:
+        delta = max(-plant.delta_max, min(plant.delta_max, delta))
+    hw = plant.cfg.device.hardware
+    drive = wired_count(plant.drive_enc.counts(travel) - plant.encoder_offsets[0], hw.drive_encoder)
+    steer = wired_count(plant.steer_enc.counts(delta) - plant.encoder_offsets[1], hw.steer_encoder)
+    return wrap_int32(drive), wrap_int32(steer)
 
 
 def _adc_mv(raw: int) -> int:
@@ -447,15 +483,19 @@ class FirmwarePlantProcess:
 def start_firmware_plant(dcfg: DeviceConfig, *, log=None, **kwargs):
     """``clmr sil --firmware``: the firmware on a simulated ATmega2560 in place of the SIL device, in
     its own processes, scheduled as the SIL device would be (its ``[device.scheduling]``: SCHED_FIFO
-    on its CPU, if permitted)."""
+    on its CPU, if permitted) and its plant's bridge one priority below, on any CPU."""
     from jetson.realtime import try_realtime
 
     plant = FirmwarePlantProcess(dcfg, **kwargs)
     sched = dcfg.device.scheduling
     if sched.realtime_priority > 0 or sched.cpu >= 0:
-        # the simulated MCU only. The bridge (Python, mostly blocked on the harness's answers)
-        # stays under normal scheduling on any CPU: Python threads under SCHED_FIFO starve one
-        # another on a shared CPU.
-        for problem in try_realtime(sched.realtime_priority, cpu=sched.cpu, pid=plant.pids[1]):
+        problems = try_realtime(sched.realtime_priority, cpu=sched.cpu, pid=plant.pids[1])
+        if sched.realtime_priority > 0:
+            # the bridge too (its own process, mostly asleep or blocked on the harness's answers): a
+            # real motor never stops while the host is busy, but a preempted bridge froze the
+            # encoders for tens of milliseconds under load (steps of 2 ms: p95 13 ms, max 0.34 s at
+            # load 5; under SCHED_FIFO max 6 ms) and the motors' identification fitted the freezes
+            problems += try_realtime(max(1, sched.realtime_priority - 1), pid=plant.pids[0])
+        for problem in sorted(set(problems)):
             (log or (lambda m: print(m, file=sys.stderr)))(f"clmr sil: firmware plant: {problem}")
     return plant
