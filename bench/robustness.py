@@ -91,9 +91,11 @@ def main() -> int:
           f"baseline, {dis_rate / ser_rate:.2f}x serial")
     same = execution.merge(ser, draws.n) == execution.merge(dis, draws.n)
     print(f"  serial and distributed results identical: {'yes' if same else 'NO'}")
-    per_1000 = 1000 / dis_rate + up
-    print(f"  1,000 draws distributed, the cluster's start included: {per_1000:.1f} s   "
-          "[aim <= 60 s at 25 s, 100 Hz]")
+    scale = 25.0 / args.duration  # the engine's cost is linear in the simulated time
+    per_1000 = 1000 / dis_rate * scale + up
+    how = "" if (args.draws, args.duration) == (1000, 25.0) else " (projected from this run)"
+    print(f"  1,000 draws of 25 s distributed, the cluster's start included: {per_1000:.1f} s{how}   "
+          "[aim <= 60 s at 100 Hz]")
     return 0 if same else 1
 
 
