@@ -53,10 +53,15 @@ def describe_range(meta: Mapping[str, Any]) -> str:
 
 def _check_value(name: str, value: Any, hint: Any, meta: Mapping[str, Any]) -> Any:
     if hint in (float, int) and not isinstance(value, bool) and isinstance(value, (int, float)):
-        value = float(value) if hint is float else value
+        try:
+            value = float(value) if hint is float else value
+            finite = math.isfinite(value)
+        except OverflowError:  # an integer beyond the float range: one line, not a traceback
+            raise ConfigError(f"{name}: an integer too large for a float is out of range "
+                              f"(allowed: {describe_range(meta)})") from None
         if hint is int and not isinstance(value, int):
             raise ConfigError(f"{name}: expected an integer, got {value!r}")
-        if not math.isfinite(value):
+        if not finite:
             raise ConfigError(f"{name}: must be finite, got {value!r} (allowed: {describe_range(meta)})")
         lo, hi = meta.get("lo"), meta.get("hi")
         bad_lo = lo is not None and (value <= lo if meta.get("lo_open") else value < lo)

@@ -32,10 +32,22 @@ def configure(p: argparse.ArgumentParser) -> None:
     add_ros_arguments(p)
 
 
+XMLRPC_INT_MAX = 2**31 - 1  # the parameter server's integers are XML-RPC's (32 bits)
+
+
 def check_ros_args(ros_args: list) -> str:
-    """'' if every trailing argument is a ROS ``name:=value``, else what is wrong."""
+    """'' if every trailing argument is a ROS ``name:=value`` the parameter server can hold, else what
+    is wrong (an integer beyond 32 bits would crash rospy's XML-RPC call with a traceback)."""
     bad = [a for a in ros_args if ":=" not in a]
-    return f"not a ROS argument (name:=value): {' '.join(bad)}" if bad else ""
+    if bad:
+        return f"not a ROS argument (name:=value): {' '.join(bad)}"
+    for arg in ros_args:
+        name, _, value = arg.partition(":=")
+        digits = value.strip().lstrip("+-")
+        if name.startswith("_") and digits.isdigit() and (len(digits) > 10 or int(digits) > XMLRPC_INT_MAX):
+            shown = value if len(value) <= 20 else f"{value[:12]}... ({len(digits)} digits)"
+            return f"ROS parameter ~{name[1:]} = {shown}: an integer beyond the parameter server's range"
+    return ""
 
 
 def main(args: argparse.Namespace) -> int:

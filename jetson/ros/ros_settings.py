@@ -35,6 +35,24 @@ def ros_config(get_param: Callable[[str, Any], Any]) -> RosConfig:
     defaults = RosConfig()
     table = {f.name: get_param(f"~{f.name}", getattr(defaults, f.name)) for f in fields(RosConfig)}
     try:
-        return from_mapping(RosConfig, table)
+        params = from_mapping(RosConfig, table)
     except ConfigError as exc:
         raise ConfigError(f"ROS parameter ~{exc}") from None
+    why = frame_problem(params)
+    if why:
+        raise ConfigError(f"ROS parameter {why}")
+    return params
+
+
+def frame_problem(p: RosConfig) -> str:
+    """What is wrong with the frame and joint names ('' if nothing): each must be a non-empty tf2
+    frame id without a leading '/' (tf2 refuses one), and the two frames must differ."""
+    for name in ("odom_frame", "base_frame", "steering_joint"):
+        value = getattr(p, name)
+        if not value.strip() or value != value.strip():
+            return f"~{name} = {value!r}: expected a name (not empty, no surrounding spaces)"
+        if value.startswith("/"):
+            return f"~{name} = {value!r}: a tf2 frame id has no leading '/' (use {value.lstrip('/')!r})"
+    if p.odom_frame == p.base_frame:
+        return f"~odom_frame and ~base_frame are both {p.odom_frame!r}: the transform needs two frames"
+    return ""

@@ -10,9 +10,10 @@ import sys
 import pytest
 from ros_master import free_port
 
+from jetson.config import ConfigError
 from jetson.config_doc import HEADER, key_table
 from jetson.ros import ros_command, ros_node
-from jetson.ros.ros_settings import RosConfig
+from jetson.ros.ros_settings import RosConfig, ros_config
 from jetson.ros.rospy_import import INSTALL_HINT
 from tests.support.paths import REPO, repo_env
 
@@ -74,6 +75,24 @@ def test_rospy_is_found_in_an_appended_folder_and_the_projects_numpy_still_wins(
                                 "/usr/lib/python3/dist-packages/rospy/__init__.py"]
 
 
-def test_a_bad_parameter_is_a_config_error_naming_it(roscore):
-    r = clmr_ros("--port", "x", "_publish_hz:=0", env=roscore.env(repo_env()))
-    assert r.returncode == 2 and "ROS parameter ~publish_hz = 0.0 is out of range" in r.stderr
+@pytest.mark.parametrize("arg, words", [
+    ("_publish_hz:=0", "ROS parameter ~publish_hz = 0.0 is out of range"),
+    ("_publish_hz:=1" + "0" * 400, "~publish_hz = 100000000000... (401 digits): an integer beyond"),
+])
+def test_a_bad_parameter_is_one_line_naming_it(roscore, arg, words):
+    r = clmr_ros("--port", "x", arg, env=roscore.env(repo_env()))
+    assert r.returncode == 2 and words in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+@pytest.mark.parametrize("params, words", [
+    ({"odom_frame": ""}, "~odom_frame = '': expected a name"),
+    ({"base_frame": "/base_link"}, "no leading '/' (use 'base_link')"),
+    ({"odom_frame": "base_link"}, "~odom_frame and ~base_frame are both 'base_link'"),
+    ({"steering_joint": " steer"}, "~steering_joint = ' steer'"),
+    ({"queue": 10**400}, "~queue: an integer too large for a float is out of range (allowed: 2 <= value"),
+])
+def test_frame_names_and_huge_numbers_are_config_errors(params, words):
+    with pytest.raises(ConfigError, match="ROS parameter") as exc:
+        ros_config(lambda name, default: params.get(name[1:], default))
+    assert words in str(exc.value)
+    assert ros_config(lambda name, default: default) == RosConfig()
