@@ -8,6 +8,7 @@ the same numbers.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import os
@@ -87,18 +88,25 @@ def main(args) -> int:
         return 2
     from tqdm import tqdm
 
-    bar = tqdm(total=draws.n, desc="clmr robustness", unit="draw", disable=args.no_progress, file=sys.stderr)
-    t0 = time.perf_counter()
-    with bar:
+    t0 = time.perf_counter()  # the cluster's start included: what the user waits for
+    with contextlib.ExitStack() as stack:
         if args.serial:
-            where = "serial"
-            results = execution.run_serial(spec.scenario, spec.gains, plan, bar.update)
+            where, client = "serial", None
         else:
             workers = args.workers or _cpus()
             where = (f"Dask scheduler {args.scheduler}" if args.scheduler
                      else f"Dask LocalCluster ({workers} workers)")
-            with execution.client(args.scheduler, workers) as client:
-                results = execution.run_distributed(client, spec.scenario, spec.gains, plan, bar.update)
+            try:  # an unreachable scheduler is an OSError (one line, exit 1 by the dispatcher)
+                client = stack.enter_context(execution.client(args.scheduler, workers))
+            except ValueError as exc:
+                print(f"clmr robustness: --scheduler {args.scheduler!r}: {exc}", file=sys.stderr)
+                return 2
+        bar = stack.enter_context(tqdm(total=draws.n, desc="clmr robustness", unit="draw",
+                                       disable=args.no_progress, file=sys.stderr))
+        if client is None:
+            results = execution.run_serial(spec.scenario, spec.gains, plan, bar.update)
+        else:
+            results = execution.run_distributed(client, spec.scenario, spec.gains, plan, bar.update)
     wall = time.perf_counter() - t0
     metrics = execution.merge(results, draws.n)
     summary = aggregate(draws, metrics, spec.study, wall, where)

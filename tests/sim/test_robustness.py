@@ -102,6 +102,18 @@ def test_bad_spec_is_one_line_exit_2(tmp_path, capsys, text, needle):
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.parametrize("argv,needle", [
+    (["--draws", "0"], "--draws must be >= 1"),
+    (["--draws", "2", "--workers", "0"], "--workers must be >= 1"),
+    (["--draws", "2", "--scheduler", "not an address::"], "--scheduler 'not an address::': invalid address"),
+])
+def test_bad_options_are_one_line_exit_2(tmp_path, capsys, argv, needle):
+    path = write(tmp_path, "[vary.rate_hz]\ndist = 'choice'\nvalues = [50]\n[scenario]\nduration = 0.1\n")
+    rc = clmr(["robustness", "--spec", path, "--out", str(tmp_path / "o"), "--no-progress", *argv])
+    err = capsys.readouterr().err
+    assert rc == 2 and needle in err and len(err.strip().splitlines()) == 1
+
+
 def test_a_value_the_engine_refuses_is_a_spec_error_before_any_run(tmp_path, capsys):
     path = write(tmp_path, "[scenario]\nrate_hz = 100\nduration = 1\n"
                  "[vary.rate_hz]\ndist = 'choice'\nvalues = [50, 33]\n")
