@@ -165,6 +165,18 @@ high = 2.0
     assert all(abs(np.mean(rates == r) - 1 / 3) < 0.04 for r in (25, 50))
 
 
+def test_the_shipped_spec_loads_and_its_draws_reach_the_engine():
+    from tests.support.paths import REPO
+
+    spec = load_spec(str(REPO / "sim" / "robustness" / "specs" / "realistic.toml"))
+    assert spec.scenario.actuator == "motor" and spec.scenario.rate_hz == 100.0
+    d = draw(spec, 50)
+    per_batch = {v.path for v in spec.vary} - set(execution.PER_RUN)
+    assert per_batch == {"rate_hz"}  # every other key goes to the engine per run: few, large batches
+    plan = execution.chunks(d, spec.study.chunk)
+    assert len(plan) == 1 and len(list(execution.batches(spec.scenario, plan[0]))) == 3
+
+
 def test_per_run_keys_are_the_engines():
     from sim.engine import PER_RUN_KEYS
     from sim.robustness.spec import field_at
