@@ -281,6 +281,13 @@ MAX_EDGE_RATE = (60_000.0, 20_000.0)
 CATCH_UP = 1.25
 
 
+# How far ahead of the plant (in steps) the queued edges aim, at its present speeds (counts_ahead); each
+# step's edges replace the rest, so the count is where the plant is (to a h^2 a / 2, 0.5 count rms) as
+# long as a step comes within it (2 steps: the bridge's 5-10 ms hiccups stalled the count, 1.6 count
+# rms; 5: 0.5-1, as quantisation alone).
+HORIZON_STEPS = 5.0
+
+
 @dataclass
 class EdgeQueue:
     """How much of the plant's motion one channel's queued edges still hold, to pace new ones.
@@ -328,6 +335,7 @@ class FirmwarePlant:
         self.port = self.harness.port_path
         self.telemetry_port = self.harness.uart1_path
         self._emitted = [0, 0]
+        self._reply_wall = time.monotonic()
         self._outputs = Outputs(coast=True)
         self._error: BaseException | None = None
         self._stop = threading.Event()
@@ -340,17 +348,22 @@ class FirmwarePlant:
         bridge's own work between two readings falls inside the next window, so the plant gets the
         duty the firmware applied all along (a ``measure`` per step would leave that work's
         milliseconds unmeasured and drive them with the last window's duty)."""
-        yield self.harness.measure(self.step_us)
+        r = self.harness.measure(self.step_us)
+        self._reply_wall = time.monotonic()
+        yield r
         step_s = self.step_us * 1e-6 / self.speed if self.speed > 0 else 0.0
-        reply = time.monotonic()
         while True:
             if step_s > 0.0:  # paced to the wall clock: sleep out what is left of the window
-                time.sleep(max(0.0, step_s - (time.monotonic() - reply)))
+                time.sleep(max(0.0, step_s - (time.monotonic() - self._reply_wall)))
             else:  # free-running: advance the window in simulated time
                 self.harness.run_us(self.step_us)
             r = self.harness.pwm()
-            reply = time.monotonic()
+            self._reply_wall = time.monotonic()
             yield r
+
+    def _latency_s(self) -> float:
+        """Simulated time since the last reading (the bridge's work so far: its edges start that late)."""
+        return (time.monotonic() - self._reply_wall) * self.speed if self.speed > 0 else 0.0
 
     def _run(self) -> None:
         next_sense = 0.0
@@ -367,11 +380,13 @@ class FirmwarePlant:
                 s = self.plant.sensors()
                 span_us = max((t - last_t) * 1e6, self.step_us)
                 last_t = t
-                ahead_s = min(span_us, 2.0 * self.step_us) * 1e-6  # the next step comes as late as this one
-                for ch, target in enumerate(counts_ahead(self.plant, ahead_s)):
+                # the edges start after the bridge's work and run to a horizon past the next step (a
+                # late step would stall the count): the next step's edges replace the rest
+                horizon_us = HORIZON_STEPS * self.step_us
+                for ch, target in enumerate(counts_ahead(self.plant, horizon_us * 1e-6 + self._latency_s())):
                     n = target - self._emitted[ch]
                     if n:  # at the plant's rate, never faster than the firmware counts without loss
-                        span = queues[ch].span_us(t, span_us)
+                        span = max(horizon_us, queues[ch].span_us(t, span_us))
                         self.harness.edges_over(ch, n, span, self.min_edge_period_us[ch])
                         self._emitted[ch] = target
                 if t >= next_sense:
