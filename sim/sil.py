@@ -30,7 +30,8 @@ from pathlib import Path
 from typing import Any
 
 from jetson.config import ConfigError, validate
-from jetson.ros.ros_command import add_ros_arguments, check_ros_args
+from jetson.ros.ros_command import add_ros_arguments
+from jetson.ros.ros_command import start as start_ros_node
 from jetson.runtime.rates import runtime_rates
 from jetson.runtime.robot_config import RobotConfig, load_robot_config, robot_config
 from jetson.runtime.run_command import add_run_arguments, execute, overrides_from_args
@@ -308,7 +309,9 @@ def publish_true_pose(dev: Any, rospy: Any, frame: str, stop: threading.Event) -
     stamped with the plant's time on the ROS clock (for the ground truth of a test or a plot)."""
     from geometry_msgs.msg import PoseStamped
 
-    from jetson.ros.ros_node import wall_ns
+    from jetson.ros.ros_node import ros_time
+    from jetson.runtime.nav_odometry import yaw_quaternion
+    from jetson.runtime.nav_stamps import wall_ns
 
     pub = rospy.Publisher(TRUE_POSE_TOPIC, PoseStamped, queue_size=10)
     clock = DeviceClock()
@@ -321,11 +324,10 @@ def publish_true_pose(dev: Any, rospy: Any, frame: str, stop: threading.Event) -
         clock.update(before, time.monotonic_ns(), snap["t"])
         plant = snap["plant"]
         m = PoseStamped()
-        ns = wall_ns(clock.host_ns(plant["t"]))
-        m.header.stamp, m.header.frame_id = rospy.Time(ns // 1_000_000_000, ns % 1_000_000_000), frame
+        m.header.stamp, m.header.frame_id = ros_time(rospy, wall_ns(clock.host_ns(plant["t"]))), frame
         m.pose.position.x, m.pose.position.y = plant["x"], plant["y"]
-        half = 0.5 * plant["theta"]
-        m.pose.orientation.z, m.pose.orientation.w = math.sin(half), math.cos(half)
+        q = m.pose.orientation
+        q.x, q.y, q.z, q.w = yaw_quaternion(plant["theta"])
         pub.publish(m)
 
 
@@ -336,14 +338,7 @@ def start_ros(args: argparse.Namespace) -> Any:
         if args.ros_args:
             raise ConfigError(f"ROS arguments without --ros: {' '.join(args.ros_args)}")
         return None
-    why = check_ros_args(args.ros_args)
-    if why:
-        raise ConfigError(why)
-    from jetson.ros.ros_node import register_input, start_node
-
-    rospy, params = start_node(args.ros_args)
-    register_input(rospy, params)
-    return rospy, params
+    return start_ros_node(args.ros_args)
 
 
 def device_report(dev: Any, runtime_summary: dict[str, Any]) -> dict[str, Any]:

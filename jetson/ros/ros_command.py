@@ -14,8 +14,10 @@ from __future__ import annotations
 
 import argparse
 import sys
+from types import ModuleType
 
 from jetson.config import ConfigError
+from jetson.ros.ros_settings import RosConfig
 from jetson.runtime import run_command
 from jetson.runtime.robot_config import load_robot_config
 
@@ -50,6 +52,20 @@ def check_ros_args(ros_args: list) -> str:
     return ""
 
 
+def start(ros_args: list) -> tuple[ModuleType, RosConfig]:
+    """The ROS node initialised with ``ros_args`` and registered as the runtime's ``ros`` input:
+    (rospy, its parameters). ConfigError (bad arguments or parameters), RosUnavailable (no rospy,
+    no master). Shared with ``clmr sil --ros``."""
+    why = check_ros_args(ros_args)
+    if why:
+        raise ConfigError(why)
+    from jetson.ros.ros_node import register_input, start_node
+
+    rospy, params = start_node(ros_args)
+    register_input(rospy, params)
+    return rospy, params
+
+
 def main(args: argparse.Namespace) -> int:
     if args.trajectory is not None or args.udp is not None:
         print("clmr ros: the reference comes from /cmd_vel: --trajectory and --udp are clmr run's",
@@ -59,7 +75,7 @@ def main(args: argparse.Namespace) -> int:
     if why:
         print(f"clmr ros: {why}", file=sys.stderr)
         return run_command.EXIT_CONFIG
-    from jetson.ros.ros_node import RosUnavailable, register_input, start_node
+    from jetson.ros.ros_node import RosUnavailable
 
     try:
         overrides = run_command.overrides_from_args(args)
@@ -69,14 +85,13 @@ def main(args: argparse.Namespace) -> int:
         if not port:
             print("clmr ros: no port: give --port /dev/ttyACM0 (or link.port in the config)", file=sys.stderr)
             return run_command.EXIT_CONFIG
-        rospy, params = start_node(args.ros_args)
+        rospy, _ = start(args.ros_args)
     except RosUnavailable as exc:
         print(f"clmr ros: {exc}", file=sys.stderr)
         return run_command.EXIT_ERROR
     except ConfigError as exc:
         print(f"clmr ros: config error: {exc}", file=sys.stderr)
         return run_command.EXIT_CONFIG
-    register_input(rospy, params)
     try:
         return run_command.execute(cfg, port, args, "ros", arm=args.arm)
     finally:

@@ -40,10 +40,12 @@ from jetson.runtime.cycle import CycleRecord
 from jetson.runtime.nav_input import NavInput, register
 from jetson.runtime.nav_mapping import Rejected, twist_command
 from jetson.runtime.nav_odometry import Odometry, OdometryTrack
-from jetson.runtime.nav_status import NavStatus, diagnostic
+from jetson.runtime.nav_stamps import split_ns, wall_ns
+from jetson.runtime.nav_status import LoopWindow, NavStatus, diagnostic
 
 NODE_NAME = "clmr"
 GIL_SWITCH_S = 0.001  # the loop waits at most this long for the GIL held by a ROS thread (default 5 ms)
+CLOSE_JOIN_S = 2.0  # the publisher thread's time to stop at the run's end
 THREADS_BELOW_LOOP = 2  # the ROS threads' SCHED_FIFO priority under the loop's (the SIL device sits at -1)
 
 
@@ -51,9 +53,9 @@ class RosUnavailable(RuntimeError):
     """rospy is not installed, or no ROS master answers: one line for the user."""
 
 
-def wall_ns(mono_ns: int) -> int:
-    """A host monotonic time on the wall clock (ROS time without /use_sim_time)."""
-    return mono_ns + time.time_ns() - time.monotonic_ns()
+def ros_time(rospy: ModuleType, ns: int) -> Any:
+    """A time in ns (Unix: ROS time without /use_sim_time) as a ``rospy.Time``."""
+    return rospy.Time(*split_ns(ns))
 
 
 def start_node(ros_args: list[str], name: str = NODE_NAME) -> tuple[ModuleType, RosConfig]:
@@ -128,6 +130,9 @@ class RosNavInput(NavInput):
         self._queue: deque[tuple[CycleRecord, NavStatus]] = deque(maxlen=params.queue)
         self.dropped = 0
         self.published = 0
+        self.publish_errors = 0
+        self._window = LoopWindow()  # the loop's worst cycle between two queued records (loop thread)
+        self._diag_window = LoopWindow()  # and between two /diagnostics (publisher thread)
         self._wake = threading.Event()
         self._stop = threading.Event()
         self.pub_odom = rospy.Publisher("odom", OdometryMsg, queue_size=10)
@@ -157,12 +162,13 @@ class RosNavInput(NavInput):
     # -- out: the loop hands records over, the publisher thread publishes ---------------------------
 
     def offer(self, rec: CycleRecord, status: Callable[[], NavStatus]) -> None:
+        self._window.add(rec.period_error_us, rec.compute_us)
         if rec.t < self._next_t:
             return
         self._next_t = rec.t + self._every_s
         if len(self._queue) == self._queue.maxlen:
             self.dropped += 1  # the deque drops the oldest
-        self._queue.append((rec, status()))
+        self._queue.append((rec, self._window.into(status())))
         self._wake.set()
 
     def _publish_loop(self) -> None:
@@ -174,27 +180,31 @@ class RosNavInput(NavInput):
                     rec, st = self._queue.popleft()
                 except IndexError:
                     break
-                try:
-                    self._publish(rec, st)
-                except Exception as exc:  # noqa: BLE001 - a publishing failure must not end the node's output
-                    self.reject(Rejected("publish", f"not published: {type(exc).__name__}: {exc}"))
+                self._publish_safely(rec, st)
+
+    def _publish_safely(self, rec: CycleRecord, st: NavStatus) -> None:
+        """:meth:`_publish`, a failure counted (``publish_errors``) and logged at a bounded rate."""
+        try:
+            self._publish(rec, st)
+        except Exception as exc:  # noqa: BLE001 - a publishing failure must not end the node's output
+            self.publish_errors += 1
+            self.output_failed("publish", f"not published: {type(exc).__name__}: {exc}")
 
     def _publish(self, rec: CycleRecord, st: NavStatus) -> None:
         odo = self._odometry.sample(st.stamp_ns, rec.x, rec.y, rec.theta, rec.v, rec.delta, rec.omega)
         if odo is not None and st.stamp_ns:
-            stamp = self._stamp(wall_ns(st.stamp_ns))
+            stamp = ros_time(self.rospy, wall_ns(st.stamp_ns))
             self.pub_odom.publish(self.odometry_msg(odo, stamp))
             if self.tf is not None:
                 self.tf.sendTransform(self.transform_msg(odo, stamp))
             self.pub_joint.publish(self.joint_msg(odo, stamp))
             self.published += 1
+        self._diag_window.add(st.period_error_max_us, st.compute_max_us)
         now = time.monotonic_ns()
         if now >= self._next_diag_ns:
             self._next_diag_ns = now + self._diag_every_ns
-            self.pub_diag.publish(self.diagnostics_msg(st, self._stamp(wall_ns(now))))
-
-    def _stamp(self, ns: int) -> Any:
-        return self.rospy.Time(ns // 1_000_000_000, ns % 1_000_000_000)
+            st = self._diag_window.into(st)  # the worst cycle since the last /diagnostics
+            self.pub_diag.publish(self.diagnostics_msg(st, ros_time(self.rospy, wall_ns(now))))
 
     # -- messages -----------------------------------------------------------------------------------
 
@@ -237,7 +247,7 @@ class RosNavInput(NavInput):
         level, message, values = diagnostic(st)
         c = self.counters()
         values = values + [("timeouts", str(c["timeouts"])), ("publish_dropped", str(c["publish_dropped"])),
-                           ("published", str(c["published"]))]
+                           ("published", str(c["published"])), ("publish_errors", str(c["publish_errors"]))]
         status = DiagnosticStatus(level=level, name=f"{NODE_NAME}: runtime", message=message,
                                   hardware_id=NODE_NAME, values=[KeyValue(k, v) for k, v in values])
         a = DiagnosticArray()
@@ -255,16 +265,23 @@ class RosNavInput(NavInput):
 
     def counters(self) -> dict[str, Any]:
         out = super().counters()
-        out.update(published=self.published, publish_dropped=self.dropped)
+        out.update(published=self.published, publish_dropped=self.dropped, publish_errors=self.publish_errors)
         return out
 
     def close(self) -> None:
-        """Publish what is queued (the last status included), then stop the thread and unsubscribe."""
+        """Stop the thread, publish what is still queued (the last status included), unsubscribe.
+
+        Never raises: a thread that does not stop in time keeps its queue (it may still be popping
+        it: nothing is published from here), a failure to publish or to unsubscribe is counted."""
         self._stop.set()
         self._wake.set()
-        self._thread.join(2.0)
-        for rec, st in list(self._queue):
-            self._publish(rec, st)
+        self._thread.join(CLOSE_JOIN_S)
+        if not self._thread.is_alive():
+            while self._queue:
+                self._publish_safely(*self._queue.popleft())
         for sub in self._subs:
-            sub.unregister()
+            try:
+                sub.unregister()
+            except Exception as exc:  # noqa: BLE001 - rospy shutting down: the run's summary comes first
+                self.output_failed("unsubscribe", f"{type(exc).__name__}: {exc}")
 

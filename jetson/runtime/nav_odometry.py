@@ -12,8 +12,10 @@ wheelbase errors), so the pose's standard deviations grow linearly with it:
 ``sigma_xy = POS_SIGMA0 + POS_DRIFT * s``, ``sigma_yaw = YAW_SIGMA0 + YAW_DRIFT * s`` (2 % and
 0.02 rad per metre: wheel odometry on a hard floor; tune them for your floor, they are a fusion
 filter's weights, not a measurement). The planar robot's z, roll and pitch (and the twist's
-lateral, vertical and roll/pitch rates) are not measured: ``UNMEASURED`` (1e6), the value ROS's
-odometry publishers use so that a filter ignores them. Twist: v from counts over a window
+vertical and roll/pitch rates) are not measured: ``UNMEASURED`` (1e6), the value ROS's odometry
+publishers use so that a filter ignores them. The lateral speed is known instead: a car-like
+robot's ``vy`` is 0 by its rolling constraint (Eq. 1, no side slip), so it gets a small variance
+(``LATERAL_V_VARIANCE``) and a filter (robot_localization) may fuse it. Twist: v from counts over a window
 (``V_SIGMA``), the yaw rate from v and the steering angle (``YAW_RATE_SIGMA``).
 """
 
@@ -29,6 +31,7 @@ YAW_DRIFT = 0.02  # rad of sigma per m travelled
 V_SIGMA = 0.01  # m/s
 YAW_RATE_SIGMA = 0.02  # rad/s
 UNMEASURED = 1e6
+LATERAL_V_VARIANCE = 1e-4  # (m/s)^2: vy = 0 by the no-side-slip constraint, give or take 1 cm/s
 
 
 class Odometry(NamedTuple):
@@ -67,7 +70,8 @@ def pose_covariance(travel: float) -> tuple[float, ...]:
     return diagonal(sxy * sxy, sxy * sxy, UNMEASURED, UNMEASURED, UNMEASURED, syaw * syaw)
 
 
-TWIST_COVARIANCE = diagonal(V_SIGMA ** 2, UNMEASURED, UNMEASURED, UNMEASURED, UNMEASURED, YAW_RATE_SIGMA ** 2)
+TWIST_COVARIANCE = diagonal(V_SIGMA ** 2, LATERAL_V_VARIANCE, UNMEASURED, UNMEASURED, UNMEASURED,
+                            YAW_RATE_SIGMA ** 2)
 
 
 class OdometryTrack:

@@ -404,7 +404,10 @@ class Runtime:
                 if problem:
                     self.log(f"runtime: {problem}")
             if self.nav is not None:
-                self.nav.close()
+                try:
+                    self.nav.close()
+                except Exception as exc:  # noqa: BLE001 - the summary and the exit code come first
+                    self.log(f"runtime: closing the {self.nav.name} input: {type(exc).__name__}: {exc}")
         self.summary = self._summary(t)
         return self.summary
 

@@ -21,7 +21,7 @@ from jetson.runtime.nav_mapping import (
     steer_reference,
     twist_command,
 )
-from jetson.runtime.nav_odometry import UNMEASURED, OdometryTrack, yaw_quaternion
+from jetson.runtime.nav_odometry import LATERAL_V_VARIANCE, UNMEASURED, OdometryTrack, yaw_quaternion
 from jetson.runtime.nav_status import ERROR, OK, WARN, NavStatus, diagnostic, status_fields
 
 L = 0.2
@@ -175,7 +175,8 @@ def test_odometry_follows_rep_103_with_covariances_growing_with_the_travel():
     for cov in (a.pose_covariance, b.pose_covariance, b.twist_covariance):
         assert len(cov) == 36 and all(cov[i] == 0.0 for i in range(36) if i % 7)  # diagonal
     assert b.pose_covariance[0] > a.pose_covariance[0] > 0 and b.pose_covariance[35] > a.pose_covariance[35]
-    assert b.pose_covariance[14] == UNMEASURED and b.twist_covariance[7] == UNMEASURED  # z, lateral speed
+    assert b.pose_covariance[14] == UNMEASURED and b.twist_covariance[14] == UNMEASURED  # z, vertical speed
+    assert b.twist_covariance[7] == LATERAL_V_VARIANCE <= 1e-4  # vy = 0 by the rolling constraint: fused
 
 
 def status(**kw) -> NavStatus:

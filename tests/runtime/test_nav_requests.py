@@ -43,7 +43,9 @@ def test_within_one_batch_an_estop_drops_every_later_arm_and_duplicates_are_one_
     assert nav.take_requests() == ["disarm", "estop"]
 
 
-def test_an_estop_and_an_arm_in_one_datagram_burst_never_leave_the_robot_armed():
+def test_an_estop_and_an_arm_in_one_datagram_burst_reach_the_mcu_estop_first():
+    """Read in one poll (one batch: the arm is dropped) or in two (the e-stop was sent in between):
+    either way a Command with ESTOP goes out before any ENABLE."""
     rt, mcu = make_runtime(arm=False, reference={"source": "udp", "udp_port": 0})
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
@@ -51,11 +53,15 @@ def test_an_estop_and_an_arm_in_one_datagram_burst_never_leave_the_robot_armed()
         time.sleep(0.01)
         cycles(rt, 20)
         assert mcu.armed
+        n = len(mcu.commands)
         for obj in ({"estop": True}, {"arm": True}):
             tx.sendto(json.dumps(obj).encode(), rt.udp.address)
         time.sleep(0.01)
         cycles(rt, 50)
-        assert mcu.estop and not mcu.armed
+        flags = [c.flags for c in mcu.commands[n:]]
+        estops = [i for i, f in enumerate(flags) if f & CommandFlags.ESTOP]
+        enables = [i for i, f in enumerate(flags) if f & CommandFlags.ENABLE]
+        assert estops and (not enables or estops[0] < enables[0]), flags
     finally:
         tx.close()
         rt.udp.close()
@@ -77,3 +83,20 @@ def test_a_flood_of_arm_requests_is_logged_at_a_bounded_rate():
     finally:
         tx.close()
         rt.udp.close()
+
+
+def test_a_navigation_input_that_fails_to_close_never_costs_the_summary():
+    lines: list[str] = []
+    rt, mcu = make_runtime(arm=False, reference={"source": "udp", "udp_port": 0})
+    rt.log = lines.append
+    real_close = rt.nav.close
+
+    def close() -> None:
+        real_close()
+        raise RuntimeError("rospy is shutting down")
+
+    rt.nav.close = close
+    summary = rt.run(duration_s=0, should_stop=lambda: True)  # one cycle
+    assert summary["udp"]["accepted"] == 0 and rt.summary is summary
+    assert [m for m in lines if "closing the udp input" in m] == [
+        "runtime: closing the udp input: RuntimeError: rospy is shutting down"]
