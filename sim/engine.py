@@ -210,14 +210,14 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False, 
                         ctrl.saturation(sd, ss)
                         cmd, sat = (dd, ds), sd | ss
                     else:
-                        cmd, sat = (held.torque_drive, held.torque_steer), False
-                    mon.sample(held.torque_drive, held.torque_steer, sat, held.eps_hat, ctrl.integrals)
+                        cmd, sat = (held.torque_drive, held.torque_steer), None
+                    mon.sample(held, sat)
                 applied = delay.push(i, cmd)
                 if motor and applied is not lin_of:  # the forward model at the held duties
                     lin, lin_of = loop.plant_linear(*applied), applied
             elif every == 0 or i % every == 0 or held is None:
                 held = control(j, st, True)
-                mon_add((held.torque_drive, held.torque_steer, False, held.eps_hat, *ctrl.integrals))
+                mon_add(held)
                 if len(mon_buf) >= mon_cap:
                     mon.flush()
             T1, T2 = held.torque_drive, held.torque_steer

@@ -155,6 +155,7 @@ class ControlMonitor:
         self.lim = np.asarray(limits, dtype=float).reshape(2, -1) * np.ones((1, runs))  # (2, runs)
         self.runs = runs
         self.buf: list = []
+        self.sats: list = []
         self.n = 0
         self.n_sat = np.zeros(runs)
         self.last = None  # (2, runs): last T of the previous flush
@@ -165,10 +166,13 @@ class ControlMonitor:
         self.eps_max = np.zeros(runs)
         self.ie_max = np.zeros(runs)
 
-    def sample(self, T1, T2, sat, eps, ie) -> None:
-        """One control sample: the commanded torques, the actuator's saturation flag (either channel;
-        the controller's own clamp counts too), ``ε̂`` and ``(∫e_v, ∫e_ω)``."""
-        self.buf.append((T1, T2, sat, eps, *ie))
+    def sample(self, result, sat=None) -> None:
+        """One control sample: the controller's committed ``ControlResult`` (torques, ``ε̂``, ``∫e``)
+        and, from an actuator model, its saturation flag (either channel; the controller's own
+        clamp counts too). Give ``sat`` at every sample of a run or at none."""
+        self.buf.append(result)
+        if sat is not None:
+            self.sats.append(sat)
         if len(self.buf) >= self.cap:
             self.flush()
 
@@ -176,16 +180,21 @@ class ControlMonitor:
         """Evaluate the buffered samples (whole windows, and a last partial one at the end)."""
         if not self.buf:
             return
+        cols = (0, 1, 8, 12, 13)  # ControlResult: torque_drive, torque_steer, eps_hat, ie_v, ie_omega
         if self.scalar:
-            a = np.array(self.buf, dtype=float)[:, :, None]  # (samples, 6, 1)
+            a = np.array(self.buf, dtype=float)[:, cols, None]  # (samples, 5, 1)
         else:
-            a = np.array([np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in b)) for b in self.buf])
+            a = np.array([np.broadcast_arrays(*(np.asarray(b[c], dtype=float) for c in cols))
+                          for b in self.buf])
+        ext = (np.array([np.broadcast_to(x, (self.runs,)) for x in self.sats], dtype=bool) if self.sats
+               else np.zeros((a.shape[0], self.runs), dtype=bool))
         self.buf.clear()
+        self.sats.clear()
         m = a.shape[0]
         T, lim = a[:, :2], self.lim[None]
-        sat = (a[:, 2] != 0.0) | (np.abs(T) >= lim * (1.0 - 1e-9)).any(axis=1)
-        self.eps_max = np.fmax(self.eps_max, np.fmax.reduce(a[:, 3], axis=0))
-        self.ie_max = np.fmax(self.ie_max, np.fmax.reduce(np.abs(a[:, 4:6]), axis=(0, 1)))
+        sat = ext | (np.abs(T) >= lim * (1.0 - 1e-9)).any(axis=1)
+        self.eps_max = np.fmax(self.eps_max, np.fmax.reduce(a[:, 2], axis=0))
+        self.ie_max = np.fmax(self.ie_max, np.fmax.reduce(np.abs(a[:, 3:5]), axis=(0, 1)))
         self.n += m
         self.n_sat += sat.sum(axis=0)
         # bang-bang: reversals between the half limits (forward-filled side)

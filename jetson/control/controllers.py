@@ -70,6 +70,7 @@ class ControlResult(NamedTuple):
 
     ``rejected``: the input (or, which the clamps prevent, the output) was not finite; the torques
     are zero and the controller's state was left untouched (batch path: per run, torques only).
+    ``ie_v, ie_omega``: the integrals ``∫e`` of this evaluation (committed with it if it commits).
     """
 
     torque_drive: Any
@@ -84,6 +85,8 @@ class ControlResult(NamedTuple):
     e_v: Any = 0.0
     e_omega: Any = 0.0
     rejected: Any = False
+    ie_v: Any = 0.0  # ∫e of each channel (trapezoidal, after the anti-windup)
+    ie_omega: Any = 0.0
 
 
 REJECTED = ControlResult(0.0, 0.0, rejected=True)  # zero torque: what a rejected sample returns
@@ -246,7 +249,8 @@ class SampledController:
                     s1, s2 = (T1 > tdm) | (T1 < ntdm), (T2 > tsm) | (T2 < ntsm)
                     self._aw = bool(np.any(s1 | s2))
                 self._sat, self._t_last = (s1, s2), (T1, T2)
-        return _new(ControlResult, (clip(T1, ntdm, tdm), clip(T2, ntsm, tsm), *o[2:9], e1, e2, False))
+        return _new(ControlResult,
+                    (clip(T1, ntdm, tdm), clip(T2, ntsm, tsm), *o[2:9], e1, e2, False, ie1, ie2))
 
     def _law(self, x: LawInputs) -> LawOutput:
         """Torques, surfaces, gains and adapted states from one evaluation's inputs."""

@@ -10,6 +10,7 @@ import pytest
 
 from jetson.cli import main as clmr
 from jetson.control import make_controller
+from jetson.control.controllers import ControlResult
 from jetson.control.gains import AdaptiveNftsmcGains, Limits
 from jetson.control.laws import terminal_gain_bound, with_terminal_gain_bound
 from jetson.motor import MotorsConfig, drive_actuator
@@ -160,7 +161,7 @@ def test_speed_and_radius_set_the_circle():
 def _monitor(torques, lim=10.0, period=0.01):
     mon = ControlMonitor(period, (lim, 1.0), 1, scalar=True)
     for T in torques:
-        mon.sample(T, 0.0, False, 0.0, (0.0, 0.0))
+        mon.sample(ControlResult(T, 0.0))
     return mon.result(False)
 
 
