@@ -3,7 +3,9 @@
     clmr run --port /dev/clmr-mega --udp 47800          # or: clmr sil --udp 47800
     python udp_circle.py --port 47800 --radius 1.0 --speed 0.4 --seconds 10
 
-Arms the robot (``{"arm": true}``, repeated until the status says ``armed``), sends an
+Arms the robot (``{"arm": true}``, repeated until the status says ``armed``; it gives up at once
+when the status reports an e-stop or a latched trip issued while it waits: an operator's stop is
+never cleared by the client's retries), sends an
 AckermannDrive-style command ``{"speed": v, "steering_angle": atan(L / R)}`` at 20 Hz, prints each
 reply's odometry and mode, then sends ``{"stop": true}`` and ``{"disarm": true}`` and prints the last
 reply as one JSON line (``final: {...}``). Standard library only: copy it to the navigation
@@ -49,6 +51,13 @@ class Client:
     def mode(self) -> str:
         return (self.last.get("status") or {}).get("mode", "")
 
+    def stopped_by_operator(self) -> str:
+        """Why arming must not be retried ('' if it may): an e-stop or a latched trip stands."""
+        st = self.last.get("status") or {}
+        if st.get("mode") == "estop" or st.get("latched"):
+            return f"{st.get('mode')}: {st.get('reason')}"
+        return ""
+
 
 def show(reply: dict) -> None:
     o, s = reply.get("odom"), reply.get("status") or {}
@@ -69,10 +78,13 @@ def main(argv: list | None = None) -> int:
     p.add_argument("--wheelbase", type=float, default=0.2, help="m (robot.L of robot.toml)")
     p.add_argument("--arm-timeout", type=float, default=15.0, help="give up when not armed after this long")
     a = p.parse_args(argv)
+    if not math.isfinite(a.radius) or a.radius == 0:
+        p.error(f"--radius {a.radius:g}: a circle needs a finite, non-zero radius")
     c = Client(a.host, a.port)
     steer = math.atan(a.wheelbase / a.radius)
     try:
         deadline = time.monotonic() + a.arm_timeout
+        seen_clear = False  # a status without a stop since the first arm request
         while c.mode() != "armed":
             if time.monotonic() > deadline:
                 why = c.mode() or "no reply"
@@ -81,6 +93,11 @@ def main(argv: list | None = None) -> int:
             c.send({"arm": True})
             time.sleep(ARM_EVERY_S)
             c.replies()
+            why = c.stopped_by_operator()
+            if why and seen_clear:  # stopped while we wait: never cleared by our retries
+                print(f"not armed: {why} (an operator's stop: run again once it is cleared)", file=sys.stderr)
+                return 1
+            seen_clear = seen_clear or (bool(c.last) and not why)
         end = time.monotonic() + a.seconds
         while time.monotonic() < end:
             c.send({"speed": a.speed, "steering_angle": steer})
