@@ -70,7 +70,10 @@ def _axis(values: np.ndarray, bins: int) -> tuple:
     distinct = np.unique(values)
     if distinct.size <= bins:
         return None, [f"{v:g}" for v in distinct], np.searchsorted(distinct, values)
-    edges = np.linspace(values.min(), values.max(), bins + 1)
+    lo, hi = float(values.min()), float(values.max())
+    if hi - lo >= bins:  # whole-number edges (0-5, 5-10 ms rather than 0.00426-5)
+        lo, hi = math.floor(lo), math.ceil(hi)
+    edges = np.linspace(lo, hi, bins + 1)
     idx = np.clip(np.searchsorted(edges, values, side="right") - 1, 0, bins - 1)
     labels = [f"{a:.3g}-{b:.3g}" for a, b in zip(edges[:-1], edges[1:], strict=True)]
     return edges, labels, idx
