@@ -2,12 +2,13 @@
 
     python3 ros_probe.py --speed 0.5 --steer 0.197 --drive 8 --after 2 --out probe.json
 
-Waits for the node's /odom, publishes a TEB-like cmd_vel stream at 10 Hz in the steering-angle
+Waits for the node's /odom (then, with ``--arm``, sends /clmr/arm and waits for /diagnostics to
+report ``armed``), publishes a TEB-like cmd_vel stream at 10 Hz in the steering-angle
 convention (``angular.z`` = steering angle; the speed ramps up over 1 s, as TEB's acceleration
 limit does), stops it, keeps listening ``--after`` seconds, then (``--request``) sends an operator's
 request on the node's topic and listens 1.5 s more, and writes every /odom, /sil/true_pose,
 /diagnostics, /joint_states and /tf message it received (stamps in seconds) with the times it
-stopped the stream and sent the request.
+stopped the stream and sent the request (and, with ``--arm``, sent the arm request and saw it armed).
 Runs on the system's Python with Debian's rospy (it imports nothing of the checkout).
 """
 
@@ -40,6 +41,7 @@ def main() -> None:
     p.add_argument("--out", required=True)
     p.add_argument("--request", default="", help="then this operator's request (/clmr/arm, disarm, estop)")
     p.add_argument("--wait", type=float, default=30.0, help="longest wait for the node's /odom")
+    p.add_argument("--arm", action="store_true", help="first arm the node (/clmr/arm) and wait for 'armed'")
     a = p.parse_args()
     rospy.init_node("teb_probe", disable_signals=True)
     lock = threading.Lock()
@@ -79,9 +81,25 @@ def main() -> None:
     rospy.Subscriber("/diagnostics", DiagnosticArray, on_diag, queue_size=100)
     pub = rospy.Publisher("/cmd_vel", Twist, queue_size=10)
     req = rospy.Publisher(f"/clmr/{a.request}", Empty, queue_size=1) if a.request else None
+    arm = rospy.Publisher("/clmr/arm", Empty, queue_size=1) if a.arm else None
     deadline = time.time() + a.wait
-    while time.time() < deadline and not (got["odom"] and pub.get_num_connections()):
+    def ready() -> bool:  # the node answers and hears us (with --arm: reports its mode already)
+        with lock:
+            heard = bool(got["odom"]) and (arm is None or bool(got["diagnostics"]))
+        return heard and pub.get_num_connections() > 0 and (arm is None or arm.get_num_connections() > 0)
+
+    while time.time() < deadline and not ready():
         time.sleep(0.05)
+    arm_requested = armed_at = 0.0
+    if arm is not None:
+        arm_requested = time.time()
+        arm.publish(Empty())
+        while time.time() < deadline and not armed_at:
+            with lock:
+                modes = [d["values"].get("mode") for d in got["diagnostics"] if d["t"] > arm_requested]
+            if "armed" in modes:
+                armed_at = time.time()
+            time.sleep(0.02)
     start = time.time()
     while (now := time.time()) < start + a.drive:
         m = Twist()
@@ -96,7 +114,8 @@ def main() -> None:
         req.publish(Empty())
         time.sleep(REQUEST_WAIT_S)
     with lock:
-        out = dict(got, started=start, stopped=stopped, requested=requested)
+        out = dict(got, started=start, stopped=stopped, requested=requested, arm_requested=arm_requested,
+                   armed_at=armed_at)
     with open(a.out, "w") as fh:
         json.dump(out, fh)
     rospy.signal_shutdown("probe done")

@@ -1,14 +1,16 @@
 """Done-when of the ROS node: ``clmr sil --ros`` driven by a TEB-like cmd_vel stream from another
 rospy process (a roscore of the test's own; marker ``sil``).
 
-The stream is a circle of radius 1 m in TEB's steering-angle convention
+The stream drives one full circle of radius 0.5 m in TEB's steering-angle convention
 (``_cmd_angle_instead_rotvel:=true``). The node's /odom must follow the plant's true pose
 (/sil/true_pose, stamped on the same clock) within 10 mm RMSE, /diagnostics must report the
 supervisor's mode, and when the stream stops the robot must stop once ``~cmd_timeout_s`` has
-passed. The drive is short (about 1.4 m): dead reckoning drifts with the distance travelled (the
-steering zero homed from the potentiometer is good to about its ADC step, 1/217 rad, and a
-steering bias turns into a heading error growing with the travel, a position error growing with
-its square): ~20 mm over 3.7 m on this SIL plant, 0.8-8.7 mm RMSE over 1.8 m, 1.7-4.0 mm over 1.4 m.
+passed. Dead reckoning drifts with the distance travelled (the steering zero homed from the
+potentiometer is good to about its ADC step, 1/217 rad): the circle is a small one, 3.1 m (the
+README gives the measured RMSE).
+
+A second test runs ``clmr ros --port`` (no --arm) against the SIL device: armed over /clmr/arm, it
+follows cmd_vel, and /clmr/disarm stops it.
 """
 
 from __future__ import annotations
@@ -24,12 +26,15 @@ import pytest
 from ros_master import SYSTEM_PYTHON
 
 from jetson.ros.ros_settings import RosConfig
+from jetson.runtime.nav_odometry import pose_covariance
 from jetson.runtime.robot_config import load_robot_config
+from sim.sil import launch
 from tests.support.paths import REPO, repo_env
 
 pytestmark = pytest.mark.sil
-SPEED, RADIUS = 0.4, 1.0  # m/s, m
-DRIVE_S, AFTER_S = 3.5, 2.0
+SPEED, RADIUS = 0.4, 0.5  # m/s, m
+RAMP_S = 1.0  # the probe's speed ramp (TEB's acceleration limit)
+DRIVE_S, AFTER_S = 2 * math.pi * RADIUS / SPEED + 0.5 * RAMP_S, 2.0  # one full circle
 RMSE_BOUND_M = 0.010
 BRAKE_S = 0.5  # after the reference stops: the robot at rest within this (measured ~0.1 s)
 STILL = 0.05  # m/s
@@ -72,6 +77,8 @@ def test_sil_ros_follows_a_teb_circle_reports_its_mode_stops_on_a_timeout_and_es
     odom = np.array([r[:4] for r in got["odom"]])
     truth = np.array(got["truth"])
     assert {tuple(r[4:6]) for r in got["odom"]} == {("odom", "base_link")}  # REP-105 frames
+    cov = np.array([r[6] for r in got["odom"]])  # x variance: grows with the travel (nav_odometry)
+    assert cov[0] == pytest.approx(pose_covariance(0.0)[0], rel=0.2) and np.all(np.diff(cov) >= 0)
 
     # /odom follows the plant's true pose, while driving and after
     err = errors_against_truth(odom, truth, start, stopped + AFTER_S)
@@ -82,9 +89,10 @@ def test_sil_ros_follows_a_teb_circle_reports_its_mode_stops_on_a_timeout_and_es
             f"{worst[1] * 1e3:.1f} mm at {worst[0] - start:.2f} s; link: {summary['reconnects']} reconnects, "
             f"trips {summary['supervisor_trips']}")
     print("\n" + said)
-    assert travel > 0.8 * SPEED * (DRIVE_S - 0.5)  # it drove the circle
+    assert travel > 0.95 * 2 * math.pi * RADIUS  # it drove the whole circle
     assert rmse <= RMSE_BOUND_M, said
     # on the circle of the stream: centre (0, R), radius R (steering-angle convention honoured)
+    assert cov[-1] == pytest.approx(pose_covariance(travel)[0], rel=0.1)
     driving = truth[(truth[:, 0] > start + 2.0) & (truth[:, 0] < stopped)]
     assert np.hypot(driving[:, 1], driving[:, 2] - RADIUS) == pytest.approx(RADIUS, abs=0.05)
 
@@ -116,3 +124,44 @@ def test_sil_ros_follows_a_teb_circle_reports_its_mode_stops_on_a_timeout_and_es
 
     assert summary["ros"]["accepted"] >= 0.8 * 10 * DRIVE_S and summary["ros"]["rejected"] == 0
     assert summary["ros"]["timeouts"] >= 1 and summary["ros"]["publish_dropped"] == 0
+
+
+@pytest.mark.timeout(90)
+def test_clmr_ros_on_a_port_arms_over_ros_follows_cmd_vel_and_disarms(roscore, tmp_path):
+    """``clmr ros --port`` without --arm: idle until /clmr/arm, then it follows the stream;
+    /clmr/disarm stops it (mode idle, reason operator)."""
+    cfg = load_robot_config()
+    dev = launch(cfg, realtime_priority=0)
+    ros = subprocess.Popen([sys.executable, "-m", "jetson.cli", "ros", "--port", dev.port, "--duration", "0",
+                            "--quiet", "--no-plots", "--json", "--out", str(tmp_path / "run"),
+                            "_diagnostics_hz:=10"], env=roscore.env(repo_env()), stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True)
+    probe_out = tmp_path / "probe.json"
+    drive_s = 2.5
+    try:
+        stream = ["--speed", SPEED, "--steer", 0.0, "--drive", drive_s, "--after", 0.0, "--request", "disarm"]
+        stream.append("--arm")
+        probe = subprocess.run([SYSTEM_PYTHON, str(PROBE), *map(str, stream), "--out", str(probe_out)],
+                               env=roscore.env(), capture_output=True, text=True, timeout=60)
+        assert probe.returncode == 0, probe.stderr
+    finally:
+        if ros.poll() is None:
+            ros.send_signal(signal.SIGTERM)
+        out, err = ros.communicate(timeout=30)
+        dev.stop()
+    assert ros.returncode == 0, err
+    got = json.loads(probe_out.read_text())
+    diags = [d for d in got["diagnostics"] if d["name"] == "clmr: runtime"]
+    before = [d["values"] for d in diags if d["t"] < got["arm_requested"]]
+    assert before and all(v["mode"] == "idle" and v["reason"] == "awaiting_arm" for v in before)
+    assert got["armed_at"] and got["armed_at"] - got["arm_requested"] < 3.0
+    odom = np.array([r[:4] for r in got["odom"]])
+    driving = odom[(odom[:, 0] > got["started"] + 1.0) & (odom[:, 0] < got["stopped"])]
+    assert len(driving) > 20 and np.median(driving[:, 3]) == pytest.approx(SPEED, abs=0.05)  # it moves
+    assert odom[-1, 1] > 0.6 * SPEED * (drive_s - RAMP_S)  # straight ahead along x
+    after = [d["values"] for d in diags if d["t"] > got["requested"] + 0.5]
+    assert after and all(v["mode"] == "idle" and v["reason"] == "operator" for v in after)
+    stopped = odom[odom[:, 0] > got["requested"] + 1.0, 3]
+    assert len(stopped) > 5 and np.all(np.abs(stopped) < STILL), stopped
+    summary = json.loads(out)
+    assert summary["armed_by_operator"] and summary["final_reason"] == "operator"
