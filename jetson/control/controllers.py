@@ -236,21 +236,16 @@ class SampledController:
         else:
             (ie1, ie2), (ed1, ed2) = self._ie, self._ed
         o = self._law(_new(LawInputs, (dt, ie1, ie2, e1, e2, ed1, ed2, delta, v, omega, vdot_r, omegadot_r)))
-        T1, T2 = o[0], o[1]
+        c1, c2 = clip(o[0], ntdm, tdm), clip(o[1], ntsm, tsm)
         if advance or not self._started:
             self._started = True
             self._t, self._e, self._ie, self._ed = t, (e1, e2), (ie1, ie2), (ed1, ed2)
             self._adapt, self._rates = o.adapt, o.rates
             if self._anti_windup:  # the torque clamps bind: saturated (anti-windup)
-                if self.xp is SCALAR:
-                    s1, s2 = T1 > tdm or T1 < ntdm, T2 > tsm or T2 < ntsm
-                    self._aw = s1 or s2
-                else:
-                    s1, s2 = (T1 > tdm) | (T1 < ntdm), (T2 > tsm) | (T2 < ntsm)
-                    self._aw = bool(np.any(s1 | s2))
-                self._sat, self._t_last = (s1, s2), (T1, T2)
-        return _new(ControlResult,
-                    (clip(T1, ntdm, tdm), clip(T2, ntsm, tsm), *o[2:9], e1, e2, False, ie1, ie2))
+                s1, s2 = c1 != o[0], c2 != o[1]
+                self._aw = (s1 or s2) if self.xp is SCALAR else bool(np.any(s1 | s2))
+                self._sat, self._t_last = (s1, s2), (o[0], o[1])
+        return _new(ControlResult, (c1, c2, *o[2:9], e1, e2, False, ie1, ie2))
 
     def _law(self, x: LawInputs) -> LawOutput:
         """Torques, surfaces, gains and adapted states from one evaluation's inputs."""
