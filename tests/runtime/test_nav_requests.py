@@ -43,46 +43,47 @@ def test_within_one_batch_an_estop_drops_every_later_arm_and_duplicates_are_one_
     assert nav.take_requests() == ["disarm", "estop"]
 
 
-def test_an_estop_and_an_arm_in_one_datagram_burst_reach_the_mcu_estop_first():
+@pytest.fixture
+def udp_runtime():
+    """(runtime on the UDP input, its fake MCU, send(*objects): datagrams delivered before the next cycle)."""
+    rt, mcu = make_runtime(arm=False, reference={"source": "udp", "udp_port": 0})
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+
+    def send(*objs) -> None:
+        for obj in objs:
+            tx.sendto(json.dumps(obj).encode(), rt.udp.address)
+        time.sleep(0.005)
+
+    yield rt, mcu, send
+    tx.close()
+    rt.udp.close()
+
+
+def test_an_estop_and_an_arm_in_one_datagram_burst_reach_the_mcu_estop_first(udp_runtime):
     """Read in one poll (one batch: the arm is dropped) or in two (the e-stop was sent in between):
     either way a Command with ESTOP goes out before any ENABLE."""
-    rt, mcu = make_runtime(arm=False, reference={"source": "udp", "udp_port": 0})
-    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        tx.sendto(b'{"arm": true}', rt.udp.address)
-        time.sleep(0.01)
-        cycles(rt, 20)
-        assert mcu.armed
-        n = len(mcu.commands)
-        for obj in ({"estop": True}, {"arm": True}):
-            tx.sendto(json.dumps(obj).encode(), rt.udp.address)
-        time.sleep(0.01)
-        cycles(rt, 50)
-        flags = [c.flags for c in mcu.commands[n:]]
-        estops = [i for i, f in enumerate(flags) if f & CommandFlags.ESTOP]
-        enables = [i for i, f in enumerate(flags) if f & CommandFlags.ENABLE]
-        assert estops and (not enables or estops[0] < enables[0]), flags
-    finally:
-        tx.close()
-        rt.udp.close()
+    rt, mcu, send = udp_runtime
+    send({"arm": True})
+    cycles(rt, 20)
+    assert mcu.armed
+    n = len(mcu.commands)
+    send({"estop": True}, {"arm": True})
+    cycles(rt, 50)
+    flags = [c.flags for c in mcu.commands[n:]]
+    estops = [i for i, f in enumerate(flags) if f & CommandFlags.ESTOP]
+    enables = [i for i, f in enumerate(flags) if f & CommandFlags.ENABLE]
+    assert estops and (not enables or estops[0] < enables[0]), flags
 
 
-def test_a_flood_of_arm_requests_is_logged_at_a_bounded_rate():
+def test_a_flood_of_arm_requests_is_logged_at_a_bounded_rate(udp_runtime):
+    rt, mcu, send = udp_runtime
     lines: list[str] = []
-    rt, mcu = make_runtime(arm=False, reference={"source": "udp", "udp_port": 0})
     rt.log = lines.append
-    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        for _ in range(10):
-            for _ in range(20):
-                tx.sendto(b'{"arm": true}', rt.udp.address)
-            time.sleep(0.005)
-            cycles(rt, 1)
-        assert mcu.commands and rt.supervisor.granted
-        assert sum("operator: arm" in m for m in lines) == 1, lines
-    finally:
-        tx.close()
-        rt.udp.close()
+    for _ in range(10):
+        send(*[{"arm": True}] * 20)
+        cycles(rt, 1)
+    assert mcu.commands and rt.supervisor.granted
+    assert sum("operator: arm" in m for m in lines) == 1, lines
 
 
 def test_a_navigation_input_that_fails_to_close_never_costs_the_summary():
