@@ -47,9 +47,12 @@ WIDTH = {"drive": 20, "steer": 10}  # feedback intervals per window of the fit
 
 
 def programme(quick: bool) -> list[tuple[float, float | None]]:
-    """(seconds, duty as a fraction of the cap; None = coast) of the drive's steps."""
+    """(seconds, duty as a fraction of the cap; None = coast) of the drive's steps: coast-downs both ways
+    (the viscous friction is told from the back-EMF by them alone; with one, the dead band, the
+    viscous friction and R traded off: R +2-4 %)."""
     k = 0.6 if quick else 1.0
-    return [(0.6 * k, 0.5), (0.6 * k, 1.0), (0.9, None), (0.5 * k, 1.0), (0.6 * k, -0.7), (0.4 * k, 0.0)]
+    return [(0.6 * k, 0.5), (0.6 * k, 1.0), (0.9, None), (0.5 * k, 1.0), (0.6 * k, -0.7), (0.9, None),
+            (0.4 * k, 0.0)]
 
 
 def steer_programme(quick: bool) -> list[tuple[float, float | None]]:

@@ -11,6 +11,7 @@ import os
 import pytest
 
 from jetson.bringup.calibrate_encoders import calibrate_encoders
+from jetson.bringup.calibrate_motors import calibrate_motors
 from jetson.bringup.calibrate_steering import calibrate_steering
 from sim.device import SchedulingParams
 from sim.pil_board import build, start_firmware_plant
@@ -18,12 +19,14 @@ from sim.sil import SIL_RT_PRIORITY
 from tests.bringup.conftest import (
     BOOT_DELTA_DEG,
     ENCODERS_OVERLAY,
+    STEERING_OVERLAY,
     TRUE_ENCODERS,
     TRUE_STOP_DEG,
     TruthOperator,
     hidden_robot,
     tool_config,
 )
+from tests.bringup.test_calibrate_sil import true_tau
 
 pytestmark = [pytest.mark.pil, pytest.mark.timeout(180)]
 
@@ -70,3 +73,21 @@ def test_steering_against_the_firmware(tmp_path, quiet):
     centre_err = (g["pot_center_adc"] - pot.center_adc) / abs(pot.counts_per_rad)
     assert centre_err == pytest.approx(0.0, abs=math.radians(0.2)), report.lines
     assert g["pot_counts_per_rad"] == pytest.approx(pot.counts_per_rad, rel=0.01), report.lines
+
+
+def test_motors_against_the_firmware(tmp_path, quiet):
+    """The duty the firmware's PWM applied drives the plant, its quadrature decoding counts the plant's
+    edges, its Feedback's MCU time stamps the samples: the SIL test's targets, the residual looser
+    (the bridge's edges follow the plant to 0.5-1 count rms; measured 10-21 % of the speed changes)."""
+    truth = hidden_robot()
+    with firmware_plant(truth.with_device(initial=type(truth.device.initial)())) as plant:
+        _, cfg = tool_config(tmp_path, ENCODERS_OVERLAY, STEERING_OVERLAY)
+        report = calibrate_motors(plant.port, cfg, log=quiet)
+        assert "error" not in plant.snapshot(), plant.snapshot()
+    for channel in ("drive", "steer"):
+        fit, true = report.findings[channel], getattr(truth.motors, channel)
+        assert fit["resistance_ohm"] == pytest.approx(true.resistance_ohm, rel=0.05), (channel, fit)
+        assert fit["torque_constant"] == pytest.approx(true.torque_constant, rel=0.05), (channel, fit)
+        assert fit["dead_band"] == pytest.approx(true.dead_band, abs=0.01), (channel, fit)
+        assert fit["tau_s"] == pytest.approx(true_tau(truth, channel), rel=0.15), (channel, fit)
+        assert fit["residual_rms"] < 0.4 * fit["signal_rms"], (channel, fit)
