@@ -26,7 +26,9 @@ BASE = ("numpy", "serial", "tomli", "pytest", "pytest_timeout")
 # The runtime's tests that need nothing of sim/: its units, arming, the link, bad input, the estimator.
 UNIT_TESTS = tuple(f"tests/runtime/test_{name}.py" for name in ("units", "arming", "link", "bad_input",
                                                                 "estimator_spikes", "nav", "udp_replies",
-                                                                "mcap_log", "estimator_reconnect"))
+                                                                "mcap_log", "estimator_reconnect",
+                                                                "gain_bound", "nav_requests", "udp_flood",
+                                                                "udp_client"))
 
 SCRIPT = r"""
 import importlib, pkgutil, sys, pathlib

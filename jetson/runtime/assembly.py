@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from jetson.control import make_controller
+from jetson.control.laws import with_terminal_gain_bound
 from jetson.motor import drive_encoder, steer_encoder
 from jetson.reference import make_trajectory
 from jetson.runtime.actuation import Actuation
@@ -62,7 +63,7 @@ def assemble(cfg: RobotConfig, port: str, log: Callable[[str], None] = print) ->
         mcu_clock=McuClock(rt.estimator.clock_drift_ppm),
         supervisor=Supervisor(rt.supervisor, rates.stale_us, steer_trip, has_reference=ref.source != "none",
                               log=log),
-        controller=make_controller(cfg.controller, cfg.gains, robot=robot),
+        controller=make_controller(cfg.controller, loop_gains(cfg, rates.rate_hz), robot=robot),
         actuation=Actuation(cfg.motors, robot.delta_max, rt.actuation.nominal_battery_v),
         trajectory=make_trajectory(ref.trajectory, L=robot.L) if ref.source == "trajectory" else None,
         udp=udp,
@@ -70,3 +71,15 @@ def assemble(cfg: RobotConfig, port: str, log: Callable[[str], None] = print) ->
         ref_clock=ReferenceClock(ref.pause_after_s),
         stop_flags=int(CommandFlags.BRAKE) if rt.supervisor.stop_mode == "brake" else 0,
     )
+
+
+def loop_gains(cfg: RobotConfig, rate_hz: float) -> Any:
+    """The controller's gains with Eq. 33's K̂1 bounded for this loop's sample period and its delay
+    (``[loop] expected_delay_ms`` plus half the velocity window, the estimate's lag), as ``clmr sim``
+    bounds a sampled controller; ``[loop] gain_bound = "off"``: the paper's law unchanged.
+    Departure from the paper: jetson/control/README.md derives the bound."""
+    loop = cfg.runtime.loop
+    if loop.gain_bound == "off":
+        return cfg.gains
+    delay_s = (loop.expected_delay_ms + 0.5 * cfg.runtime.estimator.velocity_window_ms) * 1e-3
+    return with_terminal_gain_bound(cfg.gains, 1.0 / rate_hz, delay_s)

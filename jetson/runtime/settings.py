@@ -64,6 +64,13 @@ class LoopConfig:
     phase_lock: bool = bounded(True, doc="slew the deadlines to just after the MCU's feedback arrivals")
     phase_margin_us: float = bounded(200.0, 0.0, 100000.0, unit="us",
                                      doc="phase lock: the deadline this long after a feedback's arrival")
+    gain_bound: str = bounded("auto", choices=("auto", "off"),
+                              doc="auto: K̂1 of Eq. 33 bounded for rate_hz and expected_delay_ms (plus half "
+                                  "the estimator's velocity window), jetson/control/README.md; off: the "
+                                  "paper's law (limit-cycles below ~40 Hz or with ~20 ms of delay)")
+    expected_delay_ms: float = bounded(3.0, 0.0, 1000.0, unit="ms",
+                                       doc="measurement -> applied duty (feedback transfer, compute, command "
+                                           "transfer; clmr bench measures the command -> feedback latency)")
     mcap_log: bool = bounded(True, doc="write run.mcap beside cycles.csv (a record costs ~5x a CSV row: at "
                              "1 kHz on a slow host the MCAP log falls behind; its backlog is capped)")
     give_up_s: float = bounded(10.0, 0.0, 1e6, unit="s",

@@ -319,7 +319,10 @@ def test_udp_reference_counts_rejections_keeps_the_last_good_and_times_out():
         tx.sendto(b"not json", ref.address)
         time.sleep(0.02)
         t = now_ns()
-        ref.poll(t)
+        for _ in range(10):  # a poll reads within a time budget; the rest waits for the next cycle's poll
+            ref.poll(t)
+            if ref.accepted + ref.rejected >= 2:
+                break
         assert ref.accepted == 1 and ref.rejected == 1
         v, omega, why = ref.reference(t, 0.0)
         assert (v, omega, why) == (3.0, 0.2, "")  # the runtime clamps it; the garbage lost nothing
