@@ -16,7 +16,9 @@ section; the dead band with the least residual wins. Then ``k = theta_2 / (n the
 ``tau = 1 / (theta_2 + theta_3)``. The dead band and Coulomb friction are told apart because the
 fit sees duties opposite to the motion (a reversal) and coasting (no motor term). Intervals where
 the model's current would pass the driver's limit, where the speed is too small for the sign of the
-friction to be known, or which the caller excludes (an end stop) are left out.
+friction to be known, or which the caller excludes (an end stop) are left out, and so are the
+windows whose residual passes OUTLIER robust standard deviations (a glitch of the counts: least
+squares would bend the whole fit to it).
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ from jetson.ops import ARRAY
 
 MIN_WINDOWS = 20
 MIN_COAST_WINDOWS = 4  # fewer windows of coasting: the viscous friction is taken as 0 (not separable)
+OUTLIER = 5.0  # robust standard deviations (1.4826 MAD) of the residual past which a window is left out
 
 
 @dataclass(frozen=True)
@@ -125,17 +128,29 @@ def _design(s: Series, v: np.ndarray, dead_band: float, win: tuple[np.ndarray, n
     return cum[b] - cum[a], v[b] - v[a]
 
 
-def _solve(s: Series, v: np.ndarray, dead_band: float, win: tuple[np.ndarray, np.ndarray], half: int):
-    a, y = _design(s, v, dead_band, win, half)
-    if len(y) < MIN_WINDOWS:
-        raise ValueError(f"only {len(y)} usable windows of samples (need {MIN_WINDOWS}): run longer")
+def _lstsq(a: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """theta by least squares; without enough coasting windows, with no viscous term."""
     coasting = int(np.sum(a[:, 1] == 0.0))  # no back-EMF term: the bridge was open
     if coasting < MIN_COAST_WINDOWS:  # nothing tells viscous friction from the back-EMF: no viscous term
         theta3, *_ = np.linalg.lstsq(a[:, [0, 1, 3]], y, rcond=None)
-        theta = np.array([theta3[0], theta3[1], 0.0, theta3[2]])
-    else:
-        theta, *_ = np.linalg.lstsq(a, y, rcond=None)
+        return np.array([theta3[0], theta3[1], 0.0, theta3[2]])
+    theta, *_ = np.linalg.lstsq(a, y, rcond=None)
+    return theta
+
+
+def _solve(s: Series, v: np.ndarray, dead_band: float, win: tuple[np.ndarray, np.ndarray], half: int):
+    """theta, residual and signal RMS, windows used: a least-squares fit, then again without the
+    windows whose residual passes OUTLIER robust standard deviations (a glitch of the counts)."""
+    a, y = _design(s, v, dead_band, win, half)
+    if len(y) < MIN_WINDOWS:
+        raise ValueError(f"only {len(y)} usable windows of samples (need {MIN_WINDOWS}): run longer")
+    theta = _lstsq(a, y)
     resid = y - a @ theta
+    inlier = np.abs(resid) <= OUTLIER * 1.4826 * np.median(np.abs(resid))
+    if not inlier.all() and inlier.sum() >= MIN_WINDOWS:
+        a, y = a[inlier], y[inlier]
+        theta = _lstsq(a, y)
+        resid = y - a @ theta
     return theta, float(np.sqrt(np.mean(resid**2))), float(np.sqrt(np.mean(y**2))), len(y)
 
 

@@ -125,23 +125,46 @@ def plant_run(truth, steps, dt=0.002):
     return Series(t, p, u, driven.astype(bool), vb, np.ones(len(t), bool))
 
 
-def test_identification_recovers_the_hidden_drive_motor_within_5_percent():
+def drive_programme_run():
+    """The hidden robot's drive through the procedure's programme and chirp, and its truth."""
     truth = hidden_robot(drive_motor="ok")  # the plant's truth; the fit knows only n, J, eta and the limit
     cap = 0.3
     steps = [(sec, None if lvl is None else lvl * cap) for sec, lvl in programme(quick=False)]
     steps.append((2.0, lambda t: cap * (0.55 + 0.4 * chirp(t % 2.0, 2.0, 0.5, 4.0))))
+    return truth, plant_run(truth, steps)
+
+
+def identify_drive(truth, run: Series):
     act = drive_actuator(replace(truth.motors, drive=replace(TRUE_MOTORS.drive, resistance_ohm=1.0)))
-    fit = identify(
-        plant_run(truth, steps),
+    return identify(
+        run,
         ratio=act.ratio,
         inertia=truth.robot.mass,
         efficiency=act.motor.efficiency,
         current_limit_a=act.motor.current_limit_a,
         v_min=0.03,
     )
+
+
+def test_identification_recovers_the_hidden_drive_motor_within_5_percent():
+    truth, run = drive_programme_run()
+    fit = identify_drive(truth, run)
     true = TRUE_MOTORS.drive
     assert fit.resistance_ohm == pytest.approx(true.resistance_ohm, rel=0.05)
     assert fit.torque_constant == pytest.approx(true.torque_constant, rel=0.05)
     assert fit.dead_band == pytest.approx(true.dead_band, abs=0.01)
     assert fit.coulomb == pytest.approx(truth.device.plant.drive_coulomb_n, rel=0.5)
+    assert fit.residual_ratio < 0.2
+
+
+def test_a_glitch_of_the_counts_is_left_out_of_the_fit():
+    """The counts stand still for 60 ms and jump back (a late encoder reading): its few windows are
+    outliers, left out (fitted with them: R -101 %, k -101 %, residual 87 %)."""
+    truth, run = drive_programme_run()
+    frozen = (run.t > 1.4) & (run.t < 1.46)
+    p = np.where(frozen, run.p[np.searchsorted(run.t, 1.4)], run.p)
+    fit = identify_drive(truth, replace(run, p=p))
+    true = TRUE_MOTORS.drive
+    assert fit.resistance_ohm == pytest.approx(true.resistance_ohm, rel=0.05)
+    assert fit.torque_constant == pytest.approx(true.torque_constant, rel=0.05)
     assert fit.residual_ratio < 0.2
