@@ -166,7 +166,7 @@ def _url(proc):
 
 def _stop(proc):
     proc.send_signal(signal.SIGTERM)
-    out, err = proc.communicate(timeout=10)
+    out, err = proc.communicate(timeout=30)  # a loaded machine: the exit is asserted, not its speed
     assert proc.returncode == 0, err
     return getattr(proc, "seen", "") + out + err
 
