@@ -370,9 +370,13 @@ class _Delay:
         self.per_run = d.ndim == 1 and not scalar
         self.zero = (0.0, 0.0) if scalar else (np.zeros(N), np.zeros(N))
         if self.per_run:
-            self.size = int(d.max()) + 1
-            self.ring = np.zeros((self.size, 2, N))
-            self.d, self.cols = d, np.arange(N)
+            self.size = size = int(d.max()) + 1
+            self.N = N
+            # one flat ring per channel (slot k of run n at k N + n) and, per slot i % size, the flat
+            # indices each run reads from: a flat take per step instead of a 2-D fancy index
+            self.ring = (np.zeros(size * N), np.zeros(size * N))
+            self.reads = list(((np.arange(size)[:, None] - d[None, :]) % size) * N + np.arange(N))
+            self.d = d
         else:
             self.d = int(d)
             self.hist: list = []
@@ -380,10 +384,10 @@ class _Delay:
     def push(self, i: int, cmd: tuple) -> tuple:
         """Record step ``i``'s command; return the one applied at step ``i``."""
         if self.per_run:
-            self.ring[i % self.size, 0], self.ring[i % self.size, 1] = cmd
-            row = (i - self.d) % self.size
-            out = self.ring[row, :, self.cols]  # (N, 2); a slot not written yet holds zeros
-            return out[:, 0], out[:, 1]
+            k, N, (r0, r1) = i % self.size, self.N, self.ring
+            r0[k * N:(k + 1) * N], r1[k * N:(k + 1) * N] = cmd
+            idx = self.reads[k]  # a slot not written yet holds zeros
+            return r0.take(idx), r1.take(idx)
         if self.d == 0:
             return cmd
         self.hist.append(cmd)

@@ -25,7 +25,8 @@ from jetson.control.laws import (
     adaptive_gain,
     model_inversion,
     soft_sign,
-    surface_terms,
+    surface_constants,
+    surface_terms_of,
 )
 from jetson.dynamics import ModelConstants, RobotParams
 from jetson.ops import SCALAR
@@ -259,17 +260,18 @@ class AdaptiveNftsmc(SampledController):
 
     def _law_constants(self) -> tuple:
         g = self.gains
-        return (g.k1, g.lambda1, g.eta1, g.k2, g.lambda2, g.eta2, g.eta3, g.sigma, g.k1_max, g.leakage)
+        return (g.k1, g.lambda1, g.eta1, g.k2, g.lambda2, g.eta2, g.eta3, g.sigma, g.k1_max, g.leakage,
+                surface_constants(g.surface))
 
     def _adapt_initial(self) -> tuple:
         return (0.0,)  # ε̂(0) = 0 (errata: Eq. 34 is a rate)
 
     def _law(self, x: LawInputs) -> LawOutput:
-        sg, xp = self.gains.surface, self.xp
-        k1, l1, n1, k2, l2, n2, eta3, sigma, k1_max, leak = self._consts
+        xp = self.xp
+        k1, l1, n1, k2, l2, n2, eta3, sigma, k1_max, leak, sc = self._consts
         e1, e2 = x.e_v, x.e_omega
-        s1, x1, q1 = surface_terms(x.ie_v, e1, sg, xp)  # Eq. 24, ξ⁻¹χ of Eq. 25, Eq. 34's terms
-        s2, x2, q2 = surface_terms(x.ie_omega, e2, sg, xp)
+        s1, x1, q1 = surface_terms_of(x.ie_v, e1, sc, xp)  # Eq. 24, ξ⁻¹χ of Eq. 25, Eq. 34's terms
+        s2, x2, q2 = surface_terms_of(x.ie_omega, e2, sc, xp)
         rate = eta3 * (q1 + q2)  # Eq. 34
         if leak > 0.0:  # departure: σ-modification, dε̂/dt = η3 Σ|s_i||e_i|^{a/b-1} − leakage ε̂
             rate = rate - leak * self._adapt[0]
@@ -313,10 +315,13 @@ class Nftsmc(_FixedGainSmc):
 
     name = "nftsmc"
 
+    def _law_constants(self) -> tuple:
+        return (surface_constants(self.gains.surface),)
+
     def _surfaces(self, x: LawInputs) -> tuple:
-        sg, xp = self.gains.surface, self.xp
-        s1, x1, _ = surface_terms(x.ie_v, x.e_v, sg, xp)  # Eq. 24, ξ⁻¹χ of Eq. 25
-        s2, x2, _ = surface_terms(x.ie_omega, x.e_omega, sg, xp)
+        (sc,), xp = self._consts, self.xp
+        s1, x1, _ = surface_terms_of(x.ie_v, x.e_v, sc, xp)  # Eq. 24, ξ⁻¹χ of Eq. 25
+        s2, x2, _ = surface_terms_of(x.ie_omega, x.e_omega, sc, xp)
         return s1, s2, x1, x2  # Eq. 28
 
 

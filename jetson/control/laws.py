@@ -26,12 +26,25 @@ def surface_terms(ie, e, g: SurfaceGains, xp=SCALAR):
     The powers are shared (``sig^γ(x) = x |x|^{γ-1}``): three powers per channel instead of five;
     this runs 4x per RK4 step and per run of a batch.
     """
-    cs, ab = xp.copysign, xp.abs
+    return surface_terms_of(ie, e, surface_constants(g), xp)
+
+
+def surface_constants(g: SurfaceGains) -> tuple:
+    """The gains' numbers :func:`surface_terms_of` reads, computed once (hot path):
+    ``(φ−1, a/b−1, 2−a/b, α, β, αφ, β a/b)``."""
+    return (g.phi - 1.0, g.a_over_b - 1.0, 2.0 - g.a_over_b, g.alpha, g.beta, g.alpha * g.phi,
+            g.beta * g.a_over_b)
+
+
+def surface_terms_of(ie, e, c: tuple, xp=SCALAR):
+    """:func:`surface_terms` from :func:`surface_constants` ``c`` (the one definition of the formulas)."""
+    phi1, ab1, ab2, alpha, beta, alpha_phi, beta_ab = c
+    ab = xp.abs
     aie, ae = ab(ie), ab(e)
-    pie = aie ** (g.phi - 1.0)  # |∫e|^{φ-1}
-    pe = ae ** (g.a_over_b - 1.0)  # |e|^{a/b-1}
-    s = ie + g.alpha * (ie * pie) + g.beta * (e * pe)  # sig^γ(x) = x |x|^{γ-1}: the same bits as copysign
-    xic = (1.0 + g.alpha * g.phi * pie) * cs(ae ** (2.0 - g.a_over_b), e) / (g.beta * g.a_over_b)
+    pie = aie ** phi1  # |∫e|^{φ-1}
+    pe = ae ** ab1  # |e|^{a/b-1}
+    s = ie + alpha * (ie * pie) + beta * (e * pe)  # sig^γ(x) = x |x|^{γ-1}: the same bits as copysign
+    xic = (1.0 + alpha_phi * pie) * xp.copysign(ae ** ab2, e) / beta_ab
     return s, xic, ab(s) * pe
 
 
