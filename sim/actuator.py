@@ -135,13 +135,15 @@ class MotorLoop:
         return (force < lo) | (force > hi)
 
     def plant_linear(self, duty_drive, duty_steer) -> tuple:
-        """The plant's forward model at held duties: ``(a_d, b_d, lim_d, a_s, b_s, lim_s)``."""
+        """The plant's forward model at held duties: ``(a_d, b_d, lim_d, a_s, b_s, lim_s, −lim_d, −lim_s)``
+        (the negated limits once per step, not at each of :meth:`forces`' four RK4 stages)."""
         xp, vb = self.xp, self.battery_v
-        return (*self.plant_drive.linear(duty_drive, vb, xp=xp),
-                *self.plant_steer.linear(duty_steer, vb, xp=xp))
+        ad, bd, ld = self.plant_drive.linear(duty_drive, vb, xp=xp)
+        as_, bs, ls = self.plant_steer.linear(duty_steer, vb, xp=xp)
+        return ad, bd, ld, as_, bs, ls, -ld, -ls
 
     def forces(self, lin: tuple, v, omega) -> tuple:
         """``(F_drive, τ_steer)`` delivered at a stage's speeds: ``clamp(a − b·rate, ±lim)``."""
-        ad, bd, ld, as_, bs, ls = lin
+        ad, bd, ld, as_, bs, ls, nld, nls = lin
         clip = self.xp.clip
-        return clip(ad - bd * v, -ld, ld), clip(as_ - bs * omega, -ls, ls)
+        return clip(ad - bd * v, nld, ld), clip(as_ - bs * omega, nls, ls)
