@@ -3,7 +3,7 @@ the same closed loop integrated by ``scipy.integrate.solve_ivp`` in the same pro
 
     python bench/sim_speed.py [--repeats 3] [--seeds 256] [--duration 25]
 
-Prints the machine's load, medians of wall time (and CPU time) and the ratios. Aims: <= 0.5 s
+Prints the machine's load, medians of wall time (and CPU time) and the ratios. Aims: <= 0.4 s
 per scenario, <= 10 s for 256 seeds. The solve_ivp baseline calls the same controller and model
 functions, so it gets faster with them: compare our figures across versions on the same machine.
 """
@@ -80,7 +80,7 @@ def main() -> int:
     print(f"machine: {machine_conditions()}")
     print(f"scenario: {cfg.controller}, {cfg.trajectory}, paper mode, {args.duration:g} s, dt {cfg.dt:g} s")
     print(f"  RK4, controller per stage (continuous): median wall {w_one:.3f} s (cpu {c_one:.3f} s)"
-          f" over {args.repeats}   [aim <= 0.5 s]")
+          f" over {args.repeats}   [aim <= 0.4 s]")
     print(f"  RK4, controller at 100 Hz (ZOH):        median wall {w_zoh:.3f} s (cpu {c_zoh:.3f} s)")
     print(f"  solve_ivp RK45 (max step dt):           median wall {w_ivp:.3f} s (cpu {c_ivp:.3f} s), "
           f"{sol.nfev} rhs calls")
