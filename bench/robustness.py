@@ -30,12 +30,15 @@ SPEC = Path(__file__).resolve().parents[1] / "sim" / "robustness" / "specs" / "r
 
 
 def timed(fn, repeats: int):
-    walls, out = [], None
+    """(median wall, walls, last result, median CPU of this process): on a shared machine the wall
+    time follows the load, the CPU time the code (the Dask workers' CPU is not this process's)."""
+    walls, cpus, out = [], [], None
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = fn()
         walls.append(time.perf_counter() - t0)
-    return statistics.median(walls), walls, out
+        cpus.append(time.process_time() - c0)
+    return statistics.median(walls), walls, out, statistics.median(cpus)
 
 
 def listed(walls) -> str:
@@ -71,20 +74,22 @@ def main() -> int:
           f"chunks of {spec.study.chunk}, varied: {', '.join(v.path for v in spec.vary)}")
 
     k = min(args.baseline_draws, draws.n)
-    w_one, _, _ = timed(lambda: [execution.run_one(base, gains, draws, i) for i in range(k)], 1)
+    w_one, _, _, c_one = timed(lambda: [execution.run_one(base, gains, draws, i) for i in range(k)], 1)
     one_rate = k / w_one
-    print(f"  baseline, one draw at a time (float path, {k} draws): {w_one / k:.3f} s per draw = "
-          f"{one_rate:.2f} draws/s")
+    print(f"  baseline, one draw at a time (float path, {k} draws): {w_one / k:.3f} s per draw "
+          f"(CPU {c_one / k:.3f} s) = {one_rate:.2f} draws/s")
 
-    w_ser, walls, ser = timed(lambda: execution.run_serial(base, gains, plan), args.repeats)
+    w_ser, walls, ser, c_ser = timed(lambda: execution.run_serial(base, gains, plan), args.repeats)
     ser_rate = draws.n / w_ser
-    print(f"  serial batches: median wall {w_ser:.2f} s over {args.repeats} ({listed(walls)}) = "
-          f"{ser_rate:.1f} draws/s, {ser_rate / one_rate:.1f}x the baseline")
+    print(f"  serial batches: median wall {w_ser:.2f} s (CPU {c_ser:.2f} s) over {args.repeats} "
+          f"({listed(walls)}) = {ser_rate:.1f} draws/s, {ser_rate / one_rate:.1f}x the baseline, "
+          f"{(draws.n / c_ser) / (k / c_one):.1f}x by CPU time")
 
     t0 = time.perf_counter()
     with execution.client(None, args.workers) as client:
         up = time.perf_counter() - t0
-        w_dis, walls, dis = timed(lambda: execution.run_distributed(client, base, gains, plan), args.repeats)
+        w_dis, walls, dis, _ = timed(lambda: execution.run_distributed(client, base, gains, plan),
+                                     args.repeats)
     dis_rate = draws.n / w_dis
     print(f"  Dask LocalCluster ({args.workers} worker processes, started in {up:.1f} s): median wall "
           f"{w_dis:.2f} s ({listed(walls)}) = {dis_rate:.1f} draws/s, {dis_rate / one_rate:.1f}x the "
