@@ -21,7 +21,7 @@ import pytest
 
 from jetson.bringup.calibrate_command import configure, render_overlay
 from jetson.bringup.calibrate_common import Operator
-from jetson.motor import EncodersConfig, MotorsConfig
+from jetson.motor import EncodersConfig, MotorsConfig, drive_actuator, steer_actuator
 from jetson.runtime.robot_config import RobotConfig, load_robot_config, merge_tables
 from sim.device import DeviceConfig, InitialState, start_device
 from sim.device.device_config import HardwareParams
@@ -126,3 +126,24 @@ def stand_in(truth: DeviceConfig):
 @pytest.fixture
 def quiet():
     return lambda m: None
+
+
+def true_tau(truth, channel: str) -> float:
+    act = drive_actuator(truth.motors) if channel == "drive" else steer_actuator(truth.motors)
+    j = truth.robot.mass if channel == "drive" else truth.robot.inertia_w
+    b = truth.device.plant.drive_viscous if channel == "drive" else truth.device.plant.steer_viscous
+    return j / (
+        act.motor.efficiency * act.ratio**2 * act.motor.torque_constant**2 / act.motor.resistance_ohm + b
+    )
+
+
+def assert_motors_identified(report, truth: DeviceConfig, residual_share: float) -> None:
+    """Issue 13's motor targets against the hidden truth: R and k within 5 %, the dead band within
+    0.01, the time constant within 15 %, the fit's residual under ``residual_share`` of the signal."""
+    for channel in ("drive", "steer"):
+        fit, true = report.findings[channel], getattr(truth.motors, channel)
+        assert fit["resistance_ohm"] == pytest.approx(true.resistance_ohm, rel=0.05), (channel, fit)
+        assert fit["torque_constant"] == pytest.approx(true.torque_constant, rel=0.05), (channel, fit)
+        assert fit["dead_band"] == pytest.approx(true.dead_band, abs=0.01), (channel, fit)
+        assert fit["tau_s"] == pytest.approx(true_tau(truth, channel), rel=0.15), (channel, fit)
+        assert fit["residual_rms"] < residual_share * fit["signal_rms"], (channel, fit)

@@ -23,10 +23,10 @@ from tests.bringup.conftest import (
     TRUE_ENCODERS,
     TRUE_STOP_DEG,
     TruthOperator,
+    assert_motors_identified,
     hidden_robot,
     tool_config,
 )
-from tests.bringup.test_calibrate_sil import true_tau
 
 pytestmark = [pytest.mark.pil, pytest.mark.timeout(180)]
 
@@ -84,10 +84,4 @@ def test_motors_against_the_firmware(tmp_path, quiet):
         _, cfg = tool_config(tmp_path, ENCODERS_OVERLAY, STEERING_OVERLAY)
         report = calibrate_motors(plant.port, cfg, log=quiet)
         assert "error" not in plant.snapshot(), plant.snapshot()
-    for channel in ("drive", "steer"):
-        fit, true = report.findings[channel], getattr(truth.motors, channel)
-        assert fit["resistance_ohm"] == pytest.approx(true.resistance_ohm, rel=0.05), (channel, fit)
-        assert fit["torque_constant"] == pytest.approx(true.torque_constant, rel=0.05), (channel, fit)
-        assert fit["dead_band"] == pytest.approx(true.dead_band, abs=0.01), (channel, fit)
-        assert fit["tau_s"] == pytest.approx(true_tau(truth, channel), rel=0.15), (channel, fit)
-        assert fit["residual_rms"] < 0.4 * fit["signal_rms"], (channel, fit)
+    assert_motors_identified(report, truth, residual_share=0.4)

@@ -14,13 +14,13 @@ from jetson.bringup.calibrate_command import main
 from jetson.bringup.calibrate_motors import calibrate_motors
 from jetson.bringup.calibrate_steering import calibrate_steering
 from jetson.bringup.session import Session
-from jetson.motor import drive_actuator, steer_actuator
 from tests.bringup.conftest import (
     BOOT_DELTA_DEG,
     ENCODERS_OVERLAY,
     STEERING_OVERLAY,
     TRUE_ENCODERS,
     TRUE_STOP_DEG,
+    assert_motors_identified,
     calibrate_args,
     hidden_robot,
     stand_in,
@@ -98,27 +98,14 @@ def test_steering_finds_the_stops_the_centre_and_the_pot_and_the_zero_survives_a
             assert abs(true_delta) > math.radians(3.0)  # off-centre: a count's zero would be wrong
 
 
-def true_tau(truth, channel: str) -> float:
-    act = drive_actuator(truth.motors) if channel == "drive" else steer_actuator(truth.motors)
-    j = truth.robot.mass if channel == "drive" else truth.robot.inertia_w
-    b = truth.device.plant.drive_viscous if channel == "drive" else truth.device.plant.steer_viscous
-    return j / (
-        act.motor.efficiency * act.ratio**2 * act.motor.torque_constant**2 / act.motor.resistance_ohm + b
-    )
-
-
 def test_motors_identify_the_model_the_controller_inverts(tmp_path, quiet):
     truth = hidden_robot()
     with stand_in(truth.with_device(initial=type(truth.device.initial)())) as (dev, _):
         _, cfg = tool_config(tmp_path, ENCODERS_OVERLAY, STEERING_OVERLAY)
         report = calibrate_motors(dev.port, cfg, log=quiet)
+    assert_motors_identified(report, truth, residual_share=0.3)
     for channel in ("drive", "steer"):
-        fit, true = report.findings[channel], getattr(truth.motors, channel)
-        assert fit["resistance_ohm"] == pytest.approx(true.resistance_ohm, rel=0.05), (channel, fit)
-        assert fit["torque_constant"] == pytest.approx(true.torque_constant, rel=0.05), (channel, fit)
-        assert fit["dead_band"] == pytest.approx(true.dead_band, abs=0.01), (channel, fit)
-        assert fit["tau_s"] == pytest.approx(true_tau(truth, channel), rel=0.15), (channel, fit)
-        assert fit["residual_rms"] < 0.3 * fit["signal_rms"], (channel, fit)
+        fit = report.findings[channel]
         assert report.overlay["motors"][channel]["torque_constant"] == pytest.approx(
             fit["torque_constant"], rel=1e-3
         )

@@ -405,8 +405,8 @@ def test_reset_on_open_reboots_the_mcu_like_dtr():
     cfg = cfg.with_device(firmware=type(cfg.device.firmware)(reset_on_open=True, boot_s=0.2))
     dev = start_device(cfg, process=False)
     try:
+        t_open = time.monotonic()  # before the open: the device's boot starts when it sees the open
         h = Host(dev.port)
-        t_open = time.monotonic()
         time.sleep(0.05)
         snap = dev.snapshot()
         assert snap["resets"] == 1 and snap["booting"]
