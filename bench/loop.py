@@ -96,6 +96,18 @@ def machine_conditions() -> str:
     return f"{os.cpu_count()} CPUs, load average {load:.2f}, {others} other real-time processes"
 
 
+def print_machine_or_json(rows: list[dict], before: str, as_json: bool) -> bool:
+    """The machine's conditions before and after the runs: with ``as_json`` one JSON object per row
+    carrying them (True: nothing more to print), else a ``machine:`` line ahead of the caller's table."""
+    machine = f"before {before}; after {machine_conditions()}"
+    if as_json:
+        for r in rows:
+            print(json.dumps(dict(r, machine=machine)))
+        return True
+    print(f"machine: {machine}")
+    return False
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--rates", default="100,200,500,1000", help="comma-separated loop rates in Hz")
@@ -105,12 +117,8 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     before = machine_conditions()
     rows = [run_rate(float(r), args.duration, args.realtime) for r in args.rates.split(",")]
-    machine = f"before {before}; after {machine_conditions()}"
-    if args.json:
-        for r in rows:
-            print(json.dumps(dict(r, machine=machine)))
+    if print_machine_or_json(rows, before, args.json):
         return 0
-    print(f"machine: {machine}")
     head = (f"{'rate':>6} | {'period error us p50/p99/max':>28} | {'base p99':>8} {'ratio':>6} | "
             f"{'compute us p50/p99':>18} | {'missed':>8} | {'cmd->fb us p50/p99':>18} | {'RMSE x/y mm':>12}")
     print(head)

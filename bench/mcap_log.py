@@ -15,7 +15,6 @@ sinks outside the loop (no sleeps between them, warm caches): median microsecond
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
 import tempfile
@@ -24,7 +23,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from loop import machine_conditions, percentile  # noqa: E402  (the loop bench's helpers)
+from loop import machine_conditions, percentile, print_machine_or_json  # noqa: E402  (the loop bench's helpers)
 
 from jetson.runtime import runner  # noqa: E402
 from jetson.runtime.cycle import COLUMNS  # noqa: E402
@@ -161,12 +160,8 @@ def main(argv: list[str] | None = None) -> int:
     before = machine_conditions()
     repeats = max(1, args.repeats)
     rows = [bench_rate(float(r), args.duration, args.realtime, repeats) for r in args.rates.split(",")]
-    machine = f"before {before}; after {machine_conditions()}"
-    if args.json:
-        for r in rows:
-            print(json.dumps(dict(r, machine=machine)))
+    if print_machine_or_json(rows, before, args.json):
         return 0
-    print(f"machine: {machine}")
     head = (f"{'rate':>5} | {'CSV us/rec p50/p99':>18} | {'MCAP us/rec p50/p99':>19} | {'ratio':>5} | "
             f"{'replay CSV/MCAP':>15} | {'backlog CSV/MCAP':>16} | {'B/cycle CSV/MCAP':>16} | "
             f"{'period p99 us (CSV only)':>24} | {'missed % (CSV only)':>19}")
