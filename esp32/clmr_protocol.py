@@ -7,7 +7,7 @@ trailer = CRC-16/CCITT-FALSE of the COBS bytes in 3 zero-free bytes. See protoco
 
 import struct
 
-PROTOCOL_VERSION = 2
+PROTOCOL_VERSION = 3
 MAX_FRAME_BYTES = 64
 HEADER_BYTES = 4
 TRAILER_BYTES = 3
@@ -21,9 +21,9 @@ MESSAGES = {
     0x02: ('Command', '<hhB', 5,
            ('drive_duty', 'steer_duty', 'flags'),
            ((0, -10000, 10000), (1, -10000, 10000), (2, 0, 15))),
-    0x03: ('Feedback', '<IiiHHHHH', 22,
+    0x03: ('Feedback', '<IiiHHHHHHH', 26,
            ('mcu_time_us', 'drive_count', 'steer_count', 'last_cmd_seq', 'battery_mv',
-             'steer_sensor', 'status', 'faults'),
+             'steer_sensor', 'status', 'faults', 'rx_errors', 'rx_overruns'),
            ()),
     0x04: ('Config', '<HIIHHB', 15,
            ('watchdog_ms', 'feedback_period_us', 'pwm_hz', 'drive_cpr', 'steer_cpr',
@@ -66,7 +66,7 @@ CANDIDATES = ((12, 8),
  (20, 1),
  (23, 4),
  (24, 5),
- (30, 3),
+ (34, 3),
  (56, 6),
  (62, 7))
 GUARD_FLIPS = 3
@@ -77,7 +77,8 @@ CAPABILITIES = {'STEER_SENSOR': 1,
  'TELEMETRY_RELAY': 4,
  'PING_PONG': 8,
  'ESTOP_INPUT': 16,
- 'BRAKE': 32}
+ 'BRAKE': 32,
+ 'RESET_BUTTON': 64}
 COMMANDFLAGS = {'ENABLE': 1, 'BRAKE': 2, 'ESTOP': 4, 'RESET': 8}
 STATUS = {'ARMED': 1,
  'ESTOP': 2,
@@ -88,7 +89,9 @@ STATUS = {'ARMED': 1,
  'TELEMETRY_RELAY': 64,
  'LOW_BATTERY': 128,
  'STEER_SENSOR': 256,
- 'FAULT': 512}
+ 'FAULT': 512,
+ 'ESTOP_INPUT': 1024,
+ 'RESET_READY': 2048}
 FAULTS = {'WATCHDOG': 1,
  'ESTOP_INPUT': 2,
  'RX_OVERRUN': 4,
@@ -121,7 +124,11 @@ STOPREASON = {'NONE': 0,
  'BATTERY_SENSE': 13,
  'AWAITING_ARM': 14,
  'NO_REFERENCE': 15,
- 'OPERATOR': 16}
+ 'OPERATOR': 16,
+ 'COMMAND_LAG': 17,
+ 'LINK_FAULTS': 18,
+ 'OUTAGE': 19,
+ 'RESET': 20}
 FAULTCODE = {'WATCHDOG': 0,
  'ESTOP_INPUT': 1,
  'RX_OVERRUN': 2,
@@ -143,7 +150,11 @@ LOGCODE = {'BOOT': 1,
  'ARMED': 4,
  'DISARMED': 5,
  'RX_ERRORS': 6,
- 'FREE_RAM': 7}
+ 'FREE_RAM': 7,
+ 'RESET': 8,
+ 'RESET_REFUSED': 9}
+RESETSOURCE = {'HOST': 1, 'BUTTON': 2}
+RESETREFUSAL = {'INPUT_OPEN': 1, 'NOT_SETTLED': 2, 'WITH_ESTOP': 3}
 
 STATS = ('frames',
  'crc_errors',

@@ -23,6 +23,8 @@ from .flags import (
     Faults,
     LogCode,
     LogLevel,
+    ResetRefusal,
+    ResetSource,
     RunMode,
     Status,
     StopReason,
@@ -51,7 +53,8 @@ __all__ = [
     "DecoderStats", "DUTY_FULL_SCALE", "EncodeError", "Encoder", "Fault", "FaultCode", "Faults", "Feedback",
     "Hello",
     "IncompatiblePeer", "Log", "LogCode", "LogLevel", "MAX_FRAME_BYTES", "MESSAGES", "PROTOCOL_VERSION",
-    "Ping", "Pong", "RunMode", "Status", "StopReason", "TelemetryControl", "TelemetryState", "check_hello",
+    "Ping", "Pong", "ResetRefusal", "ResetSource", "RunMode",
+    "Status", "StopReason", "TelemetryControl", "TelemetryState", "check_hello",
     "decode_frame",
     "encode", "encode_payload", "spec_of",
 ]

@@ -15,7 +15,8 @@ class CommandFlags(IntFlag):
     ENABLE = 1 << 0  # drive the H-bridges with the commanded duties (else coast, duty 0)
     BRAKE = 1 << 1  # short both motor terminals (active brake); overrides the duties
     ESTOP = 1 << 2  # emergency stop: outputs off, Status.ESTOP latched until a RESET (PROTOCOL.md 6)
-    RESET = 1 << 3  # clear a latched e-stop (ESTOP clear, e-stop input closed); never arms by itself
+    RESET = 1 << 3  # its rising edge clears a latched e-stop (ESTOP clear, e-stop input closed for the
+    # reset settle time, PROTOCOL.md 6); never arms by itself
 
 
 class Status(IntFlag):
@@ -31,6 +32,9 @@ class Status(IntFlag):
     LOW_BATTERY = 1 << 7  # battery below the firmware's low threshold
     STEER_SENSOR = 1 << 8  # steer_sensor carries a valid reading
     FAULT = 1 << 9  # at least one fault bit is set
+    ESTOP_INPUT = 1 << 10  # the e-stop input loop is open now (not latched)
+    RESET_READY = 1 << 11  # e-stop latched, input closed for at least the reset settle time: a RESET
+    # edge now would clear it
 
 
 class Faults(IntFlag):
@@ -102,6 +106,10 @@ class StopReason(IntEnum):
     AWAITING_ARM = 14  # no operator's arm request yet
     NO_REFERENCE = 15  # nothing to follow (no trajectory, no navigation input)
     OPERATOR = 16  # the operator disarmed
+    COMMAND_LAG = 17  # the MCU echoes Commands too late
+    LINK_FAULTS = 18  # too many rejected frames or overruns on the link
+    OUTAGE = 19  # a protective stop outlasted the resume window: a new arm request is needed
+    RESET = 20  # the e-stop was reset: waiting for a new arm request
 
 
 class Capabilities(IntFlag):
@@ -114,6 +122,7 @@ class Capabilities(IntFlag):
     PING = PING_PONG  # alias kept for Python callers; not emitted to C++
     ESTOP_INPUT = 1 << 4  # a hardware e-stop input is wired
     BRAKE = 1 << 5  # the H-bridges support active braking
+    RESET_BUTTON = 1 << 6  # a reset push-button is wired (a press is a reset request, PROTOCOL.md 6)
 
 
 class ConfigResult(IntEnum):
@@ -144,3 +153,20 @@ class LogCode(IntEnum):
     DISARMED = 5  # arg: Status bits at that moment
     RX_ERRORS = 6  # arg: frames rejected since the last such log
     FREE_RAM = 7  # arg: bytes
+    RESET = 8  # the e-stop latch was cleared; arg: ResetSource
+    RESET_REFUSED = 9  # a reset request was refused; arg: ResetRefusal
+
+
+class ResetSource(IntEnum):
+    """Log.arg of LogCode.RESET: what asked for the reset that cleared the e-stop latch."""
+
+    HOST = 1  # a Command's RESET rising edge
+    BUTTON = 2  # the reset push-button
+
+
+class ResetRefusal(IntEnum):
+    """Log.arg of LogCode.RESET_REFUSED: why a reset request left the e-stop latched."""
+
+    INPUT_OPEN = 1  # the e-stop input is open
+    NOT_SETTLED = 2  # the input has been closed for less than the reset settle time
+    WITH_ESTOP = 3  # the same Command carried ESTOP

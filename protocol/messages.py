@@ -19,7 +19,9 @@ from typing import Any
 
 from . import flags as F
 
-PROTOCOL_VERSION = 2  # 2: latched e-stop cleared by CommandFlags.RESET; TelemetryControl mode, reason
+PROTOCOL_VERSION = 3  # 3: RESET honoured only on a rising edge after the e-stop input was closed 100 ms;
+# Feedback rx counters; reset button. 2: latched e-stop cleared by CommandFlags.RESET; TelemetryControl
+# mode, reason
 MAX_FRAME_BYTES = 64  # a whole frame on the wire, delimiter included: the Mega's RX buffer
 HEADER_BYTES = 4  # version u8, type u8, seq u16
 TRAILER_BYTES = 3  # the CRC-16 in three zero-free bytes (protocol.crc.trailer)
@@ -166,6 +168,10 @@ class Feedback:
     steer_sensor: int = wire("u16", 0xFFFF, doc="raw ADC of a steering potentiometer; 0xFFFF = none")
     status: int = wire("u16", doc="Status bits", enum=F.Status)
     faults: int = wire("u16", doc="Faults bits (latched)", enum=F.Faults)
+    rx_errors: int = wire("u16", doc="frames rejected by the Mega's decoder since boot: every reject "
+                          "counter of section 2 summed (wraps at 2^16)")
+    rx_overruns: int = wire("u16", doc="receive overrun events since boot: bytes lost before the "
+                            "decoder (wraps at 2^16)")
 
 
 @message(0x04, "host->mcu")
@@ -293,12 +299,24 @@ def spec_of(msg_or_cls: Any) -> MessageSpec:
     return BY_CLASS[cls]
 
 
+# Enums no field carries by type (a Log's arg carries them as a number), emitted all the same:
+# enum -> the wire type of the field that carries them
+EXTRA_ENUMS: dict[type[Enum], str] = {
+    F.ResetSource: "i32",  # Log.arg of LogCode.RESET
+    F.ResetRefusal: "i32",  # Log.arg of LogCode.RESET_REFUSED
+}
+
+
 def enums() -> dict[type[Enum], str]:
-    """Every flag/code enum carried by a field -> the wire type of that field (first use)."""
+    """Every flag/code enum carried by a field -> the wire type of that field (first use), then the
+    :data:`EXTRA_ENUMS`."""
     out: dict[type[Enum], str] = {}
     for spec in MESSAGES.values():
         for f in spec.fields:
             if f.enum is not None:
                 if out.setdefault(f.enum, f.kind) != f.kind:
                     raise ValueError(f"{f.enum.__name__} is carried by fields of different wire types")
+    for cls, kind in EXTRA_ENUMS.items():
+        if out.setdefault(cls, kind) != kind:
+            raise ValueError(f"{cls.__name__} is carried by fields of different wire types")
     return out

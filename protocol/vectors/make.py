@@ -36,7 +36,8 @@ def examples() -> list:
         P.Command(seq=513, drive_duty=2500, steer_duty=-1200, flags=int(P.CommandFlags.ENABLE)),
         P.Feedback(seq=1027, mcu_time_us=12_345_678, drive_count=-4096, steer_count=130, last_cmd_seq=513,
                    battery_mv=11_870, steer_sensor=0xFFFF, status=int(P.Status.ARMED | P.Status.CONFIGURED
-                                                                       | P.Status.HOST_SEEN), faults=0),
+                                                                       | P.Status.HOST_SEEN), faults=0,
+                   rx_errors=3, rx_overruns=1),
         P.Config(seq=2, watchdog_ms=100, feedback_period_us=10_000, pwm_hz=20_000, drive_cpr=2048,
                  steer_cpr=1024, telemetry_relay=1),
         P.ConfigAck(seq=3, watchdog_ms=100, feedback_period_us=10_000, pwm_hz=20_000, drive_cpr=2048,
@@ -60,7 +61,7 @@ def examples() -> list:
         P.Command(seq=7, drive_duty=0, steer_duty=0, flags=int(P.CommandFlags.RESET)),
         P.Feedback(seq=0xFFFF, mcu_time_us=0xFFFFFFFF, drive_count=-0x80000000, steer_count=0x7FFFFFFF,
                    last_cmd_seq=0xFFFF, battery_mv=0xFFFF, steer_sensor=0, status=0xFFFF,
-                   faults=int(P.Faults.WATCHDOG | P.Faults.RX_FRAME)),
+                   faults=int(P.Faults.WATCHDOG | P.Faults.RX_FRAME), rx_errors=0xFFFF, rx_overruns=0),
         P.TelemetryState(seq=1, sample=0xFFFFFFFF, t_ms=0, x=f32(3.4e38), y=f32(-1e-30),
                          theta=float("inf"), v=float("-inf"), omega=0.0, delta=-0.0, x_r=f32(1e-45),
                          y_r=1.0, v_r=-2.0, omega_r=0.5),

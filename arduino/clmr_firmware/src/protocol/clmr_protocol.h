@@ -19,7 +19,7 @@
 namespace clmr {
 namespace proto {
 
-static const uint8_t PROTOCOL_VERSION = 2;
+static const uint8_t PROTOCOL_VERSION = 3;
 static const int16_t DUTY_FULL_SCALE = 10000;  // Command duties: +-DUTY_FULL_SCALE = +-100 % PWM
 static const uint8_t MAX_FRAME_BYTES = 64;    // whole frame on the wire, delimiter included
 static const uint8_t MAX_PART_BYTES = 64 - 1;  // COBS bytes + trailer, before the delimiter
@@ -213,6 +213,7 @@ static const uint32_t TELEMETRY_RELAY = 0x4;
 static const uint32_t PING_PONG = 0x8;
 static const uint32_t ESTOP_INPUT = 0x10;
 static const uint32_t BRAKE = 0x20;
+static const uint32_t RESET_BUTTON = 0x40;
 }  // namespace Capabilities
 
 /** Command.flags: what the host asks of the motor stage. */
@@ -235,6 +236,8 @@ static const uint16_t TELEMETRY_RELAY = 0x40;
 static const uint16_t LOW_BATTERY = 0x80;
 static const uint16_t STEER_SENSOR = 0x100;
 static const uint16_t FAULT = 0x200;
+static const uint16_t ESTOP_INPUT = 0x400;
+static const uint16_t RESET_READY = 0x800;
 }  // namespace Status
 
 /** Feedback.faults: latched fault bits, cleared by a Hello or by re-arming (ENABLE rising edge). */
@@ -292,6 +295,10 @@ static const uint8_t BATTERY_SENSE = 0xD;
 static const uint8_t AWAITING_ARM = 0xE;
 static const uint8_t NO_REFERENCE = 0xF;
 static const uint8_t OPERATOR = 0x10;
+static const uint8_t COMMAND_LAG = 0x11;
+static const uint8_t LINK_FAULTS = 0x12;
+static const uint8_t OUTAGE = 0x13;
+static const uint8_t RESET = 0x14;
 }  // namespace StopReason
 
 /** Fault.code: which fault happened; the value is the bit index in :class:`Faults`. */
@@ -329,7 +336,22 @@ static const uint16_t ARMED = 0x4;
 static const uint16_t DISARMED = 0x5;
 static const uint16_t RX_ERRORS = 0x6;
 static const uint16_t FREE_RAM = 0x7;
+static const uint16_t RESET = 0x8;
+static const uint16_t RESET_REFUSED = 0x9;
 }  // namespace LogCode
+
+/** Log.arg of LogCode.RESET: what asked for the reset that cleared the e-stop latch. */
+namespace ResetSource {
+static const int32_t HOST = 0x1;
+static const int32_t BUTTON = 0x2;
+}  // namespace ResetSource
+
+/** Log.arg of LogCode.RESET_REFUSED: why a reset request left the e-stop latched. */
+namespace ResetRefusal {
+static const int32_t INPUT_OPEN = 0x1;
+static const int32_t NOT_SETTLED = 0x2;
+static const int32_t WITH_ESTOP = 0x3;
+}  // namespace ResetRefusal
 
 /** 0x01 Hello (both): Handshake. The host sends it; the device answers with its own. Its id and layout are frozen across protocol versions, so an incompatible peer can always be told apart and refused. */
 struct Hello {
@@ -396,7 +418,7 @@ inline bool valid(const Command& m) {
 /** 0x03 Feedback (mcu->host): State of the Mega, sent every feedback period. */
 struct Feedback {
   static const uint8_t TYPE = 0x03;
-  static const uint8_t PAYLOAD_BYTES = 22;
+  static const uint8_t PAYLOAD_BYTES = 26;
   uint16_t seq;  // header sequence number
   uint32_t mcu_time_us;  // MCU clock (micros(), wraps every 71.6 min); [us]
   int32_t drive_count;  // drive encoder, quadrature counts since reset; [count]
@@ -406,6 +428,8 @@ struct Feedback {
   uint16_t steer_sensor;  // raw ADC of a steering potentiometer; 0xFFFF = none
   uint16_t status;  // Status bits
   uint16_t faults;  // Faults bits (latched)
+  uint16_t rx_errors;  // frames rejected by the Mega's decoder since boot: every reject counter of section 2 summed (wraps at 2^16)
+  uint16_t rx_overruns;  // receive overrun events since boot: bytes lost before the decoder (wraps at 2^16)
 };
 inline void pack(const Feedback& m, uint8_t* p) {
   detail::put_u32(p + 0, m.mcu_time_us);
@@ -416,6 +440,8 @@ inline void pack(const Feedback& m, uint8_t* p) {
   detail::put_u16(p + 16, m.steer_sensor);
   detail::put_u16(p + 18, m.status);
   detail::put_u16(p + 20, m.faults);
+  detail::put_u16(p + 22, m.rx_errors);
+  detail::put_u16(p + 24, m.rx_overruns);
 }
 inline void unpack(const uint8_t* p, Feedback& m) {
   m.mcu_time_us = detail::get_u32(p + 0);
@@ -426,6 +452,8 @@ inline void unpack(const uint8_t* p, Feedback& m) {
   m.steer_sensor = detail::get_u16(p + 16);
   m.status = detail::get_u16(p + 18);
   m.faults = detail::get_u16(p + 20);
+  m.rx_errors = detail::get_u16(p + 22);
+  m.rx_overruns = detail::get_u16(p + 24);
 }
 /** Field ranges of the table (false: the decoder counts bad_value, encode() refuses). */
 inline bool valid(const Feedback& m) {
@@ -765,7 +793,7 @@ namespace detail {
 /** (bytes before the 0x00, type id) of every message, shortest first: the frames that may end at a
  *  delimiter after a rejected frame (in flash on the AVR). */
 inline const uint8_t* frame_kinds() {
-  static const uint8_t kinds[11][2] CLMR_PROTO_PROGMEM = {{12, 8}, {13, 2}, {15, 11}, {16, 9}, {18, 10}, {20, 1}, {23, 4}, {24, 5}, {30, 3}, {56, 6}, {62, 7}};
+  static const uint8_t kinds[11][2] CLMR_PROTO_PROGMEM = {{12, 8}, {13, 2}, {15, 11}, {16, 9}, {18, 10}, {20, 1}, {23, 4}, {24, 5}, {34, 3}, {56, 6}, {62, 7}};
   return &kinds[0][0];
 }
 inline uint8_t rom_u8(const uint8_t* p) {
