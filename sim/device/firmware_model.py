@@ -32,12 +32,25 @@ plant. The semantics (protocol/PROTOCOL.md, protocol/flags.py):
   ignored and latches ``Faults.BAD_COMMAND``; it does not feed the watchdog. A feedback period
   missed entirely (the device loop preempted) is skipped and latches ``Faults.LOOP_OVERRUN``, as
   the firmware does.
-* **E-stop latch** (PROTOCOL.md 6): set by ESTOP or by the hardware input opening (also when it
-  is open at boot), with ``Faults.ESTOP_INPUT`` for the input. Releasing the input, Commands
-  without ESTOP and a Hello never clear it. Only a Command with ``RESET`` and without ESTOP,
-  while the input is released, clears it; a RESET with the input pressed is ignored. RESET never
-  arms: a Command with RESET is not an arming edge and RESET | ENABLE counts as ENABLE held, so
-  the motors move again only after a Command without ENABLE, then ENABLE.
+* **E-stop latch** (PROTOCOL.md 6; IEC 60204-1 10.7.3, ISO 13850 4.1.3): set by ESTOP or by the
+  hardware input opening (also when it is open at boot), with ``Faults.ESTOP_INPUT`` for the
+  input. Releasing the input, Commands without ESTOP and a Hello never clear it. It survives an
+  MCU restart (:attr:`FirmwareModel.eeprom_latch`, the firmware's EEPROM byte: the device carries
+  it across ``reboot``, reset-on-open and a vanish with reboot; :meth:`FirmwareModel.boot` reads it).
+* **Reset requests**: a RESET rising edge (an accepted Command with RESET whose previous accepted
+  Command, since boot or the last compatible Hello, had RESET clear: a held RESET does nothing
+  more) or a press of the reset button (:meth:`FirmwareModel.set_reset_button`, debounced
+  ``kResetButtonDebounceMs`` as the firmware polls it). While latched, one clears the latch only
+  if the input is released now and has been released continuously for ``kResetClosedMs``
+  (fw_config.h), and (RESET) the same Command has ESTOP clear: ``Log(INFO, RESET, ResetSource)``;
+  otherwise ``Log(WARNING, RESET_REFUSED, ResetRefusal)``. A RESET edge with ESTOP is always
+  refused (WITH_ESTOP); a request while not latched does nothing. RESET never arms: a Command
+  with RESET is not an arming edge and RESET | ENABLE counts as ENABLE held, so the motors move
+  again only after a Command without ENABLE, then ENABLE. ``Status.ESTOP_INPUT`` is the input
+  now, ``Status.RESET_READY`` latched with the input settled (as of the last :meth:`poll_inputs`).
+* **Receive counters**: ``Feedback.rx_errors`` counts the frames the device's decoder rejected
+  (:meth:`FirmwareModel.on_rx_errors`), ``rx_overruns`` the host bytes lost before it
+  (:meth:`FirmwareModel.on_rx_overruns`, latching ``Faults.RX_OVERRUN``), both u16 since boot.
 * **Encoders**: invalid quadrature transitions (both channels changing at once) counted since the
   last Feedback latch ``Faults.DRIVE_ENCODER`` / ``STEER_ENCODER``, detail = how many, at the
   Feedback. **Relay**: a telemetry frame that does not fit Serial1's ring is dropped and latches
@@ -71,6 +84,8 @@ from protocol import (
     LogLevel,
     Ping,
     Pong,
+    ResetRefusal,
+    ResetSource,
     Status,
     TelemetryControl,
     TelemetryState,
@@ -78,7 +93,16 @@ from protocol import (
 from protocol.messages import DUTY_FULL_SCALE
 
 from .device_config import FirmwareParams
-from .fw_headers import BATTERY_ABSENT_MV, F_CPU_HZ, FEEDBACK_PERIOD_US, PWM_HZ, WATCHDOG_MS
+from .fw_headers import (
+    BATTERY_ABSENT_MV,
+    F_CPU_HZ,
+    FEEDBACK_PERIOD_US,
+    PWM_HZ,
+    RESET_BUTTON_DEBOUNCE_MS,
+    RESET_BUTTON_FITTED,
+    RESET_CLOSED_MS,
+    WATCHDOG_MS,
+)
 
 DUTY_FULL = DUTY_FULL_SCALE  # Command duty units: +-DUTY_FULL = +-100 % (duty.h's kDutyFull is the same)
 BOOT_CONFIG = Config()  # the firmware's defaults at reset: the message table's defaults
@@ -186,6 +210,15 @@ class FirmwareModel:
     enc_errors_seen: tuple[int, int] = (0, 0)  # the encoders' error counts at the last feedback
     boot_t: float = 0.0  # device time of the last reset (micros() restarts there)
     tripped_t: float = -1.0  # device time of the last watchdog trip
+    eeprom_latch: bool = False  # the e-stop latch's EEPROM byte: survives a restart (boot reads it)
+    prev_reset: bool = False  # the previous accepted Command had RESET (edge detection)
+    closed_since_t: float = 0.0  # the e-stop input was last released (or boot)
+    input_settled: bool = False  # released for the reset settle time (as of the last poll_inputs)
+    reset_button: bool = False  # the reset button's level (pressed), as last set
+    button_pressed: bool = False  # its debounced state
+    button_since_t: float = 0.0  # its level last changed
+    rx_rejected: int = 0  # frames the decoder rejected since boot
+    rx_overruns: int = 0  # host bytes lost before the decoder since boot
     counters: FirmwareCounters = field(default_factory=FirmwareCounters)
 
     # -- time -------------------------------------------------------------------------------------
@@ -193,6 +226,11 @@ class FirmwareModel:
     def mcu_time_us(self, t: float) -> int:
         """``micros()``: 32-bit microseconds since boot."""
         return int((t - self.boot_t) * 1e6 * self.clock_scale) & 0xFFFFFFFF
+
+    def _elapsed_us(self, since: float, t: float) -> int:
+        """Microseconds on the MCU clock from ``since`` to ``t``, rounded (the firmware's integer
+        differences of micros() readings; a float difference may fall a hair short)."""
+        return round((t - since) * 1e6 * self.clock_scale)
 
     @property
     def feedback_period_s(self) -> float:
@@ -208,19 +246,24 @@ class FirmwareModel:
         self.boot_t = self.last_cmd_t = t
         self.enc_errors_seen = (0, 0)
         self.next_feedback_t = t + self.feedback_period_s
+        self.estop = self.eeprom_latch  # the latch as it was before the restart
+        self.closed_since_t = self.button_since_t = t  # a released input counts from boot on
+        self.input_settled = False
         out: list[Any] = [Log(level=LogLevel.INFO, code=LogCode.BOOT, arg=0)]
         if self.params.boot_hello:
             out.insert(0, self.hello())
         if estop_input is not None:
             self.estop_input = estop_input
         if self.estop_input:  # the loop is open at boot: latched from the start
-            self.estop = True
+            self._set_latch(True)
             out += self._fault(FaultCode.ESTOP_INPUT, t)
         return out
 
     def hello(self) -> Hello:
         caps = (Capabilities.BATTERY_SENSE | Capabilities.TELEMETRY_RELAY | Capabilities.PING_PONG
                 | Capabilities.ESTOP_INPUT | Capabilities.BRAKE)
+        if RESET_BUTTON_FITTED:
+            caps |= Capabilities.RESET_BUTTON
         if self.steer_sensor_fitted:
             caps |= Capabilities.STEER_SENSOR
         p = self.params
@@ -251,7 +294,9 @@ class FirmwareModel:
                         (bool(self.config.telemetry_relay), Status.TELEMETRY_RELAY),
                         (self.low_battery, Status.LOW_BATTERY),
                         (self.steer_sensor_fitted, Status.STEER_SENSOR),
-                        (bool(self.faults), Status.FAULT)):
+                        (bool(self.faults), Status.FAULT),
+                        (self.estop_input, Status.ESTOP_INPUT),
+                        (self.estop and not self.estop_input and self.input_settled, Status.RESET_READY)):
             if on:
                 s |= bit
         return int(s)
@@ -273,7 +318,14 @@ class FirmwareModel:
 
     def on_rx_errors(self, count: int, t: float) -> list:
         """``count`` frames were rejected by the decoder since the last call."""
+        self.rx_rejected += max(0, count)
         return self._fault(FaultCode.RX_FRAME, t, count) if count > 0 else []
+
+    def on_rx_overruns(self, count: int, t: float) -> list:
+        """``count`` host bytes were lost before the decoder (the receive ring was full) since the
+        last call: RX_OVERRUN, detail = how many (u16), as the firmware's poll."""
+        self.rx_overruns += max(0, count)
+        return self._fault(FaultCode.RX_OVERRUN, t, count & 0xFFFF) if count > 0 else []
 
     def on_message(self, msg: Any, t: float) -> list:
         """A valid decoded message at time ``t``; returns what to send to the host."""
@@ -307,6 +359,7 @@ class FirmwareModel:
         self.host_seen = True
         self.faults = 0
         self.prev_enable = False  # a new session: its first ENABLE is an arming edge
+        self.prev_reset = False  # and its first RESET a reset edge
         self.have_cmd_seq = False  # and its command numbering starts afresh
         return [self.hello(), Log(level=LogLevel.INFO, code=LogCode.HELLO, arg=msg.protocol_version)]
 
@@ -324,13 +377,17 @@ class FirmwareModel:
         flags = CommandFlags(cmd.flags)
         enable = bool(flags & CommandFlags.ENABLE)
         reset = bool(flags & CommandFlags.RESET)
+        reset_edge = reset and not self.prev_reset  # consumed whether honoured or not
+        self.prev_reset = reset
         out: list[Any] = []
         if flags & CommandFlags.ESTOP:
-            out += self._disarm(t)
-            self.estop = True
+            out += self._latch(t)
+            if reset_edge:
+                out.append(Log(level=LogLevel.WARNING, code=LogCode.RESET_REFUSED,
+                               arg=int(ResetRefusal.WITH_ESTOP)))
         else:
-            if reset and not self.estop_input:
-                self.estop = False  # only RESET clears the latch, with the input released
+            if reset_edge and self.estop:
+                out += self._reset_request(ResetSource.HOST, t)
             if not enable:
                 out += self._disarm(t)
             elif not reset and not self.armed and not self.prev_enable:  # RESET is never an arming edge
@@ -392,13 +449,71 @@ class FirmwareModel:
 
     def set_estop_input(self, pressed: bool, t: float) -> list:
         """The hardware e-stop input: pressing it latches the e-stop (outputs off at once); releasing
-        it does not clear the latch (a Command with RESET does)."""
+        it does not clear the latch (a reset request does, once it has stayed released for the
+        reset settle time)."""
         out: list[Any] = []
-        if pressed and not self.estop_input:
-            self.estop = True
-            out = [*self._disarm(t), *self._fault(FaultCode.ESTOP_INPUT, t)]
+        if pressed:
+            if not self.estop_input:
+                out = [*self._latch(t), *self._fault(FaultCode.ESTOP_INPUT, t)]
+            self.input_settled = False
+        elif self.estop_input:
+            self.closed_since_t = t  # the settle time starts
         self.estop_input = pressed
         return out
+
+    def set_reset_button(self, pressed: bool, t: float) -> list:
+        """The reset push-button's level at ``t`` (as the firmware's poll sees it): a press counts
+        once it has been held ``RESET_BUTTON_DEBOUNCE_MS`` (:meth:`poll_inputs`)."""
+        if pressed != self.reset_button:
+            self.reset_button = pressed
+            self.button_since_t = t
+        return []
+
+    def poll_inputs(self, t: float) -> list:
+        """The firmware's poll of its inputs at ``t``: the reset settle time, the button's debounce
+        (a press is a reset request)."""
+        out: list[Any] = []
+        if not self.estop_input and self._elapsed_us(self.closed_since_t, t) >= RESET_CLOSED_MS * 1000:
+            self.input_settled = True
+        if (RESET_BUTTON_FITTED and self.reset_button != self.button_pressed
+                and self._elapsed_us(self.button_since_t, t) >= RESET_BUTTON_DEBOUNCE_MS * 1000):
+            self.button_pressed = self.reset_button
+            if self.button_pressed and self.estop:
+                out += self._reset_request(ResetSource.BUTTON, t)
+        return out
+
+    def input_deadline(self) -> float | None:
+        """When :meth:`poll_inputs` next has work (the settle time or a debounce ends), or None."""
+        times = []
+        if not self.estop_input and not self.input_settled:
+            times.append(self.closed_since_t + RESET_CLOSED_MS * 1e-3 / self.clock_scale)
+        if RESET_BUTTON_FITTED and self.reset_button != self.button_pressed:
+            times.append(self.button_since_t + RESET_BUTTON_DEBOUNCE_MS * 1e-3 / self.clock_scale)
+        return min(times) if times else None
+
+    def _reset_request(self, source: ResetSource, t: float) -> list:
+        """A reset request while latched: cleared if the input is released and settled, else refused."""
+        if self.estop_input:
+            refusal: ResetRefusal | None = ResetRefusal.INPUT_OPEN
+        elif not self.input_settled and self._elapsed_us(self.closed_since_t, t) < RESET_CLOSED_MS * 1000:
+            refusal = ResetRefusal.NOT_SETTLED
+        else:
+            refusal = None
+        if refusal is not None:
+            return [Log(level=LogLevel.WARNING, code=LogCode.RESET_REFUSED, arg=int(refusal))]
+        self._set_latch(False)
+        return [Log(level=LogLevel.INFO, code=LogCode.RESET, arg=int(source))]
+
+    def _latch(self, t: float) -> list:
+        """Latch the e-stop: disarmed (its Log shows ESTOP, as the firmware's), outputs off, the
+        EEPROM byte set."""
+        self.estop = True
+        out = self._disarm(t)
+        self._set_latch(True)
+        return out
+
+    def _set_latch(self, latched: bool) -> None:
+        self.estop = self.eeprom_latch = latched
 
     def battery(self, volts: float, t: float) -> list:
         """Battery thresholds: LOW_BATTERY status, UNDERVOLTAGE fault (disarmed, coasting even under
@@ -441,5 +556,6 @@ class FirmwareModel:
         self.counters.feedbacks += 1
         fb = Feedback(mcu_time_us=self.mcu_time_us(t), drive_count=s.drive_count, steer_count=s.steer_count,
                       last_cmd_seq=self.last_cmd_seq, battery_mv=max(0, min(0xFFFF, s.battery_mv)),
-                      steer_sensor=s.steer_sensor, status=self.status, faults=self.faults & 0xFFFF)
+                      steer_sensor=s.steer_sensor, status=self.status, faults=self.faults & 0xFFFF,
+                      rx_errors=self.rx_rejected & 0xFFFF, rx_overruns=self.rx_overruns & 0xFFFF)
         return [*out, fb]

@@ -147,6 +147,12 @@ ADC_REF_MV = _FW["CLMR_ADC_REF_MV"]
 ADC_COUNTS = _FW["CLMR_ADC_COUNTS"]
 BATTERY_ADC_STEP_MV = ADC_REF_MV * _FW["CLMR_BATTERY_DIVIDER_X10"] / (ADC_COUNTS * 10)
 FIRMWARE_DUTY_FULL = _FW["kDutyFull"]  # duty.h: the protocol's DUTY_FULL_SCALE (a test checks it)
+# E-stop reset (fw_config.h): the input closed this long before a reset request clears the latch;
+# the reset button's debounce; whether the board has the button (pins.h)
+RESET_CLOSED_MS = _FW["kResetClosedMs"]
+RESET_BUTTON_DEBOUNCE_MS = _FW["kResetButtonDebounceMs"]
+RESET_BUTTON_FITTED = bool(_FW["CLMR_HAS_RESET_BUTTON"])
+MCU_RX_RING_BYTES = _FW["kRingBytes"] - 1  # the USART0 receive ring (uart.h), one slot stays free
 
 
 def pin_map() -> dict[str, int]:

@@ -16,13 +16,19 @@ from protocol import (
     Faults,
     Feedback,
     Hello,
+    Log,
+    LogCode,
+    LogLevel,
     Ping,
     Pong,
+    ResetRefusal,
+    ResetSource,
     Status,
     TelemetryState,
 )
 from sim.device.device_config import FirmwareParams
 from sim.device.firmware_model import FirmwareModel, Sensors, clamp_config, pwm_quantise
+from sim.device.fw_headers import RESET_BUTTON_DEBOUNCE_MS, RESET_CLOSED_MS
 
 EN = int(CommandFlags.ENABLE)
 
@@ -141,23 +147,24 @@ def test_estop_latches_until_a_reset_then_an_enable_edge():
     fw.on_message(Command(seq=5, flags=0), 0.05)
     fw.on_message(Command(seq=6, flags=EN), 0.06)
     assert fw.estop and not fw.armed, "PROTOCOL.md 6: a Command without ESTOP does not clear it"
-    fw.on_message(Command(seq=7, flags=RESET | int(CommandFlags.ESTOP)), 0.07)
-    assert fw.estop, "RESET with ESTOP set is ignored"
-    fw.on_message(Command(seq=8, flags=RESET), 0.08)
+    fw.on_message(Command(seq=7, flags=RESET | int(CommandFlags.ESTOP)), 0.17)
+    assert fw.estop, "RESET with ESTOP set is refused"
+    fw.on_message(Command(seq=8, flags=0), 0.18)
+    fw.on_message(Command(seq=9, flags=RESET), 0.19)
     assert not fw.estop and not fw.armed and fw.outputs.coast, "RESET clears, never arms"
-    fw.on_message(Command(seq=9, flags=EN, drive_duty=4000), 0.09)
+    fw.on_message(Command(seq=10, flags=EN, drive_duty=4000), 0.20)
     assert fw.armed and fw.outputs.drive_duty == pytest.approx(0.4)
 
 
 def test_reset_is_never_an_arming_edge():
     fw = armed_fw()
     fw.on_message(Command(seq=3, flags=int(CommandFlags.ESTOP)), 0.03)
-    fw.on_message(Command(seq=4, flags=RESET | EN, drive_duty=4000), 0.04)
+    fw.on_message(Command(seq=4, flags=RESET | EN, drive_duty=4000), 0.14)
     assert not fw.estop and not fw.armed and fw.outputs.coast
-    fw.on_message(Command(seq=5, flags=EN, drive_duty=4000), 0.05)
+    fw.on_message(Command(seq=5, flags=EN, drive_duty=4000), 0.15)
     assert not fw.armed, "RESET | ENABLE counts as ENABLE held: no edge"
-    fw.on_message(Command(seq=6, flags=0), 0.06)
-    fw.on_message(Command(seq=7, flags=EN, drive_duty=4000), 0.07)
+    fw.on_message(Command(seq=6, flags=0), 0.16)
+    fw.on_message(Command(seq=7, flags=EN, drive_duty=4000), 0.17)
     assert fw.armed
 
 
@@ -314,8 +321,9 @@ def test_hardware_estop_input_latches_until_a_reset_with_the_input_released():
     fw.on_message(Command(seq=4, flags=0), 0.06)
     fw.on_message(Command(seq=5, flags=EN), 0.07)
     assert fw.estop and not fw.armed, "releasing the input is not a reset"
-    fw.on_message(Command(seq=6, flags=RESET), 0.08)
-    fw.on_message(Command(seq=7, flags=EN), 0.09)
+    fw.on_message(Command(seq=6, flags=0), 0.15)
+    fw.on_message(Command(seq=7, flags=RESET), 0.16)
+    fw.on_message(Command(seq=8, flags=EN), 0.17)
     assert not fw.estop and fw.armed
 
 
@@ -336,8 +344,9 @@ def test_released_estop_never_drives_for_5_s_of_arming_attempts_without_a_reset(
             assert fw.feedback(t, Sensors())[-1].status & Status.ESTOP
         assert not fw.armed and fw.outputs.coast and fw.outputs.drive_duty == 0.0, t
     assert fw.counters.arms == 1 and fw.counters.commands > 900
-    fw.on_message(Command(seq=seq, flags=RESET), t + 0.01)
-    fw.on_message(Command(seq=seq + 1, flags=EN, drive_duty=6000), t + 0.02)
+    fw.on_message(Command(seq=seq, flags=0), t + 0.005)
+    fw.on_message(Command(seq=seq + 1, flags=RESET), t + 0.01)
+    fw.on_message(Command(seq=seq + 2, flags=EN, drive_duty=6000), t + 0.02)
     assert fw.armed and fw.outputs.drive_duty == pytest.approx(0.6)
 
 
@@ -347,3 +356,125 @@ def test_brake_status_follows_the_applied_brake():
     assert fw.outputs.brake and fw.status & Status.BRAKE
     fw.on_message(Command(seq=4, flags=EN | int(CommandFlags.ESTOP)), 0.04)
     assert not fw.outputs.brake and not fw.status & Status.BRAKE and fw.outputs.coast
+
+
+# -- e-stop reset (PROTOCOL.md 6): edges, the settle time, the button, the EEPROM latch ------------
+
+SETTLE_S = RESET_CLOSED_MS * 1e-3
+DEBOUNCE_S = RESET_BUTTON_DEBOUNCE_MS * 1e-3
+
+
+def resets(msgs: list) -> list[tuple[int, int, int]]:
+    """(level, code, arg) of the reset Logs."""
+    codes = (LogCode.RESET, LogCode.RESET_REFUSED)
+    return [(m.level, m.code, m.arg) for m in of(msgs, Log) if m.code in codes]
+
+
+HONOURED = [(LogLevel.INFO, LogCode.RESET, ResetSource.HOST)]
+
+
+def refused(why: ResetRefusal) -> list:
+    return [(LogLevel.WARNING, LogCode.RESET_REFUSED, why)]
+
+
+def latched_after_closing(t_close: float) -> FirmwareModel:
+    """Latched by the input, opened at 0.2 s and closed at ``t_close`` (polled every ms up to it)."""
+    fw = fresh()
+    fw.poll_inputs(0.2)
+    fw.set_estop_input(True, 0.2)
+    fw.set_estop_input(False, t_close)
+    fw.poll_inputs(t_close)
+    return fw
+
+
+@pytest.mark.parametrize("after_ms", [0, 5, 10, 20, 50, 99, 100, 101, 250])
+def test_reset_edge_needs_the_input_closed_for_the_settle_time(after_ms):
+    fw = latched_after_closing(0.3)
+    t = 0.3 + after_ms * 1e-3
+    fw.poll_inputs(t)
+    assert bool(fw.status & Status.RESET_READY) == (after_ms >= RESET_CLOSED_MS)
+    fw.on_message(Command(seq=1, flags=0), t)
+    out = fw.on_message(Command(seq=2, flags=RESET), t)
+    if after_ms < RESET_CLOSED_MS:
+        assert fw.estop and resets(out) == refused(ResetRefusal.NOT_SETTLED)
+    else:
+        assert not fw.estop and resets(out) == HONOURED and not fw.status & Status.RESET_READY
+
+
+def test_reset_only_on_a_rising_edge_held_reset_does_nothing():
+    fw = latched_after_closing(0.3)
+    out = fw.on_message(Command(seq=1, flags=RESET), 0.35)  # an edge (the first Command): too early
+    assert resets(out) == refused(ResetRefusal.NOT_SETTLED)
+    for i, t in enumerate((0.5, 0.6, 1.0)):  # held across the settle time: nothing, not even a log
+        fw.poll_inputs(t)
+        assert not resets(fw.on_message(Command(seq=2 + i, flags=RESET), t)) and fw.estop
+    fw.on_message(Command(seq=10, flags=0), 1.1)
+    assert resets(fw.on_message(Command(seq=11, flags=RESET), 1.2)) == HONOURED and not fw.estop
+    out = fw.on_message(Command(seq=12, flags=0), 1.3) + fw.on_message(Command(seq=13, flags=RESET), 1.4)
+    assert not resets(out), "a RESET edge while not latched does nothing"
+
+
+def test_reset_refused_with_estop_or_the_input_open():
+    fw = fresh()
+    fw.on_message(Command(seq=1, flags=int(CommandFlags.ESTOP)), 0.2)
+    out = fw.on_message(Command(seq=2, flags=RESET | int(CommandFlags.ESTOP)), 0.3)
+    assert fw.estop and resets(out) == refused(ResetRefusal.WITH_ESTOP)
+    fw.set_estop_input(True, 0.4)
+    fw.on_message(Command(seq=3, flags=0), 0.5)
+    assert resets(fw.on_message(Command(seq=4, flags=RESET), 0.5)) == refused(ResetRefusal.INPUT_OPEN)
+    assert fw.status & Status.ESTOP_INPUT and not fw.status & Status.RESET_READY
+
+
+def test_a_reset_within_the_settle_time_of_boot_is_refused():
+    fw = fresh()
+    fw.on_message(Command(seq=1, flags=int(CommandFlags.ESTOP)), 0.01)
+    fw.on_message(Command(seq=2, flags=0), 0.05)
+    assert resets(fw.on_message(Command(seq=3, flags=RESET), 0.09)) == refused(ResetRefusal.NOT_SETTLED)
+
+
+def test_reset_button_debounced_one_request_per_press():
+    fw = latched_after_closing(0.3)
+    fw.set_reset_button(True, 0.5)  # a 19 ms press: nothing
+    assert not fw.poll_inputs(0.5 + DEBOUNCE_S - 0.001)
+    fw.set_reset_button(False, 0.519)
+    assert not fw.poll_inputs(0.6) and fw.estop
+    fw.set_reset_button(True, 0.7)
+    assert fw.input_deadline() == pytest.approx(0.7 + DEBOUNCE_S)
+    out = fw.poll_inputs(0.7 + DEBOUNCE_S)
+    assert not fw.estop and resets(out) == [(LogLevel.INFO, LogCode.RESET, ResetSource.BUTTON)]
+    assert not fw.armed
+    fw.on_message(Command(seq=1, flags=int(CommandFlags.ESTOP)), 0.8)  # latched again, button held
+    assert not fw.poll_inputs(1.5) and fw.estop, "a held button is one press"
+    fw.set_reset_button(False, 1.6)
+    fw.poll_inputs(1.7)
+    fw.set_estop_input(True, 1.8)
+    fw.set_reset_button(True, 1.9)
+    assert resets(fw.poll_inputs(2.0)) == refused(ResetRefusal.INPUT_OPEN)
+    fw.set_reset_button(False, 2.1)
+    fw.set_estop_input(False, 2.2)
+    fw.poll_inputs(2.2)
+    fw.set_reset_button(True, 2.23)
+    assert resets(fw.poll_inputs(2.26)) == refused(ResetRefusal.NOT_SETTLED)
+
+
+def test_estop_latch_survives_a_restart_in_the_eeprom_byte():
+    fw = fresh()
+    assert not fw.eeprom_latch and not fw.estop  # freshly flashed: erased, clear
+    fw.on_message(Command(seq=1, flags=int(CommandFlags.ESTOP)), 0.2)
+    assert fw.eeprom_latch
+    again = FirmwareModel(FirmwareParams(), eeprom_latch=fw.eeprom_latch)
+    again.boot(5.0)
+    assert again.estop and again.status & Status.ESTOP
+    again.poll_inputs(5.2)
+    again.on_message(Command(seq=1, flags=RESET), 5.2)
+    assert not again.estop and not again.eeprom_latch
+
+
+def test_feedback_carries_the_rx_counters():
+    fw = fresh()
+    fw.on_rx_errors(3, 0.01)
+    fw.on_rx_errors(2, 0.02)
+    out = fw.on_rx_overruns(0xFFFF, 0.03) + fw.on_rx_overruns(3, 0.04)
+    assert [f.code for f in of(out, Fault)] == [FaultCode.RX_OVERRUN]  # latched: one Fault
+    fb = of(fw.feedback(0.05, Sensors()), Feedback)[0]
+    assert fb.rx_errors == 5 and fb.rx_overruns == 2  # u16, wrapped

@@ -1,9 +1,11 @@
 """The SIL device's firmware model against the firmware itself: the same random sessions through
 both (`sim.device.firmware_model.FirmwareModel` and the C++ state machine on the host shim, run by
 `firmware_tests --script`) give the same arming, status, latched faults, echoed command seq,
-bridge outputs (enable, PWM ticks, direction) and Fault messages (code, detail) after every event:
-host frames (telemetry to relay too), e-stop input changes, battery steps (the latched e-stop and
-RESET, undervoltage under BRAKE), Serial1's ring filling up (RELAY_OVERFLOW) and encoders counting
+bridge outputs (enable, PWM ticks, direction), Fault messages (code, detail) and the e-stop reset
+Logs (RESET, RESET_REFUSED with their source or refusal) after every event: host frames (telemetry
+to relay too), e-stop input changes, reset button presses (debounced, under the settle rule),
+MCU restarts (the latch kept in EEPROM), battery steps (the latched e-stop and RESET edges,
+undervoltage under BRAKE), Serial1's ring filling up (RELAY_OVERFLOW) and encoders counting
 impossible transitions (DRIVE_ENCODER / STEER_ENCODER at the next Feedback)."""
 
 from __future__ import annotations
@@ -41,6 +43,18 @@ class EstopInput:
 
 
 @dataclasses.dataclass(frozen=True)
+class ResetButton:
+    """The reset button is pressed (True) or released, seen at a loop poll."""
+
+    pressed: bool
+
+
+@dataclasses.dataclass(frozen=True)
+class Restart:
+    """The MCU restarts (watchdog, DTR, power): a new firmware on the same board, seen at a poll."""
+
+
+@dataclasses.dataclass(frozen=True)
 class Battery:
     """The battery sense steps to ``mv``, held until the firmware's filter has settled."""
 
@@ -64,6 +78,7 @@ class Board:
     relay_room: int = 1 << 20
     relay_dropped: int = 0
     enc_errors: tuple[int, int] = (0, 0)
+    battery_mv: int = 12000
 
 
 def _command(rng: random.Random, flags: F | None = None) -> P.Command:
@@ -124,6 +139,24 @@ def session(seed: int, events: int = 500) -> list[tuple[int, object]]:
         if (r < 0.03) if not estop_open else (r < 0.15):  # pressed now and then, for a few events
             estop_open = not estop_open
             out.append((t * POLL_US, EstopInput(estop_open)))
+            if not estop_open and extra.random() < 0.5:  # a reset soon after the closing: refused
+                gap = extra.choice([0, 10, 20, 40, 100, 199, 200, 201, 400])  # polls (200: 100 ms)
+                flags = extra.choice([F.RESET, F.RESET, F.RESET | F.ESTOP, F.RESET | F.ENABLE])
+                out.append(((t + gap) * POLL_US + EVENT_OFFSET_US, dataclasses.replace(
+                    _command(extra, F(0)), seq=seq)))
+                out.append(((t + gap + 1) * POLL_US + EVENT_OFFSET_US, dataclasses.replace(
+                    _command(extra, flags), seq=(seq + 1) & 0xFFFF)))
+                last_cmd, seq, t = (seq + 1) & 0xFFFF, (seq + 2) & 0xFFFF, t + gap + 1
+        elif extra.random() < 0.04:  # the reset button: a press of 5..150 ms (debounce: 20 ms)
+            hold = extra.choice([10, 39, 40, 41, 100, 300])  # polls
+            out.append((t * POLL_US, ResetButton(True)))
+            if extra.random() < 0.3:  # a bounce
+                out.append(((t + 3) * POLL_US, ResetButton(False)))
+                out.append(((t + 5) * POLL_US, ResetButton(True)))
+            out.append(((t + hold) * POLL_US, ResetButton(False)))
+            t += hold
+        elif extra.random() < 0.01:
+            out.append((t * POLL_US, Restart()))
         elif r < 0.06:
             if rng.random() < 0.4:  # a good battery, brake in force (e-stop reset), then the battery sags
                 out.append((t * POLL_US, Battery(12000)))
@@ -165,6 +198,10 @@ def event_lines(t: int, event: object) -> list[str]:
     """The firmware's stdin for one event at ``t`` (after the polls up to it)."""
     if isinstance(event, EstopInput):
         return [f"e {int(event.open)}", f"p {t}"]
+    if isinstance(event, ResetButton):
+        return [f"k {int(event.pressed)}", f"p {t}"]
+    if isinstance(event, Restart):
+        return [f"x {t}", f"p {t}"]
     if isinstance(event, Battery):
         return [f"v {event.mv}", *[f"p {t}"] * SETTLE_POLLS]
     if isinstance(event, BoardChange):
@@ -184,13 +221,27 @@ def firmware_script(events: list[tuple[int, object]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def restarted(fw: FirmwareModel, board: Board, t: float) -> tuple[FirmwareModel, list]:
+    """The MCU restarts at ``t``, as the SIL device's reboot: a new model with the old one's EEPROM
+    latch and input levels, booted, then the poll the firmware's script runs at once."""
+    new = FirmwareModel(FirmwareParams(), eeprom_latch=fw.eeprom_latch, reset_button=fw.reset_button,
+                        counters=fw.counters)
+    out = new.boot(t, estop_input=fw.estop_input)
+    board.relay_room, board.relay_dropped, board.enc_errors = 1 << 20, 0, (0, 0)  # a fresh board
+    out += new.poll_inputs(t) + new.battery(board.battery_mv * 1e-3, t)
+    return new, out
+
+
 def apply_event(fw: FirmwareModel, board: Board, t_us: int, event: object) -> list:
     """The event through the model (Serial1's ring and the encoders kept in ``board``, as the
     SIL device's server and plant do); returns what it sends."""
     t = t_us * 1e-6
     if isinstance(event, EstopInput):
-        return fw.set_estop_input(event.open, t)
+        return fw.set_estop_input(event.open, t) + fw.poll_inputs(t)
+    if isinstance(event, ResetButton):
+        return fw.set_reset_button(event.pressed, t) + fw.poll_inputs(t)
     if isinstance(event, Battery):
+        board.battery_mv = event.mv
         return fw.battery(event.mv * 1e-3, t)
     if isinstance(event, BoardChange):
         board.relay_room = board.relay_room if event.relay_room is None else event.relay_room
@@ -208,9 +259,9 @@ def apply_event(fw: FirmwareModel, board: Board, t_us: int, event: object) -> li
 
 
 def poll(fw: FirmwareModel, board: Board, t_us: int) -> list:
-    """One loop poll of the model at ``t_us``: the watchdog, then a Feedback if due."""
+    """One loop poll of the model at ``t_us``: the inputs, the watchdog, then a Feedback if due."""
     t = t_us * 1e-6
-    out = fw.check_watchdog(t)
+    out = fw.poll_inputs(t) + fw.check_watchdog(t)
     if fw.feedback_due(t + FEEDBACK_EPS_S):
         errors = Sensors(drive_errors=board.enc_errors[0], steer_errors=board.enc_errors[1])
         out += fw.feedback(t + FEEDBACK_EPS_S, errors)
@@ -219,9 +270,12 @@ def poll(fw: FirmwareModel, board: Board, t_us: int) -> list:
 
 def fault_words(msgs: list) -> list[str]:
     """Fault messages as the firmware prints them, code:detail (an undervoltage's detail is the
-    firmware's filtered mV at the crossing, the model's the step: compared by code only)."""
-    return [f"{m.code}:{'*' if m.code == P.FaultCode.UNDERVOLTAGE else m.detail}" for m in msgs
-            if isinstance(m, P.Fault)]
+    firmware's filtered mV at the crossing, the model's the step: compared by code only), then the
+    reset Logs as Lcode:arg."""
+    faults = [f"{m.code}:{'*' if m.code == P.FaultCode.UNDERVOLTAGE else m.detail}" for m in msgs
+              if isinstance(m, P.Fault)]
+    return faults + [f"L{m.code}:{m.arg}" for m in msgs
+                     if isinstance(m, P.Log) and m.code in (P.LogCode.RESET, P.LogCode.RESET_REFUSED)]
 
 
 @dataclasses.dataclass
@@ -233,6 +287,8 @@ class Coverage:
     faults: int = 0
     reset_cleared: int = 0  # a RESET cleared a latched e-stop
     reset_refused: int = 0  # a RESET while the loop was open left it latched
+    logs: collections.Counter = dataclasses.field(default_factory=collections.Counter)  # reset Logs
+    restarts_latched: int = 0  # an MCU restart with the latch set kept it
     sag_under_brake: int = 0  # an undervoltage while BRAKE was in force
     codes: collections.Counter = dataclasses.field(default_factory=collections.Counter)  # Fault codes sent
 
@@ -245,6 +301,8 @@ class Coverage:
             self.reset_refused += fw.estop and fw.estop_input and not event.flags & F.ESTOP
         if isinstance(event, Battery) and brake_before and fw.undervoltage:
             self.sag_under_brake += 1
+        if isinstance(event, Restart) and estop_before:
+            self.restarts_latched += fw.estop
 
 
 @pytest.fixture(scope="module")
@@ -254,8 +312,8 @@ def firmware_tests() -> str:
     return str(BUILD_DIR / "host" / "firmware_tests")
 
 
-@pytest.mark.parametrize("seed", range(12))
-def test_sil_firmware_model_matches_the_firmware(firmware_tests, seed):
+def compare(firmware_tests: str, seed: int) -> tuple[Coverage, object]:
+    """One session through both; asserts they agree after every event; returns what it covered."""
     events = session(seed)
     boot_open = seed % 4 == 3  # some sessions boot with the e-stop loop open
     r = subprocess.run([firmware_tests, "--script", *(["estop-open"] if boot_open else [])],
@@ -273,7 +331,11 @@ def test_sil_firmware_model_matches_the_firmware(firmware_tests, seed):
         before = (fw.estop, fw.outputs.brake)
         for when in ("before", "after"):
             if when == "after":
-                sent += apply_event(fw, board, t, event)
+                if isinstance(event, Restart):
+                    fw, more = restarted(fw, board, t * 1e-6)
+                    sent += more
+                else:
+                    sent += apply_event(fw, board, t, event)
             words, want = next(printed), model_state(fw)
             got, got_faults = tuple(int(w) for w in words[:10]), [
                 w if not w.startswith(f"{int(P.FaultCode.UNDERVOLTAGE)}:") else w.split(":")[0] + ":*"
@@ -283,15 +345,46 @@ def test_sil_firmware_model_matches_the_firmware(firmware_tests, seed):
             assert same and got_faults == want_faults, (
                 f"seed {seed}, {when} {event} at {t} us: firmware {got} {got_faults}, model "
                 f"{want} {want_faults} (armed status faults seq, en ticks rev x2, Fault code:detail)")
-            seen.faults += len(want_faults)
+            seen.faults += sum(1 for w in want_faults if not w.startswith("L"))
             seen.codes.update(int(m.code) for m in sent if isinstance(m, P.Fault))
+            seen.logs.update(w for w in want_faults if w.startswith("L"))
             sent = []
         seen.note(fw, before, event)
     assert next(printed, None) is None
     # the sessions reach the interesting states, so the comparison covers them
-    c = fw.counters
-    assert seen.armed and seen.brake_disarmed and seen.faults, seen
-    assert seen.reset_cleared and seen.reset_refused and seen.sag_under_brake, seen
-    assert c.watchdog_trips and c.stale_commands and c.configs and c.relayed, c
+    return seen, fw.counters
+
+
+@pytest.fixture(scope="module")
+def coverage() -> list:
+    return []
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_sil_firmware_model_matches_the_firmware(firmware_tests, coverage, seed):
+    seen, c = compare(firmware_tests, seed)
+    coverage.append((seen, c))
+    assert seen.faults and c.stale_commands and c.configs, (seen, c)
+
+
+def test_the_sessions_cover_every_reset_outcome(coverage):
+    """Over all seeds: the states the comparison must cover were reached (braking disarmed, RESET
+    clearing and refused, a sag under BRAKE, watchdog trips, relayed frames and their overflow,
+    encoder faults), every reset Log (HOST and BUTTON resets; refusals INPUT_OPEN, NOT_SETTLED,
+    WITH_ESTOP) was compared, and MCU restarts kept a latched e-stop."""
+    if len(coverage) < 12:
+        pytest.skip("needs every seed of test_sil_firmware_model_matches_the_firmware in this run")
+    seen = [s for s, _ in coverage]
+    counters = [c for _, c in coverage]
+    assert all(sum(getattr(s, k) for s in seen) for k in (
+        "armed", "brake_disarmed", "reset_cleared", "reset_refused", "sag_under_brake")), seen
+    assert all(sum(getattr(c, k) for c in counters) for k in ("watchdog_trips", "relayed")), counters
+    codes = sum((s.codes for s in seen), collections.Counter())
     K = P.FaultCode
-    assert all(seen.codes[k] for k in (K.RELAY_OVERFLOW, K.DRIVE_ENCODER, K.STEER_ENCODER)), seen.codes
+    assert all(codes[k] for k in (K.RELAY_OVERFLOW, K.DRIVE_ENCODER, K.STEER_ENCODER, K.WATCHDOG)), codes
+    logs = sum((s.logs for s in seen), collections.Counter())
+    R, X = int(P.LogCode.RESET), int(P.LogCode.RESET_REFUSED)
+    want = [f"L{R}:{int(P.ResetSource.HOST)}", f"L{R}:{int(P.ResetSource.BUTTON)}",
+            *(f"L{X}:{int(r)}" for r in P.ResetRefusal)]
+    assert all(logs[k] for k in want), logs
+    assert sum(s.restarts_latched for s in seen), "no restart with the e-stop latched"

@@ -3,6 +3,7 @@
 #include "duty.h"
 #include "fw_config.h"
 #include "hal.h"
+#include "pins.h"
 
 namespace {
 
@@ -20,6 +21,11 @@ void Firmware::begin(uint32_t now_us) {
   watchdog_.set_timeout_ms(config_.watchdog_ms);
   pwm_ = pwm_timing(hal::kCpuHz, config_.pwm_hz);
   hal::set_pwm_period(pwm_.period_ticks);
+  // the latch as it was before the reset (EEPROM): a reset never clears an e-stop
+  estop_ = hal::eeprom_read(fw::kEstopLatchEepromAddr) == fw::kEstopLatchMagic;
+  closed_since_us_ = now_us;  // a closed loop counts as closed from boot on
+  button_raw_ = hal::reset_button();  // held at boot: counts from boot on, as a press
+  button_since_us_ = now_us;
   apply_outputs();
   next_feedback_us_ = now_us + config_.feedback_period_us;
   send_hello();
@@ -76,6 +82,7 @@ void Firmware::on_hello(const proto::Hello& h, uint32_t now_us) {
   host_seen_ = true;
   faults_ = 0;
   prev_enable_ = false;     // a new session: its first ENABLE is an arming edge
+  prev_reset_ = false;      // and its first RESET a reset edge
   have_cmd_seq_ = false;    // and its command numbering starts afresh
   rx_rejected_seen_ = rejected_frames(decoder_.stats);
   send_hello();
@@ -95,13 +102,13 @@ void Firmware::on_command(const proto::Command& c, uint32_t now_us) {
   const bool estop_cmd = c.flags & proto::CommandFlags::ESTOP;
   const bool enable = c.flags & proto::CommandFlags::ENABLE;
   const bool reset = c.flags & proto::CommandFlags::RESET;
+  const bool reset_edge = reset && !prev_reset_;  // consumed whether honoured or not
+  prev_reset_ = reset;
   if (estop_cmd) {
-    estop_ = true;
-    disarm();
+    latch_estop();
+    if (reset_edge) log(proto::LogLevel::WARNING, proto::LogCode::RESET_REFUSED, proto::ResetRefusal::WITH_ESTOP);
   } else {
-    // PROTOCOL.md 6: only RESET clears the latch, and only with the loop closed (as last polled
-    // and as read now: a loop that has just opened is never reset before the poll latches it)
-    if (reset && !estop_input_ && !hal::estop_input()) estop_ = false;
+    if (reset_edge && estop_) reset_request(proto::ResetSource::HOST, now_us);
     if (!enable) {
       disarm();
     } else if (!reset && !armed_ && !prev_enable_ && !estop_ && host_seen_ && !undervoltage_ &&
@@ -158,7 +165,11 @@ void Firmware::relay() {
 // ------------------------------------------------------------------ time-driven
 
 void Firmware::poll(uint32_t now_us) {
-  if (hal::take_rx_overrun()) raise_fault(proto::FaultCode::RX_OVERRUN, 0, now_us);
+  const uint16_t overruns = hal::rx_overruns();
+  if (overruns != rx_overruns_seen_) {  // detail: host bytes lost since the last check
+    raise_fault(proto::FaultCode::RX_OVERRUN, (uint16_t)(overruns - rx_overruns_seen_), now_us);
+    rx_overruns_seen_ = overruns;
+  }
   check_inputs(now_us);
   if (watchdog_.poll_trip(now_us) && armed_) {
     watchdog_tripped_ = true;
@@ -182,16 +193,65 @@ void Firmware::poll(uint32_t now_us) {
 
 void Firmware::check_estop(uint32_t now_us) {
   const bool open = hal::estop_input();
-  if (open && !estop_input_) {  // latched: closing the loop again never clears it (only RESET)
-    estop_ = true;
-    disarm();
-    raise_fault(proto::FaultCode::ESTOP_INPUT, 0, now_us);
+  if (open) {
+    if (!estop_input_) {  // latched: closing the loop again never clears it (only a reset request)
+      latch_estop();
+      raise_fault(proto::FaultCode::ESTOP_INPUT, 0, now_us);
+    }
+    input_settled_ = false;
+  } else {
+    if (estop_input_) closed_since_us_ = now_us;  // closing seen now: the settle time starts
+    // held once reached (the unsigned difference would wrap after 71 min)
+    if ((uint32_t)(now_us - closed_since_us_) >= (uint32_t)fw::kResetClosedMs * 1000UL) input_settled_ = true;
   }
   estop_input_ = open;
 }
 
+void Firmware::check_reset_button(uint32_t now_us) {
+  const bool raw = hal::reset_button();
+  if (raw != button_raw_) {  // a bounce or a new level: the debounce time starts again
+    button_raw_ = raw;
+    button_raw_ = hal::reset_button();  // held at boot: counts from boot on, as a press
+  button_since_us_ = now_us;
+  } else if (raw != button_pressed_ &&
+             (uint32_t)(now_us - button_since_us_) >= (uint32_t)fw::kResetButtonDebounceMs * 1000UL) {
+    button_pressed_ = raw;
+    if (raw && estop_) reset_request(proto::ResetSource::BUTTON, now_us);  // a press: one request
+  }
+}
+
+void Firmware::reset_request(uint8_t source, uint32_t now_us) {
+  uint8_t refusal = 0;
+  if (estop_input_ || hal::estop_input()) {  // as last polled and as read now
+    refusal = proto::ResetRefusal::INPUT_OPEN;
+  } else if (!input_settled_ &&
+             (uint32_t)(now_us - closed_since_us_) < (uint32_t)fw::kResetClosedMs * 1000UL) {
+    refusal = proto::ResetRefusal::NOT_SETTLED;
+  }
+  if (refusal) {
+    log(proto::LogLevel::WARNING, proto::LogCode::RESET_REFUSED, refusal);
+    return;
+  }
+  set_estop_latch(false);
+  apply_outputs();  // never drives: disarmed since the latch was set
+  log(proto::LogLevel::INFO, proto::LogCode::RESET, source);
+}
+
+void Firmware::latch_estop() {
+  estop_ = true;
+  disarm();  // the bridges off first, then the EEPROM byte
+  set_estop_latch(true);
+}
+
+void Firmware::set_estop_latch(bool latched) {
+  estop_ = latched;
+  const uint8_t stored = latched ? fw::kEstopLatchMagic : fw::kEepromErased;
+  if (hal::eeprom_read(fw::kEstopLatchEepromAddr) != stored) hal::eeprom_update(fw::kEstopLatchEepromAddr, stored);
+}
+
 void Firmware::check_inputs(uint32_t now_us) {
   check_estop(now_us);
+  if (CLMR_HAS_RESET_BUTTON) check_reset_button(now_us);
 
   if (!hal::poll_adc()) return;  // no new battery sample
   const uint16_t mv = hal::battery_mv();
@@ -238,6 +298,8 @@ void Firmware::send_feedback(uint32_t now_us) {
   f.steer_sensor = hal::steer_sensor_raw();
   f.status = status();
   f.faults = faults_;
+  f.rx_errors = (uint16_t)rejected_frames(decoder_.stats);
+  f.rx_overruns = hal::rx_overruns();
   send(f);
 }
 
@@ -286,6 +348,8 @@ uint16_t Firmware::status() const {
   if (low_battery_) s |= proto::Status::LOW_BATTERY;
   if (hal::steer_sensor_raw() != 0xFFFF) s |= proto::Status::STEER_SENSOR;
   if (faults_) s |= proto::Status::FAULT;
+  if (estop_input_) s |= proto::Status::ESTOP_INPUT;
+  if (estop_ && !estop_input_ && input_settled_) s |= proto::Status::RESET_READY;
   return s;
 }
 
@@ -317,7 +381,8 @@ void Firmware::send_hello() {
   h.build_id = fw::kBuildId;
   h.capabilities = proto::Capabilities::BATTERY_SENSE | proto::Capabilities::TELEMETRY_RELAY |
                    proto::Capabilities::PING_PONG | proto::Capabilities::ESTOP_INPUT | proto::Capabilities::BRAKE |
-                   (hal::steer_sensor_raw() != 0xFFFF ? proto::Capabilities::STEER_SENSOR : 0);
+                   (hal::steer_sensor_raw() != 0xFFFF ? proto::Capabilities::STEER_SENSOR : 0) |
+                   (CLMR_HAS_RESET_BUTTON ? proto::Capabilities::RESET_BUTTON : 0);
   send(h);
 }
 

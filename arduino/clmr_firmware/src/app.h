@@ -12,11 +12,24 @@
 //   edge arms (HOST_SEEN, no e-stop, no undervoltage). BRAKE shorts both motors while the Command
 //   in force asks it, armed or not (passive: it cannot drive a motor); ESTOP and undervoltage
 //   open the bridges (coast) whatever BRAKE says. After an incompatible Hello, Commands are ignored.
-// - E-stop latch (PROTOCOL.md 6): set by ESTOP or by the input loop opening (also open at boot);
-//   closing the loop, Commands without ESTOP and a Hello never clear it. Only a Command with
-//   RESET and without ESTOP, while the loop is closed, clears it; a RESET with the loop open is
-//   ignored. RESET never arms: a Command with RESET is not an arming edge, and RESET | ENABLE
-//   counts as ENABLE held, so arming needs a Command without ENABLE, then ENABLE.
+// - E-stop latch (PROTOCOL.md 6; IEC 60204-1 10.7.3, ISO 13850 4.1.3): set by ESTOP or by the
+//   input loop opening (also open at boot); closing the loop, Commands without ESTOP and a Hello
+//   never clear it. It survives an MCU reset (watchdog, DTR, power): one EEPROM byte, written
+//   only when the latch changes, read at boot (fw_config.h: kEstopLatchMagic = latched, anything
+//   else, the erased 0xFF included, clear).
+// - Reset requests: a RESET rising edge (an accepted Command with RESET whose previous accepted
+//   Command, since boot or the last compatible Hello, had RESET clear; a held RESET does nothing
+//   more) or a press of the reset button (pins.h; low and stable for kResetButtonDebounceMs).
+//   While latched, one clears the latch only if the input is closed now and has been seen closed
+//   continuously for kResetClosedMs, and (RESET) the same Command has ESTOP clear:
+//   Log(INFO, RESET, ResetSource); else Log(WARNING, RESET_REFUSED, ResetRefusal). A RESET edge
+//   with ESTOP is always refused (WITH_ESTOP); a request while not latched does nothing. RESET
+//   never arms: a Command with RESET is not an arming edge, and RESET | ENABLE counts as ENABLE
+//   held, so arming needs a Command without ENABLE, then ENABLE.
+// - Status.ESTOP_INPUT: the loop is open now (as last polled); Status.RESET_READY: latched and
+//   the loop closed for at least kResetClosedMs (a reset request now would clear it).
+// - Feedback.rx_errors: frames rejected by the decoder since boot (all its reject counters, u16);
+//   rx_overruns: host bytes lost before the decoder since boot (hal::rx_overruns()).
 // - Undervoltage: disarms and coasts (even under BRAKE), blocks arming; when it clears, the
 //   BRAKE of the Command in force holds again.
 // - Command watchdog: armed and no accepted Command for watchdog_ms: disarm (coast, or brake if
@@ -52,6 +65,7 @@ class Firmware {
   uint32_t relay_dropped() const { return relay_dropped_; }
   uint32_t feedback_overruns() const { return feedback_overruns_; }
   uint16_t last_cmd_seq() const { return last_cmd_seq_; }
+  bool estop_latched() const { return estop_; }
 
  private:
   CLMR_TIMED void handle(const proto::Message& m, uint32_t now_us);
@@ -62,6 +76,10 @@ class Firmware {
   void check_rx_errors(uint32_t now_us);
   void check_inputs(uint32_t now_us);
   void check_estop(uint32_t now_us);
+  void check_reset_button(uint32_t now_us);
+  void latch_estop();
+  void set_estop_latch(bool latched);  // estop_, and its EEPROM byte when it changes
+  void reset_request(uint8_t source, uint32_t now_us);  // ResetSource: logs RESET or RESET_REFUSED
   void set_undervoltage(bool under, uint32_t now_us);
   CLMR_TIMED void send_feedback(uint32_t now_us);
   void arm();
@@ -90,6 +108,12 @@ class Firmware {
   uint16_t battery_mv_ = 0;
   uint32_t battery_filt_ = 0;  // mV << kBatteryFilterShift
   uint32_t rx_rejected_seen_ = 0;
+  uint16_t rx_overruns_seen_ = 0;
+  bool prev_reset_ = false;        // the previous accepted Command had RESET (edge detection)
+  uint32_t closed_since_us_ = 0;   // the e-stop input was last seen closing (or boot)
+  bool input_settled_ = false;     // closed continuously for kResetClosedMs (until it opens)
+  bool button_raw_ = false, button_pressed_ = false;  // raw and debounced reset button
+  uint32_t button_since_us_ = 0;   // the raw level last changed
   uint16_t enc_errors_seen_[2] = {0, 0};
   uint32_t next_feedback_us_ = 0;
   uint32_t tx_dropped_ = 0, relay_dropped_ = 0, feedback_overruns_ = 0;

@@ -26,4 +26,17 @@ constexpr uint16_t kLowBatteryMv = 10800;     // Status.LOW_BATTERY
 constexpr uint16_t kUndervoltageMv = 9900;    // Faults.UNDERVOLTAGE, outputs off
 constexpr uint8_t kBatteryFilterShift = 3;    // first-order filter, weight 1/8 per ADC sample
 
+// E-stop reset (PROTOCOL.md 6; IEC 60204-1 10.7.3, ISO 13850 4.1.3): a reset request (a Command's
+// RESET rising edge, or a press of the reset button) clears the latch only once the e-stop input
+// has been seen closed continuously for this long
+constexpr uint16_t kResetClosedMs = 100;
+// Reset push-button (pins.h): a press is the input low and stable for this long
+constexpr uint16_t kResetButtonDebounceMs = 20;
+// The e-stop latch survives an MCU reset in one EEPROM byte: this value at this address is
+// "latched", anything else (the erased 0xFF of a freshly flashed board included) is clear.
+// Written only when the latch changes (an e-stop and its reset: two writes of 100 000).
+constexpr uint16_t kEstopLatchEepromAddr = 0;
+constexpr uint8_t kEstopLatchMagic = 0xA5;
+constexpr uint8_t kEepromErased = 0xFF;
+
 }  // namespace fw

@@ -30,11 +30,14 @@ bool poll_adc();                       // advances the battery / pot conversions
 uint16_t battery_mv();
 uint16_t steer_sensor_raw();           // 0xFFFF when no potentiometer is fitted
 bool estop_input();                    // true while the e-stop loop is open
+bool reset_button();                   // true while the reset push-button is pressed (raw level)
+uint8_t eeprom_read(uint16_t addr);    // one EEPROM byte
+void eeprom_update(uint16_t addr, uint8_t value);  // written only if it differs
 void status_led(bool on);
 int host_read();                       // next received byte, or -1
 bool host_write(const uint8_t* data, size_t n);   // false (nothing sent) when the TX buffer lacks room
 bool relay_write(const uint8_t* data, size_t n);  // same on the ESP32 link
-bool take_rx_overrun();                // host bytes were lost since the last call
+uint16_t rx_overruns();                // host bytes lost before the decoder since boot (wraps)
 void kick_hw_watchdog();
 void idle();                           // sleep (idle mode) until the next interrupt
 uint8_t reset_flags();                 // MCUSR at boot (bit 3 = watchdog reset)

@@ -2,6 +2,7 @@
 // USART0 (host) and USART1 (ESP32) through uart.h, the AVR hardware watchdog.
 #include <Arduino.h>
 #include <stddef.h>
+#include <avr/eeprom.h>
 #include <avr/interrupt.h>
 #include <avr/sleep.h>
 #include <avr/wdt.h>
@@ -111,6 +112,7 @@ void begin() {
   digitalWrite(CLMR_PIN_DRIVE_PWM, LOW);
   digitalWrite(CLMR_PIN_STEER_PWM, LOW);
   pinMode(CLMR_PIN_ESTOP, INPUT_PULLUP);
+  pinMode(CLMR_PIN_RESET_BUTTON, INPUT_PULLUP);
   pinMode(CLMR_PIN_STATUS_LED, OUTPUT);
   pinMode(CLMR_PIN_DRIVE_ENC_A, INPUT_PULLUP);
   pinMode(CLMR_PIN_DRIVE_ENC_B, INPUT_PULLUP);
@@ -220,12 +222,20 @@ uint16_t steer_sensor_raw() { return CLMR_HAS_STEER_POT ? g_adc[1] : 0xFFFF; }
 
 bool estop_input() { return (PINA & _BV(CLMR_BIT_ESTOP)) != 0; }
 
+bool reset_button() { return (PINA & _BV(CLMR_BIT_RESET_BUTTON)) == 0; }
+
+uint8_t eeprom_read(uint16_t addr) { return eeprom_read_byte((const uint8_t*)addr); }
+
+// waits for a write in progress (3.4 ms), starts this one and returns: the latch changes at most
+// once per reset settle time (fw_config.h), so it never waits in practice
+void eeprom_update(uint16_t addr, uint8_t value) { eeprom_update_byte((uint8_t*)addr, value); }
+
 void status_led(bool on) { digitalWrite(CLMR_PIN_STATUS_LED, on ? HIGH : LOW); }
 
 int host_read() { return uart::host_read(); }
 bool host_write(const uint8_t* data, size_t n) { return uart::host_write(data, n); }
 bool relay_write(const uint8_t* data, size_t n) { return uart::relay_write(data, n); }
-bool take_rx_overrun() { return uart::take_host_overrun(); }
+uint16_t rx_overruns() { return uart::host_overruns(); }
 
 void kick_hw_watchdog() { wdt_reset(); }
 

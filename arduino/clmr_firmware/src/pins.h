@@ -4,7 +4,7 @@
  * L298N with ENx = PWM and INx = DIR / !DIR), two quadrature encoders whose A and B channels
  * both sit on external-interrupt pins (4x decoding), a normally-closed e-stop loop, battery
  * sense through a divider and an optional steering potentiometer. arduino/README.md has the
- * wiring table.
+ * wiring table. A normally-open reset push-button to GND (pull-up) asks for an e-stop reset.
  *
  * Given up for this map: I2C (pins 20/21 carry the steering encoder), analogWrite() on pins
  * 6, 7, 8 (Timer 4 runs the fast PWM) and 44, 45, 46 (Timer 5 is the idle tick), the Servo
@@ -29,6 +29,7 @@ enum clmr_pin {
   CLMR_PIN_DRIVE_EN = 24,     /* PA2, high = bridge enabled; low = outputs off (coast) */
   CLMR_PIN_STEER_EN = 25,     /* PA3 */
   CLMR_PIN_ESTOP = 26,        /* PA4, pull-up; the NC loop to GND holds it low, open = e-stop */
+  CLMR_PIN_RESET_BUTTON = 27, /* PA5, pull-up; a normally-open push-button to GND, low = pressed */
   CLMR_PIN_STATUS_LED = 13,   /* PB7, on while armed */
   CLMR_ADC_BATTERY = 0,       /* A0 (PF0), battery through the divider below */
   CLMR_ADC_STEER_POT = 1,     /* A1 (PF1), steering potentiometer wiper */
@@ -39,14 +40,15 @@ enum clmr_pin {
   CLMR_PORT_STEER_ENC = 'D', CLMR_BIT_STEER_ENC_A = 0, CLMR_BIT_STEER_ENC_B = 1,
   CLMR_PORT_PWM = 'H', CLMR_BIT_DRIVE_PWM = 3, CLMR_BIT_STEER_PWM = 4,
   CLMR_PORT_BRIDGE = 'A', CLMR_BIT_DRIVE_DIR = 0, CLMR_BIT_STEER_DIR = 1,
-  CLMR_BIT_DRIVE_EN = 2, CLMR_BIT_STEER_EN = 3, CLMR_BIT_ESTOP = 4,
+  CLMR_BIT_DRIVE_EN = 2, CLMR_BIT_STEER_EN = 3, CLMR_BIT_ESTOP = 4, CLMR_BIT_RESET_BUTTON = 5,
 
   /* ADC: 10 bits of the AVcc reference, V_adc = ADC * CLMR_ADC_REF_MV / CLMR_ADC_COUNTS */
   CLMR_ADC_REF_MV = 5000,
   CLMR_ADC_COUNTS = 1024,
   /* Battery divider 20k over 10k: V_bat = V_adc * 30 / 10 (15 V full scale) */
   CLMR_BATTERY_DIVIDER_X10 = 30,
-  CLMR_HAS_STEER_POT = 1      /* 0: Feedback.steer_sensor reports 0xFFFF (none) */
+  CLMR_HAS_STEER_POT = 1,     /* 0: Feedback.steer_sensor reports 0xFFFF (none) */
+  CLMR_HAS_RESET_BUTTON = 1   /* 0: no reset button fitted (Capabilities.RESET_BUTTON clear) */
 };
 
 #endif

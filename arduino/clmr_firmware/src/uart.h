@@ -16,6 +16,6 @@ void begin_relay(uint32_t baud);     // USART1: TX only, 8N1, double speed
 int host_read();                     // next received byte, or -1
 bool host_write(const uint8_t* data, size_t n);   // queued whole, or nothing (false)
 bool relay_write(const uint8_t* data, size_t n);
-bool take_host_overrun();            // a byte was lost since the last call (ring full or DOR0)
+uint16_t host_overruns();            // bytes lost since boot (ring full or DOR0), wraps at 2^16
 
 }  // namespace uart

@@ -16,7 +16,7 @@ struct Ring {
 };
 
 Ring g_rx0, g_tx0, g_tx1;
-volatile bool g_overrun0;
+volatile uint16_t g_overruns0;  // bytes lost: the ring was full, or the USART lost one (DOR0)
 
 // UBRR for double-speed mode: f_cpu / (8 baud) - 1 (1 Mbaud -> 1, 500 kbaud -> 3: exact at 16 MHz)
 uint16_t ubrr(uint32_t baud) { return (uint16_t)((F_CPU + 4 * baud) / (8 * baud) - 1); }
@@ -40,8 +40,10 @@ ISR(USART0_RX_vect) {
   const uint8_t status = UCSR0A;
   const uint8_t c = UDR0;
   const uint8_t next = (uint8_t)((g_rx0.head + 1) & kMask);
-  if ((status & _BV(DOR0)) || next == g_rx0.tail) g_overrun0 = true;
-  if (next != g_rx0.tail) {
+  if (status & _BV(DOR0)) ++g_overruns0;
+  if (next == g_rx0.tail) {
+    ++g_overruns0;
+  } else {
     g_rx0.buf[g_rx0.head] = c;
     g_rx0.head = next;
   }
@@ -98,13 +100,10 @@ bool relay_write(const uint8_t* data, size_t n) {
   return true;
 }
 
-bool take_host_overrun() {
-  bool was;
-  ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
-    was = g_overrun0;
-    g_overrun0 = false;
-  }
-  return was;
+uint16_t host_overruns() {
+  uint16_t n;
+  ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { n = g_overruns0; }
+  return n;
 }
 
 }  // namespace uart

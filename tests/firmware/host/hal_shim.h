@@ -20,10 +20,14 @@ struct Board {
   uint16_t battery_mv = 12000;
   uint16_t steer_raw = 512;
   bool estop_open = false;
+  bool reset_button = false;      // pressed
+  uint8_t eeprom[16] = {0xFF, 0xFF, 0xFF, 0xFF, 0xFF, 0xFF, 0xFF, 0xFF,
+                        0xFF, 0xFF, 0xFF, 0xFF, 0xFF, 0xFF, 0xFF, 0xFF};  // erased
+  unsigned eeprom_writes = 0;
   bool led = false;
   std::vector<uint8_t> rx;        // bytes the host sent, not yet read
   size_t rx_pos = 0;
-  bool rx_overrun = false;        // bytes lost before the firmware saw them
+  uint16_t rx_overruns = 0;       // bytes lost before the firmware saw them, since boot
   std::vector<uint8_t> tx;        // bytes the firmware sent to the host
   size_t tx_room = 1u << 20;      // bytes host_write() may still take
   std::vector<uint8_t> relay;     // bytes sent to the ESP32
@@ -34,5 +38,6 @@ struct Board {
 
 extern Board board;
 void reset();  // a fresh board
+void power_cycle();  // the MCU restarts: a fresh board but for the EEPROM and the input levels
 
 }  // namespace shim

@@ -6,10 +6,15 @@
 // e-stop loop open if asked) from stdin lines `b T_US HEX` (bytes received at T), `p T_US` (a
 // loop poll at T), `e 0|1` (the e-stop loop closed/open), `v MV` (the battery sense reads MV),
 // `r N` (Serial1's ring has room for N more bytes), `q D S` (the encoders have counted D and S
-// invalid transitions since reset), `s` (print the state: armed status faults last_cmd_seq, then enable high_ticks reverse of both
-// bridges, then the Fault messages sent since the last state line as code:detail).
+// invalid transitions since reset), `k 0|1` (the reset button released/pressed), `x T_US` (the MCU
+// restarts at T: a new Firmware begun on the board, the EEPROM and the inputs kept), `s` (print the
+// state: armed status faults last_cmd_seq, then enable high_ticks reverse of both bridges, then the
+// Fault messages sent since the last state line as code:detail, then the reset Logs (RESET,
+// RESET_REFUSED) as Lcode:arg).
 #include <stdlib.h>
 #include <string.h>
+
+#include <vector>
 
 #include "app.h"
 #include "check.h"
@@ -51,10 +56,19 @@ static int run_script(bool estop_open) {
       if (sscanf(line + 1, "%lu", &t) != 1) return 3;
       shim::board.now_us = (uint32_t)t;
       fw.poll(shim::board.now_us);
-    } else if (line[0] == 'e' || line[0] == 'v') {
+    } else if (line[0] == 'e' || line[0] == 'v' || line[0] == 'k') {
       if (sscanf(line + 1, "%lu", &t) != 1) return 3;
       if (line[0] == 'e') shim::board.estop_open = t != 0;
+      else if (line[0] == 'k') shim::board.reset_button = t != 0;
       else shim::board.battery_mv = (uint16_t)t;
+    } else if (line[0] == 'x') {
+      if (sscanf(line + 1, "%lu", &t) != 1) return 3;
+      const std::vector<uint8_t> sent = shim::board.tx;  // the state line reports what went out
+      shim::power_cycle();
+      shim::board.now_us = (uint32_t)t;
+      shim::board.tx = sent;
+      fw = Firmware();
+      fw.begin(shim::board.now_us);
     } else if (line[0] == 'r') {
       if (sscanf(line + 1, "%lu", &t) != 1) return 3;
       shim::board.relay_room = t;
@@ -68,9 +82,15 @@ static int run_script(bool estop_open) {
       printf("%d %u %u %u %d %u %d %d %u %d", fw.armed(), fw.status(), fw.faults(), fw.last_cmd_seq(),
              b[0].enable, b[0].high_ticks, b[0].reverse, b[1].enable, b[1].high_ticks, b[1].reverse);
       proto::Decoder sent;  // then the Fault messages sent since the last state line, as code:detail
-      for (uint8_t x : shim::board.tx)
-        if (sent.feed(x) && sent.message().type == proto::MSG_FAULT)
-          printf(" %u:%lu", sent.message().fault.code, (unsigned long)sent.message().fault.detail);
+      std::vector<proto::Log> resets;
+      for (uint8_t x : shim::board.tx) {
+        if (!sent.feed(x)) continue;
+        const proto::Message& m = sent.message();
+        if (m.type == proto::MSG_FAULT) printf(" %u:%lu", m.fault.code, (unsigned long)m.fault.detail);
+        if (m.type == proto::MSG_LOG && (m.log.code == proto::LogCode::RESET || m.log.code == proto::LogCode::RESET_REFUSED))
+          resets.push_back(m.log);
+      }
+      for (const proto::Log& l : resets) printf(" L%u:%ld", l.code, (long)l.arg);
       printf("\n");
       shim::board.tx.clear();
     } else {

@@ -85,6 +85,8 @@ struct Session {
     command(drive, 0, proto::CommandFlags::ENABLE);
     return fw.armed();
   }
+  // polls until the e-stop loop has been closed for the reset settle time (PROTOCOL.md 6)
+  void settle() { advance((uint32_t)fw::kResetClosedMs * 1000UL, 500); }
   void advance(uint32_t us, uint32_t step = 100) {
     for (uint32_t t = 0; t < us; t += step) {
       board.now_us += (us - t < step) ? us - t : step;
@@ -277,6 +279,7 @@ TEST(brake_works_disarmed_estop_overrides_it) {
 
 TEST(estop_command_latches_until_reset_then_an_enable_edge) {
   Session s;
+  s.settle();  // the loop closed since boot for the reset settle time
   s.arm();
   s.command(6000, 0, proto::CommandFlags::ENABLE | proto::CommandFlags::ESTOP);
   CHECK(!s.fw.armed());
@@ -306,6 +309,7 @@ TEST(reset_with_estop_set_is_ignored) {
 
 TEST(reset_is_never_an_arming_edge) {
   Session s;
+  s.settle();  // the loop closed since boot for the reset settle time
   s.arm();
   s.command(0, 0, proto::CommandFlags::ESTOP);
   s.command(0, 0, 0);
@@ -324,6 +328,7 @@ TEST(reset_is_never_an_arming_edge) {
 
 TEST(hello_does_not_clear_the_estop) {
   Session s;
+  s.settle();  // the loop closed since boot for the reset settle time
   s.arm();
   s.command(0, 0, proto::CommandFlags::ESTOP);
   s.hello();  // a new session: faults cleared, the latch kept
@@ -620,11 +625,313 @@ TEST(rx_overrun_latches_its_fault_once) {
   Session s;
   s.arm();
   s.replies();
-  board.rx_overrun = true;
+  board.rx_overruns += 3;
   s.advance(1000);
-  board.rx_overrun = true;
+  board.rx_overruns += 2;
   s.advance(1000);
   CHECK(s.fw.faults() & proto::Faults::RX_OVERRUN);
   CHECK_EQ(Session::count(s.replies(), proto::MSG_FAULT), 1);
   CHECK(s.fw.armed());  // lost bytes alone do not stop the motors; the watchdog does
+}
+
+// ------------------------------------------------------------------ e-stop reset (PROTOCOL.md 6)
+
+namespace {
+
+const uint32_t kSettleUs = (uint32_t)fw::kResetClosedMs * 1000UL;
+const uint32_t kDebounceUs = (uint32_t)fw::kResetButtonDebounceMs * 1000UL;
+
+// The Log lines of these messages with this code: their args
+std::vector<int32_t> logs(const std::vector<proto::Message>& ms, uint16_t code) {
+  std::vector<int32_t> out;
+  for (const proto::Message& m : ms)
+    if (m.type == proto::MSG_LOG && m.log.code == code) out.push_back(m.log.arg);
+  return out;
+}
+
+// Opens the e-stop loop (seen by a poll), closes it (seen by the next poll): latched, the settle
+// time running from now
+void open_and_close(Session& s) {
+  board.estop_open = true;
+  s.advance(500, 500);
+  board.estop_open = false;
+  s.advance(500, 500);
+}
+
+// A Command without RESET, then one with it (a rising edge), ENABLE clear
+void reset_edge(Session& s, uint8_t more = 0) {
+  s.command(0, 0, 0);
+  s.command(0, 0, (uint8_t)(proto::CommandFlags::RESET | more));
+}
+
+}  // namespace
+
+TEST(reset_is_honoured_only_on_a_rising_edge) {
+  Session s;
+  s.settle();
+  s.arm();
+  s.command(0, 0, proto::CommandFlags::ESTOP);
+  s.replies();
+  s.command(0, 0, proto::CommandFlags::RESET);  // an edge: the previous Command had RESET clear
+  CHECK(!s.fw.estop_latched());
+  std::vector<proto::Message> r = s.replies();
+  CHECK(logs(r, proto::LogCode::RESET) == std::vector<int32_t>{proto::ResetSource::HOST});
+  // RESET held: the loop opens, the held RESET is refused once (the edge was consumed: no log),
+  // the loop closes and settles: still nothing, whatever the held RESET
+  s.command(0, 0, proto::CommandFlags::ESTOP | proto::CommandFlags::RESET);  // still held (no edge)
+  CHECK(s.fw.estop_latched());
+  r = s.replies();
+  CHECK(logs(r, proto::LogCode::RESET_REFUSED).empty());
+  s.command(0, 0, proto::CommandFlags::RESET);
+  board.estop_open = true;
+  s.advance(500, 500);
+  for (int i = 0; i < 5; ++i) s.command(0, 0, proto::CommandFlags::RESET);
+  board.estop_open = false;
+  s.advance(2 * kSettleUs, 500);
+  for (int i = 0; i < 5; ++i) s.command(0, 0, proto::CommandFlags::RESET);  // held across the closing
+  CHECK(s.fw.estop_latched());
+  r = s.replies();
+  CHECK(logs(r, proto::LogCode::RESET).empty() && logs(r, proto::LogCode::RESET_REFUSED).empty());
+  CHECK(s.fw.status() & proto::Status::RESET_READY);
+  reset_edge(s);  // released, then pressed again: a new edge
+  CHECK(!s.fw.estop_latched());
+  CHECK(logs(s.replies(), proto::LogCode::RESET) == std::vector<int32_t>{proto::ResetSource::HOST});
+}
+
+TEST(reset_edge_refused_until_the_loop_was_closed_100_ms) {
+  const uint32_t refused_ms[] = {0, 5, 10, 20, 50, 99};
+  for (uint32_t ms : refused_ms) {
+    Session s;
+    s.settle();
+    open_and_close(s);
+    s.advance(ms * 1000UL, 500);
+    s.replies();
+    reset_edge(s);
+    CHECK(s.fw.estop_latched());
+    std::vector<proto::Message> r = s.replies();
+    CHECK(logs(r, proto::LogCode::RESET_REFUSED) == std::vector<int32_t>{proto::ResetRefusal::NOT_SETTLED});
+    CHECK(logs(r, proto::LogCode::RESET).empty());
+    CHECK(!(s.fw.status() & proto::Status::RESET_READY));
+    if (!s.fw.estop_latched()) printf("  cleared %u ms after closing\n", (unsigned)ms);
+  }
+  const uint32_t honoured_ms[] = {100, 101, 250, 5000};
+  for (uint32_t ms : honoured_ms) {
+    Session s;
+    s.settle();
+    open_and_close(s);
+    s.advance(ms * 1000UL, 500);
+    CHECK(s.fw.status() & proto::Status::RESET_READY);
+    s.replies();
+    reset_edge(s);
+    CHECK(!s.fw.estop_latched());
+    CHECK(logs(s.replies(), proto::LogCode::RESET) == std::vector<int32_t>{proto::ResetSource::HOST});
+    if (s.fw.estop_latched()) printf("  refused %u ms after closing\n", (unsigned)ms);
+  }
+}
+
+TEST(reset_edge_with_estop_or_the_loop_open_refused) {
+  Session s;
+  s.settle();
+  s.command(0, 0, proto::CommandFlags::ESTOP);
+  s.replies();
+  reset_edge(s, proto::CommandFlags::ESTOP);
+  CHECK(s.fw.estop_latched());
+  CHECK(logs(s.replies(), proto::LogCode::RESET_REFUSED) == std::vector<int32_t>{proto::ResetRefusal::WITH_ESTOP});
+  board.estop_open = true;
+  s.advance(500, 500);
+  reset_edge(s);
+  CHECK(s.fw.estop_latched());
+  CHECK(logs(s.replies(), proto::LogCode::RESET_REFUSED) == std::vector<int32_t>{proto::ResetRefusal::INPUT_OPEN});
+  board.estop_open = false;  // closed, not yet polled: counts from the poll that sees it
+  reset_edge(s);
+  CHECK(s.fw.estop_latched());
+  CHECK(logs(s.replies(), proto::LogCode::RESET_REFUSED) == std::vector<int32_t>{proto::ResetRefusal::INPUT_OPEN});
+  s.advance(kSettleUs + 500, 500);
+  reset_edge(s);
+  CHECK(!s.fw.estop_latched());
+  // not latched: a RESET edge does nothing and says nothing
+  s.replies();
+  reset_edge(s);
+  std::vector<proto::Message> r = s.replies();
+  CHECK(logs(r, proto::LogCode::RESET).empty() && logs(r, proto::LogCode::RESET_REFUSED).empty());
+}
+
+TEST(reset_edge_within_100_ms_of_boot_refused) {
+  Session s;  // the loop closed at boot: it counts as closed from boot on
+  s.command(0, 0, proto::CommandFlags::ESTOP);
+  s.advance(90000, 500);
+  s.replies();
+  reset_edge(s);
+  CHECK(s.fw.estop_latched());
+  CHECK(logs(s.replies(), proto::LogCode::RESET_REFUSED) == std::vector<int32_t>{proto::ResetRefusal::NOT_SETTLED});
+  s.advance(10000, 500);
+  reset_edge(s);
+  CHECK(!s.fw.estop_latched());
+}
+
+TEST(reset_button_debounced_and_under_the_settle_rule) {
+  Session s;
+  s.settle();
+  s.command(0, 0, proto::CommandFlags::ESTOP);
+  s.replies();
+  board.reset_button = true;  // pressed for less than the debounce time: nothing
+  s.advance(kDebounceUs - 1000, 500);
+  board.reset_button = false;
+  s.advance(kDebounceUs * 2, 500);
+  for (int i = 0; i < 5; ++i) {  // a bouncing contact: never stable long enough
+    board.reset_button = !board.reset_button;
+    s.advance(kDebounceUs / 2, 500);
+  }
+  board.reset_button = false;
+  s.advance(kDebounceUs * 2, 500);
+  CHECK(s.fw.estop_latched());
+  std::vector<proto::Message> r = s.replies();
+  CHECK(logs(r, proto::LogCode::RESET).empty() && logs(r, proto::LogCode::RESET_REFUSED).empty());
+  board.reset_button = true;  // a press: low and stable for the debounce time from the poll seeing it
+  s.advance(kDebounceUs, 500);
+  CHECK(s.fw.estop_latched());
+  s.advance(500, 500);
+  CHECK(!s.fw.estop_latched());
+  CHECK(logs(s.replies(), proto::LogCode::RESET) == std::vector<int32_t>{proto::ResetSource::BUTTON});
+  CHECK(!s.fw.armed());  // a reset never arms
+  // held: one press, one request; the loop opens and closes under the held button: nothing
+  open_and_close(s);
+  s.advance(2 * kSettleUs, 500);
+  CHECK(s.fw.estop_latched());
+  board.reset_button = false;
+  s.advance(kDebounceUs, 500);
+  s.replies();
+  // a press 50 ms after the loop closed: refused; the loop open: refused
+  open_and_close(s);
+  s.advance(50000 - kDebounceUs, 500);
+  board.reset_button = true;
+  s.advance(kDebounceUs + 500, 500);
+  CHECK(s.fw.estop_latched());
+  CHECK(logs(s.replies(), proto::LogCode::RESET_REFUSED) == std::vector<int32_t>{proto::ResetRefusal::NOT_SETTLED});
+  board.reset_button = false;
+  board.estop_open = true;
+  s.advance(kDebounceUs + 500, 500);
+  board.reset_button = true;
+  s.advance(kDebounceUs + 500, 500);
+  CHECK(logs(s.replies(), proto::LogCode::RESET_REFUSED) == std::vector<int32_t>{proto::ResetRefusal::INPUT_OPEN});
+  board.reset_button = false;
+  board.estop_open = false;
+  s.advance(kSettleUs + kDebounceUs, 500);
+  board.reset_button = true;
+  s.advance(kDebounceUs + 500, 500);
+  CHECK(!s.fw.estop_latched());
+}
+
+TEST(estop_latch_persists_in_eeprom_across_an_mcu_reset) {
+  Session s;
+  CHECK_EQ(board.eeprom[fw::kEstopLatchEepromAddr], 0xFF);  // freshly flashed: erased, not latched
+  CHECK(!s.fw.estop_latched());
+  s.settle();
+  s.arm();
+  s.command(0, 0, proto::CommandFlags::ESTOP);
+  s.command(0, 0, proto::CommandFlags::ESTOP);
+  CHECK_EQ(board.eeprom[fw::kEstopLatchEepromAddr], fw::kEstopLatchMagic);
+  CHECK_EQ(board.eeprom_writes, 1);  // written only when the latch changes
+  for (int i = 0; i < 3; ++i) {  // a watchdog reset, a DTR reset, a power cycle: still latched
+    shim::power_cycle();
+    Firmware fw;
+    fw.begin(board.now_us);
+    CHECK(fw.estop_latched());
+    CHECK(fw.status() & proto::Status::ESTOP);
+  }
+  shim::power_cycle();
+  board.eeprom[fw::kEstopLatchEepromAddr] = fw::kEstopLatchMagic;
+  Firmware fw;
+  fw.begin(board.now_us);
+  CHECK(fw.estop_latched());
+  for (uint32_t step = 500; step <= kSettleUs; step += 500) fw.poll(board.now_us + step);
+  board.now_us += kSettleUs;
+  const unsigned writes = board.eeprom_writes;
+  // the reset clears the byte (one write); after a restart the board is not latched
+  proto::Command c;
+  c.seq = 1;
+  c.drive_duty = c.steer_duty = 0;
+  c.flags = proto::CommandFlags::RESET;
+  uint8_t buf[proto::MAX_FRAME_BYTES];
+  const size_t n = proto::encode(c, buf, sizeof buf);
+  for (size_t i = 0; i < n; ++i) fw.on_byte(buf[i], board.now_us);
+  CHECK(!fw.estop_latched());
+  CHECK_EQ(board.eeprom_writes, writes + 1);
+  CHECK(board.eeprom[fw::kEstopLatchEepromAddr] != fw::kEstopLatchMagic);
+  shim::power_cycle();
+  Firmware again;
+  again.begin(board.now_us);
+  CHECK(!again.estop_latched());
+  const uint8_t others[] = {0x00, 0x5A, 0xA4, 0xFF};  // anything but the magic value reads as clear
+  for (uint8_t v : others) {
+    shim::power_cycle();
+    board.eeprom[fw::kEstopLatchEepromAddr] = v;
+    Firmware other;
+    other.begin(board.now_us);
+    CHECK(!other.estop_latched());
+  }
+}
+
+TEST(status_estop_input_and_reset_ready) {
+  Session s;
+  s.settle();
+  CHECK(!(s.fw.status() & (proto::Status::ESTOP_INPUT | proto::Status::RESET_READY)));
+  board.estop_open = true;
+  s.advance(500, 500);
+  CHECK(s.fw.status() & proto::Status::ESTOP_INPUT);
+  CHECK(!(s.fw.status() & proto::Status::RESET_READY));
+  board.estop_open = false;
+  s.advance(500, 500);
+  CHECK(!(s.fw.status() & proto::Status::ESTOP_INPUT));  // not latched: the input as it is now
+  CHECK(s.fw.status() & proto::Status::ESTOP);
+  s.advance(kSettleUs - 1000, 500);
+  CHECK(!(s.fw.status() & proto::Status::RESET_READY));
+  s.advance(1000, 500);
+  CHECK(s.fw.status() & proto::Status::RESET_READY);
+  s.replies();
+  s.advance(10000, 500);  // in the Feedback too
+  const std::vector<proto::Message> r = s.replies();
+  const proto::Message* f = Session::find(r, proto::MSG_FEEDBACK);
+  CHECK(f && (f->feedback.status & proto::Status::RESET_READY) && !(f->feedback.status & proto::Status::ESTOP_INPUT));
+  reset_edge(s);
+  CHECK(!(s.fw.status() & (proto::Status::ESTOP | proto::Status::RESET_READY)));
+  s.command(0, 0, proto::CommandFlags::ESTOP);  // latched with the loop long closed: ready at once
+  CHECK(s.fw.status() & proto::Status::RESET_READY);
+}
+
+TEST(feedback_carries_the_rx_counters) {
+  Session s;
+  s.hello();
+  const std::vector<uint8_t> good = s.frame(proto::Ping());
+  for (int i = 0; i < 3; ++i) {  // three rejected frames: one CRC error, two too short
+    std::vector<uint8_t> bad = good;
+    bad[2] ^= 0x10;
+    s.bytes(bad);
+  }
+  s.bytes(std::vector<uint8_t>{0x05, 0x01, 0x00, 0x07, 0x00});
+  board.rx_overruns = 0xFFFE;
+  s.replies();
+  s.advance(10000);
+  std::vector<proto::Message> r = s.replies();
+  const proto::Message* f = Session::find(r, proto::MSG_FEEDBACK);
+  CHECK(f != nullptr);
+  if (!f) return;
+  const proto::Stats& st = s.fw.rx_stats();
+  CHECK_EQ(f->feedback.rx_errors, st.crc_errors + st.framing_errors + st.unknown_type + st.bad_length +
+                                      st.version_mismatch + st.bad_value);
+  CHECK_EQ(f->feedback.rx_errors, 5);
+  CHECK_EQ(f->feedback.rx_overruns, 0xFFFE);
+  board.rx_overruns = (uint16_t)(board.rx_overruns + 3);  // wraps at 2^16
+  s.advance(10000);
+  r = s.replies();
+  f = Session::find(r, proto::MSG_FEEDBACK);
+  CHECK(f && f->feedback.rx_overruns == 1);
+}
+
+TEST(hello_announces_the_reset_button) {
+  Session s;
+  const std::vector<proto::Message> r = s.replies();
+  const proto::Message* h = Session::find(r, proto::MSG_HELLO);
+  CHECK(h && (h->hello.capabilities & proto::Capabilities::RESET_BUTTON));
+  CHECK(h && (h->hello.capabilities & proto::Capabilities::ESTOP_INPUT));
 }
