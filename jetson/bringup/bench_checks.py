@@ -156,7 +156,7 @@ def check_watchdog(s: Session, b: BenchSettings) -> CheckResult:
 
 def check_estop(s: Session, b: BenchSettings) -> CheckResult:
     crit = (f"ESTOP latched <= {ESTOP_LIMIT_MS:g} ms, stays latched under Commands without RESET (ENABLE "
-            "too), cleared by RESET")
+            "too), cleared by a RESET edge, which does not arm")
     try:
         s.arm()
         n = len(s.sent)
@@ -168,8 +168,10 @@ def check_estop(s: Session, b: BenchSettings) -> CheckResult:
             with s.manual(flags):
                 held += s.collect(0.1)
         cleared_at = s.mark()
-        s.arm()  # RESET, then the safe start
+        s.reset()  # its own act: RESET edges, never ENABLE
         cleared = s.wait(lambda x: not x.status & ESTOP, 0.0, "ESTOP clear after RESET", since=cleared_at)
+        after = s.collect(0.1)  # disarmed until a new arm request
+        s.arm()
     except SessionError as exc:
         return failed("estop", crit, exc)
     ms = (latched.host_ns - first.host_ns) * 1e-6
@@ -177,7 +179,8 @@ def check_estop(s: Session, b: BenchSettings) -> CheckResult:
     reset_first = any(c.flags & RESET for c in s.sent if first.host_ns <= c.host_ns <= cleared.host_ns)
     problems = ([f"latched after {ms:.1f} ms"] if ms > ESTOP_LIMIT_MS else []) + \
         ([] if kept else ["a Command without RESET cleared the latch or armed the MCU"]) + \
-        ([] if reset_first else ["cleared without a RESET"])
+        ([] if reset_first else ["cleared without a RESET"]) + \
+        ([] if not any(x.status & ARMED for x in after) else ["the reset armed the MCU"])
     wired = bool(s.peer and s.peer.capabilities & Capabilities.ESTOP_INPUT)
     note = "hardware input " + ("reported (open the loop by hand to see it latch)" if wired
                                 else "not reported")
@@ -204,14 +207,15 @@ def check_estop_input(s: Session, b: BenchSettings) -> CheckResult:
                          "the e-stop input to latch (the loop opened)", since=start)
         s.log("bench: estop_input: CLOSE the e-stop loop again (release the button)")
         deadline = time.monotonic() + t
-        while True:  # a RESET is refused while the loop is open: try again until it is closed
+        while True:  # a RESET is refused until the loop has been closed 100 ms: try again until then
             s.collect(0.5)
             try:
-                s.arm(timeout_s=1.0)
+                s.reset(timeout_s=1.0)
                 break
             except SessionError:
                 if time.monotonic() > deadline:
                     raise
+        s.arm()
         i = s.samples.index(latched)
         cleared = s.wait(lambda x: not x.status & ESTOP, 0.0, "ESTOP clear after the RESET", since=i)
     except SessionError as exc:

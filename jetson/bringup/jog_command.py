@@ -6,7 +6,9 @@ The keys (:mod:`jetson.bringup.jog_keys`) are read from the terminal in cbreak m
 needed, no echo); the terminal is restored on the way out. It arms at start (arming moves
 nothing: only a key does) and each key press, or its auto-repeat while held, drives its channel
 for ``--key-timeout``: no key, no motion. Duties above ``--max-duty`` are refused by the session.
-Space is an e-stop (the Mega latches it); ``r`` resets it and arms again. ``q``, Ctrl-D, Ctrl-C,
+Space is an e-stop (the Mega latches it); ``r`` resets it (its own act: it never arms; the Mega
+takes it once its e-stop input has been closed 100 ms) and Enter arms again. An e-stop found
+latched at start is never reset by the jog itself. ``q``, Ctrl-D, Ctrl-C,
 SIGTERM or the end of input stop the motors and end the jog. Exit status 0; 1 if the link could
 not be made; 2 for a bad option or config, or no terminal.
 """
@@ -88,7 +90,14 @@ def teleop(s: Session, jog: Jog, fd: int, out: TextIO) -> None:
             if key == "estop":
                 jog.halt()
                 s.estop()
-                print("jog: E-STOP (the Mega latches it; r resets and arms)", file=out, flush=True)
+                print("jog: E-STOP (the Mega latches it; r resets it, then Enter arms)", file=out, flush=True)
+            elif key == "reset":
+                jog.halt()
+                try:
+                    s.reset()
+                    print("jog: e-stop reset; disarmed: Enter arms", file=out, flush=True)
+                except SessionError as exc:
+                    print(f"jog: {exc}", file=out, flush=True)
             elif key == "arm":
                 jog.halt()
                 try:
@@ -138,7 +147,8 @@ def main(args: argparse.Namespace) -> int:
                 s.arm()
                 print("jog: armed", file=out, flush=True)
             except SessionError as exc:
-                print(f"jog: not armed: {exc} (r tries again)", file=out, flush=True)
+                print(f"jog: not armed: {exc} (Enter tries again; r resets a latched e-stop)", file=out,
+                      flush=True)
             teleop(s, Jog(args.drive_duty, args.steer_duty, args.key_timeout), fd, out)
     except SessionError as exc:
         print(f"clmr jog: {exc}", file=sys.stderr)

@@ -2,8 +2,8 @@
 
 Keys: ``w``/up forward, ``s``/down back, ``a``/left steer left, ``d``/right steer right (each key
 press, or its auto-repeat while held, keeps its channel going for ``timeout_s``), ``x`` stop,
-space e-stop, ``r`` reset the e-stop and arm, ``q`` quit. Arrow keys come as ``ESC [ A``..``D``
-(or ``ESC O A``..``D`` in a terminal's application mode).
+space e-stop, ``r`` reset the e-stop (it never arms), Enter arm, ``q`` quit. Arrow keys come as
+``ESC [ A``..``D`` (or ``ESC O A``..``D`` in a terminal's application mode).
 """
 
 from __future__ import annotations
@@ -11,11 +11,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 ARROWS = {b"A": "up", b"B": "down", b"C": "right", b"D": "left"}
-LETTERS = {b"w": "up", b"s": "down", b"a": "left", b"d": "right", b" ": "estop", b"x": "stop", b"r": "arm",
-           b"q": "quit", b"\x04": "quit"}  # Ctrl-D: quit as well
+LETTERS = {b"w": "up", b"s": "down", b"a": "left", b"d": "right", b" ": "estop", b"x": "stop", b"r": "reset",
+           b"\r": "arm", b"\n": "arm", b"q": "quit", b"\x04": "quit"}  # Ctrl-D: quit as well
 MOVES = {"up": ("drive", 1), "down": ("drive", -1), "left": ("steer", 1), "right": ("steer", -1)}
 HELP = ("keys: w/up forward, s/down back, a/left steer left, d/right steer right (held: keeps going), "
-        "x stop, space E-STOP, r reset the e-stop and arm, q quit")
+        "x stop, space E-STOP, r reset the e-stop, Enter arm, q quit")
 
 
 class KeyReader:

@@ -5,9 +5,10 @@ wheels lifted through this one class, built on the runtime's own parts
 (:func:`jetson.runtime.assembly.assemble`): the :class:`~jetson.runtime.link.Link` (any pyserial
 URL, Hello/Config handshake with the config's ``link.watchdog_ms``, reconnects), the
 :class:`~jetson.runtime.estimator.Estimator` (counts -> state), the MCU clock sync, the command
-echoes and the :class:`~jetson.runtime.supervisor.Supervisor` for arming: an :meth:`Session.arm`
-is an operator's arm request, so Commands carry ENABLE only after the safe start, and after a
-latched e-stop only once the MCU's answer to a RESET shows ESTOP clear. The supervisor's limits
+echoes and the :class:`~jetson.runtime.supervisor.Supervisor` for arming, through the runtime's one
+stop contract (:class:`~jetson.runtime.arming.Arming`): an :meth:`Session.arm` is an operator's arm
+request, so Commands carry ENABLE only after the safe start; it is refused while an e-stop is
+latched, which only :meth:`Session.reset` (its own act, never arming) clears. The supervisor's limits
 (``[supervisor]``: speed, steering angle and rate, battery, MCU faults) stop the motors as in a run.
 
 A background thread (scheduled as ``[loop]`` says: ``realtime_priority``, ``cpu``) sends one
@@ -35,19 +36,31 @@ from typing import Any
 
 from jetson.realtime import realtime
 from jetson.runtime.actuation import wire_duties
+from jetson.runtime.arming import Request, Source
 from jetson.runtime.assembly import assemble
 from jetson.runtime.clock import FixedRateClock, now_ns
-from jetson.runtime.echoes import CommandEchoes
 from jetson.runtime.estimator import State
 from jetson.runtime.robot_config import RobotConfig, load_robot_config
 from jetson.runtime.runner import STOP_FRAMES
 from jetson.runtime.supervisor import Mode
-from protocol import Command, CommandFlags, ConfigAck, Fault, Feedback, Hello, Status
+from protocol import (
+    Command,
+    CommandFlags,
+    ConfigAck,
+    Fault,
+    Feedback,
+    Hello,
+    Log,
+    LogCode,
+    ResetSource,
+    Status,
+)
 
 ENABLE, RESET, ESTOP = int(CommandFlags.ENABLE), int(CommandFlags.RESET), int(CommandFlags.ESTOP)
 MCU_ARMED, MCU_ESTOP = int(Status.ARMED), int(Status.ESTOP)
 START_TIMEOUT_S = 10.0  # open, handshake, first Feedback (a Mega boots ~1.5 s after its port opens)
 ARM_TIMEOUT_S = 3.0
+RESET_TIMEOUT_S = 2.0
 SPIN_NS = 200_000
 
 
@@ -141,7 +154,7 @@ class Session:
         self.supervisor = parts.supervisor
         self.supervisor.has_reference = True  # the tool's set point is the reference
         self.stop_flags = parts.stop_flags
-        self.echoes = CommandEchoes()
+        self.arming = parts.arming
         self.samples: list[Sample] = []
         self.sent: list[Sent] = []
         self.faults: list[tuple] = []  # (host ns, Fault)
@@ -152,7 +165,6 @@ class Session:
         self.stops: list[tuple[int, str]] = []  # (host ns, supervisor reason) each time ARMED was left
         self._cond = threading.Condition()
         self._duty = (0, 0)
-        self._estop = False
         self._silent = False
         self._manual: int | None = None
         self._acked = False
@@ -161,6 +173,7 @@ class Session:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._t0_ns = 0
+        self._last_ns: int | None = None  # the previous cycle's time (a frozen host is a gap)
 
     # -- life cycle ----------------------------------------------------------------------------------
 
@@ -229,29 +242,49 @@ class Session:
         """Zero duty (still armed)."""
         self.set_duty(0.0, 0.0)
 
-    def arm(self, timeout_s: float = ARM_TIMEOUT_S) -> None:
-        """An operator's arm request (after an e-stop: RESET first); returns once the MCU is armed."""
+    def _request(self, kind: str) -> str:
+        """The operator's request (the terminal's) acted on now; '' or why it was refused."""
         with self._cond:
-            self._estop = False
             self._duty = (0, 0)
-            self.supervisor.request_arm()
+            t = (now_ns() - self._t0_ns) * 1e-9
+            acted = self.arming.submit([Request(kind, Source.TERMINAL)], t, self.link.up)
+            return "" if acted is not None else self.arming.last_refusal
+
+    def arm(self, timeout_s: float = ARM_TIMEOUT_S) -> None:
+        """An operator's arm request; returns once the MCU is armed. Refused (SessionError) while an
+        e-stop is latched: :meth:`reset` first."""
+        why = self._request("arm")
+        if why:
+            raise SessionError(f"arming refused: {why}")
         try:
             self.wait(lambda s: self.armed, timeout_s, "arming")
         except SessionError as exc:
             sup = self.supervisor
             raise SessionError(f"{exc} (supervisor: {sup.mode.value}, {sup.reason})") from None
 
+    def reset(self, timeout_s: float = RESET_TIMEOUT_S) -> None:
+        """The operator's reset of a latched e-stop (RESET: the Mega honours its rising edge once the
+        e-stop input has been closed 100 ms); returns once the MCU reports it clear, disarmed (arming
+        needs :meth:`arm` after it). SessionError with the MCU's reason when refused."""
+        done = len(self.supervisor.resets)
+        why = self._request("reset")
+        if why:
+            raise SessionError(f"reset refused: {why}")
+        try:
+            self.wait(lambda s: len(self.supervisor.resets) > done, timeout_s, "the MCU's answer to RESET")
+        except SessionError:
+            raise SessionError(f"reset: no answer from the MCU in {timeout_s:g} s") from None
+        last = self.supervisor.resets[-1]
+        if last.mode != "done":
+            raise SessionError(f"reset refused by the MCU: {last.reason}")
+
     def disarm(self) -> None:
         """Zero commands (the stop mode), ENABLE cleared, until the next :meth:`arm`."""
-        with self._cond:
-            self._duty = (0, 0)
-            self.supervisor.request_disarm()
+        self._request("disarm")
 
     def estop(self) -> None:
-        """Host e-stop: Commands carry ESTOP (the MCU latches it) until the next :meth:`arm`."""
-        with self._cond:
-            self._estop = True
-            self._duty = (0, 0)
+        """Host e-stop: Commands carry ESTOP (the MCU latches it) until a :meth:`reset`."""
+        self._request("estop")
 
     def configure(self, timeout_s: float = 1.0, **changes: int) -> ConfigAck:
         """Disarm, then a Config of the handshake's values with ``changes`` (e.g. ``watchdog_ms=50``):
@@ -360,18 +393,21 @@ class Session:
         if self.link.up and not self._was_up:  # a new connection: the MCU may have restarted
             self.estimator.reset()
             self.mcu_clock.reset()
-            self.echoes.reconnect()
+            self.arming.connected(self.link.encoder.next_seq)
         self._was_up = self.link.up
         with self._cond:
-            self._ingest(msgs)
+            t = (now - self._t0_ns) * 1e-9
+            if self._last_ns is not None:  # a host frozen past the resume window: a new arm needed
+                self.supervisor.host_gap(t, (now - self._last_ns) * 1e-9)
+            self._last_ns = now
+            self._ingest(msgs, t)
             s = self.estimator.state if self.link.up else None
             age_us = (now - self.mcu_clock.host_ns(s.t)) * 1e-3 if s is not None else math.inf
-            acked, reset_acked = (self.echoes.acked(s.last_cmd_seq, self.link.encoder.next_seq)
-                                  if s is not None else (False, False))
-            self._acked = acked
-            t = (now - self._t0_ns) * 1e-9
-            mode = self.supervisor.assess(t, self.link.up, age_us, s, self._estop, mcu_acked=acked,
-                                          reset_acked=reset_acked)
+            next_seq = self.link.encoder.next_seq
+            self._acked = self.arming.echoes.acked(s.last_cmd_seq, next_seq)[0] if s is not None else False
+            mode = self.arming.assess(t, self.link.up, age_us, s, next_seq, now)
+            if self.arming.lag_tripped:
+                self.link.discard_output()
             if self._was_armed and mode is not Mode.ARMED:
                 self._duty = (0, 0)  # a stop forgets the set point
                 self.stops.append((now, self.supervisor.reason))
@@ -389,23 +425,21 @@ class Session:
     def _flags(self, mode: Mode) -> int:
         if self._manual is not None:
             return self._manual
-        if self._estop:
-            return ESTOP
-        if self.supervisor.resetting:
-            return RESET | self.stop_flags
-        return ENABLE if mode is Mode.ARMED else self.stop_flags
+        return self.arming.flags(mode is Mode.ARMED)
 
-    def _ingest(self, msgs: list) -> None:
+    def _ingest(self, msgs: list, t: float) -> None:
         for m in msgs:
             if isinstance(m, Feedback):
                 s = self.estimator.update(m)
                 arrived = self.link.arrival_ns(m)
                 self.mcu_clock.update(s.t, arrived)
                 sampled = int(self.mcu_clock.host_ns(s.t))
-                sent = self.echoes.new_echo(m.last_cmd_seq)
+                sent = self.arming.feedback(m)
                 if sent is not None:
                     self.latency_us.append((sampled - sent) * 1e-3)
                 self.samples.append(Sample(arrived, sampled, m, s))
+            elif isinstance(m, Log) and m.code == LogCode.RESET and m.arg == ResetSource.BUTTON:
+                self.supervisor.mcu_reset(t, "the Mega's reset button")
             elif isinstance(m, Fault):
                 self.faults.append((self.link.arrival_ns(m), m))
             elif isinstance(m, ConfigAck):  # the answer to configure(): now the config in force
@@ -414,6 +448,6 @@ class Session:
 
     def _send(self, drive: int, steer: int, flags: int, now: int) -> None:
         seq = self.link.send(Command(self.link.encoder.next_seq, drive, steer, flags), now)
-        self.echoes.sent(seq, flags, now)
+        self.arming.sent(seq, flags, now)
         if seq is not None:
             self.sent.append(Sent(now, seq, drive, steer, flags))

@@ -5,8 +5,11 @@ In (rospy's callback threads -> :class:`~jetson.runtime.nav_input.NavInput`, thr
 * ``/cmd_vel`` (geometry_msgs/Twist): ``linear.x`` the speed, ``angular.z`` the yaw rate, or the
   steering angle with ``~cmd_angle_instead_rotvel`` (TEB's convention of that name); mapped by
   :func:`jetson.runtime.nav_mapping.twist_command`; none for ``~cmd_timeout_s``: a stop;
-* ``~arm``, ``~disarm``, ``~estop`` (std_msgs/Empty, i.e. ``/clmr/arm``...): the operator's requests
-  (topics: this ROS install has no std_srvs).
+* ``~estop``, ``~disarm``, ``~reset``, ``~arm`` (std_msgs/Empty, i.e. ``/clmr/arm``...): the
+  operator's requests (topics: this ROS install has no std_srvs). ROS is a remote source
+  (:mod:`jetson.runtime.arming`): it may always stop and disarm; it may arm or reset only with
+  ``[reference] remote_arm`` / ``remote_reset`` (the ``--config`` file), and never clears a
+  stop issued by the terminal, the control socket or the Mega.
 
 Out (a publisher thread, fed through a bounded queue: the loop never waits for ROS; when the queue
 is full the oldest record is dropped and counted):
@@ -38,7 +41,7 @@ from jetson.ros.ros_settings import RosConfig, ros_config
 from jetson.ros.rospy_import import INSTALL_HINT, import_rospy
 from jetson.runtime.cycle import CycleRecord
 from jetson.runtime.nav_input import NavInput, register
-from jetson.runtime.nav_mapping import Rejected, twist_command
+from jetson.runtime.nav_mapping import OPERATOR_KEYS, Rejected, twist_command
 from jetson.runtime.nav_odometry import Odometry, OdometryTrack
 from jetson.runtime.nav_stamps import split_ns, wall_ns
 from jetson.runtime.nav_status import LoopWindow, NavStatus, diagnostic
@@ -140,7 +143,7 @@ class RosNavInput(NavInput):
         self.pub_diag = rospy.Publisher("diagnostics", DiagnosticArray, queue_size=10)
         self.tf = tf2_ros.TransformBroadcaster() if params.publish_tf else None
         self._subs = [rospy.Subscriber("cmd_vel", Twist, self._on_cmd_vel, queue_size=1)]
-        for request in ("arm", "disarm", "estop"):
+        for request in OPERATOR_KEYS:  # ~estop, ~disarm, ~reset, ~arm (arm and reset as the config allows)
             self._subs.append(rospy.Subscriber(f"~{request}", Empty, self._on_request, callback_args=request,
                                                queue_size=5))
         self._thread = threading.Thread(target=self._publish_loop, name="ros-publisher", daemon=True)

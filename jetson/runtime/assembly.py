@@ -16,8 +16,11 @@ from jetson.control.laws import with_terminal_gain_bound
 from jetson.motor import drive_encoder, steer_encoder
 from jetson.reference import make_trajectory
 from jetson.runtime.actuation import Actuation
+from jetson.runtime.arming import Arming, Permissions
+from jetson.runtime.control_socket import ControlSocket, control_socket_path
 from jetson.runtime.estimator import Estimator, McuClock
 from jetson.runtime.link import Link
+from jetson.runtime.link_health import LinkHealth
 from jetson.runtime.nav_input import NavInput, make_input
 from jetson.runtime.rates import RateTable, runtime_rates
 from jetson.runtime.reference_clock import ReferenceClock
@@ -43,6 +46,8 @@ class Parts:
     nav: NavInput | None  # the navigation input the loop polls: the UDP input, the ROS node's, or None
     ref_clock: ReferenceClock
     stop_flags: int  # Command flags of a stop: BRAKE or coast (0)
+    arming: Arming  # the stop contract's host half: requests by source, Command flags, lag supervision
+    control: ControlSocket | None = None  # clmr reset's local socket (opened by open_control)
 
 
 def assemble(cfg: RobotConfig, port: str, log: Callable[[str], None] = print) -> Parts:
@@ -53,6 +58,11 @@ def assemble(cfg: RobotConfig, port: str, log: Callable[[str], None] = print) ->
     steer_trip = robot.delta_max + math.radians(rt.supervisor.steer_trip_margin_deg)
     udp = UdpReference(ref, robot.L, robot.delta_max, log) if ref.source == "udp" else None
     nav = udp if ref.source in ("udp", "trajectory", "none") else make_input(ref.source, cfg, log)
+    supervisor = Supervisor(rt.supervisor, rates.stale_us, steer_trip, has_reference=ref.source != "none",
+                            log=log)
+    stop_flags = int(CommandFlags.BRAKE) if rt.supervisor.stop_mode == "brake" else 0
+    arming = Arming(supervisor, stop_flags, LinkHealth(rt.supervisor, 1.0 / rates.rate_hz),
+                    Permissions(ref.remote_arm, ref.remote_reset), log=log)
     return Parts(
         rates=rates,
         link=Link(port, rt.link, rates, cfg.encoders.drive.cpr, cfg.encoders.steer.cpr, log=log),
@@ -61,16 +71,31 @@ def assemble(cfg: RobotConfig, port: str, log: Callable[[str], None] = print) ->
                             steer_sensor=cfg.encoders.steer_sensor,
                             use_sensor=rt.estimator.steer_source == "sensor"),
         mcu_clock=McuClock(rt.estimator.clock_drift_ppm),
-        supervisor=Supervisor(rt.supervisor, rates.stale_us, steer_trip, has_reference=ref.source != "none",
-                              log=log),
+        supervisor=supervisor,
         controller=make_controller(cfg.controller, loop_gains(cfg, rates.rate_hz), robot=robot),
         actuation=Actuation(cfg.motors, robot.delta_max, rt.actuation.nominal_battery_v),
         trajectory=make_trajectory(ref.trajectory, L=robot.L) if ref.source == "trajectory" else None,
         udp=udp,
         nav=nav,
         ref_clock=ReferenceClock(ref.pause_after_s),
-        stop_flags=int(CommandFlags.BRAKE) if rt.supervisor.stop_mode == "brake" else 0,
+        stop_flags=stop_flags,
+        arming=arming,
     )
+
+
+def open_control(parts: Parts, cfg: RobotConfig, port: str, log: Callable[[str], None] = print) -> Parts:
+    """The local control socket of ``clmr reset`` for a runtime that holds the port (``[loop]
+    control_socket``; empty: none). A socket that cannot be made is logged, not fatal: the terminal
+    and the reset button still reset."""
+    path = control_socket_path(cfg.runtime.loop.control_socket, port)
+    if path is None:
+        return parts
+    try:
+        parts.control = ControlSocket(path, log=log)
+    except OSError as exc:
+        log(f"runtime: no control socket at {path}: {exc.strerror or exc} (clmr reset --port, the terminal's "
+            "[r] and the reset button still reset)")
+    return parts
 
 
 def loop_gains(cfg: RobotConfig, rate_hz: float) -> Any:

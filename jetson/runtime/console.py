@@ -13,9 +13,11 @@ import termios
 import tty
 from typing import IO
 
-KEYS = {"a": "arm", "d": "disarm", " ": "estop", "e": "estop"}
-HELP = ("keys: [a] arm (after an e-stop: reset it first)  [d] disarm  [space] or [e] e-stop  "
-        "[Ctrl-C] stop and exit")
+from jetson.runtime.arming import KINDS
+
+KEYS = {"a": "arm", "d": "disarm", " ": "estop", "e": "estop", "r": "reset"}
+HELP = ("keys: [a] arm  [d] disarm  [space] or [e] e-stop  [r] reset a latched e-stop (it never arms: "
+        "[a] after it)  [Ctrl-C] stop and exit")
 
 
 def _foreground(fd: int) -> bool:
@@ -69,6 +71,4 @@ class Console:
         except OSError:
             return ""
         requests = [KEYS[c] for c in data if c in KEYS]
-        if "estop" in requests:  # an e-stop among several keys wins
-            return "estop"
-        return requests[-1] if requests else ""
+        return min(requests, key=KINDS.index) if requests else ""  # of several keys, a stop wins

@@ -21,15 +21,32 @@ class CommandEchoes:
         self._last_echo = -1
         self._arm_seq: int | None = None  # the first ENABLE command of this armed period
         self._reset_seq: int | None = None  # the first RESET command of this reset
+        self._connect_seq: int | None = None  # the first seq of this connection
 
-    def reconnect(self) -> None:
-        """A new connection: the next echo is new whatever its seq."""
+    def reconnect(self, next_seq: int | None = None) -> None:
+        """A new connection (its first Command will have ``next_seq``): the next echo is new whatever
+        its seq, and only Commands of this connection count as pending."""
         self._last_echo = -1
+        self._connect_seq = next_seq
+
+    def pending_since(self, next_seq: int) -> int | None:
+        """Send time (host ns) of the oldest Command of this connection not yet echoed; None if every
+        one is (or none was sent). A lost Command counts until a later one is echoed."""
+        first = self._connect_seq
+        if first is None:
+            return None
+        echo = self._last_echo
+        base = (echo + 1) & 0xFFFF if echo >= 0 and _since(first, echo, next_seq) else first
+        if base == next_seq & 0xFFFF:
+            return None
+        return self._sent_ns[base] or None
 
     def sent(self, seq: int | None, flags: int, now_ns: int) -> None:
         """A command went out with ``seq`` (None: not sent) and ``flags`` at ``now_ns``."""
         if seq is not None:
             self._sent_ns[seq] = now_ns
+            if self._connect_seq is None:
+                self._connect_seq = seq
         self._arm_seq = (seq if self._arm_seq is None else self._arm_seq) if flags & ENABLE else None
         self._reset_seq = (seq if self._reset_seq is None else self._reset_seq) if flags & RESET else None
 

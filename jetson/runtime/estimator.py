@@ -181,6 +181,7 @@ class Estimator:
         self._home: list[float] = []  # the pot's zero estimates so far (up to HOME_SAMPLES)
         self.homed_by = "power_up"  # "sensor" once the pot gave the zero
         self._outage: Outage | None = None  # a reconnect whose first feedback is still to come
+        self.discontinuity = ""  # why the last reconnect could not continue the odometry (caller clears)
 
     def reconnect(self, clock: McuClock, arrival_ns: Callable[[Feedback], float], *, max_gap_s: float,
                   max_speed: float, log: Callable[[str], None]) -> None:
@@ -206,6 +207,7 @@ class Estimator:
                              o.max_gap_s, o.max_speed)
         if why:
             self.reset()
+            self.discontinuity = why  # the runtime's supervisor withdraws the arm grant (a new arm needed)
             o.log(f"runtime: odometry not bridged: {why}; the travel during the outage is lost; "
                   f"{self.homing_note()}")
             return

@@ -88,6 +88,7 @@ class LinkStats:
     write_errors: int = 0
     encode_errors: int = 0  # messages refused by the encoder (a value outside its wire range)
     partial_writes: int = 0
+    output_discards: int = 0  # backlogs of our writes dropped (a command_lag trip: the stop goes first)
     bytes_in: int = 0
     bytes_out: int = 0
     last_error: str = ""
@@ -246,6 +247,20 @@ class Link:
             self.stats.last_error = f"not sent: {exc}"
             return None
         return seq if self._send_raw(frame, time.monotonic_ns() if now is None else now) else None
+
+    def discard_output(self) -> None:
+        """Drop what the OS still holds of our writes (Commands queued behind a flood), then send a
+        frame delimiter, so that the next frame goes out first and starts on a frame boundary (a
+        lone 0x00 is an empty frame: ignored by every decoder)."""
+        if self.port is None:
+            return
+        try:
+            self.port.reset_output_buffer()
+            self.port.write(b"\x00")
+        except (serial.SerialException, OSError, ValueError, AttributeError) as exc:
+            self.stats.last_error = f"discarding the output failed: {exc}"
+            return
+        self.stats.output_discards += 1
 
     @staticmethod
     def _hello() -> Hello:

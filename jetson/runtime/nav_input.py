@@ -83,17 +83,10 @@ class RejectionLog:
 
 
 def batch_requests(requests: list[str]) -> list[str]:
-    """The operator's requests of one batch as acted on: consecutive duplicates dropped (a flood of
-    ``{"arm": true}`` is one request), and every arm after an e-stop dropped (the e-stop must reach
-    the MCU before an arm can clear it)."""
-    out: list[str] = []
-    estop = False
-    for r in requests:
-        if (estop and r == "arm") or (out and out[-1] == r):
-            continue
-        estop = estop or r == "estop"
-        out.append(r)
-    return out
+    """The operator's requests of one batch, consecutive duplicates dropped (a flood of
+    ``{"arm": true}`` is one request); which of them acts is :func:`jetson.runtime.arming.winner`'s
+    choice (a stop wins)."""
+    return [r for i, r in enumerate(requests) if i == 0 or requests[i - 1] != r]
 
 
 class NavInput:
@@ -123,13 +116,13 @@ class NavInput:
             self.accepted += 1
             if cmd.request:
                 self.requests.append(cmd.request)
-                if cmd.request == "arm":
-                    return  # an arm request is not a motion: the last motion command stands
+                if cmd.request in ("arm", "reset"):
+                    return  # not a motion: the last motion command stands
             self.latest, self.latest_ns = cmd, now_ns
             self._timed_out = False
 
     def request(self, name: str) -> None:
-        """An operator's request by name (``arm``, ``disarm``, ``estop``)."""
+        """An operator's request by name (``estop``, ``disarm``, ``reset``, ``arm``)."""
         self.submit(VelocityCommand(0.0, None, None, stop=True, request=name))
 
     def reject(self, exc: Rejected, now_ns: int | None = None) -> None:

@@ -22,9 +22,11 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from jetson.runtime.arming import KINDS
+
 STEER_TAU_S = 0.1  # steering-angle target -> steering-rate reference time constant
 MIN_SPEED_FOR_YAW_RATE = 1e-3  # m/s: below this a yaw rate gives no steering angle (Eq. 3 is singular)
-OPERATOR_KEYS = ("arm", "disarm", "estop")  # {"arm": true} etc.: the operator's requests
+OPERATOR_KEYS = KINDS  # {"estop": true} etc.: the operator's requests, in priority order (a stop wins)
 
 
 class Rejected(ValueError):
@@ -48,6 +50,7 @@ class VelocityCommand:
     stop: bool = False
     request: str = ""  # an operator's request (one of OPERATOR_KEYS) instead of a motion
     slew: float | None = None
+    stamp: float | None = None  # a request's "t": Unix time in s (the UDP input's replay guard)
 
 
 STOP = VelocityCommand(0.0, None, None, stop=True)
@@ -112,9 +115,9 @@ def command_from_fields(obj: Any, wheelbase: float) -> VelocityCommand:
     sends ``delta`` or ``steering_angle``)."""
     if not isinstance(obj, dict):
         raise Rejected("not_object", "not a JSON object")
-    for key in OPERATOR_KEYS:
-        if obj.get(key) is True:
-            return VelocityCommand(0.0, None, None, stop=True, request=key)
+    request = operator_request(obj)
+    if request is not None:
+        return request
     if obj.get("stop") is True:
         return STOP
     if isinstance(obj.get("linear"), dict) and isinstance(obj.get("angular"), dict):
@@ -133,6 +136,24 @@ def command_from_fields(obj: Any, wheelbase: float) -> VelocityCommand:
                 return VelocityCommand(v, None, x)
             return VelocityCommand(v, steer_from_yaw_rate(v, x, wheelbase), None)
     raise Rejected("incomplete", "needs one of 'delta', 'omega', 'yaw_rate' (or a Twist)")
+
+
+def operator_request(obj: Mapping[str, Any]) -> VelocityCommand | None:
+    """An object's operator request, or None if it carries none. Each key present must be ``true`` or
+    ``1`` (else :class:`Rejected`); of several, the first in :data:`OPERATOR_KEYS` wins (a stop over
+    an arm). ``"t"``, when present, is the request's stamp (a finite Unix time in s)."""
+    present = [k for k in OPERATOR_KEYS if k in obj]
+    if not present:
+        return None
+    for key in present:
+        value = obj[key]
+        if not (value is True or (type(value) is int and value == 1)):
+            raise Rejected("bad_request", f"{key!r} must be true or 1, got {value!r}")
+    stamp = obj.get("t")
+    if stamp is not None and not finite(stamp):
+        raise Rejected("bad_stamp", f"'t' must be a finite Unix time in s, got {stamp!r}")
+    return VelocityCommand(0.0, None, None, stop=True, request=present[0],
+                           stamp=None if stamp is None else float(stamp))
 
 
 def steer_reference(cmd: VelocityCommand, delta: float, steer_limit: float) -> tuple[float, float]:

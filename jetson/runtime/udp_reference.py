@@ -12,11 +12,21 @@ In: one JSON object per datagram, UTF-8, to ``reference.udp_bind:udp_port`` (def
     {"speed": 0.5, "steering_angle_velocity": 0.2}    alone: a steering rate
     {"stop": true}                                    stop now (v = 0, steering held)
 
-and the operator's requests (acted on by the supervisor, never a motion by themselves)::
+and the operator's requests (acted on by the supervisor through :mod:`jetson.runtime.arming`,
+never a motion by themselves; ``true`` or ``1``, anything else is a counted rejection)::
 
-    {"arm": true}                                     arm (after an e-stop: reset it first)
+    {"estop": true}                                   e-stop: the MCU latches it until a reset
     {"disarm": true}                                  disarm: zero commands until the next arm
-    {"estop": true}                                   e-stop: the MCU latches it; only an arm resets it
+    {"reset": true, "t": 1765900000.12}               reset an e-stop this input issued (remote_reset)
+    {"arm": true, "t": 1765900000.12}                 arm (remote_arm; never over a latched e-stop)
+
+A navigation input may always stop and disarm. It may reset or arm only where ``[reference]
+remote_reset`` / ``remote_arm`` allow it (both false by default), and never clears a stop that the
+terminal, the control socket or the Mega issued. Of several requests in one datagram the stop wins
+(estop > disarm > reset > arm). **Replays**: an arm or reset must carry ``"t"``, the sender's Unix
+time in s, within :data:`REQUEST_STAMP_WINDOW_S` of this host's clock and later than the last such
+request accepted from anyone: the same bytes sent again (or after a disarm) are rejected
+(``unstamped``, ``stale_stamp``, ``replayed``). Stops need no stamp.
 
 The newest valid datagram wins. A datagram longer than :data:`MAX_DATAGRAM_BYTES` is rejected
 unread (``too_long``); one that is not such an object, or carries a non-finite number, is
@@ -66,11 +76,13 @@ from jetson.runtime.nav_stamps import rounded, wall_ns
 from jetson.runtime.nav_status import LoopWindow, NavStatus, status_fields
 from jetson.runtime.settings import ReferenceConfig
 
-__all__ = ["OPERATOR_KEYS", "STEER_TAU_S", "UdpReference", "VelocityCommand", "parse_command",
+__all__ = ["OPERATOR_KEYS", "STEER_TAU_S", "UDP_ARM_HINT", "UdpReference", "VelocityCommand", "parse_command",
            "reply_address"]
 MAX_DATAGRAMS_PER_POLL = 64
 MAX_DATAGRAM_BYTES = 512  # a longer datagram is rejected before decoding (the largest command is ~120 B)
 POLL_BUDGET_NS = 200_000  # one poll reads for at most this long; the rest waits for the next cycle
+UDP_ARM_HINT = '{"arm": true, "t": <Unix time>} on the UDP input, where [reference] remote_arm = true'
+REQUEST_STAMP_WINDOW_S = 1.0  # an arm or reset stamped further from this host's clock is rejected
 
 
 def parse_command(data: bytes, wheelbase: float) -> VelocityCommand:
@@ -135,6 +147,8 @@ class UdpReference(NavInput):
         self.replies_dropped = 0
         self.replies_failed = 0
         self.clock = time.monotonic_ns  # the poll's time budget is measured on it
+        self.wall = time.time  # the requests' stamps are compared with it
+        self._last_stamp = -float("inf")  # of the last arm or reset accepted
         self._window = LoopWindow()  # the worst cycle between two replies
 
     def close(self) -> None:
@@ -162,11 +176,25 @@ class UdpReference(NavInput):
             return
         try:
             cmd = parse_command(data, self.L)
+            if cmd.request in ("arm", "reset"):
+                self._check_stamp(cmd.stamp)
         except Rejected as exc:
             self.reject(exc, now_ns)
             return
         self.sender = sender
         self.submit(cmd, now_ns)
+
+    def _check_stamp(self, stamp: float | None) -> None:
+        """An arm or reset must be stamped near now and after the last one accepted (replay guard)."""
+        if stamp is None:
+            raise Rejected("unstamped", "an arm or reset needs \"t\": the sender's Unix time in s")
+        off = stamp - self.wall()
+        if abs(off) > REQUEST_STAMP_WINDOW_S:
+            raise Rejected("stale_stamp", f"'t' is {off:+.3f} s from this host's clock (allowed: "
+                                          f"+-{REQUEST_STAMP_WINDOW_S:g} s)")
+        if stamp <= self._last_stamp:
+            raise Rejected("replayed", f"'t' {stamp:.6f} is not after the last accepted request's")
+        self._last_stamp = stamp
 
     def offer(self, rec: CycleRecord, status: Callable[[], NavStatus]) -> None:
         """Every ``1 / udp_reply_hz`` of run time: one reply to ``udp_reply_to`` or the last sender."""
@@ -204,7 +232,7 @@ class UdpReference(NavInput):
         return f"UDP input on {host}:{port}{back}"
 
     def arm_hint(self) -> str:
-        return '{"arm": true} on the UDP input'
+        return UDP_ARM_HINT
 
     def counters(self) -> dict[str, Any]:
         out = super().counters()

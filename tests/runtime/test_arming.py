@@ -1,5 +1,6 @@
-"""Arming, e-stop reset and stops of the whole runtime cycle, on a simulated clock against a fake MCU
-that follows PROTOCOL.md section 6 (latched e-stop, RESET, ENABLE rising edge)."""
+"""Arming, e-stop reset and stops of the whole runtime cycle, on a simulated clock against the
+firmware's model (PROTOCOL.md section 6: latched e-stop, RESET edges after the input settled,
+ENABLE rising edge)."""
 
 from __future__ import annotations
 
@@ -19,47 +20,67 @@ from protocol import (
     CommandFlags,
     Decoder,
     Encoder,
+    Fault,
     Feedback,
+    Hello,
+    Log,
     RunMode,
-    Status,
     StopReason,
     TelemetryControl,
 )
+from sim.device.device_config import FirmwareParams
+from sim.device.firmware_model import FirmwareModel, Sensors
 
 PERIOD_NS = 10_000_000  # 100 Hz
 pytestmark = pytest.mark.timeout(60)
 
 
 class FakeMcu:
-    """The runtime's link, with the MCU behind it: one Feedback per cycle, Commands acted on at once."""
+    """The runtime's link with the SIL device's firmware model behind it (sim.device.firmware_model:
+    the firmware's semantics, one definition), on the test's clock: one Feedback per cycle, each
+    Command taken at once (or ``lag`` cycles later: a link backed up), the Mega's Logs and Faults
+    delivered with the next Feedback."""
 
-    def __init__(self, latching: bool = True) -> None:
+    def __init__(self, latching: bool = True, lag: int = 0) -> None:
         self.latching = latching  # False: an MCU that forgets its e-stop once the loop closes (v1)
         self.encoder, self.decoder, self.stats = Encoder(), Decoder(), LinkStats()
         self.up, self.port, self.fatal, self.peer = True, object(), "", None
-        self.t_us = 0
-        self.input_open = False
-        self.estop = self.armed = self._enable = False
-        self.last_seq = 0
+        self.fw = FirmwareModel(FirmwareParams(), steer_sensor_fitted=False)
+        self.t = 0.0
+        self.lag = lag
+        self.rx_errors = 0  # added to the model's counts in every Feedback
+        self._out = [m for m in self.fw.boot(0.0) + self.fw.on_message(Hello(), 0.0)
+                     if isinstance(m, (Log, Fault))]
+        self._queue: list[Command] = []
         self.commands: list[Command] = []
         self.telemetry: list[TelemetryControl] = []
+        self.discards = 0
+
+    @property
+    def armed(self) -> bool:
+        return self.fw.armed
+
+    @property
+    def estop(self) -> bool:
+        return self.fw.estop
 
     def estop_input(self, is_open: bool) -> None:
-        self.input_open = is_open
-        if is_open:
-            self.estop, self.armed = True, False
-        elif not self.latching:
-            self.estop = False
+        self._out += self.fw.set_estop_input(is_open, self.t)
+        if not is_open and not self.latching:
+            self.fw.estop = False
 
     def poll(self, now: int) -> list:
-        self.t_us += PERIOD_NS // 1000
-        status = Status.HOST_SEEN | Status.CONFIGURED | (Status.ARMED if self.armed else 0) | \
-            (Status.ESTOP if self.estop else 0)
-        return [Feedback(mcu_time_us=self.t_us, last_cmd_seq=self.last_seq, battery_mv=12000,
-                         status=int(status))]
+        self.t += PERIOD_NS * 1e-9
+        out, self._out = self._out, []
+        out += self.fw.poll_inputs(self.t) + self.fw.check_watchdog(self.t)
+        while len(self._queue) > self.lag:
+            out += self.fw.on_message(self._queue.pop(0), self.t)
+        fb = [m for m in self.fw.feedback(self.t, Sensors(battery_mv=12000)) if isinstance(m, Feedback)][-1]
+        fb = dataclasses.replace(fb, rx_errors=(fb.rx_errors + self.rx_errors) & 0xFFFF)
+        return [m for m in out if isinstance(m, (Log, Fault))] + [fb]
 
     def arrival_ns(self, msg) -> int:
-        return self.t_us * 1000
+        return round(self.t * 1e9)
 
     def send(self, msg, now: int | None = None) -> int:
         seq = self.encoder.next_seq
@@ -67,20 +88,16 @@ class FakeMcu:
         if isinstance(msg, TelemetryControl):
             self.telemetry.append(msg)
         if isinstance(msg, Command):
-            self._command(seq, msg)
+            msg = dataclasses.replace(msg, seq=seq)
+            self.commands.append(msg)
+            self._queue.append(msg)
+            if not self.lag:
+                self._out += self.fw.on_message(self._queue.pop(0), self.t)
         return seq
 
-    def _command(self, seq: int, cmd: Command) -> None:
-        """PROTOCOL.md 6: ESTOP latches; RESET with ESTOP clear, input closed, clears it; never arms."""
-        self.commands.append(cmd)
-        self.last_seq = seq
-        if self.input_open or cmd.flags & CommandFlags.ESTOP:
-            self.estop = True
-        elif cmd.flags & CommandFlags.RESET:
-            self.estop = False
-        enable = bool(cmd.flags & CommandFlags.ENABLE)
-        self.armed = enable and not self.estop and (self.armed or not self._enable)
-        self._enable = enable
+    def discard_output(self) -> None:
+        self.discards += 1
+        self._queue.clear()
 
     def await_bytes(self, until_ns: int) -> None:
         pass
@@ -89,10 +106,11 @@ class FakeMcu:
         pass
 
 
-def make_runtime(arm: bool = False, latching: bool = True, **overrides) -> tuple[Runtime, FakeMcu]:
-    cfg = load_robot_config(overrides={"loop": {"telemetry_hz": 25.0}, **overrides})
+def make_runtime(arm: bool = False, latching: bool = True, lag: int = 0,
+                 **overrides) -> tuple[Runtime, FakeMcu]:
+    cfg = load_robot_config(overrides={"loop": {"telemetry_hz": 25.0, "control_socket": ""}, **overrides})
     rt = Runtime(cfg, "fake", None, log=lambda m: None, arm=arm)
-    rt.link = FakeMcu(latching)
+    rt.link = FakeMcu(latching, lag)
     rt.k = 0
     return rt, rt.link
 
@@ -132,8 +150,9 @@ def test_no_reference_refuses_an_arm_request():
 
 
 @pytest.mark.parametrize("latching", [True, False], ids=["latching-mcu", "forgetful-mcu"])
-def test_estop_opened_and_closed_never_drives_again_until_an_arm_request_resets_it_first(latching):
-    """Whether or not the MCU keeps its latch, the runtime does not drive again on its own."""
+def test_estop_opened_and_closed_never_drives_again_until_a_reset_then_an_arm(latching):
+    """Whether or not the MCU keeps its latch, the runtime does not drive again on its own: an arm
+    request is refused while latched, a reset never arms, and only an arm after the reset drives."""
     rt, mcu = make_runtime(arm=True, latching=latching)
     cycles(rt, 50)
     assert mcu.armed and rt.supervisor.armed
@@ -146,43 +165,57 @@ def test_estop_opened_and_closed_never_drives_again_until_an_arm_request_resets_
     assert not any(enabled(mcu.commands[n:])) and not mcu.armed and mcu.estop is latching
     assert rt.supervisor.mode is Mode.ESTOP
     assert (mcu.telemetry[-1].mode, mcu.telemetry[-1].reason) == (RunMode.ESTOP, StopReason.ESTOP)
+    rt.request_arm()  # refused: latched
+    cycles(rt, 100)
+    assert rt.supervisor.mode is Mode.ESTOP and not any(enabled(mcu.commands[n:]))
+    assert not any(c.flags & CommandFlags.RESET for c in mcu.commands[n:])  # an arm never resets
+    n = len(mcu.commands)
+    rt.request_reset()
+    cycles(rt, 200)
+    flags = [c.flags for c in mcu.commands[n:]]
+    assert flags[0] & CommandFlags.RESET and not any(f & CommandFlags.ENABLE for f in flags)
+    assert not mcu.estop and not mcu.armed
+    assert (rt.supervisor.mode, rt.supervisor.reason) == (Mode.IDLE, "reset")
+    assert mcu.telemetry[-1].reason == StopReason.RESET
+    assert [e.mode for e in rt.supervisor.resets] == ["done"]
     n = len(mcu.commands)
     rt.request_arm()
     cycles(rt, rt.cfg.runtime.supervisor.arm_zero_cycles + 5)
-    flags = [c.flags for c in mcu.commands[n:]]
     first_enable = enabled(mcu.commands[n:]).index(True)
-    resets = [i for i, f in enumerate(flags) if f & CommandFlags.RESET]
-    assert resets and resets[0] == 0 and not any(f & CommandFlags.ENABLE for f in flags[:resets[-1] + 1])
-    between = flags[resets[-1] + 1:first_enable]
-    zeros = [f for f in between if not f & (CommandFlags.RESET | CommandFlags.ENABLE)]
-    assert len(zeros) >= rt.cfg.runtime.supervisor.arm_zero_cycles  # RESET, then zero commands, then ENABLE
+    assert first_enable >= rt.cfg.runtime.supervisor.arm_zero_cycles  # zero commands, then ENABLE
     assert mcu.armed and rt.supervisor.armed
     assert mcu.telemetry[-1].mode == RunMode.ARMED and mcu.telemetry[-1].reason == StopReason.NONE
 
 
-def test_an_arm_request_while_the_estop_input_is_open_is_refused():
+def test_a_reset_while_the_estop_input_is_open_is_refused_with_the_mcus_reason():
     logs = []
     rt, mcu = make_runtime(arm=True)
-    rt.log = rt.supervisor.log = logs.append
+    rt.log = rt.supervisor.log = rt.arming.log = logs.append
     cycles(rt, 30)
     mcu.estop_input(True)
     cycles(rt, 5)
-    rt.request_arm()
+    rt.request_reset()
     cycles(rt, 100)
-    assert not mcu.armed and rt.supervisor.mode is Mode.ESTOP and not rt.supervisor.resetting
+    assert not mcu.armed and mcu.estop and rt.supervisor.mode is Mode.ESTOP and not rt.supervisor.resetting
     assert not any(enabled(mcu.commands[-100:]))
-    assert any("refused" in m for m in logs)
+    assert any("reset refused" in m and "input is open" in m for m in logs), logs
     assert not mcu.commands[-1].flags & CommandFlags.RESET  # the reset stopped after the refusal
+    assert [e.mode for e in rt.supervisor.resets] == ["refused"]
 
 
-def test_host_estop_latches_the_mcu_and_an_arm_request_resets_it():
+def test_host_estop_latches_the_mcu_and_only_reset_then_arm_drives_again():
     rt, mcu = make_runtime(arm=True)
     cycles(rt, 30)
     rt.operator("estop")
     cycles(rt, 3)
     assert mcu.estop and not mcu.armed and mcu.commands[-1].flags & CommandFlags.ESTOP
     cycles(rt, 100)
-    assert not mcu.armed
+    rt.operator("arm")
+    cycles(rt, 30)
+    assert not mcu.armed and mcu.estop and mcu.commands[-1].flags & CommandFlags.ESTOP
+    rt.operator("reset")
+    cycles(rt, 30)
+    assert not mcu.estop and not mcu.armed and rt.supervisor.reason == "reset"
     rt.operator("arm")
     cycles(rt, 15)
     assert mcu.armed and not mcu.estop
@@ -278,18 +311,33 @@ def test_the_terminal_keys_become_operator_requests():
         os.close(master)
 
 
-def test_the_navigation_input_arms_disarms_and_estops():
+def test_the_navigation_input_arms_disarms_estops_and_resets_only_where_allowed():
     import json
     import socket
     import time
 
-    rt, mcu = make_runtime(arm=False, reference={"source": "udp", "udp_port": 0})
-    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    def udp_runtime(**ref):
+        rt, mcu = make_runtime(arm=False, reference={"source": "udp", "udp_port": 0, **ref})
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 
-    def send(obj) -> None:
-        tx.sendto(json.dumps(obj).encode(), rt.udp.address)
-        time.sleep(0.01)  # delivered before the next cycle reads it
+        def send(obj) -> None:
+            if obj.get("arm") or obj.get("reset"):
+                obj = {**obj, "t": time.time()}
+            tx.sendto(json.dumps(obj).encode(), rt.udp.address)
+            time.sleep(0.01)  # delivered before the next cycle reads it
 
+        return rt, mcu, send, tx
+
+    rt, mcu, send, tx = udp_runtime()  # the defaults: a navigation input may only stop
+    try:
+        cycles(rt, 30)
+        send({"arm": True})
+        cycles(rt, 15)
+        assert not mcu.armed and rt.arming.refused == {"arm from udp": 1}
+    finally:
+        tx.close()
+        rt.udp.close()
+    rt, mcu, send, tx = udp_runtime(remote_arm=True, remote_reset=True)
     try:
         cycles(rt, 30)
         assert rt.supervisor.mode is Mode.IDLE and not any(enabled(mcu.commands))
@@ -301,7 +349,13 @@ def test_the_navigation_input_arms_disarms_and_estops():
         assert mcu.estop and not mcu.armed and mcu.commands[-1].flags & CommandFlags.ESTOP
         send({"arm": True})
         cycles(rt, 15)
-        assert mcu.armed and not mcu.estop
+        assert mcu.estop and not mcu.armed  # an arm never resets
+        send({"reset": True})
+        cycles(rt, 15)
+        assert not mcu.estop and not mcu.armed and rt.supervisor.reason == "reset"
+        send({"arm": True})
+        cycles(rt, 15)
+        assert mcu.armed
         send({"disarm": True})
         cycles(rt, 3)
         assert not mcu.armed and rt.supervisor.reason == "operator"

@@ -18,40 +18,52 @@ from protocol import CommandFlags
 pytestmark = pytest.mark.timeout(30)
 
 
-def test_an_estop_followed_by_an_arm_before_the_next_cycle_reaches_the_mcu_and_holds():
+def test_an_estop_followed_by_a_reset_before_the_next_cycle_reaches_the_mcu_and_holds():
     rt, mcu = make_runtime(arm=True)
     cycles(rt, 30)
     assert mcu.armed
     n = len(mcu.commands)
     rt.operator("estop")
-    rt.operator("arm")  # before any Command carried the e-stop: ignored
+    rt.operator("reset")  # before any Command carried the e-stop: refused
     cycles(rt, 100)
     assert any(c.flags & CommandFlags.ESTOP for c in mcu.commands[n:n + 1])  # the very next Command
     assert mcu.estop and not mcu.armed and rt.supervisor.mode is Mode.ESTOP
-    rt.operator("arm")  # now it was sent: this arm resets the latch
+    assert rt.arming.refused == {"reset from terminal": 1}
+    rt.operator("reset")  # now it was sent: this reset clears the latch
+    cycles(rt, 20)
+    assert not mcu.estop and not mcu.armed and rt.supervisor.reason == "reset"
+    rt.operator("arm")
     cycles(rt, rt.cfg.runtime.supervisor.arm_zero_cycles + 10)
     assert mcu.armed and not mcu.estop
 
 
-def test_within_one_batch_an_estop_drops_every_later_arm_and_duplicates_are_one_request():
+def test_within_one_batch_duplicates_are_one_request_and_a_stop_wins():
+    from jetson.runtime.arming import Request, Source, winner
+
     assert batch_requests(["arm", "arm", "arm"]) == ["arm"]
-    assert batch_requests(["estop", "arm", "disarm", "arm", "estop"]) == ["estop", "disarm", "estop"]
-    assert batch_requests(["arm", "disarm", "arm"]) == ["arm", "disarm", "arm"]
+    assert batch_requests(["estop", "arm", "disarm", "arm", "estop"]) == ["estop", "arm", "disarm", "arm",
+                                                                          "estop"]
     nav = NavInput(timeout_s=0.5, steer_limit=0.7)
     for name in ("disarm", "disarm", "estop", "arm", "arm"):
         nav.request(name)
-    assert nav.take_requests() == ["disarm", "estop"]
+    assert nav.take_requests() == ["disarm", "estop", "arm"]
+    for batch, want in ((["arm", "estop"], "estop"), (["arm", "reset"], "reset"),
+                        (["arm", "disarm"], "disarm"), (["reset", "disarm", "estop", "arm"], "estop"),
+                        (["arm"], "arm"), ([], None)):
+        got = winner([Request(k, Source.UDP) for k in batch])
+        assert (got.kind if got else None) == want, batch
 
 
 @pytest.fixture
 def udp_runtime():
     """(runtime on the UDP input, its fake MCU, send(*objects): datagrams delivered before the next cycle)."""
-    rt, mcu = make_runtime(arm=False, reference={"source": "udp", "udp_port": 0})
+    rt, mcu = make_runtime(arm=False, reference={"source": "udp", "udp_port": 0, "remote_arm": True})
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 
     def send(*objs) -> None:
         for obj in objs:
-            tx.sendto(json.dumps(obj).encode(), rt.udp.address)
+            stamp = {"t": time.time()} if obj.get("arm") else {}
+            tx.sendto(json.dumps({**obj, **stamp}).encode(), rt.udp.address)
         time.sleep(0.005)
 
     yield rt, mcu, send
@@ -83,7 +95,7 @@ def test_a_flood_of_arm_requests_is_logged_at_a_bounded_rate(udp_runtime):
         send(*[{"arm": True}] * 20)
         cycles(rt, 1)
     assert mcu.commands and rt.supervisor.granted
-    assert sum("operator: arm" in m for m in lines) == 1, lines
+    assert sum("udp: arm" in m for m in lines) == 1, lines
 
 
 def test_a_navigation_input_that_fails_to_close_never_costs_the_summary():

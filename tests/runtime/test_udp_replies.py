@@ -14,7 +14,7 @@ from test_arming import PERIOD_NS, cycles, make_runtime
 from jetson.config import ConfigError
 from jetson.runtime.nav_stamps import wall_ns
 from jetson.runtime.summary import format_summary
-from jetson.runtime.udp_reference import reply_address
+from jetson.runtime.udp_reference import UDP_ARM_HINT, reply_address
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -28,7 +28,12 @@ def client():
     s.close()
 
 
+UDP = {"source": "udp", "udp_port": 0, "remote_arm": True}  # the UDP input, allowed to arm
+
+
 def send(sock, rt, obj) -> None:
+    if isinstance(obj, dict) and obj.get("arm"):
+        obj = {**obj, "t": time.time()}  # an arm is stamped (the input rejects replays)
     sock.sendto(obj if isinstance(obj, bytes) else json.dumps(obj).encode(), rt.udp.address)
     time.sleep(0.01)  # delivered before the next cycle reads it
 
@@ -43,7 +48,7 @@ def replies(sock) -> list[dict]:
 
 
 def test_the_sender_gets_odometry_and_status_at_the_reply_rate(client):
-    rt, mcu = make_runtime(arm=False, reference={"source": "udp", "udp_port": 0, "udp_reply_hz": 20.0})
+    rt, mcu = make_runtime(arm=False, reference={**UDP, "udp_reply_hz": 20.0})
     try:
         cycles(rt, 20)
         assert replies(client) == []  # nobody to answer yet
@@ -64,19 +69,19 @@ def test_the_sender_gets_odometry_and_status_at_the_reply_rate(client):
 
 def test_replies_go_to_the_configured_address_without_a_datagram_first(client):
     to = f"127.0.0.1:{client.getsockname()[1]}"
-    rt, _ = make_runtime(reference={"source": "udp", "udp_port": 0, "udp_reply_hz": 50.0, "udp_reply_to": to})
+    rt, _ = make_runtime(reference={**UDP, "udp_reply_hz": 50.0, "udp_reply_to": to})
     try:
         cycles(rt, 50)
         got = replies(client)
         assert len(got) >= 20 and got[-1]["status"]["mode"] == "idle"
         assert "odometry and status to 127.0.0.1" in rt.udp.describe()
-        assert rt.nav is rt.udp and rt.nav.arm_hint() == '{"arm": true} on the UDP input'
+        assert rt.nav is rt.udp and rt.nav.arm_hint() == UDP_ARM_HINT
     finally:
         rt.udp.close()
 
 
 def test_no_replies_at_rate_zero(client):
-    rt, _ = make_runtime(reference={"source": "udp", "udp_port": 0, "udp_reply_hz": 0.0})
+    rt, _ = make_runtime(reference={**UDP, "udp_reply_hz": 0.0})
     try:
         send(client, rt, {"v": 0.0, "delta": 0.0})
         cycles(rt, 50)
@@ -95,7 +100,7 @@ def test_a_malformed_or_not_ipv4_reply_address_is_a_config_error(text):
 
 def test_the_reply_address_is_resolved_once_never_in_the_loop(client, monkeypatch):
     to = f"localhost:{client.getsockname()[1]}"
-    rt, _ = make_runtime(reference={"source": "udp", "udp_port": 0, "udp_reply_hz": 50.0, "udp_reply_to": to})
+    rt, _ = make_runtime(reference={**UDP, "udp_reply_hz": 50.0, "udp_reply_to": to})
     try:
         def no_lookups(*args, **kw):
             raise AssertionError(f"a name lookup in the loop: {args}")
@@ -108,7 +113,7 @@ def test_the_reply_address_is_resolved_once_never_in_the_loop(client, monkeypatc
 
 
 def test_the_reply_carries_the_estimators_state_and_the_runtimes_status(client):
-    rt, _ = make_runtime(arm=False, reference={"source": "udp", "udp_port": 0, "udp_reply_hz": 100.0})
+    rt, _ = make_runtime(arm=False, reference={**UDP, "udp_reply_hz": 100.0})
     try:
         send(client, rt, {"arm": True})
         cycles(rt, 70)
@@ -130,7 +135,7 @@ def test_the_reply_carries_the_estimators_state_and_the_runtimes_status(client):
 
 
 def test_ackermann_names_drive_and_rejections_are_counted_per_reason_in_the_summary(client):
-    rt, mcu = make_runtime(arm=False, reference={"source": "udp", "udp_port": 0})
+    rt, mcu = make_runtime(arm=False, reference=UDP)
     try:
         send(client, rt, {"arm": True})
         cycles(rt, 20)

@@ -209,7 +209,7 @@ def test_supervisor_latched_trip_stays_until_an_arm_request_finds_the_limit_clea
     assert sup.assess(1.5, True, 1000, state(samples=232)) is Mode.ARMED
 
 
-def test_supervisor_estop_holds_until_an_arm_request_and_the_mcu_answers_the_reset():
+def test_supervisor_estop_holds_until_a_reset_the_mcu_answers_and_a_new_arm_request():
     sup = Supervisor(SupervisorConfig(arm_zero_cycles=1), 50_000, 0.87)
     arm(sup)
     assert sup.assess(1.0, True, 1000, state(samples=60), estop_request=True) is Mode.ESTOP
@@ -218,24 +218,33 @@ def test_supervisor_estop_holds_until_an_arm_request_and_the_mcu_answers_the_res
     for k in range(500):
         assert sup.assess(1.1 + k * 0.01, True, 1000, state(samples=61 + k)) is Mode.ESTOP
     assert not sup.resetting
-    sup.request_arm()
     latched = int(Status.ESTOP)
+    sup.request_arm()  # refused: an arm never resets
+    assert sup.assess(6.5, True, 1000, state(samples=590, status=latched)) is Mode.ESTOP
+    assert not sup.resetting and not sup.arm_pending
+    sup.request_reset("terminal")
     assert sup.assess(7.0, True, 1000, state(samples=600, status=latched)) is Mode.ESTOP and sup.resetting
-    # feedback that predates the RESET says nothing; the answer to it (ESTOP clear) starts the safe start
+    # feedback that predates the RESET says nothing; the answer to it (ESTOP clear) ends the reset
     assert sup.assess(7.01, True, 1000, state(samples=601, status=latched)) is Mode.ESTOP
-    assert sup.assess(7.02, True, 1000, state(samples=602), reset_acked=True) is Mode.STARTING
-    assert sup.assess(7.03, True, 1000, state(samples=603)) is Mode.ARMED
+    assert sup.assess(7.02, True, 1000, state(samples=602), reset_acked=True) is Mode.IDLE
+    assert sup.reason == "reset" and not sup.granted and sup.resets[-1].mode == "done"
+    for k in range(100):  # disarmed until a new arm request
+        assert sup.assess(7.03 + 0.01 * k, True, 1000, state(samples=603 + k)) is Mode.IDLE
+    sup.request_arm()
+    assert sup.assess(8.1, True, 1000, state(samples=710)) is Mode.STARTING
+    assert sup.assess(8.11, True, 1000, state(samples=711)) is Mode.ARMED
 
 
 def test_supervisor_reset_refused_while_the_mcu_keeps_its_estop():
     sup = Supervisor(SupervisorConfig(arm_zero_cycles=1), 50_000, 0.87)
-    latched = int(Status.ESTOP)
+    latched = int(Status.ESTOP | Status.ESTOP_INPUT)
     assert sup.assess(0.0, True, 1000, state(samples=1, status=latched)) is Mode.ESTOP
-    sup.request_arm()
+    sup.request_reset()
     for k in range(10):
         assert sup.assess(0.01 * k, True, 1000, state(samples=2 + k, status=latched), reset_acked=True) \
             is Mode.ESTOP
     assert not sup.resetting and not sup.granted
+    assert sup.resets[-1].mode == "refused" and "input is open" in sup.resets[-1].reason
 
 
 def test_supervisor_recoverable_stops_keep_the_grant_estops_and_disarm_withdraw_it():
@@ -266,7 +275,8 @@ def test_supervisor_refuses_to_arm_on_a_battery_it_cannot_trust(cfg, battery_mv,
 
 def test_every_supervisor_mode_and_stop_reason_has_its_wire_code():
     assert {m.run_mode.name for m in Mode} == set(RunMode.__members__)
-    stops = RECOVERABLE | LATCHED | {"estop", "awaiting_arm", "no_reference", "operator", "not_connected"}
+    stops = RECOVERABLE | LATCHED | {"estop", "awaiting_arm", "no_reference", "operator", "not_connected",
+                                     "outage", "reset"}
     for reason in stops:
         assert stop_reason(reason) is not StopReason.NONE, reason
     assert stop_reason("armed") is StopReason.NONE

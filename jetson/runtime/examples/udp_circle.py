@@ -3,7 +3,9 @@
     clmr run --port /dev/clmr-mega --udp 47800          # or: clmr sil --udp 47800
     python udp_circle.py --port 47800 --radius 1.0 --speed 0.4 --seconds 10
 
-Arms the robot (``{"arm": true}``, repeated until the status says ``armed``; it gives up at once
+Arms the robot (``{"arm": true, "t": <Unix time>}``, stamped so that the runtime can reject a
+replay; the runtime must allow it: ``[reference] remote_arm = true``; repeated until the status says
+``armed``; it gives up at once
 when the status reports an e-stop or a latched trip issued while it waits: an operator's stop is
 never cleared by the client's retries), sends an
 AckermannDrive-style command ``{"speed": v, "steering_angle": atan(L / R)}`` at 20 Hz, prints each
@@ -90,7 +92,7 @@ def main(argv: list | None = None) -> int:
                 why = c.mode() or "no reply"
                 print(f"not armed after {a.arm_timeout:g} s (mode: {why})", file=sys.stderr)
                 return 1
-            c.send({"arm": True})
+            c.send({"arm": True, "t": time.time()})  # stamped: the runtime rejects a replay
             time.sleep(ARM_EVERY_S)
             c.replies()
             why = c.stopped_by_operator()
