@@ -8,10 +8,11 @@ stack (robot, controller, motors, link, loop, device) is such a dataclass.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import math
 import sys
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any, TypeVar, get_type_hints
 
@@ -84,6 +85,37 @@ def _check_value(name: str, value: Any, hint: Any, meta: Mapping[str, Any]) -> A
     return value
 
 
+def arg_range(lo: float | None = None, hi: float | None = None, *, lo_open: bool = False,
+              hi_open: bool = False, unit: str = "", integer: bool = False) -> Callable[[str], Any]:
+    """An argparse ``type=`` for a number in a range: one that is not finite, or outside, is
+    argparse's one-line error (exit status 2), never a value that skips the config's bounds."""
+    meta = {"lo": lo, "hi": hi, "lo_open": lo_open, "hi_open": hi_open, "unit": unit}
+
+    def parse(text: str) -> Any:
+        try:
+            value = int(text) if integer else float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {'an integer' if integer else 'a number'}") \
+                from None
+        try:
+            return _check_value("value", value, int if integer else float, meta)
+        except ConfigError:
+            raise argparse.ArgumentTypeError(f"{text} is out of range (allowed: {describe_range(meta)})") \
+                from None
+
+    return parse
+
+
+def arg_of(cls: type, name: str) -> Callable[[str], Any]:
+    """:func:`arg_range` for the bounded field ``name`` of config dataclass ``cls`` (a flag that
+    stands for a config key goes through the key's own bounds)."""
+    f = next(f for f in dataclasses.fields(cls) if f.name == name)
+    m = f.metadata
+    return arg_range(m.get("lo"), m.get("hi"), lo_open=m.get("lo_open", False),
+                     hi_open=m.get("hi_open", False), unit=m.get("unit", ""),
+                     integer=get_type_hints(cls)[name] is int)
+
+
 def validate(obj: T, where: str = "") -> T:
     """Check every bounded field of a dataclass instance; return it unchanged or raise ConfigError."""
     hints = get_type_hints(type(obj))
@@ -135,6 +167,8 @@ def load_toml(path: str | Path) -> dict:
         raise ConfigError(f"{path}: no such config file") from exc
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: {exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not UTF-8 text (byte {exc.start}: {exc.reason}); TOML is UTF-8") from exc
 
 
 def to_mapping(obj: Any) -> dict:

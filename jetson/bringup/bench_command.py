@@ -32,6 +32,8 @@ from jetson.bringup.bench_checks import (
 )
 from jetson.bringup.bench_report import UNAVAILABLE, CheckResult, Report, judged
 from jetson.bringup.session import (
+    DUTY_ARG,
+    SECONDS_ARG,
     START_TIMEOUT_S,
     Session,
     SessionError,
@@ -39,10 +41,11 @@ from jetson.bringup.session import (
     check_duties,
     sigterm_as_interrupt,
 )
-from jetson.config import ConfigError
+from jetson.config import ConfigError, arg_of
 from jetson.runtime.rates import runtime_rates
 from jetson.runtime.robot_config import RobotConfig, load_robot_config
 from jetson.runtime.run_command import run_folder
+from jetson.runtime.settings import LinkConfig
 
 DEFAULT_MAX_DUTY = 0.4
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG, EXIT_INTERRUPTED = 0, 1, 2, 130
@@ -55,23 +58,24 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="robot.toml (default: the packaged jetson/robot.toml)")
     parser.add_argument("--out", type=Path, default=None, help="run folder (default: runs/<UTC time>-bench)")
     parser.add_argument("--json", action="store_true", help="print the report as one JSON object on stdout")
-    parser.add_argument("--max-duty", type=float, default=DEFAULT_MAX_DUTY,
+    parser.add_argument("--max-duty", type=DUTY_ARG, default=DEFAULT_MAX_DUTY,
                         help=f"hard cap on any duty sent (fraction, default {DEFAULT_MAX_DUTY:g})")
-    parser.add_argument("--duty", type=float, default=BenchSettings.duty,
+    parser.add_argument("--duty", type=DUTY_ARG, default=BenchSettings.duty,
                         help=f"drive duty of the sign and speed checks (default {BenchSettings.duty:g})")
-    parser.add_argument("--steer-duty", type=float, default=BenchSettings.steer_duty,
+    parser.add_argument("--steer-duty", type=DUTY_ARG, default=BenchSettings.steer_duty,
                         help="steering duty of the sign and sweep checks "
                              f"(default {BenchSettings.steer_duty:g})")
-    parser.add_argument("--watchdog-ms", type=int, default=BenchSettings.watchdog_ms,
+    parser.add_argument("--watchdog-ms", type=arg_of(LinkConfig, "watchdog_ms"),
+                        default=BenchSettings.watchdog_ms,
                         help="the Mega's command watchdog during the watchdog check (default "
                              f"{BenchSettings.watchdog_ms} ms; the other checks run with link.watchdog_ms)")
-    parser.add_argument("--connect-timeout", type=float, default=START_TIMEOUT_S, metavar="S",
+    parser.add_argument("--connect-timeout", type=SECONDS_ARG, default=START_TIMEOUT_S, metavar="S",
                         help=f"give up on the link after this long (default {START_TIMEOUT_S:g} s: a Mega "
                              "boots about 1.5 s after its port opens)")
     parser.add_argument("--checks", default=",".join(NAMES),
                         help=f"comma-separated, run in the fixed order (default: {','.join(NAMES)}; with an "
                              f"operator at the robot also {','.join(OPERATOR_CHECKS)}; 'all': every one)")
-    parser.add_argument("--operator-timeout", type=float, default=BenchSettings.operator_timeout_s,
+    parser.add_argument("--operator-timeout", type=SECONDS_ARG, default=BenchSettings.operator_timeout_s,
                         metavar="S",
                         help="how long an operator check waits for each step asked for (default "
                              f"{BenchSettings.operator_timeout_s:g} s)")

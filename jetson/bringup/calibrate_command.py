@@ -20,9 +20,10 @@ from pathlib import Path
 from typing import Any
 
 from jetson.bringup.calibrate_common import CalibrationError, Operator, Report
-from jetson.bringup.session import SessionError
-from jetson.config import ConfigError
+from jetson.bringup.session import DUTY_ARG, SessionError
+from jetson.config import ConfigError, arg_of, arg_range
 from jetson.runtime.robot_config import load_robot_config
+from jetson.runtime.settings import LoopConfig
 
 EXIT_FAULT = 3
 QUESTIONS = {"encoders": ("drive_motion", "drive_turns", "steer_motion", "steer_span_deg")}
@@ -33,13 +34,17 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--port", required=True, help="pyserial URL or device path of the Mega")
     parser.add_argument("--config", help="robot.toml (default: the packaged template)")
     parser.add_argument("--out", help="folder to write calibrate-<procedure>.toml into")
-    parser.add_argument("--duty", type=float, help="largest duty sent (default: 0.2, motors 0.3)")
-    parser.add_argument("--turns", type=float, default=4.0, help="encoders: wheel turns to count (default 4)")
-    parser.add_argument("--rate", type=float, default=500.0, help="motors: feedback rate, Hz (default 500)")
+    parser.add_argument("--duty", type=DUTY_ARG,
+                        help="largest duty sent, a fraction of full scale in (0, 1] (default: 0.2, "
+                             "motors 0.3)")
+    parser.add_argument("--turns", type=arg_range(0.0, 100.0, lo_open=True), default=4.0,
+                        help="encoders: wheel turns to count (default 4)")
+    parser.add_argument("--rate", type=arg_of(LoopConfig, "rate_hz"), default=500.0,
+                        help="motors: feedback rate, Hz (default 500)")
     parser.add_argument("--channel", choices=("drive", "steer", "both"), default="both", help="motors: which")
     parser.add_argument(
         "--drive-inertia",
-        type=float,
+        type=arg_range(0.0, 1000.0, lo_open=True, unit="kg"),
         help="motors: the mass-equivalent (kg) the drive moves (default: [robot] mass; on "
         "blocks the drivetrain's)",
     )

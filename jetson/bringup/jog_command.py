@@ -30,7 +30,15 @@ from typing import TextIO
 
 from jetson.bringup.bench_checks import model_speed
 from jetson.bringup.jog_keys import HELP, Jog, KeyReader
-from jetson.bringup.session import Session, SessionError, beside_the_loop, check_duties, sigterm_as_interrupt
+from jetson.bringup.session import (
+    DUTY_ARG,
+    SECONDS_ARG,
+    Session,
+    SessionError,
+    beside_the_loop,
+    check_duties,
+    sigterm_as_interrupt,
+)
 from jetson.config import ConfigError
 from jetson.runtime.rates import runtime_rates
 from jetson.runtime.robot_config import load_robot_config
@@ -44,11 +52,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--port", required=True, metavar="URL", help="the Mega's port or any pyserial URL")
     parser.add_argument("--config", type=Path, default=None,
                         help="robot.toml (default: the packaged jetson/robot.toml)")
-    parser.add_argument("--max-duty", type=float, default=DEFAULT_MAX_DUTY,
+    parser.add_argument("--max-duty", type=DUTY_ARG, default=DEFAULT_MAX_DUTY,
                         help=f"hard cap on any duty sent (fraction, default {DEFAULT_MAX_DUTY:g})")
-    parser.add_argument("--drive-duty", type=float, default=0.2, help="drive duty of w/s (default 0.2)")
-    parser.add_argument("--steer-duty", type=float, default=0.15, help="steering duty of a/d (default 0.15)")
-    parser.add_argument("--key-timeout", type=float, default=0.6, metavar="S",
+    parser.add_argument("--drive-duty", type=DUTY_ARG, default=0.2, help="drive duty of w/s (default 0.2)")
+    parser.add_argument("--steer-duty", type=DUTY_ARG, default=0.15,
+                        help="steering duty of a/d (default 0.15)")
+    parser.add_argument("--key-timeout", type=SECONDS_ARG, default=0.6, metavar="S",
                         help="a channel stops this long after its last key (default 0.6 s: longer than a "
                              "terminal's auto-repeat delay)")
 

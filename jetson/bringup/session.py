@@ -34,6 +34,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
+from jetson.config import arg_range
 from jetson.realtime import realtime
 from jetson.runtime.actuation import wire_duties
 from jetson.runtime.arming import Request, Source
@@ -61,6 +62,8 @@ MCU_ARMED, MCU_ESTOP = int(Status.ARMED), int(Status.ESTOP)
 START_TIMEOUT_S = 10.0  # open, handshake, first Feedback (a Mega boots ~1.5 s after its port opens)
 ARM_TIMEOUT_S = 3.0
 RESET_TIMEOUT_S = 2.0
+DUTY_ARG = arg_range(0.0, 1.0, lo_open=True)  # a tool's duty option: a fraction of full scale in (0, 1]
+SECONDS_ARG = arg_range(0.0, 3600.0, lo_open=True, unit="s")  # a tool's time option
 SPIN_NS = 200_000
 
 

@@ -349,7 +349,8 @@ class Supervisor:
             self._resetting = False
             why = reset_refusal(s.status)
             self.resets.append(Event(t, "refused", f"{self._resetting_by}: {why}"))
-            self.log(f"supervisor: e-stop reset refused by the MCU: {why}")
+            self.log(f"supervisor: e-stop reset at t = {t:.2f} s ({self._resetting_by}) refused by the MCU: "
+                     f"{why}")
             self._enter(Mode.ESTOP, "estop", t)
         return self.mode
 
@@ -366,7 +367,7 @@ class Supervisor:
         self.granted = False
         self._withdrawn = False
         self.resets.append(Event(t, "done", source))
-        self.log(f"supervisor: e-stop reset ({source}); disarmed until a new arm request")
+        self.log(f"supervisor: e-stop reset at t = {t:.2f} s ({source}); disarmed until a new arm request")
         self._enter(Mode.IDLE, "reset", t)
         return self.mode
 
