@@ -175,6 +175,47 @@ class HardwareParams:
                                   "homed) or at the angle the wheels have at boot (an incremental encoder)")
 
 
+PHYSICS_ENGINES = ("model", "mujoco")
+
+
+@dataclass(frozen=True)
+class PhysicsParams:
+    """``[device.physics]``: the engine that integrates the plant, and what the MuJoCo car is built of
+    (``sim/physics/``; the ``physics`` extra). The masses, inertias, geometry and motors are ``[robot]``
+    and ``[motors]``; the friction of ``[device.plant]`` is the total the two engines share."""
+
+    engine: str = bounded("model", choices=PHYSICS_ENGINES,
+                          doc="model: the CLMR model (RK4 of Eq. 5 + 19, sim/device/actuated_robot.py); "
+                              "mujoco: a free chassis on four wheels on contact friction (sim/physics/)")
+    timestep_s: float = bounded(0.0005, 1e-5, 0.005, unit="s",
+                                doc="MuJoCo step: each plant step ([device.plant] dt_s) in steps of at "
+                                    "most this")
+    tyre_width_m: float = bounded(0.025, 0.001, 0.5, unit="m",
+                                  doc="tyre width (radius: [motors] wheel_radius_m, front and rear)")
+    sliding: float = bounded(1.0, 0.0, 5.0, doc="tyre-floor sliding friction coefficient (reference floor)")
+    floor_friction: float = bounded(1.0, 0.0, 5.0,
+                                    doc="the floor's grip, multiplies sliding (1: the reference floor)")
+    torsional_m: float = bounded(1e-4, 0.0, 0.1, unit="m",
+                                 doc="tyre spin friction: torque = this x normal force")
+    rolling_m: float = bounded(0.0, 0.0, 0.1, unit="m",
+                               doc="contact rolling friction: torque = this x normal force, taken off "
+                                   "[device.plant] drive_coulomb_n at the gearbox (0: all of it there; "
+                                   "MuJoCo's makes a stiff contact jitter, sim/README.md)")
+    contact_timeconst_s: float = bounded(0.004, 1e-4, 1.0, unit="s",
+                                         doc="contact softness, solref[0] (at least 2 timestep_s)")
+    contact_dampratio: float = bounded(1.0, 0.1, 10.0, doc="contact damping ratio, solref[1]")
+    solimp_dmin: float = bounded(0.95, 0.0, 1.0, lo_open=True, hi_open=True, doc="solimp[0] (<= solimp_dmax)")
+    solimp_dmax: float = bounded(0.99, 0.0, 1.0, lo_open=True, hi_open=True, doc="solimp[1]")
+    solimp_width_m: float = bounded(0.001, 0.0, 0.1, lo_open=True, unit="m", doc="solimp[2]")
+    com_height_m: float = bounded(0.05, 0.0, 1.0, lo_open=True, unit="m", doc="chassis centre of mass height")
+    wheel_spin_inertia: float = bounded(0.0, 0.0, 1.0, unit="kg m^2",
+                                        doc="each wheel about its axle (0: a disc, m_w r^2 / 2)")
+    drive_rotor_inertia: float = bounded(0.0, 0.0, 0.01, unit="kg m^2", doc="drive motor rotor, reflected "
+                                         "x gear_ratio^2 onto the differential (0: none, as jetson/motor.py)")
+    steer_rotor_inertia: float = bounded(0.0, 0.0, 0.01, unit="kg m^2",
+                                         doc="steering motor rotor, reflected x gear_ratio^2 onto the column")
+
+
 @dataclass(frozen=True)
 class DeviceSection:
     """``[device]``: everything only the SIL device reads."""
@@ -188,6 +229,7 @@ class DeviceSection:
     firmware: FirmwareParams = field(default_factory=FirmwareParams)
     scheduling: SchedulingParams = field(default_factory=SchedulingParams)
     hardware: HardwareParams = field(default_factory=HardwareParams)
+    physics: PhysicsParams = field(default_factory=PhysicsParams)
 
 
 @dataclass(frozen=True)

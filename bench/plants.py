@@ -1,0 +1,111 @@
+"""The SIL plant's cost per 1 ms step: the CLMR model (RK4) beside the MuJoCo car, in the same run.
+
+    python bench/plants.py [--steps 3000] [--repeats 5] [--json]
+
+Each run drives a held-steering circle (drive duty 0.4, the steering held at 0.3 rad by a
+proportional duty) in 1 ms plant steps, as the SIL device does at 1 kHz (``advance`` to the next
+millisecond: motor models, battery, integration; ``sensors()`` after each step, as the feedback
+reads it). Prints medians of the wall time per step (and CPU time) for the model plant, the MuJoCo
+plant at its default ``timestep_s`` (0.5 ms: two MuJoCo steps a plant step) and at 1 ms, and the bare
+``mj_step`` of the car. The device's budget is the 1 ms period, shared with the firmware model and
+the link.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from loop import machine_conditions  # noqa: E402  (the loop bench's helper)
+
+from sim.device.actuated_robot import Plant  # noqa: E402
+from sim.device.device_config import DeviceConfig  # noqa: E402
+from sim.device.firmware_model import Outputs  # noqa: E402
+
+
+def circle(plant, steps: int) -> tuple[float, float]:
+    """Wall and CPU seconds of ``steps`` 1 ms steps on the held-steering circle."""
+    w0, c0 = time.perf_counter(), time.process_time()
+    t0 = plant.t
+    for i in range(1, steps + 1):
+        steer = max(-1.0, min(1.0, 4.0 * (0.3 - plant.delta)))
+        plant.advance(t0 + i * 1e-3, Outputs(0.4, steer, coast=False))
+        plant.sensors()
+    return time.perf_counter() - w0, time.process_time() - c0
+
+
+def bare_mj_step(steps: int) -> tuple[float, float]:
+    import mujoco
+
+    from sim.physics.mujoco_plant import MujocoPlant
+
+    p = MujocoPlant(DeviceConfig())
+    w0, c0 = time.perf_counter(), time.process_time()
+    for _ in range(steps):
+        mujoco.mj_step(p.model, p.data)
+    return time.perf_counter() - w0, time.process_time() - c0
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--steps", type=int, default=3000, help="1 ms steps per run")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--json", action="store_true", help="one JSON object instead of the table")
+    args = ap.parse_args(argv)
+    before = machine_conditions()
+    cfg = DeviceConfig()
+    makers = {"model (RK4, 1 ms)": lambda: Plant(cfg)}
+    from sim.physics.mujoco_plant import MujocoPlant
+
+    try:
+        import mujoco  # noqa: F401
+        have_mujoco = True
+    except ImportError:
+        have_mujoco = False
+    if have_mujoco:
+        ph = cfg.device.physics
+        coarse = cfg.with_device(physics=dataclasses.replace(ph, timestep_s=0.001))
+        name = f"mujoco ({ph.timestep_s * 1e3:g} ms x {round(1e-3 / ph.timestep_s)})"
+        makers[name] = lambda: MujocoPlant(cfg)
+        makers["mujoco (1 ms x 1)"] = lambda: MujocoPlant(coarse)
+    rows = []
+    for name, make in makers.items():
+        walls, cpus = [], []
+        for _ in range(args.repeats):  # each repeat a fresh plant: the same 3 s of driving
+            w, c = circle(make(), args.steps)
+            walls.append(w / args.steps * 1e6)
+            cpus.append(c / args.steps * 1e6)
+        rows.append({"plant": name, "wall_us_per_step": statistics.median(walls),
+                     "cpu_us_per_step": statistics.median(cpus)})
+    if have_mujoco:
+        n = 2 * args.steps
+        walls, cpus = zip(*(bare_mj_step(n) for _ in range(args.repeats)), strict=True)
+        rows.append({"plant": "bare mj_step (0.5 ms)", "wall_us_per_step": statistics.median(walls) / n * 1e6,
+                     "cpu_us_per_step": statistics.median(cpus) / n * 1e6})
+    machine = f"before {before}; after {machine_conditions()}"
+    if args.json:
+        print(json.dumps({"machine": machine, "steps": args.steps, "repeats": args.repeats, "rows": rows}))
+        return 0
+    print(f"machine: {machine}")
+    print(f"{args.steps} steps of 1 ms, median of {args.repeats}")
+    print(f"{'plant':<24} | {'wall us/step':>12} | {'cpu us/step':>11} | {'x model':>7}")
+    print("-" * 64)
+    base = rows[0]["wall_us_per_step"]
+    for r in rows:
+        print(f"{r['plant']:<24} | {r['wall_us_per_step']:>12.1f} | {r['cpu_us_per_step']:>11.1f} | "
+              f"{r['wall_us_per_step'] / base:>7.2f}")
+    if not have_mujoco:
+        print("mujoco is not installed (pip install -e '.[physics]'): the model plant only")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
