@@ -145,7 +145,7 @@ def start(data: str | os.PathLike | None = None, rules: str | os.PathLike | Rule
     db = Database(data, max_listener_events=config.max_listener_events,
                   max_listener_bytes=config.max_listener_bytes, fsync=config.fsync,
                   fsync_period_s=config.fsync_period_s)
-    signin = SignIn(accounts, token_ttl_s=config.token_ttl_s, api_key=config.api_key or None)
+    signin = config.make_signin(accounts)
     try:
         server = RtdbHttpServer(config, db, rules, table, signin)
     except OSError as exc:

@@ -20,7 +20,7 @@ from .rules import RulesError
 from .server import RtdbConfig
 from .signin import Account, load_accounts
 from .store import FSYNC_MODES
-from .tokens import write_names
+from .tokens import check_private, write_names
 
 PASSWORD_ENV = "CLMR_RTDB_PASSWORD"
 
@@ -33,9 +33,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="security rules JSON (default: the project's esp32/database.rules.json)")
     parser.add_argument("--robot", action="append", dest="robots",
                         help=f"robot id that gets a device token (repeatable; default {DEFAULT_ROBOT_ID})")
-    parser.add_argument("--tokens", help="private JSON file of fixed tokens {\"<token>\": {\"uid\": ...}}")
+    parser.add_argument("--tokens", help="private JSON file (mode 0600) of fixed tokens "
+                                         "{\"<token>\": {\"uid\": ...}}")
     parser.add_argument("--tokens-out",
-                        help="write the generated tokens here (mode 0600) for other processes")
+                        help="write the generated tokens here (mode 0600, never through a symbolic link) "
+                             "for other processes")
     parser.add_argument("--config", help="TOML file with an [rtdb] table (keys of RtdbConfig)")
     parser.add_argument("--no-owner", action="store_true",
                         help="refuse firebase-admin's local admin credential ('Bearer owner'; the default)")
@@ -46,7 +48,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="page origin answered with CORS headers, e.g. http://127.0.0.1:8080 "
                              "(repeatable)")
     parser.add_argument("--fsync", choices=FSYNC_MODES, help="journal durability (default batch: within 1 s)")
-    parser.add_argument("--accounts", help="private JSON file of sign-in accounts "
+    parser.add_argument("--accounts", help="private JSON file (mode 0600) of sign-in accounts "
                                            "[{\"email\", \"uid\", \"password_hash\"}]")
     parser.add_argument("--user", action="append", dest="users", metavar="EMAIL:UID",
                         help="a sign-in account; its password is read from $CLMR_RTDB_PASSWORD or "
@@ -73,7 +75,10 @@ def _flag_settings(args: argparse.Namespace) -> dict:
 
 def _accounts(args: argparse.Namespace) -> list[Account]:
     """Accounts from ``--accounts`` and ``--user``; a generated password is printed once, here only."""
-    accounts = load_accounts(args.accounts) if args.accounts else []
+    accounts = []
+    if args.accounts:
+        check_private(args.accounts, "--accounts")
+        accounts = load_accounts(args.accounts)
     for spec in args.users or []:
         email, sep, uid = spec.rpartition(":")
         if not sep or not email or not uid:
@@ -115,6 +120,8 @@ def main(args: argparse.Namespace) -> int:
             table["allow_owner"] = False
         table.update(_flag_settings(args))
         accounts = _accounts(args)
+        if args.tokens:
+            check_private(args.tokens, "--tokens")
         config = from_mapping(RtdbConfig, table, "rtdb")
         db = start(data=args.data, rules=args.rules, robots=args.robots or [DEFAULT_ROBOT_ID],
                    token_file=args.tokens, config=config, accounts=accounts)
@@ -128,7 +135,12 @@ def main(args: argparse.Namespace) -> int:
         print(f"clmr rtdb: WARNING: listening on {db.host}, not loopback: plain HTTP, tokens travel in clear "
               "and 'Bearer owner' is refused from other hosts", file=sys.stderr, flush=True)
     if args.tokens_out:
-        write_names(args.tokens_out, db.tokens)
+        try:
+            write_names(args.tokens_out, db.tokens)
+        except (ValueError, OSError) as exc:
+            db.stop()
+            print(f"clmr rtdb: {exc}", file=sys.stderr)
+            return 2
     print(f"Realtime Database on {db.url}  (firebase-admin: databaseURL={db.database_url()}"
           f" or FIREBASE_DATABASE_EMULATOR_HOST={db.emulator_host})", flush=True)
     print(f"rules: {args.rules}; data: {args.data or 'memory only'}", flush=True)

@@ -14,8 +14,11 @@ administrator (bypasses the rules, or takes ``auth_variable_override``) only whe
 ``allow_owner`` is on (off by default) and only from a loopback peer.
 
 Resources: at most ``max_connections`` open connections (more are answered 503 and closed,
-counted); a request's headers and body must arrive within ``request_timeout_s`` of its first byte
-and an idle kept-alive connection closes after ``idle_timeout_s``; a stream whose client stops
+counted), and at most ``max_connections_per_address`` from one client address (more: 429); a
+request's headers and body must arrive within ``request_timeout_s`` of its first byte and an idle
+connection closes after ``idle_timeout_s``; a body is read only up to ``max_body_bytes`` when the
+request carries a token, ``max_unauth_body_bytes`` (64 KiB) when it does not (sign-in included):
+beyond, 413 before the rest is read, and the connection is closed; a stream whose client stops
 reading is dropped (counted) once ``max_listener_bytes`` are queued for it or a write blocks
 ``stream_send_timeout_s``. Each response is sent in one write on a ``TCP_NODELAY`` socket.
 """
@@ -38,7 +41,7 @@ from jetson.config import bounded
 
 from . import tree
 from .rules import Rules
-from .signin import AuthError, SignIn
+from .signin import AuthError, SignIn, client_key
 from .store import FSYNC_MODES, Database, DatabaseClosed, Listener
 
 log = logging.getLogger("clmr.rtdb")
@@ -54,6 +57,11 @@ _CORS_HEADERS = {
 }
 _BUSY = (b"HTTP/1.1 503 Service Unavailable\r\nContent-Type: application/json\r\nContent-Length: 36\r\n"
          b"Connection: close\r\n\r\n{\"error\":\"too many open connections\"}")
+_BUSY_ADDRESS = (b"HTTP/1.1 429 Too Many Requests\r\nContent-Type: application/json\r\nContent-Length: 54\r\n"
+                 b"Retry-After: 1\r\nConnection: close\r\n\r\n"
+                 b"{\"error\":\"too many open connections from this address\"}")
+LINGER_S = 1.0              # after refusing an unread body: how long its rest is discarded, at most
+LINGER_BYTES = 1 << 20      # ... and how much of it (then the connection is reset)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,22 +71,41 @@ class RtdbConfig:
     host: str = bounded("127.0.0.1", doc="address to bind; loopback by default")
     port: int = bounded(0, 0, 65535, doc="TCP port; 0 picks a free one")
     keepalive_s: float = bounded(1.0, 0.05, 60.0, unit="s", doc="SSE keep-alive period")
-    max_body_bytes: int = bounded(16 << 20, 1024, 256 << 20, unit="B", doc="largest request body")
+    max_body_bytes: int = bounded(16 << 20, 1024, 256 << 20, unit="B",
+                                  doc="largest request body of a request with a token")
+    max_unauth_body_bytes: int = bounded(64 << 10, 1024, 256 << 20, unit="B",
+                                         doc="largest body of a request without a token (sign-in included)")
     max_listener_events: int = bounded(10000, 10, 10_000_000, doc="SSE backlog before a slow stream is cut")
     max_listener_bytes: int = bounded(8 << 20, 1024, 1 << 30, unit="B",
                                       doc="SSE bytes queued for one stream before it is cut")
     allow_owner: bool = bounded(False, doc="accept firebase-admin's 'Bearer owner' from loopback peers")
     cors_origins: tuple = bounded((), doc="origins answered with CORS headers (exact, e.g. http://127.0.0.1:8080)")
     max_connections: int = bounded(128, 1, 100_000, doc="open connections; more are answered 503")
+    max_connections_per_address: int = bounded(32, 1, 100_000,
+                                               doc="open connections from one client address; more: 429")
     request_timeout_s: float = bounded(10.0, 0.1, 3600.0, unit="s",
                                        doc="time to receive a request's headers and body")
-    idle_timeout_s: float = bounded(60.0, 0.1, 3600.0, unit="s", doc="idle kept-alive connection lifetime")
+    idle_timeout_s: float = bounded(15.0, 0.1, 3600.0, unit="s",
+                                    doc="lifetime of a connection with no request under way")
     stream_send_timeout_s: float = bounded(10.0, 0.1, 3600.0, unit="s",
                                            doc="a stream write blocked this long drops the stream")
     fsync: str = bounded("batch", choices=FSYNC_MODES, doc="journal durability: always, batch or never")
     fsync_period_s: float = bounded(1.0, 0.01, 60.0, unit="s", doc="fsync=batch: longest delay to disk")
     token_ttl_s: float = bounded(3600.0, 1.0, 86400.0, unit="s", doc="lifetime of a sign-in ID token")
     api_key: str = bounded("", doc="the API key the sign-in endpoints require; empty = any non-empty key")
+    signin_address_failures: int = bounded(10, 1, 1_000_000,
+                                           doc="failed sign-ins from one address per window; more: 429")
+    signin_account_failures: int = bounded(5, 1, 1_000_000,
+                                           doc="failed sign-ins for one email per window; more: 429")
+    signin_window_s: float = bounded(60.0, 1.0, 86400.0, unit="s", doc="window of the sign-in failure limits")
+    signin_refusal_delay_s: float = bounded(1.0, 0.0, 10.0, unit="s",
+                                            doc="pause before a 429 of the sign-in limits (no CPU spent)")
+
+    def make_signin(self, accounts: Any = ()) -> SignIn:
+        """The sign-in endpoints with this configuration's token life, API key and limits."""
+        return SignIn(accounts, token_ttl_s=self.token_ttl_s, api_key=self.api_key or None,
+                      address_failures=self.signin_address_failures,
+                      account_failures=self.signin_account_failures, window_s=self.signin_window_s)
 
 
 class RequestError(Exception):
@@ -160,13 +187,41 @@ class _Handler(BaseHTTPRequestHandler):
         self._reader = _DeadlineReader(self.connection, cfg.idle_timeout_s, cfg.request_timeout_s,
                                        self.server.count)
         self.rfile = io.BufferedReader(self._reader, 65536)
+        self._linger = False
 
     def handle_one_request(self) -> None:
         self._reader.arm()
+        self._expect_continue = False
+        self._body_done = True          # until a request with a body is parsed (_dispatch)
         try:
             super().handle_one_request()
         except TimeoutError:
             self.close_connection = True
+
+    def handle_expect_100(self) -> bool:
+        """``Expect: 100-continue`` is answered only once the body is to be read (``_read_body``):
+        a body refused by its size or the request's auth is never asked for."""
+        self._expect_continue = True
+        return True
+
+    def finish(self) -> None:
+        """A connection closed on an unread body: the answer is sent and the write side shut, then
+        what the client still sends is discarded (at most ``LINGER_BYTES`` for ``LINGER_S``, never
+        kept) so that closing does not reset the connection before the client has read the answer."""
+        super().finish()
+        if not self._linger:
+            return
+        try:
+            self.connection.shutdown(socket.SHUT_WR)
+            end, total, sink = time.monotonic() + LINGER_S, 0, bytearray(65536)
+            while total < LINGER_BYTES and (left := end - time.monotonic()) > 0:
+                self.connection.settimeout(left)
+                n = self.connection.recv_into(sink)
+                if not n:
+                    break
+                total += n
+        except OSError:
+            pass
 
     _date = (0, "")
 
@@ -196,7 +251,11 @@ class _Handler(BaseHTTPRequestHandler):
         return dict(_CORS_HEADERS, **{"Access-Control-Allow-Origin": origin, "Vary": "Origin"})
 
     def _send(self, status: int, body: Any = None, headers: dict | None = None, raw: bool = False) -> None:
-        """The whole response (status line, headers, body) in one write."""
+        """The whole response (status line, headers, body) in one write. A request body that was
+        announced but not read closes the connection after it (what follows is no request)."""
+        if not self._body_done:
+            self.close_connection = self._linger = True
+            headers = dict(headers or {}, Connection="close")
         payload = b"" if status in (204, 304) else (
             body if raw else json.dumps(body, separators=(",", ":")).encode("utf-8"))
         self.send_response(status)
@@ -211,28 +270,42 @@ class _Handler(BaseHTTPRequestHandler):
         self._headers_buffer.append(b"\r\n" + payload)
         self.flush_headers()     # the socket's timeout is the reader's: at most idle_timeout_s
 
-    def _read_body(self) -> bytes:
-        """The raw request body, read whole before anything else so that a refused request
-        leaves the kept-alive connection at the next request; a short body is refused."""
-        limit = self.server.config.max_body_bytes
+    def _announces_body(self) -> bool:
         if "chunked" in self.headers.get("Transfer-Encoding", "").lower():
-            return self._read_chunked(limit)
+            return True
+        length = self.headers.get("Content-Length", "0").strip()
+        return not (length.isdigit() and int(length) == 0)
+
+    def _read_body(self, limit: int) -> bytes:
+        """The raw request body, at most ``limit`` bytes: a longer one is answered 413 before it is
+        read (by its ``Content-Length``; a chunked one once ``limit`` is passed) and the connection
+        closed; a short body is refused."""
+        if "chunked" in self.headers.get("Transfer-Encoding", "").lower():
+            self._continue()
+            raw = self._read_chunked(limit)
+            self._body_done = True
+            return raw
         try:
             length = int(self.headers.get("Content-Length", "0"))
         except ValueError as exc:
-            self.close_connection = True
             raise RequestError(400, "bad Content-Length") from exc
         if length < 0:
-            self.close_connection = True
             raise RequestError(400, "bad Content-Length")
         if length > limit:
-            self.close_connection = True
+            self.server.count("refused_bodies")
             raise RequestError(413, "request body too large")
+        self._continue()
         raw = self.rfile.read(length) if length > 0 else b""
         if len(raw) != length:
             self.close_connection = True
             raise RequestError(400, "request body shorter than its Content-Length")
+        self._body_done = True
         return raw
+
+    def _continue(self) -> None:
+        if self._expect_continue:
+            self._expect_continue = False
+            self.wfile.write(b"HTTP/1.1 100 Continue\r\n\r\n")
 
     def _read_chunked(self, limit: int) -> bytes:
         chunks, total = [], 0
@@ -250,7 +323,7 @@ class _Handler(BaseHTTPRequestHandler):
                 return b"".join(chunks)
             total += size
             if total > limit:
-                self.close_connection = True
+                self.server.count("refused_bodies")
                 raise RequestError(413, "request body too large")
             chunk = self.rfile.read(size)
             if len(chunk) != size or not self.rfile.readline(1024).endswith(b"\n"):
@@ -296,9 +369,9 @@ class _Handler(BaseHTTPRequestHandler):
         if token == OWNER_TOKEN and self.server.config.allow_owner and _is_loopback(self.client_address[0]):
             return self._owner(params)
         auth = self.server.tokens.get(token) or self.server.signin.verify(token)
-        if auth == "expired":
+        if auth in ("expired", "revoked"):
             self.server.count("rejected_tokens")
-            raise RequestError(401, "Auth token is expired")
+            raise RequestError(401, f"Auth token is {auth}")
         if auth is None:
             self.server.count("rejected_tokens")
             raise RequestError(401, "Could not parse auth token.")
@@ -323,11 +396,14 @@ class _Handler(BaseHTTPRequestHandler):
 
     # ---- dispatch -------------------------------------------------------------------------
     def _dispatch(self, method: str) -> None:
+        """A request is judged (origin, path, token) before its body is read; the body is then read
+        up to the limit of a request with a token, or the much smaller one of a request without."""
         self.server.count("requests")
         self._raw_body = b""
+        self._body_done = not self._announces_body()
+        cfg = self.server.config
+        unauth_limit = min(cfg.max_unauth_body_bytes, cfg.max_body_bytes)
         try:
-            if method in ("PUT", "PATCH", "POST"):
-                self._raw_body = self._read_body()
             if self.server.stopping.is_set():
                 self.close_connection = True
                 raise RequestError(503, "the database is shutting down")
@@ -335,6 +411,8 @@ class _Handler(BaseHTTPRequestHandler):
             url_path, params = self._url()
             kind = SignIn.route(url_path)
             if kind is not None:
+                if method == "POST":
+                    self._raw_body = self._read_body(unauth_limit)
                 self._sign_in(method, kind, params)
                 return
             if method == "POST":
@@ -343,6 +421,8 @@ class _Handler(BaseHTTPRequestHandler):
                     method = override
             path = self._parse(url_path)
             auth = self._auth(params)
+            if method in ("PUT", "PATCH", "POST"):
+                self._raw_body = self._read_body(cfg.max_body_bytes if auth is not None else unauth_limit)
             if method == "GET" and "text/event-stream" in self.headers.get("Accept", ""):
                 self._stream(path, auth)
                 return
@@ -380,10 +460,17 @@ class _Handler(BaseHTTPRequestHandler):
             raise RequestError(405, "use POST", {"Allow": "POST"})
         try:
             ctype = self.headers.get("Content-Type", "")
-            body = self.server.signin.handle(kind, params, ctype, self._raw_body)
+            body = self.server.signin.handle(kind, params, ctype, self._raw_body, self.client_address[0])
         except AuthError as exc:
             self.server.count("errors")
-            self._send(exc.status, exc.body())
+            headers = exc.headers
+            if exc.status == 429:
+                # a pause that costs no CPU: a client guessing as fast as it is answered gets one
+                # answer per connection per pause; it waits Retry-After, its connection is not kept
+                pause = min(self.server.config.signin_refusal_delay_s, exc.retry_after or 0)
+                self.server.stopping.wait(pause)
+                headers = dict(headers, Connection="close")
+            self._send(exc.status, exc.body(), headers)
             return
         self._send(200, body)
 
@@ -403,6 +490,7 @@ class _Handler(BaseHTTPRequestHandler):
         self._dispatch("DELETE")
 
     def do_OPTIONS(self) -> None:  # noqa: N802
+        self._body_done = not self._announces_body()
         if self.headers.get("Origin") and not self._cors():
             self.server.count("refused_origins")
             self._send(403, {"error": "origin not allowed"})
@@ -531,12 +619,14 @@ class RtdbHttpServer(ThreadingHTTPServer):
         self.db = db
         self.rules = rules
         self.tokens = dict(tokens)
-        self.signin = signin or SignIn(token_ttl_s=config.token_ttl_s, api_key=config.api_key or None)
+        self.signin = signin or config.make_signin()
         self.stopping = threading.Event()
-        self._connections: set = set()
+        self._connections: dict = {}                  # socket -> its client's key (client_key)
+        self._per_address: dict[str, int] = {}
         self.stats = {"requests": 0, "errors": 0, "internal_errors": 0, "denied": 0, "rejected_tokens": 0,
-                      "streams": 0, "dropped_streams": 0, "refused_connections": 0, "timeouts": 0,
-                      "idle_closed": 0, "refused_origins": 0}
+                      "streams": 0, "dropped_streams": 0, "refused_connections": 0,
+                      "refused_address_connections": 0, "timeouts": 0, "idle_closed": 0,
+                      "refused_origins": 0, "refused_bodies": 0}
         self._stats_lock = threading.Lock()
         host = config.host
         if ":" in host:
@@ -544,16 +634,26 @@ class RtdbHttpServer(ThreadingHTTPServer):
         super().__init__((host, config.port), _Handler)
 
     def process_request(self, request, client_address):  # noqa: ANN001 (socketserver API)
+        """A connection beyond the global cap is answered 503, one beyond its address's cap 429
+        (one client cannot take every slot), and closed at once."""
+        key = client_key(client_address[0])
+        cfg = self.config
         with self._stats_lock:
-            busy = len(self._connections) >= self.config.max_connections
+            busy = None
+            if len(self._connections) >= cfg.max_connections:
+                busy = _BUSY
+            elif self._per_address.get(key, 0) >= min(cfg.max_connections_per_address, cfg.max_connections):
+                busy = _BUSY_ADDRESS
+                self.stats["refused_address_connections"] += 1
             if busy:
                 self.stats["refused_connections"] += 1
             else:
-                self._connections.add(request)
+                self._connections[request] = key
+                self._per_address[key] = self._per_address.get(key, 0) + 1
         if busy:
             try:
                 request.settimeout(0.5)
-                request.sendall(_BUSY)
+                request.sendall(busy)
             except OSError:
                 pass
             super().shutdown_request(request)
@@ -562,7 +662,13 @@ class RtdbHttpServer(ThreadingHTTPServer):
 
     def shutdown_request(self, request):  # noqa: ANN001
         with self._stats_lock:
-            self._connections.discard(request)
+            key = self._connections.pop(request, None)
+            if key is not None:
+                left = self._per_address[key] - 1
+                if left:
+                    self._per_address[key] = left
+                else:
+                    del self._per_address[key]
         super().shutdown_request(request)
 
     @property
@@ -573,7 +679,7 @@ class RtdbHttpServer(ThreadingHTTPServer):
     def close_connections(self) -> None:
         """Cut every open connection (kept-alive ones included): a stopped server serves no one."""
         with self._stats_lock:
-            conns, self._connections = list(self._connections), set()
+            conns, self._connections, self._per_address = list(self._connections), {}, {}
         for conn in conns:
             try:
                 conn.shutdown(socket.SHUT_RDWR)

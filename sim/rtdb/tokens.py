@@ -9,9 +9,11 @@ stored in the repository: they are generated at start, or read from a user's own
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import secrets
+import stat
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 
@@ -51,9 +53,44 @@ def load(path: str | os.PathLike) -> dict[str, dict]:
             for token, a in data.items()}
 
 
-def write_names(path: str | os.PathLike, names: Mapping[str, str]) -> None:
-    """Write ``name -> token`` for other local processes, readable by the owner only."""
+class UnsafeFile(ValueError):
+    """A secrets file that others could read or change, or a link to write through: one line that
+    names the file and what to do."""
+
+
+def check_private(path: str | os.PathLike, what: str) -> None:
+    """Refuses a file of secrets (``what``: the option that names it) that its group or others may
+    read or write: the fix is ``chmod 600``."""
+    mode = os.stat(path).st_mode
+    if not mode & 0o066:
+        return
+    kinds = [k for k, bits in (("readable", 0o044), ("writable", 0o022)) if mode & bits]
+    whom = [w for w, bits in (("group", 0o060), ("others", 0o006)) if mode & bits]
+    raise UnsafeFile(f"{what} {path} is {' and '.join(kinds)} by {' and '.join(whom)} "
+                     f"(mode {stat.S_IMODE(mode):04o}) and holds secrets; make it private: chmod 600 {path}")
+
+
+def write_names(path: str | os.PathLike, names: Mapping[str, str], what: str = "--tokens-out") -> None:
+    """Write ``name -> token`` for other local processes, readable by the owner only: created 0600,
+    or an existing file set to 0600 before it is truncated; never through a symbolic link
+    (``O_NOFOLLOW``) nor into anything but a regular file."""
     path = Path(path)
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "w", encoding="utf-8") as fh:
-        json.dump(dict(names), fh, indent=1)
+    flags = os.O_WRONLY | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0)
+    try:
+        fd = os.open(path, flags, 0o600)
+    except OSError as exc:
+        if exc.errno == errno.ELOOP and path.is_symlink():
+            raise UnsafeFile(f"{what} {path} is a symbolic link; refusing to write tokens through it: "
+                             "remove the link or choose another file") from exc
+        raise
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise UnsafeFile(f"{what} {path} is not a regular file; choose another file")
+        os.fchmod(fd, 0o600)          # an existing file's mode (e.g. 0644) replaced before the tokens go in
+        os.ftruncate(fd, 0)
+        data = json.dumps(dict(names), indent=1).encode("utf-8")
+        view = memoryview(data)
+        while view:
+            view = view[os.write(fd, view):]
+    finally:
+        os.close(fd)

@@ -69,3 +69,56 @@ def test_cli_on_a_taken_port_names_it_and_suggests_a_free_one():
     assert errs.count("\n") == 1 and "Traceback" not in errs, errs            # one line
     assert f"port {port} on 127.0.0.1" in errs and "in use" in errs and "--port 0" in errs, errs
     assert "token" not in out, out                                            # nothing started
+
+
+def test_cli_tokens_out_replaces_an_existing_files_mode(tmp_path):
+    tokens = tmp_path / "tokens.json"
+    tokens.write_text("old content, longer than nothing " * 100)
+    tokens.chmod(0o644)
+    proc = _spawn("--port", "0", "--tokens-out", str(tokens), "--quiet")
+    try:
+        proc.stdout.readline()
+        assert (tokens.stat().st_mode & 0o777) == 0o600
+        assert set(json.loads(tokens.read_text())) == {"reader", "device:clmr-01"}   # truncated, rewritten
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.communicate(timeout=10)
+
+
+def test_cli_tokens_out_never_writes_through_a_symbolic_link(tmp_path):
+    target, link = tmp_path / "elsewhere.txt", tmp_path / "tokens.json"
+    target.write_text("not yours")
+    target.chmod(0o644)
+    link.symlink_to(target)
+    proc = _spawn("--port", "0", "--tokens-out", str(link), "--quiet")
+    out, errs = proc.communicate(timeout=20)
+    assert proc.returncode == 2, errs
+    assert errs.count("\n") == 1 and "Traceback" not in errs, errs                  # one line
+    assert str(link) in errs and "symbolic link" in errs, errs
+    assert target.read_text() == "not yours" and (target.stat().st_mode & 0o777) == 0o644
+
+
+@pytest.mark.parametrize("flag,content", [
+    ("--accounts", [{"email": "a@robots.test", "uid": "viewer", "password_hash": "pbkdf2_sha256$1$00$00"}]),
+    ("--tokens", {"fixed-token": {"uid": "reader"}}),
+])
+@pytest.mark.parametrize("mode,words", [(0o644, "readable by group and others"), (0o620, "writable by group"),
+                                        (0o606, "readable and writable by others")])
+def test_cli_a_secrets_file_others_may_read_or_write_is_refused(tmp_path, flag, content, mode, words):
+    path = tmp_path / "secrets.json"
+    path.write_text(json.dumps(content))
+    path.chmod(mode)
+    proc = _spawn("--port", "0", flag, str(path), "--quiet")
+    out, errs = proc.communicate(timeout=20)
+    assert proc.returncode == 2, errs
+    assert errs.count("\n") == 1 and "Traceback" not in errs, errs                  # one line
+    assert f"{flag} {path} is {words}" in errs and f"chmod 600 {path}" in errs, errs
+    assert "Realtime Database on" not in out
+    path.chmod(0o600)                                                               # the fix works
+    proc = _spawn("--port", "0", flag, str(path), "--quiet")
+    try:
+        assert "Realtime Database on" in proc.stdout.readline()
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.communicate(timeout=10)
+    assert proc.returncode == 0

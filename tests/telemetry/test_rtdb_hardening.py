@@ -286,3 +286,147 @@ def test_fsync_modes(tmp_path):
         request(db, "PUT", "/a.json", 1, OWNER)
         time.sleep(0.1)
         assert db.database.fsyncs == 0
+
+
+# ---- 9. bodies of requests without a token --------------------------------------------------------
+
+def _answer(sock, timeout=5.0):
+    """Everything the server sends until it closes (or ``timeout``): (bytes, closed)."""
+    sock.settimeout(timeout)
+    out, end = b"", time.monotonic() + timeout
+    try:
+        while time.monotonic() < end:
+            chunk = sock.recv(65536)
+            if not chunk:
+                return out, True
+            out += chunk
+    except TimeoutError:
+        pass
+    return out, False
+
+
+@pytest.mark.parametrize("target", ["/robots/clmr-01/a.json", "/v1/accounts:signInWithPassword?key=k"])
+@pytest.mark.parametrize("expect", [False, True])
+def test_an_unauthenticated_body_past_64_kib_is_refused_before_it_is_read(rtdb, target, expect):
+    """16 MiB announced and not one byte sent: the 413 comes at once and the connection closes (the
+    review: bodies up to 16 MiB were read before the 401; 24 in parallel added 179 MiB)."""
+    head = (f"POST {target} HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
+            f"Content-Length: {16 << 20}\r\n" + ("Expect: 100-continue\r\n" if expect else "") + "\r\n")
+    with socket.create_connection(("127.0.0.1", rtdb.port), timeout=5) as s:
+        t0 = time.monotonic()
+        s.sendall(head.encode())
+        reply, closed = _answer(s)
+    assert reply.startswith(b"HTTP/1.1 413") and b"100 Continue" not in reply, reply[:200]
+    assert closed and time.monotonic() - t0 < 3
+    assert rtdb.stats["refused_bodies"] == 1
+
+
+def test_an_unauthenticated_chunked_body_is_cut_at_64_kib(rtdb):
+    """Chunks sent up to 80 KiB, then the client waits: the answer comes without the rest."""
+    with socket.create_connection(("127.0.0.1", rtdb.port), timeout=5) as s:
+        s.sendall(b"PUT /robots/clmr-01/a.json HTTP/1.1\r\nHost: x\r\nTransfer-Encoding: chunked\r\n\r\n")
+        for _ in range(5):
+            s.sendall(b"4000\r\n" + b"1" * 0x4000 + b"\r\n")     # 16 KiB each
+        reply, closed = _answer(s)
+    assert reply.startswith(b"HTTP/1.1 413") and closed, reply[:200]
+    assert rtdb.stats["refused_bodies"] == 1
+
+
+def test_a_bad_token_closes_the_connection_before_its_body_is_read(rtdb):
+    with socket.create_connection(("127.0.0.1", rtdb.port), timeout=5) as s:
+        s.sendall(b"PUT /robots/clmr-01/a.json?auth=wrong HTTP/1.1\r\nHost: x\r\n"
+                  b"Content-Length: 1000000\r\n\r\n")
+        reply, closed = _answer(s)
+    assert reply.startswith(b"HTTP/1.1 401") and b"Connection: close" in reply and closed, reply[:200]
+
+
+def test_a_request_with_a_token_keeps_the_larger_body_limit(rtdb):
+    token = rtdb.device_token("clmr-01")
+    big = {"blob": "x" * (1 << 20)}                                 # 1 MiB: 16 times the anonymous limit
+    conn = http.client.HTTPConnection("127.0.0.1", rtdb.port, timeout=10)
+    path = f"/robots/clmr-01/big.json?auth={token}&print=silent"
+    assert request(rtdb, "PUT", path, big, conn=conn)[0] == 204
+    small = {"x": 1}                                                # and the connection is kept
+    assert request(rtdb, "PUT", f"/robots/clmr-01/s.json?auth={token}", small, conn=conn) == (200, small)
+    assert request(rtdb, "PUT", "/robots/clmr-01/s.json", small, conn=conn)[0] == 401   # small, no token
+    conn.close()
+    assert rtdb.stats["refused_bodies"] == 0
+
+
+_BODY_SENDER = r"""
+import socket, sys, threading
+port = int(sys.argv[1])
+answers = []
+def send():
+    s = socket.create_connection(("127.0.0.1", port), timeout=10)
+    s.sendall(b"PUT /robots/clmr-01/a.json HTTP/1.1\r\nHost: x\r\nTransfer-Encoding: chunked\r\n\r\n")
+    chunk = b"10000\r\n" + b"1" * 0x10000 + b"\r\n"
+    try:
+        for _ in range(256):                                  # 16 MiB
+            s.sendall(chunk)
+    except OSError:
+        pass
+    try:
+        answers.append(s.recv(12))
+    except OSError:
+        answers.append(b"reset")
+    s.close()
+threads = [threading.Thread(target=send) for _ in range(24)]
+for t in threads: t.start()
+for t in threads: t.join()
+print(sum(a.startswith(b"HTTP/1.1 413") for a in answers))
+"""
+
+
+def _rss_kib(pid, field):
+    for line in open(f"/proc/{pid}/status"):
+        if line.startswith(field + ":"):
+            return int(line.split()[1])
+    raise AssertionError(field)
+
+
+def test_24_parallel_anonymous_16_mib_bodies_cost_the_server_little_memory():
+    import subprocess
+    import sys
+    proc = subprocess.Popen([sys.executable, "-m", "jetson.cli", "rtdb", "--port", "0", "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        port = int(proc.stdout.readline().split("http://127.0.0.1:")[1].split()[0])
+        before = _rss_kib(proc.pid, "VmRSS")
+        sender = subprocess.run([sys.executable, "-c", _BODY_SENDER, str(port)], capture_output=True,
+                                text=True, timeout=60)
+        peak = _rss_kib(proc.pid, "VmHWM")
+    finally:
+        proc.terminate()
+        proc.communicate(timeout=30)
+    grown = (peak - before) / 1024
+    print(f"\nserver peak RSS - RSS before: {grown:.1f} MiB for 24 x 16 MiB anonymous bodies; "
+          f"413 read by {sender.stdout.strip()} of 24 senders")
+    assert grown < 16, grown                                        # each body cut at 64 KiB
+    assert int(sender.stdout) >= 12                                 # most senders even read the 413
+
+
+# ---- 10. one client cannot take every connection --------------------------------------------------
+
+def test_one_client_holding_idle_sockets_cannot_lock_out_another():
+    """The review: 128 idle sockets from one client locked everyone out for 60 s."""
+    cfg = RtdbConfig(idle_timeout_s=4.0)
+    assert cfg.max_connections_per_address < cfg.max_connections and RtdbConfig().idle_timeout_s <= 15
+    with start(config=cfg) as db:
+        hog = [socket.create_connection(("127.0.0.1", db.port), timeout=5)
+               for _ in range(cfg.max_connections)]
+        cap = cfg.max_connections_per_address
+        wait_for(lambda: db._server.open_connections == cap and
+                 db.stats["refused_address_connections"] == len(hog) - cap, 5.0, "the address's cap reached")
+        t0 = time.monotonic()                                       # another client: served at once
+        other = http.client.HTTPConnection("127.0.0.1", db.port, timeout=5, source_address=("127.0.0.2", 0))
+        other.request("GET", f"/robots.json?auth={db.reader_token}")
+        assert other.getresponse().status == 200 and time.monotonic() - t0 < 1.0
+        other.close()
+        refused = [s for s in hog if s.recv(100).startswith(b"HTTP/1.1 429")]   # the hog's extra ones
+        assert len(refused) == len(hog) - cap
+        wait_for(lambda: db._server.open_connections == 0, 8.0, "the idle sockets closed")
+        assert db.stats["idle_closed"] == cap
+        assert request(db, "GET", f"/robots.json?auth={db.reader_token}") == (200, None)   # the hog again
+        for s in hog:
+            s.close()
