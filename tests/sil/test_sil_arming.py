@@ -14,6 +14,7 @@ import pytest
 from sil_snapshots import driving
 
 from jetson.runtime.runner import Runtime
+from tests.support.keys import Keys
 from tests.support.paths import repo_env
 from tests.support.waiting import wait_for
 
@@ -37,8 +38,9 @@ def test_estop_closed_again_never_drives_without_an_arm_request_then_arming_driv
     cfg = sil_config()
     dev = device_for(cfg)
     rt = Runtime(cfg, dev.port, tmp_path, log=lambda m: None, arm=True)
+    keys = Keys()
     done = threading.Event()
-    runner = threading.Thread(target=lambda: rt.run(0, should_stop=done.is_set))
+    runner = threading.Thread(target=lambda: rt.run(0, should_stop=done.is_set, operator=keys))
     runner.start()
     try:
         wait_for(lambda: driving(dev.snapshot()), 15, "the runtime to drive the robot")
@@ -57,16 +59,20 @@ def test_estop_closed_again_never_drives_without_an_arm_request_then_arming_driv
             time.sleep(0.02)
         assert not driven, f"driven again without an arm request at {driven[:5]} s"
         assert rt.supervisor.mode.value == "estop"
+        keys.press("arm")  # refused: the e-stop is latched
+        keys.press("reset")  # the operator's reset: RESET edges, never ENABLE
+        wait_for(lambda: rt.supervisor.reason == "reset", 2, "the reset to complete")
+        assert not dev.snapshot()["armed"]
         asked = time.monotonic()
-        rt.request_arm()  # the operator: RESET, zero commands, ENABLE
+        keys.press("arm")  # zero commands, then ENABLE
         wait_for(lambda: driving(dev.snapshot()), 5,
                  lambda: f"the arm request to drive the robot (last events {rt.supervisor.events[-5:]})")
-        print(f"\narm request after the e-stop -> driving: {(time.monotonic() - asked) * 1e3:.0f} ms")
+        print(f"\narm request after the reset -> driving: {(time.monotonic() - asked) * 1e3:.0f} ms")
     finally:
         done.set()
         runner.join(10)
     reasons = [e.reason for e in rt.supervisor.events]
-    assert reasons[reasons.index("estop") + 1:][:2] == ["arm_request", "armed"]
+    assert reasons[reasons.index("estop") + 1:][:3] == ["reset", "arm_request", "armed"]
 
 
 @pytest.mark.timeout(60)
