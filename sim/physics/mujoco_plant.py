@@ -84,8 +84,9 @@ class MujocoPlant(Plant):
         self._rolling_back = min(self.build.rolling_resistance_n, p.drive_coulomb_n)
         self._h_max = cfg.device.physics.timestep_s
         self._theta_wrapped = 0.0
-        self._bad_qacc = int(mj.mjtWarning.mjWARN_BADQACC)
-        self._bad_seen = 0
+        # MuJoCo resets the state by itself on a bad position, speed or acceleration: the plant says so
+        self._bad = tuple(int(getattr(mj.mjtWarning, w)) for w in ("mjWARN_BADQPOS", "mjWARN_BADQVEL",
+                                                                    "mjWARN_BADQACC"))
         self._place(self.x, self.y, self.theta, self.delta, self.v, self.omega)
 
     # -- state -------------------------------------------------------------------------------------
@@ -167,8 +168,9 @@ class MujocoPlant(Plant):
             ctrl[ad], ctrl[as_] = t1 * r, t2
             self._set_ackermann(float(qpos[qcol]))
             mj.mj_step(m, d)
-        if d.warning[self._bad_qacc].number > self._bad_seen:  # MuJoCo reset the state: say so
-            raise FloatingPointError(f"the MuJoCo plant diverged at t = {self.t:.6f} s (bad accelerations)")
+        if any(d.warning[w].number for w in self._bad):
+            raise FloatingPointError(f"the MuJoCo plant diverged at t = {self.t:.6f} s (MuJoCo reset its "
+                                     "state; its warning is in MUJOCO_LOG.TXT)")
         self._read()
         rate = self.drive_rate()
         self.drive_current = self.drive.current(out.drive_duty, rate, self.battery_v, coast=out.coast)

@@ -100,7 +100,10 @@ def test_the_mjcf_has_the_models_mass_and_inertias():
     assert float(np.sum(m.body_mass)) == pytest.approx(CFG.robot.mass, rel=1e-9)
     mujoco.mj_forward(m, d)
     full = np.zeros((m.nv, m.nv))
-    mujoco.mj_fullM(m, d, full)
+    if hasattr(d, "qM"):  # MuJoCo 3: mj_fullM(m, dst, qM)
+        mujoco.mj_fullM(m, full, d.qM)
+    else:  # MuJoCo 4: mj_fullM(m, d, dst)
+        mujoco.mj_fullM(m, d, full)
     yaw = mp._vadr["chassis"] + 5  # the free joint's rotation about the body z axis through its origin
     assert full[yaw, yaw] == pytest.approx(CFG.robot.inertia_b, rel=1e-9)  # I_b about the rear axle
     steer = sum(full[mp._vadr[n], mp._vadr[n]] for n in ("column", "knuckle_left", "knuckle_right"))
@@ -279,6 +282,50 @@ def test_initial_state_and_reversed_drive():
     assert back.v < -0.3 and back.x < 0.0
 
 
+def test_a_diverged_state_is_an_error_not_a_silent_reset(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes its warning to MUJOCO_LOG.TXT here
+    mp = MujocoPlant(CFG)
+    mp.advance(0.01, Outputs(0.5, 0.0, coast=False))
+    mp.data.qvel[mp._vadr["rear_left"]] = float("nan")
+    with pytest.raises(FloatingPointError, match="diverged"):
+        mp.advance(0.02, Outputs(0.5, 0.0, coast=False))
+    assert (tmp_path / "MUJOCO_LOG.TXT").exists()
+
+
 def test_default_physics_params_are_valid():
     p = PhysicsParams()
     assert p.engine == "model" and p.contact_timeconst_s >= 2 * p.timestep_s
+
+
+# -- inside the SIL device --------------------------------------------------------------------------
+
+@pytest.mark.sil
+def test_the_sil_device_drives_the_mujoco_plant_over_its_pty():
+    """The device with its plant swapped for the one ``make_plant`` gives (what server.py's plant line
+    will do): handshake, arm, 0.4 duty for half a second; the counts follow the true travel."""
+    from protocol import Command, CommandFlags, Feedback, Status
+    from sim.device import Device
+    from tests.device.device_host import Host
+
+    cfg = physics(engine="mujoco")
+    dev = Device(cfg)
+    dev.plant = make_plant(cfg)
+    dev.start()
+    host = Host(dev.port)
+    try:
+        host.handshake(feedback_period_us=2000)
+        host.arm()
+        seq = 0
+        for _ in range(100):
+            seq = host.send(Command(drive_duty=4000, steer_duty=0, flags=int(CommandFlags.ENABLE)))
+            host.pump(0.005)
+        fb = host.until(lambda m: isinstance(m, Feedback) and m.last_cmd_seq == seq)
+        assert fb.status & Status.ARMED and fb.drive_count > 0
+        snap = dev.snapshot()
+        assert snap["plant"]["v"] > 0.2 and snap["outputs"]["drive_duty"] == pytest.approx(0.4)
+        assert isinstance(dev.plant, MujocoPlant) and dev.error is None
+        travel = fb.drive_count / dev.plant.drive_enc.counts_per_unit
+        assert travel == pytest.approx(snap["plant"]["travel"], abs=0.02)
+    finally:
+        host.close()
+        dev.stop()
