@@ -1,6 +1,7 @@
 """``clmr jog`` driven through a pty that is its terminal (that test: marker ``sil``): keys move the
 SIL device's motors at the jog's duty, no key stops them after the timeout, space latches the
-e-stop and ``r`` resets it, ``q`` quits with the motors stopped and the terminal as it was."""
+e-stop, ``r`` resets it without arming and Enter arms, ``q`` quits with the motors stopped and the
+terminal as it was; a jog started on a latched e-stop never resets it by itself."""
 
 from __future__ import annotations
 
@@ -79,9 +80,15 @@ def test_keys_move_the_motors_and_no_key_stops_them(device):
         wait_for(lambda: outputs(device)["estop"], 1.0, "the e-stop to latch")
         jog.type(b"w", 6)
         assert not outputs(device)["armed"] and outputs(device)["drive_duty"] == 0.0, "moved while e-stopped"
+        armed_lines = sum("jog: armed" in line for line in jog.lines)
         jog.type(b"r")
-        wait_for(lambda: jog.said("jog: armed") and outputs(device)["armed"] and not outputs(device)["estop"],
-                 3.0, "r to reset the e-stop and arm")
+        wait_for(lambda: jog.said("jog: e-stop reset") and not outputs(device)["estop"], 3.0,
+                 "r to reset the e-stop")
+        time.sleep(0.3)
+        assert not outputs(device)["armed"], "a reset must never arm"
+        jog.type(b"\r")
+        rearmed = lambda: sum("jog: armed" in ln for ln in jog.lines) > armed_lines  # noqa: E731
+        wait_for(lambda: outputs(device)["armed"] and rearmed(), 3.0, "Enter to arm after the reset")
         jog.type(b"s", 6)
         assert outputs(device)["drive_duty"] == pytest.approx(-0.2, abs=0.01)
         jog.type(b"q", every_s=0)
@@ -89,6 +96,27 @@ def test_keys_move_the_motors_and_no_key_stops_them(device):
         out = outputs(device)
         assert not out["armed"] and out["drive_duty"] == 0.0 and out["steer_duty"] == 0.0
         assert termios.tcgetattr(jog.slave) == jog.termios_before, "the terminal was not restored"
+    finally:
+        jog.close()
+
+
+@pytest.mark.sil
+def test_a_jog_started_on_a_latched_estop_never_resets_it(device):
+    device.estop_input(True)  # an operator's e-stop before the jog starts
+    device.estop_input(False)
+    jog = JogProcess(device.port, "--key-timeout", str(KEY_TIMEOUT_S))
+    try:
+        wait_for(lambda: jog.said("jog: not armed"), 10, lambda: f"the jog to refuse arming: {jog.lines}")
+        jog.type(b"\r", 3, every_s=0.2)  # Enter: arming is refused while latched
+        jog.type(b"w", 6)
+        assert outputs(device)["estop"] and not outputs(device)["armed"]
+        assert outputs(device)["drive_duty"] == 0.0
+        jog.type(b"r")
+        wait_for(lambda: not outputs(device)["estop"], 3.0, "r to reset the e-stop")
+        jog.type(b"\r")
+        wait_for(lambda: outputs(device)["armed"], 3.0, "Enter to arm")
+        jog.type(b"q", every_s=0)
+        assert jog.proc.wait(5) == 0
     finally:
         jog.close()
 
