@@ -63,7 +63,7 @@ def test_close_publishes_what_is_queued_counts_failures_and_never_raises():
     nav.close()
     c = nav.counters()
     assert c["publish_errors"] == 2 and c["rejected"] == 0
-    assert c["output_failures"] == {"publish": 2, "unsubscribe": 4}
+    assert c["output_failures"] == {"publish": 2, "unsubscribe": 5}  # /cmd_vel and the four operator topics
     assert sum("output failed (publish)" in m for m in lines) == 1  # bounded
 
 

@@ -9,8 +9,8 @@ passed. Dead reckoning drifts with the distance travelled (the steering zero hom
 potentiometer is good to about its ADC step, 1/217 rad): the circle is a small one, 3.1 m (the
 README gives the measured RMSE).
 
-A second test runs ``clmr ros --port`` (no --arm) against the SIL device: armed over /clmr/arm, it
-follows cmd_vel, and /clmr/disarm stops it.
+A second test runs ``clmr ros --port`` (no --arm, ``[reference] remote_arm = true``) against the SIL
+device: armed over /clmr/arm, it follows cmd_vel, and /clmr/disarm stops it.
 """
 
 from __future__ import annotations
@@ -132,10 +132,12 @@ def test_clmr_ros_on_a_port_arms_over_ros_follows_cmd_vel_and_disarms(roscore, t
     /clmr/disarm stops it (mode idle, reason operator)."""
     cfg = load_robot_config()
     dev = launch(cfg, realtime_priority=0)
+    (tmp_path / "robot.toml").write_text("[reference]\nremote_arm = true\n")  # ROS may arm (always stop)
     ros = subprocess.Popen([sys.executable, "-m", "jetson.cli", "ros", "--port", dev.port, "--duration", "0",
-                            "--quiet", "--no-plots", "--json", "--out", str(tmp_path / "run"),
-                            "_diagnostics_hz:=10"], env=roscore.env(repo_env()), stdout=subprocess.PIPE,
-                           stderr=subprocess.PIPE, text=True)
+                            "--config", str(tmp_path / "robot.toml"), "--quiet", "--no-plots", "--json",
+                            "--out", str(tmp_path / "run"), "_diagnostics_hz:=10"],
+                           env=roscore.env(repo_env()), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                           text=True)
     probe_out = tmp_path / "probe.json"
     drive_s = 2.5
     try:
