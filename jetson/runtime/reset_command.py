@@ -27,6 +27,12 @@ from protocol import Status
 
 EXIT_RESET, EXIT_REFUSED, EXIT_USAGE = 0, 1, 2
 ANSWER_TIMEOUT_S = 3.0  # the runtime's reset: RESET Commands and the Mega's answer (a few feedbacks)
+SERVICE_DIR = Path("/run/clmr")  # the systemd unit's (jetson/deploy/clmr.service: RuntimeDirectory)
+
+
+def socket_folders() -> list[Path]:
+    """Where runtimes' control sockets are: this user's folder, and the service's."""
+    return list(dict.fromkeys([control_dir(), SERVICE_DIR]))
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -52,10 +58,10 @@ def find_socket(args: argparse.Namespace, setting: str) -> Path | None:
     if args.port is not None:
         path = control_socket_path(setting, args.port)
         return path if path is not None and _listening(path) else None
-    folder = control_dir()
-    live = [p for p in sorted(folder.glob("*.sock")) if _listening(p)] if folder.is_dir() else []
+    found = [p for folder in socket_folders() if folder.is_dir() for p in sorted(folder.glob("*.sock"))]
+    live = [p for p in found if _listening(p)]
     if len(live) > 1:
-        raise SystemExit(_usage(f"several runtimes listen in {folder} ({', '.join(p.name for p in live)}): "
+        raise SystemExit(_usage(f"several runtimes listen ({', '.join(str(p) for p in live)}): "
                                 "give --port or --socket"))
     return live[0] if live else None
 
@@ -125,5 +131,6 @@ def main(args: argparse.Namespace) -> int:
     if path is not None:
         return via_runtime(path)
     if args.port is None:
-        return _usage(f"no runtime listens in {control_dir()}: give --port to reset the Mega directly")
+        where = " or ".join(str(f) for f in socket_folders())
+        return _usage(f"no runtime listens in {where}: give --port to reset the Mega directly")
     return via_port(args.port, args.config)
