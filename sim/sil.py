@@ -159,15 +159,40 @@ ROBOT_ID = DEFAULT_ROBOT_ID  # the database layout's (protocol/database.py)
 TELEMETRY_START_TIMEOUT_S = 15.0
 
 
-def page_server(web_dir: str, port: int = 0) -> Any:
-    """The monitoring page's static server on loopback. Quiet: the page's requests are not the
-    demo's output, and a browser that drops a connection (a reload, a closed tab) is no error."""
+# The monitoring page's Content-Security-Policy: its own scripts and styles only (no inline script,
+# no eval), its data: favicon, and connections (fetch, EventSource) to the database's origin only.
+# web/index.html carries the same policy as a meta tag whose connect-src is a default for static
+# hosting (loopback, Firebase's hosts); a browser enforces both, so this header narrows it.
+PAGE_CSP = ("default-src 'none'; script-src 'self'; style-src 'self'; img-src 'self' data:; "
+            "connect-src {connect}; base-uri 'none'; form-action 'none'; object-src 'none'; "
+            "frame-ancestors 'none'")
+
+
+def page_csp(db_url: str | None) -> str:
+    """The page's policy for a database at ``db_url`` (None: no connection allowed yet)."""
+    from urllib.parse import urlsplit
+
+    parts = urlsplit(db_url or "")
+    return PAGE_CSP.format(connect=f"{parts.scheme}://{parts.netloc}" if parts.netloc else "'none'")
+
+
+def page_server(web_dir: str, port: int = 0, db_url: str | None = None) -> Any:
+    """The monitoring page's static server on loopback, sending the page's Content-Security-Policy
+    for the database at ``db_url`` (settable later as the server's ``db_url``). Quiet: the page's
+    requests are not the demo's output, and a browser that drops a connection (a reload, a closed
+    tab) is no error."""
     from functools import partial
     from http.server import SimpleHTTPRequestHandler, ThreadingHTTPServer
 
     class QuietHandler(SimpleHTTPRequestHandler):
         def log_message(self, *args: Any) -> None:
             pass
+
+        def end_headers(self) -> None:
+            self.send_header("Content-Security-Policy", page_csp(self.server.db_url))
+            self.send_header("X-Content-Type-Options", "nosniff")
+            self.send_header("Referrer-Policy", "no-referrer")
+            super().end_headers()
 
     class PageServer(ThreadingHTTPServer):
         daemon_threads = True
@@ -178,7 +203,9 @@ def page_server(web_dir: str, port: int = 0) -> Any:
                 return
             print(f"sil: page server: {type(exc).__name__}: {exc} ({client_address[0]})", file=sys.stderr)
 
-    return PageServer(("127.0.0.1", port), partial(QuietHandler, directory=web_dir))
+    server = PageServer(("127.0.0.1", port), partial(QuietHandler, directory=web_dir))
+    server.db_url = db_url
+    return server
 
 
 def _serve_db_and_web(conn: Any, robot: str, web_dir: str | None) -> None:
@@ -195,6 +222,8 @@ def _serve_db_and_web(conn: Any, robot: str, web_dir: str | None) -> None:
     # the page's own origin only (CORS); the loopback admin credential for the read-back tools
     # (firebase-admin's emulator mode), which no other web page can use: other origins get 403
     db = start(robots=[robot], port=0, allow_owner=True, cors_origins=origins)
+    if web is not None:
+        web.db_url = db.url       # the page's CSP: connections to this database only
     conn.send({"db_url": db.url, "device_token": db.device_token(robot), "reader_token": db.reader_token,
                "web_url": f"http://127.0.0.1:{web.server_address[1]}" if web else ""})
     try:

@@ -214,7 +214,22 @@ function addressSettings() {
   return resolved;
 }
 
+/** A connection the page's Content-Security-Policy refused (a database or sign-in origin it does
+ *  not list) is named in the banner: otherwise it would only look unreachable. */
+function reportBlockedConnection(ev) {
+  if (ev.effectiveDirective !== "connect-src") return;
+  let origin = ev.blockedURI;
+  try {
+    origin = new URL(ev.blockedURI).origin;
+  } catch {
+    /* not a URL: shown as given */
+  }
+  view.showBanner(`this page's Content-Security-Policy does not allow connections to ${origin} ` +
+    "(connect-src: see web/README.md)");
+}
+
 function start() {
+  document.addEventListener("securitypolicyviolation", reportBlockedConnection);
   app.charts = new ChartSet($("charts"));
   const { settings, errors } = addressSettings();
   $("settings").addEventListener("submit", (ev) => {
