@@ -1,6 +1,7 @@
 """The SIL plant's cost per 1 ms step: the CLMR model (RK4) beside the MuJoCo car, in the same run.
 
     python bench/plants.py [--steps 3000] [--repeats 5] [--json]
+    python bench/plants.py --closed-loop circle,lemniscate [--duration 20]
 
 Each run drives a held-steering circle (drive duty 0.4, the steering held at 0.3 rad by a
 proportional duty) in 1 ms plant steps, as the SIL device does at 1 kHz (``advance`` to the next
@@ -9,6 +10,12 @@ reads it). Prints medians of the wall time per step (and CPU time) for the model
 plant at its default ``timestep_s`` (0.5 ms: two MuJoCo steps a plant step) and at 1 ms, and the bare
 ``mj_step`` of the car. The device's budget is the 1 ms period, shared with the firmware model and
 the link.
+
+``--closed-loop``: the runtime (``clmr run --arm``, its defaults: Adaptive-NFTSMC, tracking, 100 Hz)
+against the SIL device in this process on each plant in turn (the device's plant swapped for the one
+``sim.physics.factory.make_plant`` gives, as ``[device.physics] engine`` will select it), the
+device's loop at SCHED_FIFO 20 on CPU 0 and the runtime's at 21 on CPU 1 where permitted (as
+``clmr sil``); prints each run's tracking RMSE.
 """
 
 from __future__ import annotations
@@ -17,7 +24,9 @@ import argparse
 import dataclasses
 import json
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -54,13 +63,57 @@ def bare_mj_step(steps: int) -> tuple[float, float]:
     return time.perf_counter() - w0, time.process_time() - c0
 
 
+def closed_loop(engine: str, trajectory: str, duration: float) -> dict:
+    """One ``clmr run`` against the SIL device on the plant of ``engine``; its summary's RMSE."""
+    from sim.device import Device
+    from sim.device.device_config import SchedulingParams
+    from sim.physics.factory import make_plant
+
+    base = DeviceConfig().with_device(scheduling=SchedulingParams(realtime_priority=20, cpu=0))
+    cfg = base.with_device(physics=dataclasses.replace(base.device.physics, engine=engine))
+    dev = Device(cfg)
+    dev.plant = make_plant(cfg)
+    dev.start()
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            overlay = Path(tmp) / "rt.toml"
+            overlay.write_text("[loop]\nrealtime_priority = 21\ncpu = 1\n")
+            cmd = [sys.executable, "-m", "jetson.cli", "run", "--port", dev.port, "--arm", "--config",
+                   str(overlay), "--trajectory", trajectory, "--duration", str(duration), "--json",
+                   "--no-plots", "--quiet", "--out", str(Path(tmp) / "run")]
+            run = subprocess.run(cmd, capture_output=True, text=True, timeout=duration * 5 + 60,
+                                 cwd=Path(__file__).resolve().parents[1])
+        lines = run.stdout.strip().splitlines()
+        summary = json.loads(lines[-1]) if lines else {}
+        keys = ("rmse_x", "rmse_y", "rmse_v", "rmse_omega")
+        return {"engine": engine, "trajectory": trajectory, "exit": run.returncode,
+                **{k: summary.get(k) for k in keys}, "trips": summary.get("supervisor_trips"),
+                "note": "" if run.returncode == 0 else run.stderr.strip().splitlines()[-1:]}
+    finally:
+        dev.stop()
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--steps", type=int, default=3000, help="1 ms steps per run")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--json", action="store_true", help="one JSON object instead of the table")
+    ap.add_argument("--closed-loop", default="", help="comma-separated trajectories: clmr run on each plant")
+    ap.add_argument("--duration", type=float, default=20.0, help="--closed-loop: seconds per run")
     args = ap.parse_args(argv)
     before = machine_conditions()
+    if args.closed_loop:
+        runs = [closed_loop(engine, traj, args.duration) for traj in args.closed_loop.split(",")
+                for engine in ("model", "mujoco")]
+        print(f"machine: before {before}; after {machine_conditions()}")
+        for r in runs:
+            if args.json:
+                print(json.dumps(r))
+                continue
+            figures = " ".join(f"{k} {r[k] * 1e3:.2f} mm" if k in ("rmse_x", "rmse_y") else f"{k} {r[k]:.4f}"
+                               for k in ("rmse_x", "rmse_y", "rmse_v", "rmse_omega") if r[k] is not None)
+            print(f"{r['trajectory']:<11} {r['engine']:<7} exit {r['exit']}  {figures} {r['note'] or ''}")
+        return 0
     cfg = DeviceConfig()
     makers = {"model (RK4, 1 ms)": lambda: Plant(cfg)}
     from sim.physics.mujoco_plant import MujocoPlant

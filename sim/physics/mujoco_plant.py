@@ -84,9 +84,6 @@ class MujocoPlant(Plant):
         self._rolling_back = min(self.build.rolling_resistance_n, p.drive_coulomb_n)
         self._h_max = cfg.device.physics.timestep_s
         self._theta_wrapped = 0.0
-        # MuJoCo resets the state by itself on a bad position, speed or acceleration: the plant says so
-        self._bad = tuple(int(getattr(mj.mjtWarning, w)) for w in ("mjWARN_BADQPOS", "mjWARN_BADQVEL",
-                                                                    "mjWARN_BADQACC"))
         self._place(self.x, self.y, self.theta, self.delta, self.v, self.omega)
 
     # -- state -------------------------------------------------------------------------------------
@@ -158,17 +155,19 @@ class MujocoPlant(Plant):
         ctrl, (ad, as_) = d.ctrl, self._act
         rl, rr, col = self._vadr[REAR[0]], self._vadr[REAR[1]], self._vadr[COLUMN]
         r = self.build.radius
-        qpos, qvel = d.qpos, d.qvel
-        qcol = self._qadr[COLUMN]
+        qvel = d.qvel
+        # the knuckles' polynomial about the column's angle now: over one plant step the column turns
+        # by at most its top rate x dt (21 rad/s x 1 ms), where the expansion's error is below 1e-6 rad
+        self._set_ackermann(self.delta)
+        t_start = d.time
         for _ in range(n):
             rate = r * 0.5 * (qvel[rl] + qvel[rr])
             omega = qvel[col]
             t1, t2 = self._inputs(rate, omega, lin, dist)
             t1 += self._rolling_back * math.tanh(rate / eps)  # MuJoCo's rolling friction applies it
             ctrl[ad], ctrl[as_] = t1 * r, t2
-            self._set_ackermann(float(qpos[qcol]))
             mj.mj_step(m, d)
-        if any(d.warning[w].number for w in self._bad):
+        if d.time < t_start + dt - 0.5 * m.opt.timestep:  # MuJoCo's automatic reset set its time to 0
             raise FloatingPointError(f"the MuJoCo plant diverged at t = {self.t:.6f} s (MuJoCo reset its "
                                      "state; its warning is in MUJOCO_LOG.TXT)")
         self._read()
