@@ -8,9 +8,10 @@ axle's centre at axle height, the point whose pose the CLMR model tracks):
   car's yaw inertia about the rear axle's centre is the model's ``I_b`` (Eq. 9, errata.md reading:
   the chassis takes what the wheels' masses and yaw inertias leave);
 * four wheels of mass ``m_w``, radius ``[motors] wheel_radius_m`` and width ``tyre_width_m``
-  (cylinders), each on a hinge about its axle, with a yaw inertia of ``I_w / 2`` at the front (the
-  model's steering inertia ``I_w = 2 I_wzz``) and ``I_wzz`` at the rear, and a spin inertia of
-  ``wheel_spin_inertia`` (the model has none: Eq. 9 counts the wheels' mass, not their spin);
+  (ellipsoids: one contact each, under the axle), each on a hinge about its axle, with a yaw inertia
+  of ``I_wzz`` at the rear and a quarter of the model's steering inertia ``I_w = 2 I_wzz`` at the
+  front (the column has the other half), and a spin inertia of ``wheel_spin_inertia`` (the model
+  has none: Eq. 9 counts the wheels' mass, not their spin);
 * the rear axle through an open differential: the fixed tendon ``differential`` is the carrier's
   angle, the mean of the two rear wheels' angles, and the drive motor's torque acts on it (half to
   each wheel, whatever their speeds); the drive rotor's inertia ``x gear_ratio^2``, half on each rear
@@ -18,12 +19,12 @@ axle's centre at axle height, the point whose pose the CLMR model tracks):
 * the steering: a column hinge ``column`` (the bicycle model's ``delta``, with the end stops of
   ``[device.hardware]``/``[robot]`` as its joint range) driven by the steering motor, and two
   knuckle hinges held to the Ackermann angles of the column by joint equality constraints (the
-  plant updates their polynomial to the exact geometry about the column's angle at every step,
+  plant updates their polynomial to the exact geometry about the column's angle at every plant step,
   :func:`ackermann_poly`); the steering rotor's inertia ``x gear_ratio^2`` is the column's armature;
-* tyre-floor contacts as explicit pairs with 6 friction dimensions (sliding ``sliding x
-  floor_friction``, torsional ``torsional_m``, rolling ``rolling_m``), an elliptic friction cone,
-  and the softness ``solref``/``solimp`` of ``[device.physics]``. The chassis never touches the floor
-  (no pair for it).
+* tyre-floor contacts as explicit pairs (sliding ``sliding x floor_friction``, torsional
+  ``torsional_m``, rolling ``rolling_m``: 3, 4 or 6 friction dimensions as those are zero or not),
+  an elliptic friction cone, and the softness ``solref``/``solimp`` of ``[device.physics]``. The
+  chassis never touches the floor (no pair for it).
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ import math
 from dataclasses import dataclass
 
 from jetson.config import ConfigError
+from jetson.motor import drive_actuator, steer_actuator
 from sim.device.device_config import DeviceConfig, steer_stop_rad
 
 GRAVITY = 9.81
@@ -88,9 +90,9 @@ def car_build(cfg: DeviceConfig) -> CarBuild:
     column_yaw = COLUMN_SHARE * rb.inertia_w
     front_yaw = 0.5 * (1.0 - COLUMN_SHARE) * rb.inertia_w
     rear_yaw = rb.I_wzz
-    spin = ph.wheel_spin_inertia or 0.5 * m_w * r * r
     if m_w == 0.0:  # a wheel with a joint needs a mass
         m_w = TINY_MASS
+    spin = ph.wheel_spin_inertia or max(0.5 * m_w * r * r, TINY_INERTIA)
     small = 3.0 * TINY_MASS  # the column and the two knuckles
     chassis_mass = rb.mass - 4.0 * m_w - small
     if chassis_mass <= 0.0:
@@ -119,11 +121,26 @@ def car_build(cfg: DeviceConfig) -> CarBuild:
         raise ConfigError(f"device.physics.contact_timeconst_s = {ph.contact_timeconst_s} must be at least "
                           f"2 timestep_s = {2.0 * ph.timestep_s} (MuJoCo would stiffen it silently)")
     gd, gs = cfg.motors.drive.gear_ratio, cfg.motors.steer.gear_ratio
+    drive_armature, steer_armature = ph.drive_rotor_inertia * gd * gd, ph.steer_rotor_inertia * gs * gs
+    # the motors' back-EMF damping is applied explicitly (a torque from the step's start speed): stable
+    # while timestep x damping / inertia stays under 2; this asks for at most 1, per wheel and column
+    h = ph.timestep_s
+    wheel_damping = drive_actuator(cfg.motors).linear(1.0, 1.0)[1] * r * r / 4.0  # b r^2 / 4 a wheel
+    wheel_inertia = spin + 0.5 * drive_armature
+    if h * wheel_damping > wheel_inertia:
+        raise ConfigError(f"device.physics: a wheel's spin inertia {wheel_inertia:.3g} kg m^2 is too small "
+                          f"for timestep_s = {h} with the drive motor's back-EMF damping (explicit): at "
+                          f"least {h * wheel_damping:.3g} (set wheel_spin_inertia, or a smaller timestep_s)")
+    column_damping = steer_actuator(cfg.motors).linear(1.0, 1.0)[1]
+    if h * column_damping > column_yaw + steer_armature:
+        raise ConfigError(f"device.physics: the steering column's inertia {column_yaw + steer_armature:.3g} "
+                          f"kg m^2 is too small for timestep_s = {h} with the steering motor's back-EMF "
+                          f"damping (explicit): at least {h * column_damping:.3g}")
     return CarBuild(
         radius=r, width=ph.tyre_width_m, L=L, l=l, com_x=com_x, com_z=com_z, chassis_mass=chassis_mass,
         chassis_izz=izz, wheel_mass=m_w, rear_yaw=rear_yaw, front_yaw=front_yaw, column_yaw=column_yaw,
         spin=spin,
-        drive_armature=ph.drive_rotor_inertia * gd * gd, steer_armature=ph.steer_rotor_inertia * gs * gs,
+        drive_armature=drive_armature, steer_armature=steer_armature,
         delta_max=delta_max, steer_stop=cfg.device.plant.steer_stop, mass=rb.mass,
         rolling_resistance_n=ph.rolling_m * rb.mass * GRAVITY / r)
 

@@ -77,6 +77,11 @@ def test_the_engine_key_is_validated_at_load():
         device_config({"device": {"physics": {"engine": "bullet"}}})
     with pytest.raises(ConfigError, match="contact_timeconst_s"):
         car_build(physics(contact_timeconst_s=0.0005, timestep_s=0.0005))
+    # massless wheels would spin up against the explicit back-EMF damping unstably (measured: backwards)
+    massless = dataclasses.replace(CFG, robot=dataclasses.replace(CFG.robot, m_w=0.0))
+    with pytest.raises(ConfigError, match="spin inertia .* too small"):
+        car_build(massless)
+    car_build(massless.with_device(physics=dataclasses.replace(CFG.device.physics, wheel_spin_inertia=1e-5)))
 
 
 def test_importing_the_physics_package_never_imports_mujoco():
