@@ -26,6 +26,7 @@ from sim.device.actuated_robot import Plant, wired_count
 from sim.device.device_config import DeviceConfig
 from sim.device.firmware_model import Outputs
 from sim.device.fw_headers import ADC_COUNTS, ADC_REF_MV, F_CPU_HZ, HOST_BAUD, pin_map  # noqa: F401  (re-exported)
+from sim.device.mcu_rx import CHAIN_BYTES
 from sim.device.process import close_quietly, wait_or_kill
 
 ARDUINO_DIR = Path(__file__).resolve().parent.parent / "arduino"
@@ -84,7 +85,8 @@ class FirmwareHarness:
         self._stderr = tempfile.TemporaryFile()  # a pipe nobody drains would stall the harness
         self.proc = subprocess.Popen(
             [str(HARNESS), str(elf), "--speed", str(speed), "--battery-mv", str(battery_mv),
-             "--steer-mv", str(steer_mv), *(["--uart1-pty"] if uart1_pty else [])],
+             "--steer-mv", str(steer_mv), "--bridge-bytes", str(CHAIN_BYTES),
+             *(["--uart1-pty"] if uart1_pty else [])],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._stderr, text=True, bufsize=1)
         self._reader = threading.Thread(target=self._read_lines, name="harness-reader", daemon=True)
         self._reader.start()
@@ -213,6 +215,29 @@ class FirmwareHarness:
 
     def adc(self, ch: int, mv: int) -> None:
         self.ctl(f"adc {ch} {mv}")
+
+    def estop_input(self, pressed: bool) -> int:
+        """Open (True) or close the e-stop loop (pins.h); returns the cycle."""
+        pins = pin_map()
+        return int(self.ctl(f"pin {chr(pins['PORT_BRIDGE'])} {pins['BIT_ESTOP']} {int(bool(pressed))}")[0])
+
+    def press_reset_button(self, hold_s: float = 0.05) -> int:
+        """Press the reset button (pins.h) for ``hold_s`` of simulated time; returns the cycle."""
+        return int(self.ctl(f"press {hold_s * 1e6}")[0])
+
+    def reset_mcu(self) -> int:
+        """An external reset (a DTR pulse, a power cycle): the firmware restarts, the EEPROM stays."""
+        return int(self.ctl("reset")[0])
+
+    def flood(self, bytes_per_s: float, seconds: float | None = None) -> None:
+        """Garbage offered into UART0 at ``bytes_per_s`` (0: off) ahead of the host's bytes, for
+        ``seconds`` of simulated time (None: until the next call)."""
+        self.ctl(f"flood {float(bytes_per_s)} {0.0 if seconds is None else seconds * 1e6}")
+
+    def flood_state(self) -> tuple[int, int, int, int]:
+        """(garbage offered, garbage into the bridge, host bytes into the bridge, bytes in it now)."""
+        a, b, c, d = (int(x) for x in self.ctl("floodq"))
+        return a, b, c, d
 
     def profile(self, addr: int) -> None:
         self.ctl(f"prof {addr:#x}")
@@ -397,6 +422,26 @@ class FirmwarePlant:
             if not self._stop.is_set():
                 self._error = exc
 
+    # -- the SIL device's control calls, on the board --------------------------------------------
+
+    def estop_input(self, pressed: bool) -> None:
+        """Open (True) or close the board's e-stop loop."""
+        self.harness.estop_input(pressed)
+
+    def press_reset_button(self, hold_s: float = 0.05) -> None:
+        """Press the reset button for ``hold_s`` (simulated time; the harness releases it)."""
+        self.harness.press_reset_button(hold_s)
+
+    def flood(self, bytes_per_s: float, seconds: float | None = None) -> None:
+        """Garbage offered into the MCU's UART0 at ``bytes_per_s`` ahead of the host's bytes (which
+        queue behind it in the harness's bridge, as in a USB-serial chip), for ``seconds`` (None:
+        until ``flood(0)``)."""
+        self.harness.flood(bytes_per_s, seconds)
+
+    def reboot(self) -> None:
+        """An external reset of the MCU (a DTR pulse, a power cycle): the e-stop latch stays (EEPROM)."""
+        self.harness.reset_mcu()
+
     def snapshot(self) -> dict:
         """The plant's true state and the bridge outputs (keys as the SIL device's snapshot)."""
         snap = {"plant": dataclasses.asdict(self.plant.snapshot()),
@@ -432,8 +477,12 @@ def _adc_mv(raw: int) -> int:
     return 0 if raw == 0xFFFF else int((raw + 0.5) * ADC_REF_MV / (ADC_COUNTS - 1))
 
 
+CALLS = ("estop_input", "press_reset_button", "flood", "reboot")  # FirmwarePlant methods by request
+
+
 def _serve(dcfg: DeviceConfig, conn, kwargs: dict) -> None:
-    """Child process: a FirmwarePlant answering ``snapshot`` / ``stop`` on ``conn``."""
+    """Child process: a FirmwarePlant answering ``snapshot`` / ``stop`` and ``(name, args)`` calls of
+    :data:`CALLS` (replies ``("ok", result)`` or ``("error", message)``) on ``conn``."""
     try:
         fp = FirmwarePlant(dcfg, **kwargs)
     except Exception as exc:  # noqa: BLE001 - reported to the parent, which raises it
@@ -447,6 +496,11 @@ def _serve(dcfg: DeviceConfig, conn, kwargs: dict) -> None:
                 conn.send(fp.snapshot())
             elif request == "stop":
                 break
+            elif isinstance(request, tuple) and request[0] in CALLS:
+                try:
+                    conn.send(("ok", getattr(fp, request[0])(*request[1])))
+                except (HarnessError, ValueError, TypeError) as exc:
+                    conn.send(("error", f"{type(exc).__name__}: {exc}"))
     except (EOFError, OSError):
         pass
     finally:
@@ -481,6 +535,30 @@ class FirmwarePlantProcess:
         with self._lock:
             self._conn.send("snapshot")
             return self._conn.recv()
+
+    def _call(self, name: str, *args):
+        with self._lock:
+            self._conn.send((name, args))
+            status, result = self._conn.recv()
+        if status != "ok":
+            raise HarnessError(result)
+        return result
+
+    def estop_input(self, pressed: bool) -> None:
+        """Open (True) or close the board's e-stop loop."""
+        self._call("estop_input", bool(pressed))
+
+    def press_reset_button(self, hold_s: float = 0.05) -> None:
+        """Press the reset button for ``hold_s`` (simulated time)."""
+        self._call("press_reset_button", float(hold_s))
+
+    def flood(self, bytes_per_s: float, seconds: float | None = None) -> None:
+        """Garbage offered into the MCU's UART0 (see :meth:`FirmwarePlant.flood`)."""
+        self._call("flood", float(bytes_per_s), seconds)
+
+    def reboot(self) -> None:
+        """An external reset of the MCU; the e-stop latch stays (EEPROM)."""
+        self._call("reboot")
 
     def stop(self) -> None:
         try:

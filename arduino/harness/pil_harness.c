@@ -1,6 +1,6 @@
 /* Processor-in-the-loop harness: the real firmware ELF on a simulated ATmega2560 (libsimavr).
  *
- *   pil_harness FIRMWARE.elf [--speed X] [--battery-mv MV] [--steer-mv MV] [--uart1-pty]
+ *   pil_harness FIRMWARE.elf [--speed X] [--battery-mv MV] [--steer-mv MV] [--uart1-pty] [--bridge-bytes N]
  *
  * UART0 is a pseudo-terminal (the host link, as the Mega's USB serial port). UART1 (the ESP32
  * link) is captured, and with --uart1-pty also a pseudo-terminal of its own. The control
@@ -30,11 +30,25 @@
  *   uart1                   ok <hex of the bytes UART1 sent since the last uart1>
  *   peek ADDR               ok <data-space byte at ADDR>
  *   pin PORT BIT LEVEL      drive an input pin (e.g. pin A 4 1 opens the e-stop loop): ok <cycle>
+ *   press US                press the reset button (its pin low) for US microseconds: ok <cycle>
+ *   reset                   an external reset (the DTR pulse of a port open, a power cycle): the
+ *                           CPU restarts from address 0, the EEPROM and the driven pins are kept;
+ *                           queued encoder edges and the bridge's bytes are lost: ok <cycle>
+ *   flood BPS [US]          garbage (random bytes) offered into UART0 at BPS bytes per second (0:
+ *                           off), for US microseconds (default: until the next flood): ok
+ *   floodq                  ok <garbage bytes offered> <taken into the bridge> <host bytes into the
+ *                           bridge> <bytes in the bridge now>
  *   adc CH MV               set an ADC input voltage
  *   prof ADDR               profile calls to the code at byte address ADDR (a symbol)
  *   profq                   ok <calls> <min> <median> <max> <sum> (cycles from entry to return)
  *   resets                  ok <number of MCU resets seen>
  *   quit                    exit
+ *
+ * The host link: the pty's bytes pass through a bridge (--bridge-bytes, a USB-serial chip's buffer)
+ * before UART0's receiver, which takes them at the wire rate (simavr: 11 bit times a byte at
+ * 1 Mbaud, 90.9 kB/s); the flood's garbage enters the same bridge, in order of arrival, so the
+ * host's bytes queue behind it, as behind a USB-serial chip. The bridge holds up to --bridge-bytes of
+ * each: beyond, the host's bytes wait in the pty and the garbage is dropped (as sim/device/mcu_rx.py). The firmware's own ring then overruns when its loop takes fewer bytes than arrive.
  *
  * The pin numbers come from the firmware's own pin map (pins.h).
  */
@@ -62,6 +76,10 @@
 
 #include "../clmr_firmware/src/pins.h"
 
+DEFINE_FIFO(uint16_t, uart_fifo); /* the UART's receive FIFO (avr_uart.h): its isfull() */
+/* libsimavrparts' pty pump (exported, not in uart_pty.h): restarts the host's flow into the bridge */
+avr_cycle_count_t uart_pty_flush_timer(struct avr_t *avr, avr_cycle_count_t when, void *param);
+
 #define F_CPU_HZ 16000000UL
 /* Mega 2560 data-space addresses of the registers the harness watches */
 #define REG_PORTA 0x22 /* DIR, EN outputs and the e-stop input (re-driven after each write) */
@@ -69,6 +87,7 @@
 
 static avr_t *avr;
 static uart_pty_t pty, pty1;
+static void after_reset(void);
 static FILE *ctl; /* control replies (the real stdout; fd 1 is pointed at stderr) */
 
 /* ---------- PWM measurement on the two OC pins ---------- */
@@ -151,6 +170,14 @@ static void set_pin(char port, int bit, int level) {
   avr_raise_irq(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ(port), bit), level ? 1 : 0);
 }
 
+static avr_cycle_count_t button_release(struct avr_t *a, avr_cycle_count_t when, void *param) {
+  (void)a;
+  (void)when;
+  (void)param;
+  set_pin(CLMR_PORT_BRIDGE, CLMR_BIT_RESET_BUTTON, 1);
+  return 0;
+}
+
 /* The bridges' EN pins (on PORTA): the cycle of the last falling and rising edge of each */
 static avr_cycle_count_t en_fall[2], en_rise[2];
 static uint8_t porta_written;
@@ -210,6 +237,94 @@ static avr_cycle_count_t enc_tick(struct avr_t *a, avr_cycle_count_t when, void 
     return 0;
   }
   return when + enc_next_delay(e);
+}
+
+/* ---------- the host link's bridge (USB-serial chip) and the garbage flood ---------- */
+/* a USB-serial chip's buffer: the host's bytes wait in the pty beyond it (sim/pil_board.py passes
+ * sim.device.mcu_rx.CHAIN_BYTES, the SIL device's) */
+static unsigned bridge_bytes = 128;
+#define BRIDGE_RING 4096       /* storage: a flush of uart_pty may pass the limit by a few bytes */
+#define FLOOD_TICK_US 50
+static uint8_t br_buf[BRIDGE_RING], br_from_host[BRIDGE_RING];
+static unsigned br_head, br_tail; /* free-running; length = head - tail */
+static unsigned br_host, br_garbage; /* bytes of each in the bridge: up to bridge_bytes of each */
+static avr_uart_t *uart0;
+static double flood_bps, flood_owed;
+static avr_cycle_count_t flood_until; /* 0: until the next flood command */
+static unsigned long long flood_offered, flood_taken, host_bridged;
+static uint32_t flood_rng = 0x2545F491u;
+
+static unsigned br_len(void) { return br_head - br_tail; }
+static int uart0_full(void) { return uart_fifo_isfull(&uart0->input); }
+
+static void br_drain(void) {
+  while (br_len() && !uart0_full()) {
+    const unsigned i = br_tail++ % BRIDGE_RING;
+    if (br_from_host[i]) br_host--;
+    else br_garbage--;
+    avr_raise_irq(uart0->io.irq + UART_IRQ_INPUT, br_buf[i]);
+  }
+  if (br_host < bridge_bytes && !pty.xon) { /* room again: let the pty's bytes flow */
+    pty.xon = 1;
+    avr_cycle_timer_register(avr, 1, uart_pty_flush_timer, &pty);
+  }
+}
+
+static void br_push(uint8_t b, int from_host) {
+  if (br_len() >= BRIDGE_RING) return;
+  const unsigned i = br_head++ % BRIDGE_RING;
+  br_buf[i] = b;
+  br_from_host[i] = (uint8_t)from_host;
+  if (from_host) br_host++;
+  else br_garbage++;
+}
+
+/* a byte from the host's pty (uart_pty): queued behind what the bridge holds */
+static void bridge_host_byte(struct avr_irq_t *irq, uint32_t value, void *param) {
+  (void)irq;
+  (void)param;
+  br_push((uint8_t)value, 1);
+  host_bridged++;
+  if (br_host >= bridge_bytes) pty.xon = 0; /* the host's share is full: the rest waits in the pty */
+  br_drain();
+}
+
+/* UART0's receiver has room (its FIFO emptied): feed it from the bridge */
+static void bridge_uart_xon(struct avr_irq_t *irq, uint32_t value, void *param) {
+  (void)irq;
+  (void)value;
+  (void)param;
+  br_drain();
+}
+
+static avr_cycle_count_t flood_tick(struct avr_t *a, avr_cycle_count_t when, void *param) {
+  (void)a;
+  (void)param;
+  if (flood_bps <= 0 || (flood_until && when >= flood_until)) {
+    flood_bps = 0;
+    return 0;
+  }
+  flood_owed += flood_bps * FLOOD_TICK_US * 1e-6;
+  while (flood_owed >= 1.0) {
+    flood_owed -= 1.0;
+    flood_offered++;
+    if (br_garbage >= bridge_bytes) continue; /* its share is full: this garbage never gets in */
+    flood_rng ^= flood_rng << 13;
+    flood_rng ^= flood_rng >> 17;
+    flood_rng ^= flood_rng << 5;
+    br_push((uint8_t)flood_rng, 0);
+    flood_taken++;
+  }
+  br_drain();
+  return when + (avr_cycle_count_t)(F_CPU_HZ / 1000000UL * FLOOD_TICK_US);
+}
+
+static void flood_start(double bps, double us) {
+  flood_bps = bps;
+  flood_owed = 0;
+  flood_until = us > 0 ? avr->cycle + (avr_cycle_count_t)(us * F_CPU_HZ / 1e6) : 0;
+  if (bps > 0) avr_cycle_timer_register(avr, 1, flood_tick, NULL);
+  else avr_cycle_timer_cancel(avr, flood_tick, NULL);
 }
 
 /* ---------- UART watches ----------
@@ -399,6 +514,24 @@ static void handle(char *line) {
     }
     set_pin(port, bit, level);
     fprintf(ctl, "ok %llu\n", (unsigned long long)avr->cycle);
+  } else if (!strcmp(cmd, "press")) {
+    double us;
+    if (sscanf(line, "%*s %lf", &us) != 1 || us <= 0) { fprintf(ctl, "err usage: press US\n"); return; }
+    set_pin(CLMR_PORT_BRIDGE, CLMR_BIT_RESET_BUTTON, 0);
+    avr_cycle_timer_register(avr, (avr_cycle_count_t)(us * F_CPU_HZ / 1e6), button_release, NULL);
+    fprintf(ctl, "ok %llu\n", (unsigned long long)avr->cycle);
+  } else if (!strcmp(cmd, "reset")) {
+    avr_reset(avr);
+    resets++;
+    after_reset();
+    fprintf(ctl, "ok %llu\n", (unsigned long long)avr->cycle);
+  } else if (!strcmp(cmd, "flood")) {
+    double bps, us = 0;
+    if (sscanf(line, "%*s %lf %lf", &bps, &us) < 1 || bps < 0) { fprintf(ctl, "err usage: flood BPS [US]\n"); return; }
+    flood_start(bps, us);
+    fprintf(ctl, "ok\n");
+  } else if (!strcmp(cmd, "floodq")) {
+    fprintf(ctl, "ok %llu %llu %llu %u\n", flood_offered, flood_taken, host_bridged, br_len());
   } else if (!strcmp(cmd, "adc")) {
     int ch, mv;
     if (sscanf(line, "%*s %d %d", &ch, &mv) != 2 || ch < 0 || ch > 15) { fprintf(ctl, "err usage: adc CH MV\n"); return; }
@@ -470,6 +603,32 @@ static void no_poll_sleep(char uart, int keep_stdio) {
   avr_ioctl(avr, AVR_IOCTL_UART_SET_FLAGS(uart), &f);
 }
 
+/* After any reset (the watchdog's, or "reset"): avr_reset() zeroed the PIN registers and dropped
+ * every cycle timer; the outside world is still there. */
+static void after_reset(void) {
+  no_poll_sleep('0', 0);
+  no_poll_sleep('1', 0);
+  for (int i = 0; i < 12; i++)
+    for (int bit = 0; bit < 8; bit++)
+      if (driven_mask[i] & (1u << bit)) {
+        /* the pin IRQ kept its old value (a raise of the same value is filtered): toggle it so that the
+         * zeroed PIN register takes the driven level (no pin interrupt is enabled right after reset) */
+        avr_irq_t *irq = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('A' + i), bit);
+        const int level = (driven_level[i] >> bit) & 1;
+        avr_raise_irq(irq, !level);
+        avr_raise_irq(irq, level);
+      }
+  for (int i = 0; i < 2; i++) {
+    enc[i].pending = 0;
+    enc[i].active = 0;
+  }
+  br_tail = br_head; /* the chip loses nothing on a reset of the MCU, but the bytes went to a dead UART */
+  br_host = br_garbage = 0;
+  if (flood_bps > 0) avr_cycle_timer_register(avr, 1, flood_tick, NULL);
+  pty.xon = 1;
+  avr_cycle_timer_register(avr, avr_hz_to_cycles(avr, 1000), uart_pty_flush_timer, &pty);
+}
+
 int main(int argc, char **argv) {
   const char *elf = NULL;
   int battery_mv = 12000, steer_mv = 2500, uart1_pty = 0;
@@ -478,12 +637,17 @@ int main(int argc, char **argv) {
     else if (!strcmp(argv[i], "--battery-mv") && i + 1 < argc) battery_mv = atoi(argv[++i]);
     else if (!strcmp(argv[i], "--steer-mv") && i + 1 < argc) steer_mv = atoi(argv[++i]);
     else if (!strcmp(argv[i], "--uart1-pty")) uart1_pty = 1;
+    else if (!strcmp(argv[i], "--bridge-bytes") && i + 1 < argc) bridge_bytes = (unsigned)atoi(argv[++i]);
     else if (argv[i][0] != '-' && !elf) elf = argv[i];
     else {
-      fprintf(stderr, "usage: %s FIRMWARE.elf [--speed X] [--battery-mv MV] [--steer-mv MV] [--uart1-pty]\n",
-              argv[0]);
+      fprintf(stderr, "usage: %s FIRMWARE.elf [--speed X] [--battery-mv MV] [--steer-mv MV] [--uart1-pty] "
+              "[--bridge-bytes N]\n", argv[0]);
       return 2;
     }
+  }
+  if (bridge_bytes < 1 || bridge_bytes > BRIDGE_RING / 2) {
+    fprintf(stderr, "pil_harness: --bridge-bytes must be 1..%d\n", BRIDGE_RING / 2);
+    return 2;
   }
   if (!elf) {
     fprintf(stderr, "usage: %s FIRMWARE.elf [--speed X] [--battery-mv MV] [--steer-mv MV] [--uart1-pty]\n", argv[0]);
@@ -517,6 +681,16 @@ int main(int argc, char **argv) {
 
   uart_pty_init(avr, &pty);
   uart_pty_connect(&pty, '0');
+  /* the host's bytes go through the bridge, not straight into UART0 */
+  for (avr_io_t *port = avr->io_port; port; port = port->next)
+    if (!strcmp(port->kind, "uart") && ((avr_uart_t *)port)->name == '0') uart0 = (avr_uart_t *)port;
+  if (!uart0) {
+    fprintf(stderr, "pil_harness: no UART0\n");
+    return 1;
+  }
+  avr_unconnect_irq(pty.irq + IRQ_UART_PTY_BYTE_OUT, uart0->io.irq + UART_IRQ_INPUT);
+  avr_irq_register_notify(pty.irq + IRQ_UART_PTY_BYTE_OUT, bridge_host_byte, NULL);
+  avr_irq_register_notify(uart0->io.irq + UART_IRQ_OUT_XON, bridge_uart_xon, NULL);
   if (uart1_pty) {
     uart_pty_init(avr, &pty1);
     uart_pty_connect(&pty1, '1');
@@ -527,6 +701,7 @@ int main(int argc, char **argv) {
   /* idle inputs: encoders at state 11 (pull-ups), e-stop loop closed (low), ADC inputs */
   for (int i = 0; i < 2; i++) enc_apply(&enc[i]);
   set_pin(CLMR_PORT_BRIDGE, CLMR_BIT_ESTOP, 0);
+  set_pin(CLMR_PORT_BRIDGE, CLMR_BIT_RESET_BUTTON, 1); /* released (the pull-up) */
   avr_raise_irq(avr_io_getirq(avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_ADC0 + CLMR_ADC_BATTERY),
                 (uint32_t)(battery_mv * 10 / CLMR_BATTERY_DIVIDER_X10));
   avr_raise_irq(avr_io_getirq(avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_ADC0 + CLMR_ADC_STEER_POT), (uint32_t)steer_mv);
@@ -561,8 +736,7 @@ int main(int argc, char **argv) {
     if (avr->pc == 0 && pc0 != 0 && avr->cycle > 1) {
       /* reset vector reached again: a watchdog (or jump-to-0) reset */
       resets++;
-      no_poll_sleep('0', 0);
-      no_poll_sleep('1', 0);
+      after_reset();
     }
     if (state == cpu_Done || state == cpu_Crashed) {
       fprintf(stderr, "pil_harness: CPU stopped (state %d) at pc 0x%x\n", state, avr->pc);

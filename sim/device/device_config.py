@@ -104,6 +104,9 @@ class FaultParams:
     vanish_at_s: float = bounded(-1.0, -1.0, 1e7, unit="s", doc="device time the port vanishes; -1 = never")
     vanish_s: float = bounded(0.0, 0.0, 1e7, unit="s", doc="how long the port stays away")
     vanish_reboot: bool = bounded(False, doc="the MCU reboots when the port returns (USB power cycle)")
+    garbage_bytes_per_s: float = bounded(0.0, 0.0, 1e7, unit="B/s",
+                                         doc="random bytes offered into the MCU's receive path ahead of "
+                                             "the host's (a flood: sim/device/mcu_rx.py); 0 = none")
 
 
 @dataclass(frozen=True)
@@ -123,6 +126,14 @@ class WireParams:
                                   "(0 = unlimited)")
 
 
+# The firmware's loop took 36-37 bytes a millisecond of a garbage flood that saturated its 1 Mbaud
+# UART on the simavr rig (90.9 B/ms into the interrupt, 54 B/ms of them lost at the full ring; the
+# flood at 100 and 200 kB/s of tests/firmware/test_firmware_pil_reset.py): about 250 cycles a byte
+# in the loop plus 74 in the interrupt. Below saturation it keeps up with up to about 49 B/ms;
+# Commands cost about twice a garbage byte.
+RX_BUDGET_BYTES_PER_MS = 37.0
+
+
 @dataclass(frozen=True)
 class FirmwareParams:
     """``[device.firmware]``: what the emulated firmware reports and its limits."""
@@ -140,6 +151,11 @@ class FirmwareParams:
                                    doc="Status.LOW_BATTERY below this (the firmware's: fw_config.h)")
     undervoltage_v: float = bounded(UNDERVOLTAGE_MV / 1000, 0.0, 60.0, unit="V",
                                     doc="Faults.UNDERVOLTAGE: outputs off below this (fw_config.h)")
+    rx_bytes_per_ms: float = bounded(RX_BUDGET_BYTES_PER_MS, 0.0, 1000.0, unit="B/ms",
+                                     doc="the firmware loop's receive budget: bytes beyond it fill the "
+                                         "255-byte ring, then overrun (sim/device/mcu_rx.py; measured on "
+                                         "the simavr rig under a flood, sim/device/README.md); 0 = no "
+                                         "receive-path model")
 
 
 @dataclass(frozen=True)

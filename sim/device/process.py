@@ -4,7 +4,8 @@ The child is ``python -m jetson.cli device --control --config-json JSON``. Its f
 is ``{"port": ..., "telemetry_port": ..., "pty": ..., "pid": ...}``; then each stdin line
 ``{"op": NAME, "args": {...}}`` gets one reply line ``{"ok": true, "result": ...}`` or
 ``{"ok": false, "error": "..."}``. The ops are the :class:`~sim.device.server.Device` control
-methods: ``snapshot``, ``set_faults``, ``outage``, ``vanish``, ``appear``, ``estop_input``, ``stop``.
+methods: ``snapshot``, ``set_faults``, ``outage``, ``vanish``, ``appear``, ``estop_input``,
+``press_reset_button``, ``flood``, ``reboot``, ``stop``.
 End of stdin
 (the parent died) stops the device: no orphaned plants.
 """
@@ -26,7 +27,8 @@ from .device_config import DeviceConfig
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 START_TIMEOUT_S = 20.0
-OPS = ("snapshot", "set_faults", "outage", "vanish", "appear", "estop_input", "stop")
+OPS = ("snapshot", "set_faults", "outage", "vanish", "appear", "estop_input", "press_reset_button", "flood",
+       "reboot", "stop")
 
 
 class DeviceProcessError(RuntimeError):
@@ -108,6 +110,15 @@ class DeviceProcess:
 
     def estop_input(self, pressed: bool) -> None:
         self.request("estop_input", pressed=pressed)
+
+    def press_reset_button(self, hold_s: float = 0.05) -> None:
+        self.request("press_reset_button", hold_s=hold_s)
+
+    def flood(self, bytes_per_s: float, seconds: float | None = None) -> None:
+        self.request("flood", bytes_per_s=bytes_per_s, seconds=seconds)
+
+    def reboot(self) -> None:
+        self.request("reboot")
 
     def stop(self, timeout: float = 5.0) -> None:
         """Stop the device and wait for the process (killed if it does not exit in time)."""

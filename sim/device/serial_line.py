@@ -121,6 +121,11 @@ class LinkDirection:
         """When the next chunk is due (None when the link is empty)."""
         return self._queue[0][0] if self._queue else None
 
+    def next_early(self) -> float | None:
+        """When the next chunk's first byte arrives (see :meth:`pop_spans`; None when empty): what
+        follows this link sees no byte of it before then."""
+        return self._queue[0][2] if self._queue else None
+
     def clear(self, lost: bool = True) -> None:
         """Forget what is in flight (a vanished port loses it)."""
         if lost:

@@ -1,7 +1,9 @@
 """The SIL device: a real-time loop serving the protocol on a pty, as the Mega firmware does.
 
 One thread runs :meth:`Device.serve`: on the monotonic clock it reads the host's bytes from the
-pty (through the fault/wire model of :mod:`sim.device.serial_line`), decodes them, lets the
+pty (through the fault/wire model of :mod:`sim.device.serial_line`, then the Mega's receive path of
+:mod:`sim.device.mcu_rx`: the USB-serial chip, the UART, the ring and the loop's receive budget,
+with a garbage flood as a fault), decodes them, lets the
 :class:`~sim.device.firmware_model.FirmwareModel` act, integrates the
 :class:`~sim.device.actuated_robot.Plant` up to every event (a command taking effect, a feedback
 being sampled), and writes the answers and the periodic FEEDBACK back. Telemetry frames are
@@ -29,6 +31,7 @@ from .actuated_robot import Plant
 from .device_config import DeviceConfig, FaultParams, SchedulingParams, fault_params
 from .firmware_model import FirmwareModel
 from .fw_headers import MCU_TX_RING_BYTES
+from .mcu_rx import ReceivePath
 from .pty_port import PtyPort
 from .serial_line import LinkDirection
 
@@ -81,6 +84,9 @@ class Device:
         self.relay = LinkDirection(d.plant.seed * 2 + 3, baud=d.wire.relay_baud,
                                    bits_per_byte=d.wire.bits_per_byte, buffer_bytes=MCU_TX_RING_BYTES)
         self.faults = d.faults
+        self._t0_ns = time.monotonic_ns()
+        self.rx_path = ReceivePath(d.firmware.rx_bytes_per_ms, bits_per_byte=d.wire.bits_per_byte,
+                                   seed=d.plant.seed * 2 + 5)
         self._apply_faults(self.faults)
         self.decoder = Decoder()
         self.encoder = Encoder()
@@ -98,7 +104,6 @@ class Device:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
-        self._t0_ns = time.monotonic_ns()
         self._rejected_seen = 0
         self._rx_tail = b""
         self._rx_looked = 0.0  # when the loop last took the host's bytes
@@ -127,6 +132,8 @@ class Device:
                                 latency_s=f.latency_ms * 1e-3 if on else 0.0,
                                 jitter_s=f.jitter_ms * 1e-3 if on else 0.0,
                                 baud=w.baud, bits_per_byte=w.bits_per_byte, frame_s=w.usb_frame_us * 1e-6)
+        if f.garbage_bytes_per_s != self.rx_path.garbage_bytes_per_s:  # a flood from now on, or none
+            self.rx_path.flood(f.garbage_bytes_per_s, None, self.now())
         self.faults = f
 
     def _schedule_config_faults(self, f: FaultParams, which: tuple[str, ...] = ("outage", "vanish")) -> None:
@@ -180,9 +187,10 @@ class Device:
             self.rx.silent = self.tx.silent = False
         if self._vanish_until is not None and now >= self._vanish_until:
             self._return(now)
-        # host -> device (read only what select reported readable: no failing reads when idle)
+        # host -> device (read only what select reported readable: no failing reads when idle; with
+        # the USB-serial chip full, the host's bytes wait in the pty)
         ready, self._ready = self._ready, set()
-        data = self.host.read() if self.host.fd in ready else b""
+        data = self.host.read() if self.host.fd in ready and not self.rx_path.chain_full else b""
         if self.host.flushes != self._flushes_seen:
             self._flushes_seen = self.host.flushes
             if self.cfg.device.firmware.reset_on_open:
@@ -198,11 +206,19 @@ class Device:
             self.rx.push(self.now(), data, since=self._rx_looked)
         self._rx_looked = now
         spans = self.rx.pop_spans(now)
+        if self.rx_path.active:  # the chip, the UART, the ring and the loop's budget, in device time
+            for first, last, chunk in spans:
+                self.rx_path.push_host(chunk, first, last)
+            early = self.rx.next_early()  # bytes still on the link may have arrived before now
+            spans, lost = self.rx_path.advance(now if early is None else min(now, early))
+            if lost:
+                self._send(self.fw.on_rx_overruns(lost, now), now)
         if spans:
             self._receive(spans, now)
         if self.esp32.fd in ready:
             self.esp32.read()  # the ESP32 sends nothing the Mega uses: discard
         # time-driven firmware work
+        self._send(self.fw.poll_inputs(now), now)
         self._send(self.fw.check_watchdog(now), now)
         if self.fw.feedback_due(now):  # sampled now (a late wake-up is visible in mcu_time_us, as on the MCU)
             self.plant.advance(now, self.fw.outputs)
@@ -277,6 +293,7 @@ class Device:
     def _sleep(self, now: float) -> None:
         wake = min(self.fw.next_event(), now + IDLE_S)
         for t in (self.rx.next_due(), self.tx.next_due(), self.relay.next_due(),
+                  self.fw.input_deadline(), self.rx_path.next_due(now),
                   self._events[0][0] if self._events else None,
                   self._vanish_until, self._booting_until,
                   self._outage_until if self._outage_until >= 0 else None):
@@ -286,7 +303,7 @@ class Device:
             wake = min(wake, now + 0.0005)
         timeout = max(0.0, wake - self.now())
         fds = [self._wake_r]
-        if self.host.present:
+        if self.host.present and not self.rx_path.chain_full:
             fds.append(self.host.fd)
         if self.esp32.present:
             fds.append(self.esp32.fd)
@@ -307,6 +324,7 @@ class Device:
     def _vanish(self, now: float, seconds: float | None, reboot: bool) -> None:
         self.host.vanish()
         self.rx.clear()
+        self.rx_path.clear()
         self.tx.clear()
         self._tx_pending.clear()
         self.decoder.reset()
@@ -327,12 +345,15 @@ class Device:
 
     def _reboot(self, now: float) -> None:
         """The MCU restarts: counters at zero where the robot stands, disarmed, a new clock (the
-        caller sends ``fw.boot``'s messages when the firmware starts). A pressed e-stop stays pressed."""
+        caller sends ``fw.boot``'s messages when the firmware starts). A pressed e-stop stays pressed,
+        a held reset button held, and the e-stop latch is kept (the firmware's EEPROM byte)."""
         self.plant.advance(now, self.fw.outputs)
         self.plant.reboot()
-        pressed = self.fw.estop_input
+        old = self.fw
         self.fw = self._new_firmware()
-        self.fw.estop_input = pressed
+        self.fw.estop_input, self.fw.reset_button = old.estop_input, old.reset_button
+        self.fw.eeprom_latch = self.fw.estop = old.eeprom_latch
+        self.rx_path.clear()  # the ring dies with the MCU; what the chip held went to a dead UART
         self.fw.boot_t = self.fw.last_cmd_t = now  # micros() restarts here (boot() again at start-up)
         self.encoder = Encoder()
         self.decoder.reset()
@@ -405,6 +426,31 @@ class Device:
             self._send(self.fw.set_estop_input(bool(pressed), now), now)
         self.call(apply)
 
+    def press_reset_button(self, hold_s: float = 0.05) -> None:
+        """Press the board's reset push-button now for ``hold_s`` (a press counts once held for the
+        firmware's debounce time; it clears a latched e-stop under the same rule as a RESET edge)."""
+        def press(now: float) -> None:
+            self._send(self.fw.set_reset_button(True, now), now)
+            def release(t: float) -> None:
+                self._send(self.fw.set_reset_button(False, t), t)
+            self._at(now + max(0.0, float(hold_s)), release)
+        self.call(press)
+
+    def flood(self, bytes_per_s: float, seconds: float | None = None) -> None:
+        """Garbage offered into the MCU's receive path at ``bytes_per_s`` from now, ahead of the host's
+        bytes, for ``seconds`` (None: until ``flood(0)``); see :mod:`sim.device.mcu_rx`."""
+        self.call(lambda now: self.rx_path.flood(bytes_per_s, seconds, now))
+
+    def reboot(self) -> None:
+        """The MCU restarts now (a watchdog reset, a power cycle without the port going away): disarmed,
+        a new boot Hello, the e-stop latch kept."""
+        def restart(now: float) -> None:
+            self._reboot(now)
+            self.tx.clear()
+            self._tx_pending.clear()
+            self._send(self.fw.boot(now), now)
+        self.call(restart)
+
     def snapshot(self) -> dict:
         """Plant, firmware and link state now, as a plain dict (JSON-ready)."""
         def snap(now: float) -> dict:
@@ -417,7 +463,10 @@ class Device:
                 "outputs": dataclasses.asdict(out),
                 "armed": fw.armed, "estop": fw.estop, "watchdog_tripped": fw.watchdog_tripped,
                 "host_seen": fw.host_seen, "estop_input": fw.estop_input, "status": fw.status,
-                "faults": fw.faults,
+                "faults": fw.faults, "reset_button": fw.reset_button, "eeprom_latch": fw.eeprom_latch,
+                "rx_path": {**self.rx_path.counters.as_dict(), "chain": self.rx_path.chain_bytes,
+                            "ring": len(self.rx_path.ring),
+                            "garbage_bytes_per_s": self.rx_path.garbage_bytes_per_s},
                 "last_cmd_seq": fw.last_cmd_seq, "last_cmd_t": fw.last_cmd_t, "tripped_t": fw.tripped_t,
                 "config": dataclasses.asdict(fw.config),
                 "firmware": fw.counters.as_dict(),

@@ -206,7 +206,10 @@ def test_garbage_never_moves_a_motor(device, host):
     host.pump(0.1)
     snap = device.snapshot()
     assert snap["outputs"]["coast"] and not snap["armed"] and snap["plant"]["v"] == 0.0
-    dec = snap["decoder"]
+    # the Mega takes 20 kB in about 0.2 s at 1 Mbaud (its ring overruns meanwhile: a frame right
+    # behind the burst would lose bytes too), then it answers again
+    wait_for(lambda: device.snapshot()["rx_path"]["chain"] == 0, 3.0, "the burst taken")
+    dec = device.snapshot()["decoder"]
     assert dec["frames"] >= 2 and dec["framing_errors"] + dec["crc_errors"] > 0
     assert host.handshake().result == 0  # still serving
 
@@ -279,8 +282,14 @@ def test_a_stalled_loop_relays_its_caught_up_telemetry_without_drops(device, hos
 
 
 @pytest.mark.timeout(20)
-def test_a_host_outrunning_serial1_overflows_the_relay_ring(device, host):
-    """60 frames (3.4 kB, 67 ms of Serial1 at 500 kbaud) written at once: a real overrun."""
+def test_a_host_outrunning_serial1_overflows_the_relay_ring():
+    """60 frames (3.4 kB, 67 ms of Serial1 at 500 kbaud) written at once: a real overrun. The Mega's
+    receive path is out of the way ([device.firmware] rx_bytes_per_ms = 0): with it, its own ring
+    would overrun first (its loop takes about 37 B/ms of the 100 B/ms the UART brings)."""
+    cfg = DeviceConfig()
+    device = start_device(cfg.with_device(firmware=replace(cfg.device.firmware, rx_bytes_per_ms=0.0)),
+                          process=False)
+    host = Host(device.port)
     esp = serial.Serial(device.telemetry_port, 115200, timeout=0)
     try:
         host.handshake()
@@ -292,6 +301,8 @@ def test_a_host_outrunning_serial1_overflows_the_relay_ring(device, host):
         assert snap["faults"] & Faults.RELAY_OVERFLOW
     finally:
         esp.close()
+        host.close()
+        device.stop()
 
 
 def wired_device(**wire):
@@ -386,7 +397,8 @@ def test_vanish_until_appear_and_relay_overflow_counted():
         h.handshake()
         for i in range(40):  # 40 x 62 B at 9600 baud is 2.6 s of Serial1: most cannot be buffered
             h.ser.write(encode(TelemetryState(seq=i, sample=i)))
-        h.pump(0.1)
+            time.sleep(0.002)  # within the Mega's receive budget (about 37 B/ms): none lost before it
+        h.pump(0.2)
         snap = dev.snapshot()
         assert snap["firmware"]["relayed"] == 40 and 30 <= snap["relay_dropped"] < 40
         assert snap["faults"] & (1 << 12)  # Faults.RELAY_OVERFLOW

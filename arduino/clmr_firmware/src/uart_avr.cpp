@@ -66,16 +66,18 @@ ISR(USART1_UDRE_vect) { send_next(g_tx1, UDR1, UCSR1B, UDRIE1); }
 
 namespace uart {
 
+// U2X before UBRR: either order works on silicon; simavr computes the bit rate when UBRR is written
+// (after it, its link ran at half the rate)
 void begin_host(uint32_t baud) {
-  UBRR0 = ubrr(baud);
   UCSR0A = _BV(U2X0);
+  UBRR0 = ubrr(baud);
   UCSR0C = _BV(UCSZ01) | _BV(UCSZ00);  // 8N1
   UCSR0B = _BV(RXEN0) | _BV(TXEN0) | _BV(RXCIE0);
 }
 
 void begin_relay(uint32_t baud) {
-  UBRR1 = ubrr(baud);
   UCSR1A = _BV(U2X1);
+  UBRR1 = ubrr(baud);
   UCSR1C = _BV(UCSZ11) | _BV(UCSZ10);
   UCSR1B = _BV(TXEN1);
 }
