@@ -71,6 +71,27 @@ def test_both_plants_satisfy_the_devices_plant_protocol():
     assert isinstance(make_plant(physics(engine="mujoco")), MujocoPlant)
 
 
+def test_both_plants_satisfy_the_protocol_statically(tmp_path):
+    """mypy, where installed (not a project dependency): both plants as SilPlant and BoardPlant, and a
+    class without reboot/sensors/snapshot rejected."""
+    pytest.importorskip("mypy")
+    checked = tmp_path / "plants_typed.py"
+    checked.write_text(
+        "from sim.device.actuated_robot import Plant\n"
+        "from sim.device.device_config import DeviceConfig\n"
+        "from sim.physics.mujoco_plant import MujocoPlant\n"
+        "from sim.physics.plant_protocol import BoardPlant, SilPlant\n"
+        "a: SilPlant = Plant(DeviceConfig())\nb: BoardPlant = Plant(DeviceConfig())\n"
+        "c: SilPlant = MujocoPlant(DeviceConfig())\nd: BoardPlant = MujocoPlant(DeviceConfig())\n"
+        "class Half:\n    t: float = 0.0\n    battery_v: float = 0.0\n"
+        "    def advance(self, t: float, out: object) -> None: ...\n"
+        "e: SilPlant = Half()  # the one error expected\n")
+    run = subprocess.run([sys.executable, "-m", "mypy", "--ignore-missing-imports", "--follow-imports=silent",
+                          "--no-incremental", str(checked)], capture_output=True, text=True, timeout=300)
+    errors = [line for line in run.stdout.splitlines() if ": error:" in line]
+    assert len(errors) == 1 and ":13: error:" in errors[0] and "SilPlant" in errors[0], run.stdout
+
+
 def test_the_engine_key_is_validated_at_load():
     assert device_config({"device": {"physics": {"engine": "mujoco"}}}).device.physics.engine == "mujoco"
     with pytest.raises(ConfigError, match="device.physics.engine"):
