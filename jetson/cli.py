@@ -24,8 +24,8 @@ from typing import NamedTuple
 
 ENTRY_POINT_GROUP = "clmr.commands"
 # The order of the top-level help (commands not named here follow in the order found).
-ORDER = ("sim", "paper", "robustness", "sil", "device", "run", "calibrate", "bench", "jog", "ros", "rtdb",
-         "telemetry")
+ORDER = ("sim", "paper", "robustness", "sil", "device", "run", "log", "calibrate", "bench", "jog", "ros",
+         "rtdb", "telemetry")
 
 
 class Command(NamedTuple):
@@ -52,6 +52,7 @@ ROBOT_COMMANDS: dict[str, Command] = {
                      "on blocks: the bring-up checklist against a Mega (or a stand-in)"),
     "jog": Command("jetson.bringup.jog_command", "on blocks: keyboard teleop at bounded speed"),
     "ros": Command("jetson.ros.ros_command", "the ROS node: /cmd_vel in; /odom, tf, /diagnostics out"),
+    "log": Command("jetson.runtime.log_command", "check or repair a run folder (a killed run, a full disk)"),
 }
 
 

@@ -28,7 +28,7 @@ UNIT_TESTS = tuple(f"tests/runtime/test_{name}.py" for name in ("units", "arming
                                                                 "estimator_spikes", "nav", "udp_replies",
                                                                 "mcap_log", "estimator_reconnect",
                                                                 "gain_bound", "nav_requests", "udp_flood",
-                                                                "udp_client"))
+                                                                "udp_client", "run_folder"))
 
 SCRIPT = r"""
 import importlib, pkgutil, sys, pathlib

@@ -15,24 +15,30 @@ the loop's idle time. Chunks are small (:data:`CHUNK_BYTES`, LZ4) so that closin
 SIGINT and SIGTERM are held off during a drain, so that Ctrl-C never leaves a half-written
 record; :meth:`McapLog.close` writes the rest, the index and the summary. Should the idle time
 not keep up, at most :data:`MAX_BACKLOG_S` of cycles wait; later ones are dropped and counted.
+
+While the run lasts the file is a valid MCAP data section up to its last flush (every
+:data:`~jetson.runtime.cyclelog.FLUSH_EVERY_S`: the chunk in progress is closed and written), with
+no index or summary: a run that is killed leaves such a file, which :func:`salvage` reads back and
+:func:`rebuild` turns into an indexed one (``clmr log repair``).
 """
 
 from __future__ import annotations
 
+import json
 import math
 import numbers
 import signal
 import threading
 import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from operator import attrgetter, itemgetter
 from pathlib import Path
-from typing import Any, List, Tuple
+from typing import Any, List, Tuple, get_type_hints
 
 from mcap.writer import CompressionType, Writer
 
 from jetson.runtime.cycle import COLUMNS, CycleRecord
-from jetson.runtime.cyclelog import BufferedSink
+from jetson.runtime.cyclelog import BufferedSink, SpoolFile
 from jetson.runtime.log_schemas import (
     CYCLE_CHANNELS,
     DECODER_COUNTERS,
@@ -70,10 +76,12 @@ _Encoded = List[Tuple[int, int, bytes]]  # (channel id, time ns, data)
 class McapWriter:
     """The ``mcap`` Writer with the run log's schemas and channels registered (a channel on first use)."""
 
-    def __init__(self, path: str | Path, metadata: Mapping[str, str] | None = None):
+    def __init__(self, path: str | Path, metadata: Mapping[str, str] | None = None, *,
+                 chunk_bytes: int = CHUNK_BYTES, autoflush_bytes: int = 0):
         self.path = Path(path)
-        self._fh = self.path.open("wb")
-        self._writer = Writer(self._fh, chunk_size=CHUNK_BYTES, compression=CompressionType.LZ4)
+        self._fh = SpoolFile(self.path)  # written at flush() (or past ``autoflush_bytes``, if > 0)
+        self._autoflush = autoflush_bytes
+        self._writer = Writer(self._fh, chunk_size=chunk_bytes, compression=CompressionType.LZ4)
         self._writer.start(profile="", library=LIBRARY)
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
@@ -93,6 +101,20 @@ class McapWriter:
             cid = self._channels[topic] = self._writer.register_channel(topic, MESSAGE_ENCODING, sid)
         return cid
 
+    def copy_channel(self, channel: Any, schema: Any) -> int:
+        """Register a channel read from another file (an ``mcap`` Channel record and its Schema
+        record, or None for none) as it was; returns its id here."""
+        sid = 0
+        if schema is not None:
+            sid = self._schemas.get(schema.name)
+            if sid is None:
+                sid = self._schemas[schema.name] = self._writer.register_schema(schema.name, schema.encoding,
+                                                                                schema.data)
+        cid = self._writer.register_channel(channel.topic, channel.message_encoding, sid,
+                                            dict(channel.metadata))
+        self._channels.setdefault(channel.topic, cid)
+        return cid
+
     def add(self, messages: Iterable[tuple[int, int, bytes]]) -> None:
         """Add ``(channel id, time ns, data)`` messages (log time = publish time)."""
         add = self._writer.add_message
@@ -101,9 +123,19 @@ class McapWriter:
             add(cid, ns, data, ns)
             n += 1
         self.messages += n
+        if self._autoflush and self._fh.pending > self._autoflush:
+            self._fh.flush()
+
+    def flush(self) -> None:
+        """Close the chunk in progress and write everything so far to the file (no fsync)."""
+        flush = getattr(self._writer, "flush", None)  # mcap >= 1.2; before, chunks close at their size
+        if flush is not None:
+            flush()
+        else:
+            self._fh.flush()
 
     def close(self) -> None:
-        """The index and summary, then the file."""
+        """The index and summary, then the file (fsync'd); the file is closed whatever happens."""
         try:
             self._writer.finish()
         finally:
@@ -155,10 +187,12 @@ class McapLog(BufferedSink):
     def __init__(self, path: str | Path, *, metadata: Mapping[str, str] | None = None,
                  path_xy: Sequence[tuple[float, float]] | None = None, events: list | None = None,
                  counters: Callable[[], Sequence[int]] | None = None, counters_every: int = 10,
-                 max_backlog: int = 30_000):
-        super().__init__()
+                 max_backlog: int = 30_000, report: Callable[[str], None] | None = None):
+        super().__init__(report)
         self.path = Path(path)
+        self.name = self.path.name
         self._out = McapWriter(path, metadata)
+        self._spool = self._out._fh
         self._cycles = _CycleEncoder(self._out)
         self._events = events
         self._events_seen = len(events) if events is not None else 0
@@ -170,8 +204,8 @@ class McapLog(BufferedSink):
         self._offset = unix_offset_ns()
         self._n = 0
         self._max_backlog = max(1, int(max_backlog))
-        self.dropped = 0  # records not written: the backlog was full, or after a write error
-        self._broken = False  # the Writer failed: nothing more is added
+        self.dropped = 0  # records not written: the backlog was full, or could not be encoded
+        self._out.flush()  # the header and the metadata at once
 
     @property
     def messages(self) -> int:
@@ -179,8 +213,9 @@ class McapLog(BufferedSink):
 
     def append(self, rec: CycleRecord, monotonic_ns: int) -> None:
         """Queue one cycle's record, stamped with the cycle's deadline (host monotonic ns)."""
-        if len(self._pending) >= self._max_backlog:  # the idle time does not keep up: bounded memory
-            self.dropped += 1
+        if len(self._pending) >= self._max_backlog or self.broken:  # bounded memory; a failed log
+            self.dropped += not self.broken
+            self.rows += self.broken  # counted as not logged
             return
         new_events = None
         if self._events is not None and len(self._events) != self._events_seen:
@@ -218,29 +253,31 @@ class McapLog(BufferedSink):
             return super().drain(until_ns, now)
 
     def _write(self, batch: list[_Encoded]) -> None:
-        if self._broken:
-            self.dropped += len(batch)
-            return
         try:
             for messages in batch:
                 self._out.add(messages)
-        except Exception as exc:  # noqa: BLE001  a full disk or a Writer fault: keep the loop, drop the rest
-            self._broken = True
-            self.error = self.error or str(exc)
+        except (OSError, ValueError):
+            raise
+        except Exception as exc:  # noqa: BLE001  a Writer fault: keep the loop, stop this log
+            raise ValueError(f"the mcap Writer failed: {exc!r}") from exc
+
+    def _flush(self) -> None:
+        self._out.flush()
 
     def close(self) -> str:
         """Write the rest, the index and the summary; returns a problem to report ('' if none)."""
         super().close()
         problems = [f"{self.dropped} records dropped"] if self.dropped else []
         if self.error:
-            problems.append(self.error)
+            lost = f": {self.not_logged} cycles not logged" if self.broken and self.not_logged else ""
+            problems.append(self.error + lost)
         return f"{self.path.name}: {'; '.join(problems)}" if problems else ""
 
     def _finish(self) -> None:
         try:
             self._out.close()
         except Exception as exc:  # noqa: BLE001  reported by close(), never raised at the run's end
-            self.error = self.error or str(exc)
+            self.fail(exc)
 
 
 class _signals_held:
@@ -291,7 +328,7 @@ def run_log(path: str | Path, runtime: Any, duration_s: float) -> McapLog:
     return McapLog(path, metadata=meta, path_xy=path_points(traj, duration_s) if traj is not None else None,
                    events=runtime.supervisor.events, counters=link_counters(runtime.link),
                    counters_every=max(1, round(rate / LINK_COUNTERS_HZ)),
-                   max_backlog=int(rate * MAX_BACKLOG_S))
+                   max_backlog=int(rate * MAX_BACKLOG_S), report=getattr(runtime, "log", None))
 
 
 def _real(v: Any) -> Any:
@@ -306,7 +343,7 @@ def write_records(path: str | Path, rows: Iterable[Mapping[str, Any]], start_ns:
     ``start_ns`` (Unix ns), on the run log's channels: each channel of which a row has at least
     one column (a missing column, or a value that is not a number, is ``null``); ``events``
     (``(t, mode, reason)``, in time order) on ``/events``. Returns the message count per topic."""
-    out = McapWriter(path, metadata)
+    out = McapWriter(path, metadata, autoflush_bytes=1 << 22)
     counts: dict[str, int] = {}
     pending = iter(events)
     event = next(pending, None)
@@ -334,3 +371,121 @@ def write_records(path: str | Path, rows: Iterable[Mapping[str, Any]], start_ns:
     finally:
         out.close()
     return counts
+
+
+# -- a file that did not close: salvage and rebuild ---------------------------------------------------
+
+REPAIR_CHUNK_BYTES = 256 * 1024  # a rebuilt file is written at once: larger chunks compress better
+STATE_TOPIC = "/state"  # one message per cycle, with the cycle's run time ``t``
+
+
+def indexed_problem(path: str | Path) -> str:
+    """'' if ``path`` opens with the ``mcap`` package's indexed reader (its summary and
+    statistics), else why not."""
+    from mcap.reader import make_reader
+
+    try:
+        with Path(path).open("rb") as fh:
+            summary = make_reader(fh).get_summary()
+    except Exception as exc:  # noqa: BLE001  any failure of the reader is the answer
+        return f"not closed: no index or summary (the indexed reader: {type(exc).__name__})"
+    if summary is None or summary.statistics is None:
+        return "not closed: no index or summary"
+    return ""
+
+
+def salvaged(path: str | Path) -> Iterator[Any]:
+    """Every complete record of an MCAP file read in order, those inside chunks included, up to
+    the first that is torn or corrupt (a chunk failing its CRC); the last item yielded is a str:
+    why the reading stopped ('' at a proper end)."""
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader, breakup_chunk
+
+    try:
+        with Path(path).open("rb") as fh:
+            for rec in StreamReader(fh, emit_chunks=True, record_size_limit=1 << 30).records:
+                if isinstance(rec, Chunk):
+                    yield from breakup_chunk(rec, validate_crc=True)
+                else:
+                    yield rec
+    except Exception as exc:  # noqa: BLE001  a torn tail ends the reading, whatever the reader raises
+        yield f"{type(exc).__name__}{f': {exc}' if str(exc) else ''}"
+        return
+    yield ""
+
+
+def _csv_value(kind: type, text: Any) -> Any:
+    try:
+        v = float(text)
+    except (TypeError, ValueError):
+        return math.nan
+    return int(v) if kind is int and math.isfinite(v) else v
+
+
+def rebuild(src: str | Path, dst: str | Path | None, csv_rows: Iterable[Mapping[str, str]] = (),
+            start_ns: int = 0, metadata: Mapping[str, str] | None = None) -> dict[str, Any]:
+    """An indexed MCAP at ``dst`` from every complete record of ``src`` (schemas, channels,
+    messages, metadata as they were), then the cycles of ``csv_rows`` (``cycles.csv`` rows by
+    column name, in order) later than the last ``/state`` message found, on the per-cycle
+    channels, timed from that message (or from ``start_ns``, Unix ns of ``t = 0``, when there is
+    none). ``dst=None``: only count. Returns ``cycles_mcap`` (``/state`` messages kept),
+    ``cycles_csv`` (added from the CSV), ``messages``, ``last_t`` (the file's own last cycle) and
+    ``stopped`` (why the reading of ``src`` stopped, '' at a proper end)."""
+    from mcap.records import Channel as ChannelRecord
+    from mcap.records import Message, Metadata, Schema
+
+    out = McapWriter(dst, None, chunk_bytes=REPAIR_CHUNK_BYTES, autoflush_bytes=1 << 22) \
+        if dst is not None else None
+    schemas: dict[int, Any] = {}
+    channels: dict[int, int] = {}  # the source's channel id -> the new one
+    state_ids: set[int] = set()
+    report: dict[str, Any] = {"cycles_mcap": 0, "cycles_csv": 0, "messages": 0, "last_t": None, "stopped": ""}
+    last_state: tuple[int, bytes] | None = None
+    try:
+        for rec in salvaged(src) if Path(src).exists() else iter(["no file"]):
+            if isinstance(rec, str):
+                report["stopped"] = rec
+            elif isinstance(rec, Message):
+                cid = channels.get(rec.channel_id)
+                if cid is None:
+                    continue
+                if out is not None:
+                    out._writer.add_message(cid, rec.log_time, rec.data, rec.publish_time, rec.sequence)
+                    out.messages += 1
+                report["messages"] += 1
+                if rec.channel_id in state_ids:
+                    report["cycles_mcap"] += 1
+                    last_state = (rec.log_time, rec.data)
+            elif isinstance(rec, Schema):
+                schemas[rec.id] = rec
+            elif isinstance(rec, ChannelRecord):
+                schema = schemas.get(rec.schema_id)
+                channels[rec.id] = out.copy_channel(rec, schema) if out is not None else rec.id
+                if rec.topic == STATE_TOPIC:
+                    state_ids.add(rec.id)
+            elif isinstance(rec, Metadata) and out is not None:
+                out._writer.add_metadata(rec.name, dict(rec.metadata))
+        base_ns, base_t = start_ns, 0.0
+        if last_state is not None:
+            base_t = float(json.loads(last_state[1])["t"])
+            base_ns = last_state[0] - int(round(base_t * 1e9))
+            report["last_t"] = base_t
+        kinds = get_type_hints(CycleRecord)
+        for row in csv_rows:
+            t = _csv_value(float, row.get("t"))
+            if not math.isfinite(t) or (last_state is not None and t <= base_t + 1e-9):
+                continue
+            report["cycles_csv"] += 1
+            if out is None:
+                continue
+            ns = base_ns + int(round(t * 1e9))
+            sec, nsec = stamp(ns)
+            for ch in CYCLE_CHANNELS:
+                values = [_csv_value(kinds[c], row.get(c)) for c in ch.columns]
+                out.add(((out.channel(ch.topic, ch.schema), ns, ch.encode(values, sec, nsec)),))
+        if out is not None and metadata:
+            out._writer.add_metadata("clmr.repair", {str(k): str(v) for k, v in metadata.items()})
+    finally:
+        if out is not None:
+            out.close()
+    return report

@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import errno
 import json
+import shutil
 import signal
 import sys
 import time
@@ -35,12 +36,14 @@ from jetson.control import NAMES
 from jetson.reference import TRAJECTORIES, make_trajectory
 from jetson.runtime.console import HELP, Console
 from jetson.runtime.robot_config import RobotConfig, load_robot_config
+from jetson.runtime.run_folder import repair_unfinished, write_summary
 from jetson.runtime.runner import Progress, Runtime
 from jetson.runtime.settings import LoopConfig, risky_settings
 from jetson.runtime.summary import format_summary
 
 # exit codes of clmr run / clmr sil
 EXIT_OK, EXIT_ERROR, EXIT_CONFIG, EXIT_FATAL_LINK, EXIT_NEVER_ARMED, EXIT_TRIPPED, EXIT_SHORT = range(7)
+EXIT_LOG_FAILED = 7  # the run went well, but its logs failed (a full disk, an I/O error): printed from memory
 MIN_TRACKED_SHARE = 0.9  # a run with a duration that tracked less of it fails
 
 
@@ -246,6 +249,32 @@ def outcome(summary: dict[str, Any], rt: Runtime, duration: float) -> tuple[int,
     return EXIT_OK, ""
 
 
+def free_space_check(out_dir: Path, min_free_mb: float) -> None:
+    """A StartError (exit 2) when the run folder's file system has less than ``min_free_mb`` free."""
+    if min_free_mb <= 0:
+        return
+    where = out_dir.resolve()
+    while not where.exists() and where != where.parent:
+        where = where.parent
+    try:
+        free = shutil.disk_usage(where).free
+    except OSError:
+        return
+    if free < min_free_mb * 1e6:
+        raise StartError(f"only {free / 1e6:.1f} MB free on the file system of {where} (loop.min_free_mb = "
+                         f"{min_free_mb:g}): free some space or choose another --out", EXIT_CONFIG)
+
+
+def repair_beside(out_dir: Path, command: str) -> None:
+    """The unfinished run folders beside this run's (a killed run, a full disk) repaired, in one line."""
+    try:
+        line = repair_unfinished(out_dir.parent, skip=[out_dir])
+    except OSError as exc:
+        line = f"repairing the unfinished run folders under {out_dir.parent}: {exc.strerror or exc}"
+    if line:
+        print(f"{command}: {line}", file=sys.stderr)
+
+
 def execute(cfg: RobotConfig, port: str, args: argparse.Namespace, command: str,
             extra_from: Callable[[dict[str, Any]], dict[str, Any]] | None = None, arm: bool = True) -> int:
     """Run the loop, print the summary (text or JSON), write the run folder. Returns the exit code."""
@@ -254,6 +283,8 @@ def execute(cfg: RobotConfig, port: str, args: argparse.Namespace, command: str,
     duration = cfg.runtime.loop.duration_s if args.duration is None else args.duration
     console = Console()
     try:
+        free_space_check(out_dir, cfg.runtime.loop.min_free_mb)
+        repair_beside(out_dir, command)
         rt = build_runtime(cfg, port, out_dir, arm)
         try:
             _arm_source_check(rt, console)
@@ -277,8 +308,18 @@ def execute(cfg: RobotConfig, port: str, args: argparse.Namespace, command: str,
     if extra_from is not None:
         summary.update(extra_from(summary))
     summary["run_folder"] = str(out_dir)
-    plots = [] if args.no_plots else rt.plots()
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    problems = list(getattr(rt, "log_problems", []))
+    try:
+        plots = [] if args.no_plots else rt.plots()
+    except OSError as exc:
+        plots = []
+        problems.append(f"plots: {exc.strerror or exc}")
+        print(f"{command}: {problems[-1]}", file=sys.stderr)
+    if not any(p.startswith("summary.json") for p in problems):  # (not twice on a full disk)
+        problem = write_summary(out_dir, summary)
+        if problem:
+            problems.append(problem)
+            print(f"{command}: {problem}", file=sys.stderr)
     if args.json:
         print(json.dumps(summary))
     else:
@@ -286,6 +327,9 @@ def execute(cfg: RobotConfig, port: str, args: argparse.Namespace, command: str,
         logs = "cycles.csv, run.mcap" if cfg.runtime.loop.mcap_log else "cycles.csv"
         print(f"run folder: {out_dir} ({logs}, summary.json{', plots' if plots else ''})", file=info)
     code, why = outcome(summary, rt, duration)
+    if code == EXIT_OK and problems:
+        code, why = EXIT_LOG_FAILED, (f"the run's logs failed ({'; '.join(problems)}); control went on, the "
+                                      "summary above is from memory")
     if why:
         print(f"{command}: {why}", file=sys.stderr)
     return code

@@ -22,7 +22,6 @@ cleared, then zero commands, then ENABLE.
 from __future__ import annotations
 
 import gc
-import json
 import math
 import time
 from collections.abc import Callable, Iterator
@@ -46,7 +45,8 @@ from jetson.runtime.nav_status import NavStatus
 from jetson.runtime.rates import RateTable
 from jetson.runtime.reference_clock import clamped, nearest_time, rewind
 from jetson.runtime.robot_config import RobotConfig
-from jetson.runtime.summary import RunStats, format_summary, plot_run, summarise
+from jetson.runtime.run_folder import RunFolder, write_summary
+from jetson.runtime.summary import RunStats, plot_run, summarise
 from jetson.runtime.supervisor import Mode, stop_reason
 from protocol import (
     Command,
@@ -350,12 +350,17 @@ class Runtime:
     def _run(self, duration: float, progress: Callable[[Progress], None] | None,
              should_stop: Callable[[], bool] | None, operator: Callable[[], str] | None) -> dict[str, Any]:
         rt = self.cfg.runtime
-        self._cyclelog = self._mcaplog = None
+        self._cyclelog = self._mcaplog = self._folder = None
+        self.log_problems: list[str] = []  # the run logs' failures (a full disk), one line each
         if self.out_dir is not None:
             self.out_dir.mkdir(parents=True, exist_ok=True)
-            self._cyclelog = CycleLog(self.out_dir / "cycles.csv", COLUMNS)
+            # locked while the run lasts; summary.json "finished": false now, a checkpoint every 5 s
+            self._folder = RunFolder(self.out_dir, self.stats,
+                                     lambda at, stats: self._summary(at, stats, write=False), self.log)
+            self._cyclelog = CycleLog(self.out_dir / "cycles.csv", COLUMNS, report=self.log)
             if rt.loop.mcap_log:
                 self._mcaplog = run_log(self.out_dir / "run.mcap", self, duration)
+            self._folder.watch(self._cyclelog, self._mcaplog)  # fsync'd off this thread
         clock = FixedRateClock(self.rates.period_us * 1000, spin_ns=int(rt.loop.spin_us * 1000))
         await_guard_ns = clock.spin_ns + int(rt.loop.phase_margin_us * 1000)
         wall_cap = 1.5 * duration + rt.loop.give_up_s if duration > 0 else math.inf
@@ -379,6 +384,8 @@ class Runtime:
                                                                                  clock.period_ns // 10)
                 if self._cyclelog is not None:
                     self._cyclelog.drain(until)
+                if self._folder is not None:  # the summary checkpoint's steps (every 5 s)
+                    self._folder.drain(until, t)
                 if self._mcaplog is not None:  # then the MCAP log, in what idle time is left
                     self._mcaplog.drain(until)
                 if progress is not None and t >= next_progress:
@@ -397,12 +404,13 @@ class Runtime:
             self.interrupted = True
         finally:
             self._stop_motors()
-            if self._cyclelog is not None:
-                self._cyclelog.close()
-            if self._mcaplog is not None:
-                problem = self._mcaplog.close()
-                if problem:
+            if self._folder is not None:
+                self._folder.stop()  # no checkpoint after this one
+            for sink in (self._cyclelog, self._mcaplog):
+                problem = sink.close() if sink is not None else ""
+                if problem:  # a failed log: the error and the cycles not logged
                     self.log(f"runtime: {problem}")
+                    self.log_problems.append(problem)
             if self.nav is not None:
                 try:
                     self.nav.close()
@@ -569,7 +577,7 @@ class Runtime:
             time.sleep(0.002)
         self.link.close()
 
-    def _summary(self, t: float) -> dict[str, Any]:
+    def _summary(self, t: float, stats: dict[str, float] | None = None, write: bool = True) -> dict[str, Any]:
         sup = self.supervisor
         extra = {"controller": self.cfg.controller, "port": self.port,
                  "reference": self.cfg.runtime.reference.source,
@@ -581,10 +589,14 @@ class Runtime:
             extra[self.nav.name] = self.nav.counters()  # accepted, rejected per reason, timeouts
         s = summarise(self.stats, rate_hz=self.rates.rate_hz, duration_s=t, link=self.link.stats.as_dict(),
                       decoder=self.link.decoder.stats.as_dict(), supervisor_trips=self.supervisor.trips,
-                      watchdog_trips=self.watchdog_trips, extra=extra)
-        if self.out_dir is not None:
-            (self.out_dir / "summary.json").write_text(json.dumps(s, indent=2) + "\n")
-            (self.out_dir / "summary.txt").write_text(format_summary(s) + "\n")
+                      watchdog_trips=self.watchdog_trips, extra=extra, stats=stats)
+        if self.out_dir is not None and write:  # atomically, "finished": true; a full disk is one line
+            problem = write_summary(self.out_dir, s)
+            if problem:
+                self.log(f"runtime: {problem}")
+                self.log_problems.append(problem)
+            if self._folder is not None:
+                self._folder.release()
         return s
 
     def plots(self) -> list[Path]:

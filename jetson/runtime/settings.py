@@ -73,6 +73,10 @@ class LoopConfig:
                                            "transfer; clmr bench measures the command -> feedback latency)")
     mcap_log: bool = bounded(True, doc="write run.mcap beside cycles.csv (a record costs ~5x a CSV row: at "
                              "1 kHz on a slow host the MCAP log falls behind; its backlog is capped)")
+    min_free_mb: float = bounded(50.0, 0.0, 1e6, unit="MB",
+                                 doc="clmr run refuses to start when the run folder's file system has less "
+                                     "free space (0 = unchecked; a disk that fills during a run stops the "
+                                     "logs, never the control)")
     give_up_s: float = bounded(10.0, 0.0, 1e6, unit="s",
                                doc="a run with a duration ends anyway 1.5 x duration + this after the "
                                    "first arm request (or after its start, if none came)")

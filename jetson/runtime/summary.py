@@ -4,6 +4,12 @@
 loop); :func:`summarise` turns it into one flat JSON-able dict, :func:`format_summary` into text,
 and :func:`plot_run` draws the run's figures from the cycle log (matplotlib, optional on the
 robot: without it the plots are skipped with a note).
+
+While a run lasts, :class:`StatsDigest` keeps the same statistics incrementally (a bounded step
+of work at a time, in the loop's idle time) for the summary checkpoints of
+:mod:`jetson.runtime.run_folder`; its percentiles come from log-spaced bins (within
+:data:`BIN_RELATIVE` of the exact ones). :func:`stats_from_log` rebuilds a RunStats from
+``cycles.csv`` (``clmr log repair`` of a run that did not end).
 """
 
 from __future__ import annotations
@@ -63,29 +69,42 @@ def _max(a: array) -> float:
     return float(np.max(np.abs(np.frombuffer(a, dtype=float)))) if len(a) else float("nan")
 
 
+# the statistics of the series: (summary key, series, what: "rmse", "max" or a percentile)
+STAT_KEYS: tuple[tuple[str, str, Any], ...] = (
+    ("rmse_x", "ex", "rmse"), ("rmse_y", "ey", "rmse"), ("rmse_v", "ev", "rmse"),
+    ("rmse_omega", "ew", "rmse"),
+    ("max_abs_ex", "ex", "max"), ("max_abs_ey", "ey", "max"),
+    ("period_error_p50_us", "period_error_us", 50), ("period_error_p99_us", "period_error_us", 99),
+    ("period_error_max_us", "period_error_us", "max"),
+    ("compute_p50_us", "compute_us", 50), ("compute_p99_us", "compute_us", 99),
+    ("compute_max_us", "compute_us", "max"),
+    ("feedback_age_p50_us", "feedback_age_us", 50), ("feedback_age_p99_us", "feedback_age_us", 99),
+    ("cmd_to_feedback_p50_us", "cmd_latency_us", 50), ("cmd_to_feedback_p99_us", "cmd_latency_us", 99),
+)
+SERIES = tuple(dict.fromkeys(series for _, series, _ in STAT_KEYS))
+
+
+def stat_fields(st: RunStats) -> dict[str, float]:
+    """The statistics of STAT_KEYS, exact (numpy over the whole series)."""
+    out = {}
+    for key, series, what in STAT_KEYS:
+        a = getattr(st, series)
+        out[key] = _rmse(a) if what == "rmse" else _max(a) if what == "max" else _pct(a, what)
+    return out
+
+
 def summarise(st: RunStats, *, rate_hz: float, duration_s: float, link: dict[str, Any],
               decoder: dict[str, int], supervisor_trips: dict[str, int], watchdog_trips: int,
-              extra: dict[str, Any] | None = None) -> dict[str, Any]:
-    """One flat dict (the ``--json`` object)."""
+              extra: dict[str, Any] | None = None, stats: dict[str, float] | None = None) -> dict[str, Any]:
+    """One flat dict (the ``--json`` object). ``stats``: the statistics of STAT_KEYS already
+    computed (a :class:`StatsDigest`'s), instead of from ``st``'s series."""
     total = st.deadlines
     out: dict[str, Any] = {
         "rate_hz": rate_hz,
         "duration_s": round(duration_s, 3),
         "cycles": st.cycles,
         "armed_cycles": st.armed_cycles,
-        "rmse_x": _rmse(st.ex), "rmse_y": _rmse(st.ey),
-        "rmse_v": _rmse(st.ev), "rmse_omega": _rmse(st.ew),
-        "max_abs_ex": _max(st.ex), "max_abs_ey": _max(st.ey),
-        "period_error_p50_us": _pct(st.period_error_us, 50),
-        "period_error_p99_us": _pct(st.period_error_us, 99),
-        "period_error_max_us": _max(st.period_error_us),
-        "compute_p50_us": _pct(st.compute_us, 50),
-        "compute_p99_us": _pct(st.compute_us, 99),
-        "compute_max_us": _max(st.compute_us),
-        "feedback_age_p50_us": _pct(st.feedback_age_us, 50),
-        "feedback_age_p99_us": _pct(st.feedback_age_us, 99),
-        "cmd_to_feedback_p50_us": _pct(st.cmd_latency_us, 50),
-        "cmd_to_feedback_p99_us": _pct(st.cmd_latency_us, 99),
+        **(stat_fields(st) if stats is None else stats),
         "deadline_misses": st.missed,
         "deadline_miss_ratio": st.missed / total if total else 0.0,
         "crc_errors": decoder.get("crc_errors", 0),
@@ -103,6 +122,121 @@ def summarise(st: RunStats, *, rate_hz: float, duration_s: float, link: dict[str
     if extra:
         out.update(extra)
     return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in out.items()}
+
+
+BIN_RELATIVE = 0.01  # a digest's percentile is within this share of the exact one (bin width 2x this)
+BIN_FLOOR = 1e-3  # |values| below this are one bin (0)
+_LOG_STEP = math.log1p(2 * BIN_RELATIVE)
+_BINS = int(math.ceil(math.log(1e12 / BIN_FLOOR) / _LOG_STEP)) + 2  # up to 1e12 (us: 11 days)
+STEP_ITEMS = 2000  # values of one series taken per step
+_MIDS = np.concatenate([[0.0], BIN_FLOOR * np.exp((np.arange(1, _BINS) - 0.5) * _LOG_STEP)])  # geometric
+_BIN_VALUES = np.concatenate([-_MIDS[::-1], _MIDS])  # the negative bins reversed, then the others
+
+
+class _Digest:
+    """One series: count, sum of squares, largest |value|, and counts in log-spaced bins by sign."""
+
+    def __init__(self) -> None:
+        self.n = 0
+        self.sumsq = 0.0
+        self.maxabs = 0.0
+        self.pos = np.zeros(_BINS, dtype=np.int64)
+        self.neg = np.zeros(_BINS, dtype=np.int64)
+
+    def add(self, x: np.ndarray) -> None:
+        if not len(x):
+            return
+        self.n += len(x)
+        self.sumsq += float(np.dot(x, x))
+        mag = np.abs(x)
+        self.maxabs = max(self.maxabs, float(mag.max()))
+        with np.errstate(divide="ignore"):
+            idx = np.where(mag < BIN_FLOOR, 0, np.floor(np.log(np.maximum(mag, BIN_FLOOR) / BIN_FLOOR)
+                                                         / _LOG_STEP) + 1)
+        idx = np.minimum(idx, _BINS - 1).astype(np.intp)
+        self.pos += np.bincount(idx[x >= 0], minlength=_BINS)
+        self.neg += np.bincount(idx[x < 0], minlength=_BINS)
+
+    def percentile(self, q: float) -> float:
+        if not self.n:
+            return math.nan
+        cum = np.cumsum(np.concatenate([self.neg[::-1], self.pos]))  # in value order: most negative first
+        rank = q / 100 * (self.n - 1)  # numpy's default (linear) percentile: the value at this rank
+        lo = int(np.searchsorted(cum, math.floor(rank), "right"))
+        hi = int(np.searchsorted(cum, math.ceil(rank), "right"))
+        frac = rank - math.floor(rank)
+        return float(_BIN_VALUES[lo] * (1 - frac) + _BIN_VALUES[hi] * frac)
+
+    def value(self, what: Any) -> float:
+        if what == "rmse":
+            return math.sqrt(self.sumsq / self.n) if self.n else math.nan
+        if what == "max":
+            return self.maxabs if self.n else math.nan
+        return self.percentile(what)
+
+
+class StatsDigest:
+    """The statistics of STAT_KEYS over a RunStats that grows, taken a bounded step at a time.
+
+    :meth:`step` reads at most :data:`STEP_ITEMS` new values of one series (a copy of that slice:
+    the loop keeps appending to the arrays) and returns whether it is caught up; :meth:`fields`
+    gives the statistics so far (percentiles within :data:`BIN_RELATIVE`)."""
+
+    def __init__(self, stats: RunStats) -> None:
+        self.stats = stats
+        self._series = {name: _Digest() for name in SERIES}
+        self._done = dict.fromkeys(SERIES, 0)
+
+    def step(self) -> bool:
+        for name in SERIES:
+            a, start = getattr(self.stats, name), self._done[name]
+            if len(a) > start:
+                end = min(len(a), start + STEP_ITEMS)
+                self._series[name].add(np.frombuffer(a[start:end], dtype=float))
+                self._done[name] = end
+                return False
+        return True
+
+    def fields(self) -> dict[str, float]:
+        return {key: self._series[series].value(what) for key, series, what in STAT_KEYS}
+
+
+def stats_from_log(d: np.ndarray, rate_hz: float) -> RunStats:
+    """A RunStats rebuilt from ``cycles.csv`` (:func:`load_log`), as far as the log allows: the
+    timing series per row (feedback age where finite, the command latency where it changes), the
+    tracking errors where the reference at the measurement's time is known and the feedback
+    sample is new (``fb_seq`` advanced), ``deadlines`` from the run time (the missed deadlines
+    column counts the skipped ones)."""
+    st = RunStats()
+    d = np.atleast_1d(d)
+    if not d.size:
+        return st
+
+    def put(name: str, values: np.ndarray) -> None:
+        getattr(st, name).frombytes(np.ascontiguousarray(values, dtype=float).tobytes())
+
+    put("period_error_us", d["period_error_us"])
+    put("compute_us", d["compute_us"])
+    age = d["feedback_age_us"]
+    put("feedback_age_us", age[np.isfinite(age)])
+    lat = d["cmd_latency_us"]
+    fin = np.isfinite(lat)
+    changed = fin & np.concatenate([[True], lat[1:] != lat[:-1]])
+    put("cmd_latency_us", lat[changed])
+    ref = np.isfinite(d["x_r"]) & np.isfinite(d["x"])
+    seq = d["fb_seq"]
+    new = ref & np.concatenate([[True], seq[1:] != seq[:-1]])
+    put("ex", (d["x"] - d["x_r"])[new])
+    put("ey", (d["y"] - d["y_r"])[new])
+    put("ev", (d["v"] - d["v_n"])[new])
+    put("ew", (d["omega"] - d["omega_n"])[new])
+    st.cycles = int(d.size)
+    st.armed_cycles = int(np.nansum(d["armed"]))
+    missed = d["missed"][np.isfinite(d["missed"])]
+    st.missed = int(missed[-1]) if missed.size else 0
+    span = float(d["t"][-1] - d["t"][0]) if d.size > 1 else 0.0
+    st.deadlines = max(st.cycles, int(round(span * rate_hz)) + 1)
+    return st
 
 
 def format_summary(s: dict[str, Any]) -> str:

@@ -140,7 +140,7 @@ def test_a_write_error_is_kept_not_raised(tmp_path):
     for i in range(1, 400):  # enough for a chunk to be written
         log.append(record(i), 10**9 + i)
         log.drain(2**62)
-    assert log.error and log.dropped > 0
+    assert log.error and log.broken and log.not_logged > 0
     assert log.close().startswith("run.mcap: ")
 
 

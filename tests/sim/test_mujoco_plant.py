@@ -105,6 +105,16 @@ def test_the_engine_key_is_validated_at_load():
     car_build(massless.with_device(physics=dataclasses.replace(CFG.device.physics, wheel_spin_inertia=1e-5)))
 
 
+def test_the_physics_section_reaches_a_device_process():
+    """The device process gets its config as JSON (sim/device/process.py): [device.physics] survives it."""
+    import json
+
+    from jetson.config import to_mapping
+
+    cfg = physics(engine="mujoco", sliding=0.7, tyre_width_m=0.03)
+    assert device_config(json.loads(json.dumps(to_mapping(cfg)))) == cfg
+
+
 def test_importing_the_physics_package_never_imports_mujoco():
     code = ("import sys, sim.physics.mujoco_plant, sim.physics.factory, sim.physics.plant_protocol; "
             "assert 'mujoco' not in sys.modules")
