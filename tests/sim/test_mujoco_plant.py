@@ -254,6 +254,18 @@ def test_steering_step_rise_and_final_angle(drive):
     assert mp.at_stop and mp.sensors().steer_at_stop
 
 
+def test_steering_pushed_into_its_stop_leaves_the_drive_alone():
+    """The stop is a constraint force: the steering motor's torque on it does not reach the drive (the
+    model plant's clamp-after-step stop does: 0.68 against 0.80 m/s here, sim/README.md)."""
+    speeds = []
+    for steer in (0.3, 1.0):
+        mp = MujocoPlant(CFG.with_device(initial=InitialState(delta=0.7853)))
+        run(mp, 4.0, Outputs(0.6, steer, coast=False))
+        assert mp.at_stop
+        speeds.append(mp.v)
+    assert speeds[1] == pytest.approx(speeds[0], rel=0.02)  # measured: 0.9 % (the tyres at 0.32 g)
+
+
 def fit_radius(x, y) -> float:
     """Least-squares circle through the points (algebraic fit)."""
     x, y = np.asarray(x), np.asarray(y)
