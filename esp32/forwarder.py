@@ -19,6 +19,7 @@ CPython, ``hw_device`` on the ESP32), so the same logic runs under MicroPython a
 import json
 
 import clmr_protocol as P
+import db_layout as L
 from backlog import Backlog
 from telemetry_sample import Merger, index_of, key, record
 
@@ -179,10 +180,10 @@ class Forwarder:
             rid = self._run_id(number, now, wall)
             rec, bad = record(packed)
             self.nonfinite += bad
-            body["runs/%s/samples/%s" % (rid, key(rec["i"]))] = rec
+            body[L.SAMPLE % (rid, key(rec["i"]))] = rec
             if not self._runs[number][2] and number not in new_runs:
                 new_runs.append(number)
-                body["runs/%s/meta" % rid] = {"started_ms": self._runs[number][3], "robot": self.robot,
+                body[L.META % rid] = {"started_ms": self._runs[number][3], "robot": self.robot,
                                               "keep_every": self.keep_every}
         latest = self._latest
         if latest is not None and latest is not self._latest_sent:
@@ -190,8 +191,8 @@ class Forwarder:
             rec, _ = record(latest[1])
             rec["updated_ms"] = wall - self.clock.ticks_diff(now, latest[2])
             rec["run"] = rid
-            body["status"] = rec
-        body["forwarder"] = {
+            body[L.STATUS] = rec
+        body[L.FORWARDER] = {
             "sent": self.sent + len(batch),
             "dropped": self.backlog.dropped,
             "backlog": len(self.backlog) - len(batch),
@@ -222,7 +223,7 @@ class Uplink:
 
     def __init__(self, http, database_url, robot, auth, timeout_s):
         base, _, query = database_url.partition("?")
-        self.url = base.rstrip("/") + "/robots/" + robot + ".json"
+        self.url = base.rstrip("/") + "/" + L.ROBOTS_PATH + "/" + robot + ".json"
         self.query = (query + "&" if query else "") + "print=silent"
         self.http = http
         self.auth = auth

@@ -9,6 +9,7 @@ Runs on MicroPython and CPython: no f-strings, no dataclasses, no typing at run 
 import struct
 
 import clmr_protocol as P
+import db_layout as L
 
 STATE_FIELDS = P.MESSAGES[P.TYPE_IDS["TelemetryState"]][3][2:]      # x ... omega_r
 CONTROL_FIELDS = P.MESSAGES[P.TYPE_IDS["TelemetryControl"]][3][1:]  # e_v ... faults
@@ -26,8 +27,8 @@ _ZERO_STATE = tuple(0.0 for _ in STATE_FIELDS)
 
 
 def key(index):
-    """Database key of a sample index: zero-padded to 10 digits (``orderBy="$key"`` pages)."""
-    return "%010d" % index
+    """Database key of a sample index: zero-padded (``orderBy="$key"`` pages; db_layout.SAMPLE_KEY)."""
+    return L.SAMPLE_KEY % index
 
 
 def pack(state, control):

@@ -5,8 +5,9 @@
 
 Outputs (paths relative to the repository): the C++ header of the firmware, the MicroPython
 module of the ESP32, the generated tables of protocol/PROTOCOL.md (between its markers), the page's
-names of the flags and codes (``web/js/protocol_flags.js``) and the default robot id of the ESP32's
-config (one line of ``esp32/fwd_config.py``). The configuration documents (robot.toml, the key
+names of the flags and codes and the database layout (``web/js/protocol_flags.js``), the ESP32's
+database layout (``esp32/db_layout.py``) and the default robot id of its config (one line of
+``esp32/fwd_config.py``). The configuration documents (robot.toml, the key
 tables of the READMEs) have a sibling generator, ``python -m sim.gen_config``.
 """
 
@@ -25,6 +26,7 @@ MPY_MODULE = Path("esp32/clmr_protocol.py")
 DOC = Path("protocol/PROTOCOL.md")
 WEB_NAMES = Path("web/js/protocol_flags.js")
 ESP32_CONFIG = Path("esp32/fwd_config.py")
+ESP32_LAYOUT = Path("esp32/db_layout.py")
 
 
 def targets(repo: Path = REPO) -> dict[Path, Callable[[str], str]]:
@@ -35,6 +37,7 @@ def targets(repo: Path = REPO) -> dict[Path, Callable[[str], str]]:
         DOC: gen_doc.splice,
         WEB_NAMES: lambda _old: gen_web.render(),
         ESP32_CONFIG: gen_web.splice_robot_id,
+        ESP32_LAYOUT: lambda _old: gen_web.render_mpy_layout(),
     }
 
 

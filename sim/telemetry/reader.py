@@ -12,11 +12,14 @@ from typing import Any
 
 from firebase_admin import db
 
-from .records import ordered_samples, sample_key
+from protocol.database import robot_path, sample_key
+
+from .records import ordered_samples
 
 
-def _ref(app, robot: str, path: str = ""):
-    return db.reference(f"/robots/{robot}/{path}".rstrip("/"), app=app)
+def _ref(app, robot: str, name: str = "", *parts: str):
+    """The SDK's reference to ``name`` of the layout (protocol.database) for ``robot``."""
+    return db.reference("/" + robot_path(robot, name, *parts), app=app)
 
 
 def runs(app, robot: str) -> list[str]:
@@ -25,12 +28,12 @@ def runs(app, robot: str) -> list[str]:
 
 
 def run_meta(app, robot: str, run: str) -> dict:
-    return _ref(app, robot, f"runs/{run}/meta").get() or {}
+    return _ref(app, robot, "meta", run).get() or {}
 
 
 def samples(app, robot: str, run: str, page: int = 1000) -> Iterator[dict]:
     """Every sample of a run in index order, ``page`` at a time (``orderBy="$key"`` + ``startAt``)."""
-    ref = _ref(app, robot, f"runs/{run}/samples")
+    ref = _ref(app, robot, "samples", run)
     start = None
     while True:
         query = ref.order_by_key()
@@ -46,7 +49,7 @@ def samples(app, robot: str, run: str, page: int = 1000) -> Iterator[dict]:
 
 
 def sample_count(app, robot: str, run: str) -> int:
-    return len(_ref(app, robot, f"runs/{run}/samples").get(shallow=True) or {})
+    return len(_ref(app, robot, "samples", run).get(shallow=True) or {})
 
 
 def run_started_ms(app, robot: str, run: str) -> int | None:
@@ -76,7 +79,7 @@ def old_runs(app, robot: str, cutoff_ms: int) -> list[tuple[str, int, int]]:
 
 
 def delete_run(app, robot: str, run: str) -> None:
-    _ref(app, robot, f"runs/{run}").delete()
+    _ref(app, robot, "run", run).delete()
 
 
 def status(app, robot: str) -> dict:

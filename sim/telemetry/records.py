@@ -24,11 +24,6 @@ def columns() -> list[str]:
     return ["i", "t", *state, *control, "armed", "estop"]
 
 
-def sample_key(index: int) -> str:
-    """Database key of a sample index (zero-padded to 10 digits)."""
-    return f"{index:010d}"
-
-
 def ordered_samples(value: Any) -> list[dict]:
     """A samples node (object keyed by sample key; a REST reply may also be a list) in index order."""
     if isinstance(value, Mapping):

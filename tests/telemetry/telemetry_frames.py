@@ -39,7 +39,7 @@ def messages(i: int) -> tuple[TelemetryState, TelemetryControl]:
                                period_error_us=(i % 50) - 25, compute_us=300 + i % 100,
                                deadline_misses=i // 100, battery_mv=12400 - i % 1000, status=status,
                                faults=i % 3, mode=list(RunMode)[i % len(RunMode)],
-                               reason=list(StopReason)[i % len(StopReason)])
+                               reason=list(StopReason)[i // len(RunMode) % len(StopReason)])
     return state, control
 
 

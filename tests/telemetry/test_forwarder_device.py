@@ -18,7 +18,7 @@ pytestmark = [pytest.mark.telemetry, pytest.mark.timeout(60)]
 
 ROOTS = FORWARDER_DIR / "firebase_roots.pem"
 DEVICE_MODULES = ["main", "hw_device", "http11", "fwd_loop", "forwarder", "backlog", "telemetry_sample",
-                  "fwd_config", "auth_password", "clmr_protocol"]
+                  "fwd_config", "auth_password", "clmr_protocol", "db_layout"]
 
 
 def test_every_device_module_compiles_on_micropython_and_the_config_checks_run_there():

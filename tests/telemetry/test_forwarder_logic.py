@@ -12,7 +12,7 @@ from tests.mpy_runner import run_micropython
 
 pytestmark = [pytest.mark.telemetry, pytest.mark.timeout(120)]
 
-MODULES = ["clmr_protocol", "telemetry_sample", "backlog", "forwarder", "fwd_config"]
+MODULES = ["clmr_protocol", "db_layout", "telemetry_sample", "backlog", "forwarder", "fwd_config"]
 RUN1, RUN2 = 120, 30
 
 

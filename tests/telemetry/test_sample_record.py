@@ -16,8 +16,8 @@ from tests.mpy_runner import run_micropython
 
 pytestmark = [pytest.mark.telemetry, pytest.mark.timeout(120)]
 
-MODULES = ["clmr_protocol", "telemetry_sample", "backlog"]
-N = len(RunMode) * len(StopReason)      # coprime lengths: samples 0..N-1 carry every (mode, reason) pair
+MODULES = ["clmr_protocol", "db_layout", "telemetry_sample", "backlog"]
+N = len(RunMode) * len(StopReason)      # samples 0..N-1 carry every (mode, reason) pair (telemetry_frames)
 README = (FORWARDER_DIR / "README.md").read_text(encoding="utf-8")
 
 _RECORDS = """

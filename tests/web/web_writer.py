@@ -15,12 +15,8 @@ from dataclasses import dataclass
 import firebase_admin
 from firebase_admin import db
 
+from protocol.database import sample_key
 from protocol.flags import RunMode, StopReason
-
-
-def sample_key(i: int) -> str:
-    """Database key of sample i (zero-padded to 10 digits, the layout's ordering rule)."""
-    return f"{i:010d}"
 
 
 def circle_sample(i: int, t: float) -> dict:

@@ -1,5 +1,6 @@
 // History of past runs: /robots/{robot}/runs/{run}/meta and .../samples, read page by page with
 // `orderBy="$key"` + `startAt` + `limitToFirst` queries.
+import { robotPath } from "./protocol_flags.js";
 import { getJson } from "./rtdb.js";
 import { rms, SampleBuffer, sampleKey } from "./samples.js";
 
@@ -8,18 +9,17 @@ const MAX_SAMPLES = 500000;
 
 /** Run ids of a robot, newest first (run ids sort by their UTC start time). */
 export async function listRuns(settings) {
-  const runs = await getJson(settings, `robots/${settings.robot}/runs`, { shallow: "true" });
+  const runs = await getJson(settings, robotPath(settings.robot, "runs"), { shallow: "true" });
   return runs && typeof runs === "object" ? Object.keys(runs).sort().reverse() : [];
 }
 
 /** Loads one run into an unbounded SampleBuffer; onProgress(count) after each page. */
 export async function loadRun(settings, run, onProgress = () => {}) {
-  const base = `robots/${settings.robot}/runs/${run}`;
-  const meta = await getJson(settings, `${base}/meta`);
+  const meta = await getJson(settings, robotPath(settings.robot, "meta", run));
   const buffer = new SampleBuffer();
   let next = 0;
   while (buffer.length < MAX_SAMPLES) {
-    const data = await getJson(settings, `${base}/samples`, {
+    const data = await getJson(settings, robotPath(settings.robot, "samples", run), {
       orderBy: '"$key"',
       startAt: `"${sampleKey(next)}"`,
       limitToFirst: PAGE,

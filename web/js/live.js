@@ -1,6 +1,7 @@
 // The live feed: streams /robots/{robot}/status and /robots/{robot}/forwarder, and fills a sample
 // buffer with every sample of the current run (the status carries the latest one; samples the
 // stream skipped are fetched from runs/{run}/samples with `orderBy="$key"` queries).
+import { robotPath } from "./protocol_flags.js";
 import { getJson, isKey, Subscription } from "./rtdb.js";
 import { changeTime } from "./linkstate.js";
 import { cleanSample, SampleBuffer, sampleKey } from "./samples.js";
@@ -29,13 +30,12 @@ export class LiveFeed {
     this.retries = 0;
     this.retryTimer = null;
     this.error = "";
-    const base = `robots/${settings.robot}`;
     this.subs = [
-      new Subscription(settings, `${base}/status`, {
+      new Subscription(settings, robotPath(settings.robot, "status"), {
         onValue: (tree, { initial }) => this._onStatus(tree, initial),
         onState: (state, detail) => this._onConnection(state, detail),
       }),
-      new Subscription(settings, `${base}/forwarder`, {
+      new Subscription(settings, robotPath(settings.robot, "forwarder"), {
         onValue: (tree) => {
           this.forwarder = tree && typeof tree === "object" ? tree : null;
           this.onChange(this, "forwarder");
@@ -114,7 +114,7 @@ export class LiveFeed {
         const params = this.synced < 0
           ? { orderBy: '"$key"', limitToLast: BACKFILL }
           : { orderBy: '"$key"', startAt: `"${sampleKey(this.synced + 1)}"`, limitToFirst: PAGE };
-        const data = await getJson(this.settings, `robots/${this.settings.robot}/runs/${run}/samples`, params);
+        const data = await getJson(this.settings, robotPath(this.settings.robot, "samples", run), params);
         if (run !== this.run) return;
         const entries = data && typeof data === "object" ? Object.entries(data) : [];
         for (const [key] of entries) {

@@ -4,3 +4,14 @@ export const FAULT_BITS = Object.freeze({"1": "WATCHDOG", "2": "ESTOP_INPUT", "4
 export const RUN_MODES = Object.freeze({"0": "DISCONNECTED", "1": "STARTING", "2": "ARMED", "3": "ESTOP", "4": "TRIPPED", "5": "IDLE"});
 export const STOP_REASONS = Object.freeze({"0": "NONE", "1": "NOT_CONNECTED", "2": "LINK_DOWN", "3": "STALE_FEEDBACK", "4": "MCU_WATCHDOG", "5": "MCU_NOT_ARMED", "6": "ESTOP", "7": "NONFINITE", "8": "SPEED_LIMIT", "9": "STEER_LIMIT", "10": "STEER_RATE_LIMIT", "11": "LOW_BATTERY", "12": "MCU_FAULT", "13": "BATTERY_SENSE", "14": "AWAITING_ARM", "15": "NO_REFERENCE", "16": "OPERATOR", "17": "COMMAND_LAG", "18": "LINK_FAULTS", "19": "OUTAGE", "20": "RESET"});
 export const DEFAULT_ROBOT_ID = "clmr-01";
+// the database layout: paths under /robots/{robot}/, %s filled in order (the run, the key)
+export const ROBOTS_PATH = "robots";
+export const ROBOT_PATHS = Object.freeze({"status": "status", "forwarder": "forwarder", "runs": "runs", "run": "runs/%s", "meta": "runs/%s/meta", "samples": "runs/%s/samples", "sample": "runs/%s/samples/%s"});
+export const SAMPLE_KEY_DIGITS = 10;
+export function robotPath(robot, name, ...parts) {
+  const under = name ? ROBOT_PATHS[name].replace(/%s/g, () => String(parts.shift())) : "";
+  return `${ROBOTS_PATH}/${robot}` + (under ? `/${under}` : "");
+}
+export function sampleKey(index) {
+  return String(Math.trunc(index)).padStart(SAMPLE_KEY_DIGITS, "0");
+}

@@ -13,10 +13,8 @@ export const NUMBER_KEYS = Object.freeze([
 ]);
 export const BOOL_KEYS = Object.freeze(["armed", "estop"]);
 
-/** Database key of sample index i: zero-padded to 10 digits so that `orderBy="$key"` sorts it. */
-export function sampleKey(i) {
-  return String(Math.trunc(i)).padStart(10, "0");
-}
+/** Database key of sample index i: zero-padded (protocol/database.py) so that `orderBy="$key"` sorts it. */
+export { sampleKey } from "./protocol_flags.js";
 
 /**
  * Validates one raw sample. Returns {sample, bad} where sample is null when the sample cannot be
