@@ -9,12 +9,13 @@ from __future__ import annotations
 import time
 
 import pytest
+import serial
 from firmware_link import Link
 
 import protocol as P
-from sim.device.device_config import RX_BUDGET_BYTES_PER_MS
+from sim.device.device_config import RX_BUDGET_BYTES_PER_MS, DeviceConfig
 from sim.device.fw_headers import RESET_BUTTON_DEBOUNCE_MS, RESET_CLOSED_MS
-from sim.pil_board import F_CPU_HZ, FirmwareHarness
+from sim.pil_board import F_CPU_HZ, HOST_BAUD, FirmwareHarness, FirmwarePlantProcess
 
 pytestmark = [pytest.mark.pil, pytest.mark.timeout(60)]
 
@@ -167,3 +168,35 @@ def test_estop_and_watchdog_hold_under_a_garbage_flood(mcu, kbps):
         assert fb.rx_overruns != before.rx_overruns and fb.faults & P.Faults.RX_OVERRUN
         # the SIL device's default budget is this figure (sim/device/device_config.py)
         assert 0.7 * RX_BUDGET_BYTES_PER_MS <= intake <= 1.3 * RX_BUDGET_BYTES_PER_MS, intake
+
+
+def test_the_firmware_plant_handle_drives_the_board(firmware_build):
+    """The handle `clmr sil --firmware` gives (its own process): the e-stop input, the reset button,
+    a flood and an MCU reset, as the SIL device's handle does them."""
+    fp = FirmwarePlantProcess(DeviceConfig(), build_first=False)
+    port = serial.Serial(fp.port, HOST_BAUD, timeout=0)
+    try:
+        link = Link(port)
+        link.handshake(P.Config(watchdog_ms=2000))
+        fp.estop_input(True)
+        fault = link.wait_for(lambda m: isinstance(m, P.Fault), 3.0, "the e-stop's Fault")
+        assert fault.code == P.FaultCode.ESTOP_INPUT
+        fp.estop_input(False)
+        time.sleep(RESET_CLOSED_MS * 1e-3 + 0.05)
+        fp.press_reset_button(0.05)
+        log = reset_log(link, 3.0)
+        assert log.code == P.LogCode.RESET and log.arg == P.ResetSource.BUTTON
+        link.acked(link.command(0, 0, ESTOP))
+        before = link.feedback()
+        fp.flood(50_000, 0.2)
+        time.sleep(0.4)
+        after = link.feedback()
+        assert after.rx_errors != before.rx_errors
+        fp.reboot()
+        link.wait_for(lambda m: isinstance(m, P.Log) and m.code == P.LogCode.BOOT, 3.0, "the boot Log")
+        link.encoder = P.Encoder()
+        link.handshake()
+        assert link.feedback().status & P.Status.ESTOP, "latched across the reset"
+    finally:
+        port.close()
+        fp.stop()
