@@ -8,7 +8,10 @@
 * the highest encoder edge rate counted without loss (one channel, and both at once), against
   the edge rate the default robot config produces at 1 m/s and 1 rad/s of steering;
 * command-to-PWM latency: from the firmware taking a Command's last byte off UART0 to the write of
-  the new compare value, against one PWM period.
+  the new compare value, against one PWM period;
+* the loop's receive budget: the bytes a millisecond the firmware takes of a garbage flood that
+  saturates its UART (the harness's ``flood``), against the SIL device's ``[device.firmware]
+  rx_bytes_per_ms``.
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import protocol as P  # noqa: E402
 from jetson.motor import drive_encoder, steer_encoder  # noqa: E402
-from sim.device.device_config import load_device_config  # noqa: E402
+from sim.device.device_config import RX_BUDGET_BYTES_PER_MS, load_device_config  # noqa: E402
 from sim.pil_board import ELF, F_CPU_HZ, HOST_BAUD, FirmwareHarness, build, symbol_address  # noqa: E402
 
 ENABLE = P.CommandFlags.ENABLE
@@ -180,6 +183,29 @@ def command_latency(n: int) -> list[float]:
     return lat
 
 
+def rx_budget(bytes_per_s: float, window_s: float) -> tuple[float, float]:
+    """(B/ms into the UART's interrupt, B/ms the loop took) under a garbage flood at ``bytes_per_s``:
+    the interrupt's count less the overruns, between two Feedback ``window_s`` apart (shorter than
+    the u16 overrun counter's wrap)."""
+    with FirmwareHarness(speed=1.0, build_first=False) as h:
+        host = Host(h)
+        h.go()
+        host.start()
+        h.flood(bytes_per_s)
+        h.run_us(20_000)
+        rows = []
+        for _ in range(2):
+            host.dec.feed(host.port.read(1 << 20))
+            fb = host.wait(lambda m: isinstance(m, P.Feedback))
+            rows.append((fb.rx_overruns, int(h.ctl("rx")[2]), h.time_us()))
+            time.sleep(window_s)
+        h.flood(0)
+        host.close()
+    (ov0, isr0, t0), (ov1, isr1, t1) = rows
+    ms = (t1 - t0) / 1000
+    return (isr1 - isr0) / ms, ((isr1 - isr0) - ((ov1 - ov0) & 0xFFFF)) / ms
+
+
 def fmt(stats: tuple[int, int, int, int, int]) -> str:
     n, lo, med, hi, _ = stats
     return f"median {med} (min {lo}, max {hi}, n = {n})"
@@ -233,6 +259,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"command-to-PWM latency (delimiter off UART0 -> OCR4A written): median {med:.1f} us "
           f"(min {min(lat):.1f}, max {max(lat):.1f}, n = {len(lat)}); the duty takes effect at the next "
           f"PWM period (<= 50 us at 20 kHz); ratio to one period {med / 50:.2f}")
+
+    for rate in (100_000, 200_000):
+        into, took = rx_budget(rate, 0.3)
+        print(f"receive budget under {rate // 1000} kB/s of garbage: {into:.1f} B/ms into the UART "
+              f"interrupt, the loop took {took:.1f} B/ms (the rest overran its ring); the SIL device's "
+              f"rx_bytes_per_ms {RX_BUDGET_BYTES_PER_MS:g}, ratio {took / RX_BUDGET_BYTES_PER_MS:.2f}")
     return 0
 
 
