@@ -57,7 +57,7 @@ MESSAGES = {
 }
 TYPE_IDS = dict((row[0], t) for t, row in MESSAGES.items())
 # (bytes before the 0x00, type id) of every message, shortest first: the frames that may end at a
-# delimiter after a rejected frame (see protocol.codec.guard_length for the guard)
+# delimiter after a rejected frame (the guard below is protocol/recovery.py's, inlined)
 CANDIDATES = ((12, 8),
  (13, 2),
  (15, 11),
@@ -265,6 +265,8 @@ _POPCOUNT = _popcount_table()
 
 
 def _one_flip_syndrome(syn, body_bytes):
+    """Whether a CRC mismatch syn is that of at most one flipped bit in a frame whose COBS part
+    has body_bytes bytes (a trailer bit flips one CRC bit; a body bit a table entry shifted on)."""
     if syn & (syn - 1) == 0:
         return True
     table = _CRC_TABLE
@@ -278,10 +280,13 @@ def _one_flip_syndrome(syn, body_bytes):
 
 
 def _crc_within(q, spare):
-    tc = trailer_crc(q[-3:])
+    """Whether frame bytes q may have a valid CRC once at most spare (0 to 2) bits are flipped. The
+    CRC polynomial has the factor x + 1, so the CRC mismatch has the parity of the number of flipped
+    bits: an odd one needs one flip (checked), an even one none or two (assumed possible)."""
+    tc = trailer_crc(bytes(q[-3:]))
     if tc < 0:
-        return spare > 0
-    syn = crc16(q[:-3]) ^ tc
+        return spare > 0  # one more flip might mend the trailer: assume it does
+    syn = crc16(bytes(q[:-3])) ^ tc
     if syn == 0 or spare == 0:
         return syn == 0
     if (_POPCOUNT[syn >> 8] ^ _POPCOUNT[syn & 0xFF]) & 1:
@@ -290,6 +295,9 @@ def _crc_within(q, spare):
 
 
 def _could_be_corrupted(region, type_id, spare):
+    """Whether region may become a frame with a valid CRC once its version and type bytes are those
+    of type_id, its one 0x00 (if any, then spare is 0) one flipped bit, and at most spare (0 to 2)
+    more bits are flipped."""
     q = bytearray(region)
     q[1] = PROTOCOL_VERSION
     q[2] = type_id
@@ -312,8 +320,17 @@ def _zeros(b, s, e):
 
 
 def guard_length(ctx):
-    """Candidates shorter than this are not recovered at the delimiter after ctx (the stream bytes
-    before it, at most HISTORY_BYTES): protocol.codec.guard_length, the same rule."""
+    """Candidates shorter than this must not be recovered at the delimiter after ctx.
+
+    ctx holds the stream bytes before the delimiter (up to HISTORY_BYTES, delimiters included).
+    For every type T it asks whether a frame of T ending here (or one byte earlier, its own 0x00
+    flipped into the last byte) could have been corrupted into these bytes by GUARD_FLIPS bit flips
+    or fewer; a shorter suffix shares that frame's trailer and must not be trusted then. The flips
+    needed are those from its version and type bytes to PROTOCOL_VERSION and T, one per 0x00 inside
+    it (a frame has none), one byte earlier the bits of the last byte, and whatever its CRC still
+    needs: with up to two flips left (none if a 0x00 is inside) the CRC decides, exactly but for an
+    even mismatch with two left; otherwise the guard assumes the worst.
+    """
     m = len(ctx)
     last = _POPCOUNT[ctx[-1]] if m else 0
     g = 0

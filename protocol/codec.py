@@ -14,7 +14,7 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 from . import cobs
-from .crc import TRAILER_BYTES, crc16, crc16_table, trailer, trailer_crc
+from .crc import TRAILER_BYTES, crc16, trailer
 from .messages import (
     HEADER_BYTES,
     MAX_FRAME_BYTES,
@@ -24,6 +24,7 @@ from .messages import (
     Hello,
     MessageSpec,
 )
+from .recovery import CANDIDATES, GUARD_FLIPS, HISTORY_BYTES, guard_length  # noqa: F401 - the codec's API
 
 HELLO_TYPE = Hello.TYPE_ID
 _MAX_PART = MAX_FRAME_BYTES - 1  # COBS bytes + trailer, before the delimiter
@@ -163,94 +164,6 @@ _LAYOUT = {t: (_maker(s), s.size, struct.Struct(s.fmt).unpack_from, _range_check
            for t, s in MESSAGES.items()}
 _unpack_header = _HEADER.unpack_from
 _crc_hqx = binascii.crc_hqx  # = protocol.crc.crc16 with init 0xFFFF, bound for the hot path
-
-# Recovery after a rejected frame (PROTOCOL.md section 2): every type has one length on the wire, so
-# the frame that may end at a delimiter is one of these suffixes, shortest first.
-CANDIDATES = tuple(sorted((s.wire_bytes - 1, t) for t, s in MESSAGES.items()))  # (bytes before 0x00, type)
-HISTORY_BYTES = _MAX_PART  # stream bytes before a delimiter the guard looks at (earlier 0x00 included)
-GUARD_FLIPS = 3  # corruptions of up to this many bits never make the suffix search accept a frame
-_POPCOUNT = bytes(bin(i).count("1") for i in range(256))
-_CRC_TABLE = tuple(crc16_table())
-
-
-def _one_flip_syndrome(syn: int, body_bytes: int) -> bool:
-    """Whether a CRC mismatch ``syn`` is that of at most one flipped bit in a frame whose COBS part
-    has ``body_bytes`` bytes (a trailer bit flips one CRC bit; a body bit a table entry shifted on)."""
-    if syn & (syn - 1) == 0:
-        return True
-    table = _CRC_TABLE
-    for bit in range(8):
-        v = table[1 << bit]
-        for _ in range(body_bytes):
-            if v == syn:
-                return True
-            v = ((v << 8) & 0xFFFF) ^ table[v >> 8]
-    return False
-
-
-def _crc_within(q: bytearray, spare: int) -> bool:
-    """Whether frame bytes ``q`` may have a valid CRC once at most ``spare`` (0 to 2) bits are flipped.
-    The CRC polynomial has the factor x + 1, so the CRC mismatch has the parity of the number of
-    flipped bits: an odd one needs one flip (checked), an even one none or two (assumed possible)."""
-    tc = trailer_crc(bytes(q[-3:]))
-    if tc < 0:
-        return spare > 0  # one more flip might mend the trailer: assume it does
-    syn = _crc_hqx(q[:-3], 0xFFFF) ^ tc
-    if syn == 0 or spare == 0:
-        return syn == 0
-    if (_POPCOUNT[syn >> 8] ^ _POPCOUNT[syn & 0xFF]) & 1:
-        return _one_flip_syndrome(syn, len(q) - 3)
-    return spare > 1
-
-
-def _could_be_corrupted(region: bytes, type_id: int, spare: int) -> bool:
-    """Whether ``region`` may become a frame with a valid CRC once its version and type bytes are those
-    of ``type_id``, its one 0x00 (if any, then ``spare`` is 0) one flipped bit, and at most ``spare``
-    (0 to 2) more bits are flipped."""
-    q = bytearray(region)
-    q[1], q[2] = PROTOCOL_VERSION, type_id
-    z = q.find(0)
-    if z < 0:
-        return _crc_within(q, spare)
-    for bit in range(8):
-        q[z] = 1 << bit
-        if _crc_within(q, 0):
-            return True
-    return False
-
-
-def guard_length(ctx: bytes) -> int:
-    """Candidates shorter than this must not be recovered at the delimiter after ``ctx``.
-
-    ``ctx`` holds the stream bytes before the delimiter (up to HISTORY_BYTES, delimiters included).
-    For every type T it asks whether a frame of T ending here (or one byte earlier, its own 0x00
-    flipped into the last byte) could have been corrupted into these bytes by GUARD_FLIPS bit flips
-    or fewer; a shorter suffix shares that frame's trailer and must not be trusted then. The flips
-    needed are those from its version and type bytes to PROTOCOL_VERSION and T, one per 0x00 inside
-    it (a frame has none), one byte earlier the bits of the last byte, and whatever its CRC still
-    needs: with up to two flips left (none if a 0x00 is inside) the CRC decides, exactly but for an
-    even mismatch with two left; otherwise the guard assumes the worst.
-    """
-    m = len(ctx)
-    last = _POPCOUNT[ctx[-1]] if m else 0
-    g = 0
-    for n_t, t in CANDIDATES:
-        for end, cost0, blocks in ((m, 0, n_t), (m - 1, last, n_t + 1)):
-            s = end - n_t
-            if s < 0 or blocks <= g:
-                continue
-            a, b = ctx[s + 1], ctx[s + 2]
-            cost = cost0 + _POPCOUNT[a ^ PROTOCOL_VERSION] + _POPCOUNT[b ^ t]
-            if cost > GUARD_FLIPS:
-                continue
-            zeros = ctx.count(0, s, end) - (a == 0) - (b == 0)
-            spare = GUARD_FLIPS - cost - zeros
-            if spare < 0:
-                continue
-            if zeros > 1 or spare > 2 or (zeros and spare) or _could_be_corrupted(ctx[s:end], t, spare):
-                g = blocks
-    return g
-
 
 class Decoder:
     """Streaming decoder: ``feed(bytes)`` returns the complete valid messages, in order; never raises.

@@ -8,11 +8,12 @@ and keeps the same counters as the Python :class:`protocol.Decoder`.
 from __future__ import annotations
 
 import pprint
+from pathlib import Path
 
-from .codec import CANDIDATES, GUARD_FLIPS, HISTORY_BYTES
 from .crc import CRC_INIT, CRC_POLY
 from .gen_cpp import STATS
 from .messages import HEADER_BYTES, MAX_FRAME_BYTES, MESSAGES, PROTOCOL_VERSION, WIRE_TYPES, Hello, enums
+from .recovery import CANDIDATES, GUARD_FLIPS, HISTORY_BYTES
 
 
 def _checks(spec) -> tuple:
@@ -54,7 +55,19 @@ def render() -> str:
                            crc_init=CRC_INIT, crc_poly=CRC_POLY, table="\n".join(rows), enums=enum_text,
                            stats=pprint.pformat(STATS, width=100), hello=Hello.TYPE_ID,
                            candidates=pprint.pformat(CANDIDATES, width=90), guard_flips=GUARD_FLIPS,
-                           history=HISTORY_BYTES)
+                           history=HISTORY_BYTES, recovery=recovery_source())
+
+
+RECOVERY_MARKER = "# --- MicroPython: protocol.gen inlines the module from here on ---"
+
+
+def recovery_source() -> str:
+    """protocol/recovery.py's code after its marker: the one frame-recovery guard, inlined."""
+    text = (Path(__file__).with_name("recovery.py")).read_text(encoding="utf-8")
+    head, sep, body = text.partition(RECOVERY_MARKER)
+    if not sep:
+        raise ValueError(f"protocol/recovery.py: no {RECOVERY_MARKER!r} line")
+    return body.strip("\n")
 
 
 TEMPLATE = '''\
@@ -79,7 +92,7 @@ MESSAGES = {{
 }}
 TYPE_IDS = dict((row[0], t) for t, row in MESSAGES.items())
 # (bytes before the 0x00, type id) of every message, shortest first: the frames that may end at a
-# delimiter after a rejected frame (see protocol.codec.guard_length for the guard)
+# delimiter after a rejected frame (the guard below is protocol/recovery.py's, inlined)
 CANDIDATES = {candidates}
 GUARD_FLIPS = {guard_flips}
 HISTORY_BYTES = {history}
@@ -179,83 +192,7 @@ def encode(name, seq, values):
     return enc + trailer(crc16(enc)) + b"\\x00"
 
 
-def _popcount_table():
-    return bytes(bin(i).count("1") for i in range(256))
-
-
-_POPCOUNT = _popcount_table()
-
-
-def _one_flip_syndrome(syn, body_bytes):
-    if syn & (syn - 1) == 0:
-        return True
-    table = _CRC_TABLE
-    for bit in range(8):
-        v = table[1 << bit]
-        for _ in range(body_bytes):
-            if v == syn:
-                return True
-            v = ((v << 8) & 0xFFFF) ^ table[v >> 8]
-    return False
-
-
-def _crc_within(q, spare):
-    tc = trailer_crc(q[-3:])
-    if tc < 0:
-        return spare > 0
-    syn = crc16(q[:-3]) ^ tc
-    if syn == 0 or spare == 0:
-        return syn == 0
-    if (_POPCOUNT[syn >> 8] ^ _POPCOUNT[syn & 0xFF]) & 1:
-        return _one_flip_syndrome(syn, len(q) - 3)
-    return spare > 1
-
-
-def _could_be_corrupted(region, type_id, spare):
-    q = bytearray(region)
-    q[1] = PROTOCOL_VERSION
-    q[2] = type_id
-    for z in range(len(q)):
-        if q[z] == 0:
-            for bit in range(8):
-                q[z] = 1 << bit
-                if _crc_within(q, 0):
-                    return True
-            return False
-    return _crc_within(q, spare)
-
-
-def _zeros(b, s, e):
-    n = 0
-    for i in range(s, e):
-        if b[i] == 0:
-            n += 1
-    return n
-
-
-def guard_length(ctx):
-    """Candidates shorter than this are not recovered at the delimiter after ctx (the stream bytes
-    before it, at most HISTORY_BYTES): protocol.codec.guard_length, the same rule."""
-    m = len(ctx)
-    last = _POPCOUNT[ctx[-1]] if m else 0
-    g = 0
-    for n_t, t in CANDIDATES:
-        for end, cost0, blocks in ((m, 0, n_t), (m - 1, last, n_t + 1)):
-            s = end - n_t
-            if s < 0 or blocks <= g:
-                continue
-            a = ctx[s + 1]
-            b = ctx[s + 2]
-            cost = cost0 + _POPCOUNT[a ^ PROTOCOL_VERSION] + _POPCOUNT[b ^ t]
-            if cost > GUARD_FLIPS:
-                continue
-            zeros = _zeros(ctx, s, end) - (a == 0) - (b == 0)
-            spare = GUARD_FLIPS - cost - zeros
-            if spare < 0:
-                continue
-            if zeros > 1 or spare > 2 or (zeros and spare) or _could_be_corrupted(ctx[s:end], t, spare):
-                g = blocks
-    return g
+{recovery}
 
 
 class Decoder:
