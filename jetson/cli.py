@@ -51,6 +51,7 @@ ROBOT_COMMANDS: dict[str, Command] = {
     "bench": Command("jetson.bringup.bench_command",
                      "on blocks: the bring-up checklist against a Mega (or a stand-in)"),
     "jog": Command("jetson.bringup.jog_command", "on blocks: keyboard teleop at bounded speed"),
+    "reset": Command("jetson.runtime.reset_command", "reset a latched e-stop (a runtime's, or the Mega's)"),
     "ros": Command("jetson.ros.ros_command", "the ROS node: /cmd_vel in; /odom, tf, /diagnostics out"),
     "log": Command("jetson.runtime.log_command", "check or repair a run folder (a killed run, a full disk)"),
 }
@@ -102,7 +103,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     module = _load(name, command)
     if module is None:
         return 1
-    parser = argparse.ArgumentParser(prog=f"clmr {name}", description=command.help)
+    parser = OneLineParser(prog=f"clmr {name}", description=command.help)
     module.configure(parser)
     args = parser.parse_args(rest)
     try:
@@ -113,6 +114,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OSError as exc:
         print(f"clmr {name}: {os_error_line(exc)}", file=sys.stderr)
         return 1
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """A command's options: a bad one is one line on stderr and exit status 2 (no usage block)."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 def _load(name: str, command: Command | Missing):

@@ -30,7 +30,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from jetson.config import ConfigError, load_toml, to_mapping
+from jetson.config import ConfigError, arg_of, load_toml, to_mapping
 from jetson.config_doc import field_range
 from jetson.control import NAMES
 from jetson.reference import TRAJECTORIES, make_trajectory
@@ -38,7 +38,7 @@ from jetson.runtime.console import HELP, Console
 from jetson.runtime.robot_config import RobotConfig, load_robot_config
 from jetson.runtime.run_folder import repair_unfinished, write_summary
 from jetson.runtime.runner import Progress, Runtime
-from jetson.runtime.settings import LoopConfig, risky_settings
+from jetson.runtime.settings import LoopConfig, ReferenceConfig, risky_settings
 from jetson.runtime.summary import format_summary
 
 # exit codes of clmr run / clmr sil
@@ -51,16 +51,16 @@ def add_run_arguments(p: argparse.ArgumentParser, *, default_duration: float | N
     """Options shared by ``clmr run`` and ``clmr sil``."""
     p.add_argument("--config", type=Path, default=None,
                    help="robot.toml (default: the packaged jetson/robot.toml)")
-    p.add_argument("--duration", type=float, default=default_duration,
+    p.add_argument("--duration", type=arg_of(LoopConfig, "duration_s"), default=default_duration,
                    help="seconds of tracked reference (0: until Ctrl-C; default: loop.duration_s"
                         + (f", {default_duration:g} here" if default_duration else "") + ")")
-    p.add_argument("--rate", type=float, default=None,
+    p.add_argument("--rate", type=arg_of(LoopConfig, "rate_hz"), default=None,
                    help=f"control rate (loop.rate_hz, {field_range(LoopConfig, 'rate_hz')})")
     p.add_argument("--controller", choices=NAMES, default=None, help="controller (controller.name)")
     p.add_argument("--trajectory", choices=TRAJECTORIES, default=None, help="reference.trajectory")
     p.add_argument("--mode", choices=("tracking", "velocity"), default=None,
                    help="tracking: correct the reference from the measured pose; velocity: open loop")
-    p.add_argument("--udp", type=int, metavar="PORT", default=None,
+    p.add_argument("--udp", type=arg_of(ReferenceConfig, "udp_port"), metavar="PORT", default=None,
                    help="take (v, omega) or (v, delta) from UDP/JSON on this port instead of a trajectory")
     p.add_argument("--out", type=Path, default=None, help="run folder (default: runs/<UTC time>-<command>)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")
@@ -229,6 +229,9 @@ def outcome(summary: dict[str, Any], rt: Runtime, duration: float) -> tuple[int,
     """The exit code of a finished run and, when it failed, why (one line)."""
     if rt.link.fatal:
         return EXIT_FATAL_LINK, rt.link.fatal
+    if rt.start_refused and not summary.get("armed_cycles"):
+        return EXIT_NEVER_ARMED, ("the robot was never armed: the e-stop was latched at the Mega at start "
+                                  "(reset it with r, clmr reset or the reset button; start-up never resets)")
     if rt.ended_by:
         return EXIT_TRIPPED, f"stopped by a supervisor trip: {rt.ended_by} (latched)"
     if not rt.has_reference:

@@ -12,11 +12,14 @@ One cycle, at absolute deadline ``k`` (:mod:`jetson.runtime.clock`):
 
 The controller is reset at every (re-)arm: its integrals (Eq. 24) and adapted gains restart.
 
-Arming is the operator's (:class:`~jetson.runtime.supervisor.Supervisor`): ``Runtime(arm=True)``
-is an arm request at start (``clmr run --arm``); :meth:`Runtime.request_arm`, ``request_disarm``
-and ``request_estop`` are the operator's keys, also reachable as ``{"arm": true}`` etc. on the UDP
-input. After an e-stop, arming sends RESET (no ENABLE) until the MCU's feedback shows its latch
-cleared, then zero commands, then ENABLE.
+Arming is the operator's (:class:`~jetson.runtime.supervisor.Supervisor`), and every request goes
+through :class:`~jetson.runtime.arming.Arming`, which knows its source: ``Runtime(arm=True)`` is an
+arm request at the first connection (``clmr run --arm``; an e-stop found latched there is never
+reset: the run waits for ``r``, or ends with exit 4 when it has a duration);
+:meth:`Runtime.operator` takes the terminal's keys (``arm``, ``disarm``, ``estop``, ``reset``),
+:meth:`Runtime.submit` any source's (the navigation input's, the control socket's of ``clmr reset``).
+A reset is its own act and never arms: RESET (no ENABLE) until the MCU's feedback shows its latch
+cleared; then the robot waits, disarmed, for a new arm request.
 """
 
 from __future__ import annotations
@@ -33,11 +36,11 @@ from typing import Any, NamedTuple
 from jetson.control.controllers import ControlResult
 from jetson.realtime import realtime
 from jetson.reference import RefSample, track
-from jetson.runtime.assembly import assemble
+from jetson.runtime.arming import Request, Source
+from jetson.runtime.assembly import assemble, open_control
 from jetson.runtime.clock import FixedRateClock, Tick, now_ns
 from jetson.runtime.cycle import COLUMNS, CycleRecord, telemetry_frames, wire_safe
 from jetson.runtime.cyclelog import CycleLog
-from jetson.runtime.echoes import CommandEchoes
 from jetson.runtime.estimator import State, predict
 from jetson.runtime.mcap_log import McapLog, run_log
 from jetson.runtime.nav_input import BoundedLog
@@ -54,6 +57,9 @@ from protocol import (
     Fault,
     FaultCode,
     Feedback,
+    Log,
+    LogCode,
+    ResetSource,
     Status,
     encode,
 )
@@ -126,23 +132,24 @@ class Runtime:
     rates: RateTable = field(init=False)
 
     def __post_init__(self) -> None:
-        p = assemble(self.cfg, self.port, self.log)
+        p = open_control(assemble(self.cfg, self.port, self.log), self.cfg, self.port, self.log)
         self.rates, self.link, self.estimator, self.mcu_clock = p.rates, p.link, p.estimator, p.mcu_clock
         self.supervisor, self.controller, self.actuation = p.supervisor, p.controller, p.actuation
         self.trajectory, self.udp, self.ref_clock = p.trajectory, p.udp, p.ref_clock
         self.nav = p.nav  # the navigation input (UDP or the ROS node's), polled every cycle
+        self.control = p.control  # the local control socket of clmr reset (None: off)
+        self.arming = p.arming  # who may stop, reset and arm; the flags of each Command
         self._nav_why = ""  # why the navigation reference is a stop ('' when live)
         self._stop_flags = p.stop_flags
-        if self.arm:
-            self.supervisor.request_arm()
+        self._arm_at_connect = self.arm  # --arm: a request at the first connection, never a reset
+        self.start_refused = ""  # why --arm was not acted on at the first connection
+        self._connections = 0
+        self._t = 0.0  # the current cycle's run time (requests are stamped with it)
         self.stats = RunStats()
         self.watchdog_trips = 0
         self.fault_events: dict[str, int] = {}
-        self.echoes = CommandEchoes()
         self._last_watchdog = False
         self._was_up = False
-        self._estop = False
-        self._estop_unsent = False  # an e-stop requested that no Command has carried yet
         self._operator_lines = BoundedLog(OPERATOR_LOG_EVERY_S)
         self._sample = 0
         self._ex = self._ey = math.nan
@@ -164,35 +171,33 @@ class Runtime:
     def has_reference(self) -> bool:
         return self.supervisor.has_reference
 
-    def request_estop(self, on: bool = True) -> None:
-        """Host-side e-stop: Commands carry ESTOP (the MCU latches it) until ``on=False`` or an arm
-        request; either way the motors move again only after an arm request resets the latch."""
-        self._estop = on
-        self._estop_unsent = on  # until a Command with ESTOP is sent (_send_command)
+    def submit(self, requests: list[Request]) -> Request | None:
+        """One batch of operator requests (any sources): the winner acts if it may (stop wins)."""
+        for r in requests:
+            self._operator_line(f"{r.kind}/{r.source.value}", f"runtime: {r.source.value}: {r.kind}"
+                                + (f" ({r.detail})" if r.detail else ""))
+        return self.arming.submit(requests, self._t, self.link.up)
+
+    def request_estop(self) -> None:
+        """The terminal's e-stop: Commands carry ESTOP (the MCU latches it) until a reset."""
+        self.submit([Request("estop", Source.TERMINAL)])
 
     def request_arm(self) -> None:
-        """The operator's arm request (after an e-stop: RESET first, then the safe start).
-
-        Ignored while an e-stop has not reached the MCU yet (no Command carried ESTOP since it was
-        requested): an arm right after an e-stop never cancels it unsent."""
-        if self._estop_unsent:
-            self._operator_line("arm_ignored", "runtime: operator: arm ignored: the e-stop has not been sent "
-                                "to the MCU yet (arm again)")
-            return
-        self._estop = False
-        self.supervisor.request_arm()
+        """The terminal's arm request (refused while an e-stop is latched: reset first)."""
+        self.submit([Request("arm", Source.TERMINAL)])
 
     def request_disarm(self) -> None:
-        """The operator's disarm: zero commands (stop mode) until the next arm request."""
-        self.supervisor.request_disarm()
+        """The terminal's disarm: zero commands (stop mode) until the next arm request."""
+        self.submit([Request("disarm", Source.TERMINAL)])
+
+    def request_reset(self) -> None:
+        """The terminal's reset of a latched e-stop (never arms)."""
+        self.submit([Request("reset", Source.TERMINAL)])
 
     def operator(self, request: str) -> None:
-        """One operator request by name: ``arm``, ``disarm`` or ``estop`` (anything else is ignored)."""
-        actions = {"arm": self.request_arm, "disarm": self.request_disarm, "estop": self.request_estop}
-        action = actions.get(request)
-        if action is not None:
-            self._operator_line(request, f"runtime: operator: {request}")
-            action()
+        """One terminal request by name: ``arm``, ``disarm``, ``estop`` or ``reset`` ('' or unknown: none)."""
+        if request in ("arm", "disarm", "estop", "reset"):
+            self.submit([Request(request, Source.TERMINAL)])
 
     def _operator_line(self, key: str, text: str) -> None:
         """An operator's line, at most one per ``key`` per OPERATOR_LOG_EVERY_S (a flood of requests)."""
@@ -207,13 +212,15 @@ class Runtime:
             if isinstance(m, Feedback):
                 s = self.estimator.update(m)
                 self.mcu_clock.update(s.t, self.link.arrival_ns(m))
-                sent = self.echoes.new_echo(m.last_cmd_seq)
+                sent = self.arming.feedback(m)
                 if sent is not None:  # command sent -> first feedback sampled after the MCU took it
                     self.stats.cmd_latency_us.append((self.mcu_clock.host_ns(s.t) - sent) * 1e-3)
                 wd = bool(m.status & WATCHDOG_TRIPPED)
                 if wd and not self._last_watchdog:
                     self.watchdog_trips += 1
                 self._last_watchdog = wd
+            elif isinstance(m, Log) and m.code == LogCode.RESET and m.arg == ResetSource.BUTTON:
+                self.supervisor.mcu_reset(self._t, "the Mega's reset button")
             elif isinstance(m, Fault):
                 try:
                     name = FaultCode(m.code).name.lower()
@@ -266,41 +273,58 @@ class Runtime:
         s, now, age_us = self._last_input
         c = self._control(s, now, age_us, advance=False)
         self.supervisor.violation(s)
-        encode(Command(self.link.encoder.next_seq, self._held.drive, self._held.steer, ENABLE))
+        encode(Command(self.link.encoder.next_seq, self._held.drive, self._held.steer,
+                       self.arming.flags(True)))
         rec = self._record(0.0, Mode.ARMED, s, c, (0, 0), 0.0, 0.0, age_us, None)
         telemetry_frames(wire_safe(rec, list(self._telemetry_last)), 0, 0, 0)
 
-    def _flags(self, enable: bool) -> int:
-        """This cycle's Command flags: ESTOP while the host's e-stop stands, RESET while resetting."""
-        if self._estop:
-            return ESTOP
-        if self.supervisor.resetting:
-            return RESET | self._stop_flags
-        return ENABLE if enable else self._stop_flags
-
     def _report_mcu(self, s: State) -> None:
-        """Once per connection: what the MCU says before anything moves."""
+        """Once per connection: what the MCU says before anything moves; ``--arm``'s request at the
+        first one (start-up never resets: an e-stop latched there waits for the operator's reset)."""
         battery = f"{s.battery_v:.2f} V" if s.battery_v > 0 else "not measured (battery_mv = 0)"
-        estop = "LATCHED (an arm request resets it)" if s.status & Status.ESTOP else "clear"
+        estop = ("LATCHED (reset it: [r], clmr reset, or the reset button)" if s.status & Status.ESTOP
+                 else "clear")
         peer = self.link.peer
         fw = f"firmware {peer.fw_major}.{peer.fw_minor}.{peer.fw_patch}, " if peer is not None else ""
         self.log(f"runtime: link up on {self.port}: {fw}e-stop {estop}, battery {battery}, "
                  f"status 0x{s.status:04x}, faults 0x{s.faults:04x}")
         self._reported_mcu = True
-
-    def _poll_udp(self, now: int) -> None:
-        """The navigation input: its newest reference, and the operator's requests on it."""
-        if self.nav is None:
+        if not self._arm_at_connect:
             return
-        self.nav.poll(now)
-        for request in self.nav.take_requests():
-            self.operator(request)
+        self._arm_at_connect = False
+        if s.status & Status.ESTOP:
+            self.start_refused = "estop_latched"
+            self.log("runtime: e-stop latched at the Mega: press r to reset (or run clmr reset, or press the "
+                     "reset button), then arm; start-up never resets it")
+            return
+        self.submit([Request("arm", Source.START)])
+
+    def _poll_inputs(self, now: int) -> None:
+        """The navigation input (its newest reference, its requests) and the control socket."""
+        requests: list[Request] = []
+        if self.nav is not None:
+            self.nav.poll(now)
+            source = Source.ROS if self.nav.name == "ros" else Source.UDP
+            requests += [Request(kind, source) for kind in self.nav.take_requests()]
+        if requests:
+            self.submit(requests)
+        if self.control is not None:
+            self.control.poll(self._control_request)
+
+    def _control_request(self, request: Request | None, why: str) -> dict[str, Any]:
+        """One request of the control socket (``clmr reset``), acted on now; the answer."""
+        accepted = False
+        if request is not None:
+            accepted = self.submit([request]) is not None
+            why = self.arming.last_refusal
+        sup = self.supervisor
+        return {"accepted": accepted, "why": why, "mode": sup.mode.value, "reason": sup.reason,
+                "link_up": self.link.up, "resets": [dict(e.__dict__) for e in sup.resets[-10:]],
+                "resets_total": len(sup.resets)}
 
     def _send_command(self, drive: int, steer: int, flags: int, now: int) -> int | None:
         seq = self.link.send(Command(self.link.encoder.next_seq, drive, steer, flags), now)  # seq preset
-        self.echoes.sent(seq, flags, now)
-        if seq is not None and flags & ESTOP:
-            self._estop_unsent = False  # the e-stop has reached the link: a later arm may reset it
+        self.arming.sent(seq, flags, now)
         return seq
 
     def _telemetry(self, rec: CycleRecord) -> None:
@@ -338,6 +362,10 @@ class Runtime:
         """A run with a duration is over: tracked it, tripped, gave up, or had nothing to follow."""
         if duration <= 0:
             return False
+        if self.start_refused:
+            self.log("runtime: stopping: the e-stop was latched at start (a run with a duration cannot wait "
+                     "for the operator's reset)")
+            return True
         if self.supervisor.latched:
             self.ended_by = self.supervisor.reason
             self.log(f"runtime: stopping: supervisor trip {self.ended_by} at t = {t:.2f} s")
@@ -374,6 +402,7 @@ class Runtime:
                 self.link.await_bytes(clock.deadline(clock.index) - clock.spin_ns - await_guard_ns)
                 tick = clock.wait(self._warm)
                 t = (tick.deadline_ns - clock.t0_ns) * 1e-9
+                self._t = t
                 if operator is not None:
                     self.operator(operator())
                 mode = self._cycle(tick, t, clock.period_ns)
@@ -416,6 +445,8 @@ class Runtime:
                     self.nav.close()
                 except Exception as exc:  # noqa: BLE001 - the summary and the exit code come first
                     self.log(f"runtime: closing the {self.nav.name} input: {type(exc).__name__}: {exc}")
+            if self.control is not None:
+                self.control.close()
         self.summary = self._summary(t)
         return self.summary
 
@@ -441,18 +472,21 @@ class Runtime:
         """One cycle: read and assess, control if armed, send the command, record."""
         st, now = self.stats, tick.wake_ns
         st.missed += tick.skipped
+        self._t = t
         if self._prev_deadline is not None:  # time since the last cycle, skipped deadlines included
-            self.ref_clock.advance((tick.deadline_ns - self._prev_deadline) * 1e-9, self._armed_prev)
+            gap_s = (tick.deadline_ns - self._prev_deadline) * 1e-9
+            self.ref_clock.advance(gap_s, self._armed_prev)
+            self.supervisor.host_gap(t, gap_s)  # a host frozen past the resume window: a new arm needed
         self._prev_deadline = tick.deadline_ns
         s = self._read(now)
         age_us = (now - self.mcu_clock.host_ns(s.t)) * 1e-3 if s is not None else math.inf
         was_armed = self.supervisor.armed
-        mode = self._assess(t, s, age_us)
+        mode = self._assess(t, s, age_us, now)
         control, fresh = None, False
         if mode is Mode.ARMED and s is not None:
             control, fresh = self._armed(t, s, now, age_us, was_armed)
             mode = self.supervisor.mode
-        flags = self._flags(control is not None)
+        flags = self.arming.flags(control is not None)
         enable = bool(flags & ENABLE)
         drive, steer = (control.drive, control.steer) if enable and control is not None else (0, 0)
         if not enable:
@@ -477,23 +511,28 @@ class Runtime:
             self.estimator.reconnect(self.mcu_clock, self.link.arrival_ns, log=self.log,
                                      max_gap_s=rt.estimator.bridge_gap_s, max_speed=rt.supervisor.max_speed)
             self.mcu_clock.reset()
-            self.echoes.reconnect()
+            self.arming.connected(self.link.encoder.next_seq)
             self._last_watchdog = False
             self._reported_mcu = False
+            self._connections += 1
         self._was_up = self.link.up
         self._ingest(msgs, now)
-        self._poll_udp(now)
+        if self.estimator.discontinuity:  # the odometry could not continue: the MCU restarted, or too long
+            self.supervisor.mcu_restarted(self._t, self.estimator.discontinuity)
+            self.estimator.discontinuity = ""
+        self._poll_inputs(now)
         s = self.estimator.state if self.link.up else None
         if s is not None and not self._reported_mcu:
             self._report_mcu(s)
         return s
 
-    def _assess(self, t: float, s: State | None, age_us: float) -> Mode:
-        """The supervisor's mode for this cycle (with what the MCU's echoes acknowledge)."""
-        acked, reset_acked = self.echoes.acked(s.last_cmd_seq, self.link.encoder.next_seq) if s is not None \
-            else (False, False)
-        mode = self.supervisor.assess(t, self.link.up, age_us, s, self._estop, mcu_acked=acked,
-                                      reset_acked=reset_acked)
+    def _assess(self, t: float, s: State | None, age_us: float, now: int) -> Mode:
+        """The supervisor's mode for this cycle (with what the MCU's echoes acknowledge, and the
+        command-lag and link-fault checks); a command_lag trip drops the backlog of our writes, so
+        that the stop goes out first."""
+        mode = self.arming.assess(t, self.link.up, age_us, s, self.link.encoder.next_seq, now)
+        if self.arming.lag_tripped:
+            self.link.discard_output()
         if self.supervisor.granted and self.first_grant_t is None:
             self.first_grant_t = t
         return mode
@@ -584,7 +623,10 @@ class Runtime:
                  "reference_time_s": round(self.ref_clock.t, 3), "mcu_fault_events": dict(self.fault_events),
                  "ended_by": self.ended_by, "final_mode": sup.mode.value, "final_reason": sup.reason,
                  "armed_by_operator": self.first_grant_t is not None,
-                 "events": [e.__dict__ for e in self.supervisor.events[-50:]]}
+                 "events": [e.__dict__ for e in self.supervisor.events[-50:]],
+                 "resets": [e.__dict__ for e in self.supervisor.resets],
+                 "requests_refused": dict(self.arming.refused), "start_refused": self.start_refused,
+                 "link_health": self.arming.health.as_dict()}
         if self.nav is not None:
             extra[self.nav.name] = self.nav.counters()  # accepted, rejected per reason, timeouts
         s = summarise(self.stats, rate_hz=self.rates.rate_hz, duration_s=t, link=self.link.stats.as_dict(),

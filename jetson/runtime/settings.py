@@ -80,6 +80,10 @@ class LoopConfig:
     give_up_s: float = bounded(10.0, 0.0, 1e6, unit="s",
                                doc="a run with a duration ends anyway 1.5 x duration + this after the "
                                    "first arm request (or after its start, if none came)")
+    control_socket: str = bounded("auto", doc="the local control socket of clmr reset (a Unix socket; its "
+                                              "file permissions decide who is an operator): auto = "
+                                              "<port>.sock in /run/clmr as root, else in "
+                                              "$XDG_RUNTIME_DIR/clmr; a path; empty = none")
 
 
 @dataclass(frozen=True)
@@ -101,6 +105,23 @@ class SupervisorConfig:
     arm_zero_cycles: int = bounded(5, 1, 10000, doc="zero commands with fresh feedback before arming")
     stop_mode: str = bounded("brake", choices=("brake", "coast"),
                              doc="how a stop holds the motors: brake (terminals shorted) or coast (open)")
+    arm_request_timeout_s: float = bounded(1.0, 0.05, 10.0, unit="s",
+                                           doc="an arm request not granted within this is dropped (any "
+                                               "stop, link loss or reset drops it at once)")
+    resume_window_s: float = bounded(0.5, 0.0, 10.0, unit="s",
+                                     doc="after a protective stop (link lost, stale feedback, the Mega's "
+                                         "watchdog, a frozen host) the robot re-arms by itself only if the "
+                                         "stop lasted at most this long; longer, or a Mega restart, needs "
+                                         "a new arm request")
+    max_command_lag_ms: float = bounded(0.0, 0.0, 5000.0, unit="ms",
+                                        doc="command -> applied lag (the Mega's echo) above this for "
+                                            "command_lag_cycles trips command_lag (0 = auto: 3 control "
+                                            "periods, at least 30 ms)")
+    command_lag_cycles: int = bounded(3, 1, 1000, doc="cycles in a row over max_command_lag_ms to trip")
+    link_fault_windows: int = bounded(3, 1, 1000,
+                                      doc="the Mega's rx_errors or rx_overruns rising in this many windows "
+                                          "in a row trips link_faults")
+    link_fault_window_ms: float = bounded(100.0, 10.0, 10000.0, unit="ms", doc="one such window")
 
 
 @dataclass(frozen=True)
@@ -153,6 +174,11 @@ class ReferenceConfig:
     pause_after_s: float = bounded(0.3, 0.0, 60.0, unit="s",
                                    doc="motors stopped longer than this: the reference pauses, then "
                                        "resumes from the path's point nearest the robot")
+    remote_arm: bool = bounded(False, doc="the navigation inputs (UDP, ROS) may arm; they may always stop "
+                                          "and disarm, and never clear a stop the terminal, the control "
+                                          "socket or the Mega issued")
+    remote_reset: bool = bounded(False, doc="the navigation inputs may reset an e-stop that a navigation "
+                                            "input issued (never one from the terminal or the Mega)")
 
 
 @dataclass(frozen=True)

@@ -198,7 +198,7 @@ def test_a_reset_while_the_estop_input_is_open_is_refused_with_the_mcus_reason()
     cycles(rt, 100)
     assert not mcu.armed and mcu.estop and rt.supervisor.mode is Mode.ESTOP and not rt.supervisor.resetting
     assert not any(enabled(mcu.commands[-100:]))
-    assert any("reset refused" in m and "input is open" in m for m in logs), logs
+    assert any("refused by the MCU" in m and "input is open" in m for m in logs), logs
     assert not mcu.commands[-1].flags & CommandFlags.RESET  # the reset stopped after the refusal
     assert [e.mode for e in rt.supervisor.resets] == ["refused"]
 
