@@ -149,12 +149,12 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     print(f"machine: {machine}")
     print(f"{args.steps} steps of 1 ms, median of {args.repeats}")
-    print(f"{'plant':<24} | {'wall us/step':>12} | {'cpu us/step':>11} | {'x model':>7}")
-    print("-" * 64)
-    base = rows[0]["wall_us_per_step"]
+    print(f"{'plant':<24} | {'wall us/step':>12} | {'cpu us/step':>11} | {'x model (cpu)':>13}")
+    print("-" * 70)
+    base = rows[0]["cpu_us_per_step"]  # CPU time: the wall time follows a shared machine's load
     for r in rows:
         print(f"{r['plant']:<24} | {r['wall_us_per_step']:>12.1f} | {r['cpu_us_per_step']:>11.1f} | "
-              f"{r['wall_us_per_step'] / base:>7.2f}")
+              f"{r['cpu_us_per_step'] / base:>13.2f}")
     if not have_mujoco:
         print("mujoco is not installed (pip install -e '.[physics]'): the model plant only")
     return 0
