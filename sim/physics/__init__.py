@@ -4,5 +4,5 @@
 that plant on MuJoCo (a free chassis on four wheels on contact friction, the MJCF of ``mjcf.py``
 generated from ``[robot]``, ``[motors]`` and ``[device.physics]``); ``factory.make_plant`` picks one by
 ``[device.physics] engine``. Nothing here imports MuJoCo at import time: the robot's install never
-needs it, and a workstation gets it with the ``physics`` extra (README: *MuJoCo plant*).
+needs it, and a workstation gets it with the ``physics`` extra (sim/README.md: *The SIL plant on MuJoCo*).
 """
