@@ -42,11 +42,13 @@ class LinkHealth:
         self.worst_lag_ms = 0.0
         self.rx_errors = 0  # rises of the Mega's counters seen (frames rejected, overruns)
         self.rx_overruns = 0
+        self.tripped_after_ms = float("nan")  # of the last command_lag trip: from the lag passing the limit
         self.reconnect()
 
     def reconnect(self) -> None:
         """A new connection: counters and windows start afresh (the Mega may have restarted)."""
         self._over = 0
+        self._over_since: int | None = None  # when the lag passed the limit (this streak)
         self._last: tuple[int, int] | None = None
         self._rose = False
         self._rising = 0
@@ -66,7 +68,12 @@ class LinkHealth:
         lag = now_ns - pending_since_ns if pending_since_ns is not None else 0
         self.lag_ms = max(0, lag) * 1e-6
         self.worst_lag_ms = max(self.worst_lag_ms, self.lag_ms)
-        self._over = self._over + 1 if lag > self._limit_ns else 0
+        if lag > self._limit_ns:
+            self._over += 1
+            if self._over_since is None:  # it passed the limit between the last check and this one
+                self._over_since = pending_since_ns + self._limit_ns
+        else:
+            self._over, self._over_since = 0, None
         if self._window_start is None:
             self._window_start = now_ns
         elif now_ns - self._window_start >= self._window_ns:
@@ -74,6 +81,7 @@ class LinkHealth:
             self._rose = False
             self._window_start = now_ns
         if self._over >= self._lag_cycles:
+            self.tripped_after_ms = (now_ns - (self._over_since or now_ns)) * 1e-6
             return "command_lag"
         if self._rising >= self._windows:
             return "link_faults"

@@ -1,0 +1,124 @@
+"""The e-stop races of a fault-injection review, against any board with a port (the SIL device, the
+firmware on simavr): ``run_race(board, cfg, out)`` runs the runtime against ``board.port`` and
+closes the e-stop loop 0-50 ms after one arm or reset request, and during a stream of them; none
+may restart the robot; then the deliberate way back (loop closed 100 ms, reset, arm) must drive.
+``board`` needs ``port``, ``snapshot()`` (its ``outputs``) and ``estop_input(pressed)``."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from jetson.runtime.runner import Runtime
+from tests.support.keys import Keys
+from tests.support.waiting import wait_for
+
+DELAYS_MS = (0, 5, 10, 20, 50)
+
+
+def moving(snap: dict) -> bool:
+    """The drive bridge neither coasting nor braking, at a duty above 5 % (any board's snapshot: the
+    SIL device's or the firmware rig's, which has no ``armed``)."""
+    out = snap["outputs"]
+    return not out["coast"] and not out["brake"] and abs(out["drive_duty"]) > 0.05
+
+
+def watch(board, seconds: float) -> list[float]:
+    """When, within ``seconds``, the board's drive bridge was driving (none: it stayed stopped)."""
+    start, seen = time.monotonic(), []
+    while time.monotonic() - start < seconds:
+        if moving(board.snapshot()):
+            seen.append(round(time.monotonic() - start, 3))
+        time.sleep(0.005)
+    return seen
+
+
+def race(board, rt: Runtime, op: Keys) -> None:
+    """The races on a driving robot: each must leave it stopped and latched."""
+    wait_for(lambda: moving(board.snapshot()), 15, "the runtime to drive the robot")
+    board.estop_input(True)
+    wait_for(lambda: rt.supervisor.mode.value == "estop", 1.0, "the runtime to see the e-stop")
+    time.sleep(0.15)
+    for key in ("arm", "reset"):
+        for delay_ms in DELAYS_MS:
+            op.press(key)
+            time.sleep(delay_ms * 1e-3)
+            board.estop_input(False)
+            driven = watch(board, 0.3)
+            assert not driven, f"{key}, loop closed {delay_ms} ms later: driving at {driven[:3]} s"
+            assert rt.supervisor.mode.value == "estop", (key, delay_ms, rt.supervisor.events[-4:])
+            board.estop_input(True)
+            time.sleep(0.15)
+    for key in ("arm", "reset"):  # a client that retries arm all the time; a flood of resets
+        stream_end = time.monotonic() + 0.6
+        closed = False
+        while time.monotonic() < stream_end:
+            op.press(key)
+            if not closed and time.monotonic() > stream_end - 0.5:
+                board.estop_input(False)
+                closed = True
+            time.sleep(0.01)
+        assert not watch(board, 0.3), f"a stream of {key} requests restarted the robot"
+        board.estop_input(True)
+        time.sleep(0.15)
+
+
+def drive_again(board, rt: Runtime, op: Keys) -> None:
+    """The deliberate way back: the loop closed, a reset (disarmed after it), then an arm."""
+    board.estop_input(False)
+    time.sleep(0.2)  # closed for more than 100 ms
+    op.press("reset")
+    wait_for(lambda: rt.supervisor.reason == "reset", 2.0,
+             lambda: f"the reset to complete ({rt.supervisor.resets[-3:]})")
+    assert not watch(board, 0.5), "a reset must never arm"
+    op.press("arm")
+    wait_for(lambda: moving(board.snapshot()), 5.0, "the arm request after the reset to drive")
+
+
+def run_race(board, cfg, tmp_path) -> Runtime:
+    op = Keys()
+    rt = Runtime(cfg, board.port, tmp_path, log=lambda m: None, arm=True)
+    done = threading.Event()
+    runner = threading.Thread(target=lambda: rt.run(0, should_stop=done.is_set, operator=op))
+    runner.start()
+    try:
+        race(board, rt, op)
+        drive_again(board, rt, op)
+    finally:
+        done.set()
+        runner.join(10)
+    return rt
+
+
+
+
+def flood_trip(board, cfg, out, name: str, bytes_per_s: float = 200_000) -> Runtime:
+    """A garbage flood on the Mega's UART while the runtime drives: ``command_lag`` must trip within
+    100 ms of the Commands' lag passing its limit, and the e-stop input still open the bridges at once.
+    ``board`` also needs ``flood(bytes_per_s)``."""
+    rt = Runtime(cfg, board.port, out, log=lambda m: None, arm=True)
+    done = threading.Event()
+    runner = threading.Thread(target=lambda: rt.run(0, should_stop=done.is_set))
+    runner.start()
+    try:
+        wait_for(lambda: moving(board.snapshot()), 20, "the runtime to drive the robot")
+        board.flood(bytes_per_s)  # more than the wire and the Mega's loop can take
+        wait_for(lambda: rt.supervisor.reason == "command_lag", 5,
+                 lambda: f"command_lag to trip (events {rt.supervisor.events[-3:]}, lag "
+                         f"{rt.arming.health.lag_ms:.0f} ms)")
+        health = rt.arming.health
+        print(f"\n{name}, flood {bytes_per_s / 1000:g} kB/s: command_lag tripped "
+              f"{health.tripped_after_ms:.0f} ms after the lag passed {health.limit_ms:g} ms (worst lag "
+              f"{health.worst_lag_ms:.0f} ms)")
+        assert health.tripped_after_ms <= 100
+        opened = time.monotonic()
+        board.estop_input(True)
+        wait_for(lambda: board.snapshot()["outputs"]["coast"], 1.0, "the e-stop input to open the bridges")
+        ms = (time.monotonic() - opened) * 1e3
+        print(f"{name}: e-stop input -> bridges open under the flood: {ms:.0f} ms (wall clock, through "
+              "the board's handle)")
+        board.flood(0)
+    finally:
+        done.set()
+        runner.join(15)
+    return rt
