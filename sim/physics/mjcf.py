@@ -268,3 +268,27 @@ def car_mjcf(cfg: DeviceConfig, build: CarBuild | None = None) -> str:
   </actuator>
 </mujoco>
 """
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m sim.physics.mjcf [--config robot.toml]``: print the car's MJCF (e.g. for MuJoCo's
+    viewer: ``python -m sim.physics.mjcf > car.xml && python -m mujoco.viewer --mjcf=car.xml``)."""
+    import argparse
+    import sys
+
+    from sim.device.device_config import load_device_config
+
+    ap = argparse.ArgumentParser(prog="python -m sim.physics.mjcf", description=main.__doc__.split("\n")[0])
+    ap.add_argument("--config", help="robot.toml ([robot], [motors], [device.physics]); default: defaults")
+    args = ap.parse_args(argv)
+    try:
+        text = car_mjcf(load_device_config(args.config))
+    except (ConfigError, OSError) as e:
+        print(f"sim.physics.mjcf: {e}", file=sys.stderr)
+        return 2
+    sys.stdout.write(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -148,6 +148,19 @@ def test_the_mjcf_has_the_models_mass_and_inertias():
     assert com[0] == pytest.approx(CFG.robot.b, abs=1e-9)  # the centre of mass b ahead of the rear axle
 
 
+def test_the_mjcf_prints_for_a_viewer(tmp_path, capsys):
+    from sim.physics import mjcf
+
+    (tmp_path / "robot.toml").write_text("[device.physics]\ntyre_width_m = 0.03\n")
+    assert mjcf.main(["--config", str(tmp_path / "robot.toml")]) == 0
+    model = mujoco.MjModel.from_xml_string(capsys.readouterr().out)
+    tyre = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "tyre_rear_left")
+    assert model.geom_size[tyre][1] == pytest.approx(0.015)
+    (tmp_path / "bad.toml").write_text("[device.physics]\ntyre_width_m = -1\n")
+    assert mjcf.main(["--config", str(tmp_path / "bad.toml")]) == 2
+    assert "tyre_width_m" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("delta", [-0.7, -0.3, 0.0, 0.2, 0.5, 0.78])
 def test_the_knuckles_follow_the_exact_ackermann_angles(delta):
     L, l = CFG.robot.L, CFG.robot.l
