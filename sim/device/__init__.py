@@ -23,14 +23,20 @@ handles have the same methods:
   stale_commands, watchdog_trips, arms, feedbacks, feedback_overruns, ...), ``decoder`` counters
   of the device's receiver (crc_errors, framing_errors, ...), ``rx``/``tx`` link counters (dropped,
   corrupted, lost_silent, overflow), ``port`` (present, vanishes, returns, path), ``resets``,
-  ``booting``, ``relay_dropped``. ``t`` and all times are seconds on the device's clock.
+  ``booting``, ``relay_dropped``, ``reset_button``, ``eeprom_latch`` (the e-stop latch that a
+  restart keeps), ``rx_path`` (the Mega's receive path: host_in, garbage_offered, garbage_in,
+  overruns, taken, chain, ring, garbage_bytes_per_s). ``t`` and all times are seconds on the
+  device's clock.
 * Fault injection, now: ``set_faults(drop_rate=0.01, corrupt_rate=0.01, direction="both",
   latency_ms=2.0, jitter_ms=0.5)`` (keys of ``[device.faults]``, validated; returns the new
   settings); ``outage(seconds)`` (every byte lost both ways, the port stays);
   ``vanish(seconds, reboot=False)`` (the port and its path disappear, the opener's reads/writes
   fail; it returns after ``seconds``, or on ``appear()``; ``reboot=True`` restarts the MCU as a USB
-  power cycle would: counters at zero, disarmed, boot Hello); ``estop_input(True/False)`` presses or
-  releases the board's hardware e-stop input.
+  power cycle would: counters at zero, disarmed, boot Hello, the e-stop latch kept);
+  ``estop_input(True/False)`` presses or releases the board's hardware e-stop input;
+  ``press_reset_button(hold_s=0.05)`` presses its reset push-button; ``flood(bytes_per_s,
+  seconds=None)`` offers garbage into the MCU's receive path ahead of the host's bytes (None: until
+  ``flood(0)``; :mod:`sim.device.mcu_rx`); ``reboot()`` restarts the MCU now (the latch kept).
 * The same faults from config (``DeviceConfig.device.faults``, TOML ``[device.faults]``) apply from
   boot; ``outage_at_s``/``vanish_at_s`` schedule them at a device time. The Section 4.2
   disturbance is ``[device.disturbance] enabled = true, channels = "drive" | "both"``; the plant's
@@ -45,8 +51,9 @@ the Config's period from boot; arming needs a compatible Hello, then a Command w
 one without (an ENABLE rising edge; the first ENABLE after a Hello counts); only a Command with a
 newer seq than the last is accepted (a Hello resets the numbering); the command watchdog disarms
 and latches WATCHDOG_TRIPPED until the next arming; Config only while disarmed. The e-stop (a
-Command with ESTOP, or ``estop_input(True)``) latches: only a Command with RESET, sent while the
-input is released, clears it, and RESET never arms (the next ENABLE rising edge does).
+Command with ESTOP, or ``estop_input(True)``) latches, across MCU restarts too: only a reset
+request (a RESET rising edge without ESTOP, or a press of the reset button) once the input has
+been released for 100 ms clears it, and a reset never arms (the next ENABLE rising edge does).
 ``[device.firmware] reset_on_open = true`` makes every opening of the port reset the MCU, as the
 real board does through DTR (then ``boot_s`` of silence and a boot Hello).
 """
