@@ -183,6 +183,7 @@ class McapLog(BufferedSink):
     """
 
     item_cost_ns = RECORD_COST_NS
+    flush_cost_ns = RECORD_COST_NS  # closing the chunk in progress and its write (measured: 70 us p50)
 
     def __init__(self, path: str | Path, *, metadata: Mapping[str, str] | None = None,
                  path_xy: Sequence[tuple[float, float]] | None = None, events: list | None = None,

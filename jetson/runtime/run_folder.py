@@ -34,7 +34,15 @@ from pathlib import Path
 from typing import Any
 
 from jetson.runtime.cycle import COLUMNS
-from jetson.runtime.summary import RunStats, StatsDigest, format_summary, load_log, stats_from_log, summarise
+from jetson.runtime.summary import (
+    SERIES,
+    RunStats,
+    StatsDigest,
+    format_summary,
+    load_log,
+    stats_from_log,
+    summarise,
+)
 
 SUMMARY, SUMMARY_TXT, CONFIG = "summary.json", "summary.txt", "config.json"
 CSV, MCAP = "cycles.csv", "run.mcap"
@@ -145,6 +153,16 @@ class FolderLock:
 # -- while the run lasts ------------------------------------------------------------------------------
 
 
+def _warm_digest() -> None:
+    st = RunStats()
+    for name in SERIES:
+        getattr(st, name).append(1.0)
+    digest = StatsDigest(st)
+    while not digest.step():
+        pass
+    digest.fields()
+
+
 class RunFolder:
     """A live run's folder: the lock, ``summary.json`` at the start and every CHECKPOINT_EVERY_S,
     the logs' fsync, off the loop's thread.
@@ -166,6 +184,7 @@ class RunFolder:
             raise OSError(errno.EBUSY, "in use by another running clmr run", str(self.folder))
         self.started_unix_ns = time.time_ns()
         self._digest = StatsDigest(stats)
+        _warm_digest()  # numpy's first calls are slow: not in the loop's idle time
         self._job: Iterator[None] | None = None
         self._next_t = 0.0
         self._mean_step_ns = STEP_COST_NS / 2
