@@ -155,10 +155,12 @@ class ReceivePath:
     def _garbage(self, dt: float) -> None:
         if self.garbage_bytes_per_s <= 0.0:
             return
-        if self._garbage_until is not None and self._t >= self._garbage_until:
-            self.garbage_bytes_per_s = 0.0
-            return
-        self._garbage_credit += self.garbage_bytes_per_s * dt
+        rate = self.garbage_bytes_per_s
+        if self._garbage_until is not None:  # the step's share before the flood's end
+            dt = max(0.0, min(dt, self._garbage_until - (self._t - dt)))
+            if self._t >= self._garbage_until:
+                self.garbage_bytes_per_s = 0.0
+        self._garbage_credit += rate * dt
         n = int(self._garbage_credit)
         self._garbage_credit -= n
         self.counters.garbage_offered += n
