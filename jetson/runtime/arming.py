@@ -185,8 +185,9 @@ class Arming:
         mode = sup.assess(t, link_up, age_us, s, self.estop, mcu_acked=acked, reset_acked=reset_acked)
         self.lag_tripped = False
         if link_up and s is not None:
-            trip = self.health.check(now_ns, self.echoes.pending_since(next_seq))
-            if trip and mode in (Mode.STARTING, Mode.ARMED):
+            driving = mode in (Mode.STARTING, Mode.ARMED)
+            trip = self.health.check(now_ns, self.echoes.pending_since(next_seq), driving)
+            if trip and driving:
                 h = self.health
                 self.log(f"supervisor: {trip}: " + (
                     f"Commands reach the Mega {h.lag_ms:.0f} ms late (limit {h.limit_ms:g} ms)" if

@@ -43,6 +43,7 @@ class LinkHealth:
         self.rx_errors = 0  # rises of the Mega's counters seen (frames rejected, overruns)
         self.rx_overruns = 0
         self.tripped_after_ms = float("nan")  # of the last command_lag trip: from the lag passing the limit
+        self.longest_over_ms = 0.0  # the longest the lag stayed over the limit (a trip ends a streak)
         self.reconnect()
 
     def reconnect(self) -> None:
@@ -63,15 +64,19 @@ class LinkHealth:
             self.rx_overruns += (now[1] - self._last[1]) & 0xFFFF
         self._last = now
 
-    def check(self, now_ns: int, pending_since_ns: int | None) -> str:
-        """Once per cycle while the link is up: '' or the trip (``command_lag``, ``link_faults``)."""
+    def check(self, now_ns: int, pending_since_ns: int | None, driving: bool = True) -> str:
+        """Once per cycle while the link is up: '' or the trip (``command_lag``, ``link_faults``).
+        ``driving``: the robot starts or drives (a stopped one trips nothing; its streaks restart)."""
         lag = now_ns - pending_since_ns if pending_since_ns is not None else 0
         self.lag_ms = max(0, lag) * 1e-6
         self.worst_lag_ms = max(self.worst_lag_ms, self.lag_ms)
-        if lag > self._limit_ns:
+        if not driving:
+            self._over, self._over_since, self._rising = 0, None, 0
+        elif lag > self._limit_ns:
             self._over += 1
             if self._over_since is None:  # it passed the limit between the last check and this one
                 self._over_since = pending_since_ns + self._limit_ns
+            self.longest_over_ms = max(self.longest_over_ms, (now_ns - self._over_since) * 1e-6)
         else:
             self._over, self._over_since = 0, None
         if self._window_start is None:

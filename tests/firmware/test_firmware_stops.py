@@ -1,8 +1,8 @@
 """The stop contract of the runtime against the real firmware on simavr (marker ``pil``): the e-stop
 races of tests/support/stop_races.py (closing the loop 0-50 ms after an arm or reset request, or
-during a stream of them, never restarts), and a garbage flood on the Mega's UART: the runtime trips
-``command_lag`` within 100 ms of its Commands' lag passing the limit, and the e-stop input still cuts
-the bridges at once."""
+during a stream of them, never restarts), and a garbage flood on the Mega's UART: the runtime stops
+the robot (``command_lag`` within 100 ms of its Commands' lag passing the limit, or ``link_faults``),
+and the e-stop input still cuts the bridges at once."""
 
 from __future__ import annotations
 
@@ -32,6 +32,7 @@ def test_closing_the_loop_just_after_arm_or_reset_requests_never_restarts_the_fi
     assert len(refused) >= len(DELAYS_MS) and rt.supervisor.resets[-1].mode == "done"
 
 
-def test_a_garbage_flood_trips_command_lag_and_the_estop_input_still_cuts_at_once(board, tmp_path):
+@pytest.mark.parametrize("kbps", [50, 200])
+def test_a_garbage_flood_stops_the_robot_and_the_estop_input_still_cuts_at_once(board, tmp_path, kbps):
     plant, cfg = board
-    flood_trip(plant, cfg, tmp_path, "simavr")
+    flood_trip(plant, cfg, tmp_path, "simavr", kbps * 1000)

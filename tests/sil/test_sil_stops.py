@@ -23,7 +23,8 @@ def test_closing_the_loop_just_after_arm_or_reset_requests_never_restarts(device
 
 
 @pytest.mark.timeout(60)
-def test_a_garbage_flood_trips_command_lag(device_for, sil_config, tmp_path):
+@pytest.mark.parametrize("kbps", [20, 50, 200])
+def test_a_garbage_flood_stops_the_robot(device_for, sil_config, tmp_path, kbps):
     """The SIL device models the Mega's receive budget, so a flood shows in SIL as on simavr."""
     cfg = sil_config()
-    flood_trip(device_for(cfg), cfg, tmp_path, "SIL")
+    flood_trip(device_for(cfg), cfg, tmp_path, "SIL", kbps * 1000)

@@ -92,25 +92,44 @@ def run_race(board, cfg, tmp_path) -> Runtime:
 
 
 
+def steady_driving(board, rt: Runtime, keys: Keys, timeout_s: float = 20.0) -> None:
+    """Until the robot has driven 0.5 s without a stop (a loaded machine may trip the start; the
+    operator then arms again)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        events = rt.supervisor.events
+        if rt.supervisor.armed and moving(board.snapshot()) and events and rt._t - events[-1].t >= 0.5:
+            return
+        if rt.supervisor.latched:
+            keys.press("arm")
+        time.sleep(0.05)
+    raise AssertionError(f"the robot never drove steadily (events {rt.supervisor.events[-4:]})")
+
+
 def flood_trip(board, cfg, out, name: str, bytes_per_s: float = 200_000) -> Runtime:
-    """A garbage flood on the Mega's UART while the runtime drives: ``command_lag`` must trip within
-    100 ms of the Commands' lag passing its limit, and the e-stop input still open the bridges at once.
-    ``board`` also needs ``flood(bytes_per_s)``."""
+    """A garbage flood on the Mega's UART while the runtime drives. The flood delays the host's
+    Commands (they queue behind it) or loses them (the Mega's ring overruns): the runtime must stop
+    the robot, by ``command_lag`` within 100 ms of the Commands' lag passing its limit, or by
+    ``link_faults`` as the Mega's receive errors keep rising; and the e-stop input must still open
+    the bridges at once. ``board`` also needs ``flood(bytes_per_s)``."""
     rt = Runtime(cfg, board.port, out, log=lambda m: None, arm=True)
+    keys = Keys()
     done = threading.Event()
-    runner = threading.Thread(target=lambda: rt.run(0, should_stop=done.is_set))
+    runner = threading.Thread(target=lambda: rt.run(0, should_stop=done.is_set, operator=keys))
     runner.start()
     try:
-        wait_for(lambda: moving(board.snapshot()), 20, "the runtime to drive the robot")
+        steady_driving(board, rt, keys)
         board.flood(bytes_per_s)  # more than the wire and the Mega's loop can take
-        wait_for(lambda: rt.supervisor.reason == "command_lag", 5,
-                 lambda: f"command_lag to trip (events {rt.supervisor.events[-3:]}, lag "
+        wait_for(lambda: rt.supervisor.reason in ("command_lag", "link_faults"), 5,
+                 lambda: f"command_lag or link_faults to trip (events {rt.supervisor.events[-3:]}, lag "
                          f"{rt.arming.health.lag_ms:.0f} ms)")
+        wait_for(lambda: not moving(board.snapshot()), 1.0, "the trip to stop the motors")
         health = rt.arming.health
-        print(f"\n{name}, flood {bytes_per_s / 1000:g} kB/s: command_lag tripped "
-              f"{health.tripped_after_ms:.0f} ms after the lag passed {health.limit_ms:g} ms (worst lag "
-              f"{health.worst_lag_ms:.0f} ms)")
-        assert health.tripped_after_ms <= 100
+        print(f"\n{name}, flood {bytes_per_s / 1000:g} kB/s: {rt.supervisor.reason}; the lag stayed over its "
+              f"{health.limit_ms:g} ms limit for {health.longest_over_ms:.0f} ms at most (worst lag "
+              f"{health.worst_lag_ms:.0f} ms; rx_errors +{health.rx_errors}, rx_overruns "
+              f"+{health.rx_overruns})")
+        assert health.longest_over_ms <= 100
         opened = time.monotonic()
         board.estop_input(True)
         wait_for(lambda: board.snapshot()["outputs"]["coast"], 1.0, "the e-stop input to open the bridges")
