@@ -133,3 +133,23 @@ def test_clmr_reset_through_the_runtimes_socket_or_the_mega_directly(device_for,
     assert not dev.snapshot()["estop"] and not dev.snapshot()["armed"]
     lonely = clmr("reset", "--socket", str(tmp_path / "none.sock"))
     assert lonely.returncode == 1
+
+
+def test_a_runtime_frozen_for_1_s_never_resumes_driving_by_itself(device_for, sil_config, tmp_path):
+    dev = device_for(sil_config())
+    run = RunProcess(dev.port, tmp_path, "--trajectory", "circle", "--arm")
+    try:
+        wait_for(lambda: moving(dev.snapshot()), 20, lambda: f"the run to drive: {run.lines[-5:]}")
+        run.proc.send_signal(signal.SIGSTOP)
+        time.sleep(1.0)  # the Mega's watchdog stops the motors meanwhile
+        run.proc.send_signal(signal.SIGCONT)
+        moved = still(dev, 1.5)
+        assert not moved, f"driving again by itself {moved[:3]} s after SIGCONT"
+        wait_for(lambda: run.said("the host was frozen for"), 2,
+                 lambda: f"the freeze to be said: {run.lines[-5:]}")
+        run.type(b"a")  # the operator's new arm request
+        wait_for(lambda: moving(dev.snapshot()), 5, "a new arm request to drive")
+        run.proc.send_signal(signal.SIGTERM)
+        run.proc.wait(15)
+    finally:
+        run.close()
