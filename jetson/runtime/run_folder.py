@@ -529,8 +529,12 @@ def repair(folder: Path) -> tuple[int, list[str]]:
                 os.replace(tmp, mcap_path)
                 _fsync_dir(folder)
                 stopped = f"; the reading stopped at {r['stopped']}" if r["stopped"] else ""
-                lines.append(f"{MCAP}: rebuilt with its index: {r['cycles_mcap']} cycles from the file, "
-                             f"{r['cycles_csv']} from {CSV}{stopped}; the original kept as {TORN}")
+                if not torn_path.exists():  # there was no file: the CSV's cycles alone
+                    lines.append(f"{MCAP}: written from {CSV} ({r['cycles_csv']} cycles): the file was "
+                                 "missing")
+                else:
+                    lines.append(f"{MCAP}: rebuilt with its index: {r['cycles_mcap']} cycles from the file, "
+                                 f"{r['cycles_csv']} from {CSV}{stopped}; the original kept as {TORN}")
             except OSError as exc:
                 failed = True
                 lines.append(f"{MCAP}: not repaired ({exc.strerror or exc})")
