@@ -486,6 +486,18 @@ def recovered_summary(folder: Path, reason: str) -> dict[str, Any]:
     return s
 
 
+def _start_from_csv(path: Path) -> int:
+    """Unix ns of the run's t = 0 as the CSV's last write says (its mtime less its last row's t):
+    for a folder whose summary.json has no start time (written before checkpoints)."""
+    try:
+        with path.open("rb") as fh:
+            fh.seek(max(0, path.stat().st_size - 4096))
+            last = fh.read().rstrip(b"\n").rsplit(b"\n", 1)[-1]
+        return path.stat().st_mtime_ns - int(float(last.split(b",")[0]) * 1e9)
+    except (OSError, ValueError, IndexError):
+        return 0
+
+
 def repair(folder: Path) -> tuple[int, list[str]]:
     """Repair a run folder whose run did not end: (exit code as :func:`check`'s, one line per file)."""
     from jetson.runtime.mcap_log import indexed_problem, rebuild
@@ -520,7 +532,7 @@ def repair(folder: Path) -> tuple[int, list[str]]:
             tmp = folder / f".{MCAP}.repair"
             try:
                 doc, _ = _read_summary(folder)
-                start_ns = int((doc or {}).get("started_unix_ns") or 0)
+                start_ns = int((doc or {}).get("started_unix_ns") or 0) or _start_from_csv(csv_path)
                 rows_iter = _csv_rows(csv_path) if csv_path.exists() else iter(())
                 r = rebuild(src, tmp, rows_iter, start_ns,
                             metadata={"reason": problem, "source": TORN})
