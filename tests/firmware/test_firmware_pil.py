@@ -193,7 +193,11 @@ def off_latency_us(h: FirmwareHarness, since_cycle: int) -> list[float]:
 
 
 def reset_and_arm(link: Link, drive: int, steer: int) -> None:
-    """PROTOCOL.md 6: RESET (ESTOP clear, not armed), then a zero-duty Command and the ENABLE edge."""
+    """PROTOCOL.md 6: once the loop has been closed for the settle time (RESET_READY), a RESET edge
+    (ESTOP clear, not armed), then a zero-duty Command and the ENABLE edge."""
+    link.wait_for(lambda m: isinstance(m, P.Feedback) and m.status & P.Status.RESET_READY, 2.0,
+                  "a Feedback with RESET_READY")
+    link.command(0, 0, 0)
     fb = link.acked(link.command(0, 0, RESET))
     assert not fb.status & (P.Status.ESTOP | P.Status.ARMED), P.Status(fb.status)
     link.arm(drive, steer)
