@@ -23,12 +23,16 @@ from tests.support.paths import REPO, repo_env
 OPTIONAL = {"firebase_admin", "matplotlib", "scipy", "tqdm", "numba", "google"}
 VERSIONS = [(3, 8), (3, 10)]
 BASE = ("numpy", "serial", "tomli", "pytest", "pytest_timeout")
-# The runtime's tests that need nothing of sim/: its units, arming, the link, bad input, the estimator.
-UNIT_TESTS = tuple(f"tests/runtime/test_{name}.py" for name in ("units", "arming", "link", "bad_input",
-                                                                "estimator_spikes", "nav", "udp_replies",
+# The runtime's tests that need nothing of sim/: its units, the link, bad input, the estimator, the logs.
+UNIT_TESTS = tuple(f"tests/runtime/test_{name}.py" for name in ("units", "link", "bad_input",
+                                                                "estimator_spikes", "nav",
                                                                 "mcap_log", "estimator_reconnect",
-                                                                "gain_bound", "nav_requests", "udp_flood",
-                                                                "udp_client", "run_folder"))
+                                                                "gain_bound", "udp_flood",
+                                                                "udp_client", "run_folder", "cli_bounds"))
+# The whole cycle against the firmware's model (sim.device.firmware_model: the one definition of the
+# Mega's behaviour), which imports sim/ (Python 3.10+): on JetPack 6's Python only.
+MODEL_TESTS = tuple(f"tests/runtime/test_{name}.py" for name in ("arming", "nav_requests", "udp_replies",
+                                                                 "stops"))
 
 SCRIPT = r"""
 import importlib, pkgutil, sys, pathlib
@@ -95,7 +99,8 @@ def test_runtime_unit_tests_pass(robot_python):
     version, exe = robot_python
     env = repo_env(PYTHONDONTWRITEBYTECODE="1")
     # the runtime's unit tests; a file's `sil` test needs sim/ (Python 3.10+ and the workstation's extras)
-    run = subprocess.run([exe, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-m", "not sil", *UNIT_TESTS],
+    tests = UNIT_TESTS + (MODEL_TESTS if version >= (3, 10) else ())
+    run = subprocess.run([exe, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-m", "not sil", *tests],
                          capture_output=True, text=True, env=env, cwd=REPO, timeout=240)
     tail = run.stdout[-3000:] + run.stderr[-2000:]
     assert run.returncode == 0, tail

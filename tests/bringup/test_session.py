@@ -5,6 +5,7 @@ forgets the set point, and zero commands on the way out of an exception."""
 from __future__ import annotations
 
 import math
+import time
 
 import pytest
 
@@ -49,18 +50,22 @@ def test_an_exception_inside_the_session_stops_the_motors_at_once(device):
     assert not snap["armed"] and snap["outputs"]["drive_duty"] == 0.0 and not snap["watchdog_tripped"]
 
 
-def test_a_latched_estop_is_reset_before_arming_and_enable_never_goes_out_while_latched(device):
+def test_a_latched_estop_is_reset_on_its_own_and_enable_never_goes_out_while_latched(device):
     with Session(device.port, max_duty=0.3, log=lambda m: None) as s:
         s.arm()
         s.estop()
         latched = s.wait(lambda x: x.status & Status.ESTOP, 1.0, "the latched e-stop")
         first = len(s.sent)
-        s.arm()
+        with pytest.raises(SessionError, match="e-stop is latched"):
+            s.arm()  # an arm never resets
+        s.reset()
         cleared = s.wait(lambda x: not x.status & Status.ESTOP, 0.0, "ESTOP clear",
                          since=s.samples.index(latched))
         during = [c for c in s.sent[first:] if c.host_ns < cleared.host_ns]
         assert any(c.flags & RESET for c in during), "the e-stop was not reset with RESET"
-        assert not any(c.flags & ENABLE for c in during), "ENABLE was sent while the e-stop was latched"
+        assert not any(c.flags & ENABLE for c in s.sent[first:]), "ENABLE sent while latched or by the reset"
+        assert not s.armed
+        s.arm()
         assert s.armed
 
 
@@ -76,7 +81,11 @@ def test_a_watchdog_stop_forgets_the_duty_and_arming_fails_with_a_reason(device)
         device.estop_input(True)
         try:
             s.wait(lambda x: x.status & Status.ESTOP, 1.0, "the e-stop input's latch")
-            with pytest.raises(SessionError, match="estop"):
-                s.arm(timeout_s=0.5)  # RESET is refused while the input is open
+            with pytest.raises(SessionError, match="e-stop is latched"):
+                s.arm(timeout_s=0.5)
+            with pytest.raises(SessionError, match="input is open"):
+                s.reset()  # RESET is refused while the input is open
         finally:
             device.estop_input(False)
+        time.sleep(0.15)  # closed 100 ms: a reset is taken now
+        s.reset()

@@ -4,7 +4,6 @@ its own counter and bounded log, never a command rejection."""
 
 from __future__ import annotations
 
-import errno
 import socket
 import time
 
@@ -64,35 +63,3 @@ def test_one_poll_reads_for_its_time_budget_and_leaves_the_rest_for_the_next_cyc
         udp.poll()
         per_poll.append(udp.accepted - before)
     assert per_poll[0] == 4 and len(per_poll) == 5 and sum(per_poll) == 20  # none lost
-
-
-class Unreachable:
-    """A socket whose sends fail (no route), else the real one."""
-
-    def __init__(self, sock: socket.socket):
-        self._sock = sock
-
-    def sendto(self, data: bytes, to) -> int:
-        raise OSError(errno.ENETUNREACH, "Network is unreachable")
-
-    def __getattr__(self, name: str):
-        return getattr(self._sock, name)
-
-
-def test_a_reply_that_cannot_be_sent_is_an_output_failure_not_a_rejection():
-    from test_arming import cycles, make_runtime
-
-    rt, _ = make_runtime(reference={"source": "udp", "udp_port": 0, "udp_reply_hz": 100.0,
-                                    "udp_reply_to": "127.0.0.1:9"})
-    lines: list[str] = []
-    try:
-        rt.udp.sock = Unreachable(rt.udp.sock)
-        rt.udp.output_failures.log = lines.append
-        cycles(rt, 50)
-        c = rt.udp.counters()
-        n = c["replies_failed"]
-        assert n >= 40 and c["replies"] == 0 and c["output_failures"] == {"reply": n}
-        assert c["rejected"] == 0 and c["rejections"] == {}
-        assert len(lines) == 1 and "output failed (reply)" in lines[0] and "unreachable" in lines[0]
-    finally:
-        rt.udp.sock._sock.close()

@@ -3,6 +3,7 @@ configured rate, AckermannDrive field names, rejections counted per reason in th
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import socket
@@ -156,3 +157,33 @@ def test_ackermann_names_drive_and_rejections_are_counted_per_reason_in_the_summ
             in format_summary(summary)
     finally:
         rt.udp.close()
+
+
+class Unreachable:
+    """A socket whose sends fail (no route), else the real one."""
+
+    def __init__(self, sock: socket.socket):
+        self._sock = sock
+
+    def sendto(self, data: bytes, to) -> int:
+        raise OSError(errno.ENETUNREACH, "Network is unreachable")
+
+    def __getattr__(self, name: str):
+        return getattr(self._sock, name)
+
+
+def test_a_reply_that_cannot_be_sent_is_an_output_failure_not_a_rejection():
+    rt, _ = make_runtime(reference={"source": "udp", "udp_port": 0, "udp_reply_hz": 100.0,
+                                    "udp_reply_to": "127.0.0.1:9"})
+    lines: list[str] = []
+    try:
+        rt.udp.sock = Unreachable(rt.udp.sock)
+        rt.udp.output_failures.log = lines.append
+        cycles(rt, 50)
+        c = rt.udp.counters()
+        n = c["replies_failed"]
+        assert n >= 40 and c["replies"] == 0 and c["output_failures"] == {"reply": n}
+        assert c["rejected"] == 0 and c["rejections"] == {}
+        assert len(lines) == 1 and "output failed (reply)" in lines[0] and "unreachable" in lines[0]
+    finally:
+        rt.udp.sock._sock.close()
