@@ -437,7 +437,7 @@ class Session:
                 arrived = self.link.arrival_ns(m)
                 self.mcu_clock.update(s.t, arrived)
                 sampled = int(self.mcu_clock.host_ns(s.t))
-                sent = self.arming.feedback(m)
+                sent = self.arming.feedback(m, sampled, self.link.encoder.next_seq)
                 if sent is not None:
                     self.latency_us.append((sampled - sent) * 1e-3)
                 self.samples.append(Sample(arrived, sampled, m, s))

@@ -95,6 +95,7 @@ class Arming:
         self.health = health
         self.echoes = CommandEchoes()
         self.lag_tripped = False  # this cycle tripped command_lag (the caller flushes its output)
+        self._lag_sample: tuple[int, int | None] | None = None  # of the newest Feedback (LinkHealth.check)
         self.stop_flags = stop_flags
         self.permissions = permissions or Permissions()
         self.log = log
@@ -171,10 +172,15 @@ class Arming:
         self.echoes.reconnect(next_seq)
         self.health.reconnect()
 
-    def feedback(self, fb: Feedback) -> int | None:
-        """One Feedback: the send time of the Command it newly echoes (None if none), counters noted."""
+    def feedback(self, fb: Feedback, sampled_ns: int, next_seq: int) -> int | None:
+        """One Feedback, sampled at host time ``sampled_ns`` (the MCU clock sync's): the send time of
+        the Command it newly echoes (None if none); the link counters and the Commands' lag as of
+        that sample noted (a lost Feedback is no lag: stale feedback is the supervisor's)."""
         self.health.feedback(fb.rx_errors, fb.rx_overruns)
-        return self.echoes.new_echo(fb.last_cmd_seq)
+        sent = self.echoes.new_echo(fb.last_cmd_seq)
+        pending = self.echoes.pending_since(next_seq)
+        self._lag_sample = (sampled_ns, pending)
+        return sent
 
     def assess(self, t: float, link_up: bool, age_us: float, s: State | None, next_seq: int,
                now_ns: int) -> Mode:
@@ -186,7 +192,8 @@ class Arming:
         self.lag_tripped = False
         if link_up and s is not None:
             driving = mode in (Mode.STARTING, Mode.ARMED)
-            trip = self.health.check(now_ns, self.echoes.pending_since(next_seq), driving)
+            sample, self._lag_sample = self._lag_sample, None
+            trip = self.health.check(now_ns, sample, driving)
             if trip and driving:
                 h = self.health
                 self.log(f"supervisor: {trip}: " + (

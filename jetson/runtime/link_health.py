@@ -9,9 +9,10 @@ milliseconds old. :class:`LinkHealth` trips:
 * ``command_lag`` when the oldest Command not yet echoed is older than the limit for
   ``command_lag_cycles`` cycles in a row (the limit: ``[supervisor] max_command_lag_ms``, or 3
   control periods and at least 30 ms);
-* ``link_faults`` when the Mega's rx counters rose in ``link_fault_windows`` windows of
-  ``link_fault_window_ms`` in a row (a burst of noise does not trip; a link that keeps losing
-  frames does).
+* ``link_faults`` when ``link_fault_windows`` windows of ``link_fault_window_ms`` in a row are
+  faulty: the Mega lost bytes in its UART (``rx_overruns`` rose: its loop cannot keep up) or
+  rejected at least ``link_fault_errors_per_s`` frames (a burst of noise, or a link with a few
+  corrupted bytes, does not trip; a flood of garbage does).
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ class LinkHealth:
         self._lag_cycles = cfg.command_lag_cycles
         self._window_ns = int(cfg.link_fault_window_ms * 1e6)
         self._windows = cfg.link_fault_windows
+        self._errors_per_window = cfg.link_fault_errors_per_s * cfg.link_fault_window_ms * 1e-3
         self.lag_ms = 0.0  # this cycle's: age of the oldest Command not yet echoed
         self.worst_lag_ms = 0.0
         self.rx_errors = 0  # rises of the Mega's counters seen (frames rejected, overruns)
@@ -51,7 +53,8 @@ class LinkHealth:
         self._over = 0
         self._over_since: int | None = None  # when the lag passed the limit (this streak)
         self._last: tuple[int, int] | None = None
-        self._rose = False
+        self._window_errors = 0  # frames rejected in the window under way
+        self._lost = False  # bytes lost (overruns) in the window under way
         self._rising = 0
         self._window_start: int | None = None
 
@@ -59,34 +62,46 @@ class LinkHealth:
         """The counters of one Feedback (u16, wrapping)."""
         now = (rx_errors, rx_overruns)
         if self._last is not None and now != self._last:
-            self._rose = True
-            self.rx_errors += (now[0] - self._last[0]) & 0xFFFF
-            self.rx_overruns += (now[1] - self._last[1]) & 0xFFFF
+            errors, overruns = (now[0] - self._last[0]) & 0xFFFF, (now[1] - self._last[1]) & 0xFFFF
+            self.rx_errors += errors
+            self.rx_overruns += overruns
+            self._window_errors += errors
+            self._lost = self._lost or overruns > 0
         self._last = now
 
-    def check(self, now_ns: int, pending_since_ns: int | None, driving: bool = True) -> str:
+    def check(self, now_ns: int, sample: tuple[int, int | None] | None, driving: bool = True) -> str:
         """Once per cycle while the link is up: '' or the trip (``command_lag``, ``link_faults``).
-        ``driving``: the robot starts or drives (a stopped one trips nothing; its streaks restart)."""
-        lag = now_ns - pending_since_ns if pending_since_ns is not None else 0
-        self.lag_ms = max(0, lag) * 1e-6
-        self.worst_lag_ms = max(self.worst_lag_ms, self.lag_ms)
+
+        ``sample``: ``(sampled_ns, pending_since_ns)`` of this cycle's newest Feedback: when it was
+        sampled (host clock) and the send time of the oldest Command not applied by then (None: all
+        were); None when no Feedback came (nothing new about the lag). ``driving``: the robot
+        starts or drives (a stopped one trips nothing; its streaks restart)."""
+        if sample is not None:
+            sampled, pending = sample
+            lag = max(0, sampled - pending) if pending is not None else 0
+            self.lag_ms = lag * 1e-6
+            self.worst_lag_ms = max(self.worst_lag_ms, self.lag_ms)
+            if not driving:
+                self._over, self._over_since = 0, None
+            elif lag > self._limit_ns:
+                self._over += 1
+                if self._over_since is None:  # it passed the limit between the last sample and this one
+                    self._over_since = pending + self._limit_ns
+                self.longest_over_ms = max(self.longest_over_ms, (sampled - self._over_since) * 1e-6)
+            else:
+                self._over, self._over_since = 0, None
         if not driving:
             self._over, self._over_since, self._rising = 0, None, 0
-        elif lag > self._limit_ns:
-            self._over += 1
-            if self._over_since is None:  # it passed the limit between the last check and this one
-                self._over_since = pending_since_ns + self._limit_ns
-            self.longest_over_ms = max(self.longest_over_ms, (now_ns - self._over_since) * 1e-6)
-        else:
-            self._over, self._over_since = 0, None
         if self._window_start is None:
             self._window_start = now_ns
         elif now_ns - self._window_start >= self._window_ns:
-            self._rising = self._rising + 1 if self._rose else 0
-            self._rose = False
+            faulty = self._lost or self._window_errors >= self._errors_per_window
+            self._rising = self._rising + 1 if faulty and driving else 0
+            self._window_errors, self._lost = 0, False
             self._window_start = now_ns
         if self._over >= self._lag_cycles:
-            self.tripped_after_ms = (now_ns - (self._over_since or now_ns)) * 1e-6
+            sampled = sample[0] if sample is not None else now_ns
+            self.tripped_after_ms = (sampled - (self._over_since or sampled)) * 1e-6
             return "command_lag"
         if self._rising >= self._windows:
             return "link_faults"

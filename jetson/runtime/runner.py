@@ -212,9 +212,10 @@ class Runtime:
             if isinstance(m, Feedback):
                 s = self.estimator.update(m)
                 self.mcu_clock.update(s.t, self.link.arrival_ns(m))
-                sent = self.arming.feedback(m)
+                sampled = self.mcu_clock.host_ns(s.t)
+                sent = self.arming.feedback(m, int(sampled), self.link.encoder.next_seq)
                 if sent is not None:  # command sent -> first feedback sampled after the MCU took it
-                    self.stats.cmd_latency_us.append((self.mcu_clock.host_ns(s.t) - sent) * 1e-3)
+                    self.stats.cmd_latency_us.append((sampled - sent) * 1e-3)
                 wd = bool(m.status & WATCHDOG_TRIPPED)
                 if wd and not self._last_watchdog:
                     self.watchdog_trips += 1

@@ -119,9 +119,14 @@ class SupervisorConfig:
                                             "periods, at least 30 ms)")
     command_lag_cycles: int = bounded(3, 1, 1000, doc="cycles in a row over max_command_lag_ms to trip")
     link_fault_windows: int = bounded(3, 1, 1000,
-                                      doc="the Mega's rx_errors or rx_overruns rising in this many windows "
-                                          "in a row trips link_faults")
+                                      doc="this many faulty windows in a row trip link_faults: windows in "
+                                          "which the Mega lost bytes (rx_overruns rose) or rejected "
+                                          "link_fault_errors_per_s frames or more (rx_errors)")
     link_fault_window_ms: float = bounded(100.0, 10.0, 10000.0, unit="ms", doc="one such window")
+    link_fault_errors_per_s: float = bounded(100.0, 1.0, 1e6, unit="1/s",
+                                             doc="rejected frames per second that make a window faulty (a "
+                                                 "link with 1 % of its bytes corrupted rejects ~35/s and "
+                                                 "drives on; a garbage flood rejects hundreds)")
 
 
 @dataclass(frozen=True)

@@ -146,8 +146,12 @@ def test_a_slow_link_fails_the_watchdog_and_latency_checks(tmp_path):
         dev.stop()
     assert statuses(report) == {"link": "PASS", "watchdog": "FAIL", "latency": "FAIL"}, lines(report)
     assert code == 1
-    by = {c["name"]: c["values"] for c in report["checks"]}
-    assert by["watchdog"]["stop_ms"] > WATCHDOG_LIMIT_MS and by["latency"]["p95_ms"] > 30
+    by = {c["name"]: c for c in report["checks"]}
+    # the watchdog check either sees the stop too late or, its Commands reaching the Mega 30 ms late,
+    # the supervisor trips command_lag before it (PROTOCOL.md 6: the runtime's command-lag supervision)
+    wd = by["watchdog"]
+    assert wd["values"].get("stop_ms", 0) > WATCHDOG_LIMIT_MS or "command_lag" in wd["detail"], wd
+    assert by["latency"]["values"]["p95_ms"] > 30
 
 
 def test_no_link_is_one_failure_and_the_rest_reported_as_not_possible(tmp_path):

@@ -43,8 +43,9 @@ def test_the_example_client_drives_a_circle_and_prints_the_odometry(tmp_path):
     cfg = load_robot_config()
     dev = launch(cfg)
     port = free_udp_port()
+    (tmp_path / "robot.toml").write_text("[reference]\nremote_arm = true\n")  # the client may arm
     cmd = ["run", "--port", dev.port, "--udp", str(port), "--duration", "0", "--quiet", "--no-plots",
-           "--json", "--out", str(tmp_path / "run")]
+           "--json", "--out", str(tmp_path / "run"), "--config", str(tmp_path / "robot.toml")]
     run = subprocess.Popen([sys.executable, "-m", "jetson.cli", *cmd], env=repo_env(), stdout=subprocess.PIPE,
                            stderr=subprocess.PIPE, text=True)
     try:

@@ -14,6 +14,7 @@ import pytest
 from sil_snapshots import driving, stopped
 
 from jetson.runtime.runner import Runtime
+from tests.support.keys import Keys
 from tests.support.paths import repo_env
 from tests.support.waiting import wait_for
 
@@ -134,17 +135,29 @@ def test_sigterm_ends_clmr_run_gracefully_with_motors_stopped_and_a_summary(devi
 
 
 @pytest.mark.timeout(60)
-def test_device_vanishing_and_returning_reconnects_within_1_s(device_for, sil_config, tmp_path):
+def test_device_vanishing_and_returning_reconnects_within_1_s_and_waits_for_a_new_arm(device_for, sil_config,
+                                                                                       tmp_path):
+    """A USB power cycle of 0.6 s: longer than resume_window_s and an MCU restart, so the runtime
+    reconnects within 1 s but never drives again by itself; a new arm request does."""
     cfg = sil_config()
     dev = device_for(cfg)
+    keys = Keys()
     rt = Runtime(cfg, dev.port, tmp_path, log=lambda m: None, arm=True)
     away_s, samples = 0.6, []
-    state = {"vanished_at": None}
+    state = {"vanished_at": None, "idle_after_return": None}
 
     def fault():
         time.sleep(1.5)
         state["vanished_at"] = time.monotonic()
         dev.vanish(away_s, reboot=True)  # a USB power cycle: counters restart, the MCU disarms
+        wait_for(lambda: rt.link.up and rt.supervisor.reason == "outage", 3.0, "the outage to be named")
+        returned = time.monotonic()
+        still = []
+        while time.monotonic() - returned < 0.5:
+            still.append(dev.snapshot()["armed"])
+            time.sleep(0.01)
+        state["idle_after_return"] = not any(still)
+        keys.press("arm")  # the operator's new arm request
 
     def watch():
         end = time.monotonic() + 4.0
@@ -156,7 +169,7 @@ def test_device_vanishing_and_returning_reconnects_within_1_s(device_for, sil_co
     threads = [threading.Thread(target=fault), threading.Thread(target=watch)]
     for th in threads:
         th.start()
-    s = rt.run(5.0)
+    s = rt.run(5.0, operator=keys)
     for th in threads:
         th.join()
     t0 = state["vanished_at"]
@@ -168,15 +181,16 @@ def test_device_vanishing_and_returning_reconnects_within_1_s(device_for, sil_co
     moving = [(round(t - t0, 3), stopped, armed) for t, _, stopped, armed in away
               if t > t0 + grace and not (stopped and not armed)]
     assert not moving, f"motors driven while the port was away: {moving}"
-    # one reconnect, within 1 s of the port's return
+    # one reconnect, within 1 s of the port's return; no re-arm by itself
     assert s["reconnects"] == 1 and s["disconnects"] == 1
     reconnect_s = s["max_outage_s"] - away_s
     print(f"\nreconnected {reconnect_s * 1000:.0f} ms after the port returned")
     assert reconnect_s <= 1.0
-    # re-armed only through the safe start: link_down -> connected (zero commands) -> armed
+    assert state["idle_after_return"], "the robot re-armed by itself after an outage beyond the window"
+    # re-armed only by the new request, through the safe start
     reasons = [e["reason"] for e in s["events"]]
     i = reasons.index("link_down")
-    assert reasons[i + 1:i + 3] == ["connected", "armed"]
+    assert "outage" in reasons[i + 1:] and reasons[-2:] == ["arm_request", "armed"], reasons
     # and the run finished its reference
     assert s["reference_time_s"] >= 5.0 - 1e-6
 
