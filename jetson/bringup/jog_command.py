@@ -73,6 +73,14 @@ def cbreak(fd: int) -> Iterator[None]:
         termios.tcsetattr(fd, termios.TCSADRAIN, saved)
 
 
+# the operator's keys that are requests: key -> (Session method, line when done, prefix of a refusal)
+REQUESTS = {
+    "estop": ("estop", "E-STOP (the Mega latches it; r resets it, then Enter arms)", ""),
+    "reset": ("reset", "e-stop reset; disarmed: Enter arms", ""),
+    "arm": ("arm", "armed", "not armed: "),
+}
+
+
 def status_line(s: Session, jog: Jog) -> str:
     st = s.latest.state if s.latest is not None else None
     sup = s.supervisor
@@ -96,24 +104,14 @@ def teleop(s: Session, jog: Jog, fd: int, out: TextIO) -> None:
         for key in reader.feed(data):
             if key == "quit":
                 return
-            if key == "estop":
+            if key in REQUESTS:
                 jog.halt()
-                s.estop()
-                print("jog: E-STOP (the Mega latches it; r resets it, then Enter arms)", file=out, flush=True)
-            elif key == "reset":
-                jog.halt()
+                act, done, failed = REQUESTS[key]
                 try:
-                    s.reset()
-                    print("jog: e-stop reset; disarmed: Enter arms", file=out, flush=True)
+                    getattr(s, act)()
+                    print(f"jog: {done}", file=out, flush=True)
                 except SessionError as exc:
-                    print(f"jog: {exc}", file=out, flush=True)
-            elif key == "arm":
-                jog.halt()
-                try:
-                    s.arm()
-                    print("jog: armed", file=out, flush=True)
-                except SessionError as exc:
-                    print(f"jog: not armed: {exc}", file=out, flush=True)
+                    print(f"jog: {failed}{exc}", file=out, flush=True)
             else:
                 jog.press(key, now)
         drive, steer = jog.duties(now)

@@ -5,11 +5,9 @@ terminal as it was; a jog started on a latched e-stop never resets it by itself.
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 import termios
-import threading
 import time
 
 import pytest
@@ -18,38 +16,16 @@ from jetson.bringup.jog_keys import Jog, KeyReader
 from jetson.runtime.robot_config import robot_config
 from sim.sil import launch
 from tests.support.paths import repo_env
+from tests.support.terminal import TerminalProcess
 from tests.support.waiting import wait_for
 
 pytestmark = pytest.mark.timeout(60)
 KEY_TIMEOUT_S = 0.3
 
 
-class JogProcess:
+def JogProcess(port: str, *args: str) -> TerminalProcess:  # noqa: N802 - reads as the class it makes
     """``clmr jog`` with a pty as its terminal: the test types on the master side."""
-
-    def __init__(self, port: str, *args: str) -> None:
-        self.master, self.slave = os.openpty()
-        self.termios_before = termios.tcgetattr(self.slave)
-        self.proc = subprocess.Popen([sys.executable, "-m", "jetson.cli", "jog", "--port", port, *args],
-                                     stdin=self.slave, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                     env=repo_env(), text=True)
-        self.lines: list[str] = []
-        threading.Thread(target=lambda: self.lines.extend(self.proc.stdout), daemon=True).start()
-
-    def type(self, keys: bytes, times: int = 1, every_s: float = 0.05) -> None:
-        for _ in range(times):
-            os.write(self.master, keys)
-            time.sleep(every_s)
-
-    def said(self, text: str) -> bool:
-        return any(text in line for line in self.lines)
-
-    def close(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-        self.proc.wait(10)
-        for fd in (self.master, self.slave):
-            os.close(fd)
+    return TerminalProcess("jog", "--port", port, *args)
 
 
 @pytest.fixture(scope="module")

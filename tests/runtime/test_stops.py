@@ -37,34 +37,22 @@ def never_enabled_after(mcu, n: int) -> bool:
 
 # -- reset is its own act; closing the loop never restarts --------------------------------------------
 
+@pytest.mark.parametrize("key", ["arm", "reset"])
 @pytest.mark.parametrize("delay_ms", [0, 5, 10, 20, 50])
-def test_closing_the_loop_just_after_an_arm_request_never_restarts(delay_ms):
+def test_closing_the_loop_just_after_an_arm_or_reset_request_never_restarts(key, delay_ms):
+    """An arm never resets; a reset's RESET edge reaches the Mega before the input has been closed
+    100 ms: refused, and the RESET held across the closing does nothing. Latched and disarmed."""
     rt, mcu = armed_runtime()
     mcu.estop_input(True)
     cycles(rt, 10)
     n = len(mcu.commands)
-    rt.operator("arm")
+    rt.operator(key)
     cycles(rt, delay_ms // 10)
     mcu.estop_input(False)
     cycles(rt, 300)
     assert never_enabled_after(mcu, n) and mcu.estop and rt.supervisor.mode is Mode.ESTOP
-    assert not any(c.flags & CommandFlags.RESET for c in mcu.commands[n:])
-
-
-@pytest.mark.parametrize("delay_ms", [0, 10, 20, 50])
-def test_a_reset_pressed_just_before_the_loop_closes_is_refused_and_never_restarts(delay_ms):
-    """The RESET edge reaches the Mega before the input has been closed 100 ms: refused; the RESET
-    held across the closing does nothing; the robot stays latched and disarmed."""
-    rt, mcu = armed_runtime()
-    mcu.estop_input(True)
-    cycles(rt, 10)
-    n = len(mcu.commands)
-    rt.operator("reset")
-    cycles(rt, delay_ms // 10)
-    mcu.estop_input(False)
-    cycles(rt, 300)
-    assert never_enabled_after(mcu, n) and mcu.estop and rt.supervisor.mode is Mode.ESTOP
-    assert [e.mode for e in rt.supervisor.resets] == ["refused"]
+    resets = [c for c in mcu.commands[n:] if c.flags & CommandFlags.RESET]
+    assert (not resets) if key == "arm" else [e.mode for e in rt.supervisor.resets] == ["refused"]
 
 
 def test_a_stream_of_arm_and_reset_requests_while_the_loop_closes_never_restarts():

@@ -6,63 +6,33 @@ directly when no runtime holds the port, and says why when the Mega refuses."""
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
 import pytest
-from sil_snapshots import moving
 
 from tests.support.paths import repo_env
+from tests.support.stop_races import moving, watch
+from tests.support.terminal import TerminalProcess
 from tests.support.waiting import wait_for
 
 pytestmark = [pytest.mark.sil, pytest.mark.timeout(120)]
 QUIET_S = 10.0
 
 
-class RunProcess:
+def RunProcess(port: str, tmp_path: Path, *args: str) -> TerminalProcess:  # noqa: N802 - as the class it makes
     """``clmr run`` with a pty as its terminal (the keys); its stderr lines collected."""
-
-    def __init__(self, port: str, tmp_path: Path, *args: str) -> None:
-        self.master, self.slave = os.openpty()
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "jetson.cli", "run", "--port", port, "--quiet", "--no-plots",
-             "--out", str(tmp_path / f"run-{time.monotonic_ns()}"), *args],
-            stdin=self.slave, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=repo_env(), text=True,
-            start_new_session=True)
-        self.lines: list[str] = []
-        threading.Thread(target=lambda: self.lines.extend(self.proc.stderr), daemon=True).start()
-
-    def type(self, keys: bytes) -> None:
-        os.write(self.master, keys)
-
-    def said(self, text: str) -> bool:
-        return any(text in line for line in self.lines)
-
-    def close(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-        self.proc.wait(10)
-        for fd in (self.master, self.slave):
-            os.close(fd)
+    return TerminalProcess("run", "--port", port, "--quiet", "--no-plots", "--out",
+                           str(tmp_path / f"run-{time.monotonic_ns()}"), *args, lines_from="stderr",
+                           new_session=True)
 
 
 def clmr(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "jetson.cli", *args], env=repo_env(), capture_output=True,
                           text=True, timeout=60, stdin=subprocess.DEVNULL)
-
-
-def still(dev, seconds: float) -> list[float]:
-    start, seen = time.monotonic(), []
-    while time.monotonic() - start < seconds:
-        if moving(dev.snapshot()):
-            seen.append(round(time.monotonic() - start, 2))
-        time.sleep(0.02)
-    return seen
 
 
 def test_an_estop_then_sigkill_then_a_restart_with_arm_never_moves_until_reset_then_arm(
@@ -81,14 +51,14 @@ def test_an_estop_then_sigkill_then_a_restart_with_arm_never_moves_until_reset_t
     try:
         wait_for(lambda: again.said("e-stop latched at the Mega: press r to reset"), 20,
                  lambda: f"the restart to say the e-stop is latched: {again.lines[-5:]}")
-        moved = still(dev, QUIET_S)
+        moved = watch(dev, QUIET_S)
         assert not moved, f"the restart moved the robot at {moved[:3]} s"
         assert dev.snapshot()["estop"] and not dev.snapshot()["armed"]
         again.type(b"a")  # arm first: refused, the latch stands
-        assert not still(dev, 0.5) and dev.snapshot()["estop"]
+        assert not watch(dev, 0.5) and dev.snapshot()["estop"]
         again.type(b"r")
         wait_for(lambda: not dev.snapshot()["estop"], 3, "r to reset the e-stop")
-        assert not still(dev, 0.5), "a reset must never arm"
+        assert not watch(dev, 0.5), "a reset must never arm"
         again.type(b"a")
         wait_for(lambda: moving(dev.snapshot()), 5, lambda: f"r then a to drive: {again.lines[-5:]}")
         again.proc.send_signal(signal.SIGTERM)
@@ -113,7 +83,7 @@ def test_clmr_reset_through_the_runtimes_socket_or_the_mega_directly(device_for,
         time.sleep(0.2)
         done = clmr("reset", "--socket", str(sock))
         assert done.returncode == 0 and "e-stop reset" in done.stdout, done.stderr
-        assert not dev.snapshot()["estop"] and not still(dev, 0.5)
+        assert not dev.snapshot()["estop"] and not watch(dev, 0.5)
         assert wait_for(lambda: run.said("e-stop reset at t = ") and run.said("(control (uid "), 2,
                         "the runtime to log the reset with its source")
         nothing = clmr("reset", "--socket", str(sock))  # nothing latched: refused by the runtime
@@ -143,7 +113,7 @@ def test_a_runtime_frozen_for_1_s_never_resumes_driving_by_itself(device_for, si
         run.proc.send_signal(signal.SIGSTOP)
         time.sleep(1.0)  # the Mega's watchdog stops the motors meanwhile
         run.proc.send_signal(signal.SIGCONT)
-        moved = still(dev, 1.5)
+        moved = watch(dev, 1.5)
         assert not moved, f"driving again by itself {moved[:3]} s after SIGCONT"
         wait_for(lambda: run.said("the host was frozen for"), 2,
                  lambda: f"the freeze to be said: {run.lines[-5:]}")
