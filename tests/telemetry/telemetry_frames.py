@@ -38,9 +38,13 @@ def messages(i: int) -> tuple[TelemetryState, TelemetryControl]:
                                k2_v=10.0 + 0.5 * i, k2_omega=9.0, eps_hat=0.001 * i,
                                period_error_us=(i % 50) - 25, compute_us=300 + i % 100,
                                deadline_misses=i // 100, battery_mv=12400 - i % 1000, status=status,
-                               faults=i % 3, mode=list(RunMode)[i % len(RunMode)],
-                               reason=list(StopReason)[i // len(RunMode) % len(StopReason)])
+                               faults=i % 3, mode=mode_reason(i)[0], reason=mode_reason(i)[1])
     return state, control
+
+
+def mode_reason(i: int) -> tuple[RunMode, StopReason]:
+    """Sample i's (mode, reason): samples 0 .. len(RunMode) * len(StopReason) - 1 carry every pair."""
+    return list(RunMode)[i % len(RunMode)], list(StopReason)[i // len(RunMode) % len(StopReason)]
 
 
 def frames(i: int) -> bytes:

@@ -8,12 +8,11 @@ import math
 
 import pytest
 from firebase_admin import db as fdb
-from telemetry_frames import close, expected
+from telemetry_frames import close, expected, mode_reason
 from test_tools import ROBOT, filled  # noqa: F401  (the fixture: 1234 samples sent by the forwarder)
 
 from jetson.cli import main as clmr
 from jetson.runtime.log_schemas import CYCLE_CHANNELS, EVENTS_TOPIC
-from protocol.flags import RunMode, StopReason
 from sim.telemetry import reader
 from sim.telemetry.records import columns
 from tests.runtime.mcap_reading import conforms, read_mcap
@@ -56,7 +55,7 @@ def test_mcap_export_has_the_run_logs_channels_and_the_samples_values(rtdb, admi
         assert math.isclose(err["e_x"], state[i]["x"] - log.values("/reference")[i]["x_r"], rel_tol=1e-12)
     events = log.values(EVENTS_TOPIC)  # the samples' mode changes every sample
     assert len(events) == SAMPLES
-    mode, reason = list(RunMode)[7 % len(RunMode)], list(StopReason)[7 % len(StopReason)]
+    mode, reason = mode_reason(7)
     assert events[7]["message"] == f"mode={mode.name.lower()} reason={reason.name.lower()}"
 
 
