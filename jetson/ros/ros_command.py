@@ -1,11 +1,12 @@
 """``clmr ros``: the runtime on the robot, its reference from a ROS navigation stack's ``/cmd_vel``.
 
-    clmr ros --port /dev/clmr-mega --config robot.toml      # arm: rostopic pub -1 /clmr/arm std_msgs/Empty
+    clmr ros --port /dev/clmr-mega --config robot.toml  # remote_arm: rostopic pub -1 /clmr/arm std_msgs/Empty
     clmr ros --port /dev/clmr-mega --arm _cmd_angle_instead_rotvel:=true    # TEB, steering-angle convention
 
 Exactly ``clmr run`` (same options, run folder, summary, exit codes) with ``[reference] source =
 "ros"``: the node (:mod:`jetson.ros.ros_node`) subscribes ``/cmd_vel`` and the operator's topics
-and publishes ``/odom``, tf, ``/joint_states`` and ``/diagnostics``. Trailing ``name:=value``
+(ROS may always stop; it arms or resets only where ``[reference] remote_arm`` / ``remote_reset``
+allow it) and publishes ``/odom``, tf, ``/joint_states`` and ``/diagnostics``. Trailing ``name:=value``
 arguments are ROS remappings and private parameters (:mod:`jetson.ros.ros_settings`). Without rospy,
 or without a ROS master, it refuses in one line (exit status 1).
 """
