@@ -16,6 +16,7 @@ from typing import Any
 from . import cobs
 from .crc import TRAILER_BYTES, crc16, trailer
 from .messages import (
+    BY_CLASS,
     HEADER_BYTES,
     MAX_FRAME_BYTES,
     MESSAGES,
@@ -26,7 +27,7 @@ from .messages import (
 )
 from .recovery import CANDIDATES, GUARD_FLIPS, HISTORY_BYTES, guard_length  # noqa: F401 - the codec's API
 
-HELLO_TYPE = Hello.TYPE_ID
+HELLO_TYPE = BY_CLASS[Hello].type_id
 _MAX_PART = MAX_FRAME_BYTES - 1  # COBS bytes + trailer, before the delimiter
 _MIN_PART = 1 + HEADER_BYTES + TRAILER_BYTES
 _HEADER = struct.Struct("<BBH")

@@ -12,7 +12,16 @@ from pathlib import Path
 
 from .crc import CRC_INIT, CRC_POLY
 from .gen_cpp import STATS
-from .messages import HEADER_BYTES, MAX_FRAME_BYTES, MESSAGES, PROTOCOL_VERSION, WIRE_TYPES, Hello, enums
+from .messages import (
+    BY_CLASS,
+    HEADER_BYTES,
+    MAX_FRAME_BYTES,
+    MESSAGES,
+    PROTOCOL_VERSION,
+    WIRE_TYPES,
+    Hello,
+    enums,
+)
 from .recovery import CANDIDATES, GUARD_FLIPS, HISTORY_BYTES
 
 
@@ -53,7 +62,7 @@ def render() -> str:
         for cls in enums())
     return TEMPLATE.format(version=PROTOCOL_VERSION, max_frame=MAX_FRAME_BYTES, header=HEADER_BYTES,
                            crc_init=CRC_INIT, crc_poly=CRC_POLY, table="\n".join(rows), enums=enum_text,
-                           stats=pprint.pformat(STATS, width=100), hello=Hello.TYPE_ID,
+                           stats=pprint.pformat(STATS, width=100), hello=BY_CLASS[Hello].type_id,
                            candidates=pprint.pformat(CANDIDATES, width=90), guard_flips=GUARD_FLIPS,
                            history=HISTORY_BYTES, recovery=recovery_source())
 

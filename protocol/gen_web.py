@@ -18,7 +18,11 @@ ROBOT_LINE = re.compile(r"^DEFAULT_ROBOT_ID = .*$", re.MULTILINE)
 
 def _table(members: type[IntFlag] | type[IntEnum]) -> dict[str, str]:
     """value (a bit mask or a code) -> name."""
-    return {str(int(member.value)): member.name for member in members}
+    out: dict[str, str] = {}
+    for member in members:
+        assert member.name is not None  # iterating a flag yields its named members, never a combination
+        out[str(int(member.value))] = member.name
+    return out
 
 
 def render() -> str:

@@ -117,7 +117,7 @@ def message(type_id: int, direction: str) -> Callable[[type], type]:
         spec = MessageSpec(type_id, cls.__name__, cls, direction, doc, tuple(specs), fmt, size)
         MESSAGES[type_id] = spec
         BY_CLASS[cls] = spec
-        cls.TYPE_ID = type_id
+        cls.TYPE_ID = type_id  # type: ignore[attr-defined]  # every message's class attribute, added here
         return cls
 
     return register
