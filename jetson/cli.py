@@ -20,7 +20,7 @@ import importlib
 import importlib.metadata
 import sys
 from collections.abc import Sequence
-from typing import NamedTuple
+from typing import NamedTuple, NoReturn
 
 ENTRY_POINT_GROUP = "clmr.commands"
 # The order of the top-level help (commands not named here follow in the order found).
@@ -119,7 +119,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 class OneLineParser(argparse.ArgumentParser):
     """A command's options: a bad one is one line on stderr and exit status 2 (no usage block)."""
 
-    def error(self, message: str):  # type: ignore[override]
+    def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 

@@ -14,14 +14,17 @@ import math
 import sys
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any, TypeVar, get_type_hints
+from typing import TYPE_CHECKING, Any, TypeVar, get_type_hints
 
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # Python 3.10 on the Jetson
     import tomli as tomllib
 
-T = TypeVar("T")
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
+T = TypeVar("T", bound="DataclassInstance")  # a config dataclass (an instance or the class)
 
 
 class ConfigError(ValueError):
@@ -122,7 +125,7 @@ def validate(obj: T, where: str = "") -> T:
     for f in dataclasses.fields(obj):
         value = getattr(obj, f.name)
         key = f"{where}.{f.name}" if where else f.name
-        if dataclasses.is_dataclass(value):
+        if dataclasses.is_dataclass(value) and not isinstance(value, type):  # a sub-table's instance
             validate(value, key)
         elif f.metadata:
             _check_value(key, value, hints.get(f.name), f.metadata)
@@ -147,7 +150,7 @@ def from_mapping(cls: type[T], table: Mapping[str, Any] | None, where: str = "")
     for name, value in table.items():
         key = f"{where}.{name}" if where else name
         hint = hints.get(name)
-        if dataclasses.is_dataclass(hint):
+        if isinstance(hint, type) and dataclasses.is_dataclass(hint):
             if not isinstance(value, Mapping):
                 raise ConfigError(f"{key}: expected a table")
             kwargs[name] = from_mapping(hint, value, key)

@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
-from typing import Any
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -83,6 +83,10 @@ class ModelConstants:
     I_b: float
     I_w: float
     L: float
+    if TYPE_CHECKING:  # the checker's view of the attributes derived below (not fields at run time)
+        I_b_L2: float = field(init=False, repr=False, compare=False)
+        I_w_L: float = field(init=False, repr=False, compare=False)
+        inv_L: float = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         # derived once (hot path): I_b / L², I_w / L, 1 / L

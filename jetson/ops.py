@@ -9,8 +9,13 @@ from __future__ import annotations
 
 import math
 from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
+
+# A value of a formula written once for both namespaces: a float with SCALAR, an array of runs with
+# ARRAY (which one is the caller's ``xp``: the checker cannot tell them apart).
+FloatOrArray = Any
 
 
 def _sign(x: float) -> float:
@@ -44,10 +49,10 @@ SCALAR = SimpleNamespace(
 )
 
 try:  # the clip ufunc itself: one ufunc call (np.clip adds a Python wrapper; min(max()) is two calls)
-    from numpy._core.umath import clip as _uclip  # numpy >= 2
+    from numpy._core.umath import clip as _uclip  # type: ignore[attr-defined]  # numpy >= 2: not in its stubs
 except ImportError:  # pragma: no cover - numpy 1.x
     try:
-        from numpy.core.umath import clip as _uclip
+        from numpy.core.umath import clip as _uclip  # type: ignore[no-redef]  # numpy 1.x's place of the same
     except ImportError:
         _uclip = None
 

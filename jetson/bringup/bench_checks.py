@@ -345,13 +345,17 @@ def steer_to(s: Session, target: float, b: BenchSettings, timeout_s: float = 2.0
     dead = s.cfg.motors.steer.dead_band
     end = s.mark() + round(timeout_s * 1e6 / s.rates.period_us)
     while s.mark() < end:
-        err = target - s.latest.state.delta
+        latest = s.latest
+        assert latest is not None  # a started session has had a Feedback
+        err = target - latest.state.delta
         if abs(err) < math.radians(0.5):
             break
         s.set_duty(0.0, math.copysign(min(b.steer_duty, dead + 0.5 * abs(err)), err))
         s.collect(s.rates.period_us * 1e-6)
     s.stop()
-    return s.latest.state.delta
+    latest = s.latest
+    assert latest is not None
+    return latest.state.delta
 
 
 def check_steering(s: Session, b: BenchSettings) -> CheckResult:

@@ -228,12 +228,16 @@ def move_to(
         if abs(err) <= tolerance:
             break
         d = 1 if err > 0 else -1
+
+        def reached(x: Sample, d: int = d) -> bool:
+            return (raw_count(x, channel) - target) * d >= 0
+
         try:
             drive_until(
                 s,
                 channel,
                 d * sign * (duty if i == 0 else 0.5 * duty),
-                lambda x, d=d: (raw_count(x, channel) - target) * d >= 0,
+                reached,
                 3.0 if i == 0 else 0.3,
                 f"the {channel} to reach count {target}",
             )

@@ -132,6 +132,7 @@ def calibrate_steering(port: str, cfg: RobotConfig, op: Operator, *, duty: float
         )
         report.set("encoders.steer_sensor.present", False)
     else:
+        assert g.pot_center_adc is not None  # found with the scale
         report.say(
             f"potentiometer: {g.pot_counts_per_rad:.2f} ADC counts per rad, {g.pot_center_adc:.1f} at the "
             "centre; the runtime homes the steering from it at every connection"

@@ -97,10 +97,10 @@ def _windows(ok: np.ndarray, width: int, margin: int) -> tuple[np.ndarray, np.nd
     """(starts, ends) of windows of ``width`` intervals (interval j ends at sample j + 1) inside runs of
     usable intervals, ``margin`` usable intervals clear of each run's ends (the speeds' base)."""
     edges = np.flatnonzero(np.diff(np.concatenate(([0], ok.astype(np.int8), [0]))))
-    starts = []
+    starts: list[int] = []
     for lo, hi in zip(edges[::2] + margin, edges[1::2] - margin):
         starts.extend(range(int(lo), int(hi) - width + 1, width))
-    a = np.array(starts, dtype=int)
+    a = np.array(starts, dtype=np.int_)
     return a, a + width
 
 
@@ -115,7 +115,7 @@ def _design(s: Series, v: np.ndarray, dead_band: float, win: tuple[np.ndarray, n
     p = MotorParams(dead_band=dead_band, max_duty=1.0)
     # a Command takes effect when the MCU reads it, at no known point of the interval: half of it
     # under the duty echoed at its start, half under the one echoed at its end (the expected value)
-    ueff_all = np.asarray(effective_duty(s.u, p, xp=ARRAY), float)
+    ueff_all = np.asarray(effective_duty(s.u, p, xp=ARRAY), np.float64)
     ueff = 0.5 * (ueff_all[1:] + ueff_all[:-1])
     e = s.driven[1:].astype(float)
     feats = np.stack([e * ueff * s.v_bat[1:], -e * vm, -vm, -np.sign(vm)], axis=1) * dt[:, None]
@@ -186,7 +186,7 @@ def identify(
         k = theta[1] / (ratio * theta[0])
         r = efficiency * ratio * k / (theta[0] * inertia)
         p = MotorParams(dead_band=db, max_duty=1.0)
-        ueff = np.asarray(effective_duty(s.u[1:], p, xp=ARRAY), float)
+        ueff = np.asarray(effective_duty(s.u[1:], p, xp=ARRAY), np.float64)
         vm = 0.5 * (v[1:] + v[:-1])
         amps = np.abs(ueff * s.v_bat[1:] - k * ratio * vm) / r
         ok = ok & ~(s.driven[1:] & (amps > 0.8 * current_limit_a))

@@ -144,7 +144,9 @@ def main(args: argparse.Namespace) -> int:
     try:
         session = Session(args.port, cfg, max_duty=args.max_duty, log=log)
         with sigterm_as_interrupt(), beside_the_loop(cfg), session as s, cbreak(fd):
-            volts = s.latest.state.battery_v or cfg.runtime.actuation.nominal_battery_v
+            latest = s.latest
+            assert latest is not None  # the session starts on a Feedback
+            volts = latest.state.battery_v or cfg.runtime.actuation.nominal_battery_v
             top = model_speed(cfg.motors, args.drive_duty, volts)
             print(f"jog: {args.port}: on blocks! drive {args.drive_duty:g} (about {top:.2f} m/s at "
                   f"{volts:.1f} V), steer {args.steer_duty:g}, cap {args.max_duty:g}; stops "

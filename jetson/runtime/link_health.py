@@ -86,6 +86,7 @@ class LinkHealth:
             elif lag > self._limit_ns:
                 self._over += 1
                 if self._over_since is None:  # it passed the limit between the last sample and this one
+                    assert pending is not None  # a lag (> 0) has a pending Command
                     self._over_since = pending + self._limit_ns
                 self.longest_over_ms = max(self.longest_over_ms, (sampled - self._over_since) * 1e-6)
             else:

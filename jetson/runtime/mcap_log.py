@@ -33,7 +33,7 @@ import time
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from operator import attrgetter, itemgetter
 from pathlib import Path
-from typing import Any, List, Tuple, get_type_hints
+from typing import IO, Any, List, Tuple, cast, get_type_hints
 
 from mcap.writer import CompressionType, Writer
 
@@ -81,7 +81,8 @@ class McapWriter:
         self.path = Path(path)
         self._fh = SpoolFile(self.path)  # written at flush() (or past ``autoflush_bytes``, if > 0)
         self._autoflush = autoflush_bytes
-        self._writer = Writer(self._fh, chunk_size=chunk_bytes, compression=CompressionType.LZ4)
+        self._writer = Writer(cast(IO[bytes], self._fh),  # file-like enough: write, tell, flush
+                              chunk_size=chunk_bytes, compression=CompressionType.LZ4)
         self._writer.start(profile="", library=LIBRARY)
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
@@ -106,10 +107,11 @@ class McapWriter:
         record, or None for none) as it was; returns its id here."""
         sid = 0
         if schema is not None:
-            sid = self._schemas.get(schema.name)
-            if sid is None:
-                sid = self._schemas[schema.name] = self._writer.register_schema(schema.name, schema.encoding,
-                                                                                schema.data)
+            have = self._schemas.get(schema.name)
+            if have is None:
+                have = self._schemas[schema.name] = self._writer.register_schema(schema.name, schema.encoding,
+                                                                                 schema.data)
+            sid = have
         cid = self._writer.register_channel(channel.topic, channel.message_encoding, sid,
                                             dict(channel.metadata))
         self._channels.setdefault(channel.topic, cid)

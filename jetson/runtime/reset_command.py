@@ -109,7 +109,9 @@ def via_port(port: str, config: Path | None) -> int:
     try:
         cfg = load_robot_config(config)
         with Session(port, cfg, max_duty=0.01, log=lambda m: print(m, file=sys.stderr)) as s:
-            if not s.latest.status & Status.ESTOP:
+            latest = s.latest
+            assert latest is not None  # the session starts on a Feedback
+            if not latest.status & Status.ESTOP:
                 print("clmr reset: the Mega reports no latched e-stop: nothing to reset")
                 return EXIT_RESET
             s.reset()

@@ -376,6 +376,7 @@ def _mcap_cycles(path: Path) -> int:
 
     with path.open("rb") as fh:
         summary = make_reader(fh).get_summary()
+    assert summary is not None and summary.statistics is not None  # indexed_problem() found both
     ids = [cid for cid, ch in summary.channels.items() if ch.topic == STATE_TOPIC]
     return sum(summary.statistics.channel_message_counts.get(cid, 0) for cid in ids)
 

@@ -224,7 +224,7 @@ class Supervisor:
             self._protective_since = None
             if self.mode in (Mode.STARTING, Mode.ARMED, Mode.IDLE):
                 self._enter(Mode.IDLE, "operator", t)
-        mcu_estop = connected and bool(s.status & ESTOP)
+        mcu_estop = connected and s is not None and bool(s.status & ESTOP)
         if estop_request or (mcu_estop and not self.resetting):
             self.trip("estop", t)
         if self.mode is Mode.ESTOP:
@@ -245,6 +245,7 @@ class Supervisor:
                 self.drop_requests()
                 self._enter(Mode.DISCONNECTED, "link_down", t)
             return self.mode
+        assert s is not None  # connected
         if mcu_acked:
             self._fault_mask = 0  # the ENABLE edge cleared the old faults: every fault counts again
         if self.mode in (Mode.STARTING, Mode.ARMED):

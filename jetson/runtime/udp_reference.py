@@ -59,7 +59,7 @@ import json
 import socket
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import Any, cast
 
 from jetson.config import ConfigError
 from jetson.runtime.cycle import CycleRecord
@@ -113,7 +113,7 @@ def reply_address(text: str) -> tuple[str, int] | None:
     except (socket.gaierror, UnicodeError) as exc:
         raise ConfigError(f"reference.udp_reply_to = {text!r}: no IPv4 address for {host!r} ({exc})"
                           ) from None
-    addr = info[0][4]
+    addr = cast("tuple[str, int]", info[0][4])  # AF_INET's (address, port)
     return addr[0], addr[1]
 
 
