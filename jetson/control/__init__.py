@@ -23,7 +23,10 @@ Submodules are imported lazily so that importing this package stays cheap.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from jetson.control.controllers import Controller
 
 NAMES = ("adaptive-nftsmc", "nftsmc", "anftsmc", "smc")
 
@@ -46,7 +49,7 @@ def _gains_class(name: str):
         raise ValueError(f"unknown controller {name!r} (choose from {', '.join(NAMES)})") from None
 
 
-def make_controller(name: str, gains=None, robot=None, xp=None):
+def make_controller(name: str, gains=None, robot=None, xp=None) -> Controller:
     """Build controller ``name`` with ``gains`` (default: its dataclass defaults) for ``robot``.
 
     ``xp`` is the math namespace (:data:`jetson.ops.SCALAR` by default; ``ARRAY`` to run a
@@ -64,7 +67,8 @@ def make_controller(name: str, gains=None, robot=None, xp=None):
 
 
 def __getattr__(attr: str):
-    if attr in ("ControlResult", "SampledController", "AdaptiveNftsmc", "Nftsmc", "Anftsmc", "Smc"):
+    if attr in ("ControlResult", "Controller", "SampledController", "AdaptiveNftsmc", "Nftsmc", "Anftsmc",
+                "Smc"):
         from jetson.control import controllers
         return getattr(controllers, attr)
     raise AttributeError(attr)

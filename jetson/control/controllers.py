@@ -16,7 +16,7 @@ rate with zero-order hold.
 from __future__ import annotations
 
 import math
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
@@ -29,7 +29,7 @@ from jetson.control.laws import (
     surface_terms_of,
 )
 from jetson.dynamics import ModelConstants, RobotParams
-from jetson.ops import SCALAR
+from jetson.ops import SCALAR, FloatOrArray
 
 
 class LawInputs(NamedTuple):
@@ -88,6 +88,26 @@ class ControlResult(NamedTuple):
     rejected: Any = False
     ie_v: Any = 0.0  # ∫e of each channel (trapezoidal, after the anti-windup)
     ie_omega: Any = 0.0
+
+
+class Controller(Protocol):
+    """What the runtime (:mod:`jetson.runtime.runner`) and the simulator (:mod:`sim.engine`) call on
+    a controller; :class:`SampledController` and its laws are the ones. Values are floats (one
+    robot) or arrays of runs (``xp=ARRAY``)."""
+
+    name: str  # its name in :data:`CONTROLLERS` (robot.toml's ``controller.name``)
+    gains: Any  # its gains dataclass (``gains.limits``: the clamps)
+
+    def reset(self) -> None:
+        """Forget all history (at every (re-)arm)."""
+
+    def update(self, t: FloatOrArray, v: FloatOrArray, omega: FloatOrArray, delta: FloatOrArray,
+               v_r: FloatOrArray, omega_r: FloatOrArray, vdot_r: FloatOrArray, omegadot_r: FloatOrArray,
+               advance: bool = True) -> ControlResult:
+        """One sample (committed if ``advance``): the torques (Eq. 57) and the law's terms."""
+
+    def saturation(self, drive: FloatOrArray, steer: FloatOrArray) -> None:
+        """The actuator could not deliver the last committed sample's torque (per channel)."""
 
 
 REJECTED = ControlResult(0.0, 0.0, rejected=True)  # zero torque: what a rejected sample returns

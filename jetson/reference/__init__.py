@@ -17,6 +17,7 @@ from jetson.reference.paths import (
     WHEELBASE,
     Circle,
     Lemniscate,
+    ReferencePath,
     Trajectory,
     Waypoints,
     line_turn,
@@ -47,6 +48,6 @@ def make_trajectory(name: str, L: float = WHEELBASE, waypoints=None, speed: floa
     raise ValueError(f"unknown trajectory {name!r} (choose from {', '.join(TRAJECTORIES)})")
 
 
-__all__ = ["Circle", "Lemniscate", "RefSample", "TRAJECTORIES", "TrackingGains", "Trajectory", "Waypoints",
-           "line_turn", "make_trajectory", "pose_error", "sample_from_derivatives", "track",
-           "track_velocities", "waypoint_path", "wrap_angle"]
+__all__ = ["Circle", "Lemniscate", "RefSample", "ReferencePath", "TRAJECTORIES", "TrackingGains",
+           "Trajectory", "Waypoints", "line_turn", "make_trajectory", "pose_error", "sample_from_derivatives",
+           "track", "track_velocities", "waypoint_path", "wrap_angle"]

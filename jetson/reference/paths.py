@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Tuple
+from typing import Protocol, Tuple
 
 import numpy as np
 
@@ -20,6 +20,17 @@ from jetson.reference.sample import RefSample, sample_from_derivatives
 
 Vec = Tuple[float, float]  # typing's alias: a run-time subscript of tuple needs Python 3.9
 WHEELBASE = RobotParams().L  # Table 2 default; pass the robot's L
+
+
+class ReferencePath(Protocol):
+    """What the runtime (:mod:`jetson.runtime.runner`, the MCAP log's path) and the simulator
+    (:mod:`sim.engine`) read of a trajectory; :class:`Trajectory` and its paths are the ones."""
+
+    def sample(self, t: float) -> RefSample:
+        """Reference at time ``t`` (s): pose, ``w_r``, ``ẇ_r``."""
+
+    def sample_many(self, t) -> RefSample:
+        """References at an array of times: a RefSample whose fields are arrays."""
 
 
 class Trajectory:

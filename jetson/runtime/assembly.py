@@ -12,16 +12,17 @@ from dataclasses import dataclass
 from typing import Any
 
 from jetson.control import make_controller
+from jetson.control.controllers import Controller
 from jetson.control.laws import with_terminal_gain_bound
 from jetson.motor import drive_encoder, steer_encoder
-from jetson.reference import make_trajectory
+from jetson.reference import ReferencePath, make_trajectory
 from jetson.runtime.actuation import Actuation
 from jetson.runtime.arming import Arming, Permissions
 from jetson.runtime.control_socket import ControlSocket, control_socket_path
 from jetson.runtime.estimator import Estimator, McuClock
-from jetson.runtime.link import Link
+from jetson.runtime.link import Link, McuLink
 from jetson.runtime.link_health import LinkHealth
-from jetson.runtime.nav_input import NavInput, make_input
+from jetson.runtime.nav_input import NavSource, make_input
 from jetson.runtime.rates import RateTable, runtime_rates
 from jetson.runtime.reference_clock import ReferenceClock
 from jetson.runtime.robot_config import RobotConfig
@@ -35,15 +36,15 @@ class Parts:
     """The runtime's parts, configured and not yet running."""
 
     rates: RateTable
-    link: Link
+    link: McuLink
     estimator: Estimator
     mcu_clock: McuClock
     supervisor: Supervisor
-    controller: Any  # a jetson.control.controllers.SampledController
+    controller: Controller  # a jetson.control.controllers.SampledController
     actuation: Actuation
-    trajectory: Any  # a jetson.reference path, or None (no trajectory source)
+    trajectory: ReferencePath | None  # a jetson.reference path, or None (no trajectory source)
     udp: UdpReference | None
-    nav: NavInput | None  # the navigation input the loop polls: the UDP input, the ROS node's, or None
+    nav: NavSource | None  # the navigation input the loop polls: the UDP input, the ROS node's, or None
     ref_clock: ReferenceClock
     stop_flags: int  # Command flags of a stop: BRAKE or coast (0)
     arming: Arming  # the stop contract's host half: requests by source, Command flags, lag supervision

@@ -25,7 +25,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Any
+from typing import Any, Protocol
 
 import serial
 
@@ -158,6 +158,44 @@ def open_port(url: str, baud: int) -> serial.SerialBase:
             raise PortBusy(exc.errno, busy_message(url)) from exc
         raise
     return port
+
+
+class McuLink(Protocol):
+    """What the runtime's loop (:mod:`jetson.runtime.runner`) and the on-blocks session
+    (:mod:`jetson.bringup.session`) use of their link to the MCU; :class:`Link` is the one."""
+
+    port: Any  # the open pyserial port, None while closed
+    peer: Hello | None  # the MCU's Hello of the handshake
+    applied: ConfigAck | None  # the configuration the MCU applied
+    fatal: str  # why reconnecting cannot help ('' while it can)
+    encoder: Encoder  # its ``next_seq`` is the seq of the next message sent
+    decoder: Decoder
+    stats: LinkStats
+
+    @property
+    def up(self) -> bool:
+        """Handshaken: Commands may be sent."""
+
+    def poll(self, now: int | None = None) -> list:
+        """Advance the connection; the messages received since the last poll."""
+
+    def await_bytes(self, until_ns: int) -> None:
+        """Idle until ``until_ns``, reading what arrives (for the next poll)."""
+
+    def arrival_ns(self, msg: Any) -> int:
+        """Host time of the read that brought ``msg``."""
+
+    def send(self, msg: Any, now: int | None = None) -> int | None:
+        """Send one message with the next seq; the seq, or None if not sent."""
+
+    def discard_output(self) -> None:
+        """Drop the backlog of our writes (the next frame goes out first)."""
+
+    def config_message(self) -> Config:
+        """The Config of the handshake."""
+
+    def close(self) -> None:
+        """Close the port on purpose (end of run)."""
 
 
 class Link:

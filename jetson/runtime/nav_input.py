@@ -22,7 +22,7 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Protocol
 
 from jetson.config import ConfigError
 from jetson.runtime.cycle import CycleRecord
@@ -87,6 +87,44 @@ def batch_requests(requests: list[str]) -> list[str]:
     ``{"arm": true}`` is one request); which of them acts is :func:`jetson.runtime.arming.winner`'s
     choice (a stop wins)."""
     return [r for i, r in enumerate(requests) if i == 0 or requests[i - 1] != r]
+
+
+class NavSource(Protocol):
+    """What the runtime (:mod:`jetson.runtime.runner`, :mod:`jetson.runtime.run_command`) uses of its
+    navigation input, once per cycle from the loop's thread; :class:`NavInput` and its transports
+    (the UDP input, the ROS node's) are the ones."""
+
+    name: str  # the input's name: the summary's key, its log lines' ("udp", "ros")
+    accepted: int  # commands accepted so far
+    timeout_ns: int  # no command for this long: the reference is a stop
+
+    @property
+    def rejected(self) -> int:
+        """Commands rejected so far."""
+
+    def poll(self, now_ns: int) -> None:
+        """Read what arrived."""
+
+    def take_requests(self) -> list[str]:
+        """The operator's requests received since the last call, oldest first."""
+
+    def reference(self, now_ns: int, delta: float) -> tuple[float, float, str]:
+        """(v_r, omega_r, why-stopped) for the measured steering angle ``delta``."""
+
+    def offer(self, rec: CycleRecord, status: Callable[[], NavStatus]) -> None:
+        """This cycle's record out; never blocks."""
+
+    def describe(self) -> str:
+        """One line for the run's plan."""
+
+    def arm_hint(self) -> str:
+        """How an operator arms the robot through this input."""
+
+    def counters(self) -> dict[str, Any]:
+        """For the run's summary."""
+
+    def close(self) -> None:
+        """Release the transport."""
 
 
 class NavInput:

@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
-from jetson.reference import RefSample, Trajectory
+from jetson.reference import ReferencePath, RefSample
 from jetson.runtime.settings import ReferenceConfig
 
 COARSE_STEP_S = 0.05
@@ -62,7 +62,7 @@ class ReferenceClock:
         return fresh
 
 
-def nearest_time(traj: Trajectory, x: float, y: float, t0: float, back_s: float = 1.0,
+def nearest_time(traj: ReferencePath, x: float, y: float, t0: float, back_s: float = 1.0,
                  ahead_s: float = 3.0) -> float:
     """The time in ``[t0 - back_s, t0 + ahead_s]`` (never below 0) at which ``traj`` is nearest (x, y).
 
