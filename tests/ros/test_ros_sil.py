@@ -155,7 +155,8 @@ def test_clmr_ros_on_a_port_arms_over_ros_follows_cmd_vel_and_disarms(roscore, t
     got = json.loads(probe_out.read_text())
     diags = [d for d in got["diagnostics"] if d["name"] == "clmr: runtime"]
     before = [d["values"] for d in diags if d["t"] < got["arm_requested"]]
-    assert before and all(v["mode"] == "idle" and v["reason"] == "awaiting_arm" for v in before)
+    connected = [v for v in before if v["mode"] != "disconnected"]  # the first cycles: the link not yet up
+    assert connected and all(v["mode"] == "idle" and v["reason"] == "awaiting_arm" for v in connected), before
     assert got["armed_at"] and got["armed_at"] - got["arm_requested"] < 3.0
     odom = np.array([r[:4] for r in got["odom"]])
     driving = odom[(odom[:, 0] > got["started"] + 1.0) & (odom[:, 0] < got["stopped"])]
