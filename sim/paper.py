@@ -8,6 +8,7 @@ import dataclasses
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 from sim.engine import RECORD_FIELDS, simulate
 from sim.metrics import KEYS
@@ -40,7 +41,7 @@ PAPER = {
 }
 
 # (key, title, scenario overrides, paper table, figure numbers)
-CASES = (
+CASES: tuple[tuple[str, str, dict[str, Any], str, tuple[int, ...] | None], ...] = (
     (
         "ideal",
         "Section 4.1, ideal conditions (Table 4)",
@@ -64,7 +65,7 @@ CASES = (
     ),
 )
 
-TRACKING = (
+TRACKING: tuple[tuple[str, dict[str, Any]], ...] = (
     ("ideal, continuous", {"scenario": "ideal"}),
     ("ideal, 100 Hz ZOH", {"scenario": "ideal", "rate_hz": 100.0}),
     ("drive-channel disturbed, continuous", {"scenario": "disturbed", "channels": "drive"}),
@@ -125,7 +126,7 @@ def main(args) -> int:
 
 
 def _tables(results) -> dict:
-    tables = {}
+    tables: dict[str, Any] = {}
     for key, title, _, paper_key, _ in CASES:
         rows = {ctrl: results[(key, ctrl)].metrics for ctrl in CONTROLLERS}
         tables[key] = {

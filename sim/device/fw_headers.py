@@ -14,6 +14,7 @@ from __future__ import annotations
 import ast
 import operator
 import re
+from collections.abc import Callable
 from pathlib import Path
 
 # The checkout's headers; an installed wheel carries a verbatim copy beside this module (setup.py).
@@ -35,6 +36,7 @@ def _c_div(a: int, b: int) -> int:
     return q if (a < 0) == (b < 0) else -q
 
 
+_OPS: dict[type, Callable[..., int]]  # an operator's node type -> the operator on ints, as C does it
 _OPS = {ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul, ast.FloorDiv: _c_div,
         ast.Mod: lambda a, b: a - _c_div(a, b) * b, ast.LShift: operator.lshift, ast.RShift: operator.rshift,
         ast.BitOr: operator.or_, ast.BitAnd: operator.and_, ast.USub: operator.neg, ast.UAdd: operator.pos,

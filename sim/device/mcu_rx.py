@@ -157,6 +157,7 @@ class ReceivePath:
             return
         rate = self.garbage_bytes_per_s
         if self._garbage_until is not None:  # the step's share before the flood's end
+            assert self._t is not None  # advance() set it
             dt = max(0.0, min(dt, self._garbage_until - (self._t - dt)))
             if self._t >= self._garbage_until:
                 self.garbage_bytes_per_s = 0.0

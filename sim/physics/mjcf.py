@@ -278,6 +278,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from sim.device.device_config import load_device_config
 
+    assert main.__doc__ is not None
     ap = argparse.ArgumentParser(prog="python -m sim.physics.mjcf", description=main.__doc__.split("\n")[0])
     ap.add_argument("--config", help="robot.toml ([robot], [motors], [device.physics]); default: defaults")
     args = ap.parse_args(argv)

@@ -20,7 +20,7 @@ def fig_rmse(metrics: dict, stable_rmse: float, path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(6.5, 4))
     if finite.size:
         lo, hi = np.log10(finite.min()), np.log10(max(finite.max(), finite.min() * 1.01))
-        ax.hist(finite * 1e3, bins=np.logspace(lo + 3, hi + 3, 40), color="tab:blue", alpha=0.8)
+        ax.hist(finite * 1e3, bins=np.logspace(lo + 3, hi + 3, 40).tolist(), color="tab:blue", alpha=0.8)
         ax.set_xscale("log")
     ax.axvline(stable_rmse * 1e3, color="tab:red", ls="--", lw=1, label=f"stable ≤ {stable_rmse * 1e3:g} mm")
     n_div = int(np.sum(metrics["diverged"]))

@@ -55,7 +55,8 @@ def draw_value(rng: np.random.Generator, var: Varied):
 
 def draw(spec: Spec, n: int) -> Draws:
     """The first ``n`` draws of ``spec``."""
-    seeds, cols = [], {v.path: [] for v in spec.vary}
+    seeds: list[int] = []
+    cols: dict[str, list[float | int]] = {v.path: [] for v in spec.vary}
     for child in np.random.SeedSequence(spec.study.seed).spawn(n):
         rng = np.random.default_rng(child)
         seeds.append(int(rng.integers(SEED_SPAN)))

@@ -26,6 +26,7 @@ import os
 import threading
 from collections.abc import Iterable, Mapping
 from pathlib import Path
+from typing import Any, cast
 
 from protocol.database import DEFAULT_ROBOT_ID
 
@@ -64,7 +65,7 @@ class RunningDatabase:
         self._server = server
         self._thread = thread
         self.tokens = dict(token_names)
-        self.host, self.port = server.server_address[:2]
+        self.host, self.port = cast("tuple[str, int]", server.server_address[:2])  # a TCP server's
 
     @property
     def url(self) -> str:
@@ -131,7 +132,7 @@ def start(data: str | os.PathLike | None = None, rules: str | os.PathLike | Rule
     with CORS headers. ``accounts``: :class:`Account` s that may sign in (email and password).
     """
     config = config or RtdbConfig()
-    changes = {k: v for k, v in (("host", host), ("port", port), ("allow_owner", allow_owner))
+    changes: dict[str, Any] = {k: v for k, v in (("host", host), ("port", port), ("allow_owner", allow_owner))
                if v is not None}
     if cors_origins is not None:
         changes["cors_origins"] = tuple(cors_origins)

@@ -49,6 +49,7 @@ class ForwarderProcess:
         self._stderr.start()
 
     def _collect(self) -> None:
+        assert self.proc.stderr is not None  # started with stderr=PIPE
         for line in self.proc.stderr:
             self.stderr_lines.append(line.rstrip("\n"))
 
@@ -65,6 +66,7 @@ class ForwarderProcess:
         except subprocess.TimeoutExpired:
             self.proc.kill()
             self.proc.wait()
+        assert self.proc.stdout is not None  # started with stdout=PIPE
         out = self.proc.stdout.read()           # a line or two: the child has exited
         self.proc.stdout.close()
         self._stderr.join(timeout=2)            # the stderr reader ends at the child's EOF
@@ -84,7 +86,7 @@ def start_forwarder(serial_port: str, database_url: str, token: str, robot: str 
     :data:`HOST_CAPACITY` here —, ``backoff_max_ms``, ...; see ``esp32/README.md``).
     Raises RuntimeError if it does not start.
     """
-    cfg = dict({"capacity": HOST_CAPACITY, "batch_max": HOST_BATCH_MAX}, **settings)
+    cfg: dict[str, Any] = dict({"capacity": HOST_CAPACITY, "batch_max": HOST_BATCH_MAX}, **settings)
     cfg.update(database_url=database_url, robot=robot)
     cfg["serial"] = dict(cfg.get("serial", {}), port=serial_port)
     fd, path = tempfile.mkstemp(prefix="clmr-forwarder-", suffix=".json")
@@ -109,6 +111,7 @@ def _wait_line(proc: subprocess.Popen, wanted: str, timeout_s: float) -> bool:
     result: list[bool] = []
 
     def read() -> None:
+        assert proc.stdout is not None  # started with stdout=PIPE
         line = proc.stdout.readline()
         result.append(line.strip() == wanted)
 

@@ -16,6 +16,7 @@ make the rule false, as in Firebase.
 from __future__ import annotations
 
 import json
+import os
 import re
 import time
 from collections.abc import Callable
@@ -52,6 +53,7 @@ def _tokenize(text: str) -> list[tuple[str, str]]:
         if not m or m.end() == pos:
             raise RulesError(f"cannot parse rule {text!r} at {text[pos:]!r}")
         kind = m.lastgroup
+        assert kind is not None  # every alternative of _TOKEN is a named group
         out.append((kind, m.group(kind)))
         pos = m.end()
     return out
@@ -138,8 +140,8 @@ class _Parser:
             value = _string_literal(text)
             return lambda env: value
         if kind == "num":
-            value = float(text) if "." in text else int(text)
-            return lambda env: value
+            number = float(text) if "." in text else int(text)
+            return lambda env: number
         if text == "(":
             inner = self.or_()
             if self.take()[1] != ")":
@@ -260,7 +262,7 @@ class Rules:
         self._root = _Node(document["rules"], "", set())
 
     @classmethod
-    def load(cls, path: str | FsPath) -> Rules:
+    def load(cls, path: str | os.PathLike) -> Rules:
         path = FsPath(path)
         try:
             document = json.loads(path.read_text(encoding="utf-8"))

@@ -157,7 +157,7 @@ class _DeadlineReader(io.RawIOBase):
 
     def readinto(self, buf: Any) -> int:
         idle = self.deadline is None
-        left = self._idle if idle else self.deadline - time.monotonic()
+        left = self._idle if self.deadline is None else self.deadline - time.monotonic()
         try:
             if left <= 0:
                 raise TimeoutError("request not received in time")
@@ -179,6 +179,7 @@ class _Handler(BaseHTTPRequestHandler):
     disable_nagle_algorithm = True   # TCP_NODELAY: no delayed-ACK stall between responses
     timeout = None                   # deadlines are kept by _DeadlineReader
     server: RtdbHttpServer
+    _headers_buffer: list[bytes]     # BaseHTTPRequestHandler's (send_response makes it): not in its stubs
 
     # ---- plumbing -------------------------------------------------------------------------
     def setup(self) -> None:
@@ -308,7 +309,8 @@ class _Handler(BaseHTTPRequestHandler):
             self.wfile.write(b"HTTP/1.1 100 Continue\r\n\r\n")
 
     def _read_chunked(self, limit: int) -> bytes:
-        chunks, total = [], 0
+        chunks: list[bytes] = []
+        total = 0
         while True:
             line = self.rfile.readline(1024)
             try:

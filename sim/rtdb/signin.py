@@ -257,6 +257,7 @@ class SignIn:
         costs.pop(None, None)
         # the cost most accounts have (the larger on a tie): an unknown email costs what they cost
         iterations = max(costs, key=lambda n: (costs[n], n)) if costs else DEFAULT_ITERATIONS
+        assert iterations is not None  # popped above
         self._dummy = dummy_hash(iterations)
         self._by_address = FailureLimiter(address_failures, window_s, time.monotonic)
         self._by_account = FailureLimiter(account_failures, window_s, time.monotonic)
@@ -412,6 +413,7 @@ class SignIn:
             if account is None:
                 self.stats["refused_refreshes"] += 1
                 raise AuthError(400, "INVALID_REFRESH_TOKEN")
+            assert sid is not None and family is not None  # the account came from them
             self._tokens[_digest(refresh)] = (sid, False)
             fresh = self._new_refresh(family)
             self.stats["refreshes"] += 1

@@ -23,7 +23,7 @@ import shutil
 import threading
 import time
 from pathlib import Path as FsPath
-from typing import Any
+from typing import IO, Any
 
 from . import tree
 from .tree import Path
@@ -107,7 +107,7 @@ class Database:
         self._max_events = max_listener_events
         self._compact_slack = compact_slack_bytes
         self.compactions = 0
-        self._journal = None
+        self._journal: IO[str] | None = None
         self._journal_bytes = 0
         self._snapshot_bytes = 0
         self.skipped_journal_lines = 0
@@ -214,6 +214,7 @@ class Database:
     # ---- persistence ----------------------------------------------------------------------
     def _open_journal(self) -> None:
         path = self.data_file
+        assert path is not None  # a database with a data file
         if path.exists():
             with path.open("r", encoding="utf-8") as fh:
                 for number, line in enumerate(fh, 1):
@@ -252,6 +253,7 @@ class Database:
     def _compact(self) -> None:
         """Rewrite the data file as one snapshot line (atomically) and reopen it for appending."""
         path = self.data_file
+        assert path is not None  # a database with a data file (the journal's)
         path.parent.mkdir(parents=True, exist_ok=True)
         if self._journal is not None:
             self._journal.close()

@@ -289,7 +289,7 @@ def loads(text: str | bytes) -> Any:
 
 _PUSH_CHARS = "-0123456789ABCDEFGHIJKLMNOPQRSTUVWXYZ_abcdefghijklmnopqrstuvwxyz"
 _push_lock = threading.Lock()
-_push_state = {"last_ms": -1, "rand": [0] * 12}
+_push_state: dict[str, Any] = {"last_ms": -1, "rand": [0] * 12}
 
 
 def push_id(now_ms: int | None = None) -> str:

@@ -98,7 +98,8 @@ def write_mcap(out: Path, samples: Sequence[Mapping[str, Any]], started_ms: int 
     ``null``), the mode changes on ``/events``; times are ``started_ms`` (0 if unknown or past
     2100) + ``t``. Returns the message count per topic and the samples left out (:func:`cycle_rows`)."""
     rows, skipped = cycle_rows(samples)
-    known = started_ms is not None and 0 <= started_ms <= LATEST_START_MS
-    start_ns = int(started_ms) * 1_000_000 if known else 0  # else the times count from 0
+    start_ns = 0  # unknown or past 2100: the times count from 0
+    if started_ms is not None and 0 <= started_ms <= LATEST_START_MS:
+        start_ns = int(started_ms) * 1_000_000
     counts = write_records(out, rows, start_ns, mode_events(rows), metadata)
     return counts, skipped

@@ -7,7 +7,7 @@ import math
 import queue
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from typing import Any
 
 from firebase_admin import db
@@ -31,7 +31,7 @@ def run_meta(app, robot: str, run: str) -> dict:
     return _ref(app, robot, "meta", run).get() or {}
 
 
-def samples(app, robot: str, run: str, page: int = 1000) -> Iterator[dict]:
+def samples(app, robot: str, run: str, page: int = 1000) -> Iterator[Mapping[str, Any]]:
     """Every sample of a run in index order, ``page`` at a time (``orderBy="$key"`` + ``startAt``)."""
     ref = _ref(app, robot, "samples", run)
     start = None

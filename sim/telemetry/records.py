@@ -24,7 +24,7 @@ def columns() -> list[str]:
     return ["i", "t", *state, *control, "armed", "estop"]
 
 
-def ordered_samples(value: Any) -> list[dict]:
+def ordered_samples(value: Any) -> list[Mapping[str, Any]]:
     """A samples node (object keyed by sample key; a REST reply may also be a list) in index order."""
     if isinstance(value, Mapping):
         items = [v for _, v in sorted(value.items())]
