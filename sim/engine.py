@@ -13,14 +13,16 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from jetson.control import gains_from_mapping, make_controller
 from jetson.control.laws import with_terminal_gain_bound
 from jetson.dynamics import ModelConstants
-from jetson.ops import ARRAY, SCALAR
+from jetson.ops import ARRAY, SCALAR, FloatOrArray
 from jetson.reference import track_velocities
 from sim.actuator import PLANT_KEYS, MotorLoop, is_nominal, plant_robot, scales_of, stall_limits
 from sim.disturbance import Disturbance
@@ -81,7 +83,7 @@ class _Ref:
             for k in ("x", "y", "theta", "v", "delta", "omega", "theta_dot", "v_dot", "omega_dot")
         }
 
-        self._points = None
+        self._points: list[Any] | None = None  # _Point: read as a RefSample (the same fields)
 
     def at(self, j: int):
         if self._points is None:  # built once, on first use (tracking mode)
@@ -205,6 +207,7 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False, 
                     sample_k += 1
                     held = control(j, meas, True)
                     if motor:
+                        assert loop is not None  # made for the motor actuator
                         dd, ds, sd, ss = loop.command(held.torque_drive, held.torque_steer, meas[4], meas[5],
                                                       meas[3])
                         ctrl.saturation(sd, ss)
@@ -212,14 +215,17 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False, 
                     else:
                         cmd, sat = (held.torque_drive, held.torque_steer), None
                     mon.sample(held, sat)
+                assert delay is not None  # made for a realistic run
                 applied = delay.push(i, cmd)
                 if motor and applied is not lin_of:  # the forward model at the held duties
+                    assert loop is not None
                     lin, lin_of = loop.plant_linear(*applied), applied
             elif every == 0 or i % every == 0 or held is None:
                 held = control(j, st, True)
                 mon_add(held)
                 if len(mon_buf) >= mon_cap:
                     mon.flush()
+            assert held is not None  # the first step controls
             T1, T2 = held.torque_drive, held.torque_steer
             # record / metrics at the step boundary
             vr, omr = wref(j, st) if tracking else (Rv[j], Rom[j])
@@ -266,6 +272,7 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False, 
             # RK4: stage 0 uses the committed sample's torque, stages 1-3 re-evaluate (continuous)
             first = (T1, T2)
 
+            inputs: Callable[..., tuple]  # the inputs at an RK4 stage: one of the variants below
             if real:
                 if motor:
                     def inputs(stage, s, lin=lin, rd=rd, rs=rs):
@@ -344,7 +351,7 @@ def _bounded_gains(cfg: ScenarioConfig, gains, period: float):
 
 def _per_run(per_run, scalar: bool, N: int) -> dict:
     """Check the per-run values: known names, floats for one run, arrays (N,) for a batch."""
-    out = {}
+    out: dict[str, FloatOrArray] = {}
     for key, val in (per_run or {}).items():
         if key not in PER_RUN_KEYS:
             raise ValueError(f"per_run: unknown {key!r} (known: {', '.join(PER_RUN_KEYS)})")
