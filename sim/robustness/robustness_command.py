@@ -59,16 +59,6 @@ def preflight(spec, plan: list) -> None:
             seen.add(key)
             try:
                 cfg.hold_steps  # noqa: B018
-                if spec.study.physics == "mujoco":  # the car built and stepped once, the first draw's
-                    if len(seen) == 1:
-                        from sim.physics.closed_loop import sampled, simulate_mujoco
-
-                        first = dataclasses.replace(cfg, duration=cfg.dt, **{PER_RUN[p]: v[idx[0]] for p, v
-                                                                            in chunk.values.items()
-                                                                            if p in PER_RUN and "." not in p})
-                        sampled(first).hold_steps  # noqa: B018
-                        simulate_mujoco(first, gains=spec.gains)
-                    continue
                 simulate(dataclasses.replace(cfg, duration=cfg.dt), seeds=seeds[:1], gains=spec.gains,
                          per_run=one or None)
             except (ValueError, TypeError) as exc:
@@ -113,13 +103,10 @@ def main(args) -> int:
                 return 2
         bar = stack.enter_context(tqdm(total=draws.n, desc="clmr robustness", unit="draw",
                                        disable=args.no_progress, file=sys.stderr))
-        physics = spec.study.physics
         if client is None:
-            results = execution.run_serial(spec.scenario, spec.gains, plan, bar.update, physics)
+            results = execution.run_serial(spec.scenario, spec.gains, plan, bar.update)
         else:
-            results = execution.run_distributed(client, spec.scenario, spec.gains, plan, bar.update, physics)
-    if physics == "mujoco":
-        where += ", the MuJoCo plant"
+            results = execution.run_distributed(client, spec.scenario, spec.gains, plan, bar.update)
     wall = time.perf_counter() - t0
     metrics = execution.merge(results, draws.n)
     summary = aggregate(draws, metrics, spec.study, wall, where)
