@@ -2,6 +2,7 @@
 
     python bench/plants.py [--steps 3000] [--repeats 5] [--json]
     python bench/plants.py --closed-loop circle,lemniscate [--duration 20]
+    python bench/plants.py --feedback 100,1000 [--duration 10]
 
 Each run drives a held-steering circle (drive duty 0.4, the steering held at 0.3 rad by a
 proportional duty) in 1 ms plant steps, as the SIL device does at 1 kHz (``advance`` to the next
@@ -16,6 +17,14 @@ against the SIL device in this process on each plant in turn (the device's plant
 ``sim.physics.factory.make_plant`` gives, as ``[device.physics] engine`` will select it), the
 device's loop at SCHED_FIFO 20 on CPU 0 and the runtime's at 21 on CPU 1 where permitted (as
 ``clmr sil``); prints each run's tracking RMSE.
+
+``--feedback``: whether the device keeps its Feedbacks on time with each plant. At each rate, the
+runtime (``clmr sil``'s set-up: the device in its own process at SCHED_FIFO 20 on CPU 0, the loop at
+21 on CPU 1, where permitted) drives the circle against the device on each plant in turn; the
+device's own clock gives each Feedback's lateness (from its slot on the schedule to its bytes queued:
+:mod:`sim.device.feedback_timing`, late = more than 1 ms). Beside them, in the same run, a bare
+clock: a process scheduled as the device that only sleeps in ``select`` to each slot of the same
+period, its lateness the wake-up's (the floor any device loop stands on).
 """
 
 from __future__ import annotations
@@ -93,15 +102,95 @@ def closed_loop(engine: str, trajectory: str, duration: float) -> dict:
         dev.stop()
 
 
+def bare_clock(conn, period_s: float, seconds: float, priority: int, cpu: int) -> None:
+    """Child process: sleep in ``select`` to each slot of an absolute ``period_s`` grid (as the device's
+    loop sleeps), scheduled as the device; sends the lateness histogram's figures."""
+    import select
+
+    from jetson.realtime import try_realtime
+    from sim.device.feedback_timing import FeedbackTiming
+
+    try_realtime(priority, cpu)
+    timing = FeedbackTiming()
+    slot = time.monotonic() + period_s
+    end = slot + seconds
+    while slot < end:
+        delay = slot - time.monotonic()
+        if delay > 0:
+            select.select([], [], [], delay)
+        now = time.monotonic()
+        timing.add(now - slot)
+        slot += period_s
+        while slot <= now:  # a whole period missed: the next slot on the grid, as the firmware
+            slot += period_s
+    conn.send(timing.as_dict())
+
+
+def feedback_run(engine: str, rate_hz: float, seconds: float) -> dict:
+    """The runtime against the device on ``engine``'s plant (clmr sil's scheduling); the device's own
+    Feedback timing and the run's tracking."""
+    from jetson.runtime.robot_config import load_robot_config, merge_tables
+    from jetson.runtime.runner import Runtime
+    from sim.sil import SIL_RT_PRIORITY, launch, sil_overrides
+
+    loop = {"loop": {"rate_hz": rate_hz}}
+    cfg = load_robot_config(overrides=merge_tables(sil_overrides(SIL_RT_PRIORITY), loop))
+    dev = launch(cfg, realtime_priority=SIL_RT_PRIORITY, physics=engine)
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            s = Runtime(cfg, dev.port, Path(tmp), log=lambda m: None, arm=True).run(seconds)
+        timing = dev.snapshot()["feedback_timing"]
+    finally:
+        dev.stop()
+    return {"plant": engine, "rate_hz": rate_hz, **timing, "rmse_x_mm": s["rmse_x"] * 1e3,
+            "rmse_y_mm": s["rmse_y"] * 1e3}
+
+
+def feedback_report(rates: list[float], seconds: float, as_json: bool, before: str) -> int:
+    import multiprocessing
+
+    from sim.sil import DEVICE_CPU, SIL_RT_PRIORITY
+
+    ctx = multiprocessing.get_context("spawn")
+    rows = []
+    for rate in rates:
+        conn, child = ctx.Pipe()
+        proc = ctx.Process(target=bare_clock, args=(child, 1.0 / rate, seconds, SIL_RT_PRIORITY, DEVICE_CPU))
+        proc.start()
+        rows.append({"plant": "bare clock", "rate_hz": rate, **conn.recv()})
+        proc.join()
+        rows += [feedback_run(engine, rate, seconds) for engine in ("model", "mujoco")]
+    machine = f"before {before}; after {machine_conditions()}"
+    if as_json:
+        print(json.dumps({"machine": machine, "seconds": seconds, "rows": rows}))
+        return 0
+    print(f"machine: {machine}")
+    print(f"{seconds:g} s per run; late: queued more than {rows[0]['late_after_us']:g} us after its slot")
+    print(f"{'rate':>6} | {'plant':<10} | {'feedbacks':>9} | {'late':>7} | {'> 500 us':>8} | {'p50 us':>6} | "
+          f"{'p99 us':>6} | {'max us':>7} | rmse x, y")
+    print("-" * 96)
+    for r in rows:
+        rmse = f"{r['rmse_x_mm']:.2f}, {r['rmse_y_mm']:.2f} mm" if "rmse_x_mm" in r else ""
+        print(f"{r['rate_hz']:>6g} | {r['plant']:<10} | {r['feedbacks']:>9} | "
+              f"{100 * r['late_share']:>6.2f}% | {100 * r['late_share_500us']:>7.2f}% | "
+              f"{r['p50_us']:>6.0f} | {r['p99_us']:>6.0f} | "
+              f"{r['max_us']:>7.0f} | {rmse}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--steps", type=int, default=3000, help="1 ms steps per run")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--json", action="store_true", help="one JSON object instead of the table")
     ap.add_argument("--closed-loop", default="", help="comma-separated trajectories: clmr run on each plant")
-    ap.add_argument("--duration", type=float, default=20.0, help="--closed-loop: seconds per run")
+    ap.add_argument("--duration", type=float, default=20.0, help="--closed-loop, --feedback: seconds per run")
+    ap.add_argument("--feedback", default="", metavar="HZ,...",
+                    help="loop rates: the late Feedback share on each plant beside a bare clock")
     args = ap.parse_args(argv)
     before = machine_conditions()
+    if args.feedback:
+        return feedback_report([float(r) for r in args.feedback.split(",")], args.duration, args.json, before)
     if args.closed_loop:
         runs = [closed_loop(engine, traj, args.duration) for traj in args.closed_loop.split(",")
                 for engine in ("model", "mujoco")]

@@ -22,12 +22,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from jetson.motor import wrap_int32
-from sim.device.actuated_robot import Plant, wired_count
+from sim.device.actuated_robot import wired_count
 from sim.device.device_config import DeviceConfig
 from sim.device.firmware_model import Outputs
 from sim.device.fw_headers import ADC_COUNTS, ADC_REF_MV, F_CPU_HZ, HOST_BAUD, pin_map  # noqa: F401  (re-exported)
 from sim.device.mcu_rx import CHAIN_BYTES
 from sim.device.process import close_quietly, wait_or_kill
+from sim.physics.factory import make_plant
+from sim.physics.plant_protocol import BoardPlant
 
 ARDUINO_DIR = Path(__file__).resolve().parent.parent / "arduino"
 BUILD_DIR = ARDUINO_DIR / "build"
@@ -339,18 +341,20 @@ class FirmwarePlant:
 
     A thread steps the loop every ``step_s`` of simulated time: read both PWM pins' duty since the
     previous reading (windows end to end: every cycle the firmware drove counts), integrate the plant
-    (:class:`sim.device.actuated_robot.Plant`: jetson.motor's H-bridge + DC motor models and the RK4
-    robot of the simulation core) up to the end of the window with those outputs, and queue the
-    encoder edges that bring the firmware's counts to where the plant will be at the next step
-    (:func:`counts_ahead`), spaced over that step at the true rate.
+    (``[device.physics] engine``'s: :class:`sim.device.actuated_robot.Plant`, jetson.motor's H-bridge +
+    DC motor models and the RK4 robot of the simulation core, or the MuJoCo car) up to the end of the
+    window with those outputs, and queue the encoder edges that bring the firmware's counts to where
+    the plant will be at the next step (:func:`counts_ahead`), spaced over that step at the true rate.
     The battery sense and the steering potentiometer follow the plant every 20 ms.
     Same handle as the SIL device's: ``.port``, ``.telemetry_port`` (Serial1, the ESP32 link, as
     a pty of its own), ``.snapshot()``, ``.stop()``.
     """
 
     def __init__(self, dcfg: DeviceConfig, *, step_s: float = 0.002, speed: float = 1.0,
-                 build_first: bool = True, max_edge_rate: tuple[float, float] = MAX_EDGE_RATE):
-        self.plant = Plant(dcfg)
+                 build_first: bool = True, max_edge_rate: tuple[float, float] = MAX_EDGE_RATE,
+                 plant: BoardPlant | None = None):
+        # the plant of [device.physics] engine (sim.physics.factory), or the one given
+        self.plant: BoardPlant = plant if plant is not None else make_plant(dcfg)
         self.step_us = step_s * 1e6
         self.speed = speed
         self.min_edge_period_us = tuple(1e6 / r for r in max_edge_rate)
@@ -456,7 +460,7 @@ class FirmwarePlant:
         self.harness.close()
 
 
-def counts_ahead(plant: Plant, ahead_s: float) -> tuple[int, int]:
+def counts_ahead(plant: BoardPlant, ahead_s: float) -> tuple[int, int]:
     """The encoders' counts (as wired) ``ahead_s`` from the plant's time at its present speeds: the
     edges queued now run until the next step, so they aim at where the plant will be then, not where
     it was (a real encoder has no lag; aiming at the present read as a lag of one step, 2-3 ms)."""

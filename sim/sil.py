@@ -56,6 +56,9 @@ def configure(p: argparse.ArgumentParser) -> None:
                         "(v = 1 m/s, omega = 1 rad/s, delta = delta_r)")
     p.add_argument("--disturbance", choices=("none", "drive", "both"), default="none",
                    help="Section 4.2 disturbance in the plant: none, drive channel, or both (literal)")
+    p.add_argument("--physics", choices=("model", "mujoco"), default=None,
+                   help="the plant's engine: model (the CLMR model, RK4) or mujoco (a car on contact "
+                        "friction, the physics extra); default: [device.physics] engine of the config")
     p.add_argument("--firmware", action="store_true",
                    help="the real Mega firmware on a simulated ATmega2560 (simavr, sim/pil_board.py) "
                         "in place of the SIL device")
@@ -87,15 +90,19 @@ def sil_priority(cfg: RobotConfig, requested: int | None = None) -> int:
 
 
 def device_config_for(cfg: RobotConfig, *, faults: str = "", initial: str = "rest",
-                      disturbance: str = "none", realtime_priority: int = 0) -> Any:
+                      disturbance: str = "none", realtime_priority: int = 0,
+                      physics: str | None = None) -> Any:
     """The device's config: the same robot.toml (one definition of the robot), plus faults etc.;
     ``realtime_priority`` > 0 becomes its ``[device.scheduling]`` (on :data:`DEVICE_CPU` unless the
-    file pins it elsewhere), which the device applies to its own loop."""
+    file pins it elsewhere), which the device applies to its own loop; ``physics`` (``--physics``)
+    replaces ``[device.physics] engine`` (None: the file's)."""
     from dataclasses import replace
 
     from sim.device import device_config, fault_params, paper_initial_state, parse_assignments
+    from sim.physics.factory import require_engine, with_engine
 
-    dcfg = device_config(dict(cfg.doc))
+    dcfg = with_engine(device_config(dict(cfg.doc)), physics)
+    require_engine(dcfg.device.physics.engine)
     sched = dcfg.device.scheduling
     if realtime_priority != sched.realtime_priority:
         sched = validate(replace(sched, realtime_priority=realtime_priority), "device.scheduling")
@@ -123,15 +130,16 @@ def sil_overrides(realtime_priority: int) -> dict[str, Any]:
 
 
 def launch(cfg: RobotConfig, *, faults: str = "", initial: str = "rest", disturbance: str = "none",
-           realtime_priority: int = SIL_RT_PRIORITY, log=None) -> Any:
+           realtime_priority: int = SIL_RT_PRIORITY, log=None, physics: str | None = None) -> Any:
     """Start the SIL device for ``cfg`` in its own process; returns its handle (``.port``, ``.stop()``).
 
     The device schedules its own loop (``[device.scheduling]``); what it could not do (no
-    CAP_SYS_NICE) goes to ``log`` (default: stderr)."""
+    CAP_SYS_NICE) goes to ``log`` (default: stderr). ``physics``: the plant's engine, replacing
+    ``[device.physics] engine`` (None: the config's)."""
     from sim.device import start_device
 
     dev = start_device(device_config_for(cfg, faults=faults, initial=initial, disturbance=disturbance,
-                                         realtime_priority=realtime_priority), process=True)
+                                         realtime_priority=realtime_priority, physics=physics), process=True)
     for problem in dev.snapshot().get("scheduling_problems", []) if realtime_priority > 0 else []:
         (log or (lambda m: print(m, file=sys.stderr)))(f"clmr sil: device scheduling: {problem}")
     return dev
@@ -148,10 +156,11 @@ def start_plant(cfg: RobotConfig, args: argparse.Namespace) -> Any:
         from sim.pil_board import start_firmware_plant
 
         dcfg = device_config_for(cfg, initial=args.initial, disturbance=args.disturbance,
-                                 realtime_priority=sil_priority(cfg, args.realtime))
+                                 realtime_priority=sil_priority(cfg, args.realtime),
+                                 physics=getattr(args, "physics", None))
         return start_firmware_plant(dcfg)
     return launch(cfg, faults=args.faults, initial=args.initial, disturbance=args.disturbance,
-                  realtime_priority=sil_priority(cfg, args.realtime))
+                  realtime_priority=sil_priority(cfg, args.realtime), physics=getattr(args, "physics", None))
 
 
 WEB_DIR = Path(__file__).resolve().parents[1] / "web"

@@ -84,6 +84,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--config", default=None, help="TOML file with [scenario] (ScenarioConfig keys) and [gains] tables"
     )
+    parser.add_argument("--physics", choices=("model", "mujoco"), default="model",
+                        help="the plant: model (the CLMR model, RK4) or mujoco (the SIL device's car on "
+                        "contact friction, the physics extra: one sampled run, tracking mode, motors)")
     parser.add_argument("--json", action="store_true", help="print one JSON object to stdout")
     parser.add_argument("--plot", default=None, metavar="DIR", help="write PNG figures of the run to DIR")
 
@@ -117,7 +120,7 @@ def _scenario_from_args(args) -> tuple:
     else:
         cfg, gains = from_mapping(ScenarioConfig, over, "scenario"), None
     cfg.hold_steps  # noqa: B018  (raises a clear error if the rate does not divide the step)
-    if cfg.realistic and cfg.rate_hz <= 0:
+    if cfg.realistic and cfg.rate_hz <= 0 and getattr(args, "physics", "model") != "mujoco":
         raise ConfigError("--actuator motor, --encoder-cpr, --noise and --delay-ms need --rate HZ "
                           "(a sampled controller)")
     steps = cfg.delay_ms * 1e-3 / cfg.dt
@@ -146,15 +149,56 @@ def _parse_waypoints(text: str) -> tuple:
     return pts
 
 
+# options of the model engine that do not apply to the MuJoCo car (sim/physics/closed_loop.py), by the
+# ScenarioConfig key they set; and the values that contradict its sampled, tracking, motor-driven loop
+MUJOCO_REFUSED = {"dt": "--dt", "battery_v": "--battery-v", "encoder_cpr": "--encoder-cpr",
+                  "noise": "--noise", "delay_ms": "--delay-ms"}
+MUJOCO_VALUES = {"mode": ("mode", "--mode paper"), "actuator": ("actuator", "--actuator ideal"),
+                 "rate_hz": ("rate", "--rate continuous")}  # key: (its option's dest, the refused value)
+
+
+def mujoco_refusals(args, cfg: ScenarioConfig) -> list[str]:
+    """What ``--physics mujoco`` cannot do of this command line and ``--config`` file, by option."""
+    from jetson.config import load_toml
+    from sim.physics.closed_loop import CONTRADICTED, refused_in_table
+
+    bad = [opt for key, opt in MUJOCO_REFUSED.items() if getattr(args, key, None) is not None]  # dest = key
+    bad += [opt for key, (dest, opt) in MUJOCO_VALUES.items()
+            if getattr(args, dest, None) is not None and getattr(cfg, key) == CONTRADICTED[key]]
+    if args.config:
+        bad += refused_in_table(dict(load_toml(args.config).get("scenario", {})))
+    if args.seeds is not None:
+        bad.append("--seeds")
+    return bad
+
+
 def main(args) -> int:
     from sim.engine import simulate
 
     try:
         cfg, gains = _scenario_from_args(args)
+        refused = mujoco_refusals(args, cfg) if args.physics == "mujoco" else []
+        if refused:
+            raise ConfigError(f"--physics mujoco: {', '.join(refused)} cannot apply (one sampled run of "
+                              "the car, its own body, battery and step, its true state tracked through its "
+                              "motors; it takes --controller, --trajectory, --waypoints, --duration, "
+                              "--speed, --radius, --rate HZ, --gain-bound, --plant, --scenario, "
+                              "--disturbance-channels, --seed)")
+        if args.physics == "mujoco":
+            from sim.physics.factory import require_engine
+
+            require_engine("mujoco")
     except (ConfigError, ValueError) as exc:
         print(f"clmr sim: {exc}", file=sys.stderr)
         return 2
-    if args.seeds:
+    if args.physics == "mujoco":
+        from sim.physics.closed_loop import simulate_mujoco
+
+        res = simulate_mujoco(cfg, gains=gains, record=bool(args.plot))
+        cfg = res.config
+        out = dict(res.metrics)
+        out["physics"] = "mujoco"
+    elif args.seeds:
         seeds = list(range(cfg.seed, cfg.seed + args.seeds))
         res = simulate(cfg, seeds=seeds, gains=gains)
         out = median_summary(res.metrics)
@@ -189,6 +233,8 @@ def _print_human(cfg: ScenarioConfig, out: dict, batch: bool) -> None:
         f"{cfg.controller} | {cfg.trajectory} | {cfg.mode} | {cfg.scenario} ({cfg.channels}) | {rate} | "
         f"dt {cfg.dt:g} s | {cfg.duration:g} s" + (f" | median of {len(out['seeds'])} seeds" if batch else "")
     )
+    if out.get("physics") == "mujoco":
+        print("  plant: the MuJoCo car (sim/physics/), driven through the motor models; [device] defaults")
     if cfg.realistic:
         print(f"  actuator {cfg.actuator} ({cfg.battery_v:g} V) | encoders {cfg.encoder_cpr or 'exact'} | "
               f"noise x{cfg.noise:g} | delay {cfg.delay_ms:g} ms")

@@ -25,8 +25,9 @@ handles have the same methods:
   corrupted, lost_silent, overflow), ``port`` (present, vanishes, returns, path), ``resets``,
   ``booting``, ``relay_dropped``, ``reset_button``, ``eeprom_latch`` (the e-stop latch that a
   restart keeps), ``rx_path`` (the Mega's receive path: host_in, garbage_offered, garbage_in,
-  overruns, taken, chain, ring, garbage_bytes_per_s). ``t`` and all times are seconds on the
-  device's clock.
+  overruns, taken, chain, ring, garbage_bytes_per_s), ``physics`` (the plant's engine),
+  ``feedback_timing`` (Feedbacks sent and late: :mod:`sim.device.feedback_timing`). ``t`` and all
+  times are seconds on the device's clock.
 * Fault injection, now: ``set_faults(drop_rate=0.01, corrupt_rate=0.01, direction="both",
   latency_ms=2.0, jitter_ms=0.5)`` (keys of ``[device.faults]``, validated; returns the new
   settings); ``outage(seconds)`` (every byte lost both ways, the port stays);
@@ -81,13 +82,17 @@ DeviceHandle = Device | DeviceProcess
 
 
 def start_device(cfg: DeviceConfig | None = None, *, process: bool = True,
-                 name: str = "ttyCLMR0") -> DeviceHandle:
+                 name: str = "ttyCLMR0", physics: str | None = None) -> DeviceHandle:
     """Start a SIL device and return its handle (``.port``, ``.telemetry_port``, ``.stop()``, faults).
 
     ``process=True``: in a child process (stopped with the handle, or when this process dies);
-    ``process=False``: in a daemon thread of this process.
+    ``process=False``: in a daemon thread of this process. ``physics``: the plant's engine ("model",
+    "mujoco"), replacing ``[device.physics] engine`` (None: ``cfg``'s); the process gets it in its config.
     """
-    cfg = cfg or DeviceConfig()
+    from sim.physics.factory import require_engine, with_engine
+
+    cfg = with_engine(cfg or DeviceConfig(), physics)
+    require_engine(cfg.device.physics.engine)
     if process:
         return DeviceProcess(cfg, name=name)
     return Device(cfg, name=name).start()

@@ -16,6 +16,7 @@ from dataclasses import replace
 from typing import Any
 
 from jetson.config import ConfigError, validate
+from sim.physics.factory import require_engine, with_engine
 
 from .device_config import (
     DeviceConfig,
@@ -39,6 +40,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                              "delta = delta_r of the circle)")
     parser.add_argument("--disturbance", choices=("none", "drive", "both"), default=None,
                         help="Section 4.2 disturbance on the drive channel or both (default: from config)")
+    parser.add_argument("--physics", choices=("model", "mujoco"), default=None,
+                        help="the plant's engine: model (the CLMR model, RK4) or mujoco (a car on contact "
+                             "friction, the physics extra); default: [device.physics] engine")
     parser.add_argument("--realtime", type=int, default=None, metavar="PRIO",
                         help="SCHED_FIFO priority of the device loop (default: [device.scheduling])")
     parser.add_argument("--name", default="ttyCLMR0", help="file name of the port's stable symlink")
@@ -64,6 +68,8 @@ def build_config(args: argparse.Namespace) -> DeviceConfig:
     if args.realtime is not None:
         sched = replace(cfg.device.scheduling, realtime_priority=args.realtime)
         cfg = cfg.with_device(scheduling=validate(sched, "device.scheduling"))
+    cfg = with_engine(cfg, getattr(args, "physics", None))
+    require_engine(cfg.device.physics.engine)
     return cfg
 
 

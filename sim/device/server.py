@@ -4,9 +4,10 @@ One thread runs :meth:`Device.serve`: on the monotonic clock it reads the host's
 pty (through the fault/wire model of :mod:`sim.device.serial_line`, then the Mega's receive path of
 :mod:`sim.device.mcu_rx`: the USB-serial chip, the UART, the ring and the loop's receive budget,
 with a garbage flood as a fault), decodes them, lets the
-:class:`~sim.device.firmware_model.FirmwareModel` act, integrates the
-:class:`~sim.device.actuated_robot.Plant` up to every event (a command taking effect, a feedback
-being sampled), and writes the answers and the periodic FEEDBACK back. Telemetry frames are
+:class:`~sim.device.firmware_model.FirmwareModel` act, integrates the plant (``[device.physics]
+engine``'s, :func:`sim.physics.factory.make_plant`, or the one given) up to every event (a command
+taking effect, a feedback being sampled) and, between events, in whole steps up to now (so that an
+event costs about one plant step), and writes the answers and the periodic FEEDBACK back. Telemetry frames are
 relayed out of a second pty, as the Mega does on Serial1. Control calls (faults, outages, a
 vanishing port, snapshots) are thread-safe: they run inside the loop between two events.
 """
@@ -14,6 +15,7 @@ vanishing port, snapshots) are thread-safe: they run inside the loop between two
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import queue
 import select
@@ -22,18 +24,22 @@ import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import Future
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from jetson.realtime import try_realtime
 from protocol import Decoder, Encoder
+from sim.physics.factory import make_plant
 
-from .actuated_robot import Plant
 from .device_config import DeviceConfig, FaultParams, SchedulingParams, fault_params
+from .feedback_timing import FeedbackTiming
 from .firmware_model import FirmwareModel
 from .fw_headers import MCU_TX_RING_BYTES
 from .mcu_rx import ReceivePath
 from .pty_port import PtyPort
 from .serial_line import LinkDirection
+
+if TYPE_CHECKING:
+    from sim.physics.plant_protocol import SilPlant
 
 IDLE_S = 0.005  # longest sleep without an event (keeps control calls and snapshots responsive)
 TX_BACKLOG_BYTES = 16384  # unsent bytes kept for a host that does not read; beyond this they drop
@@ -73,10 +79,13 @@ def arrival_time(spans: list[tuple[float, float, bytes]], end: int) -> float:
 class Device:
     """The SIL device. ``start()`` runs it in a background thread; ``serve()`` runs it in this one."""
 
-    def __init__(self, cfg: DeviceConfig | None = None, *, name: str = "ttyCLMR0") -> None:
+    def __init__(self, cfg: DeviceConfig | None = None, *, name: str = "ttyCLMR0",
+                 plant: SilPlant | None = None) -> None:
         self.cfg = cfg or DeviceConfig()
         d = self.cfg.device
-        self.plant = Plant(self.cfg)
+        # the plant (sim/physics/plant_protocol.py): the one given, else [device.physics] engine's
+        self.plant: SilPlant = plant if plant is not None else make_plant(self.cfg)
+        self.physics = d.physics.engine if plant is None else type(plant).__name__  # what snapshot() says
         self.host = PtyPort(name)
         self.esp32 = PtyPort(f"{name}-esp32", directory=self.host.directory)
         self.rx = LinkDirection(d.plant.seed * 2 + 1)
@@ -113,6 +122,8 @@ class Device:
         self._booting_until: float | None = None
         self.resets = 0  # MCU restarts (reset on open, vanish with reboot)
         self.scheduling_problems: list[str] = []
+        self.feedback_timing = FeedbackTiming()
+        self._plant_dt = d.plant.dt_s
         self._schedule_config_faults(d.faults)
         self._send(self.fw.boot(0.0), 0.0)
 
@@ -198,6 +209,7 @@ class Device:
         if self._booting_until is not None:
             if now < self._booting_until:
                 self._flush(now)
+                self._keep_up(now)
                 self._sleep(now)
                 return
             self._booting_until = None
@@ -221,12 +233,26 @@ class Device:
         self._send(self.fw.poll_inputs(now), now)
         self._send(self.fw.check_watchdog(now), now)
         if self.fw.feedback_due(now):  # sampled now (a late wake-up is visible in mcu_time_us, as on the MCU)
-            self.plant.advance(now, self.fw.outputs)
+            slot = self.fw.next_feedback_t
+            self.plant.advance(now, self.fw.outputs)  # about a step: the plant keeps up (_keep_up)
             self._send(self.fw.battery(self.plant.battery_v, now), now)
             self._send(self.fw.feedback(now, self.plant.sensors()), now)
+            self.feedback_timing.add(self.now() - slot)
         # device -> host
         self._flush(now)
+        self._keep_up(now)
         self._sleep(now)
+
+    def _keep_up(self, now: float) -> None:
+        """Step the plant continuously, in whole steps of ``[device.plant] dt_s`` up to ``now``, with
+        the outputs in force: an event (a message, a Feedback due) then finds it at most about a step
+        behind, so the Feedback's sampling costs one plant step, not the many since the last event
+        (a MuJoCo plant's 5-50 us a step made Feedbacks late at 100 Hz). Only up to ``now``: a message
+        that arrives later still acts from its own time."""
+        plant, dt = self.plant, self._plant_dt
+        steps = math.floor((now - plant.t) / dt + 1e-9)
+        if steps >= 1:
+            plant.advance(plant.t + steps * dt, self.fw.outputs)
 
     def _receive(self, spans: list[tuple[float, float, bytes]], now: float) -> None:
         """Decode frame by frame, so that a relayed frame goes out verbatim (the host's bytes).
@@ -291,7 +317,7 @@ class Device:
                 self._tx_pending.clear()
 
     def _sleep(self, now: float) -> None:
-        wake = min(self.fw.next_event(), now + IDLE_S)
+        wake = min(self.fw.next_event(), now + IDLE_S, self.plant.t + self._plant_dt)  # the plant's next step
         for t in (self.rx.next_due(), self.tx.next_due(), self.relay.next_due(),
                   self.fw.input_deadline(), self.rx_path.next_due(now),
                   self._events[0][0] if self._events else None,
@@ -475,6 +501,7 @@ class Device:
                 "port": {**dataclasses.asdict(self.port_counters), "present": self.host.present,
                          "path": self.host.path, "pty": self.host.pty_path},
                 "relay_dropped": self.relay_dropped, "resets": self.resets,
+                "physics": self.physics, "feedback_timing": self.feedback_timing.as_dict(),
                 "scheduling_problems": list(self.scheduling_problems),
                 "booting": self._booting_until is not None,
                 "faults_config": dataclasses.asdict(self.faults),

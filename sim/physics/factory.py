@@ -8,6 +8,8 @@ needs MuJoCo), and the model plant's package, ``sim.device``, not at all at impo
 
 from __future__ import annotations
 
+import dataclasses
+import importlib.util
 from typing import TYPE_CHECKING
 
 from jetson.config import ConfigError
@@ -33,3 +35,20 @@ def make_plant(cfg: DeviceConfig, seed: int | None = None) -> SilPlant:
         return MujocoPlant(cfg, seed)
     raise ConfigError(f"device.physics.engine = {engine!r} is not allowed (one of "
                       f"{', '.join(repr(e) for e in ENGINES)})")
+
+
+def with_engine(cfg: DeviceConfig, engine: str | None) -> DeviceConfig:
+    """``cfg`` with ``[device.physics] engine`` replaced (``None``: ``cfg`` as it is): what ``--physics``
+    does to the config file's choice. ConfigError for an engine that is not one of :data:`ENGINES`."""
+    if engine is None or engine == cfg.device.physics.engine:
+        return cfg
+    if engine not in ENGINES:
+        raise ConfigError(f"--physics {engine!r} is not allowed (one of {', '.join(ENGINES)})")
+    return cfg.with_device(physics=dataclasses.replace(cfg.device.physics, engine=engine))
+
+
+def require_engine(engine: str) -> None:
+    """ConfigError, in one line, when the engine's package is not installed (before a device starts:
+    a device process that cannot build its plant would only say that it did not start)."""
+    if engine == "mujoco" and importlib.util.find_spec("mujoco") is None:
+        raise ConfigError("the MuJoCo plant needs the mujoco package: pip install -e '.[physics]'")

@@ -91,13 +91,24 @@ def batches(base: ScenarioConfig, chunk: Chunk) -> Iterator:
         yield cfg, [chunk.seeds[i] for i in idx], per_run, idx
 
 
-def run_chunk(base: ScenarioConfig, gains, chunk: Chunk) -> ChunkResult:
-    """Simulate one chunk: one vectorised batch per group of per-batch values."""
+def run_chunk(base: ScenarioConfig, gains, chunk: Chunk, physics: str = "model") -> ChunkResult:
+    """Simulate one chunk: one vectorised batch per group of per-batch values (``physics = "mujoco"``:
+    each draw alone against the MuJoCo car, :func:`sim.physics.closed_loop.simulate_mujoco`)."""
     from sim.engine import simulate
 
     t0 = time.perf_counter()
     n = len(chunk.seeds)
     merged: dict = {}
+    if physics == "mujoco":
+        from sim.physics.closed_loop import simulate_mujoco
+
+        for i, seed in enumerate(chunk.seeds):
+            cfg = dataclasses.replace(base, seed=seed)
+            for path, vals in chunk.values.items():
+                cfg = replaced(cfg, path, vals[i])
+            for key, v in simulate_mujoco(cfg, gains=gains).metrics.items():
+                merged.setdefault(key, [None] * n)[i] = v
+        return ChunkResult(chunk.start, merged, time.perf_counter() - t0)
     for cfg, seeds, per_run, idx in batches(base, chunk):
         res = simulate(cfg, seeds=seeds, gains=gains, **({"per_run": per_run} if per_run else {}))
         for key, vals in res.metrics.items():
@@ -107,10 +118,13 @@ def run_chunk(base: ScenarioConfig, gains, chunk: Chunk) -> ChunkResult:
     return ChunkResult(chunk.start, merged, time.perf_counter() - t0)
 
 
-def run_one(base: ScenarioConfig, gains, draws: Draws, i: int) -> dict:
+def run_one(base: ScenarioConfig, gains, draws: Draws, i: int, physics: str = "model") -> dict:
     """Draw ``i`` alone through the engine's float path (one run, no batch): its metrics."""
     from sim.engine import simulate
 
+    if physics == "mujoco":  # every draw runs alone there: its chunk's own run
+        one = Chunk(i, (draws.seeds[i],), {p: (v,) for p, v in draws.row(i).items()})
+        return {k: v[0] for k, v in run_chunk(base, gains, one, physics).metrics.items()}
     cfg, per_run = dataclasses.replace(base, seed=draws.seeds[i]), {}
     for path, value in draws.row(i).items():
         if path in PER_RUN:
@@ -131,24 +145,24 @@ def merge(results: list, n: int) -> dict:
     return out
 
 
-def run_serial(base: ScenarioConfig, gains, plan: list, progress: Callable[[int], object] = lambda n: None
-               ) -> list:
+def run_serial(base: ScenarioConfig, gains, plan: list, progress: Callable[[int], object] = lambda n: None,
+               physics: str = "model") -> list:
     """Every chunk in this process, in order."""
     out = []
     for chunk in plan:
-        out.append(run_chunk(base, gains, chunk))
+        out.append(run_chunk(base, gains, chunk, physics))
         progress(len(chunk.seeds))
     return out
 
 
 def run_distributed(client, base: ScenarioConfig, gains, plan: list,
-                    progress: Callable[[int], object] = lambda n: None) -> list:
+                    progress: Callable[[int], object] = lambda n: None, physics: str = "model") -> list:
     """Every chunk as one task on a Dask ``client``; results as they complete."""
     from distributed import as_completed
 
     # the scenario travels with each task (a few kB): no scattered data whose hash-named key a
     # previous study's release could drop under this one
-    futures = [client.submit(run_chunk, base, gains, chunk, pure=False) for chunk in plan]
+    futures = [client.submit(run_chunk, base, gains, chunk, physics, pure=False) for chunk in plan]
     out = []
     for fut in as_completed(futures):
         res = fut.result()

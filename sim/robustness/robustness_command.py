@@ -59,12 +59,25 @@ def preflight(spec, plan: list) -> None:
             seen.add(key)
             try:
                 cfg.hold_steps  # noqa: B018
+                if spec.study.physics == "mujoco":
+                    preflight_mujoco(spec, cfg, first=len(seen) == 1)
+                    continue
                 simulate(dataclasses.replace(cfg, duration=cfg.dt), seeds=seeds[:1], gains=spec.gains,
                          per_run=one or None)
             except (ValueError, TypeError) as exc:
                 where = ", ".join(f"vary.{p} = {v[idx[0]]}" for p, v in chunk.values.items()
                                   if p not in PER_RUN)
                 raise ConfigError(f"{where or 'scenario'}: {exc}") from None
+
+
+def preflight_mujoco(spec, cfg, first: bool) -> None:
+    """``study.physics = "mujoco"``: the draws' control rate divides the step (their per-batch values
+    in ``cfg``); the first draw's car built and stepped once (an MJCF the car refuses: now)."""
+    from sim.physics.closed_loop import sampled, simulate_mujoco
+
+    sampled(cfg).hold_steps  # noqa: B018
+    if first:
+        simulate_mujoco(dataclasses.replace(cfg, duration=cfg.dt), gains=spec.gains)
 
 
 def main(args) -> int:
@@ -103,10 +116,13 @@ def main(args) -> int:
                 return 2
         bar = stack.enter_context(tqdm(total=draws.n, desc="clmr robustness", unit="draw",
                                        disable=args.no_progress, file=sys.stderr))
+        physics = spec.study.physics
         if client is None:
-            results = execution.run_serial(spec.scenario, spec.gains, plan, bar.update)
+            results = execution.run_serial(spec.scenario, spec.gains, plan, bar.update, physics)
         else:
-            results = execution.run_distributed(client, spec.scenario, spec.gains, plan, bar.update)
+            results = execution.run_distributed(client, spec.scenario, spec.gains, plan, bar.update, physics)
+    if physics == "mujoco":
+        where += ", the MuJoCo plant"
     wall = time.perf_counter() - t0
     metrics = execution.merge(results, draws.n)
     summary = aggregate(draws, metrics, spec.study, wall, where)

@@ -42,6 +42,9 @@ class StudyConfig:
     worst: int = bounded(10, 0, 1000, doc="worst draws listed in the report")
     stable_rmse: float = bounded(0.1, 0.0, 1e6, lo_open=True, unit="m",
                                  doc="a draw whose position RMSE exceeds this counts as unstable")
+    physics: str = bounded("model", choices=("model", "mujoco"),
+                           doc="the plant: the model engine's vectorised batches, or the MuJoCo car one draw "
+                               "at a time (sim/physics/closed_loop.py: tracking, motors, sampled; slower)")
 
 
 @dataclass(frozen=True)
@@ -184,4 +187,24 @@ def load_spec(path: str) -> Spec:
     varied = tuple(parse_distribution(path, vary[path]) for path in sorted(vary))
     if any(v.path == "seed" for v in varied):
         raise ConfigError("vary.seed: every draw has its own seed already (from study.seed)")
+    if study.physics == "mujoco":
+        check_mujoco(dict(data.get("scenario", {})), varied)
     return Spec(study, scenario, gains, varied, data)
+
+
+def check_mujoco(table: dict, varied: tuple) -> None:
+    """``study.physics = "mujoco"``: ConfigError naming every [scenario] key and every varied key the
+    MuJoCo car cannot take (sim.physics.closed_loop: NOT_APPLICABLE, CONTRADICTED)."""
+    from sim.physics.closed_loop import CONTRADICTED, NOT_APPLICABLE, refused_in_table
+    from sim.physics.factory import require_engine
+
+    bad = refused_in_table(table)
+    bad += [f"vary.{v.path}" for v in varied if v.path.split(".")[0] in NOT_APPLICABLE]
+    for v in varied:  # a numeric key whose contradicting value a draw could give (rate_hz = 0)
+        value, d = CONTRADICTED.get(v.path), v.dist
+        if value is not None and (getattr(d, "low", None) == value or value in getattr(d, "values", ())):
+            bad.append(f"vary.{v.path} = {value!r}")
+    if bad:
+        raise ConfigError(f"study.physics = 'mujoco': {', '.join(bad)} cannot apply to the MuJoCo car (its "
+                          "own step and battery, its true state read; sim/physics/closed_loop.py)")
+    require_engine("mujoco")

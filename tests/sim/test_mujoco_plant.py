@@ -362,15 +362,14 @@ def test_default_physics_params_are_valid():
 
 @pytest.mark.sil
 def test_the_sil_device_drives_the_mujoco_plant_over_its_pty():
-    """The device with its plant swapped for the one ``make_plant`` gives (what server.py's plant line
-    will do): handshake, arm, 0.4 duty for half a second; the counts follow the true travel."""
+    """The device on ``[device.physics] engine = "mujoco"`` (its plant from ``make_plant``): handshake,
+    arm, 0.4 duty for half a second; the counts follow the true travel."""
     from protocol import Command, CommandFlags, Feedback, Status
     from sim.device import Device
     from tests.device.device_host import Host
 
     cfg = physics(engine="mujoco")
     dev = Device(cfg)
-    dev.plant = make_plant(cfg)
     dev.start()
     host = Host(dev.port)
     try:
@@ -384,9 +383,12 @@ def test_the_sil_device_drives_the_mujoco_plant_over_its_pty():
         assert fb.status & Status.ARMED and fb.drive_count > 0
         snap = dev.snapshot()
         assert snap["plant"]["v"] > 0.2 and snap["outputs"]["drive_duty"] == pytest.approx(0.4)
-        assert isinstance(dev.plant, MujocoPlant) and dev.error is None
+        assert isinstance(dev.plant, MujocoPlant) and dev.error is None and snap["physics"] == "mujoco"
         travel = fb.drive_count / dev.plant.drive_enc.counts_per_unit
-        assert travel == pytest.approx(snap["plant"]["travel"], abs=0.02)
+        # the snapshot's travel taken back to the Feedback's sampling time (the car rolls on between them)
+        plant = snap["plant"]
+        at_feedback = plant["travel"] - plant["v"] * (plant["t"] - fb.mcu_time_us * 1e-6)
+        assert travel == pytest.approx(at_feedback, abs=0.005)
     finally:
         host.close()
         dev.stop()

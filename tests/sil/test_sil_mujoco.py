@@ -1,0 +1,53 @@
+"""The SIL demo on the MuJoCo plant (marker ``sil``; skipped without the ``physics`` extra): ``clmr sil
+--physics mujoco`` tracks the circle and prints its summary, and the device keeps its Feedbacks on
+time with the slower plant (at most 1 % later than 1 ms after their slots, on the device's clock)."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import pytest
+
+from jetson.runtime.runner import Runtime
+from sim.device.feedback_timing import LATE_AFTER_S
+from tests.support.paths import repo_env
+
+pytestmark = [pytest.mark.sil]
+pytest.importorskip("mujoco")
+
+SHORT_RUN_RMSE_BOUND_M = 0.012  # test_sil.py's for runs of a few seconds
+
+
+@pytest.mark.timeout(90)
+def test_clmr_sil_physics_mujoco_tracks_the_circle_and_prints_its_summary(tmp_path):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "jetson.cli", "sil", "--physics", "mujoco", "--duration", "8",
+           "--no-telemetry", "--no-plots", "--out", str(out)]
+    proc = subprocess.run(cmd, env=repo_env(), capture_output=True, text=True, timeout=80)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    printed = proc.stdout
+    assert "tracking RMSE: x " in printed and "reference tracked 8.0 s" in printed, printed[-2000:]
+    summary = json.loads((out / "summary.json").read_text())
+    print(f"\nclmr sil --physics mujoco, 8 s: rmse_x {summary['rmse_x'] * 1e3:.2f} mm, "
+          f"rmse_y {summary['rmse_y'] * 1e3:.2f} mm")
+    assert math.hypot(summary["rmse_x"], summary["rmse_y"]) <= SHORT_RUN_RMSE_BOUND_M
+    assert summary["reconnects"] == 0 and summary["armed_cycles"] >= 0.9 * 800
+
+
+@pytest.mark.timeout(60)
+def test_feedback_on_time_with_the_mujoco_plant(device_for, sil_config, tmp_path):
+    """100 Hz, the rate at which the device used to step a slow plant only at its two events a
+    period (a Command, a Feedback due): each Feedback then waited for 9 ms of plant steps."""
+    cfg = sil_config()
+    dev = device_for(cfg, physics="mujoco")
+    s = Runtime(cfg, dev.port, tmp_path, arm=True).run(3.0)
+    snap = dev.snapshot()
+    timing = snap["feedback_timing"]
+    print(f"\nmujoco plant, 100 Hz: {timing}")
+    assert snap["physics"] == "mujoco" and timing["feedbacks"] >= 300
+    assert timing["late_after_us"] == LATE_AFTER_S * 1e6
+    assert timing["late_share"] <= 0.01, timing
+    assert math.hypot(s["rmse_x"], s["rmse_y"]) <= SHORT_RUN_RMSE_BOUND_M
