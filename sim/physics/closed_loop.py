@@ -31,9 +31,11 @@ import time
 import numpy as np
 
 from jetson.control import gains_from_mapping, make_controller
+from jetson.control.controllers import ControlResult
 from jetson.control.laws import with_terminal_gain_bound
 from jetson.ops import SCALAR
 from jetson.reference import track_velocities
+from jetson.reference.sample import RefSample
 
 DEFAULT_RATE_HZ = 100.0  # the robot's loop rate: the controller is sampled (no continuous mode here)
 # scenario keys that do not apply to the MuJoCo car (its step, its battery; the sensor and delay models of
@@ -47,18 +49,10 @@ NOT_APPLICABLE = {
     "delay_ms": "the duties act at the sample",
 }
 CONTRADICTED = {"mode": "paper", "actuator": "ideal", "rate_hz": 0.0}
-REF_FIELDS = ("x", "y", "theta", "v", "delta", "omega", "theta_dot", "v_dot", "omega_dot")
+REF_FIELDS = ("t", "x", "y", "theta", "v", "delta", "omega", "theta_dot", "v_dot", "omega_dot")  # RefSample's
 
 
-class _Point:
-    __slots__ = REF_FIELDS
-
-    def __init__(self, values) -> None:
-        for k, v in zip(REF_FIELDS, values, strict=True):
-            setattr(self, k, v)
-
-
-def car_config(cfg, ref0: _Point):
+def car_config(cfg, ref0: RefSample):
     """The SIL device's config of the car for scenario ``cfg``: its robot and motors, the MuJoCo
     engine, the start on the reference (``v0``, ``omega0``), the disturbance of ``scenario``."""
     from sim.actuator import plant_motor, plant_robot, scales_of
@@ -118,14 +112,15 @@ def simulate_mujoco(cfg, gains=None, record: bool = False):
     ctrl = make_controller(cfg.controller, gains=gains, robot=robot, xp=SCALAR)
     s = scenario_trajectory(cfg).sample_many(np.arange(n + 1) * h)
     cols = [getattr(s, k).tolist() for k in REF_FIELDS]
-    points = [_Point(row) for row in zip(*cols, strict=True)]
+    points = [RefSample(*row) for row in zip(*cols, strict=True)]
     plant = MujocoPlant(car_config(cfg, points[0]))
     loop = MotorLoop(cfg.motors, scales_of(cfg.plant), plant.battery_v, robot.delta_max, SCALAR)
     tg = dataclasses.replace(cfg.tracking, L=robot.L, delta_max_deg=robot.delta_max_deg)
     limits = ctrl.gains.limits
     acc = MetricAccumulator(cfg.band_v, cfg.band_omega, SCALAR)
     mon = ControlMonitor(every * h, (limits.torque_drive_max, limits.torque_steer_max), 1, True)
-    out, held, rows = Outputs(coast=True), None, []
+    out, rows = Outputs(coast=True), []
+    held: ControlResult | None = None
     diverged, diverged_at = False, math.nan
     for i in range(n + 1):
         t, r = i * h, points[i]
@@ -138,6 +133,7 @@ def simulate_mujoco(cfg, gains=None, record: bool = False):
             ctrl.saturation(sd, ss)
             mon.sample(held, sd | ss)
             out = Outputs(max(-1.0, min(1.0, dd)), max(-1.0, min(1.0, ds)), coast=False)
+        assert held is not None  # the first step is a sample
         ex, ey, ev, eo = x - r.x, y - r.y, v - vr, om - omr
         acc.update(t, ex, ey, ev, eo, held.torque_drive, held.torque_steer)
         if record:
