@@ -17,13 +17,14 @@ from jetson.config import ConfigError
 if TYPE_CHECKING:
     from sim.device.device_config import DeviceConfig
 
-    from .plant_protocol import SilPlant
+    from .plant_protocol import BoardPlant
 
 ENGINES = ("model", "mujoco")  # sim.device.device_config.PHYSICS_ENGINES (a test keeps them equal)
 
 
-def make_plant(cfg: DeviceConfig, seed: int | None = None) -> SilPlant:
-    """The plant of ``cfg``: the CLMR model (``"model"``) or the MuJoCo car (``"mujoco"``)."""
+def make_plant(cfg: DeviceConfig, seed: int | None = None) -> BoardPlant:
+    """The plant of ``cfg``: the CLMR model (``"model"``) or the MuJoCo car (``"mujoco"``); both are
+    :class:`~sim.physics.plant_protocol.BoardPlant` s (the device reads its ``SilPlant`` part)."""
     engine = cfg.device.physics.engine
     if engine == "model":
         from sim.device.actuated_robot import Plant
