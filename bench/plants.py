@@ -13,8 +13,7 @@ plant at its default ``timestep_s`` (0.5 ms: two MuJoCo steps a plant step) and 
 the link.
 
 ``--closed-loop``: the runtime (``clmr run --arm``, its defaults: Adaptive-NFTSMC, tracking, 100 Hz)
-against the SIL device in this process on each plant in turn (the device's plant swapped for the one
-``sim.physics.factory.make_plant`` gives, as ``[device.physics] engine`` will select it), the
+against the SIL device in this process on each plant in turn (``[device.physics] engine``), the
 device's loop at SCHED_FIFO 20 on CPU 0 and the runtime's at 21 on CPU 1 where permitted (as
 ``clmr sil``); prints each run's tracking RMSE.
 
@@ -76,13 +75,10 @@ def closed_loop(engine: str, trajectory: str, duration: float) -> dict:
     """One ``clmr run`` against the SIL device on the plant of ``engine``; its summary's RMSE."""
     from sim.device import Device
     from sim.device.device_config import SchedulingParams
-    from sim.physics.factory import make_plant
 
     base = DeviceConfig().with_device(scheduling=SchedulingParams(realtime_priority=20, cpu=0))
     cfg = base.with_device(physics=dataclasses.replace(base.device.physics, engine=engine))
-    dev = Device(cfg)
-    dev.plant = make_plant(cfg)
-    dev.start()
+    dev = Device(cfg).start()
     try:
         with tempfile.TemporaryDirectory() as tmp:
             overlay = Path(tmp) / "rt.toml"
