@@ -51,3 +51,19 @@ def test_feedback_on_time_with_the_mujoco_plant(device_for, sil_config, tmp_path
     assert timing["late_after_us"] == LATE_AFTER_S * 1e6
     assert timing["late_share"] <= 0.01, timing
     assert math.hypot(s["rmse_x"], s["rmse_y"]) <= SHORT_RUN_RMSE_BOUND_M
+
+
+@pytest.mark.pil
+@pytest.mark.timeout(120)
+def test_clmr_sil_firmware_physics_mujoco_drives_the_car_through_the_real_firmware(tmp_path):
+    """The simavr rig's bridge integrates the MuJoCo car (sim/pil_board.py takes the engine too)."""
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "jetson.cli", "sil", "--firmware", "--physics", "mujoco", "--duration", "4",
+           "--json", "--quiet", "--no-plots", "--no-telemetry", "--out", str(out)]
+    proc = subprocess.run(cmd, env=repo_env(), capture_output=True, text=True, timeout=110)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    summary = json.loads(proc.stdout)
+    print(f"\nclmr sil --firmware --physics mujoco, 4 s: rmse_x {summary['rmse_x'] * 1e3:.2f} mm, "
+          f"rmse_y {summary['rmse_y'] * 1e3:.2f} mm")
+    assert summary["reference_time_s"] >= 4.0 - 1e-6
+    assert math.hypot(summary["rmse_x"], summary["rmse_y"]) <= SHORT_RUN_RMSE_BOUND_M
