@@ -234,8 +234,9 @@ def _print_human(cfg: ScenarioConfig, out: dict, batch: bool) -> None:
         f"dt {cfg.dt:g} s | {cfg.duration:g} s" + (f" | median of {len(out['seeds'])} seeds" if batch else "")
     )
     if out.get("physics") == "mujoco":
-        print("  plant: the MuJoCo car (sim/physics/), driven through the motor models; [device] defaults")
-    if cfg.realistic:
+        print("  plant: the MuJoCo car (sim/physics/), driven through the motor models; [device] defaults "
+              "(friction, pack)")
+    elif cfg.realistic:
         print(f"  actuator {cfg.actuator} ({cfg.battery_v:g} V) | encoders {cfg.encoder_cpr or 'exact'} | "
               f"noise x{cfg.noise:g} | delay {cfg.delay_ms:g} ms")
     for key in KEYS + CONTROL_KEYS:
