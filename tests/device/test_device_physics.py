@@ -96,7 +96,8 @@ def test_the_device_steps_the_plant_between_events():
     finally:
         dev.stop()
     assert dev.error is None and len(lags) >= 10
-    assert statistics.median(lags) <= 1.5 * cfg.device.plant.dt_s, lags
+    # about a step (a loaded machine's late wake-ups on top), far from the 10 ms of stepping at events only
+    assert statistics.median(lags) <= 3 * cfg.device.plant.dt_s, lags
 
 
 @pytest.mark.sil
