@@ -43,11 +43,11 @@ def test_feedback_on_time_with_the_mujoco_plant(device_for, sil_config, tmp_path
     period (a Command, a Feedback due): each Feedback then waited for 9 ms of plant steps."""
     cfg = sil_config()
     dev = device_for(cfg, physics="mujoco")
-    s = Runtime(cfg, dev.port, tmp_path, arm=True).run(3.0)
+    s = Runtime(cfg, dev.port, tmp_path, arm=True).run(4.0)
     snap = dev.snapshot()
     timing = snap["feedback_timing"]
     print(f"\nmujoco plant, 100 Hz: {timing}")
-    assert snap["physics"] == "mujoco" and timing["feedbacks"] >= 300
+    assert snap["physics"] == "mujoco" and timing["feedbacks"] >= 380
     assert timing["late_after_us"] == LATE_AFTER_S * 1e6
     assert timing["late_share"] <= 0.01, timing
     assert math.hypot(s["rmse_x"], s["rmse_y"]) <= SHORT_RUN_RMSE_BOUND_M
