@@ -8,7 +8,9 @@ telemetry, CSV log) against a SIL device in its own process, and first a baselin
 process: the bare absolute-deadline clock with no work, at the same rate and priority. It prints
 p50/p99/max period error (and the p99 ratio to the baseline), compute time per cycle, the
 missed-deadline ratio and the command->feedback latency (command sent -> first feedback sampled
-after the MCU took it, on the host clock via the MCU time sync). Aim: 1 kHz with p99 <= 200 us
+after the MCU took it, on the host clock via the MCU time sync), the tracking RMSE of the estimate
+and, beside it, of the plant's true pose (``true_rmse_x``/``true_rmse_y``, the odometry's drift at the
+end: :mod:`sim.truth`). Aim: 1 kHz with p99 <= 200 us
 and <= 0.1 % misses.
 """
 
@@ -29,6 +31,7 @@ from jetson.runtime.clock import FixedRateClock  # noqa: E402
 from jetson.runtime.robot_config import load_robot_config, merge_tables  # noqa: E402
 from jetson.runtime.runner import Runtime  # noqa: E402
 from sim.sil import SIL_RT_PRIORITY, launch, sil_overrides  # noqa: E402
+from sim.truth import TRUTH_KEYS, TruthRecorder, report_truth  # noqa: E402
 
 BASELINE_S = 2.0
 
@@ -59,8 +62,10 @@ def run_rate(rate_hz: float, seconds: float, priority: int) -> dict:
     dev = launch(cfg, realtime_priority=priority)
     try:
         with tempfile.TemporaryDirectory() as tmp:
+            truth = TruthRecorder(dev).start()  # the plant's pose beside the estimate (sim/truth.py)
             rt = Runtime(cfg, dev.port, Path(tmp), log=lambda m: print(m, file=sys.stderr), arm=True)
             s = rt.run(seconds)
+            true = report_truth(tmp, truth.stop())
     finally:
         dev.stop()
     return {
@@ -75,7 +80,16 @@ def run_rate(rate_hz: float, seconds: float, priority: int) -> dict:
         "cmd_to_feedback_p99_us": s["cmd_to_feedback_p99_us"],
         "feedback_age_p50_us": s["feedback_age_p50_us"], "rmse_x_mm": s["rmse_x"] * 1e3,
         "rmse_y_mm": s["rmse_y"] * 1e3, "supervisor_trips": s["supervisor_trips"], "cycles": s["cycles"],
+        **{k: true.get(k) for k in TRUTH_KEYS},
     }
+
+
+def _mm(v: float | None) -> str:
+    return "n/a" if v is None else f"{v * 1e3:.2f}"
+
+
+def _deg(v: float | None) -> str:
+    return "n/a" if v is None else f"{v:+.3f}"
 
 
 def machine_conditions() -> str:
@@ -120,7 +134,8 @@ def main(argv: list[str] | None = None) -> int:
     if print_machine_or_json(rows, before, args.json):
         return 0
     head = (f"{'rate':>6} | {'period error us p50/p99/max':>28} | {'base p99':>8} {'ratio':>6} | "
-            f"{'compute us p50/p99':>18} | {'missed':>8} | {'cmd->fb us p50/p99':>18} | {'RMSE x/y mm':>12}")
+            f"{'compute us p50/p99':>18} | {'missed':>8} | {'cmd->fb us p50/p99':>18} | "
+            f"{'RMSE x/y mm':>12} | {'true x/y mm':>12} | {'drift mm, deg':>14}")
     print(head)
     print("-" * len(head))
     for r in rows:
@@ -131,7 +146,9 @@ def main(argv: list[str] | None = None) -> int:
               f"{r['compute_p50_us']:>8.0f} {r['compute_p99_us']:>9.0f} | "
               f"{r['deadline_miss_ratio'] * 100:>7.3f}% | "
               f"{r['cmd_to_feedback_p50_us']:>8.0f} {r['cmd_to_feedback_p99_us']:>9.0f} | "
-              f"{r['rmse_x_mm']:>5.2f} {r['rmse_y_mm']:>6.2f}")
+              f"{r['rmse_x_mm']:>5.2f} {r['rmse_y_mm']:>6.2f} | "
+              f"{_mm(r['true_rmse_x']):>5} {_mm(r['true_rmse_y']):>6} | "
+              f"{_mm(r['odometry_drift_end_m']):>6} {_deg(r['heading_drift_deg']):>7}")
     return 0
 
 

@@ -15,7 +15,8 @@ the link.
 ``--closed-loop``: the runtime (``clmr run --arm``, its defaults: Adaptive-NFTSMC, tracking, 100 Hz)
 against the SIL device in this process on each plant in turn (``[device.physics] engine``), the
 device's loop at SCHED_FIFO 20 on CPU 0 and the runtime's at 21 on CPU 1 where permitted (as
-``clmr sil``); prints each run's tracking RMSE.
+``clmr sil``); prints each run's tracking RMSE and, beside it, the plant's true pose's
+(``true_rmse_x``, ``true_rmse_y``, ``odometry_drift_end_m``, ``heading_drift_deg``: :mod:`sim.truth`).
 
 ``--feedback``: whether the device keeps its Feedbacks on time with each plant. At each rate, the
 runtime (``clmr sil``'s set-up: the device in its own process at SCHED_FIFO 20 on CPU 0, the loop at
@@ -46,6 +47,7 @@ from loop import machine_conditions  # noqa: E402  (the loop bench's helper)
 from sim.device.actuated_robot import Plant  # noqa: E402
 from sim.device.device_config import DeviceConfig  # noqa: E402
 from sim.device.firmware_model import Outputs  # noqa: E402
+from sim.truth import TRUTH_KEYS, TruthRecorder, report_truth  # noqa: E402
 
 
 def circle(plant, steps: int) -> tuple[float, float]:
@@ -86,13 +88,16 @@ def closed_loop(engine: str, trajectory: str, duration: float) -> dict:
             cmd = [sys.executable, "-m", "jetson.cli", "run", "--port", dev.port, "--arm", "--config",
                    str(overlay), "--trajectory", trajectory, "--duration", str(duration), "--json",
                    "--no-plots", "--quiet", "--out", str(Path(tmp) / "run")]
+            truth = TruthRecorder(dev).start()  # the plant's pose beside the estimate (sim/truth.py)
             run = subprocess.run(cmd, capture_output=True, text=True, timeout=duration * 5 + 60,
                                  cwd=Path(__file__).resolve().parents[1])
+            true = report_truth(Path(tmp) / "run", truth.stop())
         lines = run.stdout.strip().splitlines()
         summary = json.loads(lines[-1]) if lines else {}
         keys = ("rmse_x", "rmse_y", "rmse_v", "rmse_omega")
         return {"engine": engine, "trajectory": trajectory, "exit": run.returncode,
-                **{k: summary.get(k) for k in keys}, "trips": summary.get("supervisor_trips"),
+                **{k: summary.get(k) for k in keys}, **{k: true.get(k) for k in TRUTH_KEYS},
+                "trips": summary.get("supervisor_trips"),
                 "note": "" if run.returncode == 0 else run.stderr.strip().splitlines()[-1:]}
     finally:
         dev.stop()
@@ -195,8 +200,10 @@ def main(argv: list[str] | None = None) -> int:
             if args.json:
                 print(json.dumps(r))
                 continue
-            figures = " ".join(f"{k} {r[k] * 1e3:.2f} mm" if k in ("rmse_x", "rmse_y") else f"{k} {r[k]:.4f}"
-                               for k in ("rmse_x", "rmse_y", "rmse_v", "rmse_omega") if r[k] is not None)
+            mm = ("_x", "_y", "_m")
+            figures = " ".join(f"{k} {r[k] * 1e3:.2f} mm" if k.endswith(mm) else f"{k} {r[k]:.4f}"
+                               for k in ("rmse_x", "rmse_y", "rmse_v", "rmse_omega", *TRUTH_KEYS)
+                               if r[k] is not None)
             print(f"{r['trajectory']:<11} {r['engine']:<7} exit {r['exit']}  {figures} {r['note'] or ''}")
         return 0
     cfg = DeviceConfig()

@@ -280,8 +280,12 @@ class Encoder:
         return self.cpr * self.ratio / (2.0 * math.pi)
 
     def counts(self, position: float) -> int:
-        """Quantised count (floor, as a counter does) at a position, wrapped to int32."""
-        return wrap_int32(math.floor(position * self.counts_per_unit))
+        """Quantised count at a position, wrapped to int32: the count whose centre is nearest (the
+        counter's edges half a count either side of ``position(count)``). A count then reads the
+        centre of the positions it stands for; a floor would read them half a count low on average,
+        which on the steering is a bias of the absolute angle (0.02 deg at the default 1528 counts/rad:
+        1.9 deg of heading per circle of the SIL demo)."""
+        return wrap_int32(math.floor(position * self.counts_per_unit + 0.5))
 
     def position(self, counts: int) -> float:
         """Position (m or rad) at a count (no unwrapping)."""

@@ -16,6 +16,9 @@
   at 80 % or more of the samples with ``|ΔT| >= 2 %`` of its limit (sign oscillation at the sample
   rate); ``eps_hat_max`` and ``integral_max``, the largest ``ε̂`` (Eq. 34) and ``|∫e_i|`` of the run
   (windup indicators).
+- :data:`TRUTH_KEYS`, the figures a SIL run gives of the plant's true pose (:mod:`sim.truth`), for
+  parity: here the controller's pose is the plant's, so ``true_rmse_x``/``true_rmse_y`` are
+  ``rmse_x``/``rmse_y`` and ``odometry_drift_end_m``/``heading_drift_deg`` are 0.
 """
 
 from __future__ import annotations
@@ -38,6 +41,9 @@ KEYS = (
     "diverged_at",
 )
 CONTROL_KEYS = ("saturated_fraction", "limit_cycle", "eps_hat_max", "integral_max")
+# The true pose's figures of a SIL run (sim/truth.py), for parity: in ``clmr sim`` the controller's
+# state is the plant's (no estimator), so the true RMSE is the RMSE and the odometry drifts by 0.
+TRUTH_KEYS = ("true_rmse_x", "true_rmse_y", "odometry_drift_end_m", "heading_drift_deg")
 WINDOW_S = 0.5  # limit-cycle window
 REVERSALS = 2  # bang-bang reversals per window
 FLIP_SHARE = 0.8  # share of samples whose increment flips sign
@@ -105,7 +111,20 @@ class MetricAccumulator:
             else:
                 arr = np.where(div, np.nan, np.asarray(vals[key], dtype=float))
             out[key] = _plain(arr, key == "diverged")
+        out.update(truth_parity(out))
         return out
+
+
+def truth_parity(m: dict) -> dict:
+    """:data:`TRUTH_KEYS` of a ``clmr sim`` run (or batch): the RMSE of the plant's own pose, no
+    odometry drift (0; None where the RMSE is None: a diverged run)."""
+    def zero(v):
+        if isinstance(v, list):
+            return [None if x is None else 0.0 for x in v]
+        return None if v is None else 0.0
+
+    return {"true_rmse_x": m["rmse_x"], "true_rmse_y": m["rmse_y"], "odometry_drift_end_m": zero(m["rmse_x"]),
+            "heading_drift_deg": zero(m["rmse_x"])}
 
 
 def _plain(arr: np.ndarray, is_bool: bool):
@@ -123,7 +142,7 @@ def _plain(arr: np.ndarray, is_bool: bool):
 def median_summary(per_seed: dict) -> dict:
     """Medians over seeds (None entries, i.e. diverged or never converged, are skipped)."""
     out = {}
-    for key in KEYS + tuple(k for k in CONTROL_KEYS if k in per_seed):
+    for key in KEYS + tuple(k for k in CONTROL_KEYS + TRUTH_KEYS if k in per_seed):
         vals = per_seed[key]
         if key in ("diverged", "limit_cycle"):
             out[key] = any(vals)

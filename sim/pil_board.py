@@ -448,8 +448,12 @@ class FirmwarePlant:
 
     def snapshot(self) -> dict:
         """The plant's true state and the bridge outputs (keys as the SIL device's snapshot)."""
-        snap = {"plant": dataclasses.asdict(self.plant.snapshot()),
-                "outputs": dataclasses.asdict(self._outputs), "firmware": {"resets": self.harness.resets()}}
+        plant = dataclasses.asdict(self.plant.snapshot())
+        resets = self.harness.resets()
+        snap = {"plant": plant, "outputs": dataclasses.asdict(self._outputs), "firmware": {"resets": resets},
+                "resets": resets}
+        if not resets:  # micros() counts the simulated CPU's cycles from its power-up, as the plant's t
+            snap["mcu_time_us"] = int(plant["t"] * 1e6) & 0xFFFFFFFF
         if self._error is not None:
             snap["error"] = str(self._error)
         return snap

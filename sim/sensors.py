@@ -3,7 +3,9 @@ measurement noise (``--noise SCALE``), sampled once per control period.
 
 - Encoders (as on the robot, :mod:`jetson.motor` and the runtime's estimator): the drive encoder
   counts the rear wheel's travel, the steering encoder the steering angle from the centred position,
-  both ``floor(position · cpr · n / 2π)`` with the nominal transmission ratios ``n``; ``v`` and ``ω``
+  both ``floor(position · cpr · n / 2π + 1/2)`` (the count whose centre is nearest, as
+  :meth:`jetson.motor.Encoder.counts`: a floor would read the steering half a count low) with the
+  nominal transmission ratios ``n``; ``v`` and ``ω``
   are count differences over the estimator's velocity window (at least one control period,
   ``[estimator] velocity_window_ms`` = 10 ms) divided by its length, ``δ`` is the steering count.
 - Noise: zero-mean Gaussian, independent per sample, with the standard deviations of
@@ -69,7 +71,7 @@ class Sensors:
         m = list(st)
         if self.quantised:
             xp = self.xp
-            cd, cs = xp_floor(travel * self.cpu_d, xp), xp_floor(st[3] * self.cpu_s, xp)
+            cd, cs = xp_floor(travel * self.cpu_d + 0.5, xp), xp_floor(st[3] * self.cpu_s + 0.5, xp)
             self._counts.append((cd, cs))
             if len(self._counts) > self.window + 1:
                 del self._counts[0]

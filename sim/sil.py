@@ -4,7 +4,8 @@ Starts the SIL device (:func:`sim.device.start_device`, in its own process) and 
 runtime (:class:`jetson.runtime.runner.Runtime`) against the device's pty exactly as ``clmr run``
 runs against ``/dev/ttyACM0``: by default the paper's circle, 25 s, Adaptive-NFTSMC in tracking
 mode at 100 Hz. Shows progress, prints the summary, writes the run folder (``runs/<UTC>-sil``).
-Being a demo on a simulated plant, it arms by itself at start (as ``clmr run --arm``); on a
+Being a demo on a simulated plant, it arms by itself at start (as ``clmr run --arm``, once the
+steering zero has its first 250 potentiometer readings at rest: jetson/runtime/estimator.py); on a
 terminal the operator's keys still disarm, e-stop and re-arm.
 
 With ``--ros`` the runtime's reference comes from ROS ``/cmd_vel`` through the ROS node of
@@ -36,6 +37,7 @@ from jetson.runtime.rates import runtime_rates
 from jetson.runtime.robot_config import RobotConfig, load_robot_config, robot_config
 from jetson.runtime.run_command import add_run_arguments, execute, overrides_from_args
 from protocol.database import DEFAULT_ROBOT_ID
+from sim.truth import TRUE_POSE_TOPIC, TruthRecorder, report_truth  # TRUE_POSE_TOPIC: --ros's PoseStamped too
 
 SIL_DURATION_S = 25.0  # Section 4
 # The one definition of a SIL run's priorities: the device (its [device.scheduling], applied by
@@ -43,7 +45,6 @@ SIL_DURATION_S = 25.0  # Section 4
 # the robot. `--realtime` or robot.toml's [device.scheduling] realtime_priority replace it.
 SIL_RT_PRIORITY = 20
 DEVICE_CPU, RUNTIME_CPU = 0, 1  # with two or more CPUs, each on its own (like two processors)
-TRUE_POSE_TOPIC = "/sil/true_pose"  # --ros: the plant's pose (geometry_msgs/PoseStamped in odom)
 TRUE_POSE_HZ = 20.0
 
 
@@ -379,12 +380,16 @@ def start_ros(args: argparse.Namespace) -> Any:
     return start_ros_node(args.ros_args)
 
 
-def device_report(dev: Any, runtime_summary: dict[str, Any]) -> dict[str, Any]:
-    """Device-side facts for the summary: its watchdog trips, decoder counters and true pose."""
+def device_report(dev: Any, runtime_summary: dict[str, Any], truth: TruthRecorder | None = None
+                  ) -> dict[str, Any]:
+    """Device-side facts for the summary: its watchdog trips, decoder counters and true pose; with
+    ``truth`` (the plant's snapshots of the run), the true-pose figures (sim/truth.py: the summary's
+    ``true_rmse_x`` etc., ``true_pose.csv``, ``/sil/true_pose`` in run.mcap)."""
+    figures = report_truth(runtime_summary.get("run_folder"), truth.stop()) if truth is not None else {}
     try:
         snap = dev.snapshot()
     except Exception as exc:  # noqa: BLE001 - the demo still reports the runtime's side
-        return {"device_error": str(exc)}
+        return {**figures, "device_error": str(exc)}
     fw = snap.get("firmware", {})
     plant = snap.get("plant", {})
     return {
@@ -394,6 +399,7 @@ def device_report(dev: Any, runtime_summary: dict[str, Any]) -> dict[str, Any]:
                                       if k not in ("frames", "seq_gaps", "seq_lost")),
         "device_link": {"rx": snap.get("rx", {}), "tx": snap.get("tx", {})},
         "plant_final": {k: plant.get(k) for k in ("t", "x", "y", "theta", "v", "delta")},
+        **figures,
     }
 
 
@@ -425,6 +431,7 @@ def main(args: argparse.Namespace) -> int:
                          name="sil-true-pose", daemon=True).start()
     info = sys.stderr if args.json else sys.stdout
     tel = None
+    truth = TruthRecorder(dev).start()  # the plant's pose on the MCU clock, for the summary
     try:
         print(f"SIL device on {dev.port} (Serial1 relay: {dev.telemetry_port})", file=info)
         if not args.no_telemetry:
@@ -439,7 +446,7 @@ def main(args: argparse.Namespace) -> int:
                 print(f"monitoring page: {tel.page_url}", file=info)
 
         def extra(summary: dict[str, Any]) -> dict[str, Any]:
-            out = device_report(dev, summary)
+            out = device_report(dev, summary, truth)
             if tel is not None:
                 out["telemetry"] = {"database": tel.db_url, "forwarder": tel.stop_forwarder()}
             return out
@@ -448,6 +455,7 @@ def main(args: argparse.Namespace) -> int:
         dev.stop()
         linger(args.linger, tel, info)
     finally:
+        truth.stop()
         truth_stop.set()
         if tel is not None:
             tel.stop()

@@ -58,7 +58,9 @@ class CycleRecord(NamedTuple):
     cmd_latency_us: float
     missed: int
     cmd_seq: int
-    fb_seq: int
+    fb_seq: int  # the estimator's sample count (advances with each new feedback sample)
+    feedback_seq: int  # the newest Feedback's own header seq (u16; -1: none yet)
+    mcu_time_us: int  # its MCU time, micros() at the sample (u32, wraps; -1: none yet)
 
 
 COLUMNS = CycleRecord._fields

@@ -13,7 +13,22 @@
   wheels point. After each :meth:`Estimator.reset` (a restarted MCU) the encoder's zero is taken
   from the potentiometer (the mean over the first ``HOME_SAMPLES`` samples that read it), so the
   steering zero survives a reset; without a pot the count's zero (the angle at the reset) is the
-  centre: the operator's promise that the wheels were centred (:attr:`Estimator.homed_by`);
+  centre: the operator's promise that the wheels were centred (:attr:`Estimator.homed_by`). One
+  pot reading is far coarser than the encoder (default: 1 ADC count = 0.26 deg, noise 0.5 count;
+  0.15 deg per reading), and a zero off by ``e`` turns the heading by ``e s / L`` per metre
+  ``s``: the mean of ``HOME_SAMPLES`` = 2500 readings has a standard error of 0.0030 deg
+  (``0.15 deg / sqrt(2500)``; 8 readings: 0.054 deg, 4-10 cm of drift over the SIL demo's
+  circle). The homing goes on while the robot drives (25 s at 100 Hz, 2.5 s at 1 kHz; a run arms
+  after 5 cycles), and each refinement of the zero also corrects the odometry integrated with
+  the previous one (to first order: the heading by ``shift * sum(ds / (L cos^2 delta))``, the
+  position with it), so the pose ends as if the final zero had been known from the first sample.
+  ``clmr sil``'s start (``Runtime(home_before_arm=True)``) holds its arm request for the first
+  ``HOME_BEFORE_ARM`` = 250 readings, at rest (2.5 s at 100 Hz: 0.0096 deg), so that the robot
+  does not steer by a zero a few readings old (each correction is a jump of the pose the tracking
+  law then follows);
+  The readings taken while driving carry the pot's own error at those angles (its linearity after
+  ``clmr calibrate steering``) into the zero, and the zero takes in the encoder's quantisation at
+  the angles driven (what a count cannot tell: up to half a count, 0.019 deg);
 * reconnects (:meth:`Estimator.reconnect`): a link can drop and return without the MCU
   restarting. The first feedback of the new connection tells (:func:`bridge_verdict`): its MCU
   clock ran on by the host time elapsed and its counts follow the last ones at a plausible speed
@@ -42,7 +57,8 @@ from protocol.messages import Feedback
 
 U32 = 1 << 32
 U32_HALF = 1 << 31  # MCU time steps of this or more are backwards (serial-number arithmetic)
-HOME_SAMPLES = 8  # pot readings averaged for the steering encoder's zero after a (re)connection
+HOME_SAMPLES = 2500  # pot readings averaged for the steering encoder's zero after a (re)connection
+HOME_BEFORE_ARM = 250  # of them, at rest before a start's arm (clmr run --arm, clmr sil): 0.0096 deg
 CLOCK_EPS_S = 0.02  # how far the host may misplace the last sample before a gap (its latency, drift)
 COUNT_SLACK = 2  # drive counts of quantisation allowed on top of a plausible travel
 
@@ -178,7 +194,11 @@ class Estimator:
         self._drive_total = 0  # unwrapped drive counts since the first sample
         self._samples = 0  # the pose is kept: odometry goes on across a reconnect
         self._zero = 0.0  # steering counts (signed) at delta = 0 since the MCU's last reset
-        self._home: list[float] = []  # the pot's zero estimates so far (up to HOME_SAMPLES)
+        self._home_n = 0  # the pot's zero estimates so far (up to HOME_SAMPLES)
+        self._home_sum = 0.0
+        # the odometry's sensitivity to the zero while it is homed: d(theta)/d(delta offset) and
+        # d(x, y)/d(delta offset) of the pose integrated since the reset (first order)
+        self._sens = [0.0, 0.0, 0.0]
         self.homed_by = "power_up"  # "sensor" once the pot gave the zero
         self._outage: Outage | None = None  # a reconnect whose first feedback is still to come
         self.discontinuity = ""  # why the last reconnect could not continue the odometry (caller clears)
@@ -216,19 +236,40 @@ class Estimator:
         o.log(f"runtime: the same MCU boot across a {dt_ms:.0f} ms outage: odometry bridged over "
               f"{travel_mm:.0f} mm travelled meanwhile; steering homing kept")
 
+    @property
+    def homing(self) -> bool:
+        """The steering zero is still being averaged from the pot (fewer than HOME_SAMPLES readings)."""
+        return self.sensor is not None and self.sensor.present and self._home_n < HOME_SAMPLES
+
+    @property
+    def homing_before_arm(self) -> bool:
+        """Fewer than HOME_BEFORE_ARM pot readings in the zero (a start's arm request waits for them)."""
+        return self.homing and not self.use_sensor and self._home_n < HOME_BEFORE_ARM
+
+    @property
+    def last_feedback(self) -> Feedback | None:
+        """The Feedback the latest estimate is of (None before any since the last reset)."""
+        return self._last
+
     def _homing(self, fb: Feedback) -> None:
-        """The steering encoder's zero from the pot (mean of the first HOME_SAMPLES readings)."""
-        if len(self._home) >= HOME_SAMPLES or self.sensor is None:
+        """The steering encoder's zero from the pot (mean of the first HOME_SAMPLES readings); a
+        refined zero corrects the odometry integrated with the previous one."""
+        if self._home_n >= HOME_SAMPLES or self.sensor is None:
             return
         angle = steer_sensor_angle(fb.steer_sensor, self.sensor)
         if angle is None:
             return
-        self._home.append(self._steer_sign * fb.steer_count - angle * self.steer.counts_per_unit)
-        zero = sum(self._home) / len(self._home)
+        self._home_n += 1
+        self._home_sum += self._steer_sign * fb.steer_count - angle * self.steer.counts_per_unit
+        zero = self._home_sum / self._home_n
         if not self.use_sensor:  # a new zero is no motion: the angles kept for the rate move with it
             shift = (zero - self._zero) / self.steer.counts_per_unit
             self._delta -= shift
             self._hist = deque((t, n, d - shift) for t, n, d in self._hist)
+            # every angle integrated so far was ``shift`` too high: the pose as with the new zero
+            dth, dx, dy = self._sens
+            x, y, th = self._pose
+            self._pose = [x - shift * dx, y - shift * dy, th - shift * dth]
         self._zero = zero
         self.homed_by = "sensor"
 
@@ -279,9 +320,19 @@ class Estimator:
             d_old = self._delta
             x, y, th = self._pose
             # Eq. 3 over the interval at the mid steering angle, then Eq. 1 at the mid heading
-            dth = ds * math.tan(0.5 * (delta + d_old)) / self.L
-            x += ds * math.cos(th + 0.5 * dth)
-            y += ds * math.sin(th + 0.5 * dth)
+            d_mid = 0.5 * (delta + d_old)
+            dth = ds * math.tan(d_mid) / self.L
+            mid = th + 0.5 * dth
+            c, s_ = math.cos(mid), math.sin(mid)
+            if not self.use_sensor and self.homing:  # the pose's sensitivity to the zero being homed
+                g = ds / (self.L * math.cos(d_mid) ** 2)  # d(dth)/d(delta)
+                sens = self._sens
+                k = sens[0] + 0.5 * g  # d(mid heading)/d(delta)
+                sens[1] -= ds * s_ * k
+                sens[2] += ds * c * k
+                sens[0] += g
+            x += ds * c
+            y += ds * s_
             th += dth  # continuous (unwrapped) heading
             self._pose = [x, y, th]
         t_us = self._t_us

@@ -214,8 +214,9 @@ CYCLE_CHANNELS: tuple[Channel, ...] = (
                    "latency (us); missed deadlines so far",
                    ("period_error_us", "compute_us", "feedback_age_us", "cmd_latency_us", "missed")),
     record_channel("/link", "clmr.Link", "Sequence numbers of the command sent and of the feedback "
-                   "samples; the MCU's battery (V), status and fault bits",
-                   ("cmd_seq", "fb_seq", "battery_v", "status", "faults")),
+                   "samples (the estimator's count); the newest Feedback's own seq and MCU time (us, "
+                   "micros() at its sample); the MCU's battery (V), status and fault bits",
+                   ("cmd_seq", "fb_seq", "feedback_seq", "mcu_time_us", "battery_v", "status", "faults")),
 )
 
 # -- the channels that are not one message per cycle -------------------------------------------------

@@ -35,6 +35,7 @@ from jetson.config_doc import field_range
 from jetson.control import NAMES
 from jetson.reference import TRAJECTORIES, make_trajectory
 from jetson.runtime.console import HELP, Console
+from jetson.runtime.estimator import HOME_BEFORE_ARM
 from jetson.runtime.robot_config import RobotConfig, load_robot_config
 from jetson.runtime.run_folder import repair_unfinished, write_summary
 from jetson.runtime.runner import Progress, Runtime
@@ -208,8 +209,11 @@ def _announce(cfg: RobotConfig, rt: Runtime, port: str, command: str, duration: 
     if not rt.has_reference:
         return
     if rt.arm:
+        homes = rt.home_before_arm and rt.estimator.homing_before_arm
+        wait = (f" and the steering zero has {HOME_BEFORE_ARM} potentiometer readings at rest "
+                f"({HOME_BEFORE_ARM / rt.rates.rate_hz:.2f} s)" if homes else "")
         print(f"  armed at start{' (--arm)' if command == 'run' else ''}: the robot moves as soon as the "
-              "link is up", file=info)
+              f"link is up{wait}", file=info)
     elif console.active:
         print("  disarmed until you press [a]", file=info)
     else:
@@ -289,6 +293,7 @@ def execute(cfg: RobotConfig, port: str, args: argparse.Namespace, command: str,
         free_space_check(out_dir, cfg.runtime.loop.min_free_mb)
         repair_beside(out_dir, command)
         rt = build_runtime(cfg, port, out_dir, arm)
+        rt.home_before_arm = command == "sil"  # the demo starts on a steering zero of 0.01 deg (estimator.py)
         try:
             _arm_source_check(rt, console)
         except StartError:
@@ -308,9 +313,9 @@ def execute(cfg: RobotConfig, port: str, args: argparse.Namespace, command: str,
         signal.signal(signal.SIGTERM, previous)
         if show is not None:
             show.close()
+    summary["run_folder"] = str(out_dir)  # (extra_from may read the folder's logs)
     if extra_from is not None:
         summary.update(extra_from(summary))
-    summary["run_folder"] = str(out_dir)
     problems = list(getattr(rt, "log_problems", []))
     try:
         plots = [] if args.no_plots else rt.plots()

@@ -33,7 +33,6 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from jetson.runtime.cycle import COLUMNS
 from jetson.runtime.summary import (
     SERIES,
     RunStats,
@@ -401,7 +400,7 @@ def check(folder: Path) -> tuple[int, list[str]]:
             lines.append(f"{CSV}: missing")
             bad = True
         else:
-            rows, torn, why = csv_tail(path, len(COLUMNS))
+            rows, torn, why = csv_tail(path)  # the header's own columns (a folder of an older version)
             lines.append(f"{CSV}: {why}: `clmr log repair` drops it ({rows} complete rows)" if torn else
                          f"{CSV}: ok, {rows} rows")
             bad |= bool(torn)
@@ -515,7 +514,7 @@ def repair(folder: Path) -> tuple[int, list[str]]:
         csv_path = folder / CSV
         try:
             if csv_path.exists():
-                rows, torn, why = csv_tail(csv_path, len(COLUMNS))
+                rows, torn, why = csv_tail(csv_path)
                 if torn:
                     os.truncate(csv_path, csv_path.stat().st_size - torn)
                     lines.append(f"{CSV}: dropped {why}; {rows} rows")

@@ -41,7 +41,7 @@ from jetson.runtime.assembly import assemble, open_control
 from jetson.runtime.clock import FixedRateClock, Tick, now_ns
 from jetson.runtime.cycle import COLUMNS, CycleRecord, telemetry_frames, wire_safe
 from jetson.runtime.cyclelog import CycleLog
-from jetson.runtime.estimator import State, predict
+from jetson.runtime.estimator import HOME_BEFORE_ARM, State, predict
 from jetson.runtime.mcap_log import McapLog, run_log
 from jetson.runtime.nav_input import BoundedLog
 from jetson.runtime.nav_status import NavStatus
@@ -70,6 +70,7 @@ PROGRESS_EVERY_S = 0.5
 OPERATOR_LOG_EVERY_S = 1.0  # at most one "operator: <request>" line per request per this long
 PHASE_LOCK_AFTER = 10  # samples of the MCU clock sync before the phase lock acts
 PHASE_LOCK_GAIN = 0.2  # share of the phase error removed per cycle (within 1/20 period)
+HOME_WAIT_SAMPLES = 2 * HOME_BEFORE_ARM  # --arm waits at most this many feedback samples for the homing
 # flag bits as plain ints: an IntFlag & costs microseconds, run several times per cycle (hot path)
 ENABLE, RESET, ESTOP, BRAKE = (int(f) for f in (CommandFlags.ENABLE, CommandFlags.RESET, CommandFlags.ESTOP,
                                                  CommandFlags.BRAKE))
@@ -129,6 +130,7 @@ class Runtime:
     out_dir: Path | None = None
     log: Callable[[str], None] = print
     arm: bool = False  # an operator's arm request at start (clmr run --arm); False: wait for one
+    home_before_arm: bool = False  # that request waits for HOME_BEFORE_ARM pot readings at rest (clmr sil)
     rates: RateTable = field(init=False)
 
     def __post_init__(self) -> None:
@@ -142,6 +144,8 @@ class Runtime:
         self._nav_why = ""  # why the navigation reference is a stop ('' when live)
         self._stop_flags = p.stop_flags
         self._arm_at_connect = self.arm  # --arm: a request at the first connection, never a reset
+        self._start_wait = -1  # --arm's request held while the steering zero homes at rest (samples waited)
+        self._start_seen = -1
         self.start_refused = ""  # why --arm was not acted on at the first connection
         self._connections = 0
         self._t = 0.0  # the current cycle's run time (requests are stamped with it)
@@ -298,6 +302,20 @@ class Runtime:
             self.log("runtime: e-stop latched at the Mega: press r to reset (or run clmr reset, or press the "
                      "reset button), then arm; start-up never resets it")
             return
+        if not self.home_before_arm:
+            self.submit([Request("arm", Source.START)])
+            return
+        self._start_wait = 0
+        self._start_when_homed()
+
+    def _start_when_homed(self) -> None:
+        """``--arm``'s request, once the steering zero has HOME_BEFORE_ARM pot readings at rest (0.01 deg;
+        at most HOME_WAIT_SAMPLES feedback samples waited: a pot that never reads does not hold the run)."""
+        est = self.estimator
+        if est.homing_before_arm and self._start_wait < HOME_WAIT_SAMPLES:
+            self._start_wait += 1
+            return
+        self._start_wait = -1
         self.submit([Request("arm", Source.START)])
 
     def _poll_inputs(self, now: int) -> None:
@@ -525,6 +543,9 @@ class Runtime:
         s = self.estimator.state if self.link.up else None
         if s is not None and not self._reported_mcu:
             self._report_mcu(s)
+        elif s is not None and self._start_wait >= 0 and s.samples != self._start_seen:
+            self._start_seen = s.samples  # one step per new feedback sample
+            self._start_when_homed()
         return s
 
     def _assess(self, t: float, s: State | None, age_us: float, now: int) -> Mode:
@@ -604,10 +625,12 @@ class Runtime:
         else:
             ctl = (nan, nan, nan, nan, 0.0, 0.0) + (nan,) * 7
         mcu = (s.battery_v, s.status, s.faults) if s is not None else (nan, 0, 0)
+        fb = self.estimator.last_feedback if s is not None else None  # the sample ``s`` is of
         return _new(CycleRecord, (
             t, self.ref_clock.t, MODE_CODE[mode], int(mode is Mode.ARMED), *sv, *meas, *tracked, *nominal,
             *ctl, *mcu, perr, compute_us, age_us if math.isfinite(age_us) else nan, lat, self.stats.missed,
-            -1 if seq is None else seq, self.estimator._samples))
+            -1 if seq is None else seq, self.estimator._samples, -1 if fb is None else fb.seq,
+            -1 if fb is None else fb.mcu_time_us))
 
     def _stop_motors(self) -> None:
         if self.link.port is None:

@@ -261,6 +261,9 @@ def format_summary(s: dict[str, Any]) -> str:
         f"{s['seq_gaps']} seq gaps, {s['reconnects']} reconnects (longest outage "
         f"{(s['max_outage_s'] or 0) * 1000:.0f} ms), {s['watchdog_trips']} MCU watchdog trips",
     ]
+    truth = format_truth(s)
+    if truth:
+        lines.insert(2, truth)
     if s.get("supervisor_trips"):
         lines.append("supervisor stops: " + ", ".join(f"{k} x{v}" for k, v in s["supervisor_trips"].items()))
     for name in NAV_INPUTS:  # the navigation input's counters (jetson.runtime.nav_input)
@@ -276,9 +279,46 @@ def format_summary(s: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def format_truth(s: dict[str, Any]) -> str:
+    """The true-pose line of a simulated run (``true_rmse_x`` etc., sim/truth.py; '' on a robot)."""
+    if s.get("true_rmse_x") is None and s.get("odometry_drift_end_m") is None:
+        why = s.get("true_pose_error")
+        return f"true pose: not known ({why})" if why else ""
+
+    def mm(key: str) -> str:
+        v = s.get(key)
+        return "n/a" if v is None else f"{v * 1e3:.2f} mm"
+
+    h = s.get("heading_drift_deg")
+    return (f"true pose (the plant's): RMSE x {mm('true_rmse_x')}, y {mm('true_rmse_y')}; odometry drift at "
+            f"the end {mm('odometry_drift_end_m')}, heading {'n/a' if h is None else f'{h:+.3f} deg'}")
+
+
+TRUE_POSE_CSV = "true_pose.csv"  # a simulated run's truth per cycle, beside cycles.csv (sim/truth.py)
+
+
 def load_log(path: str | Path) -> np.ndarray:
     """The cycle log as a numpy structured array (column names from the header)."""
     return np.genfromtxt(path, delimiter=",", names=True, dtype=float)
+
+
+def _load_truth(path: Path, d: np.ndarray) -> np.ndarray | None:
+    """The true ``(x, y, theta)`` per row of the cycle log ``d`` from ``true_pose.csv`` (matched by
+    run time ``t``; NaN where it has none), or None when there is no such file."""
+    if not path.exists():
+        return None
+    try:
+        tp = np.atleast_1d(np.genfromtxt(path, delimiter=",", names=True, dtype=float))
+    except (OSError, ValueError):
+        return None
+    out = np.full((np.atleast_1d(d).size, 3), np.nan)
+    if not tp.size or not tp.dtype.names or "t" not in tp.dtype.names:
+        return None
+    t = np.atleast_1d(d)["t"]
+    i = np.clip(np.searchsorted(t, tp["t"]), 0, t.size - 1)
+    hit = np.abs(t[i] - tp["t"]) < 1e-6
+    out[i[hit]] = np.column_stack([tp["x"], tp["y"], tp["theta"]])[hit]
+    return out
 
 
 def plot_run(log_path: str | Path, out_dir: str | Path) -> list[Path]:
@@ -297,19 +337,25 @@ def plot_run(log_path: str | Path, out_dir: str | Path) -> list[Path]:
     t = d["t"]
     files = []
 
-    fig, ax = plt.subplots(figsize=(6, 6))
+    truth = _load_truth(out_dir / TRUE_POSE_CSV, d)  # a simulated run's plant pose (None on a robot)
+    fig, ax = plt.subplots(figsize=(8, 6))
     ax.plot(d["x_r"], d["y_r"], "k--", label="reference")
     ax.plot(d["x"], d["y"], "r-", lw=1, label="robot (odometry)")
+    if truth is not None:
+        ax.plot(truth[:, 0], truth[:, 1], "b-", lw=1, label="robot (true pose)")
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.legend()
+    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)  # outside the data
     ax.set_title("trajectory")
     files.append(out_dir / "trajectory.png")
 
-    fig2, axs = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
-    axs[0].plot(t, (d["x"] - d["x_r"]) * 1e3, label="x - x_r")
-    axs[0].plot(t, (d["y"] - d["y_r"]) * 1e3, label="y - y_r")
+    fig2, axs = plt.subplots(4, 1, figsize=(11, 10), sharex=True)
+    axs[0].plot(t, (d["x"] - d["x_r"]) * 1e3, label="x - x_r (odometry)")
+    axs[0].plot(t, (d["y"] - d["y_r"]) * 1e3, label="y - y_r (odometry)")
+    if truth is not None:
+        axs[0].plot(t, (truth[:, 0] - d["x_r"]) * 1e3, "--", label="x - x_r (true)")
+        axs[0].plot(t, (truth[:, 1] - d["y_r"]) * 1e3, "--", label="y - y_r (true)")
     axs[0].set_ylabel("tracking error (mm)")
     axs[1].plot(t, d["v"], label="v")
     axs[1].plot(t, d["v_r"], "k--", label="v_r")
@@ -322,7 +368,7 @@ def plot_run(log_path: str | Path, out_dir: str | Path) -> list[Path]:
     axs[3].set_ylabel("duty")
     axs[3].set_xlabel("t (s)")
     for a in axs:
-        a.legend(loc="upper right", fontsize=8)
+        a.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, fontsize=8)
         a.grid(alpha=0.3)
     files.append(out_dir / "signals.png")
 
@@ -338,6 +384,6 @@ def plot_run(log_path: str | Path, out_dir: str | Path) -> list[Path]:
 
     for fg, path in zip((fig, fig2, fig3), files):
         fg.tight_layout()
-        fg.savefig(path, dpi=110)
+        fg.savefig(path, dpi=110, bbox_inches="tight")  # the legends outside the axes included
         plt.close(fg)
     return files

@@ -485,6 +485,7 @@ class Device:
             fw = self.fw
             return {
                 "t": now,
+                "mcu_time_us": fw.mcu_time_us(now),  # micros() now: the plant's time on the MCU clock
                 "plant": dataclasses.asdict(self.plant.snapshot()),
                 "outputs": dataclasses.asdict(out),
                 "armed": fw.armed, "estop": fw.estop, "watchdog_tripped": fw.watchdog_tripped,

@@ -133,7 +133,17 @@ def test_paper_robot_defaults_have_headroom_for_the_circle():
 def test_encoder_round_trip_within_one_count(pos):
     enc = drive_encoder(MOTORS, load_encoders(None))
     c = enc.counts(pos)
-    assert 0.0 <= pos - enc.position(c) < 1.0 / enc.counts_per_unit + 1e-12
+    half = 0.5 / enc.counts_per_unit
+    assert -half - 1e-12 <= pos - enc.position(c) <= half + 1e-12  # the count's centre is nearest
+
+
+def test_encoder_count_reads_its_centre():
+    """Over positions spread evenly, a count's position is unbiased (a floor reads half a count low:
+    the steering's absolute angle 0.02 deg low, 1.9 deg of heading per circle)."""
+    enc = steer_encoder(MOTORS, load_encoders(None))
+    pos = [i * 0.001237 - 0.4 for i in range(700)]
+    mean_err = sum(enc.position(enc.counts(p)) - p for p in pos) / len(pos)
+    assert abs(mean_err) < 0.02 / enc.counts_per_unit
 
 
 def test_encoder_resolution_matches_cpr_and_gearing():
@@ -143,7 +153,7 @@ def test_encoder_resolution_matches_cpr_and_gearing():
     assert d.counts(2 * math.pi * MOTORS.wheel_radius_m) == per_wheel_rev
     s = steer_encoder(MOTORS, enc)
     assert s.counts(math.pi / 2) == pytest.approx(enc.steer.cpr * MOTORS.steer.gear_ratio / 4, abs=1)
-    assert s.counts(-1e-9) == -1  # floor, like a counter that just stepped back
+    assert s.counts(-1e-9) == 0 and s.counts(-0.51 / s.counts_per_unit) == -1  # edges at half counts
 
 
 # The Mega's one interrupt per edge counts ~67 k edges/s on each of both encoders at once

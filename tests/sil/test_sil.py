@@ -236,7 +236,14 @@ def test_clmr_sil_json_and_run_folder(tmp_path):
                  "timing.png"):
         assert (out / name).stat().st_size > 0, name
     header = (out / "cycles.csv").read_text().splitlines()[0].split(",")
-    assert header[:4] == ["t", "t_ref", "mode", "armed"]
+    assert header[:4] == ["t", "t_ref", "mode", "armed"] and header[-2:] == ["feedback_seq", "mcu_time_us"]
+    # the plant's true pose beside the estimate's, in --json and summary.json (sim/truth.py)
+    written = json.loads((out / "summary.json").read_text())
+    for key in ("true_rmse_x", "true_rmse_y", "odometry_drift_end_m", "heading_drift_deg"):
+        assert isinstance(summary[key], float) and written[key] == summary[key], key
+    assert summary["true_rmse_x"] <= SHORT_RUN_RMSE_BOUND_M and summary["odometry_drift_end_m"] < 0.01
+    assert (out / "true_pose.csv").stat().st_size > 0
+    assert "true pose (the plant's): RMSE x" in (out / "summary.txt").read_text()
 
 
 @pytest.mark.telemetry
