@@ -25,12 +25,15 @@ import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, TypeVar, get_type_hints
+from typing import TYPE_CHECKING, Any, TypeVar, get_type_hints
 
 from jetson.config import bounded, from_mapping
-from jetson.ops import SCALAR
+from jetson.ops import SCALAR, FloatOrArray
 
-T = TypeVar("T")
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
+T = TypeVar("T", bound="DataclassInstance")
 
 INT32_SPAN = 1 << 32
 STEER_SENSOR_NONE = 0xFFFF  # Feedback.steer_sensor value when no potentiometer is fitted
@@ -73,10 +76,14 @@ def _with_defaults(cls: type[T], name: str, doc: str, **defaults: Any) -> type[T
 
 
 # A small 12 V steering servo motor with a high-ratio gearbox (same fields, other defaults).
-SteerMotorParams = _with_defaults(
-    MotorParams, "SteerMotorParams", "The steering channel's H-bridge + DC motor + gearbox.",
-    resistance_ohm=4.0, torque_constant=0.012, gear_ratio=50.0, efficiency=0.7,
-    current_limit_a=2.0, dead_band=0.05)
+if TYPE_CHECKING:  # the checker's view of the class made below: MotorParams' fields
+    class SteerMotorParams(MotorParams):
+        """The steering channel's H-bridge + DC motor + gearbox."""
+else:
+    SteerMotorParams = _with_defaults(
+        MotorParams, "SteerMotorParams", "The steering channel's H-bridge + DC motor + gearbox.",
+        resistance_ohm=4.0, torque_constant=0.012, gear_ratio=50.0, efficiency=0.7,
+        current_limit_a=2.0, dead_band=0.05)
 
 
 @dataclass(frozen=True)
@@ -85,7 +92,7 @@ class MotorsConfig:
 
     wheel_radius_m: float = bounded(0.033, 0.0, 1.0, lo_open=True, unit="m", doc="rear wheel radius")
     drive: MotorParams = field(default_factory=MotorParams)
-    steer: SteerMotorParams = field(default_factory=SteerMotorParams)  # type: ignore[valid-type]
+    steer: SteerMotorParams = field(default_factory=SteerMotorParams)
 
 
 # Default encoders: 48 lines (e.g. a CUI AMT102 set to 48 PPR, or a 48-line optical disc), 4x
@@ -138,7 +145,7 @@ def load_encoders(table: Mapping[str, Any] | None) -> EncodersConfig:
 
 # --- H-bridge + DC motor ---------------------------------------------------------------------
 
-def effective_duty(duty: float, p: MotorParams, xp=SCALAR) -> float:
+def effective_duty(duty: FloatOrArray, p: MotorParams, xp=SCALAR) -> FloatOrArray:
     """Fraction of V_bat across the motor for a commanded duty: saturation, then dead band.
     Floats, or arrays of runs with ``xp=ARRAY`` (:mod:`jetson.ops`); non-finite duty gives 0."""
     if xp is SCALAR:

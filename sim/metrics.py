@@ -24,6 +24,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -141,7 +142,7 @@ def _plain(arr: np.ndarray, is_bool: bool):
 
 def median_summary(per_seed: dict) -> dict:
     """Medians over seeds (None entries, i.e. diverged or never converged, are skipped)."""
-    out = {}
+    out: dict[str, Any] = {}
     for key in KEYS + tuple(k for k in CONTROL_KEYS + TRUTH_KEYS if k in per_seed):
         vals = per_seed[key]
         if key in ("diverged", "limit_cycle"):
@@ -234,7 +235,8 @@ class ControlMonitor:
         size = np.diff(np.append(starts, m))[:, None, None]
         revs = np.add.reduceat(rev.astype(int), starts, axis=0)
         flips = np.add.reduceat(flip.astype(int), starts, axis=0)
-        cycling = ((revs >= REVERSALS) | (flips >= FLIP_SHARE * size)).any(axis=1)  # (windows, runs)
+        over = (revs >= REVERSALS) | (flips >= FLIP_SHARE * size)
+        cycling = np.asarray(over.any(axis=1))  # (windows, runs)
         before = np.concatenate([self.prev_cycling[None], cycling[:-1]])
         self.cycle |= (cycling & before).any(axis=0)
         self.prev_cycling = cycling[-1]

@@ -537,6 +537,7 @@ class FirmwarePlantProcess:
             self.stop()
             raise HarnessError(reply[1])
         self.port, self.telemetry_port = reply[1], reply[2]
+        assert self.proc.pid is not None  # started
         self.pids = (self.proc.pid, reply[3])  # the bridge, the simulated MCU
 
     def snapshot(self) -> dict:

@@ -24,7 +24,7 @@ import numpy as np
 
 from jetson.config import bounded
 from jetson.motor import MotorsConfig, drive_actuator, steer_actuator
-from jetson.ops import SCALAR
+from jetson.ops import SCALAR, FloatOrArray
 
 VELOCITY_WINDOW_S = 0.010  # the runtime's default [estimator] velocity_window_ms
 
@@ -51,8 +51,10 @@ class Sensors:
         self.window = int(round(velocity_window(period) / period))  # control samples
         cpr_a = np.asarray(cpr, dtype=float)
         self.quantised = bool(np.any(cpr_a > 0))
-        self.exact = cpr_a <= 0  # runs without encoders (batch)
+        self.exact: FloatOrArray = cpr_a <= 0  # runs without encoders (batch; a bool for one run)
         two_pi = 2.0 * math.pi
+        self.cpu_d: FloatOrArray
+        self.cpu_s: FloatOrArray  # counts per m and per rad: arrays of runs, floats for one run
         self.cpu_d = np.where(self.exact, 1.0, cpr_a) * drive_actuator(motors).ratio / two_pi  # counts per m
         self.cpu_s = np.where(self.exact, 1.0, cpr_a) * steer_actuator(motors).ratio / two_pi  # per rad
         if self.scalar:

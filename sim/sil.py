@@ -195,6 +195,8 @@ def page_server(web_dir: str, port: int = 0, db_url: str | None = None) -> Any:
     from http.server import SimpleHTTPRequestHandler, ThreadingHTTPServer
 
     class QuietHandler(SimpleHTTPRequestHandler):
+        server: PageServer  # the one it serves (annotation only)
+
         def log_message(self, *args: Any) -> None:
             pass
 
@@ -206,6 +208,7 @@ def page_server(web_dir: str, port: int = 0, db_url: str | None = None) -> Any:
 
     class PageServer(ThreadingHTTPServer):
         daemon_threads = True
+        db_url: str | None  # set below (annotation only)
 
         def handle_error(self, request: Any, client_address: Any) -> None:
             exc = sys.exc_info()[1]

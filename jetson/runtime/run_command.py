@@ -109,11 +109,13 @@ def plan(cfg: RobotConfig, rt: Runtime, duration: float) -> list[str]:
     if ref.source == "none":
         return ["reference: none (give --trajectory NAME or --udp PORT to drive): the robot stays disarmed"]
     if ref.source == "udp":
+        assert rt.udp is not None  # assemble() made it for this source
         host, port = rt.udp.address[:2]
         return [f"reference: UDP input on {host}:{port} ({ref.mode}), speed clamped to {ref.max_speed:g} "
                 f"m/s, steering rate to {ref.max_steer_rate:g} rad/s; a stop after {ref.udp_timeout_s:g} s "
                 f"without a datagram; {span}"]
     if ref.source == "ros":
+        assert rt.nav is not None  # the ROS node's input (assemble() fails without one)
         return [f"reference: {rt.nav.describe()}; a stop after {rt.nav.timeout_ns / 1e9:g} s without a "
                 f"command; speed clamped to {ref.max_speed:g} m/s, steering rate to {ref.max_steer_rate:g} "
                 f"rad/s; {span}"]
@@ -135,9 +137,10 @@ def run_folder(out: Path | None, command: str) -> Path:
 def _progress_printer(total: float, stream) -> Any:
     try:
         from tqdm import tqdm
+        have_tqdm = True
     except ImportError:
-        tqdm = None
-    if tqdm is not None and total > 0:
+        have_tqdm = False
+    if have_tqdm and total > 0:
         bar = tqdm(total=round(total, 1), unit="s", file=stream, leave=False,
                    bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s {postfix}")
 

@@ -248,6 +248,7 @@ class Runtime:
         if self.nav is not None:
             v, omega, self._nav_why = self.nav.reference(now, s.delta)
             return None, RefSample(self.ref_clock.t, s.x, s.y, s.theta, v, s.delta, omega, 0.0, 0.0, 0.0)
+        assert self.trajectory is not None  # no navigation input: the trajectory is the source
         nominal = self.trajectory.sample(self.ref_clock.t)
         measured_at = rewind(nominal, min(age_s, self.ref_clock.t))
         if self.cfg.runtime.reference.mode != "tracking":
@@ -588,6 +589,7 @@ class Runtime:
         if self._cyclelog is not None:
             self._cyclelog.append(rec)
         if self._mcaplog is not None:  # stamped with this cycle's deadline (_cycle has just set it)
+            assert self._prev_deadline is not None
             self._mcaplog.append(rec, self._prev_deadline)
         every = self.rates.telemetry_every
         if every and self._sample % every == 0 and link_up:
