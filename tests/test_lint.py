@@ -1,5 +1,6 @@
-"""The tree passes `ruff check` (rules in pyproject.toml) and every generated file is current: the
-protocol's (`python -m protocol.gen`) and the configuration documents (`python -m sim.gen_config`)."""
+"""The tree passes `ruff check` (rules in pyproject.toml), jetson/, protocol/ and sim/ pass `mypy`
+(``[tool.mypy]`` in pyproject.toml), and every generated file is current: the protocol's
+(`python -m protocol.gen`) and the configuration documents (`python -m sim.gen_config`)."""
 
 from __future__ import annotations
 
@@ -14,6 +15,14 @@ from tests.support.paths import REPO
 def test_ruff_check_passes():
     run = subprocess.run([sys.executable, "-m", "ruff", "check", "."], cwd=REPO,
                          capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stdout + run.stderr
+
+
+def test_mypy_passes():
+    """The type check of the robot's packages and the simulator: no error (the packages and the
+    third-party modules without type information are the config's)."""
+    run = subprocess.run([sys.executable, "-m", "mypy"], cwd=REPO, capture_output=True, text=True,
+                         timeout=240)
     assert run.returncode == 0, run.stdout + run.stderr
 
 
