@@ -288,14 +288,16 @@ class Estimator:
     def steer_angle(self, fb: Feedback) -> float:
         """The steering angle of one sample on its own (pot if used and read, else the encoder)."""
         if self.use_sensor:
-            angle = steer_sensor_angle(fb.steer_sensor, self.sensor)  # type: ignore[arg-type]
+            assert self.sensor is not None  # use_sensor needs one (__init__)
+            angle = steer_sensor_angle(fb.steer_sensor, self.sensor)
             if angle is not None:
                 return angle
         return self.encoder_angle(fb.steer_count)
 
     def _steer_after(self, fb: Feedback, last: Feedback) -> float:
         """The steering angle of ``fb`` following ``last``, without a jump between two sources."""
-        if self.use_sensor and steer_sensor_angle(fb.steer_sensor, self.sensor) is None:  # type: ignore[arg-type]
+        if (self.use_sensor and self.sensor is not None  # (use_sensor needs one)
+                and steer_sensor_angle(fb.steer_sensor, self.sensor) is None):
             step = self._steer_sign * count_delta(fb.steer_count, last.steer_count)
             return self._delta + step / self.steer.counts_per_unit
         return self.steer_angle(fb)
@@ -311,7 +313,8 @@ class Estimator:
         else:
             dt_us = (fb.mcu_time_us - last.mcu_time_us) % U32
             if dt_us == 0 or dt_us >= U32_HALF:  # repeated, or older than the last: nothing new
-                return self.state  # type: ignore[return-value]
+                assert self.state is not None  # the last Feedback's (a reconnect's first is never one)
+                return self.state
             delta = self._steer_after(fb, last)
             self._t_us += dt_us
             dn = self._drive_sign * count_delta(fb.drive_count, last.drive_count)
