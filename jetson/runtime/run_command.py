@@ -149,7 +149,7 @@ def _progress_printer(total: float, stream) -> Any:
             state = p.mode if p.mode == "armed" else f"{p.mode} ({p.reason})"
             bar.set_postfix_str(f"{state} ex={p.ex * 1e3:+.1f} mm ey={p.ey * 1e3:+.1f} mm", refresh=True)
 
-        show.close = bar.close  # type: ignore[attr-defined]
+        show.close = bar.close  # type: ignore[attr-defined]  # a function's own attribute
         return show
 
     def line(p: Progress) -> None:
@@ -157,7 +157,7 @@ def _progress_printer(total: float, stream) -> Any:
         print(f"t={p.t:6.1f} s ref={p.t_ref:6.1f} s {p.mode:<12} ex={p.ex * 1e3:+7.2f} mm "
               f"ey={p.ey * 1e3:+7.2f} mm {why}", file=stream, flush=True)
 
-    line.close = lambda: None  # type: ignore[attr-defined]
+    line.close = lambda: None  # type: ignore[attr-defined]  # a function's own attribute
     return line
 
 
