@@ -74,8 +74,9 @@ def test_encoder_counts_follow_travel_and_steering():
     p = Plant(c)
     p.advance(1.0, Outputs(0.6, 0.3, coast=False))
     s = p.sensors()
-    assert s.drive_count == math.floor(p.travel * p.drive_enc.counts_per_unit)
-    assert s.steer_count == math.floor(p.delta * p.steer_enc.counts_per_unit)
+    # the count whose centre is nearest (jetson.motor.Encoder.counts: a floor would read half a count low)
+    assert s.drive_count == math.floor(p.travel * p.drive_enc.counts_per_unit + 0.5)
+    assert s.steer_count == math.floor(p.delta * p.steer_enc.counts_per_unit + 0.5)
     sensor = c.encoders.steer_sensor
     assert s.steer_sensor == round(sensor.center_adc + sensor.counts_per_rad * p.delta)
 
