@@ -2,13 +2,14 @@
 
     python3 ros_probe.py --speed 0.5 --steer 0.197 --drive 8 --after 2 --out probe.json
 
-Waits for the node's /odom (then, with ``--arm``, sends /clmr/arm and waits for /diagnostics to
-report ``armed``), publishes a TEB-like cmd_vel stream at 10 Hz in the steering-angle
-convention (``angular.z`` = steering angle; the speed ramps up over 1 s, as TEB's acceleration
-limit does), stops it, keeps listening ``--after`` seconds, then (``--request``) sends an operator's
-request on the node's topic and listens 1.5 s more, and writes every /odom, /sil/true_pose,
-/diagnostics, /joint_states and /tf message it received (stamps in seconds) with the times it
-stopped the stream and sent the request (and, with ``--arm``, sent the arm request and saw it armed).
+Waits for the node's /odom (with ``--armed`` also for /diagnostics to report ``armed``; with
+``--arm`` it then sends /clmr/arm and waits for /diagnostics to report ``armed``), publishes a
+TEB-like cmd_vel stream at 10 Hz in the steering-angle convention (``angular.z`` = steering
+angle; the speed ramps up over 1 s, as TEB's acceleration limit does), stops it, keeps listening
+``--after`` seconds, then (``--request``) sends an operator's request on the node's topic and
+listens 1.5 s more, and writes every /odom, /sil/true_pose, /diagnostics, /joint_states and /tf
+message it received (stamps in seconds) with the times it stopped the stream and sent the request
+(and, with ``--arm``, sent the arm request and saw it armed).
 Runs on the system's Python with Debian's rospy (it imports nothing of the checkout).
 """
 
@@ -42,6 +43,8 @@ def main() -> None:
     p.add_argument("--request", default="", help="then this operator's request (/clmr/arm, disarm, estop)")
     p.add_argument("--wait", type=float, default=30.0, help="longest wait for the node's /odom")
     p.add_argument("--arm", action="store_true", help="first arm the node (/clmr/arm) and wait for 'armed'")
+    p.add_argument("--armed", action="store_true", help="first wait for the node to report 'armed' (one that "
+                   "arms by itself, e.g. clmr sil after its steering homing)")
     a = p.parse_args()
     rospy.init_node("teb_probe", disable_signals=True)
     lock = threading.Lock()
@@ -86,6 +89,8 @@ def main() -> None:
     def ready() -> bool:  # the node answers and hears us (with --arm: reports its mode already)
         with lock:
             heard = bool(got["odom"]) and (arm is None or bool(got["diagnostics"]))
+            if a.armed:
+                heard = heard and any(d["values"].get("mode") == "armed" for d in got["diagnostics"])
         return heard and pub.get_num_connections() > 0 and (arm is None or arm.get_num_connections() > 0)
 
     while time.time() < deadline and not ready():

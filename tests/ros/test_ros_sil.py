@@ -62,7 +62,7 @@ def test_sil_ros_follows_a_teb_circle_reports_its_mode_stops_on_a_timeout_and_es
     probe_out = tmp_path / "probe.json"
     try:
         stream = ["--speed", SPEED, "--steer", math.atan(L / RADIUS), "--drive", DRIVE_S, "--after", AFTER_S,
-                  "--request", "estop"]
+                  "--request", "estop", "--armed"]  # clmr sil arms once its steering is homed
         probe = subprocess.run([SYSTEM_PYTHON, str(PROBE), *map(str, stream), "--out", str(probe_out)],
                                env=roscore.env(), capture_output=True, text=True, timeout=60)
         assert probe.returncode == 0, probe.stderr
