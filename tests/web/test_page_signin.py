@@ -68,8 +68,9 @@ def test_sign_in_refresh_and_data(signin_db, web_url, browser, artifacts, static
         wait_for(lambda: db.stats["streams"] >= streams + 2, 5, "both streams reopened with the new token")
         time.sleep(TTL_S - 2)                                       # the first token has expired now
         driver.find_element("id", "runs-refresh").click()           # a read with the current token
-        wait_for(lambda: writer.run in [o.get_attribute("value") for o in
-                                        driver.find_elements("css selector", "#run-list option")], 5,
+        # the options read in one script: the list may be rebuilt between a find and a read
+        run_ids = "return [...document.querySelectorAll('#run-list option')].map(o => o.value)"
+        wait_for(lambda: writer.run in driver.execute_script(run_ids), 5,
                  "the run list read with the refreshed token")
         assert "unavailable" not in text(driver, "history-info")
         before = int(text(driver, "sample-index"))
