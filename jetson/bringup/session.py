@@ -52,8 +52,6 @@ from protocol import (
     Feedback,
     Hello,
     Log,
-    LogCode,
-    ResetSource,
     Status,
 )
 
@@ -441,8 +439,8 @@ class Session:
                 if sent is not None:
                     self.latency_us.append((sampled - sent) * 1e-3)
                 self.samples.append(Sample(arrived, sampled, m, s))
-            elif isinstance(m, Log) and m.code == LogCode.RESET and m.arg == ResetSource.BUTTON:
-                self.supervisor.mcu_reset(t, "the Mega's reset button")
+            elif isinstance(m, Log):
+                self.arming.mcu_log(m, t)
             elif isinstance(m, Fault):
                 self.faults.append((self.link.arrival_ns(m), m))
             elif isinstance(m, ConfigAck):  # the answer to configure(): now the config in force

@@ -35,7 +35,7 @@ from jetson.runtime.echoes import CommandEchoes
 from jetson.runtime.estimator import State
 from jetson.runtime.link_health import LinkHealth
 from jetson.runtime.supervisor import Mode, Supervisor
-from protocol import CommandFlags, Feedback
+from protocol import CommandFlags, Feedback, Log, LogCode, ResetSource
 
 ENABLE, RESET, ESTOP = int(CommandFlags.ENABLE), int(CommandFlags.RESET), int(CommandFlags.ESTOP)
 KINDS = ("estop", "disarm", "reset", "arm")  # in priority order: a stop wins
@@ -103,7 +103,6 @@ class Arming:
         self.estop_unsent = False  # an e-stop requested that no Command has carried yet
         self.owner: Source | None = None  # who issued the stop in force (an e-stop or a disarm)
         self.refused: dict[str, int] = {}  # refused requests per "kind from source"
-        self.accepted: list[tuple[float, str, str]] = []  # (t, kind, source) of each request that acted
         self.last_refusal = ""  # why the last batch's winner was refused ('' if it acted)
 
     def submit(self, requests: Iterable[Request], t: float, link_up: bool = True) -> Request | None:
@@ -120,7 +119,6 @@ class Arming:
             self.log(f"runtime: {r.kind} from {r.describe()} refused: {why}")
             return None
         getattr(self, f"_{r.kind}")(r)
-        self.accepted.append((t, r.kind, r.describe()))
         return r
 
     def refusal(self, r: Request, link_up: bool = True) -> str:
@@ -171,6 +169,11 @@ class Arming:
         """A new connection: echoes and link counters start afresh."""
         self.echoes.reconnect(next_seq)
         self.health.reconnect()
+
+    def mcu_log(self, log: Log, t: float) -> None:
+        """A Log from the Mega: its reset button's reset (``Log(RESET, BUTTON)``) ends the e-stop."""
+        if log.code == LogCode.RESET and log.arg == ResetSource.BUTTON:
+            self.supervisor.mcu_reset(t, "the Mega's reset button")
 
     def feedback(self, fb: Feedback, sampled_ns: int, next_seq: int) -> int | None:
         """One Feedback, sampled at host time ``sampled_ns`` (the MCU clock sync's): the send time of

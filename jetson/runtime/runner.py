@@ -36,7 +36,7 @@ from typing import Any, NamedTuple
 from jetson.control.controllers import ControlResult
 from jetson.realtime import realtime
 from jetson.reference import RefSample, track
-from jetson.runtime.arming import Request, Source
+from jetson.runtime.arming import KINDS, Request, Source
 from jetson.runtime.assembly import assemble, open_control
 from jetson.runtime.clock import FixedRateClock, Tick, now_ns
 from jetson.runtime.cycle import COLUMNS, CycleRecord, telemetry_frames, wire_safe
@@ -58,8 +58,6 @@ from protocol import (
     FaultCode,
     Feedback,
     Log,
-    LogCode,
-    ResetSource,
     Status,
     encode,
 )
@@ -147,7 +145,6 @@ class Runtime:
         self._start_wait = -1  # --arm's request held while the steering zero homes at rest (samples waited)
         self._start_seen = -1
         self.start_refused = ""  # why --arm was not acted on at the first connection
-        self._connections = 0
         self._t = 0.0  # the current cycle's run time (requests are stamped with it)
         self.stats = RunStats()
         self.watchdog_trips = 0
@@ -200,7 +197,7 @@ class Runtime:
 
     def operator(self, request: str) -> None:
         """One terminal request by name: ``arm``, ``disarm``, ``estop`` or ``reset`` ('' or unknown: none)."""
-        if request in ("arm", "disarm", "estop", "reset"):
+        if request in KINDS:
             self.submit([Request(request, Source.TERMINAL)])
 
     def _operator_line(self, key: str, text: str) -> None:
@@ -224,8 +221,8 @@ class Runtime:
                 if wd and not self._last_watchdog:
                     self.watchdog_trips += 1
                 self._last_watchdog = wd
-            elif isinstance(m, Log) and m.code == LogCode.RESET and m.arg == ResetSource.BUTTON:
-                self.supervisor.mcu_reset(self._t, "the Mega's reset button")
+            elif isinstance(m, Log):
+                self.arming.mcu_log(m, self._t)
             elif isinstance(m, Fault):
                 try:
                     name = FaultCode(m.code).name.lower()
@@ -534,7 +531,6 @@ class Runtime:
             self.arming.connected(self.link.encoder.next_seq)
             self._last_watchdog = False
             self._reported_mcu = False
-            self._connections += 1
         self._was_up = self.link.up
         self._ingest(msgs, now)
         if self.estimator.discontinuity:  # the odometry could not continue: the MCU restarted, or too long
