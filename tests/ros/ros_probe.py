@@ -88,7 +88,8 @@ def main() -> None:
     deadline = time.time() + a.wait
     def ready() -> bool:  # the node answers and hears us (with --arm: reports its mode already)
         with lock:
-            heard = bool(got["odom"]) and (arm is None or bool(got["diagnostics"]))
+            connected = any(d["values"].get("mode") not in (None, "disconnected") for d in got["diagnostics"])
+            heard = bool(got["odom"]) and (arm is None or connected)  # --arm: once its link is up
             if a.armed:
                 heard = heard and any(d["values"].get("mode") == "armed" for d in got["diagnostics"])
         return heard and pub.get_num_connections() > 0 and (arm is None or arm.get_num_connections() > 0)

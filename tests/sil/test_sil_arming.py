@@ -13,9 +13,8 @@ from pathlib import Path
 import pytest
 from sil_snapshots import driving
 
-from jetson.runtime.runner import Runtime
-from tests.support.keys import Keys
 from tests.support.paths import repo_env
+from tests.support.stop_races import running
 from tests.support.waiting import wait_for
 
 pytestmark = pytest.mark.sil
@@ -37,12 +36,7 @@ def test_estop_closed_again_never_drives_without_an_arm_request_then_arming_driv
                                                                                  tmp_path):
     cfg = sil_config()
     dev = device_for(cfg)
-    rt = Runtime(cfg, dev.port, tmp_path, log=lambda m: None, arm=True)
-    keys = Keys()
-    done = threading.Event()
-    runner = threading.Thread(target=lambda: rt.run(0, should_stop=done.is_set, operator=keys))
-    runner.start()
-    try:
+    with running(cfg, dev.port, tmp_path) as (rt, keys):
         wait_for(lambda: driving(dev.snapshot()), 15, "the runtime to drive the robot")
         dev.estop_input(True)
         pressed = time.monotonic()
@@ -68,9 +62,6 @@ def test_estop_closed_again_never_drives_without_an_arm_request_then_arming_driv
         wait_for(lambda: driving(dev.snapshot()), 5,
                  lambda: f"the arm request to drive the robot (last events {rt.supervisor.events[-5:]})")
         print(f"\narm request after the reset -> driving: {(time.monotonic() - asked) * 1e3:.0f} ms")
-    finally:
-        done.set()
-        runner.join(10)
     reasons = [e.reason for e in rt.supervisor.events]
     assert reasons[reasons.index("estop") + 1:][:3] == ["reset", "arm_request", "armed"]
 

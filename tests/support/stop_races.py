@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 from jetson.runtime.runner import Runtime
 from tests.support.keys import Keys
@@ -75,18 +77,25 @@ def drive_again(board, rt: Runtime, op: Keys) -> None:
     wait_for(lambda: moving(board.snapshot()), 5.0, "the arm request after the reset to drive")
 
 
-def run_race(board, cfg, tmp_path) -> Runtime:
-    op = Keys()
-    rt = Runtime(cfg, board.port, tmp_path, log=lambda m: None, arm=True)
+@contextmanager
+def running(cfg, port: str, out) -> Iterator[tuple[Runtime, Keys]]:
+    """``clmr run --arm``'s runtime on ``port`` in a thread of its own, until Ctrl-C (the block's end);
+    the terminal's keys pressed through ``Keys``."""
+    rt, keys = Runtime(cfg, port, out, log=lambda m: None, arm=True), Keys()
     done = threading.Event()
-    runner = threading.Thread(target=lambda: rt.run(0, should_stop=done.is_set, operator=op))
+    runner = threading.Thread(target=lambda: rt.run(0, should_stop=done.is_set, operator=keys))
     runner.start()
     try:
-        race(board, rt, op)
-        drive_again(board, rt, op)
+        yield rt, keys
     finally:
         done.set()
-        runner.join(10)
+        runner.join(15)
+
+
+def run_race(board, cfg, tmp_path) -> Runtime:
+    with running(cfg, board.port, tmp_path) as (rt, keys):
+        race(board, rt, keys)
+        drive_again(board, rt, keys)
     return rt
 
 
@@ -112,12 +121,7 @@ def flood_trip(board, cfg, out, name: str, bytes_per_s: float = 200_000) -> Runt
     the robot, by ``command_lag`` within 100 ms of the Commands' lag passing its limit, or by
     ``link_faults`` as the Mega's receive errors keep rising; and the e-stop input must still open
     the bridges at once. ``board`` also needs ``flood(bytes_per_s)``."""
-    rt = Runtime(cfg, board.port, out, log=lambda m: None, arm=True)
-    keys = Keys()
-    done = threading.Event()
-    runner = threading.Thread(target=lambda: rt.run(0, should_stop=done.is_set, operator=keys))
-    runner.start()
-    try:
+    with running(cfg, board.port, out) as (rt, keys):
         steady_driving(board, rt, keys)
         board.flood(bytes_per_s)  # more than the wire and the Mega's loop can take
         wait_for(lambda: rt.supervisor.reason in ("command_lag", "link_faults"), 5,
@@ -137,7 +141,4 @@ def flood_trip(board, cfg, out, name: str, bytes_per_s: float = 200_000) -> Runt
         print(f"{name}: e-stop input -> bridges open under the flood: {ms:.0f} ms (wall clock, through "
               "the board's handle)")
         board.flood(0)
-    finally:
-        done.set()
-        runner.join(15)
     return rt
