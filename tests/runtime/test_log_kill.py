@@ -1,6 +1,6 @@
 """Done-when: ``clmr run`` killed with SIGKILL at random moments, then ``clmr log repair``.
 
-20 runs of the circle at 50 Hz against the SIL device (each its own), ten at a time, each killed
+20 runs of the circle at 50 Hz against the SIL device (each its own), five at a time, each killed
 at a moment drawn by a seeded RNG while it drives (a run that ended by itself first, e.g. a trip
 on the loaded machine, is not counted: a further batch makes up the 20). After the repair, the
 indexed reader reads at least as many cycles from ``run.mcap`` as ``cycles.csv`` kept, the CSV
@@ -28,7 +28,7 @@ from sim.sil import launch
 from tests.support.paths import repo_env
 
 pytestmark = [pytest.mark.sil, pytest.mark.timeout(240)]
-RUNS, AT_ONCE, MAX_BATCHES = 20, 10, 4
+RUNS, AT_ONCE, MAX_BATCHES = 20, 5, 8  # five at a time: ten starved one run's logs for 2.8 s
 KILL_AFTER_S = (0.05, 3.0)  # after the first row reached cycles.csv (the runs last 4 s)
 BOUND_S = 1.0
 SEED = 20261224
