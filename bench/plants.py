@@ -1,7 +1,7 @@
 """The SIL plant's cost per 1 ms step: the CLMR model (RK4) beside the MuJoCo car, in the same run.
 
     python bench/plants.py [--steps 3000] [--repeats 5] [--json]
-    python bench/plants.py --closed-loop circle,lemniscate [--duration 20]
+    python bench/plants.py --closed-loop circle,lemniscate,circle@1.2 [--duration 20]
     python bench/plants.py --feedback 100,1000 [--duration 10]
 
 Each run drives a held-steering circle (drive duty 0.4, the steering held at 0.3 rad by a
@@ -73,8 +73,11 @@ def bare_mj_step(steps: int) -> tuple[float, float]:
     return time.perf_counter() - w0, time.process_time() - c0
 
 
-def closed_loop(engine: str, trajectory: str, duration: float) -> dict:
-    """One ``clmr run`` against the SIL device on the plant of ``engine``; its summary's RMSE."""
+def closed_loop(engine: str, path: str, duration: float) -> dict:
+    """One ``clmr run`` against the SIL device on the plant of ``engine``; its summary's RMSE.
+
+    ``path`` is a trajectory name, or ``name@speed`` for its top speed in m/s (``circle@1.2``)."""
+    trajectory, _, speed = path.partition("@")
     from sim.device import Device
     from sim.device.device_config import SchedulingParams
 
@@ -87,7 +90,8 @@ def closed_loop(engine: str, trajectory: str, duration: float) -> dict:
             overlay.write_text("[loop]\nrealtime_priority = 21\ncpu = 1\n")
             cmd = [sys.executable, "-m", "jetson.cli", "run", "--port", dev.port, "--arm", "--config",
                    str(overlay), "--trajectory", trajectory, "--duration", str(duration), "--json",
-                   "--no-plots", "--quiet", "--out", str(Path(tmp) / "run")]
+                   "--no-plots", "--quiet", "--out", str(Path(tmp) / "run"),
+                   *(["--speed", speed] if speed else [])]
             truth = TruthRecorder(dev).start()  # the plant's pose beside the estimate (sim/truth.py)
             run = subprocess.run(cmd, capture_output=True, text=True, timeout=duration * 5 + 60,
                                  cwd=Path(__file__).resolve().parents[1])
@@ -95,7 +99,7 @@ def closed_loop(engine: str, trajectory: str, duration: float) -> dict:
         lines = run.stdout.strip().splitlines()
         summary = json.loads(lines[-1]) if lines else {}
         keys = ("rmse_x", "rmse_y", "rmse_v", "rmse_omega")
-        return {"engine": engine, "trajectory": trajectory, "exit": run.returncode,
+        return {"engine": engine, "trajectory": path, "exit": run.returncode,
                 **{k: summary.get(k) for k in keys}, **{k: true.get(k) for k in TRUTH_KEYS},
                 "trips": summary.get("supervisor_trips"),
                 "note": "" if run.returncode == 0 else run.stderr.strip().splitlines()[-1:]}
@@ -184,7 +188,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=3000, help="1 ms steps per run")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--json", action="store_true", help="one JSON object instead of the table")
-    ap.add_argument("--closed-loop", default="", help="comma-separated trajectories: clmr run on each plant")
+    ap.add_argument("--closed-loop", default="",
+                    help="comma-separated trajectories, name or name@speed (circle@1.2): a run on each plant")
     ap.add_argument("--duration", type=float, default=20.0, help="--closed-loop, --feedback: seconds per run")
     ap.add_argument("--feedback", default="", metavar="HZ,...",
                     help="loop rates: the late Feedback share on each plant beside a bare clock")
@@ -204,7 +209,7 @@ def main(argv: list[str] | None = None) -> int:
             figures = " ".join(f"{k} {r[k] * 1e3:.2f} mm" if k.endswith(mm) else f"{k} {r[k]:.4f}"
                                for k in ("rmse_x", "rmse_y", "rmse_v", "rmse_omega", *TRUTH_KEYS)
                                if r[k] is not None)
-            print(f"{r['trajectory']:<11} {r['engine']:<7} exit {r['exit']}  {figures} {r['note'] or ''}")
+            print(f"{r['trajectory']:<14} {r['engine']:<7} exit {r['exit']}  {figures} {r['note'] or ''}")
         return 0
     cfg = DeviceConfig()
     makers = {"model (RK4, 1 ms)": lambda: Plant(cfg)}

@@ -75,7 +75,8 @@ def assemble(cfg: RobotConfig, port: str, log: Callable[[str], None] = print) ->
         supervisor=supervisor,
         controller=make_controller(cfg.controller, loop_gains(cfg, rates.rate_hz), robot=robot),
         actuation=Actuation(cfg.motors, robot.delta_max, rt.actuation.nominal_battery_v),
-        trajectory=make_trajectory(ref.trajectory, L=robot.L) if ref.source == "trajectory" else None,
+        trajectory=(make_trajectory(ref.trajectory, L=robot.L, speed=ref.speed or None)
+                    if ref.source == "trajectory" else None),
         udp=udp,
         nav=nav,
         ref_clock=ReferenceClock(ref.pause_after_s),

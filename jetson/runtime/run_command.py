@@ -59,6 +59,8 @@ def add_run_arguments(p: argparse.ArgumentParser, *, default_duration: float | N
                    help=f"control rate (loop.rate_hz, {field_range(LoopConfig, 'rate_hz')})")
     p.add_argument("--controller", choices=NAMES, default=None, help="controller (controller.name)")
     p.add_argument("--trajectory", choices=TRAJECTORIES, default=None, help="reference.trajectory")
+    p.add_argument("--speed", type=arg_of(ReferenceConfig, "speed"), default=None, metavar="M_PER_S",
+                   help="the trajectory's top speed, same shape (reference.speed; 0: the path's own)")
     p.add_argument("--mode", choices=("tracking", "velocity"), default=None,
                    help="tracking: correct the reference from the measured pose; velocity: open loop")
     p.add_argument("--udp", type=arg_of(ReferenceConfig, "udp_port"), metavar="PORT", default=None,
@@ -85,6 +87,8 @@ def overrides_from_args(args: argparse.Namespace) -> dict[str, Any]:
         o.setdefault("loop", {})["rate_hz"] = args.rate
     if args.trajectory is not None:
         o.setdefault("reference", {}).update({"source": "trajectory", "trajectory": args.trajectory})
+    if args.speed is not None:
+        o.setdefault("reference", {})["speed"] = args.speed
     if args.mode is not None:
         o.setdefault("reference", {})["mode"] = args.mode
     if args.udp is not None:
@@ -119,7 +123,7 @@ def plan(cfg: RobotConfig, rt: Runtime, duration: float) -> list[str]:
         return [f"reference: {rt.nav.describe()}; a stop after {rt.nav.timeout_ns / 1e9:g} s without a "
                 f"command; speed clamped to {ref.max_speed:g} m/s, steering rate to {ref.max_steer_rate:g} "
                 f"rad/s; {span}"]
-    traj = make_trajectory(ref.trajectory, L=cfg.robot.L)
+    traj = make_trajectory(ref.trajectory, L=cfg.robot.L, speed=ref.speed or None)
     horizon = duration if duration > 0 else 25.0
     samples = [traj.sample(0.1 * k) for k in range(int(horizon / 0.1) + 1)]
     top = min(max(abs(r.v) for r in samples), ref.max_speed)

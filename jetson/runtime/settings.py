@@ -163,6 +163,9 @@ class ReferenceConfig:
                               "/cmd_vel (clmr ros), or none (stay disarmed); clmr run follows nothing "
                               "unless --trajectory, --udp or the file sets it")
     trajectory: str = bounded("circle", choices=TRAJECTORIES, doc="a trajectory of jetson.reference")
+    speed: float = bounded(0.0, 0.0, 20.0, unit="m/s",
+                           doc="the trajectory's top speed, same shape at a higher rate (0: the path's own: "
+                               "circle 0.6, lemniscate 0.53, line-turn 0.6)")
     mode: str = bounded("tracking", choices=("tracking", "velocity"),
                         doc="tracking: correct (v_r, omega_r) from the measured pose; velocity: open loop")
     udp_bind: str = bounded("127.0.0.1", doc="address the UDP reference input listens on")

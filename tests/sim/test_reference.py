@@ -113,3 +113,41 @@ def test_tracking_law_finite_for_any_finite_pose(x, y, th, de, t):
     r = make_trajectory("lemniscate").sample(t)
     v, w = track_velocities(r, x, y, th, de)
     assert math.isfinite(v) and math.isfinite(w)
+
+
+@pytest.mark.parametrize("name", ["circle", "lemniscate", "line-turn"])
+def test_speed_sets_the_top_speed_and_keeps_the_shape(name):
+    """``speed`` (``[reference] speed``, ``--speed``): the path's top speed; the circle and the
+    lemniscate keep their points, sooner (a waypoint path's corner blends grow with its speed)."""
+    base, fast = make_trajectory(name), make_trajectory(name, speed=1.2)
+    t = np.linspace(0.0, 60.0, 6001)
+    top = float(np.max(np.abs(fast.sample_many(t).v)))
+    assert top == pytest.approx(1.2, rel=2e-3)
+    slow_top = float(np.max(np.abs(base.sample_many(t).v)))
+    ratio = top / slow_top
+    if name == "line-turn":
+        return
+    for k in (0.5, 3.0, 7.0):  # the fast path at t is the base path at ratio * t
+        a, b = fast.sample(k), base.sample(ratio * k)
+        assert (a.x, a.y) == pytest.approx((b.x, b.y), abs=1e-9)
+
+
+@pytest.mark.parametrize("bad", [0.0, -1.0, float("nan"), float("inf")])
+def test_speed_must_be_a_positive_number(bad):
+    with pytest.raises(ValueError, match="speed"):
+        make_trajectory("circle", speed=bad)
+
+
+def test_reference_speed_reaches_the_runtime_trajectory():
+    import argparse
+
+    from jetson.runtime.robot_config import load_robot_config
+    from jetson.runtime.run_command import add_run_arguments, overrides_from_args
+
+    p = argparse.ArgumentParser()
+    add_run_arguments(p, default_duration=None)
+    args = p.parse_args(["--trajectory", "circle", "--speed", "1.2"])
+    cfg = load_robot_config(None, None, overrides_from_args(args))
+    assert cfg.runtime.reference.speed == 1.2
+    with pytest.raises(SystemExit):
+        p.parse_args(["--speed", "-1"])
