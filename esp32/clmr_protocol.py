@@ -7,7 +7,7 @@ trailer = CRC-16/CCITT-FALSE of the COBS bytes in 3 zero-free bytes. See protoco
 
 import struct
 
-PROTOCOL_VERSION = 3
+PROTOCOL_VERSION = 4
 MAX_FRAME_BYTES = 64
 HEADER_BYTES = 4
 TRAILER_BYTES = 3
@@ -18,57 +18,58 @@ MESSAGES = {
     0x01: ('Hello', '<BBBBII', 12,
            ('protocol_version', 'fw_major', 'fw_minor', 'fw_patch', 'build_id', 'capabilities'),
            ()),
-    0x02: ('Command', '<hhB', 5,
+    0x3D: ('Command', '<hhB', 5,
            ('drive_duty', 'steer_duty', 'flags'),
            ((0, -10000, 10000), (1, -10000, 10000), (2, 0, 15))),
-    0x03: ('Feedback', '<IiiHHHHHHH', 26,
+    0x54: ('Feedback', '<IiiHHHHHHHhhhB', 33,
            ('mcu_time_us', 'drive_count', 'steer_count', 'last_cmd_seq', 'battery_mv',
-             'steer_sensor', 'status', 'faults', 'rx_errors', 'rx_overruns'),
+             'steer_sensor', 'status', 'faults', 'rx_errors', 'rx_overruns', 'gyro_z', 'accel_x',
+             'accel_y', 'imu_samples'),
            ()),
-    0x04: ('Config', '<HIIHHB', 15,
+    0x5B: ('Config', '<HIIHHB', 15,
            ('watchdog_ms', 'feedback_period_us', 'pwm_hz', 'drive_cpr', 'steer_cpr',
              'telemetry_relay'),
            ((5, 0, 1),)),
-    0x05: ('ConfigAck', '<HIIHHBB', 16,
+    0x67: ('ConfigAck', '<HIIHHBB', 16,
            ('watchdog_ms', 'feedback_period_us', 'pwm_hz', 'drive_cpr', 'steer_cpr',
              'telemetry_relay', 'result'),
            ()),
-    0x06: ('TelemetryState', '<IIffffffffff', 48,
+    0x97: ('TelemetryState', '<IIffffffffff', 48,
            ('sample', 't_ms', 'x', 'y', 'theta', 'v', 'omega', 'delta', 'x_r', 'y_r', 'v_r',
              'omega_r'),
            ()),
-    0x07: ('TelemetryControl', '<IfffffffffhHHHHHBB', 54,
+    0xAB: ('TelemetryControl', '<IfffffffffhHHHHHBB', 54,
            ('sample', 'e_v', 'e_omega', 'torque_drive', 'torque_steer', 'k1_v', 'k1_omega', 'k2_v',
              'k2_omega', 'eps_hat', 'period_error_us', 'compute_us', 'deadline_misses',
              'battery_mv', 'status', 'faults', 'mode', 'reason'),
            ()),
-    0x08: ('Ping', '<I', 4,
+    0xC2: ('Ping', '<I', 4,
            ('host_time_us',),
            ()),
-    0x09: ('Pong', '<II', 8,
+    0xCD: ('Pong', '<II', 8,
            ('host_time_us', 'mcu_time_us'),
            ()),
-    0x0A: ('Fault', '<HII', 10,
+    0xF1: ('Fault', '<HII', 10,
            ('code', 'detail', 'mcu_time_us'),
            ()),
-    0x0B: ('Log', '<BHi', 7,
+    0xFE: ('Log', '<BHi', 7,
            ('level', 'code', 'arg'),
            ()),
 }
 TYPE_IDS = dict((row[0], t) for t, row in MESSAGES.items())
 # (bytes before the 0x00, type id) of every message, shortest first: the frames that may end at a
 # delimiter after a rejected frame (the guard below is protocol/recovery.py's, inlined)
-CANDIDATES = ((12, 8),
- (13, 2),
- (15, 11),
- (16, 9),
- (18, 10),
+CANDIDATES = ((12, 194),
+ (13, 61),
+ (15, 254),
+ (16, 205),
+ (18, 241),
  (20, 1),
- (23, 4),
- (24, 5),
- (34, 3),
- (56, 6),
- (62, 7))
+ (23, 91),
+ (24, 103),
+ (41, 84),
+ (56, 151),
+ (62, 171))
 GUARD_FLIPS = 3
 HISTORY_BYTES = 63
 
@@ -78,7 +79,8 @@ CAPABILITIES = {'STEER_SENSOR': 1,
  'PING_PONG': 8,
  'ESTOP_INPUT': 16,
  'BRAKE': 32,
- 'RESET_BUTTON': 64}
+ 'RESET_BUTTON': 64,
+ 'IMU': 128}
 COMMANDFLAGS = {'ENABLE': 1, 'BRAKE': 2, 'ESTOP': 4, 'RESET': 8}
 STATUS = {'ARMED': 1,
  'ESTOP': 2,
@@ -105,7 +107,8 @@ FAULTS = {'WATCHDOG': 1,
  'CONFIG_REJECTED': 1024,
  'LOOP_OVERRUN': 2048,
  'RELAY_OVERFLOW': 4096,
- 'VERSION': 8192}
+ 'VERSION': 8192,
+ 'IMU': 16384}
 CONFIGRESULT = {'OK': 0, 'CLAMPED': 1, 'REJECTED': 2, 'BUSY': 3}
 RUNMODE = {'DISCONNECTED': 0, 'STARTING': 1, 'ARMED': 2, 'ESTOP': 3, 'TRIPPED': 4, 'IDLE': 5}
 STOPREASON = {'NONE': 0,
@@ -142,7 +145,8 @@ FAULTCODE = {'WATCHDOG': 0,
  'CONFIG_REJECTED': 10,
  'LOOP_OVERRUN': 11,
  'RELAY_OVERFLOW': 12,
- 'VERSION': 13}
+ 'VERSION': 13,
+ 'IMU': 14}
 LOGLEVEL = {'DEBUG': 0, 'INFO': 1, 'WARNING': 2, 'ERROR': 3}
 LOGCODE = {'BOOT': 1,
  'HELLO': 2,
@@ -155,6 +159,7 @@ LOGCODE = {'BOOT': 1,
  'RESET_REFUSED': 9}
 RESETSOURCE = {'HOST': 1, 'BUTTON': 2}
 RESETREFUSAL = {'INPUT_OPEN': 1, 'NOT_SETTLED': 2, 'WITH_ESTOP': 3}
+IMUFAULT = {'NO_ACK': 1, 'STUCK': 2, 'SATURATED': 3, 'WHO_AM_I': 4}
 
 STATS = ('frames',
  'crc_errors',

@@ -21,6 +21,7 @@ from .flags import (
     ConfigResult,
     FaultCode,
     Faults,
+    ImuFault,
     LogCode,
     LogLevel,
     ResetRefusal,
@@ -31,6 +32,10 @@ from .flags import (
 )
 from .messages import (
     DUTY_FULL_SCALE,
+    IMU_ACCEL_FULL_SCALE_G,
+    IMU_ACCEL_LSB_PER_G,
+    IMU_GYRO_FULL_SCALE_DPS,
+    IMU_GYRO_LSB_PER_DPS,
     MAX_FRAME_BYTES,
     MESSAGES,
     PROTOCOL_VERSION,
@@ -51,8 +56,9 @@ from .messages import (
 __all__ = [
     "Capabilities", "Command", "CommandFlags", "Config", "ConfigAck", "ConfigResult", "Decoder",
     "DecoderStats", "DUTY_FULL_SCALE", "EncodeError", "Encoder", "Fault", "FaultCode", "Faults", "Feedback",
-    "Hello",
-    "IncompatiblePeer", "Log", "LogCode", "LogLevel", "MAX_FRAME_BYTES", "MESSAGES", "PROTOCOL_VERSION",
+    "Hello", "IMU_ACCEL_FULL_SCALE_G", "IMU_ACCEL_LSB_PER_G", "IMU_GYRO_FULL_SCALE_DPS",
+    "IMU_GYRO_LSB_PER_DPS", "ImuFault", "IncompatiblePeer", "Log", "LogCode", "LogLevel", "MAX_FRAME_BYTES",
+    "MESSAGES", "PROTOCOL_VERSION",
     "Ping", "Pong", "ResetRefusal", "ResetSource", "RunMode",
     "Status", "StopReason", "TelemetryControl", "TelemetryState", "check_hello",
     "decode_frame",

@@ -54,6 +54,8 @@ class Faults(IntFlag):
     LOOP_OVERRUN = 1 << 11  # the firmware missed a feedback period
     RELAY_OVERFLOW = 1 << 12  # a telemetry frame to the ESP32 was dropped (Serial1 busy)
     VERSION = 1 << 13  # the host's protocol version is incompatible
+    IMU = 1 << 14  # the IMU stopped answering (no ACK), its output is stuck or saturated (ImuFault); the
+    # motors keep running: the host may go on without it (PROTOCOL.md 6)
 
 
 class FaultCode(IntEnum):
@@ -73,6 +75,7 @@ class FaultCode(IntEnum):
     LOOP_OVERRUN = 11
     RELAY_OVERFLOW = 12
     VERSION = 13
+    IMU = 14
 
 
 class RunMode(IntEnum):
@@ -123,6 +126,7 @@ class Capabilities(IntFlag):
     ESTOP_INPUT = 1 << 4  # a hardware e-stop input is wired
     BRAKE = 1 << 5  # the H-bridges support active braking
     RESET_BUTTON = 1 << 6  # a reset push-button is wired (a press is a reset request, PROTOCOL.md 6)
+    IMU = 1 << 7  # an IMU answered at boot: Feedback carries gyro_z, accel_x, accel_y
 
 
 class ConfigResult(IntEnum):
@@ -170,3 +174,12 @@ class ResetRefusal(IntEnum):
     INPUT_OPEN = 1  # the e-stop input is open
     NOT_SETTLED = 2  # the input has been closed for less than the reset settle time
     WITH_ESTOP = 3  # the same Command carried ESTOP
+
+
+class ImuFault(IntEnum):
+    """Fault.detail of FaultCode.IMU: what the firmware's IMU driver saw."""
+
+    NO_ACK = 1  # the part did not acknowledge, or the bus hung (the read timed out)
+    STUCK = 2  # every register of the burst read the same for many samples in a row (arduino/README.md)
+    SATURATED = 3  # gyro z, accel x or accel y at the end of its range
+    WHO_AM_I = 4  # the part answered at its address with an unknown identity

@@ -13,6 +13,7 @@ from enum import Enum
 from .codec import CANDIDATES, GUARD_FLIPS, HISTORY_BYTES
 from .crc import CRC_CHECK, CRC_INIT, CRC_POLY, TRAILER_BYTES, crc16_table
 from .messages import (
+    CONSTANTS,
     DUTY_FULL_SCALE,
     HEADER_BYTES,
     MAX_FRAME_BYTES,
@@ -103,7 +104,7 @@ def render() -> str:
                     max_raw=MAX_RAW_BYTES,
                     header=HEADER_BYTES, trailer=TRAILER_BYTES, crc_init=CRC_INIT, crc_poly=CRC_POLY,
                     crc_check=CRC_CHECK, max_payload=max_payload, hello=specs[0].name,
-                    crc_table=_crc_table()),
+                    crc_table=_crc_table(), constants=_constants()),
         "enum MsgType {\n" + type_enum + "\n};",
         "/** X-macro over the table: X(StructName, union_member) for every message. */\n"
         "#define CLMR_PROTOCOL_MESSAGES(X) \\\n"
@@ -119,6 +120,15 @@ def render() -> str:
         TAIL,
     ]
     return "\n\n".join(parts) + "\n"
+
+
+def _constants() -> str:
+    """The shared constants of the table (protocol.messages.CONSTANTS), one line each."""
+    out = []
+    for name, (value, ctype, doc) in CONSTANTS.items():
+        literal = f"{value!r}f" if ctype == "float" else str(int(value))
+        out.append(f"static const {ctype} {name} = {literal};  // {doc}")
+    return "\n".join(out)
 
 
 def _crc_table() -> str:
@@ -160,6 +170,7 @@ static const uint8_t MAX_PAYLOAD_BYTES = {max_payload};  // largest payload in t
 static const uint16_t CRC_INIT = 0x{crc_init:04X};
 static const uint16_t CRC_POLY = 0x{crc_poly:04X};
 static const uint16_t CRC_CHECK = 0x{crc_check:04X};  // crc16("123456789")
+{constants}
 
 static_assert(sizeof(float) == 4, "the wire floats are IEEE-754 binary32");
 

@@ -19,7 +19,9 @@ from typing import Any
 
 from . import flags as F
 
-PROTOCOL_VERSION = 3  # 3: RESET honoured only on a rising edge after the e-stop input was closed 100 ms;
+PROTOCOL_VERSION = 4  # 4: the IMU's gyro z and accel x/y in Feedback, Capabilities.IMU, Faults.IMU; type ids
+# spread (pairwise 4 bits apart) for the recovery guard.
+# 3: RESET honoured only on a rising edge after the e-stop input was closed 100 ms;
 # Feedback rx counters; reset button. 2: latched e-stop cleared by CommandFlags.RESET; TelemetryControl
 # mode, reason
 MAX_FRAME_BYTES = 64  # a whole frame on the wire, delimiter included: the Mega's RX buffer
@@ -29,6 +31,20 @@ TRAILER_BYTES = 3  # the CRC-16 in three zero-free bytes (protocol.crc.trailer)
 MAX_RAW_BYTES = MAX_FRAME_BYTES - 1 - TRAILER_BYTES - 1  # header + payload
 MAX_PAYLOAD_BYTES = MAX_RAW_BYTES - HEADER_BYTES
 DUTY_FULL_SCALE = 10000  # Command duties: +-DUTY_FULL_SCALE = +-100 % PWM (units of 1e-4)
+
+# The IMU's full-scale settings (MPU-6050 / ICM-20600 class): the firmware configures the part with
+# them, the host scales Feedback's raw gyro_z, accel_x, accel_y with them. One definition for both.
+IMU_GYRO_FULL_SCALE_DPS = 500  # +-500 deg/s (MPU-6050 GYRO_CONFIG FS_SEL = 1)
+IMU_GYRO_LSB_PER_DPS = 65.5  # raw LSB per deg/s at that range (datasheet)
+IMU_ACCEL_FULL_SCALE_G = 4  # +-4 g (ACCEL_CONFIG AFS_SEL = 1)
+IMU_ACCEL_LSB_PER_G = 8192  # raw LSB per g at that range (datasheet)
+# name -> (value, C type, meaning): emitted into the C++ header and PROTOCOL.md
+CONSTANTS: dict[str, tuple[float, str, str]] = {
+    "IMU_GYRO_FULL_SCALE_DPS": (IMU_GYRO_FULL_SCALE_DPS, "uint16_t", "gyro range, +- deg/s"),
+    "IMU_GYRO_LSB_PER_DPS": (IMU_GYRO_LSB_PER_DPS, "float", "gyro raw LSB per deg/s"),
+    "IMU_ACCEL_FULL_SCALE_G": (IMU_ACCEL_FULL_SCALE_G, "uint8_t", "accelerometer range, +- g"),
+    "IMU_ACCEL_LSB_PER_G": (IMU_ACCEL_LSB_PER_G, "uint16_t", "accelerometer raw LSB per g"),
+}
 
 # wire type -> (struct code, byte size, C type, lowest, highest)
 WIRE_TYPES: dict[str, tuple[str, int, str, float, float]] = {
@@ -80,6 +96,9 @@ class MessageSpec:
 
 
 MESSAGES: dict[int, MessageSpec] = {}  # type id -> spec, in id order
+# Any two type ids differ in at least this many bits: the recovery guard (protocol.recovery) then never
+# takes a truncated frame of one type for a corrupted frame of another (its GUARD_FLIPS is 3)
+TYPE_ID_DISTANCE = 4
 BY_CLASS: dict[type, MessageSpec] = {}
 
 
@@ -100,6 +119,10 @@ def message(type_id: int, direction: str) -> Callable[[type], type]:
     def register(cls: type) -> type:
         if type_id in MESSAGES or not 0 < type_id < 0x100:
             raise ValueError(f"type id 0x{type_id:02X} of {cls.__name__} is taken or out of range")
+        near = [t for t in MESSAGES if bin(t ^ type_id).count("1") < TYPE_ID_DISTANCE]
+        if near:
+            raise ValueError(f"type id 0x{type_id:02X} of {cls.__name__} is fewer than "
+                             f"{TYPE_ID_DISTANCE} bits from 0x{near[0]:02X}")
         dc_fields = dataclasses.fields(cls)
         if not dc_fields or dc_fields[0].name != "seq" or "wire" in dc_fields[0].metadata:
             raise ValueError(f"{cls.__name__}: the first field must be 'seq: int = 0'")
@@ -140,7 +163,7 @@ class Hello:
     capabilities: int = wire("u32", doc="Capabilities bits", enum=F.Capabilities)
 
 
-@message(0x02, "host->mcu")
+@message(0x3D, "host->mcu")
 @dataclass(frozen=True)
 class Command:
     """Motor command; the header seq is the command sequence number (echoed in Feedback)."""
@@ -154,7 +177,7 @@ class Command:
                       enum=F.CommandFlags)
 
 
-@message(0x03, "mcu->host")
+@message(0x54, "mcu->host")
 @dataclass(frozen=True)
 class Feedback:
     """State of the Mega, sent every feedback period."""
@@ -172,9 +195,16 @@ class Feedback:
                           "counter of section 2 summed (wraps at 2^16)")
     rx_overruns: int = wire("u16", doc="receive overrun events since boot: bytes lost before the "
                             "decoder (wraps at 2^16)")
+    gyro_z: int = wire("i16", unit="LSB", doc="IMU gyro z (the part's own axis), the mean of the samples "
+                       "since the previous Feedback; deg/s = gyro_z / IMU_GYRO_LSB_PER_DPS")
+    accel_x: int = wire("i16", unit="LSB", doc="IMU accel x (the part's axis), mean as gyro_z; g = accel_x / "
+                        "IMU_ACCEL_LSB_PER_G")
+    accel_y: int = wire("i16", unit="LSB", doc="IMU accel y (the part's axis), mean as gyro_z")
+    imu_samples: int = wire("u8", doc="IMU samples averaged into gyro_z, accel_x, accel_y (0: no IMU, or "
+                            "none since the previous Feedback: the three are 0)")
 
 
-@message(0x04, "host->mcu")
+@message(0x5B, "host->mcu")
 @dataclass(frozen=True)
 class Config:
     """Link and motor-stage configuration; answered by ConfigAck. Applied only while disarmed."""
@@ -188,7 +218,7 @@ class Config:
     telemetry_relay: int = wire("u8", 1, hi=1, doc="1 = relay telemetry frames to Serial1 (ESP32)")
 
 
-@message(0x05, "mcu->host")
+@message(0x67, "mcu->host")
 @dataclass(frozen=True)
 class ConfigAck:
     """The configuration in force after a Config, and the result."""
@@ -203,7 +233,7 @@ class ConfigAck:
     result: int = wire("u8", doc="ConfigResult: 0 ok, 1 clamped, 2 rejected, 3 busy", enum=F.ConfigResult)
 
 
-@message(0x06, "host->mcu->esp32")
+@message(0x97, "host->mcu->esp32")
 @dataclass(frozen=True)
 class TelemetryState:
     """Telemetry, first half: pose, velocities and references of one control sample."""
@@ -223,7 +253,7 @@ class TelemetryState:
     omega_r: float = wire("f32", unit="rad/s", doc="reference")
 
 
-@message(0x07, "host->mcu->esp32")
+@message(0xAB, "host->mcu->esp32")
 @dataclass(frozen=True)
 class TelemetryControl:
     """Telemetry, second half: errors, torques, adaptive gains and loop statistics of one sample."""
@@ -252,7 +282,7 @@ class TelemetryControl:
     reason: int = wire("u8", doc="StopReason: why it is not driving (0 while armed)", enum=F.StopReason)
 
 
-@message(0x08, "host->mcu")
+@message(0xC2, "host->mcu")
 @dataclass(frozen=True)
 class Ping:
     """Latency probe; answered by Pong."""
@@ -261,7 +291,7 @@ class Ping:
     host_time_us: int = wire("u32", unit="us", doc="host clock, echoed")
 
 
-@message(0x09, "mcu->host")
+@message(0xCD, "mcu->host")
 @dataclass(frozen=True)
 class Pong:
     """Answer to Ping."""
@@ -271,7 +301,7 @@ class Pong:
     mcu_time_us: int = wire("u32", unit="us", doc="MCU clock when the Ping was handled")
 
 
-@message(0x0A, "mcu->host")
+@message(0xF1, "mcu->host")
 @dataclass(frozen=True)
 class Fault:
     """A fault event (sent once when a fault bit rises)."""
@@ -282,7 +312,7 @@ class Fault:
     mcu_time_us: int = wire("u32", unit="us")
 
 
-@message(0x0B, "both")
+@message(0xFE, "both")
 @dataclass(frozen=True)
 class Log:
     """A coded log line."""
@@ -304,6 +334,7 @@ def spec_of(msg_or_cls: Any) -> MessageSpec:
 EXTRA_ENUMS: dict[type[Enum], str] = {
     F.ResetSource: "i32",  # Log.arg of LogCode.RESET
     F.ResetRefusal: "i32",  # Log.arg of LogCode.RESET_REFUSED
+    F.ImuFault: "u32",  # Fault.detail of FaultCode.IMU
 }
 
 

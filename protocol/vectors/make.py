@@ -32,12 +32,12 @@ def examples() -> list:
         P.Hello(seq=0, protocol_version=P.PROTOCOL_VERSION,
                 fw_major=1, fw_minor=2, fw_patch=3, build_id=0x5EED1234,
                 capabilities=int(P.Capabilities.BATTERY_SENSE | P.Capabilities.TELEMETRY_RELAY
-                                 | P.Capabilities.PING_PONG)),
+                                 | P.Capabilities.PING_PONG | P.Capabilities.IMU)),
         P.Command(seq=513, drive_duty=2500, steer_duty=-1200, flags=int(P.CommandFlags.ENABLE)),
         P.Feedback(seq=1027, mcu_time_us=12_345_678, drive_count=-4096, steer_count=130, last_cmd_seq=513,
                    battery_mv=11_870, steer_sensor=0xFFFF, status=int(P.Status.ARMED | P.Status.CONFIGURED
                                                                        | P.Status.HOST_SEEN), faults=0,
-                   rx_errors=3, rx_overruns=1),
+                   rx_errors=3, rx_overruns=1, gyro_z=-1310, accel_x=412, accel_y=-8190, imu_samples=5),
         P.Config(seq=2, watchdog_ms=100, feedback_period_us=10_000, pwm_hz=20_000, drive_cpr=2048,
                  steer_cpr=1024, telemetry_relay=1),
         P.ConfigAck(seq=3, watchdog_ms=100, feedback_period_us=10_000, pwm_hz=20_000, drive_cpr=2048,
@@ -61,7 +61,9 @@ def examples() -> list:
         P.Command(seq=7, drive_duty=0, steer_duty=0, flags=int(P.CommandFlags.RESET)),
         P.Feedback(seq=0xFFFF, mcu_time_us=0xFFFFFFFF, drive_count=-0x80000000, steer_count=0x7FFFFFFF,
                    last_cmd_seq=0xFFFF, battery_mv=0xFFFF, steer_sensor=0, status=0xFFFF,
-                   faults=int(P.Faults.WATCHDOG | P.Faults.RX_FRAME), rx_errors=0xFFFF, rx_overruns=0),
+                   faults=int(P.Faults.WATCHDOG | P.Faults.RX_FRAME | P.Faults.IMU), rx_errors=0xFFFF,
+                   rx_overruns=0,
+                   gyro_z=-0x8000, accel_x=0x7FFF, accel_y=0, imu_samples=0xFF),
         P.TelemetryState(seq=1, sample=0xFFFFFFFF, t_ms=0, x=f32(3.4e38), y=f32(-1e-30),
                          theta=float("inf"), v=float("-inf"), omega=0.0, delta=-0.0, x_r=f32(1e-45),
                          y_r=1.0, v_r=-2.0, omega_r=0.5),
@@ -120,6 +122,8 @@ def rejects() -> list[dict]:
     bad_cobs = b"\x09\x01\x02\x03\x04\x05"
     cmd = P.encode(P.Command(seq=2, drive_duty=-1234, steer_duty=4321, flags=int(P.CommandFlags.ENABLE)))
     hidden, _ = embedded_frame()
+    v = P.PROTOCOL_VERSION
+    ping_t, cmd_t, hello_t = P.Ping.TYPE_ID, P.Command.TYPE_ID, P.Hello.TYPE_ID  # type: ignore[attr-defined]
     hidden_flipped = bytearray(hidden)
     hidden_flipped[9] ^= 0x04
     cases = [
@@ -128,16 +132,16 @@ def rejects() -> list[dict]:
         ("framing: valid CRC over malformed COBS (code 0x09 runs past the end)",
          bad_cobs + trailer(crc16(bad_cobs)) + b"\x00"),
         ("framing: too short for a frame", b"\x09\x01\x02\x00"),
-        ("framing: shorter than header + trailer", _raw_frame(b"\x01\x08\x00")),
+        ("framing: shorter than header + trailer", _raw_frame(bytes((v, ping_t, 0)))),
         ("framing: over-long run without delimiter", b"\x55" * 100 + b"\x00"),
-        ("unknown type 0x7F", _raw_frame(b"\x01\x7f\x00\x00")),
-        ("bad length: Ping with 3 payload bytes", _raw_frame(b"\x01\x08\x00\x00\x01\x02\x03")),
-        ("version mismatch: Ping of version 2", _raw_frame(b"\x02\x08\x00\x00\x01\x02\x03\x04")),
+        ("unknown type 0x7F", _raw_frame(bytes((v, 0x7F, 0, 0)))),
+        ("bad length: Ping with 3 payload bytes", _raw_frame(bytes((v, ping_t, 0, 0, 1, 2, 3)))),
+        ("version mismatch: Ping of version 2", _raw_frame(bytes((2, ping_t, 0, 0, 1, 2, 3, 4)))),
         ("version mismatch: Hello of version 2 is still delivered",
-         _raw_frame(b"\x02\x01\x00\x00" + struct.pack("<BBBBII", 2, 9, 0, 0, 1, 0))),
-        ("bad value: Command drive_duty 10001", _raw_frame(struct.pack("<BBHhhB", 1, 2, 0, 10001, 0, 1))),
-        ("bad value: Command with undefined flag bit 3",
-         _raw_frame(struct.pack("<BBHhhB", 1, 2, 0, 0, 0, 8))),
+         _raw_frame(bytes((2, hello_t, 0, 0)) + struct.pack("<BBBBII", 2, 9, 0, 0, 1, 0))),
+        ("bad value: Command drive_duty 10001", _raw_frame(struct.pack("<BBHhhB", v, cmd_t, 0, 10001, 0, 1))),
+        ("bad value: Command with undefined flag bit 4",
+         _raw_frame(struct.pack("<BBHhhB", v, cmd_t, 0, 0, 0, 16))),
         ("garbage then a frame: the frame after the next delimiter is recovered",
          b"\x13\x37\xfe\x00" + ping),
         ("truncated frame then a whole one", ping[:5] + b"\x00" + ping),

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 import protocol
 from protocol import cobs
 from protocol.crc import CRC_CHECK, CRC_POLY, crc16, crc16_reference, crc16_table, trailer, trailer_crc
-from protocol.messages import MAX_PAYLOAD_BYTES, MESSAGES
+from protocol.messages import MAX_PAYLOAD_BYTES, MESSAGES, TYPE_ID_DISTANCE, Ping, message
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -137,9 +137,17 @@ def test_round_trip_and_layout(spec):
 
 def test_agreed_type_ids_and_first_field():
     names = {s.type_id: s.name for s in MESSAGES.values()}
-    assert names == {1: "Hello", 2: "Command", 3: "Feedback", 4: "Config", 5: "ConfigAck",
-                     6: "TelemetryState", 7: "TelemetryControl", 8: "Ping", 9: "Pong", 10: "Fault",
-                     11: "Log"}
+    assert names == {0x01: "Hello", 0x3D: "Command", 0x54: "Feedback", 0x5B: "Config", 0x67: "ConfigAck",
+                     0x97: "TelemetryState", 0xAB: "TelemetryControl", 0xC2: "Ping", 0xCD: "Pong",
+                     0xF1: "Fault", 0xFE: "Log"}
+    # pairwise at least TYPE_ID_DISTANCE bits apart (the recovery guard's margin, PROTOCOL.md 2)
+    ids = sorted(names)
+    assert min(bin(a ^ b).count("1") for i, a in enumerate(ids) for b in ids[i + 1:]) >= TYPE_ID_DISTANCE == 4
+
+
+def test_a_type_id_too_close_to_another_is_refused():
+    with pytest.raises(ValueError, match="bits from 0x3D"):
+        message(0x3C, "both")(Ping)
     for spec in MESSAGES.values():
         first = dataclasses.fields(spec.cls)[0]
         assert first.name == "seq" and first.default == 0
@@ -160,6 +168,7 @@ def test_decoder_splits_stream_in_any_chunking():
 
 def test_counters_for_each_kind_of_rejection():
     V = protocol.PROTOCOL_VERSION
+    PING, COMMAND = protocol.Ping.TYPE_ID, protocol.Command.TYPE_ID  # type: ignore[attr-defined]
     dec = protocol.Decoder()
     good = protocol.encode(protocol.Ping(seq=1, host_time_us=5))
 
@@ -172,9 +181,9 @@ def test_counters_for_each_kind_of_rejection():
     stream = (bytes(bad_crc)                                            # crc
               + b"\x09\x01\x00"                                         # framing (code past end)
               + frame(bytes([V]) + b"\x7f\x02\x00")                      # unknown type
-              + frame(bytes([V]) + b"\x08\x03\x00\x01")                  # bad length
-              + frame(bytes([V + 1]) + b"\x08\x04\x00" + b"\x00" * 4)    # version mismatch
-              + frame(struct.pack("<BBHhhB", V, 2, 6, 10001, 0, 1))     # duty out of range
+              + frame(bytes([V, PING, 3, 0, 1]))                        # bad length
+              + frame(bytes([V + 1, PING, 4, 0]) + b"\x00" * 4)          # version mismatch
+              + frame(struct.pack("<BBHhhB", V, COMMAND, 6, 10001, 0, 1))  # duty out of range
               + b"\xAA" * 200 + b"\x00"                                  # over-long garbage
               + good)
     got = dec.feed(stream)

@@ -132,16 +132,18 @@ def test_noisy_stream_gives_only_intact_frames_in_order(seed, chunk):
     assert all((m.TYPE_ID, m.seq) in keys for m, k in zip(sent, before, strict=True) if not k)
 
 
-def test_at_least_98_percent_of_frames_after_garbage_or_truncation_are_recovered():
+def test_at_least_99_percent_of_frames_after_garbage_or_truncation_are_recovered():
     """The figure of PROTOCOL.md section 2 (bench/protocol.py prints it too): 40 % of 12000 intact
-    frames follow garbage or a truncated frame, 10 % a corrupted one; none of those is accepted."""
+    frames follow garbage or a truncated frame, 10 % a corrupted one; none of those is accepted.
+    (Protocol version 3's adjacent type ids gave 98.8 % and 96.9 %: the guard refused a truncated frame
+    of a type one bit from another's.)"""
     stream, sent, before = noisy_stream(random.Random(2026), 12_000)
     got = protocol.Decoder().feed(stream)
     assert delivered_in_order(got, sent)
     hit, total = recovered_share(sent, before, got)
     assert total > 4000
-    assert len(got) >= 0.98 * len(sent)
-    assert hit >= 0.95 * total
+    assert len(got) >= 0.99 * len(sent)
+    assert hit >= 0.99 * total
 
 
 def test_the_guard_keeps_a_valid_frame_hidden_in_a_corrupted_one_from_being_accepted():

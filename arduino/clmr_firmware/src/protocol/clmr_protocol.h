@@ -19,7 +19,7 @@
 namespace clmr {
 namespace proto {
 
-static const uint8_t PROTOCOL_VERSION = 3;
+static const uint8_t PROTOCOL_VERSION = 4;
 static const int16_t DUTY_FULL_SCALE = 10000;  // Command duties: +-DUTY_FULL_SCALE = +-100 % PWM
 static const uint8_t MAX_FRAME_BYTES = 64;    // whole frame on the wire, delimiter included
 static const uint8_t MAX_PART_BYTES = 64 - 1;  // COBS bytes + trailer, before the delimiter
@@ -30,6 +30,10 @@ static const uint8_t MAX_PAYLOAD_BYTES = 54;  // largest payload in the table
 static const uint16_t CRC_INIT = 0xFFFF;
 static const uint16_t CRC_POLY = 0x1021;
 static const uint16_t CRC_CHECK = 0x29B1;  // crc16("123456789")
+static const uint16_t IMU_GYRO_FULL_SCALE_DPS = 500;  // gyro range, +- deg/s
+static const float IMU_GYRO_LSB_PER_DPS = 65.5f;  // gyro raw LSB per deg/s
+static const uint8_t IMU_ACCEL_FULL_SCALE_G = 4;  // accelerometer range, +- g
+static const uint16_t IMU_ACCEL_LSB_PER_G = 8192;  // accelerometer raw LSB per g
 
 static_assert(sizeof(float) == 4, "the wire floats are IEEE-754 binary32");
 
@@ -179,16 +183,16 @@ inline float get_f32(const uint8_t* p) { uint32_t u = get_u32(p); float v; memcp
 
 enum MsgType {
   MSG_HELLO = 0x01,
-  MSG_COMMAND = 0x02,
-  MSG_FEEDBACK = 0x03,
-  MSG_CONFIG = 0x04,
-  MSG_CONFIG_ACK = 0x05,
-  MSG_TELEMETRY_STATE = 0x06,
-  MSG_TELEMETRY_CONTROL = 0x07,
-  MSG_PING = 0x08,
-  MSG_PONG = 0x09,
-  MSG_FAULT = 0x0A,
-  MSG_LOG = 0x0B
+  MSG_COMMAND = 0x3D,
+  MSG_FEEDBACK = 0x54,
+  MSG_CONFIG = 0x5B,
+  MSG_CONFIG_ACK = 0x67,
+  MSG_TELEMETRY_STATE = 0x97,
+  MSG_TELEMETRY_CONTROL = 0xAB,
+  MSG_PING = 0xC2,
+  MSG_PONG = 0xCD,
+  MSG_FAULT = 0xF1,
+  MSG_LOG = 0xFE
 };
 
 /** X-macro over the table: X(StructName, union_member) for every message. */
@@ -214,6 +218,7 @@ static const uint32_t PING_PONG = 0x8;
 static const uint32_t ESTOP_INPUT = 0x10;
 static const uint32_t BRAKE = 0x20;
 static const uint32_t RESET_BUTTON = 0x40;
+static const uint32_t IMU = 0x80;
 }  // namespace Capabilities
 
 /** Command.flags: what the host asks of the motor stage. */
@@ -256,6 +261,7 @@ static const uint16_t CONFIG_REJECTED = 0x400;
 static const uint16_t LOOP_OVERRUN = 0x800;
 static const uint16_t RELAY_OVERFLOW = 0x1000;
 static const uint16_t VERSION = 0x2000;
+static const uint16_t IMU = 0x4000;
 }  // namespace Faults
 
 /** ConfigAck.result. */
@@ -317,6 +323,7 @@ static const uint16_t CONFIG_REJECTED = 0xA;
 static const uint16_t LOOP_OVERRUN = 0xB;
 static const uint16_t RELAY_OVERFLOW = 0xC;
 static const uint16_t VERSION = 0xD;
+static const uint16_t IMU = 0xE;
 }  // namespace FaultCode
 
 /** Log.level. */
@@ -353,6 +360,14 @@ static const int32_t NOT_SETTLED = 0x2;
 static const int32_t WITH_ESTOP = 0x3;
 }  // namespace ResetRefusal
 
+/** Fault.detail of FaultCode.IMU: what the firmware's IMU driver saw. */
+namespace ImuFault {
+static const uint32_t NO_ACK = 0x1;
+static const uint32_t STUCK = 0x2;
+static const uint32_t SATURATED = 0x3;
+static const uint32_t WHO_AM_I = 0x4;
+}  // namespace ImuFault
+
 /** 0x01 Hello (both): Handshake. The host sends it; the device answers with its own. Its id and layout are frozen across protocol versions, so an incompatible peer can always be told apart and refused. */
 struct Hello {
   static const uint8_t TYPE = 0x01;
@@ -387,9 +402,9 @@ inline bool valid(const Hello& m) {
   return true;
 }
 
-/** 0x02 Command (host->mcu): Motor command; the header seq is the command sequence number (echoed in Feedback). */
+/** 0x3D Command (host->mcu): Motor command; the header seq is the command sequence number (echoed in Feedback). */
 struct Command {
-  static const uint8_t TYPE = 0x02;
+  static const uint8_t TYPE = 0x3D;
   static const uint8_t PAYLOAD_BYTES = 5;
   uint16_t seq;  // header sequence number
   int16_t drive_duty;  // rear drive PWM duty, +-10000 = +-100 %, sign = direction; [1e-4]
@@ -415,10 +430,10 @@ inline bool valid(const Command& m) {
          m.flags <= 15;
 }
 
-/** 0x03 Feedback (mcu->host): State of the Mega, sent every feedback period. */
+/** 0x54 Feedback (mcu->host): State of the Mega, sent every feedback period. */
 struct Feedback {
-  static const uint8_t TYPE = 0x03;
-  static const uint8_t PAYLOAD_BYTES = 26;
+  static const uint8_t TYPE = 0x54;
+  static const uint8_t PAYLOAD_BYTES = 33;
   uint16_t seq;  // header sequence number
   uint32_t mcu_time_us;  // MCU clock (micros(), wraps every 71.6 min); [us]
   int32_t drive_count;  // drive encoder, quadrature counts since reset; [count]
@@ -430,6 +445,10 @@ struct Feedback {
   uint16_t faults;  // Faults bits (latched)
   uint16_t rx_errors;  // frames rejected by the Mega's decoder since boot: every reject counter of section 2 summed (wraps at 2^16)
   uint16_t rx_overruns;  // receive overrun events since boot: bytes lost before the decoder (wraps at 2^16)
+  int16_t gyro_z;  // IMU gyro z (the part's own axis), the mean of the samples since the previous Feedback; deg/s = gyro_z / IMU_GYRO_LSB_PER_DPS; [LSB]
+  int16_t accel_x;  // IMU accel x (the part's axis), mean as gyro_z; g = accel_x / IMU_ACCEL_LSB_PER_G; [LSB]
+  int16_t accel_y;  // IMU accel y (the part's axis), mean as gyro_z; [LSB]
+  uint8_t imu_samples;  // IMU samples averaged into gyro_z, accel_x, accel_y (0: no IMU, or none since the previous Feedback: the three are 0)
 };
 inline void pack(const Feedback& m, uint8_t* p) {
   detail::put_u32(p + 0, m.mcu_time_us);
@@ -442,6 +461,10 @@ inline void pack(const Feedback& m, uint8_t* p) {
   detail::put_u16(p + 20, m.faults);
   detail::put_u16(p + 22, m.rx_errors);
   detail::put_u16(p + 24, m.rx_overruns);
+  detail::put_i16(p + 26, m.gyro_z);
+  detail::put_i16(p + 28, m.accel_x);
+  detail::put_i16(p + 30, m.accel_y);
+  detail::put_u8(p + 32, m.imu_samples);
 }
 inline void unpack(const uint8_t* p, Feedback& m) {
   m.mcu_time_us = detail::get_u32(p + 0);
@@ -454,6 +477,10 @@ inline void unpack(const uint8_t* p, Feedback& m) {
   m.faults = detail::get_u16(p + 20);
   m.rx_errors = detail::get_u16(p + 22);
   m.rx_overruns = detail::get_u16(p + 24);
+  m.gyro_z = detail::get_i16(p + 26);
+  m.accel_x = detail::get_i16(p + 28);
+  m.accel_y = detail::get_i16(p + 30);
+  m.imu_samples = detail::get_u8(p + 32);
 }
 /** Field ranges of the table (false: the decoder counts bad_value, encode() refuses). */
 inline bool valid(const Feedback& m) {
@@ -461,9 +488,9 @@ inline bool valid(const Feedback& m) {
   return true;
 }
 
-/** 0x04 Config (host->mcu): Link and motor-stage configuration; answered by ConfigAck. Applied only while disarmed. */
+/** 0x5B Config (host->mcu): Link and motor-stage configuration; answered by ConfigAck. Applied only while disarmed. */
 struct Config {
-  static const uint8_t TYPE = 0x04;
+  static const uint8_t TYPE = 0x5B;
   static const uint8_t PAYLOAD_BYTES = 15;
   uint16_t seq;  // header sequence number
   uint16_t watchdog_ms;  // command watchdog timeout; [ms]
@@ -494,9 +521,9 @@ inline bool valid(const Config& m) {
   return m.telemetry_relay <= 1;
 }
 
-/** 0x05 ConfigAck (mcu->host): The configuration in force after a Config, and the result. */
+/** 0x67 ConfigAck (mcu->host): The configuration in force after a Config, and the result. */
 struct ConfigAck {
-  static const uint8_t TYPE = 0x05;
+  static const uint8_t TYPE = 0x67;
   static const uint8_t PAYLOAD_BYTES = 16;
   uint16_t seq;  // header sequence number
   uint16_t watchdog_ms;  // as applied; [ms]
@@ -531,9 +558,9 @@ inline bool valid(const ConfigAck& m) {
   return true;
 }
 
-/** 0x06 TelemetryState (host->mcu->esp32): Telemetry, first half: pose, velocities and references of one control sample. */
+/** 0x97 TelemetryState (host->mcu->esp32): Telemetry, first half: pose, velocities and references of one control sample. */
 struct TelemetryState {
-  static const uint8_t TYPE = 0x06;
+  static const uint8_t TYPE = 0x97;
   static const uint8_t PAYLOAD_BYTES = 48;
   uint16_t seq;  // header sequence number
   uint32_t sample;  // control sample index
@@ -583,9 +610,9 @@ inline bool valid(const TelemetryState& m) {
   return true;
 }
 
-/** 0x07 TelemetryControl (host->mcu->esp32): Telemetry, second half: errors, torques, adaptive gains and loop statistics of one sample. */
+/** 0xAB TelemetryControl (host->mcu->esp32): Telemetry, second half: errors, torques, adaptive gains and loop statistics of one sample. */
 struct TelemetryControl {
-  static const uint8_t TYPE = 0x07;
+  static const uint8_t TYPE = 0xAB;
   static const uint8_t PAYLOAD_BYTES = 54;
   uint16_t seq;  // header sequence number
   uint32_t sample;  // control sample index (matches TelemetryState.sample)
@@ -653,9 +680,9 @@ inline bool valid(const TelemetryControl& m) {
   return true;
 }
 
-/** 0x08 Ping (host->mcu): Latency probe; answered by Pong. */
+/** 0xC2 Ping (host->mcu): Latency probe; answered by Pong. */
 struct Ping {
-  static const uint8_t TYPE = 0x08;
+  static const uint8_t TYPE = 0xC2;
   static const uint8_t PAYLOAD_BYTES = 4;
   uint16_t seq;  // header sequence number
   uint32_t host_time_us;  // host clock, echoed; [us]
@@ -672,9 +699,9 @@ inline bool valid(const Ping& m) {
   return true;
 }
 
-/** 0x09 Pong (mcu->host): Answer to Ping. */
+/** 0xCD Pong (mcu->host): Answer to Ping. */
 struct Pong {
-  static const uint8_t TYPE = 0x09;
+  static const uint8_t TYPE = 0xCD;
   static const uint8_t PAYLOAD_BYTES = 8;
   uint16_t seq;  // header sequence number
   uint32_t host_time_us;  // echo of Ping.host_time_us; [us]
@@ -694,9 +721,9 @@ inline bool valid(const Pong& m) {
   return true;
 }
 
-/** 0x0A Fault (mcu->host): A fault event (sent once when a fault bit rises). */
+/** 0xF1 Fault (mcu->host): A fault event (sent once when a fault bit rises). */
 struct Fault {
-  static const uint8_t TYPE = 0x0A;
+  static const uint8_t TYPE = 0xF1;
   static const uint8_t PAYLOAD_BYTES = 10;
   uint16_t seq;  // header sequence number
   uint16_t code;  // FaultCode
@@ -719,9 +746,9 @@ inline bool valid(const Fault& m) {
   return true;
 }
 
-/** 0x0B Log (both): A coded log line. */
+/** 0xFE Log (both): A coded log line. */
 struct Log {
-  static const uint8_t TYPE = 0x0B;
+  static const uint8_t TYPE = 0xFE;
   static const uint8_t PAYLOAD_BYTES = 7;
   uint16_t seq;  // header sequence number
   uint8_t level;  // LogLevel
@@ -793,7 +820,7 @@ namespace detail {
 /** (bytes before the 0x00, type id) of every message, shortest first: the frames that may end at a
  *  delimiter after a rejected frame (in flash on the AVR). */
 inline const uint8_t* frame_kinds() {
-  static const uint8_t kinds[11][2] CLMR_PROTO_PROGMEM = {{12, 8}, {13, 2}, {15, 11}, {16, 9}, {18, 10}, {20, 1}, {23, 4}, {24, 5}, {34, 3}, {56, 6}, {62, 7}};
+  static const uint8_t kinds[11][2] CLMR_PROTO_PROGMEM = {{12, 194}, {13, 61}, {15, 254}, {16, 205}, {18, 241}, {20, 1}, {23, 91}, {24, 103}, {41, 84}, {56, 151}, {62, 171}};
   return &kinds[0][0];
 }
 inline uint8_t rom_u8(const uint8_t* p) {
