@@ -113,6 +113,7 @@ class StopReason(IntEnum):
     LINK_FAULTS = 18  # too many rejected frames or overruns on the link
     OUTAGE = 19  # a protective stop outlasted the resume window: a new arm request is needed
     RESET = 20  # the e-stop was reset: waiting for a new arm request
+    TRACTION = 21  # wheelspin outlasted [traction] trip_after_s: the floor does not hold the drive
 
 
 class Capabilities(IntFlag):
