@@ -28,6 +28,13 @@ void Firmware::begin(uint32_t now_us) {
   button_since_us_ = now_us;
   apply_outputs();
   next_feedback_us_ = now_us + config_.feedback_period_us;
+  // the IMU's probe and configuration before the boot Hello tells whether it is fitted: a few
+  // transactions (under 1 ms; at most one timeout each if the bus hangs)
+  imu_.begin(now_us);
+  for (uint16_t k = 0; k < 1000 && imu_.starting(); ++k) {
+    const uint8_t f = imu_.poll(hal::micros());
+    if (f) raise_fault(proto::FaultCode::IMU, f, hal::micros());
+  }
   send_hello();
   log(proto::LogLevel::INFO, proto::LogCode::BOOT, hal::reset_flags());
   check_estop(now_us);  // a loop open at boot: the e-stop is latched from the start
@@ -171,6 +178,8 @@ void Firmware::poll(uint32_t now_us) {
     rx_overruns_seen_ = overruns;
   }
   check_inputs(now_us);
+  const uint8_t imu_fault = imu_.poll(now_us);
+  if (imu_fault) raise_fault(proto::FaultCode::IMU, imu_fault, now_us);  // reported, never disarms
   if (watchdog_.poll_trip(now_us) && armed_) {
     watchdog_tripped_ = true;
     prev_enable_ = true;  // re-arming needs a Command without ENABLE first
@@ -300,6 +309,7 @@ void Firmware::send_feedback(uint32_t now_us) {
   f.faults = faults_;
   f.rx_errors = (uint16_t)rejected_frames(decoder_.stats);
   f.rx_overruns = hal::rx_overruns();
+  imu_.take(f.gyro_z, f.accel_x, f.accel_y, f.imu_samples);
   send(f);
 }
 
@@ -382,7 +392,8 @@ void Firmware::send_hello() {
   h.capabilities = proto::Capabilities::BATTERY_SENSE | proto::Capabilities::TELEMETRY_RELAY |
                    proto::Capabilities::PING_PONG | proto::Capabilities::ESTOP_INPUT | proto::Capabilities::BRAKE |
                    (hal::steer_sensor_raw() != 0xFFFF ? proto::Capabilities::STEER_SENSOR : 0) |
-                   (CLMR_HAS_RESET_BUTTON ? proto::Capabilities::RESET_BUTTON : 0);
+                   (CLMR_HAS_RESET_BUTTON ? proto::Capabilities::RESET_BUTTON : 0) |
+                   (imu_.fitted() ? proto::Capabilities::IMU : 0);
   send(h);
 }
 

@@ -38,12 +38,17 @@
 //   Command without ENABLE first.
 // - Config: only while disarmed (else BUSY); clamped to fw_config.h's limits; always acked.
 // - Frame errors (CRC, framing, length, type, range, version) latch Faults.RX_FRAME.
+// - IMU (imu.h): probed and configured in begin(), sampled from poll(); Capabilities.IMU when it
+//   answered at boot; Feedback carries the means of its samples since the previous Feedback. Its
+//   faults (no ACK, stuck, saturated, unknown part) latch Faults.IMU with Fault(IMU, ImuFault) and
+//   never disarm: the motors' safety does not depend on it, the host decides (PROTOCOL.md 6).
 #pragma once
 
 #include <stdint.h>
 
 #include "cmd_watchdog.h"
 #include "duty.h"
+#include "imu.h"
 #include "settings.h"
 
 // Kept out of line so that the PIL bench (bench/firmware.py) can time them by symbol.
@@ -60,6 +65,7 @@ class Firmware {
   uint16_t faults() const { return faults_; }
   bool armed() const { return armed_; }
   const proto::Config& config() const { return config_; }
+  const Imu& imu() const { return imu_; }
   const proto::Stats& rx_stats() const { return decoder_.stats; }
   uint32_t tx_dropped() const { return tx_dropped_; }
   uint32_t relay_dropped() const { return relay_dropped_; }
@@ -96,6 +102,7 @@ class Firmware {
   proto::Decoder decoder_;
   proto::Config config_;
   CommandWatchdog watchdog_;
+  Imu imu_;
   PwmTiming pwm_ = {0, 0};
   uint16_t tx_seq_ = 0;
   uint16_t last_cmd_seq_ = 0;

@@ -42,4 +42,14 @@ void kick_hw_watchdog();
 void idle();                           // sleep (idle mode) until the next interrupt
 uint8_t reset_flags();                 // MCUSR at boot (bit 3 = watchdog reset)
 
+// I2C master (the TWI at 400 kHz on pins 20/21: the IMU): one transaction at a time, driven by
+// its interrupt: ntx bytes written to the 7-bit address addr, then (a repeated start) nrx read.
+enum I2cState : uint8_t { kI2cIdle, kI2cBusy, kI2cDone, kI2cNack, kI2cError };
+constexpr uint8_t kI2cMaxBytes = 16;
+constexpr uint32_t kI2cHz = 400000UL;
+bool i2c_start(uint8_t addr, const uint8_t* tx, uint8_t ntx, uint8_t nrx);  // false: busy, or too long
+I2cState i2c_state();
+const uint8_t* i2c_rx();               // the nrx bytes read, once kI2cDone
+void i2c_abort();                      // a hung transaction given up: the TWI reset, the bus released
+
 }  // namespace hal

@@ -1,12 +1,14 @@
-// The Mega 2560 implementation of hal.h: Timer 4 fast PWM, INT0/1/4/5 quadrature, ADC,
-// USART0 (host) and USART1 (ESP32) through uart.h, the AVR hardware watchdog.
+// The Mega 2560 implementation of hal.h: Timer 4 fast PWM, INT4/5 and PCINT4/5 quadrature, ADC,
+// USART0 (host) and USART1 (ESP32) through uart.h, the TWI (the IMU), the AVR hardware watchdog.
 #include <Arduino.h>
 #include <stddef.h>
+#include <string.h>
 #include <avr/eeprom.h>
 #include <avr/interrupt.h>
 #include <avr/sleep.h>
 #include <avr/wdt.h>
 #include <util/atomic.h>
+#include <util/twi.h>
 
 #include "hal.h"
 #include "pins.h"
@@ -20,6 +22,17 @@ QuadCount g_count[2];
 uint16_t period_ticks_;  // Timer 4 period (TOP + 1)
 uint16_t g_adc[2];
 uint8_t g_adc_ch;
+
+// The I2C transaction in progress (the TWI interrupt's state; the loop reads it once done)
+struct I2cJob {
+  uint8_t sla;              // 7-bit address << 1
+  uint8_t ntx, nrx, i;      // bytes to write, to read, done in the present phase
+  bool reading;             // in the read phase (after the repeated start)
+  uint8_t tx[4];
+  uint8_t rx[hal::kI2cMaxBytes];
+};
+I2cJob g_i2c;
+volatile hal::I2cState g_i2c_state = hal::kI2cIdle;
 
 }  // namespace
 
@@ -35,7 +48,7 @@ extern "C" void clmr_read_mcusr() {
 
 // B sits one bit above A on its port, so two bits of PINx are the decoder's state (B << 1) | A.
 static_assert(CLMR_BIT_DRIVE_ENC_A == 4 && CLMR_BIT_DRIVE_ENC_B == 5, "the drive handler swaps PINE's nibbles");
-static_assert(CLMR_BIT_STEER_ENC_A == 0 && CLMR_BIT_STEER_ENC_B == 1, "the steering handler masks PIND bits 0-1");
+static_assert(CLMR_BIT_STEER_ENC_A == 4 && CLMR_BIT_STEER_ENC_B == 5, "the steering handler swaps PINB's nibbles");
 static_assert(sizeof(QuadDecoder) == 4 && offsetof(QuadDecoder, delta) == 1 && offsetof(QuadDecoder, errors) == 3,
               "the handlers' assembly addresses QuadDecoder's fields");
 
@@ -90,9 +103,60 @@ static_assert(sizeof(QuadDecoder) == 4 && offsetof(QuadDecoder, delta) == 1 && o
 CLMR_QUAD_ISR(INT4_vect, PINE, "swap r25\n\tandi r25, 3\n\t", g_enc[hal::kDrive])
 ISR(INT5_vect, ISR_ALIASOF(INT4_vect));
 
-// Steering encoder: A = INT0 (PD0), B = INT1 (PD1), any edge
-CLMR_QUAD_ISR(INT0_vect, PIND, "andi r25, 3\n\t", g_enc[hal::kSteer])
-ISR(INT1_vect, ISR_ALIASOF(INT0_vect));
+// Steering encoder: A = PCINT4 (PB4, pin 10), B = PCINT5 (PB5, pin 11), any edge of either (one
+// vector; PCMSK0 enables only these two). It was on INT0/INT1 (pins 21/20) before the IMU took the
+// TWI pins; the handler is the same code.
+CLMR_QUAD_ISR(PCINT0_vect, PINB, "swap r25\n\tandi r25, 3\n\t", g_enc[hal::kSteer])
+
+// The TWI, master only: each state of the transaction sets up the next (ATmega2560 datasheet 24.6).
+// About 60 cycles; an encoder edge waits at most that long (the handlers do not nest).
+ISR(TWI_vect) {
+  const uint8_t go = _BV(TWINT) | _BV(TWEN) | _BV(TWIE);
+  I2cJob& j = g_i2c;
+  switch (TW_STATUS) {
+    case TW_START:
+    case TW_REP_START:
+      TWDR = j.reading ? (uint8_t)(j.sla | TW_READ) : j.sla;
+      TWCR = go;
+      return;
+    case TW_MT_SLA_ACK:
+    case TW_MT_DATA_ACK:  // (simavr 1.6 reports SLA+W acknowledged as this one)
+      if (j.i < j.ntx) {
+        TWDR = j.tx[j.i++];
+        TWCR = go;
+        return;
+      }
+      if (j.nrx) {
+        j.reading = true;
+        j.i = 0;
+        TWCR = go | _BV(TWSTA);  // repeated start
+        return;
+      }
+      break;  // written: stop
+    case TW_MR_SLA_ACK:
+      TWCR = j.nrx > 1 ? (uint8_t)(go | _BV(TWEA)) : go;  // ACK every byte but the last
+      return;
+    case TW_MR_DATA_ACK:
+      j.rx[j.i++] = TWDR;
+      TWCR = j.i + 1 < j.nrx ? (uint8_t)(go | _BV(TWEA)) : go;
+      return;
+    case TW_MR_DATA_NACK:  // the last byte
+      j.rx[j.i++] = TWDR;
+      break;
+    case TW_MT_SLA_NACK:
+    case TW_MR_SLA_NACK:
+    case TW_MT_DATA_NACK:
+      TWCR = _BV(TWINT) | _BV(TWEN) | _BV(TWSTO);
+      g_i2c_state = hal::kI2cNack;
+      return;
+    default:  // arbitration lost, bus error: release the bus
+      TWCR = _BV(TWINT) | _BV(TWEN) | _BV(TWSTO);
+      g_i2c_state = hal::kI2cError;
+      return;
+  }
+  TWCR = _BV(TWINT) | _BV(TWEN) | _BV(TWSTO);  // stop; no interrupt follows it
+  g_i2c_state = hal::kI2cDone;
+}
 
 // The idle tick: Timer 5 in CTC mode wakes the CPU from idle sleep every 100 us, so that the
 // watchdog and the feedback schedule are checked at least that often while nothing else happens.
@@ -124,11 +188,20 @@ void begin() {
   g_count[kDrive] = QuadCount{0, 0};
   g_count[kSteer] = QuadCount{0, 0};
   quad_reset(g_enc[kDrive], (uint8_t)((PINE >> CLMR_BIT_DRIVE_ENC_A) & 3));
-  quad_reset(g_enc[kSteer], (uint8_t)((PIND >> CLMR_BIT_STEER_ENC_A) & 3));
-  EICRA = _BV(ISC00) | _BV(ISC10);  // INT0, INT1: any logical change
+  quad_reset(g_enc[kSteer], (uint8_t)((PINB >> CLMR_BIT_STEER_ENC_A) & 3));
   EICRB = _BV(ISC40) | _BV(ISC50);  // INT4, INT5: any logical change
-  EIFR = _BV(INTF0) | _BV(INTF1) | _BV(INTF4) | _BV(INTF5);
-  EIMSK |= _BV(INT0) | _BV(INT1) | _BV(INT4) | _BV(INT5);
+  EIFR = _BV(INTF4) | _BV(INTF5);
+  EIMSK |= _BV(INT4) | _BV(INT5);
+  PCMSK0 = _BV(PCINT4) | _BV(PCINT5);  // the steering encoder only
+  PCIFR = _BV(PCIF0);
+  PCICR |= _BV(PCIE0);
+
+  // TWI: 400 kHz = F_CPU / (16 + 2 * TWBR * prescaler 1); no internal pull-ups (a 3.3 V part's
+  // lines must not be pulled to 5 V: the breakout's pull-ups or a level shifter, README wiring)
+  PORTD &= (uint8_t)~(_BV(CLMR_BIT_IMU_SCL) | _BV(CLMR_BIT_IMU_SDA));
+  TWSR = 0;
+  TWBR = (uint8_t)((kCpuHz / kI2cHz - 16) / 2);
+  TWCR = _BV(TWEN);
 
   // ADC: AVcc reference, prescaler 128 (125 kHz), free-running round robin in poll_adc()
   g_adc_ch = 0;
@@ -249,5 +322,29 @@ void idle() {
 }
 
 uint8_t reset_flags() { return g_mcusr; }
+
+bool i2c_start(uint8_t addr, const uint8_t* tx, uint8_t ntx, uint8_t nrx) {
+  if (g_i2c_state == kI2cBusy || ntx > sizeof g_i2c.tx || nrx > kI2cMaxBytes || (ntx == 0 && nrx == 0)) return false;
+  if (TWCR & _BV(TWSTO)) return false;  // the previous stop is still going out
+  g_i2c.sla = (uint8_t)(addr << 1);
+  g_i2c.ntx = ntx;
+  g_i2c.nrx = nrx;
+  g_i2c.i = 0;
+  g_i2c.reading = ntx == 0;
+  memcpy(g_i2c.tx, tx, ntx);
+  g_i2c_state = kI2cBusy;
+  TWCR = _BV(TWINT) | _BV(TWSTA) | _BV(TWEN) | _BV(TWIE);
+  return true;
+}
+
+I2cState i2c_state() { return g_i2c_state; }
+
+const uint8_t* i2c_rx() { return g_i2c.rx; }
+
+void i2c_abort() {
+  TWCR = 0;  // the TWI off: SDA and SCL released
+  TWCR = _BV(TWEN);
+  g_i2c_state = kI2cError;
+}
 
 }  // namespace hal

@@ -34,7 +34,16 @@ struct Board {
   size_t relay_room = 1u << 20;
   unsigned wdt_kicks = 0;
   uint8_t mcusr = 1;
+  // the IMU on I2C (imu_regs.h's register file): not fitted unless a test fits it
+  bool imu_fitted = false;
+  bool imu_hang = false;          // a transaction never ends (a bus held low)
+  uint8_t imu_regs[128] = {0};
+  unsigned imu_reads = 0;         // burst reads of its data registers
+  int i2c_state = 0;              // hal::I2cState of the last transaction
+  uint8_t i2c_rx[16] = {0};
 };
+void fit_imu(uint8_t who_am_i = 0x68);  // a part that answers, asleep as after power-up
+void imu_set(int16_t gyro_z, int16_t accel_x, int16_t accel_y);  // its output registers
 
 extern Board board;
 void reset();  // a fresh board

@@ -8,6 +8,7 @@
 #include "check.h"
 #include "fw_config.h"
 #include "hal_shim.h"
+#include "imu_regs.h"
 
 namespace {
 
@@ -35,6 +36,12 @@ struct Session {
 
   Session() {
     shim::reset();
+    fw.begin(board.now_us);
+  }
+  // a board with the IMU fitted (who: its WHO_AM_I), booted
+  explicit Session(uint8_t who) {
+    shim::reset();
+    shim::fit_imu(who);
     fw.begin(board.now_us);
   }
 
@@ -934,4 +941,168 @@ TEST(hello_announces_the_reset_button) {
   const proto::Message* h = Session::find(r, proto::MSG_HELLO);
   CHECK(h && (h->hello.capabilities & proto::Capabilities::RESET_BUTTON));
   CHECK(h && (h->hello.capabilities & proto::Capabilities::ESTOP_INPUT));
+}
+
+// ------------------------------------------------------------------ IMU
+
+namespace {
+const proto::Message* last_feedback(const std::vector<proto::Message>& r) {
+  const proto::Message* f = nullptr;
+  for (const proto::Message& m : r)
+    if (m.type == proto::MSG_FEEDBACK) f = &m;
+  return f;
+}
+}  // namespace
+
+TEST(imu_configured_at_boot_and_in_the_hello) {
+  Session s(CLMR_IMU_WHO_MPU6050);
+  const std::vector<proto::Message> r = s.replies();
+  const proto::Message* h = Session::find(r, proto::MSG_HELLO);
+  CHECK(h && (h->hello.capabilities & proto::Capabilities::IMU));
+  CHECK(s.fw.imu().present());
+  CHECK_EQ(board.imu_regs[CLMR_IMU_PWR_MGMT_1], CLMR_IMU_PWR_CLKSEL_PLL_GYRO_X);  // awake
+  CHECK_EQ(board.imu_regs[CLMR_IMU_GYRO_CONFIG], 1 << 3);   // FS_SEL 1: +-500 deg/s
+  CHECK_EQ(board.imu_regs[CLMR_IMU_ACCEL_CONFIG], 1 << 3);  // AFS_SEL 1: +-4 g
+  CHECK_EQ(board.imu_regs[CLMR_IMU_CONFIG], CLMR_IMU_DLPF_42HZ);
+  CHECK_EQ(proto::IMU_GYRO_FULL_SCALE_DPS, 500);
+  CHECK_EQ(proto::IMU_ACCEL_FULL_SCALE_G, 4);
+  Session icm(CLMR_IMU_WHO_ICM20600);
+  CHECK(icm.fw.imu().present());
+}
+
+TEST(imu_absent_no_capability_no_fault_samples_zero) {
+  Session s;
+  const std::vector<proto::Message> r = s.replies();
+  const proto::Message* h = Session::find(r, proto::MSG_HELLO);
+  CHECK(h && !(h->hello.capabilities & proto::Capabilities::IMU));
+  s.advance(50000);
+  const std::vector<proto::Message> r2 = s.replies();
+  const proto::Message* f = last_feedback(r2);
+  CHECK(f != nullptr);
+  if (!f) return;
+  CHECK_EQ(f->feedback.imu_samples, 0);
+  CHECK_EQ(f->feedback.gyro_z, 0);
+  CHECK_EQ(f->feedback.faults & proto::Faults::IMU, 0);
+  CHECK_EQ(Session::count(r2, proto::MSG_FAULT), 0);
+}
+
+TEST(imu_feedback_carries_the_mean_of_the_samples_since_the_last) {
+  Session s(CLMR_IMU_WHO_MPU6050);
+  shim::imu_set(-1310, 412, -8190);
+  s.advance(100000, 100);  // 100 ms: 10 Feedbacks at the default 10 ms, 500 Hz sampling
+  s.replies();
+  const unsigned reads = board.imu_reads;
+  s.advance(10000, 100);  // one feedback period
+  const std::vector<proto::Message> r = s.replies();
+  const proto::Message* f = last_feedback(r);
+  CHECK(f != nullptr);
+  if (!f) return;
+  CHECK_EQ(f->feedback.imu_samples, 5);  // 10 ms at 2 ms
+  CHECK_EQ(board.imu_reads - reads, 5u);
+  CHECK_EQ(f->feedback.gyro_z, -1310);
+  CHECK_EQ(f->feedback.accel_x, 412);
+  CHECK_EQ(f->feedback.accel_y, -8190);
+  // a value that changes within the period: the mean, rounded to nearest
+  s.advance(4000, 100);  // two samples at 100
+  shim::imu_set(101, 0, 0);
+  s.advance(6000, 100);  // three at 101
+  const std::vector<proto::Message> rr1 = s.replies();
+  const proto::Message* g = last_feedback(rr1);
+  CHECK(g != nullptr);
+  // a burst is read when it starts (at 110, 112, 114 ms: -1310) and summed at the next poll: the
+  // period's five samples are 3 x -1310 and 2 x 101, mean -745.6, rounded to nearest
+  if (g) CHECK_EQ(g->feedback.gyro_z, -746);
+}
+
+TEST(imu_lost_is_a_latched_fault_that_never_disarms_and_recovers) {
+  Session s(CLMR_IMU_WHO_MPU6050);
+  shim::imu_set(5, 6, 7);
+  s.arm();
+  s.command(3000, 0, proto::CommandFlags::ENABLE);
+  s.advance(20000, 100);
+  s.replies();
+  board.imu_fitted = false;  // the part stops answering
+  s.command(3000, 0, proto::CommandFlags::ENABLE);
+  s.advance(5000, 100);
+  std::vector<proto::Message> r = s.replies();
+  const proto::Message* fault = Session::find(r, proto::MSG_FAULT);
+  CHECK(fault && fault->fault.code == proto::FaultCode::IMU && fault->fault.detail == proto::ImuFault::NO_ACK);
+  CHECK(s.fw.armed());
+  CHECK(board.bridge[0].enable && board.bridge[0].high_ticks > 0);  // still driving
+  CHECK(s.fw.faults() & proto::Faults::IMU);
+  s.command(3000, 0, proto::CommandFlags::ENABLE);
+  s.advance(20000, 100);  // (the Feedback at 30 ms still holds the burst read at 20 ms)
+  const std::vector<proto::Message> rr2 = s.replies();
+  const proto::Message* f = last_feedback(rr2);
+  CHECK(f != nullptr);
+  if (f) {
+    CHECK_EQ(f->feedback.imu_samples, 0);
+    CHECK(f->feedback.faults & proto::Faults::IMU);
+  }
+  // back after the retry period: configured again (it may have lost power) and sampling
+  board.imu_fitted = true;
+  board.imu_regs[CLMR_IMU_PWR_MGMT_1] = CLMR_IMU_PWR_SLEEP;
+  for (int i = 0; i < 12; ++i) {
+    s.command(3000, 0, proto::CommandFlags::ENABLE);
+    s.advance(10000, 100);
+  }
+  const std::vector<proto::Message> rr3 = s.replies();
+  f = last_feedback(rr3);
+  CHECK(f && f->feedback.imu_samples == 5 && f->feedback.gyro_z == 5);
+  CHECK_EQ(board.imu_regs[CLMR_IMU_PWR_MGMT_1], CLMR_IMU_PWR_CLKSEL_PLL_GYRO_X);
+  CHECK(s.fw.armed());
+}
+
+TEST(imu_hung_bus_times_out_as_no_ack) {
+  Session s(CLMR_IMU_WHO_MPU6050);
+  s.advance(10000, 100);
+  s.replies();
+  board.imu_hang = true;
+  s.advance(10000, 100);
+  const std::vector<proto::Message> rr4 = s.replies();
+  const proto::Message* fault = Session::find(rr4, proto::MSG_FAULT);
+  CHECK(fault && fault->fault.code == proto::FaultCode::IMU && fault->fault.detail == proto::ImuFault::NO_ACK);
+  board.imu_hang = false;
+  board.i2c_state = 0;  // hal::kI2cIdle: the bus released
+  s.advance(120000, 100);
+  CHECK(s.fw.imu().present());
+}
+
+TEST(imu_stuck_and_saturated) {
+  Session s(CLMR_IMU_WHO_MPU6050);
+  shim::imu_set(100, 0, 0);
+  s.advance(20000, 100);
+  CHECK_EQ(s.fw.faults() & proto::Faults::IMU, 0);
+  s.replies();
+  shim::imu_set(32767, 0, 0);  // gyro z at full scale
+  s.advance(5000, 100);
+  const std::vector<proto::Message> rr5 = s.replies();
+  const proto::Message* fault = Session::find(rr5, proto::MSG_FAULT);
+  CHECK(fault && fault->fault.detail == proto::ImuFault::SATURATED);
+  s.hello();  // clears the latch
+  shim::imu_set(10, 0, 0);
+  s.advance(10000, 100);
+  CHECK_EQ(s.fw.faults() & proto::Faults::IMU, 0);
+  s.replies();
+  board.imu_regs[CLMR_IMU_PWR_MGMT_1] = CLMR_IMU_PWR_SLEEP;  // asleep (a brown-out of the part): zeros
+  s.advance(190000, 100);  // 95 identical bursts: not yet
+  CHECK_EQ(s.fw.faults() & proto::Faults::IMU, 0);
+  s.advance(20000, 100);
+  const std::vector<proto::Message> r = s.replies();
+  fault = Session::find(r, proto::MSG_FAULT);
+  CHECK(fault && fault->fault.code == proto::FaultCode::IMU && fault->fault.detail == proto::ImuFault::STUCK);
+  s.advance(10000, 100);
+  const std::vector<proto::Message> r2 = s.replies();
+  const proto::Message* f = last_feedback(r2);
+  CHECK(f && f->feedback.imu_samples == 0);  // dead data are not averaged
+}
+
+TEST(imu_unknown_part_is_a_fault_and_not_fitted) {
+  Session s(0x42);
+  const std::vector<proto::Message> r = s.replies();
+  const proto::Message* fault = Session::find(r, proto::MSG_FAULT);
+  CHECK(fault && fault->fault.code == proto::FaultCode::IMU && fault->fault.detail == proto::ImuFault::WHO_AM_I);
+  const proto::Message* h = Session::find(r, proto::MSG_HELLO);
+  CHECK(h && !(h->hello.capabilities & proto::Capabilities::IMU));
+  CHECK(!s.fw.imu().present());
 }

@@ -305,6 +305,7 @@ static const uint8_t COMMAND_LAG = 0x11;
 static const uint8_t LINK_FAULTS = 0x12;
 static const uint8_t OUTAGE = 0x13;
 static const uint8_t RESET = 0x14;
+static const uint8_t TRACTION = 0x15;
 }  // namespace StopReason
 
 /** Fault.code: which fault happened; the value is the bit index in :class:`Faults`. */
