@@ -31,7 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import protocol as P  # noqa: E402
 from jetson.motor import drive_encoder, steer_encoder  # noqa: E402
 from sim.device.device_config import RX_BUDGET_BYTES_PER_MS, load_device_config  # noqa: E402
-from sim.pil_board import ELF, F_CPU_HZ, HOST_BAUD, FirmwareHarness, build, symbol_address  # noqa: E402
+from sim.device.pil_board import ELF, F_CPU_HZ, HOST_BAUD, FirmwareHarness, build, symbol_address  # noqa: E402
 
 ENABLE = P.CommandFlags.ENABLE
 

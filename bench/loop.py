@@ -27,9 +27,9 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from jetson.realtime import realtime  # noqa: E402
-from jetson.runtime.clock import FixedRateClock  # noqa: E402
-from jetson.runtime.robot_config import load_robot_config, merge_tables  # noqa: E402
-from jetson.runtime.runner import Runtime  # noqa: E402
+from jetson.runtime.configuration.robot_config import load_robot_config, merge_tables  # noqa: E402
+from jetson.runtime.control_loop.clock import FixedRateClock  # noqa: E402
+from jetson.runtime.control_loop.runner import Runtime  # noqa: E402
 from sim.sil import SIL_RT_PRIORITY, launch, sil_overrides  # noqa: E402
 from sim.truth import TRUTH_KEYS, TruthRecorder, report_truth  # noqa: E402
 

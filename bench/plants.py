@@ -134,8 +134,8 @@ def bare_clock(conn, period_s: float, seconds: float, priority: int, cpu: int) -
 def feedback_run(engine: str, rate_hz: float, seconds: float) -> dict:
     """The runtime against the device on ``engine``'s plant (clmr sil's scheduling); the device's own
     Feedback timing and the run's tracking."""
-    from jetson.runtime.robot_config import load_robot_config, merge_tables
-    from jetson.runtime.runner import Runtime
+    from jetson.runtime.configuration.robot_config import load_robot_config, merge_tables
+    from jetson.runtime.control_loop.runner import Runtime
     from sim.sil import SIL_RT_PRIORITY, launch, sil_overrides
 
     loop = {"loop": {"rate_hz": rate_hz}}

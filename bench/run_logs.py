@@ -1,7 +1,7 @@
 """Benchmark of the run logs: what the MCAP sink costs per cycle beside the CSV sink, in the same run.
 
-    python bench/mcap_log.py                   # 100 and 1000 Hz, 5 s each
-    python bench/mcap_log.py --rates 500 --duration 10 --json
+    python bench/run_logs.py                   # 100 and 1000 Hz, 5 s each
+    python bench/run_logs.py --rates 500 --duration 10 --json
 
 For each rate it runs the whole runtime against a SIL device (as bench/loop.py does) with both
 run logs, and times every drain of each sink inside the loop: median and p99 microseconds per
@@ -25,11 +25,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from loop import machine_conditions, percentile, print_machine_or_json  # noqa: E402  (the loop bench's helpers)
 
-from jetson.runtime import runner  # noqa: E402
-from jetson.runtime.cycle import COLUMNS  # noqa: E402
-from jetson.runtime.cyclelog import CycleLog  # noqa: E402
-from jetson.runtime.mcap_log import McapLog  # noqa: E402
-from jetson.runtime.robot_config import load_robot_config, merge_tables  # noqa: E402
+from jetson.runtime.configuration.robot_config import load_robot_config, merge_tables  # noqa: E402
+from jetson.runtime.control_loop import runner  # noqa: E402
+from jetson.runtime.control_loop.cycle import COLUMNS  # noqa: E402
+from jetson.runtime.logs.cyclelog import CycleLog  # noqa: E402
+from jetson.runtime.logs.mcap_log import McapLog  # noqa: E402
 from sim.sil import SIL_RT_PRIORITY, launch, sil_overrides  # noqa: E402
 
 

@@ -53,14 +53,15 @@ ROBOT_COMMANDS: dict[str, Command] = {
     "jog": Command("jetson.bringup.jog_command", "on blocks: keyboard teleop at bounded speed"),
     "reset": Command("jetson.runtime.reset_command", "reset a latched e-stop (a runtime's, or the Mega's)"),
     "ros": Command("jetson.ros.ros_command", "the ROS node: /cmd_vel in; /odom, tf, /diagnostics out"),
-    "log": Command("jetson.runtime.log_command", "check or repair a run folder (a killed run, a full disk)"),
+    "log": Command("jetson.runtime.logs.log_command",
+                   "check or repair a run folder (a killed run, a full disk)"),
 }
 
 
 def commands() -> dict[str, Command | Missing]:
     """Every subcommand: the robot's own, then those registered under :data:`ENTRY_POINT_GROUP`."""
     found: dict[str, Command | Missing] = dict(ROBOT_COMMANDS)
-    for ep in _entry_points(ENTRY_POINT_GROUP):
+    for ep in entry_points(ENTRY_POINT_GROUP):
         if ep.name in found:
             continue
         try:
@@ -72,7 +73,7 @@ def commands() -> dict[str, Command | Missing]:
     return dict(sorted(found.items(), key=lambda item: rank.get(item[0], len(ORDER))))
 
 
-def _entry_points(group: str) -> list:
+def entry_points(group: str) -> list:
     """The entry points of ``group``; Python 3.8/3.9 (JetPack 5) lack ``entry_points(group=)``."""
     if sys.version_info >= (3, 10):
         return list(importlib.metadata.entry_points(group=group))

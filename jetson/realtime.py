@@ -1,8 +1,9 @@
 """Real-time scheduling, best effort: SCHED_FIFO and CPU pinning for a thread or a whole process.
 
-Shared by everything that runs a fixed-rate loop: the runtime's loop (:mod:`jetson.runtime.runner`),
-the SIL device and the processor-in-the-loop board (``sim/``) and the benches. A missing
-capability (no CAP_SYS_NICE, no such CPU) is reported as a list of problems, never raised.
+Shared by everything that runs a fixed-rate loop: the runtime's loop
+(:mod:`jetson.runtime.control_loop.runner`), the SIL device and the processor-in-the-loop board (``sim/``) and
+the benches. A missing capability (no CAP_SYS_NICE, no such CPU) is reported as a list of problems, never
+raised.
 """
 
 from __future__ import annotations

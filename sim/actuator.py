@@ -4,8 +4,8 @@ plant's departures from the controller's nominal model (``--plant KEY=SCALE,...`
 The controller's side is the runtime's: the torque ``T`` (Eq. 57) becomes a PWM duty through the
 inverse motor model of :mod:`jetson.motor` with the *nominal* motor constants, the measured speed
 (back-EMF) and the battery voltage, and a channel is *saturated* when its torque lies outside the
-force range the motor has at that speed (:meth:`jetson.runtime.actuation.Actuation.duties`, pinned
-by a test). The plant's side applies the duty through the forward model (H-bridge dead band, back-EMF
+force range the motor has at that speed (:meth:`jetson.runtime.control_loop.actuation.Actuation.duties`,
+pinned by a test). The plant's side applies the duty through the forward model (H-bridge dead band, back-EMF
 at each RK4 stage's speed, current limit) with the plant's own, possibly scaled, constants.
 Everything takes floats (one run) or arrays of shape (N,) (a batch, each run its own constants).
 """
@@ -114,9 +114,9 @@ class MotorLoop:
 
     def command(self, t_drive, t_steer, v, omega, delta) -> tuple:
         """``(duty_drive, duty_steer, saturated_drive, saturated_steer)`` for the controller's torques at
-        the measured state: the runtime's :class:`~jetson.runtime.actuation.Actuation` (steering-limit
-        rule, inverse model, ``Duties.saturated_channels``: beyond the force range at this speed, or
-        the steering torque withheld at the limit)."""
+        the measured state: the runtime's :class:`~jetson.runtime.control_loop.actuation.Actuation`
+        (steering-limit rule, inverse model, ``Duties.saturated_channels``: beyond the force range at this
+        speed, or the steering torque withheld at the limit)."""
         xp, vb = self.xp, self.battery_v
         push_out = ((delta >= self.limit) & (t_steer > 0.0)) | ((delta <= -self.limit) & (t_steer < 0.0))
         t_steer = xp.where(push_out, 0.0, t_steer)

@@ -1,4 +1,4 @@
-"""The ``clmr`` commands this checkout provides beside the robot's own ``run``.
+"""The simulator's ``clmr`` commands (the monitoring tools' are in :mod:`web.web_commands`).
 
 Each name is a ``clmr.commands`` entry point in pyproject.toml pointing at a :class:`~jetson.cli.Command`
 here; the dispatcher (:mod:`jetson.cli`) loads only this small table to list and find them, and
@@ -16,4 +16,3 @@ paper = Command("sim.paper", "reproduce Section 4 of the paper: Tables 4-5 and F
 sil = Command("sim.sil", "software-in-the-loop demo: SIL device and runtime over a real pty")
 device = Command("sim.device.device_command", "start the SIL device alone and print its serial port path")
 rtdb = Command("sim.rtdb.rtdb_command", "local Firebase Realtime Database (REST protocol) on loopback")
-telemetry = Command("sim.telemetry.telemetry_command", "tail or export telemetry from a Realtime Database")

@@ -21,7 +21,7 @@ from pathlib import Path
 from jetson.config_doc import HEADER, key_table, row, splice, summary
 from jetson.control import gains_from_mapping
 from jetson.motor import EncodersConfig, MotorsConfig
-from jetson.runtime import robot_template
+from jetson.runtime.configuration import robot_template
 from protocol.gen import Targets
 from protocol.gen import main as generate
 from sim.device.device_config import DeviceSection

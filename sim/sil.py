@@ -1,12 +1,12 @@
 """``clmr sil``: the software-in-the-loop demo, no arguments needed.
 
 Starts the SIL device (:func:`sim.device.start_device`, in its own process) and runs the Jetson
-runtime (:class:`jetson.runtime.runner.Runtime`) against the device's pty exactly as ``clmr run``
+runtime (:class:`jetson.runtime.control_loop.runner.Runtime`) against the device's pty exactly as ``clmr run``
 runs against ``/dev/ttyACM0``: by default the paper's circle, 25 s, Adaptive-NFTSMC in tracking
 mode at 100 Hz. Shows progress, prints the summary, writes the run folder (``runs/<UTC>-sil``).
 Being a demo on a simulated plant, it arms by itself at start (as ``clmr run --arm``, once the
-steering zero has its first 250 potentiometer readings at rest: jetson/runtime/estimator.py); on a
-terminal the operator's keys still disarm, e-stop and re-arm.
+steering zero has its first 250 potentiometer readings at rest: jetson/runtime/control_loop/estimator.py); on
+a terminal the operator's keys still disarm, e-stop and re-arm.
 
 With ``--ros`` the runtime's reference comes from ROS ``/cmd_vel`` through the ROS node of
 :mod:`jetson.ros` (``clmr ros``'s; trailing ``name:=value`` arguments are its remappings and
@@ -16,7 +16,7 @@ clock through :class:`DeviceClock`) as the ground truth of the node's ``/odom``.
 The runtime only ever sees a port path: :func:`start_plant` is the seam where another plant
 (e.g. the real firmware on a simulated AVR) can stand in for the SIL device. Of the runtime it
 uses only its public API: :mod:`jetson.runtime.run_command` (``clmr run``'s options and
-``execute``), :mod:`jetson.runtime.robot_config` and :mod:`jetson.runtime.rates`.
+``execute``), :mod:`jetson.runtime.configuration.robot_config` and :mod:`jetson.runtime.control_loop.rates`.
 """
 
 from __future__ import annotations
@@ -33,8 +33,8 @@ from typing import Any
 from jetson.config import ConfigError, validate
 from jetson.ros.ros_command import add_ros_arguments
 from jetson.ros.ros_command import start as start_ros_node
-from jetson.runtime.rates import runtime_rates
-from jetson.runtime.robot_config import RobotConfig, load_robot_config, robot_config
+from jetson.runtime.configuration.robot_config import RobotConfig, load_robot_config, robot_config
+from jetson.runtime.control_loop.rates import runtime_rates
 from jetson.runtime.run_command import add_run_arguments, execute, overrides_from_args
 from protocol.database import DEFAULT_ROBOT_ID
 from sim.truth import TRUE_POSE_TOPIC, TruthRecorder, report_truth  # TRUE_POSE_TOPIC: --ros's PoseStamped too
@@ -61,7 +61,7 @@ def configure(p: argparse.ArgumentParser) -> None:
                    help="the plant's engine: model (the CLMR model, RK4) or mujoco (a car on contact "
                         "friction, the physics extra); default: [device.physics] engine of the config")
     p.add_argument("--firmware", action="store_true",
-                   help="the real Mega firmware on a simulated ATmega2560 (simavr, sim/pil_board.py) "
+                   help="the real Mega firmware on a simulated ATmega2560 (simavr, sim/device/pil_board.py) "
                         "in place of the SIL device")
     p.add_argument("--no-telemetry", action="store_true",
                    help="skip the telemetry path (local Realtime Database, ESP32 forwarder, web page)")
@@ -154,7 +154,7 @@ def start_plant(cfg: RobotConfig, args: argparse.Namespace) -> Any:
     if getattr(args, "firmware", False):
         if args.faults:
             raise ConfigError("--faults needs the SIL device's pty server (not available with --firmware)")
-        from sim.pil_board import start_firmware_plant
+        from sim.device.pil_board import start_firmware_plant
 
         dcfg = device_config_for(cfg, initial=args.initial, disturbance=args.disturbance,
                                  realtime_priority=sil_priority(cfg, args.realtime),
@@ -256,7 +256,7 @@ class TelemetryStack:
     def __init__(self, telemetry_port: str, robot: str = ROBOT_ID):
         import multiprocessing
 
-        from sim.rtdb.forwarder import start_forwarder
+        from sim.rtdb.forwarder_process import start_forwarder
 
         ctx = multiprocessing.get_context("spawn")
         self._conn, child = ctx.Pipe()
@@ -352,8 +352,8 @@ def publish_true_pose(dev: Any, rospy: Any, frame: str, stop: threading.Event) -
     from geometry_msgs.msg import PoseStamped
 
     from jetson.ros.ros_node import ros_time
-    from jetson.runtime.nav_odometry import yaw_quaternion
-    from jetson.runtime.nav_stamps import wall_ns
+    from jetson.runtime.nav.nav_odometry import yaw_quaternion
+    from jetson.runtime.nav.nav_stamps import wall_ns
 
     pub = rospy.Publisher(TRUE_POSE_TOPIC, PoseStamped, queue_size=10)
     clock = DeviceClock()

@@ -142,8 +142,9 @@ def _wrap(a: np.ndarray) -> np.ndarray:
 
 
 def true_pose(d: np.ndarray, samples: list[tuple]) -> tuple[np.ndarray, str]:
-    """The truth ``(x, y, theta)`` at each row of a cycle log (:func:`jetson.runtime.summary.load_log`)
-    at its Feedback's MCU time; NaN where unknown. With why there is none ('' if there is)."""
+    """The truth ``(x, y, theta)`` at each row of a cycle log
+    (:func:`jetson.runtime.logs.run_summary.load_log`) at its Feedback's MCU time; NaN where unknown. With
+    why there is none ('' if there is)."""
     d = np.atleast_1d(d)
     out = np.full((d.size, 3), np.nan)
     if "mcu_time_us" not in (d.dtype.names or ()):
@@ -166,7 +167,8 @@ def true_pose(d: np.ndarray, samples: list[tuple]) -> tuple[np.ndarray, str]:
 
 
 def tracked_rows(d: np.ndarray) -> np.ndarray:
-    """The cycles the summary's tracking RMSE is over (:func:`jetson.runtime.summary.stats_from_log`)."""
+    """The cycles the summary's tracking RMSE is over
+    (:func:`jetson.runtime.logs.run_summary.stats_from_log`)."""
     d = np.atleast_1d(d)
     ref = np.isfinite(d["x_r"]) & np.isfinite(d["x"])
     seq = d["fb_seq"]
@@ -211,8 +213,8 @@ def add_true_pose_to_mcap(path: Path, d: np.ndarray, truth: np.ndarray) -> int:
     from mcap.records import Channel as ChannelRecord
     from mcap.records import Message, Metadata, Schema
 
-    from jetson.runtime.log_schemas import pose_channel, stamp
-    from jetson.runtime.mcap_log import STATE_TOPIC, McapWriter, salvaged
+    from jetson.runtime.logs.log_schemas import pose_channel, stamp
+    from jetson.runtime.logs.mcap_log import STATE_TOPIC, McapWriter, salvaged
 
     if not path.exists():
         return 0
@@ -271,7 +273,7 @@ def report_truth(folder: Path | str | None, samples: list[tuple]) -> dict[str, A
     """The truth of a run folder's ``cycles.csv`` against the plant's snapshots: the summary's
     :data:`TRUTH_KEYS` (and ``true_pose_cycles``), ``true_pose.csv`` written, the truth added to
     ``run.mcap``; ``true_pose_error`` says why a figure is missing."""
-    from jetson.runtime.summary import load_log
+    from jetson.runtime.logs.run_summary import load_log
 
     out: dict[str, Any] = dict.fromkeys(TRUTH_KEYS)
     if folder is None or not (Path(folder) / "cycles.csv").exists():

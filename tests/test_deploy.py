@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 
 from jetson.runtime import run_command
-from tests.support.paths import REPO
+from tests.support.repo_paths import REPO
 
 DEPLOY = REPO / "jetson" / "deploy"
 UNIT, RULES = DEPLOY / "clmr.service", DEPLOY / "99-clmr.rules"

@@ -1,15 +1,17 @@
 """The tree passes `ruff check` (rules in pyproject.toml), jetson/, protocol/ and sim/ pass `mypy`
 (``[tool.mypy]`` in pyproject.toml), and every generated file is current: the protocol's
-(`python -m protocol.gen`) and the configuration documents (`python -m sim.gen_config`)."""
+(`python -m protocol.gen`) and the configuration documents (`python -m sim.gen_config`). No two
+modules of the tree share a name (README.md, *Layout*)."""
 
 from __future__ import annotations
 
 import subprocess
 import sys
+from collections import defaultdict
 
 import pytest
 
-from tests.support.paths import REPO
+from tests.support.repo_paths import REPO
 
 
 def test_ruff_check_passes():
@@ -31,3 +33,35 @@ def test_generated_files_are_current(generator):
     run = subprocess.run([sys.executable, "-m", generator, "--check"], cwd=REPO,
                          capture_output=True, text=True, timeout=120)
     assert run.returncode == 0, run.stdout + run.stderr
+
+
+# The folders whose Python modules must have names unique across all of them; __init__.py and
+# conftest.py are one per package by design.
+MODULE_FOLDERS = ("jetson", "protocol", "sim", "bench", "tests", "esp32", "web")
+EXEMPT = {"__init__.py", "conftest.py"}
+
+
+def modules_by_name(root) -> dict[str, list[str]]:
+    """Every ``*.py`` module under :data:`MODULE_FOLDERS` of ``root``: file name -> its paths."""
+    found: dict[str, list[str]] = defaultdict(list)
+    for folder in MODULE_FOLDERS:
+        for path in sorted((root / folder).rglob("*.py")):
+            rel = path.relative_to(root)
+            if path.name in EXEMPT or {"node_modules", "__pycache__"} & set(rel.parts):
+                continue
+            found[path.name].append(rel.as_posix())
+    return found
+
+
+def test_module_names_are_unique(tmp_path):
+    # the check itself finds a duplicate in a tree made to have one
+    for rel in ("sim/a/summary.py", "jetson/summary.py", "web/node_modules/x/summary.py", "tests/conftest.py",
+                "bench/conftest.py"):
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / rel).touch()
+    assert {n: p for n, p in modules_by_name(tmp_path).items() if len(p) > 1} == {
+        "summary.py": ["jetson/summary.py", "sim/a/summary.py"]}
+
+    found = modules_by_name(REPO)
+    assert len(found) > 100  # the tree was walked
+    assert {name: paths for name, paths in found.items() if len(paths) > 1} == {}

@@ -18,7 +18,7 @@ import subprocess
 
 import pytest
 
-from tests.support.paths import REPO, repo_env
+from tests.support.repo_paths import REPO, repo_env
 
 OPTIONAL = {"firebase_admin", "matplotlib", "scipy", "tqdm", "numba", "google"}
 VERSIONS = [(3, 8), (3, 10)]

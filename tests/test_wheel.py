@@ -21,10 +21,10 @@ from pathlib import Path
 
 import pytest
 
-from tests.support.paths import REPO
+from tests.support.repo_paths import REPO
 
 # What the build reads: the package sources, the metadata and the data files setup.py ships.
-SOURCES = ("pyproject.toml", "setup.py", "MANIFEST.in", "README.md", "jetson", "sim", "protocol",
+SOURCES = ("pyproject.toml", "setup.py", "MANIFEST.in", "README.md", "jetson", "sim", "protocol", "web",
            "arduino/clmr_firmware/src", "esp32/database.rules.json")
 IGNORE = shutil.ignore_patterns("__pycache__", "*.pyc", "*.egg-info", "build", "node_modules", "runs")
 PIP = ("-m", "pip", "--disable-pip-version-check")
@@ -64,6 +64,9 @@ def installed(tmp_path_factory) -> Path:
     (wheel,) = dist.glob("clmr-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
     assert "sim/rtdb/database.rules.json" in names and "sim/device/firmware_src/fw_config.h" in names, names
+    # the monitoring tools' Python (web/), not the page's npm tree or its lock files
+    assert "web/run_plots.py" in names and "web/telemetry/reader.py" in names, names
+    assert not [n for n in names if "node_modules" in n or n.startswith("web/package")], names
     env_dir = work / "venv"
     venv.EnvBuilder(with_pip=True).create(env_dir)
     bin_dir = env_dir / "bin"

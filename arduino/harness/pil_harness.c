@@ -68,12 +68,14 @@
 
 #include "avr_adc.h"
 #include "avr_ioport.h"
+#include "avr_twi.h"
 #include "avr_uart.h"
 #include "sim_avr.h"
 #include "sim_elf.h"
 #include "sim_time.h"
 #include "uart_pty.h"
 
+#include "../clmr_firmware/src/imu_regs.h"
 #include "../clmr_firmware/src/pins.h"
 
 DEFINE_FIFO(uint16_t, uart_fifo); /* the UART's receive FIFO (avr_uart.h): its isfull() */
@@ -84,6 +86,7 @@ avr_cycle_count_t uart_pty_flush_timer(struct avr_t *avr, avr_cycle_count_t when
 /* Mega 2560 data-space addresses of the registers the harness watches */
 #define REG_PORTA 0x22 /* DIR, EN outputs and the e-stop input (re-driven after each write) */
 #define REG_OCR4AL 0xA8 /* drive PWM compare: the command-to-output latency */
+#define REG_PORTB 0x25 /* the status LED's port, also the steering encoder's inputs (re-driven) */
 
 static avr_t *avr;
 static uart_pty_t pty, pty1;
@@ -156,8 +159,8 @@ static const int gray_a[4] = {0, 1, 1, 0}, gray_b[4] = {0, 0, 1, 1};
 
 /* Pins the harness drives from outside, per port A..L: simavr lets a PORT bit (the pull-up of an
  * input) win over the outside level on every PORT write, so the driven levels are re-applied
- * after each write to PORTA (the firmware writes PORTA all the time; PORTD and PORTE, the
- * encoder ports, only in setup). */
+ * after each write to PORTA (the firmware writes PORTA all the time) and to PORTB (the status LED
+ * shares it with the steering encoder; PORTE, the drive encoder's, is written only in setup). */
 static uint8_t driven_mask[12], driven_level[12];
 
 static void set_pin(char port, int bit, int level) {
@@ -239,8 +242,80 @@ static avr_cycle_count_t enc_tick(struct avr_t *a, avr_cycle_count_t when, void 
   return when + enc_next_delay(e);
 }
 
+/* ---------- the IMU: an I2C slave model of the MPU-6050 (imu_regs.h) on the TWI ---------- */
+/* simavr's TWI master sends START (with the address byte), WRITE and READ messages and expects the
+ * slave's ACK or data back at once. The part: a register file, a pointer set by the first byte
+ * written and incremented by every byte moved, its reset values (asleep, WHO_AM_I 0x68). While
+ * asleep its output registers read 0. Every burst read from ACCEL_XOUT_H flips the lowest bit of
+ * accel z (a stand-in for the noise of a real part, which the firmware's stuck check relies on),
+ * unless the model is told to be stuck. */
+static struct {
+  uint8_t regs[128];
+  uint8_t ptr;
+  int selected, pointer_next;
+  int nack, stuck;
+  unsigned bursts;
+  avr_irq_t *irq;
+} imu;
+
+static void imu_put16(uint8_t reg, int v) {
+  imu.regs[reg] = (uint8_t)((unsigned)v >> 8);
+  imu.regs[reg + 1] = (uint8_t)v;
+}
+
+static int imu_awake(void) { return !(imu.regs[CLMR_IMU_PWR_MGMT_1] & CLMR_IMU_PWR_SLEEP); }
+
+static void imu_reply(uint8_t msg, uint8_t addr, uint8_t data) {
+  avr_raise_irq(imu.irq + TWI_IRQ_INPUT, avr_twi_irq_msg(msg, addr, data));
+}
+
+static void imu_bus(struct avr_irq_t *irq, uint32_t value, void *param) {
+  (void)irq;
+  (void)param;
+  avr_twi_msg_irq_t m;
+  m.u.v = value;
+  const uint8_t msg = m.u.twi.msg, addr = m.u.twi.addr, data = m.u.twi.data;
+  if (msg & TWI_COND_STOP) imu.selected = 0;
+  if (msg & TWI_COND_START) {
+    imu.selected = !imu.nack && (addr >> 1) == CLMR_IMU_ADDR;
+    if (!imu.selected) return;
+    imu.pointer_next = !(addr & 1);  /* SLA+W: the register pointer comes first */
+    if ((addr & 1) && imu.ptr == CLMR_IMU_ACCEL_XOUT_H) {
+      ++imu.bursts;
+      if (imu_awake() && !imu.stuck) imu.regs[CLMR_IMU_ACCEL_ZOUT_H + 1] ^= 1;
+    }
+    imu_reply(TWI_COND_ACK, addr, 1);
+    return;
+  }
+  if (!imu.selected) return;
+  if (msg & TWI_COND_WRITE) {
+    imu_reply(TWI_COND_ACK, addr, 1);
+    if (imu.pointer_next) imu.ptr = data & 0x7F;
+    else if (imu.ptr < sizeof imu.regs) imu.regs[imu.ptr++] = data;
+    imu.pointer_next = 0;
+    imu.ptr &= 0x7F;
+  }
+  if (msg & TWI_COND_READ) {
+    const uint8_t r = imu.ptr;
+    const int output = r >= CLMR_IMU_ACCEL_XOUT_H && r < CLMR_IMU_ACCEL_XOUT_H + CLMR_IMU_BURST_BYTES;
+    imu_reply(TWI_COND_READ, addr, output && !imu_awake() ? 0 : imu.regs[r]);
+    imu.ptr = (uint8_t)((r + 1) & 0x7F);
+  }
+}
+
+static void imu_init(void) {
+  static const char *names[2] = {"8>imu.out", "32<imu.in"};
+  memset(imu.regs, 0, sizeof imu.regs);
+  imu.regs[CLMR_IMU_PWR_MGMT_1] = CLMR_IMU_PWR_SLEEP;
+  imu.regs[CLMR_IMU_WHO_AM_I] = CLMR_IMU_WHO_MPU6050;
+  imu.irq = avr_alloc_irq(&avr->irq_pool, 0, 2, names);
+  avr_irq_register_notify(imu.irq + TWI_IRQ_OUTPUT, imu_bus, NULL);
+  avr_connect_irq(imu.irq + TWI_IRQ_INPUT, avr_io_getirq(avr, AVR_IOCTL_TWI_GETIRQ(0), TWI_IRQ_INPUT));
+  avr_connect_irq(avr_io_getirq(avr, AVR_IOCTL_TWI_GETIRQ(0), TWI_IRQ_OUTPUT), imu.irq + TWI_IRQ_OUTPUT);
+}
+
 /* ---------- the host link's bridge (USB-serial chip) and the garbage flood ---------- */
-/* a USB-serial chip's buffer: the host's bytes wait in the pty beyond it (sim/pil_board.py passes
+/* a USB-serial chip's buffer: the host's bytes wait in the pty beyond it (sim/device/pil_board.py passes
  * sim.device.mcu_rx.CHAIN_BYTES, the SIL device's) */
 static unsigned bridge_bytes = 128;
 #define BRIDGE_RING 4096       /* storage: a flush of uart_pty may pass the limit by a few bytes */
@@ -554,6 +629,26 @@ static void handle(char *line) {
     for (size_t i = 0; i < prof_n; i++) sum += s[i];
     fprintf(ctl, "ok %zu %u %u %u %llu\n", prof_n, s[0], s[prof_n / 2], s[prof_n - 1], sum);
     free(s);
+  } else if (!strcmp(cmd, "imu")) {
+    char what[16];
+    int a = 0, b = 0, c = 0;
+    const int got = sscanf(line, "%*s %15s %d %d %d", what, &a, &b, &c);
+    if (got == 4 && !strcmp(what, "set")) {
+      imu_put16(CLMR_IMU_GYRO_ZOUT_H, a);
+      imu_put16(CLMR_IMU_ACCEL_XOUT_H, b);
+      imu_put16(CLMR_IMU_ACCEL_YOUT_H, c);
+    } else if (got == 2 && !strcmp(what, "nack")) {
+      imu.nack = a;
+    } else if (got == 2 && !strcmp(what, "stuck")) {
+      imu.stuck = a;
+    } else {
+      fprintf(ctl, "err usage: imu set GZ AX AY | imu nack 0|1 | imu stuck 0|1\n");
+      return;
+    }
+    fprintf(ctl, "ok\n");
+  } else if (!strcmp(cmd, "imuq")) {
+    fprintf(ctl, "ok %u %u %u %u %u %u\n", imu.bursts, imu.regs[CLMR_IMU_PWR_MGMT_1], imu.regs[CLMR_IMU_SMPLRT_DIV],
+            imu.regs[CLMR_IMU_CONFIG], imu.regs[CLMR_IMU_GYRO_CONFIG], imu.regs[CLMR_IMU_ACCEL_CONFIG]);
   } else if (!strcmp(cmd, "resets")) {
     fprintf(ctl, "ok %u\n", resets);
   } else if (!strcmp(cmd, "quit")) {
@@ -715,6 +810,8 @@ int main(int argc, char **argv) {
   /* libsimavr allows only 4 shared (watched) IO registers in all, the timer's own included */
   avr_register_io_write(avr, REG_OCR4AL, out_write, NULL);
   avr_register_io_write(avr, REG_PORTA, port_write, (void *)(intptr_t)'A');
+  avr_register_io_write(avr, REG_PORTB, port_write, (void *)(intptr_t)'B');
+  imu_init();
 
   fprintf(ctl, "uart %s\n", pty.pty.slavename);
   if (uart1_pty) fprintf(ctl, "uart1 %s\n", pty1.pty.slavename);

@@ -42,10 +42,10 @@ from jetson.bringup.session import (
     sigterm_as_interrupt,
 )
 from jetson.config import ConfigError, arg_of
-from jetson.runtime.rates import runtime_rates
-from jetson.runtime.robot_config import RobotConfig, load_robot_config
+from jetson.runtime.configuration.robot_config import RobotConfig, load_robot_config
+from jetson.runtime.configuration.settings import LinkConfig
+from jetson.runtime.control_loop.rates import runtime_rates
 from jetson.runtime.run_command import run_folder
-from jetson.runtime.settings import LinkConfig
 
 DEFAULT_MAX_DUTY = 0.4
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG, EXIT_INTERRUPTED = 0, 1, 2, 130

@@ -22,8 +22,8 @@ from typing import Any
 from jetson.bringup.calibrate_common import CalibrationError, Operator, Report
 from jetson.bringup.session import DUTY_ARG, SessionError
 from jetson.config import ConfigError, arg_of, arg_range
-from jetson.runtime.robot_config import load_robot_config
-from jetson.runtime.settings import LoopConfig
+from jetson.runtime.configuration.robot_config import load_robot_config
+from jetson.runtime.configuration.settings import LoopConfig
 
 EXIT_FAULT = 3
 QUESTIONS = {"encoders": ("drive_motion", "drive_turns", "steer_motion", "steer_span_deg")}

@@ -18,7 +18,7 @@ from typing import Any
 
 from jetson.bringup.session import Sample, Session, SessionError
 from jetson.motor import count_delta, drive_encoder, steer_encoder
-from jetson.runtime.robot_config import RobotConfig, robot_config
+from jetson.runtime.configuration.robot_config import RobotConfig, robot_config
 
 CHANNELS = ("drive", "steer")
 STALL_S = 0.15  # no count change for this long while driven: the channel stands (an end stop)

@@ -39,7 +39,7 @@ from jetson.bringup.calibrate_common import (
     unwrapped,
 )
 from jetson.bringup.session import Session
-from jetson.runtime.robot_config import RobotConfig
+from jetson.runtime.configuration.robot_config import RobotConfig
 
 SNAP_TOLERANCE = 1.5  # counts: a measured CPR this close to a multiple of 4 is that multiple
 MOTION = {

@@ -37,7 +37,7 @@ from jetson.bringup.calibrate_common import (
 from jetson.bringup.identify import Fit, Series, identify
 from jetson.bringup.session import Sample, Session
 from jetson.motor import drive_actuator, steer_actuator
-from jetson.runtime.robot_config import RobotConfig
+from jetson.runtime.configuration.robot_config import RobotConfig
 from protocol import Status
 
 MCU_ARMED = int(Status.ARMED)

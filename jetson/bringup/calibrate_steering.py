@@ -10,7 +10,7 @@ an ADC read at 50 Hz lags a moving wheel) give its counts per radian and its rea
 (``[encoders.steer_sensor] center_adc, counts_per_rad``). At the end the wheels are left near the
 centre.
 
-Homing (the runtime, :mod:`jetson.runtime.estimator`): every port open resets the Mega, whose
+Homing (the runtime, :mod:`jetson.runtime.control_loop.estimator`): every port open resets the Mega, whose
 steering count restarts at 0 wherever the wheels point. With a pot the runtime takes the zero
 from it at every connection. Without one (``steer_sensor`` reads 0xFFFF) the angle at the Mega's
 reset is the centre: the wheels must be centred by hand before each start; this procedure leaves
@@ -33,7 +33,7 @@ from jetson.bringup.calibrate_common import (
     run_until_stall,
 )
 from jetson.bringup.session import Session
-from jetson.runtime.robot_config import RobotConfig
+from jetson.runtime.configuration.robot_config import RobotConfig
 
 HOLD_S = 0.25  # pushed against a stop this long while the pot is read
 

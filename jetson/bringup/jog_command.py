@@ -40,8 +40,8 @@ from jetson.bringup.session import (
     sigterm_as_interrupt,
 )
 from jetson.config import ConfigError
-from jetson.runtime.rates import runtime_rates
-from jetson.runtime.robot_config import load_robot_config
+from jetson.runtime.configuration.robot_config import load_robot_config
+from jetson.runtime.control_loop.rates import runtime_rates
 
 DEFAULT_MAX_DUTY = 0.3
 STATUS_EVERY_S = 1.0

@@ -2,12 +2,12 @@
 
 The bring-up tools (``clmr calibrate``, ``clmr bench``, ``clmr jog``) drive the robot with its
 wheels lifted through this one class, built on the runtime's own parts
-(:func:`jetson.runtime.assembly.assemble`): the :class:`~jetson.runtime.link.Link` (any pyserial
-URL, Hello/Config handshake with the config's ``link.watchdog_ms``, reconnects), the
-:class:`~jetson.runtime.estimator.Estimator` (counts -> state), the MCU clock sync, the command
-echoes and the :class:`~jetson.runtime.supervisor.Supervisor` for arming, through the runtime's one
-stop contract (:class:`~jetson.runtime.arming.Arming`): an :meth:`Session.arm` is an operator's arm
-request, so Commands carry ENABLE only after the safe start; it is refused while an e-stop is
+(:func:`jetson.runtime.control_loop.assembly.assemble`): the :class:`~jetson.runtime.mcu_link.link.Link` (any
+pyserial URL, Hello/Config handshake with the config's ``link.watchdog_ms``, reconnects), the
+:class:`~jetson.runtime.control_loop.estimator.Estimator` (counts -> state), the MCU clock sync, the command
+echoes and the :class:`~jetson.runtime.control_loop.supervisor.Supervisor` for arming, through the runtime's
+one stop contract (:class:`~jetson.runtime.control_loop.arming.Arming`): an :meth:`Session.arm` is an
+operator's arm request, so Commands carry ENABLE only after the safe start; it is refused while an e-stop is
 latched, which only :meth:`Session.reset` (its own act, never arming) clears. The supervisor's limits
 (``[supervisor]``: speed, steering angle and rate, battery, MCU faults) stop the motors as in a run.
 
@@ -36,14 +36,14 @@ from typing import Any
 
 from jetson.config import arg_range
 from jetson.realtime import realtime
-from jetson.runtime.actuation import wire_duties
-from jetson.runtime.arming import Request, Source
-from jetson.runtime.assembly import assemble
-from jetson.runtime.clock import FixedRateClock, now_ns
-from jetson.runtime.estimator import State
-from jetson.runtime.robot_config import RobotConfig, load_robot_config
-from jetson.runtime.runner import STOP_FRAMES
-from jetson.runtime.supervisor import Mode
+from jetson.runtime.configuration.robot_config import RobotConfig, load_robot_config
+from jetson.runtime.control_loop.actuation import wire_duties
+from jetson.runtime.control_loop.arming import Request, Source
+from jetson.runtime.control_loop.assembly import assemble
+from jetson.runtime.control_loop.clock import FixedRateClock, now_ns
+from jetson.runtime.control_loop.estimator import State
+from jetson.runtime.control_loop.runner import STOP_FRAMES
+from jetson.runtime.control_loop.supervisor import Mode
 from protocol import (
     Command,
     CommandFlags,

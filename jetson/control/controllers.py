@@ -91,8 +91,8 @@ class ControlResult(NamedTuple):
 
 
 class Controller(Protocol):
-    """What the runtime (:mod:`jetson.runtime.runner`) and the simulator (:mod:`sim.engine`) call on
-    a controller; :class:`SampledController` and its laws are the ones. Values are floats (one
+    """What the runtime (:mod:`jetson.runtime.control_loop.runner`) and the simulator (:mod:`sim.engine`) call
+    on a controller; :class:`SampledController` and its laws are the ones. Values are floats (one
     robot) or arrays of runs (``xp=ARRAY``)."""
 
     name: str  # its name in :data:`CONTROLLERS` (robot.toml's ``controller.name``)

@@ -23,7 +23,7 @@ WHEELBASE = RobotParams().L  # Table 2 default; pass the robot's L
 
 
 class ReferencePath(Protocol):
-    """What the runtime (:mod:`jetson.runtime.runner`, the MCAP log's path) and the simulator
+    """What the runtime (:mod:`jetson.runtime.control_loop.runner`, the MCAP log's path) and the simulator
     (:mod:`sim.engine`) read of a trajectory; :class:`Trajectory` and its paths are the ones."""
 
     def sample(self, t: float) -> RefSample:

@@ -20,7 +20,7 @@ from types import ModuleType
 from jetson.config import ConfigError
 from jetson.ros.ros_settings import RosConfig
 from jetson.runtime import run_command
-from jetson.runtime.robot_config import load_robot_config
+from jetson.runtime.configuration.robot_config import load_robot_config
 
 
 def add_ros_arguments(p: argparse.ArgumentParser) -> None:

@@ -1,13 +1,13 @@
 """The ROS 1 node's two halves: ``/cmd_vel`` and the operator's topics in, odometry and status out.
 
-In (rospy's callback threads -> :class:`~jetson.runtime.nav_input.NavInput`, thread-safe):
+In (rospy's callback threads -> :class:`~jetson.runtime.nav.nav_input.NavInput`, thread-safe):
 
 * ``/cmd_vel`` (geometry_msgs/Twist): ``linear.x`` the speed, ``angular.z`` the yaw rate, or the
   steering angle with ``~cmd_angle_instead_rotvel`` (TEB's convention of that name); mapped by
-  :func:`jetson.runtime.nav_mapping.twist_command`; none for ``~cmd_timeout_s``: a stop;
+  :func:`jetson.runtime.nav.nav_mapping.twist_command`; none for ``~cmd_timeout_s``: a stop;
 * ``~estop``, ``~disarm``, ``~reset``, ``~arm`` (std_msgs/Empty, i.e. ``/clmr/arm``...): the
   operator's requests (topics: this ROS install has no std_srvs). ROS is a remote source
-  (:mod:`jetson.runtime.arming`): it may always stop and disarm; it may arm or reset only with
+  (:mod:`jetson.runtime.control_loop.arming`): it may always stop and disarm; it may arm or reset only with
   ``[reference] remote_arm`` / ``remote_reset`` (the ``--config`` file), and never clears a
   stop issued by the terminal, the control socket or the Mega.
 
@@ -15,12 +15,12 @@ Out (a publisher thread, fed through a bounded queue: the loop never waits for R
 is full the oldest record is dropped and counted):
 
 * ``/odom`` (nav_msgs/Odometry, ``~odom_frame`` -> ``~base_frame``; covariances of
-  :mod:`jetson.runtime.nav_odometry`), stamped with the measurement's time; the same transform on
+  :mod:`jetson.runtime.nav.nav_odometry`), stamped with the measurement's time; the same transform on
   tf (tf2_ros.TransformBroadcaster) unless ``~publish_tf`` is false;
 * ``/joint_states`` (sensor_msgs/JointState): the steering joint ``~steering_joint``, position
   = steering angle, velocity = steering rate (stamped; robot_state_publisher turns it into tf);
 * ``/diagnostics`` (diagnostic_msgs/DiagnosticArray) at ``~diagnostics_hz``: one status "clmr:
-  runtime" (:func:`jetson.runtime.nav_status.diagnostic`: link, supervisor mode and trip reason,
+  runtime" (:func:`jetson.runtime.nav.nav_status.diagnostic`: link, supervisor mode and trip reason,
   loop timing, the input's and the publisher's counters).
 
 Times: the runtime's are host monotonic; a stamp is that time on the wall clock (ROS time).
@@ -39,12 +39,12 @@ from typing import Any
 
 from jetson.ros.ros_settings import RosConfig, ros_config
 from jetson.ros.rospy_import import INSTALL_HINT, import_rospy
-from jetson.runtime.cycle import CycleRecord
-from jetson.runtime.nav_input import NavInput, register
-from jetson.runtime.nav_mapping import OPERATOR_KEYS, Rejected, twist_command
-from jetson.runtime.nav_odometry import Odometry, OdometryTrack
-from jetson.runtime.nav_stamps import split_ns, wall_ns
-from jetson.runtime.nav_status import LoopWindow, NavStatus, diagnostic
+from jetson.runtime.control_loop.cycle import CycleRecord
+from jetson.runtime.nav.nav_input import NavInput, register
+from jetson.runtime.nav.nav_mapping import OPERATOR_KEYS, Rejected, twist_command
+from jetson.runtime.nav.nav_odometry import Odometry, OdometryTrack
+from jetson.runtime.nav.nav_stamps import split_ns, wall_ns
+from jetson.runtime.nav.nav_status import LoopWindow, NavStatus, diagnostic
 
 NODE_NAME = "clmr"
 GIL_SWITCH_S = 0.001  # the loop waits at most this long for the GIL held by a ROS thread (default 5 ms)

@@ -13,7 +13,7 @@ import termios
 import tty
 from typing import IO
 
-from jetson.runtime.arming import KINDS
+from jetson.runtime.control_loop.arming import KINDS
 
 KEYS = {"a": "arm", "d": "disarm", " ": "estop", "e": "estop", "r": "reset"}
 HELP = ("keys: [a] arm  [d] disarm  [space] or [e] e-stop  [r] reset a latched e-stop (it never arms: "

@@ -6,7 +6,7 @@
 A reset is its own act (PROTOCOL.md 6): it clears the Mega's latch only once the e-stop input has
 been closed for 100 ms, and it never arms: the robot stays disarmed until an arm request made
 after it. Through a runtime, the request goes over the runtime's local control socket
-(:mod:`jetson.runtime.control_socket`: its file permissions decide who is an operator) and is
+(:mod:`jetson.runtime.mcu_link.control_socket`: its file permissions decide who is an operator) and is
 logged there with its time and the requester's uid and pid. With ``--port`` and no runtime
 listening for that port, the tool opens the port itself (an on-blocks session that never arms)
 and sends the RESET edge. Exit status: 0 reset, 1 refused or failed (the reason is printed),
@@ -21,8 +21,8 @@ import time
 from pathlib import Path
 
 from jetson.config import ConfigError
-from jetson.runtime.control_socket import ask, control_dir, control_socket_path
-from jetson.runtime.robot_config import load_robot_config
+from jetson.runtime.configuration.robot_config import load_robot_config
+from jetson.runtime.mcu_link.control_socket import ask, control_dir, control_socket_path
 from protocol import Status
 
 EXIT_RESET, EXIT_REFUSED, EXIT_USAGE = 0, 1, 2

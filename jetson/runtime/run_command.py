@@ -34,13 +34,13 @@ from jetson.config import ConfigError, arg_of, load_toml, to_mapping
 from jetson.config_doc import field_range
 from jetson.control import NAMES
 from jetson.reference import TRAJECTORIES, make_trajectory
+from jetson.runtime.configuration.robot_config import RobotConfig, load_robot_config
+from jetson.runtime.configuration.settings import LoopConfig, ReferenceConfig, risky_settings
 from jetson.runtime.console import HELP, Console
-from jetson.runtime.estimator import HOME_BEFORE_ARM
-from jetson.runtime.robot_config import RobotConfig, load_robot_config
-from jetson.runtime.run_folder import repair_unfinished, write_summary
-from jetson.runtime.runner import Progress, Runtime
-from jetson.runtime.settings import LoopConfig, ReferenceConfig, risky_settings
-from jetson.runtime.summary import format_summary
+from jetson.runtime.control_loop.estimator import HOME_BEFORE_ARM
+from jetson.runtime.control_loop.runner import Progress, Runtime
+from jetson.runtime.logs.run_folder import repair_unfinished, write_summary
+from jetson.runtime.logs.run_summary import format_summary
 
 # exit codes of clmr run / clmr sil
 EXIT_OK, EXIT_ERROR, EXIT_CONFIG, EXIT_FATAL_LINK, EXIT_NEVER_ARMED, EXIT_TRIPPED, EXIT_SHORT = range(7)

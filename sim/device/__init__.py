@@ -75,8 +75,8 @@ from .device_config import (
     paper_initial_state,
     parse_assignments,
 )
+from .device_server import Device
 from .process import DeviceProcess, DeviceProcessError
-from .server import Device
 
 DeviceHandle = Device | DeviceProcess
 

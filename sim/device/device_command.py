@@ -26,8 +26,8 @@ from .device_config import (
     paper_initial_state,
     parse_assignments,
 )
+from .device_server import Device
 from .process import serve_control
-from .server import Device
 
 
 def configure(parser: argparse.ArgumentParser) -> None:

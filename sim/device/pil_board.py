@@ -31,7 +31,7 @@ from sim.device.process import close_quietly, wait_or_kill
 from sim.physics.factory import make_plant
 from sim.physics.plant_protocol import BoardPlant
 
-ARDUINO_DIR = Path(__file__).resolve().parent.parent / "arduino"
+ARDUINO_DIR = Path(__file__).resolve().parents[2] / "arduino"
 BUILD_DIR = ARDUINO_DIR / "build"
 ELF = BUILD_DIR / "clmr_firmware.elf"
 HARNESS = BUILD_DIR / "pil_harness"

@@ -3,7 +3,7 @@
 The child is ``python -m jetson.cli device --control --config-json JSON``. Its first stdout line
 is ``{"port": ..., "telemetry_port": ..., "pty": ..., "pid": ...}``; then each stdin line
 ``{"op": NAME, "args": {...}}`` gets one reply line ``{"ok": true, "result": ...}`` or
-``{"ok": false, "error": "..."}``. The ops are the :class:`~sim.device.server.Device` control
+``{"ok": false, "error": "..."}``. The ops are the :class:`~sim.device.device_server.Device` control
 methods: ``snapshot``, ``set_faults``, ``outage``, ``vanish``, ``appear``, ``estop_input``,
 ``press_reset_button``, ``flood``, ``reboot``, ``stop``.
 End of stdin

@@ -3,7 +3,7 @@
 The device calls it where it builds its plant. Both plants are imported when one is made, never at
 import: the MuJoCo plant only when chosen (the ``physics`` extra: a device on the model plant never
 needs MuJoCo), and the model plant's package, ``sim.device``, not at all at import, so that
-``sim/device/server.py`` can import this module at its top without an import cycle.
+``sim/device/device_server.py`` can import this module at its top without an import cycle.
 """
 
 from __future__ import annotations

@@ -1,12 +1,12 @@
 """What the SIL device needs of its plant: the interface both engines' plants satisfy.
 
-``sim/device/server.py`` (the device) reads of its ``self.plant``: ``advance(t, outputs)`` before every
+``sim/device/device_server.py`` (the device) reads of its ``self.plant``: ``advance(t, outputs)`` before every
 event (the outputs held since the last one act until ``t``), ``battery_v`` (the battery frame),
 ``sensors()`` (the feedback), ``reboot()`` (an MCU restart: the counters restart where the robot
 stands) and ``snapshot()`` (the device's snapshot, as ``dataclasses.asdict``); ``t`` is the plant's
 own clock (seconds since boot), which ``advance`` moves.
 
-``sim/pil_board.py`` (the real firmware on simavr) reads more of the model plant's attributes to
+``sim/device/pil_board.py`` (the real firmware on simavr) reads more of the model plant's attributes to
 extrapolate its encoders between steps (``travel``, ``v``, ``delta``, ``omega``, ``delta_max``,
 ``drive_enc``, ``encoder_offsets``, ``cfg``): :class:`BoardPlant` adds them; both engines' plants
 have them (the MuJoCo plant inherits the model plant's sensing).
@@ -45,7 +45,7 @@ class SilPlant(Protocol):
 
 @runtime_checkable
 class BoardPlant(SilPlant, Protocol):
-    """What ``sim/pil_board.py`` also reads to extrapolate the encoders between plant steps."""
+    """What ``sim/device/pil_board.py`` also reads to extrapolate the encoders between plant steps."""
 
     cfg: DeviceConfig
     travel: float

@@ -13,7 +13,7 @@ Start it from Python::
     # leaving the block (or db.stop()) ends the streams, saves the data file and frees the port
 
 ``start()`` returns once the port is listening (a few ms). The ESP32 forwarder in host mode, as
-its own process next to it: ``sim.rtdb.forwarder.start_forwarder(port, db.url, token)``.
+its own process next to it: ``sim.rtdb.forwarder_process.start_forwarder(port, db.url, token)``.
 The rules default to the project's ``esp32/database.rules.json`` (the file deployed to the real
 Firebase project), so the local policy and the cloud policy are one definition. From the shell:
 ``clmr rtdb --help``.
@@ -31,8 +31,8 @@ from typing import Any, cast
 from protocol.database import DEFAULT_ROBOT_ID
 
 from . import tokens as _tokens
+from .rtdb_server import OWNER_TOKEN, RtdbConfig, RtdbHttpServer
 from .rules import Rules, RulesError
-from .server import OWNER_TOKEN, RtdbConfig, RtdbHttpServer
 from .signin import Account, SignIn
 from .store import Database
 

@@ -5,7 +5,7 @@ as on the ESP32, on CPython with pyserial on the SIL device's telemetry pty and 
 local database. Usage::
 
     from sim.rtdb import start
-    from sim.rtdb.forwarder import start_forwarder
+    from sim.rtdb.forwarder_process import start_forwarder
 
     db = start(robots=["clmr-01"])
     fwd = start_forwarder(device.telemetry_port, db.url, db.device_token("clmr-01"))

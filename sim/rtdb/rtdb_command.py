@@ -16,8 +16,8 @@ from jetson.config import ConfigError, from_mapping, load_toml
 from protocol.database import DEFAULT_ROBOT_ID
 
 from . import DEFAULT_RULES, PortUnavailable, start
+from .rtdb_server import RtdbConfig
 from .rules import RulesError
-from .server import RtdbConfig
 from .signin import Account, load_accounts
 from .store import FSYNC_MODES
 from .tokens import check_private, write_names

@@ -22,7 +22,7 @@ import pytest
 from jetson.bringup.calibrate_command import configure, render_overlay
 from jetson.bringup.calibrate_common import Operator
 from jetson.motor import EncodersConfig, MotorsConfig, drive_actuator, steer_actuator
-from jetson.runtime.robot_config import RobotConfig, load_robot_config, merge_tables
+from jetson.runtime.configuration.robot_config import RobotConfig, load_robot_config, merge_tables
 from sim.device import DeviceConfig, InitialState, start_device
 from sim.device.device_config import HardwareParams
 

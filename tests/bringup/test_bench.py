@@ -18,7 +18,7 @@ import pytest
 from jetson.bringup.bench_checks import NAMES, WATCHDOG_LIMIT_MS, BenchSettings, check_estop_input
 from jetson.bringup.bench_command import selected
 from jetson.config_doc import toml_value
-from jetson.runtime.robot_config import robot_config
+from jetson.runtime.configuration.robot_config import robot_config
 from protocol import Capabilities, Hello
 from sim.device import start_device
 from sim.sil import DEVICE_CPU, SIL_RT_PRIORITY, launch, sil_overrides
@@ -30,7 +30,7 @@ from tests.bringup.conftest import (
     hidden_robot,
     tool_config,
 )
-from tests.support.paths import repo_env
+from tests.support.repo_paths import repo_env
 from tests.support.waiting import wait_for
 
 pytestmark = [pytest.mark.sil, pytest.mark.timeout(90)]

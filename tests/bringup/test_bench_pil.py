@@ -11,8 +11,8 @@ import pytest
 from test_bench import clmr_bench, lines, statuses
 
 from jetson.bringup.bench_checks import NAMES, WATCHDOG_LIMIT_MS
-from jetson.runtime.robot_config import robot_config
-from sim.pil_board import build, start_firmware_plant
+from jetson.runtime.configuration.robot_config import robot_config
+from sim.device.pil_board import build, start_firmware_plant
 from sim.sil import SIL_RT_PRIORITY, device_config_for
 
 pytestmark = [pytest.mark.pil, pytest.mark.timeout(180)]

@@ -14,7 +14,7 @@ from jetson.bringup.calibrate_encoders import calibrate_encoders
 from jetson.bringup.calibrate_motors import calibrate_motors
 from jetson.bringup.calibrate_steering import calibrate_steering
 from sim.device import SchedulingParams
-from sim.pil_board import build, start_firmware_plant
+from sim.device.pil_board import build, start_firmware_plant
 from sim.sil import SIL_RT_PRIORITY
 from tests.bringup.conftest import (
     BOOT_DELTA_DEG,

@@ -9,8 +9,8 @@ from dataclasses import replace
 import pytest
 
 from jetson.motor import EncodersConfig, MotorsConfig, drive_encoder, steer_encoder
-from jetson.runtime.actuation import Actuation, wire_duties
-from jetson.runtime.estimator import HOME_SAMPLES, Estimator
+from jetson.runtime.control_loop.actuation import Actuation, wire_duties
+from jetson.runtime.control_loop.estimator import HOME_SAMPLES, Estimator
 from protocol import Feedback
 
 MOTORS = MotorsConfig()

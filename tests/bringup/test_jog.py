@@ -13,9 +13,9 @@ import time
 import pytest
 
 from jetson.bringup.jog_keys import Jog, KeyReader
-from jetson.runtime.robot_config import robot_config
+from jetson.runtime.configuration.robot_config import robot_config
 from sim.sil import launch
-from tests.support.paths import repo_env
+from tests.support.repo_paths import repo_env
 from tests.support.terminal import TerminalProcess
 from tests.support.waiting import wait_for
 

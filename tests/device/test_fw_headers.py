@@ -12,7 +12,7 @@ from sim.device import fw_headers as H
 from sim.device.actuated_robot import BATTERY_FILTER_SAMPLES
 from sim.device.device_config import BatteryParams, FirmwareParams, WireParams
 from sim.device.firmware_model import DUTY_FULL
-from sim.pil_board import F_CPU_HZ, HOST_BAUD
+from sim.device.pil_board import F_CPU_HZ, HOST_BAUD
 
 HEADER = """
 namespace a { constexpr uint16_t kBase = 0x10U, kTwice = (uint16_t)(kBase * 2);  // two in one

@@ -9,7 +9,7 @@ import pytest
 import serial
 from firmware_link import Link
 
-from sim.pil_board import HOST_BAUD, FirmwareHarness, build
+from sim.device.pil_board import HOST_BAUD, FirmwareHarness, build
 
 
 @pytest.fixture(scope="session")

@@ -3,7 +3,7 @@ an overspeed the plant never had: the spurious speed_limit trip of the firmware 
 
 import pytest
 
-from sim.pil_board import CATCH_UP, EdgeQueue
+from sim.device.pil_board import CATCH_UP, EdgeQueue
 
 
 @pytest.mark.parametrize("late_s", [0.02, 0.06, 0.25])

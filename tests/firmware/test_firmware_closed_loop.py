@@ -24,9 +24,9 @@ from pathlib import Path
 
 import pytest
 
-from jetson.runtime.settings import SupervisorConfig
-from jetson.runtime.supervisor import LATCHED
-from tests.support.paths import repo_env
+from jetson.runtime.configuration.settings import SupervisorConfig
+from jetson.runtime.control_loop.supervisor import LATCHED
+from tests.support.repo_paths import repo_env
 
 pytestmark = [pytest.mark.pil, pytest.mark.timeout(150)]
 DURATION_S = 8.0
@@ -61,7 +61,7 @@ def clmr_sil_firmware(out: Path, duration_s: float,
 
 def assert_no_latched_trip(rc: int, s: dict, stderr: str) -> None:
     # a speed_limit here with a max |v| far above the plant's: the bridge's encoder backlog reached
-    # the MCU in a burst (sim/pil_board.py drains it at a bounded rate)
+    # the MCU in a burst (sim/device/pil_board.py drains it at a bounded rate)
     assert not LATCHED & set(s["supervisor_trips"]), (s["supervisor_trips"], s["events"][-4:])
     assert rc == 0, stderr
 

@@ -9,7 +9,7 @@ import pytest
 
 import protocol as P
 from sim.device.firmware_model import DUTY_FULL, PWM_HZ, pwm_quantise, pwm_ticks
-from sim.pil_board import ARDUINO_DIR, BUILD_DIR, ELF
+from sim.device.pil_board import ARDUINO_DIR, BUILD_DIR, ELF
 
 pytestmark = pytest.mark.timeout(240)
 

@@ -17,7 +17,7 @@ import serial
 from firmware_link import Link
 
 import protocol as P
-from sim.pil_board import ARDUINO_DIR, BUILD_DIR, F_CPU_HZ, HOST_BAUD, FirmwareHarness, pin_map
+from sim.device.pil_board import ARDUINO_DIR, BUILD_DIR, F_CPU_HZ, HOST_BAUD, FirmwareHarness, pin_map
 
 pytestmark = [pytest.mark.pil, pytest.mark.timeout(60)]
 

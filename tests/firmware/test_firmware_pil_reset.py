@@ -15,7 +15,7 @@ from firmware_link import Link
 import protocol as P
 from sim.device.device_config import RX_BUDGET_BYTES_PER_MS, DeviceConfig
 from sim.device.fw_headers import RESET_BUTTON_DEBOUNCE_MS, RESET_CLOSED_MS
-from sim.pil_board import F_CPU_HZ, HOST_BAUD, FirmwareHarness, FirmwarePlantProcess
+from sim.device.pil_board import F_CPU_HZ, HOST_BAUD, FirmwareHarness, FirmwarePlantProcess
 
 pytestmark = [pytest.mark.pil, pytest.mark.timeout(60)]
 

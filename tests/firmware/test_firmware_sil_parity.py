@@ -20,7 +20,7 @@ import pytest
 import protocol as P
 from sim.device.device_config import FirmwareParams
 from sim.device.firmware_model import FirmwareModel, Sensors, pwm_ticks
-from sim.pil_board import ARDUINO_DIR, BUILD_DIR
+from sim.device.pil_board import ARDUINO_DIR, BUILD_DIR
 
 pytestmark = pytest.mark.timeout(240)
 

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import pytest
 
-from jetson.runtime.robot_config import load_robot_config, merge_tables
-from sim.pil_board import start_firmware_plant
+from jetson.runtime.configuration.robot_config import load_robot_config, merge_tables
+from sim.device.pil_board import start_firmware_plant
 from sim.sil import SIL_RT_PRIORITY, device_config_for, sil_overrides
 from tests.support.stop_races import DELAYS_MS, flood_trip, run_race
 

@@ -13,7 +13,7 @@ from pathlib import Path
 import protocol
 from protocol.messages import MESSAGES, WIRE_TYPES, spec_of
 from protocol.vectors.make import embedded_frame  # noqa: F401 (re-exported for the tests)
-from tests.support.paths import REPO
+from tests.support.repo_paths import REPO
 
 VECTORS = REPO / "protocol" / "vectors"
 CPP_INCLUDE = REPO / "arduino" / "clmr_firmware" / "src"

@@ -15,7 +15,7 @@ from jetson.config_doc import HEADER, key_table
 from jetson.ros import ros_command, ros_node
 from jetson.ros.ros_settings import RosConfig, ros_config
 from jetson.ros.rospy_import import INSTALL_HINT
-from tests.support.paths import REPO, repo_env
+from tests.support.repo_paths import REPO, repo_env
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -10,8 +10,8 @@ import pytest
 
 from jetson.ros.ros_settings import RosConfig
 from jetson.ros.rospy_import import import_rospy
-from jetson.runtime.cycle import COLUMNS, CycleRecord
-from jetson.runtime.nav_status import NavStatus
+from jetson.runtime.control_loop.cycle import COLUMNS, CycleRecord
+from jetson.runtime.nav.nav_status import NavStatus
 
 pytestmark = pytest.mark.timeout(30)
 assert import_rospy() is not None  # the message modules of Debian's ROS packages

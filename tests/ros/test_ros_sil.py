@@ -26,10 +26,10 @@ import pytest
 from ros_master import SYSTEM_PYTHON
 
 from jetson.ros.ros_settings import RosConfig
-from jetson.runtime.nav_odometry import pose_covariance
-from jetson.runtime.robot_config import load_robot_config
+from jetson.runtime.configuration.robot_config import load_robot_config
+from jetson.runtime.nav.nav_odometry import pose_covariance
 from sim.sil import launch
-from tests.support.paths import REPO, repo_env
+from tests.support.repo_paths import REPO, repo_env
 
 pytestmark = pytest.mark.sil
 SPEED, RADIUS = 0.4, 0.5  # m/s, m

@@ -7,9 +7,9 @@ from __future__ import annotations
 
 import time
 
-from jetson.runtime.link import Link
-from jetson.runtime.rates import rate_table
-from jetson.runtime.settings import LinkConfig
+from jetson.runtime.configuration.settings import LinkConfig
+from jetson.runtime.control_loop.rates import rate_table
+from jetson.runtime.mcu_link.link import Link
 from protocol import Config, ConfigAck, Hello
 
 RATES = rate_table(100, telemetry_hz=0, watchdog_ms=100, stale_ms=50, dead_ms=200)

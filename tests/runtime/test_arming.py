@@ -10,11 +10,11 @@ from types import SimpleNamespace
 
 import pytest
 
-from jetson.runtime.clock import Tick
-from jetson.runtime.link import LinkStats
-from jetson.runtime.robot_config import load_robot_config
-from jetson.runtime.runner import Runtime
-from jetson.runtime.supervisor import Mode
+from jetson.runtime.configuration.robot_config import load_robot_config
+from jetson.runtime.control_loop.clock import Tick
+from jetson.runtime.control_loop.runner import Runtime
+from jetson.runtime.control_loop.supervisor import Mode
+from jetson.runtime.mcu_link.link import LinkStats
 from protocol import (
     Command,
     CommandFlags,
@@ -258,7 +258,7 @@ def test_telemetry_carries_the_supervisor_mode_and_reason_every_sample():
 
 def test_udp_reference_is_clamped_by_the_reference_section_not_the_supervisor():
     """Issue 11: reference.max_steer_rate (not supervisor.max_steer_rate) bounds a UDP steering rate."""
-    from jetson.runtime.udp_reference import VelocityCommand
+    from jetson.runtime.nav.udp_reference import VelocityCommand
 
     ref = {"source": "udp", "udp_port": 0, "max_speed": 0.8, "max_steer_rate": 2.0}
     rt, _ = make_runtime(arm=False, reference=ref, supervisor={"max_steer_rate": 20.0})

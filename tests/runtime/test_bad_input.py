@@ -7,9 +7,9 @@ import struct
 import pytest
 from mcu_peer import good_mcu, make_link, pump
 
-from jetson.runtime.cycle import F32_MAX
-from jetson.runtime.link import LinkState
-from jetson.runtime.udp_reference import parse_command
+from jetson.runtime.control_loop.cycle import F32_MAX
+from jetson.runtime.mcu_link.link import LinkState
+from jetson.runtime.nav.udp_reference import parse_command
 from protocol import TelemetryControl, encode
 from tests.support.waiting import wait_for
 

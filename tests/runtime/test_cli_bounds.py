@@ -44,7 +44,7 @@ def test_a_robot_toml_that_is_not_utf8_is_a_config_error(tmp_path, capsys):
 
 def test_numbers_in_range_still_parse(capsys):
     from jetson.config import arg_of, arg_range
-    from jetson.runtime.settings import LoopConfig
+    from jetson.runtime.configuration.settings import LoopConfig
 
     assert arg_of(LoopConfig, "duration_s")("0") == 0.0 and arg_of(LoopConfig, "duration_s")("25") == 25.0
     assert arg_range(0, 1, lo_open=True)("1") == 1.0

@@ -10,8 +10,8 @@ import pytest
 from jetson.cli import main
 from jetson.config import ConfigError
 from jetson.motor import EncodersConfig, MotorsConfig
-from jetson.runtime.robot_config import load_robot_config
-from jetson.runtime.settings import DEFAULT_ROBOT_TOML, read_robot_toml, risky_settings
+from jetson.runtime.configuration.robot_config import load_robot_config
+from jetson.runtime.configuration.settings import DEFAULT_ROBOT_TOML, read_robot_toml, risky_settings
 
 
 def test_packaged_robot_toml_covers_every_section_and_loads():
@@ -169,7 +169,7 @@ def test_the_reference_is_followed_only_when_chosen(tmp_path):
 
 @pytest.mark.timeout(30)
 def test_a_port_held_by_another_process_is_named_as_such(tmp_path, capsys):
-    from jetson.runtime.link import open_port
+    from jetson.runtime.mcu_link.link import open_port
     from tests.support.pty import Pty
 
     pty = Pty()

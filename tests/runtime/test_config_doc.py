@@ -14,13 +14,13 @@ import pytest
 from jetson.config import load_toml, tomllib
 from jetson.config_doc import BEGIN, END, key_table, leaves, splice, tables, toml_value
 from jetson.motor import MotorsConfig, steer_actuator
-from jetson.runtime import robot_template
-from jetson.runtime.robot_config import load_robot_config, robot_config
-from jetson.runtime.settings import DEFAULT_ROBOT_TOML, FULL_PACK_V, SupervisorConfig
+from jetson.runtime.configuration import robot_template
+from jetson.runtime.configuration.robot_config import load_robot_config, robot_config
+from jetson.runtime.configuration.settings import DEFAULT_ROBOT_TOML, FULL_PACK_V, SupervisorConfig
 from protocol import gen, gen_web
 from protocol.database import DEFAULT_ROBOT_ID
 from sim import gen_config
-from tests.support.paths import REPO
+from tests.support.repo_paths import REPO
 
 
 def _leaf_keys(obj, prefix: str = "", skip=()) -> set[str]:
@@ -92,8 +92,8 @@ def _esp32_config():
 
 def test_the_robot_id_is_the_same_everywhere():
     from sim import rtdb, sil
-    from sim.rtdb.forwarder import start_forwarder
-    from sim.telemetry.source import TelemetrySource
+    from sim.rtdb.forwarder_process import start_forwarder
+    from web.telemetry.source import TelemetrySource
 
     page = re.search(r'export const DEFAULT_ROBOT_ID = "([^"]+)";',
                      (REPO / "web" / "js" / "protocol_flags.js").read_text()).group(1)

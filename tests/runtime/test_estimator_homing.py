@@ -13,7 +13,7 @@ import random
 
 from jetson.motor import EncodersConfig, MotorsConfig, SteerSensorParams, drive_encoder, steer_encoder
 from jetson.motor import steer_sensor_adc as pot_adc
-from jetson.runtime.estimator import HOME_SAMPLES, Estimator
+from jetson.runtime.control_loop.estimator import HOME_SAMPLES, Estimator
 from protocol import Feedback
 
 DRIVE = drive_encoder(MotorsConfig(), EncodersConfig())

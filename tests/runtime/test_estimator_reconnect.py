@@ -25,8 +25,8 @@ from jetson.motor import (
     steer_encoder,
     wrap_int32,
 )
-from jetson.runtime.estimator import U32, Estimator, McuClock, bridge_verdict
-from jetson.runtime.settings import EstimatorConfig, SupervisorConfig
+from jetson.runtime.configuration.settings import EstimatorConfig, SupervisorConfig
+from jetson.runtime.control_loop.estimator import U32, Estimator, McuClock, bridge_verdict
 from protocol import Feedback
 
 DRIVE = drive_encoder(MotorsConfig(), EncodersConfig())
@@ -248,8 +248,8 @@ def test_a_stale_frame_after_a_bridge_is_ignored():
 def test_sil_port_vanishing_without_a_reboot_keeps_the_odometry(tmp_path):
     """The SIL device's port vanishes for 0.1 s, its firmware model running on (no reboot); the
     runtime reconnects, bridges the odometry, and its pose ends where the plant is."""
-    from jetson.runtime.robot_config import load_robot_config, merge_tables
-    from jetson.runtime.runner import Runtime
+    from jetson.runtime.configuration.robot_config import load_robot_config, merge_tables
+    from jetson.runtime.control_loop.runner import Runtime
     from sim.sil import SIL_RT_PRIORITY, launch, sil_overrides
 
     # a generous bound: the decision is the unit tests'; here the device must not have restarted

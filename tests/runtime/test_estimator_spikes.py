@@ -25,9 +25,9 @@ from jetson.motor import (
     steer_encoder,
     wrap_int32,
 )
-from jetson.runtime.estimator import Estimator
-from jetson.runtime.settings import SupervisorConfig
-from jetson.runtime.supervisor import Supervisor
+from jetson.runtime.configuration.settings import SupervisorConfig
+from jetson.runtime.control_loop.estimator import Estimator
+from jetson.runtime.control_loop.supervisor import Supervisor
 from protocol import Feedback
 
 DRIVE = drive_encoder(MotorsConfig(), EncodersConfig())

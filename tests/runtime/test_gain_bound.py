@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 
 from jetson.control.laws import terminal_gain_bound
-from jetson.runtime.assembly import assemble, loop_gains
-from jetson.runtime.robot_config import robot_config
+from jetson.runtime.configuration.robot_config import robot_config
+from jetson.runtime.control_loop.assembly import assemble, loop_gains
 
 
 def test_the_bound_follows_the_rate_the_delay_and_the_velocity_window():

@@ -7,8 +7,8 @@ import time
 import pytest
 from mcu_peer import good_mcu, make_link, pump
 
-from jetson.runtime.link import LinkState
-from jetson.runtime.rates import rate_table
+from jetson.runtime.control_loop.rates import rate_table
+from jetson.runtime.mcu_link.link import LinkState
 from protocol import Command, Config, ConfigAck, ConfigResult, Feedback, Hello, Status, encode
 
 pytestmark = pytest.mark.timeout(20)

@@ -13,11 +13,11 @@ import sys
 
 import pytest
 
-from jetson.runtime.robot_config import load_robot_config
+from jetson.runtime.configuration.robot_config import load_robot_config
+from jetson.runtime.logs.run_folder import CHECK_PROBLEMS, check, csv_tail
 from jetson.runtime.run_command import EXIT_LOG_FAILED
-from jetson.runtime.run_folder import CHECK_PROBLEMS, check, csv_tail
 from sim.sil import launch
-from tests.support.paths import repo_env
+from tests.support.repo_paths import repo_env
 
 pytestmark = [pytest.mark.sil, pytest.mark.timeout(90)]
 DISK = 512 * 1024

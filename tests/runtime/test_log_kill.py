@@ -21,11 +21,11 @@ import pytest
 from mcap.reader import make_reader
 
 from jetson import cli
-from jetson.runtime.mcap_log import rebuild
-from jetson.runtime.robot_config import load_robot_config
-from jetson.runtime.summary import load_log
+from jetson.runtime.configuration.robot_config import load_robot_config
+from jetson.runtime.logs.mcap_log import rebuild
+from jetson.runtime.logs.run_summary import load_log
 from sim.sil import launch
-from tests.support.paths import repo_env
+from tests.support.repo_paths import repo_env
 
 pytestmark = [pytest.mark.sil, pytest.mark.timeout(240)]
 RUNS, AT_ONCE, MAX_BATCHES = 20, 5, 8  # five at a time: ten starved one run's logs for 2.8 s

@@ -9,9 +9,10 @@ import pytest
 from mcap_reading import conforms, read_mcap, strict_json
 
 from jetson.reference import make_trajectory
-from jetson.runtime.cycle import COLUMNS, CycleRecord
-from jetson.runtime.cyclelog import CycleLog
-from jetson.runtime.log_schemas import (
+from jetson.runtime.control_loop.cycle import COLUMNS, CycleRecord
+from jetson.runtime.control_loop.supervisor import Event
+from jetson.runtime.logs.cyclelog import CycleLog
+from jetson.runtime.logs.log_schemas import (
     CYCLE_CHANNELS,
     EVENTS_TOPIC,
     LINK_COUNTERS,
@@ -21,8 +22,7 @@ from jetson.runtime.log_schemas import (
     int_fields,
     number_text,
 )
-from jetson.runtime.mcap_log import McapLog, path_points, write_records
-from jetson.runtime.supervisor import Event
+from jetson.runtime.logs.mcap_log import McapLog, path_points, write_records
 
 KINDS = typing.get_type_hints(CycleRecord)
 PER_CYCLE = {ch.topic for ch in CYCLE_CHANNELS}
@@ -208,9 +208,9 @@ def test_the_time_check_follows_the_measured_cost(tmp_path):
 def test_a_run_without_a_trajectory_has_no_path_and_says_so_in_its_metadata(tmp_path):
     from types import SimpleNamespace
 
-    from jetson.runtime.link import LinkStats
-    from jetson.runtime.mcap_log import run_log
-    from jetson.runtime.robot_config import load_robot_config
+    from jetson.runtime.configuration.robot_config import load_robot_config
+    from jetson.runtime.logs.mcap_log import run_log
+    from jetson.runtime.mcu_link.link import LinkStats
     from protocol.codec import DecoderStats
 
     cfg = load_robot_config(overrides={"reference": {"source": "udp"}, "loop": {"rate_hz": 200.0}})
@@ -249,7 +249,7 @@ def test_a_record_that_cannot_be_encoded_is_dropped_and_reported_never_raised(tm
 
 HELD_SCRIPT = """
 import os, signal, sys, threading, time
-from jetson.runtime.mcap_log import _signals_held
+from jetson.runtime.logs.mcap_log import _signals_held
 
 stop = threading.Event()
 threading.Thread(target=stop.wait, daemon=True).start()  # another thread (rospy's, the publisher's)
@@ -276,7 +276,7 @@ def test_a_signal_during_a_drain_is_held_to_its_end_then_delivered_with_others_t
     import subprocess
     import sys
 
-    from tests.support.paths import repo_env
+    from tests.support.repo_paths import repo_env
 
     r = subprocess.run([sys.executable, "-c", HELD_SCRIPT.replace("{name}", name)], env=repo_env(),
                        capture_output=True, text=True, timeout=20)

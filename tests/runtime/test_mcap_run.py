@@ -18,18 +18,18 @@ import pytest
 from mcap_reading import conforms, read_mcap
 
 from jetson.reference import make_trajectory
-from jetson.runtime.cycle import COLUMNS
-from jetson.runtime.log_schemas import (
+from jetson.runtime.configuration.robot_config import load_robot_config, merge_tables
+from jetson.runtime.control_loop.cycle import COLUMNS
+from jetson.runtime.control_loop.runner import Runtime
+from jetson.runtime.logs.log_schemas import (
     CYCLE_CHANNELS,
     EVENTS_TOPIC,
     LINK_COUNTERS,
     LINK_COUNTERS_TOPIC,
     PATH_TOPIC,
 )
-from jetson.runtime.robot_config import load_robot_config, merge_tables
-from jetson.runtime.runner import Runtime
 from sim.sil import SIL_RT_PRIORITY, launch, sil_overrides
-from tests.support.paths import repo_env
+from tests.support.repo_paths import repo_env
 from tests.support.waiting import wait_for
 
 pytestmark = [pytest.mark.sil, pytest.mark.timeout(90)]

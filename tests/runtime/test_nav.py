@@ -10,9 +10,9 @@ import time
 
 import pytest
 
-from jetson.runtime import nav_input
-from jetson.runtime.nav_input import NavInput, RejectionLog
-from jetson.runtime.nav_mapping import (
+from jetson.runtime.nav import nav_input
+from jetson.runtime.nav.nav_input import NavInput, RejectionLog
+from jetson.runtime.nav.nav_mapping import (
     STEER_TAU_S,
     Rejected,
     VelocityCommand,
@@ -21,8 +21,8 @@ from jetson.runtime.nav_mapping import (
     steer_reference,
     twist_command,
 )
-from jetson.runtime.nav_odometry import LATERAL_V_VARIANCE, UNMEASURED, OdometryTrack, yaw_quaternion
-from jetson.runtime.nav_status import ERROR, OK, WARN, NavStatus, diagnostic, status_fields
+from jetson.runtime.nav.nav_odometry import LATERAL_V_VARIANCE, UNMEASURED, OdometryTrack, yaw_quaternion
+from jetson.runtime.nav.nav_status import ERROR, OK, WARN, NavStatus, diagnostic, status_fields
 
 L = 0.2
 LIMIT = math.radians(45)

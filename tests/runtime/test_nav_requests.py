@@ -11,8 +11,8 @@ import time
 import pytest
 from test_arming import cycles, make_runtime
 
-from jetson.runtime.nav_input import NavInput, batch_requests
-from jetson.runtime.supervisor import Mode
+from jetson.runtime.control_loop.supervisor import Mode
+from jetson.runtime.nav.nav_input import NavInput, batch_requests
 from protocol import CommandFlags
 
 pytestmark = pytest.mark.timeout(30)
@@ -38,7 +38,7 @@ def test_an_estop_followed_by_a_reset_before_the_next_cycle_reaches_the_mcu_and_
 
 
 def test_within_one_batch_duplicates_are_one_request_and_a_stop_wins():
-    from jetson.runtime.arming import Request, Source, winner
+    from jetson.runtime.control_loop.arming import Request, Source, winner
 
     assert batch_requests(["arm", "arm", "arm"]) == ["arm"]
     assert batch_requests(["estop", "arm", "disarm", "arm", "estop"]) == ["estop", "arm", "disarm", "arm",

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from jetson.cli import ORDER
-from tests.support.paths import REPO
+from tests.support.repo_paths import REPO
 
 # Packages a robot install does not have: this checkout's simulator and the sim/cloud extras.
 ABSENT = ("sim", "bench", "matplotlib", "scipy", "tqdm", "firebase_admin")

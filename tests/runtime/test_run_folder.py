@@ -14,11 +14,11 @@ from mcap.reader import make_reader
 from test_mcap_log import record
 
 from jetson import cli
-from jetson.runtime import cyclelog
-from jetson.runtime.cycle import COLUMNS
-from jetson.runtime.cyclelog import CycleLog, SpoolFile
-from jetson.runtime.mcap_log import McapLog, indexed_problem, rebuild
-from jetson.runtime.run_folder import (
+from jetson.runtime.control_loop.cycle import COLUMNS
+from jetson.runtime.logs import cyclelog
+from jetson.runtime.logs.cyclelog import CycleLog, SpoolFile
+from jetson.runtime.logs.mcap_log import McapLog, indexed_problem, rebuild
+from jetson.runtime.logs.run_folder import (
     CHECK_IN_USE,
     CHECK_NOT_A_RUN,
     CHECK_OK,
@@ -31,7 +31,7 @@ from jetson.runtime.run_folder import (
     repair_unfinished,
     write_summary,
 )
-from jetson.runtime.summary import (
+from jetson.runtime.logs.run_summary import (
     SERIES,
     RunStats,
     StatsDigest,

@@ -1,7 +1,7 @@
-"""Stops that hold against races, restarts and remote sources (PROTOCOL.md 6, jetson.runtime.arming),
-on the simulated clock of test_arming against the firmware's model: a reset is its own act, arm
-requests expire, a stop wins, remote sources only stop, protective stops resume only within the
-resume window, and the Mega's command lag and link faults trip."""
+"""Stops that hold against races, restarts and remote sources (PROTOCOL.md 6,
+jetson.runtime.control_loop.arming), on the simulated clock of test_arming against the firmware's model: a
+reset is its own act, arm requests expire, a stop wins, remote sources only stop, protective stops resume only
+within the resume window, and the Mega's command lag and link faults trip."""
 
 from __future__ import annotations
 
@@ -14,11 +14,11 @@ import time
 import pytest
 from test_arming import PERIOD_NS, cycles, enabled, make_runtime
 
-from jetson.runtime.arming import Request, Source
-from jetson.runtime.clock import Tick
-from jetson.runtime.nav_input import NavInput
-from jetson.runtime.settings import SupervisorConfig
-from jetson.runtime.supervisor import Mode, Supervisor
+from jetson.runtime.configuration.settings import SupervisorConfig
+from jetson.runtime.control_loop.arming import Request, Source
+from jetson.runtime.control_loop.clock import Tick
+from jetson.runtime.control_loop.supervisor import Mode, Supervisor
+from jetson.runtime.nav.nav_input import NavInput
 from protocol import CommandFlags
 
 pytestmark = pytest.mark.timeout(60)
@@ -348,7 +348,7 @@ def test_link_faults_trip_when_the_megas_rx_counters_keep_rising_not_on_one_burs
 # -- the control socket of clmr reset ---------------------------------------------------------------
 
 def test_clmr_reset_over_the_control_socket_resets_and_is_logged_with_its_source(tmp_path):
-    from jetson.runtime.control_socket import ask
+    from jetson.runtime.mcu_link.control_socket import ask
 
     path = tmp_path / "ctl.sock"
     rt, mcu = make_runtime(arm=True, loop={"telemetry_hz": 25.0, "control_socket": str(path)})

@@ -10,7 +10,7 @@ import threading
 
 import pytest
 
-from tests.support.paths import REPO
+from tests.support.repo_paths import REPO
 
 pytestmark = pytest.mark.timeout(30)
 spec = importlib.util.spec_from_file_location("udp_circle", REPO / "jetson/runtime/examples/udp_circle.py")

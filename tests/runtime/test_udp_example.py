@@ -13,9 +13,9 @@ import sys
 import numpy as np
 import pytest
 
-from jetson.runtime.robot_config import load_robot_config
+from jetson.runtime.configuration.robot_config import load_robot_config
 from sim.sil import launch
-from tests.support.paths import REPO, repo_env
+from tests.support.repo_paths import REPO, repo_env
 
 pytestmark = pytest.mark.sil
 EXAMPLE = REPO / "jetson" / "runtime" / "examples" / "udp_circle.py"

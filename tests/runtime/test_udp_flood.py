@@ -9,9 +9,9 @@ import time
 
 import pytest
 
-from jetson.runtime import udp_reference
-from jetson.runtime.settings import ReferenceConfig
-from jetson.runtime.udp_reference import MAX_DATAGRAM_BYTES, POLL_BUDGET_NS, UdpReference
+from jetson.runtime.configuration.settings import ReferenceConfig
+from jetson.runtime.nav import udp_reference
+from jetson.runtime.nav.udp_reference import MAX_DATAGRAM_BYTES, POLL_BUDGET_NS, UdpReference
 
 pytestmark = pytest.mark.timeout(30)
 L, LIMIT = 0.2, 0.7

@@ -13,9 +13,9 @@ import pytest
 from test_arming import PERIOD_NS, cycles, make_runtime
 
 from jetson.config import ConfigError
-from jetson.runtime.nav_stamps import wall_ns
-from jetson.runtime.summary import format_summary
-from jetson.runtime.udp_reference import UDP_ARM_HINT, reply_address
+from jetson.runtime.logs.run_summary import format_summary
+from jetson.runtime.nav.nav_stamps import wall_ns
+from jetson.runtime.nav.udp_reference import UDP_ARM_HINT, reply_address
 
 pytestmark = pytest.mark.timeout(30)
 

@@ -11,13 +11,13 @@ import pytest
 
 from jetson.config import ConfigError
 from jetson.motor import EncodersConfig, MotorsConfig, drive_encoder, steer_encoder, wrap_int32
-from jetson.runtime.actuation import Actuation, steer_limited, to_wire
-from jetson.runtime.clock import FixedRateClock, now_ns
-from jetson.runtime.estimator import Estimator
-from jetson.runtime.rates import rate_table
-from jetson.runtime.settings import ReferenceConfig, SupervisorConfig
-from jetson.runtime.supervisor import LATCHED, RECOVERABLE, Mode, Supervisor, stop_reason
-from jetson.runtime.udp_reference import UdpReference, parse_command
+from jetson.runtime.configuration.settings import ReferenceConfig, SupervisorConfig
+from jetson.runtime.control_loop.actuation import Actuation, steer_limited, to_wire
+from jetson.runtime.control_loop.clock import FixedRateClock, now_ns
+from jetson.runtime.control_loop.estimator import Estimator
+from jetson.runtime.control_loop.rates import rate_table
+from jetson.runtime.control_loop.supervisor import LATCHED, RECOVERABLE, Mode, Supervisor, stop_reason
+from jetson.runtime.nav.udp_reference import UdpReference, parse_command
 from protocol import Feedback, RunMode, Status, StopReason
 
 MOTORS, ENCODERS = MotorsConfig(), EncodersConfig()
@@ -347,7 +347,7 @@ def test_udp_reference_counts_rejections_keeps_the_last_good_and_times_out():
 
 def test_rewind_matches_the_trajectory_sampled_earlier():
     from jetson.reference import make_trajectory
-    from jetson.runtime.reference_clock import rewind
+    from jetson.runtime.control_loop.reference_clock import rewind
 
     for name in ("circle", "lemniscate"):
         traj = make_trajectory(name)
@@ -359,7 +359,7 @@ def test_rewind_matches_the_trajectory_sampled_earlier():
 
 def test_reference_clock_runs_through_short_stops_and_pauses_long_ones():
     from jetson.reference import make_trajectory
-    from jetson.runtime.reference_clock import ReferenceClock, nearest_time
+    from jetson.runtime.control_loop.reference_clock import ReferenceClock, nearest_time
 
     rc = ReferenceClock(pause_after_s=0.3)
     rc.advance(1.0, armed=False)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from jetson.runtime.robot_config import load_robot_config, merge_tables
+from jetson.runtime.configuration.robot_config import load_robot_config, merge_tables
 from sim.sil import SIL_RT_PRIORITY, launch, sil_overrides
 
 

@@ -13,9 +13,9 @@ import time
 import pytest
 from sil_snapshots import driving, stopped
 
-from jetson.runtime.runner import Runtime
+from jetson.runtime.control_loop.runner import Runtime
 from tests.support.keys import Keys
-from tests.support.paths import repo_env
+from tests.support.repo_paths import repo_env
 from tests.support.waiting import wait_for
 
 pytestmark = pytest.mark.sil

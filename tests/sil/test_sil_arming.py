@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from sil_snapshots import driving
 
-from tests.support.paths import repo_env
+from tests.support.repo_paths import repo_env
 from tests.support.stop_races import running
 from tests.support.waiting import wait_for
 

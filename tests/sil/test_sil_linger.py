@@ -13,7 +13,7 @@ import urllib.request
 import pytest
 
 from jetson.cli import main
-from tests.support.paths import repo_env
+from tests.support.repo_paths import repo_env
 
 LINGER_S = 2.0
 

@@ -11,9 +11,9 @@ import sys
 
 import pytest
 
-from jetson.runtime.runner import Runtime
+from jetson.runtime.control_loop.runner import Runtime
 from sim.device.feedback_timing import LATE_AFTER_S
-from tests.support.paths import repo_env
+from tests.support.repo_paths import repo_env
 
 pytestmark = [pytest.mark.sil]
 pytest.importorskip("mujoco")
@@ -56,7 +56,7 @@ def test_feedback_on_time_with_the_mujoco_plant(device_for, sil_config, tmp_path
 @pytest.mark.pil
 @pytest.mark.timeout(120)
 def test_clmr_sil_firmware_physics_mujoco_drives_the_car_through_the_real_firmware(tmp_path):
-    """The simavr rig's bridge integrates the MuJoCo car (sim/pil_board.py takes the engine too)."""
+    """The simavr rig's bridge integrates the MuJoCo car (sim/device/pil_board.py takes the engine too)."""
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "jetson.cli", "sil", "--firmware", "--physics", "mujoco", "--duration", "4",
            "--json", "--quiet", "--no-plots", "--no-telemetry", "--out", str(out)]

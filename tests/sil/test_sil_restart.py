@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.support.paths import repo_env
+from tests.support.repo_paths import repo_env
 from tests.support.stop_races import moving, watch
 from tests.support.terminal import TerminalProcess
 from tests.support.waiting import wait_for

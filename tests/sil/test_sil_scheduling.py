@@ -8,7 +8,7 @@ import os
 import pytest
 
 from jetson.config import ConfigError
-from jetson.runtime.robot_config import load_robot_config, robot_config
+from jetson.runtime.configuration.robot_config import load_robot_config, robot_config
 from sim.sil import DEVICE_CPU, SIL_RT_PRIORITY, device_config_for, sil_overrides, sil_priority
 from tests.support.scheduling import sched_fifo_allowed
 

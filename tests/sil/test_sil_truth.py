@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import pytest
 
-from jetson.runtime.runner import Runtime
-from jetson.runtime.summary import load_log
+from jetson.runtime.control_loop.runner import Runtime
+from jetson.runtime.logs.run_summary import load_log
 from sim.truth import TRUE_POSE_CSV, TRUE_POSE_TOPIC, TruthRecorder, report_truth
 from tests.runtime.mcap_reading import conforms, read_mcap
 

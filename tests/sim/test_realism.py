@@ -15,7 +15,7 @@ from jetson.control.gains import AdaptiveNftsmcGains, Limits
 from jetson.control.laws import terminal_gain_bound, with_terminal_gain_bound
 from jetson.motor import MotorsConfig, drive_actuator
 from jetson.ops import ARRAY
-from jetson.runtime.actuation import Actuation
+from jetson.runtime.control_loop.actuation import Actuation
 from sim.actuator import MotorLoop, PlantScale, parse_plant, scales_of, stall_limits, top_speed
 from sim.engine import _Delay, simulate
 from sim.metrics import ControlMonitor

@@ -141,7 +141,7 @@ def test_speed_must_be_a_positive_number(bad):
 def test_reference_speed_reaches_the_runtime_trajectory():
     import argparse
 
-    from jetson.runtime.robot_config import load_robot_config
+    from jetson.runtime.configuration.robot_config import load_robot_config
     from jetson.runtime.run_command import add_run_arguments, overrides_from_args
 
     p = argparse.ArgumentParser()

@@ -166,7 +166,7 @@ high = 2.0
 
 
 def test_the_shipped_spec_loads_and_its_draws_reach_the_engine():
-    from tests.support.paths import REPO
+    from tests.support.repo_paths import REPO
 
     spec = load_spec(str(REPO / "sim" / "robustness" / "specs" / "realistic.toml"))
     assert spec.scenario.actuator == "motor" and spec.scenario.rate_hz == 100.0

@@ -4,7 +4,7 @@
 - :mod:`tests.support.pty`: a raw pseudo-terminal pair a test writes into as the far end of a port,
   and :class:`~tests.support.pty.ProtocolPeer`, the same pair speaking the protocol (stamped by
   ``protocol.Encoder``);
-- :mod:`tests.support.paths`: the checkout, and the environment a subprocess runs its code with.
+- :mod:`tests.support.repo_paths`: the checkout, and the environment a subprocess runs its code with.
 - :mod:`tests.support.scheduling`: whether this machine allows SCHED_FIFO (what the tests then demand).
 
 The forwarder's scripted clock lives in tests/telemetry/forwarder_scenario.py: it runs on MicroPython too.

@@ -11,7 +11,7 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-from jetson.runtime.runner import Runtime
+from jetson.runtime.control_loop.runner import Runtime
 from tests.support.keys import Keys
 from tests.support.waiting import wait_for
 

@@ -10,7 +10,7 @@ import termios
 import threading
 import time
 
-from tests.support.paths import repo_env
+from tests.support.repo_paths import repo_env
 
 
 class TerminalProcess:

@@ -12,10 +12,10 @@ from telemetry_frames import close, expected, mode_reason
 from test_tools import ROBOT, filled  # noqa: F401  (the fixture: 1234 samples sent by the forwarder)
 
 from jetson.cli import main as clmr
-from jetson.runtime.log_schemas import CYCLE_CHANNELS, EVENTS_TOPIC
-from sim.telemetry import reader
-from sim.telemetry.records import columns
+from jetson.runtime.logs.log_schemas import CYCLE_CHANNELS, EVENTS_TOPIC
 from tests.runtime.mcap_reading import conforms, read_mcap
+from web.telemetry import reader
+from web.telemetry.records import columns
 
 pytestmark = [pytest.mark.telemetry, pytest.mark.timeout(60)]
 SAMPLES = 1234
@@ -107,7 +107,7 @@ def test_bad_samples_never_break_the_mcap_file(rtdb, admin_app, tmp_path, capsys
 
 
 def test_samples_out_of_the_wires_time_range_are_left_out():
-    from sim.telemetry.formats import cycle_rows
+    from web.telemetry.formats import cycle_rows
 
     samples = [{"t": 0.0}, {"t": -1.0}, {"t": 1e300}, {"t": float("nan")}, {"t": True}, {"t": 0.02},
                {"t": 0.01}, {"t": 4294967.295}]
@@ -116,7 +116,7 @@ def test_samples_out_of_the_wires_time_range_are_left_out():
 
 
 def test_a_run_start_that_cannot_be_believed_counts_the_times_from_zero(tmp_path):
-    from sim.telemetry.formats import write_mcap
+    from web.telemetry.formats import write_mcap
 
     for started in (None, -5, 10**20):
         out = tmp_path / "x.mcap"

@@ -16,7 +16,7 @@ from firebase_admin import db as fdb
 from telemetry_frames import Pty, close, expected, frames, in_process
 
 from sim.rtdb import start
-from sim.rtdb.forwarder import start_forwarder
+from sim.rtdb.forwarder_process import start_forwarder
 from tests.support.waiting import wait_for
 
 pytestmark = [pytest.mark.telemetry, pytest.mark.timeout(90)]
@@ -290,7 +290,7 @@ def test_the_forwarder_process_stops_when_its_parent_dies(rtdb):
 
     pty = Pty()
     script = ("import sys, time\n"
-              "from sim.rtdb.forwarder import start_forwarder\n"
+              "from sim.rtdb.forwarder_process import start_forwarder\n"
               "fwd = start_forwarder(sys.argv[1], sys.argv[2], sys.argv[3])\n"
               "print(fwd.proc.pid, flush=True)\n"
               "time.sleep(60)\n")

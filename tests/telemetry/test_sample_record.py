@@ -11,8 +11,8 @@ import pytest
 from telemetry_frames import FORWARDER_DIR, close, expected, frames
 
 from protocol.flags import RunMode, StopReason
-from sim.telemetry.records import columns
 from tests.mpy_runner import run_micropython
+from web.telemetry.records import columns
 
 pytestmark = [pytest.mark.telemetry, pytest.mark.timeout(120)]
 

@@ -18,8 +18,8 @@ pytestmark = [pytest.mark.telemetry, pytest.mark.timeout(90)]
 
 
 def test_a_sil_run_arrives_complete_in_order_and_as_logged(tmp_path):
-    from jetson.runtime.robot_config import load_robot_config, merge_tables
-    from jetson.runtime.runner import Runtime
+    from jetson.runtime.configuration.robot_config import load_robot_config, merge_tables
+    from jetson.runtime.control_loop.runner import Runtime
     from sim.sil import ROBOT_ID, TelemetryStack, launch, sil_overrides
 
     cfg = load_robot_config(overrides=merge_tables(sil_overrides(20), {}))

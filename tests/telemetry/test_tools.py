@@ -15,8 +15,8 @@ from telemetry_frames import FORWARDER_DIR, Pty, close, expected, frames, in_pro
 
 from jetson.cli import main as clmr
 from protocol.flags import RunMode, StopReason
-from sim.telemetry.records import columns, status_line
 from tests.support.waiting import wait_for
+from web.telemetry.records import columns, status_line
 
 pytestmark = [pytest.mark.telemetry, pytest.mark.timeout(60)]
 
@@ -165,7 +165,7 @@ def test_export_of_a_complete_downsampled_run_reports_nothing_missing(rtdb, admi
 
 
 def test_missing_samples_and_index_step():
-    from sim.telemetry.records import index_step, missing_samples
+    from web.telemetry.records import index_step, missing_samples
 
     assert missing_samples([]) == (0, 1) and missing_samples([7]) == (0, 1)
     assert missing_samples([0, 4, 8, 16]) == (1, 4)
@@ -250,7 +250,7 @@ def test_the_retention_figures_are_the_stored_ones(filled, capsys):
     import json as _json
     import urllib.request
 
-    from jetson.runtime.settings import LoopConfig
+    from jetson.runtime.configuration.settings import LoopConfig
 
     rate = LoopConfig().telemetry_hz
     url = f"{filled.url}/robots/{ROBOT}/runs.json?auth={filled.reader_token}"

@@ -19,7 +19,7 @@ from web_browser import assert_no_errors, assert_only_network_errors, console
 from web_helpers import data_state, open_page, page_url, text
 
 from protocol.flags import Faults, RunMode, StopReason
-from sim.rtdb.forwarder import start_forwarder
+from sim.rtdb.forwarder_process import start_forwarder
 from tests.support.waiting import wait_for
 
 pytestmark = [pytest.mark.browser, pytest.mark.sil, pytest.mark.timeout(120)]

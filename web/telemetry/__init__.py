@@ -5,5 +5,5 @@ run's samples to CSV, JSON lines or MCAP (the robot's run-log channels, for Foxg
 telemetry runs`` lists the runs. They use the firebase-admin SDK: service-account credentials
 for a real project (a file given with
 ``--credentials`` or the standard ``GOOGLE_APPLICATION_CREDENTIALS``), none for the local database
-(``clmr rtdb``). The database layout is described in ``sim/telemetry/README.md``.
+(``clmr rtdb``). The database layout is described in ``web/telemetry/README.md``.
 """

@@ -1,5 +1,5 @@
 """The files ``clmr telemetry export`` writes: CSV, JSON lines, MCAP. The format and the file's
-extension must agree; the MCAP file uses the run log's channels (:mod:`jetson.runtime.log_schemas`)."""
+extension must agree; the MCAP file uses the run log's channels (:mod:`jetson.runtime.logs.log_schemas`)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from jetson.runtime.mcap_log import write_records
+from jetson.runtime.logs.mcap_log import write_records
 from protocol.flags import RunMode, StopReason
 
 from .records import code_name, csv_cell, header_for, json_line

@@ -4,9 +4,9 @@
 table of gains per controller, e.g. ``[controller.adaptive-nftsmc]``) -> :mod:`jetson.control`;
 ``[tracking]`` -> :class:`jetson.reference.TrackingGains` (its wheelbase and steering limit are
 taken from ``[robot]``, never given twice); ``[motors]``/``[encoders]`` -> :mod:`jetson.motor`;
-the runtime's own sections -> :mod:`jetson.runtime.settings`. ``[device]`` is the SIL device's
+the runtime's own sections -> :mod:`jetson.runtime.configuration.settings`. ``[device]`` is the SIL device's
 and is only checked by it. The defaults are the code's (``robot_config({})``); the packaged
-robot.toml is a template generated from them (:mod:`jetson.runtime.robot_template`).
+robot.toml is a template generated from them (:mod:`jetson.runtime.configuration.robot_template`).
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from jetson.control import NAMES, gains_from_mapping
 from jetson.dynamics import RobotParams
 from jetson.motor import EncodersConfig, MotorsConfig, load_encoders, load_motors
 from jetson.reference import TrackingGains
-from jetson.runtime.settings import RuntimeSections, read_robot_toml, runtime_sections
+from jetson.runtime.configuration.settings import RuntimeSections, read_robot_toml, runtime_sections
 
 # The robot's one departure from the controllers' defaults (jetson.control.gains, the paper's, which
 # the simulator uses): Eq. 33's e_dot, a backward difference of velocities from quantised encoder

@@ -19,7 +19,7 @@ from jetson.config import ConfigError, bounded, from_mapping, load_toml
 from jetson.motor import MotorsConfig, steer_actuator
 from jetson.reference import TRAJECTORIES
 
-DEFAULT_ROBOT_TOML = Path(__file__).resolve().parent.parent / "robot.toml"
+DEFAULT_ROBOT_TOML = Path(__file__).resolve().parents[2] / "robot.toml"
 SOURCES = ("trajectory", "udp", "ros", "none")
 RISKY_WATCHDOG_MS = 250  # the motors run on this long after the host dies
 RISKY_DEAD_AFTER_MS = 1000  # a dead link is noticed only after this long

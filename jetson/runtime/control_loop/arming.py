@@ -3,7 +3,7 @@
 Operator requests come from sources (:class:`Source`): the terminal's keys, ``--arm`` at the first
 connection, ``clmr reset`` over the local control socket, the Mega itself (its e-stop input and
 reset button), and the navigation inputs (UDP, ROS), which are *remote*. :class:`Arming` decides
-what each request may do, then hands it to the :class:`~jetson.runtime.supervisor.Supervisor`:
+what each request may do, then hands it to the :class:`~jetson.runtime.control_loop.supervisor.Supervisor`:
 
 * **Stop wins.** Of the requests of one cycle (one datagram, one batch of keys) only the first of
   the highest priority acts: ``estop`` > ``disarm`` > ``reset`` > ``arm``.
@@ -18,9 +18,9 @@ what each request may do, then hands it to the :class:`~jetson.runtime.superviso
 
 :meth:`Arming.flags` gives each Command's flags: ESTOP while the host's e-stop stands, RESET while
 the supervisor resets, ENABLE when armed, else the stop flags (BRAKE or coast). It also keeps the
-Commands' echoes (:class:`~jetson.runtime.echoes.CommandEchoes`) and the command-lag and link-fault
-supervision (:class:`~jetson.runtime.link_health.LinkHealth`), which trip the supervisor while it
-starts or drives. A caller's cycle: :meth:`Arming.connected` on a new connection,
+Commands' echoes (:class:`~jetson.runtime.control_loop.echoes.CommandEchoes`) and the command-lag and
+link-fault supervision (:class:`~jetson.runtime.mcu_link.link_health.LinkHealth`), which trip the supervisor
+while it starts or drives. A caller's cycle: :meth:`Arming.connected` on a new connection,
 :meth:`Arming.feedback` per Feedback, :meth:`Arming.submit` for the requests, :meth:`Arming.assess`,
 :meth:`Arming.flags`, send, :meth:`Arming.sent`.
 """
@@ -31,10 +31,10 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from enum import Enum
 
-from jetson.runtime.echoes import CommandEchoes
-from jetson.runtime.estimator import State
-from jetson.runtime.link_health import LinkHealth
-from jetson.runtime.supervisor import Mode, Supervisor
+from jetson.runtime.control_loop.echoes import CommandEchoes
+from jetson.runtime.control_loop.estimator import State
+from jetson.runtime.control_loop.supervisor import Mode, Supervisor
+from jetson.runtime.mcu_link.link_health import LinkHealth
 from protocol import CommandFlags, Feedback, Log, LogCode, ResetSource
 
 ENABLE, RESET, ESTOP = int(CommandFlags.ENABLE), int(CommandFlags.RESET), int(CommandFlags.ESTOP)

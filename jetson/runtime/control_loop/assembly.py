@@ -1,6 +1,6 @@
-"""Building the runtime's parts from a :class:`~jetson.runtime.robot_config.RobotConfig`.
+"""Building the runtime's parts from a :class:`~jetson.runtime.configuration.robot_config.RobotConfig`.
 
-The loop (:mod:`jetson.runtime.runner`) runs the parts; this module alone knows which config
+The loop (:mod:`jetson.runtime.control_loop.runner`) runs the parts; this module alone knows which config
 section feeds which part, so a part's construction is read (and changed) in one place.
 """
 
@@ -16,18 +16,18 @@ from jetson.control.controllers import Controller
 from jetson.control.laws import with_terminal_gain_bound
 from jetson.motor import drive_encoder, steer_encoder
 from jetson.reference import ReferencePath, make_trajectory
-from jetson.runtime.actuation import Actuation
-from jetson.runtime.arming import Arming, Permissions
-from jetson.runtime.control_socket import ControlSocket, control_socket_path
-from jetson.runtime.estimator import Estimator, McuClock
-from jetson.runtime.link import Link, McuLink
-from jetson.runtime.link_health import LinkHealth
-from jetson.runtime.nav_input import NavSource, make_input
-from jetson.runtime.rates import RateTable, runtime_rates
-from jetson.runtime.reference_clock import ReferenceClock
-from jetson.runtime.robot_config import RobotConfig
-from jetson.runtime.supervisor import Supervisor
-from jetson.runtime.udp_reference import UdpReference
+from jetson.runtime.configuration.robot_config import RobotConfig
+from jetson.runtime.control_loop.actuation import Actuation
+from jetson.runtime.control_loop.arming import Arming, Permissions
+from jetson.runtime.control_loop.estimator import Estimator, McuClock
+from jetson.runtime.control_loop.rates import RateTable, runtime_rates
+from jetson.runtime.control_loop.reference_clock import ReferenceClock
+from jetson.runtime.control_loop.supervisor import Supervisor
+from jetson.runtime.mcu_link.control_socket import ControlSocket, control_socket_path
+from jetson.runtime.mcu_link.link import Link, McuLink
+from jetson.runtime.mcu_link.link_health import LinkHealth
+from jetson.runtime.nav.nav_input import NavSource, make_input
+from jetson.runtime.nav.udp_reference import UdpReference
 from protocol import CommandFlags
 
 

@@ -16,7 +16,7 @@ import math
 from dataclasses import replace
 
 from jetson.reference import ReferencePath, RefSample
-from jetson.runtime.settings import ReferenceConfig
+from jetson.runtime.configuration.settings import ReferenceConfig
 
 COARSE_STEP_S = 0.05
 FINE_STEP_S = 0.002

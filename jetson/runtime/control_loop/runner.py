@@ -1,20 +1,20 @@
 """The fixed-rate closed loop: link -> estimator -> supervisor -> reference -> controller -> duty.
 
-One cycle, at absolute deadline ``k`` (:mod:`jetson.runtime.clock`):
+One cycle, at absolute deadline ``k`` (:mod:`jetson.runtime.control_loop.clock`):
 
-1. read every frame that arrived (:class:`~jetson.runtime.link.Link`), update the estimate;
+1. read every frame that arrived (:class:`~jetson.runtime.mcu_link.link.Link`), update the estimate;
 2. the supervisor decides whether the motors may move (else zero duty, ENABLE cleared);
 3. armed: sample the reference at the run's reference time (it advances only while armed, so a
    stop pauses the trajectory), correct it from the measured pose in ``tracking`` mode, run the
    controller of :mod:`jetson.control` unchanged (Eq. 57), turn its torques into duties with
-   the inverse motor model (:mod:`jetson.runtime.actuation`);
+   the inverse motor model (:mod:`jetson.runtime.control_loop.actuation`);
 4. send the COMMAND (and, decimated, the telemetry frames), measure, log.
 
 The controller is reset at every (re-)arm: its integrals (Eq. 24) and adapted gains restart.
 
-Arming is the operator's (:class:`~jetson.runtime.supervisor.Supervisor`), and every request goes
-through :class:`~jetson.runtime.arming.Arming`, which knows its source: ``Runtime(arm=True)`` is an
-arm request at the first connection (``clmr run --arm``; an e-stop found latched there is never
+Arming is the operator's (:class:`~jetson.runtime.control_loop.supervisor.Supervisor`), and every request goes
+through :class:`~jetson.runtime.control_loop.arming.Arming`, which knows its source: ``Runtime(arm=True)`` is
+an arm request at the first connection (``clmr run --arm``; an e-stop found latched there is never
 reset: the run waits for ``r``, or ends with exit 4 when it has a duration);
 :meth:`Runtime.operator` takes the terminal's keys (``arm``, ``disarm``, ``estop``, ``reset``),
 :meth:`Runtime.submit` any source's (the navigation input's, the control socket's of ``clmr reset``).
@@ -36,21 +36,21 @@ from typing import Any, NamedTuple
 from jetson.control.controllers import ControlResult
 from jetson.realtime import realtime
 from jetson.reference import RefSample, track
-from jetson.runtime.arming import KINDS, Request, Source
-from jetson.runtime.assembly import assemble, open_control
-from jetson.runtime.clock import FixedRateClock, Tick, now_ns
-from jetson.runtime.cycle import COLUMNS, CycleRecord, telemetry_frames, wire_safe
-from jetson.runtime.cyclelog import CycleLog
-from jetson.runtime.estimator import HOME_BEFORE_ARM, State, predict
-from jetson.runtime.mcap_log import McapLog, run_log
-from jetson.runtime.nav_input import BoundedLog
-from jetson.runtime.nav_status import NavStatus
-from jetson.runtime.rates import RateTable
-from jetson.runtime.reference_clock import clamped, nearest_time, rewind
-from jetson.runtime.robot_config import RobotConfig
-from jetson.runtime.run_folder import RunFolder, write_summary
-from jetson.runtime.summary import RunStats, plot_run, summarise
-from jetson.runtime.supervisor import Mode, stop_reason
+from jetson.runtime.configuration.robot_config import RobotConfig
+from jetson.runtime.control_loop.arming import KINDS, Request, Source
+from jetson.runtime.control_loop.assembly import assemble, open_control
+from jetson.runtime.control_loop.clock import FixedRateClock, Tick, now_ns
+from jetson.runtime.control_loop.cycle import COLUMNS, CycleRecord, telemetry_frames, wire_safe
+from jetson.runtime.control_loop.estimator import HOME_BEFORE_ARM, State, predict
+from jetson.runtime.control_loop.rates import RateTable
+from jetson.runtime.control_loop.reference_clock import clamped, nearest_time, rewind
+from jetson.runtime.control_loop.supervisor import Mode, stop_reason
+from jetson.runtime.logs.cyclelog import CycleLog
+from jetson.runtime.logs.mcap_log import McapLog, run_log
+from jetson.runtime.logs.run_folder import RunFolder, write_summary
+from jetson.runtime.logs.run_summary import RunStats, plot_run, summarise
+from jetson.runtime.nav.nav_input import BoundedLog
+from jetson.runtime.nav.nav_status import NavStatus
 from protocol import (
     Command,
     CommandFlags,

@@ -37,8 +37,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum
 
-from jetson.runtime.estimator import State
-from jetson.runtime.settings import SupervisorConfig
+from jetson.runtime.configuration.settings import SupervisorConfig
+from jetson.runtime.control_loop.estimator import State
 from protocol.flags import Faults, RunMode, Status, StopReason
 
 RECOVERABLE = {"link_down", "stale_feedback", "mcu_watchdog", "mcu_not_armed"}

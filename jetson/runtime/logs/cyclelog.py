@@ -7,7 +7,7 @@ work with the time left before the next deadline: no logging thread competes wit
 the interpreter, and a slow disk shows up as a growing backlog, never as a late cycle.
 
 :class:`BufferedSink` is that pattern for any run log (the CSV here, the MCAP log of
-:mod:`jetson.runtime.mcap_log`): queue in the loop, format in :meth:`~BufferedSink.drain`, finish
+:mod:`jetson.runtime.logs.mcap_log`): queue in the loop, format in :meth:`~BufferedSink.drain`, finish
 in :meth:`~BufferedSink.close`.
 
 What reaches the disk, and when: a sink's bytes wait in memory (:class:`SpoolFile`) and go to the
@@ -16,7 +16,7 @@ latest :data:`FLUSH_LATE_S` when the idle time allows), so that a killed run los
 much; a failed write (a full disk, an I/O error) truncates the file back to the end of the last
 complete flush (whole rows, whole MCAP records), stops that log with one line naming the file, and
 the end of the run counts the cycles not logged. ``fsync`` is not done here (it can take long on
-an SD card): :mod:`jetson.runtime.run_folder` does it off the loop's thread.
+an SD card): :mod:`jetson.runtime.logs.run_folder` does it off the loop's thread.
 """
 
 from __future__ import annotations

@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from jetson.runtime.run_folder import check, repair
+from jetson.runtime.logs.run_folder import check, repair
 
 
 def configure(p: argparse.ArgumentParser) -> None:

@@ -7,12 +7,12 @@ schemas (``foxglove.PoseInFrame``, ``foxglove.FrameTransform``, ``foxglove.Scene
 Log and Plot panels show them without set-up. Their field names and the ``{sec, nsec}`` time
 type are Foxglove's (github.com/foxglove/schemas, ``schemas/jsonschema``); the schemas written
 here are the subset of those definitions the log fills. The numeric series are flat ``clmr.*``
-records whose field names are the ``cycles.csv`` columns (:mod:`jetson.runtime.cycle`).
+records whose field names are the ``cycles.csv`` columns (:mod:`jetson.runtime.control_loop.cycle`).
 
 A value that is not a finite number (NaN while the link is down or disarmed, an infinity) is
 written as JSON ``null``: a message is always valid JSON, and its schema allows ``null``.
 
-Used by the runtime's run log (:mod:`jetson.runtime.mcap_log`) and by ``clmr telemetry export
+Used by the runtime's run log (:mod:`jetson.runtime.logs.mcap_log`) and by ``clmr telemetry export
 --format mcap``, which fill the same channels from different sources.
 """
 
@@ -26,11 +26,11 @@ from dataclasses import fields
 from typing import Any, NamedTuple, get_type_hints
 
 from jetson.reference import wrap_angle
-from jetson.runtime.cycle import CycleRecord
-from jetson.runtime.link import LinkStats
-from jetson.runtime.nav_odometry import yaw_quaternion
-from jetson.runtime.nav_stamps import split_ns
-from jetson.runtime.supervisor import LATCHED, RECOVERABLE
+from jetson.runtime.control_loop.cycle import CycleRecord
+from jetson.runtime.control_loop.supervisor import LATCHED, RECOVERABLE
+from jetson.runtime.mcu_link.link import LinkStats
+from jetson.runtime.nav.nav_odometry import yaw_quaternion
+from jetson.runtime.nav.nav_stamps import split_ns
 from protocol.codec import DecoderStats
 
 MESSAGE_ENCODING = "json"
@@ -235,7 +235,7 @@ LINK_STATS_COUNTERS = int_fields(LinkStats)
 DECODER_COUNTERS = tuple(f.name for f in fields(DecoderStats))
 LINK_COUNTERS = LINK_STATS_COUNTERS + DECODER_COUNTERS
 LINK_COUNTERS_SCHEMA = _schema("clmr.LinkCounters", "The link manager's and the frame decoder's counters "
-                               "(jetson.runtime.link.LinkStats, protocol.codec.DecoderStats)",
+                               "(jetson.runtime.mcu_link.link.LinkStats, protocol.codec.DecoderStats)",
                                {k: {"type": "integer"} for k in LINK_COUNTERS})
 _COUNTERS_TEMPLATE = "{" + ",".join(f'"{k}":%s' for k in LINK_COUNTERS) + "}"
 

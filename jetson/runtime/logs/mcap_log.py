@@ -1,15 +1,15 @@
 """``run.mcap``: the run log Foxglove opens, written with the ``mcap`` package's Writer.
 
 Beside ``cycles.csv`` in every run folder. The channels and their schemas are those of
-:mod:`jetson.runtime.log_schemas`: one message per cycle on each per-cycle channel, the link
-counters at :data:`~jetson.runtime.log_schemas.LINK_COUNTERS_HZ`, one ``foxglove.Log`` per
+:mod:`jetson.runtime.logs.log_schemas`: one message per cycle on each per-cycle channel, the link
+counters at :data:`~jetson.runtime.logs.log_schemas.LINK_COUNTERS_HZ`, one ``foxglove.Log`` per
 supervisor event, and the reference path once at the start (a run that follows a trajectory).
 
 Timestamps: a message's log time and publish time are the cycle's deadline on the host's
 monotonic clock, moved to the Unix epoch by the offset between the two clocks taken once when
 the log opens (so they are monotonic, and Foxglove shows wall-clock dates).
 
-Like the CSV log (:class:`~jetson.runtime.cyclelog.BufferedSink`), :meth:`McapLog.append` only
+Like the CSV log (:class:`~jetson.runtime.logs.cyclelog.BufferedSink`), :meth:`McapLog.append` only
 queues the record; the JSON encoding and the Writer's work happen in :meth:`McapLog.drain`, in
 the loop's idle time. Chunks are small (:data:`CHUNK_BYTES`, LZ4) so that closing one is short;
 SIGINT and SIGTERM are held off during a drain, so that Ctrl-C never leaves a half-written
@@ -17,7 +17,7 @@ record; :meth:`McapLog.close` writes the rest, the index and the summary. Should
 not keep up, at most :data:`MAX_BACKLOG_S` of cycles wait; later ones are dropped and counted.
 
 While the run lasts the file is a valid MCAP data section up to its last flush (every
-:data:`~jetson.runtime.cyclelog.FLUSH_EVERY_S`: the chunk in progress is closed and written), with
+:data:`~jetson.runtime.logs.cyclelog.FLUSH_EVERY_S`: the chunk in progress is closed and written), with
 no index or summary: a run that is killed leaves such a file, which :func:`salvage` reads back and
 :func:`rebuild` turns into an indexed one (``clmr log repair``).
 """
@@ -37,9 +37,9 @@ from typing import IO, Any, List, Tuple, cast, get_type_hints
 
 from mcap.writer import CompressionType, Writer
 
-from jetson.runtime.cycle import COLUMNS, CycleRecord
-from jetson.runtime.cyclelog import BufferedSink, SpoolFile
-from jetson.runtime.log_schemas import (
+from jetson.runtime.control_loop.cycle import COLUMNS, CycleRecord
+from jetson.runtime.logs.cyclelog import BufferedSink, SpoolFile
+from jetson.runtime.logs.log_schemas import (
     CYCLE_CHANNELS,
     DECODER_COUNTERS,
     EVENTS_TOPIC,
@@ -60,10 +60,10 @@ from jetson.runtime.log_schemas import (
     schema_bytes,
     stamp,
 )
-from jetson.runtime.nav_stamps import unix_offset_ns
+from jetson.runtime.nav.nav_stamps import unix_offset_ns
 
 CHUNK_BYTES = 8 * 1024  # closing a chunk (LZ4, its message index) costs about one record more
-RECORD_COST_NS = 400_000  # a generous estimate of one cycle's messages (measured: bench/mcap_log.py)
+RECORD_COST_NS = 400_000  # a generous estimate of one cycle's messages (measured: bench/run_logs.py)
 MAX_BACKLOG_S = 30.0  # records waiting beyond this many seconds of cycles are dropped (counted)
 PATH_STEP_S = 0.05  # the reference path sampled this often
 PATH_MAX_POINTS = 4000
@@ -319,7 +319,7 @@ def link_counters(link: Any) -> Callable[[], tuple[int, ...]]:
 
 
 def run_log(path: str | Path, runtime: Any, duration_s: float) -> McapLog:
-    """The ``run.mcap`` of a :class:`~jetson.runtime.runner.Runtime`'s run: its metadata, its
+    """The ``run.mcap`` of a :class:`~jetson.runtime.control_loop.runner.Runtime`'s run: its metadata, its
     trajectory's path (if it follows one), its supervisor's events, its link's counters."""
     cfg = runtime.cfg
     rate = cfg.runtime.loop.rate_hz

@@ -6,7 +6,7 @@ While a run lasts (:class:`RunFolder`, set up by the runner):
   even by SIGKILL): a check or a repair never touches a folder whose run is alive;
 - ``summary.json`` is written at the start with ``"finished": false`` (the mark of a run that has
   not ended) and rewritten every :data:`CHECKPOINT_EVERY_S` (a checkpoint: the summary so far,
-  its percentiles binned, :class:`~jetson.runtime.summary.StatsDigest`), atomically: a temporary
+  its percentiles binned, :class:`~jetson.runtime.logs.run_summary.StatsDigest`), atomically: a temporary
   file in the folder, ``fsync``, rename. The checkpoint is computed in the loop's idle time, a
   bounded step at a time; the file is written by a thread of this module (``fsync`` can take
   long on an SD card), which also ``fsync``\\ s the run logs every :data:`SYNC_EVERY_S`;
@@ -33,7 +33,7 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from jetson.runtime.summary import (
+from jetson.runtime.logs.run_summary import (
     SERIES,
     RunStats,
     StatsDigest,
@@ -383,7 +383,7 @@ def _mcap_cycles(path: Path) -> int:
 def check(folder: Path) -> tuple[int, list[str]]:
     """(exit code, one line per file): CHECK_OK when the folder is complete, CHECK_PROBLEMS when
     something needs ``clmr log repair``, CHECK_NOT_A_RUN, CHECK_IN_USE (its run is alive)."""
-    from jetson.runtime.mcap_log import indexed_problem, rebuild
+    from jetson.runtime.logs.mcap_log import indexed_problem, rebuild
 
     folder = Path(folder)
     if not is_run_folder(folder):
@@ -449,7 +449,7 @@ def recovered_summary(folder: Path, reason: str) -> dict[str, Any]:
     """The summary of a run that did not end, from ``cycles.csv`` (its statistics, as far as the
     log has them) and the last checkpoint (link and decoder counters, supervisor trips, events:
     as of that checkpoint), marked ``"recovered": true`` with ``reason``."""
-    from jetson.runtime.supervisor import Mode
+    from jetson.runtime.control_loop.supervisor import Mode
 
     checkpoint, _ = _read_summary(folder)
     checkpoint = checkpoint or {}
@@ -500,7 +500,7 @@ def _start_from_csv(path: Path) -> int:
 
 def repair(folder: Path) -> tuple[int, list[str]]:
     """Repair a run folder whose run did not end: (exit code as :func:`check`'s, one line per file)."""
-    from jetson.runtime.mcap_log import indexed_problem, rebuild
+    from jetson.runtime.logs.mcap_log import indexed_problem, rebuild
 
     folder = Path(folder)
     if not is_run_folder(folder):

@@ -22,7 +22,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from jetson.runtime.arming import Request, Source
+from jetson.runtime.control_loop.arming import Request, Source
 
 REQUESTS = ("reset", "estop", "disarm", "status")
 MAX_REQUEST_BYTES = 1024

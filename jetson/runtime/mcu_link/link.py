@@ -29,8 +29,8 @@ from typing import Any, Protocol
 
 import serial
 
-from jetson.runtime.rates import RateTable
-from jetson.runtime.settings import LinkConfig
+from jetson.runtime.configuration.settings import LinkConfig
+from jetson.runtime.control_loop.rates import RateTable
 from protocol import (
     Command,
     Config,
@@ -161,7 +161,7 @@ def open_port(url: str, baud: int) -> serial.SerialBase:
 
 
 class McuLink(Protocol):
-    """What the runtime's loop (:mod:`jetson.runtime.runner`) and the on-blocks session
+    """What the runtime's loop (:mod:`jetson.runtime.control_loop.runner`) and the on-blocks session
     (:mod:`jetson.bringup.session`) use of their link to the MCU; :class:`Link` is the one."""
 
     port: Any  # the open pyserial port, None while closed

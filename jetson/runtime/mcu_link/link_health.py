@@ -17,7 +17,7 @@ milliseconds old. :class:`LinkHealth` trips:
 
 from __future__ import annotations
 
-from jetson.runtime.settings import SupervisorConfig
+from jetson.runtime.configuration.settings import SupervisorConfig
 
 MIN_AUTO_LAG_MS = 30.0
 AUTO_LAG_PERIODS = 3

@@ -1,7 +1,7 @@
 """The navigation input the runtime polls: the newest command, its timeout, the operator's requests.
 
 :class:`NavInput` is what the loop sees of a navigation stack, whatever carries it (the UDP/JSON
-input of :mod:`jetson.runtime.udp_reference`, the ROS node's ``/cmd_vel`` subscriber of
+input of :mod:`jetson.runtime.nav.udp_reference`, the ROS node's ``/cmd_vel`` subscriber of
 :mod:`jetson.ros`). Once per cycle the runtime calls :meth:`~NavInput.poll`, takes the operator's
 requests (:meth:`~NavInput.take_requests`: ``arm``, ``disarm``, ``estop``), asks for the reference
 (:meth:`~NavInput.reference`) and hands the cycle's record out (:meth:`~NavInput.offer`, which must
@@ -25,9 +25,9 @@ from collections.abc import Callable
 from typing import Any, Protocol
 
 from jetson.config import ConfigError
-from jetson.runtime.cycle import CycleRecord
-from jetson.runtime.nav_mapping import Rejected, VelocityCommand, steer_reference
-from jetson.runtime.nav_status import NavStatus
+from jetson.runtime.control_loop.cycle import CycleRecord
+from jetson.runtime.nav.nav_mapping import Rejected, VelocityCommand, steer_reference
+from jetson.runtime.nav.nav_status import NavStatus
 
 LOG_EVERY_S = 5.0  # at most one log line per rejection reason per this long
 _FACTORIES: dict[str, Callable[..., NavInput]] = {}
@@ -84,14 +84,14 @@ class RejectionLog:
 
 def batch_requests(requests: list[str]) -> list[str]:
     """The operator's requests of one batch, consecutive duplicates dropped (a flood of
-    ``{"arm": true}`` is one request); which of them acts is :func:`jetson.runtime.arming.winner`'s
-    choice (a stop wins)."""
+    ``{"arm": true}`` is one request); which of them acts is
+    :func:`jetson.runtime.control_loop.arming.winner`'s choice (a stop wins)."""
     return [r for i, r in enumerate(requests) if i == 0 or requests[i - 1] != r]
 
 
 class NavSource(Protocol):
-    """What the runtime (:mod:`jetson.runtime.runner`, :mod:`jetson.runtime.run_command`) uses of its
-    navigation input, once per cycle from the loop's thread; :class:`NavInput` and its transports
+    """What the runtime (:mod:`jetson.runtime.control_loop.runner`, :mod:`jetson.runtime.run_command`) uses of
+    its navigation input, once per cycle from the loop's thread; :class:`NavInput` and its transports
     (the UDP input, the ROS node's) are the ones."""
 
     name: str  # the input's name: the summary's key, its log lines' ("udp", "ros")

@@ -22,7 +22,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from jetson.runtime.arming import KINDS
+from jetson.runtime.control_loop.arming import KINDS
 
 STEER_TAU_S = 0.1  # steering-angle target -> steering-rate reference time constant
 MIN_SPEED_FOR_YAW_RATE = 1e-3  # m/s: below this a yaw rate gives no steering angle (Eq. 3 is singular)
@@ -109,7 +109,7 @@ def ackermann_command(obj: Mapping[str, Any]) -> VelocityCommand:
 
 
 def command_from_fields(obj: Any, wheelbase: float) -> VelocityCommand:
-    """One JSON-like object -> VelocityCommand (forms: see :mod:`jetson.runtime.udp_reference`).
+    """One JSON-like object -> VelocityCommand (forms: see :mod:`jetson.runtime.nav.udp_reference`).
 
     A Twist's ``angular.z`` here is always the yaw rate (a sender in the steering-angle convention
     sends ``delta`` or ``steering_angle``)."""

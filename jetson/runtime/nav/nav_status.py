@@ -1,6 +1,6 @@
 """What the runtime reports to a navigation stack besides odometry: link, supervisor, loop timing.
 
-:class:`NavStatus` is built by the runtime on demand (:meth:`jetson.runtime.nav_input.NavInput.offer`)
+:class:`NavStatus` is built by the runtime on demand (:meth:`jetson.runtime.nav.nav_input.NavInput.offer`)
 from its supervisor, link and the cycle's record; :func:`diagnostic` turns it into the content of
 one ``diagnostic_msgs/DiagnosticStatus`` (level, message, key-values; REP-107 levels) and
 :func:`status_fields` into the ``status`` object of the UDP reply. Pure functions.
@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from typing import Any, NamedTuple
 
-from jetson.runtime.nav_stamps import rounded
+from jetson.runtime.nav.nav_stamps import rounded
 
 # diagnostic_msgs/DiagnosticStatus levels
 OK, WARN, ERROR, STALE = 0, 1, 2, 3

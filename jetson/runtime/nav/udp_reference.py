@@ -12,7 +12,7 @@ In: one JSON object per datagram, UTF-8, to ``reference.udp_bind:udp_port`` (def
     {"speed": 0.5, "steering_angle_velocity": 0.2}    alone: a steering rate
     {"stop": true}                                    stop now (v = 0, steering held)
 
-and the operator's requests (acted on by the supervisor through :mod:`jetson.runtime.arming`,
+and the operator's requests (acted on by the supervisor through :mod:`jetson.runtime.control_loop.arming`,
 never a motion by themselves; ``true`` or ``1``, anything else is a counted rejection)::
 
     {"estop": true}                                   e-stop: the MCU latches it until a reset
@@ -36,7 +36,7 @@ its reason at a bounded rate (nothing already accepted is lost). With no valid d
 :data:`POLL_BUDGET_NS` (and :data:`MAX_DATAGRAMS_PER_POLL` datagrams): under a flood the rest waits
 for the next cycle, and the fixed-rate loop keeps its deadlines. A JSON Twist's ``angular.z`` is
 always a yaw rate (TEB's steering-angle convention is the ROS node's parameter). The mapping to
-``(v_r, omega_r)`` is :mod:`jetson.runtime.nav_mapping`'s, shared with the ROS node.
+``(v_r, omega_r)`` is :mod:`jetson.runtime.nav.nav_mapping`'s, shared with the ROS node.
 
 Out: every ``1 / udp_reply_hz`` the input answers the sender of the latest valid datagram (or
 ``udp_reply_to``, resolved once at start to an IPv4 address) with one datagram::
@@ -62,19 +62,19 @@ from collections.abc import Callable
 from typing import Any, cast
 
 from jetson.config import ConfigError
-from jetson.runtime.cycle import CycleRecord
-from jetson.runtime.nav_input import NavInput
-from jetson.runtime.nav_mapping import (
+from jetson.runtime.configuration.settings import ReferenceConfig
+from jetson.runtime.control_loop.cycle import CycleRecord
+from jetson.runtime.nav.nav_input import NavInput
+from jetson.runtime.nav.nav_mapping import (
     OPERATOR_KEYS,
     STEER_TAU_S,
     Rejected,
     VelocityCommand,
     command_from_fields,
 )
-from jetson.runtime.nav_odometry import OdometryTrack
-from jetson.runtime.nav_stamps import rounded, wall_ns
-from jetson.runtime.nav_status import LoopWindow, NavStatus, status_fields
-from jetson.runtime.settings import ReferenceConfig
+from jetson.runtime.nav.nav_odometry import OdometryTrack
+from jetson.runtime.nav.nav_stamps import rounded, wall_ns
+from jetson.runtime.nav.nav_status import LoopWindow, NavStatus, status_fields
 
 __all__ = ["OPERATOR_KEYS", "STEER_TAU_S", "UDP_ARM_HINT", "UdpReference", "VelocityCommand", "parse_command",
            "reply_address"]
