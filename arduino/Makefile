@@ -94,7 +94,7 @@ host-test: $(HOST_BIN)
 
 # ---- simavr harness ----
 HARNESS := $(BUILD)/pil_harness
-$(HARNESS): harness/pil_harness.c $(SRC)/pins.h
+$(HARNESS): harness/pil_harness.c $(SRC)/pins.h $(SRC)/imu_regs.h
 	@mkdir -p $(@D)
 	gcc -std=gnu11 -O2 -Wall -Wextra -Werror $$(pkg-config --cflags simavr simavrparts) $< -o $@ \
 	  $$(pkg-config --libs simavr simavrparts) -lelf -lpthread -lutil

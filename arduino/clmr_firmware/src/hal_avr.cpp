@@ -109,8 +109,22 @@ ISR(INT5_vect, ISR_ALIASOF(INT4_vect));
 CLMR_QUAD_ISR(PCINT0_vect, PINB, "swap r25\n\tandi r25, 3\n\t", g_enc[hal::kSteer])
 
 // The TWI, master only: each state of the transaction sets up the next (ATmega2560 datasheet 24.6).
-// About 60 cycles; an encoder edge waits at most that long (the handlers do not nest).
-ISR(TWI_vect) {
+// The work takes about 90 cycles, longer than an encoder edge may wait at the rated edge rates, so
+// the vector lets them in after 8 cycles: TWIE off (TWINT stays set: written 0, it is not cleared,
+// and the TWI waits with SCL held), interrupts on, then the handler proper (registers saved, reti);
+// the last TWCR write of each state sets TWIE again (none after a stop).
+extern "C" void __vector_twi_work() __attribute__((signal, used));
+ISR(TWI_vect, ISR_NAKED) {
+  asm volatile(
+      "push r24\n\t"
+      "ldi  r24, %[twen]\n\t"
+      "sts  %[twcr], r24\n\t"
+      "pop  r24\n\t"
+      "sei\n\t"
+      "jmp  __vector_twi_work\n\t" ::[twen] "M"(_BV(TWEN)),
+      [twcr] "n"(_SFR_MEM_ADDR(TWCR)));
+}
+extern "C" void __vector_twi_work() {
   const uint8_t go = _BV(TWINT) | _BV(TWEN) | _BV(TWIE);
   I2cJob& j = g_i2c;
   switch (TW_STATUS) {
