@@ -55,6 +55,8 @@ TITLES = {
     "estimator": "State estimation from FEEDBACK (MCU timestamps).",
     "reference": "Where (v_r, omega_r) come from.",
     "actuation": "Torque -> PWM duty through the inverse motor model of jetson.motor.",
+    "traction": "The drive-force limit to the floor's grip and the wheelspin detector "
+                "(jetson.estimation.traction).",
 }
 TRACKING_FROM_ROBOT = ("L", "delta_max_deg")
 

@@ -66,16 +66,20 @@ class Actuation:
         return measured_v if measured_v > 0.0 and math.isfinite(measured_v) else self.nominal_v
 
     def duties(self, t_drive: float, t_steer: float, v: float, omega: float, delta: float,
-               battery_v: float) -> Duties:
-        """Duties for the torques at the measured state (non-finite input gives zero duty)."""
+               battery_v: float, drive_limit: float = math.inf) -> Duties:
+        """Duties for the torques at the measured state (non-finite input gives zero duty);
+        ``drive_limit``: the traction limit on ``|T_drive|`` (N, jetson.estimation.traction)."""
         vb = self.battery(battery_v)
+        asked_drive = t_drive
+        if math.isfinite(t_drive):  # non-finite stays so: duty_for() gives it zero duty
+            t_drive = max(-drive_limit, min(drive_limit, t_drive))
         asked = t_steer
         t_steer = steer_limited(t_steer, delta, self.limit)
         d = self.drive.duty_for(t_drive, v, vb)
         s = self.steer.duty_for(t_steer, omega, vb)
         lo_d, hi_d = self.drive.force_range(v, vb)
         lo_s, hi_s = self.steer.force_range(omega, vb)
-        sat_d = not lo_d <= t_drive <= hi_d
+        sat_d = not lo_d <= t_drive <= hi_d or abs(t_drive) < abs(asked_drive)
         sat_s = not lo_s <= t_steer <= hi_s
         saturated = sat_d or sat_s
         # the controller's anti-windup: a channel is saturated beyond its force range, and the steering

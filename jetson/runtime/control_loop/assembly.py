@@ -14,6 +14,7 @@ from typing import Any
 from jetson.control import make_controller
 from jetson.control.controllers import Controller
 from jetson.control.laws import with_terminal_gain_bound
+from jetson.estimation.traction import TractionMonitor, static_force_limit
 from jetson.motor import drive_encoder, steer_encoder
 from jetson.reference import ReferencePath, make_trajectory
 from jetson.runtime.configuration.robot_config import RobotConfig
@@ -48,6 +49,7 @@ class Parts:
     ref_clock: ReferenceClock
     stop_flags: int  # Command flags of a stop: BRAKE or coast (0)
     arming: Arming  # the stop contract's host half: requests by source, Command flags, lag supervision
+    traction: TractionMonitor  # the drive-force limit and the wheelspin detector ([traction])
     control: ControlSocket | None = None  # clmr reset's local socket (opened by open_control)
 
 
@@ -82,6 +84,7 @@ def assemble(cfg: RobotConfig, port: str, log: Callable[[str], None] = print) ->
         ref_clock=ReferenceClock(ref.pause_after_s),
         stop_flags=stop_flags,
         arming=arming,
+        traction=TractionMonitor(rt.traction, static_force_limit(rt.traction, robot.mass, robot.L, robot.b)),
     )
 
 

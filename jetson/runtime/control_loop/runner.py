@@ -139,6 +139,8 @@ class Runtime:
         self.nav = p.nav  # the navigation input (UDP or the ROS node's), polled every cycle
         self.control = p.control  # the local control socket of clmr reset (None: off)
         self.arming = p.arming  # who may stop, reset and arm; the flags of each Command
+        self.traction = p.traction  # the drive-force limit, wheelspin and the traction trip
+        self._drive_force = 0.0  # the drive force of the last committed control (N)
         self._nav_why = ""  # why the navigation reference is a stop ('' when live)
         self._stop_flags = p.stop_flags
         self._arm_at_connect = self.arm  # --arm: a request at the first connection, never a reset
@@ -261,9 +263,11 @@ class Runtime:
                                    ref_c.v_dot, ref_c.omega_dot, advance)  # sanitised: non-finite -> rejected
         if r.rejected:
             return None
-        d = self.actuation.duties(r.torque_drive, r.torque_steer, s.v, s.omega, s.delta, s.battery_v)
+        d = self.actuation.duties(r.torque_drive, r.torque_steer, s.v, s.omega, s.delta, s.battery_v,
+                                  self.traction.limit)
         if advance:  # anti-windup: what the motors could not deliver of this committed sample
             self.controller.saturation(*d.saturated_channels)
+            self._drive_force = d.torque_drive
         drive, steer = d.wire
         return Control(drive, steer, s.v - ref_c.v, s.omega - ref_c.omega, d.torque_drive, d.torque_steer, r,
                        ref_n, ref_c)
@@ -563,11 +567,19 @@ class Runtime:
         longer interval as its time step). A rejected sample trips the supervisor: (None, False)."""
         if not was_armed and self.ref_clock.arm():  # first arm, or after a pause: start afresh
             self.controller.reset()
+            self.traction.reset()
+            self._drive_force = 0.0
             if self.trajectory is not None and self.ref_clock.resyncs:
                 self.ref_clock.t = nearest_time(self.trajectory, s.x, s.y, self.ref_clock.t)
         if s.samples == self._controlled_sample and self._held is not None:
             self.stats.armed_cycles += 1
             return self._held, False
+        grip = self.traction.update(s.t, s.v, self._drive_force)
+        if grip.onset:
+            self.supervisor.note("wheelspin", t)
+        if grip.trip:
+            self.supervisor.trip("traction", t)
+            return None, False
         control = self._control(s, now, age_us)
         if control is None:
             self.supervisor.trip("nonfinite", t)
@@ -648,7 +660,7 @@ class Runtime:
                  "events": [e.__dict__ for e in self.supervisor.events[-50:]],
                  "resets": [e.__dict__ for e in self.supervisor.resets],
                  "requests_refused": dict(self.arming.refused), "start_refused": self.start_refused,
-                 "link_health": self.arming.health.as_dict()}
+                 "link_health": self.arming.health.as_dict(), "traction": self.traction.as_dict()}
         if self.nav is not None:
             extra[self.nav.name] = self.nav.counters()  # accepted, rejected per reason, timeouts
         s = summarise(self.stats, rate_hz=self.rates.rate_hz, duration_s=t, link=self.link.stats.as_dict(),

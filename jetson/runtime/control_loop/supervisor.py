@@ -43,7 +43,7 @@ from protocol.flags import Faults, RunMode, Status, StopReason
 
 RECOVERABLE = {"link_down", "stale_feedback", "mcu_watchdog", "mcu_not_armed"}
 LATCHED = {"nonfinite", "speed_limit", "steer_limit", "steer_rate_limit", "low_battery", "battery_sense",
-           "mcu_fault", "command_lag", "link_faults"}
+           "mcu_fault", "command_lag", "link_faults", "traction"}
 # status bits as plain ints: an IntFlag & costs microseconds, several per cycle (hot path)
 ESTOP, WATCHDOG_TRIPPED, MCU_ARMED = int(Status.ESTOP), int(Status.WATCHDOG_TRIPPED), int(Status.ARMED)
 ESTOP_INPUT, RESET_READY = int(Status.ESTOP_INPUT), int(Status.RESET_READY)
@@ -187,6 +187,11 @@ class Supervisor:
         self.granted = False
         self._resetting = False
         self._enter(Mode.ESTOP if reason == "estop" else Mode.TRIPPED, reason, t)
+
+    def note(self, reason: str, t: float) -> None:
+        """An event that is no stop (``wheelspin``): in the events and the log."""
+        self.events.append(Event(t, self.mode.value, reason))
+        self.log(f"{reason} at t = {t:.2f} s")
 
     def violation(self, s: State) -> str:
         """The first limit a state breaks, or ''."""
