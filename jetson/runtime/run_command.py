@@ -33,7 +33,8 @@ from typing import Any
 from jetson.config import ConfigError, arg_of, load_toml, to_mapping
 from jetson.config_doc import field_range
 from jetson.control import NAMES
-from jetson.reference import TRAJECTORIES, make_trajectory
+from jetson.reference import TRAJECTORIES
+from jetson.reference.launch import FromRest
 from jetson.runtime.configuration.robot_config import RobotConfig, load_robot_config
 from jetson.runtime.configuration.settings import LoopConfig, ReferenceConfig, risky_settings
 from jetson.runtime.console import HELP, Console
@@ -123,13 +124,17 @@ def plan(cfg: RobotConfig, rt: Runtime, duration: float) -> list[str]:
         return [f"reference: {rt.nav.describe()}; a stop after {rt.nav.timeout_ns / 1e9:g} s without a "
                 f"command; speed clamped to {ref.max_speed:g} m/s, steering rate to {ref.max_steer_rate:g} "
                 f"rad/s; {span}"]
-    traj = make_trajectory(ref.trajectory, L=cfg.robot.L, speed=ref.speed or None)
+    traj = rt.trajectory  # the path as the loop follows it (from rest: [reference] max_accel)
+    assert traj is not None  # assemble() made it for this source
+    launch = (f"from rest within {ref.max_accel:g} m/s^2 over {traj.ramp_s:.2f} s, "
+              if isinstance(traj, FromRest) else "")
     horizon = duration if duration > 0 else 25.0
     samples = [traj.sample(0.1 * k) for k in range(int(horizon / 0.1) + 1)]
     top = min(max(abs(r.v) for r in samples), ref.max_speed)
     start = samples[0]
     return [f"reference: {ref.trajectory} ({ref.mode} mode) from x = {start.x:.2f} m, y = {start.y:.2f} m, "
-            f"heading {start.theta:.2f} rad; speed up to {top:.2f} m/s (clamp {ref.max_speed:g} m/s); {span}"]
+            f"heading {start.theta:.2f} rad; {launch}speed up to {top:.2f} m/s "
+            f"(clamp {ref.max_speed:g} m/s); {span}"]
 
 
 def run_folder(out: Path | None, command: str) -> Path:

@@ -151,3 +151,35 @@ def test_reference_speed_reaches_the_runtime_trajectory():
     assert cfg.runtime.reference.speed == 1.2
     with pytest.raises(SystemExit):
         p.parse_args(["--speed", "-1"])
+
+
+@pytest.mark.parametrize("name", ["circle", "lemniscate", "line-turn"])
+def test_from_rest_starts_at_rest_within_max_accel_and_keeps_the_path(name):
+    """``[reference] max_accel``: the path from rest on a warped clock (jetson/reference/launch.py)."""
+    from jetson.reference.launch import FromRest, from_rest
+
+    base = make_trajectory(name)
+    ramped = from_rest(base, 1.0)
+    assert isinstance(ramped, FromRest)
+    T = ramped.ramp_s
+    assert T == pytest.approx(35.0 / 16.0 * abs(base.sample(0.0).v))
+    start = ramped.sample(0.0)
+    assert start.v == 0.0 and start.omega == 0.0 and start.v_dot == 0.0
+    assert (start.x, start.y, start.theta, start.delta) == pytest.approx(
+        (base.sample(0.0).x, base.sample(0.0).y, base.sample(0.0).theta, base.sample(0.0).delta))
+    t = np.linspace(0.0, T + 3.0, 40001)
+    r = ramped.sample_many(t)
+    h = t[1] - t[0]
+    # the chain rule's derivatives are the numerical ones: v_dot of v, omega of delta, omega_dot of omega
+    for f, df in ((r.v, r.v_dot), (r.delta, r.omega), (r.omega, r.omega_dot)):
+        num = np.gradient(f, h)
+        assert np.max(np.abs(num[2:-2] - df[2:-2])) < 1e-3 * (1.0 + np.max(np.abs(df)))
+    if name == "circle":  # the path's own speed is constant: the launch is the only acceleration
+        assert np.max(np.abs(r.v_dot)) == pytest.approx(1.0, rel=1e-3)
+    for k in (T, T + 1.0, T + 2.5):  # after the ramp: the path T/2 later
+        a, b = ramped.sample(k), base.sample(k - T / 2)
+        assert (a.x, a.y, a.v, a.omega) == pytest.approx((b.x, b.y, b.v, b.omega), abs=1e-9)
+    one = ramped.sample(0.3 * T)
+    many = ramped.sample_many(np.array([0.3 * T]))
+    assert one.v == pytest.approx(float(many.v[0])) and one.x == pytest.approx(float(many.x[0]))
+    assert from_rest(base, 0.0) is base

@@ -17,6 +17,7 @@ from jetson.control.laws import with_terminal_gain_bound
 from jetson.estimation.traction import TractionMonitor, static_force_limit
 from jetson.motor import drive_encoder, steer_encoder
 from jetson.reference import ReferencePath, make_trajectory
+from jetson.reference.launch import from_rest
 from jetson.runtime.configuration.robot_config import RobotConfig
 from jetson.runtime.control_loop.actuation import Actuation
 from jetson.runtime.control_loop.arming import Arming, Permissions
@@ -77,8 +78,8 @@ def assemble(cfg: RobotConfig, port: str, log: Callable[[str], None] = print) ->
         supervisor=supervisor,
         controller=make_controller(cfg.controller, loop_gains(cfg, rates.rate_hz), robot=robot),
         actuation=Actuation(cfg.motors, robot.delta_max, rt.actuation.nominal_battery_v),
-        trajectory=(make_trajectory(ref.trajectory, L=robot.L, speed=ref.speed or None)
-                    if ref.source == "trajectory" else None),
+        trajectory=(from_rest(make_trajectory(ref.trajectory, L=robot.L, speed=ref.speed or None),
+                              ref.max_accel) if ref.source == "trajectory" else None),
         udp=udp,
         nav=nav,
         ref_clock=ReferenceClock(ref.pause_after_s),
