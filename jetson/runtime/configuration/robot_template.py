@@ -57,6 +57,7 @@ TITLES = {
     "actuation": "Torque -> PWM duty through the inverse motor model of jetson.motor.",
     "traction": "The drive-force limit to the floor's grip and the wheelspin detector "
                 "(jetson.estimation.traction).",
+    "imu": "The Mega's IMU as the host reads it (jetson.estimation.imu; protocol v4 Feedback).",
 }
 TRACKING_FROM_ROBOT = ("L", "delta_max_deg")
 

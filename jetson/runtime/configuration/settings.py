@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from jetson.config import ConfigError, bounded, from_mapping, load_toml
+from jetson.estimation.imu import ImuConfig
 from jetson.estimation.traction import TractionConfig
 from jetson.motor import MotorsConfig, steer_actuator
 from jetson.reference import TRAJECTORIES
@@ -204,6 +205,7 @@ class RuntimeSections:
     reference: ReferenceConfig = field(default_factory=ReferenceConfig)
     actuation: ActuationConfig = field(default_factory=ActuationConfig)
     traction: TractionConfig = field(default_factory=TractionConfig)
+    imu: ImuConfig = field(default_factory=ImuConfig)
 
 
 RUNTIME_SECTIONS = tuple(f.name for f in fields(RuntimeSections))

@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 from jetson.control.controllers import ControlResult
+from jetson.estimation.imu import ImuReader, ImuSample
 from jetson.realtime import realtime
 from jetson.reference import RefSample, track
 from jetson.runtime.configuration.robot_config import RobotConfig
@@ -141,6 +142,9 @@ class Runtime:
         self.arming = p.arming  # who may stop, reset and arm; the flags of each Command
         self.traction = p.traction  # the drive-force limit, wheelspin and the traction trip
         self._drive_force = 0.0  # the drive force of the last committed control (N)
+        self.imu = ImuReader(self.cfg.runtime.imu)  # the Mega's IMU ([imu]; Feedback v4), if any
+        self._imu: ImuSample | None = None  # the latest feedback's reading
+        self._imu_sample = -1
         self._nav_why = ""  # why the navigation reference is a stop ('' when live)
         self._stop_flags = p.stop_flags
         self._arm_at_connect = self.arm  # --arm: a request at the first connection, never a reset
@@ -540,8 +544,13 @@ class Runtime:
         if self.estimator.discontinuity:  # the odometry could not continue: the MCU restarted, or too long
             self.supervisor.mcu_restarted(self._t, self.estimator.discontinuity)
             self.estimator.discontinuity = ""
+            self.imu.reset()
         self._poll_inputs(now)
         s = self.estimator.state if self.link.up else None
+        fb = self.estimator.last_feedback
+        if s is not None and fb is not None and s.samples != self._imu_sample:  # each new feedback
+            self._imu_sample = s.samples
+            self._imu = self.imu.update(s.t, fb)  # the gyro's bias learnt whenever the robot stands
         if s is not None and not self._reported_mcu:
             self._report_mcu(s)
         elif s is not None and self._start_wait >= 0 and s.samples != self._start_seen:
@@ -574,7 +583,8 @@ class Runtime:
         if s.samples == self._controlled_sample and self._held is not None:
             self.stats.armed_cycles += 1
             return self._held, False
-        grip = self.traction.update(s.t, s.v, self._drive_force)
+        grip = self.traction.update(s.t, s.v, self._drive_force,
+                                    None if self._imu is None else self._imu.accel_x)
         if grip.onset:
             self.supervisor.note("wheelspin", t)
         if grip.trip:
@@ -660,7 +670,9 @@ class Runtime:
                  "events": [e.__dict__ for e in self.supervisor.events[-50:]],
                  "resets": [e.__dict__ for e in self.supervisor.resets],
                  "requests_refused": dict(self.arming.refused), "start_refused": self.start_refused,
-                 "link_health": self.arming.health.as_dict(), "traction": self.traction.as_dict()}
+                 "link_health": self.arming.health.as_dict(), "traction": self.traction.as_dict(),
+                 "imu": {"samples": self._imu is not None, "gyro_bias_dps": math.degrees(self.imu.bias),
+                         "gyro_bias_known": self.imu.bias_known}}
         if self.nav is not None:
             extra[self.nav.name] = self.nav.counters()  # accepted, rejected per reason, timeouts
         s = summarise(self.stats, rate_hz=self.rates.rate_hz, duration_s=t, link=self.link.stats.as_dict(),
