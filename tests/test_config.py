@@ -11,6 +11,8 @@ from hypothesis import strategies as st
 
 from jetson.config import ConfigError, bounded, from_mapping, load_toml
 
+pytestmark = pytest.mark.unit
+
 
 @dataclass(frozen=True)
 class Inner:

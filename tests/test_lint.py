@@ -1,10 +1,12 @@
 """The tree passes `ruff check` (rules in pyproject.toml), jetson/, protocol/ and sim/ pass `mypy`
 (``[tool.mypy]`` in pyproject.toml), and every generated file is current: the protocol's
 (`python -m protocol.gen`) and the configuration documents (`python -m sim.gen_config`). No two
-modules of the tree share a name (README.md, *Layout*)."""
+modules of the tree share a name (README.md, *Layout*). The modules of the ``unit`` tier import
+nothing that leaves the process and carry no real-time mark (tests/conftest.py)."""
 
 from __future__ import annotations
 
+import ast
 import subprocess
 import sys
 from collections import defaultdict
@@ -65,3 +67,47 @@ def test_module_names_are_unique(tmp_path):
     found = modules_by_name(REPO)
     assert len(found) > 100  # the tree was walked
     assert {name: paths for name, paths in found.items() if len(paths) > 1} == {}
+
+
+# What a `unit` module (tests/conftest.py) may not import: process starters, ports, pty hosts, a browser.
+# tests/support/unit_tier.py fails the calls themselves at run time; this finds them before a run.
+OUT_OF_PROCESS = ("subprocess", "multiprocessing", "serial", "selenium", "tests.support.pty", "device_host",
+                  "firmware_link", "ros_master", "web_browser")
+REAL_TIME_MARKS = ("sil", "pil", "browser")
+
+
+def marks_and_imports(source: str) -> tuple[set[str], set[str]]:
+    """The ``pytest.mark.*`` names in a module's ``pytestmark`` and the modules it imports."""
+    marks: set[str] = set()
+    imports: set[str] = set()
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Assign) and any(getattr(t, "id", "") == "pytestmark" for t in node.targets):
+            marks |= {a.attr for a in ast.walk(node.value)
+                      if isinstance(a, ast.Attribute) and getattr(a.value, "attr", "") == "mark"}
+        elif isinstance(node, ast.Import):
+            imports |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            imports.add(node.module)
+    return marks, imports
+
+
+def leaves_the_process(imports: set[str]) -> set[str]:
+    return {m for m in imports if any(m == o or m.startswith(o + ".") for o in OUT_OF_PROCESS)}
+
+
+def test_unit_modules_stay_in_process():
+    marks, imports = marks_and_imports("import subprocess\nfrom tests.support.pty import Pty\n"
+                                       "pytestmark = [pytest.mark.unit, pytest.mark.sil]\n")
+    assert marks == {"unit", "sil"} and leaves_the_process(imports) == {"subprocess", "tests.support.pty"}
+
+    unit, wrong = [], {}
+    for path in sorted((REPO / "tests").rglob("test_*.py")):
+        marks, imports = marks_and_imports(path.read_text(encoding="utf-8"))
+        if "unit" not in marks:
+            continue
+        unit.append(path)
+        bad = leaves_the_process(imports) | (marks & set(REAL_TIME_MARKS))
+        if bad:
+            wrong[path.relative_to(REPO).as_posix()] = sorted(bad)
+    assert len(unit) >= 20  # the tier was found
+    assert wrong == {}

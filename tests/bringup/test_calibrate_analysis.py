@@ -22,6 +22,8 @@ from sim.device.actuated_robot import Plant
 from sim.device.firmware_model import Outputs
 from tests.bringup.conftest import TRUE_MOTORS, calibrate_args, hidden_robot
 
+pytestmark = pytest.mark.unit
+
 FORWARD = list(range(0, 400, 4))
 
 

@@ -13,6 +13,8 @@ from jetson.runtime.control_loop.actuation import Actuation, wire_duties
 from jetson.runtime.control_loop.estimator import HOME_SAMPLES, Estimator
 from protocol import Feedback
 
+pytestmark = pytest.mark.unit
+
 MOTORS = MotorsConfig()
 ENCODERS = EncodersConfig()
 

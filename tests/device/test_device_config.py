@@ -10,6 +10,8 @@ from jetson.motor import MotorsConfig
 from sim.device import DeviceConfig, device_config, fault_params, load_device_config, paper_initial_state
 from sim.device.device_config import FaultParams, parse_assignments
 
+pytestmark = pytest.mark.unit
+
 
 def test_defaults_and_shared_sections():
     cfg = device_config({"robot": {"L": 0.25}, "motors": {"drive": {"gear_ratio": 20}},

@@ -30,6 +30,8 @@ from sim.device.device_config import FirmwareParams
 from sim.device.firmware_model import FirmwareModel, Sensors, clamp_config, pwm_quantise
 from sim.device.fw_headers import RESET_BUTTON_DEBOUNCE_MS, RESET_CLOSED_MS
 
+pytestmark = pytest.mark.unit
+
 EN = int(CommandFlags.ENABLE)
 
 

@@ -7,6 +7,8 @@ import pytest
 from sim.device.device_config import parse_assignments
 from sim.device.serial_line import LinkDirection
 
+pytestmark = pytest.mark.unit
+
 
 def test_drop_and_corrupt_rates_are_as_configured():
     link = LinkDirection(7, drop_rate=0.05, corrupt_rate=0.02)

@@ -30,6 +30,8 @@ from jetson.motor import (
 )
 from sim.device.device_config import BatteryParams
 
+pytestmark = pytest.mark.unit
+
 MOTORS = MotorsConfig()
 DRIVE = drive_actuator(MOTORS)
 STEER = steer_actuator(MOTORS)

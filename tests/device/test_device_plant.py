@@ -13,6 +13,8 @@ from sim.device.actuated_robot import Plant
 from sim.device.device_config import DeviceConfig, DisturbanceParams, InitialState, PlantParams
 from sim.device.firmware_model import Outputs
 
+pytestmark = pytest.mark.unit
+
 IDEAL = PlantParams(drive_coulomb_n=0.0, drive_viscous=0.0, steer_coulomb_nm=0.0, steer_viscous=0.0,
                     steer_sensor_noise=0.0)
 

@@ -14,6 +14,8 @@ from sim.device.device_config import BatteryParams, FirmwareParams, WireParams
 from sim.device.firmware_model import DUTY_FULL
 from sim.device.pil_board import F_CPU_HZ, HOST_BAUD
 
+pytestmark = pytest.mark.unit
+
 HEADER = """
 namespace a { constexpr uint16_t kBase = 0x10U, kTwice = (uint16_t)(kBase * 2);  // two in one
 constexpr int16_t kNeg = -(kTwice - 1) / 2; }

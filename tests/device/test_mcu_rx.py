@@ -8,6 +8,8 @@ import pytest
 from sim.device.fw_headers import HOST_BAUD, MCU_RX_RING_BYTES
 from sim.device.mcu_rx import CHAIN_BYTES, ReceivePath
 
+pytestmark = pytest.mark.unit
+
 BUDGET = 37.0  # B/ms
 WIRE = HOST_BAUD / 10 / 1000  # B/ms
 

@@ -5,6 +5,8 @@ import pytest
 
 from sim.device.pil_board import CATCH_UP, EdgeQueue
 
+pytestmark = pytest.mark.unit
+
 
 @pytest.mark.parametrize("late_s", [0.02, 0.06, 0.25])
 def test_a_late_plant_step_drains_its_backlog_at_a_bounded_rate(late_s):

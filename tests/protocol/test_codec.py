@@ -15,7 +15,7 @@ from protocol import cobs
 from protocol.crc import CRC_CHECK, CRC_POLY, crc16, crc16_reference, crc16_table, trailer, trailer_crc
 from protocol.messages import MAX_PAYLOAD_BYTES, MESSAGES, TYPE_ID_DISTANCE, Ping, message
 
-pytestmark = pytest.mark.timeout(60)
+pytestmark = [pytest.mark.unit, pytest.mark.timeout(60)]
 
 
 def sample_message(spec, k: int = 1):

@@ -9,7 +9,7 @@ from protocol_testlib import load_vectors, same_message, vector_message
 import protocol
 from protocol.crc import crc16_reference, trailer_crc
 
-pytestmark = pytest.mark.timeout(60)
+pytestmark = [pytest.mark.unit, pytest.mark.timeout(60)]
 FRAMES = load_vectors("frames.json")
 REJECTS = load_vectors("rejects.json")
 

@@ -8,6 +8,8 @@ import pytest
 
 from jetson import cli
 
+pytestmark = pytest.mark.unit
+
 
 @pytest.mark.parametrize("argv", [
     ["run", "--port", "x", "--duration", "inf"],

@@ -22,6 +22,8 @@ from protocol.database import DEFAULT_ROBOT_ID
 from sim import gen_config
 from tests.support.repo_paths import REPO
 
+pytestmark = pytest.mark.unit
+
 
 def _leaf_keys(obj, prefix: str = "", skip=()) -> set[str]:
     keys = {f"{prefix}{k.name}" for k in leaves(obj, skip)}

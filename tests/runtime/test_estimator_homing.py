@@ -11,10 +11,14 @@ from __future__ import annotations
 import math
 import random
 
+import pytest
+
 from jetson.motor import EncodersConfig, MotorsConfig, SteerSensorParams, drive_encoder, steer_encoder
 from jetson.motor import steer_sensor_adc as pot_adc
 from jetson.runtime.control_loop.estimator import HOME_SAMPLES, Estimator
 from protocol import Feedback
+
+pytestmark = pytest.mark.unit
 
 DRIVE = drive_encoder(MotorsConfig(), EncodersConfig())
 STEER = steer_encoder(MotorsConfig(), EncodersConfig())

@@ -30,6 +30,8 @@ from jetson.runtime.control_loop.estimator import Estimator
 from jetson.runtime.control_loop.supervisor import Supervisor
 from protocol import Feedback
 
+pytestmark = pytest.mark.unit
+
 DRIVE = drive_encoder(MotorsConfig(), EncodersConfig())
 STEER = steer_encoder(MotorsConfig(), EncodersConfig())
 POT = SteerSensorParams()

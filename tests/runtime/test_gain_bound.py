@@ -8,6 +8,8 @@ from jetson.control.laws import terminal_gain_bound
 from jetson.runtime.configuration.robot_config import robot_config
 from jetson.runtime.control_loop.assembly import assemble, loop_gains
 
+pytestmark = pytest.mark.unit
+
 
 def test_the_bound_follows_the_rate_the_delay_and_the_velocity_window():
     cfg = robot_config({"loop": {"expected_delay_ms": 4.0}, "estimator": {"velocity_window_ms": 10.0}})

@@ -8,6 +8,8 @@ import pytest
 
 from sim.sil import DeviceClock
 
+pytestmark = pytest.mark.unit
+
 
 def test_the_offset_is_bounded_by_every_round_trip_and_tightens():
     rng = random.Random(1)

@@ -18,6 +18,8 @@ from jetson.reference import RefSample, make_trajectory
 from sim.engine import simulate
 from sim.scenario import ScenarioConfig
 
+pytestmark = pytest.mark.unit
+
 G = SurfaceGains()
 finite = st.one_of(
     st.floats(allow_nan=False, allow_infinity=False),

@@ -18,6 +18,8 @@ from jetson.dynamics import (
 )
 from sim.rigid_body import rk4_step
 
+pytestmark = pytest.mark.unit
+
 P = RobotParams()
 K = ModelConstants.of(P)
 DMAX = math.radians(45.0) - 1e-9

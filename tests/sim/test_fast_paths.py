@@ -18,6 +18,8 @@ from sim.engine import RECORD_FIELDS, simulate
 from sim.metrics import KEYS
 from sim.scenario import ScenarioConfig
 
+pytestmark = pytest.mark.unit
+
 G = SurfaceGains()
 K = ModelConstants.of(RobotParams())
 SEEDS = [2, 7]

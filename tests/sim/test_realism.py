@@ -22,6 +22,8 @@ from sim.metrics import ControlMonitor
 from sim.scenario import ScenarioConfig, scenario_trajectory
 from sim.sensors import NoiseStd, Sensors
 
+pytestmark = pytest.mark.unit
+
 TRACK = ScenarioConfig(mode="tracking", rate_hz=100.0)
 MOTORS = MotorsConfig()
 
@@ -119,13 +121,9 @@ def test_delay_applies_each_command_d_steps_later_per_run():
 def test_a_delay_in_the_batch_equals_the_single_run_with_it():
     cfg = dataclasses.replace(TRACK, actuator="motor", duration=1.5)
     batch = simulate(cfg, seeds=[0, 0], per_run={"delay_ms": np.array([0.0, 30.0])}).metrics
-    late = simulate(dataclasses.replace(cfg, delay_ms=30.0, gain_bound="off"), gains=_bounded(cfg, 0.0))
+    late = simulate(dataclasses.replace(cfg, delay_ms=30.0))  # its own prediction horizon and gains
     assert batch["rmse_v"][1] == pytest.approx(late.metrics["rmse_v"], rel=1e-9)
     assert batch["rmse_v"][1] > batch["rmse_v"][0]
-
-
-def _bounded(cfg, delay_s):
-    return with_terminal_gain_bound(AdaptiveNftsmcGains(), 1.0 / cfg.rate_hz, delay_s)
 
 
 # -- plant -----------------------------------------------------------------------------------------
@@ -180,7 +178,7 @@ def test_limit_cycle_is_sustained_bang_bang_or_sample_rate_chatter():
 
 
 def test_diverged_catches_an_unbounded_velocity_error():
-    cfg = dataclasses.replace(TRACK, rate_hz=10.0, duration=3.0)
+    cfg = dataclasses.replace(TRACK, rate_hz=10.0, duration=3.0, gain_bound="off")  # the paper's law at 10 Hz
     m = simulate(cfg).metrics
     assert m["diverged"] and m["diverged_at"] < 1.5
     loose = simulate(dataclasses.replace(cfg, v_error_bound=1e6, omega_error_bound=1e6)).metrics

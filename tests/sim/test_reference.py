@@ -18,6 +18,8 @@ from jetson.reference import (
     waypoint_path,
 )
 
+pytestmark = pytest.mark.unit
+
 
 @pytest.mark.parametrize("name", TRAJECTORIES)
 @settings(max_examples=40, deadline=None)

@@ -13,6 +13,8 @@ from sim.actuator import PlantScale
 from sim.engine import simulate
 from sim.scenario import ScenarioConfig
 
+pytestmark = pytest.mark.unit
+
 # "realistic": --actuator motor --battery-v 12 --encoder-cpr 192 --noise 1 --delay-ms 10
 #              --plant m_c=1.3,I_bzz=1.5,I_wzz=1.5, lemniscate
 REALISTIC = ScenarioConfig(mode="tracking", rate_hz=100.0, trajectory="lemniscate", actuator="motor",

@@ -11,6 +11,8 @@ import pytest
 from sim.metrics import TRUTH_KEYS as SIM_TRUTH_KEYS
 from sim.truth import TRUTH_KEYS, interpolate, true_pose, truth_figures, unwrap_u32
 
+pytestmark = pytest.mark.unit
+
 R, V = 1.5, 0.6  # the packaged circle: centre (0, R), counter-clockwise from the origin
 
 

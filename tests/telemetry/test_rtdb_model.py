@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from sim.rtdb import tree
 from sim.rtdb.rules import Rules, RulesError
 
-pytestmark = pytest.mark.telemetry
+pytestmark = [pytest.mark.unit, pytest.mark.telemetry]
 
 keys = st.text(alphabet="abcdefgh0123456789-_", min_size=1, max_size=6)
 leaves = st.one_of(st.booleans(), st.integers(-10**6, 10**6), st.text(max_size=5),
