@@ -40,6 +40,7 @@ from sim.rigid_body import rk4_step, steering_stop
 from .device_config import DeviceConfig, steer_stop_rad
 from .firmware_model import Outputs, Sensors
 from .fw_headers import BATTERY_FILTER_SAMPLES
+from .imu_model import SAMPLE_PERIOD_S, ImuModel, ImuTruth
 
 
 @dataclass(frozen=True)
@@ -107,11 +108,14 @@ class Plant:
         self.drive_force = self.steer_torque = 0.0
         self.at_stop = False
         self.encoder_offsets = (0, self.steer_enc.counts(self.delta) if hw.steer_zero == "boot" else 0)
+        self.imu = ImuModel(cfg.device.imu, cfg.device.plant.seed if seed is None else seed)
+        self._imu_next_t = SAMPLE_PERIOD_S  # the firmware's grid (imu.h), from boot
 
     def reboot(self) -> None:
         """The MCU restarts: both counters restart at zero where the robot stands (the steering encoder
         is incremental: after a reboot its zero is the angle at reboot, not the centre)."""
         self.encoder_offsets = (self.drive_enc.counts(self.travel), self.steer_enc.counts(self.delta))
+        self.imu.take()  # the firmware's sums restart with it
 
     # -- battery ---------------------------------------------------------------------------------
 
@@ -183,12 +187,33 @@ class Plant:
 
     def advance(self, t: float, out: Outputs) -> None:
         """Integrate to time ``t`` in steps of at most ``dt`` (the last one lands exactly on ``t``)."""
+        sample = self.cfg.device.imu.fitted
         while t - self.t > 1e-9:
-            self.step(min(self.dt, t - self.t), out)
+            h = min(self.dt, t - self.t)
+            before = (self.v, self.yaw_rate()) if sample else (0.0, 0.0)
+            self.step(h, out)
+            while sample and self._imu_next_t <= self.t + 1e-12:  # the firmware's samples in this step
+                self.imu.sample(self.imu_truth(h, *before))
+                self._imu_next_t += SAMPLE_PERIOD_S
         if not all(math.isfinite(v) for v in (self.x, self.y, self.theta, self.delta, self.v, self.omega)):
             raise FloatingPointError(f"the plant diverged at t = {self.t:.6f} s")
 
     # -- sensing ---------------------------------------------------------------------------------
+
+    def yaw_rate(self) -> float:
+        """The body's yaw rate (rad/s): the kinematic one of the rigid-body model (Eq. 5)."""
+        return self.v * math.tan(self.delta) * self.k.inv_L
+
+    def imu_truth(self, h: float, v0: float, r0: float) -> ImuTruth:
+        """The truth at the IMU's site at the end of a step of ``h`` that started at speed ``v0`` and yaw
+        rate ``r0``: the rear axle's centre moves along the body's x (no lateral slip in the model), so
+        the specific force is ``(dv/dt, v r)`` there, plus the lever arm ``r' x p - r^2 p`` to the site."""
+        p = self.cfg.device.imu
+        r = self.yaw_rate()
+        dv, dr = (self.v - v0) / h, (r - r0) / h
+        px, py = p.position_x_m, p.position_y_m
+        return ImuTruth(yaw_rate=r, accel_x=dv - r * r * px - dr * py,
+                        accel_y=self.v * r + dr * px - r * r * py)
 
     def sensors(self) -> Sensors:
         """What the MCU reads now: encoder counts (quantised), battery sense, steering pot."""
@@ -201,8 +226,9 @@ class Plant:
                                self.cfg.encoders.steer_sensor)
         hw = p.hardware
         drive, steer = wired_count(drive, hw.drive_encoder), wired_count(steer, hw.steer_encoder)
+        imu = self.imu.take() if self.cfg.device.imu.fitted else None
         return Sensors(drive_count=wrap_int32(drive), steer_count=wrap_int32(steer),
-                       battery_mv=int(round(mv)), steer_sensor=pot, steer_at_stop=self.at_stop)
+                       battery_mv=int(round(mv)), steer_sensor=pot, steer_at_stop=self.at_stop, imu=imu)
 
     def _battery_sense_mv(self, true_mv: float) -> float:
         """The firmware's reading: ADC samples (noise, LSB steps) through its first-order filter of

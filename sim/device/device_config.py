@@ -2,9 +2,9 @@
 the runtime: one definition of the parameters) plus the device-only ``[device]`` table.
 
 ``[device]`` has sub-tables ``battery``, ``plant``, ``initial``, ``disturbance``, ``faults``,
-``wire``, ``firmware``, ``scheduling`` and ``hardware`` (the robot as built: wiring faults, end stops;
-what ``clmr calibrate`` must find without reading it); every key is validated at load (ConfigError
-names the key and range).
+``wire``, ``firmware``, ``scheduling``, ``physics``, ``imu`` and ``hardware`` (the robot as built:
+wiring faults, end stops; what ``clmr calibrate`` must find without reading it); every key is
+validated at load (ConfigError names the key and range).
 """
 
 from __future__ import annotations
@@ -233,6 +233,39 @@ class PhysicsParams:
 
 
 @dataclass(frozen=True)
+class ImuParams:
+    """``[device.imu]``: the IMU the firmware reads (sim/device/imu_model.py), an MPU-6050 by default.
+
+    Defaults from its datasheet (PS-MPU-6000A rev. 3.4) where it gives a typical value: noise densities,
+    the 42 Hz low-pass the firmware sets. Its tolerances are bounds, not typical values (initial gyro
+    bias +-20 deg/s, accelerometer +-50 mg, scale factors +-3 %): the defaults are a good part's."""
+
+    fitted: bool = bounded(True, doc="an IMU answers on the I2C bus (Capabilities.IMU)")
+    position_x_m: float = bounded(0.0, -2.0, 2.0, unit="m",
+                                  doc="its site, forward of the rear axle's centre")
+    position_y_m: float = bounded(0.0, -2.0, 2.0, unit="m", doc="its site, left of the centre line")
+    mounting_yaw_deg: float = bounded(0.0, -180.0, 180.0, unit="deg",
+                                      doc="the part's x axis from the robot's forward one, counter-clockwise")
+    gyro_bias_dps: float = bounded(0.5, -20.0, 20.0, unit="deg/s", doc="gyro z bias at boot (datasheet: "
+                                   "+-20 deg/s initial tolerance)")
+    gyro_bias_walk_dps_rt_s: float = bounded(0.002, 0.0, 1.0, unit="deg/s/sqrt(s)",
+                                             doc="gyro bias random walk (0: a constant bias)")
+    gyro_noise_dps_rt_hz: float = bounded(0.005, 0.0, 1.0, unit="deg/s/sqrt(Hz)",
+                                          doc="gyro rate noise density (datasheet: 0.005)")
+    gyro_scale_error: float = bounded(0.0, -0.2, 0.2, doc="gyro sensitivity error, a fraction (datasheet: "
+                                      "+-0.03)")
+    accel_bias_x_mg: float = bounded(20.0, -500.0, 500.0, unit="mg", doc="accelerometer x bias (datasheet: "
+                                     "+-50 mg)")
+    accel_bias_y_mg: float = bounded(-15.0, -500.0, 500.0, unit="mg", doc="accelerometer y bias")
+    accel_noise_ug_rt_hz: float = bounded(400.0, 0.0, 10000.0, unit="ug/sqrt(Hz)",
+                                          doc="accelerometer noise density (datasheet: 400)")
+    accel_scale_error: float = bounded(0.0, -0.2, 0.2, doc="accelerometer sensitivity error (datasheet: "
+                                       "+-0.03)")
+    dlpf_hz: float = bounded(42.0, 5.0, 260.0, unit="Hz", doc="the part's low-pass (the firmware's DLPF_CFG "
+                             "3: 42 Hz); the noise is taken over its bandwidth")
+
+
+@dataclass(frozen=True)
 class DeviceSection:
     """``[device]``: everything only the SIL device reads."""
 
@@ -246,6 +279,7 @@ class DeviceSection:
     scheduling: SchedulingParams = field(default_factory=SchedulingParams)
     hardware: HardwareParams = field(default_factory=HardwareParams)
     physics: PhysicsParams = field(default_factory=PhysicsParams)
+    imu: ImuParams = field(default_factory=ImuParams)
 
 
 @dataclass(frozen=True)

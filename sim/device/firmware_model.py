@@ -79,6 +79,7 @@ from protocol import (
     Faults,
     Feedback,
     Hello,
+    ImuFault,
     Log,
     LogCode,
     LogLevel,
@@ -103,6 +104,7 @@ from .fw_headers import (
     RESET_CLOSED_MS,
     WATCHDOG_MS,
 )
+from .imu_model import ImuReading
 
 DUTY_FULL = DUTY_FULL_SCALE  # Command duty units: +-DUTY_FULL = +-100 % (duty.h's kDutyFull is the same)
 BOOT_CONFIG = Config()  # the firmware's defaults at reset: the message table's defaults
@@ -130,6 +132,7 @@ class Sensors:
     steer_at_stop: bool = False
     drive_errors: int = 0  # invalid quadrature transitions counted since reset (u16, wraps)
     steer_errors: int = 0
+    imu: ImuReading | None = None  # the IMU's means since the last Feedback (None: no IMU fitted)
 
 
 @dataclass
@@ -189,6 +192,7 @@ class FirmwareModel:
 
     params: FirmwareParams
     steer_sensor_fitted: bool = True
+    imu_fitted: bool = False  # an IMU answered at boot (Capabilities.IMU)
     clock_scale: float = 1.0  # MCU clock rate / true rate (crystal error)
     config: Config = BOOT_CONFIG
     armed: bool = False
@@ -266,6 +270,8 @@ class FirmwareModel:
             caps |= Capabilities.RESET_BUTTON
         if self.steer_sensor_fitted:
             caps |= Capabilities.STEER_SENSOR
+        if self.imu_fitted:
+            caps |= Capabilities.IMU
         p = self.params
         return Hello(protocol_version=PROTOCOL_VERSION, fw_major=p.fw_major, fw_minor=p.fw_minor,
                      fw_patch=p.fw_patch, build_id=p.build_id, capabilities=int(caps))
@@ -553,9 +559,13 @@ class FirmwareModel:
             self.counters.feedback_overruns += missed
         out = self._fault(FaultCode.LOOP_OVERRUN, t, missed) if self.next_feedback_t != scheduled else []
         out += self._encoder_faults(s, t)
+        imu = s.imu if s.imu is not None and self.imu_fitted else ImuReading()
+        if imu.saturated:  # reported, never disarms (imu.h)
+            out += self._fault(FaultCode.IMU, t, ImuFault.SATURATED)
         self.counters.feedbacks += 1
         fb = Feedback(mcu_time_us=self.mcu_time_us(t), drive_count=s.drive_count, steer_count=s.steer_count,
                       last_cmd_seq=self.last_cmd_seq, battery_mv=max(0, min(0xFFFF, s.battery_mv)),
                       steer_sensor=s.steer_sensor, status=self.status, faults=self.faults & 0xFFFF,
-                      rx_errors=self.rx_rejected & 0xFFFF, rx_overruns=self.rx_overruns & 0xFFFF)
+                      rx_errors=self.rx_rejected & 0xFFFF, rx_overruns=self.rx_overruns & 0xFFFF,
+                      gyro_z=imu.gyro_z, accel_x=imu.accel_x, accel_y=imu.accel_y, imu_samples=imu.samples)
         return [*out, fb]

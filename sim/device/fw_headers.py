@@ -129,7 +129,8 @@ def firmware_constants(*headers: str, root: Path = FIRMWARE_SRC) -> FirmwareCons
     return FirmwareConstants(out, headers, frozenset(ambiguous))
 
 
-_FW = firmware_constants("protocol/clmr_protocol.h", "fw_config.h", "duty.h", "hal.h", "uart.h", "pins.h")
+_FW = firmware_constants("protocol/clmr_protocol.h", "fw_config.h", "duty.h", "hal.h", "uart.h", "pins.h",
+                         "imu.h")
 F_CPU_HZ = _FW["kCpuHz"]
 HOST_BAUD = _FW["kHostBaud"]  # USART0 to the host (a pty ignores it)
 RELAY_BAUD = _FW["kRelayBaud"]  # USART1 to the ESP32
@@ -155,6 +156,7 @@ RESET_CLOSED_MS = _FW["kResetClosedMs"]
 RESET_BUTTON_DEBOUNCE_MS = _FW["kResetButtonDebounceMs"]
 RESET_BUTTON_FITTED = bool(_FW["CLMR_HAS_RESET_BUTTON"])
 MCU_RX_RING_BYTES = _FW["kRingBytes"] - 1  # the USART0 receive ring (uart.h), one slot stays free
+IMU_SAMPLE_PERIOD_US = _FW["kImuSamplePeriodUs"]  # the firmware reads the IMU on this grid (imu.h)
 
 
 def pin_map() -> dict[str, int]:

@@ -47,6 +47,7 @@ FRONT = ("front_left", "front_right")
 KNUCKLES = ("knuckle_left", "knuckle_right")
 COLUMN = "column"
 DIFFERENTIAL = "differential"
+IMU_SITE, IMU_GYRO, IMU_ACCEL = "imu", "imu_gyro", "imu_accel"  # [device.imu]'s site, MuJoCo's own sensors
 
 
 @dataclass(frozen=True)
@@ -187,6 +188,7 @@ def car_mjcf(cfg: DeviceConfig, build: CarBuild | None = None) -> str:
     """The MJCF text of the car of ``cfg`` (its initial pose is the plant's business: qpos at rest)."""
     k = build or car_build(cfg)
     ph = cfg.device.physics
+    imu = cfg.device.imu  # its site on the chassis, at the axles' height, axes the chassis's
     r, w, L, l = k.radius, k.width, k.L, k.l
     mu = ph.sliding * ph.floor_friction
     # condim 6 only with rolling friction (MuJoCo's rolling friction with a stiff contact jitters)
@@ -243,6 +245,7 @@ def car_mjcf(cfg: DeviceConfig, build: CarBuild | None = None) -> str:
                 diaginertia="{_v(rz, rz, k.chassis_izz)}"/>
       <geom name="body" type="box" size="{box}" pos="{_v(0.5 * L, 0.0, 0.5 * r)}" contype="0" conaffinity="0"
             mass="0" rgba="0.2 0.4 0.8 1"/>
+      <site name="{IMU_SITE}" pos="{_v(imu.position_x_m, imu.position_y_m, 0.0)}" size="0.005"/>
       {rear}
       <body name="{COLUMN}" pos="{_v(L, 0.0, 0.0)}">
         <joint name="{COLUMN}" type="hinge" axis="0 0 1" armature="{_n(k.steer_armature)}" {limit}/>
@@ -266,6 +269,10 @@ def car_mjcf(cfg: DeviceConfig, build: CarBuild | None = None) -> str:
     <motor name="drive" tendon="{DIFFERENTIAL}" gear="1"/>
     <motor name="steer" joint="{COLUMN}" gear="1"/>
   </actuator>
+  <sensor>
+    <gyro name="{IMU_GYRO}" site="{IMU_SITE}"/>
+    <accelerometer name="{IMU_ACCEL}" site="{IMU_SITE}"/>
+  </sensor>
 </mujoco>
 """
 

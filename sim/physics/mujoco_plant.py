@@ -33,11 +33,14 @@ import math
 from sim.device.actuated_robot import Plant
 from sim.device.device_config import DeviceConfig
 from sim.device.firmware_model import Outputs
+from sim.device.imu_model import ImuTruth
 
 from .mjcf import (
     COLUMN,
     DIFFERENTIAL,
     FRONT,
+    IMU_ACCEL,
+    IMU_GYRO,
     KNUCKLES,
     REAR,
     CarBuild,
@@ -79,6 +82,8 @@ class MujocoPlant(Plant):
         self._act = (mj.mj_name2id(m, mj.mjtObj.mjOBJ_ACTUATOR, "drive"),
                      mj.mj_name2id(m, mj.mjtObj.mjOBJ_ACTUATOR, "steer"))
         assert mj.mj_name2id(m, mj.mjtObj.mjOBJ_TENDON, DIFFERENTIAL) >= 0
+        self._imu_adr = tuple(int(m.sensor_adr[mj.mj_name2id(m, mj.mjtObj.mjOBJ_SENSOR, n)])
+                              for n in (IMU_GYRO, IMU_ACCEL))
         p = cfg.device.plant
         # the gearbox's share of the drive's Coulomb friction: the contacts' rolling friction is the rest
         self._rolling_back = min(self.build.rolling_resistance_n, p.drive_coulomb_n)
@@ -132,6 +137,13 @@ class MujocoPlant(Plant):
         self.delta, self.omega = float(d.qpos[qa[COLUMN]]), float(d.qvel[va[COLUMN]])
         self.travel = k.radius * 0.5 * float(d.qpos[qa[REAR[0]]] + d.qpos[qa[REAR[1]]])
         self.at_stop = k.steer_stop and abs(self.delta) >= k.delta_max
+
+    def imu_truth(self, h: float, v0: float, r0: float) -> ImuTruth:
+        """MuJoCo's own gyro and accelerometer at the IMU's site (the chassis's axes: a rolled or pitched
+        chassis tilts gravity into x and y, as on the real part), of the last step's forward pass."""
+        g, a = self._imu_adr
+        s = self.data.sensordata
+        return ImuTruth(yaw_rate=float(s[g + 2]), accel_x=float(s[a]), accel_y=float(s[a + 1]))
 
     def drive_rate(self) -> float:
         """The carrier's speed as a travel rate (m/s): what the drive motor's back-EMF sees."""
