@@ -31,6 +31,7 @@ from protocol import (
     encode,
 )
 from sim.device import DeviceConfig, FaultParams, start_device
+from tests.support.lateness import slack_s
 from tests.support.scheduling import sched_fifo_allowed
 from tests.support.waiting import wait_for
 
@@ -85,13 +86,13 @@ def test_watchdog_stops_the_motors_within_the_timeout(proc_device):
             break
     t_last = time.monotonic()
     host.send(Command(drive_duty=5000, flags=EN))
-    while not device.snapshot()["outputs"]["coast"]:
-        assert time.monotonic() - t_last < 1.0
-        time.sleep(0.002)
+    wait_for(lambda: device.snapshot()["outputs"]["coast"], 1.0, "the watchdog to coast the motors",
+             period_s=0.002)
     snap = device.snapshot()
     # on the device's clock it trips 100 ms after the last command it received (the loop's
-    # wake-up lateness is the only slack: about 1 ms on an idle machine, tens when others load it) ...
-    assert 0.100 <= snap["tripped_t"] - snap["last_cmd_t"] <= 0.100 + 0.050
+    # wake-up lateness is the only slack: about 1 ms on an idle machine, tens when others load it,
+    # so the bound adds this run's bare timer lateness) ...
+    assert 0.100 <= snap["tripped_t"] - snap["last_cmd_t"] <= 0.100 + slack_s(0.050)
     assert snap["firmware"]["commands"] >= 20
     # ... and never early on the host's clock
     assert time.monotonic() - t_last >= 0.095
@@ -105,30 +106,25 @@ def test_killed_host_process_leaves_the_port_up_and_the_watchdog_stops_the_motor
         "import sys, time, serial\n"
         "from protocol import Command, Config, Encoder, Hello\n"
         "s = serial.Serial(sys.argv[1], 1000000, timeout=0); e = Encoder()\n"
-        "s.write(e.encode(Hello())); s.write(e.encode(Config(watchdog_ms=100))); time.sleep(0.05)\n"
+        "s.write(e.encode(Hello())); s.write(e.encode(Config(watchdog_ms=100))); time.sleep(0.05)\n"  # acked
         "s.write(e.encode(Command(flags=0))); print('ready', flush=True)\n"
         "while True:\n"
-        "    s.write(e.encode(Command(drive_duty=6000, flags=1))); time.sleep(0.005)\n"
+        "    s.write(e.encode(Command(drive_duty=6000, flags=1))); time.sleep(0.005)\n"  # paces the stream
     )
     proc = subprocess.Popen([sys.executable, "-c", script, device.port], stdout=subprocess.PIPE, text=True)
     try:
         assert proc.stdout.readline().strip() == "ready"
-        deadline = time.monotonic() + 3.0
-        while not device.snapshot()["armed"]:
-            assert time.monotonic() < deadline, "the host never armed the device"
-            time.sleep(0.01)
-        time.sleep(0.2)
-        assert device.snapshot()["plant"]["v"] > 0.1
+        wait_for(lambda: device.snapshot()["armed"], 3.0, "the host to arm the device")
+        wait_for(lambda: device.snapshot()["plant"]["v"] > 0.1, 2.0,
+                 lambda: f"the robot to drive: {device.snapshot()['plant']}")
     finally:
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait()
-    t_kill = time.monotonic()
-    while not device.snapshot()["outputs"]["coast"]:
-        assert time.monotonic() - t_kill < 0.5
-        time.sleep(0.002)
+    wait_for(lambda: device.snapshot()["outputs"]["coast"], 0.5, "the watchdog to coast the motors",
+             period_s=0.002)
     snap = device.snapshot()
     assert snap["watchdog_tripped"] and snap["port"]["present"]
-    assert 0.100 <= snap["tripped_t"] - snap["last_cmd_t"] <= 0.100 + 0.050
+    assert 0.100 <= snap["tripped_t"] - snap["last_cmd_t"] <= 0.100 + slack_s(0.050)  # as above
     h = Host(device.port)  # the port is still there for the next host
     try:
         assert h.handshake().result == 0
@@ -144,7 +140,7 @@ def test_vanish_and_return_fails_the_opener_then_serves_a_new_one(device, host):
         for _ in range(50):
             host.ser.read(100)
             host.ser.write(b"\x00")
-            time.sleep(0.005)
+            time.sleep(0.005)  # paces the writes until one fails on the vanished port
     assert not os.path.exists(device.port)
     host.close()
     t_gone = time.monotonic()
@@ -170,7 +166,6 @@ def test_vanish_with_reboot_restarts_the_mcu(device, host):
     assert before.drive_count > 100
     device.vanish(0.1, reboot=True)
     host.close()
-    time.sleep(0.05)
     wait_for(lambda: os.path.exists(device.port), 3.0, "the port to come back")
     h = Host(device.port)
     try:
@@ -241,7 +236,7 @@ def test_telemetry_frames_are_relayed_verbatim_to_the_esp32_port(device, host):
         deadline, got = time.monotonic() + 1.0, b""
         while len(got) < sum(map(len, frames)) and time.monotonic() < deadline:
             got += esp.read(4096)
-            time.sleep(0.002)
+            time.sleep(0.002)  # the read's poll period
         assert got == b"".join(frames)
     finally:
         esp.close()
@@ -251,7 +246,7 @@ def _read_esp32(esp, want: int, seconds: float = 2.0) -> bytes:
     deadline, got = time.monotonic() + seconds, b""
     while len(got) < want and time.monotonic() < deadline:
         got += esp.read(4096)
-        time.sleep(0.002)
+        time.sleep(0.002)  # the read's poll period
     return got + esp.read(4096)
 
 
@@ -262,16 +257,16 @@ def test_a_stalled_loop_relays_its_caught_up_telemetry_without_drops(device, hos
     esp = serial.Serial(device.telemetry_port, 115200, timeout=0)
     try:
         host.handshake()
-        stall = threading.Thread(target=device.call, args=(lambda now: time.sleep(0.4),))
+        stall = threading.Thread(target=device.call, args=(lambda now: time.sleep(0.4),))  # the stall itself
         stall.start()
-        time.sleep(0.02)
+        time.sleep(0.02)  # the stall under way before the writes (the device shows no sign of it)
         frames = []
         for i in range(8):  # 8 pairs (~930 B) reach the pty during the stall
             pair = [encode(TelemetryState(seq=2 * i, sample=i, x=0.1 * i)),
                     encode(TelemetryControl(seq=2 * i + 1, sample=i, eps_hat=0.5))]
             host.ser.write(b"".join(pair))
             frames += pair
-            time.sleep(0.04)
+            time.sleep(0.04)  # paces the pairs over the stall
         stall.join()
         got = _read_esp32(esp, sum(map(len, frames)))
         snap = device.snapshot()
@@ -397,13 +392,15 @@ def test_vanish_until_appear_and_relay_overflow_counted():
         h.handshake()
         for i in range(40):  # 40 x 62 B at 9600 baud is 2.6 s of Serial1: most cannot be buffered
             h.ser.write(encode(TelemetryState(seq=i, sample=i)))
-            time.sleep(0.002)  # within the Mega's receive budget (about 37 B/ms): none lost before it
+            time.sleep(0.002)  # paces the writes: within the Mega's budget (about 37 B/ms), none lost
         h.pump(0.2)
         snap = dev.snapshot()
         assert snap["firmware"]["relayed"] == 40 and 30 <= snap["relay_dropped"] < 40
         assert snap["faults"] & (1 << 12)  # Faults.RELAY_OVERFLOW
         dev.vanish()  # until appear()
-        time.sleep(0.2)
+        wait_for(lambda: not os.path.exists(dev.port) and not dev.snapshot()["port"]["present"], 2.0,
+                 "the port to vanish")
+        time.sleep(0.2)  # and it stays away until appear()
         assert not os.path.exists(dev.port) and not dev.snapshot()["port"]["present"]
         dev.appear()
         assert os.path.exists(dev.port)
@@ -419,8 +416,8 @@ def test_reset_on_open_reboots_the_mcu_like_dtr():
     try:
         t_open = time.monotonic()  # before the open: the device's boot starts when it sees the open
         h = Host(dev.port)
-        time.sleep(0.05)
-        snap = dev.snapshot()
+        snap = wait_for(lambda: (lambda s: s if s["resets"] >= 1 else None)(dev.snapshot()), 2.0,
+                        "the open to reset the MCU")
         assert snap["resets"] == 1 and snap["booting"]
         h.ser.write(b"\x00" + encode(Hello()))  # lost in the bootloader
         hello = h.until(lambda m: isinstance(m, Hello), timeout=2.0)  # the boot Hello, after boot_s
@@ -429,7 +426,7 @@ def test_reset_on_open_reboots_the_mcu_like_dtr():
         assert h.handshake().result == 0
         h.close()
         h = Host(dev.port)  # every open resets it again
-        time.sleep(0.05)
+        wait_for(lambda: dev.snapshot()["resets"] >= 2, 2.0, "the second open to reset the MCU")
         assert dev.snapshot()["resets"] == 2
         h.close()
     finally:
@@ -439,16 +436,14 @@ def test_reset_on_open_reboots_the_mcu_like_dtr():
 def test_device_process_exits_when_its_parent_dies():
     script = ("import json, time\nfrom sim.device import start_device\n"
               "dev = start_device()\nprint(json.dumps({'pid': dev.pid, 'port': dev.port}), flush=True)\n"
-              "time.sleep(60)\n")
+              "time.sleep(60)\n")  # the parent lives until the test kills it
     parent = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
     info = json.loads(parent.stdout.readline())
     assert os.path.exists(info["port"])
     os.kill(parent.pid, signal.SIGKILL)
     parent.wait()
-    deadline = time.monotonic() + 5.0
-    while os.path.exists(info["port"]) or _alive(info["pid"]):
-        assert time.monotonic() < deadline, "the orphaned device kept running"
-        time.sleep(0.05)
+    wait_for(lambda: not os.path.exists(info["port"]) and not _alive(info["pid"]), 5.0,
+             "the orphaned device to stop", period_s=0.05)
 
 
 def _alive(pid: int) -> bool:

@@ -10,6 +10,7 @@ from mcu_peer import good_mcu, make_link, pump
 from jetson.runtime.control_loop.rates import rate_table
 from jetson.runtime.mcu_link.link import LinkState
 from protocol import Command, Config, ConfigAck, ConfigResult, Feedback, Hello, Status, encode
+from tests.support.waiting import wait_for
 
 pytestmark = pytest.mark.timeout(20)
 
@@ -28,8 +29,10 @@ def test_handshake_then_feedback_through_garbage(peer):
     st = link.decoder.stats
     assert st.framing_errors + st.crc_errors >= 2 and link.up  # counted, not fatal
     seq = link.send(Command(drive_duty=100, flags=1))
-    time.sleep(0.01)
-    assert [(m.seq, m.drive_duty) for m in peer.messages() if isinstance(m, Command)] == [(seq, 100)]
+    got: list = []
+    wait_for(lambda: got.extend(peer.messages()) or any(isinstance(m, Command) for m in got), 1.0,
+             "the command at the peer")
+    assert [(m.seq, m.drive_duty) for m in got + peer.messages() if isinstance(m, Command)] == [(seq, 100)]
 
 
 def test_incompatible_peer_is_refused_and_not_retried(peer):
@@ -78,9 +81,11 @@ def test_dead_link_and_vanished_port_close_and_retry_without_raising(peer):
     pump(link, peer, good_mcu, until=lambda: link.up)
     assert link.up and link.stats.reconnects == 1
     peer.close()  # the port vanishes: the pts node is gone
-    for _ in range(50):
-        assert link.poll() == []
-        time.sleep(0.005)
+
+    def closed_and_retried() -> bool:
+        assert link.poll() == []  # never a message, never a raise
+        return link.stats.disconnects == 2 and link.stats.open_failures >= 1
+    wait_for(closed_and_retried, 1.0, lambda: f"the close and a failed reopen ({link.stats})", period_s=0.005)
     assert not link.up and link.stats.disconnects == 2
     assert link.stats.open_failures >= 1 and link.state is LinkState.CLOSED
 
@@ -90,7 +95,7 @@ def test_an_mcu_that_restarts_behind_the_open_port_is_handshaken_again(peer):
     pump(link, peer, good_mcu, until=lambda: link.up)
     seen = int(Status.HOST_SEEN)
     peer.send(Feedback(mcu_time_us=100, status=seen))
-    time.sleep(0.06)  # past the grace after the handshake
+    time.sleep(0.06)  # the point: a Feedback read past the grace after the handshake (a wait of that time)
     assert [m.status for m in pump(link, peer, good_mcu, seconds=0.05)] == [seen] and link.up
     hellos = []
 
