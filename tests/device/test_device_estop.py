@@ -13,6 +13,7 @@ from device_host import Host
 
 from protocol import Command, CommandFlags, Fault, FaultCode, Faults, Feedback, Status
 from sim.device import DeviceConfig, FirmwareParams, start_device
+from tests.support.waiting import wait_for
 
 pytestmark = [pytest.mark.sil, pytest.mark.timeout(60)]
 
@@ -89,10 +90,7 @@ def test_estop_pressed_through_a_reboot_stays_latched():
     try:
         dev.estop_input(True)
         dev.vanish(0.05, reboot=True)
-        deadline = time.monotonic() + 5.0
-        while dev.snapshot()["resets"] == 0 and time.monotonic() < deadline:
-            time.sleep(0.01)
-        snap = dev.snapshot()
+        snap = wait_for(lambda: (lambda s: s if s["resets"] else None)(dev.snapshot()), 5.0, "the reboot")
         assert snap["resets"] == 1 and snap["estop"] and snap["estop_input"] and snap["outputs"]["coast"]
         dev.estop_input(False)
         assert dev.snapshot()["estop"], "released is not reset"

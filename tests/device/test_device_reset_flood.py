@@ -25,6 +25,7 @@ from protocol import (
 from sim.device import DeviceConfig, start_device
 from sim.device.device_config import FaultParams
 from sim.device.fw_headers import RESET_CLOSED_MS
+from tests.support.waiting import wait_for
 
 pytestmark = [pytest.mark.sil, pytest.mark.timeout(60)]
 
@@ -45,7 +46,13 @@ def status(host: Host) -> Status:
 def press(device, hold_s: float = 0.03) -> None:
     """A press of the reset button, held ``hold_s``; returns once it is released and debounced."""
     device.press_reset_button(hold_s)
-    time.sleep(hold_s + 0.03)
+    time.sleep(hold_s + 0.03)  # the press is held that long, then debounced
+
+
+def booted(dev, resets: int) -> None:
+    """Returns once the open's reset (the ``resets``-th) has booted: the bootloader loses what precedes."""
+    wait_for(lambda: (lambda s: s["resets"] >= resets and not s["booting"])(dev.snapshot()), 3.0,
+             f"reset {resets} to boot")
 
 
 def test_reset_button_clears_a_settled_latch_only(device, host):
@@ -53,7 +60,7 @@ def test_reset_button_clears_a_settled_latch_only(device, host):
     hello = next(m for m in host.received if isinstance(m, Hello))
     assert hello.capabilities & Capabilities.RESET_BUTTON
     host.send(Command(flags=ESTOP))
-    time.sleep(SETTLE_S + 0.02)
+    time.sleep(SETTLE_S + 0.02)  # the latch settles for its measured time first
     device.estop_input(True)
     press(device)
     log = reset_log(host)
@@ -63,8 +70,7 @@ def test_reset_button_clears_a_settled_latch_only(device, host):
     log = reset_log(host)
     assert log.code == LogCode.RESET_REFUSED and log.arg == ResetRefusal.NOT_SETTLED
     assert status(host) & Status.ESTOP
-    time.sleep(SETTLE_S)
-    assert status(host) & Status.RESET_READY
+    wait_for(lambda: status(host) & Status.RESET_READY, SETTLE_S + 2.0, "the reset to be ready")
     press(device, 0.01)  # shorter than the debounce time: nothing
     assert status(host) & Status.ESTOP
     press(device)
@@ -85,12 +91,12 @@ def test_estop_latch_survives_reboot_and_vanish_with_reboot(device, host):
     assert device.snapshot()["eeprom_latch"]
     device.vanish(0.1, reboot=True)
     host.close()
-    time.sleep(0.3)
+    wait_for(lambda: device.snapshot()["port"]["present"], 3.0, "the port to come back")
     again = Host(device.port)
     try:
         again.handshake()
         assert status(again) & Status.ESTOP, "the latch is kept across the USB power cycle"
-        time.sleep(SETTLE_S)
+        wait_for(lambda: status(again) & Status.RESET_READY, SETTLE_S + 2.0, "the reset to be ready")
         again.send(Command(flags=0))
         again.send(Command(flags=RESET))
         assert reset_log(again).code == LogCode.RESET
@@ -107,13 +113,13 @@ def test_estop_latch_survives_the_reset_on_open():
     dev = start_device(cfg, process=False)
     try:
         h = Host(dev.port)
-        time.sleep(0.2)
+        booted(dev, 1)
         h.handshake()
         h.send(Command(flags=ESTOP))
         assert status(h) & Status.ESTOP
         h.close()
         h = Host(dev.port)  # the open resets the MCU (DTR)
-        time.sleep(0.2)
+        booted(dev, 2)
         h.handshake()
         assert dev.snapshot()["resets"] == 2 and status(h) & Status.ESTOP
         h.close()
@@ -171,7 +177,7 @@ def test_garbage_key_floods_from_the_start():
     cfg = DeviceConfig().with_device(faults=FaultParams(garbage_bytes_per_s=50_000))
     dev = start_device(cfg, process=False)
     try:
-        time.sleep(0.2)
+        wait_for(lambda: dev.snapshot()["rx_path"]["garbage_in"] > 5000, 3.0, "the garbage to reach the MCU")
         snap = dev.snapshot()
         assert snap["rx_path"]["garbage_in"] > 5000 and snap["decoder"]["framing_errors"] > 0
         dev.set_faults(garbage_bytes_per_s=0)

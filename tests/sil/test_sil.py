@@ -15,6 +15,7 @@ from sil_snapshots import driving, stopped
 
 from jetson.runtime.control_loop.runner import Runtime
 from tests.support.keys import Keys
+from tests.support.lateness import bare_lateness_s, slack_s
 from tests.support.repo_paths import repo_env
 from tests.support.waiting import wait_for
 
@@ -93,6 +94,7 @@ def test_sigkill_of_the_runtime_stops_the_motors_within_the_watchdog(device_for,
     try:
         wait_for(lambda: driving(dev.snapshot()) and dev.snapshot()["plant"]["v"] > 0.3, 15,
                  "the runtime to drive the robot above 0.3 m/s")
+        late = bare_lateness_s()  # this run's timer lateness, while the robot drives
         proc.send_signal(signal.SIGKILL)
         killed = time.monotonic()
         proc.wait(5)
@@ -104,7 +106,8 @@ def test_sigkill_of_the_runtime_stops_the_motors_within_the_watchdog(device_for,
             proc.kill()
     watchdog_s = cfg.runtime.link.watchdog_ms / 1000
     print(f"\nmotors stopped {elapsed * 1000:.0f} ms after SIGKILL (watchdog {watchdog_s * 1000:.0f} ms)")
-    assert elapsed <= watchdog_s + 0.03  # + snapshot polling and IPC
+    # + snapshot polling and IPC, and the device's and this poll's wake-ups as late as a bare timer here
+    assert elapsed <= watchdog_s + slack_s(0.03, lateness_s=late), f"bare timer lateness {late * 1e3:.1f} ms"
     assert snap["watchdog_tripped"] and not snap["armed"]
     # and the motors stay off: the robot rolls to a halt
     wait_for(lambda: abs(dev.snapshot()["plant"]["v"]) < 0.05, 5.0, "the robot to roll to a halt")
@@ -147,7 +150,7 @@ def test_device_vanishing_and_returning_reconnects_within_1_s_and_waits_for_a_ne
     state = {"vanished_at": None, "idle_after_return": None}
 
     def fault():
-        time.sleep(1.5)
+        time.sleep(1.5)  # drives for a while before the fault
         state["vanished_at"] = time.monotonic()
         dev.vanish(away_s, reboot=True)  # a USB power cycle: counters restart, the MCU disarms
         wait_for(lambda: rt.link.up and rt.supervisor.reason == "outage", 3.0, "the outage to be named")
