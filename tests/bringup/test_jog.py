@@ -60,7 +60,7 @@ def test_keys_move_the_motors_and_no_key_stops_them(device):
         jog.type(b"r")
         wait_for(lambda: jog.said("jog: e-stop reset") and not outputs(device)["estop"], 3.0,
                  "r to reset the e-stop")
-        time.sleep(0.3)
+        time.sleep(0.3)  # a window in which nothing may arm
         assert not outputs(device)["armed"], "a reset must never arm"
         jog.type(b"\r")
         rearmed = lambda: sum("jog: armed" in ln for ln in jog.lines) > armed_lines  # noqa: E731

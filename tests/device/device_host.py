@@ -33,7 +33,7 @@ class Host:
             got += self.dec.feed(self.ser.read(65536))
             if time.monotonic() >= end:
                 break
-            time.sleep(0.0005)
+            time.sleep(0.0005)  # the pump's poll period
         self.received += got
         return got
 

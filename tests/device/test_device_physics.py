@@ -91,7 +91,7 @@ def test_the_device_steps_the_plant_between_events():
     plant = RecordingPlant(cfg)
     dev = Device(cfg, plant=plant).start()
     try:
-        time.sleep(0.4)
+        time.sleep(0.4)  # the window the lags are sampled over
         lags = list(plant.lags)
     finally:
         dev.stop()

@@ -84,7 +84,7 @@ def plant_bridge(run: subprocess.Popen, timeout_s: float = 60.0) -> int:
                     return bridge
             except OSError:  # gone meanwhile
                 continue
-        time.sleep(0.05)
+        time.sleep(0.05)  # the start's poll period
     raise AssertionError("the run's firmware plant did not start")
 
 
@@ -93,14 +93,14 @@ def preempt_bridge(done: list[int]) -> Callable[[subprocess.Popen], None]:
     scheduler that runs other work does); the count of stalls made goes into ``done``."""
     def during(run: subprocess.Popen) -> None:
         bridge = plant_bridge(run)
-        time.sleep(DRIVING_AFTER_S)
+        time.sleep(DRIVING_AFTER_S)  # drives before the stalls
         try:
             for _ in range(STALLS):
                 os.kill(bridge, signal.SIGSTOP)
-                time.sleep(STALL_S)
+                time.sleep(STALL_S)  # the stall itself
                 os.kill(bridge, signal.SIGCONT)
                 done.append(1)
-                time.sleep(STALL_EVERY_S)
+                time.sleep(STALL_EVERY_S)  # the time between stalls
         except ProcessLookupError:  # the run ended (a trip ends it): the test says why
             pass
         finally:

@@ -95,7 +95,7 @@ def main() -> None:
         return heard and pub.get_num_connections() > 0 and (arm is None or arm.get_num_connections() > 0)
 
     while time.time() < deadline and not ready():
-        time.sleep(0.05)
+        time.sleep(0.05)  # the readiness poll period
     arm_requested = armed_at = 0.0
     if arm is not None:
         arm_requested = time.time()
@@ -112,13 +112,13 @@ def main() -> None:
         m.linear.x = a.speed * min(1.0, (now - start) / RAMP_S)
         m.angular.z = a.steer
         pub.publish(m)
-        time.sleep(1.0 / RATE_HZ)
+        time.sleep(1.0 / RATE_HZ)  # paces the stream at RATE_HZ
     stopped = time.time()
-    time.sleep(a.after)
+    time.sleep(a.after)  # the quiet time after the stream (the point)
     requested = time.time()
     if req is not None:
         req.publish(Empty())
-        time.sleep(REQUEST_WAIT_S)
+        time.sleep(REQUEST_WAIT_S)  # the request's answer time
     with lock:
         out = dict(got, started=start, stopped=stopped, requested=requested, arm_requested=arm_requested,
                    armed_at=armed_at)

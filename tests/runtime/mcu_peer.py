@@ -33,7 +33,7 @@ def pump(link, peer, answer, seconds=1.0, until=None) -> list:
                 peer.write(out) if isinstance(out, bytes) else peer.send(out)
         if until is not None and until():
             break
-        time.sleep(0.002)
+        time.sleep(0.002)  # the pump's poll period
     return got
 
 

@@ -59,7 +59,7 @@ def test_await_bytes_stamps_a_feedback_when_it_arrives_not_at_the_next_poll(peer
     sent = {}
 
     def mcu():
-        time.sleep(0.02)
+        time.sleep(0.02)  # the frame comes 20 ms into the idle wait (the point)
         sent["ns"] = time.monotonic_ns()
         peer.send(Feedback(mcu_time_us=1000, status=int(Status.HOST_SEEN)))
 

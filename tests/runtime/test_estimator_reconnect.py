@@ -261,7 +261,7 @@ def test_sil_port_vanishing_without_a_reboot_keeps_the_odometry(tmp_path):
         rt = Runtime(cfg, dev.port, tmp_path, log=lines.append, arm=True)
 
         def fault() -> None:
-            time.sleep(1.5)
+            time.sleep(1.5)  # drives for a while before the glitch
             dev.vanish(0.1, reboot=False)  # a USB glitch: the MCU and its counters run on
 
         th = threading.Thread(target=fault)

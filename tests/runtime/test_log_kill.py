@@ -75,7 +75,7 @@ def _batch(parent, first: int, delays: list[float]) -> list[tuple]:
                     o[3] = procs[k].poll() is None
                     o[2] = time.time_ns()
                     procs[k].send_signal(signal.SIGKILL)
-            time.sleep(0.002)
+            time.sleep(0.002)  # the watch's poll period
         assert all(o[2] is not None for o in out), "a run logged no row within 60 s"
     finally:
         for p in procs:

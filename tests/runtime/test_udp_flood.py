@@ -31,7 +31,7 @@ def udp():
 def flood(nav, data: bytes, n: int) -> None:
     for _ in range(n):
         nav.tx.sendto(data, nav.address)
-    time.sleep(0.02)  # all delivered
+    time.sleep(0.02)  # lets loopback deliver them all (the input's socket is its own)
 
 
 def test_a_datagram_too_long_is_rejected_without_being_decoded(udp, monkeypatch):

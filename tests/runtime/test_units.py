@@ -327,7 +327,7 @@ def test_udp_reference_counts_rejections_keeps_the_last_good_and_times_out():
     try:
         tx.sendto(json.dumps({"v": 3.0, "omega": 0.2}).encode(), ref.address)
         tx.sendto(b"not json", ref.address)
-        time.sleep(0.02)
+        time.sleep(0.02)  # lets loopback deliver both before the poll
         t = now_ns()
         for _ in range(10):  # a poll reads within a time budget; the rest waits for the next cycle's poll
             ref.poll(t)

@@ -158,7 +158,7 @@ def test_device_vanishing_and_returning_reconnects_within_1_s_and_waits_for_a_ne
         still = []
         while time.monotonic() - returned < 0.5:
             still.append(dev.snapshot()["armed"])
-            time.sleep(0.01)
+            time.sleep(0.01)  # the watch's sample period
         state["idle_after_return"] = not any(still)
         keys.press("arm")  # the operator's new arm request
 
@@ -167,7 +167,7 @@ def test_device_vanishing_and_returning_reconnects_within_1_s_and_waits_for_a_ne
         while time.monotonic() < end:
             snap = dev.snapshot()
             samples.append((time.monotonic(), snap["port"]["present"], stopped(snap), snap["armed"]))
-            time.sleep(0.01)
+            time.sleep(0.01)  # the watch's sample period
 
     threads = [threading.Thread(target=fault), threading.Thread(target=watch)]
     for th in threads:
@@ -266,7 +266,7 @@ def test_telemetry_reaches_the_realtime_database_through_the_forwarder(device_fo
             status = tel.read(f"robots/{ROBOT_ID}/status") or {}
             if status.get("t", 0) >= 2.5:
                 break
-            time.sleep(0.1)
+            time.sleep(0.1)  # the read's poll period
         run = status["run"]
         samples = tel.read(f"robots/{ROBOT_ID}/runs/{run}/samples") or {}
     finally:
@@ -294,7 +294,7 @@ def test_udp_velocity_reference_drives_and_its_timeout_stops_the_robot(device_fo
         while time.monotonic() - start < 2.0:
             tx.sendto(json.dumps({"v": 0.4, "delta": 0.15}).encode(), rt.udp.address)
             tx.sendto(b"{broken", rt.udp.address)
-            time.sleep(0.05)
+            time.sleep(0.05)  # the plant's sample period
             if time.monotonic() - start > 1.5:  # settled: average over the last half second
                 plants.append(dev.snapshot()["plant"])
         seen["driving"] = {k: sum(p[k] for p in plants) / len(plants) for k in ("v", "delta")}

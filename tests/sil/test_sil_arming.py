@@ -43,14 +43,14 @@ def test_estop_closed_again_never_drives_without_an_arm_request_then_arming_driv
         wait_for(lambda: not dev.snapshot()["armed"], 0.5, "the device to disarm on its e-stop input")
         wait_for(lambda: rt.supervisor.mode.value == "estop", 0.5, "the runtime's supervisor to enter ESTOP")
         print(f"\ne-stop input -> runtime in ESTOP: {(time.monotonic() - pressed) * 1e3:.0f} ms")
-        time.sleep(0.2)
+        time.sleep(0.2)  # the input held open
         dev.estop_input(False)  # the loop closed again: the robot must stay stopped
         end, driven = time.monotonic() + QUIET_S, []
         while time.monotonic() < end:
             snap = dev.snapshot()
             if snap["armed"] or driving(snap):
                 driven.append(round(QUIET_S - (end - time.monotonic()), 3))
-            time.sleep(0.02)
+            time.sleep(0.02)  # the watch's sample period
         assert not driven, f"driven again without an arm request at {driven[:5]} s"
         assert rt.supervisor.mode.value == "estop"
         keys.press("arm")  # refused: the e-stop is latched
@@ -88,7 +88,7 @@ def test_clmr_run_with_nothing_to_follow_connects_and_never_moves(device_for, si
             snap = dev.snapshot()
             if snap["armed"] or abs(snap["plant"]["v"]) > 1e-3:
                 moved.append(snap["plant"]["v"])
-            time.sleep(0.02)
+            time.sleep(0.02)  # the watch's sample period
 
     watcher = threading.Thread(target=watch)
     watcher.start()
@@ -144,7 +144,7 @@ def test_keys_on_the_terminal_arm_and_estop(device_for, sil_config, tmp_path):
                             env=repo_env())
     try:
         wait_for(lambda: dev.snapshot()["host_seen"], 15, "the runtime to connect")
-        time.sleep(1.0)
+        time.sleep(1.0)  # a window in which nothing may arm
         assert not dev.snapshot()["armed"]  # connected, waiting for the key
         os.write(master, b"a")
         wait_for(lambda: driving(dev.snapshot()), 5, "[a] to arm")

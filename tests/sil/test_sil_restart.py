@@ -76,11 +76,11 @@ def test_clmr_reset_through_the_runtimes_socket_or_the_mega_directly(device_for,
     try:
         wait_for(lambda: moving(dev.snapshot()), 20, lambda: f"the run to drive: {run.lines[-5:]}")
         dev.estop_input(True)
-        time.sleep(0.1)
+        time.sleep(0.1)  # the runtime sees the latch in a Feedback before the request
         refused = clmr("reset", "--socket", str(sock))  # the loop still open: the Mega refuses
         assert refused.returncode == 1 and "input is open" in refused.stderr, refused.stderr
         dev.estop_input(False)
-        time.sleep(0.2)
+        time.sleep(0.2)  # closed longer than the reset's 100 ms
         done = clmr("reset", "--socket", str(sock))
         assert done.returncode == 0 and "e-stop reset" in done.stdout, done.stderr
         assert not dev.snapshot()["estop"] and not watch(dev, 0.5)
@@ -97,7 +97,7 @@ def test_clmr_reset_through_the_runtimes_socket_or_the_mega_directly(device_for,
     assert not sock.exists()
     dev.estop_input(True)
     dev.estop_input(False)
-    time.sleep(0.2)
+    time.sleep(0.2)  # closed longer than the reset's 100 ms
     direct = clmr("reset", "--port", dev.port, "--config", config)
     assert direct.returncode == 0 and f"e-stop reset on {dev.port}" in direct.stdout, direct.stderr
     assert not dev.snapshot()["estop"] and not dev.snapshot()["armed"]

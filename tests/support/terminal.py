@@ -28,7 +28,7 @@ class TerminalProcess:
     def type(self, keys: bytes, times: int = 1, every_s: float = 0.05) -> None:
         for _ in range(times):
             os.write(self.master, keys)
-            time.sleep(every_s)
+            time.sleep(every_s)  # the reader's poll period
 
     def said(self, text: str) -> bool:
         return any(text in line for line in self.lines)

@@ -95,7 +95,7 @@ class Pty(pty.Pty):
         for k in range(count):
             delay = t0 + k / rate_hz - time.monotonic()
             if delay > 0:
-                time.sleep(delay)
+                time.sleep(delay)  # paces the stream
             self.write(frames(first + k))
 
 

@@ -97,7 +97,7 @@ def test_a_five_second_outage_loses_nothing(tmp_path):
     writer = threading.Thread(target=pty.play, args=(0, n, rate))
     writer.start()
     try:
-        time.sleep(1.0)
+        time.sleep(1.0)  # the stream runs before the outage
         db.stop()                                     # the database goes away for 5 s ...
         time.sleep(5.0)
         db = start(data=data, token_file=token_file, port=port, allow_owner=True)       # ... and comes back
@@ -135,7 +135,7 @@ def test_a_backlog_overflow_is_counted_exactly(tmp_path):
         outage = 200
         for i in range(20, 20 + outage):
             pty.write(frames(i))
-            time.sleep(0.001)
+            time.sleep(0.001)  # paces the stream
         wait_for(lambda: fwd.stats()["accepted"] == 20 + outage, 10,
                  lambda: f"{20 + outage} samples accepted (forwarder: {fwd.stats()})")
         during = fwd.stats()
@@ -253,7 +253,7 @@ def test_the_sil_device_relays_telemetry_to_the_forwarder_as_the_mega_does(rtdb,
             for i in range(n):                      # 25 Hz, the runtime's telemetry rate
                 delay = t0 + i / 25.0 - time.monotonic()
                 if delay > 0:
-                    time.sleep(delay)
+                    time.sleep(delay)  # paces the stream
                 port.write(frames(i))
         wait_for(accounted, 10, lambda: "every frame decoded or dropped "
                  f"(forwarder: {robot_ref(admin_app, 'forwarder').get()}, device: {dev.snapshot()})")

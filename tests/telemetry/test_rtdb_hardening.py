@@ -221,7 +221,7 @@ def test_a_dripping_client_is_cut_after_the_request_timeout(part):
                 except OSError:
                     closed = True
                     break
-                time.sleep(0.02)
+                time.sleep(0.02)  # paces the bytes
             s.settimeout(3)
             try:
                 closed = closed or s.recv(100) == b""
@@ -284,7 +284,7 @@ def test_fsync_modes(tmp_path):
         wait_for(lambda: 1 <= db.database.fsyncs < 5, 5.0, "1 to 4 fsyncs")
     with start(data=tmp_path / "c.jsonl", config=RtdbConfig(fsync="never"), allow_owner=True) as db:
         request(db, "PUT", "/a.json", 1, OWNER)
-        time.sleep(0.1)
+        time.sleep(0.1)  # a window in which no fsync may happen
         assert db.database.fsyncs == 0
 
 

@@ -90,7 +90,7 @@ def test_tail_prints_each_status_update(rtdb, admin_app):
         status = fdb.reference(f"/robots/{ROBOT}/status", app=admin_app)
         for i in range(3):
             status.set(dict(expected(i), run="20261213T000000Z", updated_ms=1))
-            time.sleep(0.2)
+            time.sleep(0.2)  # paces the status writes
         out, err = proc.communicate(timeout=20)
     finally:
         proc.kill()

@@ -49,7 +49,7 @@ def test_live_run_then_stale_then_history(rtdb, web_url, browser, artifacts, sta
         seen = []
         for _ in range(4):
             seen.append(int(text(driver, "sample-index")))
-            time.sleep(0.4)
+            time.sleep(0.4)  # the page's sample period
         assert seen == sorted(seen) and seen[-1] > seen[0], f"sample index did not advance: {seen}"
         assert text(driver, "run-id") == writer.run
 

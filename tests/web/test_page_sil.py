@@ -61,7 +61,7 @@ def _watch_samples_arrive(driver) -> None:
     seen = []
     for _ in range(4):
         seen.append(int(text(driver, "sample-index")))
-        time.sleep(0.4)
+        time.sleep(0.4)  # the page's sample period
     assert seen == sorted(seen) and seen[-1] > seen[0], f"sample index did not advance: {seen}"
 
 

@@ -80,7 +80,7 @@ def test_database_restart_reconnects_and_stays_honest(web_url, browser, tmp_path
     with start_rtdb(port=port, data=data, token_file=token_file, **open_to_page) as second:
         assert second.url == url
         wait_for(lambda: text(browser, "conn-state") == "database: connected", 20, "reconnected by itself")
-        time.sleep(0.5)
+        time.sleep(0.5)  # a window in which the state must stay stale
         assert data_state(browser) == "stale", "an old status after a reconnection is not live data"
         assert text(browser, "sample-index") == "0"
     assert_only_network_errors(console(browser), url)

@@ -83,7 +83,7 @@ class Writer:
                 break
             delay = t0 + t - time.monotonic()
             if delay > 0:
-                time.sleep(delay)
+                time.sleep(delay)  # paces the stream
             pending.append(circle_sample(i, t))
             i += 1
             if len(pending) >= batch:
