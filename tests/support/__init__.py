@@ -6,6 +6,8 @@
   ``protocol.Encoder``);
 - :mod:`tests.support.repo_paths`: the checkout, and the environment a subprocess runs its code with.
 - :mod:`tests.support.scheduling`: whether this machine allows SCHED_FIFO (what the tests then demand).
+- :mod:`tests.support.unit_tier`: what a ``unit`` test may not do (a process, a pty, a socket, a sleep);
+- :mod:`tests.support.lateness`: this run's bare timer lateness, which a wall-clock bound adds to its margin.
 
 The forwarder's scripted clock lives in tests/telemetry/forwarder_scenario.py: it runs on MicroPython too.
 """
