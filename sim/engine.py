@@ -20,7 +20,8 @@ from typing import Any
 import numpy as np
 
 from jetson.control import gains_from_mapping, make_controller
-from jetson.control.laws import with_terminal_gain_bound
+from jetson.control.predictor import StatePredictor
+from jetson.control.tuning import effective_delay, rate_aware, steering_angle_gain
 from jetson.dynamics import ModelConstants
 from jetson.ops import ARRAY, SCALAR, FloatOrArray
 from jetson.reference import track_velocities
@@ -133,15 +134,24 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False, 
             torque_steer_max=min(lim.torque_steer_max, fs)))
     h, n = cfg.dt, cfg.steps
     every = cfg.hold_steps
-    if every and cfg.gain_bound == "auto":
-        gains = _bounded_gains(cfg, gains, every * h)
     ctrl = make_controller(cfg.controller, gains=gains, robot=robot, xp=xp)
     traj = scenario_trajectory(cfg)
     real = cfg.realistic or any(key in per_run for key in REALISM_KEYS)
     if real and every == 0:
         raise ValueError("the actuator, encoder, noise and delay options need a sampled controller "
                          "(rate_hz > 0)")
-    ref = _Ref(traj, h, n)
+    # the loop's delay (whole steps, per run) and the velocity estimate's lag (half its window)
+    delay_steps = np.rint(np.asarray(per_run.get("delay_ms", cfg.delay_ms) if real else 0.0, dtype=float)
+                          * 1e-3 / h).astype(int)
+    cpr_any = np.any(np.asarray(per_run.get("encoder_cpr", cfg.encoder_cpr)) > 0)
+    lag = 0.5 * velocity_window(every * h) if every and real and cpr_any else 0.0
+    pred = None
+    if real and cfg.predictor == "auto" and (delay_steps.max() > 0 or lag > 0.0):  # Smith predictor
+        pred = Prediction(robot, every * h, delay_steps, h, lag, scalar)
+    if every and cfg.gain_bound == "auto":  # gains for the rate and the delay, per channel (and run)
+        delay = delay_steps * h if delay_steps.ndim and not scalar else float(delay_steps) * h
+        rate_aware(ctrl, every * h, delay, lag, predicted=pred is not None)
+    ref = _Ref(traj, h, n + (int(delay_steps.max()) if pred is not None else 0))
     R = ref.fields
     dist = Disturbance(
         cfg.disturbance, cfg.channels, seeds, cfg.duration + 2 * h, enabled=cfg.scenario == "disturbed"
@@ -150,6 +160,9 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False, 
     tracking = cfg.mode == "tracking"
     # one wheelbase and steering limit: the tracking law's are the robot's
     tg = dataclasses.replace(cfg.tracking, L=robot.L, delta_max_deg=robot.delta_max_deg)
+    if tracking and every and cfg.gain_bound == "auto":  # the steering angle's loop slower than its channel
+        kd = steering_angle_gain(tg.k_delta, every * h, effective_delay(delay, lag, pred is not None))
+        tg = dataclasses.replace(tg, k_delta=kd)
     dmax = robot.delta_max
     acc = MetricAccumulator(cfg.band_v, cfg.band_omega, xp)
 
@@ -205,13 +218,16 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False, 
                 if i % every == 0:
                     meas = sensors.measure(sample_k, st, travel) if sensors is not None else st
                     sample_k += 1
-                    held = control(j, meas, True)
+                    if pred is not None:  # departure: the state when this command takes effect
+                        held, meas = pred.control(ctrl, ref, j, meas, tracking, tg, xp)
+                    else:
+                        held = control(j, meas, True)
                     if motor:
                         assert loop is not None  # made for the motor actuator
                         dd, ds, sd, ss = loop.command(held.torque_drive, held.torque_steer, meas[4], meas[5],
                                                       meas[3])
                         ctrl.saturation(sd, ss)
-                        cmd, sat = (dd, ds), sd | ss
+                        cmd, sat = (dd, ds), (sd, ss)
                     else:
                         cmd, sat = (held.torque_drive, held.torque_steer), None
                     mon.sample(held, sat)
@@ -316,6 +332,48 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False, 
     return SimResult(cfg, metrics, seeds, series, time.perf_counter() - t_wall)
 
 
+class Prediction:
+    """The engine's side of :class:`~jetson.control.predictor.StatePredictor`: the controller reads the
+    state predicted ``delay`` ahead (per run) and the reference of that moment (Smith predictor)."""
+
+    def __init__(self, robot, period: float, delay_steps, h: float, lag: float, scalar: bool):
+        self.scalar = scalar
+        first = int(delay_steps.flat[0])
+        self.per_run = delay_steps.ndim == 1 and not scalar and bool(np.any(delay_steps != first))
+        self.shift = 2 * delay_steps if self.per_run else 2 * first  # half-steps
+        self.horizon = delay_steps * h if self.per_run else first * h
+        self.lag = lag
+        self.h2 = 0.5 * h
+        xp = SCALAR if scalar else ARRAY
+        self.predictor = StatePredictor(robot, period, max(float(np.max(self.horizon)), period), xp)
+        self.arrays: dict | None = None
+
+    def control(self, ctrl, ref: _Ref, j: int, meas, tracking: bool, tg, xp):
+        """The committed control sample at half-step ``j`` from the measurement ``meas``, and the
+        predicted state it was computed for (what the motor model's inverse reads, as the runtime's)."""
+        s = self.predictor.predict(meas, self.horizon, self.lag)
+        jj = j + self.shift
+        pt: Any  # the reference point (a RefSample's fields; arrays of runs with per-run horizons)
+        if self.per_run:
+            if self.arrays is None:
+                self.arrays = {k: np.asarray(v) for k, v in ref.fields.items()}
+            A = self.arrays
+            pt = _Point({k: A[k][jj] for k in _Point.__slots__})
+            vd, od = pt.v_dot, pt.omega_dot
+        else:
+            pt = ref.at(jj) if tracking else None
+            vd, od = ref.fields["v_dot"][jj], ref.fields["omega_dot"][jj]
+        if tracking:
+            vr, omr = track_velocities(pt, s[0], s[1], s[2], s[3], tg, xp)
+        elif self.per_run:
+            vr, omr = pt.v, pt.omega
+        else:
+            vr, omr = ref.fields["v"][jj], ref.fields["omega"][jj]
+        r = ctrl.update(self.h2 * j, s[4], s[5], s[3], vr, omr, vd, od, True)
+        self.predictor.push(r.torque_drive, r.torque_steer)
+        return r, s
+
+
 def _bad(xp, ex, ey, ev, eo, st, ebound, sbound, vbound, obound):
     """Diverged: a non-finite state, a position error, a speed or a velocity error beyond its bound."""
     if xp is SCALAR:
@@ -339,14 +397,6 @@ def _bad(xp, ex, ey, ev, eo, st, ebound, sbound, vbound, obound):
         & np.isfinite(st[2])
         & np.isfinite(st[3])
     )
-
-
-def _bounded_gains(cfg: ScenarioConfig, gains, period: float):
-    """The controller's gains with the K̂1 bound for the scenario's sample period, its ``delay_ms`` and,
-    with encoders, half the velocity window. The batch's values: a run's own delay does not change it."""
-    gains = gains if gains is not None else gains_from_mapping(cfg.controller, {})
-    delay = cfg.delay_ms * 1e-3 + (0.5 * velocity_window(period) if cfg.encoder_cpr > 0 else 0.0)
-    return with_terminal_gain_bound(gains, period, delay)
 
 
 def _per_run(per_run, scalar: bool, N: int) -> dict:

@@ -15,7 +15,9 @@
   (from ``T >= +lim/2`` to ``T <= -lim/2`` or back: bang-bang) or has its increment ``ΔT`` change sign
   at 80 % or more of the samples with ``|ΔT| >= 2 %`` of its limit (sign oscillation at the sample
   rate); ``eps_hat_max`` and ``integral_max``, the largest ``ε̂`` (Eq. 34) and ``|∫e_i|`` of the run
-  (windup indicators).
+  (windup indicators). Per channel (:data:`CHANNEL_KEYS`): ``limit_cycle_drive``,
+  ``limit_cycle_steer`` (that channel cycling in two consecutive windows; ``limit_cycle`` is either),
+  ``saturated_fraction_drive``, ``saturated_fraction_steer`` (that channel at its limit).
 - :data:`TRUTH_KEYS`, the figures a SIL run gives of the plant's true pose (:mod:`sim.truth`), for
   parity: here the controller's pose is the plant's, so ``true_rmse_x``/``true_rmse_y`` are
   ``rmse_x``/``rmse_y`` and ``odometry_drift_end_m``/``heading_drift_deg`` are 0.
@@ -42,6 +44,9 @@ KEYS = (
     "diverged_at",
 )
 CONTROL_KEYS = ("saturated_fraction", "limit_cycle", "eps_hat_max", "integral_max")
+CHANNELS = ("drive", "steer")
+# the per-channel figures: which channel saturated, which one oscillated
+CHANNEL_KEYS = tuple(f"{k}_{c}" for k in ("limit_cycle", "saturated_fraction") for c in CHANNELS)
 # The true pose's figures of a SIL run (sim/truth.py), for parity: in ``clmr sim`` the controller's
 # state is the plant's (no estimator), so the true RMSE is the RMSE and the odometry drifts by 0.
 TRUTH_KEYS = ("true_rmse_x", "true_rmse_y", "odometry_drift_end_m", "heading_drift_deg")
@@ -143,9 +148,9 @@ def _plain(arr: np.ndarray, is_bool: bool):
 def median_summary(per_seed: dict) -> dict:
     """Medians over seeds (None entries, i.e. diverged or never converged, are skipped)."""
     out: dict[str, Any] = {}
-    for key in KEYS + tuple(k for k in CONTROL_KEYS + TRUTH_KEYS if k in per_seed):
+    for key in KEYS + tuple(k for k in CONTROL_KEYS + CHANNEL_KEYS + TRUTH_KEYS if k in per_seed):
         vals = per_seed[key]
-        if key in ("diverged", "limit_cycle"):
+        if key == "diverged" or key.startswith("limit_cycle"):
             out[key] = any(vals)
             continue
         good = [v for v in vals if v is not None]
@@ -160,7 +165,8 @@ def rms(x) -> float:
 
 
 class ControlMonitor:
-    """Saturation and limit cycles over the control samples (one run: floats; a batch: arrays).
+    """Saturation and limit cycles over the control samples (one run: floats; a batch: arrays),
+    per channel (drive, steer) and for either.
 
     :meth:`sample` appends a sample to :attr:`buf` (the hot path: the engine appends to it
     directly); once :attr:`cap` samples are in, :meth:`flush` evaluates them with numpy in windows
@@ -177,24 +183,37 @@ class ControlMonitor:
         self.buf: list = []
         self.sats: list = []
         self.n = 0
-        self.n_sat = np.zeros(runs)
+        self.n_sat = np.zeros(runs)  # samples with either channel saturated
+        self.n_sat_ch = np.zeros((2, runs))  # per channel
         self.last = None  # (2, runs): last T of the previous flush
         self.last_dt = np.zeros((2, runs))  # its increment
         self.side = np.zeros((2, runs))  # last half-limit side (+1, -1; 0: none yet)
-        self.prev_cycling = np.zeros(runs, dtype=bool)
-        self.cycle = np.zeros(runs, dtype=bool)
+        self.prev_cycling = np.zeros((2, runs), dtype=bool)
+        self.cycle = np.zeros((2, runs), dtype=bool)
         self.eps_max = np.zeros(runs)
         self.ie_max = np.zeros(runs)
 
     def sample(self, result, sat=None) -> None:
         """One control sample: the controller's committed ``ControlResult`` (torques, ``ε̂``, ``∫e``)
-        and, from an actuator model, its saturation flag (either channel; the controller's own
-        clamp counts too). Give ``sat`` at every sample of a run or at none."""
+        and, from an actuator model, its saturation flags: ``(drive, steer)``, or one flag for
+        either channel (then counted in ``saturated_fraction`` only, not per channel); the
+        controller's own clamp counts too. Give ``sat`` at every sample of a run or at none."""
         self.buf.append(result)
         if sat is not None:
             self.sats.append(sat)
         if len(self.buf) >= self.cap:
             self.flush()
+
+    def _external(self, m: int) -> tuple:
+        """The actuators' flags of the buffered samples: ``(either (m, runs), per channel (m, 2, runs))``."""
+        zero = np.zeros((m, 2, self.runs), dtype=bool)
+        if not self.sats:
+            return zero[:, 0], zero
+        if isinstance(self.sats[0], tuple):
+            ch = np.array([[np.broadcast_to(c, (self.runs,)) for c in s] for s in self.sats], dtype=bool)
+            return ch.any(axis=1), ch
+        either = np.array([np.broadcast_to(x, (self.runs,)) for x in self.sats], dtype=bool)
+        return either, zero
 
     def flush(self) -> None:
         """Evaluate the buffered samples (whole windows, and a last partial one at the end)."""
@@ -206,17 +225,19 @@ class ControlMonitor:
         else:
             a = np.array([np.broadcast_arrays(*(np.asarray(b[c], dtype=float) for c in cols))
                           for b in self.buf])
-        ext = (np.array([np.broadcast_to(x, (self.runs,)) for x in self.sats], dtype=bool) if self.sats
-               else np.zeros((a.shape[0], self.runs), dtype=bool))
+        m = a.shape[0]
+        ext, ext_ch = self._external(m)
         self.buf.clear()
         self.sats.clear()
-        m = a.shape[0]
         T, lim = a[:, :2], self.lim[None]
-        sat = ext | (np.abs(T) >= lim * (1.0 - 1e-9)).any(axis=1)
+        clamp = np.abs(T) >= lim * (1.0 - 1e-9)  # (samples, 2, runs)
+        sat_ch = ext_ch | clamp
+        sat = ext | sat_ch.any(axis=1)
         self.eps_max = np.fmax(self.eps_max, np.fmax.reduce(a[:, 2], axis=0))
         self.ie_max = np.fmax(self.ie_max, np.fmax.reduce(np.abs(a[:, 3:5]), axis=(0, 1)))
         self.n += m
         self.n_sat += sat.sum(axis=0)
+        self.n_sat_ch += sat_ch.sum(axis=0)
         # bang-bang: reversals between the half limits (forward-filled side)
         side = np.where(T >= 0.5 * lim, 1.0, np.where(T <= -0.5 * lim, -1.0, 0.0))
         side = np.concatenate([self.side[None], side])
@@ -230,23 +251,27 @@ class ControlMonitor:
         dprev = np.concatenate([self.last_dt[None], d[:-1]])
         flip = (d * dprev < 0.0) & (np.minimum(np.abs(d), np.abs(dprev)) >= FLIP_MIN * lim)
         self.last, self.last_dt = T[-1], d[-1]
-        # per window (reduceat: sums over [start_k, start_k+1)); sustained = two windows in a row
+        # per window (reduceat: sums over [start_k, start_k+1)); sustained = two windows in a row,
+        # the same channel in both
         starts = np.arange(0, m, self.per)
         size = np.diff(np.append(starts, m))[:, None, None]
         revs = np.add.reduceat(rev.astype(int), starts, axis=0)
         flips = np.add.reduceat(flip.astype(int), starts, axis=0)
-        over = (revs >= REVERSALS) | (flips >= FLIP_SHARE * size)
-        cycling = np.asarray(over.any(axis=1))  # (windows, runs)
+        cycling = (revs >= REVERSALS) | (flips >= FLIP_SHARE * size)  # (windows, 2, runs)
         before = np.concatenate([self.prev_cycling[None], cycling[:-1]])
         self.cycle |= (cycling & before).any(axis=0)
         self.prev_cycling = cycling[-1]
 
     def result(self, diverged) -> dict:
-        """:data:`CONTROL_KEYS` as floats/bools (one run) or lists."""
+        """:data:`CONTROL_KEYS` and :data:`CHANNEL_KEYS` as floats/bools (one run) or lists."""
         self.flush()
         div = np.asarray(diverged, dtype=bool).reshape(-1)
-        frac = np.where(div, np.nan, self.n_sat / max(self.n, 1))
-        eps = np.where(div, np.nan, self.eps_max)
-        ie = np.where(div, np.nan, self.ie_max)
-        out = {"saturated_fraction": frac, "limit_cycle": self.cycle, "eps_hat_max": eps, "integral_max": ie}
-        return {k: _plain(v[0] if self.scalar else v, k == "limit_cycle") for k, v in out.items()}
+        n = max(self.n, 1)
+        out: dict[str, np.ndarray] = {"saturated_fraction": np.where(div, np.nan, self.n_sat / n),
+               "limit_cycle": np.asarray(self.cycle.any(axis=0)),
+               "eps_hat_max": np.where(div, np.nan, self.eps_max),
+               "integral_max": np.where(div, np.nan, self.ie_max)}
+        for c, name in enumerate(CHANNELS):
+            out[f"limit_cycle_{name}"] = self.cycle[c]
+            out[f"saturated_fraction_{name}"] = np.where(div, np.nan, self.n_sat_ch[c] / n)
+        return {k: _plain(v[0] if self.scalar else v, k.startswith("limit_cycle")) for k, v in out.items()}

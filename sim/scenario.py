@@ -66,6 +66,10 @@ class ScenarioConfig:
     gain_bound: str = bounded("auto", choices=("auto", "off"), doc="auto: with a sampled controller "
                               "(rate_hz > 0), K̂1 of Eq. 33 bounded for the rate, delay_ms and the encoders' "
                               "velocity window (jetson/control/README.md); off: the paper's law")
+    predictor: str = bounded("auto", choices=("auto", "off"), doc="auto: with delay_ms > 0, the controller "
+                             "acts on the state predicted over the commands in flight for delay_ms (and the "
+                             "encoders' velocity lag), with the reference of that moment "
+                             "(jetson/control/predictor.py); off: on the measured state")
     v_error_bound: float = bounded(5.0, 0.0, 1e6, lo_open=True, unit="m/s",
                                    doc="|e_v| beyond this: diverged (unbounded in practice)")
     omega_error_bound: float = bounded(50.0, 0.0, 1e6, lo_open=True, unit="rad/s",

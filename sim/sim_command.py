@@ -14,7 +14,7 @@ from jetson.control import NAMES, gains_from_mapping
 from jetson.reference import TRAJECTORIES, make_trajectory
 from sim.actuator import PLANT_KEYS, parse_plant
 from sim.disturbance import CHANNELS
-from sim.metrics import CONTROL_KEYS, KEYS, median_summary
+from sim.metrics import CHANNEL_KEYS, CONTROL_KEYS, KEYS, median_summary
 from sim.scenario import ACTUATORS, MODES, SCENARIOS, ScenarioConfig, load_scenario
 
 
@@ -81,6 +81,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--gain-bound", dest="gain_bound", choices=("auto", "off"), default=None,
                         help="K̂1 bound for the sample rate and delay with --rate HZ "
                         f"(default {d.gain_bound}; off: the paper's law)")
+    parser.add_argument("--predictor", choices=("auto", "off"), default=None,
+                        help="auto: with --delay-ms (or encoders) the controller acts on the state predicted "
+                        f"for when its command takes effect (default {d.predictor}; off: the measured state)")
     parser.add_argument(
         "--config", default=None, help="TOML file with [scenario] (ScenarioConfig keys) and [gains] tables"
     )
@@ -95,7 +98,7 @@ def _scenario_from_args(args) -> tuple:
     over = {}
     for name in ("controller", "trajectory", "mode", "scenario", "channels", "dt", "duration", "seed",
                  "speed", "radius", "actuator", "battery_v", "encoder_cpr", "noise", "delay_ms",
-                 "gain_bound"):
+                 "gain_bound", "predictor"):
         val = getattr(args, name)
         if val is not None:
             over[name] = val
@@ -239,12 +242,12 @@ def _print_human(cfg: ScenarioConfig, out: dict, batch: bool) -> None:
     elif cfg.realistic:
         print(f"  actuator {cfg.actuator} ({cfg.battery_v:g} V) | encoders {cfg.encoder_cpr or 'exact'} | "
               f"noise x{cfg.noise:g} | delay {cfg.delay_ms:g} ms")
-    for key in KEYS + CONTROL_KEYS:
+    for key in KEYS + CONTROL_KEYS + tuple(k for k in CHANNEL_KEYS if k in out):
         val = out[key]
         text = (
             "never"
             if val is None and key == "convergence_time"
             else ("n/a" if val is None else (str(val) if isinstance(val, bool) else f"{val:.6g}"))
         )
-        print(f"  {key:<18} {text}")
-    print(f"  {'wall time':<18} {out['wall_s']} s")
+        print(f"  {key:<25} {text}")
+    print(f"  {'wall time':<25} {out['wall_s']} s")

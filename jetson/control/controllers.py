@@ -280,15 +280,28 @@ class AdaptiveNftsmc(SampledController):
 
     def _law_constants(self) -> tuple:
         g = self.gains
-        return (g.k1, g.lambda1, g.eta1, g.k2, g.lambda2, g.eta2, g.eta3, g.sigma, g.k1_max, g.leakage,
-                surface_constants(g.surface))
+        k1_max = (g.k1_max, g.k1_max) if g.k1_max > 0.0 else None  # per channel (drive, steer)
+        slope_max = (g.slope_max, g.slope_max) if g.slope_max > 0.0 else None
+        return (g.k1, g.lambda1, g.eta1, g.k2, g.lambda2, g.eta2, g.eta3, g.sigma, k1_max, g.leakage,
+                surface_constants(g.surface), slope_max)
+
+    def bound_gains(self, k1_max: tuple, slope_max: tuple) -> None:
+        """Bound, per channel ``(drive, steer)`` (floats, or arrays of runs), Eq. 33's ``K̂1`` and the
+        slope ``(K̂2 + ε̂)/σ`` of Eq. 47's soft sign at ``s = 0``
+        (:func:`jetson.control.tuning.channel_bounds`: derived for the loop's rate and delay); a
+        smaller bound of the gains (``k1_max``, ``slope_max``) is kept."""
+        c, mn = list(self._consts), self.xp.minimum
+        for i, new in ((8, k1_max), (11, slope_max)):
+            old = c[i]
+            c[i] = tuple(new) if old is None else tuple(mn(a, b) for a, b in zip(old, new))
+        self._consts = tuple(c)
 
     def _adapt_initial(self) -> tuple:
         return (0.0,)  # ε̂(0) = 0 (errata: Eq. 34 is a rate)
 
     def _law(self, x: LawInputs) -> LawOutput:
         xp = self.xp
-        k1, l1, n1, k2, l2, n2, eta3, sigma, k1_max, leak, sc = self._consts
+        k1, l1, n1, k2, l2, n2, eta3, sigma, k1_max, leak, sc, slope_max = self._consts
         e1, e2 = x.e_v, x.e_omega
         s1, x1, q1 = surface_terms_of(x.ie_v, e1, sc, xp)  # Eq. 24, ξ⁻¹χ of Eq. 25, Eq. 34's terms
         s2, x2, q2 = surface_terms_of(x.ie_omega, e2, sc, xp)
@@ -298,12 +311,17 @@ class AdaptiveNftsmc(SampledController):
         (eps,) = self._trapezoid(x.dt, (rate,))
         k1a = adaptive_gain(e1, k1, l1, n1, xp)  # Eq. 33
         k1b = adaptive_gain(e2, k1, l1, n1, xp)
-        if k1_max > 0.0:  # departure: K̂1 bounded for the sample rate and delay (jetson/control/README.md)
-            k1a, k1b = xp.minimum(k1a, k1_max), xp.minimum(k1b, k1_max)
+        if k1_max is not None:  # departure: K̂1 bounded for the rate and delay (jetson/control/README.md)
+            k1a, k1b = xp.minimum(k1a, k1_max[0]), xp.minimum(k1b, k1_max[1])
         k2a = adaptive_gain(x.edot_v, k2, l2, n2, xp)
         k2b = adaptive_gain(x.edot_omega, k2, l2, n2, xp)
-        u1 = -k1a * s1 - (k2a + eps) * soft_sign(s1, sigma, xp) + x.vdot_r - x1
-        u2 = -k1b * s2 - (k2b + eps) * soft_sign(s2, sigma, xp) + x.omegadot_r - x2
+        if slope_max is None:
+            u1 = -k1a * s1 - (k2a + eps) * soft_sign(s1, sigma, xp) + x.vdot_r - x1
+            u2 = -k1b * s2 - (k2b + eps) * soft_sign(s2, sigma, xp) + x.omegadot_r - x2
+        else:  # departure: σ of Eq. 47 widened per channel so that the slope (K̂2 + ε̂)/σ stays bounded
+            g1, g2 = k2a + eps, k2b + eps
+            u1 = -k1a * s1 - g1 * s1 / (xp.abs(s1) + xp.maximum(sigma, g1 / slope_max[0])) + x.vdot_r - x1
+            u2 = -k1b * s2 - g2 * s2 / (xp.abs(s2) + xp.maximum(sigma, g2 / slope_max[1])) + x.omegadot_r - x2
         T1, T2 = model_inversion(self.model, x.delta, x.v, x.omega, u1, u2, xp)  # Eq. 57
         return _new(LawOutput, (T1, T2, s1, s2, k1a, k1b, k2a, k2b, eps, (eps,), (rate,)))
 

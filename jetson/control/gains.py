@@ -57,6 +57,9 @@ class AdaptiveNftsmcGains:
     sigma: float = bounded(0.8, 0.0, 100.0, lo_open=True, doc="σ of s/(|s|+σ) (Eq. 47)")
     k1_max: float = bounded(0.0, 0.0, 1e6, doc="bound on K̂1 of Eq. 33 (0: none, the paper's; "
                             "jetson/control/README.md derives it from the rate and delay)")
+    slope_max: float = bounded(0.0, 0.0, 1e6, unit="1/s",
+                               doc="bound on the slope (K̂2 + ε̂)/σ of Eq. 47's soft sign at s = 0 (0: none, "
+                               "the paper's; σ widens per channel to keep it: jetson/control/README.md)")
     leakage: float = bounded(0.0, 0.0, 1e3, unit="1/s", doc="σ-modification of Eq. 34: − leakage ε̂ (0: none)")
     limits: Limits = Limits()
 

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sim.metrics import CHANNELS
 from sim.plots import _save, plt
 from sim.robustness.sampling import Draws
 from sim.robustness.summary import DELAY_KEY, RATE_KEY, position_rmse
@@ -79,6 +80,48 @@ def _mm(v) -> str:
     return "—" if v is None else f"{v * 1e3:.3g}"
 
 
+def _by_channel(summary: dict) -> str:
+    """`` (drive 1.0%, steer 3.0%)`` when the summary has the per-channel shares."""
+    parts = [f"{c} {summary[f'limit_cycle_fraction_{c}']:.1%}" for c in CHANNELS
+             if f"limit_cycle_fraction_{c}" in summary]
+    return f" ({', '.join(parts)})" if parts else ""
+
+
+def _cycling(rec: dict) -> str:
+    """The channels of a draw's limit cycle (``no``, ``drive``, ``steer``, ``drive, steer``)."""
+    which = [c for c in CHANNELS if rec.get(f"limit_cycle_{c}")]
+    if which:
+        return ", ".join(which)
+    return _fmt(rec.get("limit_cycle"))
+
+
+def _definitions(summary: dict) -> list:
+    """What the headline words mean, one sentence each, and which channel oscillated."""
+    lines = [
+        f"- **stable**: the draw did not diverge, neither channel showed a limit cycle, and its position "
+        f"RMSE `hypot(rmse_x, rmse_y)` stayed within {summary.get('stable_rmse', 0.0) * 1e3:g} mm "
+        "(`study.stable_rmse`).",
+        "- **limit cycle**: a torque channel (drive or steer) oscillated for a sustained second, two "
+        "consecutive 0.5 s windows in each of which it swung between its half limits at least twice "
+        "(bang-bang) or flipped the sign of its sample-to-sample change at 80 % or more of the samples "
+        "(chatter at the sample rate); the run stays bounded but shakes its actuator.",
+        "- **diverged**: the run was stopped because its state became non-finite or a position, speed or "
+        "velocity error passed its bound (`error_bound`, `speed_bound`, `v_error_bound`, "
+        "`omega_error_bound`).",
+    ]
+    shares = {c: summary.get(f"limit_cycle_fraction_{c}") for c in CHANNELS}
+    if all(v is not None for v in shares.values()) and "limit_cycle_fraction" in summary:
+        n = summary["draws"]
+        counts = {c: int(round(v * n)) for c, v in shares.items()}
+        if not any(counts.values()):
+            lines.append("- Neither channel oscillated in any draw.")
+        else:
+            text = " and ".join(f"the {c} channel in {k} draw{'s' if k != 1 else ''}"
+                                for c, k in counts.items() if k)
+            lines.append(f"- Which channel oscillated: {text}.")
+    return lines
+
+
 def markdown(summary: dict, spec_path: str, varied: list, figures: dict) -> str:
     """``report.md``: the aggregate, the RMSE quantiles, the worst draws and the figures."""
     lines = [
@@ -94,8 +137,13 @@ def markdown(summary: dict, spec_path: str, varied: list, figures: dict) -> str:
         f"| diverged | {summary['diverged_fraction']:.1%} |",
     ]
     if "limit_cycle_fraction" in summary:
-        lines.append(f"| limit cycle | {summary['limit_cycle_fraction']:.1%} |")
-    lines += ["", "## RMSE (mm, draws that did not diverge)", "",
+        lines.append(f"| limit cycle | {summary['limit_cycle_fraction']:.1%}{_by_channel(summary)} |")
+    for channel in CHANNELS:
+        q = summary.get(f"saturated_fraction_{channel}")
+        if q is not None and q["median"] is not None:
+            lines.append(f"| {channel} saturated (share of samples: median, p90) | {q['median']:.1%}, "
+                         f"{q['p90']:.1%} |")
+    lines += ["", *_definitions(summary), "", "## RMSE (mm, draws that did not diverge)", "",
               "| | median | p90 | p99 | max |", "| --- | --- | --- | --- | --- |"]
     for key in ("rmse_xy", "rmse_x", "rmse_y"):
         q = summary[key]
@@ -115,7 +163,7 @@ def markdown(summary: dict, spec_path: str, varied: list, figures: dict) -> str:
         row = [str(rec["draw"]), str(rec["seed"]), *(_fmt(rec["params"][k]) for k in varied),
                _mm(rec["rmse_x"]), _mm(rec["rmse_y"]), _fmt(rec["diverged"])]
         if "limit_cycle_fraction" in summary:
-            row.append(_fmt(rec.get("limit_cycle")))
+            row.append(_cycling(rec))
         lines.append("| " + " | ".join(row) + " |")
     lines += ["", "## Sensitivity", "", "Spearman rank correlation of each varied key with the position RMSE "
               "(a diverged draw ranks worst): which parameter the tracking error follows.", "",

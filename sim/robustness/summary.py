@@ -1,7 +1,8 @@
 """The study's aggregate: pure functions of the draws and their metrics (no I/O).
 
-A draw is **stable** when it did not diverge, shows no limit cycle (when the engine reports one)
-and its position RMSE ``hypot(rmse_x, rmse_y)`` is at most ``study.stable_rmse``.
+A draw is **stable** when it did not diverge, shows no limit cycle in either channel (when the engine
+reports one) and its position RMSE ``hypot(rmse_x, rmse_y)`` is at most ``study.stable_rmse``; the
+aggregate says per channel (drive, steer) which one oscillated and how much each saturated.
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ import math
 
 import numpy as np
 
+from sim.metrics import CHANNELS
 from sim.robustness.sampling import Draws
 
 DELAY_KEY = "delay_ms"  # the stability map's axes, when the spec varies them
@@ -140,11 +142,18 @@ def aggregate(draws: Draws, metrics: dict, study, wall_s: float, where: str) -> 
         "draws_per_s": round(n / wall_s, 3) if wall_s > 0 else None,
         "diverged_fraction": float(np.mean(metrics["diverged"])) if n else None,
         "stable_fraction": float(np.mean(ok)) if n else None,
+        "stable_rmse": study.stable_rmse,
     }
     if "limit_cycle" in metrics:
         out["limit_cycle_fraction"] = float(np.mean([bool(v) for v in metrics["limit_cycle"]]))
     if "saturated_fraction" in metrics:
         out["saturated_fraction"] = quantiles(metrics["saturated_fraction"])
+    for channel in CHANNELS:  # which channel oscillated, which one saturated
+        if f"limit_cycle_{channel}" in metrics:
+            out[f"limit_cycle_fraction_{channel}"] = float(np.mean([bool(v) for v in
+                                                                    metrics[f"limit_cycle_{channel}"]]))
+        if f"saturated_fraction_{channel}" in metrics:
+            out[f"saturated_fraction_{channel}"] = quantiles(metrics[f"saturated_fraction_{channel}"])
     out["rmse_xy"] = quantiles(position_rmse(metrics).tolist())
     for key in ("rmse_x", "rmse_y", "rmse_v", "rmse_omega", "rms_torque_drive", "rms_torque_steer"):
         out[key] = quantiles(metrics[key])

@@ -75,8 +75,11 @@ def test_windup_without_anti_windup_and_none_with_it():
     cfg = dataclasses.replace(SQUARE, battery_v=12.0, speed=1.5, top_speed_fraction=0.0)
     on, off = (simulate(cfg, gains=AdaptiveNftsmcGains(limits=Limits(anti_windup=aw))).metrics
                for aw in (True, False))
-    assert on["saturated_fraction"] > 0.3 and off["saturated_fraction"] > 0.3
-    # measured: ∫e 6.7 vs 0.04, ε̂ 0.09 vs 8e-5, max error 1.35 vs 0.29 m
-    assert off["integral_max"] > 1.0 and on["integral_max"] < 0.2, (on, off)
-    assert off["eps_hat_max"] > 100 * on["eps_hat_max"], (on, off)
-    assert max(off["max_abs_x"], off["max_abs_y"]) > 2 * max(on["max_abs_x"], on["max_abs_y"]), (on, off)
+    assert on["saturated_fraction"] > 0.3 and not on["diverged"], on
+    # measured: with it ∫e ≤ 0.05, ε̂ 1e-4, max error 0.29 m; without it ∫e winds up (0.86 by 10 s) and the
+    # run leaves the path (diverged at 11.7 s; before the rate-aware gains: ∫e 6.7, max error 1.35 m)
+    assert on["integral_max"] < 0.2 and on["eps_hat_max"] < 0.01, on
+    worse = off["diverged"] or (off["integral_max"] > 1.0 and off["eps_hat_max"] > 100 * on["eps_hat_max"]
+                                and max(off["max_abs_x"], off["max_abs_y"]) > 2 * max(on["max_abs_x"],
+                                                                                     on["max_abs_y"]))
+    assert worse, (on, off)

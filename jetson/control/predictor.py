@@ -1,0 +1,103 @@
+"""A model-based state predictor (Smith-predictor style) for a loop with delay.
+
+A command computed from a measurement reaches the plant ``horizon`` seconds later (USB serial,
+scheduling, transport), and the measured velocities lag the state by ``lag`` (half the velocity
+estimate's window). Until the command takes effect the plant is driven by the commands already in
+flight: the predictor integrates the nominal model (Eq. 5, 19: :func:`jetson.dynamics.state_derivative`)
+from the measurement over those commands, so that the controller acts on the state at the moment its
+command takes effect (and compares it with the reference of that moment).
+
+Departure from the paper (its law assumes the state is measured and the torque applied at once;
+jetson/control/README.md, sim/README.md): the controller reads the predicted state, not the measured
+one. The model error it leaves is the plant's departure from the nominal model over one horizon, the
+reason for the rate- and delay-aware gains (:mod:`jetson.control.tuning`) that remain.
+
+Commands are assumed held for one control ``period`` each (zero-order hold), the latest first; a
+``horizon`` may differ per run (a batch of runs: arrays of shape (N,), ``xp=ARRAY``).
+"""
+
+from __future__ import annotations
+
+import math
+
+from jetson.dynamics import ModelConstants, RobotParams, accelerations, state_derivative
+from jetson.ops import SCALAR
+
+MAX_HORIZON_S = 0.5  # longest horizon kept (the commands of 0.5 s in flight)
+
+
+class StatePredictor:
+    """``predict(state, horizon, lag)`` from the measured ``[x, y, θ, δ, v, ω]``; ``push(T1, T2)``
+    after each committed control sample (the command just issued); ``reset()`` at every (re-)arm."""
+
+    def __init__(self, robot: RobotParams | None = None, period: float = 0.01,
+                 max_horizon: float = MAX_HORIZON_S, xp=SCALAR):
+        if not (period > 0.0 and math.isfinite(period)):
+            raise ValueError(f"predictor: period must be > 0 s, got {period!r}")
+        robot = robot or RobotParams()
+        self.model = ModelConstants.of(robot)
+        self.delta_max = robot.delta_max
+        self.period = period
+        self.max_horizon = max_horizon
+        self.depth = int(math.ceil(max_horizon / period - 1e-9)) + 1  # commands kept
+        self.xp = xp
+        self.reset()
+
+    def reset(self) -> None:
+        """No command in flight (the plant sees zero until the first one arrives)."""
+        self._cmds: list = []  # (T1, T2), the latest first
+
+    def push(self, torque_drive, torque_steer) -> None:
+        """The command of this control sample (what the plant will get ``horizon`` from now)."""
+        self._cmds.insert(0, (torque_drive, torque_steer))
+        del self._cmds[self.depth:]
+
+    def predict(self, state, horizon, lag=0.0) -> list:
+        """The state ``horizon`` seconds after the measurement ``state`` (``[x, y, θ, δ, v, ω]``, whose
+        ``v, ω`` are ``lag`` seconds old): the nominal model over the commands in flight, RK4 over
+        each command's share of the interval. Floats, or arrays of runs (``horizon`` per run)."""
+        xp = self.xp
+        horizon = xp.clip(horizon, 0.0, self.max_horizon)
+        E = self.period
+        x, y, th, de, v, om = state
+        longest = float(xp.maximum(horizon, 0.0) if xp is SCALAR else horizon.max()) + float(lag)
+        n = int(math.ceil(longest / E - 1e-9))
+        cmds = self._cmds
+        # command j (0: the latest, issued one period ago) acts over [horizon - (j+1) E, horizon - j E),
+        # relative to the measurement (none before the first: zero); the oldest first
+        for j in range(n - 1, -1, -1):
+            T1, T2 = cmds[j] if j < len(cmds) else (0.0, 0.0)
+            start, stop = horizon - (j + 1) * E, horizon - j * E
+            if lag > 0.0:  # the velocities' own lag: [-lag, 0), δ and the pose as measured
+                h = xp.maximum(xp.minimum(stop, 0.0) - xp.maximum(start, -lag), 0.0)
+                v, om = self._velocities(de, v, om, T1, T2, h)
+            h = xp.maximum(stop - xp.maximum(start, 0.0), 0.0)
+            x, y, th, de, v, om = self._step([x, y, th, de, v, om], T1, T2, h)
+        return [x, y, th, de, v, om]
+
+    def _velocities(self, de, v, om, T1, T2, h):
+        """``(v, ω)`` after ``h`` seconds at the steering angle ``de`` (RK4 of Eq. 19)."""
+        k, xp = self.model, self.xp
+        a1, b1 = accelerations(k, de, v, om, T1, T2, xp)
+        a2, b2 = accelerations(k, de, v + 0.5 * h * a1, om + 0.5 * h * b1, T1, T2, xp)
+        a3, b3 = accelerations(k, de, v + 0.5 * h * a2, om + 0.5 * h * b2, T1, T2, xp)
+        a4, b4 = accelerations(k, de, v + h * a3, om + h * b3, T1, T2, xp)
+        return v + h / 6.0 * (a1 + 2.0 * (a2 + a3) + a4), om + h / 6.0 * (b1 + 2.0 * (b2 + b3) + b4)
+
+    def _step(self, s, T1, T2, h):
+        """One RK4 step of Eq. 5 and 19 of length ``h`` (float or per run), then the steering stop."""
+        k, xp = self.model, self.xp
+
+        def f(q):
+            return state_derivative(k, q[2], q[3], q[4], q[5], T1, T2, xp)
+
+        k1 = f(s)
+        k2 = f([a + 0.5 * h * b for a, b in zip(s, k1)])
+        k3 = f([a + 0.5 * h * b for a, b in zip(s, k2)])
+        k4 = f([a + h * b for a, b in zip(s, k3)])
+        out = [a + h / 6.0 * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4)]
+        dm = self.delta_max  # the steering's hard stop (an inelastic stop, as the plant's)
+        de = xp.clip(out[3], -dm, dm)
+        out[5] = xp.where((de != out[3]) & (out[5] * out[3] > 0.0), 0.0, out[5])
+        out[3] = de
+        return out
