@@ -3,11 +3,17 @@ time through the engine's float path, in the same process.
 
     python bench/robustness.py [--spec FILE] [--draws 1000] [--duration 25] [--rate 100] [--repeats 3]
                                [--workers 2] [--chunk N] [--baseline-draws 3]
+    python bench/robustness.py --stability [--spec FILE] [--draws 1000] [--workers 2]
 
 The spec's draws (default: the shipped realistic spec) at a fixed control rate (``--rate``: the
 spec's own rate variation is dropped, the aim is stated at 100 Hz). Prints the machine's load, the
 median wall time of ``--repeats`` runs, draws/s, the ratios to the baseline, and whether the serial
 and the distributed results are identical. Aim: 1,000 draws of 25 s at 100 Hz in <= 60 s.
+
+``--stability``: the control figures of the spec as shipped (its rates too) with the predictor (as
+shipped) and without it: stable, diverged and limit-cycle shares (per channel), the stability map's
+green edge per rate (every delay bin from 0 up with >= 95 % of its draws stable), and the lemniscate
+at 20 ms of delay at 100, 50 and 25 Hz with ideal and motor actuators.
 """
 
 from __future__ import annotations
@@ -63,7 +69,13 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--chunk", type=int, default=None, help="draws per batch (default: the spec's)")
     ap.add_argument("--baseline-draws", type=int, default=3, help="draws run one at a time (float path)")
+    ap.add_argument("--stability", action="store_true",
+                    help="the control figures instead of the speed: the spec as shipped (its rates too), "
+                    "stable/diverged/limit-cycle shares and the stability map's edge per rate, with the "
+                    "predictor and with it off; the lemniscate at 20 ms of delay")
     args = ap.parse_args()
+    if args.stability:
+        return stability(args)
 
     spec = bench_spec(args.spec, args.duration, args.rate, args.chunk)
     draws = draw(spec, args.draws)
@@ -102,6 +114,66 @@ def main() -> int:
     print(f"  1,000 draws of 25 s distributed, the cluster's start included: {per_1000:.1f} s{how}   "
           "[aim <= 60 s at 100 Hz]")
     return 0 if same else 1
+
+
+GREEN = 0.95  # a stability map's cell is green when this share of its draws is stable
+
+
+def green_edges(smap: dict) -> dict:
+    """Per rate: the upper end (ms) of the delay bins that are green from 0 up (0: the first is not)."""
+    out = {}
+    for rate, row in zip(smap["rate_hz"], smap["stable_fraction"], strict=True):
+        edge = 0.0
+        for label, share in zip(smap["delay_ms"], row, strict=True):
+            if share is None or share < GREEN:
+                break
+            edge = float(label.split("-")[-1])
+        out[rate] = edge
+    return out
+
+
+def stability(args) -> int:
+    """The study's control figures, the predictor on (as shipped) against off, in this process."""
+    from sim.engine import simulate
+    from sim.robustness.summary import aggregate
+    from sim.scenario import ScenarioConfig
+
+    spec = load_spec(args.spec)
+    draws = draw(spec, args.draws)
+    plan = execution.chunks(draws, spec.study.chunk)
+    print(f"machine: {machine_conditions()}")
+    rates = sorted(set(draws.values.get("rate_hz", ())))
+    print(f"spec {args.spec}: {args.draws} draws as shipped (rates {rates}), "
+          f"stable = no divergence, no limit cycle, position RMSE <= {spec.study.stable_rmse * 1e3:g} mm")
+    with execution.client(None, args.workers) as client:
+        for predictor in ("auto", "off"):
+            base = dataclasses.replace(spec.scenario, predictor=predictor)
+            t0 = time.perf_counter()
+            metrics = execution.merge(execution.run_distributed(client, base, spec.gains, plan), draws.n)
+            wall = time.perf_counter() - t0
+            s = aggregate(draws, metrics, spec.study, wall, "bench")
+            edges = green_edges(s["stability_map"]) if s["stability_map"] else {}
+            print(f"  predictor {predictor}: stable {s['stable_fraction']:.1%}, diverged "
+                  f"{s['diverged_fraction']:.1%}, limit cycle {s['limit_cycle_fraction']:.1%} (drive "
+                  f"{s['limit_cycle_fraction_drive']:.1%}, steer {s['limit_cycle_fraction_steer']:.1%}), "
+                  f"RMSE median {s['rmse_xy']['median'] * 1e3:.2f} mm, "
+                  f"p99 {s['rmse_xy']['p99'] * 1e3:.2f} mm; "
+                  f"green (>= {GREEN:.0%} stable) up to: "
+                  + ", ".join(f"{r} Hz {e:g} ms" for r, e in edges.items()) + f"  ({wall:.0f} s)")
+    print("  [aim: >= 95 % stable, 0 diverged; green to 40 ms at 100 and 50 Hz, 30 ms at 25 Hz]")
+    for rate in (100.0, 50.0, 25.0):
+        for actuator in ("ideal", "motor"):
+            row = []
+            for predictor in ("auto", "off"):
+                cfg = ScenarioConfig(mode="tracking", trajectory="lemniscate", rate_hz=rate, delay_ms=20.0,
+                                     actuator=actuator, predictor=predictor)
+                m = simulate(cfg).metrics
+                rm = "diverged" if m["diverged"] else f"{m['rmse_x'] * 1e3:.2f} / {m['rmse_y'] * 1e3:.2f} mm"
+                cyc = [c for c in ("drive", "steer") if m[f"limit_cycle_{c}"]]
+                row.append(f"predictor {predictor}: {rm}, limit cycle {', '.join(cyc) or 'none'}")
+            print(f"  lemniscate, 20 ms, {rate:g} Hz, {actuator}: " + "; ".join(row))
+    print("  [aim: <= 10 mm RMSE, no limit cycle, ideal and motor]")
+    return 0
 
 
 if __name__ == "__main__":
