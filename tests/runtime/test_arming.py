@@ -11,117 +11,59 @@ from types import SimpleNamespace
 import pytest
 
 from jetson.runtime.configuration.robot_config import load_robot_config
+from jetson.runtime.configuration.settings import DEFAULT_ROBOT_TOML
 from jetson.runtime.control_loop.clock import Tick
 from jetson.runtime.control_loop.runner import Runtime
 from jetson.runtime.control_loop.supervisor import Mode
-from jetson.runtime.mcu_link.link import LinkStats
-from protocol import (
-    Command,
-    CommandFlags,
-    Decoder,
-    Encoder,
-    Fault,
-    Feedback,
-    Hello,
-    Log,
-    RunMode,
-    StopReason,
-    TelemetryControl,
-)
-from sim.device.device_config import FirmwareParams
-from sim.device.firmware_model import FirmwareModel, Sensors
+from protocol import Command, CommandFlags, RunMode, StopReason
+from sim.device.device_config import load_device_config
+from sim.device.sim_url import SimBoard, SimClock
 
 PERIOD_NS = 10_000_000  # 100 Hz
 pytestmark = pytest.mark.timeout(60)
 
 
-class FakeMcu:
-    """The runtime's link with the SIL device's firmware model behind it (sim.device.firmware_model:
-    the firmware's semantics, one definition), on the test's clock: one Feedback per cycle, each
-    Command taken at once (or ``lag`` cycles later: a link backed up), the Mega's Logs and Faults
-    delivered with the next Feedback."""
+class Mcu:
+    """The Mega behind the runtime's link: the SIL device's firmware model and plant on an in-process
+    port (``clmr-sim://``, sim/device/sim_url.py), on the test's clock; ``latching=False``: an MCU
+    that forgets its e-stop once the loop closes (v1)."""
 
-    def __init__(self, latching: bool = True, lag: int = 0) -> None:
-        self.latching = latching  # False: an MCU that forgets its e-stop once the loop closes (v1)
-        self.encoder, self.decoder, self.stats = Encoder(), Decoder(), LinkStats()
-        self.up, self.port, self.fatal, self.peer = True, object(), "", None
-        self.fw = FirmwareModel(FirmwareParams(), steer_sensor_fitted=False)
-        self.t = 0.0
-        self.lag = lag
-        self.rx_errors = 0  # added to the model's counts in every Feedback
-        self._out = [m for m in self.fw.boot(0.0) + self.fw.on_message(Hello(), 0.0)
-                     if isinstance(m, (Log, Fault))]
-        self._queue: list[Command] = []
-        self.commands: list[Command] = []
-        self.telemetry: list[TelemetryControl] = []
-        self.discards = 0
+    def __init__(self, latching: bool = True) -> None:
+        self.clock = SimClock()
+        self.board = SimBoard(load_device_config(DEFAULT_ROBOT_TOML), clock=self.clock)
+        self.latching = latching
 
-    @property
-    def armed(self) -> bool:
-        return self.fw.armed
+    def __getattr__(self, name):  # the board's view and knobs: armed, estop, commands, latency_s, ...
+        return getattr(self.board, name)
 
-    @property
-    def estop(self) -> bool:
-        return self.fw.estop
+    def __setattr__(self, name, value):
+        if name in ("silent", "latency_s"):
+            setattr(self.board, name, value)
+        else:
+            super().__setattr__(name, value)
 
     def estop_input(self, is_open: bool) -> None:
-        self._out += self.fw.set_estop_input(is_open, self.t)
+        self.board.estop_input(is_open)
         if not is_open and not self.latching:
-            self.fw.estop = False
-
-    def poll(self, now: int) -> list:
-        self.t += PERIOD_NS * 1e-9
-        out, self._out = self._out, []
-        out += self.fw.poll_inputs(self.t) + self.fw.check_watchdog(self.t)
-        while len(self._queue) > self.lag:
-            out += self.fw.on_message(self._queue.pop(0), self.t)
-        fb = [m for m in self.fw.feedback(self.t, Sensors(battery_mv=12000)) if isinstance(m, Feedback)][-1]
-        fb = dataclasses.replace(fb, rx_errors=(fb.rx_errors + self.rx_errors) & 0xFFFF)
-        return [m for m in out if isinstance(m, (Log, Fault))] + [fb]
-
-    def arrival_ns(self, msg) -> int:
-        return round(self.t * 1e9)
-
-    def send(self, msg, now: int | None = None) -> int:
-        seq = self.encoder.next_seq
-        self.encoder.encode(msg)
-        if isinstance(msg, TelemetryControl):
-            self.telemetry.append(msg)
-        if isinstance(msg, Command):
-            msg = dataclasses.replace(msg, seq=seq)
-            self.commands.append(msg)
-            self._queue.append(msg)
-            if not self.lag:
-                self._out += self.fw.on_message(self._queue.pop(0), self.t)
-        return seq
-
-    def discard_output(self) -> None:
-        self.discards += 1
-        self._queue.clear()
-
-    def await_bytes(self, until_ns: int) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
+            self.board.fw.estop = self.board.fw.eeprom_latch = False
 
 
-def make_runtime(arm: bool = False, latching: bool = True, lag: int = 0,
-                 **overrides) -> tuple[Runtime, FakeMcu]:
+def make_runtime(arm: bool = False, latching: bool = True, mcu: Mcu | None = None,
+                 **overrides) -> tuple[Runtime, Mcu]:
     cfg = load_robot_config(overrides={"loop": {"telemetry_hz": 25.0, "control_socket": ""}, **overrides})
-    rt = Runtime(cfg, "fake", None, log=lambda m: None, arm=arm)
-    rt.link = FakeMcu(latching, lag)
-    rt.k = 0
-    return rt, rt.link
+    mcu = mcu or Mcu(latching)
+    rt = Runtime(cfg, mcu.board.url, None, log=lambda m: None, arm=arm, clock=mcu.clock)
+    return rt, mcu
 
 
-def cycles(rt: Runtime, n: int) -> list[Mode]:
-    """``n`` cycles on the simulated clock; the modes."""
+def cycles(rt: Runtime, n: int, skipped: int = 0) -> list[Mode]:
+    """``n`` cycles on the simulated clock (the first after ``skipped`` periods more); the modes."""
+    clock = rt.clock
     modes = []
     for _ in range(n):
-        k = rt.k = rt.k + 1
-        tick = Tick(k, k * PERIOD_NS, k * PERIOD_NS, 0)
-        modes.append(rt._cycle(tick, k * PERIOD_NS * 1e-9, PERIOD_NS))
+        clock.advance(PERIOD_NS * (1 + skipped))
+        modes.append(rt.step(Tick(0, clock(), clock(), skipped), clock() * 1e-9).mode)  # t: since 0
+        skipped = 0
     return modes
 
 

@@ -66,6 +66,7 @@ def udp_runtime():
             tx.sendto(json.dumps({**obj, **stamp}).encode(), rt.udp.address)
         time.sleep(0.005)
 
+    cycles(rt, 5)  # the link's handshake
     yield rt, mcu, send
     tx.close()
     rt.udp.close()

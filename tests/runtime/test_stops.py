@@ -12,11 +12,10 @@ import threading
 import time
 
 import pytest
-from test_arming import PERIOD_NS, cycles, enabled, make_runtime
+from test_arming import cycles, enabled, make_runtime
 
 from jetson.runtime.configuration.settings import SupervisorConfig
 from jetson.runtime.control_loop.arming import Request, Source
-from jetson.runtime.control_loop.clock import Tick
 from jetson.runtime.control_loop.supervisor import Mode, Supervisor
 from jetson.runtime.nav.nav_input import NavInput
 from protocol import CommandFlags
@@ -77,8 +76,7 @@ def test_arm_at_start_with_an_estop_latched_at_the_mega_never_resets_it():
     mcu.estop_input(True)  # an operator's e-stop, then the runtime died and restarts with --arm
     mcu.estop_input(False)
     lines: list[str] = []
-    rt, mcu2 = make_runtime(arm=True)
-    rt.link = mcu
+    rt, _ = make_runtime(arm=True, mcu=mcu)  # the same Mega, a new runtime
     rt.log = rt.supervisor.log = rt.arming.log = lines.append
     cycles(rt, 1000)  # 10 s
     assert never_enabled_after(mcu, 0) and mcu.estop and rt.start_refused == "estop_latched"
@@ -101,9 +99,9 @@ def test_the_megas_reset_button_clears_the_latch_and_the_robot_stays_disarmed():
     mcu.estop_input(False)
     cycles(rt, 20)  # 200 ms: settled
     n = len(mcu.commands)
-    mcu._out += mcu.fw.set_reset_button(True, mcu.t)
+    mcu.reset_button(True)
     cycles(rt, 5)
-    mcu._out += mcu.fw.set_reset_button(False, mcu.t)
+    mcu.reset_button(False)
     cycles(rt, 100)
     assert not mcu.estop and never_enabled_after(mcu, n)
     assert (rt.supervisor.mode, rt.supervisor.reason) == (Mode.IDLE, "reset")
@@ -125,6 +123,7 @@ def udp_runtime():
         time.sleep(0.005)
         return data
 
+    cycles(rt, 5)  # the link's handshake
     yield rt, mcu, send, tx
     tx.close()
     rt.udp.close()
@@ -258,12 +257,12 @@ def test_remote_sources_only_stop_by_default():
 
 def test_an_arm_request_during_an_8_s_outage_never_moves_the_robot_after_it():
     rt, mcu = armed_runtime()
-    mcu.up = False
+    mcu.silent = True
     cycles(rt, 300)
     for _ in range(10):  # the arm key pressed again and again during the outage
         rt.operator("arm")
         cycles(rt, 50)
-    mcu.up = True
+    mcu.silent = False
     n = len(mcu.commands)
     cycles(rt, 300)
     assert never_enabled_after(mcu, n)
@@ -280,14 +279,14 @@ def test_an_arm_request_expires_after_its_timeout():
 
 def test_a_short_outage_resumes_by_itself_and_a_long_one_needs_a_new_arm():
     rt, mcu = armed_runtime()
-    mcu.up = False
+    mcu.silent = True
     cycles(rt, 30)  # 0.3 s < resume_window_s 0.5 s
-    mcu.up = True
-    cycles(rt, 20)
+    mcu.silent = False
+    cycles(rt, 40)  # the link's reconnect (backoff, handshake), then the resume
     assert mcu.armed and rt.supervisor.armed
-    mcu.up = False
+    mcu.silent = True
     cycles(rt, 80)  # 0.8 s
-    mcu.up = True
+    mcu.silent = False
     n = len(mcu.commands)
     cycles(rt, 100)
     assert never_enabled_after(mcu, n) and rt.supervisor.reason == "outage"
@@ -298,9 +297,7 @@ def test_a_short_outage_resumes_by_itself_and_a_long_one_needs_a_new_arm():
 
 def test_a_host_frozen_past_the_resume_window_needs_a_new_arm():
     rt, mcu = armed_runtime()
-    k = rt.k = rt.k + 100  # SIGSTOP for 1 s: the next cycle's deadline is 100 periods on
-    mcu.t += 1.0
-    rt._cycle(Tick(k, k * PERIOD_NS, k * PERIOD_NS, 99), k * PERIOD_NS * 1e-9, PERIOD_NS)
+    cycles(rt, 1, skipped=99)  # SIGSTOP for 1 s: the next cycle's deadline is 100 periods on
     n = len(mcu.commands)
     cycles(rt, 100)
     assert never_enabled_after(mcu, n) and rt.supervisor.reason == "outage"
@@ -323,7 +320,7 @@ def test_command_lag_trips_within_100_ms_of_passing_its_limit_and_drops_the_back
     rt, mcu = armed_runtime()
     limit_ms = rt.arming.health.limit_ms
     assert limit_ms == 30.0  # auto at 100 Hz: 3 periods, at least 30 ms
-    mcu.lag = 20  # Commands now reach the Mega 200 ms late
+    mcu.latency_s = 0.2  # Commands now reach the Mega 200 ms late
     modes = cycles(rt, 30)
     tripped = modes.index(Mode.TRIPPED)
     assert rt.supervisor.reason == "command_lag"
@@ -334,12 +331,12 @@ def test_command_lag_trips_within_100_ms_of_passing_its_limit_and_drops_the_back
 
 def test_link_faults_trip_when_the_megas_rx_counters_keep_rising_not_on_one_burst():
     rt, mcu = armed_runtime()
-    mcu.rx_errors += 40  # one burst of noise
+    mcu.frame_errors(40)  # one burst of noise
     cycles(rt, 100)
     assert rt.supervisor.armed
     modes = []
     for _ in range(60):  # frames lost every cycle
-        mcu.rx_errors += 1
+        mcu.frame_errors(1)
         modes += cycles(rt, 1)
     assert Mode.TRIPPED in modes and rt.supervisor.reason == "link_faults"
     assert modes.index(Mode.TRIPPED) <= 45  # 3 windows of 100 ms (and the one under way)

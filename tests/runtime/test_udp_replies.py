@@ -10,7 +10,7 @@ import socket
 import time
 
 import pytest
-from test_arming import PERIOD_NS, cycles, make_runtime
+from test_arming import cycles, make_runtime
 
 from jetson.config import ConfigError
 from jetson.runtime.logs.run_summary import format_summary
@@ -116,8 +116,9 @@ def test_the_reply_address_is_resolved_once_never_in_the_loop(client, monkeypatc
 def test_the_reply_carries_the_estimators_state_and_the_runtimes_status(client):
     rt, _ = make_runtime(arm=False, reference={**UDP, "udp_reply_hz": 100.0})
     try:
+        cycles(rt, 5)  # the link's handshake
         send(client, rt, {"arm": True})
-        cycles(rt, 70)
+        cycles(rt, 65)
         send(client, rt, {"v": 0.3, "delta": 0.2})
         cycles(rt, 30)  # one reply per cycle: the last one is the last cycle's (within udp_timeout_s)
         last = replies(client)[-1]
@@ -143,7 +144,7 @@ def test_ackermann_names_drive_and_rejections_are_counted_per_reason_in_the_summ
         send(client, rt, {"speed": 0.5, "steering_angle": 0.2})
         cycles(rt, 2)
         s = rt.estimator.state
-        _, r = rt._reference(s, 0 + rt.k * PERIOD_NS, 0.0)
+        _, r = rt._reference(s, rt.clock(), 0.0)
         assert r.v == pytest.approx(0.5) and r.omega > 0  # steering towards +0.2 rad
         for bad in (b"\xff", b"{", b"[1]", b'{"speed": 0.5}', b'{"v": NaN, "delta": 0}', b'{"v": 1}'):
             send(client, rt, bad)

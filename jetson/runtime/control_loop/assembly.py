@@ -21,6 +21,7 @@ from jetson.reference.launch import from_rest
 from jetson.runtime.configuration.robot_config import RobotConfig
 from jetson.runtime.control_loop.actuation import Actuation
 from jetson.runtime.control_loop.arming import Arming, Permissions
+from jetson.runtime.control_loop.clock import now_ns
 from jetson.runtime.control_loop.estimator import Estimator, McuClock
 from jetson.runtime.control_loop.rates import RateTable, runtime_rates
 from jetson.runtime.control_loop.reference_clock import ReferenceClock
@@ -54,8 +55,10 @@ class Parts:
     control: ControlSocket | None = None  # clmr reset's local socket (opened by open_control)
 
 
-def assemble(cfg: RobotConfig, port: str, log: Callable[[str], None] = print) -> Parts:
-    """Every part of the runtime for ``cfg``, the link on ``port`` (opened on first use)."""
+def assemble(cfg: RobotConfig, port: str, log: Callable[[str], None] = print,
+             clock: Callable[[], int] = now_ns) -> Parts:
+    """Every part of the runtime for ``cfg``, the link on ``port`` (opened on first use; its stamps on
+    ``clock``, host ns)."""
     rt, robot = cfg.runtime, cfg.robot
     rates = runtime_rates(rt)
     ref = rt.reference
@@ -69,7 +72,7 @@ def assemble(cfg: RobotConfig, port: str, log: Callable[[str], None] = print) ->
                     Permissions(ref.remote_arm, ref.remote_reset), log=log)
     return Parts(
         rates=rates,
-        link=Link(port, rt.link, rates, cfg.encoders.drive.cpr, cfg.encoders.steer.cpr, log=log),
+        link=Link(port, rt.link, rates, cfg.encoders.drive.cpr, cfg.encoders.steer.cpr, log=log, clock=clock),
         estimator=Estimator(drive_encoder(cfg.motors, cfg.encoders), steer_encoder(cfg.motors, cfg.encoders),
                             robot.L, window_s=rt.estimator.velocity_window_ms * 1e-3,
                             steer_sensor=cfg.encoders.steer_sensor,

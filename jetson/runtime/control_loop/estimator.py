@@ -247,6 +247,11 @@ class Estimator:
         return self.homing and not self.use_sensor and self._home_n < HOME_BEFORE_ARM
 
     @property
+    def samples(self) -> int:
+        """Feedback samples taken since the link came up (the cycle log's ``fb_seq``)."""
+        return self._samples
+
+    @property
     def last_feedback(self) -> Feedback | None:
         """The Feedback the latest estimate is of (None before any since the last reset)."""
         return self._last

@@ -33,7 +33,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from jetson.control.controllers import ControlResult
 from jetson.estimation.imu import ImuReader, ImuSample
 from jetson.realtime import realtime
 from jetson.reference import RefSample, track
@@ -41,10 +40,12 @@ from jetson.runtime.configuration.robot_config import RobotConfig
 from jetson.runtime.control_loop.arming import KINDS, Request, Source
 from jetson.runtime.control_loop.assembly import assemble, open_control
 from jetson.runtime.control_loop.clock import FixedRateClock, Tick, now_ns
-from jetson.runtime.control_loop.cycle import COLUMNS, CycleRecord, telemetry_frames, wire_safe
+from jetson.runtime.control_loop.cycle import COLUMNS, CycleRecord
 from jetson.runtime.control_loop.estimator import HOME_BEFORE_ARM, State, predict
 from jetson.runtime.control_loop.rates import RateTable
+from jetson.runtime.control_loop.records import Control, Timing, cycle_record
 from jetson.runtime.control_loop.reference_clock import clamped, nearest_time, rewind
+from jetson.runtime.control_loop.sinks import CsvSink, CycleSink, NavSink, TelemetrySink
 from jetson.runtime.control_loop.supervisor import Mode, stop_reason
 from jetson.runtime.logs.cyclelog import CycleLog
 from jetson.runtime.logs.mcap_log import McapLog, run_log
@@ -63,7 +64,6 @@ from protocol import (
     encode,
 )
 
-MODE_CODE = {m: int(m.run_mode) for m in Mode}  # the cycle log's ``mode``: protocol.RunMode
 STOP_FRAMES = 3  # zero commands sent when the run ends
 PROGRESS_EVERY_S = 0.5
 OPERATOR_LOG_EVERY_S = 1.0  # at most one "operator: <request>" line per request per this long
@@ -93,22 +93,12 @@ def no_gc_pauses() -> Iterator[None]:
             gc.enable()
 
 
-class Control(NamedTuple):
-    """One cycle's control: the duties sent, the errors, the torques after the actuator limits,
-    the controller's result, and the references (at the measurement's time, and tracked now)."""
+class Step(NamedTuple):
+    """What one cycle did (:meth:`Runtime.step`): its run time, the supervisor's mode, its record."""
 
-    drive: int
-    steer: int
-    e_v: float
-    e_omega: float
-    torque_drive: float
-    torque_steer: float
-    law: ControlResult
-    ref_n: RefSample | None
-    ref_c: RefSample
-
-
-_new = tuple.__new__  # a NamedTuple without its Python-level __new__ (once per cycle)
+    t: float
+    mode: Mode
+    record: CycleRecord
 
 
 @dataclass
@@ -130,10 +120,13 @@ class Runtime:
     log: Callable[[str], None] = print
     arm: bool = False  # an operator's arm request at start (clmr run --arm); False: wait for one
     home_before_arm: bool = False  # that request waits for HOME_BEFORE_ARM pot readings at rest (clmr sil)
+    # host ns of the link's stamps and the cycle's compute time; run() paces on the monotonic clock,
+    # another clock (a test's, with an in-process port: sim/device/sim_url.py) is for step() alone
+    clock: Callable[[], int] = now_ns
     rates: RateTable = field(init=False)
 
     def __post_init__(self) -> None:
-        p = open_control(assemble(self.cfg, self.port, self.log), self.cfg, self.port, self.log)
+        p = open_control(assemble(self.cfg, self.port, self.log, self.clock), self.cfg, self.port, self.log)
         self.rates, self.link, self.estimator, self.mcu_clock = p.rates, p.link, p.estimator, p.mcu_clock
         self.supervisor, self.controller, self.actuation = p.supervisor, p.controller, p.actuation
         self.trajectory, self.udp, self.ref_clock = p.trajectory, p.udp, p.ref_clock
@@ -158,7 +151,6 @@ class Runtime:
         self._last_watchdog = False
         self._was_up = False
         self._operator_lines = BoundedLog(OPERATOR_LOG_EVERY_S)
-        self._sample = 0
         self._ex = self._ey = math.nan
         self._armed_prev = False
         self._reported_mcu = False
@@ -171,7 +163,13 @@ class Runtime:
         self._prev_deadline: int | None = None
         self._cyclelog: CycleLog | None = None
         self._mcaplog: McapLog | None = None  # run.mcap beside cycles.csv
-        self._telemetry_last = [0.0] * len(COLUMNS)
+        self._folder: RunFolder | None = None
+        self._state: State | None = None  # this cycle's estimate (None: the link is down)
+        self._t0_ns: int | None = None  # step()'s run time origin (run(): the fixed-rate clock's)
+        # the per-cycle outputs: telemetry, navigation; a run with a folder adds its logs (_open_logs)
+        self.telemetry = TelemetrySink(self.link, self.rates.telemetry_every, lambda: self._state is not None,
+                                       lambda: int(stop_reason(self.supervisor.reason)))
+        self.sinks: list[CycleSink] = [self.telemetry, NavSink(lambda: self.nav, self._nav_status)]
         self.summary: dict[str, Any] = {}
 
     @property
@@ -287,7 +285,7 @@ class Runtime:
         encode(Command(self.link.encoder.next_seq, self._held.drive, self._held.steer,
                        self.arming.flags(True)))
         rec = self._record(0.0, Mode.ARMED, s, c, (0, 0), 0.0, 0.0, age_us, None)
-        telemetry_frames(wire_safe(rec, list(self._telemetry_last)), 0, 0, 0)
+        self.telemetry.rehearse(rec)
 
     def _report_mcu(self, s: State) -> None:
         """Once per connection: what the MCU says before anything moves; ``--arm``'s request at the
@@ -352,18 +350,6 @@ class Runtime:
         self.arming.sent(seq, flags, now)
         return seq
 
-    def _telemetry(self, rec: CycleRecord) -> None:
-        """TelemetryState + TelemetryControl of this cycle, relayed by the Mega to the ESP32.
-
-        A value this cycle does not have (no reference while disarmed) is sent as its last value
-        (0 before any): the telemetry path carries finite numbers only; ``status`` says whether
-        the robot is armed.
-        """
-        reason = int(stop_reason(self.supervisor.reason))
-        for frame in telemetry_frames(wire_safe(rec, self._telemetry_last), self.link.encoder.next_seq,
-                                      self._sample, reason):
-            self.link.send(frame)
-
     # -- the loop --------------------------------------------------------------------------------
 
     def run(self, duration_s: float | None = None, progress: Callable[[Progress], None] | None = None,
@@ -403,17 +389,7 @@ class Runtime:
     def _run(self, duration: float, progress: Callable[[Progress], None] | None,
              should_stop: Callable[[], bool] | None, operator: Callable[[], str] | None) -> dict[str, Any]:
         rt = self.cfg.runtime
-        self._cyclelog = self._mcaplog = self._folder = None
-        self.log_problems: list[str] = []  # the run logs' failures (a full disk), one line each
-        if self.out_dir is not None:
-            self.out_dir.mkdir(parents=True, exist_ok=True)
-            # locked while the run lasts; summary.json "finished": false now, a checkpoint every 5 s
-            self._folder = RunFolder(self.out_dir, self.stats,
-                                     lambda at, stats: self._summary(at, stats, write=False), self.log)
-            self._cyclelog = CycleLog(self.out_dir / "cycles.csv", COLUMNS, report=self.log)
-            if rt.loop.mcap_log:
-                self._mcaplog = run_log(self.out_dir / "run.mcap", self, duration)
-            self._folder.watch(self._cyclelog, self._mcaplog)  # fsync'd off this thread
+        self._open_logs(duration)
         clock = FixedRateClock(self.rates.period_us * 1000, spin_ns=int(rt.loop.spin_us * 1000))
         await_guard_ns = clock.spin_ns + int(rt.loop.phase_margin_us * 1000)
         wall_cap = 1.5 * duration + rt.loop.give_up_s if duration > 0 else math.inf
@@ -427,10 +403,7 @@ class Runtime:
                 self.link.await_bytes(clock.deadline(clock.index) - clock.spin_ns - await_guard_ns)
                 tick = clock.wait(self._warm)
                 t = (tick.deadline_ns - clock.t0_ns) * 1e-9
-                self._t = t
-                if operator is not None:
-                    self.operator(operator())
-                mode = self._cycle(tick, t, clock.period_ns)
+                mode = self.step(tick, t, operator() if operator is not None else "").mode
                 if rt.loop.phase_lock:
                     self._lock_phase(clock, tick)
                 # the logs in the idle time, leaving the spin margin and the warm-up before it free
@@ -460,8 +433,8 @@ class Runtime:
             self._stop_motors()
             if self._folder is not None:
                 self._folder.stop()  # no checkpoint after this one
-            for sink in (self._cyclelog, self._mcaplog):
-                problem = sink.close() if sink is not None else ""
+            for sink in self.sinks:
+                problem = sink.close()
                 if problem:  # a failed log: the error and the cycles not logged
                     self.log(f"runtime: {problem}")
                     self.log_problems.append(problem)
@@ -474,6 +447,40 @@ class Runtime:
                 self.control.close()
         self.summary = self._summary(t)
         return self.summary
+
+    def _open_logs(self, duration: float) -> None:
+        """The run folder's logs as sinks, first in line: ``cycles.csv`` and (``[loop] mcap_log``)
+        ``run.mcap``, fsync'd off this thread by the folder (locked while the run lasts; summary.json
+        "finished": false now, a checkpoint every 5 s)."""
+        self._cyclelog = self._mcaplog = self._folder = None
+        self.log_problems: list[str] = []  # the run logs' failures (a full disk), one line each
+        if self.out_dir is None:
+            return
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self._folder = RunFolder(self.out_dir, self.stats,
+                                 lambda at, stats: self._summary(at, stats, write=False), self.log)
+        self._cyclelog = CycleLog(self.out_dir / "cycles.csv", COLUMNS, report=self.log)
+        logs: list[CycleSink] = [CsvSink(self._cyclelog)]
+        if self.cfg.runtime.loop.mcap_log:
+            self._mcaplog = run_log(self.out_dir / "run.mcap", self, duration)
+            logs.append(self._mcaplog)
+        self._folder.watch(self._cyclelog, self._mcaplog)
+        self.sinks[:0] = logs
+
+    def step(self, now: int | Tick, t: float | None = None, request: str = "") -> Step:
+        """One cycle, the one :meth:`run` runs every period: read and assess, control if armed, send
+        the Command, record (to :attr:`sinks`). ``now``: the cycle's deadline in host ns on
+        :attr:`clock` (or run()'s :class:`Tick`); ``t``: its run time (None: since the first step);
+        ``request``: an operator's request acted on first (``arm``, ``disarm``, ``estop``, ``reset``)."""
+        tick = now if isinstance(now, Tick) else Tick(0, now, now, 0)
+        if t is None:
+            if self._t0_ns is None:
+                self._t0_ns = tick.deadline_ns
+            t = (tick.deadline_ns - self._t0_ns) * 1e-9
+        self._t = t
+        if request:
+            self.operator(request)
+        return self._cycle(tick, t, self.rates.period_us * 1000)
 
     def _lock_phase(self, clock: FixedRateClock, tick: Tick) -> None:
         """Slew the deadlines so that each falls ``phase_margin_us`` after a feedback's arrival.
@@ -493,7 +500,7 @@ class Runtime:
         step = max(-period / 20, min(period / 20, PHASE_LOCK_GAIN * err))
         clock.slew(-round(step))
 
-    def _cycle(self, tick: Tick, t: float, period_ns: int) -> Mode:
+    def _cycle(self, tick: Tick, t: float, period_ns: int) -> Step:
         """One cycle: read and assess, control if armed, send the command, record."""
         st, now = self.stats, tick.wake_ns
         st.missed += tick.skipped
@@ -503,7 +510,7 @@ class Runtime:
             self.ref_clock.advance(gap_s, self._armed_prev)
             self.supervisor.host_gap(t, gap_s)  # a host frozen past the resume window: a new arm needed
         self._prev_deadline = tick.deadline_ns
-        s = self._read(now)
+        s = self._state = self._read(now)
         age_us = (now - self.mcu_clock.host_ns(s.t)) * 1e-3 if s is not None else math.inf
         was_armed = self.supervisor.armed
         mode = self._assess(t, s, age_us, now)
@@ -517,7 +524,7 @@ class Runtime:
         if not enable:
             self._held = None
         seq = self._send_command(drive, steer, flags, now) if self.link.port is not None else None
-        end = now_ns()
+        end = self.clock()
         if end > tick.deadline_ns + period_ns:
             st.missed += 1
         st.cycles += 1
@@ -525,8 +532,8 @@ class Runtime:
         self._armed_prev = enable
         rec = self._record(t, mode, s, control, (drive, steer), tick.period_error_ns * 1e-3,
                            (end - now) * 1e-3, age_us, seq)
-        self._consume(rec, fresh and control is not None and control.ref_n is not None, s is not None)
-        return mode
+        self._consume(rec, fresh and control is not None and control.ref_n is not None, tick.deadline_ns)
+        return Step(t, mode, rec)
 
     def _read(self, now: int) -> State | None:
         """This cycle's frames and navigation input; the estimate (None while the link is down)."""
@@ -599,22 +606,13 @@ class Runtime:
         self.stats.armed_cycles += 1
         return control, True
 
-    def _consume(self, rec: CycleRecord, tracked: bool, link_up: bool) -> None:
-        """The record to the summary's statistics, the cycle log and (decimated) the telemetry."""
+    def _consume(self, rec: CycleRecord, tracked: bool, deadline_ns: int) -> None:
+        """The record to the summary's statistics, then to every sink, stamped with the deadline."""
         self.stats.add(rec, tracked)
         if tracked:
             self._ex, self._ey = rec.x - rec.x_r, rec.y - rec.y_r
-        if self._cyclelog is not None:
-            self._cyclelog.append(rec)
-        if self._mcaplog is not None:  # stamped with this cycle's deadline (_cycle has just set it)
-            assert self._prev_deadline is not None
-            self._mcaplog.append(rec, self._prev_deadline)
-        every = self.rates.telemetry_every
-        if every and self._sample % every == 0 and link_up:
-            self._telemetry(rec)
-        if self.nav is not None:  # odometry and status out (the input's own rate, never blocking)
-            self.nav.offer(rec, self._nav_status)
-        self._sample += 1
+        for sink in self.sinks:
+            sink.append(rec, deadline_ns)
 
     def _nav_status(self) -> NavStatus:
         """What the navigation stack is told besides odometry (built only when an input sends)."""
@@ -631,26 +629,11 @@ class Runtime:
     def _record(self, t: float, mode: Mode, s: State | None, c: Control | None, duties: tuple[int, int],
                 perr: float, compute_us: float, age_us: float, seq: int | None) -> CycleRecord:
         """This cycle's :class:`CycleRecord` (NaN where the cycle has no value)."""
-        nan = math.nan
-        lat = self.stats.cmd_latency_us[-1] if len(self.stats.cmd_latency_us) else nan
-        sv = (s.x, s.y, s.theta, s.v, s.omega, s.delta) if s is not None else (nan,) * 6
-        r, rc = (c.ref_n, c.ref_c) if c is not None else (None, None)
-        meas = (r.x, r.y, r.theta) if r is not None else (nan,) * 3
-        tracked = (rc.v, rc.omega) if rc is not None else (nan, nan)
-        nominal = (r.v, r.omega) if r is not None else (nan, nan)
-        if c is not None:
-            law = c.law
-            ctl = (c.e_v, c.e_omega, c.torque_drive, c.torque_steer, duties[0] * 1e-4, duties[1] * 1e-4,
-                   law.s_v, law.s_omega, law.k1_v, law.k1_omega, law.k2_v, law.k2_omega, law.eps_hat)
-        else:
-            ctl = (nan, nan, nan, nan, 0.0, 0.0) + (nan,) * 7
-        mcu = (s.battery_v, s.status, s.faults) if s is not None else (nan, 0, 0)
+        lat = self.stats.cmd_latency_us[-1] if len(self.stats.cmd_latency_us) else math.nan
         fb = self.estimator.last_feedback if s is not None else None  # the sample ``s`` is of
-        return _new(CycleRecord, (
-            t, self.ref_clock.t, MODE_CODE[mode], int(mode is Mode.ARMED), *sv, *meas, *tracked, *nominal,
-            *ctl, *mcu, perr, compute_us, age_us if math.isfinite(age_us) else nan, lat, self.stats.missed,
-            -1 if seq is None else seq, self.estimator._samples, -1 if fb is None else fb.seq,
-            -1 if fb is None else fb.mcu_time_us))
+        return cycle_record(t, self.ref_clock.t, mode, s, c, duties,
+                            Timing(perr, compute_us, age_us, lat, self.stats.missed, seq),
+                            self.estimator.samples, fb)
 
     def _stop_motors(self) -> None:
         if self.link.port is None:

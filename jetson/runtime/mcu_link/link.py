@@ -200,8 +200,10 @@ class McuLink(Protocol):
 
 class Link:
     def __init__(self, url: str, cfg: LinkConfig, rates: RateTable, drive_cpr: int, steer_cpr: int,
-                 log: Callable[[str], None] = print, opener: Callable[[str, int], Any] = open_port):
+                 log: Callable[[str], None] = print, opener: Callable[[str, int], Any] = open_port,
+                 clock: Callable[[], int] = time.monotonic_ns):
         self.url = url
+        self.clock = clock  # host ns: read stamps, timeouts (a test's clock for an in-process port)
         self.cfg = cfg
         self.rates = rates
         self.drive_cpr = drive_cpr
@@ -257,7 +259,7 @@ class Link:
         """Close the port on purpose (end of run): no reconnect message, no disconnect counted."""
         if self.state is LinkState.UP:
             self.state = LinkState.CONFIG
-        self._close("closed by the host", time.monotonic_ns())
+        self._close("closed by the host", self.clock())
 
     def _send_raw(self, frame: bytes, now: int) -> bool:
         try:
@@ -284,7 +286,7 @@ class Link:
             self.stats.encode_errors += 1
             self.stats.last_error = f"not sent: {exc}"
             return None
-        return seq if self._send_raw(frame, time.monotonic_ns() if now is None else now) else None
+        return seq if self._send_raw(frame, self.clock() if now is None else now) else None
 
     def discard_output(self) -> None:
         """Drop what the OS still holds of our writes (Commands queued behind a flood), then send a
@@ -370,7 +372,7 @@ class Link:
             if not ready:
                 return
             before = self.stats.bytes_in
-            self._early += self._read(time.monotonic_ns())
+            self._early += self._read(self.clock())
             if self.stats.bytes_in == before:  # readable but nothing came: don't spin on it
                 break
         rest = (until_ns - time.monotonic_ns()) * 1e-9
@@ -383,7 +385,7 @@ class Link:
 
     def poll(self, now: int | None = None) -> list:
         """Advance the connection and return the messages received since the last poll."""
-        now = time.monotonic_ns() if now is None else now
+        now = self.clock() if now is None else now
         if self.state is LinkState.CLOSED:
             self._early = []
             self._try_open(now)
@@ -434,7 +436,7 @@ class Link:
         except (serial.SerialException, OSError, ValueError, TypeError) as exc:
             self._close(f"read failed: {exc}", now)
             return []
-        self.read_ns = time.monotonic_ns()  # after the read: no byte of ``data`` arrived later
+        self.read_ns = self.clock()  # after the read: no byte of ``data`` arrived later
         if not data:
             return []
         self.stats.bytes_in += len(data)
