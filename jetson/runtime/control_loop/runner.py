@@ -41,9 +41,9 @@ from jetson.runtime.control_loop.arming import KINDS, Request, Source
 from jetson.runtime.control_loop.assembly import assemble, open_control
 from jetson.runtime.control_loop.clock import FixedRateClock, Tick, now_ns
 from jetson.runtime.control_loop.cycle import COLUMNS, CycleRecord
+from jetson.runtime.control_loop.cycle_records import Control, Timing, cycle_record
 from jetson.runtime.control_loop.estimator import HOME_BEFORE_ARM, State, predict
 from jetson.runtime.control_loop.rates import RateTable
-from jetson.runtime.control_loop.records import Control, Timing, cycle_record
 from jetson.runtime.control_loop.reference_clock import clamped, nearest_time, rewind
 from jetson.runtime.control_loop.sinks import CsvSink, CycleSink, NavSink, TelemetrySink
 from jetson.runtime.control_loop.supervisor import Mode, stop_reason
