@@ -591,7 +591,8 @@ class Runtime:
             self.stats.armed_cycles += 1
             return self._held, False
         grip = self.traction.update(s.t, s.v, self._drive_force,
-                                    None if self._imu is None else self._imu.accel_x)
+                                    None if self._imu is None or not self.traction.cfg.use_imu
+                                    else self._imu.accel_x)
         if grip.onset:
             self.supervisor.note("wheelspin", t)
         if grip.trip:
