@@ -110,24 +110,13 @@ def closed_loop(engine: str, path: str, duration: float) -> dict:
 def bare_clock(conn, period_s: float, seconds: float, priority: int, cpu: int) -> None:
     """Child process: sleep in ``select`` to each slot of an absolute ``period_s`` grid (as the device's
     loop sleeps), scheduled as the device; sends the lateness histogram's figures."""
-    import select
-
     from jetson.realtime import try_realtime
-    from sim.device.feedback_timing import FeedbackTiming
+    from sim.device.feedback_timing import FeedbackTiming, bare_grid_lateness
 
     try_realtime(priority, cpu)
     timing = FeedbackTiming()
-    slot = time.monotonic() + period_s
-    end = slot + seconds
-    while slot < end:
-        delay = slot - time.monotonic()
-        if delay > 0:
-            select.select([], [], [], delay)
-        now = time.monotonic()
-        timing.add(now - slot)
-        slot += period_s
-        while slot <= now:  # a whole period missed: the next slot on the grid, as the firmware
-            slot += period_s
+    for lateness in bare_grid_lateness(period_s, seconds):
+        timing.add(lateness)
     conn.send(timing.as_dict())
 
 

@@ -2,32 +2,20 @@
 
 A test that bounds a real-time reaction (a watchdog trip, the motors stopping) by a fixed margin fails
 on a loaded machine for want of CPU, not for a regression. :func:`bare_lateness_s` measures, just
-before or after the reaction, how late a bare ``select`` sleep to an absolute grid wakes (as
-bench/plants.py's ``bare_clock`` and the device's loop sleep); :func:`slack_s` adds that to the margin,
-so an idle machine keeps the tight bound and a real regression (a trip a period late) still fails.
+before or after the reaction, how late a bare ``select`` sleep to an absolute grid wakes
+(``sim.device.feedback_timing.bare_grid_lateness``, as bench/plants.py's ``bare_clock``);
+:func:`slack_s` adds that to the margin, so an idle machine keeps the tight bound and a real
+regression (a trip a period late) still fails.
 """
 
 from __future__ import annotations
 
-import select
-import time
+from sim.device.feedback_timing import bare_grid_lateness
 
 
 def bare_lateness_s(period_s: float = 0.002, seconds: float = 0.2) -> float:
     """The largest lateness (s) of ``select`` sleeps to each slot of a ``period_s`` grid for ``seconds``."""
-    worst = 0.0
-    slot = time.monotonic() + period_s
-    end = slot + seconds
-    while slot < end:
-        delay = slot - time.monotonic()
-        if delay > 0:
-            select.select([], [], [], delay)
-        now = time.monotonic()
-        worst = max(worst, now - slot)
-        slot += period_s
-        while slot <= now:  # a whole period missed: the next slot on the grid
-            slot += period_s
-    return worst
+    return max(bare_grid_lateness(period_s, seconds), default=0.0)
 
 
 def slack_s(margin_s: float, wakeups: int = 2, lateness_s: float | None = None) -> float:
