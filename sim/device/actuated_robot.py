@@ -155,14 +155,20 @@ class Plant:
         t_fric = p.steer_coulomb_nm * math.tanh(omega / eps) + p.steer_viscous * omega
         return (self._dist_gain[0] * f + dist[0] - f_fric, self._dist_gain[1] * tau + dist[1] - t_fric)
 
-    def step(self, dt: float, out: Outputs) -> None:
-        """One RK4 step (``sim.rigid_body.rk4_step``, Eq. 5 and 19) of ``dt``, the bridges held at ``out``."""
+    def _held(self, out: Outputs) -> tuple[Outputs, tuple, tuple[float, float]]:
+        """A step's inputs held over it: the bridges' outputs as the motors see them (a motor wired
+        reversed turns the other way), ``Actuator.linear``'s force lines at this battery voltage, and
+        the disturbance now (both plants' ``step``)."""
         sd, ss = self._motor_signs
         if sd < 0.0 or ss < 0.0:  # a motor wired reversed: the bridge's duty turns it the other way
             out = Outputs(sd * out.drive_duty, ss * out.steer_duty, out.coast, out.brake)
-        dist = self._disturbance(self.t)
         lin = (*self.drive.linear(out.drive_duty, self.battery_v, out.coast),
                *self.steer.linear(out.steer_duty, self.battery_v, out.coast))
+        return out, lin, self._disturbance(self.t)
+
+    def step(self, dt: float, out: Outputs) -> None:
+        """One RK4 step (``sim.rigid_body.rk4_step``, Eq. 5 and 19) of ``dt``, the bridges held at ``out``."""
+        out, lin, dist = self._held(out)
         stage_v = [0.0, 0.0, 0.0, 0.0]
 
         def inputs(stage: int, s: list) -> tuple[float, float]:

@@ -154,12 +154,7 @@ class MujocoPlant(Plant):
 
     def step(self, dt: float, out: Outputs) -> None:
         """``dt`` of MuJoCo in equal steps of at most ``timestep_s``, the bridges held at ``out``."""
-        sd, ss = self._motor_signs
-        if sd < 0.0 or ss < 0.0:  # a motor wired reversed: the bridge's duty turns it the other way
-            out = Outputs(sd * out.drive_duty, ss * out.steer_duty, out.coast, out.brake)
-        dist = self._disturbance(self.t)
-        lin = (*self.drive.linear(out.drive_duty, self.battery_v, out.coast),
-               *self.steer.linear(out.steer_duty, self.battery_v, out.coast))
+        out, lin, dist = self._held(out)
         mj, m, d = self._mj, self.model, self.data
         n = max(1, math.ceil(dt / self._h_max - 1e-9))
         m.opt.timestep = dt / n
