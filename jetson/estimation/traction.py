@@ -104,7 +104,8 @@ class TractionMonitor:
     def update(self, t: float, v_wheel: float, force: float, accel_imu: float | None = None,
                driving: bool = True) -> TractionState:
         """Cycle at MCU time ``t`` (s): the wheel speed ``v_wheel`` (m/s), the drive force asked last
-        cycle (N), the IMU's longitudinal acceleration if there is one (m/s^2). ``driving`` false
+        cycle (N), the IMU's longitudinal acceleration if there is one (m/s^2; read only with
+        ``use_imu``). ``driving`` false
         (disarmed, stopped): no detection, the limit recovers."""
         cfg = self.cfg
         if not cfg.enabled:
@@ -118,7 +119,7 @@ class TractionMonitor:
             self._speeds.append((t, v_wheel))
         while len(self._speeds) > 2 and t - self._speeds[1][0] >= cfg.accel_window_s:
             self._speeds.popleft()
-        if accel_imu is not None and math.isfinite(accel_imu):
+        if cfg.use_imu and accel_imu is not None and math.isfinite(accel_imu):
             self._accels.append((t, accel_imu))
         while self._accels and t - self._accels[0][0] > cfg.accel_window_s:
             self._accels.popleft()

@@ -87,10 +87,13 @@ def test_short_wheelspins_far_apart_never_trip():
 
 
 def test_with_an_imu_a_wheel_faster_than_the_car_is_wheelspin():
-    spin = monitor()
+    spin = monitor(use_imu=True)
     states, _, _ = drive(spin, lambda t: 6.0, 0.2, imu=lambda t: 1.0)  # below mu_max g, above the IMU's
     assert any(s.onset for s in states)
-    grip = monitor()
+    unused = monitor()  # use_imu off (the default): the IMU's reading is not compared
+    states, _, _ = drive(unused, lambda t: 6.0, 0.2, imu=lambda t: 1.0)
+    assert not any(s.slipping for s in states)
+    grip = monitor(use_imu=True)
     states, _, _ = drive(grip, lambda t: 6.0, 0.2, imu=lambda t: 5.5)
     assert not any(s.slipping for s in states)
 

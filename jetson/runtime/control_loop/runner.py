@@ -591,8 +591,7 @@ class Runtime:
             self.stats.armed_cycles += 1
             return self._held, False
         grip = self.traction.update(s.t, s.v, self._drive_force,
-                                    None if self._imu is None or not self.traction.cfg.use_imu
-                                    else self._imu.accel_x)
+                                    None if self._imu is None else self._imu.accel_x)
         if grip.onset:
             self.supervisor.note("wheelspin", t)
         if grip.trip:
@@ -655,7 +654,7 @@ class Runtime:
                  "resets": [e.__dict__ for e in self.supervisor.resets],
                  "requests_refused": dict(self.arming.refused), "start_refused": self.start_refused,
                  "link_health": self.arming.health.as_dict(), "traction": self.traction.as_dict(),
-                 "imu": {"samples": self._imu is not None, "gyro_bias_dps": math.degrees(self.imu.bias),
+                 "imu": {"reading": self._imu is not None, "gyro_bias_dps": math.degrees(self.imu.bias),
                          "gyro_bias_known": self.imu.bias_known}}
         if self.nav is not None:
             extra[self.nav.name] = self.nav.counters()  # accepted, rejected per reason, timeouts
