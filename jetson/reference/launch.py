@@ -16,6 +16,7 @@ reference starts at full speed (Section 4); this is the runtime's, never ``clmr 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -46,13 +47,16 @@ class FromRest:
     path: ReferencePath
     ramp_s: float
 
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.ramp_s) and self.ramp_s > 0.0):
+            raise ValueError(f"a launch ramp needs a positive duration, not {self.ramp_s!r} s")
+
     def _warp(self, t, xp_min):
+        """``(tau, rho, rho')`` at ``t`` (rho' is 0 from u = 1 on, where the smoothstep is flat)."""
         T = self.ramp_s
-        u = xp_min(xp_min(t, T) / T, 1.0) if T > 0 else 1.0
+        u = xp_min(t / T, 1.0)
         rho, drho = _rho(u)
-        tau = T * _tau(u) + (t - T if T > 0 else t) * (u >= 1.0)
-        slope = drho / T if T > 0 else 0.0
-        return tau, rho, slope * (u < 1.0)
+        return T * _tau(u) + (t - T) * (u >= 1.0), rho, drho / T
 
     def sample(self, t: float) -> RefSample:
         """The reference at time ``t`` (s), the path's at ``tau(t)``."""

@@ -185,3 +185,5 @@ def test_from_rest_starts_at_rest_within_max_accel_and_keeps_the_path(name):
     many = ramped.sample_many(np.array([0.3 * T]))
     assert one.v == pytest.approx(float(many.v[0])) and one.x == pytest.approx(float(many.x[0]))
     assert from_rest(base, 0.0) is base
+    with pytest.raises(ValueError, match="positive"):
+        FromRest(base, 0.0)
