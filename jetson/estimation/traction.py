@@ -88,25 +88,24 @@ class TractionMonitor:
         self.cfg = cfg
         self.static_limit = static_limit_n if cfg.enabled else math.inf
         self._accel_limit = cfg.slip_accel_factor * cfg.mu_max * G
+        self.wheelspins = 0  # onsets over the whole run (the summary's), across arms
+        self.lowest_limit = self.static_limit
         self.reset()
 
     def reset(self) -> None:
-        """A new start (a reconnect, a restarted MCU): no history, the static limit."""
+        """A new start (each arm): no history, the static limit; the run's counts stay."""
         self.limit = self.static_limit
         self._speeds: deque[tuple[float, float]] = deque()
         self._accels: deque[tuple[float, float]] = deque()
         self._spans: deque[tuple[float, float]] = deque()  # (start, end) of each wheelspin
         self._slip_until = -math.inf
         self._last_t: float | None = None
-        self.wheelspins = 0  # onsets since the start
-        self.lowest_limit = self.static_limit
 
     def update(self, t: float, v_wheel: float, force: float, accel_imu: float | None = None,
                driving: bool = True) -> TractionState:
         """Cycle at MCU time ``t`` (s): the wheel speed ``v_wheel`` (m/s), the drive force asked last
         cycle (N), the IMU's longitudinal acceleration if there is one (m/s^2; read only with
-        ``use_imu``). ``driving`` false
-        (disarmed, stopped): no detection, the limit recovers."""
+        ``use_imu``). ``driving`` false (disarmed, stopped): no detection, the limit recovers."""
         cfg = self.cfg
         if not cfg.enabled:
             return TractionState(math.inf, False, False, math.nan, 0.0, False)

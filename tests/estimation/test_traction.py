@@ -63,6 +63,8 @@ def test_the_limit_recovers_once_the_wheels_grip():
     assert grown == pytest.approx(2.0 * (2.0 - 0.1), abs=0.1)  # 2 N/s after the 0.1 s hold
     drive(mon, lambda t: 0.0, 10.0, t0=t + 2.0, v0=v)
     assert mon.limit == pytest.approx(mon.static_limit)
+    mon.reset()  # a new arm: the history and the limit start afresh, the run's counts stay
+    assert mon.wheelspins == 1 and mon.lowest_limit == pytest.approx(cut)
 
 
 def test_wheelspin_that_lasts_trips():
