@@ -69,7 +69,6 @@ class ImuReader:
         self._still_since: float | None = None
         self._t: float | None = None
         self._last: tuple[int, int] | None = None
-        self._sum = 0.0
         self._n = 0.0
         self.bias = 0.0
         self.bias_known = False
@@ -99,6 +98,5 @@ class ImuReader:
         # a running mean over at most bias_window_s of standing Feedbacks: an old bias fades (it walks)
         dt = t - self._t if self._t is not None and t > self._t else 0.01
         self._n = min(self._n + 1.0, max(1.0, self.cfg.bias_window_s / dt))
-        self._sum += (rate - self._sum) / self._n
-        self.bias = self._sum
+        self.bias += (rate - self.bias) / self._n
         self.bias_known = True
