@@ -230,13 +230,10 @@ class Device:
         if self.esp32.fd in ready:
             self.esp32.read()  # the ESP32 sends nothing the Mega uses: discard
         # time-driven firmware work
-        self._send(self.fw.poll_inputs(now), now)
-        self._send(self.fw.check_watchdog(now), now)
+        self._send(self.fw.time_driven(now), now)
         if self.fw.feedback_due(now):  # sampled now (a late wake-up is visible in mcu_time_us, as on the MCU)
             slot = self.fw.next_feedback_t
-            self.plant.advance(now, self.fw.outputs)  # about a step: the plant keeps up (_keep_up)
-            self._send(self.fw.battery(self.plant.battery_v, now), now)
-            self._send(self.fw.feedback(now, self.plant.sensors()), now)
+            self._send(self.fw.sample(now, self.plant), now)  # about a plant step: it keeps up (_keep_up)
             self.feedback_timing.add(self.now() - slot)
         # device -> host
         self._flush(now)

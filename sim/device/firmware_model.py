@@ -64,7 +64,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from protocol import (
     PROTOCOL_VERSION,
@@ -105,6 +105,9 @@ from .fw_headers import (
     WATCHDOG_MS,
 )
 from .imu_model import ImuReading
+
+if TYPE_CHECKING:  # annotations only
+    from sim.physics.plant_protocol import SilPlant
 
 DUTY_FULL = DUTY_FULL_SCALE  # Command duty units: +-DUTY_FULL = +-100 % (duty.h's kDutyFull is the same)
 BOOT_CONFIG = Config()  # the firmware's defaults at reset: the message table's defaults
@@ -546,6 +549,16 @@ class FirmwareModel:
 
     def feedback_due(self, t: float) -> bool:
         return t >= self.next_feedback_t
+
+    def time_driven(self, t: float) -> list:
+        """The loop's time-driven work at ``t``: the inputs (e-stop, reset button), then the watchdog."""
+        return self.poll_inputs(t) + self.check_watchdog(t)
+
+    def sample(self, t: float, plant: SilPlant) -> list:
+        """A Feedback sampled at ``t``: ``plant`` brought there under the outputs in force, then the
+        battery and the sensors read (the SIL device's loop and the in-process port's alike)."""
+        plant.advance(t, self.outputs)
+        return self.battery(plant.battery_v, t) + self.feedback(t, plant.sensors())
 
     def feedback(self, t: float, s: Sensors) -> list:
         """The Feedback sampled at ``t`` (and a LOOP_OVERRUN fault if periods were skipped); advances

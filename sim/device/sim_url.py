@@ -159,23 +159,17 @@ class SimBoard:
             if arrival is not None and arrival <= t and arrival <= slot:
                 self._receive(self._in_flight.pop(0)[1], arrival)
             elif slot <= t:
-                self._time_driven(slot)
-                self.plant.advance(slot, fw.outputs)
-                self._send(fw.battery(self.plant.battery_v, slot))
-                self._send(fw.feedback(slot, self.plant.sensors()))
+                self._send(fw.time_driven(slot))
+                self._send(fw.sample(slot, self.plant))
             else:
                 break
         return t
-
-    def _time_driven(self, t: float) -> None:
-        self._send(self.fw.poll_inputs(t))
-        self._send(self.fw.check_watchdog(t))
 
     def _receive(self, data: bytes, t: float) -> None:
         """The host's bytes at the Mega at ``t``: frame by frame, each message acted on."""
         if self.silent:
             return
-        self._time_driven(t)
+        self._send(self.fw.time_driven(t))
         rejected = self.decoder.stats.rejected()
         *frames, self._rx_tail = (self._rx_tail + data).split(b"\x00")
         for raw in frames:
