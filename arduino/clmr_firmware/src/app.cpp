@@ -178,7 +178,10 @@ void Firmware::poll(uint32_t now_us) {
     rx_overruns_seen_ = overruns;
   }
   check_inputs(now_us);
-  const uint8_t imu_fault = imu_.poll(now_us);
+  const uint32_t quiet = config_.feedback_period_us / 2 < fw::kImuQuietUs ? config_.feedback_period_us / 2
+                                                                          : fw::kImuQuietUs;
+  const bool feedback_soon = (int32_t)(next_feedback_us_ - now_us) < (int32_t)quiet;
+  const uint8_t imu_fault = imu_.poll(now_us, !feedback_soon);
   if (imu_fault) raise_fault(proto::FaultCode::IMU, imu_fault, now_us);  // reported, never disarms
   if (watchdog_.poll_trip(now_us) && armed_) {
     watchdog_tripped_ = true;

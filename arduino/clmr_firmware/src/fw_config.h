@@ -20,6 +20,12 @@ constexpr uint16_t kWatchdogMsMin = 5, kWatchdogMsMax = 5000;
 constexpr uint32_t kFeedbackUsMin = 500, kFeedbackUsMax = 1000000;
 constexpr uint32_t kPwmHzMin = 16000, kPwmHzMax = 40000;  // >= 16 kHz: inaudible, H-bridge friendly
 
+// The IMU's bursts stay off a Feedback's sampling instant: the TWI's per-byte interrupts slow the
+// loop about 3x for a burst's ~0.45 ms (a Feedback due then was sampled up to 200 us late, against
+// the loop's own ~50-100 us), so none starts within this long before a Feedback is due (half the
+// period at the fastest rates, where a burst cannot fit between two Feedbacks anyway).
+constexpr uint32_t kImuQuietUs = 600;
+
 // Battery (mV): below kBatteryAbsentMv the sense is taken as not wired (reported 0)
 constexpr uint16_t kBatteryAbsentMv = 1000;
 constexpr uint16_t kLowBatteryMv = 10800;     // Status.LOW_BATTERY

@@ -77,7 +77,7 @@ bool Imu::start_step(uint32_t now_us) {
   return ok;
 }
 
-uint8_t Imu::poll(uint32_t now_us) {
+uint8_t Imu::poll(uint32_t now_us, bool may_start) {
   if (busy_) {
     const hal::I2cState s = hal::i2c_state();
     if (s == hal::kI2cBusy) {
@@ -90,6 +90,7 @@ uint8_t Imu::poll(uint32_t now_us) {
     if (s != hal::kI2cDone) return lost(now_us);
     return finish_step(hal::i2c_rx(), now_us);
   }
+  if (!may_start) return 0;
   switch (step_) {
     case kWaitRetry:
       if ((int32_t)(now_us - next_us_) < 0) return 0;

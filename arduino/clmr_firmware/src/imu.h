@@ -25,7 +25,10 @@ constexpr uint8_t kImuStuckSamples = 100;      // 0.2 s of identical bursts
 class Imu {
  public:
   void begin(uint32_t now_us);
-  uint8_t poll(uint32_t now_us);  // the ImuFault seen now (0 none)
+  // The ImuFault seen now (0 none). may_start false: no new transaction starts now (a due one waits
+  // for the next poll that allows it; the grid is kept), so that the caller can keep the TWI's
+  // interrupts off an instant that must be on time.
+  uint8_t poll(uint32_t now_us, bool may_start = true);
   bool present() const { return present_; }
   bool fitted() const { return answered_; }  // a known part answered at boot (Capabilities.IMU)
   bool starting() const { return step_ == kProbe || step_ == kConfig; }
