@@ -38,9 +38,15 @@ def reset_log(host: Host) -> Log:
                       what="a reset Log")
 
 
-def status(host: Host) -> Status:
+def status(host: Host, after: int | None = None) -> Status:
+    """The status of the next Feedback; with ``after`` (a Command's seq), of the first Feedback that
+    echoes that Command or a later one: a Feedback sampled before the Mega took the Command may
+    still be on its way when the Command is sent (a loaded machine's pty is slow)."""
     host.pump(0.0)
-    return Status(host.until(lambda m: isinstance(m, Feedback), what="a Feedback").status)
+    if after is None:
+        return Status(host.until(lambda m: isinstance(m, Feedback), what="a Feedback").status)
+    return Status(host.until(lambda m: isinstance(m, Feedback) and (m.last_cmd_seq - after) & 0xFFFF < 0x8000,
+                             what=f"a Feedback echoing Command {after}").status)
 
 
 def press(device, hold_s: float = 0.03) -> None:
@@ -82,8 +88,7 @@ def test_reset_button_clears_a_settled_latch_only(device, host):
 
 def test_estop_latch_survives_reboot_and_vanish_with_reboot(device, host):
     host.handshake()
-    host.send(Command(flags=ESTOP))
-    assert status(host) & Status.ESTOP
+    assert status(host, after=host.send(Command(flags=ESTOP))) & Status.ESTOP
     device.reboot()
     host.until(lambda m: isinstance(m, Log) and m.code == LogCode.BOOT, what="the boot Log")
     host.handshake()
@@ -115,8 +120,7 @@ def test_estop_latch_survives_the_reset_on_open():
         h = Host(dev.port)
         booted(dev, 1)
         h.handshake()
-        h.send(Command(flags=ESTOP))
-        assert status(h) & Status.ESTOP
+        assert status(h, after=h.send(Command(flags=ESTOP))) & Status.ESTOP
         h.close()
         h = Host(dev.port)  # the open resets the MCU (DTR)
         booted(dev, 2)
