@@ -131,14 +131,16 @@ def test_estop_latch_survives_the_reset_on_open():
         dev.stop()
 
 
-def echo_lags(host: Host, seconds: float) -> tuple[list[float], list[Feedback]]:
+def echo_lags(host: Host, seconds: float) -> tuple[list[float], list[Feedback], int]:
     """Commands at 100 Hz for ``seconds``: the time from each write to the first Feedback echoing it
-    (or a later one), and the Feedback received."""
+    (or a later one), the Feedback received, and how many Commands were written (fewer than 100 per
+    second when the test's own process is starved of CPU)."""
     sent: dict[int, float] = {}
-    lags, fbs = [], []
+    lags, fbs, written = [], [], 0
     end = time.monotonic() + seconds
     while time.monotonic() < end:
         sent[host.send(Command(flags=0))] = time.monotonic()
+        written += 1
         t_next = time.monotonic() + 0.01
         while time.monotonic() < t_next:
             for m in host.pump(0.0005):
@@ -147,7 +149,7 @@ def echo_lags(host: Host, seconds: float) -> tuple[list[float], list[Feedback]]:
                     now = time.monotonic()
                     for seq in [s for s in sent if ((m.last_cmd_seq - s) & 0xFFFF) < 0x8000]:
                         lags.append(now - sent.pop(seq))
-    return lags, fbs
+    return lags, fbs, written
 
 
 def test_a_flood_delays_the_commands_and_shows_in_the_rx_counters(proc_device):
@@ -157,20 +159,25 @@ def test_a_flood_delays_the_commands_and_shows_in_the_rx_counters(proc_device):
     device, host = proc_device, Host(proc_device.port)
     try:
         host.handshake(feedback_period_us=1000)
-        base, _ = echo_lags(host, 0.5)
+        base, _, _ = echo_lags(host, 0.5)
         before = status_fb = host.until(lambda m: isinstance(m, Feedback))
+        overruns = device.snapshot()["rx_path"]["overruns"]
         device.flood(200_000)
-        flooded, fbs = echo_lags(host, 1.0)
+        # measured once the garbage fills the Mega's ring (its first overruns), not while it starts
+        wait_for(lambda: device.snapshot()["rx_path"]["overruns"] > overruns, 2.0,
+                 "the flood to overrun the ring")
+        flooded, fbs, written = echo_lags(host, 1.0)
         device.flood(0)
         status_fb = fbs[-1]
         snap = device.snapshot()["rx_path"]
         med_base, med_flood = statistics.median(base), statistics.median(flooded)
         print(f"SIL command -> echo lag: {med_base * 1e3:.2f} ms median without a flood, "
-              f"{med_flood * 1e3:.2f} ms under 200 kB/s of garbage ({len(flooded)} of ~100 Commands echoed); "
+              f"{med_flood * 1e3:.2f} ms under 200 kB/s of garbage ({len(flooded)} of {written} Commands "
+              f"echoed); "
               f"rx_errors +{status_fb.rx_errors - before.rx_errors}, "
               f"rx_overruns +{status_fb.rx_overruns - before.rx_overruns}; path {snap}")
         assert med_flood >= med_base + 0.002, (med_base, med_flood)
-        assert len(flooded) >= 20, "the host's Commands still get through"
+        assert len(flooded) >= 0.2 * written, "the host's Commands still get through"
         assert status_fb.rx_overruns - before.rx_overruns > 1000 and status_fb.rx_errors > before.rx_errors
         assert snap["garbage_in"] > 0 and snap["overruns"] > 0
     finally:
