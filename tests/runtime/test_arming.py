@@ -182,8 +182,8 @@ def test_a_latched_trip_ends_a_run_with_a_duration_and_waits_for_a_rearm_otherwi
     cycles(rt, 100)
     assert not mcu.armed and rt.supervisor.latched
     assert mcu.telemetry[-1].mode == RunMode.TRIPPED and mcu.telemetry[-1].reason == StopReason.SPEED_LIMIT
-    assert not rt._ends(0.0, 1.3, math.inf)  # until Ctrl-C: waits for the operator
-    assert rt._ends(5.0, 1.3, math.inf) and rt.ended_by == "speed_limit"
+    assert not rt.ends(0.0, 1.3, math.inf)  # until Ctrl-C: waits for the operator
+    assert rt.ends(5.0, 1.3, math.inf) and rt.ended_by == "speed_limit"
     rt.request_arm()  # the operator re-arms: the limit is clear now
     cycles(rt, 15)
     assert mcu.armed
@@ -211,7 +211,7 @@ def test_udp_reference_is_clamped_by_the_reference_section_not_the_supervisor():
                           (VelocityCommand(-3.0, None, -9.0), (-0.8, -2.0)),
                           (VelocityCommand(0.5, None, 1.0), (0.5, 1.0))):
             rt.udp.latest, rt.udp.latest_ns = cmd, 10**18
-            _, r = rt._reference(s, 10**18, 0.0)
+            r = rt.reference(s, 10**18)
             assert (r.v, r.omega) == pytest.approx(want)
     finally:
         rt.udp.close()

@@ -81,7 +81,7 @@ def test_arm_at_start_with_an_estop_latched_at_the_mega_never_resets_it():
     cycles(rt, 1000)  # 10 s
     assert never_enabled_after(mcu, 0) and mcu.estop and rt.start_refused == "estop_latched"
     assert any("e-stop latched at the Mega: press r to reset" in m for m in lines)
-    assert not rt._ends(0.0, 10.0, math.inf) and rt._ends(25.0, 10.0, math.inf)  # --duration: exit 4
+    assert not rt.ends(0.0, 10.0, math.inf) and rt.ends(25.0, 10.0, math.inf)  # --duration: exit 4
     from jetson.runtime.run_command import EXIT_NEVER_ARMED, outcome
     assert outcome({"armed_cycles": 0}, rt, 25.0)[0] == EXIT_NEVER_ARMED
     rt.operator("reset")

@@ -144,7 +144,7 @@ def test_ackermann_names_drive_and_rejections_are_counted_per_reason_in_the_summ
         send(client, rt, {"speed": 0.5, "steering_angle": 0.2})
         cycles(rt, 2)
         s = rt.estimator.state
-        _, r = rt._reference(s, rt.clock(), 0.0)
+        r = rt.reference(s, rt.clock())
         assert r.v == pytest.approx(0.5) and r.omega > 0  # steering towards +0.2 rad
         for bad in (b"\xff", b"{", b"[1]", b'{"speed": 0.5}', b'{"v": NaN, "delta": 0}', b'{"v": 1}'):
             send(client, rt, bad)
@@ -152,7 +152,7 @@ def test_ackermann_names_drive_and_rejections_are_counted_per_reason_in_the_summ
         c = rt.udp.counters()
         assert c["rejections"] == {"not_json": 2, "not_object": 1, "incomplete": 2, "nonfinite": 1}
         assert c["accepted"] == 2 and c["rejected"] == 6
-        summary = rt._summary(0.5)
+        summary = rt.summary_at(0.5)
         assert summary["udp"]["rejections"]["not_json"] == 2
         assert "udp input: 2 accepted, 6 rejected (incomplete x2, nonfinite x1, not_json x2, not_object x1)" \
             in format_summary(summary)
@@ -164,13 +164,13 @@ class Unreachable:
     """A socket whose sends fail (no route), else the real one."""
 
     def __init__(self, sock: socket.socket):
-        self._sock = sock
+        self.inner = sock
 
     def sendto(self, data: bytes, to) -> int:
         raise OSError(errno.ENETUNREACH, "Network is unreachable")
 
     def __getattr__(self, name: str):
-        return getattr(self._sock, name)
+        return getattr(self.inner, name)
 
 
 def test_a_reply_that_cannot_be_sent_is_an_output_failure_not_a_rejection():
@@ -187,4 +187,4 @@ def test_a_reply_that_cannot_be_sent_is_an_output_failure_not_a_rejection():
         assert c["rejected"] == 0 and c["rejections"] == {}
         assert len(lines) == 1 and "output failed (reply)" in lines[0] and "unreachable" in lines[0]
     finally:
-        rt.udp.sock._sock.close()
+        rt.udp.sock.inner.close()

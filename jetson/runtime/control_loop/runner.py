@@ -176,6 +176,19 @@ class Runtime:
     def has_reference(self) -> bool:
         return self.supervisor.has_reference
 
+    @property
+    def t(self) -> float:
+        """The run time (s) of the current cycle, the last one stepped (requests are stamped with it)."""
+        return self._t
+
+    def reference(self, s: State, now: int, age_s: float = 0.0) -> RefSample:
+        """The controller's reference for estimate ``s`` at host ns ``now`` (sampled, then clamped)."""
+        return self._reference(s, now, age_s)[1]
+
+    def summary_at(self, t: float) -> dict[str, Any]:
+        """The summary :meth:`run` would return at run time ``t`` (not written to the run folder)."""
+        return self._summary(t, write=False)
+
     def submit(self, requests: list[Request]) -> Request | None:
         """One batch of operator requests (any sources): the winner acts if it may (stop wins)."""
         for r in requests:
@@ -369,7 +382,7 @@ class Runtime:
                 self.log(f"runtime: realtime setup: {problem}")
             return self._run(duration, progress, should_stop, operator)
 
-    def _ends(self, duration: float, t: float, wall_cap: float) -> bool:
+    def ends(self, duration: float, t: float, wall_cap: float) -> bool:
         """A run with a duration is over: tracked it, tripped, gave up, or had nothing to follow."""
         if duration <= 0:
             return False
@@ -422,7 +435,7 @@ class Runtime:
                 if self.link.fatal:
                     self.log(f"runtime: stopping: {self.link.fatal}")
                     break
-                if self._ends(duration, t, wall_cap):
+                if self.ends(duration, t, wall_cap):
                     break
                 if should_stop is not None and should_stop():
                     break
