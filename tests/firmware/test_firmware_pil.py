@@ -18,6 +18,7 @@ from firmware_link import Link
 
 import protocol as P
 from sim.device.pil_board import ARDUINO_DIR, BUILD_DIR, F_CPU_HZ, HOST_BAUD, FirmwareHarness, pin_map
+from tests.support.waiting import wait_for
 
 pytestmark = [pytest.mark.pil, pytest.mark.timeout(60)]
 
@@ -335,9 +336,14 @@ def test_host_gone_and_back_motors_off_then_rearm(mcu):
     link.arm(6000, 0)
     assert h.measure(1000).duty[0] > 0.59
     link.port.close()
-    time.sleep(0.3)
-    r = h.measure(1000)
-    assert r.duty == (0.0, 0.0) and r.enable == (False, False)
+    closed_us = h.time_us()
+
+    def off() -> bool:
+        r = h.measure(1000)
+        return r.duty == (0.0, 0.0) and r.enable == (False, False)
+
+    wait_for(off, 5.0, "the MCU's watchdog to turn both bridges off")
+    assert h.time_us() - closed_us <= 300_000  # MCU time: the 100 ms watchdog and the polls' ms
     port = serial.Serial(h.port_path, HOST_BAUD, timeout=0)
     try:
         again = Link(port, first_seq=40000)  # a new host numbers its frames afresh

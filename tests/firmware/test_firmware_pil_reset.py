@@ -181,17 +181,17 @@ def test_the_firmware_plant_handle_drives_the_board(firmware_build):
         fp.estop_input(True)
         fault = link.wait_for(lambda m: isinstance(m, P.Fault), 3.0, "the e-stop's Fault")
         assert fault.code == P.FaultCode.ESTOP_INPUT
-        fp.estop_input(False)
-        time.sleep(RESET_CLOSED_MS * 1e-3 + 0.05)
+        fp.estop_input(False)  # the button counts once the loop has been closed RESET_CLOSED_MS
+        link.wait_for(lambda m: isinstance(m, P.Feedback) and m.status & P.Status.RESET_READY, 3.0,
+                      "a Feedback with the loop closed for the reset settle time (RESET_READY)")
         fp.press_reset_button(0.05)
         log = reset_log(link, 3.0)
         assert log.code == P.LogCode.RESET and log.arg == P.ResetSource.BUTTON
         link.acked(link.command(0, 0, ESTOP))
         before = link.feedback()
         fp.flood(50_000, 0.2)
-        time.sleep(0.4)
-        after = link.feedback()
-        assert after.rx_errors != before.rx_errors
+        link.wait_for(lambda m: isinstance(m, P.Feedback) and m.rx_errors != before.rx_errors, 3.0,
+                      "a Feedback that counts the flood's frames")
         fp.reboot()
         link.wait_for(lambda m: isinstance(m, P.Log) and m.code == P.LogCode.BOOT, 3.0, "the boot Log")
         link.encoder = P.Encoder()

@@ -12,7 +12,9 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 
 from jetson.runtime.control_loop.runner import Runtime
+from protocol import Status
 from tests.support.keys import Keys
+from tests.support.lateness import bare_lateness_s, slack_s
 from tests.support.waiting import wait_for
 
 DELAYS_MS = (0, 5, 10, 20, 50)
@@ -23,6 +25,17 @@ def moving(snap: dict) -> bool:
     SIL device's or the firmware rig's, which has no ``armed``)."""
     out = snap["outputs"]
     return not out["coast"] and not out["brake"] and abs(out["drive_duty"]) > 0.05
+
+
+def mega_reports(rt: Runtime, bit: Status) -> bool:
+    """The runtime's latest estimate carries ``bit`` of the Mega's status (the Mega reported it)."""
+    s = rt.estimator.state
+    return s is not None and bool(s.status & bit)
+
+
+def loop_seen_open(rt: Runtime) -> None:
+    """Until the runtime has a Feedback that shows the e-stop loop open."""
+    wait_for(lambda: mega_reports(rt, Status.ESTOP_INPUT), 2.0, "a Feedback with the e-stop loop open")
 
 
 def watch(board, seconds: float) -> list[float]:
@@ -40,7 +53,7 @@ def race(board, rt: Runtime, op: Keys) -> None:
     wait_for(lambda: moving(board.snapshot()), 15, "the runtime to drive the robot")
     board.estop_input(True)
     wait_for(lambda: rt.supervisor.mode.value == "estop", 1.0, "the runtime to see the e-stop")
-    time.sleep(0.15)
+    loop_seen_open(rt)
     for key in ("arm", "reset"):
         for delay_ms in DELAYS_MS:
             op.press(key)
@@ -50,7 +63,7 @@ def race(board, rt: Runtime, op: Keys) -> None:
             assert not driven, f"{key}, loop closed {delay_ms} ms later: driving at {driven[:3]} s"
             assert rt.supervisor.mode.value == "estop", (key, delay_ms, rt.supervisor.events[-4:])
             board.estop_input(True)
-            time.sleep(0.15)
+            loop_seen_open(rt)
     for key in ("arm", "reset"):  # a client that retries arm all the time; a flood of resets
         stream_end = time.monotonic() + 0.6
         closed = False
@@ -62,13 +75,14 @@ def race(board, rt: Runtime, op: Keys) -> None:
             time.sleep(0.01)
         assert not watch(board, 0.3), f"a stream of {key} requests restarted the robot"
         board.estop_input(True)
-        time.sleep(0.15)
+        loop_seen_open(rt)
 
 
 def drive_again(board, rt: Runtime, op: Keys) -> None:
     """The deliberate way back: the loop closed, a reset (disarmed after it), then an arm."""
     board.estop_input(False)
-    time.sleep(0.2)  # closed for more than 100 ms
+    wait_for(lambda: mega_reports(rt, Status.RESET_READY), 2.0,
+             "a Feedback with the loop closed for the reset settle time (RESET_READY)")
     op.press("reset")
     wait_for(lambda: rt.supervisor.reason == "reset", 2.0,
              lambda: f"the reset to complete ({rt.supervisor.resets[-3:]})")
@@ -107,7 +121,7 @@ def steady_driving(board, rt: Runtime, keys: Keys, timeout_s: float = 20.0) -> N
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         events = rt.supervisor.events
-        if rt.supervisor.armed and moving(board.snapshot()) and events and rt._t - events[-1].t >= 0.5:
+        if rt.supervisor.armed and moving(board.snapshot()) and events and rt.t - events[-1].t >= 0.5:
             return
         if rt.supervisor.latched:
             keys.press("arm")
@@ -118,9 +132,9 @@ def steady_driving(board, rt: Runtime, keys: Keys, timeout_s: float = 20.0) -> N
 def flood_trip(board, cfg, out, name: str, bytes_per_s: float = 200_000) -> Runtime:
     """A garbage flood on the Mega's UART while the runtime drives. The flood delays the host's
     Commands (they queue behind it) or loses them (the Mega's ring overruns): the runtime must stop
-    the robot, by ``command_lag`` within 100 ms of the Commands' lag passing its limit, or by
-    ``link_faults`` as the Mega's receive errors keep rising; and the e-stop input must still open
-    the bridges at once. ``board`` also needs ``flood(bytes_per_s)``."""
+    the robot, by ``command_lag`` within 100 ms (plus this run's bare timer lateness) of the
+    Commands' lag passing its limit, or by ``link_faults`` as the Mega's receive errors keep rising;
+    and the e-stop input must still open the bridges at once. ``board`` also needs ``flood(bytes_per_s)``."""
     with running(cfg, board.port, out) as (rt, keys):
         steady_driving(board, rt, keys)
         board.flood(bytes_per_s)  # more than the wire and the Mega's loop can take
@@ -128,12 +142,14 @@ def flood_trip(board, cfg, out, name: str, bytes_per_s: float = 200_000) -> Runt
                  lambda: f"command_lag or link_faults to trip (events {rt.supervisor.events[-3:]}, lag "
                          f"{rt.arming.health.lag_ms:.0f} ms)")
         wait_for(lambda: not moving(board.snapshot()), 1.0, "the trip to stop the motors")
+        late = bare_lateness_s()  # this run's bare timer lateness, under the flood
         health = rt.arming.health
         print(f"\n{name}, flood {bytes_per_s / 1000:g} kB/s: {rt.supervisor.reason}; the lag stayed over its "
               f"{health.limit_ms:g} ms limit for {health.longest_over_ms:.0f} ms at most (worst lag "
               f"{health.worst_lag_ms:.0f} ms; rx_errors +{health.rx_errors}, rx_overruns "
               f"+{health.rx_overruns})")
-        assert health.longest_over_ms <= 100
+        bound_ms = slack_s(0.100, lateness_s=late) * 1e3  # 100 ms and the machine's wake-up lateness
+        assert health.longest_over_ms <= bound_ms, f"bare timer lateness {late * 1e3:.1f} ms"
         opened = time.monotonic()
         board.estop_input(True)
         wait_for(lambda: board.snapshot()["outputs"]["coast"], 1.0, "the e-stop input to open the bridges")
