@@ -11,7 +11,9 @@ missed-deadline ratio and the command->feedback latency (command sent -> first f
 after the MCU took it, on the host clock via the MCU time sync), the tracking RMSE of the estimate
 and, beside it, of the plant's true pose (``true_rmse_x``/``true_rmse_y``, the odometry's drift at the
 end: :mod:`sim.truth`). Aim: 1 kHz with p99 <= 200 us
-and <= 0.1 % misses.
+and <= 0.1 % misses. Before the runs, in the same process: the cost of one cycle's record
+(``cycle_records.cycle_record``, by field name, as the loop builds it), and of its construction
+alone by keyword against positional, armed and disarmed (warm caches: a tight loop).
 """
 
 from __future__ import annotations
@@ -22,18 +24,28 @@ import os
 import statistics
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from jetson.control.controllers import ControlResult  # noqa: E402
 from jetson.realtime import realtime  # noqa: E402
+from jetson.reference import RefSample  # noqa: E402
 from jetson.runtime.configuration.robot_config import load_robot_config, merge_tables  # noqa: E402
 from jetson.runtime.control_loop.clock import FixedRateClock  # noqa: E402
+from jetson.runtime.control_loop.cycle import CycleRecord  # noqa: E402
+from jetson.runtime.control_loop.cycle_records import Control, Timing, cycle_record  # noqa: E402
+from jetson.runtime.control_loop.estimator import State  # noqa: E402
 from jetson.runtime.control_loop.runner import Runtime  # noqa: E402
+from jetson.runtime.control_loop.supervisor import Mode  # noqa: E402
+from protocol import Feedback  # noqa: E402
 from sim.sil import SIL_RT_PRIORITY, launch, sil_overrides  # noqa: E402
 from sim.truth import TRUTH_KEYS, TruthRecorder, report_truth  # noqa: E402
 
 BASELINE_S = 2.0
+RECORD_BUILDS = 10_000  # per timed batch
+RECORD_BATCHES = 7
 
 
 def percentile(xs: list[float], q: float) -> float:
@@ -53,6 +65,43 @@ def baseline(rate_hz: float, seconds: float, priority: int, cpu: int, spin_us: f
             skipped += tick.skipped
     return {"p50_us": statistics.median(errors), "p99_us": percentile(errors, 99), "max_us": max(errors),
             "skipped": skipped, "cycles": len(errors)}
+
+
+def _median_us(build, args: tuple, builds: int, batches: int, **kw) -> float:
+    """us per ``build(*args, **kw)``: the median of ``batches`` timed batches of ``builds`` calls."""
+    per = []
+    for _ in range(batches):
+        start = time.perf_counter_ns()
+        for _ in range(builds):
+            build(*args, **kw)
+        per.append((time.perf_counter_ns() - start) * 1e-3 / builds)
+    return statistics.median(per)
+
+
+def record_cost(builds: int = RECORD_BUILDS, batches: int = RECORD_BATCHES) -> dict:
+    """us per cycle record, armed (an estimate and a control) and disarmed (an estimate only): the
+    whole ``cycle_record`` (a dict of the fields, NaN by default, then the record by field name), and
+    the record's construction alone from the same values by keyword (``CycleRecord(**fields)``)
+    against positionally (``tuple.__new__``, as the loop built it before, skipping ``__new__``)."""
+    s = State(t=1.0, x=0.5, y=0.2, theta=0.1, v=0.4, delta=0.05, omega=0.01, battery_v=12.1, status=0x31,
+              faults=0, last_cmd_seq=41, samples=100)
+    ref = RefSample(t=1.0, x=0.5, y=0.2, theta=0.1, v=0.4, delta=0.05, omega=0.01, theta_dot=0.0, v_dot=0.0,
+                    omega_dot=0.0)
+    law = ControlResult(0.2, 0.01, s_v=0.001, s_omega=0.002, k1_v=1.0, k1_omega=1.1, k2_v=2.0, k2_omega=2.1,
+                        eps_hat=0.03)
+    c = Control(1500, -200, 0.001, 0.002, 0.2, 0.01, law, ref, ref)
+    fb, timing = Feedback(seq=100, mcu_time_us=1_000_000), Timing(1.2, 350.0, 800.0, 9800.0, 0, 41)
+    out = {}
+    for case, mode, control in (("armed", Mode.ARMED, c), ("disarmed", Mode.IDLE, None)):
+        args = (1.0, 0.9, mode, s, control, (1500, -200), timing, 100, fb)
+        rec = cycle_record(*args)
+        fields, values = rec._asdict(), tuple(rec)
+        assert CycleRecord(**fields) == rec == tuple.__new__(CycleRecord, values)
+        out[f"record_{case}_us"] = _median_us(cycle_record, args, builds, batches)
+        out[f"record_keyword_{case}_us"] = _median_us(CycleRecord, (), builds, batches, **fields)
+        out[f"record_positional_{case}_us"] = _median_us(tuple.__new__, (CycleRecord, values), builds,
+                                                          batches)
+    return out
 
 
 def run_rate(rate_hz: float, seconds: float, priority: int) -> dict:
@@ -130,9 +179,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", action="store_true", help="one JSON object per rate instead of the table")
     args = p.parse_args(argv)
     before = machine_conditions()
-    rows = [run_rate(float(r), args.duration, args.realtime) for r in args.rates.split(",")]
+    record = record_cost()
+    rows = [dict(run_rate(float(r), args.duration, args.realtime), **record) for r in args.rates.split(",")]
     if print_machine_or_json(rows, before, args.json):
         return 0
+    r = {k: f"{v:.2f}" for k, v in record.items()}
+    print(f"cycle record, us (median of {RECORD_BATCHES} x {RECORD_BUILDS}, warm), armed / disarmed: "
+          f"cycle_record {r['record_armed_us']} / {r['record_disarmed_us']}; the record alone by keyword "
+          f"{r['record_keyword_armed_us']} / {r['record_keyword_disarmed_us']}, positional "
+          f"{r['record_positional_armed_us']} / {r['record_positional_disarmed_us']}")
     head = (f"{'rate':>6} | {'period error us p50/p99/max':>28} | {'base p99':>8} {'ratio':>6} | "
             f"{'compute us p50/p99':>18} | {'missed':>8} | {'cmd->fb us p50/p99':>18} | "
             f"{'RMSE x/y mm':>12} | {'true x/y mm':>12} | {'drift mm, deg':>14}")
