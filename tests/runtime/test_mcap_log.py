@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 import typing
 
 import pytest
@@ -136,10 +137,14 @@ def test_a_backlog_past_its_bound_drops_records_and_says_so(tmp_path):
 def test_a_write_error_is_kept_not_raised(tmp_path):
     log = McapLog(tmp_path / "run.mcap")
     log.append(record(0), 10**9)
-    log._out._fh.close()  # the disk goes away under the writer
+    assert log.spool is not None
+    full = os.open("/dev/full", os.O_WRONLY)
+    os.dup2(full, log.spool.fileno())  # the disk fills under the writer: every write fails with ENOSPC
+    os.close(full)
+    clock = iter(range(0, 10**12, 10**8))  # each look at the clock advances 0.1 s: the flushes fall due
     for i in range(1, 400):  # enough for a chunk to be written
         log.append(record(i), 10**9 + i)
-        log.drain(2**62)
+        log.drain(2**62, now=lambda: next(clock))
     assert log.error and log.broken and log.not_logged > 0
     assert log.close().startswith("run.mcap: ")
 

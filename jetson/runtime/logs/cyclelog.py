@@ -161,6 +161,11 @@ class BufferedSink:
         return len(self._pending)
 
     @property
+    def spool(self) -> SpoolFile | None:
+        """The file this log writes through (None: none), whose descriptor the run folder fsyncs."""
+        return self._spool
+
+    @property
     def cost_estimate_ns(self) -> float:
         """What the time check expects one item to take."""
         return max(self.item_cost_ns, self.COST_MARGIN * self._mean_cost_ns)

@@ -202,7 +202,7 @@ class RunFolder:
     def watch(self, *sinks: Any) -> None:
         """The run logs whose files the thread fsyncs (their SpoolFiles; None is skipped)."""
         for sink in sinks:
-            spool = getattr(sink, "_spool", None)
+            spool = getattr(sink, "spool", None)
             if spool is not None:
                 self._fds.append(spool.fileno)
 
