@@ -65,7 +65,7 @@ def test_a_zero_refined_while_driving_corrects_the_odometry_integrated_before():
         a = homed.update(fb)
     assert not homed.homing and homed.homed_by == "sensor"
     known = estimator()  # the final zero from the first sample on
-    known._zero, known._home_n, known.homed_by = homed._zero, HOME_SAMPLES, "sensor"
+    known.take_zero(homed.steer_zero)
     for fb in fbs:
         b = known.update(fb)
     assert math.hypot(a.x - b.x, a.y - b.y) < 2e-5 and abs(a.theta - b.theta) < 2e-6

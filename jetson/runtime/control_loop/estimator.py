@@ -256,6 +256,15 @@ class Estimator:
         """The Feedback the latest estimate is of (None before any since the last reset)."""
         return self._last
 
+    @property
+    def steer_zero(self) -> float:
+        """The steering counts (signed for the wiring) at delta = 0, as homed so far."""
+        return self._zero
+
+    def take_zero(self, zero: float) -> None:
+        """Take ``zero`` (as :attr:`steer_zero`) as the homed zero from the next sample on: no homing."""
+        self._zero, self._home_n, self.homed_by = zero, HOME_SAMPLES, "sensor"
+
     def _homing(self, fb: Feedback) -> None:
         """The steering encoder's zero from the pot (mean of the first HOME_SAMPLES readings); a
         refined zero corrects the odometry integrated with the previous one."""
