@@ -99,6 +99,11 @@ class RunningDatabase:
     def database(self) -> Database:
         return self._server.db
 
+    @property
+    def open_connections(self) -> int:
+        """The HTTP connections open now (kept-alive and streaming ones included)."""
+        return self._server.open_connections
+
     def stop(self) -> None:
         """Stop serving, end the SSE streams and save the data file (idempotent)."""
         if self._server.stopping.is_set():

@@ -299,6 +299,19 @@ class Database:
                 finally:
                     os.close(fd)
 
+    @property
+    def listener_count(self) -> int:
+        """The streams subscribed now."""
+        with self._lock:
+            return len(self._listeners)
+
+    def abandon(self) -> None:
+        """Close the data file as a killed process leaves it: the journal as written, no compaction."""
+        with self._lock:
+            if self._journal is not None:
+                self._journal.close()
+                self._journal = None
+
     def _check_open(self) -> None:
         if self.closed:
             raise DatabaseClosed("the database is closed")

@@ -197,13 +197,13 @@ def test_empty_and_refused_writes_leave_data_and_journal_unchanged(rtdb, tmp_pat
 def test_connections_beyond_the_cap_are_refused_counted_and_the_server_recovers():
     with start(config=RtdbConfig(max_connections=4)) as db:
         idle = [socket.create_connection(("127.0.0.1", db.port), timeout=5) for _ in range(4)]
-        wait_for(lambda: db._server.open_connections == 4, 5.0, "4 open connections")
+        wait_for(lambda: db.open_connections == 4, 5.0, "4 open connections")
         with socket.create_connection(("127.0.0.1", db.port), timeout=5) as extra:
             assert extra.recv(100).startswith(b"HTTP/1.1 503")
         assert db.stats["refused_connections"] == 1
         for s in idle:
             s.close()
-        wait_for(lambda: db._server.open_connections == 0, 5.0, "every connection closed")
+        wait_for(lambda: db.open_connections == 0, 5.0, "every connection closed")
         assert request(db, "GET", f"/robots.json?auth={db.reader_token}") == (200, None)
 
 
@@ -235,7 +235,7 @@ def test_an_idle_kept_alive_connection_is_closed():
     with start(config=RtdbConfig(idle_timeout_s=0.3)) as db:
         conn = http.client.HTTPConnection("127.0.0.1", db.port, timeout=5)
         assert request(db, "GET", f"/robots.json?auth={db.reader_token}", conn=conn)[0] == 200
-        wait_for(lambda: db._server.open_connections == 0, 3, "the idle connection closed")
+        wait_for(lambda: db.open_connections == 0, 3, "the idle connection closed")
         assert db.stats["idle_closed"] == 1 and db.stats["timeouts"] == 0
 
 
@@ -252,7 +252,7 @@ def test_a_stream_that_is_never_read_is_dropped_not_buffered():
         for i in range(200):                                  # 4 MB of events for it
             assert request(db, "PUT", f"/robots/clmr-01/v{i % 5}.json", blob, OWNER)[0] == 200
         wait_for(lambda: db.stats["dropped_streams"] == 1, 10, "the unread stream dropped")
-        wait_for(lambda: not db.database._listeners, 5.0, "no listener left")
+        wait_for(lambda: not db.database.listener_count, 5.0, "no listener left")
         s.close()
 
 
@@ -416,7 +416,7 @@ def test_one_client_holding_idle_sockets_cannot_lock_out_another():
         hog = [socket.create_connection(("127.0.0.1", db.port), timeout=5)
                for _ in range(cfg.max_connections)]
         cap = cfg.max_connections_per_address
-        wait_for(lambda: db._server.open_connections == cap and
+        wait_for(lambda: db.open_connections == cap and
                  db.stats["refused_address_connections"] == len(hog) - cap, 5.0, "the address's cap reached")
         t0 = time.monotonic()                                       # another client: served at once
         other = http.client.HTTPConnection("127.0.0.1", db.port, timeout=5, source_address=("127.0.0.2", 0))
@@ -425,7 +425,7 @@ def test_one_client_holding_idle_sockets_cannot_lock_out_another():
         other.close()
         refused = [s for s in hog if s.recv(100).startswith(b"HTTP/1.1 429")]   # the hog's extra ones
         assert len(refused) == len(hog) - cap
-        wait_for(lambda: db._server.open_connections == 0, 8.0, "the idle sockets closed")
+        wait_for(lambda: db.open_connections == 0, 8.0, "the idle sockets closed")
         assert db.stats["idle_closed"] == cap
         assert request(db, "GET", f"/robots.json?auth={db.reader_token}") == (200, None)   # the hog again
         for s in hog:

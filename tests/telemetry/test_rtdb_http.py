@@ -203,9 +203,9 @@ def test_data_survives_a_restart_and_a_torn_last_line(tmp_path):
         runs = {"r": {"samples": {"0000000001": {"i": 1}}}}
         assert admin_get(db, "/robots/clmr-01.json") == {"status": {"x": 1}, "runs": runs}
         call(db, "DELETE", "/robots/clmr-01/status.json", bearer="owner")
-        db.database._journal.write('{"op": "put", "path": "/robots/clmr-01/x", "da')   # a crash mid-line
-        db.database._journal.flush()
-        db.database._journal = None                      # as if killed: no compaction at stop
+        db.database.abandon()                            # as if killed: no compaction at stop
+        with db.database.data_file.open("a", encoding="utf-8") as journal:  # and killed mid-line
+            journal.write('{"op": "put", "path": "/robots/clmr-01/x", "da')
     with start(data=path, allow_owner=True) as db:
         assert db.database.skipped_journal_lines == 1
         assert db.database.backup_file.read_text().endswith('"da')            # the original is kept

@@ -130,8 +130,7 @@ def test_the_journal_compacts_while_running_and_replays_to_the_same_tree(tmp_pat
             db.put(("robots", "r", "runs", "a", "samples", f"{i:010d}"), None)     # deletes too
     live = tree.render(db.get(()))
     assert db.compactions > 2                 # compacted while running (and once at open)
-    db._journal.close()                       # as if killed: no compaction at close
-    db._journal = None
+    db.abandon()                              # as if killed: no compaction at close
     again = Database(path)
     assert tree.render(again.get(())) == live
     assert again.skipped_journal_lines == 0
