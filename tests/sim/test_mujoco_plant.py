@@ -34,6 +34,16 @@ DT = 1e-3
 CFG = DeviceConfig()
 
 
+def qpos_adr(mp: MujocoPlant, joint: str) -> int:
+    """The joint's first address in ``qpos``, by MuJoCo's named access to the plant's model."""
+    return int(mp.model.joint(joint).qposadr[0])
+
+
+def dof_adr(mp: MujocoPlant, joint: str) -> int:
+    """The joint's first degree of freedom (its address in ``qvel``), by MuJoCo's named access."""
+    return int(mp.model.joint(joint).dofadr[0])
+
+
 def physics(**changes) -> DeviceConfig:
     return CFG.with_device(physics=dataclasses.replace(CFG.device.physics, **changes))
 
@@ -140,9 +150,9 @@ def test_the_mjcf_has_the_models_mass_and_inertias():
         mujoco.mj_fullM(m, full, d.qM)
     else:  # MuJoCo 4: mj_fullM(m, d, dst)
         mujoco.mj_fullM(m, d, full)
-    yaw = mp._vadr["chassis"] + 5  # the free joint's rotation about the body z axis through its origin
+    yaw = dof_adr(mp, "chassis") + 5  # the free joint's rotation about the body z axis through its origin
     assert full[yaw, yaw] == pytest.approx(CFG.robot.inertia_b, rel=1e-9)  # I_b about the rear axle
-    steer = sum(full[mp._vadr[n], mp._vadr[n]] for n in ("column", "knuckle_left", "knuckle_right"))
+    steer = sum(full[dof_adr(mp, n), dof_adr(mp, n)] for n in ("column", "knuckle_left", "knuckle_right"))
     assert steer == pytest.approx(CFG.robot.inertia_w, rel=1e-3)  # I_w (Ackermann ratios 1 at delta = 0)
     com = d.subtree_com[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "chassis")]
     assert com[0] == pytest.approx(CFG.robot.b, abs=1e-9)  # the centre of mass b ahead of the rear axle
@@ -177,15 +187,15 @@ def test_the_knuckles_follow_the_exact_ackermann_angles(delta):
     run(mp, 0.2, Outputs(0.3, 0.0, coast=False))
     q = mp.data.qpos
     now = ackermann(mp.delta, L, l)
-    assert q[mp._qadr["knuckle_left"]] == pytest.approx(now[0], abs=2e-5)
-    assert q[mp._qadr["knuckle_right"]] == pytest.approx(now[1], abs=2e-5)
+    assert q[qpos_adr(mp, "knuckle_left")] == pytest.approx(now[0], abs=2e-5)
+    assert q[qpos_adr(mp, "knuckle_right")] == pytest.approx(now[1], abs=2e-5)
 
 
 def test_the_open_differential_lets_the_rear_wheels_turn_at_their_radii():
     mp = MujocoPlant(CFG)
     run(mp, 2.0, lambda p: Outputs(0.3, 2.0 * (0.5 - p.delta), coast=False))
-    va, r, L, l = mp._vadr, mp.build.radius, CFG.robot.L, CFG.robot.l
-    w_left, w_right = mp.data.qvel[va["rear_left"]], mp.data.qvel[va["rear_right"]]
+    r, L, l = mp.build.radius, CFG.robot.L, CFG.robot.l
+    w_left, w_right = (mp.data.qvel[dof_adr(mp, n)] for n in ("rear_left", "rear_right"))
     radius = L / math.tan(mp.delta)
     # the inner wheel turns at (R - l) / R of the axle centre's speed, the outer at (R + l) / R
     assert w_left * r == pytest.approx(mp.v * (radius - l) / radius, rel=5e-3)
@@ -312,7 +322,7 @@ def test_held_steering_circle_radius_at_low_speed(delta):
 def test_sensors_count_the_rear_wheels_mean_angle_and_the_column():
     mp = MujocoPlant(CFG)
     run(mp, 1.5, lambda p: Outputs(0.4, 2.0 * (0.3 - p.delta), coast=False))
-    q, qa = mp.data.qpos, mp._qadr
+    q, qa = mp.data.qpos, {n: qpos_adr(mp, n) for n in ("rear_left", "rear_right", "column")}
     carrier = 0.5 * (q[qa["rear_left"]] + q[qa["rear_right"]])
     s = mp.sensors()
     assert s.drive_count == mp.drive_enc.counts(mp.build.radius * carrier)
@@ -347,7 +357,7 @@ def test_a_diverged_state_is_an_error_not_a_silent_reset(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # MuJoCo writes its warning to MUJOCO_LOG.TXT here
     mp = MujocoPlant(CFG)
     mp.advance(0.01, Outputs(0.5, 0.0, coast=False))
-    mp.data.qvel[mp._vadr["rear_left"]] = float("nan")
+    mp.data.qvel[dof_adr(mp, "rear_left")] = float("nan")
     with pytest.raises(FloatingPointError, match="diverged"):
         mp.advance(0.02, Outputs(0.5, 0.0, coast=False))
     assert (tmp_path / "MUJOCO_LOG.TXT").exists()
