@@ -72,6 +72,7 @@ class Http:
         self._file = None
         self._where = None
         self._send = None
+        self.connections = 0  # connections opened so far (a kept-alive one serves many requests)
 
     def close(self):
         if self._sock is not None:
@@ -100,6 +101,7 @@ class Http:
             sock.close()
             raise
         self._sock = sock
+        self.connections += 1
         self._file = sock.makefile("rb") if hasattr(sock, "makefile") else sock
         self._send = sock.sendall if hasattr(sock, "sendall") else sock.write   # MicroPython TLS: write
         self._where = (scheme, host, port)

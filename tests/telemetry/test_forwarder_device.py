@@ -73,9 +73,8 @@ def test_the_device_http_client_keeps_the_connection_and_survives_a_restart(tmp_
     url = db.url + "/robots/clmr-01.json?auth=dev-token"
     try:
         assert client.request("PATCH", url, b'{"a": 1}', 5) == (200, b'{"a":1}')
-        sock = client._sock
         assert client.request("PATCH", url + "&print=silent", b'{"b": 2}', 5) == (204, b"")
-        assert client._sock is sock                                      # kept alive
+        assert client.connections == 1                                   # kept alive
         other = db.url + "/robots/clmr-02.json?auth=dev-token"
         assert client.request("PATCH", other, b'{"a": 1}', 5)[0] == 401
         port = db.port
@@ -85,6 +84,7 @@ def test_the_device_http_client_keeps_the_connection_and_survives_a_restart(tmp_
         db = start(token_file=token_file, port=port)
         assert client.request("GET", db.url + "/robots/clmr-01.json?auth=dev-token", b"", 5)[0] == 200
         assert client.request("PATCH", url, b'{"c": 3}', 5)[0] == 200
+        assert client.connections == 2                                   # one new after the restart
     finally:
         client.close()
         db.stop()
