@@ -541,6 +541,11 @@ class Device:
     def alive(self) -> bool:
         return self._thread is not None and self._thread.is_alive()
 
+    @property
+    def loop_thread_id(self) -> int | None:
+        """The kernel's id of the loop's thread, where its scheduling is applied (None: not started)."""
+        return self._thread.native_id if self._thread is not None else None
+
     def __enter__(self) -> Device:
         return self
 

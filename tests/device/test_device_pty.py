@@ -462,7 +462,8 @@ def test_scheduling_is_applied_to_the_device_loop_or_reported():
     dev = start_device(cfg, process=False)
     try:
         dev.snapshot()  # the loop has started
-        tid = dev._thread.native_id
+        tid = dev.loop_thread_id
+        assert tid is not None
         if not sched_fifo_allowed():  # no CAP_SYS_NICE here: said, not silently ignored
             assert any("SCHED_FIFO" in p for p in dev.scheduling_problems)
         else:  # allowed: it must have been applied
