@@ -254,12 +254,12 @@ def test_a_record_that_cannot_be_encoded_is_dropped_and_reported_never_raised(tm
 
 HELD_SCRIPT = """
 import os, signal, sys, threading, time
-from jetson.runtime.logs.mcap_log import _signals_held
+from jetson.runtime.logs.mcap_log import signals_held
 
 stop = threading.Event()
 threading.Thread(target=stop.wait, daemon=True).start()  # another thread (rospy's, the publisher's)
 try:
-    with _signals_held():
+    with signals_held():
         threading.Timer(0.01, os.kill, (os.getpid(), signal.SIG{name})).start()
         for _ in range(40):
             time.sleep(0.005)  # the block's work; the signal arrives meanwhile

@@ -252,7 +252,7 @@ class McapLog(BufferedSink):
 
     def drain(self, until_ns: int, now=time.monotonic_ns) -> int:
         """As the CSV log's, with Ctrl-C and SIGTERM held off until the batch is in the Writer."""
-        with _signals_held():
+        with signals_held():
             return super().drain(until_ns, now)
 
     def _write(self, batch: list[_Encoded]) -> None:
@@ -283,7 +283,7 @@ class McapLog(BufferedSink):
             self.fail(exc)
 
 
-class _signals_held:
+class signals_held:
     """SIGINT/SIGTERM held off until the block ends, then delivered to the handlers they had.
 
     In the main thread (where Python runs signal handlers) a handler of its own records what
