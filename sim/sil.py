@@ -37,6 +37,7 @@ from jetson.runtime.configuration.robot_config import RobotConfig, load_robot_co
 from jetson.runtime.control_loop.rates import runtime_rates
 from jetson.runtime.run_command import add_run_arguments, execute, overrides_from_args
 from protocol.database import DEFAULT_ROBOT_ID
+from sim import mocap
 from sim.truth import TRUE_POSE_TOPIC, TruthRecorder, report_truth  # TRUE_POSE_TOPIC: --ros's PoseStamped too
 
 SIL_DURATION_S = 25.0  # Section 4
@@ -72,10 +73,26 @@ def configure(p: argparse.ArgumentParser) -> None:
                    help="the reference from ROS /cmd_vel through the ROS node (clmr ros's: /odom, tf, "
                         "/joint_states, /diagnostics out); the plant's true pose on " + TRUE_POSE_TOPIC)
     add_ros_arguments(p)
+    p.add_argument("--mocap", type=float, default=0.0, metavar="HZ",
+                   help="a simulated motion capture sending the plant's true pose, noisy and late, to the "
+                        "runtime's pose-fix input at HZ (sim/mocap.py; 0: none)")
+    p.add_argument("--mocap-latency-ms", type=float, default=mocap.DEFAULT_LATENCY_S * 1e3, metavar="MS",
+                   help="--mocap: each fix arrives this long after its stamp")
+    p.add_argument("--mocap-noise-mm", type=float, default=mocap.DEFAULT_SIGMA_M * 1e3, metavar="MM",
+                   help="--mocap: the position noise's sigma (the heading's: 0.3 deg)")
     p.add_argument("--realtime", type=int, default=None, metavar="PRIO",
                    help="SCHED_FIFO priority of the device loop (the runtime loop: one above), if permitted "
                         "(default: [device.scheduling] realtime_priority if the config sets it, else "
                         f"{SIL_RT_PRIORITY}; 0 = normal scheduling)")
+
+
+def free_udp_port(host: str = "127.0.0.1") -> int:
+    """A UDP port free on ``host`` now (for --mocap's pose-fix input)."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
 
 
 def sil_priority(cfg: RobotConfig, requested: int | None = None) -> int:
@@ -414,7 +431,10 @@ def main(args: argparse.Namespace) -> int:
         if args.ros:
             overrides.setdefault("reference", {})["source"] = "ros"
         cfg = load_robot_config(args.config, args.controller, overrides)
-        cfg = robot_config(cfg.doc, args.controller, sil_overrides(sil_priority(cfg, args.realtime)))
+        sil = sil_overrides(sil_priority(cfg, args.realtime))
+        if args.mocap and not cfg.runtime.pose_filter.fix_udp_port:  # the fixes' port: a free one
+            sil["pose_filter"] = {"fix_udp_port": free_udp_port(cfg.runtime.pose_filter.fix_udp_bind)}
+        cfg = robot_config(cfg.doc, args.controller, sil)
         runtime_rates(cfg.runtime)  # keys at odds are an error before the device starts
         ros = start_ros(args)
         dev = start_plant(cfg, args)
@@ -435,6 +455,16 @@ def main(args: argparse.Namespace) -> int:
     info = sys.stderr if args.json else sys.stdout
     tel = None
     truth = TruthRecorder(dev).start()  # the plant's pose on the MCU clock, for the summary
+    pf = cfg.runtime.pose_filter
+    mocap_sender = None
+    if args.mocap:
+        try:
+            mocap_sender = mocap.MocapSender(dev, (pf.fix_udp_bind, pf.fix_udp_port), args.mocap,
+                                             args.mocap_latency_ms * 1e-3, args.mocap_noise_mm * 1e-3).start()
+        except ValueError as exc:
+            dev.stop()
+            print(f"clmr sil: --mocap: {exc}", file=sys.stderr)
+            return 2
     try:
         print(f"SIL device on {dev.port} (Serial1 relay: {dev.telemetry_port})", file=info)
         if not args.no_telemetry:
@@ -450,6 +480,8 @@ def main(args: argparse.Namespace) -> int:
 
         def extra(summary: dict[str, Any]) -> dict[str, Any]:
             out = device_report(dev, summary, truth)
+            if mocap_sender is not None:
+                out["mocap"] = mocap_sender.stop()
             if tel is not None:
                 out["telemetry"] = {"database": tel.db_url, "forwarder": tel.stop_forwarder()}
             return out
@@ -459,6 +491,8 @@ def main(args: argparse.Namespace) -> int:
         linger(args.linger, tel, info)
     finally:
         truth.stop()
+        if mocap_sender is not None:
+            mocap_sender.stop()
         truth_stop.set()
         if tel is not None:
             tel.stop()

@@ -53,6 +53,7 @@ class ImuSample:
     raw_rate: float  # rad/s, before the bias
     bias: float  # rad/s, the bias taken off
     bias_known: bool  # the robot has stood long enough for a bias
+    standing: bool = False  # the encoders have been still for standstill_s (the rate is the bias)
 
 
 class ImuReader:
@@ -87,12 +88,14 @@ class ImuReader:
             self._still_since = None
         elif self._still_since is None:
             self._still_since = t
-        elif t - self._still_since >= self.cfg.standstill_s:
+        standing = still and self._still_since is not None and t - self._still_since >= self.cfg.standstill_s
+        if standing:
             self._learn(rate, t)
         self._t = t
         c, s = self._rot
         ax, ay = fb.accel_x * MPS2_PER_LSB, fb.accel_y * MPS2_PER_LSB
-        return ImuSample(rate - self.bias, c * ax - s * ay, s * ax + c * ay, rate, self.bias, self.bias_known)
+        return ImuSample(rate - self.bias, c * ax - s * ay, s * ax + c * ay, rate, self.bias, self.bias_known,
+                         standing)
 
     def _learn(self, rate: float, t: float) -> None:
         # a running mean over at most bias_window_s of standing Feedbacks: an old bias fades (it walks)

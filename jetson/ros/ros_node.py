@@ -45,6 +45,7 @@ from jetson.runtime.nav.nav_mapping import OPERATOR_KEYS, Rejected, twist_comman
 from jetson.runtime.nav.nav_odometry import Odometry, OdometryTrack
 from jetson.runtime.nav.nav_stamps import split_ns, wall_ns
 from jetson.runtime.nav.nav_status import LoopWindow, NavStatus, diagnostic
+from jetson.runtime.nav.pose_fix_input import POSE_FIX_TOPIC, HostFix, PoseFixQueue, pose_fix_from_ros
 
 NODE_NAME = "clmr"
 GIL_SWITCH_S = 0.001  # the loop waits at most this long for the GIL held by a ROS thread (default 5 ms)
@@ -119,7 +120,7 @@ class RosNavInput(NavInput):
         super().__init__(params.cmd_timeout_s, steer_limit, log)
         import tf2_ros
         from diagnostic_msgs.msg import DiagnosticArray
-        from geometry_msgs.msg import Twist
+        from geometry_msgs.msg import PoseWithCovarianceStamped, Twist
         from nav_msgs.msg import Odometry as OdometryMsg
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Empty
@@ -142,7 +143,10 @@ class RosNavInput(NavInput):
         self.pub_joint = rospy.Publisher("joint_states", JointState, queue_size=10)
         self.pub_diag = rospy.Publisher("diagnostics", DiagnosticArray, queue_size=10)
         self.tf = tf2_ros.TransformBroadcaster() if params.publish_tf else None
-        self._subs = [rospy.Subscriber("cmd_vel", Twist, self._on_cmd_vel, queue_size=1)]
+        self._subs = [rospy.Subscriber("cmd_vel", Twist, self._on_cmd_vel, queue_size=1),
+                      rospy.Subscriber(POSE_FIX_TOPIC, PoseWithCovarianceStamped, self._on_pose_fix,
+                                       queue_size=5)]
+        self._pose_fixes = PoseFixQueue()
         for request in OPERATOR_KEYS:  # ~estop, ~disarm, ~reset, ~arm (arm and reset as the config allows)
             self._subs.append(rospy.Subscriber(f"~{request}", Empty, self._on_request, callback_args=request,
                                                queue_size=5))
@@ -161,6 +165,16 @@ class RosNavInput(NavInput):
 
     def _on_request(self, msg: Any, request: str) -> None:
         self.request(request)
+
+    def _on_pose_fix(self, msg: Any) -> None:
+        """A /clmr/pose_fix (PoseWithCovarianceStamped, in the odom frame) for the pose filter."""
+        try:
+            self._pose_fixes.put(pose_fix_from_ros(msg))
+        except Rejected as exc:
+            self.reject(exc)
+
+    def take_pose_fixes(self) -> list[HostFix]:
+        return self._pose_fixes.take()
 
     # -- out: the loop hands records over, the publisher thread publishes ---------------------------
 
@@ -194,7 +208,8 @@ class RosNavInput(NavInput):
             self.output_failed("publish", f"not published: {type(exc).__name__}: {exc}")
 
     def _publish(self, rec: CycleRecord, st: NavStatus) -> None:
-        odo = self._odometry.sample(st.stamp_ns, rec.x, rec.y, rec.theta, rec.v, rec.delta, rec.omega)
+        odo = self._odometry.sample(st.stamp_ns, rec.x, rec.y, rec.theta, rec.v, rec.delta, rec.omega,
+                                     (rec.var_x, rec.var_y, rec.var_theta))
         if odo is not None and st.stamp_ns:
             stamp = ros_time(self.rospy, wall_ns(st.stamp_ns))
             self.pub_odom.publish(self.odometry_msg(odo, stamp))

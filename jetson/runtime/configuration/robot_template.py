@@ -58,6 +58,8 @@ TITLES = {
     "traction": "The drive-force limit to the floor's grip and the wheelspin detector "
                 "(jetson.estimation.traction).",
     "imu": "The Mega's IMU as the host reads it (jetson.estimation.imu; protocol v4 Feedback).",
+    "pose_filter": "The fused pose: odometry, the gyro's yaw rate and external pose fixes "
+                   "(jetson.estimation.pose_filter).",
 }
 TRACKING_FROM_ROBOT = ("L", "delta_max_deg")
 

@@ -17,6 +17,7 @@ from typing import Any
 
 from jetson.config import ConfigError, bounded, from_mapping, load_toml
 from jetson.estimation.imu import ImuConfig
+from jetson.estimation.pose_filter import PoseFilterConfig
 from jetson.estimation.traction import TractionConfig
 from jetson.motor import MotorsConfig, steer_actuator
 from jetson.reference import TRAJECTORIES
@@ -206,6 +207,7 @@ class RuntimeSections:
     actuation: ActuationConfig = field(default_factory=ActuationConfig)
     traction: TractionConfig = field(default_factory=TractionConfig)
     imu: ImuConfig = field(default_factory=ImuConfig)
+    pose_filter: PoseFilterConfig = field(default_factory=PoseFilterConfig)
 
 
 RUNTIME_SECTIONS = tuple(f.name for f in fields(RuntimeSections))

@@ -61,6 +61,9 @@ class CycleRecord(NamedTuple):
     fb_seq: int  # the estimator's sample count (advances with each new feedback sample)
     feedback_seq: int  # the newest Feedback's own header seq (u16; -1: none yet)
     mcu_time_us: int  # its MCU time, micros() at the sample (u32, wraps; -1: none yet)
+    var_x: float  # the fused pose's variances (m^2, m^2, rad^2; NaN: the odometry alone, no filter)
+    var_y: float
+    var_theta: float
 
 
 COLUMNS = CycleRecord._fields

@@ -44,10 +44,12 @@ class Timing(NamedTuple):
 
 
 def cycle_record(t: float, t_ref: float, mode: Mode, s: State | None, c: Control | None,
-                 duties: tuple[int, int], timing: Timing, samples: int, fb: Feedback | None) -> CycleRecord:
+                 duties: tuple[int, int], timing: Timing, samples: int, fb: Feedback | None,
+                 pose_var: tuple[float, float, float] = (NAN, NAN, NAN)) -> CycleRecord:
     """The record of a cycle at run time ``t``: ``s`` the estimate (None: the link is down), ``c``
     the control (None: not armed, or held at zero), ``duties`` as sent (1e-4 of full scale),
-    ``samples`` the estimator's sample count, ``fb`` the Feedback ``s`` is of."""
+    ``samples`` the estimator's sample count, ``fb`` the Feedback ``s`` is of, ``pose_var`` the
+    fused pose's variances (x, y, theta)."""
     age = timing.feedback_age_us
     f: dict[str, Any] = dict(
         t=t, t_ref=t_ref, mode=MODE_CODE[mode], armed=int(mode is Mode.ARMED),
@@ -58,10 +60,12 @@ def cycle_record(t: float, t_ref: float, mode: Mode, s: State | None, c: Control
         period_error_us=timing.period_error_us, compute_us=timing.compute_us,
         feedback_age_us=age if math.isfinite(age) else NAN, cmd_latency_us=timing.cmd_latency_us,
         missed=timing.missed, cmd_seq=-1 if timing.cmd_seq is None else timing.cmd_seq, fb_seq=samples,
-        feedback_seq=-1 if fb is None else fb.seq, mcu_time_us=-1 if fb is None else fb.mcu_time_us)
+        feedback_seq=-1 if fb is None else fb.seq, mcu_time_us=-1 if fb is None else fb.mcu_time_us,
+        var_x=NAN, var_y=NAN, var_theta=NAN)
     if s is not None:
         f.update(x=s.x, y=s.y, theta=s.theta, v=s.v, omega=s.omega, delta=s.delta, battery_v=s.battery_v,
-                 status=s.status, faults=s.faults)
+                 status=s.status, faults=s.faults, var_x=pose_var[0], var_y=pose_var[1],
+                 var_theta=pose_var[2])
     if c is not None:
         law, r, rc = c.law, c.ref_n, c.ref_c
         f.update(v_r=rc.v, omega_r=rc.omega, e_v=c.e_v, e_omega=c.e_omega, torque_drive=c.torque_drive,

@@ -252,6 +252,11 @@ class Estimator:
         return self._samples
 
     @property
+    def travel(self) -> float:
+        """The drive wheel's signed travel since the last reset (m; counts over counts per metre)."""
+        return self._drive_total / self.drive.counts_per_unit
+
+    @property
     def last_feedback(self) -> Feedback | None:
         """The Feedback the latest estimate is of (None before any since the last reset)."""
         return self._last

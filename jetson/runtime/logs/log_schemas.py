@@ -217,6 +217,9 @@ CYCLE_CHANNELS: tuple[Channel, ...] = (
                    "samples (the estimator's count); the newest Feedback's own seq and MCU time (us, "
                    "micros() at its sample); the MCU's battery (V), status and fault bits",
                    ("cmd_seq", "fb_seq", "feedback_seq", "mcu_time_us", "battery_v", "status", "faults")),
+    record_channel("/pose/covariance", "clmr.PoseCovariance", "The fused pose's variances: x, y (m^2), "
+                   "theta (rad^2) (null: the odometry alone, no pose filter engaged)",
+                   ("var_x", "var_y", "var_theta")),
 )
 
 # -- the channels that are not one message per cycle -------------------------------------------------

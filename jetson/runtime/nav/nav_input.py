@@ -22,12 +22,15 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 from jetson.config import ConfigError
 from jetson.runtime.control_loop.cycle import CycleRecord
 from jetson.runtime.nav.nav_mapping import Rejected, VelocityCommand, steer_reference
 from jetson.runtime.nav.nav_status import NavStatus
+
+if TYPE_CHECKING:
+    from jetson.runtime.nav.pose_fix_input import HostFix
 
 LOG_EVERY_S = 5.0  # at most one log line per rejection reason per this long
 _FACTORIES: dict[str, Callable[..., NavInput]] = {}
@@ -107,6 +110,9 @@ class NavSource(Protocol):
 
     def take_requests(self) -> list[str]:
         """The operator's requests received since the last call, oldest first."""
+
+    def take_pose_fixes(self) -> list[HostFix]:
+        """The pose fixes received since the last call (the ROS node's /clmr/pose_fix), oldest first."""
 
     def reference(self, now_ns: int, delta: float) -> tuple[float, float, str]:
         """(v_r, omega_r, why-stopped) for the measured steering angle ``delta``."""
@@ -189,6 +195,10 @@ class NavInput:
         with self._lock:
             out, self.requests = self.requests, []
         return batch_requests(out)
+
+    def take_pose_fixes(self) -> list[HostFix]:
+        """The pose fixes received since the last call (none: a transport without them)."""
+        return []
 
     def stale(self, now_ns: int) -> bool:
         with self._lock:

@@ -83,13 +83,17 @@ class OdometryTrack:
         self._last: tuple[float, float] | None = None
 
     def sample(self, stamp_ns: int, x: float, y: float, theta: float, v: float, delta: float,
-               omega: float) -> Odometry | None:
-        """The odometry of one estimate; None when it has no pose (link down: NaN)."""
+               omega: float, variances: tuple[float, float, float] | None = None) -> Odometry | None:
+        """The odometry of one estimate; None when it has no pose (link down: NaN). ``variances``:
+        the fused pose's (x, y, theta; the pose filter's), else the dead-reckoning model's."""
         if not all(math.isfinite(a) for a in (x, y, theta, v, delta)):
             return None
         if self._last is not None:
             self.travel += math.hypot(x - self._last[0], y - self._last[1])
         self._last = (x, y)
+        cov = (diagonal(variances[0], variances[1], UNMEASURED, UNMEASURED, UNMEASURED, variances[2])
+               if variances is not None and all(math.isfinite(a) for a in variances)
+               else pose_covariance(self.travel))
         return Odometry(stamp_ns, x, y, theta, yaw_quaternion(theta), v, v * math.tan(delta) / self.L, delta,
-                        omega if math.isfinite(omega) else 0.0, self.travel, pose_covariance(self.travel),
+                        omega if math.isfinite(omega) else 0.0, self.travel, cov,
                         TWIST_COVARIANCE)  # Eq. 3: yaw rate

@@ -217,7 +217,8 @@ class UdpReference(NavInput):
 
     def reply(self, rec: CycleRecord, st: NavStatus) -> dict[str, Any]:
         """The reply datagram's object (see the module doc)."""
-        odo = self._odometry.sample(st.stamp_ns, rec.x, rec.y, rec.theta, rec.v, rec.delta, rec.omega)
+        odo = self._odometry.sample(st.stamp_ns, rec.x, rec.y, rec.theta, rec.v, rec.delta, rec.omega,
+                                     (rec.var_x, rec.var_y, rec.var_theta))
         odom = None if odo is None else {
             "t": _round(rec.t, 4), "stamp": _round(wall_ns(odo.stamp_ns) * 1e-9, 6) if odo.stamp_ns else None,
             "x": _round(odo.x), "y": _round(odo.y), "theta": _round(odo.yaw),
