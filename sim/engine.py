@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from jetson.control import gains_from_mapping, make_controller
+from jetson.control import gains_from_mapping, kernels, make_controller
 from jetson.control.predictor import StatePredictor
 from jetson.control.tuning import effective_delay, rate_aware, steering_angle_gain
 from jetson.dynamics import ModelConstants
@@ -35,6 +35,11 @@ from sim.sensors import Sensors, velocity_window
 # per-run values a batch accepts (``per_run``): plant scales, and the realism options
 REALISM_KEYS = ("battery_v", "delay_ms", "noise", "encoder_cpr")
 PER_RUN_KEYS = PLANT_KEYS + REALISM_KEYS
+
+# The compiled closed loop (jetson.control.kernels, numba) for one run without the actuator, sensor
+# and delay options; None: the Python loop below. Tests set it to ``kernels.interpreted()`` (the same
+# kernel as plain Python) or None (the Python loop) to compare the three.
+KERNEL: Any = kernels if kernels.COMPILED else None
 
 RECORD_FIELDS = (
     "t",
@@ -77,14 +82,19 @@ class SimResult:
 class _Ref:
     """Reference on the half-step grid: ``ref.field[j]`` is the value at ``t = j h / 2``."""
 
-    def __init__(self, traj, h: float, n: int):
-        s = traj.sample_many(np.arange(2 * n + 3) * (0.5 * h))
-        self.fields = {
-            k: getattr(s, k).tolist()
-            for k in ("x", "y", "theta", "v", "delta", "omega", "theta_dot", "v_dot", "omega_dot")
-        }
+    NAMES = ("x", "y", "theta", "v", "delta", "omega", "theta_dot", "v_dot", "omega_dot")
 
+    def __init__(self, traj, h: float, n: int):
+        # rows in NAMES order (what the compiled loop reads); ``fields``: the same as lists of floats
+        self.grid = _reference_grid(traj, h, n)
+        self._fields: dict | None = None
         self._points: list[Any] | None = None  # _Point: read as a RefSample (the same fields)
+
+    @property
+    def fields(self) -> dict:
+        if self._fields is None:  # built on first use (the Python loop)
+            self._fields = {k: row.tolist() for k, row in zip(self.NAMES, self.grid, strict=True)}
+        return self._fields
 
     def at(self, j: int):
         if self._points is None:  # built once, on first use (tracking mode)
@@ -93,6 +103,30 @@ class _Ref:
                 _Point(dict(zip(self.fields, row, strict=True))) for row in zip(*cols, strict=True)
             ]
         return self._points[j]
+
+
+_GRIDS: dict = {}  # (trajectory, h, n) -> its grid: the last few (clmr paper runs one reference 21 times)
+
+
+def _reference_grid(traj, h: float, n: int) -> np.ndarray:
+    """The reference's fields (rows in ``_Ref.NAMES`` order) at ``t = j h / 2``, ``j = 0 .. 2 n + 2``
+    (read-only: shared by the runs of the same trajectory, step and length)."""
+    try:
+        key: Any = (traj, h, n)
+        hash(key)
+    except TypeError:  # a trajectory that is not hashable: not kept
+        key = None
+    grid = _GRIDS.get(key) if key is not None else None
+    if grid is None:
+        m = 2 * n + 3
+        s = traj.sample_many(np.arange(m) * (0.5 * h))
+        grid = np.array([np.broadcast_to(np.asarray(getattr(s, k), dtype=float), (m,)) for k in _Ref.NAMES])
+        grid.setflags(write=False)
+        if key is not None:
+            if len(_GRIDS) >= 4:
+                _GRIDS.pop(next(iter(_GRIDS)))
+            _GRIDS[key] = grid
+    return grid
 
 
 class _Point:
@@ -152,7 +186,7 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False, 
         delay = delay_steps * h if delay_steps.ndim and not scalar else float(delay_steps) * h
         rate_aware(ctrl, every * h, delay, lag, predicted=pred is not None)
     ref = _Ref(traj, h, n + (int(delay_steps.max()) if pred is not None else 0))
-    R = ref.fields
+    G = ref.grid
     dist = Disturbance(
         cfg.disturbance, cfg.channels, seeds, cfg.duration + 2 * h, enabled=cfg.scenario == "disturbed"
     )
@@ -169,7 +203,7 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False, 
     def init(val):
         return float(val) if scalar else np.full(N, float(val))
 
-    st = [init(R["x"][0]), init(R["y"][0]), init(R["theta"][0]), init(R["delta"][0]), init(cfg.v0),
+    st = [init(G[0, 0]), init(G[1, 0]), init(G[2, 0]), init(G[4, 0]), init(cfg.v0),
           init(cfg.omega0)]
     diverged = False if scalar else np.zeros(N, dtype=bool)
     diverged_at = math.nan if scalar else np.full(N, math.nan)
@@ -192,6 +226,16 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False, 
     sample_k = 0
     lin = lin_of = None
 
+    if scalar and not real and KERNEL is not None:  # the compiled closed loop: the same numbers
+        return _simulate_kernel(KERNEL, cfg, ctrl, G, n, h, every, tracking, tg, dist, (g1, g2), st,
+                                (ebound, sbound, vbound, obound), acc, mon, dmax, plant_k, record, t_wall)
+    # a batch with held inputs (a sampled controller): the plant's RK4 step compiled, per run
+    batch_step = not scalar and KERNEL is not None and every > 0
+    pk = u_arr = u_of = None
+    if batch_step:
+        pk = np.array([np.broadcast_to(np.asarray(a, dtype=float), (N,)) for a in
+                       (plant_k.m, plant_k.I_b_L2, plant_k.I_w, plant_k.I_w_L, plant_k.inv_L)])
+    R = ref.fields
     Rx, Ry, Rv, Rom, Rvd, Rod = R["x"], R["y"], R["v"], R["omega"], R["v_dot"], R["omega_dot"]
     update, h2 = ctrl.update, 0.5 * h
 
@@ -313,13 +357,23 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False, 
                         T1, T2 = r.torque_drive, r.torque_steer
                     return T1 * g1 + rd, T2 * g2 + rs
 
-            if counting:  # the drive wheel's travel, counted by the drive encoder (trapezoidal)
-                v_before = st[4]
-                st = rk4_step(plant_k, st, h, inputs, xp)
-                travel = travel + 0.5 * h * (v_before + st[4])
+            v_before = st[4]
+            if batch_step:  # the compiled step per run (held or motor inputs), the hard stop included
+                u = lin if motor else (applied if real else first)
+                assert u is not None  # the held inputs or the motors' forward model of this step
+                if u is not u_of:
+                    u_arr, u_of = np.empty((len(u), N)), u
+                    for row, a in enumerate(u):
+                        u_arr[row] = a
+                st_arr = np.empty((6, N))
+                for row, a in enumerate(st):
+                    st_arr[row] = a
+                st = list(KERNEL.rk4_batch(pk, st_arr, h, motor, u_arr, g1, g2, rd, rs, dmax))
             else:
                 st = rk4_step(plant_k, st, h, inputs, xp)
-            st[3], st[5] = steering_stop(st[3], st[5], dmax, xp)
+                st[3], st[5] = steering_stop(st[3], st[5], dmax, xp)
+            if counting:  # the drive wheel's travel, counted by the drive encoder (trapezoidal)
+                travel = travel + 0.5 * h * (v_before + st[4])
     metrics = acc.result(diverged, h, diverged_at)
     metrics.update(mon.result(diverged))
     series = {}
@@ -330,6 +384,54 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False, 
             arr = np.asarray([[np.broadcast_to(x, (N,)) for x in row] for row in rows], dtype=float)
         series = {name: arr[:, c] for c, name in enumerate(RECORD_FIELDS)}
     return SimResult(cfg, metrics, seeds, series, time.perf_counter() - t_wall)
+
+
+def _simulate_kernel(K, cfg, ctrl, ref, n, h, every, tracking, tg, dist, g, st, bounds, acc, mon, dmax,
+                     plant_k, record, t_wall) -> SimResult:
+    """One run through ``K.closed_loop`` (the loop of :func:`simulate` without the realism options, for
+    one run): the same metrics, monitor and series as the Python loop."""
+    import time
+
+    kind, c, b, mk, cs = K.pack(ctrl)
+    tgv = np.array([tg.k_x, tg.k_y, tg.k_theta, tg.k_delta, tg.v_min, tg.L, math.radians(tg.delta_max_deg)])
+    rd, rs = (np.ascontiguousarray(dist._r_drive[:, 0]), np.ascontiguousarray(dist._r_steer[:, 0]))
+    state = np.array([float(x) for x in st])
+    rows, samples, a, diverged_at = K.closed_loop(
+        kind, c, b, mk, K.model_of(plant_k), cs, ref, n, h, every, tracking, tgv, rd, rs, dist.hold,
+        float(g[0]), float(g[1]), state, np.array(bounds, dtype=float),
+        np.array([acc.band_v, acc.band_omega]), dmax, record)
+    acc.n = int(a[0])
+    acc.sx, acc.sy, acc.sv, acc.so, acc.st1, acc.st2, acc.mx, acc.my, acc.last_out, acc.t_last = (
+        float(x) for x in a[1:11])
+    diverged = bool(a[11])
+    # the monitor's samples, flushed at the Python loop's boundaries (whole windows)
+    full = np.zeros((len(samples), 14))
+    full[:, [0, 1, 8, 12, 13]] = samples  # ControlResult's columns: torques, eps_hat, ie_v, ie_omega
+    for k in range(0, len(full), mon.cap):
+        mon.buf = _Rows(full[k:k + mon.cap])
+        if len(mon.buf) >= mon.cap:
+            mon.flush()
+    metrics = acc.result(diverged, h, float(diverged_at))
+    metrics.update(mon.result(diverged))
+    series = {name: rows[:, col] for col, name in enumerate(RECORD_FIELDS)} if record else {}
+    return SimResult(cfg, metrics, [cfg.seed], series, time.perf_counter() - t_wall)
+
+
+class _Rows:
+    """A block of control samples (rows of ``ControlResult`` fields) as :class:`ControlMonitor`'s
+    buffer: what ``flush`` reads of a list (``len``, ``clear``, ``np.array``) without the list."""
+
+    def __init__(self, rows: np.ndarray):
+        self.rows = rows
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def clear(self) -> None:
+        self.rows = self.rows[:0]
+
+    def __array__(self, dtype=None, copy=None) -> np.ndarray:
+        return self.rows if dtype is None else self.rows.astype(dtype, copy=False)
 
 
 class Prediction:

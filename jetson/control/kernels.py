@@ -1,0 +1,537 @@
+"""The control laws, the reduced model and RK4 as pure functions over floats and a flat state.
+
+One definition, two builds:
+
+- compiled: with numba installed, every function here is ``numba.njit(cache=True)`` (machine code,
+  cached on disk beside this file in ``__pycache__``): what ``clmr sim``, ``clmr paper`` and the
+  robustness batches run (:mod:`sim.engine`);
+- interpreted: the same source as plain CPython (:func:`interpreted`: this file loaded a second
+  time with compilation off), and the only build where numba is absent (the robot: numba is an
+  optional extra, ``pip install clmr[fast-sim]``) or switched off (``CLMR_NUMBA=0``).
+
+Everything is a float, an int or a float64 array: no objects, no ``xp`` namespace. The batch path
+of the controllers (numpy arrays of runs) keeps :mod:`jetson.control.laws`; both are checked equal
+(``tests/sim/test_kernels.py``). The formulas are written operation for operation as in
+:mod:`jetson.control.laws`, :mod:`jetson.control.controllers` and :mod:`jetson.dynamics` (same
+order, same builtins' semantics: ``_max``/``_min`` are Python's ``max``/``min`` of two floats), so
+the compiled and interpreted results agree to the last bit on this machine (libm's ``pow``,
+``tan``, ``sin``, ``cos`` in both; no fast-math).
+
+Layouts (built by :func:`pack` from a configured controller):
+
+- ``kind``: :data:`ADAPTIVE_NFTSMC`, :data:`NFTSMC`, :data:`ANFTSMC`, :data:`SMC`;
+- ``c`` (law constants, :data:`NC`): ``k1, λ1, η1, k2, λ2, η2, η3, σ, has K̄1, K̄1 drive, K̄1 steer,
+  leakage, φ−1, a/b−1, 2−a/b, α, β, αφ, β a/b, has slope bound, slope drive, slope steer, γ, c (SMC),
+  adapt_max, anti_windup, k̂(0)``;
+- ``b`` (clamps, :data:`NB`): ``±error_max, ±integral_max, ±edot_max, edot_filter_tau,
+  ±torque_drive_max, ±torque_steer_max, ±speed_max, ±δ_max, ±accel_max``;
+- ``mk`` (model, Eq. 16 closed form): ``m, I_b/L², I_w, I_w/L, 1/L``;
+- ``cs`` (controller state, :data:`NS`): ``started, t_c, e_c (2), ∫e (2), ė (2), adapted (2), their
+  rates (2), saturated (2), torques before the clamps (2), anti-windup on``.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+import os
+import sys
+from typing import Any, Callable, TypeVar
+
+import numpy as np
+
+_F = TypeVar("_F", bound=Callable[..., Any])
+
+# set to True in the interpreted twin's namespace before this source runs there (interpreted())
+_FORCE_INTERPRETED = globals().get("_FORCE_INTERPRETED", False)
+
+
+def _identity(fn: _F) -> _F:
+    return fn
+
+
+def _decorator() -> tuple:
+    """``(jit, compiled)``: ``numba.njit(cache=True)`` where numba imports and is not switched off."""
+    if _FORCE_INTERPRETED or os.environ.get("CLMR_NUMBA", "1") == "0":
+        return _identity, False
+    try:
+        import numba  # the fast-sim extra; optional everywhere (the robot runs without it)
+    except ImportError:
+        return _identity, False
+    return numba.njit(cache=True, error_model="numpy"), True
+
+
+jit, COMPILED = _decorator()
+
+ADAPTIVE_NFTSMC, NFTSMC, ANFTSMC, SMC = 0, 1, 2, 3
+KINDS = {"adaptive-nftsmc": ADAPTIVE_NFTSMC, "nftsmc": NFTSMC, "anftsmc": ANFTSMC, "smc": SMC}
+NC, NB, NS = 27, 17, 17  # lengths of c, b, cs
+NREC = 23  # a recorded row: sim.engine.RECORD_FIELDS
+NMON = 5  # a control sample for the monitor: T1, T2, ε̂, ∫e_v, ∫e_ω
+
+
+# --- elementary pieces: Python's semantics for two floats -----------------------------------------
+
+@jit
+def _max(a, b):
+    return b if b > a else a  # builtin max(a, b) of two floats (NaN included)
+
+
+@jit
+def _min(a, b):
+    return b if b < a else a  # builtin min(a, b)
+
+
+@jit
+def _clip(x, lo, hi):
+    return lo if x < lo else (hi if x > hi else x)
+
+
+@jit
+def _sign(x):
+    return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
+
+
+@jit
+def _finite(x):
+    return math.isfinite(x)
+
+
+# --- the law's pieces --------------------------------------------------------------------------
+
+@jit
+def surface(ie, e, phi1, ab1, ab2, alpha, beta, alpha_phi, beta_ab):
+    """``(s, ξ⁻¹χ, |s| |e|^{a/b−1})`` of one channel: Eq. 24, the closed form of Eq. 25 (errata),
+    one channel of Eq. 34's rate (jetson.control.laws.surface_terms_of)."""
+    aie = abs(ie)
+    ae = abs(e)
+    pie = aie ** phi1  # |∫e|^{φ-1}
+    pe = ae ** ab1  # |e|^{a/b-1}
+    s = ie + alpha * (ie * pie) + beta * (e * pe)  # Eq. 24
+    xic = (1.0 + alpha_phi * pie) * math.copysign(ae ** ab2, e) / beta_ab  # ξ⁻¹χ (Eq. 25, 27)
+    return s, xic, abs(s) * pe
+
+
+@jit
+def adaptive_gain(z, k, lam, floor):
+    """Eq. 33: ``k max(|z|, η)^{λ−1}``."""
+    return k * _max(abs(z), floor) ** (lam - 1.0)
+
+
+@jit
+def soft_sign(s, sigma):
+    """Eq. 47/49: ``s/(|s| + σ)``; ``σ = 0``: ``sign(s)`` of Eq. 28/32."""
+    if sigma > 0.0:
+        return s / (abs(s) + sigma)
+    return _sign(s)
+
+
+@jit
+def reduced(m, ib_l2, i_w, iw_l, t, omega):
+    """``(M11, M12, M22, B11, V11, V21)`` of Eq. 16 (errata closed form) from ``t = tan δ``; the model
+    ``m, I_b/L², I_w, I_w/L`` (jetson.dynamics.reduced_matrices_tan)."""
+    t2 = t * t
+    sec2 = 1.0 + t2
+    m12 = iw_l * t
+    return (m + ib_l2 * t2, m12, i_w, 1.0 + t2 / sec2, ib_l2 * t * sec2 * omega, iw_l * sec2 * omega)
+
+
+@jit
+def model_inversion(mk, delta, v, omega, u1, u2):
+    """Eq. 57: ``T = B̄⁻¹ (M̄ u + V̄ w)`` (``M̄ D̄ = −V̄ w`` by Eq. 19)."""
+    m11, m12, m22, b11, v11, v21 = reduced(mk[0], mk[1], mk[2], mk[3], math.tan(delta), omega)
+    tau1 = m11 * u1 + m12 * u2 + v11 * v
+    tau2 = m12 * u1 + m22 * u2 + v21 * v
+    return tau1 / b11, tau2
+
+
+@jit
+def state_derivative(m, ib_l2, i_w, iw_l, inv_l, theta, delta, v, omega, T1, T2):
+    """Eq. 5 (kinematics) and Eq. 19 (``ẇ = M̄⁻¹ (B̄ T − V̄ w)``): ``(ẋ, ẏ, θ̇, δ̇, v̇, ω̇)``
+    (jetson.dynamics.state_derivative)."""
+    t = math.tan(delta)
+    m11, m12, m22, b11, v11, v21 = reduced(m, ib_l2, i_w, iw_l, t, omega)
+    r1 = b11 * T1 - v11 * v
+    r2 = T2 - v21 * v
+    det = m11 * m22 - m12 * m12
+    return (v * math.cos(theta), v * math.sin(theta), v * t * inv_l, omega, (m22 * r1 - m12 * r2) / det,
+            (m11 * r2 - m12 * r1) / det)
+
+
+@jit
+def derivative(mk, theta, delta, v, omega, T1, T2):
+    """:func:`state_derivative` of the model ``mk``."""
+    return state_derivative(mk[0], mk[1], mk[2], mk[3], mk[4], theta, delta, v, omega, T1, T2)
+
+
+@jit
+def law(kind, c, dt, ie1, ie2, e1, e2, ed1, ed2, delta, v, omega, vdr, odr, mk, cs):
+    """One evaluation of a law from its inputs (jetson.control.controllers.LawInputs) and the committed
+    adapted states in ``cs``: ``(T1, T2, s1, s2, K̂1 (2), K̂2 (2), ε̂, adapted (2), rates (2))``."""
+    hi, hdt = c[24], 0.5 * dt
+    hold = cs[16] != 0.0 and (cs[12] != 0.0 or cs[13] != 0.0)  # anti-windup: adapted gains frozen
+    if kind == SMC:  # s = e + c ∫e, equivalent term c e
+        cc = c[23]
+        s1, s2, x1, x2 = e1 + cc * ie1, e2 + cc * ie2, cc * e1, cc * e2
+    else:
+        s1, x1, q1 = surface(ie1, e1, c[12], c[13], c[14], c[15], c[16], c[17], c[18])  # Eq. 24, 25, 34
+        s2, x2, q2 = surface(ie2, e2, c[12], c[13], c[14], c[15], c[16], c[17], c[18])
+    if kind == ADAPTIVE_NFTSMC:
+        rate = c[6] * (q1 + q2)  # Eq. 34 (a rate: errata)
+        if c[11] > 0.0:  # departure: σ-modification
+            rate = rate - c[11] * cs[8]
+        eps = _clip(cs[8] + hdt * (cs[10] + rate), 0.0, hi)  # trapezoid
+        if hold:
+            eps = cs[8]
+        k1a = adaptive_gain(e1, c[0], c[1], c[2])  # Eq. 33
+        k1b = adaptive_gain(e2, c[0], c[1], c[2])
+        if c[8] != 0.0:  # departure: K̂1 bounded for the rate and delay
+            k1a, k1b = _min(k1a, c[9]), _min(k1b, c[10])
+        k2a = adaptive_gain(ed1, c[3], c[4], c[5])
+        k2b = adaptive_gain(ed2, c[3], c[4], c[5])
+        if c[19] == 0.0:  # Eq. 47-49 inside Eq. 57's bracket
+            u1 = -k1a * s1 - (k2a + eps) * soft_sign(s1, c[7]) + vdr - x1
+            u2 = -k1b * s2 - (k2b + eps) * soft_sign(s2, c[7]) + odr - x2
+        else:  # departure: σ widened per channel, slope (K̂2 + ε̂)/σ bounded
+            g1, g2 = k2a + eps, k2b + eps
+            u1 = -k1a * s1 - g1 * s1 / (abs(s1) + _max(c[7], g1 / c[20])) + vdr - x1
+            u2 = -k1b * s2 - g2 * s2 / (abs(s2) + _max(c[7], g2 / c[21])) + odr - x2
+        T1, T2 = model_inversion(mk, delta, v, omega, u1, u2)  # Eq. 57
+        return T1, T2, s1, s2, k1a, k1b, k2a, k2b, eps, eps, 0.0, rate, 0.0
+    if kind == ANFTSMC:  # dk̂_i/dt = γ |s_i| (trapezoid)
+        ra, rb = c[22] * abs(s1), c[22] * abs(s2)
+        ka = _clip(cs[8] + hdt * (cs[10] + ra), 0.0, hi)
+        kb = _clip(cs[9] + hdt * (cs[11] + rb), 0.0, hi)
+        if hold:
+            ka, kb = cs[8], cs[9]
+    else:  # fixed switching gain
+        ka = kb = c[3]
+        ra = rb = 0.0
+    k1 = c[0]
+    u1 = -k1 * s1 - ka * soft_sign(s1, c[7]) + vdr - x1
+    u2 = -k1 * s2 - kb * soft_sign(s2, c[7]) + odr - x2
+    T1, T2 = model_inversion(mk, delta, v, omega, u1, u2)  # T = B̄⁻¹τ (Eq. 57)
+    return T1, T2, s1, s2, k1, k1, ka, kb, 0.0, ka, kb, ra, rb
+
+
+@jit
+def _rejected():
+    return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0
+
+
+@jit
+def update(kind, c, b, mk, cs, t, v, omega, delta, v_r, omega_r, vdot_r, omegadot_r, advance):
+    """:meth:`jetson.control.controllers.SampledController.update` on one robot: sanitised inputs,
+    errors (Eq. 22), trapezoidal ∫e with the anti-windup, ``ė``, the law, the torque clamps; commits
+    into ``cs`` if ``advance``. Returns the 14 fields of ``ControlResult`` (``rejected`` as 0.0/1.0)."""
+    if not (_finite(t) and _finite(v) and _finite(omega) and _finite(delta) and _finite(v_r)
+            and _finite(omega_r) and _finite(vdot_r) and _finite(omegadot_r)):
+        return _rejected()
+    v = _clip(v, b[12], b[11])
+    omega = _clip(omega, b[12], b[11])
+    delta = _clip(delta, b[14], b[13])
+    vdot_r = _clip(vdot_r, b[16], b[15])
+    omegadot_r = _clip(omegadot_r, b[16], b[15])
+    e1 = _clip(v - v_r, b[1], b[0])  # Eq. 22
+    e2 = _clip(omega - omega_r, b[1], b[0])
+    started = cs[0] != 0.0
+    if not started:
+        cs[1], cs[2], cs[3] = t, e1, e2
+    dt = t - cs[1]
+    if dt > 0.0:
+        c1, c2, i1, i2 = cs[2], cs[3], cs[4], cs[5]
+        hdt = 0.5 * dt
+        ie1 = _clip(i1 + hdt * (c1 + e1), b[3], b[2])
+        ie2 = _clip(i2 + hdt * (c2 + e2), b[3], b[2])
+        if cs[16] != 0.0:  # departure: conditional integration while saturated
+            if cs[12] != 0.0 and (c1 + e1) * cs[14] < 0.0:
+                ie1 = i1
+            if cs[13] != 0.0 and (c2 + e2) * cs[15] < 0.0:
+                ie2 = i2
+        r1, r2 = (e1 - c1) / dt, (e2 - c2) / dt
+        tau = b[6]
+        if tau > 0.0:
+            d1, d2 = cs[6], cs[7]
+            a = dt / (tau + dt)
+            r1, r2 = d1 + a * (r1 - d1), d2 + a * (r2 - d2)
+        ed1, ed2 = _clip(r1, b[5], b[4]), _clip(r2, b[5], b[4])
+    else:
+        ie1, ie2, ed1, ed2 = cs[4], cs[5], cs[6], cs[7]
+    T1, T2, s1, s2, k1a, k1b, k2a, k2b, eps, a0, a1, q0, q1 = law(
+        kind, c, dt, ie1, ie2, e1, e2, ed1, ed2, delta, v, omega, vdot_r, omegadot_r, mk, cs)
+    o1, o2 = _clip(T1, b[8], b[7]), _clip(T2, b[10], b[9])
+    if advance or not started:
+        cs[0], cs[1], cs[2], cs[3], cs[4], cs[5], cs[6], cs[7] = 1.0, t, e1, e2, ie1, ie2, ed1, ed2
+        cs[8], cs[9], cs[10], cs[11] = a0, a1, q0, q1
+        if c[25] != 0.0:  # the torque clamps bind: saturated (anti-windup)
+            sat1, sat2 = o1 != T1, o2 != T2
+            cs[12], cs[13] = 1.0 if sat1 else 0.0, 1.0 if sat2 else 0.0
+            cs[16] = 1.0 if (sat1 or sat2) else 0.0
+            cs[14], cs[15] = T1, T2
+    if not (_finite(o1) and _finite(o2)):  # the clamps prevent it
+        return _rejected()
+    return o1, o2, s1, s2, k1a, k1b, k2a, k2b, eps, e1, e2, 0.0, ie1, ie2
+
+
+@jit
+def track_velocities(R, j, x, y, theta, delta, tg):
+    """``(v_c, ω_c)`` of the pose-tracking law (jetson.reference.tracking) at reference half-step ``j``
+    (``R``: rows x, y, θ, v, δ, ω, θ̇, v̇, ω̇); ``tg``: ``k_x, k_y, k_θ, k_δ, v_min, L, δ_max``."""
+    dx, dy = R[0, j] - x, R[1, j] - y
+    cth, sth = math.cos(theta), math.sin(theta)
+    ex, ey = cth * dx + sth * dy, -sth * dx + cth * dy
+    eth = (R[2, j] - theta + math.pi) % (2.0 * math.pi) - math.pi
+    rv = R[3, j]
+    v_c = rv * math.cos(eth) + tg[0] * ex
+    yaw_c = R[6, j] + rv * (tg[1] * ey + tg[2] * math.sin(eth))
+    v_den = v_c if abs(v_c) >= tg[4] else math.copysign(tg[4], v_c)
+    delta_c = _clip(math.atan(tg[5] * yaw_c / v_den), -tg[6], tg[6])
+    return v_c, R[5, j] + tg[3] * (delta_c - delta)
+
+
+@jit
+def _control(kind, c, b, mk, cs, R, j, h2, st, tracking, tg, advance):
+    """The controller at half-step ``j`` for the state ``st`` (paper mode: the reference's velocities;
+    tracking mode: the tracking law's)."""
+    if tracking:
+        vr, omr = track_velocities(R, j, st[0], st[1], st[2], st[3], tg)
+    else:
+        vr, omr = R[3, j], R[5, j]
+    return update(kind, c, b, mk, cs, h2 * j, st[4], st[5], st[3], vr, omr, R[7, j], R[8, j], advance)
+
+
+@jit
+def closed_loop(kind, c, b, mk, pk, cs, R, n, h, every, tracking, tg, rdrive, rsteer, dhold, g1, g2, st,
+                bounds, bands, dmax, record):
+    """One run of :func:`sim.engine.simulate` without the actuator, sensor and delay options: RK4 of
+    Eq. 5 + Eq. 19 at step ``h`` for ``n`` steps, the controller per stage (``every = 0``, stage 1
+    committing) or every ``every`` steps with zero-order hold, the Section 4.2 disturbance
+    ``T_i g_i + r_i(t)``, the steering hard stop, the metric sums and the divergence check.
+
+    ``pk``: the plant's model; ``cs``: the controller's state (updated); ``st``: the initial
+    ``[x, y, θ, δ, v, ω]`` (updated to the last state); ``bounds``: ``error, speed, v error, ω error``;
+    ``bands``: ``band_v, band_ω``. Returns ``(rows (steps, 23), samples (k, 5), acc, diverged_at)``:
+    the recorded rows (if ``record``), the committed control samples (T1, T2, ε̂, ∫e_v, ∫e_ω),
+    ``acc = [n, Σe_x², Σe_y², Σe_v², Σe_ω², ΣT1², ΣT2², max|e_x|, max|e_y|, last out-of-band t,
+    last t, diverged]`` and the time the run diverged (NaN: it did not).
+    """
+    h2 = 0.5 * h
+    rows = np.zeros((n + 1 if record else 0, NREC))
+    mon = np.zeros((n + 1, NMON))
+    acc = np.zeros(12)
+    acc[9] = -1.0
+    nmon = 0
+    diverged_at = math.nan
+    held = _rejected()
+    have = False
+    x, y, th, de, v, om = st[0], st[1], st[2], st[3], st[4], st[5]
+    s = np.empty(6)
+    for i in range(n + 1):
+        t = i * h
+        j = 2 * i
+        s[0], s[1], s[2], s[3], s[4], s[5] = x, y, th, de, v, om
+        if every == 0 or i % every == 0 or not have:
+            held = _control(kind, c, b, mk, cs, R, j, h2, s, tracking, tg, True)
+            have = True
+            mon[nmon, 0], mon[nmon, 1], mon[nmon, 2] = held[0], held[1], held[8]
+            mon[nmon, 3], mon[nmon, 4] = held[12], held[13]
+            nmon += 1
+        T1, T2 = held[0], held[1]
+        # metrics at the step boundary (sim.metrics.MetricAccumulator)
+        if tracking:
+            vr, omr = track_velocities(R, j, x, y, th, de, tg)
+        else:
+            vr, omr = R[3, j], R[5, j]
+        ex, ey = x - R[0, j], y - R[1, j]
+        ev, eo = v - vr, om - omr
+        acc[0] += 1.0
+        acc[1] = acc[1] + ex * ex
+        acc[2] = acc[2] + ey * ey
+        acc[3] = acc[3] + ev * ev
+        acc[4] = acc[4] + eo * eo
+        acc[5] = acc[5] + T1 * T1
+        acc[6] = acc[6] + T2 * T2
+        acc[7] = _max(acc[7], abs(ex))
+        acc[8] = _max(acc[8], abs(ey))
+        if not (abs(ev) <= bands[0] and abs(eo) <= bands[1]):
+            acc[9] = t
+        acc[10] = t
+        k = int(t / dhold + 1e-9)  # the disturbance's held random value (sim.disturbance)
+        rd, rs = rdrive[k], rsteer[k]
+        if record:
+            r = rows[i]
+            r[0], r[1], r[2], r[3], r[4], r[5], r[6] = t, x, y, th, de, v, om
+            r[7], r[8], r[9], r[10], r[11] = R[0, j], R[1, j], R[2, j], vr, omr
+            r[12], r[13], r[14], r[15] = T1, T2, (g1 - 1.0) * T1 + rd, (g2 - 1.0) * T2 + rs
+            r[16], r[17], r[18], r[19], r[20], r[21], r[22] = (held[2], held[3], held[4], held[5], held[6],
+                                                               held[7], held[8])
+        if not (abs(ex) < bounds[0] and abs(ey) < bounds[0] and abs(v) < bounds[1] and abs(om) < bounds[1]
+                and abs(ev) < bounds[2] and abs(eo) < bounds[3] and math.isfinite(th)
+                and math.isfinite(de)):
+            acc[11] = 1.0
+            diverged_at = t
+            break
+        if i == n:
+            break
+        # RK4 (sim.rigid_body.rk4_step): stage 1 the committed torque, stages 2-4 re-evaluated when
+        # continuous, held (zero-order hold) otherwise
+        a1, b1, c1, d1, e1, f1 = derivative(pk, th, de, v, om, T1 * g1 + rd, T2 * g2 + rs)
+        s[0], s[1], s[2] = x + h2 * a1, y + h2 * b1, th + h2 * c1
+        s[3], s[4], s[5] = de + h2 * d1, v + h2 * e1, om + h2 * f1
+        if every == 0:
+            r2 = _control(kind, c, b, mk, cs, R, j + 1, h2, s, tracking, tg, False)
+            U1, U2 = r2[0], r2[1]
+        else:
+            U1, U2 = T1, T2
+        a2, b2, c2, d2, e2, f2 = derivative(pk, s[2], s[3], s[4], s[5], U1 * g1 + rd, U2 * g2 + rs)
+        s[0], s[1], s[2] = x + h2 * a2, y + h2 * b2, th + h2 * c2
+        s[3], s[4], s[5] = de + h2 * d2, v + h2 * e2, om + h2 * f2
+        if every == 0:
+            r3 = _control(kind, c, b, mk, cs, R, j + 1, h2, s, tracking, tg, False)
+            U1, U2 = r3[0], r3[1]
+        a3, b3, c3, d3, e3, f3 = derivative(pk, s[2], s[3], s[4], s[5], U1 * g1 + rd, U2 * g2 + rs)
+        s[0], s[1], s[2] = x + h * a3, y + h * b3, th + h * c3
+        s[3], s[4], s[5] = de + h * d3, v + h * e3, om + h * f3
+        if every == 0:
+            r4 = _control(kind, c, b, mk, cs, R, j + 2, h2, s, tracking, tg, False)
+            U1, U2 = r4[0], r4[1]
+        a4, b4, c4, d4, e4, f4 = derivative(pk, s[2], s[3], s[4], s[5], U1 * g1 + rd, U2 * g2 + rs)
+        w = h / 6.0
+        x = x + w * (a1 + 2.0 * (a2 + a3) + a4)
+        y = y + w * (b1 + 2.0 * (b2 + b3) + b4)
+        th = th + w * (c1 + 2.0 * (c2 + c3) + c4)
+        de = de + w * (d1 + 2.0 * (d2 + d3) + d4)
+        v = v + w * (e1 + 2.0 * (e2 + e3) + e4)
+        om = om + w * (f1 + 2.0 * (f2 + f3) + f4)
+        if de > dmax:  # the steering hard stop (sim.rigid_body.steering_stop), inelastic
+            de, om = dmax, _min(om, 0.0)
+        elif de < -dmax:
+            de, om = -dmax, _max(om, 0.0)
+    st[0], st[1], st[2], st[3], st[4], st[5] = x, y, th, de, v, om
+    return rows[: i + 1] if record else rows, mon[:nmon], acc, diverged_at
+
+
+@jit
+def _np_min(a, b):
+    return a if (a < b or a != a) else b  # numpy.minimum (NaN propagates)
+
+
+@jit
+def _np_max(a, b):
+    return a if (a > b or a != a) else b  # numpy.maximum
+
+
+@jit
+def rk4_batch(pk, st, h, motor, u, g1, g2, rd, rs, dmax):
+    """One RK4 step (sim.rigid_body.rk4_step) of Eq. 5 + Eq. 19 for each run of a batch, then the
+    steering hard stop (sim.rigid_body.steering_stop): ``pk`` (5, N) the plant per run, ``st`` (6, N),
+    ``rd, rs`` (N,) the disturbance's random part, ``g1, g2`` its gains. Inputs per stage: held,
+    ``u`` (2, N) (``motor = False``), or the motors' forward model at the stage's speeds,
+    ``clamp(a − b·rate, ±lim)`` with ``u`` (8, N) = :meth:`sim.actuator.MotorLoop.plant_linear`.
+    Returns the new state (6, N)."""
+    n = st.shape[1]
+    out = np.empty((6, n))
+    h2 = 0.5 * h
+    w = h / 6.0
+    for r in range(n):
+        m, ibl, iw, iwl, invl = pk[0, r], pk[1, r], pk[2, r], pk[3, r], pk[4, r]
+        x, y, th, de, v, om = st[0, r], st[1, r], st[2, r], st[3, r], st[4, r], st[5, r]
+        da, ds = rd[r], rs[r]
+        if motor:
+            ad, bd, ld, as_, bs, ls = u[0, r], u[1, r], u[2, r], u[3, r], u[4, r], u[5, r]
+            nld, nls = u[6, r], u[7, r]
+            T1, T2 = _clip(ad - bd * v, nld, ld) * g1 + da, _clip(as_ - bs * om, nls, ls) * g2 + ds
+        else:
+            T1, T2 = u[0, r] * g1 + da, u[1, r] * g2 + ds
+        a1, b1, c1, d1, e1, f1 = state_derivative(m, ibl, iw, iwl, invl, th, de, v, om, T1, T2)
+        v2, om2 = v + h2 * e1, om + h2 * f1
+        if motor:
+            T1, T2 = _clip(ad - bd * v2, nld, ld) * g1 + da, _clip(as_ - bs * om2, nls, ls) * g2 + ds
+        a2, b2, c2, d2, e2, f2 = state_derivative(m, ibl, iw, iwl, invl, th + h2 * c1, de + h2 * d1, v2, om2,
+                                                  T1, T2)
+        v3, om3 = v + h2 * e2, om + h2 * f2
+        if motor:
+            T1, T2 = _clip(ad - bd * v3, nld, ld) * g1 + da, _clip(as_ - bs * om3, nls, ls) * g2 + ds
+        a3, b3, c3, d3, e3, f3 = state_derivative(m, ibl, iw, iwl, invl, th + h2 * c2, de + h2 * d2, v3, om3,
+                                                  T1, T2)
+        v4, om4 = v + h * e3, om + h * f3
+        if motor:
+            T1, T2 = _clip(ad - bd * v4, nld, ld) * g1 + da, _clip(as_ - bs * om4, nls, ls) * g2 + ds
+        a4, b4, c4, d4, e4, f4 = state_derivative(m, ibl, iw, iwl, invl, th + h * c3, de + h * d3, v4, om4,
+                                                  T1, T2)
+        de = de + w * (d1 + 2.0 * (d2 + d3) + d4)
+        om = om + w * (f1 + 2.0 * (f2 + f3) + f4)
+        if de > dmax:  # the hard stop, inelastic (numpy's minimum/maximum: the batch path's)
+            om = _np_min(om, 0.0)
+        elif de < -dmax:
+            om = _np_max(om, 0.0)
+        out[0, r] = x + w * (a1 + 2.0 * (a2 + a3) + a4)
+        out[1, r] = y + w * (b1 + 2.0 * (b2 + b3) + b4)
+        out[2, r] = th + w * (c1 + 2.0 * (c2 + c3) + c4)
+        out[3, r] = _clip(de, -dmax, dmax)
+        out[4, r] = v + w * (e1 + 2.0 * (e2 + e3) + e4)
+        out[5, r] = om
+    return out
+
+
+# --- building the inputs from the configured Python objects --------------------------------------
+
+def pack(ctrl) -> tuple:
+    """``(kind, c, b, mk, cs)`` of a configured :class:`~jetson.control.controllers.SampledController`
+    (its gains, bounds from :meth:`bound_gains`, model) in its reset state: float64 arrays."""
+    g, name = ctrl.gains, ctrl.name
+    kind = KINDS[name]
+    lim = g.limits
+    c = np.zeros(NC)
+    c[24], c[25] = lim.adapt_max, float(lim.anti_windup)
+    if kind != SMC:
+        from jetson.control.laws import surface_constants
+
+        c[12:19] = surface_constants(g.surface)
+    c[0], c[7] = g.k1, g.sigma
+    if kind == ADAPTIVE_NFTSMC:
+        k1, l1, n1, k2, l2, n2, eta3, sigma, k1_max, leak, _, slope_max = ctrl._consts
+        c[0:8] = (k1, l1, n1, k2, l2, n2, eta3, sigma)
+        if k1_max is not None:
+            c[8], c[9], c[10] = 1.0, float(k1_max[0]), float(k1_max[1])
+        c[11] = leak
+        if slope_max is not None:
+            c[19], c[20], c[21] = 1.0, float(slope_max[0]), float(slope_max[1])
+    elif kind == ANFTSMC:
+        c[22], c[26] = g.gamma, g.k2_initial
+    else:
+        c[3] = g.k2
+        if kind == SMC:
+            c[23] = g.c
+    b = np.array(tuple(ctrl._bounds) + tuple(ctrl._input_bounds), dtype=float)
+    mdl = ctrl.model
+    mk = np.array([mdl.m, mdl.I_b_L2, mdl.I_w, mdl.I_w_L, mdl.inv_L])
+    cs = np.zeros(NS)
+    if kind == ANFTSMC:
+        cs[8] = cs[9] = g.k2_initial
+    return kind, c, b, mk, cs
+
+
+def model_of(k) -> np.ndarray:
+    """``mk`` of a :class:`~jetson.dynamics.ModelConstants`."""
+    return np.array([k.m, k.I_b_L2, k.I_w, k.I_w_L, k.inv_L], dtype=float)
+
+
+_TWIN: Any = None
+
+
+def interpreted() -> Any:
+    """This module as plain CPython: itself when it is not compiled, else this file loaded again with
+    compilation off (the same source: the interpreted reference of the parity tests and benchmarks)."""
+    global _TWIN
+    if not COMPILED:
+        return sys.modules[__name__]
+    if _TWIN is None:
+        name = __name__ + "_interpreted"
+        spec = importlib.util.spec_from_file_location(name, __file__)
+        assert spec is not None and spec.loader is not None
+        mod = importlib.util.module_from_spec(spec)
+        mod.__dict__["_FORCE_INTERPRETED"] = True
+        spec.loader.exec_module(mod)
+        _TWIN = mod
+    return _TWIN
