@@ -13,7 +13,10 @@ one. The model error it leaves is the plant's departure from the nominal model o
 reason for the rate- and delay-aware gains (:mod:`jetson.control.tuning`) that remain.
 
 Commands are assumed held for one control ``period`` each (zero-order hold), the latest first; a
-``horizon`` may differ per run (a batch of runs: arrays of shape (N,), ``xp=ARRAY``).
+``horizon`` may differ per run (a batch of runs: arrays of shape (N,), ``xp=ARRAY``). A command pushed
+with its send time (``push(T1, T2, at)``, the robot's runtime) is held instead until the next one was
+sent, and ``predict(..., now=)`` places the commands by their age at ``now``: a cycle that held its
+command (no new feedback) or came late keeps its true share of the horizon.
 """
 
 from __future__ import annotations
@@ -28,10 +31,11 @@ MAX_HORIZON_S = 0.5  # longest horizon kept (the commands of 0.5 s in flight)
 
 class StatePredictor:
     """``predict(state, horizon, lag)`` from the measured ``[x, y, θ, δ, v, ω]``; ``push(T1, T2)``
-    after each committed control sample (the command just issued); ``reset()`` at every (re-)arm."""
+    after each committed control sample (the command just issued); ``reset()`` at every (re-)arm.
+    ``lag``: the velocities' lag when ``predict`` is given none (half the velocity window)."""
 
     def __init__(self, robot: RobotParams | None = None, period: float = 0.01,
-                 max_horizon: float = MAX_HORIZON_S, xp=SCALAR):
+                 max_horizon: float = MAX_HORIZON_S, xp=SCALAR, lag: float = 0.0):
         if not (period > 0.0 and math.isfinite(period)):
             raise ValueError(f"predictor: period must be > 0 s, got {period!r}")
         robot = robot or RobotParams()
@@ -41,39 +45,65 @@ class StatePredictor:
         self.max_horizon = max_horizon
         self.depth = int(math.ceil(max_horizon / period - 1e-9)) + 1  # commands kept
         self.xp = xp
+        self.lag = lag
         self.reset()
 
     def reset(self) -> None:
         """No command in flight (the plant sees zero until the first one arrives)."""
         self._cmds: list = []  # (T1, T2), the latest first
+        self._sent: list = []  # their send times (s; None: one period apart)
 
-    def push(self, torque_drive, torque_steer) -> None:
-        """The command of this control sample (what the plant will get ``horizon`` from now)."""
+    def push(self, torque_drive, torque_steer, at: float | None = None, restart: bool = False) -> None:
+        """The command of this control sample (what the plant will get ``horizon`` from now). ``at``:
+        when it is sent (s, the clock of ``predict``'s ``now``); ``restart``: the commands before it
+        were stops (the robot was not driving), forgotten as by :meth:`reset`."""
+        if restart:
+            self.reset()
         self._cmds.insert(0, (torque_drive, torque_steer))
-        del self._cmds[self.depth:]
+        self._sent.insert(0, at)
+        del self._cmds[self.depth:], self._sent[self.depth:]
 
-    def predict(self, state, horizon, lag=0.0) -> list:
+    def predict(self, state, horizon, lag=None, now: float | None = None) -> list:
         """The state ``horizon`` seconds after the measurement ``state`` (``[x, y, θ, δ, v, ω]``, whose
-        ``v, ω`` are ``lag`` seconds old): the nominal model over the commands in flight, RK4 over
-        each command's share of the interval. Floats, or arrays of runs (``horizon`` per run)."""
+        ``v, ω`` are ``lag`` seconds old; None: the predictor's ``lag``): the nominal model over the
+        commands in flight, RK4 over each command's share of the interval. Floats, or arrays of runs
+        (``horizon`` per run). ``now``: the time the next command is sent (s, the clock of ``push``'s
+        ``at``; floats only): the commands are placed by their send times instead of one period apart."""
         xp = self.xp
+        lag = self.lag if lag is None else lag
         horizon = xp.clip(horizon, 0.0, self.max_horizon)
-        E = self.period
         x, y, th, de, v, om = state
-        longest = float(xp.maximum(horizon, 0.0) if xp is SCALAR else horizon.max()) + float(lag)
-        n = int(math.ceil(longest / E - 1e-9))
-        cmds = self._cmds
-        # command j (0: the latest, issued one period ago) acts over [horizon - (j+1) E, horizon - j E),
-        # relative to the measurement (none before the first: zero); the oldest first
-        for j in range(n - 1, -1, -1):
-            T1, T2 = cmds[j] if j < len(cmds) else (0.0, 0.0)
-            start, stop = horizon - (j + 1) * E, horizon - j * E
+        for T1, T2, start, stop in self._in_flight(horizon, float(lag), now):
             if lag > 0.0:  # the velocities' own lag: [-lag, 0), δ and the pose as measured
                 h = xp.maximum(xp.minimum(stop, 0.0) - xp.maximum(start, -lag), 0.0)
                 v, om = self._velocities(de, v, om, T1, T2, h)
             h = xp.maximum(stop - xp.maximum(start, 0.0), 0.0)
             x, y, th, de, v, om = self._step([x, y, th, de, v, om], T1, T2, h)
         return [x, y, th, de, v, om]
+
+    def _in_flight(self, horizon, lag: float, now: float | None) -> list:
+        """``(T1, T2, start, stop)`` per command in flight, the oldest first: the command acts over
+        ``[start, stop)`` relative to the measurement, the next one to be sent from ``horizon`` on
+        (before the first command: zero)."""
+        cmds, xp = self._cmds, self.xp
+        if now is not None and all(at is not None for at in self._sent):
+            out, stop = [], horizon  # command j acts from its send time's age before the next one's
+            for (T1, T2), at in zip(cmds, self._sent):
+                start = horizon - max(now - at, 0.0)
+                out.append((T1, T2, start, stop))
+                if start <= -lag:
+                    return out[::-1]
+                stop = start
+            if stop > -lag:
+                out.append((0.0, 0.0, -lag, stop))
+            return out[::-1]
+        E = self.period
+        longest = float(xp.maximum(horizon, 0.0) if xp is SCALAR else horizon.max()) + lag
+        n = int(math.ceil(longest / E - 1e-9))
+        # command j (0: the latest, issued one period ago) acts over [horizon - (j+1) E, horizon - j E),
+        # relative to the measurement (none before the first: zero); the oldest first
+        return [(*(cmds[j] if j < len(cmds) else (0.0, 0.0)), horizon - (j + 1) * E, horizon - j * E)
+                for j in range(n - 1, -1, -1)]
 
     def _velocities(self, de, v, om, T1, T2, h):
         """``(v, ω)`` after ``h`` seconds at the steering angle ``de`` (RK4 of Eq. 19)."""

@@ -9,11 +9,11 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
 
 from jetson.control import make_controller
 from jetson.control.controllers import Controller
-from jetson.control.laws import with_terminal_gain_bound
+from jetson.control.predictor import StatePredictor
+from jetson.control.tuning import ChannelBounds, rate_aware
 from jetson.estimation.traction import TractionMonitor, static_force_limit
 from jetson.motor import drive_encoder, steer_encoder
 from jetson.reference import ReferencePath, make_trajectory
@@ -52,6 +52,9 @@ class Parts:
     stop_flags: int  # Command flags of a stop: BRAKE or coast (0)
     arming: Arming  # the stop contract's host half: requests by source, Command flags, lag supervision
     traction: TractionMonitor  # the drive-force limit and the wheelspin detector ([traction])
+    # the commands in flight and the state they lead to ([controller] predictor; pushed either way, read
+    # only with "auto")
+    predictor: StatePredictor
     control: ControlSocket | None = None  # clmr reset's local socket (opened by open_control)
 
 
@@ -70,6 +73,9 @@ def assemble(cfg: RobotConfig, port: str, log: Callable[[str], None] = print,
     stop_flags = int(CommandFlags.BRAKE) if rt.supervisor.stop_mode == "brake" else 0
     arming = Arming(supervisor, stop_flags, LinkHealth(rt.supervisor, 1.0 / rates.rate_hz),
                     Permissions(ref.remote_arm, ref.remote_reset), log=log)
+    controller = make_controller(cfg.controller, cfg.gains, robot=robot)
+    bound_loop_gains(controller, cfg, rates.rate_hz)
+    period = 1.0 / rates.rate_hz
     return Parts(
         rates=rates,
         link=Link(port, rt.link, rates, cfg.encoders.drive.cpr, cfg.encoders.steer.cpr, log=log, clock=clock),
@@ -79,7 +85,7 @@ def assemble(cfg: RobotConfig, port: str, log: Callable[[str], None] = print,
                             use_sensor=rt.estimator.steer_source == "sensor"),
         mcu_clock=McuClock(rt.estimator.clock_drift_ppm),
         supervisor=supervisor,
-        controller=make_controller(cfg.controller, loop_gains(cfg, rates.rate_hz), robot=robot),
+        controller=controller,
         actuation=Actuation(cfg.motors, robot.delta_max, rt.actuation.nominal_battery_v),
         trajectory=(from_rest(make_trajectory(ref.trajectory, L=robot.L, speed=ref.speed or None),
                               ref.max_accel) if ref.source == "trajectory" else None),
@@ -89,6 +95,7 @@ def assemble(cfg: RobotConfig, port: str, log: Callable[[str], None] = print,
         stop_flags=stop_flags,
         arming=arming,
         traction=TractionMonitor(rt.traction, static_force_limit(rt.traction, robot.mass, robot.L, robot.b)),
+        predictor=StatePredictor(robot, period, lag=velocity_lag(cfg, period)),
     )
 
 
@@ -107,13 +114,27 @@ def open_control(parts: Parts, cfg: RobotConfig, port: str, log: Callable[[str],
     return parts
 
 
-def loop_gains(cfg: RobotConfig, rate_hz: float) -> Any:
-    """The controller's gains with Eq. 33's K̂1 bounded for this loop's sample period and its delay
-    (``[loop] expected_delay_ms`` plus half the velocity window, the estimate's lag), as ``clmr sim``
-    bounds a sampled controller; ``[loop] gain_bound = "off"``: the paper's law unchanged.
-    Departure from the paper: jetson/control/README.md derives the bound."""
-    loop = cfg.runtime.loop
-    if loop.gain_bound == "off":
-        return cfg.gains
-    delay_s = (loop.expected_delay_ms + 0.5 * cfg.runtime.estimator.velocity_window_ms) * 1e-3
-    return with_terminal_gain_bound(cfg.gains, 1.0 / rate_hz, delay_s)
+def velocity_lag(cfg: RobotConfig, period: float) -> float:
+    """The lag of the estimator's velocities: half their window, ``[estimator] velocity_window_ms`` in
+    whole control periods and at least one (a count difference over ``W`` lags by ``W/2``)."""
+    window = cfg.runtime.estimator.velocity_window_ms * 1e-3
+    return 0.5 * max(1, math.ceil(window / period - 1e-9)) * period
+
+
+def bound_loop_gains(controller: Controller, cfg: RobotConfig, rate_hz: float) -> ChannelBounds | None:
+    """Bound the controller's gains for this loop, per channel, as ``clmr sim`` bounds a sampled one
+    (:func:`jetson.control.tuning.rate_aware`): Eq. 33's K̂1 and the slope of Eq. 47's soft sign, for
+    the sample period, ``[loop] expected_delay_ms`` and the velocities' lag (:func:`velocity_lag`), at
+    each channel's inertia floor. ``[loop] gain_bound = "off"``: the paper's law unchanged (None, as for
+    the baselines). Departure from the paper: jetson/control/README.md derives the bounds.
+
+    Departure from ``clmr sim``: the simulator's controller reads the predicted velocities too, and its
+    gains are bounded for the share of the delay the prediction leaves (``predicted=True``). The
+    runtime's predictor predicts the pose the tracking law reads; the controller's velocity loops still
+    see the whole delay, so their bounds are derived for it, with the predictor on as off (bounded for
+    the residual instead, the steering limit-cycled on the lemniscate at 30 ms of command delay)."""
+    if cfg.runtime.loop.gain_bound == "off":
+        return None
+    period = 1.0 / rate_hz
+    delay = cfg.runtime.loop.expected_delay_ms * 1e-3
+    return rate_aware(controller, period, delay, velocity_lag(cfg, period))

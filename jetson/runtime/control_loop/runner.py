@@ -134,6 +134,7 @@ class Runtime:
         self.control = p.control  # the local control socket of clmr reset (None: off)
         self.arming = p.arming  # who may stop, reset and arm; the flags of each Command
         self.traction = p.traction  # the drive-force limit, wheelspin and the traction trip
+        self.predictor = p.predictor  # the commands in flight; the pose they lead to ([controller] predictor)
         self._drive_force = 0.0  # the drive force of the last committed control (N)
         self.imu = ImuReader(self.cfg.runtime.imu)  # the Mega's IMU ([imu]; Feedback v4), if any
         self._imu: ImuSample | None = None  # the latest feedback's reading
@@ -267,8 +268,18 @@ class Runtime:
         measured_at = rewind(nominal, min(age_s, self.ref_clock.t))
         if self.cfg.runtime.reference.mode != "tracking":
             return measured_at, nominal
-        p = predict(s, age_s, self.cfg.robot.L) if self.cfg.runtime.estimator.predict else s
-        return measured_at, track(nominal, p.x, p.y, p.theta, p.delta, self.cfg.tracking)
+        if self.cfg.predictor == "off" or not self.cfg.runtime.estimator.predict:
+            p = predict(s, age_s, self.cfg.robot.L) if self.cfg.runtime.estimator.predict else s
+            return measured_at, track(nominal, p.x, p.y, p.theta, p.delta, self.cfg.tracking)
+        # Smith predictor (departure from the paper, jetson/control/predictor.py): the pose when this
+        # cycle's command takes effect, the feedback's age plus the Mega's measured command lag after the
+        # measurement, by the nominal model (Eq. 5, 19) over the commands in flight; tracked against the
+        # reference of that moment
+        lead = self.arming.health.lag_ms * 1e-3
+        x, y, theta, delta, _, _ = self.predictor.predict([s.x, s.y, s.theta, s.delta, s.v, s.omega],
+                                                          age_s + lead, now=now * 1e-9)
+        ahead = self.trajectory.sample(self.ref_clock.t + lead)
+        return measured_at, track(ahead, x, y, theta, delta, self.cfg.tracking)
 
     def _control(self, s: State, now: int, age_us: float, advance: bool = True) -> Control | None:
         """Reference, controller (Eq. 57) and duties for a new measurement; None if rejected.
@@ -615,6 +626,7 @@ class Runtime:
             self.supervisor.trip("nonfinite", t)
             return None, False
         self._held, self._controlled_sample = control, s.samples
+        self.predictor.push(control.torque_drive, control.torque_steer, now * 1e-9, restart=not was_armed)
         self._last_input = (s, now, age_us)
         self.stats.armed_cycles += 1
         return control, True
