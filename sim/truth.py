@@ -8,7 +8,9 @@ A SIL run's summary, ``--json`` and run folder carry the true-pose error beside 
   x (y) at the sample's time against the reference x_r (y_r) at that time;
 * ``odometry_drift_end_m``: the distance between the estimate and the truth at the last cycle that
   has both (the odometry's drift over the run);
-* ``heading_drift_deg``: the heading estimate minus the true heading there, wrapped to +-180 deg.
+* ``heading_drift_deg``: the heading estimate minus the true heading there, wrapped to +-180 deg;
+* ``pose_error_rmse_m``: the RMS distance between the estimate and the truth over every cycle that
+  has both (how well the runtime knows where it is, apart from how well it tracks).
 
 Where the truth comes from: :class:`TruthRecorder` polls the plant's handle (``.snapshot()``: the
 SIL device's, or the firmware plant's of ``--firmware``) at :data:`TRUTH_HZ`; each snapshot has
@@ -178,7 +180,7 @@ def tracked_rows(d: np.ndarray) -> np.ndarray:
 def truth_figures(d: np.ndarray, truth: np.ndarray) -> dict[str, Any]:
     """:data:`TRUTH_KEYS` of a cycle log and its truth (None where not known)."""
     d = np.atleast_1d(d)
-    out: dict[str, Any] = dict.fromkeys(TRUTH_KEYS)
+    out: dict[str, Any] = dict.fromkeys(TRUTH_KEYS + ("pose_error_rmse_m",))
     known = np.isfinite(truth[:, 0])
     tr = tracked_rows(d) & known
     if tr.any():
@@ -189,6 +191,8 @@ def truth_figures(d: np.ndarray, truth: np.ndarray) -> dict[str, Any]:
         k = both[-1]
         out["odometry_drift_end_m"] = float(math.hypot(d["x"][k] - truth[k, 0], d["y"][k] - truth[k, 1]))
         out["heading_drift_deg"] = float(np.degrees(_wrap(np.array(d["theta"][k] - truth[k, 2]))))
+        ex, ey = d["x"][both] - truth[both, 0], d["y"][both] - truth[both, 1]
+        out["pose_error_rmse_m"] = float(np.sqrt(np.mean(ex * ex + ey * ey)))
     out["true_pose_cycles"] = int(known.sum())
     return out
 

@@ -60,6 +60,42 @@ class TractionConfig:
     trip_after_s: float = bounded(1.0, 0.05, 60.0, unit="s",
                                   doc="wheelspin this long in total within trip_window_s: a traction trip")
     trip_window_s: float = bounded(5.0, 0.1, 600.0, unit="s", doc="the window of trip_after_s")
+    slide_rate_dps: float = bounded(10.0, 0.1, 1000.0, unit="deg/s",
+                                    doc="with an IMU: the gyro's yaw rate off the kinematic v tan(delta) / L "
+                                        "by more than this (and slide_fraction of it) is a slide")
+    slide_fraction: float = bounded(0.3, 0.0, 10.0,
+                                    doc="... and by more than this fraction of the kinematic rate")
+    slide_s: float = bounded(0.2, 0.0, 10.0, unit="s", doc="a slide lasts this long before it is one")
+
+
+class SlideWatch:
+    """The yaw-rate check: the car turning at a rate the steering does not explain (Eq. 3's
+    ``v tan(delta) / L`` against the gyro) for ``slide_s`` is a slide (the front or the rear washing
+    out, the car pushed): the supervisor's ``slide`` event."""
+
+    def __init__(self, cfg: TractionConfig, wheelbase: float):
+        self.cfg, self.L = cfg, wheelbase
+        self.slides = 0
+        self._since: float | None = None
+        self._counted = False
+
+    def update(self, t: float, yaw_rate: float | None, v: float, delta: float) -> bool:
+        """True at a slide's onset. ``yaw_rate``: the gyro's, bias-corrected (None: no IMU reading)."""
+        if yaw_rate is None or not self.cfg.enabled or not all(map(math.isfinite, (yaw_rate, v, delta))):
+            self._since, self._counted = None, False
+            return False
+        kinematic = v * math.tan(delta) / self.L  # Eq. 3
+        off = abs(yaw_rate - kinematic)
+        if off <= max(math.radians(self.cfg.slide_rate_dps), self.cfg.slide_fraction * abs(kinematic)):
+            self._since, self._counted = None, False
+            return False
+        if self._since is None:
+            self._since = t
+        if self._counted or t - self._since < self.cfg.slide_s:
+            return False
+        self._counted = True
+        self.slides += 1
+        return True
 
 
 def static_force_limit(cfg: TractionConfig, mass_kg: float, wheelbase_m: float,

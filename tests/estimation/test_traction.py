@@ -123,3 +123,17 @@ def test_out_of_range_config_is_refused():
 
     with pytest.raises(ConfigError, match="mu"):
         from_mapping(TractionConfig, {"mu": -1.0})
+
+
+def test_a_yaw_rate_the_steering_does_not_explain_is_a_slide():
+    from jetson.estimation.traction import SlideWatch
+
+    w = SlideWatch(TractionConfig(), wheelbase=0.3)
+    v, delta = 0.6, 0.3
+    kin = v * math.tan(delta) / 0.3
+    onsets = [w.update(k * DT, kin * 1.05, v, delta) for k in range(100)]  # understeer-sized: no slide
+    assert not any(onsets) and w.slides == 0
+    onsets = [w.update(1.0 + k * DT, 0.2 * kin, v, delta) for k in range(50)]  # the front washes out
+    assert onsets.index(True) in (20, 21) and sum(onsets) == 1  # after slide_s (0.2 s), counted once
+    assert not w.update(1.6, None, v, delta)  # no reading: nothing, and the slide is over
+    assert w.slides == 1

@@ -46,6 +46,12 @@ class PoseFusion:
             return False
         return self.filter.bias_sigma() > math.radians(self.cfg.start_bias_dps)
 
+    def yaw_rate(self, imu: ImuSample | None) -> float | None:
+        """The gyro's yaw rate less the filter's bias (rad/s); None without a reading or a trusted bias."""
+        if imu is None or not self.filter.engaged or not self.filter.gyro_trusted:
+            return None
+        return imu.raw_rate - float(self.filter.x[3])
+
     def restart(self) -> None:
         """The MCU restarted (its clock and counts start again): the next estimate starts a new interval."""
         self._prev = None

@@ -33,7 +33,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
 
+from jetson.config import ConfigError
 from jetson.estimation.imu import ImuReader, ImuSample
+from jetson.estimation.traction import SlideWatch
 from jetson.realtime import realtime
 from jetson.reference import RefSample, track
 from jetson.runtime.configuration.robot_config import RobotConfig
@@ -43,6 +45,7 @@ from jetson.runtime.control_loop.clock import FixedRateClock, Tick, now_ns
 from jetson.runtime.control_loop.cycle import COLUMNS, CycleRecord
 from jetson.runtime.control_loop.cycle_records import Control, Timing, cycle_record
 from jetson.runtime.control_loop.estimator import HOME_BEFORE_ARM, State, predict
+from jetson.runtime.control_loop.pose_fusion import PoseFusion
 from jetson.runtime.control_loop.rates import RateTable
 from jetson.runtime.control_loop.reference_clock import clamped, nearest_time, rewind
 from jetson.runtime.control_loop.sinks import CsvSink, CycleSink, NavSink, TelemetrySink
@@ -53,6 +56,7 @@ from jetson.runtime.logs.run_folder import RunFolder, write_summary
 from jetson.runtime.logs.run_summary import RunStats, plot_run, summarise
 from jetson.runtime.nav.nav_input import BoundedLog
 from jetson.runtime.nav.nav_status import NavStatus
+from jetson.runtime.nav.pose_fix_input import PoseFixUdp
 from protocol import (
     Command,
     CommandFlags,
@@ -134,11 +138,22 @@ class Runtime:
         self.control = p.control  # the local control socket of clmr reset (None: off)
         self.arming = p.arming  # who may stop, reset and arm; the flags of each Command
         self.traction = p.traction  # the drive-force limit, wheelspin and the traction trip
+        self.slide = SlideWatch(self.cfg.runtime.traction, self.cfg.robot.L)  # the gyro against Eq. 3
         self.predictor = p.predictor  # the commands in flight; the pose they lead to ([controller] predictor)
         self._drive_force = 0.0  # the drive force of the last committed control (N)
         self.imu = ImuReader(self.cfg.runtime.imu)  # the Mega's IMU ([imu]; Feedback v4), if any
         self._imu: ImuSample | None = None  # the latest feedback's reading
         self._imu_sample = -1
+        pf = self.cfg.runtime.pose_filter
+        self.pose = PoseFusion(pf, self.cfg.robot.L)  # the fused pose: odometry, gyro, pose fixes
+        self.pose_fixes: PoseFixUdp | None = None  # [pose_filter] fix_udp_port's input (None: off)
+        if pf.enabled and pf.fix_udp_port:
+            try:
+                self.pose_fixes = PoseFixUdp(pf.fix_udp_bind, pf.fix_udp_port, pf.fix_sigma_m,
+                                             math.radians(pf.fix_sigma_deg), self.log)
+            except OSError as exc:
+                raise ConfigError(f"pose_filter.fix_udp_port = {pf.fix_udp_port}: cannot listen on "
+                                  f"{pf.fix_udp_bind}: {exc.strerror or exc}") from None
         self._nav_why = ""  # why the navigation reference is a stop ('' when live)
         self._stop_flags = p.stop_flags
         self._arm_at_connect = self.arm  # --arm: a request at the first connection, never a reset
@@ -330,7 +345,7 @@ class Runtime:
             self.log("runtime: e-stop latched at the Mega: press r to reset (or run clmr reset, or press the "
                      "reset button), then arm; start-up never resets it")
             return
-        if not self.home_before_arm:
+        if not self.home_before_arm and not self.pose.calibrating_gyro(self._imu):
             self.submit([Request("arm", Source.START)])
             return
         self._start_wait = 0
@@ -338,9 +353,11 @@ class Runtime:
 
     def _start_when_homed(self) -> None:
         """``--arm``'s request, once the steering zero has HOME_BEFORE_ARM pot readings at rest (0.01 deg;
-        at most HOME_WAIT_SAMPLES feedback samples waited: a pot that never reads does not hold the run)."""
-        est = self.estimator
-        if est.homing_before_arm and self._start_wait < HOME_WAIT_SAMPLES:
+        ``clmr sil``) and the gyro's bias is known to ``[pose_filter] start_bias_dps`` (an IMU reading); at
+        most HOME_WAIT_SAMPLES feedback samples waited: a pot that never reads does not hold the run."""
+        waiting = (self.home_before_arm and self.estimator.homing_before_arm) or \
+            self.pose.calibrating_gyro(self._imu)
+        if waiting and self._start_wait < HOME_WAIT_SAMPLES:
             self._start_wait += 1
             return
         self._start_wait = -1
@@ -576,18 +593,31 @@ class Runtime:
             self.supervisor.mcu_restarted(self._t, self.estimator.discontinuity)
             self.estimator.discontinuity = ""
             self.imu.reset()
+            self.pose.restart()
         self._poll_inputs(now)
         s = self.estimator.state if self.link.up else None
         fb = self.estimator.last_feedback
         if s is not None and fb is not None and s.samples != self._imu_sample:  # each new feedback
             self._imu_sample = s.samples
             self._imu = self.imu.update(s.t, fb)  # the gyro's bias learnt whenever the robot stands
+            self.pose.update(s, self.estimator.travel, self._imu)  # odometry + gyro: the fused pose
+        if s is not None:
+            self._take_pose_fixes(now)
+            s = self.pose.state if self.pose.state is not None and self.pose.state.samples == s.samples else s
         if s is not None and not self._reported_mcu:
             self._report_mcu(s)
         elif s is not None and self._start_wait >= 0 and s.samples != self._start_seen:
             self._start_seen = s.samples  # one step per new feedback sample
             self._start_when_homed()
         return s
+
+    def _take_pose_fixes(self, now: int) -> None:
+        """The pose fixes that arrived (UDP, the ROS node's /clmr/pose_fix), applied where they were taken."""
+        fixes = self.pose_fixes.poll(now) if self.pose_fixes is not None else []
+        if self.nav is not None:
+            fixes += self.nav.take_pose_fixes()
+        for hf in fixes:
+            self.pose.fix(hf, self.mcu_clock.offset_ns)
 
     def _assess(self, t: float, s: State | None, age_us: float, now: int) -> Mode:
         """The supervisor's mode for this cycle (with what the MCU's echoes acknowledge, and the
@@ -618,6 +648,8 @@ class Runtime:
                                     None if self._imu is None else self._imu.accel_x)
         if grip.onset:
             self.supervisor.note("wheelspin", t)
+        if self.slide.update(s.t, self.pose.yaw_rate(self._imu), s.v, s.delta):
+            self.supervisor.note("slide", t)
         if grip.trip:
             self.supervisor.trip("traction", t)
             return None, False
@@ -658,7 +690,7 @@ class Runtime:
         fb = self.estimator.last_feedback if s is not None else None  # the sample ``s`` is of
         return cycle_record(t, self.ref_clock.t, mode, s, c, duties,
                             Timing(perr, compute_us, age_us, lat, self.stats.missed, seq),
-                            self.estimator.samples, fb)
+                            self.estimator.samples, fb, self.pose.variances())
 
     def _stop_motors(self) -> None:
         if self.link.port is None:
@@ -667,6 +699,15 @@ class Runtime:
             self._send_command(0, 0, self._stop_flags, now_ns())
             time.sleep(0.002)
         self.link.close()
+
+    def _pose_summary(self) -> dict[str, Any]:
+        """The summary's ``pose_filter`` block: the filter's, and its UDP input's counters."""
+        out = self.pose.as_dict()
+        udp = self.pose_fixes
+        if udp is not None:
+            out["udp"] = {"port": udp.address[1], "received": udp.received,
+                          "rejections": dict(udp.rejections.counts)}
+        return out
 
     def _summary(self, t: float, stats: dict[str, float] | None = None, write: bool = True) -> dict[str, Any]:
         sup = self.supervisor
@@ -678,9 +719,11 @@ class Runtime:
                  "events": [e.__dict__ for e in self.supervisor.events[-50:]],
                  "resets": [e.__dict__ for e in self.supervisor.resets],
                  "requests_refused": dict(self.arming.refused), "start_refused": self.start_refused,
-                 "link_health": self.arming.health.as_dict(), "traction": self.traction.as_dict(),
+                 "link_health": self.arming.health.as_dict(),
+                 "traction": {**self.traction.as_dict(), "slides": self.slide.slides},
                  "imu": {"reading": self._imu is not None, "gyro_bias_dps": math.degrees(self.imu.bias),
-                         "gyro_bias_known": self.imu.bias_known}}
+                         "gyro_bias_known": self.imu.bias_known},
+                 "pose_filter": self._pose_summary()}
         if self.nav is not None:
             extra[self.nav.name] = self.nav.counters()  # accepted, rejected per reason, timeouts
         s = summarise(self.stats, rate_hz=self.rates.rate_hz, duration_s=t, link=self.link.stats.as_dict(),
