@@ -152,6 +152,12 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False, 
     xp = SCALAR if scalar else ARRAY
     N = len(seeds)
     per_run = _per_run(per_run, scalar, N)
+    if not scalar and KERNEL is not None and not (cfg.realistic or any(k in per_run for k in REALISM_KEYS)):
+        # a batch without the realism options: its runs one by one through the compiled closed loop
+        # (the single runs' numbers exactly; the numpy batch only if recorded runs diverged unequally)
+        out = _single_runs(cfg, seeds, gains, record, per_run, t_wall)
+        if out is not None:
+            return out
     robot = cfg.robot
     k = ModelConstants.of(robot)
     scales = scales_of(cfg.plant, per_run)
@@ -252,6 +258,67 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False, 
             vr, omr = Rv[j], Rom[j]
         return update(h2 * j, s[4], s[5], s[3], vr, omr, Rvd[j], Rod[j], advance)
 
+    if real and not scalar and not record and KERNEL is not None:
+        # a realistic batch: the control samples here (sensors, predictor, controller, the motors'
+        # inverse model: numpy over the runs), the steps between two samples compiled (the delay line,
+        # the motors' forward model, the metric sums, the divergence check, RK4, the hard stop)
+        K = KERNEL
+        d_run = np.rint(np.asarray(per_run.get("delay_ms", cfg.delay_ms), dtype=float) * 1e-3 / h).astype(int)
+        d_run = np.ascontiguousarray(np.broadcast_to(d_run, (N,)), dtype=np.int64)
+        ring = np.zeros((2, int(d_run.max()) + 1, N))
+        pk = np.array([np.broadcast_to(np.asarray(a, dtype=float), (N,)) for a in
+                       (plant_k.m, plant_k.I_b_L2, plant_k.I_w, plant_k.I_w_L, plant_k.inv_L)])
+        mot = np.zeros((2, 5, N))
+        vb = np.zeros(N)
+        if motor:
+            assert loop is not None
+            vb[:] = loop.battery_v
+            for c, act in enumerate((loop.plant_drive, loop.plant_steer)):
+                _, b_c, lim_c = act.linear(np.zeros(N), loop.battery_v, xp=ARRAY)
+                g_c = act.force_per_amp / act.motor.resistance_ohm
+                mot[c] = [np.broadcast_to(a, (N,)) for a in (g_c, b_c, lim_c, act.motor.max_duty,
+                                                            act.motor.dead_band)]
+        st_arr = np.array([np.broadcast_to(a, (N,)) for a in st], dtype=float)
+        travel_arr = np.zeros(N)
+        acc9 = np.zeros((9, N))
+        acc9[8] = -1.0
+        tgv = _tracking_gains(tg)
+        kbounds = np.array([ebound, sbound, vbound, obound], dtype=float)
+        bands = np.array([acc.band_v, acc.band_omega])
+        cmd2, held2 = np.zeros((2, N)), np.zeros((2, N))
+        i = last = 0
+        while True:
+            st = [row.copy() for row in st_arr]
+            meas = sensors.measure(sample_k, st, travel_arr.copy()) if sensors is not None else st
+            sample_k += 1
+            if pred is not None:  # departure: the state when this command takes effect
+                held, meas = pred.control(ctrl, ref, 2 * i, meas, tracking, tg, xp)
+            else:
+                held = control(2 * i, meas, True)
+            if motor:
+                assert loop is not None
+                dd, ds, sd, ss = loop.command(held.torque_drive, held.torque_steer, meas[4], meas[5], meas[3])
+                ctrl.saturation(sd, ss)
+                cmd, sat = (dd, ds), (sd, ss)
+            else:
+                cmd, sat = (held.torque_drive, held.torque_steer), None
+            mon.sample(held, sat)
+            cmd2[0], cmd2[1] = cmd
+            held2[0], held2[1] = held.torque_drive, held.torque_steer
+            with np.errstate(all="ignore"):
+                steps, stop = K.advance_batch(
+                    i, n, every, h, st_arr, travel_arr, counting, pk, motor, cmd2, ring, d_run, mot, vb,
+                    held2, G, tracking, tgv, dist._r_drive, dist._r_steer, dist.hold, float(g1), float(g2),
+                    acc9, diverged, diverged_at, kbounds, bands, dmax)
+            acc.n += steps
+            last, i = i + steps - 1, i + steps
+            if stop:
+                break
+        acc.sx, acc.sy, acc.sv, acc.so, acc.st1, acc.st2, acc.mx, acc.my, acc.last_out = acc9
+        acc.t_last = last * h
+        metrics = acc.result(diverged, h, diverged_at)
+        metrics.update(mon.result(diverged))
+        return SimResult(cfg, metrics, seeds, {}, time.perf_counter() - t_wall)
     rows = []
     held = None
     with np.errstate(all="ignore") if not scalar else contextlib.nullcontext():
@@ -386,6 +453,30 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False, 
     return SimResult(cfg, metrics, seeds, series, time.perf_counter() - t_wall)
 
 
+def _tracking_gains(tg) -> np.ndarray:
+    """The tracking law's gains as the kernels read them: ``k_x, k_y, k_θ, k_δ, v_min, L, δ_max``."""
+    return np.array([tg.k_x, tg.k_y, tg.k_theta, tg.k_delta, tg.v_min, tg.L, math.radians(tg.delta_max_deg)])
+
+
+def _single_runs(cfg, seeds, gains, record, per_run, t_wall) -> SimResult | None:
+    """A batch as single runs (compiled): metrics as lists, series (samples, runs); None when recorded
+    runs have unequal lengths (a run diverged: the batch records every run to the end)."""
+    import time
+
+    runs = []
+    for n, seed in enumerate(seeds):
+        one = {k: float(v[n]) if isinstance(v, np.ndarray) else v for k, v in per_run.items()}
+        runs.append(simulate(dataclasses.replace(cfg, seed=seed), gains=gains, record=record,
+                             per_run=one or None))
+    series = {}
+    if record:
+        if len({len(r.series["t"]) for r in runs}) != 1:
+            return None
+        series = {name: np.stack([r.series[name] for r in runs], axis=1) for name in RECORD_FIELDS}
+    metrics = {key: [r.metrics[key] for r in runs] for key in runs[0].metrics}
+    return SimResult(cfg, metrics, list(seeds), series, time.perf_counter() - t_wall)
+
+
 def _simulate_kernel(K, cfg, ctrl, ref, n, h, every, tracking, tg, dist, g, st, bounds, acc, mon, dmax,
                      plant_k, record, t_wall) -> SimResult:
     """One run through ``K.closed_loop`` (the loop of :func:`simulate` without the realism options, for
@@ -393,7 +484,7 @@ def _simulate_kernel(K, cfg, ctrl, ref, n, h, every, tracking, tg, dist, g, st, 
     import time
 
     kind, c, b, mk, cs = K.pack(ctrl)
-    tgv = np.array([tg.k_x, tg.k_y, tg.k_theta, tg.k_delta, tg.v_min, tg.L, math.radians(tg.delta_max_deg)])
+    tgv = _tracking_gains(tg)
     rd, rs = (np.ascontiguousarray(dist._r_drive[:, 0]), np.ascontiguousarray(dist._r_steer[:, 0]))
     state = np.array([float(x) for x in st])
     rows, samples, a, diverged_at = K.closed_loop(

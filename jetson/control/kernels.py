@@ -422,56 +422,151 @@ def _np_max(a, b):
 
 
 @jit
-def rk4_batch(pk, st, h, motor, u, g1, g2, rd, rs, dmax):
-    """One RK4 step (sim.rigid_body.rk4_step) of Eq. 5 + Eq. 19 for each run of a batch, then the
-    steering hard stop (sim.rigid_body.steering_stop): ``pk`` (5, N) the plant per run, ``st`` (6, N),
-    ``rd, rs`` (N,) the disturbance's random part, ``g1, g2`` its gains. Inputs per stage: held,
-    ``u`` (2, N) (``motor = False``), or the motors' forward model at the stage's speeds,
-    ``clamp(a − b·rate, ±lim)`` with ``u`` (8, N) = :meth:`sim.actuator.MotorLoop.plant_linear`.
-    Returns the new state (6, N)."""
-    n = st.shape[1]
-    out = np.empty((6, n))
+def _forces(u, r, v, om, g1, g2, da, ds):
+    """The motors' forward model at a stage's speeds, ``clamp(a − b·rate, ±lim)`` (sim.actuator.MotorLoop
+    .forces), with the disturbance: ``u`` rows ``a, b, lim, −lim`` of drive then steer."""
+    return (_clip(u[0, r] - u[1, r] * v, u[6, r], u[2, r]) * g1 + da,
+            _clip(u[3, r] - u[4, r] * om, u[7, r], u[5, r]) * g2 + ds)
+
+
+@jit
+def _rk4_one(pk, st, r, h, motor, u, g1, g2, da, ds, dmax, out):
+    """One run's RK4 step (sim.rigid_body.rk4_step) and the hard stop (steering_stop, numpy's
+    minimum/maximum: the batch path's) from ``st[:, r]`` into ``out[:, r]``; inputs held (``u`` rows
+    T1, T2) or the motors' (``motor``: ``u`` = :meth:`sim.actuator.MotorLoop.plant_linear`'s rows)."""
     h2 = 0.5 * h
     w = h / 6.0
-    for r in range(n):
-        m, ibl, iw, iwl, invl = pk[0, r], pk[1, r], pk[2, r], pk[3, r], pk[4, r]
-        x, y, th, de, v, om = st[0, r], st[1, r], st[2, r], st[3, r], st[4, r], st[5, r]
-        da, ds = rd[r], rs[r]
-        if motor:
-            ad, bd, ld, as_, bs, ls = u[0, r], u[1, r], u[2, r], u[3, r], u[4, r], u[5, r]
-            nld, nls = u[6, r], u[7, r]
-            T1, T2 = _clip(ad - bd * v, nld, ld) * g1 + da, _clip(as_ - bs * om, nls, ls) * g2 + ds
-        else:
-            T1, T2 = u[0, r] * g1 + da, u[1, r] * g2 + ds
-        a1, b1, c1, d1, e1, f1 = state_derivative(m, ibl, iw, iwl, invl, th, de, v, om, T1, T2)
-        v2, om2 = v + h2 * e1, om + h2 * f1
-        if motor:
-            T1, T2 = _clip(ad - bd * v2, nld, ld) * g1 + da, _clip(as_ - bs * om2, nls, ls) * g2 + ds
-        a2, b2, c2, d2, e2, f2 = state_derivative(m, ibl, iw, iwl, invl, th + h2 * c1, de + h2 * d1, v2, om2,
-                                                  T1, T2)
-        v3, om3 = v + h2 * e2, om + h2 * f2
-        if motor:
-            T1, T2 = _clip(ad - bd * v3, nld, ld) * g1 + da, _clip(as_ - bs * om3, nls, ls) * g2 + ds
-        a3, b3, c3, d3, e3, f3 = state_derivative(m, ibl, iw, iwl, invl, th + h2 * c2, de + h2 * d2, v3, om3,
-                                                  T1, T2)
-        v4, om4 = v + h * e3, om + h * f3
-        if motor:
-            T1, T2 = _clip(ad - bd * v4, nld, ld) * g1 + da, _clip(as_ - bs * om4, nls, ls) * g2 + ds
-        a4, b4, c4, d4, e4, f4 = state_derivative(m, ibl, iw, iwl, invl, th + h * c3, de + h * d3, v4, om4,
-                                                  T1, T2)
-        de = de + w * (d1 + 2.0 * (d2 + d3) + d4)
-        om = om + w * (f1 + 2.0 * (f2 + f3) + f4)
-        if de > dmax:  # the hard stop, inelastic (numpy's minimum/maximum: the batch path's)
-            om = _np_min(om, 0.0)
-        elif de < -dmax:
-            om = _np_max(om, 0.0)
-        out[0, r] = x + w * (a1 + 2.0 * (a2 + a3) + a4)
-        out[1, r] = y + w * (b1 + 2.0 * (b2 + b3) + b4)
-        out[2, r] = th + w * (c1 + 2.0 * (c2 + c3) + c4)
-        out[3, r] = _clip(de, -dmax, dmax)
-        out[4, r] = v + w * (e1 + 2.0 * (e2 + e3) + e4)
-        out[5, r] = om
+    m, ibl, iw, iwl, invl = pk[0, r], pk[1, r], pk[2, r], pk[3, r], pk[4, r]
+    x, y, th, de, v, om = st[0, r], st[1, r], st[2, r], st[3, r], st[4, r], st[5, r]
+    if motor:
+        T1, T2 = _forces(u, r, v, om, g1, g2, da, ds)
+    else:
+        T1, T2 = u[0, r] * g1 + da, u[1, r] * g2 + ds
+    a1, b1, c1, d1, e1, f1 = state_derivative(m, ibl, iw, iwl, invl, th, de, v, om, T1, T2)
+    v2, om2 = v + h2 * e1, om + h2 * f1
+    if motor:
+        T1, T2 = _forces(u, r, v2, om2, g1, g2, da, ds)
+    a2, b2, c2, d2, e2, f2 = state_derivative(m, ibl, iw, iwl, invl, th + h2 * c1, de + h2 * d1, v2, om2,
+                                              T1, T2)
+    v3, om3 = v + h2 * e2, om + h2 * f2
+    if motor:
+        T1, T2 = _forces(u, r, v3, om3, g1, g2, da, ds)
+    a3, b3, c3, d3, e3, f3 = state_derivative(m, ibl, iw, iwl, invl, th + h2 * c2, de + h2 * d2, v3, om3,
+                                              T1, T2)
+    v4, om4 = v + h * e3, om + h * f3
+    if motor:
+        T1, T2 = _forces(u, r, v4, om4, g1, g2, da, ds)
+    a4, b4, c4, d4, e4, f4 = state_derivative(m, ibl, iw, iwl, invl, th + h * c3, de + h * d3, v4, om4,
+                                              T1, T2)
+    de = de + w * (d1 + 2.0 * (d2 + d3) + d4)
+    om = om + w * (f1 + 2.0 * (f2 + f3) + f4)
+    if de > dmax:
+        om = _np_min(om, 0.0)
+    elif de < -dmax:
+        om = _np_max(om, 0.0)
+    out[0, r] = x + w * (a1 + 2.0 * (a2 + a3) + a4)
+    out[1, r] = y + w * (b1 + 2.0 * (b2 + b3) + b4)
+    out[2, r] = th + w * (c1 + 2.0 * (c2 + c3) + c4)
+    out[3, r] = _clip(de, -dmax, dmax)
+    out[4, r] = v + w * (e1 + 2.0 * (e2 + e3) + e4)
+    out[5, r] = om
+
+
+@jit
+def rk4_batch(pk, st, h, motor, u, g1, g2, rd, rs, dmax):
+    """One RK4 step of Eq. 5 + Eq. 19 for each run of a batch, then the steering hard stop: ``pk``
+    (5, N) the plant per run, ``st`` (6, N), ``rd, rs`` (N,) the disturbance's random part, ``g1, g2``
+    its gains; ``u``: held inputs (2, N), or with ``motor`` the forward model's rows (8, N).
+    Returns the new state (6, N)."""
+    out = np.empty((6, st.shape[1]))
+    for r in range(st.shape[1]):
+        _rk4_one(pk, st, r, h, motor, u, g1, g2, rd[r], rs[r], dmax, out)
     return out
+
+
+@jit
+def _effective_duty(duty, max_duty, dead_band):
+    """jetson.motor.effective_duty (the array form's operations): saturation, then the dead band."""
+    d = _clip(duty if math.isfinite(duty) else 0.0, -max_duty, max_duty)
+    mag = abs(d) - dead_band
+    return math.copysign(mag / (1.0 - dead_band), d) if mag > 0.0 else 0.0
+
+
+@jit
+def advance_batch(i0, n, every, h, st, travel, counting, pk, motor, cmd, ring, dsteps, mot, vb, held,
+                  R, tracking, tg, rdrive, rsteer, dhold, g1, g2, acc, diverged, diverged_at, bounds, bands,
+                  dmax):
+    """A realistic batch (sim.engine.simulate with the actuator, sensor or delay options, arrays of runs
+    ``N``) from step ``i0``, a control sample, to the next sample: per step the transport delay
+    (``ring`` (2, size, N) and ``dsteps`` (N,): the command of step ``i`` applied from ``i + d``, zero
+    before the first), the motors' forward model at the applied duties (``mot`` (2, 5, N): ``g = ηnk/R,
+    b, lim, max_duty, dead_band`` per channel, ``vb`` the battery), the metric sums of ``held`` (2, N)
+    (the committed torques), the divergence check, RK4 and the hard stop, the drive wheel's ``travel``.
+    ``st``, ``travel``, ``ring``, ``acc`` (9, N: Σe_x², Σe_y², Σe_v², Σe_ω², ΣT1², ΣT2², max|e_x|,
+    max|e_y|, last out-of-band t), ``diverged``, ``diverged_at`` are updated in place.
+    Returns ``(steps done, stopped)``: stopped at step ``n`` or with every run diverged."""
+    N = st.shape[1]
+    size = ring.shape[1]
+    u = np.empty((8 if motor else 2, N))
+    out = np.empty((6, N))
+    steps = 0
+    for i in range(i0, n + 1):
+        if i > i0 and i % every == 0:
+            return steps, False
+        t = i * h
+        j = 2 * i
+        k = i % size
+        for r in range(N):  # the delay line (sim.engine._Delay)
+            ring[0, k, r], ring[1, k, r] = cmd[0, r], cmd[1, r]
+            slot = (k - dsteps[r]) % size
+            a0, a1 = ring[0, slot, r], ring[1, slot, r]
+            if motor:  # sim.actuator.MotorLoop.plant_linear at the applied duties
+                ad = mot[0, 0, r] * _effective_duty(a0, mot[0, 3, r], mot[0, 4, r]) * vb[r]
+                as_ = mot[1, 0, r] * _effective_duty(a1, mot[1, 3, r], mot[1, 4, r]) * vb[r]
+                u[0, r], u[1, r], u[2, r] = ad if math.isfinite(ad) else 0.0, mot[0, 1, r], mot[0, 2, r]
+                u[3, r], u[4, r], u[5, r] = as_ if math.isfinite(as_) else 0.0, mot[1, 1, r], mot[1, 2, r]
+                u[6, r], u[7, r] = -mot[0, 2, r], -mot[1, 2, r]
+            else:
+                u[0, r], u[1, r] = a0, a1
+        kd = int(t / dhold + 1e-9)
+        steps += 1
+        every_bad = True
+        for r in range(N):  # metrics at the step boundary (sim.metrics.MetricAccumulator, arrays)
+            x, y, th, de, v, om = st[0, r], st[1, r], st[2, r], st[3, r], st[4, r], st[5, r]
+            if tracking:
+                vr, omr = track_velocities(R, j, x, y, th, de, tg)
+            else:
+                vr, omr = R[3, j], R[5, j]
+            ex, ey = x - R[0, j], y - R[1, j]
+            ev, eo = v - vr, om - omr
+            T1, T2 = held[0, r], held[1, r]
+            acc[0, r] = acc[0, r] + ex * ex
+            acc[1, r] = acc[1, r] + ey * ey
+            acc[2, r] = acc[2, r] + ev * ev
+            acc[3, r] = acc[3, r] + eo * eo
+            acc[4, r] = acc[4, r] + T1 * T1
+            acc[5, r] = acc[5, r] + T2 * T2
+            acc[6, r] = _np_max(acc[6, r], abs(ex))
+            acc[7, r] = _np_max(acc[7, r], abs(ey))
+            if not (abs(ev) <= bands[0] and abs(eo) <= bands[1]):
+                acc[8, r] = t
+            bad = not (abs(ex) < bounds[0] and abs(ey) < bounds[0] and abs(v) < bounds[1]
+                       and abs(om) < bounds[1] and abs(ev) < bounds[2] and abs(eo) < bounds[3]
+                       and math.isfinite(th) and math.isfinite(de))
+            if bad and not diverged[r]:
+                diverged_at[r] = t
+            diverged[r] = diverged[r] or bad
+            every_bad = every_bad and diverged[r]
+        if every_bad or i == n:
+            return steps, True
+        for r in range(N):
+            v_before = st[4, r]
+            _rk4_one(pk, st, r, h, motor, u, g1, g2, rdrive[kd, r], rsteer[kd, r], dmax, out)
+            for c in range(6):
+                st[c, r] = out[c, r]
+            if counting:
+                travel[r] = travel[r] + 0.5 * h * (v_before + st[4, r])
+    return steps, True
 
 
 # --- building the inputs from the configured Python objects --------------------------------------

@@ -197,3 +197,55 @@ def test_the_batchs_compiled_rk4_step_equals_the_numpy_step(monkeypatch):
         assert res.metrics["limit_cycle"] == out[2].metrics["limit_cycle"]
     if kernels.COMPILED:
         _same_run(out[0], out[1])
+
+
+@pytest.mark.timeout(240)
+@pytest.mark.parametrize("rate_hz", [0.0, 100.0])
+def test_a_batch_without_realism_is_its_compiled_single_runs_and_equals_the_numpy_batch(rate_hz, monkeypatch):
+    """With numba a batch of seeds (and plant scales) without the realism options runs as single
+    compiled runs; the numpy batch path (without numba) gives the same series to 1e-9."""
+    cfg = ScenarioConfig(scenario="disturbed", rate_hz=rate_hz, duration=0.6, controller="anftsmc")
+    per_run = {"m_c": np.array([1.0, 1.2, 0.9])}
+    seeds = [2, 7, 11]
+    batch = simulate(cfg, seeds=seeds, record=True, per_run=per_run)
+    for n, seed in enumerate(seeds):
+        one = simulate(dataclasses.replace(cfg, seed=seed), record=True,
+                       per_run={"m_c": float(per_run["m_c"][n])})
+        assert all(batch.metrics[key][n] == one.metrics[key] for key in one.metrics)
+        if kernels.COMPILED:
+            assert all(np.array_equal(batch.series[name][:, n], one.series[name]) for name in RECORD_FIELDS)
+    monkeypatch.setattr(engine, "KERNEL", None)
+    numpy_batch = simulate(cfg, seeds=seeds, record=True, per_run=per_run)
+    for name in RECORD_FIELDS:
+        np.testing.assert_allclose(numpy_batch.series[name], batch.series[name], rtol=1e-9, atol=1e-12,
+                                   err_msg=name)
+
+
+@pytest.mark.timeout(240)
+@pytest.mark.parametrize("over", [
+    {"actuator": "motor", "encoder_cpr": 192, "noise": 1.0},  # the predictor on (delay_ms 10)
+    {"actuator": "motor", "encoder_cpr": 48, "predictor": "off", "scenario": "disturbed", "rate_hz": 50.0},
+    {"noise": 2.0, "mode": "paper", "trajectory": "circle"},
+])
+def test_a_realistic_batch_between_control_samples_compiled_equals_the_numpy_loop(over, monkeypatch):
+    """The realistic batch (what clmr robustness runs): the steps between two control samples compiled
+    (delay line per run, the motors' forward model, metric sums, RK4) give the numpy loop's metrics
+    to rounding, and the interpreted kernel the compiled one's exactly."""
+    rng = np.random.default_rng(5)
+    n = 8
+    per_run = {"delay_ms": rng.uniform(0, 30, n), "m_c": rng.uniform(0.8, 1.3, n),
+               "battery_v": rng.uniform(10.5, 12.6, n), "resistance": rng.uniform(0.8, 1.2, n)}
+    base = ScenarioConfig(mode="tracking", trajectory="lemniscate", rate_hz=100.0, delay_ms=10.0,
+                          duration=1.5)
+    cfg = dataclasses.replace(base, **over)
+    out = []
+    for K in (COMPILED, INTERPRETED, None):
+        monkeypatch.setattr(engine, "KERNEL", K)
+        out.append(simulate(cfg, seeds=range(n), per_run=per_run).metrics)
+    comp, interp, loop = out
+    if kernels.COMPILED:
+        assert comp == interp
+    for key, want in loop.items():
+        for a, b in zip(comp[key], want, strict=True):
+            exact = isinstance(b, bool) or b is None
+            assert a == b if exact else a == pytest.approx(b, rel=1e-9, abs=1e-15), key
