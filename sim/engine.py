@@ -274,7 +274,7 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False, 
             assert loop is not None
             vb[:] = loop.battery_v
             for c, act in enumerate((loop.plant_drive, loop.plant_steer)):
-                _, b_c, lim_c = act.linear(np.zeros(N), loop.battery_v, xp=ARRAY)
+                _, b_c, lim_c = act.linear(0.0, loop.battery_v, xp=ARRAY)  # b, lim: of the motor alone
                 g_c = act.force_per_amp / act.motor.resistance_ohm
                 mot[c] = [np.broadcast_to(a, (N,)) for a in (g_c, b_c, lim_c, act.motor.max_duty,
                                                             act.motor.dead_band)]
@@ -288,7 +288,7 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False, 
         cmd2, held2 = np.zeros((2, N)), np.zeros((2, N))
         i = last = 0
         while True:
-            st = [row.copy() for row in st_arr]
+            st = [a.copy() for a in st_arr]
             meas = sensors.measure(sample_k, st, travel_arr.copy()) if sensors is not None else st
             sample_k += 1
             if pred is not None:  # departure: the state when this command takes effect
@@ -314,7 +314,9 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False, 
             last, i = i + steps - 1, i + steps
             if stop:
                 break
-        acc.sx, acc.sy, acc.sv, acc.so, acc.st1, acc.st2, acc.mx, acc.my, acc.last_out = acc9
+        sums = ("sx", "sy", "sv", "so", "st1", "st2", "mx", "my", "last_out")
+        for name, sums_of in zip(sums, acc9, strict=True):
+            setattr(acc, name, sums_of)
         acc.t_last = last * h
         metrics = acc.result(diverged, h, diverged_at)
         metrics.update(mon.result(diverged))
