@@ -1,13 +1,18 @@
-"""``clmr calibrate encoders|steering|motors``: on blocks, measure the robot and print a robot.toml overlay.
+"""``clmr calibrate encoders|steering|motors|odometry``: measure the robot and print a robot.toml overlay.
 
-Each subcommand drives the robot with its wheels lifted through the bring-up session (the watchdog
-armed, ``--duty`` the largest duty it may send), prints what it found and a TOML overlay of the keys
-to keep, also written to ``--out DIR`` as ``calibrate-<procedure>.toml``. Run them in this order,
-merging each overlay into robot.toml before the next: encoders (directions, CPR), steering (stops,
-centre, pot), motors (the motor model). Questions to the operator (which way the wheels went, how
-many turns, the steering's lock-to-lock angle) are asked on the terminal, or answered beforehand
-with ``--answer KEY=VALUE`` (keys: drive_motion, steer_motion, drive_turns, steer_span_deg); without
-a terminal every question must be answered so, which is checked before anything moves.
+Each subcommand drives the robot through the bring-up session (the watchdog armed, ``--duty`` the
+largest duty it may send), prints what it found and a TOML overlay of the keys to keep, also
+written to ``--out DIR`` as ``calibrate-<procedure>.toml``. Run them in this order, merging each
+overlay into robot.toml before the next: on blocks (wheels lifted) encoders (directions, CPR),
+steering (stops, centre, pot), motors (the motor model); then on the floor odometry ``--distance
+D`` (the rolling radius, the steering trim: ``calibrate-odometry-distance.toml``) and odometry
+``--circle`` (the effective wheelbase, the understeer gradient: ``calibrate-odometry-circle.toml``).
+Questions to the operator (which way the wheels went, how many turns, the steering's lock-to-lock
+angle, the distance travelled) are asked on the terminal, or answered beforehand with ``--answer
+KEY=VALUE`` (keys: drive_motion, steer_motion, drive_turns, steer_span_deg, true_distance_m);
+without a terminal every question must be answered so, which is checked before anything moves. A
+mistyped answer is asked again (an ``--answer`` that is not accepted: on the terminal, or an error
+without one).
 Exit status: 0 done, 1 could not run (link, arming, an answer missing), 3 a wiring fault found.
 """
 
@@ -26,17 +31,20 @@ from jetson.runtime.configuration.robot_config import load_robot_config
 from jetson.runtime.configuration.settings import LoopConfig
 
 EXIT_FAULT = 3
-QUESTIONS = {"encoders": ("drive_motion", "drive_turns", "steer_motion", "steer_span_deg")}
+QUESTIONS = {
+    "encoders": ("drive_motion", "drive_turns", "steer_motion", "steer_span_deg"),
+    "odometry": ("true_distance_m",),  # --distance; --circle asks nothing
+}
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("procedure", choices=("encoders", "steering", "motors"))
+    parser.add_argument("procedure", choices=("encoders", "steering", "motors", "odometry"))
     parser.add_argument("--port", required=True, help="pyserial URL or device path of the Mega")
     parser.add_argument("--config", help="robot.toml (default: the packaged template)")
     parser.add_argument("--out", help="folder to write calibrate-<procedure>.toml into")
     parser.add_argument("--duty", type=DUTY_ARG,
                         help="largest duty sent, a fraction of full scale in (0, 1] (default: 0.2, "
-                             "motors 0.3)")
+                             "motors 0.3, odometry 0.5)")
     parser.add_argument("--turns", type=arg_range(0.0, 100.0, lo_open=True), default=4.0,
                         help="encoders: wheel turns to count (default 4)")
     parser.add_argument("--rate", type=arg_of(LoopConfig, "rate_hz"), default=500.0,
@@ -49,6 +57,18 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "blocks the drivetrain's)",
     )
     parser.add_argument("--quick", action="store_true", help="motors: shorter programmes")
+    mode = parser.add_mutually_exclusive_group()
+    mode.add_argument("--distance", type=arg_range(0.0, 100.0, lo_open=True, unit="m"), metavar="D",
+                      help="odometry: drive D m straight, the operator tapes the distance: rolling radius, "
+                           "steering trim")
+    mode.add_argument("--circle", action="store_true",
+                      help="odometry: circles at held steering: effective wheelbase, understeer gradient")
+    parser.add_argument("--speed", type=arg_range(0.0, 5.0, lo_open=True, unit="m/s"), default=0.3,
+                        help="odometry --distance: the cruise speed (default 0.3 m/s)")
+    parser.add_argument("--speeds", type=_speeds, default=(0.25, 0.5), metavar="V1,V2",
+                        help="odometry --circle: one or two speeds, m/s (default 0.25,0.5)")
+    parser.add_argument("--steer-deg", type=arg_range(-80.0, 80.0, unit="deg"), default=25.0,
+                        help="odometry --circle: the held steering angle, + left (default 25)")
     parser.add_argument(
         "--answer",
         action="append",
@@ -56,6 +76,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
         metavar="KEY=VALUE",
         help="the operator's answer to a question, given beforehand (repeatable)",
     )
+
+
+def _speeds(text: str) -> tuple[float, ...]:
+    one = arg_range(0.0, 5.0, lo_open=True, unit="m/s")
+    values = tuple(one(v) for v in text.split(",") if v.strip())
+    if not 1 <= len(values) <= 2:
+        raise argparse.ArgumentTypeError(f"{text!r}: one or two speeds, comma-separated")
+    return values
 
 
 def render_overlay(overlay: Mapping[str, Any], comments: list[str] | None = None, title: str = "") -> str:
@@ -86,12 +114,16 @@ def render_overlay(overlay: Mapping[str, Any], comments: list[str] | None = None
 def terminal_operator(answers: Mapping[str, str]) -> Operator:
     """Answers from ``--answer`` first, then from the terminal (CalibrationError without one)."""
 
+    given = dict(answers)
+
     def respond(key: str, question: str) -> str:
-        if key in answers:
-            print(f"{question} {answers[key]}  (--answer {key})")
-            return answers[key]
+        if key in given:  # used once: asked again (not accepted), the terminal answers
+            answer = given.pop(key)
+            print(f"{question} {answer}  (--answer {key})")
+            return answer
         if not sys.stdin.isatty():
-            raise CalibrationError(f"the operator must answer: {question} (give --answer {key}=...)")
+            again = " again" if key in answers else ""
+            raise CalibrationError(f"the operator must answer{again}: {question} (give --answer {key}=...)")
         return input(f"{question} ")
 
     return Operator(respond)
@@ -109,10 +141,13 @@ def parse_answers(items: list[str]) -> dict[str, str]:
 
 def run(args: argparse.Namespace, op: Operator | None = None, log=print) -> Report:
     """The chosen procedure; the operator is the terminal's unless given (tests give one)."""
+    if args.procedure == "odometry" and not args.circle and args.distance is None:
+        raise CalibrationError("odometry: give --distance D (metres, straight) or --circle")
     cfg = load_robot_config(args.config)
     if op is None:
         answers = parse_answers(args.answer)
-        missing = [k for k in QUESTIONS.get(args.procedure, ()) if k not in answers]
+        asked = () if args.procedure == "odometry" and args.circle else QUESTIONS.get(args.procedure, ())
+        missing = [k for k in asked if k not in answers]
         if missing and not sys.stdin.isatty():  # refused before anything moves
             raise CalibrationError(f"no terminal to ask on: give --answer for {', '.join(missing)}")
         op = terminal_operator(answers)
@@ -124,6 +159,15 @@ def run(args: argparse.Namespace, op: Operator | None = None, log=print) -> Repo
         from jetson.bringup.calibrate_steering import calibrate_steering
 
         return calibrate_steering(args.port, cfg, op, duty=args.duty or 0.2, log=log)
+    if args.procedure == "odometry":
+        from jetson.bringup.calibrate_odometry import calibrate_circle, calibrate_distance
+
+        duty = args.duty or 0.5
+        if args.circle:
+            return calibrate_circle(args.port, cfg, op, steer_deg=args.steer_deg, speeds=args.speeds,
+                                    duty=duty, log=log)
+        return calibrate_distance(args.port, cfg, op, distance=args.distance, speed=args.speed, duty=duty,
+                                  log=log)
     from jetson.bringup.calibrate_motors import calibrate_motors
 
     channels = ("drive", "steer") if args.channel == "both" else (args.channel,)

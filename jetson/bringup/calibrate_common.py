@@ -56,8 +56,12 @@ class Operator:
     """The person at the robot: watches the wheels when told, answers questions.
 
     ``respond(key, question) -> str`` answers; the command line's answers come from ``--answer
-    KEY=VALUE`` first, then from the terminal. ``watch(text)`` tells what is about to move.
+    KEY=VALUE`` first, then from the terminal. ``watch(text)`` tells what is about to move. An answer
+    that is not one of the choices or not a number in range is asked again, saying why (up to
+    :data:`ASKS` times in all: a responder that repeats itself ends in CalibrationError).
     """
+
+    ASKS = 3
 
     def __init__(self, respond: Callable[[str, str], str], say: Callable[[str], None] = print) -> None:
         self._respond = respond
@@ -66,23 +70,40 @@ class Operator:
     def watch(self, text: str) -> None:
         self.say(f"watch: {text}")
 
+    def _ask(self, key: str, question: str, parse: Callable[[str], Any]) -> Any:
+        for attempt in range(self.ASKS):
+            raw = self._respond(key, question).strip()
+            try:
+                return parse(raw)
+            except CalibrationError as exc:
+                if attempt == self.ASKS - 1:
+                    raise
+                self.say(f"{exc}: answer again")
+        raise AssertionError("unreachable")
+
     def choice(self, key: str, question: str, choices: dict[str, str]) -> str:
         """One of ``choices`` (answer -> value, first letters accepted)."""
-        raw = self._respond(key, f"{question} [{'/'.join(choices)}]").strip().lower()
-        for answer, value in choices.items():
-            if raw and (raw == answer or answer.startswith(raw) or raw == value):
-                return value
-        raise CalibrationError(f"{key}: {raw!r} is none of {', '.join(choices)}")
+
+        def parse(raw: str) -> str:
+            raw = raw.lower()
+            for answer, value in choices.items():
+                if raw and (raw == answer or answer.startswith(raw) or raw == value):
+                    return value
+            raise CalibrationError(f"{key}: {raw!r} is none of {', '.join(choices)}")
+
+        return self._ask(key, f"{question} [{'/'.join(choices)}]", parse)
 
     def number(self, key: str, question: str, lo: float, hi: float) -> float:
-        raw = self._respond(key, question).strip()
-        try:
-            value = float(raw)
-        except ValueError:
-            raise CalibrationError(f"{key}: {raw!r} is not a number") from None
-        if not (math.isfinite(value) and lo <= value <= hi):
-            raise CalibrationError(f"{key}: {value:g} is outside {lo:g}..{hi:g}")
-        return value
+        def parse(raw: str) -> float:
+            try:
+                value = float(raw)
+            except ValueError:
+                raise CalibrationError(f"{key}: {raw!r} is not a number") from None
+            if not (math.isfinite(value) and lo <= value <= hi):
+                raise CalibrationError(f"{key}: {value:g} is outside {lo:g}..{hi:g}")
+            return value
+
+        return self._ask(key, question, parse)
 
 
 def procedure_config(cfg: RobotConfig, rate_hz: float | None = None, coast: bool = False) -> RobotConfig:

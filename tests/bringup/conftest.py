@@ -5,7 +5,7 @@ end stops and wiring differ from robot.toml's defaults; the tool under test gets
 (:func:`tool_config`: the packaged defaults plus the overlays a previous procedure printed), never
 the device's table. :class:`TruthOperator` plays the person at the robot: it looks at the plant
 (the device's ``snapshot()``) when told to watch and answers as a careful person would (turns to
-1/50 of a turn, angles to 0.5 deg).
+1/50 of a turn, angles to 0.5 deg, a taped distance to the millimetre).
 """
 
 from __future__ import annotations
@@ -98,6 +98,8 @@ class TruthOperator:
             return f"{round(turns * 50) / 50:g}"
         if key == "steer_span_deg":
             return f"{round(4 * TRUE_STOP_DEG) / 2:g}"
+        if key == "true_distance_m":  # the rear axle's centre from the mark, straight (a tape)
+            return f"{round(math.hypot(now['x'] - was['x'], now['y'] - was['y']), 3):.3f}"
         raise AssertionError(f"unexpected question {key}: {question}")
 
     def operator(self) -> Operator:
