@@ -9,7 +9,14 @@ curvature and jerk at both ends, so the reference's ``w_r`` and ``ẇ_r`` stay c
 not change); by the chain rule ``v = v_p rho``, ``ω = ω_p rho``, ``θ̇ = θ̇_p rho``,
 ``v̇ = v̇_p rho^2 + v_p rho'``, ``ω̇ = ω̇_p rho^2 + ω_p rho'``. The peak of ``rho'`` is
 ``35/16`` per ``T``: ``T = 35 v_0 / (16 a_max)`` keeps the launch's acceleration within
-``[reference] max_accel`` (``v_0``: the path's speed at its start). Departure from the paper: its
+``[reference] max_accel`` (``v_0``: the path's speed at its start).
+
+Before that, the steering: a robot at rest stands with its wheels centred, and a path that starts
+on a curve (the circle at ``atan(L / R)``, the lemniscate at full lock) would otherwise set off with
+the steering still on its way, off the path (58 mm in the lemniscate's first 2 s). For ``steer_s``
+the reference stands at the path's start with ``delta = delta_0 rho(t / steer_s)`` (the same
+smoothstep: ``omega = delta_0 rho' / steer_s``), ``steer_s = 35 |delta_0| / (16 omega_max)`` within
+``[reference] max_steer_rate``; the launch's clock starts after it. Departure from the paper: its
 reference starts at full speed (Section 4); this is the runtime's, never ``clmr sim``'s or
 ``clmr paper``'s.
 """
@@ -17,7 +24,7 @@ reference starts at full speed (Section 4); this is the runtime's, never ``clmr 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import astuple, dataclass
 
 import numpy as np
 
@@ -46,10 +53,14 @@ class FromRest:
 
     path: ReferencePath
     ramp_s: float
+    steer_s: float = 0.0  # the steering set to the path's start angle first (0: none)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.ramp_s) and self.ramp_s > 0.0):
             raise ValueError(f"a launch ramp needs a positive duration, not {self.ramp_s!r} s")
+        if not (math.isfinite(self.steer_s) and self.steer_s >= 0.0):
+            raise ValueError(f"a steering phase needs a duration of 0 or more, not {self.steer_s!r} s")
+        object.__setattr__(self, "_start", self.path.sample(0.0))
 
     def _warp(self, t, xp_min):
         """``(tau, rho, rho')`` at ``t`` (rho' is 0 from u = 1 on, where the smoothstep is flat)."""
@@ -59,15 +70,33 @@ class FromRest:
         return T * _tau(u) + (t - T) * (u >= 1.0), rho, drho / T
 
     def sample(self, t: float) -> RefSample:
-        """The reference at time ``t`` (s), the path's at ``tau(t)``."""
+        """The reference at time ``t`` (s): the steering phase, then the path's at ``tau(t - steer_s)``."""
         t = max(0.0, float(t))
-        tau, rho, slope = self._warp(t, min)
+        if t < self.steer_s:
+            return RefSample(*(float(v) for v in astuple(self._steering(t))))
+        tau, rho, slope = self._warp(t - self.steer_s, min)
         return _warped(t, self.path.sample(float(tau)), float(rho), float(slope))
 
     def sample_many(self, t) -> RefSample:
         t = np.maximum(np.asarray(t, dtype=float), 0.0)
-        tau, rho, slope = self._warp(t, np.minimum)
-        return _warped(t, self.path.sample_many(tau), rho, slope)
+        tau, rho, slope = self._warp(np.maximum(t - self.steer_s, 0.0), np.minimum)
+        out = _warped(t, self.path.sample_many(tau), rho, slope)
+        if self.steer_s > 0.0 and np.any(t < self.steer_s):
+            first = t < self.steer_s
+            st = self._steering(t)
+            out = RefSample(*(np.where(first, a, b) for a, b in zip(astuple(st), astuple(out))))
+        return out
+
+    def _steering(self, t):
+        """The steering phase at ``t`` (< steer_s): at the path's start, the angle rising to its own."""
+        p0: RefSample = self._start  # type: ignore[attr-defined]
+        u = np.minimum(np.asarray(t, dtype=float) / self.steer_s, 1.0)
+        rho, drho = _rho(u)
+        d2rho = u * u * (420.0 - 1680.0 * u + 2100.0 * u * u - 840.0 * u * u * u)
+        zero = 0.0 * u
+        return RefSample(t=t, x=p0.x + zero, y=p0.y + zero, theta=p0.theta + zero, v=zero,
+                         delta=p0.delta * rho, omega=p0.delta * drho / self.steer_s, theta_dot=zero,
+                         v_dot=zero, omega_dot=p0.delta * d2rho / self.steer_s ** 2)
 
 
 def _warped(t, p: RefSample, rho, slope) -> RefSample:
@@ -76,9 +105,46 @@ def _warped(t, p: RefSample, rho, slope) -> RefSample:
                      omega_dot=p.omega_dot * rho * rho + p.omega * slope)
 
 
-def from_rest(path: ReferencePath, max_accel: float) -> ReferencePath:
-    """``path`` started from rest within ``max_accel`` (m/s^2); 0: the path as it is."""
+@dataclass(frozen=True)
+class AlongStart:
+    """``path`` turned about its start point so that it starts along the odometry's x axis, the
+    heading the robot has where it stands (the estimator's origin): a car-like robot cannot turn on
+    the spot, and a path that starts 45 deg off its heading (the lemniscate) began with a swerve of
+    tens of mm. The shape, the speeds and the steering are the path's."""
+
+    path: ReferencePath
+
+    def __post_init__(self) -> None:
+        p0 = self.path.sample(0.0)
+        object.__setattr__(self, "_turn", (float(p0.x), float(p0.y), -float(p0.theta)))
+
+    def _turned(self, r: RefSample) -> RefSample:
+        x0, y0, phi = self._turn  # type: ignore[attr-defined]
+        c, s = math.cos(phi), math.sin(phi)
+        dx, dy = r.x - x0, r.y - y0
+        return RefSample(r.t, x0 + c * dx - s * dy, y0 + s * dx + c * dy, r.theta + phi, r.v, r.delta,
+                         r.omega, r.theta_dot, r.v_dot, r.omega_dot)
+
+    def sample(self, t: float) -> RefSample:
+        return self._turned(self.path.sample(t))
+
+    def sample_many(self, t) -> RefSample:
+        return self._turned(self.path.sample_many(t))
+
+
+def along_start(path: ReferencePath) -> ReferencePath:
+    """``path`` starting along the x axis (:class:`AlongStart`; itself if it already does)."""
+    return AlongStart(path) if abs(float(path.sample(0.0).theta)) > 1e-12 else path
+
+
+def from_rest(path: ReferencePath, max_accel: float, max_steer_rate: float = 0.0) -> ReferencePath:
+    """``path`` started from rest within ``max_accel`` (m/s^2; 0: the path as it is), its steering
+    first set to the start's angle within ``max_steer_rate`` (rad/s; 0: no steering phase)."""
     if max_accel <= 0.0:
         return path
-    v0 = abs(path.sample(0.0).v)
-    return FromRest(path, RHO_PEAK_SLOPE * v0 / max_accel) if v0 > 0.0 else path
+    p0 = path.sample(0.0)
+    v0 = abs(p0.v)
+    if v0 <= 0.0:
+        return path
+    steer_s = RHO_PEAK_SLOPE * abs(p0.delta) / max_steer_rate if max_steer_rate > 0.0 else 0.0
+    return FromRest(path, RHO_PEAK_SLOPE * v0 / max_accel, steer_s)

@@ -126,7 +126,8 @@ def plan(cfg: RobotConfig, rt: Runtime, duration: float) -> list[str]:
                 f"rad/s; {span}"]
     traj = rt.trajectory  # the path as the loop follows it (from rest: [reference] max_accel)
     assert traj is not None  # assemble() made it for this source
-    launch = (f"from rest within {ref.max_accel:g} m/s^2 over {traj.ramp_s:.2f} s, "
+    launch = (f"from rest within {ref.max_accel:g} m/s^2 over {traj.ramp_s:.2f} s"
+              + (f" after {traj.steer_s:.2f} s steering to its start" if traj.steer_s else "") + ", "
               if isinstance(traj, FromRest) else "")
     horizon = duration if duration > 0 else 25.0
     samples = [traj.sample(0.1 * k) for k in range(int(horizon / 0.1) + 1)]

@@ -218,6 +218,10 @@ class FirmwareHarness:
     def adc(self, ch: int, mv: int) -> None:
         self.ctl(f"adc {ch} {mv}")
 
+    def imu_set(self, gyro_z: int, accel_x: int, accel_y: int) -> None:
+        """The I2C IMU model's output registers (raw LSB, the part's axes) until the next call."""
+        self.ctl(f"imu set {int(gyro_z)} {int(accel_x)} {int(accel_y)}")
+
     def estop_input(self, pressed: bool) -> int:
         """Open (True) or close the e-stop loop (pins.h); returns the cycle."""
         pins = pin_map()
@@ -345,7 +349,9 @@ class FirmwarePlant:
     DC motor models and the RK4 robot of the simulation core, or the MuJoCo car) up to the end of the
     window with those outputs, and queue the encoder edges that bring the firmware's counts to where
     the plant will be at the next step (:func:`counts_ahead`), spaced over that step at the true rate.
-    The battery sense and the steering potentiometer follow the plant every 20 ms.
+    The battery sense and the steering potentiometer follow the plant every 20 ms; the I2C IMU's
+    registers every step (the SIL device's IMU model of ``[device.imu]`` over the plant's motion: the
+    firmware's 500 Hz bursts read the plant's yaw rate and accelerations, bias and noise included).
     Same handle as the SIL device's: ``.port``, ``.telemetry_port`` (Serial1, the ESP32 link, as
     a pty of its own), ``.snapshot()``, ``.stop()``.
     """
@@ -407,6 +413,8 @@ class FirmwarePlant:
                 self._outputs = outputs_from(r)
                 self.plant.advance(t, self._outputs)
                 s = self.plant.sensors()
+                if s.imu is not None and s.imu.samples:  # the part reads the plant's motion (its model's
+                    self.harness.imu_set(s.imu.gyro_z, s.imu.accel_x, s.imu.accel_y)  # errors included)
                 span_us = max((t - last_t) * 1e6, self.step_us)
                 last_t = t
                 # the edges start after the bridge's work and run to a horizon past the next step (a

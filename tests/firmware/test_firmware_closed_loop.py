@@ -127,6 +127,13 @@ def test_clmr_sil_firmware_tracks_the_circle(firmware_build, tmp_path):
     assert s["rmse_x"] <= 0.03 and s["rmse_y"] <= 0.03
     assert s["armed_cycles"] >= 0.8 * DURATION_S * 100
     assert not {"drive_encoder", "steer_encoder"} & set(s["mcu_fault_events"])  # no edge lost
+    # the firmware's MPU-6050 driver reads the I2C model, whose registers follow the plant: the pose
+    # filter's heading comes from that gyro (a part that read a constant would turn the heading away)
+    pf = s["pose_filter"]
+    print(f"pose filter: {pf['gyro_steps']} gyro steps, bias {pf['gyro_bias_dps']:+.3f} deg/s; estimate - "
+          f"truth {s['pose_error_rmse_m'] * 1e3:.2f} mm RMS, heading {s['heading_drift_deg']:+.3f} deg")
+    assert pf["gyro_steps"] >= 0.8 * DURATION_S * 100
+    assert abs(s["heading_drift_deg"]) <= 0.5 and s["pose_error_rmse_m"] <= 0.01
     # the plant behind the simulated MCU really drove the circle of Eq. 58 (centre (0, 1.5), r 1.5); its
     # pose is read after the run's stop, and the robot brakes off the circle from 1 m/s for as long as a
     # loaded machine takes to get there (0.00-0.06 m seen), hence the band

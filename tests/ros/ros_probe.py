@@ -9,7 +9,9 @@ angle; the speed ramps up over 1 s, as TEB's acceleration limit does), stops it,
 ``--after`` seconds, then (``--request``) sends an operator's request on the node's topic and
 listens 1.5 s more, and writes every /odom, /sil/true_pose, /diagnostics, /joint_states and /tf
 message it received (stamps in seconds) with the times it stopped the stream and sent the request
-(and, with ``--arm``, sent the arm request and saw it armed).
+(and, with ``--arm``, sent the arm request and saw it armed). With ``--fix-sigma S`` it also
+republishes each /sil/true_pose as a pose fix on /clmr/pose_fix (PoseWithCovarianceStamped, its
+stamp kept, variance S^2 on x and y): a mocap through ROS.
 Runs on the system's Python with Debian's rospy (it imports nothing of the checkout).
 """
 
@@ -22,7 +24,7 @@ import time
 
 import rospy
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PoseStamped, Twist
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, Twist
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Empty
@@ -45,6 +47,7 @@ def main() -> None:
     p.add_argument("--arm", action="store_true", help="first arm the node (/clmr/arm) and wait for 'armed'")
     p.add_argument("--armed", action="store_true", help="first wait for the node to report 'armed' (one that "
                    "arms by itself, e.g. clmr sil after its steering homing)")
+    p.add_argument("--fix-sigma", type=float, default=0.0, help="republish the truth on /clmr/pose_fix")
     a = p.parse_args()
     rospy.init_node("teb_probe", disable_signals=True)
     lock = threading.Lock()
@@ -56,7 +59,19 @@ def main() -> None:
                                 m.twist.twist.linear.x, m.header.frame_id, m.child_frame_id,
                                 m.pose.covariance[0]])
 
+    fixes = (rospy.Publisher("/clmr/pose_fix", PoseWithCovarianceStamped, queue_size=10) if a.fix_sigma
+             else None)
+
     def on_truth(m: PoseStamped) -> None:
+        if fixes is not None:
+            f = PoseWithCovarianceStamped()
+            f.header = m.header
+            f.pose.pose = m.pose
+            cov = [0.0] * 36
+            cov[0] = cov[7] = a.fix_sigma ** 2
+            cov[35] = 1e-4
+            f.pose.covariance = cov
+            fixes.publish(f)
         with lock:
             got["truth"].append([m.header.stamp.to_sec(), m.pose.position.x, m.pose.position.y])
 

@@ -7,7 +7,9 @@ The stream drives one full circle of radius 0.5 m in TEB's steering-angle conven
 supervisor's mode, and when the stream stops the robot must stop once ``~cmd_timeout_s`` has
 passed. Dead reckoning drifts with the distance travelled (the steering zero homed from the
 potentiometer is good to about its ADC step, 1/217 rad): the circle is a small one, 3.1 m (the
-README gives the measured RMSE).
+README gives the measured RMSE). The probe also sends the truth back as 5 mm pose fixes on
+/clmr/pose_fix (PoseWithCovarianceStamped, the truth's stamp): the pose filter takes them (counted in
+the summary) and /odom's covariance is the filter's, held under the fixes' own.
 
 A second test runs ``clmr ros --port`` (no --arm, ``[reference] remote_arm = true``) against the SIL
 device: armed over /clmr/arm, it follows cmd_vel, and /clmr/disarm stops it.
@@ -28,7 +30,7 @@ from ros_master import SYSTEM_PYTHON
 from jetson.ros.ros_settings import RosConfig
 from jetson.runtime.configuration.robot_config import load_robot_config
 from jetson.runtime.nav.nav_odometry import pose_covariance
-from sim.sil import launch
+from sim.sil import TRUE_POSE_HZ, launch
 from tests.support.repo_paths import REPO, repo_env
 
 pytestmark = pytest.mark.sil
@@ -38,6 +40,7 @@ DRIVE_S, AFTER_S = 2 * math.pi * RADIUS / SPEED + 0.5 * RAMP_S, 2.0  # one full 
 RMSE_BOUND_M = 0.010
 BRAKE_S = 0.5  # after the reference stops: the robot at rest within this (measured ~0.1 s)
 STILL = 0.05  # m/s
+FIX_SIGMA_M = 0.005  # the truth as 5 mm pose fixes (a mocap through ROS)
 PROBE = REPO / "tests" / "ros" / "ros_probe.py"
 
 
@@ -62,7 +65,8 @@ def test_sil_ros_follows_a_teb_circle_reports_its_mode_stops_on_a_timeout_and_es
     probe_out = tmp_path / "probe.json"
     try:
         stream = ["--speed", SPEED, "--steer", math.atan(L / RADIUS), "--drive", DRIVE_S, "--after", AFTER_S,
-                  "--request", "estop", "--armed"]  # clmr sil arms once its steering is homed
+                  "--request", "estop", "--armed",  # clmr sil arms once its steering is homed
+                  "--fix-sigma", FIX_SIGMA_M]  # the truth back as pose fixes on /clmr/pose_fix
         probe = subprocess.run([SYSTEM_PYTHON, str(PROBE), *map(str, stream), "--out", str(probe_out)],
                                env=roscore.env(), capture_output=True, text=True, timeout=60)
         assert probe.returncode == 0, probe.stderr
@@ -77,8 +81,10 @@ def test_sil_ros_follows_a_teb_circle_reports_its_mode_stops_on_a_timeout_and_es
     odom = np.array([r[:4] for r in got["odom"]])
     truth = np.array(got["truth"])
     assert {tuple(r[4:6]) for r in got["odom"]} == {("odom", "base_link")}  # REP-105 frames
-    cov = np.array([r[6] for r in got["odom"]])  # x variance: grows with the travel (nav_odometry)
-    assert cov[0] == pytest.approx(pose_covariance(0.0)[0], rel=0.2) and np.all(np.diff(cov) >= 0)
+    cov = np.array([r[6] for r in got["odom"]])  # x variance: the pose filter's, bounded by the fixes
+    pf = summary["pose_filter"]
+    assert pf["engaged"] and pf["fixes_accepted"] >= 0.5 * TRUE_POSE_HZ * DRIVE_S, pf
+    assert np.all(cov < FIX_SIGMA_M ** 2) and cov[-1] < 0.01 * pose_covariance(1.0)[0], cov[-5:]
 
     # /odom follows the plant's true pose, while driving and after
     err = errors_against_truth(odom, truth, start, stopped + AFTER_S)
@@ -92,7 +98,6 @@ def test_sil_ros_follows_a_teb_circle_reports_its_mode_stops_on_a_timeout_and_es
     assert travel > 0.95 * 2 * math.pi * RADIUS  # it drove the whole circle
     assert rmse <= RMSE_BOUND_M, said
     # on the circle of the stream: centre (0, R), radius R (steering-angle convention honoured)
-    assert cov[-1] == pytest.approx(pose_covariance(travel)[0], rel=0.1)
     driving = truth[(truth[:, 0] > start + 2.0) & (truth[:, 0] < stopped)]
     assert np.hypot(driving[:, 1], driving[:, 2] - RADIUS) == pytest.approx(RADIUS, abs=0.05)
 

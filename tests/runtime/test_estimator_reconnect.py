@@ -261,12 +261,12 @@ def test_sil_port_vanishing_without_a_reboot_keeps_the_odometry(tmp_path):
         rt = Runtime(cfg, dev.port, tmp_path, log=lines.append, arm=True)
 
         def fault() -> None:
-            time.sleep(1.5)  # drives for a while before the glitch
+            time.sleep(2.5)  # drives for a while before the glitch (the start waits ~1 s for the gyro's bias)
             dev.vanish(0.1, reboot=False)  # a USB glitch: the MCU and its counters run on
 
         th = threading.Thread(target=fault)
         th.start()
-        s = rt.run(4.0)
+        s = rt.run(5.0)
         th.join()
         plant = dev.snapshot()["plant"]
         resets = dev.snapshot()["resets"]

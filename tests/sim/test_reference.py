@@ -187,3 +187,49 @@ def test_from_rest_starts_at_rest_within_max_accel_and_keeps_the_path(name):
     assert from_rest(base, 0.0) is base
     with pytest.raises(ValueError, match="positive"):
         FromRest(base, 0.0)
+
+
+def test_from_rest_first_steers_to_the_start_angle_within_max_steer_rate():
+    """A path that starts on a curve: the steering reaches the start's angle before the robot moves."""
+    from jetson.reference.launch import from_rest
+
+    base = make_trajectory("circle")
+    d0 = base.sample(0.0).delta
+    ramped = from_rest(base, 1.0, max_steer_rate=2.0)
+    S, T = ramped.steer_s, ramped.ramp_s
+    assert d0 != 0.0 and S == pytest.approx(35.0 / 16.0 * abs(d0) / 2.0)
+    start = ramped.sample(0.0)
+    assert start.delta == 0.0 and start.omega == 0.0 and start.v == 0.0 and isinstance(start.delta, float)
+    t = np.linspace(0.0, S + T + 1.0, 40001)
+    r = ramped.sample_many(t)
+    steering = t < S
+    assert np.all(r.v[steering] == 0.0) and np.allclose(r.x[steering], base.sample(0.0).x)
+    assert np.max(np.abs(r.omega[steering])) == pytest.approx(2.0, rel=1e-3)  # within max_steer_rate
+    h = t[1] - t[0]
+    for f, df in ((r.delta, r.omega), (r.omega, r.omega_dot), (r.v, r.v_dot)):  # continuous derivatives
+        num = np.gradient(f, h)
+        assert np.max(np.abs(num[2:-2] - df[2:-2])) < 2e-3 * (1.0 + np.max(np.abs(df)))
+    a, b = ramped.sample(S + T + 0.5), base.sample(T / 2 + 0.5)  # then the launch, shifted by S
+    assert (a.x, a.y, a.delta) == pytest.approx((b.x, b.y, b.delta), abs=1e-9)
+    one = ramped.sample(0.5 * S)
+    assert one.delta == pytest.approx(float(ramped.sample_many(np.array([0.5 * S])).delta[0]))
+
+
+def test_along_start_turns_a_path_about_its_start_to_the_robots_heading():
+    """The lemniscate starts 45 deg off the x axis: the runtime follows it turned to start along x."""
+    from jetson.reference.launch import AlongStart, along_start
+
+    base = make_trajectory("lemniscate")
+    assert base.sample(0.0).theta == pytest.approx(math.pi / 4)
+    turned = along_start(base)
+    assert isinstance(turned, AlongStart) and turned.sample(0.0).theta == pytest.approx(0.0, abs=1e-12)
+    t = np.linspace(0.0, 20.0, 2001)
+    a, b = turned.sample_many(t), base.sample_many(t)
+    # the same shape: distances from the start, speeds, steering; headings all turned by -45 deg
+    assert np.allclose(np.hypot(a.x - a.x[0], a.y - a.y[0]), np.hypot(b.x - b.x[0], b.y - b.y[0]))
+    assert np.allclose(a.theta, b.theta - math.pi / 4) and np.array_equal(a.v, b.v)
+    assert np.array_equal(a.delta, b.delta) and np.array_equal(a.omega, b.omega)
+    one = turned.sample(3.0)
+    assert (one.x, one.y) == pytest.approx((float(a.x[300]), float(a.y[300])))
+    circle = make_trajectory("circle")
+    assert along_start(circle) is circle  # already along x

@@ -185,6 +185,8 @@ class ReferenceConfig:
                                doc="|v_r| handed to the controller is clamped to this")
     max_steer_rate: float = bounded(5.0, 0.0, 1000.0, lo_open=True, unit="rad/s",
                                     doc="|omega_r| handed to the controller is clamped to this")
+    align_start: bool = bounded(True, doc="a packaged path is turned about its start to start along the "
+                                          "robot's heading where it stands (a car cannot turn on the spot)")
     pause_after_s: float = bounded(0.3, 0.0, 60.0, unit="s",
                                    doc="motors stopped longer than this: the reference pauses, then "
                                        "resumes from the path's point nearest the robot")

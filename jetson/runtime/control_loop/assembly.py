@@ -17,8 +17,9 @@ from jetson.control.tuning import ChannelBounds, rate_aware
 from jetson.estimation.traction import TractionMonitor, static_force_limit
 from jetson.motor import drive_encoder, steer_encoder
 from jetson.reference import ReferencePath, make_trajectory
-from jetson.reference.launch import from_rest
+from jetson.reference.launch import along_start, from_rest
 from jetson.runtime.configuration.robot_config import RobotConfig
+from jetson.runtime.configuration.settings import ReferenceConfig
 from jetson.runtime.control_loop.actuation import Actuation
 from jetson.runtime.control_loop.arming import Arming, Permissions
 from jetson.runtime.control_loop.clock import now_ns
@@ -87,8 +88,8 @@ def assemble(cfg: RobotConfig, port: str, log: Callable[[str], None] = print,
         supervisor=supervisor,
         controller=controller,
         actuation=Actuation(cfg.motors, robot.delta_max, rt.actuation.nominal_battery_v),
-        trajectory=(from_rest(make_trajectory(ref.trajectory, L=robot.L, speed=ref.speed or None),
-                              ref.max_accel) if ref.source == "trajectory" else None),
+        trajectory=(launched(make_trajectory(ref.trajectory, L=robot.L, speed=ref.speed or None), ref)
+                    if ref.source == "trajectory" else None),
         udp=udp,
         nav=nav,
         ref_clock=ReferenceClock(ref.pause_after_s),
@@ -97,6 +98,12 @@ def assemble(cfg: RobotConfig, port: str, log: Callable[[str], None] = print,
         traction=TractionMonitor(rt.traction, static_force_limit(rt.traction, robot.mass, robot.L, robot.b)),
         predictor=StatePredictor(robot, period, lag=velocity_lag(cfg, period)),
     )
+
+
+def launched(path: ReferencePath, ref: ReferenceConfig) -> ReferencePath:
+    """The path as the runtime follows it: along the robot's heading (``[reference] align_start``),
+    started from rest within ``max_accel``, its steering first within ``max_steer_rate``."""
+    return from_rest(along_start(path) if ref.align_start else path, ref.max_accel, ref.max_steer_rate)
 
 
 def open_control(parts: Parts, cfg: RobotConfig, port: str, log: Callable[[str], None] = print) -> Parts:

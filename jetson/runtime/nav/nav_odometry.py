@@ -6,8 +6,10 @@ yaw); the twist is in ``base_link``: ``linear.x = v``, ``angular.z`` the yaw rat
 ``v tan(delta) / L`` (Eq. 3). The heading is the estimator's continuous one; the quaternion is
 its yaw about z (Eq. 1, 3: a planar robot).
 
-Covariances (row-major 6x6 over x, y, z, roll, pitch, yaw): the estimator integrates encoder
-counts (dead reckoning), whose error grows with the distance travelled (slip, wheel radius and
+Covariances (row-major 6x6 over x, y, z, roll, pitch, yaw): once the pose filter is engaged (an
+IMU reading, a pose fix: jetson/estimation/pose_filter.py) its variances of x, y and the yaw (the
+cycle record's ``var_x``, ``var_y``, ``var_theta``). Before, and without it, the estimator integrates
+encoder counts (dead reckoning), whose error grows with the distance travelled (slip, wheel radius and
 wheelbase errors), so the pose's standard deviations grow linearly with it:
 ``sigma_xy = POS_SIGMA0 + POS_DRIFT * s``, ``sigma_yaw = YAW_SIGMA0 + YAW_DRIFT * s`` (2 % and
 0.02 rad per metre: wheel odometry on a hard floor; tune them for your floor, they are a fusion
