@@ -1,14 +1,19 @@
-"""Robustness-study speed: draws/s of the serial batches and of Dask distributed, against one draw at a
-time through the engine's float path, in the same process.
+"""Robustness-study speed: draws/s of the serial batches (compiled: jetson/control/kernels.py) and of
+Dask distributed, against the same batches without numba (the numpy loop) and one draw at a time
+through the engine's float path, in the same process.
 
     python bench/robustness.py [--spec FILE] [--draws 1000] [--duration 25] [--rate 100] [--repeats 3]
-                               [--workers 2] [--chunk N] [--baseline-draws 3]
+                               [--workers 2] [--chunk N] [--baseline-draws 3] [--numpy-draws 200]
+                               [--no-cold] [--no-dask]
     python bench/robustness.py --stability [--spec FILE] [--draws 1000] [--workers 2]
 
 The spec's draws (default: the shipped realistic spec) at a fixed control rate (``--rate``: the
 spec's own rate variation is dropped, the aim is stated at 100 Hz). Prints the machine's load, the
-median wall time of ``--repeats`` runs, draws/s, the ratios to the baseline, and whether the serial
-and the distributed results are identical. Aim: 1,000 draws of 25 s at 100 Hz in <= 60 s.
+compile time (cold, into an empty cache in a child process; and this process's first call, which
+loads numba's on-disk cache), the median wall time of ``--repeats`` runs, draws/s, the ratios to
+the numpy batches (the first ``--numpy-draws`` draws, projected) and to the baseline, and whether the
+serial and the distributed results are identical. Aim: 1,000 draws of 25 s at 100 Hz in <= 20 s
+serially on 2 cores.
 
 ``--stability``: the control figures of the spec as shipped (its rates too) with the predictor (as
 shipped) and without it: stable, diverged and limit-cycle shares (per channel), the stability map's
@@ -28,6 +33,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.loop import machine_conditions  # noqa: E402  (one definition of the load report)
+from jetson.control import kernels  # noqa: E402
+from sim import engine  # noqa: E402
 from sim.robustness import execution  # noqa: E402
 from sim.robustness.sampling import draw  # noqa: E402
 from sim.robustness.spec import load_spec  # noqa: E402
@@ -69,6 +76,10 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--chunk", type=int, default=None, help="draws per batch (default: the spec's)")
     ap.add_argument("--baseline-draws", type=int, default=3, help="draws run one at a time (float path)")
+    ap.add_argument("--numpy-draws", type=int, default=200,
+                    help="draws run as batches without numba (the numpy loop), projected to --draws")
+    ap.add_argument("--no-cold", action="store_true", help="skip the cold compile (a child process)")
+    ap.add_argument("--no-dask", action="store_true", help="skip the Dask LocalCluster")
     ap.add_argument("--stability", action="store_true",
                     help="the control figures instead of the speed: the spec as shipped (its rates too), "
                     "stable/diverged/limit-cycle shares and the stability map's edge per rate, with the "
@@ -85,6 +96,16 @@ def main() -> int:
     print(f"spec {args.spec}: {args.draws} draws of {args.duration:g} s at {args.rate:g} Hz, "
           f"chunks of {spec.study.chunk}, varied: {', '.join(v.path for v in spec.vary)}")
 
+    if kernels.COMPILED:
+        if not args.no_cold:
+            print(f"  compile, cold (empty cache, child process): {cold_compile(args.spec):.1f} s")
+        t0 = time.perf_counter()
+        warm = first_call(args.spec)
+        print(f"  first call, numba's on-disk cache: {time.perf_counter() - t0 - warm:.2f} s "
+              "(apart from the runs below)")
+    else:
+        print("  numba is not installed (pip install -e '.[fast-sim]'): the numpy loop only")
+
     k = min(args.baseline_draws, draws.n)
     w_one, _, _, c_one = timed(lambda: [execution.run_one(base, gains, draws, i) for i in range(k)], 1)
     one_rate = k / w_one
@@ -93,9 +114,28 @@ def main() -> int:
 
     w_ser, walls, ser, c_ser = timed(lambda: execution.run_serial(base, gains, plan), args.repeats)
     ser_rate = draws.n / w_ser
-    print(f"  serial batches: median wall {w_ser:.2f} s (CPU {c_ser:.2f} s) over {args.repeats} "
+    how = "compiled" if kernels.COMPILED else "numpy loop"
+    print(f"  serial batches ({how}): median wall {w_ser:.2f} s (CPU {c_ser:.2f} s) over {args.repeats} "
           f"({listed(walls)}) = {ser_rate:.1f} draws/s, {ser_rate / one_rate:.1f}x the baseline, "
           f"{(draws.n / c_ser) / (k / c_one):.1f}x by CPU time")
+    scale = 25.0 / args.duration  # the engine's cost is linear in the simulated time
+    proj = "" if (args.draws, args.duration) == (1000, 25.0) else " (projected from this run)"
+    print(f"  1,000 draws of 25 s serially: {1000 / ser_rate * scale:.1f} s wall, "
+          f"{1000 * c_ser / draws.n * scale:.1f} s CPU{proj}   [aim <= 20 s]")
+    if kernels.COMPILED and args.numpy_draws > 0:
+        m = min(args.numpy_draws, draws.n)
+        sub = execution.chunks(draw(spec, m), spec.study.chunk)
+        saved, engine.KERNEL = engine.KERNEL, None
+        try:
+            w_np, _, _, c_np = timed(lambda: execution.run_serial(base, gains, sub), 1)
+        finally:
+            engine.KERNEL = saved
+        w_c, _, _, c_c = timed(lambda: execution.run_serial(base, gains, sub), 1)
+        print(f"  the same {m} draws, numpy loop (no numba): {w_np:.2f} s (CPU {c_np:.2f} s) against "
+              f"compiled {w_c:.2f} s (CPU {c_c:.2f} s): {w_np / w_c:.1f}x wall, {c_np / c_c:.1f}x CPU; "
+              f"1,000 draws of 25 s: {1000 * c_np / m * scale:.0f} s CPU without numba")
+    if args.no_dask:
+        return 0
 
     t0 = time.perf_counter()
     with execution.client(None, args.workers) as client:
@@ -108,12 +148,44 @@ def main() -> int:
           f"baseline, {dis_rate / ser_rate:.2f}x serial")
     same = execution.merge(ser, draws.n) == execution.merge(dis, draws.n)
     print(f"  serial and distributed results identical: {'yes' if same else 'NO'}")
-    scale = 25.0 / args.duration  # the engine's cost is linear in the simulated time
     per_1000 = 1000 / dis_rate * scale + up
-    how = "" if (args.draws, args.duration) == (1000, 25.0) else " (projected from this run)"
-    print(f"  1,000 draws of 25 s distributed, the cluster's start included: {per_1000:.1f} s{how}   "
-          "[aim <= 60 s at 100 Hz]")
+    print(f"  1,000 draws of 25 s distributed, the cluster's start included: {per_1000:.1f} s{proj}")
     return 0 if same else 1
+
+
+COLD = """
+import sys, time
+sys.path.insert(0, {root!r})
+sys.argv = ["x"]
+from bench.robustness import first_call
+t0 = time.perf_counter()
+warm = first_call({spec!r})
+print(time.perf_counter() - t0 - warm)
+"""
+
+
+def first_call(path: str) -> float:
+    """Two tiny batches of the spec (4 draws of 0.05 s, each through the compiled paths); returns the
+    second's wall time (the first's minus it is the compile or cache-load time)."""
+    tiny = bench_spec(path, 0.05, 100.0, 4)
+    plan = execution.chunks(draw(tiny, 4), 4)
+    execution.run_serial(tiny.scenario, tiny.gains, plan)
+    t0 = time.perf_counter()
+    execution.run_serial(tiny.scenario, tiny.gains, plan)
+    return time.perf_counter() - t0
+
+
+def cold_compile(path: str) -> float:
+    """The first call's compile time in a child process whose numba cache is empty."""
+    import os
+    import subprocess
+    import tempfile
+
+    root = str(Path(__file__).resolve().parents[1])
+    with tempfile.TemporaryDirectory() as cache:
+        out = subprocess.run([sys.executable, "-c", COLD.format(root=root, spec=path)], check=True,
+                             env={**os.environ, "NUMBA_CACHE_DIR": cache}, capture_output=True, text=True)
+    return float(out.stdout.split()[-1])
 
 
 GREEN = 0.95  # a stability map's cell is green when this share of its draws is stable
