@@ -17,8 +17,8 @@ folder:
 
 The rows (``--rows`` picks some by name): the MuJoCo car at the reference floor's grip with the
 IMU off (``[imu] present = false``: odometry only, the baseline) and on; with ``--mocap 20`` (5 mm,
-30 ms: sim/mocap.py); at the floor's grip 0.4 (``[device.physics] floor_friction``); the model
-plant's circle. The issue's aims are printed beside the figures.
+30 ms: sim/mocap.py); at the floor's grip 0.4 (``[device.physics] floor_friction``) and 0.1 (below
+the launch's acceleration); the model plant's circle. The issue's aims are printed beside the figures.
 """
 
 from __future__ import annotations
@@ -45,6 +45,7 @@ from sim.metrics import ControlMonitor  # noqa: E402
 
 IMU_OFF = "[imu]\npresent = false\n"
 SLIPPERY = "[device.physics]\nfloor_friction = 0.4\n"
+ICE = "[device.physics]\nfloor_friction = 0.1\n"  # grip below the launch's 1 m/s^2
 # name: (physics, path, extra args, overlay, aim)
 ROWS = {
     "circle odometry": ("mujoco", "circle", [], IMU_OFF, ""),
@@ -56,6 +57,7 @@ ROWS = {
     "circle@1.2 mocap": ("mujoco", "circle", ["--mocap", "20", "--speed", "1.2"], "", "<= 5 mm"),
     "lemniscate mu0.4": ("mujoco", "lemniscate", [], SLIPPERY,
                          "no limit cycle; <= 100 mm or a traction trip"),
+    "lemniscate mu0.1": ("mujoco", "lemniscate", [], ICE, "(beyond the issue: grip under the launch's)"),
     "circle model": ("model", "circle", [], "", "<= 5 mm"),
 }
 SETTLE_S = 3.0  # the drive's std and the limit cycle after the start from rest

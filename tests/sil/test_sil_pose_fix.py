@@ -39,7 +39,11 @@ def test_mocap_fixes_hold_the_pose_to_millimetres_and_bad_datagrams_are_counted(
     stop = threading.Event()
     sent = {"bad": 0, "far": 0}
 
-    def pester() -> None:  # 4 Hz of garbage and of fixes 3 m off (gated), for the whole run
+    link_up = threading.Event()  # the runtime's "link up" line: its pose-fix port was bound before
+    err_lines: list[str] = []
+
+    def pester() -> None:  # 4 Hz of garbage and of fixes 3 m off (gated), while the runtime listens
+        link_up.wait(60.0)
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
             while not stop.wait(0.25):
                 s.sendto(BAD[sent["bad"] % len(BAD)], ("127.0.0.1", port))
@@ -48,12 +52,28 @@ def test_mocap_fixes_hold_the_pose_to_millimetres_and_bad_datagrams_are_counted(
                 sent["far"] += 1
 
     threading.Thread(target=pester, daemon=True).start()
+    proc = subprocess.Popen(cmd, env=repo_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    def read_stderr() -> None:
+        assert proc.stderr is not None
+        for line in proc.stderr:
+            err_lines.append(line)
+            if "link up" in line:
+                link_up.set()
+
+    reader = threading.Thread(target=read_stderr, daemon=True)
+    reader.start()
     try:
-        proc = subprocess.run(cmd, env=repo_env(), capture_output=True, text=True, timeout=110)
+        assert proc.stdout is not None
+        stdout = proc.stdout.read()  # the run's end (the test's timeout bounds it); stderr: the reader's
+        proc.wait(timeout=10)
     finally:
         stop.set()
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    s = json.loads(proc.stdout.strip().splitlines()[-1])
+        if proc.poll() is None:
+            proc.kill()
+    reader.join(5.0)
+    assert proc.returncode == 0, "".join(err_lines)[-2000:]
+    s = json.loads(stdout.strip().splitlines()[-1])
     pf, udp = s["pose_filter"], s["pose_filter"]["udp"]
     print(f"\nmocap 20 Hz, {SECONDS:g} s lemniscate: est-true {s['pose_error_rmse_m'] * 1e3:.2f} mm, "
           f"true {s['true_rmse_x'] * 1e3:.2f} / {s['true_rmse_y'] * 1e3:.2f} mm, heading "
@@ -61,8 +81,9 @@ def test_mocap_fixes_hold_the_pose_to_millimetres_and_bad_datagrams_are_counted(
           f"{pf['fixes_rejected']}, udp {udp['rejections']}")
     assert pf["engaged"] and pf["gyro_steps"] > 0.9 * SECONDS * 100
     assert pf["fixes_accepted"] >= 0.8 * SECONDS * 20
-    assert pf["fixes_rejected"].get("gated", 0) >= 0.8 * sent["far"] - 2  # the far-off ones, once engaged
-    assert sum(udp["rejections"].values()) >= sent["bad"] - 2
+    # every one the runtime read (it stops reading when its run ends, the process a little later)
+    assert pf["fixes_rejected"].get("gated", 0) >= 0.9 * sent["far"] - 3
+    assert sum(udp["rejections"].values()) >= 0.9 * sent["bad"] - 3
     assert {"not_json", "missing", "nonfinite", "not_pose"} <= set(udp["rejections"])
     assert s["pose_error_rmse_m"] <= 0.003 and abs(s["heading_drift_deg"]) <= 0.3
     assert math.hypot(s["true_rmse_x"], s["true_rmse_y"]) <= 0.012  # test_sil_mujoco.py's short-run bound
