@@ -16,6 +16,8 @@ rate with zero-order hold.
 from __future__ import annotations
 
 import math
+import os
+import sys
 from typing import Any, NamedTuple, Protocol
 
 import numpy as np
@@ -110,6 +112,31 @@ class Controller(Protocol):
         """The actuator could not deliver the last committed sample's torque (per channel)."""
 
 
+def _kernels() -> Any:
+    """The kernels one robot's controller runs (jetson/control/kernels.py, the law's one definition for
+    floats): by default the source as plain Python (6 µs per update against 11 µs for this class's own
+    Python path; no numba import, which with the cache's load adds about 1 s to a process's start);
+    ``CLMR_NUMBA_CONTROLLER=1``: the compiled build where numba is installed (2.5 µs per update)."""
+    if os.environ.get("CLMR_NUMBA_CONTROLLER") == "1":
+        from jetson.control import kernels
+
+        return kernels
+    twin = sys.modules.get("jetson.control.kernels_interpreted")
+    if twin is not None:
+        return twin
+    import importlib.util
+    from pathlib import Path
+
+    path = str(Path(__file__).with_name("kernels.py"))  # load_interpreted, without importing numba
+    spec = importlib.util.spec_from_file_location("jetson.control.kernels_interpreted", path)
+    assert spec is not None and spec.loader is not None
+    twin = importlib.util.module_from_spec(spec)
+    twin.__dict__["_FORCE_INTERPRETED"] = True
+    sys.modules[spec.name] = twin
+    spec.loader.exec_module(twin)
+    return twin
+
+
 REJECTED = ControlResult(0.0, 0.0, rejected=True)  # zero torque: what a rejected sample returns
 _isfinite = math.isfinite
 _new = tuple.__new__  # a NamedTuple without its Python-level __new__ (hot path: 4x per RK4 step)
@@ -138,7 +165,26 @@ class SampledController:
                         lim.torque_steer_max, -lim.torque_steer_max)
         self._input_bounds = (lim.speed_max, -lim.speed_max, dm, -dm, lim.accel_max, -lim.accel_max)
         self._consts = self._law_constants()
+        # one robot: the shared kernel's update (below); None: the Python definition of this class (the
+        # batch path's, and the reference tests/sim/test_kernels.py checks the kernel against)
+        self._kernel: tuple | None = None
+        if xp is SCALAR:
+            self._pack_kernel(warm=True)
         self.reset()
+
+    def _pack_kernel(self, warm: bool = False) -> None:
+        """One robot's path: :func:`jetson.control.kernels.update`, the law's one definition for floats
+        (the simulator's compiled closed loop runs the same functions), compiled where numba is
+        installed (``warm``: compiled or loaded from numba's cache now, not at the first sample), plain
+        Python otherwise. The state lives in the kernel's flat list/array ``_cs``."""
+        K = _kernels()
+        kind, c, b, mk, cs = K.pack(self)
+        if K.COMPILED:
+            if warm:
+                K.update(kind, c, b, mk, cs.copy(), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, True)
+            self._kernel, self._cs0 = (K.update, kind, c, b, mk), cs
+        else:  # Python floats in lists: several times faster to index than numpy's scalars
+            self._kernel, self._cs0 = (K.update, kind, c.tolist(), b.tolist(), mk.tolist()), cs.tolist()
 
     def _law_constants(self) -> tuple:
         """Gains a law reads at every evaluation, as one tuple (read once per call: hot path)."""
@@ -159,10 +205,14 @@ class SampledController:
         self._sat = (False, False)  # channels saturated since the last committed sample (anti-windup)
         self._t_last = (0.0, 0.0)  # the torques (before the clamps) of the last committed sample
         self._aw = False  # anti-windup acts until the next committed sample
+        if self._kernel is not None:
+            self._cs = self._cs0.copy()
 
     @property
     def integrals(self) -> tuple:
         """``(∫e_v, ∫e_ω)`` of the last committed sample (floats, or arrays of runs)."""
+        if self._kernel is not None:
+            return float(self._cs[4]), float(self._cs[5])
         return self._ie
 
     def saturation(self, drive, steer) -> None:
@@ -170,6 +220,12 @@ class SampledController:
         arrays of runs): the runtime's ``Duties.saturated``, the simulator's motor model. Until the
         next committed sample, ∫e of a saturated channel stops winding further and ε̂ is frozen
         (``limits.anti_windup``; the controller's own torque clamps count as saturation too)."""
+        if self._kernel is not None:  # the kernel's flags: saturated (2), anti-windup on
+            cs = self._cs
+            s1, s2 = bool(cs[12]) or bool(drive), bool(cs[13]) or bool(steer)
+            cs[12], cs[13] = float(s1), float(s2)
+            cs[16] = 1.0 if self._anti_windup and (s1 or s2) else 0.0
+            return
         s1, s2 = self._sat[0] | drive, self._sat[1] | steer
         self._sat = (s1, s2)
         self._aw = self._anti_windup and (bool(s1 or s2) if self.xp is SCALAR else bool(np.any(s1 | s2)))
@@ -198,6 +254,14 @@ class SampledController:
         non-finite one gives :data:`REJECTED`; measured speeds, δ and ``ẇ_r`` are clamped to
         ``limits`` (finite torque for any finite input).
         """
+        if self._kernel is not None:  # one robot: the shared kernel (jetson.control.kernels.update)
+            upd, kind, c, b, mk = self._kernel
+            r = upd(kind, c, b, mk, self._cs, float(t), float(v), float(omega), float(delta), float(v_r),
+                    float(omega_r), float(vdot_r), float(omegadot_r), bool(advance))
+            if r[11]:
+                return REJECTED
+            return _new(ControlResult, (r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8], r[9], r[10],
+                                        False, r[12], r[13]))
         if self.xp is SCALAR:
             if not (_isfinite(t) and _isfinite(v) and _isfinite(omega) and _isfinite(delta)
                     and _isfinite(v_r) and _isfinite(omega_r) and _isfinite(vdot_r)
@@ -295,6 +359,8 @@ class AdaptiveNftsmc(SampledController):
             old = c[i]
             c[i] = tuple(new) if old is None else tuple(mn(a, b) for a, b in zip(old, new))
         self._consts = tuple(c)
+        if self._kernel is not None:  # the kernel's constants (its state kept)
+            self._pack_kernel()
 
     def _adapt_initial(self) -> tuple:
         return (0.0,)  # ε̂(0) = 0 (errata: Eq. 34 is a rate)

@@ -612,21 +612,27 @@ def model_of(k) -> np.ndarray:
     return np.array([k.m, k.I_b_L2, k.I_w, k.I_w_L, k.inv_L], dtype=float)
 
 
-_TWIN: Any = None
+TWIN = "jetson.control.kernels_interpreted"  # the interpreted build's module name (load_interpreted)
+
+
+def load_interpreted(path: str) -> Any:
+    """The kernel source at ``path`` loaded as :data:`TWIN` with compilation off (once per process):
+    no numba import. ``jetson.control.controllers`` loads it this way without importing this module."""
+    mod = sys.modules.get(TWIN)
+    if mod is None:
+        spec = importlib.util.spec_from_file_location(TWIN, path)
+        assert spec is not None and spec.loader is not None
+        mod = importlib.util.module_from_spec(spec)
+        mod.__dict__["_FORCE_INTERPRETED"] = True
+        sys.modules[TWIN] = mod
+        spec.loader.exec_module(mod)
+    return mod
 
 
 def interpreted() -> Any:
     """This module as plain CPython: itself when it is not compiled, else this file loaded again with
-    compilation off (the same source: the interpreted reference of the parity tests and benchmarks)."""
-    global _TWIN
+    compilation off (the same source: the interpreted reference of the parity tests and benchmarks,
+    and what one robot's controller runs)."""
     if not COMPILED:
         return sys.modules[__name__]
-    if _TWIN is None:
-        name = __name__ + "_interpreted"
-        spec = importlib.util.spec_from_file_location(name, __file__)
-        assert spec is not None and spec.loader is not None
-        mod = importlib.util.module_from_spec(spec)
-        mod.__dict__["_FORCE_INTERPRETED"] = True
-        spec.loader.exec_module(mod)
-        _TWIN = mod
-    return _TWIN
+    return load_interpreted(__file__)

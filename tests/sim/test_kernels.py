@@ -17,7 +17,7 @@ import pytest
 from jetson.control import kernels, make_controller
 from jetson.control.laws import adaptive_gain, model_inversion, soft_sign, surface_constants, surface_terms_of
 from jetson.dynamics import ModelConstants, RobotParams, state_derivative
-from jetson.ops import SCALAR
+from jetson.ops import ARRAY, SCALAR
 from sim import engine
 from sim.engine import RECORD_FIELDS, simulate
 from sim.scenario import ScenarioConfig
@@ -101,8 +101,9 @@ def test_one_update_equals_the_controller_class_over_random_states(name, ctrl):
     """10,000 random samples through the controller (committed or not, time steps of 0 to 20 ms, the
     clamps and the anti-windup binding, non-finite inputs): every field of each ``ControlResult`` and
     the committed state equal in the class, the compiled and the interpreted kernel."""
-    rng = np.random.default_rng(abs(hash(name)) % 2**32)
+    rng = np.random.default_rng(sum(map(ord, name)))
     packs = [kernels.pack(ctrl), INTERPRETED.pack(ctrl)]
+    ctrl._kernel = None  # the class's own Python definition (what the kernel replaces for one robot)
     ctrl.reset()
     t = 0.0
     for i in range(N_STATES):
@@ -121,6 +122,40 @@ def test_one_update_equals_the_controller_class_over_random_states(name, ctrl):
             assert all(close(a, w) for a, w in pairs if not isinstance(w, bool)), (i, name, got, want)
         assert np.array_equal(packs[0][4], packs[1][4], equal_nan=True)
         assert close(packs[0][4][4], ctrl.integrals[0]) and close(packs[0][4][5], ctrl.integrals[1])
+
+
+def test_one_robots_controller_runs_the_kernel():
+    ctrl = make_controller("adaptive-nftsmc")
+    assert ctrl._kernel is not None and ctrl._kernel[0].__module__ == "jetson.control.kernels_interpreted"
+    assert ctrl._kernel[0] is INTERPRETED.update or not kernels.COMPILED  # one interpreted build per process
+    r = ctrl.update(0.0, 0.6, 0.1, 0.05, 0.5, 0.0, 0.0, 0.0)
+    assert isinstance(r.torque_drive, float) and ctrl.integrals == (0.0, 0.0)
+    assert ctrl.update(0.01, math.nan, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0).rejected
+    assert make_controller("smc", xp=ARRAY)._kernel is None  # a batch: numpy (jetson.control.laws)
+
+
+@pytest.mark.timeout(240)
+@pytest.mark.parametrize("over", [
+    {"scenario": "disturbed", "duration": 5.0},
+    {"mode": "tracking", "trajectory": "lemniscate", "rate_hz": 100.0, "actuator": "motor",
+     "encoder_cpr": 192, "noise": 1.0, "delay_ms": 10.0, "duration": 4.0},
+    {"mode": "tracking", "trajectory": "waypoints", "waypoints": [[0, 0], [3, 0], [3, 3]], "rate_hz": 100.0,
+     "actuator": "motor", "speed": 1.5, "top_speed_fraction": 0.0, "duration": 5.0, "controller": "anftsmc"},
+])
+def test_whole_runs_with_the_controller_class_python_definition_are_the_same(over, monkeypatch):
+    """The engine's Python loop with the controllers' own Python definition (no kernel) against the
+    default (the kernel in the controller, the compiled closed loop where it applies): identical runs,
+    the motors' saturation flags, the anti-windup and the bounded gains included."""
+    cfg = dataclasses.replace(ScenarioConfig(), **over)
+    default = simulate(cfg, record=True)
+    from jetson.control.controllers import SampledController
+
+    def python_definition(self, warm=False):
+        self._kernel = None
+
+    monkeypatch.setattr(SampledController, "_pack_kernel", python_definition)
+    monkeypatch.setattr(engine, "KERNEL", None)
+    _same_run(simulate(cfg, record=True), default)
 
 
 def _same_run(a, b) -> None:
