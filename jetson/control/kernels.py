@@ -6,16 +6,18 @@ One definition, two builds:
   cached on disk beside this file in ``__pycache__``): what ``clmr sim``, ``clmr paper`` and the
   robustness batches run (:mod:`sim.engine`);
 - interpreted: the same source as plain CPython (:func:`interpreted`: this file loaded a second
-  time with compilation off), and the only build where numba is absent (the robot: numba is an
-  optional extra, ``pip install clmr[fast-sim]``) or switched off (``CLMR_NUMBA=0``).
+  time with compilation off), the only build where numba is absent (numba is an optional extra,
+  ``pip install clmr[fast-sim]``) or switched off (``CLMR_NUMBA=0``), and what one robot's
+  controller runs by default (:class:`jetson.control.controllers.SampledController` calls
+  :func:`update`; ``CLMR_NUMBA_CONTROLLER=1``: the compiled build).
 
 Everything is a float, an int or a float64 array: no objects, no ``xp`` namespace. The batch path
-of the controllers (numpy arrays of runs) keeps :mod:`jetson.control.laws`; both are checked equal
-(``tests/sim/test_kernels.py``). The formulas are written operation for operation as in
-:mod:`jetson.control.laws`, :mod:`jetson.control.controllers` and :mod:`jetson.dynamics` (same
-order, same builtins' semantics: ``_max``/``_min`` are Python's ``max``/``min`` of two floats), so
-the compiled and interpreted results agree to the last bit on this machine (libm's ``pow``,
-``tan``, ``sin``, ``cos`` in both; no fast-math).
+of the controllers (numpy arrays of runs) keeps :mod:`jetson.control.laws` and the class's own
+Python path; both are checked equal (``tests/sim/test_kernels.py``). The formulas are written
+operation for operation as in :mod:`jetson.control.laws`, :mod:`jetson.control.controllers` and
+:mod:`jetson.dynamics` (same order, same builtins' semantics: ``_max``/``_min`` are Python's
+``max``/``min`` of two floats), so the compiled and interpreted results agree to the last bit on
+this machine (libm's ``pow``, ``tan``, ``sin``, ``cos`` in both; no fast-math).
 
 Layouts (built by :func:`pack` from a configured controller):
 

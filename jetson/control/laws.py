@@ -1,7 +1,9 @@
 """Pure control-law pieces, one channel at a time (floats or arrays, via an ``xp`` namespace).
 
 Every function is elementwise in the channel quantities so it serves one robot (floats) and a
-batch of runs (arrays of shape (N,)) unchanged.
+batch of runs (arrays of shape (N,)) unchanged. For floats, one robot's controller and the
+simulator's compiled closed loop run :mod:`jetson.control.kernels`: the same formulas operation for
+operation (``tests/sim/test_kernels.py`` holds them equal over 10,000 random states).
 """
 
 from __future__ import annotations
