@@ -239,7 +239,8 @@ def test_clmr_sil_json_and_run_folder(tmp_path):
                  "timing.png"):
         assert (out / name).stat().st_size > 0, name
     header = (out / "cycles.csv").read_text().splitlines()[0].split(",")
-    assert header[:4] == ["t", "t_ref", "mode", "armed"] and header[-2:] == ["feedback_seq", "mcu_time_us"]
+    assert header[:4] == ["t", "t_ref", "mode", "armed"]
+    assert header[-5:] == ["feedback_seq", "mcu_time_us", "var_x", "var_y", "var_theta"]
     # the plant's true pose beside the estimate's, in --json and summary.json (sim/truth.py)
     written = json.loads((out / "summary.json").read_text())
     for key in ("true_rmse_x", "true_rmse_y", "odometry_drift_end_m", "heading_drift_deg"):
