@@ -116,7 +116,10 @@ class RosNavInput(NavInput):
     name = "ros"
 
     def __init__(self, rospy: ModuleType, params: RosConfig, wheelbase: float, steer_limit: float,
-                 log: Callable[[str], None] = print):
+                 log: Callable[[str], None] = print, *, publisher_thread: bool = True,
+                 close_join_s: float = CLOSE_JOIN_S):
+        """``publisher_thread`` False: nothing publishes on its own (:meth:`publish_pending` does:
+        a test's, or a caller's own thread); ``close_join_s``: how long :meth:`close` waits for it."""
         super().__init__(params.cmd_timeout_s, steer_limit, log)
         import tf2_ros
         from diagnostic_msgs.msg import DiagnosticArray
@@ -150,8 +153,10 @@ class RosNavInput(NavInput):
         for request in OPERATOR_KEYS:  # ~estop, ~disarm, ~reset, ~arm (arm and reset as the config allows)
             self._subs.append(rospy.Subscriber(f"~{request}", Empty, self._on_request, callback_args=request,
                                                queue_size=5))
+        self._close_join_s = close_join_s
         self._thread = threading.Thread(target=self._publish_loop, name="ros-publisher", daemon=True)
-        self._thread.start()
+        if publisher_thread:
+            self._thread.start()
 
     # -- in: rospy's threads ------------------------------------------------------------------------
 
@@ -188,26 +193,36 @@ class RosNavInput(NavInput):
         self._queue.append((rec, self._window.into(status())))
         self._wake.set()
 
+    @property
+    def pending(self) -> int:
+        """Records offered and not yet published."""
+        return len(self._queue)
+
+    def publish_pending(self, now_ns: int | None = None) -> None:
+        """Publish every queued record, oldest first (``now_ns``: the monotonic time the
+        /diagnostics rate is kept by; None: now)."""
+        while True:
+            try:
+                rec, st = self._queue.popleft()
+            except IndexError:
+                return
+            self._publish_safely(rec, st, now_ns)
+
     def _publish_loop(self) -> None:
         while not self._stop.is_set():
             self._wake.wait(0.2)
             self._wake.clear()
-            while True:
-                try:
-                    rec, st = self._queue.popleft()
-                except IndexError:
-                    break
-                self._publish_safely(rec, st)
+            self.publish_pending()
 
-    def _publish_safely(self, rec: CycleRecord, st: NavStatus) -> None:
+    def _publish_safely(self, rec: CycleRecord, st: NavStatus, now_ns: int | None = None) -> None:
         """:meth:`_publish`, a failure counted (``publish_errors``) and logged at a bounded rate."""
         try:
-            self._publish(rec, st)
+            self._publish(rec, st, now_ns)
         except Exception as exc:  # noqa: BLE001 - a publishing failure must not end the node's output
             self.publish_errors += 1
             self.output_failed("publish", f"not published: {type(exc).__name__}: {exc}")
 
-    def _publish(self, rec: CycleRecord, st: NavStatus) -> None:
+    def _publish(self, rec: CycleRecord, st: NavStatus, now_ns: int | None = None) -> None:
         odo = self._odometry.sample(st.stamp_ns, rec.x, rec.y, rec.theta, rec.v, rec.delta, rec.omega,
                                      (rec.var_x, rec.var_y, rec.var_theta))
         if odo is not None and st.stamp_ns:
@@ -218,7 +233,7 @@ class RosNavInput(NavInput):
             self.pub_joint.publish(self.joint_msg(odo, stamp))
             self.published += 1
         self._diag_window.add(st.period_error_max_us, st.compute_max_us)
-        now = time.monotonic_ns()
+        now = time.monotonic_ns() if now_ns is None else now_ns
         if now >= self._next_diag_ns:
             self._next_diag_ns = now + self._diag_every_ns
             st = self._diag_window.into(st)  # the worst cycle since the last /diagnostics
@@ -293,10 +308,10 @@ class RosNavInput(NavInput):
         it: nothing is published from here), a failure to publish or to unsubscribe is counted."""
         self._stop.set()
         self._wake.set()
-        self._thread.join(CLOSE_JOIN_S)
+        if self._thread.is_alive():
+            self._thread.join(self._close_join_s)
         if not self._thread.is_alive():
-            while self._queue:
-                self._publish_safely(*self._queue.popleft())
+            self.publish_pending()
         for sub in self._subs:
             try:
                 sub.unregister()
