@@ -283,8 +283,8 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False, 
         acc9 = np.zeros((9, N))
         acc9[8] = -1.0
         tgv = _tracking_gains(tg)
-        kbounds = np.array([ebound, sbound, vbound, obound], dtype=float)
-        bands = np.array([acc.band_v, acc.band_omega])
+        kbounds = tuple(float(x) for x in (ebound, sbound, vbound, obound))
+        bands = (float(acc.band_v), float(acc.band_omega))
         cmd2, held2 = np.zeros((2, N)), np.zeros((2, N))
         i = last = 0
         while True:
@@ -455,9 +455,10 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False, 
     return SimResult(cfg, metrics, seeds, series, time.perf_counter() - t_wall)
 
 
-def _tracking_gains(tg) -> np.ndarray:
+def _tracking_gains(tg) -> tuple:
     """The tracking law's gains as the kernels read them: ``k_x, k_y, k_θ, k_δ, v_min, L, δ_max``."""
-    return np.array([tg.k_x, tg.k_y, tg.k_theta, tg.k_delta, tg.v_min, tg.L, math.radians(tg.delta_max_deg)])
+    return tuple(float(x) for x in (tg.k_x, tg.k_y, tg.k_theta, tg.k_delta, tg.v_min, tg.L,
+                                    math.radians(tg.delta_max_deg)))
 
 
 def _single_runs(cfg, seeds, gains, record, per_run, t_wall) -> SimResult | None:
@@ -491,8 +492,8 @@ def _simulate_kernel(K, cfg, ctrl, ref, n, h, every, tracking, tg, dist, g, st, 
     state = np.array([float(x) for x in st])
     rows, samples, a, diverged_at = K.closed_loop(
         kind, c, b, mk, K.model_of(plant_k), cs, ref, n, h, every, tracking, tgv, rd, rs, dist.hold,
-        float(g[0]), float(g[1]), state, np.array(bounds, dtype=float),
-        np.array([acc.band_v, acc.band_omega]), dmax, record)
+        float(g[0]), float(g[1]), state, tuple(float(x) for x in bounds),
+        (float(acc.band_v), float(acc.band_omega)), dmax, record)
     acc.n = int(a[0])
     acc.sx, acc.sy, acc.sv, acc.so, acc.st1, acc.st2, acc.mx, acc.my, acc.last_out, acc.t_last = (
         float(x) for x in a[1:11])

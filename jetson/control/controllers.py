@@ -183,8 +183,8 @@ class SampledController:
             if warm:
                 K.update(kind, c, b, mk, cs.copy(), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, True)
             self._kernel, self._cs0 = (K.update, kind, c, b, mk), cs
-        else:  # Python floats in lists: several times faster to index than numpy's scalars
-            self._kernel, self._cs0 = (K.update, kind, c.tolist(), b.tolist(), mk.tolist()), cs.tolist()
+        else:  # the state as a list of Python floats: several times faster to index than numpy's
+            self._kernel, self._cs0 = (K.update, kind, c, b, mk), cs.tolist()
 
     def _law_constants(self) -> tuple:
         """Gains a law reads at every evaluation, as one tuple (read once per call: hot path)."""

@@ -11,13 +11,14 @@ One definition, two builds:
   controller runs by default (:class:`jetson.control.controllers.SampledController` calls
   :func:`update`; ``CLMR_NUMBA_CONTROLLER=1``: the compiled build).
 
-Everything is a float, an int or a float64 array: no objects, no ``xp`` namespace. The batch path
-of the controllers (numpy arrays of runs) keeps :mod:`jetson.control.laws` and the class's own
-Python path; both are checked equal (``tests/sim/test_kernels.py``). The formulas are written
-operation for operation as in :mod:`jetson.control.laws`, :mod:`jetson.control.controllers` and
-:mod:`jetson.dynamics` (same order, same builtins' semantics: ``_max``/``_min`` are Python's
-``max``/``min`` of two floats), so the compiled and interpreted results agree to the last bit on
-this machine (libm's ``pow``, ``tan``, ``sin``, ``cos`` in both; no fast-math).
+Everything is a float, an int, a tuple of floats or a float64 array: no objects, no ``xp``
+namespace. The batch path of the controllers (numpy arrays of runs) keeps
+:mod:`jetson.control.laws` and the class's own Python path; both are checked equal
+(``tests/sim/test_kernels.py``). The formulas are written operation for operation as in
+:mod:`jetson.control.laws`, :mod:`jetson.control.controllers` and :mod:`jetson.dynamics` (same
+order, same builtins' semantics: ``_max``/``_min`` are Python's ``max``/``min`` of two floats), so
+the compiled and interpreted results agree to the last bit on this machine (libm's ``pow``,
+``tan``, ``sin``, ``cos`` in both; no fast-math).
 
 Layouts (built by :func:`pack` from a configured controller):
 
@@ -575,7 +576,9 @@ def advance_batch(i0, n, every, h, st, travel, counting, pk, motor, cmd, ring, d
 
 def pack(ctrl) -> tuple:
     """``(kind, c, b, mk, cs)`` of a configured :class:`~jetson.control.controllers.SampledController`
-    (its gains, bounds from :meth:`bound_gains`, model) in its reset state: float64 arrays."""
+    (its gains, bounds from :meth:`bound_gains`, model) in its reset state: ``c``, ``b``, ``mk`` tuples of
+    floats (constants: numba keeps them in registers, a third faster than arrays), ``cs`` a float64
+    array (the state, written in place)."""
     g, name = ctrl.gains, ctrl.name
     kind = KINDS[name]
     lim = g.limits
@@ -606,12 +609,12 @@ def pack(ctrl) -> tuple:
     cs = np.zeros(NS)
     if kind == ANFTSMC:
         cs[8] = cs[9] = g.k2_initial
-    return kind, c, b, mk, cs
+    return kind, tuple(c.tolist()), tuple(b.tolist()), tuple(mk.tolist()), cs
 
 
-def model_of(k) -> np.ndarray:
+def model_of(k) -> tuple:
     """``mk`` of a :class:`~jetson.dynamics.ModelConstants`."""
-    return np.array([k.m, k.I_b_L2, k.I_w, k.I_w_L, k.inv_L], dtype=float)
+    return tuple(float(x) for x in (k.m, k.I_b_L2, k.I_w, k.I_w_L, k.inv_L))
 
 
 TWIN = "jetson.control.kernels_interpreted"  # the interpreted build's module name (load_interpreted)
