@@ -114,9 +114,9 @@ class Controller(Protocol):
 
 def _kernels() -> Any:
     """The kernels one robot's controller runs (jetson/control/kernels.py, the law's one definition for
-    floats): by default the source as plain Python (6 µs per update against 11 µs for this class's own
+    floats): by default the source as plain Python (5.7 µs per update against 7.4 µs for this class's own
     Python path; no numba import, which with the cache's load adds about 1 s to a process's start);
-    ``CLMR_NUMBA_CONTROLLER=1``: the compiled build where numba is installed (2.5 µs per update)."""
+    ``CLMR_NUMBA_CONTROLLER=1``: the compiled build where numba is installed (2.2 µs per update)."""
     if os.environ.get("CLMR_NUMBA_CONTROLLER") == "1":
         from jetson.control import kernels
 
