@@ -130,9 +130,7 @@ class Device:
     # -- setup -------------------------------------------------------------------------------------
 
     def _new_firmware(self) -> FirmwareModel:
-        d = self.cfg.device
-        return FirmwareModel(d.firmware, steer_sensor_fitted=self.cfg.encoders.steer_sensor.present,
-                             imu_fitted=d.imu.fitted, clock_scale=1.0 + d.plant.clock_ppm * 1e-6)
+        return FirmwareModel.of(self.cfg)
 
     def _apply_faults(self, f: FaultParams) -> None:
         w = self.cfg.device.wire

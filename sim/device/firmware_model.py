@@ -93,7 +93,7 @@ from protocol import (
 )
 from protocol.messages import DUTY_FULL_SCALE
 
-from .device_config import FirmwareParams
+from .device_config import DeviceConfig, FirmwareParams
 from .fw_headers import (
     BATTERY_ABSENT_MV,
     F_CPU_HZ,
@@ -229,6 +229,14 @@ class FirmwareModel:
     counters: FirmwareCounters = field(default_factory=FirmwareCounters)
 
     # -- time -------------------------------------------------------------------------------------
+
+    @classmethod
+    def of(cls, cfg: DeviceConfig) -> FirmwareModel:
+        """The firmware of a device config: its parameters, the sensors fitted, its crystal's error
+        (one definition for the pty device and the in-process board)."""
+        d = cfg.device
+        return cls(d.firmware, steer_sensor_fitted=cfg.encoders.steer_sensor.present, imu_fitted=d.imu.fitted,
+                   clock_scale=1.0 + d.plant.clock_ppm * 1e-6)
 
     def mcu_time_us(self, t: float) -> int:
         """``micros()``: 32-bit microseconds since boot."""

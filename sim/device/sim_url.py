@@ -86,9 +86,7 @@ class SimBoard:
         self.cfg = cfg or DeviceConfig()
         self.clock = clock or time.monotonic_ns
         self.plant: SilPlant = plant if plant is not None else make_plant(self.cfg)
-        self.fw = FirmwareModel(self.cfg.device.firmware,
-                                steer_sensor_fitted=self.cfg.encoders.steer_sensor.present,
-                                clock_scale=1.0 + self.cfg.device.plant.clock_ppm * 1e-6)
+        self.fw = FirmwareModel.of(self.cfg)
         self.decoder, self.encoder = Decoder(), Encoder()
         self.name = name or f"board{next(_names)}"
         self.latency_s = 0.0  # host -> Mega delay of every byte written from now on

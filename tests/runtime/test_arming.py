@@ -26,11 +26,14 @@ pytestmark = pytest.mark.timeout(60)
 class Mcu:
     """The Mega behind the runtime's link: the SIL device's firmware model and plant on an in-process
     port (``clmr-sim://``, sim/device/sim_url.py), on the test's clock; ``latching=False``: an MCU
-    that forgets its e-stop once the loop closes (v1)."""
+    that forgets its e-stop once the loop closes (v1); ``imu``: an IMU fitted (off here by default:
+    a start's arm then waits for the gyro's bias, which these tests are not about)."""
 
-    def __init__(self, latching: bool = True) -> None:
+    def __init__(self, latching: bool = True, imu: bool = False) -> None:
         self.clock = SimClock()
-        self.board = SimBoard(load_device_config(DEFAULT_ROBOT_TOML), clock=self.clock)
+        cfg = load_device_config(DEFAULT_ROBOT_TOML)
+        cfg = cfg.with_device(imu=dataclasses.replace(cfg.device.imu, fitted=imu))
+        self.board = SimBoard(cfg, clock=self.clock)
         self.latching = latching
 
     def __getattr__(self, name):  # the board's view and knobs: armed, estop, commands, latency_s, ...
@@ -69,6 +72,20 @@ def cycles(rt: Runtime, n: int, skipped: int = 0) -> list[Mode]:
 
 def enabled(cmds: list[Command]) -> list[bool]:
     return [bool(c.flags & CommandFlags.ENABLE) for c in cmds]
+
+
+def test_a_start_with_an_imu_arms_once_the_gyros_bias_is_known_standing():
+    """``--arm`` with an IMU: the request waits while the robot stands until the pose filter knows the
+    gyro's bias to ``[pose_filter] start_bias_dps``, then arms; without one, at the first feedback."""
+    rt, mcu = make_runtime(arm=True, mcu=Mcu(imu=True))
+    modes = cycles(rt, 400)
+    first = next(i for i, m in enumerate(modes) if m is Mode.ARMED)
+    standstill = round(rt.cfg.runtime.imu.standstill_s * 100)  # 100 Hz
+    assert standstill < first < 2 * standstill + 50 and mcu.armed
+    assert rt.pose.filter.bias_sigma() <= math.radians(rt.cfg.runtime.pose_filter.start_bias_dps)
+    assert rt.pose.filter.x[3] == pytest.approx(math.radians(0.5), abs=math.radians(0.02))  # [device.imu]
+    plain, _ = make_runtime(arm=True)
+    assert next(i for i, m in enumerate(cycles(plain, 50)) if m is Mode.ARMED) < 20
 
 
 def test_without_an_arm_request_nothing_is_ever_enabled():

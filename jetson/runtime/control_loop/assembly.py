@@ -80,10 +80,7 @@ def assemble(cfg: RobotConfig, port: str, log: Callable[[str], None] = print,
     return Parts(
         rates=rates,
         link=Link(port, rt.link, rates, cfg.encoders.drive.cpr, cfg.encoders.steer.cpr, log=log, clock=clock),
-        estimator=Estimator(drive_encoder(cfg.motors, cfg.encoders), steer_encoder(cfg.motors, cfg.encoders),
-                            robot.L, window_s=rt.estimator.velocity_window_ms * 1e-3,
-                            steer_sensor=cfg.encoders.steer_sensor,
-                            use_sensor=rt.estimator.steer_source == "sensor"),
+        estimator=estimator_for(cfg),
         mcu_clock=McuClock(rt.estimator.clock_drift_ppm),
         supervisor=supervisor,
         controller=controller,
@@ -98,6 +95,14 @@ def assemble(cfg: RobotConfig, port: str, log: Callable[[str], None] = print,
         traction=TractionMonitor(rt.traction, static_force_limit(rt.traction, robot.mass, robot.L, robot.b)),
         predictor=StatePredictor(robot, period, lag=velocity_lag(cfg, period)),
     )
+
+
+def estimator_for(cfg: RobotConfig) -> Estimator:
+    """The estimator of ``cfg``: its encoders, wheelbase, velocity window and steering source."""
+    est = cfg.runtime.estimator
+    return Estimator(drive_encoder(cfg.motors, cfg.encoders), steer_encoder(cfg.motors, cfg.encoders),
+                     cfg.robot.L, window_s=est.velocity_window_ms * 1e-3,
+                     steer_sensor=cfg.encoders.steer_sensor, use_sensor=est.steer_source == "sensor")
 
 
 def launched(path: ReferencePath, ref: ReferenceConfig) -> ReferencePath:
