@@ -1,8 +1,11 @@
-"""``clmr device``: start the SIL device alone and print its serial port path.
+"""``clmr device``: start the SIL device alone, print its serial port path and what the robot does.
 
 Open the printed path with pyserial (or ``clmr run --port PATH``) exactly like ``/dev/ttyACM0``;
-relayed telemetry comes out of the second path. ``--control`` is the machine interface used by
-:class:`sim.device.process.DeviceProcess` (JSON lines on stdin/stdout).
+relayed telemetry comes out of the second path. Then, live, what a person at the robot would see
+(:mod:`sim.device.device_view`): the drive wheel's turns and which way it turns, the steering angle
+and its end stops, and a line for each motion that ended (what ``clmr calibrate encoders`` asks).
+``--on-blocks``: the chassis stays put while the wheels turn. ``--control`` is the machine
+interface used by :class:`sim.device.process.DeviceProcess` (JSON lines on stdin/stdout).
 """
 
 from __future__ import annotations
@@ -16,7 +19,8 @@ from dataclasses import replace
 from typing import Any
 
 from jetson.config import ConfigError, validate
-from sim.physics.factory import require_engine, with_engine
+from jetson.runtime.configuration.config_files import add_config_argument, read_merged
+from sim.physics.factory import make_plant, require_engine, with_engine
 
 from .device_config import (
     DeviceConfig,
@@ -27,12 +31,18 @@ from .device_config import (
     parse_assignments,
 )
 from .device_server import Device
+from .device_view import put_on_blocks, show
 from .process import serve_control
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", metavar="ROBOT_TOML", help="robot.toml: [robot], [motors], [encoders], "
-                        "[device] (default: built-in defaults)")
+    add_config_argument(parser, "robot.toml: [robot], [motors], [encoders], [device] (default: built-in "
+                        "defaults)")
+    parser.add_argument("--on-blocks", action="store_true",
+                        help="the robot on blocks: the chassis stays put (its pose does not move, the IMU "
+                             "reads it at rest) while the wheels turn (the model plant only)")
+    parser.add_argument("--quiet", action="store_true",
+                        help="print the ports only, not the wheels and the steering live")
     parser.add_argument("--faults", default="", metavar="K=V,...",
                         help="[device.faults] overrides, e.g. corrupt_rate=0.01,latency_ms=2")
     parser.add_argument("--paper-initial", action="store_true",
@@ -55,7 +65,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def build_config(args: argparse.Namespace) -> DeviceConfig:
     """The DeviceConfig of the command line (ConfigError on a bad value)."""
-    cfg = device_config(json.loads(args.config_json)) if args.config_json else load_device_config(args.config)
+    if args.config_json:
+        cfg = device_config(json.loads(args.config_json))
+    else:
+        cfg = device_config(read_merged(args.config)) if args.config else load_device_config(None)
     if args.faults:
         cfg = cfg.with_device(faults=fault_params(cfg.device.faults, parse_assignments(args.faults)))
     if args.disturbance is not None:
@@ -79,7 +92,14 @@ def main(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(f"clmr device: {exc}", file=sys.stderr)
         return 2
-    device = Device(cfg, name=args.name)
+    plant = None
+    if args.on_blocks:
+        if cfg.device.physics.engine != "model":
+            print("clmr device: --on-blocks needs the model plant (--physics model)", file=sys.stderr)
+            return 2
+        plant = make_plant(cfg)
+        put_on_blocks(plant)
+    device = Device(cfg, name=args.name, plant=plant)
     if args.control:
         return serve_control(device)
     stop = {"flag": False}
@@ -95,10 +115,19 @@ def main(args: argparse.Namespace) -> int:
         print(f"SIL device on {device.port}  (pty {device.host.pty_path})", flush=True)
         print(f"telemetry relay (Serial1 -> ESP32) on {device.telemetry_port}", flush=True)
         print("open it with pyserial, e.g.  clmr run --port " + device.port + "   (Ctrl-C stops)", flush=True)
+        if args.on_blocks:
+            print("on blocks: the chassis stays put, the wheels turn", flush=True)
     t_end = time.monotonic() + args.duration if args.duration > 0 else None
+
+    def done() -> bool:
+        return stop["flag"] or not device.alive or (t_end is not None and time.monotonic() >= t_end)
+
     try:
-        while not stop["flag"] and device.alive and (t_end is None or time.monotonic() < t_end):
-            time.sleep(0.1)
+        if args.quiet or args.json:
+            while not done():
+                time.sleep(0.1)
+        else:
+            show(device, sys.stdout, tty=sys.stdout.isatty(), until=done)
     except KeyboardInterrupt:
         pass
     finally:
