@@ -10,6 +10,11 @@ and ``main(args) -> int`` and is imported only when its command runs, so ``clmr 
 robot never imports the simulator or the cloud tools. A command whose package is not installed
 is refused in one line (exit status 1). An OSError that reaches the dispatcher (an unwritable
 ``--out``, an address in use) is one line on stderr and exit status 1, never a traceback.
+
+``--config`` may be given several times (robot.toml, then overlays on it, the later file winning:
+:mod:`jetson.runtime.configuration.config_files`). The bring-up commands and ``clmr device`` define it
+so themselves; for :data:`SEVERAL_CONFIGS` the dispatcher puts that option in place of the command's
+own, as those read their robot.toml only through ``load_robot_config``, which merges the files.
 """
 
 from __future__ import annotations
@@ -26,6 +31,9 @@ ENTRY_POINT_GROUP = "clmr.commands"
 # The order of the top-level help (commands not named here follow in the order found).
 ORDER = ("sim", "paper", "robustness", "sil", "device", "run", "log", "calibrate", "bench", "jog", "ros",
          "rtdb", "telemetry")
+# Commands whose one-file --config (a robot.toml) the dispatcher makes repeatable. Not `run`: its
+# reference_chosen() reads the file itself with load_toml (jetson/runtime/run_command.py).
+SEVERAL_CONFIGS = ("sil", "ros", "reset")
 
 
 class Command(NamedTuple):
@@ -104,8 +112,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     module = _load(name, command)
     if module is None:
         return 1
-    parser = OneLineParser(prog=f"clmr {name}", description=command.help)
+    several = name in SEVERAL_CONFIGS  # their --config is added again after configure(): the later wins
+    parser = OneLineParser(prog=f"clmr {name}", description=command.help,
+                           conflict_handler="resolve" if several else "error")
     module.configure(parser)
+    if several:
+        several_configs(parser)
     args = parser.parse_args(rest)
     try:
         return int(module.main(args) or 0)
@@ -122,6 +134,16 @@ class OneLineParser(argparse.ArgumentParser):
 
     def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def several_configs(parser: argparse.ArgumentParser) -> None:
+    """Put the repeatable ``--config`` in place of the parser's one-file option, its help kept (the
+    parser's ``conflict_handler="resolve"`` drops the old one)."""
+    from jetson.runtime.configuration.config_files import ConfigFiles, add_config_argument
+
+    old = next((a for a in parser._actions if "--config" in a.option_strings), None)
+    if old is not None and not isinstance(old, ConfigFiles):
+        add_config_argument(parser, old.help)
 
 
 def _load(name: str, command: Command | Missing):

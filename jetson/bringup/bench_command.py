@@ -42,6 +42,8 @@ from jetson.bringup.session import (
     sigterm_as_interrupt,
 )
 from jetson.config import ConfigError, arg_of
+from jetson.runtime.configuration.config_files import add_config_argument
+from jetson.runtime.configuration.config_files import label as config_label
 from jetson.runtime.configuration.robot_config import RobotConfig, load_robot_config
 from jetson.runtime.configuration.settings import LinkConfig
 from jetson.runtime.control_loop.rates import runtime_rates
@@ -54,8 +56,7 @@ EXIT_OK, EXIT_FAILED, EXIT_CONFIG, EXIT_INTERRUPTED = 0, 1, 2, 130
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--port", required=True, metavar="URL",
                         help="the Mega's port or any pyserial URL (e.g. /dev/ttyACM0, a SIL device's pty)")
-    parser.add_argument("--config", type=Path, default=None,
-                        help="robot.toml (default: the packaged jetson/robot.toml)")
+    add_config_argument(parser)
     parser.add_argument("--out", type=Path, default=None, help="run folder (default: runs/<UTC time>-bench)")
     parser.add_argument("--json", action="store_true", help="print the report as one JSON object on stdout")
     parser.add_argument("--max-duty", type=DUTY_ARG, default=DEFAULT_MAX_DUTY,
@@ -137,7 +138,7 @@ def main(args: argparse.Namespace) -> int:
     info = sys.stderr if args.json else sys.stdout
     print(f"clmr bench: {args.port}: on blocks (wheels lifted), duties capped at {args.max_duty:g}; "
           f"checks: {', '.join(names)}", file=info, flush=True)
-    report = Report(args.port, str(args.config or "packaged"))
+    report = Report(args.port, config_label(args.config))
     log = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
     try:
         with sigterm_as_interrupt(), beside_the_loop(cfg) as problems:

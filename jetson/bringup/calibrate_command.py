@@ -27,6 +27,7 @@ from typing import Any
 from jetson.bringup.calibrate_common import CalibrationError, Operator, Report
 from jetson.bringup.session import DUTY_ARG, SessionError
 from jetson.config import ConfigError, arg_of, arg_range
+from jetson.runtime.configuration.config_files import add_config_argument
 from jetson.runtime.configuration.robot_config import load_robot_config
 from jetson.runtime.configuration.settings import LoopConfig
 
@@ -40,7 +41,7 @@ QUESTIONS = {
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("procedure", choices=("encoders", "steering", "motors", "odometry"))
     parser.add_argument("--port", required=True, help="pyserial URL or device path of the Mega")
-    parser.add_argument("--config", help="robot.toml (default: the packaged template)")
+    add_config_argument(parser, "robot.toml (default: the packaged template)")
     parser.add_argument("--out", help="folder to write calibrate-<procedure>.toml into")
     parser.add_argument("--duty", type=DUTY_ARG,
                         help="largest duty sent, a fraction of full scale in (0, 1] (default: 0.2, "

@@ -25,7 +25,6 @@ import time
 import tty
 from collections.abc import Iterator
 from contextlib import contextmanager
-from pathlib import Path
 from typing import TextIO
 
 from jetson.bringup.bench_checks import model_speed
@@ -40,6 +39,7 @@ from jetson.bringup.session import (
     sigterm_as_interrupt,
 )
 from jetson.config import ConfigError
+from jetson.runtime.configuration.config_files import add_config_argument
 from jetson.runtime.configuration.robot_config import load_robot_config
 from jetson.runtime.control_loop.rates import runtime_rates
 
@@ -50,8 +50,7 @@ POLL_S = 0.02
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--port", required=True, metavar="URL", help="the Mega's port or any pyserial URL")
-    parser.add_argument("--config", type=Path, default=None,
-                        help="robot.toml (default: the packaged jetson/robot.toml)")
+    add_config_argument(parser)
     parser.add_argument("--max-duty", type=DUTY_ARG, default=DEFAULT_MAX_DUTY,
                         help=f"hard cap on any duty sent (fraction, default {DEFAULT_MAX_DUTY:g})")
     parser.add_argument("--drive-duty", type=DUTY_ARG, default=0.2, help="drive duty of w/s (default 0.2)")

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
-from pathlib import Path
 from typing import Any
 
 from jetson.config import ConfigError, bounded, from_mapping
@@ -21,6 +20,7 @@ from jetson.control import NAMES, gains_from_mapping
 from jetson.dynamics import RobotParams
 from jetson.motor import EncodersConfig, MotorsConfig, load_encoders, load_motors
 from jetson.reference import TrackingGains
+from jetson.runtime.configuration.config_files import ConfigPaths, merge_tables
 from jetson.runtime.configuration.settings import RuntimeSections, read_robot_toml, runtime_sections
 
 # The robot's one departure from the controllers' defaults (jetson.control.gains, the paper's, which
@@ -76,15 +76,6 @@ def _tracking(table: Mapping[str, Any] | None, robot: RobotParams) -> TrackingGa
     return replace(g, L=robot.L, delta_max_deg=robot.delta_max_deg)
 
 
-def merge_tables(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict:
-    """``base`` with ``over`` laid on top, sub-tables merged key by key."""
-    out = dict(base)
-    for k, v in over.items():
-        both = isinstance(v, Mapping) and isinstance(out.get(k), Mapping)
-        out[k] = merge_tables(out[k], v) if both else v
-    return out
-
-
 def robot_config(doc: Mapping[str, Any], controller: str | None = None,
                  overrides: Mapping[str, Any] | None = None) -> RobotConfig:
     """RobotConfig from a parsed robot.toml; ``overrides`` (same shape) win over the file."""
@@ -97,7 +88,8 @@ def robot_config(doc: Mapping[str, Any], controller: str | None = None,
                        runtime=runtime_sections(doc), doc=doc, predictor=choice.predictor)
 
 
-def load_robot_config(path: str | Path | None = None, controller: str | None = None,
+def load_robot_config(path: ConfigPaths | None = None, controller: str | None = None,
                       overrides: Mapping[str, Any] | None = None) -> RobotConfig:
-    """Read and validate robot.toml (None: the packaged ``jetson/robot.toml``)."""
+    """Read and validate robot.toml (None: the packaged ``jetson/robot.toml``; several files: merged
+    in order, the later winning)."""
     return robot_config(read_robot_toml(path), controller, overrides)

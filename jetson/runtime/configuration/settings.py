@@ -15,12 +15,13 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from jetson.config import ConfigError, bounded, from_mapping, load_toml
+from jetson.config import ConfigError, bounded, from_mapping
 from jetson.estimation.imu import ImuConfig
 from jetson.estimation.pose_filter import PoseFilterConfig
 from jetson.estimation.traction import TractionConfig
 from jetson.motor import MotorsConfig, steer_actuator
 from jetson.reference import TRAJECTORIES
+from jetson.runtime.configuration.config_files import ConfigPaths, read_merged
 
 DEFAULT_ROBOT_TOML = Path(__file__).resolve().parents[2] / "robot.toml"
 SOURCES = ("trajectory", "udp", "ros", "none")
@@ -229,9 +230,10 @@ def check_sections(doc: Mapping[str, Any]) -> None:
                           f"(known: {', '.join(RUNTIME_SECTIONS + OTHER_SECTIONS)})")
 
 
-def read_robot_toml(path: str | Path | None = None) -> dict:
-    """The parsed robot.toml (the packaged default when ``path`` is None)."""
-    doc = load_toml(DEFAULT_ROBOT_TOML if path is None else path)
+def read_robot_toml(path: ConfigPaths | None = None) -> dict:
+    """The parsed robot.toml (the packaged default when ``path`` is None); several files: merged in
+    order, the later winning (:func:`jetson.runtime.configuration.config_files.read_merged`)."""
+    doc = read_merged(DEFAULT_ROBOT_TOML if path is None else path)
     check_sections(doc)
     return doc
 
