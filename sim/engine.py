@@ -105,7 +105,7 @@ class _Ref:
         return self._points[j]
 
 
-_GRIDS: dict = {}  # (trajectory, h, n) -> its grid: the last few (clmr paper runs one reference 21 times)
+_GRIDS: dict = {}  # (trajectory, h, n) -> its grid: the last few (clmr paper runs one reference 13 times)
 
 
 def _reference_grid(traj, h: float, n: int) -> np.ndarray:
@@ -287,33 +287,34 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False, 
         bands = (float(acc.band_v), float(acc.band_omega))
         cmd2, held2 = np.zeros((2, N)), np.zeros((2, N))
         i = last = 0
-        while True:
-            st = [a.copy() for a in st_arr]
-            meas = sensors.measure(sample_k, st, travel_arr.copy()) if sensors is not None else st
-            sample_k += 1
-            if pred is not None:  # departure: the state when this command takes effect
-                held, meas = pred.control(ctrl, ref, 2 * i, meas, tracking, tg, xp)
-            else:
-                held = control(2 * i, meas, True)
-            if motor:
-                assert loop is not None
-                dd, ds, sd, ss = loop.command(held.torque_drive, held.torque_steer, meas[4], meas[5], meas[3])
-                ctrl.saturation(sd, ss)
-                cmd, sat = (dd, ds), (sd, ss)
-            else:
-                cmd, sat = (held.torque_drive, held.torque_steer), None
-            mon.sample(held, sat)
-            cmd2[0], cmd2[1] = cmd
-            held2[0], held2[1] = held.torque_drive, held.torque_steer
-            with np.errstate(all="ignore"):
+        with np.errstate(all="ignore"):  # as the Python loop: diverged runs carry NaN
+            while True:
+                st = [a.copy() for a in st_arr]
+                meas = sensors.measure(sample_k, st, travel_arr.copy()) if sensors is not None else st
+                sample_k += 1
+                if pred is not None:  # departure: the state when this command takes effect
+                    held, meas = pred.control(ctrl, ref, 2 * i, meas, tracking, tg, xp)
+                else:
+                    held = control(2 * i, meas, True)
+                if motor:
+                    assert loop is not None
+                    dd, ds, sd, ss = loop.command(held.torque_drive, held.torque_steer, meas[4], meas[5],
+                                                  meas[3])
+                    ctrl.saturation(sd, ss)
+                    cmd, sat = (dd, ds), (sd, ss)
+                else:
+                    cmd, sat = (held.torque_drive, held.torque_steer), None
+                mon.sample(held, sat)
+                cmd2[0], cmd2[1] = cmd
+                held2[0], held2[1] = held.torque_drive, held.torque_steer
                 steps, stop = K.advance_batch(
                     i, n, every, h, st_arr, travel_arr, counting, pk, motor, cmd2, ring, d_run, mot, vb,
                     held2, G, tracking, tgv, dist._r_drive, dist._r_steer, dist.hold, float(g1), float(g2),
                     acc9, diverged, diverged_at, kbounds, bands, dmax)
-            acc.n += steps
-            last, i = i + steps - 1, i + steps
-            if stop:
-                break
+                acc.n += steps
+                last, i = i + steps - 1, i + steps
+                if stop:
+                    break
         sums = ("sx", "sy", "sv", "so", "st1", "st2", "mx", "my", "last_out")
         for name, sums_of in zip(sums, acc9, strict=True):
             setattr(acc, name, sums_of)
