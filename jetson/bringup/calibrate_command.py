@@ -12,7 +12,9 @@ angle, the distance travelled) are asked on the terminal, or answered beforehand
 KEY=VALUE`` (keys: drive_motion, steer_motion, drive_turns, steer_span_deg, true_distance_m);
 without a terminal every question must be answered so, which is checked before anything moves. A
 mistyped answer is asked again (an ``--answer`` that is not accepted: on the terminal, or an error
-without one).
+without one). A measured CPR far from the usual ones is confirmed (drive_cpr, steer_cpr:
+standard, measured or again; unanswered: not written). Before each motion the terminal waits for
+Enter (``--no-wait``: not).
 Exit status: 0 done, 1 could not run (link, arming, an answer missing), 3 a wiring fault found.
 """
 
@@ -70,6 +72,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="odometry --circle: one or two speeds, m/s (default 0.25,0.5)")
     parser.add_argument("--steer-deg", type=arg_range(-80.0, 80.0, unit="deg"), default=25.0,
                         help="odometry --circle: the held steering angle, + left (default 25)")
+    parser.add_argument("--no-wait", action="store_true",
+                        help="start each motion at once, without waiting for Enter (without a terminal it "
+                             "never waits)")
     parser.add_argument(
         "--answer",
         action="append",
@@ -112,8 +117,9 @@ def render_overlay(overlay: Mapping[str, Any], comments: list[str] | None = None
     return "\n".join(lines).strip() + "\n"
 
 
-def terminal_operator(answers: Mapping[str, str]) -> Operator:
-    """Answers from ``--answer`` first, then from the terminal (CalibrationError without one)."""
+def terminal_operator(answers: Mapping[str, str], wait: bool = True) -> Operator:
+    """Answers from ``--answer`` first, then from the terminal (CalibrationError without one); before
+    each motion, on a terminal and with ``wait``, "press Enter when ready"."""
 
     given = dict(answers)
 
@@ -127,7 +133,11 @@ def terminal_operator(answers: Mapping[str, str]) -> Operator:
             raise CalibrationError(f"the operator must answer{again}: {question} (give --answer {key}=...)")
         return input(f"{question} ")
 
-    return Operator(respond)
+    def ready(text: str) -> None:
+        if wait and sys.stdin.isatty():
+            input("press Enter when ready (it moves at once; Ctrl-C stops) ")
+
+    return Operator(respond, ready=ready)
 
 
 def parse_answers(items: list[str]) -> dict[str, str]:
@@ -151,7 +161,7 @@ def run(args: argparse.Namespace, op: Operator | None = None, log=print) -> Repo
         missing = [k for k in asked if k not in answers]
         if missing and not sys.stdin.isatty():  # refused before anything moves
             raise CalibrationError(f"no terminal to ask on: give --answer for {', '.join(missing)}")
-        op = terminal_operator(answers)
+        op = terminal_operator(answers, wait=not args.no_wait)
     if args.procedure == "encoders":
         from jetson.bringup.calibrate_encoders import calibrate_encoders
 
@@ -181,6 +191,7 @@ def run(args: argparse.Namespace, op: Operator | None = None, log=print) -> Repo
         channels=channels,
         drive_inertia=args.drive_inertia,
         log=log,
+        watch=op.watch,
     )
 
 
@@ -191,17 +202,29 @@ def main(args: argparse.Namespace, op: Operator | None = None) -> int:
     try:
         report = run(args, op)
     except (CalibrationError, SessionError, ConfigError) as exc:
+        found = getattr(exc, "report", None)
+        if found is not None and (found.lines or found.overlay):
+            print_found(found, args.out, partial=True)
         print(f"clmr calibrate {args.procedure}: {exc}", file=sys.stderr)
         return 1
+    print_found(report, args.out)
+    return EXIT_FAULT if report.faults else 0
+
+
+def print_found(report: Report, out_dir: str | None, partial: bool = False) -> None:
+    """The report's lines and its overlay, also written to ``out_dir`` (``-partial`` when the procedure
+    stopped before its end: what it found so far, never merged by mistake as a whole)."""
+    if partial:
+        print(f"clmr calibrate {report.name}: stopped before the end; found so far:")
     for line in report.lines:
         print(line)
-    text = render_overlay(
-        report.overlay, report.comments, f"clmr calibrate {report.name}: merge into robot.toml"
-    )
+    title = (f"clmr calibrate {report.name}: stopped before the end, the keys found so far" if partial
+             else f"clmr calibrate {report.name}: merge into robot.toml")
+    text = render_overlay(report.overlay, report.comments, title)
     print("\n" + text, end="")
-    if args.out:
-        out = Path(args.out)
+    if out_dir:
+        out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
-        (out / f"calibrate-{report.name}.toml").write_text(text)
-        print(f"written: {out / f'calibrate-{report.name}.toml'}")
-    return EXIT_FAULT if report.faults else 0
+        name = f"calibrate-{report.name}{'-partial' if partial else ''}.toml"
+        (out / name).write_text(text)
+        print(f"written: {out / name}")

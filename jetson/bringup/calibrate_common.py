@@ -10,9 +10,10 @@ what can happen.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -52,23 +53,39 @@ class Report:
         node[key] = value
 
 
+@contextlib.contextmanager
+def kept_on_error(report: Report) -> Iterator[Report]:
+    """A procedure that stops (CalibrationError, SessionError) carries what it found so far as the
+    error's ``report``: the command prints it (results are never lost)."""
+    try:
+        yield report
+    except (CalibrationError, SessionError) as exc:
+        exc.report = report  # type: ignore[union-attr]
+        raise
+
+
 class Operator:
     """The person at the robot: watches the wheels when told, answers questions.
 
     ``respond(key, question) -> str`` answers; the command line's answers come from ``--answer
-    KEY=VALUE`` first, then from the terminal. ``watch(text)`` tells what is about to move. An answer
+    KEY=VALUE`` first, then from the terminal. ``watch(text)`` tells what is about to move, then waits
+    for ``ready(text)`` (the terminal's "press Enter when ready"; none without a terminal). An answer
     that is not one of the choices or not a number in range is asked again, saying why (up to
     :data:`ASKS` times in all: a responder that repeats itself ends in CalibrationError).
     """
 
     ASKS = 3
 
-    def __init__(self, respond: Callable[[str, str], str], say: Callable[[str], None] = print) -> None:
+    def __init__(self, respond: Callable[[str, str], str], say: Callable[[str], None] = print,
+                 ready: Callable[[str], None] | None = None) -> None:
         self._respond = respond
         self.say = say
+        self._ready = ready
 
     def watch(self, text: str) -> None:
         self.say(f"watch: {text}")
+        if self._ready is not None:
+            self._ready(text)
 
     def _ask(self, key: str, question: str, parse: Callable[[str], Any]) -> Any:
         for attempt in range(self.ASKS):

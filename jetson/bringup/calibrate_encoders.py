@@ -17,8 +17,12 @@ wheels, who says which way they went; the raw counts over that run tell the rest
 Counts per revolution, against a reference only the operator has: the drive turns the wheel about
 ``--turns`` turns by the config's CPR and the operator says how many it made (a mark on the tyre);
 the steering goes from end stop to end stop and the operator says the angle lock to lock. The
-measured CPR (counts / (turns x gear ratio), or counts per radian x 2 pi / gear ratio) is checked
-against the config and snapped to a multiple of 4 (a quadrature disc has 4 counts per line).
+measured CPR (counts / (turns x gear ratio), or counts per radian x 2 pi / gear ratio) is snapped to
+the nearest of the encoders' usual counts (:data:`STANDARD_CPR`: 4 counts per line of the usual line
+counts) when within :data:`STANDARD_TOLERANCE` of it, saying from what to what. Further off, a turn
+miscounted or an angle misread is likelier than an unusual encoder: the operator is asked to
+confirm (the standard value, the measured one when it is a whole number of lines, or measure
+again); a value to measure again is never written to the overlay.
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ from jetson.bringup.calibrate_common import (
     Operator,
     Report,
     drive_until,
+    kept_on_error,
     procedure_config,
     raw_count,
     run_for,
@@ -42,6 +47,12 @@ from jetson.bringup.session import Session
 from jetson.runtime.configuration.robot_config import RobotConfig
 
 SNAP_TOLERANCE = 1.5  # counts: a measured CPR this close to a multiple of 4 is that multiple
+STANDARD_TOLERANCE = 0.02  # a measured CPR this close (relative) to a standard one is that one
+# lines (pulses) per revolution of the usual motor encoders (hall magnets, optical discs); 4x decoded
+STANDARD_LINES = (1, 2, 3, 4, 5, 6, 7, 8, 10, 11, 12, 13, 14, 16, 20, 24, 25, 30, 32, 40, 48, 50, 60, 64,
+                  80, 96, 100, 120, 128, 150, 160, 180, 192, 200, 250, 256, 300, 360, 400, 500, 512, 600,
+                  720, 800, 1000, 1024, 1200, 1250, 2000, 2048, 2500, 4000, 4096, 5000, 8192)
+STANDARD_CPR = tuple(4 * n for n in STANDARD_LINES)
 MOTION = {
     "drive": ({"forward": 1, "backward": -1, "not": 0}, "forward", "backward"),
     "steer": ({"left": 1, "right": -1, "not": 0}, "left", "right"),
@@ -116,24 +127,61 @@ def encoder_verdict(channel: str, counts: Sequence[int], motion: int) -> Encoder
     return EncoderVerdict(motor_invert, False, "", f"{wire}; the encoder counted {net:+d}: its sign is right")
 
 
-def snap_cpr(measured: float) -> tuple[int, bool]:
-    """The CPR a measurement stands for: the nearest multiple of 4 if within SNAP_TOLERANCE, else
-    the rounded measurement (False: not a whole number of lines; measure again)."""
+@dataclass(frozen=True)
+class CprSnap:
+    """What a measured CPR stands for."""
+
+    measured: float
+    standard: int  # the nearest of STANDARD_CPR
+    off: float  # (measured - standard) / standard
+    lines: int | None  # the nearest multiple of 4 within SNAP_TOLERANCE counts (None: not whole lines)
+
+    @property
+    def confident(self) -> bool:
+        """Within STANDARD_TOLERANCE of the standard value: snapped to it without asking."""
+        return abs(self.off) <= STANDARD_TOLERANCE
+
+
+def snap_cpr(measured: float) -> CprSnap:
+    """The nearest standard CPR (relative distance) and the nearest whole number of lines."""
+    standard = min(STANDARD_CPR, key=lambda c: abs(measured - c) / c)
     four = 4 * round(measured / 4.0)
-    if four > 0 and abs(measured - four) <= SNAP_TOLERANCE:
-        return int(four), True
-    return max(1, int(round(measured))), False
+    lines = int(four) if four > 0 and abs(measured - four) <= SNAP_TOLERANCE else None
+    return CprSnap(measured, standard, (measured - standard) / standard, lines)
 
 
-def _cpr_lines(report: Report, channel: str, measured: float, configured: int) -> int:
-    cpr, snapped = snap_cpr(measured)
-    same = "as configured" if cpr == configured else f"the config says {configured}"
-    report.say(
-        f"{channel}: {measured:.2f} counts per motor revolution measured -> cpr = {cpr} ({same})"
-        + ("" if snapped else "; not a multiple of 4: measure again")
-    )
-    report.findings[f"{channel}_cpr"] = cpr
+def _cpr_lines(report: Report, op: Operator, channel: str, measured: float, configured: int,
+               reading: str) -> int | None:
+    """Snap, or ask; the CPR kept (written when not the config's), None: measure again (not written)."""
+    snap = snap_cpr(measured)
     report.findings[f"{channel}_cpr_measured"] = measured
+    head = f"{channel}: {measured:.2f} counts per motor revolution measured"
+    if snap.confident:
+        cpr: int | None = snap.standard
+        report.say(f"{head}, snapped from {measured:.2f} to {snap.standard} (the nearest standard count, "
+                   f"{100 * snap.off:+.1f} %)")
+    else:
+        report.say(f"{head}: {100 * snap.off:+.1f} % from the nearest standard count, {snap.standard} "
+                   f"({reading}?)")
+        choices = {"standard": str(snap.standard), "again": "0"}
+        if snap.lines is not None and snap.lines != snap.standard:
+            choices = {"standard": str(snap.standard), "measured": str(snap.lines), "again": "0"}
+        try:
+            answer = int(op.choice(f"{channel}_cpr", f"{channel}: write cpr = {snap.standard} (standard)"
+                                   + (f", {snap.lines} (as measured)" if "measured" in choices else "")
+                                   + " or measure again?", choices))
+        except CalibrationError as exc:  # no one to ask: the results so far are kept, this one is not
+            report.say(f"{channel}: {exc}")
+            answer = 0
+        cpr = answer or None
+        report.say(f"{channel}: cpr = {cpr} confirmed" if cpr else
+                   f"{channel}: cpr not written: measure again (clmr calibrate encoders)")
+    report.findings[f"{channel}_cpr"] = cpr
+    if cpr is None:
+        report.comments.append(f"{channel}: cpr not written ({measured:.2f} measured): measure again")
+        return None
+    report.say(f"{channel}: cpr = {cpr} " + ("(as configured)" if cpr == configured
+                                            else f"(the config says {configured})"))
     if cpr != configured:
         report.set(f"encoders.{channel}.cpr", cpr)
     return cpr
@@ -185,7 +233,8 @@ def _drive_cpr(
     s.collect(0.4)
     counted = abs(unwrapped(s.samples[start:], "drive")[-1])
     seen = op.number("drive_turns", "How many turns did the wheel make (e.g. 4 or 3.75)?", 0.05, 1000.0)
-    _cpr_lines(report, "drive", counted / (seen * gear), cfg.encoders.drive.cpr)
+    _cpr_lines(report, op, "drive", counted / (seen * gear), cfg.encoders.drive.cpr,
+               f"{seen:g} turns miscounted")
 
 
 def _steer_cpr(
@@ -204,7 +253,8 @@ def _steer_cpr(
         170.0,
     )
     per_rad = abs(a - b) / math.radians(span)
-    _cpr_lines(report, "steer", per_rad * 2.0 * math.pi / cfg.motors.steer.gear_ratio, cfg.encoders.steer.cpr)
+    measured = per_rad * 2.0 * math.pi / cfg.motors.steer.gear_ratio
+    _cpr_lines(report, op, "steer", measured, cfg.encoders.steer.cpr, f"{span:g} deg lock to lock misread")
 
 
 def calibrate_encoders(
@@ -212,7 +262,7 @@ def calibrate_encoders(
 ) -> Report:
     """The procedure (see the module's doc); the overlay holds the invert keys and any other CPR."""
     report = Report("encoders")
-    with Session(port, procedure_config(cfg), max_duty=duty, log=log) as s:
+    with kept_on_error(report), Session(port, procedure_config(cfg), max_duty=duty, log=log) as s:
         s.arm()
         for channel in ("drive", "steer"):
             v = _direction(s, op, report, channel, duty, 0.5 if channel == "drive" else 0.2)

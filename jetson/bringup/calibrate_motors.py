@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -27,6 +27,7 @@ from jetson.bringup.calibrate_common import (
     CHANNELS,
     Report,
     counts_per_unit,
+    kept_on_error,
     move_to,
     procedure_config,
     raw_count,
@@ -184,29 +185,51 @@ def calibrate_motors(
     channels: Sequence[str] = CHANNELS,
     drive_inertia: float | None = None,
     log=print,
+    watch: Callable[[str], None] | None = None,
 ) -> Report:
+    """The procedure (see the module's doc). ``watch(text)`` is told what moves before it starts (the
+    terminal's operator waits for Enter); ``log`` gets a progress line at each part of the programme."""
     report = Report("motors")
     pcfg = procedure_config(cfg, rate_hz=rate_hz, coast=True)
-    with Session(port, pcfg, max_duty=duty, log=log) as s:
+    drive_chirp, steer_chirp = (1.2, 1.0) if quick else (2.0, 1.5)
+    planned = {"drive": sum(t for t, _ in programme(quick)) + drive_chirp + 0.3,
+               "steer": 2.0 + sum(t for t, _ in steer_programme(quick)) + 1.0 + steer_chirp + 0.3}
+    total = sum(planned[c] for c in channels)
+    if watch is not None:
+        watch(f"the {' and the '.join(channels)} run duty steps, coast-downs and a chirp (about {total:.0f} s"
+              f"{'; the steering goes to both end stops' if 'steer' in channels else ''})")
+    t0 = time.monotonic()
+
+    def progress(channel: str, part: str) -> None:
+        log(f"calibrate motors: {channel}: {part} ({time.monotonic() - t0:.0f} of about {total:.0f} s)")
+
+    with kept_on_error(report), Session(port, pcfg, max_duty=duty, log=log) as s:
         s.arm()
         for channel in channels:
             sign = -1 if getattr(cfg.motors, channel).invert else 1
             keep = None
             if channel == "steer":
+                progress(channel, "finding the end stops")
                 left, right = _steer_stops(s, cfg, duty * 0.7)
                 margin = math.radians(STOP_MARGIN_DEG)
                 keep = (right + margin, left - margin)
             start = s.mark()
             if channel == "drive":
+                progress(channel, f"duty steps and coast-downs, {sum(t for t, _ in programme(quick)):.1f} s")
                 _play(s, channel, sign, duty, programme(quick))
-                _play_chirp(s, channel, sign, 0.55 * duty, 0.4 * duty, 1.2 if quick else 2.0, 0.5, 4.0)
+                progress(channel, f"chirp, {drive_chirp:g} s")
+                _play_chirp(s, channel, sign, 0.55 * duty, 0.4 * duty, drive_chirp, 0.5, 4.0)
             else:
-                _play(s, channel, sign, duty, steer_programme(quick))
+                steps = steer_programme(quick)
+                progress(channel, f"duty steps between the stops, {sum(t for t, _ in steps):.1f} s")
+                _play(s, channel, sign, duty, steps)
                 enc_sign = -1 if cfg.encoders.steer.invert else 1
                 centre = round(enc_sign * 0.5 * (left + right) * counts_per_unit(cfg, "steer"))
                 move_to(s, channel, enc_sign * sign, centre, 0.5 * duty)
-                _play_chirp(s, channel, sign, 0.0, duty, 1.0 if quick else 1.5, 2.0, 6.0)
+                progress(channel, f"chirp about the centre, {steer_chirp:g} s")
+                _play_chirp(s, channel, sign, 0.0, duty, steer_chirp, 2.0, 6.0)
             s.collect(0.3)
+            progress(channel, "fitting the model")
             samples = s.samples[start:]
             sent = {c.seq: (c.drive, c.steer) for c in s.sent}
             fit = _fit(channel, series(samples, sent, channel, cfg, keep), cfg, drive_inertia)

@@ -12,11 +12,12 @@ import pytest
 import tomllib
 
 from jetson.bringup.calibrate_command import main, render_overlay
-from jetson.bringup.calibrate_common import CalibrationError, Operator
-from jetson.bringup.calibrate_encoders import encoder_verdict, snap_cpr
+from jetson.bringup.calibrate_common import CalibrationError, Operator, Report, kept_on_error
+from jetson.bringup.calibrate_encoders import _cpr_lines, encoder_verdict, snap_cpr
 from jetson.bringup.calibrate_motors import chirp, programme
 from jetson.bringup.calibrate_steering import steering_geometry
 from jetson.bringup.identify import Series, identify
+from jetson.bringup.session import SessionError
 from jetson.motor import drive_actuator, drive_encoder
 from sim.device.actuated_robot import Plant
 from sim.device.firmware_model import Outputs
@@ -50,17 +51,84 @@ def test_counts_without_motion_are_not_guessed_at():
 
 
 @pytest.mark.parametrize(
-    "measured,expected",
+    "measured,standard,confident,lines",
     [
-        (256.0, (256, True)),
-        (257.3, (256, True)),
-        (190.6, (192, True)),
-        (258.0, (258, False)),
-        (3.0, (4, True)),
+        (256.0, 256, True, 256),
+        (253.2, 256, True, 252),  # 2.75 turns counted for 2.72: within 2 % of 256, snapped to it
+        (190.6, 192, True, 192),
+        (155.9, 160, False, 156),  # 78 deg read for 76: 2.6 % off, asked
+        (150.0, 160, False, None),  # 6.2 % off, not a whole number of lines
+        (296.0, 320, False, 296),
+        (3.0, 4, False, 4),
     ],
 )
-def test_a_measured_cpr_snaps_to_whole_lines(measured, expected):
-    assert snap_cpr(measured) == expected
+def test_a_measured_cpr_snaps_to_a_standard_count_within_2_percent(measured, standard, confident, lines):
+    snap = snap_cpr(measured)
+    assert (snap.standard, snap.confident, snap.lines) == (standard, confident, lines)
+    assert snap.off == pytest.approx((measured - standard) / standard)
+
+
+class Asked:
+    """An operator that answers ``answer`` (or has no one to ask: None) and records the questions."""
+
+    def __init__(self, answer: str | None) -> None:
+        self.answer, self.asked, self.said = answer, [], []
+
+    def respond(self, key: str, question: str) -> str:
+        self.asked.append((key, question))
+        if self.answer is None:
+            raise CalibrationError(f"the operator must answer: {question} (give --answer {key}=...)")
+        return self.answer
+
+    def operator(self) -> Operator:
+        return Operator(self.respond, say=self.said.append)
+
+
+def cpr_report(measured: float, answer: str | None, configured: int = 192):
+    report, asked = Report("encoders"), Asked(answer)
+    kept = _cpr_lines(report, asked.operator(), "drive", measured, configured, "2.75 turns miscounted")
+    return report, asked, kept
+
+
+def test_a_snapped_cpr_says_from_what_to_what_and_is_written_without_a_question():
+    report, asked, kept = cpr_report(253.2, None)
+    assert kept == 256 and asked.asked == []
+    assert "snapped from 253.20 to 256 (the nearest standard count, -1.1 %)" in report.lines[0]
+    assert report.overlay == {"encoders": {"drive": {"cpr": 256}}}
+
+
+@pytest.mark.parametrize(
+    "answer,kept", [("standard", 320), ("m", 296), ("296", 296), ("again", None), (None, None)]
+)
+def test_a_cpr_far_from_a_standard_one_is_confirmed_and_measure_again_is_never_written(answer, kept):
+    report, asked, got = cpr_report(296.0, answer)
+    assert got == kept and [k for k, _ in asked.asked] == ["drive_cpr"]
+    assert "-7.5 % from the nearest standard count, 320 (2.75 turns miscounted?)" in report.lines[0]
+    assert report.overlay == ({"encoders": {"drive": {"cpr": kept}}} if kept else {})
+    if kept is None:
+        assert "cpr not written: measure again" in report.lines[-1]
+        assert report.findings["drive_cpr"] is None and "measure again" in report.comments[-1]
+
+
+def test_a_mistyped_confirmation_is_asked_again():
+    answers = iter(["yes", "s"])
+    op = Operator(lambda key, q: next(answers), say=lambda m: None)
+    report = Report("encoders")
+    assert _cpr_lines(report, op, "steer", 155.9, 192, "78 deg misread") == 160
+
+
+def test_watch_waits_until_the_operator_is_ready_and_a_stopped_procedure_keeps_its_findings():
+    events = []
+    op = Operator(
+        lambda k, q: "", say=lambda m: events.append(("say", m)), ready=lambda t: events.append(("ready", t))
+    )
+    op.watch("the drive moves")
+    assert events == [("say", "watch: the drive moves"), ("ready", "the drive moves")]
+    report = Report("motors")
+    with pytest.raises(SessionError) as err, kept_on_error(report):
+        report.say("drive: R = 2.9 ohm")
+        raise SessionError("link lost")
+    assert err.value.report is report  # type: ignore[attr-defined]
 
 
 def test_the_steering_geometry_from_its_stops_and_the_pot():

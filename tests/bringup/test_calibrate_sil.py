@@ -42,6 +42,7 @@ def test_encoders_find_the_wiring_the_signs_and_the_counts_per_revolution(tmp_pa
     overlay = (tmp_path / "calibrate-encoders.toml").read_text()
     assert op.asked == ["drive_motion", "drive_turns", "steer_motion", "steer_span_deg"]
     assert "motor is wired reversed" in printed and "counts the wrong way" in printed
+    assert "to 256 (the nearest standard count" in printed and "to 160 (the nearest standard count" in printed
     for line in (
         "[motors.drive]\ninvert = true",
         "[motors.steer]\ninvert = false",
@@ -98,12 +99,16 @@ def test_steering_finds_the_stops_the_centre_and_the_pot_and_the_zero_survives_a
             assert abs(true_delta) > math.radians(3.0)  # off-centre: a count's zero would be wrong
 
 
-def test_motors_identify_the_model_the_controller_inverts(tmp_path, quiet):
+def test_motors_identify_the_model_the_controller_inverts(tmp_path):
     truth = hidden_robot()
+    told, lines = [], []
     with stand_in(truth.with_device(initial=type(truth.device.initial)())) as (dev, _):
         _, cfg = tool_config(tmp_path, ENCODERS_OVERLAY, STEERING_OVERLAY)
-        report = calibrate_motors(dev.port, cfg, log=quiet)
+        report = calibrate_motors(dev.port, cfg, log=lines.append, watch=told.append)
     assert_motors_identified(report, truth, residual_share=0.3)
+    assert len(told) == 1 and "about 2" in told[0]  # told before anything moves: the programme's length
+    progress = [x for x in lines if x.startswith("calibrate motors: ")]  # a line per part, none long silent
+    assert [x.split(": ")[1] for x in progress] == ["drive"] * 3 + ["steer"] * 4, progress
     for channel in ("drive", "steer"):
         fit = report.findings[channel]
         assert report.overlay["motors"][channel]["torque_constant"] == pytest.approx(
