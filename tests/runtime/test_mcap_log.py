@@ -54,14 +54,21 @@ def test_number_text_is_json_and_non_finite_is_null(value, text):
 
 
 def test_non_finite_values_never_break_a_message(tmp_path):
-    """NaN (no link, disarmed) and infinities become null in every channel, valid JSON each time."""
+    """NaN (no link, disarmed) and infinities become null on the clmr.* channels, valid JSON each
+    time; on a foxglove.* channel (numbers wanted) that cycle has no message."""
     bad = record(3, x=math.nan, theta=math.inf, x_r=-math.inf, e_v=math.nan, torque_drive=math.inf,
                  feedback_age_us=math.nan, battery_v=math.nan)
     write_log(tmp_path / "run.mcap", [record(0), bad, record(2)])
     log = read_mcap(tmp_path / "run.mcap")
-    pose = log.values("/pose")[1]["pose"]
-    assert pose["position"]["x"] is None and pose["position"]["y"] == bad.y
-    assert pose["orientation"]["z"] is None and pose["orientation"]["w"] is None
+    for topic in ("/pose", "/tf", "/pose/reference"):
+        assert log.counts[topic] == 2, topic
+        times = [m.log_time for m in log.messages[topic]]
+        assert times[1] - times[0] == 20_000_000, topic  # cycles 0 and 2
+    only_theta = record(4, theta=math.nan)  # one value missing is enough
+    write_log(tmp_path / "theta.mcap", [only_theta, record(5)])
+    assert read_mcap(tmp_path / "theta.mcap").counts["/pose"] == 1
+    state = log.values("/state")[1]
+    assert state["x"] is None and state["y"] == bad.y and state["theta"] is None
     assert log.values("/tracking")[1]["e_x"] is None and log.values("/tracking")[1]["e_v"] is None
     assert log.values("/control")[1]["torque_drive"] is None
     assert log.values("/loop")[1]["feedback_age_us"] is None and log.values("/link")[1]["battery_v"] is None
@@ -168,10 +175,11 @@ def test_records_by_name_fill_the_channels_they_have_columns_for(tmp_path):
     log = read_mcap(tmp_path / "x.mcap")
     assert counts == log.counts
     assert set(log.counts) == {"/pose", "/tf", "/state", "/tracking", EVENTS_TOPIC}
-    assert log.counts["/pose"] == 5 and log.counts[EVENTS_TOPIC] == 2
+    assert log.counts["/pose"] == 4 and log.counts["/state"] == 5 and log.counts[EVENTS_TOPIC] == 2
     assert log.values("/state")[1] == {"t": 0.1, "t_ref": None, "mode": 3, "armed": None, "x": 1.0, "y": 2.0,
                                        "theta": 0.5, "v": None, "omega": None, "delta": None}
-    assert log.values("/pose")[4]["pose"]["position"] == {"x": None, "y": None, "z": 0.0}
+    assert log.values("/state")[4]["x"] is None  # the last row's pose: no /pose, /tf message
+    assert log.messages["/pose"][-1].log_time == log.messages["/tf"][-1].log_time == 10**18 + 300_000_000
     assert [m.value["level"] for m in log.messages[EVENTS_TOPIC]] == [2, 4]
     times = sorted((m.log_time, t) for t, ms in log.messages.items() for m in ms)
     assert [t for _, t in times if t == EVENTS_TOPIC] and times[0][0] == 10**18

@@ -15,6 +15,7 @@ import sys
 import time
 
 import pytest
+from foxglove_check import invalid
 from mcap_reading import conforms, read_mcap
 
 from jetson.reference import make_trajectory
@@ -78,8 +79,11 @@ def test_channels_and_counts_match_the_cycles_logged(run):
     per_cycle = {ch.topic for ch in CYCLE_CHANNELS}
     assert set(log.counts) == per_cycle | {LINK_COUNTERS_TOPIC, EVENTS_TOPIC, PATH_TOPIC}
     assert len(rows) == summary["cycles"] > 0.8 * RUN_S * RATE_HZ
-    for topic in per_cycle:
-        assert log.counts[topic] == len(log.messages[topic]) == len(rows), topic
+    for ch in CYCLE_CHANNELS:  # a foxglove.* channel: the cycles with its values (no null there)
+        want = sum(all(_number(row[c]) is not None for c in ch.columns) for row in rows) if ch.whole \
+            else len(rows)
+        assert log.counts[ch.topic] == len(log.messages[ch.topic]) == want, ch.topic
+    assert log.counts["/pose"] > 0.9 * len(rows)
     every = round(RATE_HZ / 10)
     assert log.counts[LINK_COUNTERS_TOPIC] == math.ceil(len(rows) / every)
     assert log.counts[PATH_TOPIC] == 1
@@ -100,17 +104,18 @@ def test_timestamps_are_the_cycles_host_times_and_monotonic(run):
         assert all(b > a for a, b in zip(times, times[1:], strict=False)) or topic == PATH_TOPIC, topic
         assert all(m.publish_time == m.log_time for m in messages)
         assert wall0 <= times[0] and times[-1] <= wall1, topic  # the host's clock, during the run
-    times = [m.log_time for m in log.messages["/pose"]]
+    times = [m.log_time for m in log.messages["/state"]]
     period = 1e9 / RATE_HZ
     for row, ns in zip(rows, times, strict=True):  # deadlines: the grid time plus the phase lock slews
         assert abs((ns - times[0]) - float(row["t"]) * 1e9) < 3 * period
     stamp = log.values("/pose")[-1]["timestamp"]
-    assert stamp["sec"] * 10**9 + stamp["nsec"] == times[-1]
+    assert stamp["sec"] * 10**9 + stamp["nsec"] == log.messages["/pose"][-1].log_time == times[-1]
 
 
 def test_decoded_values_equal_the_csv(run):
     out, _, _, rows, _ = run
     log = read_mcap(out / "run.mcap")
+    assert invalid(log) == {}  # every message against its schema: Foxglove's (pinned) for foxglove.*
     for ch in CYCLE_CHANNELS:
         for value in log.values(ch.topic):
             assert conforms(value, log.schemas[ch.topic][2]) == [], ch.topic
@@ -123,12 +128,17 @@ def test_decoded_values_equal_the_csv(run):
                 assert value[c] == pytest.approx(want, rel=1e-8, abs=1e-12) if want is not None \
                     else value[c] is None, (ch.topic, c)
     armed = 0
-    for row, pose, ref, err in zip(rows, log.values("/pose"), log.values("/pose/reference"),
-                                   log.values("/tracking"), strict=True):
+    cycle_ns = [m.log_time for m in log.messages["/state"]]
+    poses = {m.log_time: m.value for m in log.messages["/pose"]}  # foxglove.*: cycles with the values
+    refs = {m.log_time: m.value for m in log.messages["/pose/reference"]}
+    for row, ns, err in zip(rows, cycle_ns, log.values("/tracking"), strict=True):
         x, x_r = _number(row["x"]), _number(row["x_r"])
-        assert pose["pose"]["position"]["x"] == pytest.approx(x, rel=1e-8) if x is not None \
-            else pose["pose"]["position"]["x"] is None
+        assert (ns in poses) == (x is not None) and (ns in refs) == (x_r is not None)
+        if x is not None:
+            pose = poses[ns]
+            assert pose["pose"]["position"]["x"] == pytest.approx(x, rel=1e-8)
         if x is not None and x_r is not None:
+            ref = refs[ns]
             armed += 1
             assert ref["pose"]["position"]["x"] == pytest.approx(x_r, rel=1e-8)
             assert err["e_x"] == pytest.approx(x - x_r, abs=2e-8)  # the CSV's 9 digits of x and x_r
@@ -146,7 +156,7 @@ def test_decoded_values_equal_the_csv(run):
 
 def test_ctrl_c_of_clmr_run_leaves_a_closed_run_mcap(tmp_path):
     """The real signal path: SIGINT to ``clmr run`` while it drives; the file has its summary
-    and as many messages per channel as the CSV has rows."""
+    and as many messages per channel as the CSV has rows (a foxglove.* one: rows with its values)."""
     cfg = load_robot_config(overrides=sil_overrides(SIL_RT_PRIORITY))
     dev = launch(cfg)
     out = tmp_path / "run"
@@ -164,9 +174,14 @@ def test_ctrl_c_of_clmr_run_leaves_a_closed_run_mcap(tmp_path):
             proc.kill()
         dev.stop()
     with csv_path.open() as fh:
-        rows = sum(1 for _ in fh) - 1
+        table = list(csv.DictReader(fh))
+    rows = len(table)
     log = read_mcap(out / "run.mcap")
-    assert rows > 100 and all(log.counts[ch.topic] == rows for ch in CYCLE_CHANNELS)
+    assert rows > 100 and all(log.counts[ch.topic] == rows for ch in CYCLE_CHANNELS if not ch.whole)
+    for ch in CYCLE_CHANNELS:  # foxglove.*: the rows with the channel's values
+        if ch.whole:
+            want = sum(all(_number(r[c]) is not None for c in ch.columns) for r in table)
+            assert log.counts[ch.topic] == want, ch.topic
 
 
 def test_mcap_log_false_writes_the_csv_alone(tmp_path):

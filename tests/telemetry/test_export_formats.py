@@ -12,7 +12,8 @@ from telemetry_frames import close, expected, mode_reason
 from test_tools import ROBOT, filled  # noqa: F401  (the fixture: 1234 samples sent by the forwarder)
 
 from jetson.cli import main as clmr
-from jetson.runtime.logs.log_schemas import CYCLE_CHANNELS, EVENTS_TOPIC
+from jetson.runtime.logs.log_schemas import CYCLE_CHANNELS, EVENTS_TOPIC, PATH_TOPIC
+from tests.runtime.foxglove_check import invalid
 from tests.runtime.mcap_reading import conforms, read_mcap
 from web.telemetry import reader
 from web.telemetry.records import columns
@@ -32,8 +33,12 @@ def test_mcap_export_has_the_run_logs_channels_and_the_samples_values(rtdb, admi
     assert export(rtdb.url, out, "--format", "mcap", "--page", "500") == 0
     assert f"{SAMPLES} samples" in capsys.readouterr().err
     log = read_mcap(out)
-    assert set(log.counts) == {ch.topic for ch in CYCLE_CHANNELS} | {EVENTS_TOPIC}
-    assert all(log.counts[ch.topic] == SAMPLES for ch in CYCLE_CHANNELS)
+    # no theta_r in the telemetry: no /pose/reference (foxglove.PoseInFrame wants numbers), the path
+    # instead; no pose variances either (a channel none of whose columns a sample has is not written)
+    per_sample = {ch.topic for ch in CYCLE_CHANNELS} - {"/pose/reference", "/pose/covariance"}
+    assert set(log.counts) == per_sample | {EVENTS_TOPIC, PATH_TOPIC}
+    assert all(log.counts[topic] == SAMPLES for topic in per_sample) and log.counts[PATH_TOPIC] == 1
+    assert invalid(log) == {}  # Foxglove's schemas (pinned) for the foxglove.* channels
     for topic, messages in log.messages.items():
         times = [m.log_time for m in messages]
         assert all(b > a for a, b in zip(times, times[1:], strict=False)), topic
@@ -99,10 +104,10 @@ def test_bad_samples_never_break_the_mcap_file(rtdb, admin_app, tmp_path, capsys
     assert export(rtdb.url, out, "--run", run) == 0
     assert "1 without a usable time left out" in capsys.readouterr().err
     log = read_mcap(out)
-    assert log.counts["/pose"] == 3
-    pose = log.values("/pose")[1]["pose"]
-    assert pose["position"]["x"] is None and pose["orientation"]["z"] is None
-    assert log.values("/pose")[1]["pose"]["position"]["y"] == pytest.approx(good["y"])
+    assert log.counts["/state"] == 3 and log.counts["/pose"] == 2  # no pose of the bad one (foxglove.*)
+    state = log.values("/state")[1]
+    assert state["x"] is None and state["theta"] is None and state["y"] == pytest.approx(good["y"])
+    assert invalid(log) == {}
     assert log.values(EVENTS_TOPIC)[-1]["message"].startswith("mode=99 ")  # an unknown code, as its number
 
 
@@ -121,5 +126,5 @@ def test_a_run_start_that_cannot_be_believed_counts_the_times_from_zero(tmp_path
     for started in (None, -5, 10**20):
         out = tmp_path / "x.mcap"
         counts, skipped = write_mcap(out, [{"t": 0.5, "x": 1.0}], started, {})
-        assert counts["/pose"] == 1 and skipped == 0
-        assert read_mcap(out).messages["/pose"][0].log_time == 500_000_000
+        assert counts["/state"] == 1 and "/pose" not in counts and skipped == 0  # no y, theta: no pose
+        assert read_mcap(out).messages["/state"][0].log_time == 500_000_000

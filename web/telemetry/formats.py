@@ -1,5 +1,9 @@
 """The files ``clmr telemetry export`` writes: CSV, JSON lines, MCAP. The format and the file's
-extension must agree; the MCAP file uses the run log's channels (:mod:`jetson.runtime.logs.log_schemas`)."""
+extension must agree; the MCAP file uses the run log's channels (:mod:`jetson.runtime.logs.log_schemas`).
+
+The telemetry carries no reference heading (``theta_r``), so an export has no ``/pose/reference``
+(``foxglove.PoseInFrame`` wants a number there): the reference's positions while armed are drawn as
+``/path/reference`` instead, the line the run log draws from the trajectory."""
 
 from __future__ import annotations
 
@@ -9,7 +13,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from jetson.runtime.logs.mcap_log import write_records
+from jetson.runtime.logs.mcap_log import PATH_MAX_POINTS, write_records
 from protocol.flags import RunMode, StopReason
 
 from .records import code_name, csv_cell, header_for, json_line
@@ -20,6 +24,7 @@ FORMATS = tuple(EXTENSIONS)
 TO_COLUMN = {"deadline_misses": "missed"}
 MAX_T_S = 0xFFFFFFFF / 1000.0  # a sample's time is a u32 of ms on the wire
 LATEST_START_MS = 4_102_444_800_000  # 2100-01-01: a run's start beyond it is not believed
+PATH_STEP_M = 0.005  # the reference path's points at least this far apart
 
 
 class FormatError(ValueError):
@@ -92,14 +97,39 @@ def mode_events(rows: Iterable[Mapping[str, Any]]) -> list[tuple[float, str, str
     return out
 
 
+def _finite(v: Any) -> float | None:
+    """``v`` as a float if it is a finite number (not a bool), else None."""
+    if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v):
+        return float(v)
+    return None
+
+
+def reference_path(rows: Iterable[Mapping[str, Any]]) -> list[tuple[float, float]]:
+    """The reference's ``(x_r, y_r)`` of the armed samples (a disarmed one holds the last value, or 0),
+    points at least :data:`PATH_STEP_M` apart, at most ``PATH_MAX_POINTS`` (evenly thinned)."""
+    pts: list[tuple[float, float]] = []
+    for row in rows:
+        x, y = _finite(row.get("x_r")), _finite(row.get("y_r"))
+        if row.get("armed") is not True or x is None or y is None:
+            continue
+        if not pts or math.hypot(x - pts[-1][0], y - pts[-1][1]) >= PATH_STEP_M:
+            pts.append((x, y))
+    if len(pts) > PATH_MAX_POINTS:
+        step = len(pts) / (PATH_MAX_POINTS - 1)
+        pts = [pts[min(len(pts) - 1, round(i * step))] for i in range(PATH_MAX_POINTS - 1)] + [pts[-1]]
+    return pts
+
+
 def write_mcap(out: Path, samples: Sequence[Mapping[str, Any]], started_ms: int | None,
                metadata: Mapping[str, str]) -> tuple[dict[str, int], int]:
     """The run's samples as MCAP on the run log's channels (a value telemetry does not carry is
-    ``null``), the mode changes on ``/events``; times are ``started_ms`` (0 if unknown or past
-    2100) + ``t``. Returns the message count per topic and the samples left out (:func:`cycle_rows`)."""
+    ``null`` on a ``clmr.*`` channel; no ``/pose/reference``, see above), the mode changes on
+    ``/events``, the reference's path (:func:`reference_path`) on ``/path/reference``; times are
+    ``started_ms`` (0 if unknown or past 2100) + ``t``. Returns the message count per topic and the
+    samples left out (:func:`cycle_rows`)."""
     rows, skipped = cycle_rows(samples)
     start_ns = 0  # unknown or past 2100: the times count from 0
     if started_ms is not None and 0 <= started_ms <= LATEST_START_MS:
         start_ns = int(started_ms) * 1_000_000
-    counts = write_records(out, rows, start_ns, mode_events(rows), metadata)
+    counts = write_records(out, rows, start_ns, mode_events(rows), metadata, reference_path(rows) or None)
     return counts, skipped

@@ -4,13 +4,20 @@ Every channel is JSON-encoded (``message_encoding = "json"``) with a JSON Schema
 Poses, the transform, the reference path and the supervisor's events use Foxglove's well-known
 schemas (``foxglove.PoseInFrame``, ``foxglove.FrameTransform``, ``foxglove.SceneUpdate`` with a
 ``foxglove.LinePrimitive``, ``foxglove.Log``), which Foxglove recognises by schema name: the 3D,
-Log and Plot panels show them without set-up. Their field names and the ``{sec, nsec}`` time
-type are Foxglove's (github.com/foxglove/schemas, ``schemas/jsonschema``); the schemas written
-here are the subset of those definitions the log fills. The numeric series are flat ``clmr.*``
-records whose field names are the ``cycles.csv`` columns (:mod:`jetson.runtime.control_loop.cycle`).
+Log and Plot panels show them without set-up. Those schemas are Foxglove's own, pinned in
+``foxglove/schemas/`` beside this module (github.com/foxglove/schemas, ``schemas/jsonschema``, with
+its MIT licence; the commit is in that folder's README) and stored in the file as they are. The
+numeric series are flat ``clmr.*`` records whose field names are the ``cycles.csv`` columns
+(:mod:`jetson.runtime.control_loop.cycle`).
 
-A value that is not a finite number (NaN while the link is down or disarmed, an infinity) is
-written as JSON ``null``: a message is always valid JSON, and its schema allows ``null``.
+A value that is not a finite number (NaN while the link is down or disarmed, an infinity): on a
+``clmr.*`` channel it is written as JSON ``null`` (their schemas allow it: a message every
+cycle). Foxglove's schemas want numbers, so a per-cycle ``foxglove.*`` message that would hold
+one is not written at all (:attr:`Channel.whole`): ``/pose`` and ``/tf`` only while there is an
+estimate, ``/pose/reference`` only while there is a reference with a heading (never in a
+telemetry export, which carries no ``theta_r``: its ``/path/reference`` is the reference's
+positions instead). Foxglove keeps showing the last pose and transform through the gap; the
+``clmr.*`` channels show it as ``null``.
 
 Used by the runtime's run log (:mod:`jetson.runtime.logs.mcap_log`) and by ``clmr telemetry export
 --format mcap``, which fill the same channels from different sources.
@@ -23,6 +30,7 @@ import math
 import numbers
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import fields
+from pathlib import Path
 from typing import Any, NamedTuple, get_type_hints
 
 from jetson.reference import wrap_angle
@@ -39,69 +47,34 @@ WORLD_FRAME = "odom"  # REP-103: the fixed frame the trajectory and the estimate
 ROBOT_FRAME = "base_link"
 NULL = "null"
 
-# -- Foxglove's types (schemas/jsonschema of github.com/foxglove/schemas) ----------------------------
+# -- Foxglove's schemas (schemas/jsonschema of github.com/foxglove/schemas, pinned here) --------------
 
-TIME = {"type": "object", "title": "time",
-        "properties": {"sec": {"type": "integer", "minimum": 0},
-                       "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}}
-DURATION = {"type": "object", "title": "duration",
-            "properties": {"sec": {"type": "integer"},
-                           "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}}
-_NUMBER = {"type": ["number", "null"]}
+FOXGLOVE_SCHEMAS = Path(__file__).resolve().parent / "foxglove" / "schemas"
 
 
-def _xyz(title: str, keys: str) -> dict:
-    return {"title": title, "type": "object", "properties": {k: dict(_NUMBER) for k in keys}}
+def foxglove_schema(name: str) -> dict:
+    """Foxglove's published JSON Schema ``foxglove.<name>``, as pinned in :data:`FOXGLOVE_SCHEMAS`."""
+    path = FOXGLOVE_SCHEMAS / f"{name}.json"
+    with path.open(encoding="utf-8") as fh:
+        schema = json.load(fh)
+    if not isinstance(schema, dict) or schema.get("title") != f"foxglove.{name}":
+        raise ValueError(f"{path}: not the schema foxglove.{name}")
+    return schema
 
 
-VECTOR3 = _xyz("foxglove.Vector3", "xyz")
-POINT3 = _xyz("foxglove.Point3", "xyz")
-QUATERNION = _xyz("foxglove.Quaternion", "xyzw")
-COLOR = _xyz("foxglove.Color", "rgba")
-POSE = {"title": "foxglove.Pose", "type": "object",
-        "properties": {"position": VECTOR3, "orientation": QUATERNION}}
-LINE_TYPE = {"title": "foxglove.LineType",
-             "oneOf": [{"title": "LINE_STRIP", "const": 0}, {"title": "LINE_LOOP", "const": 1},
-                       {"title": "LINE_LIST", "const": 2}]}
-LINE_PRIMITIVE = {
-    "title": "foxglove.LinePrimitive", "type": "object",
-    "properties": {"type": LINE_TYPE, "pose": POSE, "thickness": {"type": "number"},
-                   "scale_invariant": {"type": "boolean"}, "points": {"type": "array", "items": POINT3},
-                   "color": COLOR, "colors": {"type": "array", "items": COLOR},
-                   "indices": {"type": "array", "items": {"type": "integer", "minimum": 0}}}}
+POSE_IN_FRAME = foxglove_schema("PoseInFrame")
+FRAME_TRANSFORM = foxglove_schema("FrameTransform")
+SCENE_UPDATE = foxglove_schema("SceneUpdate")
+LOG = foxglove_schema("Log")
+FOXGLOVE = (POSE_IN_FRAME, FRAME_TRANSFORM, SCENE_UPDATE, LOG)  # every foxglove.* schema the log uses
 _PRIMITIVES = ("arrows", "cubes", "spheres", "cylinders", "triangles", "texts", "models")  # always empty here
-SCENE_ENTITY = {
-    "title": "foxglove.SceneEntity", "type": "object",
-    "properties": {"timestamp": TIME, "frame_id": {"type": "string"}, "id": {"type": "string"},
-                   "lifetime": DURATION, "frame_locked": {"type": "boolean"},
-                   "metadata": {"type": "array", "items": {
-                       "title": "foxglove.KeyValuePair", "type": "object",
-                       "properties": {"key": {"type": "string"}, "value": {"type": "string"}}}},
-                   "lines": {"type": "array", "items": LINE_PRIMITIVE},
-                   **{name: {"type": "array", "items": {"type": "object"}} for name in _PRIMITIVES}}}
-LOG_LEVEL = {"title": "foxglove.LogLevel",
-             "oneOf": [{"title": name, "const": i} for i, name in
-                       enumerate(("UNKNOWN", "DEBUG", "INFO", "WARNING", "ERROR", "FATAL"))]}
-INFO, WARNING, ERROR = 2, 3, 4
+INFO, WARNING, ERROR = 2, 3, 4  # foxglove.LogLevel
+_NUMBER = {"type": ["number", "null"]}  # a clmr.* field: null when the cycle has no value
 
 
 def _schema(title: str, description: str, properties: dict) -> dict:
     return {"title": title, "description": description, "type": "object", "properties": properties}
 
-
-POSE_IN_FRAME = _schema("foxglove.PoseInFrame", "A timestamped pose in a reference frame",
-                        {"timestamp": TIME, "frame_id": {"type": "string"}, "pose": POSE})
-FRAME_TRANSFORM = _schema("foxglove.FrameTransform", "A transform between two reference frames",
-                          {"timestamp": TIME, "parent_frame_id": {"type": "string"},
-                           "child_frame_id": {"type": "string"}, "translation": VECTOR3,
-                           "rotation": QUATERNION})
-SCENE_UPDATE = _schema("foxglove.SceneUpdate", "An update to the entities of a scene",
-                       {"deletions": {"type": "array", "items": {"type": "object"}},
-                        "entities": {"type": "array", "items": SCENE_ENTITY}})
-LOG = _schema("foxglove.Log", "A log message",
-              {"timestamp": TIME, "level": LOG_LEVEL, "message": {"type": "string"},
-               "name": {"type": "string"}, "file": {"type": "string"},
-               "line": {"type": "integer", "minimum": 0}})
 
 # -- encoding --------------------------------------------------------------------------------------
 
@@ -138,15 +111,31 @@ class Channel(NamedTuple):
     template: str  # %-template: sec, nsec (if ``stamped``), then the values ``derive`` returns
     stamped: bool = False
     derive: Callable[..., Sequence[float]] | None = None  # column values -> template values
+    # a foxglove.* schema wants numbers: no message for a cycle with a value that is not a finite
+    # number (:meth:`message`); False (clmr.*): every cycle, ``null`` for such a value
+    whole: bool = False
 
-    def encode(self, values: Sequence[Any], sec: int = 0, nsec: int = 0) -> bytes:
-        """The JSON message of one cycle from its ``columns`` values (non-finite: ``null``)."""
+    def texts(self, values: Sequence[Any]) -> tuple[str, ...]:
+        """The template values as JSON text from the ``columns`` values (non-finite: ``null``)."""
         if self.derive is not None:
             try:
                 values = self.derive(*values)
             except (TypeError, ValueError):  # a value that is not a number: every derived one is null
                 values = (None,) * self.template.count("%s")
-        return self.render(tuple(map(number_text, values)), sec, nsec)
+        return tuple(map(number_text, values))
+
+    def encode(self, values: Sequence[Any], sec: int = 0, nsec: int = 0) -> bytes:
+        """The JSON message of one cycle from its ``columns`` values (non-finite: ``null``, even on a
+        :attr:`whole` channel: see :meth:`message`)."""
+        return self.render(self.texts(values), sec, nsec)
+
+    def message(self, values: Sequence[Any], sec: int = 0, nsec: int = 0) -> bytes | None:
+        """As :meth:`encode`, but None (no message this cycle) on a :attr:`whole` channel when a value
+        would be ``null``."""
+        texts = self.texts(values)
+        if self.whole and NULL in texts:
+            return None
+        return self.render(texts, sec, nsec)
 
     def render(self, texts: tuple[str, ...], sec: int = 0, nsec: int = 0) -> bytes:
         """The JSON message from the template values already as JSON text (:func:`number_text`)."""
@@ -171,7 +160,7 @@ def _pose_values(x: float, y: float, theta: float) -> tuple[float, float, float,
 def pose_channel(topic: str, columns: tuple[str, str, str]) -> Channel:
     template = ('{"timestamp":{"sec":%d,"nsec":%d},"frame_id":"' + WORLD_FRAME + '","pose":{"position":'
                 '{"x":%s,"y":%s,"z":0.0},"orientation":{"x":0.0,"y":0.0,"z":%s,"w":%s}}}')
-    return Channel(topic, POSE_IN_FRAME, columns, template, True, _pose_values)
+    return Channel(topic, POSE_IN_FRAME, columns, template, True, _pose_values, whole=True)
 
 
 def _tracking_errors(x, y, theta, x_r, y_r, theta_r, e_v, e_omega, s_v, s_omega) -> tuple:
@@ -192,7 +181,7 @@ TRANSFORM = Channel(
     "/tf", FRAME_TRANSFORM, ("x", "y", "theta"),
     '{"timestamp":{"sec":%d,"nsec":%d},"parent_frame_id":"' + WORLD_FRAME + '","child_frame_id":"'
     + ROBOT_FRAME + '","translation":{"x":%s,"y":%s,"z":0.0},"rotation":{"x":0.0,"y":0.0,"z":%s,"w":%s}}',
-    True, _pose_values)
+    True, _pose_values, whole=True)
 
 CYCLE_CHANNELS: tuple[Channel, ...] = (
     pose_channel("/pose", ("x", "y", "theta")),

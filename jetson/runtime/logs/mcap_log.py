@@ -1,9 +1,10 @@
 """``run.mcap``: the run log Foxglove opens, written with the ``mcap`` package's Writer.
 
 Beside ``cycles.csv`` in every run folder. The channels and their schemas are those of
-:mod:`jetson.runtime.logs.log_schemas`: one message per cycle on each per-cycle channel, the link
-counters at :data:`~jetson.runtime.logs.log_schemas.LINK_COUNTERS_HZ`, one ``foxglove.Log`` per
-supervisor event, and the reference path once at the start (a run that follows a trajectory).
+:mod:`jetson.runtime.logs.log_schemas`: one message per cycle on each per-cycle channel (on a
+``foxglove.*`` one, each cycle that has its values: never ``null`` where Foxglove wants a number),
+the link counters at :data:`~jetson.runtime.logs.log_schemas.LINK_COUNTERS_HZ`, one ``foxglove.Log``
+per supervisor event, and the reference path once at the start (a run that follows a trajectory).
 
 Timestamps: a message's log time and publish time are the cycle's deadline on the host's
 monotonic clock, moved to the Unix epoch by the offset between the two clocks taken once when
@@ -162,8 +163,9 @@ class _CycleEncoder:
         sec, nsec = stamp(ns)
         texts = tuple(map(number_text, rec))  # each value once, though several channels show it
         for cid, get, ch in self._plan:
-            data = ch.render(get(texts), sec, nsec) if ch.derive is None else ch.encode(get(rec), sec, nsec)
-            out.append((cid, ns, data))
+            data = ch.render(get(texts), sec, nsec) if ch.derive is None else ch.message(get(rec), sec, nsec)
+            if data is not None:  # None: a foxglove.* message without a value this cycle (Channel.whole)
+                out.append((cid, ns, data))
 
 
 def path_points(trajectory: Any, duration_s: float) -> list[tuple[float, float]]:
@@ -341,11 +343,14 @@ def _real(v: Any) -> Any:
 
 def write_records(path: str | Path, rows: Iterable[Mapping[str, Any]], start_ns: int,
                   events: Iterable[tuple[float, str, str]] = (),
-                  metadata: Mapping[str, str] | None = None) -> dict[str, int]:
+                  metadata: Mapping[str, str] | None = None,
+                  path_xy: Sequence[tuple[float, float]] | None = None) -> dict[str, int]:
     """An MCAP file of records given as mappings by cycles.csv column name, ``t`` in s after
     ``start_ns`` (Unix ns), on the run log's channels: each channel of which a row has at least
-    one column (a missing column, or a value that is not a number, is ``null``); ``events``
-    (``(t, mode, reason)``, in time order) on ``/events``. Returns the message count per topic."""
+    one column (a missing column, or a value that is not a number, is ``null`` on a ``clmr.*``
+    channel, and leaves out that row's message on a ``foxglove.*`` one); ``events`` (``(t, mode,
+    reason)``, in time order) on ``/events``; ``path_xy`` (if any) on ``/path/reference``, once,
+    at the first row's time. Returns the message count per topic."""
     out = McapWriter(path, metadata, autoflush_bytes=1 << 22)
     counts: dict[str, int] = {}
     pending = iter(events)
@@ -359,6 +364,9 @@ def write_records(path: str | Path, rows: Iterable[Mapping[str, Any]], start_ns:
     try:
         for row in rows:
             ns = start_ns + int(round(float(row.get("t", 0.0)) * 1e9))
+            if path_xy is not None:
+                add(PATH_TOPIC, SCENE_UPDATE, ns, path_message(ns, path_xy))
+                path_xy = None
             while event is not None and start_ns + int(round(event[0] * 1e9)) <= ns:
                 ens = start_ns + int(round(event[0] * 1e9))
                 add(EVENTS_TOPIC, LOG, ens, event_message(ens, event[1], event[2]))
@@ -366,8 +374,9 @@ def write_records(path: str | Path, rows: Iterable[Mapping[str, Any]], start_ns:
             sec, nsec = stamp(ns)
             for ch in CYCLE_CHANNELS:
                 if any(c in row for c in ch.columns):
-                    values = [_real(row.get(c, nan)) for c in ch.columns]
-                    add(ch.topic, ch.schema, ns, ch.encode(values, sec, nsec))
+                    data = ch.message([_real(row.get(c, nan)) for c in ch.columns], sec, nsec)
+                    if data is not None:
+                        add(ch.topic, ch.schema, ns, data)
         for t, mode, reason in ([event] if event is not None else []) + list(pending):
             ens = start_ns + int(round(t * 1e9))
             add(EVENTS_TOPIC, LOG, ens, event_message(ens, mode, reason))
@@ -484,8 +493,9 @@ def rebuild(src: str | Path, dst: str | Path | None, csv_rows: Iterable[Mapping[
             ns = base_ns + int(round(t * 1e9))
             sec, nsec = stamp(ns)
             for ch in CYCLE_CHANNELS:
-                values = [_csv_value(kinds[c], row.get(c)) for c in ch.columns]
-                out.add(((out.channel(ch.topic, ch.schema), ns, ch.encode(values, sec, nsec)),))
+                data = ch.message([_csv_value(kinds[c], row.get(c)) for c in ch.columns], sec, nsec)
+                if data is not None:
+                    out.add(((out.channel(ch.topic, ch.schema), ns, data),))
         if out is not None and metadata:
             out._writer.add_metadata("clmr.repair", {str(k): str(v) for k, v in metadata.items()})
     finally:
