@@ -24,7 +24,8 @@ reference starts at full speed (Section 4); this is the runtime's, never ``clmr 
 from __future__ import annotations
 
 import math
-from dataclasses import astuple, dataclass
+from dataclasses import astuple, dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -54,6 +55,7 @@ class FromRest:
     path: ReferencePath
     ramp_s: float
     steer_s: float = 0.0  # the steering set to the path's start angle first (0: none)
+    _start: RefSample = field(init=False, repr=False, compare=False)  # the path at 0
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.ramp_s) and self.ramp_s > 0.0):
@@ -87,9 +89,9 @@ class FromRest:
             out = RefSample(*(np.where(first, a, b) for a, b in zip(astuple(st), astuple(out))))
         return out
 
-    def _steering(self, t):
+    def _steering(self, t: Any) -> RefSample:
         """The steering phase at ``t`` (< steer_s): at the path's start, the angle rising to its own."""
-        p0: RefSample = self._start  # type: ignore[attr-defined]
+        p0 = self._start
         u = np.minimum(np.asarray(t, dtype=float) / self.steer_s, 1.0)
         rho, drho = _rho(u)
         d2rho = u * u * (420.0 - 1680.0 * u + 2100.0 * u * u - 840.0 * u * u * u)
@@ -113,13 +115,14 @@ class AlongStart:
     tens of mm. The shape, the speeds and the steering are the path's."""
 
     path: ReferencePath
+    _turn: tuple[float, float, float] = field(init=False, repr=False, compare=False)  # x0, y0, angle
 
     def __post_init__(self) -> None:
         p0 = self.path.sample(0.0)
         object.__setattr__(self, "_turn", (float(p0.x), float(p0.y), -float(p0.theta)))
 
     def _turned(self, r: RefSample) -> RefSample:
-        x0, y0, phi = self._turn  # type: ignore[attr-defined]
+        x0, y0, phi = self._turn
         c, s = math.cos(phi), math.sin(phi)
         dx, dy = r.x - x0, r.y - y0
         return RefSample(r.t, x0 + c * dx - s * dy, y0 + s * dx + c * dy, r.theta + phi, r.v, r.delta,
