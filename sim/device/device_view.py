@@ -52,6 +52,7 @@ class WheelView:
         self.at_stop = False
         self.mode = ""
         self._still: tuple[float, float] | None = None  # travel and angle at the last still reading
+        self._stop_side = 0  # +1 at the left end stop, -1 at the right one
 
     def turns_of(self, travel_m: float) -> float:
         return travel_m / (2.0 * math.pi * self.radius)
@@ -70,6 +71,11 @@ class WheelView:
         self.mode = mode
         still = self._still or (travel, delta)  # a motion starts where the last still reading was
         out = []
+        side = (1 if self.delta_deg > 0 else -1) if self.at_stop else 0
+        if side and side != self._stop_side:
+            where = "left" if side > 0 else "right"
+            out.append(f"steering: at the {where} end stop, {self.delta_deg:+.1f} deg")
+        self._stop_side = side
         if abs(v) > WHEEL_MOVING_M_S:
             if self._drive is None:
                 self._drive = _Motion(still[0], t)
@@ -143,33 +149,38 @@ def mode_of(fw: Any) -> str:
     return "armed" if fw.armed else "disarmed"
 
 
-def show(device: Any, out: TextIO, *, tty: bool, until: Callable[[], bool], period_s: float = 0.1) -> None:
-    """Print the view of ``device`` until ``until()`` is true: on a terminal one status line redrawn
-    every ``period_s`` (the motions' lines above it); otherwise a line when the status changes (at most
-    every 0.25 s) or every :data:`IDLE_LINE_S`, and the motions' lines."""
+def show(device: Any, out: TextIO, *, tty: bool, until: Callable[[], bool], period_s: float = 0.05) -> None:
+    """Print the view of ``device``, read every ``period_s``, until ``until()`` is true: on a terminal
+    one status line redrawn every 0.1 s (the motions' lines above it); otherwise a line when the
+    status changes (at most every 0.25 s) or every :data:`IDLE_LINE_S`, and the motions' lines."""
     view = WheelView(device.cfg)
 
     def read(now: float) -> tuple[float, Any, str]:
         device.plant.advance(now, device.fw.outputs)
         return now, device.plant.snapshot(), mode_of(device.fw)
 
-    last_line, last_t = "", -math.inf
-    period = period_s if tty else max(period_s, 0.25)
+    last_line, last_t, drawn_t = "", -math.inf, -math.inf
+    every = 0.1 if tty else 0.25
     try:
         while not until():
             t, state, mode = device.call(read)
             ended = view.update(t, state, mode)
             line = view.status()
+            text = ""
             if tty:
-                out.write("".join(f"\r\033[K{e}\n" for e in ended) + f"\r\033[K{line}")
+                text = "".join(f"\r\033[K{e}\n" for e in ended)
+                if ended or t - drawn_t >= every:
+                    text += f"\r\033[K{line}"
+                    drawn_t = t
             else:
-                for e in ended:
-                    out.write(e + "\n")
-                if line != last_line or t - last_t >= IDLE_LINE_S:
-                    out.write(line + "\n")
+                text = "".join(e + "\n" for e in ended)
+                if (line != last_line and t - last_t >= every) or t - last_t >= IDLE_LINE_S:
+                    text += line + "\n"
                     last_line, last_t = line, t
-            out.flush()
-            time.sleep(period)
+            if text:
+                out.write(text)
+                out.flush()
+            time.sleep(period_s)
     finally:
         if tty:
             out.write("\n")

@@ -56,8 +56,10 @@ def test_the_steering_stop_to_stop_and_its_end_stops():
     rows = [dict(delta=stop, at_stop=True)] * 3 + sweep + [dict(delta=-stop)] * 5
     deg = math.degrees(stop)
     assert feed(view, rows) == [
+        f"steering: at the left end stop, {deg:+.1f} deg",
+        f"steering: at the right end stop, {-deg:+.1f} deg",
         f"steering: from {deg:+.1f} deg to {-deg:+.1f} deg ({2 * deg:.1f} deg right), "
-        "now at the right end stop"
+        "now at the right end stop",
     ]
     assert "RIGHT STOP" in view.status()
     view.update(99.0, state(delta=math.radians(3.0)), "armed")
@@ -123,7 +125,8 @@ def test_clmr_device_on_blocks_prints_the_turns_the_encoder_counted():
             s.stop()
             s.collect(0.6)
             counted = s.samples[-1].feedback.drive_count - first
-        out = proc.communicate(timeout=30)[0]
+        proc.wait(timeout=30)
+        out = proc.stdout.read()  # after the first line's read: not communicate(), which skips its buffer
     finally:
         proc.kill()
     enc = drive_encoder(CFG.motors, CFG.encoders)
