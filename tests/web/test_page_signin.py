@@ -45,6 +45,17 @@ def test_sign_in_refresh_and_data(signin_db, web_url, browser, artifacts, static
     open_page(driver, address)
     wait_for(lambda: text(driver, "account") == "not signed in", 10, "the page to say it is not signed in")
     assert driver.find_element("id", "settings-panel").get_attribute("open") is not None
+    # the database refuses an anonymous reader: the header asks to sign in, no red "HTTP 401"
+    wait_for(lambda: data_state(driver) == "signin", 10, "the header asking to sign in")
+    badges = {b: driver.find_element("id", b) for b in ("data-state", "conn-state")}
+    assert text(driver, "data-state") == "Sign in"
+    assert text(driver, "conn-state") == "database: sign-in needed"
+    red = driver.execute_script("return getComputedStyle(document.body).getPropertyValue('--bad').trim()")
+    for badge in badges.values():
+        assert "401" not in badge.text and badge.get_attribute("data-state") == "signin"
+        colour = driver.execute_script("return getComputedStyle(arguments[0]).backgroundColor", badge)
+        assert colour != "rgb(198, 40, 40)" and red == "#c62828", colour            # not the alarm red
+    assert "401" in text(driver, "link-data")                  # the reason stays in the Link card
     driver.save_screenshot(str(artifacts / "signin-form.png"))
 
     sign_in(driver, VIEWER, password + "x")

@@ -1,8 +1,11 @@
-"""Small helpers of the page's tests: the page address, DOM reads (polling: tests.support.waiting)."""
+"""Small helpers of the page's tests: the page address, DOM reads (polling: tests.support.waiting),
+the layout at a given viewport size."""
 
 from __future__ import annotations
 
 from urllib.parse import urlencode
+
+from tests.support.waiting import wait_for
 
 
 def page_url(web: str, db_url: str, token: str, **params: object) -> str:
@@ -34,3 +37,44 @@ def sign_in(driver, email: str, password: str) -> None:
         field.clear()
         field.send_keys(value)
     driver.find_element("id", "signin-button").click()
+
+
+def chart_tick_labels(driver) -> list[str]:
+    """Every axis tick label of the page's charts, as Chart.js drew them."""
+    return driver.execute_script(
+        "return [...document.querySelectorAll('canvas[data-chart]')].flatMap((c) => {"
+        "  const chart = Chart.getChart(c);"
+        "  return chart ? Object.values(chart.scales).flatMap((s) => s.ticks.flatMap((t) => t.label)) : [];"
+        "}).map(String);")
+
+
+def assert_no_horizontal_overflow(driver) -> None:
+    """The page scrolls only vertically: nothing visible reaches past the viewport's right edge."""
+    found = driver.execute_script(
+        "const w = document.documentElement.clientWidth;"
+        "const over = [...document.body.querySelectorAll('*')].filter((e) => {"
+        "  if (!e.checkVisibility()) return false;"  # e.g. the contents of a closed <details>
+        "  const r = e.getBoundingClientRect(); return r.width > 0 && (r.right > w + 0.5 || r.left < -0.5); })"
+        "  .map((e) => `${e.tagName}#${e.id}.${e.className} ${Math.round(e.getBoundingClientRect().left)}"
+        "..${Math.round(e.getBoundingClientRect().right)}`);"
+        "return {width: w, scroll: document.documentElement.scrollWidth, over: over.slice(0, 12)};")
+    assert found["scroll"] <= found["width"] and not found["over"], f"horizontal overflow: {found}"
+
+
+def screenshot_at(driver, folder, width: int, height: int, name: str, check=None) -> None:
+    """The page rendered in a width x height viewport (a phone's when narrow: mobile emulation),
+    optionally checked there, and saved as folder/name; the browser's own size is restored after."""
+    driver.execute_cdp_cmd("Emulation.setDeviceMetricsOverride", {
+        "width": width, "height": height, "deviceScaleFactor": 1, "mobile": width < 600})
+    try:
+        ready = "return window.innerWidth === arguments[0]"
+        wait_for(lambda: driver.execute_script(ready, width), 5, f"a {width} px wide viewport")
+        driver.execute_script("return new Promise((done) => requestAnimationFrame(() => requestAnimationFrame(done)))")
+        if check is not None:
+            check(driver)
+        path = folder / name
+        driver.save_screenshot(str(path))
+        assert path.stat().st_size > 10_000, "screenshot is (nearly) empty"
+        print(f"screenshot: {path}")
+    finally:
+        driver.execute_cdp_cmd("Emulation.clearDeviceMetricsOverride", {})

@@ -2,8 +2,9 @@
 import { Session } from "./session.js";
 import { ChartSet } from "./charts.js";
 import { listRuns, loadRun, summary } from "./history.js";
-import { dataState } from "./linkstate.js";
+import { dataState, wantsSignIn } from "./linkstate.js";
 import { LiveFeed } from "./live.js";
+import { batteryTrend, EventLog, parsePack, stoppedText, transitions } from "./owner.js";
 import { forget, fromAddress, fromStorage, isRemembered, remember, resolve, withoutToken } from "./settings.js";
 import * as view from "./view.js";
 
@@ -13,7 +14,9 @@ const app = {
   settings: null,
   feed: null,
   charts: null,
-  history: null, // {run, buffer} while a past run is shown
+  history: null, // {run, buffer, events, startedMs} while a past run is shown
+  events: new EventLog(), // the live run's timeline
+  eventsRun: null,
   listing: false, // a run-list query is in flight
   timer: null,
   session: null, // the signed-in user (session.js), or null
@@ -33,17 +36,45 @@ function tick() {
   const feed = app.feed;
   if (!feed) return;
   const now = Date.now();
+  const staleMs = app.settings.stale * 1000;
+  const needsSignIn = wantsSignIn({ connection: feed.connection, detail: feed.detail, token: app.settings.auth });
   const state = dataState({
     connection: feed.connection,
     hasData: feed.hasData,
     lastChangeMs: feed.lastChangeMs,
     nowMs: now,
-    staleMs: app.settings.stale * 1000,
+    staleMs,
+    needsSignIn,
   });
-  view.showBadges(feed.connection, feed.detail || feed.error, state, feed.sample);
+  const stopped = state === "stale"
+    ? stoppedText({ lastSampleMs: feed.lastChangeMs, forwarderChangeMs: feed.forwarderChangeMs, nowMs: now, staleMs })
+    : "";
+  view.showBadges(feed.connection, feed.detail || feed.error, state, feed.sample, stopped);
+  view.showMode(feed.sample, !stopped ? "" : stopped.startsWith("runtime stopped") ? "runtime stopped" : "no new data");
+  const pack = parsePack(app.settings.pack);
+  view.showBattery(feed.sample, pack, batteryTrend(feed.buffer.items, pack));
+  showTimeline(feed);
   view.showAge(feed.lastChangeMs, now);
   view.showForwarder(feed.forwarder, now);
   view.showCounts(feed.buffer, buffer(), app.charts.points);
+}
+
+/** The events timeline of the view shown: the live run's (wall-clock times from the status's
+ *  `updated_ms`, the forwarder's clock), or a past run's (from its meta `started_ms`). */
+function showTimeline(feed) {
+  if (app.history) {
+    const { events, startedMs, t0 } = app.history;
+    view.showEvents(events, (t) => (Number.isFinite(startedMs) ? startedMs + (t - t0) * 1000 : null));
+    return;
+  }
+  if (feed.run !== app.eventsRun) {
+    app.events.clear();
+    app.eventsRun = feed.run;
+  }
+  const events = app.events.update(feed.buffer.items);
+  const status = feed.status;
+  const anchor = status && Number.isFinite(status.updated_ms) && feed.sample ? [status.updated_ms, feed.sample.t] : null;
+  view.showEvents(events, (t) => (anchor ? anchor[0] - (anchor[1] - t) * 1000 : null));
 }
 
 function onFeed(feed, what) {
@@ -114,7 +145,9 @@ async function showRun() {
   info.textContent = "loading…";
   try {
     const { meta, buffer } = await loadRun(app.settings, run, (n) => (info.textContent = `loading… ${n} samples`));
-    app.history = { run, buffer };
+    const startedMs = Number.isFinite(meta.started_ms) ? meta.started_ms : null;
+    const t0 = buffer.length ? buffer.items[0].t : 0;
+    app.history = { run, buffer, events: transitions(buffer.items), startedMs, t0 };
     setHistoryMode(run);
     const started = Number.isFinite(meta.started_ms) ? ` · started ${new Date(meta.started_ms).toISOString()}` : "";
     info.textContent = summary(buffer) + started;
@@ -259,6 +292,11 @@ function start() {
   $("history-load").addEventListener("click", showRun);
   $("history-live").addEventListener("click", backToLive);
   if (errors.length) $("settings-panel").open = true;
+  $("data-state").addEventListener("click", () => {
+    if ($("data-state").dataset.state !== "signin") return;
+    $("settings-panel").open = true;
+    $("signin").elements.email.focus();
+  });
   // a new fragment (a link to another database or robot) reconnects without a reload
   window.addEventListener("hashchange", () => {
     if (window.location.hash.length > 1) connect(addressSettings().settings);

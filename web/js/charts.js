@@ -1,5 +1,6 @@
 // The page's charts, drawn by Chart.js (vendored in ../vendor/). One description table, one builder.
 /* global Chart */
+import { tickLabel } from "./owner.js";
 
 const PALETTE = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b"];
 
@@ -33,6 +34,11 @@ export const TIME_CHARTS = Object.freeze({
     unit: "",
     series: [["eps_hat", "ε̂"]],
   },
+  battery: {
+    title: "Battery",
+    unit: "V",
+    series: [["battery_v", "battery (V)"]],
+  },
   timing: {
     title: "Loop timing",
     unit: "µs",
@@ -55,6 +61,9 @@ const COMMON = {
   },
 };
 
+// tick labels with the step's decimals: never Chart.js's "2.08420250000000000E-17" for a zero
+const TICKS = { callback: tickLabel };
+
 function dataset(label, i, extra = {}) {
   const color = PALETTE[i % PALETTE.length];
   return { label, data: [], borderColor: color, backgroundColor: color, ...extra };
@@ -69,8 +78,8 @@ function timeChart(canvas, spec) {
       // long runs: draw min/max per pixel column instead of every sample (peaks are kept)
       plugins: { ...COMMON.plugins, decimation: { enabled: true, algorithm: "min-max" } },
       scales: {
-        x: { type: "linear", title: { display: true, text: "t (s)" } },
-        y: { type: "linear", title: { display: Boolean(spec.unit), text: spec.unit } },
+        x: { type: "linear", title: { display: true, text: "t (s)" }, ticks: TICKS },
+        y: { type: "linear", title: { display: Boolean(spec.unit), text: spec.unit }, ticks: TICKS },
       },
     },
   });
@@ -113,8 +122,8 @@ function xyChart(canvas) {
     options: {
       ...COMMON,
       scales: {
-        x: { type: "linear", title: { display: true, text: "x (m)" }, ticks: { includeBounds: false } },
-        y: { type: "linear", title: { display: true, text: "y (m)" }, ticks: { includeBounds: false } },
+        x: { type: "linear", title: { display: true, text: "x (m)" }, ticks: { ...TICKS, includeBounds: false } },
+        y: { type: "linear", title: { display: true, text: "y (m)" }, ticks: { ...TICKS, includeBounds: false } },
       },
     },
   });

@@ -1,6 +1,7 @@
 import { reasonName, RUN_MODE } from "./flags.js";
 
 // What the page says about its data: one of
+//   "signin"        the database refused an anonymous reader: nobody has signed in yet
 //   "disconnected"  no working stream to the database
 //   "connecting"    a stream is being opened
 //   "no-data"       connected, but the robot has never written a status
@@ -10,9 +11,11 @@ import { reasonName, RUN_MODE } from "./flags.js";
 /**
  * Pure classification of the data state.
  * connection: "connecting" | "open" | "error" | "closed"; lastChangeMs: browser-clock time of the
- * last new sample (null if none); staleMs: threshold.
+ * last new sample (null if none); staleMs: threshold; needsSignIn: the stream was refused (HTTP 401/403)
+ * and the page has no token to read with.
  */
-export function dataState({ connection, hasData, lastChangeMs, nowMs, staleMs }) {
+export function dataState({ connection, hasData, lastChangeMs, nowMs, staleMs, needsSignIn = false }) {
+  if (connection === "error" && needsSignIn) return "signin";
   if (connection === "error" || connection === "closed") return "disconnected";
   if (connection === "connecting") return "connecting";
   if (!hasData) return "no-data";
@@ -31,7 +34,13 @@ export function changeTime({ initial, updatedMs, nowMs }) {
   return Math.min(updatedMs, nowMs);
 }
 
+/** Whether a refused stream only wants a sign-in: no token was sent and the database said 401/403. */
+export function wantsSignIn({ connection, detail, token }) {
+  return connection === "error" && !token && /^HTTP 40[13]\b/.test(String(detail || ""));
+}
+
 export const STATE_TEXT = Object.freeze({
+  signin: "Sign in",
   disconnected: "disconnected",
   connecting: "connecting…",
   "no-data": "no data yet",

@@ -20,6 +20,7 @@ export class LiveFeed {
     this.status = null; // the latest raw status object (or null)
     this.sample = null; // its cleaned sample
     this.forwarder = null;
+    this.forwarderChangeMs = null; // browser time of the forwarder node's last change (its heartbeat)
     this.connection = "connecting";
     this.detail = "";
     this.lastChangeMs = null;
@@ -36,8 +37,10 @@ export class LiveFeed {
         onState: (state, detail) => this._onConnection(state, detail),
       }),
       new Subscription(settings, robotPath(settings.robot, "forwarder"), {
-        onValue: (tree) => {
+        onValue: (tree, { initial }) => {
           this.forwarder = tree && typeof tree === "object" ? tree : null;
+          // the first snapshot may be old (a stopped forwarder): only a change proves it is alive
+          if (!initial) this.forwarderChangeMs = Date.now();
           this.onChange(this, "forwarder");
         },
       }),

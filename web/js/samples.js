@@ -12,6 +12,12 @@ export const NUMBER_KEYS = Object.freeze([
   "period_error_us", "compute_us", "deadline_misses", "battery_v", "status", "faults", "mode", "reason",
 ]);
 export const BOOL_KEYS = Object.freeze(["armed", "estop"]);
+/**
+ * Numeric fields read when a sample carries them, beyond the agreed layout: the duties the runtime
+ * commands (fractions, -1..1; its cycles.csv `duty_drive`, `duty_steer`). Today's telemetry
+ * (protocol TelemetryControl, the forwarder's record) does not carry them: the page shows "–".
+ */
+export const EXTRA_KEYS = Object.freeze(["duty_drive", "duty_steer"]);
 
 /** Database key of sample index i: zero-padded (protocol/database.py) so that `orderBy="$key"` sorts it. */
 export { sampleKey } from "./protocol_flags.js";
@@ -25,7 +31,7 @@ export function cleanSample(raw) {
   if (!raw || typeof raw !== "object" || Array.isArray(raw)) return { sample: null, bad: ["not an object"] };
   const sample = {};
   const bad = [];
-  for (const key of NUMBER_KEYS) {
+  for (const key of [...NUMBER_KEYS, ...EXTRA_KEYS]) {
     const v = raw[key];
     if (typeof v === "number" && Number.isFinite(v)) sample[key] = v;
     else if (v !== undefined) bad.push(key);

@@ -3,6 +3,7 @@
 // Nothing here is ever written into the repo. A token is never stored: the page signs in (session.js),
 // and `auth` is only a token handed over in the address (the local database's reader token).
 import { DEFAULT_ROBOT_ID } from "./protocol_flags.js";
+import { parsePack } from "./owner.js";
 import { isKey } from "./rtdb.js";
 
 export const DEFAULTS = Object.freeze({
@@ -14,6 +15,7 @@ export const DEFAULTS = Object.freeze({
   authUrl: "", // sign-in endpoints' origin; empty: Google's for a Firebase database, else the database's
   stale: 3, // seconds without a new sample before the data is called stale
   window: 60, // seconds of samples kept in the live charts
+  pack: "3s", // the battery: "Ns" LiPo cells (3.5–4.2 V each) or "EMPTY-FULL" volts, for the charge shown
 });
 
 const STORAGE_KEY = "clmr-monitor-settings";
@@ -22,7 +24,7 @@ const NUMERIC = { stale: [0.5, 600], window: [5, 3600] };
 /**
  * Parses settings from the page address: the fragment (`#db=…&auth=…`, never sent to any server, so
  * the token stays out of web-server logs) and the query (`?db=…`), the fragment winning.
- * Keys: db, ns, robot, auth, apiKey, authUrl, stale, window.
+ * Keys: db, ns, robot, auth, apiKey, authUrl, stale, window, pack.
  */
 export function fromAddress(search, hash = "") {
   const out = {};
@@ -116,6 +118,9 @@ export function resolve(...sources) {
   const authUrl = String(merged.authUrl).trim().replace(/\/+$/, "");
   if (!authUrl || /^https?:\/\/[^/]+$/.test(authUrl)) settings.authUrl = authUrl;
   else errors.push(`sign-in URL ${JSON.stringify(merged.authUrl)} is not an http(s) origin`);
+  const pack = String(merged.pack).trim().toLowerCase();
+  if (parsePack(pack)) settings.pack = pack;
+  else errors.push(`pack ${JSON.stringify(merged.pack)} is neither "Ns" (LiPo cells) nor "EMPTY-FULL" volts`);
   for (const [key, [lo, hi]] of Object.entries(NUMERIC)) {
     const n = Number(merged[key]);
     if (Number.isFinite(n) && n >= lo && n <= hi) settings[key] = n;

@@ -7,7 +7,11 @@ import { endpoints, explain, refreshMargin, Session } from "../../../web/js/sess
 import {
   bitNames, faultNames, hex, modeName, reasonName, RUN_MODE, statusNames,
 } from "../../../web/js/flags.js";
-import { changeTime, dataState, headline, robotAlarm, STATE_TEXT } from "../../../web/js/linkstate.js";
+import { changeTime, dataState, headline, robotAlarm, STATE_TEXT, wantsSignIn } from "../../../web/js/linkstate.js";
+import {
+  batteryPercent, batteryTrend, clock, dutyText, EventLog, parsePack, stoppedText, tickLabel, toDeg, transitions,
+  trendText, wrapDeg,
+} from "../../../web/js/owner.js";
 import { RUN_MODES, STOP_REASONS } from "../../../web/js/protocol_flags.js";
 import { LiveFeed } from "../../../web/js/live.js";
 import { applyEvent, isKey, restUrl, splitPath, Subscription } from "../../../web/js/rtdb.js";
@@ -398,4 +402,106 @@ test("session: signs in, refreshes before expiry by form post, keeps no password
   } finally {
     globalThis.fetch = realFetch;
   }
+});
+
+// ---- the owner's view (owner.js) ------------------------------------------------------------------
+
+test("owner: angles in degrees, the heading wrapped to (-180, 180]", () => {
+  assert.equal(wrapDeg(8.37).toFixed(2), "119.57"); // the unwrapped radians the issue saw
+  assert.equal(wrapDeg(Math.PI), 180);
+  assert.equal(wrapDeg(-Math.PI), 180);
+  assert.equal(wrapDeg(-3 * Math.PI / 2).toFixed(6), "90.000000");
+  assert.equal(wrapDeg(-0.5).toFixed(3), (-0.5 * 180 / Math.PI).toFixed(3));
+  assert.ok(Number.isNaN(wrapDeg(undefined)) && Number.isNaN(toDeg(Infinity)));
+  assert.equal(toDeg(0.1292).toFixed(2), "7.40");
+});
+
+test("owner: the pack's linear map, the charge and its trend", () => {
+  assert.deepEqual(parsePack("3s"), { emptyV: 10.5, fullV: 12.6, label: "3S LiPo" });
+  assert.deepEqual(parsePack(" 2S "), { emptyV: 7, fullV: 8.4, label: "2S LiPo" });
+  assert.deepEqual(parsePack("11-12.7"), { emptyV: 11, fullV: 12.7, label: "11–12.7 V" });
+  for (const bad of ["", "0s", "12.6-10.5", "lipo", "3s4", null]) assert.equal(parsePack(bad), null, String(bad));
+  const pack = parsePack(DEFAULTS.pack);
+  assert.equal(batteryPercent(12.6, pack), 100);
+  assert.equal(batteryPercent(11.55, pack).toFixed(6), "50.000000");
+  assert.equal(batteryPercent(13.1, pack), 100); // clamped
+  assert.equal(batteryPercent(9.0, pack), 0);
+  assert.ok(Number.isNaN(batteryPercent(0, pack))); // the Mega's "not measured"
+  // 12.4 V falling 0.01 V/s: 0.6 V/min of a 2.1 V span = 28.57 %/min
+  const items = Array.from({ length: 40 }, (_, k) => ({ i: k, t: k * 0.5, battery_v: 12.4 - 0.01 * k * 0.5 }));
+  assert.equal(batteryTrend(items, pack).toFixed(2), "-28.57");
+  assert.equal(batteryTrend(items.slice(0, 3), pack), null); // 1 s of readings: too short
+  assert.equal(batteryTrend(items.map((s) => ({ ...s, battery_v: 0 })), pack), null);
+  assert.deepEqual(trendText(-28.57), { word: "falling", text: "falling 29 %/min" });
+  assert.deepEqual(trendText(1.23), { word: "rising", text: "rising 1.2 %/min" });
+  assert.deepEqual(trendText(0.01), { word: "steady", text: "steady" });
+  assert.deepEqual(trendText(null), { word: "", text: "–" });
+  assert.equal(resolve({ pack: "4s" }).settings.pack, "4s");
+  assert.equal(resolve({ pack: "nine" }).errors.length, 1);
+});
+
+test("owner: duties as signed percentages", () => {
+  assert.equal(dutyText(0.354), "+35 %");
+  assert.equal(dutyText(-0.12), "−12 %");
+  assert.equal(dutyText(0), "0 %");
+  assert.equal(dutyText(undefined), "–");
+  const { sample, bad } = cleanSample({ ...good(1), duty_drive: 0.3, duty_steer: "x" });
+  assert.equal(sample.duty_drive, 0.3);
+  assert.deepEqual(bad, ["duty_steer"]);
+});
+
+test("owner: events are the mode, reason and e-stop transitions, kept beyond the live window", () => {
+  const m = (name) => RUN_MODE[name];
+  const s = (i, mode, why = "NONE", estop = false) => ({ i, t: i * 0.5, mode: m(mode), reason: reason(why), estop });
+  const items = [
+    s(0, "IDLE", "AWAITING_ARM"), s(1, "IDLE", "AWAITING_ARM"), s(2, "ARMED"), s(3, "ARMED"),
+    s(4, "TRIPPED", "SPEED_LIMIT"), s(5, "TRIPPED", "SPEED_LIMIT"), s(6, "ARMED"), s(7, "ESTOP", "ESTOP", true),
+    { i: 8, t: 4 }, s(9, "ESTOP", "ESTOP", true),
+  ];
+  const ev = transitions(items);
+  assert.deepEqual(ev.map((e) => [e.i, e.kind, e.text, e.why]), [
+    [0, "mode", "idle", "awaiting_arm"], [2, "arm", "armed", ""], [4, "trip", "tripped", "speed_limit"],
+    [6, "arm", "armed", ""], [7, "estop", "e-stop", "estop"],
+  ]);
+  assert.ok(ev[0].first && !ev[1].first);
+  assert.deepEqual(transitions(items.slice(1)).map((e) => e.i), [2, 4, 6, 7]); // not the run's start
+  // the MCU's e-stop flag while the runtime still says armed
+  assert.deepEqual(transitions([s(0, "ARMED"), s(1, "ARMED", "NONE", true)]).map((e) => e.kind), ["arm", "estop"]);
+  const log = new EventLog();
+  log.update(items.slice(0, 6));
+  assert.deepEqual(log.update(items.slice(5)).map((e) => e.i), [0, 2, 4, 6, 7]); // the window moved on
+  assert.deepEqual(log.update(items.slice(5)).map((e) => e.i), [0, 2, 4, 6, 7]); // idempotent
+  log.clear();
+  assert.deepEqual(log.update([]), []);
+});
+
+test("owner: a stale feed says whether the runtime stopped, with the time", () => {
+  const at = new Date(2026, 11, 24, 22, 41, 7).getTime();
+  const base = { lastSampleMs: at, nowMs: at + 10000, staleMs: 3000 };
+  assert.equal(clock(at), "22:41");
+  assert.equal(clock(at, true), "22:41:07");
+  assert.equal(stoppedText({ ...base, forwarderChangeMs: at + 9500 }), "runtime stopped at 22:41");
+  assert.equal(stoppedText({ ...base, forwarderChangeMs: at + 5000 }), "no data since 22:41"); // forwarder silent too
+  assert.equal(stoppedText({ ...base, forwarderChangeMs: null }), "no data since 22:41");
+  assert.equal(stoppedText({ ...base, lastSampleMs: null, forwarderChangeMs: null }), "stale");
+});
+
+test("owner: axis ticks with the step's decimals, no floating-point dust", () => {
+  const labels = (values) => values.map((v, k, all) => tickLabel(v, k, all.map((value) => ({ value }))));
+  assert.deepEqual(labels([-0.05, 2.0842025e-17, 0.05, 0.1]), ["-0.05", "0.00", "0.05", "0.10"]);
+  assert.deepEqual(labels([0, 0.25, 0.5]), ["0.00", "0.25", "0.50"]);
+  assert.deepEqual(labels([-2000, -5.6e-14, 2000]), ["-2000", "0", "2000"]);
+  assert.deepEqual(labels([12.3, 12.35, 12.4]), ["12.30", "12.35", "12.40"]);
+  assert.equal(tickLabel(0.3, 0, [{ value: 0.3 }]), "0.3");
+  for (const l of labels([-0.3, -0.2, -0.1, 5.551115123125783e-17, 0.1])) assert.match(l, /^-?\d+(\.\d+)?$/);
+});
+
+test("linkstate: a refused anonymous reader is asked to sign in, a refused token is not", () => {
+  const base = { connection: "error", hasData: false, lastChangeMs: null, nowMs: 0, staleMs: 3000 };
+  assert.equal(wantsSignIn({ connection: "error", detail: "HTTP 401: Permission denied", token: "" }), true);
+  assert.equal(wantsSignIn({ connection: "error", detail: "HTTP 401: Permission denied", token: "t" }), false);
+  assert.equal(wantsSignIn({ connection: "error", detail: "database unreachable", token: "" }), false);
+  assert.equal(dataState({ ...base, needsSignIn: true }), "signin");
+  assert.equal(STATE_TEXT.signin, "Sign in");
+  assert.equal(dataState(base), "disconnected");
 });
