@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 import os
 import sys
+from collections.abc import Callable
 from typing import Any, NamedTuple, Protocol
 
 import numpy as np
@@ -172,6 +173,16 @@ class SampledController:
             self._pack_kernel(warm=True)
         self.reset()
 
+    @property
+    def kernel(self) -> Callable[..., Any] | None:
+        """The kernel function one robot's :meth:`update` runs (None: this class's Python definition)."""
+        return None if self._kernel is None else self._kernel[0]
+
+    def use_class_definition(self) -> None:
+        """Run this class's own Python definition from now on (the reference the kernel is tested
+        against; a batch's path), not the shared kernel."""
+        self._kernel = None
+
     def _pack_kernel(self, warm: bool = False) -> None:
         """One robot's path: :func:`jetson.control.kernels.update`, the law's one definition for floats
         (the simulator's compiled closed loop runs the same functions), compiled where numba is
@@ -320,7 +331,7 @@ class SampledController:
             ed1, ed2 = clip(r1, ndm, dm), clip(r2, ndm, dm)
         else:
             (ie1, ie2), (ed1, ed2) = self._ie, self._ed
-        o = self._law(_new(LawInputs, (dt, ie1, ie2, e1, e2, ed1, ed2, delta, v, omega, vdot_r, omegadot_r)))
+        o = self.law(_new(LawInputs, (dt, ie1, ie2, e1, e2, ed1, ed2, delta, v, omega, vdot_r, omegadot_r)))
         c1, c2 = clip(o[0], ntdm, tdm), clip(o[1], ntsm, tsm)
         if advance or not self._started:
             self._started = True
@@ -332,7 +343,7 @@ class SampledController:
                 self._sat, self._t_last = (s1, s2), (o[0], o[1])
         return _new(ControlResult, (c1, c2, *o[2:9], e1, e2, False, ie1, ie2))
 
-    def _law(self, x: LawInputs) -> LawOutput:
+    def law(self, x: LawInputs) -> LawOutput:
         """Torques, surfaces, gains and adapted states from one evaluation's inputs."""
         raise NotImplementedError
 
@@ -365,7 +376,7 @@ class AdaptiveNftsmc(SampledController):
     def _adapt_initial(self) -> tuple:
         return (0.0,)  # ε̂(0) = 0 (errata: Eq. 34 is a rate)
 
-    def _law(self, x: LawInputs) -> LawOutput:
+    def law(self, x: LawInputs) -> LawOutput:
         xp = self.xp
         k1, l1, n1, k2, l2, n2, eta3, sigma, k1_max, leak, sc, slope_max = self._consts
         e1, e2 = x.e_v, x.e_omega
@@ -404,7 +415,7 @@ class _FixedGainSmc(SampledController):
         k2 = self.gains.k2
         return k2, k2, (), ()
 
-    def _law(self, x: LawInputs) -> LawOutput:
+    def law(self, x: LawInputs) -> LawOutput:
         g, xp = self.gains, self.xp
         s1, s2, x1, x2 = self._surfaces(x)
         ka, kb, adapt, rates = self._switching(x, s1, s2)

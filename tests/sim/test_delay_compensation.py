@@ -109,7 +109,7 @@ def _soft_sign_slope(ctrl) -> float:
     for _ in range(80):
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if nftsm_surface(mid, e, g) < 0.0 else (lo, mid)
-    out = [ctrl._law(LawInputs(0.0, 0.0, lo + x, 0.0, e, 0.0, 1.0, 0.0, 0.6, 0.3, 0.0, 0.0)) for x in (-d, d)]
+    out = [ctrl.law(LawInputs(0.0, 0.0, lo + x, 0.0, e, 0.0, 1.0, 0.0, 0.6, 0.3, 0.0, 0.0)) for x in (-d, d)]
     return -(out[1].torque_steer - out[0].torque_steer) / (out[1].s_omega - out[0].s_omega) / ctrl.model.I_w \
         - out[0].k1_omega
 

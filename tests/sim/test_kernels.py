@@ -103,7 +103,7 @@ def test_one_update_equals_the_controller_class_over_random_states(name, ctrl):
     the committed state equal in the class, the compiled and the interpreted kernel."""
     rng = np.random.default_rng(sum(map(ord, name)))
     packs = [kernels.pack(ctrl), INTERPRETED.pack(ctrl)]
-    ctrl._kernel = None  # the class's own Python definition (what the kernel replaces for one robot)
+    ctrl.use_class_definition()  # the class's own Python definition (what the kernel replaces for one robot)
     ctrl.reset()
     t = 0.0
     for i in range(N_STATES):
@@ -126,12 +126,12 @@ def test_one_update_equals_the_controller_class_over_random_states(name, ctrl):
 
 def test_one_robots_controller_runs_the_kernel():
     ctrl = make_controller("adaptive-nftsmc")
-    assert ctrl._kernel is not None and ctrl._kernel[0].__module__ == "jetson.control.kernels_interpreted"
-    assert ctrl._kernel[0] is INTERPRETED.update or not kernels.COMPILED  # one interpreted build per process
+    assert ctrl.kernel is not None and ctrl.kernel.__module__ == "jetson.control.kernels_interpreted"
+    assert ctrl.kernel is INTERPRETED.update or not kernels.COMPILED  # one interpreted build per process
     r = ctrl.update(0.0, 0.6, 0.1, 0.05, 0.5, 0.0, 0.0, 0.0)
     assert isinstance(r.torque_drive, float) and ctrl.integrals == (0.0, 0.0)
     assert ctrl.update(0.01, math.nan, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0).rejected
-    assert make_controller("smc", xp=ARRAY)._kernel is None  # a batch: numpy (jetson.control.laws)
+    assert make_controller("smc", xp=ARRAY).kernel is None  # a batch: numpy (jetson.control.laws)
 
 
 @pytest.mark.timeout(240)
