@@ -17,6 +17,7 @@ import pytest
 
 from jetson.bringup.bench_checks import NAMES, WATCHDOG_LIMIT_MS, BenchSettings, check_estop_input
 from jetson.bringup.bench_command import selected
+from jetson.bringup.calibrate_command import render_overlay
 from jetson.config_doc import toml_value
 from jetson.runtime.configuration.robot_config import robot_config
 from protocol import Capabilities, Hello
@@ -50,10 +51,12 @@ def robot_toml(path: Path, tables: dict[str, dict]) -> Path:
     return path
 
 
-def bench_argv(port: str, out: Path, config: Path, *args: str) -> list[str]:
-    """``clmr bench --json`` against ``port`` with ``config``, its run folder ``out``."""
+def bench_argv(port: str, out: Path, config: Path | list[Path], *args: str) -> list[str]:
+    """``clmr bench --json`` against ``port`` with ``config`` (several: ``--config`` each), its run
+    folder ``out``."""
+    files = [a for c in (config if isinstance(config, list) else [config]) for a in ("--config", str(c))]
     return [sys.executable, "-m", "jetson.cli", "bench", "--port", port, "--out", str(out), "--json",
-            "--config", str(config), *args]
+            *files, *args]
 
 
 def spawn_bench(port: str, tmp_path: Path, *args: str) -> subprocess.Popen:
@@ -64,7 +67,7 @@ def spawn_bench(port: str, tmp_path: Path, *args: str) -> subprocess.Popen:
 
 
 def clmr_bench(port: str, out: Path, *args: str, tables: dict[str, dict] | None = None,
-               config: Path | None = None) -> tuple[int, dict, str]:
+               config: Path | list[Path] | None = None) -> tuple[int, dict, str]:
     """Run ``clmr bench --json`` with ``config`` or a robot.toml of ``tables``; (exit status, its report,
     its stderr)."""
     config = config or robot_toml(out.parent / "robot.toml", tables or {})
@@ -83,18 +86,22 @@ def lines(report: dict) -> str:
     return "\n".join(f"{c['status']} {c['name']}: {c['figure']} ({c['detail']})" for c in report["checks"])
 
 
-def calibrated(tmp_path: Path) -> Path:
-    """robot.toml for :func:`hidden_robot` as ``clmr calibrate`` leaves it: the wiring and CPRs
-    (encoders), delta_max 1 deg inside the stops and the pot's scale (steering), the motor constants
-    (motors), with the SIL loop scheduling."""
+def calibrated(tmp_path: Path) -> list[Path]:
+    """robot.toml for :func:`hidden_robot` and the overlays ``clmr calibrate`` leaves, as several
+    ``--config`` files in order: the wiring and CPRs (encoders), delta_max 1 deg inside the stops and
+    the pot's scale (steering), the motor constants (motors); robot.toml has the SIL loop scheduling."""
     pot = TRUE_ENCODERS.steer_sensor
     pot_scale = {"center_adc": pot.center_adc, "counts_per_rad": pot.counts_per_rad}
     steering = {"robot": {"delta_max_deg": TRUE_STOP_DEG - 1.0}, "encoders": {"steer_sensor": pot_scale}}
     keys = ("resistance_ohm", "torque_constant", "dead_band")
     motors = {"motors": {ch: {k: getattr(getattr(TRUE_MOTORS, ch), k) for k in keys}
                          for ch in ("drive", "steer")}}
-    path, _ = tool_config(tmp_path, ENCODERS_OVERLAY, steering, motors, sil_overrides(SIL_RT_PRIORITY))
-    return path
+    path, _ = tool_config(tmp_path, sil_overrides(SIL_RT_PRIORITY))
+    files = [path]
+    for name, overlay in (("encoders", ENCODERS_OVERLAY), ("steering", steering), ("motors", motors)):
+        files.append(tmp_path / f"calibrate-{name}.toml")
+        files[-1].write_text(render_overlay(overlay))
+    return files
 
 
 def test_the_whole_checklist_passes_on_a_hidden_robot_once_calibrated(tmp_path):
@@ -110,6 +117,7 @@ def test_the_whole_checklist_passes_on_a_hidden_robot_once_calibrated(tmp_path):
         dev.stop()
     assert statuses(report) == dict.fromkeys(NAMES, "PASS"), lines(report) + err[-2000:]
     assert code == 0 and report["passed"]
+    assert report["config"] == " + ".join(str(p) for p in calibrated(tmp_path))  # the files, in order
     by = {c["name"]: c["values"] for c in report["checks"]}
     assert 50 <= by["watchdog"]["stop_ms"] <= WATCHDOG_LIMIT_MS  # the 50 ms watchdog, then the next feedback
     assert by["steering"]["left_deg"] == pytest.approx(TRUE_STOP_DEG, abs=0.5)
