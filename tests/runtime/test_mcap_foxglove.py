@@ -25,6 +25,7 @@ import json
 import math
 import sys
 from pathlib import Path
+from typing import Any
 
 import jsonschema
 import pytest
@@ -45,6 +46,7 @@ from jetson.runtime.logs.log_schemas import (
     WORLD_FRAME,
 )
 from jetson.runtime.logs.mcap_log import rebuild
+from jetson.runtime.logs.robot_urdf import URDF_TOPIC, robot_urdf
 from sim.device.device_config import load_device_config
 from sim.device.sim_url import SimBoard, SimClock
 from web.telemetry.formats import write_mcap
@@ -62,6 +64,7 @@ class Run:
     folder: Path
     records: list[CycleRecord]
     events: list
+    cfg: Any
 
 
 @pytest.fixture(scope="module")
@@ -98,7 +101,7 @@ def run(tmp_path_factory) -> Run:
         rt._folder.stop()
         problems = [p for p in (sink.close() for sink in rt.sinks) if p]
     assert problems == []
-    return Run(out, records, list(rt.supervisor.events))
+    return Run(out, records, list(rt.supervisor.events), cfg)
 
 
 def finite(*values: float) -> bool:
@@ -206,8 +209,8 @@ def test_the_layout_shows_the_log_channels(run):
     assert sorted(leaves(layout["layout"])) == sorted(panels)
     three_d = [c for pid, c in panels.items() if pid.startswith("3D!")]
     assert len(three_d) == 1 and three_d[0]["followTf"] == WORLD_FRAME
-    assert {"/path/reference", "/pose/reference", "/pose"} <= {t for t, v in three_d[0]["topics"].items()
-                                                              if v["visible"]}
+    shown = {t for t, v in three_d[0]["topics"].items() if v["visible"]}
+    assert {"/path/reference", "/pose/reference", "/pose", URDF_TOPIC} <= shown
     log = read_mcap(run.folder / "run.mcap")
     plotted = [p["value"] for pid, c in panels.items() if pid.startswith("Plot!") for p in c["paths"]]
     for path in plotted:  # each a field of a channel the run log has
@@ -232,3 +235,32 @@ def test_the_exports_reference_path_is_the_armed_samples_thinned():
     pts = reference_path(long)
     assert len(pts) == PATH_MAX_POINTS and pts[0] == (0.0, 0.0) and pts[-1] == (0.01 * (len(long) - 1), 0.0)
     assert all(b[0] > a[0] for a, b in zip(pts, pts[1:], strict=False))
+
+
+def test_the_urdf_is_the_robots_geometry_and_in_the_run_log(run):
+    import xml.etree.ElementTree as ET
+
+    cfg = load_robot_config(overrides={"robot": {"L": 0.3, "l": 0.08, "delta_max_deg": 30.0},
+                                       "motors": {"wheel_radius_m": 0.05}})
+    urdf = ET.fromstring(robot_urdf(cfg.robot, cfg.motors.wheel_radius_m))
+    joints = {j.get("name"): j for j in urdf.iter("joint")}
+    links = {link.get("name") for link in urdf.iter("link")}
+    assert {j.find("child").get("link") for j in joints.values()} | {"base_link"} == links
+    where = {name: tuple(map(float, j.find("origin").get("xyz").split())) for name, j in joints.items()}
+    assert where["rear_left_wheel_joint"] == (0.0, 0.08, 0.05)
+    assert where["rear_right_wheel_joint"] == (0.0, -0.08, 0.05)
+    assert where["front_left_steering_joint"] == (0.3, 0.08, 0.05)
+    assert where["front_right_steering_joint"] == (0.3, -0.08, 0.05)
+    for side in ("left", "right"):
+        steer = joints[f"front_{side}_steering_joint"]
+        assert steer.get("type") == "revolute" and steer.find("axis").get("xyz") == "0 0 1"
+        limit = steer.find("limit")
+        upper, lower = float(limit.get("upper")), float(limit.get("lower"))
+        assert upper == -lower == pytest.approx(math.radians(30.0), rel=1e-5)
+        assert joints[f"front_{side}_wheel_joint"].find("parent").get("link") == f"front_{side}_steering"
+        assert joints[f"rear_{side}_wheel_joint"].get("type") == "continuous"
+    radii = {float(c.get("radius")) for c in urdf.iter("cylinder")}
+    assert radii == {0.05} and len(list(urdf.iter("cylinder"))) == 8  # visual and collision of 4 wheels
+    log = read_mcap(run.folder / "run.mcap")
+    assert log.counts[URDF_TOPIC] == 1 and log.schemas[URDF_TOPIC][0] == "std_msgs/String"  # Foxglove's URDF
+    assert log.values(URDF_TOPIC)[0]["data"] == robot_urdf(run.cfg.robot, run.cfg.motors.wheel_radius_m)

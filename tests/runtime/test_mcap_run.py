@@ -29,6 +29,7 @@ from jetson.runtime.logs.log_schemas import (
     LINK_COUNTERS_TOPIC,
     PATH_TOPIC,
 )
+from jetson.runtime.logs.robot_urdf import URDF_TOPIC
 from sim.sil import SIL_RT_PRIORITY, launch, sil_overrides
 from tests.support.repo_paths import repo_env
 from tests.support.waiting import wait_for
@@ -77,8 +78,9 @@ def test_channels_and_counts_match_the_cycles_logged(run):
     out, summary, rt, rows, _ = run
     log = read_mcap(out / "run.mcap")
     per_cycle = {ch.topic for ch in CYCLE_CHANNELS}
-    assert set(log.counts) == per_cycle | {LINK_COUNTERS_TOPIC, EVENTS_TOPIC, PATH_TOPIC}
+    assert set(log.counts) == per_cycle | {LINK_COUNTERS_TOPIC, EVENTS_TOPIC, PATH_TOPIC, URDF_TOPIC}
     assert len(rows) == summary["cycles"] > 0.8 * RUN_S * RATE_HZ
+    assert log.counts[URDF_TOPIC] == 1 and log.schemas[URDF_TOPIC][0] == "std_msgs/String"
     for ch in CYCLE_CHANNELS:  # a foxglove.* channel: the cycles with its values (no null there)
         want = sum(all(_number(row[c]) is not None for c in ch.columns) for row in rows) if ch.whole \
             else len(rows)

@@ -4,7 +4,9 @@ Beside ``cycles.csv`` in every run folder. The channels and their schemas are th
 :mod:`jetson.runtime.logs.log_schemas`: one message per cycle on each per-cycle channel (on a
 ``foxglove.*`` one, each cycle that has its values: never ``null`` where Foxglove wants a number),
 the link counters at :data:`~jetson.runtime.logs.log_schemas.LINK_COUNTERS_HZ`, one ``foxglove.Log``
-per supervisor event, and the reference path once at the start (a run that follows a trajectory).
+per supervisor event, the reference path once at the start (a run that follows a trajectory), and
+the robot's URDF once at the start (``/robot_description``: Foxglove's 3D panel draws it on
+``base_link``; :mod:`jetson.runtime.logs.robot_urdf`).
 
 Timestamps: a message's log time and publish time are the cycle's deadline on the host's
 monotonic clock, moved to the Unix epoch by the offset between the two clocks taken once when
@@ -61,6 +63,7 @@ from jetson.runtime.logs.log_schemas import (
     schema_bytes,
     stamp,
 )
+from jetson.runtime.logs.robot_urdf import URDF_SCHEMA, URDF_TOPIC, robot_urdf
 from jetson.runtime.nav.nav_stamps import unix_offset_ns
 
 CHUNK_BYTES = 8 * 1024  # closing a chunk (LZ4, its message index) costs about one record more
@@ -183,7 +186,8 @@ class McapLog(BufferedSink):
 
     ``events``: the supervisor's event list (read, never changed: new entries are logged with the
     cycle that added them); ``counters``: a function returning the link counters in
-    ``LINK_COUNTERS`` order, called every ``counters_every`` cycles in the loop.
+    ``LINK_COUNTERS`` order, called every ``counters_every`` cycles in the loop; ``urdf``: the
+    robot's URDF, written once with the first cycle.
     """
 
     item_cost_ns = RECORD_COST_NS
@@ -192,7 +196,8 @@ class McapLog(BufferedSink):
     def __init__(self, path: str | Path, *, metadata: Mapping[str, str] | None = None,
                  path_xy: Sequence[tuple[float, float]] | None = None, events: list | None = None,
                  counters: Callable[[], Sequence[int]] | None = None, counters_every: int = 10,
-                 max_backlog: int = 30_000, report: Callable[[str], None] | None = None):
+                 max_backlog: int = 30_000, report: Callable[[str], None] | None = None,
+                 urdf: str | None = None):
         super().__init__(report)
         self.path = Path(path)
         self.name = self.path.name
@@ -206,6 +211,7 @@ class McapLog(BufferedSink):
         self._counters_id = self._out.channel(LINK_COUNTERS_TOPIC, LINK_COUNTERS_SCHEMA) if counters else -1
         self._events_id = self._out.channel(EVENTS_TOPIC, LOG) if events is not None else -1
         self._path_xy = list(path_xy) if path_xy else None
+        self._urdf = urdf
         self._offset = unix_offset_ns()
         self._n = 0
         self._max_backlog = max(1, int(max_backlog))
@@ -245,6 +251,10 @@ class McapLog(BufferedSink):
         if self._path_xy is not None:  # once, with the first cycle's time
             out.append((self._out.channel(PATH_TOPIC, SCENE_UPDATE), ns, path_message(ns, self._path_xy)))
             self._path_xy = None
+        if self._urdf is not None:
+            data = json.dumps({"data": self._urdf}, separators=(",", ":")).encode()
+            out.append((self._out.channel(URDF_TOPIC, URDF_SCHEMA), ns, data))
+            self._urdf = None
         self._cycles.record(rec, ns, out)
         if new_events:
             out.extend((self._events_id, ns, event_message(ns, e.mode, e.reason)) for e in new_events)
@@ -320,9 +330,17 @@ def link_counters(link: Any) -> Callable[[], tuple[int, ...]]:
     return lambda: get_link(link.stats) + get_decoder(link.decoder.stats)
 
 
+def _urdf_of(cfg: Any) -> str | None:
+    """The robot's URDF from its config (None if it has no geometry to draw: never an error here)."""
+    try:
+        return robot_urdf(cfg.robot, cfg.motors.wheel_radius_m)
+    except (AttributeError, TypeError, ValueError):
+        return None
+
+
 def run_log(path: str | Path, runtime: Any, duration_s: float) -> McapLog:
     """The ``run.mcap`` of a :class:`~jetson.runtime.control_loop.runner.Runtime`'s run: its metadata, its
-    trajectory's path (if it follows one), its supervisor's events, its link's counters."""
+    trajectory's path (if it follows one), its supervisor's events, its link's counters, its URDF."""
     cfg = runtime.cfg
     rate = cfg.runtime.loop.rate_hz
     ref = cfg.runtime.reference
@@ -333,7 +351,8 @@ def run_log(path: str | Path, runtime: Any, duration_s: float) -> McapLog:
     return McapLog(path, metadata=meta, path_xy=path_points(traj, duration_s) if traj is not None else None,
                    events=runtime.supervisor.events, counters=link_counters(runtime.link),
                    counters_every=max(1, round(rate / LINK_COUNTERS_HZ)),
-                   max_backlog=int(rate * MAX_BACKLOG_S), report=getattr(runtime, "log", None))
+                   max_backlog=int(rate * MAX_BACKLOG_S), report=getattr(runtime, "log", None),
+                   urdf=_urdf_of(cfg))
 
 
 def _real(v: Any) -> Any:
