@@ -254,13 +254,30 @@ def mean_pot(samples: Sequence[Sample]) -> float | None:
     return sum(vals) / len(vals) if vals else None
 
 
+@dataclass(frozen=True)
+class Moved:
+    """Where :func:`move_to` left a channel: its raw count, and the duty of its last correction."""
+
+    count: int
+    duty: float
+
+
+CORRECTION_UP, CORRECTION_DOWN = 1.5, 0.7  # a correction that did not move / overshot: its duty next
+
+
 def move_to(
-    s: Session, channel: str, sign: int, target: int, duty: float, tolerance: int = 0, tries: int = 6
-) -> int:
+    s: Session, channel: str, sign: int, target: int, duty: float, tolerance: int = 0, tries: int = 10
+) -> Moved:
     """Drive one channel (``sign`` = the wire duty's sign that raises its raw count) to about raw count
-    ``target``: a run that stops once past it (it overshoots by what it rolls on), then shorter runs at
-    half the duty back towards it while it is more than ``tolerance`` counts off; returns where it stopped."""
+    ``target``: a run that stops once past it (it overshoots by what it rolls on), then shorter runs
+    back towards it while it is more than ``tolerance`` counts off, from half the duty: a correction
+    that did not move (a duty within the motor's dead band) raises the next one's duty (1.5 times, up
+    to ``duty``), one that overshot past the tolerance lowers it (0.7 times); once both are known the
+    duty is halved between the highest that stood and the lowest that overshot. Returns where it
+    stopped and the last correction's duty."""
     now = raw_count(s.wait(lambda x: True, 1.0, "a feedback"), channel)
+    fix = 0.5 * duty
+    stood, overshot = 0.0, duty  # the correction duties known too small / too large
     for i in range(tries):
         err = target - now
         if abs(err) <= tolerance:
@@ -274,7 +291,7 @@ def move_to(
             drive_until(
                 s,
                 channel,
-                d * sign * (duty if i == 0 else 0.5 * duty),
+                d * sign * (duty if i == 0 else fix),
                 reached,
                 3.0 if i == 0 else 0.3,
                 f"the {channel} to reach count {target}",
@@ -283,5 +300,11 @@ def move_to(
             if i == 0:
                 raise
         s.collect(0.15)
-        now = raw_count(s.samples[-1], channel)
-    return now
+        before, now = now, raw_count(s.samples[-1], channel)
+        if i > 0 and abs(now - before) <= STALL_COUNTS:
+            stood = max(stood, fix)
+            fix = 0.5 * (stood + overshot) if overshot < duty else min(duty, fix * CORRECTION_UP)
+        elif i > 0 and (target - now) * d < -tolerance:
+            overshot = min(overshot, fix)
+            fix = 0.5 * (stood + overshot) if stood > 0.0 else fix * CORRECTION_DOWN
+    return Moved(now, fix)

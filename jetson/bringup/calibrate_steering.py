@@ -36,6 +36,7 @@ from jetson.bringup.session import Session
 from jetson.runtime.configuration.robot_config import RobotConfig
 
 HOLD_S = 0.25  # pushed against a stop this long while the pot is read
+CENTRE_TOLERANCE_DEG = 1.0  # the wheels are left this close to the centre
 
 
 @dataclass(frozen=True)
@@ -98,15 +99,23 @@ def calibrate_steering(port: str, cfg: RobotConfig, op: Operator, *, duty: float
             return report
         g = steering_geometry(left, right, per_rad, pot_l, pot_r)
         centre_raw = round(enc_sign * g.centre_count)
-        move_to(
+        moved = move_to(
             s,
             "steer",
             enc_sign * wire_left,
             centre_raw,
             duty * 0.6,
-            tolerance=round(math.radians(1.0) * per_rad),
+            tolerance=round(math.radians(CENTRE_TOLERANCE_DEG) * per_rad),
         )
     report.findings.update(g.__dict__)
+    left_deg = math.degrees(enc_sign * (moved.count - centre_raw) / per_rad)
+    report.findings["left_at_deg"] = left_deg
+    centred = abs(left_deg) <= CENTRE_TOLERANCE_DEG + 0.5 * math.degrees(1.0 / per_rad)
+    report.say(
+        f"steering: the wheels are left {left_deg:+.2f} deg from the centre (corrections at duty "
+        f"{moved.duty:.3f})" + ("" if centred else f": not centred, beyond {CENTRE_TOLERANCE_DEG:g} deg: "
+                                "centre them by hand before a start without a potentiometer")
+    )
     report.say(
         f"steering: end stops at {g.left_deg:+.2f} deg (left) and {g.right_deg:+.2f} deg (right) of the "
         f"centre (found by the angle stopping: the Mega reports no motor current); the centre is "

@@ -13,6 +13,7 @@ import subprocess
 import sys
 import threading
 import time
+from dataclasses import replace
 
 import pytest
 
@@ -195,3 +196,19 @@ def test_encoders_answered_from_what_clmr_device_prints(tmp_path, capsys):
     for line in ("[motors.drive]\ninvert = true", "[encoders.drive]\ninvert = false\ncpr = 256",
                  "[encoders.steer]\ninvert = true\ncpr = 160"):
         assert line in overlay, (line, overlay, person.lines)
+
+
+def test_steering_centres_the_wheels_with_a_dead_band_above_its_first_correction_duty(tmp_path, quiet):
+    """Issue 26's case: the corrections' duty (0.06) inside the steering's dead band (0.07) left the wheels
+    8 deg off without a word; the duty now rises until they move, and the tool says where they are."""
+    truth = hidden_robot()
+    steer = replace(truth.motors.steer, dead_band=0.07)
+    truth = replace(truth, motors=replace(truth.motors, steer=steer))
+    with stand_in(truth) as (dev, op):
+        _, cfg = tool_config(tmp_path, ENCODERS_OVERLAY)
+        report = calibrate_steering(dev.port, cfg, op.operator(), log=quiet)
+        true_deg = math.degrees(dev.snapshot()["plant"]["delta"])
+    assert abs(true_deg) < 1.2, report.lines
+    assert report.findings["left_at_deg"] == pytest.approx(true_deg, abs=0.3)
+    said = [x for x in report.lines if x.startswith("steering: the wheels are left ")]
+    assert len(said) == 1 and "not centred" not in said[0], report.lines
