@@ -96,6 +96,12 @@ def test_live_run_then_stale_then_history(rtdb, web_url, browser, artifacts, sta
         assert text(driver, "view-title") == f"History: run {writer.run}"
         wait_for(lambda: text(driver, "chart-points") == str(n), 5, "the history drawn")
         assert "RMS position error" in text(driver, "history-info")
+        # the run's timeline: armed from its first sample, timed from the run's meta/started_ms
+        events = driver.execute_script(
+            "return [...document.querySelectorAll('#events li')].map((li) => [li.dataset.kind,"
+            " li.querySelector('time').textContent, li.querySelector('.muted').textContent])")
+        assert len(events) == 1 and events[0][0] == "arm" and events[0][2] == "t 0.00 s · run start", events
+        assert re.fullmatch(r"\d\d:\d\d:\d\d", events[0][1]), events
         _shoot(driver, artifacts, "history.png")
         driver.find_element("id", "history-live").click()
         assert text(driver, "view-title") == "Live"

@@ -147,7 +147,8 @@ def test_header_and_drive_card_show_a_trip_and_an_estop_with_the_reason(rtdb, we
         _check_ticks_and_research_panels(driver)
         # the owner's layout at a desktop's and at a phone's size: no sideways scrolling on the phone
         screenshot_at(driver, artifacts, 1280, 800, "owner-1280x800.png")
-        screenshot_at(driver, artifacts, 390, 844, "owner-390x844.png", check=assert_no_horizontal_overflow)
+        screenshot_at(driver, artifacts, 390, 844, "owner-390x844.png", check=assert_no_horizontal_overflow,
+                      full_page="owner-390-full.png")
 
         writer.write(_batch(15, RunMode.ESTOP, StopReason.ESTOP, estop=True))
         wait_for(lambda: text(driver, "data-state") == "e-stop", 5, "the header saying e-stop")

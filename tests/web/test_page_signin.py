@@ -55,7 +55,8 @@ def test_sign_in_refresh_and_data(signin_db, web_url, browser, artifacts, static
         assert "401" not in badge.text and badge.get_attribute("data-state") == "signin"
         colour = driver.execute_script("return getComputedStyle(arguments[0]).backgroundColor", badge)
         assert colour != "rgb(198, 40, 40)" and red == "#c62828", colour            # not the alarm red
-    assert "401" in text(driver, "link-data")                  # the reason stays in the Link card
+    assert text(driver, "link-data").startswith("not signed in (HTTP 401")   # the reason, in the Link card
+    wait_for(lambda: text(driver, "history-info") == "sign in to list the runs", 5, "the run list's note")
     driver.save_screenshot(str(artifacts / "signin-form.png"))
 
     sign_in(driver, VIEWER, password + "x")

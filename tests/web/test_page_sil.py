@@ -116,10 +116,13 @@ def test_page_during_a_short_sil_run_then_stale(rtdb, web_url, browser, artifact
     assert text(driver, "battery") == f"{status['battery_v']:.2f} V"
     assert text(driver, "armed") == ("ARMED" if status["armed"] else "disarmed")
     assert text(driver, "faults") == _faults_text(status["faults"])
-    assert text(driver, "run-mode") == RunMode(status["mode"]).name.lower()      # the runtime's own mode
+    mode = RunMode(status["mode"]).name.lower()                                  # the runtime's own mode,
+    assert text(driver, "run-mode") in (mode, f"runtime stopped (last: {mode})",  # marked as the last one
+                                        f"no new data (last: {mode})")          # once the run has ended
     assert text(driver, "stop-reason") == StopReason(status["reason"]).name.lower()
 
     wait_for(lambda: data_state(driver) == "stale", STALE_S + 5, "the stale state after the run")
+    assert re.fullmatch(r"(runtime stopped at|no data since) \d\d:\d\d", text(driver, "data-state"))
     assert text(driver, "conn-state") == "database: connected"
     driver.save_screenshot(str(artifacts / "sil-stale.png"))
     print(f"SIL run {run}: {stored} samples shown; screenshots in {artifacts}")

@@ -130,6 +130,7 @@ def test_connection_form_sign_in_and_opt_in_memory(viewer_db, web_url, browser):
         field.send_keys(value)
     browser.find_element("id", "connect").click()
     wait_for(lambda: "401" in text(browser, "link-data"), 10, "refused before signing in")
+    assert (data_state(browser), text(browser, "data-state")) == ("signin", "Sign in")
     sign_in(browser, VIEWER, password)
     wait_for(lambda: data_state(browser) == "no-data", 10, "connected once signed in")
     assert browser.execute_script("return localStorage.length") == 0, "stored without being asked"
@@ -148,5 +149,6 @@ def test_connection_form_sign_in_and_opt_in_memory(viewer_db, web_url, browser):
     assert browser.execute_script("return localStorage.length") == 0
     browser.find_element("id", "signout").click()
     wait_for(lambda: "401" in text(browser, "link-data"), 10, "refused after signing out")
+    assert data_state(browser) == "signin"                        # asks to sign in again
     assert browser.execute_script("return sessionStorage.length") == 0
     assert_only_network_errors(console(browser), "127.0.0.1")  # the dead address, the refusals

@@ -3,6 +3,7 @@ the layout at a given viewport size."""
 
 from __future__ import annotations
 
+import base64
 from urllib.parse import urlencode
 
 from tests.support.waiting import wait_for
@@ -61,9 +62,10 @@ def assert_no_horizontal_overflow(driver) -> None:
     assert found["scroll"] <= found["width"] and not found["over"], f"horizontal overflow: {found}"
 
 
-def screenshot_at(driver, folder, width: int, height: int, name: str, check=None) -> None:
+def screenshot_at(driver, folder, width: int, height: int, name: str, check=None, full_page: str = "") -> None:
     """The page rendered in a width x height viewport (a phone's when narrow: mobile emulation),
-    optionally checked there, and saved as folder/name; the browser's own size is restored after."""
+    optionally checked there, and saved as folder/name (and the whole page, scrolled, as
+    folder/full_page); the browser's own size is restored after."""
     driver.execute_cdp_cmd("Emulation.setDeviceMetricsOverride", {
         "width": width, "height": height, "deviceScaleFactor": 1, "mobile": width < 600})
     try:
@@ -76,5 +78,9 @@ def screenshot_at(driver, folder, width: int, height: int, name: str, check=None
         driver.save_screenshot(str(path))
         assert path.stat().st_size > 10_000, "screenshot is (nearly) empty"
         print(f"screenshot: {path}")
+        if full_page:
+            shot = driver.execute_cdp_cmd("Page.captureScreenshot", {"format": "png", "captureBeyondViewport": True})
+            (folder / full_page).write_bytes(base64.b64decode(shot["data"]))
+            print(f"screenshot: {folder / full_page}")
     finally:
         driver.execute_cdp_cmd("Emulation.clearDeviceMetricsOverride", {})

@@ -127,7 +127,8 @@ async function refreshRuns() {
     if (runs.includes(keep)) select.value = keep;
     if (!app.history) $("history-info").textContent = "";
   } catch (err) {
-    $("history-info").textContent = `run list unavailable (${err.message})`;
+    const signIn = (err.status === 401 || err.status === 403) && !app.settings.auth;
+    $("history-info").textContent = signIn ? "sign in to list the runs" : `run list unavailable (${err.message})`;
   } finally {
     app.listing = false;
   }

@@ -187,8 +187,11 @@ export function clock(ms, seconds = false) {
  */
 export function stoppedText({ lastSampleMs, forwarderChangeMs, nowMs, staleMs }) {
   const at = clock(lastSampleMs);
+  // a change well after the last sample: the batch that carried that sample also updated the
+  // forwarder's node (a few ms apart on the two streams), which says nothing about later
+  const after = Math.min(500, staleMs / 2);
   const forwarderAlive = forwarderChangeMs !== null && nowMs - forwarderChangeMs <= staleMs &&
-    (lastSampleMs === null || forwarderChangeMs > lastSampleMs);
+    (lastSampleMs === null || forwarderChangeMs > lastSampleMs + after);
   if (at === "–") return forwarderAlive ? "runtime stopped" : "stale";
   return forwarderAlive ? `runtime stopped at ${at}` : `no data since ${at}`;
 }

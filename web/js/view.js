@@ -61,7 +61,8 @@ export function showBadges(connection, detail, state, sample, stopped = "") {
   document.body.dataset.dataState = state;
   document.body.dataset.alarm = head.alarm;
   data.title = state === "signin" ? "open the sign-in form" : "robot data";
-  text("link-data", detail ? `${STATE_TEXT[state]} (${detail})` : STATE_TEXT[state]);
+  const said = state === "signin" ? "not signed in" : STATE_TEXT[state];
+  text("link-data", detail ? `${said} (${detail})` : said);
 }
 
 export function showAge(lastChangeMs, nowMs) {

@@ -483,6 +483,9 @@ test("owner: a stale feed says whether the runtime stopped, with the time", () =
   assert.equal(stoppedText({ ...base, forwarderChangeMs: at + 9500 }), "runtime stopped at 22:41");
   assert.equal(stoppedText({ ...base, forwarderChangeMs: at + 5000 }), "no data since 22:41"); // forwarder silent too
   assert.equal(stoppedText({ ...base, forwarderChangeMs: null }), "no data since 22:41");
+  // the forwarder's update of the last sample's own batch is no heartbeat
+  assert.equal(stoppedText({ ...base, nowMs: at + 3100, forwarderChangeMs: at + 20 }), "no data since 22:41");
+  assert.equal(stoppedText({ ...base, nowMs: at + 3100, forwarderChangeMs: at + 2900 }), "runtime stopped at 22:41");
   assert.equal(stoppedText({ ...base, lastSampleMs: null, forwarderChangeMs: null }), "stale");
 });
 
