@@ -97,8 +97,8 @@ def test_fixes_find_a_wheel_radius_two_percent_off_and_hold_the_pose():
     r = replay(PoseFilterConfig(), fix_hz=20.0, overrides=radius_off)
     f = r["filter"]
     print(f"\nwheel radius 2 % off: without fixes {alone['rmse'] * 1e3:.1f} mm RMS, end "
-          f"{alone['end'] * 1e3:.1f} mm; with 20 Hz fixes {r['rmse'] * 1e3:.2f} mm, end {r['end'] * 1e3:.2f} mm, wheel scale "
-          f"{f.x[4]:.4f}, {f.accepted} accepted, rejected {f.rejected}")
+          f"{alone['end'] * 1e3:.1f} mm; with 20 Hz fixes {r['rmse'] * 1e3:.2f} mm, end "
+          f"{r['end'] * 1e3:.2f} mm, wheel scale {f.x[4]:.4f}, {f.accepted} accepted, rejected {f.rejected}")
     assert alone["rmse"] > 0.01  # the path drawn 2 % too large about its start
     assert f.accepted >= 0.9 * 14 * 20 - 5 and sum(f.rejected.values()) <= 2
     assert r["rmse"] <= 0.004 and r["end"] <= 0.004

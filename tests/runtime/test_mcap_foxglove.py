@@ -77,7 +77,7 @@ def run(tmp_path_factory) -> Run:
     board = SimBoard(load_device_config(DEFAULT_ROBOT_TOML), clock=clock)
     out = tmp_path_factory.mktemp("run")
     rt = Runtime(cfg, board.url, out, log=lambda m: None, arm=False, clock=clock)
-    rt._open_logs(DURATION_S)  # the run folder's logs, as run() opens them (step() paces on our clock)
+    rt.open_logs(DURATION_S)  # the run folder's logs, as run() opens them (step() paces on our clock)
     records: list[CycleRecord] = []
     period = round(1e9 / RATE_HZ)
 
@@ -85,8 +85,7 @@ def run(tmp_path_factory) -> Run:
         for i in range(n):
             clock.advance(period)
             records.append(rt.step(Tick(0, clock(), clock(), 0), None, request if i == 0 else "").record)
-            for log in (rt._cyclelog, rt._mcaplog):
-                log.drain(2**62)
+            rt.drain_logs(2**62, rt.t)
 
     try:
         cycles(50)  # disarmed: no reference
@@ -98,8 +97,7 @@ def run(tmp_path_factory) -> Run:
         cycles(60, "arm")
         cycles(30, "disarm")
     finally:
-        rt._folder.stop()
-        problems = [p for p in (sink.close() for sink in rt.sinks) if p]
+        problems = rt.close_logs()
     assert problems == []
     return Run(out, records, list(rt.supervisor.events), cfg)
 

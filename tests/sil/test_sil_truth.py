@@ -8,6 +8,7 @@ each measurement's MCU time, is within 5 mm (before: 18-46 mm over 25 s).
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from jetson.runtime.control_loop.runner import Runtime
@@ -43,4 +44,4 @@ def test_the_circle_true_pose_within_5_mm_and_in_the_run_folder(device_for, sil_
     assert len(poses) == f["true_pose_cycles"] and m.counts[TRUE_POSE_TOPIC] == len(poses)
     assert not conforms(poses[-1], m.schemas[TRUE_POSE_TOPIC][2])
     assert poses[-1]["frame_id"] == "odom" and 0.0 <= poses[-1]["pose"]["position"]["y"] <= 3.1
-    assert len(m.values("/pose")) == d.size  # the run's own channels kept
+    assert len(m.values("/pose")) == int(np.isfinite(d["x"]).sum())  # the run's own, where it has a pose

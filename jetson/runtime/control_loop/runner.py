@@ -180,9 +180,10 @@ class Runtime:
         self._cyclelog: CycleLog | None = None
         self._mcaplog: McapLog | None = None  # run.mcap beside cycles.csv
         self._folder: RunFolder | None = None
+        self.log_problems: list[str] = []  # the run logs' failures (a full disk), one line each
         self._state: State | None = None  # this cycle's estimate (None: the link is down)
         self._t0_ns: int | None = None  # step()'s run time origin (run(): the fixed-rate clock's)
-        # the per-cycle outputs: telemetry, navigation; a run with a folder adds its logs (_open_logs)
+        # the per-cycle outputs: telemetry, navigation; a run with a folder adds its logs (open_logs)
         self.telemetry = TelemetrySink(self.link, self.rates.telemetry_every, lambda: self._state is not None,
                                        lambda: int(stop_reason(self.supervisor.reason)))
         self.sinks: list[CycleSink] = [self.telemetry, NavSink(lambda: self.nav, self._nav_status)]
@@ -430,7 +431,7 @@ class Runtime:
     def _run(self, duration: float, progress: Callable[[Progress], None] | None,
              should_stop: Callable[[], bool] | None, operator: Callable[[], str] | None) -> dict[str, Any]:
         rt = self.cfg.runtime
-        self._open_logs(duration)
+        self.open_logs(duration)
         clock = FixedRateClock(self.rates.period_us * 1000, spin_ns=int(rt.loop.spin_us * 1000))
         await_guard_ns = clock.spin_ns + int(rt.loop.phase_margin_us * 1000)
         wall_cap = 1.5 * duration + rt.loop.give_up_s if duration > 0 else math.inf
@@ -450,12 +451,7 @@ class Runtime:
                 # the logs in the idle time, leaving the spin margin and the warm-up before it free
                 until = tick.deadline_ns + clock.period_ns - clock.spin_ns - min(2 * clock.warm_ns,
                                                                                  clock.period_ns // 10)
-                if self._cyclelog is not None:
-                    self._cyclelog.drain(until)
-                if self._folder is not None:  # the summary checkpoint's steps (every 5 s)
-                    self._folder.drain(until, t)
-                if self._mcaplog is not None:  # then the MCAP log, in what idle time is left
-                    self._mcaplog.drain(until)
+                self.drain_logs(until, t)
                 if progress is not None and t >= next_progress:
                     next_progress = t + PROGRESS_EVERY_S
                     progress(Progress(t, self.ref_clock.t, mode.value, self.supervisor.reason, self._ex,
@@ -472,13 +468,7 @@ class Runtime:
             self.interrupted = True
         finally:
             self._stop_motors()
-            if self._folder is not None:
-                self._folder.stop()  # no checkpoint after this one
-            for sink in self.sinks:
-                problem = sink.close()
-                if problem:  # a failed log: the error and the cycles not logged
-                    self.log(f"runtime: {problem}")
-                    self.log_problems.append(problem)
+            self.close_logs()
             if self.nav is not None:
                 try:
                     self.nav.close()
@@ -489,12 +479,37 @@ class Runtime:
         self.summary = self._summary(t)
         return self.summary
 
-    def _open_logs(self, duration: float) -> None:
+    def drain_logs(self, until_ns: int, t: float) -> None:
+        """The logs' work in the loop's idle time, until host ns ``until_ns`` (run time ``t``): the CSV
+        rows, the summary checkpoint's steps (every 5 s), then the MCAP log in what time is left."""
+        if self._cyclelog is not None:
+            self._cyclelog.drain(until_ns)
+        if self._folder is not None:
+            self._folder.drain(until_ns, t)
+        if self._mcaplog is not None:
+            self._mcaplog.drain(until_ns)
+
+    def close_logs(self) -> list[str]:
+        """The run's end for the sinks: no checkpoint after this one, every sink closed (what is
+        queued written); the problems (a full disk), each logged once, also in :attr:`log_problems`."""
+        if self._folder is not None:
+            self._folder.stop()
+        problems = []
+        for sink in self.sinks:
+            problem = sink.close()
+            if problem:  # a failed log: the error and the cycles not logged
+                self.log(f"runtime: {problem}")
+                problems.append(problem)
+        self.log_problems.extend(problems)
+        return problems
+
+    def open_logs(self, duration: float) -> None:
         """The run folder's logs as sinks, first in line: ``cycles.csv`` and (``[loop] mcap_log``)
         ``run.mcap``, fsync'd off this thread by the folder (locked while the run lasts; summary.json
-        "finished": false now, a checkpoint every 5 s)."""
+        "finished": false now, a checkpoint every 5 s). :meth:`run` opens them; a caller of
+        :meth:`step` on its own clock does (then :meth:`drain_logs` and :meth:`close_logs`)."""
         self._cyclelog = self._mcaplog = self._folder = None
-        self.log_problems: list[str] = []  # the run logs' failures (a full disk), one line each
+        self.log_problems = []
         if self.out_dir is None:
             return
         self.out_dir.mkdir(parents=True, exist_ok=True)
