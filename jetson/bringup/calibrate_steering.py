@@ -26,6 +26,7 @@ from jetson.bringup.calibrate_common import (
     Operator,
     Report,
     counts_per_unit,
+    kept_on_error,
     mean_pot,
     move_to,
     procedure_config,
@@ -80,7 +81,7 @@ def calibrate_steering(port: str, cfg: RobotConfig, op: Operator, *, duty: float
     enc_sign = -1 if cfg.encoders.steer.invert else 1
     wire_left = -1 if cfg.motors.steer.invert else 1  # the wire's sign of a duty that steers left
     per_rad = counts_per_unit(cfg, "steer")
-    with Session(port, procedure_config(cfg), max_duty=duty, log=log) as s:
+    with kept_on_error(report), Session(port, procedure_config(cfg), max_duty=duty, log=log) as s:
         s.arm()
         op.watch("the steering goes to its left end stop, then to its right one")
         stops = []
