@@ -238,3 +238,35 @@ def test_a_glitch_of_the_counts_is_left_out_of_the_fit():
     assert fit.resistance_ohm == pytest.approx(true.resistance_ohm, rel=0.05)
     assert fit.torque_constant == pytest.approx(true.torque_constant, rel=0.05)
     assert fit.residual_ratio < 0.2
+
+
+def test_a_procedure_that_stops_prints_what_it_found_and_writes_it_as_partial(tmp_path, capsys, monkeypatch):
+    from jetson.bringup import calibrate_command
+
+    def stops(args, op=None):
+        report = Report("motors")
+        with kept_on_error(report):
+            report.say("drive: R = 2.900 ohm")
+            report.set("motors.drive.resistance_ohm", 2.9)
+            raise SessionError("link lost")
+
+    monkeypatch.setattr(calibrate_command, "run", stops)
+    args = calibrate_args("motors", "--port", "x", "--out", str(tmp_path))
+    assert main(args) == 1
+    out = capsys.readouterr()
+    assert "stopped before the end; found so far:\ndrive: R = 2.900 ohm" in out.out and "link lost" in out.err
+    partial = tomllib.loads((tmp_path / "calibrate-motors-partial.toml").read_text())
+    assert partial == {"motors": {"drive": {"resistance_ohm": 2.9}}}
+    assert not (tmp_path / "calibrate-motors.toml").exists()
+
+
+@pytest.mark.parametrize("terminal,wait,prompted", [(True, True, 1), (True, False, 0), (False, True, 0)])
+def test_enter_is_awaited_before_a_motion_on_a_terminal(monkeypatch, capsys, terminal, wait, prompted):
+    from jetson.bringup import calibrate_command
+
+    prompts = []
+    monkeypatch.setattr(calibrate_command.sys.stdin, "isatty", lambda: terminal, raising=False)
+    monkeypatch.setattr("builtins.input", lambda text="": prompts.append(text) or "")
+    calibrate_command.terminal_operator({}, wait=wait).watch("the drive moves")
+    assert "watch: the drive moves" in capsys.readouterr().out
+    assert len(prompts) == prompted and all(p.startswith("press Enter when ready") for p in prompts)

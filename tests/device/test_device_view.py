@@ -3,6 +3,7 @@ angle and end stops, a line per motion; ``--on-blocks`` keeps the chassis put wh
 
 from __future__ import annotations
 
+import io
 import math
 import re
 import subprocess
@@ -14,7 +15,7 @@ from jetson.motor import drive_encoder
 from sim.device import DeviceConfig
 from sim.device.actuated_robot import Plant, PlantState
 from sim.device.device_config import steer_stop_rad
-from sim.device.device_view import WheelView, put_on_blocks
+from sim.device.device_view import WheelView, put_on_blocks, show
 from sim.device.firmware_model import Outputs
 from sim.device.imu_model import ImuTruth
 from sim.device.process import REPO_ROOT
@@ -134,3 +135,41 @@ def test_clmr_device_on_blocks_prints_the_turns_the_encoder_counted():
     told = re.findall(r"drive wheel: ([0-9.]+) turns forward", out)
     assert told and float(told[0]) == pytest.approx(turns, abs=0.02), out
     assert "on blocks" in out and "| armed" in out
+
+
+class FakeDevice:
+    """What show() reads of a device: its config, plant, firmware and call(), a read every 50 ms; the
+    plant's drive turns at 0.3 m/s for ``moving`` reads after the first."""
+
+    def __init__(self, moving: int) -> None:
+        self.cfg, self.reads, self.moving = CFG, 0, moving
+        self.fw = type("Fw", (), {"outputs": None, "estop": False, "armed": True})()
+        self.plant = self
+
+    def advance(self, t, outputs) -> None:
+        pass
+
+    def snapshot(self) -> PlantState:
+        v = 0.3 if 2 <= self.reads <= self.moving + 1 else 0.0  # still at the first read
+        return state(travel=0.3 * 0.05 * (min(self.reads, self.moving + 1) - 1), v=v)
+
+    def call(self, fn):
+        self.reads += 1
+        return fn(self.reads * 0.05)
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("tty", [True, False])
+def test_show_redraws_one_line_on_a_terminal_and_prints_lines_elsewhere(tty):
+    dev, out = FakeDevice(moving=20), io.StringIO()
+    show(dev, out, tty=tty, until=lambda: dev.reads >= 60, period_s=0)
+    text = out.getvalue()
+    turns = 0.3 * 0.05 * 20 / (2 * math.pi * CFG.motors.wheel_radius_m)
+    assert f"drive wheel: {turns:.2f} turns forward" in text
+    if tty:  # status redrawn in place: no newline but the motion's and the last one
+        assert text.count("\n") == 2 and "\r\033[Kwheel" in text and text.endswith("\n")
+    else:  # a line when the status changed (at most every 0.25 s), none while it stands
+        rows = text.splitlines()
+        assert "\r" not in text and 4 <= len(rows) <= 8, rows
+        assert rows[-2].startswith(f"wheel    +{turns:.2f} turns, still") and rows[-2].endswith("| armed")
+        assert rows[-1].startswith("drive wheel: ")  # told once it stood for STAND_S
