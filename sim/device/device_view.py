@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
+from concurrent import futures
 from dataclasses import dataclass
 from typing import Any, TextIO
 
@@ -152,7 +153,8 @@ def mode_of(fw: Any) -> str:
 def show(device: Any, out: TextIO, *, tty: bool, until: Callable[[], bool], period_s: float = 0.05) -> None:
     """Print the view of ``device``, read every ``period_s``, until ``until()`` is true: on a terminal
     one status line redrawn every 0.1 s (the motions' lines above it); otherwise a line when the
-    status changes (at most every 0.25 s) or every :data:`IDLE_LINE_S`, and the motions' lines."""
+    status changes (at most every 0.25 s) or every :data:`IDLE_LINE_S`, and the motions' lines. A device
+    that stopped (or does not answer for 5 s) ends it: the caller reports why."""
     view = WheelView(device.cfg)
 
     def read(now: float) -> tuple[float, Any, str]:
@@ -163,7 +165,10 @@ def show(device: Any, out: TextIO, *, tty: bool, until: Callable[[], bool], peri
     every = 0.1 if tty else 0.25
     try:
         while not until():
-            t, state, mode = device.call(read)
+            try:
+                t, state, mode = device.call(read)
+            except (RuntimeError, TimeoutError, futures.TimeoutError):  # the device stopped, or hangs
+                return
             ended = view.update(t, state, mode)
             line = view.status()
             text = ""
