@@ -79,7 +79,8 @@ def test_live_run_then_stale_then_history(rtdb, web_url, browser, artifacts, sta
         wait_for(lambda: data_state(driver) == "stale", STALE_S + 3, "the stale state after the run")
         assert time.monotonic() - ended >= STALE_S - 0.3
         # the writer (the forwarder) fell silent too: the header says since when, not why
-        assert re.fullmatch(r"no data since \d\d:\d\d", text(driver, "data-state")), text(driver, "data-state")
+        said = text(driver, "data-state")
+        assert re.fullmatch(r"no data since \d\d:\d\d", said), said
         assert text(driver, "run-mode") == "no new data (last: armed)"
         assert text(driver, "conn-state") == "database: connected"
         _shoot(driver, artifacts, "stale.png")

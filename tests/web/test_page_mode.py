@@ -92,12 +92,15 @@ def _check_ticks_and_research_panels(driver) -> None:
     assert not bad, f"unformatted axis ticks: {bad}"
     panel = driver.find_element("id", "research")
     gains = driver.find_element("css selector", '[data-chart="gains"]')
-    assert panel.get_attribute("open") is None and not gains.is_displayed(), "researcher panels shown by default"
+    assert panel.get_attribute("open") is None and not gains.is_displayed(), \
+        "researcher panels shown by default"
     panel.find_element("tag name", "summary").click()
     drawn = ("const c = document.querySelector(arguments[0]); const ch = Chart.getChart(c);"
-             "return c.clientHeight > 100 && ch.data.datasets[0].data.length > 0 && ch.scales.y.ticks.length > 1")
+             "return c.clientHeight > 100 && ch.data.datasets[0].data.length > 0"
+             " && ch.scales.y.ticks.length > 1")
     wait_for(lambda: gains.is_displayed() and driver.execute_script(drawn, '[data-chart="gains"]')
-             and driver.execute_script(drawn, '[data-chart="eps"]'), 5, "the researcher panels drawn once opened")
+             and driver.execute_script(drawn, '[data-chart="eps"]'), 5,
+             "the researcher panels drawn once opened")
     panel.find_element("tag name", "summary").click()                # closed again for the screenshots
 
 
@@ -162,8 +165,8 @@ def test_header_and_drive_card_show_a_trip_and_an_estop_with_the_reason(rtdb, we
         assert [e[:3] for e in events] == [["estop", "e-stop", "estop"], ["trip", "tripped", "speed_limit"],
                                            ["arm", "armed", ""], ["mode", "idle", "awaiting_arm"]], events
         assert all(re.fullmatch(r"\d\d:\d\d:\d\d", e[3]) for e in events), events
-        assert [e[4] for e in events] == [f"t {15 * DT_S:.2f} s", f"t {10 * DT_S:.2f} s", f"t {5 * DT_S:.2f} s",
-                                          "t 0.00 s · run start"], events
+        times = [f"t {k * DT_S:.2f} s" for k in (15, 10, 5)] + ["t 0.00 s · run start"]
+        assert [e[4] for e in events] == times, events
         last_written = int(time.time() * 1000)
 
         # no new sample while the forwarder's heartbeat goes on: the runtime has stopped, and the
@@ -174,7 +177,8 @@ def test_header_and_drive_card_show_a_trip_and_an_estop_with_the_reason(rtdb, we
         try:
             wait_for(lambda: data_state(driver) == "stale", STALE_S + 3, "the stale state")
             said = text(driver, "data-state")
-            at = {datetime.fromtimestamp((last_written + d) / 1000).strftime("%H:%M") for d in (-2000, 0, 2000)}
+            at = {datetime.fromtimestamp((last_written + d) / 1000).strftime("%H:%M")
+                  for d in (-2000, 0, 2000)}
             assert said in {f"runtime stopped at {hm}" for hm in at}, said
             assert _alarm(driver) == ""
             assert text(driver, "run-mode") == "runtime stopped (last: estop)"

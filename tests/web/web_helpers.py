@@ -55,14 +55,16 @@ def assert_no_horizontal_overflow(driver) -> None:
         "const w = document.documentElement.clientWidth;"
         "const over = [...document.body.querySelectorAll('*')].filter((e) => {"
         "  if (!e.checkVisibility()) return false;"  # e.g. the contents of a closed <details>
-        "  const r = e.getBoundingClientRect(); return r.width > 0 && (r.right > w + 0.5 || r.left < -0.5); })"
+        "  const r = e.getBoundingClientRect();"
+        "  return r.width > 0 && (r.right > w + 0.5 || r.left < -0.5); })"
         "  .map((e) => `${e.tagName}#${e.id}.${e.className} ${Math.round(e.getBoundingClientRect().left)}"
         "..${Math.round(e.getBoundingClientRect().right)}`);"
         "return {width: w, scroll: document.documentElement.scrollWidth, over: over.slice(0, 12)};")
     assert found["scroll"] <= found["width"] and not found["over"], f"horizontal overflow: {found}"
 
 
-def screenshot_at(driver, folder, width: int, height: int, name: str, check=None, full_page: str = "") -> None:
+def screenshot_at(driver, folder, width: int, height: int, name: str, check=None,
+                  full_page: str = "") -> None:
     """The page rendered in a width x height viewport (a phone's when narrow: mobile emulation),
     optionally checked there, and saved as folder/name (and the whole page, scrolled, as
     folder/full_page); the browser's own size is restored after."""
@@ -71,7 +73,8 @@ def screenshot_at(driver, folder, width: int, height: int, name: str, check=None
     try:
         ready = "return window.innerWidth === arguments[0]"
         wait_for(lambda: driver.execute_script(ready, width), 5, f"a {width} px wide viewport")
-        driver.execute_script("return new Promise((done) => requestAnimationFrame(() => requestAnimationFrame(done)))")
+        two_frames = "return new Promise((done) => requestAnimationFrame(() => requestAnimationFrame(done)))"
+        driver.execute_script(two_frames)
         if check is not None:
             check(driver)
         path = folder / name
@@ -79,7 +82,8 @@ def screenshot_at(driver, folder, width: int, height: int, name: str, check=None
         assert path.stat().st_size > 10_000, "screenshot is (nearly) empty"
         print(f"screenshot: {path}")
         if full_page:
-            shot = driver.execute_cdp_cmd("Page.captureScreenshot", {"format": "png", "captureBeyondViewport": True})
+            shot = driver.execute_cdp_cmd("Page.captureScreenshot",
+                                          {"format": "png", "captureBeyondViewport": True})
             (folder / full_page).write_bytes(base64.b64decode(shot["data"]))
             print(f"screenshot: {folder / full_page}")
     finally:
