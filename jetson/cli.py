@@ -31,9 +31,8 @@ ENTRY_POINT_GROUP = "clmr.commands"
 # The order of the top-level help (commands not named here follow in the order found).
 ORDER = ("sim", "paper", "robustness", "sil", "device", "run", "log", "calibrate", "bench", "jog", "ros",
          "rtdb", "telemetry")
-# Commands whose one-file --config (a robot.toml) the dispatcher makes repeatable. Not `run`: its
-# reference_chosen() reads the file itself with load_toml (jetson/runtime/run_command.py).
-SEVERAL_CONFIGS = ("sil", "ros", "reset")
+# Commands whose one-file --config (a robot.toml) the dispatcher makes repeatable.
+SEVERAL_CONFIGS = ("run", "sil", "ros", "reset")
 
 
 class Command(NamedTuple):

@@ -30,11 +30,12 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from jetson.config import ConfigError, arg_of, load_toml, to_mapping
+from jetson.config import ConfigError, arg_of, to_mapping
 from jetson.config_doc import field_range
 from jetson.control import NAMES
 from jetson.reference import TRAJECTORIES
 from jetson.reference.launch import FromRest
+from jetson.runtime.configuration.config_files import read_merged
 from jetson.runtime.configuration.robot_config import RobotConfig, load_robot_config
 from jetson.runtime.configuration.settings import LoopConfig, ReferenceConfig, risky_settings
 from jetson.runtime.console import HELP, Console
@@ -104,7 +105,7 @@ def reference_chosen(args: argparse.Namespace) -> bool:
         return True
     if args.config is None:
         return False
-    return "source" in (load_toml(args.config).get("reference") or {})
+    return "source" in (read_merged(args.config).get("reference") or {})  # several files: merged
 
 
 def plan(cfg: RobotConfig, rt: Runtime, duration: float) -> list[str]:

@@ -185,3 +185,16 @@ def test_a_port_held_by_another_process_is_named_as_such(tmp_path, capsys):
         held.close()
         pty.close()
     assert code == 4 and f"{path} is in use by another process" in err
+
+
+def test_clmr_run_takes_several_config_files_the_later_winning(tmp_path, capsys):
+    """robot.toml, then an overlay: the overlay's [reference] source is the run's (a circle to follow,
+    said in the plan before the link), and its value beats the first file's."""
+    base, overlay = tmp_path / "robot.toml", tmp_path / "overlay.toml"
+    base.write_text("[reference]\nmax_speed = 0.9\n[loop]\ngive_up_s = 0.5\n")  # no link: end soon
+    overlay.write_text('[reference]\nsource = "trajectory"\ntrajectory = "circle"\nmax_speed = 0.7\n')
+    code = main(["run", "--port", str(tmp_path / "ttyNONE"), "--config", str(base), "--config", str(overlay),
+                 "--arm", "--duration", "0.1", "--quiet", "--no-plots", "--out", str(tmp_path / "run")])
+    out = capsys.readouterr().out
+    assert code != 0  # no link: but the plan, said before it, is the overlay's
+    assert "reference: circle" in out and "(clamp 0.7 m/s)" in out, out
