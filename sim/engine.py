@@ -258,6 +258,24 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False, 
             vr, omr = Rv[j], Rom[j]
         return update(h2 * j, s[4], s[5], s[3], vr, omr, Rvd[j], Rod[j], advance)
 
+    def command_at(j, meas):
+        """A control sample at half-step ``j`` of measurement ``meas``: the controller's result (through
+        the predictor where there is one) and the command it gives (the motors' duties, or the
+        torques), the saturation fed back and both sampled by the monitor."""
+        if pred is not None:  # departure: the state when this command takes effect
+            held, meas = pred.control(ctrl, ref, j, meas, tracking, tg, xp)
+        else:
+            held = control(j, meas, True)
+        if motor:
+            assert loop is not None  # made for the motor actuator
+            dd, ds, sd, ss = loop.command(held.torque_drive, held.torque_steer, meas[4], meas[5], meas[3])
+            ctrl.saturation(sd, ss)
+            cmd, sat = (dd, ds), (sd, ss)
+        else:
+            cmd, sat = (held.torque_drive, held.torque_steer), None
+        mon.sample(held, sat)
+        return held, cmd
+
     if real and not scalar and not record and KERNEL is not None:
         # a realistic batch: the control samples here (sensors, predictor, controller, the motors'
         # inverse model: numpy over the runs), the steps between two samples compiled (the delay line,
@@ -292,19 +310,7 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False, 
                 st = [a.copy() for a in st_arr]
                 meas = sensors.measure(sample_k, st, travel_arr.copy()) if sensors is not None else st
                 sample_k += 1
-                if pred is not None:  # departure: the state when this command takes effect
-                    held, meas = pred.control(ctrl, ref, 2 * i, meas, tracking, tg, xp)
-                else:
-                    held = control(2 * i, meas, True)
-                if motor:
-                    assert loop is not None
-                    dd, ds, sd, ss = loop.command(held.torque_drive, held.torque_steer, meas[4], meas[5],
-                                                  meas[3])
-                    ctrl.saturation(sd, ss)
-                    cmd, sat = (dd, ds), (sd, ss)
-                else:
-                    cmd, sat = (held.torque_drive, held.torque_steer), None
-                mon.sample(held, sat)
+                held, cmd = command_at(2 * i, meas)
                 cmd2[0], cmd2[1] = cmd
                 held2[0], held2[1] = held.torque_drive, held.torque_steer
                 steps, stop = K.advance_batch(
@@ -332,19 +338,7 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False, 
                 if i % every == 0:
                     meas = sensors.measure(sample_k, st, travel) if sensors is not None else st
                     sample_k += 1
-                    if pred is not None:  # departure: the state when this command takes effect
-                        held, meas = pred.control(ctrl, ref, j, meas, tracking, tg, xp)
-                    else:
-                        held = control(j, meas, True)
-                    if motor:
-                        assert loop is not None  # made for the motor actuator
-                        dd, ds, sd, ss = loop.command(held.torque_drive, held.torque_steer, meas[4], meas[5],
-                                                      meas[3])
-                        ctrl.saturation(sd, ss)
-                        cmd, sat = (dd, ds), (sd, ss)
-                    else:
-                        cmd, sat = (held.torque_drive, held.torque_steer), None
-                    mon.sample(held, sat)
+                    held, cmd = command_at(j, meas)
                 assert delay is not None  # made for a realistic run
                 applied = delay.push(i, cmd)
                 if motor and applied is not lin_of:  # the forward model at the held duties
