@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import errno
 import json
+import os
 import shutil
 import signal
 import sys
@@ -43,9 +44,11 @@ from jetson.runtime.control_loop.estimator import HOME_BEFORE_ARM
 from jetson.runtime.control_loop.runner import Progress, Runtime
 from jetson.runtime.logs.run_folder import repair_unfinished, write_summary
 from jetson.runtime.logs.run_summary import format_summary
+from jetson.runtime.mcu_link.link import busy_message, port_holders
 
 # exit codes of clmr run / clmr sil
 EXIT_OK, EXIT_ERROR, EXIT_CONFIG, EXIT_FATAL_LINK, EXIT_NEVER_ARMED, EXIT_TRIPPED, EXIT_SHORT = range(7)
+PORT_WAIT_S = 1.5  # a port missing at start: waited for this long (a USB device enumerating), then an error
 EXIT_LOG_FAILED = 7  # the run went well, but its logs failed (a full disk, an I/O error): printed from memory
 MIN_TRACKED_SHARE = 0.9  # a run with a duration that tracked less of it fails
 
@@ -296,6 +299,27 @@ def repair_beside(out_dir: Path, command: str) -> None:
         print(f"{command}: {line}", file=sys.stderr)
 
 
+def port_problem(port: str, wait_s: float = PORT_WAIT_S) -> str:
+    """Why ``port`` cannot be the run's, before anything starts ('' if it can): a device path that does
+    not appear within ``wait_s`` (a USB device still enumerating), one this user may not read and
+    write, or one another process holds (its exclusive lock, :func:`port_holders`: read from
+    /proc/locks, the port not opened: an open resets the Mega). A URL (``socket://``,
+    ``clmr-sim://``, ``rfc2217://``) is the link's to open. A port that vanishes during a run is the
+    link's too: it retries (``[link]``)."""
+    if "://" in port:
+        return ""
+    deadline = time.monotonic() + wait_s
+    while not os.path.exists(port):
+        if time.monotonic() >= deadline:
+            return (f"no such port {port} (waited {wait_s:g} s): is the Mega plugged in and powered? "
+                    "(ls /dev/ttyACM* /dev/clmr-*)")
+        time.sleep(0.05)  # the device's enumeration poll
+    if not os.access(port, os.R_OK | os.W_OK):
+        return (f"{port}: permission denied: join the dialout group, or install jetson/deploy/99-clmr.rules "
+                "(README, Install and udev)")
+    return busy_message(port) if port_holders(port) else ""
+
+
 def execute(cfg: RobotConfig, port: str, args: argparse.Namespace, command: str,
             extra_from: Callable[[dict[str, Any]], dict[str, Any]] | None = None, arm: bool = True) -> int:
     """Run the loop, print the summary (text or JSON), write the run folder. Returns the exit code."""
@@ -304,6 +328,9 @@ def execute(cfg: RobotConfig, port: str, args: argparse.Namespace, command: str,
     duration = cfg.runtime.loop.duration_s if args.duration is None else args.duration
     console = Console()
     try:
+        why = port_problem(port)
+        if why:  # at once, exit 1, and no run folder left behind
+            raise StartError(why, EXIT_ERROR)
         free_space_check(out_dir, cfg.runtime.loop.min_free_mb)
         repair_beside(out_dir, command)
         rt = build_runtime(cfg, port, out_dir, arm)

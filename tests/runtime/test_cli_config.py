@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-import json
+import os
 import socket
+import time
 
 import pytest
 
@@ -12,6 +13,15 @@ from jetson.config import ConfigError
 from jetson.motor import EncodersConfig, MotorsConfig
 from jetson.runtime.configuration.robot_config import load_robot_config
 from jetson.runtime.configuration.settings import DEFAULT_ROBOT_TOML, read_robot_toml, risky_settings
+
+
+@pytest.fixture
+def pty_port():
+    """A port that opens and has no Mega behind it (a pty nobody answers on)."""
+    master, slave = os.openpty()
+    yield os.ttyname(slave)
+    os.close(master)
+    os.close(slave)
 
 
 def test_packaged_robot_toml_covers_every_section_and_loads():
@@ -59,26 +69,22 @@ def test_clmr_run_reports_config_errors_and_a_missing_port(tmp_path, capsys):
 
 
 @pytest.mark.timeout(30)
-def test_clmr_run_on_a_port_that_does_not_exist_says_why_at_once_and_never_arms(tmp_path, capsys):
-    """No device: the OS's reason is printed at once (and not again every retry); nothing is armed."""
-    cfg = tmp_path / "robot.toml"
-    cfg.write_text("[loop]\ngive_up_s = 1.0\n")
-    code = main(["run", "--port", str(tmp_path / "ttyNONE"), "--config", str(cfg), "--duration", "0.5",
-                 "--trajectory", "circle", "--arm", "--quiet", "--no-plots", "--out", str(tmp_path / "run"),
-                 "--json"])
-    captured = capsys.readouterr()
-    assert code == 4  # nothing was armed
-    s = json.loads(captured.out)
-    assert s["armed_cycles"] == 0 and s["link"]["open_failures"] >= 3 and s["link"]["opens"] == 0
-    reports = [line for line in captured.err.splitlines() if "cannot open" in line]
-    assert reports and "No such file or directory" in reports[0]
-    assert len(reports) <= 1 + 1.75 / 5.0  # a bounded rate while retrying
-    assert "never armed" in captured.err and "Traceback" not in captured.err
+def test_clmr_run_on_a_port_that_does_not_exist_says_why_at_once_exit_1_and_no_run_folder(tmp_path, capsys):
+    """No device at start: one line within 2 s (after waiting for a USB device to appear), exit 1,
+    and no run folder left behind; nothing started."""
+    started = time.monotonic()
+    code = main(["run", "--port", str(tmp_path / "ttyNONE"), "--duration", "0.5", "--trajectory", "circle",
+                 "--arm", "--quiet", "--no-plots", "--out", str(tmp_path / "run"), "--json"])
+    took = time.monotonic() - started
+    err = capsys.readouterr().err
+    assert code == 1 and took < 2.0, (code, took)
+    assert "no such port" in err and str(tmp_path / "ttyNONE") in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1 and not (tmp_path / "run").exists()
 
 
 @pytest.mark.timeout(30)
-def test_clmr_run_without_a_reference_only_reports_the_link(tmp_path, capsys):
-    code = main(["run", "--port", str(tmp_path / "ttyNONE"), "--duration", "0.3", "--quiet", "--no-plots",
+def test_clmr_run_without_a_reference_only_reports_the_link(tmp_path, capsys, pty_port):
+    code = main(["run", "--port", pty_port, "--duration", "0.3", "--quiet", "--no-plots",
                  "--out", str(tmp_path / "run")])
     captured = capsys.readouterr()
     assert code == 1 and "the link never came up" in captured.err  # the link is what it reports
@@ -92,31 +98,31 @@ def _err_of(capsys, argv: list[str]) -> tuple[int, str]:
     return code, err
 
 
-def test_two_config_keys_at_odds_are_one_line(tmp_path, capsys):
+def test_two_config_keys_at_odds_are_one_line(tmp_path, capsys, pty_port):
     bad = tmp_path / "robot.toml"
     bad.write_text("[supervisor]\nfeedback_stale_ms = 5000\n")
-    code, err = _err_of(capsys, ["run", "--port", str(tmp_path / "tty"), "--config", str(bad), "--trajectory",
+    code, err = _err_of(capsys, ["run", "--port", pty_port, "--config", str(bad), "--trajectory",
                                  "circle", "--arm", "--out", str(tmp_path / "run")])
     assert code == 2 and "link.dead_after_ms" in err and "supervisor.feedback_stale_ms" in err
     assert len(err.strip().splitlines()) == 1
 
 
-def test_a_udp_port_in_use_is_one_line(tmp_path, capsys):
+def test_a_udp_port_in_use_is_one_line(tmp_path, capsys, pty_port):
     taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     taken.bind(("127.0.0.1", 0))
     try:
         port = taken.getsockname()[1]
-        code, err = _err_of(capsys, ["run", "--port", str(tmp_path / "tty"), "--udp", str(port), "--quiet",
+        code, err = _err_of(capsys, ["run", "--port", pty_port, "--udp", str(port), "--quiet",
                                      "--out", str(tmp_path / "run")])
     finally:
         taken.close()
     assert code == 1 and f"127.0.0.1:{port}" in err and "in use" in err
 
 
-def test_an_unwritable_run_folder_is_one_line(tmp_path, capsys):
+def test_an_unwritable_run_folder_is_one_line(tmp_path, capsys, pty_port):
     blocker = tmp_path / "file"
     blocker.write_text("")
-    code, err = _err_of(capsys, ["run", "--port", str(tmp_path / "tty"), "--trajectory", "circle", "--arm",
+    code, err = _err_of(capsys, ["run", "--port", pty_port, "--trajectory", "circle", "--arm",
                                  "--out", str(blocker / "run")])
     assert code == 1 and "cannot write the run folder" in err
 
@@ -128,8 +134,8 @@ def test_clmr_paper_out_unwritable_is_one_line(tmp_path, capsys):
     assert code == 1 and str(blocker / "out") in err and len(err.strip().splitlines()) == 1
 
 
-def test_nothing_that_could_arm_is_an_error_before_anything_moves(tmp_path, capsys):
-    code, err = _err_of(capsys, ["run", "--port", str(tmp_path / "tty"), "--trajectory", "circle",
+def test_nothing_that_could_arm_is_an_error_before_anything_moves(tmp_path, capsys, pty_port):
+    code, err = _err_of(capsys, ["run", "--port", pty_port, "--trajectory", "circle",
                                  "--out", str(tmp_path / "run")])
     assert code == 2 and "--arm" in err
 
@@ -139,10 +145,10 @@ def test_nothing_that_could_arm_is_an_error_before_anything_moves(tmp_path, caps
     ("[link]\ndead_after_ms = 1500\n", "link.dead_after_ms = 1500"),
     ("[reference]\nsource = 'udp'\nudp_bind = '0.0.0.0'\nudp_port = 0\n", "not loopback"),
 ])
-def test_risky_settings_warn_at_start(tmp_path, capsys, text, needle):
+def test_risky_settings_warn_at_start(tmp_path, capsys, text, needle, pty_port):
     cfg = tmp_path / "robot.toml"
     cfg.write_text(text + "[loop]\ngive_up_s = 0.0\n")
-    main(["run", "--port", str(tmp_path / "tty"), "--config", str(cfg), "--duration", "0.2", "--quiet",
+    main(["run", "--port", pty_port, "--config", str(cfg), "--duration", "0.2", "--quiet",
           "--no-plots", "--out", str(tmp_path / "run")])
     warnings = [line for line in capsys.readouterr().err.splitlines() if "WARNING" in line]
     assert any(needle in line for line in warnings), warnings
@@ -184,16 +190,17 @@ def test_a_port_held_by_another_process_is_named_as_such(tmp_path, capsys):
     finally:
         held.close()
         pty.close()
-    assert code == 4 and f"{path} is in use by another process" in err
+    assert code == 1 and f"{path} is in use by another process" in err  # at once: nothing started
+    assert len(err.strip().splitlines()) == 1 and not (tmp_path / "run").exists()
 
 
-def test_clmr_run_takes_several_config_files_the_later_winning(tmp_path, capsys):
+def test_clmr_run_takes_several_config_files_the_later_winning(tmp_path, capsys, pty_port):
     """robot.toml, then an overlay: the overlay's [reference] source is the run's (a circle to follow,
     said in the plan before the link), and its value beats the first file's."""
     base, overlay = tmp_path / "robot.toml", tmp_path / "overlay.toml"
     base.write_text("[reference]\nmax_speed = 0.9\n[loop]\ngive_up_s = 0.5\n")  # no link: end soon
     overlay.write_text('[reference]\nsource = "trajectory"\ntrajectory = "circle"\nmax_speed = 0.7\n')
-    code = main(["run", "--port", str(tmp_path / "ttyNONE"), "--config", str(base), "--config", str(overlay),
+    code = main(["run", "--port", pty_port, "--config", str(base), "--config", str(overlay),
                  "--arm", "--duration", "0.1", "--quiet", "--no-plots", "--out", str(tmp_path / "run")])
     out = capsys.readouterr().out
     assert code != 0  # no link: but the plan, said before it, is the overlay's

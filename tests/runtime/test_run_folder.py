@@ -243,8 +243,13 @@ def test_a_later_run_repairs_the_unfinished_folders_beside_its_own_in_one_line(t
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "MB free on the file system" in err[0] and "min_free_mb" in err[0]
     cfg.write_text("[loop]\nmin_free_mb = 0\nduration_s = 0.05\n")
-    cli.main(["run", "--port", str(tmp_path / "no-port"), "--config", str(cfg), "--out",
-              str(tmp_path / "new"), "--quiet", "--no-plots"])
+    master, slave = os.openpty()  # a port that opens, with no Mega behind it
+    try:
+        cli.main(["run", "--port", os.ttyname(slave), "--config", str(cfg), "--out",
+                  str(tmp_path / "new"), "--quiet", "--no-plots"])
+    finally:
+        os.close(master)
+        os.close(slave)
     line = [ln for ln in capsys.readouterr().err.splitlines() if "unfinished" in ln]
     assert len(line) == 1
     assert line[0].startswith(f"run: repaired 3 unfinished run folders under {tmp_path}: a (")
