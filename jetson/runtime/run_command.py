@@ -250,6 +250,8 @@ def outcome(summary: dict[str, Any], rt: Runtime, duration: float) -> tuple[int,
     """The exit code of a finished run and, when it failed, why (one line)."""
     if rt.link.fatal:
         return EXIT_FATAL_LINK, rt.link.fatal
+    if rt.gave_up:
+        return EXIT_ERROR, rt.gave_up
     if rt.start_refused and not summary.get("armed_cycles"):
         return EXIT_NEVER_ARMED, ("the robot was never armed: the e-stop was latched at the Mega at start "
                                   "(reset it with r, clmr reset or the reset button; start-up never resets)")

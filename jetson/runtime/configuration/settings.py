@@ -49,6 +49,9 @@ class LinkConfig:
                                    doc="no valid frame for this long: the link is dead, reconnect")
     backoff_initial_s: float = bounded(0.02, 0.001, 10.0, unit="s", doc="first reconnect delay")
     backoff_max_s: float = bounded(0.5, 0.001, 60.0, unit="s", doc="largest reconnect delay (doubling)")
+    give_up_after_s: float = bounded(10.0, 0.0, 1e6, unit="s",
+                                     doc="a link that was up and has been lost this long ends the run (exit "
+                                         "1, the outage and the attempts in the summary; 0: retry for ever)")
     watchdog_ms: int = bounded(100, 5, 5000, unit="ms", doc="the MCU's command watchdog timeout")
     pwm_hz: int = bounded(20000, 100, 100000, unit="Hz", doc="H-bridge PWM frequency")
     telemetry_relay: bool = bounded(True, doc="ask the Mega to relay telemetry to the ESP32")

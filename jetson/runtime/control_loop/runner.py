@@ -172,6 +172,7 @@ class Runtime:
         self._reported_mcu = False
         self.first_grant_t: float | None = None  # run time of the first granted arm request
         self.ended_by = ""  # a latched trip that ended a run with a duration
+        self.gave_up = ""  # why the run ended on a link lost too long ([link] give_up_after_s)
         self.interrupted = False
         self._held: Control | None = None  # the last command, held while no new feedback arrives
         self._controlled_sample = -1
@@ -459,6 +460,8 @@ class Runtime:
                 if self.link.fatal:
                     self.log(f"runtime: stopping: {self.link.fatal}")
                     break
+                if self._given_up(tick.deadline_ns):
+                    break
                 if self.ends(duration, t, wall_cap):
                     break
                 if should_stop is not None and should_stop():
@@ -478,6 +481,18 @@ class Runtime:
                 self.control.close()
         self.summary = self._summary(t)
         return self.summary
+
+    def _given_up(self, now: int) -> bool:
+        """The link was up and has been lost for ``[link] give_up_after_s``: the run ends (said once)."""
+        limit = self.cfg.runtime.link.give_up_after_s
+        lost = self.link.lost_for_s(now)
+        if limit <= 0.0 or lost < limit:
+            return False
+        st = self.link.stats
+        self.gave_up = (f"the link was lost for {lost:.1f} s ([link] give_up_after_s = {limit:g}): "
+                        f"{st.open_failures} open attempts failed; last: {st.last_error}")
+        self.log(f"runtime: stopping: {self.gave_up}")
+        return True
 
     def drain_logs(self, until_ns: int, t: float) -> None:
         """The logs' work in the loop's idle time, until host ns ``until_ns`` (run time ``t``): the CSV
@@ -741,7 +756,8 @@ class Runtime:
                  "pose_filter": self._pose_summary()}
         if self.nav is not None:
             extra[self.nav.name] = self.nav.counters()  # accepted, rejected per reason, timeouts
-        s = summarise(self.stats, rate_hz=self.rates.rate_hz, duration_s=t, link=self.link.stats.as_dict(),
+        link = self.link.report(self.clock())  # an outage still going on counted
+        s = summarise(self.stats, rate_hz=self.rates.rate_hz, duration_s=t, link=link,
                       decoder=self.link.decoder.stats.as_dict(), supervisor_trips=self.supervisor.trips,
                       watchdog_trips=self.watchdog_trips, extra=extra, stats=stats)
         if self.out_dir is not None and write:  # atomically, "finished": true; a full disk is one line

@@ -243,6 +243,14 @@ def stats_from_log(d: np.ndarray, rate_hz: float) -> RunStats:
     return st
 
 
+def lost_at_end(s: dict[str, Any]) -> str:
+    """``, lost at the end after N open attempts`` when the run ended with the link down."""
+    link = s.get("link") or {}
+    if not link.get("outage_ongoing_s"):
+        return ""
+    return f", lost at the end: {link.get('open_failures', 0)} open attempts failed"
+
+
 def format_summary(s: dict[str, Any]) -> str:
     def f(key: str, unit: str = "", scale: float = 1.0, fmt: str = ".1f") -> str:
         v = s.get(key)
@@ -263,7 +271,8 @@ def format_summary(s: dict[str, Any]) -> str:
         f"p99 {f('cmd_to_feedback_p99_us', ' us')}",
         f"link: {s['frames']} frames, {s['frames_rejected']} rejected ({s['crc_errors']} CRC), "
         f"{s['seq_gaps']} seq gaps, {s['reconnects']} reconnects (longest outage "
-        f"{(s['max_outage_s'] or 0) * 1000:.0f} ms), {s['watchdog_trips']} MCU watchdog trips",
+        f"{(s['max_outage_s'] or 0) * 1000:.0f} ms{lost_at_end(s)}), "
+        f"{s['watchdog_trips']} MCU watchdog trips",
     ]
     truth = format_truth(s)
     if truth:

@@ -194,6 +194,12 @@ class McuLink(Protocol):
     def config_message(self) -> Config:
         """The Config of the handshake."""
 
+    def lost_for_s(self, now: int) -> float:
+        """How long the link that was up has been lost (s; 0 while up, or before it ever was)."""
+
+    def report(self, now: int) -> dict[str, Any]:
+        """The counters for the summary, an outage still going on included."""
+
     def close(self) -> None:
         """Close the port on purpose (end of run)."""
 
@@ -254,6 +260,19 @@ class Link:
         self.stats.last_error = why
         self._retry_at_ns = now + int(self._backoff_s * 1e9)
         self._backoff_s = min(self._backoff_s * 2, self.cfg.backoff_max_s)
+
+    def lost_for_s(self, now: int) -> float:
+        """How long the link that was up has been lost (s; 0 while up, or before it ever was)."""
+        return 0.0 if self._down_since_ns is None else (now - self._down_since_ns) * 1e-9
+
+    def report(self, now: int) -> dict[str, Any]:
+        """The link's counters for the summary, an outage still going on counted in ``max_outage_s``
+        (and as ``outage_ongoing_s``), with the open attempts made meanwhile (``open_failures``)."""
+        d = self.stats.as_dict()
+        ongoing = self.lost_for_s(now)
+        d["outage_ongoing_s"] = ongoing
+        d["max_outage_s"] = max(d["max_outage_s"], ongoing)
+        return d
 
     def close(self) -> None:
         """Close the port on purpose (end of run): no reconnect message, no disconnect counted."""
