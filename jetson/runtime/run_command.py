@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import errno
 import json
+import math
 import os
 import shutil
 import signal
@@ -148,7 +149,30 @@ def run_folder(out: Path | None, command: str) -> Path:
     return Path("runs") / f"{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}-{command}"
 
 
-def _progress_printer(total: float, stream) -> Any:
+class LogLines:
+    """The run's log lines, to ``stream``: above the progress bar while one is shown (tqdm's
+    ``write`` clears the bar, prints the line and draws the bar again), never into it."""
+
+    def __init__(self, stream: Any) -> None:
+        self.stream = stream
+        self.bar: Any = None  # the tqdm bar shown now (None: plain lines)
+
+    def __call__(self, line: str) -> None:
+        if self.bar is not None:
+            self.bar.write(line, file=self.stream)
+        else:
+            print(line, file=self.stream, flush=True)
+
+
+def errors_text(p: Progress, width: int) -> str:
+    """``ex=... mm ey=... mm`` of the tracking errors ('' while there are none: no reference at the
+    measurement's time, a navigation input's run: never a ``nan``)."""
+    if not (math.isfinite(p.ex) and math.isfinite(p.ey)):
+        return ""
+    return f"ex={p.ex * 1e3:+{width}.2f} mm ey={p.ey * 1e3:+{width}.2f} mm"
+
+
+def _progress_printer(total: float, stream: Any, logs: LogLines | None = None) -> Any:
     try:
         from tqdm import tqdm
         have_tqdm = True
@@ -157,19 +181,26 @@ def _progress_printer(total: float, stream) -> Any:
     if have_tqdm and total > 0:
         bar = tqdm(total=round(total, 1), unit="s", file=stream, leave=False,
                    bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s {postfix}")
+        if logs is not None:
+            logs.bar = bar
 
         def show(p: Progress) -> None:
             bar.n = round(min(p.t_ref, total), 1)
             state = p.mode if p.mode == "armed" else f"{p.mode} ({p.reason})"
-            bar.set_postfix_str(f"{state} ex={p.ex * 1e3:+.1f} mm ey={p.ey * 1e3:+.1f} mm", refresh=True)
+            bar.set_postfix_str(f"{state} {errors_text(p, 1)}".rstrip(), refresh=True)
 
-        show.close = bar.close  # type: ignore[attr-defined]  # a function's own attribute
+        def close() -> None:
+            if logs is not None:
+                logs.bar = None
+            bar.close()
+
+        show.close = close  # type: ignore[attr-defined]  # a function's own attribute
         return show
 
     def line(p: Progress) -> None:
         why = "" if p.mode == "armed" else f"({p.reason})" if p.link_up else f"(link down: {p.reason})"
-        print(f"t={p.t:6.1f} s ref={p.t_ref:6.1f} s {p.mode:<12} ex={p.ex * 1e3:+7.2f} mm "
-              f"ey={p.ey * 1e3:+7.2f} mm {why}", file=stream, flush=True)
+        text = f"t={p.t:6.1f} s ref={p.t_ref:6.1f} s {p.mode:<12} {errors_text(p, 7)} {why}"
+        print(" ".join(text.split()), file=stream, flush=True)
 
     line.close = lambda: None  # type: ignore[attr-defined]  # a function's own attribute
     return line
@@ -179,10 +210,12 @@ def _terminate(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt
 
 
-def build_runtime(cfg: RobotConfig, port: str, out_dir: Path, arm: bool) -> Runtime:
+def build_runtime(cfg: RobotConfig, port: str, out_dir: Path, arm: bool,
+                  log: Callable[[str], None] | None = None) -> Runtime:
     """The Runtime, or a StartError with one line (two keys at odds, a UDP port in use, ...)."""
     try:
-        rt = Runtime(cfg, port, out_dir, log=lambda m: print(m, file=sys.stderr, flush=True), arm=arm)
+        rt = Runtime(cfg, port, out_dir, log=log or (lambda m: print(m, file=sys.stderr, flush=True)),
+                     arm=arm)
     except ConfigError as exc:
         raise StartError(f"config error: {exc}", EXIT_CONFIG) from None
     except OSError as exc:  # the UDP input could not bind
@@ -329,13 +362,14 @@ def execute(cfg: RobotConfig, port: str, args: argparse.Namespace, command: str,
     info = sys.stderr if args.json else sys.stdout
     duration = cfg.runtime.loop.duration_s if args.duration is None else args.duration
     console = Console()
+    logs = LogLines(sys.stderr)
     try:
         why = port_problem(port)
         if why:  # at once, exit 1, and no run folder left behind
             raise StartError(why, EXIT_ERROR)
         free_space_check(out_dir, cfg.runtime.loop.min_free_mb)
         repair_beside(out_dir, command)
-        rt = build_runtime(cfg, port, out_dir, arm)
+        rt = build_runtime(cfg, port, out_dir, arm, logs)
         rt.home_before_arm = command == "sil"  # the demo starts on a steering zero of 0.01 deg (estimator.py)
         try:
             _arm_source_check(rt, console)
@@ -347,7 +381,7 @@ def execute(cfg: RobotConfig, port: str, args: argparse.Namespace, command: str,
         print(f"{command}: {exc}", file=sys.stderr)
         return exc.code
     _announce(cfg, rt, port, command, duration, console, info)
-    show = None if args.quiet else _progress_printer(duration, sys.stderr)
+    show = None if args.quiet else _progress_printer(duration, sys.stderr, logs)
     previous = signal.signal(signal.SIGTERM, _terminate)  # a service stop ends the run like Ctrl-C
     try:
         with console:  # Ctrl-C ends the run with its summary
@@ -375,8 +409,8 @@ def execute(cfg: RobotConfig, port: str, args: argparse.Namespace, command: str,
         print(json.dumps(summary))
     else:
         print(format_summary(summary), file=info)
-        logs = "cycles.csv, run.mcap" if cfg.runtime.loop.mcap_log else "cycles.csv"
-        print(f"run folder: {out_dir} ({logs}, summary.json{', plots' if plots else ''})", file=info)
+        files = "cycles.csv, run.mcap" if cfg.runtime.loop.mcap_log else "cycles.csv"
+        print(f"run folder: {out_dir} ({files}, summary.json{', plots' if plots else ''})", file=info)
     code, why = outcome(summary, rt, duration)
     if code == EXIT_OK and problems:
         code, why = EXIT_LOG_FAILED, (f"the run's logs failed ({'; '.join(problems)}); control went on, the "
