@@ -40,6 +40,7 @@ from typing import Any
 from jetson.ros.ros_settings import RosConfig, ros_config
 from jetson.ros.rospy_import import INSTALL_HINT, import_rospy
 from jetson.runtime.control_loop.cycle import CycleRecord
+from jetson.runtime.logs.robot_urdf import robot_urdf
 from jetson.runtime.nav.nav_input import NavInput, register
 from jetson.runtime.nav.nav_mapping import OPERATOR_KEYS, Rejected, twist_command
 from jetson.runtime.nav.nav_odometry import Odometry, OdometryTrack
@@ -83,6 +84,10 @@ def register_input(rospy: ModuleType, params: RosConfig) -> None:
     process's other threads just below the loop's priority: :func:`below_the_loop`)."""
     def build(cfg: Any, log: Callable[[str], None]) -> RosNavInput:
         nav = RosNavInput(rospy, params, cfg.robot.L, cfg.robot.delta_max, log)
+        # the robot's model for RViz, robot_state_publisher and Foxglove: the parameter, and latched
+        urdf = robot_urdf(cfg.robot, cfg.motors.wheel_radius_m)
+        rospy.set_param("robot_description", urdf)
+        nav.publish_description(urdf)
         for problem in below_the_loop(cfg.runtime.loop.realtime_priority):
             log(f"runtime: ros threads: {problem}")
         return nav
@@ -180,6 +185,13 @@ class RosNavInput(NavInput):
 
     def take_pose_fixes(self) -> list[HostFix]:
         return self._pose_fixes.take()
+
+    def publish_description(self, urdf: str) -> None:
+        """The robot's URDF on ``robot_description`` (std_msgs/String, latched: late subscribers get it)."""
+        from std_msgs.msg import String
+
+        self.pub_description = self.rospy.Publisher("robot_description", String, queue_size=1, latch=True)
+        self.pub_description.publish(String(data=urdf))
 
     # -- out: the loop hands records over, the publisher thread publishes ---------------------------
 

@@ -136,7 +136,7 @@ def main() -> None:
         time.sleep(REQUEST_WAIT_S)  # the request's answer time
     with lock:
         out = dict(got, started=start, stopped=stopped, requested=requested, arm_requested=arm_requested,
-                   armed_at=armed_at)
+                   armed_at=armed_at, robot_description=rospy.get_param("/robot_description", ""))
     with open(a.out, "w") as fh:
         json.dump(out, fh)
     rospy.signal_shutdown("probe done")

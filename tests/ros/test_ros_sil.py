@@ -81,6 +81,9 @@ def test_sil_ros_follows_a_teb_circle_reports_its_mode_stops_on_a_timeout_and_es
     odom = np.array([r[:4] for r in got["odom"]])
     truth = np.array(got["truth"])
     assert {tuple(r[4:6]) for r in got["odom"]} == {("odom", "base_link")}  # REP-105 frames
+    # the robot's model for RViz and Foxglove (jetson/runtime/logs/robot_urdf.py), from [robot]
+    assert got["robot_description"].lstrip().startswith("<?xml") and "<robot" in got["robot_description"]
+    assert 'name="base_link"' in got["robot_description"]
     cov = np.array([r[6] for r in got["odom"]])  # x variance: the pose filter's, bounded by the fixes
     pf = summary["pose_filter"]
     assert pf["engaged"] and pf["fixes_accepted"] >= 0.5 * TRUE_POSE_HZ * DRIVE_S, pf
