@@ -59,6 +59,8 @@ ROBOT_COMMANDS: dict[str, Command] = {
                      "on blocks: the bring-up checklist against a Mega (or a stand-in)"),
     "jog": Command("jetson.bringup.jog_command", "on blocks: keyboard teleop at bounded speed"),
     "reset": Command("jetson.runtime.reset_command", "reset a latched e-stop (a runtime's, or the Mega's)"),
+    "config": Command("jetson.runtime.configuration.config_command",
+                      "the config in force (show), two compared (diff), overlays merged into robot.toml"),
     "ros": Command("jetson.ros.ros_command", "the ROS node: /cmd_vel in; /odom, tf, /diagnostics out"),
     "log": Command("jetson.runtime.logs.log_command",
                    "check or repair a run folder (a killed run, a full disk)"),

@@ -30,6 +30,7 @@ from jetson.bringup.calibrate_common import CalibrationError, Operator, Report
 from jetson.bringup.session import DUTY_ARG, SessionError
 from jetson.config import ConfigError, arg_of, arg_range
 from jetson.runtime.configuration.config_files import add_config_argument
+from jetson.runtime.configuration.config_write import write_merged
 from jetson.runtime.configuration.robot_config import load_robot_config
 from jetson.runtime.configuration.settings import LoopConfig
 
@@ -82,6 +83,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
         metavar="KEY=VALUE",
         help="the operator's answer to a question, given beforehand (repeatable)",
     )
+    parser.add_argument("--write", type=Path, metavar="ROBOT_TOML",
+                        help="merge the overlay into this robot.toml (its comments kept, a dated backup "
+                             "beside it, the diff printed); never a partial result or one with faults")
 
 
 def _speeds(text: str) -> tuple[float, ...]:
@@ -208,7 +212,20 @@ def main(args: argparse.Namespace, op: Operator | None = None) -> int:
         print(f"clmr calibrate {args.procedure}: {exc}", file=sys.stderr)
         return 1
     print_found(report, args.out)
-    return EXIT_FAULT if report.faults else 0
+    if report.faults:
+        if args.write:
+            print(f"clmr calibrate {args.procedure}: not written to {args.write}: a fault was found",
+                  file=sys.stderr)
+        return EXIT_FAULT
+    if args.write and report.overlay:
+        try:
+            diff, backup = write_merged(args.write, report.overlay)
+        except (ConfigError, OSError) as exc:
+            print(f"clmr calibrate {args.procedure}: not written to {args.write}: {exc}", file=sys.stderr)
+            return 1
+        print(diff or f"{args.write}: already holds these values", end="" if diff else "\n")
+        print(f"written: {args.write}" + (f" (the previous one: {backup})" if backup else ""))
+    return 0
 
 
 def print_found(report: Report, out_dir: str | None, partial: bool = False) -> None:
