@@ -41,6 +41,7 @@ from typing import NamedTuple
 import numpy as np
 
 from jetson.config import bounded
+from jetson.reference.tracking import wrap_angle
 
 N = 5  # x, y, theta, b, k
 IX, IY, ITH, IB, IK = range(N)
@@ -128,11 +129,6 @@ class _Entry:
     p: np.ndarray
     step: Step | None
     fixes: list[tuple[float, Fix]] = field(default_factory=list)  # (fraction of ``step``, fix)
-
-
-def wrap(a: float) -> float:
-    """``a`` to [-pi, pi)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 class PoseFilter:
@@ -241,7 +237,7 @@ class PoseFilter:
         """(innovation, its covariance, its squared Mahalanobis distance) of ``fix`` at ``x``."""
         idx = [IX, IY] if fix.theta is None else [IX, IY, ITH]
         nu = np.array([fix.x - x[IX], fix.y - x[IY]] + ([] if fix.theta is None
-                                                         else [wrap(fix.theta - x[ITH])]))
+                                                         else [wrap_angle(fix.theta - x[ITH])]))
         s = p[np.ix_(idx, idx)] + np.array(fix.cov)
         return nu, s, float(nu @ np.linalg.solve(s, nu))
 
