@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import math
 import signal
-import socket
 import subprocess
 import sys
 
@@ -14,18 +13,12 @@ import numpy as np
 import pytest
 
 from jetson.runtime.configuration.robot_config import load_robot_config
-from sim.sil import launch
+from sim.sil import free_udp_port, launch
 from tests.support.repo_paths import REPO, repo_env
 
 pytestmark = pytest.mark.sil
 EXAMPLE = REPO / "jetson" / "runtime" / "examples" / "udp_circle.py"
 SPEED, RADIUS, SECONDS = 0.4, 1.0, 5.0
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def odometry_lines(text: str) -> np.ndarray:
