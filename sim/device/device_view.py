@@ -38,6 +38,18 @@ class _Motion:
     last_moving_t: float
 
 
+def _follow(m: _Motion | None, moving: bool, start: float, t: float) -> tuple[_Motion | None, _Motion | None]:
+    """One reading of a motion: (its state now, the motion if it ended with this reading). A motion
+    begins at ``start`` when the reading moves and ends once it has stood ``STAND_S``."""
+    if moving:
+        m = m if m is not None else _Motion(start, t)
+        m.last_moving_t = t
+        return m, None
+    if m is not None and t - m.last_moving_t >= STAND_S:
+        return None, m
+    return m, None
+
+
 class WheelView:
     """The status line and the end-of-motion lines, from the plant's true state."""
 
@@ -77,26 +89,18 @@ class WheelView:
             where = "left" if side > 0 else "right"
             out.append(f"steering: at the {where} end stop, {self.delta_deg:+.1f} deg")
         self._stop_side = side
-        if abs(v) > WHEEL_MOVING_M_S:
-            if self._drive is None:
-                self._drive = _Motion(still[0], t)
-            self._drive.last_moving_t = t
-        elif self._drive is not None and t - self._drive.last_moving_t >= STAND_S:
-            moved = self.turns_of(travel - self._drive.start)
+        self._drive, ended = _follow(self._drive, abs(v) > WHEEL_MOVING_M_S, still[0], t)
+        if ended is not None:
+            moved = self.turns_of(travel - ended.start)
             way = "forward" if moved > 0 else "backward"
             if abs(moved) >= MIN_TURNS:
                 out.append(f"drive wheel: {abs(moved):.2f} turns {way} (now {self.turns:+.2f} turns in all)")
-            self._drive = None
-        if abs(omega) > STEER_MOVING_RAD_S:
-            if self._steer is None:
-                self._steer = _Motion(still[1], t)
-            self._steer.last_moving_t = t
-        elif self._steer is not None and t - self._steer.last_moving_t >= STAND_S:
-            a, b = math.degrees(self._steer.start), self.delta_deg
+        self._steer, ended = _follow(self._steer, abs(omega) > STEER_MOVING_RAD_S, still[1], t)
+        if ended is not None:
+            a, b = math.degrees(ended.start), self.delta_deg
             if abs(b - a) >= MIN_STEER_DEG:
                 out.append(f"steering: from {a:+.1f} deg to {b:+.1f} deg ({abs(b - a):.1f} deg "
                            f"{'left' if b > a else 'right'}), now {self.where()}")
-            self._steer = None
         self._still = (travel if abs(v) <= WHEEL_MOVING_M_S else still[0],
                        delta if abs(omega) <= STEER_MOVING_RAD_S else still[1])
         return out
