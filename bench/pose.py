@@ -67,7 +67,7 @@ def control_figures(cycles: Path) -> tuple[float, bool]:
     """(drive force std over the armed samples after SETTLE_S, either channel limit-cycling)."""
     with cycles.open() as fh:
         rows = [r for r in csv.DictReader(fh) if r["armed"] == "1"]
-    seen, drive, samples = None, [], []
+    seen, drive, torques = None, [], []
     for r in rows:
         if r["fb_seq"] == seen or r["torque_drive"] in ("", "nan"):
             continue
@@ -76,15 +76,15 @@ def control_figures(cycles: Path) -> tuple[float, bool]:
             continue
         td, ts = float(r["torque_drive"]), float(r["torque_steer"])
         drive.append(td)
-        samples.append([td, ts] + [0.0] * 12)  # a ControlResult's layout: torques first (sim.metrics)
-    if not samples:
+        torques.append((td, ts))
+    if not torques:
         return math.nan, False
     cfg = load_robot_config(None)
     lim = cfg.gains.limits
     mon = ControlMonitor(1.0 / cfg.runtime.loop.rate_hz, (lim.torque_drive_max, lim.torque_steer_max), 1,
                          True)
-    for s in samples:
-        mon.sample(s)
+    for td, ts in torques:
+        mon.sample_torques(td, ts)
     return float(np.std(drive)), bool(mon.result(False)["limit_cycle"])
 
 

@@ -30,6 +30,8 @@ from typing import Any
 
 import numpy as np
 
+from jetson.control.controllers import ControlResult
+
 KEYS = (
     "rmse_x",
     "rmse_y",
@@ -203,6 +205,11 @@ class ControlMonitor:
             self.sats.append(sat)
         if len(self.buf) >= self.cap:
             self.flush()
+
+    def sample_torques(self, torque_drive: float, torque_steer: float, sat=None) -> None:
+        """A sample of the torques alone (a logged run's, the runtime's cycle records: no ``ε̂`` or
+        ``∫e`` known): a ``ControlResult`` of those torques, its other fields at their defaults."""
+        self.sample(ControlResult(torque_drive, torque_steer), sat)
 
     def _external(self, m: int) -> tuple:
         """The actuators' flags of the buffered samples: ``(either (m, runs), per channel (m, 2, runs))``."""

@@ -67,7 +67,7 @@ def track_run(trajectory: str, delay_ms: float, predictor: str) -> dict:
             ey.append(r.y - r.y_r)
             eo.append(r.omega - r.omega_n)
             lags.append(rt.arming.health.lag_ms)
-            monitor.sample((r.torque_drive, r.torque_steer) + (0.0,) * 12)  # a ControlResult's torques
+            monitor.sample_torques(r.torque_drive, r.torque_steer)
     assert rt.supervisor.mode.value == "armed", rt.supervisor.reason
     assert len(ex) > 0.8 * (SECONDS - SETTLE_S) * RATE_HZ
     cyc = monitor.result(False)
