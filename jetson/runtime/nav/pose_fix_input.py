@@ -29,6 +29,8 @@ from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, NamedTuple
 
+import numpy as np
+
 from jetson.estimation.pose_filter import PoseFilterConfig
 from jetson.runtime.nav.nav_input import RejectionLog
 from jetson.runtime.nav.nav_mapping import Rejected
@@ -76,17 +78,10 @@ def covariance(values: Sequence[Any] | None, n: int, sigma_m: float, sigma_rad: 
          else [nums[i * n:(i + 1) * n] for i in range(n)])
     if any(abs(m[i][j] - m[j][i]) > 1e-12 * max(1.0, abs(m[i][j])) for i in range(n) for j in range(i)):
         raise Rejected("bad_cov", "cov is not symmetric")
-    # Cholesky: positive definite or rejected
-    lo = [[0.0] * n for _ in range(n)]
-    for i in range(n):
-        for j in range(i + 1):
-            s = m[i][j] - sum(lo[i][k] * lo[j][k] for k in range(j))
-            if i == j:
-                if s <= 0.0:
-                    raise Rejected("bad_cov", "cov is not positive definite")
-                lo[i][i] = math.sqrt(s)
-            else:
-                lo[i][j] = s / lo[j][j]
+    try:
+        np.linalg.cholesky(np.array(m))  # positive definite, or rejected
+    except np.linalg.LinAlgError:
+        raise Rejected("bad_cov", "cov is not positive definite") from None
     return tuple(tuple(row) for row in m)
 
 
