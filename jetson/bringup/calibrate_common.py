@@ -217,7 +217,9 @@ def drive_until(
         s.stop()
 
 
-RECOVERABLE = ("stale_feedback", "mcu_watchdog", "link_down", "mcu_not_armed")
+# stops a loaded host causes, after which the procedure arms again: "outage" is a protective stop that
+# outlasted the resume window (the link lost, or the feedback stale, for longer), the same stop longer
+RECOVERABLE = ("stale_feedback", "mcu_watchdog", "link_down", "mcu_not_armed", "outage")
 
 
 def rearm(s: Session, doing: str) -> None:
