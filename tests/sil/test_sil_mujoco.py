@@ -1,6 +1,8 @@
 """The SIL demo on the MuJoCo plant (marker ``sil``; skipped without the ``physics`` extra): ``clmr sil
 --physics mujoco`` tracks the circle and prints its summary, and the device keeps its Feedbacks on
-time with the slower plant (at most 1 % later than 1 ms after their slots, on the device's clock)."""
+time with the slower plant (on the device's clock: the median Feedback within 1 ms of its slot, and at
+most 5 % later than that; the share a loaded 2-core host's preemptions leave, 1-2 %, is far from the
+regression this guards against, where every Feedback waited for 9 ms of plant steps)."""
 
 from __future__ import annotations
 
@@ -19,6 +21,7 @@ pytestmark = [pytest.mark.sil]
 pytest.importorskip("mujoco")
 
 SHORT_RUN_RMSE_BOUND_M = 0.012  # test_sil.py's for runs of a few seconds
+LATE_SHARE_BOUND = 0.05  # of Feedbacks later than LATE_AFTER_S; the old stepping made all of them late
 
 
 @pytest.mark.timeout(90)
@@ -49,7 +52,8 @@ def test_feedback_on_time_with_the_mujoco_plant(device_for, sil_config, tmp_path
     print(f"\nmujoco plant, 100 Hz: {timing}")
     assert snap["physics"] == "mujoco" and timing["feedbacks"] >= 380
     assert timing["late_after_us"] == LATE_AFTER_S * 1e6
-    assert timing["late_share"] <= 0.01, timing
+    assert timing["p50_us"] <= LATE_AFTER_S * 1e6, timing
+    assert timing["late_share"] <= LATE_SHARE_BOUND, timing
     assert math.hypot(s["rmse_x"], s["rmse_y"]) <= SHORT_RUN_RMSE_BOUND_M
 
 
