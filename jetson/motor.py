@@ -58,6 +58,14 @@ class MotorParams:
                                     "battery voltage the dead-band compensation ramps linearly to zero duty "
                                     "(no +-dead_band flips for tiny torques); 0 = a plain step")
     max_duty: float = bounded(1.0, 0.0, 1.0, lo_open=True, doc="largest |duty| the driver applies")
+    friction_coulomb: float = bounded(
+        0.6, 0.0, 1000.0, unit="N or N m",
+        doc="the channel's Coulomb friction at its output (N drive, N m steering), as clmr calibrate motors "
+        "identifies it: the speed model of clmr bench and clmr jog; the controller leaves friction to its "
+        "disturbance estimate (Eq. 18); the SIL plant's true friction is [device.plant]'s, whose defaults"
+        " are these")
+    friction_viscous: float = bounded(0.5, 0.0, 1000.0, unit="N s/m or N m s/rad",
+                                      doc="the channel's viscous friction at its output, as friction_coulomb")
     invert: bool = bounded(False, doc="the motor is wired reversed: the duty's sign is flipped at the wire "
                            "(clmr calibrate encoders finds it)")
 
@@ -83,7 +91,7 @@ else:
     SteerMotorParams = _with_defaults(
         MotorParams, "SteerMotorParams", "The steering channel's H-bridge + DC motor + gearbox.",
         resistance_ohm=4.0, torque_constant=0.012, gear_ratio=50.0, efficiency=0.7,
-        current_limit_a=2.0, dead_band=0.05)
+        current_limit_a=2.0, dead_band=0.05, friction_coulomb=0.002, friction_viscous=0.001)
 
 
 @dataclass(frozen=True)
@@ -251,6 +259,15 @@ class Actuator:
         i = min(max(force / self.force_per_amp, -lim), lim)
         volts = self.motor.resistance_ohm * i + self.back_emf(rate)
         return duty_for_effective(volts / v_bat, self.motor)
+
+    def steady_rate(self, duty: float, v_bat: float) -> float:
+        """The steady unloaded rate (m/s or rad/s) at a held ``duty``: the motor's force equals the
+        configured friction, ``g (u V - k n w) = c + b w`` with ``g = eta n k / R``, so
+        ``w = (g u V - c) / (g k n + b)``; 0 where the Coulomb friction holds the output."""
+        g = self.force_per_amp / self.motor.resistance_ohm
+        drive = g * effective_duty(duty, self.motor) * v_bat
+        moving = max(0.0, abs(drive) - self.motor.friction_coulomb)
+        return math.copysign(moving / (g * self.back_emf(1.0) + self.motor.friction_viscous), drive)
 
     def top_rate(self, v_bat: float) -> float:
         """No-load speed (m/s or rad/s) at full duty: back-EMF = the effective voltage."""

@@ -21,7 +21,7 @@ import numpy as np
 
 from jetson.bringup.bench_report import UNAVAILABLE, CheckResult, judged
 from jetson.bringup.session import Sample, Session, SessionError
-from jetson.motor import MotorsConfig, count_delta, drive_actuator, effective_duty
+from jetson.motor import MotorsConfig, count_delta, drive_actuator
 from protocol import Capabilities, CommandFlags, FaultCode, Faults, Status
 from protocol.messages import DUTY_FULL_SCALE
 
@@ -46,7 +46,7 @@ class BenchSettings:
     settle_pulse_s: float = 0.3  # zero duty after it, counted with it (half of it on the steering)
     settle_s: float = 0.8  # the speed check's run-up (several mechanical time constants)
     measure_s: float = 0.5  # the speed check's averaging window
-    speed_tol: float = 0.2  # measured speed within 20 % of the model's
+    speed_tol: float = 0.05  # measured speed within 5 % of the model's (calibrated in SIL: within 0.1 %)
     steer_short_deg: float = 1.0  # an end stop may lie this far inside robot.delta_max (quantisation, homing)
     steer_beyond_deg: float = 2.0  # and this far beyond it (calibrate sets delta_max 1 deg inside the stops)
     sweep_timeout_s: float = 3.0
@@ -282,15 +282,15 @@ def check_signs(s: Session, b: BenchSettings) -> CheckResult:
 # -- encoder counts vs commanded speed --------------------------------------------------------------
 
 def model_speed(motors: MotorsConfig, duty: float, battery_v: float) -> float:
-    """The motor model's steady no-load drive speed (m/s) at ``duty`` (as the wire carries it) on
-    ``battery_v``: back-EMF equals the effective voltage (jetson.motor; friction left out)."""
-    act = drive_actuator(motors)
+    """The motor model's steady speed on blocks (m/s) at ``duty`` (as the wire carries it) on
+    ``battery_v``: the motor's force against the configured friction (``Actuator.steady_rate``)."""
     wire = round(duty * DUTY_FULL_SCALE) / DUTY_FULL_SCALE
-    return effective_duty(wire, act.motor) * battery_v / act.back_emf(1.0)
+    return drive_actuator(motors).steady_rate(wire, battery_v)
 
 
 def check_speed(s: Session, b: BenchSettings) -> CheckResult:
-    crit = f"within {b.speed_tol:.0%} of the motor model's no-load speed at the reported battery voltage"
+    crit = (f"within {b.speed_tol:.0%} of the motor model's speed on blocks (against its friction) at the "
+            "reported battery voltage")
     try:
         s.arm()
         stops = len(s.stops)
@@ -310,11 +310,17 @@ def check_speed(s: Session, b: BenchSettings) -> CheckResult:
                            "wire the battery sense")
     vb = float(np.mean(volts))
     want = model_speed(s.cfg.motors, b.duty, vb)
+    if want <= 0.0:
+        why = ("the model's friction holds the wheel at this duty: check [motors.drive] friction_coulomb and "
+               "dead_band (clmr calibrate motors)")
+        return judged("speed", False, f"measured {v:.3f} m/s at duty {b.duty:g}, {vb:.2f} V", crit, why,
+                      speed=v, model=want, battery_v=vb)
     err = (v - want) / want
-    return judged("speed", abs(err) <= b.speed_tol, f"{v:.3f} m/s vs model {want:.3f} m/s ({err:+.1%}) at "
-                  f"duty {b.duty:g}, {vb:.2f} V", crit, "" if abs(err) <= b.speed_tol else
-                  "check [motors] (gear_ratio, wheel_radius_m, torque_constant) and [encoders] cpr: "
-                  "clmr calibrate motors / encoders", speed=v, model=want, battery_v=vb, error=err)
+    hint = ("check [motors] (gear_ratio, wheel_radius_m; the drive's resistance, torque constant, dead band "
+            "and friction) and [encoders] cpr: clmr calibrate motors / encoders")
+    ok = abs(err) <= b.speed_tol
+    figure = f"{v:.3f} m/s vs model {want:.3f} m/s ({err:+.1%}) at duty {b.duty:g}, {vb:.2f} V"
+    return judged("speed", ok, figure, crit, "" if ok else hint, speed=v, model=want, battery_v=vb, error=err)
 
 
 # -- steering limits --------------------------------------------------------------------------------

@@ -251,6 +251,9 @@ def _lines(report: Report, channel: str, fit: Fit, configured) -> None:
     report.set(f"motors.{channel}.resistance_ohm", round(fit.resistance_ohm, 4))
     report.set(f"motors.{channel}.torque_constant", round(fit.torque_constant, 6))
     report.set(f"motors.{channel}.dead_band", round(fit.dead_band, 4))
+    # the speed model of clmr bench and clmr jog; a fit's negative friction (noise about none) is none
+    report.set(f"motors.{channel}.friction_coulomb", round(max(0.0, fit.coulomb), 5))
+    report.set(f"motors.{channel}.friction_viscous", round(max(0.0, fit.viscous), 5))
     report.comments.append(
         f"{channel}: time constant {fit.tau_s * 1e3:.1f} ms, friction {fit.coulomb:.4g} "
         f"{units[0]} + {fit.viscous:.4g} {units[1]}, residual {100 * fit.residual_ratio:.1f} %"

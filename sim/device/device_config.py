@@ -17,7 +17,14 @@ from typing import Any
 
 from jetson.config import ConfigError, bounded, from_mapping, load_toml
 from jetson.dynamics import RobotParams
-from jetson.motor import EncodersConfig, MotorsConfig, load_encoders, load_motors
+from jetson.motor import (
+    EncodersConfig,
+    MotorParams,
+    MotorsConfig,
+    SteerMotorParams,
+    load_encoders,
+    load_motors,
+)
 from sim.disturbance import CHANNELS, DisturbanceConfig
 
 from .fw_headers import (
@@ -56,11 +63,16 @@ class PlantParams:
     steer_sensor_noise: float = bounded(0.5, 0.0, 100.0, unit="count", doc="pot ADC noise (std dev)")
     seed: int = bounded(1, 0, 2**31 - 1, doc="seed of the device's random numbers (noise, faults)")
     clock_ppm: float = bounded(0.0, -1000.0, 1000.0, unit="ppm", doc="MCU crystal error (mcu_time_us rate)")
-    drive_coulomb_n: float = bounded(0.6, 0.0, 1000.0, unit="N",
+    # the defaults: the template robot's [motors] friction, so that the default device is the robot
+    # robot.toml describes (its bench speed check passes before any calibration)
+    drive_coulomb_n: float = bounded(MotorParams().friction_coulomb, 0.0, 1000.0, unit="N",
                                      doc="rolling resistance + gearbox friction at the wheel (0 = ideal)")
-    drive_viscous: float = bounded(0.5, 0.0, 1000.0, unit="N s/m", doc="viscous friction of the drive")
-    steer_coulomb_nm: float = bounded(0.002, 0.0, 100.0, unit="N m", doc="steering linkage friction")
-    steer_viscous: float = bounded(0.001, 0.0, 100.0, unit="N m s/rad", doc="viscous steering friction")
+    drive_viscous: float = bounded(MotorParams().friction_viscous, 0.0, 1000.0, unit="N s/m",
+                                   doc="viscous friction of the drive")
+    steer_coulomb_nm: float = bounded(SteerMotorParams().friction_coulomb, 0.0, 100.0, unit="N m",
+                                      doc="steering linkage friction")
+    steer_viscous: float = bounded(SteerMotorParams().friction_viscous, 0.0, 100.0, unit="N m s/rad",
+                                   doc="viscous steering friction")
     friction_eps: float = bounded(0.005, 1e-6, 1.0, unit="m/s | rad/s",
                                   doc="Coulomb friction is smoothed as tanh(w / eps) (no stick-slip)")
 

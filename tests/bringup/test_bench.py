@@ -86,19 +86,30 @@ def lines(report: dict) -> str:
     return "\n".join(f"{c['status']} {c['name']}: {c['figure']} ({c['detail']})" for c in report["checks"])
 
 
-def calibrated(tmp_path: Path) -> list[Path]:
+def true_motor_keys() -> dict[str, dict[str, dict[str, float]]]:
+    """The ``[motors]`` keys ``clmr calibrate motors`` finds for :func:`hidden_robot`, at their true values:
+    the motor constants and the friction of the SIL plant (``[device.plant]``)."""
+    keys = ("resistance_ohm", "torque_constant", "dead_band")
+    plant = hidden_robot().device.plant
+    friction = {"drive": (plant.drive_coulomb_n, plant.drive_viscous),
+                "steer": (plant.steer_coulomb_nm, plant.steer_viscous)}
+    return {"motors": {ch: {**{k: getattr(getattr(TRUE_MOTORS, ch), k) for k in keys},
+                            "friction_coulomb": friction[ch][0], "friction_viscous": friction[ch][1]}
+                       for ch in ("drive", "steer")}}
+
+
+def calibrated(tmp_path: Path, motors: bool = True) -> list[Path]:
     """robot.toml for :func:`hidden_robot` and the overlays ``clmr calibrate`` leaves, as several
     ``--config`` files in order: the wiring and CPRs (encoders), delta_max 1 deg inside the stops and
-    the pot's scale (steering), the motor constants (motors); robot.toml has the SIL loop scheduling."""
+    the pot's scale (steering), the motor constants and friction (motors; ``motors=False``: the
+    template's, uncalibrated); robot.toml has the SIL loop scheduling."""
     pot = TRUE_ENCODERS.steer_sensor
     pot_scale = {"center_adc": pot.center_adc, "counts_per_rad": pot.counts_per_rad}
     steering = {"robot": {"delta_max_deg": TRUE_STOP_DEG - 1.0}, "encoders": {"steer_sensor": pot_scale}}
-    keys = ("resistance_ohm", "torque_constant", "dead_band")
-    motors = {"motors": {ch: {k: getattr(getattr(TRUE_MOTORS, ch), k) for k in keys}
-                         for ch in ("drive", "steer")}}
     path, _ = tool_config(tmp_path, sil_overrides(SIL_RT_PRIORITY))
     files = [path]
-    for name, overlay in (("encoders", ENCODERS_OVERLAY), ("steering", steering), ("motors", motors)):
+    overlays = [("encoders", ENCODERS_OVERLAY), ("steering", steering)]
+    for name, overlay in overlays + ([("motors", true_motor_keys())] if motors else []):
         files.append(tmp_path / f"calibrate-{name}.toml")
         files[-1].write_text(render_overlay(overlay))
     return files
@@ -125,6 +136,29 @@ def test_the_whole_checklist_passes_on_a_hidden_robot_once_calibrated(tmp_path):
     md = (tmp_path / "run" / "bench.md").read_text()
     assert all(f"| {name} | **PASS** |" in md for name in NAMES)
     assert json.loads((tmp_path / "run" / "bench.json").read_text())["checks"] == report["checks"]
+
+
+def test_the_speed_check_tells_a_calibrated_robot_from_an_uncalibrated_one(tmp_path):
+    """Issue 26's case: the check passed at -4.4 % with the template's motor constants and at -14.8 %
+    once calibrated (its model left the friction out). With the friction calibrate motors finds, the
+    calibrated robot is within a few per cent and the uncalibrated one fails."""
+    dcfg = hidden_robot()
+    sched = replace(dcfg.device.scheduling, realtime_priority=SIL_RT_PRIORITY, cpu=DEVICE_CPU)
+    dev = start_device(dcfg.with_device(scheduling=sched))
+    errors = {}
+    try:
+        for name, motors in (("calibrated", True), ("uncalibrated", False)):
+            folder = tmp_path / name
+            folder.mkdir()
+            _, report, err = clmr_bench(dev.port, folder / "run", "--checks", "link,speed",
+                                        config=calibrated(folder, motors=motors))
+            speed = {c["name"]: c for c in report["checks"]}["speed"]
+            errors[name] = (speed["status"], speed["values"].get("error"), speed["figure"])
+    finally:
+        dev.stop()
+    print(f"\nspeed check on the hidden robot: {errors}")
+    assert errors["calibrated"][0] == "PASS" and abs(errors["calibrated"][1]) <= 0.02, errors
+    assert errors["uncalibrated"][0] == "FAIL", errors
 
 
 def test_a_robot_unlike_its_config_fails_exactly_the_checks_that_see_it(tmp_path):

@@ -116,6 +116,12 @@ def test_motors_identify_the_model_the_controller_inverts(tmp_path):
         _, cfg = tool_config(tmp_path, ENCODERS_OVERLAY, STEERING_OVERLAY)
         report = calibrate_motors(dev.port, cfg, log=lines.append, watch=told.append)
     assert_motors_identified(report, truth, residual_share=0.3)
+    drive, plant = report.overlay["motors"]["drive"], truth.device.plant
+    print(f"\ndrive friction: {drive['friction_coulomb']} N + {drive['friction_viscous']} N s/m "
+          f"(true {plant.drive_coulomb_n} + {plant.drive_viscous})")
+    # the bench's speed model: the drive's friction (the steering's, 2 mN m, is below what the fit resolves)
+    assert drive["friction_coulomb"] == pytest.approx(plant.drive_coulomb_n, rel=0.1)
+    assert drive["friction_viscous"] == pytest.approx(plant.drive_viscous, rel=0.25)
     assert len(told) == 1 and "about 2" in told[0]  # told before anything moves: the programme's length
     progress = [x for x in lines if x.startswith("calibrate motors: ")]  # a line per part, none long silent
     assert [x.split(": ")[1] for x in progress] == ["drive"] * 3 + ["steer"] * 4, progress
