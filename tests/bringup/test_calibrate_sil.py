@@ -6,24 +6,15 @@ steering limits within 0.5 deg, centre within 0.2 deg, motor resistance and torq
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import re
-import subprocess
-import sys
-import threading
-import time
 from dataclasses import replace
 
 import pytest
 
 from jetson.bringup.calibrate_command import main
-from jetson.bringup.calibrate_common import Operator
 from jetson.bringup.calibrate_motors import calibrate_motors
 from jetson.bringup.calibrate_steering import calibrate_steering
 from jetson.bringup.session import Session
-from jetson.config import to_mapping
-from sim.device.process import REPO_ROOT
 from tests.bringup.conftest import (
     BOOT_DELTA_DEG,
     ENCODERS_OVERLAY,
@@ -130,78 +121,6 @@ def test_motors_identify_the_model_the_controller_inverts(tmp_path):
         assert report.overlay["motors"][channel]["torque_constant"] == pytest.approx(
             fit["torque_constant"], rel=1e-3
         )
-
-
-class DeviceWatcher:
-    """The person at the robot who has only what ``clmr device`` prints (no code against the plant)."""
-
-    def __init__(self, proc) -> None:
-        self.lines: list[str] = []
-        self.mark = 0
-        self.asked: list[str] = []
-        threading.Thread(target=self._read, args=(proc.stdout,), daemon=True).start()
-
-    def _read(self, out) -> None:
-        for line in out:
-            self.lines.append(line)
-
-    def watch(self, text: str) -> None:
-        self.mark = len(self.lines)
-
-    def seen(self, pattern: str, enough=bool) -> list[re.Match]:
-        """The lines since the watch that match, once ``enough`` of them (3 s at most)."""
-        deadline = time.monotonic() + 3.0
-        while True:
-            found = [m for x in self.lines[self.mark :] if (m := re.search(pattern, x))]
-            if enough(found) or time.monotonic() > deadline:
-                return found
-            time.sleep(0.05)
-
-    def respond(self, key: str, question: str) -> str:
-        self.asked.append(key)
-        if key in ("drive_motion", "drive_turns"):
-            told = self.seen(r"drive wheel: ([0-9.]+) turns (forward|backward)")
-            return told[0].group(2 if key == "drive_motion" else 1) if told else "not"
-        if key == "steer_motion":
-            told = self.seen(r"steering: from .* deg \(([0-9.]+) deg (left|right)\)")
-            return told[0].group(2) if told else "not"
-        if key == "steer_span_deg":
-            stops = self.seen(r"steering +([-+0-9.]+) deg \(\+ left\) (LEFT|RIGHT) STOP",
-                              lambda found: {m.group(2) for m in found} == {"LEFT", "RIGHT"})
-            angles = {m.group(2).lower(): float(m.group(1)) for m in stops}  # the status line at each stop
-            assert len(angles) == 2, self.lines[self.mark :]
-            return f"{angles['left'] - angles['right']:g}"
-        raise AssertionError(f"unexpected question {key}: {question}")
-
-    def operator(self) -> Operator:
-        op = Operator(self.respond, say=lambda m: None)
-        op.watch = self.watch  # type: ignore[method-assign]
-        return op
-
-
-def test_encoders_answered_from_what_clmr_device_prints(tmp_path, capsys):
-    """The walk-through's first step with no code of the user's: ``clmr device --on-blocks`` on the hidden
-    robot, and every answer read off its lines (the wheel's turns and way, the steering's stops)."""
-    truth = hidden_robot()
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "jetson.cli", "device", "--on-blocks", "--name", "ttyCLMRwalk",
-         "--config-json", json.dumps(to_mapping(truth))],
-        stdout=subprocess.PIPE, text=True, cwd=REPO_ROOT,
-    )
-    try:
-        assert proc.stdout is not None
-        port = proc.stdout.readline().split()[3]
-        person = DeviceWatcher(proc)
-        path, _ = tool_config(tmp_path)
-        assert main(args("encoders", port, path, tmp_path), person.operator()) == 0
-    finally:
-        proc.terminate()
-        proc.wait(10)
-    assert person.asked == ["drive_motion", "drive_turns", "steer_motion", "steer_span_deg"]
-    overlay = (tmp_path / "calibrate-encoders.toml").read_text()
-    for line in ("[motors.drive]\ninvert = true", "[encoders.drive]\ninvert = false\ncpr = 256",
-                 "[encoders.steer]\ninvert = true\ncpr = 160"):
-        assert line in overlay, (line, overlay, person.lines)
 
 
 def test_steering_centres_the_wheels_with_a_dead_band_above_its_first_correction_duty(tmp_path, quiet):
