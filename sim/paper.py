@@ -222,17 +222,8 @@ def _figures(results, out: Path) -> list:
         ]
         if key == "disturbed":
             s = runs["adaptive-nftsmc"]
-            figs.append(
-                plots.fig_series(
-                    {"adaptive-nftsmc": s},
-                    (
-                        ("drive disturbance (N)", lambda q: q["dist_drive"]),
-                        ("steering disturbance (N m)", lambda q: q["dist_steer"]),
-                    ),
-                    "Fig. 12: disturbances (Adaptive-NFTSMC run)",
-                    d / "fig12_disturbance.png",
-                )
-            )
+            figs.append(plots.fig_disturbance(s, "Fig. 12: disturbances (Adaptive-NFTSMC run)",
+                                              d / "fig12_disturbance.png"))
     return [p.relative_to(out).as_posix() for p in figs]
 
 

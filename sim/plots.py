@@ -10,33 +10,95 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-# The paper's colours: reference black, Adaptive-NFTSMC red, ANFTSMC green, SMC blue.
+# The paper's line styles (Section 4: "the reference signals are shown as black dashed lines,
+# Adaptive-NFTSMC as red dashed lines, ANFTSMC as green dashed lines, and SMC as blue dashed lines";
+# Fig. 12: the linear disturbance orange dashed, the steering one purple dashed). Every line of its
+# figures is dashed, so ours are; NFTSMC (not in the paper) is orange.
 COLORS = {"adaptive-nftsmc": "tab:red", "anftsmc": "tab:green", "smc": "tab:blue", "nftsmc": "tab:orange"}
 LABELS = {"adaptive-nftsmc": "Adaptive-NFTSMC", "anftsmc": "ANFTSMC", "smc": "SMC", "nftsmc": "NFTSMC"}
+DISTURBANCE_COLORS = ("tab:orange", "tab:purple")  # Fig. 12: drive, steering
+PAPER_LINE = "--"
 
 
-def _save(fig, path: Path) -> Path:
+def _save(fig, path: Path, tight: bool = True) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    if tight:
+        fig.tight_layout()
+    fig.savefig(path, dpi=110, bbox_inches=None if tight else "tight")
     plt.close(fig)
     return path
 
 
+def magnified_window(runs: dict, skip_s: float = 1.0) -> tuple[float, float, float] | None:
+    """The centre and half-width ``(x, y, half)`` of the magnified area of Fig. 6: where the runs'
+    paths lie farthest apart after the first ``skip_s`` (the transient), at least 4x that spread
+    wide; None for a single run."""
+    if len(runs) < 2:
+        return None
+    series = list(runs.values())
+    n = min(len(r["x"]) for r in series)
+    t = np.asarray(series[0]["t"][:n])
+    xy = np.stack([np.stack([np.asarray(r["x"][:n]), np.asarray(r["y"][:n])]) for r in series])  # run, xy, k
+    spread = np.max(np.linalg.norm(xy - xy.mean(axis=0), axis=1), axis=0)
+    spread[t < min(skip_s, t[-1] / 2)] = -1.0
+    k = int(np.argmax(spread))
+    half = max(4.0 * float(spread[k]), 0.02)
+    return float(xy[:, 0, k].mean()), float(xy[:, 1, k].mean()), half
+
+
 def fig_trajectory(runs: dict, title: str, path: Path) -> Path:
-    """x-y paths against the reference (Figs. 6, 13)."""
-    fig, ax = plt.subplots(figsize=(6, 5.5))
+    """x-y paths against the reference (Figs. 6, 13), with the paper's magnified area on the right."""
+    fig = trajectory_figure(runs, title)
+    return _save(fig, path, tight=not fig.axes[0].child_axes)  # the magnified area outside: "tight" bbox
+
+
+def trajectory_figure(runs: dict, title: str):
+    """The figure of :func:`fig_trajectory` (its axes: the paths, then the magnified area if any)."""
+    zoom = magnified_window(runs)
+    fig, ax = plt.subplots(figsize=(9.5 if zoom else 6, 5.5))
     first = next(iter(runs.values()))
-    ax.plot(first["x_r"], first["y_r"], "k--", lw=1.2, label="reference")
-    for name, s in runs.items():
-        ax.plot(s["x"], s["y"], "--", color=COLORS.get(name), lw=1.2, label=LABELS.get(name, name))
+    axes = [ax]
+    if zoom:
+        fig.subplots_adjust(right=0.62)
+        axes.append(ax.inset_axes((1.08, 0.2, 0.6, 0.6)))
+    for a in axes:
+        a.plot(first["x_r"], first["y_r"], "k" + PAPER_LINE, lw=1.2, label="reference")
+        for name, s in runs.items():
+            a.plot(s["x"], s["y"], PAPER_LINE, color=COLORS.get(name), lw=1.2, label=LABELS.get(name, name))
+    if zoom:
+        x, y, half = zoom
+        inset = axes[1]
+        inset.set_xlim(x - half, x + half)
+        inset.set_ylim(y - half, y + half)
+        inset.set_aspect("equal")
+        inset.set_title("magnified", fontsize=8)
+        inset.tick_params(labelsize=7)
+        ax.indicate_inset_zoom(inset, edgecolor="0.4")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_aspect("equal", "datalim")
     ax.set_title(title)
-    ax.legend()
+    ax.legend(loc="upper left", fontsize=8)
     ax.grid(alpha=0.3)
-    return _save(fig, path)
+    return fig
+
+
+def fig_disturbance(series: dict, title: str, path: Path) -> Path:
+    """Fig. 12: the drive and steering disturbances of one run (orange and purple dashed)."""
+    return _save(disturbance_figure(series, title), path)
+
+
+def disturbance_figure(series: dict, title: str):
+    """The figure of :func:`fig_disturbance`."""
+    panels = (("drive disturbance (N)", "dist_drive"), ("steering disturbance (N m)", "dist_steer"))
+    fig, axes = plt.subplots(len(panels), 1, figsize=(7, 5.2), sharex=True)
+    for ax, (label, key), color in zip(axes, panels, DISTURBANCE_COLORS, strict=True):
+        ax.plot(series["t"], series[key], PAPER_LINE, color=color, lw=1.1, label=label)
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].set_title(title)
+    axes[-1].set_xlabel("t (s)")
+    return fig
 
 
 def fig_series(runs: dict, quantities, title: str, path: Path, t_max=None) -> Path:
@@ -46,8 +108,8 @@ def fig_series(runs: dict, quantities, title: str, path: Path, t_max=None) -> Pa
     )
     for ax, (label, fn) in zip(axes[:, 0], quantities, strict=True):
         for name, s in runs.items():
-            ax.plot(s["t"], fn(s), "--", color=COLORS.get(name), lw=1.1, label=LABELS.get(name, name))
-        ax.axhline(0.0, color="k", ls="--", lw=0.8)
+            ax.plot(s["t"], fn(s), PAPER_LINE, color=COLORS.get(name), lw=1.1, label=LABELS.get(name, name))
+        ax.axhline(0.0, color="k", ls=PAPER_LINE, lw=0.8)
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
         if t_max:
