@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from jetson.bringup.bench_report import UNAVAILABLE, CheckResult, judged
-from jetson.bringup.session import Sample, Session, SessionError
+from jetson.bringup.session import MoveStopped, Sample, Session, SessionError
 from jetson.motor import MotorsConfig, count_delta, drive_actuator
 from protocol import Capabilities, CommandFlags, FaultCode, Faults, Status
 from protocol.messages import DUTY_FULL_SCALE
@@ -57,8 +57,10 @@ class BenchSettings:
 
 
 def failed(name: str, criterion: str, exc: SessionError) -> CheckResult:
-    """A check the session could not carry out (arming refused, a timeout): FAIL with the reason."""
-    return judged(name, False, "not completed", criterion, str(exc))
+    """A check the session could not carry out (arming refused, a timeout): FAIL with the reason (and,
+    for a move the session stopped, the stop's reason as ``stopped``)."""
+    stopped = {"stopped": exc.reason} if isinstance(exc, MoveStopped) else {}
+    return judged(name, False, "not completed", criterion, str(exc), **stopped)
 
 
 def mcu_seconds(a: Sample, b: Sample) -> float:
@@ -82,7 +84,7 @@ def stopped_during(s: Session, since: int) -> None:
     """SessionError if the session left ARMED since its ``since``-th stop (link loss, trip, watchdog)."""
     if len(s.stops) > since or not s.armed:
         why = s.stops[since][1] if len(s.stops) > since else s.supervisor.reason
-        raise SessionError(f"stopped during the move ({why}): {s.link.stats.last_error or 'see the log'}")
+        raise MoveStopped(f"stopped during the move ({why}): {s.link.stats.last_error or 'see the log'}", why)
 
 
 # -- link -------------------------------------------------------------------------------------------
@@ -406,6 +408,7 @@ CHECKS: dict[str, Callable[[Session, BenchSettings], CheckResult]] = {
     "watchdog": check_watchdog, "estop": check_estop, "estop_input": check_estop_input, "signs": check_signs,
     "speed": check_speed, "steering": check_steering, "latency": check_latency,
 }  # after "link", in this order
+MOTION_CHECKS = ("signs", "speed", "steering")  # a move a loaded host's stop interrupted is done again, once
 ALL_NAMES = ("link", *CHECKS)
 OPERATOR_CHECKS = ("estop_input",)  # need a person at the robot: run only when asked for (--checks)
 NAMES = tuple(n for n in ALL_NAMES if n not in OPERATOR_CHECKS)  # the default checklist

@@ -19,11 +19,13 @@ import json
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 from jetson.bringup.bench_checks import (
     ALL_NAMES,
     CHECKS,
+    MOTION_CHECKS,
     NAMES,
     OPERATOR_CHECKS,
     WATCHDOG_LIMIT_MS,
@@ -33,6 +35,7 @@ from jetson.bringup.bench_checks import (
 from jetson.bringup.bench_report import UNAVAILABLE, CheckResult, Report, judged
 from jetson.bringup.session import (
     DUTY_ARG,
+    RESUMABLE,
     SECONDS_ARG,
     START_TIMEOUT_S,
     Session,
@@ -116,9 +119,26 @@ def run_checks(report: Report, cfg: RobotConfig, settings: BenchSettings, max_du
         for name in names:
             if name in CHECKS:
                 log(f"bench: {name} ...")
-                session.disarm()
-                report.checks.append(CHECKS[name](session, settings))
+                report.checks.append(run_check(session, settings, name, log))
     return report
+
+
+def run_check(session: Session, settings: BenchSettings, name: str,
+              log: Callable[[str], None]) -> CheckResult:
+    """One check from disarmed. A move (signs, speed, steering) that a stop of a loaded host's
+    (``RESUMABLE``: a late feedback or command, the watchdogs doing their job) interrupted is done
+    again once, the first attempt's stop named in the result: it says nothing of the motors."""
+    session.disarm()
+    result = CHECKS[name](session, settings)
+    stopped = result.values.get("stopped")
+    if name not in MOTION_CHECKS or stopped not in RESUMABLE:
+        return result
+    log(f"bench: {name}: the move stopped ({stopped}); once more")
+    session.disarm()
+    again = CHECKS[name](session, settings)
+    note = f"the first attempt stopped ({stopped}: a late feedback or command), this is the second"
+    return replace(again, detail=f"{again.detail}; {note}" if again.detail else note,
+                   values={**again.values, "first_attempt_stopped": stopped})
 
 
 def main(args: argparse.Namespace) -> int:

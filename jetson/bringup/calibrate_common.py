@@ -17,7 +17,7 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from jetson.bringup.session import Sample, Session, SessionError
+from jetson.bringup.session import RESUMABLE, Sample, Session, SessionError
 from jetson.motor import count_delta, drive_encoder, steer_encoder
 from jetson.runtime.configuration.robot_config import RobotConfig, robot_config
 
@@ -217,11 +217,6 @@ def drive_until(
         s.stop()
 
 
-# stops a loaded host causes, after which the procedure arms again: "outage" is a protective stop that
-# outlasted the resume window (the link lost, or the feedback stale, for longer), the same stop longer
-RECOVERABLE = ("stale_feedback", "mcu_watchdog", "link_down", "mcu_not_armed", "outage")
-
-
 def rearm(s: Session, doing: str) -> None:
     """After a recoverable stop (a late feedback or command on a loaded host: the watchdog did its job),
     arm again; any other stop ends the procedure. A supervisor that is armed while the MCU's feedback
@@ -234,7 +229,7 @@ def rearm(s: Session, doing: str) -> None:
             except SessionError:
                 continue
         reason = s.supervisor.reason
-        if reason not in RECOVERABLE:
+        if reason not in RESUMABLE:
             raise CalibrationError(f"the session stopped while {doing} ({reason})")
         s.log(f"calibrate: re-arming after {reason} while {doing}")
         s.arm()

@@ -43,7 +43,7 @@ from jetson.runtime.control_loop.assembly import assemble
 from jetson.runtime.control_loop.clock import FixedRateClock, now_ns
 from jetson.runtime.control_loop.estimator import State
 from jetson.runtime.control_loop.runner import STOP_FRAMES
-from jetson.runtime.control_loop.supervisor import Mode
+from jetson.runtime.control_loop.supervisor import RECOVERABLE, Mode
 from protocol import (
     Command,
     CommandFlags,
@@ -104,6 +104,20 @@ def beside_the_loop(cfg: RobotConfig) -> Iterator[list[str]]:
 
 class SessionError(RuntimeError):
     """The session cannot do what was asked (no link, arming refused, a timeout); says why."""
+
+
+# stops a loaded host causes (a late feedback or command: the watchdogs did their job), after which
+# an on-blocks procedure may arm again and go on: the supervisor's recoverable stops, and "outage",
+# one of them that outlasted the resume window (the link lost, or the feedback stale, for longer)
+RESUMABLE = frozenset(RECOVERABLE | {"outage"})
+
+
+class MoveStopped(SessionError):
+    """The session left ARMED during a move; ``reason`` is the supervisor's stop reason."""
+
+    def __init__(self, message: str, reason: str) -> None:
+        super().__init__(message)
+        self.reason = reason
 
 
 class DutyRefused(ValueError):
