@@ -1,15 +1,21 @@
 """Benchmark of the run logs: what the MCAP sink costs per cycle beside the CSV sink, in the same run.
 
-    python bench/run_logs.py                   # 100 and 1000 Hz, 5 s each
+    python bench/run_logs.py                   # 100 and 1000 Hz, 3 pairs of 4 s runs each
     python bench/run_logs.py --rates 500 --duration 10 --json
 
 For each rate it runs the whole runtime against a SIL device (as bench/loop.py does) with both
-run logs, and times every drain of each sink inside the loop: median and p99 microseconds per
-record, the largest backlog, and the file bytes per cycle. Each such run is followed, in the same
-process, by one at the same rate with the MCAP sink left out (the CSV alone: the baseline), the
-pairs repeated (``--repeats``): the loop's period error p99 and missed deadlines with and without
-it, medians over the runs and each run's p99. Last, the run's records replayed through fresh
-sinks outside the loop (no sleeps between them, warm caches): median microseconds per record.
+run logs and times, inside the loop, what each sink costs the loop's thread per record: the CSV's
+append and its drain (the row formatted and written), the MCAP log's append and its drain (a
+window opened for its writer thread, which does the encoding and the writing); median and p99
+microseconds per record, their ratio (MCAP / CSV, the same runs). Beside them: what the MCAP
+writer thread spends per record (its drains' wall time, interpreter waits included), the largest
+backlog the loop saw, the records still queued when the run ended and the records dropped (the
+writer keeps up when none is dropped and its backlog stays within 0.1 s of cycles), and the file
+bytes per cycle. Each such run is followed, in the same process, by one at the same rate with the
+MCAP sink left out (``[loop] mcap_log = false``: the CSV alone, the baseline), the pairs repeated
+(``--repeats``): the loop's period error p99 and missed deadlines with and without it, medians
+over the runs and each run's p99. Last, the run's records replayed through fresh sinks outside
+the loop, synchronously (no sleeps between them, warm caches): median microseconds per record.
 """
 
 from __future__ import annotations
@@ -29,52 +35,87 @@ from jetson.runtime.configuration.robot_config import load_robot_config, merge_t
 from jetson.runtime.control_loop import runner  # noqa: E402
 from jetson.runtime.control_loop.cycle import COLUMNS  # noqa: E402
 from jetson.runtime.logs.cyclelog import CycleLog  # noqa: E402
+from jetson.runtime.logs.log_thread import LogThread  # noqa: E402
 from jetson.runtime.logs.mcap_log import McapLog  # noqa: E402
 from sim.sil import SIL_RT_PRIORITY, launch, sil_overrides  # noqa: E402
 
 
 class Timed:
-    """Per-record costs of each sink's drains (ns per record, one value per drain that wrote)."""
+    """What each sink costs the loop's thread per record (its append, plus its drain: the CSV's rows
+    formatted and written, the MCAP log's window opened for its writer), what the MCAP writer
+    thread spends per record (its drains, interpreter waits included), the backlogs the loop saw."""
 
     def __init__(self) -> None:
-        self.costs: dict[str, list[float]] = {"csv": [], "mcap": []}
+        self.costs: dict[str, list[float]] = {"csv": [], "mcap": [], "writer": []}
         self.backlog: dict[str, int] = {"csv": 0, "mcap": 0}
+        self.at_close = 0  # the MCAP records still queued when the run ended (the writer's tail)
+        self.dropped = 0
         self.records: list = []
+        self._append_ns = {"csv": 0, "mcap": 0}
         self._saved: list = []
 
+    def _patch(self, cls: type, name: str, make) -> None:
+        fn = getattr(cls, name)
+        self._saved.append((cls, name, fn))
+        setattr(cls, name, make(fn))
+
     def install(self) -> None:
-        for cls, name in ((CycleLog, "csv"), (McapLog, "mcap")):
-            drain = cls.drain
-            self._saved.append((cls, drain))
+        self._patch(CycleLog, "append", lambda fn: self._timed_append("csv", fn))
+        self._patch(LogThread, "append", lambda fn: self._timed_append("mcap", fn, keep=True))
+        self._patch(CycleLog, "drain", lambda fn: self._timed_drain("csv", fn))
+        self._patch(LogThread, "drain", lambda fn: self._timed_drain("mcap", fn))
+        self._patch(McapLog, "drain", self._timed_writer)
+        self._patch(LogThread, "close", self._counted_close)
 
-            def timed(sink, until_ns, now=time.monotonic_ns, _drain=drain, _name=name):
-                self.backlog[_name] = max(self.backlog[_name], sink.backlog)
-                t0 = time.perf_counter_ns()
-                n = _drain(sink, until_ns, now)
-                if n:
-                    self.costs[_name].append((time.perf_counter_ns() - t0) / n)
-                return n
-            cls.drain = timed
-        append = McapLog.append
-        self._saved.append((McapLog, append))
+    def _timed_append(self, name: str, fn, keep: bool = False):
+        def timed(sink, *args):
+            t0 = time.perf_counter_ns()
+            fn(sink, *args)
+            self._append_ns[name] = time.perf_counter_ns() - t0
+            if keep:
+                self.records.append(args)
+        return timed
 
-        def keep(sink, rec, ns, _append=append):
-            self.records.append((rec, ns))
-            _append(sink, rec, ns)
-        McapLog.append = keep
+    def _timed_drain(self, name: str, fn):
+        def timed(sink, until_ns, now=time.monotonic_ns):
+            self.backlog[name] = max(self.backlog[name], sink.backlog)
+            t0 = time.perf_counter_ns()
+            n = fn(sink, until_ns, now)
+            dt = time.perf_counter_ns() - t0
+            if name == "mcap":  # one window per cycle, one record per cycle
+                self.costs[name].append(self._append_ns[name] + dt)
+            elif n:
+                self.costs[name].append(self._append_ns[name] + dt / n)
+            return n
+        return timed
+
+    def _timed_writer(self, fn):
+        def timed(sink, until_ns, now=time.monotonic_ns):
+            t0 = time.perf_counter_ns()
+            n = fn(sink, until_ns, now)
+            if n:
+                self.costs["writer"].append((time.perf_counter_ns() - t0) / n)
+            return n
+        return timed
+
+    def _counted_close(self, fn):
+        def close(sink):
+            self.at_close = max(self.at_close, sink.backlog)
+            problem = fn(sink)
+            self.dropped += sink.dropped
+            return problem
+        return close
 
     def remove(self) -> None:
-        for cls, fn in reversed(self._saved):
-            setattr(cls, fn.__name__, fn)
+        for cls, name, fn in reversed(self._saved):
+            setattr(cls, name, fn)
 
 
 def run_once(rate_hz: float, seconds: float, priority: int, with_mcap: bool) -> tuple[dict, Timed, dict]:
     """One run at ``rate_hz``: (summary, sink timings, file sizes)."""
-    cfg = load_robot_config(overrides=merge_tables(sil_overrides(priority), {"loop": {"rate_hz": rate_hz}}))
+    loop = {"rate_hz": rate_hz, "mcap_log": with_mcap}  # the baseline: the CSV alone, by the config's key
+    cfg = load_robot_config(overrides=merge_tables(sil_overrides(priority), {"loop": loop}))
     timed = Timed()
-    run_log = runner.run_log
-    if not with_mcap:
-        runner.run_log = lambda *args, **kwargs: None
     dev = launch(cfg, realtime_priority=priority)
     timed.install()
     try:
@@ -85,7 +126,6 @@ def run_once(rate_hz: float, seconds: float, priority: int, with_mcap: bool) -> 
                      if (Path(tmp) / name).exists()}
     finally:
         timed.remove()
-        runner.run_log = run_log
         dev.stop()
     return s, timed, sizes
 
@@ -113,15 +153,18 @@ def replay(records: list) -> dict[str, float]:
 def bench_rate(rate_hz: float, seconds: float, priority: int, repeats: int) -> dict:
     """``repeats`` pairs of runs, with the MCAP log and with the CSV alone, interleaved (the load of
     a shared machine drifts): the sinks' costs pooled, the loop's figures as medians of the runs."""
-    costs: dict[str, list[float]] = {"csv": [], "mcap": []}
+    costs: dict[str, list[float]] = {"csv": [], "mcap": [], "writer": []}
     backlog = {"csv": 0, "mcap": 0}
     with_p99, base_p99, with_miss, base_miss, sizes, cycles, records = [], [], [], [], {}, 0, []
+    at_close, dropped = 0, 0
     for _ in range(repeats):
         s, timed, sizes = run_once(rate_hz, seconds, priority, with_mcap=True)
         base, _, _ = run_once(rate_hz, seconds, priority, with_mcap=False)
         for k in costs:
             costs[k] += timed.costs[k]
+        for k in backlog:
             backlog[k] = max(backlog[k], timed.backlog[k])
+        at_close, dropped = max(at_close, timed.at_close), dropped + timed.dropped
         with_p99.append(s["period_error_p99_us"])
         base_p99.append(base["period_error_p99_us"])
         with_miss.append(s["deadline_miss_ratio"])
@@ -136,7 +179,10 @@ def bench_rate(rate_hz: float, seconds: float, priority: int, repeats: int) -> d
         "mcap_us_per_record_p50": statistics.median(us["mcap"]),
         "mcap_us_per_record_p99": percentile(us["mcap"], 99),
         "mcap_to_csv_ratio": statistics.median(us["mcap"]) / statistics.median(us["csv"]),
+        "writer_us_per_record_p50": statistics.median(us["writer"]),
+        "writer_us_per_record_p99": percentile(us["writer"], 99),
         "csv_backlog_max": backlog["csv"], "mcap_backlog_max": backlog["mcap"],
+        "mcap_backlog_at_close_max": at_close, "mcap_dropped": dropped,
         "csv_bytes_per_cycle": sizes.get("cycles.csv", 0) / cycles,
         "mcap_bytes_per_cycle": sizes.get("run.mcap", 0) / cycles,
         "replay_csv_us_p50": off["csv"], "replay_mcap_us_p50": off["mcap"],
@@ -147,6 +193,28 @@ def bench_rate(rate_hz: float, seconds: float, priority: int, repeats: int) -> d
         "deadline_miss_ratio": statistics.median(with_miss),
         "baseline_deadline_miss_ratio": statistics.median(base_miss),
     }
+
+
+def _row(r: dict) -> str:
+    return (f"{r['rate_hz']:>5.0f} | "
+            f"{r['csv_us_per_record_p50']:>8.1f} {r['csv_us_per_record_p99']:>9.1f} | "
+            f"{r['mcap_us_per_record_p50']:>9.1f} {r['mcap_us_per_record_p99']:>9.1f} | "
+            f"{r['mcap_to_csv_ratio']:>5.2f} | "
+            f"{r['writer_us_per_record_p50']:>8.1f} {r['writer_us_per_record_p99']:>9.1f} | "
+            f"{r['replay_csv_us_p50']:>7.1f} {r['replay_mcap_us_p50']:>7.1f} | "
+            f"{r['csv_backlog_max']:>7d} {r['mcap_backlog_max']:>8d} | "
+            f"{r['mcap_backlog_at_close_max']:>6d} {r['mcap_dropped']:>7d} | "
+            f"{r['csv_bytes_per_cycle']:>7.0f} {r['mcap_bytes_per_cycle']:>8.0f} | "
+            f"{r['period_error_p99_us']:>9.1f} ({r['baseline_period_error_p99_us']:>9.1f}) | "
+            f"{r['deadline_miss_ratio'] * 100:>6.3f} ({r['baseline_deadline_miss_ratio'] * 100:>6.3f})")
+
+
+def _kept_up(r: dict) -> str:
+    """Whether the writer kept up: nothing dropped, and a backlog of at most 0.1 s of cycles."""
+    bound = max(1, int(0.1 * r["rate_hz"]))
+    ok = r["mcap_dropped"] == 0 and r["mcap_backlog_max"] <= bound
+    return (f"{r['rate_hz']:.0f} Hz: the MCAP writer {'kept up' if ok else 'did NOT keep up'} "
+            f"(backlog max {r['mcap_backlog_max']} records, bound {bound}; {r['mcap_dropped']} dropped)")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -163,24 +231,18 @@ def main(argv: list[str] | None = None) -> int:
     if print_machine_or_json(rows, before, args.json):
         return 0
     head = (f"{'rate':>5} | {'CSV us/rec p50/p99':>18} | {'MCAP us/rec p50/p99':>19} | {'ratio':>5} | "
-            f"{'replay CSV/MCAP':>15} | {'backlog CSV/MCAP':>16} | {'B/cycle CSV/MCAP':>16} | "
+            f"{'writer us/rec p50/p99':>18} | {'replay CSV/MCAP':>15} | {'backlog CSV/MCAP':>16} | "
+            f"{'at close/dropped':>14} | {'B/cycle CSV/MCAP':>16} | "
             f"{'period p99 us (CSV only)':>24} | {'missed % (CSV only)':>19}")
-    notes = []
     print(head)
     print("-" * len(head))
     for r in rows:
-        print(f"{r['rate_hz']:>5.0f} | "
-              f"{r['csv_us_per_record_p50']:>8.1f} {r['csv_us_per_record_p99']:>9.1f} | "
-              f"{r['mcap_us_per_record_p50']:>9.1f} {r['mcap_us_per_record_p99']:>9.1f} | "
-              f"{r['mcap_to_csv_ratio']:>5.1f} | "
-              f"{r['replay_csv_us_p50']:>7.1f} {r['replay_mcap_us_p50']:>7.1f} | "
-              f"{r['csv_backlog_max']:>7d} {r['mcap_backlog_max']:>8d} | "
-              f"{r['csv_bytes_per_cycle']:>7.0f} {r['mcap_bytes_per_cycle']:>8.0f} | "
-              f"{r['period_error_p99_us']:>9.1f} ({r['baseline_period_error_p99_us']:>9.1f}) | "
-              f"{r['deadline_miss_ratio'] * 100:>6.3f} ({r['baseline_deadline_miss_ratio'] * 100:>6.3f})")
-        notes.append(f"{r['rate_hz']:.0f} Hz period p99 per run, with MCAP {r['period_error_p99_us_runs']}, "
-                     f"CSV alone {r['baseline_period_error_p99_us_runs']}")
-    print("\n".join(notes))
+        print(_row(r))
+    for r in rows:
+        print(f"{r['rate_hz']:.0f} Hz period p99 per run, with MCAP {r['period_error_p99_us_runs']}, "
+              f"CSV alone {r['baseline_period_error_p99_us_runs']}")
+    for r in rows:
+        print(_kept_up(r))
     return 0
 
 

@@ -26,7 +26,8 @@ BASE = ("numpy", "serial", "tomli", "pytest", "pytest_timeout")
 # The runtime's tests that need nothing of sim/: its units, the link, bad input, the estimator, the logs.
 UNIT_TESTS = tuple(f"tests/runtime/test_{name}.py" for name in ("units", "link", "bad_input",
                                                                 "estimator_spikes", "nav",
-                                                                "mcap_log", "estimator_reconnect",
+                                                                "mcap_log", "log_thread",
+                                                                "estimator_reconnect",
                                                                 "gain_bound", "udp_flood",
                                                                 "udp_client", "run_folder", "cli_bounds"))
 # The whole cycle against the firmware's model (sim.device.firmware_model: the one definition of the

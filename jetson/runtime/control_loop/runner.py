@@ -51,7 +51,8 @@ from jetson.runtime.control_loop.reference_clock import clamped, nearest_time, r
 from jetson.runtime.control_loop.sinks import CsvSink, CycleSink, NavSink, TelemetrySink
 from jetson.runtime.control_loop.supervisor import Mode, stop_reason
 from jetson.runtime.logs.cyclelog import CycleLog
-from jetson.runtime.logs.mcap_log import McapLog, run_log
+from jetson.runtime.logs.log_thread import LogThread
+from jetson.runtime.logs.mcap_log import run_log
 from jetson.runtime.logs.run_folder import RunFolder, write_summary
 from jetson.runtime.logs.run_summary import RunStats, plot_run, summarise
 from jetson.runtime.nav.nav_input import BoundedLog
@@ -179,7 +180,7 @@ class Runtime:
         self._last_input: tuple[State, int, float] | None = None  # of the last control, for _warm
         self._prev_deadline: int | None = None
         self._cyclelog: CycleLog | None = None
-        self._mcaplog: McapLog | None = None  # run.mcap beside cycles.csv
+        self._mcaplog: LogThread | None = None  # run.mcap beside cycles.csv, written by its own thread
         self._folder: RunFolder | None = None
         self.log_problems: list[str] = []  # the run logs' failures (a full disk), one line each
         self._state: State | None = None  # this cycle's estimate (None: the link is down)
@@ -495,14 +496,15 @@ class Runtime:
         return True
 
     def drain_logs(self, until_ns: int, t: float) -> None:
-        """The logs' work in the loop's idle time, until host ns ``until_ns`` (run time ``t``): the CSV
-        rows, the summary checkpoint's steps (every 5 s), then the MCAP log in what time is left."""
+        """The logs' work in the loop's idle time, until host ns ``until_ns`` (run time ``t``): the MCAP
+        log's writer thread let work until then (the call returns at once), the CSV rows, the
+        summary checkpoint's steps (every 5 s)."""
+        if self._mcaplog is not None:
+            self._mcaplog.drain(until_ns)
         if self._cyclelog is not None:
             self._cyclelog.drain(until_ns)
         if self._folder is not None:
             self._folder.drain(until_ns, t)
-        if self._mcaplog is not None:
-            self._mcaplog.drain(until_ns)
 
     def close_logs(self) -> list[str]:
         """The run's end for the sinks: no checkpoint after this one, every sink closed (what is
@@ -533,7 +535,7 @@ class Runtime:
         self._cyclelog = CycleLog(self.out_dir / "cycles.csv", COLUMNS, report=self.log)
         logs: list[CycleSink] = [CsvSink(self._cyclelog)]
         if self.cfg.runtime.loop.mcap_log:
-            self._mcaplog = run_log(self.out_dir / "run.mcap", self, duration)
+            self._mcaplog = LogThread(run_log(self.out_dir / "run.mcap", self, duration))
             logs.append(self._mcaplog)
         self._folder.watch(self._cyclelog, self._mcaplog)
         self.sinks[:0] = logs

@@ -13,11 +13,15 @@ monotonic clock, moved to the Unix epoch by the offset between the two clocks ta
 the log opens (so they are monotonic, and Foxglove shows wall-clock dates).
 
 Like the CSV log (:class:`~jetson.runtime.logs.cyclelog.BufferedSink`), :meth:`McapLog.append` only
-queues the record; the JSON encoding and the Writer's work happen in :meth:`McapLog.drain`, in
-the loop's idle time. Chunks are small (:data:`CHUNK_BYTES`, LZ4) so that closing one is short;
-SIGINT and SIGTERM are held off during a drain, so that Ctrl-C never leaves a half-written
-record; :meth:`McapLog.close` writes the rest, the index and the summary. Should the idle time
-not keep up, at most :data:`MAX_BACKLOG_S` of cycles wait; later ones are dropped and counted.
+queues the record; the JSON encoding and the Writer's work happen in :meth:`McapLog.drain`. The
+runtime runs those drains on a writer thread of their own
+(:class:`~jetson.runtime.logs.log_thread.LogThread`), in the windows of the loop's idle time: the
+loop's thread pays the queueing alone. Chunks are small (:data:`CHUNK_BYTES`, LZ4) so that closing
+one is short; a drain in the main thread holds SIGINT and SIGTERM off, so that Ctrl-C never leaves
+a half-written record (the writer thread is never interrupted: Python runs signal handlers in the
+main thread); :meth:`McapLog.close` writes the rest, the index and the summary. Should the writer
+not keep up, at most :data:`MAX_BACKLOG_S` of cycles wait; later ones are dropped, counted, and
+said once as the drops start.
 
 While the run lasts the file is a valid MCAP data section up to its last flush (every
 :data:`~jetson.runtime.logs.cyclelog.FLUSH_EVERY_S`: the chunk in progress is closed and written), with
@@ -215,18 +219,25 @@ class McapLog(BufferedSink):
         self._offset = unix_offset_ns()
         self._n = 0
         self._max_backlog = max(1, int(max_backlog))
-        self.dropped = 0  # records not written: the backlog was full, or could not be encoded
+        self.full = 0  # records not queued, the backlog full (counted by the loop's thread)
+        self.unencodable = 0  # records that could not be encoded (counted by the writer's)
         self._out.flush()  # the header and the metadata at once
 
     @property
     def messages(self) -> int:
         return self._out.messages
 
+    @property
+    def dropped(self) -> int:
+        """Records not written: the backlog was full, or could not be encoded."""
+        return self.full + self.unencodable
+
     def append(self, rec: CycleRecord, monotonic_ns: int) -> None:
         """Queue one cycle's record, stamped with the cycle's deadline (host monotonic ns)."""
         if len(self._pending) >= self._max_backlog or self.broken:  # bounded memory; a failed log
-            self.dropped += not self.broken
             self.rows += self.broken  # counted as not logged
+            if not self.broken:
+                self._drop()
             return
         new_events = None
         if self._events is not None and len(self._events) != self._events_seen:
@@ -238,11 +249,18 @@ class McapLog(BufferedSink):
         self._n += 1
         self._queue((monotonic_ns + self._offset, rec, new_events, counters))
 
+    def _drop(self) -> None:
+        """One record more not queued, the backlog full: counted, and said once when it starts."""
+        self.full += 1
+        if self.full == 1 and self.report is not None:
+            self.report(f"runtime: {self.name}: {len(self._pending)} records wait to be written: later ones "
+                        "are dropped (counted) while the backlog is full (control goes on)")
+
     def _format(self, item: tuple[int, CycleRecord, Any, Any]) -> _Encoded:
         try:
             return self._messages(*item)
         except Exception as exc:  # noqa: BLE001  the log never stops the robot's loop: the record is lost
-            self.dropped += 1
+            self.unencodable += 1
             self.error = self.error or f"a record could not be encoded: {exc!r}"
             return []
 
