@@ -7,7 +7,7 @@ trailer = CRC-16/CCITT-FALSE of the COBS bytes in 3 zero-free bytes. See protoco
 
 import struct
 
-PROTOCOL_VERSION = 4
+PROTOCOL_VERSION = 5
 MAX_FRAME_BYTES = 64
 HEADER_BYTES = 4
 TRAILER_BYTES = 3
@@ -34,10 +34,10 @@ MESSAGES = {
            ('watchdog_ms', 'feedback_period_us', 'pwm_hz', 'drive_cpr', 'steer_cpr',
              'telemetry_relay', 'result'),
            ()),
-    0x97: ('TelemetryState', '<IIffffffffff', 48,
+    0x97: ('TelemetryState', '<IIffffffffffbb', 50,
            ('sample', 't_ms', 'x', 'y', 'theta', 'v', 'omega', 'delta', 'x_r', 'y_r', 'v_r',
-             'omega_r'),
-           ()),
+             'omega_r', 'duty_drive', 'duty_steer'),
+           ((12, -100, 100), (13, -100, 100))),
     0xAB: ('TelemetryControl', '<IfffffffffhHHHHHBB', 54,
            ('sample', 'e_v', 'e_omega', 'torque_drive', 'torque_steer', 'k1_v', 'k1_omega', 'k2_v',
              'k2_omega', 'eps_hat', 'period_error_us', 'compute_us', 'deadline_misses',
@@ -68,7 +68,7 @@ CANDIDATES = ((12, 194),
  (23, 91),
  (24, 103),
  (41, 84),
- (56, 151),
+ (58, 151),
  (62, 171))
 GUARD_FLIPS = 3
 HISTORY_BYTES = 63

@@ -11,11 +11,11 @@ import struct
 import clmr_protocol as P
 import db_layout as L
 
-STATE_FIELDS = P.MESSAGES[P.TYPE_IDS["TelemetryState"]][3][2:]      # x ... omega_r
-CONTROL_FIELDS = P.MESSAGES[P.TYPE_IDS["TelemetryControl"]][3][1:]  # e_v ... faults
-# presence bits, sample index, t_ms, the state floats, then the control fields in table order
-_FORMAT = "<BII" + P.MESSAGES[P.TYPE_IDS["TelemetryState"]][1][3:] + \
-    P.MESSAGES[P.TYPE_IDS["TelemetryControl"]][1][2:]
+STATE_FIELDS = P.MESSAGES[P.TYPE_IDS["TelemetryState"]][3][2:]      # x ... omega_r, duty_drive, duty_steer
+CONTROL_FIELDS = P.MESSAGES[P.TYPE_IDS["TelemetryControl"]][3][1:]  # e_v ... faults, mode, reason
+_STATE_CODES = P.MESSAGES[P.TYPE_IDS["TelemetryState"]][1][3:]
+# presence bits, sample index, t_ms, the other state fields, then the control fields in table order
+_FORMAT = "<BII" + _STATE_CODES + P.MESSAGES[P.TYPE_IDS["TelemetryControl"]][1][2:]
 SAMPLE_BYTES = struct.calcsize(_FORMAT)
 HAS_STATE = 1
 HAS_CONTROL = 2
@@ -23,7 +23,11 @@ _ARMED = P.STATUS["ARMED"]
 _ESTOP = P.STATUS["ESTOP"]
 _INF = float("inf")
 _ZERO_CONTROL = tuple(0 for _ in CONTROL_FIELDS)
-_ZERO_STATE = tuple(0.0 for _ in STATE_FIELDS)
+_ZERO_STATE = tuple(0.0 if code == "f" else 0 for code in _STATE_CODES)
+# wire field -> (record key, divisor): the record's SI units (V; duties as fractions, -1..1, as the
+# runtime's cycles.csv), where the wire has mV and whole percent
+SCALED = {"battery_mv": ("battery_v", 1000.0), "duty_drive": ("duty_drive", 100.0),
+          "duty_steer": ("duty_steer", 100.0)}
 
 
 def key(index):
@@ -54,12 +58,29 @@ def _number(value):
     return value
 
 
+def _put(out, names, values):
+    """The fields ``names`` = ``values`` into ``out`` (scaled as :data:`SCALED` says); returns how
+    many were left out as non-finite."""
+    dropped = 0
+    for name, value in zip(names, values):
+        number = _number(value)
+        if number is None:
+            dropped += 1
+        elif name in SCALED:
+            key, divisor = SCALED[name]
+            out[key] = value / divisor
+        else:
+            out[name] = number
+    return dropped
+
+
 def record(packed):
     """The database record of a packed sample and the number of fields left out as non-finite.
 
-    Keys (agreed layout): i, t (s), the state fields, the control fields with battery_v (V)
-    instead of battery_mv (mode and reason stay RunMode and StopReason codes), armed and estop
-    from the status bits. A half that never arrived is left out (its keys are absent).
+    Keys (agreed layout): i, t (s), the state fields with the duties as fractions (-1..1) instead of
+    percent, the control fields with battery_v (V) instead of battery_mv (mode and reason stay
+    RunMode and StopReason codes), armed and estop from the status bits (:data:`SCALED`). A half
+    that never arrived is left out (its keys are absent).
     """
     values = struct.unpack(_FORMAT, packed)
     flags, index, t_ms = values[0], values[1], values[2]
@@ -68,21 +89,9 @@ def record(packed):
     n_state = len(STATE_FIELDS)
     if flags & HAS_STATE:
         out["t"] = t_ms / 1000.0
-        for name, value in zip(STATE_FIELDS, values[3:3 + n_state]):
-            number = _number(value)
-            if number is None:
-                dropped += 1
-            else:
-                out[name] = number
+        dropped += _put(out, STATE_FIELDS, values[3:3 + n_state])
     if flags & HAS_CONTROL:
-        for name, value in zip(CONTROL_FIELDS, values[3 + n_state:]):
-            number = _number(value)
-            if number is None:
-                dropped += 1
-            elif name == "battery_mv":
-                out["battery_v"] = value / 1000.0
-            else:
-                out[name] = number
+        dropped += _put(out, CONTROL_FIELDS, values[3 + n_state:])
         status = out["status"]
         out["armed"] = bool(status & _ARMED)
         out["estop"] = bool(status & _ESTOP)

@@ -19,7 +19,8 @@ from typing import Any
 
 from . import flags as F
 
-PROTOCOL_VERSION = 4  # 4: the IMU's gyro z and accel x/y in Feedback, Capabilities.IMU, Faults.IMU; type ids
+PROTOCOL_VERSION = 5  # 5: the duties sent (duty_drive, duty_steer, % of full PWM) in TelemetryState.
+# 4: the IMU's gyro z and accel x/y in Feedback, Capabilities.IMU, Faults.IMU; type ids
 # spread (pairwise 4 bits apart) for the recovery guard.
 # 3: RESET honoured only on a rising edge after the e-stop input was closed 100 ms;
 # Feedback rx counters; reset button. 2: latched e-stop cleared by CommandFlags.RESET; TelemetryControl
@@ -236,7 +237,7 @@ class ConfigAck:
 @message(0x97, "host->mcu->esp32")
 @dataclass(frozen=True)
 class TelemetryState:
-    """Telemetry, first half: pose, velocities and references of one control sample."""
+    """Telemetry, first half: pose, velocities, references and the duties sent of one control sample."""
 
     seq: int = 0
     sample: int = wire("u32", doc="control sample index")
@@ -251,6 +252,11 @@ class TelemetryState:
     y_r: float = wire("f32", unit="m", doc="reference")
     v_r: float = wire("f32", unit="m/s", doc="reference")
     omega_r: float = wire("f32", unit="rad/s", doc="reference")
+    duty_drive: int = wire("i8", lo=-100, hi=100, unit="%",
+                           doc="rear drive PWM duty of the sample's Command, % of full PWM "
+                           "(Command.drive_duty / 100, rounded), sign = direction; 0 when none was sent")
+    duty_steer: int = wire("i8", lo=-100, hi=100, unit="%",
+                           doc="steering PWM duty of the sample's Command, as duty_drive")
 
 
 @message(0xAB, "host->mcu->esp32")

@@ -44,7 +44,7 @@ def examples() -> list:
                     steer_cpr=1024, telemetry_relay=1, result=int(P.ConfigResult.OK)),
         P.TelemetryState(seq=514, sample=1500, t_ms=15_000, x=f32(1.25), y=f32(-0.5), theta=f32(0.7853982),
                          v=f32(0.8), omega=f32(-0.05), delta=f32(0.1), x_r=f32(1.3), y_r=f32(-0.48),
-                         v_r=f32(0.8), omega_r=f32(0.0)),
+                         v_r=f32(0.8), omega_r=f32(0.0), duty_drive=37, duty_steer=-12),
         P.TelemetryControl(seq=515, sample=1500, e_v=f32(0.012), e_omega=f32(-0.003), torque_drive=f32(0.42),
                            torque_steer=f32(-0.07), k1_v=f32(2.5), k1_omega=f32(1.75), k2_v=f32(0.6),
                            k2_omega=f32(0.4), eps_hat=f32(0.05), period_error_us=-35, compute_us=412,
@@ -66,7 +66,7 @@ def examples() -> list:
                    gyro_z=-0x8000, accel_x=0x7FFF, accel_y=0, imu_samples=0xFF),
         P.TelemetryState(seq=1, sample=0xFFFFFFFF, t_ms=0, x=f32(3.4e38), y=f32(-1e-30),
                          theta=float("inf"), v=float("-inf"), omega=0.0, delta=-0.0, x_r=f32(1e-45),
-                         y_r=1.0, v_r=-2.0, omega_r=0.5),
+                         y_r=1.0, v_r=-2.0, omega_r=0.5, duty_drive=-100, duty_steer=100),
         P.Log(seq=7, level=int(P.LogLevel.ERROR), code=0xFFFF, arg=-0x80000000),
     ]
 
@@ -95,10 +95,13 @@ def embedded_frame() -> tuple[bytes, bytes]:
     """(outer, inner): a TelemetryState frame whose last bytes are a whole Ping frame (its COBS bytes
     and trailer), built so that both CRCs agree: any corruption of the outer frame's first bytes
     leaves a valid Ping at its end, which only the recovery guard keeps from being accepted."""
-    inner = P.encode(P.Ping(seq=0x3456, host_time_us=0x89ABCDEF))[:-1]
+    # host_time's last bytes end the outer payload, as its duties: 0xAB, 0x19 are -85 % and 25 %, in range
+    inner = P.encode(P.Ping(seq=0x3456, host_time_us=0x19ABCDEF))[:-1]
     spec = P.spec_of(P.TelemetryState())
     tail = inner[:-3]  # the Ping's COBS bytes end the outer payload (zero-free: copied verbatim)
-    filler = bytes(range(0x11, 0x11 + spec.size - 8 - len(tail)))
+    # the byte before the Ping has more than GUARD_FLIPS (3) bits set: no corruption the guard is for
+    # turns it into a delimiter (a Ping after a delimiter is a frame of its own, rightly accepted)
+    filler = bytes(range(0x11, 0x11 + spec.size - 9 - len(tail))) + b"\x7f"
     header = struct.pack("<BBH", P.PROTOCOL_VERSION, spec.type_id, 7)
     names = [f.name for f in spec.fields]
     for sample in range(1, 1 << 22):
@@ -124,6 +127,8 @@ def rejects() -> list[dict]:
     hidden, _ = embedded_frame()
     v = P.PROTOCOL_VERSION
     ping_t, cmd_t, hello_t = P.Ping.TYPE_ID, P.Command.TYPE_ID, P.Hello.TYPE_ID  # type: ignore[attr-defined]
+    state = P.spec_of(P.TelemetryState)
+    state_t = state.type_id
     hidden_flipped = bytearray(hidden)
     hidden_flipped[9] ^= 0x04
     cases = [
@@ -142,6 +147,8 @@ def rejects() -> list[dict]:
         ("bad value: Command drive_duty 10001", _raw_frame(struct.pack("<BBHhhB", v, cmd_t, 0, 10001, 0, 1))),
         ("bad value: Command with undefined flag bit 4",
          _raw_frame(struct.pack("<BBHhhB", v, cmd_t, 0, 0, 0, 16))),
+        ("bad value: TelemetryState duty_steer -101",
+         _raw_frame(struct.pack("<BBH", v, state_t, 0) + bytes(state.size - 1) + struct.pack("<b", -101))),
         ("garbage then a frame: the frame after the next delimiter is recovered",
          b"\x13\x37\xfe\x00" + ping),
         ("truncated frame then a whole one", ping[:5] + b"\x00" + ping),

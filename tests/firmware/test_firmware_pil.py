@@ -282,7 +282,8 @@ def test_telemetry_relayed_verbatim_to_serial1(mcu):
     link.handshake()
     h.uart1()
     # values exact in binary32, so that the decoded floats compare equal
-    state = P.TelemetryState(seq=41, sample=7, t_ms=70, x=1.25, y=-0.5, theta=0.125, v=0.625, v_r=0.625)
+    state = P.TelemetryState(seq=41, sample=7, t_ms=70, x=1.25, y=-0.5, theta=0.125, v=0.625, v_r=0.625,
+                             duty_drive=37, duty_steer=-12)
     control = P.TelemetryControl(seq=42, sample=7, e_v=0.015625, k1_v=2.5, compute_us=300, battery_mv=12000)
     frames = P.encode(state) + P.encode(control)
     link.write(frames)

@@ -380,3 +380,26 @@ def test_reference_clock_runs_through_short_stops_and_pauses_long_ones():
     lap = 2 * math.pi / 0.4  # the circle passes the start again every lap: never skip a lap
     assert nearest_time(circle, 0.0, 0.0, 0.2) == pytest.approx(0.0, abs=0.003)
     assert nearest_time(circle, 0.0, 0.0, lap - 0.3) == pytest.approx(lap, abs=0.003)
+
+
+# -- telemetry -----------------------------------------------------------------------------------
+
+def test_telemetry_carries_the_commands_duties_in_whole_percent():
+    """TelemetryState's duty_drive, duty_steer: the record's duty (the cycle's Command) x 100,
+    rounded, saturated to +-100; a non-finite one 0 (protocol v5)."""
+    from jetson.runtime.control_loop.cycle import (
+        COLUMNS,
+        CycleRecord,
+        duty_percent,
+        telemetry_frames,
+        wire_safe,
+    )
+    from protocol import TelemetryState, decode_frame, encode
+
+    got = [duty_percent(d) for d in (0.25, -0.1237, 0.996, 1.7, -3.0, 0.004, math.nan, -math.inf)]
+    assert got == [25, -12, 100, 100, -100, 0, 0, 0]
+    rec = CycleRecord(**dict.fromkeys(COLUMNS, 0))._replace(duty_drive=0.3749, duty_steer=-1.2, x=1.5)
+    state, _ = telemetry_frames(wire_safe(rec, [0.0] * len(COLUMNS)), 0, 3, 0)
+    assert (state.duty_drive, state.duty_steer) == (37, -100)
+    back = decode_frame(encode(state))
+    assert isinstance(back, TelemetryState) and (back.duty_drive, back.duty_steer, back.x) == (37, -100, 1.5)

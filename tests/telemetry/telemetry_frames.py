@@ -31,7 +31,8 @@ def messages(i: int) -> tuple[TelemetryState, TelemetryControl]:
     t = i * 0.02
     state = TelemetryState(sample=i, t_ms=20 * i, x=math.cos(t), y=math.sin(t),
                            theta=t + 0.5, v=0.5 + 0.001 * i, omega=-0.01 * i, delta=0.1 * math.sin(3 * t),
-                           x_r=2 * math.cos(t), y_r=2 * math.sin(t), v_r=0.5, omega_r=0.25)
+                           x_r=2 * math.cos(t), y_r=2 * math.sin(t), v_r=0.5, omega_r=0.25,
+                           duty_drive=i % 201 - 100, duty_steer=100 - 7 * i % 201)
     status = int(Status.ARMED) if i % 7 else int(Status.ARMED | Status.ESTOP)
     control = TelemetryControl(sample=i, e_v=0.01 * i, e_omega=-0.002 * i,
                                torque_drive=1.5 + 0.01 * i, torque_steer=-0.3, k1_v=50 + i, k1_omega=40.0,
@@ -55,7 +56,8 @@ def frames(i: int) -> bytes:
 
 def expected(i: int) -> dict:
     """The database record of sample i (floats as f32, so compare with :func:`close`): every field
-    of the protocol's two telemetry messages, battery in V, armed and estop from the status bits."""
+    of the protocol's two telemetry messages, battery in V, the duties as fractions, armed and estop
+    from the status bits."""
     state, control = messages(i)
     rec = {"i": i, "t": state.t_ms / 1000.0}
     for msg, skip in ((state, ("sample", "t_ms")), (control, ("sample",))):
@@ -65,6 +67,8 @@ def expected(i: int) -> dict:
                 continue
             if field.name == "battery_mv":
                 rec["battery_v"] = value / 1000.0
+            elif field.name in ("duty_drive", "duty_steer"):
+                rec[field.name] = value / 100.0                 # whole percent on the wire, a fraction stored
             else:
                 rec[field.name] = f32(value) if field.kind == "f32" else int(value)
     rec["armed"] = bool(control.status & Status.ARMED)

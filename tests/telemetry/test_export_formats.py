@@ -51,11 +51,11 @@ def test_mcap_export_has_the_run_logs_channels_and_the_samples_values(rtdb, admi
         want = expected(i)
         assert log.messages["/pose"][i].log_time == start_ns + round(want["t"] * 1e9)
         got = {k: state[i][k] for k in ("t", "x", "y", "theta", "v", "omega", "delta", "mode")}
-        got.update({k: control[i][k] for k in ("torque_drive", "torque_steer", "k1_v", "k2_v", "eps_hat")})
+        got.update({k: control[i][k] for k in ("torque_drive", "torque_steer", "duty_drive", "duty_steer",
+                                               "k1_v", "k2_v", "eps_hat")})
         got["deadline_misses"] = loop[i]["missed"]
         assert close(got, {k: want[k] for k in got}), i
         assert state[i]["armed"] == int(want["armed"]) and state[i]["t_ref"] is None  # not in telemetry
-        assert control[i]["duty_drive"] is None
         err = log.values("/tracking")[i]
         assert math.isclose(err["e_x"], state[i]["x"] - log.values("/reference")[i]["x_r"], rel_tol=1e-12)
     events = log.values(EVENTS_TOPIC)  # the samples' mode changes every sample

@@ -1,6 +1,7 @@
 """A real SIL run (runtime -> SIL device -> Serial1 pty -> forwarder -> local database), checked
 through firebase-admin against the runtime's own cycle log: every telemetry sample the runtime
-sent is in the database, in order, with the values the runtime logged."""
+sent is in the database, in order, with the values the runtime logged (the duties to the percent
+the telemetry carries)."""
 
 from __future__ import annotations
 
@@ -69,4 +70,8 @@ def test_a_sil_run_arrives_complete_in_order_and_as_logged(tmp_path):
                 assert rec[key] == pytest.approx(f32(logged), rel=1e-6, abs=1e-9), (rec["i"], key)
         assert rec["t"] == pytest.approx(float(row["t"]), abs=1e-3)
         assert rec["armed"] == bool(int(float(row["status"])) & 1)
+        for key in ("duty_drive", "duty_steer"):                  # the Command's, in whole percent
+            assert rec[key] == pytest.approx(round(float(row[key]) * 100) / 100, abs=1e-9), (rec["i"], key)
+    driven = [rec["duty_drive"] for rec in samples.values() if "duty_drive" in rec]
+    assert any(d != 0 for d in driven) and all(-1 <= d <= 1 for d in driven)
     assert forwarder["dropped"] == 0 and counters["dropped"] == 0 and counters["decoder"]["crc_errors"] == 0

@@ -34,12 +34,14 @@ pytestmark = [pytest.mark.browser, pytest.mark.timeout(90)]
 
 STALE_S = 3.0  # long enough for the screenshots of a loaded machine to show live data
 DT_S = 0.5     # run time between samples: a few batches span enough time for a battery trend
-DUTY = {"duty_drive": 0.35, "duty_steer": -0.12}   # not in today's telemetry: read when a sample has them
+DUTY = {"duty_drive": 0.37, "duty_steer": -0.12}   # as the forwarder stores 37 % and -12 % (protocol v5)
+NO_DUTY = ("duty_drive", "duty_steer")               # not in a run stored before protocol v5
 
 
-def _batch(first: int, mode: RunMode, reason: StopReason, estop: bool = False, **extra: float) -> list[dict]:
+def _batch(first: int, mode: RunMode, reason: StopReason, estop: bool = False, without: tuple = (),
+           **extra: float) -> list[dict]:
     """Five samples of the circle with the runtime's mode and reason; the MCU's bits to match; the
-    heading unwrapped (one turn more, as the estimator integrates it)."""
+    heading unwrapped (one turn more, as the estimator integrates it); the keys ``without`` left out."""
     samples = [circle_sample(i, i * DT_S) for i in range(first, first + 5)]
     armed = mode == RunMode.ARMED
     for s in samples:
@@ -48,6 +50,8 @@ def _batch(first: int, mode: RunMode, reason: StopReason, estop: bool = False, *
         status |= int(Status.ESTOP) if estop else 0
         s.update(mode=int(mode), reason=int(reason), armed=armed, estop=estop, status=status,
                  theta=s["theta"] + 2 * math.pi, **extra)
+        for key in without:
+            del s[key]
     return samples
 
 
@@ -77,12 +81,32 @@ def _check_owner_cards(driver, last: dict) -> None:
     assert abs(_wrapped_deg(last["theta"])) <= 180.0 and last["theta"] > 2 * math.pi
     assert text(driver, "pose-steering") == f"{math.degrees(last['delta']):.1f}°"
     assert text(driver, "pose-vel") == f"{last['v']:.3f} m/s, {math.degrees(last['omega']):.1f} °/s"
-    assert text(driver, "duty") == "drive +35 %, steer −12 %"
+    _check_duties(driver)
     charge = (last["battery_v"] - 10.5) / (12.6 - 10.5) * 100      # the default pack: 3S LiPo
     assert text(driver, "battery-charge") == f"{charge:.0f} % (3S LiPo)"
     # 12.4 V - 0.01 V/s: 0.6 V/min of the 2.1 V span, 28.6 %/min (once the earlier samples are in)
     wait_for(lambda: text(driver, "battery-trend") == "falling 29 %/min", 5, "the battery's trend")
     assert driver.find_element("id", "battery-trend").get_attribute("data-trend") == "falling"
+
+
+def _check_duties(driver) -> None:
+    """The duties as signed percentages with their direction, a bar from the centre each way, and
+    the Duty chart's latest points in percent."""
+    assert text(driver, "duty-drive") == "+37 % forward"
+    assert text(driver, "duty-steer") == "−12 % right"
+    bars = driver.execute_script(
+        "return ['duty-drive', 'duty-steer'].map((id) => { const dd = document.getElementById(id);"
+        " const bar = dd.querySelector('.duty-bar').getBoundingClientRect();"
+        " const fill = dd.querySelector('.duty-fill').getBoundingClientRect();"
+        " const at = (x) => (x - bar.left) / bar.width;"
+        " return [dd.dataset.side, at(fill.left), at(fill.right)]; });")
+    (drive_side, d0, d1), (steer_side, s0, s1) = bars
+    assert drive_side == "pos" and abs(d0 - 0.5) < 0.03 and abs(d1 - (0.5 + 0.37 / 2)) < 0.03, bars
+    assert steer_side == "neg" and abs(s0 - (0.5 - 0.12 / 2)) < 0.03 and abs(s1 - 0.5) < 0.03, bars
+    last = driver.execute_script(
+        "const ch = Chart.getChart(document.querySelector('[data-chart=\"duty\"]'));"
+        "return ch.data.datasets.map((d) => d.data[d.data.length - 1].y);")
+    assert last == [pytest.approx(37.0), pytest.approx(-12.0)], last
 
 
 def _check_ticks_and_research_panels(driver) -> None:
@@ -128,9 +152,9 @@ def test_header_and_drive_card_show_a_trip_and_an_estop_with_the_reason(rtdb, we
     try:
         writer = Writer(app)
         writer.start()
-        writer.write(_batch(0, RunMode.IDLE, StopReason.AWAITING_ARM))
+        writer.write(_batch(0, RunMode.IDLE, StopReason.AWAITING_ARM, without=NO_DUTY))
         wait_for(lambda: text(driver, "sample-index") == "4", 10, "the idle samples")
-        assert text(driver, "duty") == "–"                           # the samples carry no duty
+        assert text(driver, "duty-drive") == text(driver, "duty-steer") == "–"   # samples without duties
         armed = _batch(5, RunMode.ARMED, StopReason.NONE, **DUTY)
         writer.write(armed)
         wait_for(lambda: text(driver, "sample-index") == "9", 10, "the armed samples")

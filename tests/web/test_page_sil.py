@@ -77,6 +77,12 @@ def _faults_text(faults: int) -> str:
     return f"0x{faults:04X} {', '.join(names)}" if names else "none"
 
 
+def _duty_text(duty: float, words: tuple[str, str]) -> str:
+    """What the page must show for a stored duty (a fraction): the signed percent and its direction."""
+    p = round(duty * 100)
+    return "0 %" if p == 0 else f"{'+' if p > 0 else '−'}{abs(p)} % {words[0] if p > 0 else words[1]}"
+
+
 def test_page_during_a_short_sil_run_then_stale(rtdb, web_url, browser, artifacts, tmp_path):
     driver = browser
     console(driver)
@@ -115,6 +121,9 @@ def test_page_during_a_short_sil_run_then_stale(rtdb, web_url, browser, artifact
     assert text(driver, "sample-index") == str(status["i"])
     assert text(driver, "battery") == f"{status['battery_v']:.2f} V"
     assert text(driver, "armed") == ("ARMED" if status["armed"] else "disarmed")
+    assert -1 <= status["duty_drive"] <= 1 and -1 <= status["duty_steer"] <= 1     # fractions (protocol v5)
+    assert text(driver, "duty-drive") == _duty_text(status["duty_drive"], ("forward", "reverse"))
+    assert text(driver, "duty-steer") == _duty_text(status["duty_steer"], ("left", "right"))
     assert text(driver, "faults") == _faults_text(status["faults"])
     mode = RunMode(status["mode"]).name.lower()                                  # the runtime's own mode,
     assert text(driver, "run-mode") in (mode, f"runtime stopped (last: {mode})",  # marked as the last one

@@ -49,15 +49,15 @@ def test_flag_names_are_generated_from_the_protocol_table():
         assert f'"{int(flag)}": "{flag.name}"' in text
 
 
-def _page_sample_keys() -> tuple[list[str], list[str], list[str]]:
-    """NUMBER_KEYS, BOOL_KEYS and EXTRA_KEYS as the page's own module exports them (run under node)."""
+def _page_sample_keys() -> tuple[list[str], list[str]]:
+    """NUMBER_KEYS and BOOL_KEYS as the page's own module exports them (run under node)."""
     assert NODE, "node is needed to read the page's modules"
-    script = ('import { NUMBER_KEYS, BOOL_KEYS, EXTRA_KEYS } from "./web/js/samples.js";'
-              "console.log(JSON.stringify([NUMBER_KEYS, BOOL_KEYS, EXTRA_KEYS]));")
+    script = ('import { NUMBER_KEYS, BOOL_KEYS } from "./web/js/samples.js";'
+              "console.log(JSON.stringify([NUMBER_KEYS, BOOL_KEYS]));")
     proc = _run(NODE, "--input-type=module", "-e", script)
     assert proc.returncode == 0, proc.stderr
-    numbers, bools, extras = json.loads(proc.stdout)
-    return numbers, bools, extras
+    numbers, bools = json.loads(proc.stdout)
+    return numbers, bools
 
 
 def _forwarder_record() -> dict:
@@ -75,16 +75,16 @@ def _forwarder_record() -> dict:
 
 def test_the_page_reads_every_key_the_forwarder_writes_and_no_other():
     """samples.js NUMBER_KEYS / BOOL_KEYS against the forwarder's record of a complete sample, and
-    the page tests' writer against both, so that the three layouts cannot drift apart. EXTRA_KEYS
-    (the duties, read when a sample carries them) are in none of them: once the telemetry carries
-    a duty, it moves to NUMBER_KEYS."""
+    the page tests' writer against both, so that the three layouts cannot drift apart; the duties
+    (protocol v5) among them, as fractions of full scale."""
     from web_writer import circle_sample
 
-    numbers, bools, extras = _page_sample_keys()
+    numbers, bools = _page_sample_keys()
     record = _forwarder_record()
     assert len(set(numbers)) == len(numbers) and not set(numbers) & set(bools)
     assert set(numbers) == {k for k, v in record.items() if not isinstance(v, bool)}
     assert set(bools) == {k for k, v in record.items() if isinstance(v, bool)}
     assert {"mode", "reason"} <= set(numbers)
     assert set(circle_sample(0, 0.0)) == set(record)
-    assert extras == ["duty_drive", "duty_steer"] and not set(extras) & (set(record) | set(numbers))
+    assert {"duty_drive", "duty_steer"} <= set(numbers)
+    assert (record["duty_drive"], record["duty_steer"]) == (0.01, 0.01)   # 1 % on the wire, a fraction stored

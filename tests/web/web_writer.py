@@ -31,7 +31,8 @@ def circle_sample(i: int, t: float) -> dict:
     return {
         "i": i, "t": round(t, 4), "x": x, "y": y, "theta": phase + math.pi / 2, "v": v_r - e_v,
         "omega": 0.01 * math.sin(3 * t), "delta": math.atan(0.26 / radius), "x_r": x_r, "y_r": y_r,
-        "v_r": v_r, "omega_r": omega_r, "e_v": e_v, "e_omega": e_omega,
+        "v_r": v_r, "omega_r": omega_r, "duty_drive": round(0.3 + 0.5 * err, 2),
+        "duty_steer": round(0.2 * math.sin(2 * t), 2), "e_v": e_v, "e_omega": e_omega,
         "torque_drive": 0.8 + 2.0 * err, "torque_steer": 0.1 * math.sin(2 * t),
         "k1_v": 50 * (1 + err), "k1_omega": 50 * (1 + 0.5 * err), "k2_v": 10 * (1 + err),
         "k2_omega": 10 * (1 + 0.5 * err), "eps_hat": 0.5 * (1 - math.exp(-t)),

@@ -5,8 +5,9 @@ import { tickLabel } from "./owner.js";
 const PALETTE = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b"];
 
 /**
- * Time charts: id -> {title, unit, series: [[sample key, label], ...]}. Quantities as the paper names
- * them: tracking errors of w = (v, ω), torques T, adaptive gains K̂1, K̂2 (Eq. 33) and ε̂ (Eq. 34).
+ * Time charts: id -> {title, unit, series: [[sample key, label, scale (default 1)], ...]}. Quantities as
+ * the paper names them: tracking errors of w = (v, ω), torques T, adaptive gains K̂1, K̂2 (Eq. 33) and
+ * ε̂ (Eq. 34); the duties the runtime commands (the samples' fractions in %).
  */
 export const TIME_CHARTS = Object.freeze({
   errors: {
@@ -23,6 +24,11 @@ export const TIME_CHARTS = Object.freeze({
     title: "Torques",
     unit: "N, N·m",  // the drive input is a force (errata.md), the steering one a torque
     series: [["torque_drive", "T drive (N)"], ["torque_steer", "T steer (N·m)"]],
+  },
+  duty: {
+    title: "Duty",
+    unit: "% of full PWM",  // the samples carry fractions: drawn x 100
+    series: [["duty_drive", "drive duty", 100], ["duty_steer", "steering duty", 100]],
   },
   gains: {
     title: "Adaptive gains K̂1, K̂2 (Eq. 33)",
@@ -174,8 +180,8 @@ export class ChartSet {
     now.data = robot.data.length ? [robot.data[robot.data.length - 1]] : [];
     this._fitXY([...ref.data, ...robot.data]);
     for (const { chart, spec } of Object.values(this.time)) {
-      spec.series.forEach(([key], i) => {
-        chart.data.datasets[i].data = buffer.series(key);
+      spec.series.forEach(([key, , scale], i) => {
+        chart.data.datasets[i].data = buffer.series(key, scale);
       });
       chart.update("none");
     }

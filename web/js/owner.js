@@ -95,11 +95,28 @@ export function trendText(perMin) {
 
 // ---- duty ----------------------------------------------------------------------------------------
 
-/** A duty (fraction, -1..1) as a signed percentage, "–" when not reported. */
+/** A duty (fraction, -1..1) as a signed whole percentage, "–" when not reported. */
 export function dutyText(d) {
   if (typeof d !== "number" || !Number.isFinite(d)) return "–";
-  const p = d * 100;
-  return `${p > 0 ? "+" : p < 0 ? "−" : ""}${Math.abs(p).toFixed(0)} %`;
+  const p = Math.round(d * 100) || 0; // || 0: no "−0 %"
+  return `${p > 0 ? "+" : p < 0 ? "−" : ""}${Math.abs(p)} %`;
+}
+
+/** The direction words of a positive and a negative duty (jetson/runtime/README.md, *Signs*: a
+ *  positive duty drives forward and steers left). */
+export const DUTY_WORDS = Object.freeze({ drive: ["forward", "reverse"], steer: ["left", "right"] });
+
+/**
+ * A duty as the Drive card shows it: `text` the signed percentage and its direction ("+37 %
+ * forward", "0 %", "–"), `side` "pos" | "neg" | "" (zero or not reported) and `width` the bar's
+ * length from its centre, 0..50 (% of the bar; a duty beyond full scale is drawn at full scale).
+ */
+export function dutyShown(d, [pos, neg]) {
+  const text = dutyText(d);
+  if (text === "–") return { text, side: "", width: 0 };
+  const p = Math.round(d * 100) || 0;
+  const side = p > 0 ? "pos" : p < 0 ? "neg" : "";
+  return { text: side ? `${text} ${side === "pos" ? pos : neg}` : text, side, width: Math.min(Math.abs(p), 100) / 2 };
 }
 
 // ---- events --------------------------------------------------------------------------------------

@@ -4,20 +4,16 @@
 /**
  * Numeric sample fields (SI units) in the agreed database layout (the ESP32's record,
  * esp32/telemetry_sample.py; tests/web/test_page_units.py checks they match). `mode` and `reason`
- * are RunMode and StopReason codes, named by flags.js.
+ * are RunMode and StopReason codes, named by flags.js; `duty_drive` and `duty_steer` the duties of
+ * the runtime's Command as fractions (-1..1, steps of 0.01: the wire's whole percent; protocol v5,
+ * so a run stored before has none and the page shows "–").
  */
 export const NUMBER_KEYS = Object.freeze([
-  "i", "t", "x", "y", "theta", "v", "omega", "delta", "x_r", "y_r", "v_r", "omega_r",
+  "i", "t", "x", "y", "theta", "v", "omega", "delta", "x_r", "y_r", "v_r", "omega_r", "duty_drive", "duty_steer",
   "e_v", "e_omega", "torque_drive", "torque_steer", "k1_v", "k1_omega", "k2_v", "k2_omega", "eps_hat",
   "period_error_us", "compute_us", "deadline_misses", "battery_v", "status", "faults", "mode", "reason",
 ]);
 export const BOOL_KEYS = Object.freeze(["armed", "estop"]);
-/**
- * Numeric fields read when a sample carries them, beyond the agreed layout: the duties the runtime
- * commands (fractions, -1..1; its cycles.csv `duty_drive`, `duty_steer`). Today's telemetry
- * (protocol TelemetryControl, the forwarder's record) does not carry them: the page shows "–".
- */
-export const EXTRA_KEYS = Object.freeze(["duty_drive", "duty_steer"]);
 
 /** Database key of sample index i: zero-padded (protocol/database.py) so that `orderBy="$key"` sorts it. */
 export { sampleKey } from "./protocol_flags.js";
@@ -31,7 +27,7 @@ export function cleanSample(raw) {
   if (!raw || typeof raw !== "object" || Array.isArray(raw)) return { sample: null, bad: ["not an object"] };
   const sample = {};
   const bad = [];
-  for (const key of [...NUMBER_KEYS, ...EXTRA_KEYS]) {
+  for (const key of NUMBER_KEYS) {
     const v = raw[key];
     if (typeof v === "number" && Number.isFinite(v)) sample[key] = v;
     else if (v !== undefined) bad.push(key);
@@ -127,9 +123,9 @@ export class SampleBuffer {
     if (drop) items.splice(0, drop);
   }
 
-  /** Points {x: t, y: sample[key]} for a time chart; missing values become gaps (null). */
-  series(key) {
-    return this.items.map((s) => ({ x: s.t, y: key in s ? s[key] : null }));
+  /** Points {x: t, y: sample[key] * scale} for a time chart; missing values become gaps (null). */
+  series(key, scale = 1) {
+    return this.items.map((s) => ({ x: s.t, y: key in s ? s[key] * scale : null }));
   }
 
   /** Points {x: sample[xKey], y: sample[yKey]} for the x-y plane. */

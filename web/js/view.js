@@ -1,7 +1,7 @@
 // Writes the status cards and badges. DOM only: every value arrives already validated.
 import { faultNames, hex, modeName, reasonName, statusNames } from "./flags.js";
 import { headline, robotAlarm, STATE_TEXT } from "./linkstate.js";
-import { batteryPercent, clock, dutyText, toDeg, trendText, wrapDeg } from "./owner.js";
+import { batteryPercent, clock, DUTY_WORDS, dutyShown, toDeg, trendText, wrapDeg } from "./owner.js";
 
 const $ = (id) => document.getElementById(id);
 
@@ -76,10 +76,29 @@ export function showForwarder(fwd, nowMs) {
   text("link-forwarder", `sent ${n("sent")} · dropped ${n("dropped")} · backlog ${n("backlog")}${age}`);
 }
 
+/**
+ * One duty of the Drive card (`key` duty_drive | duty_steer; its <dd> is duty-drive | duty-steer): the
+ * signed percentage with its direction, and a bar from the centre, to the right for a positive duty,
+ * to the left for a negative one (owner.js dutyShown). A sample without it (a run stored before
+ * protocol v5) shows "–".
+ */
+function showDuty(key, d, words, what) {
+  const el = $(key.replace("_", "-"));
+  const shown = dutyShown(d, words);
+  const value = el.querySelector(".duty-value");
+  if (value.textContent !== shown.text) value.textContent = shown.text;
+  el.dataset.side = shown.side;
+  el.querySelector(".duty-fill").style.width = `${shown.width}%`;
+  el.title = shown.text === "–" ? `not reported (the sample has no ${key}: telemetry before protocol v5)`
+    : `the ${what}'s PWM duty the runtime commands, % of full scale`;
+}
+
 /** Status cards from the latest cleaned sample (null: nothing yet). */
 export function showSample(s, run) {
   if (!s) {
-    for (const id of ["battery", "duty", "pose-heading", "pose-steering", "period-error", "compute", "deadline-misses", "sample-index", "sample-time",
+    showDuty("duty_drive", undefined, DUTY_WORDS.drive, "drive");
+    showDuty("duty_steer", undefined, DUTY_WORDS.steer, "steering");
+    for (const id of ["battery", "pose-heading", "pose-steering", "period-error", "compute", "deadline-misses", "sample-index", "sample-time",
       "pose-xy", "pose-vel", "status-bits"]) text(id, "–");
     flag("armed", undefined, "–", "unknown");
     flag("estop", undefined, "–", "unknown");
@@ -90,10 +109,8 @@ export function showSample(s, run) {
   flag("armed", s.armed, s.armed === undefined ? "–" : s.armed ? "ARMED" : "disarmed", s.armed ? "on" : "off");
   flag("estop", s.estop, s.estop === undefined ? "–" : s.estop ? "E-STOP" : "released", s.estop ? "alarm" : "off");
   text("battery", num(s.battery_v, 2, " V"));
-  const hasDuty = typeof s.duty_drive === "number" || typeof s.duty_steer === "number";
-  text("duty", hasDuty ? `drive ${dutyText(s.duty_drive)}, steer ${dutyText(s.duty_steer)}` : "–");
-  $("duty").title = hasDuty ? "drive, steering: the duty the runtime commands"
-    : "not in this robot's telemetry (its samples carry no duty_drive / duty_steer)";
+  showDuty("duty_drive", s.duty_drive, DUTY_WORDS.drive, "drive");
+  showDuty("duty_steer", s.duty_steer, DUTY_WORDS.steer, "steering");
   if (Number.isInteger(s.faults)) {
     const names = faultNames(s.faults);
     flag("faults", s.faults, names.length ? `${hex(s.faults)} ${names.join(", ")}` : "none", names.length ? "alarm" : "off");

@@ -75,6 +75,14 @@ def _sat(x: float, lo: int, hi: int) -> int:
     return int(max(lo, min(hi, round(x))))
 
 
+def duty_percent(duty: float) -> int:
+    """A duty (fraction of full scale) as the telemetry's whole percent: rounded, saturated to
+    +-100; a non-finite one (no command) is 0."""
+    if not math.isfinite(duty):
+        return 0
+    return int(max(-100, min(100, round(duty * 100.0))))
+
+
 def wire_safe(rec: CycleRecord, last: list[float]) -> CycleRecord:
     """``rec`` with every float finite and within f32: a non-finite one becomes the last finite
     value of its field (``last``, updated; 0 before any)."""
@@ -90,11 +98,13 @@ def wire_safe(rec: CycleRecord, last: list[float]) -> CycleRecord:
 
 def telemetry_frames(rec: CycleRecord, seq: int, sample: int, reason: int) -> tuple[TelemetryState,
                                                                                      TelemetryControl]:
-    """TelemetryState + TelemetryControl of a wire-safe record (``reason``: protocol.StopReason)."""
+    """TelemetryState + TelemetryControl of a wire-safe record (``reason``: protocol.StopReason); the
+    duties are the record's, the cycle's Command (0 when it sent none), in whole percent."""
     sample &= 0xFFFFFFFF
     st = TelemetryState(seq=seq, sample=sample, t_ms=_sat(rec.t * 1e3, 0, 0xFFFFFFFF), x=rec.x, y=rec.y,
                         theta=rec.theta, v=rec.v, omega=rec.omega, delta=rec.delta, x_r=rec.x_r, y_r=rec.y_r,
-                        v_r=rec.v_r, omega_r=rec.omega_r)
+                        v_r=rec.v_r, omega_r=rec.omega_r, duty_drive=duty_percent(rec.duty_drive),
+                        duty_steer=duty_percent(rec.duty_steer))
     tc = TelemetryControl(seq=(seq + 1) & 0xFFFF, sample=sample, e_v=rec.e_v, e_omega=rec.e_omega,
                           torque_drive=rec.torque_drive, torque_steer=rec.torque_steer, k1_v=rec.k1_v,
                           k1_omega=rec.k1_omega, k2_v=rec.k2_v, k2_omega=rec.k2_omega, eps_hat=rec.eps_hat,

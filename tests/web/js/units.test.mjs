@@ -9,7 +9,7 @@ import {
 } from "../../../web/js/flags.js";
 import { changeTime, dataState, headline, robotAlarm, STATE_TEXT, wantsSignIn } from "../../../web/js/linkstate.js";
 import {
-  batteryPercent, batteryTrend, clock, dutyText, EventLog, parsePack, stoppedText, tickLabel, toDeg, transitions,
+  batteryPercent, batteryTrend, clock, DUTY_WORDS, dutyShown, dutyText, EventLog, parsePack, stoppedText, tickLabel, toDeg, transitions,
   trendText, wrapDeg,
 } from "../../../web/js/owner.js";
 import { RUN_MODES, STOP_REASONS } from "../../../web/js/protocol_flags.js";
@@ -115,6 +115,8 @@ test("SampleBuffer: ordered by index, no duplicates, window and count bounds", (
   assert.equal(unbounded.length, 5000);
   assert.deepEqual(unbounded.series("battery_v")[0], { x: 0, y: 12.1 });
   assert.deepEqual(unbounded.series("v")[0], { x: 0, y: null }); // missing value: a gap
+  assert.deepEqual(unbounded.series("battery_v", 100)[0], { x: 0, y: 1210 }); // scaled (the duties in %)
+  assert.deepEqual(unbounded.series("v", 100)[0], { x: 0, y: null });
   assert.equal(rms(unbounded.items, "e_pos"), 0.5);
   assert.ok(Number.isNaN(rms([], "e_pos")));
 });
@@ -445,9 +447,23 @@ test("owner: duties as signed percentages", () => {
   assert.equal(dutyText(-0.12), "−12 %");
   assert.equal(dutyText(0), "0 %");
   assert.equal(dutyText(undefined), "–");
+  assert.equal(dutyText(0.37), "+37 %");                 // as stored: 37 % on the wire
+  assert.equal(dutyText(-0.004), "0 %");                 // never "−0 %"
+  assert.equal(dutyText(-1), "−100 %");
   const { sample, bad } = cleanSample({ ...good(1), duty_drive: 0.3, duty_steer: "x" });
   assert.equal(sample.duty_drive, 0.3);
   assert.deepEqual(bad, ["duty_steer"]);
+});
+
+test("owner: a duty on the Drive card has its direction and a bar from the centre", () => {
+  assert.deepEqual(dutyShown(0.37, DUTY_WORDS.drive), { text: "+37 % forward", side: "pos", width: 18.5 });
+  assert.deepEqual(dutyShown(-0.12, DUTY_WORDS.steer), { text: "−12 % right", side: "neg", width: 6 });
+  assert.deepEqual(dutyShown(0.2, DUTY_WORDS.steer), { text: "+20 % left", side: "pos", width: 10 });
+  assert.deepEqual(dutyShown(-1, DUTY_WORDS.drive), { text: "−100 % reverse", side: "neg", width: 50 });
+  assert.deepEqual(dutyShown(0.001, DUTY_WORDS.drive), { text: "0 %", side: "", width: 0 });
+  assert.deepEqual(dutyShown(1.5, DUTY_WORDS.drive).width, 50);   // never past the bar's end
+  assert.deepEqual(dutyShown(undefined, DUTY_WORDS.drive), { text: "–", side: "", width: 0 });
+  assert.deepEqual(dutyShown(NaN, DUTY_WORDS.steer), { text: "–", side: "", width: 0 });
 });
 
 test("owner: events are the mode, reason and e-stop transitions, kept beyond the live window", () => {

@@ -19,7 +19,7 @@
 namespace clmr {
 namespace proto {
 
-static const uint8_t PROTOCOL_VERSION = 4;
+static const uint8_t PROTOCOL_VERSION = 5;
 static const int16_t DUTY_FULL_SCALE = 10000;  // Command duties: +-DUTY_FULL_SCALE = +-100 % PWM
 static const uint8_t MAX_FRAME_BYTES = 64;    // whole frame on the wire, delimiter included
 static const uint8_t MAX_PART_BYTES = 64 - 1;  // COBS bytes + trailer, before the delimiter
@@ -559,10 +559,10 @@ inline bool valid(const ConfigAck& m) {
   return true;
 }
 
-/** 0x97 TelemetryState (host->mcu->esp32): Telemetry, first half: pose, velocities and references of one control sample. */
+/** 0x97 TelemetryState (host->mcu->esp32): Telemetry, first half: pose, velocities, references and the duties sent of one control sample. */
 struct TelemetryState {
   static const uint8_t TYPE = 0x97;
-  static const uint8_t PAYLOAD_BYTES = 48;
+  static const uint8_t PAYLOAD_BYTES = 50;
   uint16_t seq;  // header sequence number
   uint32_t sample;  // control sample index
   uint32_t t_ms;  // run time of the sample; [ms]
@@ -576,6 +576,8 @@ struct TelemetryState {
   float y_r;  // reference; [m]
   float v_r;  // reference; [m/s]
   float omega_r;  // reference; [rad/s]
+  int8_t duty_drive;  // rear drive PWM duty of the sample's Command, % of full PWM (Command.drive_duty / 100, rounded), sign = direction; 0 when none was sent; [%]
+  int8_t duty_steer;  // steering PWM duty of the sample's Command, as duty_drive; [%]
 };
 inline void pack(const TelemetryState& m, uint8_t* p) {
   detail::put_u32(p + 0, m.sample);
@@ -590,6 +592,8 @@ inline void pack(const TelemetryState& m, uint8_t* p) {
   detail::put_f32(p + 36, m.y_r);
   detail::put_f32(p + 40, m.v_r);
   detail::put_f32(p + 44, m.omega_r);
+  detail::put_i8(p + 48, m.duty_drive);
+  detail::put_i8(p + 49, m.duty_steer);
 }
 inline void unpack(const uint8_t* p, TelemetryState& m) {
   m.sample = detail::get_u32(p + 0);
@@ -604,11 +608,15 @@ inline void unpack(const uint8_t* p, TelemetryState& m) {
   m.y_r = detail::get_f32(p + 36);
   m.v_r = detail::get_f32(p + 40);
   m.omega_r = detail::get_f32(p + 44);
+  m.duty_drive = detail::get_i8(p + 48);
+  m.duty_steer = detail::get_i8(p + 49);
 }
 /** Field ranges of the table (false: the decoder counts bad_value, encode() refuses). */
 inline bool valid(const TelemetryState& m) {
-  (void)m;
-  return true;
+  return m.duty_drive >= -100 &&
+         m.duty_drive <= 100 &&
+         m.duty_steer >= -100 &&
+         m.duty_steer <= 100;
 }
 
 /** 0xAB TelemetryControl (host->mcu->esp32): Telemetry, second half: errors, torques, adaptive gains and loop statistics of one sample. */
@@ -821,7 +829,7 @@ namespace detail {
 /** (bytes before the 0x00, type id) of every message, shortest first: the frames that may end at a
  *  delimiter after a rejected frame (in flash on the AVR). */
 inline const uint8_t* frame_kinds() {
-  static const uint8_t kinds[11][2] CLMR_PROTO_PROGMEM = {{12, 194}, {13, 61}, {15, 254}, {16, 205}, {18, 241}, {20, 1}, {23, 91}, {24, 103}, {41, 84}, {56, 151}, {62, 171}};
+  static const uint8_t kinds[11][2] CLMR_PROTO_PROGMEM = {{12, 194}, {13, 61}, {15, 254}, {16, 205}, {18, 241}, {20, 1}, {23, 91}, {24, 103}, {41, 84}, {58, 151}, {62, 171}};
   return &kinds[0][0];
 }
 inline uint8_t rom_u8(const uint8_t* p) {
