@@ -72,6 +72,7 @@ def test_live_run_then_stale_then_history(rtdb, web_url, browser, artifacts, sta
         assert text(driver, "armed") == "ARMED"
         assert text(driver, "estop") == "released"
         assert text(driver, "faults") == "none"
+        assert text(driver, "duty-drive") == f"+{round(100 * last['duty_drive'])} % forward"
         assert "ARMED" in text(driver, "status-bits")
         assert text(driver, "samples-rejected") == "0"
         _shoot(driver, artifacts, "live.png")
@@ -97,6 +98,12 @@ def test_live_run_then_stale_then_history(rtdb, web_url, browser, artifacts, sta
         assert text(driver, "view-title") == f"History: run {writer.run}"
         wait_for(lambda: text(driver, "chart-points") == str(n), 5, "the history drawn")
         assert "RMS position error" in text(driver, "history-info")
+        # the run's duties in the Duty chart, in % (the samples hold fractions)
+        duty = driver.execute_script(
+            "const ch = Chart.getChart(document.querySelector('[data-chart=\"duty\"]'));"
+            "return ch.data.datasets.map((d) => [d.data.length, d.data[d.data.length - 1].y]);")
+        want = [[n, pytest.approx(100 * last[key])] for key in ("duty_drive", "duty_steer")]
+        assert duty == want, duty
         # the run's timeline: armed from its first sample, timed from the run's meta/started_ms
         events = driver.execute_script(
             "return [...document.querySelectorAll('#events li')].map((li) => [li.dataset.kind,"
