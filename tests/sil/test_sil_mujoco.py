@@ -1,8 +1,9 @@
 """The SIL demo on the MuJoCo plant (marker ``sil``; skipped without the ``physics`` extra): ``clmr sil
 --physics mujoco`` tracks the circle and prints its summary, and the device keeps its Feedbacks on
 time with the slower plant (on the device's clock: the median Feedback within 1 ms of its slot, and at
-most 5 % later than that; the share a loaded 2-core host's preemptions leave, 1-2 %, is far from the
-regression this guards against, where every Feedback waited for 9 ms of plant steps)."""
+most 10 % later than that; the share a loaded 2-core host's preemptions leave, 0.2-2 % (12 % at a
+load of 9), is far from the regression this guards against, where every Feedback waited for 9 ms of
+plant steps)."""
 
 from __future__ import annotations
 
@@ -21,7 +22,7 @@ pytestmark = [pytest.mark.sil]
 pytest.importorskip("mujoco")
 
 SHORT_RUN_RMSE_BOUND_M = 0.012  # test_sil.py's for runs of a few seconds
-LATE_SHARE_BOUND = 0.05  # of Feedbacks later than LATE_AFTER_S; the old stepping made all of them late
+LATE_SHARE_BOUND = 0.10  # of Feedbacks later than LATE_AFTER_S; the old stepping made all of them late
 
 
 @pytest.mark.timeout(90)
