@@ -10,7 +10,8 @@ p50/p99/max period error (and the p99 ratio to the baseline), compute time per c
 missed-deadline ratio and the command->feedback latency (command sent -> first feedback sampled
 after the MCU took it, on the host clock via the MCU time sync), the tracking RMSE of the estimate
 and, beside it, of the plant's true pose (``true_rmse_x``/``true_rmse_y``, the odometry's drift at the
-end: :mod:`sim.truth`). Aim: 1 kHz with p99 <= 200 us
+end: :mod:`sim.truth`), and the hot path: the same cycle code back to back with warm caches
+(:func:`hot_path`), with the loop's compute p50 as a ratio to it. Aim: 1 kHz with p99 <= 200 us
 and <= 0.1 % misses. Before the runs, in the same process: the cost of one cycle's record
 (``cycle_records.cycle_record``, by field name, as the loop builds it), and of its construction
 alone by keyword against positional, armed and disarmed (warm caches: a tight loop).
@@ -33,17 +34,21 @@ from jetson.control.controllers import ControlResult  # noqa: E402
 from jetson.realtime import realtime  # noqa: E402
 from jetson.reference import RefSample  # noqa: E402
 from jetson.runtime.configuration.robot_config import load_robot_config, merge_tables  # noqa: E402
-from jetson.runtime.control_loop.clock import FixedRateClock  # noqa: E402
+from jetson.runtime.configuration.settings import DEFAULT_ROBOT_TOML  # noqa: E402
+from jetson.runtime.control_loop.clock import FixedRateClock, Tick  # noqa: E402
 from jetson.runtime.control_loop.cycle import CycleRecord  # noqa: E402
 from jetson.runtime.control_loop.cycle_records import Control, Timing, cycle_record  # noqa: E402
 from jetson.runtime.control_loop.estimator import State  # noqa: E402
 from jetson.runtime.control_loop.runner import Runtime  # noqa: E402
 from jetson.runtime.control_loop.supervisor import Mode  # noqa: E402
 from protocol import Feedback  # noqa: E402
+from sim.device.device_config import load_device_config  # noqa: E402
+from sim.device.sim_url import SimBoard  # noqa: E402
 from sim.sil import SIL_RT_PRIORITY, launch, sil_overrides  # noqa: E402
 from sim.truth import TRUTH_KEYS, TruthRecorder, report_truth  # noqa: E402
 
 BASELINE_S = 2.0
+HOT_CYCLES = 3000  # the hot path's back-to-back cycles (the first second's start left in)
 RECORD_BUILDS = 10_000  # per timed batch
 RECORD_BATCHES = 7
 
@@ -104,8 +109,69 @@ def record_cost(builds: int = RECORD_BUILDS, batches: int = RECORD_BATCHES) -> d
     return out
 
 
-def run_rate(rate_hz: float, seconds: float, priority: int) -> dict:
+class JumpClock:
+    """Host nanoseconds that run in real time and jump forward on request: a cycle's compute is
+    measured on it as in the loop, while the cycles follow each other with no wait between them."""
+
+    def __init__(self) -> None:
+        self.offset = -time.monotonic_ns()
+
+    def __call__(self) -> int:
+        return self.offset + time.monotonic_ns()
+
+    def jump_to(self, ns: int) -> None:
+        self.offset += max(0, ns - self())
+
+
+class BoardTime:
+    """The in-process board's own time inside the runtime's reads and writes (the firmware model and
+    the plant answering), left out of the hot path's compute: on the robot that work is the Mega's."""
+
+    def __init__(self, board) -> None:
+        self.ns = 0
+        for name in ("host_write", "host_read", "host_waiting"):
+            setattr(board, name, self._timed(getattr(board, name)))
+
+    def _timed(self, call):
+        def timed(*args):
+            start = time.perf_counter_ns()
+            try:
+                return call(*args)
+            finally:
+                self.ns += time.perf_counter_ns() - start
+        return timed
+
+
+def hot_path(cfg, cycles: int) -> dict:
+    """The same cycle code back to back with warm caches (``Runtime.step`` against the in-process
+    ``clmr-sim://`` board, armed, the board brought to each deadline before the cycle and its time
+    inside the cycle subtracted): the compute the loop's cycles would take with nothing between
+    them. p50/p99 of the record's ``compute_us`` less the board's, and the board's p50 share."""
+    period = round(1e9 / cfg.runtime.loop.rate_hz)
+    clock = JumpClock()
+    board = SimBoard(load_device_config(DEFAULT_ROBOT_TOML), clock=clock)
+    board_time = BoardTime(board)
+    rt = Runtime(cfg, board.url, None, log=lambda m: None, arm=True, clock=clock)
+    deadline, computes, boards = clock(), [], []
+    for k in range(cycles):
+        deadline += period
+        clock.jump_to(deadline)
+        board.catch_up()
+        board_time.ns = 0
+        rec = rt.step(Tick(0, deadline, clock(), 0), k / cfg.runtime.loop.rate_hz).record
+        if rec.armed:
+            computes.append(rec.compute_us - board_time.ns * 1e-3)
+            boards.append(board_time.ns * 1e-3)
+    rt.close_logs()
+    if not computes:
+        raise RuntimeError(f"the hot path never armed ({rt.supervisor.reason})")
+    return {"hot_compute_p50_us": statistics.median(computes), "hot_compute_p99_us": percentile(computes, 99),
+            "hot_board_p50_us": statistics.median(boards), "hot_cycles": len(computes)}
+
+
+def run_rate(rate_hz: float, seconds: float, priority: int, hot_cycles: int = HOT_CYCLES) -> dict:
     cfg = load_robot_config(overrides=merge_tables(sil_overrides(priority), {"loop": {"rate_hz": rate_hz}}))
+    hot = hot_path(cfg, hot_cycles)
     loop = cfg.runtime.loop
     base = baseline(rate_hz, min(seconds, BASELINE_S), loop.realtime_priority, loop.cpu, loop.spin_us)
     dev = launch(cfg, realtime_priority=priority)
@@ -129,7 +195,8 @@ def run_rate(rate_hz: float, seconds: float, priority: int) -> dict:
         "cmd_to_feedback_p99_us": s["cmd_to_feedback_p99_us"],
         "feedback_age_p50_us": s["feedback_age_p50_us"], "rmse_x_mm": s["rmse_x"] * 1e3,
         "rmse_y_mm": s["rmse_y"] * 1e3, "supervisor_trips": s["supervisor_trips"], "cycles": s["cycles"],
-        **{k: true.get(k) for k in TRUTH_KEYS},
+        **{k: true.get(k) for k in TRUTH_KEYS}, **hot,
+        "compute_to_hot_ratio": s["compute_p50_us"] / hot["hot_compute_p50_us"],
     }
 
 
@@ -189,7 +256,8 @@ def main(argv: list[str] | None = None) -> int:
           f"{r['record_keyword_armed_us']} / {r['record_keyword_disarmed_us']}, positional "
           f"{r['record_positional_armed_us']} / {r['record_positional_disarmed_us']}")
     head = (f"{'rate':>6} | {'period error us p50/p99/max':>28} | {'base p99':>8} {'ratio':>6} | "
-            f"{'compute us p50/p99':>18} | {'missed':>8} | {'cmd->fb us p50/p99':>18} | "
+            f"{'compute us p50/p99':>18} | {'hot p50  ratio':>14} | {'missed':>8} | "
+            f"{'cmd->fb us p50/p99':>18} | "
             f"{'RMSE x/y mm':>12} | {'true x/y mm':>12} | {'drift mm, deg':>14}")
     print(head)
     print("-" * len(head))
@@ -199,6 +267,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{r['period_error_max_us']:>9.0f} | {r['baseline_p99_us']:>8.1f} "
               f"{ratio if ratio is not None else float('nan'):>6.2f} | "
               f"{r['compute_p50_us']:>8.0f} {r['compute_p99_us']:>9.0f} | "
+              f"{r['hot_compute_p50_us']:>7.0f} {r['compute_to_hot_ratio']:>6.2f} | "
               f"{r['deadline_miss_ratio'] * 100:>7.3f}% | "
               f"{r['cmd_to_feedback_p50_us']:>8.0f} {r['cmd_to_feedback_p99_us']:>9.0f} | "
               f"{r['rmse_x_mm']:>5.2f} {r['rmse_y_mm']:>6.2f} | "

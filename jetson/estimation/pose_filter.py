@@ -150,6 +150,7 @@ class PoseFilter:
         self._last_fix_t: float | None = None  # the newest accepted fix's time
         self.gyro_steps = 0  # steps whose heading came from the gyro
         self.kinematic_steps = 0
+        self._last_step: Step | None = None  # what rehearse() predicts again
 
     # -- life cycle --------------------------------------------------------------------------------
 
@@ -287,11 +288,18 @@ class PoseFilter:
 
     # -- the interface -----------------------------------------------------------------------------
 
+    def rehearse(self) -> None:
+        """The last step's prediction again, nothing kept: the cycle's code warm in the caches before
+        its deadline (the runtime's warm-up, FixedRateClock.wait)."""
+        if self.engaged and self._last_step is not None:
+            self._predict(self.x, self.p, self._last_step)
+
     def step(self, t: float, s: Step) -> None:
         """One Feedback interval ending at ``t`` (s, the Feedback clock)."""
         if not self.engaged or s.dt <= 0.0:
             return
         e = _Entry(t, self.x, self.p, s)
+        self._last_step = s
         self.x, self.p = self._run(self.x, self.p, e)
         e.x, e.p = self.x, self.p
         if s.rate is not None and self.gyro_trusted:

@@ -223,3 +223,18 @@ def test_a_ros_pose_with_covariance_becomes_a_fix():
     assert zeros.cov[0][0] == pytest.approx(1e-4)
     with pytest.raises(Rejected):
         pose_fix_from_ros(ros_msg(math.nan, 0.0, 0.0, 1, cov))
+
+
+def test_a_rehearsal_keeps_nothing():
+    """The runtime's warm-up runs the filter's last step again before each deadline: the state, its
+    covariance and the counts stay as they were, and the next step is the one it would have been."""
+    f = drive(seconds=3.0)["filter"]
+    twin = drive(seconds=3.0)["filter"]
+    x, p, steps = f.x.copy(), f.p.copy(), (f.gyro_steps, f.kinematic_steps)
+    f.rehearse()
+    assert np.array_equal(f.x, x) and np.array_equal(f.p, p) and (f.gyro_steps, f.kinematic_steps) == steps
+    nxt = Step(DT, 0.006, 0.006 * math.tan(0.3) / L, math.radians(0.3), False)
+    f.step(3.01, nxt)
+    twin.step(3.01, nxt)
+    assert np.array_equal(f.x, twin.x) and np.array_equal(f.p, twin.p)
+    PoseFilter(PoseFilterConfig(), L).rehearse()  # not engaged, no step yet: nothing to do

@@ -52,6 +52,11 @@ class PoseFusion:
             return None
         return imu.raw_rate - float(self.filter.x[3])
 
+    def rehearse(self) -> None:
+        """A dry run of the filter's last step (nothing kept): see PoseFilter.rehearse."""
+        if self.cfg.enabled:
+            self.filter.rehearse()
+
     def restart(self) -> None:
         """The MCU restarted (its clock and counts start again): the next estimate starts a new interval."""
         self._prev = None

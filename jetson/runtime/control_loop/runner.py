@@ -51,8 +51,7 @@ from jetson.runtime.control_loop.reference_clock import clamped, nearest_time, r
 from jetson.runtime.control_loop.sinks import CsvSink, CycleSink, NavSink, TelemetrySink
 from jetson.runtime.control_loop.supervisor import Mode, stop_reason
 from jetson.runtime.logs.cyclelog import CycleLog
-from jetson.runtime.logs.log_thread import LogThread
-from jetson.runtime.logs.mcap_log import run_log
+from jetson.runtime.logs.log_process import LogProcess, run_log
 from jetson.runtime.logs.run_folder import RunFolder, write_summary
 from jetson.runtime.logs.run_summary import RunStats, plot_run, summarise
 from jetson.runtime.nav.nav_input import BoundedLog
@@ -180,7 +179,7 @@ class Runtime:
         self._last_input: tuple[State, int, float] | None = None  # of the last control, for _warm
         self._prev_deadline: int | None = None
         self._cyclelog: CycleLog | None = None
-        self._mcaplog: LogThread | None = None  # run.mcap beside cycles.csv, written by its own thread
+        self._mcaplog: LogProcess | None = None  # run.mcap beside cycles.csv, written by its own process
         self._folder: RunFolder | None = None
         self.log_problems: list[str] = []  # the run logs' failures (a full disk), one line each
         self._state: State | None = None  # this cycle's estimate (None: the link is down)
@@ -322,6 +321,7 @@ class Runtime:
         if self._held is None or self._last_input is None or self.nav is not None:
             return  # the navigation input has state of its own: not rehearsed
         s, now, age_us = self._last_input
+        self.pose.rehearse()
         c = self._control(s, now, age_us, advance=False)
         self.supervisor.violation(s)
         encode(Command(self.link.encoder.next_seq, self._held.drive, self._held.steer,
@@ -497,8 +497,8 @@ class Runtime:
 
     def drain_logs(self, until_ns: int, t: float) -> None:
         """The logs' work in the loop's idle time, until host ns ``until_ns`` (run time ``t``): the MCAP
-        log's writer thread let work until then (the call returns at once), the CSV rows, the
-        summary checkpoint's steps (every 5 s)."""
+        log's records into its writer's pipe (never blocking), the CSV rows, the summary
+        checkpoint's steps (every 5 s)."""
         if self._mcaplog is not None:
             self._mcaplog.drain(until_ns)
         if self._cyclelog is not None:
@@ -535,7 +535,7 @@ class Runtime:
         self._cyclelog = CycleLog(self.out_dir / "cycles.csv", COLUMNS, report=self.log)
         logs: list[CycleSink] = [CsvSink(self._cyclelog)]
         if self.cfg.runtime.loop.mcap_log:
-            self._mcaplog = LogThread(run_log(self.out_dir / "run.mcap", self, duration))
+            self._mcaplog = run_log(self.out_dir / "run.mcap", self, duration)
             logs.append(self._mcaplog)
         self._folder.watch(self._cyclelog, self._mcaplog)
         self.sinks[:0] = logs
