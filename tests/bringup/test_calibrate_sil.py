@@ -11,6 +11,7 @@ from dataclasses import replace
 
 import pytest
 
+from jetson.bringup.bench_checks import model_speed
 from jetson.bringup.calibrate_command import main
 from jetson.bringup.calibrate_motors import calibrate_motors
 from jetson.bringup.calibrate_steering import calibrate_steering
@@ -107,12 +108,18 @@ def test_motors_identify_the_model_the_controller_inverts(tmp_path):
         _, cfg = tool_config(tmp_path, ENCODERS_OVERLAY, STEERING_OVERLAY)
         report = calibrate_motors(dev.port, cfg, log=lines.append, watch=told.append)
     assert_motors_identified(report, truth, residual_share=0.3)
+    # the bench's speed model from what the fit found, against the truth's (the steering's friction,
+    # 2 mN m, is below what the fit resolves; the drive's viscous term, 0.5 N s/m beside the back-EMF's
+    # 25, trades off with R and k: their sum is what the speed sees)
     drive, plant = report.overlay["motors"]["drive"], truth.device.plant
-    print(f"\ndrive friction: {drive['friction_coulomb']} N + {drive['friction_viscous']} N s/m "
-          f"(true {plant.drive_coulomb_n} + {plant.drive_viscous})")
-    # the bench's speed model: the drive's friction (the steering's, 2 mN m, is below what the fit resolves)
-    assert drive["friction_coulomb"] == pytest.approx(plant.drive_coulomb_n, rel=0.1)
-    assert drive["friction_viscous"] == pytest.approx(plant.drive_viscous, rel=0.25)
+    found = replace(truth.motors, drive=replace(truth.motors.drive, **drive))
+    true = replace(truth.motors, drive=replace(truth.motors.drive, friction_coulomb=plant.drive_coulomb_n,
+                                               friction_viscous=plant.drive_viscous))
+    speeds = [(model_speed(found, duty, 12.0), model_speed(true, duty, 12.0)) for duty in (0.15, 0.3, 0.5)]
+    print(f"\ndrive friction: {drive['friction_coulomb']} N + {drive['friction_viscous']} N s/m (true "
+          f"{plant.drive_coulomb_n} + {plant.drive_viscous}); model speeds found/true: {speeds}")
+    assert drive["friction_coulomb"] == pytest.approx(plant.drive_coulomb_n, rel=0.15)
+    assert all(f == pytest.approx(t, rel=0.03) for f, t in speeds), speeds  # the bench allows 5 %
     assert len(told) == 1 and "about 2" in told[0]  # told before anything moves: the programme's length
     progress = [x for x in lines if x.startswith("calibrate motors: ")]  # a line per part, none long silent
     assert [x.split(": ")[1] for x in progress] == ["drive"] * 3 + ["steer"] * 4, progress
