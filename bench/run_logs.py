@@ -5,25 +5,30 @@
 
 For each rate it runs the whole runtime against a SIL device (as bench/loop.py does) with both
 run logs and times, inside the loop, what each sink costs the loop's thread per record: the CSV's
-append and its drain (the row formatted and written), the MCAP log's append and its drain (a
-window opened for its writer thread, which does the encoding and the writing); median and p99
-microseconds per record, their ratio (MCAP / CSV, the same runs). Beside them: what the MCAP
-writer thread spends per record (its drains' wall time, interpreter waits included), the largest
-backlog the loop saw, the records still queued when the run ended and the records dropped (the
-writer keeps up when none is dropped and its backlog stays within 0.1 s of cycles), and the file
-bytes per cycle. Each such run is followed, in the same process, by one at the same rate with the
-MCAP sink left out (``[loop] mcap_log = false``: the CSV alone, the baseline), the pairs repeated
+append and its drain (the row formatted and written), the MCAP log's append and its drain (the
+record pickled and put into the pipe of its writer process, which does the encoding and the
+writing); median and p99 microseconds per record, their ratio (MCAP / CSV, the same runs). Beside
+them: what the writer process spends per record (its own figures, wall time: a CPU it shares
+included), the largest MCAP backlog the loop saw (records queued in its process and in the pipe),
+the backlog when the run ended and the records dropped (the writer keeps up when none is dropped
+and the backlog stays within a flush period, 0.25 s of cycles), and the file bytes per cycle.
+Each such run is followed, in the same process, by one at the same rate with the MCAP sink left
+out (``[loop] mcap_log = false``: the CSV alone, the baseline), the pairs repeated
 (``--repeats``): the loop's period error p99 and missed deadlines with and without it, medians
 over the runs and each run's p99. Last, the run's records replayed through fresh sinks outside
-the loop, synchronously (no sleeps between them, warm caches): median microseconds per record.
+the loop, in this process (no sleeps between them, warm caches): median microseconds per record.
 """
 
 from __future__ import annotations
 
 import argparse
+import fcntl
+import math
 import statistics
+import struct
 import sys
 import tempfile
+import termios
 import time
 from pathlib import Path
 
@@ -34,24 +39,35 @@ from loop import machine_conditions, percentile, print_machine_or_json  # noqa: 
 from jetson.runtime.configuration.robot_config import load_robot_config, merge_tables  # noqa: E402
 from jetson.runtime.control_loop import runner  # noqa: E402
 from jetson.runtime.control_loop.cycle import COLUMNS  # noqa: E402
-from jetson.runtime.logs.cyclelog import CycleLog  # noqa: E402
-from jetson.runtime.logs.log_thread import LogThread  # noqa: E402
+from jetson.runtime.logs.cyclelog import FLUSH_EVERY_S, CycleLog  # noqa: E402
+from jetson.runtime.logs.log_process import LogProcess  # noqa: E402
 from jetson.runtime.logs.mcap_log import McapLog  # noqa: E402
 from sim.sil import SIL_RT_PRIORITY, launch, sil_overrides  # noqa: E402
 
 
+def _in_pipe(sink: LogProcess) -> int:
+    """Bytes in the MCAP writer's pipe, not yet read by the writer (FIONREAD; 0 where unknown)."""
+    try:
+        return struct.unpack("i", fcntl.ioctl(sink._fd, termios.FIONREAD, b"\0\0\0\0"))[0]
+    except OSError:
+        return 0
+
+
 class Timed:
     """What each sink costs the loop's thread per record (its append, plus its drain: the CSV's rows
-    formatted and written, the MCAP log's window opened for its writer), what the MCAP writer
-    thread spends per record (its drains, interpreter waits included), the backlogs the loop saw."""
+    formatted and written, the MCAP log's records put into its writer's pipe), what the MCAP writer
+    process spends per record (its own figures), the backlogs the loop saw (the MCAP log's: the
+    records queued in the loop's process and those in the pipe)."""
 
     def __init__(self) -> None:
-        self.costs: dict[str, list[float]] = {"csv": [], "mcap": [], "writer": []}
+        self.costs: dict[str, list[float]] = {"csv": [], "mcap": []}
         self.backlog: dict[str, int] = {"csv": 0, "mcap": 0}
-        self.at_close = 0  # the MCAP records still queued when the run ended (the writer's tail)
+        self.at_close = 0  # the MCAP records not yet read by the writer when the run ended
         self.dropped = 0
+        self.writer: dict = {}
         self.records: list = []
         self._append_ns = {"csv": 0, "mcap": 0}
+        self._bytes = [0, 0]  # pickled bytes and records appended (a record's size in the pipe)
         self._saved: list = []
 
     def _patch(self, cls: type, name: str, make) -> None:
@@ -61,11 +77,10 @@ class Timed:
 
     def install(self) -> None:
         self._patch(CycleLog, "append", lambda fn: self._timed_append("csv", fn))
-        self._patch(LogThread, "append", lambda fn: self._timed_append("mcap", fn, keep=True))
+        self._patch(LogProcess, "append", lambda fn: self._timed_append("mcap", fn, keep=True))
         self._patch(CycleLog, "drain", lambda fn: self._timed_drain("csv", fn))
-        self._patch(LogThread, "drain", lambda fn: self._timed_drain("mcap", fn))
-        self._patch(McapLog, "drain", self._timed_writer)
-        self._patch(LogThread, "close", self._counted_close)
+        self._patch(LogProcess, "drain", lambda fn: self._timed_drain("mcap", fn))
+        self._patch(LogProcess, "close", self._counted_close)
 
     def _timed_append(self, name: str, fn, keep: bool = False):
         def timed(sink, *args):
@@ -74,35 +89,36 @@ class Timed:
             self._append_ns[name] = time.perf_counter_ns() - t0
             if keep:
                 self.records.append(args)
+                if sink.backlog:
+                    self._bytes[0] += len(sink._pending[-1])
+                    self._bytes[1] += 1
         return timed
+
+    def _mcap_backlog(self, sink: LogProcess) -> int:
+        size = self._bytes[0] / self._bytes[1] if self._bytes[1] else 1.0
+        return sink.backlog + int(_in_pipe(sink) / size)
 
     def _timed_drain(self, name: str, fn):
         def timed(sink, until_ns, now=time.monotonic_ns):
-            self.backlog[name] = max(self.backlog[name], sink.backlog)
             t0 = time.perf_counter_ns()
             n = fn(sink, until_ns, now)
             dt = time.perf_counter_ns() - t0
-            if name == "mcap":  # one window per cycle, one record per cycle
+            if name == "mcap":  # one drain per cycle, one record per cycle
                 self.costs[name].append(self._append_ns[name] + dt)
-            elif n:
-                self.costs[name].append(self._append_ns[name] + dt / n)
-            return n
-        return timed
-
-    def _timed_writer(self, fn):
-        def timed(sink, until_ns, now=time.monotonic_ns):
-            t0 = time.perf_counter_ns()
-            n = fn(sink, until_ns, now)
-            if n:
-                self.costs["writer"].append((time.perf_counter_ns() - t0) / n)
+                self.backlog[name] = max(self.backlog[name], self._mcap_backlog(sink))
+            else:
+                self.backlog[name] = max(self.backlog[name], sink.backlog)
+                if n:
+                    self.costs[name].append(self._append_ns[name] + dt / n)
             return n
         return timed
 
     def _counted_close(self, fn):
         def close(sink):
-            self.at_close = max(self.at_close, sink.backlog)
+            self.at_close = max(self.at_close, self._mcap_backlog(sink))
             problem = fn(sink)
             self.dropped += sink.dropped
+            self.writer = dict(sink.writer)
             return problem
         return close
 
@@ -153,7 +169,8 @@ def replay(records: list) -> dict[str, float]:
 def bench_rate(rate_hz: float, seconds: float, priority: int, repeats: int) -> dict:
     """``repeats`` pairs of runs, with the MCAP log and with the CSV alone, interleaved (the load of
     a shared machine drifts): the sinks' costs pooled, the loop's figures as medians of the runs."""
-    costs: dict[str, list[float]] = {"csv": [], "mcap": [], "writer": []}
+    costs: dict[str, list[float]] = {"csv": [], "mcap": []}
+    writer_p50, writer_p99 = [], []
     backlog = {"csv": 0, "mcap": 0}
     with_p99, base_p99, with_miss, base_miss, sizes, cycles, records = [], [], [], [], {}, 0, []
     at_close, dropped = 0, 0
@@ -165,6 +182,8 @@ def bench_rate(rate_hz: float, seconds: float, priority: int, repeats: int) -> d
         for k in backlog:
             backlog[k] = max(backlog[k], timed.backlog[k])
         at_close, dropped = max(at_close, timed.at_close), dropped + timed.dropped
+        writer_p50.append(timed.writer.get("us_p50", math.nan))
+        writer_p99.append(timed.writer.get("us_p99", math.nan))
         with_p99.append(s["period_error_p99_us"])
         base_p99.append(base["period_error_p99_us"])
         with_miss.append(s["deadline_miss_ratio"])
@@ -179,8 +198,8 @@ def bench_rate(rate_hz: float, seconds: float, priority: int, repeats: int) -> d
         "mcap_us_per_record_p50": statistics.median(us["mcap"]),
         "mcap_us_per_record_p99": percentile(us["mcap"], 99),
         "mcap_to_csv_ratio": statistics.median(us["mcap"]) / statistics.median(us["csv"]),
-        "writer_us_per_record_p50": statistics.median(us["writer"]),
-        "writer_us_per_record_p99": percentile(us["writer"], 99),
+        "writer_us_per_record_p50": statistics.median(writer_p50),
+        "writer_us_per_record_p99": max(writer_p99),
         "csv_backlog_max": backlog["csv"], "mcap_backlog_max": backlog["mcap"],
         "mcap_backlog_at_close_max": at_close, "mcap_dropped": dropped,
         "csv_bytes_per_cycle": sizes.get("cycles.csv", 0) / cycles,
@@ -210,8 +229,8 @@ def _row(r: dict) -> str:
 
 
 def _kept_up(r: dict) -> str:
-    """Whether the writer kept up: nothing dropped, and a backlog of at most 0.1 s of cycles."""
-    bound = max(1, int(0.1 * r["rate_hz"]))
+    """Whether the writer kept up: nothing dropped, and a backlog within a flush period of cycles."""
+    bound = max(1, int(FLUSH_EVERY_S * r["rate_hz"]))
     ok = r["mcap_dropped"] == 0 and r["mcap_backlog_max"] <= bound
     return (f"{r['rate_hz']:.0f} Hz: the MCAP writer {'kept up' if ok else 'did NOT keep up'} "
             f"(backlog max {r['mcap_backlog_max']} records, bound {bound}; {r['mcap_dropped']} dropped)")

@@ -26,7 +26,7 @@ BASE = ("numpy", "serial", "tomli", "pytest", "pytest_timeout")
 # The runtime's tests that need nothing of sim/: its units, the link, bad input, the estimator, the logs.
 UNIT_TESTS = tuple(f"tests/runtime/test_{name}.py" for name in ("units", "link", "bad_input",
                                                                 "estimator_spikes", "nav",
-                                                                "mcap_log", "log_thread",
+                                                                "mcap_log", "log_process",
                                                                 "estimator_reconnect",
                                                                 "gain_bound", "udp_flood",
                                                                 "udp_client", "run_folder", "cli_bounds"))

@@ -165,19 +165,6 @@ class BufferedSink:
         """The file this log writes through (None: none), whose descriptor the run folder fsyncs."""
         return self._spool
 
-    def set_costs(self, item_ns: int, flush_ns: int, margin: float) -> None:
-        """The time check's first estimates (an item, a flush) and its margin over the measured
-        means, from now on (a writer thread's: :mod:`jetson.runtime.logs.log_thread`)."""
-        self.item_cost_ns, self.flush_cost_ns, self.COST_MARGIN = item_ns, flush_ns, margin
-        self._mean_cost_ns = item_ns / margin
-        self._mean_flush_ns = flush_ns / margin
-
-    def relax_estimate(self) -> None:
-        """A window in which no item fitted: the measured mean a step back toward the first
-        estimate (else one slow item, on a loaded machine, would keep every later one out)."""
-        first = self.item_cost_ns / self.COST_MARGIN
-        self._mean_cost_ns += self.COST_SMOOTHING * (first - self._mean_cost_ns)
-
     @property
     def cost_estimate_ns(self) -> float:
         """What the time check expects one item to take."""

@@ -14,19 +14,20 @@ the log opens (so they are monotonic, and Foxglove shows wall-clock dates).
 
 Like the CSV log (:class:`~jetson.runtime.logs.cyclelog.BufferedSink`), :meth:`McapLog.append` only
 queues the record; the JSON encoding and the Writer's work happen in :meth:`McapLog.drain`. The
-runtime runs those drains on a writer thread of their own
-(:class:`~jetson.runtime.logs.log_thread.LogThread`), in the windows of the loop's idle time: the
-loop's thread pays the queueing alone. Chunks are small (:data:`CHUNK_BYTES`, LZ4) so that closing
-one is short; a drain in the main thread holds SIGINT and SIGTERM off, so that Ctrl-C never leaves
-a half-written record (the writer thread is never interrupted: Python runs signal handlers in the
-main thread); :meth:`McapLog.close` writes the rest, the index and the summary. Should the writer
-not keep up, at most :data:`MAX_BACKLOG_S` of cycles wait; later ones are dropped, counted, and
-said once as the drops start.
+runtime's own ``run.mcap`` is an McapLog in a writer process
+(:class:`~jetson.runtime.logs.log_process.LogProcess`), fed with the loop's snapshots of each cycle
+(:meth:`McapLog.accept`): the loop's thread only hands the record over.
+Chunks are small (:data:`CHUNK_BYTES`, LZ4) so that closing one is short; SIGINT and SIGTERM are
+held off during a drain in the main thread, so that Ctrl-C never leaves a half-written record;
+:meth:`McapLog.close` writes the rest, the index and the summary. Should the writing not keep up,
+at most :data:`MAX_BACKLOG_S` of cycles wait; later ones are dropped, counted, and said once as
+the drops start.
 
 While the run lasts the file is a valid MCAP data section up to its last flush (every
 :data:`~jetson.runtime.logs.cyclelog.FLUSH_EVERY_S`: the chunk in progress is closed and written), with
-no index or summary: a run that is killed leaves such a file, which :func:`salvage` reads back and
-:func:`rebuild` turns into an indexed one (``clmr log repair``).
+no index or summary: a writer that is killed leaves such a file (the runtime's writer process,
+when it is killed itself; a killed runtime only ends its pipe, and the writer closes the file),
+which :func:`salvage` reads back and :func:`rebuild` turns into an indexed one (``clmr log repair``).
 """
 
 from __future__ import annotations
@@ -234,11 +235,13 @@ class McapLog(BufferedSink):
 
     def append(self, rec: CycleRecord, monotonic_ns: int) -> None:
         """Queue one cycle's record, stamped with the cycle's deadline (host monotonic ns)."""
-        if len(self._pending) >= self._max_backlog or self.broken:  # bounded memory; a failed log
-            self.rows += self.broken  # counted as not logged
-            if not self.broken:
-                self._drop()
+        if self._refused():
             return
+        self._queue(self.snapshot(rec, monotonic_ns))
+
+    def snapshot(self, rec: Sequence[Any], monotonic_ns: int) -> tuple[int, Sequence[Any], Any, Any]:
+        """What the loop hands over for one cycle: its Unix ns, its record, the supervisor's events
+        since the last one, the link counters (every ``counters_every`` cycles), read now."""
         new_events = None
         if self._events is not None and len(self._events) != self._events_seen:
             new_events = self._events[self._events_seen:]
@@ -247,7 +250,21 @@ class McapLog(BufferedSink):
         if self._counters is not None and self._n % self._counters_every == 0:
             counters = self._counters()
         self._n += 1
-        self._queue((monotonic_ns + self._offset, rec, new_events, counters))
+        return monotonic_ns + self._offset, rec, new_events, counters
+
+    def accept(self, item: tuple[int, Sequence[Any], Any, Any]) -> None:
+        """Queue a :meth:`snapshot` taken elsewhere (by the loop, for the writer process)."""
+        if not self._refused():
+            self._queue(item)
+
+    def _refused(self) -> bool:
+        """The backlog is full (a drop, counted) or the log has failed (a cycle not logged)."""
+        if len(self._pending) < self._max_backlog and not self.broken:
+            return False
+        self.rows += self.broken  # counted as not logged
+        if not self.broken:
+            self._drop()
+        return True
 
     def _drop(self) -> None:
         """One record more not queued, the backlog full: counted, and said once when it starts."""
@@ -356,9 +373,10 @@ def _urdf_of(cfg: Any) -> str | None:
         return None
 
 
-def run_log(path: str | Path, runtime: Any, duration_s: float) -> McapLog:
-    """The ``run.mcap`` of a :class:`~jetson.runtime.control_loop.runner.Runtime`'s run: its metadata, its
-    trajectory's path (if it follows one), its supervisor's events, its link's counters, its URDF."""
+def run_log_settings(runtime: Any, duration_s: float) -> dict[str, Any]:
+    """The MCAP log's arguments for a :class:`~jetson.runtime.control_loop.runner.Runtime`'s run: its
+    metadata, its trajectory's path (if it follows one), its supervisor's events, its link's
+    counters, its URDF."""
     cfg = runtime.cfg
     rate = cfg.runtime.loop.rate_hz
     ref = cfg.runtime.reference
@@ -366,11 +384,18 @@ def run_log(path: str | Path, runtime: Any, duration_s: float) -> McapLog:
     meta = {"controller": cfg.controller, "port": runtime.port, "rate_hz": f"{rate:g}",
             "reference": ref.source, "trajectory": ref.trajectory if traj is not None else "",
             "mode": ref.mode, "duration_s": f"{duration_s:g}", "columns": ",".join(COLUMNS)}
-    return McapLog(path, metadata=meta, path_xy=path_points(traj, duration_s) if traj is not None else None,
-                   events=runtime.supervisor.events, counters=link_counters(runtime.link),
-                   counters_every=max(1, round(rate / LINK_COUNTERS_HZ)),
-                   max_backlog=int(rate * MAX_BACKLOG_S), report=getattr(runtime, "log", None),
-                   urdf=_urdf_of(cfg))
+    return {"metadata": meta, "path_xy": path_points(traj, duration_s) if traj is not None else None,
+            "events": runtime.supervisor.events, "counters": link_counters(runtime.link),
+            "counters_every": max(1, round(rate / LINK_COUNTERS_HZ)),
+            "max_backlog": int(rate * MAX_BACKLOG_S), "report": getattr(runtime, "log", None),
+            "urdf": _urdf_of(cfg)}
+
+
+def run_log(path: str | Path, runtime: Any, duration_s: float) -> McapLog:
+    """The ``run.mcap`` of a :class:`~jetson.runtime.control_loop.runner.Runtime`'s run, written in
+    this process (the runtime's own is written by a process of its own:
+    :mod:`~jetson.runtime.logs.log_process`)."""
+    return McapLog(path, **run_log_settings(runtime, duration_s))
 
 
 def _real(v: Any) -> Any:
