@@ -140,16 +140,21 @@ def main() -> int:
     t0 = time.perf_counter()
     with execution.client(None, args.workers) as client:
         up = time.perf_counter() - t0
+        t1 = time.perf_counter()
+        client.run(first_call, args.spec)  # each worker loads numba's cache, as this process did above
+        warm_s = time.perf_counter() - t1
         w_dis, walls, dis, _ = timed(lambda: execution.run_distributed(client, base, gains, plan),
                                      args.repeats)
     dis_rate = draws.n / w_dis
-    print(f"  Dask LocalCluster ({args.workers} worker processes, started in {up:.1f} s): median wall "
+    print(f"  Dask LocalCluster ({args.workers} worker processes, started in {up:.1f} s, their first calls "
+          f"{warm_s:.1f} s): median wall "
           f"{w_dis:.2f} s ({listed(walls)}) = {dis_rate:.1f} draws/s, {dis_rate / one_rate:.1f}x the "
           f"baseline, {dis_rate / ser_rate:.2f}x serial")
     same = execution.merge(ser, draws.n) == execution.merge(dis, draws.n)
     print(f"  serial and distributed results identical: {'yes' if same else 'NO'}")
-    per_1000 = 1000 / dis_rate * scale + up
-    print(f"  1,000 draws of 25 s distributed, the cluster's start included: {per_1000:.1f} s{proj}")
+    per_1000 = 1000 / dis_rate * scale + up + warm_s
+    print(f"  1,000 draws of 25 s distributed, the cluster's start and first calls included: {per_1000:.1f} s"
+          f"{proj}")
     return 0 if same else 1
 
 

@@ -536,7 +536,8 @@ class Prediction:
         self.lag = lag
         self.h2 = 0.5 * h
         xp = SCALAR if scalar else ARRAY
-        self.predictor = StatePredictor(robot, period, max(float(np.max(self.horizon)), period), xp)
+        self.predictor = StatePredictor(robot, period, max(float(np.max(self.horizon)), period), xp,
+                                        kernel=None if scalar else KERNEL)
         self.arrays: dict | None = None
 
     def control(self, ctrl, ref: _Ref, j: int, meas, tracking: bool, tg, xp):

@@ -14,7 +14,9 @@ One definition, two builds:
 Everything is a float, an int, a tuple of floats or a float64 array: no objects, no ``xp``
 namespace. The batch path of the controllers (numpy arrays of runs) keeps
 :mod:`jetson.control.laws` and the class's own Python path; both are checked equal
-(``tests/sim/test_kernels.py``). The formulas are written operation for operation as in
+(``tests/sim/test_kernels.py``). The state predictor over a batch of runs
+(:class:`jetson.control.predictor.StatePredictor` with a kernel, as the robustness batches build it)
+runs :func:`predict_runs`, run by run (numpy's own path is kept and checked equal to 1e-12). The formulas are written operation for operation as in
 :mod:`jetson.control.laws`, :mod:`jetson.control.controllers` and :mod:`jetson.dynamics` (same
 order, same builtins' semantics: ``_max``/``_min`` are Python's ``max``/``min`` of two floats), so
 the compiled and interpreted results agree to the last bit on this machine (libm's ``pow``,
@@ -570,6 +572,72 @@ def advance_batch(i0, n, every, h, st, travel, counting, pk, motor, cmd, ring, d
             if counting:
                 travel[r] = travel[r] + 0.5 * h * (v_before + st[4, r])
     return steps, True
+
+
+# --- the state predictor over a batch of runs (jetson.control.predictor, xp=ARRAY) ----------------
+
+@jit
+def _accelerations(mk, t, v, omega, T1, T2):
+    """Eq. 19 from ``t = tan δ`` (jetson.dynamics.accelerations_tan)."""
+    m11, m12, m22, b11, v11, v21 = reduced(mk[0], mk[1], mk[2], mk[3], t, omega)
+    r1 = b11 * T1 - v11 * v
+    r2 = T2 - v21 * v
+    det = m11 * m22 - m12 * m12
+    return (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
+
+
+@jit
+def _predict_velocities(mk, de, v, om, T1, T2, h):
+    """``(v, ω)`` after ``h`` at the steering angle ``de``: RK4 of Eq. 19 (StatePredictor._velocities)."""
+    t = math.tan(de)
+    a1, b1 = _accelerations(mk, t, v, om, T1, T2)
+    a2, b2 = _accelerations(mk, t, v + 0.5 * h * a1, om + 0.5 * h * b1, T1, T2)
+    a3, b3 = _accelerations(mk, t, v + 0.5 * h * a2, om + 0.5 * h * b2, T1, T2)
+    a4, b4 = _accelerations(mk, t, v + h * a3, om + h * b3, T1, T2)
+    return v + h / 6.0 * (a1 + 2.0 * (a2 + a3) + a4), om + h / 6.0 * (b1 + 2.0 * (b2 + b3) + b4)
+
+
+@jit
+def _predict_step(mk, dmax, q, T1, T2, h):
+    """One RK4 step of Eq. 5 and 19 of length ``h`` on ``q = [x, y, θ, δ, v, ω]`` in place, then the
+    steering's stop (StatePredictor._step)."""
+    k1 = derivative(mk, q[2], q[3], q[4], q[5], T1, T2)
+    k2 = derivative(mk, q[2] + 0.5 * h * k1[2], q[3] + 0.5 * h * k1[3], q[4] + 0.5 * h * k1[4],
+                    q[5] + 0.5 * h * k1[5], T1, T2)
+    k3 = derivative(mk, q[2] + 0.5 * h * k2[2], q[3] + 0.5 * h * k2[3], q[4] + 0.5 * h * k2[4],
+                    q[5] + 0.5 * h * k2[5], T1, T2)
+    k4 = derivative(mk, q[2] + h * k3[2], q[3] + h * k3[3], q[4] + h * k3[4], q[5] + h * k3[5], T1, T2)
+    for c in range(6):
+        q[c] = q[c] + h / 6.0 * (k1[c] + 2.0 * (k2[c] + k3[c]) + k4[c])
+    de = _clip(q[3], -dmax, dmax)
+    if de != q[3] and q[5] * q[3] > 0.0:
+        q[5] = 0.0
+    q[3] = de
+
+
+@jit
+def predict_runs(mk, dmax, period, lag, cmds, horizon, state, out):
+    """StatePredictor.predict over runs (``xp=ARRAY``, commands one period apart): ``state`` (6, N) the
+    measurements, ``horizon`` (N,) each run's (clipped), ``cmds`` (n, 2, N) the commands in flight, the
+    latest first (zeros before the first one), ``out`` (6, N) the predicted states. Each run's command
+    ``j`` acts over ``[horizon - (j+1) period, horizon - j period)`` relative to its measurement, as
+    many commands for every run as the longest horizon needs (a shorter one's extra steps are 0 long)."""
+    n = cmds.shape[0]
+    q = np.empty(6)
+    for r in range(state.shape[1]):
+        for c in range(6):
+            q[c] = state[c, r]
+        hz = horizon[r]
+        for jj in range(n):
+            j = n - 1 - jj
+            T1, T2 = cmds[j, 0, r], cmds[j, 1, r]
+            start, stop = hz - (j + 1) * period, hz - j * period
+            if lag > 0.0:
+                h = _max(_min(stop, 0.0) - _max(start, -lag), 0.0)
+                q[4], q[5] = _predict_velocities(mk, q[3], q[4], q[5], T1, T2, h)
+            _predict_step(mk, dmax, q, T1, T2, _max(stop - _max(start, 0.0), 0.0))
+        for c in range(6):
+            out[c, r] = q[c]
 
 
 # --- building the inputs from the configured Python objects --------------------------------------

@@ -22,6 +22,9 @@ command (no new feedback) or came late keeps its true share of the horizon.
 from __future__ import annotations
 
 import math
+from typing import Any
+
+import numpy as np
 
 from jetson.dynamics import ModelConstants, RobotParams, accelerations, state_derivative
 from jetson.ops import SCALAR
@@ -35,7 +38,7 @@ class StatePredictor:
     ``lag``: the velocities' lag when ``predict`` is given none (half the velocity window)."""
 
     def __init__(self, robot: RobotParams | None = None, period: float = 0.01,
-                 max_horizon: float = MAX_HORIZON_S, xp=SCALAR, lag: float = 0.0):
+                 max_horizon: float = MAX_HORIZON_S, xp=SCALAR, lag: float = 0.0, kernel: Any = None):
         if not (period > 0.0 and math.isfinite(period)):
             raise ValueError(f"predictor: period must be > 0 s, got {period!r}")
         robot = robot or RobotParams()
@@ -46,6 +49,10 @@ class StatePredictor:
         self.depth = int(math.ceil(max_horizon / period - 1e-9)) + 1  # commands kept
         self.xp = xp
         self.lag = lag
+        # arrays of runs: jetson.control.kernels' predict_runs (compiled: the robustness batches) with
+        # the same results as the numpy path below to rounding (numpy's SIMD tan/sin/cos, libm's)
+        self.kernel: Any = kernel if xp is not SCALAR else None
+        self._mk = (self.model.m, self.model.I_b_L2, self.model.I_w, self.model.I_w_L, self.model.inv_L)
         self.reset()
 
     def reset(self) -> None:
@@ -72,6 +79,8 @@ class StatePredictor:
         xp = self.xp
         lag = self.lag if lag is None else lag
         horizon = xp.clip(horizon, 0.0, self.max_horizon)
+        if self.kernel is not None and now is None:
+            return self._predict_runs(state, horizon, float(lag))
         x, y, th, de, v, om = state
         for T1, T2, start, stop in self._in_flight(horizon, float(lag), now):
             if lag > 0.0:  # the velocities' own lag: [-lag, 0), δ and the pose as measured
@@ -80,6 +89,21 @@ class StatePredictor:
             h = xp.maximum(stop - xp.maximum(start, 0.0), 0.0)
             x, y, th, de, v, om = self._step([x, y, th, de, v, om], T1, T2, h)
         return [x, y, th, de, v, om]
+
+    def _predict_runs(self, state, horizon, lag: float) -> list:
+        """:meth:`predict` of a batch through the kernel: the commands of :meth:`_in_flight` as one
+        array, the runs' states as another."""
+        q = np.stack([np.asarray(a, dtype=float) for a in np.broadcast_arrays(*state)])
+        n_runs = q.shape[1]
+        hz = np.broadcast_to(np.asarray(horizon, dtype=float), (n_runs,))
+        n = int(math.ceil((float(hz.max()) + lag) / self.period - 1e-9))
+        cmds = np.zeros((n, 2, n_runs))
+        for j, (T1, T2) in enumerate(self._cmds[:n]):
+            cmds[j, 0], cmds[j, 1] = T1, T2
+        out = np.empty_like(q)
+        self.kernel.predict_runs(self._mk, self.delta_max, self.period, lag, cmds, np.ascontiguousarray(hz),
+                                 q, out)
+        return list(out)
 
     def _in_flight(self, horizon, lag: float, now: float | None) -> list:
         """``(T1, T2, start, stop)`` per command in flight, the oldest first: the command acts over
