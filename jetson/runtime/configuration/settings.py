@@ -78,8 +78,8 @@ class LoopConfig:
     expected_delay_ms: float = bounded(3.0, 0.0, 1000.0, unit="ms",
                                        doc="measurement -> applied duty (feedback transfer, compute, command "
                                            "transfer; clmr bench measures the command -> feedback latency)")
-    mcap_log: bool = bounded(True, doc="write run.mcap beside cycles.csv (a record costs ~5x a CSV row: at "
-                             "1 kHz on a slow host the MCAP log falls behind; its backlog is capped)")
+    mcap_log: bool = bounded(True, doc="write run.mcap beside cycles.csv (by a writer process: the loop "
+                             "hands each record over; should the writer fall behind, its backlog is capped)")
     min_free_mb: float = bounded(50.0, 0.0, 1e6, unit="MB",
                                  doc="clmr run refuses to start when the run folder's file system has less "
                                      "free space (0 = unchecked; a disk that fills during a run stops the "
