@@ -290,24 +290,27 @@ def test_a_realistic_batch_between_control_samples_compiled_equals_the_numpy_loo
 def test_the_predictor_over_runs_through_the_kernel_equals_its_numpy_path(lag):
     """StatePredictor over a batch (what the robustness batches run at every control sample): the
     kernels' predict_runs, compiled and interpreted, against the numpy path over 10,000 random states,
-    per-run horizons and the commands in flight (one predictor step fewer and more than them included),
-    to 1e-12; compiled and interpreted bit for bit."""
+    per-run horizons (some beyond the longest) and the commands in flight, to 1e-12; compiled and
+    interpreted bit for bit (the interpreted over the first 500 runs: plain Python, run by run)."""
     from jetson.control.predictor import StatePredictor
 
+    TWIN_RUNS = 500
     rng = np.random.default_rng(11)
     n = N_STATES
     numpy_path, compiled, interp = (StatePredictor(period=0.01, max_horizon=0.05, xp=ARRAY, lag=lag, kernel=k)
                                     for k in (None, COMPILED, INTERPRETED))
     for _ in range(3):
         cmd = (rng.normal(0.0, 5.0, n), rng.normal(0.0, 0.1, n))
-        for p in (numpy_path, compiled, interp):
-            p.push(*cmd)
+        numpy_path.push(*cmd)
+        compiled.push(*cmd)
+        interp.push(*(c[:TWIN_RUNS] for c in cmd))
         state = [rng.normal(0, 1, n), rng.normal(0, 1, n), rng.normal(0, 3, n), rng.uniform(-0.8, 0.8, n),
                  rng.normal(0.5, 0.5, n), rng.normal(0, 1, n)]
         horizon = rng.uniform(0.0, 0.06, n)  # some beyond max_horizon: clipped
         want = numpy_path.predict(state, horizon)
-        got, twin = compiled.predict(state, horizon), interp.predict(state, horizon)
+        got = compiled.predict(state, horizon)
+        twin = interp.predict([a[:TWIN_RUNS] for a in state], horizon[:TWIN_RUNS])  # Python: fewer runs
         for a, b, c in zip(got, twin, want, strict=True):
-            assert np.array_equal(a, b)
+            assert np.array_equal(a[:TWIN_RUNS], b)
             np.testing.assert_allclose(a, c, rtol=TOL, atol=TOL)
     assert StatePredictor(xp=SCALAR, kernel=COMPILED).kernel is None  # floats: the scalar path
