@@ -232,3 +232,12 @@ def test_the_writer_leaves_the_loops_scheduling(tmp_path):
         pytest.skip(f"no SCHED_FIFO here: {got['skip']}")
     others = set(cpus[1:]) if len(cpus) > 1 else set(cpus)
     assert got == {"policy": os.SCHED_OTHER, "cpus": others, "problem": ""}
+
+
+def test_a_writer_that_cannot_start_is_reported_and_the_loop_goes_on(tmp_path):
+    said = []
+    log = LogProcess(tmp_path / "nowhere" / "run.mcap", report=said.append)  # no such folder
+    assert log.started.startswith("the writer process ended (it did not start")
+    feed(log, 3)
+    assert log.close() == f"run.mcap: {log.started}: 3 cycles not logged"
+    assert len(said) == 1 and "this log stops here" in said[0]

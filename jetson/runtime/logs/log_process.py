@@ -29,6 +29,7 @@ import fcntl
 import json
 import os
 import pickle
+import select
 import signal
 import subprocess
 import sys
@@ -46,6 +47,7 @@ WRITE_BYTES = 256 * 1024  # at most this much written to the pipe per drain
 SYNC_EVERY_S = 1.0  # the writer fsyncs the file this often
 END = "end"
 READY = b"ready"
+READY_TIMEOUT_S = 30.0  # the writer's start (its imports) waited for at most this long
 OPEN = 2**62
 _F_SETPIPE_SZ = 1031
 _REPO = Path(__file__).resolve().parents[3]  # the folder holding the jetson package
@@ -93,10 +95,13 @@ class LogProcess:
     def _ready(self) -> str:
         """Wait for the writer's first line (the file open), before the loop starts: its records
         then never wait for its imports. '' if it came, else what happened (the log stops)."""
-        line = self._proc.stdout.readline() if self._proc.stdout is not None else b""
-        if line.strip() == READY:
+        out = self._proc.stdout
+        came = out is not None and bool(select.select([out], [], [], READY_TIMEOUT_S)[0])
+        if came and out is not None and out.readline().strip() == READY:
             return ""
-        self._lost(OSError(0, f"it did not start (exit code {self._proc.poll()})"))
+        if self._proc.poll() is None:  # still importing after READY_TIMEOUT_S: it will not be waited for
+            self._proc.kill()
+        self._lost(OSError(0, f"it did not start (exit code {self._proc.wait()})"))
         return self.error
 
     @property
