@@ -16,7 +16,8 @@ namespace. The batch path of the controllers (numpy arrays of runs) keeps
 :mod:`jetson.control.laws` and the class's own Python path; both are checked equal
 (``tests/sim/test_kernels.py``). The state predictor over a batch of runs
 (:class:`jetson.control.predictor.StatePredictor` with a kernel, as the robustness batches build it)
-runs :func:`predict_runs`, run by run (numpy's own path is kept and checked equal to 1e-12). The formulas are written operation for operation as in
+runs :func:`predict_runs`, run by run (numpy's own path is kept and checked equal to 1e-12).
+The formulas are written operation for operation as in
 :mod:`jetson.control.laws`, :mod:`jetson.control.controllers` and :mod:`jetson.dynamics` (same
 order, same builtins' semantics: ``_max``/``_min`` are Python's ``max``/``min`` of two floats), so
 the compiled and interpreted results agree to the last bit on this machine (libm's ``pow``,

@@ -5,18 +5,15 @@ from __future__ import annotations
 
 import functools
 import os
-import secrets
 import threading
 from collections.abc import Iterator
-from contextlib import contextmanager
 from http.server import SimpleHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
-from urllib.parse import urlsplit
 
 import pytest
 from web_browser import chromium
+from web_database import database_with_viewer, page_origin
 
-from sim.rtdb import Account, RtdbConfig
 from sim.rtdb import start as start_rtdb
 
 WEB = Path(__file__).resolve().parents[2] / "web"
@@ -53,34 +50,12 @@ def web_url() -> Iterator[str]:
     server.server_close()
 
 
-def page_origin(web: str) -> str:
-    """``http://127.0.0.1:PORT`` of the static server: the one origin the database answers CORS for."""
-    parts = urlsplit(web)
-    return f"{parts.scheme}://{parts.netloc}"
-
-
 @pytest.fixture
 def rtdb(web_url):
     """A fresh, empty local database on a free port: CORS for the page's origin only, and
     firebase-admin's emulator credential accepted (the tests write with it)."""
     with start_rtdb(robots=["clmr-01"], port=0, cors_origins=[page_origin(web_url)], allow_owner=True) as db:
         yield db
-
-
-VIEWER = "viewer@example.org"
-API_KEY = "local-test-key"
-
-
-@contextmanager
-def database_with_viewer(web_url: str, **config: object) -> Iterator[tuple]:
-    """A local database with one reader account (``VIEWER``) whose password is made here, at run
-    time (in no file and no log); yields ``(db, password)``. ``config``: RtdbConfig fields."""
-    password = secrets.token_urlsafe(12)
-    account = Account.with_password(VIEWER, "viewer-1", password, iterations=1000)
-    cfg = RtdbConfig(api_key=API_KEY, port=0, **config)
-    with start_rtdb(config=cfg, robots=["clmr-01"], cors_origins=[page_origin(web_url)], allow_owner=True,
-                    accounts=[account]) as db:
-        yield db, password
 
 
 @pytest.fixture

@@ -11,8 +11,8 @@ import time
 from urllib.parse import urlencode
 
 import pytest
-from conftest import API_KEY, VIEWER, database_with_viewer
 from web_browser import assert_only_network_errors, console
+from web_database import API_KEY, VIEWER, database_with_viewer
 from web_helpers import data_state, open_page, sign_in, text
 from web_writer import Writer, local_app
 

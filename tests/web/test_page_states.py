@@ -10,9 +10,9 @@ import time
 
 import firebase_admin
 import pytest
-from conftest import API_KEY, VIEWER, page_origin
 from firebase_admin import db as fdb
 from web_browser import assert_no_errors, assert_only_network_errors, console
+from web_database import API_KEY, VIEWER, page_origin
 from web_helpers import data_state, open_page, page_url, sign_in, text
 from web_writer import Writer, circle_sample, local_app
 
