@@ -70,6 +70,9 @@ def test_a_disk_that_fills_stops_the_logs_never_the_control(small_disk, tmp_path
         not_logged = int(lost[0].split(": ")[-1].split()[0])
         assert logged + not_logged == summary["cycles"] and logged < 0.9 * summary["cycles"]
     assert err[-1].startswith("run: the run's logs failed (") and "control went on" in err[-1]
+    said = summary["run_logs"]  # the summary names the failed logs too (none of run.mcap's records dropped)
+    assert {p.split(":")[0] for p in said["problems"]} >= {"cycles.csv", "run.mcap"}
+    assert said["mcap_dropped"] == 0
     rows, torn, _ = csv_tail(out / "cycles.csv")
     assert torn == 0 and 0 < rows < summary["cycles"]  # ends on a whole row
     every = round(cfg.runtime.loop.rate_hz / cfg.runtime.loop.telemetry_hz)

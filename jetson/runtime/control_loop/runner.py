@@ -755,7 +755,9 @@ class Runtime:
                  "traction": {**self.traction.as_dict(), "slides": self.slide.slides},
                  "imu": {"reading": self._imu is not None, "gyro_bias_dps": math.degrees(self.imu.bias),
                          "gyro_bias_known": self.imu.bias_known},
-                 "pose_filter": self._pose_summary()}
+                 "pose_filter": self._pose_summary(),
+                 "run_logs": {"problems": list(self.log_problems),  # a full disk, a writer lost, drops
+                              "mcap_dropped": getattr(self._mcaplog, "dropped", 0)}}
         if self.nav is not None:
             extra[self.nav.name] = self.nav.counters()  # accepted, rejected per reason, timeouts
         link = self.link.report(self.clock())  # an outage still going on counted
