@@ -1,8 +1,8 @@
 """Done-when: a real run's ``run.mcap`` (the runtime against the SIL device) read back with the
 ``mcap`` reader: channel set, message counts = cycles logged, monotonic times, values = the CSV.
 
-The run ends with Ctrl-C (KeyboardInterrupt) after about 2.5 s: the log is closed (index,
-summary) all the same.
+The run ends with Ctrl-C (KeyboardInterrupt) about 2.5 s after its first cycle (the MCAP writer
+process starts before it): the log is closed (index, summary) all the same.
 """
 
 from __future__ import annotations
@@ -57,10 +57,11 @@ def run(tmp_path_factory):
     try:
         rt = Runtime(cfg, dev.port, out, log=lambda m: None, arm=True)
         wall0 = time.time_ns()
-        t0 = time.monotonic()
+        started: list[float] = []  # the loop's first cycle (after the logs opened: the writer's start)
 
         def ctrl_c() -> bool:
-            if time.monotonic() - t0 > RUN_S:
+            started[:] = started or [time.monotonic()]
+            if time.monotonic() - started[0] > RUN_S:
                 raise KeyboardInterrupt
             return False
 
