@@ -247,10 +247,12 @@ def test_a_stale_frame_after_a_bridge_is_ignored():
 @pytest.mark.timeout(60)
 def test_sil_port_vanishing_without_a_reboot_keeps_the_odometry(tmp_path):
     """The SIL device's port vanishes for 0.1 s, its firmware model running on (no reboot); the
-    runtime reconnects, bridges the odometry, and its pose ends where the plant is."""
+    runtime reconnects, bridges the odometry, and its pose ends where the plant is (at the last
+    cycle, on the MCU clock: sim/truth.py; the plant's pose after the run has coasted on)."""
     from jetson.runtime.configuration.robot_config import load_robot_config, merge_tables
     from jetson.runtime.control_loop.runner import Runtime
     from sim.sil import SIL_RT_PRIORITY, launch, sil_overrides
+    from sim.truth import TruthRecorder, report_truth
 
     # a generous bound: the decision is the unit tests'; here the device must not have restarted
     cfg = load_robot_config(overrides=merge_tables(sil_overrides(SIL_RT_PRIORITY),
@@ -258,6 +260,7 @@ def test_sil_port_vanishing_without_a_reboot_keeps_the_odometry(tmp_path):
     dev = launch(cfg)
     lines: list[str] = []
     try:
+        truth = TruthRecorder(dev).start()
         rt = Runtime(cfg, dev.port, tmp_path, log=lines.append, arm=True)
 
         def fault() -> None:
@@ -268,15 +271,13 @@ def test_sil_port_vanishing_without_a_reboot_keeps_the_odometry(tmp_path):
         th.start()
         s = rt.run(5.0)
         th.join()
-        plant = dev.snapshot()["plant"]
+        true = report_truth(tmp_path, truth.stop())
         resets = dev.snapshot()["resets"]
     finally:
         dev.stop()
     bridged = [line for line in lines if "same MCU boot" in line]
-    est = rt.estimator.state
-    error = math.hypot(est.x - plant["x"], est.y - plant["y"])
-    print(f"\n{bridged}; odometry {est.x:.3f}, {est.y:.3f} vs plant {plant['x']:.3f}, {plant['y']:.3f}: "
-          f"{error * 1e3:.1f} mm")
+    error = true["odometry_drift_end_m"]
+    print(f"\n{bridged}; the pose at the last cycle {error * 1e3:.1f} mm from the plant's")
     assert resets == 0 and s["reconnects"] == 1
     assert len(bridged) == 1, [line for line in lines if "odometry" in line]
     travelled_mm = float(bridged[0].split(" over ")[1].split(" mm")[0])
