@@ -115,29 +115,6 @@ def calibrated(tmp_path: Path, motors: bool = True) -> list[Path]:
     return files
 
 
-def test_the_whole_checklist_passes_on_a_hidden_robot_once_calibrated(tmp_path):
-    # the stand-in's drive motor is wired reversed, its steering encoder has A/B swapped, its
-    # constants, CPRs, pot and end stops (+-38 deg) are not robot.toml's defaults, its wheels were at
-    # +7 deg when it booted; robot.toml holds what clmr calibrate found
-    dcfg = hidden_robot()
-    sched = replace(dcfg.device.scheduling, realtime_priority=SIL_RT_PRIORITY, cpu=DEVICE_CPU)
-    dev = start_device(dcfg.with_device(scheduling=sched))
-    try:
-        code, report, err = clmr_bench(dev.port, tmp_path / "run", config=calibrated(tmp_path))
-    finally:
-        dev.stop()
-    assert statuses(report) == dict.fromkeys(NAMES, "PASS"), lines(report) + err[-2000:]
-    assert code == 0 and report["passed"]
-    assert report["config"] == " + ".join(str(p) for p in calibrated(tmp_path))  # the files, in order
-    by = {c["name"]: c["values"] for c in report["checks"]}
-    assert 50 <= by["watchdog"]["stop_ms"] <= WATCHDOG_LIMIT_MS  # the 50 ms watchdog, then the next feedback
-    assert by["steering"]["left_deg"] == pytest.approx(TRUE_STOP_DEG, abs=0.5)
-    assert by["steering"]["right_deg"] == pytest.approx(-TRUE_STOP_DEG, abs=0.5)
-    md = (tmp_path / "run" / "bench.md").read_text()
-    assert all(f"| {name} | **PASS** |" in md for name in NAMES)
-    assert json.loads((tmp_path / "run" / "bench.json").read_text())["checks"] == report["checks"]
-
-
 def test_the_speed_check_tells_a_calibrated_robot_from_an_uncalibrated_one(tmp_path):
     """Issue 26's case: the check passed at -4.4 % with the template's motor constants and at -14.8 %
     once calibrated (its model left the friction out). With the friction calibrate motors finds, the
@@ -150,8 +127,9 @@ def test_the_speed_check_tells_a_calibrated_robot_from_an_uncalibrated_one(tmp_p
         for name, motors in (("calibrated", True), ("uncalibrated", False)):
             folder = tmp_path / name
             folder.mkdir()
-            _, report, err = clmr_bench(dev.port, folder / "run", "--checks", "link,speed",
-                                        config=calibrated(folder, motors=motors))
+            files = calibrated(folder, motors=motors)
+            _, report, err = clmr_bench(dev.port, folder / "run", "--checks", "link,speed", config=files)
+            assert report["config"] == " + ".join(str(p) for p in files)  # several --config, in order
             speed = {c["name"]: c for c in report["checks"]}["speed"]
             errors[name] = (speed["status"], speed["values"].get("error"), speed["figure"])
     finally:

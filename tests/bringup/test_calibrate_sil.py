@@ -11,18 +11,14 @@ from dataclasses import replace
 
 import pytest
 
-from jetson.bringup.bench_checks import model_speed
 from jetson.bringup.calibrate_command import main
-from jetson.bringup.calibrate_motors import calibrate_motors
 from jetson.bringup.calibrate_steering import calibrate_steering
 from jetson.bringup.session import Session
 from tests.bringup.conftest import (
     BOOT_DELTA_DEG,
     ENCODERS_OVERLAY,
-    STEERING_OVERLAY,
     TRUE_ENCODERS,
     TRUE_STOP_DEG,
-    assert_motors_identified,
     calibrate_args,
     hidden_robot,
     stand_in,
@@ -99,35 +95,6 @@ def test_steering_finds_the_stops_the_centre_and_the_pot_and_the_zero_survives_a
             assert s.estimator.homed_by == "sensor"
             assert s.latest.state.delta == pytest.approx(true_delta, abs=math.radians(0.5))
             assert abs(true_delta) > math.radians(3.0)  # off-centre: a count's zero would be wrong
-
-
-def test_motors_identify_the_model_the_controller_inverts(tmp_path):
-    truth = hidden_robot()
-    told, lines = [], []
-    with stand_in(truth.with_device(initial=type(truth.device.initial)())) as (dev, _):
-        _, cfg = tool_config(tmp_path, ENCODERS_OVERLAY, STEERING_OVERLAY)
-        report = calibrate_motors(dev.port, cfg, log=lines.append, watch=told.append)
-    assert_motors_identified(report, truth, residual_share=0.3)
-    # the bench's speed model from what the fit found, against the truth's (the steering's friction,
-    # 2 mN m, is below what the fit resolves; the drive's viscous term, 0.5 N s/m beside the back-EMF's
-    # 25, trades off with R and k: their sum is what the speed sees)
-    drive, plant = report.overlay["motors"]["drive"], truth.device.plant
-    found = replace(truth.motors, drive=replace(truth.motors.drive, **drive))
-    true = replace(truth.motors, drive=replace(truth.motors.drive, friction_coulomb=plant.drive_coulomb_n,
-                                               friction_viscous=plant.drive_viscous))
-    speeds = [(model_speed(found, duty, 12.0), model_speed(true, duty, 12.0)) for duty in (0.15, 0.3, 0.5)]
-    print(f"\ndrive friction: {drive['friction_coulomb']} N + {drive['friction_viscous']} N s/m (true "
-          f"{plant.drive_coulomb_n} + {plant.drive_viscous}); model speeds found/true: {speeds}")
-    assert drive["friction_coulomb"] == pytest.approx(plant.drive_coulomb_n, rel=0.15)
-    assert all(f == pytest.approx(t, rel=0.03) for f, t in speeds), speeds  # the bench allows 5 %
-    assert len(told) == 1 and "about 2" in told[0]  # told before anything moves: the programme's length
-    progress = [x for x in lines if x.startswith("calibrate motors: ")]  # a line per part, none long silent
-    assert [x.split(": ")[1] for x in progress] == ["drive"] * 3 + ["steer"] * 4, progress
-    for channel in ("drive", "steer"):
-        fit = report.findings[channel]
-        assert report.overlay["motors"][channel]["torque_constant"] == pytest.approx(
-            fit["torque_constant"], rel=1e-3
-        )
 
 
 def test_steering_centres_the_wheels_with_a_dead_band_above_its_first_correction_duty(tmp_path, quiet):

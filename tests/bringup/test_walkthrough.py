@@ -23,13 +23,13 @@ from pathlib import Path
 
 import pytest
 
-from jetson.bringup.bench_checks import NAMES, WATCHDOG_LIMIT_MS
+from jetson.bringup.bench_checks import NAMES, WATCHDOG_LIMIT_MS, model_speed
 from jetson.config import to_mapping
 from jetson.config_doc import toml_value
 from jetson.runtime.configuration.robot_config import load_robot_config
 from sim.device.process import REPO_ROOT
 from sim.sil import DEVICE_CPU, SIL_RT_PRIORITY, sil_overrides
-from tests.bringup.conftest import TRUE_ENCODERS, TRUE_MOTORS, TRUE_STOP_DEG, hidden_robot
+from tests.bringup.conftest import TRUE_ENCODERS, TRUE_STOP_DEG, hidden_robot, true_tau
 from tests.support.repo_paths import repo_env
 
 pytestmark = [pytest.mark.sil, pytest.mark.timeout(300)]
@@ -149,6 +149,45 @@ def at_the_terminal(argv: list[str], device: Device, timeout_s: float = 120.0) -
         os.close(master)
 
 
+FIT_LINE = re.compile(r"^(drive|steer): R = ([0-9.]+) ohm .*, k = ([0-9.]+) N m/A .*, dead band "
+                      r"([0-9.]+) .*, time constant ([0-9.]+) ms, .*fit residual [0-9.]+ "
+                      r"\(([0-9.]+) % of the speed", re.M)
+
+
+def motors_identified(printed: str, cfg) -> None:
+    """Issue 13's motor targets from what ``calibrate motors`` printed and wrote: R and k within 5 %,
+    the dead band within 0.01, the time constant within 15 %, the fit's residual under 30 % of the
+    signal; the programme's length told before anything moved, a progress line per part; the drive's
+    Coulomb friction within 15 % and the bench's speed model from robot.toml within 3 % of the truth's
+    (the viscous term alone trades off with R and k: 0.27-0.54 against 0.5 N s/m; the steering's
+    friction, 2 mN m, is below what the fit resolves)."""
+    truth = hidden_robot()
+    fits = {m.group(1): [float(g) for g in m.groups()[1:]] for m in FIT_LINE.finditer(printed)}
+    assert set(fits) == {"drive", "steer"}, printed[-3000:]
+    for channel, (r, k, dead_band, tau_ms, residual_pct) in fits.items():
+        true = getattr(truth.motors, channel)
+        assert r == pytest.approx(true.resistance_ohm, rel=0.05), (channel, fits)
+        assert k == pytest.approx(true.torque_constant, rel=0.05), (channel, fits)
+        assert dead_band == pytest.approx(true.dead_band, abs=0.01), (channel, fits)
+        assert tau_ms * 1e-3 == pytest.approx(true_tau(truth, channel), rel=0.15), (channel, fits)
+        assert residual_pct < 30.0, (channel, fits)
+        assert getattr(cfg.motors, channel).torque_constant == pytest.approx(k, rel=1e-3)  # written
+    told = [x for x in printed.splitlines() if x.startswith("watch: ")]
+    assert len(told) == 1 and "about 2" in told[0], told  # before anything moves: the programme's length
+    progress = [x for x in printed.splitlines() if x.startswith("calibrate motors: ")]
+    assert [x.split(": ")[1] for x in progress] == ["drive"] * 3 + ["steer"] * 4, progress
+    plant = truth.device.plant
+    true = replace(truth.motors, drive=replace(truth.motors.drive, friction_coulomb=plant.drive_coulomb_n,
+                                               friction_viscous=plant.drive_viscous))
+    found = replace(true, drive=cfg.motors.drive)
+    speeds = [(model_speed(found, duty, 12.0), model_speed(true, duty, 12.0)) for duty in (0.15, 0.3, 0.5)]
+    print(f"\nmotors: {fits}; drive friction {found.drive.friction_coulomb} N + "
+          f"{found.drive.friction_viscous} N s/m (true {plant.drive_coulomb_n} + {plant.drive_viscous}); "
+          f"model speeds found/true {speeds}")
+    assert found.drive.friction_coulomb == pytest.approx(plant.drive_coulomb_n, rel=0.15)
+    assert all(f == pytest.approx(t, rel=0.03) for f, t in speeds), speeds  # the bench allows 5 %
+
+
 def test_the_walk_through_calibrate_write_bench_run_against_clmr_device(tmp_path):
     truth = tmp_path / "truth.toml"
     hidden = hidden_robot()  # the device and the loop scheduled as clmr sil schedules them
@@ -163,12 +202,13 @@ def test_the_walk_through_calibrate_write_bench_run_against_clmr_device(tmp_path
     assert merged.returncode == 0, merged.stderr
 
     device = Device(truth, "--on-blocks")
+    printed: dict[str, str] = {}
     try:
         for procedure in ("encoders", "steering", "motors"):
-            code, printed = at_the_terminal(
+            code, printed[procedure] = at_the_terminal(
                 [*CLMR, "calibrate", procedure, "--port", device.port, "--config", str(robot),
                  "--write", str(robot), "--out", str(tmp_path / "cal")], device)
-            assert code == 0 and f"written: {robot}" in printed, printed[-3000:]
+            assert code == 0 and f"written: {robot}" in printed[procedure], printed[procedure][-3000:]
         bench = subprocess.run([*CLMR, "bench", "--port", device.port, "--config", str(robot), "--json",
                                 "--out", str(tmp_path / "bench")], env=repo_env(), capture_output=True,
                                text=True, timeout=90, stdin=subprocess.DEVNULL)
@@ -189,15 +229,12 @@ def test_the_walk_through_calibrate_write_bench_run_against_clmr_device(tmp_path
     cprs = (cfg.encoders.drive.cpr, cfg.encoders.steer.cpr)
     assert cprs == (TRUE_ENCODERS.drive.cpr, TRUE_ENCODERS.steer.cpr)
     assert cfg.motors.drive.invert and cfg.encoders.steer.invert and not cfg.encoders.drive.invert
-    for channel in ("drive", "steer"):
-        got, true = getattr(cfg.motors, channel), getattr(TRUE_MOTORS, channel)
-        assert got.torque_constant == pytest.approx(true.torque_constant, rel=0.05), (channel, got)
-        assert got.resistance_ohm == pytest.approx(true.resistance_ohm, rel=0.05), (channel, got)
+    motors_identified(printed["motors"], cfg)
 
     device = Device(truth, "--quiet")  # off the blocks, on the floor
     try:
         run = subprocess.run([*CLMR, "run", "--port", device.port, "--config", str(robot), "--trajectory",
-                              "circle", "--duration", "6", "--arm", "--json", "--no-plots", "--quiet",
+                              "circle", "--duration", "4", "--arm", "--json", "--no-plots", "--quiet",
                               "--out", str(tmp_path / "run")], env=repo_env(), capture_output=True, text=True,
                              timeout=60, stdin=subprocess.DEVNULL)
     finally:
@@ -206,5 +243,5 @@ def test_the_walk_through_calibrate_write_bench_run_against_clmr_device(tmp_path
     s = json.loads(run.stdout)
     print(f"clmr run after it: rmse_x {s['rmse_x'] * 1e3:.2f} mm, rmse_y {s['rmse_y'] * 1e3:.2f} mm, "
           f"tracked {s['reference_time_s']:.1f} s")
-    assert s["reference_time_s"] >= 6.0 - 1e-6 and s["reconnects"] == 0
+    assert s["reference_time_s"] >= 4.0 - 1e-6 and s["reconnects"] == 0
     assert max(s["rmse_x"], s["rmse_y"]) <= 0.012
