@@ -1,13 +1,13 @@
 """``run.mcap`` encoded and written by a process of its own: the loop's thread only hands records over.
 
 :class:`LogProcess` is the runtime's MCAP sink. In the loop's thread, :meth:`LogProcess.append`
-takes the cycle's snapshot as :class:`~jetson.runtime.logs.mcap_log.McapLog` does (the record, the
-supervisor's new events, the link counters) and pickles it; :meth:`LogProcess.drain` writes what
-is queued into a pipe, never blocking (a full pipe leaves the rest for the next cycle). The writer
-process (``python -m jetson.runtime.logs.log_process``, started when the log opens) reads the
-pipe and runs an :class:`~jetson.runtime.logs.mcap_log.McapLog` on it: the JSON encoding, the
-``mcap`` Writer, the LZ4 chunks, the writes, an ``fsync`` every second. The file is the one the
-loop's own McapLog would write (same channels, schemas, messages, times).
+takes the cycle's snapshot as :class:`~jetson.runtime.logs.mcap_log.McapLog` does (its
+``CycleSnapshots``: the record, the supervisor's new events, the link counters) and pickles it;
+:meth:`LogProcess.drain` writes what is queued into a pipe, never blocking (a full pipe leaves the
+rest for the next cycle). The writer process (``python -m jetson.runtime.logs.log_process``, started
+when the log opens) reads the pipe and runs an :class:`~jetson.runtime.logs.mcap_log.McapLog` on it:
+the JSON encoding, the ``mcap`` Writer, the LZ4 chunks, the writes, an ``fsync`` every second. The
+file is the one the loop's own McapLog would write (same channels, schemas, messages, times).
 
 Why a process, not a thread: a thread shares the interpreter lock with the loop, which holds it
 for its cycle, its warm-up and its spin (at 1 kHz on the 2-core test machine, 850-900 us of each
@@ -37,10 +37,9 @@ import time
 from collections import deque
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import IO, Any, NamedTuple
+from typing import IO, Any
 
-from jetson.runtime.logs.mcap_log import McapLog, run_log_settings, signals_held
-from jetson.runtime.nav.nav_stamps import unix_offset_ns
+from jetson.runtime.logs.mcap_log import CycleSnapshots, McapLog, backlog_full, run_log_settings, signals_held
 
 PIPE_BYTES = 1 << 20  # the pipe's capacity asked for (Linux; about 1700 records)
 WRITE_BYTES = 256 * 1024  # at most this much written to the pipe per drain
@@ -51,13 +50,6 @@ READY_TIMEOUT_S = 30.0  # the writer's start (its imports) waited for at most th
 OPEN = 2**62
 _F_SETPIPE_SZ = 1031
 _REPO = Path(__file__).resolve().parents[3]  # the folder holding the jetson package
-
-
-class _Event(NamedTuple):
-    """A supervisor event as the writer gets it (what the MCAP log reads of one)."""
-
-    mode: str
-    reason: str
 
 
 def _env() -> dict[str, str]:
@@ -79,7 +71,7 @@ class LogProcess:
         self.path = Path(path)
         self.name = self.path.name
         self.report = report
-        self._snap = _Snapshots(events, counters, counters_every)
+        self._snap = CycleSnapshots(events, counters, counters_every)
         self._max_backlog = max(1, int(max_backlog))
         self._pending: deque[bytes] = deque()  # pickled snapshots not yet in the pipe (the first: its rest)
         self.rows = 0  # cycles accepted
@@ -132,8 +124,7 @@ class LogProcess:
     def _drop(self) -> None:
         self.full += 1
         if self.full == 1 and self.report is not None:
-            self.report(f"runtime: {self.name}: {len(self._pending)} records wait to be written: later ones "
-                        "are dropped (counted) while the backlog is full (control goes on)")
+            self.report(backlog_full(self.name, len(self._pending)))
 
     def drain(self, until_ns: int = OPEN, now: Any = None) -> int:
         """What is queued into the pipe, as far as it takes it now (never blocks); records sent."""
@@ -217,29 +208,6 @@ def _write_all(fd: int, data: bytes) -> None:
         view = view[os.write(fd, view):]
 
 
-class _Snapshots:
-    """The loop's side of the MCAP log's snapshot (events since the last one, counters every n cycles)."""
-
-    def __init__(self, events: list | None, counters: Callable[[], Sequence[int]] | None, every: int):
-        self._events = events
-        self._seen = len(events) if events is not None else 0
-        self._counters = counters
-        self._every = max(1, int(every))
-        self._n = 0
-        self._offset = unix_offset_ns()
-
-    def take(self, rec: Sequence[Any], monotonic_ns: int) -> tuple:
-        events = None
-        if self._events is not None and len(self._events) != self._seen:
-            events = [(e.mode, e.reason) for e in self._events[self._seen:]]
-            self._seen = len(self._events)
-        counters = None
-        if self._counters is not None and self._n % self._every == 0:
-            counters = tuple(self._counters())
-        self._n += 1
-        return monotonic_ns + self._offset, tuple(rec), events, counters
-
-
 def _start(spec: Mapping[str, Any]) -> tuple[subprocess.Popen, int]:
     """The writer process, reading the pipe whose write end (non-blocking) is returned; the spec first."""
     r, w = os.pipe()
@@ -313,8 +281,7 @@ def write(fh: IO[bytes]) -> dict[str, Any]:
         if item[0] == END:
             sink.full += int(item[1])
             break
-        ns, rec, events, counters = item
-        sink.accept((ns, rec, [_Event(*e) for e in events] if events else None, counters))
+        sink.accept(item)
         t0 = time.perf_counter_ns()
         sink.drain(OPEN)
         costs.append(time.perf_counter_ns() - t0)

@@ -186,6 +186,38 @@ def path_points(trajectory: Any, duration_s: float) -> list[tuple[float, float]]
     return list(zip((float(x) for x in ref.x), (float(y) for y in ref.y)))
 
 
+class CycleSnapshots:
+    """What is read of a cycle for the MCAP log as it ends, in the loop (the rest is the log's own
+    work, in its idle time or its writer process): the cycle's Unix ns, its record, the
+    supervisor's events since the last cycle as ``(mode, reason)``, the link counters every
+    ``every`` cycles."""
+
+    def __init__(self, events: list | None, counters: Callable[[], Sequence[int]] | None, every: int):
+        self._events = events
+        self._seen = len(events) if events is not None else 0
+        self._counters = counters
+        self._every = max(1, int(every))
+        self._n = 0
+        self._offset = unix_offset_ns()
+
+    def take(self, rec: Sequence[Any], monotonic_ns: int) -> tuple[int, tuple, Any, Any]:
+        events = None
+        if self._events is not None and len(self._events) != self._seen:
+            events = [(e.mode, e.reason) for e in self._events[self._seen:]]
+            self._seen = len(self._events)
+        counters = None
+        if self._counters is not None and self._n % self._every == 0:
+            counters = tuple(self._counters())
+        self._n += 1
+        return monotonic_ns + self._offset, tuple(rec), events, counters
+
+
+def backlog_full(name: str, waiting: int) -> str:
+    """The line said once as an MCAP log's full backlog starts dropping records."""
+    return (f"runtime: {name}: {waiting} records wait to be written: later ones are dropped (counted) "
+            "while the backlog is full (control goes on)")
+
+
 class McapLog(BufferedSink):
     """The runtime's ``run.mcap`` sink: :meth:`append` per cycle in the loop, :meth:`drain` in its idle time.
 
@@ -209,16 +241,11 @@ class McapLog(BufferedSink):
         self._out = McapWriter(path, metadata)
         self._spool = self._out._fh
         self._cycles = _CycleEncoder(self._out)
-        self._events = events
-        self._events_seen = len(events) if events is not None else 0
-        self._counters = counters
-        self._counters_every = max(1, int(counters_every))
+        self._snap = CycleSnapshots(events, counters, counters_every)
         self._counters_id = self._out.channel(LINK_COUNTERS_TOPIC, LINK_COUNTERS_SCHEMA) if counters else -1
         self._events_id = self._out.channel(EVENTS_TOPIC, LOG) if events is not None else -1
         self._path_xy = list(path_xy) if path_xy else None
         self._urdf = urdf
-        self._offset = unix_offset_ns()
-        self._n = 0
         self._max_backlog = max(1, int(max_backlog))
         self.full = 0  # records not queued, the backlog full (counted by the loop's thread)
         self.unencodable = 0  # records that could not be encoded (counted by the writer's)
@@ -237,23 +264,10 @@ class McapLog(BufferedSink):
         """Queue one cycle's record, stamped with the cycle's deadline (host monotonic ns)."""
         if self._refused():
             return
-        self._queue(self.snapshot(rec, monotonic_ns))
-
-    def snapshot(self, rec: Sequence[Any], monotonic_ns: int) -> tuple[int, Sequence[Any], Any, Any]:
-        """What the loop hands over for one cycle: its Unix ns, its record, the supervisor's events
-        since the last one, the link counters (every ``counters_every`` cycles), read now."""
-        new_events = None
-        if self._events is not None and len(self._events) != self._events_seen:
-            new_events = self._events[self._events_seen:]
-            self._events_seen = len(self._events)
-        counters = None
-        if self._counters is not None and self._n % self._counters_every == 0:
-            counters = self._counters()
-        self._n += 1
-        return monotonic_ns + self._offset, rec, new_events, counters
+        self._queue(self._snap.take(rec, monotonic_ns))
 
     def accept(self, item: tuple[int, Sequence[Any], Any, Any]) -> None:
-        """Queue a :meth:`snapshot` taken elsewhere (by the loop, for the writer process)."""
+        """Queue a :meth:`CycleSnapshots.take` taken elsewhere (by the loop, for the writer process)."""
         if not self._refused():
             self._queue(item)
 
@@ -270,8 +284,7 @@ class McapLog(BufferedSink):
         """One record more not queued, the backlog full: counted, and said once when it starts."""
         self.full += 1
         if self.full == 1 and self.report is not None:
-            self.report(f"runtime: {self.name}: {len(self._pending)} records wait to be written: later ones "
-                        "are dropped (counted) while the backlog is full (control goes on)")
+            self.report(backlog_full(self.name, len(self._pending)))
 
     def _format(self, item: tuple[int, CycleRecord, Any, Any]) -> _Encoded:
         try:
@@ -292,7 +305,7 @@ class McapLog(BufferedSink):
             self._urdf = None
         self._cycles.record(rec, ns, out)
         if new_events:
-            out.extend((self._events_id, ns, event_message(ns, e.mode, e.reason)) for e in new_events)
+            out.extend((self._events_id, ns, event_message(ns, mode, reason)) for mode, reason in new_events)
         if counters is not None:
             out.append((self._counters_id, ns, counters_message(counters)))
         return out
