@@ -152,16 +152,22 @@ def model_inversion(mk, delta, v, omega, u1, u2):
 
 
 @jit
-def state_derivative(m, ib_l2, i_w, iw_l, inv_l, theta, delta, v, omega, T1, T2):
-    """Eq. 5 (kinematics) and Eq. 19 (``ẇ = M̄⁻¹ (B̄ T − V̄ w)``): ``(ẋ, ẏ, θ̇, δ̇, v̇, ω̇)``
-    (jetson.dynamics.state_derivative)."""
-    t = math.tan(delta)
+def accelerations(m, ib_l2, i_w, iw_l, t, v, omega, T1, T2):
+    """Eq. 19 from ``t = tan δ``: ``(v̇, ω̇)`` (jetson.dynamics.accelerations_tan)."""
     m11, m12, m22, b11, v11, v21 = reduced(m, ib_l2, i_w, iw_l, t, omega)
     r1 = b11 * T1 - v11 * v
     r2 = T2 - v21 * v
     det = m11 * m22 - m12 * m12
-    return (v * math.cos(theta), v * math.sin(theta), v * t * inv_l, omega, (m22 * r1 - m12 * r2) / det,
-            (m11 * r2 - m12 * r1) / det)
+    return (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
+
+
+@jit
+def state_derivative(m, ib_l2, i_w, iw_l, inv_l, theta, delta, v, omega, T1, T2):
+    """Eq. 5 (kinematics) and Eq. 19 (``ẇ = M̄⁻¹ (B̄ T − V̄ w)``): ``(ẋ, ẏ, θ̇, δ̇, v̇, ω̇)``
+    (jetson.dynamics.state_derivative)."""
+    t = math.tan(delta)
+    vdot, wdot = accelerations(m, ib_l2, i_w, iw_l, t, v, omega, T1, T2)
+    return v * math.cos(theta), v * math.sin(theta), v * t * inv_l, omega, vdot, wdot
 
 
 @jit
@@ -578,23 +584,13 @@ def advance_batch(i0, n, every, h, st, travel, counting, pk, motor, cmd, ring, d
 # --- the state predictor over a batch of runs (jetson.control.predictor, xp=ARRAY) ----------------
 
 @jit
-def _accelerations(mk, t, v, omega, T1, T2):
-    """Eq. 19 from ``t = tan δ`` (jetson.dynamics.accelerations_tan)."""
-    m11, m12, m22, b11, v11, v21 = reduced(mk[0], mk[1], mk[2], mk[3], t, omega)
-    r1 = b11 * T1 - v11 * v
-    r2 = T2 - v21 * v
-    det = m11 * m22 - m12 * m12
-    return (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
-
-
-@jit
 def _predict_velocities(mk, de, v, om, T1, T2, h):
     """``(v, ω)`` after ``h`` at the steering angle ``de``: RK4 of Eq. 19 (StatePredictor._velocities)."""
-    t = math.tan(de)
-    a1, b1 = _accelerations(mk, t, v, om, T1, T2)
-    a2, b2 = _accelerations(mk, t, v + 0.5 * h * a1, om + 0.5 * h * b1, T1, T2)
-    a3, b3 = _accelerations(mk, t, v + 0.5 * h * a2, om + 0.5 * h * b2, T1, T2)
-    a4, b4 = _accelerations(mk, t, v + h * a3, om + h * b3, T1, T2)
+    t, m, ib_l2, i_w, iw_l = math.tan(de), mk[0], mk[1], mk[2], mk[3]
+    a1, b1 = accelerations(m, ib_l2, i_w, iw_l, t, v, om, T1, T2)
+    a2, b2 = accelerations(m, ib_l2, i_w, iw_l, t, v + 0.5 * h * a1, om + 0.5 * h * b1, T1, T2)
+    a3, b3 = accelerations(m, ib_l2, i_w, iw_l, t, v + 0.5 * h * a2, om + 0.5 * h * b2, T1, T2)
+    a4, b4 = accelerations(m, ib_l2, i_w, iw_l, t, v + h * a3, om + h * b3, T1, T2)
     return v + h / 6.0 * (a1 + 2.0 * (a2 + a3) + a4), om + h / 6.0 * (b1 + 2.0 * (b2 + b3) + b4)
 
 

@@ -52,7 +52,7 @@ class StatePredictor:
         # arrays of runs: jetson.control.kernels' predict_runs (compiled: the robustness batches) with
         # the same results as the numpy path below to rounding (numpy's SIMD tan/sin/cos, libm's)
         self.kernel: Any = kernel if xp is not SCALAR else None
-        self._mk = (self.model.m, self.model.I_b_L2, self.model.I_w, self.model.I_w_L, self.model.inv_L)
+        self._mk = self.kernel.model_of(self.model) if self.kernel is not None else None
         self.reset()
 
     def reset(self) -> None:
@@ -96,7 +96,7 @@ class StatePredictor:
         q = np.stack([np.asarray(a, dtype=float) for a in np.broadcast_arrays(*state)])
         n_runs = q.shape[1]
         hz = np.broadcast_to(np.asarray(horizon, dtype=float), (n_runs,))
-        n = int(math.ceil((float(hz.max()) + lag) / self.period - 1e-9))
+        n = self._commands_needed(float(hz.max()) + lag)
         cmds = np.zeros((n, 2, n_runs))
         for j, (T1, T2) in enumerate(self._cmds[:n]):
             cmds[j, 0], cmds[j, 1] = T1, T2
@@ -122,12 +122,15 @@ class StatePredictor:
                 out.append((0.0, 0.0, -lag, stop))
             return out[::-1]
         E = self.period
-        longest = float(xp.maximum(horizon, 0.0) if xp is SCALAR else horizon.max()) + lag
-        n = int(math.ceil(longest / E - 1e-9))
+        n = self._commands_needed(float(xp.maximum(horizon, 0.0) if xp is SCALAR else horizon.max()) + lag)
         # command j (0: the latest, issued one period ago) acts over [horizon - (j+1) E, horizon - j E),
         # relative to the measurement (none before the first: zero); the oldest first
         return [(*(cmds[j] if j < len(cmds) else (0.0, 0.0)), horizon - (j + 1) * E, horizon - j * E)
                 for j in range(n - 1, -1, -1)]
+
+    def _commands_needed(self, longest: float) -> int:
+        """How many commands one period apart act over the ``longest`` interval before the next."""
+        return int(math.ceil(longest / self.period - 1e-9))
 
     def _velocities(self, de, v, om, T1, T2, h):
         """``(v, ω)`` after ``h`` seconds at the steering angle ``de`` (RK4 of Eq. 19)."""
