@@ -163,13 +163,13 @@ def _cpr_lines(report: Report, op: Operator, channel: str, measured: float, conf
     else:
         report.say(f"{head}: {100 * snap.off:+.1f} % from the nearest standard count, {snap.standard} "
                    f"({reading}?)")
-        choices = {"standard": str(snap.standard), "again": "0"}
+        choices, offered = {"standard": str(snap.standard)}, f"{snap.standard} (standard)"
         if snap.lines is not None and snap.lines != snap.standard:
-            choices = {"standard": str(snap.standard), "measured": str(snap.lines), "again": "0"}
+            choices["measured"], offered = str(snap.lines), f"{offered}, {snap.lines} (as measured)"
+        choices["again"] = "0"
         try:
-            answer = int(op.choice(f"{channel}_cpr", f"{channel}: write cpr = {snap.standard} (standard)"
-                                   + (f", {snap.lines} (as measured)" if "measured" in choices else "")
-                                   + " or measure again?", choices))
+            answer = int(op.choice(f"{channel}_cpr", f"{channel}: write cpr = {offered} or measure again?",
+                                   choices))
         except CalibrationError as exc:  # no one to ask: the results so far are kept, this one is not
             report.say(f"{channel}: {exc}")
             answer = 0

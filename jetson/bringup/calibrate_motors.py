@@ -192,8 +192,9 @@ def calibrate_motors(
     report = Report("motors")
     pcfg = procedure_config(cfg, rate_hz=rate_hz, coast=True)
     drive_chirp, steer_chirp = (1.2, 1.0) if quick else (2.0, 1.5)
-    planned = {"drive": sum(t for t, _ in programme(quick)) + drive_chirp + 0.3,
-               "steer": 2.0 + sum(t for t, _ in steer_programme(quick)) + 1.0 + steer_chirp + 0.3}
+    drive_steps, steer_steps = programme(quick), steer_programme(quick)
+    drive_s, steer_s = sum(t for t, _ in drive_steps), sum(t for t, _ in steer_steps)
+    planned = {"drive": drive_s + drive_chirp + 0.3, "steer": 2.0 + steer_s + 1.0 + steer_chirp + 0.3}
     total = sum(planned[c] for c in channels)
     if watch is not None:
         watch(f"the {' and the '.join(channels)} run duty steps, coast-downs and a chirp (about {total:.0f} s"
@@ -215,14 +216,13 @@ def calibrate_motors(
                 keep = (right + margin, left - margin)
             start = s.mark()
             if channel == "drive":
-                progress(channel, f"duty steps and coast-downs, {sum(t for t, _ in programme(quick)):.1f} s")
-                _play(s, channel, sign, duty, programme(quick))
+                progress(channel, f"duty steps and coast-downs, {drive_s:.1f} s")
+                _play(s, channel, sign, duty, drive_steps)
                 progress(channel, f"chirp, {drive_chirp:g} s")
                 _play_chirp(s, channel, sign, 0.55 * duty, 0.4 * duty, drive_chirp, 0.5, 4.0)
             else:
-                steps = steer_programme(quick)
-                progress(channel, f"duty steps between the stops, {sum(t for t, _ in steps):.1f} s")
-                _play(s, channel, sign, duty, steps)
+                progress(channel, f"duty steps between the stops, {steer_s:.1f} s")
+                _play(s, channel, sign, duty, steer_steps)
                 enc_sign = -1 if cfg.encoders.steer.invert else 1
                 centre = round(enc_sign * 0.5 * (left + right) * counts_per_unit(cfg, "steer"))
                 move_to(s, channel, enc_sign * sign, centre, 0.5 * duty)

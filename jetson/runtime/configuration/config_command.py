@@ -43,7 +43,7 @@ def effective(cfg: RobotConfig) -> dict[str, Any]:
     """Every section in force, defaults included, as plain TOML-able values."""
     out: dict[str, Any] = {"robot": to_mapping(cfg.robot), "tracking": to_mapping(cfg.tracking),
                            "motors": to_mapping(cfg.motors), "encoders": to_mapping(cfg.encoders)}
-    out.update({k: v for k, v in to_mapping(cfg.runtime).items()})
+    out.update(to_mapping(cfg.runtime))
     out["controller"] = {"name": cfg.controller, "predictor": cfg.predictor}
     return out
 

@@ -757,7 +757,7 @@ class Runtime:
                          "gyro_bias_known": self.imu.bias_known},
                  "pose_filter": self._pose_summary(),
                  "run_logs": {"problems": list(self.log_problems),  # a full disk, a writer lost, drops
-                              "mcap_dropped": getattr(self._mcaplog, "dropped", 0)}}
+                              "mcap_dropped": 0 if self._mcaplog is None else self._mcaplog.dropped}}
         if self.nav is not None:
             extra[self.nav.name] = self.nav.counters()  # accepted, rejected per reason, timeouts
         link = self.link.report(self.clock())  # an outage still going on counted
