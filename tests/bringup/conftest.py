@@ -46,6 +46,17 @@ WIRING = HardwareParams(
 )
 
 
+def true_motors(truth: DeviceConfig) -> MotorsConfig:
+    """``truth``'s motors with its plant's friction (``[device.plant]``) as their ``[motors]`` friction
+    keys: the model ``clmr calibrate motors`` should find."""
+    p = truth.device.plant
+    return replace(truth.motors,
+                   drive=replace(truth.motors.drive, friction_coulomb=p.drive_coulomb_n,
+                                 friction_viscous=p.drive_viscous),
+                   steer=replace(truth.motors.steer, friction_coulomb=p.steer_coulomb_nm,
+                                 friction_viscous=p.steer_viscous))
+
+
 def hidden_robot(**hardware: Any) -> DeviceConfig:
     """The stand-in's truth; ``hardware`` changes ``[device.hardware]`` keys of :data:`WIRING`."""
     return DeviceConfig(motors=TRUE_MOTORS, encoders=TRUE_ENCODERS).with_device(

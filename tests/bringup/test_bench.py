@@ -26,10 +26,10 @@ from sim.sil import DEVICE_CPU, SIL_RT_PRIORITY, launch, sil_overrides
 from tests.bringup.conftest import (
     ENCODERS_OVERLAY,
     TRUE_ENCODERS,
-    TRUE_MOTORS,
     TRUE_STOP_DEG,
     hidden_robot,
     tool_config,
+    true_motors,
 )
 from tests.support.repo_paths import repo_env
 from tests.support.waiting import wait_for
@@ -89,13 +89,9 @@ def lines(report: dict) -> str:
 def true_motor_keys() -> dict[str, dict[str, dict[str, float]]]:
     """The ``[motors]`` keys ``clmr calibrate motors`` finds for :func:`hidden_robot`, at their true values:
     the motor constants and the friction of the SIL plant (``[device.plant]``)."""
-    keys = ("resistance_ohm", "torque_constant", "dead_band")
-    plant = hidden_robot().device.plant
-    friction = {"drive": (plant.drive_coulomb_n, plant.drive_viscous),
-                "steer": (plant.steer_coulomb_nm, plant.steer_viscous)}
-    return {"motors": {ch: {**{k: getattr(getattr(TRUE_MOTORS, ch), k) for k in keys},
-                            "friction_coulomb": friction[ch][0], "friction_viscous": friction[ch][1]}
-                       for ch in ("drive", "steer")}}
+    keys = ("resistance_ohm", "torque_constant", "dead_band", "friction_coulomb", "friction_viscous")
+    motors = true_motors(hidden_robot())
+    return {"motors": {ch: {k: getattr(getattr(motors, ch), k) for k in keys} for ch in ("drive", "steer")}}
 
 
 def calibrated(tmp_path: Path, motors: bool = True) -> list[Path]:

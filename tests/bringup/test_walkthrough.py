@@ -29,7 +29,7 @@ from jetson.config_doc import toml_value
 from jetson.runtime.configuration.robot_config import load_robot_config
 from sim.device.process import REPO_ROOT
 from sim.sil import DEVICE_CPU, SIL_RT_PRIORITY, sil_overrides
-from tests.bringup.conftest import TRUE_ENCODERS, TRUE_STOP_DEG, hidden_robot, true_tau
+from tests.bringup.conftest import TRUE_ENCODERS, TRUE_STOP_DEG, hidden_robot, true_motors, true_tau
 from tests.support.repo_paths import repo_env
 
 pytestmark = [pytest.mark.sil, pytest.mark.timeout(300)]
@@ -176,9 +176,7 @@ def motors_identified(printed: str, cfg) -> None:
     assert len(told) == 1 and "about 2" in told[0], told  # before anything moves: the programme's length
     progress = [x for x in printed.splitlines() if x.startswith("calibrate motors: ")]
     assert [x.split(": ")[1] for x in progress] == ["drive"] * 3 + ["steer"] * 4, progress
-    plant = truth.device.plant
-    true = replace(truth.motors, drive=replace(truth.motors.drive, friction_coulomb=plant.drive_coulomb_n,
-                                               friction_viscous=plant.drive_viscous))
+    plant, true = truth.device.plant, true_motors(truth)
     found = replace(true, drive=cfg.motors.drive)
     speeds = [(model_speed(found, duty, 12.0), model_speed(true, duty, 12.0)) for duty in (0.15, 0.3, 0.5)]
     print(f"\nmotors: {fits}; drive friction {found.drive.friction_coulomb} N + "
