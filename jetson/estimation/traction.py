@@ -43,8 +43,8 @@ class TractionConfig:
                                                "faster wheel acceleration than mu_max g is wheelspin")
     slip_accel_factor: float = bounded(1.5, 1.0, 10.0,
                                        doc="wheel acceleration above this times mu_max g is wheelspin")
-    use_imu: bool = bounded(False, doc="compare the wheel's acceleration with the IMU's (off by default: the "
-                                       "simavr rig's IMU model does not follow the plant yet)")
+    use_imu: bool = bounded(False, doc="compare the wheel's acceleration with the IMU's (off by default: a "
+                                       "SIL plant preempted for 60 ms reads as wheelspin against it)")
     slip_accel_margin: float = bounded(2.0, 0.1, 50.0, unit="m/s^2",
                                        doc="with an IMU: the wheel's acceleration above the IMU's by this "
                                            "is wheelspin")
