@@ -150,8 +150,8 @@ def snap_cpr(measured: float) -> CprSnap:
     return CprSnap(measured, standard, (measured - standard) / standard, lines)
 
 
-def _cpr_lines(report: Report, op: Operator, channel: str, measured: float, configured: int,
-               reading: str) -> int | None:
+def cpr_lines(report: Report, op: Operator, channel: str, measured: float, configured: int,
+              reading: str) -> int | None:
     """Snap, or ask; the CPR kept (written when not the config's), None: measure again (not written)."""
     snap = snap_cpr(measured)
     report.findings[f"{channel}_cpr_measured"] = measured
@@ -233,8 +233,8 @@ def _drive_cpr(
     s.collect(0.4)
     counted = abs(unwrapped(s.samples[start:], "drive")[-1])
     seen = op.number("drive_turns", "How many turns did the wheel make (e.g. 4 or 3.75)?", 0.05, 1000.0)
-    _cpr_lines(report, op, "drive", counted / (seen * gear), cfg.encoders.drive.cpr,
-               f"{seen:g} turns miscounted")
+    cpr_lines(report, op, "drive", counted / (seen * gear), cfg.encoders.drive.cpr,
+              f"{seen:g} turns miscounted")
 
 
 def _steer_cpr(
@@ -254,7 +254,7 @@ def _steer_cpr(
     )
     per_rad = abs(a - b) / math.radians(span)
     measured = per_rad * 2.0 * math.pi / cfg.motors.steer.gear_ratio
-    _cpr_lines(report, op, "steer", measured, cfg.encoders.steer.cpr, f"{span:g} deg lock to lock misread")
+    cpr_lines(report, op, "steer", measured, cfg.encoders.steer.cpr, f"{span:g} deg lock to lock misread")
 
 
 def calibrate_encoders(

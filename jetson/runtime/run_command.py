@@ -172,7 +172,10 @@ def errors_text(p: Progress, width: int) -> str:
     return f"ex={p.ex * 1e3:+{width}.2f} mm ey={p.ey * 1e3:+{width}.2f} mm"
 
 
-def _progress_printer(total: float, stream: Any, logs: LogLines | None = None) -> Any:
+def progress_printer(total: float, stream: Any, logs: LogLines | None = None) -> Any:
+    """The run's progress callback for ``stream``: a tqdm bar over ``total`` s of reference time
+    (``logs`` prints its lines above the bar), or, without tqdm or a duration, plain lines; its
+    ``close()`` ends it."""
     try:
         from tqdm import tqdm
         have_tqdm = True
@@ -381,7 +384,7 @@ def execute(cfg: RobotConfig, port: str, args: argparse.Namespace, command: str,
         print(f"{command}: {exc}", file=sys.stderr)
         return exc.code
     _announce(cfg, rt, port, command, duration, console, info)
-    show = None if args.quiet else _progress_printer(duration, sys.stderr, logs)
+    show = None if args.quiet else progress_printer(duration, sys.stderr, logs)
     previous = signal.signal(signal.SIGTERM, _terminate)  # a service stop ends the run like Ctrl-C
     try:
         with console:  # Ctrl-C ends the run with its summary

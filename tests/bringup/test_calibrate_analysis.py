@@ -13,7 +13,7 @@ import tomllib
 
 from jetson.bringup.calibrate_command import main, render_overlay
 from jetson.bringup.calibrate_common import CalibrationError, Operator, Report, kept_on_error
-from jetson.bringup.calibrate_encoders import _cpr_lines, encoder_verdict, snap_cpr
+from jetson.bringup.calibrate_encoders import cpr_lines, encoder_verdict, snap_cpr
 from jetson.bringup.calibrate_motors import chirp, programme
 from jetson.bringup.calibrate_steering import steering_geometry
 from jetson.bringup.identify import Series, identify
@@ -86,7 +86,7 @@ class Asked:
 
 def cpr_report(measured: float, answer: str | None, configured: int = 192):
     report, asked = Report("encoders"), Asked(answer)
-    kept = _cpr_lines(report, asked.operator(), "drive", measured, configured, "2.75 turns miscounted")
+    kept = cpr_lines(report, asked.operator(), "drive", measured, configured, "2.75 turns miscounted")
     return report, asked, kept
 
 
@@ -114,7 +114,7 @@ def test_a_mistyped_confirmation_is_asked_again():
     answers = iter(["yes", "s"])
     op = Operator(lambda key, q: next(answers), say=lambda m: None)
     report = Report("encoders")
-    assert _cpr_lines(report, op, "steer", 155.9, 192, "78 deg misread") == 160
+    assert cpr_lines(report, op, "steer", 155.9, 192, "78 deg misread") == 160
 
 
 def test_watch_waits_until_the_operator_is_ready_and_a_stopped_procedure_keeps_its_findings():

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import statistics
 
@@ -48,8 +49,8 @@ def test_scale_bias_and_mounting_yaw_on_the_parts_axes():
     assert r.samples == 5 and not r.saturated
     assert r.gyro_z == round(math.degrees(0.5) * GYRO_LSB)
     assert (r.accel_x, r.accel_y) == (round(1.0 / GRAVITY * ACCEL_LSB), round(2.0 / GRAVITY * ACCEL_LSB))
-    p = ImuParams(**{**vars(EXACT), "gyro_bias_dps": 1.5, "gyro_scale_error": 0.02, "mounting_yaw_deg": 90.0,
-                     "accel_bias_x_mg": 30.0, "accel_scale_error": -0.01})
+    p = dataclasses.replace(EXACT, gyro_bias_dps=1.5, gyro_scale_error=0.02, mounting_yaw_deg=90.0,
+                            accel_bias_x_mg=30.0, accel_scale_error=-0.01)
     r = reading(p, truth)
     assert r.gyro_z == round((1.02 * math.degrees(0.5) + 1.5) * GYRO_LSB)
     # the part turned 90 deg counter-clockwise: its x is the robot's y, its y the robot's -x
@@ -74,7 +75,7 @@ def test_noise_over_many_feedbacks_is_the_datasheets_density_and_the_mean_is_rig
 
 
 def test_the_bias_walks_at_its_rate():
-    p = ImuParams(**{**vars(EXACT), "gyro_bias_walk_dps_rt_s": 0.01})
+    p = dataclasses.replace(EXACT, gyro_bias_walk_dps_rt_s=0.01)
     finals = []
     for seed in range(40):
         m = ImuModel(p, seed)
@@ -154,7 +155,7 @@ def test_the_mujoco_plants_gyro_and_accelerometer_against_its_true_motion():
     pytest.importorskip("mujoco")
     from sim.physics.mujoco_plant import MujocoPlant
 
-    imu = ImuParams(**{**vars(EXACT), "position_x_m": 0.1})
+    imu = dataclasses.replace(EXACT, position_x_m=0.1)
     cfg = DeviceConfig().with_device(plant=IDEAL, imu=imu, initial=InitialState(v=0.5, delta=0.2))
     p = MujocoPlant(cfg)
     assert '<gyro name="imu_gyro" site="imu"/>' in p.mjcf and '<site name="imu" pos="0.1 0 0"' in p.mjcf

@@ -3,7 +3,7 @@
 A scripted Mega drives an arc (constant speed, steering at a constant rate) and samples it every
 feedback period as the firmware does (counts since its boot, ``micros()`` since its boot); the link
 drops for a while (the frames of the outage are lost) and comes back, to the same boot or to a
-restarted MCU. The estimator is fed as the runtime feeds it (``Runtime._read`` / ``_ingest``):
+restarted MCU. The estimator is fed as each ``Runtime.step`` feeds it: on a new connection
 ``reconnect`` with the lost connection's clock sync, then each feedback and its arrival time.
 The last test drops the SIL device's port (its firmware model running on) under ``clmr run``'s loop.
 """

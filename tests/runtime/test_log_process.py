@@ -20,6 +20,7 @@ from jetson.runtime.control_loop.supervisor import Event
 from jetson.runtime.logs.log_process import LogProcess
 from jetson.runtime.logs.log_schemas import LINK_COUNTERS
 from jetson.runtime.logs.mcap_log import McapLog, indexed_problem
+from tests.support.lateness import bare_lateness_s, slack_s
 from tests.support.repo_paths import repo_env
 from tests.support.waiting import wait_for
 
@@ -89,9 +90,10 @@ def test_every_record_accepted_is_in_the_file_after_the_close(tmp_path):
 
 def test_a_stalled_writer_never_blocks_the_producer(tmp_path):
     """The writer stopped (SIGSTOP: a disk that hangs): the pipe fills, the loop's appends and
-    drains stay in the microseconds, the backlog grows; resumed, the close writes everything."""
+    drains stay in the microseconds (the worst within 50 ms and this run's bare timer lateness), the
+    backlog grows; resumed, the close writes everything."""
     log = LogProcess(tmp_path / "run.mcap")
-    os.kill(log._proc.pid, signal.SIGSTOP)
+    os.kill(log.pid, signal.SIGSTOP)
     try:
         worst = 0.0
         for i in range(6000):  # more than the pipe holds
@@ -99,10 +101,12 @@ def test_a_stalled_writer_never_blocks_the_producer(tmp_path):
             log.append(record(i), stamp(i))
             log.drain(2**62)
             worst = max(worst, time.perf_counter() - t0)
-        assert worst < 0.05, f"the producer waited {worst * 1e3:.1f} ms"
+        late = bare_lateness_s()  # this run's bare timer lateness: how long the machine keeps a thread off
+        assert worst < slack_s(0.05, wakeups=1, lateness_s=late), \
+            f"the producer waited {worst * 1e3:.1f} ms (bare timer lateness {late * 1e3:.1f} ms)"
         assert log.backlog > 100  # the pipe was full: the rest waits in the loop's process
     finally:
-        os.kill(log._proc.pid, signal.SIGCONT)
+        os.kill(log.pid, signal.SIGCONT)
     assert log.close() == ""
     assert states(tmp_path / "run.mcap") == [record(i).t for i in range(6000)]
 
@@ -123,8 +127,8 @@ def test_a_writer_that_dies_is_reported_never_raised(tmp_path):
     said = []
     log = LogProcess(tmp_path / "run.mcap", report=said.append)
     feed(log, 5)
-    os.kill(log._proc.pid, signal.SIGKILL)
-    log._proc.wait()
+    os.kill(log.pid, signal.SIGKILL)
+    os.waitid(os.P_PID, log.pid, os.WEXITED | os.WNOWAIT)  # gone, every thread (left for the close to reap)
     for i in range(5, 20):  # the loop goes on
         log.append(record(i), stamp(i))
         log.drain(2**62)
@@ -144,7 +148,7 @@ log = LogProcess({path!r})
 for i in range({n}):
     log.append(record(i), 10**9 + i * 1_000_000)
     log.drain(2**62)
-print(log._proc.pid, log.backlog, flush=True)
+print(log.pid, log.backlog, flush=True)
 os.kill(os.getpid(), signal.SIGKILL)
 """
 
@@ -221,7 +225,7 @@ def test_the_writer_leaves_the_loops_scheduling(tmp_path):
                 got["skip"] = problems
                 return
             log = LogProcess(tmp_path / "run.mcap")
-            pid = log._proc.pid
+            pid = log.pid
             got["policy"] = os.sched_getscheduler(pid)
             got["cpus"] = os.sched_getaffinity(pid)
             got["problem"] = log.close()

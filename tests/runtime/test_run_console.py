@@ -9,7 +9,7 @@ import math
 import pytest
 
 from jetson.runtime.control_loop.runner import Progress
-from jetson.runtime.run_command import LogLines, _progress_printer, errors_text
+from jetson.runtime.run_command import LogLines, errors_text, progress_printer
 
 pytestmark = pytest.mark.unit
 
@@ -22,7 +22,7 @@ def test_no_nan_in_the_progress_without_a_tracked_reference():
     assert errors_text(progress(1.0), 7) == ""
     assert errors_text(progress(1.0, 0.0012, -0.0004), 1) == "ex=+1.20 mm ey=-0.40 mm"
     out = io.StringIO()
-    show = _progress_printer(0.0, out)  # no duration: plain lines (the ROS node's runs)
+    show = progress_printer(0.0, out)  # no duration: plain lines (the ROS node's runs)
     show(progress(0.5))
     show(progress(1.0, 0.001, 0.002))
     show.close()
@@ -34,7 +34,7 @@ def test_log_lines_print_above_the_bar_never_into_it():
     pytest.importorskip("tqdm")
     out = io.StringIO()
     logs = LogLines(out)
-    show = _progress_printer(10.0, out, logs)
+    show = progress_printer(10.0, out, logs)
     show(progress(2.0, 0.001, 0.0))
     logs("runtime: operator: arm")
     show(progress(3.0, 0.001, 0.0))

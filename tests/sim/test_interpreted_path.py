@@ -49,7 +49,7 @@ import json, sys
 from jetson.control import make_controller
 c = make_controller("anftsmc")
 out = [list(c.update(0.01 * i, 0.6, 0.1, 0.05, 0.5, 0.2, 0.0, 0.0)) for i in range(50)]
-print(json.dumps({"numba": "numba" in sys.modules, "module": c._kernel[0].__module__, "out": out}))
+print(json.dumps({"numba": "numba" in sys.modules, "module": c.kernel.__module__, "out": out}))
 """
 
 

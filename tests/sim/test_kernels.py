@@ -148,14 +148,19 @@ def test_whole_runs_with_the_controller_class_python_definition_are_the_same(ove
     the motors' saturation flags, the anti-windup and the bounded gains included."""
     cfg = dataclasses.replace(ScenarioConfig(), **over)
     default = simulate(cfg, record=True)
-    from jetson.control.controllers import SampledController
 
-    def python_definition(self, warm=False):
-        self._kernel = None
+    made = []
 
-    monkeypatch.setattr(SampledController, "_pack_kernel", python_definition)
+    def python_definition(*args, **kwargs):
+        ctrl = make_controller(*args, **kwargs)
+        ctrl.use_class_definition()
+        made.append(ctrl)
+        return ctrl
+
+    monkeypatch.setattr(engine, "make_controller", python_definition)  # the engine's controller
     monkeypatch.setattr(engine, "KERNEL", None)
     _same_run(simulate(cfg, record=True), default)
+    assert made and all(c.kernel is None for c in made)
 
 
 def _same_run(a, b) -> None:

@@ -6,7 +6,6 @@ keeps are built alone), an upper bound of the live peak for a send.
 """
 
 import gc
-import struct
 
 import fwd_config
 import telemetry_sample as ts
@@ -35,9 +34,9 @@ class _Capture:
 def entry_bytes(n):
     """Bytes one backlog entry holds: its packed sample, its ``(run, sample)`` tuple, its list slot
     (the list's doubling included: the average over ``n`` pushes)."""
-    args = tuple(1 for _ in range(3 + len(ts.STATE_FIELDS) + len(ts.CONTROL_FIELDS)))
-    packed, _ = _alloc(lambda: struct.pack(ts._FORMAT, *args))
-    samples = [struct.pack(ts._FORMAT, *args) for _ in range(n)]
+    # a packed sample: a bytes object of SAMPLE_BYTES, what pack() returns (its temporaries left out)
+    packed, _ = _alloc(lambda: bytes(ts.SAMPLE_BYTES))
+    samples = [bytes(ts.SAMPLE_BYTES) for _ in range(n)]
     backlog = Backlog(n + 1, 1)
     run = "20261217T103000Z"
     pushed, _ = _alloc(lambda: [backlog.push(run, p) for p in samples])

@@ -31,13 +31,13 @@ print(json.dumps(out))
 """
 
 _SIZES = """
-import gc, json, struct, telemetry_sample as ts
+import gc, json, telemetry_sample as ts
 def allocated(make):
     a0 = gc.mem_alloc()
     kept = make()
     return gc.mem_alloc() - a0, kept
-args = tuple(1 for _ in range(3 + len(ts.STATE_FIELDS) + len(ts.CONTROL_FIELDS)))
-packed_bytes, packed = allocated(lambda: struct.pack(ts._FORMAT, *args))
+# a packed sample: a bytes object of SAMPLE_BYTES, what pack() returns (its temporaries left out)
+packed_bytes, packed = allocated(lambda: bytes(ts.SAMPLE_BYTES))
 run = '20261217T103000Z'
 entry_bytes, entry = allocated(lambda: (run, packed))
 print(json.dumps({'sample_bytes': ts.SAMPLE_BYTES, 'packed': packed_bytes, 'entry': entry_bytes}))

@@ -97,6 +97,11 @@ class LogProcess:
         return self.error
 
     @property
+    def pid(self) -> int:
+        """The writer process's id."""
+        return self._proc.pid
+
+    @property
     def spool(self) -> None:
         """No file of this process's (the writer fsyncs its own)."""
         return None
