@@ -8,6 +8,7 @@ import json
 import pytest
 from telemetry_frames import FORWARDER_DIR, expected, frames
 
+from protocol.database import sample_key
 from tests.mpy_runner import run_micropython
 
 pytestmark = [pytest.mark.telemetry, pytest.mark.timeout(120)]
@@ -56,7 +57,7 @@ def test_nothing_is_lost_that_is_not_counted_and_order_is_kept(results):
         for path, value in body.items():
             parts = path.split("/")
             if parts[0] == "runs" and parts[2] == "samples":
-                assert parts[3] == f"{value['i']:010d}"
+                assert parts[3] == sample_key(value["i"])
                 sent.append((parts[1], value["i"]))
             elif parts[0] == "runs" and parts[2] == "meta":
                 runs_meta.append(parts[1])

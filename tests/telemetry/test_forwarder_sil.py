@@ -15,6 +15,7 @@ import pytest
 from firebase_admin import db as fdb
 from telemetry_frames import Pty, close, expected, frames, in_process
 
+from protocol.database import sample_key
 from sim.rtdb import start
 from sim.rtdb.forwarder_process import start_forwarder
 from tests.support.waiting import wait_for
@@ -67,9 +68,9 @@ def test_a_run_arrives_complete_and_in_order(rtdb, admin_app):
         pty.close()
     run = only_run(admin_app)
     got = samples_of(admin_app, run)
-    assert list(got) == [f"{i:010d}" for i in range(n)]                       # complete, key order
-    bad = [i for i in range(n) if not close(got[f"{i:010d}"], expected(i))]
-    assert not bad, (bad[:3], got[f"{bad[0]:010d}"], expected(bad[0]))
+    assert list(got) == [sample_key(i) for i in range(n)]                     # complete, key order
+    bad = [i for i in range(n) if not close(got[sample_key(i)], expected(i))]
+    assert not bad, (bad[:3], got[sample_key(bad[0])], expected(bad[0]))
     meta = robot_ref(admin_app, f"runs/{run}/meta").get()
     assert meta["robot"] == ROBOT and abs(meta["started_ms"] - time.time() * 1000) < 60_000
     status = robot_ref(admin_app, "status").get()
@@ -107,8 +108,8 @@ def test_a_five_second_outage_loses_nothing(tmp_path):
             wait_for(lambda: sent_count(app) == n, 15,
                      lambda: f"{n} samples in the database (forwarder: {robot_ref(app, 'forwarder').get()})")
             got = samples_of(app, only_run(app))
-            assert list(got) == [f"{i:010d}" for i in range(n)]
-            assert all(close(got[f"{i:010d}"], expected(i)) for i in range(n))
+            assert list(got) == [sample_key(i) for i in range(n)]
+            assert all(close(got[sample_key(i)], expected(i)) for i in range(n))
             forwarder = robot_ref(app, "forwarder").get()
             assert forwarder["dropped"] == 0 and forwarder["failures"] >= 3
         finally:
@@ -264,8 +265,9 @@ def test_the_sil_device_relays_telemetry_to_the_forwarder_as_the_mega_does(rtdb,
     got = samples_of(admin_app, only_run(admin_app))
     indices = [v["i"] for v in got.values()]
     assert indices == sorted(indices) and len(indices) >= n - relay_dropped
-    complete = [i for i in indices if len(got[f"{i:010d}"]) == len(expected(i))]
-    assert len(complete) >= n - relay_dropped and all(close(got[f"{i:010d}"], expected(i)) for i in complete)
+    complete = [i for i in indices if len(got[sample_key(i)]) == len(expected(i))]
+    assert len(complete) >= n - relay_dropped
+    assert all(close(got[sample_key(i)], expected(i)) for i in complete)
     if relay_dropped == 0:                          # the usual case: every sample, complete
         assert indices == list(range(n)) and complete == indices
     assert counters["dropped"] == 0 and counters["decoder"]["crc_errors"] == 0

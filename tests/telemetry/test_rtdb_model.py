@@ -6,6 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from protocol.database import sample_key
 from sim.rtdb import tree
 from sim.rtdb.rules import Rules, RulesError
 
@@ -125,9 +126,10 @@ def test_the_journal_compacts_while_running_and_replays_to_the_same_tree(tmp_pat
     path = tmp_path / "db.jsonl"
     db = Database(path, compact_slack_bytes=2000)
     for i in range(300):
-        db.patch(("robots", "r"), {f"runs/a/samples/{i:010d}": {"i": i, "x": i * 0.5}, "status": {"i": i}})
+        db.patch(("robots", "r"), {f"runs/a/samples/{sample_key(i)}": {"i": i, "x": i * 0.5},
+                                   "status": {"i": i}})
         if i % 50 == 0:
-            db.put(("robots", "r", "runs", "a", "samples", f"{i:010d}"), None)     # deletes too
+            db.put(("robots", "r", "runs", "a", "samples", sample_key(i)), None)     # deletes too
     live = tree.render(db.get(()))
     assert db.compactions > 2                 # compacted while running (and once at open)
     db.abandon()                              # as if killed: no compaction at close

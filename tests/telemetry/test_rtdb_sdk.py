@@ -11,6 +11,7 @@ import pytest
 from firebase_admin import db as fdb
 from firebase_admin import exceptions
 
+from protocol.database import sample_key
 from sim.rtdb import start
 
 pytestmark = [pytest.mark.telemetry, pytest.mark.timeout(60)]
@@ -49,14 +50,14 @@ def test_push_ids_are_unique_and_time_ordered(admin_app):
 
 def test_order_by_key_with_limit_pages_zero_padded_samples(admin_app):
     samples = ref(admin_app, "/robots/clmr-01/runs/r1/samples")
-    samples.update({f"{i:010d}": {"i": i} for i in range(120)})
+    samples.update({sample_key(i): {"i": i} for i in range(120)})
     last = samples.order_by_key().limit_to_last(5).get()
-    assert list(last) == [f"{i:010d}" for i in range(115, 120)]
+    assert list(last) == [sample_key(i) for i in range(115, 120)]
     first = samples.order_by_key().limit_to_first(3).get()
     assert [v["i"] for v in first.values()] == [0, 1, 2]
-    page = samples.order_by_key().end_at(f"{99:010d}").limit_to_last(4).get()
+    page = samples.order_by_key().end_at(sample_key(99)).limit_to_last(4).get()
     assert [v["i"] for v in page.values()] == [96, 97, 98, 99]
-    window = samples.order_by_key().start_at(f"{10:010d}").end_at(f"{12:010d}").get()
+    window = samples.order_by_key().start_at(sample_key(10)).end_at(sample_key(12)).get()
     assert [v["i"] for v in window.values()] == [10, 11, 12]
     # zero-padded keys are never rendered as an array, even when they start at 0
     assert isinstance(samples.get(), dict)

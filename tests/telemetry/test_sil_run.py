@@ -13,6 +13,7 @@ import pytest
 from firebase_admin import db as fdb
 from telemetry_frames import f32
 
+from protocol.database import sample_key
 from tests.support.waiting import wait_for
 
 pytestmark = [pytest.mark.telemetry, pytest.mark.timeout(90)]
@@ -59,7 +60,7 @@ def test_a_sil_run_arrives_complete_in_order_and_as_logged(tmp_path):
     else:                                                        # a stalled device dropped some, counted
         assert indices == sorted(indices) and set(indices) <= set(sent)
         assert len(sent) - len(indices) <= relay_dropped
-    assert list(samples) == [f"{i:010d}" for i in indices]
+    assert list(samples) == [sample_key(i) for i in indices]
     for rec in samples.values():                                  # as the runtime logged them
         if "x" not in rec or "e_v" not in rec:
             continue                                              # a half the device dropped

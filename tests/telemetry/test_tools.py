@@ -14,6 +14,7 @@ from firebase_admin import db as fdb
 from telemetry_frames import FORWARDER_DIR, Pty, close, expected, frames, in_process
 
 from jetson.cli import main as clmr
+from protocol.database import sample_key
 from protocol.flags import RunMode, StopReason
 from tests.support.waiting import wait_for
 from web.telemetry.records import columns, status_line
@@ -189,7 +190,7 @@ def test_runs_lists_start_times_as_dates(filled, admin_app, capsys):
 def _old_run(app, run: str, started_ms: int, n: int) -> None:
     ref = fdb.reference(f"/robots/{ROBOT}/runs/{run}", app=app)
     ref.set({"meta": {"started_ms": started_ms, "robot": ROBOT},
-             "samples": {f"{i:010d}": expected(i) for i in range(n)}})
+             "samples": {sample_key(i): expected(i) for i in range(n)}})
 
 
 def test_prune_is_a_counted_dry_run_unless_confirmed(rtdb, admin_app, capsys, monkeypatch):
