@@ -7,20 +7,8 @@ import sys
 import pytest
 
 from jetson.cli import main as clmr
+from sim import paper
 from sim.metrics import KEYS
-
-REQUIRED = (
-    "rmse_x",
-    "rmse_y",
-    "rmse_v",
-    "rmse_omega",
-    "rms_torque_drive",
-    "rms_torque_steer",
-    "convergence_time",
-    "max_abs_x",
-    "max_abs_y",
-    "diverged",
-)
 
 
 def run_json(capsys, *argv):
@@ -53,7 +41,7 @@ def test_sim_json_single(capsys):
         "--seed",
         "7",
     )
-    assert set(REQUIRED) <= set(out)
+    assert set(KEYS) <= set(out)
     assert out["config"]["controller"] == "anftsmc" and out["config"]["rate_hz"] == 200.0
     assert out["diverged"] is False and out["rmse_x"] > 0.0
 
@@ -61,7 +49,7 @@ def test_sim_json_single(capsys):
 @pytest.mark.timeout(60)
 def test_sim_json_seeds(capsys):
     out = run_json(capsys, "--scenario", "disturbed", "--duration", "1", "--seeds", "4", "--seed", "10")
-    assert set(REQUIRED) <= set(out)
+    assert set(KEYS) <= set(out)
     assert out["seeds"] == [10, 11, 12, 13]
     for key in KEYS:
         assert len(out["per_seed"][key]) == 4
@@ -120,7 +108,7 @@ def test_paper_report_tables_figures(tmp_path):
     )
     assert proc.returncode == 0, proc.stderr
     tables = json.loads((out / "tables.json").read_text())
-    assert set(tables["ideal"]["ours"]) == {"adaptive-nftsmc", "anftsmc", "smc"}
+    assert set(tables["ideal"]["ours"]) == set(paper.CONTROLLERS)
     assert tables["ideal"]["paper"]["adaptive-nftsmc"]["rmse_v"] == 0.01
     report = (out / "report.md").read_text()
     assert "Table 4" in report and "Table 5" in report and "Deviations" in report

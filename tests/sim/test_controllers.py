@@ -15,6 +15,7 @@ from jetson.control.gains import SurfaceGains
 from jetson.control.laws import nftsm_surface, xi, xi_inv_chi
 from jetson.ops import ARRAY
 from jetson.reference import RefSample, make_trajectory
+from sim import paper
 from sim.engine import simulate
 from sim.scenario import ScenarioConfig
 
@@ -158,7 +159,7 @@ def test_array_path_equals_scalar_path(name):
             assert Ts[1] == pytest.approx(Tb[1][n], rel=1e-12, abs=1e-12)
 
 
-@pytest.mark.parametrize("name", ["adaptive-nftsmc", "anftsmc", "smc"])
+@pytest.mark.parametrize("name", paper.CONTROLLERS)  # the paper's three
 def test_lyapunov_does_not_increase_on_ideal_loop(name):
     """Eq. 29 V = ½ sᵀs along the ideal closed loop (Eq. 39/50: V̇ ≤ 0), per RK4 step."""
     cfg = ScenarioConfig(controller=name, duration=3.0)

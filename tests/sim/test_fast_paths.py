@@ -14,6 +14,7 @@ from jetson.control.gains import SurfaceGains
 from jetson.control.laws import surface_terms
 from jetson.dynamics import ModelConstants, RobotParams, reduced_matrices
 from jetson.ops import ARRAY, SCALAR
+from sim import paper
 from sim.engine import RECORD_FIELDS, simulate
 from sim.metrics import KEYS
 from sim.scenario import ScenarioConfig
@@ -26,7 +27,7 @@ SEEDS = [2, 7]
 
 
 @pytest.mark.timeout(120)
-@pytest.mark.parametrize("controller", ["adaptive-nftsmc", "anftsmc", "smc"])
+@pytest.mark.parametrize("controller", paper.CONTROLLERS)
 @pytest.mark.parametrize("rate_hz", [0.0, 100.0])
 def test_batch_path_equals_single_runs_in_paper_mode(controller, rate_hz):
     """Every recorded series and metric of a batch equals the single run of the same seed."""

@@ -14,7 +14,7 @@ import math
 import numpy as np
 import pytest
 
-from jetson.control import kernels, make_controller
+from jetson.control import NAMES, kernels, make_controller
 from jetson.control.laws import adaptive_gain, model_inversion, soft_sign, surface_constants, surface_terms_of
 from jetson.dynamics import ModelConstants, RobotParams, state_derivative
 from jetson.ops import ARRAY, SCALAR
@@ -88,7 +88,7 @@ def test_the_laws_pieces_and_the_model_over_random_states(states):
 
 
 def _controllers():
-    out = [(name, make_controller(name)) for name in ("adaptive-nftsmc", "nftsmc", "anftsmc", "smc")]
+    out = [(name, make_controller(name)) for name in NAMES]
     bounded = make_controller("adaptive-nftsmc", gains={"leakage": 0.5, "limits": {"edot_filter_tau": 0.005,
                                                                                     "torque_drive_max": 8.0}})
     bounded.bound_gains((400.0, 300.0), (40.0, 30.0))  # K̂1 and the soft sign's slope, per channel

@@ -10,7 +10,7 @@ import time
 import firebase_admin
 import pytest
 from web_browser import assert_no_errors, console
-from web_helpers import data_state, open_page, page_url, text
+from web_helpers import data_state, open_page, page_url, sample_index_advances, text
 from web_writer import Writer, circle_sample, local_app
 
 from tests.support.waiting import wait_for
@@ -47,11 +47,7 @@ def test_live_run_then_stale_then_history(rtdb, web_url, browser, artifacts, sta
 
         # samples arriving: the index shown advances while the run goes on
         wait_for(lambda: data_state(driver) == "live", 10, "the live state")
-        seen = []
-        for _ in range(4):
-            seen.append(int(text(driver, "sample-index")))
-            time.sleep(0.4)  # the page's sample period
-        assert seen == sorted(seen) and seen[-1] > seen[0], f"sample index did not advance: {seen}"
+        sample_index_advances(driver)
         assert text(driver, "run-id") == writer.run
 
         thread.join(RUN_S + 10)

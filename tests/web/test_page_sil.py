@@ -10,13 +10,12 @@ import re
 import subprocess
 import sys
 import threading
-import time
 import urllib.request
 from pathlib import Path
 
 import pytest
 from web_browser import assert_no_errors, assert_only_network_errors, console
-from web_helpers import data_state, open_page, page_url, text
+from web_helpers import data_state, open_page, page_url, sample_index_advances, text
 
 from protocol.flags import Faults, RunMode, StopReason
 from sim.rtdb.forwarder_process import start_forwarder
@@ -58,11 +57,7 @@ def _start_sil(out: Path, pattern: re.Pattern, *extra: str) -> tuple[subprocess.
 
 def _watch_samples_arrive(driver) -> None:
     wait_for(lambda: data_state(driver) == "live", 20, "live samples from the SIL run")
-    seen = []
-    for _ in range(4):
-        seen.append(int(text(driver, "sample-index")))
-        time.sleep(0.4)  # the page's sample period
-    assert seen == sorted(seen) and seen[-1] > seen[0], f"sample index did not advance: {seen}"
+    sample_index_advances(driver)
 
 
 def _get(db_url: str, token: str, path: str, query: str = "") -> object:

@@ -4,6 +4,7 @@ the layout at a given viewport size."""
 from __future__ import annotations
 
 import base64
+import time
 from urllib.parse import urlencode
 
 from tests.support.waiting import wait_for
@@ -28,6 +29,16 @@ def text(driver, element_id: str) -> str:
 
 def data_state(driver) -> str:
     return driver.find_element("id", "data-state").get_attribute("data-state")
+
+
+def sample_index_advances(driver, reads: int = 4, every_s: float = 0.4) -> None:
+    """The sample index the page shows, read ``reads`` times ``every_s`` apart (the page's sample
+    period), never goes back and moves on."""
+    seen = []
+    for _ in range(reads):
+        seen.append(int(text(driver, "sample-index")))
+        time.sleep(every_s)  # the page's sample period
+    assert seen == sorted(seen) and seen[-1] > seen[0], f"sample index did not advance: {seen}"
 
 
 def sign_in(driver, email: str, password: str) -> None:
