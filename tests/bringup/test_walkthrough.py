@@ -75,7 +75,7 @@ class Device:
             found = [m for x in self.lines[self.mark :] if (m := re.search(pattern, x))]
             if enough(found) or time.monotonic() > deadline:
                 return found
-            time.sleep(0.05)
+            time.sleep(0.05)  # the look's poll period
 
     def stop(self) -> None:
         self.proc.terminate()

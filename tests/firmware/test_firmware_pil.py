@@ -120,7 +120,7 @@ def test_command_watchdog_zeroes_both_outputs_at_the_timeout(mcu):
     link.arm(4000, -6000)
     for _ in range(15):  # a live command stream, then silence
         link.command(4000, -6000, ENABLE)
-        time.sleep(0.01)
+        time.sleep(0.01)  # paces the stream
     r = h.measure(1000)
     assert r.duty[0] > 0.39 and r.duty[1] > 0.59
     fault = link.wait_for(lambda m: isinstance(m, P.Fault), timeout_s=2.0)
@@ -159,7 +159,7 @@ def test_garbage_truncated_and_corrupted_bytes_never_change_an_output(mcu):
         else:
             junk = _corrupted(other, rng)
         link.write(junk)
-        time.sleep(0.002)
+        time.sleep(0.002)  # paces the garbage
     link.write(b"\x00")
     after = h.measure(2000)
     for ch in (0, 1):
@@ -246,7 +246,7 @@ def test_estop_loop_closed_again_never_drives_for_5_s_without_a_reset(fast_mcu):
         while not window.done():
             for flags in (0, ENABLE):
                 link.command(6000, 6000, flags)
-                time.sleep(0.002)
+                time.sleep(0.002)  # paces the stream
             fbs += [m for m in link.pump() if isinstance(m, P.Feedback)]
         r = window.result()
     wall = time.monotonic() - t0

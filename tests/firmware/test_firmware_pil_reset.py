@@ -53,7 +53,7 @@ def test_reset_edge_refused_until_the_loop_was_closed_100_ms(mcu):
         h.estop_input(True)
         h.run_us(2000)
         closed = us_of(h.estop_input(False))
-        time.sleep(aim_ms * 1e-3)
+        time.sleep(aim_ms * 1e-3)  # the point: the RESET aimed this long after the loop closed
         log, took = reset_edge(h, link)
         after_ms = (took - closed) * 1e-3
         figures.append(f"{after_ms:.1f} ms: {P.LogCode(log.code).name}")
@@ -123,7 +123,7 @@ def test_estop_and_watchdog_hold_under_a_garbage_flood(mcu, kbps):
     isr_a, t_a = int(h.ctl("rx")[2]), h.time_us()
     for _ in range(20):  # a host driving through the flood (its Commands delayed or garbled)
         link.command(5000, 5000, ENABLE)
-        time.sleep(0.005)
+        time.sleep(0.005)  # paces the stream
     enabled = [h.measure(500).enable]
     fb_b = link.feedback(3.0)
     isr_b, t_b = int(h.ctl("rx")[2]), h.time_us()

@@ -120,7 +120,7 @@ def main() -> None:
                 modes = [d["values"].get("mode") for d in got["diagnostics"] if d["t"] > arm_requested]
             if "armed" in modes:
                 armed_at = time.time()
-            time.sleep(0.02)
+            time.sleep(0.02)  # the poll period
     start = time.time()
     while (now := time.time()) < start + a.drive:
         m = Twist()

@@ -18,6 +18,7 @@ from jetson.runtime.control_loop.supervisor import Mode
 from protocol import Command, CommandFlags, RunMode, StopReason
 from sim.device.device_config import load_device_config
 from sim.device.sim_url import SimBoard, SimClock
+from tests.support.waiting import wait_readable
 
 PERIOD_NS = 10_000_000  # 100 Hz
 pytestmark = pytest.mark.timeout(60)
@@ -283,7 +284,7 @@ def test_the_navigation_input_arms_disarms_estops_and_resets_only_where_allowed(
             if obj.get("arm") or obj.get("reset"):
                 obj = {**obj, "t": time.time()}
             tx.sendto(json.dumps(obj).encode(), rt.udp.address)
-            time.sleep(0.01)  # delivered before the next cycle reads it
+            wait_readable(rt.udp.sock, 1.0, "the datagram at the runtime's UDP input")
 
         return rt, mcu, send, tx
 

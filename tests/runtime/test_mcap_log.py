@@ -276,7 +276,7 @@ try:
 except KeyboardInterrupt:
     print("interrupted")
     sys.exit(0)
-time.sleep(1)
+time.sleep(1)  # the time a held signal would have to arrive
 print("not delivered")
 """
 

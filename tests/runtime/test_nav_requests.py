@@ -14,6 +14,7 @@ from test_arming import cycles, make_runtime
 from jetson.runtime.control_loop.supervisor import Mode
 from jetson.runtime.nav.nav_input import NavInput, batch_requests
 from protocol import CommandFlags
+from tests.support.waiting import wait_readable
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -64,7 +65,7 @@ def udp_runtime():
         for obj in objs:
             stamp = {"t": time.time()} if obj.get("arm") else {}
             tx.sendto(json.dumps({**obj, **stamp}).encode(), rt.udp.address)
-        time.sleep(0.005)
+        wait_readable(rt.udp.sock, 1.0, "the datagrams at the runtime's UDP input")
 
     cycles(rt, 5)  # the link's handshake
     yield rt, mcu, send

@@ -19,6 +19,7 @@ from jetson.runtime.control_loop.arming import Request, Source
 from jetson.runtime.control_loop.supervisor import Mode, Supervisor
 from jetson.runtime.nav.nav_input import NavInput
 from protocol import CommandFlags
+from tests.support.waiting import wait_readable
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -120,7 +121,7 @@ def udp_runtime():
     def send(obj, stamp: bool = True) -> bytes:
         data = json.dumps({**obj, **({"t": time.time()} if stamp else {})}).encode()
         tx.sendto(data, rt.udp.address)
-        time.sleep(0.005)
+        wait_readable(rt.udp.sock, 1.0, "the datagram at the runtime's UDP input")  # before the next cycle
         return data
 
     cycles(rt, 5)  # the link's handshake
@@ -202,7 +203,7 @@ def test_a_replayed_arm_datagram_does_nothing(udp_runtime):
     try:
         for _ in range(3):
             other.sendto(data, rt.udp.address)
-            time.sleep(0.005)
+            wait_readable(rt.udp.sock, 1.0, "the datagram at the runtime's UDP input")
             cycles(rt, 20)
     finally:
         other.close()
@@ -211,7 +212,7 @@ def test_a_replayed_arm_datagram_does_nothing(udp_runtime):
     cycles(rt, 20)
     assert not mcu.armed and rt.udp.counters()["rejections"].get("unstamped") == 1
     tx.sendto(json.dumps({"arm": True, "t": time.time() - 5}).encode(), rt.udp.address)  # stale
-    time.sleep(0.005)
+    wait_readable(rt.udp.sock, 1.0, "the datagram at the runtime's UDP input")
     cycles(rt, 20)
     assert not mcu.armed and rt.udp.counters()["rejections"].get("stale_stamp") == 1
 
@@ -359,7 +360,7 @@ def test_clmr_reset_over_the_control_socket_resets_and_is_logged_with_its_source
     deadline = time.monotonic() + 5.0
     while asker.is_alive() and time.monotonic() < deadline:
         cycles(rt, 1)
-        time.sleep(0.001)
+        time.sleep(0.001)  # a cycle a millisecond: the asker's thread runs in between
     asker.join()
     assert replies and replies[0]["accepted"], replies
     cycles(rt, 20)
@@ -371,7 +372,7 @@ def test_clmr_reset_over_the_control_socket_resets_and_is_logged_with_its_source
     asker.start()
     while asker.is_alive():
         cycles(rt, 1)
-        time.sleep(0.001)
+        time.sleep(0.001)  # a cycle a millisecond: the asker's thread runs in between
     assert status[0]["mode"] == "idle" and status[0]["reason"] == "reset" and not status[0]["accepted"]
     rt.control.close()
     assert not path.exists()

@@ -16,6 +16,7 @@ from jetson.config import ConfigError
 from jetson.runtime.logs.run_summary import format_summary
 from jetson.runtime.nav.nav_stamps import wall_ns
 from jetson.runtime.nav.udp_reference import UDP_ARM_HINT, reply_address
+from tests.support.waiting import wait_readable
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -36,7 +37,7 @@ def send(sock, rt, obj) -> None:
     if isinstance(obj, dict) and obj.get("arm"):
         obj = {**obj, "t": time.time()}  # an arm is stamped (the input rejects replays)
     sock.sendto(obj if isinstance(obj, bytes) else json.dumps(obj).encode(), rt.udp.address)
-    time.sleep(0.01)  # delivered before the next cycle reads it
+    wait_readable(rt.udp.sock, 1.0, "the datagram at the runtime's UDP input")  # before the next cycle
 
 
 def replies(sock) -> list[dict]:

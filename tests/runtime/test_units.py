@@ -19,6 +19,7 @@ from jetson.runtime.control_loop.rates import rate_table
 from jetson.runtime.control_loop.supervisor import LATCHED, RECOVERABLE, Mode, Supervisor, stop_reason
 from jetson.runtime.nav.udp_reference import UdpReference, parse_command
 from protocol import Feedback, RunMode, Status, StopReason
+from tests.support.waiting import wait_for
 
 MOTORS, ENCODERS = MotorsConfig(), EncodersConfig()
 DRIVE, STEER = drive_encoder(MOTORS, ENCODERS), steer_encoder(MOTORS, ENCODERS)
@@ -327,12 +328,10 @@ def test_udp_reference_counts_rejections_keeps_the_last_good_and_times_out():
     try:
         tx.sendto(json.dumps({"v": 3.0, "omega": 0.2}).encode(), ref.address)
         tx.sendto(b"not json", ref.address)
-        time.sleep(0.02)  # lets loopback deliver both before the poll
         t = now_ns()
-        for _ in range(10):  # a poll reads within a time budget; the rest waits for the next cycle's poll
-            ref.poll(t)
-            if ref.accepted + ref.rejected >= 2:
-                break
+        # polled until both are read (loopback may deliver them after sendto returns; a poll reads
+        # within a time budget, the rest waits for the next cycle's poll)
+        wait_for(lambda: ref.poll(t) or ref.accepted + ref.rejected >= 2, 2.0, "both datagrams read")
         assert ref.accepted == 1 and ref.rejected == 1
         v, omega, why = ref.reference(t, 0.0)
         assert (v, omega, why) == (3.0, 0.2, "")  # the runtime clamps it; the garbage lost nothing

@@ -44,7 +44,7 @@ def watch(board, seconds: float) -> list[float]:
     while time.monotonic() - start < seconds:
         if moving(board.snapshot()):
             seen.append(round(time.monotonic() - start, 3))
-        time.sleep(0.005)
+        time.sleep(0.005)  # the watch's sample period
     return seen
 
 
@@ -57,7 +57,7 @@ def race(board, rt: Runtime, op: Keys) -> None:
     for key in ("arm", "reset"):
         for delay_ms in DELAYS_MS:
             op.press(key)
-            time.sleep(delay_ms * 1e-3)
+            time.sleep(delay_ms * 1e-3)  # the point: the loop closed this long after the request
             board.estop_input(False)
             driven = watch(board, 0.3)
             assert not driven, f"{key}, loop closed {delay_ms} ms later: driving at {driven[:3]} s"
@@ -72,7 +72,7 @@ def race(board, rt: Runtime, op: Keys) -> None:
             if not closed and time.monotonic() > stream_end - 0.5:
                 board.estop_input(False)
                 closed = True
-            time.sleep(0.01)
+            time.sleep(0.01)  # paces the stream of requests
         assert not watch(board, 0.3), f"a stream of {key} requests restarted the robot"
         board.estop_input(True)
         loop_seen_open(rt)
@@ -118,15 +118,17 @@ def run_race(board, cfg, tmp_path) -> Runtime:
 def steady_driving(board, rt: Runtime, keys: Keys, timeout_s: float = 20.0) -> None:
     """Until the robot has driven 0.5 s without a stop (a loaded machine may trip the start; the
     operator then arms again)."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
+
+    def steady() -> bool:
         events = rt.supervisor.events
         if rt.supervisor.armed and moving(board.snapshot()) and events and rt.t - events[-1].t >= 0.5:
-            return
+            return True
         if rt.supervisor.latched:
             keys.press("arm")
-        time.sleep(0.05)
-    raise AssertionError(f"the robot never drove steadily (events {rt.supervisor.events[-4:]})")
+        return False
+
+    wait_for(steady, timeout_s, lambda: f"the robot to drive steadily (events {rt.supervisor.events[-4:]})",
+             period_s=0.05)
 
 
 def flood_trip(board, cfg, out, name: str, bytes_per_s: float = 200_000) -> Runtime:

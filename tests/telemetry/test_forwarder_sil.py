@@ -100,7 +100,7 @@ def test_a_five_second_outage_loses_nothing(tmp_path):
     try:
         time.sleep(1.0)  # the stream runs before the outage
         db.stop()                                     # the database goes away for 5 s ...
-        time.sleep(5.0)
+        time.sleep(5.0)  # the outage itself
         db = start(data=data, token_file=token_file, port=port, allow_owner=True)       # ... and comes back
         writer.join()
         app = firebase_admin.initialize_app(options={"databaseURL": db.database_url()}, name="outage")
@@ -295,7 +295,7 @@ def test_the_forwarder_process_stops_when_its_parent_dies(rtdb):
               "from sim.rtdb.forwarder_process import start_forwarder\n"
               "fwd = start_forwarder(sys.argv[1], sys.argv[2], sys.argv[3])\n"
               "print(fwd.proc.pid, flush=True)\n"
-              "time.sleep(60)\n")
+              "time.sleep(60)\n")  # the parent lives until the test kills it
     parent = subprocess.Popen([sys.executable, "-c", script, pty.path, rtdb.url, rtdb.device_token(ROBOT)],
                               stdout=subprocess.PIPE, text=True)
     try:
