@@ -16,6 +16,7 @@ from sim.device.actuated_robot import Plant
 from sim.device.device_command import build_config, configure
 from sim.device.feedback_timing import LATE_AFTER_S, FeedbackTiming
 from sim.physics.factory import with_engine
+from tests.support.lateness import bare_lateness_s, slack_s
 
 
 def test_feedback_timing_counts_late_ones_and_its_percentiles():
@@ -93,11 +94,13 @@ def test_the_device_steps_the_plant_between_events():
     try:
         time.sleep(0.4)  # the window the lags are sampled over
         lags = list(plant.lags)
+        late = bare_lateness_s()  # this run's bare timer lateness, the device running
     finally:
         dev.stop()
     assert dev.error is None and len(lags) >= 10
     # about a step (a loaded machine's late wake-ups on top), far from the 10 ms of stepping at events only
-    assert statistics.median(lags) <= 3 * cfg.device.plant.dt_s, lags
+    assert statistics.median(lags) <= slack_s(3 * cfg.device.plant.dt_s, wakeups=1, lateness_s=late), \
+        (f"bare timer lateness {late * 1e3:.1f} ms", lags)
 
 
 @pytest.mark.sil

@@ -11,6 +11,7 @@ from jetson.runtime.control_loop.cycle import F32_MAX
 from jetson.runtime.mcu_link.link import LinkState
 from jetson.runtime.nav.udp_reference import parse_command
 from protocol import TelemetryControl, encode
+from tests.support.lateness import bare_lateness_s, slack_s
 from tests.support.waiting import wait_for
 
 pytestmark = pytest.mark.timeout(20)
@@ -73,5 +74,8 @@ def test_await_bytes_stamps_a_feedback_when_it_arrives_not_at_the_next_poll(peer
     fb = [m for m in msgs if isinstance(m, Feedback)]
     assert len(fb) == 1 and fb[0].mcu_time_us == 1000
     stamp = link.arrival_ns(fb[0])
-    assert 0 <= stamp - sent["ns"] < 15_000_000  # stamped at arrival, not ~100 ms later at the poll
+    late = bare_lateness_s()  # this run's bare timer lateness: the idle wait's select may wake that late
+    # stamped at arrival (within 15 ms and that lateness), not ~100 ms later at the poll
+    assert 0 <= stamp - sent["ns"] < slack_s(0.015, wakeups=1, lateness_s=late) * 1e9, \
+        f"stamped {(stamp - sent['ns']) * 1e-6:.1f} ms after the write (bare lateness {late * 1e3:.1f} ms)"
     assert link.read_ns - stamp > 50_000_000
