@@ -28,6 +28,7 @@ from jetson.motor import (
 from jetson.runtime.configuration.settings import EstimatorConfig, SupervisorConfig
 from jetson.runtime.control_loop.estimator import U32, Estimator, McuClock, bridge_verdict
 from protocol import Feedback
+from tests.support.waiting import wait_for
 
 DRIVE = drive_encoder(MotorsConfig(), EncodersConfig())
 STEER = steer_encoder(MotorsConfig(), EncodersConfig())
@@ -264,7 +265,8 @@ def test_sil_port_vanishing_without_a_reboot_keeps_the_odometry(tmp_path):
         rt = Runtime(cfg, dev.port, tmp_path, log=lines.append, arm=True)
 
         def fault() -> None:
-            time.sleep(2.5)  # drives for a while before the glitch (the start waits ~1 s for the gyro's bias)
+            wait_for(lambda: rt.supervisor.armed, 20.0, "the start (it waits ~1 s for the gyro's bias)")
+            time.sleep(1.5)  # drives for a while before the glitch
             dev.vanish(0.1, reboot=False)  # a USB glitch: the MCU and its counters run on
 
         th = threading.Thread(target=fault)

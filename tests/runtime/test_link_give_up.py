@@ -15,6 +15,8 @@ from jetson.runtime.control_loop.runner import Runtime
 from jetson.runtime.logs.run_summary import format_summary
 from jetson.runtime.run_command import EXIT_ERROR, outcome
 from sim.sil import SIL_RT_PRIORITY, launch, sil_overrides
+from tests.support.lateness import bare_lateness_s, slack_s
+from tests.support.waiting import wait_for
 
 pytestmark = [pytest.mark.sil, pytest.mark.timeout(60)]
 GIVE_UP_S = 1.0
@@ -30,23 +32,25 @@ def test_a_device_gone_for_good_ends_the_run_after_give_up_after_s_and_is_counte
     killed: list[float] = []
 
     def kill() -> None:
-        deadline = time.monotonic() + 20.0
-        while not rt.link.up and time.monotonic() < deadline:  # a link that came up
-            time.sleep(0.02)  # the link's poll period
-        time.sleep(0.5)  # the link's poll period, a few times over
+        wait_for(lambda: rt.link.up, 20.0, "the link to come up", period_s=0.02)
+        time.sleep(0.5)  # the link up for a while: its poll period a few times over
         killed.append(time.monotonic())
         dev.stop()  # the device and its port gone for good
 
     threading.Thread(target=kill, daemon=True).start()
     s = rt.run(30.0)
     ended = time.monotonic()
+    late = bare_lateness_s()  # this run's bare timer lateness
     assert killed, "the link never came up"
     took = ended - killed[0]
     code, why = outcome(s, rt, 30.0)
     print(f"\nended {took:.2f} s after the kill: {why}; {s['link']['open_failures']} open attempts failed, "
           f"longest outage {s['max_outage_s'] * 1e3:.0f} ms")
     assert code == EXIT_ERROR and "give_up_after_s" in why and rt.gave_up == why
-    assert GIVE_UP_S <= took < GIVE_UP_S + 1.5  # the dead-link detection (200 ms) plus the limit
+    # the limit, then the dead-link detection (200 ms) and the loop's reaction: within 1.5 s and this
+    # run's bare timer lateness
+    assert GIVE_UP_S <= took < GIVE_UP_S + slack_s(1.5, lateness_s=late), \
+        f"bare timer lateness {late * 1e3:.1f} ms"
     assert s["max_outage_s"] >= GIVE_UP_S - 0.01 and s["link"]["outage_ongoing_s"] >= GIVE_UP_S - 0.01
     assert s["link"]["open_failures"] >= 1 and s["disconnects"] == 1
     assert sum("stopping" in line and "give_up_after_s" in line for line in lines) == 1

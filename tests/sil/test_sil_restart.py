@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+from jetson.runtime.mcu_link.control_socket import ask
 from tests.support.repo_paths import repo_env
 from tests.support.stop_races import moving, watch
 from tests.support.terminal import TerminalProcess
@@ -76,7 +77,8 @@ def test_clmr_reset_through_the_runtimes_socket_or_the_mega_directly(device_for,
     try:
         wait_for(lambda: moving(dev.snapshot()), 20, lambda: f"the run to drive: {run.lines[-5:]}")
         dev.estop_input(True)
-        time.sleep(0.1)  # the runtime sees the latch in a Feedback before the request
+        wait_for(lambda: ask(sock, "status")["mode"] == "estop", 3,
+                 "the runtime to see the latch in a Feedback")  # before the request
         refused = clmr("reset", "--socket", str(sock))  # the loop still open: the Mega refuses
         assert refused.returncode == 1 and "input is open" in refused.stderr, refused.stderr
         dev.estop_input(False)

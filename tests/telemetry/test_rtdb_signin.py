@@ -325,6 +325,7 @@ def guess(n):
         i += 1
 threads = [threading.Thread(target=guess, args=(n,)) for n in range(4)]
 for t in threads: t.start()
+print("guessing", flush=True)
 for t in threads: t.join()
 print(json.dumps(counts))
 """
@@ -372,7 +373,7 @@ def test_password_guessing_does_not_slow_the_gets_of_others(tmp_path):
         cpu1 = _cpu_s(proc.pid)
         guesser = subprocess.Popen([sys.executable, "-c", _GUESSER, str(port), "4"], stdout=subprocess.PIPE,
                                    text=True)
-        time.sleep(0.2)                                               # the interpreter's start
+        assert guesser.stdout.readline().strip() == "guessing"        # started (the interpreter's start)
         loaded = _get_times(port, reader, 3.5)                        # while it guesses
         out, _ = guesser.communicate(timeout=60)
         per_get = (cpu1 - cpu0) / len(quiet)
