@@ -226,7 +226,7 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False, 
     sensors = None
     if real and (np.any(np.asarray(cpr) > 0) or np.any(np.asarray(noise) > 0)):
         sensors = Sensors(cfg.motors, cpr, noise, cfg.noise_std, seeds, n // every + 2, every * h, xp)
-    delay = _Delay(per_run.get("delay_ms", cfg.delay_ms), h, N, scalar) if real else None
+    delay = DelayLine(per_run.get("delay_ms", cfg.delay_ms), h, N, scalar) if real else None
     travel = init(0.0)
     counting = sensors is not None and sensors.quantised
     sample_k = 0
@@ -610,7 +610,7 @@ def _per_run(per_run, scalar: bool, N: int) -> dict:
     return out
 
 
-class _Delay:
+class DelayLine:
     """Transport delay of the commanded input (torques or duties), in whole RK4 steps: the command
     of step ``i`` is applied from step ``i + d``; before the first command arrives, zero."""
 

@@ -528,7 +528,7 @@ def advance_batch(i0, n, every, h, st, travel, counting, pk, motor, cmd, ring, d
         t = i * h
         j = 2 * i
         k = i % size
-        for r in range(N):  # the delay line (sim.engine._Delay)
+        for r in range(N):  # the delay line (sim.engine.DelayLine)
             ring[0, k, r], ring[1, k, r] = cmd[0, r], cmd[1, r]
             slot = (k - dsteps[r]) % size
             a0, a1 = ring[0, slot, r], ring[1, slot, r]

@@ -17,7 +17,7 @@ from jetson.motor import MotorsConfig, drive_actuator
 from jetson.ops import ARRAY
 from jetson.runtime.control_loop.actuation import Actuation
 from sim.actuator import MotorLoop, PlantScale, parse_plant, scales_of, stall_limits, top_speed
-from sim.engine import _Delay, simulate
+from sim.engine import DelayLine, simulate
 from sim.metrics import ControlMonitor
 from sim.scenario import ScenarioConfig, scenario_trajectory
 from sim.sensors import NoiseStd, Sensors
@@ -108,10 +108,10 @@ def test_a_runs_noise_does_not_depend_on_its_batch():
 # -- delay -----------------------------------------------------------------------------------------
 
 def test_delay_applies_each_command_d_steps_later_per_run():
-    one = _Delay(3.0, 1e-3, 1, True)
+    one = DelayLine(3.0, 1e-3, 1, True)
     got = [one.push(i, (float(i), -float(i))) for i in range(6)]
     assert got == [(0.0, 0.0)] * 3 + [(0.0, -0.0), (1.0, -1.0), (2.0, -2.0)]
-    runs = _Delay(np.array([0.0, 2.0, 4.0]), 1e-3, 3, False)
+    runs = DelayLine(np.array([0.0, 2.0, 4.0]), 1e-3, 3, False)
     out = [runs.push(i, (np.full(3, i + 1.0), np.full(3, -(i + 1.0))))[0] for i in range(6)]
     assert [o[0] for o in out] == [1, 2, 3, 4, 5, 6]
     assert [o[1] for o in out] == [0, 0, 1, 2, 3, 4]
