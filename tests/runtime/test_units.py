@@ -397,6 +397,9 @@ def test_telemetry_carries_the_commands_duties_in_whole_percent():
 
     got = [duty_percent(d) for d in (0.25, -0.1237, 0.996, 1.7, -3.0, 0.004, math.nan, -math.inf)]
     assert got == [25, -12, 100, 100, -100, 0, 0, 0]
+    # half a percent is rounded away from zero from the Command's whole units, whatever the float
+    assert [duty_percent(n * 1e-4) for n in (-450, 450, -350, 250, -149)] == [-5, 5, -4, 3, -1]
+    assert duty_percent(-0.045) == duty_percent(-450 * 1e-4) == -5  # the CSV's digits and the record's
     rec = CycleRecord(**dict.fromkeys(COLUMNS, 0))._replace(duty_drive=0.3749, duty_steer=-1.2, x=1.5)
     state, _ = telemetry_frames(wire_safe(rec, [0.0] * len(COLUMNS)), 0, 3, 0)
     assert (state.duty_drive, state.duty_steer) == (37, -100)

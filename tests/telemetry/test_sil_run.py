@@ -72,7 +72,9 @@ def test_a_sil_run_arrives_complete_in_order_and_as_logged(tmp_path):
         assert rec["t"] == pytest.approx(float(row["t"]), abs=1e-3)
         assert rec["armed"] == bool(int(float(row["status"])) & 1)
         for key in ("duty_drive", "duty_steer"):                  # the Command's, in whole percent
-            assert rec[key] == pytest.approx(round(float(row[key]) * 100) / 100, abs=1e-9), (rec["i"], key)
+            units = round(float(row[key]) * 1e4)                  # (1e-4 of full scale, half away from 0)
+            percent = math.copysign(math.floor(abs(units) / 100 + 0.5), units)
+            assert rec[key] == pytest.approx(percent / 100, abs=1e-9), (rec["i"], key)
     driven = [rec["duty_drive"] for rec in samples.values() if "duty_drive" in rec]
     assert any(d != 0 for d in driven) and all(-1 <= d <= 1 for d in driven)
     assert forwarder["dropped"] == 0 and counters["dropped"] == 0 and counters["decoder"]["crc_errors"] == 0

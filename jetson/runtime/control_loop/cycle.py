@@ -76,11 +76,14 @@ def _sat(x: float, lo: int, hi: int) -> int:
 
 
 def duty_percent(duty: float) -> int:
-    """A duty (fraction of full scale) as the telemetry's whole percent: rounded, saturated to
-    +-100; a non-finite one (no command) is 0."""
+    """A duty (fraction of full scale) as the telemetry's whole percent: rounded half away from
+    zero from the Command's whole 1e-4 units (a duty of -450 units is -5 %, whatever the float's
+    last bit), saturated to +-100; a non-finite one (no command) is 0."""
     if not math.isfinite(duty):
         return 0
-    return int(max(-100, min(100, round(duty * 100.0))))
+    units = round(duty * 1e4)
+    percent = (abs(units) + 50) // 100
+    return int(max(-100, min(100, percent if units >= 0 else -percent)))
 
 
 def wire_safe(rec: CycleRecord, last: list[float]) -> CycleRecord:
