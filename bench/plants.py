@@ -110,8 +110,8 @@ def closed_loop(engine: str, path: str, duration: float) -> dict:
 def bare_clock(conn, period_s: float, seconds: float, priority: int, cpu: int) -> None:
     """Child process: sleep in ``select`` to each slot of an absolute ``period_s`` grid (as the device's
     loop sleeps), scheduled as the device; sends the lateness histogram's figures."""
-    from jetson.realtime import try_realtime
-    from sim.device.feedback_timing import FeedbackTiming, bare_grid_lateness
+    from jetson.realtime import bare_grid_lateness, try_realtime
+    from sim.device.feedback_timing import FeedbackTiming
 
     try_realtime(priority, cpu)
     timing = FeedbackTiming()

@@ -9,6 +9,8 @@ raised.
 from __future__ import annotations
 
 import os
+import select
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 
@@ -60,3 +62,21 @@ def _threads(pid: int) -> list[int]:
         return [int(t) for t in os.listdir(f"/proc/{pid}/task")]
     except OSError:
         return [pid]
+
+
+def bare_grid_lateness(period_s: float, seconds: float) -> Iterator[float]:
+    """The lateness (s) of each wake-up of a bare ``select`` sleep to the slots of an absolute
+    ``period_s`` grid, for ``seconds``: the machine's own timer lateness, without the device's work
+    (the baseline the device's figures and the tests' wall-clock bounds are read against). A whole
+    period missed goes on at the next slot on the grid, as the firmware does."""
+    slot = time.monotonic() + period_s
+    end = slot + seconds
+    while slot < end:
+        delay = slot - time.monotonic()
+        if delay > 0:
+            select.select([], [], [], delay)
+        now = time.monotonic()
+        yield now - slot
+        slot += period_s
+        while slot <= now:
+            slot += period_s

@@ -12,9 +12,6 @@ the one Feedback sent for it, late by the whole gap. Link latency and wire time
 from __future__ import annotations
 
 import math
-import select
-import time
-from collections.abc import Iterator
 
 LATE_AFTER_S = 1e-3  # a Feedback queued more than this after its slot is late (one 1 kHz period)
 BIN_S = 10e-6  # histogram bin of the percentiles
@@ -71,21 +68,3 @@ class FeedbackTiming:
                 "p50_us": us(self.percentile_s(50)), "p99_us": us(self.percentile_s(99)),
                 "max_us": us(self.max_s) if self.count else None,
                 "late_share_500us": self.share_after(500e-6)}
-
-
-def bare_grid_lateness(period_s: float, seconds: float) -> Iterator[float]:
-    """The lateness (s) of each wake-up of a bare ``select`` sleep to the slots of an absolute
-    ``period_s`` grid, for ``seconds``: the machine's own timer lateness, without the device's work
-    (the baseline the device's figures and the tests' wall-clock bounds are read against). A whole
-    period missed goes on at the next slot on the grid, as the firmware does."""
-    slot = time.monotonic() + period_s
-    end = slot + seconds
-    while slot < end:
-        delay = slot - time.monotonic()
-        if delay > 0:
-            select.select([], [], [], delay)
-        now = time.monotonic()
-        yield now - slot
-        slot += period_s
-        while slot <= now:
-            slot += period_s

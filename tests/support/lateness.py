@@ -3,14 +3,15 @@
 A test that bounds a real-time reaction (a watchdog trip, the motors stopping) by a fixed margin fails
 on a loaded machine for want of CPU, not for a regression. :func:`bare_lateness_s` measures, just
 before or after the reaction, how late a bare ``select`` sleep to an absolute grid wakes
-(``sim.device.feedback_timing.bare_grid_lateness``, as bench/plants.py's ``bare_clock``);
+(``jetson.realtime.bare_grid_lateness``, as bench/plants.py's ``bare_clock``; runtime code, so the
+tests that run on the Jetson's Python 3.8 can use it);
 :func:`slack_s` adds that to the margin, so an idle machine keeps the tight bound and a real
 regression (a trip a period late) still fails.
 """
 
 from __future__ import annotations
 
-from sim.device.feedback_timing import bare_grid_lateness
+from jetson.realtime import bare_grid_lateness
 
 
 def bare_lateness_s(period_s: float = 0.002, seconds: float = 0.2) -> float:
