@@ -151,3 +151,39 @@ def from_rest(path: ReferencePath, max_accel: float, max_steer_rate: float = 0.0
         return path
     steer_s = RHO_PEAK_SLOPE * abs(p0.delta) / max_steer_rate if max_steer_rate > 0.0 else 0.0
     return FromRest(path, RHO_PEAK_SLOPE * v0 / max_accel, steer_s)
+
+
+class RisingSpeedLimit:
+    """A streamed reference speed (the navigation inputs: UDP, ROS) whose magnitude rises within
+    ``max_accel``, the packaged paths' launch limit: a teleop step from rest to 1 m/s held the drive
+    at the tyres' force limit (14.2 N) without it, 5.5 N at most with it. It falls at once (a stop, a slower command, a timeout is never
+    delayed: the drive-force limit bounds the braking), and a reversal passes through rest.
+    ``max_accel`` 0: the speed as it comes."""
+
+    def __init__(self, max_accel: float):
+        self.max_accel = max_accel
+        self.reset()
+
+    def reset(self, v: float = 0.0) -> None:
+        """Start from speed ``v`` (an arm: the robot's measured speed)."""
+        self.v = v if math.isfinite(v) else 0.0
+        self._t: float | None = None
+
+    def step(self, v_target: float, t: float, commit: bool = True) -> tuple[float, float]:
+        """(v, v_dot) at time ``t`` (s) toward ``v_target`` (m/s); a non-finite target passes through.
+        ``commit=False``: the same answer, the ramp left where it was (a read-out)."""
+        dt = 0.0 if self._t is None else max(0.0, t - self._t)
+        v, v_dot = self._next(v_target, dt)
+        if commit:
+            self._t = t
+            self.v = v if math.isfinite(v) else self.v
+        return v, v_dot
+
+    def _next(self, v_target: float, dt: float) -> tuple[float, float]:
+        if self.max_accel <= 0.0 or not math.isfinite(v_target):
+            return v_target, 0.0
+        prev = 0.0 if v_target * self.v < 0.0 else self.v  # a reversal: through rest
+        if abs(v_target) <= abs(prev):
+            return v_target, 0.0
+        rise = min(abs(v_target) - abs(prev), self.max_accel * dt)
+        return prev + math.copysign(rise, v_target), math.copysign(rise / dt, v_target) if dt > 0.0 else 0.0

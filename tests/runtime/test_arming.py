@@ -220,7 +220,8 @@ def test_udp_reference_is_clamped_by_the_reference_section_not_the_supervisor():
     """Issue 11: reference.max_steer_rate (not supervisor.max_steer_rate) bounds a UDP steering rate."""
     from jetson.runtime.nav.udp_reference import VelocityCommand
 
-    ref = {"source": "udp", "udp_port": 0, "max_speed": 0.8, "max_steer_rate": 2.0}
+    ref = {"source": "udp", "udp_port": 0, "max_speed": 0.8, "max_steer_rate": 2.0,
+           "max_accel": 0.0}  # the clamp alone (no speed ramp from rest)
     rt, _ = make_runtime(arm=False, reference=ref, supervisor={"max_steer_rate": 20.0})
     try:
         cycles(rt, 3)

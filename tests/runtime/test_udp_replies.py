@@ -146,7 +146,8 @@ def test_ackermann_names_drive_and_rejections_are_counted_per_reason_in_the_summ
         cycles(rt, 2)
         s = rt.estimator.state
         r = rt.reference(s, rt.clock())
-        assert r.v == pytest.approx(0.5) and r.omega > 0  # steering towards +0.2 rad
+        assert rt.nav.reference(rt.clock(), s.delta)[0] == pytest.approx(0.5)  # the speed asked
+        assert 0.0 <= r.v < 0.5 and r.omega > 0  # from rest within [reference] max_accel; steering to +0.2
         for bad in (b"\xff", b"{", b"[1]", b'{"speed": 0.5}', b'{"v": NaN, "delta": 0}', b'{"v": 1}'):
             send(client, rt, bad)
         cycles(rt, 10)  # a poll's time budget may leave some for the next cycles

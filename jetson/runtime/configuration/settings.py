@@ -175,7 +175,8 @@ class ReferenceConfig:
                                "circle 0.6, lemniscate 0.53, line-turn 0.6)")
     max_accel: float = bounded(1.0, 0.0, 50.0, unit="m/s^2",
                                doc="the trajectory starts from rest, its speed rising smoothly within "
-                                   "this (jetson/reference/launch.py; 0: full speed at once, the paper's)")
+                                   "this, and a navigation input's speed rises within it too "
+                                   "(jetson/reference/launch.py; 0: full speed at once, the paper's)")
     mode: str = bounded("tracking", choices=("tracking", "velocity"),
                         doc="tracking: correct (v_r, omega_r) from the measured pose; velocity: open loop")
     udp_bind: str = bounded("127.0.0.1", doc="address the UDP reference input listens on")

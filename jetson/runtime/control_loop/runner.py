@@ -38,6 +38,7 @@ from jetson.estimation.imu import ImuReader, ImuSample
 from jetson.estimation.traction import SlideWatch
 from jetson.realtime import realtime
 from jetson.reference import RefSample, track
+from jetson.reference.launch import RisingSpeedLimit
 from jetson.runtime.configuration.robot_config import RobotConfig
 from jetson.runtime.control_loop.arming import KINDS, Request, Source
 from jetson.runtime.control_loop.assembly import assemble, open_control
@@ -135,6 +136,7 @@ class Runtime:
         self.supervisor, self.controller, self.actuation = p.supervisor, p.controller, p.actuation
         self.trajectory, self.udp, self.ref_clock = p.trajectory, p.udp, p.ref_clock
         self.nav = p.nav  # the navigation input (UDP or the ROS node's), polled every cycle
+        self.nav_speed = RisingSpeedLimit(self.cfg.runtime.reference.max_accel)  # its speed's rise
         self.control = p.control  # the local control socket of clmr reset (None: off)
         self.arming = p.arming  # who may stop, reset and arm; the flags of each Command
         self.traction = p.traction  # the drive-force limit, wheelspin and the traction trip
@@ -265,21 +267,25 @@ class Runtime:
                     name = f"code_{m.code}"
                 self.fault_events[name] = self.fault_events.get(name, 0) + 1
 
-    def _reference(self, s: State, now: int, age_s: float) -> tuple[RefSample | None, RefSample]:
+    def _reference(self, s: State, now: int, age_s: float, advance: bool = False
+                   ) -> tuple[RefSample | None, RefSample]:
         """(reference at the measurement's time, reference for the controller now).
 
         The pose is extrapolated by the feedback's age (``estimator.predict``) before the
         tracking law compares it with the reference now; the logged tracking error compares the
         measured pose with the reference at the time it was measured.
         """
-        measured_at, ref = self._source_reference(s, now, age_s)
+        measured_at, ref = self._source_reference(s, now, age_s, advance)
         return measured_at, clamped(ref, self.cfg.runtime.reference)  # one clamp for every source
 
-    def _source_reference(self, s: State, now: int, age_s: float) -> tuple[RefSample | None, RefSample]:
-        """The reference of the configured source, before the clamps of ``[reference]``."""
-        if self.nav is not None:
+    def _source_reference(self, s: State, now: int, age_s: float, advance: bool
+                          ) -> tuple[RefSample | None, RefSample]:
+        """The reference of the configured source, before the clamps of ``[reference]`` (``advance``:
+        this cycle's committed sample, which moves a navigation input's speed ramp)."""
+        if self.nav is not None:  # its speed rising within [reference] max_accel, as a path's launch
             v, omega, self._nav_why = self.nav.reference(now, s.delta)
-            return None, RefSample(self.ref_clock.t, s.x, s.y, s.theta, v, s.delta, omega, 0.0, 0.0, 0.0)
+            v, v_dot = self.nav_speed.step(v, now * 1e-9, commit=advance)
+            return None, RefSample(self.ref_clock.t, s.x, s.y, s.theta, v, s.delta, omega, 0.0, v_dot, 0.0)
         assert self.trajectory is not None  # no navigation input: the trajectory is the source
         nominal = self.trajectory.sample(self.ref_clock.t)
         measured_at = rewind(nominal, min(age_s, self.ref_clock.t))
@@ -301,7 +307,7 @@ class Runtime:
     def _control(self, s: State, now: int, age_us: float, advance: bool = True) -> Control | None:
         """Reference, controller (Eq. 57) and duties for a new measurement; None if rejected.
         ``advance=False``: the same computation without committing the controller's sample."""
-        ref_n, ref_c = self._reference(s, now, max(age_us, 0.0) * 1e-6)
+        ref_n, ref_c = self._reference(s, now, max(age_us, 0.0) * 1e-6, advance)
         r = self.controller.update(self.ref_clock.t, s.v, s.omega, s.delta, ref_c.v, ref_c.omega,
                                    ref_c.v_dot, ref_c.omega_dot, advance)  # sanitised: non-finite -> rejected
         if r.rejected:
@@ -667,6 +673,8 @@ class Runtime:
         """(this cycle's control, whether it is new): the controller on a new measurement, else
         the last command held (zero-order hold; the next measurement gets the controller with the
         longer interval as its time step). A rejected sample trips the supervisor: (None, False)."""
+        if not was_armed:  # a navigation input's speed ramps from the robot's own
+            self.nav_speed.reset(s.v)
         if not was_armed and self.ref_clock.arm():  # first arm, or after a pause: start afresh
             self.controller.reset()
             self.traction.reset()
