@@ -77,12 +77,12 @@ class FromRest:
         if t < self.steer_s:
             return RefSample(*(float(v) for v in astuple(self._steering(t))))
         tau, rho, slope = self._warp(t - self.steer_s, min)
-        return _warped(t, self.path.sample(float(tau)), float(rho), float(slope))
+        return warped(t, self.path.sample(float(tau)), float(rho), float(slope))
 
     def sample_many(self, t) -> RefSample:
         t = np.maximum(np.asarray(t, dtype=float), 0.0)
         tau, rho, slope = self._warp(np.maximum(t - self.steer_s, 0.0), np.minimum)
-        out = _warped(t, self.path.sample_many(tau), rho, slope)
+        out = warped(t, self.path.sample_many(tau), rho, slope)
         if self.steer_s > 0.0 and np.any(t < self.steer_s):
             first = t < self.steer_s
             st = self._steering(t)
@@ -101,7 +101,9 @@ class FromRest:
                          v_dot=zero, omega_dot=p0.delta * d2rho / self.steer_s ** 2)
 
 
-def _warped(t, p: RefSample, rho, slope) -> RefSample:
+def warped(t, p: RefSample, rho, slope) -> RefSample:
+    """The path's sample ``p`` on a clock running at ``rho`` (its rate) rising at ``slope`` per second:
+    the chain rule of the module's doc, the sample's time ``t``."""
     return RefSample(t=t, x=p.x, y=p.y, theta=p.theta, v=p.v * rho, delta=p.delta, omega=p.omega * rho,
                      theta_dot=p.theta_dot * rho, v_dot=p.v_dot * rho * rho + p.v * slope,
                      omega_dot=p.omega_dot * rho * rho + p.omega * slope)
@@ -156,8 +158,9 @@ def from_rest(path: ReferencePath, max_accel: float, max_steer_rate: float = 0.0
 class RisingSpeedLimit:
     """A streamed reference speed (the navigation inputs: UDP, ROS) whose magnitude rises within
     ``max_accel``, the packaged paths' launch limit: a teleop step from rest to 1 m/s held the drive
-    at the tyres' force limit (14.2 N) without it, 5.5 N at most with it. It falls at once (a stop, a slower command, a timeout is never
-    delayed: the drive-force limit bounds the braking), and a reversal passes through rest.
+    at the tyres' force limit (14.2 N) without it, 5.5 N at most with it. It falls at once (a stop, a
+    slower command, a timeout is never delayed: the drive-force limit bounds the braking), and a
+    reversal passes through rest.
     ``max_accel`` 0: the speed as it comes."""
 
     def __init__(self, max_accel: float):
@@ -187,3 +190,30 @@ class RisingSpeedLimit:
             return v_target, 0.0
         rise = min(abs(v_target) - abs(prev), self.max_accel * dt)
         return prev + math.copysign(rise, v_target), math.copysign(rise / dt, v_target) if dt > 0.0 else 0.0
+
+
+def ramp_s(v: float, max_accel: float) -> float:
+    """The time-warp ramp that brings speed ``v`` from rest within ``max_accel`` (0: none)."""
+    return RHO_PEAK_SLOPE * abs(v) / max_accel if max_accel > 0.0 and math.isfinite(v) else 0.0
+
+
+@dataclass
+class Resume:
+    """A path resumed from rest at its time ``tau0``: the same warp as :class:`FromRest`'s, started
+    there (after a pause the robot stands where the path goes on at speed). ``elapsed``: seconds of
+    the reference clock since the resume."""
+
+    tau0: float
+    ramp_s: float
+    elapsed: float = 0.0
+
+    def at(self, offset: float = 0.0) -> tuple[float, float, float]:
+        """(the path's time, its rate rho, rho's slope per second), ``offset`` s after now."""
+        e = max(0.0, self.elapsed + offset)
+        u = min(e / self.ramp_s, 1.0)
+        rho, drho = _rho(u)
+        return self.tau0 + self.ramp_s * _tau(u) + max(0.0, e - self.ramp_s), rho, drho / self.ramp_s
+
+    @property
+    def done(self) -> bool:
+        return self.elapsed >= self.ramp_s

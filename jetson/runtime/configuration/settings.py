@@ -194,7 +194,8 @@ class ReferenceConfig:
                                           "robot's heading where it stands (a car cannot turn on the spot)")
     pause_after_s: float = bounded(0.3, 0.0, 60.0, unit="s",
                                    doc="motors stopped longer than this: the reference pauses, then "
-                                       "resumes from the path's point nearest the robot")
+                                       "resumes from the path's point nearest the robot, from rest "
+                                       "within max_accel")
     remote_arm: bool = bounded(False, doc="the navigation inputs (UDP, ROS) may arm; they may always stop "
                                           "and disarm, and never clear a stop the terminal, the control "
                                           "socket or the Mega issued")

@@ -4,7 +4,9 @@ The reference is a function of time from the first arm. A short interruption (th
 stopping the motors for up to ``pause_after_s``: a stall, a reconnect) does not stop it: the robot
 coasts on and the tracking law takes up the small lag. A longer one pauses it; at the next arm
 it resumes from the point of the path nearest the robot (:func:`nearest_time`), so the robot never
-reverses to a point it passed while stopped.
+reverses to a point it passed while stopped, and from rest: the path's clock rises to its rate on
+the launch's time warp within ``[reference] max_accel`` (:meth:`ReferenceClock.resume_from`,
+:class:`jetson.reference.launch.Resume`).
 
 :func:`clamped` is the one place where a reference (trajectory, tracking law or UDP input)
 is held within ``[reference] max_speed`` and ``max_steer_rate`` before the controller sees it.
@@ -16,6 +18,7 @@ import math
 from dataclasses import replace
 
 from jetson.reference import ReferencePath, RefSample
+from jetson.reference.launch import Resume, warped
 from jetson.runtime.configuration.settings import ReferenceConfig
 
 COARSE_STEP_S = 0.05
@@ -37,6 +40,7 @@ class ReferenceClock:
         self.paused = False
         self.resyncs = 0
         self._disarmed_s = 0.0
+        self.resume: Resume | None = None  # the warp after a pause's resume, while it ramps
 
     def advance(self, dt: float, armed: bool) -> None:
         """Account ``dt`` seconds that passed with the motors ``armed`` (or not)."""
@@ -48,8 +52,15 @@ class ReferenceClock:
             self._disarmed_s += dt
             if self._disarmed_s > self.pause_after_s:
                 self.paused = True
-        if not self.paused:
+        if self.paused:
+            return
+        if self.resume is None:
             self.t += dt
+            return
+        self.resume.elapsed += dt
+        self.t = self.resume.at()[0]
+        if self.resume.done:
+            self.resume = None
 
     def arm(self) -> bool:
         """The motors are armed again; True when the controller should start afresh (first arm or a pause)."""
@@ -60,6 +71,18 @@ class ReferenceClock:
         self.paused = False
         self._disarmed_s = 0.0
         return fresh
+
+    def resume_from(self, t: float, ramp_s: float) -> None:
+        """Go on from the path's time ``t``, its clock rising from rest over ``ramp_s`` (0: at once)."""
+        self.t = t
+        self.resume = Resume(t, ramp_s) if ramp_s > 0.0 else None
+
+    def sample(self, path: ReferencePath, offset: float = 0.0) -> RefSample:
+        """``path`` at this clock's time (``offset`` s later), its rates scaled while a resume ramps."""
+        if self.resume is None:
+            return path.sample(self.t + offset)
+        tau, rho, slope = self.resume.at(offset)
+        return warped(tau, path.sample(tau), rho, slope)
 
 
 def nearest_time(traj: ReferencePath, x: float, y: float, t0: float, back_s: float = 1.0,

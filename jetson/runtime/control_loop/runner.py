@@ -38,7 +38,7 @@ from jetson.estimation.imu import ImuReader, ImuSample
 from jetson.estimation.traction import SlideWatch
 from jetson.realtime import realtime
 from jetson.reference import RefSample, track
-from jetson.reference.launch import RisingSpeedLimit
+from jetson.reference.launch import RisingSpeedLimit, ramp_s
 from jetson.runtime.configuration.robot_config import RobotConfig
 from jetson.runtime.control_loop.arming import KINDS, Request, Source
 from jetson.runtime.control_loop.assembly import assemble, open_control
@@ -287,7 +287,7 @@ class Runtime:
             v, v_dot = self.nav_speed.step(v, now * 1e-9, commit=advance)
             return None, RefSample(self.ref_clock.t, s.x, s.y, s.theta, v, s.delta, omega, 0.0, v_dot, 0.0)
         assert self.trajectory is not None  # no navigation input: the trajectory is the source
-        nominal = self.trajectory.sample(self.ref_clock.t)
+        nominal = self.ref_clock.sample(self.trajectory)
         measured_at = rewind(nominal, min(age_s, self.ref_clock.t))
         if self.cfg.runtime.reference.mode != "tracking":
             return measured_at, nominal
@@ -301,7 +301,7 @@ class Runtime:
         lead = self.arming.health.lag_ms * 1e-3
         x, y, theta, delta, _, _ = self.predictor.predict([s.x, s.y, s.theta, s.delta, s.v, s.omega],
                                                           age_s + lead, now=now * 1e-9)
-        ahead = self.trajectory.sample(self.ref_clock.t + lead)
+        ahead = self.ref_clock.sample(self.trajectory, lead)
         return measured_at, track(ahead, x, y, theta, delta, self.cfg.tracking)
 
     def _control(self, s: State, now: int, age_us: float, advance: bool = True) -> Control | None:
@@ -679,8 +679,10 @@ class Runtime:
             self.controller.reset()
             self.traction.reset()
             self._drive_force = 0.0
-            if self.trajectory is not None and self.ref_clock.resyncs:
-                self.ref_clock.t = nearest_time(self.trajectory, s.x, s.y, self.ref_clock.t)
+            if self.trajectory is not None and self.ref_clock.resyncs:  # after a pause: on from rest
+                t_near = nearest_time(self.trajectory, s.x, s.y, self.ref_clock.t)
+                self.ref_clock.resume_from(t_near, ramp_s(self.trajectory.sample(t_near).v,
+                                                          self.cfg.runtime.reference.max_accel))
         if s.samples == self._controlled_sample and self._held is not None:
             self.stats.armed_cycles += 1
             return self._held, False
