@@ -398,8 +398,8 @@ def simulate(cfg: ScenarioConfig, seeds=None, gains=None, record: bool = False, 
 
             inputs: Callable[..., tuple]  # the inputs at an RK4 stage: one of the variants below
             if real:
-                if motor:
-                    def inputs(stage, s, lin=lin, rd=rd, rs=rs):
+                if loop is not None:  # the motor model (actuator = "motor")
+                    def inputs(stage, s, lin=lin, rd=rd, rs=rs, loop=loop):
                         F, tau = loop.forces(lin, s[4], s[5])
                         return F * g1 + rd, tau * g2 + rs
                 else:
