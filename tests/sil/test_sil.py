@@ -297,19 +297,22 @@ def test_udp_velocity_reference_drives_and_its_timeout_stops_the_robot(device_fo
 
     def navigation_stack():
         tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        # from the arm (a start with an IMU waits ~1 s for the gyro's bias): 0.4 s of the speed's ramp
+        # from rest ([reference] max_accel), then settled over the last half second
+        wait_for(lambda: rt.supervisor.armed, 10, "the start's arm")
         start, plants = time.monotonic(), []
-        while time.monotonic() - start < 2.0:
+        while time.monotonic() - start < 1.5:
             tx.sendto(json.dumps({"v": 0.4, "delta": 0.15}).encode(), rt.udp.address)
             tx.sendto(b"{broken", rt.udp.address)
             time.sleep(0.05)  # the plant's sample period
-            if time.monotonic() - start > 1.5:  # settled: average over the last half second
+            if time.monotonic() - start > 1.0:
                 plants.append(dev.snapshot()["plant"])
         seen["driving"] = {k: sum(p[k] for p in plants) / len(plants) for k in ("v", "delta")}
         tx.close()
 
     th = threading.Thread(target=navigation_stack)
     th.start()
-    s = rt.run(3.5)
+    s = rt.run(4.0)
     th.join()
     final = dev.snapshot()["plant"]
     assert seen["driving"]["v"] == pytest.approx(0.4, abs=0.05)
