@@ -161,6 +161,7 @@ class SimBoard:
                 self._send(fw.sample(slot, self.plant))
             else:
                 break
+        self._send(fw.time_driven(t))  # the Mega's loop runs all the time, not only at the slots
         return t
 
     def _receive(self, data: bytes, t: float) -> None:

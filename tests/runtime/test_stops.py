@@ -93,13 +93,17 @@ def test_arm_at_start_with_an_estop_latched_at_the_mega_never_resets_it():
     assert mcu.armed
 
 
-def test_the_megas_reset_button_clears_the_latch_and_the_robot_stays_disarmed():
+@pytest.mark.parametrize("phase_ms", [0, 3, 7])
+def test_the_megas_reset_button_clears_the_latch_and_the_robot_stays_disarmed(phase_ms):
+    """One press is enough, whenever in the period it lands: the Log(RESET, BUTTON) comes in the same
+    read as the Feedback sampled before it, still latched, whose ESTOP bit must not latch again."""
     rt, mcu = armed_runtime()
     mcu.estop_input(True)
     cycles(rt, 5)
     mcu.estop_input(False)
     cycles(rt, 20)  # 200 ms: settled
     n = len(mcu.commands)
+    rt.clock.advance(phase_ms * 1_000_000)  # the press this far into a period
     mcu.reset_button(True)
     cycles(rt, 5)
     mcu.reset_button(False)

@@ -102,6 +102,9 @@ class Arming:
         self.estop = False  # Commands carry ESTOP (the host's e-stop stands)
         self.estop_unsent = False  # an e-stop requested that no Command has carried yet
         self.owner: Source | None = None  # who issued the stop in force (an e-stop or a disarm)
+        # the Mega's reset button cleared its latch after the newest Feedback was sampled: that
+        # Feedback's ESTOP bit is from before the reset (until the next Feedback)
+        self._estop_bit_stale = False
         self.refused: dict[str, int] = {}  # refused requests per "kind from source"
         self.last_refusal = ""  # why the last batch's winner was refused ('' if it acted)
 
@@ -173,12 +176,15 @@ class Arming:
     def mcu_log(self, log: Log, t: float) -> None:
         """A Log from the Mega: its reset button's reset (``Log(RESET, BUTTON)``) ends the e-stop."""
         if log.code == LogCode.RESET and log.arg == ResetSource.BUTTON:
-            self.supervisor.mcu_reset(t, "the Mega's reset button")
+            # a Feedback read in the same poll before this Log was sampled while still latched: its
+            # ESTOP bit must not latch the e-stop again (the operator would have to press twice)
+            self._estop_bit_stale = self.supervisor.mcu_reset(t, "the Mega's reset button")
 
     def feedback(self, fb: Feedback, sampled_ns: int, next_seq: int) -> int | None:
         """One Feedback, sampled at host time ``sampled_ns`` (the MCU clock sync's): the send time of
         the Command it newly echoes (None if none); the link counters and the Commands' lag as of
         that sample noted (a lost Feedback is no lag: stale feedback is the supervisor's)."""
+        self._estop_bit_stale = False  # sampled after any reset Log before it
         self.health.feedback(fb.rx_errors, fb.rx_overruns)
         sent = self.echoes.new_echo(fb.last_cmd_seq)
         pending = self.echoes.pending_since(next_seq)
@@ -191,7 +197,8 @@ class Arming:
         health (a ``command_lag`` or ``link_faults`` trip while starting or armed)."""
         sup = self.supervisor
         acked, reset_acked = self.echoes.acked(s.last_cmd_seq, next_seq) if s is not None else (False, False)
-        mode = sup.assess(t, link_up, age_us, s, self.estop, mcu_acked=acked, reset_acked=reset_acked)
+        mode = sup.assess(t, link_up, age_us, s, self.estop, mcu_acked=acked, reset_acked=reset_acked,
+                          estop_bit_stale=self._estop_bit_stale)
         self.lag_tripped = False
         if link_up and s is not None:
             driving = mode in (Mode.STARTING, Mode.ARMED)

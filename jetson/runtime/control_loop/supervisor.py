@@ -214,12 +214,15 @@ class Supervisor:
         return ""
 
     def assess(self, t: float, link_up: bool, feedback_age_us: float, s: State | None,
-               estop_request: bool = False, mcu_acked: bool = False, reset_acked: bool = False) -> Mode:
+               estop_request: bool = False, mcu_acked: bool = False, reset_acked: bool = False,
+               estop_bit_stale: bool = False) -> Mode:
         """Update the mode from this cycle's facts; returns it (ARMED: the controller may drive).
 
         ``mcu_acked``: the state's feedback echoes a Command sent with ENABLE since arming, so its
         status bits say what the MCU made of our arming (earlier feedback cannot).
         ``reset_acked``: it echoes a Command sent with RESET, so its ESTOP bit is the reset's answer.
+        ``estop_bit_stale``: the MCU reported a reset of its own after the state's feedback was
+        sampled (:meth:`mcu_reset`), so its ESTOP bit is from before it (the next feedback tells).
         """
         connected = link_up and s is not None
         self._age_requests(t)
@@ -229,7 +232,7 @@ class Supervisor:
             self._protective_since = None
             if self.mode in (Mode.STARTING, Mode.ARMED, Mode.IDLE):
                 self._enter(Mode.IDLE, "operator", t)
-        mcu_estop = connected and s is not None and bool(s.status & ESTOP)
+        mcu_estop = connected and s is not None and bool(s.status & ESTOP) and not estop_bit_stale
         if estop_request or (mcu_estop and not self.resetting):
             self.trip("estop", t)
         if self.mode is Mode.ESTOP:
@@ -360,11 +363,14 @@ class Supervisor:
             self._enter(Mode.ESTOP, "estop", t)
         return self.mode
 
-    def mcu_reset(self, t: float, source: str) -> None:
+    def mcu_reset(self, t: float, source: str) -> bool:
         """The Mega reports a reset of its own (``Log(RESET, BUTTON)``: its reset button): the latch
-        is clear without our RESET; disarmed until a new arm request, as after ours."""
-        if self.mode is Mode.ESTOP:
-            self._reset_done(t, source)
+        is clear without our RESET; disarmed until a new arm request, as after ours. Whether it
+        ended an e-stop."""
+        if self.mode is not Mode.ESTOP:
+            return False
+        self._reset_done(t, source)
+        return True
 
     def _reset_done(self, t: float, source: str) -> Mode:
         """The MCU's latch is clear: IDLE (``reset``), no grant; arming needs a new request."""
