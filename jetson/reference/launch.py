@@ -152,7 +152,7 @@ def from_rest(path: ReferencePath, max_accel: float, max_steer_rate: float = 0.0
     if v0 <= 0.0:
         return path
     steer_s = RHO_PEAK_SLOPE * abs(p0.delta) / max_steer_rate if max_steer_rate > 0.0 else 0.0
-    return FromRest(path, RHO_PEAK_SLOPE * v0 / max_accel, steer_s)
+    return FromRest(path, ramp_time(v0, max_accel), steer_s)
 
 
 class RisingSpeedLimit:
@@ -192,7 +192,7 @@ class RisingSpeedLimit:
         return prev + math.copysign(rise, v_target), math.copysign(rise / dt, v_target) if dt > 0.0 else 0.0
 
 
-def ramp_s(v: float, max_accel: float) -> float:
+def ramp_time(v: float, max_accel: float) -> float:
     """The time-warp ramp that brings speed ``v`` from rest within ``max_accel`` (0: none)."""
     return RHO_PEAK_SLOPE * abs(v) / max_accel if max_accel > 0.0 and math.isfinite(v) else 0.0
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 import pytest
 
 from jetson.reference import Circle
-from jetson.reference.launch import RHO_PEAK_SLOPE, Resume, ramp_s
+from jetson.reference.launch import RHO_PEAK_SLOPE, Resume, ramp_time
 from jetson.runtime.configuration.robot_config import load_robot_config
 from jetson.runtime.configuration.settings import DEFAULT_ROBOT_TOML
 from jetson.runtime.control_loop.clock import Tick
@@ -42,7 +42,7 @@ def test_the_clock_after_a_resume_rises_from_rest_on_the_launch_warp_then_runs_a
     ahead = ReferenceClock(0.3)
     ahead.resume_from(7.0, 1.3)
     assert ahead.sample(path, 0.5).t == pytest.approx(Resume(7.0, 1.3).at(0.5)[0])  # the look-ahead
-    assert ramp_s(0.6, 1.0) == pytest.approx(RHO_PEAK_SLOPE * 0.6) and ramp_s(0.6, 0.0) == 0.0
+    assert ramp_time(0.6, 1.0) == pytest.approx(RHO_PEAK_SLOPE * 0.6) and ramp_time(0.6, 0.0) == 0.0
 
 
 def run_with_a_pause(max_accel: float) -> tuple[list, Runtime]:

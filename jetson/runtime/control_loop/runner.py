@@ -38,7 +38,7 @@ from jetson.estimation.imu import ImuReader, ImuSample
 from jetson.estimation.traction import SlideWatch
 from jetson.realtime import realtime
 from jetson.reference import RefSample, track
-from jetson.reference.launch import RisingSpeedLimit, ramp_s
+from jetson.reference.launch import RisingSpeedLimit, ramp_time
 from jetson.runtime.configuration.robot_config import RobotConfig
 from jetson.runtime.control_loop.arming import KINDS, Request, Source
 from jetson.runtime.control_loop.assembly import assemble, open_control
@@ -681,7 +681,7 @@ class Runtime:
             self._drive_force = 0.0
             if self.trajectory is not None and self.ref_clock.resyncs:  # after a pause: on from rest
                 t_near = nearest_time(self.trajectory, s.x, s.y, self.ref_clock.t)
-                self.ref_clock.resume_from(t_near, ramp_s(self.trajectory.sample(t_near).v,
+                self.ref_clock.resume_from(t_near, ramp_time(self.trajectory.sample(t_near).v,
                                                           self.cfg.runtime.reference.max_accel))
         if s.samples == self._controlled_sample and self._held is not None:
             self.stats.armed_cycles += 1
