@@ -17,6 +17,7 @@ import firebase_admin
 import pytest
 from web_browser import assert_no_errors, console
 from web_helpers import (
+    assert_duties_whole_and_lined_up,
     assert_no_horizontal_overflow,
     chart_tick_labels,
     data_state,
@@ -173,8 +174,14 @@ def test_header_and_drive_card_show_a_trip_and_an_estop_with_the_reason(rtdb, we
         driver.save_screenshot(str(artifacts / "tripped.png"))
         _check_ticks_and_research_panels(driver)
         # the owner's layout at a desktop's and at a phone's size: no sideways scrolling on the phone
-        screenshot_at(driver, artifacts, 1280, 800, "owner-1280x800.png")
-        screenshot_at(driver, artifacts, 390, 844, "owner-390x844.png", check=assert_no_horizontal_overflow,
+        duties = assert_duties_whole_and_lined_up
+        screenshot_at(driver, artifacts, 1280, 800, "owner-1280x800.png", check=duties)
+        screenshot_at(driver, artifacts, 1024, 768, "owner-1024x768.png", check=duties)
+
+        def phone(d) -> None:
+            assert_no_horizontal_overflow(d)
+            duties(d)
+        screenshot_at(driver, artifacts, 390, 844, "owner-390x844.png", check=phone,
                       full_page="owner-390-full.png")
 
         writer.write(_batch(15, RunMode.ESTOP, StopReason.ESTOP, estop=True))

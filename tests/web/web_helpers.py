@@ -60,6 +60,24 @@ def chart_tick_labels(driver) -> list[str]:
         "}).map(String);")
 
 
+def assert_duties_whole_and_lined_up(driver) -> None:
+    """Each duty's value whole on one line, its bar below it, and the two bars one above the other
+    (narrow cards wrapped the value below its bar, each bar then where its own value's line ended)."""
+    boxes = driver.execute_script(
+        "return ['duty-drive', 'duty-steer'].map((id) => {"
+        "  const dd = document.getElementById(id);"
+        "  const v = dd.querySelector('.duty-value'), r = (e) => e.getBoundingClientRect();"
+        "  const b = r(dd.querySelector('.duty-bar'));"
+        "  return {bar: [b.left, b.top, b.right], value: [r(v).top, r(v).bottom],"
+        "          lines: v.getClientRects().length, clipped: v.scrollWidth > v.clientWidth + 1,"
+        "          text: v.textContent}; });")
+    for b in boxes:
+        assert b["lines"] == 1 and not b["clipped"], f"a duty's value broken or cut: {boxes}"
+        assert b["bar"][1] >= b["value"][1] - 1.0, f"a duty's bar beside or above its value: {boxes}"
+    (l0, _, r0), (l1, _, r1) = boxes[0]["bar"], boxes[1]["bar"]
+    assert abs(l0 - l1) < 1.0 and abs(r0 - r1) < 1.0, f"the duty bars do not line up: {boxes}"
+
+
 def assert_no_horizontal_overflow(driver) -> None:
     """The page scrolls only vertically: nothing visible reaches past the viewport's right edge."""
     found = driver.execute_script(
