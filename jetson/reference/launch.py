@@ -48,6 +48,14 @@ def _tau(u):
     return u2 * u2 * u * (7.0 - 14.0 * u + 10.0 * u2 - 2.5 * u2 * u)
 
 
+def _warp(t, ramp_s: float, xp_min):
+    """``(tau, rho, rho')`` ``t`` s into a ramp of ``ramp_s`` from rest (rho' is 0 from u = 1 on, where
+    the smoothstep is flat); ``xp_min``: ``min`` for a float, ``np.minimum`` for an array."""
+    u = xp_min(t / ramp_s, 1.0)
+    rho, drho = _rho(u)
+    return ramp_s * _tau(u) + (t - ramp_s) * (u >= 1.0), rho, drho / ramp_s
+
+
 @dataclass(frozen=True)
 class FromRest:
     """``path`` started from rest over ``ramp_s`` seconds (see the module)."""
@@ -64,24 +72,17 @@ class FromRest:
             raise ValueError(f"a steering phase needs a duration of 0 or more, not {self.steer_s!r} s")
         object.__setattr__(self, "_start", self.path.sample(0.0))
 
-    def _warp(self, t, xp_min):
-        """``(tau, rho, rho')`` at ``t`` (rho' is 0 from u = 1 on, where the smoothstep is flat)."""
-        T = self.ramp_s
-        u = xp_min(t / T, 1.0)
-        rho, drho = _rho(u)
-        return T * _tau(u) + (t - T) * (u >= 1.0), rho, drho / T
-
     def sample(self, t: float) -> RefSample:
         """The reference at time ``t`` (s): the steering phase, then the path's at ``tau(t - steer_s)``."""
         t = max(0.0, float(t))
         if t < self.steer_s:
             return RefSample(*(float(v) for v in astuple(self._steering(t))))
-        tau, rho, slope = self._warp(t - self.steer_s, min)
+        tau, rho, slope = _warp(t - self.steer_s, self.ramp_s, min)
         return warped(t, self.path.sample(float(tau)), float(rho), float(slope))
 
     def sample_many(self, t) -> RefSample:
         t = np.maximum(np.asarray(t, dtype=float), 0.0)
-        tau, rho, slope = self._warp(np.maximum(t - self.steer_s, 0.0), np.minimum)
+        tau, rho, slope = _warp(np.maximum(t - self.steer_s, 0.0), self.ramp_s, np.minimum)
         out = warped(t, self.path.sample_many(tau), rho, slope)
         if self.steer_s > 0.0 and np.any(t < self.steer_s):
             first = t < self.steer_s
@@ -209,10 +210,8 @@ class Resume:
 
     def at(self, offset: float = 0.0) -> tuple[float, float, float]:
         """(the path's time, its rate rho, rho's slope per second), ``offset`` s after now."""
-        e = max(0.0, self.elapsed + offset)
-        u = min(e / self.ramp_s, 1.0)
-        rho, drho = _rho(u)
-        return self.tau0 + self.ramp_s * _tau(u) + max(0.0, e - self.ramp_s), rho, drho / self.ramp_s
+        tau, rho, slope = _warp(max(0.0, self.elapsed + offset), self.ramp_s, min)
+        return self.tau0 + tau, rho, slope
 
     @property
     def done(self) -> bool:
