@@ -13,7 +13,7 @@ import pytest
 from jetson.runtime.configuration.robot_config import load_robot_config
 from jetson.runtime.configuration.settings import DEFAULT_ROBOT_TOML
 from jetson.runtime.control_loop.clock import Tick
-from jetson.runtime.control_loop.runner import Runtime
+from jetson.runtime.control_loop.runner import Runtime, Step
 from jetson.runtime.control_loop.supervisor import Mode
 from protocol import Command, CommandFlags, RunMode, StopReason
 from sim.device.device_config import load_device_config
@@ -60,15 +60,21 @@ def make_runtime(arm: bool = False, latching: bool = True, mcu: Mcu | None = Non
     return rt, mcu
 
 
-def cycles(rt: Runtime, n: int, skipped: int = 0) -> list[Mode]:
-    """``n`` cycles on the simulated clock (the first after ``skipped`` periods more); the modes."""
+def steps(rt: Runtime, n: int, skipped: int = 0, request: str = "") -> list[Step]:
+    """``n`` cycles on the simulated clock (the first after ``skipped`` periods more, with the
+    operator's ``request``); their steps (mode and record)."""
     clock = rt.clock
-    modes = []
+    out = []
     for _ in range(n):
         clock.advance(PERIOD_NS * (1 + skipped))
-        modes.append(rt.step(Tick(0, clock(), clock(), skipped), clock() * 1e-9).mode)  # t: since 0
-        skipped = 0
-    return modes
+        out.append(rt.step(Tick(0, clock(), clock(), skipped), clock() * 1e-9, request))  # t: since 0
+        skipped, request = 0, ""
+    return out
+
+
+def cycles(rt: Runtime, n: int, skipped: int = 0) -> list[Mode]:
+    """``n`` cycles on the simulated clock (the first after ``skipped`` periods more); the modes."""
+    return [s.mode for s in steps(rt, n, skipped)]
 
 
 def enabled(cmds: list[Command]) -> list[bool]:

@@ -9,9 +9,8 @@ import json
 import socket
 
 import pytest
-from test_arming import PERIOD_NS, make_runtime
+from test_arming import PERIOD_NS, make_runtime, steps
 
-from jetson.runtime.control_loop.clock import Tick
 from jetson.runtime.control_loop.supervisor import Mode
 from tests.support.waiting import wait_readable
 
@@ -25,15 +24,14 @@ def drive(max_accel: float | None, seconds: float, v: float = 1.0, then_stop: bo
     ref = {"source": "udp", "udp_port": 0} | ({} if max_accel is None else {"max_accel": max_accel})
     rt, _ = make_runtime(arm=True, reference=ref)
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    clock, v_r = rt.clock, []
+    v_r: list[float] = []
 
     def send(speed: float) -> None:
         tx.sendto(json.dumps({"v": speed, "delta": 0.0}).encode(), rt.udp.address)
         wait_readable(rt.udp.sock, 1.0, "the datagram at the runtime's UDP input")
 
     def cycle() -> None:
-        clock.advance(PERIOD_NS)
-        step = rt.step(Tick(0, clock(), clock(), 0), clock() * 1e-9)
+        step, = steps(rt, 1)
         if step.mode is Mode.ARMED:
             v_r.append(step.record.v_r)
 

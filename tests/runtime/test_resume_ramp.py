@@ -5,21 +5,15 @@ longer than [reference] pause_after_s mid-circle, then armed again."""
 from __future__ import annotations
 
 import pytest
+from test_arming import make_runtime, steps
 
 from jetson.reference import Circle
 from jetson.reference.launch import RHO_PEAK_SLOPE, Resume, ramp_time
-from jetson.runtime.configuration.robot_config import load_robot_config
-from jetson.runtime.configuration.settings import DEFAULT_ROBOT_TOML
-from jetson.runtime.control_loop.clock import Tick
 from jetson.runtime.control_loop.reference_clock import ReferenceClock
 from jetson.runtime.control_loop.runner import Runtime
 from jetson.runtime.control_loop.supervisor import Mode
-from sim.device.device_config import load_device_config
-from sim.device.sim_url import SimBoard, SimClock
 
 pytestmark = [pytest.mark.unit, pytest.mark.timeout(60)]
-
-PERIOD_NS = 10_000_000  # 100 Hz
 
 
 def test_the_clock_after_a_resume_rises_from_rest_on_the_launch_warp_then_runs_at_its_rate():
@@ -46,26 +40,14 @@ def test_the_clock_after_a_resume_rises_from_rest_on_the_launch_warp_then_runs_a
 
 
 def run_with_a_pause(max_accel: float) -> tuple[list, Runtime]:
-    """3 s on the circle, disarmed 1 s, armed again for 3 s: the records after the new arm."""
-    cfg = load_robot_config(overrides={"loop": {"telemetry_hz": 0.0, "control_socket": ""},
-                                       "reference": {"max_accel": max_accel}})
-    clock = SimClock()
-    board = SimBoard(load_device_config(DEFAULT_ROBOT_TOML), clock=clock)
-    rt = Runtime(cfg, board.url, None, log=lambda m: None, arm=True, clock=clock)
-
-    def cycles(seconds: float, request: str = "") -> list:
-        out = []
-        for k in range(round(seconds * 1e9 / PERIOD_NS)):
-            clock.advance(PERIOD_NS)
-            out.append(rt.step(Tick(0, clock(), clock(), 0), clock() * 1e-9, request="" if k else request))
-        return out
-
-    cycles(4.0)
+    """4 s on the circle, disarmed 1 s, armed again for 3 s (test_arming's board): the records after
+    the new arm."""
+    rt, _ = make_runtime(arm=True, reference={"max_accel": max_accel})
+    steps(rt, 400)
     assert rt.supervisor.armed
-    cycles(1.0, request="disarm")
+    steps(rt, 100, request="disarm")
     assert rt.ref_clock.paused
-    after = [s.record for s in cycles(3.0, request="arm") if s.mode is Mode.ARMED]
-    return after, rt
+    return [s.record for s in steps(rt, 300, request="arm") if s.mode is Mode.ARMED], rt
 
 
 def test_a_resumed_circle_starts_from_rest_and_tracks_on():
