@@ -99,6 +99,32 @@ class PoseFilterConfig:
                                    doc="a fix's heading sigma when it gives no cov")
 
 
+def propagate(p: np.ndarray, g: tuple[float, ...], q: tuple[float, ...]) -> np.ndarray:
+    """``F P F^T + Q`` for the filter's Jacobian ``F = I + G``, whose only entries off the identity
+    are ``g = (F[x,theta], F[x,b], F[x,k], F[y,theta], F[y,b], F[y,k], F[theta,b], F[theta,k])``, and
+    ``q = (Q[x,x], Q[y,y], Q[x,y], Q[theta,theta], Q[b,b], Q[k,k])`` (the rest zero): in floats, row by
+    row (a 5x5 covariance: numpy's per-call cost is most of a dense ``f @ p @ f.T``)."""
+    xt, xb, xk, yt, yb, yk, tb, tk = g
+    r0, r1, r2, r3, r4 = p.tolist()
+    # F P: rows x, y, theta gain the multiples of rows theta, b, k
+    a0 = [u + xt * t_ + xb * b_ + xk * k_ for u, t_, b_, k_ in zip(r0, r2, r3, r4)]
+    a1 = [u + yt * t_ + yb * b_ + yk * k_ for u, t_, b_, k_ in zip(r1, r2, r3, r4)]
+    a2 = [u + tb * b_ + tk * k_ for u, b_, k_ in zip(r2, r3, r4)]
+    out = []
+    for r in (a0, a1, a2, r3, r4):  # (F P) F^T: the same on the columns
+        c0, c1, c2, c3, c4 = r
+        out.append([c0 + xt * c2 + xb * c3 + xk * c4, c1 + yt * c2 + yb * c3 + yk * c4,
+                    c2 + tb * c3 + tk * c4, c3, c4])
+    out[0][0] += q[0]
+    out[1][1] += q[1]
+    out[0][1] += q[2]
+    out[1][0] += q[2]
+    out[2][2] += q[3]
+    out[3][3] += q[4]
+    out[4][4] += q[5]
+    return np.array(out)
+
+
 class Step(NamedTuple):
     """One Feedback interval's input: its length, the encoder's travel, the odometry's heading
     change, the gyro's mean rate (None: no reading) and whether the robot stood."""
@@ -190,22 +216,19 @@ class PoseFilter:
 
     def _predict(self, x: np.ndarray, p: np.ndarray, s: Step, frac: float = 1.0
                  ) -> tuple[np.ndarray, np.ndarray]:
-        """The state ``frac`` of the way through step ``s`` (Eq. 1, 3), and its covariance."""
+        """The state ``frac`` of the way through step ``s`` (Eq. 1, 3), and its covariance
+        ``F P F^T + Q`` (:func:`propagate`: F is the identity but for eight entries)."""
         c = self.cfg
         dt, ds_w, dk = s.dt * frac, s.ds * frac, s.dtheta_kin * frac
-        th, b, k = x[ITH], x[IB], x[IK]
-        f = np.eye(N)
-        q = np.zeros((N, N))
-        use_gyro = s.rate is not None and self.gyro_trusted
-        if use_gyro:
-            assert s.rate is not None
+        th, b, k = float(x[ITH]), float(x[IB]), float(x[IK])
+        if s.rate is not None and self.gyro_trusted:
             dth = (s.rate - b) * dt
             d_dth_db, d_dth_dk = -dt, 0.0
-            q[ITH, ITH] = (c.gyro_noise_dps * DEG) ** 2 * dt
+            q_th = (c.gyro_noise_dps * DEG) ** 2 * dt
         else:  # Eq. 3 through the odometry's increment, scaled like the travel
             dth = k * dk
             d_dth_db, d_dth_dk = 0.0, dk
-            q[ITH, ITH] = (c.kinematic_heading_noise * abs(ds_w)) ** 2
+            q_th = (c.kinematic_heading_noise * abs(ds_w)) ** 2
         ds = k * ds_w
         m = th + 0.5 * dth
         cm, sm = math.cos(m), math.sin(m)
@@ -213,18 +236,13 @@ class PoseFilter:
         out[IX] += ds * cm  # Eq. 1 at the interval's mid heading
         out[IY] += ds * sm
         out[ITH] += dth
-        f[IX, ITH], f[IY, ITH] = -ds * sm, ds * cm
-        f[IX, IB], f[IY, IB] = -ds * sm * 0.5 * d_dth_db, ds * cm * 0.5 * d_dth_db
-        f[IX, IK] = ds_w * cm - ds * sm * 0.5 * d_dth_dk
-        f[IY, IK] = ds_w * sm + ds * cm * 0.5 * d_dth_dk
-        f[ITH, IB], f[ITH, IK] = d_dth_db, d_dth_dk
         along, across = (c.travel_noise * ds_w) ** 2, (c.lateral_noise * ds_w) ** 2
-        q[IX, IX] = along * cm * cm + across * sm * sm
-        q[IY, IY] = along * sm * sm + across * cm * cm
-        q[IX, IY] = q[IY, IX] = (along - across) * cm * sm
-        q[IB, IB] = (c.bias_walk_dps * DEG) ** 2 * dt
-        q[IK, IK] = c.scale_walk ** 2 * dt
-        return out, f @ p @ f.T + q
+        g = (-ds * sm, -ds * sm * 0.5 * d_dth_db, ds_w * cm - ds * sm * 0.5 * d_dth_dk,  # row x: theta, b, k
+             ds * cm, ds * cm * 0.5 * d_dth_db, ds_w * sm + ds * cm * 0.5 * d_dth_dk,  # row y
+             d_dth_db, d_dth_dk)  # row theta: b, k
+        q = (along * cm * cm + across * sm * sm, along * sm * sm + across * cm * cm,
+             (along - across) * cm * sm, q_th, (c.bias_walk_dps * DEG) ** 2 * dt, c.scale_walk ** 2 * dt)
+        return out, propagate(p, g, q)
 
     def _standing(self, x: np.ndarray, p: np.ndarray, rate: float) -> tuple[np.ndarray, np.ndarray]:
         """The zero-rate update: a standing robot's gyro reads its bias."""

@@ -11,8 +11,22 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from jetson.estimation.pose_filter import Fix, PoseFilter, PoseFilterConfig, Step
+from jetson.estimation.pose_filter import (
+    IB,
+    IK,
+    ITH,
+    IX,
+    IY,
+    Fix,
+    N,
+    PoseFilter,
+    PoseFilterConfig,
+    Step,
+    propagate,
+)
 from jetson.runtime.nav.nav_mapping import Rejected
 from jetson.runtime.nav.pose_fix_input import covariance, parse_pose_fix, pose_fix_datagram, pose_fix_from_ros
 
@@ -238,3 +252,20 @@ def test_a_rehearsal_keeps_nothing():
     twin.step(3.01, nxt)
     assert np.array_equal(f.x, twin.x) and np.array_equal(f.p, twin.p)
     PoseFilter(PoseFilterConfig(), L).rehearse()  # not engaged, no step yet: nothing to do
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.floats(-2.0, 2.0), min_size=25, max_size=25), st.lists(st.floats(-1.0, 1.0), min_size=8,
+                                                                          max_size=8),
+       st.lists(st.floats(0.0, 1.0), min_size=6, max_size=6))
+def test_the_sparse_propagation_is_the_dense_f_p_ft_plus_q(a, g, q):
+    """propagate() (the predict's covariance, written for F's eight entries off the identity) equals
+    the textbook dense F P F^T + Q for any covariance and any Jacobian of that shape."""
+    m = np.array(a).reshape(N, N)
+    p = m @ m.T  # symmetric, positive semi-definite
+    f = np.eye(N)
+    f[IX, ITH], f[IX, IB], f[IX, IK], f[IY, ITH], f[IY, IB], f[IY, IK], f[ITH, IB], f[ITH, IK] = g
+    qm = np.zeros((N, N))
+    qm[IX, IX], qm[IY, IY], qm[IX, IY], qm[ITH, ITH], qm[IB, IB], qm[IK, IK] = q
+    qm[IY, IX] = qm[IX, IY]
+    assert np.allclose(propagate(p, tuple(g), tuple(q)), f @ p @ f.T + qm, rtol=1e-12, atol=1e-12)

@@ -15,7 +15,6 @@ odometry's unchanged.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from typing import Any
 
@@ -83,7 +82,9 @@ class PoseFusion:
         f = self.filter
         if not f.engaged:
             return s
-        return dataclasses.replace(s, x=float(f.x[0]), y=float(f.x[1]), theta=float(f.x[2]))
+        x, y, theta = f.x[:3].tolist()  # the constructor, not dataclasses.replace (cheaper: once per cycle)
+        return State(s.t, x, y, theta, s.v, s.delta, s.omega, s.battery_v, s.status, s.faults, s.last_cmd_seq,
+                     s.samples)
 
     def fix(self, hf: HostFix, mcu_offset_ns: float | None) -> bool:
         """Apply a host-stamped fix (``mcu_offset_ns``: host minus MCU time, None before a sync)."""

@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import select
 import socket
 import struct
 import time
@@ -99,11 +100,17 @@ class ControlSocket:
             self._sock.close()
             raise
         self._clients: list[tuple[socket.socket, bytearray, float, str]] = []
+        # readiness first: a poll(0) costs a tenth of an accept() that fails (and its exception),
+        # and the loop asks every cycle while nobody connects
+        self._pending = select.poll()
+        self._pending.register(self._sock, select.POLLIN)
         log(f"runtime: control socket {path} (clmr reset)")
 
     def poll(self, handle: Callable[[Request | None, str], dict[str, Any]]) -> None:
         """Accept and read without blocking; each whole request line is answered with
         ``handle(request, why)``'s dict (request None: a status query, or a bad line and why)."""
+        if not self._clients and not self._pending.poll(0):
+            return  # nobody connecting, nobody waiting for an answer: the common cycle
         now = time.monotonic()
         for _ in range(MAX_CLIENTS):
             try:
