@@ -108,3 +108,30 @@ def test_an_mcu_that_restarts_behind_the_open_port_is_handshaken_again(peer):
     pump(link, peer, restarted, seconds=0.5, until=lambda: link.up and hellos)
     assert hellos and link.up and link.stats.mcu_restarts == 1 and link.stats.reconnects == 1
     assert link.stats.opens == 1  # without closing the port
+
+
+def test_a_peer_that_stops_reading_never_holds_the_sender(peer):
+    """The OS's buffer toward a peer that no longer reads fills up: each send then returns at once,
+    not sent and counted (pyserial's non-blocking write would retry in a busy loop until the peer
+    read), and once the peer reads again a Command goes through whole."""
+    link = make_link(peer)
+    pump(link, peer, good_mcu, until=lambda: link.up)
+    refused, slowest = 0, 0.0
+    for _ in range(50_000):  # a pty holds a few tens of kB: full long before this
+        t0 = time.perf_counter()
+        seq = link.send(Command(drive_duty=0, flags=0))
+        slowest = max(slowest, time.perf_counter() - t0)
+        if seq is None:
+            refused += 1
+            if refused >= 5:
+                break
+    assert refused >= 5, "the buffer never filled"
+    assert link.stats.partial_writes >= refused and link.stats.write_errors == 0
+    assert slowest < 0.5  # a syscall's time, not a wait for the peer
+    while peer.read():  # the peer reads again
+        pass
+    seq = link.send(Command(drive_duty=123, flags=0))
+    got: list = []
+    wait_for(lambda: got.extend(peer.messages()) or any(isinstance(m, Command) and m.seq == seq for m in got),
+             2.0, "the command after the drain")
+    assert [m.drive_duty for m in got if isinstance(m, Command) and m.seq == seq] == [123]

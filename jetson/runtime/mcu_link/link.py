@@ -224,7 +224,7 @@ class Link:
         self.peer: Hello | None = None
         self.applied: ConfigAck | None = None
         self.last_rx_ns = 0
-        self._fd: int | None = None  # the port's descriptor, if non-blocking (read directly)
+        self._fd: int | None = None  # the port's descriptor, if non-blocking (read and written directly)
         self.read_ns = 0
         self._early: list = []  # messages read while the loop idled (await_bytes), for the next poll
         self._arrival: dict[int, int] = {}  # id(message) -> host ns of the read that brought it
@@ -280,9 +280,21 @@ class Link:
             self.state = LinkState.CONFIG
         self._close("closed by the host", self.clock())
 
+    def _write(self, frame: bytes) -> int | None:
+        """Write ``frame`` without blocking: one ``write`` system call on a non-blocking descriptor
+        (what the OS took; 0 with its buffer full), else pyserial's. pyserial's non-blocking write
+        retries a full buffer in a busy loop until the peer reads: a peer that stops reading would
+        hold the loop inside it."""
+        if self._fd is None:
+            return self.port.write(frame)
+        try:
+            return os.write(self._fd, frame)
+        except BlockingIOError:
+            return 0
+
     def _send_raw(self, frame: bytes, now: int) -> bool:
         try:
-            n = self.port.write(frame)
+            n = self._write(frame)
         except (serial.SerialException, OSError, ValueError) as exc:
             self.stats.write_errors += 1
             self._close(f"write failed: {exc}", now)
