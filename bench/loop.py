@@ -11,10 +11,12 @@ missed-deadline ratio and the command->feedback latency (command sent -> first f
 after the MCU took it, on the host clock via the MCU time sync), the tracking RMSE of the estimate
 and, beside it, of the plant's true pose (``true_rmse_x``/``true_rmse_y``, the odometry's drift at the
 end: :mod:`sim.truth`), and the hot path: the same cycle code back to back with warm caches
-(:func:`hot_path`), with the loop's compute p50 as a ratio to it. Aim: 1 kHz with p99 <= 200 us
-and <= 0.1 % misses. Before the runs, in the same process: the cost of one cycle's record
-(``cycle_records.cycle_record``, by field name, as the loop builds it), and of its construction
-alone by keyword against positional, armed and disarmed (warm caches: a tight loop).
+(:func:`hot_path`), with the loop's compute p50 as a ratio to it, and the cold path: the same again
+with the loop's idle time slept before each cycle and no warm-up (:func:`cold_path`; where a
+sleeping thread loses its caches, as on a virtual machine, the loop's compute lies between the two).
+Aim: 1 kHz with p99 <= 200 us and <= 0.1 % misses. Before the runs, in the same process: the cost
+of one cycle's record (``cycle_records.cycle_record``, by field name, as the loop builds it), and of
+its construction alone by keyword against positional, armed and disarmed (warm caches: a tight loop).
 """
 
 from __future__ import annotations
@@ -49,6 +51,7 @@ from sim.truth import TRUTH_KEYS, TruthRecorder, report_truth  # noqa: E402
 
 BASELINE_S = 2.0
 HOT_CYCLES = 3000  # the hot path's back-to-back cycles (the first second's start left in)
+COLD_S = 3.0  # the cold path's run (s at the loop's rate, one sleep per cycle)
 RECORD_BUILDS = 10_000  # per timed batch
 RECORD_BATCHES = 7
 
@@ -142,11 +145,15 @@ class BoardTime:
         return timed
 
 
-def hot_path(cfg, cycles: int) -> dict:
+def hot_path(cfg, cycles: int, rest_s: float = 0.0, key: str = "hot") -> dict:
     """The same cycle code back to back with warm caches (``Runtime.step`` against the in-process
     ``clmr-sim://`` board, armed, the board brought to each deadline before the cycle and its time
     inside the cycle subtracted): the compute the loop's cycles would take with nothing between
-    them. p50/p99 of the record's ``compute_us`` less the board's, and the board's p50 share."""
+    them. p50/p99 of the record's ``compute_us`` less the board's, and the board's p50 share.
+
+    ``rest_s`` > 0: the cold path instead, the thread asleep that long before each cycle (the loop's
+    idle time, without its warm-up): where the machine loses a sleeping thread's caches, this is
+    the cycle as the loop would run it with nothing done about that (keys ``cold_*``)."""
     period = round(1e9 / cfg.runtime.loop.rate_hz)
     clock = JumpClock()
     board = SimBoard(load_device_config(DEFAULT_ROBOT_TOML), clock=clock)
@@ -157,6 +164,8 @@ def hot_path(cfg, cycles: int) -> dict:
         deadline += period
         clock.jump_to(deadline)
         board.catch_up()
+        if rest_s > 0.0 and rt.supervisor.armed:
+            time.sleep(rest_s)
         board_time.ns = 0
         rec = rt.step(Tick(0, deadline, clock(), 0), k / cfg.runtime.loop.rate_hz).record
         if rec.armed:
@@ -164,14 +173,22 @@ def hot_path(cfg, cycles: int) -> dict:
             boards.append(board_time.ns * 1e-3)
     rt.close_logs()
     if not computes:
-        raise RuntimeError(f"the hot path never armed ({rt.supervisor.reason})")
-    return {"hot_compute_p50_us": statistics.median(computes), "hot_compute_p99_us": percentile(computes, 99),
-            "hot_board_p50_us": statistics.median(boards), "hot_cycles": len(computes)}
+        raise RuntimeError(f"the {key} path never armed ({rt.supervisor.reason})")
+    return {f"{key}_compute_p50_us": statistics.median(computes),
+            f"{key}_compute_p99_us": percentile(computes, 99),
+            f"{key}_board_p50_us": statistics.median(boards), f"{key}_cycles": len(computes)}
+
+
+def cold_path(cfg, cycles: int) -> dict:
+    """:func:`hot_path` with the loop's idle time slept before each cycle (a period less the spin)."""
+    loop = cfg.runtime.loop
+    return hot_path(cfg, cycles, max(1.0 / loop.rate_hz - loop.spin_us * 1e-6, 0.0), key="cold")
 
 
 def run_rate(rate_hz: float, seconds: float, priority: int, hot_cycles: int = HOT_CYCLES) -> dict:
     cfg = load_robot_config(overrides=merge_tables(sil_overrides(priority), {"loop": {"rate_hz": rate_hz}}))
     hot = hot_path(cfg, hot_cycles)
+    cold = cold_path(cfg, max(int(COLD_S * rate_hz), 200))
     loop = cfg.runtime.loop
     base = baseline(rate_hz, min(seconds, BASELINE_S), loop.realtime_priority, loop.cpu, loop.spin_us)
     dev = launch(cfg, realtime_priority=priority)
@@ -195,8 +212,9 @@ def run_rate(rate_hz: float, seconds: float, priority: int, hot_cycles: int = HO
         "cmd_to_feedback_p99_us": s["cmd_to_feedback_p99_us"],
         "feedback_age_p50_us": s["feedback_age_p50_us"], "rmse_x_mm": s["rmse_x"] * 1e3,
         "rmse_y_mm": s["rmse_y"] * 1e3, "supervisor_trips": s["supervisor_trips"], "cycles": s["cycles"],
-        **{k: true.get(k) for k in TRUTH_KEYS}, **hot,
+        **{k: true.get(k) for k in TRUTH_KEYS}, **hot, **cold,
         "compute_to_hot_ratio": s["compute_p50_us"] / hot["hot_compute_p50_us"],
+        "cold_to_hot_ratio": cold["cold_compute_p50_us"] / hot["hot_compute_p50_us"],
     }
 
 
@@ -256,7 +274,8 @@ def main(argv: list[str] | None = None) -> int:
           f"{r['record_keyword_armed_us']} / {r['record_keyword_disarmed_us']}, positional "
           f"{r['record_positional_armed_us']} / {r['record_positional_disarmed_us']}")
     head = (f"{'rate':>6} | {'period error us p50/p99/max':>28} | {'base p99':>8} {'ratio':>6} | "
-            f"{'compute us p50/p99':>18} | {'hot p50  ratio':>14} | {'missed':>8} | "
+            f"{'compute us p50/p99':>18} | {'hot p50  ratio':>14} | {'cold p50  ratio':>15} | "
+            f"{'missed':>8} | "
             f"{'cmd->fb us p50/p99':>18} | "
             f"{'RMSE x/y mm':>12} | {'true x/y mm':>12} | {'drift mm, deg':>14}")
     print(head)
@@ -268,6 +287,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{ratio if ratio is not None else float('nan'):>6.2f} | "
               f"{r['compute_p50_us']:>8.0f} {r['compute_p99_us']:>9.0f} | "
               f"{r['hot_compute_p50_us']:>7.0f} {r['compute_to_hot_ratio']:>6.2f} | "
+              f"{r['cold_compute_p50_us']:>8.0f} {r['cold_to_hot_ratio']:>6.2f} | "
               f"{r['deadline_miss_ratio'] * 100:>7.3f}% | "
               f"{r['cmd_to_feedback_p50_us']:>8.0f} {r['cmd_to_feedback_p99_us']:>9.0f} | "
               f"{r['rmse_x_mm']:>5.2f} {r['rmse_y_mm']:>6.2f} | "
