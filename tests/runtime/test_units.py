@@ -52,6 +52,33 @@ def test_clock_skips_missed_deadlines_instead_of_bursting():
     assert nxt.index == tick.index + 1 and nxt.skipped == 0
 
 
+@pytest.mark.timeout(10)
+def test_a_warm_up_within_a_sixth_of_the_period_runs_before_every_deadline():
+    clock = FixedRateClock(10_000_000, spin_ns=300_000)  # 100 Hz: a sixth is 1.67 ms
+    runs = []
+    for _ in range(20):
+        clock.wait(lambda: runs.append(time.sleep(0.0006)))  # 0.6 ms: well within it
+    assert len(runs) == 20 and clock.warm_skipped == 0
+    assert clock.warm_lead_ns() == min(2 * clock.warm_ns, 1_000_000) > 0
+
+
+@pytest.mark.timeout(10)
+def test_a_warm_up_too_long_for_its_lead_is_left_out_and_timed_again_each_second():
+    """At 1 kHz a sixth of the period is 167 us: a 0.3 ms warm-up takes the idle time the cycle
+    needs. It runs once (and is timed), is then left out (counted, its lead no longer reserved),
+    and is tried again a second later."""
+    clock = FixedRateClock(1_000_000, spin_ns=300_000)
+    runs = []
+    ticks = []
+    for _ in range(1100):
+        ticks.append(clock.wait(lambda: runs.append(clock.index) or time.sleep(0.0003)))
+    assert len(runs) == 2 and runs[1] - runs[0] >= 1000  # the first wait, and once a second after
+    stalled = sum(1 for t in ticks if t.skipped)  # a wait that woke past its deadline runs none
+    assert len(runs) + clock.warm_skipped <= len(ticks)
+    assert clock.warm_skipped >= len(ticks) - len(runs) - stalled
+    assert clock.warm_lead_ns() == 0  # nothing reserved for it before the spin
+
+
 # -- rate table ----------------------------------------------------------------------------------
 
 def test_rate_table_derives_periods_and_telemetry_decimation():

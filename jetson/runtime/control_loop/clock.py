@@ -15,6 +15,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 now_ns = time.monotonic_ns
+# a warm-up that takes more than this share of the period is left out (at 500 Hz and 1 kHz a cold one,
+# about 400 us, takes the idle time the cycle needs: jetson/runtime/README.md, *Cold caches*)
+WARM_MAX_SHARE = 1 / 6
 
 
 @dataclass
@@ -43,9 +46,23 @@ class FixedRateClock:
         self.index = 0
         self.missed = 0
         self.warm_ns = 0  # how long the last ``warm`` took: it starts that long (x2) before the spin
+        self.warm_skipped = 0  # waits whose warm-up was left out: it took over WARM_MAX_SHARE of a period
+        self._warm_retry = 0  # the index from which a warm-up that did not fit is tried again
 
     def deadline(self, index: int) -> int:
         return self.t0_ns + index * self.period_ns
+
+    def _warm_fits(self) -> bool:
+        """The last warm-up took at most :data:`WARM_MAX_SHARE` of a period."""
+        return self.warm_ns <= self.period_ns * WARM_MAX_SHARE
+
+    def _warm_left_out(self) -> bool:
+        """The next wait leaves the warm-up out: the last did not fit, and its retry is not due."""
+        return not self._warm_fits() and self.index < self._warm_retry
+
+    def warm_lead_ns(self) -> int:
+        """How long before the spin the next wait's warm-up starts (0: it is left out)."""
+        return 0 if self._warm_left_out() else min(2 * self.warm_ns, self.period_ns // 10)
 
     def slew(self, shift_ns: int) -> None:
         """Move the whole grid by ``shift_ns`` (phase alignment; callers keep shifts small)."""
@@ -58,18 +75,23 @@ class FixedRateClock:
         so that the cycle after the deadline does not start with cold caches (after a 10 ms sleep
         the same Python code runs several times slower; see jetson/runtime/README.md). It starts
         twice its last duration before the spin (at most a tenth of a period), so that it does not
-        delay the wake.
+        delay the wake. A warm-up that took longer than :data:`WARM_MAX_SHARE` of a period (at
+        500 Hz and 1 kHz: its sleep is short, and the dry run took the idle time the cycle needs) is
+        left out, counted in :attr:`warm_skipped`, and timed again once a second.
         """
         deadline = self.deadline(self.index)
         t = now_ns()
         skipped = 0
+        if warm is not None and self._warm_left_out():
+            warm = None
+            self.warm_skipped += 1
         if t - deadline >= self.period_ns:  # woke past the next deadline too: skip what was missed
             skipped = (t - deadline) // self.period_ns
             self.index += skipped
             self.missed += skipped
             deadline = self.deadline(self.index)
         else:
-            lead = min(2 * self.warm_ns, self.period_ns // 10) if warm is not None else 0
+            lead = self.warm_lead_ns() if warm is not None else 0
             remaining = deadline - t - self.spin_ns - lead
             if remaining > 0:
                 time.sleep(remaining * 1e-9)
@@ -77,6 +99,8 @@ class FixedRateClock:
                 w0 = now_ns()
                 warm()
                 self.warm_ns = now_ns() - w0
+                if not self._warm_fits():
+                    self._warm_retry = self.index + max(1, 1_000_000_000 // self.period_ns)
             while now_ns() < deadline:
                 pass
         tick = Tick(self.index, deadline, now_ns(), skipped)

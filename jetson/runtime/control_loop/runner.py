@@ -457,8 +457,7 @@ class Runtime:
                 if rt.loop.phase_lock:
                     self._lock_phase(clock, tick)
                 # the logs in the idle time, leaving the spin margin and the warm-up before it free
-                until = tick.deadline_ns + clock.period_ns - clock.spin_ns - min(2 * clock.warm_ns,
-                                                                                 clock.period_ns // 10)
+                until = tick.deadline_ns + clock.period_ns - clock.spin_ns - clock.warm_lead_ns()
                 self.drain_logs(until, t)
                 if progress is not None and t >= next_progress:
                     next_progress = t + PROGRESS_EVERY_S
