@@ -180,7 +180,7 @@ class Runtime:
         self._controlled_sample = -1
         self._last_input: tuple[State, int, float] | None = None  # of the last control, for _warm
         self._prev_deadline: int | None = None
-        self.warm_ups_left_out = 0  # run()'s warm-ups that took too long for their period (FixedRateClock)
+        self._loop_clock: FixedRateClock | None = None  # run()'s (its warm-ups left out: the summary)
         self._cyclelog: CycleLog | None = None
         self._mcaplog: LogProcess | None = None  # run.mcap beside cycles.csv, written by its own process
         self._folder: RunFolder | None = None
@@ -441,7 +441,8 @@ class Runtime:
              should_stop: Callable[[], bool] | None, operator: Callable[[], str] | None) -> dict[str, Any]:
         rt = self.cfg.runtime
         self.open_logs(duration)
-        clock = FixedRateClock(self.rates.period_us * 1000, spin_ns=int(rt.loop.spin_us * 1000))
+        clock = self._loop_clock = FixedRateClock(self.rates.period_us * 1000,
+                                                  spin_ns=int(rt.loop.spin_us * 1000))
         await_guard_ns = clock.spin_ns + int(rt.loop.phase_margin_us * 1000)
         wall_cap = 1.5 * duration + rt.loop.give_up_s if duration > 0 else math.inf
         next_progress = 0.0
@@ -477,7 +478,6 @@ class Runtime:
             self.log("runtime: interrupted")
             self.interrupted = True
         finally:
-            self.warm_ups_left_out = clock.warm_skipped
             self._stop_motors()
             self.close_logs()
             if self.nav is not None:
@@ -759,7 +759,7 @@ class Runtime:
                  "reference_time_s": round(self.ref_clock.t, 3), "mcu_fault_events": dict(self.fault_events),
                  "ended_by": self.ended_by, "final_mode": sup.mode.value, "final_reason": sup.reason,
                  "armed_by_operator": self.first_grant_t is not None,
-                 "warm_ups_left_out": self.warm_ups_left_out,
+                 "warm_ups_left_out": 0 if self._loop_clock is None else self._loop_clock.warm_skipped,
                  "events": [e.__dict__ for e in self.supervisor.events[-50:]],
                  "resets": [e.__dict__ for e in self.supervisor.resets],
                  "requests_refused": dict(self.arming.refused), "start_refused": self.start_refused,
