@@ -327,7 +327,7 @@ class Link:
             return
         try:
             self.port.reset_output_buffer()
-            self.port.write(b"\x00")
+            self._write(b"\x00")
         except (serial.SerialException, OSError, ValueError, AttributeError) as exc:
             self.stats.last_error = f"discarding the output failed: {exc}"
             return
