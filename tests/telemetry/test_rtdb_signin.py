@@ -265,14 +265,17 @@ def test_an_unknown_email_takes_as_long_as_a_wrong_password(users):
 
         for _ in range(3):                             # warm up both paths
             attempt(email), attempt("nobody@robots.test")
-        times = {email: [], "unknown": []}
+        known, unknown = [], []
         for i in range(60):                            # interleaved, in turn first: load hits both alike
             for who in (email, f"nobody-{i}@robots.test")[:: 1 if i % 2 else -1]:
-                times[who if who == email else "unknown"].append(attempt(who))
-        known, unknown = times[email], times["unknown"]
+                (known if who == email else unknown).append(attempt(who))
         wrong, missing = statistics.median(known), statistics.median(unknown)
-        print(f"\nmedian sign-in: wrong password {wrong * 1e3:.2f} ms, unknown email {missing * 1e3:.2f} ms")
-        assert 1 / 1.25 < missing / wrong < 1.25, (wrong, missing)
+        # the least time of each: load only ever adds time (a machine that changes speed within the
+        # run puts the two medians either side of the change, 25 % apart with no difference in work)
+        ratio = min(unknown) / min(known)
+        print(f"\nsign-in, median (least): wrong password {wrong * 1e3:.2f} ({min(known) * 1e3:.2f}) ms, "
+              f"unknown email {missing * 1e3:.2f} ({min(unknown) * 1e3:.2f}) ms")
+        assert 1 / 1.25 < ratio < 1.25, (wrong, missing, ratio)
         assert db.signin.stats["refused_sign_ins"] == 126
 
 
