@@ -24,12 +24,14 @@ def test_handshake_then_feedback_through_garbage(peer):
     truncated = peer.frame(Feedback(mcu_time_us=20, drive_count=6))[:-3] + b"\x00"
     last = peer.frame(Feedback(mcu_time_us=30, drive_count=7))
     peer.write(b"\x13\x37garbage\x00" + first + bytes([0x55] * 80) + b"\x00" + truncated + last)
-    got = pump(link, peer, good_mcu, seconds=0.2)
-    assert [m.drive_count for m in got if isinstance(m, Feedback)] == [5, 7]
+    got: list = []  # until both whole Feedbacks are in: a fixed 0.2 s could reach dead_ms
+    wait_for(lambda: got.extend(link.poll()) or sum(isinstance(m, Feedback) for m in got) >= 2, 1.0,
+             "the two whole Feedbacks", period_s=0.002)
+    assert [m.drive_count for m in got + link.poll() if isinstance(m, Feedback)] == [5, 7]
     st = link.decoder.stats
     assert st.framing_errors + st.crc_errors >= 2 and link.up  # counted, not fatal
     seq = link.send(Command(drive_duty=100, flags=1))
-    got: list = []
+    got = []
     wait_for(lambda: got.extend(peer.messages()) or any(isinstance(m, Command) for m in got), 1.0,
              "the command at the peer")
     assert [(m.seq, m.drive_duty) for m in got + peer.messages() if isinstance(m, Command)] == [(seq, 100)]

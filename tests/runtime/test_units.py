@@ -54,12 +54,21 @@ def test_clock_skips_missed_deadlines_instead_of_bursting():
 
 @pytest.mark.timeout(10)
 def test_a_warm_up_within_a_sixth_of_the_period_runs_before_every_deadline():
+    """A 0.6 ms warm-up at 100 Hz runs before every deadline. A loaded machine can stretch one past
+    the sixth, and the clock then rightly leaves the rest out for a second: so the rule is checked
+    against each warm-up's measured time, not as a count."""
     clock = FixedRateClock(10_000_000, spin_ns=300_000)  # 100 Hz: a sixth is 1.67 ms
-    runs = []
-    for _ in range(20):
-        clock.wait(lambda: runs.append(time.sleep(0.0006)))  # 0.6 ms: well within it
-    assert len(runs) == 20 and clock.warm_skipped == 0
-    assert clock.warm_lead_ns() == min(2 * clock.warm_ns, 1_000_000) > 0
+    ran: list = []
+    held, left_out = False, 0  # held: a run took over the sixth (its retry is a second away)
+    for i in range(20):
+        before = len(ran)
+        tick = clock.wait(lambda: ran.append(time.sleep(0.0006)))  # 0.6 ms: well within it
+        # a wait that woke past its deadline runs none
+        assert (len(ran) > before) == (not held and tick.skipped == 0), (i, clock.warm_ns, tick)
+        left_out += held
+        held = held or (len(ran) > before and clock.warm_ns > clock.period_ns / 6)
+    assert ran and clock.warm_skipped == left_out
+    assert clock.warm_lead_ns() == (0 if held else min(2 * clock.warm_ns, 1_000_000))
 
 
 @pytest.mark.timeout(10)
