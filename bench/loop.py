@@ -11,9 +11,11 @@ missed-deadline ratio and the command->feedback latency (command sent -> first f
 after the MCU took it, on the host clock via the MCU time sync), the tracking RMSE of the estimate
 and, beside it, of the plant's true pose (``true_rmse_x``/``true_rmse_y``, the odometry's drift at the
 end: :mod:`sim.truth`), and the hot path: the same cycle code back to back with warm caches
-(:func:`hot_path`), with the loop's compute p50 as a ratio to it, and the cold path: the same again
-with the loop's idle time slept before each cycle and no warm-up (:func:`cold_path`; where a
-sleeping thread loses its caches, as on a virtual machine, the loop's compute lies between the two).
+(:func:`hot_path`; on the in-process board, and again with that board behind a real pty: the
+port's system calls in the cycle as in the loop's), with the loop's compute p50 as a ratio to each,
+and the cold path: the same again with the loop's idle time slept before each cycle and no
+warm-up (:func:`cold_path`; where a sleeping thread loses its caches, as on a virtual machine, the
+loop's compute lies between the two).
 Aim: 1 kHz with p99 <= 200 us and <= 0.1 % misses. Before the runs, in the same process: the cost
 of one cycle's record (``cycle_records.cycle_record``, by field name, as the loop builds it), and of
 its construction alone by keyword against positional, armed and disarmed (warm caches: a tight loop).
@@ -45,12 +47,14 @@ from jetson.runtime.control_loop.runner import Runtime  # noqa: E402
 from jetson.runtime.control_loop.supervisor import Mode  # noqa: E402
 from protocol import Feedback  # noqa: E402
 from sim.device.device_config import load_device_config  # noqa: E402
+from sim.device.pty_port import PtyPort  # noqa: E402
 from sim.device.sim_url import SimBoard  # noqa: E402
 from sim.sil import SIL_RT_PRIORITY, launch, sil_overrides  # noqa: E402
 from sim.truth import TRUTH_KEYS, TruthRecorder, report_truth  # noqa: E402
 
 BASELINE_S = 2.0
 HOT_CYCLES = 3000  # the hot path's back-to-back cycles (the first second's start left in)
+AWAIT_NS = 100_000  # the pty hot path's wait for the board's bytes before each cycle (they are there)
 COLD_S = 3.0  # the cold path's run (s at the loop's rate, one sleep per cycle)
 RECORD_BUILDS = 10_000  # per timed batch
 RECORD_BATCHES = 7
@@ -145,11 +149,43 @@ class BoardTime:
         return timed
 
 
-def hot_path(cfg, cycles: int, rest_s: float = 0.0, key: str = "hot") -> dict:
+class PtyBridge:
+    """The in-process board behind a real pty: the runtime opens the slave with pyserial, as it
+    opens the SIL device's port, and makes the same system calls; the board is pumped between the
+    cycles (its Feedback written to the master before each, the host's bytes read after), so that
+    none of its time falls inside a cycle."""
+
+    def __init__(self, board) -> None:
+        self.board, self.port, self._out = board, PtyPort("ttyCLMRhot"), bytearray()
+
+    @property
+    def url(self) -> str:
+        return self.port.path
+
+    def to_host(self) -> None:
+        """The board brought to now; what it sent since, into the pty (the rest kept for later)."""
+        self._out += self.board.host_read(1 << 16)
+        del self._out[:self.port.write(bytes(self._out))]
+
+    def from_host(self) -> None:
+        data = self.port.read()
+        if data:
+            self.board.host_write(data)
+
+    def close(self) -> None:
+        self.port.close()
+
+
+def hot_path(cfg, cycles: int, rest_s: float = 0.0, key: str = "hot", pty: bool = False) -> dict:
     """The same cycle code back to back with warm caches (``Runtime.step`` against the in-process
     ``clmr-sim://`` board, armed, the board brought to each deadline before the cycle and its time
     inside the cycle subtracted): the compute the loop's cycles would take with nothing between
     them. p50/p99 of the record's ``compute_us`` less the board's, and the board's p50 share.
+
+    ``pty``: the board behind a real pty instead (:class:`PtyBridge`), so that the cycle makes the
+    port's system calls (pyserial's read and write of a pty) as the loop's does, and the Feedback is
+    read ahead of the deadline by ``Link.await_bytes`` as in :meth:`Runtime.run`: the same code as
+    the loop's, transport included (the board's time then falls between the cycles: its share is 0).
 
     ``rest_s`` > 0: the cold path instead, the thread asleep that long before each cycle (the loop's
     idle time, without its warm-up): where the machine loses a sleeping thread's caches, this is
@@ -157,21 +193,34 @@ def hot_path(cfg, cycles: int, rest_s: float = 0.0, key: str = "hot") -> dict:
     period = round(1e9 / cfg.runtime.loop.rate_hz)
     clock = JumpClock()
     board = SimBoard(load_device_config(DEFAULT_ROBOT_TOML), clock=clock)
+    bridge = PtyBridge(board) if pty else None
     board_time = BoardTime(board)
-    rt = Runtime(cfg, board.url, None, log=lambda m: None, arm=True, clock=clock)
+    rt = Runtime(cfg, board.url if bridge is None else bridge.url, None, log=lambda m: None, arm=True,
+                 clock=clock)
     deadline, computes, boards = clock(), [], []
-    for k in range(cycles):
-        deadline += period
-        clock.jump_to(deadline)
-        board.catch_up()
-        if rest_s > 0.0 and rt.supervisor.armed:
-            time.sleep(rest_s)
-        board_time.ns = 0
-        rec = rt.step(Tick(0, deadline, clock(), 0), k / cfg.runtime.loop.rate_hz).record
-        if rec.armed:
-            computes.append(rec.compute_us - board_time.ns * 1e-3)
-            boards.append(board_time.ns * 1e-3)
-    rt.close_logs()
+    try:
+        for k in range(cycles):
+            deadline += period
+            clock.jump_to(deadline)
+            if bridge is None:
+                board.catch_up()
+            else:  # the Feedback read as it arrives, before the deadline, as run()'s await does
+                bridge.to_host()
+                rt.link.await_bytes(time.monotonic_ns() + AWAIT_NS)
+            if rest_s > 0.0 and rt.supervisor.armed:
+                time.sleep(rest_s)
+            board_time.ns = 0
+            rec = rt.step(Tick(0, deadline, clock(), 0), k / cfg.runtime.loop.rate_hz).record
+            if rec.armed:
+                computes.append(rec.compute_us - board_time.ns * 1e-3)
+                boards.append(board_time.ns * 1e-3)
+            if bridge is not None:
+                bridge.from_host()
+    finally:
+        rt.close_logs()
+        rt.link.close()
+        if bridge is not None:
+            bridge.close()
     if not computes:
         raise RuntimeError(f"the {key} path never armed ({rt.supervisor.reason})")
     return {f"{key}_compute_p50_us": statistics.median(computes),
@@ -188,6 +237,7 @@ def cold_path(cfg, cycles: int) -> dict:
 def run_rate(rate_hz: float, seconds: float, priority: int, hot_cycles: int = HOT_CYCLES) -> dict:
     cfg = load_robot_config(overrides=merge_tables(sil_overrides(priority), {"loop": {"rate_hz": rate_hz}}))
     hot = hot_path(cfg, hot_cycles)
+    hot_pty = hot_path(cfg, hot_cycles, key="hot_pty", pty=True)
     cold = cold_path(cfg, max(int(COLD_S * rate_hz), 200))
     loop = cfg.runtime.loop
     base = baseline(rate_hz, min(seconds, BASELINE_S), loop.realtime_priority, loop.cpu, loop.spin_us)
@@ -212,8 +262,9 @@ def run_rate(rate_hz: float, seconds: float, priority: int, hot_cycles: int = HO
         "cmd_to_feedback_p99_us": s["cmd_to_feedback_p99_us"],
         "feedback_age_p50_us": s["feedback_age_p50_us"], "rmse_x_mm": s["rmse_x"] * 1e3,
         "rmse_y_mm": s["rmse_y"] * 1e3, "supervisor_trips": s["supervisor_trips"], "cycles": s["cycles"],
-        **{k: true.get(k) for k in TRUTH_KEYS}, **hot, **cold,
+        **{k: true.get(k) for k in TRUTH_KEYS}, **hot, **hot_pty, **cold,
         "compute_to_hot_ratio": s["compute_p50_us"] / hot["hot_compute_p50_us"],
+        "compute_to_hot_pty_ratio": s["compute_p50_us"] / hot_pty["hot_pty_compute_p50_us"],
         "cold_to_hot_ratio": cold["cold_compute_p50_us"] / hot["hot_compute_p50_us"],
     }
 
@@ -274,7 +325,8 @@ def main(argv: list[str] | None = None) -> int:
           f"{r['record_keyword_armed_us']} / {r['record_keyword_disarmed_us']}, positional "
           f"{r['record_positional_armed_us']} / {r['record_positional_disarmed_us']}")
     head = (f"{'rate':>6} | {'period error us p50/p99/max':>28} | {'base p99':>8} {'ratio':>6} | "
-            f"{'compute us p50/p99':>18} | {'hot p50  ratio':>14} | {'cold p50  ratio':>15} | "
+            f"{'compute us p50/p99':>18} | {'hot p50  ratio':>14} | {'hot pty  ratio':>14} | "
+            f"{'cold p50  ratio':>15} | "
             f"{'missed':>8} | "
             f"{'cmd->fb us p50/p99':>18} | "
             f"{'RMSE x/y mm':>12} | {'true x/y mm':>12} | {'drift mm, deg':>14}")
@@ -287,6 +339,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{ratio if ratio is not None else float('nan'):>6.2f} | "
               f"{r['compute_p50_us']:>8.0f} {r['compute_p99_us']:>9.0f} | "
               f"{r['hot_compute_p50_us']:>7.0f} {r['compute_to_hot_ratio']:>6.2f} | "
+              f"{r['hot_pty_compute_p50_us']:>7.0f} {r['compute_to_hot_pty_ratio']:>6.2f} | "
               f"{r['cold_compute_p50_us']:>8.0f} {r['cold_to_hot_ratio']:>6.2f} | "
               f"{r['deadline_miss_ratio'] * 100:>7.3f}% | "
               f"{r['cmd_to_feedback_p50_us']:>8.0f} {r['cmd_to_feedback_p99_us']:>9.0f} | "
