@@ -81,7 +81,9 @@ def test_a_warm_up_too_long_for_its_lead_is_left_out_and_timed_again_each_second
     ticks = []
     for _ in range(1100):
         ticks.append(clock.wait(lambda: runs.append(clock.index) or time.sleep(0.0003)))
-    assert len(runs) == 2 and runs[1] - runs[0] >= 1000  # the first wait, and once a second after
+    # the first wait, and once a second after (a third when stalls skipped the index past 2 s)
+    assert 2 <= len(runs) <= 1 + (clock.index - runs[0]) // 1000
+    assert all(runs[i + 1] - runs[i] >= 1000 for i in range(len(runs) - 1))
     stalled = sum(1 for t in ticks if t.skipped)  # a wait that woke past its deadline runs none
     assert len(runs) + clock.warm_skipped <= len(ticks)
     assert clock.warm_skipped >= len(ticks) - len(runs) - stalled
