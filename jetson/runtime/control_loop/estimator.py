@@ -80,6 +80,12 @@ class State:
     last_cmd_seq: int
     samples: int
 
+    def moved(self, t: float, x: float, y: float, theta: float, delta: float) -> State:
+        """This sample at another time, pose and steering angle (speed, rates and the MCU's fields kept)."""
+        # the constructor, not dataclasses.replace (several times cheaper: once or twice per cycle)
+        return State(t, x, y, theta, self.v, delta, self.omega, self.battery_v, self.status, self.faults,
+                     self.last_cmd_seq, self.samples)
+
 
 class McuClock:
     """MCU time -> host monotonic time, from the arrival times of the FEEDBACK frames.
@@ -117,9 +123,8 @@ def predict(s: State, dt: float, L: float) -> State:
     delta = s.delta + s.omega * dt  # Eq. 4
     dth = s.v * math.tan(0.5 * (s.delta + delta)) / L * dt  # Eq. 3
     th = s.theta + 0.5 * dth
-    # the constructor, not dataclasses.replace (several times cheaper: once per cycle)
-    return State(s.t + dt, s.x + s.v * math.cos(th) * dt, s.y + s.v * math.sin(th) * dt, s.theta + dth, s.v,
-                 delta, s.omega, s.battery_v, s.status, s.faults, s.last_cmd_seq, s.samples)
+    return s.moved(s.t + dt, s.x + s.v * math.cos(th) * dt, s.y + s.v * math.sin(th) * dt, s.theta + dth,
+                   delta)
 
 
 @dataclass(frozen=True)

@@ -82,9 +82,8 @@ class PoseFusion:
         f = self.filter
         if not f.engaged:
             return s
-        x, y, theta = f.x[:3].tolist()  # the constructor, not dataclasses.replace (cheaper: once per cycle)
-        return State(s.t, x, y, theta, s.v, s.delta, s.omega, s.battery_v, s.status, s.faults, s.last_cmd_seq,
-                     s.samples)
+        x, y, theta = f.x[:3].tolist()
+        return s.moved(s.t, x, y, theta, s.delta)
 
     def fix(self, hf: HostFix, mcu_offset_ns: float | None) -> bool:
         """Apply a host-stamped fix (``mcu_offset_ns``: host minus MCU time, None before a sync)."""
