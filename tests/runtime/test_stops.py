@@ -12,7 +12,7 @@ import threading
 import time
 
 import pytest
-from test_arming import cycles, enabled, make_runtime
+from test_arming import Mcu, cycles, enabled, make_runtime
 
 from jetson.runtime.configuration.settings import SupervisorConfig
 from jetson.runtime.control_loop.arming import Request, Source
@@ -272,6 +272,30 @@ def test_an_arm_request_during_an_8_s_outage_never_moves_the_robot_after_it():
     cycles(rt, 300)
     assert never_enabled_after(mcu, n)
     assert rt.supervisor.reason == "outage" and not rt.supervisor.granted
+
+
+def test_a_link_loss_while_the_starts_arm_waits_at_rest_drops_it():
+    """``--arm`` waits, standing, for the gyro's bias (an IMU fitted); the link lost meanwhile
+    forgets that request like any pending arm: after the link's return nothing drives until a new
+    arm request, which then arms. Without the loss the same start arms by itself."""
+    lines: list[str] = []
+    rt, mcu = make_runtime(arm=True, mcu=Mcu(imu=True))
+    rt.log = lines.append
+    cycles(rt, 50)  # the link up, the request held (the bias needs the robot at rest for seconds)
+    assert rt.link.up and not rt.supervisor.armed and not any(enabled(mcu.commands))
+    mcu.silent = True
+    cycles(rt, 60)  # 0.6 s: past the link's dead time
+    assert not rt.link.up
+    mcu.silent = False
+    modes = cycles(rt, 800)  # 8 s: the start alone would have armed within the first 4
+    assert Mode.ARMED not in modes and never_enabled_after(mcu, 0)
+    assert rt.supervisor.reason == "awaiting_arm"
+    assert sum("--arm's request" in m and "dropped" in m for m in lines) == 1
+    rt.operator("arm")
+    cycles(rt, 20)
+    assert mcu.armed and rt.supervisor.armed
+    plain, plain_mcu = make_runtime(arm=True, mcu=Mcu(imu=True))
+    assert Mode.ARMED in cycles(plain, 910) and plain_mcu.armed
 
 
 def test_an_arm_request_expires_after_its_timeout():

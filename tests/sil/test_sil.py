@@ -151,23 +151,29 @@ def test_device_vanishing_and_returning_reconnects_within_1_s_and_waits_for_a_ne
     rt = Runtime(cfg, dev.port, tmp_path, log=lambda m: None, arm=True)
     away_s, samples = 0.6, []
     state = {"vanished_at": None, "idle_after_return": None}
+    done = threading.Event()
 
-    def fault():
-        time.sleep(1.5)  # drives for a while before the fault
-        state["vanished_at"] = time.monotonic()
-        dev.vanish(away_s, reboot=True)  # a USB power cycle: counters restart, the MCU disarms
-        wait_for(lambda: rt.link.up and rt.supervisor.reason == "outage", 3.0, "the outage to be named")
-        returned = time.monotonic()
-        still = []
-        while time.monotonic() - returned < 0.5:
-            still.append(dev.snapshot()["armed"])
-            time.sleep(0.01)  # the watch's sample period
-        state["idle_after_return"] = not any(still)
-        keys.press("arm")  # the operator's new arm request
+    def fault():  # drives for a while before the fault (a loaded machine arms later: waited for)
+        try:
+            wait_for(lambda: rt.supervisor.armed, 10.0, "the start's arm")
+            time.sleep(0.3)
+            state["vanished_at"] = time.monotonic()
+            dev.vanish(away_s, reboot=True)  # a USB power cycle: counters restart, the MCU disarms
+            wait_for(lambda: rt.link.up and rt.supervisor.reason == "outage", 3.0, "the outage to be named")
+            returned = time.monotonic()
+            still = []
+            while time.monotonic() - returned < 0.5:
+                still.append(dev.snapshot()["armed"])
+                time.sleep(0.01)  # the watch's sample period
+            state["idle_after_return"] = not any(still)
+            keys.press("arm")  # the operator's new arm request
+            time.sleep(0.5)  # watched a while after it
+        finally:
+            done.set()
 
     def watch():
-        end = time.monotonic() + 4.0
-        while time.monotonic() < end:
+        end = time.monotonic() + 15.0
+        while time.monotonic() < end and not done.is_set():
             snap = dev.snapshot()
             samples.append((time.monotonic(), snap["port"]["present"], stopped(snap), snap["armed"]))
             time.sleep(0.01)  # the watch's sample period
@@ -195,6 +201,7 @@ def test_device_vanishing_and_returning_reconnects_within_1_s_and_waits_for_a_ne
     reconnect_s = s["max_outage_s"] - away_s
     print(f"\nreconnected {reconnect_s * 1000:.0f} ms after the port returned")
     assert reconnect_s <= slack_s(1.0, lateness_s=late), f"bare timer lateness {late * 1e3:.1f} ms"
+    assert state["idle_after_return"] is not None, "the fault thread stopped early (its exception above)"
     assert state["idle_after_return"], "the robot re-armed by itself after an outage beyond the window"
     # re-armed only by the new request, through the safe start
     reasons = [e["reason"] for e in s["events"]]

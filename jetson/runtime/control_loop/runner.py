@@ -361,6 +361,15 @@ class Runtime:
         self._start_wait = 0
         self._start_when_homed()
 
+    def _link_lost(self) -> None:
+        """The link went down: ``--arm``'s request, if still held (homing, the gyro's bias), is
+        forgotten like every pending arm request at a link loss (``Supervisor.drop_requests``), so
+        that the robot arms after the link's return only on a new request."""
+        if self._start_wait >= 0:
+            self._start_wait = -1
+            self.log("runtime: the link was lost while --arm's request waited for the robot at rest: the "
+                     "request is dropped; arm again ([a]) once the link is back")
+
     def _start_when_homed(self) -> None:
         """``--arm``'s request, once the steering zero has HOME_BEFORE_ARM pot readings at rest (0.01 deg;
         ``clmr sil``) and the gyro's bias is known to ``[pose_filter] start_bias_dps`` (an IMU reading); at
@@ -626,6 +635,8 @@ class Runtime:
             self.arming.connected(self.link.encoder.next_seq)
             self._last_watchdog = False
             self._reported_mcu = False
+        if self._was_up and not self.link.up:
+            self._link_lost()
         self._was_up = self.link.up
         self._ingest(msgs, now)
         if self.estimator.discontinuity:  # the odometry could not continue: the MCU restarted, or too long
