@@ -274,28 +274,43 @@ def test_an_arm_request_during_an_8_s_outage_never_moves_the_robot_after_it():
     assert rt.supervisor.reason == "outage" and not rt.supervisor.granted
 
 
-def test_a_link_loss_while_the_starts_arm_waits_at_rest_drops_it():
-    """``--arm`` waits, standing, for the gyro's bias (an IMU fitted); the link lost meanwhile
-    forgets that request like any pending arm: after the link's return nothing drives until a new
-    arm request, which then arms. Without the loss the same start arms by itself."""
+def _lose_the_link(rt, mcu) -> None:
+    mcu.silent = True
+    cycles(rt, 60)  # 0.6 s: past the link's dead time
+    assert not rt.link.up
+    mcu.silent = False
+
+
+def _estop_then_reset(rt, mcu) -> None:
+    rt.operator("estop")
+    cycles(rt, 20)
+    rt.operator("reset")  # its own act: it never arms, and neither does the start's request after it
+
+
+@pytest.mark.parametrize("stop, reason", [
+    (_lose_the_link, "awaiting_arm"),
+    (_estop_then_reset, "reset"),
+    (lambda rt, mcu: rt.operator("disarm"), "operator"),
+], ids=["link_loss", "estop_then_reset", "disarm"])
+def test_a_stop_while_the_starts_arm_waits_at_rest_drops_it(stop, reason):
+    """``--arm`` waits, standing, for the gyro's bias (an IMU fitted); a link loss, an e-stop and its
+    reset, or a disarm meanwhile forgets that request like any pending arm: nothing drives until a
+    new arm request, which then arms. Without the stop the same start arms by itself."""
     lines: list[str] = []
     rt, mcu = make_runtime(arm=True, mcu=Mcu(imu=True))
     rt.log = lines.append
     cycles(rt, 50)  # the link up, the request held (the bias needs the robot at rest for seconds)
     assert rt.link.up and not rt.supervisor.armed and not any(enabled(mcu.commands))
-    mcu.silent = True
-    cycles(rt, 60)  # 0.6 s: past the link's dead time
-    assert not rt.link.up
-    mcu.silent = False
+    stop(rt, mcu)
     modes = cycles(rt, 800)  # 8 s: the start alone would have armed within the first 4
     assert Mode.ARMED not in modes and never_enabled_after(mcu, 0)
-    assert rt.supervisor.reason == "awaiting_arm"
+    assert rt.supervisor.reason == reason
     assert sum("--arm's request" in m and "dropped" in m for m in lines) == 1
     rt.operator("arm")
     cycles(rt, 20)
     assert mcu.armed and rt.supervisor.armed
     plain, plain_mcu = make_runtime(arm=True, mcu=Mcu(imu=True))
-    assert Mode.ARMED in cycles(plain, 910) and plain_mcu.armed
+    assert Mode.ARMED in cycles(plain, 900) and plain_mcu.armed
 
 
 def test_an_arm_request_expires_after_its_timeout():

@@ -160,6 +160,7 @@ class Runtime:
         self._stop_flags = p.stop_flags
         self._arm_at_connect = self.arm  # --arm: a request at the first connection, never a reset
         self._start_wait = -1  # --arm's request held while the steering zero homes at rest (samples waited)
+        self._start_drops = 0  # the supervisor's request drops when it was held: any since drops it too
         self._start_seen = -1
         self.start_refused = ""  # why --arm was not acted on at the first connection
         self._t = 0.0  # the current cycle's run time (requests are stamped with it)
@@ -359,16 +360,17 @@ class Runtime:
             self.submit([Request("arm", Source.START)])
             return
         self._start_wait = 0
+        self._start_drops = self.supervisor.dropped
         self._start_when_homed()
 
-    def _link_lost(self) -> None:
-        """The link went down: ``--arm``'s request, if still held (homing, the gyro's bias), is
-        forgotten like every pending arm request at a link loss (``Supervisor.drop_requests``), so
-        that the robot arms after the link's return only on a new request."""
-        if self._start_wait >= 0:
-            self._start_wait = -1
-            self.log("runtime: the link was lost while --arm's request waited for the robot at rest: the "
-                     "request is dropped; arm again ([a]) once the link is back")
+    def _start_dropped(self) -> None:
+        """A stop, a link loss or a reset while ``--arm``'s request waited for the robot at rest
+        (homing, the gyro's bias): it is forgotten like every pending arm request
+        (``Supervisor.drop_requests``), so that only a new arm request arms the robot."""
+        self._start_wait = -1
+        why = self.supervisor.reason
+        self.log(f"runtime: --arm's request, held for the robot at rest, is dropped ({why}: a stop, a link "
+                 "loss or a reset drops every pending arm); arm again ([a])")
 
     def _start_when_homed(self) -> None:
         """``--arm``'s request, once the steering zero has HOME_BEFORE_ARM pot readings at rest (0.01 deg;
@@ -635,8 +637,8 @@ class Runtime:
             self.arming.connected(self.link.encoder.next_seq)
             self._last_watchdog = False
             self._reported_mcu = False
-        if self._was_up and not self.link.up:
-            self._link_lost()
+        if self._start_wait >= 0 and self.supervisor.dropped != self._start_drops:
+            self._start_dropped()
         self._was_up = self.link.up
         self._ingest(msgs, now)
         if self.estimator.discontinuity:  # the odometry could not continue: the MCU restarted, or too long

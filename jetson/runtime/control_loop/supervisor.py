@@ -98,6 +98,7 @@ class Supervisor:
     _resetting_by: str = ""  # the source of the reset in progress
     _protective_since: float | None = None  # a protective stop of the granted robot began then
     _withdrawn: bool = False  # the grant was withdrawn by an outage (the idle reason says so)
+    dropped: int = 0  # times the pending requests were dropped: a request held elsewhere (--arm's) checks it
     _reset_answers: int = 0
     _fault_mask: int = 0  # MCU faults latched before the arm request (the ENABLE edge clears them)
     _zero_ok: int = 0
@@ -134,6 +135,7 @@ class Supervisor:
 
     def drop_requests(self) -> None:
         """Forget the pending arm and reset requests (a stop, a link loss, a reset)."""
+        self.dropped += 1
         self._arm_request_t = None
         self._reset_source = ""
 
