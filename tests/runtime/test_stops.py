@@ -313,6 +313,35 @@ def test_a_stop_while_the_starts_arm_waits_at_rest_drops_it(stop, reason):
     assert Mode.ARMED in cycles(plain, 900) and plain_mcu.armed
 
 
+@pytest.mark.parametrize("stop", ["disarm", "estop"])
+def test_a_stop_before_the_first_connection_drops_the_starts_arm(stop):
+    """``--arm`` is made at the first connection; a disarm or an e-stop (then reset) while the link
+    is not yet up forgets it like any pending arm: nothing drives until a new arm request. Without
+    the stop the same start arms once the link comes up."""
+    lines: list[str] = []
+    rt, mcu = make_runtime(arm=True)
+    rt.log = lines.append
+    mcu.silent = True  # the Mega not answering yet
+    cycles(rt, 30)
+    assert not rt.link.up
+    rt.operator(stop)
+    cycles(rt, 10)
+    if stop == "estop":
+        rt.operator("reset")
+    mcu.silent = False
+    modes = cycles(rt, 300)
+    assert rt.link.up and Mode.ARMED not in modes and never_enabled_after(mcu, 0)
+    assert sum("--arm's request" in m and "dropped" in m for m in lines) == 1
+    rt.operator("arm")
+    cycles(rt, 20)
+    assert mcu.armed and rt.supervisor.armed
+    plain, plain_mcu = make_runtime(arm=True)
+    plain_mcu.silent = True
+    cycles(plain, 40)
+    plain_mcu.silent = False
+    assert Mode.ARMED in cycles(plain, 300) and plain_mcu.armed
+
+
 def test_an_arm_request_expires_after_its_timeout():
     sup = Supervisor(SupervisorConfig(arm_request_timeout_s=1.0), 50_000, 0.87)
     sup.request_arm(0.0)

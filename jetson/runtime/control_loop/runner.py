@@ -160,7 +160,9 @@ class Runtime:
         self._stop_flags = p.stop_flags
         self._arm_at_connect = self.arm  # --arm: a request at the first connection, never a reset
         self._start_wait = -1  # --arm's request held while the steering zero homes at rest (samples waited)
-        self._start_drops = 0  # the supervisor's request drops when it was held: any since drops it too
+        # the supervisor's request drops when --arm was given: any since (a stop, a link loss, a reset)
+        # drops --arm's request too, before the first connection or while it waits for the robot at rest
+        self._start_drops = self.supervisor.dropped
         self._start_seen = -1
         self.start_refused = ""  # why --arm was not acted on at the first connection
         self._t = 0.0  # the current cycle's run time (requests are stamped with it)
@@ -356,21 +358,24 @@ class Runtime:
             self.log("runtime: e-stop latched at the Mega: press r to reset (or run clmr reset, or press the "
                      "reset button), then arm; start-up never resets it")
             return
+        if self.supervisor.dropped != self._start_drops:  # a disarm or an e-stop before the first connection
+            self._start_dropped()
+            return
         if not self.home_before_arm and not self.pose.calibrating_gyro(self._imu):
             self.submit([Request("arm", Source.START)])
             return
         self._start_wait = 0
-        self._start_drops = self.supervisor.dropped
         self._start_when_homed()
 
     def _start_dropped(self) -> None:
-        """A stop, a link loss or a reset while ``--arm``'s request waited for the robot at rest
-        (homing, the gyro's bias): it is forgotten like every pending arm request
-        (``Supervisor.drop_requests``), so that only a new arm request arms the robot."""
+        """A stop, a link loss or a reset before ``--arm``'s request was made (before the first
+        connection, or while it waited for the robot at rest: homing, the gyro's bias): it is
+        forgotten like every pending arm request (``Supervisor.drop_requests``), so that only a new
+        arm request arms the robot."""
         self._start_wait = -1
         why = self.supervisor.reason
-        self.log(f"runtime: --arm's request, held for the robot at rest, is dropped ({why}: a stop, a link "
-                 "loss or a reset drops every pending arm); arm again ([a])")
+        self.log(f"runtime: --arm's request, held for the first connection or the robot at rest, is dropped "
+                 f"({why}: a stop, a link loss or a reset drops every pending arm); arm again ([a])")
 
     def _start_when_homed(self) -> None:
         """``--arm``'s request, once the steering zero has HOME_BEFORE_ARM pot readings at rest (0.01 deg;
