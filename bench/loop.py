@@ -184,8 +184,9 @@ def hot_path(cfg, cycles: int, rest_s: float = 0.0, key: str = "hot", pty: bool 
 
     ``pty``: the board behind a real pty instead (:class:`PtyBridge`), so that the cycle makes the
     port's system calls (pyserial's read and write of a pty) as the loop's does, and the Feedback is
-    read ahead of the deadline by ``Link.await_bytes`` as in :meth:`Runtime.run`: the same code as
-    the loop's, transport included (the board's time then falls between the cycles: its share is 0).
+    read and decoded ahead of the deadline as in :meth:`Runtime.run` (here by ``Link.await_bytes``;
+    there by the spin's ``Link.read_arrived``, where the phase lock puts its arrival): the same code
+    as the loop's, transport included (the board's time then falls between the cycles: its share is 0).
 
     ``rest_s`` > 0: the cold path instead, the thread asleep that long before each cycle (the loop's
     idle time, without its warm-up): where the machine loses a sleeping thread's caches, this is
@@ -204,7 +205,7 @@ def hot_path(cfg, cycles: int, rest_s: float = 0.0, key: str = "hot", pty: bool 
             clock.jump_to(deadline)
             if bridge is None:
                 board.catch_up()
-            else:  # the Feedback read as it arrives, before the deadline, as run()'s await does
+            else:  # the Feedback read as it arrives, before the deadline, as run()'s spin does
                 bridge.to_host()
                 rt.link.await_bytes(time.monotonic_ns() + AWAIT_NS)
             if rest_s > 0.0 and rt.supervisor.armed:

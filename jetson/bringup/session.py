@@ -395,7 +395,7 @@ class Session:
                     self.log(f"session: realtime setup: {problem}")
                 while not self._stop.is_set():
                     self.link.await_bytes(clock.deadline(clock.index) - clock.spin_ns)
-                    tick = clock.wait()
+                    tick = clock.wait(watch=self.link.read_arrived)  # a Feedback in the spin read then
                     self._cycle(tick.wake_ns)
         except BaseException as exc:  # noqa: BLE001 - reported to the caller's next call
             self.error = exc

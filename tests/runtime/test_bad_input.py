@@ -79,3 +79,30 @@ def test_await_bytes_stamps_a_feedback_when_it_arrives_not_at_the_next_poll(peer
     assert 0 <= stamp - sent["ns"] < slack_s(0.015, wakeups=1, lateness_s=late) * 1e9, \
         f"stamped {(stamp - sent['ns']) * 1e-6:.1f} ms after the write (bare lateness {late * 1e3:.1f} ms)"
     assert link.read_ns - stamp > 50_000_000
+
+
+def test_read_arrived_reads_what_came_without_waiting_and_stamps_it_then(peer):
+    """The loop's spin reads the port this way before each deadline: what arrived is taken for the
+    next poll, stamped at that read, and an empty port returns at once."""
+    import time
+
+    from protocol import Feedback, Status
+
+    link = make_link(peer)
+    pump(link, peer, good_mcu, seconds=2.0, until=lambda: link.state is LinkState.UP)
+    assert link.up
+    t0 = time.monotonic_ns()
+    link.read_arrived()  # nothing there: no wait
+    assert time.monotonic_ns() - t0 < 20_000_000 and link.poll() == []
+    peer.send(Feedback(mcu_time_us=2000, status=int(Status.HOST_SEEN)))
+    before = link.stats.bytes_in
+    end = time.monotonic() + 2.0
+    while link.stats.bytes_in == before and time.monotonic() < end:  # the spin's calls, until it is in
+        link.read_arrived()
+    stamped = link.read_ns
+    assert link.stats.bytes_in > before, "read_arrived never read the Feedback"
+    time.sleep(0.05)  # the cycle's poll comes later
+    fb = [m for m in link.poll() if isinstance(m, Feedback)]
+    assert [m.mcu_time_us for m in fb] == [2000]
+    assert link.arrival_ns(fb[0]) == stamped  # the read's stamp, not the poll's
+    assert link.read_ns - stamped >= 40_000_000

@@ -13,7 +13,7 @@ from jetson.config import ConfigError
 from jetson.motor import EncodersConfig, MotorsConfig, drive_encoder, steer_encoder, wrap_int32
 from jetson.runtime.configuration.settings import ReferenceConfig, SupervisorConfig
 from jetson.runtime.control_loop.actuation import Actuation, steer_limited, to_wire
-from jetson.runtime.control_loop.clock import FixedRateClock, now_ns
+from jetson.runtime.control_loop.clock import WATCH_STOP_NS, FixedRateClock, now_ns
 from jetson.runtime.control_loop.estimator import Estimator
 from jetson.runtime.control_loop.rates import rate_table
 from jetson.runtime.control_loop.supervisor import LATCHED, RECOVERABLE, Mode, Supervisor, stop_reason
@@ -88,6 +88,29 @@ def test_a_warm_up_too_long_for_its_lead_is_left_out_and_timed_again_each_second
     assert len(runs) + clock.warm_skipped <= len(ticks)
     assert clock.warm_skipped >= len(ticks) - len(runs) - stalled
     assert clock.warm_lead_ns() == 0  # nothing reserved for it before the spin
+
+
+@pytest.mark.timeout(10)
+def test_the_spins_watch_runs_until_its_stop_before_each_deadline_and_never_after():
+    """The port is read over and over in the spin (a Feedback arriving then is stamped at once), but
+    no read starts within WATCH_STOP_NS of the deadline, and a spin shorter than that has none."""
+    clock = FixedRateClock(2_000_000, spin_ns=500_000)  # 500 Hz; the watch has the spin's first 400 us
+    calls: list = []
+    ticks = [clock.wait(watch=lambda: calls.append((clock.index, now_ns()))) for _ in range(50)]
+    deadline = {t.index: t.deadline_ns for t in ticks}
+    # stamped inside the call, just after the clock's check: a preemption between them can make one look
+    # late (a watch up to the deadline would put hundreds of calls in its last 100 us of each spin)
+    late = [(i, deadline[i] - at) for i, at in calls if at >= deadline[i] - WATCH_STOP_NS + 10_000]
+    assert len(late) <= 2, f"watches started too near their deadline (index, ns before it): {late[:5]}"
+    assert all(at >= deadline[i] - clock.spin_ns for i, at in calls), "a watch ran before the spin"
+    watched = {i for i, _ in calls}
+    # each wait whose sleep woke in time watches many times (a loaded machine may wake one too late)
+    assert len(watched) >= 25 and len(calls) >= 5 * len(watched)
+    short = FixedRateClock(2_000_000, spin_ns=WATCH_STOP_NS // 2)
+    none: list = []
+    for _ in range(10):
+        short.wait(watch=lambda: none.append(now_ns()))
+    assert none == []
 
 
 # -- rate table ----------------------------------------------------------------------------------

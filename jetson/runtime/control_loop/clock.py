@@ -18,6 +18,9 @@ now_ns = time.monotonic_ns
 # a warm-up that takes more than this share of the period is left out (at 500 Hz and 1 kHz a cold one,
 # about 400 us, takes the idle time the cycle needs: jetson/runtime/README.md, *Cold caches*)
 WARM_MAX_SHARE = 1 / 6
+# the spin's watch (the port read as bytes arrive) stops this long before the deadline, so that the read
+# of a frame that arrives at its end does not delay the wake (a cold decode of a Feedback: about 50 us)
+WATCH_STOP_NS = 100_000
 
 
 @dataclass
@@ -68,7 +71,7 @@ class FixedRateClock:
         """Move the whole grid by ``shift_ns`` (phase alignment; callers keep shifts small)."""
         self.t0_ns += int(shift_ns)
 
-    def wait(self, warm: Callable[[], None] | None = None) -> Tick:
+    def wait(self, warm: Callable[[], None] | None = None, watch: Callable[[], None] | None = None) -> Tick:
         """Sleep (then spin) until the current deadline; return the tick and advance the grid.
 
         ``warm`` (optional) runs once between the sleep and the spin: a dry run of the cycle's code,
@@ -78,6 +81,11 @@ class FixedRateClock:
         delay the wake. A warm-up that took longer than :data:`WARM_MAX_SHARE` of a period (at
         500 Hz and 1 kHz: its sleep is short, and the dry run took the idle time the cycle needs) is
         left out, counted in :attr:`warm_skipped`, and timed again once a second.
+
+        ``watch`` (optional) is called over and over in the spin until :data:`WATCH_STOP_NS` before the
+        deadline (then the spin is bare): a check that must not wait, such as the port's read of what
+        arrived (``Link.read_arrived``: a Feedback that comes in the spin is stamped and decoded then,
+        not in the cycle).
         """
         deadline = self.deadline(self.index)
         t = now_ns()
@@ -101,6 +109,10 @@ class FixedRateClock:
                 self.warm_ns = now_ns() - w0
                 if not self._warm_fits():
                     self._warm_retry = self.index + max(1, 1_000_000_000 // self.period_ns)
+            if watch is not None:
+                stop = deadline - WATCH_STOP_NS
+                while now_ns() < stop:
+                    watch()
             while now_ns() < deadline:
                 pass
         tick = Tick(self.index, deadline, now_ns(), skipped)

@@ -469,7 +469,7 @@ class Runtime:
                 # stop a guard before the spin, where the phase lock puts the arrivals, so that no
                 # read runs into the deadline (the min filter only needs some frames stamped early)
                 self.link.await_bytes(clock.deadline(clock.index) - clock.spin_ns - await_guard_ns)
-                tick = clock.wait(self._warm)
+                tick = clock.wait(self._warm, self.link.read_arrived)  # a Feedback in the spin read then
                 t = (tick.deadline_ns - clock.t0_ns) * 1e-9
                 mode = self.step(tick, t, operator() if operator is not None else "").mode
                 if rt.loop.phase_lock:

@@ -182,6 +182,9 @@ class McuLink(Protocol):
     def await_bytes(self, until_ns: int) -> None:
         """Idle until ``until_ns``, reading what arrives (for the next poll)."""
 
+    def read_arrived(self) -> None:
+        """Read what has arrived, without waiting (for the next poll)."""
+
     def arrival_ns(self, msg: Any) -> int:
         """Host time of the read that brought ``msg``."""
 
@@ -226,7 +229,7 @@ class Link:
         self.last_rx_ns = 0
         self._fd: int | None = None  # the port's descriptor, if non-blocking (read and written directly)
         self.read_ns = 0
-        self._early: list = []  # messages read while the loop idled (await_bytes), for the next poll
+        self._early: list = []  # read while the loop idled (await_bytes, read_arrived), for the next poll
         self._arrival: dict[int, int] = {}  # id(message) -> host ns of the read that brought it
         self._retry_at_ns = 0
         self._backoff_s = cfg.backoff_initial_s
@@ -396,19 +399,32 @@ class Link:
             timeout = (until_ns - time.monotonic_ns()) * 1e-9
             if timeout <= 0:
                 return
-            try:
-                ready, _, _ = select.select([self.port.fileno()], [], [], timeout)
-            except (OSError, ValueError, TypeError, AttributeError, serial.SerialException):
-                break
-            if not ready:
-                return
-            before = self.stats.bytes_in
-            self._early += self._read(self.clock())
-            if self.stats.bytes_in == before:  # readable but nothing came: don't spin on it
+            if not self._read_ready(timeout):
                 break
         rest = (until_ns - time.monotonic_ns()) * 1e-9
         if rest > 0:
             time.sleep(rest)
+
+    def read_arrived(self) -> None:
+        """Read the bytes that have arrived, without waiting: the loop's spin before its deadline
+        calls it over and over (``FixedRateClock.wait``'s ``watch``), so that a Feedback arriving
+        then is stamped at its arrival and decoded before the cycle. Returned by the next :meth:`poll`."""
+        if self.port is not None:
+            self._read_ready(0.0)
+
+    def _read_ready(self, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` for the port to be readable, then read it (for the next poll).
+        False: nothing more to wait for (timed out, readable with nothing to read, or a port
+        without a descriptor that select takes)."""
+        try:
+            ready, _, _ = select.select([self.port.fileno()], [], [], timeout_s)
+        except (OSError, ValueError, TypeError, AttributeError, serial.SerialException):
+            return False
+        if not ready:
+            return False
+        before = self.stats.bytes_in
+        self._early += self._read(self.clock())
+        return self.stats.bytes_in != before  # readable but nothing came: don't spin on it
 
     def arrival_ns(self, msg: Any) -> int:
         """Host time of the read that brought ``msg`` (a message of the last :meth:`poll`)."""
