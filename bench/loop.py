@@ -12,7 +12,8 @@ after the MCU took it, on the host clock via the MCU time sync), the tracking RM
 and, beside it, of the plant's true pose (``true_rmse_x``/``true_rmse_y``, the odometry's drift at the
 end: :mod:`sim.truth`), and the hot path: the same cycle code back to back with warm caches
 (:func:`hot_path`; on the in-process board, and again with that board behind a real pty: the
-port's system calls in the cycle as in the loop's), with the loop's compute p50 as a ratio to each,
+port's system calls in the cycle as in the loop's, before the loop and after it), with the loop's
+compute p50 as a ratio to each (to the pty's: to the mean of before and after, ``hot_pty_after_*``),
 and the cold path: the same again with the loop's idle time slept before each cycle and no
 warm-up (:func:`cold_path`; where a sleeping thread loses its caches, as on a virtual machine, the
 loop's compute lies between the two).
@@ -238,7 +239,7 @@ def cold_path(cfg, cycles: int) -> dict:
 def run_rate(rate_hz: float, seconds: float, priority: int, hot_cycles: int = HOT_CYCLES) -> dict:
     cfg = load_robot_config(overrides=merge_tables(sil_overrides(priority), {"loop": {"rate_hz": rate_hz}}))
     hot = hot_path(cfg, hot_cycles)
-    hot_pty = hot_path(cfg, hot_cycles, key="hot_pty", pty=True)
+    hot_pty = hot_path(cfg, hot_cycles, key="hot_pty", pty=True)  # again after the loop: the bracket
     cold = cold_path(cfg, max(int(COLD_S * rate_hz), 200))
     loop = cfg.runtime.loop
     base = baseline(rate_hz, min(seconds, BASELINE_S), loop.realtime_priority, loop.cpu, loop.spin_us)
@@ -251,6 +252,9 @@ def run_rate(rate_hz: float, seconds: float, priority: int, hot_cycles: int = HO
             true = report_truth(tmp, truth.stop())
     finally:
         dev.stop()
+    after = hot_path(cfg, hot_cycles, key="hot_pty_after", pty=True)
+    # the machine's speed changes by the minute: the loop against the pty hot path before and after it
+    bracket = 0.5 * (hot_pty["hot_pty_compute_p50_us"] + after["hot_pty_after_compute_p50_us"])
     return {
         "rate_hz": rate_hz,
         "period_error_p50_us": s["period_error_p50_us"], "period_error_p99_us": s["period_error_p99_us"],
@@ -263,9 +267,9 @@ def run_rate(rate_hz: float, seconds: float, priority: int, hot_cycles: int = HO
         "cmd_to_feedback_p99_us": s["cmd_to_feedback_p99_us"],
         "feedback_age_p50_us": s["feedback_age_p50_us"], "rmse_x_mm": s["rmse_x"] * 1e3,
         "rmse_y_mm": s["rmse_y"] * 1e3, "supervisor_trips": s["supervisor_trips"], "cycles": s["cycles"],
-        **{k: true.get(k) for k in TRUTH_KEYS}, **hot, **hot_pty, **cold,
+        **{k: true.get(k) for k in TRUTH_KEYS}, **hot, **hot_pty, **after, **cold,
         "compute_to_hot_ratio": s["compute_p50_us"] / hot["hot_compute_p50_us"],
-        "compute_to_hot_pty_ratio": s["compute_p50_us"] / hot_pty["hot_pty_compute_p50_us"],
+        "compute_to_hot_pty_ratio": s["compute_p50_us"] / bracket,
         "cold_to_hot_ratio": cold["cold_compute_p50_us"] / hot["hot_compute_p50_us"],
     }
 
@@ -326,7 +330,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{r['record_keyword_armed_us']} / {r['record_keyword_disarmed_us']}, positional "
           f"{r['record_positional_armed_us']} / {r['record_positional_disarmed_us']}")
     head = (f"{'rate':>6} | {'period error us p50/p99/max':>28} | {'base p99':>8} {'ratio':>6} | "
-            f"{'compute us p50/p99':>18} | {'hot p50  ratio':>14} | {'hot pty  ratio':>14} | "
+            f"{'compute us p50/p99':>18} | {'hot p50  ratio':>14} | {'hot pty before/after ratio':>26} | "
             f"{'cold p50  ratio':>15} | "
             f"{'missed':>8} | "
             f"{'cmd->fb us p50/p99':>18} | "
@@ -340,7 +344,8 @@ def main(argv: list[str] | None = None) -> int:
               f"{ratio if ratio is not None else float('nan'):>6.2f} | "
               f"{r['compute_p50_us']:>8.0f} {r['compute_p99_us']:>9.0f} | "
               f"{r['hot_compute_p50_us']:>7.0f} {r['compute_to_hot_ratio']:>6.2f} | "
-              f"{r['hot_pty_compute_p50_us']:>7.0f} {r['compute_to_hot_pty_ratio']:>6.2f} | "
+              f"{r['hot_pty_compute_p50_us']:>9.0f} {r['hot_pty_after_compute_p50_us']:>9.0f} "
+              f"{r['compute_to_hot_pty_ratio']:>6.2f} | "
               f"{r['cold_compute_p50_us']:>8.0f} {r['cold_to_hot_ratio']:>6.2f} | "
               f"{r['deadline_miss_ratio'] * 100:>7.3f}% | "
               f"{r['cmd_to_feedback_p50_us']:>8.0f} {r['cmd_to_feedback_p99_us']:>9.0f} | "
