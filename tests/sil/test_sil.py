@@ -69,9 +69,14 @@ def test_circle_tracked_within_8_mm_at_100_hz(device_for, sil_config, tmp_path):
 def test_circle_at_1_khz(device_for, sil_config, tmp_path):
     """The same loop at the top rate: the device streams FEEDBACK every 1 ms, the loop keeps up."""
     s, _ = run_circle(device_for, sil_config, tmp_path, 1000.0, 4.0)
+    late = bare_lateness_s()  # this run's bare timer lateness, the device still streaming
     assert position_rmse(s) <= RMSE_BOUND_M
     assert s["armed_cycles"] >= 0.9 * 4000 and s["crc_errors"] == 0
     assert s["frames"] >= 0.9 * 4000  # about one FEEDBACK per millisecond
+    # each Command reaches the Mega before its next sample (about 0.8 ms): with the Feedbacks read in
+    # the cycle instead of the spin before it, stamped late, the sync locked a period late (1.7-1.8 ms)
+    assert s["cmd_to_feedback_p50_us"] < slack_s(0.0013, wakeups=1, lateness_s=late) * 1e6, \
+        f"command->feedback p50 {s['cmd_to_feedback_p50_us']:.0f} us, bare timer lateness {late * 1e3:.1f} ms"
 
 
 @pytest.mark.timeout(60)
