@@ -159,8 +159,8 @@ def motors_identified(printed: str, cfg) -> None:
     the dead band within 0.01, the time constant within 15 %, the fit's residual under 30 % of the
     signal; the programme's length told before anything moved, a progress line per part; the drive's
     Coulomb friction within 20 % and the bench's speed model from robot.toml within 3 % of the truth's
-    (the viscous term trades off with R, k and the Coulomb term: 0.003-0.54 against 0.5 N s/m, the
-    Coulomb term then 0.60-0.69 against 0.6 N, one run 15.4 % over; the steering's friction, 2 mN m,
+    (the viscous term trades off with R, k and the Coulomb term: 0.003-0.58 against 0.5 N s/m, the
+    Coulomb term then 0.59-0.69 against 0.6 N, one run 15.4 % over; the steering's friction, 2 mN m,
     is below what the fit resolves)."""
     truth = hidden_robot()
     fits = {m.group(1): [float(g) for g in m.groups()[1:]] for m in FIT_LINE.finditer(printed)}

@@ -23,6 +23,7 @@ from protocol import (
     Faults,
     Feedback,
     Hello,
+    Log,
     Ping,
     Pong,
     Status,
@@ -419,6 +420,10 @@ def test_reset_on_open_reboots_the_mcu_like_dtr():
         snap = wait_for(lambda: (lambda s: s if s["resets"] >= 1 else None)(dev.snapshot()), 2.0,
                         "the open to reset the MCU")
         assert snap["resets"] == 1 and snap["booting"]
+        # the start-up's boot messages (Hello, the BOOT Log), written while the host opened but before the
+        # device saw the open, may be waiting (as a Mega's last bytes before DTR): the boot Hello that
+        # counts is the one after boot_s
+        assert all(isinstance(m, (Hello, Log)) and m.seq <= 1 for m in h.pump()), h.received
         h.ser.write(b"\x00" + encode(Hello()))  # lost in the bootloader
         hello = h.until(lambda m: isinstance(m, Hello), timeout=2.0)  # the boot Hello, after boot_s
         assert time.monotonic() - t_open >= 0.2 and hello.build_id == cfg.device.firmware.build_id
