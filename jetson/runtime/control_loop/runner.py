@@ -358,7 +358,7 @@ class Runtime:
             self.log("runtime: e-stop latched at the Mega: press r to reset (or run clmr reset, or press the "
                      "reset button), then arm; start-up never resets it")
             return
-        if self.supervisor.dropped != self._start_drops:  # a disarm or an e-stop before the first connection
+        if self._start_superseded:  # a disarm or an e-stop before the first connection
             self._start_dropped()
             return
         if not self.home_before_arm and not self.pose.calibrating_gyro(self._imu):
@@ -366,6 +366,11 @@ class Runtime:
             return
         self._start_wait = 0
         self._start_when_homed()
+
+    @property
+    def _start_superseded(self) -> bool:
+        """The supervisor dropped its pending requests since --arm was given: so is --arm's."""
+        return self.supervisor.dropped != self._start_drops
 
     def _start_dropped(self) -> None:
         """A stop, a link loss or a reset before ``--arm``'s request was made (before the first
@@ -466,8 +471,8 @@ class Runtime:
         try:
             while True:
                 # idle reading the port, so that feedback arrival times are known (clock sync);
-                # stop a guard before the spin, where the phase lock puts the arrivals, so that no
-                # read runs into the deadline (the min filter only needs some frames stamped early)
+                # stop a guard before the spin, where the phase lock puts the arrivals: the spin's
+                # watch reads those, and stops before the deadline so that no read runs into it
                 self.link.await_bytes(clock.deadline(clock.index) - clock.spin_ns - await_guard_ns)
                 tick = clock.wait(self._warm, self.link.read_arrived)  # a Feedback in the spin read then
                 t = (tick.deadline_ns - clock.t0_ns) * 1e-9
@@ -642,7 +647,7 @@ class Runtime:
             self.arming.connected(self.link.encoder.next_seq)
             self._last_watchdog = False
             self._reported_mcu = False
-        if self._start_wait >= 0 and self.supervisor.dropped != self._start_drops:
+        if self._start_wait >= 0 and self._start_superseded:
             self._start_dropped()
         self._was_up = self.link.up
         self._ingest(msgs, now)
