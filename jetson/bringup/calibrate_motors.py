@@ -204,7 +204,7 @@ def calibrate_motors(
     def progress(channel: str, part: str) -> None:
         log(f"calibrate motors: {channel}: {part} ({time.monotonic() - t0:.0f} of about {total:.0f} s)")
 
-    with kept_on_error(report), Session(port, pcfg, max_duty=duty, log=log) as s:
+    with kept_on_error(report), Session(port, pcfg, max_duty=duty, log=log, sweep_phase=True) as s:
         s.arm()
         for channel in channels:
             sign = -1 if getattr(cfg.motors, channel).invert else 1

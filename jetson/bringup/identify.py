@@ -114,7 +114,8 @@ def _design(s: Series, v: np.ndarray, dead_band: float, win: tuple[np.ndarray, n
     vm = np.diff(s.p) / dt  # each interval's mean speed, exactly what the counts say
     p = MotorParams(dead_band=dead_band, max_duty=1.0)
     # a Command takes effect when the MCU reads it, at no known point of the interval: half of it
-    # under the duty echoed at its start, half under the one echoed at its end (the expected value)
+    # under the duty echoed at its start, half under the one echoed at its end (the expected value,
+    # over Commands at every phase of the interval: the session's sweep_phase, calibrate_motors.py)
     ueff_all = np.asarray(effective_duty(s.u, p, xp=ARRAY), np.float64)
     ueff = 0.5 * (ueff_all[1:] + ueff_all[:-1])
     e = s.driven[1:].astype(float)

@@ -63,6 +63,9 @@ RESET_TIMEOUT_S = 2.0
 DUTY_ARG = arg_range(0.0, 1.0, lo_open=True)  # a tool's duty option: a fraction of full scale in (0, 1]
 SECONDS_ARG = arg_range(0.0, 3600.0, lo_open=True, unit="s")  # a tool's time option
 SPIN_NS = 200_000
+# sweep_phase: the Commands' phase in the Feedback interval moves by 1/PHASE_SWEEP_CYCLES of a period per
+# cycle (a full sweep every PHASE_SWEEP_CYCLES Commands: 0.1 s at 500 Hz)
+PHASE_SWEEP_CYCLES = 50
 
 
 def check_duties(max_duty: float, **duties: float) -> None:
@@ -154,13 +157,15 @@ class Session:
     """The on-blocks session; use it as a context manager (``with Session(...) as s:``)."""
 
     def __init__(self, port: str, cfg: RobotConfig | None = None, *, max_duty: float,
-                 log: Callable[[str], None] = print) -> None:
+                 log: Callable[[str], None] = print, sweep_phase: bool = False) -> None:
+        """``sweep_phase``: the Commands' phase sweeps the Feedback interval (see :meth:`_serve`)."""
         if not (math.isfinite(max_duty) and 0.0 < max_duty <= 1.0):
             raise ValueError(f"max_duty = {max_duty!r}: a fraction of full scale, 0 < max_duty <= 1")
         self.cfg = cfg if cfg is not None else load_robot_config()
         self.port = port
         self.max_duty = max_duty
         self.log = log
+        self.sweep_phase = sweep_phase
         parts = assemble(self.cfg, port, log)
         self.rates = parts.rates
         self.link = parts.link
@@ -387,8 +392,14 @@ class Session:
     # -- the loop ------------------------------------------------------------------------------------
 
     def _serve(self) -> None:
+        """One Command per control period. With ``sweep_phase`` the period is 1/PHASE_SWEEP_CYCLES
+        longer, so that each Command lands at another point of the Mega's Feedback interval: the loop
+        and the Mega's sampling run at one rate on clocks that agree to a few ppm, and the Commands
+        would otherwise reach the Mega at one phase for a whole run, which the motor identification
+        (it takes the phase as uniform: :func:`jetson.bringup.identify._design`) cannot tell."""
         loop = self.cfg.runtime.loop
         clock = FixedRateClock(self.rates.period_us * 1000, spin_ns=SPIN_NS)
+        sweep = clock.period_ns // PHASE_SWEEP_CYCLES if self.sweep_phase else 0
         try:
             with realtime(loop.realtime_priority, loop.cpu) as problems:  # as clmr run: [loop] says
                 for problem in problems:
@@ -397,6 +408,7 @@ class Session:
                     self.link.await_bytes(clock.deadline(clock.index) - clock.spin_ns)
                     tick = clock.wait(watch=self.link.read_arrived)  # a Feedback in the spin read then
                     self._cycle(tick.wake_ns)
+                    clock.slew(sweep)
         except BaseException as exc:  # noqa: BLE001 - reported to the caller's next call
             self.error = exc
         finally:

@@ -4,6 +4,7 @@ forgets the set point, and zero commands on the way out of an exception."""
 
 from __future__ import annotations
 
+import cmath
 import math
 import time
 
@@ -89,3 +90,34 @@ def test_a_watchdog_stop_forgets_the_duty_and_arming_fails_with_a_reason(device)
             device.estop_input(False)
         time.sleep(0.15)  # closed 100 ms: a reset is taken now
         s.reset()
+
+
+def _command_phases(s: Session, start: int) -> list[float]:
+    """Each new Command's time before the first Feedback sampled after the Mega took it, in Feedback
+    periods (send to sample, through the MCU clock sync: the phase it reached the Mega at, plus the
+    transit), from sample ``start`` on."""
+    sent = {c.seq: c.host_ns for c in s.sent}
+    period_ns = s.rates.period_us * 1000
+    samples = s.samples[start:]
+    return [(b.sampled_ns - sent[b.feedback.last_cmd_seq]) / period_ns
+            for a, b in zip(samples, samples[1:], strict=False)
+            if b.feedback.last_cmd_seq != a.feedback.last_cmd_seq and b.feedback.last_cmd_seq in sent]
+
+
+@pytest.mark.parametrize("sweep", [False, True])
+def test_sweep_phase_moves_the_commands_across_the_feedback_interval(device, sweep):
+    """The Commands' phase in the Mega's sampling interval: one for a whole session (the loop and the
+    Mega run at one rate), or with ``sweep_phase`` (clmr calibrate motors) spread over the interval,
+    as the motor identification takes it (a fixed phase put its resistance 1-8 % off). The phases'
+    concentration is the length of their mean on the circle of one period (1: all at one phase, 0:
+    uniform; a phase at an interval's edge lands either side of it: the circle has no edge)."""
+    with Session(device.port, max_duty=0.2, log=lambda m: None, sweep_phase=sweep) as s:
+        start = s.mark()
+        s.collect(1.0)
+        phases = _command_phases(s, start)
+    assert len(phases) > 80  # 1 s at 100 Hz
+    concentration = abs(sum(cmath.exp(2j * math.pi * p) for p in phases)) / len(phases)
+    if sweep:
+        assert concentration < 0.3, concentration  # two whole sweeps: about 0
+    else:
+        assert concentration > 0.9, concentration
