@@ -405,7 +405,7 @@ class Session:
                 for problem in problems:
                     self.log(f"session: realtime setup: {problem}")
                 while not self._stop.is_set():
-                    self.link.await_bytes(clock.deadline(clock.index) - clock.spin_ns)
+                    self.link.await_bytes(clock.idle_until())
                     tick = clock.wait(watch=self.link.read_arrived)  # a Feedback in the spin read then
                     self._cycle(tick.wake_ns)
                     clock.slew(sweep)

@@ -31,3 +31,31 @@ def test_the_summary_counts_the_warm_ups_left_out(monkeypatch, share, left_out):
         assert s["warm_ups_left_out"] >= s["cycles"] - 2
     else:
         assert s["warm_ups_left_out"] == 0
+
+
+def test_the_loops_idle_ends_before_the_warm_up_and_the_spin():
+    """Each cycle's idle (the port read until the wait) ends a guard before the wait's warm-up starts,
+    its lead before the spin: an idle that ended at the spin less the guard started the warm-ups (0.8 ms
+    cold at 100 Hz) inside the spin, and woke 0.3-0.7 ms late (period error p99 309 us, 29 us after)."""
+    cfg = load_robot_config(overrides={"loop": {"rate_hz": 100.0, "control_socket": ""}})
+    board = SimBoard(load_device_config(DEFAULT_ROBOT_TOML))
+    rt = Runtime(cfg, board.url, None, log=lambda m: None, arm=True)
+    late: list[tuple[int, int]] = []  # (cycle, how far past the warm-up's planned start the idle ran, ns)
+    idles = 0
+    await_bytes = rt.link.await_bytes
+
+    def idle(until_ns: int) -> None:
+        nonlocal idles
+        c = rt._loop_clock
+        assert c is not None
+        warm_start = c.deadline(c.index) - c.spin_ns - c.warm_lead_ns()
+        idles += 1
+        if until_ns > warm_start - c.spin_ns:  # the guard: at least a spin's length
+            late.append((c.index, until_ns - warm_start))
+        await_bytes(until_ns)
+
+    rt.link.await_bytes = idle  # type: ignore[method-assign]
+    s = rt.run(0.5)
+    assert s["cycles"] >= 40 and s["final_mode"] == "armed" and idles >= s["cycles"]
+    assert rt._loop_clock is not None and rt._loop_clock.warm_ns > 0  # the warm-ups ran, with a lead
+    assert late == []

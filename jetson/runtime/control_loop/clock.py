@@ -67,6 +67,13 @@ class FixedRateClock:
         """How long before the spin the next wait's warm-up starts (0: it is left out)."""
         return 0 if self._warm_left_out() else min(2 * self.warm_ns, self.period_ns // 10)
 
+    def idle_until(self, guard_ns: int = 0) -> int:
+        """Host ns until which a caller may idle before the next :meth:`wait` (read the port, drain the
+        logs): ``guard_ns`` ahead of the wait's warm-up start (its lead before the spin), so that an
+        idle that wakes late (a select or a sleep on a virtual machine: up to about 0.5 ms) does not
+        push the warm-up into the deadline."""
+        return self.deadline(self.index) - self.spin_ns - self.warm_lead_ns() - int(guard_ns)
+
     def slew(self, shift_ns: int) -> None:
         """Move the whole grid by ``shift_ns`` (phase alignment; callers keep shifts small)."""
         self.t0_ns += int(shift_ns)

@@ -470,18 +470,19 @@ class Runtime:
         t = 0.0
         try:
             while True:
-                # idle reading the port, so that feedback arrival times are known (clock sync);
-                # stop a guard before the spin, where the phase lock puts the arrivals: the spin's
-                # watch reads those, and stops before the deadline so that no read runs into it
-                self.link.await_bytes(clock.deadline(clock.index) - clock.spin_ns - await_guard_ns)
+                # idle reading the port, so that feedback arrival times are known (clock sync); stop a
+                # guard before the warm-up's start (its lead before the spin: an idle that ended at the
+                # spin less the guard, not counting the lead, started 0.8 ms warm-ups 0.3-0.7 ms before
+                # the deadline, 100 Hz period error p99 309 us against 29), the phase lock's arrivals
+                # after it: the spin's watch reads those, and stops before the deadline
+                self.link.await_bytes(clock.idle_until(await_guard_ns))
                 tick = clock.wait(self._warm, self.link.read_arrived)  # a Feedback in the spin read then
                 t = (tick.deadline_ns - clock.t0_ns) * 1e-9
                 mode = self.step(tick, t, operator() if operator is not None else "").mode
                 if rt.loop.phase_lock:
                     self._lock_phase(clock, tick)
                 # the logs in the idle time, leaving the spin margin and the warm-up before it free
-                until = tick.deadline_ns + clock.period_ns - clock.spin_ns - clock.warm_lead_ns()
-                self.drain_logs(until, t)
+                self.drain_logs(clock.idle_until(), t)
                 if progress is not None and t >= next_progress:
                     next_progress = t + PROGRESS_EVERY_S
                     progress(Progress(t, self.ref_clock.t, mode.value, self.supervisor.reason, self._ex,
