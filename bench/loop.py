@@ -2,6 +2,7 @@
 
     python bench/loop.py                       # 100, 200, 500, 1000 Hz, 5 s each
     python bench/loop.py --rates 1000 --duration 10 --json
+    python bench/loop.py --rates 100 --repeat 5        # five runs, the medians of their ratios
 
 For each rate it runs the whole runtime (link, estimator, supervisor, controller, actuation,
 telemetry, CSV log) against a SIL device in its own process, and first a baseline in the same
@@ -317,11 +318,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rates", default="100,200,500,1000", help="comma-separated loop rates in Hz")
     p.add_argument("--duration", type=float, default=5.0, help="seconds per rate")
     p.add_argument("--realtime", type=int, default=SIL_RT_PRIORITY, help="SCHED_FIFO priority (0 = none)")
+    p.add_argument("--repeat", type=int, default=1,
+                   help="runs per rate, one after another (each bracketed by its hot path): the medians of "
+                        "their ratios beside the rows, the machine's speed changing by the minute")
     p.add_argument("--json", action="store_true", help="one JSON object per rate instead of the table")
     args = p.parse_args(argv)
     before = machine_conditions()
     record = record_cost()
-    rows = [dict(run_rate(float(r), args.duration, args.realtime), **record) for r in args.rates.split(",")]
+    rows = [dict(run_rate(float(r), args.duration, args.realtime), **record, repeat=i)
+            for r in args.rates.split(",") for i in range(max(1, args.repeat))]
     if print_machine_or_json(rows, before, args.json):
         return 0
     r = {k: f"{v:.2f}" for k, v in record.items()}
@@ -352,7 +357,28 @@ def main(argv: list[str] | None = None) -> int:
               f"{r['rmse_x_mm']:>5.2f} {r['rmse_y_mm']:>6.2f} | "
               f"{_mm(r['true_rmse_x']):>5} {_mm(r['true_rmse_y']):>6} | "
               f"{_mm(r['odometry_drift_end_m']):>6} {_deg(r['heading_drift_deg']):>7}")
+    for line in repeat_medians(rows):
+        print(line)
     return 0
+
+
+MEDIAN_KEYS = ("compute_p50_us", "hot_pty_compute_p50_us", "hot_pty_after_compute_p50_us",
+               "compute_to_hot_pty_ratio", "period_error_p99_us", "cmd_to_feedback_p50_us")
+
+
+def repeat_medians(rows: list[dict]) -> list[str]:
+    """Per rate run more than once: the median (and range) of each of MEDIAN_KEYS over its runs."""
+    out = []
+    for rate in dict.fromkeys(r["rate_hz"] for r in rows):
+        runs = [r for r in rows if r["rate_hz"] == rate]
+        if len(runs) < 2:
+            continue
+        parts = []
+        for key in MEDIAN_KEYS:
+            xs = [r[key] for r in runs]
+            parts.append(f"{key} {statistics.median(xs):.2f} ({min(xs):.2f}-{max(xs):.2f})")
+        out.append(f"{rate:g} Hz, median of {len(runs)} runs (range): " + "; ".join(parts))
+    return out
 
 
 if __name__ == "__main__":
