@@ -71,6 +71,19 @@ def test_a_warm_up_within_a_sixth_of_the_period_runs_before_every_deadline():
     assert clock.warm_lead_ns() == (0 if held else min(2 * clock.warm_ns, 1_000_000))
 
 
+@pytest.mark.unit
+def test_a_first_warm_up_leads_by_a_tenth_of_the_period():
+    """Before any warm-up has run its duration is unknown: the lead is the most it may be, a tenth of
+    the period (with none, a first warm-up of 0.8 ms at 100 Hz woke its cycle 0.6 ms late); after
+    one, twice its duration."""
+    clock = FixedRateClock(10_000_000, spin_ns=300_000, start_ns=now_ns() - 20_000_000)  # 100 Hz, 2 late
+    assert clock.warm_lead_ns() == 1_000_000
+    clock.wait(lambda: None)  # past its deadline: skipped to the next, no warm-up
+    assert clock.warm_lead_ns() == 1_000_000
+    clock.warm_ns, clock._warm_timed = 300_000, True  # as after a 0.3 ms warm-up
+    assert clock.warm_lead_ns() == 600_000
+
+
 @pytest.mark.timeout(10)
 def test_a_warm_up_too_long_for_its_lead_is_left_out_and_timed_again_each_second():
     """At 1 kHz a sixth of the period is 167 us: a 0.3 ms warm-up takes the idle time the cycle

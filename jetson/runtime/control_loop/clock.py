@@ -51,6 +51,7 @@ class FixedRateClock:
         self.warm_ns = 0  # how long the last ``warm`` took: it starts that long (x2) before the spin
         self.warm_skipped = 0  # waits whose warm-up was left out: it took over WARM_MAX_SHARE of a period
         self._warm_retry = 0  # the index from which a warm-up that did not fit is tried again
+        self._warm_timed = False  # a warm-up has run (and warm_ns is its duration)
 
     def deadline(self, index: int) -> int:
         return self.t0_ns + index * self.period_ns
@@ -64,8 +65,12 @@ class FixedRateClock:
         return not self._warm_fits() and self.index < self._warm_retry
 
     def warm_lead_ns(self) -> int:
-        """How long before the spin the next wait's warm-up starts (0: it is left out)."""
-        return 0 if self._warm_left_out() else min(2 * self.warm_ns, self.period_ns // 10)
+        """How long before the spin the next wait's warm-up starts (0: it is left out): twice the last
+        one's duration, at most a tenth of a period; before the first, whose duration is not known,
+        that tenth (a first warm-up of 0.8 ms at 100 Hz, given no lead, woke its cycle 0.6 ms late)."""
+        if self._warm_left_out():
+            return 0
+        return min(2 * self.warm_ns, self.period_ns // 10) if self._warm_timed else self.period_ns // 10
 
     def idle_until(self, guard_ns: int = 0) -> int:
         """Host ns until which a caller may idle before the next :meth:`wait` (read the port, drain the
@@ -81,7 +86,8 @@ class FixedRateClock:
     def wait(self, warm: Callable[[], None] | None = None, watch: Callable[[], None] | None = None) -> Tick:
         """Sleep (then spin) until the current deadline; return the tick and advance the grid.
 
-        ``warm`` (optional) runs once between the sleep and the spin: a dry run of the cycle's code,
+        ``warm`` (optional; None when there is nothing to rehearse, so that its lead and timing
+        stay the last real warm-up's) runs once between the sleep and the spin: a dry run of the cycle's code,
         so that the cycle after the deadline does not start with cold caches (after a 10 ms sleep
         the same Python code runs several times slower; see jetson/runtime/README.md). It starts
         twice its last duration before the spin (at most a tenth of a period), so that it does not
@@ -114,6 +120,7 @@ class FixedRateClock:
                 w0 = now_ns()
                 warm()
                 self.warm_ns = now_ns() - w0
+                self._warm_timed = True
                 if not self._warm_fits():
                     self._warm_retry = self.index + max(1, 1_000_000_000 // self.period_ns)
             if watch is not None:

@@ -325,17 +325,23 @@ class Runtime:
         return Control(drive, steer, s.v - ref_c.v, s.omega - ref_c.omega, d.torque_drive, d.torque_steer, r,
                        ref_n, ref_c)
 
+    @property
+    def _rehearsable(self) -> bool:
+        """A control to rehearse: armed with a held command (the navigation input, with state of its
+        own, is not rehearsed)."""
+        return self._held is not None and self._last_input is not None and self.nav is None
+
     def _warm(self) -> None:
         """A dry run of the last control (nothing committed, nothing sent) before the deadline, so
         that the cycle's code is in the caches when the cycle starts (see FixedRateClock.wait)."""
-        if self._held is None or self._last_input is None or self.nav is not None:
-            return  # the navigation input has state of its own: not rehearsed
-        s, now, age_us = self._last_input
+        held, last = self._held, self._last_input
+        if held is None or last is None or not self._rehearsable:
+            return
+        s, now, age_us = last
         self.pose.rehearse()
         c = self._control(s, now, age_us, advance=False)
         self.supervisor.violation(s)
-        encode(Command(self.link.encoder.next_seq, self._held.drive, self._held.steer,
-                       self.arming.flags(True)))
+        encode(Command(self.link.encoder.next_seq, held.drive, held.steer, self.arming.flags(True)))
         rec = self._record(0.0, Mode.ARMED, s, c, (0, 0), 0.0, 0.0, age_us, None)
         self.telemetry.rehearse(rec)
 
@@ -476,7 +482,8 @@ class Runtime:
                 # the deadline, 100 Hz period error p99 309 us against 29), the phase lock's arrivals
                 # after it: the spin's watch reads those, and stops before the deadline
                 self.link.await_bytes(clock.idle_until(await_guard_ns))
-                tick = clock.wait(self._warm, self.link.read_arrived)  # a Feedback in the spin read then
+                # a Feedback in the spin read then; a warm-up only with a control to rehearse
+                tick = clock.wait(self._warm if self._rehearsable else None, self.link.read_arrived)
                 t = (tick.deadline_ns - clock.t0_ns) * 1e-9
                 mode = self.step(tick, t, operator() if operator is not None else "").mode
                 if rt.loop.phase_lock:
