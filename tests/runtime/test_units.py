@@ -111,9 +111,10 @@ def test_the_spins_watch_runs_until_its_stop_before_each_deadline_and_never_afte
     calls: list = []
     ticks = [clock.wait(watch=lambda: calls.append((clock.index, now_ns()))) for _ in range(50)]
     deadline = {t.index: t.deadline_ns for t in ticks}
-    # stamped inside the call, just after the clock's check: a preemption between them can make one look
-    # late (a watch up to the deadline would put hundreds of calls in its last 100 us of each spin)
-    late = [(i, deadline[i] - at) for i, at in calls if at >= deadline[i] - WATCH_STOP_NS + 10_000]
+    # stamped inside the call, just after the clock's check: the call itself, or a preemption between
+    # them, can make one look late (18-23 us in a slow minute, under Python 3.10: 6 of 50 within 10 us);
+    # a watch up to the deadline would put hundreds of calls in the last 50 us of each spin
+    late = [(i, deadline[i] - at) for i, at in calls if at >= deadline[i] - WATCH_STOP_NS + 50_000]
     assert len(late) <= 2, f"watches started too near their deadline (index, ns before it): {late[:5]}"
     assert all(at >= deadline[i] - clock.spin_ns for i, at in calls), "a watch ran before the spin"
     watched = {i for i, _ in calls}
