@@ -240,7 +240,7 @@ def cold_path(cfg, cycles: int) -> dict:
 def run_rate(rate_hz: float, seconds: float, priority: int, hot_cycles: int = HOT_CYCLES) -> dict:
     cfg = load_robot_config(overrides=merge_tables(sil_overrides(priority), {"loop": {"rate_hz": rate_hz}}))
     hot = hot_path(cfg, hot_cycles)
-    hot_pty = hot_path(cfg, hot_cycles, key="hot_pty", pty=True)  # again after the loop: the bracket
+    hot_pty = hot_path(cfg, hot_cycles, key="hot_pty", pty=True)  # before the loop (after it: the bracket)
     cold = cold_path(cfg, max(int(COLD_S * rate_hz), 200))
     loop = cfg.runtime.loop
     base = baseline(rate_hz, min(seconds, BASELINE_S), loop.realtime_priority, loop.cpu, loop.spin_us)

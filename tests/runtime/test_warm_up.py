@@ -60,7 +60,7 @@ def test_the_loops_idle_ends_before_the_warm_up_and_the_spin():
 
     def warm_up() -> None:
         nonlocal idle_warm_ups
-        idle_warm_ups += not rt._rehearsable
+        idle_warm_ups += rt._rehearsal() is None
         warm()
 
     rt.link.await_bytes = idle  # type: ignore[method-assign]

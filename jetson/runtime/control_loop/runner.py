@@ -325,19 +325,20 @@ class Runtime:
         return Control(drive, steer, s.v - ref_c.v, s.omega - ref_c.omega, d.torque_drive, d.torque_steer, r,
                        ref_n, ref_c)
 
-    @property
-    def _rehearsable(self) -> bool:
-        """A control to rehearse: armed with a held command (the navigation input, with state of its
-        own, is not rehearsed)."""
-        return self._held is not None and self._last_input is not None and self.nav is None
+    def _rehearsal(self) -> tuple[Control, tuple[State, int, float]] | None:
+        """What :meth:`_warm` rehearses: the held command and the input of its control (None: nothing,
+        disarmed; the navigation input, with state of its own, is not rehearsed)."""
+        if self._held is None or self._last_input is None or self.nav is not None:
+            return None
+        return self._held, self._last_input
 
     def _warm(self) -> None:
         """A dry run of the last control (nothing committed, nothing sent) before the deadline, so
         that the cycle's code is in the caches when the cycle starts (see FixedRateClock.wait)."""
-        held, last = self._held, self._last_input
-        if held is None or last is None or not self._rehearsable:
+        rehearsal = self._rehearsal()
+        if rehearsal is None:
             return
-        s, now, age_us = last
+        held, (s, now, age_us) = rehearsal
         self.pose.rehearse()
         c = self._control(s, now, age_us, advance=False)
         self.supervisor.violation(s)
@@ -483,7 +484,8 @@ class Runtime:
                 # after it: the spin's watch reads those, and stops before the deadline
                 self.link.await_bytes(clock.idle_until(await_guard_ns))
                 # a Feedback in the spin read then; a warm-up only with a control to rehearse
-                tick = clock.wait(self._warm if self._rehearsable else None, self.link.read_arrived)
+                warm = self._warm if self._rehearsal() is not None else None
+                tick = clock.wait(warm, self.link.read_arrived)
                 t = (tick.deadline_ns - clock.t0_ns) * 1e-9
                 mode = self.step(tick, t, operator() if operator is not None else "").mode
                 if rt.loop.phase_lock:
